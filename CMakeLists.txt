@@ -1,0 +1,48 @@
+cmake_minimum_required(VERSION 3.20)
+project(ccbeta VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
+endif()
+
+option(CCBETA_SANITIZE "Build everything with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(CCBETA_BUILD_BENCHMARKS "Build the Google Benchmark programs" ON)
+
+# Every dependency is a Debian 12 package, found here once for the whole tree. Nothing is
+# downloaded at build time.
+find_package(absl CONFIG REQUIRED)
+find_package(Eigen3 3.4 CONFIG REQUIRED)
+find_package(GTest CONFIG REQUIRED)
+if(CCBETA_BUILD_BENCHMARKS)
+  find_package(benchmark CONFIG REQUIRED)
+endif()
+find_package(Threads REQUIRED)
+
+if(CCBETA_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+# Warnings as errors on project code only (dependencies' headers are system headers).
+function(ccbeta_warnings target)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Werror)
+  if(CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    # Locking annotations (ABSL_GUARDED_BY and friends) are checked in the clang build.
+    target_compile_options(${target} PRIVATE -Wthread-safety)
+  endif()
+endfunction()
+
+enable_testing()
+include(GoogleTest)
+
+add_subdirectory(server)
+add_subdirectory(sim)
+if(CCBETA_BUILD_BENCHMARKS)
+  add_subdirectory(bench)
+endif()
+add_subdirectory(tests)

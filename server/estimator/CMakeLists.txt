@@ -1,0 +1,13 @@
+# The step-size rule core: plain C++ and absl::Status, no gRPC, no SQLite.
+add_library(ccbeta_estimator
+  step_size_rule.cc
+  estimator_table.cc
+)
+target_include_directories(ccbeta_estimator PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_estimator PUBLIC
+  absl::status
+  absl::statusor
+  absl::strings
+  absl::span
+)
+ccbeta_warnings(ccbeta_estimator)

@@ -1,0 +1,2 @@
+add_subdirectory(estimator)
+add_subdirectory(sim)
