@@ -1,0 +1,13 @@
+find_package(CLI11 CONFIG REQUIRED)
+
+add_library(ccbeta_paper
+  paper/experiments.cc
+  paper/figures.cc
+)
+target_include_directories(ccbeta_paper PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_paper PUBLIC ccbeta_estimator absl::str_format absl::strings)
+ccbeta_warnings(ccbeta_paper)
+
+add_executable(ccbeta-paper paper/main.cc)
+target_link_libraries(ccbeta-paper PRIVATE ccbeta_paper CLI11::CLI11)
+ccbeta_warnings(ccbeta-paper)

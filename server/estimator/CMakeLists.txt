@@ -11,3 +11,6 @@ target_link_libraries(ccbeta_estimator PUBLIC
   absl::span
 )
 ccbeta_warnings(ccbeta_estimator)
+# sqrt() need not set errno: without this, every sqrt in the ccBeta kernel
+# carries a compare and a branch to the library call.
+target_compile_options(ccbeta_estimator PRIVATE -fno-math-errno)

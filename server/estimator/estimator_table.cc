@@ -20,8 +20,11 @@ inline bool NonFinite(double value) {
 }
 
 template <class Rule, bool kWriteOutputs>
-void ApplyKernel(const Rule& rule, EntryState* entries, const uint64_t* keys,
+void ApplyKernel(const Rule& table_rule, EntryState* entries, const uint64_t* keys,
                  const double* values, size_t n, const UpdateOutputs& out) {
+  // A local copy: the compiler cannot otherwise rule out that the entries
+  // alias the rule, and would reload every parameter after every store.
+  const Rule rule = table_rule;
   for (size_t i = 0; i < n; ++i) {
     EntryState& entry = entries[keys[i]];
     const double error = values[i] - entry.estimate;

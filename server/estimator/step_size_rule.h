@@ -91,9 +91,11 @@ class CcBetaRule {
     const double denominator = sum_square_err * previous_sum_square_err;
     const double cc = denominator > 0.0 ? sum_product / std::sqrt(denominator) : 1.0;
     entry.cc = cc;
-    const double weight = params_.weighting == Weighting::kCc ? cc : cc * cc;
-    const double beta = cc > 0.0 ? weight * params_.max_beta : 0.0;
-    return std::clamp(beta, params_.min_beta, params_.max_beta);
+    // max(cc, 0) is the pseudo-code's "if cc > 0 ... else 0" without a
+    // branch: the sign of cc is as unpredictable as the noise.
+    double weight = std::max(cc, 0.0);
+    if (params_.weighting == Weighting::kCc2) weight *= weight;
+    return std::min(std::max(weight * params_.max_beta, params_.min_beta), params_.max_beta);
   }
 
  private:

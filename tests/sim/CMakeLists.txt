@@ -1,0 +1,18 @@
+add_executable(paper_test paper_test.cc)
+target_link_libraries(paper_test PRIVATE ccbeta_paper GTest::gtest_main)
+ccbeta_warnings(paper_test)
+gtest_discover_tests(paper_test DISCOVERY_TIMEOUT 60)
+
+# The program itself, as a user runs it: the CSV contract and argument errors.
+add_test(NAME ccbeta_paper_cli.table1_csv
+         COMMAND ccbeta-paper table1 --format=csv --runs 3 --seed 5)
+set_tests_properties(ccbeta_paper_cli.table1_csv PROPERTIES
+  PASS_REGULAR_EXPRESSION "^rule,runs,tse,tse_sd,std_dev\nccbeta,3,[0-9.e+-]+,[0-9.e+-]+,[0-9.e+-]+\n")
+add_test(NAME ccbeta_paper_cli.table2_csv
+         COMMAND ccbeta-paper table2 --format=csv --runs 3 --seed 5)
+set_tests_properties(ccbeta_paper_cli.table2_csv PROPERTIES
+  PASS_REGULAR_EXPRESSION "^rule,runs,tse,tse_sd,crossing_median,never_crossed\n.*\nreducing,3,[0-9.e+-]+,[0-9.e+-]+,,3\n")
+add_test(NAME ccbeta_paper_cli.zero_runs_rejected COMMAND ccbeta-paper table1 --runs 0)
+set_tests_properties(ccbeta_paper_cli.zero_runs_rejected PROPERTIES WILL_FAIL TRUE)
+add_test(NAME ccbeta_paper_cli.bad_format_rejected COMMAND ccbeta-paper table2 --format=xml)
+set_tests_properties(ccbeta_paper_cli.bad_format_rejected PROPERTIES WILL_FAIL TRUE)
