@@ -10,6 +10,8 @@
 //
 //   build/bench/ccbeta-estimator-bench --benchmark_counters_tabular=true
 
+#include <algorithm>
+#include <cmath>
 #include <random>
 #include <vector>
 
@@ -91,7 +93,7 @@ BENCHMARK(BM_BatchUpdate)->Apply(BatchArgs)->UseRealTime();
 // The alternative layout: each field of `EntryState` in its own array. The
 // update gathers an entry into a local `EntryState`, runs the same rule code,
 // and scatters it back, so the arithmetic is identical and only the memory
-// traffic differs.
+// traffic differs. It validates and writes all four outputs, as `Apply` does.
 struct SoaTable {
   explicit SoaTable(size_t n)
       : estimate(n), beta(n), cc(n), variance(n), count(n), s0(n), s1(n), s2(n) {}
@@ -107,9 +109,18 @@ void BM_SoaLayout(benchmark::State& state) {
   SoaTable t(entries);
   const std::vector<uint64_t> keys = MakeKeys(entries, pattern);
   const std::vector<double> values = MakeValues();
-  std::vector<double> estimates(kBatch);
+  std::vector<double> estimates(kBatch), betas(kBatch), ccs(kBatch);
+  std::vector<uint64_t> counts(kBatch);
   size_t offset = 0;
   for (auto _ : state) {
+    // The same validation pass `EstimatorTable::Apply` makes.
+    uint64_t max_key = 0;
+    bool bad = false;
+    for (size_t i = 0; i < kBatch; ++i) {
+      max_key = std::max(max_key, keys[offset + i]);
+      bad |= !std::isfinite(values[offset + i]);
+    }
+    if (max_key >= entries || bad) state.SkipWithError("bad batch");
     for (size_t i = 0; i < kBatch; ++i) {
       const uint64_t k = keys[offset + i];
       EntryState e;
@@ -130,6 +141,9 @@ void BM_SoaLayout(benchmark::State& state) {
       t.s1[k] = e.rule_state[1];
       t.s2[k] = e.rule_state[2];
       estimates[i] = t.estimate[k];
+      betas[i] = beta;
+      ccs[i] = e.cc;
+      counts[i] = e.count + 1;
     }
     benchmark::DoNotOptimize(estimates.data());
     offset = (offset + kBatch) % kKeyCycle;

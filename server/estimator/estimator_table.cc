@@ -19,6 +19,8 @@ inline bool NonFinite(double value) {
   return (bits & kExponentMask) == kExponentMask;
 }
 
+constexpr size_t kPrefetchDistance = 8;
+
 template <class Rule, bool kWriteOutputs>
 void ApplyKernel(const Rule& table_rule, EntryState* entries, const uint64_t* keys,
                  const double* values, size_t n, const UpdateOutputs& out) {
@@ -26,6 +28,12 @@ void ApplyKernel(const Rule& table_rule, EntryState* entries, const uint64_t* ke
   // alias the rule, and would reload every parameter after every store.
   const Rule rule = table_rule;
   for (size_t i = 0; i < n; ++i) {
+    // Random keys into a table larger than the cache miss on every entry;
+    // asking for the line a few updates ahead overlaps those misses. (Past
+    // the end of the batch it would read `keys` out of bounds: stop there.)
+    if (i + kPrefetchDistance < n) {
+      __builtin_prefetch(&entries[keys[i + kPrefetchDistance]], /*rw=*/1);
+    }
     EntryState& entry = entries[keys[i]];
     const double error = values[i] - entry.estimate;
     const double beta = rule.NextBeta(entry, error);

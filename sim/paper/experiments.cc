@@ -47,8 +47,8 @@ std::optional<double> Quantile(const std::vector<double>& sorted, double p) {
   return value;
 }
 
-std::string Published(const std::optional<double>& v, const char* format) {
-  return v ? absl::StrFormat(format, *v) : std::string("-");
+std::string Published(const std::optional<double>& v, int decimals) {
+  return v ? absl::StrFormat("%.*f", decimals, *v) : std::string("-");
 }
 
 // CSV numbers: ten significant digits, plain `%g` form.
@@ -203,8 +203,8 @@ std::string FormatTable1Text(const std::vector<RuleSummary>& rows, const Experim
                         "measured TSE", "paper sd", "measured sd");
   for (const RuleSummary& r : rows) {
     absl::StrAppendFormat(&out, "%-12s %10s %9.2f +- %5.2f %10s %10.4f +- %6.4f\n",
-                          r.rule->name, Published(r.rule->published_tse1, "%.2f"), r.tse_mean,
-                          r.tse_sd, Published(r.rule->published_std_dev1, "%.3f"),
+                          r.rule->name, Published(r.rule->published_tse1, 2), r.tse_mean,
+                          r.tse_sd, Published(r.rule->published_std_dev1, 3),
                           r.std_dev_mean, r.std_dev_sd);
   }
   return out;
@@ -227,7 +227,7 @@ std::string FormatTable2Text(const std::vector<RuleSummary>& rows, const Experim
                                               fmt(r.crossing_p25), ", ", fmt(r.crossing_p75),
                                               "]");
     absl::StrAppendFormat(&out, "%-12s %10s %9.2f +- %6.2f %9s %22s %6d\n", r.rule->name,
-                          Published(r.rule->published_tse2, "%.2f"), r.tse_mean, r.tse_sd,
+                          Published(r.rule->published_tse2, 2), r.tse_mean, r.tse_sd,
                           r.rule->published_crossing.value_or("-"), crossing,
                           r.never_crossed);
   }

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# The test command: installs what is missing, builds the normal and the
+# sanitizer build, and runs every test in both. Exits non-zero on any failure.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+start=$SECONDS
+
+deploy/install-deps.sh
+
+for kind in normal sanitize; do
+  echo "== build ($kind)"
+  deploy/build.sh "$kind"
+done
+
+export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1"
+export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
+status=0
+for dir in build build-asan; do
+  echo "== test ($dir)"
+  (cd "$dir" && ctest --output-on-failure -j 2) || status=1
+done
+echo "== deploy/test.sh finished in $((SECONDS - start)) s"
+exit $status
