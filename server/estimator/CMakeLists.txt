@@ -2,6 +2,8 @@
 add_library(ccbeta_estimator
   step_size_rule.cc
   estimator_table.cc
+  table_config.cc
+  registry.cc
 )
 target_include_directories(ccbeta_estimator PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_estimator PUBLIC
@@ -9,6 +11,7 @@ target_link_libraries(ccbeta_estimator PUBLIC
   absl::statusor
   absl::strings
   absl::span
+  absl::synchronization
 )
 ccbeta_warnings(ccbeta_estimator)
 # sqrt() need not set errno: without this, every sqrt in the ccBeta kernel

@@ -1,0 +1,447 @@
+#include "server/estimator/registry.h"
+
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+
+namespace ccbeta {
+namespace {
+
+uint32_t ChunkCount(uint64_t entries) {
+  return static_cast<uint32_t>((entries + kChunkEntries - 1) >> kChunkShift);
+}
+
+absl::Status NoTable(absl::string_view name) {
+  return absl::NotFoundError(absl::StrCat("no table named \"", name, "\""));
+}
+
+}  // namespace
+
+EstimatorRegistry::NamedTable::NamedTable(uint64_t id, TableConfig config, EstimatorTable table)
+    : id(id), config(std::move(config)), table(std::move(table)) {
+  const uint32_t chunks = ChunkCount(this->table.size());
+  dirty_bits.assign((chunks + 63) / 64, 0);
+  dirty_chunks.reserve(chunks);  // marking never allocates
+  chunk_versions.assign(chunks, 0);
+}
+
+void EstimatorRegistry::NamedTable::MarkChunk(uint32_t chunk) {
+  uint64_t& word = dirty_bits[chunk >> 6];
+  const uint64_t bit = uint64_t{1} << (chunk & 63);
+  if ((word & bit) == 0) {
+    word |= bit;
+    dirty_chunks.push_back(chunk);
+  }
+  chunk_versions[chunk] = version;
+}
+
+EstimatorRegistry::EstimatorRegistry(const Limits& limits) : limits_(limits) {}
+
+EstimatorRegistry::NamedTable* EstimatorRegistry::FindTable(absl::string_view name) const {
+  auto it = tables_.find(name);
+  return it == tables_.end() ? nullptr : it->second.get();
+}
+
+EstimatorRegistry::NamedTable* EstimatorRegistry::FindTableById(uint64_t id) const {
+  auto it = tables_by_id_.find(id);
+  return it == tables_by_id_.end() ? nullptr : it->second;
+}
+
+EstimatorRegistry::Producer* EstimatorRegistry::FindProducer(absl::string_view producer) const {
+  absl::ReaderMutexLock lock(&producers_mu_);
+  auto it = producers_.find(std::string(producer));
+  return it == producers_.end() ? nullptr : it->second.get();
+}
+
+EstimatorRegistry::Producer* EstimatorRegistry::FindOrAddProducer(absl::string_view producer) {
+  if (Producer* p = FindProducer(producer)) return p;
+  absl::MutexLock lock(&producers_mu_);
+  std::unique_ptr<Producer>& slot = producers_[std::string(producer)];
+  if (slot == nullptr) slot = std::make_unique<Producer>(std::string(producer));
+  return slot.get();
+}
+
+void EstimatorRegistry::MarkProducerDirty(Producer* p) {
+  if (p->in_dirty_list) return;
+  p->in_dirty_list = true;
+  absl::MutexLock lock(&dirty_producers_mu_);
+  dirty_producers_.push_back(p);
+}
+
+TableInfo EstimatorRegistry::Info(const NamedTable& t) {
+  TableInfo info;
+  info.config = t.config;
+  info.id = t.id;
+  info.entries = t.table.size();
+  info.total_updates = t.table.total_updates();
+  return info;
+}
+
+absl::StatusOr<EstimatorTable> EstimatorRegistry::MakeTable(const TableConfig& config) const {
+  if (absl::Status s = ValidateTableConfig(config, limits_.max_entries_per_table); !s.ok()) {
+    return s;
+  }
+  const uint64_t entries = *ShapeEntries(config.shape, limits_.max_entries_per_table);
+  return EstimatorTable::Create(entries, config.rule, config.initial_estimate);
+}
+
+// --- Tables ---
+
+absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
+    const TableConfig& config) {
+  if (absl::Status s = ValidateTableConfig(config, limits_.max_entries_per_table); !s.ok()) {
+    return s;
+  }
+  {
+    absl::ReaderMutexLock lock(&cut_mu_);
+    if (NamedTable* existing = FindTable(config.name)) {
+      if (!SameConfig(existing->config, config)) {
+        return absl::AlreadyExistsError(absl::StrCat(
+            "a table named \"", config.name, "\" exists with a different configuration (",
+            DescribeRule(existing->config.rule), ")"));
+      }
+      absl::ReaderMutexLock table_lock(&existing->mu);
+      return Created{Info(*existing), false};
+    }
+  }
+  // Allocate (and zero) the entries outside the exclusive lock: a large
+  // table takes a while and appliers must not wait for it.
+  absl::StatusOr<EstimatorTable> made = MakeTable(config);
+  if (!made.ok()) return made.status();
+
+  absl::WriterMutexLock lock(&cut_mu_);
+  if (NamedTable* existing = FindTable(config.name)) {  // created meanwhile
+    if (!SameConfig(existing->config, config)) {
+      return absl::AlreadyExistsError(absl::StrCat(
+          "a table named \"", config.name, "\" exists with a different configuration"));
+    }
+    absl::ReaderMutexLock table_lock(&existing->mu);
+    return Created{Info(*existing), false};
+  }
+  if (tables_.size() >= limits_.max_tables) {
+    return absl::ResourceExhaustedError(
+        absl::StrCat("this server holds at most ", limits_.max_tables, " tables"));
+  }
+  const uint64_t id = next_table_id_++;
+  auto table = std::make_unique<NamedTable>(id, config, std::move(*made));
+  NamedTable* raw = table.get();
+  tables_by_id_[id] = raw;
+  tables_[config.name] = std::move(table);
+  pending_ops_.push_back({TableOp::Kind::kCreate, id, config});
+  absl::ReaderMutexLock table_lock(&raw->mu);
+  return Created{Info(*raw), true};
+}
+
+absl::StatusOr<TableInfo> EstimatorRegistry::GetTable(absl::string_view name) const {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTable(name);
+  if (t == nullptr) return NoTable(name);
+  absl::ReaderMutexLock table_lock(&t->mu);
+  return Info(*t);
+}
+
+std::vector<TableInfo> EstimatorRegistry::ListTables() const {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  std::vector<TableInfo> out;
+  out.reserve(tables_.size());
+  for (const auto& [name, t] : tables_) {
+    absl::ReaderMutexLock table_lock(&t->mu);
+    out.push_back(Info(*t));
+  }
+  return out;
+}
+
+absl::Status EstimatorRegistry::DeleteTable(absl::string_view name) {
+  std::unique_ptr<NamedTable> doomed;  // freed after the lock is released
+  absl::WriterMutexLock lock(&cut_mu_);
+  auto it = tables_.find(name);
+  if (it == tables_.end()) return NoTable(name);
+  doomed = std::move(it->second);
+  tables_.erase(it);
+  tables_by_id_.erase(doomed->id);
+  pending_ops_.push_back({TableOp::Kind::kDelete, doomed->id, {}});
+  return absl::OkStatus();
+}
+
+absl::StatusOr<TableInfo> EstimatorRegistry::ResetTable(absl::string_view name) {
+  absl::WriterMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTable(name);
+  if (t == nullptr) return NoTable(name);
+  absl::MutexLock table_lock(&t->mu);
+  t->table.Reset();
+  // The store drops every persisted chunk on reset (an absent chunk is an
+  // initial one), so nothing is dirty any more; watchers see every chunk.
+  std::fill(t->dirty_bits.begin(), t->dirty_bits.end(), 0);
+  t->dirty_chunks.clear();
+  t->totals_dirty = true;
+  ++t->version;
+  std::fill(t->chunk_versions.begin(), t->chunk_versions.end(), t->version);
+  pending_ops_.push_back({TableOp::Kind::kReset, t->id, {}});
+  return Info(*t);
+}
+
+// --- Producers ---
+
+uint64_t EstimatorRegistry::LastApplied(absl::string_view producer) const {
+  Producer* p = FindProducer(producer);
+  if (p == nullptr) return 0;
+  absl::MutexLock lock(&p->mu);
+  return p->last_applied;
+}
+
+uint64_t EstimatorRegistry::DurableSeq(absl::string_view producer) const {
+  Producer* p = FindProducer(producer);
+  return p == nullptr ? 0 : p->durable.load(std::memory_order_acquire);
+}
+
+// --- Updates ---
+
+absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
+    absl::string_view producer, uint64_t seq, absl::string_view table,
+    absl::Span<const uint64_t> keys, absl::Span<const double> values,
+    const UpdateOutputs& outputs) {
+  if (absl::Status s = ValidateProducerId(producer); !s.ok()) return s;
+  if (seq == 0) return absl::InvalidArgumentError("seq must be >= 1");
+
+  absl::ReaderMutexLock cut_lock(&cut_mu_);
+  Producer* p = FindOrAddProducer(producer);
+  absl::MutexLock producer_lock(&p->mu);
+  if (seq <= p->last_applied) return Disposition::kDuplicate;
+  if (seq != p->last_applied + 1) {
+    return absl::OutOfRangeError(absl::StrCat("seq ", seq, " leaves a gap: expected seq ",
+                                              p->last_applied + 1));
+  }
+  NamedTable* t = FindTable(table);
+  if (t == nullptr) return NoTable(table);
+  {
+    absl::MutexLock table_lock(&t->mu);
+    if (absl::Status s = t->table.Apply(keys, values, outputs); !s.ok()) return s;
+    ++t->version;
+    for (uint64_t key : keys) t->MarkChunk(static_cast<uint32_t>(key >> kChunkShift));
+    t->totals_dirty = true;
+  }
+  p->last_applied = seq;
+  MarkProducerDirty(p);
+  return Disposition::kApplied;
+}
+
+// --- Reads ---
+
+absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Lookup(
+    absl::string_view table, absl::Span<const uint64_t> keys) const {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTable(table);
+  if (t == nullptr) return NoTable(table);
+  absl::ReaderMutexLock table_lock(&t->mu);
+  std::vector<EntryState> out;
+  out.reserve(keys.size());
+  for (size_t i = 0; i < keys.size(); ++i) {
+    if (keys[i] >= t->table.size()) {
+      return absl::OutOfRangeError(absl::StrCat("key ", keys[i], " at index ", i,
+                                                " is out of range: the table has ",
+                                                t->table.size(), " entries"));
+    }
+    out.push_back(t->table.entry(keys[i]));
+  }
+  return out;
+}
+
+absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Read(absl::string_view table,
+                                                                 uint64_t first,
+                                                                 uint64_t count) const {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTable(table);
+  if (t == nullptr) return NoTable(table);
+  absl::ReaderMutexLock table_lock(&t->mu);
+  const uint64_t size = t->table.size();
+  if (first >= size) {
+    return absl::OutOfRangeError(
+        absl::StrCat("start key ", first, " is past the last entry (", size - 1, ")"));
+  }
+  const uint64_t n = std::min(count, size - first);
+  absl::Span<const EntryState> all = t->table.entries();
+  return std::vector<EntryState>(all.begin() + first, all.begin() + first + n);
+}
+
+absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
+    absl::string_view table, uint64_t since, absl::Span<const uint64_t> keys) const {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTable(table);
+  if (t == nullptr) return NoTable(table);
+  absl::ReaderMutexLock table_lock(&t->mu);
+  Changes changes;
+  changes.table_id = t->id;
+  changes.version = t->version;
+  const uint64_t size = t->table.size();
+  if (keys.empty()) {
+    for (uint32_t c = 0; c < t->chunk_versions.size(); ++c) {
+      if (since != 0 && t->chunk_versions[c] <= since) continue;
+      const uint64_t first = uint64_t{c} << kChunkShift;
+      const uint64_t last = std::min<uint64_t>(first + kChunkEntries, size);
+      for (uint64_t k = first; k < last; ++k) changes.entries.emplace_back(k, t->table.entry(k));
+    }
+    return changes;
+  }
+  for (size_t i = 0; i < keys.size(); ++i) {
+    if (keys[i] >= size) {
+      return absl::OutOfRangeError(absl::StrCat("key ", keys[i], " at index ", i,
+                                                " is out of range: the table has ", size,
+                                                " entries"));
+    }
+    if (since == 0 || t->chunk_versions[keys[i] >> kChunkShift] > since) {
+      changes.entries.emplace_back(keys[i], t->table.entry(keys[i]));
+    }
+  }
+  std::sort(changes.entries.begin(), changes.entries.end(),
+            [](const auto& a, const auto& b) { return a.first < b.first; });
+  changes.entries.erase(std::unique(changes.entries.begin(), changes.entries.end(),
+                                    [](const auto& a, const auto& b) { return a.first == b.first; }),
+                        changes.entries.end());
+  return changes;
+}
+
+// --- Commits ---
+
+void EstimatorRegistry::TakeCut(Cut& cut) {
+  cut.ops.clear();
+  cut.chunks.clear();
+  cut.entries.clear();
+  cut.table_totals.clear();
+  cut.producers.clear();
+
+  absl::WriterMutexLock lock(&cut_mu_);
+  cut.number = ++cuts_taken_;
+  cut.ops.swap(pending_ops_);
+  for (const auto& [name, t] : tables_) {
+    absl::MutexLock table_lock(&t->mu);
+    if (t->totals_dirty) {
+      cut.table_totals.emplace_back(t->id, t->table.total_updates());
+      t->totals_dirty = false;
+    }
+    if (t->dirty_chunks.empty()) continue;
+    absl::Span<const EntryState> all = t->table.entries();
+    for (uint32_t chunk : t->dirty_chunks) {
+      const uint64_t first = uint64_t{chunk} << kChunkShift;
+      const uint32_t count =
+          static_cast<uint32_t>(std::min<uint64_t>(kChunkEntries, all.size() - first));
+      cut.chunks.push_back({t->id, chunk, count, cut.entries.size()});
+      cut.entries.insert(cut.entries.end(), all.begin() + first, all.begin() + first + count);
+      // Every set bit of this word belongs to a chunk in the list, so
+      // clearing whole words clears exactly the list, without a scan.
+      t->dirty_bits[chunk >> 6] = 0;
+    }
+    t->dirty_chunks.clear();
+  }
+  std::vector<Producer*> producers;
+  {
+    absl::MutexLock dirty_lock(&dirty_producers_mu_);
+    producers.swap(dirty_producers_);
+  }
+  for (Producer* p : producers) {
+    absl::MutexLock producer_lock(&p->mu);
+    cut.producers.emplace_back(p->id, p->last_applied);
+    p->in_dirty_list = false;
+  }
+}
+
+void EstimatorRegistry::Uncut(const Cut& cut) {
+  absl::WriterMutexLock lock(&cut_mu_);
+  // The failed cut's operations happened before any now pending.
+  std::vector<TableOp> ops = cut.ops;
+  ops.insert(ops.end(), pending_ops_.begin(), pending_ops_.end());
+  pending_ops_.swap(ops);
+  for (const Cut::Chunk& c : cut.chunks) {
+    NamedTable* t = FindTableById(c.table_id);
+    if (t == nullptr) continue;  // deleted since; its delete op is pending
+    absl::MutexLock table_lock(&t->mu);
+    const uint64_t bit = uint64_t{1} << (c.chunk & 63);
+    if ((t->dirty_bits[c.chunk >> 6] & bit) == 0) {
+      t->dirty_bits[c.chunk >> 6] |= bit;
+      t->dirty_chunks.push_back(c.chunk);
+    }
+  }
+  for (const auto& [id, total] : cut.table_totals) {
+    if (NamedTable* t = FindTableById(id)) {
+      absl::MutexLock table_lock(&t->mu);
+      t->totals_dirty = true;
+    }
+  }
+  for (const auto& [id, seq] : cut.producers) {
+    Producer* p = FindProducer(id);
+    absl::MutexLock producer_lock(&p->mu);
+    MarkProducerDirty(p);
+  }
+}
+
+void EstimatorRegistry::MarkDurable(const Cut& cut) {
+  for (const auto& [id, seq] : cut.producers) {
+    Producer* p = FindProducer(id);
+    uint64_t current = p->durable.load(std::memory_order_relaxed);
+    while (current < seq &&
+           !p->durable.compare_exchange_weak(current, seq, std::memory_order_release)) {
+    }
+  }
+}
+
+uint64_t EstimatorRegistry::cuts_taken() const {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  return cuts_taken_;
+}
+
+// --- Loading ---
+
+absl::Status EstimatorRegistry::LoadTable(uint64_t id, const TableConfig& config,
+                                          uint64_t total_updates) {
+  absl::StatusOr<EstimatorTable> made = MakeTable(config);
+  if (!made.ok()) {
+    return absl::DataLossError(absl::StrCat("stored table \"", config.name,
+                                            "\" is invalid: ", made.status().message()));
+  }
+  made->set_total_updates(total_updates);
+  auto table = std::make_unique<NamedTable>(id, config, std::move(*made));
+  absl::WriterMutexLock lock(&cut_mu_);
+  if (FindTable(config.name) != nullptr || FindTableById(id) != nullptr) {
+    return absl::DataLossError(absl::StrCat("stored table \"", config.name, "\" appears twice"));
+  }
+  tables_by_id_[id] = table.get();
+  tables_[config.name] = std::move(table);
+  next_table_id_ = std::max(next_table_id_, id + 1);
+  return absl::OkStatus();
+}
+
+absl::Status EstimatorRegistry::LoadChunk(uint64_t table_id, uint32_t chunk,
+                                          absl::Span<const EntryState> states) {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTableById(table_id);
+  if (t == nullptr) {
+    return absl::DataLossError(absl::StrCat("stored chunk ", chunk, " of table id ", table_id,
+                                            " has no table"));
+  }
+  absl::MutexLock table_lock(&t->mu);
+  const uint64_t first = uint64_t{chunk} << kChunkShift;
+  if (first + states.size() > t->table.size() ||
+      states.size() != std::min<uint64_t>(kChunkEntries, t->table.size() - first)) {
+    return absl::DataLossError(absl::StrCat("stored chunk ", chunk, " of table \"",
+                                            t->config.name, "\" does not fit the table"));
+  }
+  for (size_t i = 0; i < states.size(); ++i) {
+    if (absl::Status s = t->table.Restore(first + i, states[i]); !s.ok()) {
+      return absl::DataLossError(absl::StrCat("table \"", t->config.name, "\": ", s.message()));
+    }
+  }
+  return absl::OkStatus();
+}
+
+void EstimatorRegistry::LoadProducer(absl::string_view producer, uint64_t last_seq) {
+  Producer* p = FindOrAddProducer(producer);
+  absl::MutexLock lock(&p->mu);
+  p->last_applied = last_seq;
+  p->durable.store(last_seq, std::memory_order_release);
+}
+
+void EstimatorRegistry::LoadNextTableId(uint64_t next_id) {
+  absl::WriterMutexLock lock(&cut_mu_);
+  next_table_id_ = std::max(next_table_id_, next_id);
+}
+
+}  // namespace ccbeta

@@ -1,0 +1,257 @@
+// `EstimatorRegistry` is the service's whole in-memory state: named
+// `EstimatorTable`s with their configurations, the producers' last applied
+// sequence numbers, and what has changed since the last commit. It knows
+// nothing of gRPC or SQLite; the service adapts it to the wire and the group
+// committer persists the cuts it hands out.
+//
+// Exactly once: a batch from producer P with sequence number s is applied
+// only if s == P.last_applied + 1, and P.last_applied becomes s in the same
+// critical section that applies it. s <= last_applied is a duplicate (not
+// applied); s > last_applied + 1 is a gap (OutOfRange). A batch that fails
+// validation changes nothing, its seq included.
+//
+// Consistent cut: `TakeCut` copies every entry changed since the previous
+// cut, every producer's last_applied and the table operations (create,
+// delete, reset) in one exclusive critical section, while no batch is half
+// applied. A cut therefore holds exactly the effects of the batches at or
+// below each producer's last_applied, across all tables at once.
+//
+// Thread-safe. Locks, in acquisition order: `cut_mu_` (shared by appliers and
+// readers, exclusive for cuts and table operations), a producer's `mu`, a
+// table's `mu`, `dirty_producers_mu_`. Appliers of different tables run in
+// parallel; appliers of one table serialise on its `mu`.
+//
+// Example:
+//
+//   EstimatorRegistry registry({});
+//   TableConfig config;
+//   config.name = "q";
+//   config.shape = {1024, 4};
+//   registry.CreateTable(config);
+//   registry.ApplyBatch("robot-1/q", 1, "q", keys, values, outputs);
+//   EstimatorRegistry::Cut cut;
+//   registry.TakeCut(cut);  // hand to the store, then MarkDurable(cut)
+
+#ifndef CCBETA_SERVER_ESTIMATOR_REGISTRY_H_
+#define CCBETA_SERVER_ESTIMATOR_REGISTRY_H_
+
+#include <atomic>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <unordered_map>
+#include <utility>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/types/span.h"
+#include "server/estimator/estimator_table.h"
+#include "server/estimator/table_config.h"
+
+namespace ccbeta {
+
+// Entries are persisted and tracked for changes in chunks of 64 (4 KiB).
+inline constexpr uint32_t kChunkShift = 6;
+inline constexpr uint32_t kChunkEntries = 1u << kChunkShift;
+
+struct TableInfo {
+  TableConfig config;
+  uint64_t id = 0;  // unique for the life of the database, never reused
+  uint64_t entries = 0;
+  uint64_t total_updates = 0;
+};
+
+class EstimatorRegistry {
+ public:
+  struct Limits {
+    // 64M entries is 4 GiB of memory.
+    uint64_t max_entries_per_table = uint64_t{1} << 26;
+    size_t max_tables = 4096;
+  };
+
+  enum class Disposition { kApplied, kDuplicate };
+
+  // A table operation, in the order it happened.
+  struct TableOp {
+    enum class Kind { kCreate, kDelete, kReset };
+    Kind kind;
+    uint64_t table_id;
+    TableConfig config;  // kCreate only
+  };
+
+  // Everything that changed between two cuts. Reused across commits: its
+  // vectors keep their capacity.
+  struct Cut {
+    struct Chunk {
+      uint64_t table_id;
+      uint32_t chunk;   // entries [chunk * kChunkEntries, + count)
+      uint32_t count;   // kChunkEntries, or fewer for a table's last chunk
+      size_t offset;    // into `entries`
+    };
+    uint64_t number = 0;  // cuts are numbered 1, 2, ...
+    std::vector<TableOp> ops;
+    std::vector<Chunk> chunks;
+    std::vector<EntryState> entries;
+    std::vector<std::pair<uint64_t, uint64_t>> table_totals;  // (table id, total_updates)
+    std::vector<std::pair<std::string, uint64_t>> producers;  // (producer id, last_applied)
+
+    bool empty() const {
+      return ops.empty() && chunks.empty() && table_totals.empty() && producers.empty();
+    }
+  };
+
+  // Entries of chunks changed since a version, for watchers.
+  struct Changes {
+    uint64_t table_id = 0;
+    uint64_t version = 0;  // pass back as `since` next time
+    std::vector<std::pair<uint64_t, EntryState>> entries;  // ascending keys
+  };
+
+  explicit EstimatorRegistry(const Limits& limits);
+  EstimatorRegistry(const EstimatorRegistry&) = delete;
+  EstimatorRegistry& operator=(const EstimatorRegistry&) = delete;
+
+  const Limits& limits() const { return limits_; }
+
+  // --- Tables ---
+
+  struct Created {
+    TableInfo info;
+    bool created;  // false: an identical table already existed
+  };
+  // InvalidArgument for a bad config; AlreadyExists when the name is taken
+  // by a different configuration; ResourceExhausted past a limit.
+  absl::StatusOr<Created> CreateTable(const TableConfig& config) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // NotFound for an unknown name.
+  absl::StatusOr<TableInfo> GetTable(absl::string_view name) const ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // In name order.
+  std::vector<TableInfo> ListTables() const ABSL_LOCKS_EXCLUDED(cut_mu_);
+  absl::Status DeleteTable(absl::string_view name) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  absl::StatusOr<TableInfo> ResetTable(absl::string_view name) ABSL_LOCKS_EXCLUDED(cut_mu_);
+
+  // --- Producers ---
+
+  // 0 for a producer never seen.
+  uint64_t LastApplied(absl::string_view producer) const ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // The highest seq of `producer` in a cut that `MarkDurable` was told of.
+  uint64_t DurableSeq(absl::string_view producer) const ABSL_LOCKS_EXCLUDED(cut_mu_);
+
+  // --- Updates ---
+
+  // Applies one batch (see the file comment for the sequence rules) and
+  // fills `outputs` (sized like `keys`, or all empty). Errors, each leaving
+  // everything unchanged: InvalidArgument (bad producer id, seq 0, lengths,
+  // non-finite value), OutOfRange (gap, key), NotFound (table).
+  absl::StatusOr<Disposition> ApplyBatch(absl::string_view producer, uint64_t seq,
+                                         absl::string_view table,
+                                         absl::Span<const uint64_t> keys,
+                                         absl::Span<const double> values,
+                                         const UpdateOutputs& outputs)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+
+  // --- Reads ---
+
+  // One state per key, in order. NotFound, or OutOfRange for a bad key.
+  absl::StatusOr<std::vector<EntryState>> Lookup(absl::string_view table,
+                                                 absl::Span<const uint64_t> keys) const
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Entries [first, first + count) clipped to the table. NotFound, or
+  // OutOfRange when `first` is past the end.
+  absl::StatusOr<std::vector<EntryState>> Read(absl::string_view table, uint64_t first,
+                                               uint64_t count) const
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Every entry (filtered to `keys` when not empty) of each chunk changed
+  // after version `since`; `since` = 0 gives every entry. NotFound, or
+  // OutOfRange for a bad key.
+  absl::StatusOr<Changes> ChangedSince(absl::string_view table, uint64_t since,
+                                       absl::Span<const uint64_t> keys) const
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+
+  // --- Commits ---
+
+  // Moves everything changed since the last cut into `cut` (cleared first).
+  void TakeCut(Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // The commit of `cut` failed: everything in it counts as changed again, so
+  // the next cut carries it (with the entries' then current state).
+  void Uncut(const Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // The commit of `cut` succeeded: its producers' seqs are durable.
+  void MarkDurable(const Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Number of the last cut taken (0 before the first).
+  uint64_t cuts_taken() const ABSL_LOCKS_EXCLUDED(cut_mu_);
+
+  // --- Loading persisted state (before serving) ---
+
+  absl::Status LoadTable(uint64_t id, const TableConfig& config, uint64_t total_updates)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // DataLoss when the chunk does not fit the table.
+  absl::Status LoadChunk(uint64_t table_id, uint32_t chunk, absl::Span<const EntryState> states)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+  void LoadProducer(absl::string_view producer, uint64_t last_seq) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Table ids continue after this (the largest id ever used).
+  void LoadNextTableId(uint64_t next_id) ABSL_LOCKS_EXCLUDED(cut_mu_);
+
+ private:
+  struct Producer {
+    explicit Producer(std::string id) : id(std::move(id)) {}
+    const std::string id;
+    absl::Mutex mu;
+    uint64_t last_applied ABSL_GUARDED_BY(mu) = 0;
+    bool in_dirty_list ABSL_GUARDED_BY(mu) = false;
+    std::atomic<uint64_t> durable{0};
+  };
+
+  struct NamedTable {
+    NamedTable(uint64_t id, TableConfig config, EstimatorTable table);
+    const uint64_t id;
+    const TableConfig config;
+    mutable absl::Mutex mu;
+    EstimatorTable table ABSL_GUARDED_BY(mu);
+    // One bit per chunk, and the list of set bits, so a cut never scans the
+    // bitmap of a large table to find a few changed chunks.
+    std::vector<uint64_t> dirty_bits ABSL_GUARDED_BY(mu);
+    std::vector<uint32_t> dirty_chunks ABSL_GUARDED_BY(mu);
+    bool totals_dirty ABSL_GUARDED_BY(mu) = false;
+    // For watchers: the table version at each chunk's last change.
+    std::vector<uint64_t> chunk_versions ABSL_GUARDED_BY(mu);
+    // Starts at 1 so that `since` = 0 always means "everything".
+    uint64_t version ABSL_GUARDED_BY(mu) = 1;
+
+    void MarkChunk(uint32_t chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+  };
+
+  using TableMap = std::map<std::string, std::unique_ptr<NamedTable>, std::less<>>;
+
+  NamedTable* FindTable(absl::string_view name) const ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
+  NamedTable* FindTableById(uint64_t id) const ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
+  Producer* FindProducer(absl::string_view producer) const ABSL_LOCKS_EXCLUDED(producers_mu_);
+  Producer* FindOrAddProducer(absl::string_view producer) ABSL_LOCKS_EXCLUDED(producers_mu_);
+  void MarkProducerDirty(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
+  static TableInfo Info(const NamedTable& t) ABSL_SHARED_LOCKS_REQUIRED(t.mu);
+  // Validates `config` and allocates its entries.
+  absl::StatusOr<EstimatorTable> MakeTable(const TableConfig& config) const;
+
+  const Limits limits_;
+
+  mutable absl::Mutex cut_mu_;
+  TableMap tables_ ABSL_GUARDED_BY(cut_mu_);
+  std::unordered_map<uint64_t, NamedTable*> tables_by_id_ ABSL_GUARDED_BY(cut_mu_);
+  std::vector<TableOp> pending_ops_ ABSL_GUARDED_BY(cut_mu_);
+  uint64_t next_table_id_ ABSL_GUARDED_BY(cut_mu_) = 1;
+  uint64_t cuts_taken_ ABSL_GUARDED_BY(cut_mu_) = 0;
+
+  mutable absl::Mutex producers_mu_;
+  std::unordered_map<std::string, std::unique_ptr<Producer>> producers_
+      ABSL_GUARDED_BY(producers_mu_);
+
+  absl::Mutex dirty_producers_mu_;
+  std::vector<Producer*> dirty_producers_ ABSL_GUARDED_BY(dirty_producers_mu_);
+};
+
+}  // namespace ccbeta
+
+#endif  // CCBETA_SERVER_ESTIMATOR_REGISTRY_H_

@@ -1,0 +1,319 @@
+#include "server/estimator/registry.h"
+
+#include <cstring>
+#include <map>
+#include <thread>
+
+#include "gtest/gtest.h"
+
+namespace ccbeta {
+namespace {
+
+TableConfig Config(const std::string& name, std::vector<uint32_t> shape = {16, 4}) {
+  TableConfig c;
+  c.name = name;
+  c.shape = std::move(shape);
+  return c;
+}
+
+bool SameBytes(const EntryState& a, const EntryState& b) {
+  return std::memcmp(&a, &b, sizeof a) == 0;
+}
+
+TEST(RegistryTest, CreateIsIdempotentForIdenticalConfig) {
+  EstimatorRegistry r({});
+  absl::StatusOr<EstimatorRegistry::Created> first = r.CreateTable(Config("q"));
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_TRUE(first->created);
+  EXPECT_EQ(first->info.entries, 64u);
+  absl::StatusOr<EstimatorRegistry::Created> again = r.CreateTable(Config("q"));
+  ASSERT_TRUE(again.ok());
+  EXPECT_FALSE(again->created);
+  EXPECT_EQ(again->info.id, first->info.id);
+
+  TableConfig different = Config("q");
+  different.rule = *FixedRule::Create(0.1);
+  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  different = Config("q", {16, 5});
+  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  different = Config("q");
+  different.description = "other";
+  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+}
+
+TEST(RegistryTest, CreateRejectsBadConfigs) {
+  EstimatorRegistry::Limits limits;
+  limits.max_entries_per_table = 1000;
+  limits.max_tables = 2;
+  EstimatorRegistry r(limits);
+  for (const char* bad : {"", "Q", "1q", "q q", "q;drop", "q\xc3\xa9",
+                          "a123456789012345678901234567890123456789012345678901234567890123"}) {
+    EXPECT_EQ(r.CreateTable(Config(bad)).status().code(), absl::StatusCode::kInvalidArgument)
+        << bad;
+  }
+  EXPECT_TRUE(r.CreateTable(Config("a.b-c_9")).ok());
+  EXPECT_EQ(r.CreateTable(Config("e", {})).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.CreateTable(Config("z", {4, 0})).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.CreateTable(Config("big", {1001})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(r.CreateTable(Config("huge", {4294967295u, 4294967295u, 4294967295u})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  TableConfig nan = Config("n");
+  nan.initial_estimate = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(r.CreateTable(nan).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(r.CreateTable(Config("second")).ok());
+  EXPECT_EQ(r.CreateTable(Config("third")).status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(r.ListTables().size(), 2u);
+}
+
+TEST(RegistryTest, ListGetDeleteReset) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("b")).ok());
+  ASSERT_TRUE(r.CreateTable(Config("a")).ok());
+  std::vector<TableInfo> list = r.ListTables();
+  ASSERT_EQ(list.size(), 2u);
+  EXPECT_EQ(list[0].config.name, "a");
+  EXPECT_EQ(list[1].config.name, "b");
+
+  const std::vector<uint64_t> keys = {1, 2};
+  const std::vector<double> values = {0.5, 0.25};
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "a", keys, values, {}).ok());
+  EXPECT_EQ(r.GetTable("a")->total_updates, 2u);
+  absl::StatusOr<TableInfo> reset = r.ResetTable("a");
+  ASSERT_TRUE(reset.ok());
+  EXPECT_EQ(reset->total_updates, 0u);
+  EXPECT_EQ(r.Lookup("a", keys)->at(0).count, 0u);
+  EXPECT_EQ(r.LastApplied("p"), 1u);  // a reset does not touch producers
+
+  EXPECT_TRUE(r.DeleteTable("a").ok());
+  EXPECT_EQ(r.GetTable("a").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(r.DeleteTable("a").code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(r.ResetTable("a").status().code(), absl::StatusCode::kNotFound);
+  // A recreated name gets a new id.
+  absl::StatusOr<EstimatorRegistry::Created> again = r.CreateTable(Config("a"));
+  EXPECT_NE(again->info.id, list[0].id);
+}
+
+TEST(RegistryTest, SequenceRules) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const std::vector<uint64_t> keys = {3};
+  const std::vector<double> values = {1.0};
+  EXPECT_EQ(r.LastApplied("p"), 0u);
+  EXPECT_EQ(*r.ApplyBatch("p", 1, "q", keys, values, {}), EstimatorRegistry::Disposition::kApplied);
+  EXPECT_EQ(*r.ApplyBatch("p", 1, "q", keys, values, {}),
+            EstimatorRegistry::Disposition::kDuplicate);
+  absl::StatusOr<EstimatorRegistry::Disposition> gap = r.ApplyBatch("p", 3, "q", keys, values, {});
+  EXPECT_EQ(gap.status().code(), absl::StatusCode::kOutOfRange);
+  EXPECT_NE(gap.status().message().find("expected seq 2"), absl::string_view::npos);
+  EXPECT_EQ(r.ApplyBatch("p", 0, "q", keys, values, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.ApplyBatch("", 2, "q", keys, values, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.Lookup("q", keys)->at(0).count, 1u);  // the duplicate was not applied
+  // Producers are independent.
+  EXPECT_EQ(*r.ApplyBatch("other", 1, "q", keys, values, {}),
+            EstimatorRegistry::Disposition::kApplied);
+  EXPECT_EQ(r.LastApplied("p"), 1u);
+  EXPECT_EQ(r.LastApplied("other"), 1u);
+}
+
+TEST(RegistryTest, RejectedBatchChangesNothingAndKeepsItsSeq) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const std::vector<uint64_t> keys = {0, 1, 2, 3};
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", keys, std::vector<double>{1, 2, 3, 4}, {}).ok());
+  const std::vector<EntryState> before = *r.Lookup("q", keys);
+
+  const std::vector<double> nan = {1, std::numeric_limits<double>::quiet_NaN(), 3, 4};
+  EXPECT_EQ(r.ApplyBatch("p", 2, "q", keys, nan, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  const std::vector<uint64_t> far = {0, 64};
+  EXPECT_EQ(r.ApplyBatch("p", 2, "q", far, std::vector<double>{1, 2}, {}).status().code(),
+            absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(r.ApplyBatch("p", 2, "nope", keys, std::vector<double>{1, 2, 3, 4}, {})
+                .status()
+                .code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_EQ(r.LastApplied("p"), 1u);
+  const std::vector<EntryState> after = *r.Lookup("q", keys);
+  for (size_t i = 0; i < keys.size(); ++i) EXPECT_TRUE(SameBytes(before[i], after[i]));
+  EXPECT_EQ(r.GetTable("q")->total_updates, 4u);
+  // The seq was not consumed: a corrected batch 2 applies.
+  EXPECT_EQ(*r.ApplyBatch("p", 2, "q", keys, std::vector<double>{1, 2, 3, 4}, {}),
+            EstimatorRegistry::Disposition::kApplied);
+}
+
+TEST(RegistryTest, CutCarriesChangedChunksOnceAndCoalesces) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q", {200})).ok());  // chunks 0..3, the last of 8
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut);
+  ASSERT_EQ(cut.ops.size(), 1u);
+  EXPECT_EQ(cut.ops[0].kind, EstimatorRegistry::TableOp::Kind::kCreate);
+  EXPECT_TRUE(cut.chunks.empty());
+
+  // 100 updates of key 5 and one of key 199: two chunks, written once each.
+  std::vector<uint64_t> keys(100, 5);
+  keys.push_back(199);
+  const std::vector<double> values(101, 1.0);
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", keys, values, {}).ok());
+  r.TakeCut(cut);
+  EXPECT_EQ(cut.number, 2u);
+  ASSERT_EQ(cut.chunks.size(), 2u);
+  EXPECT_EQ(cut.chunks[0].chunk, 0u);
+  EXPECT_EQ(cut.chunks[0].count, 64u);
+  EXPECT_EQ(cut.chunks[1].chunk, 3u);
+  EXPECT_EQ(cut.chunks[1].count, 8u);
+  EXPECT_EQ(cut.entries.size(), 72u);
+  EXPECT_EQ(cut.entries[5].count, 100u);
+  ASSERT_EQ(cut.producers.size(), 1u);
+  EXPECT_EQ(cut.producers[0], std::make_pair(std::string("p"), uint64_t{1}));
+  ASSERT_EQ(cut.table_totals.size(), 1u);
+  EXPECT_EQ(cut.table_totals[0].second, 101u);
+
+  EXPECT_EQ(r.DurableSeq("p"), 0u);
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.DurableSeq("p"), 1u);
+  r.TakeCut(cut);
+  EXPECT_TRUE(cut.empty());
+}
+
+TEST(RegistryTest, UncutPutsAFailedCommitBack) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {}).ok());
+  EstimatorRegistry::Cut failed;
+  r.TakeCut(failed);
+  r.Uncut(failed);  // e.g. the disk was full
+  ASSERT_TRUE(r.ApplyBatch("p", 2, "q", std::vector<uint64_t>{2}, std::vector<double>{1}, {}).ok());
+  EstimatorRegistry::Cut retry;
+  r.TakeCut(retry);
+  // The create again; chunk 0 once, in its current state; the producer at 2.
+  ASSERT_EQ(retry.ops.size(), 1u);
+  EXPECT_EQ(retry.ops[0].kind, EstimatorRegistry::TableOp::Kind::kCreate);
+  ASSERT_EQ(retry.chunks.size(), 1u);
+  EXPECT_EQ(retry.entries[1].count, 1u);
+  EXPECT_EQ(retry.entries[2].count, 1u);
+  ASSERT_EQ(retry.producers.size(), 1u);
+  EXPECT_EQ(retry.producers[0].second, 2u);
+  EXPECT_EQ(r.DurableSeq("p"), 0u);  // nothing was marked durable
+
+  // A failed cut, then a reset: the reset follows the create, and wipes the
+  // dirty chunks (the store drops every stored chunk of a reset table).
+  r.Uncut(retry);
+  ASSERT_TRUE(r.ResetTable("q").ok());
+  r.TakeCut(retry);
+  ASSERT_EQ(retry.ops.size(), 2u);
+  EXPECT_EQ(retry.ops[1].kind, EstimatorRegistry::TableOp::Kind::kReset);
+  EXPECT_TRUE(retry.chunks.empty());
+}
+
+TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("a", {128})).ok());
+  ASSERT_TRUE(r.CreateTable(Config("b", {128})).ok());
+  const uint64_t id_a = r.GetTable("a")->id;
+  constexpr int kBatches = 3000;
+  // Producer i writes batch s to table (s odd ? a : b), key (s * 7 + i) % 128.
+  auto batch_table = [](uint64_t s) { return s % 2 ? "a" : "b"; };
+  auto batch_key = [](int producer, uint64_t s) { return (s * 7 + producer) % 128; };
+  std::vector<std::thread> writers;
+  for (int i = 0; i < 2; ++i) {
+    writers.emplace_back([&, i] {
+      const std::string id = "p" + std::to_string(i);
+      for (uint64_t s = 1; s <= kBatches; ++s) {
+        const std::vector<uint64_t> keys = {batch_key(i, s)};
+        const std::vector<double> values = {static_cast<double>(s % 13)};
+        ASSERT_TRUE(r.ApplyBatch(id, s, batch_table(s), keys, values, {}).ok());
+      }
+    });
+  }
+  std::map<std::pair<uint64_t, uint64_t>, EntryState> disk;  // (table id, key)
+  std::map<std::string, uint64_t> disk_seq;
+  int checked = 0;
+  auto check = [&] {
+    // Replay producers' batches up to their cut seq into a fresh registry.
+    EstimatorRegistry replay({});
+    ASSERT_TRUE(replay.CreateTable(Config("a", {128})).ok());
+    ASSERT_TRUE(replay.CreateTable(Config("b", {128})).ok());
+    for (int i = 0; i < 2; ++i) {
+      const std::string id = "p" + std::to_string(i);
+      for (uint64_t s = 1; s <= disk_seq[id]; ++s) {
+        ASSERT_TRUE(replay
+                        .ApplyBatch(id, s, batch_table(s), std::vector<uint64_t>{batch_key(i, s)},
+                                    std::vector<double>{static_cast<double>(s % 13)}, {})
+                        .ok());
+      }
+    }
+    // Producers touch disjoint keys, so the interleaving does not matter.
+    for (const auto& [where, state] : disk) {
+      const EntryState expected =
+          replay.Lookup(where.first == id_a ? "a" : "b", std::vector<uint64_t>{where.second})
+              ->at(0);
+      ASSERT_TRUE(SameBytes(state, expected)) << "table " << where.first << " key " << where.second;
+    }
+    ++checked;
+  };
+  EstimatorRegistry::Cut cut;
+  bool done = false;
+  while (!done) {
+    done = r.LastApplied("p0") == kBatches && r.LastApplied("p1") == kBatches;
+    r.TakeCut(cut);
+    for (const auto& c : cut.chunks) {
+      for (uint32_t j = 0; j < c.count; ++j) {
+        disk[{c.table_id, uint64_t{c.chunk} * kChunkEntries + j}] = cut.entries[c.offset + j];
+      }
+    }
+    for (const auto& [id, seq] : cut.producers) disk_seq[id] = seq;
+    if (checked < 25 || done) check();
+  }
+  for (std::thread& t : writers) t.join();
+  EXPECT_EQ(disk_seq["p0"], static_cast<uint64_t>(kBatches));
+  EXPECT_GE(checked, 2);
+}
+
+TEST(RegistryTest, ChangedSinceReportsChunksChangedAfterAVersion) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q", {256})).ok());
+  absl::StatusOr<EstimatorRegistry::Changes> all = r.ChangedSince("q", 0, {});
+  ASSERT_TRUE(all.ok());
+  EXPECT_EQ(all->entries.size(), 256u);
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", std::vector<uint64_t>{130}, std::vector<double>{1}, {}).ok());
+  absl::StatusOr<EstimatorRegistry::Changes> changed = r.ChangedSince("q", all->version, {});
+  ASSERT_EQ(changed->entries.size(), 64u);  // chunk 2
+  EXPECT_EQ(changed->entries.front().first, 128u);
+  EXPECT_EQ(changed->entries[2].second.count, 1u);
+  const std::vector<uint64_t> watched = {5, 130, 130};
+  absl::StatusOr<EstimatorRegistry::Changes> filtered =
+      r.ChangedSince("q", all->version, watched);
+  ASSERT_EQ(filtered->entries.size(), 1u);
+  EXPECT_EQ(filtered->entries[0].first, 130u);
+  EXPECT_TRUE(r.ChangedSince("q", changed->version, {})->entries.empty());
+  EXPECT_EQ(r.ChangedSince("q", 0, std::vector<uint64_t>{256}).status().code(),
+            absl::StatusCode::kOutOfRange);
+}
+
+TEST(RegistryTest, LoadRestoresTablesChunksAndProducers) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.LoadTable(7, Config("q", {100}), 42).ok());
+  std::vector<EntryState> chunk(36);
+  chunk[3].estimate = 2.5;
+  chunk[3].count = 9;
+  ASSERT_TRUE(r.LoadChunk(7, 1, chunk).ok());
+  EXPECT_EQ(r.LoadChunk(7, 0, chunk).code(), absl::StatusCode::kDataLoss);  // 36 != 64
+  EXPECT_EQ(r.LoadChunk(8, 1, chunk).code(), absl::StatusCode::kDataLoss);
+  r.LoadProducer("p", 11);
+  EXPECT_EQ(r.LastApplied("p"), 11u);
+  EXPECT_EQ(r.DurableSeq("p"), 11u);
+  EXPECT_EQ(r.Lookup("q", std::vector<uint64_t>{67})->at(0).estimate, 2.5);
+  EXPECT_EQ(r.GetTable("q")->total_updates, 42u);
+  ASSERT_TRUE(r.CreateTable(Config("z")).ok());
+  EXPECT_EQ(r.GetTable("z")->id, 8u);  // ids continue after the loaded ones
+  EXPECT_EQ(*r.ApplyBatch("p", 11, "q", std::vector<uint64_t>{0}, std::vector<double>{1}, {}),
+            EstimatorRegistry::Disposition::kDuplicate);
+}
+
+}  // namespace
+}  // namespace ccbeta
