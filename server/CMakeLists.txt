@@ -1,1 +1,2 @@
 add_subdirectory(estimator)
+add_subdirectory(store)

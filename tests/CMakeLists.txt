@@ -1,2 +1,3 @@
 add_subdirectory(estimator)
+add_subdirectory(store)
 add_subdirectory(sim)

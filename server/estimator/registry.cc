@@ -128,6 +128,7 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
   tables_by_id_[id] = raw;
   tables_[config.name] = std::move(table);
   pending_ops_.push_back({TableOp::Kind::kCreate, id, config});
+  changed_.store(true, std::memory_order_relaxed);
   absl::ReaderMutexLock table_lock(&raw->mu);
   return Created{Info(*raw), true};
 }
@@ -160,6 +161,7 @@ absl::Status EstimatorRegistry::DeleteTable(absl::string_view name) {
   tables_.erase(it);
   tables_by_id_.erase(doomed->id);
   pending_ops_.push_back({TableOp::Kind::kDelete, doomed->id, {}});
+  changed_.store(true, std::memory_order_relaxed);
   return absl::OkStatus();
 }
 
@@ -177,6 +179,7 @@ absl::StatusOr<TableInfo> EstimatorRegistry::ResetTable(absl::string_view name) 
   ++t->version;
   std::fill(t->chunk_versions.begin(), t->chunk_versions.end(), t->version);
   pending_ops_.push_back({TableOp::Kind::kReset, t->id, {}});
+  changed_.store(true, std::memory_order_relaxed);
   return Info(*t);
 }
 
@@ -222,6 +225,7 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
   }
   p->last_applied = seq;
   MarkProducerDirty(p);
+  changed_.store(true, std::memory_order_relaxed);
   return Disposition::kApplied;
 }
 
@@ -310,6 +314,7 @@ void EstimatorRegistry::TakeCut(Cut& cut) {
   cut.producers.clear();
 
   absl::WriterMutexLock lock(&cut_mu_);
+  changed_.store(false, std::memory_order_relaxed);
   cut.number = ++cuts_taken_;
   cut.ops.swap(pending_ops_);
   for (const auto& [name, t] : tables_) {
@@ -346,6 +351,7 @@ void EstimatorRegistry::TakeCut(Cut& cut) {
 
 void EstimatorRegistry::Uncut(const Cut& cut) {
   absl::WriterMutexLock lock(&cut_mu_);
+  changed_.store(true, std::memory_order_relaxed);
   // The failed cut's operations happened before any now pending.
   std::vector<TableOp> ops = cut.ops;
   ops.insert(ops.end(), pending_ops_.begin(), pending_ops_.end());

@@ -181,6 +181,9 @@ class EstimatorRegistry {
   void Uncut(const Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // The commit of `cut` succeeded: its producers' seqs are durable.
   void MarkDurable(const Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Whether anything changed since the last cut (a hint: a change racing
+  // with the call may be missed, and is seen by the next one).
+  bool HasChanges() const { return changed_.load(std::memory_order_relaxed); }
   // Number of the last cut taken (0 before the first).
   uint64_t cuts_taken() const ABSL_LOCKS_EXCLUDED(cut_mu_);
 
@@ -236,6 +239,7 @@ class EstimatorRegistry {
   absl::StatusOr<EstimatorTable> MakeTable(const TableConfig& config) const;
 
   const Limits limits_;
+  std::atomic<bool> changed_{false};
 
   mutable absl::Mutex cut_mu_;
   TableMap tables_ ABSL_GUARDED_BY(cut_mu_);

@@ -1,0 +1,134 @@
+#include "server/store/group_committer.h"
+
+#include <cstdio>
+#include <cstdlib>
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+
+namespace ccbeta::store {
+namespace {
+
+// A full disk or a busy database may clear up; anything else (an I/O error,
+// a failed fsync) leaves the file's state in doubt, and the safe answer is
+// to stop and recover from the last commit on restart.
+bool Retryable(const absl::Status& status) {
+  return absl::IsResourceExhausted(status) || absl::IsUnavailable(status);
+}
+
+}  // namespace
+
+GroupCommitter::GroupCommitter(EstimatorRegistry* registry, EstimatorStore* store,
+                               const Options& options, Listener listener)
+    : registry_(registry), store_(store), options_(options), listener_(std::move(listener)) {
+  thread_ = std::thread([this] { Run(); });
+}
+
+GroupCommitter::~GroupCommitter() { Stop().IgnoreError(); }
+
+uint64_t GroupCommitter::Ticket() const { return registry_->cuts_taken() + 1; }
+
+void GroupCommitter::WhenDurable(uint64_t ticket, std::function<void(absl::Status)> done) {
+  bool covered;
+  {
+    absl::MutexLock lock(&mu_);
+    covered = committed_ >= ticket;
+    if (!covered && !stopped_) {
+      waiters_.push_back({ticket, std::move(done)});
+      poked_ = true;
+      return;
+    }
+  }
+  done(covered ? absl::OkStatus() : absl::UnavailableError("the server is shutting down"));
+}
+
+bool GroupCommitter::healthy() const {
+  absl::MutexLock lock(&mu_);
+  return healthy_;
+}
+
+uint64_t GroupCommitter::commits() const {
+  absl::MutexLock lock(&mu_);
+  return commits_;
+}
+
+absl::Status GroupCommitter::Stop() {
+  {
+    absl::MutexLock lock(&mu_);
+    stop_ = true;
+  }
+  if (thread_.joinable()) thread_.join();
+  absl::MutexLock lock(&mu_);
+  return final_status_;
+}
+
+void GroupCommitter::Run() {
+  absl::Duration wait = options_.interval;
+  while (true) {
+    bool stopping;
+    {
+      absl::MutexLock lock(&mu_);
+      auto woken = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return poked_ || stop_; };
+      mu_.AwaitWithTimeout(absl::Condition(&woken), wait);
+      stopping = stop_;
+      poked_ = false;
+      if (!stopping && !registry_->HasChanges() && waiters_.empty()) continue;
+    }
+    const absl::Status status = CommitOnce();
+    wait = status.ok() ? options_.interval : std::min(wait * 2, options_.max_backoff);
+    if (stopping) {
+      std::vector<Waiter> left;
+      {
+        absl::MutexLock lock(&mu_);
+        final_status_ = status;
+        stopped_ = true;
+        left.swap(waiters_);
+      }
+      for (Waiter& w : left) w.done(absl::UnavailableError("the server is shutting down"));
+      return;
+    }
+  }
+}
+
+absl::Status GroupCommitter::CommitOnce() {
+  registry_->TakeCut(cut_);
+  absl::Status status = cut_.empty() ? absl::OkStatus() : store_->Write(cut_);
+  std::vector<Waiter> ready;
+  if (status.ok()) {
+    registry_->MarkDurable(cut_);
+    if (!cut_.producers.empty() && listener_) listener_(cut_.producers);
+    absl::MutexLock lock(&mu_);
+    committed_ = cut_.number;
+    if (!cut_.empty()) ++commits_;
+    healthy_ = true;
+    auto keep = waiters_.begin();
+    for (Waiter& w : waiters_) {
+      if (w.ticket <= committed_) {
+        ready.push_back(std::move(w));
+      } else {
+        *keep++ = std::move(w);
+      }
+    }
+    waiters_.erase(keep, waiters_.end());
+  } else {
+    registry_->Uncut(cut_);
+    if (!Retryable(status)) {
+      std::fprintf(stderr,
+                   "ccbetad: fatal: a commit failed (%s); exiting. The database holds the "
+                   "last completed commit; restart to recover from it.\n",
+                   status.ToString().c_str());
+      std::fflush(stderr);
+      std::_Exit(3);
+    }
+    absl::MutexLock lock(&mu_);
+    healthy_ = false;
+    ready.swap(waiters_);
+  }
+  const absl::Status told =
+      status.ok() ? status
+                  : absl::UnavailableError(absl::StrCat("cannot persist: ", status.message()));
+  for (Waiter& w : ready) w.done(told);
+  return status;
+}
+
+}  // namespace ccbeta::store

@@ -1,0 +1,142 @@
+// The one wrapper around SQLite: every `sqlite3_*` call in ccbeta is in
+// sqlite.cc, and nothing else includes <sqlite3.h>.
+//
+//  - `Database` owns a connection (closed in its destructor).
+//  - `Statement` owns a prepared statement (finalized in its destructor);
+//    typed Bind/Column methods with 0-based parameter and column indices.
+//  - `Transaction` is BEGIN ... COMMIT that rolls back in its destructor
+//    unless `Commit` succeeded.
+//
+// Errors become `absl::Status` carrying SQLite's message and the SQL or
+// operation: SQLITE_BUSY/LOCKED -> Unavailable, SQLITE_FULL ->
+// ResourceExhausted, SQLITE_CORRUPT/NOTADB -> DataLoss, SQLITE_CONSTRAINT ->
+// FailedPrecondition, SQLITE_CANTOPEN/PERM/READONLY -> PermissionDenied or
+// NotFound, SQLITE_IOERR and the rest -> Internal.
+//
+// Thread-compatible: one connection is used by one thread at a time (the
+// server gives the writer thread its own connection). SQLite itself is built
+// threadsafe on Debian.
+//
+// Example:
+//
+//   CCBETA_ASSIGN_OR_RETURN(std::unique_ptr<Database> db, Database::Open(path, {}));
+//   CCBETA_RETURN_IF_ERROR(db->Exec("CREATE TABLE t(k INTEGER PRIMARY KEY, v REAL)"));
+//   CCBETA_ASSIGN_OR_RETURN(Statement insert, db->Prepare("INSERT INTO t VALUES(?, ?)"));
+//   CCBETA_RETURN_IF_ERROR(insert.BindInt(0, 7));
+//   CCBETA_RETURN_IF_ERROR(insert.BindDouble(1, 0.5));
+//   CCBETA_RETURN_IF_ERROR(insert.Run());
+
+#ifndef CCBETA_SERVER_STORE_SQLITE_H_
+#define CCBETA_SERVER_STORE_SQLITE_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "absl/types/span.h"
+
+struct sqlite3;
+struct sqlite3_stmt;
+
+namespace ccbeta::store {
+
+class Statement {
+ public:
+  Statement(Statement&&) noexcept;
+  Statement& operator=(Statement&&) noexcept;
+  ~Statement();
+
+  absl::Status BindInt(int index, int64_t value);
+  absl::Status BindDouble(int index, double value);
+  absl::Status BindText(int index, absl::string_view value);
+  // The bytes are copied by SQLite (SQLITE_TRANSIENT): `value` need not
+  // outlive the call.
+  absl::Status BindBlob(int index, absl::Span<const uint8_t> value);
+
+  // Steps once. true: a row is available through the Column methods;
+  // false: the statement is done.
+  absl::StatusOr<bool> Step();
+  // Steps to completion, ignoring rows (for INSERT/UPDATE/DELETE), then
+  // resets the statement for the next use.
+  absl::Status Run();
+  // Makes the statement ready to run again and clears its bindings.
+  void Reset();
+
+  int64_t ColumnInt(int index) const;
+  double ColumnDouble(int index) const;
+  // Valid until the next Step, Reset or destruction.
+  absl::string_view ColumnText(int index) const;
+  absl::Span<const uint8_t> ColumnBlob(int index) const;
+  bool ColumnIsNull(int index) const;
+
+ private:
+  friend class Database;
+  Statement(sqlite3* db, sqlite3_stmt* stmt) : db_(db), stmt_(stmt) {}
+  absl::Status BindResult(int rc, int index);
+
+  sqlite3* db_;
+  sqlite3_stmt* stmt_;
+};
+
+class Database {
+ public:
+  struct Options {
+    bool create = true;      // create the file if it does not exist
+    bool read_only = false;
+    int busy_timeout_ms = 5000;
+  };
+
+  // Opens (or creates) the database file at `path`. Does not read it: a file
+  // that is not a database fails on the first statement, with DataLoss.
+  static absl::StatusOr<std::unique_ptr<Database>> Open(const std::string& path,
+                                                        const Options& options);
+  ~Database();
+  Database(const Database&) = delete;
+  Database& operator=(const Database&) = delete;
+
+  // Runs one or more statements that return no rows.
+  absl::Status Exec(absl::string_view sql);
+  absl::StatusOr<Statement> Prepare(absl::string_view sql);
+  // The first column of the first row of `sql` (a PRAGMA, a COUNT).
+  absl::StatusOr<int64_t> QueryInt(absl::string_view sql);
+  absl::StatusOr<std::string> QueryText(absl::string_view sql);
+
+  // An online copy of the whole database into a new file at `path`, with
+  // SQLite's backup API, in one step (a consistent snapshot). The caller
+  // makes sure `path` does not exist. Returns the bytes written.
+  absl::StatusOr<uint64_t> BackupTo(const std::string& path);
+
+  const std::string& path() const { return path_; }
+
+ private:
+  Database(sqlite3* db, std::string path) : db_(db), path_(std::move(path)) {}
+  sqlite3* db_;
+  std::string path_;
+};
+
+class Transaction {
+ public:
+  enum class Mode { kDeferred, kImmediate };
+
+  // BEGIN (IMMEDIATE takes the write lock at once).
+  static absl::StatusOr<Transaction> Begin(Database& db, Mode mode = Mode::kImmediate);
+  Transaction(Transaction&& other) noexcept : db_(other.db_) { other.db_ = nullptr; }
+  Transaction& operator=(Transaction&&) = delete;
+  // Rolls back unless committed.
+  ~Transaction();
+
+  // COMMIT. On failure the transaction is rolled back and nothing of it is
+  // in the database.
+  absl::Status Commit();
+
+ private:
+  explicit Transaction(Database* db) : db_(db) {}
+  Database* db_;  // null once committed or rolled back
+};
+
+}  // namespace ccbeta::store
+
+#endif  // CCBETA_SERVER_STORE_SQLITE_H_
