@@ -1,2 +1,14 @@
 add_subdirectory(estimator)
 add_subdirectory(store)
+add_subdirectory(service)
+
+add_library(ccbeta_server ccbeta_server.cc)
+target_include_directories(ccbeta_server PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_server PUBLIC ccbeta_service gRPC::grpc++_reflection
+                      gRPC::grpcpp_channelz)
+ccbeta_warnings(ccbeta_server)
+
+add_executable(ccbetad ccbetad.cc)
+target_link_libraries(ccbetad PRIVATE ccbeta_server absl::flags absl::flags_parse
+                      absl::flags_usage)
+ccbeta_warnings(ccbetad)

@@ -1,3 +1,4 @@
 add_subdirectory(estimator)
 add_subdirectory(store)
+add_subdirectory(service)
 add_subdirectory(sim)

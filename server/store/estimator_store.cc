@@ -1,6 +1,10 @@
 #include "server/store/estimator_store.h"
 
+#include <fcntl.h>
 #include <sys/stat.h>
+#include <unistd.h>
+
+#include <cerrno>
 
 #include <cstring>
 #include <fstream>
@@ -292,6 +296,28 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
 
 absl::StatusOr<uint64_t> EstimatorStore::Backup(const std::string& path) {
   return db_->BackupTo(path);
+}
+
+absl::StatusOr<uint64_t> EstimatorStore::BackupFile(const std::string& db_path,
+                                                    const std::string& path) {
+  // Claim the name first: O_EXCL makes "never overwrite" hold even against
+  // a file that appears between a check and the copy.
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  if (fd < 0) {
+    if (errno == EEXIST) {
+      return absl::AlreadyExistsError(
+          absl::StrCat("backup ", path, " exists; backups are never overwritten"));
+    }
+    return absl::InternalError(absl::StrCat("cannot create ", path, ": ", std::strerror(errno)));
+  }
+  ::close(fd);
+  Database::Options options;
+  options.read_only = true;
+  absl::StatusOr<std::unique_ptr<Database>> source = Database::Open(db_path, options);
+  absl::StatusOr<uint64_t> bytes =
+      source.ok() ? (*source)->BackupTo(path) : absl::StatusOr<uint64_t>(source.status());
+  if (!bytes.ok()) ::unlink(path.c_str());  // no half-written copy left behind
+  return bytes;
 }
 
 }  // namespace ccbeta::store

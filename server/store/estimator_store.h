@@ -65,6 +65,12 @@ class EstimatorStore {
   // exist). Returns its size in bytes.
   absl::StatusOr<uint64_t> Backup(const std::string& path);
 
+  // The same, through a new read-only connection to the database at
+  // `db_path`, so any thread can take a backup while the committer writes:
+  // the copy holds the last completed commit. `path` is created exclusively;
+  // AlreadyExists if it exists (it is never overwritten).
+  static absl::StatusOr<uint64_t> BackupFile(const std::string& db_path, const std::string& path);
+
   // Parses the synchronous mode names "off", "normal", "full".
   static absl::StatusOr<Synchronous> ParseSynchronous(absl::string_view name);
 

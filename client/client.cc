@@ -1,0 +1,491 @@
+#include "client/client.h"
+
+#include <grpcpp/create_channel.h>
+#include <grpcpp/security/credentials.h>
+
+#include <algorithm>
+#include <chrono>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+
+namespace ccbeta {
+namespace {
+
+absl::Status FromGrpc(const grpc::Status& status) {
+  if (status.ok()) return absl::OkStatus();
+  return absl::Status(static_cast<absl::StatusCode>(status.error_code()), status.error_message());
+}
+
+std::chrono::system_clock::time_point Deadline(absl::Duration timeout) {
+  return std::chrono::system_clock::now() +
+         std::chrono::microseconds(absl::ToInt64Microseconds(timeout));
+}
+
+}  // namespace
+
+// --- Client ---
+
+std::unique_ptr<Client> Client::Connect(const std::string& target, const Options& options) {
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(-1);
+  auto channel = grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+  return std::make_unique<Client>(v1::Estimators::NewStub(channel), options);
+}
+
+Client::Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Options& options)
+    : stub_(std::move(stub)), options_(options) {}
+
+void Client::Prepare(grpc::ClientContext& context) const {
+  context.set_deadline(Deadline(options_.timeout));
+}
+
+absl::StatusOr<v1::Table> Client::CreateTable(const v1::Table& table) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::CreateTableRequest request;
+  *request.mutable_table() = table;
+  v1::Table response;
+  absl::Status s = FromGrpc(stub_->CreateTable(&context, request, &response));
+  if (!s.ok()) return s;
+  return response;
+}
+
+absl::StatusOr<v1::Table> Client::GetTable(const std::string& name) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::GetTableRequest request;
+  request.set_name(name);
+  v1::Table response;
+  absl::Status s = FromGrpc(stub_->GetTable(&context, request, &response));
+  if (!s.ok()) return s;
+  return response;
+}
+
+absl::StatusOr<std::vector<v1::Table>> Client::ListTables() {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::ListTablesResponse response;
+  absl::Status s = FromGrpc(stub_->ListTables(&context, v1::ListTablesRequest(), &response));
+  if (!s.ok()) return s;
+  return std::vector<v1::Table>(response.tables().begin(), response.tables().end());
+}
+
+absl::Status Client::DeleteTable(const std::string& name) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::DeleteTableRequest request;
+  request.set_name(name);
+  v1::DeleteTableResponse response;
+  return FromGrpc(stub_->DeleteTable(&context, request, &response));
+}
+
+absl::StatusOr<v1::Table> Client::ResetTable(const std::string& name) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::ResetTableRequest request;
+  request.set_name(name);
+  v1::Table response;
+  absl::Status s = FromGrpc(stub_->ResetTable(&context, request, &response));
+  if (!s.ok()) return s;
+  return response;
+}
+
+absl::StatusOr<std::vector<v1::Entry>> Client::Lookup(const std::string& table,
+                                                      absl::Span<const uint64_t> keys) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::LookupRequest request;
+  request.set_table(table);
+  for (uint64_t k : keys) request.add_keys(k);
+  v1::LookupResponse response;
+  absl::Status s = FromGrpc(stub_->Lookup(&context, request, &response));
+  if (!s.ok()) return s;
+  return std::vector<v1::Entry>(response.entries().begin(), response.entries().end());
+}
+
+absl::Status Client::Scan(const std::string& table, uint64_t start_key, uint64_t limit,
+                          const std::function<void(const v1::ScanResponse&)>& page) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::ScanRequest request;
+  request.set_table(table);
+  request.set_start_key(start_key);
+  request.set_limit(limit);
+  auto reader = stub_->Scan(&context, request);
+  v1::ScanResponse response;
+  while (reader->Read(&response)) page(response);
+  return FromGrpc(reader->Finish());
+}
+
+absl::Status Client::Watch(const v1::WatchRequest& request, absl::Duration timeout,
+                           const std::function<bool(const v1::WatchResponse&)>& changes) {
+  grpc::ClientContext context;
+  context.set_deadline(Deadline(timeout));
+  auto reader = stub_->Watch(&context, request);
+  v1::WatchResponse response;
+  bool stopped = false;
+  while (reader->Read(&response)) {
+    if (!changes(response)) {
+      stopped = true;
+      context.TryCancel();
+      break;
+    }
+  }
+  const grpc::Status status = reader->Finish();
+  if (stopped || status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
+    return absl::OkStatus();
+  }
+  return FromGrpc(status);
+}
+
+absl::StatusOr<uint64_t> Client::Sync(const std::string& producer_id) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::SyncRequest request;
+  request.set_producer_id(producer_id);
+  v1::SyncResponse response;
+  absl::Status s = FromGrpc(stub_->Sync(&context, request, &response));
+  if (!s.ok()) return s;
+  return response.durable_seq();
+}
+
+absl::StatusOr<uint64_t> Client::Backup(const std::string& path) {
+  grpc::ClientContext context;
+  Prepare(context);
+  v1::BackupRequest request;
+  request.set_path(path);
+  v1::BackupResponse response;
+  absl::Status s = FromGrpc(stub_->Backup(&context, request, &response));
+  if (!s.ok()) return s;
+  return response.bytes();
+}
+
+// --- UpdateStream ---
+
+absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
+    v1::Estimators::StubInterface* stub, const Options& options, ResultCallback on_result) {
+  if (options.producer_id.empty()) {
+    return absl::InvalidArgumentError("UpdateStream needs a producer_id");
+  }
+  if (options.max_batch_updates == 0 || options.max_retained_batches == 0) {
+    return absl::InvalidArgumentError("max_batch_updates and max_retained_batches must be > 0");
+  }
+  std::unique_ptr<UpdateStream> stream(new UpdateStream(stub, options, std::move(on_result)));
+  stream->thread_ = std::thread([s = stream.get()] { s->Run(); });
+  return stream;
+}
+
+UpdateStream::UpdateStream(v1::Estimators::StubInterface* stub, const Options& options,
+                           ResultCallback cb)
+    : stub_(stub), options_(options), on_result_(std::move(cb)) {}
+
+UpdateStream::~UpdateStream() { Close(); }
+
+size_t UpdateStream::RetainedLocked() const {
+  size_t n = unsent_.size();
+  for (const Frame& f : sent_) n += f.abandoned ? 0 : 1;
+  return n;
+}
+
+void UpdateStream::CloseBatchLocked(const std::string& table) {
+  auto it = open_.find(table);
+  if (it == open_.end()) return;
+  unsent_.push_back(std::move(it->second));
+  open_.erase(it);
+  opened_at_.erase(table);
+}
+
+absl::Status UpdateStream::Add(const std::string& table, uint64_t key, double value) {
+  absl::MutexLock lock(&mu_);
+  auto room = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return closed_ || RetainedLocked() < options_.max_retained_batches;
+  };
+  mu_.Await(absl::Condition(&room));
+  if (closed_) return absl::FailedPreconditionError("the update stream is closed");
+  auto [it, added] = open_.try_emplace(table);
+  if (added) {
+    it->second.batch_id = next_batch_id_++;
+    it->second.table = table;
+    opened_at_[table] = absl::Now();
+  }
+  it->second.keys.push_back(key);
+  it->second.values.push_back(value);
+  if (it->second.keys.size() >= options_.max_batch_updates) CloseBatchLocked(table);
+  return absl::OkStatus();
+}
+
+absl::Status UpdateStream::AddBatch(const std::string& table, absl::Span<const uint64_t> keys,
+                                    absl::Span<const double> values) {
+  if (keys.size() != values.size()) {
+    return absl::InvalidArgumentError("keys and values differ in length");
+  }
+  absl::MutexLock lock(&mu_);
+  auto room = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return closed_ || RetainedLocked() < options_.max_retained_batches;
+  };
+  mu_.Await(absl::Condition(&room));
+  if (closed_) return absl::FailedPreconditionError("the update stream is closed");
+  CloseBatchLocked(table);
+  Frame f;
+  f.batch_id = next_batch_id_++;
+  f.table = table;
+  f.keys.assign(keys.begin(), keys.end());
+  f.values.assign(values.begin(), values.end());
+  unsent_.push_back(std::move(f));
+  return absl::OkStatus();
+}
+
+void UpdateStream::Flush() {
+  absl::MutexLock lock(&mu_);
+  while (!open_.empty()) CloseBatchLocked(open_.begin()->first);
+}
+
+absl::Status UpdateStream::Drain(absl::Duration timeout, bool durable) {
+  Flush();
+  absl::MutexLock lock(&mu_);
+  auto drained = [this, durable]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (closed_) return true;
+    if (!open_.empty() || !unsent_.empty()) return false;
+    for (const Frame& f : sent_) {
+      if (f.abandoned) continue;
+      if (!f.delivered || durable) return false;
+    }
+    return true;
+  };
+  if (!mu_.AwaitWithTimeout(absl::Condition(&drained), timeout)) {
+    return absl::DeadlineExceededError(absl::StrCat(
+        "update stream not drained after ", absl::FormatDuration(timeout), " (",
+        RetainedLocked(), " batches outstanding, durable seq ", durable_, ")"));
+  }
+  if (closed_) return absl::FailedPreconditionError("the update stream is closed");
+  return absl::OkStatus();
+}
+
+void UpdateStream::Close() {
+  {
+    absl::MutexLock lock(&mu_);
+    if (closed_ && !thread_.joinable()) return;
+    closed_ = true;
+    if (context_ != nullptr) context_->TryCancel();
+  }
+  if (thread_.joinable()) thread_.join();
+}
+
+uint64_t UpdateStream::durable_seq() const {
+  absl::MutexLock lock(&mu_);
+  return durable_;
+}
+
+uint64_t UpdateStream::reconnects() const {
+  absl::MutexLock lock(&mu_);
+  return reconnects_;
+}
+
+void UpdateStream::TrimDurableLocked() {
+  sent_.erase(std::remove_if(sent_.begin(), sent_.end(),
+                             [this](const Frame& f) {
+                               return !f.abandoned && !f.awaiting && f.delivered &&
+                                      f.seq <= durable_;
+                             }),
+              sent_.end());
+}
+
+void UpdateStream::Run() {
+  absl::Duration backoff = options_.initial_backoff;
+  while (true) {
+    {
+      absl::MutexLock lock(&mu_);
+      if (closed_) return;
+    }
+    const absl::Time started = absl::Now();
+    Serve();
+    {
+      absl::MutexLock lock(&mu_);
+      if (closed_) return;
+      ++reconnects_;
+      // A connection that lived a while resets the backoff.
+      if (absl::Now() - started > absl::Seconds(1)) backoff = options_.initial_backoff;
+      auto closed = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return closed_; };
+      mu_.AwaitWithTimeout(absl::Condition(&closed), backoff);
+    }
+    backoff = std::min(backoff * 2, options_.max_backoff);
+  }
+}
+
+void UpdateStream::Serve() {
+  grpc::ClientContext context;
+  {
+    absl::MutexLock lock(&mu_);
+    if (closed_) return;
+    context_ = &context;
+  }
+  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>
+      stream = stub_->Update(&context);
+  std::vector<Result> lost;  // applied before a break, results never seen
+  bool opened = false;
+  {
+    v1::UpdateRequest open;
+    open.mutable_open()->set_producer_id(options_.producer_id);
+    open.mutable_open()->set_ack_when_durable(options_.ack_when_durable);
+    v1::UpdateResponse response;
+    if (stream->Write(open) && stream->Read(&response) && response.has_opened()) {
+      opened = true;
+      const uint64_t last = response.opened().last_applied_seq();
+      absl::MutexLock lock(&mu_);
+      durable_ = std::max(durable_, response.durable_seq());
+      if (next_seq_ == 0) next_seq_ = last + 1;
+      // Reconcile what we hold with what the server applied.
+      for (Frame& f : sent_) {
+        f.awaiting = false;
+        if (f.seq <= last && !f.delivered) {
+          f.delivered = true;
+          Result r;
+          r.batch_id = f.batch_id;
+          r.seq = f.seq;
+          r.table = f.table;
+          r.keys = f.keys;
+          r.result_lost = true;
+          lost.push_back(std::move(r));
+        }
+      }
+      // The server expects last + 1 next: everything we hold above it is
+      // resent in order; new batches follow.
+      uint64_t expected = last + 1;
+      for (Frame& f : sent_) {
+        if (f.seq > last) f.seq = expected++;
+      }
+      next_seq_ = expected;
+      TrimDurableLocked();
+    }
+  }
+  for (const Result& r : lost) on_result_(r);
+
+  std::thread reader;
+  if (opened) {
+    reader = std::thread([&] {
+      v1::UpdateResponse response;
+      while (stream->Read(&response)) {
+        std::vector<Result> results;
+        {
+          absl::MutexLock lock(&mu_);
+          if (response.has_result()) {
+            auto it = std::find_if(sent_.begin(), sent_.end(),
+                                   [](const Frame& f) { return f.awaiting; });
+            if (it == sent_.end()) break;  // a reply we never asked for
+            const v1::BatchResult& br = response.result();
+            if (it->abandoned) {
+              sent_.erase(it);
+            } else if (br.error_code() != 0) {
+              Result r;
+              r.batch_id = it->batch_id;
+              r.table = it->table;
+              r.keys = it->keys;
+              r.status = absl::Status(static_cast<absl::StatusCode>(br.error_code()),
+                                      br.error_message());
+              results.push_back(std::move(r));
+              // The rejected seq was not consumed: every batch sent after
+              // it will be answered with a gap error. Keep placeholders to
+              // swallow those replies and send the batches again, renumbered.
+              const uint64_t rejected = it->seq;
+              it = sent_.erase(it);
+              std::vector<Frame> again;
+              for (; it != sent_.end(); ++it) {
+                if (!it->awaiting || it->abandoned) continue;
+                Frame copy = *it;
+                copy.awaiting = false;
+                copy.seq = 0;
+                again.push_back(std::move(copy));
+                it->abandoned = true;
+              }
+              unsent_.insert(unsent_.begin(), again.begin(), again.end());
+              next_seq_ = rejected;
+            } else {
+              it->awaiting = false;
+              if (!it->delivered) {
+                it->delivered = true;
+                Result r;
+                r.batch_id = it->batch_id;
+                r.seq = it->seq;
+                r.table = it->table;
+                r.keys = it->keys;
+                r.result_lost = br.duplicate();
+                r.estimates.assign(br.estimates().begin(), br.estimates().end());
+                r.betas.assign(br.betas().begin(), br.betas().end());
+                r.ccs.assign(br.ccs().begin(), br.ccs().end());
+                r.counts.assign(br.counts().begin(), br.counts().end());
+                results.push_back(std::move(r));
+              }
+            }
+          }
+          durable_ = std::max(durable_, response.durable_seq());
+          TrimDurableLocked();
+        }
+        for (const Result& r : results) on_result_(r);
+      }
+      absl::MutexLock lock(&mu_);
+      broken_ = true;
+    });
+
+    // Writer: resends first (frames held above the server's last applied),
+    // then new batches, each numbered as it goes out.
+    while (true) {
+      v1::UpdateRequest request;
+      {
+        absl::MutexLock lock(&mu_);
+        auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+          if (closed_ || broken_ || !unsent_.empty()) return true;
+          for (const Frame& f : sent_) {
+            if (!f.awaiting && !f.abandoned && f.seq >= next_seq_) return true;
+          }
+          return false;
+        };
+        // Wake at least every max_batch_delay to close batches that aged.
+        mu_.AwaitWithTimeout(absl::Condition(&ready), options_.max_batch_delay);
+        if (closed_ || broken_) break;
+        const absl::Time now = absl::Now();
+        std::vector<std::string> aged;
+        for (const auto& [table, at] : opened_at_) {
+          if (now - at >= options_.max_batch_delay) aged.push_back(table);
+        }
+        for (const std::string& t : aged) CloseBatchLocked(t);
+
+        Frame* next = nullptr;
+        for (Frame& f : sent_) {
+          if (!f.awaiting && !f.abandoned && f.seq == next_seq_) {
+            next = &f;
+            break;
+          }
+        }
+        if (next == nullptr && !unsent_.empty()) {
+          sent_.push_back(std::move(unsent_.front()));
+          unsent_.pop_front();
+          next = &sent_.back();
+          next->seq = next_seq_;
+        }
+        if (next == nullptr) continue;
+        ++next_seq_;
+        next->awaiting = true;
+        v1::UpdateBatch* batch = request.mutable_batch();
+        batch->set_seq(next->seq);
+        batch->set_table(next->table);
+        batch->mutable_keys()->Add(next->keys.begin(), next->keys.end());
+        batch->mutable_values()->Add(next->values.begin(), next->values.end());
+      }
+      if (!stream->Write(request)) break;
+    }
+  }
+  context.TryCancel();
+  if (reader.joinable()) reader.join();
+  stream->Finish().IgnoreError();
+  absl::MutexLock lock(&mu_);
+  context_ = nullptr;
+  broken_ = false;
+  // Placeholders only swallowed replies of this connection.
+  sent_.erase(std::remove_if(sent_.begin(), sent_.end(),
+                             [](const Frame& f) { return f.abandoned; }),
+              sent_.end());
+  for (Frame& f : sent_) f.awaiting = false;
+}
+
+}  // namespace ccbeta

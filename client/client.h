@@ -1,0 +1,193 @@
+// The C++ client of a ccbetad server.
+//
+// `Client` has one typed call per rpc of ccbeta.v1.Estimators, each
+// returning `absl::Status`/`absl::StatusOr` with the server's code and
+// message. `UpdateStream` is the learner's side of the `Update` stream: it
+// batches updates by size and time, numbers batches, keeps every batch until
+// the server says it is durable, reconnects with backoff and resends from the
+// server's last applied seq, so each batch is applied exactly once across
+// dropped connections and server crashes. Each batch's result reaches the
+// caller once.
+//
+// Both take a `v1::Estimators::StubInterface`, so they can run against the
+// generated mock stub or any channel (tests use an in-process server on a
+// unix socket). Thread-safe.
+//
+// Example:
+//
+//   auto client = ccbeta::Client::Connect("127.0.0.1:50051");
+//   v1::Table spec;
+//   spec.set_name("q");
+//   spec.add_shape(1024);
+//   spec.add_shape(4);
+//   absl::StatusOr<v1::Table> table = client->CreateTable(spec);
+//
+//   UpdateStream::Options options;
+//   options.producer_id = "stumpy/q";   // stable across restarts
+//   auto stream = UpdateStream::Open(client->stub(), options,
+//       [](const UpdateStream::Result& r) { /* r.estimates[i], r.betas[i] */ });
+//   (*stream)->Add("q", 17, 0.25);
+//   (*stream)->Drain(absl::Seconds(5), /*durable=*/true);
+
+#ifndef CCBETA_CLIENT_CLIENT_H_
+#define CCBETA_CLIENT_CLIENT_H_
+
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
+#include "absl/types/span.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
+
+namespace ccbeta {
+
+namespace v1 = ::ccbeta::v1;
+
+class Client {
+ public:
+  struct Options {
+    absl::Duration timeout = absl::Seconds(30);  // per unary call
+  };
+
+  // A client over an insecure channel to `target` ("host:port" or
+  // "unix:PATH"). Connecting is lazy: the first call connects.
+  static std::unique_ptr<Client> Connect(const std::string& target, const Options& options);
+  static std::unique_ptr<Client> Connect(const std::string& target) {
+    return Connect(target, Options());
+  }
+  Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Options& options);
+
+  v1::Estimators::StubInterface* stub() const { return stub_.get(); }
+
+  absl::StatusOr<v1::Table> CreateTable(const v1::Table& table);
+  absl::StatusOr<v1::Table> GetTable(const std::string& name);
+  absl::StatusOr<std::vector<v1::Table>> ListTables();
+  absl::Status DeleteTable(const std::string& name);
+  absl::StatusOr<v1::Table> ResetTable(const std::string& name);
+  absl::StatusOr<std::vector<v1::Entry>> Lookup(const std::string& table,
+                                                absl::Span<const uint64_t> keys);
+  // Calls `page` with each ScanResponse, in key order.
+  absl::Status Scan(const std::string& table, uint64_t start_key, uint64_t limit,
+                    const std::function<void(const v1::ScanResponse&)>& page);
+  // Calls `changes` with each WatchResponse until it returns false, the
+  // stream ends, or `timeout` passes (then OK).
+  absl::Status Watch(const v1::WatchRequest& request, absl::Duration timeout,
+                     const std::function<bool(const v1::WatchResponse&)>& changes);
+  absl::StatusOr<uint64_t> Sync(const std::string& producer_id);
+  absl::StatusOr<uint64_t> Backup(const std::string& path);
+
+ private:
+  void Prepare(grpc::ClientContext& context) const;
+
+  std::shared_ptr<v1::Estimators::StubInterface> stub_;
+  Options options_;
+};
+
+class UpdateStream {
+ public:
+  struct Options {
+    std::string producer_id;        // required; stable per learner
+    bool ack_when_durable = false;  // see OpenSession.ack_when_durable
+    size_t max_batch_updates = 4096;                      // flush a batch at this size
+    absl::Duration max_batch_delay = absl::Milliseconds(2);  // or this old
+    size_t max_retained_batches = 256;  // not yet durable; Add blocks beyond
+    absl::Duration initial_backoff = absl::Milliseconds(20);
+    absl::Duration max_backoff = absl::Seconds(2);
+  };
+
+  // What one batch did. Delivered once per batch, in batch order.
+  struct Result {
+    uint64_t batch_id = 0;  // 1, 2, ... in the order batches were formed
+    uint64_t seq = 0;       // the seq it was applied under (0 if rejected)
+    std::string table;
+    std::vector<uint64_t> keys;
+    absl::Status status;    // the server's per-batch error, if any
+    // Applied, but its per-key results were lost with a connection (the
+    // server had applied it before the stream broke).
+    bool result_lost = false;
+    std::vector<double> estimates, betas, ccs;
+    std::vector<uint64_t> counts;
+  };
+  using ResultCallback = std::function<void(const Result&)>;
+
+  // Starts the stream's threads; the first connection is made in the
+  // background. `stub` must outlive the stream. `on_result` runs on the
+  // stream's reader thread and must not block for long.
+  static absl::StatusOr<std::unique_ptr<UpdateStream>> Open(v1::Estimators::StubInterface* stub,
+                                                            const Options& options,
+                                                            ResultCallback on_result);
+  ~UpdateStream();  // Close()
+
+  // Queues one update into the table's open batch. Blocks while
+  // `max_retained_batches` batches await durability. FailedPrecondition
+  // once the stream is closed.
+  absl::Status Add(const std::string& table, uint64_t key, double value);
+  // Queues a whole batch as it is (flushing the table's open batch first).
+  absl::Status AddBatch(const std::string& table, absl::Span<const uint64_t> keys,
+                        absl::Span<const double> values);
+  // Sends every open batch now.
+  void Flush();
+  // Flushes, then waits until every batch has its result (and, with
+  // `durable`, is durable). DeadlineExceeded after `timeout`.
+  absl::Status Drain(absl::Duration timeout, bool durable);
+  // Stops the threads; batches not yet durable are dropped (a new stream with
+  // the same producer_id resumes from the server's state).
+  void Close();
+
+  uint64_t durable_seq() const;
+  uint64_t reconnects() const;
+
+ private:
+  struct Frame {
+    uint64_t batch_id;
+    uint64_t seq = 0;  // 0 until sent
+    std::string table;
+    std::vector<uint64_t> keys;
+    std::vector<double> values;
+    bool delivered = false;  // the caller has its result
+    bool awaiting = false;   // sent on the current connection, no reply yet
+    bool abandoned = false;  // its reply will be a gap error to ignore
+  };
+
+  UpdateStream(v1::Estimators::StubInterface* stub, const Options& options, ResultCallback cb);
+  void Run();  // connection thread: connect, resend, send, reconnect
+  // One connection's life; returns when it breaks or the stream closes.
+  void Serve() ABSL_LOCKS_EXCLUDED(mu_);
+  void CloseBatchLocked(const std::string& table) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void TrimDurableLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  size_t RetainedLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+
+  v1::Estimators::StubInterface* const stub_;
+  const Options options_;
+  const ResultCallback on_result_;
+
+  mutable absl::Mutex mu_;
+  bool closed_ ABSL_GUARDED_BY(mu_) = false;
+  uint64_t next_batch_id_ ABSL_GUARDED_BY(mu_) = 1;
+  // Open batches per table, and when each was started.
+  std::map<std::string, Frame> open_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, absl::Time> opened_at_ ABSL_GUARDED_BY(mu_);
+  std::deque<Frame> unsent_ ABSL_GUARDED_BY(mu_);
+  // Sent and not yet durable, in seq order.
+  std::deque<Frame> sent_ ABSL_GUARDED_BY(mu_);
+  uint64_t next_seq_ ABSL_GUARDED_BY(mu_) = 0;  // known after the first open
+  uint64_t durable_ ABSL_GUARDED_BY(mu_) = 0;
+  uint64_t reconnects_ ABSL_GUARDED_BY(mu_) = 0;
+  bool broken_ ABSL_GUARDED_BY(mu_) = false;  // the current connection's reader ended
+  grpc::ClientContext* context_ ABSL_GUARDED_BY(mu_) = nullptr;  // current connection
+  std::thread thread_;
+};
+
+}  // namespace ccbeta
+
+#endif  // CCBETA_CLIENT_CLIENT_H_

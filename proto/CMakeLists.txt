@@ -1,0 +1,29 @@
+# The API, generated once into one library (`ccbeta_proto`) that every gRPC
+# user links: message classes, the service stubs, and the mock stub
+# (generate_mock_code) for client tests.
+set(proto_src ${CMAKE_CURRENT_SOURCE_DIR}/ccbeta/v1/ccbeta.proto)
+set(gen_dir ${CMAKE_CURRENT_BINARY_DIR}/gen)
+set(gen_files
+  ${gen_dir}/ccbeta/v1/ccbeta.pb.cc
+  ${gen_dir}/ccbeta/v1/ccbeta.pb.h
+  ${gen_dir}/ccbeta/v1/ccbeta.grpc.pb.cc
+  ${gen_dir}/ccbeta/v1/ccbeta.grpc.pb.h
+  ${gen_dir}/ccbeta/v1/ccbeta_mock.grpc.pb.h
+)
+find_program(GRPC_CPP_PLUGIN grpc_cpp_plugin REQUIRED)
+add_custom_command(
+  OUTPUT ${gen_files}
+  COMMAND ${CMAKE_COMMAND} -E make_directory ${gen_dir}
+  COMMAND protobuf::protoc
+          --proto_path=${CMAKE_CURRENT_SOURCE_DIR}
+          --cpp_out=${gen_dir}
+          --grpc_out=generate_mock_code=true:${gen_dir}
+          --plugin=protoc-gen-grpc=${GRPC_CPP_PLUGIN}
+          ${proto_src}
+  DEPENDS ${proto_src}
+  COMMENT "Generating C++ and gRPC code from ccbeta/v1/ccbeta.proto"
+  VERBATIM
+)
+add_library(ccbeta_proto ${gen_files})
+target_include_directories(ccbeta_proto SYSTEM PUBLIC ${gen_dir})
+target_link_libraries(ccbeta_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)

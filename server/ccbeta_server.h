@@ -1,0 +1,72 @@
+// `CcbetaServer` is a whole ccbetad: the store opened and loaded into the
+// registry, the group committer, the gRPC service with health, reflection
+// and channelz, listening on one address. `ccbetad` is flags around it; tests
+// run it in process on a unix socket or a loopback port.
+//
+// Thread-safe. `Shutdown` is the orderly stop: health NOT_SERVING, no new
+// sessions, in-flight batches finished, a final commit whose durability
+// replies reach the streams, streams closed with UNAVAILABLE (reconnect and
+// resume), the database closed.
+
+#ifndef CCBETA_SERVER_CCBETA_SERVER_H_
+#define CCBETA_SERVER_CCBETA_SERVER_H_
+
+#include <grpcpp/server.h>
+
+#include <memory>
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/time/time.h"
+#include "server/estimator/registry.h"
+#include "server/service/estimators_service.h"
+#include "server/store/estimator_store.h"
+#include "server/store/group_committer.h"
+
+namespace ccbeta {
+
+struct ServerOptions {
+  std::string listen = "127.0.0.1:50051";  // host:port, or unix:PATH
+  std::string db = "./ccbeta.db";
+  std::string backup_dir;  // empty: Backup disabled
+  absl::Duration commit_interval = absl::Milliseconds(5);
+  store::EstimatorStore::Synchronous synchronous = store::EstimatorStore::Synchronous::kFull;
+  int max_message_bytes = 16 << 20;
+  EstimatorRegistry::Limits limits;
+  absl::Duration shutdown_grace = absl::Seconds(5);
+};
+
+class CcbetaServer {
+ public:
+  // Opens and loads the database and starts serving. FailedPrecondition or
+  // DataLoss when the database is refused (the file is left untouched);
+  // Unavailable when the address cannot be bound.
+  static absl::StatusOr<std::unique_ptr<CcbetaServer>> Start(const ServerOptions& options);
+  ~CcbetaServer();  // Shutdown() if not done
+
+  // The bound TCP port (0 for a unix socket).
+  int port() const { return port_; }
+  // Tables and entries loaded at start-up.
+  const std::string& startup_summary() const { return startup_summary_; }
+
+  // The orderly stop described above; returns the final commit's status.
+  absl::Status Shutdown();
+
+ private:
+  CcbetaServer() = default;
+
+  ServerOptions options_;
+  std::unique_ptr<store::EstimatorStore> store_;
+  std::unique_ptr<EstimatorRegistry> registry_;
+  std::unique_ptr<store::GroupCommitter> committer_;
+  std::unique_ptr<service::EstimatorsService> service_;
+  std::unique_ptr<grpc::Server> server_;
+  int port_ = 0;
+  bool shut_down_ = false;
+  std::string startup_summary_;
+};
+
+}  // namespace ccbeta
+
+#endif  // CCBETA_SERVER_CCBETA_SERVER_H_

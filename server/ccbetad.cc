@@ -1,0 +1,115 @@
+// ccbetad: the ccbeta estimator server.
+//
+//   ccbetad --listen=127.0.0.1:50051 --db=./ccbeta.db [--flagfile=FILE]
+//
+// Exit codes: 0 after an orderly shutdown (SIGTERM or SIGINT), 1 when it
+// cannot start (address in use, bad flag), 2 when the database is refused
+// (not SQLite, corrupt, not a ccbeta database, newer schema: the file is left
+// untouched), 3 when a commit fails in a way that leaves the disk in doubt.
+
+#include <signal.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cstdio>
+#include <string>
+
+#include "absl/flags/flag.h"
+#include "absl/flags/parse.h"
+#include "absl/flags/usage.h"
+#include "absl/strings/str_cat.h"
+#include "absl/time/time.h"
+#include "server/ccbeta_server.h"
+
+ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
+ABSL_FLAG(std::string, db, "./ccbeta.db", "the SQLite database file (created if missing)");
+ABSL_FLAG(std::string, backup_dir, "",
+          "folder Backup writes into (file names relative to it); empty disables Backup");
+ABSL_FLAG(absl::Duration, commit_interval, absl::Milliseconds(5),
+          "how often the group committer writes what changed");
+ABSL_FLAG(std::string, synchronous, "full",
+          "SQLite synchronous mode: full (every commit survives power loss), normal (WAL: "
+          "survives a crash of ccbetad, may lose the last commits on power loss), off");
+ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest request or response, in bytes");
+ABSL_FLAG(uint64_t, max_entries_per_table, uint64_t{1} << 26,
+          "largest table, in entries (64 bytes of memory each)");
+ABSL_FLAG(uint64_t, max_tables, 4096, "most tables");
+ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
+          "how long shutdown waits for streams to flush before cancelling them");
+
+namespace {
+
+std::atomic<int> g_signals{0};
+int g_wake_pipe[2] = {-1, -1};
+
+// Only async-signal-safe work: count, and wake the main thread. A second
+// signal while shutting down exits at once (the database is consistent: WAL).
+void OnSignal(int) {
+  if (g_signals.fetch_add(1) > 0) _exit(130);
+  const char byte = 1;
+  ssize_t ignored = write(g_wake_pipe[1], &byte, 1);
+  (void)ignored;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
+  absl::ParseCommandLine(argc, argv);
+
+  ccbeta::ServerOptions options;
+  options.listen = absl::GetFlag(FLAGS_listen);
+  options.db = absl::GetFlag(FLAGS_db);
+  options.backup_dir = absl::GetFlag(FLAGS_backup_dir);
+  options.commit_interval = absl::GetFlag(FLAGS_commit_interval);
+  options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
+  options.limits.max_entries_per_table = absl::GetFlag(FLAGS_max_entries_per_table);
+  options.limits.max_tables = absl::GetFlag(FLAGS_max_tables);
+  options.shutdown_grace = absl::GetFlag(FLAGS_shutdown_grace);
+  absl::StatusOr<ccbeta::store::EstimatorStore::Synchronous> sync =
+      ccbeta::store::EstimatorStore::ParseSynchronous(absl::GetFlag(FLAGS_synchronous));
+  if (!sync.ok()) {
+    std::fprintf(stderr, "ccbetad: --synchronous: %s\n", std::string(sync.status().message()).c_str());
+    return 1;
+  }
+  options.synchronous = *sync;
+  if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0) {
+    std::fprintf(stderr, "ccbetad: --commit_interval and --max_message_bytes must be positive\n");
+    return 1;
+  }
+
+  if (pipe(g_wake_pipe) != 0) {
+    std::perror("ccbetad: pipe");
+    return 1;
+  }
+  struct sigaction action = {};
+  action.sa_handler = OnSignal;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGTERM, &action, nullptr);
+  sigaction(SIGINT, &action, nullptr);
+  signal(SIGPIPE, SIG_IGN);
+
+  absl::StatusOr<std::unique_ptr<ccbeta::CcbetaServer>> server = ccbeta::CcbetaServer::Start(options);
+  if (!server.ok()) {
+    std::fprintf(stderr, "ccbetad: %s\n", std::string(server.status().message()).c_str());
+    const bool refused = absl::IsFailedPrecondition(server.status()) ||
+                         absl::IsDataLoss(server.status());
+    return refused ? 2 : 1;
+  }
+  std::fprintf(stderr, "ccbetad: serving on %s (port %d), database %s: %s\n",
+               options.listen.c_str(), (*server)->port(), options.db.c_str(),
+               (*server)->startup_summary().c_str());
+  std::fflush(stderr);
+
+  char byte;
+  while (read(g_wake_pipe[0], &byte, 1) < 0 && errno == EINTR) {
+  }
+  std::fprintf(stderr, "ccbetad: shutting down\n");
+  const absl::Status final_commit = (*server)->Shutdown();
+  if (!final_commit.ok()) {
+    std::fprintf(stderr, "ccbetad: final commit failed: %s\n", final_commit.ToString().c_str());
+    return 3;
+  }
+  std::fprintf(stderr, "ccbetad: stopped cleanly\n");
+  return 0;
+}

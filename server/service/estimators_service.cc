@@ -1,0 +1,712 @@
+#include "server/service/estimators_service.h"
+
+#include <algorithm>
+#include <cstring>
+#include <deque>
+#include <filesystem>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "server/service/proto_convert.h"
+#include "server/service/status_convert.h"
+#include "server/store/estimator_store.h"
+
+namespace ccbeta::service {
+namespace {
+
+namespace fs = std::filesystem;
+
+constexpr uint64_t kScanPageEntries = 4096;
+
+grpc::Status Unavailable(absl::string_view why) {
+  return grpc::Status(grpc::StatusCode::UNAVAILABLE, std::string(why));
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------
+// Update: one producer's session.
+//
+// Requests are handled one at a time on gRPC's callback threads: validated
+// and applied in memory, the reply queued. Replies leave in request order,
+// one write in flight. Each reply's `durable_seq` is filled in when it is
+// written, so it is always the latest known. In durable mode a reply waits at
+// the head of the queue until its seq is durable. The committer thread wakes
+// the stream through `OnDurable`.
+class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse> {
+ public:
+  explicit UpdateReactor(EstimatorsService* service) : service_(service) {
+    StartRead(&request_);
+  }
+
+  // Committer thread: this producer's durable seq is now `durable`.
+  void OnDurable(uint64_t durable) ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    durable_ = std::max(durable_, durable);
+    PumpLocked();
+  }
+
+  // The server is shutting down: read no more requests; finish with
+  // UNAVAILABLE once every queued reply is out.
+  void Drain() ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    draining_ = true;
+    PumpLocked();
+  }
+
+  // A newer stream opened the same producer.
+  void Supersede() ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    FailLocked(grpc::Status(grpc::StatusCode::ABORTED,
+                            "a newer Update stream opened the same producer_id"));
+  }
+
+ private:
+  struct Pending {
+    std::unique_ptr<v1::UpdateResponse> response;
+    uint64_t hold_until = 0;  // durable mode: send once durable_ >= this
+  };
+
+  void OnReadDone(bool ok) override {
+    if (!ok) {  // the client half-closed, or the call is over
+      absl::MutexLock lock(&mu_);
+      reading_ = false;
+      client_done_ = true;
+      PumpLocked();
+      return;
+    }
+    if (request_.kind_case() == v1::UpdateRequest::kOpen) {
+      HandleOpen();
+    } else if (request_.kind_case() == v1::UpdateRequest::kBatch) {
+      HandleBatch();
+    } else {
+      absl::MutexLock lock(&mu_);
+      FailLocked(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                              "an UpdateRequest must set open or batch"));
+    }
+  }
+
+  void HandleOpen() ABSL_LOCKS_EXCLUDED(mu_) {
+    {
+      absl::MutexLock lock(&mu_);
+      if (!producer_.empty()) {
+        FailLocked(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                "the session is already open: send open only once"));
+        return;
+      }
+    }
+    const v1::OpenSession& open = request_.open();
+    if (absl::Status s = ValidateProducerId(open.producer_id()); !s.ok()) {
+      absl::MutexLock lock(&mu_);
+      FailLocked(ToGrpcStatus(s));
+      return;
+    }
+    if (service_->shutting_down_.load()) {
+      absl::MutexLock lock(&mu_);
+      FailLocked(Unavailable("the server is shutting down"));
+      return;
+    }
+    // Register first, then read the sequence numbers, so no durability news
+    // falls between the two.
+    service_->RegisterSession(open.producer_id(), this);
+    absl::MutexLock lock(&mu_);
+    producer_ = open.producer_id();
+    ack_when_durable_ = open.ack_when_durable();
+    durable_ = std::max(durable_, service_->registry_->DurableSeq(producer_));
+    auto response = std::make_unique<v1::UpdateResponse>();
+    response->mutable_opened()->set_last_applied_seq(service_->registry_->LastApplied(producer_));
+    queue_.push_back({std::move(response), 0});
+    ContinueReadingLocked();
+    PumpLocked();
+  }
+
+  void HandleBatch() ABSL_LOCKS_EXCLUDED(mu_) {
+    std::string producer;
+    {
+      absl::MutexLock lock(&mu_);
+      if (producer_.empty()) {
+        FailLocked(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                "the first UpdateRequest of a stream must be open"));
+        return;
+      }
+      producer = producer_;
+    }
+    const v1::UpdateBatch& batch = request_.batch();
+    auto response = std::make_unique<v1::UpdateResponse>();
+    v1::BatchResult* result = response->mutable_result();
+    result->set_seq(batch.seq());
+    const int n = batch.keys_size();
+    const bool lengths_match = batch.values_size() == n;
+    if (lengths_match) {
+      // Written in place by the kernel: no per-update allocation.
+      result->mutable_estimates()->Resize(n, 0.0);
+      result->mutable_betas()->Resize(n, 0.0);
+      result->mutable_ccs()->Resize(n, 0.0);
+      result->mutable_counts()->Resize(n, 0);
+    }
+    const UpdateOutputs outputs =
+        lengths_match ? UpdateOutputs{absl::MakeSpan(result->mutable_estimates()->mutable_data(), n),
+                                      absl::MakeSpan(result->mutable_betas()->mutable_data(), n),
+                                      absl::MakeSpan(result->mutable_ccs()->mutable_data(), n),
+                                      absl::MakeSpan(reinterpret_cast<uint64_t*>(
+                                                         result->mutable_counts()->mutable_data()),
+                                                     n)}
+                      : UpdateOutputs{};
+    absl::StatusOr<EstimatorRegistry::Disposition> done = service_->registry_->ApplyBatch(
+        producer, batch.seq(), batch.table(),
+        absl::MakeConstSpan(reinterpret_cast<const uint64_t*>(batch.keys().data()),
+                            static_cast<size_t>(n)),
+        absl::MakeConstSpan(batch.values().data(), static_cast<size_t>(batch.values_size())),
+        outputs);
+    uint64_t hold = 0;
+    if (!done.ok() || *done == EstimatorRegistry::Disposition::kDuplicate) {
+      result->clear_estimates();
+      result->clear_betas();
+      result->clear_ccs();
+      result->clear_counts();
+    }
+    if (!done.ok()) {
+      result->set_error_code(static_cast<int32_t>(done.status().code()));
+      result->set_error_message(std::string(done.status().message()));
+    } else {
+      result->set_duplicate(*done == EstimatorRegistry::Disposition::kDuplicate);
+      hold = batch.seq();
+    }
+    absl::MutexLock lock(&mu_);
+    queue_.push_back({std::move(response), ack_when_durable_ ? hold : 0});
+    ContinueReadingLocked();
+    PumpLocked();
+  }
+
+  void OnWriteDone(bool ok) override {
+    absl::MutexLock lock(&mu_);
+    in_flight_.reset();
+    if (!ok) {  // the call is broken or cancelled: nothing more will go out
+      queue_.clear();
+      broken_ = true;
+    }
+    PumpLocked();
+  }
+
+  void OnCancel() override {
+    absl::MutexLock lock(&mu_);
+    queue_.clear();
+    broken_ = true;
+    PumpLocked();
+  }
+
+  void OnDone() override {
+    std::string producer;
+    {
+      absl::MutexLock lock(&mu_);
+      producer = producer_;
+    }
+    if (!producer.empty()) service_->UnregisterSession(producer, this);
+    delete this;
+  }
+
+  // Reads the next request unless too many replies are waiting.
+  void ContinueReadingLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (finishing_ || client_done_ || draining_) return;
+    if (queue_.size() >= service_->options_.max_queued_replies) {
+      read_paused_ = true;
+      return;
+    }
+    StartRead(&request_);
+  }
+
+  // A protocol violation or supersession: stop reading, drop queued replies,
+  // finish with `status` once the write in flight is done.
+  void FailLocked(grpc::Status status) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (finishing_) return;
+    finishing_ = true;
+    final_status_ = std::move(status);
+    queue_.clear();
+    PumpLocked();
+  }
+
+  // Starts the next write, resumes reading, or finishes: whatever is due.
+  void PumpLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (finished_ || in_flight_ != nullptr) return;
+    if (!broken_ && !queue_.empty() && queue_.front().hold_until <= durable_) {
+      in_flight_ = std::move(queue_.front().response);
+      queue_.pop_front();
+      in_flight_->set_durable_seq(durable_);
+      durable_sent_ = durable_;
+      StartWrite(in_flight_.get());
+      if (read_paused_ && !draining_ &&
+          queue_.size() < service_->options_.max_queued_replies / 2) {
+        read_paused_ = false;
+        StartRead(&request_);
+      }
+      return;
+    }
+    const bool idle = queue_.empty();
+    if (!broken_ && !finishing_ && idle && !producer_.empty() && durable_ > durable_sent_) {
+      // A bare durability reply: nothing else is going out to carry it.
+      in_flight_ = std::make_unique<v1::UpdateResponse>();
+      in_flight_->set_durable_seq(durable_);
+      durable_sent_ = durable_;
+      StartWrite(in_flight_.get());
+      return;
+    }
+    if (broken_ || finishing_ || (client_done_ && idle)) {
+      finished_ = true;
+      Finish(broken_ && !finishing_ ? grpc::Status::CANCELLED : final_status_);
+    } else if (draining_ && idle) {
+      finished_ = true;
+      Finish(Unavailable(
+          "the server is shutting down: reconnect and resume after last_applied_seq"));
+    }
+  }
+
+  EstimatorsService* const service_;
+  v1::UpdateRequest request_;  // one read at a time, owned by the read
+
+  absl::Mutex mu_;
+  std::string producer_ ABSL_GUARDED_BY(mu_);
+  bool ack_when_durable_ ABSL_GUARDED_BY(mu_) = false;
+  std::deque<Pending> queue_ ABSL_GUARDED_BY(mu_);
+  std::unique_ptr<v1::UpdateResponse> in_flight_ ABSL_GUARDED_BY(mu_);
+  uint64_t durable_ ABSL_GUARDED_BY(mu_) = 0;
+  uint64_t durable_sent_ ABSL_GUARDED_BY(mu_) = 0;
+  bool reading_ ABSL_GUARDED_BY(mu_) = true;
+  bool read_paused_ ABSL_GUARDED_BY(mu_) = false;
+  bool client_done_ ABSL_GUARDED_BY(mu_) = false;
+  bool broken_ ABSL_GUARDED_BY(mu_) = false;
+  bool finishing_ ABSL_GUARDED_BY(mu_) = false;
+  bool draining_ ABSL_GUARDED_BY(mu_) = false;
+  bool finished_ ABSL_GUARDED_BY(mu_) = false;
+  grpc::Status final_status_ ABSL_GUARDED_BY(mu_);
+};
+
+// ---------------------------------------------------------------------------
+// Scan: pages of up to kScanPageEntries entries, one write at a time.
+class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
+ public:
+  ScanReactor(EstimatorRegistry* registry, const v1::ScanRequest& request)
+      : registry_(registry),
+        table_(request.table()),
+        next_(request.start_key()),
+        left_(request.limit() == 0 ? UINT64_MAX : request.limit()) {
+    NextPage(/*first=*/true);
+  }
+
+ private:
+  void NextPage(bool first) {
+    if (left_ == 0) {
+      Finish(grpc::Status::OK);
+      return;
+    }
+    absl::StatusOr<std::vector<EntryState>> page =
+        registry_->Read(table_, next_, std::min(left_, kScanPageEntries));
+    if (!page.ok()) {
+      // Past the end after the first page is simply the end of the table.
+      Finish(first || !absl::IsOutOfRange(page.status()) ? ToGrpcStatus(page.status())
+                                                         : grpc::Status::OK);
+      return;
+    }
+    response_.Clear();
+    for (size_t i = 0; i < page->size(); ++i) {
+      EntryToProto(next_ + i, (*page)[i], response_.add_entries());
+    }
+    next_ += page->size();
+    left_ -= page->size();
+    StartWrite(&response_);
+  }
+  void OnWriteDone(bool ok) override {
+    if (!ok) {
+      Finish(grpc::Status::CANCELLED);
+      return;
+    }
+    NextPage(/*first=*/false);
+  }
+  void OnDone() override { delete this; }
+
+  EstimatorRegistry* const registry_;
+  const std::string table_;
+  uint64_t next_;
+  uint64_t left_;
+  v1::ScanResponse response_;
+};
+
+// ---------------------------------------------------------------------------
+// Watch: driven by the service's ticker thread. The first response carries
+// every watched entry; later ones the entries whose state differs from what
+// this watcher last sent (compared bit for bit, over the chunks the registry
+// reports changed).
+class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
+ public:
+  WatchReactor(EstimatorsService* service, const v1::WatchRequest& request)
+      : service_(service),
+        table_(request.table()),
+        keys_(request.keys().begin(), request.keys().end()),
+        interval_(absl::Milliseconds(request.min_interval_ms() == 0
+                                         ? 100
+                                         : std::max<uint32_t>(10, request.min_interval_ms()))) {}
+
+  // Checks the request; on success the reactor is registered for ticks.
+  void Start() {
+    absl::StatusOr<TableInfo> info = service_->registry_->GetTable(table_);
+    if (!info.ok()) {
+      Finish(ToGrpcStatus(info.status()));
+      return;
+    }
+    if (keys_.empty() && info->entries > service_->options_.max_watch_entries) {
+      Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          absl::StrCat("a Watch of a whole table is limited to ",
+                                       service_->options_.max_watch_entries,
+                                       " entries; list the keys to watch")));
+      return;
+    }
+    table_id_ = info->id;
+    service_->AddWatcher(this);
+  }
+
+  // Ticker thread.
+  void Tick(absl::Time now) ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    if (done_ || writing_ || now < next_) return;
+    if (cancelled_) {
+      EndLocked(grpc::Status::CANCELLED);
+      return;
+    }
+    if (service_->shutting_down_.load()) {
+      EndLocked(Unavailable("the server is shutting down"));
+      return;
+    }
+    next_ = now + interval_;
+    absl::StatusOr<EstimatorRegistry::Changes> changes =
+        service_->registry_->ChangedSince(table_, version_, keys_);
+    if (!changes.ok() || changes->table_id != table_id_) {
+      EndLocked(grpc::Status(grpc::StatusCode::NOT_FOUND,
+                             absl::StrCat("table \"", table_, "\" was deleted")));
+      return;
+    }
+    version_ = changes->version;
+    response_.Clear();
+    for (const auto& [key, state] : changes->entries) {
+      auto [it, added] = sent_.try_emplace(key, state);
+      if (!added && std::memcmp(&it->second, &state, sizeof state) == 0) continue;
+      it->second = state;
+      EntryToProto(key, state, response_.add_entries());
+    }
+    if (response_.entries_size() == 0 && sent_first_) return;
+    sent_first_ = true;
+    writing_ = true;
+    StartWrite(&response_);
+  }
+
+  void Stop() ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    EndLocked(Unavailable("the server is shutting down"));
+  }
+
+ private:
+  void OnWriteDone(bool ok) override {
+    absl::MutexLock lock(&mu_);
+    writing_ = false;
+    if (!ok) EndLocked(grpc::Status::CANCELLED);
+  }
+  void OnCancel() override {
+    absl::MutexLock lock(&mu_);
+    if (!writing_) EndLocked(grpc::Status::CANCELLED);
+    cancelled_ = true;
+  }
+  void OnDone() override {
+    service_->RemoveWatcher(this);
+    delete this;
+  }
+  void EndLocked(grpc::Status status) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (done_) return;
+    done_ = true;
+    Finish(cancelled_ ? grpc::Status::CANCELLED : std::move(status));
+  }
+
+  EstimatorsService* const service_;
+  const std::string table_;
+  const std::vector<uint64_t> keys_;
+  const absl::Duration interval_;
+  uint64_t table_id_ = 0;
+
+  absl::Mutex mu_;
+  bool done_ ABSL_GUARDED_BY(mu_) = false;
+  bool writing_ ABSL_GUARDED_BY(mu_) = false;
+  bool cancelled_ ABSL_GUARDED_BY(mu_) = false;
+  bool sent_first_ ABSL_GUARDED_BY(mu_) = false;
+  absl::Time next_ ABSL_GUARDED_BY(mu_) = absl::InfinitePast();
+  uint64_t version_ ABSL_GUARDED_BY(mu_) = 0;
+  std::unordered_map<uint64_t, EntryState> sent_ ABSL_GUARDED_BY(mu_);
+  v1::WatchResponse response_ ABSL_GUARDED_BY(mu_);
+};
+
+// ---------------------------------------------------------------------------
+
+EstimatorsService::EstimatorsService(EstimatorRegistry* registry,
+                                     store::GroupCommitter* committer, const Options& options)
+    : registry_(registry), committer_(committer), options_(options) {
+  ticker_ = std::thread([this] {
+    while (true) {
+      {
+        absl::MutexLock lock(&watchers_mu_);
+        auto stop = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(watchers_mu_) { return stop_ticker_; };
+        if (watchers_mu_.AwaitWithTimeout(absl::Condition(&stop), absl::Milliseconds(5))) return;
+      }
+      TickWatchers();
+    }
+  });
+}
+
+EstimatorsService::~EstimatorsService() {
+  {
+    absl::MutexLock lock(&watchers_mu_);
+    stop_ticker_ = true;
+  }
+  ticker_.join();
+  absl::MutexLock lock(&backups_mu_);
+  for (std::thread& t : backups_) t.join();
+}
+
+void EstimatorsService::BeginShutdown() {
+  shutting_down_.store(true);
+  {
+    absl::MutexLock lock(&sessions_mu_);
+    for (auto& [producer, reactor] : sessions_) reactor->Drain();
+  }
+  // A watcher leaves the list only in OnDone, under this lock: every one in
+  // it is alive while the lock is held.
+  absl::MutexLock lock(&watchers_mu_);
+  for (WatchReactor* w : watchers_) w->Stop();
+}
+
+void EstimatorsService::OnDurable(const std::vector<std::pair<std::string, uint64_t>>& producers) {
+  absl::MutexLock lock(&sessions_mu_);
+  for (const auto& [producer, seq] : producers) {
+    auto it = sessions_.find(producer);
+    if (it != sessions_.end()) it->second->OnDurable(seq);
+  }
+}
+
+void EstimatorsService::RegisterSession(const std::string& producer, UpdateReactor* reactor) {
+  absl::MutexLock lock(&sessions_mu_);
+  UpdateReactor*& slot = sessions_[producer];
+  if (slot != nullptr && slot != reactor) slot->Supersede();
+  slot = reactor;
+}
+
+void EstimatorsService::UnregisterSession(const std::string& producer, UpdateReactor* reactor) {
+  absl::MutexLock lock(&sessions_mu_);
+  auto it = sessions_.find(producer);
+  if (it != sessions_.end() && it->second == reactor) sessions_.erase(it);
+}
+
+void EstimatorsService::AddWatcher(WatchReactor* w) {
+  absl::MutexLock lock(&watchers_mu_);
+  watchers_.push_back(w);
+}
+
+void EstimatorsService::RemoveWatcher(WatchReactor* w) {
+  absl::MutexLock lock(&watchers_mu_);
+  watchers_.erase(std::remove(watchers_.begin(), watchers_.end(), w), watchers_.end());
+}
+
+void EstimatorsService::TickWatchers() {
+  absl::MutexLock lock(&watchers_mu_);
+  const absl::Time now = absl::Now();
+  for (WatchReactor* w : watchers_) w->Tick(now);
+}
+
+void EstimatorsService::FinishWhenDurable(grpc::ServerUnaryReactor* reactor,
+                                          grpc::Status status) {
+  committer_->WhenDurable(committer_->Ticket(), [reactor, status](absl::Status durable) {
+    reactor->Finish(durable.ok() ? status : ToGrpcStatus(durable));
+  });
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerContext* context,
+                                                         const v1::CreateTableRequest* request,
+                                                         v1::Table* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::StatusOr<TableConfig> config = ConfigFromProto(request->table());
+  if (!config.ok()) {
+    reactor->Finish(ToGrpcStatus(config.status()));
+    return reactor;
+  }
+  absl::StatusOr<EstimatorRegistry::Created> created = registry_->CreateTable(*config);
+  if (!created.ok()) {
+    reactor->Finish(ToGrpcStatus(created.status()));
+    return reactor;
+  }
+  TableToProto(created->info, response);
+  // An existing identical table may have been created a moment ago and not be
+  // durable yet either: wait in both cases.
+  FinishWhenDurable(reactor, grpc::Status::OK);
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::GetTable(grpc::CallbackServerContext* context,
+                                                      const v1::GetTableRequest* request,
+                                                      v1::Table* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::StatusOr<TableInfo> info = registry_->GetTable(request->name());
+  if (info.ok()) TableToProto(*info, response);
+  reactor->Finish(ToGrpcStatus(info.status()));
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::ListTables(grpc::CallbackServerContext* context,
+                                                        const v1::ListTablesRequest*,
+                                                        v1::ListTablesResponse* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  for (const TableInfo& info : registry_->ListTables()) {
+    TableToProto(info, response->add_tables());
+  }
+  reactor->Finish(grpc::Status::OK);
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::DeleteTable(grpc::CallbackServerContext* context,
+                                                         const v1::DeleteTableRequest* request,
+                                                         v1::DeleteTableResponse*) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::Status status = registry_->DeleteTable(request->name());
+  if (!status.ok()) {
+    reactor->Finish(ToGrpcStatus(status));
+    return reactor;
+  }
+  FinishWhenDurable(reactor, grpc::Status::OK);
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerContext* context,
+                                                        const v1::ResetTableRequest* request,
+                                                        v1::Table* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::StatusOr<TableInfo> info = registry_->ResetTable(request->name());
+  if (!info.ok()) {
+    reactor->Finish(ToGrpcStatus(info.status()));
+    return reactor;
+  }
+  TableToProto(*info, response);
+  FinishWhenDurable(reactor, grpc::Status::OK);
+  return reactor;
+}
+
+grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse>* EstimatorsService::Update(
+    grpc::CallbackServerContext*) {
+  return new UpdateReactor(this);
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext* context,
+                                                    const v1::LookupRequest* request,
+                                                    v1::LookupResponse* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  const absl::Span<const uint64_t> keys(
+      reinterpret_cast<const uint64_t*>(request->keys().data()),
+      static_cast<size_t>(request->keys_size()));
+  absl::StatusOr<std::vector<EntryState>> states = registry_->Lookup(request->table(), keys);
+  if (states.ok()) {
+    for (size_t i = 0; i < keys.size(); ++i) {
+      EntryToProto(keys[i], (*states)[i], response->add_entries());
+    }
+  }
+  reactor->Finish(ToGrpcStatus(states.status()));
+  return reactor;
+}
+
+grpc::ServerWriteReactor<v1::ScanResponse>* EstimatorsService::Scan(
+    grpc::CallbackServerContext*, const v1::ScanRequest* request) {
+  return new ScanReactor(registry_, *request);
+}
+
+grpc::ServerWriteReactor<v1::WatchResponse>* EstimatorsService::Watch(
+    grpc::CallbackServerContext*, const v1::WatchRequest* request) {
+  auto* reactor = new WatchReactor(this, *request);
+  if (shutting_down_.load()) {
+    reactor->Finish(Unavailable("the server is shutting down"));
+  } else {
+    reactor->Start();
+  }
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* context,
+                                                  const v1::SyncRequest* request,
+                                                  v1::SyncResponse* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (!committer_->healthy()) {
+    reactor->Finish(Unavailable("the server cannot write its database at the moment"));
+    return reactor;
+  }
+  const std::string producer = request->producer_id();
+  EstimatorRegistry* registry = registry_;
+  committer_->WhenDurable(committer_->Ticket(),
+                          [reactor, response, producer, registry](absl::Status durable) {
+                            if (durable.ok() && !producer.empty()) {
+                              response->set_durable_seq(registry->DurableSeq(producer));
+                            }
+                            reactor->Finish(ToGrpcStatus(durable));
+                          });
+  return reactor;
+}
+
+absl::StatusOr<std::string> ResolveBackupPath(const std::string& dir,
+                                              const std::string& relative) {
+  if (dir.empty()) {
+    return absl::FailedPreconditionError("this server has no --backup_dir: Backup is disabled");
+  }
+  if (relative.empty()) return absl::InvalidArgumentError("backup path is empty");
+  const fs::path rel(relative);
+  if (rel.is_absolute()) {
+    return absl::InvalidArgumentError("backup path must be relative to the backup folder");
+  }
+  for (const fs::path& part : rel) {
+    if (part == "..") {
+      return absl::InvalidArgumentError("backup path must not leave the backup folder (\"..\")");
+    }
+  }
+  std::error_code ec;
+  const fs::path base = fs::canonical(dir, ec);
+  if (ec) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("backup folder ", dir, " is not usable: ", ec.message()));
+  }
+  const fs::path target = (base / rel).lexically_normal();
+  // The folder the file goes in must resolve (through any links) to the
+  // backup folder or below it.
+  const fs::path parent = fs::weakly_canonical(target.parent_path(), ec);
+  const auto [end, _] = std::mismatch(base.begin(), base.end(), parent.begin(), parent.end());
+  if (ec || end != base.end()) {
+    return absl::InvalidArgumentError("backup path must not leave the backup folder");
+  }
+  if (!fs::is_directory(parent)) {
+    return absl::InvalidArgumentError("the backup path's folder does not exist");
+  }
+  if (fs::exists(fs::symlink_status(target))) {
+    return absl::AlreadyExistsError(
+        absl::StrCat("backup ", relative, " exists; backups are never overwritten"));
+  }
+  return target.string();
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::Backup(grpc::CallbackServerContext* context,
+                                                    const v1::BackupRequest* request,
+                                                    v1::BackupResponse* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::StatusOr<std::string> target = ResolveBackupPath(options_.backup_dir, request->path());
+  if (!target.ok()) {
+    reactor->Finish(ToGrpcStatus(target.status()));
+    return reactor;
+  }
+  // The copy can take seconds for a large database: not on a gRPC thread.
+  // It reads through its own connection, which sees the last commit.
+  absl::MutexLock lock(&backups_mu_);
+  backups_.emplace_back([reactor, response, db = options_.db_path, path = *target] {
+    absl::StatusOr<uint64_t> bytes = store::EstimatorStore::BackupFile(db, path);
+    if (bytes.ok()) response->set_bytes(*bytes);
+    reactor->Finish(ToGrpcStatus(bytes.status()));
+  });
+  return reactor;
+}
+
+}  // namespace ccbeta::service

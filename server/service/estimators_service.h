@@ -1,0 +1,131 @@
+// `EstimatorsService` adapts the `ccbeta.v1.Estimators` gRPC service (callback
+// API) to the core: it looks up, delegates to `EstimatorRegistry` or the
+// `GroupCommitter`, and converts with `ToGrpcStatus`. No reactor touches the
+// disk or waits for it; replies that must be durable are finished from the
+// committer's callbacks.
+//
+// Thread-safe. The committer thread reaches the update streams through
+// `OnDurable`; a ticker thread drives `Watch` streams.
+
+#ifndef CCBETA_SERVER_SERVICE_ESTIMATORS_SERVICE_H_
+#define CCBETA_SERVER_SERVICE_ESTIMATORS_SERVICE_H_
+
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <thread>
+#include <unordered_map>
+#include <utility>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "server/estimator/registry.h"
+#include "server/store/group_committer.h"
+
+namespace ccbeta::service {
+
+class UpdateReactor;
+class WatchReactor;
+
+class EstimatorsService final : public v1::Estimators::CallbackService {
+ public:
+  struct Options {
+    std::string db_path;     // for Backup's own read connection
+    std::string backup_dir;  // empty: Backup is FAILED_PRECONDITION
+    // Replies queued on one update stream before the server stops reading
+    // it (a client that does not read its replies cannot grow the server).
+    size_t max_queued_replies = 256;
+    // A Watch of more entries than this must list its keys.
+    uint64_t max_watch_entries = uint64_t{1} << 20;
+  };
+
+  // `registry` and `committer` must outlive the service.
+  EstimatorsService(EstimatorRegistry* registry, store::GroupCommitter* committer,
+                    const Options& options);
+  ~EstimatorsService() override;
+
+  // From the committer thread: these producers' durable seqs advanced.
+  void OnDurable(const std::vector<std::pair<std::string, uint64_t>>& producers)
+      ABSL_LOCKS_EXCLUDED(sessions_mu_);
+
+  // Shutting down: new update sessions and watches are refused with
+  // UNAVAILABLE; open watches end.
+  void BeginShutdown() ABSL_LOCKS_EXCLUDED(watchers_mu_);
+
+  grpc::ServerUnaryReactor* CreateTable(grpc::CallbackServerContext* context,
+                                        const v1::CreateTableRequest* request,
+                                        v1::Table* response) override;
+  grpc::ServerUnaryReactor* GetTable(grpc::CallbackServerContext* context,
+                                     const v1::GetTableRequest* request,
+                                     v1::Table* response) override;
+  grpc::ServerUnaryReactor* ListTables(grpc::CallbackServerContext* context,
+                                       const v1::ListTablesRequest* request,
+                                       v1::ListTablesResponse* response) override;
+  grpc::ServerUnaryReactor* DeleteTable(grpc::CallbackServerContext* context,
+                                        const v1::DeleteTableRequest* request,
+                                        v1::DeleteTableResponse* response) override;
+  grpc::ServerUnaryReactor* ResetTable(grpc::CallbackServerContext* context,
+                                       const v1::ResetTableRequest* request,
+                                       v1::Table* response) override;
+  grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse>* Update(
+      grpc::CallbackServerContext* context) override;
+  grpc::ServerUnaryReactor* Lookup(grpc::CallbackServerContext* context,
+                                   const v1::LookupRequest* request,
+                                   v1::LookupResponse* response) override;
+  grpc::ServerWriteReactor<v1::ScanResponse>* Scan(grpc::CallbackServerContext* context,
+                                                   const v1::ScanRequest* request) override;
+  grpc::ServerWriteReactor<v1::WatchResponse>* Watch(grpc::CallbackServerContext* context,
+                                                     const v1::WatchRequest* request) override;
+  grpc::ServerUnaryReactor* Sync(grpc::CallbackServerContext* context,
+                                 const v1::SyncRequest* request,
+                                 v1::SyncResponse* response) override;
+  grpc::ServerUnaryReactor* Backup(grpc::CallbackServerContext* context,
+                                   const v1::BackupRequest* request,
+                                   v1::BackupResponse* response) override;
+
+ private:
+  friend class UpdateReactor;
+  friend class WatchReactor;
+
+  // Makes `reactor` the session of `producer`, ending any older one with
+  // ABORTED.
+  void RegisterSession(const std::string& producer, UpdateReactor* reactor)
+      ABSL_LOCKS_EXCLUDED(sessions_mu_);
+  void UnregisterSession(const std::string& producer, UpdateReactor* reactor)
+      ABSL_LOCKS_EXCLUDED(sessions_mu_);
+  void AddWatcher(WatchReactor* w) ABSL_LOCKS_EXCLUDED(watchers_mu_);
+  void RemoveWatcher(WatchReactor* w) ABSL_LOCKS_EXCLUDED(watchers_mu_);
+  void TickWatchers() ABSL_LOCKS_EXCLUDED(watchers_mu_);
+  // Finishes `reactor` once everything applied so far is durable.
+  void FinishWhenDurable(grpc::ServerUnaryReactor* reactor, grpc::Status status);
+
+  EstimatorRegistry* const registry_;
+  store::GroupCommitter* const committer_;
+  const Options options_;
+  std::atomic<bool> shutting_down_{false};
+
+  absl::Mutex sessions_mu_;
+  std::unordered_map<std::string, UpdateReactor*> sessions_ ABSL_GUARDED_BY(sessions_mu_);
+
+  absl::Mutex watchers_mu_;
+  std::vector<WatchReactor*> watchers_ ABSL_GUARDED_BY(watchers_mu_);
+  bool stop_ticker_ ABSL_GUARDED_BY(watchers_mu_) = false;
+  std::thread ticker_;
+
+  // Backups run on their own threads, joined when the service goes.
+  absl::Mutex backups_mu_;
+  std::vector<std::thread> backups_ ABSL_GUARDED_BY(backups_mu_);
+};
+
+// Checks that `relative` names a new file inside `dir` and returns its full
+// path. InvalidArgument for an empty or absolute path, or one that leaves
+// `dir` (through "..", or a symbolic link); AlreadyExists for an existing
+// file; FailedPrecondition when `dir` is empty or missing.
+absl::StatusOr<std::string> ResolveBackupPath(const std::string& dir, const std::string& relative);
+
+}  // namespace ccbeta::service
+
+#endif  // CCBETA_SERVER_SERVICE_ESTIMATORS_SERVICE_H_

@@ -1,0 +1,27 @@
+// Conversions between the wire messages of ccbeta.v1 and the core's types.
+// Rule parameters left unset on the wire take the paper's defaults.
+
+#ifndef CCBETA_SERVER_SERVICE_PROTO_CONVERT_H_
+#define CCBETA_SERVER_SERVICE_PROTO_CONVERT_H_
+
+#include <cstdint>
+
+#include "absl/status/statusor.h"
+#include "ccbeta/v1/ccbeta.pb.h"
+#include "server/estimator/registry.h"
+
+namespace ccbeta::service {
+
+// InvalidArgument for a bad rule parameter or an unknown enum value.
+absl::StatusOr<StepSizeRule> RuleFromProto(const v1::Rule& rule);
+void RuleToProto(const StepSizeRule& rule, v1::Rule* out);
+
+// Name, shape, rule, initial estimate and description of `table`.
+absl::StatusOr<TableConfig> ConfigFromProto(const v1::Table& table);
+void TableToProto(const TableInfo& info, v1::Table* out);
+
+void EntryToProto(uint64_t key, const EntryState& state, v1::Entry* out);
+
+}  // namespace ccbeta::service
+
+#endif  // CCBETA_SERVER_SERVICE_PROTO_CONVERT_H_

@@ -1,0 +1,4 @@
+add_executable(service_test service_test.cc)
+target_link_libraries(service_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
+ccbeta_warnings(service_test)
+gtest_discover_tests(service_test DISCOVERY_TIMEOUT 60)

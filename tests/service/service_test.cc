@@ -1,0 +1,538 @@
+// Every rpc of ccbeta.v1.Estimators against a real server (in process, on a
+// unix socket, with a real SQLite file), through the client library and, for
+// the stream protocol, the raw stub.
+
+#include <grpcpp/create_channel.h>
+#include <grpcpp/generic/generic_stub.h>
+#include <grpcpp/health_check_service_interface.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+
+#include "absl/synchronization/notification.h"
+#include "client/client.h"
+#include "gtest/gtest.h"
+#include "server/ccbeta_server.h"
+
+namespace ccbeta {
+namespace {
+
+namespace fs = std::filesystem;
+using grpc::StatusCode;
+
+class ServiceTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::path(::testing::TempDir()) /
+           ("svc_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_ / "backups");
+    options_.listen = "unix:" + (dir_ / "sock").string();
+    options_.db = (dir_ / "ccbeta.db").string();
+    options_.backup_dir = (dir_ / "backups").string();
+    options_.limits.max_entries_per_table = 1 << 20;
+    options_.limits.max_tables = 8;
+    StartServer();
+  }
+  void TearDown() override {
+    client_.reset();
+    server_.reset();
+    fs::remove_all(dir_);
+  }
+  void StartServer() {
+    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
+    ASSERT_TRUE(server.ok()) << server.status();
+    server_ = std::move(*server);
+    channel_ = grpc::CreateChannel(options_.listen, grpc::InsecureChannelCredentials());
+    stub_ = v1::Estimators::NewStub(channel_);
+    client_ = std::make_unique<Client>(v1::Estimators::NewStub(channel_), Client::Options());
+  }
+  void RestartServer() {
+    client_.reset();
+    ASSERT_TRUE(server_->Shutdown().ok());
+    server_.reset();
+    StartServer();
+  }
+  v1::Table Spec(const std::string& name, std::vector<uint32_t> shape = {16, 4}) {
+    v1::Table t;
+    t.set_name(name);
+    for (uint32_t d : shape) t.add_shape(d);
+    return t;
+  }
+  // Every entry of a table, for bit-for-bit comparisons.
+  std::vector<v1::Entry> All(const std::string& table) {
+    std::vector<v1::Entry> out;
+    EXPECT_TRUE(client_
+                    ->Scan(table, 0, 0,
+                           [&](const v1::ScanResponse& page) {
+                             out.insert(out.end(), page.entries().begin(), page.entries().end());
+                           })
+                    .ok());
+    return out;
+  }
+
+  fs::path dir_;
+  ServerOptions options_;
+  std::unique_ptr<CcbetaServer> server_;
+  std::shared_ptr<grpc::Channel> channel_;
+  std::unique_ptr<v1::Estimators::Stub> stub_;
+  std::unique_ptr<Client> client_;
+};
+
+bool SameEntries(const std::vector<v1::Entry>& a, const std::vector<v1::Entry>& b) {
+  if (a.size() != b.size()) return false;
+  for (size_t i = 0; i < a.size(); ++i) {
+    if (a[i].SerializeAsString() != b[i].SerializeAsString()) return false;
+  }
+  return true;
+}
+
+// A raw Update stream, to test the protocol itself.
+class RawStream {
+ public:
+  explicit RawStream(v1::Estimators::Stub* stub) : stream_(stub->Update(&context_)) {}
+  bool Open(const std::string& producer, bool durable = false) {
+    v1::UpdateRequest r;
+    r.mutable_open()->set_producer_id(producer);
+    r.mutable_open()->set_ack_when_durable(durable);
+    return stream_->Write(r);
+  }
+  bool Batch(uint64_t seq, const std::string& table, std::vector<uint64_t> keys,
+             std::vector<double> values) {
+    v1::UpdateRequest r;
+    r.mutable_batch()->set_seq(seq);
+    r.mutable_batch()->set_table(table);
+    for (uint64_t k : keys) r.mutable_batch()->add_keys(k);
+    for (double v : values) r.mutable_batch()->add_values(v);
+    return stream_->Write(r);
+  }
+  // The next response that is not a bare durability reply.
+  bool Next(v1::UpdateResponse* out) {
+    while (stream_->Read(out)) {
+      if (out->kind_case() != v1::UpdateResponse::KIND_NOT_SET) return true;
+    }
+    return false;
+  }
+  grpc::Status Finish() {
+    stream_->WritesDone();
+    v1::UpdateResponse ignored;
+    while (stream_->Read(&ignored)) {
+    }
+    return stream_->Finish();
+  }
+  grpc::ClientReaderWriter<v1::UpdateRequest, v1::UpdateResponse>* get() { return stream_.get(); }
+
+ private:
+  grpc::ClientContext context_;
+  std::unique_ptr<grpc::ClientReaderWriter<v1::UpdateRequest, v1::UpdateResponse>> stream_;
+};
+
+TEST_F(ServiceTest, CreateTableSucceedsAndIsIdempotent) {
+  absl::StatusOr<v1::Table> t = client_->CreateTable(Spec("q"));
+  ASSERT_TRUE(t.ok()) << t.status();
+  EXPECT_EQ(t->entries(), 64u);
+  EXPECT_TRUE(t->rule().has_ccbeta());
+  EXPECT_EQ(t->rule().ccbeta().k(), 0.9);  // unset parameters take the paper's values
+  // Same again, with the defaults now spelled out: identical, so OK.
+  v1::Table explicit_defaults = Spec("q");
+  explicit_defaults.mutable_rule()->mutable_ccbeta()->set_k(0.9);
+  EXPECT_TRUE(client_->CreateTable(explicit_defaults).ok());
+  v1::Table different = Spec("q");
+  different.mutable_rule()->mutable_fixed()->set_beta(0.1);
+  EXPECT_EQ(client_->CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  EXPECT_EQ(client_->ListTables()->size(), 1u);
+}
+
+TEST_F(ServiceTest, CreateTableRejectsBadRequestsWithSpecificCodes) {
+  v1::Table bad_name = Spec("Bad Name");
+  EXPECT_EQ(client_->CreateTable(bad_name).status().code(), absl::StatusCode::kInvalidArgument);
+  v1::Table bad_k = Spec("k");
+  bad_k.mutable_rule()->mutable_ccbeta()->set_k(1.5);
+  absl::StatusOr<v1::Table> r = client_->CreateTable(bad_k);
+  EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(r.status().message().find("k must"), absl::string_view::npos);
+  v1::Table bad_beta = Spec("b");
+  bad_beta.mutable_rule()->mutable_fixed()->set_beta(0);
+  EXPECT_EQ(client_->CreateTable(bad_beta).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->CreateTable(Spec("z", {4, 0})).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->CreateTable(Spec("e", {})).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->CreateTable(Spec("big", {1 << 20, 2})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  v1::Table nan = Spec("n");
+  nan.set_initial_estimate(std::numeric_limits<double>::quiet_NaN());
+  EXPECT_EQ(client_->CreateTable(nan).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(client_->ListTables()->empty());  // nothing was created
+}
+
+TEST_F(ServiceTest, GetListDeleteReset) {
+  EXPECT_EQ(client_->GetTable("q").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(client_->DeleteTable("q").code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(client_->ResetTable("q").status().code(), absl::StatusCode::kNotFound);
+  ASSERT_TRUE(client_->CreateTable(Spec("b")).ok());
+  ASSERT_TRUE(client_->CreateTable(Spec("a", {3})).ok());
+  absl::StatusOr<std::vector<v1::Table>> list = client_->ListTables();
+  ASSERT_EQ(list->size(), 2u);
+  EXPECT_EQ((*list)[0].name(), "a");
+  EXPECT_EQ((*list)[1].entries(), 64u);
+
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  ASSERT_TRUE(s.Batch(1, "a", {0, 1, 2}, {1, 2, 3}));
+  ASSERT_TRUE(s.Next(&r));
+  EXPECT_EQ(client_->GetTable("a")->total_updates(), 3u);
+  absl::StatusOr<v1::Table> reset = client_->ResetTable("a");
+  ASSERT_TRUE(reset.ok());
+  EXPECT_EQ(reset->total_updates(), 0u);
+  EXPECT_EQ((*client_->Lookup("a", std::vector<uint64_t>{1}))[0].count(), 0u);
+  EXPECT_TRUE(client_->DeleteTable("a").ok());
+  EXPECT_EQ(client_->GetTable("a").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_TRUE(s.Finish().ok());
+}
+
+TEST_F(ServiceTest, UpdateAppliesAndReportsPerKeyResults) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("robot/q"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  ASSERT_TRUE(r.has_opened());
+  EXPECT_EQ(r.opened().last_applied_seq(), 0u);
+  ASSERT_TRUE(s.Batch(1, "q", {5, 5}, {0.5, 0.7}));
+  ASSERT_TRUE(s.Next(&r));
+  ASSERT_TRUE(r.has_result());
+  const v1::BatchResult& b = r.result();
+  EXPECT_EQ(b.seq(), 1u);
+  EXPECT_EQ(b.error_code(), 0);
+  ASSERT_EQ(b.estimates_size(), 2);
+  // First update beta = 1; second cc = 1/sqrt(1.9) (see the rule tests).
+  EXPECT_EQ(b.estimates(0), 0.5);
+  EXPECT_EQ(b.betas(0), 1.0);
+  EXPECT_NEAR(b.betas(1), 1 / std::sqrt(1.9), 1e-12);
+  EXPECT_NEAR(b.ccs(1), 1 / std::sqrt(1.9), 1e-12);
+  EXPECT_EQ(b.counts(1), 2u);
+  std::vector<v1::Entry> e = *client_->Lookup("q", std::vector<uint64_t>{5});
+  EXPECT_EQ(e[0].estimate(), b.estimates(1));
+  EXPECT_EQ(e[0].count(), 2u);
+  EXPECT_TRUE(s.Finish().ok());
+}
+
+TEST_F(ServiceTest, UpdateDuplicatesGapsAndBadBatchesChangeNothing) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  ASSERT_TRUE(s.Batch(1, "q", {1, 2}, {1.0, 2.0}));
+  ASSERT_TRUE(s.Next(&r));
+  const std::vector<v1::Entry> before = All("q");
+
+  ASSERT_TRUE(s.Batch(1, "q", {1, 2}, {9.0, 9.0}));  // a resend
+  ASSERT_TRUE(s.Next(&r));
+  EXPECT_TRUE(r.result().duplicate());
+  EXPECT_EQ(r.result().estimates_size(), 0);
+
+  struct Bad {
+    uint64_t seq;
+    std::string table;
+    std::vector<uint64_t> keys;
+    std::vector<double> values;
+    int code;
+    const char* names;
+  };
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  const double inf = std::numeric_limits<double>::infinity();
+  const std::vector<Bad> bad = {
+      {3, "q", {1}, {1.0}, static_cast<int>(StatusCode::OUT_OF_RANGE), "expected seq 2"},
+      {2, "q", {1, 2, 3}, {1.0, nan, 3.0}, static_cast<int>(StatusCode::INVALID_ARGUMENT),
+       "index 1"},
+      {2, "q", {1, 2}, {-inf, 1.0}, static_cast<int>(StatusCode::INVALID_ARGUMENT), "index 0"},
+      {2, "q", {1, 64}, {1.0, 1.0}, static_cast<int>(StatusCode::OUT_OF_RANGE), "index 1"},
+      {2, "q", {1, 2}, {1.0}, static_cast<int>(StatusCode::INVALID_ARGUMENT), "differ"},
+      {2, "nope", {1}, {1.0}, static_cast<int>(StatusCode::NOT_FOUND), "nope"},
+  };
+  for (const Bad& b : bad) {
+    ASSERT_TRUE(s.Batch(b.seq, b.table, b.keys, b.values));
+    ASSERT_TRUE(s.Next(&r)) << b.names;
+    EXPECT_EQ(r.result().error_code(), b.code) << b.names;
+    EXPECT_NE(r.result().error_message().find(b.names), std::string::npos)
+        << r.result().error_message();
+    EXPECT_EQ(r.result().estimates_size(), 0);
+  }
+  EXPECT_TRUE(SameEntries(All("q"), before));
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 2u);
+  // The stream is still open, and seq 2 was never consumed.
+  ASSERT_TRUE(s.Batch(2, "q", {3}, {4.0}));
+  ASSERT_TRUE(s.Next(&r));
+  EXPECT_EQ(r.result().error_code(), 0);
+  EXPECT_EQ(r.result().counts(0), 1u);
+  EXPECT_TRUE(s.Finish().ok());
+}
+
+TEST_F(ServiceTest, UpdateProtocolViolationsEndTheStream) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  {
+    RawStream s(stub_.get());
+    ASSERT_TRUE(s.Batch(1, "q", {1}, {1.0}));  // no open first
+    EXPECT_EQ(s.Finish().error_code(), StatusCode::FAILED_PRECONDITION);
+  }
+  {
+    RawStream s(stub_.get());
+    ASSERT_TRUE(s.Open("p"));
+    ASSERT_TRUE(s.Open("p"));
+    EXPECT_EQ(s.Finish().error_code(), StatusCode::FAILED_PRECONDITION);
+  }
+  {
+    RawStream s(stub_.get());
+    ASSERT_TRUE(s.Open(""));
+    EXPECT_EQ(s.Finish().error_code(), StatusCode::INVALID_ARGUMENT);
+  }
+  {
+    RawStream s(stub_.get());
+    v1::UpdateRequest empty;
+    ASSERT_TRUE(s.get()->Write(empty));
+    EXPECT_EQ(s.Finish().error_code(), StatusCode::INVALID_ARGUMENT);
+  }
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 0u);
+}
+
+TEST_F(ServiceTest, ANewerStreamForTheSameProducerAbortsTheOlder) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  RawStream old_stream(stub_.get());
+  ASSERT_TRUE(old_stream.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(old_stream.Next(&r));
+  ASSERT_TRUE(old_stream.Batch(1, "q", {1}, {1.0}));
+  ASSERT_TRUE(old_stream.Next(&r));
+  RawStream newer(stub_.get());
+  ASSERT_TRUE(newer.Open("p"));
+  ASSERT_TRUE(newer.Next(&r));
+  EXPECT_EQ(r.opened().last_applied_seq(), 1u);  // resume after what the old one applied
+  EXPECT_EQ(old_stream.Finish().error_code(), StatusCode::ABORTED);
+  ASSERT_TRUE(newer.Batch(2, "q", {1}, {1.0}));
+  ASSERT_TRUE(newer.Next(&r));
+  EXPECT_EQ(r.result().error_code(), 0);
+  EXPECT_TRUE(newer.Finish().ok());
+}
+
+TEST_F(ServiceTest, DurableSeqAdvancesAndDurableModeHoldsReplies) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  {
+    RawStream s(stub_.get());
+    ASSERT_TRUE(s.Open("fast"));
+    v1::UpdateResponse r;
+    ASSERT_TRUE(s.Next(&r));
+    ASSERT_TRUE(s.Batch(1, "q", {1}, {1.0}));
+    // Read until a response reports seq 1 durable (a bare durability reply
+    // or the result itself); bounded by the stream's own deadline-free
+    // reads, the committer commits within milliseconds.
+    bool durable = false;
+    for (int i = 0; i < 100 && !durable; ++i) {
+      ASSERT_TRUE(s.get()->Read(&r));
+      durable = r.durable_seq() >= 1;
+    }
+    EXPECT_TRUE(durable);
+    EXPECT_TRUE(s.Finish().ok());
+  }
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("careful", /*durable=*/true));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  for (uint64_t seq = 1; seq <= 5; ++seq) {
+    ASSERT_TRUE(s.Batch(seq, "q", {seq}, {1.0}));
+    ASSERT_TRUE(s.Next(&r));
+    EXPECT_EQ(r.result().seq(), seq);
+    EXPECT_GE(r.durable_seq(), seq);  // held until durable
+  }
+  EXPECT_TRUE(s.Finish().ok());
+  absl::StatusOr<uint64_t> synced = client_->Sync("careful");
+  ASSERT_TRUE(synced.ok());
+  EXPECT_EQ(*synced, 5u);
+}
+
+TEST_F(ServiceTest, LookupScanAndTheirErrors) {
+  ASSERT_TRUE(client_->CreateTable(Spec("big", {10000})).ok());
+  EXPECT_EQ(client_->Lookup("none", std::vector<uint64_t>{1}).status().code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_EQ(client_->Lookup("big", std::vector<uint64_t>{1, 10000}).status().code(),
+            absl::StatusCode::kOutOfRange);
+  std::vector<v1::Entry> e = *client_->Lookup("big", std::vector<uint64_t>{7, 7, 3});
+  ASSERT_EQ(e.size(), 3u);
+  EXPECT_EQ(e[2].key(), 3u);
+  int pages = 0;
+  uint64_t seen = 0, next = 9000;
+  ASSERT_TRUE(client_
+                  ->Scan("big", 9000, 0,
+                         [&](const v1::ScanResponse& page) {
+                           ++pages;
+                           for (const v1::Entry& entry : page.entries()) {
+                             EXPECT_EQ(entry.key(), next++);
+                             ++seen;
+                           }
+                         })
+                  .ok());
+  EXPECT_EQ(seen, 1000u);
+  seen = 0;
+  ASSERT_TRUE(client_->Scan("big", 0, 0, [&](const v1::ScanResponse& p) {
+                seen += p.entries_size();
+                ++pages;
+              }).ok());
+  EXPECT_EQ(seen, 10000u);
+  EXPECT_GE(pages, 1 + 3);  // 10,000 entries come in pages of at most 4,096
+  ASSERT_TRUE(client_->Scan("big", 10, 5, [&](const v1::ScanResponse& p) {
+                EXPECT_EQ(p.entries_size(), 5);
+              }).ok());
+  EXPECT_EQ(client_->Scan("big", 10000, 0, [](const v1::ScanResponse&) {}).code(),
+            absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(client_->Scan("none", 0, 0, [](const v1::ScanResponse&) {}).code(),
+            absl::StatusCode::kNotFound);
+}
+
+TEST_F(ServiceTest, WatchSendsTheStateThenOnlyChanges) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q", {200})).ok());
+  v1::WatchRequest request;
+  request.set_table("q");
+  request.add_keys(3);
+  request.add_keys(150);
+  request.set_min_interval_ms(10);
+  std::vector<v1::WatchResponse> got;
+  absl::Notification first;
+  std::thread watcher([&] {
+    EXPECT_TRUE(client_
+                    ->Watch(request, absl::Seconds(30),
+                            [&](const v1::WatchResponse& r) {
+                              got.push_back(r);
+                              if (got.size() == 1) first.Notify();
+                              return got.size() < 2;
+                            })
+                    .ok());
+  });
+  ASSERT_TRUE(first.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  ASSERT_TRUE(s.Batch(1, "q", {150, 151, 150}, {1, 1, 2}));  // 151 is not watched
+  ASSERT_TRUE(s.Next(&r));
+  watcher.join();
+  ASSERT_EQ(got.size(), 2u);
+  EXPECT_EQ(got[0].entries_size(), 2);
+  ASSERT_EQ(got[1].entries_size(), 1);  // coalesced: key 150 once, at its latest state
+  EXPECT_EQ(got[1].entries(0).key(), 150u);
+  EXPECT_EQ(got[1].entries(0).count(), 2u);
+  EXPECT_TRUE(s.Finish().ok());
+
+  v1::WatchRequest missing;
+  missing.set_table("none");
+  EXPECT_EQ(client_->Watch(missing, absl::Seconds(5), [](const v1::WatchResponse&) {
+              return true;
+            }).code(),
+            absl::StatusCode::kNotFound);
+}
+
+TEST_F(ServiceTest, BackupWritesALoadableCopyInsideTheFolderOnly) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  ASSERT_TRUE(s.Batch(1, "q", {1, 2, 3}, {1, 2, 3}));
+  ASSERT_TRUE(s.Next(&r));
+  EXPECT_TRUE(s.Finish().ok());
+  ASSERT_TRUE(client_->Sync("p").ok());
+
+  absl::StatusOr<uint64_t> bytes = client_->Backup("snap.db");
+  ASSERT_TRUE(bytes.ok()) << bytes.status();
+  EXPECT_EQ(*bytes, fs::file_size(dir_ / "backups" / "snap.db"));
+  EXPECT_EQ(client_->Backup("snap.db").status().code(), absl::StatusCode::kAlreadyExists);
+  for (const char* escape : {"", "../x.db", "/tmp/x.db", "a/../../x.db", "nodir/x.db"}) {
+    EXPECT_EQ(client_->Backup(escape).status().code(), absl::StatusCode::kInvalidArgument)
+        << escape;
+  }
+  fs::create_symlink(dir_, dir_ / "backups" / "link");
+  EXPECT_EQ(client_->Backup("link/x.db").status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_FALSE(fs::exists(dir_ / "x.db"));
+
+  // The copy serves as a database of its own.
+  const std::vector<v1::Entry> live = All("q");
+  client_.reset();
+  ASSERT_TRUE(server_->Shutdown().ok());
+  server_.reset();
+  options_.db = (dir_ / "backups" / "snap.db").string();
+  StartServer();
+  EXPECT_TRUE(SameEntries(All("q"), live));
+}
+
+TEST_F(ServiceTest, BackupIsRefusedWithoutABackupDir) {
+  client_.reset();
+  server_.reset();
+  options_.backup_dir.clear();
+  StartServer();
+  EXPECT_EQ(client_->Backup("x.db").status().code(), absl::StatusCode::kFailedPrecondition);
+}
+
+TEST_F(ServiceTest, HealthIsServing) {
+  grpc::ClientContext context;
+  // grpc.health.v1.Health/Check with an empty request (the overall status).
+  grpc::Slice empty("");  // an empty HealthCheckRequest: the server's overall status
+  grpc::ByteBuffer request(&empty, 1), response;
+  grpc::GenericStub generic(channel_);
+  absl::Notification done;
+  grpc::Status status;
+  generic.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
+                    &response, [&](grpc::Status s) {
+                      status = s;
+                      done.Notify();
+                    });
+  ASSERT_TRUE(done.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  ASSERT_TRUE(status.ok()) << status.error_message();
+  std::vector<grpc::Slice> slices;
+  ASSERT_TRUE(response.Dump(&slices).ok());
+  std::string bytes;
+  for (const grpc::Slice& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
+  EXPECT_EQ(bytes, std::string("\x08\x01", 2));  // HealthCheckResponse{status: SERVING}
+}
+
+TEST_F(ServiceTest, RestartKeepsEveryEntryBitForBit) {
+  v1::Table spec = Spec("q", {256, 4});
+  ASSERT_TRUE(client_->CreateTable(spec).ok());
+  v1::Table fixed = Spec("f", {100});
+  fixed.mutable_rule()->mutable_fixed()->set_beta(0.3);
+  ASSERT_TRUE(client_->CreateTable(fixed).ok());
+  {
+    UpdateStream::Options o;
+    o.producer_id = "robot";
+    std::atomic<int> results{0};
+    auto stream = *UpdateStream::Open(client_->stub(), o,
+                                      [&](const UpdateStream::Result& r) {
+                                        EXPECT_TRUE(r.status.ok()) << r.status;
+                                        ++results;
+                                      });
+    uint64_t x = 12345;
+    for (int i = 0; i < 20000; ++i) {
+      x = x * 6364136223846793005u + 1442695040888963407u;
+      ASSERT_TRUE(stream->Add(i % 3 ? "q" : "f", (x >> 33) % (i % 3 ? 1024 : 100),
+                              static_cast<double>(x >> 11) * 0x1.0p-53)
+                      .ok());
+    }
+    ASSERT_TRUE(stream->Drain(absl::Seconds(60), /*durable=*/true).ok());
+    EXPECT_GT(results.load(), 0);
+  }
+  const std::vector<v1::Entry> q = All("q"), f = All("f");
+  const v1::Table before = *client_->GetTable("q");
+  RestartServer();
+  EXPECT_TRUE(SameEntries(All("q"), q));
+  EXPECT_TRUE(SameEntries(All("f"), f));
+  EXPECT_EQ(client_->GetTable("q")->SerializeAsString(), before.SerializeAsString());
+}
+
+}  // namespace
+}  // namespace ccbeta
