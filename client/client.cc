@@ -29,6 +29,11 @@ std::chrono::system_clock::time_point Deadline(absl::Duration timeout) {
 std::unique_ptr<Client> Client::Connect(const std::string& target, const Options& options) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(-1);
+  const int min_ms = static_cast<int>(absl::ToInt64Milliseconds(options.min_reconnect_backoff));
+  const int max_ms = static_cast<int>(absl::ToInt64Milliseconds(options.max_reconnect_backoff));
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, min_ms);
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, min_ms);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, max_ms);
   auto channel = grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
   return std::make_unique<Client>(v1::Estimators::NewStub(channel), options);
 }
@@ -334,7 +339,6 @@ void UpdateStream::Serve() {
       const uint64_t last = response.opened().last_applied_seq();
       absl::MutexLock lock(&mu_);
       durable_ = std::max(durable_, response.durable_seq());
-      if (next_seq_ == 0) next_seq_ = last + 1;
       // Reconcile what we hold with what the server applied.
       for (Frame& f : sent_) {
         f.awaiting = false;
@@ -350,12 +354,13 @@ void UpdateStream::Serve() {
         }
       }
       // The server expects last + 1 next: everything we hold above it is
-      // resent in order; new batches follow.
+      // resent in order (the writer sends held frames whose seq is
+      // next_seq_ before new ones), then new batches follow.
       uint64_t expected = last + 1;
       for (Frame& f : sent_) {
         if (f.seq > last) f.seq = expected++;
       }
-      next_seq_ = expected;
+      next_seq_ = last + 1;
       TrimDurableLocked();
     }
   }

@@ -57,6 +57,11 @@ class Client {
  public:
   struct Options {
     absl::Duration timeout = absl::Seconds(30);  // per unary call
+    // How soon a channel tries again after losing the server. gRPC's
+    // defaults (1 s, growing to 120 s) are far too slow for a robot whose
+    // server restarts.
+    absl::Duration min_reconnect_backoff = absl::Milliseconds(100);
+    absl::Duration max_reconnect_backoff = absl::Seconds(2);
   };
 
   // A client over an insecure channel to `target` ("host:port" or

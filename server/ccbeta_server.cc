@@ -61,6 +61,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
     s->committer_->Stop().IgnoreError();
     return absl::UnavailableError(absl::StrCat("cannot listen on ", options.listen));
   }
+  if (options.listen.rfind("unix:", 0) == 0) s->port_ = 0;  // gRPC reports 1 for sockets
   if (grpc::HealthCheckServiceInterface* health = s->server_->GetHealthCheckService()) {
     health->SetServingStatus(true);
   }

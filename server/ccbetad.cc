@@ -96,9 +96,11 @@ int main(int argc, char** argv) {
                          absl::IsDataLoss(server.status());
     return refused ? 2 : 1;
   }
-  std::fprintf(stderr, "ccbetad: serving on %s (port %d), database %s: %s\n",
-               options.listen.c_str(), (*server)->port(), options.db.c_str(),
-               (*server)->startup_summary().c_str());
+  const std::string where = (*server)->port() != 0 && options.listen.rfind("unix:", 0) != 0
+                              ? absl::StrCat(options.listen, " (port ", (*server)->port(), ")")
+                              : options.listen;
+  std::fprintf(stderr, "ccbetad: serving on %s, database %s: %s\n", where.c_str(),
+               options.db.c_str(), (*server)->startup_summary().c_str());
   std::fflush(stderr);
 
   char byte;

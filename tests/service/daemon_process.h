@@ -1,0 +1,97 @@
+// A real `ccbetad` process for tests: started with fork/exec, stopped with
+// SIGTERM or killed with SIGKILL, restarted on the same database.
+
+#ifndef CCBETA_TESTS_SERVICE_DAEMON_PROCESS_H_
+#define CCBETA_TESTS_SERVICE_DAEMON_PROCESS_H_
+
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <string>
+#include <vector>
+
+#include "absl/time/clock.h"
+#include "client/client.h"
+
+namespace ccbeta::testing {
+
+class DaemonProcess {
+ public:
+  DaemonProcess(std::string binary, std::vector<std::string> args)
+      : binary_(std::move(binary)), args_(std::move(args)) {}
+  ~DaemonProcess() {
+    if (pid_ > 0) Kill();
+  }
+
+  // Starts the process; returns false if it could not be started.
+  bool Start() {
+    pid_ = fork();
+    if (pid_ < 0) return false;
+    if (pid_ == 0) {
+      std::vector<char*> argv;
+      argv.push_back(const_cast<char*>(binary_.c_str()));
+      for (std::string& a : args_) argv.push_back(a.data());
+      argv.push_back(nullptr);
+      execv(binary_.c_str(), argv.data());
+      _exit(127);
+    }
+    return true;
+  }
+
+  // Polls `target` with ListTables until it answers, at most `timeout`.
+  bool WaitServing(const std::string& target, absl::Duration timeout) {
+    Client::Options options;
+    options.timeout = absl::Milliseconds(200);
+    const absl::Time end = absl::Now() + timeout;
+    while (absl::Now() < end) {
+      // A new channel each time: a channel that failed to connect waits out
+      // its reconnect backoff before trying again.
+      if (Client::Connect(target, options)->ListTables().ok()) return true;
+      if (Exited()) return false;
+      absl::SleepFor(absl::Milliseconds(10));
+    }
+    return false;
+  }
+
+  // SIGKILL and reap: the crash.
+  void Kill() {
+    kill(pid_, SIGKILL);
+    Wait();
+  }
+
+  // SIGTERM; returns the exit code (-1 if killed by a signal).
+  int Stop() {
+    kill(pid_, SIGTERM);
+    return Wait();
+  }
+
+  // Waits for the process and returns its exit code (-1 for a signal).
+  int Wait() {
+    int status = 0;
+    while (waitpid(pid_, &status, 0) < 0 && errno == EINTR) {
+    }
+    pid_ = -1;
+    return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  }
+
+  bool Exited() {
+    int status = 0;
+    if (waitpid(pid_, &status, WNOHANG) == pid_) {
+      exit_code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+      pid_ = -1;
+      return true;
+    }
+    return false;
+  }
+
+ private:
+  std::string binary_;
+  std::vector<std::string> args_;
+  pid_t pid_ = -1;
+  int exit_code_ = 0;
+};
+
+}  // namespace ccbeta::testing
+
+#endif  // CCBETA_TESTS_SERVICE_DAEMON_PROCESS_H_
