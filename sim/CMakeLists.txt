@@ -11,3 +11,8 @@ ccbeta_warnings(ccbeta_paper)
 add_executable(ccbeta-paper paper/main.cc)
 target_link_libraries(ccbeta-paper PRIVATE ccbeta_paper CLI11::CLI11)
 ccbeta_warnings(ccbeta-paper)
+
+# The quick start's learner: the noisy step streamed through ccbetad.
+add_executable(ccbeta-demo demo/noisy_step_demo.cc)
+target_link_libraries(ccbeta-demo PRIVATE ccbeta_client CLI11::CLI11)
+ccbeta_warnings(ccbeta-demo)
