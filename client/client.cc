@@ -193,7 +193,8 @@ size_t UpdateStream::RetainedLocked() const {
   return n;
 }
 
-void UpdateStream::CloseBatchLocked(const std::string& table) {
+void UpdateStream::CloseBatchLocked(const std::string& name) {
+  const std::string table = name;  // `name` may be a key of the maps erased below
   auto it = open_.find(table);
   if (it == open_.end()) return;
   unsent_.push_back(std::move(it->second));
@@ -288,10 +289,11 @@ uint64_t UpdateStream::reconnects() const {
 }
 
 void UpdateStream::TrimDurableLocked() {
+  const uint64_t durable = durable_;
   sent_.erase(std::remove_if(sent_.begin(), sent_.end(),
-                             [this](const Frame& f) {
+                             [durable](const Frame& f) {
                                return !f.abandoned && !f.awaiting && f.delivered &&
-                                      f.seq <= durable_;
+                                      f.seq <= durable;
                              }),
               sent_.end());
 }

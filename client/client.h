@@ -51,7 +51,6 @@
 
 namespace ccbeta {
 
-namespace v1 = ::ccbeta::v1;
 
 class Client {
  public:
@@ -168,7 +167,7 @@ class UpdateStream {
   void Run();  // connection thread: connect, resend, send, reconnect
   // One connection's life; returns when it breaks or the stream closes.
   void Serve() ABSL_LOCKS_EXCLUDED(mu_);
-  void CloseBatchLocked(const std::string& table) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void CloseBatchLocked(const std::string& name) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void TrimDurableLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   size_t RetainedLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 

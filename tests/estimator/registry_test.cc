@@ -2,6 +2,7 @@
 
 #include <cstring>
 #include <map>
+#include <chrono>
 #include <thread>
 
 #include "gtest/gtest.h"
@@ -227,6 +228,8 @@ TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
         const std::vector<uint64_t> keys = {batch_key(i, s)};
         const std::vector<double> values = {static_cast<double>(s % 13)};
         ASSERT_TRUE(r.ApplyBatch(id, s, batch_table(s), keys, values, {}).ok());
+        // Pauses, so that cuts land while both writers are mid-stream.
+        if (s % 250 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(1));
       }
     });
   }
@@ -258,6 +261,7 @@ TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
   };
   EstimatorRegistry::Cut cut;
   bool done = false;
+  int mid_stream_cuts = 0;
   while (!done) {
     done = r.LastApplied("p0") == kBatches && r.LastApplied("p1") == kBatches;
     r.TakeCut(cut);
@@ -267,10 +271,13 @@ TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
       }
     }
     for (const auto& [id, seq] : cut.producers) disk_seq[id] = seq;
-    if (checked < 25 || done) check();
+    const bool mid_stream = !done && !cut.producers.empty();
+    if ((mid_stream && checked < 25) || done) check();
+    if (mid_stream) ++mid_stream_cuts;
   }
   for (std::thread& t : writers) t.join();
   EXPECT_EQ(disk_seq["p0"], static_cast<uint64_t>(kBatches));
+  EXPECT_GE(mid_stream_cuts, 2) << "the writers finished before the cuts could race them";
   EXPECT_GE(checked, 2);
 }
 
