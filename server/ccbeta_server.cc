@@ -82,6 +82,7 @@ absl::Status CcbetaServer::Shutdown() {
   auto durable = std::make_shared<absl::Notification>();
   committer_->WhenDurable(committer_->Ticket(), [durable](absl::Status) { durable->Notify(); });
   durable->WaitForNotificationWithTimeout(options_.shutdown_grace);
+  service_->CloseSessions();
   const auto deadline = std::chrono::system_clock::now() +
                         std::chrono::milliseconds(absl::ToInt64Milliseconds(options_.shutdown_grace));
   server_->Shutdown(deadline);

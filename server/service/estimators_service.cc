@@ -46,11 +46,18 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     PumpLocked();
   }
 
-  // The server is shutting down: read no more requests; finish with
-  // UNAVAILABLE once every queued reply is out.
-  void Drain() ABSL_LOCKS_EXCLUDED(mu_) {
+  // The server is shutting down: read no more requests.
+  void StopReading() ABSL_LOCKS_EXCLUDED(mu_) {
     absl::MutexLock lock(&mu_);
     draining_ = true;
+  }
+
+  // After the final commit: finish with UNAVAILABLE once every queued reply,
+  // and the last durability reply, is out.
+  void CloseWhenIdle() ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    draining_ = true;
+    close_when_idle_ = true;
     PumpLocked();
   }
 
@@ -253,7 +260,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     if (broken_ || finishing_ || (client_done_ && idle)) {
       finished_ = true;
       Finish(broken_ && !finishing_ ? grpc::Status::CANCELLED : final_status_);
-    } else if (draining_ && idle) {
+    } else if (close_when_idle_ && idle) {
       finished_ = true;
       Finish(Unavailable(
           "the server is shutting down: reconnect and resume after last_applied_seq"));
@@ -276,6 +283,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   bool broken_ ABSL_GUARDED_BY(mu_) = false;
   bool finishing_ ABSL_GUARDED_BY(mu_) = false;
   bool draining_ ABSL_GUARDED_BY(mu_) = false;
+  bool close_when_idle_ ABSL_GUARDED_BY(mu_) = false;
   bool finished_ ABSL_GUARDED_BY(mu_) = false;
   grpc::Status final_status_ ABSL_GUARDED_BY(mu_);
 };
@@ -471,12 +479,17 @@ void EstimatorsService::BeginShutdown() {
   shutting_down_.store(true);
   {
     absl::MutexLock lock(&sessions_mu_);
-    for (auto& [producer, reactor] : sessions_) reactor->Drain();
+    for (auto& [producer, reactor] : sessions_) reactor->StopReading();
   }
   // A watcher leaves the list only in OnDone, under this lock: every one in
   // it is alive while the lock is held.
   absl::MutexLock lock(&watchers_mu_);
   for (WatchReactor* w : watchers_) w->Stop();
+}
+
+void EstimatorsService::CloseSessions() {
+  absl::MutexLock lock(&sessions_mu_);
+  for (auto& [producer, reactor] : sessions_) reactor->CloseWhenIdle();
 }
 
 void EstimatorsService::OnDurable(const std::vector<std::pair<std::string, uint64_t>>& producers) {

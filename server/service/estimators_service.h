@@ -52,8 +52,11 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
       ABSL_LOCKS_EXCLUDED(sessions_mu_);
 
   // Shutting down: new update sessions and watches are refused with
-  // UNAVAILABLE; open watches end.
-  void BeginShutdown() ABSL_LOCKS_EXCLUDED(watchers_mu_);
+  // UNAVAILABLE, open watches end, update streams read no more requests.
+  void BeginShutdown() ABSL_LOCKS_EXCLUDED(watchers_mu_, sessions_mu_);
+  // After the final commit: update streams close with UNAVAILABLE once their
+  // replies (the last durability reply included) are out.
+  void CloseSessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
 
   grpc::ServerUnaryReactor* CreateTable(grpc::CallbackServerContext* context,
                                         const v1::CreateTableRequest* request,

@@ -536,3 +536,55 @@ TEST_F(ServiceTest, RestartKeepsEveryEntryBitForBit) {
 
 }  // namespace
 }  // namespace ccbeta
+
+namespace ccbeta {
+namespace {
+
+TEST_F(ServiceTest, OversizedMessageEndsTheStreamWithResourceExhausted) {
+  client_.reset();
+  server_.reset();
+  options_.max_message_bytes = 64 << 10;
+  StartServer();
+  ASSERT_TRUE(client_->CreateTable(Spec("q", {100000})).ok());
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  std::vector<uint64_t> keys(20000, 1);  // ~200 KB packed
+  std::vector<double> values(20000, 1.0);
+  s.Batch(1, "q", keys, values);
+  EXPECT_EQ(s.Finish().error_code(), StatusCode::RESOURCE_EXHAUSTED);
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 0u);
+}
+
+TEST_F(ServiceTest, ShutdownFlushesOpenStreamsAndKeepsWhatTheyApplied) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  for (uint64_t seq = 1; seq <= 20; ++seq) ASSERT_TRUE(s.Batch(seq, "q", {seq % 64}, {1.0}));
+  int results = 0;
+  uint64_t durable = 0;
+  while (results < 20 && s.get()->Read(&r)) {
+    if (r.has_result()) ++results;
+    durable = std::max(durable, r.durable_seq());
+  }
+  ASSERT_EQ(results, 20);
+  ASSERT_TRUE(server_->Shutdown().ok());
+  // The stream is told to reconnect, after a last durability reply.
+  while (s.get()->Read(&r)) durable = std::max(durable, r.durable_seq());
+  EXPECT_EQ(durable, 20u);
+  EXPECT_EQ(s.get()->Finish().error_code(), StatusCode::UNAVAILABLE);
+  server_.reset();
+  StartServer();
+  RawStream again(stub_.get());
+  ASSERT_TRUE(again.Open("p"));
+  ASSERT_TRUE(again.Next(&r));
+  EXPECT_EQ(r.opened().last_applied_seq(), 20u);
+  EXPECT_EQ(r.durable_seq(), 20u);
+  EXPECT_TRUE(again.Finish().ok());
+}
+
+}  // namespace
+}  // namespace ccbeta
