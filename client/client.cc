@@ -41,78 +41,65 @@ std::unique_ptr<Client> Client::Connect(const std::string& target, const Options
 Client::Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Options& options)
     : stub_(std::move(stub)), options_(options) {}
 
-void Client::Prepare(grpc::ClientContext& context) const {
+template <class Request, class Response>
+absl::StatusOr<Response> Client::Unary(
+    grpc::Status (v1::Estimators::StubInterface::*method)(grpc::ClientContext*, const Request&,
+                                                          Response*),
+    const Request& request) const {
+  grpc::ClientContext context;
   context.set_deadline(Deadline(options_.timeout));
+  Response response;
+  absl::Status s = FromGrpc((stub_.get()->*method)(&context, request, &response));
+  if (!s.ok()) return s;
+  return response;
 }
 
 absl::StatusOr<v1::Table> Client::CreateTable(const v1::Table& table) {
-  grpc::ClientContext context;
-  Prepare(context);
   v1::CreateTableRequest request;
   *request.mutable_table() = table;
-  v1::Table response;
-  absl::Status s = FromGrpc(stub_->CreateTable(&context, request, &response));
-  if (!s.ok()) return s;
-  return response;
+  return Unary(&v1::Estimators::StubInterface::CreateTable, request);
 }
 
 absl::StatusOr<v1::Table> Client::GetTable(const std::string& name) {
-  grpc::ClientContext context;
-  Prepare(context);
   v1::GetTableRequest request;
   request.set_name(name);
-  v1::Table response;
-  absl::Status s = FromGrpc(stub_->GetTable(&context, request, &response));
-  if (!s.ok()) return s;
-  return response;
+  return Unary(&v1::Estimators::StubInterface::GetTable, request);
 }
 
 absl::StatusOr<std::vector<v1::Table>> Client::ListTables() {
-  grpc::ClientContext context;
-  Prepare(context);
-  v1::ListTablesResponse response;
-  absl::Status s = FromGrpc(stub_->ListTables(&context, v1::ListTablesRequest(), &response));
-  if (!s.ok()) return s;
-  return std::vector<v1::Table>(response.tables().begin(), response.tables().end());
+  absl::StatusOr<v1::ListTablesResponse> response =
+      Unary(&v1::Estimators::StubInterface::ListTables, v1::ListTablesRequest());
+  if (!response.ok()) return response.status();
+  return std::vector<v1::Table>(response->tables().begin(), response->tables().end());
 }
 
 absl::Status Client::DeleteTable(const std::string& name) {
-  grpc::ClientContext context;
-  Prepare(context);
   v1::DeleteTableRequest request;
   request.set_name(name);
-  v1::DeleteTableResponse response;
-  return FromGrpc(stub_->DeleteTable(&context, request, &response));
+  return Unary(&v1::Estimators::StubInterface::DeleteTable, request).status();
 }
 
 absl::StatusOr<v1::Table> Client::ResetTable(const std::string& name) {
-  grpc::ClientContext context;
-  Prepare(context);
   v1::ResetTableRequest request;
   request.set_name(name);
-  v1::Table response;
-  absl::Status s = FromGrpc(stub_->ResetTable(&context, request, &response));
-  if (!s.ok()) return s;
-  return response;
+  return Unary(&v1::Estimators::StubInterface::ResetTable, request);
 }
 
 absl::StatusOr<std::vector<v1::Entry>> Client::Lookup(const std::string& table,
                                                       absl::Span<const uint64_t> keys) {
-  grpc::ClientContext context;
-  Prepare(context);
   v1::LookupRequest request;
   request.set_table(table);
-  for (uint64_t k : keys) request.add_keys(k);
-  v1::LookupResponse response;
-  absl::Status s = FromGrpc(stub_->Lookup(&context, request, &response));
-  if (!s.ok()) return s;
-  return std::vector<v1::Entry>(response.entries().begin(), response.entries().end());
+  request.mutable_keys()->Add(keys.begin(), keys.end());
+  absl::StatusOr<v1::LookupResponse> response =
+      Unary(&v1::Estimators::StubInterface::Lookup, request);
+  if (!response.ok()) return response.status();
+  return std::vector<v1::Entry>(response->entries().begin(), response->entries().end());
 }
 
 absl::Status Client::Scan(const std::string& table, uint64_t start_key, uint64_t limit,
                           const std::function<void(const v1::ScanResponse&)>& page) {
   grpc::ClientContext context;
-  Prepare(context);
+  context.set_deadline(Deadline(options_.timeout));
   v1::ScanRequest request;
   request.set_table(table);
   request.set_start_key(start_key);
@@ -145,25 +132,20 @@ absl::Status Client::Watch(const v1::WatchRequest& request, absl::Duration timeo
 }
 
 absl::StatusOr<uint64_t> Client::Sync(const std::string& producer_id) {
-  grpc::ClientContext context;
-  Prepare(context);
   v1::SyncRequest request;
   request.set_producer_id(producer_id);
-  v1::SyncResponse response;
-  absl::Status s = FromGrpc(stub_->Sync(&context, request, &response));
-  if (!s.ok()) return s;
-  return response.durable_seq();
+  absl::StatusOr<v1::SyncResponse> response = Unary(&v1::Estimators::StubInterface::Sync, request);
+  if (!response.ok()) return response.status();
+  return response->durable_seq();
 }
 
 absl::StatusOr<uint64_t> Client::Backup(const std::string& path) {
-  grpc::ClientContext context;
-  Prepare(context);
   v1::BackupRequest request;
   request.set_path(path);
-  v1::BackupResponse response;
-  absl::Status s = FromGrpc(stub_->Backup(&context, request, &response));
-  if (!s.ok()) return s;
-  return response.bytes();
+  absl::StatusOr<v1::BackupResponse> response =
+      Unary(&v1::Estimators::StubInterface::Backup, request);
+  if (!response.ok()) return response.status();
+  return response->bytes();
 }
 
 // --- UpdateStream ---

@@ -91,7 +91,12 @@ class Client {
   absl::StatusOr<uint64_t> Backup(const std::string& path);
 
  private:
-  void Prepare(grpc::ClientContext& context) const;
+  // One unary call with the configured deadline.
+  template <class Request, class Response>
+  absl::StatusOr<Response> Unary(
+      grpc::Status (v1::Estimators::StubInterface::*method)(grpc::ClientContext*,
+                                                            const Request&, Response*),
+      const Request& request) const;
 
   std::shared_ptr<v1::Estimators::StubInterface> stub_;
   Options options_;

@@ -1,4 +1,5 @@
 add_subdirectory(estimator)
 add_subdirectory(store)
 add_subdirectory(service)
+add_subdirectory(client)
 add_subdirectory(sim)
