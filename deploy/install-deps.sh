@@ -11,7 +11,7 @@ packages=(
   # libraries, found with find_package
   libabsl-dev libeigen3-dev libsqlite3-dev sqlite3
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
-  libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev
+  libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev nlohmann-json3-dev
   # figures
   gnuplot-nox
 )

@@ -1,4 +1,3 @@
-find_package(CLI11 CONFIG REQUIRED)
 
 add_library(ccbeta_paper
   paper/experiments.cc

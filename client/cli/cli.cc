@@ -1,0 +1,784 @@
+#include "client/cli/cli.h"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdlib>
+#include <deque>
+#include <fstream>
+#include <iostream>
+#include <limits>
+#include <map>
+#include <memory>
+#include <optional>
+#include <queue>
+#include <set>
+
+#include "CLI/CLI.hpp"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "absl/time/clock.h"
+#include "client/client.h"
+#include "nlohmann/json.hpp"
+
+namespace ccbeta::cli {
+namespace {
+
+using nlohmann::ordered_json;
+
+// --- parsing ---
+
+absl::StatusOr<double> ParseDouble(absl::string_view text, absl::string_view what) {
+  double v;
+  if (!absl::SimpleAtod(text, &v)) {
+    return absl::InvalidArgumentError(absl::StrCat(what, " \"", text, "\" is not a number"));
+  }
+  return v;
+}
+
+std::string MultiIndex(uint64_t key, const std::vector<uint32_t>& shape) {
+  std::vector<uint64_t> index(shape.size());
+  for (size_t i = shape.size(); i-- > 0;) {
+    index[i] = key % shape[i];
+    key /= shape[i];
+  }
+  return absl::StrJoin(index, ",");
+}
+
+std::vector<uint32_t> ShapeOf(const v1::Table& t) {
+  return std::vector<uint32_t>(t.shape().begin(), t.shape().end());
+}
+
+std::string ShapeText(const v1::Table& t) { return absl::StrJoin(t.shape(), "x"); }
+
+std::string RuleText(const v1::Rule& rule) {
+  switch (rule.kind_case()) {
+    case v1::Rule::kCcbeta: {
+      const v1::CcBetaRule& r = rule.ccbeta();
+      return absl::StrFormat("ccbeta(k=%g, min_beta=%g, max_beta=%g, %s, %s)", r.k(),
+                             r.min_beta(), r.max_beta(),
+                             r.normalisation() == v1::NORMALISATION_RAW ? "raw" : "sign",
+                             r.weighting() == v1::WEIGHTING_CC2 ? "cc2" : "cc");
+    }
+    case v1::Rule::kFixed:
+      return absl::StrFormat("fixed(beta=%g)", rule.fixed().beta());
+    case v1::Rule::kReducing:
+      return "reducing(1/i)";
+    default:
+      return "ccbeta";
+  }
+}
+
+// --- output ---
+
+// Numbers for machines: %.17g round-trips every double exactly.
+std::string Exact(double v) { return absl::StrFormat("%.17g", v); }
+
+ordered_json EntryJson(const v1::Entry& e, const std::vector<uint32_t>& shape) {
+  ordered_json j;
+  j["key"] = e.key();
+  j["index"] = MultiIndex(e.key(), shape);
+  j["estimate"] = e.estimate();
+  j["beta"] = e.beta();
+  j["cc"] = e.cc();
+  j["count"] = e.count();
+  j["variance"] = e.variance();
+  return j;
+}
+
+constexpr const char* kEntryCsvHeader = "key,index,estimate,beta,cc,count,variance\n";
+
+std::string EntryCsv(const v1::Entry& e, const std::vector<uint32_t>& shape) {
+  return absl::StrCat(e.key(), ",\"", MultiIndex(e.key(), shape), "\",", Exact(e.estimate()), ",",
+                      Exact(e.beta()), ",", Exact(e.cc()), ",", e.count(), ",",
+                      Exact(e.variance()), "\n");
+}
+
+constexpr const char* kEntryTableHeader = "%8s %10s %12s %8s %8s %10s %12s\n";
+
+std::string EntryRow(const v1::Entry& e, const std::vector<uint32_t>& shape) {
+  return absl::StrFormat("%8d %10s %12.6g %8.4f %8.4f %10d %12.6g\n", e.key(),
+                         MultiIndex(e.key(), shape), e.estimate(), e.beta(), e.cc(), e.count(),
+                         e.variance());
+}
+
+// Writes entries in one of the three formats as they come (so a dump of a
+// large table never holds it in memory).
+class EntryWriter {
+ public:
+  EntryWriter(std::ostream& out, std::string format, std::vector<uint32_t> shape)
+      : out_(out), format_(std::move(format)), shape_(std::move(shape)) {}
+  void Begin() {
+    if (format_ == "csv") out_ << kEntryCsvHeader;
+    if (format_ == "table") {
+      out_ << absl::StrFormat(kEntryTableHeader, "key", "index", "estimate", "beta", "cc",
+                              "count", "variance");
+    }
+    if (format_ == "json") out_ << "[";
+  }
+  void Write(const v1::Entry& e) {
+    if (format_ == "csv") {
+      out_ << EntryCsv(e, shape_);
+    } else if (format_ == "json") {
+      out_ << (first_ ? "\n  " : ",\n  ") << EntryJson(e, shape_).dump();
+    } else {
+      out_ << EntryRow(e, shape_);
+    }
+    first_ = false;
+  }
+  void End() {
+    if (format_ == "json") out_ << (first_ ? "]\n" : "\n]\n");
+  }
+
+ private:
+  std::ostream& out_;
+  const std::string format_;
+  const std::vector<uint32_t> shape_;
+  bool first_ = true;
+};
+
+ordered_json TableJson(const v1::Table& t) {
+  ordered_json j;
+  j["name"] = t.name();
+  j["shape"] = std::vector<uint32_t>(t.shape().begin(), t.shape().end());
+  j["rule"] = RuleText(t.rule());
+  j["initial_estimate"] = t.initial_estimate();
+  j["description"] = t.description();
+  j["entries"] = t.entries();
+  j["total_updates"] = t.total_updates();
+  return j;
+}
+
+std::string ProducerId() {
+  char host[256] = "host";
+  gethostname(host, sizeof host - 1);
+  const char* user = std::getenv("USER");
+  return absl::StrCat("ccbeta-cli/", user != nullptr ? user : "user", "@", host);
+}
+
+// --- the program ---
+
+struct Globals {
+  std::string server = "127.0.0.1:50051";
+  std::string timeout = "5s";
+};
+
+class Program {
+ public:
+  Program(std::ostream& out, std::ostream& err, bool interactive)
+      : out_(out), err_(err), interactive_(interactive) {}
+
+  int Run(int argc, const char* const* argv);
+
+ private:
+  // A failed call: "ccbeta: VERB TARGET: CODE: message", exit 1.
+  int Fail(absl::string_view what, const absl::Status& status) {
+    err_ << "ccbeta: " << what << ": " << absl::StatusCodeToString(status.code()) << ": "
+         << status.message() << "\n";
+    return kExitFailed;
+  }
+  int Usage(absl::string_view message) {
+    err_ << "ccbeta: " << message << "\n";
+    return kExitUsage;
+  }
+  // A key that does not parse is bad usage (2); one outside the table is a
+  // failed request (1).
+  int BadKey(absl::string_view what, const absl::Status& status) {
+    if (absl::IsInvalidArgument(status)) return Usage(absl::StrCat(what, ": ", status.message()));
+    return Fail(what, status);
+  }
+  bool Confirm(absl::string_view question) {
+    if (!interactive_) return true;
+    out_ << question << " [y/N] " << std::flush;
+    std::string answer;
+    std::getline(std::cin, answer);
+    return answer == "y" || answer == "Y" || answer == "yes";
+  }
+  Client& client() { return *client_; }
+
+  int Tables(const std::string& format);
+  int Describe(const std::string& table, const std::string& format);
+  int Create(const std::string& table);
+  int Delete(const std::string& table, bool yes);
+  int Reset(const std::string& table, bool yes);
+  int Get(const std::string& table, const std::vector<std::string>& keys,
+          const std::string& format);
+  int Top(const std::string& table, const std::string& by, int n, bool ascending,
+          const std::string& format);
+  int Observe(const std::string& table, const std::string& key,
+              const std::vector<std::string>& values, const std::string& producer);
+  int Dump(const std::string& table, const std::string& format, const std::string& path);
+  int Watch(const std::string& table, const std::vector<std::string>& keys, int interval_ms,
+            const std::string& duration);
+  int Health();
+  int Sync(const std::string& producer);
+  int Backup(const std::string& path);
+
+  std::ostream& out_;
+  std::ostream& err_;
+  const bool interactive_;
+  std::unique_ptr<Client> client_;
+
+  // create's options
+  std::string shape_, rule_ = "ccbeta", normalise_ = "sign", weight_ = "cc", description_;
+  std::optional<double> k_, min_beta_, max_beta_;
+  double beta_ = 0.1, initial_ = 0.0;
+};
+
+int Program::Run(int argc, const char* const* argv) {
+  CLI::App app{"ccbeta: query and manage the estimator tables of a ccbetad server"};
+  app.name("ccbeta");
+  app.require_subcommand(1);
+  Globals globals;
+  if (const char* env = std::getenv("CCBETA_SERVER")) globals.server = env;
+  app.add_option("--server", globals.server, "the server: host:port or unix:PATH (env CCBETA_SERVER)")
+      ->capture_default_str();
+  app.add_option("--timeout", globals.timeout, "deadline for every call, e.g. 5s, 500ms")
+      ->capture_default_str();
+
+  std::string table, format = "table", by = "estimate", out_path, producer, key, duration = "0s";
+  std::vector<std::string> keys, values;
+  bool yes = false, ascending = false;
+  int n = 10, interval_ms = 500;
+  const std::vector<std::string> formats = {"table", "csv", "json"};
+  std::function<int()> action;
+
+  auto* tables = app.add_subcommand("tables", "List the tables: shape, rule, entries, updates");
+  tables->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+  tables->callback([&] { action = [&] { return Tables(format); }; });
+
+  auto* describe = app.add_subcommand("describe", "A table's configuration and statistics");
+  describe->add_option("table", table, "table name")->required();
+  describe->add_option("--format", format, "table or json")->check(CLI::IsMember({"table", "json"}));
+  describe->callback([&] { action = [&] { return Describe(table, format); }; });
+
+  auto* create = app.add_subcommand("create", "Create a table");
+  create->add_option("table", table, "table name")->required();
+  create->add_option("--shape", shape_, "dimensions, e.g. 1024x4")->required();
+  create->add_option("--rule", rule_, "ccbeta, fixed or reducing")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"ccbeta", "fixed", "reducing"}));
+  create->add_option("--k", k_, "ccbeta: decay of the sums, in [0, 1] (default 0.9)");
+  create->add_option("--min-beta", min_beta_, "ccbeta: smallest step size (default 0.01)");
+  create->add_option("--max-beta", max_beta_, "ccbeta: largest step size (default 1)");
+  create->add_option("--normalise", normalise_, "ccbeta: sign or raw errors")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"sign", "raw"}));
+  create->add_option("--weight", weight_, "ccbeta: beta from cc or cc2")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"cc", "cc2"}));
+  create->add_option("--beta", beta_, "fixed: the step size, in (0, 1]")->capture_default_str();
+  create->add_option("--initial", initial_, "every entry's estimate before its first update")
+      ->capture_default_str();
+  create->add_option("--description", description_, "free text");
+  create->callback([&] { action = [&] { return Create(table); }; });
+
+  auto* del = app.add_subcommand("delete", "Delete a table and all its entries");
+  del->add_option("table", table, "table name")->required();
+  del->add_flag("--yes,-y", yes, "do not ask for confirmation");
+  del->callback([&] { action = [&] { return Delete(table, yes); }; });
+
+  auto* reset = app.add_subcommand("reset", "Put every entry of a table back to its initial state");
+  reset->add_option("table", table, "table name")->required();
+  reset->add_flag("--yes,-y", yes, "do not ask for confirmation");
+  reset->callback([&] { action = [&] { return Reset(table, yes); }; });
+
+  auto* get = app.add_subcommand("get", "Entries by key: a flat index (517) or a multi-index (129,1)");
+  get->add_option("table", table, "table name")->required();
+  get->add_option("keys", keys, "keys")->required();
+  get->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+  get->callback([&] { action = [&] { return Get(table, keys, format); }; });
+
+  auto* top = app.add_subcommand("top", "The entries with the largest (or smallest) values");
+  top->add_option("table", table, "table name")->required();
+  top->add_option("--by", by, "estimate, beta, count or variance")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"estimate", "beta", "count", "variance"}));
+  top->add_option("-n", n, "how many")->capture_default_str()->check(CLI::PositiveNumber);
+  top->add_flag("--asc", ascending, "smallest first");
+  top->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+  top->callback([&] { action = [&] { return Top(table, by, n, ascending, format); }; });
+
+  auto* observe = app.add_subcommand("observe", "Send returns for one entry by hand");
+  observe->add_option("table", table, "table name")->required();
+  observe->add_option("key", key, "the entry")->required();
+  observe->add_option("values", values, "returns, applied in order")->required();
+  observe->add_option("--producer", producer, "producer id (default ccbeta-cli/USER@HOST)");
+  observe->callback([&] { action = [&] { return Observe(table, key, values, producer); }; });
+
+  auto* dump = app.add_subcommand("dump", "Every entry of a table, in key order (streamed)");
+  dump->add_option("table", table, "table name")->required();
+  dump->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+  dump->add_option("--out", out_path, "write to this file instead of standard output");
+  dump->callback([&] { action = [&] { return Dump(table, format, out_path); }; });
+
+  auto* watch = app.add_subcommand("watch", "Follow changing entries (a line per change when piped)");
+  watch->add_option("table", table, "table name")->required();
+  watch->add_option("keys", keys, "keys to watch (default: all)");
+  watch->add_option("--interval-ms", interval_ms, "at most one update per interval")
+      ->capture_default_str();
+  watch->add_option("--for", duration, "stop after this long, e.g. 10s (0: until interrupted)")
+      ->capture_default_str();
+  watch->callback([&] { action = [&] { return Watch(table, keys, interval_ms, duration); }; });
+
+  auto* health = app.add_subcommand("health", "Whether the server is serving");
+  health->callback([&] { action = [&] { return Health(); }; });
+
+  auto* sync = app.add_subcommand("sync", "Wait until everything the server received is durable");
+  sync->add_option("--producer", producer, "report this producer's durable seq");
+  sync->callback([&] { action = [&] { return Sync(producer); }; });
+
+  auto* backup = app.add_subcommand("backup", "A consistent copy of the database, in the server's --backup_dir");
+  backup->add_option("path", out_path, "file name relative to the backup folder")->required();
+  backup->callback([&] { action = [&] { return Backup(out_path); }; });
+
+  std::set<std::string> commands;
+  for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; })) {
+    commands.insert(sub->get_name());
+  }
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::CallForHelp&) {
+    out_ << app.help();
+    return kExitOk;
+  } catch (const CLI::CallForAllHelp&) {
+    out_ << app.help("", CLI::AppFormatMode::All);
+    return kExitOk;
+  } catch (const CLI::ParseError& e) {
+    // CLI11 reports an unknown command as a missing one: name it instead.
+    std::string unknown;
+    for (int i = 1; i < argc && unknown.empty(); ++i) {
+      const std::string arg = argv[i];
+      if (arg == "--server" || arg == "--timeout") {
+        ++i;  // skip the option's value
+      } else if (!arg.empty() && arg[0] != '-' && commands.count(arg) == 0) {
+        unknown = arg;
+      } else if (!arg.empty() && arg[0] != '-') {
+        break;  // a known command: its own error is the right one
+      }
+    }
+    if (!unknown.empty() && dynamic_cast<const CLI::RequiredError*>(&e) != nullptr) {
+      err_ << "ccbeta: unknown command \"" << unknown << "\"\n";
+    } else {
+      err_ << "ccbeta: " << e.what() << "\n";
+    }
+    err_ << "Run 'ccbeta --help' (or 'ccbeta COMMAND --help') for usage.\n";
+    return kExitUsage;
+  }
+  absl::Duration timeout;
+  if (!absl::ParseDuration(globals.timeout, &timeout) || timeout <= absl::ZeroDuration()) {
+    return Usage(absl::StrCat("--timeout \"", globals.timeout, "\" is not a duration like 5s"));
+  }
+  Client::Options options;
+  options.timeout = timeout;
+  client_ = Client::Connect(globals.server, options);
+  return action();
+}
+
+int Program::Tables(const std::string& format) {
+  absl::StatusOr<std::vector<v1::Table>> tables = client().ListTables();
+  if (!tables.ok()) return Fail("tables", tables.status());
+  if (format == "json") {
+    ordered_json j = ordered_json::array();
+    for (const v1::Table& t : *tables) j.push_back(TableJson(t));
+    out_ << j.dump(2) << "\n";
+  } else if (format == "csv") {
+    out_ << "name,shape,rule,entries,total_updates\n";
+    for (const v1::Table& t : *tables) {
+      out_ << t.name() << "," << ShapeText(t) << ",\"" << RuleText(t.rule()) << "\"," << t.entries()
+           << "," << t.total_updates() << "\n";
+    }
+  } else {
+    out_ << absl::StrFormat("%-24s %-12s %-52s %12s %14s\n", "NAME", "SHAPE", "RULE", "ENTRIES",
+                            "UPDATES");
+    for (const v1::Table& t : *tables) {
+      out_ << absl::StrFormat("%-24s %-12s %-52s %12d %14d\n", t.name(), ShapeText(t),
+                              RuleText(t.rule()), t.entries(), t.total_updates());
+    }
+  }
+  return kExitOk;
+}
+
+int Program::Describe(const std::string& table, const std::string& format) {
+  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("describe ", table), t.status());
+  // Statistics over a streamed scan: nothing of the table is held.
+  double min_q = std::numeric_limits<double>::infinity(), max_q = -min_q, sum_q = 0, sum_beta = 0;
+  uint64_t updated = 0, scanned = 0;
+  v1::Entry most, least;
+  bool any = false;
+  absl::Status s = client().Scan(table, 0, 0, [&](const v1::ScanResponse& page) {
+    for (const v1::Entry& e : page.entries()) {
+      ++scanned;
+      min_q = std::min(min_q, e.estimate());
+      max_q = std::max(max_q, e.estimate());
+      sum_q += e.estimate();
+      if (e.count() > 0) {
+        ++updated;
+        sum_beta += e.beta();
+      }
+      if (!any || e.count() > most.count()) most = e;
+      if (!any || e.count() < least.count()) least = e;
+      any = true;
+    }
+  });
+  if (!s.ok()) return Fail(absl::StrCat("describe ", table), s);
+  const std::vector<uint32_t> shape = ShapeOf(*t);
+  const double mean_beta = updated > 0 ? sum_beta / static_cast<double>(updated) : 0.0;
+  if (format == "json") {
+    ordered_json j = TableJson(*t);
+    j["entries_updated"] = updated;
+    j["estimate_min"] = min_q;
+    j["estimate_max"] = max_q;
+    j["estimate_mean"] = scanned > 0 ? sum_q / static_cast<double>(scanned) : 0.0;
+    j["mean_beta_of_updated"] = mean_beta;
+    j["most_updated"] = EntryJson(most, shape);
+    j["least_updated"] = EntryJson(least, shape);
+    out_ << j.dump(2) << "\n";
+    return kExitOk;
+  }
+  out_ << absl::StrFormat(
+      "name:              %s\nshape:             %s (%d entries)\nrule:              %s\n"
+      "initial estimate:  %g\ndescription:       %s\ntotal updates:     %d\n"
+      "entries updated:   %d of %d\nestimate:          min %.6g, max %.6g, mean %.6g\n"
+      "mean beta:         %.4f (of updated entries)\n"
+      "most updated:      key %d [%s], %d updates, estimate %.6g\n"
+      "least updated:     key %d [%s], %d updates, estimate %.6g\n",
+      t->name(), ShapeText(*t), t->entries(), RuleText(t->rule()), t->initial_estimate(),
+      t->description(), t->total_updates(), updated, scanned, min_q, max_q,
+      scanned > 0 ? sum_q / static_cast<double>(scanned) : 0.0, mean_beta, most.key(),
+      MultiIndex(most.key(), shape), most.count(), most.estimate(), least.key(),
+      MultiIndex(least.key(), shape), least.count(), least.estimate());
+  return kExitOk;
+}
+
+int Program::Create(const std::string& table) {
+  absl::StatusOr<std::vector<uint32_t>> shape = ParseShape(shape_);
+  if (!shape.ok()) return Usage(shape.status().message());
+  v1::Table spec;
+  spec.set_name(table);
+  for (uint32_t d : *shape) spec.add_shape(d);
+  spec.set_initial_estimate(initial_);
+  spec.set_description(description_);
+  if (rule_ == "fixed") {
+    spec.mutable_rule()->mutable_fixed()->set_beta(beta_);
+  } else if (rule_ == "reducing") {
+    spec.mutable_rule()->mutable_reducing();
+  } else {
+    v1::CcBetaRule* r = spec.mutable_rule()->mutable_ccbeta();
+    if (k_) r->set_k(*k_);
+    if (min_beta_) r->set_min_beta(*min_beta_);
+    if (max_beta_) r->set_max_beta(*max_beta_);
+    r->set_normalisation(normalise_ == "raw" ? v1::NORMALISATION_RAW : v1::NORMALISATION_SIGN);
+    r->set_weighting(weight_ == "cc2" ? v1::WEIGHTING_CC2 : v1::WEIGHTING_CC);
+  }
+  absl::StatusOr<v1::Table> t = client().CreateTable(spec);
+  if (!t.ok()) return Fail(absl::StrCat("create ", table), t.status());
+  out_ << absl::StrFormat("table %s: %s, %d entries, %s\n", t->name(), ShapeText(*t), t->entries(),
+                          RuleText(t->rule()));
+  return kExitOk;
+}
+
+int Program::Delete(const std::string& table, bool yes) {
+  if (!yes && !Confirm(absl::StrCat("Delete table ", table, " and all its entries?"))) {
+    err_ << "ccbeta: delete " << table << ": not confirmed; nothing was deleted\n";
+    return kExitFailed;
+  }
+  absl::Status s = client().DeleteTable(table);
+  if (!s.ok()) return Fail(absl::StrCat("delete ", table), s);
+  out_ << "deleted table " << table << "\n";
+  return kExitOk;
+}
+
+int Program::Reset(const std::string& table, bool yes) {
+  if (!yes && !Confirm(absl::StrCat("Reset every entry of table ", table, "?"))) {
+    err_ << "ccbeta: reset " << table << ": not confirmed; nothing was reset\n";
+    return kExitFailed;
+  }
+  absl::StatusOr<v1::Table> t = client().ResetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("reset ", table), t.status());
+  out_ << "reset table " << table << " (" << t->entries() << " entries)\n";
+  return kExitOk;
+}
+
+int Program::Get(const std::string& table, const std::vector<std::string>& texts,
+                 const std::string& format) {
+  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("get ", table), t.status());
+  const std::vector<uint32_t> shape = ShapeOf(*t);
+  std::vector<uint64_t> keys;
+  for (const std::string& text : texts) {
+    absl::StatusOr<uint64_t> k = ParseKey(text, shape);
+    if (!k.ok()) return BadKey(absl::StrCat("get ", table, " ", text), k.status());
+    keys.push_back(*k);
+  }
+  absl::StatusOr<std::vector<v1::Entry>> entries = client().Lookup(table, keys);
+  if (!entries.ok()) return Fail(absl::StrCat("get ", table), entries.status());
+  EntryWriter w(out_, format, shape);
+  w.Begin();
+  for (const v1::Entry& e : *entries) w.Write(e);
+  w.End();
+  return kExitOk;
+}
+
+int Program::Top(const std::string& table, const std::string& by, int n, bool ascending,
+                 const std::string& format) {
+  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("top ", table), t.status());
+  auto value = [&by](const v1::Entry& e) {
+    if (by == "beta") return e.beta();
+    if (by == "count") return static_cast<double>(e.count());
+    if (by == "variance") return e.variance();
+    return e.estimate();
+  };
+  // Keep the n best in a heap whose top is the worst kept; ties go to the
+  // lower key.
+  auto better = [&](const v1::Entry& a, const v1::Entry& b) {
+    const double va = value(a), vb = value(b);
+    if (va != vb) return ascending ? va < vb : va > vb;
+    return a.key() < b.key();
+  };
+  std::priority_queue<v1::Entry, std::vector<v1::Entry>, decltype(better)> kept(better);
+  absl::Status s = client().Scan(table, 0, 0, [&](const v1::ScanResponse& page) {
+    for (const v1::Entry& e : page.entries()) {
+      kept.push(e);
+      if (kept.size() > static_cast<size_t>(n)) kept.pop();
+    }
+  });
+  if (!s.ok()) return Fail(absl::StrCat("top ", table), s);
+  std::vector<v1::Entry> best;
+  while (!kept.empty()) {
+    best.push_back(kept.top());
+    kept.pop();
+  }
+  std::reverse(best.begin(), best.end());
+  EntryWriter w(out_, format, ShapeOf(*t));
+  w.Begin();
+  for (const v1::Entry& e : best) w.Write(e);
+  w.End();
+  return kExitOk;
+}
+
+int Program::Observe(const std::string& table, const std::string& key_text,
+                     const std::vector<std::string>& texts, const std::string& producer_flag) {
+  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("observe ", table), t.status());
+  absl::StatusOr<uint64_t> key = ParseKey(key_text, ShapeOf(*t));
+  if (!key.ok()) return BadKey(absl::StrCat("observe ", table, " ", key_text), key.status());
+  std::vector<double> values;
+  for (const std::string& text : texts) {
+    absl::StatusOr<double> v = ParseDouble(text, "value");
+    if (!v.ok()) return Usage(v.status().message());
+    values.push_back(*v);
+  }
+  UpdateStream::Options options;
+  options.producer_id = producer_flag.empty() ? ProducerId() : producer_flag;
+  options.max_batch_updates = values.size();
+  absl::Mutex mu;
+  std::vector<UpdateStream::Result> results;
+  absl::StatusOr<std::unique_ptr<UpdateStream>> stream = UpdateStream::Open(
+      client().stub(), options, [&](const UpdateStream::Result& r) {
+        absl::MutexLock lock(&mu);
+        results.push_back(r);
+      });
+  if (!stream.ok()) return Fail("observe", stream.status());
+  const std::vector<uint64_t> keys(values.size(), *key);
+  if (absl::Status s = (*stream)->AddBatch(table, keys, values); !s.ok()) {
+    return Fail("observe", s);
+  }
+  if (absl::Status s = (*stream)->Drain(absl::Seconds(30), /*durable=*/true); !s.ok()) {
+    return Fail(absl::StrCat("observe ", table), s);
+  }
+  (*stream)->Close();
+  absl::MutexLock lock(&mu);
+  for (const UpdateStream::Result& r : results) {
+    if (!r.status.ok()) return Fail(absl::StrCat("observe ", table, " ", key_text), r.status);
+    out_ << absl::StrFormat("%12s %12s %8s %8s %8s\n", "return", "estimate", "beta", "cc", "count");
+    for (size_t i = 0; i < r.estimates.size(); ++i) {
+      out_ << absl::StrFormat("%12.6g %12.6g %8.4f %8.4f %8d\n", values[i], r.estimates[i],
+                              r.betas[i], r.ccs[i], r.counts[i]);
+    }
+  }
+  return kExitOk;
+}
+
+int Program::Dump(const std::string& table, const std::string& format, const std::string& path) {
+  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("dump ", table), t.status());
+  std::ofstream file;
+  if (!path.empty()) {
+    file.open(path, std::ios::binary | std::ios::trunc);
+    if (!file) return Fail(absl::StrCat("dump ", table), absl::PermissionDeniedError(absl::StrCat("cannot write ", path)));
+  }
+  std::ostream& out = path.empty() ? out_ : file;
+  EntryWriter w(out, format, ShapeOf(*t));
+  w.Begin();
+  uint64_t written = 0;
+  const bool progress = interactive_ && !path.empty();
+  absl::Status s = client().Scan(table, 0, 0, [&](const v1::ScanResponse& page) {
+    for (const v1::Entry& e : page.entries()) w.Write(e);
+    written += page.entries_size();
+    if (progress) err_ << "\r" << written << " / " << t->entries() << " entries" << std::flush;
+  });
+  if (progress) err_ << "\n";
+  if (!s.ok()) return Fail(absl::StrCat("dump ", table), s);
+  w.End();
+  out.flush();
+  if (!out) return Fail(absl::StrCat("dump ", table), absl::DataLossError("write failed"));
+  return kExitOk;
+}
+
+int Program::Watch(const std::string& table, const std::vector<std::string>& texts,
+                   int interval_ms, const std::string& duration_text) {
+  absl::Duration duration;
+  if (!absl::ParseDuration(duration_text, &duration)) {
+    return Usage(absl::StrCat("--for \"", duration_text, "\" is not a duration"));
+  }
+  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("watch ", table), t.status());
+  const std::vector<uint32_t> shape = ShapeOf(*t);
+  v1::WatchRequest request;
+  request.set_table(table);
+  request.set_min_interval_ms(static_cast<uint32_t>(std::max(interval_ms, 10)));
+  for (const std::string& text : texts) {
+    absl::StatusOr<uint64_t> k = ParseKey(text, shape);
+    if (!k.ok()) return BadKey(absl::StrCat("watch ", table, " ", text), k.status());
+    request.add_keys(*k);
+  }
+  // On a terminal: redraw the watched entries in place, with a sparkline of
+  // recent estimates. Piped: one CSV line per changed entry.
+  std::map<uint64_t, std::deque<double>> history;
+  std::map<uint64_t, v1::Entry> latest;
+  bool first = true;
+  if (!interactive_) out_ << "time," << kEntryCsvHeader;
+  absl::Status s = client().Watch(
+      request, duration == absl::ZeroDuration() ? absl::InfiniteDuration() : duration,
+      [&](const v1::WatchResponse& r) {
+        for (const v1::Entry& e : r.entries()) {
+          latest[e.key()] = e;
+          std::deque<double>& h = history[e.key()];
+          h.push_back(e.estimate());
+          if (h.size() > 24) h.pop_front();
+          if (!interactive_ && !first) {
+            out_ << absl::FormatTime("%H:%M:%E3S", absl::Now(), absl::LocalTimeZone()) << ","
+                 << EntryCsv(e, shape);
+          }
+        }
+        if (interactive_) {
+          static const char* kBars[] = {"▁", "▂", "▃", "▄", "▅", "▆", "▇", "█"};
+          out_ << "\x1b[H\x1b[2J" << "ccbeta watch " << table << "  (Ctrl-C to stop)\n\n"
+               << absl::StrFormat("%8s %10s %12s %8s %8s %10s  %s\n", "key", "index", "estimate",
+                                  "beta", "cc", "count", "recent estimates");
+          size_t shown = 0;
+          for (const auto& [k, e] : latest) {
+            if (++shown > 40) break;
+            const std::deque<double>& h = history[k];
+            const auto [lo, hi] = std::minmax_element(h.begin(), h.end());
+            std::string spark;
+            for (double v : h) {
+              const int level = *hi > *lo ? static_cast<int>((v - *lo) / (*hi - *lo) * 7.0) : 3;
+              spark += kBars[level];
+            }
+            out_ << absl::StrFormat("%8d %10s %12.6g %8.4f %8.4f %10d  %s\n", k,
+                                    MultiIndex(k, shape), e.estimate(), e.beta(), e.cc(),
+                                    e.count(), spark);
+          }
+        }
+        first = false;
+        out_ << std::flush;
+        return true;
+      });
+  if (!s.ok()) return Fail(absl::StrCat("watch ", table), s);
+  return kExitOk;
+}
+
+int Program::Health() {
+  // Every call answers only from a serving server; ListTables is the
+  // cheapest that touches the service itself.
+  absl::StatusOr<std::vector<v1::Table>> tables = client().ListTables();
+  if (!tables.ok()) return Fail("health", tables.status());
+  out_ << "SERVING (" << tables->size() << " tables)\n";
+  return kExitOk;
+}
+
+int Program::Sync(const std::string& producer) {
+  absl::StatusOr<uint64_t> seq = client().Sync(producer);
+  if (!seq.ok()) return Fail("sync", seq.status());
+  if (producer.empty()) {
+    out_ << "durable\n";
+  } else {
+    out_ << "durable: producer " << producer << " at seq " << *seq << "\n";
+  }
+  return kExitOk;
+}
+
+int Program::Backup(const std::string& path) {
+  absl::StatusOr<uint64_t> bytes = client().Backup(path);
+  if (!bytes.ok()) return Fail(absl::StrCat("backup ", path), bytes.status());
+  out_ << "backup " << path << ": " << *bytes << " bytes\n";
+  return kExitOk;
+}
+
+}  // namespace
+
+absl::StatusOr<std::vector<uint32_t>> ParseShape(absl::string_view text) {
+  std::vector<uint32_t> shape;
+  for (absl::string_view part : absl::StrSplit(text, absl::ByAnyChar("x,"))) {
+    uint32_t d;
+    if (!absl::SimpleAtoi(part, &d) || d == 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("shape \"", text, "\" must be dimensions >= 1 like 1024x4"));
+    }
+    shape.push_back(d);
+  }
+  return shape;
+}
+
+absl::StatusOr<uint64_t> ParseKey(absl::string_view text, const std::vector<uint32_t>& shape) {
+  std::vector<absl::string_view> parts = absl::StrSplit(text, ',');
+  uint64_t entries = 1;
+  for (uint32_t d : shape) entries *= d;
+  if (parts.size() == 1) {
+    uint64_t key;
+    if (!absl::SimpleAtoi(parts[0], &key)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("key \"", text, "\" is not an index (517) or a multi-index (129,1)"));
+    }
+    if (key >= entries) {
+      return absl::OutOfRangeError(
+          absl::StrCat("key ", key, " is out of range: the table has ", entries, " entries"));
+    }
+    return key;
+  }
+  if (parts.size() != shape.size()) {
+    return absl::InvalidArgumentError(absl::StrCat("key \"", text, "\" has ", parts.size(),
+                                                   " indices; the table has ", shape.size(),
+                                                   " dimensions"));
+  }
+  uint64_t key = 0;
+  for (size_t i = 0; i < parts.size(); ++i) {
+    uint64_t index;
+    if (!absl::SimpleAtoi(parts[i], &index)) {
+      return absl::InvalidArgumentError(absl::StrCat("key \"", text, "\": \"", parts[i],
+                                                     "\" is not an index"));
+    }
+    if (index >= shape[i]) {
+      return absl::OutOfRangeError(absl::StrCat("key \"", text, "\": index ", index,
+                                                " is out of range for dimension ", i, " (size ",
+                                                shape[i], ")"));
+    }
+    key = key * shape[i] + index;
+  }
+  return key;
+}
+
+int RunCli(int argc, const char* const* argv, std::ostream& out, std::ostream& err,
+           bool interactive) {
+  Program program(out, err, interactive);
+  return program.Run(argc, argv);
+}
+
+}  // namespace ccbeta::cli

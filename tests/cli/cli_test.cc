@@ -1,0 +1,271 @@
+// The `ccbeta` binary, as a user runs it, against a real ccbetad process.
+
+#include <atomic>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <thread>
+
+#include "client/cli/cli.h"
+#include "gtest/gtest.h"
+#include "nlohmann/json.hpp"
+#include "tests/service/daemon_process.h"
+
+#ifndef CCBETAD_PATH
+#error "CCBETAD_PATH must name the ccbetad binary"
+#endif
+#ifndef CCBETA_CLI_PATH
+#error "CCBETA_CLI_PATH must name the ccbeta binary"
+#endif
+
+namespace ccbeta {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct Outcome {
+  int exit = -1;
+  std::string out, err;
+};
+
+std::string Slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+class CliTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new fs::path(fs::path(::testing::TempDir()) / ("cli_" + std::to_string(::getpid())));
+    fs::remove_all(*dir_);
+    fs::create_directories(*dir_ / "backups");
+    target_ = new std::string("unix:" + (*dir_ / "sock").string());
+    daemon_ = new testing::DaemonProcess(
+        CCBETAD_PATH, {"--listen=" + *target_, "--db=" + (*dir_ / "ccbeta.db").string(),
+                       "--backup_dir=" + (*dir_ / "backups").string()});
+    ASSERT_TRUE(daemon_->Start());
+    ASSERT_TRUE(daemon_->WaitServing(*target_, absl::Seconds(30)));
+  }
+  static void TearDownTestSuite() {
+    EXPECT_EQ(daemon_->Stop(), 0);
+    delete daemon_;
+    fs::remove_all(*dir_);
+    delete dir_;
+    delete target_;
+  }
+
+  // Runs `ccbeta --server=... ARGS` through the shell, as a user would.
+  static Outcome Ccbeta(const std::string& args, const std::string& server = "") {
+    // Files of its own per call: calls may run at once (watch beside observe).
+    static std::atomic<int> calls{0};
+    const int n = ++calls;
+    const fs::path out = *dir_ / absl::StrCat("out", n, ".txt");
+    const fs::path err = *dir_ / absl::StrCat("err", n, ".txt");
+    const std::string command =
+        absl::StrCat(CCBETA_CLI_PATH, " --server=", server.empty() ? *target_ : server, " ", args,
+                     " >", out.string(), " 2>", err.string(), " </dev/null");
+    const int status = std::system(command.c_str());
+    Outcome r;
+    r.exit = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    r.out = Slurp(out);
+    r.err = Slurp(err);
+    return r;
+  }
+
+  static fs::path* dir_;
+  static std::string* target_;
+  static testing::DaemonProcess* daemon_;
+};
+fs::path* CliTest::dir_ = nullptr;
+std::string* CliTest::target_ = nullptr;
+testing::DaemonProcess* CliTest::daemon_ = nullptr;
+
+TEST_F(CliTest, CreateListAndDescribeInEveryFormat) {
+  Outcome r = Ccbeta("create fmt --shape 16x4 --k 0.8 --description 'a test table'");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("16x4, 64 entries, ccbeta(k=0.8"), std::string::npos) << r.out;
+  ASSERT_EQ(Ccbeta("create fixedfmt --shape 10 --rule fixed --beta 0.25").exit, 0);
+
+  r = Ccbeta("tables");
+  ASSERT_EQ(r.exit, 0);
+  EXPECT_NE(r.out.find("NAME"), std::string::npos);
+  EXPECT_NE(r.out.find("fixed(beta=0.25)"), std::string::npos) << r.out;
+
+  r = Ccbeta("tables --format csv");
+  ASSERT_EQ(r.exit, 0);
+  EXPECT_EQ(r.out.substr(0, r.out.find('\n')), "name,shape,rule,entries,total_updates");
+  EXPECT_NE(r.out.find("\nfixedfmt,10,\"fixed(beta=0.25)\",10,0\n"), std::string::npos) << r.out;
+
+  r = Ccbeta("tables --format json");
+  ASSERT_EQ(r.exit, 0);
+  const nlohmann::json tables = nlohmann::json::parse(r.out);
+  ASSERT_TRUE(tables.is_array());
+  bool found = false;
+  for (const auto& t : tables) {
+    if (t["name"] == "fmt") {
+      found = true;
+      EXPECT_EQ(t["entries"], 64);
+      EXPECT_EQ(t["shape"], nlohmann::json::array({16, 4}));
+      EXPECT_EQ(t["description"], "a test table");
+    }
+  }
+  EXPECT_TRUE(found);
+
+  r = Ccbeta("describe fmt --format json");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  const nlohmann::json d = nlohmann::json::parse(r.out);
+  EXPECT_EQ(d["entries_updated"], 0);
+  EXPECT_EQ(d["total_updates"], 0);
+  r = Ccbeta("describe fmt");
+  EXPECT_NE(r.out.find("entries updated:   0 of 64"), std::string::npos) << r.out;
+}
+
+TEST_F(CliTest, ObserveGetAndTopShowTheRuleAtWork) {
+  ASSERT_EQ(Ccbeta("create obs --shape 16x4").exit, 0);
+  Outcome r = Ccbeta("observe obs 3,1 0.5 0.7 0");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  // beta_1 = 1, beta_2 = 1/sqrt(1.9) = 0.7255, beta_3 = MIN_BETA (see the rule tests).
+  EXPECT_NE(r.out.find("1.0000"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("0.7255"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("0.0100"), std::string::npos) << r.out;
+
+  r = Ccbeta("get obs 13 3,1 --format json");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  const nlohmann::json e = nlohmann::json::parse(r.out);
+  ASSERT_EQ(e.size(), 2u);
+  EXPECT_EQ(e[0], e[1]);  // flat 13 is multi-index 3,1 of a 16x4 table
+  EXPECT_EQ(e[0]["count"], 3);
+  const double q2 = 0.5 + 0.2 / std::sqrt(1.9);
+  EXPECT_NEAR(e[0]["estimate"].get<double>(), q2 + 0.01 * (0.0 - q2), 1e-12);
+  // JSON and CSV carry the same double, to the last bit.
+  const std::string csv = Ccbeta("get obs 13 --format csv").out;
+  const std::string row = csv.substr(csv.find("\n13,") + 1);
+  const double from_csv = std::stod(row.substr(row.find("\",") + 2));
+  EXPECT_EQ(from_csv, e[0]["estimate"].get<double>());
+
+  r = Ccbeta("get obs 13 --format csv");
+  EXPECT_EQ(r.out.substr(0, r.out.find('\n')), "key,index,estimate,beta,cc,count,variance");
+  EXPECT_NE(r.out.find("\n13,\"3,1\","), std::string::npos) << r.out;
+
+  r = Ccbeta("top obs --by count -n 2 --format csv");
+  ASSERT_EQ(r.exit, 0);
+  EXPECT_NE(r.out.find("\n13,\"3,1\","), std::string::npos) << r.out;
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 3);
+  r = Ccbeta("top obs --by estimate --asc -n 1 --format csv");
+  EXPECT_NE(r.out.find("\n0,\"0,0\",0,"), std::string::npos) << r.out;
+}
+
+TEST_F(CliTest, DumpStreamsEveryEntryInEachFormat) {
+  ASSERT_EQ(Ccbeta("create dumped --shape 5000").exit, 0);
+  ASSERT_EQ(Ccbeta("observe dumped 4999 1.5").exit, 0);
+  Outcome r = Ccbeta("dump dumped --format csv");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 5001);
+  EXPECT_NE(r.out.find("\n4999,\"4999\",1.5,1,1,1,0\n"), std::string::npos);
+  r = Ccbeta("dump dumped --format json");
+  const nlohmann::json all = nlohmann::json::parse(r.out);
+  ASSERT_EQ(all.size(), 5000u);
+  EXPECT_EQ(all[4999]["estimate"], 1.5);
+  const fs::path file = *dir_ / "dump.csv";
+  r = Ccbeta("dump dumped --format csv --out " + file.string());
+  ASSERT_EQ(r.exit, 0);
+  EXPECT_TRUE(r.out.empty());
+  EXPECT_EQ(Slurp(file).size(), Ccbeta("dump dumped --format csv").out.size());
+}
+
+TEST_F(CliTest, DeleteResetSyncHealthBackup) {
+  ASSERT_EQ(Ccbeta("create gone --shape 4").exit, 0);
+  ASSERT_EQ(Ccbeta("observe gone 1 2.0").exit, 0);
+  Outcome r = Ccbeta("reset gone");  // not a terminal: no question asked
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(Ccbeta("get gone 1 --format json").out)[0]["count"], 0);
+  EXPECT_EQ(Ccbeta("delete gone --yes").exit, 0);
+  r = Ccbeta("get gone 1");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("NOT_FOUND"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("gone"), std::string::npos) << r.err;
+
+  EXPECT_EQ(Ccbeta("sync").exit, 0);
+  r = Ccbeta("health");
+  EXPECT_EQ(r.exit, 0);
+  EXPECT_NE(r.out.find("SERVING"), std::string::npos);
+  r = Ccbeta("backup cli-copy.db");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_TRUE(fs::exists(*dir_ / "backups" / "cli-copy.db"));
+  r = Ccbeta("backup ../escape.db");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("INVALID_ARGUMENT"), std::string::npos);
+}
+
+TEST_F(CliTest, ErrorsHaveSpecificCodesAndExitStatus) {
+  ASSERT_EQ(Ccbeta("create errs --shape 16x4").exit, 0);
+  Outcome r = Ccbeta("get errs 64");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("OUT_OF_RANGE"), std::string::npos) << r.err;
+  r = Ccbeta("get errs 16,0");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("dimension 0"), std::string::npos) << r.err;
+  r = Ccbeta("get errs 1,x");
+  EXPECT_EQ(r.exit, 2);  // a malformed key is bad usage
+  r = Ccbeta("get errs 1,2,3");
+  EXPECT_EQ(r.exit, 2);
+  r = Ccbeta("create errs --shape 16x5");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("ALREADY_EXISTS"), std::string::npos) << r.err;
+  r = Ccbeta("create bad --shape 4 --k 3");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("INVALID_ARGUMENT"), std::string::npos) << r.err;
+  EXPECT_EQ(Ccbeta("create bad --shape 4x0").exit, 2);
+  EXPECT_EQ(Ccbeta("create bad").exit, 2);  // --shape is required
+  r = Ccbeta("frobnicate");
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("unknown command \"frobnicate\""), std::string::npos) << r.err;
+  EXPECT_EQ(Ccbeta("tables --format xml").exit, 2);
+  EXPECT_EQ(Ccbeta("--timeout=soon tables").exit, 2);
+  r = Ccbeta("observe errs 1 nan");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("INVALID_ARGUMENT"), std::string::npos) << r.err;
+  EXPECT_EQ(Ccbeta("--help").exit, 0);
+  EXPECT_EQ(Ccbeta("get --help").exit, 0);
+}
+
+TEST_F(CliTest, AnUnreachableServerFailsWithinTheTimeout) {
+  Outcome r = Ccbeta("--timeout=1s tables", "unix:" + (*dir_ / "no-such-socket").string());
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("UNAVAILABLE"), std::string::npos) << r.err;
+  r = Ccbeta("--timeout=1s tables", "127.0.0.1:1");
+  EXPECT_EQ(r.exit, 1);
+}
+
+TEST_F(CliTest, WatchPrintsALinePerChangeWhenPiped) {
+  ASSERT_EQ(Ccbeta("create watched --shape 8").exit, 0);
+  Outcome watch;
+  std::thread watcher([&] { watch = Ccbeta("watch watched 2 5 --interval-ms 20 --for 3s"); });
+  absl::SleepFor(absl::Milliseconds(800));
+  ASSERT_EQ(Ccbeta("observe watched 5 1.0 2.0").exit, 0);
+  ASSERT_EQ(Ccbeta("observe watched 6 1.0").exit, 0);  // not watched
+  watcher.join();
+  EXPECT_EQ(watch.exit, 0) << watch.err;
+  EXPECT_EQ(watch.out.substr(0, watch.out.find('\n')),
+            "time,key,index,estimate,beta,cc,count,variance");
+  EXPECT_NE(watch.out.find(",5,\"5\","), std::string::npos) << watch.out;
+  EXPECT_EQ(watch.out.find(",6,\"6\","), std::string::npos) << watch.out;
+}
+
+TEST(CliParseTest, ShapesAndKeys) {
+  EXPECT_EQ(*cli::ParseShape("1024x4"), (std::vector<uint32_t>{1024, 4}));
+  EXPECT_EQ(*cli::ParseShape("7"), (std::vector<uint32_t>{7}));
+  EXPECT_FALSE(cli::ParseShape("4x").ok());
+  EXPECT_FALSE(cli::ParseShape("0").ok());
+  EXPECT_EQ(*cli::ParseKey("517", {1024, 4}), 517u);
+  EXPECT_EQ(*cli::ParseKey("129,1", {1024, 4}), 517u);
+  EXPECT_EQ(*cli::ParseKey("1,2,3", {4, 5, 6}), (1u * 5 + 2) * 6 + 3);
+  EXPECT_EQ(cli::ParseKey("4096", {1024, 4}).status().code(), absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(cli::ParseKey("1024,0", {1024, 4}).status().code(), absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(cli::ParseKey("-1", {1024, 4}).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(cli::ParseKey("1,2,3", {1024, 4}).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace ccbeta
