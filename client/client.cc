@@ -148,6 +148,17 @@ absl::StatusOr<uint64_t> Client::Backup(const std::string& path) {
   return response->bytes();
 }
 
+absl::StatusOr<uint64_t> Client::Restore(const std::string& table,
+                                         absl::Span<const v1::Entry> entries) {
+  v1::RestoreRequest request;
+  request.set_table(table);
+  request.mutable_entries()->Add(entries.begin(), entries.end());
+  absl::StatusOr<v1::RestoreResponse> response =
+      Unary(&v1::Estimators::StubInterface::Restore, request);
+  if (!response.ok()) return response.status();
+  return response->restored();
+}
+
 // --- UpdateStream ---
 
 absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(

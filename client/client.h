@@ -89,6 +89,8 @@ class Client {
                      const std::function<bool(const v1::WatchResponse&)>& changes);
   absl::StatusOr<uint64_t> Sync(const std::string& producer_id);
   absl::StatusOr<uint64_t> Backup(const std::string& path);
+  // Returns the number of entries restored.
+  absl::StatusOr<uint64_t> Restore(const std::string& table, absl::Span<const v1::Entry> entries);
 
  private:
   // One unary call with the configured deadline.

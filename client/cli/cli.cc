@@ -90,6 +90,25 @@ ordered_json EntryJson(const v1::Entry& e, const std::vector<uint32_t>& shape) {
 }
 
 constexpr const char* kEntryCsvHeader = "key,index,estimate,beta,cc,count,variance\n";
+constexpr const char* kStateCsvColumns = ",rule_state_0,rule_state_1,rule_state_2";
+
+// Splits one line of the CSV this program writes: numbers, and a quoted
+// multi-index that holds commas but never quotes. (A general CSV library
+// would add a dependency for a format this narrow; see docs.)
+std::vector<std::string> SplitCsvLine(absl::string_view line) {
+  std::vector<std::string> fields(1);
+  bool quoted = false;
+  for (char c : line) {
+    if (c == '"') {
+      quoted = !quoted;
+    } else if (c == ',' && !quoted) {
+      fields.emplace_back();
+    } else if (c != '\r') {
+      fields.back() += c;
+    }
+  }
+  return fields;
+}
 
 std::string EntryCsv(const v1::Entry& e, const std::vector<uint32_t>& shape) {
   return absl::StrCat(e.key(), ",\"", MultiIndex(e.key(), shape), "\",", Exact(e.estimate()), ",",
@@ -109,10 +128,16 @@ std::string EntryRow(const v1::Entry& e, const std::vector<uint32_t>& shape) {
 // large table never holds it in memory).
 class EntryWriter {
  public:
-  EntryWriter(std::ostream& out, std::string format, std::vector<uint32_t> shape)
-      : out_(out), format_(std::move(format)), shape_(std::move(shape)) {}
+  // `with_state`: also the rule's state (the export format of dump/load).
+  EntryWriter(std::ostream& out, std::string format, std::vector<uint32_t> shape,
+              bool with_state = false)
+      : out_(out), format_(std::move(format)), shape_(std::move(shape)), with_state_(with_state) {}
   void Begin() {
-    if (format_ == "csv") out_ << kEntryCsvHeader;
+    if (format_ == "csv") {
+      std::string header = kEntryCsvHeader;
+      if (with_state_) header.insert(header.size() - 1, kStateCsvColumns);
+      out_ << header;
+    }
     if (format_ == "table") {
       out_ << absl::StrFormat(kEntryTableHeader, "key", "index", "estimate", "beta", "cc",
                               "count", "variance");
@@ -121,9 +146,17 @@ class EntryWriter {
   }
   void Write(const v1::Entry& e) {
     if (format_ == "csv") {
-      out_ << EntryCsv(e, shape_);
+      std::string row = EntryCsv(e, shape_);
+      if (with_state_) {
+        row.pop_back();
+        for (double v : e.rule_state()) absl::StrAppend(&row, ",", Exact(v));
+        row += "\n";
+      }
+      out_ << row;
     } else if (format_ == "json") {
-      out_ << (first_ ? "\n  " : ",\n  ") << EntryJson(e, shape_).dump();
+      ordered_json j = EntryJson(e, shape_);
+      if (with_state_) j["rule_state"] = std::vector<double>(e.rule_state().begin(), e.rule_state().end());
+      out_ << (first_ ? "\n  " : ",\n  ") << j.dump();
     } else {
       out_ << EntryRow(e, shape_);
     }
@@ -137,6 +170,7 @@ class EntryWriter {
   std::ostream& out_;
   const std::string format_;
   const std::vector<uint32_t> shape_;
+  const bool with_state_;
   bool first_ = true;
 };
 
@@ -211,6 +245,7 @@ class Program {
   int Observe(const std::string& table, const std::string& key,
               const std::vector<std::string>& values, const std::string& producer);
   int Dump(const std::string& table, const std::string& format, const std::string& path);
+  int Load(const std::string& table, const std::string& path);
   int Watch(const std::string& table, const std::vector<std::string>& keys, int interval_ms,
             const std::string& duration);
   int Health();
@@ -314,6 +349,11 @@ int Program::Run(int argc, const char* const* argv) {
   dump->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
   dump->add_option("--out", out_path, "write to this file instead of standard output");
   dump->callback([&] { action = [&] { return Dump(table, format, out_path); }; });
+
+  auto* load = app.add_subcommand("load", "Restore entries from a CSV written by dump");
+  load->add_option("table", table, "table name")->required();
+  load->add_option("file", out_path, "the CSV file")->required();
+  load->callback([&] { action = [&] { return Load(table, out_path); }; });
 
   auto* watch = app.add_subcommand("watch", "Follow changing entries (a line per change when piped)");
   watch->add_option("table", table, "table name")->required();
@@ -614,7 +654,7 @@ int Program::Dump(const std::string& table, const std::string& format, const std
     if (!file) return Fail(absl::StrCat("dump ", table), absl::PermissionDeniedError(absl::StrCat("cannot write ", path)));
   }
   std::ostream& out = path.empty() ? out_ : file;
-  EntryWriter w(out, format, ShapeOf(*t));
+  EntryWriter w(out, format, ShapeOf(*t), /*with_state=*/true);
   w.Begin();
   uint64_t written = 0;
   const bool progress = interactive_ && !path.empty();
@@ -628,6 +668,68 @@ int Program::Dump(const std::string& table, const std::string& format, const std
   w.End();
   out.flush();
   if (!out) return Fail(absl::StrCat("dump ", table), absl::DataLossError("write failed"));
+  return kExitOk;
+}
+
+int Program::Load(const std::string& table, const std::string& path) {
+  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  if (!t.ok()) return Fail(absl::StrCat("load ", table), t.status());
+  std::ifstream in(path);
+  if (!in) return Usage(absl::StrCat("load: cannot read ", path));
+  std::string line;
+  if (!std::getline(in, line)) return Usage(absl::StrCat("load: ", path, " is empty"));
+  // Columns by name, so any order (and extra columns) will do.
+  const std::vector<std::string> header = SplitCsvLine(line);
+  const std::vector<std::string> needed = {"key",  "estimate",     "beta",         "cc",
+                                           "count", "variance",    "rule_state_0",
+                                           "rule_state_1", "rule_state_2"};
+  std::vector<size_t> column;
+  for (const std::string& name : needed) {
+    auto it = std::find(header.begin(), header.end(), name);
+    if (it == header.end()) {
+      return Usage(absl::StrCat("load: ", path, " has no column \"", name,
+                                "\" (write it with 'ccbeta dump --format csv')"));
+    }
+    column.push_back(static_cast<size_t>(it - header.begin()));
+  }
+  std::vector<v1::Entry> batch;
+  uint64_t loaded = 0, line_number = 1;
+  auto flush = [&]() -> absl::Status {
+    if (batch.empty()) return absl::OkStatus();
+    absl::StatusOr<uint64_t> n = client().Restore(table, batch);
+    if (!n.ok()) return n.status();
+    loaded += *n;
+    batch.clear();
+    if (interactive_) err_ << "\r" << loaded << " / " << t->entries() << " entries" << std::flush;
+    return absl::OkStatus();
+  };
+  while (std::getline(in, line)) {
+    ++line_number;
+    if (line.empty()) continue;
+    const std::vector<std::string> f = SplitCsvLine(line);
+    v1::Entry e;
+    uint64_t key = 0, count = 0;
+    double numbers[7];
+    bool ok = f.size() == header.size() && absl::SimpleAtoi(f[column[0]], &key) &&
+              absl::SimpleAtoi(f[column[4]], &count);
+    const size_t number_columns[] = {1, 2, 3, 5, 6, 7, 8};
+    for (int i = 0; i < 7 && ok; ++i) ok = absl::SimpleAtod(f[column[number_columns[i]]], &numbers[i]);
+    if (!ok) return Usage(absl::StrCat("load: ", path, " line ", line_number, " is malformed"));
+    e.set_key(key);
+    e.set_estimate(numbers[0]);
+    e.set_beta(numbers[1]);
+    e.set_cc(numbers[2]);
+    e.set_count(count);
+    e.set_variance(numbers[3]);
+    for (int i = 4; i < 7; ++i) e.add_rule_state(numbers[i]);
+    batch.push_back(std::move(e));
+    if (batch.size() == 4096) {
+      if (absl::Status s = flush(); !s.ok()) return Fail(absl::StrCat("load ", table), s);
+    }
+  }
+  if (absl::Status s = flush(); !s.ok()) return Fail(absl::StrCat("load ", table), s);
+  if (interactive_) err_ << "\n";
+  out_ << "loaded " << loaded << " entries into " << table << "\n";
   return kExitOk;
 }
 

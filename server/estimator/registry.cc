@@ -1,6 +1,7 @@
 #include "server/estimator/registry.h"
 
 #include <algorithm>
+#include <cmath>
 
 #include "absl/strings/str_cat.h"
 
@@ -227,6 +228,42 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
   MarkProducerDirty(p);
   changed_.store(true, std::memory_order_relaxed);
   return Disposition::kApplied;
+}
+
+absl::Status EstimatorRegistry::RestoreEntries(
+    absl::string_view table, absl::Span<const std::pair<uint64_t, EntryState>> entries) {
+  absl::ReaderMutexLock cut_lock(&cut_mu_);
+  NamedTable* t = FindTable(table);
+  if (t == nullptr) return NoTable(table);
+  absl::MutexLock table_lock(&t->mu);
+  for (size_t i = 0; i < entries.size(); ++i) {
+    const auto& [key, s] = entries[i];
+    if (key >= t->table.size()) {
+      return absl::OutOfRangeError(absl::StrCat("key ", key, " at index ", i,
+                                                " is out of range: the table has ",
+                                                t->table.size(), " entries"));
+    }
+    const double numbers[] = {s.estimate,      s.beta,          s.cc,         s.variance,
+                              s.rule_state[0], s.rule_state[1], s.rule_state[2]};
+    for (double v : numbers) {
+      if (!std::isfinite(v)) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("entry for key ", key, " at index ", i, " has a non-finite number"));
+      }
+    }
+  }
+  ++t->version;
+  uint64_t total = t->table.total_updates();
+  for (const auto& [key, state] : entries) {
+    total = total - t->table.entry(key).count + state.count;
+    // Checked above: Restore cannot fail here.
+    t->table.Restore(key, state).IgnoreError();
+    t->MarkChunk(static_cast<uint32_t>(key >> kChunkShift));
+  }
+  t->table.set_total_updates(total);
+  t->totals_dirty = true;
+  changed_.store(true, std::memory_order_relaxed);
+  return absl::OkStatus();
 }
 
 // --- Reads ---

@@ -154,6 +154,13 @@ class EstimatorRegistry {
                                          const UpdateOutputs& outputs)
       ABSL_LOCKS_EXCLUDED(cut_mu_);
 
+  // Overwrites entries with full states (an import). All checked first:
+  // NotFound, OutOfRange for a key, InvalidArgument for a non-finite number.
+  // The table's total_updates moves by the difference in counts.
+  absl::Status RestoreEntries(absl::string_view table,
+                              absl::Span<const std::pair<uint64_t, EntryState>> entries)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+
   // --- Reads ---
 
   // One state per key, in order. NotFound, or OutOfRange for a bad key.

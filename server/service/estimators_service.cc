@@ -663,6 +663,30 @@ grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* c
   return reactor;
 }
 
+grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext* context,
+                                                     const v1::RestoreRequest* request,
+                                                     v1::RestoreResponse* response) {
+  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  std::vector<std::pair<uint64_t, EntryState>> entries;
+  entries.reserve(static_cast<size_t>(request->entries_size()));
+  for (const v1::Entry& e : request->entries()) {
+    absl::StatusOr<std::pair<uint64_t, EntryState>> entry = EntryFromProto(e);
+    if (!entry.ok()) {
+      reactor->Finish(ToGrpcStatus(entry.status()));
+      return reactor;
+    }
+    entries.push_back(*entry);
+  }
+  absl::Status status = registry_->RestoreEntries(request->table(), entries);
+  if (!status.ok()) {
+    reactor->Finish(ToGrpcStatus(status));
+    return reactor;
+  }
+  response->set_restored(entries.size());
+  FinishWhenDurable(reactor, grpc::Status::OK);
+  return reactor;
+}
+
 absl::StatusOr<std::string> ResolveBackupPath(const std::string& dir,
                                               const std::string& relative) {
   if (dir.empty()) {

@@ -99,6 +99,23 @@ void EntryToProto(uint64_t key, const EntryState& state, v1::Entry* out) {
   out->set_cc(state.cc);
   out->set_count(state.count);
   out->set_variance(state.variance);
+  for (double v : state.rule_state) out->add_rule_state(v);
+}
+
+absl::StatusOr<std::pair<uint64_t, EntryState>> EntryFromProto(const v1::Entry& entry) {
+  if (entry.rule_state_size() != 3) {
+    return absl::InvalidArgumentError(absl::StrCat("entry for key ", entry.key(), " has ",
+                                                   entry.rule_state_size(),
+                                                   " rule_state values; 3 are needed"));
+  }
+  EntryState state;
+  state.estimate = entry.estimate();
+  state.beta = entry.beta();
+  state.cc = entry.cc();
+  state.count = entry.count();
+  state.variance = entry.variance();
+  for (int i = 0; i < 3; ++i) state.rule_state[i] = entry.rule_state(i);
+  return std::make_pair(entry.key(), state);
 }
 
 }  // namespace ccbeta::service

@@ -21,6 +21,9 @@ absl::StatusOr<TableConfig> ConfigFromProto(const v1::Table& table);
 void TableToProto(const TableInfo& info, v1::Table* out);
 
 void EntryToProto(uint64_t key, const EntryState& state, v1::Entry* out);
+// The full state an Entry carries (InvalidArgument without its rule_state);
+// the registry checks the numbers.
+absl::StatusOr<std::pair<uint64_t, EntryState>> EntryFromProto(const v1::Entry& entry);
 
 }  // namespace ccbeta::service
 

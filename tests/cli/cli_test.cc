@@ -162,7 +162,10 @@ TEST_F(CliTest, DumpStreamsEveryEntryInEachFormat) {
   Outcome r = Ccbeta("dump dumped --format csv");
   ASSERT_EQ(r.exit, 0) << r.err;
   EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 5001);
-  EXPECT_NE(r.out.find("\n4999,\"4999\",1.5,1,1,1,0\n"), std::string::npos);
+  EXPECT_EQ(r.out.substr(0, r.out.find('\n')),
+            "key,index,estimate,beta,cc,count,variance,rule_state_0,rule_state_1,rule_state_2");
+  // ccBeta's state after one update: sse = 1, sp = 0, previous sign = +1.
+  EXPECT_NE(r.out.find("\n4999,\"4999\",1.5,1,1,1,0,1,0,1\n"), std::string::npos);
   r = Ccbeta("dump dumped --format json");
   const nlohmann::json all = nlohmann::json::parse(r.out);
   ASSERT_EQ(all.size(), 5000u);
@@ -172,6 +175,37 @@ TEST_F(CliTest, DumpStreamsEveryEntryInEachFormat) {
   ASSERT_EQ(r.exit, 0);
   EXPECT_TRUE(r.out.empty());
   EXPECT_EQ(Slurp(file).size(), Ccbeta("dump dumped --format csv").out.size());
+}
+
+TEST_F(CliTest, DumpThenLoadReproducesTheTableBitForBit) {
+  ASSERT_EQ(Ccbeta("create original --shape 300x2").exit, 0);
+  for (const char* batch : {"observe original 7 0.5 0.7 0.1 0.9", "observe original 599 -3 1e-300",
+                            "observe original 0,1 2 2 2 2 2"}) {
+    ASSERT_EQ(Ccbeta(batch).exit, 0);
+  }
+  const fs::path file = *dir_ / "original.csv";
+  ASSERT_EQ(Ccbeta("dump original --format csv --out " + file.string()).exit, 0);
+  ASSERT_EQ(Ccbeta("create copy --shape 300x2").exit, 0);
+  Outcome r = Ccbeta("load copy " + file.string());
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("loaded 600 entries"), std::string::npos) << r.out;
+  const std::string a = Ccbeta("dump original --format csv").out;
+  const std::string b = Ccbeta("dump copy --format csv").out;
+  EXPECT_EQ(a, b);  // every number printed with 17 digits: bit for bit
+  EXPECT_EQ(nlohmann::json::parse(Ccbeta("describe copy --format json").out)["total_updates"], 11);
+  // And the copy goes on exactly as the original does.
+  ASSERT_EQ(Ccbeta("observe original 7 0.3").exit, 0);
+  ASSERT_EQ(Ccbeta("observe copy 7 0.3").exit, 0);
+  EXPECT_EQ(Ccbeta("get original 7 --format csv").out, Ccbeta("get copy 7 --format csv").out);
+
+  { std::ofstream(*dir_ / "bad.csv") << "key,estimate\n1,2\n"; }
+  r = Ccbeta("load copy " + (*dir_ / "bad.csv").string());
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("no column"), std::string::npos) << r.err;
+  ASSERT_EQ(Ccbeta("create small --shape 1").exit, 0);
+  r = Ccbeta("load small " + file.string());
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("OUT_OF_RANGE"), std::string::npos) << r.err;
 }
 
 TEST_F(CliTest, DeleteResetSyncHealthBackup) {

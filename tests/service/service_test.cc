@@ -586,5 +586,41 @@ TEST_F(ServiceTest, ShutdownFlushesOpenStreamsAndKeepsWhatTheyApplied) {
   EXPECT_TRUE(again.Finish().ok());
 }
 
+TEST_F(ServiceTest, RestoreWritesFullStatesAndRejectsBadOnesWhole) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  std::vector<v1::Entry> entries(2);
+  entries[0].set_key(3);
+  entries[0].set_estimate(0.25);
+  entries[0].set_beta(0.5);
+  entries[0].set_count(7);
+  entries[1].set_key(9);
+  entries[1].set_count(2);
+  for (v1::Entry& e : entries) {
+    for (double v : {1.5, -0.5, 1.0}) e.add_rule_state(v);
+  }
+  absl::StatusOr<uint64_t> n = client_->Restore("q", entries);
+  ASSERT_TRUE(n.ok()) << n.status();
+  EXPECT_EQ(*n, 2u);
+  std::vector<v1::Entry> got = *client_->Lookup("q", std::vector<uint64_t>{3, 9});
+  EXPECT_EQ(got[0].SerializeAsString(), entries[0].SerializeAsString());
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 9u);
+
+  const std::vector<v1::Entry> before = All("q");
+  std::vector<v1::Entry> bad = entries;
+  bad[1].set_estimate(std::numeric_limits<double>::quiet_NaN());
+  EXPECT_EQ(client_->Restore("q", bad).status().code(), absl::StatusCode::kInvalidArgument);
+  bad = entries;
+  bad[1].set_key(64);
+  EXPECT_EQ(client_->Restore("q", bad).status().code(), absl::StatusCode::kOutOfRange);
+  bad = entries;
+  bad[0].clear_rule_state();
+  EXPECT_EQ(client_->Restore("q", bad).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->Restore("none", entries).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_TRUE(SameEntries(All("q"), before));
+  // Restored entries are durable and survive a restart.
+  RestartServer();
+  EXPECT_TRUE(SameEntries(All("q"), before));
+}
+
 }  // namespace
 }  // namespace ccbeta
