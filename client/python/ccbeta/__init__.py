@@ -1,0 +1,20 @@
+"""Python client of the ccbeta estimator service.
+
+    from ccbeta import Client
+    client = Client("127.0.0.1:50051")
+    client.create_table("q", shape=[1024, 4])             # ccBeta, the paper's settings
+    with client.update_stream("stumpy/q") as stream:      # a stable producer id
+        stream.add("q", 517, 0.25)
+        stream.drain(durable=True)
+    print(client.lookup("q", [517]))
+
+The update stream gives the same guarantee as the C++ client: every batch is
+applied exactly once across dropped connections and server restarts, and
+each batch's result reaches `on_result` once.
+"""
+
+from ccbeta.client import (BatchResult, CcbetaError, Client, UpdateStream, ccbeta_rule,
+                           fixed_rule, reducing_rule)
+
+__all__ = ["BatchResult", "CcbetaError", "Client", "UpdateStream", "ccbeta_rule", "fixed_rule",
+           "reducing_rule"]

@@ -1,0 +1,413 @@
+"""The ccbeta client: typed calls and the exactly-once update stream.
+
+Stubs come from proto/ccbeta/v1/ccbeta.proto, generated at build time by
+protoc and grpc_python_plugin into ccbeta/v1/ beside this file.
+"""
+
+import collections
+import dataclasses
+import queue
+import threading
+import time
+from typing import Callable, List, Optional, Sequence
+
+import grpc
+
+from ccbeta.v1 import ccbeta_pb2 as pb
+from ccbeta.v1 import ccbeta_pb2_grpc as pb_grpc
+
+
+class CcbetaError(Exception):
+    """A failed call: `code` is the grpc.StatusCode, `details` the server's message."""
+
+    def __init__(self, code: grpc.StatusCode, details: str):
+        super().__init__(f"{code.name}: {details}")
+        self.code = code
+        self.details = details
+
+
+def _call(method, request, timeout):
+    try:
+        return method(request, timeout=timeout)
+    except grpc.RpcError as e:  # a grpc.Call: code() and details()
+        raise CcbetaError(e.code(), e.details()) from None
+
+
+def ccbeta_rule(k=None, min_beta=None, max_beta=None, normalisation="sign", weighting="cc"):
+    """A ccBeta rule; unset parameters take the paper's values (0.9, 0.01, 1.0)."""
+    r = pb.CcBetaRule(normalisation=pb.NORMALISATION_RAW if normalisation == "raw" else
+                      pb.NORMALISATION_SIGN,
+                      weighting=pb.WEIGHTING_CC2 if weighting == "cc2" else pb.WEIGHTING_CC)
+    if k is not None:
+        r.k = k
+    if min_beta is not None:
+        r.min_beta = min_beta
+    if max_beta is not None:
+        r.max_beta = max_beta
+    return pb.Rule(ccbeta=r)
+
+
+def fixed_rule(beta):
+    return pb.Rule(fixed=pb.FixedRule(beta=beta))
+
+
+def reducing_rule():
+    return pb.Rule(reducing=pb.ReducingRule())
+
+
+class Client:
+    """Typed calls, one per rpc. Each raises CcbetaError on failure."""
+
+    def __init__(self, target: str, timeout: float = 30.0):
+        options = [("grpc.initial_reconnect_backoff_ms", 100),
+                   ("grpc.min_reconnect_backoff_ms", 100),
+                   ("grpc.max_reconnect_backoff_ms", 2000)]
+        self.channel = grpc.insecure_channel(target, options=options)
+        self.stub = pb_grpc.EstimatorsStub(self.channel)
+        self.timeout = timeout
+
+    def close(self):
+        self.channel.close()
+
+    def create_table(self, name: str, shape: Sequence[int], rule=None,
+                     initial_estimate: float = 0.0, description: str = ""):
+        table = pb.Table(name=name, shape=list(shape), initial_estimate=initial_estimate,
+                         description=description)
+        if rule is not None:
+            table.rule.CopyFrom(rule)
+        return _call(self.stub.CreateTable, pb.CreateTableRequest(table=table), self.timeout)
+
+    def get_table(self, name: str):
+        return _call(self.stub.GetTable, pb.GetTableRequest(name=name), self.timeout)
+
+    def list_tables(self):
+        return list(_call(self.stub.ListTables, pb.ListTablesRequest(), self.timeout).tables)
+
+    def delete_table(self, name: str):
+        _call(self.stub.DeleteTable, pb.DeleteTableRequest(name=name), self.timeout)
+
+    def reset_table(self, name: str):
+        return _call(self.stub.ResetTable, pb.ResetTableRequest(name=name), self.timeout)
+
+    def lookup(self, table: str, keys: Sequence[int]):
+        return list(_call(self.stub.Lookup, pb.LookupRequest(table=table, keys=list(keys)),
+                          self.timeout).entries)
+
+    def scan(self, table: str, start_key: int = 0, limit: int = 0):
+        """Yields every entry in key order, page by page."""
+        try:
+            for page in self.stub.Scan(pb.ScanRequest(table=table, start_key=start_key,
+                                                      limit=limit), timeout=self.timeout):
+                yield from page.entries
+        except grpc.RpcError as e:
+            raise CcbetaError(e.code(), e.details()) from None
+
+    def sync(self, producer_id: str = "") -> int:
+        return _call(self.stub.Sync, pb.SyncRequest(producer_id=producer_id),
+                     self.timeout).durable_seq
+
+    def backup(self, path: str) -> int:
+        return _call(self.stub.Backup, pb.BackupRequest(path=path), self.timeout).bytes
+
+    def update_stream(self, producer_id: str, on_result=None, **options) -> "UpdateStream":
+        return UpdateStream(self.stub, producer_id, on_result, **options)
+
+
+@dataclasses.dataclass
+class BatchResult:
+    """What one batch did; delivered once per batch, in order."""
+    batch_id: int
+    seq: int
+    table: str
+    keys: List[int]
+    error: Optional[CcbetaError] = None
+    result_lost: bool = False  # applied, but its results went with a connection
+    estimates: List[float] = dataclasses.field(default_factory=list)
+    betas: List[float] = dataclasses.field(default_factory=list)
+    ccs: List[float] = dataclasses.field(default_factory=list)
+    counts: List[int] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class _Frame:
+    batch_id: int
+    table: str
+    keys: List[int]
+    values: List[float]
+    seq: int = 0
+    delivered: bool = False
+    awaiting: bool = False
+    abandoned: bool = False
+
+
+class UpdateStream:
+    """The learner's side of the Update stream.
+
+    Numbers batches, keeps each until the server reports it durable, and on a
+    broken connection reopens the session, reads the server's last applied
+    seq and resends what is above it: each batch is applied exactly once. A
+    rejected batch (the server does not consume its seq) is reported, and the
+    batches sent after it are renumbered and sent again. `add` blocks while
+    `max_retained` batches await durability.
+    """
+
+    def __init__(self, stub, producer_id: str,
+                 on_result: Optional[Callable[[BatchResult], None]] = None,
+                 ack_when_durable: bool = False, max_batch: int = 4096,
+                 max_delay: float = 0.002, max_retained: int = 256,
+                 initial_backoff: float = 0.02, max_backoff: float = 2.0):
+        if not producer_id:
+            raise ValueError("an UpdateStream needs a producer_id")
+        self._stub = stub
+        self._producer = producer_id
+        self._on_result = on_result or (lambda r: None)
+        self._durable_mode = ack_when_durable
+        self._max_batch = max_batch
+        self._max_delay = max_delay
+        self._max_retained = max_retained
+        self._backoff = (initial_backoff, max_backoff)
+        self._cv = threading.Condition()
+        self._open = {}  # table -> (_Frame, opened at)
+        self._unsent = collections.deque()
+        self._sent: List[_Frame] = []
+        self._next_id = 1
+        self._next_seq = 1
+        self._durable = 0
+        self._closed = False
+        self._broken = False
+        self._call = None
+        self.reconnects = 0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    # --- the caller's side ---
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _retained(self):
+        return len(self._unsent) + sum(1 for f in self._sent if not f.abandoned)
+
+    def _wait_room(self):
+        self._cv.wait_for(lambda: self._closed or self._retained() < self._max_retained)
+        if self._closed:
+            raise CcbetaError(grpc.StatusCode.FAILED_PRECONDITION, "the update stream is closed")
+
+    def _close_batch(self, table):
+        frame, _ = self._open.pop(table)
+        self._unsent.append(frame)
+        self._cv.notify_all()
+
+    def add(self, table: str, key: int, value: float):
+        with self._cv:
+            self._wait_room()
+            if table not in self._open:
+                self._open[table] = (_Frame(self._next_id, table, [], []), time.monotonic())
+                self._next_id += 1
+            frame = self._open[table][0]
+            frame.keys.append(key)
+            frame.values.append(value)
+            if len(frame.keys) >= self._max_batch:
+                self._close_batch(table)
+
+    def add_batch(self, table: str, keys: Sequence[int], values: Sequence[float]):
+        if len(keys) != len(values):
+            raise ValueError("keys and values differ in length")
+        with self._cv:
+            self._wait_room()
+            if table in self._open:
+                self._close_batch(table)
+            self._unsent.append(_Frame(self._next_id, table, list(keys), list(values)))
+            self._next_id += 1
+            self._cv.notify_all()
+
+    def flush(self):
+        with self._cv:
+            for table in list(self._open):
+                self._close_batch(table)
+
+    def drain(self, timeout: float = 30.0, durable: bool = False):
+        """Waits until every batch has its result (and, with durable, is durable)."""
+        self.flush()
+        with self._cv:
+            def drained():
+                if self._closed:
+                    return True
+                if self._open or self._unsent:
+                    return False
+                return all(f.abandoned or (f.delivered and not durable) for f in self._sent)
+            if not self._cv.wait_for(drained, timeout):
+                raise CcbetaError(grpc.StatusCode.DEADLINE_EXCEEDED,
+                                  f"update stream not drained after {timeout} s "
+                                  f"({self._retained()} batches outstanding)")
+
+    def close(self):
+        with self._cv:
+            self._closed = True
+            if self._call is not None:
+                self._call.cancel()
+            self._cv.notify_all()
+        self._thread.join()
+
+    @property
+    def durable_seq(self) -> int:
+        with self._cv:
+            return self._durable
+
+    # --- the connection's side ---
+
+    def _run(self):
+        backoff = self._backoff[0]
+        while True:
+            with self._cv:
+                if self._closed:
+                    return
+            started = time.monotonic()
+            self._serve()
+            with self._cv:
+                if self._closed:
+                    return
+                self.reconnects += 1
+                if time.monotonic() - started > 1.0:
+                    backoff = self._backoff[0]
+                self._cv.wait_for(lambda: self._closed, backoff)
+            backoff = min(backoff * 2, self._backoff[1])
+
+    def _trim(self):
+        self._sent = [f for f in self._sent
+                      if f.abandoned or f.awaiting or not f.delivered or f.seq > self._durable]
+
+    def _serve(self):
+        requests = queue.Queue()
+        call = self._stub.Update(iter(requests.get, None))
+        with self._cv:
+            if self._closed:
+                call.cancel()
+                return
+            self._call = call
+        requests.put(pb.UpdateRequest(open=pb.OpenSession(producer_id=self._producer,
+                                                          ack_when_durable=self._durable_mode)))
+        lost = []
+        try:
+            first = next(call)
+            if first.WhichOneof("kind") != "opened":
+                return
+            last = first.opened.last_applied_seq
+            with self._cv:
+                self._durable = max(self._durable, first.durable_seq)
+                for f in self._sent:
+                    f.awaiting = False
+                    if f.seq <= last and not f.delivered:
+                        f.delivered = True
+                        lost.append(BatchResult(f.batch_id, f.seq, f.table, f.keys,
+                                                result_lost=True))
+                expected = last + 1
+                for f in self._sent:
+                    if f.seq > last:
+                        f.seq = expected
+                        expected += 1
+                self._next_seq = last + 1
+                self._broken = False
+                self._trim()
+                self._cv.notify_all()
+            for r in lost:
+                self._on_result(r)
+            writer = threading.Thread(target=self._write, args=(requests,), daemon=True)
+            writer.start()
+            try:
+                for response in call:
+                    self._handle(response)
+            finally:
+                with self._cv:
+                    self._broken = True
+                    self._cv.notify_all()
+                writer.join()
+        except grpc.RpcError:
+            pass
+        finally:
+            requests.put(None)
+            call.cancel()
+            with self._cv:
+                self._call = None
+                self._sent = [f for f in self._sent if not f.abandoned]
+                for f in self._sent:
+                    f.awaiting = False
+                self._cv.notify_all()
+
+    def _write(self, requests):
+        while True:
+            with self._cv:
+                def ready():
+                    return (self._closed or self._broken or self._unsent or
+                            any(not f.awaiting and not f.abandoned and f.seq >= self._next_seq
+                                for f in self._sent))
+                self._cv.wait_for(ready, self._max_delay)
+                if self._closed or self._broken:
+                    return
+                now = time.monotonic()
+                for table, (_, at) in list(self._open.items()):
+                    if now - at >= self._max_delay:
+                        self._close_batch(table)
+                frame = next((f for f in self._sent if not f.awaiting and not f.abandoned and
+                              f.seq == self._next_seq), None)
+                if frame is None and self._unsent:
+                    frame = self._unsent.popleft()
+                    frame.seq = self._next_seq
+                    self._sent.append(frame)
+                if frame is None:
+                    continue
+                self._next_seq += 1
+                frame.awaiting = True
+                request = pb.UpdateRequest(batch=pb.UpdateBatch(
+                    seq=frame.seq, table=frame.table, keys=frame.keys, values=frame.values))
+            requests.put(request)
+
+    def _handle(self, response):
+        results = []
+        with self._cv:
+            if response.WhichOneof("kind") == "result":
+                br = response.result
+                frame = next((f for f in self._sent if f.awaiting), None)
+                if frame is None:
+                    raise grpc.RpcError()  # a reply we never asked for: reconnect
+                if frame.abandoned:
+                    self._sent.remove(frame)
+                elif br.error_code != 0:
+                    results.append(BatchResult(frame.batch_id, 0, frame.table, frame.keys,
+                                               error=CcbetaError(_code(br.error_code),
+                                                                 br.error_message)))
+                    # The rejected seq was not consumed: the batches sent after it
+                    # will be answered with gap errors; resend them renumbered.
+                    index = self._sent.index(frame)
+                    self._sent.pop(index)
+                    again = []
+                    for f in self._sent[index:]:
+                        if f.awaiting and not f.abandoned:
+                            again.append(_Frame(f.batch_id, f.table, f.keys, f.values))
+                            f.abandoned = True
+                    self._unsent.extendleft(reversed(again))
+                    self._next_seq = frame.seq
+                else:
+                    frame.awaiting = False
+                    if not frame.delivered:
+                        frame.delivered = True
+                        results.append(BatchResult(
+                            frame.batch_id, frame.seq, frame.table, frame.keys,
+                            result_lost=br.duplicate, estimates=list(br.estimates),
+                            betas=list(br.betas), ccs=list(br.ccs), counts=list(br.counts)))
+            self._durable = max(self._durable, response.durable_seq)
+            self._trim()
+            self._cv.notify_all()
+        for r in results:
+            self._on_result(r)
+
+
+def _code(value: int):
+    """The grpc.StatusCode whose number is `value`."""
+    for code in grpc.StatusCode:
+        if code.value[0] == value:
+            return code
+    return grpc.StatusCode.UNKNOWN

@@ -1,0 +1,8 @@
+# The Python client, with Debian's python3 (where python3-grpcio lives),
+# against a real ccbetad.
+add_test(NAME python_client_test
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_client.py)
+set_tests_properties(python_client_test PROPERTIES
+  TIMEOUT 300
+  ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/client/python;CCBETAD=$<TARGET_FILE:ccbetad>;CCBETA_PY_EXAMPLE=${PROJECT_SOURCE_DIR}/client/python/examples/noisy_step.py"
+  DEPENDS ccbeta_python)

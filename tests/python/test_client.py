@@ -1,0 +1,151 @@
+"""The Python client against a real ccbetad process (Debian's python3)."""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import unittest
+
+import grpc
+
+from ccbeta import CcbetaError, Client, fixed_rule
+
+CCBETAD = os.environ["CCBETAD"]
+EXAMPLE = os.environ["CCBETA_PY_EXAMPLE"]
+
+
+class Daemon:
+    def __init__(self, folder):
+        self.target = "unix:" + os.path.join(folder, "sock")
+        self.args = [CCBETAD, "--listen=" + self.target,
+                     "--db=" + os.path.join(folder, "ccbeta.db"), "--commit_interval=2ms"]
+        self.process = None
+
+    def start(self):
+        self.process = subprocess.Popen(self.args, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            probe = Client(self.target, timeout=0.5)  # a fresh channel each try
+            try:
+                probe.list_tables()
+                return
+            except CcbetaError:
+                time.sleep(0.02)
+            finally:
+                probe.close()
+        raise RuntimeError("ccbetad did not start")
+
+    def kill(self):
+        self.process.send_signal(signal.SIGKILL)
+        self.process.wait()
+
+    def stop(self):
+        self.process.send_signal(signal.SIGTERM)
+        return self.process.wait(timeout=30)
+
+
+class ClientTest(unittest.TestCase):
+    def setUp(self):
+        self.folder = tempfile.mkdtemp(prefix="ccbeta-py-")
+        self.daemon = Daemon(self.folder)
+        self.daemon.start()
+        self.client = Client(self.daemon.target)
+
+    def tearDown(self):
+        self.client.close()
+        if self.daemon.process.poll() is None:
+            self.assertEqual(self.daemon.stop(), 0)
+
+    def test_create_stream_lookup(self):
+        table = self.client.create_table("q", shape=[16, 4])
+        self.assertEqual(table.entries, 64)
+        self.assertAlmostEqual(table.rule.ccbeta.k, 0.9)
+        results = []
+        with self.client.update_stream("py/q", on_result=results.append) as stream:
+            stream.add_batch("q", [5, 5], [0.5, 0.7])
+            stream.drain(durable=True)
+        self.assertEqual(len(results), 1)
+        self.assertEqual(results[0].estimates[0], 0.5)  # the first update takes beta = 1
+        self.assertAlmostEqual(results[0].betas[1], 1 / math.sqrt(1.9), places=12)
+        entry = self.client.lookup("q", [5])[0]
+        self.assertEqual(entry.count, 2)
+        self.assertEqual(entry.estimate, results[0].estimates[1])
+        self.assertEqual(len(list(self.client.scan("q"))), 64)
+
+    def test_error_codes(self):
+        with self.assertRaises(CcbetaError) as e:
+            self.client.lookup("none", [1])
+        self.assertEqual(e.exception.code, grpc.StatusCode.NOT_FOUND)
+        with self.assertRaises(CcbetaError) as e:
+            self.client.create_table("Bad Name", shape=[4])
+        self.assertEqual(e.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+        self.client.create_table("f", shape=[4], rule=fixed_rule(0.5))
+        with self.assertRaises(CcbetaError) as e:
+            self.client.create_table("f", shape=[5])
+        self.assertEqual(e.exception.code, grpc.StatusCode.ALREADY_EXISTS)
+        # A rejected batch in the middle of a pipelined stream: reported, and
+        # the batches after it still applied, once each.
+        results = []
+        with self.client.update_stream("py/f", on_result=results.append) as stream:
+            stream.add_batch("f", [1], [1.0])
+            stream.add_batch("f", [2], [float("nan")])
+            stream.add_batch("f", [3], [1.0])
+            stream.add_batch("f", [9], [1.0])
+            stream.add_batch("f", [3], [1.0])
+            stream.drain(durable=True)
+        self.assertEqual(len(results), 5)
+        errors = [r.error.code for r in results if r.error]
+        self.assertEqual(errors, [grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.OUT_OF_RANGE])
+        counts = [e.count for e in self.client.lookup("f", [0, 1, 2, 3])]
+        self.assertEqual(counts, [0, 1, 0, 2])
+
+    def test_reconnect_and_resume_exactly_once(self):
+        self.client.create_table("r", shape=[100])
+        sent = [0] * 100
+        delivered = []
+        done = threading.Event()
+
+        def produce():
+            with self.client.update_stream("py/r", on_result=delivered.append,
+                                           max_backoff=0.2) as stream:
+                for b in range(300):
+                    keys = [(b * 7 + i) % 100 for i in range(10)]
+                    for k in keys:
+                        sent[k] += 1
+                    stream.add_batch("r", keys, [float(b % 5)] * 10)
+                    time.sleep(0.003)
+                stream.drain(timeout=120, durable=True)
+            done.set()
+
+        producer = threading.Thread(target=produce)
+        producer.start()
+        kills = 0
+        while not done.is_set() and kills < 4:
+            time.sleep(0.15)
+            if done.is_set():
+                break
+            self.daemon.kill()
+            kills += 1
+            self.daemon.start()
+        producer.join(timeout=180)
+        self.assertFalse(producer.is_alive())
+        self.assertGreaterEqual(kills, 1)
+        self.assertEqual(len(delivered), 300)  # each batch's result once
+        self.assertEqual(sorted(r.batch_id for r in delivered), list(range(1, 301)))
+        counts = [e.count for e in self.client.lookup("r", list(range(100)))]
+        self.assertEqual(counts, sent)  # nothing lost, nothing applied twice
+        self.assertEqual(self.client.get_table("r").total_updates, 3000)
+
+    def test_example_runs(self):
+        out = subprocess.run([sys.executable, EXAMPLE, "--target", self.daemon.target],
+                             check=True, capture_output=True, text=True, timeout=120).stdout
+        self.assertIn("ccBeta Q", out)
+        self.assertEqual(len(out.strip().splitlines()), 1 + 20 + 2)
+
+
+if __name__ == "__main__":
+    unittest.main(verbosity=2)
