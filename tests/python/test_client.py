@@ -140,6 +140,20 @@ class ClientTest(unittest.TestCase):
         self.assertEqual(counts, sent)  # nothing lost, nothing applied twice
         self.assertEqual(self.client.get_table("r").total_updates, 3000)
 
+    def test_standard_services(self):
+        """Health, reflection (v1alpha) and channelz, spoken with raw protobuf bytes."""
+        channel = self.client.channel
+        check = channel.unary_unary("/grpc.health.v1.Health/Check")
+        self.assertEqual(check(b"", timeout=10), b"\x08\x01")  # status: SERVING
+        info = channel.stream_stream(
+            "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo")
+        # ServerReflectionRequest{list_services: ""} is field 7, an empty string.
+        replies = list(info(iter([b"\x3a\x00"]), timeout=10))
+        self.assertEqual(len(replies), 1)
+        self.assertIn(b"ccbeta.v1.Estimators", replies[0])
+        servers = channel.unary_unary("/grpc.channelz.v1.Channelz/GetServers")
+        self.assertGreater(len(servers(b"", timeout=10)), 0)
+
     def test_example_runs(self):
         out = subprocess.run([sys.executable, EXAMPLE, "--target", self.daemon.target],
                              check=True, capture_output=True, text=True, timeout=120).stdout
