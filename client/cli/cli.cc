@@ -21,6 +21,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
+#include "client/cli/table_source.h"
 #include "client/client.h"
 #include "nlohmann/json.hpp"
 
@@ -256,6 +257,7 @@ class Program {
   std::ostream& err_;
   const bool interactive_;
   std::unique_ptr<Client> client_;
+  std::unique_ptr<TableSource> source_;  // the server, or a file for inspect
 
   // create's options
   std::string shape_, rule_ = "ccbeta", normalise_ = "sign", weight_ = "cc", description_;
@@ -281,14 +283,48 @@ int Program::Run(int argc, const char* const* argv) {
   const std::vector<std::string> formats = {"table", "csv", "json"};
   std::function<int()> action;
 
-  auto* tables = app.add_subcommand("tables", "List the tables: shape, rule, entries, updates");
-  tables->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-  tables->callback([&] { action = [&] { return Tables(format); }; });
+  // The read-only commands, on the server and, under `inspect`, on a file.
+  auto add_read_commands = [&](CLI::App* parent) {
+    auto* tables = parent->add_subcommand("tables", "List the tables: shape, rule, entries, updates");
+    tables->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+    tables->callback([&] { action = [&] { return Tables(format); }; });
 
-  auto* describe = app.add_subcommand("describe", "A table's configuration and statistics");
-  describe->add_option("table", table, "table name")->required();
-  describe->add_option("--format", format, "table or json")->check(CLI::IsMember({"table", "json"}));
-  describe->callback([&] { action = [&] { return Describe(table, format); }; });
+    auto* describe = parent->add_subcommand("describe", "A table's configuration and statistics");
+    describe->add_option("table", table, "table name")->required();
+    describe->add_option("--format", format, "table or json")->check(CLI::IsMember({"table", "json"}));
+    describe->callback([&] { action = [&] { return Describe(table, format); }; });
+
+    auto* get = parent->add_subcommand("get", "Entries by key: a flat index (517) or a multi-index (129,1)");
+    get->add_option("table", table, "table name")->required();
+    get->add_option("keys", keys, "keys")->required();
+    get->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+    get->callback([&] { action = [&] { return Get(table, keys, format); }; });
+
+    auto* top = parent->add_subcommand("top", "The entries with the largest (or smallest) values");
+    top->add_option("table", table, "table name")->required();
+    top->add_option("--by", by, "estimate, beta, count or variance")
+        ->capture_default_str()
+        ->check(CLI::IsMember({"estimate", "beta", "count", "variance"}));
+    top->add_option("-n", n, "how many")->capture_default_str()->check(CLI::PositiveNumber);
+    top->add_flag("--asc", ascending, "smallest first");
+    top->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+    top->callback([&] { action = [&] { return Top(table, by, n, ascending, format); }; });
+
+    auto* dump = parent->add_subcommand("dump", "Every entry of a table, in key order (streamed)");
+    dump->add_option("table", table, "table name")->required();
+    dump->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
+    dump->add_option("--out", out_path, "write to this file instead of standard output");
+    dump->callback([&] { action = [&] { return Dump(table, format, out_path); }; });
+  };
+  add_read_commands(&app);
+  std::string db;
+  bool inspecting = false;
+  auto* inspect = app.add_subcommand(
+      "inspect", "Read a database file directly (the daemon need not run); never modifies it");
+  inspect->add_option("--db", db, "the ccbeta database file")->required();
+  inspect->require_subcommand(1);
+  inspect->callback([&] { inspecting = true; });
+  add_read_commands(inspect);
 
   auto* create = app.add_subcommand("create", "Create a table");
   create->add_option("table", table, "table name")->required();
@@ -321,34 +357,12 @@ int Program::Run(int argc, const char* const* argv) {
   reset->add_flag("--yes,-y", yes, "do not ask for confirmation");
   reset->callback([&] { action = [&] { return Reset(table, yes); }; });
 
-  auto* get = app.add_subcommand("get", "Entries by key: a flat index (517) or a multi-index (129,1)");
-  get->add_option("table", table, "table name")->required();
-  get->add_option("keys", keys, "keys")->required();
-  get->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-  get->callback([&] { action = [&] { return Get(table, keys, format); }; });
-
-  auto* top = app.add_subcommand("top", "The entries with the largest (or smallest) values");
-  top->add_option("table", table, "table name")->required();
-  top->add_option("--by", by, "estimate, beta, count or variance")
-      ->capture_default_str()
-      ->check(CLI::IsMember({"estimate", "beta", "count", "variance"}));
-  top->add_option("-n", n, "how many")->capture_default_str()->check(CLI::PositiveNumber);
-  top->add_flag("--asc", ascending, "smallest first");
-  top->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-  top->callback([&] { action = [&] { return Top(table, by, n, ascending, format); }; });
-
   auto* observe = app.add_subcommand("observe", "Send returns for one entry by hand");
   observe->add_option("table", table, "table name")->required();
   observe->add_option("key", key, "the entry")->required();
   observe->add_option("values", values, "returns, applied in order")->required();
   observe->add_option("--producer", producer, "producer id (default ccbeta-cli/USER@HOST)");
   observe->callback([&] { action = [&] { return Observe(table, key, values, producer); }; });
-
-  auto* dump = app.add_subcommand("dump", "Every entry of a table, in key order (streamed)");
-  dump->add_option("table", table, "table name")->required();
-  dump->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-  dump->add_option("--out", out_path, "write to this file instead of standard output");
-  dump->callback([&] { action = [&] { return Dump(table, format, out_path); }; });
 
   auto* load = app.add_subcommand("load", "Restore entries from a CSV written by dump");
   load->add_option("table", table, "table name")->required();
@@ -415,11 +429,18 @@ int Program::Run(int argc, const char* const* argv) {
   Client::Options options;
   options.timeout = timeout;
   client_ = Client::Connect(globals.server, options);
+  if (inspecting) {
+    absl::StatusOr<std::unique_ptr<TableSource>> file = FileSource(db);
+    if (!file.ok()) return Fail(absl::StrCat("inspect ", db), file.status());
+    source_ = std::move(*file);
+  } else {
+    source_ = ServerSource(client_.get());
+  }
   return action();
 }
 
 int Program::Tables(const std::string& format) {
-  absl::StatusOr<std::vector<v1::Table>> tables = client().ListTables();
+  absl::StatusOr<std::vector<v1::Table>> tables = source_->ListTables();
   if (!tables.ok()) return Fail("tables", tables.status());
   if (format == "json") {
     ordered_json j = ordered_json::array();
@@ -443,14 +464,14 @@ int Program::Tables(const std::string& format) {
 }
 
 int Program::Describe(const std::string& table, const std::string& format) {
-  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  absl::StatusOr<v1::Table> t = source_->GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("describe ", table), t.status());
   // Statistics over a streamed scan: nothing of the table is held.
   double min_q = std::numeric_limits<double>::infinity(), max_q = -min_q, sum_q = 0, sum_beta = 0;
   uint64_t updated = 0, scanned = 0;
   v1::Entry most, least;
   bool any = false;
-  absl::Status s = client().Scan(table, 0, 0, [&](const v1::ScanResponse& page) {
+  absl::Status s = source_->Scan(table, [&](const v1::ScanResponse& page) {
     for (const v1::Entry& e : page.entries()) {
       ++scanned;
       min_q = std::min(min_q, e.estimate());
@@ -546,7 +567,7 @@ int Program::Reset(const std::string& table, bool yes) {
 
 int Program::Get(const std::string& table, const std::vector<std::string>& texts,
                  const std::string& format) {
-  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  absl::StatusOr<v1::Table> t = source_->GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("get ", table), t.status());
   const std::vector<uint32_t> shape = ShapeOf(*t);
   std::vector<uint64_t> keys;
@@ -555,7 +576,7 @@ int Program::Get(const std::string& table, const std::vector<std::string>& texts
     if (!k.ok()) return BadKey(absl::StrCat("get ", table, " ", text), k.status());
     keys.push_back(*k);
   }
-  absl::StatusOr<std::vector<v1::Entry>> entries = client().Lookup(table, keys);
+  absl::StatusOr<std::vector<v1::Entry>> entries = source_->Lookup(table, keys);
   if (!entries.ok()) return Fail(absl::StrCat("get ", table), entries.status());
   EntryWriter w(out_, format, shape);
   w.Begin();
@@ -566,7 +587,7 @@ int Program::Get(const std::string& table, const std::vector<std::string>& texts
 
 int Program::Top(const std::string& table, const std::string& by, int n, bool ascending,
                  const std::string& format) {
-  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  absl::StatusOr<v1::Table> t = source_->GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("top ", table), t.status());
   auto value = [&by](const v1::Entry& e) {
     if (by == "beta") return e.beta();
@@ -582,7 +603,7 @@ int Program::Top(const std::string& table, const std::string& by, int n, bool as
     return a.key() < b.key();
   };
   std::priority_queue<v1::Entry, std::vector<v1::Entry>, decltype(better)> kept(better);
-  absl::Status s = client().Scan(table, 0, 0, [&](const v1::ScanResponse& page) {
+  absl::Status s = source_->Scan(table, [&](const v1::ScanResponse& page) {
     for (const v1::Entry& e : page.entries()) {
       kept.push(e);
       if (kept.size() > static_cast<size_t>(n)) kept.pop();
@@ -646,7 +667,7 @@ int Program::Observe(const std::string& table, const std::string& key_text,
 }
 
 int Program::Dump(const std::string& table, const std::string& format, const std::string& path) {
-  absl::StatusOr<v1::Table> t = client().GetTable(table);
+  absl::StatusOr<v1::Table> t = source_->GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("dump ", table), t.status());
   std::ofstream file;
   if (!path.empty()) {
@@ -658,7 +679,7 @@ int Program::Dump(const std::string& table, const std::string& format, const std
   w.Begin();
   uint64_t written = 0;
   const bool progress = interactive_ && !path.empty();
-  absl::Status s = client().Scan(table, 0, 0, [&](const v1::ScanResponse& page) {
+  absl::Status s = source_->Scan(table, [&](const v1::ScanResponse& page) {
     for (const v1::Entry& e : page.entries()) w.Write(e);
     written += page.entries_size();
     if (progress) err_ << "\r" << written << " / " << t->entries() << " entries" << std::flush;

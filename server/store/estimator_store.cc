@@ -131,7 +131,17 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
   if (exists && st.st_size > 0 && !LooksLikeSqlite(path)) {
     return Refuse(path, "it is not an SQLite database");
   }
+  if (options.read_only && !exists) {
+    return absl::NotFoundError(absl::StrCat("no database at ", path));
+  }
   Database::Options db_options;
+  db_options.read_only = options.read_only;
+  db_options.create = !options.read_only;
+  // Read-only with no write-ahead log present (no server running, or it
+  // stopped cleanly): open immutable, so not even a -shm file appears. With a
+  // log present its content is needed, and SQLite reads it.
+  struct stat wal;
+  db_options.immutable = options.read_only && ::stat((path + "-wal").c_str(), &wal) != 0;
   CCBETA_ASSIGN_OR_RETURN(std::unique_ptr<Database> db, Database::Open(path, db_options));
 
   // Read-only checks first: nothing is written to a file we end up refusing.
@@ -151,6 +161,13 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
                                      " is newer than this ccbetad's (", kSchemaVersion, ")"));
   }
 
+  if (options.read_only) {
+    if (version != kSchemaVersion) {
+      return Refuse(path, absl::StrCat("its schema version is ", version, ", not ", kSchemaVersion,
+                                       "; open it once with this ccbetad to migrate it"));
+    }
+    return std::unique_ptr<EstimatorStore>(new EstimatorStore(std::move(db)));
+  }
   CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA journal_mode=WAL"));
   const char* sync = options.synchronous == Synchronous::kFull     ? "FULL"
                      : options.synchronous == Synchronous::kNormal ? "NORMAL"
@@ -246,6 +263,9 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
 }
 
 absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
+  if (!insert_table_.has_value()) {
+    return absl::FailedPreconditionError("the store was opened read-only");
+  }
   CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db_));
   using Kind = EstimatorRegistry::TableOp::Kind;
   for (const EstimatorRegistry::TableOp& op : cut.ops) {

@@ -47,6 +47,9 @@ class EstimatorStore {
   struct Options {
     std::string path;
     Synchronous synchronous = Synchronous::kFull;
+    // Only read: no pragma that writes, no migration (a schema other than
+    // this program's is FailedPrecondition); `Write` fails.
+    bool read_only = false;
   };
 
   // Opens or creates the database (WAL mode, the chosen synchronous mode),

@@ -86,6 +86,9 @@ class Database {
   struct Options {
     bool create = true;      // create the file if it does not exist
     bool read_only = false;
+    // With read_only: the file cannot change while open (no other writer),
+    // so SQLite takes no locks and creates no -wal or -shm file beside it.
+    bool immutable = false;
     int busy_timeout_ms = 5000;
   };
 

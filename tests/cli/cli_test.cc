@@ -287,6 +287,44 @@ TEST_F(CliTest, WatchPrintsALinePerChangeWhenPiped) {
   EXPECT_EQ(watch.out.find(",6,\"6\","), std::string::npos) << watch.out;
 }
 
+TEST_F(CliTest, InspectReadsADatabaseFileTheDaemonWroteWithoutTouchingIt) {
+  const fs::path folder = *dir_ / "inspect";
+  fs::create_directories(folder);
+  const std::string target = "unix:" + (folder / "sock").string();
+  const fs::path db = folder / "ccbeta.db";
+  testing::DaemonProcess daemon(CCBETAD_PATH, {"--listen=" + target, "--db=" + db.string()});
+  ASSERT_TRUE(daemon.Start());
+  ASSERT_TRUE(daemon.WaitServing(target, absl::Seconds(30)));
+  ASSERT_EQ(Ccbeta("create seen --shape 50x2", target).exit, 0);
+  ASSERT_EQ(Ccbeta("observe seen 10,1 0.5 0.7 0.2", target).exit, 0);
+  const std::string live = Ccbeta("dump seen --format csv", target).out;
+  const std::string live_get = Ccbeta("get seen 21 --format json", target).out;
+  ASSERT_EQ(daemon.Stop(), 0);
+
+  const std::string before = Slurp(db);
+  const std::string inspect = "inspect --db " + db.string() + " ";
+  Outcome r = Ccbeta(inspect + "dump seen --format csv");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_EQ(r.out, live);
+  EXPECT_EQ(Ccbeta(inspect + "get seen 10,1 --format json").out, live_get);
+  r = Ccbeta(inspect + "tables --format csv");
+  EXPECT_NE(r.out.find("\nseen,50x2,"), std::string::npos) << r.out;
+  r = Ccbeta(inspect + "top seen --by count -n 1 --format csv");
+  EXPECT_NE(r.out.find("\n21,\"10,1\","), std::string::npos) << r.out;
+  EXPECT_EQ(Ccbeta(inspect + "describe seen").exit, 0);
+  EXPECT_EQ(Ccbeta(inspect + "get nope 1").exit, 1);
+  EXPECT_EQ(Slurp(db), before);  // never modified
+  EXPECT_FALSE(fs::exists(folder / "ccbeta.db-wal"));
+  EXPECT_FALSE(fs::exists(folder / "ccbeta.db-shm"));
+
+  { std::ofstream(folder / "notes.db") << "not a database"; }
+  r = Ccbeta("inspect --db " + (folder / "notes.db").string() + " tables");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("FAILED_PRECONDITION"), std::string::npos) << r.err;
+  EXPECT_EQ(Ccbeta("inspect --db " + (folder / "absent.db").string() + " tables").exit, 1);
+  EXPECT_EQ(Ccbeta("inspect tables").exit, 2);  // --db is required
+}
+
 TEST(CliParseTest, ShapesAndKeys) {
   EXPECT_EQ(*cli::ParseShape("1024x4"), (std::vector<uint32_t>{1024, 4}));
   EXPECT_EQ(*cli::ParseShape("7"), (std::vector<uint32_t>{7}));
