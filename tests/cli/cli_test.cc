@@ -222,8 +222,8 @@ TEST_F(CliTest, DeleteResetSyncHealthBackup) {
 
   EXPECT_EQ(Ccbeta("sync").exit, 0);
   r = Ccbeta("health");
-  EXPECT_EQ(r.exit, 0);
-  EXPECT_NE(r.out.find("SERVING"), std::string::npos);
+  EXPECT_EQ(r.exit, 0) << r.err;
+  EXPECT_EQ(r.out, "SERVING\n");
   r = Ccbeta("backup cli-copy.db");
   ASSERT_EQ(r.exit, 0) << r.err;
   EXPECT_TRUE(fs::exists(*dir_ / "backups" / "cli-copy.db"));
@@ -270,6 +270,9 @@ TEST_F(CliTest, AnUnreachableServerFailsWithinTheTimeout) {
   EXPECT_NE(r.err.find("UNAVAILABLE"), std::string::npos) << r.err;
   r = Ccbeta("--timeout=1s tables", "127.0.0.1:1");
   EXPECT_EQ(r.exit, 1);
+  r = Ccbeta("--timeout=1s health", "127.0.0.1:1");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("health: UNAVAILABLE"), std::string::npos) << r.err;
 }
 
 TEST_F(CliTest, WatchPrintsALinePerChangeWhenPiped) {
