@@ -1,5 +1,9 @@
 // The `ccbeta` binary, as a user runs it, against a real ccbetad process.
 
+#include <poll.h>
+#include <pty.h>
+#include <sys/wait.h>
+
 #include <atomic>
 #include <cmath>
 #include <filesystem>
@@ -326,6 +330,71 @@ TEST_F(CliTest, InspectReadsADatabaseFileTheDaemonWroteWithoutTouchingIt) {
   EXPECT_NE(r.err.find("FAILED_PRECONDITION"), std::string::npos) << r.err;
   EXPECT_EQ(Ccbeta("inspect --db " + (folder / "absent.db").string() + " tables").exit, 1);
   EXPECT_EQ(Ccbeta("inspect tables").exit, 2);  // --db is required
+}
+
+// Runs `ccbeta ARGS` on a real pseudo-terminal, as a person at a shell
+// would, typing `input` once the program prompts; bounded by `limit`.
+Outcome OnTerminal(const std::vector<std::string>& args, const std::string& input,
+                   absl::Duration limit) {
+  int master = -1;
+  const pid_t pid = forkpty(&master, nullptr, nullptr, nullptr);
+  if (pid == 0) {
+    std::vector<char*> argv = {const_cast<char*>(CCBETA_CLI_PATH)};
+    for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    execv(CCBETA_CLI_PATH, argv.data());
+    _exit(127);
+  }
+  Outcome r;
+  bool typed = input.empty();
+  const absl::Time end = absl::Now() + limit;
+  while (absl::Now() < end) {
+    pollfd p = {master, POLLIN, 0};
+    if (poll(&p, 1, 50) > 0) {
+      char buf[4096];
+      const ssize_t n = read(master, buf, sizeof buf);
+      if (n <= 0) break;  // the program closed the terminal: it exited
+      r.out.append(buf, static_cast<size_t>(n));
+    }
+    if (!typed && r.out.find("[y/N]") != std::string::npos) {
+      const ssize_t w = write(master, input.data(), input.size());
+      typed = w == static_cast<ssize_t>(input.size());
+    }
+  }
+  close(master);
+  int status = 0;
+  if (waitpid(pid, &status, WNOHANG) == 0) {
+    kill(pid, SIGKILL);
+    waitpid(pid, &status, 0);
+  }
+  r.exit = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+TEST_F(CliTest, OnATerminalDeleteAsksAndWatchRedrawsInPlace) {
+  ASSERT_EQ(Ccbeta("create asked --shape 4").exit, 0);
+  const std::string server = "--server=" + *target_;
+  Outcome r = OnTerminal({server, "delete", "asked"}, "n\n", absl::Seconds(20));
+  EXPECT_NE(r.out.find("Delete table asked and all its entries? [y/N]"), std::string::npos)
+      << r.out;
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_EQ(Ccbeta("get asked 0").exit, 0);  // still there
+  r = OnTerminal({server, "delete", "asked"}, "y\n", absl::Seconds(20));
+  EXPECT_EQ(r.exit, 0) << r.out;
+  EXPECT_EQ(Ccbeta("get asked 0").exit, 1);  // gone
+
+  ASSERT_EQ(Ccbeta("create shown --shape 3").exit, 0);
+  std::thread later([] {
+    absl::SleepFor(absl::Milliseconds(500));
+    Ccbeta("observe shown 1 0.5 0.9");
+  });
+  r = OnTerminal({server, "watch", "shown", "--interval-ms", "50", "--for", "2s"}, "",
+                 absl::Seconds(20));
+  later.join();
+  EXPECT_EQ(r.exit, 0) << r.out;
+  EXPECT_NE(r.out.find("\x1b[H\x1b[2J"), std::string::npos);  // redrawn in place
+  EXPECT_NE(r.out.find("recent estimates"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("\xe2\x96"), std::string::npos) << r.out;  // a sparkline block
 }
 
 TEST(CliParseTest, ShapesAndKeys) {
