@@ -1,12 +1,14 @@
 #include "client/client.h"
 
 #include <grpcpp/create_channel.h>
+#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/security/credentials.h>
 
 #include <algorithm>
 #include <chrono>
 
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
 
 namespace ccbeta {
@@ -35,7 +37,39 @@ std::unique_ptr<Client> Client::Connect(const std::string& target, const Options
   args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, min_ms);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, max_ms);
   auto channel = grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
-  return std::make_unique<Client>(v1::Estimators::NewStub(channel), options);
+  auto client = std::make_unique<Client>(v1::Estimators::NewStub(channel), options);
+  client->channel_ = std::move(channel);
+  return client;
+}
+
+absl::StatusOr<std::string> Client::Health() {
+  if (channel_ == nullptr) return absl::FailedPreconditionError("this client has no channel");
+  // HealthCheckRequest{} is empty; the response is field 1, the status enum.
+  // Spoken as raw bytes: Debian ships no generated health stubs.
+  grpc::GenericStub stub(channel_);
+  grpc::ClientContext context;
+  context.set_deadline(Deadline(options_.timeout));
+  grpc::Slice empty("");
+  grpc::ByteBuffer request(&empty, 1), response;
+  absl::Notification done;
+  grpc::Status status;
+  stub.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
+                 &response, [&](grpc::Status s) {
+                   status = std::move(s);
+                   done.Notify();
+                 });
+  done.WaitForNotification();
+  if (!status.ok()) return FromGrpc(status);
+  std::vector<grpc::Slice> slices;
+  std::string bytes;
+  if (response.Dump(&slices).ok()) {
+    for (const grpc::Slice& slice : slices) {
+      bytes.append(reinterpret_cast<const char*>(slice.begin()), slice.size());
+    }
+  }
+  const int value = bytes.size() == 2 && bytes[0] == '\x08' ? bytes[1] : 0;
+  const char* names[] = {"UNKNOWN", "SERVING", "NOT_SERVING", "SERVICE_UNKNOWN"};
+  return std::string(value >= 0 && value <= 3 ? names[value] : "UNKNOWN");
 }
 
 Client::Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Options& options)

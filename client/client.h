@@ -73,6 +73,10 @@ class Client {
 
   v1::Estimators::StubInterface* stub() const { return stub_.get(); }
 
+  // grpc.health.v1 Check of the whole server: "SERVING", "NOT_SERVING", ...
+  // FailedPrecondition for a client made from a bare stub (no channel).
+  absl::StatusOr<std::string> Health();
+
   absl::StatusOr<v1::Table> CreateTable(const v1::Table& table);
   absl::StatusOr<v1::Table> GetTable(const std::string& name);
   absl::StatusOr<std::vector<v1::Table>> ListTables();
@@ -101,6 +105,7 @@ class Client {
       const Request& request) const;
 
   std::shared_ptr<v1::Estimators::StubInterface> stub_;
+  std::shared_ptr<grpc::Channel> channel_;  // set by Connect
   Options options_;
 };
 

@@ -14,13 +14,7 @@
 #include <queue>
 #include <set>
 
-#include <grpcpp/create_channel.h>
-#include <grpcpp/generic/generic_stub.h>
-
-#include <chrono>
-
 #include "CLI/CLI.hpp"
-#include "absl/synchronization/notification.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -264,8 +258,6 @@ class Program {
   const bool interactive_;
   std::unique_ptr<Client> client_;
   std::unique_ptr<TableSource> source_;  // the server, or a file for inspect
-  std::string server_;
-  absl::Duration timeout_;
 
   // create's options
   std::string shape_, rule_ = "ccbeta", normalise_ = "sign", weight_ = "cc", description_;
@@ -437,8 +429,6 @@ int Program::Run(int argc, const char* const* argv) {
   Client::Options options;
   options.timeout = timeout;
   client_ = Client::Connect(globals.server, options);
-  server_ = globals.server;
-  timeout_ = timeout;
   if (inspecting) {
     absl::StatusOr<std::unique_ptr<TableSource>> file = FileSource(db);
     if (!file.ok()) return Fail(absl::StrCat("inspect ", db), file.status());
@@ -829,39 +819,10 @@ int Program::Watch(const std::string& table, const std::vector<std::string>& tex
 }
 
 int Program::Health() {
-  // grpc.health.v1.Health/Check with an empty request (the server as a
-  // whole), spoken as raw protobuf: the response is field 1, the status
-  // enum (1 SERVING, 2 NOT_SERVING).
-  auto channel = grpc::CreateChannel(server_, grpc::InsecureChannelCredentials());
-  grpc::GenericStub stub(channel);
-  grpc::ClientContext context;
-  context.set_deadline(std::chrono::system_clock::now() +
-                       std::chrono::milliseconds(absl::ToInt64Milliseconds(timeout_)));
-  grpc::Slice empty("");
-  grpc::ByteBuffer request(&empty, 1), response;
-  absl::Notification done;
-  grpc::Status status;
-  stub.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
-                 &response, [&](grpc::Status s) {
-                   status = std::move(s);
-                   done.Notify();
-                 });
-  done.WaitForNotification();
-  if (!status.ok()) {
-    return Fail("health", absl::Status(static_cast<absl::StatusCode>(status.error_code()),
-                                       status.error_message()));
-  }
-  std::vector<grpc::Slice> slices;
-  std::string bytes;
-  if (response.Dump(&slices).ok()) {
-    for (const grpc::Slice& slice : slices) {
-      bytes.append(reinterpret_cast<const char*>(slice.begin()), slice.size());
-    }
-  }
-  const int value = bytes.size() == 2 && bytes[0] == '\x08' ? bytes[1] : 0;
-  const char* names[] = {"UNKNOWN", "SERVING", "NOT_SERVING", "SERVICE_UNKNOWN"};
-  out_ << (value >= 0 && value <= 3 ? names[value] : "UNKNOWN") << "\n";
-  return value == 1 ? kExitOk : kExitFailed;
+  absl::StatusOr<std::string> health = client().Health();
+  if (!health.ok()) return Fail("health", health.status());
+  out_ << *health << "\n";
+  return *health == "SERVING" ? kExitOk : kExitFailed;
 }
 
 int Program::Sync(const std::string& producer) {
