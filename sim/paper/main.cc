@@ -4,11 +4,13 @@
 //   ccbeta-paper table2 [--runs N] [--seed S] [--format=text|csv]
 //   ccbeta-paper figure3 [--out DIR] [--seed S] [--run R]
 //   ccbeta-paper figure4 [--out DIR] [--seed S] [--run R]
+//   ccbeta-paper figure1|figure2 [--runs N] [--episodes E] [--gamma G] [--format=text|csv]
 
 #include <iostream>
 #include <string>
 
 #include "CLI/CLI.hpp"
+#include "sim/paper/ctr.h"
 #include "sim/paper/experiments.h"
 #include "sim/paper/figures.h"
 
@@ -84,7 +86,41 @@ int main(int argc, char** argv) {
     fig->callback([&figure_number, n] { figure_number = n; });
   }
 
+  ccbeta::paper::CtrOptions ctr;
+  int ctr_figure = 0;
+  for (int n : {1, 2}) {
+    CLI::App* fig = app.add_subcommand(
+        "figure" + std::to_string(n),
+        n == 1 ? "The 4-state MDP: bias and variance of 1-step vs longer returns"
+               : "The 3-state NMDP: bias and variance of 1-step vs longer returns");
+    fig->add_option("--runs", ctr.runs, "independent runs")
+        ->capture_default_str()
+        ->check(CLI::PositiveNumber);
+    fig->add_option("--episodes", ctr.episodes, "episodes per run")
+        ->capture_default_str()
+        ->check(CLI::Range(2, 10000000));
+    fig->add_option("--window", ctr.window, "episodes in the early and the late window")
+        ->capture_default_str()
+        ->check(CLI::PositiveNumber);
+    fig->add_option("--gamma", ctr.gamma, "discount")->capture_default_str()->check(CLI::Range(0.0, 1.0));
+    fig->add_option("--seed", ctr.seed, "base seed")->capture_default_str();
+    fig->add_option("--format", format, "output format")
+        ->capture_default_str()
+        ->check(CLI::IsMember({"text", "csv"}));
+    fig->callback([&ctr_figure, n] { ctr_figure = n; });
+  }
+
   CLI11_PARSE(app, argc, argv);
+  if (ctr_figure != 0) {
+    if (2 * ctr.window > ctr.episodes) {
+      std::cerr << "ccbeta-paper: --window must be at most half of --episodes\n";
+      return 2;
+    }
+    const auto rows = ccbeta::paper::RunCtrExperiment(ctr_figure, ctr);
+    std::cout << (format == "csv" ? ccbeta::paper::FormatCtrCsv(rows)
+                                  : ccbeta::paper::FormatCtrText(ctr_figure, rows, ctr));
+    return 0;
+  }
   if (table_number != 0) return RunTable(table_number, experiment, format);
   return RunFigure(figure_number, figure);
 }

@@ -1,4 +1,4 @@
-add_executable(paper_test paper_test.cc)
+add_executable(paper_test paper_test.cc ctr_test.cc)
 target_link_libraries(paper_test PRIVATE ccbeta_paper GTest::gtest_main)
 ccbeta_warnings(paper_test)
 gtest_discover_tests(paper_test DISCOVERY_TIMEOUT 60)
@@ -16,3 +16,6 @@ add_test(NAME ccbeta_paper_cli.zero_runs_rejected COMMAND ccbeta-paper table1 --
 set_tests_properties(ccbeta_paper_cli.zero_runs_rejected PROPERTIES WILL_FAIL TRUE)
 add_test(NAME ccbeta_paper_cli.bad_format_rejected COMMAND ccbeta-paper table2 --format=xml)
 set_tests_properties(ccbeta_paper_cli.bad_format_rejected PROPERTIES WILL_FAIL TRUE)
+add_test(NAME ccbeta_paper_cli.figure2_csv COMMAND ccbeta-paper figure2 --format=csv --runs 3)
+set_tests_properties(ccbeta_paper_cli.figure2_csv PROPERTIES
+  PASS_REGULAR_EXPRESSION "^estimator,n,stage,true_value,bias,variance,samples\n\"\\(A,0\\)\",1,early,")
