@@ -16,3 +16,9 @@ ccbeta_warnings(ccbeta-paper)
 add_executable(ccbeta-demo demo/noisy_step_demo.cc)
 target_link_libraries(ccbeta-demo PRIVATE ccbeta_client CLI11::CLI11)
 ccbeta_warnings(ccbeta-demo)
+
+# The simulated hexapod ("Stumpy") and its mouse odometer.
+add_library(ccbeta_hexapod hexapod/hexapod.cc)
+target_include_directories(ccbeta_hexapod PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_hexapod PUBLIC absl::status absl::statusor absl::strings)
+ccbeta_warnings(ccbeta_hexapod)

@@ -3,6 +3,11 @@ target_link_libraries(paper_test PRIVATE ccbeta_paper GTest::gtest_main)
 ccbeta_warnings(paper_test)
 gtest_discover_tests(paper_test DISCOVERY_TIMEOUT 60)
 
+add_executable(hexapod_test hexapod_test.cc)
+target_link_libraries(hexapod_test PRIVATE ccbeta_hexapod GTest::gtest_main)
+ccbeta_warnings(hexapod_test)
+gtest_discover_tests(hexapod_test)
+
 # The program itself, as a user runs it: the CSV contract and argument errors.
 add_test(NAME ccbeta_paper_cli.table1_csv
          COMMAND ccbeta-paper table1 --format=csv --runs 3 --seed 5)

@@ -1,0 +1,108 @@
+// A simulated six-legged walker after the paper's "Stumpy" (Pendrith & Ryan
+// 1997, section "Experiment 3"): two tripod leg groups, A and B, each driven
+// by two hobby servos, alpha (swing: -1 fully back .. +1 fully forward) and
+// beta (lift: 0 on the ground .. 1 fully up), and a PC mouse dragged behind
+// as the only motion sensor.
+//
+// The model, one control step (kStepSeconds of simulated time) at a time:
+//  - Reflexes, the paper's: a triggered group lifts if it is on the ground
+//    and swings forward once lifted; an untriggered group drops if lifted
+//    and sweeps backward once on the ground. Each servo moves at most its
+//    speed per step, plus actuator noise, and stays in its range.
+//  - Body motion comes from feet on the ground (beta <= kContact). One group
+//    down: the body moves forward by the distance its feet sweep back (times
+//    kStrideGain), with a small lateral wobble. Both groups down: the body
+//    follows their mean sweep, but the difference between the two sweeps
+//    drags (slows it) and slips sideways. No group down: the body sags and
+//    makes no progress.
+//  - The mouse reads forward and lateral motion with a surface-dependent
+//    gain and noise, drops a reading now and then (reads 0), and rarely
+//    spikes.
+//  - The learner sees only the paper's state: alpha and beta of each group
+//    cut into 4 ranges each, and whether each group was triggered at the
+//    last step: 4^4 * 2^2 = 1024 boxes. Actions: 0 both, 1 A only, 2 B only,
+//    3 neither. Reward: measured forward motion minus measured lateral
+//    motion (backward motion is negative forward motion).
+//
+// Deterministic for a given seed. Not thread-safe; one per learner.
+
+#ifndef CCBETA_SIM_HEXAPOD_HEXAPOD_H_
+#define CCBETA_SIM_HEXAPOD_HEXAPOD_H_
+
+#include <cstdint>
+#include <random>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+
+namespace ccbeta::hexapod {
+
+inline constexpr double kStepSeconds = 0.36;  // 10,000 steps ~ one hour
+inline constexpr int kStates = 1024;
+inline constexpr int kActions = 4;
+
+// Servo and body constants (servo units per step; body motion in cm).
+inline constexpr double kSwingSpeed = 0.25;   // alpha per step
+inline constexpr double kLiftSpeed = 0.35;    // beta per step
+inline constexpr double kActuatorNoise = 0.02;
+inline constexpr double kContact = 0.15;      // beta at or below: feet on the ground
+inline constexpr double kLifted = 0.5;        // beta above: the group counts as lifted
+inline constexpr double kStrideGain = 4.0;    // cm of body motion per unit of alpha swept
+inline constexpr double kDragGain = 0.6;      // fraction of the sweep difference lost to drag
+inline constexpr double kSlipGain = 2.0;      // cm of lateral slip per unit of difference
+inline constexpr double kWobble = 0.15;       // cm, lateral wobble on one tripod
+
+enum class Surface { kCarpet, kTile, kRough };
+
+// "carpet", "tile" or "rough"; InvalidArgument otherwise.
+absl::StatusOr<Surface> ParseSurface(absl::string_view name);
+absl::string_view SurfaceName(Surface surface);
+
+struct Group {
+  double alpha = 0.0;  // [-1, 1]
+  double beta = 0.0;   // [0, 1]
+};
+
+struct StepResult {
+  double dx = 0.0, dy = 0.0;                // true body motion this step, cm
+  double mouse_dx = 0.0, mouse_dy = 0.0;    // what the mouse read
+  double reward = 0.0;
+};
+
+class Hexapod {
+ public:
+  explicit Hexapod(uint64_t seed, Surface surface = Surface::kCarpet);
+
+  // Applies action 0..3 (0 both, 1 A only, 2 B only, 3 neither) for one step.
+  StepResult Step(int action);
+
+  // The learner's view, 0..1023 (see StateIndex).
+  int State() const;
+
+  // The box of a configuration: ((((qa_alpha * 4 + qa_beta) * 4 + qb_alpha) * 4
+  // + qb_beta) * 2 + triggered_a) * 2 + triggered_b, with each servo value
+  // cut into 4 equal ranges of its span.
+  static int StateIndex(const Group& a, const Group& b, bool triggered_a, bool triggered_b);
+
+  void set_surface(Surface surface) { surface_ = surface; }
+  Surface surface() const { return surface_; }
+  const Group& group_a() const { return a_; }
+  const Group& group_b() const { return b_; }
+  double distance() const { return distance_; }  // true forward travel so far, cm
+
+ private:
+  // The reflexes for one group; returns how far its alpha moved.
+  double Reflex(Group& g, bool triggered);
+  double Noise(double sd);
+
+  std::mt19937_64 rng_;
+  Surface surface_;
+  Group a_, b_;
+  bool triggered_a_ = false, triggered_b_ = false;
+  double distance_ = 0.0;
+};
+
+}  // namespace ccbeta::hexapod
+
+#endif  // CCBETA_SIM_HEXAPOD_HEXAPOD_H_

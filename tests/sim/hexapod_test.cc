@@ -1,0 +1,129 @@
+// The simulated hexapod's invariants: servo limits, the reflexes, contact,
+// the state boxes, determinism, and that walking beats standing.
+
+#include "sim/hexapod/hexapod.h"
+
+#include <set>
+
+#include "gtest/gtest.h"
+
+namespace ccbeta::hexapod {
+namespace {
+
+TEST(HexapodTest, ServosStayInRangeAndWithinTheirSpeed) {
+  Hexapod h(1);
+  std::mt19937_64 rng(2);
+  for (int i = 0; i < 20000; ++i) {
+    const Group a = h.group_a(), b = h.group_b();
+    h.Step(static_cast<int>(rng() % kActions));
+    for (const auto& [before, after] : {std::pair{a, h.group_a()}, std::pair{b, h.group_b()}}) {
+      EXPECT_GE(after.alpha, -1.0);
+      EXPECT_LE(after.alpha, 1.0);
+      EXPECT_GE(after.beta, 0.0);
+      EXPECT_LE(after.beta, 1.0);
+      EXPECT_LE(std::abs(after.alpha - before.alpha), kSwingSpeed + 1e-12);
+      EXPECT_LE(std::abs(after.beta - before.beta), kLiftSpeed + 1e-12);
+    }
+  }
+}
+
+TEST(HexapodTest, TheReflexes) {
+  Hexapod h(3);
+  // Triggered on the ground: lifts, no swing yet.
+  h.Step(1);
+  EXPECT_GT(h.group_a().beta, 0.0);
+  EXPECT_EQ(h.group_a().alpha, 0.0);
+  // Once lifted, triggered again: swings forward.
+  while (h.group_a().beta <= kLifted) h.Step(1);
+  const double alpha = h.group_a().alpha;
+  h.Step(1);
+  EXPECT_GT(h.group_a().alpha, alpha);
+  // Untriggered and lifted: drops without swinging.
+  const Group lifted = h.group_a();
+  h.Step(3);
+  EXPECT_LT(h.group_a().beta, lifted.beta);
+  EXPECT_EQ(h.group_a().alpha, lifted.alpha);
+  // Untriggered on the ground: sweeps backward.
+  while (h.group_a().beta > kContact) h.Step(3);
+  const double grounded = h.group_a().alpha;
+  h.Step(3);
+  EXPECT_LT(h.group_a().alpha, grounded);
+}
+
+TEST(HexapodTest, NoMotionWithoutGroundContact) {
+  Hexapod h(4);
+  for (int i = 0; i < 3; ++i) h.Step(0);  // both groups lift
+  ASSERT_GT(h.group_a().beta, kContact);
+  ASSERT_GT(h.group_b().beta, kContact);
+  for (int i = 0; i < 20; ++i) {
+    const StepResult r = h.Step(0);  // both up, swinging forward in the air
+    EXPECT_EQ(r.dx, 0.0);
+    EXPECT_EQ(r.dy, 0.0);
+  }
+}
+
+TEST(HexapodTest, StateBoxesCoverExactly1024) {
+  std::set<int> seen;
+  for (int aa = 0; aa < 4; ++aa) {
+    for (int ab = 0; ab < 4; ++ab) {
+      for (int ba = 0; ba < 4; ++ba) {
+        for (int bb = 0; bb < 4; ++bb) {
+          for (int ta = 0; ta < 2; ++ta) {
+            for (int tb = 0; tb < 2; ++tb) {
+              const Group a{-1.0 + (aa + 0.5) / 2.0, (ab + 0.5) / 4.0};
+              const Group b{-1.0 + (ba + 0.5) / 2.0, (bb + 0.5) / 4.0};
+              const int s = Hexapod::StateIndex(a, b, ta, tb);
+              EXPECT_GE(s, 0);
+              EXPECT_LT(s, kStates);
+              seen.insert(s);
+            }
+          }
+        }
+      }
+    }
+  }
+  EXPECT_EQ(seen.size(), 1024u);
+  // The ends of each range stay in range.
+  EXPECT_EQ(Hexapod::StateIndex({1.0, 1.0}, {1.0, 1.0}, true, true), 1023);
+  EXPECT_EQ(Hexapod::StateIndex({-1.0, 0.0}, {-1.0, 0.0}, false, false), 0);
+}
+
+TEST(HexapodTest, SameSeedSameWalk) {
+  Hexapod a(7), b(7), c(8);
+  double ra = 0, rb = 0, rc = 0;
+  for (int i = 0; i < 1000; ++i) {
+    ra += a.Step(i % 4).reward;
+    rb += b.Step(i % 4).reward;
+    rc += c.Step(i % 4).reward;
+  }
+  EXPECT_EQ(ra, rb);
+  EXPECT_EQ(a.State(), b.State());
+  EXPECT_NE(ra, rc);
+}
+
+TEST(HexapodTest, AHandWrittenTripodGaitBeatsStandingStill) {
+  // Alternate the tripods every 11 steps: one lifts and swings forward while
+  // the other drops and pushes back (the period of a full swing: 2-3 steps
+  // to lift or drop, 8 to swing from -1 to +1).
+  Hexapod walker(11), stander(11);
+  double walked_reward = 0, stood_reward = 0;
+  for (int i = 0; i < 2000; ++i) {
+    walked_reward += walker.Step((i / 11) % 2 ? 2 : 1).reward;
+    stood_reward += stander.Step(3).reward;
+  }
+  EXPECT_GT(walker.distance(), 1000.0);           // cm in 2,000 steps (12 minutes)
+  EXPECT_LT(std::abs(stander.distance()), 20.0);  // sweeps back once, then stops
+  // Standing still earns a negative reward: the noisy mouse always reads
+  // some lateral motion, and lateral motion is penalised.
+  EXPECT_LT(stood_reward, 0.0);
+  EXPECT_GT(walked_reward, stood_reward + 500.0);
+}
+
+TEST(HexapodTest, Surfaces) {
+  EXPECT_EQ(*ParseSurface("tile"), Surface::kTile);
+  EXPECT_EQ(SurfaceName(Surface::kRough), "rough");
+  EXPECT_EQ(ParseSurface("ice").status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace ccbeta::hexapod
