@@ -279,7 +279,7 @@ absl::Status UpdateStream::Drain(absl::Duration timeout, bool durable) {
   absl::MutexLock lock(&mu_);
   auto drained = [this, durable]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     if (closed_) return true;
-    if (!open_.empty() || !unsent_.empty()) return false;
+    if (!open_.empty() || !unsent_.empty() || callbacks_running_ > 0) return false;
     for (const Frame& f : sent_) {
       if (f.abandoned) continue;
       if (!f.delivered || durable) return false;
@@ -391,9 +391,14 @@ void UpdateStream::Serve() {
       }
       next_seq_ = last + 1;
       TrimDurableLocked();
+      if (!lost.empty()) ++callbacks_running_;
     }
   }
-  for (const Result& r : lost) on_result_(r);
+  if (!lost.empty()) {
+    for (const Result& r : lost) on_result_(r);
+    absl::MutexLock lock(&mu_);
+    --callbacks_running_;
+  }
 
   std::thread reader;
   if (opened) {
@@ -454,8 +459,13 @@ void UpdateStream::Serve() {
           }
           durable_ = std::max(durable_, response.durable_seq());
           TrimDurableLocked();
+          callbacks_running_ += results.empty() ? 0 : 1;
         }
-        for (const Result& r : results) on_result_(r);
+        if (!results.empty()) {
+          for (const Result& r : results) on_result_(r);
+          absl::MutexLock lock(&mu_);
+          --callbacks_running_;  // Drain waits for this: results seen, callbacks done
+        }
       }
       absl::MutexLock lock(&mu_);
       broken_ = true;

@@ -153,8 +153,9 @@ class UpdateStream {
                         absl::Span<const double> values);
   // Sends every open batch now.
   void Flush();
-  // Flushes, then waits until every batch has its result (and, with
-  // `durable`, is durable). DeadlineExceeded after `timeout`.
+  // Flushes, then waits until every batch has its result, delivered to the
+  // callback (and, with `durable`, is durable). DeadlineExceeded after
+  // `timeout`.
   absl::Status Drain(absl::Duration timeout, bool durable);
   // Stops the threads; batches not yet durable are dropped (a new stream with
   // the same producer_id resumes from the server's state).
@@ -200,6 +201,8 @@ class UpdateStream {
   uint64_t durable_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t reconnects_ ABSL_GUARDED_BY(mu_) = 0;
   bool broken_ ABSL_GUARDED_BY(mu_) = false;  // the current connection's reader ended
+  // Result callbacks under way outside the lock; Drain waits for them.
+  int callbacks_running_ ABSL_GUARDED_BY(mu_) = 0;
   grpc::ClientContext* context_ ABSL_GUARDED_BY(mu_) = nullptr;  // current connection
   std::thread thread_;
 };

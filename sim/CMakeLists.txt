@@ -22,3 +22,9 @@ add_library(ccbeta_hexapod hexapod/hexapod.cc)
 target_include_directories(ccbeta_hexapod PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_hexapod PUBLIC absl::status absl::statusor absl::strings)
 ccbeta_warnings(ccbeta_hexapod)
+
+# The learners and their Q-table back ends (in process, or ccbetad).
+add_library(ccbeta_learners learners/q_store.cc learners/learner.cc)
+target_include_directories(ccbeta_learners PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_learners PUBLIC ccbeta_hexapod ccbeta_estimator ccbeta_client)
+ccbeta_warnings(ccbeta_learners)

@@ -8,6 +8,11 @@ target_link_libraries(hexapod_test PRIVATE ccbeta_hexapod GTest::gtest_main)
 ccbeta_warnings(hexapod_test)
 gtest_discover_tests(hexapod_test)
 
+add_executable(learner_test learner_test.cc)
+target_link_libraries(learner_test PRIVATE ccbeta_learners ccbeta_server GTest::gtest_main)
+ccbeta_warnings(learner_test)
+gtest_discover_tests(learner_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
 # The program itself, as a user runs it: the CSV contract and argument errors.
 add_test(NAME ccbeta_paper_cli.table1_csv
          COMMAND ccbeta-paper table1 --format=csv --runs 3 --seed 5)

@@ -176,6 +176,7 @@ class UpdateStream:
         self._closed = False
         self._broken = False
         self._call = None
+        self._callbacks = 0  # result callbacks running outside the lock
         self.reconnects = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -236,7 +237,7 @@ class UpdateStream:
             def drained():
                 if self._closed:
                     return True
-                if self._open or self._unsent:
+                if self._open or self._unsent or self._callbacks:
                     return False
                 return all(f.abandoned or (f.delivered and not durable) for f in self._sent)
             if not self._cv.wait_for(drained, timeout):
@@ -312,9 +313,14 @@ class UpdateStream:
                 self._next_seq = last + 1
                 self._broken = False
                 self._trim()
+                self._callbacks += 1 if lost else 0
                 self._cv.notify_all()
-            for r in lost:
-                self._on_result(r)
+            if lost:
+                for r in lost:
+                    self._on_result(r)
+                with self._cv:
+                    self._callbacks -= 1
+                    self._cv.notify_all()
             writer = threading.Thread(target=self._write, args=(requests,), daemon=True)
             writer.start()
             try:
@@ -400,9 +406,14 @@ class UpdateStream:
                             betas=list(br.betas), ccs=list(br.ccs), counts=list(br.counts)))
             self._durable = max(self._durable, response.durable_seq)
             self._trim()
+            self._callbacks += 1 if results else 0
             self._cv.notify_all()
-        for r in results:
-            self._on_result(r)
+        if results:
+            for r in results:
+                self._on_result(r)
+            with self._cv:
+                self._callbacks -= 1  # drain waits for this
+                self._cv.notify_all()
 
 
 def _code(value: int):

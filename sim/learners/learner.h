@@ -1,0 +1,62 @@
+// Learners for the simulated hexapod: C-Trace (Pendrith & Ryan 1996), in
+// its multiple-visit and first-visit forms, and 1-step Q-learning, each
+// reading and updating its Q-table through a `QStore`.
+//
+// The rule implemented for C-Trace. Actions are epsilon-greedy. A trace is
+// the run of steps since the last exploratory (non-greedy) action. When the
+// next exploratory action is about to be taken in state s_t, the trace is
+// closed: each visit i in it gets the corrected truncated return
+//
+//   R_i = r_i + gamma r_{i+1} + ... + gamma^{t-1-i} r_{t-1} + gamma^{t-i} max_a Q(s_t, a),
+//
+// the actual return up to the exploratory action, corrected by the current
+// estimate where the policy stops being followed; then the exploratory step
+// starts a new trace. The task never ends, so a trace is also closed after
+// `max_trace` steps (then s_t is simply the state reached). Multiple-visit
+// C-Trace updates Q(s_i, a_i) with every R_i; first-visit only with the R_i
+// of the first visit of each (s, a) in the trace. The updates of a trace go
+// to the store as one batch, in visit order.
+//
+// 1-step Q-learning updates Q(s_t, a_t) with r_t + gamma max_a Q(s_{t+1}, a)
+// after every step.
+
+#ifndef CCBETA_SIM_LEARNERS_LEARNER_H_
+#define CCBETA_SIM_LEARNERS_LEARNER_H_
+
+#include <cstdint>
+#include <functional>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "sim/hexapod/hexapod.h"
+#include "sim/learners/q_store.h"
+
+namespace ccbeta::learners {
+
+enum class Algorithm { kCTraceMultipleVisit, kCTraceFirstVisit, kQLearning };
+
+// "ctrace-mv", "ctrace-fv", "q1".
+absl::StatusOr<Algorithm> ParseAlgorithm(absl::string_view name);
+
+struct LearnOptions {
+  Algorithm algorithm = Algorithm::kCTraceMultipleVisit;
+  double gamma = 0.9;
+  double epsilon = 0.1;  // probability of a uniformly random action
+  int max_trace = 100;
+  uint64_t seed = 1;     // exploration; the robot has its own seed
+};
+
+struct LearnResult {
+  std::vector<double> speed;   // true forward speed at each step, cm/s
+  std::vector<double> reward;  // the reward the learner received
+  int exploratory = 0;         // non-greedy actions taken
+};
+
+// Runs `steps` control steps of `robot` under `options`, learning into `q`.
+// `progress(step)` is called every 100 steps when given.
+absl::StatusOr<LearnResult> Learn(hexapod::Hexapod& robot, QStore& q, const LearnOptions& options,
+                                  int steps, const std::function<void(int)>& progress = {});
+
+}  // namespace ccbeta::learners
+
+#endif  // CCBETA_SIM_LEARNERS_LEARNER_H_

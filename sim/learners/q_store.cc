@@ -1,0 +1,81 @@
+#include "sim/learners/q_store.h"
+
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+
+namespace ccbeta::learners {
+
+double QStore::Max(int state) const {
+  double best = Get(state, 0);
+  for (int a = 1; a < actions(); ++a) best = std::max(best, Get(state, a));
+  return best;
+}
+
+absl::StatusOr<std::unique_ptr<LocalQStore>> LocalQStore::Create(int states, int actions,
+                                                                 const StepSizeRule& rule) {
+  absl::StatusOr<EstimatorTable> table =
+      EstimatorTable::Create(static_cast<uint64_t>(states) * actions, rule, 0.0);
+  if (!table.ok()) return table.status();
+  return std::unique_ptr<LocalQStore>(new LocalQStore(states, actions, std::move(*table)));
+}
+
+double LocalQStore::Get(int state, int action) const {
+  return table_.entry(static_cast<uint64_t>(state) * actions_ + action).estimate;
+}
+
+absl::Status LocalQStore::Update(absl::Span<const uint64_t> keys,
+                                 absl::Span<const double> values) {
+  return table_.Apply(keys, values);
+}
+
+absl::StatusOr<std::unique_ptr<RemoteQStore>> RemoteQStore::Create(
+    Client* client, const std::string& name, int states, int actions, const v1::Rule& rule,
+    const std::string& producer_id) {
+  v1::Table spec;
+  spec.set_name(name);
+  spec.add_shape(static_cast<uint32_t>(states));
+  spec.add_shape(static_cast<uint32_t>(actions));
+  *spec.mutable_rule() = rule;
+  spec.set_description("a learner's Q(state, action)");
+  absl::StatusOr<v1::Table> table = client->CreateTable(spec);
+  if (!table.ok()) return table.status();
+  // A fresh start: the mirror begins at the initial estimates.
+  if (table->total_updates() > 0) {
+    absl::StatusOr<v1::Table> reset = client->ResetTable(name);
+    if (!reset.ok()) return reset.status();
+  }
+  std::unique_ptr<RemoteQStore> store(new RemoteQStore(states, actions, name));
+  UpdateStream::Options options;
+  options.producer_id = producer_id;
+  options.max_batch_delay = absl::Milliseconds(1);
+  RemoteQStore* raw = store.get();
+  absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
+      UpdateStream::Open(client->stub(), options, [raw](const UpdateStream::Result& r) {
+        if (!r.status.ok()) {
+          raw->last_error_ = r.status;
+          return;
+        }
+        // The server's estimates after each pair, in order: the last one
+        // written for a key is its current value.
+        for (size_t i = 0; i < r.estimates.size(); ++i) raw->mirror_[r.keys[i]] = r.estimates[i];
+      });
+  if (!stream.ok()) return stream.status();
+  store->stream_ = std::move(*stream);
+  return store;
+}
+
+RemoteQStore::~RemoteQStore() {
+  if (stream_ != nullptr) stream_->Close();
+}
+
+absl::Status RemoteQStore::Update(absl::Span<const uint64_t> keys,
+                                  absl::Span<const double> values) {
+  if (absl::Status s = stream_->AddBatch(table_, keys, values); !s.ok()) return s;
+  // Wait for the result: the next action must see the updated estimates.
+  if (absl::Status s = stream_->Drain(absl::Seconds(60), /*durable=*/false); !s.ok()) return s;
+  if (!last_error_.ok()) return last_error_;
+  return absl::OkStatus();
+}
+
+}  // namespace ccbeta::learners
