@@ -1,11 +1,16 @@
 
+add_library(ccbeta_plot plot/gnuplot.cc)
+target_include_directories(ccbeta_plot PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_plot PUBLIC absl::status absl::strings)
+ccbeta_warnings(ccbeta_plot)
+
 add_library(ccbeta_paper
   paper/experiments.cc
   paper/figures.cc
   paper/ctr.cc
 )
 target_include_directories(ccbeta_paper PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_paper PUBLIC ccbeta_estimator absl::str_format absl::strings)
+target_link_libraries(ccbeta_paper PUBLIC ccbeta_estimator ccbeta_plot absl::str_format absl::strings)
 ccbeta_warnings(ccbeta_paper)
 
 add_executable(ccbeta-paper paper/main.cc)
@@ -28,3 +33,8 @@ add_library(ccbeta_learners learners/q_store.cc learners/learner.cc)
 target_include_directories(ccbeta_learners PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_learners PUBLIC ccbeta_hexapod ccbeta_estimator ccbeta_client)
 ccbeta_warnings(ccbeta_learners)
+
+add_executable(ccbeta-hexapod hexapod/main.cc)
+target_link_libraries(ccbeta-hexapod PRIVATE ccbeta_learners ccbeta_plot CLI11::CLI11
+                      absl::str_format)
+ccbeta_warnings(ccbeta-hexapod)

@@ -1,58 +1,17 @@
 #include "sim/paper/figures.h"
 
-#include <spawn.h>
-#include <sys/wait.h>
 
-#include <cerrno>
-#include <cstring>
 #include <filesystem>
-#include <fstream>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "sim/paper/experiments.h"
-
-extern char** environ;
+#include "sim/plot/gnuplot.h"
 
 namespace ccbeta::paper {
 namespace {
-
-absl::Status WriteFile(const std::filesystem::path& path, const std::string& contents) {
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  out << contents;
-  out.close();
-  if (!out) return absl::InternalError(absl::StrCat("cannot write ", path.string()));
-  return absl::OkStatus();
-}
-
-// Runs `gnuplot script` with `dir` as its working directory, so the script
-// names its files without paths (any folder name works, quotes and all).
-absl::Status RunGnuplot(const std::filesystem::path& dir, const std::string& script) {
-  posix_spawn_file_actions_t actions;
-  posix_spawn_file_actions_init(&actions);
-  posix_spawn_file_actions_addchdir_np(&actions, dir.c_str());
-  std::string program = "gnuplot";
-  std::vector<char*> argv = {program.data(), const_cast<char*>(script.c_str()), nullptr};
-  pid_t pid;
-  const int err = posix_spawnp(&pid, "gnuplot", &actions, nullptr, argv.data(), environ);
-  posix_spawn_file_actions_destroy(&actions);
-  if (err != 0) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("cannot run gnuplot (", std::strerror(err),
-                     "); install it with deploy/install-deps.sh (Debian package gnuplot-nox)"));
-  }
-  int wstatus = 0;
-  while (waitpid(pid, &wstatus, 0) < 0) {
-    if (errno != EINTR) return absl::InternalError("waitpid on gnuplot failed");
-  }
-  if (!WIFEXITED(wstatus) || WEXITSTATUS(wstatus) != 0) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("gnuplot failed on ", (dir / script).string()));
-  }
-  return absl::OkStatus();
-}
 
 struct Series {
   std::string column;  // CSV header
@@ -104,7 +63,7 @@ absl::Status WriteFigure(int number, const FigureOptions& options) {
   for (Series& s : beta_series) series.push_back(std::move(s));
 
   const std::string stem = absl::StrCat("figure", number);
-  if (absl::Status s = WriteFile(dir / (stem + ".csv"), Csv(signal, series)); !s.ok()) return s;
+  if (absl::Status s = plot::WriteTextFile(dir / (stem + ".csv"), Csv(signal, series)); !s.ok()) return s;
 
   std::string gp = absl::StrFormat(
       "# Pendrith & Ryan (1997), figure %d, reproduced by ccbeta-paper (seed %d, run %d).\n"
@@ -137,8 +96,8 @@ absl::Status WriteFigure(int number, const FigureOptions& options) {
                                     right ? " dt 3 lc rgb '#d95f02'" : "", series[i].title));
   }
   absl::StrAppend(&gp, "plot ", absl::StrJoin(plots, ", \\\n     "), "\n");
-  if (absl::Status s = WriteFile(dir / (stem + ".gp"), gp); !s.ok()) return s;
-  return RunGnuplot(dir, stem + ".gp");
+  if (absl::Status s = plot::WriteTextFile(dir / (stem + ".gp"), gp); !s.ok()) return s;
+  return plot::RunGnuplot(dir, stem + ".gp");
 }
 
 }  // namespace ccbeta::paper

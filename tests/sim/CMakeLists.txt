@@ -29,3 +29,15 @@ set_tests_properties(ccbeta_paper_cli.bad_format_rejected PROPERTIES WILL_FAIL T
 add_test(NAME ccbeta_paper_cli.figure2_csv COMMAND ccbeta-paper figure2 --format=csv --runs 3)
 set_tests_properties(ccbeta_paper_cli.figure2_csv PROPERTIES
   PASS_REGULAR_EXPRESSION "^estimator,n,stage,true_value,bias,variance,samples\n\"\\(A,0\\)\",1,early,")
+
+# The hexapod program as a user runs it (in process; the server path is in
+# learner_test): a short run writes its CSV and plot.
+add_test(NAME ccbeta_hexapod_cli.short_run
+         COMMAND ccbeta-hexapod run --learner ctrace-fv --rule fixed-0.2 --steps 500 --runs 2
+                 --out ${CMAKE_CURRENT_BINARY_DIR}/hexapod_run)
+set_tests_properties(ccbeta_hexapod_cli.short_run PROPERTIES
+  PASS_REGULAR_EXPRESSION "ctrace-fv with fixed-0.2, 2 runs x 500 steps: mean speed [0-9.]+ cm/s.*wrote .*speed")
+add_test(NAME ccbeta_hexapod_cli.bad_rule_rejected
+         COMMAND ccbeta-hexapod run --rule fixed-2 --steps 500 --runs 1
+                 --out ${CMAKE_CURRENT_BINARY_DIR}/hexapod_bad)
+set_tests_properties(ccbeta_hexapod_cli.bad_rule_rejected PROPERTIES WILL_FAIL TRUE)

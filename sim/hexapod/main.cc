@@ -1,0 +1,285 @@
+// ccbeta-hexapod: the simulated hexapod learning to walk.
+//
+//   ccbeta-hexapod run --learner ctrace-mv|ctrace-fv|q1 --rule ccbeta|fixed-0.1|...
+//                      [--steps 10000] [--runs 5] [--server ADDR] [--surface carpet] --out DIR
+//   ccbeta-hexapod figures [--steps 10000] [--runs 5] [--server ADDR] --out DIR
+//
+// `run` writes DIR/speed.csv (average forward speed per window of 100 steps,
+// each run and their mean) and DIR/speed.png. `figures` writes the paper's
+// Figures 7 (multiple-visit C-Trace) and 8 (first-visit), fixed beta 0.1
+// against ccBeta, each the mean of the runs, and prints how they compare.
+
+#include <unistd.h>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <numeric>
+#include <string>
+#include <vector>
+
+#include "CLI/CLI.hpp"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "sim/hexapod/hexapod.h"
+#include "sim/learners/learner.h"
+#include "sim/plot/gnuplot.h"
+
+namespace {
+
+using namespace ccbeta;  // NOLINT: a program's main file
+
+constexpr int kWindow = 100;
+
+struct RuleChoice {
+  StepSizeRule rule;
+  v1::Rule wire;
+};
+
+absl::StatusOr<RuleChoice> ParseRule(const std::string& name) {
+  RuleChoice c{*CcBetaRule::Create({}), v1::Rule()};
+  if (name == "ccbeta" || name == "ccbeta-cc2" || name == "ccbeta-raw") {
+    CcBetaRule::Params p;
+    v1::CcBetaRule* w = c.wire.mutable_ccbeta();
+    if (name == "ccbeta-cc2") {
+      p.weighting = CcBetaRule::Weighting::kCc2;
+      w->set_weighting(v1::WEIGHTING_CC2);
+    }
+    if (name == "ccbeta-raw") {
+      p.normalisation = CcBetaRule::Normalisation::kRaw;
+      w->set_normalisation(v1::NORMALISATION_RAW);
+    }
+    c.rule = *CcBetaRule::Create(p);
+    return c;
+  }
+  if (name == "reducing") {
+    c.rule = *ReducingRule::Create();
+    c.wire.mutable_reducing();
+    return c;
+  }
+  double beta;
+  if (name.rfind("fixed-", 0) == 0 && absl::SimpleAtod(name.substr(6), &beta)) {
+    absl::StatusOr<FixedRule> fixed = FixedRule::Create(beta);
+    if (!fixed.ok()) return fixed.status();
+    c.rule = *fixed;
+    c.wire.mutable_fixed()->set_beta(beta);
+    return c;
+  }
+  return absl::InvalidArgumentError(absl::StrCat(
+      "rule must be ccbeta, ccbeta-cc2, ccbeta-raw, reducing or fixed-BETA, got \"", name, "\""));
+}
+
+struct Settings {
+  int steps = 10000;
+  int runs = 5;
+  uint64_t seed = 1997;
+  std::string server;  // empty: in process
+  std::string surface = "carpet";
+};
+
+// Mean speed of each window of kWindow steps.
+std::vector<double> Windows(const std::vector<double>& speed) {
+  std::vector<double> out;
+  for (size_t i = 0; i + kWindow <= speed.size(); i += kWindow) {
+    out.push_back(std::accumulate(speed.begin() + i, speed.begin() + i + kWindow, 0.0) / kWindow);
+  }
+  return out;
+}
+
+// Every run of one learner and rule: per-window speeds, one vector per run.
+absl::StatusOr<std::vector<std::vector<double>>> RunSeries(const std::string& learner,
+                                                           const std::string& rule_name,
+                                                           const Settings& s, Client* client) {
+  absl::StatusOr<learners::Algorithm> algorithm = learners::ParseAlgorithm(learner);
+  if (!algorithm.ok()) return algorithm.status();
+  absl::StatusOr<RuleChoice> rule = ParseRule(rule_name);
+  if (!rule.ok()) return rule.status();
+  absl::StatusOr<hexapod::Surface> surface = hexapod::ParseSurface(s.surface);
+  if (!surface.ok()) return surface.status();
+  const bool bar = isatty(STDERR_FILENO) == 1;
+  std::vector<std::vector<double>> runs;
+  for (int run = 0; run < s.runs; ++run) {
+    std::unique_ptr<learners::QStore> q;
+    if (client != nullptr) {
+      const std::string table = absl::StrCat("hexapod.", learner, ".", rule_name, ".run", run);
+      absl::StatusOr<std::unique_ptr<learners::RemoteQStore>> remote =
+          learners::RemoteQStore::Create(client, table, hexapod::kStates, hexapod::kActions,
+                                         rule->wire, absl::StrCat("ccbeta-hexapod/", table));
+      if (!remote.ok()) return remote.status();
+      q = std::move(*remote);
+    } else {
+      q = *learners::LocalQStore::Create(hexapod::kStates, hexapod::kActions, rule->rule);
+    }
+    hexapod::Hexapod robot(s.seed + static_cast<uint64_t>(run), *surface);
+    learners::LearnOptions o;
+    o.algorithm = *algorithm;
+    o.seed = s.seed * 7919 + static_cast<uint64_t>(run);
+    auto progress = [&](int step) {
+      if (!bar) return;
+      const double done = (run + static_cast<double>(step) / s.steps) / s.runs;
+      const int filled = static_cast<int>(done * 40);
+      std::fprintf(stderr, "\r%-9s %-10s [%s%s] %3d%%", learner.c_str(), rule_name.c_str(),
+                   std::string(filled, '#').c_str(), std::string(40 - filled, '.').c_str(),
+                   static_cast<int>(done * 100));
+    };
+    absl::StatusOr<learners::LearnResult> result = learners::Learn(robot, *q, o, s.steps, progress);
+    if (!result.ok()) return result.status();
+    runs.push_back(Windows(result->speed));
+  }
+  if (bar) std::fprintf(stderr, "\n");
+  return runs;
+}
+
+std::vector<double> MeanOfRuns(const std::vector<std::vector<double>>& runs) {
+  std::vector<double> mean(runs[0].size(), 0.0);
+  for (const auto& r : runs) {
+    for (size_t i = 0; i < r.size(); ++i) mean[i] += r[i] / static_cast<double>(runs.size());
+  }
+  return mean;
+}
+
+double Average(const std::vector<double>& v, size_t from, size_t to) {
+  to = std::min(to, v.size());
+  if (from >= to) return 0.0;
+  return std::accumulate(v.begin() + from, v.begin() + to, 0.0) / static_cast<double>(to - from);
+}
+
+// Window-to-window standard deviation: how steady the learning is.
+double Roughness(const std::vector<double>& v, size_t from) {
+  double sum = 0;
+  int n = 0;
+  for (size_t i = from + 1; i < v.size(); ++i, ++n) sum += (v[i] - v[i - 1]) * (v[i] - v[i - 1]);
+  return n > 0 ? std::sqrt(sum / n) : 0.0;
+}
+
+absl::Status Plot(const std::filesystem::path& dir, const std::string& stem,
+                  const std::string& title, const std::vector<std::string>& columns) {
+  std::string gp = absl::StrFormat(
+      "set terminal pngcairo size 960,600 enhanced font 'Sans,11'\nset output '%s.png'\n"
+      "set datafile separator ','\nset title '%s'\nset xlabel 'time step'\n"
+      "set ylabel 'average forward speed (cm/s, per %d steps)'\nset key top left box opaque\n"
+      "set grid\nplot ",
+      stem, title, kWindow);
+  std::vector<std::string> plots;
+  for (size_t i = 0; i < columns.size(); ++i) {
+    plots.push_back(absl::StrFormat("'%s.csv' using 1:%d with lines lw 2 title '%s'", stem,
+                                    static_cast<int>(i) + 2, columns[i]));
+  }
+  gp += absl::StrJoin(plots, ", \\\n     ") + "\n";
+  if (absl::Status s = plot::WriteTextFile(dir / (stem + ".gp"), gp); !s.ok()) return s;
+  return plot::RunGnuplot(dir, stem + ".gp");
+}
+
+std::string Csv(const std::vector<std::string>& header, const std::vector<std::vector<double>>& cols) {
+  std::string out = "step," + absl::StrJoin(header, ",") + "\n";
+  for (size_t w = 0; w < cols[0].size(); ++w) {
+    absl::StrAppend(&out, (w + 1) * kWindow);
+    for (const auto& c : cols) absl::StrAppendFormat(&out, ",%.6g", c[w]);
+    out += "\n";
+  }
+  return out;
+}
+
+int Fail(const absl::Status& s) {
+  std::cerr << "ccbeta-hexapod: " << s.message() << "\n";
+  return absl::IsInvalidArgument(s) ? 2 : 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"The simulated hexapod learning to walk with C-Trace, through ccbetad or in process"};
+  app.require_subcommand(1);
+  Settings s;
+  std::string learner = "ctrace-mv", rule = "ccbeta", out = "var/hexapod";
+  auto common = [&](CLI::App* sub) {
+    sub->add_option("--steps", s.steps, "control steps per run (0.36 s each)")
+        ->capture_default_str()
+        ->check(CLI::Range(kWindow, 100000000));
+    sub->add_option("--runs", s.runs, "runs to average")->capture_default_str()->check(CLI::PositiveNumber);
+    sub->add_option("--seed", s.seed, "base seed")->capture_default_str();
+    sub->add_option("--server", s.server, "learn through this ccbetad (default: in process)");
+    sub->add_option("--surface", s.surface, "carpet, tile or rough")->capture_default_str();
+    sub->add_option("--out", out, "folder for the CSV and PNG")->capture_default_str();
+  };
+  CLI::App* run = app.add_subcommand("run", "Learn with one learner and rule");
+  common(run);
+  run->add_option("--learner", learner, "ctrace-mv, ctrace-fv or q1")->capture_default_str();
+  run->add_option("--rule", rule, "ccbeta, ccbeta-cc2, ccbeta-raw, reducing or fixed-BETA")
+      ->capture_default_str();
+  CLI::App* figures = app.add_subcommand("figures", "The paper's Figures 7 and 8");
+  common(figures);
+  CLI11_PARSE(app, argc, argv);
+
+  std::unique_ptr<Client> client;
+  if (!s.server.empty()) client = Client::Connect(s.server);
+  const std::filesystem::path dir(out);
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+
+  if (run->parsed()) {
+    absl::StatusOr<std::vector<std::vector<double>>> runs = RunSeries(learner, rule, s, client.get());
+    if (!runs.ok()) return Fail(runs.status());
+    std::vector<std::vector<double>> cols = *runs;
+    std::vector<std::string> header;
+    for (int r = 0; r < s.runs; ++r) header.push_back(absl::StrCat("run", r + 1));
+    const std::vector<double> mean = MeanOfRuns(*runs);
+    cols.push_back(mean);
+    header.push_back("mean");
+    if (absl::Status st = plot::WriteTextFile(dir / "speed.csv", Csv(header, cols)); !st.ok()) {
+      return Fail(st);
+    }
+    if (absl::Status st = Plot(dir, "speed", absl::StrCat(learner, ", ", rule, ": mean of ",
+                                                          s.runs, " runs"),
+                               {"mean of runs"});
+        !st.ok()) {
+      return Fail(st);
+    }
+    std::printf("%s with %s, %d runs x %d steps: mean speed %.3f cm/s (first 10%%: %.3f, last "
+                "10%%: %.3f)\nwrote %s/speed.{csv,gp,png}\n",
+                learner.c_str(), rule.c_str(), s.runs, s.steps, Average(mean, 0, mean.size()),
+                Average(mean, 0, mean.size() / 10), Average(mean, mean.size() * 9 / 10, mean.size()),
+                out.c_str());
+    return 0;
+  }
+
+  std::printf("Figures 7 and 8: mean of %d runs x %d steps, %s, %s\n", s.runs, s.steps,
+              s.surface.c_str(), client ? "through ccbetad" : "in process");
+  std::printf("%-10s %-10s %10s %10s %10s %10s\n", "learner", "rule", "mean", "2nd half",
+              "last 20%", "roughness");
+  for (const auto& [number, which] : {std::pair{7, std::string("ctrace-mv")},
+                                      std::pair{8, std::string("ctrace-fv")}}) {
+    std::vector<std::vector<double>> means;
+    for (const std::string r : {"fixed-0.1", "ccbeta"}) {
+      absl::StatusOr<std::vector<std::vector<double>>> runs = RunSeries(which, r, s, client.get());
+      if (!runs.ok()) return Fail(runs.status());
+      const std::vector<double> mean = MeanOfRuns(*runs);
+      const size_t n = mean.size();
+      std::printf("%-10s %-10s %10.3f %10.3f %10.3f %10.3f\n", which.c_str(), r.c_str(),
+                  Average(mean, 0, n), Average(mean, n / 2, n), Average(mean, n * 4 / 5, n),
+                  Roughness(mean, n / 2));
+      means.push_back(mean);
+    }
+    const std::string stem = absl::StrCat("figure", number);
+    if (absl::Status st = plot::WriteTextFile(dir / (stem + ".csv"),
+                                              Csv({"fixed_0.1", "ccbeta"}, means));
+        !st.ok()) {
+      return Fail(st);
+    }
+    if (absl::Status st = Plot(dir, stem,
+                               absl::StrCat("Figure ", number, ": ",
+                                            number == 7 ? "multiple" : "first",
+                                            "-visit C-Trace, mean of ", s.runs, " runs"),
+                               {"fixed beta = 0.1", "ccBeta"});
+        !st.ok()) {
+      return Fail(st);
+    }
+  }
+  std::printf("roughness: rms change between consecutive %d-step windows in the second half "
+              "(lower is steadier)\nwrote %s/figure7.{csv,gp,png} and figure8.{csv,gp,png}\n",
+              kWindow, out.c_str());
+  return 0;
+}
