@@ -12,6 +12,7 @@ target_link_libraries(ccbeta_estimator PUBLIC
   absl::strings
   absl::span
   absl::synchronization
+  absl::flat_hash_map
 )
 ccbeta_warnings(ccbeta_estimator)
 # sqrt() need not set errno: without this, every sqrt in the ccBeta kernel

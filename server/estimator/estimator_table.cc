@@ -58,6 +58,12 @@ EntryState InitialEntry(double initial_estimate) {
 
 }  // namespace
 
+absl::Status KeyOutOfRangeError(uint64_t key, size_t index, uint64_t entries) {
+  return absl::OutOfRangeError(absl::StrCat("key ", key, " at index ", index,
+                                            " is out of range: the table has ", entries,
+                                            " entries"));
+}
+
 absl::StatusOr<EstimatorTable> EstimatorTable::Create(uint64_t entries, StepSizeRule rule,
                                                       double initial_estimate) {
   if (entries == 0) {
@@ -106,9 +112,7 @@ absl::Status EstimatorTable::Validate(absl::Span<const uint64_t> keys,
   if (n > 0 && max_key >= size()) {
     for (size_t i = 0; i < n; ++i) {
       if (keys[i] >= size()) {
-        return absl::OutOfRangeError(absl::StrCat("key ", keys[i], " at index ", i,
-                                                  " is out of range: the table has ",
-                                                  size(), " entries"));
+        return KeyOutOfRangeError(keys[i], i, size());
       }
     }
   }

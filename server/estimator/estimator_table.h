@@ -48,6 +48,10 @@ struct UpdateOutputs {
   absl::Span<uint64_t> counts;   // the entry's update count after the update
 };
 
+// OutOfRange: "key K at index I is out of range: the table has N entries",
+// the message every batch and key-list check gives.
+absl::Status KeyOutOfRangeError(uint64_t key, size_t index, uint64_t entries);
+
 class EstimatorTable {
  public:
   // A table of `entries` entries (at least 1), each starting at

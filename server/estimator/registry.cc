@@ -50,14 +50,14 @@ EstimatorRegistry::NamedTable* EstimatorRegistry::FindTableById(uint64_t id) con
 
 EstimatorRegistry::Producer* EstimatorRegistry::FindProducer(absl::string_view producer) const {
   absl::ReaderMutexLock lock(&producers_mu_);
-  auto it = producers_.find(std::string(producer));
+  auto it = producers_.find(producer);
   return it == producers_.end() ? nullptr : it->second.get();
 }
 
 EstimatorRegistry::Producer* EstimatorRegistry::FindOrAddProducer(absl::string_view producer) {
   if (Producer* p = FindProducer(producer)) return p;
   absl::MutexLock lock(&producers_mu_);
-  std::unique_ptr<Producer>& slot = producers_[std::string(producer)];
+  std::unique_ptr<Producer>& slot = producers_[producer];
   if (slot == nullptr) slot = std::make_unique<Producer>(std::string(producer));
   return slot.get();
 }
@@ -239,9 +239,7 @@ absl::Status EstimatorRegistry::RestoreEntries(
   for (size_t i = 0; i < entries.size(); ++i) {
     const auto& [key, s] = entries[i];
     if (key >= t->table.size()) {
-      return absl::OutOfRangeError(absl::StrCat("key ", key, " at index ", i,
-                                                " is out of range: the table has ",
-                                                t->table.size(), " entries"));
+      return KeyOutOfRangeError(key, i, t->table.size());
     }
     const double numbers[] = {s.estimate,      s.beta,          s.cc,         s.variance,
                               s.rule_state[0], s.rule_state[1], s.rule_state[2]};
@@ -278,9 +276,7 @@ absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Lookup(
   out.reserve(keys.size());
   for (size_t i = 0; i < keys.size(); ++i) {
     if (keys[i] >= t->table.size()) {
-      return absl::OutOfRangeError(absl::StrCat("key ", keys[i], " at index ", i,
-                                                " is out of range: the table has ",
-                                                t->table.size(), " entries"));
+      return KeyOutOfRangeError(keys[i], i, t->table.size());
     }
     out.push_back(t->table.entry(keys[i]));
   }
@@ -325,9 +321,7 @@ absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
   }
   for (size_t i = 0; i < keys.size(); ++i) {
     if (keys[i] >= size) {
-      return absl::OutOfRangeError(absl::StrCat("key ", keys[i], " at index ", i,
-                                                " is out of range: the table has ", size,
-                                                " entries"));
+      return KeyOutOfRangeError(keys[i], i, size);
     }
     if (since == 0 || t->chunk_versions[keys[i] >> kChunkShift] > since) {
       changes.entries.emplace_back(keys[i], t->table.entry(keys[i]));

@@ -45,6 +45,7 @@
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_map.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
@@ -256,7 +257,8 @@ class EstimatorRegistry {
   uint64_t cuts_taken_ ABSL_GUARDED_BY(cut_mu_) = 0;
 
   mutable absl::Mutex producers_mu_;
-  std::unordered_map<std::string, std::unique_ptr<Producer>> producers_
+  // flat_hash_map looks up by string_view: no string is built per batch.
+  absl::flat_hash_map<std::string, std::unique_ptr<Producer>> producers_
       ABSL_GUARDED_BY(producers_mu_);
 
   absl::Mutex dirty_producers_mu_;

@@ -77,7 +77,6 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   void OnReadDone(bool ok) override {
     if (!ok) {  // the client half-closed, or the call is over
       absl::MutexLock lock(&mu_);
-      reading_ = false;
       client_done_ = true;
       PumpLocked();
       return;
@@ -277,7 +276,6 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   std::unique_ptr<v1::UpdateResponse> in_flight_ ABSL_GUARDED_BY(mu_);
   uint64_t durable_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t durable_sent_ ABSL_GUARDED_BY(mu_) = 0;
-  bool reading_ ABSL_GUARDED_BY(mu_) = true;
   bool read_paused_ ABSL_GUARDED_BY(mu_) = false;
   bool client_done_ ABSL_GUARDED_BY(mu_) = false;
   bool broken_ ABSL_GUARDED_BY(mu_) = false;

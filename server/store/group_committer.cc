@@ -47,11 +47,6 @@ bool GroupCommitter::healthy() const {
   return healthy_;
 }
 
-uint64_t GroupCommitter::commits() const {
-  absl::MutexLock lock(&mu_);
-  return commits_;
-}
-
 absl::Status GroupCommitter::Stop() {
   {
     absl::MutexLock lock(&mu_);
@@ -99,7 +94,6 @@ absl::Status GroupCommitter::CommitOnce() {
     if (!cut_.producers.empty() && listener_) listener_(cut_.producers);
     absl::MutexLock lock(&mu_);
     committed_ = cut_.number;
-    if (!cut_.empty()) ++commits_;
     healthy_ = true;
     auto keep = waiters_.begin();
     for (Waiter& w : waiters_) {

@@ -69,8 +69,6 @@ class GroupCommitter {
   // Final commit, then the thread ends. Returns the final commit's status.
   absl::Status Stop() ABSL_LOCKS_EXCLUDED(mu_);
 
-  uint64_t commits() const ABSL_LOCKS_EXCLUDED(mu_);
-
  private:
   struct Waiter {
     uint64_t ticket;
@@ -92,7 +90,6 @@ class GroupCommitter {
   bool poked_ ABSL_GUARDED_BY(mu_) = false;
   bool healthy_ ABSL_GUARDED_BY(mu_) = true;
   uint64_t committed_ ABSL_GUARDED_BY(mu_) = 0;  // last cut number durable
-  uint64_t commits_ ABSL_GUARDED_BY(mu_) = 0;
   absl::Status final_status_ ABSL_GUARDED_BY(mu_);
   std::vector<Waiter> waiters_ ABSL_GUARDED_BY(mu_);
 

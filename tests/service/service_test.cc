@@ -3,7 +3,6 @@
 // the stream protocol, the raw stub.
 
 #include <grpcpp/create_channel.h>
-#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/health_check_service_interface.h>
 #include <unistd.h>
 
@@ -480,25 +479,10 @@ TEST_F(ServiceTest, BackupIsRefusedWithoutABackupDir) {
 }
 
 TEST_F(ServiceTest, HealthIsServing) {
-  grpc::ClientContext context;
-  // grpc.health.v1.Health/Check with an empty request (the overall status).
-  grpc::Slice empty("");  // an empty HealthCheckRequest: the server's overall status
-  grpc::ByteBuffer request(&empty, 1), response;
-  grpc::GenericStub generic(channel_);
-  absl::Notification done;
-  grpc::Status status;
-  generic.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
-                    &response, [&](grpc::Status s) {
-                      status = s;
-                      done.Notify();
-                    });
-  ASSERT_TRUE(done.WaitForNotificationWithTimeout(absl::Seconds(30)));
-  ASSERT_TRUE(status.ok()) << status.error_message();
-  std::vector<grpc::Slice> slices;
-  ASSERT_TRUE(response.Dump(&slices).ok());
-  std::string bytes;
-  for (const grpc::Slice& s : slices) bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
-  EXPECT_EQ(bytes, std::string("\x08\x01", 2));  // HealthCheckResponse{status: SERVING}
+  // grpc.health.v1.Health/Check of the server as a whole.
+  absl::StatusOr<std::string> health = Client::Connect(options_.listen)->Health();
+  ASSERT_TRUE(health.ok()) << health.status();
+  EXPECT_EQ(*health, "SERVING");
 }
 
 TEST_F(ServiceTest, RestartKeepsEveryEntryBitForBit) {

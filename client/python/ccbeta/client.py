@@ -315,12 +315,7 @@ class UpdateStream:
                 self._trim()
                 self._callbacks += 1 if lost else 0
                 self._cv.notify_all()
-            if lost:
-                for r in lost:
-                    self._on_result(r)
-                with self._cv:
-                    self._callbacks -= 1
-                    self._cv.notify_all()
+            self._deliver(lost)
             writer = threading.Thread(target=self._write, args=(requests,), daemon=True)
             writer.start()
             try:
@@ -408,12 +403,19 @@ class UpdateStream:
             self._trim()
             self._callbacks += 1 if results else 0
             self._cv.notify_all()
-        if results:
-            for r in results:
-                self._on_result(r)
-            with self._cv:
-                self._callbacks -= 1  # drain waits for this
-                self._cv.notify_all()
+        self._deliver(results)
+
+    def _deliver(self, results):
+        """Runs the callbacks outside the lock; drain waits until they are done.
+
+        The caller counted them in `_callbacks` (once, if any) under the lock."""
+        if not results:
+            return
+        for r in results:
+            self._on_result(r)
+        with self._cv:
+            self._callbacks -= 1
+            self._cv.notify_all()
 
 
 def _code(value: int):
