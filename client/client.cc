@@ -532,4 +532,236 @@ void UpdateStream::Serve() {
   for (Frame& f : sent_) f.awaiting = false;
 }
 
+// --- LockstepStream ---
+
+absl::StatusOr<std::unique_ptr<LockstepStream>> LockstepStream::Open(Client* client,
+                                                                     const Options& options) {
+  if (options.producer_id.empty()) {
+    return absl::InvalidArgumentError("LockstepStream needs a producer_id");
+  }
+  if (options.timeout <= absl::ZeroDuration() || options.initial_backoff <= absl::ZeroDuration() ||
+      options.max_backoff < options.initial_backoff || options.max_retained_batches == 0) {
+    return absl::InvalidArgumentError(
+        "LockstepStream needs a positive timeout, 0 < initial_backoff <= max_backoff and "
+        "max_retained_batches > 0");
+  }
+  return std::unique_ptr<LockstepStream>(new LockstepStream(client, options));
+}
+
+LockstepStream::~LockstepStream() { Disconnect(/*cancel=*/true).IgnoreError(); }
+
+absl::Status LockstepStream::Disconnect(bool cancel) {
+  if (stream_ == nullptr) return absl::OkStatus();
+  // A call that ended by itself keeps the server's status; cancelling it
+  // first would turn that into CANCELLED. Finish needs every incoming
+  // message read first (a write fails while replies may still be queued).
+  if (cancel) {
+    context_->TryCancel();
+  } else {
+    v1::UpdateResponse ignored;
+    while (stream_->Read(&ignored)) durable_ = std::max(durable_, ignored.durable_seq());
+  }
+  const grpc::Status status = stream_->Finish();
+  stream_.reset();
+  context_.reset();
+  return FromGrpc(status);
+}
+
+void LockstepStream::Trim() {
+  while (!kept_.empty() && kept_.front().seq != 0 && kept_.front().seq <= durable_) {
+    kept_.pop_front();
+  }
+}
+
+bool LockstepStream::RoundTrip(const v1::UpdateRequest& request, v1::UpdateResponse* response) {
+  if (!stream_->Write(request)) return false;
+  while (stream_->Read(response)) {
+    durable_ = std::max(durable_, response->durable_seq());
+    if (response->kind_case() != v1::UpdateResponse::KIND_NOT_SET) return true;
+  }
+  return false;
+}
+
+absl::StatusOr<uint64_t> LockstepStream::Connect() {
+  if (next_seq_ != 0) ++reconnects_;
+  context_ = std::make_unique<grpc::ClientContext>();
+  stream_ = client_->stub()->Update(context_.get());
+  v1::UpdateRequest open;
+  open.mutable_open()->set_producer_id(options_.producer_id);
+  v1::UpdateResponse response;
+  if (!RoundTrip(open, &response) || !response.has_opened()) {
+    absl::Status ended = Disconnect(/*cancel=*/false);
+    // The server refused the session itself (a bad producer_id): no retry helps.
+    if (absl::IsInvalidArgument(ended)) return ended;
+    return absl::UnavailableError(absl::StrCat("cannot open an Update session: ", ended.message()));
+  }
+  const uint64_t last = response.opened().last_applied_seq();
+  Trim();
+  // Kept batches the server lacks (it restarted before committing them, or
+  // they never reached it) go again, in order, numbered on from `last`.
+  uint64_t next = last + 1;
+  absl::Status rejected;
+  for (size_t i = 0; i < kept_.size();) {
+    Kept& k = kept_[i];
+    if (k.seq != 0 && k.seq <= last) {
+      ++i;
+      continue;
+    }
+    k.seq = next;
+    k.request.mutable_batch()->set_seq(next);
+    if (!RoundTrip(k.request, &response) || !response.has_result() ||
+        response.result().seq() != next) {
+      absl::Status ended = Disconnect(/*cancel=*/true);
+      for (size_t j = i; j < kept_.size(); ++j) kept_[j].seq = 0;  // renumbered next time
+      return absl::UnavailableError(absl::StrCat("resending kept batches failed: ",
+                                                 ended.message()));
+    }
+    if (response.result().error_code() != 0) {
+      // It can never be applied now (its table was deleted, say): drop it
+      // and say so; the seq was not consumed.
+      rejected = absl::FailedPreconditionError(absl::StrCat(
+          "a batch kept for resending was rejected and dropped: ",
+          response.result().error_message()));
+      kept_.erase(kept_.begin() + static_cast<std::ptrdiff_t>(i));
+      continue;
+    }
+    ++next;
+    ++i;
+    ++resent_;
+  }
+  next_seq_ = next;
+  Trim();
+  if (!rejected.ok()) return rejected;
+  return last;
+}
+
+absl::Status LockstepStream::Backoff(absl::Time give_up, absl::Duration& backoff,
+                                     const absl::Status& why) {
+  if (absl::Now() + backoff > give_up) {
+    return absl::UnavailableError(absl::StrCat("the server stayed unreachable for ",
+                                               absl::FormatDuration(options_.timeout), ": ",
+                                               why.message()));
+  }
+  absl::SleepFor(backoff);
+  backoff = std::min(backoff * 2, options_.max_backoff);
+  return absl::OkStatus();
+}
+
+absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& table,
+                                                           absl::Span<const uint64_t> keys,
+                                                           absl::Span<const double> values) {
+  if (kept_.size() >= options_.max_retained_batches) {
+    if (absl::Status s = Sync(); !s.ok()) return s;
+  }
+  UpdateStream::Result result;
+  result.batch_id = ++batch_id_;
+  result.table = table;
+  result.keys.assign(keys.begin(), keys.end());
+  v1::UpdateRequest request;
+  v1::UpdateBatch* batch = request.mutable_batch();
+  batch->set_table(table);
+  batch->mutable_keys()->Add(keys.begin(), keys.end());
+  batch->mutable_values()->Add(values.begin(), values.end());
+
+  const absl::Time give_up = absl::Now() + options_.timeout;
+  absl::Duration backoff = options_.initial_backoff;
+  uint64_t sent_as = 0;  // the seq this batch last went out under
+  while (true) {
+    absl::Status why;
+    if (stream_ == nullptr) {
+      absl::StatusOr<uint64_t> last = Connect();
+      if (!last.ok() && !absl::IsUnavailable(last.status())) return last.status();
+      if (last.ok() && sent_as != 0 && *last >= sent_as) {
+        // Applied before the connection broke; its reply is gone.
+        absl::StatusOr<std::vector<v1::Entry>> entries = client_->Lookup(table, keys);
+        kept_.push_back({sent_as, std::move(request)});
+        if (!entries.ok()) return entries.status();
+        result.seq = sent_as;
+        result.result_lost = true;
+        for (const v1::Entry& e : *entries) {
+          result.estimates.push_back(e.estimate());
+          result.betas.push_back(e.beta());
+          result.ccs.push_back(e.cc());
+          result.counts.push_back(e.count());
+        }
+        return result;
+      }
+      if (!last.ok()) why = last.status();
+    }
+    if (stream_ != nullptr) {
+      sent_as = next_seq_;
+      batch->set_seq(sent_as);
+      v1::UpdateResponse response;
+      if (RoundTrip(request, &response) && response.has_result()) {
+        const v1::BatchResult& br = response.result();
+        if (br.seq() != sent_as) {
+          Disconnect(/*cancel=*/true).IgnoreError();
+          return absl::InternalError(
+              absl::StrCat("the server answered seq ", br.seq(), " to batch seq ", sent_as));
+        }
+        if (br.error_code() != 0) {  // not applied, seq not consumed
+          return absl::Status(static_cast<absl::StatusCode>(br.error_code()), br.error_message());
+        }
+        if (br.duplicate()) {  // only another stream with our producer_id can have applied it
+          Disconnect(/*cancel=*/true).IgnoreError();
+          return absl::AbortedError(absl::StrCat("seq ", sent_as,
+                                                 " was already applied: another stream uses "
+                                                 "producer_id \"",
+                                                 options_.producer_id, "\""));
+        }
+        ++next_seq_;
+        result.seq = sent_as;
+        result.estimates.assign(br.estimates().begin(), br.estimates().end());
+        result.betas.assign(br.betas().begin(), br.betas().end());
+        result.ccs.assign(br.ccs().begin(), br.ccs().end());
+        result.counts.assign(br.counts().begin(), br.counts().end());
+        kept_.push_back({sent_as, std::move(request)});
+        Trim();
+        return result;
+      }
+      why = Disconnect(/*cancel=*/false);
+      // Superseded, or a batch no retry can fix (too large, malformed).
+      if (absl::IsAborted(why) || absl::IsResourceExhausted(why) || absl::IsInvalidArgument(why)) {
+        return why;
+      }
+    }
+    if (absl::Status s = Backoff(give_up, backoff, why); !s.ok()) {
+      // Kept, so that it is applied exactly once, ahead of later batches,
+      // when the server is back (numbered then if it never had a seq).
+      const uint64_t seq = sent_as != 0 ? sent_as : next_seq_;
+      if (seq != 0) next_seq_ = seq + 1;
+      kept_.push_back({seq, std::move(request)});
+      return s;
+    }
+  }
+}
+
+absl::Status LockstepStream::Sync() {
+  const absl::Time give_up = absl::Now() + options_.timeout;
+  absl::Duration backoff = options_.initial_backoff;
+  while (true) {
+    absl::Status why;
+    if (stream_ == nullptr) {
+      absl::StatusOr<uint64_t> last = Connect();
+      if (!last.ok() && !absl::IsUnavailable(last.status())) return last.status();
+      why = last.status();
+    }
+    if (stream_ != nullptr) {
+      absl::StatusOr<uint64_t> durable = client_->Sync(options_.producer_id);
+      if (durable.ok()) {
+        durable_ = std::max(durable_, *durable);
+        Trim();
+        if (kept_.empty()) return absl::OkStatus();
+        // Still missing some: the server restarted without them. Reconnect
+        // to resend.
+        why = absl::UnavailableError("the server restarted");
+      } else {
+        why = durable.status();
+      }
+      Disconnect(/*cancel=*/true).IgnoreError();
+    }
+    if (absl::Status s = Backoff(give_up, backoff, why); !s.ok()) return s;
+  }
+}
+
 }  // namespace ccbeta

@@ -207,6 +207,100 @@ class UpdateStream {
   std::thread thread_;
 };
 
+// The `Update` stream for a learner that needs each batch's result before it
+// acts again (C-Trace closing a trace, the robot bridge): one batch in flight,
+// sent and answered on the caller's thread with no thread hand-offs, so a
+// round trip costs what gRPC itself costs. Exactly once, nothing acknowledged
+// lost, like `UpdateStream`: every batch carries the producer's next seq and
+// is kept until the server reports it durable; after a broken connection the
+// stream reopens the session and resends, in order, every kept batch the
+// server no longer has (it crashed before committing them), so the server
+// ends up where the caller was told it is. A batch the server had applied
+// but whose reply was lost is not sent again: its entries' states are read
+// back instead (`result_lost`). Not thread-safe: one caller at a time.
+//
+//   LockstepStream::Options options;
+//   options.producer_id = "stumpy/q";
+//   auto stream = LockstepStream::Open(client.get(), options);
+//   absl::StatusOr<UpdateStream::Result> r = (*stream)->Apply("q", keys, values);
+//   ...
+//   (*stream)->Sync();  // everything applied is on disk
+class LockstepStream {
+ public:
+  struct Options {
+    std::string producer_id;  // required; stable per learner
+    // How long Apply and Sync keep trying to reach the server before
+    // UNAVAILABLE.
+    absl::Duration timeout = absl::Seconds(60);
+    absl::Duration initial_backoff = absl::Milliseconds(20);
+    absl::Duration max_backoff = absl::Seconds(2);
+    // Applied batches kept until durable; at this many, Apply first waits
+    // for the server to commit them.
+    size_t max_retained_batches = 1024;
+  };
+
+  // `client` must outlive the stream. The first Apply connects.
+  static absl::StatusOr<std::unique_ptr<LockstepStream>> Open(Client* client,
+                                                              const Options& options);
+  ~LockstepStream();
+
+  // Sends one batch and returns what it did. A batch the server rejects
+  // (unknown table, key out of range, a non-finite value) returns the
+  // server's status and consumes no seq; the stream stays usable. A batch
+  // applied before a broken connection returns `result_lost` with each
+  // key's current estimate, beta, cc and count read back (per key, not per
+  // pair: a key listed twice gets its final state twice). ABORTED if another
+  // stream took over the producer_id. UNAVAILABLE when the server stays
+  // unreachable for `timeout`: the batch is then kept, and applied exactly
+  // once, ahead of any later batch, when the server is back (the next Apply
+  // or Sync); its per-key result is not delivered.
+  absl::StatusOr<UpdateStream::Result> Apply(const std::string& table,
+                                             absl::Span<const uint64_t> keys,
+                                             absl::Span<const double> values);
+
+  // Returns once every batch applied so far is durable.
+  absl::Status Sync();
+
+  uint64_t durable_seq() const { return durable_; }  // as last reported
+  uint64_t last_seq() const { return next_seq_ == 0 ? 0 : next_seq_ - 1; }
+  uint64_t reconnects() const { return reconnects_; }
+  // Batches sent again after a reconnect because the server had lost them.
+  uint64_t resent() const { return resent_; }
+
+ private:
+  struct Kept {
+    uint64_t seq;  // 0: never numbered (no session was ever open)
+    v1::UpdateRequest request;
+  };
+
+  LockstepStream(Client* client, const Options& options) : client_(client), options_(options) {}
+  // Opens a session and resends the kept batches the server lacks. Returns
+  // the server's last applied seq before the resends; FailedPrecondition if
+  // a kept batch was rejected (and dropped).
+  absl::StatusOr<uint64_t> Connect();
+  // Writes `request` and reads up to its result (skipping bare durability
+  // replies); false if the connection broke.
+  bool RoundTrip(const v1::UpdateRequest& request, v1::UpdateResponse* response);
+  // Ends the current connection (cancelling it first if it may still be
+  // live); returns how it ended.
+  absl::Status Disconnect(bool cancel);
+  void Trim();
+  // Sleeps before the next attempt; UNAVAILABLE (with `why`) past the deadline.
+  absl::Status Backoff(absl::Time give_up, absl::Duration& backoff, const absl::Status& why);
+
+  Client* const client_;
+  const Options options_;
+  std::unique_ptr<grpc::ClientContext> context_;
+  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>
+      stream_;
+  std::deque<Kept> kept_;  // applied, not yet durable, in seq order
+  uint64_t next_seq_ = 0;  // 0 until the first session is open
+  uint64_t durable_ = 0;
+  uint64_t reconnects_ = 0;
+  uint64_t resent_ = 0;
+  uint64_t batch_id_ = 0;
+};
+
 }  // namespace ccbeta
 
 #endif  // CCBETA_CLIENT_CLIENT_H_

@@ -3,7 +3,9 @@
 #include <algorithm>
 #include <cmath>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 
 namespace ccbeta::hexapod {
 namespace {
@@ -56,7 +58,37 @@ absl::string_view SurfaceName(Surface surface) {
   }
 }
 
+absl::StatusOr<std::vector<SurfaceChange>> ParseSurfaceSchedule(absl::string_view spec) {
+  std::vector<SurfaceChange> schedule;
+  for (absl::string_view part : absl::StrSplit(spec, ',')) {
+    SurfaceChange change;
+    std::pair<absl::string_view, absl::string_view> name_step = absl::StrSplit(part, '@');
+    absl::StatusOr<Surface> surface = ParseSurface(name_step.first);
+    if (!surface.ok()) return surface.status();
+    change.surface = *surface;
+    if (schedule.empty()) {
+      if (!name_step.second.empty()) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "the first surface holds from step 0; drop \"@", name_step.second, "\""));
+      }
+    } else if (!absl::SimpleAtoi(name_step.second, &change.from) ||
+               change.from <= schedule.back().from) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "surface change \"", part, "\" needs a step after ", schedule.back().from,
+          ", as in tile@5000"));
+    }
+    schedule.push_back(change);
+  }
+  return schedule;
+}
+
 Hexapod::Hexapod(uint64_t seed, Surface surface) : rng_(seed), surface_(surface) {}
+
+Hexapod::Hexapod(uint64_t seed, std::vector<SurfaceChange> schedule)
+    : rng_(seed),
+      surface_(schedule.empty() ? Surface::kCarpet : schedule.front().surface),
+      schedule_(std::move(schedule)),
+      next_change_(1) {}
 
 // A standard normal from two 53-bit uniforms (Box-Muller), so the sequence
 // does not depend on the standard library's distributions.
@@ -85,6 +117,10 @@ double Hexapod::Reflex(Group& g, bool triggered) {
 }
 
 StepResult Hexapod::Step(int action) {
+  if (next_change_ < schedule_.size() && schedule_[next_change_].from == steps_) {
+    surface_ = schedule_[next_change_++].surface;
+  }
+  ++steps_;
   const bool trigger_a = action == 0 || action == 1;
   const bool trigger_b = action == 0 || action == 2;
   // Which feet carry the body during this step's sweep.

@@ -17,7 +17,7 @@
 //    makes no progress.
 //  - The mouse reads forward and lateral motion with a surface-dependent
 //    gain and noise, drops a reading now and then (reads 0), and rarely
-//    spikes.
+//    spikes. The surface can follow a schedule over the run.
 //  - The learner sees only the paper's state: alpha and beta of each group
 //    cut into 4 ranges each, and whether each group was triggered at the
 //    last step: 4^4 * 2^2 = 1024 boxes. Actions: 0 both, 1 A only, 2 B only,
@@ -32,6 +32,7 @@
 #include <cstdint>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
@@ -59,6 +60,17 @@ enum class Surface { kCarpet, kTile, kRough };
 absl::StatusOr<Surface> ParseSurface(absl::string_view name);
 absl::string_view SurfaceName(Surface surface);
 
+// The ground under the robot over a run: `surface` from step `from` on.
+struct SurfaceChange {
+  int from = 0;
+  Surface surface = Surface::kCarpet;
+};
+
+// "carpet", or a schedule such as "carpet,tile@5000,rough@8000": the first
+// surface from step 0, then each one from its step on. Steps must increase.
+// InvalidArgument naming the bad part otherwise.
+absl::StatusOr<std::vector<SurfaceChange>> ParseSurfaceSchedule(absl::string_view spec);
+
 struct Group {
   double alpha = 0.0;  // [-1, 1]
   double beta = 0.0;   // [0, 1]
@@ -73,6 +85,9 @@ struct StepResult {
 class Hexapod {
  public:
   explicit Hexapod(uint64_t seed, Surface surface = Surface::kCarpet);
+  // Starts on schedule[0] (which must start at step 0) and changes the
+  // surface at each later entry's step.
+  Hexapod(uint64_t seed, std::vector<SurfaceChange> schedule);
 
   // Applies action 0..3 (0 both, 1 A only, 2 B only, 3 neither) for one step.
   StepResult Step(int action);
@@ -87,6 +102,7 @@ class Hexapod {
 
   void set_surface(Surface surface) { surface_ = surface; }
   Surface surface() const { return surface_; }
+  int steps() const { return steps_; }  // steps taken so far
   const Group& group_a() const { return a_; }
   const Group& group_b() const { return b_; }
   double distance() const { return distance_; }  // true forward travel so far, cm
@@ -98,6 +114,9 @@ class Hexapod {
 
   std::mt19937_64 rng_;
   Surface surface_;
+  std::vector<SurfaceChange> schedule_;  // changes still to come, in order
+  size_t next_change_ = 0;
+  int steps_ = 0;
   Group a_, b_;
   bool triggered_a_ = false, triggered_b_ = false;
   double distance_ = 0.0;

@@ -1,8 +1,12 @@
 // ccbeta-hexapod: the simulated hexapod learning to walk.
 //
 //   ccbeta-hexapod run --learner ctrace-mv|ctrace-fv|q1 --rule ccbeta|fixed-0.1|...
-//                      [--steps 10000] [--runs 5] [--server ADDR] [--surface carpet] --out DIR
+//                      [--steps 10000] [--runs 5] [--server ADDR] --out DIR
 //   ccbeta-hexapod figures [--steps 10000] [--runs 5] [--server ADDR] --out DIR
+//
+// Both take --surface (carpet, tile, rough, or a schedule such as
+// "carpet,rough@5000"), --seed, and the learner's --gamma, --epsilon and
+// --max_trace.
 //
 // `run` writes DIR/speed.csv (average forward speed per window of 100 steps,
 // each run and their mean) and DIR/speed.png. `figures` writes the paper's
@@ -11,12 +15,15 @@
 
 #include <unistd.h>
 
+#include <atomic>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
 #include <numeric>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "CLI/CLI.hpp"
@@ -78,6 +85,10 @@ struct Settings {
   uint64_t seed = 1997;
   std::string server;  // empty: in process
   std::string surface = "carpet";
+  double gamma = learners::LearnOptions().gamma;
+  double epsilon = learners::LearnOptions().epsilon;
+  int max_trace = learners::LearnOptions().max_trace;
+  int jobs = 1;  // runs learned at once
 };
 
 // Mean speed of each window of kWindow steps.
@@ -89,48 +100,84 @@ std::vector<double> Windows(const std::vector<double>& speed) {
   return out;
 }
 
-// Every run of one learner and rule: per-window speeds, one vector per run.
-absl::StatusOr<std::vector<std::vector<double>>> RunSeries(const std::string& learner,
+// Every run of one learner and rule: per-window speeds, one vector per run,
+// and how many batches went to the Q-tables.
+struct Series {
+  std::vector<std::vector<double>> runs;
+  int64_t batches = 0;
+};
+
+absl::StatusOr<Series> RunSeries(const std::string& learner,
                                                            const std::string& rule_name,
                                                            const Settings& s, Client* client) {
   absl::StatusOr<learners::Algorithm> algorithm = learners::ParseAlgorithm(learner);
   if (!algorithm.ok()) return algorithm.status();
   absl::StatusOr<RuleChoice> rule = ParseRule(rule_name);
   if (!rule.ok()) return rule.status();
-  absl::StatusOr<hexapod::Surface> surface = hexapod::ParseSurface(s.surface);
-  if (!surface.ok()) return surface.status();
+  absl::StatusOr<std::vector<hexapod::SurfaceChange>> surfaces =
+      hexapod::ParseSurfaceSchedule(s.surface);
+  if (!surfaces.ok()) return surfaces.status();
   const bool bar = isatty(STDERR_FILENO) == 1;
-  std::vector<std::vector<double>> runs;
-  for (int run = 0; run < s.runs; ++run) {
-    std::unique_ptr<learners::QStore> q;
-    if (client != nullptr) {
-      const std::string table = absl::StrCat("hexapod.", learner, ".", rule_name, ".run", run);
-      absl::StatusOr<std::unique_ptr<learners::RemoteQStore>> remote =
-          learners::RemoteQStore::Create(client, table, hexapod::kStates, hexapod::kActions,
-                                         rule->wire, absl::StrCat("ccbeta-hexapod/", table));
-      if (!remote.ok()) return remote.status();
-      q = std::move(*remote);
-    } else {
-      q = *learners::LocalQStore::Create(hexapod::kStates, hexapod::kActions, rule->rule);
+  std::vector<std::vector<double>> runs(static_cast<size_t>(s.runs));
+  std::vector<absl::Status> failures(static_cast<size_t>(s.runs));
+  std::atomic<int> next_run{0};
+  std::atomic<int64_t> steps_done{0};
+  std::atomic<int64_t> batches{0};
+  const int64_t total_steps = static_cast<int64_t>(s.runs) * s.steps;
+  // Each worker takes the next run; a run depends only on its own seeds, so
+  // the results do not depend on --jobs.
+  auto work = [&] {
+    for (int run; (run = next_run.fetch_add(1)) < s.runs;) {
+      absl::Status& failure = failures[static_cast<size_t>(run)];
+      std::unique_ptr<learners::QStore> q;
+      if (client != nullptr) {
+        const std::string table = absl::StrCat("hexapod.", learner, ".", rule_name, ".run", run);
+        absl::StatusOr<std::unique_ptr<learners::RemoteQStore>> remote =
+            learners::RemoteQStore::Create(client, table, hexapod::kStates, hexapod::kActions,
+                                           rule->wire, absl::StrCat("ccbeta-hexapod/", table));
+        if (!remote.ok()) {
+          failure = remote.status();
+          continue;
+        }
+        q = std::move(*remote);
+      } else {
+        q = *learners::LocalQStore::Create(hexapod::kStates, hexapod::kActions, rule->rule);
+      }
+      hexapod::Hexapod robot(s.seed + static_cast<uint64_t>(run), *surfaces);
+      learners::LearnOptions o;
+      o.algorithm = *algorithm;
+      o.gamma = s.gamma;
+      o.epsilon = s.epsilon;
+      o.max_trace = s.max_trace;
+      o.seed = s.seed * 7919 + static_cast<uint64_t>(run);
+      auto progress = [&](int) {
+        const int64_t done_steps = steps_done.fetch_add(100) + 100;
+        if (!bar) return;
+        const double done = static_cast<double>(done_steps) / static_cast<double>(total_steps);
+        const int filled = static_cast<int>(done * 40);
+        std::fprintf(stderr, "\r%-9s %-10s [%s%s] %3d%%", learner.c_str(), rule_name.c_str(),
+                     std::string(filled, '#').c_str(), std::string(40 - filled, '.').c_str(),
+                     static_cast<int>(done * 100));
+      };
+      absl::StatusOr<learners::LearnResult> result =
+          learners::Learn(robot, *q, o, s.steps, progress);
+      if (!result.ok()) {
+        failure = result.status();
+        continue;
+      }
+      runs[static_cast<size_t>(run)] = Windows(result->speed);
+      batches += result->batches;
     }
-    hexapod::Hexapod robot(s.seed + static_cast<uint64_t>(run), *surface);
-    learners::LearnOptions o;
-    o.algorithm = *algorithm;
-    o.seed = s.seed * 7919 + static_cast<uint64_t>(run);
-    auto progress = [&](int step) {
-      if (!bar) return;
-      const double done = (run + static_cast<double>(step) / s.steps) / s.runs;
-      const int filled = static_cast<int>(done * 40);
-      std::fprintf(stderr, "\r%-9s %-10s [%s%s] %3d%%", learner.c_str(), rule_name.c_str(),
-                   std::string(filled, '#').c_str(), std::string(40 - filled, '.').c_str(),
-                   static_cast<int>(done * 100));
-    };
-    absl::StatusOr<learners::LearnResult> result = learners::Learn(robot, *q, o, s.steps, progress);
-    if (!result.ok()) return result.status();
-    runs.push_back(Windows(result->speed));
-  }
+  };
+  std::vector<std::thread> workers;
+  for (int j = 1; j < std::min(s.jobs, s.runs); ++j) workers.emplace_back(work);
+  work();
+  for (std::thread& w : workers) w.join();
   if (bar) std::fprintf(stderr, "\n");
-  return runs;
+  for (const absl::Status& f : failures) {
+    if (!f.ok()) return f;
+  }
+  return Series{std::move(runs), batches.load()};
 }
 
 std::vector<double> MeanOfRuns(const std::vector<std::vector<double>>& runs) {
@@ -201,8 +248,21 @@ int main(int argc, char** argv) {
         ->check(CLI::Range(kWindow, 100000000));
     sub->add_option("--runs", s.runs, "runs to average")->capture_default_str()->check(CLI::PositiveNumber);
     sub->add_option("--seed", s.seed, "base seed")->capture_default_str();
+    sub->add_option("--jobs", s.jobs, "runs learned at once, each on its own thread (and "
+                                      "stream); results do not depend on it")
+        ->capture_default_str()
+        ->check(CLI::Range(1, 64));
     sub->add_option("--server", s.server, "learn through this ccbetad (default: in process)");
-    sub->add_option("--surface", s.surface, "carpet, tile or rough")->capture_default_str();
+    sub->add_option("--surface", s.surface,
+                    "carpet, tile or rough, or a schedule such as carpet,rough@5000")
+        ->capture_default_str();
+    sub->add_option("--gamma", s.gamma, "discount")->capture_default_str()->check(CLI::Range(0.0, 1.0));
+    sub->add_option("--epsilon", s.epsilon, "probability of a random action")
+        ->capture_default_str()
+        ->check(CLI::Range(0.0, 1.0));
+    sub->add_option("--max_trace", s.max_trace, "steps after which a trace is closed")
+        ->capture_default_str()
+        ->check(CLI::Range(1, 1000000));
     sub->add_option("--out", out, "folder for the CSV and PNG")->capture_default_str();
   };
   CLI::App* run = app.add_subcommand("run", "Learn with one learner and rule");
@@ -220,13 +280,18 @@ int main(int argc, char** argv) {
   std::error_code ec;
   std::filesystem::create_directories(dir, ec);
 
+  const auto start = std::chrono::steady_clock::now();
+  auto seconds = [&start] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  };
   if (run->parsed()) {
-    absl::StatusOr<std::vector<std::vector<double>>> runs = RunSeries(learner, rule, s, client.get());
-    if (!runs.ok()) return Fail(runs.status());
-    std::vector<std::vector<double>> cols = *runs;
+    absl::StatusOr<Series> series = RunSeries(learner, rule, s, client.get());
+    if (!series.ok()) return Fail(series.status());
+    const double learned = seconds();
+    std::vector<std::vector<double>> cols = series->runs;
     std::vector<std::string> header;
     for (int r = 0; r < s.runs; ++r) header.push_back(absl::StrCat("run", r + 1));
-    const std::vector<double> mean = MeanOfRuns(*runs);
+    const std::vector<double> mean = MeanOfRuns(series->runs);
     cols.push_back(mean);
     header.push_back("mean");
     if (absl::Status st = plot::WriteTextFile(dir / "speed.csv", Csv(header, cols)); !st.ok()) {
@@ -239,24 +304,26 @@ int main(int argc, char** argv) {
       return Fail(st);
     }
     std::printf("%s with %s, %d runs x %d steps: mean speed %.3f cm/s (first 10%%: %.3f, last "
-                "10%%: %.3f)\nwrote %s/speed.{csv,gp,png}\n",
+                "10%%: %.3f), %lld batches learned in %.2f s\nwrote %s/speed.{csv,gp,png}\n",
                 learner.c_str(), rule.c_str(), s.runs, s.steps, Average(mean, 0, mean.size()),
                 Average(mean, 0, mean.size() / 10), Average(mean, mean.size() * 9 / 10, mean.size()),
-                out.c_str());
+                static_cast<long long>(series->batches), learned, out.c_str());
     return 0;
   }
 
   std::printf("Figures 7 and 8: mean of %d runs x %d steps, %s, %s\n", s.runs, s.steps,
               s.surface.c_str(), client ? "through ccbetad" : "in process");
+  int64_t batches = 0;
   std::printf("%-10s %-10s %10s %10s %10s %10s\n", "learner", "rule", "mean", "2nd half",
               "last 20%", "roughness");
   for (const auto& [number, which] : {std::pair{7, std::string("ctrace-mv")},
                                       std::pair{8, std::string("ctrace-fv")}}) {
     std::vector<std::vector<double>> means;
     for (const std::string r : {"fixed-0.1", "ccbeta"}) {
-      absl::StatusOr<std::vector<std::vector<double>>> runs = RunSeries(which, r, s, client.get());
-      if (!runs.ok()) return Fail(runs.status());
-      const std::vector<double> mean = MeanOfRuns(*runs);
+      absl::StatusOr<Series> series = RunSeries(which, r, s, client.get());
+      if (!series.ok()) return Fail(series.status());
+      batches += series->batches;
+      const std::vector<double> mean = MeanOfRuns(series->runs);
       const size_t n = mean.size();
       std::printf("%-10s %-10s %10.3f %10.3f %10.3f %10.3f\n", which.c_str(), r.c_str(),
                   Average(mean, 0, n), Average(mean, n / 2, n), Average(mean, n * 4 / 5, n),
@@ -279,7 +346,8 @@ int main(int argc, char** argv) {
     }
   }
   std::printf("roughness: rms change between consecutive %d-step windows in the second half "
-              "(lower is steadier)\nwrote %s/figure7.{csv,gp,png} and figure8.{csv,gp,png}\n",
-              kWindow, out.c_str());
+              "(lower is steadier)\n%lld batches learned and plotted in %.2f s\n"
+              "wrote %s/figure7.{csv,gp,png} and figure8.{csv,gp,png}\n",
+              kWindow, static_cast<long long>(batches), seconds(), out.c_str());
   return 0;
 }

@@ -16,8 +16,9 @@ struct Visit {
 // The batch that closes a trace (see the header): returns computed backward
 // from the correction, sent in visit order.
 absl::Status CloseTrace(std::vector<Visit>& trace, double correction, double gamma,
-                        bool first_visit, QStore& q) {
+                        bool first_visit, QStore& q, int& batches) {
   if (trace.empty()) return absl::OkStatus();
+  ++batches;
   std::vector<double> returns(trace.size());
   double g = correction;
   for (size_t i = trace.size(); i-- > 0;) {
@@ -73,7 +74,7 @@ absl::StatusOr<LearnResult> Learn(hexapod::Hexapod& robot, QStore& q, const Lear
       ++result.exploratory;
       // The policy stops being followed here: close the trace at s.
       if (ctrace) {
-        if (absl::Status st = CloseTrace(trace, q.Max(s), o.gamma, first_visit, q); !st.ok()) {
+        if (absl::Status st = CloseTrace(trace, q.Max(s), o.gamma, first_visit, q, result.batches); !st.ok()) {
           return st;
         }
       }
@@ -84,12 +85,13 @@ absl::StatusOr<LearnResult> Learn(hexapod::Hexapod& robot, QStore& q, const Lear
     if (ctrace) {
       trace.push_back({key, step.reward});
       if (static_cast<int>(trace.size()) >= o.max_trace) {
-        if (absl::Status st = CloseTrace(trace, q.Max(next), o.gamma, first_visit, q); !st.ok()) {
+        if (absl::Status st = CloseTrace(trace, q.Max(next), o.gamma, first_visit, q, result.batches); !st.ok()) {
           return st;
         }
       }
     } else {
       const double target = step.reward + o.gamma * q.Max(next);
+      ++result.batches;
       if (absl::Status st = q.Update({&key, 1}, {&target, 1}); !st.ok()) return st;
     }
     result.speed.push_back(step.dx / hexapod::kStepSeconds);
@@ -98,10 +100,11 @@ absl::StatusOr<LearnResult> Learn(hexapod::Hexapod& robot, QStore& q, const Lear
     if (progress && (t + 1) % 100 == 0) progress(t + 1);
   }
   if (ctrace) {
-    if (absl::Status st = CloseTrace(trace, q.Max(s), o.gamma, first_visit, q); !st.ok()) {
+    if (absl::Status st = CloseTrace(trace, q.Max(s), o.gamma, first_visit, q, result.batches); !st.ok()) {
       return st;
     }
   }
+  if (absl::Status st = q.Sync(); !st.ok()) return st;
   return result;
 }
 

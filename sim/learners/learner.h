@@ -50,9 +50,11 @@ struct LearnResult {
   std::vector<double> speed;   // true forward speed at each step, cm/s
   std::vector<double> reward;  // the reward the learner received
   int exploratory = 0;         // non-greedy actions taken
+  int batches = 0;             // QStore::Update calls (round trips through ccbetad)
 };
 
-// Runs `steps` control steps of `robot` under `options`, learning into `q`.
+// Runs `steps` control steps of `robot` under `options`, learning into `q`,
+// and returns once every update is durable in `q`.
 // `progress(step)` is called every 100 steps when given.
 absl::StatusOr<LearnResult> Learn(hexapod::Hexapod& robot, QStore& q, const LearnOptions& options,
                                   int steps, const std::function<void(int)>& progress = {});

@@ -46,35 +46,22 @@ absl::StatusOr<std::unique_ptr<RemoteQStore>> RemoteQStore::Create(
     if (!reset.ok()) return reset.status();
   }
   std::unique_ptr<RemoteQStore> store(new RemoteQStore(states, actions, name));
-  UpdateStream::Options options;
+  LockstepStream::Options options;
   options.producer_id = producer_id;
-  options.max_batch_delay = absl::Milliseconds(1);
-  RemoteQStore* raw = store.get();
-  absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
-      UpdateStream::Open(client->stub(), options, [raw](const UpdateStream::Result& r) {
-        if (!r.status.ok()) {
-          raw->last_error_ = r.status;
-          return;
-        }
-        // The server's estimates after each pair, in order: the last one
-        // written for a key is its current value.
-        for (size_t i = 0; i < r.estimates.size(); ++i) raw->mirror_[r.keys[i]] = r.estimates[i];
-      });
+  absl::StatusOr<std::unique_ptr<LockstepStream>> stream = LockstepStream::Open(client, options);
   if (!stream.ok()) return stream.status();
   store->stream_ = std::move(*stream);
   return store;
 }
 
-RemoteQStore::~RemoteQStore() {
-  if (stream_ != nullptr) stream_->Close();
-}
-
 absl::Status RemoteQStore::Update(absl::Span<const uint64_t> keys,
                                   absl::Span<const double> values) {
-  if (absl::Status s = stream_->AddBatch(table_, keys, values); !s.ok()) return s;
-  // Wait for the result: the next action must see the updated estimates.
-  if (absl::Status s = stream_->Drain(absl::Seconds(60), /*durable=*/false); !s.ok()) return s;
-  if (!last_error_.ok()) return last_error_;
+  // The result comes back before the next action: it must see the updates.
+  absl::StatusOr<UpdateStream::Result> r = stream_->Apply(table_, keys, values);
+  if (!r.ok()) return r.status();
+  // The server's estimates after each pair, in order: the last one written
+  // for a key is its current value.
+  for (size_t i = 0; i < r->estimates.size(); ++i) mirror_[r->keys[i]] = r->estimates[i];
   return absl::OkStatus();
 }
 

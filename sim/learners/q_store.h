@@ -2,11 +2,12 @@
 // one at a time and updated in batches of (key, return) pairs, key =
 // state * actions + action. Two back ends:
 //  - `LocalQStore`: an in-process `EstimatorTable` (fast, for sweeps);
-//  - `RemoteQStore`: a table in ccbetad, through `ccbeta::Client` and an
-//    `UpdateStream` (the real path). It mirrors the estimates the server
-//    returns with each batch, so reads cost nothing; `Update` waits for its
-//    batch's result, so learning sees exactly what the in-process back end
-//    would: both give bit-identical learning for the same seed.
+//  - `RemoteQStore`: a table in ccbetad, through `ccbeta::Client` and a
+//    `LockstepStream` (the real path, exactly once). It mirrors the
+//    estimates the server returns with each batch, so reads cost nothing;
+//    `Update` returns once its batch's result is back, so learning sees
+//    exactly what the in-process back end would: both give bit-identical
+//    learning for the same seed.
 // Not thread-safe.
 
 #ifndef CCBETA_SIM_LEARNERS_Q_STORE_H_
@@ -33,6 +34,8 @@ class QStore {
   virtual double Get(int state, int action) const = 0;
   // Applies the pairs in order.
   virtual absl::Status Update(absl::Span<const uint64_t> keys, absl::Span<const double> values) = 0;
+  // Returns once every update so far is durable (in process: at once).
+  virtual absl::Status Sync() { return absl::OkStatus(); }
 
   // max_a Q(state, a).
   double Max(int state) const;
@@ -64,13 +67,13 @@ class RemoteQStore final : public QStore {
                                                               int states, int actions,
                                                               const v1::Rule& rule,
                                                               const std::string& producer_id);
-  ~RemoteQStore() override;
   int states() const override { return states_; }
   int actions() const override { return actions_; }
   double Get(int state, int action) const override {
     return mirror_[static_cast<size_t>(state) * actions_ + action];
   }
   absl::Status Update(absl::Span<const uint64_t> keys, absl::Span<const double> values) override;
+  absl::Status Sync() override { return stream_->Sync(); }
 
  private:
   RemoteQStore(int states, int actions, std::string table)
@@ -79,8 +82,7 @@ class RemoteQStore final : public QStore {
   const int states_, actions_;
   const std::string table_;
   std::vector<double> mirror_;
-  std::unique_ptr<UpdateStream> stream_;
-  absl::Status last_error_;  // written by the stream's callback during Drain
+  std::unique_ptr<LockstepStream> stream_;
 };
 
 }  // namespace ccbeta::learners

@@ -1,6 +1,7 @@
 // A real ccbetad process, killed with SIGKILL at random moments while several
 // producers stream into several tables, restarted each time on the same
-// database while the producers' UpdateStreams reconnect and resend. At the
+// database while the producers' UpdateStreams (and one LockstepStream, a
+// learner that waits for each result) reconnect and resend. At the
 // end every table must equal an in-process replay of the same returns, bit
 // for bit (invariants 2-4 of DESIGN.md), and every batch's result must have
 // reached its producer exactly once.
@@ -31,7 +32,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr int kProducers = 3;
+constexpr int kProducers = 4;  // the last one in lockstep
 constexpr int kBatchesPerProducer = 400;
 constexpr int kBatchSize = 48;
 
@@ -107,11 +108,33 @@ TEST_F(CrashTest, KilledAtRandomMomentsLosesNothingAndAppliesNothingTwice) {
   std::atomic<int> finished{0};
   std::atomic<int> delivered[kProducers] = {};
   std::atomic<int> lost_results{0}, errors{0};
+  std::atomic<uint64_t> lockstep_resent{0};
   std::vector<std::thread> producers;
   for (int p = 0; p < kProducers; ++p) {
     producers.emplace_back([&, p] {
       // Each producer has its own channel, as a separate learner would.
       auto own = Client::Connect(target_);
+      if (p == kProducers - 1) {
+        LockstepStream::Options o;
+        o.producer_id = "learner-" + std::to_string(p);
+        o.initial_backoff = absl::Milliseconds(5);
+        o.max_backoff = absl::Milliseconds(200);
+        auto stream = LockstepStream::Open(own.get(), o);
+        ASSERT_TRUE(stream.ok());
+        for (int j = 1; j <= kBatchesPerProducer; ++j) {
+          const Batch b = MakeBatch(p, j);
+          absl::StatusOr<UpdateStream::Result> r = (*stream)->Apply(b.table, b.keys, b.values);
+          ASSERT_TRUE(r.ok()) << "lockstep batch " << j << ": " << r.status();
+          ASSERT_EQ(r->estimates.size(), b.keys.size());
+          if (r->result_lost) ++lost_results;
+          ++delivered[p];
+          absl::SleepFor(absl::Milliseconds(4));
+        }
+        EXPECT_TRUE((*stream)->Sync().ok());
+        lockstep_resent = (*stream)->resent();
+        ++finished;
+        return;
+      }
       UpdateStream::Options o;
       o.producer_id = "learner-" + std::to_string(p);
       o.max_retained_batches = 64;
@@ -211,8 +234,10 @@ TEST_F(CrashTest, KilledAtRandomMomentsLosesNothingAndAppliesNothingTwice) {
     EXPECT_EQ(client->GetTable(table)->total_updates(), info.total_updates) << table;
   }
   std::printf("crash test: %d kills, %d producers x %d batches x %d updates, %d results "
-              "lost with a connection (applied, reported once), 0 lost, 0 applied twice\n",
-              kills, kProducers, kBatchesPerProducer, kBatchSize, lost_results.load());
+              "lost with a connection (applied, reported once), %llu lockstep batches resent "
+              "after a crash lost them, 0 lost, 0 applied twice\n",
+              kills, kProducers, kBatchesPerProducer, kBatchSize, lost_results.load(),
+              static_cast<unsigned long long>(lockstep_resent.load()));
   EXPECT_EQ(daemon->Stop(), 0);
 }
 

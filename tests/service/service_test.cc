@@ -608,3 +608,130 @@ TEST_F(ServiceTest, RestoreWritesFullStatesAndRejectsBadOnesWhole) {
 
 }  // namespace
 }  // namespace ccbeta
+
+namespace ccbeta {
+namespace {
+
+// A learner's batches, the same every time: batch j of 8 pairs into [16, 4].
+void LearnerBatch(int j, std::vector<uint64_t>& keys, std::vector<double>& values) {
+  keys.clear();
+  values.clear();
+  for (int i = 0; i < 8; ++i) {
+    keys.push_back(static_cast<uint64_t>((j * 7 + i * 13) % 64));
+    values.push_back(std::sin(j * 0.37 + i) + (j > 60 ? 1.0 : 0.0));
+  }
+}
+
+TEST_F(ServiceTest, LockstepStreamAppliesEachBatchOnceAcrossARestart) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  // Its own client: the channel reconnects after the restart.
+  auto own = Client::Connect(options_.listen);
+  LockstepStream::Options o;
+  o.producer_id = "stumpy/q";
+  o.initial_backoff = absl::Milliseconds(5);
+  auto stream = *LockstepStream::Open(own.get(), o);
+  EstimatorTable replay = *EstimatorTable::Create(64, *CcBetaRule::Create({}), 0.0);
+  std::vector<uint64_t> keys;
+  std::vector<double> values;
+  for (int j = 1; j <= 120; ++j) {
+    if (j == 61) RestartServer();
+    LearnerBatch(j, keys, values);
+    absl::StatusOr<UpdateStream::Result> r = stream->Apply("q", keys, values);
+    ASSERT_TRUE(r.ok()) << "batch " << j << ": " << r.status();
+    EXPECT_EQ(r->seq, static_cast<uint64_t>(j));
+    EXPECT_FALSE(r->result_lost);
+    std::vector<double> want(keys.size()), betas(keys.size()), ccs(keys.size());
+    std::vector<uint64_t> counts(keys.size());
+    ASSERT_TRUE(replay
+                    .Apply(keys, values,
+                           {absl::MakeSpan(want), absl::MakeSpan(betas), absl::MakeSpan(ccs),
+                            absl::MakeSpan(counts)})
+                    .ok());
+    for (size_t i = 0; i < keys.size(); ++i) {
+      ASSERT_EQ(r->estimates[i], want[i]) << "batch " << j << " pair " << i;
+    }
+  }
+  EXPECT_EQ(stream->reconnects(), 1u);
+  ASSERT_TRUE(stream->Sync().ok());
+  EXPECT_EQ(stream->durable_seq(), 120u);
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 120u * 8);
+  RestartServer();
+  const std::vector<v1::Entry> after = All("q");
+  for (uint64_t k = 0; k < 64; ++k) EXPECT_EQ(after[k].estimate(), replay.entry(k).estimate);
+}
+
+TEST_F(ServiceTest, LockstepStreamRejectsBadBatchesWithoutUsingASeq) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  LockstepStream::Options o;
+  o.producer_id = "p";
+  auto stream = *LockstepStream::Open(client_.get(), o);
+  const uint64_t key = 3, far = 64;
+  const double one = 1.0, nan = std::nan("");
+  ASSERT_TRUE(stream->Apply("q", {&key, 1}, {&one, 1}).ok());
+  EXPECT_EQ(stream->Apply("nope", {&key, 1}, {&one, 1}).status().code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_EQ(stream->Apply("q", {&far, 1}, {&one, 1}).status().code(),
+            absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(stream->Apply("q", {&key, 1}, {&nan, 1}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  absl::StatusOr<UpdateStream::Result> r = stream->Apply("q", {&key, 1}, {&one, 1});
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->seq, 2u);
+  EXPECT_EQ(r->counts[0], 2u);
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 2u);
+  EXPECT_EQ(LockstepStream::Open(client_.get(), {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(ServiceTest, LockstepStreamIsAbortedWhenAnotherTakesItsProducer) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  LockstepStream::Options o;
+  o.producer_id = "p";
+  auto first = *LockstepStream::Open(client_.get(), o);
+  auto second = *LockstepStream::Open(client_.get(), o);
+  const uint64_t key = 1;
+  const double one = 1.0;
+  ASSERT_TRUE(first->Apply("q", {&key, 1}, {&one, 1}).ok());
+  absl::StatusOr<UpdateStream::Result> taken = second->Apply("q", {&key, 1}, {&one, 1});
+  ASSERT_TRUE(taken.ok()) << taken.status();
+  EXPECT_EQ(taken->seq, 2u);
+  EXPECT_EQ(first->Apply("q", {&key, 1}, {&one, 1}).status().code(), absl::StatusCode::kAborted);
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 2u);
+}
+
+TEST_F(ServiceTest, LockstepStreamGivesUpWhenTheServerStaysAway) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
+  auto own = Client::Connect(options_.listen);
+  LockstepStream::Options o;
+  o.producer_id = "p";
+  o.timeout = absl::Milliseconds(300);
+  o.initial_backoff = absl::Milliseconds(10);
+  o.max_backoff = absl::Milliseconds(50);
+  auto stream = *LockstepStream::Open(own.get(), o);
+  const uint64_t key = 1;
+  const double one = 1.0;
+  ASSERT_TRUE(stream->Apply("q", {&key, 1}, {&one, 1}).ok());
+  client_.reset();
+  ASSERT_TRUE(server_->Shutdown().ok());
+  server_.reset();
+  const absl::Time start = absl::Now();
+  EXPECT_EQ(stream->Apply("q", {&key, 1}, {&one, 1}).status().code(),
+            absl::StatusCode::kUnavailable);
+  EXPECT_LT(absl::Now() - start, absl::Seconds(10));  // bounded, not a hang
+  StartServer();
+  // The batch it could not deliver is kept and applied once the server is
+  // back: Sync until the channel has reconnected.
+  absl::Status synced;
+  for (int i = 0; i < 40 && !(synced = stream->Sync()).ok(); ++i) {
+    EXPECT_TRUE(absl::IsUnavailable(synced)) << synced;
+  }
+  ASSERT_TRUE(synced.ok()) << synced;
+  EXPECT_EQ(stream->last_seq(), 2u);
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 2u);
+  absl::StatusOr<UpdateStream::Result> r = stream->Apply("q", {&key, 1}, {&one, 1});
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->counts[0], 3u);
+}
+
+}  // namespace
+}  // namespace ccbeta

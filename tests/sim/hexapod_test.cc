@@ -125,5 +125,38 @@ TEST(HexapodTest, Surfaces) {
   EXPECT_EQ(ParseSurface("ice").status().code(), absl::StatusCode::kInvalidArgument);
 }
 
+TEST(HexapodTest, SurfaceSchedules) {
+  absl::StatusOr<std::vector<SurfaceChange>> s = ParseSurfaceSchedule("carpet,tile@500,rough@900");
+  ASSERT_TRUE(s.ok()) << s.status();
+  ASSERT_EQ(s->size(), 3u);
+  EXPECT_EQ((*s)[1].from, 500);
+  EXPECT_EQ((*s)[2].surface, Surface::kRough);
+  EXPECT_EQ(ParseSurfaceSchedule("rough")->size(), 1u);
+  for (const char* bad : {"", "tile@3", "carpet,tile", "carpet,tile@0", "carpet,tile@9,rough@9",
+                          "carpet,ice@5", "carpet,tile@x"}) {
+    EXPECT_EQ(ParseSurfaceSchedule(bad).status().code(), absl::StatusCode::kInvalidArgument)
+        << bad;
+  }
+}
+
+TEST(HexapodTest, TheSurfaceChangesOnScheduleAndTheMouseWithIt) {
+  // Standing still, the mouse reads only its own noise: tile is quieter
+  // than rough. The scheduled robot is step for step the one whose surface
+  // is changed by hand at the same steps.
+  Hexapod scheduled(5, *ParseSurfaceSchedule("tile,rough@1000"));
+  Hexapod by_hand(5, Surface::kTile);
+  double tile_noise = 0, rough_noise = 0;
+  for (int i = 0; i < 2000; ++i) {
+    if (i == 1000) by_hand.set_surface(Surface::kRough);
+    const StepResult r = scheduled.Step(3);
+    const StepResult h = by_hand.Step(3);
+    ASSERT_EQ(r.mouse_dy, h.mouse_dy) << "step " << i;
+    ASSERT_EQ(scheduled.surface(), i < 1000 ? Surface::kTile : Surface::kRough);
+    (i < 1000 ? tile_noise : rough_noise) += r.mouse_dy * r.mouse_dy;
+  }
+  EXPECT_EQ(scheduled.steps(), 2000);
+  EXPECT_GT(rough_noise, 4 * tile_noise);  // sd 0.6 against 0.15
+}
+
 }  // namespace
 }  // namespace ccbeta::hexapod
