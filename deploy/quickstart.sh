@@ -3,9 +3,13 @@
 #  1. starts ccbetad in the background on var/ccbeta.db (unix socket
 #     var/ccbetad.sock), streams the paper's noisy step through the client
 #     library (ccbeta-demo), prints how ccBeta's estimate and step size adapt,
-#     and stops the daemon cleanly;
+#     then lets the simulated hexapod learn to walk for 3,000 steps (about
+#     18 simulated minutes) with first-visit C-Trace and ccBeta on a Q-table
+#     in the daemon, shows that table through the `ccbeta` CLI, and stops the
+#     daemon cleanly;
 #  2. reproduces the paper's simulation experiments: Tables 1 and 2, and
-#     Figures 3 and 4 in var/figures/.
+#     Figures 3 and 4 in var/figures/, and its robot experiments on the
+#     simulated hexapod (Figures 7 and 8, in process) there too.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,6 +32,17 @@ done
 echo
 build/sim/ccbeta-demo --target="unix:$socket"
 echo
+cli="build/client/ccbeta --server=unix:$socket"
+table=hexapod.ctrace-fv.ccbeta.run0
+build/sim/ccbeta-hexapod run --server="unix:$socket" --learner=ctrace-fv --rule=ccbeta \
+  --steps=3000 --runs=1 --out=var/hexapod
+echo
+echo "quickstart: the hexapod's Q-table in ccbetad, through the ccbeta CLI:"
+echo "\$ ccbeta describe $table"
+$cli describe "$table"
+echo "\$ ccbeta top $table --by count -n 8"
+$cli top "$table" --by count -n 8
+echo
 kill -TERM $daemon
 wait $daemon
 trap - EXIT
@@ -41,3 +56,5 @@ echo
 echo
 "$paper" figure3 --out var/figures
 "$paper" figure4 --out var/figures
+echo
+build/sim/ccbeta-hexapod figures --out var/figures

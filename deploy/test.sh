@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The test command: installs what is missing, builds the normal and the
-# sanitizer build, and runs every test in both. Exits non-zero on any failure.
+# sanitizer build, runs every test in both, then the quick start. Exits
+# non-zero on any failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 start=$SECONDS
@@ -19,5 +20,8 @@ for dir in build build-asan; do
   echo "== test ($dir)"
   (cd "$dir" && ctest --output-on-failure -j 2) || status=1
 done
+# The README's first command, as a user runs it (on the normal build).
+echo "== quickstart"
+deploy/quickstart.sh || status=1
 echo "== deploy/test.sh finished in $((SECONDS - start)) s"
 exit $status

@@ -314,8 +314,8 @@ int main(int argc, char** argv) {
   std::printf("Figures 7 and 8: mean of %d runs x %d steps, %s, %s\n", s.runs, s.steps,
               s.surface.c_str(), client ? "through ccbetad" : "in process");
   int64_t batches = 0;
-  std::printf("%-10s %-10s %10s %10s %10s %10s\n", "learner", "rule", "mean", "2nd half",
-              "last 20%", "roughness");
+  std::printf("%-10s %-10s %8s %8s %8s %8s %8s %8s\n", "learner", "rule", "mean", "2nd half",
+              "last 20%", "rough", "run rgh", "drop");
   for (const auto& [number, which] : {std::pair{7, std::string("ctrace-mv")},
                                       std::pair{8, std::string("ctrace-fv")}}) {
     std::vector<std::vector<double>> means;
@@ -325,9 +325,18 @@ int main(int argc, char** argv) {
       batches += series->batches;
       const std::vector<double> mean = MeanOfRuns(series->runs);
       const size_t n = mean.size();
-      std::printf("%-10s %-10s %10.3f %10.3f %10.3f %10.3f\n", which.c_str(), r.c_str(),
+      // Within each run: how rough, and the worst fall from the 60-80%
+      // stretch to the last 20% (the paper's first-visit, fixed-beta
+      // collapse at about step 8,000 of 10,000).
+      double run_roughness = 0, worst_drop = 0;
+      for (const std::vector<double>& run : series->runs) {
+        run_roughness += Roughness(run, n / 2) / static_cast<double>(series->runs.size());
+        const double before = Average(run, n * 3 / 5, n * 4 / 5);
+        if (before > 0) worst_drop = std::max(worst_drop, 1.0 - Average(run, n * 4 / 5, n) / before);
+      }
+      std::printf("%-10s %-10s %8.3f %8.3f %8.3f %8.3f %8.3f %7.0f%%\n", which.c_str(), r.c_str(),
                   Average(mean, 0, n), Average(mean, n / 2, n), Average(mean, n * 4 / 5, n),
-                  Roughness(mean, n / 2));
+                  Roughness(mean, n / 2), run_roughness, 100 * worst_drop);
       means.push_back(mean);
     }
     const std::string stem = absl::StrCat("figure", number);
@@ -345,8 +354,10 @@ int main(int argc, char** argv) {
       return Fail(st);
     }
   }
-  std::printf("roughness: rms change between consecutive %d-step windows in the second half "
-              "(lower is steadier)\n%lld batches learned and plotted in %.2f s\n"
+  std::printf("speeds in cm/s. rough: rms change between consecutive %d-step windows of the "
+              "mean curve in the second half (lower is steadier); run rgh: the same within each "
+              "run, averaged; drop: the worst run's fall from its 60-80%% stretch to its last "
+              "20%%\n%lld batches learned and plotted in %.2f s\n"
               "wrote %s/figure7.{csv,gp,png} and figure8.{csv,gp,png}\n",
               kWindow, static_cast<long long>(batches), seconds(), out.c_str());
   return 0;

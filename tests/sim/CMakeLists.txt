@@ -41,3 +41,17 @@ add_test(NAME ccbeta_hexapod_cli.bad_rule_rejected
          COMMAND ccbeta-hexapod run --rule fixed-2 --steps 500 --runs 1
                  --out ${CMAKE_CURRENT_BINARY_DIR}/hexapod_bad)
 set_tests_properties(ccbeta_hexapod_cli.bad_rule_rejected PROPERTIES WILL_FAIL TRUE)
+add_test(NAME ccbeta_hexapod_cli.short_figures
+         COMMAND ccbeta-hexapod figures --steps 500 --runs 2 --jobs 2 --surface carpet,rough@300
+                 --out ${CMAKE_CURRENT_BINARY_DIR}/hexapod_figures)
+set_tests_properties(ccbeta_hexapod_cli.short_figures PROPERTIES
+  PASS_REGULAR_EXPRESSION "carpet,rough@300, in process\nlearner +rule +mean.*\nctrace-mv +fixed-0.1 .*\nctrace-mv +ccbeta .*\nctrace-fv +fixed-0.1 .*\nctrace-fv +ccbeta .*[0-9]+ batches learned")
+add_test(NAME ccbeta_hexapod_cli.figures_csv
+         COMMAND ${CMAKE_COMMAND} -E cat ${CMAKE_CURRENT_BINARY_DIR}/hexapod_figures/figure8.csv)
+set_tests_properties(ccbeta_hexapod_cli.figures_csv PROPERTIES
+  DEPENDS ccbeta_hexapod_cli.short_figures
+  PASS_REGULAR_EXPRESSION "^step,fixed_0.1,ccbeta\n100,[-0-9.e]+,[-0-9.e]+\n")
+add_test(NAME ccbeta_hexapod_cli.bad_schedule_rejected
+         COMMAND ccbeta-hexapod run --surface carpet,tile --steps 500 --runs 1
+                 --out ${CMAKE_CURRENT_BINARY_DIR}/hexapod_bad)
+set_tests_properties(ccbeta_hexapod_cli.bad_schedule_rejected PROPERTIES WILL_FAIL TRUE)
