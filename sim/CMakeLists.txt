@@ -29,7 +29,7 @@ target_link_libraries(ccbeta_hexapod PUBLIC absl::status absl::statusor absl::st
 ccbeta_warnings(ccbeta_hexapod)
 
 # The learners and their Q-table back ends (in process, or ccbetad).
-add_library(ccbeta_learners learners/q_store.cc learners/learner.cc)
+add_library(ccbeta_learners learners/q_store.cc learners/learner.cc learners/rule_names.cc)
 target_include_directories(ccbeta_learners PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_learners PUBLIC ccbeta_hexapod ccbeta_estimator ccbeta_client)
 ccbeta_warnings(ccbeta_learners)

@@ -98,6 +98,19 @@ double Hexapod::Noise(double sd) {
   return sd * std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
 }
 
+Group ReflexTarget(const Group& now, bool triggered) {
+  Group target = now;
+  if (triggered) {
+    target.beta = 1.0;
+    if (now.beta > kLifted) target.alpha = 1.0;
+  } else if (now.beta > kContact) {
+    target.beta = 0.0;
+  } else {
+    target.alpha = -1.0;
+  }
+  return target;
+}
+
 double Hexapod::Reflex(Group& g, bool triggered) {
   // A servo never exceeds its speed; actuator noise only slows it.
   auto move = [this](double speed) {
@@ -128,8 +141,33 @@ StepResult Hexapod::Step(int action) {
   const bool down_b = b_.beta <= kContact;
   const double da = Reflex(a_, trigger_a);
   const double db = Reflex(b_, trigger_b);
+  triggered_a_ = trigger_a;
+  triggered_b_ = trigger_b;
+  return Move(down_a, down_b, da, db, 1.0);
+}
 
+void Hexapod::Servo(double& value, double target, double speed, double fraction) {
+  const double delta = target - value;
+  if (delta == 0.0) return;
+  const double most =
+      speed * fraction * std::clamp(1.0 - std::abs(Noise(kActuatorNoise * 5.0)), 0.8, 1.0);
+  value += std::clamp(delta, -most, most);
+}
+
+StepResult Hexapod::Drive(const Group& target_a, const Group& target_b, double fraction) {
+  const bool down_a = a_.beta <= kContact;
+  const bool down_b = b_.beta <= kContact;
+  const double alpha_a = a_.alpha, alpha_b = b_.alpha;
+  for (auto [g, t] : {std::pair{&a_, &target_a}, std::pair{&b_, &target_b}}) {
+    Servo(g->beta, std::clamp(t->beta, 0.0, 1.0), kLiftSpeed, fraction);
+    Servo(g->alpha, std::clamp(t->alpha, -1.0, 1.0), kSwingSpeed, fraction);
+  }
+  return Move(down_a, down_b, a_.alpha - alpha_a, b_.alpha - alpha_b, fraction);
+}
+
+StepResult Hexapod::Move(bool down_a, bool down_b, double da, double db, double fraction) {
   StepResult r;
+  const double scale = std::sqrt(fraction);  // noise sd over a shorter interval
   if (down_a && down_b) {
     // Feet sweeping back push the body forward; two groups that sweep
     // differently fight each other: drag, and slip sideways.
@@ -137,25 +175,23 @@ StepResult Hexapod::Step(int action) {
     const double push = -(da + db) / 2.0 * kStrideGain;
     const double drag = kDragGain * difference * kStrideGain;
     r.dx = push > 0 ? std::max(0.0, push - drag) : std::min(0.0, push + drag);
-    r.dy = Noise(kSlipGain * difference) + Noise(kWobble);
+    r.dy = Noise(kSlipGain * difference) + Noise(kWobble * scale);
   } else if (down_a || down_b) {
     r.dx = -(down_a ? da : db) * kStrideGain;
-    r.dy = Noise(kWobble);
+    r.dy = Noise(kWobble * scale);
   }  // else: no support, the body sags and makes no progress
   distance_ += r.dx;
 
   const MouseModel mouse = Mouse(surface_);
-  r.mouse_dx = mouse.gain * r.dx + Noise(mouse.noise);
-  r.mouse_dy = mouse.gain * r.dy + Noise(mouse.noise);
+  r.mouse_dx = mouse.gain * r.dx + Noise(mouse.noise * scale);
+  r.mouse_dy = mouse.gain * r.dy + Noise(mouse.noise * scale);
   const double u = static_cast<double>(rng_() >> 11) * 0x1.0p-53;
-  if (u < kDropProbability) {
+  if (u < kDropProbability * fraction) {
     r.mouse_dx = r.mouse_dy = 0.0;
-  } else if (u < kDropProbability + kSpikeProbability) {
+  } else if (u < (kDropProbability + kSpikeProbability) * fraction) {
     r.mouse_dx += (rng_() >> 63) ? kSpike : -kSpike;
   }
   r.reward = r.mouse_dx - std::abs(r.mouse_dy);
-  triggered_a_ = trigger_a;
-  triggered_b_ = trigger_b;
   return r;
 }
 

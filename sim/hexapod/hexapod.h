@@ -76,6 +76,13 @@ struct Group {
   double beta = 0.0;   // [0, 1]
 };
 
+// The paper's reflexes as servo targets, for a commander that sends
+// positions (the robot bridge): a triggered group lifts (beta -> 1) and,
+// once lifted, swings forward (alpha -> +1); an untriggered group drops
+// (beta -> 0) if lifted and, once down, sweeps back (alpha -> -1). Step
+// moves each group toward exactly this target.
+Group ReflexTarget(const Group& now, bool triggered);
+
 struct StepResult {
   double dx = 0.0, dy = 0.0;                // true body motion this step, cm
   double mouse_dx = 0.0, mouse_dy = 0.0;    // what the mouse read
@@ -91,6 +98,15 @@ class Hexapod {
 
   // Applies action 0..3 (0 both, 1 A only, 2 B only, 3 neither) for one step.
   StepResult Step(int action);
+
+  // The same physics driven by servo commands instead of reflexes, for
+  // `fraction` of a control step (a robot simulated in real time, such as
+  // the fake robot behind the bridge): each servo moves toward its target
+  // by at most its speed times `fraction` (actuator noise only slows it),
+  // then the body and the mouse move as in Step, the mouse's noise and its
+  // dropped and spiked readings scaled to the shorter interval. Targets are
+  // clamped to the servos' ranges.
+  StepResult Drive(const Group& target_a, const Group& target_b, double fraction);
 
   // The learner's view, 0..1023 (see StateIndex).
   int State() const;
@@ -110,6 +126,11 @@ class Hexapod {
  private:
   // The reflexes for one group; returns how far its alpha moved.
   double Reflex(Group& g, bool triggered);
+  // Moves one servo toward `target` for `fraction` of a step.
+  void Servo(double& value, double target, double speed, double fraction);
+  // Body and mouse motion for a step (or `fraction` of one) in which the
+  // groups, down or not at its start, swept their alphas by da and db.
+  StepResult Move(bool down_a, bool down_b, double da, double db, double fraction);
   double Noise(double sd);
 
   std::mt19937_64 rng_;

@@ -33,6 +33,7 @@
 #include "absl/strings/str_join.h"
 #include "sim/hexapod/hexapod.h"
 #include "sim/learners/learner.h"
+#include "sim/learners/rule_names.h"
 #include "sim/plot/gnuplot.h"
 
 namespace {
@@ -40,44 +41,6 @@ namespace {
 using namespace ccbeta;  // NOLINT: a program's main file
 
 constexpr int kWindow = 100;
-
-struct RuleChoice {
-  StepSizeRule rule;
-  v1::Rule wire;
-};
-
-absl::StatusOr<RuleChoice> ParseRule(const std::string& name) {
-  RuleChoice c{*CcBetaRule::Create({}), v1::Rule()};
-  if (name == "ccbeta" || name == "ccbeta-cc2" || name == "ccbeta-raw") {
-    CcBetaRule::Params p;
-    v1::CcBetaRule* w = c.wire.mutable_ccbeta();
-    if (name == "ccbeta-cc2") {
-      p.weighting = CcBetaRule::Weighting::kCc2;
-      w->set_weighting(v1::WEIGHTING_CC2);
-    }
-    if (name == "ccbeta-raw") {
-      p.normalisation = CcBetaRule::Normalisation::kRaw;
-      w->set_normalisation(v1::NORMALISATION_RAW);
-    }
-    c.rule = *CcBetaRule::Create(p);
-    return c;
-  }
-  if (name == "reducing") {
-    c.rule = *ReducingRule::Create();
-    c.wire.mutable_reducing();
-    return c;
-  }
-  double beta;
-  if (name.rfind("fixed-", 0) == 0 && absl::SimpleAtod(name.substr(6), &beta)) {
-    absl::StatusOr<FixedRule> fixed = FixedRule::Create(beta);
-    if (!fixed.ok()) return fixed.status();
-    c.rule = *fixed;
-    c.wire.mutable_fixed()->set_beta(beta);
-    return c;
-  }
-  return absl::InvalidArgumentError(absl::StrCat(
-      "rule must be ccbeta, ccbeta-cc2, ccbeta-raw, reducing or fixed-BETA, got \"", name, "\""));
-}
 
 struct Settings {
   int steps = 10000;
@@ -112,7 +75,7 @@ absl::StatusOr<Series> RunSeries(const std::string& learner,
                                                            const Settings& s, Client* client) {
   absl::StatusOr<learners::Algorithm> algorithm = learners::ParseAlgorithm(learner);
   if (!algorithm.ok()) return algorithm.status();
-  absl::StatusOr<RuleChoice> rule = ParseRule(rule_name);
+  absl::StatusOr<learners::RuleChoice> rule = learners::ParseRule(rule_name);
   if (!rule.ok()) return rule.status();
   absl::StatusOr<std::vector<hexapod::SurfaceChange>> surfaces =
       hexapod::ParseSurfaceSchedule(s.surface);

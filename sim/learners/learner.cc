@@ -6,46 +6,6 @@
 #include "absl/strings/str_cat.h"
 
 namespace ccbeta::learners {
-namespace {
-
-struct Visit {
-  uint64_t key;
-  double reward;
-};
-
-// The batch that closes a trace (see the header): returns computed backward
-// from the correction, sent in visit order.
-absl::Status CloseTrace(std::vector<Visit>& trace, double correction, double gamma,
-                        bool first_visit, QStore& q, int& batches) {
-  if (trace.empty()) return absl::OkStatus();
-  ++batches;
-  std::vector<double> returns(trace.size());
-  double g = correction;
-  for (size_t i = trace.size(); i-- > 0;) {
-    g = trace[i].reward + gamma * g;
-    returns[i] = g;
-  }
-  std::vector<uint64_t> keys;
-  std::vector<double> values;
-  std::unordered_set<uint64_t> seen;
-  for (size_t i = 0; i < trace.size(); ++i) {
-    if (first_visit && !seen.insert(trace[i].key).second) continue;
-    keys.push_back(trace[i].key);
-    values.push_back(returns[i]);
-  }
-  trace.clear();
-  return q.Update(keys, values);
-}
-
-int Greedy(const QStore& q, int state) {
-  int best = 0;
-  for (int a = 1; a < q.actions(); ++a) {
-    if (q.Get(state, a) > q.Get(state, best)) best = a;  // ties: the lowest action
-  }
-  return best;
-}
-
-}  // namespace
 
 absl::StatusOr<Algorithm> ParseAlgorithm(absl::string_view name) {
   if (name == "ctrace-mv") return Algorithm::kCTraceMultipleVisit;
@@ -55,56 +15,98 @@ absl::StatusOr<Algorithm> ParseAlgorithm(absl::string_view name) {
       absl::StrCat("learner must be ctrace-mv, ctrace-fv or q1, got \"", name, "\""));
 }
 
+Learner::Learner(QStore& q, const LearnOptions& options)
+    : q_(q), options_(options), rng_(options.seed) {}
+
+int Learner::Greedy(int state) const {
+  int best = 0;
+  for (int a = 1; a < q_.actions(); ++a) {
+    if (q_.Get(state, a) > q_.Get(state, best)) best = a;  // ties: the lowest action
+  }
+  return best;
+}
+
+// The batch that closes a trace (see the header): returns computed backward
+// from the correction, sent in visit order.
+absl::Status Learner::CloseTrace(double correction) {
+  if (trace_.empty()) return absl::OkStatus();
+  ++batches_;
+  std::vector<double> returns(trace_.size());
+  double g = correction;
+  for (size_t i = trace_.size(); i-- > 0;) {
+    g = trace_[i].reward + options_.gamma * g;
+    returns[i] = g;
+  }
+  std::vector<uint64_t> keys;
+  std::vector<double> values;
+  std::unordered_set<uint64_t> seen;
+  const bool first_visit = options_.algorithm == Algorithm::kCTraceFirstVisit;
+  for (size_t i = 0; i < trace_.size(); ++i) {
+    if (first_visit && !seen.insert(trace_[i].key).second) continue;
+    keys.push_back(trace_[i].key);
+    values.push_back(returns[i]);
+  }
+  trace_.clear();
+  return q_.Update(keys, values);
+}
+
+absl::StatusOr<int> Learner::Act(int state) {
+  const int greedy = Greedy(state);
+  int a = greedy;
+  const double u = static_cast<double>(rng_() >> 11) * 0x1.0p-53;
+  if (u < options_.epsilon) a = static_cast<int>(rng_() % static_cast<uint64_t>(q_.actions()));
+  if (a != greedy) {
+    ++exploratory_;
+    // The policy stops being followed here: close the trace at `state`.
+    if (options_.algorithm != Algorithm::kQLearning) {
+      if (absl::Status s = CloseTrace(q_.Max(state)); !s.ok()) return s;
+    }
+  }
+  last_key_ = static_cast<uint64_t>(state) * q_.actions() + a;
+  return a;
+}
+
+absl::Status Learner::Observe(double reward, int next_state) {
+  if (options_.algorithm == Algorithm::kQLearning) {
+    const double target = reward + options_.gamma * q_.Max(next_state);
+    ++batches_;
+    return q_.Update({&last_key_, 1}, {&target, 1});
+  }
+  trace_.push_back({last_key_, reward});
+  if (static_cast<int>(trace_.size()) >= options_.max_trace) return CloseTrace(q_.Max(next_state));
+  return absl::OkStatus();
+}
+
+absl::Status Learner::Interrupt(int state) {
+  if (options_.algorithm == Algorithm::kQLearning) return absl::OkStatus();
+  return CloseTrace(q_.Max(state));
+}
+
+absl::Status Learner::Finish(int state) {
+  if (absl::Status s = Interrupt(state); !s.ok()) return s;
+  return q_.Sync();
+}
+
 absl::StatusOr<LearnResult> Learn(hexapod::Hexapod& robot, QStore& q, const LearnOptions& o,
                                   int steps, const std::function<void(int)>& progress) {
-  std::mt19937_64 rng(o.seed);
-  auto uniform = [&rng] { return static_cast<double>(rng() >> 11) * 0x1.0p-53; };
-  const bool ctrace = o.algorithm != Algorithm::kQLearning;
-  const bool first_visit = o.algorithm == Algorithm::kCTraceFirstVisit;
+  Learner learner(q, o);
   LearnResult result;
   result.speed.reserve(static_cast<size_t>(steps));
   result.reward.reserve(static_cast<size_t>(steps));
-  std::vector<Visit> trace;
   int s = robot.State();
   for (int t = 0; t < steps; ++t) {
-    const int greedy = Greedy(q, s);
-    int a = greedy;
-    if (uniform() < o.epsilon) a = static_cast<int>(rng() % static_cast<uint64_t>(q.actions()));
-    if (a != greedy) {
-      ++result.exploratory;
-      // The policy stops being followed here: close the trace at s.
-      if (ctrace) {
-        if (absl::Status st = CloseTrace(trace, q.Max(s), o.gamma, first_visit, q, result.batches); !st.ok()) {
-          return st;
-        }
-      }
-    }
-    const hexapod::StepResult step = robot.Step(a);
-    const int next = robot.State();
-    const uint64_t key = static_cast<uint64_t>(s) * q.actions() + a;
-    if (ctrace) {
-      trace.push_back({key, step.reward});
-      if (static_cast<int>(trace.size()) >= o.max_trace) {
-        if (absl::Status st = CloseTrace(trace, q.Max(next), o.gamma, first_visit, q, result.batches); !st.ok()) {
-          return st;
-        }
-      }
-    } else {
-      const double target = step.reward + o.gamma * q.Max(next);
-      ++result.batches;
-      if (absl::Status st = q.Update({&key, 1}, {&target, 1}); !st.ok()) return st;
-    }
+    absl::StatusOr<int> a = learner.Act(s);
+    if (!a.ok()) return a.status();
+    const hexapod::StepResult step = robot.Step(*a);
+    s = robot.State();
+    if (absl::Status st = learner.Observe(step.reward, s); !st.ok()) return st;
     result.speed.push_back(step.dx / hexapod::kStepSeconds);
     result.reward.push_back(step.reward);
-    s = next;
     if (progress && (t + 1) % 100 == 0) progress(t + 1);
   }
-  if (ctrace) {
-    if (absl::Status st = CloseTrace(trace, q.Max(s), o.gamma, first_visit, q, result.batches); !st.ok()) {
-      return st;
-    }
-  }
-  if (absl::Status st = q.Sync(); !st.ok()) return st;
+  if (absl::Status st = learner.Finish(s); !st.ok()) return st;
+  result.exploratory = learner.exploratory();
+  result.batches = learner.batches();
   return result;
 }
 

@@ -25,6 +25,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <random>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -44,6 +45,57 @@ struct LearnOptions {
   double epsilon = 0.1;  // probability of a uniformly random action
   int max_trace = 100;
   uint64_t seed = 1;     // exploration; the robot has its own seed
+};
+
+// One learner, one step at a time, so that the simulator and the robot
+// bridge drive the very same code:
+//
+//   Learner learner(q, options);
+//   int s = robot.State();
+//   while (...) {
+//     int a = *learner.Act(s);
+//     double reward = ...;           // the robot does a
+//     s = robot.State();
+//     learner.Observe(reward, s);
+//   }
+//   learner.Finish(s);
+class Learner {
+ public:
+  // `q` must outlive the learner.
+  Learner(QStore& q, const LearnOptions& options);
+
+  // The action to take in `state`: greedy, or with probability epsilon a
+  // uniformly random one. An exploratory action first closes the trace
+  // (one batch to the store).
+  absl::StatusOr<int> Act(int state);
+  // What the last action earned and where it led. C-Trace closes the trace
+  // at `max_trace` steps; Q-learning updates here.
+  absl::Status Observe(double reward, int next_state);
+  // Closes the open trace, corrected at `state`: the policy stops being
+  // followed (the robot is put in a safe state, say). The next Act starts
+  // a new trace.
+  absl::Status Interrupt(int state);
+  // Interrupt, then wait until every update is durable in the store.
+  absl::Status Finish(int state);
+
+  int exploratory() const { return exploratory_; }  // non-greedy actions so far
+  int batches() const { return batches_; }          // QStore::Update calls so far
+
+ private:
+  struct Visit {
+    uint64_t key;
+    double reward;
+  };
+  absl::Status CloseTrace(double correction);
+  int Greedy(int state) const;
+
+  QStore& q_;
+  const LearnOptions options_;
+  std::mt19937_64 rng_;
+  std::vector<Visit> trace_;
+  uint64_t last_key_ = 0;  // (state, action) of the last Act
+  int exploratory_ = 0;
+  int batches_ = 0;
 };
 
 struct LearnResult {

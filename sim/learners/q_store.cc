@@ -31,7 +31,7 @@ absl::Status LocalQStore::Update(absl::Span<const uint64_t> keys,
 
 absl::StatusOr<std::unique_ptr<RemoteQStore>> RemoteQStore::Create(
     Client* client, const std::string& name, int states, int actions, const v1::Rule& rule,
-    const std::string& producer_id) {
+    const std::string& producer_id, const Options& options) {
   v1::Table spec;
   spec.set_name(name);
   spec.add_shape(static_cast<uint32_t>(states));
@@ -40,24 +40,38 @@ absl::StatusOr<std::unique_ptr<RemoteQStore>> RemoteQStore::Create(
   spec.set_description("a learner's Q(state, action)");
   absl::StatusOr<v1::Table> table = client->CreateTable(spec);
   if (!table.ok()) return table.status();
-  // A fresh start: the mirror begins at the initial estimates.
-  if (table->total_updates() > 0) {
+  std::unique_ptr<RemoteQStore> store(new RemoteQStore(client, states, actions, name));
+  if (options.fresh && table->total_updates() > 0) {
+    // A fresh start: the mirror begins at the initial estimates.
     absl::StatusOr<v1::Table> reset = client->ResetTable(name);
     if (!reset.ok()) return reset.status();
+  } else if (absl::Status s = store->Refresh(); !s.ok()) {
+    return s;
   }
-  std::unique_ptr<RemoteQStore> store(new RemoteQStore(states, actions, name));
-  LockstepStream::Options options;
-  options.producer_id = producer_id;
-  absl::StatusOr<std::unique_ptr<LockstepStream>> stream = LockstepStream::Open(client, options);
+  LockstepStream::Options stream_options;
+  stream_options.producer_id = producer_id;
+  stream_options.timeout = options.timeout;
+  stream_options.initial_backoff = std::min(absl::Milliseconds(20), options.timeout / 4);
+  absl::StatusOr<std::unique_ptr<LockstepStream>> stream =
+      LockstepStream::Open(client, stream_options);
   if (!stream.ok()) return stream.status();
   store->stream_ = std::move(*stream);
   return store;
+}
+
+absl::Status RemoteQStore::Refresh() {
+  return client_->Scan(table_, 0, 0, [this](const v1::ScanResponse& page) {
+    for (const v1::Entry& e : page.entries()) {
+      if (e.key() < mirror_.size()) mirror_[e.key()] = e.estimate();
+    }
+  });
 }
 
 absl::Status RemoteQStore::Update(absl::Span<const uint64_t> keys,
                                   absl::Span<const double> values) {
   // The result comes back before the next action: it must see the updates.
   absl::StatusOr<UpdateStream::Result> r = stream_->Apply(table_, keys, values);
+  if (r.ok() || absl::IsUnavailable(r.status())) pairs_ += keys.size();  // applied, or kept
   if (!r.ok()) return r.status();
   // The server's estimates after each pair, in order: the last one written
   // for a key is its current value.

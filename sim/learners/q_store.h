@@ -59,14 +59,32 @@ class LocalQStore final : public QStore {
 
 class RemoteQStore final : public QStore {
  public:
-  // Creates (or resets) table `name` of shape [states, actions] with `rule`
-  // on the server, and streams under `producer_id`. `client` must outlive
+  struct Options {
+    // Reset the table to its initial estimates (a fresh run), or keep what
+    // it has learned (a robot resuming) and start from it.
+    bool fresh = true;
+    // How long an update may wait for the server before UNAVAILABLE (the
+    // batch is then kept and applied exactly once when it is back).
+    absl::Duration timeout = absl::Seconds(60);
+  };
+
+  // Creates table `name` of shape [states, actions] with `rule` on the
+  // server unless it exists (ALREADY_EXISTS if it exists with another
+  // configuration), and streams under `producer_id`. `client` must outlive
   // the store.
   static absl::StatusOr<std::unique_ptr<RemoteQStore>> Create(Client* client,
                                                               const std::string& name,
                                                               int states, int actions,
                                                               const v1::Rule& rule,
-                                                              const std::string& producer_id);
+                                                              const std::string& producer_id,
+                                                              const Options& options);
+  static absl::StatusOr<std::unique_ptr<RemoteQStore>> Create(Client* client,
+                                                              const std::string& name,
+                                                              int states, int actions,
+                                                              const v1::Rule& rule,
+                                                              const std::string& producer_id) {
+    return Create(client, name, states, actions, rule, producer_id, Options());
+  }
   int states() const override { return states_; }
   int actions() const override { return actions_; }
   double Get(int state, int action) const override {
@@ -75,12 +93,22 @@ class RemoteQStore final : public QStore {
   absl::Status Update(absl::Span<const uint64_t> keys, absl::Span<const double> values) override;
   absl::Status Sync() override { return stream_->Sync(); }
 
+  // Reads every estimate from the server again (after an outage, whose
+  // kept batches' results never came back).
+  absl::Status Refresh();
+  // Pairs handed to the server: applied, or kept to be applied once it is
+  // back.
+  uint64_t pairs() const { return pairs_; }
+  const LockstepStream& stream() const { return *stream_; }
+
  private:
-  RemoteQStore(int states, int actions, std::string table)
-      : states_(states), actions_(actions), table_(std::move(table)),
+  RemoteQStore(Client* client, int states, int actions, std::string table)
+      : client_(client), states_(states), actions_(actions), table_(std::move(table)),
         mirror_(static_cast<size_t>(states) * actions, 0.0) {}
+  Client* const client_;
   const int states_, actions_;
   const std::string table_;
+  uint64_t pairs_ = 0;
   std::vector<double> mirror_;
   std::unique_ptr<LockstepStream> stream_;
 };
