@@ -49,6 +49,7 @@ add_subdirectory(proto)
 add_subdirectory(server)
 add_subdirectory(client)
 add_subdirectory(sim)
+add_subdirectory(client/bridge)  # after sim: the bridge runs its learners
 if(CCBETA_BUILD_BENCHMARKS)
   add_subdirectory(bench)
 endif()
