@@ -234,7 +234,8 @@ absl::Status Bridge::Run(const std::atomic<bool>& stop) {
     next += options_.period;
     const absl::Time now = absl::Now();
     if (now > next) {
-      const int64_t late = absl::IDivDuration(now - next, options_.period, nullptr) + 1;
+      absl::Duration rest;  // IDivDuration writes it: it must not be null
+      const int64_t late = absl::IDivDuration(now - next, options_.period, &rest) + 1;
       ++stats_.deadline_misses;
       Log(absl::StrCat("deadline missed: period ", stats_.periods, " ran ",
                        absl::FormatDuration(now - next + options_.period), " (period ",

@@ -154,7 +154,9 @@ int main(int argc, char** argv) {
   };
   hexapod::Group target_a = robot.group_a(), target_b = robot.group_b();
   bridge::Decoder decoder;
-  bool muted = false, tripped = false;
+  bool muted = false;
+  bool tripped = false;        // since the last ping
+  bool watchdog_down = false;  // the legs are down for want of frames
   int mute_toggles_seen = 0, vanish_seen = 0;
   const absl::Time start = absl::Now();
   absl::Time last_good = start, next_tick = start;
@@ -196,7 +198,7 @@ int main(int argc, char** argv) {
         return 1;
       }
       decoder.Reset();
-      next_tick = last_good = absl::Now();
+      next_tick = absl::Now();
       Log(absl::StrCat("back: servo board on ", servo.slave, ", mouse on ", mouse.slave));
     }
 
@@ -217,6 +219,7 @@ int main(int argc, char** argv) {
       ++frames;
       if (muted) continue;
       last_good = absl::Now();
+      watchdog_down = false;
       bridge::Frame reply{bridge::FrameType::kNak, f->seq, {}};
       switch (f->type) {
         case bridge::FrameType::kSet: {
@@ -257,9 +260,10 @@ int main(int argc, char** argv) {
     if (now < next_tick) continue;
     next_tick += tick;
     if (next_tick < now) next_tick = now + tick;  // fell behind: do not catch up in a burst
-    if (now - last_good > absl::GetFlag(FLAGS_watchdog) && (target_a.beta > 0 || target_b.beta > 0)) {
-      if (!tripped) Log("watchdog: no good frame for a while; every leg down");
-      tripped = true;
+    if (!watchdog_down && now - last_good > absl::GetFlag(FLAGS_watchdog)) {
+      Log(absl::StrCat("watchdog: no good frame for ",
+                       absl::FormatDuration(absl::GetFlag(FLAGS_watchdog)), "; every leg down"));
+      watchdog_down = tripped = true;
       target_a.beta = target_b.beta = 0;
     }
     const hexapod::StepResult r = robot.Drive(target_a, target_b, fraction);

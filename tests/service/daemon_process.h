@@ -1,9 +1,11 @@
-// A real `ccbetad` process for tests: started with fork/exec, stopped with
-// SIGTERM or killed with SIGKILL, restarted on the same database.
+// A real `ccbetad` process (or any other program) for tests: started with
+// fork/exec, stopped with SIGTERM or killed with SIGKILL, restarted on the
+// same database; its output optionally captured in a file.
 
 #ifndef CCBETA_TESTS_SERVICE_DAEMON_PROCESS_H_
 #define CCBETA_TESTS_SERVICE_DAEMON_PROCESS_H_
 
+#include <fcntl.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -24,11 +26,21 @@ class DaemonProcess {
     if (pid_ > 0) Kill();
   }
 
+  // Standard output and error go to `path` (appended) from the next Start.
+  void set_output(std::string path) { output_ = std::move(path); }
+
   // Starts the process; returns false if it could not be started.
   bool Start() {
     pid_ = fork();
     if (pid_ < 0) return false;
     if (pid_ == 0) {
+      if (!output_.empty()) {
+        const int fd = open(output_.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
+        if (fd < 0) _exit(126);
+        dup2(fd, 1);
+        dup2(fd, 2);
+        close(fd);
+      }
       std::vector<char*> argv;
       argv.push_back(const_cast<char*>(binary_.c_str()));
       for (std::string& a : args_) argv.push_back(a.data());
@@ -60,25 +72,28 @@ class DaemonProcess {
     Wait();
   }
 
-  // SIGTERM; returns the exit code (-1 if killed by a signal).
+  void Signal(int signal) { kill(pid_, signal); }
+
+  // SIGTERM; returns the exit code (minus the signal's number if killed by one).
   int Stop() {
     kill(pid_, SIGTERM);
     return Wait();
   }
 
-  // Waits for the process and returns its exit code (-1 for a signal).
+  // Waits for the process and returns its exit code (minus the signal's
+  // number if a signal ended it).
   int Wait() {
     int status = 0;
     while (waitpid(pid_, &status, 0) < 0 && errno == EINTR) {
     }
     pid_ = -1;
-    return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    return WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
   }
 
   bool Exited() {
     int status = 0;
     if (waitpid(pid_, &status, WNOHANG) == pid_) {
-      exit_code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+      exit_code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
       pid_ = -1;
       return true;
     }
@@ -88,6 +103,7 @@ class DaemonProcess {
  private:
   std::string binary_;
   std::vector<std::string> args_;
+  std::string output_;
   pid_t pid_ = -1;
   int exit_code_ = 0;
 };

@@ -4,6 +4,7 @@
 #include "sim/hexapod/hexapod.h"
 
 #include <set>
+#include <tuple>
 
 #include "gtest/gtest.h"
 
@@ -156,6 +157,63 @@ TEST(HexapodTest, TheSurfaceChangesOnScheduleAndTheMouseWithIt) {
   }
   EXPECT_EQ(scheduled.steps(), 2000);
   EXPECT_GT(rough_noise, 4 * tile_noise);  // sd 0.6 against 0.15
+}
+
+}  // namespace
+}  // namespace ccbeta::hexapod
+
+namespace ccbeta::hexapod {
+namespace {
+
+TEST(HexapodTest, StepMovesEachGroupTowardItsReflexTarget) {
+  Hexapod h(21);
+  std::mt19937_64 rng(4);
+  for (int i = 0; i < 5000; ++i) {
+    const int action = static_cast<int>(rng() % kActions);
+    const Group a = h.group_a(), b = h.group_b();
+    const Group ta = ReflexTarget(a, action == 0 || action == 1);
+    const Group tb = ReflexTarget(b, action == 0 || action == 2);
+    h.Step(action);
+    for (const auto& [before, target, after] :
+         {std::tuple{a, ta, h.group_a()}, std::tuple{b, tb, h.group_b()}}) {
+      // Never past the target, never away from it.
+      EXPECT_LE(std::abs(target.alpha - after.alpha), std::abs(target.alpha - before.alpha) + 1e-12);
+      EXPECT_LE(std::abs(target.beta - after.beta), std::abs(target.beta - before.beta) + 1e-12);
+    }
+  }
+}
+
+TEST(HexapodTest, DriveFollowsCommandsAtServoSpeedAndWalks) {
+  // Commands as the bridge sends them: a tripod gait by reflex targets,
+  // each held for a whole step but simulated in tenths of one.
+  Hexapod h(8);
+  double walked_reward = 0;
+  for (int step = 0; step < 2000; ++step) {
+    const bool a_turn = (step / 11) % 2 != 0;
+    const Group ta = ReflexTarget(h.group_a(), a_turn);
+    const Group tb = ReflexTarget(h.group_b(), !a_turn);
+    // The reward of a step from what the mouse read over the whole step,
+    // as the bridge takes it.
+    double dx = 0, dy = 0;
+    for (int part = 0; part < 10; ++part) {
+      const Group a = h.group_a();
+      const StepResult r = h.Drive(ta, tb, 0.1);
+      dx += r.mouse_dx;
+      dy += r.mouse_dy;
+      EXPECT_LE(std::abs(h.group_a().alpha - a.alpha), kSwingSpeed * 0.1 + 1e-12);
+      EXPECT_LE(std::abs(h.group_a().beta - a.beta), kLiftSpeed * 0.1 + 1e-12);
+    }
+    walked_reward += dx - std::abs(dy);
+  }
+  EXPECT_GT(h.distance(), 500.0);
+  EXPECT_GT(walked_reward, 0.0);
+  // Targets outside the servos' range are clamped.
+  Hexapod c(9);
+  for (int i = 0; i < 50; ++i) c.Drive({5.0, 7.0}, {-5.0, -7.0}, 1.0);
+  EXPECT_EQ(c.group_a().alpha, 1.0);
+  EXPECT_EQ(c.group_a().beta, 1.0);
+  EXPECT_EQ(c.group_b().alpha, -1.0);
+  EXPECT_EQ(c.group_b().beta, 0.0);
 }
 
 }  // namespace

@@ -1,0 +1,168 @@
+// The bridge as it runs beside a robot, against the fake robot: real
+// ccbetad, ccbeta-fakebot and ccbeta-bridge processes, the board and the
+// mouse on real pseudo-terminals. The robot runs 40 times faster than real
+// time (a 9 ms period for the paper's 0.36 s) so a run takes seconds.
+
+#include <signal.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <regex>
+#include <sstream>
+
+#include "client/client.h"
+#include "gtest/gtest.h"
+#include "tests/service/daemon_process.h"
+
+#ifndef CCBETA_BIN_DIR
+#error "CCBETA_BIN_DIR must name the build tree"
+#endif
+
+namespace ccbeta {
+namespace {
+
+namespace fs = std::filesystem;
+
+class BridgeTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::path(::testing::TempDir()) /
+           ("bridge_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+    target_ = "unix:" + (dir_ / "sock").string();
+    server_ = Server();
+    ASSERT_TRUE(server_->Start());
+    ASSERT_TRUE(server_->WaitServing(target_, absl::Seconds(30)));
+    robot_ = std::make_unique<testing::DaemonProcess>(
+        CCBETA_BIN_DIR "/client/bridge/ccbeta-fakebot",
+        std::vector<std::string>{"--link_dir=" + dir_.string(), "--speedup=40", "--seed=7"});
+    robot_->set_output((dir_ / "fakebot.log").string());
+    ASSERT_TRUE(robot_->Start());
+    for (int i = 0; i < 200 && !fs::exists(dir_ / "mouse"); ++i) absl::SleepFor(absl::Milliseconds(10));
+    ASSERT_TRUE(fs::exists(dir_ / "servo") && fs::exists(dir_ / "mouse"));
+  }
+  void TearDown() override {
+    bridge_.reset();
+    robot_.reset();
+    server_.reset();
+    fs::remove_all(dir_);
+  }
+  std::unique_ptr<testing::DaemonProcess> Server() {
+    return std::make_unique<testing::DaemonProcess>(
+        CCBETA_BIN_DIR "/server/ccbetad",
+        std::vector<std::string>{"--listen=" + target_, "--db=" + (dir_ / "db").string()});
+  }
+  // Starts the bridge for `steps` periods of 9 ms.
+  void StartBridge(int steps, int report_every) {
+    bridge_ = std::make_unique<testing::DaemonProcess>(
+        CCBETA_BIN_DIR "/client/bridge/ccbeta-bridge",
+        std::vector<std::string>{
+            "--server=" + target_, "--serial=" + (dir_ / "servo").string(),
+            "--mouse=" + (dir_ / "mouse").string(), "--table=stumpy.q", "--period=9ms",
+            "--steps=" + std::to_string(steps), "--report_every=" + std::to_string(report_every),
+            "--server_timeout=40ms", "--board_timeout=5ms", "--seed=3"});
+    bridge_->set_output((dir_ / "bridge.log").string());
+    ASSERT_TRUE(bridge_->Start());
+  }
+  std::string Log(const std::string& name) {
+    std::ifstream in(dir_ / name);
+    std::stringstream s;
+    s << in.rdbuf();
+    return s.str();
+  }
+  // The bridge's closing summary: returns handed to ccbetad, last seq, durable seq.
+  void Summary(uint64_t* returns, uint64_t* last, uint64_t* durable) {
+    std::smatch m;
+    const std::string log = Log("bridge.log");
+    ASSERT_TRUE(std::regex_search(log, m,
+                                  std::regex("([0-9]+) returns in [0-9]+ batches to stumpy.q "
+                                             "\\(last seq ([0-9]+), durable ([0-9]+)\\)")))
+        << log;
+    *returns = std::stoull(m[1]);
+    *last = std::stoull(m[2]);
+    *durable = std::stoull(m[3]);
+  }
+
+  fs::path dir_;
+  std::string target_;
+  std::unique_ptr<testing::DaemonProcess> server_, robot_, bridge_;
+};
+
+TEST_F(BridgeTest, WalksAndLearnsToWalkFaster) {
+  StartBridge(1500, 500);
+  ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+  const std::string log = Log("bridge.log");
+  std::vector<double> speeds;
+  const std::regex report("walking steps: (-?[0-9.]+) cm/s");
+  for (auto it = std::sregex_iterator(log.begin(), log.end(), report); it != std::sregex_iterator();
+       ++it) {
+    speeds.push_back(std::stod((*it)[1]));
+  }
+  ASSERT_EQ(speeds.size(), 3u) << log;
+  EXPECT_GT(speeds[2], speeds[0]) << log;  // the last 500 steps faster than the first
+  EXPECT_GT(speeds[2], 0.0) << log;
+  uint64_t returns, last, durable;
+  Summary(&returns, &last, &durable);
+  EXPECT_EQ(last, durable);
+  EXPECT_EQ(Client::Connect(target_)->GetTable("stumpy.q")->total_updates(), returns);
+  EXPECT_EQ(log.find("fault:"), std::string::npos) << log;
+}
+
+TEST_F(BridgeTest, AServerKilledMidRunLosesNoReturnAndAppliesNoneTwice) {
+  StartBridge(1200, 0);
+  absl::SleepFor(absl::Seconds(3));
+  server_->Kill();
+  absl::SleepFor(absl::Milliseconds(500));
+  server_ = Server();
+  ASSERT_TRUE(server_->Start());
+  ASSERT_TRUE(server_->WaitServing(target_, absl::Seconds(30)));
+  ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+  const std::string log = Log("bridge.log");
+  EXPECT_NE(log.find("fault: ccbetad"), std::string::npos) << log;
+  EXPECT_NE(log.find("ccbetad ok: every kept return applied"), std::string::npos) << log;
+  uint64_t returns, last, durable;
+  Summary(&returns, &last, &durable);
+  EXPECT_EQ(last, durable);
+  // Every return the bridge made is in the table exactly once: the table
+  // counts them all, after a crash that lost what was not yet on disk.
+  EXPECT_EQ(Client::Connect(target_)->GetTable("stumpy.q")->total_updates(), returns) << log;
+  std::printf("bridge through a ccbetad crash: %llu returns, all applied once\n",
+              static_cast<unsigned long long>(returns));
+}
+
+TEST_F(BridgeTest, ASilentBoardTripsTheWatchdogAndTheRobotRecovers) {
+  StartBridge(900, 0);
+  absl::SleepFor(absl::Seconds(2));
+  robot_->Signal(SIGUSR1);  // the board stops answering
+  absl::SleepFor(absl::Milliseconds(1500));
+  robot_->Signal(SIGUSR1);  // and answers again
+  ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+  const std::string log = Log("bridge.log");
+  const size_t tripped = log.find("fault: servo board: watchdog");
+  ASSERT_NE(tripped, std::string::npos) << log;
+  EXPECT_NE(log.find("safe state", tripped), std::string::npos) << log;
+  EXPECT_NE(log.find("servo board ok", tripped), std::string::npos) << log;
+  // The board's own watchdog put the legs down while no frame came through.
+  EXPECT_NE(Log("fakebot.log").find("watchdog: no good frame"), std::string::npos);
+  uint64_t returns, last, durable;
+  Summary(&returns, &last, &durable);
+  EXPECT_EQ(Client::Connect(target_)->GetTable("stumpy.q")->total_updates(), returns);
+}
+
+TEST_F(BridgeTest, ARobotThatVanishesIsReopenedWhenItComesBack) {
+  StartBridge(900, 0);
+  absl::SleepFor(absl::Seconds(2));
+  robot_->Signal(SIGUSR2);  // both terminals close for a second
+  ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+  const std::string log = Log("bridge.log");
+  const size_t lost = log.find("fault: serial port");
+  ASSERT_NE(lost, std::string::npos) << log;
+  EXPECT_NE(log.find("serial port ok", lost), std::string::npos) << log;
+  EXPECT_NE(log.find("walking", lost), std::string::npos) << log;
+}
+
+}  // namespace
+}  // namespace ccbeta
