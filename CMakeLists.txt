@@ -26,6 +26,8 @@ if(CCBETA_BUILD_BENCHMARKS)
   find_package(benchmark CONFIG REQUIRED)
 endif()
 find_package(Threads REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
 if(CCBETA_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer

@@ -12,6 +12,9 @@ packages=(
   libabsl-dev libeigen3-dev libsqlite3-dev sqlite3
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev nlohmann-json3-dev
+  # running as a system service: sd_notify (libsystemd), and systemd-analyze
+  # to check the unit files
+  libsystemd-dev systemd
   # the Python client
   python3 python3-grpcio python3-protobuf
   # figures

@@ -9,6 +9,7 @@ target_link_libraries(ccbeta_server PUBLIC ccbeta_service gRPC::grpc++_reflectio
 ccbeta_warnings(ccbeta_server)
 
 add_executable(ccbetad ccbetad.cc)
-target_link_libraries(ccbetad PRIVATE ccbeta_server absl::flags absl::flags_parse
-                      absl::flags_usage)
+# The client only for the watchdog's self-check (see ccbetad.cc).
+target_link_libraries(ccbetad PRIVATE ccbeta_server ccbeta_client ccbeta_systemd absl::flags
+                      absl::flags_parse absl::flags_usage)
 ccbeta_warnings(ccbetad)

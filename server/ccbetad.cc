@@ -13,12 +13,16 @@
 #include <atomic>
 #include <cstdio>
 #include <string>
+#include <thread>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/notification.h"
 #include "absl/time/time.h"
+#include "client/client.h"
+#include "client/systemd_notify.h"
 #include "server/ccbeta_server.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
@@ -49,6 +53,30 @@ void OnSignal(int) {
   const char byte = 1;
   ssize_t ignored = write(g_wake_pipe[1], &byte, 1);
   (void)ignored;
+}
+
+// Where the server can reach itself: the listening address, with the port
+// it got and a wildcard host replaced by loopback.
+std::string SelfTarget(const std::string& listen, int port) {
+  if (listen.rfind("unix:", 0) == 0) return listen;
+  const size_t colon = listen.rfind(':');
+  std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
+  if (host == "0.0.0.0" || host.empty()) host = "127.0.0.1";
+  if (host == "[::]") host = "[::1]";
+  return absl::StrCat(host, ":", port);
+}
+
+// systemd's watchdog (WatchdogSec=): WATCHDOG=1 only while the server
+// answers its own health check end to end, a third of the interval apart,
+// so a server that hangs is restarted.
+void WatchSelf(const std::string& target, absl::Duration interval, absl::Notification* done) {
+  ccbeta::Client::Options options;
+  options.timeout = interval / 3;
+  auto self = ccbeta::Client::Connect(target, options);
+  while (!done->WaitForNotificationWithTimeout(interval / 3)) {
+    absl::StatusOr<std::string> health = self->Health();
+    if (health.ok() && *health == "SERVING") ccbeta::systemd::NotifyWatchdog();
+  }
 }
 
 }  // namespace
@@ -102,10 +130,22 @@ int main(int argc, char** argv) {
   std::fprintf(stderr, "ccbetad: serving on %s, database %s: %s\n", where.c_str(),
                options.db.c_str(), (*server)->startup_summary().c_str());
   std::fflush(stderr);
+  ccbeta::systemd::NotifyReady(absl::StrCat("serving on ", where, ", ",
+                                            (*server)->startup_summary()));
+  absl::Notification stop_watching;
+  std::thread watchdog;
+  if (const absl::Duration interval = ccbeta::systemd::WatchdogInterval();
+      interval > absl::ZeroDuration()) {
+    watchdog = std::thread(WatchSelf, SelfTarget(options.listen, (*server)->port()), interval,
+                           &stop_watching);
+  }
 
   char byte;
   while (read(g_wake_pipe[0], &byte, 1) < 0 && errno == EINTR) {
   }
+  ccbeta::systemd::NotifyStopping();
+  stop_watching.Notify();
+  if (watchdog.joinable()) watchdog.join();
   std::fprintf(stderr, "ccbetad: shutting down\n");
   const absl::Status final_commit = (*server)->Shutdown();
   if (!final_commit.ok()) {

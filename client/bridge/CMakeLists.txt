@@ -14,8 +14,8 @@ target_link_libraries(ccbeta_bridge PUBLIC ccbeta_learners absl::status absl::st
 ccbeta_warnings(ccbeta_bridge)
 
 add_executable(ccbeta-bridge main.cc)
-target_link_libraries(ccbeta-bridge PRIVATE ccbeta_bridge absl::flags absl::flags_parse
-                      absl::flags_usage)
+target_link_libraries(ccbeta-bridge PRIVATE ccbeta_bridge ccbeta_systemd absl::flags
+                      absl::flags_parse absl::flags_usage)
 ccbeta_warnings(ccbeta-bridge)
 
 add_executable(ccbeta-fakebot fakebot.cc)

@@ -219,6 +219,7 @@ absl::Status Bridge::Run(const std::atomic<bool>& stop) {
   while (!stop.load() && (options_.steps == 0 || stats_.periods < options_.steps)) {
     if (absl::Status s = Tick(); !s.ok()) return s;
     ++stats_.periods;
+    if (options_.on_period) options_.on_period();
     if (options_.report_every > 0 && stats_.walking - reported_at >= options_.report_every) {
       const double seconds =
           absl::ToDoubleSeconds(options_.period) * static_cast<double>(stats_.walking - reported_at);

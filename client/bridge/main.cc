@@ -23,6 +23,7 @@
 #include "absl/time/time.h"
 #include "client/bridge/bridge.h"
 #include "client/client.h"
+#include "client/systemd_notify.h"
 #include "sim/hexapod/hexapod.h"
 #include "sim/learners/rule_names.h"
 
@@ -148,10 +149,19 @@ int main(int argc, char** argv) {
                absl::GetFlag(FLAGS_mouse).c_str(),
                absl::FormatDuration(options.period).c_str());
 
+  systemd::NotifyReady(absl::StrCat("learning into ", table, " on ", absl::GetFlag(FLAGS_server)));
+  if (const absl::Duration interval = systemd::WatchdogInterval(); interval > absl::ZeroDuration()) {
+    options.on_period = [interval, last = absl::InfinitePast()]() mutable {
+      if (absl::Now() - last < interval / 3) return;
+      last = absl::Now();
+      systemd::NotifyWatchdog();
+    };
+  }
   bridge::SerialPort port(absl::GetFlag(FLAGS_serial), absl::GetFlag(FLAGS_baud));
   bridge::MouseOdometer mouse(absl::GetFlag(FLAGS_mouse));
   bridge::Bridge bridge(&port, &mouse, q->get(), options);
   const absl::Status done = bridge.Run(g_stop);
+  systemd::NotifyStopping();
   const bridge::BridgeStats& s = bridge.stats();
   const double walked = absl::ToDoubleSeconds(s.walking_time);
   std::printf(

@@ -13,6 +13,7 @@
 
 #include "client/client.h"
 #include "gtest/gtest.h"
+#include "tests/deploy/notify_socket.h"
 #include "tests/service/daemon_process.h"
 
 #ifndef CCBETA_BIN_DIR
@@ -92,7 +93,7 @@ class BridgeTest : public ::testing::Test {
 };
 
 TEST_F(BridgeTest, WalksAndLearnsToWalkFaster) {
-  StartBridge(1500, 500);
+  StartBridge(1500, 100);
   ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
   const std::string log = Log("bridge.log");
   std::vector<double> speeds;
@@ -101,9 +102,14 @@ TEST_F(BridgeTest, WalksAndLearnsToWalkFaster) {
        ++it) {
     speeds.push_back(std::stod((*it)[1]));
   }
-  ASSERT_EQ(speeds.size(), 3u) << log;
-  EXPECT_GT(speeds[2], speeds[0]) << log;  // the last 500 steps faster than the first
-  EXPECT_GT(speeds[2], 0.0) << log;
+  ASSERT_EQ(speeds.size(), 15u) << log;
+  // The first 100 steps start from an all-zero Q-table (the greedy choice
+  // triggers both tripods, which gets nowhere); the last 500 have learned.
+  const double late = (speeds[10] + speeds[11] + speeds[12] + speeds[13] + speeds[14]) / 5;
+  EXPECT_GT(late, speeds[0]) << log;
+  EXPECT_GT(late, 5.0) << log;  // it walks: the trained tripod gait does about 20
+  std::printf("bridge learning to walk: %.2f cm/s (mouse, real time) over the first 100 steps, "
+              "%.2f over the last 500\n", speeds[0], late);
   uint64_t returns, last, durable;
   Summary(&returns, &last, &durable);
   EXPECT_EQ(last, durable);
@@ -162,6 +168,21 @@ TEST_F(BridgeTest, ARobotThatVanishesIsReopenedWhenItComesBack) {
   ASSERT_NE(lost, std::string::npos) << log;
   EXPECT_NE(log.find("serial port ok", lost), std::string::npos) << log;
   EXPECT_NE(log.find("walking", lost), std::string::npos) << log;
+}
+
+TEST_F(BridgeTest, TellsSystemdItIsReadyAndFeedsTheWatchdogFromItsLoop) {
+  testing::NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+  setenv("WATCHDOG_USEC", "300000", 1);
+  StartBridge(200, 0);
+  unsetenv("NOTIFY_SOCKET");
+  unsetenv("WATCHDOG_USEC");
+  const std::string said = notify.Collect(absl::Milliseconds(2500));
+  ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+  EXPECT_EQ(said.find("READY=1\nSTATUS=learning into stumpy.q"), 0u) << said;
+  EXPECT_NE(said.find("WATCHDOG=1"), std::string::npos) << said;
+  EXPECT_NE(said.find("STOPPING=1"), std::string::npos) << said;
 }
 
 }  // namespace

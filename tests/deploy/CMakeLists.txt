@@ -1,0 +1,13 @@
+# The deployment: unit files, and the programs' side of sd_notify.
+find_program(SYSTEMD_ANALYZE systemd-analyze REQUIRED)
+add_test(NAME deploy.systemd_units_verify
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/verify_units.sh ${PROJECT_SOURCE_DIR} ${PROJECT_BINARY_DIR})
+set_tests_properties(deploy.systemd_units_verify PROPERTIES
+  PASS_REGULAR_EXPRESSION "both unit files pass")
+
+add_executable(systemd_test systemd_test.cc)
+target_link_libraries(systemd_test PRIVATE ccbeta_client GTest::gtest_main)
+target_compile_definitions(systemd_test PRIVATE CCBETA_BIN_DIR="${PROJECT_BINARY_DIR}")
+add_dependencies(systemd_test ccbetad ccbeta-bridge)
+ccbeta_warnings(systemd_test)
+gtest_discover_tests(systemd_test DISCOVERY_TIMEOUT 60)
