@@ -15,6 +15,8 @@ packages=(
   # running as a system service: sd_notify (libsystemd), and systemd-analyze
   # to check the unit files
   libsystemd-dev systemd
+  # the Debian package (cpack -G DEB runs dpkg-shlibdeps)
+  dpkg-dev
   # the Python client
   python3 python3-grpcio python3-protobuf
   # figures

@@ -11,3 +11,11 @@ target_compile_definitions(systemd_test PRIVATE CCBETA_BIN_DIR="${PROJECT_BINARY
 add_dependencies(systemd_test ccbetad ccbeta-bridge)
 ccbeta_warnings(systemd_test)
 gtest_discover_tests(systemd_test DISCOVERY_TIMEOUT 60)
+
+add_test(NAME deploy.install COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/install_test.sh ${PROJECT_BINARY_DIR})
+set_tests_properties(deploy.install PROPERTIES PASS_REGULAR_EXPRESSION "installed and reinstalled correctly")
+
+add_test(NAME deploy.debian_package
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/package_test.sh ${PROJECT_BINARY_DIR})
+set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "is complete"
+                     TIMEOUT 300)

@@ -1,15 +1,24 @@
 #!/usr/bin/env bash
-# systemd-analyze verify on the shipped unit files, with ExecStart pointed
-# at this build's binaries (verify insists that the program exists).
+# systemd-analyze verify on the shipped unit files, filled in as installing
+# fills them but with ExecStart pointed at this build's binaries (verify
+# insists that the program exists).
 # Usage: verify_units.sh SOURCE_DIR BUILD_DIR
 set -euo pipefail
 src=$1
 build=$2
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-sed "s|/usr/local/bin/ccbetad|$build/server/ccbetad|" "$src/deploy/systemd/ccbetad.service" \
-  >"$work/ccbetad.service"
-sed "s|/usr/local/bin/ccbeta-bridge|$build/client/bridge/ccbeta-bridge|" \
-  "$src/deploy/systemd/ccbeta-bridge.service" >"$work/ccbeta-bridge.service"
+fill() {
+  sed -e "s|@CCBETA_BINDIR@/ccbetad|$build/server/ccbetad|" \
+      -e "s|@CCBETA_BINDIR@/ccbeta-bridge|$build/client/bridge/ccbeta-bridge|" \
+      -e "s|@CCBETA_CONFDIR@|/etc/ccbeta|g" -e "s|@CCBETA_DOCDIR@|/usr/local/share/doc/ccbeta|g" \
+      "$src/deploy/systemd/$1.service.in" >"$work/$1.service"
+  if grep -n "@CCBETA_" "$work/$1.service"; then
+    echo "verify_units: $1.service has a placeholder left" >&2
+    exit 1
+  fi
+}
+fill ccbetad
+fill ccbeta-bridge
 systemd-analyze verify "$work/ccbetad.service" "$work/ccbeta-bridge.service"
 echo "verify_units: both unit files pass systemd-analyze verify"
