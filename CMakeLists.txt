@@ -26,6 +26,7 @@ if(CCBETA_BUILD_BENCHMARKS)
   find_package(benchmark CONFIG REQUIRED)
 endif()
 find_package(Threads REQUIRED)
+find_package(prometheus-cpp CONFIG REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 

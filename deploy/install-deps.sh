@@ -15,6 +15,8 @@ packages=(
   # running as a system service: sd_notify (libsystemd), and systemd-analyze
   # to check the unit files
   libsystemd-dev systemd
+  # metrics for operators (Prometheus text format; civetweb serves it)
+  prometheus-cpp-dev
   # the Debian package (cpack -G DEB runs dpkg-shlibdeps)
   dpkg-dev
   # the Python client

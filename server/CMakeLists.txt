@@ -2,10 +2,10 @@ add_subdirectory(estimator)
 add_subdirectory(store)
 add_subdirectory(service)
 
-add_library(ccbeta_server ccbeta_server.cc)
+add_library(ccbeta_server ccbeta_server.cc metrics.cc)
 target_include_directories(ccbeta_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_server PUBLIC ccbeta_service gRPC::grpc++_reflection
-                      gRPC::grpcpp_channelz)
+                      gRPC::grpcpp_channelz PRIVATE prometheus-cpp::pull prometheus-cpp::core)
 ccbeta_warnings(ccbeta_server)
 
 add_executable(ccbetad ccbetad.cc)

@@ -31,11 +31,25 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   for (const TableInfo& t : tables) entries += t.entries;
   s->startup_summary_ = absl::StrCat(tables.size(), " tables, ", entries, " entries");
 
+  if (!options.metrics_listen.empty()) {
+    CCBETA_ASSIGN_OR_RETURN(
+        s->metrics_,
+        ServerMetrics::Start(options.metrics_listen, s->registry_.get(), options.db,
+                             [raw = s.get()]() -> size_t {
+                               return raw->service_ ? raw->service_->open_sessions() : 0;
+                             }));
+  }
+
   // The listener runs only after a commit that carried producers, that is
   // after updates, which need the service: `service_` is set by then.
   CcbetaServer* raw = s.get();
   store::GroupCommitter::Options committer_options;
   committer_options.interval = options.commit_interval;
+  if (ServerMetrics* m = s->metrics_.get()) {
+    committer_options.on_commit = [m](const store::GroupCommitter::CommitStats& c) {
+      m->OnCommit(c);
+    };
+  }
   s->committer_ = std::make_unique<store::GroupCommitter>(
       s->registry_.get(), s->store_.get(), committer_options,
       [raw](const std::vector<std::pair<std::string, uint64_t>>& producers) {
@@ -45,6 +59,12 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   service::EstimatorsService::Options service_options;
   service_options.db_path = options.db;
   service_options.backup_dir = options.backup_dir;
+  if (ServerMetrics* m = s->metrics_.get()) {
+    service_options.on_batch = [m](absl::Duration apply, int pairs,
+                                   service::EstimatorsService::BatchOutcome outcome) {
+      m->OnBatch(apply, pairs, outcome);
+    };
+  }
   s->service_ = std::make_unique<service::EstimatorsService>(
       s->registry_.get(), s->committer_.get(), service_options);
 
@@ -76,6 +96,9 @@ absl::Status CcbetaServer::Shutdown() {
   if (grpc::HealthCheckServiceInterface* health = server_->GetHealthCheckService()) {
     health->SetServingStatus(false);
   }
+  // No scrape may run into a service being torn down. The hooks stay valid:
+  // the counters live until this object goes.
+  if (metrics_ != nullptr) metrics_->StopServing();
   service_->BeginShutdown();
   // Commit what the streams applied, so their last durability replies go out
   // before they close.

@@ -20,6 +20,7 @@
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "server/estimator/registry.h"
+#include "server/metrics.h"
 #include "server/service/estimators_service.h"
 #include "server/store/estimator_store.h"
 #include "server/store/group_committer.h"
@@ -35,6 +36,7 @@ struct ServerOptions {
   int max_message_bytes = 16 << 20;
   EstimatorRegistry::Limits limits;
   absl::Duration shutdown_grace = absl::Seconds(5);
+  std::string metrics_listen;  // host:port for Prometheus; empty: no metrics
 };
 
 class CcbetaServer {
@@ -47,6 +49,8 @@ class CcbetaServer {
 
   // The bound TCP port (0 for a unix socket).
   int port() const { return port_; }
+  // The metrics' port (0 without --metrics_listen).
+  int metrics_port() const { return metrics_ ? metrics_->port() : 0; }
   // Tables and entries loaded at start-up.
   const std::string& startup_summary() const { return startup_summary_; }
 
@@ -59,6 +63,7 @@ class CcbetaServer {
   ServerOptions options_;
   std::unique_ptr<store::EstimatorStore> store_;
   std::unique_ptr<EstimatorRegistry> registry_;
+  std::unique_ptr<ServerMetrics> metrics_;  // before the committer and service that feed it
   std::unique_ptr<store::GroupCommitter> committer_;
   std::unique_ptr<service::EstimatorsService> service_;
   std::unique_ptr<grpc::Server> server_;

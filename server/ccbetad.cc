@@ -38,6 +38,8 @@ ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest request or response, in byt
 ABSL_FLAG(uint64_t, max_entries_per_table, uint64_t{1} << 26,
           "largest table, in entries (64 bytes of memory each)");
 ABSL_FLAG(uint64_t, max_tables, 4096, "most tables");
+ABSL_FLAG(std::string, metrics_listen, "",
+          "host:port to serve Prometheus metrics on (e.g. 127.0.0.1:9464); empty: none");
 ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
           "how long shutdown waits for streams to flush before cancelling them");
 
@@ -94,6 +96,7 @@ int main(int argc, char** argv) {
   options.limits.max_entries_per_table = absl::GetFlag(FLAGS_max_entries_per_table);
   options.limits.max_tables = absl::GetFlag(FLAGS_max_tables);
   options.shutdown_grace = absl::GetFlag(FLAGS_shutdown_grace);
+  options.metrics_listen = absl::GetFlag(FLAGS_metrics_listen);
   absl::StatusOr<ccbeta::store::EstimatorStore::Synchronous> sync =
       ccbeta::store::EstimatorStore::ParseSynchronous(absl::GetFlag(FLAGS_synchronous));
   if (!sync.ok()) {
@@ -129,6 +132,10 @@ int main(int argc, char** argv) {
                               : options.listen;
   std::fprintf(stderr, "ccbetad: serving on %s, database %s: %s\n", where.c_str(),
                options.db.c_str(), (*server)->startup_summary().c_str());
+  if (!options.metrics_listen.empty()) {
+    std::fprintf(stderr, "ccbetad: metrics on http://%s/metrics (port %d)\n",
+                 options.metrics_listen.c_str(), (*server)->metrics_port());
+  }
   std::fflush(stderr);
   ccbeta::systemd::NotifyReady(absl::StrCat("serving on ", where, ", ",
                                             (*server)->startup_summary()));

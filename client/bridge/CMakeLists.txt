@@ -7,10 +7,12 @@ add_library(ccbeta_bridge
   legs.cc
   odometer.cc
   bridge.cc
+  bridge_metrics.cc
 )
 target_include_directories(ccbeta_bridge PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_bridge PUBLIC ccbeta_learners absl::status absl::statusor
-                      absl::strings absl::str_format absl::time absl::span)
+                      absl::strings absl::str_format absl::time absl::span
+                      PRIVATE prometheus-cpp::pull prometheus-cpp::core)
 ccbeta_warnings(ccbeta_bridge)
 
 add_executable(ccbeta-bridge main.cc)

@@ -217,9 +217,12 @@ absl::Status Bridge::Run(const std::atomic<bool>& stop) {
   int64_t reported_at = 0;
   double reported_cm = 0;
   while (!stop.load() && (options_.steps == 0 || stats_.periods < options_.steps)) {
+    const absl::Time work_start = absl::Now();
     if (absl::Status s = Tick(); !s.ok()) return s;
     ++stats_.periods;
-    if (options_.on_period) options_.on_period();
+    stats_.pairs = q_->pairs();
+    stats_.batches = static_cast<uint64_t>(learner_.batches());
+    if (options_.on_period) options_.on_period(stats_, absl::Now() - work_start);
     if (options_.report_every > 0 && stats_.walking - reported_at >= options_.report_every) {
       const double seconds =
           absl::ToDoubleSeconds(options_.period) * static_cast<double>(stats_.walking - reported_at);

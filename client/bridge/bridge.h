@@ -46,9 +46,9 @@ struct BridgeOptions {
   int64_t steps = 0;                 // stop after this many periods (0: until stopped)
   int report_every = 100;            // a progress line every this many walking steps (0: never)
   absl::Duration shutdown_grace = absl::Seconds(5);  // to make every return durable at the end
-  // Called after every period (the systemd watchdog's heartbeat: a loop
-  // that stops turning stops it).
-  std::function<void()> on_period;
+  // Called after every period with the counts so far and how long the
+  // period's work took (the systemd watchdog's heartbeat, the metrics).
+  std::function<void(const struct BridgeStats&, absl::Duration work)> on_period;
 };
 
 struct BridgeStats {

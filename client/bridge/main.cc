@@ -22,6 +22,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/time/time.h"
 #include "client/bridge/bridge.h"
+#include "client/bridge/bridge_metrics.h"
 #include "client/client.h"
 #include "client/systemd_notify.h"
 #include "sim/hexapod/hexapod.h"
@@ -52,6 +53,8 @@ ABSL_FLAG(absl::Duration, board_timeout, absl::Milliseconds(30), "the board's re
 ABSL_FLAG(int, board_attempts, 3, "tries per board request");
 ABSL_FLAG(int, watchdog_misses, 3, "silent periods before the watchdog puts the robot safe");
 ABSL_FLAG(int, report_every, 100, "a progress line every this many walking steps (0: never)");
+ABSL_FLAG(std::string, metrics_listen, "",
+          "host:port to serve Prometheus metrics on (e.g. 127.0.0.1:9465); empty: none");
 ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
           "at the end, how long to wait for ccbetad to make every return durable");
 
@@ -149,14 +152,27 @@ int main(int argc, char** argv) {
                absl::GetFlag(FLAGS_mouse).c_str(),
                absl::FormatDuration(options.period).c_str());
 
-  systemd::NotifyReady(absl::StrCat("learning into ", table, " on ", absl::GetFlag(FLAGS_server)));
-  if (const absl::Duration interval = systemd::WatchdogInterval(); interval > absl::ZeroDuration()) {
-    options.on_period = [interval, last = absl::InfinitePast()]() mutable {
-      if (absl::Now() - last < interval / 3) return;
-      last = absl::Now();
-      systemd::NotifyWatchdog();
-    };
+  std::unique_ptr<bridge::BridgeMetrics> metrics;
+  if (const std::string listen = absl::GetFlag(FLAGS_metrics_listen); !listen.empty()) {
+    absl::StatusOr<std::unique_ptr<bridge::BridgeMetrics>> m =
+        bridge::BridgeMetrics::Start(listen, options.period);
+    if (!m.ok()) {
+      std::fprintf(stderr, "ccbeta-bridge: %s\n", std::string(m.status().message()).c_str());
+      return 1;
+    }
+    metrics = std::move(*m);
+    std::fprintf(stderr, "ccbeta-bridge: metrics on http://%s/metrics (port %d)\n",
+                 listen.c_str(), metrics->port());
   }
+  systemd::NotifyReady(absl::StrCat("learning into ", table, " on ", absl::GetFlag(FLAGS_server)));
+  const absl::Duration watchdog = systemd::WatchdogInterval();
+  options.on_period = [&metrics, watchdog, last = absl::InfinitePast()](
+                          const bridge::BridgeStats& stats, absl::Duration work) mutable {
+    if (metrics != nullptr) metrics->Update(stats, work);
+    if (watchdog <= absl::ZeroDuration() || absl::Now() - last < watchdog / 3) return;
+    last = absl::Now();
+    systemd::NotifyWatchdog();
+  };
   bridge::SerialPort port(absl::GetFlag(FLAGS_serial), absl::GetFlag(FLAGS_baud));
   bridge::MouseOdometer mouse(absl::GetFlag(FLAGS_mouse));
   bridge::Bridge bridge(&port, &mouse, q->get(), options);

@@ -158,12 +158,21 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
                                                          result->mutable_counts()->mutable_data()),
                                                      n)}
                       : UpdateOutputs{};
+    const absl::Time apply_start = absl::Now();
     absl::StatusOr<EstimatorRegistry::Disposition> done = service_->registry_->ApplyBatch(
         producer, batch.seq(), batch.table(),
         absl::MakeConstSpan(reinterpret_cast<const uint64_t*>(batch.keys().data()),
                             static_cast<size_t>(n)),
         absl::MakeConstSpan(batch.values().data(), static_cast<size_t>(batch.values_size())),
         outputs);
+    if (service_->options_.on_batch) {
+      service_->options_.on_batch(
+          absl::Now() - apply_start, n,
+          !done.ok() ? EstimatorsService::BatchOutcome::kRejected
+          : *done == EstimatorRegistry::Disposition::kDuplicate
+              ? EstimatorsService::BatchOutcome::kDuplicate
+              : EstimatorsService::BatchOutcome::kApplied);
+    }
     uint64_t hold = 0;
     if (!done.ok() || *done == EstimatorRegistry::Disposition::kDuplicate) {
       result->clear_estimates();
@@ -496,6 +505,11 @@ void EstimatorsService::OnDurable(const std::vector<std::pair<std::string, uint6
     auto it = sessions_.find(producer);
     if (it != sessions_.end()) it->second->OnDurable(seq);
   }
+}
+
+size_t EstimatorsService::open_sessions() const {
+  absl::MutexLock lock(&sessions_mu_);
+  return sessions_.size();
 }
 
 void EstimatorsService::RegisterSession(const std::string& producer, UpdateReactor* reactor) {

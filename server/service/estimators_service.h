@@ -12,6 +12,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <thread>
@@ -32,6 +33,8 @@ class WatchReactor;
 
 class EstimatorsService final : public v1::Estimators::CallbackService {
  public:
+  enum class BatchOutcome { kApplied, kDuplicate, kRejected };
+
   struct Options {
     std::string db_path;     // for Backup's own read connection
     std::string backup_dir;  // empty: Backup is FAILED_PRECONDITION
@@ -40,6 +43,10 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
     size_t max_queued_replies = 256;
     // A Watch of more entries than this must list its keys.
     uint64_t max_watch_entries = uint64_t{1} << 20;
+    // Called on a gRPC thread after each update batch (for the metrics):
+    // how long validating and applying it took, its pairs, and how it
+    // ended. Must not block.
+    std::function<void(absl::Duration apply, int pairs, BatchOutcome outcome)> on_batch;
   };
 
   // `registry` and `committer` must outlive the service.
@@ -50,6 +57,9 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   // From the committer thread: these producers' durable seqs advanced.
   void OnDurable(const std::vector<std::pair<std::string, uint64_t>>& producers)
       ABSL_LOCKS_EXCLUDED(sessions_mu_);
+
+  // Update streams open now.
+  size_t open_sessions() const ABSL_LOCKS_EXCLUDED(sessions_mu_);
 
   // Shutting down: new update sessions and watches are refused with
   // UNAVAILABLE, open watches end, update streams read no more requests.
@@ -113,7 +123,7 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   const Options options_;
   std::atomic<bool> shutting_down_{false};
 
-  absl::Mutex sessions_mu_;
+  mutable absl::Mutex sessions_mu_;
   std::unordered_map<std::string, UpdateReactor*> sessions_ ABSL_GUARDED_BY(sessions_mu_);
 
   absl::Mutex watchers_mu_;

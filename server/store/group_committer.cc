@@ -86,11 +86,18 @@ void GroupCommitter::Run() {
 }
 
 absl::Status GroupCommitter::CommitOnce() {
+  const absl::Time previous_cut = last_cut_;
+  last_cut_ = absl::Now();
   registry_->TakeCut(cut_);
+  const absl::Time write_start = absl::Now();
   absl::Status status = cut_.empty() ? absl::OkStatus() : store_->Write(cut_);
   std::vector<Waiter> ready;
   if (status.ok()) {
     registry_->MarkDurable(cut_);
+    if (!cut_.empty() && options_.on_commit) {
+      const absl::Time now = absl::Now();
+      options_.on_commit({now - write_start, now - previous_cut});
+    }
     if (!cut_.producers.empty() && listener_) listener_(cut_.producers);
     absl::MutexLock lock(&mu_);
     committed_ = cut_.number;
@@ -106,6 +113,7 @@ absl::Status GroupCommitter::CommitOnce() {
     waiters_.erase(keep, waiters_.end());
   } else {
     registry_->Uncut(cut_);
+    last_cut_ = previous_cut;  // its changes wait on: as old as before
     if (!Retryable(status)) {
       std::fprintf(stderr,
                    "ccbetad: fatal: a commit failed (%s); exiting. The database holds the "

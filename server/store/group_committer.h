@@ -38,9 +38,18 @@ namespace ccbeta::store {
 
 class GroupCommitter {
  public:
+  // What one successful commit of a non-empty cut took (for the metrics).
+  struct CommitStats {
+    absl::Duration write;  // the transaction, fsync included
+    // An upper bound on how long an update in this commit waited to become
+    // durable: from the previous cut (it cannot be older) to now.
+    absl::Duration lag_bound;
+  };
   struct Options {
     absl::Duration interval = absl::Milliseconds(5);
     absl::Duration max_backoff = absl::Seconds(1);
+    // Called on the committer thread after each such commit; must not block.
+    std::function<void(const CommitStats&)> on_commit;
   };
 
   // After each successful commit: the producers whose durable seq it
@@ -94,6 +103,7 @@ class GroupCommitter {
   std::vector<Waiter> waiters_ ABSL_GUARDED_BY(mu_);
 
   EstimatorRegistry::Cut cut_;  // committer thread only; reused
+  absl::Time last_cut_ = absl::Now();  // committer thread only
   std::thread thread_;
 };
 

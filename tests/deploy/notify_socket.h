@@ -31,14 +31,16 @@ class NotifySocket {
     std::filesystem::remove(path_);
   }
   bool bound() const { return bound_; }
-  // Every message received within `timeout`, joined by '|'.
-  std::string Collect(absl::Duration timeout) {
+  // Every message received within `timeout` (or until one containing
+  // `until`, if given), joined by '|'.
+  std::string Collect(absl::Duration timeout, const std::string& until = "") {
     std::string all;
     const absl::Time end = absl::Now() + timeout;
     char buffer[512];
     while (absl::Now() < end) {
       const ssize_t n = recv(fd_, buffer, sizeof buffer, 0);
       if (n > 0) all += std::string(buffer, static_cast<size_t>(n)) + "|";
+      if (!until.empty() && all.find(until) != std::string::npos) break;
     }
     return all;
   }

@@ -9,3 +9,8 @@ target_compile_definitions(crash_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbeta
 add_dependencies(crash_test ccbetad)
 ccbeta_warnings(crash_test)
 gtest_discover_tests(crash_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+add_executable(metrics_test metrics_test.cc)
+target_link_libraries(metrics_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
+ccbeta_warnings(metrics_test)
+gtest_discover_tests(metrics_test DISCOVERY_TIMEOUT 60)

@@ -215,7 +215,14 @@ TEST_F(StoreTest, GroupCommitterPublishesDurabilityAfterCommit) {
   auto store = *EstimatorStore::Open({Path("db")});
   absl::Mutex mu;
   std::vector<std::pair<std::string, uint64_t>> heard;
-  GroupCommitter committer(&live, store.get(), {absl::Milliseconds(2)},
+  std::vector<GroupCommitter::CommitStats> commits;
+  GroupCommitter::Options options;
+  options.interval = absl::Milliseconds(2);
+  options.on_commit = [&](const GroupCommitter::CommitStats& c) {
+    absl::MutexLock lock(&mu);
+    commits.push_back(c);
+  };
+  GroupCommitter committer(&live, store.get(), options,
                            [&](const std::vector<std::pair<std::string, uint64_t>>& p) {
                              absl::MutexLock lock(&mu);
                              heard.insert(heard.end(), p.begin(), p.end());
@@ -235,6 +242,10 @@ TEST_F(StoreTest, GroupCommitterPublishesDurabilityAfterCommit) {
     absl::MutexLock lock(&mu);
     ASSERT_FALSE(heard.empty());
     EXPECT_EQ(heard.back(), std::make_pair(std::string("p"), uint64_t{3}));
+    // The metrics' hook heard the commit: its write inside its lag bound.
+    ASSERT_FALSE(commits.empty());
+    EXPECT_GT(commits.back().write, absl::ZeroDuration());
+    EXPECT_GE(commits.back().lag_bound, commits.back().write);
   }
   // What is applied before Stop is in the final commit.
   Churn(live, "p", 4, 2, "a", 64);

@@ -1,0 +1,71 @@
+// ccbetad's metrics for operators, in Prometheus' text format over HTTP
+// (`--metrics_listen`), through Debian's prometheus-cpp:
+//   ccbeta_tables, ccbeta_table_entries{table}, ccbeta_table_updates_total{table}
+//   ccbeta_update_streams                    open Update streams
+//   ccbeta_database_bytes                    the database file and its WAL
+//   ccbeta_batches_total{outcome}            applied, duplicate, rejected
+//   ccbeta_updates_total                     pairs in applied batches
+//   ccbeta_batch_apply_seconds               validating and applying one batch
+//   ccbeta_commit_seconds                    one group commit's transaction
+//   ccbeta_durable_lag_seconds               an upper bound on how long an update
+//                                            waited to be durable, per commit
+// Table figures are read from the registry when scraped; the rest are
+// counted as they happen.
+
+#ifndef CCBETA_SERVER_METRICS_H_
+#define CCBETA_SERVER_METRICS_H_
+
+#include <functional>
+#include <memory>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "absl/time/time.h"
+#include "server/estimator/registry.h"
+#include "server/service/estimators_service.h"
+#include "server/store/group_committer.h"
+
+namespace prometheus {
+class Counter;
+class Exposer;
+class Histogram;
+class Registry;
+}  // namespace prometheus
+
+namespace ccbeta {
+
+class ServerMetrics {
+ public:
+  // Serves on `listen` ("127.0.0.1:9464"). `registry` must outlive this;
+  // `open_streams` is asked at each scrape. Unavailable if it cannot bind.
+  static absl::StatusOr<std::unique_ptr<ServerMetrics>> Start(
+      const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
+      std::function<size_t()> open_streams);
+  ~ServerMetrics();
+
+  // The hooks for the service and the committer.
+  void OnBatch(absl::Duration apply, int pairs, service::EstimatorsService::BatchOutcome outcome);
+  void OnCommit(const store::GroupCommitter::CommitStats& stats);
+
+  // The bound port (for --metrics_listen=...:0); 0 once stopped.
+  int port() const;
+  // Stops serving scrapes (the hooks keep counting).
+  void StopServing();
+
+ private:
+  ServerMetrics() = default;
+  std::shared_ptr<prometheus::Registry> metrics_;
+  std::shared_ptr<void> snapshot_;  // the scrape-time collectable
+  std::unique_ptr<prometheus::Exposer> exposer_;
+  prometheus::Counter* applied_ = nullptr;
+  prometheus::Counter* duplicate_ = nullptr;
+  prometheus::Counter* rejected_ = nullptr;
+  prometheus::Counter* updates_ = nullptr;
+  prometheus::Histogram* apply_seconds_ = nullptr;
+  prometheus::Histogram* commit_seconds_ = nullptr;
+  prometheus::Histogram* lag_seconds_ = nullptr;
+};
+
+}  // namespace ccbeta
+
+#endif  // CCBETA_SERVER_METRICS_H_
