@@ -60,6 +60,8 @@ void Bridge::Reopen() {
   const absl::Time now = absl::Now();
   if (!port_->is_open() && now >= port_retry_) {
     if (absl::Status s = port_->Open(); s.ok()) {
+      retries_before_ = stats_.board_retries;
+      bad_frames_before_ = stats_.board_bad_frames;
       board_ = std::make_unique<FramedServoBoard>(port_, options_.board);
       silent_ = 0;
       port_backoff_ = options_.min_backoff;
@@ -222,6 +224,10 @@ absl::Status Bridge::Run(const std::atomic<bool>& stop) {
     ++stats_.periods;
     stats_.pairs = q_->pairs();
     stats_.batches = static_cast<uint64_t>(learner_.batches());
+    if (board_ != nullptr) {
+      stats_.board_retries = retries_before_ + board_->retries();
+      stats_.board_bad_frames = bad_frames_before_ + board_->bad_frames();
+    }
     if (options_.on_period) options_.on_period(stats_, absl::Now() - work_start);
     if (options_.report_every > 0 && stats_.walking - reported_at >= options_.report_every) {
       const double seconds =

@@ -57,6 +57,8 @@ struct BridgeStats {
   int64_t deadline_misses = 0;
   int64_t server_faults = 0, board_faults = 0, port_faults = 0, mouse_faults = 0;
   uint64_t pairs = 0;          // returns handed to ccbetad (applied, or kept until it is back)
+  uint64_t board_retries = 0;  // board requests sent again (silence, garbled replies)
+  uint64_t board_bad_frames = 0;  // replies that failed their checksum
   uint64_t batches = 0;
   double forward_cm = 0;       // as the mouse measured it, while walking
   absl::Duration walking_time;
@@ -96,6 +98,7 @@ class Bridge {
   const BridgeOptions options_;
   learners::Learner learner_;
   std::unique_ptr<FramedServoBoard> board_;
+  uint64_t retries_before_ = 0, bad_frames_before_ = 0;  // of boards before this one
   bool fault_[kFaults] = {};
   int silent_ = 0;                // board periods without an answer
   absl::Time port_retry_, mouse_retry_;

@@ -20,6 +20,8 @@ struct BridgeMetrics::Impl {
   prometheus::Counter* faults[4] = {};
   prometheus::Counter* returns = nullptr;
   prometheus::Counter* forward = nullptr;
+  prometheus::Counter* retries = nullptr;
+  prometheus::Counter* bad_frames = nullptr;
   prometheus::Histogram* work = nullptr;
 };
 
@@ -63,6 +65,10 @@ absl::StatusOr<std::unique_ptr<BridgeMetrics>> BridgeMetrics::Start(const std::s
                           "Returns handed to ccbetad (applied, or kept until it is back)");
   impl->forward = Counter(r, "ccbeta_bridge_forward_cm_total",
                           "Forward travel while walking, as the mouse measured it");
+  impl->retries = Counter(r, "ccbeta_bridge_board_retries_total",
+                          "Board requests sent again after silence or a garbled reply");
+  impl->bad_frames = Counter(r, "ccbeta_bridge_board_bad_frames_total",
+                             "Board replies that failed their checksum");
   impl->work = &prometheus::BuildHistogram()
                     .Name("ccbeta_bridge_period_work_seconds")
                     .Help("One control period's work")
@@ -97,7 +103,10 @@ void BridgeMetrics::Update(const BridgeStats& s, absl::Duration work) {
     Add(m.faults[i], static_cast<double>(now[i]), static_cast<double>(before[i]));
   }
   Add(m.returns, static_cast<double>(s.pairs), static_cast<double>(last_.pairs));
-  Add(m.forward, s.forward_cm, last_.forward_cm);  // backward travel is not counted back
+  Add(m.forward, s.forward_cm, last_.forward_cm);
+  Add(m.retries, static_cast<double>(s.board_retries), static_cast<double>(last_.board_retries));
+  Add(m.bad_frames, static_cast<double>(s.board_bad_frames),
+      static_cast<double>(last_.board_bad_frames));  // backward travel is not counted back
   m.work->Observe(absl::ToDoubleSeconds(work));
   last_ = s;
 }

@@ -5,6 +5,7 @@
 //   ccbeta_bridge_faults_total{kind}        ccbetad, board, port, mouse
 //   ccbeta_bridge_returns_total             handed to ccbetad (applied or kept)
 //   ccbeta_bridge_forward_cm_total          as the mouse measured it
+//   ccbeta_bridge_board_retries_total, ccbeta_bridge_board_bad_frames_total
 //   ccbeta_bridge_period_work_seconds       one period's work (the loop's own time)
 //   ccbeta_bridge_period_seconds            the configured period
 

@@ -183,7 +183,7 @@ int main(int argc, char** argv) {
   std::printf(
       "ccbeta-bridge: %lld periods, %lld walking, %.2f cm/s forward (mouse); %llu returns in "
       "%llu batches to %s (last seq %llu, durable %llu); %lld deadline misses; faults: %lld "
-      "ccbetad, %lld board, %lld port, %lld mouse\n",
+      "ccbetad, %lld board, %lld port, %lld mouse; board retries %llu, bad frames %llu\n",
       static_cast<long long>(s.periods), static_cast<long long>(s.walking),
       walked > 0 ? s.forward_cm / walked : 0.0, static_cast<unsigned long long>(s.pairs),
       static_cast<unsigned long long>(s.batches), table.c_str(),
@@ -191,7 +191,8 @@ int main(int argc, char** argv) {
       static_cast<unsigned long long>((*q)->stream().durable_seq()),
       static_cast<long long>(s.deadline_misses), static_cast<long long>(s.server_faults),
       static_cast<long long>(s.board_faults), static_cast<long long>(s.port_faults),
-      static_cast<long long>(s.mouse_faults));
+      static_cast<long long>(s.mouse_faults), static_cast<unsigned long long>(s.board_retries),
+      static_cast<unsigned long long>(s.board_bad_frames));
   std::fflush(stdout);
   if (!done.ok()) {
     std::fprintf(stderr, "ccbeta-bridge: %s\n", done.ToString().c_str());

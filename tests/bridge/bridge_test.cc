@@ -57,6 +57,18 @@ class BridgeTest : public ::testing::Test {
         CCBETA_BIN_DIR "/server/ccbetad",
         std::vector<std::string>{"--listen=" + target_, "--db=" + (dir_ / "db").string()});
   }
+  // Restarts the fake robot with extra flags (misbehaviour).
+  void RestartRobot(std::vector<std::string> more) {
+    robot_.reset();
+    std::vector<std::string> args = {"--link_dir=" + dir_.string(), "--speedup=20", "--seed=7"};
+    args.insert(args.end(), more.begin(), more.end());
+    robot_ = std::make_unique<testing::DaemonProcess>(CCBETA_BIN_DIR "/client/bridge/ccbeta-fakebot",
+                                                      args);
+    robot_->set_output((dir_ / "fakebot.log").string());
+    ASSERT_TRUE(robot_->Start());
+    for (int i = 0; i < 200 && !fs::exists(dir_ / "mouse"); ++i) absl::SleepFor(absl::Milliseconds(10));
+    ASSERT_TRUE(fs::exists(dir_ / "servo") && fs::exists(dir_ / "mouse"));
+  }
   // Starts the bridge for `steps` periods of 18 ms.
   void StartBridge(int steps, int report_every, std::vector<std::string> more = {}) {
     std::vector<std::string> args = {
@@ -174,6 +186,24 @@ TEST_F(BridgeTest, ARobotThatVanishesIsReopenedWhenItComesBack) {
   ASSERT_NE(lost, std::string::npos) << log;
   EXPECT_NE(log.find("serial port ok", lost), std::string::npos) << log;
   EXPECT_NE(log.find("walking", lost), std::string::npos) << log;
+}
+
+TEST_F(BridgeTest, ALineThatDropsAndCorruptsBytesCostsRetriesNotWalking) {
+  RestartRobot({"--drop_rate=0.002", "--corrupt_rate=0.05"});
+  StartBridge(400, 0);
+  ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+  const std::string log = Log("bridge.log");
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(
+      log, m, std::regex("([0-9]+) periods, ([0-9]+) walking.*board retries ([0-9]+), bad frames ([0-9]+)")))
+      << log;
+  const int periods = std::stoi(m[1]), walking = std::stoi(m[2]);
+  const int retries = std::stoi(m[3]), bad = std::stoi(m[4]);
+  EXPECT_GT(bad, 0) << log;               // garbled replies were caught by the checksum
+  EXPECT_GE(retries, bad) << log;         // and asked for again
+  EXPECT_GT(walking, periods * 8 / 10) << log;  // without stopping the robot
+  std::printf("bridge on a bad line: %d of %d periods walking, %d retries, %d bad frames\n",
+              walking, periods, retries, bad);
 }
 
 TEST_F(BridgeTest, TellsSystemdItIsReadyFeedsTheWatchdogAndServesMetrics) {

@@ -6,6 +6,7 @@
 #include <fcntl.h>
 #include <linux/input.h>
 #include <stdlib.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cstring>
@@ -211,6 +212,46 @@ TEST(MouseDecoderTest, EvdevRelativeEventsAcrossReads) {
   d.Push(absl::MakeConstSpan(bytes).subspan(30), &c);
   EXPECT_EQ(c.x, 4);
   EXPECT_EQ(c.y, -2);
+}
+
+TEST(MouseOdometerTest, ReadsAnEventDeviceAndAPs2StreamAndNoticesThemGoing) {
+  // FIFOs stand in for the device files: the odometer reads them as it
+  // reads /dev/input/event3 (by its name) and /dev/input/mice.
+  char dir_template[] = "/tmp/mouse_XXXXXX";
+  ASSERT_NE(mkdtemp(dir_template), nullptr);
+  const std::string dir = dir_template;
+  const std::string event = dir + "/event3", mice = dir + "/mice";
+  ASSERT_EQ(mkfifo(event.c_str(), 0600), 0);
+  ASSERT_EQ(mkfifo(mice.c_str(), 0600), 0);
+  MouseOdometer evdev(event), ps2(mice);
+  EXPECT_TRUE(evdev.evdev());
+  EXPECT_FALSE(ps2.evdev());
+  ASSERT_TRUE(evdev.Open().ok());
+  ASSERT_TRUE(ps2.Open().ok());
+  const int ew = open(event.c_str(), O_WRONLY), pw = open(mice.c_str(), O_WRONLY);
+  ASSERT_GE(ew, 0);
+  ASSERT_GE(pw, 0);
+  input_event e = {};
+  e.type = EV_REL;
+  e.code = REL_X;
+  e.value = 12;
+  ASSERT_EQ(write(ew, &e, sizeof e), static_cast<ssize_t>(sizeof e));
+  const std::vector<uint8_t> packet = Ps2Decoder::Encode(-4, 9);
+  ASSERT_EQ(write(pw, packet.data(), packet.size()), 3);
+  absl::StatusOr<MouseCounts> a = evdev.Take(), b = ps2.Take();
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(a->x, 12);
+  EXPECT_EQ(b->x, -4);
+  EXPECT_EQ(b->y, 9);
+  a = evdev.Take();  // nothing new: zero motion, not an error
+  ASSERT_TRUE(a.ok());
+  EXPECT_EQ(a->x, 0);
+  close(ew);  // the device goes away
+  EXPECT_EQ(evdev.Take().status().code(), absl::StatusCode::kUnavailable);
+  close(pw);
+  unlink(event.c_str());
+  unlink(mice.c_str());
+  rmdir(dir.c_str());
 }
 
 TEST(LegsTest, TripodsMapToTwelveServosAndBack) {
