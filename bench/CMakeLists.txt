@@ -8,3 +8,16 @@ ccbeta_warnings(ccbeta-estimator-bench)
 add_test(NAME ccbeta_estimator_bench.smoke
          COMMAND ccbeta-estimator-bench --benchmark_filter=entries:4096/
                  --benchmark_min_time=0.001)
+
+# ccbeta-bench: the service beside a bare gRPC echo of the same messages
+# (bench/run_bench.sh starts a ccbetad for it).
+add_executable(ccbeta-bench ccbeta_bench.cc latency_histogram.cc)
+target_link_libraries(ccbeta-bench PRIVATE ccbeta_client CLI11::CLI11 absl::str_format)
+ccbeta_warnings(ccbeta-bench)
+# Not a timing: the bench still runs end to end against a real ccbetad.
+add_test(NAME ccbeta_bench.smoke
+         COMMAND ${PROJECT_SOURCE_DIR}/bench/run_bench.sh --count=200 --seconds=0.2
+                 --batches=16 --streams=1,2)
+set_tests_properties(ccbeta_bench.smoke PROPERTIES
+  ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
+  PASS_REGULAR_EXPRESSION "ccbetad +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ ")

@@ -1,0 +1,373 @@
+// ccbeta-bench: the service's speed beside its ceiling. Runs the same
+// Update-stream workload against a ccbetad (--target) and against a bare
+// gRPC echo service built in (the same messages, answered with result
+// arrays of the same sizes and no work: the most any RPC service can do on
+// this machine), and prints both with their ratio, as a table and as CSV.
+//
+//   ccbeta-bench --target=127.0.0.1:50051 [--csv=FILE] [--seconds=2]
+//                [--batches=1,16,256,4096] [--streams=1,4,16,64] [--keys=uniform|skewed]
+//
+// Measured: single-update round trips on one stream (p50, p99, p99.9), and
+// throughput (updates acknowledged per second) for each batch size on one
+// stream and for each stream count with batches of 256, each stream keeping
+// up to --window batches in flight. bench/run_bench.sh starts the ccbetad.
+
+#include <grpcpp/grpcpp.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <deque>
+#include <fstream>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "CLI/CLI.hpp"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/synchronization/mutex.h"
+#include "bench/latency_histogram.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "client/client.h"
+
+namespace ccbeta::bench {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// --- The bare echo service -------------------------------------------------
+
+// Answers `open` with `opened` and every batch with a result whose four
+// per-key arrays have the batch's length: the reply ccbetad sends, without
+// applying anything. Keeps reading while a write is in flight, as ccbetad's
+// reactor does, so the comparison is like for like.
+class EchoReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse> {
+ public:
+  EchoReactor() { StartRead(&request_); }
+
+ private:
+  void OnReadDone(bool ok) override {
+    absl::MutexLock lock(&mu_);
+    if (!ok) {
+      reading_done_ = true;
+      PumpLocked();
+      return;
+    }
+    auto reply = std::make_unique<v1::UpdateResponse>();
+    if (request_.has_open()) {
+      reply->mutable_opened()->set_last_applied_seq(0);
+    } else {
+      const v1::UpdateBatch& b = request_.batch();
+      v1::BatchResult* r = reply->mutable_result();
+      r->set_seq(b.seq());
+      const int n = b.keys_size();
+      r->mutable_estimates()->Add(b.values().begin(), b.values().end());
+      r->mutable_betas()->Resize(n, 0.0);
+      r->mutable_ccs()->Resize(n, 0.0);
+      r->mutable_counts()->Resize(n, 0);
+      reply->set_durable_seq(b.seq());
+    }
+    queue_.push_back(std::move(reply));
+    PumpLocked();
+    StartRead(&request_);
+  }
+  void OnWriteDone(bool ok) override {
+    absl::MutexLock lock(&mu_);
+    in_flight_.reset();
+    if (!ok) broken_ = true;
+    PumpLocked();
+  }
+  void OnDone() override { delete this; }
+  void PumpLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (in_flight_ != nullptr || finished_) return;
+    if (!broken_ && !queue_.empty()) {
+      in_flight_ = std::move(queue_.front());
+      queue_.pop_front();
+      StartWrite(in_flight_.get());
+      return;
+    }
+    if (broken_ || reading_done_) {
+      finished_ = true;
+      Finish(grpc::Status::OK);
+    }
+  }
+
+  v1::UpdateRequest request_;
+  absl::Mutex mu_;
+  std::deque<std::unique_ptr<v1::UpdateResponse>> queue_ ABSL_GUARDED_BY(mu_);
+  std::unique_ptr<v1::UpdateResponse> in_flight_ ABSL_GUARDED_BY(mu_);
+  bool reading_done_ ABSL_GUARDED_BY(mu_) = false;
+  bool broken_ ABSL_GUARDED_BY(mu_) = false;
+  bool finished_ ABSL_GUARDED_BY(mu_) = false;
+};
+
+class EchoService final : public v1::Estimators::CallbackService {
+  grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse>* Update(
+      grpc::CallbackServerContext*) override {
+    return new EchoReactor();
+  }
+};
+
+// --- The workload ----------------------------------------------------------
+
+struct Workload {
+  std::string table = "bench.q";
+  uint64_t entries = 4096;
+  bool skewed = false;
+};
+
+// Keys for one stream: uniform, or skewed (key = entries * u^4: the lowest
+// 6% of keys get half the updates).
+std::vector<uint64_t> Keys(const Workload& w, uint64_t seed, size_t n) {
+  std::mt19937_64 rng(seed);
+  std::vector<uint64_t> keys(n);
+  for (uint64_t& k : keys) {
+    const double u = static_cast<double>(rng() >> 11) * 0x1.0p-53;
+    k = static_cast<uint64_t>(static_cast<double>(w.entries) * (w.skewed ? u * u * u * u : u));
+    if (k >= w.entries) k = w.entries - 1;
+  }
+  return keys;
+}
+
+std::string ProducerId(const std::string& what) {
+  return absl::StrCat("ccbeta-bench/", getpid(), "/", what);
+}
+
+using Stream = grpc::ClientReaderWriter<v1::UpdateRequest, v1::UpdateResponse>;
+
+// Opens a session; returns the next seq, or 0 on failure.
+uint64_t Open(Stream& s, const std::string& producer) {
+  v1::UpdateRequest open;
+  open.mutable_open()->set_producer_id(producer);
+  v1::UpdateResponse r;
+  if (!s.Write(open)) return 0;
+  while (s.Read(&r)) {
+    if (r.has_opened()) return r.opened().last_applied_seq() + 1;
+  }
+  return 0;
+}
+
+void FillBatch(v1::UpdateRequest& req, const Workload& w, uint64_t seq,
+               const std::vector<uint64_t>& keys, size_t& cursor, int n) {
+  v1::UpdateBatch* b = req.mutable_batch();
+  b->set_seq(seq);
+  b->set_table(w.table);
+  b->clear_keys();
+  b->clear_values();
+  for (int i = 0; i < n; ++i) {
+    b->add_keys(keys[cursor]);
+    b->add_values(static_cast<double>(cursor & 1023) * (1.0 / 1024));
+    cursor = (cursor + 1) % keys.size();
+  }
+}
+
+// Single-update round trips: `count` after `count / 10` of warm-up.
+LatencyHistogram RoundTrips(v1::Estimators::Stub* stub, const Workload& w, int count) {
+  LatencyHistogram h;
+  grpc::ClientContext ctx;
+  std::unique_ptr<Stream> s = stub->Update(&ctx);
+  uint64_t seq = Open(*s, ProducerId("latency"));
+  if (seq == 0) return h;
+  const std::vector<uint64_t> keys = Keys(w, 7, 4096);
+  size_t cursor = 0;
+  v1::UpdateRequest req;
+  v1::UpdateResponse r;
+  for (int i = -count / 10; i < count; ++i) {
+    FillBatch(req, w, seq++, keys, cursor, 1);
+    const Clock::time_point t0 = Clock::now();
+    if (!s->Write(req)) return h;
+    do {
+      if (!s->Read(&r)) return h;
+    } while (!r.has_result());
+    const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count();
+    if (i >= 0) h.Record(static_cast<uint64_t>(ns));
+  }
+  s->WritesDone();
+  while (s->Read(&r)) {
+  }
+  s->Finish().IgnoreError();
+  return h;
+}
+
+// Updates acknowledged per second over `seconds` (after a short warm-up),
+// with `streams` streams of batches of `batch`, up to `window` in flight each.
+double Throughput(v1::Estimators::Stub* stub, const Workload& w, int streams, int batch,
+                  int window, double seconds) {
+  std::atomic<uint64_t> acked{0};
+  std::atomic<bool> counting{false}, stop{false};
+  std::vector<std::thread> threads;
+  for (int t = 0; t < streams; ++t) {
+    threads.emplace_back([&, t] {
+      grpc::ClientContext ctx;
+      std::unique_ptr<Stream> s = stub->Update(&ctx);
+      uint64_t seq = Open(*s, ProducerId(absl::StrCat("throughput/", streams, "x", batch, "/", t)));
+      if (seq == 0) return;
+      const std::vector<uint64_t> keys = Keys(w, 100 + static_cast<uint64_t>(t), 1 << 16);
+      absl::Mutex mu;
+      int in_flight = 0;
+      bool reader_done = false;
+      std::thread reader([&] {
+        v1::UpdateResponse r;
+        while (s->Read(&r)) {
+          if (!r.has_result()) continue;
+          if (counting.load(std::memory_order_relaxed)) {
+            acked.fetch_add(static_cast<uint64_t>(r.result().estimates_size()),
+                            std::memory_order_relaxed);
+          }
+          absl::MutexLock lock(&mu);
+          --in_flight;
+        }
+        absl::MutexLock lock(&mu);
+        reader_done = true;
+      });
+      size_t cursor = 0;
+      v1::UpdateRequest req;
+      while (!stop.load(std::memory_order_relaxed)) {
+        {
+          absl::MutexLock lock(&mu);
+          auto room = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) {
+            return in_flight < window || reader_done;
+          };
+          mu.Await(absl::Condition(&room));
+          if (reader_done) break;
+          ++in_flight;
+        }
+        FillBatch(req, w, seq++, keys, cursor, batch);
+        if (!s->Write(req)) break;
+      }
+      s->WritesDone();
+      reader.join();
+      s->Finish().IgnoreError();
+    });
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // warm-up
+  counting = true;
+  const Clock::time_point t0 = Clock::now();
+  std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
+  counting = false;
+  const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
+  const uint64_t done = acked.load();
+  stop = true;
+  for (std::thread& t : threads) t.join();
+  return static_cast<double>(done) / elapsed;
+}
+
+std::vector<int> ParseList(const std::string& s) {
+  std::vector<int> out;
+  size_t start = 0;
+  while (start <= s.size()) {
+    const size_t comma = s.find(',', start);
+    out.push_back(std::stoi(s.substr(start, comma - start)));
+    if (comma == std::string::npos) break;
+    start = comma + 1;
+  }
+  return out;
+}
+
+}  // namespace
+}  // namespace ccbeta::bench
+
+int main(int argc, char** argv) {
+  using namespace ccbeta;  // NOLINT: a program's main file
+  using namespace ccbeta::bench;  // NOLINT
+  CLI::App app{"ccbeta-bench: ccbetad's Update stream beside a bare gRPC echo of the same messages"};
+  std::string target, csv, batches = "1,16,256,4096", streams = "1,4,16,64", keys = "uniform";
+  double seconds = 2.0;
+  int count = 20000, window = 16;
+  app.add_option("--target", target, "the ccbetad to measure (host:port or unix:PATH)")->required();
+  app.add_option("--csv", csv, "also write the rows to this CSV file");
+  app.add_option("--seconds", seconds, "per throughput point")->capture_default_str();
+  app.add_option("--count", count, "round trips measured")->capture_default_str();
+  app.add_option("--window", window, "batches in flight per stream")->capture_default_str();
+  app.add_option("--batches", batches, "batch sizes on one stream")->capture_default_str();
+  app.add_option("--streams", streams, "stream counts, batches of 256")->capture_default_str();
+  app.add_option("--keys", keys, "uniform or skewed")
+      ->check(CLI::IsMember({"uniform", "skewed"}))
+      ->capture_default_str();
+  CLI11_PARSE(app, argc, argv);
+  Workload w;
+  w.skewed = keys == "skewed";
+
+  // The echo service, in this process, on loopback TCP.
+  EchoService echo;
+  grpc::ServerBuilder builder;
+  int echo_port = 0;
+  builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &echo_port);
+  builder.RegisterService(&echo);
+  builder.SetMaxReceiveMessageSize(16 << 20);
+  std::unique_ptr<grpc::Server> echo_server = builder.BuildAndStart();
+  if (echo_server == nullptr) {
+    std::fprintf(stderr, "ccbeta-bench: cannot start the echo service\n");
+    return 1;
+  }
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(-1);
+  // Separate channels per target (a channel is one HTTP/2 connection).
+  auto echo_stub = v1::Estimators::NewStub(grpc::CreateCustomChannel(
+      absl::StrCat("127.0.0.1:", echo_port), grpc::InsecureChannelCredentials(), args));
+  auto server_stub = v1::Estimators::NewStub(
+      grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args));
+
+  auto client = Client::Connect(target);
+  v1::Table spec;
+  spec.set_name(w.table);
+  spec.add_shape(1024);
+  spec.add_shape(4);
+  spec.set_description("ccbeta-bench");
+  if (absl::StatusOr<v1::Table> t = client->CreateTable(spec); !t.ok()) {
+    std::fprintf(stderr, "ccbeta-bench: %s: %s\n", target.c_str(), t.status().ToString().c_str());
+    return 1;
+  }
+
+  std::string rows = "target,test,streams,batch,updates_per_s,p50_us,p99_us,p999_us\n";
+  auto row = [&rows](const std::string& who, const std::string& test, int s, int b, double ups,
+                     const LatencyHistogram* h) {
+    absl::StrAppendFormat(&rows, "%s,%s,%d,%d,%.0f,%s,%s,%s\n", who, test, s, b, ups,
+                          h ? absl::StrFormat("%.1f", h->Quantile(0.5) / 1e3) : "",
+                          h ? absl::StrFormat("%.1f", h->Quantile(0.99) / 1e3) : "",
+                          h ? absl::StrFormat("%.1f", h->Quantile(0.999) / 1e3) : "");
+  };
+
+  std::printf("ccbeta-bench: ccbetad at %s against a bare gRPC echo (same messages), [1024, 4] "
+              "ccBeta table, %s keys\n\n",
+              target.c_str(), keys.c_str());
+  std::printf("single-update round trip, one stream, %d trips (us)\n", count);
+  std::printf("%-10s %9s %9s %9s %9s\n", "", "p50", "p99", "p99.9", "mean");
+  const LatencyHistogram le = RoundTrips(echo_stub.get(), w, count);
+  const LatencyHistogram ls = RoundTrips(server_stub.get(), w, count);
+  for (const auto& [who, h] : {std::pair{"echo", &le}, std::pair{"ccbetad", &ls}}) {
+    std::printf("%-10s %9.1f %9.1f %9.1f %9.1f\n", who, h->Quantile(0.5) / 1e3,
+                h->Quantile(0.99) / 1e3, h->Quantile(0.999) / 1e3, h->mean() / 1e3);
+    row(who, "round_trip", 1, 1, 0, h);
+  }
+  std::printf("%-10s %8.2fx %8.2fx %8.2fx   (targets: p50 <= 1.2x, p99 <= 1.5x)\n\n",
+              "ratio", static_cast<double>(ls.Quantile(0.5)) / le.Quantile(0.5),
+              static_cast<double>(ls.Quantile(0.99)) / le.Quantile(0.99),
+              static_cast<double>(ls.Quantile(0.999)) / le.Quantile(0.999));
+
+  std::printf("throughput, updates/s (%.1f s a point, %d batches in flight a stream)\n", seconds,
+              window);
+  std::printf("%8s %7s %14s %14s %8s\n", "streams", "batch", "echo", "ccbetad", "ratio");
+  auto point = [&](int s, int b) {
+    const double e = Throughput(echo_stub.get(), w, s, b, window, seconds);
+    const double c = Throughput(server_stub.get(), w, s, b, window, seconds);
+    std::printf("%8d %7d %14.0f %14.0f %7.2f\n", s, b, e, c, c / e);
+    std::fflush(stdout);
+    row("echo", "throughput", s, b, e, nullptr);
+    row("ccbetad", "throughput", s, b, c, nullptr);
+  };
+  for (int b : ParseList(batches)) point(1, b);
+  for (int s : ParseList(streams)) {
+    if (s != 1) point(s, 256);
+  }
+  std::printf("\ntargets: one stream, batches of 256: >= 2M updates/s and >= 0.70 of echo\n");
+  if (!csv.empty()) {
+    std::ofstream(csv) << rows;
+    std::printf("wrote %s\n", csv.c_str());
+  }
+  echo_server->Shutdown();
+  return 0;
+}
