@@ -21,3 +21,7 @@ add_test(NAME ccbeta_bench.smoke
 set_tests_properties(ccbeta_bench.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
   PASS_REGULAR_EXPRESSION "ccbetad +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ ")
+add_test(NAME hexapod_sweep.smoke COMMAND ${PROJECT_SOURCE_DIR}/bench/hexapod_sweep.sh 1 1)
+set_tests_properties(hexapod_sweep.smoke PROPERTIES
+  ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
+  PASS_REGULAR_EXPRESSION "all three learned bit for bit alike")

@@ -8,15 +8,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 repeats="${1:-3}"
 runs="${2:-5}"
-hexapod=build/sim/ccbeta-hexapod
-ccbetad=build/server/ccbetad
-work=$(mktemp -d)
-daemon=
-cleanup() {
-  [ -n "$daemon" ] && kill -TERM "$daemon" 2>/dev/null && wait "$daemon" 2>/dev/null
-  rm -rf "$work"
-}
-trap cleanup EXIT
+build="${CCBETA_BUILD_DIR:-build}"
+hexapod="$build/sim/ccbeta-hexapod"
+source bench/ccbetad.bash
 
 # Seconds of the fastest of $repeats sweeps; the figures land in $work/$1.
 best() {
@@ -32,29 +26,13 @@ best() {
   echo "$fastest"
 }
 
-# Starts ccbetad on $1 and waits for its "serving on" line.
-start() {
-  : >"$work/ccbetad.log"
-  "$ccbetad" --listen="$1" --db="$work/db" 2>"$work/ccbetad.log" &
-  daemon=$!
-  for _ in $(seq 100); do grep -q "serving on" "$work/ccbetad.log" && return; sleep 0.1; done
-  echo "hexapod_sweep: ccbetad did not start: $(cat "$work/ccbetad.log")" >&2
-  exit 1
-}
-stop() {
-  kill -TERM "$daemon"
-  wait "$daemon"
-  daemon=
-}
-
 in_process=$(best local)
-start "unix:$work/sock"
+ccbetad_start "unix:$work/sock"
 unix=$(best unix --server="unix:$work/sock")
-stop
-start 127.0.0.1:0  # a free port, read back from the log
-port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$work/ccbetad.log")
-tcp=$(best tcp --server="127.0.0.1:$port")
-stop
+ccbetad_stop
+ccbetad_start 127.0.0.1:0  # a free port, read back from its log
+tcp=$(best tcp --server="127.0.0.1:$ccbetad_port")
+ccbetad_stop
 for path in unix tcp; do
   cmp -s "$work/local/figure7.csv" "$work/$path/figure7.csv" &&
     cmp -s "$work/local/figure8.csv" "$work/$path/figure8.csv" ||

@@ -8,16 +8,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 build="${CCBETA_BUILD_DIR:-build}"
-work=$(mktemp -d)
-daemon=
-cleanup() {
-  [ -n "$daemon" ] && kill -TERM "$daemon" 2>/dev/null && wait "$daemon" 2>/dev/null
-  rm -rf "$work"
-}
-trap cleanup EXIT
-"$build/server/ccbetad" --listen=127.0.0.1:0 --db="$work/ccbeta.db" 2>"$work/ccbetad.log" &
-daemon=$!
-for _ in $(seq 100); do grep -q "serving on" "$work/ccbetad.log" && break; sleep 0.1; done
-port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$work/ccbetad.log")
-[ -n "$port" ] || { echo "run_bench: ccbetad did not start: $(cat "$work/ccbetad.log")" >&2; exit 1; }
-"$build/bench/ccbeta-bench" --target="127.0.0.1:$port" "$@"
+source bench/ccbetad.bash
+ccbetad_start 127.0.0.1:0
+"$build/bench/ccbeta-bench" --target="127.0.0.1:$ccbetad_port" "$@"
