@@ -12,7 +12,9 @@ add_test(NAME ccbeta_estimator_bench.smoke
 # ccbeta-bench: the service beside a bare gRPC echo of the same messages
 # (bench/run_bench.sh starts a ccbetad for it).
 add_executable(ccbeta-bench ccbeta_bench.cc latency_histogram.cc)
-target_link_libraries(ccbeta-bench PRIVATE ccbeta_client CLI11::CLI11 absl::str_format)
+target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_estimator ccbeta_store CLI11::CLI11
+                      absl::str_format)
+target_compile_options(ccbeta-bench PRIVATE -fno-math-errno)
 ccbeta_warnings(ccbeta-bench)
 # Not a timing: the bench still runs end to end against a real ccbetad.
 add_test(NAME ccbeta_bench.smoke

@@ -10,7 +10,9 @@
 // Measured: single-update round trips on one stream (p50, p99, p99.9), and
 // throughput (updates acknowledged per second) for each batch size on one
 // stream and for each stream count with batches of 256, each stream keeping
-// up to --window batches in flight. bench/run_bench.sh starts the ccbetad.
+// up to --window batches in flight; and, without RPC, the core's batch update
+// in process and what a user would do with SQLite alone (read, ccBeta,
+// UPSERT, a transaction a batch). bench/run_bench.sh starts the ccbetad.
 
 #include <grpcpp/grpcpp.h>
 #include <unistd.h>
@@ -19,6 +21,7 @@
 #include <chrono>
 #include <cstdio>
 #include <deque>
+#include <filesystem>
 #include <fstream>
 #include <random>
 #include <string>
@@ -32,6 +35,8 @@
 #include "bench/latency_histogram.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
 #include "client/client.h"
+#include "server/estimator/estimator_table.h"
+#include "server/store/sqlite.h"
 
 namespace ccbeta::bench {
 namespace {
@@ -255,6 +260,97 @@ double Throughput(v1::Estimators::Stub* stub, const Workload& w, int streams, in
   return static_cast<double>(done) / elapsed;
 }
 
+// --- The baselines without RPC ----------------------------------------------
+
+// The core's batch update in this process: what the service adds its RPC to.
+double InProcess(const Workload& w, int batch, double seconds) {
+  EstimatorTable table = *EstimatorTable::Create(w.entries, *CcBetaRule::Create({}), 0.0);
+  const std::vector<uint64_t> keys = Keys(w, 3, 1 << 16);
+  std::vector<double> values(keys.size());
+  for (size_t i = 0; i < values.size(); ++i) values[i] = static_cast<double>(i & 1023) / 1024;
+  uint64_t done = 0;
+  size_t cursor = 0;
+  const Clock::time_point t0 = Clock::now();
+  const Clock::time_point end = t0 + std::chrono::duration_cast<Clock::duration>(
+                                         std::chrono::duration<double>(seconds));
+  while (Clock::now() < end) {
+    for (int rep = 0; rep < 64; ++rep) {
+      if (cursor + static_cast<size_t>(batch) > keys.size()) cursor = 0;
+      const absl::Status s =
+          table.Apply(absl::MakeConstSpan(keys).subspan(cursor, static_cast<size_t>(batch)),
+                      absl::MakeConstSpan(values).subspan(cursor, static_cast<size_t>(batch)));
+      if (!s.ok()) return 0;
+      cursor += static_cast<size_t>(batch);
+      done += static_cast<uint64_t>(batch);
+    }
+  }
+  return static_cast<double>(done) / std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+// What a user without a server would write: the state in an SQLite table
+// (WAL, synchronous=FULL), each update a read of the row, the same ccBeta
+// step in C++, and an UPSERT, `batch` updates to a transaction.
+double Sqlite(const Workload& w, int batch, double seconds, const std::string& path) {
+  absl::StatusOr<std::unique_ptr<store::Database>> db = store::Database::Open(path, {});
+  if (!db.ok()) return 0;
+  store::Database& d = **db;
+  if (!d.Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL;"
+              "CREATE TABLE IF NOT EXISTS q(key INTEGER PRIMARY KEY, estimate REAL, beta REAL, "
+              "cc REAL, count INTEGER, s0 REAL, s1 REAL, s2 REAL)")
+           .ok()) {
+    return 0;
+  }
+  absl::StatusOr<store::Statement> read =
+      d.Prepare("SELECT estimate, beta, cc, count, s0, s1, s2 FROM q WHERE key = ?");
+  absl::StatusOr<store::Statement> write = d.Prepare(
+      "INSERT INTO q VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(key) DO UPDATE SET "
+      "estimate = excluded.estimate, beta = excluded.beta, cc = excluded.cc, "
+      "count = excluded.count, s0 = excluded.s0, s1 = excluded.s1, s2 = excluded.s2");
+  if (!read.ok() || !write.ok()) return 0;
+  const CcBetaRule rule = *CcBetaRule::Create({});
+  const std::vector<uint64_t> keys = Keys(w, 3, 1 << 16);
+  size_t cursor = 0;
+  uint64_t done = 0;
+  const Clock::time_point t0 = Clock::now();
+  const Clock::time_point end = t0 + std::chrono::duration_cast<Clock::duration>(
+                                         std::chrono::duration<double>(seconds));
+  while (Clock::now() < end) {
+    absl::StatusOr<store::Transaction> tx = store::Transaction::Begin(d);
+    if (!tx.ok()) return 0;
+    for (int i = 0; i < batch; ++i, cursor = (cursor + 1) % keys.size()) {
+      const int64_t key = static_cast<int64_t>(keys[cursor]);
+      EntryState e;
+      read->Reset();
+      if (!read->BindInt(0, key).ok()) return 0;
+      absl::StatusOr<bool> row = read->Step();
+      if (!row.ok()) return 0;
+      if (*row) {
+        e.estimate = read->ColumnDouble(0);
+        e.beta = read->ColumnDouble(1);
+        e.cc = read->ColumnDouble(2);
+        e.count = static_cast<uint64_t>(read->ColumnInt(3));
+        for (int j = 0; j < 3; ++j) e.rule_state[j] = read->ColumnDouble(4 + j);
+      }
+      const double error = static_cast<double>(cursor & 1023) / 1024 - e.estimate;
+      e.beta = rule.NextBeta(e, error);
+      e.estimate += e.beta * error;
+      ++e.count;
+      write->Reset();
+      if (!write->BindInt(0, key).ok() || !write->BindDouble(1, e.estimate).ok() ||
+          !write->BindDouble(2, e.beta).ok() || !write->BindDouble(3, e.cc).ok() ||
+          !write->BindInt(4, static_cast<int64_t>(e.count)).ok() ||
+          !write->BindDouble(5, e.rule_state[0]).ok() ||
+          !write->BindDouble(6, e.rule_state[1]).ok() ||
+          !write->BindDouble(7, e.rule_state[2]).ok() || !write->Run().ok()) {
+        return 0;
+      }
+    }
+    if (!tx->Commit().ok()) return 0;
+    done += static_cast<uint64_t>(batch);
+  }
+  return static_cast<double>(done) / std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
 std::vector<int> ParseList(const std::string& s) {
   std::vector<int> out;
   size_t start = 0;
@@ -363,6 +459,18 @@ int main(int argc, char** argv) {
   for (int s : ParseList(streams)) {
     if (s != 1) point(s, 256);
   }
+  // The baselines without RPC, batches of 256.
+  char dir[] = "/tmp/ccbeta-bench-XXXXXX";
+  const bool have_dir = mkdtemp(dir) != nullptr;
+  const double core = InProcess(w, 256, seconds);
+  const double sqlite = have_dir ? Sqlite(w, 256, seconds, std::string(dir) + "/q.db") : 0;
+  if (have_dir) std::filesystem::remove_all(dir);
+  std::printf("\nwithout RPC, batches of 256 (updates/s)\n");
+  std::printf("  %-30s %14.0f\n", "in process (the core)", core);
+  std::printf("  %-30s %14.0f   (read, ccBeta, UPSERT; WAL, synchronous=full, a transaction a "
+              "batch)\n", "SQLite directly", sqlite);
+  row("in_process", "throughput", 1, 256, core, nullptr);
+  row("sqlite", "throughput", 1, 256, sqlite, nullptr);
   std::printf("\ntargets: one stream, batches of 256: >= 2M updates/s and >= 0.70 of echo\n");
   if (!csv.empty()) {
     std::ofstream(csv) << rows;
