@@ -12,8 +12,9 @@ add_test(NAME ccbeta_estimator_bench.smoke
 # ccbeta-bench: the service beside a bare gRPC echo of the same messages
 # (bench/run_bench.sh starts a ccbetad for it).
 add_executable(ccbeta-bench ccbeta_bench.cc latency_histogram.cc)
+pkg_check_modules(HIREDIS REQUIRED IMPORTED_TARGET hiredis)
 target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_estimator ccbeta_store CLI11::CLI11
-                      absl::str_format)
+                      absl::str_format PkgConfig::HIREDIS)
 target_compile_options(ccbeta-bench PRIVATE -fno-math-errno)
 ccbeta_warnings(ccbeta-bench)
 # Not a timing: the bench still runs end to end against a real ccbetad.

@@ -24,9 +24,12 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
+
+#include <hiredis/hiredis.h>
 
 #include "CLI/CLI.hpp"
 #include "absl/strings/str_cat.h"
@@ -351,6 +354,133 @@ double Sqlite(const Workload& w, int batch, double seconds, const std::string& p
   return static_cast<double>(done) / std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
+// --- Redis with a Lua ccBeta script -----------------------------------------
+
+struct RedisReplyFree {
+  void operator()(redisReply* r) const { freeReplyObject(r); }
+};
+using Reply = std::unique_ptr<redisReply, RedisReplyFree>;
+struct RedisFree {
+  void operator()(redisContext* c) const { redisFree(c); }
+};
+using Redis = std::unique_ptr<redisContext, RedisFree>;
+
+Redis ConnectRedis(const std::string& host, int port) {
+  Redis r(redisConnect(host.c_str(), port));
+  if (r == nullptr || r->err) return nullptr;
+  return r;
+}
+
+// The argv of one EVALSHA applying `n` pairs.
+struct Call {
+  std::vector<std::string> args;
+  std::vector<const char*> argv;
+  std::vector<size_t> lens;
+  void Build(const std::string& sha, const std::string& table, const std::vector<uint64_t>& keys,
+             size_t& cursor, int n) {
+    args = {"EVALSHA", sha, "1", table};
+    for (int i = 0; i < n; ++i) {
+      args.push_back(std::to_string(keys[cursor]));
+      args.push_back(absl::StrFormat("%.17g", static_cast<double>(cursor & 1023) / 1024));
+      cursor = (cursor + 1) % keys.size();
+    }
+    argv.clear();
+    lens.clear();
+    for (const std::string& a : args) {
+      argv.push_back(a.data());
+      lens.push_back(a.size());
+    }
+  }
+};
+
+std::string LoadScript(redisContext* r, const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream text;
+  text << in.rdbuf();
+  Reply reply(static_cast<redisReply*>(redisCommand(r, "SCRIPT LOAD %s", text.str().c_str())));
+  if (!reply || reply->type != REDIS_REPLY_STRING) return "";
+  return std::string(reply->str, reply->len);
+}
+
+LatencyHistogram RedisRoundTrips(redisContext* r, const std::string& sha, const Workload& w,
+                                 int count) {
+  LatencyHistogram h;
+  const std::vector<uint64_t> keys = Keys(w, 7, 4096);
+  size_t cursor = 0;
+  Call call;
+  for (int i = -count / 10; i < count; ++i) {
+    call.Build(sha, "bench:rt", keys, cursor, 1);
+    const Clock::time_point t0 = Clock::now();
+    Reply reply(static_cast<redisReply*>(redisCommandArgv(
+        r, static_cast<int>(call.argv.size()), call.argv.data(), call.lens.data())));
+    if (!reply || reply->type != REDIS_REPLY_ARRAY) return h;
+    const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0).count();
+    if (i >= 0) h.Record(static_cast<uint64_t>(ns));
+  }
+  return h;
+}
+
+// Pipelined: `window` calls of `batch` pairs in flight on one connection.
+double RedisThroughput(redisContext* r, const std::string& sha, const Workload& w, int batch,
+                       int window, double seconds) {
+  const std::vector<uint64_t> keys = Keys(w, 100, 1 << 16);
+  size_t cursor = 0;
+  Call call;
+  auto send = [&] {
+    call.Build(sha, "bench:tp", keys, cursor, batch);
+    redisAppendCommandArgv(r, static_cast<int>(call.argv.size()), call.argv.data(),
+                           call.lens.data());
+  };
+  for (int i = 0; i < window; ++i) send();
+  uint64_t done = 0;
+  const Clock::time_point t0 = Clock::now();
+  const Clock::time_point end = t0 + std::chrono::duration_cast<Clock::duration>(
+                                         std::chrono::duration<double>(seconds));
+  int outstanding = window;
+  while (outstanding > 0) {
+    void* raw = nullptr;
+    if (redisGetReply(r, &raw) != REDIS_OK) return 0;
+    Reply reply(static_cast<redisReply*>(raw));
+    --outstanding;
+    if (reply->type == REDIS_REPLY_ARRAY) done += reply->elements;
+    if (Clock::now() < end) {
+      send();
+      ++outstanding;
+    }
+  }
+  return static_cast<double>(done) / std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+// The Lua script and the core agree: the same 2,000 pairs, the largest
+// difference in the estimates they report.
+double RedisAgreement(redisContext* r, const std::string& sha, const Workload& w) {
+  EstimatorTable table = *EstimatorTable::Create(w.entries, *CcBetaRule::Create({}), 0.0);
+  const std::vector<uint64_t> keys = Keys(w, 11, 2000);
+  size_t cursor = 0;
+  Call call;
+  call.Build(sha, "bench:check", keys, cursor, 2000);
+  Reply del(static_cast<redisReply*>(redisCommand(r, "DEL bench:check")));
+  Reply reply(static_cast<redisReply*>(redisCommandArgv(
+      r, static_cast<int>(call.argv.size()), call.argv.data(), call.lens.data())));
+  if (!reply || reply->type != REDIS_REPLY_ARRAY || reply->elements != keys.size()) return -1;
+  std::vector<double> values(keys.size()), estimates(keys.size()), betas(keys.size()),
+      ccs(keys.size());
+  std::vector<uint64_t> counts(keys.size());
+  for (size_t i = 0; i < keys.size(); ++i) values[i] = static_cast<double>(i & 1023) / 1024;
+  if (!table
+           .Apply(keys, values,
+                  {absl::MakeSpan(estimates), absl::MakeSpan(betas), absl::MakeSpan(ccs),
+                   absl::MakeSpan(counts)})
+           .ok()) {
+    return -1;
+  }
+  double worst = 0;
+  for (size_t i = 0; i < keys.size(); ++i) {
+    worst = std::max(worst, std::abs(std::stod(reply->element[i]->str) - estimates[i]));
+  }
+  return worst;
+}
+
 std::vector<int> ParseList(const std::string& s) {
   std::vector<int> out;
   size_t start = 0;
@@ -371,6 +501,7 @@ int main(int argc, char** argv) {
   using namespace ccbeta::bench;  // NOLINT
   CLI::App app{"ccbeta-bench: ccbetad's Update stream beside a bare gRPC echo of the same messages"};
   std::string target, csv, batches = "1,16,256,4096", streams = "1,4,16,64", keys = "uniform";
+  std::string redis, redis_script = "bench/ccbeta.lua";
   double seconds = 2.0;
   int count = 20000, window = 16;
   app.add_option("--target", target, "the ccbetad to measure (host:port or unix:PATH)")->required();
@@ -380,6 +511,8 @@ int main(int argc, char** argv) {
   app.add_option("--window", window, "batches in flight per stream")->capture_default_str();
   app.add_option("--batches", batches, "batch sizes on one stream")->capture_default_str();
   app.add_option("--streams", streams, "stream counts, batches of 256")->capture_default_str();
+  app.add_option("--redis", redis, "also a Redis with the Lua script: host:port");
+  app.add_option("--redis_script", redis_script, "the Lua ccBeta script")->capture_default_str();
   app.add_option("--keys", keys, "uniform or skewed")
       ->check(CLI::IsMember({"uniform", "skewed"}))
       ->capture_default_str();
@@ -459,6 +592,33 @@ int main(int argc, char** argv) {
   for (int s : ParseList(streams)) {
     if (s != 1) point(s, 256);
   }
+  if (!redis.empty()) {
+    const size_t colon = redis.rfind(':');
+    Redis r = ConnectRedis(redis.substr(0, colon), std::stoi(redis.substr(colon + 1)));
+    const std::string sha = r ? LoadScript(r.get(), redis_script) : "";
+    if (sha.empty()) {
+      std::fprintf(stderr, "ccbeta-bench: cannot reach Redis at %s or load %s\n", redis.c_str(),
+                   redis_script.c_str());
+      return 1;
+    }
+    const double worst = RedisAgreement(r.get(), sha, w);
+    const LatencyHistogram lr = RedisRoundTrips(r.get(), sha, w, count);
+    row("redis_lua", "round_trip", 1, 1, 0, &lr);
+    std::printf("\nRedis %s with %s (the Lua ccBeta; its estimates within %.1e of the core's)\n",
+                redis.c_str(), redis_script.c_str(), worst);
+    std::printf("  round trip (us): p50 %.1f, p99 %.1f, p99.9 %.1f; ccbetad/Redis p50 %.2fx, "
+                "p99 %.2fx (target: <= 1)\n",
+                lr.Quantile(0.5) / 1e3, lr.Quantile(0.99) / 1e3, lr.Quantile(0.999) / 1e3,
+                static_cast<double>(ls.Quantile(0.5)) / lr.Quantile(0.5),
+                static_cast<double>(ls.Quantile(0.99)) / lr.Quantile(0.99));
+    std::printf("  pipelined, %d calls in flight (updates/s):\n", window);
+    for (int b : ParseList(batches)) {
+      const double t = RedisThroughput(r.get(), sha, w, b, window, seconds);
+      std::printf("  %7d %14.0f\n", b, t);
+      row("redis_lua", "throughput", 1, b, t, nullptr);
+    }
+  }
+
   // The baselines without RPC, batches of 256.
   char dir[] = "/tmp/ccbeta-bench-XXXXXX";
   const bool have_dir = mkdtemp(dir) != nullptr;

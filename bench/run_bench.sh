@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Starts a ccbetad on a free loopback port with a fresh database, runs
-# ccbeta-bench against it (and its built-in bare gRPC echo), and stops it.
+# Starts a ccbetad on a free loopback port with a fresh database and a
+# redis-server (for the Lua baseline) on another, runs ccbeta-bench against
+# them and its built-in bare gRPC echo, and stops them.
 # Extra arguments go to ccbeta-bench, e.g. --seconds=3 --keys=skewed.
 # Needs a normal build (deploy/build.sh normal), or CCBETA_BUILD_DIR naming
 # another build tree.
@@ -10,4 +11,17 @@ cd "$(dirname "$0")/.."
 build="${CCBETA_BUILD_DIR:-build}"
 source bench/ccbetad.bash
 ccbetad_start 127.0.0.1:0
-"$build/bench/ccbeta-bench" --target="127.0.0.1:$ccbetad_port" "$@"
+
+# Redis for the Lua baseline, on a free loopback port, no persistence (the
+# in-memory comparison; ccbetad's durability is measured on its own).
+redis_port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+redis-server --bind 127.0.0.1 --port "$redis_port" --save "" --appendonly no \
+  --daemonize no --dir "$work" >"$work/redis.log" 2>&1 &
+redis_pid=$!
+trap 'kill -TERM $redis_pid 2>/dev/null; wait $redis_pid 2>/dev/null; ccbetad_cleanup' EXIT
+for _ in $(seq 100); do grep -q "Ready to accept connections" "$work/redis.log" && break; sleep 0.1; done
+grep -q "Ready to accept connections" "$work/redis.log" ||
+  { echo "run_bench: redis-server did not start: $(cat "$work/redis.log")" >&2; exit 1; }
+
+"$build/bench/ccbeta-bench" --target="127.0.0.1:$ccbetad_port" --redis="127.0.0.1:$redis_port" \
+  --redis_script=bench/ccbeta.lua "$@"

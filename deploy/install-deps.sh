@@ -19,6 +19,9 @@ packages=(
   prometheus-cpp-dev
   # the Debian package (cpack -G DEB runs dpkg-shlibdeps)
   dpkg-dev
+  # ccbeta-bench's Redis baseline (redis-server is started by the bench
+  # script on loopback, never as a service)
+  redis-server libhiredis-dev
   # the Python client
   python3 python3-grpcio python3-protobuf
   # figures
