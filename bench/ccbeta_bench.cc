@@ -263,6 +263,83 @@ double Throughput(v1::Estimators::Stub* stub, const Workload& w, int streams, in
   return static_cast<double>(done) / elapsed;
 }
 
+// Durable throughput: updates per second that became durable (seen in
+// `durable_seq`), and for each batch the time from sending it to seeing it
+// durable. One stream, `window` batches in flight.
+struct Durable {
+  double updates_per_s = 0;
+  LatencyHistogram lag;
+};
+
+Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int window,
+                   double seconds) {
+  Durable out;
+  grpc::ClientContext ctx;
+  std::unique_ptr<Stream> s = stub->Update(&ctx);
+  const uint64_t first = Open(*s, ProducerId(absl::StrCat("durable/", batch)));
+  if (first == 0) return out;
+  const std::vector<uint64_t> keys = Keys(w, 5, 1 << 16);
+  absl::Mutex mu;
+  std::deque<std::pair<uint64_t, Clock::time_point>> sent;  // seq, when; not yet durable
+  uint64_t next = first, applied = first - 1, durable_updates = 0;
+  bool reader_done = false, counting = false;
+  Clock::time_point t0;
+  std::thread reader([&] {
+    v1::UpdateResponse r;
+    while (s->Read(&r)) {
+      const Clock::time_point now = Clock::now();
+      absl::MutexLock lock(&mu);
+      if (r.has_result()) applied = std::max(applied, r.result().seq());
+      while (!sent.empty() && sent.front().first <= r.durable_seq()) {
+        if (counting) {
+          out.lag.Record(static_cast<uint64_t>(
+              std::chrono::duration_cast<std::chrono::nanoseconds>(now - sent.front().second)
+                  .count()));
+          durable_updates += static_cast<uint64_t>(batch);
+        }
+        sent.pop_front();
+      }
+    }
+    absl::MutexLock lock(&mu);
+    reader_done = true;
+  });
+  size_t cursor = 0;
+  v1::UpdateRequest req;
+  const Clock::time_point start = Clock::now();
+  const auto warm = std::chrono::milliseconds(300);
+  const auto total = warm + std::chrono::duration_cast<Clock::duration>(
+                                std::chrono::duration<double>(seconds));
+  while (Clock::now() - start < total) {
+    {
+      absl::MutexLock lock(&mu);
+      auto room = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) {
+        return next - 1 - applied < static_cast<uint64_t>(window) || reader_done;
+      };
+      mu.Await(absl::Condition(&room));
+      if (reader_done) break;
+      if (!counting && Clock::now() - start >= warm) {
+        counting = true;
+        t0 = Clock::now();
+        sent.clear();  // batches sent in the warm-up are not timed
+      }
+      sent.emplace_back(next, Clock::now());
+    }
+    FillBatch(req, w, next, keys, cursor, batch);
+    ++next;
+    if (!s->Write(req)) break;
+  }
+  double elapsed;
+  {
+    absl::MutexLock lock(&mu);
+    elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
+    out.updates_per_s = static_cast<double>(durable_updates) / elapsed;
+  }
+  s->WritesDone();
+  reader.join();
+  s->Finish().IgnoreError();
+  return out;
+}
+
 // --- The baselines without RPC ----------------------------------------------
 
 // The core's batch update in this process: what the service adds its RPC to.
@@ -501,7 +578,7 @@ int main(int argc, char** argv) {
   using namespace ccbeta::bench;  // NOLINT
   CLI::App app{"ccbeta-bench: ccbetad's Update stream beside a bare gRPC echo of the same messages"};
   std::string target, csv, batches = "1,16,256,4096", streams = "1,4,16,64", keys = "uniform";
-  std::string redis, redis_script = "bench/ccbeta.lua";
+  std::string redis, redis_script = "bench/ccbeta.lua", target_normal;
   double seconds = 2.0;
   int count = 20000, window = 16;
   app.add_option("--target", target, "the ccbetad to measure (host:port or unix:PATH)")->required();
@@ -512,6 +589,8 @@ int main(int argc, char** argv) {
   app.add_option("--batches", batches, "batch sizes on one stream")->capture_default_str();
   app.add_option("--streams", streams, "stream counts, batches of 256")->capture_default_str();
   app.add_option("--redis", redis, "also a Redis with the Lua script: host:port");
+  app.add_option("--target_normal", target_normal,
+                 "a second ccbetad, run with --synchronous=normal, for the durable figures");
   app.add_option("--redis_script", redis_script, "the Lua ccBeta script")->capture_default_str();
   app.add_option("--keys", keys, "uniform or skewed")
       ->check(CLI::IsMember({"uniform", "skewed"}))
@@ -592,6 +671,31 @@ int main(int argc, char** argv) {
   for (int s : ParseList(streams)) {
     if (s != 1) point(s, 256);
   }
+  // Durable: --target is taken to run with synchronous=full (the default).
+  std::printf("\ndurable, one stream, batches of 256, %d in flight: updates/s made durable, "
+              "and send-to-durable_seq lag (ms)\n", window);
+  std::printf("  %-22s %14s %9s %9s %9s\n", "", "updates/s", "p50", "p99", "p99.9");
+  std::vector<std::pair<std::string, std::string>> durable_targets = {{"synchronous=full", target}};
+  if (!target_normal.empty()) durable_targets.push_back({"synchronous=normal", target_normal});
+  for (const auto& [label, where] : durable_targets) {
+    auto stub = v1::Estimators::NewStub(
+        grpc::CreateCustomChannel(where, grpc::InsecureChannelCredentials(), args));
+    if (where != target) {
+      auto other = Client::Connect(where);
+      if (!other->CreateTable(spec).ok()) {
+        std::fprintf(stderr, "ccbeta-bench: %s: cannot create the table\n", where.c_str());
+        return 1;
+      }
+    }
+    const Durable d = DurableRun(stub.get(), w, 256, window, seconds);
+    std::printf("  %-22s %14.0f %9.2f %9.2f %9.2f\n", label.c_str(), d.updates_per_s,
+                d.lag.Quantile(0.5) / 1e6, d.lag.Quantile(0.99) / 1e6, d.lag.Quantile(0.999) / 1e6);
+    absl::StrAppendFormat(&rows, "ccbetad %s,durable,1,256,%.0f,%.1f,%.1f,%.1f\n", label,
+                          d.updates_per_s, d.lag.Quantile(0.5) / 1e3, d.lag.Quantile(0.99) / 1e3,
+                          d.lag.Quantile(0.999) / 1e3);
+  }
+  std::printf("  (targets: synchronous=full >= 1M updates/s, lag p99 < 20 ms)\n");
+
   if (!redis.empty()) {
     const size_t colon = redis.rfind(':');
     Redis r = ConnectRedis(redis.substr(0, colon), std::stoi(redis.substr(colon + 1)));
