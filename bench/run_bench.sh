@@ -11,27 +11,22 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 build="${CCBETA_BUILD_DIR:-build}"
 source bench/ccbetad.bash
+# The default synchronous=full, and a second with normal for the durable figures.
 ccbetad_start 127.0.0.1:0
-
-# A second ccbetad with synchronous=normal, for the durable figures.
-"$build/server/ccbetad" --listen=127.0.0.1:0 --db="$work/normal.db" --synchronous=normal \
-  2>"$work/normal.log" &
-normal_pid=$!
-for _ in $(seq 100); do grep -q "serving on" "$work/normal.log" && break; sleep 0.1; done
-normal_port=$(sed -n 's/.*(port \([0-9]*\)).*/\1/p' "$work/normal.log")
-[ -n "$normal_port" ] || { echo "run_bench: the second ccbetad did not start" >&2; exit 1; }
+full_port=$ccbetad_port
+ccbetad_start 127.0.0.1:0 --synchronous=normal
+normal_port=$ccbetad_port
 
 # Redis for the Lua baseline, on a free loopback port, no persistence (the
 # in-memory comparison; ccbetad's durability is measured on its own).
 redis_port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 redis-server --bind 127.0.0.1 --port "$redis_port" --save "" --appendonly no \
   --daemonize no --dir "$work" >"$work/redis.log" 2>&1 &
-redis_pid=$!
-trap 'kill -TERM $redis_pid $normal_pid 2>/dev/null; wait $redis_pid $normal_pid 2>/dev/null; ccbetad_cleanup' EXIT
+bench_started $!
 for _ in $(seq 100); do grep -q "Ready to accept connections" "$work/redis.log" && break; sleep 0.1; done
 grep -q "Ready to accept connections" "$work/redis.log" ||
   { echo "run_bench: redis-server did not start: $(cat "$work/redis.log")" >&2; exit 1; }
 
-"$build/bench/ccbeta-bench" --target="127.0.0.1:$ccbetad_port" \
+"$build/bench/ccbeta-bench" --target="127.0.0.1:$full_port" \
   --target_normal="127.0.0.1:$normal_port" --redis="127.0.0.1:$redis_port" \
   --redis_script=bench/ccbeta.lua "$@"

@@ -158,14 +158,16 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
                                                          result->mutable_counts()->mutable_data()),
                                                      n)}
                       : UpdateOutputs{};
-    const absl::Time apply_start = absl::Now();
+    // Timed only for the metrics: nothing extra on the update path without them.
+    const bool observed = static_cast<bool>(service_->options_.on_batch);
+    const absl::Time apply_start = observed ? absl::Now() : absl::InfinitePast();
     absl::StatusOr<EstimatorRegistry::Disposition> done = service_->registry_->ApplyBatch(
         producer, batch.seq(), batch.table(),
         absl::MakeConstSpan(reinterpret_cast<const uint64_t*>(batch.keys().data()),
                             static_cast<size_t>(n)),
         absl::MakeConstSpan(batch.values().data(), static_cast<size_t>(batch.values_size())),
         outputs);
-    if (service_->options_.on_batch) {
+    if (observed) {
       service_->options_.on_batch(
           absl::Now() - apply_start, n,
           !done.ok() ? EstimatorsService::BatchOutcome::kRejected

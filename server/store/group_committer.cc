@@ -86,15 +86,17 @@ void GroupCommitter::Run() {
 }
 
 absl::Status GroupCommitter::CommitOnce() {
+  // The clock is read only for the metrics' hook.
+  const bool observed = static_cast<bool>(options_.on_commit);
   const absl::Time previous_cut = last_cut_;
-  last_cut_ = absl::Now();
+  if (observed) last_cut_ = absl::Now();
   registry_->TakeCut(cut_);
-  const absl::Time write_start = absl::Now();
+  const absl::Time write_start = observed ? absl::Now() : absl::InfinitePast();
   absl::Status status = cut_.empty() ? absl::OkStatus() : store_->Write(cut_);
   std::vector<Waiter> ready;
   if (status.ok()) {
     registry_->MarkDurable(cut_);
-    if (!cut_.empty() && options_.on_commit) {
+    if (observed && !cut_.empty()) {
       const absl::Time now = absl::Now();
       options_.on_commit({now - write_start, now - previous_cut});
     }

@@ -41,12 +41,14 @@ absl::StatusOr<std::unique_ptr<RemoteQStore>> RemoteQStore::Create(
   absl::StatusOr<v1::Table> table = client->CreateTable(spec);
   if (!table.ok()) return table.status();
   std::unique_ptr<RemoteQStore> store(new RemoteQStore(client, states, actions, name));
-  if (options.fresh && table->total_updates() > 0) {
-    // A fresh start: the mirror begins at the initial estimates.
-    absl::StatusOr<v1::Table> reset = client->ResetTable(name);
-    if (!reset.ok()) return reset.status();
-  } else if (absl::Status s = store->Refresh(); !s.ok()) {
-    return s;
+  // A table never updated holds its initial estimates, as the mirror does.
+  if (table->total_updates() > 0) {
+    if (options.fresh) {
+      absl::StatusOr<v1::Table> reset = client->ResetTable(name);
+      if (!reset.ok()) return reset.status();
+    } else if (absl::Status s = store->Refresh(); !s.ok()) {
+      return s;
+    }
   }
   LockstepStream::Options stream_options;
   stream_options.producer_id = producer_id;

@@ -38,13 +38,7 @@ class BridgeTest : public ::testing::Test {
     server_ = Server();
     ASSERT_TRUE(server_->Start());
     ASSERT_TRUE(server_->WaitServing(target_, absl::Seconds(30)));
-    robot_ = std::make_unique<testing::DaemonProcess>(
-        CCBETA_BIN_DIR "/client/bridge/ccbeta-fakebot",
-        std::vector<std::string>{"--link_dir=" + dir_.string(), "--speedup=20", "--seed=7"});
-    robot_->set_output((dir_ / "fakebot.log").string());
-    ASSERT_TRUE(robot_->Start());
-    for (int i = 0; i < 200 && !fs::exists(dir_ / "mouse"); ++i) absl::SleepFor(absl::Milliseconds(10));
-    ASSERT_TRUE(fs::exists(dir_ / "servo") && fs::exists(dir_ / "mouse"));
+    StartRobot({});
   }
   void TearDown() override {
     bridge_.reset();
@@ -57,8 +51,8 @@ class BridgeTest : public ::testing::Test {
         CCBETA_BIN_DIR "/server/ccbetad",
         std::vector<std::string>{"--listen=" + target_, "--db=" + (dir_ / "db").string()});
   }
-  // Restarts the fake robot with extra flags (misbehaviour).
-  void RestartRobot(std::vector<std::string> more) {
+  // (Re)starts the fake robot, with extra flags (misbehaviour).
+  void StartRobot(std::vector<std::string> more) {
     robot_.reset();
     std::vector<std::string> args = {"--link_dir=" + dir_.string(), "--speedup=20", "--seed=7"};
     args.insert(args.end(), more.begin(), more.end());
@@ -189,7 +183,7 @@ TEST_F(BridgeTest, ARobotThatVanishesIsReopenedWhenItComesBack) {
 }
 
 TEST_F(BridgeTest, ALineThatDropsAndCorruptsBytesCostsRetriesNotWalking) {
-  RestartRobot({"--drop_rate=0.002", "--corrupt_rate=0.05"});
+  StartRobot({"--drop_rate=0.002", "--corrupt_rate=0.05"});
   StartBridge(400, 0);
   ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
   const std::string log = Log("bridge.log");
