@@ -17,13 +17,16 @@ target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_estimator ccbeta
                       absl::str_format PkgConfig::HIREDIS)
 target_compile_options(ccbeta-bench PRIVATE -fno-math-errno)
 ccbeta_warnings(ccbeta-bench)
-# Not a timing: the bench still runs end to end against a real ccbetad.
+# Not a timing: the bench still runs end to end against real servers, every
+# section and workload (a 64Ki-entry "big" table), and plots its CSV.
 add_test(NAME ccbeta_bench.smoke
          COMMAND ${PROJECT_SOURCE_DIR}/bench/run_bench.sh --count=200 --seconds=0.2
-                 --batches=16 --streams=1,2)
+                 --batches=16 --streams=1,2 --big_entries=65536 --drain=20
+                 --plot=${PROJECT_BINARY_DIR}/bench/smoke.png)
 set_tests_properties(ccbeta_bench.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
-  PASS_REGULAR_EXPRESSION "ccbetad +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ ")
+  PASS_REGULAR_EXPRESSION
+  "ccbetad big/skewed +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ \\(.*memory per entry: [0-9.]+ B.*plotted")
 add_test(NAME hexapod_sweep.smoke COMMAND ${PROJECT_SOURCE_DIR}/bench/hexapod_sweep.sh 1 1)
 set_tests_properties(hexapod_sweep.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}

@@ -73,7 +73,7 @@ absl::StatusOr<EstimatorTable> EstimatorTable::Create(uint64_t entries, StepSize
     return absl::InvalidArgumentError(
         absl::StrCat("initial_estimate must be finite, got ", initial_estimate));
   }
-  std::vector<EntryState> states;
+  EntryArray states;
   try {
     states.assign(entries, InitialEntry(initial_estimate));
   } catch (const std::bad_alloc&) {

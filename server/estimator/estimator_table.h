@@ -34,6 +34,7 @@
 #include "absl/status/statusor.h"
 #include "absl/types/span.h"
 #include "server/estimator/entry_state.h"
+#include "server/estimator/huge_page_allocator.h"
 #include "server/estimator/step_size_rule.h"
 
 namespace ccbeta {
@@ -51,6 +52,11 @@ struct UpdateOutputs {
 // OutOfRange: "key K at index I is out of range: the table has N entries",
 // the message every batch and key-list check gives.
 absl::Status KeyOutOfRangeError(uint64_t key, size_t index, uint64_t entries);
+
+// An array of entries in huge pages where the kernel has them: a big table
+// fills in far fewer page faults (a 16M-entry table in 512 instead of
+// 262,144), and its random updates miss the TLB less.
+using EntryArray = std::vector<EntryState, HugePageAllocator<EntryState>>;
 
 class EstimatorTable {
  public:
@@ -95,11 +101,11 @@ class EstimatorTable {
   void set_total_updates(uint64_t total) { total_updates_ = total; }
 
  private:
-  EstimatorTable(std::vector<EntryState> entries, StepSizeRule rule, double initial_estimate)
+  EstimatorTable(EntryArray entries, StepSizeRule rule, double initial_estimate)
       : entries_(std::move(entries)), rule_(std::move(rule)),
         initial_estimate_(initial_estimate) {}
 
-  std::vector<EntryState> entries_;
+  EntryArray entries_;
   StepSizeRule rule_;
   double initial_estimate_;
   uint64_t total_updates_ = 0;

@@ -337,12 +337,35 @@ absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
 
 // --- Commits ---
 
+void EstimatorRegistry::Cut::Clear() {
+  ops.clear();
+  chunks.clear();
+  table_totals.clear();
+  producers.clear();
+  used_blocks_ = 0;
+  block_fill_ = 0;
+}
+
+EntryState* EstimatorRegistry::Cut::Append(uint32_t count) {
+  static_assert(kBlockEntries % kChunkEntries == 0, "chunks must not straddle blocks");
+  if (used_blocks_ == 0 || block_fill_ + count > kBlockEntries) {
+    if (used_blocks_ == blocks_.size()) blocks_.emplace_back(kBlockEntries);
+    ++used_blocks_;
+    block_fill_ = 0;
+  }
+  EntryState* room = blocks_[used_blocks_ - 1].data() + block_fill_;
+  block_fill_ += count;
+  return room;
+}
+
+void EstimatorRegistry::Cut::Trim(size_t keep_entries) {
+  const size_t keep =
+      std::max(used_blocks_, (keep_entries + kBlockEntries - 1) / kBlockEntries);
+  if (blocks_.size() > keep) blocks_.resize(keep);
+}
+
 void EstimatorRegistry::TakeCut(Cut& cut) {
-  cut.ops.clear();
-  cut.chunks.clear();
-  cut.entries.clear();
-  cut.table_totals.clear();
-  cut.producers.clear();
+  cut.Clear();
 
   absl::WriterMutexLock lock(&cut_mu_);
   changed_.store(false, std::memory_order_relaxed);
@@ -360,8 +383,9 @@ void EstimatorRegistry::TakeCut(Cut& cut) {
       const uint64_t first = uint64_t{chunk} << kChunkShift;
       const uint32_t count =
           static_cast<uint32_t>(std::min<uint64_t>(kChunkEntries, all.size() - first));
-      cut.chunks.push_back({t->id, chunk, count, cut.entries.size()});
-      cut.entries.insert(cut.entries.end(), all.begin() + first, all.begin() + first + count);
+      EntryState* copy = cut.Append(count);
+      std::copy(all.begin() + first, all.begin() + first + count, copy);
+      cut.chunks.push_back({t->id, chunk, count, copy});
       // Every set bit of this word belongs to a chunk in the list, so
       // clearing whole words clears exactly the list, without a scan.
       t->dirty_bits[chunk >> 6] = 0;

@@ -85,25 +85,42 @@ class EstimatorRegistry {
     TableConfig config;  // kCreate only
   };
 
-  // Everything that changed between two cuts. Reused across commits: its
-  // vectors keep their capacity.
+  // Everything that changed between two cuts. Reused across commits: it
+  // keeps its memory for the next (see `Trim`).
   struct Cut {
     struct Chunk {
       uint64_t table_id;
-      uint32_t chunk;   // entries [chunk * kChunkEntries, + count)
-      uint32_t count;   // kChunkEntries, or fewer for a table's last chunk
-      size_t offset;    // into `entries`
+      uint32_t chunk;             // entries [chunk * kChunkEntries, + count)
+      uint32_t count;             // kChunkEntries, or fewer for a table's last chunk
+      const EntryState* states;   // `count` copied entries, owned by the cut
     };
     uint64_t number = 0;  // cuts are numbered 1, 2, ...
     std::vector<TableOp> ops;
     std::vector<Chunk> chunks;
-    std::vector<EntryState> entries;
     std::vector<std::pair<uint64_t, uint64_t>> table_totals;  // (table id, total_updates)
     std::vector<std::pair<std::string, uint64_t>> producers;  // (producer id, last_applied)
-
     bool empty() const {
       return ops.empty() && chunks.empty() && table_totals.empty() && producers.empty();
     }
+    // Empties the cut; its copy's memory stays for the next.
+    void Clear();
+    // Room for `count` (at most kChunkEntries) entries in the copy.
+    EntryState* Append(uint32_t count);
+    // Frees the copy's memory past `keep_entries` (never what this cut
+    // uses).
+    void Trim(size_t keep_entries);
+    // Entries the copy can hold without allocating, and of those the room
+    // this cut has taken.
+    size_t capacity() const { return blocks_.size() * kBlockEntries; }
+    size_t used() const { return used_blocks_ * kBlockEntries; }
+
+   private:
+    // The copy lives in fixed blocks of one huge page each, so growing it
+    // never moves what is already copied, and a chunk never straddles two.
+    static constexpr size_t kBlockEntries = kHugePageBytes / sizeof(EntryState);
+    std::vector<EntryArray> blocks_;
+    size_t used_blocks_ = 0;  // blocks_[used_blocks_ - 1] is being filled
+    size_t block_fill_ = 0;   // entries used in it
   };
 
   // Entries of chunks changed since a version, for watchers.

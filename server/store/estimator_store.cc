@@ -295,7 +295,7 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
     put_chunk_->Reset();
     CCBETA_RETURN_IF_ERROR(put_chunk_->BindInt(0, ChunkKey(c.table_id, c.chunk)));
     CCBETA_RETURN_IF_ERROR(put_chunk_->BindBlob(
-        1, absl::Span<const uint8_t>(reinterpret_cast<const uint8_t*>(&cut.entries[c.offset]),
+        1, absl::Span<const uint8_t>(reinterpret_cast<const uint8_t*>(c.states),
                                      c.count * sizeof(EntryState))));
     CCBETA_RETURN_IF_ERROR(put_chunk_->Run());
   }

@@ -57,20 +57,37 @@ absl::Status GroupCommitter::Stop() {
   return final_status_;
 }
 
+// Up to 16 MiB of a cut's copy is kept while idle (a [1024, 4] table is
+// 256 KiB); one commit of most of a large table must not keep a second copy
+// of it resident for good.
+constexpr size_t kRetainedCutEntries = (size_t{16} << 20) / sizeof(EntryState);
+
 void GroupCommitter::Run() {
   absl::Duration wait = options_.interval;
   while (true) {
-    bool stopping;
+    bool stopping, idle;
     {
       absl::MutexLock lock(&mu_);
       auto woken = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return poked_ || stop_; };
       mu_.AwaitWithTimeout(absl::Condition(&woken), wait);
       stopping = stop_;
       poked_ = false;
-      if (!stopping && !registry_->HasChanges() && waiters_.empty()) continue;
+      idle = !stopping && !registry_->HasChanges() && waiters_.empty();
     }
+    if (idle) {
+      // Nothing to commit: a large copy left by the last commit goes back.
+      cut_.Clear();
+      cut_.Trim(kRetainedCutEntries);
+      continue;
+    }
+    const absl::Time start = absl::Now();
     const absl::Status status = CommitOnce();
-    wait = status.ok() ? options_.interval : std::min(wait * 2, options_.max_backoff);
+    // A commit slower than the interval (most of a large table, rewritten)
+    // is followed by a pause as long as itself, so that persisting never
+    // takes more than half a core from the updates it persists; a Sync
+    // still commits at once.
+    wait = status.ok() ? std::max(options_.interval, absl::Now() - start)
+                       : std::min(wait * 2, options_.max_backoff);
     if (stopping) {
       std::vector<Waiter> left;
       {
@@ -132,6 +149,10 @@ absl::Status GroupCommitter::CommitOnce() {
       status.ok() ? status
                   : absl::UnavailableError(absl::StrCat("cannot persist: ", status.message()));
   for (Waiter& w : ready) w.done(told);
+  // Back-to-back large commits reuse one copy (refilling fresh pages costs
+  // the kernel more than the copying); once commits need a quarter of it,
+  // the rest goes back.
+  cut_.Trim(std::max(kRetainedCutEntries, 4 * cut_.used()));
   return status;
 }
 

@@ -167,8 +167,8 @@ TEST(RegistryTest, CutCarriesChangedChunksOnceAndCoalesces) {
   EXPECT_EQ(cut.chunks[0].count, 64u);
   EXPECT_EQ(cut.chunks[1].chunk, 3u);
   EXPECT_EQ(cut.chunks[1].count, 8u);
-  EXPECT_EQ(cut.entries.size(), 72u);
-  EXPECT_EQ(cut.entries[5].count, 100u);
+  EXPECT_EQ(cut.chunks[0].states[5].count, 100u);
+  EXPECT_EQ(cut.chunks[1].states[199 - 192].count, 1u);
   ASSERT_EQ(cut.producers.size(), 1u);
   EXPECT_EQ(cut.producers[0], std::make_pair(std::string("p"), uint64_t{1}));
   ASSERT_EQ(cut.table_totals.size(), 1u);
@@ -195,8 +195,8 @@ TEST(RegistryTest, UncutPutsAFailedCommitBack) {
   ASSERT_EQ(retry.ops.size(), 1u);
   EXPECT_EQ(retry.ops[0].kind, EstimatorRegistry::TableOp::Kind::kCreate);
   ASSERT_EQ(retry.chunks.size(), 1u);
-  EXPECT_EQ(retry.entries[1].count, 1u);
-  EXPECT_EQ(retry.entries[2].count, 1u);
+  EXPECT_EQ(retry.chunks[0].states[1].count, 1u);
+  EXPECT_EQ(retry.chunks[0].states[2].count, 1u);
   ASSERT_EQ(retry.producers.size(), 1u);
   EXPECT_EQ(retry.producers[0].second, 2u);
   EXPECT_EQ(r.DurableSeq("p"), 0u);  // nothing was marked durable
@@ -267,7 +267,7 @@ TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
     r.TakeCut(cut);
     for (const auto& c : cut.chunks) {
       for (uint32_t j = 0; j < c.count; ++j) {
-        disk[{c.table_id, uint64_t{c.chunk} * kChunkEntries + j}] = cut.entries[c.offset + j];
+        disk[{c.table_id, uint64_t{c.chunk} * kChunkEntries + j}] = c.states[j];
       }
     }
     for (const auto& [id, seq] : cut.producers) disk_seq[id] = seq;
@@ -320,6 +320,38 @@ TEST(RegistryTest, LoadRestoresTablesChunksAndProducers) {
   EXPECT_EQ(r.GetTable("z")->id, 8u);  // ids continue after the loaded ones
   EXPECT_EQ(*r.ApplyBatch("p", 11, "q", std::vector<uint64_t>{0}, std::vector<double>{1}, {}),
             EstimatorRegistry::Disposition::kDuplicate);
+}
+
+TEST(RegistryTest, ACutLargerThanOneBlockCopiesEveryChunkAndTrimsToWhatItUsed) {
+  EstimatorRegistry r({});
+  TableConfig config = Config("big");
+  config.shape = {1000 * kChunkEntries + 3};  // 1,001 chunks: more than one 2 MiB block
+  ASSERT_TRUE(r.CreateTable(config).ok());
+  std::vector<uint64_t> keys;
+  for (uint64_t k = 0; k < config.shape[0]; k += kChunkEntries / 2) keys.push_back(k);
+  keys.push_back(config.shape[0] - 1);
+  const std::vector<double> values(keys.size(), 2.0);
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "big", keys, values, {}).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut);
+  ASSERT_EQ(cut.chunks.size(), 1001u);
+  for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
+    const uint64_t first = uint64_t{c.chunk} * kChunkEntries;
+    ASSERT_EQ(c.count, c.chunk == 1000 ? 3u : kChunkEntries);
+    for (uint32_t j = 0; j < c.count; ++j) {
+      const uint64_t key = first + j;
+      const bool updated = key % (kChunkEntries / 2) == 0 || key == config.shape[0] - 1;
+      ASSERT_EQ(c.states[j].count, updated ? 1u : 0u) << key;
+      ASSERT_EQ(c.states[j].estimate, updated ? 2.0 : 0.0) << key;
+    }
+  }
+  const size_t used = cut.capacity();
+  EXPECT_GE(used, 1001u * kChunkEntries);
+  cut.Trim(0);
+  EXPECT_EQ(cut.capacity(), used);  // in use: kept
+  cut.Clear();
+  cut.Trim(0);
+  EXPECT_EQ(cut.capacity(), 0u);  // no longer needed: freed
 }
 
 }  // namespace

@@ -73,6 +73,7 @@ class DaemonProcess {
   }
 
   void Signal(int signal) { kill(pid_, signal); }
+  pid_t pid() const { return pid_; }  // -1 when not running
 
   // SIGTERM; returns the exit code (minus the signal's number if killed by one).
   int Stop() {
