@@ -449,21 +449,18 @@ double Sqlite(const Workload& w, int batch, double seconds, const std::string& p
   absl::StatusOr<std::unique_ptr<store::Database>> db = store::Database::Open(path, {});
   if (!db.ok()) return 0;
   store::Database& d = **db;
-  if (!d.Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL;"
-              "CREATE TABLE IF NOT EXISTS q(key INTEGER PRIMARY KEY, estimate "
-              "REAL, beta REAL, "
-              "cc REAL, count INTEGER, s0 REAL, s1 REAL, s2 REAL)")
+  if (!d.Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL;CREATE TABLE IF NOT EXISTS q(key "
+              "INTEGER PRIMARY KEY, estimate REAL, beta REAL, cc REAL, count INTEGER, s0 REAL, s1 "
+              "REAL, s2 REAL)")
            .ok()) {
     return 0;
   }
   absl::StatusOr<store::Statement> read =
       d.Prepare("SELECT estimate, beta, cc, count, s0, s1, s2 FROM q WHERE key = ?");
   absl::StatusOr<store::Statement> write = d.Prepare(
-      "INSERT INTO q VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(key) DO "
-      "UPDATE SET "
-      "estimate = excluded.estimate, beta = excluded.beta, cc = excluded.cc, "
-      "count = excluded.count, s0 = excluded.s0, s1 = excluded.s1, s2 = "
-      "excluded.s2");
+      "INSERT INTO q VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(key) DO UPDATE SET estimate = "
+      "excluded.estimate, beta = excluded.beta, cc = excluded.cc, count = excluded.count, s0 = "
+      "excluded.s0, s1 = excluded.s1, s2 = excluded.s2");
   if (!read.ok() || !write.ok()) return 0;
   const CcBetaRule rule = *CcBetaRule::Create({});
   KeyGen keys(w, 3);
@@ -659,7 +656,7 @@ struct Footprint {
   bool ok = false;
   std::string error;
   uint64_t entries = 0;
-  uint64_t rss_empty = 0, rss_created = 0, rss_written = 0, rss_restarted = 0;
+  uint64_t rss_empty = 0, rss_created = 0, rss_written = 0, rss_idle = 0, rss_restarted = 0;
   uint64_t db_bytes = 0;  // the database file after a clean stop (WAL checkpointed)
   double create_s = 0, write_s = 0, start_s = 0;
 };
@@ -721,6 +718,9 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
     f.write_s = std::chrono::duration<double>(Clock::now() - t0).count();
   }
   f.rss_written = ResidentBytes(daemon.pid());
+  // Idle, the committer gives back the copy its last large commits used.
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  f.rss_idle = ResidentBytes(daemon.pid());
   client.reset();
   if (const int code = daemon.Stop(); code != 0) return fail(absl::StrCat("ccbetad exited ", code));
   f.db_bytes = FileBytes(db) + FileBytes(db + "-wal");
@@ -762,9 +762,8 @@ int main(int argc, char** argv) {
   using namespace ccbeta;         // NOLINT: a program's main file
   using namespace ccbeta::bench;  // NOLINT
   CLI::App app{
-      "ccbeta-bench: ccbetad's Update stream beside a bare gRPC echo of the "
-      "same "
-      "messages, Redis+Lua, SQLite and the core in process"};
+      "ccbeta-bench: ccbetad's Update stream beside a bare gRPC echo of the same messages, "
+      "Redis+Lua, SQLite and the core in process"};
   std::string target, csv, batches = "1,16,256,4096", streams = "1,4,16,64";
   std::string keys = "uniform,skewed", tables = "small,big";
   std::string redis, redis_script = "bench/ccbeta.lua", target_normal, target_metrics, ccbetad;
@@ -775,9 +774,9 @@ int main(int argc, char** argv) {
   app.add_option("--target", target, "the ccbetad to measure (host:port or unix:PATH)");
   app.add_option("--echo", echo_target,
                  "a bare gRPC echo started with --serve_echo (default: one in this process)");
-  app.add_option("--serve_echo", serve_echo,
-                 "only serve the bare gRPC echo on this address (port 0: any free one) until "
-                 "SIGTERM");
+  app.add_option(
+      "--serve_echo", serve_echo,
+      "only serve the bare gRPC echo on this address (port 0: any free one) until SIGTERM");
   app.add_option("--csv", csv, "also write every figure to this CSV file");
   app.add_option("--seconds", seconds, "per throughput point")->capture_default_str();
   app.add_option("--count", count, "round trips measured")->capture_default_str();
@@ -794,15 +793,12 @@ int main(int argc, char** argv) {
   app.add_option("--redis", redis, "also a Redis with the Lua script: host:port");
   app.add_option("--redis_script", redis_script, "the Lua ccBeta script")->capture_default_str();
   app.add_option("--target_normal", target_normal,
-                 "a second ccbetad, run with --synchronous=normal, for the "
-                 "durable figures");
+                 "a second ccbetad, run with --synchronous=normal, for the durable figures");
   app.add_option("--target_metrics", target_metrics,
-                 "a third ccbetad, run with --metrics_listen: what the metrics "
-                 "hooks cost");
-  app.add_option("--ccbetad", ccbetad,
-                 "the ccbetad binary: memory and database per entry, start-up "
-                 "time (it starts "
-                 "its own)");
+                 "a third ccbetad, run with --metrics_listen: what the metrics hooks cost");
+  app.add_option(
+      "--ccbetad", ccbetad,
+      "the ccbetad binary: memory and database per entry, start-up time (it starts its own)");
   std::string sections = "round_trip,throughput,metrics,durable,redis,local,footprint";
   app.add_option("--sections", sections, "which figures to measure")->capture_default_str();
   app.add_option("--footprint_entries", footprint_entries,
@@ -823,9 +819,7 @@ int main(int argc, char** argv) {
   for (const std::string& t : std::vector<std::string>(absl::StrSplit(tables, ','))) {
     for (const std::string& k : std::vector<std::string>(absl::StrSplit(keys, ','))) {
       if ((t != "small" && t != "big") || (k != "uniform" && k != "skewed")) {
-        std::fprintf(stderr,
-                     "ccbeta-bench: --tables takes small,big and --keys "
-                     "uniform,skewed\n");
+        std::fprintf(stderr, "ccbeta-bench: --tables takes small,big and --keys uniform,skewed\n");
         return 2;
       }
       Workload w;
@@ -905,10 +899,9 @@ int main(int argc, char** argv) {
   };
 
   std::printf(
-      "ccbeta-bench: ccbetad at %s against a bare gRPC echo (same messages); "
-      "ccBeta "
-      "tables: small = [1024, 4], big = [%llu]; keys uniform, or skewed (key = "
-      "entries * u^4: 6%% of the keys take half the updates)\n\n",
+      "ccbeta-bench: ccbetad at %s against a bare gRPC echo (same messages); ccBeta tables: small "
+      "= [1024, 4], big = [%llu]; keys uniform, or skewed (key = entries * u^4: 6%% of the keys "
+      "take half the updates)\n\n",
       target.c_str(), static_cast<unsigned long long>(big_entries));
 
   std::vector<LatencyHistogram> server_trips;
@@ -933,9 +926,8 @@ int main(int argc, char** argv) {
 
   if (want("throughput")) {
     std::printf(
-        "throughput, updates/s (%.1f s a point, %d batches in flight a "
-        "stream); ccbetad "
-        "as a fraction of echo in ()\n",
+        "throughput, updates/s (%.1f s a point, %d batches in flight a stream); ccbetad as a "
+        "fraction of echo in ()\n",
         seconds, window);
     std::printf("%8s %7s %11s", "streams", "batch", "echo");
     for (const Workload& w : workloads) std::printf(" %20s", w.name.c_str());
@@ -957,9 +949,8 @@ int main(int argc, char** argv) {
       if (s != 1) point(s, 256);
     }
     std::printf(
-        "  (targets: one stream, batches of 256: >= 2M updates/s and >= 0.70 "
-        "of echo; no "
-        "fall from 1 to 64 streams; big within 2x of small)\n");
+        "  (targets: one stream, batches of 256: >= 2M updates/s and >= 0.70 of echo; no fall from "
+        "1 to 64 streams; big within 2x of small)\n");
   }
 
   if (!target_metrics.empty() && want("metrics")) {
@@ -971,10 +962,8 @@ int main(int argc, char** argv) {
     const double plain = Throughput(server_stub.get(), w, 1, 256, window, seconds);
     const double with = Throughput(stub.get(), w, 1, 256, window, seconds);
     std::printf(
-        "\nwith --metrics_listen (%s): round trip p50 %.1f us, p99 %.1f us "
-        "(%.2fx, %.2fx "
-        "without); one stream, batches of 256: %.0f updates/s (%.2f of %.0f "
-        "without)\n",
+        "\nwith --metrics_listen (%s): round trip p50 %.1f us, p99 %.1f us (%.2fx, %.2fx without); "
+        "one stream, batches of 256: %.0f updates/s (%.2f of %.0f without)\n",
         w.name.c_str(), hm.Quantile(0.5) / 1e3, hm.Quantile(0.99) / 1e3,
         static_cast<double>(hm.Quantile(0.5)) / server_trips[0].Quantile(0.5),
         static_cast<double>(hm.Quantile(0.99)) / server_trips[0].Quantile(0.99), with, with / plain,
@@ -987,9 +976,8 @@ int main(int argc, char** argv) {
   // Durable: --target is taken to run with synchronous=full (the default).
   if (want("durable")) {
     std::printf(
-        "\ndurable, one stream, batches of 256, %d in flight: updates/s made "
-        "durable, "
-        "and send-to-durable_seq lag (ms)\n",
+        "\ndurable, one stream, batches of 256, %d in flight: updates/s made durable, and "
+        "send-to-durable_seq lag (ms)\n",
         window);
     std::printf("  %-24s %-20s %12s %9s %9s %9s\n", "", "", "updates/s", "p50", "p99", "p99.9");
     std::vector<std::pair<std::string, std::string>> durable_targets = {
@@ -1015,9 +1003,7 @@ int main(int argc, char** argv) {
         latency_rows(who, w.name, "durable_lag", 1, 256, d.lag, 1e6);
       }
     }
-    std::printf(
-        "  (targets: synchronous=full, small table: >= 1M updates/s, lag p99 < "
-        "20 ms)\n");
+    std::printf("  (targets: synchronous=full, small table: >= 1M updates/s, lag p99 < 20 ms)\n");
   }
 
   if (!redis.empty() && want("redis")) {
@@ -1032,10 +1018,8 @@ int main(int argc, char** argv) {
     Workload check;
     check.name = "check";
     const double worst = RedisAgreement(r.get(), sha, check);
-    std::printf(
-        "\nRedis %s with %s (the Lua ccBeta; its estimates within %.1e of the "
-        "core's)\n",
-        redis.c_str(), redis_script.c_str(), worst);
+    std::printf("\nRedis %s with %s (the Lua ccBeta; its estimates within %.1e of the core's)\n",
+                redis.c_str(), redis_script.c_str(), worst);
     std::printf("  %-16s %9s %9s %9s %11s %11s", "round trip (us)", "p50", "p99", "p99.9",
                 "ccbetad p50", "ccbetad p99");
     for (int b : ParseList(batches)) std::printf(" %9s", absl::StrCat("x", b, "/s").c_str());
@@ -1057,9 +1041,8 @@ int main(int argc, char** argv) {
       std::printf("\n");
     }
     std::printf(
-        "  (ccbetad/Redis round trip: target <= 1x; pipelined, %d calls in "
-        "flight: "
-        "ccbetad one stream of 256 >= 10x Redis's)\n",
+        "  (ccbetad/Redis round trip: target <= 1x; pipelined, %d calls in flight: ccbetad one "
+        "stream of 256 >= 10x Redis's)\n",
         window);
   }
 
@@ -1080,9 +1063,7 @@ int main(int argc, char** argv) {
       row("in_process", w.name, "throughput", 1, 256, "updates_per_s", core);
       row("sqlite", w.name, "throughput", 1, 256, "updates_per_s", sqlite);
     }
-    std::printf(
-        "  (SQLite: read, ccBeta, UPSERT; WAL, synchronous=full, a transaction "
-        "a batch)\n");
+    std::printf("  (SQLite: read, ccBeta, UPSERT; WAL, synchronous=full, a transaction a batch)\n");
   }
 
   if (!ccbetad.empty() && want("footprint")) {
@@ -1094,30 +1075,25 @@ int main(int argc, char** argv) {
     }
     const double n = static_cast<double>(f.entries);
     auto per = [n](uint64_t a, uint64_t b) { return (static_cast<double>(a) - b) / n; };
+    std::printf("\nfootprint: a ccbetad of its own, one table of %llu entries, each written once\n",
+                static_cast<unsigned long long>(f.entries));
     std::printf(
-        "\nfootprint: a ccbetad of its own, one table of %llu entries, each "
-        "written "
-        "once\n",
-        static_cast<unsigned long long>(f.entries));
-    std::printf(
-        "  resident set: %.1f MiB empty, %.1f MiB created (%.1f s), %.1f MiB "
-        "written "
-        "(%.1f s), %.1f MiB restarted\n",
+        "  resident set: %.1f MiB empty, %.1f MiB created (%.1f s), %.1f MiB written (%.1f s), "
+        "%.1f MiB idle 0.5 s later, %.1f MiB restarted\n",
         f.rss_empty / 1048576.0, f.rss_created / 1048576.0, f.create_s, f.rss_written / 1048576.0,
-        f.write_s, f.rss_restarted / 1048576.0);
+        f.write_s, f.rss_idle / 1048576.0, f.rss_restarted / 1048576.0);
     std::printf(
-        "  memory per entry: %.1f B written, %.1f B after a restart; database "
-        "per "
-        "entry: %.1f B (%.1f MiB)\n",
-        per(f.rss_written, f.rss_empty), per(f.rss_restarted, f.rss_empty), f.db_bytes / n,
-        f.db_bytes / 1048576.0);
+        "  memory per entry: %.1f B just written, %.1f B idle, %.1f B after a restart; database "
+        "per entry: %.1f B (%.1f MiB)\n",
+        per(f.rss_written, f.rss_empty), per(f.rss_idle, f.rss_empty),
+        per(f.rss_restarted, f.rss_empty), f.db_bytes / n, f.db_bytes / 1048576.0);
     std::printf("  start-up on that database, to serving: %.2f s\n", f.start_s);
     std::printf(
-        "  (targets: <= 96 B of memory and <= 128 B of database per entry; a "
-        "16M-entry "
-        "database loads in under 5 s)\n");
+        "  (targets: <= 96 B of memory and <= 128 B of database per entry; a 16M-entry database "
+        "loads in under 5 s)\n");
     const int e = static_cast<int>(std::min<uint64_t>(f.entries, INT32_MAX));
     row("ccbetad", "", "footprint", 1, e, "rss_bytes_per_entry", per(f.rss_written, f.rss_empty));
+    row("ccbetad", "", "footprint", 1, e, "rss_bytes_per_entry_idle", per(f.rss_idle, f.rss_empty));
     row("ccbetad", "", "footprint", 1, e, "rss_bytes_per_entry_restarted",
         per(f.rss_restarted, f.rss_empty));
     row("ccbetad", "", "footprint", 1, e, "db_bytes_per_entry", f.db_bytes / n);
