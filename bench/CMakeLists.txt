@@ -21,7 +21,7 @@ ccbeta_warnings(ccbeta-bench)
 # section and workload (a 64Ki-entry "big" table), and plots its CSV.
 add_test(NAME ccbeta_bench.smoke
          COMMAND ${PROJECT_SOURCE_DIR}/bench/run_bench.sh --count=200 --seconds=0.2
-                 --batches=16 --streams=1,2 --big_entries=65536 --drain=20
+                 --batches=16 --streams=1,2 --big_entries=65536 --drain=20 --repeats=1
                  --plot=${PROJECT_BINARY_DIR}/bench/smoke.png)
 set_tests_properties(ccbeta_bench.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}

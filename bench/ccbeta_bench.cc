@@ -743,6 +743,13 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
   return f;
 }
 
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const size_t n = v.size();
+  return n % 2 ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2;
+}
+
 std::vector<int> ParseList(const std::string& s) {
   std::vector<int> out;
   size_t start = 0;
@@ -768,7 +775,7 @@ int main(int argc, char** argv) {
   std::string keys = "uniform,skewed", tables = "small,big";
   std::string redis, redis_script = "bench/ccbeta.lua", target_normal, target_metrics, ccbetad;
   double seconds = 2.0, drain = 60;
-  int count = 20000, window = 16;
+  int count = 20000, window = 16, repeats = 3;
   uint64_t big_entries = uint64_t{1} << 24, footprint_entries = 0;
   std::string echo_target, serve_echo;
   app.add_option("--target", target, "the ccbetad to measure (host:port or unix:PATH)");
@@ -783,6 +790,8 @@ int main(int argc, char** argv) {
   app.add_option("--drain", drain, "durable: seconds to wait for the last batches to be durable")
       ->capture_default_str();
   app.add_option("--window", window, "batches in flight per stream")->capture_default_str();
+  app.add_option("--repeats", repeats, "runs of each throughput point (the median is reported)")
+      ->capture_default_str();
   app.add_option("--batches", batches, "batch sizes on one stream")->capture_default_str();
   app.add_option("--streams", streams, "stream counts, batches of 256")->capture_default_str();
   app.add_option("--keys", keys, "key distributions: uniform, skewed or both")
@@ -805,15 +814,18 @@ int main(int argc, char** argv) {
                  "entries of the footprint table (default: --big_entries)");
   CLI11_PARSE(app, argc, argv);
   if (!serve_echo.empty()) return ServeEcho(serve_echo);
-  if (target.empty()) {
-    std::fprintf(stderr, "ccbeta-bench: --target is required\n");
-    return 2;
-  }
   if (footprint_entries == 0) footprint_entries = big_entries;
   const std::vector<std::string> wanted = absl::StrSplit(sections, ',');
   auto want = [&wanted](const char* section) {
     return std::find(wanted.begin(), wanted.end(), section) != wanted.end();
   };
+  const bool uses_target = want("round_trip") || want("throughput") || want("metrics") ||
+                           want("durable") || want("redis");
+  if (uses_target && target.empty()) {
+    std::fprintf(stderr, "ccbeta-bench: --target is required for --sections=%s\n",
+                 sections.c_str());
+    return 2;
+  }
 
   std::vector<Workload> workloads;
   for (const std::string& t : std::vector<std::string>(absl::StrSplit(tables, ','))) {
@@ -873,8 +885,8 @@ int main(int argc, char** argv) {
         grpc::CreateCustomChannel(where, grpc::InsecureChannelCredentials(), args));
   };
   auto echo_stub = stub_for(echo_target);
-  auto server_stub = stub_for(target);
-  if (!create_tables(target)) return 1;
+  auto server_stub = uses_target ? stub_for(target) : nullptr;
+  if (uses_target && !create_tables(target)) return 1;
 
   // Every figure, one per row: who, workload, test, streams, batch, metric,
   // value.
@@ -892,6 +904,22 @@ int main(int argc, char** argv) {
     row(who, workload, test, s, b, absl::StrCat("p99_", u), h.Quantile(0.99) / unit);
     row(who, workload, test, s, b, absl::StrCat("p999_", u), h.Quantile(0.999) / unit);
     row(who, workload, test, s, b, absl::StrCat("mean_", u), h.mean() / unit);
+  };
+  // The median of repeated runs, with their spread.
+  auto throughput_rows = [&row](const std::string& who, const std::string& workload, int s, int b,
+                                std::vector<double> runs) {
+    row(who, workload, "throughput", s, b, "updates_per_s", Median(runs));
+    row(who, workload, "throughput", s, b, "updates_per_s_min",
+        *std::min_element(runs.begin(), runs.end()));
+    row(who, workload, "throughput", s, b, "updates_per_s_max",
+        *std::max_element(runs.begin(), runs.end()));
+  };
+  // Waits until everything a server received is durable: a run does not
+  // inherit the commits of the one before.
+  auto settle = [](const std::string& where) {
+    Client::Options options;
+    options.timeout = absl::Minutes(10);
+    return Client::Connect(where, options)->Sync("").ok();
   };
   auto print_latency = [](const std::string& label, const LatencyHistogram& h, double unit) {
     std::printf("  %-24s %9.1f %9.1f %9.1f %9.1f\n", label.c_str(), h.Quantile(0.5) / unit,
@@ -932,17 +960,26 @@ int main(int argc, char** argv) {
     std::printf("%8s %7s %11s", "streams", "batch", "echo");
     for (const Workload& w : workloads) std::printf(" %20s", w.name.c_str());
     std::printf("\n");
+    // Each point --repeats times, the echo and every workload in turn, so
+    // that the machine's drift falls on all alike; the median is reported.
     auto point = [&](int s, int b) {
-      const double e = Throughput(echo_stub.get(), workloads[0], s, b, window, seconds);
-      row("echo", "", "throughput", s, b, "updates_per_s", e);
+      std::vector<std::vector<double>> runs(workloads.size() + 1);
+      for (int r = 0; r < repeats; ++r) {
+        runs[0].push_back(Throughput(echo_stub.get(), workloads[0], s, b, window, seconds));
+        for (size_t i = 0; i < workloads.size(); ++i) {
+          runs[i + 1].push_back(Throughput(server_stub.get(), workloads[i], s, b, window, seconds));
+        }
+      }
+      const double e = Median(runs[0]);
+      throughput_rows("echo", "", s, b, runs[0]);
       std::printf("%8d %7d %11.0f", s, b, e);
-      for (const Workload& w : workloads) {
-        const double c = Throughput(server_stub.get(), w, s, b, window, seconds);
+      for (size_t i = 0; i < workloads.size(); ++i) {
+        const double c = Median(runs[i + 1]);
         std::printf(" %12.0f (%5.2f)", c, c / e);
-        std::fflush(stdout);
-        row("ccbetad", w.name, "throughput", s, b, "updates_per_s", c);
+        throughput_rows("ccbetad", workloads[i].name, s, b, runs[i + 1]);
       }
       std::printf("\n");
+      std::fflush(stdout);
     };
     for (int b : ParseList(batches)) point(1, b);
     for (int s : ParseList(streams)) {
@@ -954,23 +991,31 @@ int main(int argc, char** argv) {
   }
 
   if (!target_metrics.empty() && want("metrics")) {
-    // The same small/uniform figures against a ccbetad with --metrics_listen.
+    // The first workload's figures against the main ccbetad and one with
+    // --metrics_listen, back to back, each settled first.
     if (!create_tables(target_metrics)) return 1;
     auto stub = stub_for(target_metrics);
     const Workload& w = workloads[0];
+    if (!settle(target) || !settle(target_metrics)) return 1;
+    const LatencyHistogram hp = RoundTrips(server_stub.get(), w, count);
     const LatencyHistogram hm = RoundTrips(stub.get(), w, count);
-    const double plain = Throughput(server_stub.get(), w, 1, 256, window, seconds);
-    const double with = Throughput(stub.get(), w, 1, 256, window, seconds);
+    std::vector<double> plain, with;
+    for (int r = 0; r < repeats; ++r) {
+      plain.push_back(Throughput(server_stub.get(), w, 1, 256, window, seconds));
+      with.push_back(Throughput(stub.get(), w, 1, 256, window, seconds));
+    }
     std::printf(
-        "\nwith --metrics_listen (%s): round trip p50 %.1f us, p99 %.1f us (%.2fx, %.2fx without); "
-        "one stream, batches of 256: %.0f updates/s (%.2f of %.0f without)\n",
-        w.name.c_str(), hm.Quantile(0.5) / 1e3, hm.Quantile(0.99) / 1e3,
-        static_cast<double>(hm.Quantile(0.5)) / server_trips[0].Quantile(0.5),
-        static_cast<double>(hm.Quantile(0.99)) / server_trips[0].Quantile(0.99), with, with / plain,
-        plain);
+        "\nwhat the metrics hooks cost (%s; a ccbetad without, then one with --metrics_listen)\n"
+        "  round trip p50 %.1f against %.1f us (%.2fx), p99 %.1f against %.1f us (%.2fx); one "
+        "stream, batches of 256: %.0f against %.0f updates/s (%.2f)\n",
+        w.name.c_str(), hm.Quantile(0.5) / 1e3, hp.Quantile(0.5) / 1e3,
+        static_cast<double>(hm.Quantile(0.5)) / hp.Quantile(0.5), hm.Quantile(0.99) / 1e3,
+        hp.Quantile(0.99) / 1e3, static_cast<double>(hm.Quantile(0.99)) / hp.Quantile(0.99),
+        Median(with), Median(plain), Median(with) / Median(plain));
+    latency_rows("ccbetad", w.name, "round_trip_again", 1, 1, hp, 1e3);
     latency_rows("ccbetad metrics", w.name, "round_trip", 1, 1, hm, 1e3);
-    row("ccbetad", w.name, "throughput_again", 1, 256, "updates_per_s", plain);
-    row("ccbetad metrics", w.name, "throughput", 1, 256, "updates_per_s", with);
+    row("ccbetad", w.name, "throughput_again", 1, 256, "updates_per_s", Median(plain));
+    row("ccbetad metrics", w.name, "throughput", 1, 256, "updates_per_s", Median(with));
   }
 
   // Durable: --target is taken to run with synchronous=full (the default).
@@ -989,6 +1034,7 @@ int main(int argc, char** argv) {
     for (const auto& [label, where] : durable_targets) {
       auto stub = stub_for(where);
       for (const Workload& w : workloads) {
+        if (!settle(where)) return 1;
         const Durable d = DurableRun(stub.get(), w, 256, window, seconds, drain);
         std::printf("  %-24s %-20s %12.0f %9.2f %9.2f %9.2f %s\n", label.c_str(), w.name.c_str(),
                     d.updates_per_s, d.lag.Quantile(0.5) / 1e6, d.lag.Quantile(0.99) / 1e6,

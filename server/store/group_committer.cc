@@ -151,8 +151,13 @@ absl::Status GroupCommitter::CommitOnce() {
   for (Waiter& w : ready) w.done(told);
   // Back-to-back large commits reuse one copy (refilling fresh pages costs
   // the kernel more than the copying); once commits need a quarter of it,
-  // the rest goes back.
-  cut_.Trim(std::max(kRetainedCutEntries, 4 * cut_.used()));
+  // or nothing is waiting for the next, the rest goes back.
+  if (registry_->HasChanges()) {
+    cut_.Trim(std::max(kRetainedCutEntries, 4 * cut_.used()));
+  } else {
+    cut_.Clear();
+    cut_.Trim(kRetainedCutEntries);
+  }
   return status;
 }
 
