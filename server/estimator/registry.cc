@@ -2,6 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <thread>
 
 #include "absl/strings/str_cat.h"
 
@@ -22,8 +24,32 @@ EstimatorRegistry::NamedTable::NamedTable(uint64_t id, TableConfig config, Estim
     : id(id), config(std::move(config)), table(std::move(table)) {
   const uint32_t chunks = ChunkCount(this->table.size());
   dirty_bits.assign((chunks + 63) / 64, 0);
-  dirty_chunks.reserve(chunks);  // marking never allocates
+  dirty_chunks.reserve(chunks);  // marking never allocates (nor after a swap with cut_chunks)
+  cut_chunks.reserve(chunks);
+  cut_bits.assign(dirty_bits.size(), 0);
+  cut_slots.assign(chunks, nullptr);
   chunk_versions.assign(chunks, 0);
+}
+
+// Chunks copied for a cut per hold of a table's lock (1 MiB).
+constexpr size_t kCutCopySlice = 256;
+
+void EstimatorRegistry::NamedTable::SaveForCut(uint32_t chunk) {
+  uint64_t& word = cut_bits[chunk >> 6];
+  const uint64_t bit = uint64_t{1} << (chunk & 63);
+  if ((word & bit) == 0) return;
+  word &= ~bit;
+  const uint64_t first = uint64_t{chunk} << kChunkShift;
+  const uint64_t count = std::min<uint64_t>(kChunkEntries, table.size() - first);
+  std::memcpy(static_cast<void*>(cut_slots[chunk]), &table.entry(first),
+              count * sizeof(EntryState));
+}
+
+void EstimatorRegistry::NamedTable::SaveSomeForCut(size_t n) {
+  const size_t left = cut_chunks.size() > n ? cut_chunks.size() - n : 0;
+  for (size_t i = cut_chunks.size(); i > left; --i) SaveForCut(cut_chunks[i - 1]);
+  cut_chunks.resize(left);
+  cut_owed.store(left, std::memory_order_release);
 }
 
 void EstimatorRegistry::NamedTable::MarkChunk(uint32_t chunk) {
@@ -97,9 +123,9 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
     absl::ReaderMutexLock lock(&cut_mu_);
     if (NamedTable* existing = FindTable(config.name)) {
       if (!SameConfig(existing->config, config)) {
-        return absl::AlreadyExistsError(absl::StrCat(
-            "a table named \"", config.name, "\" exists with a different configuration (",
-            DescribeRule(existing->config.rule), ")"));
+        return absl::AlreadyExistsError(absl::StrCat("a table named \"", config.name,
+                                                     "\" exists with a different configuration (",
+                                                     DescribeRule(existing->config.rule), ")"));
       }
       absl::ReaderMutexLock table_lock(&existing->mu);
       return Created{Info(*existing), false};
@@ -113,8 +139,8 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
   absl::WriterMutexLock lock(&cut_mu_);
   if (NamedTable* existing = FindTable(config.name)) {  // created meanwhile
     if (!SameConfig(existing->config, config)) {
-      return absl::AlreadyExistsError(absl::StrCat(
-          "a table named \"", config.name, "\" exists with a different configuration"));
+      return absl::AlreadyExistsError(absl::StrCat("a table named \"", config.name,
+                                                   "\" exists with a different configuration"));
     }
     absl::ReaderMutexLock table_lock(&existing->mu);
     return Created{Info(*existing), false};
@@ -159,6 +185,10 @@ absl::Status EstimatorRegistry::DeleteTable(absl::string_view name) {
   auto it = tables_.find(name);
   if (it == tables_.end()) return NoTable(name);
   doomed = std::move(it->second);
+  {
+    absl::MutexLock table_lock(&doomed->mu);
+    doomed->SaveSomeForCut(SIZE_MAX);  // a cut being copied still gets its state
+  }
   tables_.erase(it);
   tables_by_id_.erase(doomed->id);
   pending_ops_.push_back({TableOp::Kind::kDelete, doomed->id, {}});
@@ -171,6 +201,7 @@ absl::StatusOr<TableInfo> EstimatorRegistry::ResetTable(absl::string_view name) 
   NamedTable* t = FindTable(name);
   if (t == nullptr) return NoTable(name);
   absl::MutexLock table_lock(&t->mu);
+  t->SaveSomeForCut(SIZE_MAX);
   t->table.Reset();
   // The store drops every persisted chunk on reset (an absent chunk is an
   // initial one), so nothing is dirty any more; watchers see every chunk.
@@ -207,18 +238,26 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
   if (absl::Status s = ValidateProducerId(producer); !s.ok()) return s;
   if (seq == 0) return absl::InvalidArgumentError("seq must be >= 1");
 
+  PassCutGate();
   absl::ReaderMutexLock cut_lock(&cut_mu_);
   Producer* p = FindOrAddProducer(producer);
   absl::MutexLock producer_lock(&p->mu);
   if (seq <= p->last_applied) return Disposition::kDuplicate;
   if (seq != p->last_applied + 1) {
-    return absl::OutOfRangeError(absl::StrCat("seq ", seq, " leaves a gap: expected seq ",
-                                              p->last_applied + 1));
+    return absl::OutOfRangeError(
+        absl::StrCat("seq ", seq, " leaves a gap: expected seq ", p->last_applied + 1));
   }
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
   {
     absl::MutexLock table_lock(&t->mu);
+    if (!t->cut_chunks.empty()) {
+      for (uint64_t key : keys) {
+        if (key < t->table.size()) t->SaveForCut(static_cast<uint32_t>(key >> kChunkShift));
+      }
+      // And helps: the copy finishes even while updates keep the lock busy.
+      t->SaveSomeForCut(kCutCopySlice);
+    }
     if (absl::Status s = t->table.Apply(keys, values, outputs); !s.ok()) return s;
     ++t->version;
     for (uint64_t key : keys) t->MarkChunk(static_cast<uint32_t>(key >> kChunkShift));
@@ -232,6 +271,7 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
 
 absl::Status EstimatorRegistry::RestoreEntries(
     absl::string_view table, absl::Span<const std::pair<uint64_t, EntryState>> entries) {
+  PassCutGate();
   absl::ReaderMutexLock cut_lock(&cut_mu_);
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
@@ -241,7 +281,7 @@ absl::Status EstimatorRegistry::RestoreEntries(
     if (key >= t->table.size()) {
       return KeyOutOfRangeError(key, i, t->table.size());
     }
-    const double numbers[] = {s.estimate,      s.beta,          s.cc,         s.variance,
+    const double numbers[] = {s.estimate,      s.beta,          s.cc,           s.variance,
                               s.rule_state[0], s.rule_state[1], s.rule_state[2]};
     for (double v : numbers) {
       if (!std::isfinite(v)) {
@@ -252,6 +292,7 @@ absl::Status EstimatorRegistry::RestoreEntries(
   }
   ++t->version;
   uint64_t total = t->table.total_updates();
+  for (const auto& [key, state] : entries) t->SaveForCut(static_cast<uint32_t>(key >> kChunkShift));
   for (const auto& [key, state] : entries) {
     total = total - t->table.entry(key).count + state.count;
     // Checked above: Restore cannot fail here.
@@ -284,8 +325,8 @@ absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Lookup(
 }
 
 absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Read(absl::string_view table,
-                                                                 uint64_t first,
-                                                                 uint64_t count) const {
+                                                                uint64_t first,
+                                                                uint64_t count) const {
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
@@ -329,9 +370,10 @@ absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
   }
   std::sort(changes.entries.begin(), changes.entries.end(),
             [](const auto& a, const auto& b) { return a.first < b.first; });
-  changes.entries.erase(std::unique(changes.entries.begin(), changes.entries.end(),
-                                    [](const auto& a, const auto& b) { return a.first == b.first; }),
-                        changes.entries.end());
+  changes.entries.erase(
+      std::unique(changes.entries.begin(), changes.entries.end(),
+                  [](const auto& a, const auto& b) { return a.first == b.first; }),
+      changes.entries.end());
   return changes;
 }
 
@@ -349,58 +391,88 @@ void EstimatorRegistry::Cut::Clear() {
 EntryState* EstimatorRegistry::Cut::Append(uint32_t count) {
   static_assert(kBlockEntries % kChunkEntries == 0, "chunks must not straddle blocks");
   if (used_blocks_ == 0 || block_fill_ + count > kBlockEntries) {
-    if (used_blocks_ == blocks_.size()) blocks_.emplace_back(kBlockEntries);
+    if (used_blocks_ == blocks_.size()) {
+      blocks_.emplace_back(HugePageAllocator<EntryState>().allocate(kBlockEntries));
+    }
     ++used_blocks_;
     block_fill_ = 0;
   }
-  EntryState* room = blocks_[used_blocks_ - 1].data() + block_fill_;
+  EntryState* room = blocks_[used_blocks_ - 1].get() + block_fill_;
   block_fill_ += count;
   return room;
 }
 
 void EstimatorRegistry::Cut::Trim(size_t keep_entries) {
-  const size_t keep =
-      std::max(used_blocks_, (keep_entries + kBlockEntries - 1) / kBlockEntries);
+  const size_t keep = std::max(used_blocks_, (keep_entries + kBlockEntries - 1) / kBlockEntries);
   if (blocks_.size() > keep) blocks_.resize(keep);
 }
 
 void EstimatorRegistry::TakeCut(Cut& cut) {
   cut.Clear();
-
-  absl::WriterMutexLock lock(&cut_mu_);
-  changed_.store(false, std::memory_order_relaxed);
-  cut.number = ++cuts_taken_;
-  cut.ops.swap(pending_ops_);
-  for (const auto& [name, t] : tables_) {
-    absl::MutexLock table_lock(&t->mu);
-    if (t->totals_dirty) {
-      cut.table_totals.emplace_back(t->id, t->table.total_updates());
-      t->totals_dirty = false;
-    }
-    if (t->dirty_chunks.empty()) continue;
-    absl::Span<const EntryState> all = t->table.entries();
-    for (uint32_t chunk : t->dirty_chunks) {
-      const uint64_t first = uint64_t{chunk} << kChunkShift;
-      const uint32_t count =
-          static_cast<uint32_t>(std::min<uint64_t>(kChunkEntries, all.size() - first));
-      EntryState* copy = cut.Append(count);
-      std::copy(all.begin() + first, all.begin() + first + count, copy);
-      cut.chunks.push_back({t->id, chunk, count, copy});
-      // Every set bit of this word belongs to a chunk in the list, so
-      // clearing whole words clears exactly the list, without a scan.
-      t->dirty_bits[chunk >> 6] = 0;
-    }
-    t->dirty_chunks.clear();
-  }
-  std::vector<Producer*> producers;
+  std::vector<uint64_t> owed;  // ids of the tables whose chunks are still to copy
   {
-    absl::MutexLock dirty_lock(&dirty_producers_mu_);
-    producers.swap(dirty_producers_);
+    // The cut point: updates wait only while the cut claims its chunks.
+    // Holding the gate first keeps new updates out, so that a stream of
+    // them cannot starve the cut of the exclusive lock.
+    absl::MutexLock gate(&cut_gate_);
+    absl::WriterMutexLock lock(&cut_mu_);
+    changed_.store(false, std::memory_order_relaxed);
+    cut.number = ++cuts_taken_;
+    cut.ops.swap(pending_ops_);
+    for (const auto& [name, t] : tables_) {
+      absl::MutexLock table_lock(&t->mu);
+      if (t->totals_dirty) {
+        cut.table_totals.emplace_back(t->id, t->table.total_updates());
+        t->totals_dirty = false;
+      }
+      if (t->dirty_chunks.empty()) continue;
+      const uint64_t size = t->table.size();
+      for (uint32_t chunk : t->dirty_chunks) {
+        const uint64_t first = uint64_t{chunk} << kChunkShift;
+        const uint32_t count =
+            static_cast<uint32_t>(std::min<uint64_t>(kChunkEntries, size - first));
+        EntryState* slot = cut.Append(count);
+        cut.chunks.push_back({t->id, chunk, count, slot});
+        t->cut_slots[chunk] = slot;
+        t->cut_bits[chunk >> 6] |= uint64_t{1} << (chunk & 63);
+        // Every set bit of this word belongs to a chunk in the list, so
+        // clearing whole words clears exactly the list, without a scan.
+        t->dirty_bits[chunk >> 6] = 0;
+      }
+      t->cut_chunks.swap(t->dirty_chunks);  // both keep their capacity
+      t->dirty_chunks.clear();
+      t->cut_owed.store(t->cut_chunks.size(), std::memory_order_release);
+      owed.push_back(t->id);
+    }
+    std::vector<Producer*> producers;
+    {
+      absl::MutexLock dirty_lock(&dirty_producers_mu_);
+      producers.swap(dirty_producers_);
+    }
+    for (Producer* p : producers) {
+      absl::MutexLock producer_lock(&p->mu);
+      cut.producers.emplace_back(p->id, p->last_applied);
+      p->in_dirty_list = false;
+    }
   }
-  for (Producer* p : producers) {
-    absl::MutexLock producer_lock(&p->mu);
-    cut.producers.emplace_back(p->id, p->last_applied);
-    p->in_dirty_list = false;
+  // The copy, with updates running: a table's lock is held for a slice of
+  // chunks at a time; an update copies the chunks it is about to change
+  // first, and one more slice. A table deleted or reset in between was
+  // copied by that.
+  absl::ReaderMutexLock lock(&cut_mu_);
+  for (uint64_t id : owed) {
+    NamedTable* t = FindTableById(id);
+    if (t == nullptr) continue;
+    // Updates holding the lock copy too (a slice each), so a busy table
+    // finishes its copy without this thread ever getting the lock.
+    while (t->cut_owed.load(std::memory_order_acquire) > 0) {
+      if (t->mu.TryLock()) {
+        t->SaveSomeForCut(kCutCopySlice);
+        t->mu.Unlock();
+      } else {
+        std::this_thread::yield();
+      }
+    }
   }
 }
 
@@ -455,8 +527,8 @@ absl::Status EstimatorRegistry::LoadTable(uint64_t id, const TableConfig& config
                                           uint64_t total_updates) {
   absl::StatusOr<EstimatorTable> made = MakeTable(config);
   if (!made.ok()) {
-    return absl::DataLossError(absl::StrCat("stored table \"", config.name,
-                                            "\" is invalid: ", made.status().message()));
+    return absl::DataLossError(
+        absl::StrCat("stored table \"", config.name, "\" is invalid: ", made.status().message()));
   }
   made->set_total_updates(total_updates);
   auto table = std::make_unique<NamedTable>(id, config, std::move(*made));
@@ -475,15 +547,15 @@ absl::Status EstimatorRegistry::LoadChunk(uint64_t table_id, uint32_t chunk,
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTableById(table_id);
   if (t == nullptr) {
-    return absl::DataLossError(absl::StrCat("stored chunk ", chunk, " of table id ", table_id,
-                                            " has no table"));
+    return absl::DataLossError(
+        absl::StrCat("stored chunk ", chunk, " of table id ", table_id, " has no table"));
   }
   absl::MutexLock table_lock(&t->mu);
   const uint64_t first = uint64_t{chunk} << kChunkShift;
   if (first + states.size() > t->table.size() ||
       states.size() != std::min<uint64_t>(kChunkEntries, t->table.size() - first)) {
-    return absl::DataLossError(absl::StrCat("stored chunk ", chunk, " of table \"",
-                                            t->config.name, "\" does not fit the table"));
+    return absl::DataLossError(absl::StrCat("stored chunk ", chunk, " of table \"", t->config.name,
+                                            "\" does not fit the table"));
   }
   for (size_t i = 0; i < states.size(); ++i) {
     if (absl::Status s = t->table.Restore(first + i, states[i]); !s.ok()) {

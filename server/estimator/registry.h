@@ -90,9 +90,9 @@ class EstimatorRegistry {
   struct Cut {
     struct Chunk {
       uint64_t table_id;
-      uint32_t chunk;             // entries [chunk * kChunkEntries, + count)
-      uint32_t count;             // kChunkEntries, or fewer for a table's last chunk
-      const EntryState* states;   // `count` copied entries, owned by the cut
+      uint32_t chunk;            // entries [chunk * kChunkEntries, + count)
+      uint32_t count;            // kChunkEntries, or fewer for a table's last chunk
+      const EntryState* states;  // `count` copied entries, owned by the cut
     };
     uint64_t number = 0;  // cuts are numbered 1, 2, ...
     std::vector<TableOp> ops;
@@ -104,7 +104,8 @@ class EstimatorRegistry {
     }
     // Empties the cut; its copy's memory stays for the next.
     void Clear();
-    // Room for `count` (at most kChunkEntries) entries in the copy.
+    // Room for `count` (at most kChunkEntries) entries in the copy, not yet
+    // written.
     EntryState* Append(uint32_t count);
     // Frees the copy's memory past `keep_entries` (never what this cut
     // uses).
@@ -117,8 +118,15 @@ class EstimatorRegistry {
    private:
     // The copy lives in fixed blocks of one huge page each, so growing it
     // never moves what is already copied, and a chunk never straddles two.
+    // Blocks are raw memory: nothing is written to a block before its
+    // chunks are copied in (a fresh page is not faulted in twice).
     static constexpr size_t kBlockEntries = kHugePageBytes / sizeof(EntryState);
-    std::vector<EntryArray> blocks_;
+    struct BlockFree {
+      void operator()(EntryState* p) const {
+        HugePageAllocator<EntryState>().deallocate(p, kBlockEntries);
+      }
+    };
+    std::vector<std::unique_ptr<EntryState[], BlockFree>> blocks_;
     size_t used_blocks_ = 0;  // blocks_[used_blocks_ - 1] is being filled
     size_t block_fill_ = 0;   // entries used in it
   };
@@ -126,7 +134,7 @@ class EstimatorRegistry {
   // Entries of chunks changed since a version, for watchers.
   struct Changes {
     uint64_t table_id = 0;
-    uint64_t version = 0;  // pass back as `since` next time
+    uint64_t version = 0;                                  // pass back as `since` next time
     std::vector<std::pair<uint64_t, EntryState>> entries;  // ascending keys
   };
 
@@ -166,11 +174,9 @@ class EstimatorRegistry {
   // everything unchanged: InvalidArgument (bad producer id, seq 0, lengths,
   // non-finite value), OutOfRange (gap, key), NotFound (table).
   absl::StatusOr<Disposition> ApplyBatch(absl::string_view producer, uint64_t seq,
-                                         absl::string_view table,
-                                         absl::Span<const uint64_t> keys,
+                                         absl::string_view table, absl::Span<const uint64_t> keys,
                                          absl::Span<const double> values,
-                                         const UpdateOutputs& outputs)
-      ABSL_LOCKS_EXCLUDED(cut_mu_);
+                                         const UpdateOutputs& outputs) ABSL_LOCKS_EXCLUDED(cut_mu_);
 
   // Overwrites entries with full states (an import). All checked first:
   // NotFound, OutOfRange for a key, InvalidArgument for a non-finite number.
@@ -188,8 +194,7 @@ class EstimatorRegistry {
   // Entries [first, first + count) clipped to the table. NotFound, or
   // OutOfRange when `first` is past the end.
   absl::StatusOr<std::vector<EntryState>> Read(absl::string_view table, uint64_t first,
-                                               uint64_t count) const
-      ABSL_LOCKS_EXCLUDED(cut_mu_);
+                                               uint64_t count) const ABSL_LOCKS_EXCLUDED(cut_mu_);
   // Every entry (filtered to `keys` when not empty) of each chunk changed
   // after version `since`; `since` = 0 gives every entry. NotFound, or
   // OutOfRange for a bad key.
@@ -243,6 +248,14 @@ class EstimatorRegistry {
     // bitmap of a large table to find a few changed chunks.
     std::vector<uint64_t> dirty_bits ABSL_GUARDED_BY(mu);
     std::vector<uint32_t> dirty_chunks ABSL_GUARDED_BY(mu);
+    // Copy-on-write for the cut being taken: the chunks it holds, those of
+    // them not copied yet (a bit each), and where each is to be copied. A
+    // cut claims its chunks under the exclusive lock and copies them after;
+    // whatever changes one of them first copies it (`SaveForCut`).
+    std::vector<uint32_t> cut_chunks ABSL_GUARDED_BY(mu);
+    std::vector<uint64_t> cut_bits ABSL_GUARDED_BY(mu);
+    std::vector<EntryState*> cut_slots ABSL_GUARDED_BY(mu);
+    std::atomic<size_t> cut_owed{0};  // cut_chunks.size(), readable without `mu`
     bool totals_dirty ABSL_GUARDED_BY(mu) = false;
     // For watchers: the table version at each chunk's last change.
     std::vector<uint64_t> chunk_versions ABSL_GUARDED_BY(mu);
@@ -250,6 +263,11 @@ class EstimatorRegistry {
     uint64_t version ABSL_GUARDED_BY(mu) = 1;
 
     void MarkChunk(uint32_t chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+    // Before `chunk`'s entries change: copies them into the cut if it still
+    // waits for them.
+    void SaveForCut(uint32_t chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+    // Copies up to `n` more of the chunks the cut still waits for.
+    void SaveSomeForCut(size_t n) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
   };
 
   using TableMap = std::map<std::string, std::unique_ptr<NamedTable>, std::less<>>;
@@ -265,6 +283,11 @@ class EstimatorRegistry {
 
   const Limits limits_;
   std::atomic<bool> changed_{false};
+  // Taken by a cut before `cut_mu_`, and passed (taken and released) by
+  // updates before they take `cut_mu_` shared: a steady stream of updates
+  // cannot keep a cut waiting for the exclusive lock.
+  absl::Mutex cut_gate_;
+  void PassCutGate() ABSL_LOCKS_EXCLUDED(cut_gate_, cut_mu_) { absl::MutexLock gate(&cut_gate_); }
 
   mutable absl::Mutex cut_mu_;
   TableMap tables_ ABSL_GUARDED_BY(cut_mu_);

@@ -1,8 +1,9 @@
 #include "server/estimator/registry.h"
 
+#include <atomic>
+#include <chrono>
 #include <cstring>
 #include <map>
-#include <chrono>
 #include <thread>
 
 #include "gtest/gtest.h"
@@ -54,8 +55,7 @@ TEST(RegistryTest, CreateRejectsBadConfigs) {
   }
   EXPECT_TRUE(r.CreateTable(Config("a.b-c_9")).ok());
   EXPECT_EQ(r.CreateTable(Config("e", {})).status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(r.CreateTable(Config("z", {4, 0})).status().code(),
-            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.CreateTable(Config("z", {4, 0})).status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(r.CreateTable(Config("big", {1001})).status().code(),
             absl::StatusCode::kResourceExhausted);
   EXPECT_EQ(r.CreateTable(Config("huge", {4294967295u, 4294967295u, 4294967295u})).status().code(),
@@ -133,9 +133,7 @@ TEST(RegistryTest, RejectedBatchChangesNothingAndKeepsItsSeq) {
   const std::vector<uint64_t> far = {0, 64};
   EXPECT_EQ(r.ApplyBatch("p", 2, "q", far, std::vector<double>{1, 2}, {}).status().code(),
             absl::StatusCode::kOutOfRange);
-  EXPECT_EQ(r.ApplyBatch("p", 2, "nope", keys, std::vector<double>{1, 2, 3, 4}, {})
-                .status()
-                .code(),
+  EXPECT_EQ(r.ApplyBatch("p", 2, "nope", keys, std::vector<double>{1, 2, 3, 4}, {}).status().code(),
             absl::StatusCode::kNotFound);
   EXPECT_EQ(r.LastApplied("p"), 1u);
   const std::vector<EntryState> after = *r.Lookup("q", keys);
@@ -287,14 +285,14 @@ TEST(RegistryTest, ChangedSinceReportsChunksChangedAfterAVersion) {
   absl::StatusOr<EstimatorRegistry::Changes> all = r.ChangedSince("q", 0, {});
   ASSERT_TRUE(all.ok());
   EXPECT_EQ(all->entries.size(), 256u);
-  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", std::vector<uint64_t>{130}, std::vector<double>{1}, {}).ok());
+  ASSERT_TRUE(
+      r.ApplyBatch("p", 1, "q", std::vector<uint64_t>{130}, std::vector<double>{1}, {}).ok());
   absl::StatusOr<EstimatorRegistry::Changes> changed = r.ChangedSince("q", all->version, {});
   ASSERT_EQ(changed->entries.size(), 64u);  // chunk 2
   EXPECT_EQ(changed->entries.front().first, 128u);
   EXPECT_EQ(changed->entries[2].second.count, 1u);
   const std::vector<uint64_t> watched = {5, 130, 130};
-  absl::StatusOr<EstimatorRegistry::Changes> filtered =
-      r.ChangedSince("q", all->version, watched);
+  absl::StatusOr<EstimatorRegistry::Changes> filtered = r.ChangedSince("q", all->version, watched);
   ASSERT_EQ(filtered->entries.size(), 1u);
   EXPECT_EQ(filtered->entries[0].first, 130u);
   EXPECT_TRUE(r.ChangedSince("q", changed->version, {})->entries.empty());
@@ -352,6 +350,45 @@ TEST(RegistryTest, ACutLargerThanOneBlockCopiesEveryChunkAndTrimsToWhatItUsed) {
   cut.Clear();
   cut.Trim(0);
   EXPECT_EQ(cut.capacity(), 0u);  // no longer needed: freed
+}
+
+// Copy-on-write cuts: a producer rewrites every entry of a 600-chunk table
+// with each batch while cuts are taken (their copying runs alongside the
+// updates, 256 chunks at a time). Every cut must hold the table exactly as
+// it was at its cut point: every entry's count equal to the producer's seq
+// in that cut. (The producer runs batches back to back; before cuts passed
+// a gate, it kept the cut from the exclusive lock for seconds.)
+TEST(RegistryTest, CutsAreConsistentWhileUpdatesRunDuringTheirCopy) {
+  EstimatorRegistry r({});
+  TableConfig config = Config("cow");
+  config.shape = {600 * kChunkEntries};
+  ASSERT_TRUE(r.CreateTable(config).ok());
+  std::vector<uint64_t> keys(config.shape[0]);
+  for (uint64_t k = 0; k < keys.size(); ++k) keys[k] = k;
+  const std::vector<double> values(keys.size(), 1.0);
+  std::atomic<bool> stop{false};
+  std::thread producer([&] {
+    for (uint64_t seq = 1; !stop.load() && seq < 100000; ++seq) {
+      ASSERT_TRUE(r.ApplyBatch("p", seq, "cow", keys, values, {}).ok());
+    }
+  });
+  EstimatorRegistry::Cut cut;
+  int checked = 0;
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (checked < 20 && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));  // as the committer waits
+    r.TakeCut(cut);
+    if (cut.producers.empty()) continue;
+    const uint64_t seq = cut.producers[0].second;
+    ASSERT_EQ(cut.chunks.size(), 600u);
+    for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
+      for (uint32_t j = 0; j < c.count; ++j) ASSERT_EQ(c.states[j].count, seq) << c.chunk;
+    }
+    ++checked;
+  }
+  stop = true;
+  producer.join();
+  EXPECT_GE(checked, 20);
 }
 
 }  // namespace
