@@ -1036,6 +1036,7 @@ int main(int argc, char** argv) {
       for (const Workload& w : workloads) {
         if (!settle(where)) return 1;
         const Durable d = DurableRun(stub.get(), w, 256, window, seconds, drain);
+        if (!settle(where)) return 1;  // nor leaves its commits to the next
         std::printf("  %-24s %-20s %12.0f %9.2f %9.2f %9.2f %s\n", label.c_str(), w.name.c_str(),
                     d.updates_per_s, d.lag.Quantile(0.5) / 1e6, d.lag.Quantile(0.99) / 1e6,
                     d.lag.Quantile(0.999) / 1e6,

@@ -25,6 +25,7 @@ plot rows("echo", "", 5, 1) using 5:7 with linespoints lw 2 lc rgb "black" title
      for [i=1:4] rows("redis_lua", word(workloads, i), 5, 1) using 5:7 with linespoints dt 2 lc i \
          title "Redis+Lua ".word(workloads, i)
 set title "batches of 256, against concurrent streams"
+set key bottom right
 set xlabel "streams"
 plot rows("echo", "", 4, 256) using 4:7 with linespoints lw 2 lc rgb "black" title "bare gRPC echo", \
      for [i=1:4] rows("ccbetad", word(workloads, i), 4, 256) using 4:7 with linespoints lw 2 lc i \
