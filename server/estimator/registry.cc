@@ -161,6 +161,7 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
 }
 
 absl::StatusOr<TableInfo> EstimatorRegistry::GetTable(absl::string_view name) const {
+  PassCutGate();
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTable(name);
   if (t == nullptr) return NoTable(name);
@@ -169,6 +170,7 @@ absl::StatusOr<TableInfo> EstimatorRegistry::GetTable(absl::string_view name) co
 }
 
 std::vector<TableInfo> EstimatorRegistry::ListTables() const {
+  PassCutGate();
   absl::ReaderMutexLock lock(&cut_mu_);
   std::vector<TableInfo> out;
   out.reserve(tables_.size());
@@ -309,6 +311,7 @@ absl::Status EstimatorRegistry::RestoreEntries(
 
 absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Lookup(
     absl::string_view table, absl::Span<const uint64_t> keys) const {
+  PassCutGate();
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
@@ -327,6 +330,7 @@ absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Lookup(
 absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Read(absl::string_view table,
                                                                 uint64_t first,
                                                                 uint64_t count) const {
+  PassCutGate();
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
@@ -343,6 +347,7 @@ absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Read(absl::string_vie
 
 absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
     absl::string_view table, uint64_t since, absl::Span<const uint64_t> keys) const {
+  PassCutGate();
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);

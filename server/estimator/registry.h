@@ -284,10 +284,12 @@ class EstimatorRegistry {
   const Limits limits_;
   std::atomic<bool> changed_{false};
   // Taken by a cut before `cut_mu_`, and passed (taken and released) by
-  // updates before they take `cut_mu_` shared: a steady stream of updates
-  // cannot keep a cut waiting for the exclusive lock.
-  absl::Mutex cut_gate_;
-  void PassCutGate() ABSL_LOCKS_EXCLUDED(cut_gate_, cut_mu_) { absl::MutexLock gate(&cut_gate_); }
+  // updates and reads before they take `cut_mu_` shared: a steady stream of
+  // them cannot keep a cut waiting for the exclusive lock.
+  mutable absl::Mutex cut_gate_;
+  void PassCutGate() const ABSL_LOCKS_EXCLUDED(cut_gate_, cut_mu_) {
+    absl::MutexLock gate(&cut_gate_);
+  }
 
   mutable absl::Mutex cut_mu_;
   TableMap tables_ ABSL_GUARDED_BY(cut_mu_);
