@@ -752,13 +752,7 @@ double Median(std::vector<double> v) {
 
 std::vector<int> ParseList(const std::string& s) {
   std::vector<int> out;
-  size_t start = 0;
-  while (start <= s.size()) {
-    const size_t comma = s.find(',', start);
-    out.push_back(std::stoi(s.substr(start, comma - start)));
-    if (comma == std::string::npos) break;
-    start = comma + 1;
-  }
+  for (absl::string_view part : absl::StrSplit(s, ',')) out.push_back(std::stoi(std::string(part)));
   return out;
 }
 

@@ -57,28 +57,22 @@ absl::Status GroupCommitter::Stop() {
   return final_status_;
 }
 
-// Up to 16 MiB of a cut's copy is kept while idle (a [1024, 4] table is
-// 256 KiB); one commit of most of a large table must not keep a second copy
-// of it resident for good.
+// Up to 16 MiB of a cut's copy is kept once no commit waits (a [1024, 4]
+// table is 256 KiB); one commit of most of a large table must not keep a
+// second copy of it resident for good.
 constexpr size_t kRetainedCutEntries = (size_t{16} << 20) / sizeof(EntryState);
 
 void GroupCommitter::Run() {
   absl::Duration wait = options_.interval;
   while (true) {
-    bool stopping, idle;
+    bool stopping;
     {
       absl::MutexLock lock(&mu_);
       auto woken = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return poked_ || stop_; };
       mu_.AwaitWithTimeout(absl::Condition(&woken), wait);
       stopping = stop_;
       poked_ = false;
-      idle = !stopping && !registry_->HasChanges() && waiters_.empty();
-    }
-    if (idle) {
-      // Nothing to commit: a large copy left by the last commit goes back.
-      cut_.Clear();
-      cut_.Trim(kRetainedCutEntries);
-      continue;
+      if (!stopping && !registry_->HasChanges() && waiters_.empty()) continue;
     }
     const absl::Time start = absl::Now();
     const absl::Status status = CommitOnce();
