@@ -3,10 +3,15 @@
 #include <grpcpp/create_channel.h>
 #include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/security/credentials.h>
+#include <grpcpp/support/client_interceptor.h>
 
 #include <algorithm>
 #include <chrono>
+#include <fstream>
+#include <sstream>
 
+#include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
@@ -28,6 +33,85 @@ std::chrono::system_clock::time_point Deadline(absl::Duration timeout) {
 
 // --- Client ---
 
+namespace {
+
+// Adds the bearer token to every call's metadata: one place for every stub
+// on the channel (unary calls, Update streams, health). gRPC's own call
+// credentials would refuse the plaintext loopback channels tokens may use.
+class TokenInterceptor final : public grpc::experimental::Interceptor {
+ public:
+  explicit TokenInterceptor(const std::string* header) : header_(header) {}
+  void Intercept(grpc::experimental::InterceptorBatchMethods* methods) override {
+    if (methods->QueryInterceptionHookPoint(
+            grpc::experimental::InterceptionHookPoints::PRE_SEND_INITIAL_METADATA)) {
+      methods->GetSendInitialMetadata()->insert({"authorization", *header_});
+    }
+    methods->Proceed();
+  }
+
+ private:
+  const std::string* header_;
+};
+
+class TokenInterceptorFactory final : public grpc::experimental::ClientInterceptorFactoryInterface {
+ public:
+  explicit TokenInterceptorFactory(const std::string& token)
+      : header_(absl::StrCat("Bearer ", token)) {}
+  grpc::experimental::Interceptor* CreateClientInterceptor(
+      grpc::experimental::ClientRpcInfo*) override {
+    return new TokenInterceptor(&header_);
+  }
+
+ private:
+  const std::string header_;  // lives as long as the channel
+};
+
+absl::StatusOr<std::string> ReadWhole(const std::string& path, absl::string_view what) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream contents;
+  contents << in.rdbuf();
+  if (!in) return absl::InvalidArgumentError(absl::StrCat("cannot read the ", what, " ", path));
+  return contents.str();
+}
+
+}  // namespace
+
+absl::Status Client::LoadSecurityFiles(const SecurityFiles& files, Options* options) {
+  struct Pem {
+    const std::string& path;
+    std::string* out;
+    const char* what;
+  };
+  for (const Pem& pem : {Pem{files.tls_ca, &options->tls_ca_pem, "--tls_ca file"},
+                         Pem{files.tls_cert, &options->tls_cert_pem, "--tls_cert file"},
+                         Pem{files.tls_key, &options->tls_key_pem, "--tls_key file"}}) {
+    if (pem.path.empty()) continue;
+    absl::StatusOr<std::string> contents = ReadWhole(pem.path, pem.what);
+    if (!contents.ok()) return contents.status();
+    if (!absl::StrContains(*contents, "-----BEGIN ")) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("the ", pem.what, " ", pem.path, " holds no PEM block"));
+    }
+    *pem.out = *std::move(contents);
+    options->tls = true;
+  }
+  if (files.tls_cert.empty() != files.tls_key.empty()) {
+    return absl::InvalidArgumentError("--tls_cert and --tls_key go together");
+  }
+  if (!files.token_file.empty()) {
+    absl::StatusOr<std::string> contents = ReadWhole(files.token_file, "token file");
+    if (!contents.ok()) return contents.status();
+    const std::string first(absl::StripAsciiWhitespace(
+        absl::string_view(*contents).substr(0, contents->find('\n'))));
+    if (first.empty()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("the token file ", files.token_file, " is empty"));
+    }
+    options->token = first;
+  }
+  return absl::OkStatus();
+}
+
 std::unique_ptr<Client> Client::Connect(const std::string& target, const Options& options) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(-1);
@@ -36,7 +120,28 @@ std::unique_ptr<Client> Client::Connect(const std::string& target, const Options
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, min_ms);
   args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, min_ms);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, max_ms);
-  auto channel = grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+  std::shared_ptr<grpc::ChannelCredentials> credentials = grpc::InsecureChannelCredentials();
+  if (options.tls || !options.tls_ca_pem.empty() || !options.tls_cert_pem.empty()) {
+    grpc::SslCredentialsOptions ssl;
+    ssl.pem_root_certs = options.tls_ca_pem;
+    ssl.pem_cert_chain = options.tls_cert_pem;
+    ssl.pem_private_key = options.tls_key_pem;
+    credentials = grpc::SslCredentials(ssl);
+    if (!options.tls_server_name.empty()) {
+      args.SetSslTargetNameOverride(options.tls_server_name);
+    }
+  }
+  std::vector<std::unique_ptr<grpc::experimental::ClientInterceptorFactoryInterface>> interceptors;
+  if (!options.token.empty()) {
+    interceptors.push_back(std::make_unique<TokenInterceptorFactory>(options.token));
+  }
+  return Connect(grpc::experimental::CreateCustomChannelWithInterceptors(
+                     target, credentials, args, std::move(interceptors)),
+                 options);
+}
+
+std::unique_ptr<Client> Client::Connect(std::shared_ptr<grpc::Channel> channel,
+                                        const Options& options) {
   auto client = std::make_unique<Client>(v1::Estimators::NewStub(channel), options);
   client->channel_ = std::move(channel);
   return client;

@@ -61,14 +61,39 @@ class Client {
     // server restarts.
     absl::Duration min_reconnect_backoff = absl::Milliseconds(100);
     absl::Duration max_reconnect_backoff = absl::Seconds(2);
+
+    // Transport security and identity (docs/SECURITY.md). PEM contents, not
+    // paths: LoadSecurityFiles reads the files.
+    bool tls = false;          // TLS; implied by any of the three below
+    std::string tls_ca_pem;    // CA of the server's certificate (empty: system CAs)
+    std::string tls_cert_pem;  // this client's certificate chain, for mutual TLS
+    std::string tls_key_pem;   // and its private key
+    // The name the server's certificate must carry, when it is not the
+    // target's host (an IP address, say).
+    std::string tls_server_name;
+    // Sent as "authorization: Bearer TOKEN" with every call; empty: none.
+    std::string token;
   };
 
-  // A client over an insecure channel to `target` ("host:port" or
-  // "unix:PATH"). Connecting is lazy: the first call connects.
+  // Paths of the files behind Options' security fields; empty: not used.
+  struct SecurityFiles {
+    std::string tls_ca, tls_cert, tls_key;
+    std::string token_file;  // the token on its first line
+  };
+  // Reads `files` into `options`. InvalidArgument naming the file that
+  // cannot be read or that holds no PEM block (no token).
+  static absl::Status LoadSecurityFiles(const SecurityFiles& files, Options* options);
+
+  // A client over a channel to `target` ("host:port" or "unix:PATH"), with
+  // TLS and a token as `options` say. Connecting is lazy: the first call
+  // connects.
   static std::unique_ptr<Client> Connect(const std::string& target, const Options& options);
   static std::unique_ptr<Client> Connect(const std::string& target) {
     return Connect(target, Options());
   }
+  // A client over an existing channel (e.g. a server's in-process channel).
+  static std::unique_ptr<Client> Connect(std::shared_ptr<grpc::Channel> channel,
+                                         const Options& options);
   Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Options& options);
 
   v1::Estimators::StubInterface* stub() const { return stub_.get(); }

@@ -12,6 +12,8 @@ packages=(
   libabsl-dev libeigen3-dev libsqlite3-dev sqlite3
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
   libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev nlohmann-json3-dev
+  # tokens (SHA-256, constant-time compare) and the TLS tests' certificates
+  libssl-dev openssl
   # running as a system service: sd_notify (libsystemd), and systemd-analyze
   # to check the unit files
   libsystemd-dev systemd

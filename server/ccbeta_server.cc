@@ -6,17 +6,122 @@
 #include <grpcpp/security/server_credentials.h>
 #include <grpcpp/server_builder.h>
 
-#include <chrono>
+#include <openssl/bio.h>
+#include <openssl/pem.h>
+#include <openssl/x509.h>
 
+#include <chrono>
+#include <fstream>
+#include <sstream>
+
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "server/estimator/status_macros.h"
 
 namespace ccbeta {
+namespace {
+
+// Configuration errors are InvalidArgument: ccbetad exits 1 for them, 2
+// only for a refused database.
+absl::Status ConfigError(absl::string_view flag, absl::string_view why) {
+  return absl::InvalidArgumentError(absl::StrCat(flag, ": ", why));
+}
+
+absl::StatusOr<std::string> ReadPem(absl::string_view flag, const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream contents;
+  contents << in.rdbuf();
+  if (!in || contents.str().empty()) return ConfigError(flag, absl::StrCat("cannot read ", path));
+  return contents.str();
+}
+
+// The first certificate in `pem`, checked by OpenSSL, so that a bad file is
+// an error at start-up rather than a failed handshake later.
+absl::Status CheckPem(absl::string_view flag, const std::string& pem, bool is_key,
+                      const std::string& cert_pem_for_key) {
+  BIO* bio = BIO_new_mem_buf(pem.data(), static_cast<int>(pem.size()));
+  absl::Status status;
+  if (is_key) {
+    EVP_PKEY* key = PEM_read_bio_PrivateKey(bio, nullptr, nullptr, nullptr);
+    BIO* cert_bio =
+        BIO_new_mem_buf(cert_pem_for_key.data(), static_cast<int>(cert_pem_for_key.size()));
+    X509* cert = PEM_read_bio_X509(cert_bio, nullptr, nullptr, nullptr);
+    if (key == nullptr) {
+      status = ConfigError(flag, "not a PEM private key (or one with a passphrase)");
+    } else if (cert != nullptr && X509_check_private_key(cert, key) != 1) {
+      status = ConfigError(flag, "the key does not belong to the --tls_cert certificate");
+    }
+    X509_free(cert);
+    BIO_free(cert_bio);
+    EVP_PKEY_free(key);
+  } else {
+    X509* cert = PEM_read_bio_X509(bio, nullptr, nullptr, nullptr);
+    if (cert == nullptr) status = ConfigError(flag, "not a PEM certificate");
+    X509_free(cert);
+  }
+  BIO_free(bio);
+  return status;
+}
+
+absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> ListeningCredentials(
+    const ServerOptions& options) {
+  if (options.tls_cert.empty() != options.tls_key.empty()) {
+    return ConfigError("--tls_cert, --tls_key", "give both or neither");
+  }
+  if (options.tls_cert.empty()) {
+    if (!options.tls_client_ca.empty()) {
+      return ConfigError("--tls_client_ca", "needs --tls_cert and --tls_key");
+    }
+    return grpc::InsecureServerCredentials();
+  }
+  grpc::SslServerCredentialsOptions ssl;
+  grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
+  CCBETA_ASSIGN_OR_RETURN(pair.cert_chain, ReadPem("--tls_cert", options.tls_cert));
+  CCBETA_ASSIGN_OR_RETURN(pair.private_key, ReadPem("--tls_key", options.tls_key));
+  CCBETA_RETURN_IF_ERROR(CheckPem("--tls_cert", pair.cert_chain, false, ""));
+  CCBETA_RETURN_IF_ERROR(CheckPem("--tls_key", pair.private_key, true, pair.cert_chain));
+  ssl.pem_key_cert_pairs.push_back(std::move(pair));
+  if (!options.tls_client_ca.empty()) {
+    CCBETA_ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadPem("--tls_client_ca", options.tls_client_ca));
+    CCBETA_RETURN_IF_ERROR(CheckPem("--tls_client_ca", ssl.pem_root_certs, false, ""));
+    ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+  }
+  return grpc::SslServerCredentials(ssl);
+}
+
+bool IsLoopback(const std::string& listen) {
+  const size_t colon = listen.rfind(':');
+  const std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
+  return host == "localhost" || absl::StartsWith(host, "127.") || host == "[::1]";
+}
+
+}  // namespace
 
 absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOptions& options) {
   std::unique_ptr<CcbetaServer> s(new CcbetaServer());
   s->options_ = options;
+  // Every flag is checked before the database is touched.
+  CCBETA_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ServerCredentials> credentials,
+                          ListeningCredentials(options));
+  service::AccessPolicy access;
+  if (!options.tokens.empty()) {
+    absl::StatusOr<service::TokenTable> tokens = service::TokenTable::Load(options.tokens);
+    if (!tokens.ok()) return ConfigError("--tokens", tokens.status().message());
+    const bool unix_socket = absl::StartsWith(options.listen, "unix:");
+    if (options.tls_cert.empty() && !unix_socket) {
+      if (!options.allow_insecure_tokens) {
+        return ConfigError("--tokens", "tokens over plaintext TCP can be read on the network: "
+                                       "give --tls_cert and --tls_key, listen on a unix: socket, "
+                                       "or pass --allow_insecure_tokens (loopback only)");
+      }
+      if (!IsLoopback(options.listen)) {
+        s->warning_ = absl::StrCat("tokens cross the network in plaintext to ", options.listen,
+                                   " (--allow_insecure_tokens without TLS)");
+      }
+    }
+    access = service::AccessPolicy(*std::move(tokens));
+  }
   store::EstimatorStore::Options store_options;
   store_options.path = options.db;
   store_options.synchronous = options.synchronous;
@@ -59,6 +164,10 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   service::EstimatorsService::Options service_options;
   service_options.db_path = options.db;
   service_options.backup_dir = options.backup_dir;
+  service_options.access = std::move(access);
+  service_options.max_streams = options.max_streams;
+  service_options.max_queued_replies = options.max_batches_in_flight;
+  service_options.stalled_stream_timeout = options.stalled_stream_timeout;
   if (ServerMetrics* m = s->metrics_.get()) {
     service_options.on_batch = [m](absl::Duration apply, int pairs,
                                    service::EstimatorsService::BatchOutcome outcome) {
@@ -70,12 +179,21 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-  grpc::channelz::experimental::InitChannelzService();
+  // Channelz shows every connection's peer and is outside the service's
+  // access control: only on servers without tokens. (It is process-wide
+  // once on.)
+  if (options.tokens.empty()) grpc::channelz::experimental::InitChannelzService();
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &s->port_);
+  builder.AddListeningPort(options.listen, credentials, &s->port_);
   builder.RegisterService(s->service_.get());
   builder.SetMaxReceiveMessageSize(options.max_message_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);
+  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS,
+                             static_cast<int>(absl::ToInt64Milliseconds(options.keepalive_time)));
+  builder.AddChannelArgument(
+      GRPC_ARG_KEEPALIVE_TIMEOUT_MS,
+      static_cast<int>(absl::ToInt64Milliseconds(options.keepalive_timeout)));
+  builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
   s->server_ = builder.BuildAndStart();
   if (s->server_ == nullptr) {
     s->committer_->Stop().IgnoreError();
@@ -89,6 +207,10 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
 }
 
 CcbetaServer::~CcbetaServer() { Shutdown().IgnoreError(); }
+
+std::shared_ptr<grpc::Channel> CcbetaServer::InProcessChannel() {
+  return server_->InProcessChannel(grpc::ChannelArguments());
+}
 
 absl::Status CcbetaServer::Shutdown() {
   if (shut_down_ || server_ == nullptr) return absl::OkStatus();

@@ -34,9 +34,29 @@ struct ServerOptions {
   absl::Duration commit_interval = absl::Milliseconds(5);
   store::EstimatorStore::Synchronous synchronous = store::EstimatorStore::Synchronous::kFull;
   int max_message_bytes = 16 << 20;
+  size_t max_streams = 1024;           // Update, Scan and Watch streams at once
+  size_t max_batches_in_flight = 256;  // per Update stream, before it stops reading
+  absl::Duration stalled_stream_timeout = absl::Seconds(60);
+  // Keepalive pings to clients: a connection whose peer has vanished (no
+  // reply within keepalive_timeout) is closed and its streams end.
+  absl::Duration keepalive_time = absl::Seconds(30);
+  absl::Duration keepalive_timeout = absl::Seconds(10);
   EstimatorRegistry::Limits limits;
   absl::Duration shutdown_grace = absl::Seconds(5);
   std::string metrics_listen;  // host:port for Prometheus; empty: no metrics
+
+  // TLS: PEM files of the server's certificate (chain) and key. Both or
+  // neither; neither serves plaintext.
+  std::string tls_cert, tls_key;
+  // Mutual TLS: PEM file of the CA that signs client certificates. Clients
+  // without a certificate it verifies are refused in the handshake.
+  std::string tls_client_ca;
+  // A token file (server/service/access.h); empty: no tokens, every caller
+  // may do everything.
+  std::string tokens;
+  // Tokens over plaintext TCP cross the network readable: refused unless
+  // this is set (meant for loopback). Unix sockets need no TLS.
+  bool allow_insecure_tokens = false;
 };
 
 class CcbetaServer {
@@ -54,6 +74,14 @@ class CcbetaServer {
   // Tables and entries loaded at start-up.
   const std::string& startup_summary() const { return startup_summary_; }
 
+  // A channel to this server inside the process, past the transport's
+  // security (the watchdog's end-to-end health check).
+  std::shared_ptr<grpc::Channel> InProcessChannel();
+
+  // Anything worth a warning at start-up (e.g. tokens over plaintext TCP to
+  // a non-loopback address); empty if none.
+  const std::string& warning() const { return warning_; }
+
   // The orderly stop described above; returns the final commit's status.
   absl::Status Shutdown();
 
@@ -70,6 +98,7 @@ class CcbetaServer {
   int port_ = 0;
   bool shut_down_ = false;
   std::string startup_summary_;
+  std::string warning_;
 };
 
 }  // namespace ccbeta

@@ -1,9 +1,10 @@
 // ccbetad: the ccbeta estimator server.
 //
 //   ccbetad --listen=127.0.0.1:50051 --db=./ccbeta.db [--flagfile=FILE]
+//           [--tls_cert=F --tls_key=F [--tls_client_ca=F]] [--tokens=F]
 //
 // Exit codes: 0 after an orderly shutdown (SIGTERM or SIGINT), 1 when it
-// cannot start (address in use, bad flag), 2 when the database is refused
+// cannot start (address in use, bad flag, bad certificate or token file), 2 when the database is refused
 // (not SQLite, corrupt, not a ccbeta database, newer schema: the file is left
 // untouched), 3 when a commit fails in a way that leaves the disk in doubt.
 
@@ -38,10 +39,28 @@ ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest request or response, in byt
 ABSL_FLAG(uint64_t, max_entries_per_table, uint64_t{1} << 26,
           "largest table, in entries (64 bytes of memory each)");
 ABSL_FLAG(uint64_t, max_tables, 4096, "most tables");
+ABSL_FLAG(uint64_t, max_streams, 1024,
+          "most Update, Scan and Watch streams open at once (RESOURCE_EXHAUSTED beyond)");
+ABSL_FLAG(uint64_t, max_batches_in_flight, 256,
+          "batches an Update stream may have unanswered before the server stops reading it");
+ABSL_FLAG(absl::Duration, stalled_stream_timeout, absl::Seconds(60),
+          "an Update stream whose client takes no reply for this long is cancelled");
+ABSL_FLAG(absl::Duration, keepalive_time, absl::Seconds(30),
+          "ping an idle client connection this often; close it if no answer in 10 s");
 ABSL_FLAG(std::string, metrics_listen, "",
           "host:port to serve Prometheus metrics on (e.g. 127.0.0.1:9464); empty: none");
 ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
           "how long shutdown waits for streams to flush before cancelling them");
+ABSL_FLAG(std::string, tls_cert, "", "PEM file of the server's certificate chain: serve TLS");
+ABSL_FLAG(std::string, tls_key, "", "PEM file of the server's private key (with --tls_cert)");
+ABSL_FLAG(std::string, tls_client_ca, "",
+          "PEM file of the CA that signs client certificates: mutual TLS, every client must "
+          "present a certificate it verifies");
+ABSL_FLAG(std::string, tokens, "",
+          "token file: one 'TOKEN ROLE [TABLE-PREFIX]' per line, role read, write or admin "
+          "(docs/SECURITY.md); every call must then carry a token");
+ABSL_FLAG(bool, allow_insecure_tokens, false,
+          "allow --tokens over plaintext TCP (for loopback; unix sockets need no flag)");
 
 namespace {
 
@@ -57,24 +76,15 @@ void OnSignal(int) {
   (void)ignored;
 }
 
-// Where the server can reach itself: the listening address, with the port
-// it got and a wildcard host replaced by loopback.
-std::string SelfTarget(const std::string& listen, int port) {
-  if (listen.rfind("unix:", 0) == 0) return listen;
-  const size_t colon = listen.rfind(':');
-  std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
-  if (host == "0.0.0.0" || host.empty()) host = "127.0.0.1";
-  if (host == "[::]") host = "[::1]";
-  return absl::StrCat(host, ":", port);
-}
-
 // systemd's watchdog (WatchdogSec=): WATCHDOG=1 only while the server
-// answers its own health check end to end, a third of the interval apart,
-// so a server that hangs is restarted.
-void WatchSelf(const std::string& target, absl::Duration interval, absl::Notification* done) {
+// answers its own health check through gRPC, a third of the interval apart,
+// so a server that hangs is restarted. In process, so that it needs neither
+// the TLS client certificate nor a token.
+void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
+               absl::Notification* done) {
   ccbeta::Client::Options options;
   options.timeout = interval / 3;
-  auto self = ccbeta::Client::Connect(target, options);
+  auto self = ccbeta::Client::Connect(std::move(channel), options);
   while (!done->WaitForNotificationWithTimeout(interval / 3)) {
     absl::StatusOr<std::string> health = self->Health();
     if (health.ok() && *health == "SERVING") ccbeta::systemd::NotifyWatchdog();
@@ -96,7 +106,16 @@ int main(int argc, char** argv) {
   options.limits.max_entries_per_table = absl::GetFlag(FLAGS_max_entries_per_table);
   options.limits.max_tables = absl::GetFlag(FLAGS_max_tables);
   options.shutdown_grace = absl::GetFlag(FLAGS_shutdown_grace);
+  options.max_streams = absl::GetFlag(FLAGS_max_streams);
+  options.max_batches_in_flight = absl::GetFlag(FLAGS_max_batches_in_flight);
+  options.stalled_stream_timeout = absl::GetFlag(FLAGS_stalled_stream_timeout);
+  options.keepalive_time = absl::GetFlag(FLAGS_keepalive_time);
   options.metrics_listen = absl::GetFlag(FLAGS_metrics_listen);
+  options.tls_cert = absl::GetFlag(FLAGS_tls_cert);
+  options.tls_key = absl::GetFlag(FLAGS_tls_key);
+  options.tls_client_ca = absl::GetFlag(FLAGS_tls_client_ca);
+  options.tokens = absl::GetFlag(FLAGS_tokens);
+  options.allow_insecure_tokens = absl::GetFlag(FLAGS_allow_insecure_tokens);
   absl::StatusOr<ccbeta::store::EstimatorStore::Synchronous> sync =
       ccbeta::store::EstimatorStore::ParseSynchronous(absl::GetFlag(FLAGS_synchronous));
   if (!sync.ok()) {
@@ -104,8 +123,14 @@ int main(int argc, char** argv) {
     return 1;
   }
   options.synchronous = *sync;
-  if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0) {
-    std::fprintf(stderr, "ccbetad: --commit_interval and --max_message_bytes must be positive\n");
+  if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0 ||
+      options.max_streams == 0 || options.max_batches_in_flight == 0 ||
+      options.stalled_stream_timeout <= absl::ZeroDuration() ||
+      options.keepalive_time <= absl::ZeroDuration()) {
+    std::fprintf(stderr,
+                 "ccbetad: --commit_interval, --max_message_bytes, --max_streams, "
+                 "--max_batches_in_flight, --stalled_stream_timeout and --keepalive_time must be "
+                 "positive\n");
     return 1;
   }
 
@@ -130,8 +155,14 @@ int main(int argc, char** argv) {
   const std::string where = (*server)->port() != 0 && options.listen.rfind("unix:", 0) != 0
                               ? absl::StrCat(options.listen, " (port ", (*server)->port(), ")")
                               : options.listen;
-  std::fprintf(stderr, "ccbetad: serving on %s, database %s: %s\n", where.c_str(),
+  std::fprintf(stderr, "ccbetad: serving on %s%s, database %s: %s\n", where.c_str(),
+               options.tls_cert.empty()         ? ""
+               : options.tls_client_ca.empty() ? " (TLS)"
+                                               : " (mutual TLS)",
                options.db.c_str(), (*server)->startup_summary().c_str());
+  if (!(*server)->warning().empty()) {
+    std::fprintf(stderr, "ccbetad: warning: %s\n", (*server)->warning().c_str());
+  }
   if (!options.metrics_listen.empty()) {
     std::fprintf(stderr, "ccbetad: metrics on http://%s/metrics (port %d)\n",
                  options.metrics_listen.c_str(), (*server)->metrics_port());
@@ -143,8 +174,7 @@ int main(int argc, char** argv) {
   std::thread watchdog;
   if (const absl::Duration interval = ccbeta::systemd::WatchdogInterval();
       interval > absl::ZeroDuration()) {
-    watchdog = std::thread(WatchSelf, SelfTarget(options.listen, (*server)->port()), interval,
-                           &stop_watching);
+    watchdog = std::thread(WatchSelf, (*server)->InProcessChannel(), interval, &stop_watching);
   }
 
   char byte;

@@ -1,6 +1,7 @@
 add_subdirectory(estimator)
 add_subdirectory(store)
 add_subdirectory(service)
+add_subdirectory(security)
 add_subdirectory(client)
 add_subdirectory(sim)
 add_subdirectory(cli)

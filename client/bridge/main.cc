@@ -29,6 +29,13 @@
 #include "sim/learners/rule_names.h"
 
 ABSL_FLAG(std::string, server, "127.0.0.1:50051", "ccbetad: host:port or unix:PATH");
+ABSL_FLAG(std::string, tls_ca, "",
+          "PEM file of the CA that signed ccbetad's certificate: connect with TLS");
+ABSL_FLAG(std::string, tls_cert, "", "PEM file of this bridge's certificate, for mutual TLS");
+ABSL_FLAG(std::string, tls_key, "", "PEM file of this bridge's private key");
+ABSL_FLAG(std::string, tls_server_name, "",
+          "the name ccbetad's certificate must carry, if not the --server host");
+ABSL_FLAG(std::string, token_file, "", "file holding the bearer token to send to ccbetad");
 ABSL_FLAG(std::string, serial, "/dev/ttyUSB0", "the servo board's serial device");
 ABSL_FLAG(int, baud, 115200, "the serial line's baud rate (8N1, no flow control)");
 ABSL_FLAG(std::string, mouse, "/dev/input/mice",
@@ -122,7 +129,16 @@ int main(int argc, char** argv) {
   const std::string table = absl::GetFlag(FLAGS_table);
   std::string producer = absl::GetFlag(FLAGS_producer_id);
   if (producer.empty()) producer = absl::StrCat("bridge/", table);
-  auto client = Client::Connect(absl::GetFlag(FLAGS_server));
+  Client::Options client_options;
+  client_options.tls_server_name = absl::GetFlag(FLAGS_tls_server_name);
+  if (absl::Status s = Client::LoadSecurityFiles(
+          {absl::GetFlag(FLAGS_tls_ca), absl::GetFlag(FLAGS_tls_cert), absl::GetFlag(FLAGS_tls_key),
+           absl::GetFlag(FLAGS_token_file)},
+          &client_options);
+      !s.ok()) {
+    return Usage(std::string(s.message()));
+  }
+  auto client = Client::Connect(absl::GetFlag(FLAGS_server), client_options);
   // The table first: until ccbetad answers there is nothing to learn into.
   learners::RemoteQStore::Options q_options;
   q_options.fresh = absl::GetFlag(FLAGS_fresh);

@@ -199,6 +199,8 @@ std::string ProducerId() {
 struct Globals {
   std::string server = "127.0.0.1:50051";
   std::string timeout = "5s";
+  Client::SecurityFiles security;
+  std::string tls_server_name;
 };
 
 class Program {
@@ -275,6 +277,17 @@ int Program::Run(int argc, const char* const* argv) {
       ->capture_default_str();
   app.add_option("--timeout", globals.timeout, "deadline for every call, e.g. 5s, 500ms")
       ->capture_default_str();
+  // Files, never secrets on the command line (other users can read it in ps).
+  app.add_option("--tls_ca", globals.security.tls_ca,
+                 "PEM file of the CA that signed the server's certificate: connect with TLS");
+  app.add_option("--tls_cert", globals.security.tls_cert,
+                 "PEM file of this client's certificate, for mutual TLS");
+  app.add_option("--tls_key", globals.security.tls_key, "PEM file of this client's private key");
+  app.add_option("--tls_server_name", globals.tls_server_name,
+                 "the name the server's certificate must carry, if not the --server host");
+  if (const char* env = std::getenv("CCBETA_TOKEN_FILE")) globals.security.token_file = env;
+  app.add_option("--token_file", globals.security.token_file,
+                 "file holding the bearer token to send (env CCBETA_TOKEN_FILE)");
 
   std::string table, format = "table", by = "estimate", out_path, producer, key, duration = "0s";
   std::vector<std::string> keys, values;
@@ -406,7 +419,8 @@ int Program::Run(int argc, const char* const* argv) {
     std::string unknown;
     for (int i = 1; i < argc && unknown.empty(); ++i) {
       const std::string arg = argv[i];
-      if (arg == "--server" || arg == "--timeout") {
+      if (arg == "--server" || arg == "--timeout" || arg == "--tls_ca" || arg == "--tls_cert" ||
+          arg == "--tls_key" || arg == "--tls_server_name" || arg == "--token_file") {
         ++i;  // skip the option's value
       } else if (!arg.empty() && arg[0] != '-' && commands.count(arg) == 0) {
         unknown = arg;
@@ -428,6 +442,10 @@ int Program::Run(int argc, const char* const* argv) {
   }
   Client::Options options;
   options.timeout = timeout;
+  if (absl::Status s = Client::LoadSecurityFiles(globals.security, &options); !s.ok()) {
+    return Usage(s.message());
+  }
+  options.tls_server_name = globals.tls_server_name;
   client_ = Client::Connect(globals.server, options);
   if (inspecting) {
     absl::StatusOr<std::unique_ptr<TableSource>> file = FileSource(db);

@@ -5,11 +5,19 @@ target_include_directories(ccbeta_proto_convert PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_proto_convert PUBLIC ccbeta_proto ccbeta_estimator)
 ccbeta_warnings(ccbeta_proto_convert)
 
+# Tokens, roles and the rpc-to-role table (OpenSSL for SHA-256 and the
+# constant-time compare); no gRPC, so the fuzzers and tests link it alone.
+add_library(ccbeta_access access.cc)
+target_include_directories(ccbeta_access PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_access PUBLIC ccbeta_estimator absl::status absl::statusor
+                      absl::strings PRIVATE OpenSSL::Crypto)
+ccbeta_warnings(ccbeta_access)
+
 add_library(ccbeta_service
   status_convert.cc
   estimators_service.cc
 )
 target_include_directories(ccbeta_service PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_service PUBLIC ccbeta_proto_convert ccbeta_store
+target_link_libraries(ccbeta_service PUBLIC ccbeta_proto_convert ccbeta_store ccbeta_access
                       absl::synchronization absl::time)
 ccbeta_warnings(ccbeta_service)

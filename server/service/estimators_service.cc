@@ -22,7 +22,34 @@ grpc::Status Unavailable(absl::string_view why) {
   return grpc::Status(grpc::StatusCode::UNAVAILABLE, std::string(why));
 }
 
+// A stream refused before it started: finished at once.
+template <class Response>
+class RefusedWriter final : public grpc::ServerWriteReactor<Response> {
+ public:
+  explicit RefusedWriter(const absl::Status& why) { this->Finish(ToGrpcStatus(why)); }
+  void OnDone() override { delete this; }
+};
+template <class Request, class Response>
+class RefusedBidi final : public grpc::ServerBidiReactor<Request, Response> {
+ public:
+  explicit RefusedBidi(const absl::Status& why) { this->Finish(ToGrpcStatus(why)); }
+  void OnDone() override { delete this; }
+};
+
 }  // namespace
+
+// One of the service's max_streams slots, held by a stream's reactor for its
+// life (the reactor deletes itself in OnDone).
+class StreamSlot {
+ public:
+  explicit StreamSlot(EstimatorsService* service) : service_(service) {}
+  ~StreamSlot() { service_->ReleaseStream(); }
+  StreamSlot(const StreamSlot&) = delete;
+  StreamSlot& operator=(const StreamSlot&) = delete;
+
+ private:
+  EstimatorsService* const service_;
+};
 
 // ---------------------------------------------------------------------------
 // Update: one producer's session.
@@ -35,8 +62,32 @@ grpc::Status Unavailable(absl::string_view why) {
 // the stream through `OnDurable`.
 class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse> {
  public:
-  explicit UpdateReactor(EstimatorsService* service) : service_(service) {
+  // `grant` is the stream's token's (it outlives the service's calls). The
+  // caller has taken a stream slot for it.
+  UpdateReactor(EstimatorsService* service, grpc::CallbackServerContext* context,
+                const Grant* grant)
+      : service_(service), context_(context), grant_(grant), slot_(service) {
     StartRead(&request_);
+  }
+
+  // Ticker thread, under the service's sessions lock: true if a reply has
+  // waited for the client longer than `limit`. Then the reactor is pinned:
+  // OnDone waits (and so gRPC keeps the call's context) until
+  // CancelAndUnpin, which must follow with no lock held (TryCancel may run
+  // OnWriteDone on this thread).
+  bool PinIfStalled(absl::Time now, absl::Duration limit) ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    if (finished_ || in_flight_ == nullptr || now - write_started_ < limit || cancelled_stall_) {
+      return false;
+    }
+    cancelled_stall_ = true;
+    ++pins_;
+    return true;
+  }
+  void CancelAndUnpin() ABSL_LOCKS_EXCLUDED(mu_) {
+    context_->TryCancel();
+    absl::MutexLock lock(&mu_);
+    --pins_;
   }
 
   // Committer thread: this producer's durable seq is now `durable`.
@@ -72,7 +123,24 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   struct Pending {
     std::unique_ptr<v1::UpdateResponse> response;
     uint64_t hold_until = 0;  // durable mode: send once durable_ >= this
+    size_t bytes = 0;
   };
+
+  void EnqueueLocked(std::unique_ptr<v1::UpdateResponse> response, uint64_t hold_until)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    const size_t bytes = response->ByteSizeLong();
+    queued_bytes_ += bytes;
+    queue_.push_back({std::move(response), hold_until, bytes});
+  }
+  void ClearQueueLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    queue_.clear();
+    queued_bytes_ = 0;
+  }
+  // Too much waiting to go out to read another request.
+  bool QueueFullLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return queue_.size() >= service_->options_.max_queued_replies ||
+           queued_bytes_ >= service_->options_.max_queued_reply_bytes;
+  }
 
   void OnReadDone(bool ok) override {
     if (!ok) {  // the client half-closed, or the call is over
@@ -121,7 +189,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     durable_ = std::max(durable_, service_->registry_->DurableSeq(producer_));
     auto response = std::make_unique<v1::UpdateResponse>();
     response->mutable_opened()->set_last_applied_seq(service_->registry_->LastApplied(producer_));
-    queue_.push_back({std::move(response), 0});
+    EnqueueLocked(std::move(response), 0);
     ContinueReadingLocked();
     PumpLocked();
   }
@@ -161,12 +229,19 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     // Timed only for the metrics: nothing extra on the update path without them.
     const bool observed = static_cast<bool>(service_->options_.on_batch);
     const absl::Time apply_start = observed ? absl::Now() : absl::InfinitePast();
-    absl::StatusOr<EstimatorRegistry::Disposition> done = service_->registry_->ApplyBatch(
-        producer, batch.seq(), batch.table(),
-        absl::MakeConstSpan(reinterpret_cast<const uint64_t*>(batch.keys().data()),
-                            static_cast<size_t>(n)),
-        absl::MakeConstSpan(batch.values().data(), static_cast<size_t>(batch.values_size())),
-        outputs);
+    // A batch for a table outside the token's prefix is rejected like any
+    // other bad batch: nothing applied, the seq not used.
+    absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
+    absl::StatusOr<EstimatorRegistry::Disposition> done =
+        !allowed.ok() ? absl::StatusOr<EstimatorRegistry::Disposition>(std::move(allowed))
+                      : service_->registry_->ApplyBatch(
+                            producer, batch.seq(), batch.table(),
+                            absl::MakeConstSpan(
+                                reinterpret_cast<const uint64_t*>(batch.keys().data()),
+                                static_cast<size_t>(n)),
+                            absl::MakeConstSpan(batch.values().data(),
+                                                static_cast<size_t>(batch.values_size())),
+                            outputs);
     if (observed) {
       service_->options_.on_batch(
           absl::Now() - apply_start, n,
@@ -190,7 +265,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       hold = batch.seq();
     }
     absl::MutexLock lock(&mu_);
-    queue_.push_back({std::move(response), ack_when_durable_ ? hold : 0});
+    EnqueueLocked(std::move(response), ack_when_durable_ ? hold : 0);
     ContinueReadingLocked();
     PumpLocked();
   }
@@ -199,7 +274,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     absl::MutexLock lock(&mu_);
     in_flight_.reset();
     if (!ok) {  // the call is broken or cancelled: nothing more will go out
-      queue_.clear();
+      ClearQueueLocked();
       broken_ = true;
     }
     PumpLocked();
@@ -207,7 +282,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
 
   void OnCancel() override {
     absl::MutexLock lock(&mu_);
-    queue_.clear();
+    ClearQueueLocked();
     broken_ = true;
     PumpLocked();
   }
@@ -219,13 +294,18 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       producer = producer_;
     }
     if (!producer.empty()) service_->UnregisterSession(producer, this);
+    {
+      absl::MutexLock lock(&mu_);
+      auto unpinned = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return pins_ == 0; };
+      mu_.Await(absl::Condition(&unpinned));
+    }
     delete this;
   }
 
   // Reads the next request unless too many replies are waiting.
   void ContinueReadingLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     if (finishing_ || client_done_ || draining_) return;
-    if (queue_.size() >= service_->options_.max_queued_replies) {
+    if (QueueFullLocked()) {
       read_paused_ = true;
       return;
     }
@@ -238,7 +318,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     if (finishing_) return;
     finishing_ = true;
     final_status_ = std::move(status);
-    queue_.clear();
+    ClearQueueLocked();
     PumpLocked();
   }
 
@@ -247,12 +327,15 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     if (finished_ || in_flight_ != nullptr) return;
     if (!broken_ && !queue_.empty() && queue_.front().hold_until <= durable_) {
       in_flight_ = std::move(queue_.front().response);
+      queued_bytes_ -= queue_.front().bytes;
       queue_.pop_front();
       in_flight_->set_durable_seq(durable_);
       durable_sent_ = durable_;
+      write_started_ = absl::Now();
       StartWrite(in_flight_.get());
       if (read_paused_ && !draining_ &&
-          queue_.size() < service_->options_.max_queued_replies / 2) {
+          queue_.size() < service_->options_.max_queued_replies / 2 &&
+          queued_bytes_ < service_->options_.max_queued_reply_bytes / 2) {
         read_paused_ = false;
         StartRead(&request_);
       }
@@ -264,6 +347,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       in_flight_ = std::make_unique<v1::UpdateResponse>();
       in_flight_->set_durable_seq(durable_);
       durable_sent_ = durable_;
+      write_started_ = absl::Now();
       StartWrite(in_flight_.get());
       return;
     }
@@ -278,6 +362,9 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   }
 
   EstimatorsService* const service_;
+  grpc::CallbackServerContext* const context_;
+  const Grant* const grant_;
+  StreamSlot slot_;
   v1::UpdateRequest request_;  // one read at a time, owned by the read
 
   absl::Mutex mu_;
@@ -294,6 +381,10 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   bool draining_ ABSL_GUARDED_BY(mu_) = false;
   bool close_when_idle_ ABSL_GUARDED_BY(mu_) = false;
   bool finished_ ABSL_GUARDED_BY(mu_) = false;
+  bool cancelled_stall_ ABSL_GUARDED_BY(mu_) = false;
+  int pins_ ABSL_GUARDED_BY(mu_) = 0;
+  size_t queued_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the replies in queue_
+  absl::Time write_started_ ABSL_GUARDED_BY(mu_);
   grpc::Status final_status_ ABSL_GUARDED_BY(mu_);
 };
 
@@ -301,8 +392,9 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
 // Scan: pages of up to kScanPageEntries entries, one write at a time.
 class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
  public:
-  ScanReactor(EstimatorRegistry* registry, const v1::ScanRequest& request)
-      : registry_(registry),
+  ScanReactor(EstimatorsService* service, const v1::ScanRequest& request)
+      : registry_(service->registry_),
+        slot_(service),
         table_(request.table()),
         next_(request.start_key()),
         left_(request.limit() == 0 ? UINT64_MAX : request.limit()) {
@@ -341,6 +433,7 @@ class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
   void OnDone() override { delete this; }
 
   EstimatorRegistry* const registry_;
+  StreamSlot slot_;
   const std::string table_;
   uint64_t next_;
   uint64_t left_;
@@ -356,6 +449,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
  public:
   WatchReactor(EstimatorsService* service, const v1::WatchRequest& request)
       : service_(service),
+        slot_(service),
         table_(request.table()),
         keys_(request.keys().begin(), request.keys().end()),
         interval_(absl::Milliseconds(request.min_interval_ms() == 0
@@ -441,6 +535,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
   }
 
   EstimatorsService* const service_;
+  StreamSlot slot_;
   const std::string table_;
   const std::vector<uint64_t> keys_;
   const absl::Duration interval_;
@@ -463,6 +558,7 @@ EstimatorsService::EstimatorsService(EstimatorRegistry* registry,
                                      store::GroupCommitter* committer, const Options& options)
     : registry_(registry), committer_(committer), options_(options) {
   ticker_ = std::thread([this] {
+    absl::Time next_stall_check = absl::Now();
     while (true) {
       {
         absl::MutexLock lock(&watchers_mu_);
@@ -470,6 +566,12 @@ EstimatorsService::EstimatorsService(EstimatorRegistry* registry,
         if (watchers_mu_.AwaitWithTimeout(absl::Condition(&stop), absl::Milliseconds(5))) return;
       }
       TickWatchers();
+      // Stalls are checked a few times per timeout, at most every 100 ms.
+      if (absl::Now() >= next_stall_check) {
+        CancelStalledSessions();
+        next_stall_check = absl::Now() + std::max(absl::Milliseconds(100),
+                                                  options_.stalled_stream_timeout / 4);
+      }
     }
   });
 }
@@ -527,6 +629,29 @@ void EstimatorsService::UnregisterSession(const std::string& producer, UpdateRea
   if (it != sessions_.end() && it->second == reactor) sessions_.erase(it);
 }
 
+bool EstimatorsService::AcquireStream() {
+  if (streams_.fetch_add(1) < options_.max_streams) return true;
+  streams_.fetch_sub(1);
+  return false;
+}
+
+absl::Status EstimatorsService::TooManyStreams(size_t max) {
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "the server has ", max, " streams open, its --max_streams: try again later"));
+}
+
+void EstimatorsService::CancelStalledSessions() {
+  std::vector<UpdateReactor*> stalled;
+  {
+    absl::MutexLock lock(&sessions_mu_);
+    const absl::Time now = absl::Now();
+    for (auto& [producer, reactor] : sessions_) {
+      if (reactor->PinIfStalled(now, options_.stalled_stream_timeout)) stalled.push_back(reactor);
+    }
+  }
+  for (UpdateReactor* reactor : stalled) reactor->CancelAndUnpin();
+}
+
 void EstimatorsService::AddWatcher(WatchReactor* w) {
   absl::MutexLock lock(&watchers_mu_);
   watchers_.push_back(w);
@@ -543,6 +668,31 @@ void EstimatorsService::TickWatchers() {
   for (WatchReactor* w : watchers_) w->Tick(now);
 }
 
+absl::StatusOr<const Grant*> EstimatorsService::Admit(
+    grpc::CallbackServerContext* context, Rpc rpc,
+    std::optional<absl::string_view> table) const {
+  absl::string_view header;
+  const auto& metadata = context->client_metadata();
+  if (auto it = metadata.find("authorization"); it != metadata.end()) {
+    header = absl::string_view(it->second.data(), it->second.size());
+  }
+  absl::StatusOr<const Grant*> grant = options_.access.Authenticate(header);
+  if (!grant.ok()) return grant.status();
+  absl::Status allowed = table.has_value() ? AccessPolicy::Authorize(**grant, rpc, *table)
+                                           : AccessPolicy::AuthorizeRole(**grant, rpc);
+  if (!allowed.ok()) return allowed;
+  return grant;
+}
+
+bool EstimatorsService::Refused(grpc::CallbackServerContext* context,
+                                grpc::ServerUnaryReactor* reactor, Rpc rpc,
+                                absl::string_view table) const {
+  absl::StatusOr<const Grant*> grant = Admit(context, rpc, table);
+  if (grant.ok()) return false;
+  reactor->Finish(ToGrpcStatus(grant.status()));
+  return true;
+}
+
 void EstimatorsService::FinishWhenDurable(grpc::ServerUnaryReactor* reactor,
                                           grpc::Status status) {
   committer_->WhenDurable(committer_->Ticket(), [reactor, status](absl::Status durable) {
@@ -554,6 +704,7 @@ grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerCon
                                                          const v1::CreateTableRequest* request,
                                                          v1::Table* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kCreateTable, request->table().name())) return reactor;
   absl::StatusOr<TableConfig> config = ConfigFromProto(request->table());
   if (!config.ok()) {
     reactor->Finish(ToGrpcStatus(config.status()));
@@ -575,6 +726,7 @@ grpc::ServerUnaryReactor* EstimatorsService::GetTable(grpc::CallbackServerContex
                                                       const v1::GetTableRequest* request,
                                                       v1::Table* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kGetTable, request->name())) return reactor;
   absl::StatusOr<TableInfo> info = registry_->GetTable(request->name());
   if (info.ok()) TableToProto(*info, response);
   reactor->Finish(ToGrpcStatus(info.status()));
@@ -585,8 +737,14 @@ grpc::ServerUnaryReactor* EstimatorsService::ListTables(grpc::CallbackServerCont
                                                         const v1::ListTablesRequest*,
                                                         v1::ListTablesResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kListTables, "");
+  if (!grant.ok()) {
+    reactor->Finish(ToGrpcStatus(grant.status()));
+    return reactor;
+  }
   for (const TableInfo& info : registry_->ListTables()) {
-    TableToProto(info, response->add_tables());
+    // A token with a prefix sees only its own tables.
+    if ((*grant)->Covers(info.config.name)) TableToProto(info, response->add_tables());
   }
   reactor->Finish(grpc::Status::OK);
   return reactor;
@@ -596,6 +754,7 @@ grpc::ServerUnaryReactor* EstimatorsService::DeleteTable(grpc::CallbackServerCon
                                                          const v1::DeleteTableRequest* request,
                                                          v1::DeleteTableResponse*) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kDeleteTable, request->name())) return reactor;
   absl::Status status = registry_->DeleteTable(request->name());
   if (!status.ok()) {
     reactor->Finish(ToGrpcStatus(status));
@@ -609,6 +768,7 @@ grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerCont
                                                         const v1::ResetTableRequest* request,
                                                         v1::Table* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kResetTable, request->name())) return reactor;
   absl::StatusOr<TableInfo> info = registry_->ResetTable(request->name());
   if (!info.ok()) {
     reactor->Finish(ToGrpcStatus(info.status()));
@@ -620,14 +780,22 @@ grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerCont
 }
 
 grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse>* EstimatorsService::Update(
-    grpc::CallbackServerContext*) {
-  return new UpdateReactor(this);
+    grpc::CallbackServerContext* context) {
+  // The role is checked here, each batch's table as it comes.
+  absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kUpdate, std::nullopt);
+  if (!grant.ok()) return new RefusedBidi<v1::UpdateRequest, v1::UpdateResponse>(grant.status());
+  if (!AcquireStream()) {
+    return new RefusedBidi<v1::UpdateRequest, v1::UpdateResponse>(
+        TooManyStreams(options_.max_streams));
+  }
+  return new UpdateReactor(this, context, *grant);
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext* context,
                                                     const v1::LookupRequest* request,
                                                     v1::LookupResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kLookup, request->table())) return reactor;
   const absl::Span<const uint64_t> keys(
       reinterpret_cast<const uint64_t*>(request->keys().data()),
       static_cast<size_t>(request->keys_size()));
@@ -642,12 +810,24 @@ grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext*
 }
 
 grpc::ServerWriteReactor<v1::ScanResponse>* EstimatorsService::Scan(
-    grpc::CallbackServerContext*, const v1::ScanRequest* request) {
-  return new ScanReactor(registry_, *request);
+    grpc::CallbackServerContext* context, const v1::ScanRequest* request) {
+  if (absl::StatusOr<const Grant*> g = Admit(context, Rpc::kScan, request->table()); !g.ok()) {
+    return new RefusedWriter<v1::ScanResponse>(g.status());
+  }
+  if (!AcquireStream()) {
+    return new RefusedWriter<v1::ScanResponse>(TooManyStreams(options_.max_streams));
+  }
+  return new ScanReactor(this, *request);
 }
 
 grpc::ServerWriteReactor<v1::WatchResponse>* EstimatorsService::Watch(
-    grpc::CallbackServerContext*, const v1::WatchRequest* request) {
+    grpc::CallbackServerContext* context, const v1::WatchRequest* request) {
+  if (absl::StatusOr<const Grant*> g = Admit(context, Rpc::kWatch, request->table()); !g.ok()) {
+    return new RefusedWriter<v1::WatchResponse>(g.status());
+  }
+  if (!AcquireStream()) {
+    return new RefusedWriter<v1::WatchResponse>(TooManyStreams(options_.max_streams));
+  }
   auto* reactor = new WatchReactor(this, *request);
   if (shutting_down_.load()) {
     reactor->Finish(Unavailable("the server is shutting down"));
@@ -661,6 +841,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* c
                                                   const v1::SyncRequest* request,
                                                   v1::SyncResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kSync, "")) return reactor;
   if (!committer_->healthy()) {
     reactor->Finish(Unavailable("the server cannot write its database at the moment"));
     return reactor;
@@ -681,6 +862,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext
                                                      const v1::RestoreRequest* request,
                                                      v1::RestoreResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kRestore, request->table())) return reactor;
   std::vector<std::pair<uint64_t, EntryState>> entries;
   entries.reserve(static_cast<size_t>(request->entries_size()));
   for (const v1::Entry& e : request->entries()) {
@@ -744,6 +926,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Backup(grpc::CallbackServerContext*
                                                     const v1::BackupRequest* request,
                                                     v1::BackupResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
+  if (Refused(context, reactor, Rpc::kBackup, "")) return reactor;
   absl::StatusOr<std::string> target = ResolveBackupPath(options_.backup_dir, request->path());
   if (!target.ok()) {
     reactor->Finish(ToGrpcStatus(target.status()));

@@ -14,6 +14,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <thread>
 #include <unordered_map>
@@ -23,6 +24,7 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "server/service/access.h"
 #include "server/estimator/registry.h"
 #include "server/store/group_committer.h"
 
@@ -30,6 +32,7 @@ namespace ccbeta::service {
 
 class UpdateReactor;
 class WatchReactor;
+class ScanReactor;
 
 class EstimatorsService final : public v1::Estimators::CallbackService {
  public:
@@ -41,12 +44,23 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
     // Replies queued on one update stream before the server stops reading
     // it (a client that does not read its replies cannot grow the server).
     size_t max_queued_replies = 256;
+    // And bytes: replies can be large (a 16 MiB batch's results).
+    size_t max_queued_reply_bytes = 64 << 20;
+    // Streams (Update, Scan, Watch) open at once; more are refused with
+    // RESOURCE_EXHAUSTED.
+    size_t max_streams = 1024;
+    // An Update stream whose client has taken no reply for this long while
+    // one is waiting to go out is cancelled: a client that stops reading
+    // cannot hold the server's memory for ever.
+    absl::Duration stalled_stream_timeout = absl::Seconds(60);
     // A Watch of more entries than this must list its keys.
     uint64_t max_watch_entries = uint64_t{1} << 20;
     // Called on a gRPC thread after each update batch (for the metrics):
     // how long validating and applying it took, its pairs, and how it
     // ended. Must not block.
     std::function<void(absl::Duration apply, int pairs, BatchOutcome outcome)> on_batch;
+    // Who may call what (access.h); default: everyone, everything.
+    AccessPolicy access;
   };
 
   // `registry` and `committer` must outlive the service.
@@ -60,6 +74,8 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
 
   // Update streams open now.
   size_t open_sessions() const ABSL_LOCKS_EXCLUDED(sessions_mu_);
+  // Streams of every kind open now.
+  size_t open_streams() const { return streams_.load(); }
 
   // Shutting down: new update sessions and watches are refused with
   // UNAVAILABLE, open watches end, update streams read no more requests.
@@ -105,6 +121,8 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
  private:
   friend class UpdateReactor;
   friend class WatchReactor;
+  friend class ScanReactor;
+  friend class StreamSlot;
 
   // Makes `reactor` the session of `producer`, ending any older one with
   // ABORTED.
@@ -115,6 +133,20 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   void AddWatcher(WatchReactor* w) ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void RemoveWatcher(WatchReactor* w) ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void TickWatchers() ABSL_LOCKS_EXCLUDED(watchers_mu_);
+  void CancelStalledSessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
+  // Takes one of the max_streams slots: false if none is left. Every
+  // successful call is paired with ReleaseStream.
+  bool AcquireStream();
+  void ReleaseStream() { streams_.fetch_sub(1); }
+  static absl::Status TooManyStreams(size_t max);
+  // The caller's grant for `rpc` on `table` (nullopt: the role only):
+  // Unauthenticated or PermissionDenied when the call's token does not
+  // allow it.
+  absl::StatusOr<const Grant*> Admit(grpc::CallbackServerContext* context, Rpc rpc,
+                                     std::optional<absl::string_view> table) const;
+  // Admit, finishing `reactor` with the refusal: true if refused.
+  bool Refused(grpc::CallbackServerContext* context, grpc::ServerUnaryReactor* reactor, Rpc rpc,
+               absl::string_view table) const;
   // Finishes `reactor` once everything applied so far is durable.
   void FinishWhenDurable(grpc::ServerUnaryReactor* reactor, grpc::Status status);
 
@@ -122,6 +154,7 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   store::GroupCommitter* const committer_;
   const Options options_;
   std::atomic<bool> shutting_down_{false};
+  std::atomic<size_t> streams_{0};
 
   mutable absl::Mutex sessions_mu_;
   std::unordered_map<std::string, UpdateReactor*> sessions_ ABSL_GUARDED_BY(sessions_mu_);

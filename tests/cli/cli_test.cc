@@ -411,5 +411,60 @@ TEST(CliParseTest, ShapesAndKeys) {
   EXPECT_EQ(cli::ParseKey("1,2,3", {1024, 4}).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
+// A ccbetad with mutual TLS and tokens on its own socket, certificates made
+// by deploy/make-certs.sh: the CLI's --tls_* and --token_file options.
+TEST_F(CliTest, SpeaksMutualTlsAndSendsItsToken) {
+  const fs::path pki = *dir_ / "pki";
+  ASSERT_EQ(std::system(absl::StrCat("bash ", MAKE_CERTS, " ", pki.string(),
+                                     " --client robot >/dev/null")
+                            .c_str()),
+            0);
+  const fs::path tokens = *dir_ / "tokens";
+  std::ofstream(tokens) << "admin-token-0123456789 admin\nread-token-0123456789 read\n";
+  fs::permissions(tokens, fs::perms::owner_read | fs::perms::owner_write);
+  std::ofstream(*dir_ / "admin.token") << "admin-token-0123456789\n";
+  std::ofstream(*dir_ / "read.token") << "read-token-0123456789\n";
+  const std::string target = "unix:" + (*dir_ / "tls.sock").string();
+  testing::DaemonProcess daemon(
+      CCBETAD_PATH,
+      {"--listen=" + target, "--db=" + (*dir_ / "tls.db").string(),
+       "--tls_cert=" + (pki / "server.pem").string(), "--tls_key=" + (pki / "server.key").string(),
+       "--tls_client_ca=" + (pki / "ca.pem").string(), "--tokens=" + tokens.string()});
+  ASSERT_TRUE(daemon.Start());
+  const std::string tls = absl::StrCat("--tls_ca=", (pki / "ca.pem").string(),
+                                       " --tls_cert=", (pki / "robot.pem").string(),
+                                       " --tls_key=", (pki / "robot.key").string());
+  Client::Options admin;
+  ASSERT_TRUE(Client::LoadSecurityFiles({(pki / "ca.pem").string(), (pki / "robot.pem").string(),
+                                         (pki / "robot.key").string(),
+                                         (*dir_ / "admin.token").string()},
+                                        &admin)
+                  .ok());
+  ASSERT_TRUE(daemon.WaitServing(target, absl::Seconds(30), admin));
+
+  const std::string admin_token = " --token_file=" + (*dir_ / "admin.token").string();
+  Outcome r = Ccbeta(tls + admin_token + " create robot.q --shape 4x2", target);
+  EXPECT_EQ(r.exit, 0) << r.err;
+  r = Ccbeta(tls + admin_token + " tables --format csv", target);
+  EXPECT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("robot.q"), std::string::npos) << r.out;
+
+  r = Ccbeta(tls + " tables", target);  // no token
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("UNAUTHENTICATED"), std::string::npos) << r.err;
+  r = Ccbeta(tls + " --token_file=" + (*dir_ / "read.token").string() + " reset robot.q --yes",
+             target);
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("PERMISSION_DENIED: ResetTable needs the admin role"), std::string::npos)
+      << r.err;
+  r = Ccbeta("--tls_ca=" + (pki / "ca.pem").string() + admin_token + " tables", target);
+  EXPECT_EQ(r.exit, 1) << "no client certificate";
+  EXPECT_NE(r.err.find("UNAVAILABLE"), std::string::npos) << r.err;
+  r = Ccbeta(tls + " --token_file=" + (*dir_ / "missing").string() + " tables", target);
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("cannot read the token file"), std::string::npos) << r.err;
+  EXPECT_EQ(daemon.Stop(), 0);
+}
+
 }  // namespace
 }  // namespace ccbeta

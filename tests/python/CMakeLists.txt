@@ -4,5 +4,5 @@ add_test(NAME python_client_test
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_client.py)
 set_tests_properties(python_client_test PROPERTIES
   TIMEOUT 300
-  ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/client/python;CCBETAD=$<TARGET_FILE:ccbetad>;CCBETA_PY_EXAMPLE=${PROJECT_SOURCE_DIR}/client/python/examples/noisy_step.py"
+  ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/client/python;CCBETAD=$<TARGET_FILE:ccbetad>;CCBETA_PY_EXAMPLE=${PROJECT_SOURCE_DIR}/client/python/examples/noisy_step.py;MAKE_CERTS=${PROJECT_SOURCE_DIR}/deploy/make-certs.sh"
   DEPENDS ccbeta_python)

@@ -16,20 +16,23 @@ from ccbeta import CcbetaError, Client, fixed_rule
 
 CCBETAD = os.environ["CCBETAD"]
 EXAMPLE = os.environ["CCBETA_PY_EXAMPLE"]
+MAKE_CERTS = os.environ["MAKE_CERTS"]
 
 
 class Daemon:
-    def __init__(self, folder):
+    def __init__(self, folder, extra_args=(), **client_options):
         self.target = "unix:" + os.path.join(folder, "sock")
         self.args = [CCBETAD, "--listen=" + self.target,
-                     "--db=" + os.path.join(folder, "ccbeta.db"), "--commit_interval=2ms"]
+                     "--db=" + os.path.join(folder, "ccbeta.db"), "--commit_interval=2ms",
+                     *extra_args]
+        self.client_options = client_options
         self.process = None
 
     def start(self):
         self.process = subprocess.Popen(self.args, stderr=subprocess.DEVNULL)
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            probe = Client(self.target, timeout=0.5)  # a fresh channel each try
+            probe = Client(self.target, timeout=0.5, **self.client_options)  # a fresh channel
             try:
                 probe.list_tables()
                 return
@@ -159,6 +162,53 @@ class ClientTest(unittest.TestCase):
                              check=True, capture_output=True, text=True, timeout=120).stdout
         self.assertIn("ccBeta Q", out)
         self.assertEqual(len(out.strip().splitlines()), 1 + 20 + 2)
+
+
+class SecurityTest(unittest.TestCase):
+    """Mutual TLS and tokens, certificates made by deploy/make-certs.sh."""
+
+    def test_mutual_tls_and_tokens(self):
+        folder = tempfile.mkdtemp(prefix="ccbeta-py-tls-")
+        pki = os.path.join(folder, "pki")
+        subprocess.run(["bash", MAKE_CERTS, pki, "--client", "robot"], check=True,
+                       capture_output=True)
+        tokens = os.path.join(folder, "tokens")
+        with open(tokens, "w") as f:
+            f.write("write-token-0123456789 write py.\nread-token-0123456789 read\n")
+        os.chmod(tokens, 0o600)
+        tls = dict(tls_ca=os.path.join(pki, "ca.pem"), tls_cert=os.path.join(pki, "robot.pem"),
+                   tls_key=os.path.join(pki, "robot.key"))
+        daemon = Daemon(folder, ["--tls_cert=" + os.path.join(pki, "server.pem"),
+                                 "--tls_key=" + os.path.join(pki, "server.key"),
+                                 "--tls_client_ca=" + os.path.join(pki, "ca.pem"),
+                                 "--tokens=" + tokens],
+                        token="write-token-0123456789", **tls)
+        daemon.start()
+        try:
+            writer = Client(daemon.target, token="write-token-0123456789", **tls)
+            writer.create_table("py.q", shape=[4])
+            with writer.update_stream("py/secure") as stream:
+                stream.add_batch("py.q", [1, 1], [2.0, 4.0])
+                stream.drain(timeout=30, durable=True)
+            reader = Client(daemon.target, token="read-token-0123456789", **tls)
+            self.assertEqual(reader.lookup("py.q", [1])[0].count, 2)
+            with self.assertRaises(CcbetaError) as e:
+                reader.create_table("py.r", shape=[4])
+            self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)
+            with self.assertRaises(CcbetaError) as e:
+                writer.create_table("other", shape=[4])  # outside its prefix
+            self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)
+            with self.assertRaises(CcbetaError) as e:
+                Client(daemon.target, timeout=5, **tls).list_tables()
+            self.assertEqual(e.exception.code, grpc.StatusCode.UNAUTHENTICATED)
+            with self.assertRaises(CcbetaError) as e:  # no client certificate
+                Client(daemon.target, timeout=5, tls_ca=tls["tls_ca"],
+                       token="read-token-0123456789").list_tables()
+            self.assertEqual(e.exception.code, grpc.StatusCode.UNAVAILABLE)
+            for c in (writer, reader):
+                c.close()
+        finally:
+            self.assertEqual(daemon.stop(), 0)
 
 
 if __name__ == "__main__":

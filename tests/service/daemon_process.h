@@ -51,9 +51,10 @@ class DaemonProcess {
     return true;
   }
 
-  // Polls `target` with ListTables until it answers, at most `timeout`.
-  bool WaitServing(const std::string& target, absl::Duration timeout) {
-    Client::Options options;
+  // Polls `target` with ListTables until it answers, at most `timeout`;
+  // `options` for TLS and a token.
+  bool WaitServing(const std::string& target, absl::Duration timeout,
+                   Client::Options options = Client::Options()) {
     options.timeout = absl::Milliseconds(200);
     const absl::Time end = absl::Now() + timeout;
     while (absl::Now() < end) {

@@ -55,19 +55,73 @@ def reducing_rule():
     return pb.Rule(reducing=pb.ReducingRule())
 
 
-class Client:
-    """Typed calls, one per rpc. Each raises CcbetaError on failure."""
+class _TokenInterceptor(grpc.UnaryUnaryClientInterceptor, grpc.UnaryStreamClientInterceptor,
+                        grpc.StreamStreamClientInterceptor):
+    """Adds "authorization: Bearer TOKEN" to every call on the channel.
 
-    def __init__(self, target: str, timeout: float = 30.0):
+    gRPC's own call credentials refuse plaintext channels, which tokens may
+    use on loopback (ccbetad --allow_insecure_tokens) and unix sockets.
+    """
+
+    def __init__(self, token: str):
+        self._header = ("authorization", "Bearer " + token)
+
+    def _details(self, details):
+        return details._replace(metadata=list(details.metadata or []) + [self._header])
+
+    def intercept_unary_unary(self, continuation, details, request):
+        return continuation(self._details(details), request)
+
+    def intercept_unary_stream(self, continuation, details, request):
+        return continuation(self._details(details), request)
+
+    def intercept_stream_stream(self, continuation, details, request_iterator):
+        return continuation(self._details(details), request_iterator)
+
+
+def _read(path: Optional[str]) -> Optional[bytes]:
+    if path is None:
+        return None
+    with open(path, "rb") as f:
+        return f.read()
+
+
+class Client:
+    """Typed calls, one per rpc. Each raises CcbetaError on failure.
+
+    TLS: `tls_ca` is the PEM file of the CA that signed the server's
+    certificate (None with `tls=True`: the system's CAs); `tls_cert` and
+    `tls_key` are this client's, for mutual TLS; `tls_server_name` the name
+    the server's certificate must carry if not the target's host. `token` is
+    the bearer token to send with every call (docs/SECURITY.md).
+    """
+
+    def __init__(self, target: str, timeout: float = 30.0, *, tls: bool = False,
+                 tls_ca: Optional[str] = None, tls_cert: Optional[str] = None,
+                 tls_key: Optional[str] = None, tls_server_name: Optional[str] = None,
+                 token: Optional[str] = None):
         options = [("grpc.initial_reconnect_backoff_ms", 100),
                    ("grpc.min_reconnect_backoff_ms", 100),
                    ("grpc.max_reconnect_backoff_ms", 2000)]
-        self.channel = grpc.insecure_channel(target, options=options)
+        if (tls_cert is None) != (tls_key is None):
+            raise ValueError("tls_cert and tls_key go together")
+        if tls or tls_ca or tls_cert:
+            if tls_server_name:
+                options.append(("grpc.ssl_target_name_override", tls_server_name))
+            credentials = grpc.ssl_channel_credentials(
+                root_certificates=_read(tls_ca), private_key=_read(tls_key),
+                certificate_chain=_read(tls_cert))
+            self.channel = grpc.secure_channel(target, credentials, options=options)
+        else:
+            self.channel = grpc.insecure_channel(target, options=options)
+        self._raw_channel = self.channel
+        if token:
+            self.channel = grpc.intercept_channel(self.channel, _TokenInterceptor(token))
         self.stub = pb_grpc.EstimatorsStub(self.channel)
         self.timeout = timeout
 
     def close(self):
-        self.channel.close()
+        self._raw_channel.close()
 
     def create_table(self, name: str, shape: Sequence[int], rule=None,
                      initial_estimate: float = 0.0, description: str = ""):
