@@ -10,3 +10,16 @@ add_test(NAME faults.crash_campaign
          COMMAND ccbeta-crash-campaign --ccbetad=$<TARGET_FILE:ccbetad> --rounds=20)
 set_tests_properties(faults.crash_campaign PROPERTIES TIMEOUT 300
                      PASS_REGULAR_EXPRESSION "lost = 0, duplicated = 0, .*integrity failures = 0: ok")
+
+# Clients that stop reading, vanish mid-batch, or come and go by the thousand.
+add_executable(fault_client fault_client.cc)
+target_link_libraries(fault_client PRIVATE ccbeta_client absl::flags absl::flags_parse)
+ccbeta_warnings(fault_client)
+
+add_executable(client_faults_test client_faults_test.cc)
+target_link_libraries(client_faults_test PRIVATE ccbeta_client GTest::gtest_main)
+target_compile_definitions(client_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
+                           FAULT_CLIENT_PATH="$<TARGET_FILE:fault_client>")
+add_dependencies(client_faults_test ccbetad fault_client)
+ccbeta_warnings(client_faults_test)
+gtest_discover_tests(client_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

@@ -10,6 +10,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cstdlib>
 #include <string>
 #include <vector>
 
@@ -17,6 +18,26 @@
 #include "client/client.h"
 
 namespace ccbeta::testing {
+
+// Tests that read a process's resident memory: under AddressSanitizer, freed
+// memory sits in a quarantine of up to 256 MiB that looks like growth. This
+// shrinks it for the processes started from now on (ASAN_OPTIONS is
+// inherited); it does nothing in other builds.
+inline void ShrinkAsanQuarantine() {
+#if defined(__SANITIZE_ADDRESS__)
+  constexpr bool kAsan = true;
+#elif defined(__has_feature)
+  constexpr bool kAsan = __has_feature(address_sanitizer);
+#else
+  constexpr bool kAsan = false;
+#endif
+  if (!kAsan) return;
+  const char* old = std::getenv("ASAN_OPTIONS");
+  std::string options = old != nullptr ? old : "";
+  if (!options.empty()) options += ":";
+  options += "quarantine_size_mb=1:thread_local_quarantine_size_kb=64";
+  setenv("ASAN_OPTIONS", options.c_str(), 1);
+}
 
 class DaemonProcess {
  public:
