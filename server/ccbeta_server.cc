@@ -166,6 +166,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   service_options.backup_dir = options.backup_dir;
   service_options.access = std::move(access);
   service_options.max_streams = options.max_streams;
+  service_options.max_message_bytes = static_cast<size_t>(options.max_message_bytes);
   service_options.max_queued_replies = options.max_batches_in_flight;
   service_options.stalled_stream_timeout = options.stalled_stream_timeout;
   if (ServerMetrics* m = s->metrics_.get()) {

@@ -40,6 +40,13 @@ struct alignas(64) EntryState {
 
 static_assert(sizeof(EntryState) == 64, "EntryState must stay one cache line");
 
+// The largest magnitude of a value (a return), an initial estimate and a
+// restored estimate. Beyond it an update could overflow: D = z - Q is up to
+// twice it, D^2 must stay finite through ccBeta's sums even with k = 1 over
+// 2^64 updates (2^64 * (2e100)^2 < 1e308), and so must the variance. No
+// entry state can then become infinite or NaN.
+inline constexpr double kMaxMagnitude = 1e100;
+
 }  // namespace ccbeta
 
 #endif  // CCBETA_SERVER_ESTIMATOR_ENTRY_STATE_H_

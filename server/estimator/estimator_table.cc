@@ -9,15 +9,9 @@
 namespace ccbeta {
 namespace {
 
-constexpr uint64_t kExponentMask = 0x7ff0000000000000ULL;
-
-// True for NaN and +-Inf: the exponent bits are all ones. Written on the bits
-// so the scan over a batch is an integer OR-reduction the compiler vectorises.
-inline bool NonFinite(double value) {
-  uint64_t bits;
-  std::memcpy(&bits, &value, sizeof bits);
-  return (bits & kExponentMask) == kExponentMask;
-}
+// True for NaN, +-Inf and anything beyond kMaxMagnitude (written so that
+// NaN fails the comparison); a scan over a batch vectorises.
+inline bool OutOfBounds(double value) { return !(std::fabs(value) <= kMaxMagnitude); }
 
 constexpr size_t kPrefetchDistance = 8;
 
@@ -69,9 +63,10 @@ absl::StatusOr<EstimatorTable> EstimatorTable::Create(uint64_t entries, StepSize
   if (entries == 0) {
     return absl::InvalidArgumentError("a table needs at least one entry");
   }
-  if (NonFinite(initial_estimate)) {
+  if (OutOfBounds(initial_estimate)) {
     return absl::InvalidArgumentError(
-        absl::StrCat("initial_estimate must be finite, got ", initial_estimate));
+        absl::StrCat("initial_estimate must be finite and at most 1e100 in magnitude, got ",
+                     initial_estimate));
   }
   EntryArray states;
   try {
@@ -107,7 +102,7 @@ absl::Status EstimatorTable::Validate(absl::Span<const uint64_t> keys,
   bool any_non_finite = false;
   for (size_t i = 0; i < n; ++i) {
     max_key = std::max(max_key, keys[i]);
-    any_non_finite |= NonFinite(values[i]);
+    any_non_finite |= OutOfBounds(values[i]);
   }
   if (n > 0 && max_key >= size()) {
     for (size_t i = 0; i < n; ++i) {
@@ -118,9 +113,10 @@ absl::Status EstimatorTable::Validate(absl::Span<const uint64_t> keys,
   }
   if (any_non_finite) {
     for (size_t i = 0; i < n; ++i) {
-      if (NonFinite(values[i])) {
+      if (OutOfBounds(values[i])) {
         return absl::InvalidArgumentError(
-            absl::StrCat("value at index ", i, " is not finite (", values[i], ")"));
+            absl::StrCat("value at index ", i, " is ", values[i],
+                         ": values must be finite and at most 1e100 in magnitude"));
       }
     }
   }
@@ -157,9 +153,10 @@ absl::Status EstimatorTable::Restore(uint64_t key, const EntryState& state) {
     return absl::OutOfRangeError(
         absl::StrCat("key ", key, " is out of range: the table has ", size(), " entries"));
   }
-  if (NonFinite(state.estimate)) {
+  if (OutOfBounds(state.estimate)) {
     return absl::InvalidArgumentError(
-        absl::StrCat("restored estimate for key ", key, " is not finite"));
+        absl::StrCat("restored estimate for key ", key,
+                     " is not finite or beyond 1e100 in magnitude"));
   }
   entries_[key] = state;
   return absl::OkStatus();

@@ -251,6 +251,8 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
   }
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
+  // Would use a seq for nothing: a client bug, said so rather than hidden.
+  if (keys.empty()) return absl::InvalidArgumentError("a batch must hold at least one update");
   {
     absl::MutexLock table_lock(&t->mu);
     if (!t->cut_chunks.empty()) {
@@ -290,6 +292,10 @@ absl::Status EstimatorRegistry::RestoreEntries(
         return absl::InvalidArgumentError(
             absl::StrCat("entry for key ", key, " at index ", i, " has a non-finite number"));
       }
+    }
+    if (!(std::fabs(s.estimate) <= kMaxMagnitude)) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "entry for key ", key, " at index ", i, " has an estimate beyond 1e100 in magnitude"));
     }
   }
   ++t->version;

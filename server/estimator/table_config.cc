@@ -61,9 +61,10 @@ absl::Status ValidateTableConfig(const TableConfig& config, uint64_t max_entries
   if (absl::StatusOr<uint64_t> e = ShapeEntries(config.shape, max_entries); !e.ok()) {
     return e.status();
   }
-  if (!std::isfinite(config.initial_estimate)) {
+  if (!(std::fabs(config.initial_estimate) <= kMaxMagnitude)) {
     return absl::InvalidArgumentError(
-        absl::StrCat("initial_estimate must be finite, got ", config.initial_estimate));
+        absl::StrCat("initial_estimate must be finite and at most 1e100 in magnitude, got ",
+                     config.initial_estimate));
   }
   if (config.description.size() > kMaxDescriptionBytes) {
     return absl::InvalidArgumentError(absl::StrCat("description is ", config.description.size(),

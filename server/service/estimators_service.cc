@@ -22,6 +22,11 @@ grpc::Status Unavailable(absl::string_view why) {
   return grpc::Status(grpc::StatusCode::UNAVAILABLE, std::string(why));
 }
 
+// The most bytes a BatchResult for `n` updates can take: three packed
+// doubles and a packed varint of up to 10 bytes per update, tags, lengths
+// and the other fields.
+size_t ReplyBound(int n) { return 34 * static_cast<size_t>(n) + 128; }
+
 // A stream refused before it started: finished at once.
 template <class Response>
 class RefusedWriter final : public grpc::ServerWriteReactor<Response> {
@@ -229,9 +234,17 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     // Timed only for the metrics: nothing extra on the update path without them.
     const bool observed = static_cast<bool>(service_->options_.on_batch);
     const absl::Time apply_start = observed ? absl::Now() : absl::InfinitePast();
-    // A batch for a table outside the token's prefix is rejected like any
-    // other bad batch: nothing applied, the seq not used.
+    // A batch for a table outside the token's prefix, or one whose reply
+    // could not be sent, is rejected like any other bad batch: nothing
+    // applied, the seq not used.
     absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
+    if (allowed.ok() && ReplyBound(n) > service_->options_.max_message_bytes) {
+      allowed = absl::ResourceExhaustedError(absl::StrCat(
+          "a batch of ", n, " updates needs a reply of up to ", ReplyBound(n),
+          " bytes, more than the server's --max_message_bytes (",
+          service_->options_.max_message_bytes, "): send at most ",
+          (service_->options_.max_message_bytes - 128) / 34, " updates per batch"));
+    }
     absl::StatusOr<EstimatorRegistry::Disposition> done =
         !allowed.ok() ? absl::StatusOr<EstimatorRegistry::Disposition>(std::move(allowed))
                       : service_->registry_->ApplyBatch(

@@ -53,6 +53,9 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
     // one is waiting to go out is cancelled: a client that stops reading
     // cannot hold the server's memory for ever.
     absl::Duration stalled_stream_timeout = absl::Seconds(60);
+    // The server's largest message: a batch whose reply would be larger is
+    // refused before it is applied.
+    size_t max_message_bytes = 16 << 20;
     // A Watch of more entries than this must list its keys.
     uint64_t max_watch_entries = uint64_t{1} << 20;
     // Called on a gRPC thread after each update batch (for the metrics):

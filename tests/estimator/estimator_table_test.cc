@@ -1,5 +1,6 @@
 #include "server/estimator/estimator_table.h"
 
+#include <cmath>
 #include <cstring>
 #include <limits>
 #include <vector>
@@ -103,6 +104,44 @@ TEST(EstimatorTableTest, NonFiniteValueRejectsWholeBatchNamingIndex) {
     EXPECT_EQ(Snapshot(table), before);
     EXPECT_EQ(table.total_updates(), total);
   }
+}
+
+// Regression, found by the bad-input table: -1e308 then 1e308 made D
+// overflow to infinity, the entry's estimate became inf and its variance NaN,
+// and the database that held them could not be loaded again.
+TEST(EstimatorTableTest, HugeFiniteValuesThatWouldOverflowTheStateAreRejected) {
+  EstimatorTable table = WarmTable();
+  const std::vector<unsigned char> before = Snapshot(table);
+  for (double v : {1e308, -std::numeric_limits<double>::max(), std::nextafter(1e100, 1e101)}) {
+    const std::vector<uint64_t> keys = {4};
+    const std::vector<double> values = {v};
+    absl::Status s = table.Apply(keys, values);
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << v;
+    EXPECT_NE(s.message().find("at most 1e100"), std::string::npos) << s;
+  }
+  EXPECT_EQ(Snapshot(table), before);
+  EXPECT_EQ(EstimatorTable::Create(4, *FixedRule::Create(0.5), 1e101).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+// At the bound, with the rule most prone to overflow (raw errors, sums that
+// never decay), alternating extremes keep every number of the state finite.
+TEST(EstimatorTableTest, ValuesAtTheBoundKeepEveryNumberFinite) {
+  CcBetaRule::Params p;
+  p.k = 1.0;
+  p.normalisation = CcBetaRule::Normalisation::kRaw;
+  absl::StatusOr<EstimatorTable> table = EstimatorTable::Create(1, *CcBetaRule::Create(p), -1e100);
+  ASSERT_TRUE(table.ok());
+  std::vector<uint64_t> keys(10000, 0);
+  std::vector<double> values(keys.size());
+  for (size_t i = 0; i < values.size(); ++i) values[i] = i % 2 == 0 ? 1e100 : -1e100;
+  ASSERT_TRUE(table->Apply(keys, values).ok());
+  const EntryState& e = table->entry(0);
+  for (double v : {e.estimate, e.beta, e.cc, e.variance, e.rule_state[0], e.rule_state[1],
+                   e.rule_state[2]}) {
+    EXPECT_TRUE(std::isfinite(v)) << v;
+  }
+  EXPECT_EQ(e.count, 10000u);
 }
 
 TEST(EstimatorTableTest, KeyOutOfRangeRejectsWholeBatch) {

@@ -23,3 +23,9 @@ target_compile_definitions(client_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FIL
 add_dependencies(client_faults_test ccbetad fault_client)
 ccbeta_warnings(client_faults_test)
 gtest_discover_tests(client_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+# The bad-input table and the database files refused at start-up.
+add_executable(bad_input_test bad_input_test.cc)
+target_link_libraries(bad_input_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
+ccbeta_warnings(bad_input_test)
+gtest_discover_tests(bad_input_test DISCOVERY_TIMEOUT 60)

@@ -16,6 +16,7 @@
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
+#include "tests/service/last_applied.h"
 #include "tests/service/daemon_process.h"
 #include "tests/service/scrape.h"
 
@@ -99,17 +100,7 @@ class ClientFaultsTest : public ::testing::Test {
     ASSERT_TRUE(client_->CreateTable(spec).ok());
   }
   uint64_t LastApplied(const std::string& producer) {
-    grpc::ClientContext context;
-    auto stream = client_->stub()->Update(&context);
-    v1::UpdateRequest open;
-    open.mutable_open()->set_producer_id(producer);
-    v1::UpdateResponse opened;
-    EXPECT_TRUE(stream->Write(open) && stream->Read(&opened));
-    stream->WritesDone();
-    while (stream->Read(&opened)) {
-    }
-    EXPECT_TRUE(stream->Finish().ok());
-    return opened.opened().last_applied_seq();
+    return testing::LastApplied(client_->stub(), producer);
   }
 
   fs::path dir_;

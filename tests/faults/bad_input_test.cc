@@ -1,0 +1,407 @@
+// The bad-input table: every named bad request against a real server (in
+// process, unix socket, real SQLite file), each with the exact gRPC code it
+// must get, and a fingerprint of the whole server state (every table's
+// configuration, counters and entries, bit for bit, and the producers'
+// sequence numbers) taken before and after: a refused request changes
+// nothing. Then the files ccbetad must refuse at start-up, left untouched.
+
+#include <grpcpp/create_channel.h>
+#include <unistd.h>
+
+#include <cctype>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+#include "client/client.h"
+#include "gtest/gtest.h"
+#include "tests/service/last_applied.h"
+#include "server/ccbeta_server.h"
+#include "server/store/sqlite.h"
+
+namespace ccbeta {
+namespace {
+
+namespace fs = std::filesystem;
+using Code = grpc::StatusCode;
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+std::string Slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+class BadInputTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::path(::testing::TempDir()) /
+           ("bad_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_ / "backups");
+    options_.listen = "unix:" + (dir_ / "sock").string();
+    options_.db = (dir_ / "ccbeta.db").string();
+    options_.backup_dir = (dir_ / "backups").string();
+    options_.limits.max_entries_per_table = 1 << 16;
+    options_.limits.max_tables = 4;
+    options_.max_message_bytes = 1 << 20;
+  }
+  void TearDown() override {
+    client_.reset();
+    server_.reset();
+    fs::remove_all(dir_);
+  }
+  void Start() {
+    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
+    ASSERT_TRUE(server.ok()) << server.status();
+    server_ = std::move(*server);
+    grpc::ChannelArguments args;
+    args.SetMaxSendMessageSize(-1);  // the server's limit is what is tested
+    channel_ = grpc::CreateCustomChannel(options_.listen, grpc::InsecureChannelCredentials(), args);
+    client_ = std::make_unique<Client>(v1::Estimators::NewStub(channel_), Client::Options());
+  }
+
+  // Everything a bad request could change.
+  std::string Fingerprint() {
+    std::string f;
+    absl::StatusOr<std::vector<v1::Table>> tables = client_->ListTables();
+    EXPECT_TRUE(tables.ok());
+    for (const v1::Table& t : *tables) {
+      f += t.SerializeAsString();
+      EXPECT_TRUE(client_
+                      ->Scan(t.name(), 0, 0,
+                             [&](const v1::ScanResponse& page) { f += page.SerializeAsString(); })
+                      .ok());
+    }
+    for (const char* producer : {"p1", "bad", "stranger"}) {
+      absl::StrAppend(&f, producer, "=", LastApplied(producer), ";");
+    }
+    return f;
+  }
+  uint64_t LastApplied(const std::string& producer) {
+    return testing::LastApplied(client_->stub(), producer);
+  }
+
+  // Sends `requests` on one Update stream and returns how the last one
+  // ended: the stream's status if it failed, else the last reply's
+  // per-batch error code (OK for an applied or duplicate batch).
+  Code Stream(const std::vector<v1::UpdateRequest>& requests) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    auto stream = client_->stub()->Update(&context);
+    v1::UpdateResponse reply;
+    Code last = Code::OK;
+    for (const v1::UpdateRequest& r : requests) {
+      if (!stream->Write(r) || !stream->Read(&reply)) break;
+      last = reply.has_result() ? static_cast<Code>(reply.result().error_code()) : Code::OK;
+    }
+    stream->WritesDone();
+    while (stream->Read(&reply)) {
+    }
+    const grpc::Status status = stream->Finish();
+    return status.ok() ? last : status.error_code();
+  }
+  static v1::UpdateRequest Open(const std::string& producer) {
+    v1::UpdateRequest r;
+    r.mutable_open()->set_producer_id(producer);
+    return r;
+  }
+  static v1::UpdateRequest Batch(uint64_t seq, const std::string& table,
+                                 std::vector<uint64_t> keys, std::vector<double> values) {
+    v1::UpdateRequest r;
+    r.mutable_batch()->set_seq(seq);
+    r.mutable_batch()->set_table(table);
+    for (uint64_t k : keys) r.mutable_batch()->add_keys(k);
+    for (double v : values) r.mutable_batch()->add_values(v);
+    return r;
+  }
+  // A bad batch as producer "bad"'s first.
+  Code BadBatch(std::vector<uint64_t> keys, std::vector<double> values,
+                const std::string& table = "q") {
+    return Stream({Open("bad"), Batch(1, table, std::move(keys), std::move(values))});
+  }
+  static v1::Table Spec(const std::string& name, std::vector<uint32_t> shape = {16, 4}) {
+    v1::Table t;
+    t.set_name(name);
+    for (uint32_t d : shape) t.add_shape(d);
+    return t;
+  }
+  Code Create(const v1::Table& t) {
+    return static_cast<Code>(client_->CreateTable(t).status().code());
+  }
+  static Code C(const absl::Status& s) { return static_cast<Code>(s.code()); }
+
+  fs::path dir_;
+  ServerOptions options_;
+  std::unique_ptr<CcbetaServer> server_;
+  std::shared_ptr<grpc::Channel> channel_;
+  std::unique_ptr<Client> client_;
+};
+
+// Where two fingerprints part, briefly.
+std::string Difference(const std::string& a, const std::string& b) {
+  size_t i = 0;
+  while (i < a.size() && i < b.size() && a[i] == b[i]) ++i;
+  auto tail = [i](const std::string& s) {
+    std::string t;
+    for (char c : s.substr(i, 24)) t += std::isprint(static_cast<unsigned char>(c)) ? c : '.';
+    return t;
+  };
+  return absl::StrCat("sizes ", a.size(), " and ", b.size(), ", first difference at byte ", i,
+                      ": \"", tail(a), "\" then \"", tail(b), "\"");
+}
+
+struct BadInput {
+  std::string name;
+  Code expect;
+  std::function<Code()> call;
+};
+
+TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
+  Start();
+  // A server with history: four tables (the limit), three applied batches.
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  v1::Table fixed = Spec("f", {100});
+  fixed.mutable_rule()->mutable_fixed()->set_beta(0.25);
+  ASSERT_EQ(Create(fixed), Code::OK);
+  ASSERT_EQ(Create(Spec("r", {8})), Code::OK);
+  ASSERT_EQ(Create(Spec("s", {8})), Code::OK);
+  ASSERT_EQ(Stream({Open("p1"), Batch(1, "q", {0, 5, 63}, {1, 2, 3}),
+                    Batch(2, "f", {7, 7}, {0.5, -0.5}), Batch(3, "q", {5}, {4})}),
+            Code::OK);
+  ASSERT_TRUE(client_->Sync("").ok());
+
+  auto with_rule = [](auto&& set) {
+    v1::Table t = Spec("new");
+    set(t.mutable_rule());
+    return t;
+  };
+  const std::string long_name(64, 'a');
+  const std::vector<BadInput> cases = {
+      // --- update batches: a per-batch error, no seq used
+      {"NaN value", Code::INVALID_ARGUMENT, [&] { return BadBatch({1}, {kNaN}); }},
+      {"+Inf value", Code::INVALID_ARGUMENT, [&] { return BadBatch({1}, {kInf}); }},
+      {"-Inf value", Code::INVALID_ARGUMENT, [&] { return BadBatch({1}, {-kInf}); }},
+      {"NaN after good values", Code::INVALID_ARGUMENT,
+       [&] { return BadBatch({1, 2, 3}, {1, 2, kNaN}); }},
+      {"value whose error overflows (1e308 after -1e308)", Code::INVALID_ARGUMENT,
+       [&] { return BadBatch({4, 4}, {-1e308, 1e308}); }},
+      {"largest double", Code::INVALID_ARGUMENT,
+       [&] { return BadBatch({4}, {std::numeric_limits<double>::max()}); }},
+      {"key one past the end", Code::OUT_OF_RANGE, [&] { return BadBatch({64}, {1}); }},
+      {"key 2^64-1", Code::OUT_OF_RANGE, [&] { return BadBatch({UINT64_MAX}, {1}); }},
+      {"bad key after good keys", Code::OUT_OF_RANGE,
+       [&] { return BadBatch({1, 2, 1000}, {1, 1, 1}); }},
+      {"more keys than values", Code::INVALID_ARGUMENT, [&] { return BadBatch({1, 2}, {1}); }},
+      {"more values than keys", Code::INVALID_ARGUMENT, [&] { return BadBatch({1}, {1, 2}); }},
+      {"empty batch", Code::INVALID_ARGUMENT, [&] { return BadBatch({}, {}); }},
+      {"batch for an unknown table", Code::NOT_FOUND, [&] { return BadBatch({1}, {1}, "nope"); }},
+      {"batch with no table name", Code::NOT_FOUND, [&] { return BadBatch({1}, {1}, ""); }},
+      {"seq gap (3 before 1)", Code::OUT_OF_RANGE,
+       [&] { return Stream({Open("bad"), Batch(3, "q", {1}, {1})}); }},
+      {"seq 0", Code::INVALID_ARGUMENT, [&] { return Stream({Open("bad"), Batch(0, "q", {1}, {1})}); }},
+      {"unknown producer resuming at seq 5", Code::OUT_OF_RANGE,
+       [&] { return Stream({Open("stranger"), Batch(5, "q", {1}, {1})}); }},
+      {"replay of an applied seq (a duplicate: acknowledged, not applied)", Code::OK,
+       [&] { return Stream({Open("p1"), Batch(2, "q", {1}, {100})}); }},
+      {"batch over --max_message_bytes (the stream ends)", Code::RESOURCE_EXHAUSTED,
+       [&] {
+         std::vector<uint64_t> keys(120000, 1);  // 1.08 MB
+         return BadBatch(keys, std::vector<double>(keys.size(), 1.0));
+       }},
+      {"batch whose reply would exceed --max_message_bytes", Code::RESOURCE_EXHAUSTED,
+       [&] {
+         std::vector<uint64_t> keys(40000, 1);  // a 360 kB request, a 1.4 MB reply
+         return BadBatch(keys, std::vector<double>(keys.size(), 1.0));
+       }},
+      // --- the session protocol: the stream ends
+      {"batch before open", Code::FAILED_PRECONDITION,
+       [&] { return Stream({Batch(1, "q", {1}, {1})}); }},
+      {"session opened twice", Code::FAILED_PRECONDITION,
+       [&] { return Stream({Open("bad"), Open("bad")}); }},
+      {"request with neither open nor batch", Code::INVALID_ARGUMENT,
+       [&] { return Stream({Open("bad"), v1::UpdateRequest()}); }},
+      {"empty producer_id", Code::INVALID_ARGUMENT, [&] { return Stream({Open("")}); }},
+      {"producer_id of 129 bytes", Code::INVALID_ARGUMENT,
+       [&] { return Stream({Open(std::string(129, 'p'))}); }},
+      // --- table names and configurations
+      {"empty table name", Code::INVALID_ARGUMENT, [&] { return Create(Spec("")); }},
+      {"table name of 64 bytes", Code::INVALID_ARGUMENT, [&] { return Create(Spec(long_name)); }},
+      {"SQL in a table name", Code::INVALID_ARGUMENT,
+       [&] { return Create(Spec("q'; DROP TABLE tables; --")); }},
+      {"unicode table name", Code::INVALID_ARGUMENT, [&] { return Create(Spec("q\xc3\xa9")); }},
+      {"table name with a NUL", Code::INVALID_ARGUMENT,
+       [&] { return Create(Spec(std::string("q\0x", 3))); }},
+      {"uppercase table name", Code::INVALID_ARGUMENT, [&] { return Create(Spec("Q")); }},
+      {"empty shape", Code::INVALID_ARGUMENT, [&] { return Create(Spec("new", {})); }},
+      {"zero dimension", Code::INVALID_ARGUMENT, [&] { return Create(Spec("new", {16, 0})); }},
+      {"more entries than --max_entries_per_table", Code::RESOURCE_EXHAUSTED,
+       [&] { return Create(Spec("new", {1 << 16, 2})); }},
+      {"shape whose product overflows 64 bits", Code::RESOURCE_EXHAUSTED,
+       [&] { return Create(Spec("new", {UINT32_MAX, UINT32_MAX, UINT32_MAX})); }},
+      {"ccbeta k = 1.5", Code::INVALID_ARGUMENT,
+       [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_ccbeta()->set_k(1.5); })); }},
+      {"ccbeta k = NaN", Code::INVALID_ARGUMENT,
+       [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_ccbeta()->set_k(kNaN); })); }},
+      {"ccbeta min_beta > max_beta", Code::INVALID_ARGUMENT,
+       [&] {
+         return Create(with_rule([](v1::Rule* r) {
+           r->mutable_ccbeta()->set_min_beta(0.5);
+           r->mutable_ccbeta()->set_max_beta(0.1);
+         }));
+       }},
+      {"ccbeta max_beta = 2", Code::INVALID_ARGUMENT,
+       [&] {
+         return Create(with_rule([](v1::Rule* r) { r->mutable_ccbeta()->set_max_beta(2); }));
+       }},
+      {"fixed beta 0", Code::INVALID_ARGUMENT,
+       [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_fixed()->set_beta(0); })); }},
+      {"fixed beta -Inf", Code::INVALID_ARGUMENT,
+       [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_fixed()->set_beta(-kInf); })); }},
+      {"NaN initial estimate", Code::INVALID_ARGUMENT,
+       [&] {
+         v1::Table t = Spec("new");
+         t.set_initial_estimate(kNaN);
+         return Create(t);
+       }},
+      {"description of 1025 bytes", Code::INVALID_ARGUMENT,
+       [&] {
+         v1::Table t = Spec("new");
+         t.set_description(std::string(1025, 'd'));
+         return Create(t);
+       }},
+      {"existing name, other configuration", Code::ALREADY_EXISTS,
+       [&] { return Create(Spec("q", {8, 8})); }},
+      {"one table more than --max_tables", Code::RESOURCE_EXHAUSTED,
+       [&] { return Create(Spec("new")); }},
+      // --- the other rpcs
+      {"GetTable of an unknown table", Code::NOT_FOUND,
+       [&] { return static_cast<Code>(client_->GetTable("nope").status().code()); }},
+      {"DeleteTable of an unknown table", Code::NOT_FOUND,
+       [&] { return C(client_->DeleteTable("nope")); }},
+      {"ResetTable of an unknown table", Code::NOT_FOUND,
+       [&] { return C(client_->ResetTable("nope").status()); }},
+      {"Lookup past the end", Code::OUT_OF_RANGE,
+       [&] { return C(client_->Lookup("q", {1, 64}).status()); }},
+      {"Lookup of an unknown table", Code::NOT_FOUND,
+       [&] { return C(client_->Lookup("nope", {1}).status()); }},
+      {"Lookup over --max_message_bytes", Code::RESOURCE_EXHAUSTED,
+       [&] { return C(client_->Lookup("q", std::vector<uint64_t>(200000, 1)).status()); }},
+      {"Scan from past the end", Code::OUT_OF_RANGE,
+       [&] { return C(client_->Scan("q", 64, 0, [](const v1::ScanResponse&) {})); }},
+      {"Watch of an unknown table", Code::NOT_FOUND,
+       [&] {
+         v1::WatchRequest w;
+         w.set_table("nope");
+         return C(client_->Watch(w, absl::Seconds(2), [](const v1::WatchResponse&) {
+           return false;
+         }));
+       }},
+      {"Restore of a NaN estimate", Code::INVALID_ARGUMENT,
+       [&] {
+         v1::Entry e;
+         e.set_key(1);
+         e.set_estimate(kNaN);
+         return C(client_->Restore("q", {e}).status());
+       }},
+      {"Restore past the end", Code::OUT_OF_RANGE,
+       [&] {
+         absl::StatusOr<std::vector<v1::Entry>> e = client_->Lookup("q", {1});
+         (*e)[0].set_key(64);
+         return C(client_->Restore("q", *e).status());
+       }},
+      {"Restore with one bad entry among good ones", Code::INVALID_ARGUMENT,
+       [&] {
+         absl::StatusOr<std::vector<v1::Entry>> e = client_->Lookup("q", {0, 5});
+         (*e)[0].set_estimate(42);
+         (*e)[1].set_beta(kNaN);
+         return C(client_->Restore("q", *e).status());
+       }},
+      {"Backup path leaving the folder", Code::INVALID_ARGUMENT,
+       [&] { return C(client_->Backup("../escape.db").status()); }},
+      {"Backup to an absolute path", Code::INVALID_ARGUMENT,
+       [&] { return C(client_->Backup("/tmp/escape.db").status()); }},
+  };
+  ASSERT_GE(cases.size(), 30u);
+  const std::string before = Fingerprint();
+  for (const BadInput& c : cases) {
+    EXPECT_EQ(c.call(), c.expect) << c.name;
+    const std::string after = Fingerprint();
+    EXPECT_TRUE(after == before) << c.name << " changed the server's state: "
+                                 << Difference(before, after);
+  }
+  // And across a restart: nothing of it reached the disk either.
+  client_.reset();
+  ASSERT_TRUE(server_->Shutdown().ok());
+  server_.reset();
+  Start();
+  EXPECT_TRUE(Fingerprint() == before) << "the state on disk differs";
+  std::printf("bad input: %zu named cases, each with its code, none changed anything\n",
+              cases.size());
+}
+
+// --- files ccbetad must refuse at start-up, untouched ---
+
+TEST_F(BadInputTest, StartRefusesBadDatabaseFilesAndLeavesThemUntouched) {
+  // A real database, then damaged copies of it.
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  client_.reset();
+  ASSERT_TRUE(server_->Shutdown().ok());
+  server_.reset();
+  const std::string good = Slurp(options_.db);
+  ASSERT_GT(good.size(), 8192u);
+
+  const fs::path newer = dir_ / "newer.db";
+  fs::copy_file(options_.db, newer);
+  {
+    store::Database::Options o;
+    auto db = store::Database::Open(newer.string(), o);
+    ASSERT_TRUE(db.ok());
+    ASSERT_TRUE((*db)->Exec("PRAGMA user_version=99").ok());
+  }
+  // Each is refused with FailedPrecondition (ccbetad exits 2), naming why.
+  const struct {
+    std::string name, contents;
+    fs::path path;
+    std::string why;
+  } cases[] = {
+      {"truncated to half", good.substr(0, good.size() / 2), dir_ / "half.db", "it is corrupt"},
+      {"truncated to 100 bytes", good.substr(0, 100), dir_ / "short.db", "it is corrupt"},
+      {"garbage", std::string(65536, '\x5a'), dir_ / "garbage.db", "not an SQLite database"},
+      {"SQLite header then garbage",
+       "SQLite format 3" + std::string(1, '\0') + std::string(8192, '\x01'), dir_ / "header.db",
+       "it is corrupt"},
+      {"a SQLite database that is not ccbeta's", "", dir_ / "other.db", "but not a ccbeta one"},
+      {"a newer schema version", "", newer, "is newer than this ccbetad's"},
+  };
+  {
+    store::Database::Options o;
+    auto other = store::Database::Open((dir_ / "other.db").string(), o);
+    ASSERT_TRUE(other.ok());
+    ASSERT_TRUE((*other)->Exec("CREATE TABLE notes(x TEXT); INSERT INTO notes VALUES('hi')").ok());
+  }
+  for (const auto& c : cases) {
+    if (!c.contents.empty()) std::ofstream(c.path, std::ios::binary) << c.contents;
+    const std::string bytes = Slurp(c.path);
+    ServerOptions o = options_;
+    o.db = c.path.string();
+    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(o);
+    ASSERT_FALSE(server.ok()) << c.name;
+    EXPECT_EQ(server.status().code(), absl::StatusCode::kFailedPrecondition)
+        << c.name << ": " << server.status();
+    EXPECT_NE(server.status().message().find(c.why), std::string::npos)
+        << c.name << ": " << server.status();
+    EXPECT_EQ(Slurp(c.path), bytes) << c.name << ": the file was changed";
+    EXPECT_FALSE(fs::exists(c.path.string() + "-wal") && fs::file_size(c.path.string() + "-wal") > 0)
+        << c.name;
+  }
+}
+
+}  // namespace
+}  // namespace ccbeta
