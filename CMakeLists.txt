@@ -35,6 +35,10 @@ if(CCBETA_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
                       -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
+  if(CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    # Coverage for the libFuzzer targets in tests/fuzz (no fuzzer runtime).
+    add_compile_options(-fsanitize=fuzzer-no-link)
+  endif()
 endif()
 
 # Warnings as errors on project code only (dependencies' headers are system headers).

@@ -155,6 +155,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
       m->OnCommit(c);
     };
   }
+  committer_options.on_health = [raw](bool healthy) { raw->SetDiskHealthy(healthy); };
   s->committer_ = std::make_unique<store::GroupCommitter>(
       s->registry_.get(), s->store_.get(), committer_options,
       [raw](const std::vector<std::pair<std::string, uint64_t>>& producers) {
@@ -201,13 +202,21 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
     return absl::UnavailableError(absl::StrCat("cannot listen on ", options.listen));
   }
   if (options.listen.rfind("unix:", 0) == 0) s->port_ = 0;  // gRPC reports 1 for sockets
-  if (grpc::HealthCheckServiceInterface* health = s->server_->GetHealthCheckService()) {
-    health->SetServingStatus(true);
+  {
+    absl::MutexLock lock(&s->health_mu_);
+    s->health_ = s->server_->GetHealthCheckService();
+    if (s->health_ != nullptr) s->health_->SetServingStatus(s->disk_healthy_);
   }
   return s;
 }
 
 CcbetaServer::~CcbetaServer() { Shutdown().IgnoreError(); }
+
+void CcbetaServer::SetDiskHealthy(bool healthy) {
+  absl::MutexLock lock(&health_mu_);
+  disk_healthy_ = healthy;
+  if (health_ != nullptr) health_->SetServingStatus(healthy);
+}
 
 std::shared_ptr<grpc::Channel> CcbetaServer::InProcessChannel() {
   return server_->InProcessChannel(grpc::ChannelArguments());
@@ -216,8 +225,10 @@ std::shared_ptr<grpc::Channel> CcbetaServer::InProcessChannel() {
 absl::Status CcbetaServer::Shutdown() {
   if (shut_down_ || server_ == nullptr) return absl::OkStatus();
   shut_down_ = true;
-  if (grpc::HealthCheckServiceInterface* health = server_->GetHealthCheckService()) {
-    health->SetServingStatus(false);
+  {
+    absl::MutexLock lock(&health_mu_);
+    if (health_ != nullptr) health_->SetServingStatus(false);
+    health_ = nullptr;  // the committer's reports change nothing any more
   }
   // No scrape may run into a service being torn down. The hooks stay valid:
   // the counters live until this object goes.

@@ -11,6 +11,7 @@
 #ifndef CCBETA_SERVER_CCBETA_SERVER_H_
 #define CCBETA_SERVER_CCBETA_SERVER_H_
 
+#include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/server.h>
 
 #include <memory>
@@ -18,6 +19,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "server/estimator/registry.h"
 #include "server/metrics.h"
@@ -99,6 +101,13 @@ class CcbetaServer {
   bool shut_down_ = false;
   std::string startup_summary_;
   std::string warning_;
+
+  // Health is NOT_SERVING while the committer cannot persist (a full disk)
+  // and once shutting down. The committer's thread reports the former.
+  void SetDiskHealthy(bool healthy) ABSL_LOCKS_EXCLUDED(health_mu_);
+  absl::Mutex health_mu_;
+  grpc::HealthCheckServiceInterface* health_ ABSL_GUARDED_BY(health_mu_) = nullptr;
+  bool disk_healthy_ ABSL_GUARDED_BY(health_mu_) = true;
 };
 
 }  // namespace ccbeta

@@ -86,8 +86,9 @@ void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
   options.timeout = interval / 3;
   auto self = ccbeta::Client::Connect(std::move(channel), options);
   while (!done->WaitForNotificationWithTimeout(interval / 3)) {
-    absl::StatusOr<std::string> health = self->Health();
-    if (health.ok() && *health == "SERVING") ccbeta::systemd::NotifyWatchdog();
+    // Any answer will do: NOT_SERVING while the disk is full is a server
+    // that is alive and waiting for space, which a restart would not help.
+    if (self->Health().ok()) ccbeta::systemd::NotifyWatchdog();
   }
 }
 

@@ -86,8 +86,9 @@ absl::StatusOr<Role> ParseRole(absl::string_view name) {
   if (name == "read") return Role::kRead;
   if (name == "write") return Role::kWrite;
   if (name == "admin") return Role::kAdmin;
+  // Not echoed: a line with its fields swapped would put the token here.
   return absl::InvalidArgumentError(
-      absl::StrCat("unknown role \"", name, "\": read, write or admin"));
+      absl::StrCat("the second field (", name.size(), " characters) is not a role: read, write or admin"));
 }
 
 }  // namespace

@@ -105,6 +105,7 @@ absl::Status GroupCommitter::CommitOnce() {
   const absl::Time write_start = observed ? absl::Now() : absl::InfinitePast();
   absl::Status status = cut_.empty() ? absl::OkStatus() : store_->Write(cut_);
   std::vector<Waiter> ready;
+  bool recovered = false, failed = false;  // healthy() changed
   if (status.ok()) {
     registry_->MarkDurable(cut_);
     if (observed && !cut_.empty()) {
@@ -114,6 +115,7 @@ absl::Status GroupCommitter::CommitOnce() {
     if (!cut_.producers.empty() && listener_) listener_(cut_.producers);
     absl::MutexLock lock(&mu_);
     committed_ = cut_.number;
+    recovered = !healthy_;
     healthy_ = true;
     auto keep = waiters_.begin();
     for (Waiter& w : waiters_) {
@@ -136,9 +138,11 @@ absl::Status GroupCommitter::CommitOnce() {
       std::_Exit(3);
     }
     absl::MutexLock lock(&mu_);
+    failed = healthy_;
     healthy_ = false;
     ready.swap(waiters_);
   }
+  if ((recovered || failed) && options_.on_health) options_.on_health(recovered);
   const absl::Status told =
       status.ok() ? status
                   : absl::UnavailableError(absl::StrCat("cannot persist: ", status.message()));

@@ -53,6 +53,10 @@ class GroupCommitter {
     absl::Duration max_backoff = absl::Seconds(1);
     // Called on the committer thread after each such commit; must not block.
     std::function<void(const CommitStats&)> on_commit;
+    // Called on the committer thread when `healthy()` changes: false after
+    // a commit fails for a full disk or a busy database, true after the next
+    // one succeeds. Must not block.
+    std::function<void(bool healthy)> on_health;
   };
 
   // After each successful commit: the producers whose durable seq it

@@ -51,7 +51,8 @@ TEST(TokenTableTest, BadLinesAreRefusedNamingTheLineButNeverTheToken) {
   } cases[] = {
       {secret + "\n", "line 1: expected TOKEN ROLE [TABLE-PREFIX], found 1 field"},
       {"\n" + secret + " write robot. extra\n", "line 2: expected TOKEN ROLE"},
-      {secret + " owner\n", "line 1: unknown role \"owner\""},
+      {secret + " owner\n", "line 1: the second field (5 characters) is not a role"},
+      {"0123456789abcdef " + secret + "\n", "line 1: the second field (20 characters) is not a role"},
       {"short read\n", "line 1: a token must be 16 to 256 characters long"},
       {std::string(257, 'x') + " read\n", "a token must be 16 to 256"},
       {"s3cret\x01s3cret-s3cret read\n", "printable ASCII"},

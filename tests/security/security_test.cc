@@ -217,7 +217,7 @@ TEST_F(SecurityTest, ABadTokenFileStopsTheStart) {
   absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
   ASSERT_FALSE(server.ok());
   EXPECT_EQ(server.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_NE(server.status().message().find("line 1: unknown role \"root\""), std::string::npos)
+  EXPECT_NE(server.status().message().find("line 1: the second field (4 characters) is not a role"), std::string::npos)
       << server.status();
   EXPECT_EQ(server.status().message().find("admin-token"), std::string::npos);
 }
