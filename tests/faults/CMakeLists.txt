@@ -29,3 +29,19 @@ add_executable(bad_input_test bad_input_test.cc)
 target_link_libraries(bad_input_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
 ccbeta_warnings(bad_input_test)
 gtest_discover_tests(bad_input_test DISCOVERY_TIMEOUT 60)
+
+# Disk faults: a full filesystem (a small tmpfs, mounted as root) and failing
+# fsyncs (fail_fsync, preloaded into ccbetad).
+add_library(fail_fsync MODULE fail_fsync.cc)
+target_link_libraries(fail_fsync PRIVATE ${CMAKE_DL_LIBS})
+# Preloaded into any ccbetad, sanitized or not: no sanitizer of its own.
+target_compile_options(fail_fsync PRIVATE -fno-sanitize=all)
+target_link_options(fail_fsync PRIVATE -fno-sanitize=all)
+
+add_executable(disk_faults_test disk_faults_test.cc)
+target_link_libraries(disk_faults_test PRIVATE ccbeta_client ccbeta_store GTest::gtest_main)
+target_compile_definitions(disk_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
+                           FAIL_FSYNC_PATH="$<TARGET_FILE:fail_fsync>")
+add_dependencies(disk_faults_test ccbetad fail_fsync)
+ccbeta_warnings(disk_faults_test)
+gtest_discover_tests(disk_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

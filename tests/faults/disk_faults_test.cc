@@ -1,0 +1,254 @@
+// Disk faults under a real ccbetad process: its database on a small tmpfs
+// that the test fills (mounting needs root: the test skips without it), and
+// fsyncs that fail (an LD_PRELOAD shim).
+//
+// While the disk is full the server keeps applying and answering in memory,
+// but durable_seq stops, Sync is UNAVAILABLE, health is NOT_SERVING and reads
+// go on; it recovers by itself when space comes back, and a crash meanwhile
+// loses only what was never reported durable. A failed fsync is fatal: exit
+// 3, and the restart recovers from the last commit.
+
+#include <sys/mount.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include "absl/strings/str_cat.h"
+#include "client/client.h"
+#include "gtest/gtest.h"
+#include "server/store/sqlite.h"
+#include "tests/service/daemon_process.h"
+#include "tests/service/last_applied.h"
+
+namespace ccbeta {
+namespace {
+
+namespace fs = std::filesystem;
+
+constexpr uint32_t kEntries = 65536;  // 1024 chunks of 4 KiB
+
+class DiskFaultsTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::path(::testing::TempDir()) /
+           ("disk_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_ / "mnt");
+    target_ = "unix:" + (dir_ / "sock").string();
+    db_ = (dir_ / "mnt" / "ccbeta.db").string();
+  }
+  void TearDown() override {
+    CloseStream();
+    client_.reset();
+    if (daemon_ != nullptr && daemon_->pid() > 0) daemon_->Kill();
+    if (mounted_) umount2((dir_ / "mnt").c_str(), MNT_DETACH);
+    fs::remove_all(dir_);
+  }
+  // A 16 MiB tmpfs for the database; false (and the test skips) if this
+  // process may not mount.
+  bool MountSmallDisk() {
+    if (mount("tmpfs", (dir_ / "mnt").c_str(), "tmpfs", 0, "size=16m") != 0) return false;
+    mounted_ = true;
+    return true;
+  }
+  void StartDaemon() {
+    daemon_ = std::make_unique<testing::DaemonProcess>(
+        CCBETAD_PATH, std::vector<std::string>{"--listen=" + target_, "--db=" + db_});
+    daemon_->set_output((dir_ / "ccbetad.log").string());
+    ASSERT_TRUE(daemon_->Start());
+    ASSERT_TRUE(daemon_->WaitServing(target_, absl::Seconds(30)));
+    Client::Options options;
+    options.timeout = absl::Seconds(5);
+    client_ = Client::Connect(target_, options);
+  }
+  // Fills the disk with a file until writes fail with ENOSPC.
+  void FillDisk() {
+    std::FILE* f = std::fopen((dir_ / "mnt" / "filler").c_str(), "wb");
+    ASSERT_NE(f, nullptr);
+    const std::vector<char> block(65536, 0);
+    while (std::fwrite(block.data(), 1, block.size(), f) == block.size() && std::fflush(f) == 0) {
+    }
+    std::fclose(f);
+  }
+  void FreeDisk() { fs::remove(dir_ / "mnt" / "filler"); }
+
+  void CloseStream() {
+    if (stream_ == nullptr) return;
+    context_->TryCancel();
+    stream_->Finish().IgnoreError();
+    stream_.reset();
+    context_.reset();
+  }
+  // The producer's raw stream, reading each reply's durable_seq.
+  void OpenStream() {
+    context_ = std::make_unique<grpc::ClientContext>();
+    stream_ = client_->stub()->Update(context_.get());
+    v1::UpdateRequest open;
+    open.mutable_open()->set_producer_id("p");
+    v1::UpdateResponse opened;
+    ASSERT_TRUE(stream_->Write(open) && stream_->Read(&opened));
+    next_seq_ = opened.opened().last_applied_seq() + 1;
+  }
+  // One batch touching 256 chunks (1 MiB of pages to commit); its reply.
+  v1::UpdateResponse Send() {
+    v1::UpdateRequest r;
+    r.mutable_batch()->set_seq(next_seq_++);
+    r.mutable_batch()->set_table("t");
+    for (uint64_t k = 0; k < 256; ++k) {
+      r.mutable_batch()->add_keys((k * 256 + next_seq_) % kEntries);
+      r.mutable_batch()->add_values(static_cast<double>(next_seq_));
+    }
+    v1::UpdateResponse reply;
+    EXPECT_TRUE(stream_->Write(r));
+    // Bare durability replies may come first.
+    while (stream_->Read(&reply)) {
+      max_durable_told_ = std::max(max_durable_told_, reply.durable_seq());
+      if (reply.has_result()) break;
+    }
+    EXPECT_TRUE(reply.has_result() && reply.result().error_code() == 0);
+    return reply;
+  }
+  bool WaitHealth(const std::string& want) {
+    for (int i = 0; i < 500; ++i) {
+      absl::StatusOr<std::string> h = client_->Health();
+      if (h.ok() && *h == want) return true;
+      absl::SleepFor(absl::Milliseconds(20));
+    }
+    return false;
+  }
+  void CreateTable() {
+    v1::Table spec;
+    spec.set_name("t");
+    spec.add_shape(kEntries);
+    ASSERT_TRUE(client_->CreateTable(spec).ok());
+  }
+
+  fs::path dir_;
+  std::string target_, db_;
+  bool mounted_ = false;
+  std::unique_ptr<testing::DaemonProcess> daemon_;
+  std::unique_ptr<Client> client_;
+  std::unique_ptr<grpc::ClientContext> context_;
+  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>
+      stream_;
+  uint64_t next_seq_ = 1;
+  uint64_t max_durable_told_ = 0;
+};
+
+TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
+  if (!MountSmallDisk()) GTEST_SKIP() << "mounting a tmpfs needs root: " << std::strerror(errno);
+  StartDaemon();
+  CreateTable();
+  OpenStream();
+  Send();
+  absl::StatusOr<uint64_t> durable = client_->Sync("p");
+  ASSERT_TRUE(durable.ok()) << durable.status();
+  ASSERT_EQ(*durable, 1u);
+
+  FillDisk();
+  for (int i = 0; i < 10; ++i) Send();  // applied in memory, answered
+  ASSERT_TRUE(WaitHealth("NOT_SERVING")) << "health did not notice the full disk";
+  for (int i = 0; i < 5; ++i) Send();
+  EXPECT_EQ(max_durable_told_, 1u) << "a reply reported durable what is not on disk";
+  EXPECT_EQ(client_->Sync("p").status().code(), absl::StatusCode::kUnavailable);
+  // Reads go on, and show what was applied.
+  absl::StatusOr<v1::Table> t = client_->GetTable("t");
+  ASSERT_TRUE(t.ok()) << t.status();
+  EXPECT_EQ(t->total_updates(), 16u * 256);
+  EXPECT_TRUE(client_->Lookup("t", {0, 1, kEntries - 1}).ok());
+
+  FreeDisk();
+  ASSERT_TRUE(WaitHealth("SERVING")) << "the server did not recover by itself";
+  durable = client_->Sync("p");
+  ASSERT_TRUE(durable.ok()) << durable.status();
+  EXPECT_EQ(*durable, 16u);
+  // And it is on disk: across a crash.
+  CloseStream();
+  daemon_->Kill();
+  StartDaemon();
+  EXPECT_EQ(testing::LastApplied(client_->stub(), "p"), 16u);
+  EXPECT_EQ(client_->GetTable("t")->total_updates(), 16u * 256);
+}
+
+TEST_F(DiskFaultsTest, ACrashWhileTheDiskIsFullLosesOnlyWhatWasNeverReportedDurable) {
+  if (!MountSmallDisk()) GTEST_SKIP() << "mounting a tmpfs needs root: " << std::strerror(errno);
+  StartDaemon();
+  CreateTable();
+  OpenStream();
+  for (int i = 0; i < 3; ++i) Send();
+  ASSERT_TRUE(client_->Sync("p").ok());
+  Send();
+  Send();
+  // Batches 4 and 5 may or may not reach the disk before it is full: what
+  // counts is that nothing reported durable is lost.
+  FillDisk();
+  for (int i = 0; i < 10; ++i) Send();
+  ASSERT_TRUE(WaitHealth("NOT_SERVING"));
+  Send();
+  const uint64_t told = max_durable_told_;
+  EXPECT_GE(told, 3u);
+  EXPECT_LT(told, next_seq_ - 1) << "the full disk stopped nothing";
+  CloseStream();
+  daemon_->Kill();
+  FreeDisk();
+  StartDaemon();
+  const uint64_t persisted = testing::LastApplied(client_->stub(), "p");
+  EXPECT_GE(persisted, told) << "lost what was reported durable";
+  EXPECT_LT(persisted, next_seq_ - 1);
+  EXPECT_EQ(client_->GetTable("t")->total_updates(), persisted * 256)
+      << "a batch was half persisted";
+  store::Database::Options o;
+  o.create = false;
+  auto db = store::Database::Open(db_, o);
+  ASSERT_TRUE(db.ok());
+  EXPECT_EQ(*(*db)->QueryText("PRAGMA integrity_check"), "ok");
+}
+
+TEST_F(DiskFaultsTest, AFailedFsyncIsFatalAndTheRestartRecovers) {
+  const fs::path flag = dir_ / "fail-fsync";
+  setenv("LD_PRELOAD", FAIL_FSYNC_PATH, 1);
+  setenv("CCBETA_FAIL_FSYNC_FLAG", flag.c_str(), 1);
+  const char* asan = std::getenv("ASAN_OPTIONS");
+  const std::string saved_asan = asan != nullptr ? asan : "";
+  // A sanitized ccbetad wants its runtime first; the shim does not care.
+  setenv("ASAN_OPTIONS", (saved_asan + ":verify_asan_link_order=0").c_str(), 1);
+  StartDaemon();
+  unsetenv("LD_PRELOAD");
+  unsetenv("CCBETA_FAIL_FSYNC_FLAG");
+  setenv("ASAN_OPTIONS", saved_asan.c_str(), 1);
+  CreateTable();
+  OpenStream();
+  for (int i = 0; i < 3; ++i) Send();
+  ASSERT_TRUE(client_->Sync("p").ok());
+  std::ofstream(flag) << "fail\n";
+  // The next commit's fsync fails: ccbetad exits 3 rather than guess.
+  for (int i = 0; i < 3; ++i) {
+    v1::UpdateRequest r;
+    r.mutable_batch()->set_seq(next_seq_++);
+    r.mutable_batch()->set_table("t");
+    r.mutable_batch()->add_keys(1);
+    r.mutable_batch()->add_values(1.0);
+    v1::UpdateResponse reply;
+    if (!stream_->Write(r)) break;
+    while (stream_->Read(&reply)) {
+      max_durable_told_ = std::max(max_durable_told_, reply.durable_seq());
+      if (reply.has_result()) break;
+    }
+  }
+  EXPECT_EQ(daemon_->Wait(), 3);
+  std::ifstream log(dir_ / "ccbetad.log");
+  const std::string text((std::istreambuf_iterator<char>(log)), {});
+  EXPECT_NE(text.find("fatal: a commit failed"), std::string::npos) << text;
+  const uint64_t told = max_durable_told_;
+  CloseStream();
+  StartDaemon();  // without the shim
+  EXPECT_GE(testing::LastApplied(client_->stub(), "p"), told);
+  EXPECT_GE(told, 3u);
+}
+
+}  // namespace
+}  // namespace ccbeta
