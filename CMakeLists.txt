@@ -10,6 +10,7 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
 endif()
 
 option(CCBETA_SANITIZE "Build everything with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(CCBETA_TSAN "Build with ThreadSanitizer (the project's code; Debian's libraries are not instrumented)" OFF)
 option(CCBETA_BUILD_BENCHMARKS "Build the Google Benchmark programs" ON)
 
 # Every dependency is a Debian 12 package, found here once for the whole tree. Nothing is
@@ -39,6 +40,11 @@ if(CCBETA_SANITIZE)
     # Coverage for the libFuzzer targets in tests/fuzz (no fuzzer runtime).
     add_compile_options(-fsanitize=fuzzer-no-link)
   endif()
+endif()
+
+if(CCBETA_TSAN)
+  add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=thread)
 endif()
 
 # Warnings as errors on project code only (dependencies' headers are system headers).

@@ -638,12 +638,8 @@ double RedisAgreement(redisContext* r, const std::string& sha, const Workload& w
 
 // Resident set of a process, bytes (VmRSS), or 0.
 uint64_t ResidentBytes(pid_t pid) {
-  std::ifstream in(absl::StrCat("/proc/", pid, "/status"));
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::stoull(line.substr(6)) * 1024;
-  }
-  return 0;
+  const double mib = testing::ResidentMiB(pid);
+  return mib < 0 ? 0 : static_cast<uint64_t>(mib * 1024 * 1024);
 }
 
 uint64_t FileBytes(const std::string& path) {

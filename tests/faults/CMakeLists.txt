@@ -45,3 +45,23 @@ target_compile_definitions(disk_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:
 add_dependencies(disk_faults_test ccbetad fail_fsync)
 ccbeta_warnings(disk_faults_test)
 gtest_discover_tests(disk_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
+
+# Soak: 64 streams, the server's memory flat after warm-up and no sanitizer
+# report (a short run here; docs/TESTING.md for the long ones).
+add_executable(ccbeta-soak soak.cc)
+target_link_libraries(ccbeta-soak PRIVATE ccbeta_client absl::flags absl::flags_parse)
+add_dependencies(ccbeta-soak ccbetad)
+ccbeta_warnings(ccbeta-soak)
+# Memory is judged in the normal build. Under ASan the allocator's own
+# growth (measured +6.7% over 5 minutes, no leak at exit) is not the
+# server's: there the run looks for sanitizer reports only.
+if(CCBETA_SANITIZE)
+  set(soak_growth 1.0)
+else()
+  set(soak_growth 0.05)
+endif()
+add_test(NAME faults.soak
+         COMMAND ccbeta-soak --ccbetad=$<TARGET_FILE:ccbetad> --streams=64 --seconds=40
+                 --max_growth=${soak_growth})
+set_tests_properties(faults.soak PROPERTIES TIMEOUT 300
+                     PASS_REGULAR_EXPRESSION "sanitizer reports: none; ccbetad exit 0: ok")

@@ -25,16 +25,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-// Resident memory of `pid`, in MiB.
-double RssMiB(pid_t pid) {
-  std::ifstream in(absl::StrCat("/proc/", pid, "/status"));
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
-  }
-  return -1;
-}
-
 int OpenFds(pid_t pid) {
   int n = 0;
   for (const auto& e : fs::directory_iterator(absl::StrCat("/proc/", pid, "/fd"))) {
@@ -114,7 +104,7 @@ TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) 
   StartDaemon({"--stalled_stream_timeout=2s"});
   constexpr int kKeys = 65536;  // a 1.2 MB request, a 2 MB reply
   CreateTable("t", kKeys);
-  const double before = RssMiB(daemon_->pid());
+  const double before = testing::ResidentMiB(daemon_->pid());
 
   grpc::ClientContext context;
   auto stream = client_->stub()->Update(&context);
@@ -140,7 +130,7 @@ TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) 
   double peak = before;
   const absl::Time end = absl::Now() + absl::Seconds(60);
   while (absl::Now() < end && UpdateStreams() != 0) {
-    peak = std::max(peak, RssMiB(daemon_->pid()));
+    peak = std::max(peak, testing::ResidentMiB(daemon_->pid()));
     absl::SleepFor(absl::Milliseconds(20));
   }
   EXPECT_EQ(UpdateStreams(), 0) << "the stalled stream was not cancelled";
@@ -210,7 +200,7 @@ TEST_F(ClientFaultsTest, ThousandsOfShortConnectionsLeaveNothingBehind) {
   for (int i = 0; i < 100; ++i) ASSERT_TRUE(once());
   absl::SleepFor(absl::Milliseconds(500));
   const int fds_before = OpenFds(daemon_->pid());
-  const double rss_before = RssMiB(daemon_->pid());
+  const double rss_before = testing::ResidentMiB(daemon_->pid());
   constexpr int kConnections = 3000;
   int failed = 0;
   const absl::Time start = absl::Now();
@@ -224,7 +214,7 @@ TEST_F(ClientFaultsTest, ThousandsOfShortConnectionsLeaveNothingBehind) {
     if (fds_after <= fds_before + 2) break;
     absl::SleepFor(absl::Milliseconds(25));
   }
-  const double rss_after = RssMiB(daemon_->pid());
+  const double rss_after = testing::ResidentMiB(daemon_->pid());
   std::printf("%d short connections in %.1f s: server fds %d -> %d, RSS %.1f -> %.1f MiB\n",
               kConnections, absl::ToDoubleSeconds(took), fds_before, fds_after, rss_before,
               rss_after);

@@ -11,6 +11,7 @@
 #include <unistd.h>
 
 #include <cstdlib>
+#include <fstream>
 #include <string>
 #include <vector>
 
@@ -18,6 +19,16 @@
 #include "client/client.h"
 
 namespace ccbeta::testing {
+
+// Resident memory (VmRSS) of `pid`, in MiB; -1 if it cannot be read.
+inline double ResidentMiB(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("VmRSS:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+  }
+  return -1;
+}
 
 // Tests that read a process's resident memory: under AddressSanitizer, freed
 // memory sits in a quarantine of up to 256 MiB that looks like growth. This
