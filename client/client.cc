@@ -101,8 +101,8 @@ absl::Status Client::LoadSecurityFiles(const SecurityFiles& files, Options* opti
   if (!files.token_file.empty()) {
     absl::StatusOr<std::string> contents = ReadWhole(files.token_file, "token file");
     if (!contents.ok()) return contents.status();
-    const std::string first(absl::StripAsciiWhitespace(
-        absl::string_view(*contents).substr(0, contents->find('\n'))));
+    const std::string first(
+        absl::StripAsciiWhitespace(absl::string_view(*contents).substr(0, contents->find('\n'))));
     if (first.empty()) {
       return absl::InvalidArgumentError(
           absl::StrCat("the token file ", files.token_file, " is empty"));
@@ -135,8 +135,8 @@ std::unique_ptr<Client> Client::Connect(const std::string& target, const Options
   if (!options.token.empty()) {
     interceptors.push_back(std::make_unique<TokenInterceptorFactory>(options.token));
   }
-  return Connect(grpc::experimental::CreateCustomChannelWithInterceptors(
-                     target, credentials, args, std::move(interceptors)),
+  return Connect(grpc::experimental::CreateCustomChannelWithInterceptors(target, credentials, args,
+                                                                         std::move(interceptors)),
                  options);
 }
 

@@ -5,7 +5,6 @@
 #include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/security/server_credentials.h>
 #include <grpcpp/server_builder.h>
-
 #include <openssl/bio.h>
 #include <openssl/pem.h>
 #include <openssl/x509.h>
@@ -111,9 +110,10 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
     const bool unix_socket = absl::StartsWith(options.listen, "unix:");
     if (options.tls_cert.empty() && !unix_socket) {
       if (!options.allow_insecure_tokens) {
-        return ConfigError("--tokens", "tokens over plaintext TCP can be read on the network: "
-                                       "give --tls_cert and --tls_key, listen on a unix: socket, "
-                                       "or pass --allow_insecure_tokens (loopback only)");
+        return ConfigError("--tokens",
+                           "tokens over plaintext TCP can be read on the network: "
+                           "give --tls_cert and --tls_key, listen on a unix: socket, "
+                           "or pass --allow_insecure_tokens (loopback only)");
       }
       if (!IsLoopback(options.listen)) {
         s->warning_ = absl::StrCat("tokens cross the network in plaintext to ", options.listen,

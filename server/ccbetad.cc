@@ -4,9 +4,9 @@
 //           [--tls_cert=F --tls_key=F [--tls_client_ca=F]] [--tokens=F]
 //
 // Exit codes: 0 after an orderly shutdown (SIGTERM or SIGINT), 1 when it
-// cannot start (address in use, bad flag, bad certificate or token file), 2 when the database is refused
-// (not SQLite, corrupt, not a ccbeta database, newer schema: the file is left
-// untouched), 3 when a commit fails in a way that leaves the disk in doubt.
+// cannot start (address in use, bad flag, bad certificate or token file), 2 when the database is
+// refused (not SQLite, corrupt, not a ccbeta database, newer schema: the file is left untouched), 3
+// when a commit fails in a way that leaves the disk in doubt.
 
 #include <signal.h>
 #include <unistd.h>
@@ -157,7 +157,7 @@ int main(int argc, char** argv) {
                               ? absl::StrCat(options.listen, " (port ", (*server)->port(), ")")
                               : options.listen;
   std::fprintf(stderr, "ccbetad: serving on %s%s, database %s: %s\n", where.c_str(),
-               options.tls_cert.empty()         ? ""
+               options.tls_cert.empty()        ? ""
                : options.tls_client_ca.empty() ? " (TLS)"
                                                : " (mutual TLS)",
                options.db.c_str(), (*server)->startup_summary().c_str());

@@ -131,10 +131,10 @@ int main(int argc, char** argv) {
   if (producer.empty()) producer = absl::StrCat("bridge/", table);
   Client::Options client_options;
   client_options.tls_server_name = absl::GetFlag(FLAGS_tls_server_name);
-  if (absl::Status s = Client::LoadSecurityFiles(
-          {absl::GetFlag(FLAGS_tls_ca), absl::GetFlag(FLAGS_tls_cert), absl::GetFlag(FLAGS_tls_key),
-           absl::GetFlag(FLAGS_token_file)},
-          &client_options);
+  if (absl::Status s =
+          Client::LoadSecurityFiles({absl::GetFlag(FLAGS_tls_ca), absl::GetFlag(FLAGS_tls_cert),
+                                     absl::GetFlag(FLAGS_tls_key), absl::GetFlag(FLAGS_token_file)},
+                                    &client_options);
       !s.ok()) {
     return Usage(std::string(s.message()));
   }

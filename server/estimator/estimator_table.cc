@@ -64,9 +64,8 @@ absl::StatusOr<EstimatorTable> EstimatorTable::Create(uint64_t entries, StepSize
     return absl::InvalidArgumentError("a table needs at least one entry");
   }
   if (OutOfBounds(initial_estimate)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("initial_estimate must be finite and at most 1e100 in magnitude, got ",
-                     initial_estimate));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "initial_estimate must be finite and at most 1e100 in magnitude, got ", initial_estimate));
   }
   EntryArray states;
   try {
@@ -154,9 +153,8 @@ absl::Status EstimatorTable::Restore(uint64_t key, const EntryState& state) {
         absl::StrCat("key ", key, " is out of range: the table has ", size(), " entries"));
   }
   if (OutOfBounds(state.estimate)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("restored estimate for key ", key,
-                     " is not finite or beyond 1e100 in magnitude"));
+    return absl::InvalidArgumentError(absl::StrCat("restored estimate for key ", key,
+                                                   " is not finite or beyond 1e100 in magnitude"));
   }
   entries_[key] = state;
   return absl::OkStatus();

@@ -294,8 +294,8 @@ absl::Status EstimatorRegistry::RestoreEntries(
       }
     }
     if (!(std::fabs(s.estimate) <= kMaxMagnitude)) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "entry for key ", key, " at index ", i, " has an estimate beyond 1e100 in magnitude"));
+      return absl::InvalidArgumentError(absl::StrCat("entry for key ", key, " at index ", i,
+                                                     " has an estimate beyond 1e100 in magnitude"));
     }
   }
   ++t->version;

@@ -87,8 +87,8 @@ absl::StatusOr<Role> ParseRole(absl::string_view name) {
   if (name == "write") return Role::kWrite;
   if (name == "admin") return Role::kAdmin;
   // Not echoed: a line with its fields swapped would put the token here.
-  return absl::InvalidArgumentError(
-      absl::StrCat("the second field (", name.size(), " characters) is not a role: read, write or admin"));
+  return absl::InvalidArgumentError(absl::StrCat(
+      "the second field (", name.size(), " characters) is not a role: read, write or admin"));
 }
 
 }  // namespace
@@ -143,8 +143,8 @@ absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view contents) {
     if (fields.size() == 3) {
       // Any start of a valid table name is itself a valid name.
       if (absl::Status s = ValidateTableName(fields[2]); !s.ok()) {
-        return bad(absl::StrCat("the table prefix is not the start of a table name: ",
-                                s.message()));
+        return bad(
+            absl::StrCat("the table prefix is not the start of a table name: ", s.message()));
       }
       entry.grant.prefix = std::string(fields[2]);
     }
@@ -163,8 +163,9 @@ absl::StatusOr<TokenTable> TokenTable::Load(const std::string& path) {
   struct stat st;
   if (stat(path.c_str(), &st) != 0) {
     const std::string why = std::strerror(errno);
-    return errno == ENOENT ? absl::NotFoundError(absl::StrCat("token file ", path, ": ", why))
-                           : absl::FailedPreconditionError(absl::StrCat("token file ", path, ": ", why));
+    return errno == ENOENT
+               ? absl::NotFoundError(absl::StrCat("token file ", path, ": ", why))
+               : absl::FailedPreconditionError(absl::StrCat("token file ", path, ": ", why));
   }
   if (!S_ISREG(st.st_mode)) {
     return absl::FailedPreconditionError(absl::StrCat("token file ", path, " is not a file"));
@@ -206,10 +207,10 @@ absl::StatusOr<const Grant*> AccessPolicy::Authenticate(absl::string_view header
   constexpr absl::string_view kScheme = "bearer ";
   if (header.size() <= kScheme.size() ||
       !absl::EqualsIgnoreCase(header.substr(0, kScheme.size()), kScheme)) {
-    return absl::UnauthenticatedError(
-        "the authorization metadata must be \"Bearer TOKEN\"");
+    return absl::UnauthenticatedError("the authorization metadata must be \"Bearer TOKEN\"");
   }
-  const Grant* grant = tokens_.Find(absl::StripLeadingAsciiWhitespace(header.substr(kScheme.size())));
+  const Grant* grant =
+      tokens_.Find(absl::StripLeadingAsciiWhitespace(header.substr(kScheme.size())));
   if (grant == nullptr) return absl::UnauthenticatedError("unknown token");
   return grant;
 }
@@ -217,10 +218,9 @@ absl::StatusOr<const Grant*> AccessPolicy::Authenticate(absl::string_view header
 absl::Status AccessPolicy::AuthorizeRole(const Grant& grant, Rpc rpc) {
   const RpcAccess& access = AccessOf(rpc);
   if (grant.role < access.role) {
-    return absl::PermissionDeniedError(absl::StrCat(access.name, " needs the ",
-                                                    RoleName(access.role),
-                                                    " role; this token has the ",
-                                                    RoleName(grant.role), " role"));
+    return absl::PermissionDeniedError(
+        absl::StrCat(access.name, " needs the ", RoleName(access.role),
+                     " role; this token has the ", RoleName(grant.role), " role"));
   }
   return absl::OkStatus();
 }
@@ -233,8 +233,8 @@ absl::Status AccessPolicy::Authorize(const Grant& grant, Rpc rpc, absl::string_v
         "this token is limited to tables whose names start with \"", grant.prefix, "\""));
   }
   if (access.scope == Scope::kDatabase && !grant.prefix.empty()) {
-    return absl::PermissionDeniedError(absl::StrCat(
-        access.name, " copies every table: it needs a token without a table prefix"));
+    return absl::PermissionDeniedError(
+        absl::StrCat(access.name, " copies every table: it needs a token without a table prefix"));
   }
   return absl::OkStatus();
 }

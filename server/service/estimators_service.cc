@@ -239,22 +239,22 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     // applied, the seq not used.
     absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
     if (allowed.ok() && ReplyBound(n) > service_->options_.max_message_bytes) {
-      allowed = absl::ResourceExhaustedError(absl::StrCat(
-          "a batch of ", n, " updates needs a reply of up to ", ReplyBound(n),
-          " bytes, more than the server's --max_message_bytes (",
-          service_->options_.max_message_bytes, "): send at most ",
-          (service_->options_.max_message_bytes - 128) / 34, " updates per batch"));
+      allowed = absl::ResourceExhaustedError(
+          absl::StrCat("a batch of ", n, " updates needs a reply of up to ", ReplyBound(n),
+                       " bytes, more than the server's --max_message_bytes (",
+                       service_->options_.max_message_bytes, "): send at most ",
+                       (service_->options_.max_message_bytes - 128) / 34, " updates per batch"));
     }
     absl::StatusOr<EstimatorRegistry::Disposition> done =
-        !allowed.ok() ? absl::StatusOr<EstimatorRegistry::Disposition>(std::move(allowed))
-                      : service_->registry_->ApplyBatch(
-                            producer, batch.seq(), batch.table(),
-                            absl::MakeConstSpan(
-                                reinterpret_cast<const uint64_t*>(batch.keys().data()),
-                                static_cast<size_t>(n)),
-                            absl::MakeConstSpan(batch.values().data(),
-                                                static_cast<size_t>(batch.values_size())),
-                            outputs);
+        !allowed.ok()
+            ? absl::StatusOr<EstimatorRegistry::Disposition>(std::move(allowed))
+            : service_->registry_->ApplyBatch(
+                  producer, batch.seq(), batch.table(),
+                  absl::MakeConstSpan(reinterpret_cast<const uint64_t*>(batch.keys().data()),
+                                      static_cast<size_t>(n)),
+                  absl::MakeConstSpan(batch.values().data(),
+                                      static_cast<size_t>(batch.values_size())),
+                  outputs);
     if (observed) {
       service_->options_.on_batch(
           absl::Now() - apply_start, n,
@@ -346,8 +346,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       durable_sent_ = durable_;
       write_started_ = absl::Now();
       StartWrite(in_flight_.get());
-      if (read_paused_ && !draining_ &&
-          queue_.size() < service_->options_.max_queued_replies / 2 &&
+      if (read_paused_ && !draining_ && queue_.size() < service_->options_.max_queued_replies / 2 &&
           queued_bytes_ < service_->options_.max_queued_reply_bytes / 2) {
         read_paused_ = false;
         StartRead(&request_);
@@ -582,8 +581,8 @@ EstimatorsService::EstimatorsService(EstimatorRegistry* registry,
       // Stalls are checked a few times per timeout, at most every 100 ms.
       if (absl::Now() >= next_stall_check) {
         CancelStalledSessions();
-        next_stall_check = absl::Now() + std::max(absl::Milliseconds(100),
-                                                  options_.stalled_stream_timeout / 4);
+        next_stall_check =
+            absl::Now() + std::max(absl::Milliseconds(100), options_.stalled_stream_timeout / 4);
       }
     }
   });
@@ -649,8 +648,8 @@ bool EstimatorsService::AcquireStream() {
 }
 
 absl::Status EstimatorsService::TooManyStreams(size_t max) {
-  return absl::ResourceExhaustedError(absl::StrCat(
-      "the server has ", max, " streams open, its --max_streams: try again later"));
+  return absl::ResourceExhaustedError(
+      absl::StrCat("the server has ", max, " streams open, its --max_streams: try again later"));
 }
 
 void EstimatorsService::CancelStalledSessions() {
@@ -682,8 +681,7 @@ void EstimatorsService::TickWatchers() {
 }
 
 absl::StatusOr<const Grant*> EstimatorsService::Admit(
-    grpc::CallbackServerContext* context, Rpc rpc,
-    std::optional<absl::string_view> table) const {
+    grpc::CallbackServerContext* context, Rpc rpc, std::optional<absl::string_view> table) const {
   absl::string_view header;
   const auto& metadata = context->client_metadata();
   if (auto it = metadata.find("authorization"); it != metadata.end()) {

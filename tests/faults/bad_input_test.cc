@@ -18,9 +18,9 @@
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
-#include "tests/service/last_applied.h"
 #include "server/ccbeta_server.h"
 #include "server/store/sqlite.h"
+#include "tests/service/last_applied.h"
 
 namespace ccbeta {
 namespace {
@@ -111,8 +111,8 @@ class BadInputTest : public ::testing::Test {
     r.mutable_open()->set_producer_id(producer);
     return r;
   }
-  static v1::UpdateRequest Batch(uint64_t seq, const std::string& table,
-                                 std::vector<uint64_t> keys, std::vector<double> values) {
+  static v1::UpdateRequest Batch(uint64_t seq, const std::string& table, std::vector<uint64_t> keys,
+                                 std::vector<double> values) {
     v1::UpdateRequest r;
     r.mutable_batch()->set_seq(seq);
     r.mutable_batch()->set_table(table);
@@ -188,27 +188,48 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
       {"+Inf value", Code::INVALID_ARGUMENT, [&] { return BadBatch({1}, {kInf}); }},
       {"-Inf value", Code::INVALID_ARGUMENT, [&] { return BadBatch({1}, {-kInf}); }},
       {"NaN after good values", Code::INVALID_ARGUMENT,
-       [&] { return BadBatch({1, 2, 3}, {1, 2, kNaN}); }},
+       [&] {
+         return BadBatch({1, 2, 3}, {1, 2, kNaN});
+       }},
       {"value whose error overflows (1e308 after -1e308)", Code::INVALID_ARGUMENT,
-       [&] { return BadBatch({4, 4}, {-1e308, 1e308}); }},
+       [&] {
+         return BadBatch({4, 4}, {-1e308, 1e308});
+       }},
       {"largest double", Code::INVALID_ARGUMENT,
        [&] { return BadBatch({4}, {std::numeric_limits<double>::max()}); }},
       {"key one past the end", Code::OUT_OF_RANGE, [&] { return BadBatch({64}, {1}); }},
       {"key 2^64-1", Code::OUT_OF_RANGE, [&] { return BadBatch({UINT64_MAX}, {1}); }},
       {"bad key after good keys", Code::OUT_OF_RANGE,
-       [&] { return BadBatch({1, 2, 1000}, {1, 1, 1}); }},
-      {"more keys than values", Code::INVALID_ARGUMENT, [&] { return BadBatch({1, 2}, {1}); }},
-      {"more values than keys", Code::INVALID_ARGUMENT, [&] { return BadBatch({1}, {1, 2}); }},
+       [&] {
+         return BadBatch({1, 2, 1000}, {1, 1, 1});
+       }},
+      {"more keys than values", Code::INVALID_ARGUMENT,
+       [&] {
+         return BadBatch({1, 2}, {1});
+       }},
+      {"more values than keys", Code::INVALID_ARGUMENT,
+       [&] {
+         return BadBatch({1}, {1, 2});
+       }},
       {"empty batch", Code::INVALID_ARGUMENT, [&] { return BadBatch({}, {}); }},
       {"batch for an unknown table", Code::NOT_FOUND, [&] { return BadBatch({1}, {1}, "nope"); }},
       {"batch with no table name", Code::NOT_FOUND, [&] { return BadBatch({1}, {1}, ""); }},
       {"seq gap (3 before 1)", Code::OUT_OF_RANGE,
-       [&] { return Stream({Open("bad"), Batch(3, "q", {1}, {1})}); }},
-      {"seq 0", Code::INVALID_ARGUMENT, [&] { return Stream({Open("bad"), Batch(0, "q", {1}, {1})}); }},
+       [&] {
+         return Stream({Open("bad"), Batch(3, "q", {1}, {1})});
+       }},
+      {"seq 0", Code::INVALID_ARGUMENT,
+       [&] {
+         return Stream({Open("bad"), Batch(0, "q", {1}, {1})});
+       }},
       {"unknown producer resuming at seq 5", Code::OUT_OF_RANGE,
-       [&] { return Stream({Open("stranger"), Batch(5, "q", {1}, {1})}); }},
+       [&] {
+         return Stream({Open("stranger"), Batch(5, "q", {1}, {1})});
+       }},
       {"replay of an applied seq (a duplicate: acknowledged, not applied)", Code::OK,
-       [&] { return Stream({Open("p1"), Batch(2, "q", {1}, {100})}); }},
+       [&] {
+         return Stream({Open("p1"), Batch(2, "q", {1}, {100})});
+       }},
       {"batch over --max_message_bytes (the stream ends)", Code::RESOURCE_EXHAUSTED,
        [&] {
          std::vector<uint64_t> keys(120000, 1);  // 1.08 MB
@@ -223,9 +244,13 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
       {"batch before open", Code::FAILED_PRECONDITION,
        [&] { return Stream({Batch(1, "q", {1}, {1})}); }},
       {"session opened twice", Code::FAILED_PRECONDITION,
-       [&] { return Stream({Open("bad"), Open("bad")}); }},
+       [&] {
+         return Stream({Open("bad"), Open("bad")});
+       }},
       {"request with neither open nor batch", Code::INVALID_ARGUMENT,
-       [&] { return Stream({Open("bad"), v1::UpdateRequest()}); }},
+       [&] {
+         return Stream({Open("bad"), v1::UpdateRequest()});
+       }},
       {"empty producer_id", Code::INVALID_ARGUMENT, [&] { return Stream({Open("")}); }},
       {"producer_id of 129 bytes", Code::INVALID_ARGUMENT,
        [&] { return Stream({Open(std::string(129, 'p'))}); }},
@@ -239,11 +264,18 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
        [&] { return Create(Spec(std::string("q\0x", 3))); }},
       {"uppercase table name", Code::INVALID_ARGUMENT, [&] { return Create(Spec("Q")); }},
       {"empty shape", Code::INVALID_ARGUMENT, [&] { return Create(Spec("new", {})); }},
-      {"zero dimension", Code::INVALID_ARGUMENT, [&] { return Create(Spec("new", {16, 0})); }},
+      {"zero dimension", Code::INVALID_ARGUMENT,
+       [&] {
+         return Create(Spec("new", {16, 0}));
+       }},
       {"more entries than --max_entries_per_table", Code::RESOURCE_EXHAUSTED,
-       [&] { return Create(Spec("new", {1 << 16, 2})); }},
+       [&] {
+         return Create(Spec("new", {1 << 16, 2}));
+       }},
       {"shape whose product overflows 64 bits", Code::RESOURCE_EXHAUSTED,
-       [&] { return Create(Spec("new", {UINT32_MAX, UINT32_MAX, UINT32_MAX})); }},
+       [&] {
+         return Create(Spec("new", {UINT32_MAX, UINT32_MAX, UINT32_MAX}));
+       }},
       {"ccbeta k = 1.5", Code::INVALID_ARGUMENT,
        [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_ccbeta()->set_k(1.5); })); }},
       {"ccbeta k = NaN", Code::INVALID_ARGUMENT,
@@ -276,7 +308,9 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
          return Create(t);
        }},
       {"existing name, other configuration", Code::ALREADY_EXISTS,
-       [&] { return Create(Spec("q", {8, 8})); }},
+       [&] {
+         return Create(Spec("q", {8, 8}));
+       }},
       {"one table more than --max_tables", Code::RESOURCE_EXHAUSTED,
        [&] { return Create(Spec("new")); }},
       // --- the other rpcs
@@ -287,7 +321,9 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
       {"ResetTable of an unknown table", Code::NOT_FOUND,
        [&] { return C(client_->ResetTable("nope").status()); }},
       {"Lookup past the end", Code::OUT_OF_RANGE,
-       [&] { return C(client_->Lookup("q", {1, 64}).status()); }},
+       [&] {
+         return C(client_->Lookup("q", {1, 64}).status());
+       }},
       {"Lookup of an unknown table", Code::NOT_FOUND,
        [&] { return C(client_->Lookup("nope", {1}).status()); }},
       {"Lookup over --max_message_bytes", Code::RESOURCE_EXHAUSTED,
@@ -298,9 +334,8 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
        [&] {
          v1::WatchRequest w;
          w.set_table("nope");
-         return C(client_->Watch(w, absl::Seconds(2), [](const v1::WatchResponse&) {
-           return false;
-         }));
+         return C(
+             client_->Watch(w, absl::Seconds(2), [](const v1::WatchResponse&) { return false; }));
        }},
       {"Restore of a NaN estimate", Code::INVALID_ARGUMENT,
        [&] {
@@ -332,8 +367,8 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
   for (const BadInput& c : cases) {
     EXPECT_EQ(c.call(), c.expect) << c.name;
     const std::string after = Fingerprint();
-    EXPECT_TRUE(after == before) << c.name << " changed the server's state: "
-                                 << Difference(before, after);
+    EXPECT_TRUE(after == before) << c.name
+                                 << " changed the server's state: " << Difference(before, after);
   }
   // And across a restart: nothing of it reached the disk either.
   client_.reset();
@@ -343,6 +378,48 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
   EXPECT_TRUE(Fingerprint() == before) << "the state on disk differs";
   std::printf("bad input: %zu named cases, each with its code, none changed anything\n",
               cases.size());
+}
+
+// --- limits ---
+
+TEST_F(BadInputTest, StreamsBeyondMaxStreamsAreResourceExhaustedUntilOneCloses) {
+  options_.max_streams = 2;
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  // Two open Update streams take both slots.
+  std::vector<std::unique_ptr<grpc::ClientContext>> contexts;
+  using Rw = grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>;
+  std::vector<std::unique_ptr<Rw>> open;
+  for (int i = 0; i < 2; ++i) {
+    contexts.push_back(std::make_unique<grpc::ClientContext>());
+    open.push_back(client_->stub()->Update(contexts.back().get()));
+    v1::UpdateResponse opened;
+    ASSERT_TRUE(open.back()->Write(Open(absl::StrCat("s", i))) && open.back()->Read(&opened));
+  }
+  EXPECT_EQ(Stream({Open("third")}), Code::RESOURCE_EXHAUSTED);
+  EXPECT_EQ(C(client_->Scan("q", 0, 0, [](const v1::ScanResponse&) {})), Code::RESOURCE_EXHAUSTED);
+  v1::WatchRequest w;
+  w.set_table("q");
+  EXPECT_EQ(C(client_->Watch(w, absl::Seconds(2), [](const v1::WatchResponse&) { return false; })),
+            Code::RESOURCE_EXHAUSTED);
+  // Unary calls are not streams.
+  EXPECT_TRUE(client_->GetTable("q").ok());
+  // One closes; its slot is free again.
+  open[0]->WritesDone();
+  v1::UpdateResponse more;
+  while (open[0]->Read(&more)) {
+  }
+  EXPECT_TRUE(open[0]->Finish().ok());
+  Code got = Code::RESOURCE_EXHAUSTED;
+  for (int i = 0; i < 200 && got == Code::RESOURCE_EXHAUSTED; ++i) {  // OnDone runs after Finish
+    got = C(client_->Scan("q", 0, 0, [](const v1::ScanResponse&) {}));
+    if (got == Code::RESOURCE_EXHAUSTED) absl::SleepFor(absl::Milliseconds(10));
+  }
+  EXPECT_EQ(got, Code::OK);
+  open[1]->WritesDone();
+  while (open[1]->Read(&more)) {
+  }
+  EXPECT_TRUE(open[1]->Finish().ok());
 }
 
 // --- files ccbetad must refuse at start-up, untouched ---
@@ -398,7 +475,8 @@ TEST_F(BadInputTest, StartRefusesBadDatabaseFilesAndLeavesThemUntouched) {
     EXPECT_NE(server.status().message().find(c.why), std::string::npos)
         << c.name << ": " << server.status();
     EXPECT_EQ(Slurp(c.path), bytes) << c.name << ": the file was changed";
-    EXPECT_FALSE(fs::exists(c.path.string() + "-wal") && fs::file_size(c.path.string() + "-wal") > 0)
+    EXPECT_FALSE(fs::exists(c.path.string() + "-wal") &&
+                 fs::file_size(c.path.string() + "-wal") > 0)
         << c.name;
   }
 }

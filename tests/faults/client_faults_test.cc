@@ -16,8 +16,8 @@
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
-#include "tests/service/last_applied.h"
 #include "tests/service/daemon_process.h"
+#include "tests/service/last_applied.h"
 #include "tests/service/scrape.h"
 
 namespace ccbeta {
@@ -140,9 +140,10 @@ TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) 
   while (stream->Read(&ignored)) ++replies_left;
   const grpc::Status status = stream->Finish();
   EXPECT_EQ(status.error_code(), grpc::StatusCode::CANCELLED) << status.error_message();
-  std::printf("stalled client: %d batches written before the server stopped reading, %d replies "
-              "readable after the cancel, server RSS %.0f MiB -> peak %.0f MiB\n",
-              written.load(), replies_left, before, peak);
+  std::printf(
+      "stalled client: %d batches written before the server stopped reading, %d replies "
+      "readable after the cancel, server RSS %.0f MiB -> peak %.0f MiB\n",
+      written.load(), replies_left, before, peak);
   // 256 replies of 2 MB would be 512 MiB; queued replies are capped at 64 MiB.
   EXPECT_LT(peak - before, 200.0);
   EXPECT_LT(written.load(), 1000);
@@ -163,9 +164,8 @@ TEST_F(ClientFaultsTest, ClientsKilledMidBatchLeaveNoHalfBatchAndNoStream) {
   std::mt19937 rng(7);
   int kills = 0;
   for (int round = 0; round < 8; ++round) {
-    testing::DaemonProcess fault(FAULT_CLIENT_PATH,
-                                 {"--target=" + target_, "--producer=vanishing", "--table=t",
-                                  absl::StrCat("--keys=", kKeys)});
+    testing::DaemonProcess fault(FAULT_CLIENT_PATH, {"--target=" + target_, "--producer=vanishing",
+                                                     "--table=t", absl::StrCat("--keys=", kKeys)});
     fault.set_output((dir_ / "fault_client.log").string());
     ASSERT_TRUE(fault.Start());
     absl::SleepFor(absl::Milliseconds(std::uniform_int_distribution<int>(100, 600)(rng)));

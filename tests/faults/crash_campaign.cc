@@ -195,9 +195,11 @@ bool CheckDatabase(const std::string& path, const uint64_t told[kProducers], Rep
       ++totals.different;
       if (g.count > w.count) totals.duplicated += g.count - w.count;
       if (totals.different <= 5) {
-        std::fprintf(stderr, "%s: table %s key %zu: file count %" PRIu64 " estimate %.17g, replay "
-                     "count %" PRIu64 " estimate %.17g\n", when, t.name, k, g.count, g.estimate,
-                     w.count, w.estimate);
+        std::fprintf(stderr,
+                     "%s: table %s key %zu: file count %" PRIu64
+                     " estimate %.17g, replay "
+                     "count %" PRIu64 " estimate %.17g\n",
+                     when, t.name, k, g.count, g.estimate, w.count, w.estimate);
       }
       ok = false;
     }
@@ -220,8 +222,8 @@ int Run() {
   const std::string db = (dir / "ccbeta.db").string();
   auto daemon = [&] {
     auto d = std::make_unique<testing::DaemonProcess>(
-        ccbetad, std::vector<std::string>{"--listen=" + target, "--db=" + db,
-                                          "--commit_interval=2ms"});
+        ccbetad,
+        std::vector<std::string>{"--listen=" + target, "--db=" + db, "--commit_interval=2ms"});
     d->set_output((dir / "ccbetad.log").string());
     return d;
   };

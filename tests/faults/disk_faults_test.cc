@@ -133,8 +133,7 @@ class DiskFaultsTest : public ::testing::Test {
   std::unique_ptr<testing::DaemonProcess> daemon_;
   std::unique_ptr<Client> client_;
   std::unique_ptr<grpc::ClientContext> context_;
-  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>
-      stream_;
+  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>> stream_;
   uint64_t next_seq_ = 1;
   uint64_t max_durable_told_ = 0;
 };

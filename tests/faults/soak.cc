@@ -49,8 +49,8 @@ int Run() {
   fs::create_directories(dir);
   const std::string target = "unix:" + (dir / "sock").string();
   const fs::path log = dir / "ccbetad.log";
-  testing::DaemonProcess daemon(
-      binary, {"--listen=" + target, "--db=" + (dir / "ccbeta.db").string()});
+  testing::DaemonProcess daemon(binary,
+                                {"--listen=" + target, "--db=" + (dir / "ccbeta.db").string()});
   daemon.set_output(log.string());
   if (!daemon.Start() || !daemon.WaitServing(target, absl::Seconds(60))) {
     std::fprintf(stderr, "ccbeta-soak: ccbetad did not start\n");
@@ -110,10 +110,13 @@ int Run() {
       v1::WatchRequest w;
       w.set_table("s3");
       w.set_min_interval_ms(50);
-      client->Watch(w, absl::Milliseconds(300), [&](const v1::WatchResponse&) {
-        ++reads;
-        return true;
-      }).IgnoreError();
+      client
+          ->Watch(w, absl::Milliseconds(300),
+                  [&](const v1::WatchResponse&) {
+                    ++reads;
+                    return true;
+                  })
+          .IgnoreError();
     }
   });
 

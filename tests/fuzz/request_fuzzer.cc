@@ -118,10 +118,11 @@ bool Run(EstimatorRegistry& registry, uint8_t type, const uint8_t* data, size_t 
       v1::LookupRequest request;
       if (!request.ParseFromArray(data, static_cast<int>(size))) return false;
       absl::StatusOr<std::vector<EntryState>> got = registry.Lookup(
-          request.table(), absl::MakeConstSpan(
-                               reinterpret_cast<const uint64_t*>(request.keys().data()),
-                               static_cast<size_t>(request.keys_size())));
-      if (got.ok()) Check(got->size() == static_cast<size_t>(request.keys_size()), "a state per key");
+          request.table(),
+          absl::MakeConstSpan(reinterpret_cast<const uint64_t*>(request.keys().data()),
+                              static_cast<size_t>(request.keys_size())));
+      if (got.ok())
+        Check(got->size() == static_cast<size_t>(request.keys_size()), "a state per key");
       return false;  // reads change nothing either way
     }
     default: {

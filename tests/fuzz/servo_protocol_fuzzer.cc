@@ -38,8 +38,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       again.Push(bytes);
       std::optional<Frame> same = again.Next();
       Check(same.has_value(), "an encoded frame decodes");
-      Check(same->type == frame->type && same->seq == frame->seq &&
-                same->payload == frame->payload,
+      Check(same->type == frame->type && same->seq == frame->seq && same->payload == frame->payload,
             "encode then decode is the identity");
       Check(!again.Next().has_value() && again.skipped_bytes() == 0 && again.bad_frames() == 0,
             "one frame, nothing skipped");

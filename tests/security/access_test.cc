@@ -52,7 +52,8 @@ TEST(TokenTableTest, BadLinesAreRefusedNamingTheLineButNeverTheToken) {
       {secret + "\n", "line 1: expected TOKEN ROLE [TABLE-PREFIX], found 1 field"},
       {"\n" + secret + " write robot. extra\n", "line 2: expected TOKEN ROLE"},
       {secret + " owner\n", "line 1: the second field (5 characters) is not a role"},
-      {"0123456789abcdef " + secret + "\n", "line 1: the second field (20 characters) is not a role"},
+      {"0123456789abcdef " + secret + "\n",
+       "line 1: the second field (20 characters) is not a role"},
       {"short read\n", "line 1: a token must be 16 to 256 characters long"},
       {std::string(257, 'x') + " read\n", "a token must be 16 to 256"},
       {"s3cret\x01s3cret-s3cret read\n", "printable ASCII"},
@@ -80,8 +81,8 @@ TEST(TokenTableTest, AnEmptyFileHasNoTokens) {
 }
 
 TEST(TokenTableTest, LoadRefusesFilesOtherUsersCanRead) {
-  const std::filesystem::path path = std::filesystem::path(::testing::TempDir()) /
-                                     ("tokens_" + std::to_string(::getpid()));
+  const std::filesystem::path path =
+      std::filesystem::path(::testing::TempDir()) / ("tokens_" + std::to_string(::getpid()));
   std::ofstream(path) << kAdmin << " admin\n";
   ASSERT_EQ(chmod(path.c_str(), 0644), 0);
   absl::StatusOr<TokenTable> table = TokenTable::Load(path.string());

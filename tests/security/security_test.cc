@@ -87,9 +87,8 @@ class SecurityTest : public ::testing::Test {
     server_ = std::move(*server);
   }
   std::string Target() const {
-    return absl::StartsWith(options_.listen, "unix:")
-               ? options_.listen
-               : absl::StrCat("127.0.0.1:", server_->port());
+    return absl::StartsWith(options_.listen, "unix:") ? options_.listen
+                                                      : absl::StrCat("127.0.0.1:", server_->port());
   }
   // A client with the CA file, client certificate and token named (empty:
   // none), and a short deadline: a refused handshake fails fast.
@@ -192,15 +191,13 @@ TEST_F(SecurityTest, TokensOverPlaintextTcpNeedTheFlag) {
   options_.allow_insecure_tokens = true;  // loopback: allowed, no warning
   Start();
   EXPECT_EQ(server_->warning(), "");
-  EXPECT_EQ(Code(Connect("", "", "admin-token-0123456789")->ListTables()),
-            absl::StatusCode::kOk);
+  EXPECT_EQ(Code(Connect("", "", "admin-token-0123456789")->ListTables()), absl::StatusCode::kOk);
   server_.reset();
 
   options_.allow_insecure_tokens = false;
   options_.listen = "unix:" + (dir_ / "sock").string();  // a unix socket needs no TLS
   Start();
-  EXPECT_EQ(Code(Connect("", "", "admin-token-0123456789")->ListTables()),
-            absl::StatusCode::kOk);
+  EXPECT_EQ(Code(Connect("", "", "admin-token-0123456789")->ListTables()), absl::StatusCode::kOk);
   EXPECT_EQ(Code(Connect("", "")->ListTables()), absl::StatusCode::kUnauthenticated);
   server_.reset();
 
@@ -217,7 +214,8 @@ TEST_F(SecurityTest, ABadTokenFileStopsTheStart) {
   absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
   ASSERT_FALSE(server.ok());
   EXPECT_EQ(server.status().code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_NE(server.status().message().find("line 1: the second field (4 characters) is not a role"), std::string::npos)
+  EXPECT_NE(server.status().message().find("line 1: the second field (4 characters) is not a role"),
+            std::string::npos)
       << server.status();
   EXPECT_EQ(server.status().message().find("admin-token"), std::string::npos);
 }
@@ -236,7 +234,7 @@ enum class Needs { kRead, kWrite, kAdmin };
 struct RpcCase {
   std::string name;
   Needs needs;
-  bool one_table;      // checked against the prefix
+  bool one_table;       // checked against the prefix
   bool whole_database;  // only for tokens without a prefix
 };
 
@@ -288,9 +286,9 @@ class RoleMatrixTest : public SecurityTest {
     if (rpc == "Watch") {
       v1::WatchRequest request;
       request.set_table(table);
-      return client->Watch(request, absl::Seconds(2), [](const v1::WatchResponse&) {
-        return false;
-      }).code();
+      return client
+          ->Watch(request, absl::Seconds(2), [](const v1::WatchResponse&) { return false; })
+          .code();
     }
     if (rpc == "Sync") return client->Sync("").status().code();
     if (rpc == "Backup") return client->Backup(absl::StrCat("b", calls, ".db")).status().code();
