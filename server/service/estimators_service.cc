@@ -238,7 +238,9 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     // could not be sent, is rejected like any other bad batch: nothing
     // applied, the seq not used.
     absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
-    if (allowed.ok() && ReplyBound(n) > service_->options_.max_message_bytes) {
+    // (A resent duplicate is still acknowledged: its reply carries no arrays.)
+    if (allowed.ok() && ReplyBound(n) > service_->options_.max_message_bytes &&
+        batch.seq() > service_->registry_->LastApplied(producer)) {
       allowed = absl::ResourceExhaustedError(
           absl::StrCat("a batch of ", n, " updates needs a reply of up to ", ReplyBound(n),
                        " bytes, more than the server's --max_message_bytes (",

@@ -230,6 +230,11 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
        [&] {
          return Stream({Open("p1"), Batch(2, "q", {1}, {100})});
        }},
+      {"replay of an applied seq with a reply too large (still a duplicate)", Code::OK,
+       [&] {
+         return Stream({Open("p1"), Batch(2, "q", std::vector<uint64_t>(40000, 1),
+                                          std::vector<double>(40000, 1.0))});
+       }},
       {"batch over --max_message_bytes (the stream ends)", Code::RESOURCE_EXHAUSTED,
        [&] {
          std::vector<uint64_t> keys(120000, 1);  // 1.08 MB
