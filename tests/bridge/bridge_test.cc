@@ -101,7 +101,7 @@ class BridgeTest : public ::testing::Test {
 };
 
 TEST_F(BridgeTest, WalksAndLearnsToWalkFaster) {
-  StartBridge(1200, 100);
+  StartBridge(2000, 100);
   ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
   const std::string log = Log("bridge.log");
   std::vector<double> speeds;
@@ -114,7 +114,8 @@ TEST_F(BridgeTest, WalksAndLearnsToWalkFaster) {
   // past its timeouts) are not walking steps: a report or two may be missing.
   ASSERT_GE(speeds.size(), 9u) << log;
   // The first 100 steps start from an all-zero Q-table (the greedy choice
-  // triggers both tripods, which gets nowhere); the last 500 have learned.
+  // triggers both tripods, which gets nowhere); the last 500 of 2000 have
+  // learned. (With 1200 steps, 1 run in 10-20 under load fell short of 5.)
   const size_t n = speeds.size();
   const double late =
       (speeds[n - 1] + speeds[n - 2] + speeds[n - 3] + speeds[n - 4] + speeds[n - 5]) / 5;
