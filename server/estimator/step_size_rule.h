@@ -37,11 +37,14 @@
 #include <algorithm>
 #include <cmath>
 #include <string>
+#include <utility>
 #include <variant>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "server/estimator/entry_state.h"
+#include "server/estimator/field_rules.h"
 
 namespace ccbeta {
 
@@ -137,9 +140,12 @@ class ReducingRule {
 
 // One rule of any kind. Dispatch with `std::visit` once per batch, never per
 // update.
-using StepSizeRule = std::variant<CcBetaRule, FixedRule, ReducingRule>;
+using StepSizeRule =
+    std::variant<CcBetaRule, FixedRule, ReducingRule, HarmonicRule, PolynomialRule, McClainRule,
+                 StcRule, KestenRule, IdbdRule, AutostepRule, DeltaBarDeltaRule, RmsPropRule,
+                 AdamRule, OsaRule, CcPersistRule>;
 
-// The rule's `kName`: "ccbeta", "fixed" or "reducing".
+// The rule's `kName`: "ccbeta", "fixed", "reducing", "idbd", ...
 absl::string_view RuleName(const StepSizeRule& rule);
 
 // A one-line description with every parameter, e.g.
@@ -148,6 +154,24 @@ std::string DescribeRule(const StepSizeRule& rule);
 
 // True when both rules are of the same kind with bit-identical parameters.
 bool SameRule(const StepSizeRule& a, const StepSizeRule& b);
+
+// The rules whose parameters are all `ParamSpec`s (every rule but ccbeta,
+// fixed and reducing): their names, and each one's parameters.
+struct ParamRuleKind {
+  absl::string_view name;
+  absl::Span<const ParamSpec> params;
+};
+absl::Span<const ParamRuleKind> ParamRuleKinds();
+
+// A parameter rule made by name from (name, value) pairs; a parameter not
+// given takes its default. InvalidArgument for an unknown rule, an unknown or
+// repeated parameter, or a value out of range.
+using NamedParams = std::vector<std::pair<std::string, double>>;
+absl::StatusOr<StepSizeRule> MakeParamRule(absl::string_view name, const NamedParams& params);
+
+// A parameter rule's values by name, in `kParams` order; empty for ccbeta,
+// fixed and reducing.
+NamedParams RuleParams(const StepSizeRule& rule);
 
 }  // namespace ccbeta
 

@@ -1,5 +1,6 @@
 add_executable(estimator_test
   step_size_rule_test.cc
+  field_rules_test.cc
   estimator_table_test.cc
   registry_test.cc
 )

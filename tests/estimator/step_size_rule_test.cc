@@ -11,6 +11,7 @@
 
 #include "gtest/gtest.h"
 #include "server/estimator/estimator_table.h"
+#include "tests/estimator/feed.h"
 
 namespace ccbeta {
 namespace {
@@ -19,27 +20,8 @@ constexpr double kTol = 1e-12;
 
 CcBetaRule::Params Paper() { return {}; }
 
-// Feeds `returns` one at a time to a one-entry table and records every step.
-struct Trace {
-  std::vector<double> estimates, betas, ccs;
-  EntryState last;
-};
-
-Trace Feed(const StepSizeRule& rule, const std::vector<double>& returns,
-          double initial_estimate = 0.0) {
-  absl::StatusOr<EstimatorTable> table = EstimatorTable::Create(1, rule, initial_estimate);
-  EXPECT_TRUE(table.ok()) << table.status();
-  Trace trace;
-  for (double z : returns) {
-    const uint64_t key = 0;
-    EXPECT_TRUE(table->Apply({&key, 1}, {&z, 1}).ok());
-    trace.estimates.push_back(table->entry(0).estimate);
-    trace.betas.push_back(table->entry(0).beta);
-    trace.ccs.push_back(table->entry(0).cc);
-  }
-  trace.last = table->entry(0);
-  return trace;
-}
+using testing::Feed;
+using testing::Trace;
 
 StepSizeRule CcBeta(const CcBetaRule::Params& p) {
   absl::StatusOr<CcBetaRule> rule = CcBetaRule::Create(p);
