@@ -1,5 +1,5 @@
 # The C++ client library: depends on the API only.
-add_library(ccbeta_client client.cc)
+add_library(ccbeta_client client.cc rules.cc)
 target_include_directories(ccbeta_client PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_client PUBLIC ccbeta_proto absl::status absl::statusor
                       absl::synchronization absl::time absl::span absl::strings)

@@ -23,6 +23,7 @@
 #include "absl/time/clock.h"
 #include "client/cli/table_source.h"
 #include "client/client.h"
+#include "client/rules.h"
 #include "nlohmann/json.hpp"
 
 namespace ccbeta::cli {
@@ -54,24 +55,6 @@ std::vector<uint32_t> ShapeOf(const v1::Table& t) {
 }
 
 std::string ShapeText(const v1::Table& t) { return absl::StrJoin(t.shape(), "x"); }
-
-std::string RuleText(const v1::Rule& rule) {
-  switch (rule.kind_case()) {
-    case v1::Rule::kCcbeta: {
-      const v1::CcBetaRule& r = rule.ccbeta();
-      return absl::StrFormat("ccbeta(k=%g, min_beta=%g, max_beta=%g, %s, %s)", r.k(),
-                             r.min_beta(), r.max_beta(),
-                             r.normalisation() == v1::NORMALISATION_RAW ? "raw" : "sign",
-                             r.weighting() == v1::WEIGHTING_CC2 ? "cc2" : "cc");
-    }
-    case v1::Rule::kFixed:
-      return absl::StrFormat("fixed(beta=%g)", rule.fixed().beta());
-    case v1::Rule::kReducing:
-      return "reducing(1/i)";
-    default:
-      return "ccbeta";
-  }
-}
 
 // --- output ---
 
@@ -264,6 +247,7 @@ class Program {
   // create's options
   std::string shape_, rule_ = "ccbeta", normalise_ = "sign", weight_ = "cc", description_;
   std::optional<double> k_, min_beta_, max_beta_;
+  std::vector<std::string> params_;
   double beta_ = 0.1, initial_ = 0.0;
 };
 
@@ -342,9 +326,15 @@ int Program::Run(int argc, const char* const* argv) {
   auto* create = app.add_subcommand("create", "Create a table");
   create->add_option("table", table, "table name")->required();
   create->add_option("--shape", shape_, "dimensions, e.g. 1024x4")->required();
-  create->add_option("--rule", rule_, "ccbeta, fixed or reducing")
+  create
+      ->add_option("--rule", rule_,
+                   "the step-size rule: " + absl::StrJoin(WireRuleKinds(), ", ") +
+                       " (docs/RULES.md)")
       ->capture_default_str()
-      ->check(CLI::IsMember({"ccbeta", "fixed", "reducing"}));
+      ->check(CLI::IsMember(WireRuleKinds()));
+  create->add_option("--param", params_,
+                     "a parameter of the rule, NAME=VALUE, repeatable (e.g. --rule idbd "
+                     "--param theta=0.02); unset ones take their defaults");
   create->add_option("--k", k_, "ccbeta: decay of the sums, in [0, 1] (default 0.9)");
   create->add_option("--min-beta", min_beta_, "ccbeta: smallest step size (default 0.01)");
   create->add_option("--max-beta", max_beta_, "ccbeta: largest step size (default 1)");
@@ -542,11 +532,12 @@ int Program::Create(const std::string& table) {
   for (uint32_t d : *shape) spec.add_shape(d);
   spec.set_initial_estimate(initial_);
   spec.set_description(description_);
+  absl::StatusOr<v1::Rule> rule = MakeWireRule(rule_, params_);
+  if (!rule.ok()) return Usage(rule.status().message());
+  *spec.mutable_rule() = *std::move(rule);
   if (rule_ == "fixed") {
-    spec.mutable_rule()->mutable_fixed()->set_beta(beta_);
-  } else if (rule_ == "reducing") {
-    spec.mutable_rule()->mutable_reducing();
-  } else {
+    if (!spec.rule().fixed().beta()) spec.mutable_rule()->mutable_fixed()->set_beta(beta_);
+  } else if (rule_ == "ccbeta") {
     v1::CcBetaRule* r = spec.mutable_rule()->mutable_ccbeta();
     if (k_) r->set_k(*k_);
     if (min_beta_) r->set_min_beta(*min_beta_);

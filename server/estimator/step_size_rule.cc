@@ -69,7 +69,7 @@ absl::StatusOr<StepSizeRule> MakeByName(ParamRuleList<Rs...>, absl::string_view 
                                         const NamedParams& params) {
   absl::StatusOr<StepSizeRule> result =
       absl::InvalidArgumentError(absl::StrCat("unknown step-size rule \"", name, "\""));
-  ((name == Rs::kName ? (result = MakeNamed<Rs>(params), true) : false) || ...);
+  (void)((name == Rs::kName ? (result = MakeNamed<Rs>(params), true) : false) || ...);
   return result;
 }
 

@@ -1,10 +1,50 @@
 #include "server/service/proto_convert.h"
 
 #include "absl/strings/str_cat.h"
+#include "google/protobuf/descriptor.h"
+#include "google/protobuf/message.h"
 
 namespace ccbeta::service {
+namespace {
+
+namespace pb = google::protobuf;
+
+// The rules whose parameters are ParamSpecs travel as a message of optional
+// doubles named as the parameters, in the Rule oneof field of the rule's
+// name (tests/service/proto_convert_test.cc pins the two lists alike).
+absl::StatusOr<StepSizeRule> ParamRuleFromProto(const v1::Rule& rule) {
+  const pb::Reflection* reflection = rule.GetReflection();
+  const pb::FieldDescriptor* kind =
+      reflection->GetOneofFieldDescriptor(rule, v1::Rule::descriptor()->oneof_decl(0));
+  const pb::Message& message = reflection->GetMessage(rule, kind);
+  std::vector<const pb::FieldDescriptor*> set;
+  message.GetReflection()->ListFields(message, &set);
+  NamedParams params;
+  for (const pb::FieldDescriptor* field : set) {
+    params.emplace_back(field->name(), message.GetReflection()->GetDouble(message, field));
+  }
+  return MakeParamRule(kind->name(), params);
+}
+
+void ParamRuleToProto(const StepSizeRule& rule, v1::Rule* out) {
+  const pb::FieldDescriptor* kind = v1::Rule::descriptor()->FindFieldByName(
+      std::string(RuleName(rule)));
+  pb::Message* message = out->GetReflection()->MutableMessage(out, kind);
+  const pb::Descriptor* descriptor = message->GetDescriptor();
+  for (const auto& [name, value] : RuleParams(rule)) {
+    message->GetReflection()->SetDouble(message, descriptor->FindFieldByName(name), value);
+  }
+}
+
+}  // namespace
 
 absl::StatusOr<StepSizeRule> RuleFromProto(const v1::Rule& rule) {
+  // A rule this ccbetad does not know (from a newer client) arrives as an
+  // unknown field with the oneof unset: it must not turn into the default.
+  if (!rule.GetReflection()->GetUnknownFields(rule).empty()) {
+    return absl::InvalidArgumentError(
+        "the rule is of a kind this ccbetad does not know (is the server older than the client?)");
+  }
   switch (rule.kind_case()) {
     case v1::Rule::KIND_NOT_SET:
       return StepSizeRule(*CcBetaRule::Create({}));
@@ -47,8 +87,9 @@ absl::StatusOr<StepSizeRule> RuleFromProto(const v1::Rule& rule) {
     }
     case v1::Rule::kReducing:
       return StepSizeRule(*ReducingRule::Create());
+    default:
+      return ParamRuleFromProto(rule);
   }
-  return absl::InvalidArgumentError("unknown rule kind");
 }
 
 void RuleToProto(const StepSizeRule& rule, v1::Rule* out) {
@@ -65,8 +106,10 @@ void RuleToProto(const StepSizeRule& rule, v1::Rule* out) {
                                                                 : v1::WEIGHTING_CC2);
   } else if (const auto* fixed = std::get_if<FixedRule>(&rule)) {
     out->mutable_fixed()->set_beta(fixed->beta());
-  } else {
+  } else if (std::holds_alternative<ReducingRule>(rule)) {
     out->mutable_reducing();
+  } else {
+    ParamRuleToProto(rule, out);
   }
 }
 

@@ -12,6 +12,7 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "server/estimator/status_macros.h"
@@ -39,6 +40,30 @@ CREATE TABLE tables(
 CREATE TABLE chunks(key INTEGER PRIMARY KEY, data BLOB NOT NULL);
 CREATE TABLE producers(producer_id TEXT PRIMARY KEY, last_seq INTEGER NOT NULL) WITHOUT ROWID;
 )sql";
+
+// Version 2: the parameters of the rules other than ccbeta, fixed and
+// reducing, as "name=value;..." with every value printed to round-trip.
+constexpr const char* kSchemaV2 = "ALTER TABLE tables ADD COLUMN params TEXT;";
+
+std::string FormatParams(const NamedParams& params) {
+  return absl::StrJoin(params, ";", [](std::string* out, const auto& p) {
+    absl::StrAppend(out, p.first, "=", absl::StrFormat("%.17g", p.second));
+  });
+}
+
+absl::StatusOr<NamedParams> ParseParams(absl::string_view text) {
+  NamedParams params;
+  if (text.empty()) return params;
+  for (absl::string_view item : absl::StrSplit(text, ';')) {
+    std::pair<absl::string_view, absl::string_view> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
+    double value = 0;
+    if (kv.first.empty() || !absl::SimpleAtod(kv.second, &value)) {
+      return absl::DataLossError(absl::StrCat("bad rule parameter \"", item, "\""));
+    }
+    params.emplace_back(std::string(kv.first), value);
+  }
+  return params;
+}
 
 int64_t ChunkKey(uint64_t table_id, uint32_t chunk) {
   return static_cast<int64_t>((table_id << 32) | chunk);
@@ -70,12 +95,15 @@ absl::Status BindRule(Statement& s, const StepSizeRule& rule) {
         s.BindText(8, p.weighting == CcBetaRule::Weighting::kCc ? "cc" : "cc2"));
   } else if (const auto* fixed = std::get_if<FixedRule>(&rule)) {
     CCBETA_RETURN_IF_ERROR(s.BindDouble(9, fixed->beta()));
+  } else if (!std::holds_alternative<ReducingRule>(rule)) {
+    CCBETA_RETURN_IF_ERROR(s.BindText(12, FormatParams(RuleParams(rule))));
   }
   return absl::OkStatus();
 }
 
 // Columns as in `SELECT id, name, shape, rule, k, min_beta, max_beta,
-// normalisation, weighting, beta, initial_estimate, description, total_updates`.
+// normalisation, weighting, beta, initial_estimate, description, total_updates,
+// params`.
 absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
   TableConfig config;
   config.name = std::string(row.ColumnText(1));
@@ -106,8 +134,14 @@ absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
   } else if (rule == ReducingRule::kName) {
     config.rule = *ReducingRule::Create();
   } else {
-    return absl::DataLossError(
-        absl::StrCat("table \"", config.name, "\" has an unknown rule \"", rule, "\""));
+    absl::StatusOr<NamedParams> params = ParseParams(row.ColumnText(13));
+    absl::StatusOr<StepSizeRule> r =
+        params.ok() ? MakeParamRule(rule, *params) : params.status();
+    if (!r.ok()) {
+      return absl::DataLossError(
+          absl::StrCat("table \"", config.name, "\": ", r.status().message()));
+    }
+    config.rule = *r;
   }
   config.initial_estimate = row.ColumnDouble(10);
   config.description = std::string(row.ColumnText(11));
@@ -183,6 +217,12 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
     CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA user_version=1"));
     CCBETA_RETURN_IF_ERROR(tx.Commit());
   }
+  if (version < 2) {
+    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db));
+    CCBETA_RETURN_IF_ERROR(db->Exec(kSchemaV2));
+    CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA user_version=2"));
+    CCBETA_RETURN_IF_ERROR(tx.Commit());
+  }
 
   std::unique_ptr<EstimatorStore> store(new EstimatorStore(std::move(db)));
   CCBETA_RETURN_IF_ERROR(store->Prepare());
@@ -198,8 +238,8 @@ absl::Status EstimatorStore::Prepare() {
   CCBETA_RETURN_IF_ERROR(prepare(
       insert_table_,
       "INSERT INTO tables(id, name, shape, rule, k, min_beta, max_beta, normalisation, "
-      "weighting, beta, initial_estimate, description, total_updates) "
-      "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0)"));
+      "weighting, beta, initial_estimate, description, total_updates, params) "
+      "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0, ?)"));
   CCBETA_RETURN_IF_ERROR(prepare(delete_table_, "DELETE FROM tables WHERE id = ?"));
   CCBETA_RETURN_IF_ERROR(prepare(delete_chunks_, "DELETE FROM chunks WHERE key BETWEEN ? AND ?"));
   CCBETA_RETURN_IF_ERROR(
@@ -222,7 +262,7 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
     CCBETA_ASSIGN_OR_RETURN(
         Statement tables,
         db_->Prepare("SELECT id, name, shape, rule, k, min_beta, max_beta, normalisation, "
-                     "weighting, beta, initial_estimate, description, total_updates "
+                     "weighting, beta, initial_estimate, description, total_updates, params "
                      "FROM tables ORDER BY id"));
     while (true) {
       CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());

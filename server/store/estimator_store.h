@@ -2,12 +2,16 @@
 // it loads the whole registry at start-up and writes each cut of the group
 // committer in one transaction.
 //
-// Schema (version 1, in `PRAGMA user_version`; `PRAGMA application_id` is
+// Schema (version 2, in `PRAGMA user_version`; `PRAGMA application_id` is
 // 0x63634254, "ccBT", so a foreign SQLite file is never mistaken for ours):
 //
 //   tables(id INTEGER PRIMARY KEY AUTOINCREMENT, name TEXT UNIQUE, shape TEXT,
 //          rule TEXT, k, min_beta, max_beta, normalisation, weighting, beta,
-//          initial_estimate REAL, description TEXT, total_updates INTEGER)
+//          initial_estimate REAL, description TEXT, total_updates INTEGER,
+//          params TEXT)
+//          k..weighting: ccbeta's parameters; beta: fixed's; params (added
+//          in version 2; a version 1 file is migrated on opening): every
+//          other rule's, "name=value;..." with values printed to round-trip.
 //   chunks(key INTEGER PRIMARY KEY, data BLOB)
 //          key = table_id << 32 | chunk; data = the chunk's entries as
 //          `EntryState`s, 64 bytes each: estimate, beta, cc, variance (IEEE
@@ -38,7 +42,7 @@
 
 namespace ccbeta::store {
 
-inline constexpr int kSchemaVersion = 1;
+inline constexpr int kSchemaVersion = 2;
 
 class EstimatorStore {
  public:

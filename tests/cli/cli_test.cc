@@ -125,6 +125,40 @@ TEST_F(CliTest, CreateListAndDescribeInEveryFormat) {
   EXPECT_NE(r.out.find("entries updated:   0 of 64"), std::string::npos) << r.out;
 }
 
+// Every rule of the API can be chosen, its parameters by name.
+TEST_F(CliTest, CreatesATableOfEveryRuleWithNamedParameters) {
+  Outcome r = Ccbeta("create meta --shape 8 --rule idbd --param theta=0.02 --param max_beta=0.5");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("idbd(theta=0.02, initial_beta=0.05, min_beta=1e-06, max_beta=0.5)"),
+            std::string::npos)
+      << r.out;
+  for (const char* rule : {"harmonic", "polynomial", "mcclain", "stc", "kesten", "autostep",
+                           "delta_bar_delta", "rmsprop", "adam", "osa", "ccpersist"}) {
+    r = Ccbeta(absl::StrCat("create t_", rule, " --shape 4 --rule ", rule));
+    EXPECT_EQ(r.exit, 0) << rule << ": " << r.err;
+    EXPECT_NE(r.out.find(absl::StrCat(", ", rule, "(")), std::string::npos) << r.out;
+  }
+  r = Ccbeta("observe meta 3 1.0");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  r = Ccbeta("get meta 3 --format json");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_NEAR(nlohmann::json::parse(r.out)[0]["beta"].get<double>(), 0.05, 1e-12) << r.out;
+
+  r = Ccbeta("create p --shape 4 --rule harmonic --param b=1");
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("harmonic has no parameter \"b\"; it has a"), std::string::npos) << r.err;
+  r = Ccbeta("create p --shape 4 --rule harmonic --param a=ten");
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("a must be a number"), std::string::npos) << r.err;
+  r = Ccbeta("create p --shape 4 --rule harmonic --param a=0");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("INVALID_ARGUMENT: harmonic: a must be in (0, 1e+12], got 0"),
+            std::string::npos)
+      << r.err;
+  EXPECT_EQ(Ccbeta("create p --shape 4 --rule nosuch").exit, 2);
+  EXPECT_EQ(Ccbeta("describe p").exit, 1);  // nothing was created
+}
+
 TEST_F(CliTest, ObserveGetAndTopShowTheRuleAtWork) {
   ASSERT_EQ(Ccbeta("create obs --shape 16x4").exit, 0);
   Outcome r = Ccbeta("observe obs 3,1 0.5 0.7 0");

@@ -12,7 +12,7 @@ import unittest
 
 import grpc
 
-from ccbeta import CcbetaError, Client, fixed_rule
+from ccbeta import CcbetaError, Client, fixed_rule, rule
 
 CCBETAD = os.environ["CCBETAD"]
 EXAMPLE = os.environ["CCBETA_PY_EXAMPLE"]
@@ -78,6 +78,24 @@ class ClientTest(unittest.TestCase):
         self.assertEqual(entry.count, 2)
         self.assertEqual(entry.estimate, results[0].estimates[1])
         self.assertEqual(len(list(self.client.scan("q"))), 64)
+
+    def test_every_rule_by_name(self):
+        table = self.client.create_table("meta", shape=[4], rule=rule("autostep", mu=0.02))
+        self.assertAlmostEqual(table.rule.autostep.mu, 0.02)
+        self.assertEqual(table.rule.autostep.tau, 1e4)  # defaults come back filled in
+        results = []
+        with self.client.update_stream("py/meta", on_result=results.append) as stream:
+            stream.add_batch("meta", [1], [1.0])
+            stream.drain(durable=True)
+        self.assertAlmostEqual(results[0].betas[0], 0.1, places=12)  # the initial step
+        self.client.create_table("persist", shape=[4], rule=rule("ccpersist"))
+        with self.assertRaises(ValueError):
+            rule("harmonic", b=2)
+        with self.assertRaises(ValueError):
+            rule("nosuch")
+        with self.assertRaises(CcbetaError) as e:
+            self.client.create_table("bad", shape=[4], rule=rule("harmonic", a=-1))
+        self.assertEqual(e.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
 
     def test_error_codes(self):
         with self.assertRaises(CcbetaError) as e:

@@ -14,3 +14,8 @@ add_executable(metrics_test metrics_test.cc)
 target_link_libraries(metrics_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
 ccbeta_warnings(metrics_test)
 gtest_discover_tests(metrics_test DISCOVERY_TIMEOUT 60)
+
+add_executable(proto_convert_test proto_convert_test.cc)
+target_link_libraries(proto_convert_test PRIVATE ccbeta_proto_convert GTest::gtest_main)
+ccbeta_warnings(proto_convert_test)
+gtest_discover_tests(proto_convert_test)

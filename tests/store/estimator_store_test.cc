@@ -9,6 +9,7 @@
 #include <fstream>
 #include <iterator>
 
+#include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "gtest/gtest.h"
 #include "server/store/group_committer.h"
@@ -89,6 +90,15 @@ TEST_F(StoreTest, WriteThenLoadIsBitIdentical) {
   ASSERT_TRUE(live.CreateTable(Config("raw", {33}, *CcBetaRule::Create(raw))).ok());
   ASSERT_TRUE(live.CreateTable(Config("fixed", {7, 7}, *FixedRule::Create(0.25))).ok());
   ASSERT_TRUE(live.CreateTable(Config("mean", {10}, *ReducingRule::Create())).ok());
+  // Every parameter rule, and one whose parameters do not print short.
+  for (const ParamRuleKind& kind : ParamRuleKinds()) {
+    ASSERT_TRUE(
+        live.CreateTable(Config(std::string(kind.name), {5}, *MakeParamRule(kind.name, {}))).ok());
+  }
+  ASSERT_TRUE(live.CreateTable(Config("idbd-third", {6},
+                                      *MakeParamRule("idbd", {{"theta", 1.0 / 3},
+                                                              {"min_beta", 0.1 / 7}})))
+                  .ok());
   {
     absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({Path("db")});
     ASSERT_TRUE(store.ok()) << store.status();
@@ -97,6 +107,8 @@ TEST_F(StoreTest, WriteThenLoadIsBitIdentical) {
       Churn(live, "p1", 1 + round * 10, 10, "cc", 400);
       Churn(live, "p2", 1 + round * 10, 10, "raw", 33);
       Churn(live, "p3", 1 + round * 10, 10, round == 1 ? "fixed" : "mean", round == 1 ? 49 : 10);
+      Churn(live, "p4", 1 + round * 10, 10, round == 1 ? "ccpersist" : "idbd-third",
+            round == 1 ? 5 : 6);
       live.TakeCut(cut);
       ASSERT_TRUE((*store)->Write(cut).ok());
     }
@@ -191,6 +203,71 @@ TEST_F(StoreTest, RefusesAForeignOrNewerDatabase) {
   store = EstimatorStore::Open({newer});
   EXPECT_EQ(store.status().code(), absl::StatusCode::kFailedPrecondition);
   EXPECT_NE(store.status().message().find("newer"), absl::string_view::npos);
+}
+
+// A database written by a ccbetad of schema version 1 (before the rules'
+// params column) opens, is migrated in place, and keeps its tables.
+TEST_F(StoreTest, MigratesAVersionOneDatabase) {
+  const std::string path = Path("v1.db");
+  {
+    auto db = *Database::Open(path, {});
+    ASSERT_TRUE(db->Exec(R"sql(
+      CREATE TABLE tables(
+        id INTEGER PRIMARY KEY AUTOINCREMENT, name TEXT NOT NULL UNIQUE,
+        shape TEXT NOT NULL, rule TEXT NOT NULL,
+        k REAL, min_beta REAL, max_beta REAL, normalisation TEXT, weighting TEXT,
+        beta REAL, initial_estimate REAL NOT NULL, description TEXT NOT NULL,
+        total_updates INTEGER NOT NULL);
+      CREATE TABLE chunks(key INTEGER PRIMARY KEY, data BLOB NOT NULL);
+      CREATE TABLE producers(producer_id TEXT PRIMARY KEY, last_seq INTEGER NOT NULL) WITHOUT ROWID;
+      INSERT INTO tables VALUES(1, 'q', '4,2', 'ccbeta', 0.8, 0.01, 1, 'sign', 'cc', NULL, 0.5,
+                                'old', 7);
+      INSERT INTO tables VALUES(2, 'f', '3', 'fixed', NULL, NULL, NULL, NULL, NULL, 0.2, 0, '', 0);
+      PRAGMA application_id=1667449428;
+      PRAGMA user_version=1;)sql")
+                    .ok());
+  }
+  absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
+  ASSERT_TRUE(store.ok()) << store.status();
+  EstimatorRegistry loaded({});
+  ASSERT_TRUE((*store)->LoadInto(loaded).ok());
+  ASSERT_EQ(loaded.ListTables().size(), 2u);
+  absl::StatusOr<TableInfo> q = loaded.GetTable("q"), f = loaded.GetTable("f");
+  ASSERT_TRUE(q.ok() && f.ok());
+  EXPECT_EQ(DescribeRule(q->config.rule),
+            "ccbeta(k=0.8, min_beta=0.01, max_beta=1, normalisation=sign, weighting=cc)");
+  EXPECT_EQ(q->total_updates, 7u);
+  EXPECT_EQ(DescribeRule(f->config.rule), "fixed(beta=0.2)");
+  store->reset();
+  auto db = *Database::Open(path, {});
+  EXPECT_EQ(*db->QueryInt("PRAGMA user_version"), 2);
+}
+
+// A params column that does not parse or names a bad value is DATA_LOSS at
+// load, naming the table.
+TEST_F(StoreTest, BadStoredParamsAreDataLoss) {
+  const std::string path = Path("bad.db");
+  {
+    absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
+    ASSERT_TRUE(store.ok());
+  }
+  for (const char* params : {"a=abc", "a=0", "b=1", "=1"}) {
+    {
+      auto db = *Database::Open(path, {});
+      ASSERT_TRUE(db->Exec("DELETE FROM tables").ok());
+      ASSERT_TRUE(db->Exec(absl::StrCat("INSERT INTO tables(id, name, shape, rule, "
+                                        "initial_estimate, description, total_updates, params) "
+                                        "VALUES(1, 'h', '3', 'harmonic', 0, '', 0, '",
+                                        params, "')"))
+                      .ok());
+    }
+    absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
+    ASSERT_TRUE(store.ok());
+    EstimatorRegistry loaded({});
+    absl::Status s = (*store)->LoadInto(loaded);
+    EXPECT_EQ(s.code(), absl::StatusCode::kDataLoss) << params;
+    EXPECT_NE(s.message().find("table \"h\""), absl::string_view::npos) << s.message();
+  }
 }
 
 TEST_F(StoreTest, BackupIsALoadableCopy) {

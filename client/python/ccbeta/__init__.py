@@ -14,7 +14,7 @@ each batch's result reaches `on_result` once.
 """
 
 from ccbeta.client import (BatchResult, CcbetaError, Client, UpdateStream, ccbeta_rule,
-                           fixed_rule, reducing_rule)
+                           fixed_rule, reducing_rule, rule)
 
 __all__ = ["BatchResult", "CcbetaError", "Client", "UpdateStream", "ccbeta_rule", "fixed_rule",
-           "reducing_rule"]
+           "reducing_rule", "rule"]

@@ -55,6 +55,23 @@ def reducing_rule():
     return pb.Rule(reducing=pb.ReducingRule())
 
 
+def rule(kind, **params):
+    """Any rule of the API by its name, parameters by keyword; unset ones take
+    their defaults (docs/RULES.md). E.g. rule("idbd", theta=0.02),
+    rule("ccpersist"). Ranges are checked by the server."""
+    field = pb.Rule.DESCRIPTOR.fields_by_name.get(kind)
+    if field is None or field.containing_oneof is None:
+        raise ValueError("unknown rule %r; the rules are %s" % (
+            kind, ", ".join(f.name for f in pb.Rule.DESCRIPTOR.oneofs[0].fields)))
+    message = getattr(pb, field.message_type.name)()
+    for name, value in params.items():
+        if name not in field.message_type.fields_by_name:
+            raise ValueError("%s has no parameter %r; it has %s" % (
+                kind, name, ", ".join(field.message_type.fields_by_name) or "none"))
+        setattr(message, name, value)
+    return pb.Rule(**{kind: message})
+
+
 class _TokenInterceptor(grpc.UnaryUnaryClientInterceptor, grpc.UnaryStreamClientInterceptor,
                         grpc.StreamStreamClientInterceptor):
     """Adds "authorization: Bearer TOKEN" to every call on the channel.
