@@ -3,7 +3,8 @@
 #   normal:   build/       g++, RelWithDebInfo
 #   sanitize: build-asan/  clang++ with AddressSanitizer + UndefinedBehaviorSanitizer
 #                          and -Wthread-safety
-#   tsan:     build-tsan/  clang++ with ThreadSanitizer: ccbetad and ccbeta-soak only
+#   tsan:     build-tsan/  clang++ with ThreadSanitizer: ccbetad and ccbeta-soak only,
+#                          against a TSan build of Debian's abseil
 set -euo pipefail
 cd "$(dirname "$0")/.."
 kind="${1:-normal}"
@@ -19,10 +20,17 @@ case "$kind" in
       -DCMAKE_CXX_COMPILER=clang++ >/dev/null
     ;;
   tsan)
-    # ThreadSanitizer: only the server and the soak that drives it.
+    # ThreadSanitizer: only the server and the soak that drives it, against
+    # Debian's abseil and gRPC rebuilt with TSan (deploy/build-tsan-deps.sh),
+    # which the binaries load in place of the system's (an RPATH, not a RUNPATH,
+    # so libgrpc's own abseil dependencies resolve there too).
     dir=build-tsan
+    prefix="${CCBETA_TSAN_PREFIX:-/opt/ccbeta-tsan}"
+    deploy/build-tsan-deps.sh
     cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCCBETA_TSAN=ON \
-      -DCCBETA_BUILD_BENCHMARKS=OFF -DCMAKE_CXX_COMPILER=clang++ >/dev/null
+      -DCCBETA_BUILD_BENCHMARKS=OFF -DCMAKE_CXX_COMPILER=clang++ \
+      -DCMAKE_PREFIX_PATH="$prefix" \
+      "-DCMAKE_EXE_LINKER_FLAGS=-Wl,-rpath,$prefix/lib -Wl,--disable-new-dtags" >/dev/null
     cmake --build "$dir" -j "$jobs" --target ccbetad ccbeta-soak
     exit 0
     ;;
