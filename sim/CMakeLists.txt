@@ -8,6 +8,7 @@ add_library(ccbeta_paper
   paper/experiments.cc
   paper/figures.cc
   paper/ctr.cc
+  paper/tracking.cc
 )
 target_include_directories(ccbeta_paper PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_paper PUBLIC ccbeta_estimator ccbeta_plot absl::str_format absl::strings)

@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "server/estimator/estimator_table.h"
+#include "sim/paper/stats.h"
 
 namespace ccbeta::paper {
 namespace {
@@ -18,33 +19,6 @@ StepSizeRule CcBetaVariant(CcBetaRule::Normalisation n, CcBetaRule::Weighting w)
   params.normalisation = n;
   params.weighting = w;
   return *CcBetaRule::Create(params);
-}
-
-double Mean(const std::vector<double>& xs) {
-  double sum = 0.0;
-  for (double x : xs) sum += x;
-  return sum / static_cast<double>(xs.size());
-}
-
-// Sample standard deviation (n - 1); 0 for a single value.
-double SampleSd(const std::vector<double>& xs) {
-  if (xs.size() < 2) return 0.0;
-  const double mean = Mean(xs);
-  double sum = 0.0;
-  for (double x : xs) sum += (x - mean) * (x - mean);
-  return std::sqrt(sum / static_cast<double>(xs.size() - 1));
-}
-
-// Linear-interpolation quantile (Hyndman & Fan type 7) of sorted values, in
-// which +infinity stands for "never crossed". Absent when it lands on one.
-std::optional<double> Quantile(const std::vector<double>& sorted, double p) {
-  const double h = (static_cast<double>(sorted.size()) - 1.0) * p;
-  const size_t lo = static_cast<size_t>(std::floor(h));
-  const double frac = h - static_cast<double>(lo);
-  double value = sorted[lo];
-  if (frac > 0.0) value += frac * (sorted[lo + 1] - sorted[lo]);
-  if (!std::isfinite(value)) return std::nullopt;
-  return value;
 }
 
 std::string Published(const std::optional<double>& v, int decimals) {

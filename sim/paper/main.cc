@@ -5,6 +5,8 @@
 //   ccbeta-paper figure3 [--out DIR] [--seed S] [--run R]
 //   ccbeta-paper figure4 [--out DIR] [--seed S] [--run R]
 //   ccbeta-paper figure1|figure2 [--runs N] [--episodes E] [--gamma G] [--format=text|csv]
+//   ccbeta-paper tracking [--runs N] [--seed S] [--tasks T,..] [--rules R,..]
+//                         [--format=text|csv] [--out DIR] [--no-tuned]
 
 #include <iostream>
 #include <string>
@@ -13,6 +15,7 @@
 #include "sim/paper/ctr.h"
 #include "sim/paper/experiments.h"
 #include "sim/paper/figures.h"
+#include "sim/paper/tracking.h"
 
 namespace {
 
@@ -110,7 +113,51 @@ int main(int argc, char** argv) {
     fig->callback([&ctr_figure, n] { ctr_figure = n; });
   }
 
+  ccbeta::paper::TrackingOptions tracking;
+  std::string tracking_out;
+  bool tracking_chosen = false, no_tuned = false;
+  {
+    CLI::App* t = app.add_subcommand(
+        "tracking",
+        "The leaderboard: every rule at its defaults on seven tracking tasks, with each rule's "
+        "best grid setting per task (tuned)");
+    t->add_option("--runs", tracking.runs, "independent noise sequences per task")
+        ->capture_default_str()
+        ->check(CLI::PositiveNumber);
+    t->add_option("--seed", tracking.seed, "base seed")->capture_default_str();
+    t->add_option("--tasks", tracking.tasks, "tasks to run (default: all)")->delimiter(',');
+    t->add_option("--rules", tracking.rules, "rules to run (default: all)")->delimiter(',');
+    t->add_option("--format", format, "output format")
+        ->capture_default_str()
+        ->check(CLI::IsMember({"text", "csv"}));
+    t->add_option("--out", tracking_out,
+                  "also write tracking.csv, tracking-tse.png and tracking-traces.png here");
+    t->add_flag("--no-tuned", no_tuned, "skip the grid search of the tuned column");
+    t->callback([&tracking_chosen] { tracking_chosen = true; });
+  }
+
   CLI11_PARSE(app, argc, argv);
+  if (tracking_chosen) {
+    tracking.tuned = !no_tuned;
+    absl::StatusOr<std::vector<ccbeta::paper::TrackingRow>> rows =
+        ccbeta::paper::RunTracking(tracking);
+    if (!rows.ok()) {
+      std::cerr << "ccbeta-paper: " << rows.status().message() << "\n";
+      return 2;
+    }
+    std::cout << (format == "csv" ? ccbeta::paper::FormatTrackingCsv(*rows)
+                                  : ccbeta::paper::FormatTrackingText(*rows, tracking));
+    if (!tracking_out.empty()) {
+      if (absl::Status s = ccbeta::paper::WriteTrackingPlots(*rows, tracking, tracking_out);
+          !s.ok()) {
+        std::cerr << "ccbeta-paper: " << s.message() << "\n";
+        return 1;
+      }
+      std::cerr << "wrote " << tracking_out << "/tracking.csv, tracking-tse.png, "
+                << "tracking-traces.png\n";
+    }
+    return 0;
+  }
   if (ctr_figure != 0) {
     if (2 * ctr.window > ctr.episodes) {
       std::cerr << "ccbeta-paper: --window must be at most half of --episodes\n";

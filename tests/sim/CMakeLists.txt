@@ -1,4 +1,4 @@
-add_executable(paper_test paper_test.cc ctr_test.cc)
+add_executable(paper_test paper_test.cc ctr_test.cc tracking_test.cc)
 target_link_libraries(paper_test PRIVATE ccbeta_paper GTest::gtest_main)
 ccbeta_warnings(paper_test)
 gtest_discover_tests(paper_test DISCOVERY_TIMEOUT 60)
@@ -55,3 +55,11 @@ add_test(NAME ccbeta_hexapod_cli.bad_schedule_rejected
          COMMAND ccbeta-hexapod run --surface carpet,tile --steps 500 --runs 1
                  --out ${CMAKE_CURRENT_BINARY_DIR}/hexapod_bad)
 set_tests_properties(ccbeta_hexapod_cli.bad_schedule_rejected PROPERTIES WILL_FAIL TRUE)
+add_test(NAME ccbeta_paper_cli.tracking_csv
+         COMMAND ccbeta-paper tracking --format=csv --runs 2 --tasks exp2,sine
+                 --rules ccbeta,ccpersist --no-tuned)
+set_tests_properties(ccbeta_paper_cli.tracking_csv PROPERTIES
+  PASS_REGULAR_EXPRESSION "^task,rule,runs,tse,tse_sd,error_sd,readapt_median,jumps,never_crossed,rank,tuned_param,tuned_value,tuned_tse\nexp2,ccbeta,2,[0-9.e+-]+,[0-9.e+-]+,[0-9.e+-]+,[0-9.]+,2,0,[12],,,\nexp2,ccpersist,.*\nsine,ccpersist,2,[0-9.e+-]+,[0-9.e+-]+,[0-9.e+-]+,,0,0,[12],,,\n$")
+add_test(NAME ccbeta_paper_cli.tracking_bad_rule_rejected
+         COMMAND ccbeta-paper tracking --rules nosuch --runs 1)
+set_tests_properties(ccbeta_paper_cli.tracking_bad_rule_rejected PROPERTIES WILL_FAIL TRUE)
