@@ -126,7 +126,10 @@ int main(int argc, char** argv) {
         ->check(CLI::PositiveNumber);
     t->add_option("--seed", tracking.seed, "base seed")->capture_default_str();
     t->add_option("--tasks", tracking.tasks, "tasks to run (default: all)")->delimiter(',');
-    t->add_option("--rules", tracking.rules, "rules to run (default: all)")->delimiter(',');
+    t->add_option("--rules", tracking.rules,
+                  "rules to run (default: all); RULE:NAME=VALUE;... for other settings of a "
+                  "parameter rule, e.g. ccpersist:c_slow=4")
+        ->delimiter(',');
     t->add_option("--format", format, "output format")
         ->capture_default_str()
         ->check(CLI::IsMember({"text", "csv"}));

@@ -9,7 +9,9 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
 #include "server/estimator/estimator_table.h"
 #include "sim/paper/experiments.h"
 #include "sim/paper/stats.h"
@@ -233,6 +235,24 @@ absl::StatusOr<std::vector<TrackingRow>> RunTracking(const TrackingOptions& opti
   if (!options.rules.empty()) {
     std::vector<Contender> chosen;
     for (const std::string& name : options.rules) {
+      // "RULE:NAME=VALUE;...": a parameter rule at other settings, untuned.
+      if (const size_t colon = name.find(':'); colon != std::string::npos) {
+        NamedParams params;
+        for (absl::string_view item :
+             absl::StrSplit(absl::string_view(name).substr(colon + 1), ';', absl::SkipEmpty())) {
+          std::pair<std::string, std::string> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
+          double value = 0;
+          if (!absl::SimpleAtod(kv.second, &value)) {
+            return absl::InvalidArgumentError(absl::StrCat("bad parameter \"", item, "\" in \"",
+                                                           name, "\""));
+          }
+          params.emplace_back(kv.first, value);
+        }
+        absl::StatusOr<StepSizeRule> rule = MakeParamRule(name.substr(0, colon), params);
+        if (!rule.ok()) return rule.status();
+        chosen.push_back({name, *std::move(rule), "", {}, {}});
+        continue;
+      }
       auto it = std::find_if(contenders.begin(), contenders.end(),
                              [&](const Contender& c) { return c.name == name; });
       if (it == contenders.end()) {

@@ -84,7 +84,9 @@ struct TrackingOptions {
   int runs = 100;
   uint64_t seed = 1997;
   std::vector<std::string> tasks;  // empty: all
-  std::vector<std::string> rules;  // empty: all
+  // Empty: all. A name may also be "RULE:NAME=VALUE;..." for a parameter
+  // rule at other settings (not tuned), e.g. "ccpersist:c_slow=4".
+  std::vector<std::string> rules;
   bool tuned = true;
 };
 
