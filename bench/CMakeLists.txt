@@ -6,7 +6,7 @@ ccbeta_warnings(ccbeta-estimator-bench)
 # Not a timing: proves the benchmark still builds and runs (a few iterations
 # of the in-cache cases).
 add_test(NAME ccbeta_estimator_bench.smoke
-         COMMAND ccbeta-estimator-bench --benchmark_filter=entries:4096/
+         COMMAND ccbeta-estimator-bench "--benchmark_filter=entries:4096/|EveryRule"
                  --benchmark_min_time=0.001)
 
 # ccbeta-bench: the service beside a bare gRPC echo of the same messages

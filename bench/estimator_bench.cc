@@ -90,6 +90,38 @@ void BatchArgs(benchmark::internal::Benchmark* b) {
 }
 BENCHMARK(BM_BatchUpdate)->Apply(BatchArgs)->UseRealTime();
 
+// Every rule's own cost: the batch kernel on a table that fits in L1 (256
+// entries, sequential keys), so the time is the rule's arithmetic, not
+// memory. Index 0-2: ccbeta, fixed-0.1, reducing; then each parameter rule
+// at its defaults.
+std::vector<std::pair<std::string, StepSizeRule>> EveryRule() {
+  std::vector<std::pair<std::string, StepSizeRule>> rules = {
+      {"ccbeta", *CcBetaRule::Create({})},
+      {"fixed", *FixedRule::Create(0.1)},
+      {"reducing", *ReducingRule::Create()}};
+  for (const ParamRuleKind& kind : ParamRuleKinds()) {
+    rules.emplace_back(std::string(kind.name), *MakeParamRule(kind.name, {}));
+  }
+  return rules;
+}
+
+void BM_EveryRule(benchmark::State& state) {
+  const auto rule = EveryRule()[static_cast<size_t>(state.range(0))];
+  EstimatorTable table = *EstimatorTable::Create(256, rule.second, 0.0);
+  const std::vector<uint64_t> keys = MakeKeys(256, kSequential);
+  const std::vector<double> values = MakeValues();
+  size_t offset = 0;
+  for (auto _ : state) {
+    const absl::Status status = table.Apply(absl::MakeConstSpan(keys).subspan(offset, kBatch),
+                                            absl::MakeConstSpan(values).subspan(offset, kBatch));
+    benchmark::DoNotOptimize(status);
+    offset = (offset + kBatch) % kKeyCycle;
+  }
+  state.SetItemsProcessed(static_cast<int64_t>(state.iterations() * kBatch));
+  state.SetLabel(rule.first);
+}
+BENCHMARK(BM_EveryRule)->DenseRange(0, 14)->ArgName("rule")->UseRealTime();
+
 // The alternative layout: each field of `EntryState` in its own array. The
 // update gathers an entry into a local `EntryState`, runs the same rule code,
 // and scatters it back, so the arithmetic is identical and only the memory

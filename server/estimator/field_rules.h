@@ -349,15 +349,18 @@ class AdamRule : public ParamRule<AdamRule, 4> {
     v = b2 * v + (1.0 - b2) * error * error;
     if (error == 0.0) return 0.0;
     const double t = static_cast<double>(entry.count + 1);
-    const double m_hat = m / (1.0 - std::pow(b1, t));
-    const double v_hat = v / (1.0 - std::pow(b2, t));
+    // b^t as exp(t log b): a third of the cost of std::pow here.
+    const double m_hat = m / (1.0 - std::exp(t * log_b1_));
+    const double v_hat = v / (1.0 - std::exp(t * log_b2_));
     const double step = values_[0] * m_hat / (std::sqrt(v_hat) + values_[3]);
     return std::clamp(step / error, 0.0, 1.0);
   }
 
  private:
   friend class ParamRule<AdamRule, 4>;
-  using ParamRule::ParamRule;
+  explicit AdamRule(const Values& v)
+      : ParamRule(v), log_b1_(std::log(v[1])), log_b2_(std::log(v[2])) {}
+  double log_b1_, log_b2_;  // log(0) = -inf gives exp = 0: b^t for b = 0
 };
 
 // ---------------------------------------------------------------------------

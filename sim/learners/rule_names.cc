@@ -2,6 +2,8 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "client/rules.h"
 
 namespace ccbeta::learners {
 
@@ -34,8 +36,24 @@ absl::StatusOr<RuleChoice> ParseRule(const std::string& name) {
     c.wire.mutable_fixed()->set_beta(beta);
     return c;
   }
-  return absl::InvalidArgumentError(absl::StrCat(
-      "rule must be ccbeta, ccbeta-cc2, ccbeta-raw, reducing or fixed-BETA, got \"", name, "\""));
+  // Every other rule of the core by its name, at its defaults; on the wire
+  // its parameters are left unset, which the server reads as the same
+  // defaults.
+  for (const ParamRuleKind& kind : ParamRuleKinds()) {
+    if (name != kind.name) continue;
+    absl::StatusOr<StepSizeRule> rule = MakeParamRule(kind.name, {});
+    absl::StatusOr<v1::Rule> wire = MakeWireRule(kind.name, {});
+    if (!rule.ok()) return rule.status();
+    if (!wire.ok()) return wire.status();
+    c.rule = *std::move(rule);
+    c.wire = *std::move(wire);
+    return c;
+  }
+  std::vector<std::string> names = {"ccbeta", "ccbeta-cc2", "ccbeta-raw", "reducing",
+                                    "fixed-BETA"};
+  for (const ParamRuleKind& kind : ParamRuleKinds()) names.emplace_back(kind.name);
+  return absl::InvalidArgumentError(absl::StrCat("rule must be one of ", absl::StrJoin(names, ", "),
+                                                 "; got \"", name, "\""));
 }
 
 }  // namespace ccbeta::learners

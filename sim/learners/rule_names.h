@@ -19,7 +19,9 @@ struct RuleChoice {
 };
 
 // "ccbeta" (the paper's parameters), "ccbeta-cc2", "ccbeta-raw",
-// "reducing", or "fixed-BETA" (e.g. fixed-0.1). InvalidArgument otherwise.
+// "reducing", "fixed-BETA" (e.g. fixed-0.1), or any other rule of the core
+// by its name at its defaults ("ccpersist", "osa", ...; docs/RULES.md).
+// InvalidArgument otherwise.
 absl::StatusOr<RuleChoice> ParseRule(const std::string& name);
 
 }  // namespace ccbeta::learners

@@ -10,6 +10,7 @@
 
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
+#include "sim/learners/rule_names.h"
 
 namespace ccbeta::learners {
 namespace {
@@ -42,6 +43,45 @@ TEST(LearnerTest, CTraceLearnsToWalkFasterThanARandomPolicy) {
   }
 }
 
+// Learns `steps` steps with `rule` in process and through the server, and
+// expects the same rewards and the same Q-table, bit for bit.
+void ExpectSameLearning(Client* client, const RuleChoice& rule, Algorithm algorithm, int steps,
+                        const std::string& table) {
+  LearnOptions o;
+  o.algorithm = algorithm;
+  o.seed = 9;
+  auto local = *LocalQStore::Create(hexapod::kStates, hexapod::kActions, rule.rule);
+  hexapod::Hexapod robot_a(3);
+  absl::StatusOr<LearnResult> in_process = Learn(robot_a, *local, o, steps);
+  ASSERT_TRUE(in_process.ok());
+
+  auto remote = RemoteQStore::Create(client, table, hexapod::kStates, hexapod::kActions,
+                                     rule.wire, "learner-test");
+  ASSERT_TRUE(remote.ok()) << remote.status();
+  hexapod::Hexapod robot_b(3);
+  absl::StatusOr<LearnResult> served = Learn(robot_b, **remote, o, steps);
+  ASSERT_TRUE(served.ok()) << served.status();
+
+  EXPECT_EQ(in_process->reward, served->reward) << static_cast<int>(algorithm);
+  EXPECT_EQ(in_process->speed, served->speed);
+  int different = 0;
+  for (int s = 0; s < hexapod::kStates; ++s) {
+    for (int a = 0; a < hexapod::kActions; ++a) {
+      different += local->Get(s, a) != (*remote)->Get(s, a);
+    }
+  }
+  EXPECT_EQ(different, 0);
+  // And the server's own table agrees with what the learner mirrored.
+  std::vector<uint64_t> keys(hexapod::kStates * hexapod::kActions);
+  std::iota(keys.begin(), keys.end(), 0);
+  absl::StatusOr<std::vector<v1::Entry>> entries = client->Lookup(table, keys);
+  ASSERT_TRUE(entries.ok());
+  for (uint64_t k : keys) {
+    ASSERT_EQ((*entries)[k].estimate(), local->Get(static_cast<int>(k / 4), static_cast<int>(k % 4)))
+        << k;
+  }
+}
+
 TEST(LearnerTest, InProcessAndServerBackEndsLearnBitForBit) {
   const fs::path dir = fs::path(::testing::TempDir()) / ("learn_" + std::to_string(::getpid()));
   fs::remove_all(dir);
@@ -56,41 +96,13 @@ TEST(LearnerTest, InProcessAndServerBackEndsLearnBitForBit) {
   for (Algorithm algorithm : {Algorithm::kCTraceMultipleVisit, Algorithm::kCTraceFirstVisit,
                               Algorithm::kQLearning}) {
     const int steps = algorithm == Algorithm::kQLearning ? 300 : 1500;
-    LearnOptions o;
-    o.algorithm = algorithm;
-    o.seed = 9;
-    auto local = *LocalQStore::Create(hexapod::kStates, hexapod::kActions, *CcBetaRule::Create({}));
-    hexapod::Hexapod robot_a(3);
-    absl::StatusOr<LearnResult> in_process = Learn(robot_a, *local, o, steps);
-    ASSERT_TRUE(in_process.ok());
-
-    v1::Rule rule;
-    rule.mutable_ccbeta();
-    auto remote = RemoteQStore::Create(client.get(), "hexapod.q", hexapod::kStates,
-                                       hexapod::kActions, rule, "learner-test");
-    ASSERT_TRUE(remote.ok()) << remote.status();
-    hexapod::Hexapod robot_b(3);
-    absl::StatusOr<LearnResult> served = Learn(robot_b, **remote, o, steps);
-    ASSERT_TRUE(served.ok()) << served.status();
-
-    EXPECT_EQ(in_process->reward, served->reward) << static_cast<int>(algorithm);
-    EXPECT_EQ(in_process->speed, served->speed);
-    int different = 0;
-    for (int s = 0; s < hexapod::kStates; ++s) {
-      for (int a = 0; a < hexapod::kActions; ++a) {
-        different += local->Get(s, a) != (*remote)->Get(s, a);
-      }
-    }
-    EXPECT_EQ(different, 0);
-    // And the server's own table agrees with what the learner mirrored.
-    std::vector<uint64_t> keys(hexapod::kStates * hexapod::kActions);
-    std::iota(keys.begin(), keys.end(), 0);
-    absl::StatusOr<std::vector<v1::Entry>> entries = client->Lookup("hexapod.q", keys);
-    ASSERT_TRUE(entries.ok());
-    for (uint64_t k : keys) {
-      ASSERT_EQ((*entries)[k].estimate(), local->Get(static_cast<int>(k / 4), static_cast<int>(k % 4)))
-          << k;
-    }
+    ExpectSameLearning(client.get(), *ParseRule("ccbeta"), algorithm, steps, "hexapod.q");
+  }
+  // Other rules by name: the wire leaves their parameters unset, and the
+  // server must read that as the core's defaults.
+  for (const char* name : {"ccpersist", "osa", "autostep"}) {
+    ExpectSameLearning(client.get(), *ParseRule(name), Algorithm::kCTraceFirstVisit, 800,
+                       std::string("hexapod.") + name);
   }
   client.reset();
   ASSERT_TRUE((*server)->Shutdown().ok());
@@ -100,6 +112,15 @@ TEST(LearnerTest, InProcessAndServerBackEndsLearnBitForBit) {
 TEST(LearnerTest, ParseAlgorithm) {
   EXPECT_EQ(*ParseAlgorithm("ctrace-fv"), Algorithm::kCTraceFirstVisit);
   EXPECT_EQ(ParseAlgorithm("sarsa").status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST(LearnerTest, ParseRuleKnowsEveryRule) {
+  EXPECT_EQ(RuleName(ParseRule("ccpersist")->rule), "ccpersist");
+  EXPECT_TRUE(ParseRule("ccpersist")->wire.has_ccpersist());
+  EXPECT_EQ(RuleName(ParseRule("fixed-0.2")->rule), "fixed");
+  absl::Status bad = ParseRule("nosuch").status();
+  EXPECT_EQ(bad.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(bad.message().find("ccpersist"), absl::string_view::npos) << bad.message();
 }
 
 }  // namespace
