@@ -1,5 +1,6 @@
 // Conversions between the wire messages of ccbeta.v1 and the core's types.
-// Rule parameters left unset on the wire take the paper's defaults.
+// Rule parameters left unset on the wire take their defaults (the papers'; see
+// docs/RULES.md), and replies carry every parameter.
 
 #ifndef CCBETA_SERVER_SERVICE_PROTO_CONVERT_H_
 #define CCBETA_SERVER_SERVICE_PROTO_CONVERT_H_
