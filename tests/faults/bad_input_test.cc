@@ -17,6 +17,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
+#include "google/protobuf/unknown_field_set.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
 #include "server/store/sqlite.h"
@@ -295,6 +296,23 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
       {"ccbeta max_beta = 2", Code::INVALID_ARGUMENT,
        [&] {
          return Create(with_rule([](v1::Rule* r) { r->mutable_ccbeta()->set_max_beta(2); }));
+       }},
+      {"idbd theta NaN", Code::INVALID_ARGUMENT,
+       [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_idbd()->set_theta(kNaN); })); }},
+      {"ccpersist min_beta > max_beta", Code::INVALID_ARGUMENT,
+       [&] {
+         return Create(with_rule([](v1::Rule* r) {
+           r->mutable_ccpersist()->set_min_beta(0.5);
+           r->mutable_ccpersist()->set_max_beta(0.1);
+         }));
+       }},
+      {"adam beta2 = 1", Code::INVALID_ARGUMENT,
+       [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_adam()->set_beta2(1); })); }},
+      {"a rule kind this server does not know", Code::INVALID_ARGUMENT,
+       [&] {
+         return Create(with_rule([](v1::Rule* r) {
+           r->GetReflection()->MutableUnknownFields(r)->AddLengthDelimited(99, std::string(9, 0));
+         }));
        }},
       {"fixed beta 0", Code::INVALID_ARGUMENT,
        [&] { return Create(with_rule([](v1::Rule* r) { r->mutable_fixed()->set_beta(0); })); }},
