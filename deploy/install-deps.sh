@@ -19,6 +19,8 @@ packages=(
   libsystemd-dev systemd
   # metrics for operators (Prometheus text format; civetweb serves it)
   prometheus-cpp-dev
+  # the web view's HTTP server (server/web/)
+  libcivetweb-dev
   # the Debian package (cpack -G DEB runs dpkg-shlibdeps)
   dpkg-dev
   # ccbeta-bench's Redis baseline (redis-server is started by the bench

@@ -1,10 +1,11 @@
 add_subdirectory(estimator)
 add_subdirectory(store)
 add_subdirectory(service)
+add_subdirectory(web)
 
 add_library(ccbeta_server ccbeta_server.cc metrics.cc)
 target_include_directories(ccbeta_server PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_server PUBLIC ccbeta_service gRPC::grpc++_reflection
+target_link_libraries(ccbeta_server PUBLIC ccbeta_service ccbeta_web gRPC::grpc++_reflection
                       gRPC::grpcpp_channelz PRIVATE prometheus-cpp::pull prometheus-cpp::core OpenSSL::SSL OpenSSL::Crypto)
 ccbeta_warnings(ccbeta_server)
 

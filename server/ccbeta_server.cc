@@ -121,6 +121,15 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
       }
     }
     access = service::AccessPolicy(*std::move(tokens));
+    if (!options.http_listen.empty() && !options.allow_insecure_tokens &&
+        !IsLoopback(options.http_listen.find(':') == std::string::npos
+                        ? "127.0.0.1:" + options.http_listen
+                        : options.http_listen)) {
+      return ConfigError("--http_listen",
+                         "the web view speaks plain HTTP, so its tokens would cross the network "
+                         "readable: listen on a loopback address, or pass "
+                         "--allow_insecure_tokens");
+    }
   }
   store::EstimatorStore::Options store_options;
   store_options.path = options.db;
@@ -165,6 +174,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   service::EstimatorsService::Options service_options;
   service_options.db_path = options.db;
   service_options.backup_dir = options.backup_dir;
+  s->web_access_ = access;
   service_options.access = std::move(access);
   service_options.max_streams = options.max_streams;
   service_options.max_message_bytes = static_cast<size_t>(options.max_message_bytes);
@@ -207,6 +217,16 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
     s->health_ = s->server_->GetHealthCheckService();
     if (s->health_ != nullptr) s->health_->SetServingStatus(s->disk_healthy_);
   }
+  if (!options.http_listen.empty()) {
+    s->web_api_ = std::make_unique<web::WebApi>(s->registry_.get(), &s->web_access_);
+    absl::StatusOr<std::unique_ptr<web::WebServer>> web =
+        web::WebServer::Start(options.http_listen, s->web_api_.get());
+    if (!web.ok()) {
+      s->Shutdown().IgnoreError();
+      return web.status();
+    }
+    s->web_ = *std::move(web);
+  }
   return s;
 }
 
@@ -233,6 +253,7 @@ absl::Status CcbetaServer::Shutdown() {
   // No scrape may run into a service being torn down. The hooks stay valid:
   // the counters live until this object goes.
   if (metrics_ != nullptr) metrics_->StopServing();
+  web_.reset();  // no page may read a registry being torn down
   service_->BeginShutdown();
   // Commit what the streams applied, so their last durability replies go out
   // before they close.

@@ -23,6 +23,8 @@
 #include "absl/time/time.h"
 #include "server/estimator/registry.h"
 #include "server/metrics.h"
+#include "server/web/web_api.h"
+#include "server/web/web_server.h"
 #include "server/service/estimators_service.h"
 #include "server/store/estimator_store.h"
 #include "server/store/group_committer.h"
@@ -46,6 +48,11 @@ struct ServerOptions {
   EstimatorRegistry::Limits limits;
   absl::Duration shutdown_grace = absl::Seconds(5);
   std::string metrics_listen;  // host:port for Prometheus; empty: no metrics
+  // host:port (or a bare port, on 127.0.0.1) for the read-only web view and
+  // its JSON API (server/web/); empty: none. With tokens, it needs a read
+  // token, and a non-loopback address needs allow_insecure_tokens (the
+  // view speaks plain HTTP).
+  std::string http_listen;
 
   // TLS: PEM files of the server's certificate (chain) and key. Both or
   // neither; neither serves plaintext.
@@ -73,6 +80,8 @@ class CcbetaServer {
   int port() const { return port_; }
   // The metrics' port (0 without --metrics_listen).
   int metrics_port() const { return metrics_ ? metrics_->port() : 0; }
+  // The web view's port (0 without --http_listen).
+  int http_port() const { return web_ ? web_->port() : 0; }
   // Tables and entries loaded at start-up.
   const std::string& startup_summary() const { return startup_summary_; }
 
@@ -97,6 +106,11 @@ class CcbetaServer {
   std::unique_ptr<store::GroupCommitter> committer_;
   std::unique_ptr<service::EstimatorsService> service_;
   std::unique_ptr<grpc::Server> server_;
+  // The web view reads the registry under the same access policy as the
+  // service; stopped before the service and the registry go.
+  service::AccessPolicy web_access_;
+  std::unique_ptr<web::WebApi> web_api_;
+  std::unique_ptr<web::WebServer> web_;
   int port_ = 0;
   bool shut_down_ = false;
   std::string startup_summary_;

@@ -47,6 +47,9 @@ ABSL_FLAG(absl::Duration, stalled_stream_timeout, absl::Seconds(60),
           "an Update stream whose client takes no reply for this long is cancelled");
 ABSL_FLAG(absl::Duration, keepalive_time, absl::Seconds(30),
           "ping an idle client connection this often; close it if no answer in 10 s");
+ABSL_FLAG(std::string, http_listen, "",
+          "host:port (a bare port: on 127.0.0.1) to serve the read-only web view and its JSON "
+          "API on, e.g. 127.0.0.1:8080; empty: none");
 ABSL_FLAG(std::string, metrics_listen, "",
           "host:port to serve Prometheus metrics on (e.g. 127.0.0.1:9464); empty: none");
 ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
@@ -112,6 +115,7 @@ int main(int argc, char** argv) {
   options.stalled_stream_timeout = absl::GetFlag(FLAGS_stalled_stream_timeout);
   options.keepalive_time = absl::GetFlag(FLAGS_keepalive_time);
   options.metrics_listen = absl::GetFlag(FLAGS_metrics_listen);
+  options.http_listen = absl::GetFlag(FLAGS_http_listen);
   options.tls_cert = absl::GetFlag(FLAGS_tls_cert);
   options.tls_key = absl::GetFlag(FLAGS_tls_key);
   options.tls_client_ca = absl::GetFlag(FLAGS_tls_client_ca);
@@ -167,6 +171,10 @@ int main(int argc, char** argv) {
   if (!options.metrics_listen.empty()) {
     std::fprintf(stderr, "ccbetad: metrics on http://%s/metrics (port %d)\n",
                  options.metrics_listen.c_str(), (*server)->metrics_port());
+  }
+  if (!options.http_listen.empty()) {
+    std::fprintf(stderr, "ccbetad: web view on http://%s/ (port %d)\n",
+                 options.http_listen.c_str(), (*server)->http_port());
   }
   std::fflush(stderr);
   ccbeta::systemd::NotifyReady(absl::StrCat("serving on ", where, ", ",

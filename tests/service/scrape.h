@@ -1,4 +1,5 @@
-// Scraping Prometheus metrics over real HTTP in tests.
+// HTTP GETs in tests (Prometheus metrics, the web view's API), over real
+// sockets on loopback.
 
 #ifndef CCBETA_TESTS_SERVICE_SCRAPE_H_
 #define CCBETA_TESTS_SERVICE_SCRAPE_H_
@@ -8,13 +9,21 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <cstdlib>
 #include <regex>
 #include <string>
 
 namespace ccbeta::testing {
 
-// GET /metrics from 127.0.0.1:port; the body, or "" on failure.
-inline std::string Scrape(int port) {
+// One HTTP/1.0 response: its status (0 when the request failed) and body.
+struct HttpResponse {
+  int status = 0;
+  std::string body;
+};
+
+// GET `path` from 127.0.0.1:port, with `headers` ("Name: value\r\n" lines).
+inline HttpResponse HttpGet(int port, const std::string& path, const std::string& headers = "") {
+  HttpResponse out;
   const int fd = socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in addr = {};
   addr.sin_family = AF_INET;
@@ -24,21 +33,31 @@ inline std::string Scrape(int port) {
   setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
   if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
     close(fd);
-    return "";
+    return out;
   }
-  const std::string request = "GET /metrics HTTP/1.0\r\nHost: localhost\r\n\r\n";
+  const std::string request =
+      "GET " + path + " HTTP/1.0\r\nHost: localhost\r\n" + headers + "\r\n";
   if (write(fd, request.data(), request.size()) != static_cast<ssize_t>(request.size())) {
     close(fd);
-    return "";
+    return out;
   }
   std::string response;
   char buffer[4096];
   for (ssize_t n; (n = read(fd, buffer, sizeof buffer)) > 0;) response.append(buffer, n);
   close(fd);
   const size_t body = response.find("\r\n\r\n");
-  return response.rfind("HTTP/1.", 0) == 0 && response.find(" 200 ") < 16 && body != std::string::npos
-             ? response.substr(body + 4)
-             : "";
+  if (response.rfind("HTTP/1.", 0) != 0 || body == std::string::npos || response.size() < 12) {
+    return out;
+  }
+  out.status = std::atoi(response.c_str() + 9);
+  out.body = response.substr(body + 4);
+  return out;
+}
+
+// GET /metrics from 127.0.0.1:port; the body, or "" on failure.
+inline std::string Scrape(int port) {
+  HttpResponse r = HttpGet(port, "/metrics");
+  return r.status == 200 ? r.body : "";
 }
 
 // The value of one series ("name{label=\"v\"}"), or -1 if absent.

@@ -1,0 +1,71 @@
+// The web view's read-only JSON API over the estimator registry, as plain
+// request-in, response-out functions: `WebServer` (web_server.h) puts them
+// on HTTP, and tests can call them directly.
+//
+//   GET /api/tables                     every table the token may see
+//   GET /api/tables/NAME                its configuration and a summary
+//   GET /api/tables/NAME/entries?from=K&count=N
+//                                       entries K..K+N-1, column by column
+//   GET /api/tables/NAME/changes?since=V
+//                                       entries changed since version V
+//
+// Every body is JSON. Errors are {"error": "..."} with 400 (a bad
+// parameter), 401 (no or an unknown token, when tokens are configured), 403
+// (a table outside the token's prefix), 404 (no such table or path) or 405
+// (not GET). A read token is enough for all of it.
+
+#ifndef CCBETA_SERVER_WEB_WEB_API_H_
+#define CCBETA_SERVER_WEB_WEB_API_H_
+
+#include <cstdint>
+#include <string>
+
+#include "absl/strings/string_view.h"
+#include "server/estimator/registry.h"
+#include "server/service/access.h"
+
+namespace ccbeta::web {
+
+struct Request {
+  std::string method = "GET";
+  std::string path;           // percent-decoded, e.g. "/api/tables/q"
+  std::string query;          // raw, e.g. "from=0&count=64"
+  std::string authorization;  // the Authorization header, empty if absent
+};
+
+struct Response {
+  int status = 200;
+  std::string content_type = "application/json";
+  std::string body;
+};
+
+class WebApi {
+ public:
+  // At most this many entries per `entries` request, and per `changes`
+  // answer (a larger change set says so and the page reloads the table).
+  static constexpr uint64_t kMaxEntries = 1 << 18;
+
+  // `registry` and `access` must outlive the API.
+  WebApi(const EstimatorRegistry* registry, const service::AccessPolicy* access)
+      : registry_(registry), access_(access) {}
+
+  // True for the paths this API answers (those under /api/).
+  static bool Handles(absl::string_view path);
+
+  Response Handle(const Request& request) const;
+
+ private:
+  Response Tables(const service::Grant& grant) const;
+  Response Table(const service::Grant& grant, const std::string& name) const;
+  Response Entries(const service::Grant& grant, const std::string& name,
+                   const std::string& query) const;
+  Response Changes(const service::Grant& grant, const std::string& name,
+                   const std::string& query) const;
+
+  const EstimatorRegistry* registry_;
+  const service::AccessPolicy* access_;
+};
+
+}  // namespace ccbeta::web
+
+#endif  // CCBETA_SERVER_WEB_WEB_API_H_
