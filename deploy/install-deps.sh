@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs every Debian 12 package ccbeta needs to build, test and run, and
-# nothing else. Idempotent: when everything is present it changes nothing and
+# nothing else, and the one npm package its browser tests use
+# (playwright-core). Idempotent: when everything is present it changes nothing and
 # does not touch the network. Needs root (or sudo) only when something is
 # missing.
 set -euo pipefail
@@ -30,6 +31,9 @@ packages=(
   python3 python3-grpcio python3-protobuf
   # figures
   gnuplot-nox
+  # the web view's browser tests: Debian's chromium, driven by playwright-core
+  # (from npm, below)
+  chromium
 )
 
 missing=()
@@ -38,13 +42,26 @@ for p in "${packages[@]}"; do
     missing+=("$p")
   fi
 done
-if [ ${#missing[@]} -eq 0 ]; then
-  exit 0
-fi
-
-echo "install-deps: installing ${missing[*]}"
+# Node and npm for the browser tests: Debian's, unless a node is already
+# installed (one from elsewhere brings its own npm).
+if ! command -v npm >/dev/null; then missing+=(nodejs npm); fi
 sudo=""
 if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
-export DEBIAN_FRONTEND=noninteractive
-$sudo apt-get update -qq
-$sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
+if [ ${#missing[@]} -ne 0 ]; then
+  echo "install-deps: installing ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  $sudo apt-get update -qq
+  $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+# playwright-core from the npm registry, pinned, in a folder of its own
+# (tests/web sets NODE_PATH to it). It drives the installed chromium and
+# downloads no browser.
+node_dir=/usr/local/lib/ccbeta-node
+playwright=1.66.0
+if [ "$(cat "$node_dir/node_modules/playwright-core/package.json" 2>/dev/null |
+        sed -n 's/.*"version": "\(.*\)".*/\1/p')" != "$playwright" ]; then
+  echo "install-deps: installing playwright-core $playwright from npm into $node_dir"
+  $sudo mkdir -p "$node_dir"
+  $sudo npm install --prefix "$node_dir" --no-audit --no-fund --silent "playwright-core@$playwright"
+fi

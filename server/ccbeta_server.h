@@ -23,11 +23,11 @@
 #include "absl/time/time.h"
 #include "server/estimator/registry.h"
 #include "server/metrics.h"
-#include "server/web/web_api.h"
-#include "server/web/web_server.h"
 #include "server/service/estimators_service.h"
 #include "server/store/estimator_store.h"
 #include "server/store/group_committer.h"
+#include "server/web/web_api.h"
+#include "server/web/web_server.h"
 
 namespace ccbeta {
 

@@ -173,8 +173,8 @@ int main(int argc, char** argv) {
                  options.metrics_listen.c_str(), (*server)->metrics_port());
   }
   if (!options.http_listen.empty()) {
-    std::fprintf(stderr, "ccbetad: web view on http://%s/ (port %d)\n",
-                 options.http_listen.c_str(), (*server)->http_port());
+    std::fprintf(stderr, "ccbetad: web view on http://%s/ (port %d)\n", options.http_listen.c_str(),
+                 (*server)->http_port());
   }
   std::fflush(stderr);
   ccbeta::systemd::NotifyReady(absl::StrCat("serving on ", where, ", ",

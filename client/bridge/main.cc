@@ -47,7 +47,9 @@ ABSL_FLAG(std::string, producer_id, "",
           "the update stream's producer id, stable across restarts (default: bridge/TABLE)");
 ABSL_FLAG(bool, fresh, false, "reset the table first instead of resuming what it learned");
 ABSL_FLAG(std::string, learner, "ctrace-fv", "ctrace-mv, ctrace-fv or q1");
-ABSL_FLAG(std::string, rule, "ccbeta", "ccbeta, ccbeta-cc2, ccbeta-raw, reducing or fixed-BETA");
+ABSL_FLAG(
+    std::string, rule, "ccbeta",
+    "ccbeta, ccbeta-cc2, ccbeta-raw, reducing, fixed-BETA, or any rule of docs/RULES.md by name");
 ABSL_FLAG(double, gamma, 0.9, "discount");
 ABSL_FLAG(double, epsilon, 0.1, "probability of a random action");
 ABSL_FLAG(int, max_trace, 100, "steps after which a trace is closed");

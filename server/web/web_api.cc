@@ -45,7 +45,8 @@ absl::StatusOr<std::vector<std::pair<std::string, uint64_t>>> ParseQuery(
     const std::string& query, std::initializer_list<absl::string_view> allowed) {
   std::vector<std::pair<std::string, uint64_t>> out;
   for (absl::string_view item : absl::StrSplit(query, '&', absl::SkipEmpty())) {
-    std::pair<absl::string_view, absl::string_view> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
+    std::pair<absl::string_view, absl::string_view> kv =
+        absl::StrSplit(item, absl::MaxSplits('=', 1));
     if (std::find(allowed.begin(), allowed.end(), kv.first) == allowed.end()) {
       return absl::InvalidArgumentError(absl::StrCat("unknown parameter \"", kv.first, "\""));
     }
@@ -164,7 +165,8 @@ Response WebApi::Entries(const service::Grant& grant, const std::string& name,
     return Error(400, absl::StrCat("from (", from, ") must be below the table's ", info->entries,
                                    " entries"));
   }
-  const uint64_t count = Get(*params, "count").value_or(std::min(info->entries - from, kMaxEntries));
+  const uint64_t count =
+      Get(*params, "count").value_or(std::min(info->entries - from, kMaxEntries));
   if (count == 0 || count > kMaxEntries) {
     return Error(400, absl::StrCat("count must be in [1, ", kMaxEntries, "], got ", count));
   }

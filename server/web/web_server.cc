@@ -6,6 +6,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "server/web/assets.h"
 
 namespace ccbeta::web {
 
@@ -29,12 +30,20 @@ class WebServer::Handler : public CivetHandler {
     Response response;
     if (WebApi::Handles(request.path)) {
       response = api_->Handle(request);
+    } else if (const Asset* asset = FindAsset(request.path);
+               asset != nullptr && request.method == "GET") {
+      // The page holds no data: it is served without a token, and asks for
+      // one when the API answers 401.
+      response = {200, asset->content_type,
+                  std::string(reinterpret_cast<const char*>(asset->data), asset->size)};
     } else {
       response = {404, "application/json", R"({"error":"not found"})"};
     }
     mg_printf(conn,
               "HTTP/1.1 %d %s\r\nContent-Type: %s\r\nContent-Length: %zu\r\n"
-              "Cache-Control: no-store\r\nX-Content-Type-Options: nosniff\r\n\r\n",
+              "Cache-Control: no-store\r\nX-Content-Type-Options: nosniff\r\n"
+              "Content-Security-Policy: default-src 'self'; img-src 'self' data:\r\n"
+              "X-Frame-Options: DENY\r\n\r\n",
               response.status, mg_get_response_code_text(conn, response.status),
               response.content_type.c_str(), response.body.size());
     mg_write(conn, response.body.data(), response.body.size());
@@ -49,13 +58,13 @@ absl::StatusOr<std::unique_ptr<WebServer>> WebServer::Start(const std::string& l
   const std::string ports =
       listen.find(':') == std::string::npos ? absl::StrCat("127.0.0.1:", listen) : listen;
   std::unique_ptr<WebServer> s(new WebServer());
-  const std::vector<std::string> options = {"listening_ports", ports, "num_threads", "4",
+  const std::vector<std::string> options = {"listening_ports",   ports, "num_threads", "4",
                                             "enable_keep_alive", "yes"};
   try {
     s->server_ = std::make_unique<CivetServer>(options);
   } catch (const CivetException& e) {
-    return absl::UnavailableError(absl::StrCat("cannot serve the web view on ", listen, ": ",
-                                               e.what()));
+    return absl::UnavailableError(
+        absl::StrCat("cannot serve the web view on ", listen, ": ", e.what()));
   }
   s->handler_ = std::make_unique<Handler>(api);
   s->server_->addHandler("/", s->handler_.get());

@@ -231,7 +231,9 @@ int main(int argc, char** argv) {
   CLI::App* run = app.add_subcommand("run", "Learn with one learner and rule");
   common(run);
   run->add_option("--learner", learner, "ctrace-mv, ctrace-fv or q1")->capture_default_str();
-  run->add_option("--rule", rule, "ccbeta, ccbeta-cc2, ccbeta-raw, reducing or fixed-BETA")
+  run->add_option("--rule", rule,
+                  "ccbeta, ccbeta-cc2, ccbeta-raw, reducing, fixed-BETA, or any rule of "
+                  "docs/RULES.md by name (ccpersist, osa, ...)")
       ->capture_default_str();
   CLI::App* figures = app.add_subcommand("figures", "The paper's Figures 7 and 8");
   common(figures);

@@ -35,8 +35,7 @@ inline HttpResponse HttpGet(int port, const std::string& path, const std::string
     close(fd);
     return out;
   }
-  const std::string request =
-      "GET " + path + " HTTP/1.0\r\nHost: localhost\r\n" + headers + "\r\n";
+  const std::string request = "GET " + path + " HTTP/1.0\r\nHost: localhost\r\n" + headers + "\r\n";
   if (write(fd, request.data(), request.size()) != static_cast<ssize_t>(request.size())) {
     close(fd);
     return out;

@@ -3,3 +3,15 @@ target_link_libraries(web_api_test PRIVATE ccbeta_server ccbeta_client nlohmann_
                       GTest::gtest_main)
 ccbeta_warnings(web_api_test)
 gtest_discover_tests(web_api_test DISCOVERY_TIMEOUT 60)
+
+# The page in a real browser (Debian's chromium, headless, through
+# playwright-core): a real ccbetad while the hexapod learns through it.
+add_test(NAME web_view.browser
+         COMMAND node ${CMAKE_CURRENT_SOURCE_DIR}/browser_test.cjs
+                 --ccbetad=$<TARGET_FILE:ccbetad> --hexapod=$<TARGET_FILE:ccbeta-hexapod>
+                 --dir=${CMAKE_CURRENT_BINARY_DIR}/browser
+                 --screenshot=${CMAKE_CURRENT_BINARY_DIR}/web-view.png)
+set_tests_properties(web_view.browser PROPERTIES
+  ENVIRONMENT NODE_PATH=/usr/local/lib/ccbeta-node/node_modules
+  TIMEOUT 180
+  FAIL_REGULAR_EXPRESSION "FAIL ")

@@ -190,7 +190,8 @@ TEST_F(WebApiTest, ChangesSinceAVersion) {
 }
 
 TEST_F(WebApiTest, TokensGuardTheApi) {
-  std::ofstream(dir_ / "tokens") << "reader-token-0123456789 read q\nadmin-token-0123456789 admin\n";
+  std::ofstream(dir_ / "tokens")
+      << "reader-token-0123456789 read q\nadmin-token-0123456789 admin\n";
   fs::permissions(dir_ / "tokens", fs::perms::owner_read | fs::perms::owner_write);
   options_.tokens = (dir_ / "tokens").string();
   token_ = "admin-token-0123456789";

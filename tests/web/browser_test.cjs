@@ -1,0 +1,175 @@
+// The web view in a real browser: Debian's chromium, headless, driven by
+// playwright-core (npm; deploy/install-deps.sh installs both). A real
+// ccbetad serves the page while the simulated hexapod learns through it;
+// the test checks that the heatmap's pixels change as entries change, that
+// hovering a cell shows that entry as the API reports it, and that clicking
+// follows it. It saves a screenshot (--screenshot).
+//
+//   node browser_test.cjs --ccbetad=PATH --hexapod=PATH --dir=TMP [--screenshot=PNG]
+"use strict";
+
+const {chromium} = require("playwright-core");
+const {spawn} = require("child_process");
+const fs = require("fs");
+const http = require("http");
+const path = require("path");
+
+const args = Object.fromEntries(process.argv.slice(2).map((a) => {
+  const [k, ...v] = a.replace(/^--/, "").split("=");
+  return [k, v.join("=")];
+}));
+const dir = args.dir;
+fs.rmSync(dir, {recursive: true, force: true});
+fs.mkdirSync(dir, {recursive: true});
+
+const children = [];
+let failed = false;
+function check(ok, what) {
+  console.log((ok ? "ok   " : "FAIL ") + what);
+  if (!ok) failed = true;
+}
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+function getJson(port, p) {
+  return new Promise((resolve, reject) => {
+    http.get({host: "127.0.0.1", port, path: p}, (res) => {
+      let body = "";
+      res.on("data", (c) => (body += c));
+      res.on("end", () => resolve({status: res.statusCode, body: JSON.parse(body)}));
+    }).on("error", reject);
+  });
+}
+
+// Starts ccbetad and resolves with the web view's port.
+function startServer() {
+  const p = spawn(args.ccbetad, [
+    `--listen=unix:${dir}/sock`, `--db=${dir}/ccbeta.db`, "--http_listen=127.0.0.1:0",
+  ], {stdio: ["ignore", "ignore", "pipe"]});
+  children.push(p);
+  return new Promise((resolve, reject) => {
+    let err = "";
+    const timer = setTimeout(() => reject(new Error("ccbetad did not start: " + err)), 20000);
+    p.stderr.on("data", (c) => {
+      err += c;
+      const m = err.match(/web view on .* \(port (\d+)\)/);
+      if (m) {
+        clearTimeout(timer);
+        resolve({process: p, port: Number(m[1])});
+      }
+    });
+    p.on("exit", (code) => reject(new Error(`ccbetad exited ${code}: ${err}`)));
+  });
+}
+
+async function main() {
+  const server = await startServer();
+  const port = server.port;
+  // The hexapod learns with C-Trace through the server: a [1024, 4] table.
+  const learner = spawn(args.hexapod, [
+    "run", "--server", `unix:${dir}/sock`, "--steps", "10000000", "--runs", "1",
+    "--learner", "ctrace-fv", "--out", `${dir}/hexapod`,
+  ], {stdio: "ignore"});
+  children.push(learner);
+  let table = null;
+  for (let i = 0; i < 100 && !table; ++i) {
+    const t = (await getJson(port, "/api/tables")).body;
+    if (t.length > 0 && t[0].total_updates > 0) table = t[0];
+    else await sleep(100);
+  }
+  check(table !== null, "the learner's table appears in the API");
+  if (!table) return;
+  check(JSON.stringify(table.shape) === "[1024,4]", `its shape is [1024, 4] (${table.shape})`);
+
+  // A fresh profile each run (playwright passes it as --user-data-dir).
+  const browser = await chromium.launchPersistentContext(`${dir}/profile`, {
+    executablePath: args.chromium || "/usr/bin/chromium",
+    headless: true,
+    viewport: {width: 1400, height: 1000},
+    args: ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync"],
+  });
+  try {
+    const page = await browser.newPage();
+    const errors = [];
+    page.on("pageerror", (e) => errors.push(e.message));
+    page.on("console", (m) => { if (m.type() === "error") errors.push(m.text()); });
+    await page.goto(`http://127.0.0.1:${port}/#${encodeURIComponent(table.name)}`);
+    await page.waitForSelector("#map-estimate-0", {timeout: 10000});
+    const tiles = await page.$$eval(".tiles canvas", (cs) => cs.length);
+    check(tiles === 12, `four maps each of estimate, beta and updates (${tiles} canvases)`);
+    const size = await page.$eval("#map-estimate-0", (c) => [c.width, c.height]);
+    check(size[0] === size[1] && size[0] >= 32, `each map is square, 32 x 32 cells (${size})`);
+
+    // The pixels of the estimate maps, hashed.
+    const pixels = () => page.evaluate(() => {
+      let h = 0;
+      for (const c of document.querySelectorAll("canvas[id^=map-estimate]")) {
+        const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+        for (let i = 0; i < d.length; i += 4) h = (h * 31 + d[i] * 7 + d[i + 1] * 3 + d[i + 2]) | 0;
+      }
+      return h;
+    });
+    const before = await pixels();
+    let changed = false;
+    for (let i = 0; i < 60 && !changed; ++i) {
+      await sleep(250);
+      changed = (await pixels()) !== before;
+    }
+    check(changed, "the heatmap's pixels change while the learner streams");
+
+    // Stop the learner, let the page catch up, then hover the most-updated
+    // entry and compare the tip with the API.
+    learner.kill("SIGKILL");
+    let last = -1, same = 0;
+    for (let i = 0; i < 80 && same < 4; ++i) {
+      await sleep(250);
+      const v = await page.evaluate(() => document.body.dataset.version);
+      same = v === last ? same + 1 : 0;
+      last = v;
+    }
+    const entries = (await getJson(port, `/api/tables/${table.name}/entries`)).body;
+    let key = 0;
+    entries.updates.forEach((u, k) => { if (u > entries.updates[key]) key = k; });
+    const [t, r, c] = await page.evaluate((k) => ccbetaView.layout.placeOf(k), key);
+    const box = await page.locator(`#map-estimate-${t}`).boundingBox();
+    const cell = box.width / size[0] * (await page.evaluate(() => ccbetaView.layout.cell));
+    await page.mouse.move(box.x + (c + 0.5) * cell, box.y + (r + 0.5) * cell);
+    await page.waitForSelector("#tip:not([hidden])", {timeout: 5000});
+    const tip = await page.textContent("#tip");
+    const want = await page.evaluate(([k, e, b, u]) =>
+      `key ${k} (${Math.floor(k / 4)}, ${k % 4})\nestimate ${format(e)}\nbeta ${format(b)}\nupdates ${u}`,
+      [key, entries.estimate[key], entries.beta[key], entries.updates[key]]);
+    check(tip === want, `hovering entry ${key} shows it as the API does:\n${tip}\n(want)\n${want}`);
+
+    await page.mouse.click(box.x + (c + 0.5) * cell, box.y + (r + 0.5) * cell);
+    await page.waitForSelector("#follow:not([hidden])", {timeout: 5000});
+    const title = await page.textContent("#follow-title");
+    check(title.startsWith(`entry ${key} `), `clicking follows entry ${key} (${title})`);
+    await sleep(1200);
+    const inked = await page.$eval("#trace", (cv) => {
+      const d = cv.getContext("2d").getImageData(0, 0, cv.width, cv.height).data;
+      let n = 0;
+      for (let i = 3; i < d.length; i += 4) n += d[i] > 0;
+      return n;
+    });
+    check(inked > 200, `its line plot is drawn (${inked} pixels)`);
+    check(errors.length === 0, `no script errors (${errors.join("; ")})`);
+
+    if (args.screenshot) {
+      await page.screenshot({path: args.screenshot, fullPage: true});
+      console.log("wrote " + args.screenshot);
+    }
+  } finally {
+    await browser.close();
+  }
+  server.process.kill("SIGTERM");
+  const code = await new Promise((r) => server.process.on("exit", r));
+  check(code === 0, `ccbetad stopped cleanly (exit ${code})`);
+}
+
+main()
+  .catch((e) => { console.log("FAIL " + e.stack); failed = true; })
+  .finally(() => {
+    for (const p of children) if (p.exitCode === null) p.kill("SIGKILL");
+    process.exit(failed ? 1 : 0);
+  });
