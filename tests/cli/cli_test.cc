@@ -66,9 +66,14 @@ class CliTest : public ::testing::Test {
     const int n = ++calls;
     const fs::path out = *dir_ / absl::StrCat("out", n, ".txt");
     const fs::path err = *dir_ / absl::StrCat("err", n, ".txt");
-    const std::string command =
-        absl::StrCat(CCBETA_CLI_PATH, " --server=", server.empty() ? *target_ : server, " ", args,
-                     " >", out.string(), " 2>", err.string(), " </dev/null");
+    // A generous deadline unless the test sets its own: a loaded machine
+    // (CI runs tests two at a time) can take more than the default 5 s to
+    // finish a connection's handshake.
+    const std::string timeout =
+        args.find("--timeout") == std::string::npos ? " --timeout=30s" : "";
+    const std::string command = absl::StrCat(
+        CCBETA_CLI_PATH, " --server=", server.empty() ? *target_ : server, timeout, " ", args,
+        " >", out.string(), " 2>", err.string(), " </dev/null");
     const int status = std::system(command.c_str());
     Outcome r;
     r.exit = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
@@ -373,7 +378,9 @@ Outcome OnTerminal(const std::vector<std::string>& args, const std::string& inpu
   int master = -1;
   const pid_t pid = forkpty(&master, nullptr, nullptr, nullptr);
   if (pid == 0) {
-    std::vector<char*> argv = {const_cast<char*>(CCBETA_CLI_PATH)};
+    // A generous deadline, as in Ccbeta().
+    static char timeout[] = "--timeout=30s";
+    std::vector<char*> argv = {const_cast<char*>(CCBETA_CLI_PATH), timeout};
     for (const std::string& a : args) argv.push_back(const_cast<char*>(a.c_str()));
     argv.push_back(nullptr);
     execv(CCBETA_CLI_PATH, argv.data());

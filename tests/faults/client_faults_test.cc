@@ -168,6 +168,13 @@ TEST_F(ClientFaultsTest, ClientsKilledMidBatchLeaveNoHalfBatchAndNoStream) {
                                                      "--table=t", absl::StrCat("--keys=", kKeys)});
     fault.set_output((dir_ / "fault_client.log").string());
     ASSERT_TRUE(fault.Start());
+    // The first client lives until one of its batches is in (bounded): on a
+    // loaded machine (a sanitizer build, tests two at a time) 600 ms may not
+    // see a 2.6 MB batch through, and a test in which nothing was applied
+    // would prove nothing. The later ones die at random moments.
+    for (int i = 0; round == 0 && i < 300 && LastApplied("vanishing") == 0; ++i) {
+      absl::SleepFor(absl::Milliseconds(100));
+    }
     absl::SleepFor(absl::Milliseconds(std::uniform_int_distribution<int>(100, 600)(rng)));
     fault.Kill();
     ++kills;
