@@ -8,7 +8,8 @@ gtest_discover_tests(web_api_test DISCOVERY_TIMEOUT 60)
 # playwright-core): a real ccbetad while the hexapod learns through it.
 add_test(NAME web_view.browser
          COMMAND node ${CMAKE_CURRENT_SOURCE_DIR}/browser_test.cjs
-                 --ccbetad=$<TARGET_FILE:ccbetad> --hexapod=$<TARGET_FILE:ccbeta-hexapod>
+                 --ccbetad=$<TARGET_FILE:ccbetad> --ccbeta=$<TARGET_FILE:ccbeta>
+                 --hexapod=$<TARGET_FILE:ccbeta-hexapod>
                  --dir=${CMAKE_CURRENT_BINARY_DIR}/browser
                  --screenshot=${CMAKE_CURRENT_BINARY_DIR}/web-view.png)
 set_tests_properties(web_view.browser PROPERTIES

@@ -5,11 +5,14 @@
 // hovering a cell shows that entry as the API reports it, and that clicking
 // follows it. It saves a screenshot (--screenshot).
 //
-//   node browser_test.cjs --ccbetad=PATH --hexapod=PATH --dir=TMP [--screenshot=PNG]
+// With --tokens, the page asks for a token and works once given a read one.
+//
+//   node browser_test.cjs --ccbetad=PATH --ccbeta=PATH --hexapod=PATH --dir=TMP
+//                         [--screenshot=PNG] [--chromium=PATH]
 "use strict";
 
 const {chromium} = require("playwright-core");
-const {spawn} = require("child_process");
+const {spawn, spawnSync} = require("child_process");
 const fs = require("fs");
 const http = require("http");
 const path = require("path");
@@ -40,10 +43,12 @@ function getJson(port, p) {
   });
 }
 
-// Starts ccbetad and resolves with the web view's port.
-function startServer() {
+// Starts ccbetad (on unix:DIR/NAME.sock, database DIR/NAME.db) and resolves
+// with the process and the web view's port.
+function startServer(name = "ccbeta", extra = []) {
   const p = spawn(args.ccbetad, [
-    `--listen=unix:${dir}/sock`, `--db=${dir}/ccbeta.db`, "--http_listen=127.0.0.1:0",
+    `--listen=unix:${dir}/${name}.sock`, `--db=${dir}/${name}.db`, "--http_listen=127.0.0.1:0",
+    ...extra,
   ], {stdio: ["ignore", "ignore", "pipe"]});
   children.push(p);
   return new Promise((resolve, reject) => {
@@ -66,7 +71,7 @@ async function main() {
   const port = server.port;
   // The hexapod learns with C-Trace through the server: a [1024, 4] table.
   const learner = spawn(args.hexapod, [
-    "run", "--server", `unix:${dir}/sock`, "--steps", "10000000", "--runs", "1",
+    "run", "--server", `unix:${dir}/ccbeta.sock`, "--steps", "10000000", "--runs", "1",
     "--learner", "ctrace-fv", "--out", `${dir}/hexapod`,
   ], {stdio: "ignore"});
   children.push(learner);
@@ -165,6 +170,47 @@ async function main() {
   server.process.kill("SIGTERM");
   const code = await new Promise((r) => server.process.on("exit", r));
   check(code === 0, `ccbetad stopped cleanly (exit ${code})`);
+  await withTokens();
+}
+
+// With --tokens the page asks for a token, and shows the tables once given
+// a read token.
+async function withTokens() {
+  fs.writeFileSync(`${dir}/tokens`, "reader-token-0123456789 read\nadmin-token-0123456789 admin\n",
+                   {mode: 0o600});
+  fs.writeFileSync(`${dir}/admin-token`, "admin-token-0123456789\n", {mode: 0o600});
+  const server = await startServer("guarded", [`--tokens=${dir}/tokens`]);
+  const made = spawnSync(args.ccbeta, [`--server=unix:${dir}/guarded.sock`,
+                                       `--token_file=${dir}/admin-token`, "create", "secret",
+                                       "--shape", "8x2"]);
+  check(made.status === 0, `a table made with the admin token (${made.stderr})`);
+  const browser = await chromium.launchPersistentContext(`${dir}/profile2`, {
+    executablePath: args.chromium || "/usr/bin/chromium",
+    headless: true,
+    args: ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync"],
+  });
+  try {
+    const page = await browser.newPage();
+    await page.goto(`http://127.0.0.1:${server.port}/`);
+    await page.waitForSelector("#token-form:not([hidden])", {timeout: 10000});
+    const listed = await page.$$eval("nav a", (as) => as.length);
+    check(listed === 0, "without a token the page asks for one and shows no table");
+    await page.fill("#token", "reader-token-0123456789");
+    await page.click("#token-form button");
+    await page.waitForSelector("nav a", {timeout: 10000});
+    const names = await page.$$eval("nav a span", (ss) => ss.map((x) => x.textContent));
+    check(names.join() === "secret", `with the read token it lists the table (${names})`);
+    await page.click("nav a");
+    await page.waitForSelector("#map-estimate-0", {timeout: 10000});
+    const tiles = await page.$$eval(".tiles canvas", (cs) => cs.length);
+    check(tiles === 6, `and draws its two maps of each kind (${tiles} canvases)`);
+  } finally {
+    await browser.close();
+  }
+  server.process.kill("SIGTERM");
+  const code = await new Promise((r) => server.process.on("exit", r));
+  check(code === 0, `the guarded ccbetad stopped cleanly (exit ${code})`);
 }
 
 main()
