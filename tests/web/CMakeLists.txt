@@ -5,7 +5,11 @@ ccbeta_warnings(web_api_test)
 gtest_discover_tests(web_api_test DISCOVERY_TIMEOUT 60)
 
 # The page in a real browser (Debian's chromium, headless, through
-# playwright-core): a real ccbetad while the hexapod learns through it.
+# playwright-core): a real ccbetad while the hexapod learns through it. In
+# the normal build only: the page's script is not instrumented, the API
+# under the sanitizers is web_api_test's, and an ASan hexapod and server
+# under a browser made its timing the test.
+if(NOT CCBETA_SANITIZE)
 add_test(NAME web_view.browser
          COMMAND node ${CMAKE_CURRENT_SOURCE_DIR}/browser_test.cjs
                  --ccbetad=$<TARGET_FILE:ccbetad> --ccbeta=$<TARGET_FILE:ccbeta>
@@ -16,3 +20,4 @@ set_tests_properties(web_view.browser PROPERTIES
   ENVIRONMENT NODE_PATH=/usr/local/lib/ccbeta-node/node_modules
   TIMEOUT 180
   FAIL_REGULAR_EXPRESSION "FAIL ")
+endif()

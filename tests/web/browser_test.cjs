@@ -76,7 +76,9 @@ async function main() {
   ], {stdio: "ignore"});
   children.push(learner);
   let table = null;
-  for (let i = 0; i < 100 && !table; ++i) {
+  // Bounded at 60 s: the learner's first batches can take a while on a
+  // loaded machine.
+  for (let i = 0; i < 600 && !table; ++i) {
     const t = (await getJson(port, "/api/tables")).body;
     if (t.length > 0 && t[0].total_updates > 0) table = t[0];
     else await sleep(100);
@@ -116,7 +118,7 @@ async function main() {
     });
     const before = await pixels();
     let changed = false;
-    for (let i = 0; i < 60 && !changed; ++i) {
+    for (let i = 0; i < 120 && !changed; ++i) {
       await sleep(250);
       changed = (await pixels()) !== before;
     }
