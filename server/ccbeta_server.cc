@@ -8,8 +8,12 @@
 #include <openssl/bio.h>
 #include <openssl/pem.h>
 #include <openssl/x509.h>
+#include <sys/socket.h>
+#include <sys/un.h>
+#include <unistd.h>
 
 #include <chrono>
+#include <cstring>
 #include <fstream>
 #include <sstream>
 
@@ -17,6 +21,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "server/estimator/status_macros.h"
+#include "server/web/http_listen.h"
 
 namespace ccbeta {
 namespace {
@@ -95,6 +100,27 @@ bool IsLoopback(const std::string& listen) {
   return host == "localhost" || absl::StartsWith(host, "127.") || host == "[::1]";
 }
 
+// Unavailable when a server answers on the unix socket `path`; OK when
+// nothing is there, or only a stale socket file a dead server left.
+absl::Status CheckUnixSocketFree(const std::string& path) {
+  sockaddr_un addr = {};
+  addr.sun_family = AF_UNIX;
+  if (path.empty() || path.size() >= sizeof addr.sun_path) {
+    return ConfigError("--listen", absl::StrCat("a unix socket path needs 1 to ",
+                                                sizeof addr.sun_path - 1, " bytes"));
+  }
+  std::memcpy(addr.sun_path, path.data(), path.size());
+  const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  if (fd < 0) return absl::OkStatus();
+  const bool live = ::connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0;
+  ::close(fd);
+  if (live) {
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on unix:", path, ": another server is serving there"));
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOptions& options) {
@@ -121,15 +147,30 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
       }
     }
     access = service::AccessPolicy(*std::move(tokens));
-    if (!options.http_listen.empty() && !options.allow_insecure_tokens &&
-        !IsLoopback(options.http_listen.find(':') == std::string::npos
-                        ? "127.0.0.1:" + options.http_listen
-                        : options.http_listen)) {
-      return ConfigError("--http_listen",
-                         "the web view speaks plain HTTP, so its tokens would cross the network "
-                         "readable: listen on a loopback address, or pass "
-                         "--allow_insecure_tokens");
+  }
+  for (const auto& [flag, list] : {std::pair<const char*, const std::string&>{
+                                       "--http_listen", options.http_listen},
+                                   {"--metrics_listen", options.metrics_listen}}) {
+    if (list.empty()) continue;
+    absl::StatusOr<std::vector<web::ListenAddress>> addresses = web::ParseListenList(list);
+    if (!addresses.ok()) return ConfigError(flag, addresses.status().message());
+    if (flag == std::string("--http_listen") && !options.tokens.empty() &&
+        !options.allow_insecure_tokens) {
+      for (const web::ListenAddress& a : *addresses) {
+        if (a.loopback()) continue;
+        return ConfigError(flag, absl::StrCat(
+                                     "the web view speaks plain HTTP, so its tokens would cross "
+                                     "the network readable on ",
+                                     a.ToString(),
+                                     ": listen on loopback addresses only, or pass "
+                                     "--allow_insecure_tokens"));
+      }
     }
+  }
+  // gRPC removes a unix socket file before binding its own: a live server's
+  // socket would be taken over, not refused.
+  if (absl::StartsWith(options.listen, "unix:")) {
+    CCBETA_RETURN_IF_ERROR(CheckUnixSocketFree(options.listen.substr(5)));
   }
   store::EstimatorStore::Options store_options;
   store_options.path = options.db;
@@ -144,6 +185,11 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   const std::vector<TableInfo> tables = s->registry_->ListTables();
   for (const TableInfo& t : tables) entries += t.entries;
   s->startup_summary_ = absl::StrCat(tables.size(), " tables, ", entries, " entries");
+  for (const TableInfo& t : tables) {
+    if (t.damage.empty()) continue;
+    absl::StrAppend(&s->warning_, s->warning_.empty() ? "" : "; ", "table \"", t.config.name,
+                    "\" is damaged (", t.damage, "): it refuses updates until reset or deleted");
+  }
 
   if (!options.metrics_listen.empty()) {
     CCBETA_ASSIGN_OR_RETURN(
@@ -206,10 +252,14 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
       GRPC_ARG_KEEPALIVE_TIMEOUT_MS,
       static_cast<int>(absl::ToInt64Milliseconds(options.keepalive_timeout)));
   builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  // gRPC sets SO_REUSEPORT by default, so a second server on a taken port
+  // would start and share its clients at random: a taken port is an error.
+  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   s->server_ = builder.BuildAndStart();
   if (s->server_ == nullptr) {
     s->committer_->Stop().IgnoreError();
-    return absl::UnavailableError(absl::StrCat("cannot listen on ", options.listen));
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on ", options.listen, " (in use, or not allowed)"));
   }
   if (options.listen.rfind("unix:", 0) == 0) s->port_ = 0;  // gRPC reports 1 for sockets
   {
@@ -220,7 +270,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   if (!options.http_listen.empty()) {
     s->web_api_ = std::make_unique<web::WebApi>(s->registry_.get(), &s->web_access_);
     absl::StatusOr<std::unique_ptr<web::WebServer>> web =
-        web::WebServer::Start(options.http_listen, s->web_api_.get());
+        web::WebServer::Start(options.http_listen, s->web_api_.get(), options.web);
     if (!web.ok()) {
       s->Shutdown().IgnoreError();
       return web.status();
@@ -231,6 +281,21 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
 }
 
 CcbetaServer::~CcbetaServer() { Shutdown().IgnoreError(); }
+
+namespace {
+std::string Url(const std::string& listen, int port, absl::string_view path) {
+  absl::StatusOr<std::vector<web::ListenAddress>> addresses = web::ParseListenList(listen);
+  if (listen.empty() || !addresses.ok() || addresses->empty() || port == 0) return "";
+  web::ListenAddress first = addresses->front();
+  first.port = port;
+  return absl::StrCat("http://", first.ToString(), path);
+}
+}  // namespace
+
+std::string CcbetaServer::http_url() const { return Url(options_.http_listen, http_port(), "/"); }
+std::string CcbetaServer::metrics_url() const {
+  return Url(options_.metrics_listen, metrics_port(), "/metrics");
+}
 
 void CcbetaServer::SetDiskHealthy(bool healthy) {
   absl::MutexLock lock(&health_mu_);

@@ -53,6 +53,8 @@ struct ServerOptions {
   // token, and a non-loopback address needs allow_insecure_tokens (the
   // view speaks plain HTTP).
   std::string http_listen;
+  // The web view's Host/Origin names, workers and slow-client timeout.
+  web::WebServer::Options web;
 
   // TLS: PEM files of the server's certificate (chain) and key. Both or
   // neither; neither serves plaintext.
@@ -82,6 +84,10 @@ class CcbetaServer {
   int metrics_port() const { return metrics_ ? metrics_->port() : 0; }
   // The web view's port (0 without --http_listen).
   int http_port() const { return web_ ? web_->port() : 0; }
+  // Where to browse them: "http://127.0.0.1:8080/" (the first address with
+  // the port bound), "http://.../metrics"; empty when not served.
+  std::string http_url() const;
+  std::string metrics_url() const;
   // Tables and entries loaded at start-up.
   const std::string& startup_summary() const { return startup_summary_; }
 

@@ -3,20 +3,26 @@
 //   ccbetad --listen=127.0.0.1:50051 --db=./ccbeta.db [--flagfile=FILE]
 //           [--tls_cert=F --tls_key=F [--tls_client_ca=F]] [--tokens=F]
 //
-// Exit codes: 0 after an orderly shutdown (SIGTERM or SIGINT), 1 when it
-// cannot start (address in use, bad flag, bad certificate or token file), 2 when the database is
-// refused (not SQLite, corrupt, not a ccbeta database, newer schema: the file is left untouched), 3
-// when a commit fails in a way that leaves the disk in doubt.
+// Exit codes: 0 after an orderly shutdown (SIGTERM or SIGINT); 2 when it
+// refuses to start: bad configuration (an unknown flag, a bad value, a bad
+// certificate or token file, an address in use) or a refused database (in
+// use by another ccbetad, not SQLite, corrupt, not a ccbeta database, newer
+// schema: the file is left untouched), which no restart can mend; 1 for an
+// unexpected failure at start-up; 3 when a commit fails in a way that leaves
+// the disk in doubt.
 
 #include <signal.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <cstdio>
+#include <cstdlib>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/flags/flag.h"
+#include "absl/flags/marshalling.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
@@ -39,6 +45,9 @@ ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest request or response, in byt
 ABSL_FLAG(uint64_t, max_entries_per_table, uint64_t{1} << 26,
           "largest table, in entries (64 bytes of memory each)");
 ABSL_FLAG(uint64_t, max_tables, 4096, "most tables");
+ABSL_FLAG(uint64_t, max_table_bytes, 0,
+          "memory all tables together may take (64 bytes an entry); CreateTable past it is "
+          "RESOURCE_EXHAUSTED. 0: half of this machine's memory");
 ABSL_FLAG(uint64_t, max_streams, 1024,
           "most Update, Scan and Watch streams open at once (RESOURCE_EXHAUSTED beyond)");
 ABSL_FLAG(uint64_t, max_batches_in_flight, 256,
@@ -50,6 +59,9 @@ ABSL_FLAG(absl::Duration, keepalive_time, absl::Seconds(30),
 ABSL_FLAG(std::string, http_listen, "",
           "host:port (a bare port: on 127.0.0.1) to serve the read-only web view and its JSON "
           "API on, e.g. 127.0.0.1:8080; empty: none");
+ABSL_FLAG(std::vector<std::string>, http_allowed_hosts, {},
+          "host names the web view answers to in Host and Origin, beside IP addresses and "
+          "localhost (against DNS rebinding); * for any");
 ABSL_FLAG(std::string, metrics_listen, "",
           "host:port to serve Prometheus metrics on (e.g. 127.0.0.1:9464); empty: none");
 ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
@@ -95,11 +107,34 @@ void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
   }
 }
 
+// Abseil exits with 1 on an unknown flag or a bad value; bad configuration
+// is 2 here (the unit does not restart it). Until the flags are parsed, an
+// exit other than for --help and its kind becomes 2.
+std::atomic<bool> g_flags_parsed{false};
+bool g_asked_for_help = false;
+void ExitTwoOnFlagErrors() {
+  if (!g_flags_parsed.load() && !g_asked_for_help) _exit(2);
+}
+
+bool AsksForHelp(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i) {
+    const std::string arg = argv[i];
+    if (arg.rfind("--help", 0) == 0 || arg.rfind("-help", 0) == 0 || arg == "--version" ||
+        arg == "-version") {
+      return true;
+    }
+  }
+  return false;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
+  g_asked_for_help = AsksForHelp(argc, argv);
+  std::atexit(ExitTwoOnFlagErrors);
   absl::ParseCommandLine(argc, argv);
+  g_flags_parsed = true;
 
   ccbeta::ServerOptions options;
   options.listen = absl::GetFlag(FLAGS_listen);
@@ -109,6 +144,12 @@ int main(int argc, char** argv) {
   options.max_message_bytes = absl::GetFlag(FLAGS_max_message_bytes);
   options.limits.max_entries_per_table = absl::GetFlag(FLAGS_max_entries_per_table);
   options.limits.max_tables = absl::GetFlag(FLAGS_max_tables);
+  uint64_t table_bytes = absl::GetFlag(FLAGS_max_table_bytes);
+  if (table_bytes == 0) {
+    table_bytes = static_cast<uint64_t>(sysconf(_SC_PHYS_PAGES)) *
+                  static_cast<uint64_t>(sysconf(_SC_PAGE_SIZE)) / 2;
+  }
+  options.limits.max_total_entries = table_bytes / 64;
   options.shutdown_grace = absl::GetFlag(FLAGS_shutdown_grace);
   options.max_streams = absl::GetFlag(FLAGS_max_streams);
   options.max_batches_in_flight = absl::GetFlag(FLAGS_max_batches_in_flight);
@@ -116,6 +157,7 @@ int main(int argc, char** argv) {
   options.keepalive_time = absl::GetFlag(FLAGS_keepalive_time);
   options.metrics_listen = absl::GetFlag(FLAGS_metrics_listen);
   options.http_listen = absl::GetFlag(FLAGS_http_listen);
+  options.web.allowed_hosts = absl::GetFlag(FLAGS_http_allowed_hosts);
   options.tls_cert = absl::GetFlag(FLAGS_tls_cert);
   options.tls_key = absl::GetFlag(FLAGS_tls_key);
   options.tls_client_ca = absl::GetFlag(FLAGS_tls_client_ca);
@@ -125,7 +167,7 @@ int main(int argc, char** argv) {
       ccbeta::store::EstimatorStore::ParseSynchronous(absl::GetFlag(FLAGS_synchronous));
   if (!sync.ok()) {
     std::fprintf(stderr, "ccbetad: --synchronous: %s\n", std::string(sync.status().message()).c_str());
-    return 1;
+    return 2;
   }
   options.synchronous = *sync;
   if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0 ||
@@ -136,7 +178,7 @@ int main(int argc, char** argv) {
                  "ccbetad: --commit_interval, --max_message_bytes, --max_streams, "
                  "--max_batches_in_flight, --stalled_stream_timeout and --keepalive_time must be "
                  "positive\n");
-    return 1;
+    return 2;
   }
 
   if (pipe(g_wake_pipe) != 0) {
@@ -153,9 +195,9 @@ int main(int argc, char** argv) {
   absl::StatusOr<std::unique_ptr<ccbeta::CcbetaServer>> server = ccbeta::CcbetaServer::Start(options);
   if (!server.ok()) {
     std::fprintf(stderr, "ccbetad: %s\n", std::string(server.status().message()).c_str());
-    const bool refused = absl::IsFailedPrecondition(server.status()) ||
-                         absl::IsDataLoss(server.status());
-    return refused ? 2 : 1;
+    const bool unexpected =
+        absl::IsInternal(server.status()) || absl::IsUnknown(server.status());
+    return unexpected ? 1 : 2;
   }
   const std::string where = (*server)->port() != 0 && options.listen.rfind("unix:", 0) != 0
                               ? absl::StrCat(options.listen, " (port ", (*server)->port(), ")")
@@ -169,11 +211,11 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "ccbetad: warning: %s\n", (*server)->warning().c_str());
   }
   if (!options.metrics_listen.empty()) {
-    std::fprintf(stderr, "ccbetad: metrics on http://%s/metrics (port %d)\n",
-                 options.metrics_listen.c_str(), (*server)->metrics_port());
+    std::fprintf(stderr, "ccbetad: metrics on %s (port %d)\n",
+                 (*server)->metrics_url().c_str(), (*server)->metrics_port());
   }
   if (!options.http_listen.empty()) {
-    std::fprintf(stderr, "ccbetad: web view on http://%s/ (port %d)\n", options.http_listen.c_str(),
+    std::fprintf(stderr, "ccbetad: web view on %s (port %d)\n", (*server)->http_url().c_str(),
                  (*server)->http_port());
   }
   std::fflush(stderr);

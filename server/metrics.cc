@@ -10,6 +10,7 @@
 #include "prometheus/exposer.h"
 #include "prometheus/histogram.h"
 #include "prometheus/registry.h"
+#include "server/web/http_listen.h"
 
 namespace ccbeta {
 namespace {
@@ -71,8 +72,16 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
     const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
     std::function<size_t()> open_streams) {
   std::unique_ptr<ServerMetrics> m(new ServerMetrics());
+  absl::StatusOr<std::vector<web::ListenAddress>> addresses = web::ParseListenList(listen);
+  if (!addresses.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--metrics_listen: ", addresses.status().message()));
+  }
   try {
-    m->exposer_ = std::make_unique<prometheus::Exposer>(listen, 1);
+    // Four workers, each held by a slow client for at most 10 s: a scrape
+    // gets through unless four clients stall it at once (docs/SECURITY.md).
+    m->exposer_ = std::make_unique<prometheus::Exposer>(
+        web::CivetOptions(*addresses, /*threads=*/4, /*request_timeout_ms=*/10000));
   } catch (const std::exception& e) {
     return absl::UnavailableError(
         absl::StrCat("cannot serve metrics on ", listen, ": ", e.what()));

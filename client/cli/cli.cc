@@ -167,7 +167,22 @@ ordered_json TableJson(const v1::Table& t) {
   j["description"] = t.description();
   j["entries"] = t.entries();
   j["total_updates"] = t.total_updates();
+  if (!t.damage().empty()) j["damage"] = t.damage();
   return j;
+}
+
+// Text for a terminal: control characters (an escape sequence in a
+// description could rewrite an admin's screen) as \xNN; UTF-8 kept.
+std::string Printable(absl::string_view text) {
+  std::string out;
+  for (unsigned char c : text) {
+    if (c < 0x20 || c == 0x7f) {
+      absl::StrAppend(&out, absl::StrFormat("\\x%02x", c));
+    } else {
+      out.push_back(static_cast<char>(c));
+    }
+  }
+  return out;
 }
 
 std::string ProducerId() {
@@ -515,12 +530,15 @@ int Program::Describe(const std::string& table, const std::string& format) {
       "entries updated:   %d of %d\nestimate:          min %.6g, max %.6g, mean %.6g\n"
       "mean beta:         %.4f (of updated entries)\n"
       "most updated:      key %d [%s], %d updates, estimate %.6g\n"
-      "least updated:     key %d [%s], %d updates, estimate %.6g\n",
+      "least updated:     key %d [%s], %d updates, estimate %.6g\n%s",
       t->name(), ShapeText(*t), t->entries(), RuleText(t->rule()), t->initial_estimate(),
-      t->description(), t->total_updates(), updated, scanned, min_q, max_q,
+      Printable(t->description()), t->total_updates(), updated, scanned, min_q, max_q,
       scanned > 0 ? sum_q / static_cast<double>(scanned) : 0.0, mean_beta, most.key(),
       MultiIndex(most.key(), shape), most.count(), most.estimate(), least.key(),
-      MultiIndex(least.key(), shape), least.count(), least.estimate());
+      MultiIndex(least.key(), shape), least.count(), least.estimate(),
+      t->damage().empty() ? std::string()
+                          : absl::StrCat("DAMAGED:           ", Printable(t->damage()),
+                                         " (reset or delete it)\n"));
   return kExitOk;
 }
 

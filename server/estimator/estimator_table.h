@@ -49,6 +49,16 @@ struct UpdateOutputs {
   absl::Span<uint64_t> counts;   // the entry's update count after the update
 };
 
+// OK when `state` is one an entry of a table with `rule` can hold: every
+// number finite and in its range (|estimate| <= 1e100, beta in [0, 1],
+// variance >= 0, count <= 2^62, a never-updated entry all zero but its
+// estimate, the rule's own state consistent), and, with `try_next_update`,
+// the next update from it by the most distant returns stays so.
+// InvalidArgument saying what is wrong otherwise. Restores and loads go
+// through it: nothing the server keeps can then become infinite or NaN.
+absl::Status CheckEntryState(const StepSizeRule& rule, const EntryState& state,
+                             bool try_next_update = true);
+
 // OutOfRange: "key K at index I is out of range: the table has N entries",
 // the message every batch and key-list check gives.
 absl::Status KeyOutOfRangeError(uint64_t key, size_t index, uint64_t entries);
@@ -96,9 +106,14 @@ class EstimatorTable {
 
   // Overwrites one entry, as when loading persisted state; `total_updates()`
   // is not changed (the caller restores it with `set_total_updates`).
-  // OutOfRange for a bad key; InvalidArgument for a non-finite estimate.
-  absl::Status Restore(uint64_t key, const EntryState& state);
+  // OutOfRange for a bad key; InvalidArgument for a state the rule cannot
+  // produce (`CheckEntryState`; `trusted`, for what this program wrote
+  // itself, skips the trial update: loading a large table stays fast).
+  absl::Status Restore(uint64_t key, const EntryState& state, bool trusted = false);
   void set_total_updates(uint64_t total) { total_updates_ = total; }
+  // Overwrites one entry unchecked: a damaged table's stored entry, kept as
+  // it is so that it can be read, never updated. Requires `key < size()`.
+  void LoadDamaged(uint64_t key, const EntryState& state) { entries_[key] = state; }
 
  private:
   EstimatorTable(EntryArray entries, StepSizeRule rule, double initial_estimate)

@@ -128,7 +128,10 @@ class McClainRule : public ParamRule<McClainRule, 1> {
   double NextBeta(EntryState& entry, double /*error*/) const {
     if (entry.count == 0) return 1.0;
     const double previous = entry.beta;
-    return std::clamp(previous / (1.0 + previous - values_[0]), 0.0, 1.0);
+    // 0/0 only for a previous step of 0 with target 1, where the schedule
+    // stays at its target.
+    const double denominator = 1.0 + previous - values_[0];
+    return denominator > 0.0 ? std::clamp(previous / denominator, 0.0, 1.0) : values_[0];
   }
 
  private:
@@ -149,9 +152,12 @@ class StcRule : public ParamRule<StcRule, 3> {
   }};
   double NextBeta(EntryState& entry, double /*error*/) const {
     const double b0 = values_[0], c = values_[1], tau = values_[2];
+    if (entry.count == 0) return b0;
+    // The same ratio multiplied through by tau: t^2 / (tau + (c/b0) t)
+    // stays finite for any tau > 0, where t / tau and t^2 / tau overflow
+    // to inf / inf for a tiny tau.
     const double t = static_cast<double>(entry.count);
-    const double u = (c / b0) * (t / tau);
-    return std::min(b0 * (1.0 + u) / (1.0 + u + t * t / tau), 1.0);
+    return std::min(b0 / (1.0 + t * t / (tau + (c / b0) * t)), 1.0);
   }
 
  private:
@@ -179,7 +185,8 @@ class KestenRule : public ParamRule<KestenRule, 1> {
     }
     previous = error;
     const double a = values_[0];
-    return a / (a + k - 1.0);
+    // (a + k) - 1 loses a tiny a to rounding (a / 0 = inf); k - 1 is exact.
+    return a / (a + (k - 1.0));
   }
 
  private:
@@ -251,8 +258,14 @@ class AutostepRule : public ParamRule<AutostepRule, 3> {
       v = 0.0;
     }
     const double dh = error * h;
+    // v moves towards |D h| and never past it, nor past where it was: for
+    // tau < 1 the step beta / tau would overshoot (to inf for a tiny tau).
+    const double v_before = v;
     v = std::max(std::fabs(dh), v + beta * (std::fabs(dh) - v) / values_[1]);
-    if (v > 0.0) beta *= std::exp(values_[0] * dh / v);
+    v = std::min(v, std::max(std::fabs(dh), v_before));
+    // |D h / v| <= 1, so the exponent is at most mu; beyond +-700 exp
+    // overflows (and 0 * inf is NaN), and beta is at 1 or 0 long before.
+    if (v > 0.0) beta *= std::exp(std::clamp(values_[0] * dh / v, -700.0, 700.0));
     beta = std::min(beta, 1.0);
     h = h * (1.0 - beta) + beta * error;
     return beta;
@@ -440,7 +453,9 @@ inline double OsaRule::NextBeta(EntryState& entry, double error) const {
     return 1.0;
   }
   // 1/nu_j = (1-nu)^(j-1) + (1 - (1-nu)^(j-1)) / nu, from the recursion.
-  const double keep = std::exp(static_cast<double>(entry.count - 1) * log_keep_);
+  // (j = 1 apart: for nu = 1, 0 * log(0) would be NaN.)
+  const double keep =
+      entry.count == 1 ? 1.0 : std::exp(static_cast<double>(entry.count - 1) * log_keep_);
   const double target = values_[0];
   const double nu_j = 1.0 / (keep + (1.0 - keep) / target);
   bias = (1.0 - nu_j) * bias + nu_j * error;

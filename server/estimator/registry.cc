@@ -14,6 +14,12 @@ uint32_t ChunkCount(uint64_t entries) {
   return static_cast<uint32_t>((entries + kChunkEntries - 1) >> kChunkShift);
 }
 
+absl::Status Damaged(absl::string_view name, const std::string& damage, bool unreadable) {
+  return absl::FailedPreconditionError(
+      absl::StrCat("table \"", name, "\" is damaged (", damage, "): ",
+                   unreadable ? "delete it" : "reset it (to its initial entries) or delete it"));
+}
+
 absl::Status NoTable(absl::string_view name) {
   return absl::NotFoundError(absl::StrCat("no table named \"", name, "\""));
 }
@@ -21,7 +27,7 @@ absl::Status NoTable(absl::string_view name) {
 }  // namespace
 
 EstimatorRegistry::NamedTable::NamedTable(uint64_t id, TableConfig config, EstimatorTable table)
-    : id(id), config(std::move(config)), table(std::move(table)) {
+    : id(id), entries(table.size()), config(std::move(config)), table(std::move(table)) {
   const uint32_t chunks = ChunkCount(this->table.size());
   dirty_bits.assign((chunks + 63) / 64, 0);
   dirty_chunks.reserve(chunks);  // marking never allocates (nor after a swap with cut_chunks)
@@ -101,6 +107,8 @@ TableInfo EstimatorRegistry::Info(const NamedTable& t) {
   info.id = t.id;
   info.entries = t.table.size();
   info.total_updates = t.table.total_updates();
+  info.damage = t.damage;
+  info.unreadable = t.unreadable;
   return info;
 }
 
@@ -119,6 +127,11 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
   if (absl::Status s = ValidateTableConfig(config, limits_.max_entries_per_table); !s.ok()) {
     return s;
   }
+  if (config.shape.size() > limits_.max_dimensions) {
+    return absl::InvalidArgumentError(absl::StrCat("a table has at most ", limits_.max_dimensions,
+                                                   " dimensions; this shape has ",
+                                                   config.shape.size()));
+  }
   {
     absl::ReaderMutexLock lock(&cut_mu_);
     if (NamedTable* existing = FindTable(config.name)) {
@@ -131,6 +144,27 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
       return Created{Info(*existing), false};
     }
   }
+  // The memory budget, reserved before the allocation so that concurrent
+  // creates cannot together pass it; given back on every way out but one.
+  const uint64_t entries = *ShapeEntries(config.shape, limits_.max_entries_per_table);
+  uint64_t held = total_entries_.load();
+  do {
+    if (held + entries > limits_.max_total_entries) {
+      return absl::ResourceExhaustedError(absl::StrCat(
+          "the server's tables may hold at most ", limits_.max_total_entries, " entries (",
+          limits_.max_total_entries * sizeof(EntryState) >> 20, " MiB, --max_table_bytes); ",
+          held, " are taken and this table needs ", entries));
+    }
+  } while (!total_entries_.compare_exchange_weak(held, held + entries));
+  bool keep = false;
+  struct GiveBack {
+    std::atomic<uint64_t>& total;
+    uint64_t entries;
+    const bool& keep;
+    ~GiveBack() {
+      if (!keep) total -= entries;
+    }
+  } give_back{total_entries_, entries, keep};
   // Allocate (and zero) the entries outside the exclusive lock: a large
   // table takes a while and appliers must not wait for it.
   absl::StatusOr<EstimatorTable> made = MakeTable(config);
@@ -149,6 +183,7 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
     return absl::ResourceExhaustedError(
         absl::StrCat("this server holds at most ", limits_.max_tables, " tables"));
   }
+  keep = true;
   const uint64_t id = next_table_id_++;
   auto table = std::make_unique<NamedTable>(id, config, std::move(*made));
   NamedTable* raw = table.get();
@@ -187,6 +222,7 @@ absl::Status EstimatorRegistry::DeleteTable(absl::string_view name) {
   auto it = tables_.find(name);
   if (it == tables_.end()) return NoTable(name);
   doomed = std::move(it->second);
+  total_entries_ -= doomed->entries;
   {
     absl::MutexLock table_lock(&doomed->mu);
     doomed->SaveSomeForCut(SIZE_MAX);  // a cut being copied still gets its state
@@ -203,8 +239,10 @@ absl::StatusOr<TableInfo> EstimatorRegistry::ResetTable(absl::string_view name) 
   NamedTable* t = FindTable(name);
   if (t == nullptr) return NoTable(name);
   absl::MutexLock table_lock(&t->mu);
+  if (t->unreadable) return Damaged(name, t->damage, true);
   t->SaveSomeForCut(SIZE_MAX);
   t->table.Reset();
+  t->damage.clear();  // a reset writes every entry anew: the repair
   // The store drops every persisted chunk on reset (an absent chunk is an
   // initial one), so nothing is dirty any more; watchers see every chunk.
   std::fill(t->dirty_bits.begin(), t->dirty_bits.end(), 0);
@@ -255,6 +293,7 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
   if (keys.empty()) return absl::InvalidArgumentError("a batch must hold at least one update");
   {
     absl::MutexLock table_lock(&t->mu);
+    if (!t->damage.empty()) return Damaged(table, t->damage, t->unreadable);
     if (!t->cut_chunks.empty()) {
       for (uint64_t key : keys) {
         if (key < t->table.size()) t->SaveForCut(static_cast<uint32_t>(key >> kChunkShift));
@@ -280,22 +319,15 @@ absl::Status EstimatorRegistry::RestoreEntries(
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
   absl::MutexLock table_lock(&t->mu);
+  if (!t->damage.empty()) return Damaged(table, t->damage, t->unreadable);
   for (size_t i = 0; i < entries.size(); ++i) {
     const auto& [key, s] = entries[i];
     if (key >= t->table.size()) {
       return KeyOutOfRangeError(key, i, t->table.size());
     }
-    const double numbers[] = {s.estimate,      s.beta,          s.cc,           s.variance,
-                              s.rule_state[0], s.rule_state[1], s.rule_state[2]};
-    for (double v : numbers) {
-      if (!std::isfinite(v)) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("entry for key ", key, " at index ", i, " has a non-finite number"));
-      }
-    }
-    if (!(std::fabs(s.estimate) <= kMaxMagnitude)) {
-      return absl::InvalidArgumentError(absl::StrCat("entry for key ", key, " at index ", i,
-                                                     " has an estimate beyond 1e100 in magnitude"));
+    if (absl::Status bad = CheckEntryState(t->table.rule(), s); !bad.ok()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("entry for key ", key, " at index ", i, ": ", bad.message()));
     }
   }
   ++t->version;
@@ -322,6 +354,7 @@ absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Lookup(
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
   absl::ReaderMutexLock table_lock(&t->mu);
+  if (t->unreadable) return Damaged(table, t->damage, true);
   std::vector<EntryState> out;
   out.reserve(keys.size());
   for (size_t i = 0; i < keys.size(); ++i) {
@@ -341,6 +374,7 @@ absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Read(absl::string_vie
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
   absl::ReaderMutexLock table_lock(&t->mu);
+  if (t->unreadable) return Damaged(table, t->damage, true);
   const uint64_t size = t->table.size();
   if (first >= size) {
     return absl::OutOfRangeError(
@@ -358,6 +392,7 @@ absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
   absl::ReaderMutexLock table_lock(&t->mu);
+  if (t->unreadable) return Damaged(table, t->damage, true);
   Changes changes;
   changes.table_id = t->id;
   changes.version = t->version;
@@ -537,43 +572,73 @@ uint64_t EstimatorRegistry::cuts_taken() const {
 absl::Status EstimatorRegistry::LoadTable(uint64_t id, const TableConfig& config,
                                           uint64_t total_updates) {
   absl::StatusOr<EstimatorTable> made = MakeTable(config);
+  if (!made.ok() && ValidateTableConfig(config, UINT64_MAX).ok()) {
+    // Valid but for today's limit: a lowered limit binds new tables only.
+    made = EstimatorTable::Create(*ShapeEntries(config.shape, UINT64_MAX), config.rule,
+                                  config.initial_estimate);
+  }
   if (!made.ok()) {
-    return absl::DataLossError(
-        absl::StrCat("stored table \"", config.name, "\" is invalid: ", made.status().message()));
+    return LoadUnreadableTable(id, config.name,
+                               absl::StrCat("its configuration is invalid: ", made.status().message()));
   }
   made->set_total_updates(total_updates);
-  auto table = std::make_unique<NamedTable>(id, config, std::move(*made));
-  absl::WriterMutexLock lock(&cut_mu_);
-  if (FindTable(config.name) != nullptr || FindTableById(id) != nullptr) {
-    return absl::DataLossError(absl::StrCat("stored table \"", config.name, "\" appears twice"));
+  return AddLoaded(std::make_unique<NamedTable>(id, config, *std::move(made)));
+}
+
+absl::Status EstimatorRegistry::LoadUnreadableTable(uint64_t id, const std::string& name,
+                                                    const std::string& why) {
+  // A placeholder of one entry holds the name (so that it is listed, and
+  // cannot be created over) until it is deleted.
+  TableConfig config;
+  config.name = name;
+  config.shape = {1};
+  config.rule = *FixedRule::Create(1.0);
+  auto table = std::make_unique<NamedTable>(
+      id, config, *EstimatorTable::Create(1, config.rule, 0.0));
+  table->unreadable = true;
+  {
+    absl::MutexLock table_lock(&table->mu);
+    table->damage = why;
   }
-  tables_by_id_[id] = table.get();
-  tables_[config.name] = std::move(table);
-  next_table_id_ = std::max(next_table_id_, id + 1);
+  return AddLoaded(std::move(table));
+}
+
+absl::Status EstimatorRegistry::AddLoaded(std::unique_ptr<NamedTable> table) {
+  absl::WriterMutexLock lock(&cut_mu_);
+  const std::string name = table->config.name;
+  if (FindTable(name) != nullptr || FindTableById(table->id) != nullptr) {
+    return absl::DataLossError(absl::StrCat("stored table \"", name, "\" appears twice"));
+  }
+  next_table_id_ = std::max(next_table_id_, table->id + 1);
+  // Loaded tables count against the budget but are never refused by it.
+  total_entries_ += table->entries;
+  tables_by_id_[table->id] = table.get();
+  tables_[name] = std::move(table);
   return absl::OkStatus();
 }
 
-absl::Status EstimatorRegistry::LoadChunk(uint64_t table_id, uint32_t chunk,
-                                          absl::Span<const EntryState> states) {
+void EstimatorRegistry::LoadChunk(uint64_t table_id, uint32_t chunk,
+                                  absl::Span<const EntryState> states) {
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTableById(table_id);
-  if (t == nullptr) {
-    return absl::DataLossError(
-        absl::StrCat("stored chunk ", chunk, " of table id ", table_id, " has no table"));
-  }
+  // Left behind by nothing this program does (a delete removes its
+  // chunks, and ids are never reused): harmless, skipped.
+  if (t == nullptr || t->unreadable) return;
   absl::MutexLock table_lock(&t->mu);
   const uint64_t first = uint64_t{chunk} << kChunkShift;
-  if (first + states.size() > t->table.size() ||
+  if (first >= t->table.size() ||
       states.size() != std::min<uint64_t>(kChunkEntries, t->table.size() - first)) {
-    return absl::DataLossError(absl::StrCat("stored chunk ", chunk, " of table \"", t->config.name,
-                                            "\" does not fit the table"));
+    if (t->damage.empty()) {
+      t->damage = absl::StrCat("stored chunk ", chunk, " does not fit the table");
+    }
+    return;
   }
   for (size_t i = 0; i < states.size(); ++i) {
-    if (absl::Status s = t->table.Restore(first + i, states[i]); !s.ok()) {
-      return absl::DataLossError(absl::StrCat("table \"", t->config.name, "\": ", s.message()));
+    if (absl::Status s = t->table.Restore(first + i, states[i], /*trusted=*/true); !s.ok()) {
+      if (t->damage.empty()) t->damage = std::string(s.message());
+      t->table.LoadDamaged(first + i, states[i]);
     }
   }
-  return absl::OkStatus();
 }
 
 void EstimatorRegistry::LoadProducer(absl::string_view producer, uint64_t last_seq) {

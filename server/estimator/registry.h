@@ -65,6 +65,13 @@ struct TableInfo {
   uint64_t id = 0;  // unique for the life of the database, never reused
   uint64_t entries = 0;
   uint64_t total_updates = 0;
+  // Empty for a whole table. Otherwise why its stored state could not be
+  // loaded as it is (a table loaded damaged, the others unharmed): updates
+  // and restores are FailedPrecondition until it is reset (which repairs
+  // it) or deleted; its entries stay readable as stored, unless `unreadable`
+  // (its configuration itself could not be read: delete it).
+  std::string damage;
+  bool unreadable = false;
 };
 
 class EstimatorRegistry {
@@ -73,6 +80,11 @@ class EstimatorRegistry {
     // 64M entries is 4 GiB of memory.
     uint64_t max_entries_per_table = uint64_t{1} << 26;
     size_t max_tables = 4096;
+    // All tables together (64 bytes each): CreateTable is ResourceExhausted
+    // past it. Tables already in the database always load.
+    uint64_t max_total_entries = uint64_t{1} << 28;
+    // Dimensions of a new table's shape.
+    size_t max_dimensions = 16;
   };
 
   enum class Disposition { kApplied, kDuplicate };
@@ -219,10 +231,24 @@ class EstimatorRegistry {
 
   // --- Loading persisted state (before serving) ---
 
+  //
+  // One bad table never keeps the others from loading: what does not fit
+  // marks its own table damaged (`TableInfo::damage`) and loading goes on.
+  // DataLoss only for what no table can be blamed for (one id or name
+  // twice).
+
+  // A table whose configuration no longer passes the limits (a lowered
+  // --max_entries_per_table) loads all the same; one that is invalid
+  // otherwise loads as an unreadable placeholder.
   absl::Status LoadTable(uint64_t id, const TableConfig& config, uint64_t total_updates)
       ABSL_LOCKS_EXCLUDED(cut_mu_);
-  // DataLoss when the chunk does not fit the table.
-  absl::Status LoadChunk(uint64_t table_id, uint32_t chunk, absl::Span<const EntryState> states)
+  // A table whose stored configuration could not be read at all: `why`.
+  absl::Status LoadUnreadableTable(uint64_t id, const std::string& name, const std::string& why)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // A chunk that does not fit its table, or holds a state its rule cannot
+  // produce (`CheckEntryState`), damages the table (the entries are kept as
+  // stored); one of a table that does not exist is skipped.
+  void LoadChunk(uint64_t table_id, uint32_t chunk, absl::Span<const EntryState> states)
       ABSL_LOCKS_EXCLUDED(cut_mu_);
   void LoadProducer(absl::string_view producer, uint64_t last_seq) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // Table ids continue after this (the largest id ever used).
@@ -241,9 +267,12 @@ class EstimatorRegistry {
   struct NamedTable {
     NamedTable(uint64_t id, TableConfig config, EstimatorTable table);
     const uint64_t id;
+    const uint64_t entries;  // table.size(), readable without `mu`
     const TableConfig config;
     mutable absl::Mutex mu;
     EstimatorTable table ABSL_GUARDED_BY(mu);
+    std::string damage ABSL_GUARDED_BY(mu);  // TableInfo::damage
+    bool unreadable = false;                 // set before serving, then constant
     // One bit per chunk, and the list of set bits, so a cut never scans the
     // bitmap of a large table to find a few changed chunks.
     std::vector<uint64_t> dirty_bits ABSL_GUARDED_BY(mu);
@@ -278,11 +307,14 @@ class EstimatorRegistry {
   Producer* FindOrAddProducer(absl::string_view producer) ABSL_LOCKS_EXCLUDED(producers_mu_);
   void MarkProducerDirty(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
   static TableInfo Info(const NamedTable& t) ABSL_SHARED_LOCKS_REQUIRED(t.mu);
+  // Adds a loaded table; DataLoss when its name or id is taken.
+  absl::Status AddLoaded(std::unique_ptr<NamedTable> table) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // Validates `config` and allocates its entries.
   absl::StatusOr<EstimatorTable> MakeTable(const TableConfig& config) const;
 
   const Limits limits_;
   std::atomic<bool> changed_{false};
+  std::atomic<uint64_t> total_entries_{0};  // of every table, for max_total_entries
   // Taken by a cut before `cut_mu_`, and passed (taken and released) by
   // updates and reads before they take `cut_mu_` shared: a steady stream of
   // them cannot keep a cut waiting for the exclusive lock.

@@ -36,6 +36,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <string>
 #include <utility>
 #include <variant>
@@ -92,7 +93,13 @@ class CcBetaRule {
     sum_product = params_.k * sum_product + e * previous;
     previous = e;
     const double denominator = sum_square_err * previous_sum_square_err;
-    const double cc = denominator > 0.0 ? sum_product / std::sqrt(denominator) : 1.0;
+    // Raw errors near 1e100 overflow the product (cc would be 0, not NaN);
+    // the roots apart then, with the same quotient.
+    const double cc = !(denominator > 0.0) ? 1.0
+                      : denominator <= std::numeric_limits<double>::max()
+                          ? sum_product / std::sqrt(denominator)
+                          : sum_product / (std::sqrt(sum_square_err) *
+                                           std::sqrt(previous_sum_square_err));
     entry.cc = cc;
     // max(cc, 0) is the pseudo-code's "if cc > 0 ... else 0" without a
     // branch: the sign of cc is as unpredictable as the noise.

@@ -116,7 +116,27 @@ absl::string_view RoleName(Role role) {
   return "?";
 }
 
-bool Grant::Covers(absl::string_view table) const { return absl::StartsWith(table, prefix); }
+bool Grant::Covers(absl::string_view table) const {
+  if (prefix.empty()) return true;
+  if (prefix.back() == '*') {
+    return absl::StartsWith(table, absl::string_view(prefix).substr(0, prefix.size() - 1));
+  }
+  if (!absl::StartsWith(table, prefix)) return false;
+  // At a name boundary: the whole name, a prefix that ends in a separator,
+  // or a separator next ("robot1" covers robot1.q, not robot10).
+  auto separator = [](char c) { return c == '.' || c == '_' || c == '-'; };
+  return table.size() == prefix.size() || separator(prefix.back()) ||
+         separator(table[prefix.size()]);
+}
+
+std::string Grant::Describe() const {
+  if (prefix.empty()) return "anything";
+  if (prefix.back() == '*') return absl::StrCat("\"", prefix, "\"");
+  const char last = prefix.back();
+  if (last == '.' || last == '_' || last == '-') return absl::StrCat("\"", prefix, "*\"");
+  return absl::StrCat("\"", prefix, "\" or \"", prefix, ".*\", \"", prefix, "_*\", \"", prefix,
+                      "-*\"");
+}
 
 absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view contents) {
   TokenTable table;
@@ -141,10 +161,15 @@ absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view contents) {
     if (!role.ok()) return bad(role.status().message());
     Entry entry{*hash, Grant{*role, ""}};
     if (fields.size() == 3) {
-      // Any start of a valid table name is itself a valid name.
-      if (absl::Status s = ValidateTableName(fields[2]); !s.ok()) {
-        return bad(
-            absl::StrCat("the table prefix is not the start of a table name: ", s.message()));
+      // Any start of a valid table name is itself a valid name; a final '*'
+      // asks for a plain string prefix.
+      absl::string_view prefix = fields[2];
+      if (absl::EndsWith(prefix, "*")) prefix.remove_suffix(1);
+      if (absl::Status s = ValidateTableName(prefix); !s.ok()) {
+        return bad(absl::StrCat(
+            "the table prefix is not the start of a table name (lowercase letters, digits, "
+            "'.', '_', '-'; a final '*' for any continuation): ",
+            s.message()));
       }
       entry.grant.prefix = std::string(fields[2]);
     }
@@ -230,7 +255,7 @@ absl::Status AccessPolicy::Authorize(const Grant& grant, Rpc rpc, absl::string_v
   const RpcAccess& access = AccessOf(rpc);
   if (access.scope == Scope::kTable && !grant.Covers(table)) {
     return absl::PermissionDeniedError(absl::StrCat(
-        "this token is limited to tables whose names start with \"", grant.prefix, "\""));
+        "this token is limited to tables named ", grant.Describe()));
   }
   if (access.scope == Scope::kDatabase && !grant.prefix.empty()) {
     return absl::PermissionDeniedError(

@@ -10,7 +10,10 @@
 //
 // ROLE is `read`, `write` or `admin`; each role can do everything the one
 // before it can. A prefix limits the token to tables whose names start with
-// it. A token is 16 to 256 printable ASCII characters without spaces, or
+// it at a name boundary: `robot1` covers robot1, robot1.q, robot1_q and
+// robot1-q but not robot10; a prefix ending in a separator (`robot1.`)
+// covers what continues it; a final `*` (`robot*`) is a plain string prefix
+// (robot, robot1, robot10). A token is 16 to 256 printable ASCII characters without spaces, or
 // `sha256:` and the hex SHA-256 of one, so the file need not hold the secret
 // itself. Blank lines and lines starting with `#` are ignored.
 //
@@ -75,6 +78,8 @@ struct Grant {
   std::string prefix;  // empty: every table
 
   bool Covers(absl::string_view table) const;
+  // "robot1 or robot1.*, robot1_*, robot1-*", for messages.
+  std::string Describe() const;
 };
 
 class TokenTable {

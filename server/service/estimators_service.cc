@@ -9,6 +9,7 @@
 #include "absl/time/clock.h"
 #include "server/service/proto_convert.h"
 #include "server/service/status_convert.h"
+#include "server/store/backup.h"
 #include "server/store/estimator_store.h"
 
 namespace ccbeta::service {
@@ -484,8 +485,28 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
                                        " entries; list the keys to watch")));
       return;
     }
+    if (keys_.size() > service_->options_.max_watch_entries) {
+      Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          absl::StrCat("a Watch may list at most ",
+                                       service_->options_.max_watch_entries, " keys")));
+      return;
+    }
+    for (size_t i = 0; i < keys_.size(); ++i) {
+      if (keys_[i] >= info->entries) {
+        Finish(ToGrpcStatus(KeyOutOfRangeError(keys_[i], i, info->entries)));
+        return;
+      }
+    }
     table_id_ = info->id;
-    service_->AddWatcher(this);
+    watched_ = keys_.empty() ? info->entries : keys_.size();
+    if (!service_->AddWatcher(this, watched_)) {
+      watched_ = 0;
+      Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          absl::StrCat("the server's Watches already follow their limit of ",
+                                       service_->options_.max_watched_entries,
+                                       " entries in all; try again later")));
+      return;
+    }
   }
 
   // Ticker thread.
@@ -503,9 +524,13 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
     next_ = now + interval_;
     absl::StatusOr<EstimatorRegistry::Changes> changes =
         service_->registry_->ChangedSince(table_, version_, keys_);
-    if (!changes.ok() || changes->table_id != table_id_) {
+    if (changes.ok() ? changes->table_id != table_id_ : absl::IsNotFound(changes.status())) {
       EndLocked(grpc::Status(grpc::StatusCode::NOT_FOUND,
                              absl::StrCat("table \"", table_, "\" was deleted")));
+      return;
+    }
+    if (!changes.ok()) {
+      EndLocked(ToGrpcStatus(changes.status()));
       return;
     }
     version_ = changes->version;
@@ -539,7 +564,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
     cancelled_ = true;
   }
   void OnDone() override {
-    service_->RemoveWatcher(this);
+    service_->RemoveWatcher(this, watched_);
     delete this;
   }
   void EndLocked(grpc::Status status) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
@@ -554,6 +579,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
   const std::vector<uint64_t> keys_;
   const absl::Duration interval_;
   uint64_t table_id_ = 0;
+  uint64_t watched_ = 0;  // entries counted against max_watched_entries
 
   absl::Mutex mu_;
   bool done_ ABSL_GUARDED_BY(mu_) = false;
@@ -571,6 +597,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
 EstimatorsService::EstimatorsService(EstimatorRegistry* registry,
                                      store::GroupCommitter* committer, const Options& options)
     : registry_(registry), committer_(committer), options_(options) {
+  backup_worker_ = std::thread([this] { RunBackups(); });
   ticker_ = std::thread([this] {
     absl::Time next_stall_check = absl::Now();
     while (true) {
@@ -596,8 +623,11 @@ EstimatorsService::~EstimatorsService() {
     stop_ticker_ = true;
   }
   ticker_.join();
-  absl::MutexLock lock(&backups_mu_);
-  for (std::thread& t : backups_) t.join();
+  {
+    absl::MutexLock lock(&backups_mu_);
+    stop_backups_ = true;
+  }
+  backup_worker_.join();
 }
 
 void EstimatorsService::BeginShutdown() {
@@ -666,14 +696,19 @@ void EstimatorsService::CancelStalledSessions() {
   for (UpdateReactor* reactor : stalled) reactor->CancelAndUnpin();
 }
 
-void EstimatorsService::AddWatcher(WatchReactor* w) {
+bool EstimatorsService::AddWatcher(WatchReactor* w, uint64_t entries) {
   absl::MutexLock lock(&watchers_mu_);
+  if (watched_entries_ + entries > options_.max_watched_entries) return false;
+  watched_entries_ += entries;
   watchers_.push_back(w);
+  return true;
 }
 
-void EstimatorsService::RemoveWatcher(WatchReactor* w) {
+void EstimatorsService::RemoveWatcher(WatchReactor* w, uint64_t entries) {
   absl::MutexLock lock(&watchers_mu_);
+  const size_t before = watchers_.size();
   watchers_.erase(std::remove(watchers_.begin(), watchers_.end(), w), watchers_.end());
+  if (watchers_.size() != before) watched_entries_ -= entries;
 }
 
 void EstimatorsService::TickWatchers() {
@@ -896,64 +931,53 @@ grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext
   return reactor;
 }
 
-absl::StatusOr<std::string> ResolveBackupPath(const std::string& dir,
-                                              const std::string& relative) {
-  if (dir.empty()) {
-    return absl::FailedPreconditionError("this server has no --backup_dir: Backup is disabled");
-  }
-  if (relative.empty()) return absl::InvalidArgumentError("backup path is empty");
-  const fs::path rel(relative);
-  if (rel.is_absolute()) {
-    return absl::InvalidArgumentError("backup path must be relative to the backup folder");
-  }
-  for (const fs::path& part : rel) {
-    if (part == "..") {
-      return absl::InvalidArgumentError("backup path must not leave the backup folder (\"..\")");
-    }
-  }
-  std::error_code ec;
-  const fs::path base = fs::canonical(dir, ec);
-  if (ec) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("backup folder ", dir, " is not usable: ", ec.message()));
-  }
-  const fs::path target = (base / rel).lexically_normal();
-  // The folder the file goes in must resolve (through any links) to the
-  // backup folder or below it.
-  const fs::path parent = fs::weakly_canonical(target.parent_path(), ec);
-  const auto [end, _] = std::mismatch(base.begin(), base.end(), parent.begin(), parent.end());
-  if (ec || end != base.end()) {
-    return absl::InvalidArgumentError("backup path must not leave the backup folder");
-  }
-  if (!fs::is_directory(parent)) {
-    return absl::InvalidArgumentError("the backup path's folder does not exist");
-  }
-  if (fs::exists(fs::symlink_status(target))) {
-    return absl::AlreadyExistsError(
-        absl::StrCat("backup ", relative, " exists; backups are never overwritten"));
-  }
-  return target.string();
-}
-
 grpc::ServerUnaryReactor* EstimatorsService::Backup(grpc::CallbackServerContext* context,
                                                     const v1::BackupRequest* request,
                                                     v1::BackupResponse* response) {
   grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
   if (Refused(context, reactor, Rpc::kBackup, "")) return reactor;
-  absl::StatusOr<std::string> target = ResolveBackupPath(options_.backup_dir, request->path());
-  if (!target.ok()) {
-    reactor->Finish(ToGrpcStatus(target.status()));
+  absl::Status check = options_.backup_dir.empty()
+                           ? absl::FailedPreconditionError(
+                                 "this server has no --backup_dir: Backup is disabled")
+                           : store::CheckBackupName(request->path());
+  if (!check.ok()) {
+    reactor->Finish(ToGrpcStatus(check));
     return reactor;
   }
   // The copy can take seconds for a large database: not on a gRPC thread.
-  // It reads through its own connection, which sees the last commit.
   absl::MutexLock lock(&backups_mu_);
-  backups_.emplace_back([reactor, response, db = options_.db_path, path = *target] {
-    absl::StatusOr<uint64_t> bytes = store::EstimatorStore::BackupFile(db, path);
-    if (bytes.ok()) response->set_bytes(*bytes);
-    reactor->Finish(ToGrpcStatus(bytes.status()));
-  });
+  if (backup_queue_.size() + (backup_running_ ? 1 : 0) > kMaxQueuedBackups) {
+    reactor->Finish(ToGrpcStatus(absl::ResourceExhaustedError(
+        absl::StrCat(kMaxQueuedBackups + 1, " backups are already running or waiting: retry "
+                                            "when they are done"))));
+    return reactor;
+  }
+  backup_queue_.push_back({reactor, response, request->path()});
   return reactor;
+}
+
+void EstimatorsService::RunBackups() {
+  while (true) {
+    BackupJob job;
+    {
+      absl::MutexLock lock(&backups_mu_);
+      auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(backups_mu_) {
+        return stop_backups_ || !backup_queue_.empty();
+      };
+      backups_mu_.Await(absl::Condition(&ready));
+      if (backup_queue_.empty()) return;  // stopping, nothing left
+      job = std::move(backup_queue_.front());
+      backup_queue_.pop_front();
+      backup_running_ = true;
+    }
+    // It reads through its own connection, which sees the last commit.
+    absl::StatusOr<uint64_t> bytes =
+        store::BackupDatabase(options_.db_path, options_.backup_dir, job.path);
+    if (bytes.ok()) job.response->set_bytes(*bytes);
+    job.reactor->Finish(ToGrpcStatus(bytes.status()));
+    absl::MutexLock lock(&backups_mu_);
+    backup_running_ = false;
+  }
 }
 
 }  // namespace ccbeta::service

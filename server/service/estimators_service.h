@@ -13,6 +13,7 @@
 #include <atomic>
 #include <cstdint>
 #include <functional>
+#include <deque>
 #include <memory>
 #include <optional>
 #include <string>
@@ -56,8 +57,12 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
     // The server's largest message: a batch whose reply would be larger is
     // refused before it is applied.
     size_t max_message_bytes = 16 << 20;
-    // A Watch of more entries than this must list its keys.
+    // A Watch of more entries than this must list its keys; more keys than
+    // this are RESOURCE_EXHAUSTED. All Watches together may follow at most
+    // `max_watched_entries` (each costs about 100 bytes of memory per entry
+    // followed).
     uint64_t max_watch_entries = uint64_t{1} << 20;
+    uint64_t max_watched_entries = uint64_t{1} << 22;
     // Called on a gRPC thread after each update batch (for the metrics):
     // how long validating and applying it took, its pairs, and how it
     // ended. Must not block.
@@ -133,8 +138,9 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
       ABSL_LOCKS_EXCLUDED(sessions_mu_);
   void UnregisterSession(const std::string& producer, UpdateReactor* reactor)
       ABSL_LOCKS_EXCLUDED(sessions_mu_);
-  void AddWatcher(WatchReactor* w) ABSL_LOCKS_EXCLUDED(watchers_mu_);
-  void RemoveWatcher(WatchReactor* w) ABSL_LOCKS_EXCLUDED(watchers_mu_);
+  // False (nothing added) when `entries` more would pass max_watched_entries.
+  bool AddWatcher(WatchReactor* w, uint64_t entries) ABSL_LOCKS_EXCLUDED(watchers_mu_);
+  void RemoveWatcher(WatchReactor* w, uint64_t entries) ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void TickWatchers() ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void CancelStalledSessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
   // Takes one of the max_streams slots: false if none is left. Every
@@ -164,19 +170,26 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
 
   absl::Mutex watchers_mu_;
   std::vector<WatchReactor*> watchers_ ABSL_GUARDED_BY(watchers_mu_);
+  uint64_t watched_entries_ ABSL_GUARDED_BY(watchers_mu_) = 0;
   bool stop_ticker_ ABSL_GUARDED_BY(watchers_mu_) = false;
   std::thread ticker_;
 
-  // Backups run on their own threads, joined when the service goes.
+  // Backups run one at a time on one worker (they compete for the same
+  // disk), at most `kMaxQueuedBackups` waiting; the worker goes with the
+  // service.
+  static constexpr size_t kMaxQueuedBackups = 4;
+  struct BackupJob {
+    grpc::ServerUnaryReactor* reactor;
+    v1::BackupResponse* response;
+    std::string path;
+  };
+  void RunBackups() ABSL_LOCKS_EXCLUDED(backups_mu_);
   absl::Mutex backups_mu_;
-  std::vector<std::thread> backups_ ABSL_GUARDED_BY(backups_mu_);
+  std::deque<BackupJob> backup_queue_ ABSL_GUARDED_BY(backups_mu_);
+  bool backup_running_ ABSL_GUARDED_BY(backups_mu_) = false;
+  bool stop_backups_ ABSL_GUARDED_BY(backups_mu_) = false;
+  std::thread backup_worker_;
 };
-
-// Checks that `relative` names a new file inside `dir` and returns its full
-// path. InvalidArgument for an empty or absolute path, or one that leaves
-// `dir` (through "..", or a symbolic link); AlreadyExists for an existing
-// file; FailedPrecondition when `dir` is empty or missing.
-absl::StatusOr<std::string> ResolveBackupPath(const std::string& dir, const std::string& relative);
 
 }  // namespace ccbeta::service
 

@@ -133,6 +133,7 @@ void TableToProto(const TableInfo& info, v1::Table* out) {
   out->set_description(info.config.description);
   out->set_entries(info.entries);
   out->set_total_updates(info.total_updates);
+  out->set_damage(info.damage);
 }
 
 void EntryToProto(uint64_t key, const EntryState& state, v1::Entry* out) {

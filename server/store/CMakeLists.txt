@@ -2,6 +2,8 @@
 # committer. Only sqlite.cc includes sqlite3.h.
 add_library(ccbeta_store
   sqlite.cc
+  database_lock.cc
+  backup.cc
   estimator_store.cc
   group_committer.cc
 )

@@ -169,6 +169,11 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
   if (options.read_only && !exists) {
     return absl::NotFoundError(absl::StrCat("no database at ", path));
   }
+  // Before SQLite opens the file: a second writer must not even create it.
+  std::unique_ptr<DatabaseLock> lock;
+  if (!options.read_only) {
+    CCBETA_ASSIGN_OR_RETURN(lock, DatabaseLock::Acquire(path));
+  }
   Database::Options db_options;
   db_options.read_only = options.read_only;
   db_options.create = !options.read_only;
@@ -201,7 +206,7 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
       return Refuse(path, absl::StrCat("its schema version is ", version, ", not ", kSchemaVersion,
                                        "; open it once with this ccbetad to migrate it"));
     }
-    return std::unique_ptr<EstimatorStore>(new EstimatorStore(std::move(db)));
+    return std::unique_ptr<EstimatorStore>(new EstimatorStore(nullptr, std::move(db)));
   }
   CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA journal_mode=WAL"));
   const char* sync = options.synchronous == Synchronous::kFull     ? "FULL"
@@ -224,7 +229,7 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
     CCBETA_RETURN_IF_ERROR(tx.Commit());
   }
 
-  std::unique_ptr<EstimatorStore> store(new EstimatorStore(std::move(db)));
+  std::unique_ptr<EstimatorStore> store(new EstimatorStore(std::move(lock), std::move(db)));
   CCBETA_RETURN_IF_ERROR(store->Prepare());
   return store;
 }
@@ -267,10 +272,17 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
     while (true) {
       CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
       if (!row) break;
-      CCBETA_ASSIGN_OR_RETURN(TableConfig config, ReadConfig(tables));
-      CCBETA_RETURN_IF_ERROR(registry.LoadTable(static_cast<uint64_t>(tables.ColumnInt(0)),
-                                                config,
-                                                static_cast<uint64_t>(tables.ColumnInt(12))));
+      const uint64_t id = static_cast<uint64_t>(tables.ColumnInt(0));
+      absl::StatusOr<TableConfig> config = ReadConfig(tables);
+      if (!config.ok()) {
+        // One table's row never keeps the others from loading.
+        CCBETA_RETURN_IF_ERROR(registry.LoadUnreadableTable(
+            id, std::string(tables.ColumnText(1)),
+            absl::StrCat("its stored configuration cannot be read: ", config.status().message())));
+        continue;
+      }
+      CCBETA_RETURN_IF_ERROR(
+          registry.LoadTable(id, *config, static_cast<uint64_t>(tables.ColumnInt(12))));
     }
   }
   {
@@ -288,13 +300,11 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
       if (!row) break;
       const uint64_t key = static_cast<uint64_t>(chunks.ColumnInt(0));
       absl::Span<const uint8_t> blob = chunks.ColumnBlob(1);
-      if (blob.size() % sizeof(EntryState) != 0 || blob.empty()) {
-        return absl::DataLossError(absl::StrCat("chunk ", key, " has ", blob.size(), " bytes"));
-      }
-      states.resize(blob.size() / sizeof(EntryState));
-      std::memcpy(states.data(), blob.data(), blob.size());
-      CCBETA_RETURN_IF_ERROR(
-          registry.LoadChunk(key >> 32, static_cast<uint32_t>(key & 0xffffffffu), states));
+      // A blob of a size no chunk has loads as an empty chunk, which damages
+      // its table (it fits no table).
+      states.resize(blob.size() % sizeof(EntryState) == 0 ? blob.size() / sizeof(EntryState) : 0);
+      if (!states.empty()) std::memcpy(states.data(), blob.data(), blob.size());
+      registry.LoadChunk(key >> 32, static_cast<uint32_t>(key & 0xffffffffu), states);
     }
   }
   CCBETA_ASSIGN_OR_RETURN(Statement producers,
@@ -371,28 +381,6 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
 
 absl::StatusOr<uint64_t> EstimatorStore::Backup(const std::string& path) {
   return db_->BackupTo(path);
-}
-
-absl::StatusOr<uint64_t> EstimatorStore::BackupFile(const std::string& db_path,
-                                                    const std::string& path) {
-  // Claim the name first: O_EXCL makes "never overwrite" hold even against
-  // a file that appears between a check and the copy.
-  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-  if (fd < 0) {
-    if (errno == EEXIST) {
-      return absl::AlreadyExistsError(
-          absl::StrCat("backup ", path, " exists; backups are never overwritten"));
-    }
-    return absl::InternalError(absl::StrCat("cannot create ", path, ": ", std::strerror(errno)));
-  }
-  ::close(fd);
-  Database::Options options;
-  options.read_only = true;
-  absl::StatusOr<std::unique_ptr<Database>> source = Database::Open(db_path, options);
-  absl::StatusOr<uint64_t> bytes =
-      source.ok() ? (*source)->BackupTo(path) : absl::StatusOr<uint64_t>(source.status());
-  if (!bytes.ok()) ::unlink(path.c_str());  // no half-written copy left behind
-  return bytes;
 }
 
 }  // namespace ccbeta::store

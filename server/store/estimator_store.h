@@ -23,7 +23,8 @@
 // Opening refuses, with FailedPrecondition naming the file and never writing
 // to it: a file that is not SQLite, a database that fails
 // `PRAGMA quick_check`, a SQLite database that is not a ccbeta one, and a
-// schema newer than this program knows.
+// schema newer than this program knows; and, unless read-only, a database
+// another process has open for writing (`DatabaseLock`).
 //
 // Thread-compatible: the group committer's thread is its only user once the
 // server runs.
@@ -38,6 +39,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "server/estimator/registry.h"
+#include "server/store/database_lock.h"
 #include "server/store/sqlite.h"
 
 namespace ccbeta::store {
@@ -72,19 +74,17 @@ class EstimatorStore {
   // exist). Returns its size in bytes.
   absl::StatusOr<uint64_t> Backup(const std::string& path);
 
-  // The same, through a new read-only connection to the database at
-  // `db_path`, so any thread can take a backup while the committer writes:
-  // the copy holds the last completed commit. `path` is created exclusively;
-  // AlreadyExists if it exists (it is never overwritten).
-  static absl::StatusOr<uint64_t> BackupFile(const std::string& db_path, const std::string& path);
+  // From any thread, while the committer writes: store/backup.h.
 
   // Parses the synchronous mode names "off", "normal", "full".
   static absl::StatusOr<Synchronous> ParseSynchronous(absl::string_view name);
 
  private:
-  explicit EstimatorStore(std::unique_ptr<Database> db) : db_(std::move(db)) {}
+  EstimatorStore(std::unique_ptr<DatabaseLock> lock, std::unique_ptr<Database> db)
+      : lock_(std::move(lock)), db_(std::move(db)) {}
   absl::Status Prepare();
 
+  std::unique_ptr<DatabaseLock> lock_;  // null when read-only; released after `db_` closes
   std::unique_ptr<Database> db_;
   // Prepared once, reused by every commit.
   std::optional<Statement> insert_table_, delete_table_, delete_chunks_, reset_totals_,

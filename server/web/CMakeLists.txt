@@ -11,7 +11,7 @@ add_custom_command(
   DEPENDS ${asset_paths} ${CMAKE_CURRENT_SOURCE_DIR}/embed.cmake
   COMMENT "Embedding the web view's page, script and style sheet"
   VERBATIM)
-add_library(ccbeta_web web_api.cc web_server.cc ${CMAKE_CURRENT_BINARY_DIR}/assets.cc)
+add_library(ccbeta_web web_api.cc web_server.cc http_listen.cc ${CMAKE_CURRENT_BINARY_DIR}/assets.cc)
 target_include_directories(ccbeta_web PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_web PUBLIC ccbeta_estimator ccbeta_access absl::strings
                       nlohmann_json::nlohmann_json PRIVATE civetweb::civetweb-cpp)

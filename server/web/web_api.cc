@@ -17,7 +17,11 @@ namespace {
 
 using json = nlohmann::json;
 
-Response Json(int status, const json& body) { return {status, "application/json", body.dump()}; }
+// Bytes that are not UTF-8 (a table name or path echoed in a message) become
+// U+FFFD instead of throwing.
+Response Json(int status, const json& body) {
+  return {status, "application/json", body.dump(-1, ' ', false, json::error_handler_t::replace)};
+}
 
 Response Error(int status, absl::string_view message) {
   return Json(status, json{{"error", std::string(message)}});
@@ -87,6 +91,18 @@ json TableJson(const TableInfo& info) {
 bool WebApi::Handles(absl::string_view path) { return absl::StartsWith(path, "/api/"); }
 
 Response WebApi::Handle(const Request& request) const {
+  // Nothing a request holds may take the server down: whatever a handler
+  // throws (out of memory for a huge answer included) is this request's 500.
+  try {
+    return Route(request);
+  } catch (const std::exception& e) {
+    return Error(500, absl::StrCat("internal error: ", e.what()));
+  } catch (...) {
+    return Error(500, "internal error");
+  }
+}
+
+Response WebApi::Route(const Request& request) const {
   if (request.method != "GET") return Error(405, "the web API is read-only: GET only");
   absl::StatusOr<const service::Grant*> grant = access_->Authenticate(request.authorization);
   if (!grant.ok()) return FromStatus(grant.status());

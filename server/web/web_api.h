@@ -52,9 +52,11 @@ class WebApi {
   // True for the paths this API answers (those under /api/).
   static bool Handles(absl::string_view path);
 
+  // Never throws: any failure is an error response.
   Response Handle(const Request& request) const;
 
  private:
+  Response Route(const Request& request) const;
   Response Tables(const service::Grant& grant) const;
   Response Table(const service::Grant& grant, const std::string& name) const;
   Response Entries(const service::Grant& grant, const std::string& name,

@@ -7,12 +7,14 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "server/web/assets.h"
+#include "server/web/http_listen.h"
 
 namespace ccbeta::web {
 
 class WebServer::Handler : public CivetHandler {
  public:
-  explicit Handler(const WebApi* api) : api_(api) {}
+  Handler(const WebApi* api, std::vector<std::string> allowed_hosts)
+      : api_(api), allowed_hosts_(std::move(allowed_hosts)) {}
 
   bool handleGet(CivetServer*, mg_connection* conn) override { return Serve(conn); }
   bool handlePost(CivetServer*, mg_connection* conn) override { return Serve(conn); }
@@ -21,23 +23,11 @@ class WebServer::Handler : public CivetHandler {
 
  private:
   bool Serve(mg_connection* conn) {
-    const mg_request_info* info = mg_get_request_info(conn);
-    Request request;
-    request.method = info->request_method != nullptr ? info->request_method : "";
-    request.path = info->local_uri != nullptr ? info->local_uri : "";
-    request.query = info->query_string != nullptr ? info->query_string : "";
-    if (const char* auth = mg_get_header(conn, "Authorization")) request.authorization = auth;
     Response response;
-    if (WebApi::Handles(request.path)) {
-      response = api_->Handle(request);
-    } else if (const Asset* asset = FindAsset(request.path);
-               asset != nullptr && request.method == "GET") {
-      // The page holds no data: it is served without a token, and asks for
-      // one when the API answers 401.
-      response = {200, asset->content_type,
-                  std::string(reinterpret_cast<const char*>(asset->data), asset->size)};
-    } else {
-      response = {404, "application/json", R"({"error":"not found"})"};
+    try {
+      response = Answer(conn);
+    } catch (...) {  // civetweb's threads must never see an exception
+      response = {500, "application/json", R"({"error":"internal error"})"};
     }
     mg_printf(conn,
               "HTTP/1.1 %d %s\r\nContent-Type: %s\r\nContent-Length: %zu\r\n"
@@ -50,23 +40,51 @@ class WebServer::Handler : public CivetHandler {
     return true;
   }
 
+  Response Answer(mg_connection* conn) const {
+    const mg_request_info* info = mg_get_request_info(conn);
+    const char* host = mg_get_header(conn, "Host");
+    const char* origin = mg_get_header(conn, "Origin");
+    if (!HostAllowed(host != nullptr ? host : "", allowed_hosts_) ||
+        !OriginAllowed(origin != nullptr ? origin : "", allowed_hosts_)) {
+      // A page of another site, or one reached through a name rebound to
+      // this address: neither may read the tables (docs/SECURITY.md).
+      return {403, "application/json",
+              R"json({"error":"this Host or Origin is not allowed (ccbetad --http_allowed_hosts)"})json"};
+    }
+    Request request;
+    request.method = info->request_method != nullptr ? info->request_method : "";
+    request.path = info->local_uri != nullptr ? info->local_uri : "";
+    request.query = info->query_string != nullptr ? info->query_string : "";
+    if (const char* auth = mg_get_header(conn, "Authorization")) request.authorization = auth;
+    if (WebApi::Handles(request.path)) return api_->Handle(request);
+    if (const Asset* asset = FindAsset(request.path);
+        asset != nullptr && request.method == "GET") {
+      // The page holds no data: it is served without a token, and asks for
+      // one when the API answers 401.
+      return {200, asset->content_type,
+              std::string(reinterpret_cast<const char*>(asset->data), asset->size)};
+    }
+    return {404, "application/json", R"({"error":"not found"})"};
+  }
+
   const WebApi* api_;
+  const std::vector<std::string> allowed_hosts_;
 };
 
 absl::StatusOr<std::unique_ptr<WebServer>> WebServer::Start(const std::string& listen,
-                                                            const WebApi* api) {
-  const std::string ports =
-      listen.find(':') == std::string::npos ? absl::StrCat("127.0.0.1:", listen) : listen;
+                                                            const WebApi* api,
+                                                            const Options& options) {
+  absl::StatusOr<std::vector<ListenAddress>> addresses = ParseListenList(listen);
+  if (!addresses.ok()) return addresses.status();
   std::unique_ptr<WebServer> s(new WebServer());
-  const std::vector<std::string> options = {"listening_ports",   ports, "num_threads", "4",
-                                            "enable_keep_alive", "yes"};
+  s->handler_ = std::make_unique<Handler>(api, options.allowed_hosts);
   try {
-    s->server_ = std::make_unique<CivetServer>(options);
+    s->server_ = std::make_unique<CivetServer>(
+        CivetOptions(*addresses, options.threads, options.request_timeout_ms));
   } catch (const CivetException& e) {
     return absl::UnavailableError(
         absl::StrCat("cannot serve the web view on ", listen, ": ", e.what()));
   }
-  s->handler_ = std::make_unique<Handler>(api);
   s->server_->addHandler("/", s->handler_.get());
   const std::vector<int> bound = s->server_->getListeningPorts();
   s->port_ = bound.empty() ? 0 : bound[0];

@@ -2,6 +2,8 @@
 
 #include <atomic>
 #include <chrono>
+#include <cmath>
+#include <limits>
 #include <cstring>
 #include <map>
 #include <thread>
@@ -306,9 +308,9 @@ TEST(RegistryTest, LoadRestoresTablesChunksAndProducers) {
   std::vector<EntryState> chunk(36);
   chunk[3].estimate = 2.5;
   chunk[3].count = 9;
-  ASSERT_TRUE(r.LoadChunk(7, 1, chunk).ok());
-  EXPECT_EQ(r.LoadChunk(7, 0, chunk).code(), absl::StatusCode::kDataLoss);  // 36 != 64
-  EXPECT_EQ(r.LoadChunk(8, 1, chunk).code(), absl::StatusCode::kDataLoss);
+  r.LoadChunk(7, 1, chunk);
+  r.LoadChunk(8, 1, chunk);  // no such table: skipped
+  EXPECT_EQ(r.GetTable("q")->damage, "");
   r.LoadProducer("p", 11);
   EXPECT_EQ(r.LastApplied("p"), 11u);
   EXPECT_EQ(r.DurableSeq("p"), 11u);
@@ -318,6 +320,48 @@ TEST(RegistryTest, LoadRestoresTablesChunksAndProducers) {
   EXPECT_EQ(r.GetTable("z")->id, 8u);  // ids continue after the loaded ones
   EXPECT_EQ(*r.ApplyBatch("p", 11, "q", std::vector<uint64_t>{0}, std::vector<double>{1}, {}),
             EstimatorRegistry::Disposition::kDuplicate);
+}
+
+// Issue 17: one bad table in a file made ccbetad exit 2, every other table
+// with it. Now what does not fit damages its own table only.
+TEST(RegistryTest, WhatDoesNotLoadDamagesItsOwnTableOnly) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.LoadTable(1, Config("short", {100}), 0).ok());
+  ASSERT_TRUE(r.LoadTable(2, Config("nan", {100}), 9).ok());
+  ASSERT_TRUE(r.LoadTable(3, Config("whole", {100}), 0).ok());
+  ASSERT_TRUE(r.LoadUnreadableTable(4, "garbled", "its rule is \"nonsense\"").ok());
+  r.LoadChunk(1, 0, std::vector<EntryState>(36));  // 36 entries where 64 belong
+  std::vector<EntryState> chunk(36);
+  chunk[5].estimate = std::numeric_limits<double>::quiet_NaN();
+  chunk[5].count = 9;
+  chunk[6].estimate = 1.5;
+  r.LoadChunk(2, 1, chunk);
+  r.LoadChunk(3, 1, std::vector<EntryState>(36));
+  EXPECT_EQ(r.GetTable("short")->damage, "stored chunk 0 does not fit the table");
+  EXPECT_NE(r.GetTable("nan")->damage.find("not finite"), std::string::npos)
+      << r.GetTable("nan")->damage;
+  EXPECT_EQ(r.GetTable("whole")->damage, "");
+  EXPECT_TRUE(r.GetTable("garbled")->unreadable);
+  // Updates and restores of a damaged table are refused; its entries read
+  // as stored; the others serve as before.
+  const std::vector<uint64_t> key = {0};
+  const std::vector<double> one = {1.0};
+  EXPECT_EQ(r.ApplyBatch("p", 1, "nan", key, one, {}).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(r.LastApplied("p"), 0u);  // the seq unused
+  EXPECT_EQ(r.RestoreEntries("nan", {}).code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(std::isnan(r.Lookup("nan", std::vector<uint64_t>{69})->at(0).estimate));
+  EXPECT_EQ(r.Lookup("nan", std::vector<uint64_t>{70})->at(0).estimate, 1.5);
+  EXPECT_EQ(r.Lookup("garbled", key).status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(r.ApplyBatch("p", 1, "whole", key, one, {}).ok());
+  // A reset repairs; an unreadable table can only be deleted.
+  ASSERT_TRUE(r.ResetTable("nan").ok());
+  EXPECT_EQ(r.GetTable("nan")->damage, "");
+  EXPECT_TRUE(r.ApplyBatch("p", 2, "nan", key, one, {}).ok());
+  EXPECT_EQ(r.ResetTable("garbled").status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(r.DeleteTable("garbled").ok());
+  // What no single table can be blamed for is still DataLoss.
+  EXPECT_EQ(r.LoadTable(3, Config("again", {4}), 0).code(), absl::StatusCode::kDataLoss);
 }
 
 TEST(RegistryTest, ACutLargerThanOneBlockCopiesEveryChunkAndTrimsToWhatItUsed) {

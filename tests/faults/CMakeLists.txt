@@ -65,3 +65,12 @@ add_test(NAME faults.soak
                  --max_growth=${soak_growth})
 set_tests_properties(faults.soak PROPERTIES TIMEOUT 300
                      PASS_REGULAR_EXPRESSION "sanitizer reports: none; ccbetad exit 0: ok")
+
+# Issue 17: hostile input and operator mistakes against real ccbetad
+# processes (a second server on a database or an address, bad configuration).
+add_executable(hostile_input_test hostile_input_test.cc)
+target_link_libraries(hostile_input_test PRIVATE ccbeta_client ccbeta_store GTest::gtest_main)
+target_compile_definitions(hostile_input_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>")
+add_dependencies(hostile_input_test ccbetad)
+ccbeta_warnings(hostile_input_test)
+gtest_discover_tests(hostile_input_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

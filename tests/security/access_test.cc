@@ -74,6 +74,30 @@ TEST(TokenTableTest, BadLinesAreRefusedNamingTheLineButNeverTheToken) {
   }
 }
 
+// Issue 17, finding 12: a prefix was a plain string prefix, so a token
+// for robot1 reached robot10's tables. Now it matches at a name boundary,
+// unless it ends in '*'.
+TEST(GrantTest, APrefixMatchesAtANameBoundary) {
+  const Grant robot1{Role::kWrite, "robot1"};
+  for (const char* yes : {"robot1", "robot1.q", "robot1_q", "robot1-q", "robot1.a.b"}) {
+    EXPECT_TRUE(robot1.Covers(yes)) << yes;
+  }
+  for (const char* no : {"robot10", "robot10.q", "robot", "robot1x", "other"}) {
+    EXPECT_FALSE(robot1.Covers(no)) << no;
+  }
+  const Grant dotted{Role::kWrite, "robot1."};
+  EXPECT_TRUE(dotted.Covers("robot1.q"));
+  EXPECT_FALSE(dotted.Covers("robot1"));
+  EXPECT_FALSE(dotted.Covers("robot10.q"));
+  const Grant star{Role::kRead, "robot*"};
+  for (const char* yes : {"robot", "robot1", "robot10.q"}) EXPECT_TRUE(star.Covers(yes)) << yes;
+  EXPECT_FALSE(star.Covers("robo"));
+  // A '*' prefix parses; one with '/' (no table name has it) is refused.
+  EXPECT_TRUE(TokenTable::Parse(std::string(kRobot) + " read robot*\n").ok());
+  EXPECT_EQ(TokenTable::Parse(std::string(kRobot) + " read robot1/\n").status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
 TEST(TokenTableTest, AnEmptyFileHasNoTokens) {
   absl::StatusOr<TokenTable> table = TokenTable::Parse("# nobody yet\n");
   ASSERT_TRUE(table.ok());
@@ -124,7 +148,7 @@ TEST(AccessPolicyTest, AuthorizeChecksRoleThenPrefix) {
   EXPECT_TRUE(AccessPolicy::Authorize(robot_admin, Rpc::kDeleteTable, "robot.q").ok());
   s = AccessPolicy::Authorize(robot_admin, Rpc::kDeleteTable, "other.q");
   EXPECT_EQ(s.code(), absl::StatusCode::kPermissionDenied);
-  EXPECT_NE(s.message().find("\"robot.\""), std::string::npos);
+  EXPECT_NE(s.message().find("\"robot.*\""), std::string::npos) << s.message();
   EXPECT_EQ(AccessPolicy::Authorize(robot_admin, Rpc::kBackup, "").code(),
             absl::StatusCode::kPermissionDenied);
   EXPECT_TRUE(AccessPolicy::Authorize(robot_admin, Rpc::kSync, "").ok());

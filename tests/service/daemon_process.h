@@ -124,6 +124,9 @@ class DaemonProcess {
     return WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
   }
 
+  // The exit code `Exited` saw (as `Wait` returns it).
+  int last_exit_code() const { return exit_code_; }
+
   bool Exited() {
     int status = 0;
     if (waitpid(pid_, &status, WNOHANG) == pid_) {

@@ -21,9 +21,9 @@ struct HttpResponse {
   std::string body;
 };
 
-// GET `path` from 127.0.0.1:port, with `headers` ("Name: value\r\n" lines).
-inline HttpResponse HttpGet(int port, const std::string& path, const std::string& headers = "") {
-  HttpResponse out;
+// A TCP connection to 127.0.0.1:port with a 5 s receive timeout; -1 when
+// refused.
+inline int ConnectLoopback(int port) {
   const int fd = socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in addr = {};
   addr.sin_family = AF_INET;
@@ -33,9 +33,16 @@ inline HttpResponse HttpGet(int port, const std::string& path, const std::string
   setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
   if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
     close(fd);
-    return out;
+    return -1;
   }
-  const std::string request = "GET " + path + " HTTP/1.0\r\nHost: localhost\r\n" + headers + "\r\n";
+  return fd;
+}
+
+// Sends `request` as it is (any bytes) and reads the response to the end.
+inline HttpResponse HttpRaw(int port, const std::string& request) {
+  HttpResponse out;
+  const int fd = ConnectLoopback(port);
+  if (fd < 0) return out;
   if (write(fd, request.data(), request.size()) != static_cast<ssize_t>(request.size())) {
     close(fd);
     return out;
@@ -51,6 +58,11 @@ inline HttpResponse HttpGet(int port, const std::string& path, const std::string
   out.status = std::atoi(response.c_str() + 9);
   out.body = response.substr(body + 4);
   return out;
+}
+
+// GET `path` from 127.0.0.1:port, with `headers` ("Name: value\r\n" lines).
+inline HttpResponse HttpGet(int port, const std::string& path, const std::string& headers = "") {
+  return HttpRaw(port, "GET " + path + " HTTP/1.0\r\nHost: localhost\r\n" + headers + "\r\n");
 }
 
 // GET /metrics from 127.0.0.1:port; the body, or "" on failure.

@@ -245,7 +245,10 @@ TEST_F(StoreTest, MigratesAVersionOneDatabase) {
 
 // A params column that does not parse or names a bad value is DATA_LOSS at
 // load, naming the table.
-TEST_F(StoreTest, BadStoredParamsAreDataLoss) {
+// Issue 17: a stored table whose parameters cannot be read made the whole
+// file unloadable; now that table alone loads as unreadable, beside a whole
+// one.
+TEST_F(StoreTest, BadStoredParamsMakeThatTableUnreadableOnly) {
   const std::string path = Path("bad.db");
   {
     absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
@@ -258,15 +261,18 @@ TEST_F(StoreTest, BadStoredParamsAreDataLoss) {
       ASSERT_TRUE(db->Exec(absl::StrCat("INSERT INTO tables(id, name, shape, rule, "
                                         "initial_estimate, description, total_updates, params) "
                                         "VALUES(1, 'h', '3', 'harmonic', 0, '', 0, '",
-                                        params, "')"))
+                                        params, "'), (2, 'g', '3', 'harmonic', 0, '', 0, 'a=2')"))
                       .ok());
     }
     absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
     ASSERT_TRUE(store.ok());
     EstimatorRegistry loaded({});
-    absl::Status s = (*store)->LoadInto(loaded);
-    EXPECT_EQ(s.code(), absl::StatusCode::kDataLoss) << params;
-    EXPECT_NE(s.message().find("table \"h\""), absl::string_view::npos) << s.message();
+    ASSERT_TRUE((*store)->LoadInto(loaded).ok()) << params;
+    absl::StatusOr<TableInfo> h = loaded.GetTable("h");
+    ASSERT_TRUE(h.ok());
+    EXPECT_TRUE(h->unreadable) << params;
+    EXPECT_NE(h->damage.find("cannot be read"), std::string::npos) << h->damage;
+    EXPECT_EQ(loaded.GetTable("g")->damage, "") << params;
   }
 }
 

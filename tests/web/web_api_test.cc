@@ -6,7 +6,9 @@
 
 #include <filesystem>
 #include <fstream>
+#include <random>
 #include <string>
+#include <vector>
 
 #include "client/client.h"
 #include "gtest/gtest.h"
@@ -19,7 +21,9 @@ namespace {
 
 namespace fs = std::filesystem;
 using json = nlohmann::json;
+using testing::ConnectLoopback;
 using testing::HttpGet;
+using testing::HttpRaw;
 using testing::HttpResponse;
 
 class WebApiTest : public ::testing::Test {
@@ -230,6 +234,117 @@ TEST_F(WebApiTest, AnAddressInUseIsUnavailable) {
   second.http_listen = "127.0.0.1:" + std::to_string(port_);
   absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(second);
   EXPECT_EQ(server.status().code(), absl::StatusCode::kUnavailable) << server.status();
+}
+
+// Issue 17, finding 1: `/api/%ff` aborted ccbetad (an error message echoed
+// the decoded path, and the JSON encoder threw on the byte that is not
+// UTF-8). Now every byte string in a path or query is answered, and the
+// server goes on.
+TEST_F(WebApiTest, BytesThatAreNotUtf8AreAnsweredNotFatal) {
+  StartServer();
+  Populate("q");
+  for (const std::string path :
+       {"/api/%ff", "/api/tables/%ff%fe", "/api/tables/%c3%28/entries", "/api/tables/q/%80",
+        "/api/tables/q/entries?from=%ff", "/api/tables/q/entries?%ff=1",
+        "/api/tables/q/changes?since=%fe%ff", "/api/tables/q/entries?from=1&from=%00"}) {
+    HttpResponse r = HttpGet(port_, path);
+    EXPECT_TRUE(r.status == 400 || r.status == 404) << path << ": " << r.status;
+    json body = json::parse(r.body, nullptr, /*allow_exceptions=*/false);
+    EXPECT_TRUE(body.is_object() && body.contains("error")) << path << ": " << r.body;
+  }
+  // Random request lines and headers: every one answered or refused, none
+  // fatal.
+  std::mt19937 random(17);
+  for (int i = 0; i < 300; ++i) {
+    std::string junk(random() % 200, '\0');
+    for (char& c : junk) c = static_cast<char>(random());
+    const std::string prefixes[] = {"GET /api/tables/", "GET /api/", "GET /", ""};
+    HttpRaw(port_, prefixes[i % 4] + junk + " HTTP/1.0\r\nX: " + junk + "\r\n\r\n");
+  }
+  EXPECT_EQ(Get("/api/tables", 200).size(), 1u);  // still serving
+}
+
+// Issue 17, finding 12: the API checked neither Host nor Origin, so a page
+// whose domain was rebound to 127.0.0.1 could read the tables.
+TEST_F(WebApiTest, HostAndOriginMustNameThisServer) {
+  options_.web.allowed_hosts = {"robot.lab"};
+  StartServer();
+  Populate("q");
+  auto get = [&](const std::string& headers) {
+    return HttpRaw(port_, "GET /api/tables HTTP/1.1\r\n" + headers +
+                              "Connection: close\r\n\r\n")
+        .status;
+  };
+  EXPECT_EQ(get("Host: evil.example:" + std::to_string(port_) + "\r\n"), 403);
+  EXPECT_EQ(get("Host: evil.example\r\n"), 403);
+  EXPECT_EQ(get("Host: 127.0.0.1.evil.example\r\n"), 403);
+  EXPECT_EQ(get("Host: [::1\r\n"), 403);
+  EXPECT_EQ(get("Host: 127.0.0.1:" + std::to_string(port_) + "\r\n"), 200);
+  EXPECT_EQ(get("Host: localhost\r\n"), 200);
+  EXPECT_EQ(get("Host: [::1]:80\r\n"), 200);
+  EXPECT_EQ(get("Host: ROBOT.lab:8080\r\n"), 200);  // configured, any case
+  EXPECT_EQ(get("Host: localhost\r\nOrigin: http://evil.example\r\n"), 403);
+  EXPECT_EQ(get("Host: localhost\r\nOrigin: null\r\n"), 403);
+  EXPECT_EQ(get("Host: localhost\r\nOrigin: http://127.0.0.1:" + std::to_string(port_) + "\r\n"),
+            200);
+  // The page too: a rebound name gets nothing from this server.
+  EXPECT_EQ(HttpRaw(port_, "GET / HTTP/1.0\r\nHost: evil.example\r\n\r\n").status, 403);
+}
+
+// Issue 17, finding 7: four clients that send half a request and wait held
+// all four of civetweb's workers, and /api stopped answering; one did the
+// same to /metrics. Now more workers, and a slow request is cut off after
+// the request timeout.
+TEST_F(WebApiTest, SlowClientsNeitherStopTheApiNorStayForEver) {
+  options_.web.request_timeout_ms = 1000;
+  options_.metrics_listen = "127.0.0.1:0";
+  StartServer();
+  Populate("q");
+  const int metrics_port = server_->metrics_port();
+  std::vector<int> slow;
+  for (int i = 0; i < 8; ++i) {
+    for (int port : {port_, metrics_port}) {
+      const int fd = ConnectLoopback(port);
+      ASSERT_GE(fd, 0);
+      ASSERT_EQ(write(fd, "GET /api/tables HTTP/1.1\r\nHost: loc", 36), 36);
+      slow.push_back(fd);
+    }
+  }
+  // Eight half-sent requests on each port, and both still answer.
+  EXPECT_EQ(Get("/api/tables", 200).size(), 1u);
+  // (The metrics port has 4 workers: its answer may wait for the timeout.)
+  EXPECT_NE(testing::Scrape(metrics_port).find("ccbeta_tables"), std::string::npos);
+  // Each slow client is disconnected after the timeout (reads stop at 5 s).
+  for (int fd : slow) {
+    char buffer[512];
+    ssize_t n;
+    while ((n = read(fd, buffer, sizeof buffer)) > 0) {
+    }
+    EXPECT_EQ(n, 0) << "a slow connection was still open after 5 s";
+    close(fd);
+  }
+}
+
+// Issue 17, finding 12: with tokens, every address of a list must be
+// loopback (127.0.0.1:A,0.0.0.0:B bound the public one); a bare port is
+// 127.0.0.1 wherever it is in the list; junk is a configuration error.
+TEST_F(WebApiTest, EveryListedAddressFollowsTheLoopbackRule) {
+  std::ofstream(dir_ / "tokens") << "a-token-0123456789 read\n";
+  fs::permissions(dir_ / "tokens", fs::perms::owner_read | fs::perms::owner_write);
+  options_.tokens = (dir_ / "tokens").string();
+  for (const std::string listen : {"127.0.0.1:0,0.0.0.0:0", "0,0.0.0.0:0", "0,[::]:0",
+                                   "127.0.0.1:0,8080s", "127.0.0.1:x", "127.0.0.1:70000",
+                                   "127.0.0.1:0,", "host.example:80", "[::1:0"}) {
+    options_.http_listen = listen;
+    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
+    EXPECT_EQ(server.status().code(), absl::StatusCode::kInvalidArgument) << listen;
+    EXPECT_NE(server.status().message().find("--http_listen"), std::string::npos) << listen;
+  }
+  EXPECT_FALSE(fs::exists(options_.db));  // refused before the database
+  options_.http_listen = "0,127.0.0.1:0";
+  token_ = "a-token-0123456789";
+  StartServer();
+  EXPECT_EQ(server_->http_url(), "http://127.0.0.1:" + std::to_string(port_) + "/");
 }
 
 }  // namespace

@@ -1,0 +1,50 @@
+// `DatabaseLock`: one writer per database file. ccbetad holds an exclusive
+// `flock` on `DB.lock` beside the database for as long as it has the
+// database open, so a second ccbetad (or anything else that opens the store
+// for writing) on the same file is refused at once, naming the holder,
+// instead of both acknowledging updates that only one of them keeps.
+//
+// A lock file rather than a lock on the database itself: SQLite's own POSIX
+// locks on the database are released when any descriptor of the file in the
+// process closes, so no other code may open it. `flock` locks belong to the
+// open file, vanish with the process (a SIGKILLed server leaves no stale
+// lock) and do not interfere with SQLite's.
+//
+//   absl::StatusOr<std::unique_ptr<DatabaseLock>> lock =
+//       DatabaseLock::Acquire("/var/lib/ccbeta/ccbeta.db");
+//   // FailedPrecondition: "... is in use by another process (pid 4711) ..."
+
+#ifndef CCBETA_SERVER_STORE_DATABASE_LOCK_H_
+#define CCBETA_SERVER_STORE_DATABASE_LOCK_H_
+
+#include <memory>
+#include <string>
+
+#include "absl/status/statusor.h"
+
+namespace ccbeta::store {
+
+class DatabaseLock {
+ public:
+  // Takes the lock for `db_path` without waiting, writing this process's
+  // pid into the lock file. FailedPrecondition when another process (or
+  // another `DatabaseLock` in this one) holds it, naming the holder's pid
+  // as the file records it; FailedPrecondition also when the lock file
+  // cannot be made (a read-only folder), with the OS's reason.
+  static absl::StatusOr<std::unique_ptr<DatabaseLock>> Acquire(const std::string& db_path);
+
+  DatabaseLock(const DatabaseLock&) = delete;
+  DatabaseLock& operator=(const DatabaseLock&) = delete;
+  ~DatabaseLock();  // releases the lock; the file stays
+
+  const std::string& path() const { return path_; }
+
+ private:
+  DatabaseLock(std::string path, int fd) : path_(std::move(path)), fd_(fd) {}
+  std::string path_;
+  int fd_;
+};
+
+}  // namespace ccbeta::store
+
+#endif  // CCBETA_SERVER_STORE_DATABASE_LOCK_H_

@@ -1,0 +1,520 @@
+// Issue 17's findings, tried as an attacker or a careless operator would,
+// each against real ccbetad processes on real files and loopback or unix
+// sockets: a second server on a database or an address another one serves,
+// and bad configuration (exit code 2, which the unit does not restart).
+
+#include <signal.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <ctime>
+
+#include <atomic>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <functional>
+#include <fstream>
+#include <regex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/escaping.h"
+#include "absl/strings/str_cat.h"
+#include "client/client.h"
+#include "gtest/gtest.h"
+#include "server/store/sqlite.h"
+#include "tests/service/daemon_process.h"
+
+namespace ccbeta {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::DaemonProcess;
+
+std::string Slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+class HostileInputTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::path(::testing::TempDir()) /
+           ("hostile_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override {
+    servers_.clear();
+    fs::remove_all(dir_);
+  }
+
+  // Starts a ccbetad with `args`, its output in dir_/NAME.log.
+  // $CCBETAD, if set, names another ccbetad to try (an older one: each
+  // test here fails against the server before issue 17).
+  static std::string Binary() {
+    const char* other = std::getenv("CCBETAD");
+    return other != nullptr && *other != '\0' ? other : CCBETAD_PATH;
+  }
+  DaemonProcess& Run(const std::string& name, std::vector<std::string> args) {
+    servers_.push_back(std::make_unique<DaemonProcess>(Binary(), std::move(args)));
+    servers_.back()->set_output((dir_ / (name + ".log")).string());
+    EXPECT_TRUE(servers_.back()->Start());
+    return *servers_.back();
+  }
+  // Starts one and waits until it serves on `target`.
+  DaemonProcess& Serve(const std::string& name, const std::string& target,
+                       std::vector<std::string> args) {
+    DaemonProcess& d = Run(name, std::move(args));
+    EXPECT_TRUE(d.WaitServing(target, absl::Seconds(30))) << Slurp(dir_ / (name + ".log"));
+    return d;
+  }
+  // Runs one that must refuse to start, and returns its exit code (bounded:
+  // a server that starts after all is killed after 30 s).
+  int Refused(const std::string& name, std::vector<std::string> args) {
+    DaemonProcess& d = Run(name, std::move(args));
+    const absl::Time end = absl::Now() + absl::Seconds(30);
+    while (absl::Now() < end) {
+      if (d.Exited()) return exit_code(d);
+      absl::SleepFor(absl::Milliseconds(10));
+    }
+    d.Kill();
+    return -1000;
+  }
+  static int exit_code(DaemonProcess& d) { return d.last_exit_code(); }
+  std::string Log(const std::string& name) { return Slurp(dir_ / (name + ".log")); }
+  std::string Db(const std::string& name) { return "--db=" + (dir_ / name).string(); }
+  std::string Unix(const std::string& name) { return "unix:" + (dir_ / name).string(); }
+
+  fs::path dir_;
+  std::vector<std::unique_ptr<DaemonProcess>> servers_;
+};
+
+// Finding 3: a second ccbetad on a database another one serves started
+// without a word, both acknowledged updates, and one's were lost.
+TEST_F(HostileInputTest, ASecondServerOnOneDatabaseIsRefusedNamingTheHolder) {
+  DaemonProcess& first = Serve("first", Unix("a"), {"--listen=" + Unix("a"), Db("db")});
+  EXPECT_EQ(Refused("second", {"--listen=" + Unix("b"), Db("db")}), 2);
+  const std::string log = Log("second");
+  EXPECT_NE(log.find((dir_ / "db").string() + " is in use by another process (pid " +
+                     std::to_string(first.pid()) + ")"),
+            std::string::npos)
+      << log;
+  // The first serves on, and its database is whole.
+  EXPECT_TRUE(Client::Connect(Unix("a"), {})->ListTables().ok());
+  // A crashed holder leaves no stale lock: after SIGKILL the next starts.
+  first.Kill();
+  Serve("third", Unix("c"), {"--listen=" + Unix("c"), Db("db")});
+}
+
+// Finding 3: gRPC sets SO_REUSEPORT, so a second ccbetad on a taken port
+// started and took half the clients.
+TEST_F(HostileInputTest, ASecondServerOnATakenPortIsRefused) {
+  DaemonProcess& first = Run("first", {"--listen=127.0.0.1:0", Db("db1")});
+  std::smatch port;
+  std::string log;
+  const absl::Time end = absl::Now() + absl::Seconds(30);
+  while (absl::Now() < end && !first.Exited()) {
+    log = Log("first");
+    if (std::regex_search(log, port, std::regex(R"(\(port (\d+)\))"))) break;
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  ASSERT_TRUE(port.size() == 2) << log;
+  const std::string address = "127.0.0.1:" + port[1].str();
+  ASSERT_TRUE(first.WaitServing(address, absl::Seconds(30)));
+  EXPECT_EQ(Refused("second", {"--listen=" + address, Db("db2")}), 2);
+  EXPECT_NE(Log("second").find("cannot listen on " + address), std::string::npos)
+      << Log("second");
+}
+
+// gRPC removes a unix socket file before it binds: a second server on the
+// same path (another database) took the first's socket over.
+TEST_F(HostileInputTest, ASecondServerOnALiveUnixSocketIsRefused) {
+  Serve("first", Unix("sock"), {"--listen=" + Unix("sock"), Db("db1")});
+  EXPECT_EQ(Refused("second", {"--listen=" + Unix("sock"), Db("db2")}), 2);
+  EXPECT_NE(Log("second").find("another server is serving there"), std::string::npos)
+      << Log("second");
+  EXPECT_FALSE(fs::exists(dir_ / "db2"));  // refused before the database
+  EXPECT_TRUE(Client::Connect(Unix("sock"), {})->ListTables().ok());
+}
+
+// A stale socket file (its server SIGKILLed) is no reason to refuse.
+TEST_F(HostileInputTest, AStaleUnixSocketIsReused) {
+  DaemonProcess& first = Serve("first", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
+  first.Kill();
+  ASSERT_TRUE(fs::exists(dir_ / "sock"));
+  Serve("second", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
+}
+
+// Finding 12: a flag typo exited 1, which the unit restarts for ever;
+// DEPLOY.md promised 2.
+TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
+  const std::vector<std::vector<std::string>> cases = {
+      {"--lisen=127.0.0.1:0"},
+      {"--max_streams=many"},
+      {"--max_streams=0"},
+      {"--synchronous=sometimes"},
+      {"--http_listen=127.0.0.1:0,8080s"},
+      {"--metrics_listen=localhost:99999"},
+      {"--tls_cert=/nonexistent/cert.pem", "--tls_key=/nonexistent/key.pem"},
+      {"--tokens=/nonexistent/tokens"},
+  };
+  int n = 0;
+  for (std::vector<std::string> args : cases) {
+    args.push_back("--listen=" + Unix("sock"));
+    args.push_back(Db("db"));
+    const std::string name = "case" + std::to_string(n++);
+    EXPECT_EQ(Refused(name, args), 2) << args[0] << ": " << Log(name);
+  }
+  EXPECT_FALSE(fs::exists(dir_ / "db"));  // every one refused before the database
+}
+
+// Finding 2: parameters inside their documented ranges made entries
+// infinite or NaN (kesten a=1e-300 gave estimate inf at the first
+// observation), and after a clean restart ccbetad exited 2 with every table
+// of the file out of reach. Each table here is updated by the returns that
+// broke it, synced, and the server restarted: every entry finite, every
+// table loaded whole and still learning.
+TEST_F(HostileInputTest, LegalParametersNeverBrickTheDatabase) {
+  const std::vector<std::string> args = {"--listen=" + Unix("sock"), Db("db")};
+  DaemonProcess& server = Serve("first", Unix("sock"), args);
+  auto client = Client::Connect(Unix("sock"), {});
+  struct Case {
+    std::string name;
+    std::function<void(v1::Rule*)> rule;
+  };
+  const std::vector<Case> cases = {
+      {"kesten", [](v1::Rule* r) { r->mutable_kesten()->set_a(1e-300); }},
+      {"stc", [](v1::Rule* r) { r->mutable_stc()->set_tau(1e-300); }},
+      {"stc-b0", [](v1::Rule* r) { r->mutable_stc()->set_initial_beta(1e-300); }},
+      {"autostep", [](v1::Rule* r) {
+         r->mutable_autostep()->set_mu(1e6);
+         r->mutable_autostep()->set_tau(1e-300);
+       }},
+      {"idbd", [](v1::Rule* r) { r->mutable_idbd()->set_theta(1e6); }},
+      {"osa", [](v1::Rule* r) { r->mutable_osa()->set_nu(1.0); }},
+      {"mcclain", [](v1::Rule* r) { r->mutable_mcclain()->set_target(1.0); }},
+      {"adam", [](v1::Rule* r) {
+         r->mutable_adam()->set_beta1(std::nextafter(1.0, 0.0));
+         r->mutable_adam()->set_epsilon(1e-300);
+       }},
+      {"rmsprop", [](v1::Rule* r) { r->mutable_rmsprop()->set_eta(1e100); }},
+      {"fixed", [](v1::Rule* r) { r->mutable_fixed()->set_beta(1.0); }},
+      {"ccbeta-raw", [](v1::Rule* r) {
+         r->mutable_ccbeta()->set_k(1.0);
+         r->mutable_ccbeta()->set_normalisation(v1::NORMALISATION_RAW);
+       }},
+  };
+  LockstepStream::Options o;
+  o.producer_id = "brick";
+  auto stream = *LockstepStream::Open(client.get(), o);
+  const std::vector<double> returns = {1,     -1e100, 1e100, -1e100, 1e100, 1e-300, 0,
+                                       1e100, 1e100,  -3,    1e100,  -1e100};
+  for (const Case& c : cases) {
+    v1::Table spec;
+    spec.set_name(c.name);
+    spec.add_shape(2);
+    c.rule(spec.mutable_rule());
+    absl::StatusOr<v1::Table> created = client->CreateTable(spec);
+    ASSERT_TRUE(created.ok()) << c.name << ": " << created.status();
+    for (double z : returns) {
+      const uint64_t key = 0;
+      absl::StatusOr<UpdateStream::Result> r = stream->Apply(c.name, {&key, 1}, {&z, 1});
+      ASSERT_TRUE(r.ok()) << c.name << ": " << r.status();
+      ASSERT_TRUE(r->status.ok()) << c.name << ": " << r->status;
+      EXPECT_TRUE(std::isfinite(r->estimates[0]) && r->betas[0] >= 0 &&
+                  r->betas[0] <= 1)
+          << c.name << " after " << z << ": estimate " << r->estimates[0] << ", beta "
+          << r->betas[0];
+    }
+  }
+  ASSERT_TRUE(stream->Sync().ok());
+  stream.reset();
+  ASSERT_EQ(server.Stop(), 0);
+  DaemonProcess& again = Serve("second", Unix("sock"), args);
+  client = Client::Connect(Unix("sock"), {});
+  absl::StatusOr<std::vector<v1::Table>> tables = client->ListTables();
+  ASSERT_TRUE(tables.ok()) << tables.status() << Log("second");
+  EXPECT_EQ(tables->size(), cases.size());
+  for (const v1::Table& t : *tables) EXPECT_EQ(t.damage(), "") << t.name();
+  EXPECT_EQ(Log("second").find("damaged"), std::string::npos) << Log("second");
+  EXPECT_EQ(again.Stop(), 0);
+}
+
+// Finding 2: Restore took states no rule can produce (beta 5, cc -7,
+// variance -1, count 2^64-1, which wraps) and the next update made NaN.
+TEST_F(HostileInputTest, RestoreTakesOnlyStatesTheRuleCanProduce) {
+  Serve("server", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
+  auto client = Client::Connect(Unix("sock"), {});
+  v1::Table spec;
+  spec.set_name("q");
+  spec.add_shape(4);
+  ASSERT_TRUE(client->CreateTable(spec).ok());
+  spec.set_name("r");
+  spec.mutable_rule()->mutable_reducing();
+  ASSERT_TRUE(client->CreateTable(spec).ok());
+  auto entry = [](std::function<void(v1::Entry&)> change) {
+    v1::Entry e;
+    e.set_key(1);
+    e.set_estimate(2.0);
+    e.set_beta(0.5);
+    e.set_cc(0.25);
+    e.set_count(3);
+    e.set_variance(0.1);
+    for (double v : {1.5, 0.5, 1.0}) e.add_rule_state(v);
+    change(e);
+    return e;
+  };
+  // The base state is one ccBeta can hold; each change makes it impossible.
+  ASSERT_TRUE(client->Restore("q", {entry([](v1::Entry&) {})}).ok());
+  const std::vector<std::pair<std::string, std::function<void(v1::Entry&)>>> bad = {
+      {"beta 5", [](v1::Entry& e) { e.set_beta(5); }},
+      {"beta -0.1", [](v1::Entry& e) { e.set_beta(-0.1); }},
+      {"cc -7", [](v1::Entry& e) { e.set_cc(-7); }},
+      {"variance -1", [](v1::Entry& e) { e.set_variance(-1); }},
+      {"count 2^64-1", [](v1::Entry& e) { e.set_count(UINT64_MAX); }},
+      {"count 0 with state", [](v1::Entry& e) { e.set_count(0); }},
+      {"estimate 1e101", [](v1::Entry& e) { e.set_estimate(1e101); }},
+      {"negative sum", [](v1::Entry& e) { e.set_rule_state(0, -1); }},
+      {"sign error 0.5", [](v1::Entry& e) { e.set_rule_state(2, 0.5); }},
+      {"inf state", [](v1::Entry& e) { e.set_rule_state(1, INFINITY); }},
+  };
+  auto before = client->Lookup("q", {1});
+  for (const auto& [what, change] : bad) {
+    absl::StatusOr<uint64_t> r = client->Restore("q", {entry(change)});
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument) << what;
+  }
+  EXPECT_EQ(client->Lookup("q", {1})->at(0).SerializeAsString(),
+            before->at(0).SerializeAsString());
+  // A rule without state: any state is impossible; count 2^64-1 would make
+  // reducing's 1/(count + 1) infinite.
+  EXPECT_EQ(client->Restore("r", {entry([](v1::Entry&) {})}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  v1::Entry wraps = entry([](v1::Entry& e) {
+    e.set_count(UINT64_MAX);
+    e.set_cc(0);
+    for (int i = 0; i < 3; ++i) e.set_rule_state(i, 0);
+  });
+  EXPECT_EQ(client->Restore("r", {wraps}).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+// Finding 2: one table the server could not load made it exit 2 for the
+// whole file. Now that table is reported damaged and refuses updates, the
+// others serve, a reset repairs it, and the repair is durable.
+TEST_F(HostileInputTest, ADamagedTableLeavesTheOthersServing) {
+  const std::vector<std::string> args = {"--listen=" + Unix("sock"), Db("db")};
+  {
+    DaemonProcess& server = Serve("first", Unix("sock"), args);
+    auto client = Client::Connect(Unix("sock"), {});
+    for (const char* name : {"good", "bad"}) {
+      v1::Table spec;
+      spec.set_name(name);
+      spec.add_shape(8);
+      ASSERT_TRUE(client->CreateTable(spec).ok());
+    }
+    LockstepStream::Options o;
+    o.producer_id = "p";
+    auto stream = *LockstepStream::Open(client.get(), o);
+    const uint64_t keys[] = {1, 2};
+    const double values[] = {0.5, 0.25};
+    ASSERT_TRUE(stream->Apply("good", keys, values).ok());
+    ASSERT_TRUE(stream->Apply("bad", keys, values).ok());
+    ASSERT_TRUE(stream->Sync().ok());
+    stream.reset();
+    ASSERT_EQ(server.Stop(), 0);
+  }
+  {  // An entry of "bad" becomes NaN on disk (a bad disk, a bad tool).
+    auto db = store::Database::Open((dir_ / "db").string(), {});
+    ASSERT_TRUE(db.ok());
+    auto read = (*db)->Prepare(
+        "SELECT key, data FROM chunks WHERE key >> 32 = (SELECT id FROM tables WHERE name = "
+        "'bad')");
+    ASSERT_TRUE(read.ok());
+    ASSERT_TRUE(*read->Step());
+    const int64_t chunk_key = read->ColumnInt(0);
+    absl::Span<const uint8_t> blob = read->ColumnBlob(1);
+    std::vector<uint8_t> data(blob.begin(), blob.end());
+    read = absl::CancelledError();  // finalized before the write
+    const double nan = std::nan("");
+    std::memcpy(data.data(), &nan, sizeof nan);  // entry 0's estimate
+    auto write = (*db)->Prepare("UPDATE chunks SET data = ? WHERE key = ?");
+    ASSERT_TRUE(write.ok());
+    ASSERT_TRUE(write->BindBlob(0, data).ok());
+    ASSERT_TRUE(write->BindInt(1, chunk_key).ok());
+    ASSERT_TRUE(write->Step().ok());
+  }
+  DaemonProcess& server = Serve("second", Unix("sock"), args);
+  EXPECT_NE(Log("second").find("table \"bad\" is damaged"), std::string::npos) << Log("second");
+  auto client = Client::Connect(Unix("sock"), {});
+  EXPECT_EQ(client->GetTable("good")->damage(), "");
+  EXPECT_NE(client->GetTable("bad")->damage(), "");
+  LockstepStream::Options o;
+  o.producer_id = "p2";
+  auto stream = *LockstepStream::Open(client.get(), o);
+  const uint64_t key = 1;
+  const double value = 1.0;
+  absl::StatusOr<UpdateStream::Result> refused = stream->Apply("bad", {&key, 1}, {&value, 1});
+  EXPECT_EQ(refused.ok() ? refused->status.code() : refused.status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(std::isnan(client->Lookup("bad", {0})->at(0).estimate()));  // readable as stored
+  absl::StatusOr<UpdateStream::Result> good = stream->Apply("good", {&key, 1}, {&value, 1});
+  ASSERT_TRUE(good.ok() && good->status.ok());
+  ASSERT_TRUE(client->ResetTable("bad").ok());
+  EXPECT_EQ(client->GetTable("bad")->damage(), "");
+  absl::StatusOr<UpdateStream::Result> repaired = stream->Apply("bad", {&key, 1}, {&value, 1});
+  ASSERT_TRUE(repaired.ok() && repaired->status.ok());
+  ASSERT_TRUE(stream->Sync().ok());
+  stream.reset();
+  ASSERT_EQ(server.Stop(), 0);
+  Serve("third", Unix("sock"), args);
+  client = Client::Connect(Unix("sock"), {});
+  EXPECT_EQ(client->GetTable("bad")->damage(), "");
+  EXPECT_EQ(client->Lookup("bad", {1})->at(0).estimate(), 1.0);
+}
+
+int Threads(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("Threads:", 0) == 0) return std::stoi(line.substr(8));
+  }
+  return -1;
+}
+
+// Finding 5: Backup checked the name, created it with O_EXCL, closed it,
+// and SQLite opened the name again: a symbolic link swapped in meanwhile
+// sent the copy outside --backup_dir (52 of 100 tries overwrote a file
+// there). Here another user (nobody) who may write in the backup folder
+// toggles links to outside under every name the backups use, and a
+// subfolder between a folder and a link to outside, while 200 backups run:
+// nothing outside changes, and every backup is a real file or refused.
+TEST_F(HostileInputTest, BackupNeverWritesOutsideItsFolderWhateverIsSwappedIn) {
+  ASSERT_EQ(::geteuid(), 0u) << "this test runs the attacker as another user: run it as root";
+  fs::create_directories(dir_ / "backups" / "sub");
+  fs::create_directories(dir_ / "outside");
+  fs::permissions(dir_ / "backups", fs::perms::all);  // anyone may write in it
+  fs::permissions(dir_ / "backups" / "sub", fs::perms::all);
+  Serve("server", Unix("sock"),
+        {"--listen=" + Unix("sock"), Db("db"), "--backup_dir=" + (dir_ / "backups").string()});
+  auto client = Client::Connect(Unix("sock"), {});
+  v1::Table spec;
+  spec.set_name("q");
+  spec.add_shape(64);
+  ASSERT_TRUE(client->CreateTable(spec).ok());
+  // The victim: an SQLite file outside the folder (a copy of a backup).
+  ASSERT_TRUE(client->Backup("first.db").ok());
+  fs::copy_file(dir_ / "backups" / "first.db", dir_ / "outside" / "victim.db");
+  fs::permissions(dir_ / "outside", fs::perms::all);
+  const std::string victim = Slurp(dir_ / "outside" / "victim.db");
+  constexpr int kTries = 100;
+  // Everything the attacker needs, made before fork (after it, only system
+  // calls: the test has threads).
+  std::vector<std::string> names;
+  for (int i = 0; i < kTries; ++i) {
+    names.push_back((dir_ / "backups" / ("b" + std::to_string(i) + ".db")).string());
+  }
+  const std::string target = (dir_ / "outside" / "victim.db").string();
+  const std::string sub = (dir_ / "backups" / "sub").string();
+  const std::string outside = (dir_ / "outside").string();
+  const pid_t attacker = fork();
+  ASSERT_GE(attacker, 0);
+  if (attacker == 0) {
+    if (setgid(65534) != 0 || setuid(65534) != 0) _exit(3);
+    const time_t end = time(nullptr) + 60;  // bounded, whatever happens to the test
+    for (int round = 0; time(nullptr) < end; ++round) {
+      for (const std::string& name : names) {
+        // Now a link to outside, now nothing (a real backup there stays:
+        // unlink of a link only, by its owner).
+        // And a file just claimed but not yet written (how the old code
+        // was beaten) is swapped for the link.
+        if (symlink(target.c_str(), name.c_str()) != 0) {
+          struct stat st;
+          if (lstat(name.c_str(), &st) == 0 && (S_ISLNK(st.st_mode) || st.st_size == 0)) {
+            unlink(name.c_str());
+            if (!S_ISLNK(st.st_mode)) symlink(target.c_str(), name.c_str());
+          }
+        }
+        if (round % 2 == 0) {
+          rmdir(sub.c_str());
+          symlink(outside.c_str(), sub.c_str());
+        } else {
+          unlink(sub.c_str());
+          mkdir(sub.c_str(), 0777);
+        }
+      }
+    }
+    _exit(0);
+  }
+  int ok = 0, refused = 0;
+  for (int i = 0; i < kTries; ++i) {
+    for (const std::string& path :
+         {"b" + std::to_string(i) + ".db", "sub/s" + std::to_string(i) + ".db"}) {
+      absl::StatusOr<uint64_t> r = client->Backup(path);
+      if (r.ok()) {
+        ++ok;
+      } else {
+        ++refused;
+        EXPECT_TRUE(r.status().code() == absl::StatusCode::kAlreadyExists ||
+                    r.status().code() == absl::StatusCode::kInvalidArgument)
+            << path << ": " << r.status();
+      }
+    }
+  }
+  kill(attacker, SIGKILL);
+  int status = 0;
+  waitpid(attacker, &status, 0);
+  EXPECT_EQ(Slurp(dir_ / "outside" / "victim.db"), victim);
+  std::vector<std::string> left;
+  for (const auto& e : fs::directory_iterator(dir_ / "outside")) {
+    left.push_back(e.path().filename());
+  }
+  EXPECT_EQ(left, std::vector<std::string>{"victim.db"});
+  std::printf("backups under attack: %d written, %d refused\n", ok, refused);
+  EXPECT_GT(ok, 0);
+  EXPECT_GT(refused, 0);  // the attacker did get in the way
+  for (const auto& e : fs::recursive_directory_iterator(dir_)) {  // no scratch folder left
+    EXPECT_EQ(e.path().filename().string().find(".ccbeta-backup-"), std::string::npos) << e.path();
+  }
+}
+
+// Finding 6: every Backup left a thread until shutdown (at ~32,500 the
+// process ran out of mappings). Finding 12: a path with NUL was OK and wrote
+// a shorter name; a 300-byte name was UNIMPLEMENTED (a swallowed exception).
+TEST_F(HostileInputTest, BackupsLeaveNoThreadAndBadNamesAreInvalidArgument) {
+  fs::create_directories(dir_ / "backups");
+  DaemonProcess& server = Serve("server", Unix("sock"),
+                                {"--listen=" + Unix("sock"), Db("db"),
+                                 "--backup_dir=" + (dir_ / "backups").string()});
+  auto client = Client::Connect(Unix("sock"), {});
+  ASSERT_TRUE(client->Backup("warm.db").ok());
+  const int threads = Threads(server.pid());
+  for (int i = 0; i < 200; ++i) ASSERT_TRUE(client->Backup("b" + std::to_string(i)).ok()) << i;
+  EXPECT_LE(Threads(server.pid()), threads + 2) << "threads before: " << threads;
+  const std::vector<std::string> bad = {std::string("a\0b", 3),
+                                        std::string(300, 'x'),
+                                        std::string(2000, 'y'),
+                                        "a/" + std::string(256, 'z'),
+                                        "new\nline",
+                                        "\x1b[2J",
+                                        "a//b",
+                                        "./a",
+                                        "a/./b",
+                                        "../a",
+                                        "/abs",
+                                        "",
+                                        "nosuchdir/x"};
+  for (const std::string& path : bad) {
+    EXPECT_EQ(client->Backup(path).status().code(), absl::StatusCode::kInvalidArgument)
+        << absl::CEscape(path);
+  }
+  EXPECT_FALSE(fs::exists(dir_ / "backups" / "a"));  // the NUL did not make "a"
+  EXPECT_EQ(client->Backup("warm.db").status().code(), absl::StatusCode::kAlreadyExists);
+}
+
+}  // namespace
+}  // namespace ccbeta
