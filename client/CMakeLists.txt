@@ -6,9 +6,9 @@ target_link_libraries(ccbeta_client PUBLIC ccbeta_proto absl::status absl::statu
 ccbeta_warnings(ccbeta_client)
 
 # sd_notify for the programs that run as systemd services.
-add_library(ccbeta_systemd systemd_notify.cc)
+add_library(ccbeta_systemd systemd_notify.cc service_flags.cc)
 target_include_directories(ccbeta_systemd PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_systemd PUBLIC absl::time PRIVATE PkgConfig::SYSTEMD absl::strings)
+target_link_libraries(ccbeta_systemd PUBLIC absl::time PRIVATE PkgConfig::SYSTEMD absl::strings absl::flags_parse)
 ccbeta_warnings(ccbeta_systemd)
 
 # The `ccbeta` command line.

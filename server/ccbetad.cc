@@ -29,6 +29,7 @@
 #include "absl/synchronization/notification.h"
 #include "absl/time/time.h"
 #include "client/client.h"
+#include "client/service_flags.h"
 #include "client/systemd_notify.h"
 #include "server/ccbeta_server.h"
 
@@ -107,34 +108,11 @@ void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
   }
 }
 
-// Abseil exits with 1 on an unknown flag or a bad value; bad configuration
-// is 2 here (the unit does not restart it). Until the flags are parsed, an
-// exit other than for --help and its kind becomes 2.
-std::atomic<bool> g_flags_parsed{false};
-bool g_asked_for_help = false;
-void ExitTwoOnFlagErrors() {
-  if (!g_flags_parsed.load() && !g_asked_for_help) _exit(2);
-}
-
-bool AsksForHelp(int argc, char** argv) {
-  for (int i = 1; i < argc; ++i) {
-    const std::string arg = argv[i];
-    if (arg.rfind("--help", 0) == 0 || arg.rfind("-help", 0) == 0 || arg == "--version" ||
-        arg == "-version") {
-      return true;
-    }
-  }
-  return false;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
-  g_asked_for_help = AsksForHelp(argc, argv);
-  std::atexit(ExitTwoOnFlagErrors);
-  absl::ParseCommandLine(argc, argv);
-  g_flags_parsed = true;
+  ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
 
   ccbeta::ServerOptions options;
   options.listen = absl::GetFlag(FLAGS_listen);

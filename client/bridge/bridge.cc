@@ -30,6 +30,17 @@ Bridge::Bridge(BytePort* port, Odometer* mouse, learners::RemoteQStore* q,
       port_backoff_(options.min_backoff),
       mouse_backoff_(options.min_backoff) {
   fault_[kPort] = fault_[kMouse] = true;  // closed until Reopen opens them
+  unreported_[kPort] = unreported_[kMouse] = true;
+}
+
+std::string Bridge::StatusLine() const {
+  std::string faults;
+  for (int f = 0; f < kFaults; ++f) {
+    if (!fault_[f]) continue;
+    absl::StrAppend(&faults, faults.empty() ? "" : "; ", kFaultNames[f],
+                    why_[f].empty() ? " (opening)" : absl::StrCat(": ", why_[f]));
+  }
+  return faults.empty() ? "walking" : absl::StrCat("safe state: ", faults);
 }
 
 bool Bridge::AnyFault() const {
@@ -40,9 +51,13 @@ bool Bridge::AnyFault() const {
 }
 
 void Bridge::SetFault(Fault f, bool present, const std::string& why) {
-  if (fault_[f] == present) return;
-  const bool was_safe = AnyFault();
+  if (present) why_[f] = why;
+  if (fault_[f] == present && !(present && unreported_[f])) return;
+  const bool first = unreported_[f];
+  unreported_[f] = false;
+  const bool was_safe = AnyFault() && !(first && present);
   fault_[f] = present;
+  if (!present) why_[f].clear();
   if (present) {
     BridgeStats& s = stats_;
     ++(f == kServer ? s.server_faults : f == kBoard ? s.board_faults

@@ -78,6 +78,11 @@ class Bridge {
 
   const BridgeStats& stats() const { return stats_; }
 
+  // "walking", or "safe state: " and each present fault with its cause
+  // ("serial port: cannot open /dev/ttyUSB0: No such file or directory").
+  // On the bridge's thread (the `on_period` callback).
+  std::string StatusLine() const;
+
  private:
   enum Fault { kServer, kBoard, kPort, kMouse, kFaults };
 
@@ -100,6 +105,10 @@ class Bridge {
   std::unique_ptr<FramedServoBoard> board_;
   uint64_t retries_before_ = 0, bad_frames_before_ = 0;  // of boards before this one
   bool fault_[kFaults] = {};
+  // The port and the mouse start closed (a fault) but not yet reported:
+  // the first failure to open them is logged and counted like any other.
+  bool unreported_[kFaults] = {};
+  std::string why_[kFaults];  // each present fault's cause
   int silent_ = 0;                // board periods without an answer
   absl::Time port_retry_, mouse_retry_;
   absl::Duration port_backoff_, mouse_backoff_;

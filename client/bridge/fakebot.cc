@@ -28,6 +28,7 @@
 #include <atomic>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <random>
 #include <string>
@@ -78,14 +79,17 @@ struct Pty {
   int master = -1;
   std::string slave;
 
-  bool Open(const fs::path& link) {
+  // Empty on success, else why not.
+  std::string Open(const fs::path& link) {
     master = ::posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK | O_CLOEXEC);
-    if (master < 0 || ::grantpt(master) != 0 || ::unlockpt(master) != 0) return false;
+    if (master < 0 || ::grantpt(master) != 0 || ::unlockpt(master) != 0) {
+      return absl::StrCat("cannot make a pseudo-terminal: ", std::strerror(errno));
+    }
     slave = ::ptsname(master);
     // Raw from the start, so no line discipline touches a byte before the
     // bridge sets the line up itself.
     const int fd = ::open(slave.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC);
-    if (fd < 0) return false;
+    if (fd < 0) return absl::StrCat("cannot open ", slave, ": ", std::strerror(errno));
     termios t;
     ::tcgetattr(fd, &t);
     ::cfmakeraw(&t);
@@ -94,7 +98,7 @@ struct Pty {
     std::error_code ec;
     fs::remove(link, ec);
     fs::create_symlink(slave, link, ec);
-    return !ec;
+    return ec ? absl::StrCat("cannot make the link ", link.string(), ": ", ec.message()) : "";
   }
   void Close(const fs::path& link) {
     if (master >= 0) ::close(master);
@@ -139,9 +143,12 @@ int main(int argc, char** argv) {
 
   const fs::path servo_link = fs::path(dir) / "servo", mouse_link = fs::path(dir) / "mouse";
   Pty servo, mouse;
-  if (!servo.Open(servo_link) || !mouse.Open(mouse_link)) {
-    std::fprintf(stderr, "ccbeta-fakebot: cannot make the pseudo-terminals in %s\n", dir.c_str());
-    return 1;
+  std::string why = servo.Open(servo_link);
+  if (why.empty()) why = mouse.Open(mouse_link);
+  if (!why.empty()) {
+    std::fprintf(stderr, "ccbeta-fakebot: cannot make the pseudo-terminals in %s: %s\n",
+                 dir.c_str(), why.c_str());
+    return 2;  // bad configuration, as for ccbetad and the bridge
   }
   Log(absl::StrCat("servo board on ", servo.slave, " (", servo_link.string(), "), mouse on ",
                    mouse.slave, " (", mouse_link.string(), ")"));
@@ -193,8 +200,10 @@ int main(int argc, char** argv) {
       servo.Close(servo_link);
       mouse.Close(mouse_link);
       absl::SleepFor(absl::GetFlag(FLAGS_vanish_for));
-      if (!servo.Open(servo_link) || !mouse.Open(mouse_link)) {
-        Log("cannot make the pseudo-terminals again");
+      std::string again = servo.Open(servo_link);
+      if (again.empty()) again = mouse.Open(mouse_link);
+      if (!again.empty()) {
+        Log("cannot make the pseudo-terminals again: " + again);
         return 1;
       }
       decoder.Reset();

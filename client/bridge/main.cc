@@ -24,6 +24,7 @@
 #include "client/bridge/bridge.h"
 #include "client/bridge/bridge_metrics.h"
 #include "client/client.h"
+#include "client/service_flags.h"
 #include "client/systemd_notify.h"
 #include "sim/hexapod/hexapod.h"
 #include "sim/learners/rule_names.h"
@@ -83,7 +84,7 @@ int Usage(const std::string& message) {
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage(
       "the robot bridge: ccbeta-bridge --server=ADDR --serial=DEV --mouse=DEV --table=NAME");
-  absl::ParseCommandLine(argc, argv);
+  ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
   using namespace ccbeta;  // NOLINT: a program's main file
 
   absl::StatusOr<learners::Algorithm> algorithm =
@@ -159,7 +160,7 @@ int main(int argc, char** argv) {
   if (!q.ok()) {
     std::fprintf(stderr, "ccbeta-bridge: table %s: %s\n", table.c_str(),
                  q.status().ToString().c_str());
-    return 1;
+    return 2;  // a table it cannot use: configuration
   }
   std::fprintf(stderr,
                "ccbeta-bridge: learning %s with %s into %s on %s (producer %s), board %s at %d "
@@ -176,7 +177,7 @@ int main(int argc, char** argv) {
         bridge::BridgeMetrics::Start(listen, options.period);
     if (!m.ok()) {
       std::fprintf(stderr, "ccbeta-bridge: %s\n", std::string(m.status().message()).c_str());
-      return 1;
+      return 2;  // a taken or bad address: configuration
     }
     metrics = std::move(*m);
     std::fprintf(stderr, "ccbeta-bridge: metrics on http://%s/metrics (port %d)\n",
@@ -184,9 +185,19 @@ int main(int argc, char** argv) {
   }
   systemd::NotifyReady(absl::StrCat("learning into ", table, " on ", absl::GetFlag(FLAGS_server)));
   const absl::Duration watchdog = systemd::WatchdogInterval();
-  options.on_period = [&metrics, watchdog, last = absl::InfinitePast()](
-                          const bridge::BridgeStats& stats, absl::Duration work) mutable {
+  bridge::Bridge* running = nullptr;  // set once made: the status line is its
+  options.on_period = [&metrics, &running, watchdog, last = absl::InfinitePast(),
+                       status = std::string()](const bridge::BridgeStats& stats,
+                                               absl::Duration work) mutable {
     if (metrics != nullptr) metrics->Update(stats, work);
+    // systemctl status shows what the robot waits for (a device it cannot
+    // open, ccbetad away), not only the log.
+    if (running != nullptr) {
+      if (std::string now = running->StatusLine(); now != status) {
+        status = std::move(now);
+        systemd::NotifyStatus(status);
+      }
+    }
     if (watchdog <= absl::ZeroDuration() || absl::Now() - last < watchdog / 3) return;
     last = absl::Now();
     systemd::NotifyWatchdog();
@@ -194,6 +205,7 @@ int main(int argc, char** argv) {
   bridge::SerialPort port(absl::GetFlag(FLAGS_serial), absl::GetFlag(FLAGS_baud));
   bridge::MouseOdometer mouse(absl::GetFlag(FLAGS_mouse));
   bridge::Bridge bridge(&port, &mouse, q->get(), options);
+  running = &bridge;
   const absl::Status done = bridge.Run(g_stop);
   systemd::NotifyStopping();
   const bridge::BridgeStats& s = bridge.stats();

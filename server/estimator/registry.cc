@@ -386,7 +386,8 @@ absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Read(absl::string_vie
 }
 
 absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
-    absl::string_view table, uint64_t since, absl::Span<const uint64_t> keys) const {
+    absl::string_view table, uint64_t since, absl::Span<const uint64_t> keys,
+    uint64_t max_entries) const {
   PassCutGate();
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTable(table);
@@ -398,6 +399,17 @@ absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
   changes.version = t->version;
   const uint64_t size = t->table.size();
   if (keys.empty()) {
+    // Counted first (a compare per chunk), copied only if within the cap.
+    uint64_t changed = 0;
+    for (uint32_t c = 0; c < t->chunk_versions.size(); ++c) {
+      if (since == 0 || t->chunk_versions[c] > since) {
+        changed += std::min<uint64_t>(kChunkEntries, size - (uint64_t{c} << kChunkShift));
+      }
+    }
+    if (changed > max_entries) {
+      changes.too_many = true;
+      return changes;
+    }
     for (uint32_t c = 0; c < t->chunk_versions.size(); ++c) {
       if (since != 0 && t->chunk_versions[c] <= since) continue;
       const uint64_t first = uint64_t{c} << kChunkShift;

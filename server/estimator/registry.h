@@ -148,6 +148,8 @@ class EstimatorRegistry {
     uint64_t table_id = 0;
     uint64_t version = 0;                                  // pass back as `since` next time
     std::vector<std::pair<uint64_t, EntryState>> entries;  // ascending keys
+    // More than the caller's `max_entries` changed: `entries` is empty.
+    bool too_many = false;
   };
 
   explicit EstimatorRegistry(const Limits& limits);
@@ -209,9 +211,12 @@ class EstimatorRegistry {
                                                uint64_t count) const ABSL_LOCKS_EXCLUDED(cut_mu_);
   // Every entry (filtered to `keys` when not empty) of each chunk changed
   // after version `since`; `since` = 0 gives every entry. NotFound, or
-  // OutOfRange for a bad key.
+  // OutOfRange for a bad key. Without `keys`, when more than `max_entries`
+  // changed nothing is copied and `too_many` says so: the cost of the
+  // answer is bounded, whatever the table's size.
   absl::StatusOr<Changes> ChangedSince(absl::string_view table, uint64_t since,
-                                       absl::Span<const uint64_t> keys) const
+                                       absl::Span<const uint64_t> keys,
+                                       uint64_t max_entries = UINT64_MAX) const
       ABSL_LOCKS_EXCLUDED(cut_mu_);
 
   // --- Commits ---

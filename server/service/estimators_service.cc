@@ -48,13 +48,14 @@ class RefusedBidi final : public grpc::ServerBidiReactor<Request, Response> {
 // life (the reactor deletes itself in OnDone).
 class StreamSlot {
  public:
-  explicit StreamSlot(EstimatorsService* service) : service_(service) {}
-  ~StreamSlot() { service_->ReleaseStream(); }
+  StreamSlot(EstimatorsService* service, bool reader) : service_(service), reader_(reader) {}
+  ~StreamSlot() { service_->ReleaseStream(reader_); }
   StreamSlot(const StreamSlot&) = delete;
   StreamSlot& operator=(const StreamSlot&) = delete;
 
  private:
   EstimatorsService* const service_;
+  const bool reader_;
 };
 
 // ---------------------------------------------------------------------------
@@ -72,7 +73,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   // caller has taken a stream slot for it.
   UpdateReactor(EstimatorsService* service, grpc::CallbackServerContext* context,
                 const Grant* grant)
-      : service_(service), context_(context), grant_(grant), slot_(service) {
+      : service_(service), context_(context), grant_(grant), slot_(service, /*reader=*/false) {
     StartRead(&request_);
   }
 
@@ -409,7 +410,7 @@ class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
  public:
   ScanReactor(EstimatorsService* service, const v1::ScanRequest& request)
       : registry_(service->registry_),
-        slot_(service),
+        slot_(service, /*reader=*/true),
         table_(request.table()),
         next_(request.start_key()),
         left_(request.limit() == 0 ? UINT64_MAX : request.limit()) {
@@ -464,7 +465,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
  public:
   WatchReactor(EstimatorsService* service, const v1::WatchRequest& request)
       : service_(service),
-        slot_(service),
+        slot_(service, /*reader=*/true),
         table_(request.table()),
         keys_(request.keys().begin(), request.keys().end()),
         interval_(absl::Milliseconds(request.min_interval_ms() == 0
@@ -673,15 +674,32 @@ void EstimatorsService::UnregisterSession(const std::string& producer, UpdateRea
   if (it != sessions_.end() && it->second == reactor) sessions_.erase(it);
 }
 
-bool EstimatorsService::AcquireStream() {
+bool EstimatorsService::AcquireStream(bool reader) {
+  // Readers (Scan, Watch) hold at most half the slots together, so that
+  // however many a read token opens, learners still get streams.
+  if (reader && read_streams_.fetch_add(1) >= ReaderStreams()) {
+    read_streams_.fetch_sub(1);
+    return false;
+  }
   if (streams_.fetch_add(1) < options_.max_streams) return true;
   streams_.fetch_sub(1);
+  if (reader) read_streams_.fetch_sub(1);
   return false;
 }
 
-absl::Status EstimatorsService::TooManyStreams(size_t max) {
-  return absl::ResourceExhaustedError(
-      absl::StrCat("the server has ", max, " streams open, its --max_streams: try again later"));
+void EstimatorsService::ReleaseStream(bool reader) {
+  streams_.fetch_sub(1);
+  if (reader) read_streams_.fetch_sub(1);
+}
+
+absl::Status EstimatorsService::TooManyStreams(bool reader) const {
+  if (reader) {
+    return absl::ResourceExhaustedError(absl::StrCat(
+        "the server has ", ReaderStreams(),
+        " Scan and Watch streams open, half its --max_streams: try again later"));
+  }
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "the server has ", options_.max_streams, " streams open, its --max_streams: try again later"));
 }
 
 void EstimatorsService::CancelStalledSessions() {
@@ -832,9 +850,8 @@ grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse>* EstimatorsServic
   // The role is checked here, each batch's table as it comes.
   absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kUpdate, std::nullopt);
   if (!grant.ok()) return new RefusedBidi<v1::UpdateRequest, v1::UpdateResponse>(grant.status());
-  if (!AcquireStream()) {
-    return new RefusedBidi<v1::UpdateRequest, v1::UpdateResponse>(
-        TooManyStreams(options_.max_streams));
+  if (!AcquireStream(/*reader=*/false)) {
+    return new RefusedBidi<v1::UpdateRequest, v1::UpdateResponse>(TooManyStreams(false));
   }
   return new UpdateReactor(this, context, *grant);
 }
@@ -862,8 +879,8 @@ grpc::ServerWriteReactor<v1::ScanResponse>* EstimatorsService::Scan(
   if (absl::StatusOr<const Grant*> g = Admit(context, Rpc::kScan, request->table()); !g.ok()) {
     return new RefusedWriter<v1::ScanResponse>(g.status());
   }
-  if (!AcquireStream()) {
-    return new RefusedWriter<v1::ScanResponse>(TooManyStreams(options_.max_streams));
+  if (!AcquireStream(/*reader=*/true)) {
+    return new RefusedWriter<v1::ScanResponse>(TooManyStreams(true));
   }
   return new ScanReactor(this, *request);
 }
@@ -873,8 +890,8 @@ grpc::ServerWriteReactor<v1::WatchResponse>* EstimatorsService::Watch(
   if (absl::StatusOr<const Grant*> g = Admit(context, Rpc::kWatch, request->table()); !g.ok()) {
     return new RefusedWriter<v1::WatchResponse>(g.status());
   }
-  if (!AcquireStream()) {
-    return new RefusedWriter<v1::WatchResponse>(TooManyStreams(options_.max_streams));
+  if (!AcquireStream(/*reader=*/true)) {
+    return new RefusedWriter<v1::WatchResponse>(TooManyStreams(true));
   }
   auto* reactor = new WatchReactor(this, *request);
   if (shutting_down_.load()) {

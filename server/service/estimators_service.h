@@ -143,11 +143,13 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   void RemoveWatcher(WatchReactor* w, uint64_t entries) ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void TickWatchers() ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void CancelStalledSessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
-  // Takes one of the max_streams slots: false if none is left. Every
-  // successful call is paired with ReleaseStream.
-  bool AcquireStream();
-  void ReleaseStream() { streams_.fetch_sub(1); }
-  static absl::Status TooManyStreams(size_t max);
+  // Takes one of the max_streams slots: false if none is left, or, for a
+  // reader (Scan, Watch), if readers hold `ReaderStreams()` already. Every
+  // successful call is paired with ReleaseStream(reader).
+  bool AcquireStream(bool reader);
+  void ReleaseStream(bool reader);
+  size_t ReaderStreams() const { return std::max<size_t>(1, options_.max_streams / 2); }
+  absl::Status TooManyStreams(bool reader) const;
   // The caller's grant for `rpc` on `table` (nullopt: the role only):
   // Unauthenticated or PermissionDenied when the call's token does not
   // allow it.
@@ -164,6 +166,7 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   const Options options_;
   std::atomic<bool> shutting_down_{false};
   std::atomic<size_t> streams_{0};
+  std::atomic<size_t> read_streams_{0};  // of streams_, Scan and Watch
 
   mutable absl::Mutex sessions_mu_;
   std::unordered_map<std::string, UpdateReactor*> sessions_ ABSL_GUARDED_BY(sessions_mu_);

@@ -217,10 +217,10 @@ Response WebApi::Changes(const service::Grant& grant, const std::string& name,
   auto params = ParseQuery(query, {"since"});
   if (!params.ok()) return FromStatus(params.status());
   absl::StatusOr<EstimatorRegistry::Changes> changes =
-      registry_->ChangedSince(name, Get(*params, "since").value_or(0), {});
+      registry_->ChangedSince(name, Get(*params, "since").value_or(0), {}, kMaxEntries);
   if (!changes.ok()) return FromStatus(changes.status());
   json out{{"table", name}, {"version", changes->version}};
-  if (changes->entries.size() > kMaxEntries) {
+  if (changes->too_many || changes->entries.size() > kMaxEntries) {
     // Too many to send: the page reloads the table by ranges instead.
     out["too_many"] = true;
     return Json(200, out);

@@ -230,5 +230,42 @@ TEST_F(BridgeTest, TellsSystemdItIsReadyFeedsTheWatchdogAndServesMetrics) {
   EXPECT_NE(said.find("STOPPING=1"), std::string::npos) << said;
 }
 
+// Issue 17, finding 11: pointed at devices that do not exist, the bridge
+// ran in silence ("faults: 0 ccbetad, 0 board, 0 port, 0 mouse"). Now each
+// is a fault logged with the OS's reason, counted, shown in its systemd
+// status, and retried; and the fake robot names why it cannot make its
+// terminals.
+TEST_F(BridgeTest, DevicesThatDoNotExistAreFaultsWithTheirReason) {
+  testing::NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+  StartBridge(60, 0, {"--serial=/missing/servo", "--mouse=/missing/mouse"});
+  unsetenv("NOTIFY_SOCKET");
+  const std::string said = notify.Collect(absl::Seconds(30), "STOPPING=1");
+  ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+  const std::string log = Log("bridge.log");
+  EXPECT_NE(log.find("fault: serial port: cannot open /missing/servo: No such file or directory"),
+            std::string::npos)
+      << log;
+  EXPECT_NE(log.find("fault: mouse: cannot open the mouse /missing/mouse: No such file or "
+                     "directory"),
+            std::string::npos)
+      << log;
+  EXPECT_NE(log.find("1 port, 1 mouse"), std::string::npos) << log;  // counted once each
+  EXPECT_NE(said.find("STATUS=safe state: serial port: cannot open /missing/servo"),
+            std::string::npos)
+      << said;
+
+  testing::DaemonProcess robot(CCBETA_BIN_DIR "/client/bridge/ccbeta-fakebot",
+                               {"--link_dir=/missing/dir"});
+  robot.set_output((dir_ / "nodir.log").string());
+  ASSERT_TRUE(robot.Start());
+  EXPECT_EQ(robot.Wait(), 2);
+  EXPECT_NE(Log("nodir.log").find("/missing/dir: cannot make the link /missing/dir/servo: No "
+                                  "such file or directory"),
+            std::string::npos)
+      << Log("nodir.log");
+}
+
 }  // namespace
 }  // namespace ccbeta
