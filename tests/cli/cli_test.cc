@@ -130,6 +130,20 @@ TEST_F(CliTest, CreateListAndDescribeInEveryFormat) {
   EXPECT_NE(r.out.find("entries updated:   0 of 64"), std::string::npos) << r.out;
 }
 
+// Issue 17, finding 12: a description's escape sequences reached an
+// admin's terminal raw (here one that would clear the screen).
+TEST_F(CliTest, DescribeEscapesControlCharacters) {
+  v1::Table spec;
+  spec.set_name("esc");
+  spec.add_shape(4);
+  spec.set_description("before\x1b[2J\rafter");
+  ASSERT_TRUE(Client::Connect(*target_, {})->CreateTable(spec).ok());
+  Outcome r = Ccbeta("describe esc");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_EQ(r.out.find('\x1b'), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("before\\x1b[2J\\x0dafter"), std::string::npos) << r.out;
+}
+
 // Every rule of the API can be chosen, its parameters by name.
 TEST_F(CliTest, CreatesATableOfEveryRuleWithNamedParameters) {
   Outcome r = Ccbeta("create meta --shape 8 --rule idbd --param theta=0.02 --param max_beta=0.5");

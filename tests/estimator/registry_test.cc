@@ -364,6 +364,44 @@ TEST(RegistryTest, WhatDoesNotLoadDamagesItsOwnTableOnly) {
   EXPECT_EQ(r.LoadTable(3, Config("again", {4}), 0).code(), absl::StatusCode::kDataLoss);
 }
 
+// Issue 17, finding 8: tables could be created until the machine ran out
+// of memory, and shapes of millions of dimensions made ListTables too big.
+// Issue 17, finding 8: changes since 0 of a large table copied every entry
+// per request, even when the answer would only say "too many".
+TEST(RegistryTest, ChangedSinceBeyondItsCapCopiesNothing) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q", {1000})).ok());
+  absl::StatusOr<EstimatorRegistry::Changes> capped = r.ChangedSince("q", 0, {}, 999);
+  ASSERT_TRUE(capped.ok());
+  EXPECT_TRUE(capped->too_many);
+  EXPECT_TRUE(capped->entries.empty());
+  absl::StatusOr<EstimatorRegistry::Changes> exact = r.ChangedSince("q", 0, {}, 1000);
+  EXPECT_FALSE(exact->too_many);
+  EXPECT_EQ(exact->entries.size(), 1000u);  // the last chunk is partial: counted exactly
+}
+
+TEST(RegistryTest, AllTablesTogetherStayWithinTheBudget) {
+  EstimatorRegistry::Limits limits;
+  limits.max_total_entries = 100;
+  EstimatorRegistry r(limits);
+  ASSERT_TRUE(r.CreateTable(Config("a", {64})).ok());
+  EXPECT_EQ(r.CreateTable(Config("b", {64})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_TRUE(r.CreateTable(Config("c", {36})).ok());  // exactly to the budget
+  EXPECT_TRUE(r.CreateTable(Config("a", {64})).ok());  // the same table again takes nothing
+  ASSERT_TRUE(r.DeleteTable("a").ok());
+  EXPECT_TRUE(r.CreateTable(Config("b", {64})).ok());  // what a delete frees is free
+  // Tables loaded from a file are never refused by it.
+  ASSERT_TRUE(r.LoadTable(99, Config("big", {1000}), 0).ok());
+  EXPECT_EQ(r.CreateTable(Config("d", {1})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  std::vector<uint32_t> wide(17, 1);
+  EXPECT_EQ(EstimatorRegistry({}).CreateTable(Config("w", wide)).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  wide.pop_back();
+  EXPECT_TRUE(EstimatorRegistry({}).CreateTable(Config("w", wide)).ok());
+}
+
 TEST(RegistryTest, ACutLargerThanOneBlockCopiesEveryChunkAndTrimsToWhatItUsed) {
   EstimatorRegistry r({});
   TableConfig config = Config("big");

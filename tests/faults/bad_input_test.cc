@@ -445,6 +445,54 @@ TEST_F(BadInputTest, StreamsBeyondMaxStreamsAreResourceExhaustedUntilOneCloses) 
   EXPECT_TRUE(open[1]->Finish().ok());
 }
 
+// Issue 17, finding 10: a read token could hold every stream slot, and
+// learners were refused. Scan and Watch now hold at most half of them.
+TEST_F(BadInputTest, ReadStreamsHoldAtMostHalfTheSlots) {
+  options_.max_streams = 4;
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  std::vector<std::unique_ptr<grpc::ClientContext>> contexts;
+  std::vector<std::unique_ptr<grpc::ClientReaderInterface<v1::WatchResponse>>> watches;
+  v1::WatchRequest w;
+  w.set_table("q");
+  for (int i = 0; i < 2; ++i) {
+    contexts.push_back(std::make_unique<grpc::ClientContext>());
+    watches.push_back(client_->stub()->Watch(contexts.back().get(), w));
+    v1::WatchResponse first;
+    ASSERT_TRUE(watches.back()->Read(&first));  // open: its first state arrived
+  }
+  EXPECT_EQ(C(client_->Watch(w, absl::Seconds(2), [](const v1::WatchResponse&) { return false; })),
+            Code::RESOURCE_EXHAUSTED);
+  EXPECT_EQ(C(client_->Scan("q", 0, 0, [](const v1::ScanResponse&) {})), Code::RESOURCE_EXHAUSTED);
+  // Learners still get the other half.
+  EXPECT_EQ(Stream({Open("learner"), Batch(1, "q", {1}, {1.0})}), Code::OK);
+  for (auto& c : contexts) c->TryCancel();
+  for (auto& watch : watches) {
+    v1::WatchResponse more;
+    while (watch->Read(&more)) {
+    }
+    watch->Finish().IgnoreError();
+  }
+}
+
+// Issue 17, findings 8 and 12: a Watch of key 2^64-1 ended NOT_FOUND "table
+// was deleted"; a Watch could list any number of keys.
+TEST_F(BadInputTest, WatchKeysAreCheckedAndBounded) {
+  options_.max_message_bytes = 64 << 20;  // so that the key cap, not the size, refuses
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  auto watch = [&](std::vector<uint64_t> keys) {
+    v1::WatchRequest w;
+    w.set_table("q");
+    for (uint64_t k : keys) w.add_keys(k);
+    return C(client_->Watch(w, absl::Seconds(5), [](const v1::WatchResponse&) { return false; }));
+  };
+  EXPECT_EQ(watch({UINT64_MAX}), Code::OUT_OF_RANGE);
+  EXPECT_EQ(watch({1, 64}), Code::OUT_OF_RANGE);  // Spec("q") has 64 entries
+  EXPECT_EQ(watch(std::vector<uint64_t>((1 << 20) + 1, 0)), Code::RESOURCE_EXHAUSTED);
+  EXPECT_EQ(watch({0, 63}), Code::OK);
+}
+
 // --- files ccbetad must refuse at start-up, untouched ---
 
 TEST_F(BadInputTest, StartRefusesBadDatabaseFilesAndLeavesThemUntouched) {
