@@ -29,6 +29,8 @@ packages=(
   redis-server libhiredis-dev
   # the Python client
   python3 python3-grpcio python3-protobuf
+  # the HTTP/2 flood tests (tests/faults/h2_flood.py: hpack)
+  python3-h2
   # figures
   gnuplot-nox
   # the web view's browser tests: Debian's chromium, driven by playwright-core

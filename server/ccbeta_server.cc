@@ -255,6 +255,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   // gRPC sets SO_REUSEPORT by default, so a second server on a taken port
   // would start and share its clients at random: a taken port is an error.
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options.max_concurrent_streams);
   s->server_ = builder.BuildAndStart();
   if (s->server_ == nullptr) {
     s->committer_->Stop().IgnoreError();

@@ -39,6 +39,10 @@ struct ServerOptions {
   store::EstimatorStore::Synchronous synchronous = store::EstimatorStore::Synchronous::kFull;
   int max_message_bytes = 16 << 20;
   size_t max_streams = 1024;           // Update, Scan and Watch streams at once
+  // HTTP/2 streams one connection may have open (SETTINGS_MAX_CONCURRENT_
+  // STREAMS): bounds a flood of streams opened and never ended, from a
+  // client that acknowledges the setting (docs/SECURITY.md).
+  int max_concurrent_streams = 100;
   size_t max_batches_in_flight = 256;  // per Update stream, before it stops reading
   absl::Duration stalled_stream_timeout = absl::Seconds(60);
   // Keepalive pings to clients: a connection whose peer has vanished (no

@@ -51,6 +51,8 @@ ABSL_FLAG(uint64_t, max_table_bytes, 0,
           "RESOURCE_EXHAUSTED. 0: half of this machine's memory");
 ABSL_FLAG(uint64_t, max_streams, 1024,
           "most Update, Scan and Watch streams open at once (RESOURCE_EXHAUSTED beyond)");
+ABSL_FLAG(int, max_concurrent_streams, 100,
+          "HTTP/2 streams one client connection may have open at once");
 ABSL_FLAG(uint64_t, max_batches_in_flight, 256,
           "batches an Update stream may have unanswered before the server stops reading it");
 ABSL_FLAG(absl::Duration, stalled_stream_timeout, absl::Seconds(60),
@@ -131,6 +133,7 @@ int main(int argc, char** argv) {
   options.shutdown_grace = absl::GetFlag(FLAGS_shutdown_grace);
   options.max_streams = absl::GetFlag(FLAGS_max_streams);
   options.max_batches_in_flight = absl::GetFlag(FLAGS_max_batches_in_flight);
+  options.max_concurrent_streams = absl::GetFlag(FLAGS_max_concurrent_streams);
   options.stalled_stream_timeout = absl::GetFlag(FLAGS_stalled_stream_timeout);
   options.keepalive_time = absl::GetFlag(FLAGS_keepalive_time);
   options.metrics_listen = absl::GetFlag(FLAGS_metrics_listen);
@@ -150,12 +153,13 @@ int main(int argc, char** argv) {
   options.synchronous = *sync;
   if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0 ||
       options.max_streams == 0 || options.max_batches_in_flight == 0 ||
+      options.max_concurrent_streams <= 0 ||
       options.stalled_stream_timeout <= absl::ZeroDuration() ||
       options.keepalive_time <= absl::ZeroDuration()) {
     std::fprintf(stderr,
                  "ccbetad: --commit_interval, --max_message_bytes, --max_streams, "
-                 "--max_batches_in_flight, --stalled_stream_timeout and --keepalive_time must be "
-                 "positive\n");
+                 "--max_concurrent_streams, --max_batches_in_flight, --stalled_stream_timeout "
+                 "and --keepalive_time must be positive\n");
     return 2;
   }
 

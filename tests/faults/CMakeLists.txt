@@ -70,7 +70,8 @@ set_tests_properties(faults.soak PROPERTIES TIMEOUT 300
 # processes (a second server on a database or an address, bad configuration).
 add_executable(hostile_input_test hostile_input_test.cc)
 target_link_libraries(hostile_input_test PRIVATE ccbeta_client ccbeta_store GTest::gtest_main)
-target_compile_definitions(hostile_input_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>")
+target_compile_definitions(hostile_input_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
+                           H2_FLOOD_PATH="${CMAKE_CURRENT_SOURCE_DIR}/h2_flood.py")
 add_dependencies(hostile_input_test ccbetad)
 ccbeta_warnings(hostile_input_test)
 gtest_discover_tests(hostile_input_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)

@@ -516,5 +516,77 @@ TEST_F(HostileInputTest, BackupsLeaveNoThreadAndBadNamesAreInvalidArgument) {
   EXPECT_EQ(client->Backup("warm.db").status().code(), absl::StatusCode::kAlreadyExists);
 }
 
+#if defined(__SANITIZE_ADDRESS__)
+constexpr bool kAsan = true;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+constexpr bool kAsan = true;
+#else
+constexpr bool kAsan = false;
+#endif
+#else
+constexpr bool kAsan = false;
+#endif
+
+double RssMiB(pid_t pid) { return testing::ResidentMiB(pid); }
+
+// Starts a ccbetad on a free loopback port; returns "127.0.0.1:PORT".
+std::string ServeOnLoopback(DaemonProcess& d, const fs::path& log) {
+  std::smatch port;
+  std::string text;
+  const absl::Time end = absl::Now() + absl::Seconds(30);
+  while (absl::Now() < end && !d.Exited()) {
+    text = Slurp(log);
+    if (std::regex_search(text, port, std::regex(R"(\(port (\d+)\))"))) break;
+    absl::SleepFor(absl::Milliseconds(20));
+  }
+  return port.size() == 2 ? "127.0.0.1:" + port[1].str() : "";
+}
+
+// Finding 4: HTTP/2 floods before any authentication grew ccbetad's memory
+// by gigabytes. Streams opened and never ended are now bounded per
+// connection (SETTINGS_MAX_CONCURRENT_STREAMS 100); the flood tool
+// (tests/faults/h2_flood.py) measured 408 MB for 20,000 such streams before,
+// 15-22 MB after for 100,000. Rapid reset (HEADERS + RST_STREAM) is bounded
+// by nothing in Debian's gRPC 1.51 (docs/SECURITY.md): here it must only
+// leave the server alive and serving. Memory is judged in the normal build
+// (ASan's allocator is not the server's).
+TEST_F(HostileInputTest, HttpTwoFloodsAreBoundedOrAtLeastSurvived) {
+  // With tokens, as found: the flood sends none.
+  std::ofstream(dir_ / "tokens") << "admin-token-0123456789 admin\n";
+  fs::permissions(dir_ / "tokens", fs::perms::owner_read | fs::perms::owner_write);
+  DaemonProcess& server =
+      Run("server", {"--listen=127.0.0.1:0", Db("db"), "--tokens=" + (dir_ / "tokens").string(),
+                     "--allow_insecure_tokens"});
+  const std::string address = ServeOnLoopback(server, dir_ / "server.log");
+  ASSERT_FALSE(address.empty()) << Log("server");
+  Client::Options o;
+  o.token = "admin-token-0123456789";
+  ASSERT_TRUE(server.WaitServing(address, absl::Seconds(30), o)) << Log("server");
+  auto flood = [&](const std::string& name, std::vector<std::string> args) {
+    args.insert(args.begin(), {H2_FLOOD_PATH, "--target", address});
+    DaemonProcess tool("/usr/bin/python3", args);
+    tool.set_output((dir_ / (name + ".log")).string());
+    EXPECT_TRUE(tool.Start());
+    EXPECT_EQ(tool.Wait(), 0) << Log(name);
+    return Log(name);
+  };
+  const double before = RssMiB(server.pid());
+  const std::string open_streams = flood(
+      "headers-only",
+      {"--attack", "headers-only", "--count", "20000", "--seconds", "40", "--wait-settings",
+       "--hold", "1"});
+  absl::SleepFor(absl::Seconds(2));
+  const double after = RssMiB(server.pid());
+  std::printf("open-stream flood, 20000 streams: ccbetad RSS %.1f -> %.1f MiB; %s\n", before,
+              after, open_streams.c_str());
+  if (!kAsan) {
+    EXPECT_LT(after - before, 100) << open_streams;  // 408 MB unbounded; 15-22 bounded
+  }
+  flood("rapid-reset", {"--attack", "rapid-reset", "--count", "5000", "--seconds", "40", "--hold",
+                        "1"});
+  EXPECT_TRUE(Client::Connect(address, o)->ListTables().ok());  // alive, and serving
+}
+
 }  // namespace
 }  // namespace ccbeta
