@@ -18,6 +18,7 @@
 #include <sstream>
 
 #include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "server/estimator/status_macros.h"
@@ -165,6 +166,20 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
                                      ": listen on loopback addresses only, or pass "
                                      "--allow_insecure_tokens"));
       }
+    }
+  }
+  // gRPC takes a port it cannot parse as "any": 99999 and 65536 served on
+  // a random port, an empty one on 443.
+  if (!absl::StartsWith(options.listen, "unix:")) {
+    const size_t colon = options.listen.rfind(':');
+    const std::string port = colon == std::string::npos ? "" : options.listen.substr(colon + 1);
+    int value = -1;
+    if (port.empty() || port.size() > 5 ||
+        port.find_first_not_of("0123456789") != std::string::npos ||
+        !absl::SimpleAtoi(port, &value) || value > 65535) {
+      return ConfigError("--listen", absl::StrCat("\"", options.listen,
+                                                  "\" is not host:port with a port in [0, 65535] "
+                                                  "(or unix:PATH)"));
     }
   }
   // gRPC removes a unix socket file before binding its own: a live server's

@@ -84,7 +84,10 @@ absl::StatusOr<MouseCounts> MouseOdometer::Take() {
   if (fd_ < 0) return absl::UnavailableError(absl::StrCat("the mouse ", path_, " is not open"));
   MouseCounts counts;
   uint8_t buffer[1024];
-  while (true) {
+  // A real mouse sends a few bytes a period; a device that never runs dry
+  // (the wrong path, /dev/zero) must not keep the control loop here: at
+  // most 64 KiB a period, then the period goes on.
+  for (int reads = 0; reads < 64; ++reads) {
     const ssize_t n = ::read(fd_, buffer, sizeof buffer);
     if (n > 0) {
       const absl::Span<const uint8_t> got(buffer, static_cast<size_t>(n));
@@ -100,6 +103,8 @@ absl::StatusOr<MouseCounts> MouseOdometer::Take() {
     return absl::UnavailableError(absl::StrCat(
         "the mouse ", path_, (n == 0 ? " hung up" : absl::StrCat(": ", std::strerror(errno)))));
   }
+  return absl::UnavailableError(
+      absl::StrCat("the mouse ", path_, " sends more than any mouse does: not a mouse?"));
 }
 
 void MouseOdometer::Close() {

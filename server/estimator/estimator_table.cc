@@ -71,6 +71,9 @@ constexpr double kMaxError = 2.000001e100;
 constexpr double kMaxSquare = 4.000001e200;
 constexpr double kMaxSum = 1e250;
 constexpr uint64_t kMaxCount = uint64_t{1} << 62;
+// A restored count leaves 2^61 updates before kMaxCount (centuries at any
+// rate), so that no run of updates after a restore passes it.
+constexpr uint64_t kMaxRestoredCount = uint64_t{1} << 61;
 
 bool Within(double x, double low, double high) { return x >= low && x <= high; }  // NaN: false
 
@@ -163,7 +166,10 @@ absl::Status CheckEntryState(const StepSizeRule& rule, const EntryState& state,
   // return equal to the estimate: it must stay a state the rule can have.
   for (const double value : {kMaxMagnitude, -kMaxMagnitude, state.estimate, 0.0}) {
     if (!problem.empty() || !try_next_update) break;
-    if (state.count >= kMaxCount) break;
+    if (state.count > kMaxRestoredCount) {
+      problem = "its count is beyond 2^61, the most a restored entry may have";
+      break;
+    }
     EntryState next = state;
     std::visit([&](const auto& r) { UpdateEntry(r, next, value); }, rule);
     if (std::string after = StateProblem(rule, next); !after.empty()) {

@@ -330,6 +330,17 @@ absl::Status EstimatorRegistry::RestoreEntries(
           absl::StrCat("entry for key ", key, " at index ", i, ": ", bad.message()));
     }
   }
+  // The table's total moves by the difference in counts; it must not wrap.
+  {
+    unsigned __int128 total = t->table.total_updates();
+    for (const auto& [key, state] : entries) {
+      total = total - t->table.entry(key).count + state.count;
+    }
+    if (total > (unsigned __int128){1} << 63) {
+      return absl::InvalidArgumentError(
+          "these counts would take the table's total updates past 2^63");
+    }
+  }
   ++t->version;
   uint64_t total = t->table.total_updates();
   for (const auto& [key, state] : entries) t->SaveForCut(static_cast<uint32_t>(key >> kChunkShift));

@@ -267,5 +267,17 @@ TEST_F(BridgeTest, DevicesThatDoNotExistAreFaultsWithTheirReason) {
       << Log("nodir.log");
 }
 
+// Found by the outsider review of issue 17: a mouse path that never runs
+// dry (/dev/zero) kept the control loop reading for ever; SIGTERM did
+// nothing. Now it is a fault, and the run ends.
+TEST_F(BridgeTest, AMouseThatNeverRunsDryIsAFaultNotAHang) {
+  StartBridge(30, 0, {"--mouse=/dev/zero"});
+  const absl::Time end = absl::Now() + absl::Seconds(60);
+  while (!bridge_->Exited() && absl::Now() < end) absl::SleepFor(absl::Milliseconds(20));
+  ASSERT_FALSE(bridge_->pid() > 0) << "still running after 60 s: " << Log("bridge.log");
+  EXPECT_NE(Log("bridge.log").find("sends more than any mouse does"), std::string::npos)
+      << Log("bridge.log");
+}
+
 }  // namespace
 }  // namespace ccbeta

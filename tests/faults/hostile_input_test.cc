@@ -172,6 +172,11 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
     EXPECT_EQ(Refused(name, args), 2) << args[0] << ": " << Log(name);
   }
   EXPECT_FALSE(fs::exists(dir_ / "db"));  // every one refused before the database
+  // gRPC served a port it could not parse on a random one, exit 0 later.
+  for (const std::string listen : {"127.0.0.1:99999", "127.0.0.1:65536", "127.0.0.1:", "x"}) {
+    EXPECT_EQ(Refused("port" + std::to_string(n++), {"--listen=" + listen, Db("db")}), 2)
+        << listen;
+  }
 }
 
 // Finding 2: parameters inside their documented ranges made entries
@@ -278,6 +283,8 @@ TEST_F(HostileInputTest, RestoreTakesOnlyStatesTheRuleCanProduce) {
       {"cc -7", [](v1::Entry& e) { e.set_cc(-7); }},
       {"variance -1", [](v1::Entry& e) { e.set_variance(-1); }},
       {"count 2^64-1", [](v1::Entry& e) { e.set_count(UINT64_MAX); }},
+      // Accepted before, and updates then took it past what a load takes.
+      {"count 2^62", [](v1::Entry& e) { e.set_count(uint64_t{1} << 62); }},
       {"count 0 with state", [](v1::Entry& e) { e.set_count(0); }},
       {"estimate 1e101", [](v1::Entry& e) { e.set_estimate(1e101); }},
       {"negative sum", [](v1::Entry& e) { e.set_rule_state(0, -1); }},
@@ -301,6 +308,20 @@ TEST_F(HostileInputTest, RestoreTakesOnlyStatesTheRuleCanProduce) {
     for (int i = 0; i < 3; ++i) e.set_rule_state(i, 0);
   });
   EXPECT_EQ(client->Restore("r", {wraps}).status().code(), absl::StatusCode::kInvalidArgument);
+  // Counts within bounds each, whose sum would wrap the table's total.
+  spec.set_name("r8");
+  spec.set_shape(0, 8);
+  ASSERT_TRUE(client->CreateTable(spec).ok());
+  std::vector<v1::Entry> many;
+  for (uint64_t key = 0; key < 5; ++key) {
+    v1::Entry e = wraps;
+    e.set_key(key);
+    e.set_count(uint64_t{1} << 61);
+    many.push_back(e);
+  }
+  EXPECT_EQ(client->Restore("r8", many).status().code(), absl::StatusCode::kInvalidArgument);
+  many.pop_back();
+  EXPECT_TRUE(client->Restore("r8", many).ok());  // 4 * 2^61 = 2^63 fits
 }
 
 // Finding 2: one table the server could not load made it exit 2 for the
