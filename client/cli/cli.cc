@@ -15,6 +15,7 @@
 #include <set>
 
 #include "CLI/CLI.hpp"
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -554,7 +555,12 @@ int Program::Create(const std::string& table) {
   if (!rule.ok()) return Usage(rule.status().message());
   *spec.mutable_rule() = *std::move(rule);
   if (rule_ == "fixed") {
-    if (!spec.rule().fixed().beta()) spec.mutable_rule()->mutable_fixed()->set_beta(beta_);
+    // --beta unless --param beta=... was given (0 included: the server says
+    // it is out of range, rather than 0 quietly becoming --beta's default).
+    const bool beta_param = std::any_of(params_.begin(), params_.end(), [](const std::string& p) {
+      return absl::StartsWith(p, "beta=");
+    });
+    if (!beta_param) spec.mutable_rule()->mutable_fixed()->set_beta(beta_);
   } else if (rule_ == "ccbeta") {
     v1::CcBetaRule* r = spec.mutable_rule()->mutable_ccbeta();
     if (k_) r->set_k(*k_);

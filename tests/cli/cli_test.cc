@@ -144,6 +144,17 @@ TEST_F(CliTest, DescribeEscapesControlCharacters) {
   EXPECT_NE(r.out.find("before\\x1b[2J\\x0dafter"), std::string::npos) << r.out;
 }
 
+// Found by the outsider review of issue 17: --param beta=0 for the fixed
+// rule was taken for "not given" and became fixed(beta=0.1).
+TEST_F(CliTest, AFixedBetaOfZeroIsRefusedNotReplaced) {
+  Outcome r = Ccbeta("create fb0 --shape 1 --rule fixed --param beta=0");
+  EXPECT_EQ(r.exit, 1) << r.out;
+  EXPECT_NE(r.err.find("beta must be in (0, 1]"), std::string::npos) << r.err;
+  r = Ccbeta("create fb1 --shape 1 --rule fixed --param beta=0.25");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("fixed(beta=0.25)"), std::string::npos) << r.out;
+}
+
 // Every rule of the API can be chosen, its parameters by name.
 TEST_F(CliTest, CreatesATableOfEveryRuleWithNamedParameters) {
   Outcome r = Ccbeta("create meta --shape 8 --rule idbd --param theta=0.02 --param max_beta=0.5");
