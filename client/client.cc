@@ -300,6 +300,24 @@ absl::StatusOr<uint64_t> Client::Restore(const std::string& table,
 
 // --- UpdateStream ---
 
+namespace {
+
+// Errors at session open that the same request can never get past: the
+// stream stops retrying and reports them from Add and Drain.
+bool IsFinalOpenError(const absl::Status& status) {
+  switch (status.code()) {
+    case absl::StatusCode::kPermissionDenied:
+    case absl::StatusCode::kUnauthenticated:
+    case absl::StatusCode::kInvalidArgument:
+    case absl::StatusCode::kUnimplemented:
+      return true;
+    default:
+      return false;
+  }
+}
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
     v1::Estimators::StubInterface* stub, const Options& options, ResultCallback on_result) {
   if (options.producer_id.empty()) {
@@ -340,7 +358,7 @@ absl::Status UpdateStream::Add(const std::string& table, uint64_t key, double va
     return closed_ || RetainedLocked() < options_.max_retained_batches;
   };
   mu_.Await(absl::Condition(&room));
-  if (closed_) return absl::FailedPreconditionError("the update stream is closed");
+  if (closed_) return ClosedErrorLocked();
   auto [it, added] = open_.try_emplace(table);
   if (added) {
     it->second.batch_id = next_batch_id_++;
@@ -363,7 +381,7 @@ absl::Status UpdateStream::AddBatch(const std::string& table, absl::Span<const u
     return closed_ || RetainedLocked() < options_.max_retained_batches;
   };
   mu_.Await(absl::Condition(&room));
-  if (closed_) return absl::FailedPreconditionError("the update stream is closed");
+  if (closed_) return ClosedErrorLocked();
   CloseBatchLocked(table);
   Frame f;
   f.batch_id = next_batch_id_++;
@@ -396,7 +414,7 @@ absl::Status UpdateStream::Drain(absl::Duration timeout, bool durable) {
         "update stream not drained after ", absl::FormatDuration(timeout), " (",
         RetainedLocked(), " batches outstanding, durable seq ", durable_, ")"));
   }
-  if (closed_) return absl::FailedPreconditionError("the update stream is closed");
+  if (closed_) return ClosedErrorLocked();
   return absl::OkStatus();
 }
 
@@ -408,6 +426,16 @@ void UpdateStream::Close() {
     if (context_ != nullptr) context_->TryCancel();
   }
   if (thread_.joinable()) thread_.join();
+}
+
+absl::Status UpdateStream::ClosedErrorLocked() const {
+  if (!failure_.ok()) return failure_;
+  return absl::FailedPreconditionError("the update stream is closed");
+}
+
+absl::Status UpdateStream::failure() const {
+  absl::MutexLock lock(&mu_);
+  return failure_;
 }
 
 uint64_t UpdateStream::durable_seq() const {
@@ -468,7 +496,22 @@ void UpdateStream::Serve() {
     open.mutable_open()->set_producer_id(options_.producer_id);
     open.mutable_open()->set_ack_when_durable(options_.ack_when_durable);
     v1::UpdateResponse response;
-    if (stream->Write(open) && stream->Read(&response) && response.has_opened()) {
+    const bool read = stream->Write(open) && stream->Read(&response);
+    if (!read) {
+      // The server ended the call before opening the session: its status
+      // says whether trying again can help.
+      const absl::Status status = FromGrpc(stream->Finish());
+      absl::MutexLock lock(&mu_);
+      context_ = nullptr;
+      if (IsFinalOpenError(status)) {
+        failure_ = absl::Status(status.code(),
+                                absl::StrCat("the server refused the update session: ",
+                                             status.message()));
+        closed_ = true;
+      }
+      return;
+    }
+    if (response.has_opened()) {
       opened = true;
       const uint64_t last = response.opened().last_applied_seq();
       absl::MutexLock lock(&mu_);

@@ -171,7 +171,10 @@ class UpdateStream {
 
   // Queues one update into the table's open batch. Blocks while
   // `max_retained_batches` batches await durability. FailedPrecondition
-  // once the stream is closed.
+  // once the stream is closed. A session the server refuses for good
+  // (PermissionDenied, Unauthenticated, InvalidArgument, Unimplemented at
+  // open) closes the stream: Add, AddBatch and Drain then return that
+  // error at once instead of retrying.
   absl::Status Add(const std::string& table, uint64_t key, double value);
   // Queues a whole batch as it is (flushing the table's open batch first).
   absl::Status AddBatch(const std::string& table, absl::Span<const uint64_t> keys,
@@ -188,6 +191,8 @@ class UpdateStream {
 
   uint64_t durable_seq() const;
   uint64_t reconnects() const;
+  // The server's final refusal of the session, or OK.
+  absl::Status failure() const;
 
  private:
   struct Frame {
@@ -208,6 +213,7 @@ class UpdateStream {
   void CloseBatchLocked(const std::string& name) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void TrimDurableLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   size_t RetainedLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  absl::Status ClosedErrorLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   v1::Estimators::StubInterface* const stub_;
   const Options options_;
@@ -215,6 +221,7 @@ class UpdateStream {
 
   mutable absl::Mutex mu_;
   bool closed_ ABSL_GUARDED_BY(mu_) = false;
+  absl::Status failure_ ABSL_GUARDED_BY(mu_);  // why the server refused, for good
   uint64_t next_batch_id_ ABSL_GUARDED_BY(mu_) = 1;
   // Open batches per table, and when each was started.
   std::map<std::string, Frame> open_ ABSL_GUARDED_BY(mu_);

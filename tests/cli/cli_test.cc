@@ -523,6 +523,13 @@ TEST_F(CliTest, SpeaksMutualTlsAndSendsItsToken) {
   EXPECT_EQ(r.exit, 1);
   EXPECT_NE(r.err.find("PERMISSION_DENIED: ResetTable needs the admin role"), std::string::npos)
       << r.err;
+  // observe with a read token: the refusal at once, not a 30 s drain timeout.
+  r = Ccbeta(tls + " --token_file=" + (*dir_ / "read.token").string() + " observe robot.q 1,1 2",
+             target);
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("PERMISSION_DENIED: the server refused the update session"),
+            std::string::npos)
+      << r.err;
   r = Ccbeta("--tls_ca=" + (pki / "ca.pem").string() + admin_token + " tables", target);
   EXPECT_EQ(r.exit, 1) << "no client certificate";
   EXPECT_NE(r.err.find("UNAVAILABLE"), std::string::npos) << r.err;

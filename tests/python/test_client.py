@@ -213,6 +213,18 @@ class SecurityTest(unittest.TestCase):
             with self.assertRaises(CcbetaError) as e:
                 reader.create_table("py.r", shape=[4])
             self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)
+            # An update stream with a read token stops at once and says why
+            # (it used to retry until the drain timed out).
+            with reader.update_stream("py/refused") as refused:
+                refused.add("py.q", 1, 1.0)
+                with self.assertRaises(CcbetaError) as e:
+                    refused.drain(timeout=60, durable=True)
+                self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)
+                self.assertIn("refused the update session", e.exception.details)
+                with self.assertRaises(CcbetaError) as e:
+                    refused.add("py.q", 1, 1.0)
+                self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)
+                self.assertEqual(refused.reconnects, 0)
             with self.assertRaises(CcbetaError) as e:
                 writer.create_table("other", shape=[4])  # outside its prefix
             self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)

@@ -403,5 +403,40 @@ TEST_F(RoleMatrixTest, RefusedCallsChangeNothing) {
   EXPECT_EQ(robot_q->total_updates(), 1u);
 }
 
+TEST_F(RoleMatrixTest, AnUpdateStreamTheServerRefusesStopsAndSaysWhy) {
+  // A learner started with the wrong token must hear why at once, not retry
+  // until its Drain times out.
+  const std::vector<std::pair<std::string, absl::StatusCode>> cases = {
+      {kRead, absl::StatusCode::kPermissionDenied},
+      {"unknown-token-0123456789", absl::StatusCode::kUnauthenticated},
+  };
+  for (const auto& [token, code] : cases) {
+    std::unique_ptr<Client> client = Connect("", "", token);
+    UpdateStream::Options options;
+    options.producer_id = "refused";
+    absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
+        UpdateStream::Open(client->stub(), options, [](const UpdateStream::Result&) {});
+    ASSERT_TRUE(stream.ok()) << stream.status();
+    ASSERT_TRUE((*stream)->Add("robot.q", 1, 0.5).ok());
+    const absl::Status drained = (*stream)->Drain(absl::Seconds(60), /*durable=*/true);
+    EXPECT_EQ(drained.code(), code) << drained;
+    EXPECT_NE(drained.message().find("refused the update session"), std::string::npos)
+        << drained;
+    EXPECT_EQ((*stream)->failure().code(), code);
+    EXPECT_EQ((*stream)->Add("robot.q", 2, 0.5).code(), code);
+    EXPECT_EQ((*stream)->reconnects(), 0u);
+  }
+  // A token that may write this table still gets through after the refusals.
+  std::unique_ptr<Client> robot = Connect("", "", kRobotWrite);
+  UpdateStream::Options options;
+  options.producer_id = "allowed";
+  absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
+      UpdateStream::Open(robot->stub(), options, [](const UpdateStream::Result&) {});
+  ASSERT_TRUE(stream.ok());
+  ASSERT_TRUE((*stream)->Add("robot.q", 1, 0.5).ok());
+  EXPECT_TRUE((*stream)->Drain(absl::Seconds(60), /*durable=*/true).ok());
+  EXPECT_TRUE((*stream)->failure().ok());
+}
+
 }  // namespace
 }  // namespace ccbeta

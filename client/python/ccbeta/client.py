@@ -26,6 +26,13 @@ class CcbetaError(Exception):
         self.details = details
 
 
+# Refusals at session open that retrying cannot get past.
+_FINAL_OPEN_ERRORS = frozenset({grpc.StatusCode.PERMISSION_DENIED,
+                                grpc.StatusCode.UNAUTHENTICATED,
+                                grpc.StatusCode.INVALID_ARGUMENT,
+                                grpc.StatusCode.UNIMPLEMENTED})
+
+
 def _call(method, request, timeout):
     try:
         return method(request, timeout=timeout)
@@ -245,6 +252,7 @@ class UpdateStream:
         self._next_seq = 1
         self._durable = 0
         self._closed = False
+        self._failure: Optional[CcbetaError] = None  # the server's final refusal
         self._broken = False
         self._call = None
         self._callbacks = 0  # result callbacks running outside the lock
@@ -265,7 +273,12 @@ class UpdateStream:
 
     def _wait_room(self):
         self._cv.wait_for(lambda: self._closed or self._retained() < self._max_retained)
+        self._raise_if_closed()
+
+    def _raise_if_closed(self):
         if self._closed:
+            if self._failure is not None:
+                raise self._failure
             raise CcbetaError(grpc.StatusCode.FAILED_PRECONDITION, "the update stream is closed")
 
     def _close_batch(self, table):
@@ -315,6 +328,8 @@ class UpdateStream:
                 raise CcbetaError(grpc.StatusCode.DEADLINE_EXCEEDED,
                                   f"update stream not drained after {timeout} s "
                                   f"({self._retained()} batches outstanding)")
+            if self._failure is not None:
+                raise self._failure
 
     def close(self):
         with self._cv:
@@ -364,7 +379,18 @@ class UpdateStream:
                                                           ack_when_durable=self._durable_mode)))
         lost = []
         try:
-            first = next(call)
+            try:
+                first = next(call)
+            except grpc.RpcError as e:
+                # Refused before the session opened: final errors stop the
+                # stream (add and drain raise them), others are retried.
+                if e.code() in _FINAL_OPEN_ERRORS:
+                    with self._cv:
+                        self._failure = CcbetaError(
+                            e.code(), f"the server refused the update session: {e.details()}")
+                        self._closed = True
+                        self._cv.notify_all()
+                raise
             if first.WhichOneof("kind") != "opened":
                 return
             last = first.opened.last_applied_seq
