@@ -823,7 +823,7 @@ int Program::Watch(const std::string& table, const std::vector<std::string>& tex
                  << EntryCsv(e, shape);
           }
         }
-        if (interactive_) {
+        if (interactive_ && !r.more()) {  // redraw once per whole update
           static const char* kBars[] = {"▁", "▂", "▃", "▄", "▅", "▆", "▇", "█"};
           out_ << "\x1b[H\x1b[2J" << "ccbeta watch " << table << "  (Ctrl-C to stop)\n\n"
                << absl::StrFormat("%8s %10s %12s %8s %8s %10s  %s\n", "key", "index", "estimate",
@@ -843,7 +843,9 @@ int Program::Watch(const std::string& table, const std::vector<std::string>& tex
                                     e.count(), spark);
           }
         }
-        first = false;
+        // The first state may come in several responses: changes start
+        // after the last of them.
+        if (!r.more()) first = false;
         out_ << std::flush;
         return true;
       });

@@ -17,7 +17,9 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr uint64_t kScanPageEntries = 4096;
+// Entries per Scan and Watch response: about 200 KiB a message, far under
+// the 16 MiB limit on any message.
+constexpr uint64_t kPageEntries = 4096;
 
 grpc::Status Unavailable(absl::string_view why) {
   return grpc::Status(grpc::StatusCode::UNAVAILABLE, std::string(why));
@@ -405,7 +407,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
 };
 
 // ---------------------------------------------------------------------------
-// Scan: pages of up to kScanPageEntries entries, one write at a time.
+// Scan: pages of up to kPageEntries entries, one write at a time.
 class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
  public:
   ScanReactor(EstimatorsService* service, const v1::ScanRequest& request)
@@ -424,7 +426,7 @@ class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
       return;
     }
     absl::StatusOr<std::vector<EntryState>> page =
-        registry_->Read(table_, next_, std::min(left_, kScanPageEntries));
+        registry_->Read(table_, next_, std::min(left_, kPageEntries));
     if (!page.ok()) {
       // Past the end after the first page is simply the end of the table.
       Finish(first || !absl::IsOutOfRange(page.status()) ? ToGrpcStatus(page.status())
@@ -535,17 +537,20 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
       return;
     }
     version_ = changes->version;
-    response_.Clear();
-    for (const auto& [key, state] : changes->entries) {
+    // Keep only what differs from what this watcher last sent, in place.
+    pending_ = std::move(changes->entries);
+    size_t kept = 0;
+    for (const auto& [key, state] : pending_) {
       auto [it, added] = sent_.try_emplace(key, state);
       if (!added && std::memcmp(&it->second, &state, sizeof state) == 0) continue;
       it->second = state;
-      EntryToProto(key, state, response_.add_entries());
+      pending_[kept++] = {key, state};
     }
-    if (response_.entries_size() == 0 && sent_first_) return;
+    pending_.resize(kept);
+    next_pending_ = 0;
+    if (pending_.empty() && sent_first_) return;
     sent_first_ = true;
-    writing_ = true;
-    StartWrite(&response_);
+    WriteNextPageLocked();
   }
 
   void Stop() ABSL_LOCKS_EXCLUDED(mu_) {
@@ -554,10 +559,34 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
   }
 
  private:
+  // Sends the next page of `pending_` (the rest of one tick's changes).
+  void WriteNextPageLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    response_.Clear();
+    const size_t end = std::min(pending_.size(), next_pending_ + kPageEntries);
+    for (; next_pending_ < end; ++next_pending_) {
+      EntryToProto(pending_[next_pending_].first, pending_[next_pending_].second,
+                   response_.add_entries());
+    }
+    if (next_pending_ == pending_.size()) {
+      pending_.clear();
+      pending_.shrink_to_fit();  // a whole table's first state is large
+      next_pending_ = 0;
+    } else {
+      response_.set_more(true);
+    }
+    writing_ = true;
+    StartWrite(&response_);
+  }
+
   void OnWriteDone(bool ok) override {
     absl::MutexLock lock(&mu_);
     writing_ = false;
-    if (!ok) EndLocked(grpc::Status::CANCELLED);
+    if (!ok) {
+      EndLocked(grpc::Status::CANCELLED);
+      return;
+    }
+    if (done_ || cancelled_) return;
+    if (!pending_.empty()) WriteNextPageLocked();  // the same tick's next page
   }
   void OnCancel() override {
     absl::MutexLock lock(&mu_);
@@ -590,6 +619,9 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
   absl::Time next_ ABSL_GUARDED_BY(mu_) = absl::InfinitePast();
   uint64_t version_ ABSL_GUARDED_BY(mu_) = 0;
   std::unordered_map<uint64_t, EntryState> sent_ ABSL_GUARDED_BY(mu_);
+  // One tick's changes not yet written, from `next_pending_` on.
+  std::vector<std::pair<uint64_t, EntryState>> pending_ ABSL_GUARDED_BY(mu_);
+  size_t next_pending_ ABSL_GUARDED_BY(mu_) = 0;
   v1::WatchResponse response_ ABSL_GUARDED_BY(mu_);
 };
 

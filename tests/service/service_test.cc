@@ -437,6 +437,58 @@ TEST_F(ServiceTest, WatchSendsTheStateThenOnlyChanges) {
             absl::StatusCode::kNotFound);
 }
 
+TEST_F(ServiceTest, AWholeTableWatchOfTheLargestAllowedTableComesInPages) {
+  // 2^20 entries, the default cap for a whole-table Watch: its first state
+  // is ~40 MiB of protobuf, over the 16 MiB a message may hold.
+  constexpr uint64_t kEntries = uint64_t{1} << 20;
+  ASSERT_TRUE(client_->CreateTable(Spec("huge", {static_cast<uint32_t>(kEntries)})).ok());
+  v1::WatchRequest request;
+  request.set_table("huge");
+  request.set_min_interval_ms(10);
+  uint64_t first_state = 0, first_pages = 0, next_key = 0;
+  bool in_first = true, ordered = true, small_pages = true;
+  std::vector<v1::WatchResponse> after;
+  absl::Notification first_done;
+  std::thread watcher([&] {
+    const absl::Status s = client_->Watch(request, absl::Seconds(120),
+                                          [&](const v1::WatchResponse& r) {
+      if (!in_first) {
+        after.push_back(r);
+        return false;
+      }
+      ++first_pages;
+      if (r.entries_size() > 4096) small_pages = false;
+      for (const v1::Entry& e : r.entries()) {
+        if (e.key() != next_key++) ordered = false;
+      }
+      first_state += r.entries_size();
+      if (!r.more()) {
+        in_first = false;
+        first_done.Notify();
+      }
+      return true;
+    });
+    EXPECT_TRUE(s.ok()) << s;
+  });
+  ASSERT_TRUE(first_done.WaitForNotificationWithTimeout(absl::Seconds(120)));
+  RawStream s(stub_.get());
+  ASSERT_TRUE(s.Open("p"));
+  v1::UpdateResponse r;
+  ASSERT_TRUE(s.Next(&r));
+  ASSERT_TRUE(s.Batch(1, "huge", {kEntries - 1}, {3.0}));
+  ASSERT_TRUE(s.Next(&r));
+  watcher.join();
+  EXPECT_EQ(first_state, kEntries);
+  EXPECT_TRUE(ordered) << "every key once, in order";
+  EXPECT_TRUE(small_pages) << "no page over 4,096 entries";
+  EXPECT_EQ(first_pages, kEntries / 4096);
+  ASSERT_EQ(after.size(), 1u);
+  ASSERT_EQ(after[0].entries_size(), 1);
+  EXPECT_EQ(after[0].entries(0).key(), kEntries - 1);
+  EXPECT_FALSE(after[0].more());
+  EXPECT_TRUE(s.Finish().ok());
+}
+
 TEST_F(ServiceTest, BackupWritesALoadableCopyInsideTheFolderOnly) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
   RawStream s(stub_.get());
