@@ -18,10 +18,12 @@ packages=(
   # running as a system service: sd_notify (libsystemd), and systemd-analyze
   # to check the unit files
   libsystemd-dev systemd
-  # metrics for operators (Prometheus text format; civetweb serves it)
-  prometheus-cpp-dev
-  # the web view's HTTP server (server/web/)
-  libcivetweb-dev
+  # metrics for operators (Prometheus text format; ccbetad serves it with
+  # libmicrohttpd, the bridge with prometheus-cpp's civetweb exposer)
+  prometheus-cpp-dev libcivetweb-dev
+  # ccbetad's HTTP server for the web view and metrics (server/web/:
+  # event-driven, so slow clients hold no thread)
+  libmicrohttpd-dev
   # the Debian package (cpack -G DEB runs dpkg-shlibdeps)
   dpkg-dev
   # ccbeta-bench's Redis baseline (redis-server is started by the bench

@@ -1,7 +1,12 @@
 # The API, generated once into one library (`ccbeta_proto`) that every gRPC
 # user links: message classes, the service stubs, and the mock stub
 # (generate_mock_code) for client tests.
-set(proto_src ${CMAKE_CURRENT_SOURCE_DIR}/ccbeta/v1/ccbeta.proto)
+# Also the standard health protocol (grpc/health/v1/health.proto, see its
+# header), which ccbetad serves itself.
+set(proto_src
+  ${CMAKE_CURRENT_SOURCE_DIR}/ccbeta/v1/ccbeta.proto
+  ${CMAKE_CURRENT_SOURCE_DIR}/grpc/health/v1/health.proto
+)
 set(gen_dir ${CMAKE_CURRENT_BINARY_DIR}/gen)
 set(gen_files
   ${gen_dir}/ccbeta/v1/ccbeta.pb.cc
@@ -9,6 +14,11 @@ set(gen_files
   ${gen_dir}/ccbeta/v1/ccbeta.grpc.pb.cc
   ${gen_dir}/ccbeta/v1/ccbeta.grpc.pb.h
   ${gen_dir}/ccbeta/v1/ccbeta_mock.grpc.pb.h
+  ${gen_dir}/grpc/health/v1/health.pb.cc
+  ${gen_dir}/grpc/health/v1/health.pb.h
+  ${gen_dir}/grpc/health/v1/health.grpc.pb.cc
+  ${gen_dir}/grpc/health/v1/health.grpc.pb.h
+  ${gen_dir}/grpc/health/v1/health_mock.grpc.pb.h
 )
 find_program(GRPC_CPP_PLUGIN grpc_cpp_plugin REQUIRED)
 add_custom_command(
@@ -21,7 +31,7 @@ add_custom_command(
           --plugin=protoc-gen-grpc=${GRPC_CPP_PLUGIN}
           ${proto_src}
   DEPENDS ${proto_src}
-  COMMENT "Generating C++ and gRPC code from ccbeta/v1/ccbeta.proto"
+  COMMENT "Generating C++ and gRPC code from ccbeta/v1/ccbeta.proto and grpc/health/v1/health.proto"
   VERBATIM
 )
 add_library(ccbeta_proto ${gen_files})

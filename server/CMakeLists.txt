@@ -6,7 +6,7 @@ add_subdirectory(web)
 add_library(ccbeta_server ccbeta_server.cc metrics.cc)
 target_include_directories(ccbeta_server PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_server PUBLIC ccbeta_service ccbeta_web gRPC::grpc++_reflection
-                      gRPC::grpcpp_channelz PRIVATE prometheus-cpp::pull prometheus-cpp::core OpenSSL::SSL OpenSSL::Crypto)
+                      gRPC::grpcpp_channelz PRIVATE prometheus-cpp::core OpenSSL::SSL OpenSSL::Crypto)
 ccbeta_warnings(ccbeta_server)
 
 add_executable(ccbetad ccbetad.cc)

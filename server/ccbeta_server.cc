@@ -1,8 +1,9 @@
 #include "server/ccbeta_server.h"
 
+#include <algorithm>
+
 #include <grpcpp/ext/channelz_service_plugin.h>
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
-#include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/security/server_credentials.h>
 #include <grpcpp/server_builder.h>
 #include <openssl/bio.h>
@@ -95,10 +96,11 @@ absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> ListeningCredentials(
   return grpc::SslServerCredentials(ssl);
 }
 
+// Whether a gRPC --listen address is one loopback address, by the web
+// ports' rule (a host name other than localhost is not).
 bool IsLoopback(const std::string& listen) {
-  const size_t colon = listen.rfind(':');
-  const std::string host = colon == std::string::npos ? listen : listen.substr(0, colon);
-  return host == "localhost" || absl::StartsWith(host, "127.") || host == "[::1]";
+  absl::StatusOr<std::vector<web::ListenAddress>> a = web::ParseListenList(listen);
+  return a.ok() && a->size() == 1 && a->front().loopback();
 }
 
 // Unavailable when a server answers on the unix socket `path`; OK when
@@ -212,7 +214,8 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
         ServerMetrics::Start(options.metrics_listen, s->registry_.get(), options.db,
                              [raw = s.get()]() -> size_t {
                                return raw->service_ ? raw->service_->open_sessions() : 0;
-                             }));
+                             },
+                             options.web.http.idle_timeout_seconds));
   }
 
   // The listener runs only after a commit that carried producers, that is
@@ -250,7 +253,16 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   s->service_ = std::make_unique<service::EstimatorsService>(
       s->registry_.get(), s->committer_.get(), service_options);
 
-  grpc::EnableDefaultHealthCheckService(true);
+  // Our own grpc.health.v1 service: gRPC's default one takes any number of
+  // Watch streams, uncounted. Health Watches take reader slots, and at
+  // most 1/16 of --max_streams of them run at once.
+  grpc::EnableDefaultHealthCheckService(false);
+  service::EstimatorsService* streams = s->service_.get();
+  s->health_service_ = std::make_unique<service::HealthService>(
+      service::HealthService::StreamSlots{
+          [streams] { return streams->AcquireStream(/*reader=*/true); },
+          [streams] { streams->ReleaseStream(/*reader=*/true); }},
+      std::max<size_t>(1, options.max_streams / 16));
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   // Channelz shows every connection's peer and is outside the service's
   // access control: only on servers without tokens. (It is process-wide
@@ -259,6 +271,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   grpc::ServerBuilder builder;
   builder.AddListeningPort(options.listen, credentials, &s->port_);
   builder.RegisterService(s->service_.get());
+  builder.RegisterService(s->health_service_.get());
   builder.SetMaxReceiveMessageSize(options.max_message_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);
   builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS,
@@ -280,8 +293,8 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   if (options.listen.rfind("unix:", 0) == 0) s->port_ = 0;  // gRPC reports 1 for sockets
   {
     absl::MutexLock lock(&s->health_mu_);
-    s->health_ = s->server_->GetHealthCheckService();
-    if (s->health_ != nullptr) s->health_->SetServingStatus(s->disk_healthy_);
+    s->health_ = s->health_service_.get();
+    s->health_->SetServing(s->disk_healthy_);
   }
   if (!options.http_listen.empty()) {
     s->web_api_ = std::make_unique<web::WebApi>(s->registry_.get(), &s->web_access_);
@@ -316,7 +329,7 @@ std::string CcbetaServer::metrics_url() const {
 void CcbetaServer::SetDiskHealthy(bool healthy) {
   absl::MutexLock lock(&health_mu_);
   disk_healthy_ = healthy;
-  if (health_ != nullptr) health_->SetServingStatus(healthy);
+  if (health_ != nullptr) health_->SetServing(healthy);
 }
 
 std::shared_ptr<grpc::Channel> CcbetaServer::InProcessChannel() {
@@ -328,7 +341,8 @@ absl::Status CcbetaServer::Shutdown() {
   shut_down_ = true;
   {
     absl::MutexLock lock(&health_mu_);
-    if (health_ != nullptr) health_->SetServingStatus(false);
+    // NOT_SERVING, and every health Watch ends once told so.
+    if (health_ != nullptr) health_->Shutdown();
     health_ = nullptr;  // the committer's reports change nothing any more
   }
   // No scrape may run into a service being torn down. The hooks stay valid:

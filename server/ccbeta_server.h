@@ -11,7 +11,6 @@
 #ifndef CCBETA_SERVER_CCBETA_SERVER_H_
 #define CCBETA_SERVER_CCBETA_SERVER_H_
 
-#include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/server.h>
 
 #include <memory>
@@ -24,6 +23,7 @@
 #include "server/estimator/registry.h"
 #include "server/metrics.h"
 #include "server/service/estimators_service.h"
+#include "server/service/health_service.h"
 #include "server/store/estimator_store.h"
 #include "server/store/group_committer.h"
 #include "server/web/web_api.h"
@@ -115,6 +115,7 @@ class CcbetaServer {
   std::unique_ptr<ServerMetrics> metrics_;  // before the committer and service that feed it
   std::unique_ptr<store::GroupCommitter> committer_;
   std::unique_ptr<service::EstimatorsService> service_;
+  std::unique_ptr<service::HealthService> health_service_;  // grpc.health.v1
   std::unique_ptr<grpc::Server> server_;
   // The web view reads the registry under the same access policy as the
   // service; stopped before the service and the registry go.
@@ -127,10 +128,11 @@ class CcbetaServer {
   std::string warning_;
 
   // Health is NOT_SERVING while the committer cannot persist (a full disk)
-  // and once shutting down. The committer's thread reports the former.
+  // and once shutting down. The committer's thread reports the former;
+  // `health_` is `health_service_` while serving, then null.
   void SetDiskHealthy(bool healthy) ABSL_LOCKS_EXCLUDED(health_mu_);
   absl::Mutex health_mu_;
-  grpc::HealthCheckServiceInterface* health_ ABSL_GUARDED_BY(health_mu_) = nullptr;
+  service::HealthService* health_ ABSL_GUARDED_BY(health_mu_) = nullptr;
   bool disk_healthy_ ABSL_GUARDED_BY(health_mu_) = true;
 };
 

@@ -49,6 +49,12 @@ ABSL_FLAG(uint64_t, max_tables, 4096, "most tables");
 ABSL_FLAG(uint64_t, max_table_bytes, 0,
           "memory all tables together may take (64 bytes an entry); CreateTable past it is "
           "RESOURCE_EXHAUSTED. 0: half of this machine's memory");
+ABSL_FLAG(uint64_t, max_producers, 1'000'000,
+          "producers (producer_id) the server knows at once, about 200 bytes each; a new one "
+          "past it is RESOURCE_EXHAUSTED");
+ABSL_FLAG(absl::Duration, producer_ttl, absl::Hours(24 * 7),
+          "a producer with no open session whose last batch was committed this long ago is "
+          "forgotten (the exactly-once window); 0: never");
 ABSL_FLAG(uint64_t, max_streams, 1024,
           "most Update, Scan and Watch streams open at once (RESOURCE_EXHAUSTED beyond)");
 ABSL_FLAG(int, max_concurrent_streams, 100,
@@ -130,6 +136,9 @@ int main(int argc, char** argv) {
                   static_cast<uint64_t>(sysconf(_SC_PAGE_SIZE)) / 2;
   }
   options.limits.max_total_entries = table_bytes / 64;
+  options.limits.max_producers = absl::GetFlag(FLAGS_max_producers);
+  const absl::Duration ttl = absl::GetFlag(FLAGS_producer_ttl);
+  options.limits.producer_ttl = ttl == absl::ZeroDuration() ? absl::InfiniteDuration() : ttl;
   options.shutdown_grace = absl::GetFlag(FLAGS_shutdown_grace);
   options.max_streams = absl::GetFlag(FLAGS_max_streams);
   options.max_batches_in_flight = absl::GetFlag(FLAGS_max_batches_in_flight);
@@ -153,13 +162,16 @@ int main(int argc, char** argv) {
   options.synchronous = *sync;
   if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0 ||
       options.max_streams == 0 || options.max_batches_in_flight == 0 ||
+      options.limits.max_tables == 0 || options.limits.max_entries_per_table == 0 ||
+      options.limits.max_producers == 0 || options.limits.producer_ttl < absl::ZeroDuration() ||
       options.max_concurrent_streams <= 0 ||
       options.stalled_stream_timeout <= absl::ZeroDuration() ||
       options.keepalive_time <= absl::ZeroDuration()) {
     std::fprintf(stderr,
                  "ccbetad: --commit_interval, --max_message_bytes, --max_streams, "
-                 "--max_concurrent_streams, --max_batches_in_flight, --stalled_stream_timeout "
-                 "and --keepalive_time must be positive\n");
+                 "--max_concurrent_streams, --max_batches_in_flight, --stalled_stream_timeout, "
+                 "--keepalive_time, --max_tables, --max_entries_per_table and --max_producers "
+                 "must be positive, --producer_ttl not negative\n");
     return 2;
   }
 

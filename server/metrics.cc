@@ -2,15 +2,17 @@
 
 #include <sys/stat.h>
 
-#include <exception>
+#include <sstream>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "prometheus/collectable.h"
 #include "prometheus/counter.h"
-#include "prometheus/exposer.h"
 #include "prometheus/histogram.h"
 #include "prometheus/registry.h"
+#include "prometheus/text_serializer.h"
 #include "server/web/http_listen.h"
+#include "server/web/http_server.h"
 
 namespace ccbeta {
 namespace {
@@ -43,6 +45,15 @@ class Snapshot final : public prometheus::Collectable {
     prometheus::MetricFamily streams{"ccbeta_update_streams", "Open Update streams",
                                      MetricType::Gauge, {}};
     streams.metric.emplace_back().gauge.value = static_cast<double>(open_streams_());
+    prometheus::MetricFamily producers{"ccbeta_producers",
+                                       "Producers the server remembers (for exactly once)",
+                                       MetricType::Gauge, {}};
+    producers.metric.emplace_back().gauge.value = static_cast<double>(registry_->producers());
+    prometheus::MetricFamily expired{"ccbeta_producers_expired_total",
+                                     "Producers forgotten after --producer_ttl idle",
+                                     MetricType::Counter, {}};
+    expired.metric.emplace_back().counter.value =
+        static_cast<double>(registry_->producers_expired());
     prometheus::MetricFamily bytes{"ccbeta_database_bytes",
                                    "Size of the database file and its write-ahead log",
                                    MetricType::Gauge, {}};
@@ -52,7 +63,7 @@ class Snapshot final : public prometheus::Collectable {
       if (::stat(f.c_str(), &st) == 0) size += static_cast<double>(st.st_size);
     }
     bytes.metric.emplace_back().gauge.value = size;
-    return {count, entries, updates, streams, bytes};
+    return {count, entries, updates, streams, producers, expired, bytes};
   }
 
  private:
@@ -70,21 +81,12 @@ prometheus::Histogram::BucketBoundaries Seconds() {
 
 absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
     const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
-    std::function<size_t()> open_streams) {
+    std::function<size_t()> open_streams, unsigned idle_timeout_seconds) {
   std::unique_ptr<ServerMetrics> m(new ServerMetrics());
   absl::StatusOr<std::vector<web::ListenAddress>> addresses = web::ParseListenList(listen);
   if (!addresses.ok()) {
     return absl::InvalidArgumentError(
         absl::StrCat("--metrics_listen: ", addresses.status().message()));
-  }
-  try {
-    // Four workers, each held by a slow client for at most 10 s: a scrape
-    // gets through unless four clients stall it at once (docs/SECURITY.md).
-    m->exposer_ = std::make_unique<prometheus::Exposer>(
-        web::CivetOptions(*addresses, /*threads=*/4, /*request_timeout_ms=*/10000));
-  } catch (const std::exception& e) {
-    return absl::UnavailableError(
-        absl::StrCat("cannot serve metrics on ", listen, ": ", e.what()));
   }
   m->metrics_ = std::make_shared<prometheus::Registry>();
   auto& batches = prometheus::BuildCounter()
@@ -115,22 +117,45 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
                                "to be durable")
                          .Register(*m->metrics_)
                          .Add({}, Seconds());
-  auto snapshot = std::make_shared<Snapshot>(registry, db_path, std::move(open_streams));
-  m->exposer_->RegisterCollectable(m->metrics_);
-  m->exposer_->RegisterCollectable(snapshot);
-  m->snapshot_ = snapshot;
+  m->snapshot_ = std::make_shared<Snapshot>(registry, db_path, std::move(open_streams));
+  // One scrape at a time is plenty; idle or half-sent connections cost no
+  // thread (http_server.h).
+  web::HttpServer::Options http;
+  http.threads = 1;
+  http.connection_limit = 256;
+  http.per_ip_limit = 32;
+  http.idle_timeout_seconds = idle_timeout_seconds;
+  const ServerMetrics* raw = m.get();
+  absl::StatusOr<std::unique_ptr<web::HttpServer>> server = web::HttpServer::Start(
+      *addresses,
+      [raw](const web::HttpRequest& r) -> web::HttpResponse {
+        if (r.path != "/metrics") return {404, "text/plain", "try /metrics\n"};
+        if (r.method != "GET" && r.method != "HEAD") return {405, "text/plain", "GET only\n"};
+        return {200, "text/plain; version=0.0.4; charset=utf-8", raw->Scrape()};
+      },
+      http);
+  if (!server.ok()) {
+    return absl::UnavailableError(
+        absl::StrCat("cannot serve metrics on ", listen, ": ", server.status().message()));
+  }
+  m->http_ = *std::move(server);
   return m;
+}
+
+std::string ServerMetrics::Scrape() const {
+  std::vector<prometheus::MetricFamily> families = metrics_->Collect();
+  std::vector<prometheus::MetricFamily> figures = snapshot_->Collect();
+  families.insert(families.end(), figures.begin(), figures.end());
+  std::ostringstream out;
+  prometheus::TextSerializer().Serialize(out, families);
+  return out.str();
 }
 
 ServerMetrics::~ServerMetrics() = default;
 
-void ServerMetrics::StopServing() { exposer_.reset(); }
+void ServerMetrics::StopServing() { http_.reset(); }
 
-int ServerMetrics::port() const {
-  if (exposer_ == nullptr) return 0;
-  const std::vector<int> ports = exposer_->GetListeningPorts();
-  return ports.empty() ? 0 : ports.front();
-}
+int ServerMetrics::port() const { return http_ == nullptr ? 0 : http_->port(); }
 
 void ServerMetrics::OnBatch(absl::Duration apply, int pairs,
                             service::EstimatorsService::BatchOutcome outcome) {

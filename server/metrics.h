@@ -2,6 +2,8 @@
 // (`--metrics_listen`), through Debian's prometheus-cpp:
 //   ccbeta_tables, ccbeta_table_entries{table}, ccbeta_table_updates_total{table}
 //   ccbeta_update_streams                    open Update streams
+//   ccbeta_producers                         producers remembered
+//   ccbeta_producers_expired_total           forgotten after --producer_ttl
 //   ccbeta_database_bytes                    the database file and its WAL
 //   ccbeta_batches_total{outcome}            applied, duplicate, rejected
 //   ccbeta_updates_total                     pairs in applied batches
@@ -10,7 +12,8 @@
 //   ccbeta_durable_lag_seconds               an upper bound on how long an update
 //                                            waited to be durable, per commit
 // Table figures are read from the registry when scraped; the rest are
-// counted as they happen.
+// counted as they happen. Served by `web::HttpServer` (the web view's
+// event-driven server): GET /metrics, anything else 404.
 
 #ifndef CCBETA_SERVER_METRICS_H_
 #define CCBETA_SERVER_METRICS_H_
@@ -26,21 +29,26 @@
 #include "server/store/group_committer.h"
 
 namespace prometheus {
+class Collectable;
 class Counter;
-class Exposer;
 class Histogram;
 class Registry;
 }  // namespace prometheus
+
+namespace ccbeta::web {
+class HttpServer;
+}  // namespace ccbeta::web
 
 namespace ccbeta {
 
 class ServerMetrics {
  public:
   // Serves on `listen` ("127.0.0.1:9464"). `registry` must outlive this;
-  // `open_streams` is asked at each scrape. Unavailable if it cannot bind.
+  // `open_streams` is asked at each scrape; a connection idle for
+  // `idle_timeout_seconds` is closed. Unavailable if it cannot bind.
   static absl::StatusOr<std::unique_ptr<ServerMetrics>> Start(
       const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
-      std::function<size_t()> open_streams);
+      std::function<size_t()> open_streams, unsigned idle_timeout_seconds = 10);
   ~ServerMetrics();
 
   // The hooks for the service and the committer.
@@ -54,9 +62,12 @@ class ServerMetrics {
 
  private:
   ServerMetrics() = default;
+  // The text of every metric now.
+  std::string Scrape() const;
+
   std::shared_ptr<prometheus::Registry> metrics_;
-  std::shared_ptr<void> snapshot_;  // the scrape-time collectable
-  std::unique_ptr<prometheus::Exposer> exposer_;
+  std::shared_ptr<prometheus::Collectable> snapshot_;  // the scrape-time figures
+  std::unique_ptr<web::HttpServer> http_;
   prometheus::Counter* applied_ = nullptr;
   prometheus::Counter* duplicate_ = nullptr;
   prometheus::Counter* rejected_ = nullptr;

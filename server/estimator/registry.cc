@@ -68,7 +68,30 @@ void EstimatorRegistry::NamedTable::MarkChunk(uint32_t chunk) {
   chunk_versions[chunk] = version;
 }
 
-EstimatorRegistry::EstimatorRegistry(const Limits& limits) : limits_(limits) {}
+namespace {
+
+// How often the cuts look for producers idle past `ttl`: often enough that
+// one outlives its TTL by at most an eighth of it (and a minute).
+absl::Duration ExpiryScanInterval(absl::Duration ttl) {
+  return std::min(ttl / 8, absl::Minutes(1));
+}
+
+int64_t NextScanNanos(absl::Time now, absl::Duration ttl) {
+  if (ttl == absl::InfiniteDuration()) return INT64_MAX;
+  return absl::ToUnixNanos(now + ExpiryScanInterval(ttl));
+}
+
+absl::Status TooManyProducers(size_t max) {
+  return absl::ResourceExhaustedError(
+      absl::StrCat("the server already knows ", max,
+                   " producers (--max_producers); idle ones are forgotten after --producer_ttl"));
+}
+
+}  // namespace
+
+EstimatorRegistry::EstimatorRegistry(const Limits& limits)
+    : limits_(limits),
+      next_expiry_scan_ns_(NextScanNanos(absl::Now(), limits.producer_ttl)) {}
 
 EstimatorRegistry::NamedTable* EstimatorRegistry::FindTable(absl::string_view name) const {
   auto it = tables_.find(name);
@@ -89,8 +112,10 @@ EstimatorRegistry::Producer* EstimatorRegistry::FindProducer(absl::string_view p
 EstimatorRegistry::Producer* EstimatorRegistry::FindOrAddProducer(absl::string_view producer) {
   if (Producer* p = FindProducer(producer)) return p;
   absl::MutexLock lock(&producers_mu_);
+  if (auto it = producers_.find(producer); it != producers_.end()) return it->second.get();
+  if (producers_.size() >= limits_.max_producers) return nullptr;
   std::unique_ptr<Producer>& slot = producers_[producer];
-  if (slot == nullptr) slot = std::make_unique<Producer>(std::string(producer));
+  slot = std::make_unique<Producer>(std::string(producer), absl::Now());
   return slot.get();
 }
 
@@ -99,6 +124,14 @@ void EstimatorRegistry::MarkProducerDirty(Producer* p) {
   p->in_dirty_list = true;
   absl::MutexLock lock(&dirty_producers_mu_);
   dirty_producers_.push_back(p);
+}
+
+void EstimatorRegistry::ReviveProducer(Producer* p) {
+  if (!p->expiring) return;
+  p->expiring = false;
+  // The expiring cut may delete its row: the next one writes it again.
+  MarkProducerDirty(p);
+  changed_.store(true, std::memory_order_relaxed);
 }
 
 TableInfo EstimatorRegistry::Info(const NamedTable& t) {
@@ -258,15 +291,62 @@ absl::StatusOr<TableInfo> EstimatorRegistry::ResetTable(absl::string_view name) 
 // --- Producers ---
 
 uint64_t EstimatorRegistry::LastApplied(absl::string_view producer) const {
-  Producer* p = FindProducer(producer);
-  if (p == nullptr) return 0;
-  absl::MutexLock lock(&p->mu);
-  return p->last_applied;
+  // Held while `p` is used: producers are erased under it exclusively.
+  absl::ReaderMutexLock lock(&producers_mu_);
+  auto it = producers_.find(producer);
+  if (it == producers_.end()) return 0;
+  absl::MutexLock producer_lock(&it->second->mu);
+  return it->second->last_applied;
 }
 
 uint64_t EstimatorRegistry::DurableSeq(absl::string_view producer) const {
+  absl::ReaderMutexLock lock(&producers_mu_);
+  auto it = producers_.find(producer);
+  return it == producers_.end() ? 0 : it->second->durable.load(std::memory_order_acquire);
+}
+
+absl::StatusOr<EstimatorRegistry::Session> EstimatorRegistry::OpenSession(
+    absl::string_view producer) {
+  if (absl::Status s = ValidateProducerId(producer); !s.ok()) return s;
+  PassCutGate();
+  absl::ReaderMutexLock cut_lock(&cut_mu_);
+  Producer* p = FindOrAddProducer(producer);
+  if (p == nullptr) return TooManyProducers(limits_.max_producers);
+  absl::MutexLock producer_lock(&p->mu);
+  ++p->sessions;
+  ReviveProducer(p);
+  return Session{p->last_applied, p->durable.load(std::memory_order_acquire)};
+}
+
+void EstimatorRegistry::CloseSession(absl::string_view producer) {
+  PassCutGate();
+  absl::ReaderMutexLock cut_lock(&cut_mu_);
   Producer* p = FindProducer(producer);
-  return p == nullptr ? 0 : p->durable.load(std::memory_order_acquire);
+  if (p == nullptr) return;
+  absl::MutexLock producer_lock(&p->mu);
+  if (p->sessions > 0) --p->sessions;
+}
+
+size_t EstimatorRegistry::producers() const {
+  absl::ReaderMutexLock lock(&producers_mu_);
+  return producers_.size();
+}
+
+void EstimatorRegistry::CollectExpiredProducers(Cut& cut) {
+  if (absl::ToUnixNanos(cut.time) < next_expiry_scan_ns_.load(std::memory_order_relaxed)) return;
+  next_expiry_scan_ns_.store(NextScanNanos(cut.time, limits_.producer_ttl),
+                             std::memory_order_relaxed);
+  const absl::Time idle_since = cut.time - limits_.producer_ttl;
+  absl::ReaderMutexLock lock(&producers_mu_);
+  for (const auto& [id, p] : producers_) {
+    absl::MutexLock producer_lock(&p->mu);
+    if (p->sessions > 0 || p->in_dirty_list || p->expiring || p->last_active > idle_since ||
+        p->durable.load(std::memory_order_relaxed) < p->last_applied) {
+      continue;
+    }
+    p->expiring = true;
+    cut.expired_producers.push_back(id);
+  }
 }
 
 // --- Updates ---
@@ -281,6 +361,7 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
   PassCutGate();
   absl::ReaderMutexLock cut_lock(&cut_mu_);
   Producer* p = FindOrAddProducer(producer);
+  if (p == nullptr) return TooManyProducers(limits_.max_producers);
   absl::MutexLock producer_lock(&p->mu);
   if (seq <= p->last_applied) return Disposition::kDuplicate;
   if (seq != p->last_applied + 1) {
@@ -307,6 +388,7 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
     t->totals_dirty = true;
   }
   p->last_applied = seq;
+  ReviveProducer(p);
   MarkProducerDirty(p);
   changed_.store(true, std::memory_order_relaxed);
   return Disposition::kApplied;
@@ -453,6 +535,7 @@ void EstimatorRegistry::Cut::Clear() {
   chunks.clear();
   table_totals.clear();
   producers.clear();
+  expired_producers.clear();
   used_blocks_ = 0;
   block_fill_ = 0;
 }
@@ -476,8 +559,9 @@ void EstimatorRegistry::Cut::Trim(size_t keep_entries) {
   if (blocks_.size() > keep) blocks_.resize(keep);
 }
 
-void EstimatorRegistry::TakeCut(Cut& cut) {
+void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now) {
   cut.Clear();
+  cut.time = now;
   std::vector<uint64_t> owed;  // ids of the tables whose chunks are still to copy
   {
     // The cut point: updates wait only while the cut claims its chunks.
@@ -522,7 +606,9 @@ void EstimatorRegistry::TakeCut(Cut& cut) {
       absl::MutexLock producer_lock(&p->mu);
       cut.producers.emplace_back(p->id, p->last_applied);
       p->in_dirty_list = false;
+      p->last_active = now;
     }
+    CollectExpiredProducers(cut);
   }
   // The copy, with updates running: a table's lock is held for a slice of
   // chunks at a time; an update copies the chunks it is about to change
@@ -570,17 +656,48 @@ void EstimatorRegistry::Uncut(const Cut& cut) {
   }
   for (const auto& [id, seq] : cut.producers) {
     Producer* p = FindProducer(id);
+    if (p == nullptr) continue;
     absl::MutexLock producer_lock(&p->mu);
     MarkProducerDirty(p);
+  }
+  // Their rows were not deleted: they may be chosen again by a later scan.
+  for (const std::string& id : cut.expired_producers) {
+    if (Producer* p = FindProducer(id)) {
+      absl::MutexLock producer_lock(&p->mu);
+      p->expiring = false;
+    }
   }
 }
 
 void EstimatorRegistry::MarkDurable(const Cut& cut) {
+  // Only this (the committer's) thread erases producers, so the pointers
+  // of this cut's producers stay valid here without the cut lock.
   for (const auto& [id, seq] : cut.producers) {
     Producer* p = FindProducer(id);
+    if (p == nullptr) continue;
     uint64_t current = p->durable.load(std::memory_order_relaxed);
     while (current < seq &&
            !p->durable.compare_exchange_weak(current, seq, std::memory_order_release)) {
+    }
+  }
+  if (cut.expired_producers.empty()) return;
+  // Their rows are gone for good: forget them, unless one came back since
+  // (a session or a batch revived it and its row is to be written again).
+  // Exclusive: no update or session holds a producer pointer meanwhile.
+  absl::MutexLock gate(&cut_gate_);
+  absl::WriterMutexLock lock(&cut_mu_);
+  absl::MutexLock producers_lock(&producers_mu_);
+  for (const std::string& id : cut.expired_producers) {
+    auto it = producers_.find(id);
+    if (it == producers_.end()) continue;
+    bool forget;
+    {
+      absl::MutexLock producer_lock(&it->second->mu);
+      forget = it->second->expiring && it->second->sessions == 0 && !it->second->in_dirty_list;
+    }
+    if (forget) {
+      producers_.erase(it);
+      producers_expired_.fetch_add(1, std::memory_order_relaxed);
     }
   }
 }
@@ -664,9 +781,16 @@ void EstimatorRegistry::LoadChunk(uint64_t table_id, uint32_t chunk,
   }
 }
 
-void EstimatorRegistry::LoadProducer(absl::string_view producer, uint64_t last_seq) {
-  Producer* p = FindOrAddProducer(producer);
-  absl::MutexLock lock(&p->mu);
+void EstimatorRegistry::LoadProducer(absl::string_view producer, uint64_t last_seq,
+                                     absl::Time last_active) {
+  // Every stored producer loads, past `max_producers` too.
+  // Unknown, or in the future (a clock set back): counted from now.
+  const absl::Time now = absl::Now();
+  if (last_active == absl::InfinitePast() || last_active > now) last_active = now;
+  absl::MutexLock lock(&producers_mu_);
+  std::unique_ptr<Producer>& p = producers_[producer];
+  if (p == nullptr) p = std::make_unique<Producer>(std::string(producer), last_active);
+  absl::MutexLock producer_lock(&p->mu);
   p->last_applied = last_seq;
   p->durable.store(last_seq, std::memory_order_release);
 }

@@ -16,9 +16,10 @@
 // applied. A cut therefore holds exactly the effects of the batches at or
 // below each producer's last_applied, across all tables at once.
 //
-// Thread-safe. Locks, in acquisition order: `cut_mu_` (shared by appliers and
-// readers, exclusive for cuts and table operations), a producer's `mu`, a
-// table's `mu`, `dirty_producers_mu_`. Appliers of different tables run in
+// Thread-safe. Locks, in acquisition order: `cut_gate_`, `cut_mu_` (shared by
+// appliers and readers, exclusive for cuts, table operations and forgetting
+// producers), `producers_mu_`, a producer's `mu`, a table's `mu`,
+// `dirty_producers_mu_`. Appliers of different tables run in
 // parallel; appliers of one table serialise on its `mu`.
 //
 // Example:
@@ -50,6 +51,8 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "absl/synchronization/mutex.h"
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
 #include "absl/types/span.h"
 #include "server/estimator/estimator_table.h"
 #include "server/estimator/table_config.h"
@@ -85,6 +88,13 @@ class EstimatorRegistry {
     uint64_t max_total_entries = uint64_t{1} << 28;
     // Dimensions of a new table's shape.
     size_t max_dimensions = 16;
+    // Producers known at once (about 200 bytes of memory each, and a row):
+    // a new producer past it is ResourceExhausted.
+    size_t max_producers = 1'000'000;
+    // A producer with no open session whose last batch was committed this
+    // long ago is forgotten (its row deleted): the exactly-once window.
+    // InfiniteDuration: never.
+    absl::Duration producer_ttl = absl::Hours(24 * 7);
   };
 
   enum class Disposition { kApplied, kDuplicate };
@@ -111,8 +121,13 @@ class EstimatorRegistry {
     std::vector<Chunk> chunks;
     std::vector<std::pair<uint64_t, uint64_t>> table_totals;  // (table id, total_updates)
     std::vector<std::pair<std::string, uint64_t>> producers;  // (producer id, last_applied)
+    // Producers idle past the TTL: their rows go; they are forgotten once
+    // this cut is durable (`MarkDurable`).
+    std::vector<std::string> expired_producers;
+    absl::Time time;  // when the cut was taken: the producers' last activity
     bool empty() const {
-      return ops.empty() && chunks.empty() && table_totals.empty() && producers.empty();
+      return ops.empty() && chunks.empty() && table_totals.empty() && producers.empty() &&
+             expired_producers.empty();
     }
     // Empties the cut; its copy's memory stays for the next.
     void Clear();
@@ -175,18 +190,38 @@ class EstimatorRegistry {
   absl::StatusOr<TableInfo> ResetTable(absl::string_view name) ABSL_LOCKS_EXCLUDED(cut_mu_);
 
   // --- Producers ---
+  //
+  // A producer is remembered while it has a session open and for
+  // `Limits::producer_ttl` after the cut that recorded its last batch; then
+  // the next cut deletes it, and once that cut is durable it is forgotten
+  // (its next session starts at last_applied 0). Only a producer whose
+  // every batch is durable expires.
 
   // 0 for a producer never seen.
   uint64_t LastApplied(absl::string_view producer) const ABSL_LOCKS_EXCLUDED(cut_mu_);
   // The highest seq of `producer` in a cut that `MarkDurable` was told of.
   uint64_t DurableSeq(absl::string_view producer) const ABSL_LOCKS_EXCLUDED(cut_mu_);
 
+  struct Session {
+    uint64_t last_applied = 0;
+    uint64_t durable = 0;
+  };
+  // A session of `producer` opens: it is pinned (never expires) until the
+  // matching `CloseSession`. InvalidArgument for a bad id,
+  // ResourceExhausted for a new producer past `max_producers`.
+  absl::StatusOr<Session> OpenSession(absl::string_view producer) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  void CloseSession(absl::string_view producer) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Producers known now, and forgotten since the start.
+  size_t producers() const ABSL_LOCKS_EXCLUDED(producers_mu_);
+  uint64_t producers_expired() const { return producers_expired_.load(); }
+
   // --- Updates ---
 
   // Applies one batch (see the file comment for the sequence rules) and
   // fills `outputs` (sized like `keys`, or all empty). Errors, each leaving
   // everything unchanged: InvalidArgument (bad producer id, seq 0, lengths,
-  // non-finite value), OutOfRange (gap, key), NotFound (table).
+  // non-finite value), OutOfRange (gap, key), NotFound (table),
+  // ResourceExhausted (a new producer past `max_producers`).
   absl::StatusOr<Disposition> ApplyBatch(absl::string_view producer, uint64_t seq,
                                          absl::string_view table, absl::Span<const uint64_t> keys,
                                          absl::Span<const double> values,
@@ -221,16 +256,23 @@ class EstimatorRegistry {
 
   // --- Commits ---
 
-  // Moves everything changed since the last cut into `cut` (cleared first).
-  void TakeCut(Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Moves everything changed since the last cut into `cut` (cleared first),
+  // and, every `producer_ttl` / 8 (at most a minute), the producers idle
+  // past the TTL. `now` is the cut's time.
+  void TakeCut(Cut& cut, absl::Time now = absl::Now()) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // The commit of `cut` failed: everything in it counts as changed again, so
   // the next cut carries it (with the entries' then current state).
   void Uncut(const Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
-  // The commit of `cut` succeeded: its producers' seqs are durable.
+  // The commit of `cut` succeeded: its producers' seqs are durable, and
+  // its expired producers are forgotten (unless one came back since).
   void MarkDurable(const Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
-  // Whether anything changed since the last cut (a hint: a change racing
-  // with the call may be missed, and is seen by the next one).
-  bool HasChanges() const { return changed_.load(std::memory_order_relaxed); }
+  // Whether anything changed since the last cut, or producers are due to
+  // be checked for expiry (a hint: a change racing with the call may be
+  // missed, and is seen by the next one).
+  bool HasChanges() const {
+    return changed_.load(std::memory_order_relaxed) ||
+           absl::GetCurrentTimeNanos() >= next_expiry_scan_ns_.load(std::memory_order_relaxed);
+  }
   // Number of the last cut taken (0 before the first).
   uint64_t cuts_taken() const ABSL_LOCKS_EXCLUDED(cut_mu_);
 
@@ -255,17 +297,25 @@ class EstimatorRegistry {
   // stored); one of a table that does not exist is skipped.
   void LoadChunk(uint64_t table_id, uint32_t chunk, absl::Span<const EntryState> states)
       ABSL_LOCKS_EXCLUDED(cut_mu_);
-  void LoadProducer(absl::string_view producer, uint64_t last_seq) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // `last_active`: when its last batch was committed (InfinitePast if
+  // unknown: counted from the load).
+  void LoadProducer(absl::string_view producer, uint64_t last_seq, absl::Time last_active)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
   // Table ids continue after this (the largest id ever used).
   void LoadNextTableId(uint64_t next_id) ABSL_LOCKS_EXCLUDED(cut_mu_);
 
  private:
   struct Producer {
-    explicit Producer(std::string id) : id(std::move(id)) {}
+    Producer(std::string id, absl::Time active) : id(std::move(id)), last_active(active) {}
     const std::string id;
     absl::Mutex mu;
     uint64_t last_applied ABSL_GUARDED_BY(mu) = 0;
     bool in_dirty_list ABSL_GUARDED_BY(mu) = false;
+    int sessions ABSL_GUARDED_BY(mu) = 0;
+    // In a cut's expired_producers, not yet durable: forgotten by
+    // MarkDurable unless a session or batch clears it first.
+    bool expiring ABSL_GUARDED_BY(mu) = false;
+    absl::Time last_active ABSL_GUARDED_BY(mu);  // set by the cuts that record it
     std::atomic<uint64_t> durable{0};
   };
 
@@ -308,9 +358,17 @@ class EstimatorRegistry {
 
   NamedTable* FindTable(absl::string_view name) const ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
   NamedTable* FindTableById(uint64_t id) const ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
+  // The pointers stay valid while `cut_mu_` is held (shared is enough):
+  // producers are erased only under it exclusively.
   Producer* FindProducer(absl::string_view producer) const ABSL_LOCKS_EXCLUDED(producers_mu_);
+  // Nullptr past `max_producers`.
   Producer* FindOrAddProducer(absl::string_view producer) ABSL_LOCKS_EXCLUDED(producers_mu_);
   void MarkProducerDirty(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
+  // A producer in use again: no longer expiring (its row is written again).
+  void ReviveProducer(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
+  // Under the exclusive cut lock: puts producers idle past the TTL in
+  // `cut.expired_producers`.
+  void CollectExpiredProducers(Cut& cut) ABSL_EXCLUSIVE_LOCKS_REQUIRED(cut_mu_);
   static TableInfo Info(const NamedTable& t) ABSL_SHARED_LOCKS_REQUIRED(t.mu);
   // Adds a loaded table; DataLoss when its name or id is taken.
   absl::Status AddLoaded(std::unique_ptr<NamedTable> table) ABSL_LOCKS_EXCLUDED(cut_mu_);
@@ -342,6 +400,10 @@ class EstimatorRegistry {
 
   absl::Mutex dirty_producers_mu_;
   std::vector<Producer*> dirty_producers_ ABSL_GUARDED_BY(dirty_producers_mu_);
+
+  // When the next cut looks for expired producers (never without a TTL).
+  std::atomic<int64_t> next_expiry_scan_ns_;
+  std::atomic<uint64_t> producers_expired_{0};
 };
 
 }  // namespace ccbeta

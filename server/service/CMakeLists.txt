@@ -16,6 +16,7 @@ ccbeta_warnings(ccbeta_access)
 add_library(ccbeta_service
   status_convert.cc
   estimators_service.cc
+  health_service.cc
 )
 target_include_directories(ccbeta_service PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_service PUBLIC ccbeta_proto_convert ccbeta_store ccbeta_access

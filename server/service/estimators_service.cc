@@ -30,20 +30,6 @@ grpc::Status Unavailable(absl::string_view why) {
 // and the other fields.
 size_t ReplyBound(int n) { return 34 * static_cast<size_t>(n) + 128; }
 
-// A stream refused before it started: finished at once.
-template <class Response>
-class RefusedWriter final : public grpc::ServerWriteReactor<Response> {
- public:
-  explicit RefusedWriter(const absl::Status& why) { this->Finish(ToGrpcStatus(why)); }
-  void OnDone() override { delete this; }
-};
-template <class Request, class Response>
-class RefusedBidi final : public grpc::ServerBidiReactor<Request, Response> {
- public:
-  explicit RefusedBidi(const absl::Status& why) { this->Finish(ToGrpcStatus(why)); }
-  void OnDone() override { delete this; }
-};
-
 }  // namespace
 
 // One of the service's max_streams slots, held by a stream's reactor for its
@@ -179,25 +165,28 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       }
     }
     const v1::OpenSession& open = request_.open();
-    if (absl::Status s = ValidateProducerId(open.producer_id()); !s.ok()) {
-      absl::MutexLock lock(&mu_);
-      FailLocked(ToGrpcStatus(s));
-      return;
-    }
     if (service_->shutting_down_.load()) {
       absl::MutexLock lock(&mu_);
       FailLocked(Unavailable("the server is shutting down"));
       return;
     }
     // Register first, then read the sequence numbers, so no durability news
-    // falls between the two.
+    // falls between the two. The registry's session pins the producer (it
+    // does not expire while this stream is open) and checks its id.
     service_->RegisterSession(open.producer_id(), this);
+    absl::StatusOr<EstimatorRegistry::Session> session =
+        service_->registry_->OpenSession(open.producer_id());
+    if (!session.ok()) service_->UnregisterSession(open.producer_id(), this);
     absl::MutexLock lock(&mu_);
+    if (!session.ok()) {
+      FailLocked(ToGrpcStatus(session.status()));
+      return;
+    }
     producer_ = open.producer_id();
     ack_when_durable_ = open.ack_when_durable();
-    durable_ = std::max(durable_, service_->registry_->DurableSeq(producer_));
+    durable_ = std::max(durable_, session->durable);
     auto response = std::make_unique<v1::UpdateResponse>();
-    response->mutable_opened()->set_last_applied_seq(service_->registry_->LastApplied(producer_));
+    response->mutable_opened()->set_last_applied_seq(session->last_applied);
     EnqueueLocked(std::move(response), 0);
     ContinueReadingLocked();
     PumpLocked();
@@ -312,7 +301,10 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       absl::MutexLock lock(&mu_);
       producer = producer_;
     }
-    if (!producer.empty()) service_->UnregisterSession(producer, this);
+    if (!producer.empty()) {
+      service_->UnregisterSession(producer, this);
+      service_->registry_->CloseSession(producer);
+    }
     {
       absl::MutexLock lock(&mu_);
       auto unpinned = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return pins_ == 0; };

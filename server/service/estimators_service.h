@@ -82,6 +82,12 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
 
   // Update streams open now.
   size_t open_sessions() const ABSL_LOCKS_EXCLUDED(sessions_mu_);
+
+  // Takes one of the max_streams slots: false if none is left, or, for a
+  // reader (Scan, Watch, health Watch), if readers hold `ReaderStreams()`
+  // already. Every successful call is paired with ReleaseStream(reader).
+  bool AcquireStream(bool reader);
+  void ReleaseStream(bool reader);
   // Streams of every kind open now.
   size_t open_streams() const { return streams_.load(); }
 
@@ -143,11 +149,6 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   void RemoveWatcher(WatchReactor* w, uint64_t entries) ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void TickWatchers() ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void CancelStalledSessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
-  // Takes one of the max_streams slots: false if none is left, or, for a
-  // reader (Scan, Watch), if readers hold `ReaderStreams()` already. Every
-  // successful call is paired with ReleaseStream(reader).
-  bool AcquireStream(bool reader);
-  void ReleaseStream(bool reader);
   size_t ReaderStreams() const { return std::max<size_t>(1, options_.max_streams / 2); }
   absl::Status TooManyStreams(bool reader) const;
   // The caller's grant for `rpc` on `table` (nullopt: the role only):

@@ -45,6 +45,11 @@ CREATE TABLE producers(producer_id TEXT PRIMARY KEY, last_seq INTEGER NOT NULL) 
 // reducing, as "name=value;..." with every value printed to round-trip.
 constexpr const char* kSchemaV2 = "ALTER TABLE tables ADD COLUMN params TEXT;";
 
+// Version 3: when each producer's last batch was committed (Unix seconds;
+// NULL in rows older than the column: counted from the load), for the
+// producers' expiry.
+constexpr const char* kSchemaV3 = "ALTER TABLE producers ADD COLUMN last_active INTEGER;";
+
 std::string FormatParams(const NamedParams& params) {
   return absl::StrJoin(params, ";", [](std::string* out, const auto& p) {
     absl::StrAppend(out, p.first, "=", absl::StrFormat("%.17g", p.second));
@@ -228,6 +233,12 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
     CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA user_version=2"));
     CCBETA_RETURN_IF_ERROR(tx.Commit());
   }
+  if (version < 3) {
+    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db));
+    CCBETA_RETURN_IF_ERROR(db->Exec(kSchemaV3));
+    CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA user_version=3"));
+    CCBETA_RETURN_IF_ERROR(tx.Commit());
+  }
 
   std::unique_ptr<EstimatorStore> store(new EstimatorStore(std::move(lock), std::move(db)));
   CCBETA_RETURN_IF_ERROR(store->Prepare());
@@ -257,8 +268,11 @@ absl::Status EstimatorStore::Prepare() {
                                  "ON CONFLICT(key) DO UPDATE SET data = excluded.data"));
   CCBETA_RETURN_IF_ERROR(prepare(set_totals_, "UPDATE tables SET total_updates = ? WHERE id = ?"));
   CCBETA_RETURN_IF_ERROR(prepare(put_producer_,
-                                 "INSERT INTO producers(producer_id, last_seq) VALUES(?, ?) "
-                                 "ON CONFLICT(producer_id) DO UPDATE SET last_seq = excluded.last_seq"));
+                                 "INSERT INTO producers(producer_id, last_seq, last_active) "
+                                 "VALUES(?, ?, ?) ON CONFLICT(producer_id) DO UPDATE SET "
+                                 "last_seq = excluded.last_seq, last_active = excluded.last_active"));
+  CCBETA_RETURN_IF_ERROR(
+      prepare(delete_producer_, "DELETE FROM producers WHERE producer_id = ?"));
   return absl::OkStatus();
 }
 
@@ -308,11 +322,13 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
     }
   }
   CCBETA_ASSIGN_OR_RETURN(Statement producers,
-                          db_->Prepare("SELECT producer_id, last_seq FROM producers"));
+                          db_->Prepare("SELECT producer_id, last_seq, last_active FROM producers"));
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool row, producers.Step());
     if (!row) break;
-    registry.LoadProducer(producers.ColumnText(0), static_cast<uint64_t>(producers.ColumnInt(1)));
+    registry.LoadProducer(producers.ColumnText(0), static_cast<uint64_t>(producers.ColumnInt(1)),
+                          producers.ColumnIsNull(2) ? absl::InfinitePast()
+                                                    : absl::FromUnixSeconds(producers.ColumnInt(2)));
   }
   return absl::OkStatus();
 }
@@ -370,10 +386,19 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
     CCBETA_RETURN_IF_ERROR(set_totals_->BindInt(1, static_cast<int64_t>(id)));
     CCBETA_RETURN_IF_ERROR(set_totals_->Run());
   }
+  // Deletes first: a producer is never in both lists of one cut, but one
+  // forgotten and back is written by a later cut.
+  for (const std::string& producer : cut.expired_producers) {
+    delete_producer_->Reset();
+    CCBETA_RETURN_IF_ERROR(delete_producer_->BindText(0, producer));
+    CCBETA_RETURN_IF_ERROR(delete_producer_->Run());
+  }
+  const int64_t active = absl::ToUnixSeconds(cut.time);
   for (const auto& [producer, seq] : cut.producers) {
     put_producer_->Reset();
     CCBETA_RETURN_IF_ERROR(put_producer_->BindText(0, producer));
     CCBETA_RETURN_IF_ERROR(put_producer_->BindInt(1, static_cast<int64_t>(seq)));
+    CCBETA_RETURN_IF_ERROR(put_producer_->BindInt(2, active));
     CCBETA_RETURN_IF_ERROR(put_producer_->Run());
   }
   return tx.Commit();

@@ -18,7 +18,10 @@
 //          754 binary64), count (uint64), rule_state[0..2] (binary64), all
 //          little-endian, so doubles round-trip bit for bit. A chunk that is
 //          absent holds initial entries (a reset deletes a table's chunks).
-//   producers(producer_id TEXT PRIMARY KEY, last_seq INTEGER)
+//   producers(producer_id TEXT PRIMARY KEY, last_seq INTEGER,
+//             last_active INTEGER)  Unix seconds of the commit that recorded
+//             last_seq (NULL before schema version 3); rows of producers
+//             idle past the TTL are deleted.
 //
 // Opening refuses, with FailedPrecondition naming the file and never writing
 // to it: a file that is not SQLite, a database that fails
@@ -44,7 +47,7 @@
 
 namespace ccbeta::store {
 
-inline constexpr int kSchemaVersion = 2;
+inline constexpr int kSchemaVersion = 3;
 
 class EstimatorStore {
  public:
@@ -88,7 +91,7 @@ class EstimatorStore {
   std::unique_ptr<Database> db_;
   // Prepared once, reused by every commit.
   std::optional<Statement> insert_table_, delete_table_, delete_chunks_, reset_totals_,
-      put_chunk_, set_totals_, put_producer_;
+      put_chunk_, set_totals_, put_producer_, delete_producer_;
 };
 
 }  // namespace ccbeta::store

@@ -9,7 +9,6 @@
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
 
@@ -56,8 +55,14 @@ bool NameAllowed(const std::string& host, absl::Span<const std::string> allowed)
 }  // namespace
 
 bool ListenAddress::loopback() const {
-  return host == "localhost" || (IsIpv4(host) && absl::StartsWith(host, "127.")) ||
-         host == "[::1]";
+  if (host == "localhost" || (IsIpv4(host) && absl::StartsWith(host, "127."))) return true;
+  in6_addr a;
+  if (host.size() < 2 || host.front() != '[' || host.back() != ']' ||
+      inet_pton(AF_INET6, host.substr(1, host.size() - 2).c_str(), &a) != 1) {
+    return false;
+  }
+  // ::1, or 127.x.y.z mapped into IPv6 (::ffff:127.0.0.1).
+  return IN6_IS_ADDR_LOOPBACK(&a) || (IN6_IS_ADDR_V4MAPPED(&a) && a.s6_addr[12] == 127);
 }
 
 std::string ListenAddress::ToString() const { return absl::StrCat(host, ":", port); }
@@ -90,26 +95,6 @@ absl::StatusOr<std::vector<ListenAddress>> ParseListenList(absl::string_view lis
     out.push_back(std::move(a));
   }
   return out;
-}
-
-std::vector<std::string> CivetOptions(absl::Span<const ListenAddress> addresses, int threads,
-                                      int request_timeout_ms) {
-  std::vector<std::string> ports;
-  for (const ListenAddress& a : addresses) ports.push_back(a.ToString());
-  return {"listening_ports",
-          absl::StrJoin(ports, ","),
-          "num_threads",
-          absl::StrCat(threads),
-          "request_timeout_ms",
-          absl::StrCat(request_timeout_ms),
-          "keep_alive_timeout_ms",
-          "5000",
-          "enable_keep_alive",
-          "yes",
-          "max_request_size",
-          "16384",
-          "linger_timeout_ms",
-          "0"};
 }
 
 bool HostAllowed(absl::string_view host_header, absl::Span<const std::string> allowed_hosts) {

@@ -1,11 +1,11 @@
 // What ccbetad's two HTTP servers (the web view, `--http_listen`, and the
-// Prometheus metrics, `--metrics_listen`, both civetweb) share: how a listen
-// flag is read, which addresses count as loopback, the civetweb options that
-// bound slow clients, and the `Host`/`Origin` policy against DNS rebinding.
+// Prometheus metrics, `--metrics_listen`, both `HttpServer`) share: how a
+// listen flag is read, which addresses count as loopback, and the
+// `Host`/`Origin` policy against DNS rebinding.
 //
 //   absl::StatusOr<std::vector<ListenAddress>> a = ParseListenList("8080,[::1]:8081");
 //   // {127.0.0.1:8080, [::1]:8081}: a bare port means 127.0.0.1, never every
-//   // interface (civetweb's meaning).
+//   // interface.
 //
 // Plain functions; thread-safe.
 
@@ -25,22 +25,14 @@ struct ListenAddress {
   std::string host;  // "127.0.0.1", "0.0.0.0", "[::1]", "localhost", ...
   int port = 0;      // 0: any free port
   bool loopback() const;
-  std::string ToString() const;  // "host:port", as civetweb takes it
+  std::string ToString() const;  // "host:port"
 };
 
 // A comma-separated list of `host:port` or bare `port` (meaning 127.0.0.1).
 // InvalidArgument for an empty item, a port that is not a number in
-// [0, 65535], or civetweb's own suffixes ("8080s", "8080r"): this flag binds
-// plain HTTP only.
+// [0, 65535], or suffixes such as civetweb's ("8080s", "8080r"): this flag
+// binds plain HTTP only.
 absl::StatusOr<std::vector<ListenAddress>> ParseListenList(absl::string_view list);
-
-// The civetweb options for serving `addresses` with `threads` workers: a
-// request's headers must arrive within `request_timeout_ms`, an idle
-// keep-alive connection is closed after 5 s, and requests are limited to
-// 16 KiB. (Each slow client holds a worker until its timeout: see
-// docs/SECURITY.md for what that bounds.)
-std::vector<std::string> CivetOptions(absl::Span<const ListenAddress> addresses, int threads,
-                                      int request_timeout_ms);
 
 // Whether a request's `Host` header (empty: absent) names this server in a
 // way DNS rebinding cannot forge: an IP literal, `localhost`, or one of

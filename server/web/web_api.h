@@ -23,6 +23,7 @@
 #include "absl/strings/string_view.h"
 #include "server/estimator/registry.h"
 #include "server/service/access.h"
+#include "server/web/http_server.h"
 
 namespace ccbeta::web {
 
@@ -33,11 +34,7 @@ struct Request {
   std::string authorization;  // the Authorization header, empty if absent
 };
 
-struct Response {
-  int status = 200;
-  std::string content_type = "application/json";
-  std::string body;
-};
+using Response = HttpResponse;  // status, content type, body
 
 class WebApi {
  public:

@@ -1,5 +1,6 @@
-// The web view's HTTP server (civetweb, Debian's libcivetweb): the JSON API
-// of web_api.h under /api/. Read-only; loopback unless told otherwise.
+// The web view's HTTP server (`HttpServer`, libmicrohttpd): the JSON API of
+// web_api.h under /api/ and the page's assets. Read-only; loopback unless
+// told otherwise; `Host` and `Origin` checked against DNS rebinding.
 //
 //   absl::StatusOr<std::unique_ptr<WebServer>> web =
 //       WebServer::Start("127.0.0.1:0", &api, {});
@@ -13,9 +14,8 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "server/web/http_server.h"
 #include "server/web/web_api.h"
-
-class CivetServer;
 
 namespace ccbeta::web {
 
@@ -25,10 +25,8 @@ class WebServer {
     // Host names (beside IP literals and localhost) that requests may name
     // in `Host` and `Origin`; "*" allows any (http_listen.h).
     std::vector<std::string> allowed_hosts;
-    // Workers: each serves one connection at a time; a slow client holds
-    // one for at most `request_timeout_ms`.
-    int threads = 16;
-    int request_timeout_ms = 10000;
+    // Threads, connection caps and timeouts (http_server.h).
+    HttpServer::Options http;
   };
 
   // Serves `api` on `listen` (a list for `ParseListenList`, port 0 for
@@ -39,14 +37,11 @@ class WebServer {
                                                           const Options& options);
   ~WebServer();  // stops serving; waits for requests in progress
 
-  int port() const { return port_; }
+  int port() const { return server_->port(); }
 
  private:
-  class Handler;
-  WebServer() = default;
-  std::unique_ptr<Handler> handler_;
-  std::unique_ptr<CivetServer> server_;
-  int port_ = 0;
+  explicit WebServer(std::unique_ptr<HttpServer> server) : server_(std::move(server)) {}
+  std::unique_ptr<HttpServer> server_;
 };
 
 }  // namespace ccbeta::web

@@ -367,7 +367,8 @@ TEST_F(CliTest, InspectReadsADatabaseFileTheDaemonWroteWithoutTouchingIt) {
   ASSERT_TRUE(daemon.Start());
   ASSERT_TRUE(daemon.WaitServing(target, absl::Seconds(30)));
   ASSERT_EQ(Ccbeta("create seen --shape 50x2", target).exit, 0);
-  ASSERT_EQ(Ccbeta("observe seen 10,1 0.5 0.7 0.2", target).exit, 0);
+  const Outcome observed = Ccbeta("observe seen 10,1 0.5 0.7 0.2", target);
+  ASSERT_EQ(observed.exit, 0) << observed.err;
   const std::string live = Ccbeta("dump seen --format csv", target).out;
   const std::string live_get = Ccbeta("get seen 21 --format json", target).out;
   ASSERT_EQ(daemon.Stop(), 0);

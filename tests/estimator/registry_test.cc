@@ -311,7 +311,7 @@ TEST(RegistryTest, LoadRestoresTablesChunksAndProducers) {
   r.LoadChunk(7, 1, chunk);
   r.LoadChunk(8, 1, chunk);  // no such table: skipped
   EXPECT_EQ(r.GetTable("q")->damage, "");
-  r.LoadProducer("p", 11);
+  r.LoadProducer("p", 11, absl::InfinitePast());
   EXPECT_EQ(r.LastApplied("p"), 11u);
   EXPECT_EQ(r.DurableSeq("p"), 11u);
   EXPECT_EQ(r.Lookup("q", std::vector<uint64_t>{67})->at(0).estimate, 2.5);
@@ -471,6 +471,142 @@ TEST(RegistryTest, CutsAreConsistentWhileUpdatesRunDuringTheirCopy) {
   stop = true;
   producer.join();
   EXPECT_GE(checked, 20);
+}
+
+// --- producers' expiry (issue 17: every producer id was kept for ever) ---
+
+absl::Status Apply(EstimatorRegistry& r, const std::string& producer, uint64_t seq) {
+  absl::StatusOr<EstimatorRegistry::Disposition> d =
+      r.ApplyBatch(producer, seq, "q", std::vector<uint64_t>{1}, std::vector<double>{1.0}, {});
+  if (!d.ok()) return d.status();
+  return *d == EstimatorRegistry::Disposition::kApplied ? absl::OkStatus()
+                                                        : absl::AlreadyExistsError("duplicate");
+}
+
+EstimatorRegistry::Limits WithTtl(absl::Duration ttl, size_t max_producers = 1000) {
+  EstimatorRegistry::Limits limits;
+  limits.producer_ttl = ttl;
+  limits.max_producers = max_producers;
+  return limits;
+}
+
+TEST(RegistryTest, AProducerIdlePastItsTtlIsForgottenOnceItsDeleteIsDurable) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1)));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "p", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  ASSERT_EQ(cut.producers.size(), 1u);
+  r.MarkDurable(cut);
+  r.TakeCut(cut, t0 + absl::Minutes(30));  // idle, but within the TTL
+  EXPECT_TRUE(cut.expired_producers.empty());
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  ASSERT_EQ(cut.expired_producers, std::vector<std::string>{"p"});
+  EXPECT_FALSE(cut.empty()) << "a cut with only a delete is still written";
+  // Until its delete is durable it is remembered: a failed commit keeps it.
+  EXPECT_EQ(r.LastApplied("p"), 1u);
+  r.Uncut(cut);
+  EXPECT_EQ(r.producers(), 1u);
+  r.TakeCut(cut, t0 + absl::Hours(3));
+  ASSERT_EQ(cut.expired_producers, std::vector<std::string>{"p"});
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers(), 0u);
+  EXPECT_EQ(r.producers_expired(), 1u);
+  EXPECT_EQ(r.LastApplied("p"), 0u);
+  EXPECT_EQ(r.DurableSeq("p"), 0u);
+  // The same id starts again from seq 1.
+  EXPECT_TRUE(Apply(r, "p", 1).ok());
+}
+
+TEST(RegistryTest, OpenSessionsAndBatchesNotYetDurableKeepAProducer) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1)));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  absl::StatusOr<EstimatorRegistry::Session> session = r.OpenSession("pinned");
+  ASSERT_TRUE(session.ok());
+  EXPECT_EQ(session->last_applied, 0u);
+  ASSERT_TRUE(Apply(r, "pinned", 1).ok());
+  ASSERT_TRUE(Apply(r, "unsaved", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  // Only "pinned"'s cut is durable; "unsaved"'s commit failed and, not
+  // being retried here, leaves its batch not durable.
+  EstimatorRegistry::Cut pinned_only;
+  pinned_only.producers = {{"pinned", 1}};
+  r.MarkDurable(pinned_only);
+  EXPECT_EQ(r.DurableSeq("unsaved"), 0u);
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  EXPECT_TRUE(cut.expired_producers.empty()) << cut.expired_producers[0];
+  r.CloseSession("pinned");
+  r.TakeCut(cut, t0 + absl::Hours(3));
+  EXPECT_EQ(cut.expired_producers, std::vector<std::string>{"pinned"});
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.LastApplied("pinned"), 0u);
+  EXPECT_EQ(r.LastApplied("unsaved"), 1u);
+}
+
+TEST(RegistryTest, AProducerBackBeforeItsDeleteIsDurableIsKeptAndWrittenAgain) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1)));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "a", 1).ok());
+  ASSERT_TRUE(Apply(r, "b", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  r.MarkDurable(cut);
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  ASSERT_EQ(cut.expired_producers.size(), 2u);
+  // Between the cut and its commit: "a" opens a session, "b" sends a batch.
+  absl::StatusOr<EstimatorRegistry::Session> a = r.OpenSession("a");
+  ASSERT_TRUE(a.ok());
+  EXPECT_EQ(a->last_applied, 1u);
+  EXPECT_EQ(a->durable, 1u);
+  ASSERT_TRUE(Apply(r, "b", 2).ok());
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers_expired(), 0u);
+  EXPECT_EQ(r.LastApplied("a"), 1u);
+  EXPECT_EQ(r.LastApplied("b"), 2u);
+  // Their rows were deleted with that cut: the next one writes both again.
+  r.TakeCut(cut, t0 + absl::Hours(2) + absl::Seconds(1));
+  std::map<std::string, uint64_t> written(cut.producers.begin(), cut.producers.end());
+  EXPECT_EQ(written, (std::map<std::string, uint64_t>{{"a", 1}, {"b", 2}}));
+  EXPECT_TRUE(cut.expired_producers.empty());
+}
+
+TEST(RegistryTest, NewProducersPastTheCapAreRefusedUntilOthersExpire) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1), /*max_producers=*/2));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "one", 1).ok());
+  ASSERT_TRUE(r.OpenSession("two").ok());
+  EXPECT_EQ(Apply(r, "three", 1).code(), absl::StatusCode::kResourceExhausted);
+  absl::StatusOr<EstimatorRegistry::Session> refused = r.OpenSession("three");
+  ASSERT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_NE(refused.status().message().find("--max_producers"), absl::string_view::npos);
+  EXPECT_TRUE(Apply(r, "one", 2).ok()) << "known producers go on";
+  // Loading ignores the cap: every stored producer comes back.
+  r.LoadProducer("stored", 5, absl::InfinitePast());
+  EXPECT_EQ(r.producers(), 3u);
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  r.MarkDurable(cut);
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers(), 1u);  // "two" has its session
+  EXPECT_TRUE(Apply(r, "three", 1).ok());
+}
+
+TEST(RegistryTest, WithoutATtlProducersAreKeptForEver) {
+  EstimatorRegistry r(WithTtl(absl::InfiniteDuration()));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  ASSERT_TRUE(Apply(r, "p", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, absl::Now());
+  r.MarkDurable(cut);
+  r.TakeCut(cut, absl::Now() + absl::Hours(24 * 365 * 100));
+  EXPECT_TRUE(cut.expired_producers.empty());
+  EXPECT_FALSE(r.HasChanges());
 }
 
 }  // namespace

@@ -14,9 +14,11 @@
 #include <fstream>
 #include <functional>
 #include <limits>
+#include <thread>
 
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
+#include "grpc/health/v1/health.grpc.pb.h"
 #include "google/protobuf/unknown_field_set.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
@@ -473,6 +475,95 @@ TEST_F(BadInputTest, ReadStreamsHoldAtMostHalfTheSlots) {
     }
     watch->Finish().IgnoreError();
   }
+}
+
+// Issue 17, finding 10: gRPC's default health service took any number of
+// Watch streams, uncounted (5,000 unauthenticated ones were accepted). Now
+// each holds a reader slot, and at most 1/16 of --max_streams run at once.
+TEST_F(BadInputTest, HealthWatchesAreCountedAndBounded) {
+  using grpc::health::v1::HealthCheckRequest;
+  using grpc::health::v1::HealthCheckResponse;
+  options_.max_streams = 32;  // 16 reader slots, 2 health Watches
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  auto health = grpc::health::v1::Health::NewStub(channel_);
+  struct Watcher {
+    grpc::ClientContext context;
+    std::unique_ptr<grpc::ClientReaderInterface<HealthCheckResponse>> reader;
+  };
+  auto watch = [&](const std::string& service, HealthCheckResponse* first) {
+    auto w = std::make_unique<Watcher>();
+    w->context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+    HealthCheckRequest request;
+    request.set_service(service);
+    w->reader = health->Watch(&w->context, request);
+    EXPECT_TRUE(w->reader->Read(first));
+    return w;
+  };
+  HealthCheckResponse first;
+  std::vector<std::unique_ptr<Watcher>> held;
+  held.push_back(watch("", &first));
+  EXPECT_EQ(first.status(), HealthCheckResponse::SERVING);
+  held.push_back(watch("no.such.Service", &first));
+  EXPECT_EQ(first.status(), HealthCheckResponse::SERVICE_UNKNOWN);
+  {
+    Watcher third;
+    third.reader = health->Watch(&third.context, HealthCheckRequest());
+    HealthCheckResponse none;
+    EXPECT_FALSE(third.reader->Read(&none));
+    const grpc::Status refused = third.reader->Finish();
+    EXPECT_EQ(refused.error_code(), Code::RESOURCE_EXHAUSTED) << refused.error_message();
+  }
+  // Check answers all the same, and knows the service by name.
+  for (const std::string service : {"", "ccbeta.v1.Estimators"}) {
+    grpc::ClientContext context;
+    HealthCheckRequest request;
+    request.set_service(service);
+    HealthCheckResponse response;
+    ASSERT_TRUE(health->Check(&context, request, &response).ok());
+    EXPECT_EQ(response.status(), HealthCheckResponse::SERVING);
+  }
+  {
+    grpc::ClientContext context;
+    HealthCheckRequest request;
+    request.set_service("no.such.Service");
+    HealthCheckResponse response;
+    EXPECT_EQ(health->Check(&context, request, &response).error_code(), Code::NOT_FOUND);
+  }
+  // The two health Watches hold reader slots: 14 data Watches fit, not 15.
+  std::vector<std::unique_ptr<grpc::ClientContext>> contexts;
+  std::vector<std::unique_ptr<grpc::ClientReaderInterface<v1::WatchResponse>>> watches;
+  v1::WatchRequest w;
+  w.set_table("q");
+  for (int i = 0; i < 14; ++i) {
+    contexts.push_back(std::make_unique<grpc::ClientContext>());
+    watches.push_back(client_->stub()->Watch(contexts.back().get(), w));
+    v1::WatchResponse state;
+    ASSERT_TRUE(watches.back()->Read(&state)) << i;
+  }
+  EXPECT_EQ(C(client_->Watch(w, absl::Seconds(2), [](const v1::WatchResponse&) { return false; })),
+            Code::RESOURCE_EXHAUSTED);
+  for (auto& c : contexts) c->TryCancel();
+  for (auto& watch : watches) {
+    v1::WatchResponse more;
+    while (watch->Read(&more)) {
+    }
+    watch->Finish().IgnoreError();
+  }
+  // At shutdown every health Watch hears NOT_SERVING, then ends: it does
+  // not hold the shutdown up until its grace runs out.
+  std::thread stopper([&] { EXPECT_TRUE(server_->Shutdown().ok()); });
+  for (auto& h : held) {
+    HealthCheckResponse next;
+    HealthCheckResponse::ServingStatus last = HealthCheckResponse::UNKNOWN;
+    while (h->reader->Read(&next)) last = next.status();
+    const grpc::Status ended = h->reader->Finish();
+    EXPECT_TRUE(ended.ok()) << ended.error_message();
+    if (&h == &held.front()) {
+      EXPECT_EQ(last, HealthCheckResponse::NOT_SERVING);
+    }
+  }
+  stopper.join();
 }
 
 // Issue 17, findings 8 and 12: a Watch of key 2^64-1 ended NOT_FOUND "table

@@ -158,6 +158,11 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
       {"--lisen=127.0.0.1:0"},
       {"--max_streams=many"},
       {"--max_streams=0"},
+      {"--max_tables=0"},
+      {"--max_entries_per_table=0"},
+      {"--max_producers=0"},
+      {"--producer_ttl=-1s"},
+      {"--producer_ttl=a week"},
       {"--synchronous=sometimes"},
       {"--http_listen=127.0.0.1:0,8080s"},
       {"--metrics_listen=localhost:99999"},
@@ -501,6 +506,92 @@ TEST_F(HostileInputTest, BackupNeverWritesOutsideItsFolderWhateverIsSwappedIn) {
   for (const auto& e : fs::recursive_directory_iterator(dir_)) {  // no scratch folder left
     EXPECT_EQ(e.path().filename().string().find(".ccbeta-backup-"), std::string::npos) << e.path();
   }
+}
+
+// One raw session: opens it for `producer` and returns the server's
+// last_applied_seq, or the status the server ended the call with.
+struct RawSession {
+  grpc::ClientContext context;
+  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>> stream;
+};
+absl::StatusOr<uint64_t> OpenSession(Client& client, const std::string& producer,
+                                     RawSession& session) {
+  session.context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  session.stream = client.stub()->Update(&session.context);
+  v1::UpdateRequest open;
+  open.mutable_open()->set_producer_id(producer);
+  v1::UpdateResponse opened;
+  if (session.stream->Write(open) && session.stream->Read(&opened) && opened.has_opened()) {
+    return opened.opened().last_applied_seq();
+  }
+  const grpc::Status s = session.stream->Finish();
+  return absl::Status(static_cast<absl::StatusCode>(s.error_code()), s.error_message());
+}
+void CloseSession(RawSession& session) {
+  session.stream->WritesDone();
+  v1::UpdateResponse ignored;
+  while (session.stream->Read(&ignored)) {
+  }
+  session.stream->Finish().IgnoreError();
+}
+
+// Finding 9: every new producer_id was kept for ever, in memory and as a
+// row. Now an idle one is forgotten after --producer_ttl, one with an open
+// session never, and new ones past --max_producers are refused.
+TEST_F(HostileInputTest, IdleProducersAreForgottenAndNewOnesPastTheCapRefused) {
+  Serve("server", Unix("sock"),
+        {"--listen=" + Unix("sock"), Db("db"), "--producer_ttl=1s", "--max_producers=2"});
+  auto client = Client::Connect(Unix("sock"), {});
+  v1::Table spec;
+  spec.set_name("q");
+  spec.add_shape(4);
+  ASSERT_TRUE(client->CreateTable(spec).ok());
+  auto apply_one = [&](const std::string& producer) {
+    UpdateStream::Options options;
+    options.producer_id = producer;
+    auto stream = UpdateStream::Open(client->stub(), options, [](const UpdateStream::Result&) {});
+    ASSERT_TRUE(stream.ok());
+    ASSERT_TRUE((*stream)->Add("q", 1, 0.5).ok());
+    ASSERT_TRUE((*stream)->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  };
+  apply_one("idle");
+  RawSession pinned;
+  ASSERT_EQ(OpenSession(*client, "pinned", pinned).value_or(99), 0u);
+  RawSession third;
+  const absl::StatusOr<uint64_t> refused = OpenSession(*client, "third", third);
+  ASSERT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
+  EXPECT_NE(refused.status().message().find("--max_producers"), std::string::npos);
+
+  // "idle" is remembered (seq 1) until its TTL and a scan (1/8 of it) pass.
+  uint64_t last = 1;
+  int polls = 0;
+  for (; polls < 300 && last != 0; ++polls) {
+    absl::SleepFor(absl::Milliseconds(100));
+    RawSession probe;
+    absl::StatusOr<uint64_t> seen = OpenSession(*client, "idle", probe);
+    ASSERT_TRUE(seen.ok()) << seen.status();
+    last = *seen;
+    CloseSession(probe);
+  }
+  EXPECT_EQ(last, 0u) << "still remembered after " << polls << " polls of 100 ms";
+  EXPECT_GE(polls, 8) << "forgotten before its TTL of 1 s";
+  // Its row is gone from the file too (read beside the running server).
+  store::Database::Options read_only;
+  read_only.read_only = true;
+  auto db = store::Database::Open((dir_ / "db").string(), read_only);
+  ASSERT_TRUE(db.ok()) << db.status();
+  EXPECT_EQ(*(*db)->QueryInt("SELECT count(*) FROM producers WHERE producer_id = 'idle'"), 0);
+  // The pinned session outlived many TTLs and still works; its producer
+  // is still known (one of the two).
+  v1::UpdateRequest batch;
+  batch.mutable_batch()->set_seq(1);
+  batch.mutable_batch()->set_table("q");
+  batch.mutable_batch()->add_keys(2);
+  batch.mutable_batch()->add_values(1.0);
+  v1::UpdateResponse result;
+  ASSERT_TRUE(pinned.stream->Write(batch) && pinned.stream->Read(&result));
+  EXPECT_EQ(result.result().error_code(), 0) << result.result().error_message();
+  CloseSession(pinned);
 }
 
 // Finding 6: every Backup left a thread until shutdown (at ~32,500 the

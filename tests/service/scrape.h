@@ -21,17 +21,22 @@ struct HttpResponse {
   std::string body;
 };
 
-// A TCP connection to 127.0.0.1:port with a 5 s receive timeout; -1 when
-// refused.
-inline int ConnectLoopback(int port) {
+// A TCP connection to 127.0.0.1:port with a 5 s receive timeout, made from
+// the loopback address `from` (all of 127/8 is this machine: another peer
+// address, for per-address limits); -1 when refused.
+inline int ConnectLoopback(int port, const char* from = "127.0.0.1") {
   const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in source = {};
+  source.sin_family = AF_INET;
+  inet_pton(AF_INET, from, &source.sin_addr);
   sockaddr_in addr = {};
   addr.sin_family = AF_INET;
   addr.sin_port = htons(static_cast<uint16_t>(port));
   addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
   timeval tv{5, 0};
   setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
-  if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
+  if (bind(fd, reinterpret_cast<sockaddr*>(&source), sizeof source) != 0 ||
+      connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
     close(fd);
     return -1;
   }
@@ -39,9 +44,10 @@ inline int ConnectLoopback(int port) {
 }
 
 // Sends `request` as it is (any bytes) and reads the response to the end.
-inline HttpResponse HttpRaw(int port, const std::string& request) {
+inline HttpResponse HttpRaw(int port, const std::string& request,
+                            const char* from = "127.0.0.1") {
   HttpResponse out;
-  const int fd = ConnectLoopback(port);
+  const int fd = ConnectLoopback(port, from);
   if (fd < 0) return out;
   if (write(fd, request.data(), request.size()) != static_cast<ssize_t>(request.size())) {
     close(fd);
@@ -61,8 +67,10 @@ inline HttpResponse HttpRaw(int port, const std::string& request) {
 }
 
 // GET `path` from 127.0.0.1:port, with `headers` ("Name: value\r\n" lines).
-inline HttpResponse HttpGet(int port, const std::string& path, const std::string& headers = "") {
-  return HttpRaw(port, "GET " + path + " HTTP/1.0\r\nHost: localhost\r\n" + headers + "\r\n");
+inline HttpResponse HttpGet(int port, const std::string& path, const std::string& headers = "",
+                            const char* from = "127.0.0.1") {
+  return HttpRaw(port, "GET " + path + " HTTP/1.0\r\nHost: localhost\r\n" + headers + "\r\n",
+                 from);
 }
 
 // GET /metrics from 127.0.0.1:port; the body, or "" on failure.

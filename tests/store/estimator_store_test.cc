@@ -223,6 +223,7 @@ TEST_F(StoreTest, MigratesAVersionOneDatabase) {
       INSERT INTO tables VALUES(1, 'q', '4,2', 'ccbeta', 0.8, 0.01, 1, 'sign', 'cc', NULL, 0.5,
                                 'old', 7);
       INSERT INTO tables VALUES(2, 'f', '3', 'fixed', NULL, NULL, NULL, NULL, NULL, 0.2, 0, '', 0);
+      INSERT INTO producers VALUES('old-robot', 41);
       PRAGMA application_id=1667449428;
       PRAGMA user_version=1;)sql")
                     .ok());
@@ -238,9 +239,55 @@ TEST_F(StoreTest, MigratesAVersionOneDatabase) {
             "ccbeta(k=0.8, min_beta=0.01, max_beta=1, normalisation=sign, weighting=cc)");
   EXPECT_EQ(q->total_updates, 7u);
   EXPECT_EQ(DescribeRule(f->config.rule), "fixed(beta=0.2)");
+  // Version 3's producers.last_active: NULL for the old row, which keeps
+  // its seq (and its TTL counts from the load).
+  EXPECT_EQ(loaded.LastApplied("old-robot"), 41u);
+  EXPECT_EQ(loaded.DurableSeq("old-robot"), 41u);
   store->reset();
   auto db = *Database::Open(path, {});
-  EXPECT_EQ(*db->QueryInt("PRAGMA user_version"), 2);
+  EXPECT_EQ(*db->QueryInt("PRAGMA user_version"), 3);
+  EXPECT_EQ(*db->QueryInt("SELECT count(*) FROM producers WHERE last_active IS NULL"), 1);
+}
+
+// Issue 17: producers were never forgotten. Their last activity is stored,
+// so a restart does not restart their TTL, and an expired one's row goes.
+TEST_F(StoreTest, AnExpiredProducersRowIsDeletedAndItsIdleTimeSurvivesARestart) {
+  const std::string path = Path("producers.db");
+  const absl::Time now = absl::Now();
+  {
+    auto store = *EstimatorStore::Open({path});
+    EstimatorRegistry r({});
+    ASSERT_TRUE(r.CreateTable(Config("q", {8}, *CcBetaRule::Create({}))).ok());
+    ASSERT_TRUE(r.ApplyBatch("old", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {})
+                    .ok());
+    EstimatorRegistry::Cut cut;
+    r.TakeCut(cut, now - absl::Hours(24 * 8));  // its last batch, eight days ago
+    ASSERT_TRUE(store->Write(cut).ok());
+    r.MarkDurable(cut);
+    ASSERT_TRUE(r.ApplyBatch("new", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {})
+                    .ok());
+    r.TakeCut(cut, now);
+    ASSERT_TRUE(store->Write(cut).ok());
+  }
+  {
+    auto store = *EstimatorStore::Open({path});
+    EstimatorRegistry r({});  // the default TTL: seven days
+    ASSERT_TRUE(store->LoadInto(r).ok());
+    EXPECT_EQ(r.LastApplied("old"), 1u);
+    EXPECT_EQ(r.LastApplied("new"), 1u);
+    EstimatorRegistry::Cut cut;
+    r.TakeCut(cut, now + absl::Minutes(2));  // past the first expiry scan
+    ASSERT_EQ(cut.expired_producers, std::vector<std::string>{"old"});
+    ASSERT_TRUE(store->Write(cut).ok());
+    r.MarkDurable(cut);
+    EXPECT_EQ(r.LastApplied("old"), 0u);
+  }
+  auto store = *EstimatorStore::Open({path});
+  EstimatorRegistry r({});
+  ASSERT_TRUE(store->LoadInto(r).ok());
+  EXPECT_EQ(r.producers(), 1u);
+  EXPECT_EQ(r.LastApplied("new"), 1u);
+  EXPECT_EQ(r.LastApplied("old"), 0u);
 }
 
 // A params column that does not parse or names a bad value is DATA_LOSS at

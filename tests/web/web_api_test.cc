@@ -293,36 +293,89 @@ TEST_F(WebApiTest, HostAndOriginMustNameThisServer) {
 
 // Issue 17, finding 7: four clients that send half a request and wait held
 // all four of civetweb's workers, and /api stopped answering; one did the
-// same to /metrics. Now more workers, and a slow request is cut off after
-// the request timeout.
+// same to /metrics; and with more workers, 16 half-sent connections,
+// reopened as each was cut, still starved the port. Now the server is
+// event-driven (libmicrohttpd): half-sent requests hold no thread, one
+// address may hold at most 64 connections (metrics: 32), and each is closed
+// after the idle timeout.
 TEST_F(WebApiTest, SlowClientsNeitherStopTheApiNorStayForEver) {
-  options_.web.request_timeout_ms = 1000;
+  options_.web.http.idle_timeout_seconds = 2;
   options_.metrics_listen = "127.0.0.1:0";
   StartServer();
   Populate("q");
   const int metrics_port = server_->metrics_port();
   std::vector<int> slow;
-  for (int i = 0; i < 8; ++i) {
-    for (int port : {port_, metrics_port}) {
-      const int fd = ConnectLoopback(port);
-      ASSERT_GE(fd, 0);
-      ASSERT_EQ(write(fd, "GET /api/tables HTTP/1.1\r\nHost: loc", 36), 36);
-      slow.push_back(fd);
+  auto half_send = [&](int port, const char* from) {
+    const int fd = testing::ConnectLoopback(port, from);
+    if (fd < 0) return false;
+    if (write(fd, "GET /api/tables HTTP/1.1\r\nHost: loc", 36) != 36) {
+      close(fd);
+      return false;
     }
-  }
-  // Eight half-sent requests on each port, and both still answer.
+    slow.push_back(fd);
+    return true;
+  };
+  // 60 half-sent requests on the web view and 30 on the metrics port, far
+  // more than either has threads, from one address: both still answer it.
+  for (int i = 0; i < 60; ++i) ASSERT_TRUE(half_send(port_, "127.0.0.1")) << i;
+  for (int i = 0; i < 30; ++i) ASSERT_TRUE(half_send(metrics_port, "127.0.0.1")) << i;
   EXPECT_EQ(Get("/api/tables", 200).size(), 1u);
-  // (The metrics port has 4 workers: its answer may wait for the timeout.)
   EXPECT_NE(testing::Scrape(metrics_port).find("ccbeta_tables"), std::string::npos);
-  // Each slow client is disconnected after the timeout (reads stop at 5 s).
+  // Past its cap that address is refused; another one is still served.
+  for (int i = 0; i < 10; ++i) half_send(port_, "127.0.0.1");
+  EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.1").status, 0) << "over the cap";
+  EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.2").status, 200);
+  for (int i = 0; i < 10; ++i) half_send(metrics_port, "127.0.0.1");
+  EXPECT_EQ(HttpGet(metrics_port, "/metrics", "", "127.0.0.2").status, 200);
+  // Each slow client is disconnected after the 2 s idle timeout (a read
+  // that waits 5 s fails the test instead).
   for (int fd : slow) {
     char buffer[512];
     ssize_t n;
     while ((n = read(fd, buffer, sizeof buffer)) > 0) {
     }
-    EXPECT_EQ(n, 0) << "a slow connection was still open after 5 s";
+    // Closed (0), or reset by a server that dropped it unanswered.
+    const int error = n < 0 ? errno : 0;
+    EXPECT_TRUE(n == 0 || error == ECONNRESET) << "still open after 5 s: " << strerror(error);
     close(fd);
   }
+  // With them gone, the first address is served again.
+  EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.1").status, 200);
+}
+
+// A path with an escaped NUL was cut at it (civetweb answered for the
+// shorter path); bad escapes and a second Host or Origin header were taken
+// as they came. Now each is 400, and a body is capped.
+TEST_F(WebApiTest, PathsWithNulBadEscapesAndDoubledHeadersAreRefused) {
+  StartServer();
+  Populate("q");
+  EXPECT_EQ(HttpGet(port_, "/api/tables/q").status, 200);
+  EXPECT_EQ(HttpGet(port_, "/api/tables/%71").status, 200);  // %71 is q
+  EXPECT_EQ(HttpGet(port_, "/api/tables/q%00x").status, 400);
+  EXPECT_EQ(HttpGet(port_, "/api/tables/q%0").status, 400);
+  EXPECT_EQ(HttpGet(port_, "/api/tables/q%zz").status, 400);
+  EXPECT_EQ(HttpRaw(port_, "GET /api/tables HTTP/1.1\r\nHost: localhost\r\nHost: evil.example\r\n"
+                           "Connection: close\r\n\r\n")
+                .status,
+            400);
+  EXPECT_EQ(HttpRaw(port_, "GET /api/tables HTTP/1.1\r\nHost: localhost\r\nOrigin: "
+                           "http://127.0.0.1\r\nOrigin: http://evil.example\r\n"
+                           "Connection: close\r\n\r\n")
+                .status,
+            400);
+  // A body over 16 KiB (of the 64 KiB announced) is answered 413 at once.
+  const std::string body(20 << 10, 'x');
+  EXPECT_EQ(HttpRaw(port_, "POST /api/tables HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n"
+                           "Content-Length: 65536\r\n\r\n" + body)
+                .status,
+            413);
+  // A header block over the buffer is refused by libmicrohttpd itself.
+  const int long_header =
+      HttpRaw(port_, "GET /api/tables HTTP/1.1\r\nHost: localhost\r\nX-Long: " +
+                         std::string(100 << 10, 'y') + "\r\nConnection: close\r\n\r\n")
+          .status;
+  EXPECT_EQ(long_header, 431);
+  EXPECT_EQ(HttpGet(port_, "/api/tables").status, 200);  // and it still serves
 }
 
 // Issue 17, finding 12: with tokens, every address of a list must be
