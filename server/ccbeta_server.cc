@@ -10,10 +10,12 @@
 #include <openssl/pem.h>
 #include <openssl/x509.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <sys/un.h>
 #include <unistd.h>
 
 #include <chrono>
+#include <cerrno>
 #include <cstring>
 #include <fstream>
 #include <sstream>
@@ -170,6 +172,17 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
       }
     }
   }
+  // A backup folder that is not there fails every Backup: said at start.
+  if (!options.backup_dir.empty()) {
+    struct stat st;
+    const int error = ::stat(options.backup_dir.c_str(), &st) != 0 ? errno
+                      : S_ISDIR(st.st_mode)                         ? 0
+                                                                    : ENOTDIR;
+    if (error != 0) {
+      return ConfigError("--backup_dir", absl::StrCat(options.backup_dir, ": ",
+                                                      std::strerror(error)));
+    }
+  }
   // gRPC takes a port it cannot parse as "any": 99999 and 65536 served on
   // a random port, an empty one on 443.
   if (!absl::StartsWith(options.listen, "unix:")) {
@@ -192,7 +205,23 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   store::EstimatorStore::Options store_options;
   store_options.path = options.db;
   store_options.synchronous = options.synchronous;
+  // A database this start creates is removed again if the start fails
+  // after all (a taken port): nothing was served from it.
+  struct stat db_stat;
+  const bool fresh_db = ::stat(options.db.c_str(), &db_stat) != 0 && errno == ENOENT;
   CCBETA_ASSIGN_OR_RETURN(s->store_, store::EstimatorStore::Open(store_options));
+  auto fail = [&s, &options, fresh_db](absl::Status status) {
+    if (s->committer_ != nullptr) s->committer_->Stop().IgnoreError();
+    s->web_.reset();
+    s->metrics_.reset();
+    s->store_.reset();  // closed before its files go
+    if (fresh_db) {
+      for (const char* suffix : {"", "-wal", "-shm", ".lock"}) {
+        ::unlink((options.db + suffix).c_str());
+      }
+    }
+    return status;
+  };
   s->registry_ = std::make_unique<EstimatorRegistry>(options.limits);
   if (absl::Status loaded = s->store_->LoadInto(*s->registry_); !loaded.ok()) {
     return absl::DataLossError(
@@ -209,13 +238,24 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   }
 
   if (!options.metrics_listen.empty()) {
-    CCBETA_ASSIGN_OR_RETURN(
-        s->metrics_,
+    absl::StatusOr<std::unique_ptr<ServerMetrics>> metrics =
         ServerMetrics::Start(options.metrics_listen, s->registry_.get(), options.db,
                              [raw = s.get()]() -> size_t {
                                return raw->service_ ? raw->service_->open_sessions() : 0;
                              },
-                             options.web.http.idle_timeout_seconds));
+                             options.web.http.idle_timeout_seconds);
+    if (!metrics.ok()) return fail(metrics.status());
+    s->metrics_ = *std::move(metrics);
+  }
+  // The web view before the gRPC port: read-only, so a start that fails
+  // past this point has served nothing that could be lost.
+  s->web_access_ = access;
+  if (!options.http_listen.empty()) {
+    s->web_api_ = std::make_unique<web::WebApi>(s->registry_.get(), &s->web_access_);
+    absl::StatusOr<std::unique_ptr<web::WebServer>> web =
+        web::WebServer::Start(options.http_listen, s->web_api_.get(), options.web);
+    if (!web.ok()) return fail(web.status());
+    s->web_ = *std::move(web);
   }
 
   // The listener runs only after a commit that carried producers, that is
@@ -238,7 +278,6 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   service::EstimatorsService::Options service_options;
   service_options.db_path = options.db;
   service_options.backup_dir = options.backup_dir;
-  s->web_access_ = access;
   service_options.access = std::move(access);
   service_options.max_streams = options.max_streams;
   service_options.max_message_bytes = static_cast<size_t>(options.max_message_bytes);
@@ -286,25 +325,14 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options.max_concurrent_streams);
   s->server_ = builder.BuildAndStart();
   if (s->server_ == nullptr) {
-    s->committer_->Stop().IgnoreError();
-    return absl::UnavailableError(
-        absl::StrCat("cannot listen on ", options.listen, " (in use, or not allowed)"));
+    return fail(absl::UnavailableError(
+        absl::StrCat("cannot listen on ", options.listen, " (in use, or not allowed)")));
   }
   if (options.listen.rfind("unix:", 0) == 0) s->port_ = 0;  // gRPC reports 1 for sockets
   {
     absl::MutexLock lock(&s->health_mu_);
     s->health_ = s->health_service_.get();
     s->health_->SetServing(s->disk_healthy_);
-  }
-  if (!options.http_listen.empty()) {
-    s->web_api_ = std::make_unique<web::WebApi>(s->registry_.get(), &s->web_access_);
-    absl::StatusOr<std::unique_ptr<web::WebServer>> web =
-        web::WebServer::Start(options.http_listen, s->web_api_.get(), options.web);
-    if (!web.ok()) {
-      s->Shutdown().IgnoreError();
-      return web.status();
-    }
-    s->web_ = *std::move(web);
   }
   return s;
 }

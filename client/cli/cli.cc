@@ -173,14 +173,47 @@ ordered_json TableJson(const v1::Table& t) {
 }
 
 // Text for a terminal: control characters (an escape sequence in a
-// description could rewrite an admin's screen) as \xNN; UTF-8 kept.
+// description could rewrite an admin's screen) and bytes that are not UTF-8
+// as \xNN, C1 controls and bidirectional overrides as \uNNNN; other UTF-8
+// kept.
 std::string Printable(absl::string_view text) {
+  // Whether code point `cp` changes what a terminal shows rather than
+  // showing a character: C1 controls, and the bidirectional overrides and
+  // isolates (U+202E turns the rest of the line around).
+  auto hidden = [](uint32_t cp) {
+    return (cp >= 0x80 && cp <= 0x9f) || cp == 0x061c || cp == 0x200e || cp == 0x200f ||
+           (cp >= 0x202a && cp <= 0x202e) || (cp >= 0x2066 && cp <= 0x2069);
+  };
   std::string out;
-  for (unsigned char c : text) {
-    if (c < 0x20 || c == 0x7f) {
+  for (size_t i = 0; i < text.size();) {
+    const unsigned char c = static_cast<unsigned char>(text[i]);
+    if (c < 0x80) {
+      if (c < 0x20 || c == 0x7f) {
+        absl::StrAppend(&out, absl::StrFormat("\\x%02x", c));
+      } else {
+        out.push_back(static_cast<char>(c));
+      }
+      ++i;
+      continue;
+    }
+    // A UTF-8 sequence: its length from the lead byte, then its code point.
+    const size_t length = c >= 0xf0 && c <= 0xf4 ? 4 : c >= 0xe0 ? 3 : c >= 0xc2 ? 2 : 0;
+    uint32_t cp = length == 4 ? c & 0x07 : length == 3 ? c & 0x0f : c & 0x1f;
+    bool valid = length != 0 && i + length <= text.size();
+    for (size_t k = 1; valid && k < length; ++k) {
+      const unsigned char next = static_cast<unsigned char>(text[i + k]);
+      valid = (next & 0xc0) == 0x80;
+      cp = cp << 6 | (next & 0x3f);
+    }
+    if (!valid) {  // not UTF-8: the byte, escaped
       absl::StrAppend(&out, absl::StrFormat("\\x%02x", c));
+      ++i;
+    } else if (hidden(cp)) {
+      absl::StrAppend(&out, absl::StrFormat("\\u%04x", cp));
+      i += length;
     } else {
-      out.push_back(static_cast<char>(c));
+      out.append(text.data() + i, length);
+      i += length;
     }
   }
   return out;
@@ -480,8 +513,9 @@ int Program::Tables(const std::string& format) {
     out_ << absl::StrFormat("%-24s %-12s %-52s %12s %14s\n", "NAME", "SHAPE", "RULE", "ENTRIES",
                             "UPDATES");
     for (const v1::Table& t : *tables) {
-      out_ << absl::StrFormat("%-24s %-12s %-52s %12d %14d\n", t.name(), ShapeText(t),
-                              RuleText(t.rule()), t.entries(), t.total_updates());
+      out_ << absl::StrFormat("%-24s %-12s %-52s %12d %14d%s\n", t.name(), ShapeText(t),
+                              RuleText(t.rule()), t.entries(), t.total_updates(),
+                              t.damage().empty() ? "" : "  DAMAGED (ccbeta describe)");
     }
   }
   return kExitOk;

@@ -75,15 +75,18 @@ std::optional<uint64_t> Get(const std::vector<std::pair<std::string, uint64_t>>&
 json TableJson(const TableInfo& info) {
   json params = json::object();
   for (const auto& [name, value] : RuleParams(info.config.rule)) params[name] = value;
-  return json{{"name", info.config.name},
-              {"shape", info.config.shape},
-              {"entries", info.entries},
-              {"rule", std::string(RuleName(info.config.rule))},
-              {"rule_text", DescribeRule(info.config.rule)},
-              {"params", params},
-              {"initial_estimate", info.config.initial_estimate},
-              {"description", info.config.description},
-              {"total_updates", info.total_updates}};
+  json j{{"name", info.config.name},
+         {"shape", info.config.shape},
+         {"entries", info.entries},
+         {"rule", std::string(RuleName(info.config.rule))},
+         {"rule_text", DescribeRule(info.config.rule)},
+         {"params", params},
+         {"initial_estimate", info.config.initial_estimate},
+         {"description", info.config.description},
+         {"total_updates", info.total_updates}};
+  // A table that did not load whole says why (it refuses updates).
+  if (!info.damage.empty()) j["damage"] = info.damage;
+  return j;
 }
 
 }  // namespace

@@ -142,6 +142,14 @@ TEST_F(CliTest, DescribeEscapesControlCharacters) {
   ASSERT_EQ(r.exit, 0) << r.err;
   EXPECT_EQ(r.out.find('\x1b'), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("before\\x1b[2J\\x0dafter"), std::string::npos) << r.out;
+  // C1 controls and bidirectional overrides (U+202E reverses the rest of a
+  // line on screen) are escaped too; other UTF-8 is kept.
+  spec.set_name("bidi");
+  spec.set_description("x\u202eevil\u00e9\u0085y\u2067z");
+  ASSERT_TRUE(Client::Connect(*target_, {})->CreateTable(spec).ok());
+  r = Ccbeta("describe bidi");
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("x\\u202eevil\u00e9\\u0085y\\u2067z"), std::string::npos) << r.out;
 }
 
 // Found by the outsider review of issue 17: --param beta=0 for the fixed
@@ -242,7 +250,8 @@ TEST_F(CliTest, DumpStreamsEveryEntryInEachFormat) {
   r = Ccbeta("dump dumped --format csv --out " + file.string());
   ASSERT_EQ(r.exit, 0);
   EXPECT_TRUE(r.out.empty());
-  EXPECT_EQ(Slurp(file).size(), Ccbeta("dump dumped --format csv").out.size());
+  const Outcome again = Ccbeta("dump dumped --format csv");
+  EXPECT_EQ(Slurp(file).size(), again.out.size()) << again.exit << ": " << again.err;
 }
 
 TEST_F(CliTest, DumpThenLoadReproducesTheTableBitForBit) {

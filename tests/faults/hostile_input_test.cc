@@ -28,6 +28,7 @@
 #include "gtest/gtest.h"
 #include "server/store/sqlite.h"
 #include "tests/service/daemon_process.h"
+#include "tests/service/scrape.h"
 
 namespace ccbeta {
 namespace {
@@ -130,6 +131,14 @@ TEST_F(HostileInputTest, ASecondServerOnATakenPortIsRefused) {
   EXPECT_EQ(Refused("second", {"--listen=" + address, Db("db2")}), 2);
   EXPECT_NE(Log("second").find("cannot listen on " + address), std::string::npos)
       << Log("second");
+  // The database that start made is not left behind; one that was there
+  // before is kept.
+  for (const char* suffix : {"", "-wal", "-shm", ".lock"}) {
+    EXPECT_FALSE(fs::exists(dir_ / (std::string("db2") + suffix))) << suffix;
+  }
+  std::ofstream(dir_ / "db3").close();  // there before (empty: a new database)
+  EXPECT_EQ(Refused("third", {"--listen=" + address, Db("db3")}), 2);
+  EXPECT_TRUE(fs::exists(dir_ / "db3"));
 }
 
 // gRPC removes a unix socket file before it binds: a second server on the
@@ -168,6 +177,8 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
       {"--metrics_listen=localhost:99999"},
       {"--tls_cert=/nonexistent/cert.pem", "--tls_key=/nonexistent/key.pem"},
       {"--tokens=/nonexistent/tokens"},
+      {"--backup_dir=/nonexistent/backups"},
+      {"--backup_dir=/etc/hostname"},
   };
   int n = 0;
   for (std::vector<std::string> args : cases) {
@@ -374,11 +385,23 @@ TEST_F(HostileInputTest, ADamagedTableLeavesTheOthersServing) {
     ASSERT_TRUE(write->BindInt(1, chunk_key).ok());
     ASSERT_TRUE(write->Step().ok());
   }
-  DaemonProcess& server = Serve("second", Unix("sock"), args);
+  std::vector<std::string> with_web = args;
+  with_web.push_back("--http_listen=127.0.0.1:0");
+  DaemonProcess& server = Serve("second", Unix("sock"), with_web);
   EXPECT_NE(Log("second").find("table \"bad\" is damaged"), std::string::npos) << Log("second");
   auto client = Client::Connect(Unix("sock"), {});
   EXPECT_EQ(client->GetTable("good")->damage(), "");
   EXPECT_NE(client->GetTable("bad")->damage(), "");
+  // The web view's table list says so too (only for the damaged one).
+  std::smatch port;
+  const std::string log = Log("second");
+  ASSERT_TRUE(std::regex_search(log, port, std::regex("web view on http://127.0.0.1:([0-9]+)/")))
+      << log;
+  const testing::HttpResponse tables = testing::HttpGet(std::stoi(port[1]), "/api/tables");
+  ASSERT_EQ(tables.status, 200) << tables.body;
+  EXPECT_EQ(std::regex_search(tables.body, std::regex(R"("damage":"[^"]+")")), true)
+      << tables.body;
+  EXPECT_EQ(tables.body.find("\"damage\""), tables.body.rfind("\"damage\"")) << tables.body;
   LockstepStream::Options o;
   o.producer_id = "p2";
   auto stream = *LockstepStream::Open(client.get(), o);
