@@ -138,6 +138,10 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   if (!options.tokens.empty()) {
     absl::StatusOr<service::TokenTable> tokens = service::TokenTable::Load(options.tokens);
     if (!tokens.ok()) return ConfigError("--tokens", tokens.status().message());
+    if (tokens->size() == 0) {
+      return ConfigError("--tokens", absl::StrCat(options.tokens,
+                                                  " holds no token: every call would be refused"));
+    }
     const bool unix_socket = absl::StartsWith(options.listen, "unix:");
     if (options.tls_cert.empty() && !unix_socket) {
       if (!options.allow_insecure_tokens) {
@@ -159,6 +163,15 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
     if (list.empty()) continue;
     absl::StatusOr<std::vector<web::ListenAddress>> addresses = web::ParseListenList(list);
     if (!addresses.ok()) return ConfigError(flag, addresses.status().message());
+    if (flag == std::string("--http_listen") && !options.tokens.empty() &&
+        options.allow_insecure_tokens) {
+      for (const web::ListenAddress& a : *addresses) {
+        if (a.loopback()) continue;
+        absl::StrAppend(&s->warning_, s->warning_.empty() ? "" : "; ",
+                        "the web view's tokens cross the network in plaintext to ", a.ToString(),
+                        " (--allow_insecure_tokens)");
+      }
+    }
     if (flag == std::string("--http_listen") && !options.tokens.empty() &&
         !options.allow_insecure_tokens) {
       for (const web::ListenAddress& a : *addresses) {
@@ -243,7 +256,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
                              [raw = s.get()]() -> size_t {
                                return raw->service_ ? raw->service_->open_sessions() : 0;
                              },
-                             options.web.http.idle_timeout_seconds);
+                             options.web.http.idle_timeout_seconds, options.web.allowed_hosts);
     if (!metrics.ok()) return fail(metrics.status());
     s->metrics_ = *std::move(metrics);
   }

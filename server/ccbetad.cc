@@ -11,6 +11,7 @@
 // unexpected failure at start-up; 3 when a commit fails in a way that leaves
 // the disk in doubt.
 
+#include <malloc.h>
 #include <signal.h>
 #include <unistd.h>
 
@@ -48,9 +49,9 @@ ABSL_FLAG(uint64_t, max_tables, 4096, "most tables");
 ABSL_FLAG(uint64_t, max_table_bytes, 0,
           "memory all tables together may take (64 bytes an entry); CreateTable past it is "
           "RESOURCE_EXHAUSTED. 0: half of this machine's memory");
-ABSL_FLAG(uint64_t, max_producers, 1'000'000,
-          "producers (producer_id) the server knows at once, about 200 bytes each; a new one "
-          "past it is RESOURCE_EXHAUSTED");
+ABSL_FLAG(uint64_t, max_producers, 100'000,
+          "producers (producer_id) the server knows at once, 0.7-1 KB of memory each; a new "
+          "one's first batch past it is RESOURCE_EXHAUSTED");
 ABSL_FLAG(absl::Duration, producer_ttl, absl::Hours(24 * 7),
           "a producer with no open session whose last batch was committed this long ago is "
           "forgotten (the exactly-once window); 0: never");
@@ -68,10 +69,13 @@ ABSL_FLAG(std::string, http_listen, "",
           "host:port (a bare port: on 127.0.0.1) to serve the read-only web view and its JSON "
           "API on, e.g. 127.0.0.1:8080; empty: none");
 ABSL_FLAG(std::vector<std::string>, http_allowed_hosts, {},
-          "host names the web view answers to in Host and Origin, beside IP addresses and "
-          "localhost (against DNS rebinding); * for any");
+          "host names the web view and the metrics answer to in Host and Origin, beside IP "
+          "addresses and localhost (against DNS rebinding); * for any");
 ABSL_FLAG(std::string, metrics_listen, "",
           "host:port to serve Prometheus metrics on (e.g. 127.0.0.1:9464); empty: none");
+ABSL_FLAG(absl::Duration, trim_memory_every, absl::Seconds(30),
+          "hand freed heap memory back to the system this often (glibc keeps what a burst, "
+          "an HTTP/2 flood say, freed); 0: never");
 ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
           "how long shutdown waits for streams to flush before cancelling them");
 ABSL_FLAG(std::string, tls_cert, "", "PEM file of the server's certificate chain: serve TLS");
@@ -97,6 +101,13 @@ void OnSignal(int) {
   const char byte = 1;
   ssize_t ignored = write(g_wake_pipe[1], &byte, 1);
   (void)ignored;
+}
+
+// glibc keeps the pages of freed memory for reuse: after a burst (an HTTP/2
+// flood took 418 MB, all freed once the connection closed) RSS stays high
+// until something asks for them back. Cheap when there is nothing to give.
+void TrimMemory(absl::Duration interval, absl::Notification* done) {
+  while (!done->WaitForNotificationWithTimeout(interval)) malloc_trim(0);
 }
 
 // systemd's watchdog (WatchdogSec=): WATCHDOG=1 only while the server
@@ -163,6 +174,7 @@ int main(int argc, char** argv) {
       options.max_streams == 0 || options.max_batches_in_flight == 0 ||
       options.limits.max_tables == 0 || options.limits.max_entries_per_table == 0 ||
       options.limits.max_producers == 0 || options.limits.producer_ttl < absl::ZeroDuration() ||
+      options.shutdown_grace < absl::ZeroDuration() ||
       options.max_concurrent_streams <= 0 ||
       options.stalled_stream_timeout <= absl::ZeroDuration() ||
       options.keepalive_time <= absl::ZeroDuration()) {
@@ -170,7 +182,12 @@ int main(int argc, char** argv) {
                  "ccbetad: --commit_interval, --max_message_bytes, --max_streams, "
                  "--max_concurrent_streams, --max_batches_in_flight, --stalled_stream_timeout, "
                  "--keepalive_time, --max_tables, --max_entries_per_table and --max_producers "
-                 "must be positive, --producer_ttl not negative\n");
+                 "must be positive, --producer_ttl and --shutdown_grace not negative\n");
+    return 2;
+  }
+
+  if (absl::GetFlag(FLAGS_trim_memory_every) < absl::ZeroDuration()) {
+    std::fprintf(stderr, "ccbetad: --trim_memory_every must not be negative\n");
     return 2;
   }
 
@@ -215,6 +232,11 @@ int main(int argc, char** argv) {
   ccbeta::systemd::NotifyReady(absl::StrCat("serving on ", where, ", ",
                                             (*server)->startup_summary()));
   absl::Notification stop_watching;
+  std::thread trimmer;
+  if (const absl::Duration every = absl::GetFlag(FLAGS_trim_memory_every);
+      every > absl::ZeroDuration()) {
+    trimmer = std::thread(TrimMemory, every, &stop_watching);
+  }
   std::thread watchdog;
   if (const absl::Duration interval = ccbeta::systemd::WatchdogInterval();
       interval > absl::ZeroDuration()) {
@@ -227,6 +249,7 @@ int main(int argc, char** argv) {
   ccbeta::systemd::NotifyStopping();
   stop_watching.Notify();
   if (watchdog.joinable()) watchdog.join();
+  if (trimmer.joinable()) trimmer.join();
   std::fprintf(stderr, "ccbetad: shutting down\n");
   const absl::Status final_commit = (*server)->Shutdown();
   if (!final_commit.ok()) {

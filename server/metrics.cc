@@ -81,7 +81,8 @@ prometheus::Histogram::BucketBoundaries Seconds() {
 
 absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
     const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
-    std::function<size_t()> open_streams, unsigned idle_timeout_seconds) {
+    std::function<size_t()> open_streams, unsigned idle_timeout_seconds,
+    std::vector<std::string> allowed_hosts) {
   std::unique_ptr<ServerMetrics> m(new ServerMetrics());
   absl::StatusOr<std::vector<web::ListenAddress>> addresses = web::ParseListenList(listen);
   if (!addresses.ok()) {
@@ -128,7 +129,10 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
   const ServerMetrics* raw = m.get();
   absl::StatusOr<std::unique_ptr<web::HttpServer>> server = web::HttpServer::Start(
       *addresses,
-      [raw](const web::HttpRequest& r) -> web::HttpResponse {
+      [raw, allowed = std::move(allowed_hosts)](const web::HttpRequest& r) -> web::HttpResponse {
+        if (!web::HostAllowed(r.host, allowed) || !web::OriginAllowed(r.origin, allowed)) {
+          return {403, "text/plain", "this Host or Origin is not allowed (--http_allowed_hosts)\n"};
+        }
         if (r.path != "/metrics") return {404, "text/plain", "try /metrics\n"};
         if (r.method != "GET" && r.method != "HEAD") return {405, "text/plain", "GET only\n"};
         return {200, "text/plain; version=0.0.4; charset=utf-8", raw->Scrape()};

@@ -21,6 +21,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
@@ -45,10 +46,13 @@ class ServerMetrics {
  public:
   // Serves on `listen` ("127.0.0.1:9464"). `registry` must outlive this;
   // `open_streams` is asked at each scrape; a connection idle for
-  // `idle_timeout_seconds` is closed. Unavailable if it cannot bind.
+  // `idle_timeout_seconds` is closed; `Host` and `Origin` must pass the web
+  // view's rule with `allowed_hosts` (http_listen.h: a page reached through
+  // a rebound name reads no table names). Unavailable if it cannot bind.
   static absl::StatusOr<std::unique_ptr<ServerMetrics>> Start(
       const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
-      std::function<size_t()> open_streams, unsigned idle_timeout_seconds = 10);
+      std::function<size_t()> open_streams, unsigned idle_timeout_seconds = 10,
+      std::vector<std::string> allowed_hosts = {});
   ~ServerMetrics();
 
   // The hooks for the service and the committer.

@@ -306,16 +306,19 @@ uint64_t EstimatorRegistry::DurableSeq(absl::string_view producer) const {
 }
 
 absl::StatusOr<EstimatorRegistry::Session> EstimatorRegistry::OpenSession(
-    absl::string_view producer) {
+    absl::string_view producer, bool add) {
   if (absl::Status s = ValidateProducerId(producer); !s.ok()) return s;
   PassCutGate();
   absl::ReaderMutexLock cut_lock(&cut_mu_);
-  Producer* p = FindOrAddProducer(producer);
-  if (p == nullptr) return TooManyProducers(limits_.max_producers);
+  Producer* p = add ? FindOrAddProducer(producer) : FindProducer(producer);
+  if (p == nullptr) {
+    if (!add) return Session{};
+    return TooManyProducers(limits_.max_producers);
+  }
   absl::MutexLock producer_lock(&p->mu);
   ++p->sessions;
   ReviveProducer(p);
-  return Session{p->last_applied, p->durable.load(std::memory_order_acquire)};
+  return Session{p->last_applied, p->durable.load(std::memory_order_acquire), true};
 }
 
 void EstimatorRegistry::CloseSession(absl::string_view producer) {
@@ -413,12 +416,16 @@ absl::Status EstimatorRegistry::RestoreEntries(
     }
   }
   // The table's total moves by the difference in counts; it must not wrap.
+  // A key given twice replaces its own first restore (the last wins).
   {
-    unsigned __int128 total = t->table.total_updates();
+    __int128 total = t->table.total_updates();
+    absl::flat_hash_map<uint64_t, uint64_t> restored;  // key -> count it will have
     for (const auto& [key, state] : entries) {
-      total = total - t->table.entry(key).count + state.count;
+      auto [it, first] = restored.try_emplace(key, t->table.entry(key).count);
+      total += static_cast<__int128>(state.count) - static_cast<__int128>(it->second);
+      it->second = state.count;
     }
-    if (total > (unsigned __int128){1} << 63) {
+    if (total > (__int128){1} << 63) {
       return absl::InvalidArgumentError(
           "these counts would take the table's total updates past 2^63");
     }
@@ -428,8 +435,8 @@ absl::Status EstimatorRegistry::RestoreEntries(
   for (const auto& [key, state] : entries) t->SaveForCut(static_cast<uint32_t>(key >> kChunkShift));
   for (const auto& [key, state] : entries) {
     total = total - t->table.entry(key).count + state.count;
-    // Checked above: Restore cannot fail here.
-    t->table.Restore(key, state).IgnoreError();
+    // Checked in full above: Restore cannot fail here.
+    t->table.Restore(key, state, /*trusted=*/true).IgnoreError();
     t->MarkChunk(static_cast<uint32_t>(key >> kChunkShift));
   }
   t->table.set_total_updates(total);
@@ -503,6 +510,7 @@ absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
       changes.too_many = true;
       return changes;
     }
+    changes.entries.reserve(changed);  // no growth: a whole table is large
     for (uint32_t c = 0; c < t->chunk_versions.size(); ++c) {
       if (since != 0 && t->chunk_versions[c] <= since) continue;
       const uint64_t first = uint64_t{c} << kChunkShift;
@@ -511,6 +519,7 @@ absl::StatusOr<EstimatorRegistry::Changes> EstimatorRegistry::ChangedSince(
     }
     return changes;
   }
+  changes.entries.reserve(since == 0 ? keys.size() : 0);
   for (size_t i = 0; i < keys.size(); ++i) {
     if (keys[i] >= size) {
       return KeyOutOfRangeError(keys[i], i, size);

@@ -88,9 +88,9 @@ class EstimatorRegistry {
     uint64_t max_total_entries = uint64_t{1} << 28;
     // Dimensions of a new table's shape.
     size_t max_dimensions = 16;
-    // Producers known at once (about 200 bytes of memory each, and a row):
-    // a new producer past it is ResourceExhausted.
-    size_t max_producers = 1'000'000;
+    // Producers known at once (0.7-1 KB of memory each, and a row): a new
+    // producer past it is ResourceExhausted.
+    size_t max_producers = 100'000;
     // A producer with no open session whose last batch was committed this
     // long ago is forgotten (its row deleted): the exactly-once window.
     // InfiniteDuration: never.
@@ -205,11 +205,16 @@ class EstimatorRegistry {
   struct Session {
     uint64_t last_applied = 0;
     uint64_t durable = 0;
+    bool pinned = false;  // a CloseSession is owed
   };
-  // A session of `producer` opens: it is pinned (never expires) until the
-  // matching `CloseSession`. InvalidArgument for a bad id,
-  // ResourceExhausted for a new producer past `max_producers`.
-  absl::StatusOr<Session> OpenSession(absl::string_view producer) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // A session of `producer` opens: a known producer is pinned (never
+  // expires) until the matching `CloseSession`. An unknown one is added and
+  // pinned only with `add` (at its first batch: a session that sends
+  // nothing holds no room); without, it stays unknown (last_applied 0).
+  // InvalidArgument for a bad id, ResourceExhausted for a new producer past
+  // `max_producers`.
+  absl::StatusOr<Session> OpenSession(absl::string_view producer, bool add)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
   void CloseSession(absl::string_view producer) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // Producers known now, and forgotten since the start.
   size_t producers() const ABSL_LOCKS_EXCLUDED(producers_mu_);

@@ -171,11 +171,12 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       return;
     }
     // Register first, then read the sequence numbers, so no durability news
-    // falls between the two. The registry's session pins the producer (it
-    // does not expire while this stream is open) and checks its id.
+    // falls between the two. The registry's session pins a known producer
+    // (it does not expire while this stream is open) and checks the id; an
+    // unknown one is added at its first batch.
     service_->RegisterSession(open.producer_id(), this);
     absl::StatusOr<EstimatorRegistry::Session> session =
-        service_->registry_->OpenSession(open.producer_id());
+        service_->registry_->OpenSession(open.producer_id(), /*add=*/false);
     if (!session.ok()) service_->UnregisterSession(open.producer_id(), this);
     absl::MutexLock lock(&mu_);
     if (!session.ok()) {
@@ -183,6 +184,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       return;
     }
     producer_ = open.producer_id();
+    pinned_ = session->pinned;
     ack_when_durable_ = open.ack_when_durable();
     durable_ = std::max(durable_, session->durable);
     auto response = std::make_unique<v1::UpdateResponse>();
@@ -194,6 +196,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
 
   void HandleBatch() ABSL_LOCKS_EXCLUDED(mu_) {
     std::string producer;
+    bool pinned;
     {
       absl::MutexLock lock(&mu_);
       if (producer_.empty()) {
@@ -202,6 +205,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
         return;
       }
       producer = producer_;
+      pinned = pinned_;
     }
     const v1::UpdateBatch& batch = request_.batch();
     auto response = std::make_unique<v1::UpdateResponse>();
@@ -231,6 +235,17 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     // could not be sent, is rejected like any other bad batch: nothing
     // applied, the seq not used.
     absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
+    if (allowed.ok() && !pinned) {
+      // A new producer's first batch: it is added (past --max_producers, the
+      // batch is refused with nothing used) and pinned for this stream.
+      absl::StatusOr<EstimatorRegistry::Session> session =
+          service_->registry_->OpenSession(producer, /*add=*/true);
+      allowed = session.status();
+      if (session.ok()) {
+        absl::MutexLock lock(&mu_);
+        pinned_ = true;
+      }
+    }
     // (A resent duplicate is still acknowledged: its reply carries no arrays.)
     if (allowed.ok() && ReplyBound(n) > service_->options_.max_message_bytes &&
         batch.seq() > service_->registry_->LastApplied(producer)) {
@@ -301,10 +316,13 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       absl::MutexLock lock(&mu_);
       producer = producer_;
     }
-    if (!producer.empty()) {
-      service_->UnregisterSession(producer, this);
-      service_->registry_->CloseSession(producer);
+    bool pinned;
+    {
+      absl::MutexLock lock(&mu_);
+      pinned = pinned_;
     }
+    if (!producer.empty()) service_->UnregisterSession(producer, this);
+    if (pinned) service_->registry_->CloseSession(producer);
     {
       absl::MutexLock lock(&mu_);
       auto unpinned = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return pins_ == 0; };
@@ -379,6 +397,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
 
   absl::Mutex mu_;
   std::string producer_ ABSL_GUARDED_BY(mu_);
+  bool pinned_ ABSL_GUARDED_BY(mu_) = false;  // the registry's session is open
   bool ack_when_durable_ ABSL_GUARDED_BY(mu_) = false;
   std::deque<Pending> queue_ ABSL_GUARDED_BY(mu_);
   std::unique_ptr<v1::UpdateResponse> in_flight_ ABSL_GUARDED_BY(mu_);
@@ -492,6 +511,10 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
         return;
       }
     }
+    // Each watched entry once, in order: the last state sent of each is
+    // kept densely (64 bytes an entry), found by position.
+    std::sort(keys_.begin(), keys_.end());
+    keys_.erase(std::unique(keys_.begin(), keys_.end()), keys_.end());
     table_id_ = info->id;
     watched_ = keys_.empty() ? info->entries : keys_.size();
     if (!service_->AddWatcher(this, watched_)) {
@@ -531,11 +554,16 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
     version_ = changes->version;
     // Keep only what differs from what this watcher last sent, in place.
     pending_ = std::move(changes->entries);
+    if (sent_.empty()) sent_.resize(watched_);
     size_t kept = 0;
     for (const auto& [key, state] : pending_) {
-      auto [it, added] = sent_.try_emplace(key, state);
-      if (!added && std::memcmp(&it->second, &state, sizeof state) == 0) continue;
-      it->second = state;
+      EntryState& last =
+          sent_[keys_.empty() ? key
+                              : static_cast<size_t>(std::lower_bound(keys_.begin(), keys_.end(),
+                                                                     key) -
+                                                    keys_.begin())];
+      if (sent_first_ && std::memcmp(&last, &state, sizeof state) == 0) continue;
+      last = state;
       pending_[kept++] = {key, state};
     }
     pending_.resize(kept);
@@ -598,7 +626,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
   EstimatorsService* const service_;
   StreamSlot slot_;
   const std::string table_;
-  const std::vector<uint64_t> keys_;
+  std::vector<uint64_t> keys_;  // sorted, each once, by Start
   const absl::Duration interval_;
   uint64_t table_id_ = 0;
   uint64_t watched_ = 0;  // entries counted against max_watched_entries
@@ -610,7 +638,9 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
   bool sent_first_ ABSL_GUARDED_BY(mu_) = false;
   absl::Time next_ ABSL_GUARDED_BY(mu_) = absl::InfinitePast();
   uint64_t version_ ABSL_GUARDED_BY(mu_) = 0;
-  std::unordered_map<uint64_t, EntryState> sent_ ABSL_GUARDED_BY(mu_);
+  // The last state sent of each watched entry: by key for a whole table,
+  // by position in `keys_` otherwise.
+  std::vector<EntryState> sent_ ABSL_GUARDED_BY(mu_);
   // One tick's changes not yet written, from `next_pending_` on.
   std::vector<std::pair<uint64_t, EntryState>> pending_ ABSL_GUARDED_BY(mu_);
   size_t next_pending_ ABSL_GUARDED_BY(mu_) = 0;

@@ -59,8 +59,9 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
     size_t max_message_bytes = 16 << 20;
     // A Watch of more entries than this must list its keys; more keys than
     // this are RESOURCE_EXHAUSTED. All Watches together may follow at most
-    // `max_watched_entries` (each costs about 100 bytes of memory per entry
-    // followed).
+    // `max_watched_entries`. Each followed entry costs 64 bytes (the last
+    // state sent) while its Watch runs, and 72 more while an update of it is
+    // being sent (held while a client does not read).
     uint64_t max_watch_entries = uint64_t{1} << 20;
     uint64_t max_watched_entries = uint64_t{1} << 22;
     // Called on a gRPC thread after each update batch (for the metrics):

@@ -47,7 +47,13 @@ absl::StatusOr<int> Listen(const ListenAddress& a) {
   if (fd < 0) return absl::UnavailableError(absl::StrCat("socket: ", std::strerror(errno)));
   const int one = 1;
   setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);  // restart past TIME_WAIT
-  if (family == AF_INET6) setsockopt(fd, IPPROTO_IPV6, IPV6_V6ONLY, &one, sizeof one);
+  if (family == AF_INET6) {
+    // IPv6 only, but for a v4-mapped address (::ffff:127.0.0.1), which
+    // cannot be bound otherwise.
+    const auto* in6 = reinterpret_cast<const sockaddr_in6*>(&storage);
+    const int v6only = IN6_IS_ADDR_V4MAPPED(&in6->sin6_addr) ? 0 : 1;
+    setsockopt(fd, IPPROTO_IPV6, IPV6_V6ONLY, &v6only, sizeof v6only);
+  }
   if (bind(fd, reinterpret_cast<sockaddr*>(&storage), length) != 0 || listen(fd, 128) != 0) {
     const int error = errno;
     close(fd);
@@ -98,13 +104,21 @@ size_t IdentityUnescape(void*, struct MHD_Connection*, char* s) { return std::st
 struct Headers {
   std::string host, origin, authorization;
   int hosts = 0, origins = 0;
+  bool malformed = false;  // a name with white space, a Host with a control
   std::string query;
 };
 
 MHD_Result CollectHeader(void* cls, MHD_ValueKind, const char* key, const char* value) {
   auto* h = static_cast<Headers*>(cls);
   const char* v = value != nullptr ? value : "";
+  // "Host : x" (a name with a space) must not slip past the Host check.
+  for (const char* c = key; *c != '\0'; ++c) {
+    if (*c == ' ' || *c == '\t') h->malformed = true;
+  }
   if (absl::EqualsIgnoreCase(key, "Host")) {
+    for (const char* c = v; *c != '\0'; ++c) {
+      if (static_cast<unsigned char>(*c) <= ' ' || *c == 0x7f) h->malformed = true;
+    }
     ++h->hosts;
     h->host = v;
   } else if (absl::EqualsIgnoreCase(key, "Origin")) {
@@ -133,7 +147,7 @@ struct Pending {
 
 struct HttpServer::Access {
   static MHD_Result Handle(void* cls, MHD_Connection* connection, const char* url,
-                           const char* method, const char*, const char*,
+                           const char* method, const char* version, const char*,
                            size_t* upload_data_size, void** req_cls) {
     auto* server = static_cast<HttpServer*>(cls);
     if (*req_cls == nullptr) {  // headers in: wait for the body, if any
@@ -158,7 +172,7 @@ struct HttpServer::Access {
     }
     HttpResponse response;
     try {
-      response = Answer(*server, connection, url, method);
+      response = Answer(*server, connection, url, method, version);
     } catch (...) {  // no exception may reach libmicrohttpd's threads
       response = {500, "application/json", R"({"error":"internal error"})"};
     }
@@ -166,12 +180,20 @@ struct HttpServer::Access {
   }
 
   static HttpResponse Answer(const HttpServer& server, MHD_Connection* connection,
-                             const char* url, const char* method) {
+                             const char* url, const char* method, const char* version) {
     Headers headers;
     MHD_get_connection_values(connection, MHD_HEADER_KIND, &CollectHeader, &headers);
     MHD_get_connection_values(connection, MHD_GET_ARGUMENT_KIND, &CollectArgument, &headers);
     if (headers.hosts > 1 || headers.origins > 1) {
       return {400, "application/json", R"({"error":"more than one Host or Origin header"})"};
+    }
+    if (headers.malformed) {
+      return {400, "application/json", R"({"error":"a malformed header"})"};
+    }
+    // HTTP/1.1 requires Host (RFC 9112); only HTTP/1.0 may leave it out.
+    if (headers.hosts == 0 && version != nullptr &&
+        std::strcmp(version, MHD_HTTP_VERSION_1_0) != 0) {
+      return {400, "application/json", R"({"error":"an HTTP/1.1 request needs a Host header"})"};
     }
     HttpRequest request;
     if (!PercentDecode(url != nullptr ? url : "", &request.path)) {

@@ -473,6 +473,25 @@ TEST(RegistryTest, CutsAreConsistentWhileUpdatesRunDuringTheirCopy) {
   EXPECT_GE(checked, 20);
 }
 
+// A key restored twice counts once in the table's total (the last state
+// wins); the first version subtracted its old count twice, and refused a
+// valid restore as wrapping past 2^63.
+TEST(RegistryTest, AKeyRestoredTwiceCountsOnceInTheTotal) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  for (uint64_t seq = 1; seq <= 3; ++seq) {
+    ASSERT_TRUE(
+        r.ApplyBatch("p", seq, "q", std::vector<uint64_t>{1}, std::vector<double>{1.0}, {}).ok());
+  }
+  const EntryState fresh = r.Lookup("q", std::vector<uint64_t>{2})->at(0);  // count 0
+  const EntryState three = r.Lookup("q", std::vector<uint64_t>{1})->at(0);  // count 3
+  ASSERT_EQ(three.count, 3u);
+  ASSERT_TRUE(r.RestoreEntries("q", {{1, fresh}, {1, fresh}}).ok());
+  EXPECT_EQ(r.GetTable("q")->total_updates, 0u);
+  ASSERT_TRUE(r.RestoreEntries("q", {{5, three}, {5, three}, {6, three}}).ok());
+  EXPECT_EQ(r.GetTable("q")->total_updates, 6u);
+}
+
 // --- producers' expiry (issue 17: every producer id was kept for ever) ---
 
 absl::Status Apply(EstimatorRegistry& r, const std::string& producer, uint64_t seq) {
@@ -523,7 +542,7 @@ TEST(RegistryTest, OpenSessionsAndBatchesNotYetDurableKeepAProducer) {
   EstimatorRegistry r(WithTtl(absl::Hours(1)));
   ASSERT_TRUE(r.CreateTable(Config("q")).ok());
   const absl::Time t0 = absl::Now();
-  absl::StatusOr<EstimatorRegistry::Session> session = r.OpenSession("pinned");
+  absl::StatusOr<EstimatorRegistry::Session> session = r.OpenSession("pinned", /*add=*/true);
   ASSERT_TRUE(session.ok());
   EXPECT_EQ(session->last_applied, 0u);
   ASSERT_TRUE(Apply(r, "pinned", 1).ok());
@@ -558,7 +577,7 @@ TEST(RegistryTest, AProducerBackBeforeItsDeleteIsDurableIsKeptAndWrittenAgain) {
   r.TakeCut(cut, t0 + absl::Hours(2));
   ASSERT_EQ(cut.expired_producers.size(), 2u);
   // Between the cut and its commit: "a" opens a session, "b" sends a batch.
-  absl::StatusOr<EstimatorRegistry::Session> a = r.OpenSession("a");
+  absl::StatusOr<EstimatorRegistry::Session> a = r.OpenSession("a", /*add=*/false);
   ASSERT_TRUE(a.ok());
   EXPECT_EQ(a->last_applied, 1u);
   EXPECT_EQ(a->durable, 1u);
@@ -579,11 +598,17 @@ TEST(RegistryTest, NewProducersPastTheCapAreRefusedUntilOthersExpire) {
   ASSERT_TRUE(r.CreateTable(Config("q")).ok());
   const absl::Time t0 = absl::Now();
   ASSERT_TRUE(Apply(r, "one", 1).ok());
-  ASSERT_TRUE(r.OpenSession("two").ok());
+  ASSERT_TRUE(r.OpenSession("two", /*add=*/true).ok());
   EXPECT_EQ(Apply(r, "three", 1).code(), absl::StatusCode::kResourceExhausted);
-  absl::StatusOr<EstimatorRegistry::Session> refused = r.OpenSession("three");
+  absl::StatusOr<EstimatorRegistry::Session> refused = r.OpenSession("three", /*add=*/true);
   ASSERT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted);
   EXPECT_NE(refused.status().message().find("--max_producers"), absl::string_view::npos);
+  // A session that only opens adds nothing (found by the outsider review:
+  // open-only sessions filled the cap for the whole TTL).
+  absl::StatusOr<EstimatorRegistry::Session> looking = r.OpenSession("four", /*add=*/false);
+  ASSERT_TRUE(looking.ok());
+  EXPECT_FALSE(looking->pinned);
+  EXPECT_EQ(r.producers(), 2u);
   EXPECT_TRUE(Apply(r, "one", 2).ok()) << "known producers go on";
   // Loading ignores the cap: every stored producer comes back.
   r.LoadProducer("stored", 5, absl::InfinitePast());

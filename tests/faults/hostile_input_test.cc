@@ -11,6 +11,7 @@
 #include <cstdlib>
 #include <ctime>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstring>
@@ -163,6 +164,8 @@ TEST_F(HostileInputTest, AStaleUnixSocketIsReused) {
 // Finding 12: a flag typo exited 1, which the unit restarts for ever;
 // DEPLOY.md promised 2.
 TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
+  std::ofstream(dir_ / "empty-tokens") << "# no token yet\n";
+  fs::permissions(dir_ / "empty-tokens", fs::perms::owner_read | fs::perms::owner_write);
   const std::vector<std::vector<std::string>> cases = {
       {"--lisen=127.0.0.1:0"},
       {"--max_streams=many"},
@@ -171,6 +174,9 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
       {"--max_entries_per_table=0"},
       {"--max_producers=0"},
       {"--producer_ttl=-1s"},
+      {"--trim_memory_every=-1s"},
+      {"--shutdown_grace=-1s"},
+      {"--tokens=" + (dir_ / "empty-tokens").string()},
       {"--producer_ttl=a week"},
       {"--synchronous=sometimes"},
       {"--http_listen=127.0.0.1:0,8080s"},
@@ -577,13 +583,34 @@ TEST_F(HostileInputTest, IdleProducersAreForgottenAndNewOnesPastTheCapRefused) {
     ASSERT_TRUE((*stream)->Add("q", 1, 0.5).ok());
     ASSERT_TRUE((*stream)->Drain(absl::Seconds(30), /*durable=*/true).ok());
   };
+  auto batch = [](uint64_t seq, uint64_t key) {
+    v1::UpdateRequest b;
+    b.mutable_batch()->set_seq(seq);
+    b.mutable_batch()->set_table("q");
+    b.mutable_batch()->add_keys(key);
+    b.mutable_batch()->add_values(1.0);
+    return b;
+  };
   apply_one("idle");
+  // Sessions that only open take no room (a hundred fresh ids here).
+  for (int i = 0; i < 100; ++i) {
+    RawSession looking;
+    ASSERT_EQ(OpenSession(*client, "looker" + std::to_string(i), looking).value_or(99), 0u);
+    CloseSession(looking);
+  }
   RawSession pinned;
   ASSERT_EQ(OpenSession(*client, "pinned", pinned).value_or(99), 0u);
+  v1::UpdateResponse result;
+  ASSERT_TRUE(pinned.stream->Write(batch(1, 2)) && pinned.stream->Read(&result));
+  EXPECT_EQ(result.result().error_code(), 0) << result.result().error_message();
+  // Two producers known: a third's first batch is refused, its seq unused.
   RawSession third;
-  const absl::StatusOr<uint64_t> refused = OpenSession(*client, "third", third);
-  ASSERT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted) << refused.status();
-  EXPECT_NE(refused.status().message().find("--max_producers"), std::string::npos);
+  ASSERT_EQ(OpenSession(*client, "third", third).value_or(99), 0u);
+  ASSERT_TRUE(third.stream->Write(batch(1, 3)) && third.stream->Read(&result));
+  EXPECT_EQ(result.result().error_code(), static_cast<int>(absl::StatusCode::kResourceExhausted));
+  EXPECT_NE(result.result().error_message().find("--max_producers"), std::string::npos)
+      << result.result().error_message();
+  CloseSession(third);
 
   // "idle" is remembered (seq 1) until its TTL and a scan (1/8 of it) pass.
   uint64_t last = 1;
@@ -604,16 +631,11 @@ TEST_F(HostileInputTest, IdleProducersAreForgottenAndNewOnesPastTheCapRefused) {
   auto db = store::Database::Open((dir_ / "db").string(), read_only);
   ASSERT_TRUE(db.ok()) << db.status();
   EXPECT_EQ(*(*db)->QueryInt("SELECT count(*) FROM producers WHERE producer_id = 'idle'"), 0);
-  // The pinned session outlived many TTLs and still works; its producer
-  // is still known (one of the two).
-  v1::UpdateRequest batch;
-  batch.mutable_batch()->set_seq(1);
-  batch.mutable_batch()->set_table("q");
-  batch.mutable_batch()->add_keys(2);
-  batch.mutable_batch()->add_values(1.0);
-  v1::UpdateResponse result;
-  ASSERT_TRUE(pinned.stream->Write(batch) && pinned.stream->Read(&result));
+  // The pinned session outlived many TTLs and still works: seq 2 follows
+  // its seq 1 (a forgotten producer would see a gap).
+  ASSERT_TRUE(pinned.stream->Write(batch(2, 2)) && pinned.stream->Read(&result));
   EXPECT_EQ(result.result().error_code(), 0) << result.result().error_message();
+  EXPECT_FALSE(result.result().duplicate());
   CloseSession(pinned);
 }
 
@@ -692,7 +714,7 @@ TEST_F(HostileInputTest, HttpTwoFloodsAreBoundedOrAtLeastSurvived) {
   fs::permissions(dir_ / "tokens", fs::perms::owner_read | fs::perms::owner_write);
   DaemonProcess& server =
       Run("server", {"--listen=127.0.0.1:0", Db("db"), "--tokens=" + (dir_ / "tokens").string(),
-                     "--allow_insecure_tokens"});
+                     "--allow_insecure_tokens", "--trim_memory_every=1s"});
   const std::string address = ServeOnLoopback(server, dir_ / "server.log");
   ASSERT_FALSE(address.empty()) << Log("server");
   Client::Options o;
@@ -718,8 +740,30 @@ TEST_F(HostileInputTest, HttpTwoFloodsAreBoundedOrAtLeastSurvived) {
   if (!kAsan) {
     EXPECT_LT(after - before, 100) << open_streams;  // 408 MB unbounded; 15-22 bounded
   }
-  flood("rapid-reset", {"--attack", "rapid-reset", "--count", "5000", "--seconds", "40", "--hold",
-                        "1"});
+  // Rapid reset is not bounded on gRPC 1.51 (docs/SECURITY.md), but what it
+  // took is given back once the connection closes (--trim_memory_every):
+  // 20,000 resets took 405-418 MB and kept them.
+  const double before_reset = RssMiB(server.pid());
+  const std::string resets =
+      flood("rapid-reset", {"--attack", "rapid-reset", "--count", kAsan ? "5000" : "20000",
+                            "--seconds", "40", "--hold", "1"});
+  // The server parses the backlog after the client is gone (RSS climbs to
+  // ~410 MB then): settled means under the bound for 3 s in a row, within
+  // 20 s.
+  double peak = 0, settled = 0;
+  int below = 0;
+  for (int i = 0; i < 200 && below < 30; ++i) {
+    absl::SleepFor(absl::Milliseconds(100));
+    settled = RssMiB(server.pid());
+    peak = std::max(peak, settled);
+    below = settled - before_reset < 50 ? below + 1 : 0;
+  }
+  std::printf("rapid-reset flood: ccbetad RSS %.1f MiB before, %.1f at most after the "
+              "connection closed, %.1f at the end; %s\n",
+              before_reset, peak, settled, resets.c_str());
+  if (!kAsan) {
+    EXPECT_LT(settled - before_reset, 50) << "kept after the flood: " << settled << " MiB";
+  }
   EXPECT_TRUE(Client::Connect(address, o)->ListTables().ok());  // alive, and serving
 }
 

@@ -14,6 +14,8 @@
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
 #include "server/ccbeta_server.h"
+#include "server/web/http_listen.h"
+#include "server/web/http_server.h"
 #include "tests/service/scrape.h"
 
 namespace ccbeta {
@@ -375,7 +377,33 @@ TEST_F(WebApiTest, PathsWithNulBadEscapesAndDoubledHeadersAreRefused) {
                          std::string(100 << 10, 'y') + "\r\nConnection: close\r\n\r\n")
           .status;
   EXPECT_EQ(long_header, 431);
+  // Found by the outsider review: HTTP/1.1 without Host, "Host :" (a space
+  // in the name) and a Host with a control or white space got the data.
+  for (const std::string request :
+       {"GET /api/tables HTTP/1.1\r\nConnection: close\r\n\r\n",
+        "GET /api/tables HTTP/1.1\r\nHost : evil.example\r\nConnection: close\r\n\r\n",
+        "GET /api/tables HTTP/1.1\r\nHost: evil.example 127.0.0.1\r\nConnection: close\r\n\r\n",
+        "GET /api/tables HTTP/1.1\r\nHost: 127.0.0.1\x01x\r\nConnection: close\r\n\r\n"}) {
+    EXPECT_EQ(HttpRaw(port_, request).status, 400) << request;
+  }
+  EXPECT_EQ(HttpRaw(port_, "GET /api/tables HTTP/1.0\r\n\r\n").status, 200);  // 1.0 may omit it
   EXPECT_EQ(HttpGet(port_, "/api/tables").status, 200);  // and it still serves
+}
+
+// Found by the outsider review of issue 17: /metrics answered any Host, so
+// a page reached through a rebound name could read every table's name.
+TEST_F(WebApiTest, MetricsFollowTheHostAndOriginRuleToo) {
+  options_.metrics_listen = "127.0.0.1:0";
+  options_.web.allowed_hosts = {"prometheus.lab"};
+  StartServer();
+  const int port = server_->metrics_port();
+  EXPECT_EQ(HttpGet(port, "/metrics").status, 200);  // Host: localhost
+  EXPECT_EQ(HttpRaw(port, "GET /metrics HTTP/1.0\r\nHost: 127.0.0.1:9464\r\n\r\n").status, 200);
+  EXPECT_EQ(HttpRaw(port, "GET /metrics HTTP/1.0\r\nHost: prometheus.lab:9464\r\n\r\n").status,
+            200);
+  EXPECT_EQ(HttpRaw(port, "GET /metrics HTTP/1.0\r\nHost: evil.example\r\n\r\n").status, 403);
+  EXPECT_EQ(HttpGet(port, "/metrics", "Origin: http://evil.example\r\n").status, 403);
+  EXPECT_EQ(HttpGet(port, "/other").status, 404);
 }
 
 // Issue 17, finding 12: with tokens, every address of a list must be
@@ -398,6 +426,31 @@ TEST_F(WebApiTest, EveryListedAddressFollowsTheLoopbackRule) {
   token_ = "a-token-0123456789";
   StartServer();
   EXPECT_EQ(server_->http_url(), "http://127.0.0.1:" + std::to_string(port_) + "/");
+}
+
+// Found by the outsider review of issue 17: a v4-mapped loopback address
+// was taken for a public one.
+TEST(ListenAddressTest, LoopbackIsTheMachinesOwnAddressInEverySpelling) {
+  for (const std::string loopback : {"8080", "127.0.0.1:80", "127.3.4.5:80", "localhost:80",
+                                     "[::1]:80", "[::ffff:127.0.0.1]:80", "[0:0:0:0:0:0:0:1]:80"}) {
+    absl::StatusOr<std::vector<web::ListenAddress>> a = web::ParseListenList(loopback);
+    ASSERT_TRUE(a.ok()) << loopback;
+    EXPECT_TRUE(a->front().loopback()) << loopback;
+  }
+  for (const std::string open : {"0.0.0.0:80", "10.0.0.1:80", "[::]:80", "[::ffff:10.0.0.1]:80",
+                                 "[fe80::1]:80", "128.0.0.1:80"}) {
+    absl::StatusOr<std::vector<web::ListenAddress>> a = web::ParseListenList(open);
+    ASSERT_TRUE(a.ok()) << open;
+    EXPECT_FALSE(a->front().loopback()) << open;
+  }
+  // And the mapped address can be served: IPv4 clients of 127.0.0.1 reach it.
+  absl::StatusOr<std::unique_ptr<web::HttpServer>> mapped = web::HttpServer::Start(
+      *web::ParseListenList("[::ffff:127.0.0.1]:0"),
+      [](const web::HttpRequest& r) { return web::HttpResponse{200, "text/plain", r.path}; }, {});
+  ASSERT_TRUE(mapped.ok()) << mapped.status();
+  const HttpResponse r = HttpGet((*mapped)->port(), "/mapped%20path");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(r.body, "/mapped path");
 }
 
 }  // namespace
