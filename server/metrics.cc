@@ -126,6 +126,7 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
   http.connection_limit = 256;
   http.per_ip_limit = 32;
   http.idle_timeout_seconds = idle_timeout_seconds;
+  http.header_timeout_seconds = idle_timeout_seconds;
   const ServerMetrics* raw = m.get();
   absl::StatusOr<std::unique_ptr<web::HttpServer>> server = web::HttpServer::Start(
       *addresses,

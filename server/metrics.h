@@ -46,7 +46,8 @@ class ServerMetrics {
  public:
   // Serves on `listen` ("127.0.0.1:9464"). `registry` must outlive this;
   // `open_streams` is asked at each scrape; a connection idle for
-  // `idle_timeout_seconds` is closed; `Host` and `Origin` must pass the web
+  // `idle_timeout_seconds`, or whose request's headers take longer, is
+  // closed; `Host` and `Origin` must pass the web
   // view's rule with `allowed_hosts` (http_listen.h: a page reached through
   // a rebound name reads no table names). Unavailable if it cannot bind.
   static absl::StatusOr<std::unique_ptr<ServerMetrics>> Start(

@@ -146,12 +146,43 @@ struct Pending {
 }  // namespace
 
 struct HttpServer::Access {
+  static Tracked* TrackedOf(MHD_Connection* connection) {
+    const MHD_ConnectionInfo* info =
+        MHD_get_connection_info(connection, MHD_CONNECTION_INFO_SOCKET_CONTEXT);
+    return info != nullptr ? static_cast<Tracked*>(info->socket_context) : nullptr;
+  }
+
+  static void Connection(void* cls, MHD_Connection* connection, void** socket_context,
+                         MHD_ConnectionNotificationCode code) {
+    auto* server = static_cast<HttpServer*>(cls);
+    absl::MutexLock lock(&server->mu_);
+    if (code == MHD_CONNECTION_NOTIFY_STARTED) {
+      const MHD_ConnectionInfo* info =
+          MHD_get_connection_info(connection, MHD_CONNECTION_INFO_CONNECTION_FD);
+      if (info == nullptr) return;
+      auto* t = new Tracked{info->connect_fd,
+                            absl::Now() + absl::Seconds(server->options_.header_timeout_seconds)};
+      server->tracked_.insert(t);
+      *socket_context = t;
+    } else if (auto* t = static_cast<Tracked*>(*socket_context)) {
+      // Before libmicrohttpd closes the socket: the sweeper never touches
+      // a number that another connection may reuse.
+      server->tracked_.erase(t);
+      delete t;
+      *socket_context = nullptr;
+    }
+  }
+
   static MHD_Result Handle(void* cls, MHD_Connection* connection, const char* url,
                            const char* method, const char* version, const char*,
                            size_t* upload_data_size, void** req_cls) {
     auto* server = static_cast<HttpServer*>(cls);
     if (*req_cls == nullptr) {  // headers in: wait for the body, if any
       *req_cls = new Pending();
+      if (Tracked* t = TrackedOf(connection)) {
+        absl::MutexLock lock(&server->mu_);
+        t->in_request = true;
+      }
       // An announced body over the cap is refused before it is read (the
       // only moment libmicrohttpd sends an early answer).
       const char* length =
@@ -223,9 +254,16 @@ struct HttpServer::Access {
     return queued;
   }
 
-  static void Completed(void*, MHD_Connection*, void** req_cls, MHD_RequestTerminationCode) {
+  static void Completed(void* cls, MHD_Connection* connection, void** req_cls,
+                        MHD_RequestTerminationCode) {
     delete static_cast<Pending*>(*req_cls);
     *req_cls = nullptr;
+    auto* server = static_cast<HttpServer*>(cls);
+    if (Tracked* t = TrackedOf(connection)) {  // the next request's headers
+      absl::MutexLock lock(&server->mu_);
+      t->in_request = false;
+      t->deadline = absl::Now() + absl::Seconds(server->options_.header_timeout_seconds);
+    }
   }
 };
 
@@ -246,7 +284,8 @@ absl::StatusOr<std::unique_ptr<HttpServer>> HttpServer::Start(
         // Headers must fit in half of a connection's buffer.
         MHD_OPTION_CONNECTION_MEMORY_LIMIT, std::max<size_t>(4096, 2 * options.max_request_bytes),
         MHD_OPTION_UNESCAPE_CALLBACK, &IdentityUnescape, nullptr,
-        MHD_OPTION_NOTIFY_COMPLETED, &Access::Completed, nullptr,
+        MHD_OPTION_NOTIFY_COMPLETED, &Access::Completed, s.get(),
+        MHD_OPTION_NOTIFY_CONNECTION, &Access::Connection, s.get(),
         MHD_OPTION_END);
     if (daemon == nullptr) {
       close(*fd);
@@ -255,10 +294,26 @@ absl::StatusOr<std::unique_ptr<HttpServer>> HttpServer::Start(
     s->daemons_.push_back(daemon);
     s->ports_.push_back(port);
   }
+  s->sweeper_ = std::thread([raw = s.get()] { raw->Sweep(); });
   return s;
 }
 
+void HttpServer::Sweep() {
+  while (!stop_.WaitForNotificationWithTimeout(absl::Milliseconds(250))) {
+    const absl::Time now = absl::Now();
+    absl::MutexLock lock(&mu_);
+    for (Tracked* t : tracked_) {
+      if (!t->in_request && now > t->deadline) {
+        ::shutdown(t->fd, SHUT_RDWR);
+        t->deadline = absl::InfiniteFuture();  // once
+      }
+    }
+  }
+}
+
 HttpServer::~HttpServer() {
+  stop_.Notify();
+  if (sweeper_.joinable()) sweeper_.join();
   for (MHD_Daemon* d : daemons_) {
     // Quiesced first, the listening socket is ours to close, after the stop.
     const MHD_socket fd = MHD_quiesce_daemon(d);

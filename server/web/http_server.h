@@ -7,8 +7,10 @@
 // not stop other clients however many there are. Bounded: at most
 // `connection_limit` connections, `per_ip_limit` of them from one address
 // (more are closed at once), each closed after `idle_timeout_seconds`
-// without a byte; headers over the buffer get 431, bodies over
-// `max_request_bytes` 413. (civetweb, before, gave each connection a
+// without a byte, or when a request's headers have not all arrived
+// `header_timeout_seconds` after the connection opened or its last answer
+// went (a request fed a byte at a time cannot keep it); headers over the
+// buffer get 431, bodies announced over `max_request_bytes` 413. (civetweb, before, gave each connection a
 // worker thread: 16 half-sent requests stopped the web view.)
 //
 //   absl::StatusOr<std::unique_ptr<HttpServer>> s = HttpServer::Start(
@@ -26,9 +28,15 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <thread>
+#include <unordered_set>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
 #include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/synchronization/notification.h"
+#include "absl/time/time.h"
 #include "absl/types/span.h"
 #include "server/web/http_listen.h"
 
@@ -60,6 +68,7 @@ class HttpServer {
     unsigned connection_limit = 1024;
     unsigned per_ip_limit = 64;
     unsigned idle_timeout_seconds = 10;
+    unsigned header_timeout_seconds = 10;
     size_t max_request_bytes = 16 << 10;  // headers (about) and body each
   };
 
@@ -81,10 +90,24 @@ class HttpServer {
       : handler_(std::move(handler)), options_(options) {}
   struct Access;  // libmicrohttpd's callbacks
 
+  // One open connection, for the header deadline.
+  struct Tracked {
+    int fd;
+    absl::Time deadline;      // its request's headers must be in by then
+    bool in_request = false;  // headers in, answer not sent: no deadline
+  };
+  // The sweeper thread: shuts down connections past their deadline
+  // (libmicrohttpd then closes them as it would a dropped one).
+  void Sweep() ABSL_LOCKS_EXCLUDED(mu_);
+
   const Handler handler_;
   const Options options_;
   std::vector<MHD_Daemon*> daemons_;
   std::vector<int> ports_;
+  absl::Mutex mu_;
+  std::unordered_set<Tracked*> tracked_ ABSL_GUARDED_BY(mu_);
+  absl::Notification stop_;
+  std::thread sweeper_;
 };
 
 }  // namespace ccbeta::web

@@ -302,10 +302,30 @@ TEST_F(WebApiTest, HostAndOriginMustNameThisServer) {
 // after the idle timeout.
 TEST_F(WebApiTest, SlowClientsNeitherStopTheApiNorStayForEver) {
   options_.web.http.idle_timeout_seconds = 2;
+  options_.web.http.header_timeout_seconds = 2;
   options_.metrics_listen = "127.0.0.1:0";
   StartServer();
   Populate("q");
   const int metrics_port = server_->metrics_port();
+  // A request fed a byte every 300 ms is never idle for 2 s, but its
+  // headers are not in after 2 s: it is cut off (found by the outsider
+  // review: a byte every 9 s kept one open for days).
+  for (int port : {port_, metrics_port}) {
+    const int fd = testing::ConnectLoopback(port);
+    ASSERT_GE(fd, 0);
+    const std::string request = "GET /api/tables HTTP/1.1\r\nHost: localhost\r\nX-Slow: ";
+    bool cut = false;
+    const absl::Time start = absl::Now();
+    for (int i = 0; i < 40 && !cut; ++i) {  // 12 s at most
+      cut = send(fd, i < static_cast<int>(request.size()) ? &request[i] : "x", 1, MSG_NOSIGNAL) != 1;
+      absl::SleepFor(absl::Milliseconds(300));
+    }
+    const absl::Duration lived = absl::Now() - start;
+    EXPECT_TRUE(cut) << "a drip-fed request still open after 12 s, port " << port;
+    std::printf("a drip-fed request on port %d was cut after %s\n", port,
+                absl::FormatDuration(lived).c_str());
+    close(fd);
+  }
   std::vector<int> slow;
   auto half_send = [&](int port, const char* from) {
     const int fd = testing::ConnectLoopback(port, from);
