@@ -25,6 +25,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "server/estimator/status_macros.h"
+#include "server/service/raw_call.h"
 #include "server/web/http_listen.h"
 
 namespace ccbeta {
@@ -315,6 +316,9 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
           [streams] { return streams->AcquireStream(/*reader=*/true); },
           [streams] { streams->ReleaseStream(/*reader=*/true); }},
       std::max<size_t>(1, options.max_streams / 16));
+  // A request that is not its message names the field that is not UTF-8 in
+  // its INVALID_ARGUMENT, instead of a protobuf log line per request.
+  service::CaptureParseLogs();
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   // Channelz shows every connection's peer and is outside the service's
   // access control: only on servers without tokens. (It is process-wide

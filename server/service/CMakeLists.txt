@@ -15,6 +15,7 @@ ccbeta_warnings(ccbeta_access)
 
 add_library(ccbeta_service
   status_convert.cc
+  raw_call.cc
   estimators_service.cc
   health_service.cc
 )

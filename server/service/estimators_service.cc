@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "server/service/proto_convert.h"
+#include "server/service/raw_call.h"
 #include "server/service/status_convert.h"
 #include "server/store/backup.h"
 #include "server/store/estimator_store.h"
@@ -55,14 +56,14 @@ class StreamSlot {
 // written, so it is always the latest known. In durable mode a reply waits at
 // the head of the queue until its seq is durable. The committer thread wakes
 // the stream through `OnDurable`.
-class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse> {
+class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer> {
  public:
   // `grant` is the stream's token's (it outlives the service's calls). The
   // caller has taken a stream slot for it.
   UpdateReactor(EstimatorsService* service, grpc::CallbackServerContext* context,
                 const Grant* grant)
       : service_(service), context_(context), grant_(grant), slot_(service, /*reader=*/false) {
-    StartRead(&request_);
+    StartRead(&request_bytes_);
   }
 
   // Ticker thread, under the service's sessions lock: true if a reply has
@@ -72,7 +73,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   // OnWriteDone on this thread).
   bool PinIfStalled(absl::Time now, absl::Duration limit) ABSL_LOCKS_EXCLUDED(mu_) {
     absl::MutexLock lock(&mu_);
-    if (finished_ || in_flight_ == nullptr || now - write_started_ < limit || cancelled_stall_) {
+    if (finished_ || !writing_ || now - write_started_ < limit || cancelled_stall_) {
       return false;
     }
     cancelled_stall_ = true;
@@ -142,6 +143,13 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       absl::MutexLock lock(&mu_);
       client_done_ = true;
       PumpLocked();
+      return;
+    }
+    absl::Status parsed = ParseMessage(request_bytes_, &request_);
+    request_bytes_.Clear();
+    if (!parsed.ok()) {
+      absl::MutexLock lock(&mu_);
+      FailLocked(ToGrpcStatus(parsed));
       return;
     }
     if (request_.kind_case() == v1::UpdateRequest::kOpen) {
@@ -295,7 +303,8 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
 
   void OnWriteDone(bool ok) override {
     absl::MutexLock lock(&mu_);
-    in_flight_.reset();
+    writing_ = false;
+    out_.Clear();
     if (!ok) {  // the call is broken or cancelled: nothing more will go out
       ClearQueueLocked();
       broken_ = true;
@@ -338,7 +347,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
       read_paused_ = true;
       return;
     }
-    StartRead(&request_);
+    StartRead(&request_bytes_);
   }
 
   // A protocol violation or supersession: stop reading, drop queued replies,
@@ -351,32 +360,42 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
     PumpLocked();
   }
 
+  // Starts writing `response` (whose durable_seq is durable_): false, and
+  // the stream failing, if it cannot be serialized.
+  bool WriteLocked(const v1::UpdateResponse& response) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (grpc::Status serialized = SerializeMessage(response, &out_); !serialized.ok()) {
+      FailLocked(serialized);
+      return false;
+    }
+    durable_sent_ = durable_;
+    write_started_ = absl::Now();
+    writing_ = true;
+    StartWrite(&out_);
+    return true;
+  }
+
   // Starts the next write, resumes reading, or finishes: whatever is due.
   void PumpLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    if (finished_ || in_flight_ != nullptr) return;
+    if (finished_ || writing_) return;
     if (!broken_ && !queue_.empty() && queue_.front().hold_until <= durable_) {
-      in_flight_ = std::move(queue_.front().response);
+      std::unique_ptr<v1::UpdateResponse> response = std::move(queue_.front().response);
       queued_bytes_ -= queue_.front().bytes;
       queue_.pop_front();
-      in_flight_->set_durable_seq(durable_);
-      durable_sent_ = durable_;
-      write_started_ = absl::Now();
-      StartWrite(in_flight_.get());
+      response->set_durable_seq(durable_);
+      if (!WriteLocked(*response)) return;
       if (read_paused_ && !draining_ && queue_.size() < service_->options_.max_queued_replies / 2 &&
           queued_bytes_ < service_->options_.max_queued_reply_bytes / 2) {
         read_paused_ = false;
-        StartRead(&request_);
+        StartRead(&request_bytes_);
       }
       return;
     }
     const bool idle = queue_.empty();
     if (!broken_ && !finishing_ && idle && !producer_.empty() && durable_ > durable_sent_) {
       // A bare durability reply: nothing else is going out to carry it.
-      in_flight_ = std::make_unique<v1::UpdateResponse>();
-      in_flight_->set_durable_seq(durable_);
-      durable_sent_ = durable_;
-      write_started_ = absl::Now();
-      StartWrite(in_flight_.get());
+      v1::UpdateResponse response;
+      response.set_durable_seq(durable_);
+      WriteLocked(response);
       return;
     }
     if (broken_ || finishing_ || (client_done_ && idle)) {
@@ -393,14 +412,16 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
   grpc::CallbackServerContext* const context_;
   const Grant* const grant_;
   StreamSlot slot_;
-  v1::UpdateRequest request_;  // one read at a time, owned by the read
+  grpc::ByteBuffer request_bytes_;  // one read at a time, owned by the read
+  v1::UpdateRequest request_;       // parsed from it
 
   absl::Mutex mu_;
   std::string producer_ ABSL_GUARDED_BY(mu_);
   bool pinned_ ABSL_GUARDED_BY(mu_) = false;  // the registry's session is open
   bool ack_when_durable_ ABSL_GUARDED_BY(mu_) = false;
   std::deque<Pending> queue_ ABSL_GUARDED_BY(mu_);
-  std::unique_ptr<v1::UpdateResponse> in_flight_ ABSL_GUARDED_BY(mu_);
+  bool writing_ ABSL_GUARDED_BY(mu_) = false;  // out_ is being written
+  grpc::ByteBuffer out_ ABSL_GUARDED_BY(mu_);
   uint64_t durable_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t durable_sent_ ABSL_GUARDED_BY(mu_) = 0;
   bool read_paused_ ABSL_GUARDED_BY(mu_) = false;
@@ -419,7 +440,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<v1::UpdateRequest, v1
 
 // ---------------------------------------------------------------------------
 // Scan: pages of up to kPageEntries entries, one write at a time.
-class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
+class ScanReactor final : public grpc::ServerWriteReactor<grpc::ByteBuffer> {
  public:
   ScanReactor(EstimatorsService* service, const v1::ScanRequest& request)
       : registry_(service->registry_),
@@ -450,7 +471,11 @@ class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
     }
     next_ += page->size();
     left_ -= page->size();
-    StartWrite(&response_);
+    if (grpc::Status serialized = SerializeMessage(response_, &out_); !serialized.ok()) {
+      Finish(serialized);
+      return;
+    }
+    StartWrite(&out_);
   }
   void OnWriteDone(bool ok) override {
     if (!ok) {
@@ -467,6 +492,7 @@ class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
   uint64_t next_;
   uint64_t left_;
   v1::ScanResponse response_;
+  grpc::ByteBuffer out_;
 };
 
 // ---------------------------------------------------------------------------
@@ -474,7 +500,7 @@ class ScanReactor final : public grpc::ServerWriteReactor<v1::ScanResponse> {
 // every watched entry; later ones the entries whose state differs from what
 // this watcher last sent (compared bit for bit, over the chunks the registry
 // reports changed).
-class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
+class WatchReactor final : public grpc::ServerWriteReactor<grpc::ByteBuffer> {
  public:
   WatchReactor(EstimatorsService* service, const v1::WatchRequest& request)
       : service_(service),
@@ -594,8 +620,12 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
     } else {
       response_.set_more(true);
     }
+    if (grpc::Status serialized = SerializeMessage(response_, &out_); !serialized.ok()) {
+      EndLocked(serialized);
+      return;
+    }
     writing_ = true;
-    StartWrite(&response_);
+    StartWrite(&out_);
   }
 
   void OnWriteDone(bool ok) override {
@@ -645,6 +675,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchResponse> {
   std::vector<std::pair<uint64_t, EntryState>> pending_ ABSL_GUARDED_BY(mu_);
   size_t next_pending_ ABSL_GUARDED_BY(mu_) = 0;
   v1::WatchResponse response_ ABSL_GUARDED_BY(mu_);
+  grpc::ByteBuffer out_ ABSL_GUARDED_BY(mu_);
 };
 
 // ---------------------------------------------------------------------------
@@ -804,150 +835,158 @@ absl::StatusOr<const Grant*> EstimatorsService::Admit(
   return grant;
 }
 
-bool EstimatorsService::Refused(grpc::CallbackServerContext* context,
-                                grpc::ServerUnaryReactor* reactor, Rpc rpc,
+bool EstimatorsService::Refused(grpc::CallbackServerContext* context, UnaryReply* call, Rpc rpc,
                                 absl::string_view table) const {
   absl::StatusOr<const Grant*> grant = Admit(context, rpc, table);
   if (grant.ok()) return false;
-  reactor->Finish(ToGrpcStatus(grant.status()));
+  call->Reply(ToGrpcStatus(grant.status()));
   return true;
 }
 
-void EstimatorsService::FinishWhenDurable(grpc::ServerUnaryReactor* reactor,
-                                          grpc::Status status) {
-  committer_->WhenDurable(committer_->Ticket(), [reactor, status](absl::Status durable) {
-    reactor->Finish(durable.ok() ? status : ToGrpcStatus(durable));
+void EstimatorsService::ReplyWhenDurable(UnaryReply* call, grpc::Status status) {
+  committer_->WhenDurable(committer_->Ticket(), [call, status](absl::Status durable) {
+    call->Reply(durable.ok() ? status : ToGrpcStatus(durable));
   });
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerContext* context,
-                                                         const v1::CreateTableRequest* request,
-                                                         v1::Table* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kCreateTable, request->table().name())) return reactor;
-  absl::StatusOr<TableConfig> config = ConfigFromProto(request->table());
-  if (!config.ok()) {
-    reactor->Finish(ToGrpcStatus(config.status()));
-    return reactor;
-  }
-  absl::StatusOr<EstimatorRegistry::Created> created = registry_->CreateTable(*config);
-  if (!created.ok()) {
-    reactor->Finish(ToGrpcStatus(created.status()));
-    return reactor;
-  }
-  TableToProto(created->info, response);
-  // An existing identical table may have been created a moment ago and not be
-  // durable yet either: wait in both cases.
-  FinishWhenDurable(reactor, grpc::Status::OK);
-  return reactor;
+                                                         const grpc::ByteBuffer* request,
+                                                         grpc::ByteBuffer* response) {
+  return ServeUnary<v1::CreateTableRequest, v1::Table>(request, response, [&](auto* call) {
+    if (Refused(context, call, Rpc::kCreateTable, call->request.table().name())) return;
+    absl::StatusOr<TableConfig> config = ConfigFromProto(call->request.table());
+    if (!config.ok()) {
+      call->Reply(ToGrpcStatus(config.status()));
+      return;
+    }
+    absl::StatusOr<EstimatorRegistry::Created> created = registry_->CreateTable(*config);
+    if (!created.ok()) {
+      call->Reply(ToGrpcStatus(created.status()));
+      return;
+    }
+    TableToProto(created->info, &call->response);
+    // An existing identical table may have been created a moment ago and not
+    // be durable yet either: wait in both cases.
+    ReplyWhenDurable(call, grpc::Status::OK);
+  });
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::GetTable(grpc::CallbackServerContext* context,
-                                                      const v1::GetTableRequest* request,
-                                                      v1::Table* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kGetTable, request->name())) return reactor;
-  absl::StatusOr<TableInfo> info = registry_->GetTable(request->name());
-  if (info.ok()) TableToProto(*info, response);
-  reactor->Finish(ToGrpcStatus(info.status()));
-  return reactor;
+                                                      const grpc::ByteBuffer* request,
+                                                      grpc::ByteBuffer* response) {
+  return ServeUnary<v1::GetTableRequest, v1::Table>(request, response, [&](auto* call) {
+    if (Refused(context, call, Rpc::kGetTable, call->request.name())) return;
+    absl::StatusOr<TableInfo> info = registry_->GetTable(call->request.name());
+    if (info.ok()) TableToProto(*info, &call->response);
+    call->Reply(ToGrpcStatus(info.status()));
+  });
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::ListTables(grpc::CallbackServerContext* context,
-                                                        const v1::ListTablesRequest*,
-                                                        v1::ListTablesResponse* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kListTables, "");
-  if (!grant.ok()) {
-    reactor->Finish(ToGrpcStatus(grant.status()));
-    return reactor;
-  }
-  for (const TableInfo& info : registry_->ListTables()) {
-    // A token with a prefix sees only its own tables.
-    if ((*grant)->Covers(info.config.name)) TableToProto(info, response->add_tables());
-  }
-  reactor->Finish(grpc::Status::OK);
-  return reactor;
+                                                        const grpc::ByteBuffer* request,
+                                                        grpc::ByteBuffer* response) {
+  return ServeUnary<v1::ListTablesRequest, v1::ListTablesResponse>(
+      request, response, [&](auto* call) {
+        absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kListTables, "");
+        if (!grant.ok()) {
+          call->Reply(ToGrpcStatus(grant.status()));
+          return;
+        }
+        for (const TableInfo& info : registry_->ListTables()) {
+          // A token with a prefix sees only its own tables.
+          if ((*grant)->Covers(info.config.name)) {
+            TableToProto(info, call->response.add_tables());
+          }
+        }
+        call->Reply(grpc::Status::OK);
+      });
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::DeleteTable(grpc::CallbackServerContext* context,
-                                                         const v1::DeleteTableRequest* request,
-                                                         v1::DeleteTableResponse*) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kDeleteTable, request->name())) return reactor;
-  absl::Status status = registry_->DeleteTable(request->name());
-  if (!status.ok()) {
-    reactor->Finish(ToGrpcStatus(status));
-    return reactor;
-  }
-  FinishWhenDurable(reactor, grpc::Status::OK);
-  return reactor;
+                                                         const grpc::ByteBuffer* request,
+                                                         grpc::ByteBuffer* response) {
+  return ServeUnary<v1::DeleteTableRequest, v1::DeleteTableResponse>(
+      request, response, [&](auto* call) {
+        if (Refused(context, call, Rpc::kDeleteTable, call->request.name())) return;
+        absl::Status status = registry_->DeleteTable(call->request.name());
+        if (!status.ok()) {
+          call->Reply(ToGrpcStatus(status));
+          return;
+        }
+        ReplyWhenDurable(call, grpc::Status::OK);
+      });
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerContext* context,
-                                                        const v1::ResetTableRequest* request,
-                                                        v1::Table* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kResetTable, request->name())) return reactor;
-  absl::StatusOr<TableInfo> info = registry_->ResetTable(request->name());
-  if (!info.ok()) {
-    reactor->Finish(ToGrpcStatus(info.status()));
-    return reactor;
-  }
-  TableToProto(*info, response);
-  FinishWhenDurable(reactor, grpc::Status::OK);
-  return reactor;
+                                                        const grpc::ByteBuffer* request,
+                                                        grpc::ByteBuffer* response) {
+  return ServeUnary<v1::ResetTableRequest, v1::Table>(request, response, [&](auto* call) {
+    if (Refused(context, call, Rpc::kResetTable, call->request.name())) return;
+    absl::StatusOr<TableInfo> info = registry_->ResetTable(call->request.name());
+    if (!info.ok()) {
+      call->Reply(ToGrpcStatus(info.status()));
+      return;
+    }
+    TableToProto(*info, &call->response);
+    ReplyWhenDurable(call, grpc::Status::OK);
+  });
 }
 
-grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse>* EstimatorsService::Update(
+grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* EstimatorsService::Update(
     grpc::CallbackServerContext* context) {
   // The role is checked here, each batch's table as it comes.
   absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kUpdate, std::nullopt);
-  if (!grant.ok()) return new RefusedBidi<v1::UpdateRequest, v1::UpdateResponse>(grant.status());
-  if (!AcquireStream(/*reader=*/false)) {
-    return new RefusedBidi<v1::UpdateRequest, v1::UpdateResponse>(TooManyStreams(false));
-  }
+  if (!grant.ok()) return new RefusedBidi(grant.status());
+  if (!AcquireStream(/*reader=*/false)) return new RefusedBidi(TooManyStreams(false));
   return new UpdateReactor(this, context, *grant);
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext* context,
-                                                    const v1::LookupRequest* request,
-                                                    v1::LookupResponse* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kLookup, request->table())) return reactor;
-  const absl::Span<const uint64_t> keys(
-      reinterpret_cast<const uint64_t*>(request->keys().data()),
-      static_cast<size_t>(request->keys_size()));
-  absl::StatusOr<std::vector<EntryState>> states = registry_->Lookup(request->table(), keys);
-  if (states.ok()) {
-    for (size_t i = 0; i < keys.size(); ++i) {
-      EntryToProto(keys[i], (*states)[i], response->add_entries());
+                                                    const grpc::ByteBuffer* request,
+                                                    grpc::ByteBuffer* response) {
+  return ServeUnary<v1::LookupRequest, v1::LookupResponse>(request, response, [&](auto* call) {
+    const v1::LookupRequest& lookup = call->request;
+    if (Refused(context, call, Rpc::kLookup, lookup.table())) return;
+    const absl::Span<const uint64_t> keys(reinterpret_cast<const uint64_t*>(lookup.keys().data()),
+                                          static_cast<size_t>(lookup.keys_size()));
+    absl::StatusOr<std::vector<EntryState>> states = registry_->Lookup(lookup.table(), keys);
+    if (states.ok()) {
+      for (size_t i = 0; i < keys.size(); ++i) {
+        EntryToProto(keys[i], (*states)[i], call->response.add_entries());
+      }
     }
-  }
-  reactor->Finish(ToGrpcStatus(states.status()));
-  return reactor;
+    call->Reply(ToGrpcStatus(states.status()));
+  });
 }
 
-grpc::ServerWriteReactor<v1::ScanResponse>* EstimatorsService::Scan(
-    grpc::CallbackServerContext* context, const v1::ScanRequest* request) {
-  if (absl::StatusOr<const Grant*> g = Admit(context, Rpc::kScan, request->table()); !g.ok()) {
-    return new RefusedWriter<v1::ScanResponse>(g.status());
+template <class Request>
+absl::Status EstimatorsService::OpenReader(grpc::CallbackServerContext* context,
+                                           const grpc::ByteBuffer& bytes, Rpc rpc,
+                                           Request* request) {
+  if (absl::Status parsed = ParseMessage(bytes, request); !parsed.ok()) return parsed;
+  if (absl::StatusOr<const Grant*> g = Admit(context, rpc, request->table()); !g.ok()) {
+    return g.status();
   }
-  if (!AcquireStream(/*reader=*/true)) {
-    return new RefusedWriter<v1::ScanResponse>(TooManyStreams(true));
-  }
-  return new ScanReactor(this, *request);
+  if (!AcquireStream(/*reader=*/true)) return TooManyStreams(true);
+  return absl::OkStatus();
 }
 
-grpc::ServerWriteReactor<v1::WatchResponse>* EstimatorsService::Watch(
-    grpc::CallbackServerContext* context, const v1::WatchRequest* request) {
-  if (absl::StatusOr<const Grant*> g = Admit(context, Rpc::kWatch, request->table()); !g.ok()) {
-    return new RefusedWriter<v1::WatchResponse>(g.status());
+grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Scan(
+    grpc::CallbackServerContext* context, const grpc::ByteBuffer* request) {
+  v1::ScanRequest scan;
+  if (absl::Status open = OpenReader(context, *request, Rpc::kScan, &scan); !open.ok()) {
+    return new RefusedWriter(open);
   }
-  if (!AcquireStream(/*reader=*/true)) {
-    return new RefusedWriter<v1::WatchResponse>(TooManyStreams(true));
+  return new ScanReactor(this, scan);
+}
+
+grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Watch(
+    grpc::CallbackServerContext* context, const grpc::ByteBuffer* request) {
+  v1::WatchRequest watch;
+  if (absl::Status open = OpenReader(context, *request, Rpc::kWatch, &watch); !open.ok()) {
+    return new RefusedWriter(open);
   }
-  auto* reactor = new WatchReactor(this, *request);
+  auto* reactor = new WatchReactor(this, watch);
   if (shutting_down_.load()) {
     reactor->Finish(Unavailable("the server is shutting down"));
   } else {
@@ -957,79 +996,78 @@ grpc::ServerWriteReactor<v1::WatchResponse>* EstimatorsService::Watch(
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* context,
-                                                  const v1::SyncRequest* request,
-                                                  v1::SyncResponse* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kSync, "")) return reactor;
-  if (!committer_->healthy()) {
-    reactor->Finish(Unavailable("the server cannot write its database at the moment"));
-    return reactor;
-  }
-  const std::string producer = request->producer_id();
-  EstimatorRegistry* registry = registry_;
-  committer_->WhenDurable(committer_->Ticket(),
-                          [reactor, response, producer, registry](absl::Status durable) {
-                            if (durable.ok() && !producer.empty()) {
-                              response->set_durable_seq(registry->DurableSeq(producer));
-                            }
-                            reactor->Finish(ToGrpcStatus(durable));
-                          });
-  return reactor;
+                                                  const grpc::ByteBuffer* request,
+                                                  grpc::ByteBuffer* response) {
+  return ServeUnary<v1::SyncRequest, v1::SyncResponse>(request, response, [&](auto* call) {
+    if (Refused(context, call, Rpc::kSync, "")) return;
+    if (!committer_->healthy()) {
+      call->Reply(Unavailable("the server cannot write its database at the moment"));
+      return;
+    }
+    EstimatorRegistry* registry = registry_;
+    committer_->WhenDurable(committer_->Ticket(), [call, registry](absl::Status durable) {
+      if (durable.ok() && !call->request.producer_id().empty()) {
+        call->response.set_durable_seq(registry->DurableSeq(call->request.producer_id()));
+      }
+      call->Reply(ToGrpcStatus(durable));
+    });
+  });
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext* context,
-                                                     const v1::RestoreRequest* request,
-                                                     v1::RestoreResponse* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kRestore, request->table())) return reactor;
-  std::vector<std::pair<uint64_t, EntryState>> entries;
-  entries.reserve(static_cast<size_t>(request->entries_size()));
-  for (const v1::Entry& e : request->entries()) {
-    absl::StatusOr<std::pair<uint64_t, EntryState>> entry = EntryFromProto(e);
-    if (!entry.ok()) {
-      reactor->Finish(ToGrpcStatus(entry.status()));
-      return reactor;
+                                                     const grpc::ByteBuffer* request,
+                                                     grpc::ByteBuffer* response) {
+  return ServeUnary<v1::RestoreRequest, v1::RestoreResponse>(request, response, [&](auto* call) {
+    const v1::RestoreRequest& restore = call->request;
+    if (Refused(context, call, Rpc::kRestore, restore.table())) return;
+    std::vector<std::pair<uint64_t, EntryState>> entries;
+    entries.reserve(static_cast<size_t>(restore.entries_size()));
+    for (const v1::Entry& e : restore.entries()) {
+      absl::StatusOr<std::pair<uint64_t, EntryState>> entry = EntryFromProto(e);
+      if (!entry.ok()) {
+        call->Reply(ToGrpcStatus(entry.status()));
+        return;
+      }
+      entries.push_back(*entry);
     }
-    entries.push_back(*entry);
-  }
-  absl::Status status = registry_->RestoreEntries(request->table(), entries);
-  if (!status.ok()) {
-    reactor->Finish(ToGrpcStatus(status));
-    return reactor;
-  }
-  response->set_restored(entries.size());
-  FinishWhenDurable(reactor, grpc::Status::OK);
-  return reactor;
+    absl::Status status = registry_->RestoreEntries(restore.table(), entries);
+    if (!status.ok()) {
+      call->Reply(ToGrpcStatus(status));
+      return;
+    }
+    call->response.set_restored(entries.size());
+    ReplyWhenDurable(call, grpc::Status::OK);
+  });
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::Backup(grpc::CallbackServerContext* context,
-                                                    const v1::BackupRequest* request,
-                                                    v1::BackupResponse* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  if (Refused(context, reactor, Rpc::kBackup, "")) return reactor;
-  absl::Status check = options_.backup_dir.empty()
-                           ? absl::FailedPreconditionError(
-                                 "this server has no --backup_dir: Backup is disabled")
-                           : store::CheckBackupName(request->path());
-  if (!check.ok()) {
-    reactor->Finish(ToGrpcStatus(check));
-    return reactor;
-  }
-  // The copy can take seconds for a large database: not on a gRPC thread.
-  absl::MutexLock lock(&backups_mu_);
-  if (backup_queue_.size() + (backup_running_ ? 1 : 0) > kMaxQueuedBackups) {
-    reactor->Finish(ToGrpcStatus(absl::ResourceExhaustedError(
-        absl::StrCat(kMaxQueuedBackups + 1, " backups are already running or waiting: retry "
-                                            "when they are done"))));
-    return reactor;
-  }
-  backup_queue_.push_back({reactor, response, request->path()});
-  return reactor;
+                                                    const grpc::ByteBuffer* request,
+                                                    grpc::ByteBuffer* response) {
+  return ServeUnary<v1::BackupRequest, v1::BackupResponse>(request, response, [&](auto* call) {
+    if (Refused(context, call, Rpc::kBackup, "")) return;
+    absl::Status check = options_.backup_dir.empty()
+                             ? absl::FailedPreconditionError(
+                                   "this server has no --backup_dir: Backup is disabled")
+                             : store::CheckBackupName(call->request.path());
+    if (!check.ok()) {
+      call->Reply(ToGrpcStatus(check));
+      return;
+    }
+    // The copy can take seconds for a large database: not on a gRPC thread.
+    absl::MutexLock lock(&backups_mu_);
+    if (backup_queue_.size() + (backup_running_ ? 1 : 0) > kMaxQueuedBackups) {
+      call->Reply(ToGrpcStatus(absl::ResourceExhaustedError(
+          absl::StrCat(kMaxQueuedBackups + 1, " backups are already running or waiting: retry "
+                                              "when they are done"))));
+      return;
+    }
+    backup_queue_.push_back(call);
+  });
 }
 
 void EstimatorsService::RunBackups() {
   while (true) {
-    BackupJob job;
+    BackupCall* call;
     {
       absl::MutexLock lock(&backups_mu_);
       auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(backups_mu_) {
@@ -1037,15 +1075,15 @@ void EstimatorsService::RunBackups() {
       };
       backups_mu_.Await(absl::Condition(&ready));
       if (backup_queue_.empty()) return;  // stopping, nothing left
-      job = std::move(backup_queue_.front());
+      call = backup_queue_.front();
       backup_queue_.pop_front();
       backup_running_ = true;
     }
     // It reads through its own connection, which sees the last commit.
     absl::StatusOr<uint64_t> bytes =
-        store::BackupDatabase(options_.db_path, options_.backup_dir, job.path);
-    if (bytes.ok()) job.response->set_bytes(*bytes);
-    job.reactor->Finish(ToGrpcStatus(bytes.status()));
+        store::BackupDatabase(options_.db_path, options_.backup_dir, call->request.path());
+    if (bytes.ok()) call->response.set_bytes(*bytes);
+    call->Reply(ToGrpcStatus(bytes.status()));
     absl::MutexLock lock(&backups_mu_);
     backup_running_ = false;
   }

@@ -26,6 +26,7 @@
 #include "absl/synchronization/mutex.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
 #include "server/service/access.h"
+#include "server/service/raw_call.h"
 #include "server/estimator/registry.h"
 #include "server/store/group_committer.h"
 
@@ -35,7 +36,23 @@ class UpdateReactor;
 class WatchReactor;
 class ScanReactor;
 
-class EstimatorsService final : public v1::Estimators::CallbackService {
+// Every method raw: requests that do not parse are answered by the service
+// (raw_call.h), not by gRPC.
+using RawEstimatorsService = v1::Estimators::WithRawCallbackMethod_CreateTable<
+    v1::Estimators::WithRawCallbackMethod_GetTable<
+        v1::Estimators::WithRawCallbackMethod_ListTables<
+            v1::Estimators::WithRawCallbackMethod_DeleteTable<
+                v1::Estimators::WithRawCallbackMethod_ResetTable<
+                    v1::Estimators::WithRawCallbackMethod_Update<
+                        v1::Estimators::WithRawCallbackMethod_Lookup<
+                            v1::Estimators::WithRawCallbackMethod_Scan<
+                                v1::Estimators::WithRawCallbackMethod_Watch<
+                                    v1::Estimators::WithRawCallbackMethod_Sync<
+                                        v1::Estimators::WithRawCallbackMethod_Backup<
+                                            v1::Estimators::WithRawCallbackMethod_Restore<
+                                                v1::Estimators::Service>>>>>>>>>>>>;
+
+class EstimatorsService final : public RawEstimatorsService {
  public:
   enum class BatchOutcome { kApplied, kDuplicate, kRejected };
 
@@ -99,39 +116,31 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   // replies (the last durability reply included) are out.
   void CloseSessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
 
+  // The rpcs, raw (raw_call.h): each parses its request itself.
   grpc::ServerUnaryReactor* CreateTable(grpc::CallbackServerContext* context,
-                                        const v1::CreateTableRequest* request,
-                                        v1::Table* response) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* GetTable(grpc::CallbackServerContext* context,
-                                     const v1::GetTableRequest* request,
-                                     v1::Table* response) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* ListTables(grpc::CallbackServerContext* context,
-                                       const v1::ListTablesRequest* request,
-                                       v1::ListTablesResponse* response) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* DeleteTable(grpc::CallbackServerContext* context,
-                                        const v1::DeleteTableRequest* request,
-                                        v1::DeleteTableResponse* response) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* ResetTable(grpc::CallbackServerContext* context,
-                                       const v1::ResetTableRequest* request,
-                                       v1::Table* response) override;
-  grpc::ServerBidiReactor<v1::UpdateRequest, v1::UpdateResponse>* Update(
-      grpc::CallbackServerContext* context) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* Lookup(grpc::CallbackServerContext* context,
-                                   const v1::LookupRequest* request,
-                                   v1::LookupResponse* response) override;
-  grpc::ServerWriteReactor<v1::ScanResponse>* Scan(grpc::CallbackServerContext* context,
-                                                   const v1::ScanRequest* request) override;
-  grpc::ServerWriteReactor<v1::WatchResponse>* Watch(grpc::CallbackServerContext* context,
-                                                     const v1::WatchRequest* request) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* Sync(grpc::CallbackServerContext* context,
-                                 const v1::SyncRequest* request,
-                                 v1::SyncResponse* response) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* Backup(grpc::CallbackServerContext* context,
-                                   const v1::BackupRequest* request,
-                                   v1::BackupResponse* response) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* Restore(grpc::CallbackServerContext* context,
-                                    const v1::RestoreRequest* request,
-                                    v1::RestoreResponse* response) override;
+                              const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
+  grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* Update(
+      grpc::CallbackServerContext* context) override;
+  grpc::ServerWriteReactor<grpc::ByteBuffer>* Scan(grpc::CallbackServerContext* context,
+                                                   const grpc::ByteBuffer* request) override;
+  grpc::ServerWriteReactor<grpc::ByteBuffer>* Watch(grpc::CallbackServerContext* context,
+                                                    const grpc::ByteBuffer* request) override;
 
  private:
   friend class UpdateReactor;
@@ -157,11 +166,16 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   // allow it.
   absl::StatusOr<const Grant*> Admit(grpc::CallbackServerContext* context, Rpc rpc,
                                      std::optional<absl::string_view> table) const;
-  // Admit, finishing `reactor` with the refusal: true if refused.
-  bool Refused(grpc::CallbackServerContext* context, grpc::ServerUnaryReactor* reactor, Rpc rpc,
+  // A Scan or Watch: `bytes` parsed into `request`, admitted for its table,
+  // and a reader slot taken (released by the reactor); else the refusal.
+  template <class Request>
+  absl::Status OpenReader(grpc::CallbackServerContext* context, const grpc::ByteBuffer& bytes,
+                          Rpc rpc, Request* request);
+  // Admit, replying to `call` with the refusal: true if refused.
+  bool Refused(grpc::CallbackServerContext* context, UnaryReply* call, Rpc rpc,
                absl::string_view table) const;
-  // Finishes `reactor` once everything applied so far is durable.
-  void FinishWhenDurable(grpc::ServerUnaryReactor* reactor, grpc::Status status);
+  // Replies to `call` once everything applied so far is durable.
+  void ReplyWhenDurable(UnaryReply* call, grpc::Status status);
 
   EstimatorRegistry* const registry_;
   store::GroupCommitter* const committer_;
@@ -183,14 +197,10 @@ class EstimatorsService final : public v1::Estimators::CallbackService {
   // disk), at most `kMaxQueuedBackups` waiting; the worker goes with the
   // service.
   static constexpr size_t kMaxQueuedBackups = 4;
-  struct BackupJob {
-    grpc::ServerUnaryReactor* reactor;
-    v1::BackupResponse* response;
-    std::string path;
-  };
+  using BackupCall = UnaryCall<v1::BackupRequest, v1::BackupResponse>;
   void RunBackups() ABSL_LOCKS_EXCLUDED(backups_mu_);
   absl::Mutex backups_mu_;
-  std::deque<BackupJob> backup_queue_ ABSL_GUARDED_BY(backups_mu_);
+  std::deque<BackupCall*> backup_queue_ ABSL_GUARDED_BY(backups_mu_);
   bool backup_running_ ABSL_GUARDED_BY(backups_mu_) = false;
   bool stop_backups_ ABSL_GUARDED_BY(backups_mu_) = false;
   std::thread backup_worker_;

@@ -5,7 +5,7 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
-#include "server/service/status_convert.h"
+#include "server/service/raw_call.h"
 
 namespace ccbeta::service {
 
@@ -14,7 +14,7 @@ using grpc::health::v1::HealthCheckResponse;
 
 // One Watch: sends the latest status whenever it differs from the last one
 // sent, one write at a time; ends after the last status at shutdown.
-class HealthWatchReactor final : public grpc::ServerWriteReactor<HealthCheckResponse> {
+class HealthWatchReactor final : public grpc::ServerWriteReactor<grpc::ByteBuffer> {
  public:
   HealthWatchReactor(HealthService* service, std::string name)
       : service_(service), name_(std::move(name)) {}
@@ -60,9 +60,14 @@ class HealthWatchReactor final : public grpc::ServerWriteReactor<HealthCheckResp
     if (!sent_any_ || latest_ != sent_) {
       sent_any_ = true;
       sent_ = latest_;
-      response_.set_status(latest_);
+      HealthCheckResponse response;
+      response.set_status(latest_);
+      if (grpc::Status serialized = SerializeMessage(response, &out_); !serialized.ok()) {
+        FinishLocked(serialized);
+        return;
+      }
       writing_ = true;
-      StartWrite(&response_);
+      StartWrite(&out_);
       return;
     }
     if (last_) FinishLocked(grpc::Status::OK);
@@ -83,7 +88,7 @@ class HealthWatchReactor final : public grpc::ServerWriteReactor<HealthCheckResp
   bool writing_ ABSL_GUARDED_BY(mu_) = false;
   bool cancelled_ ABSL_GUARDED_BY(mu_) = false;
   bool done_ ABSL_GUARDED_BY(mu_) = false;
-  HealthCheckResponse response_ ABSL_GUARDED_BY(mu_);
+  grpc::ByteBuffer out_ ABSL_GUARDED_BY(mu_);
 };
 
 HealthService::HealthService(StreamSlots slots, size_t max_watches)
@@ -121,38 +126,39 @@ void HealthService::Remove(HealthWatchReactor* w) {
   watchers_.erase(std::remove(watchers_.begin(), watchers_.end(), w), watchers_.end());
 }
 
-grpc::ServerUnaryReactor* HealthService::Check(grpc::CallbackServerContext* context,
-                                               const HealthCheckRequest* request,
-                                               HealthCheckResponse* response) {
-  grpc::ServerUnaryReactor* reactor = context->DefaultReactor();
-  absl::MutexLock lock(&mu_);
-  const HealthCheckResponse::ServingStatus status = StatusOf(request->service());
-  if (status == HealthCheckResponse::SERVICE_UNKNOWN) {
-    reactor->Finish(grpc::Status(grpc::StatusCode::NOT_FOUND, "unknown service"));
-    return reactor;
-  }
-  response->set_status(status);
-  reactor->Finish(grpc::Status::OK);
-  return reactor;
+grpc::ServerUnaryReactor* HealthService::Check(grpc::CallbackServerContext*,
+                                               const grpc::ByteBuffer* request,
+                                               grpc::ByteBuffer* response) {
+  return ServeUnary<HealthCheckRequest, HealthCheckResponse>(request, response, [&](auto* call) {
+    absl::MutexLock lock(&mu_);
+    const HealthCheckResponse::ServingStatus status = StatusOf(call->request.service());
+    if (status == HealthCheckResponse::SERVICE_UNKNOWN) {
+      call->Reply(grpc::Status(grpc::StatusCode::NOT_FOUND, "unknown service"));
+      return;
+    }
+    call->response.set_status(status);
+    call->Reply(grpc::Status::OK);
+  });
 }
 
-grpc::ServerWriteReactor<HealthCheckResponse>* HealthService::Watch(
-    grpc::CallbackServerContext*, const HealthCheckRequest* request) {
-  absl::MutexLock lock(&mu_);
-  if (shut_down_) {
-    return new RefusedWriter<HealthCheckResponse>(
-        absl::UnavailableError("the server is shutting down"));
+grpc::ServerWriteReactor<grpc::ByteBuffer>* HealthService::Watch(grpc::CallbackServerContext*,
+                                                                 const grpc::ByteBuffer* request) {
+  HealthCheckRequest watch;
+  if (absl::Status parsed = ParseMessage(*request, &watch); !parsed.ok()) {
+    return new RefusedWriter(parsed);
   }
+  absl::MutexLock lock(&mu_);
+  if (shut_down_) return new RefusedWriter(absl::UnavailableError("the server is shutting down"));
   if (watchers_.size() >= max_watches_) {
-    return new RefusedWriter<HealthCheckResponse>(absl::ResourceExhaustedError(
+    return new RefusedWriter(absl::ResourceExhaustedError(
         absl::StrCat("the server already has ", max_watches_,
                      " health Watch streams open: poll Check instead, or try again later")));
   }
   if (!slots_.acquire()) {
-    return new RefusedWriter<HealthCheckResponse>(absl::ResourceExhaustedError(
+    return new RefusedWriter(absl::ResourceExhaustedError(
         "the server's stream slots for readers are taken: try again later"));
   }
-  auto* w = new HealthWatchReactor(this, request->service());
+  auto* w = new HealthWatchReactor(this, watch.service());
   watchers_.push_back(w);
   w->Notify(StatusOf(w->name()), /*last=*/false);
   return w;

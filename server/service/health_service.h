@@ -27,7 +27,12 @@ namespace ccbeta::service {
 
 class HealthWatchReactor;
 
-class HealthService final : public grpc::health::v1::Health::CallbackService {
+// Both methods raw (raw_call.h): a request that does not parse is
+// INVALID_ARGUMENT.
+using RawHealthService = grpc::health::v1::Health::WithRawCallbackMethod_Check<
+    grpc::health::v1::Health::WithRawCallbackMethod_Watch<grpc::health::v1::Health::Service>>;
+
+class HealthService final : public RawHealthService {
  public:
   // A stream slot of the server's --max_streams: `acquire` returns false when
   // none is left; each true is paired with one `release`.
@@ -46,11 +51,10 @@ class HealthService final : public grpc::health::v1::Health::CallbackService {
   size_t watches() const ABSL_LOCKS_EXCLUDED(mu_);
 
   grpc::ServerUnaryReactor* Check(grpc::CallbackServerContext* context,
-                                  const grpc::health::v1::HealthCheckRequest* request,
-                                  grpc::health::v1::HealthCheckResponse* response) override;
-  grpc::ServerWriteReactor<grpc::health::v1::HealthCheckResponse>* Watch(
-      grpc::CallbackServerContext* context,
-      const grpc::health::v1::HealthCheckRequest* request) override;
+                                  const grpc::ByteBuffer* request,
+                                  grpc::ByteBuffer* response) override;
+  grpc::ServerWriteReactor<grpc::ByteBuffer>* Watch(grpc::CallbackServerContext* context,
+                                                    const grpc::ByteBuffer* request) override;
 
  private:
   friend class HealthWatchReactor;

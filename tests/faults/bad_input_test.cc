@@ -6,6 +6,7 @@
 // nothing. Then the files ccbetad must refuse at start-up, left untouched.
 
 #include <grpcpp/create_channel.h>
+#include <grpcpp/generic/generic_stub.h>
 #include <unistd.h>
 
 #include <cctype>
@@ -17,6 +18,7 @@
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/notification.h"
 #include "client/client.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "google/protobuf/unknown_field_set.h"
@@ -403,6 +405,133 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
   EXPECT_TRUE(Fingerprint() == before) << "the state on disk differs";
   std::printf("bad input: %zu named cases, each with its code, none changed anything\n",
               cases.size());
+}
+
+// Bytes any client can put on the wire, as they are: one call of `method`
+// (of any kind: unary and server-streaming calls are a message and a
+// half-close), every reply read until the server ends it.
+class RawCall final : public grpc::ClientBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer> {
+ public:
+  static grpc::Status Run(grpc::GenericStub* stub, const std::string& method,
+                          const std::vector<std::string>& messages, int* replies = nullptr) {
+    RawCall call(messages);
+    call.context_.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    stub->PrepareBidiStreamingCall(&call.context_, method, grpc::StubOptions(), &call);
+    call.StartRead(&call.in_);
+    call.WriteNext();
+    call.StartCall();
+    call.done_.WaitForNotification();
+    if (replies != nullptr) *replies = call.replies_;
+    return call.status_;
+  }
+
+ private:
+  explicit RawCall(const std::vector<std::string>& messages) : messages_(messages) {}
+  void WriteNext() {
+    if (next_ == messages_.size()) {
+      StartWritesDone();
+      return;
+    }
+    grpc::Slice slice(messages_[next_]);
+    out_ = grpc::ByteBuffer(&slice, 1);
+    StartWrite(&out_);
+  }
+  void OnWriteDone(bool ok) override {
+    if (!ok) return;  // the server ended the call
+    ++next_;
+    WriteNext();
+  }
+  void OnReadDone(bool ok) override {
+    if (!ok) return;
+    ++replies_;
+    StartRead(&in_);
+  }
+  void OnDone(const grpc::Status& status) override {
+    status_ = status;
+    done_.Notify();
+  }
+
+  const std::vector<std::string> messages_;
+  size_t next_ = 0;
+  grpc::ClientContext context_;
+  grpc::ByteBuffer out_, in_;
+  int replies_ = 0;
+  grpc::Status status_;
+  absl::Notification done_;
+};
+
+// A length-delimited field (string or message) in protobuf's wire format.
+std::string Field(int number, const std::string& bytes) {
+  EXPECT_LT(bytes.size(), 128u);
+  return std::string{static_cast<char>(number << 3 | 2), static_cast<char>(bytes.size())} + bytes;
+}
+
+// Issue 17: with typed methods gRPC 1.51 answered a unary request that did
+// not parse UNIMPLEMENTED with no message, and an Update message that did not
+// parse ended the stream OK as if the client had closed it. Now every method
+// of both services answers INVALID_ARGUMENT naming the message (and the
+// field, for a string that is not UTF-8), changes nothing, and logs nothing.
+TEST_F(BadInputTest, RequestsThatDoNotParseAreInvalidArgumentNamingTheMessage) {
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  ASSERT_EQ(Stream({Open("p1"), Batch(1, "q", {0, 5}, {1, 2})}), Code::OK);
+  ASSERT_TRUE(client_->Sync("").ok());
+  grpc::GenericStub stub(channel_);
+  const std::string not_utf8 = "q\xc3\x28";
+  const std::string truncated = "\x0a\x05q";  // a 5-byte field with 1 byte
+  struct Case {
+    std::string method;
+    std::vector<std::string> messages;
+    std::string names;  // in the status message
+  };
+  const std::string open = Field(1, Field(1, "p1"));
+  const std::vector<Case> cases = {
+      {"/ccbeta.v1.Estimators/CreateTable", {Field(1, Field(1, not_utf8))},
+       "string field ccbeta.v1.Table.name is not valid UTF-8"},
+      {"/ccbeta.v1.Estimators/CreateTable", {truncated}, "ccbeta.v1.CreateTableRequest"},
+      {"/ccbeta.v1.Estimators/GetTable", {Field(1, not_utf8)}, "ccbeta.v1.GetTableRequest.name"},
+      {"/ccbeta.v1.Estimators/GetTable", {"\xff\xff\xff"}, "ccbeta.v1.GetTableRequest"},
+      {"/ccbeta.v1.Estimators/ListTables", {"\x08"}, "ccbeta.v1.ListTablesRequest"},
+      {"/ccbeta.v1.Estimators/DeleteTable", {Field(1, not_utf8)},
+       "ccbeta.v1.DeleteTableRequest.name"},
+      {"/ccbeta.v1.Estimators/DeleteTable", {truncated}, "ccbeta.v1.DeleteTableRequest"},
+      {"/ccbeta.v1.Estimators/ResetTable", {Field(1, not_utf8)}, "ccbeta.v1.ResetTableRequest.name"},
+      {"/ccbeta.v1.Estimators/Lookup", {Field(1, not_utf8)}, "ccbeta.v1.LookupRequest.table"},
+      {"/ccbeta.v1.Estimators/Scan", {Field(1, not_utf8)}, "ccbeta.v1.ScanRequest.table"},
+      {"/ccbeta.v1.Estimators/Scan", {truncated}, "ccbeta.v1.ScanRequest"},
+      {"/ccbeta.v1.Estimators/Watch", {Field(1, not_utf8)}, "ccbeta.v1.WatchRequest.table"},
+      {"/ccbeta.v1.Estimators/Watch", {"\xff"}, "ccbeta.v1.WatchRequest"},
+      {"/ccbeta.v1.Estimators/Sync", {Field(1, not_utf8)}, "ccbeta.v1.SyncRequest.producer_id"},
+      {"/ccbeta.v1.Estimators/Backup", {Field(1, not_utf8)}, "ccbeta.v1.BackupRequest.path"},
+      {"/ccbeta.v1.Estimators/Restore", {Field(1, not_utf8)}, "ccbeta.v1.RestoreRequest.table"},
+      {"/ccbeta.v1.Estimators/Update", {"\xff\xff"}, "ccbeta.v1.UpdateRequest"},
+      {"/ccbeta.v1.Estimators/Update", {Field(1, Field(1, not_utf8))},
+       "ccbeta.v1.OpenSession.producer_id"},
+      // After a good open: the session ends, nothing of the batch applied.
+      {"/ccbeta.v1.Estimators/Update", {open, Field(2, Field(2, not_utf8))},
+       "ccbeta.v1.UpdateBatch.table"},
+      {"/ccbeta.v1.Estimators/Update", {open, truncated}, "ccbeta.v1.UpdateRequest"},
+      {"/grpc.health.v1.Health/Check", {Field(1, not_utf8)},
+       "grpc.health.v1.HealthCheckRequest.service"},
+      {"/grpc.health.v1.Health/Watch", {truncated}, "grpc.health.v1.HealthCheckRequest"},
+  };
+  const std::string before = Fingerprint();
+  for (const Case& c : cases) {
+    ::testing::internal::CaptureStderr();
+    const grpc::Status status = RawCall::Run(&stub, c.method, c.messages);
+    const std::string logged = ::testing::internal::GetCapturedStderr();
+    EXPECT_EQ(status.error_code(), Code::INVALID_ARGUMENT) << c.method << ": " << status.error_message();
+    EXPECT_NE(status.error_message().find(c.names), std::string::npos)
+        << c.method << ": " << status.error_message();
+    EXPECT_EQ(logged, "") << c.method;
+    EXPECT_TRUE(Fingerprint() == before) << c.method << " changed the server's state";
+  }
+  // The same bytes well formed are served: the methods are the ones named.
+  int replies = 0;
+  EXPECT_TRUE(RawCall::Run(&stub, "/ccbeta.v1.Estimators/GetTable", {Field(1, "q")}, &replies).ok());
+  EXPECT_EQ(replies, 1);
+  EXPECT_TRUE(RawCall::Run(&stub, "/ccbeta.v1.Estimators/Update", {open}, &replies).ok());
+  EXPECT_EQ(replies, 1);  // the session's opened reply
 }
 
 // --- limits ---

@@ -651,7 +651,9 @@ TEST_F(HostileInputTest, BackupsLeaveNoThreadAndBadNamesAreInvalidArgument) {
   ASSERT_TRUE(client->Backup("warm.db").ok());
   const int threads = Threads(server.pid());
   for (int i = 0; i < 200; ++i) ASSERT_TRUE(client->Backup("b" + std::to_string(i)).ok()) << i;
-  EXPECT_LE(Threads(server.pid()), threads + 2) << "threads before: " << threads;
+  // A thread per backup would be 200 more. gRPC's own pool grows by a few
+  // under load (16 -> 18 was seen with a flood running beside this test).
+  EXPECT_LE(Threads(server.pid()), threads + 8) << "threads before: " << threads;
   const std::vector<std::string> bad = {std::string("a\0b", 3),
                                         std::string(300, 'x'),
                                         std::string(2000, 'y'),
