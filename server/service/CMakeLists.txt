@@ -13,13 +13,18 @@ target_link_libraries(ccbeta_access PUBLIC ccbeta_estimator absl::status absl::s
                       absl::strings PRIVATE OpenSSL::Crypto)
 ccbeta_warnings(ccbeta_access)
 
+# Statuses and the raw calls' parsing (raw_call.h); the request fuzzer
+# links it alone.
+add_library(ccbeta_raw_call status_convert.cc raw_call.cc)
+target_include_directories(ccbeta_raw_call PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(ccbeta_raw_call PUBLIC ccbeta_proto absl::status absl::strings)
+ccbeta_warnings(ccbeta_raw_call)
+
 add_library(ccbeta_service
-  status_convert.cc
-  raw_call.cc
   estimators_service.cc
   health_service.cc
 )
 target_include_directories(ccbeta_service PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_service PUBLIC ccbeta_proto_convert ccbeta_store ccbeta_access
-                      absl::synchronization absl::time)
+target_link_libraries(ccbeta_service PUBLIC ccbeta_raw_call ccbeta_proto_convert ccbeta_store
+                      ccbeta_access absl::synchronization absl::time)
 ccbeta_warnings(ccbeta_service)

@@ -15,7 +15,7 @@ function(ccbeta_fuzzer name)
   ccbeta_warnings(${name})
 endfunction()
 
-ccbeta_fuzzer(request_fuzzer ccbeta_proto_convert ccbeta_estimator)
+ccbeta_fuzzer(request_fuzzer ccbeta_raw_call ccbeta_proto_convert ccbeta_estimator)
 ccbeta_fuzzer(servo_protocol_fuzzer ccbeta_bridge)
 ccbeta_fuzzer(text_parsers_fuzzer ccbeta_cli ccbeta_access)
 ccbeta_fuzzer(rule_fuzzer ccbeta_store ccbeta_estimator)

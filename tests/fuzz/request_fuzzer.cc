@@ -1,9 +1,11 @@
 // libFuzzer target: the request validation and apply path. The input is a
 // sequence of requests, each a type byte, a length byte and that many bytes
 // parsed as the request's protobuf (CreateTable's Table, an UpdateBatch, a
-// RestoreRequest, a LookupRequest, a table name to reset or delete), run
-// against a registry that starts with three tables, the way the service
-// runs them. After every request:
+// RestoreRequest, a LookupRequest, a table name to reset or delete) by the
+// service's own parser (`service::ParseMessage`, from a gRPC byte buffer),
+// run against a registry that starts with three tables, the way the service
+// runs them. Each parse must agree with protobuf's, and a refusal be
+// INVALID_ARGUMENT naming the message. After every request:
 //  - every number of every entry is finite (no request may make an entry
 //    infinite or NaN; a stored one would stop the database from loading);
 //  - a request that failed changed nothing, bit for bit;
@@ -17,9 +19,17 @@
 #include <string>
 #include <vector>
 
+#include <grpcpp/support/byte_buffer.h>
+#include <grpcpp/support/slice.h>
+
+#include <memory>
+
+#include "absl/strings/match.h"
 #include "ccbeta/v1/ccbeta.pb.h"
+#include "google/protobuf/stubs/logging.h"
 #include "server/estimator/registry.h"
 #include "server/service/proto_convert.h"
+#include "server/service/raw_call.h"
 
 namespace ccbeta {
 namespace {
@@ -29,6 +39,31 @@ void Check(bool ok, const char* what) {
     std::fprintf(stderr, "request_fuzzer: invariant broken: %s\n", what);
     std::abort();
   }
+}
+
+// `data` parsed as the service parses a request. It must agree with
+// protobuf's own parse, to the same message, and a refusal must be
+// INVALID_ARGUMENT naming the message's type.
+bool Parse(const uint8_t* data, size_t size, google::protobuf::Message* message) {
+  grpc::Slice slice(data, size);
+  grpc::ByteBuffer bytes(&slice, 1);
+  const absl::Status parsed = service::ParseMessage(bytes, message);
+  std::unique_ptr<google::protobuf::Message> direct(message->New());
+  bool direct_ok;
+  {
+    google::protobuf::LogSilencer quiet;  // its UTF-8 complaints
+    direct_ok = direct->ParseFromArray(data, static_cast<int>(size));
+  }
+  Check(parsed.ok() == direct_ok, "ParseMessage accepts exactly what protobuf accepts");
+  if (!parsed.ok()) {
+    Check(parsed.code() == absl::StatusCode::kInvalidArgument &&
+              absl::StrContains(parsed.message(), message->GetDescriptor()->full_name()),
+          "a refusal is INVALID_ARGUMENT naming the message");
+    return false;
+  }
+  Check(direct->SerializeAsString() == message->SerializeAsString(),
+        "ParseMessage reads the same message as protobuf");
+  return true;
 }
 
 // Every table's configuration, totals and entries, as bytes.
@@ -66,14 +101,14 @@ bool Run(EstimatorRegistry& registry, uint8_t type, const uint8_t* data, size_t 
   switch (type % 6) {
     case 0: {
       v1::Table table;
-      if (!table.ParseFromArray(data, static_cast<int>(size))) return false;
+      if (!Parse(data, size, &table)) return false;
       absl::StatusOr<TableConfig> config = service::ConfigFromProto(table);
       return config.ok() && registry.CreateTable(*config).ok();
     }
     case 1:
     case 2: {  // the hot path, twice as often
       v1::UpdateBatch batch;
-      if (!batch.ParseFromArray(data, static_cast<int>(size))) return false;
+      if (!Parse(data, size, &batch)) return false;
       // Mostly the next seq, so batches get past the sequence check.
       const uint64_t seq = type % 6 == 1 ? *next_seq : batch.seq();
       const int n = batch.keys_size();
@@ -105,7 +140,7 @@ bool Run(EstimatorRegistry& registry, uint8_t type, const uint8_t* data, size_t 
     }
     case 3: {
       v1::RestoreRequest request;
-      if (!request.ParseFromArray(data, static_cast<int>(size))) return false;
+      if (!Parse(data, size, &request)) return false;
       std::vector<std::pair<uint64_t, EntryState>> entries;
       for (const v1::Entry& e : request.entries()) {
         absl::StatusOr<std::pair<uint64_t, EntryState>> entry = service::EntryFromProto(e);
@@ -116,7 +151,7 @@ bool Run(EstimatorRegistry& registry, uint8_t type, const uint8_t* data, size_t 
     }
     case 4: {
       v1::LookupRequest request;
-      if (!request.ParseFromArray(data, static_cast<int>(size))) return false;
+      if (!Parse(data, size, &request)) return false;
       absl::StatusOr<std::vector<EntryState>> got = registry.Lookup(
           request.table(),
           absl::MakeConstSpan(reinterpret_cast<const uint64_t*>(request.keys().data()),
@@ -137,6 +172,7 @@ bool Run(EstimatorRegistry& registry, uint8_t type, const uint8_t* data, size_t 
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   using namespace ccbeta;
+  service::CaptureParseLogs();  // as ccbetad does
   EstimatorRegistry::Limits limits;
   limits.max_entries_per_table = 1 << 12;
   limits.max_tables = 6;
