@@ -229,11 +229,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
     s->web_.reset();
     s->metrics_.reset();
     s->store_.reset();  // closed before its files go
-    if (fresh_db) {
-      for (const char* suffix : {"", "-wal", "-shm", ".lock"}) {
-        ::unlink((options.db + suffix).c_str());
-      }
-    }
+    if (fresh_db) store::EstimatorStore::RemoveFiles(options.db);
     return status;
   };
   s->registry_ = std::make_unique<EstimatorRegistry>(options.limits);

@@ -617,13 +617,17 @@ void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now) {
       p->in_dirty_list = false;
       p->last_active = now;
     }
-    CollectExpiredProducers(cut);
   }
   // The copy, with updates running: a table's lock is held for a slice of
   // chunks at a time; an update copies the chunks it is about to change
   // first, and one more slice. A table deleted or reset in between was
   // copied by that.
   absl::ReaderMutexLock lock(&cut_mu_);
+  // The expiry scan too (a lock per producer, up to --max_producers of
+  // them: not while updates wait). A producer that gets a session or a batch
+  // after the cut point is in use or dirty: it is skipped, or revived as
+  // before, and its row written again.
+  CollectExpiredProducers(cut);
   for (uint64_t id : owed) {
     NamedTable* t = FindTableById(id);
     if (t == nullptr) continue;

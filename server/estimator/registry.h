@@ -371,9 +371,9 @@ class EstimatorRegistry {
   void MarkProducerDirty(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
   // A producer in use again: no longer expiring (its row is written again).
   void ReviveProducer(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
-  // Under the exclusive cut lock: puts producers idle past the TTL in
-  // `cut.expired_producers`.
-  void CollectExpiredProducers(Cut& cut) ABSL_EXCLUSIVE_LOCKS_REQUIRED(cut_mu_);
+  // Under the cut lock (shared: updates run meanwhile): puts producers idle
+  // past the TTL in `cut.expired_producers`.
+  void CollectExpiredProducers(Cut& cut) ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
   static TableInfo Info(const NamedTable& t) ABSL_SHARED_LOCKS_REQUIRED(t.mu);
   // Adds a loaded table; DataLoss when its name or id is taken.
   absl::Status AddLoaded(std::unique_ptr<NamedTable> table) ABSL_LOCKS_EXCLUDED(cut_mu_);

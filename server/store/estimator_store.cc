@@ -155,6 +155,10 @@ absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
 
 }  // namespace
 
+void EstimatorStore::RemoveFiles(const std::string& path) {
+  for (const char* suffix : {"", "-wal", "-shm", ".lock"}) ::unlink((path + suffix).c_str());
+}
+
 absl::StatusOr<EstimatorStore::Synchronous> EstimatorStore::ParseSynchronous(
     absl::string_view name) {
   if (name == "off") return Synchronous::kOff;

@@ -79,6 +79,11 @@ class EstimatorStore {
 
   // From any thread, while the committer writes: store/backup.h.
 
+  // Removes the files of the database at `path` (it, its -wal and -shm, and
+  // its .lock): for a database that a start created and then gave up on,
+  // once its store is closed. Files that are not there are no error.
+  static void RemoveFiles(const std::string& path);
+
   // Parses the synchronous mode names "off", "normal", "full".
   static absl::StatusOr<Synchronous> ParseSynchronous(absl::string_view name);
 

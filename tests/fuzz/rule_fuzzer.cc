@@ -144,7 +144,7 @@ std::string Describe(const StepSizeRule& rule, const EntryState& e) {
 void RoundTripThroughSqlite(const TableConfig& config, const EstimatorTable& table) {
   static const std::string path =
       "/tmp/rule_fuzzer_" + std::to_string(::getpid()) + ".db";
-  for (const char* suffix : {"", "-wal", "-shm", ".lock"}) ::unlink((path + suffix).c_str());
+  store::EstimatorStore::RemoveFiles(path);
   EstimatorRegistry live({});
   Check(live.CreateTable(config).ok(), "the table can be created");
   std::vector<std::pair<uint64_t, EntryState>> entries;
