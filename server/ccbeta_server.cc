@@ -221,8 +221,16 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   store_options.synchronous = options.synchronous;
   // A database this start creates is removed again if the start fails
   // after all (a taken port): nothing was served from it.
+  if (options.db.empty()) {
+    // SQLite takes "" as a temporary database: everything acknowledged
+    // would be gone at the next start.
+    return ConfigError("--db", "must name the database file (it is empty)");
+  }
   struct stat db_stat;
   const bool fresh_db = ::stat(options.db.c_str(), &db_stat) != 0 && errno == ENOENT;
+  if (!fresh_db && !S_ISREG(db_stat.st_mode)) {
+    return ConfigError("--db", absl::StrCat(options.db, " is not a regular file"));
+  }
   CCBETA_ASSIGN_OR_RETURN(s->store_, store::EstimatorStore::Open(store_options));
   auto fail = [&s, &options, fresh_db](absl::Status status) {
     if (s->committer_ != nullptr) s->committer_->Stop().IgnoreError();
@@ -371,6 +379,7 @@ void CcbetaServer::SetDiskHealthy(bool healthy) {
   absl::MutexLock lock(&health_mu_);
   disk_healthy_ = healthy;
   if (health_ != nullptr) health_->SetServing(healthy);
+  if (metrics_ != nullptr) metrics_->SetDatabaseWritable(healthy);
 }
 
 std::shared_ptr<grpc::Channel> CcbetaServer::InProcessChannel() {

@@ -11,6 +11,7 @@
 // unexpected failure at start-up; 3 when a commit fails in a way that leaves
 // the disk in doubt.
 
+#include <grpc/support/log.h>
 #include <malloc.h>
 #include <signal.h>
 #include <unistd.h>
@@ -26,7 +27,10 @@
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/synchronization/notification.h"
+#include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "client/client.h"
 #include "client/service_flags.h"
@@ -62,7 +66,8 @@ ABSL_FLAG(int, max_concurrent_streams, 100,
 ABSL_FLAG(uint64_t, max_batches_in_flight, 256,
           "batches an Update stream may have unanswered before the server stops reading it");
 ABSL_FLAG(absl::Duration, stalled_stream_timeout, absl::Seconds(60),
-          "an Update stream whose client takes no reply for this long is cancelled");
+          "an Update stream whose client takes no reply for this long, or that sends no "
+          "open for this long, is cancelled");
 ABSL_FLAG(absl::Duration, keepalive_time, absl::Seconds(30),
           "ping an idle client connection this often; close it if no answer in 10 s");
 ABSL_FLAG(std::string, http_listen, "",
@@ -103,6 +108,47 @@ void OnSignal(int) {
   (void)ignored;
 }
 
+// gRPC core's own log lines, which it writes for requests it refuses before
+// any handler sees them (a bad content-type, te or grpc-timeout: one line a
+// request, with the client's bytes in it, before any token is checked).
+// Here every byte outside printable ASCII is written as \xNN, so a client
+// cannot forge a line or send escapes to an operator's terminal, and at most
+// kGrpcLogBurst lines go out a second, then one line counting the rest.
+constexpr int kGrpcLogBurst = 20;
+
+void LogGrpc(gpr_log_func_args* args) {
+  static absl::Mutex mu(absl::kConstInit);
+  static int64_t second ABSL_GUARDED_BY(mu) = 0;
+  static int lines ABSL_GUARDED_BY(mu) = 0;
+  static int64_t suppressed ABSL_GUARDED_BY(mu) = 0;
+  const int64_t now = absl::ToUnixSeconds(absl::Now());
+  absl::MutexLock lock(&mu);
+  if (now != second) {
+    if (suppressed > 0) {
+      std::fprintf(stderr, "ccbetad: grpc: %lld more log lines in the last seconds not shown\n",
+                   static_cast<long long>(suppressed));
+    }
+    second = now;
+    lines = 0;
+    suppressed = 0;
+  }
+  if (++lines > kGrpcLogBurst) {
+    ++suppressed;
+    return;
+  }
+  std::string text;
+  for (const char* c = args->message; *c != '\0'; ++c) {
+    const unsigned char b = static_cast<unsigned char>(*c);
+    if (b >= 0x20 && b < 0x7f) {
+      text += *c;
+    } else {
+      absl::StrAppendFormat(&text, "\\x%02x", b);
+    }
+  }
+  std::fprintf(stderr, "ccbetad: grpc %s %s:%d] %s\n", gpr_log_severity_string(args->severity),
+               args->file, args->line, text.c_str());
+}
+
 // glibc keeps the pages of freed memory for reuse: after a burst (an HTTP/2
 // flood took 418 MB, all freed once the connection closed) RSS stays high
 // until something asks for them back. Cheap when there is nothing to give.
@@ -131,6 +177,7 @@ void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
   ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
+  gpr_set_log_function(LogGrpc);
 
   ccbeta::ServerOptions options;
   options.listen = absl::GetFlag(FLAGS_listen);

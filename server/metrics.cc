@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "prometheus/collectable.h"
 #include "prometheus/counter.h"
+#include "prometheus/gauge.h"
 #include "prometheus/histogram.h"
 #include "prometheus/registry.h"
 #include "prometheus/text_serializer.h"
@@ -118,6 +119,13 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
                                "to be durable")
                          .Register(*m->metrics_)
                          .Add({}, Seconds());
+  m->writable_ = &prometheus::BuildGauge()
+                      .Name("ccbeta_database_writable")
+                      .Help("1 while commits succeed, 0 after one failed (a full disk) until "
+                            "one succeeds again")
+                      .Register(*m->metrics_)
+                      .Add({});
+  m->writable_->Set(1);
   m->snapshot_ = std::make_shared<Snapshot>(registry, db_path, std::move(open_streams));
   // One scrape at a time is plenty; idle or half-sent connections cost no
   // thread (http_server.h).
@@ -159,6 +167,8 @@ std::string ServerMetrics::Scrape() const {
 ServerMetrics::~ServerMetrics() = default;
 
 void ServerMetrics::StopServing() { http_.reset(); }
+
+void ServerMetrics::SetDatabaseWritable(bool writable) { writable_->Set(writable ? 1 : 0); }
 
 int ServerMetrics::port() const { return http_ == nullptr ? 0 : http_->port(); }
 

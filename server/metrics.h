@@ -32,6 +32,7 @@
 namespace prometheus {
 class Collectable;
 class Counter;
+class Gauge;
 class Histogram;
 class Registry;
 }  // namespace prometheus
@@ -59,6 +60,7 @@ class ServerMetrics {
   // The hooks for the service and the committer.
   void OnBatch(absl::Duration apply, int pairs, service::EstimatorsService::BatchOutcome outcome);
   void OnCommit(const store::GroupCommitter::CommitStats& stats);
+  void SetDatabaseWritable(bool writable);
 
   // The bound port (for --metrics_listen=...:0); 0 once stopped.
   int port() const;
@@ -77,6 +79,7 @@ class ServerMetrics {
   prometheus::Counter* duplicate_ = nullptr;
   prometheus::Counter* rejected_ = nullptr;
   prometheus::Counter* updates_ = nullptr;
+  prometheus::Gauge* writable_ = nullptr;
   prometheus::Histogram* apply_seconds_ = nullptr;
   prometheus::Histogram* commit_seconds_ = nullptr;
   prometheus::Histogram* lag_seconds_ = nullptr;

@@ -21,6 +21,11 @@ absl::Status Damaged(absl::string_view name, const std::string& damage, bool unr
 }
 
 absl::Status NoTable(absl::string_view name) {
+  // A name no table can have is not echoed: 8,000 bytes of it made a status
+  // too large for gRPC's metadata limit, and it could carry escapes.
+  if (absl::Status invalid = ValidateTableName(name); !invalid.ok()) {
+    return absl::NotFoundError(absl::StrCat("no table has that name: ", invalid.message()));
+  }
   return absl::NotFoundError(absl::StrCat("no table named \"", name, "\""));
 }
 
@@ -343,7 +348,12 @@ void EstimatorRegistry::CollectExpiredProducers(Cut& cut) {
   absl::ReaderMutexLock lock(&producers_mu_);
   for (const auto& [id, p] : producers_) {
     absl::MutexLock producer_lock(&p->mu);
-    if (p->sessions > 0 || p->in_dirty_list || p->expiring || p->last_active > idle_since ||
+    // One that never applied a batch (its first was refused) has no
+    // exactly-once state to keep: it goes at the first scan after its
+    // stream closes, not after the TTL, so that refused batches do not hold
+    // places of --max_producers for days.
+    const bool idle = p->last_active <= idle_since || p->last_applied == 0;
+    if (p->sessions > 0 || p->in_dirty_list || p->expiring || !idle ||
         p->durable.load(std::memory_order_relaxed) < p->last_applied) {
       continue;
     }

@@ -195,7 +195,8 @@ class EstimatorRegistry {
   // `Limits::producer_ttl` after the cut that recorded its last batch; then
   // the next cut deletes it, and once that cut is durable it is forgotten
   // (its next session starts at last_applied 0). Only a producer whose
-  // every batch is durable expires.
+  // every batch is durable expires. One that never applied a batch (its
+  // first was refused) goes at the first scan after its session closes.
 
   // 0 for a producer never seen.
   uint64_t LastApplied(absl::string_view producer) const ABSL_LOCKS_EXCLUDED(cut_mu_);

@@ -1,5 +1,7 @@
 #include "server/service/estimators_service.h"
 
+#include <grpcpp/support/proto_buffer_reader.h>
+
 #include <algorithm>
 #include <cstring>
 #include <deque>
@@ -7,6 +9,8 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
+#include "google/protobuf/io/coded_stream.h"
+#include "google/protobuf/wire_format_lite.h"
 #include "server/service/proto_convert.h"
 #include "server/service/raw_call.h"
 #include "server/service/status_convert.h"
@@ -26,10 +30,49 @@ grpc::Status Unavailable(absl::string_view why) {
   return grpc::Status(grpc::StatusCode::UNAVAILABLE, std::string(why));
 }
 
+// The most bytes an Entry can take in a reply: key and count varints of up
+// to 10 bytes, four doubles, three packed doubles, tags and lengths, and its
+// own tag and length in the response (86; rounded up).
+constexpr size_t kMaxEntryBytes = 88;
+
 // The most bytes a BatchResult for `n` updates can take: three packed
 // doubles and a packed varint of up to 10 bytes per update, tags, lengths
 // and the other fields.
 size_t ReplyBound(int n) { return 34 * static_cast<size_t>(n) + 128; }
+
+// A Restore's entries checked on the wire, before the request is parsed:
+// a valid entry holds its 3 rule_state values (26 bytes at least, packed), and
+// a parsed entry takes ~100 bytes of memory, so 16 MiB of 2-byte empty
+// entries made 900 MB before they were refused. Bytes that do not parse
+// are left to the parser to name.
+absl::Status CheckRestoreEntrySizes(const grpc::ByteBuffer& bytes) {
+  constexpr uint32_t kMinEntryBytes = 26;
+  constexpr uint32_t kEntriesTag = 2 << 3 | 2;  // RestoreRequest.entries
+  if (!bytes.Valid()) return absl::OkStatus();
+  grpc::ByteBuffer copy(bytes);  // shares the slices
+  grpc::ProtoBufferReader reader(&copy);
+  google::protobuf::io::CodedInputStream in(&reader);
+  for (uint64_t index = 0;;) {
+    const uint32_t tag = in.ReadTag();
+    if (tag == 0) return absl::OkStatus();
+    if (tag != kEntriesTag) {
+      if (!google::protobuf::internal::WireFormatLite::SkipField(&in, tag)) {
+        return absl::OkStatus();
+      }
+      continue;
+    }
+    uint32_t length;
+    if (!in.ReadVarint32(&length)) return absl::OkStatus();
+    if (length < kMinEntryBytes) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "entry ", index, " of the RestoreRequest is ", length,
+          " bytes: too short to hold its 3 rule_state values (at least ", kMinEntryBytes,
+          " bytes); nothing was restored"));
+    }
+    if (!in.Skip(static_cast<int>(length))) return absl::OkStatus();
+    ++index;
+  }
+}
 
 }  // namespace
 
@@ -62,7 +105,12 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   // caller has taken a stream slot for it.
   UpdateReactor(EstimatorsService* service, grpc::CallbackServerContext* context,
                 const Grant* grant)
-      : service_(service), context_(context), grant_(grant), slot_(service, /*reader=*/false) {
+      : service_(service),
+        context_(context),
+        grant_(grant),
+        slot_(service, /*reader=*/false),
+        started_(absl::Now()) {
+    service_->AddOpening(this);
     StartRead(&request_bytes_);
   }
 
@@ -74,6 +122,18 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   bool PinIfStalled(absl::Time now, absl::Duration limit) ABSL_LOCKS_EXCLUDED(mu_) {
     absl::MutexLock lock(&mu_);
     if (finished_ || !writing_ || now - write_started_ < limit || cancelled_stall_) {
+      return false;
+    }
+    cancelled_stall_ = true;
+    ++pins_;
+    return true;
+  }
+  // The same for a stream that has sent no open within `limit`: it holds
+  // a stream slot and does nothing (the outsider review held every slot
+  // with 40 such streams, for ever).
+  bool PinIfNotOpened(absl::Time now, absl::Duration limit) ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    if (finished_ || !producer_.empty() || now - started_ < limit || cancelled_stall_) {
       return false;
     }
     cancelled_stall_ = true;
@@ -164,6 +224,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   }
 
   void HandleOpen() ABSL_LOCKS_EXCLUDED(mu_) {
+    service_->RemoveOpening(this);  // it has sent its open (sessions_mu_, not under mu_)
     {
       absl::MutexLock lock(&mu_);
       if (!producer_.empty()) {
@@ -330,6 +391,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       absl::MutexLock lock(&mu_);
       pinned = pinned_;
     }
+    service_->RemoveOpening(this);
     if (!producer.empty()) service_->UnregisterSession(producer, this);
     if (pinned) service_->registry_->CloseSession(producer);
     {
@@ -412,6 +474,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   grpc::CallbackServerContext* const context_;
   const Grant* const grant_;
   StreamSlot slot_;
+  const absl::Time started_;
   grpc::ByteBuffer request_bytes_;  // one read at a time, owned by the read
   v1::UpdateRequest request_;       // parsed from it
 
@@ -787,6 +850,16 @@ absl::Status EstimatorsService::TooManyStreams(bool reader) const {
       "the server has ", options_.max_streams, " streams open, its --max_streams: try again later"));
 }
 
+void EstimatorsService::AddOpening(UpdateReactor* reactor) {
+  absl::MutexLock lock(&sessions_mu_);
+  opening_.insert(reactor);
+}
+
+void EstimatorsService::RemoveOpening(UpdateReactor* reactor) {
+  absl::MutexLock lock(&sessions_mu_);
+  opening_.erase(reactor);
+}
+
 void EstimatorsService::CancelStalledSessions() {
   std::vector<UpdateReactor*> stalled;
   {
@@ -794,6 +867,11 @@ void EstimatorsService::CancelStalledSessions() {
     const absl::Time now = absl::Now();
     for (auto& [producer, reactor] : sessions_) {
       if (reactor->PinIfStalled(now, options_.stalled_stream_timeout)) stalled.push_back(reactor);
+    }
+    for (UpdateReactor* reactor : opening_) {
+      if (reactor->PinIfNotOpened(now, options_.stalled_stream_timeout)) {
+        stalled.push_back(reactor);
+      }
     }
   }
   for (UpdateReactor* reactor : stalled) reactor->CancelAndUnpin();
@@ -845,8 +923,26 @@ bool EstimatorsService::Refused(grpc::CallbackServerContext* context, UnaryReply
 
 void EstimatorsService::ReplyWhenDurable(UnaryReply* call, grpc::Status status) {
   committer_->WhenDurable(committer_->Ticket(), [call, status](absl::Status durable) {
-    call->Reply(durable.ok() ? status : ToGrpcStatus(durable));
+    if (durable.ok()) {
+      call->Reply(status);
+      return;
+    }
+    // The disk failed after the change was made in memory (a change made
+    // while it is known to be failing is refused before: NotWhileFailing).
+    // The change stays, and is written once the disk can take it.
+    call->Reply(grpc::Status(
+        static_cast<grpc::StatusCode>(durable.code()),
+        absl::StrCat("done, but not yet durable: ", durable.message(),
+                     "; the change is kept and written once the database can be written")));
   });
+}
+
+bool EstimatorsService::NotWhileFailing(UnaryReply* call) const {
+  if (committer_->healthy()) return false;
+  call->Reply(Unavailable(
+      "the server cannot write its database at the moment (a full disk?): nothing was "
+      "changed; try again later"));
+  return true;
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerContext* context,
@@ -854,6 +950,7 @@ grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerCon
                                                          grpc::ByteBuffer* response) {
   return ServeUnary<v1::CreateTableRequest, v1::Table>(request, response, [&](auto* call) {
     if (Refused(context, call, Rpc::kCreateTable, call->request.table().name())) return;
+    if (NotWhileFailing(call)) return;
     absl::StatusOr<TableConfig> config = ConfigFromProto(call->request.table());
     if (!config.ok()) {
       call->Reply(ToGrpcStatus(config.status()));
@@ -908,6 +1005,7 @@ grpc::ServerUnaryReactor* EstimatorsService::DeleteTable(grpc::CallbackServerCon
   return ServeUnary<v1::DeleteTableRequest, v1::DeleteTableResponse>(
       request, response, [&](auto* call) {
         if (Refused(context, call, Rpc::kDeleteTable, call->request.name())) return;
+        if (NotWhileFailing(call)) return;
         absl::Status status = registry_->DeleteTable(call->request.name());
         if (!status.ok()) {
           call->Reply(ToGrpcStatus(status));
@@ -922,6 +1020,7 @@ grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerCont
                                                         grpc::ByteBuffer* response) {
   return ServeUnary<v1::ResetTableRequest, v1::Table>(request, response, [&](auto* call) {
     if (Refused(context, call, Rpc::kResetTable, call->request.name())) return;
+    if (NotWhileFailing(call)) return;
     absl::StatusOr<TableInfo> info = registry_->ResetTable(call->request.name());
     if (!info.ok()) {
       call->Reply(ToGrpcStatus(info.status()));
@@ -947,6 +1046,16 @@ grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext*
   return ServeUnary<v1::LookupRequest, v1::LookupResponse>(request, response, [&](auto* call) {
     const v1::LookupRequest& lookup = call->request;
     if (Refused(context, call, Rpc::kLookup, lookup.table())) return;
+    // Refused before any of it is built: a 16 MiB request of 2M keys made a
+    // reply of 912 MB, and several at once took gigabytes.
+    const size_t max_keys = (options_.max_message_bytes - 16) / kMaxEntryBytes;
+    if (static_cast<size_t>(lookup.keys_size()) > max_keys) {
+      call->Reply(ToGrpcStatus(absl::ResourceExhaustedError(absl::StrCat(
+          "a Lookup of ", lookup.keys_size(), " keys could need a reply larger than the "
+          "server's --max_message_bytes (", options_.max_message_bytes, "): ask for at most ",
+          max_keys, " keys at a time"))));
+      return;
+    }
     const absl::Span<const uint64_t> keys(reinterpret_cast<const uint64_t*>(lookup.keys().data()),
                                           static_cast<size_t>(lookup.keys_size()));
     absl::StatusOr<std::vector<EntryState>> states = registry_->Lookup(lookup.table(), keys);
@@ -1000,10 +1109,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* c
                                                   grpc::ByteBuffer* response) {
   return ServeUnary<v1::SyncRequest, v1::SyncResponse>(request, response, [&](auto* call) {
     if (Refused(context, call, Rpc::kSync, "")) return;
-    if (!committer_->healthy()) {
-      call->Reply(Unavailable("the server cannot write its database at the moment"));
-      return;
-    }
+    if (NotWhileFailing(call)) return;
     EstimatorRegistry* registry = registry_;
     committer_->WhenDurable(committer_->Ticket(), [call, registry](absl::Status durable) {
       if (durable.ok() && !call->request.producer_id().empty()) {
@@ -1017,9 +1123,15 @@ grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* c
 grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext* context,
                                                      const grpc::ByteBuffer* request,
                                                      grpc::ByteBuffer* response) {
+  if (absl::Status sizes = CheckRestoreEntrySizes(*request); !sizes.ok()) {
+    auto* call = new UnaryCall<v1::RestoreRequest, v1::RestoreResponse>(response);
+    call->Reply(ToGrpcStatus(sizes));
+    return call;
+  }
   return ServeUnary<v1::RestoreRequest, v1::RestoreResponse>(request, response, [&](auto* call) {
     const v1::RestoreRequest& restore = call->request;
     if (Refused(context, call, Rpc::kRestore, restore.table())) return;
+    if (NotWhileFailing(call)) return;
     std::vector<std::pair<uint64_t, EntryState>> entries;
     entries.reserve(static_cast<size_t>(restore.entries_size()));
     for (const v1::Entry& e : restore.entries()) {

@@ -19,6 +19,7 @@
 #include <string>
 #include <thread>
 #include <unordered_map>
+#include <unordered_set>
 #include <utility>
 #include <vector>
 
@@ -69,7 +70,8 @@ class EstimatorsService final : public RawEstimatorsService {
     size_t max_streams = 1024;
     // An Update stream whose client has taken no reply for this long while
     // one is waiting to go out is cancelled: a client that stops reading
-    // cannot hold the server's memory for ever.
+    // cannot hold the server's memory for ever. So is one that has sent no
+    // open for this long: it cannot hold a stream slot for ever.
     absl::Duration stalled_stream_timeout = absl::Seconds(60);
     // The server's largest message: a batch whose reply would be larger is
     // refused before it is applied.
@@ -154,6 +156,10 @@ class EstimatorsService final : public RawEstimatorsService {
       ABSL_LOCKS_EXCLUDED(sessions_mu_);
   void UnregisterSession(const std::string& producer, UpdateReactor* reactor)
       ABSL_LOCKS_EXCLUDED(sessions_mu_);
+  // Update streams that have not sent their open yet (timed out by the
+  // ticker after stalled_stream_timeout).
+  void AddOpening(UpdateReactor* reactor) ABSL_LOCKS_EXCLUDED(sessions_mu_);
+  void RemoveOpening(UpdateReactor* reactor) ABSL_LOCKS_EXCLUDED(sessions_mu_);
   // False (nothing added) when `entries` more would pass max_watched_entries.
   bool AddWatcher(WatchReactor* w, uint64_t entries) ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void RemoveWatcher(WatchReactor* w, uint64_t entries) ABSL_LOCKS_EXCLUDED(watchers_mu_);
@@ -176,6 +182,10 @@ class EstimatorsService final : public RawEstimatorsService {
                absl::string_view table) const;
   // Replies to `call` once everything applied so far is durable.
   void ReplyWhenDurable(UnaryReply* call, grpc::Status status);
+  // A change (CreateTable, DeleteTable, ResetTable, Restore) or Sync while
+  // the database cannot be written: refused with UNAVAILABLE before
+  // anything changes, true. (Update batches are still applied and held.)
+  bool NotWhileFailing(UnaryReply* call) const;
 
   EstimatorRegistry* const registry_;
   store::GroupCommitter* const committer_;
@@ -186,6 +196,7 @@ class EstimatorsService final : public RawEstimatorsService {
 
   mutable absl::Mutex sessions_mu_;
   std::unordered_map<std::string, UpdateReactor*> sessions_ ABSL_GUARDED_BY(sessions_mu_);
+  std::unordered_set<UpdateReactor*> opening_ ABSL_GUARDED_BY(sessions_mu_);
 
   absl::Mutex watchers_mu_;
   std::vector<WatchReactor*> watchers_ ABSL_GUARDED_BY(watchers_mu_);

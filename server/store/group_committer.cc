@@ -142,6 +142,16 @@ absl::Status GroupCommitter::CommitOnce() {
     healthy_ = false;
     ready.swap(waiters_);
   }
+  // Said once each way: the operator's sign that the disk needs room.
+  if (failed) {
+    std::fprintf(stderr,
+                 "ccbetad: a commit failed (%s): nothing is durable until one succeeds; "
+                 "retrying with backoff. Updates are applied and held, changes to tables "
+                 "refused, health NOT_SERVING\n",
+                 status.ToString().c_str());
+  } else if (recovered) {
+    std::fprintf(stderr, "ccbetad: commits succeed again; everything held is durable\n");
+  }
   if ((recovered || failed) && options_.on_health) options_.on_health(recovered);
   const absl::Status told =
       status.ok() ? status

@@ -160,6 +160,15 @@ absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path
     sqlite3_close_v2(db);
     return status;
   }
+  // SQLite falls back to reading a file it may not write (its mode, an
+  // immutable file, another user's) without a word; the first commit then
+  // failed and stopped the server, again at every restart.
+  if (!options.read_only && sqlite3_db_readonly(db, "main") == 1) {
+    sqlite3_close_v2(db);
+    return absl::PermissionDeniedError(absl::StrCat(
+        path, " can only be read by this process (its permissions or attributes): the "
+              "server must be able to write its database"));
+  }
   sqlite3_extended_result_codes(db, 1);
   sqlite3_busy_timeout(db, options.busy_timeout_ms);
   return std::unique_ptr<Database>(new Database(db, path));

@@ -622,6 +622,33 @@ TEST(RegistryTest, NewProducersPastTheCapAreRefusedUntilOthersExpire) {
   EXPECT_TRUE(Apply(r, "three", 1).ok());
 }
 
+// The outsider review: producers whose first batch was refused (an unknown
+// table, a bad key) held places of --max_producers for the whole TTL. With
+// nothing applied there is nothing to remember: they go at the first scan
+// after their session closes.
+TEST(RegistryTest, AProducerThatNeverAppliedABatchGoesAtTheNextScan) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1), /*max_producers=*/2));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "good", 1).ok());
+  ASSERT_TRUE(r.OpenSession("refused", /*add=*/true).ok());
+  absl::StatusOr<EstimatorRegistry::Disposition> d = r.ApplyBatch(
+      "refused", 1, "nope", std::vector<uint64_t>{1}, std::vector<double>{1.0}, {});
+  ASSERT_EQ(d.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(Apply(r, "third", 1).code(), absl::StatusCode::kResourceExhausted);
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0 + absl::Minutes(2));
+  EXPECT_TRUE(cut.expired_producers.empty()) << "its session is open";
+  r.MarkDurable(cut);
+  r.CloseSession("refused");
+  r.TakeCut(cut, t0 + absl::Minutes(4));  // well within the TTL
+  EXPECT_EQ(cut.expired_producers, std::vector<std::string>{"refused"});
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers(), 1u);
+  EXPECT_EQ(r.LastApplied("good"), 1u);
+  EXPECT_TRUE(Apply(r, "third", 1).ok());
+}
+
 TEST(RegistryTest, WithoutATtlProducersAreKeptForEver) {
   EstimatorRegistry r(WithTtl(absl::InfiniteDuration()));
   ASSERT_TRUE(r.CreateTable(Config("q")).ok());

@@ -534,6 +534,48 @@ TEST_F(BadInputTest, RequestsThatDoNotParseAreInvalidArgumentNamingTheMessage) {
   EXPECT_EQ(replies, 1);  // the session's opened reply
 }
 
+// The outsider review: one Lookup of 2M keys in a 16 MiB request built a
+// 912 MB reply before gRPC refused to send it (4.4 GB of RSS; six at once
+// 8.5 GB). Now a Lookup whose reply could pass --max_message_bytes (88
+// bytes an entry) is refused before anything is built, and the largest one
+// allowed is answered. A name no table can have is not echoed back: one of
+// 8,000 bytes made a status over gRPC's metadata limit.
+TEST_F(BadInputTest, LookupsAreBoundedByTheirReplyAndBadNamesAreNotEchoed) {
+  Start();
+  ASSERT_EQ(Create(Spec("big", {1 << 16})), Code::OK);
+  const size_t max_keys = (options_.max_message_bytes - 16) / 88;
+  std::vector<uint64_t> keys(max_keys);
+  for (size_t i = 0; i < keys.size(); ++i) keys[i] = i;
+  absl::StatusOr<std::vector<v1::Entry>> got = client_->Lookup("big", keys);
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_EQ(got->size(), max_keys);
+  keys.push_back(0);
+  // Untouched entries are small: before, this reply (a few bytes an entry)
+  // was built and sent.
+  const absl::Status refused = client_->Lookup("big", keys).status();
+  EXPECT_EQ(refused.code(), absl::StatusCode::kResourceExhausted) << refused;
+  EXPECT_NE(refused.message().find(absl::StrCat("at most ", max_keys, " keys")),
+            std::string::npos)
+      << refused;
+  // A Restore is checked on the wire before it is parsed: 16 MiB of empty
+  // entries (2 bytes each, ~100 parsed) peaked at 900 MB before its refusal.
+  std::string empties;
+  for (int i = 0; i < 1000; ++i) empties += Field(2, "");
+  grpc::GenericStub stub(channel_);
+  const grpc::Status restore =
+      RawCall::Run(&stub, "/ccbeta.v1.Estimators/Restore", {Field(1, "big") + empties});
+  EXPECT_EQ(restore.error_code(), Code::INVALID_ARGUMENT);
+  EXPECT_NE(restore.error_message().find("entry 0 of the RestoreRequest is 0 bytes: too short"),
+            std::string::npos)
+      << restore.error_message();
+  for (const std::string& name : {std::string(9000, 'q'), std::string("q\x1b[2J")}) {
+    const absl::Status status = client_->GetTable(name).status();
+    EXPECT_EQ(status.code(), absl::StatusCode::kNotFound) << status;
+    EXPECT_LT(status.message().size(), 200u);
+    EXPECT_EQ(status.message().find('\x1b'), std::string::npos);
+  }
+}
+
 // --- limits ---
 
 TEST_F(BadInputTest, StreamsBeyondMaxStreamsAreResourceExhaustedUntilOneCloses) {
@@ -574,6 +616,49 @@ TEST_F(BadInputTest, StreamsBeyondMaxStreamsAreResourceExhaustedUntilOneCloses) 
   while (open[1]->Read(&more)) {
   }
   EXPECT_TRUE(open[1]->Finish().ok());
+}
+
+// The outsider review: Update streams that never sent anything held their
+// stream slots for ever (40 of them locked every learner out of a server
+// with --max_streams=32). Now one with no open after
+// --stalled_stream_timeout is cancelled and its slot freed; one that has
+// opened may idle.
+TEST_F(BadInputTest, UpdateStreamsThatNeverOpenAreCancelledAndFreeTheirSlot) {
+  options_.max_streams = 2;
+  options_.stalled_stream_timeout = absl::Seconds(1);
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  using Rw = grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>;
+  grpc::ClientContext silent_context, opened_context;
+  std::unique_ptr<Rw> silent = client_->stub()->Update(&silent_context);
+  std::unique_ptr<Rw> opened = client_->stub()->Update(&opened_context);
+  v1::UpdateResponse reply;
+  ASSERT_TRUE(opened->Write(Open("idle")) && opened->Read(&reply));
+  EXPECT_EQ(Stream({Open("third")}), Code::RESOURCE_EXHAUSTED);
+  // The silent one ends by itself (bounded: 10 s) ...
+  const absl::Time start = absl::Now();
+  EXPECT_FALSE(silent->Read(&reply));
+  EXPECT_EQ(silent->Finish().error_code(), Code::CANCELLED);
+  const absl::Duration took = absl::Now() - start;
+  EXPECT_GE(took, absl::Milliseconds(500)) << "cancelled before its timeout";
+  EXPECT_LE(took, absl::Seconds(10));
+  // ... and its slot goes to another, while the opened one idles on.
+  Code got = Code::RESOURCE_EXHAUSTED;
+  for (int i = 0; i < 200 && got == Code::RESOURCE_EXHAUSTED; ++i) {  // OnDone runs after Finish
+    got = Stream({Open("third")});
+    if (got == Code::RESOURCE_EXHAUSTED) absl::SleepFor(absl::Milliseconds(10));
+  }
+  EXPECT_EQ(got, Code::OK);
+  absl::SleepFor(absl::Seconds(2));
+  ASSERT_TRUE(opened->Write(Batch(1, "q", {1}, {1.0})));
+  while (opened->Read(&reply) && !reply.has_result()) {
+  }
+  ASSERT_TRUE(reply.has_result()) << "the opened stream was ended";
+  EXPECT_EQ(reply.result().error_code(), 0);
+  opened->WritesDone();
+  while (opened->Read(&reply)) {
+  }
+  EXPECT_TRUE(opened->Finish().ok());
 }
 
 // Issue 17, finding 10: a read token could hold every stream slot, and

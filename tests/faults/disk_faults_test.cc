@@ -28,6 +28,11 @@ namespace {
 
 namespace fs = std::filesystem;
 
+std::string Slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
 constexpr uint32_t kEntries = 65536;  // 1024 chunks of 4 KiB
 
 class DiskFaultsTest : public ::testing::Test {
@@ -159,9 +164,26 @@ TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   ASSERT_TRUE(t.ok()) << t.status();
   EXPECT_EQ(t->total_updates(), 16u * 256);
   EXPECT_TRUE(client_->Lookup("t", {0, 1, kEntries - 1}).ok());
+  // Changes to tables are refused while the disk is known to fail, and
+  // change nothing (the outsider review saw a reset, a delete and a create
+  // answered UNAVAILABLE and all applied, and on disk after a restart).
+  v1::Table other;
+  other.set_name("other");
+  other.add_shape(4);
+  for (const absl::Status& refused :
+       {client_->CreateTable(other).status(), client_->ResetTable("t").status(),
+        client_->DeleteTable("t")}) {
+    EXPECT_EQ(refused.code(), absl::StatusCode::kUnavailable) << refused;
+    EXPECT_NE(refused.message().find("nothing was changed"), std::string::npos) << refused;
+  }
+  EXPECT_EQ(client_->GetTable("other").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(client_->GetTable("t")->total_updates(), 16u * 256);
+  // The operator hears of it, once.
+  EXPECT_NE(Slurp(dir_ / "ccbetad.log").find("a commit failed"), std::string::npos);
 
   FreeDisk();
   ASSERT_TRUE(WaitHealth("SERVING")) << "the server did not recover by itself";
+  EXPECT_NE(Slurp(dir_ / "ccbetad.log").find("commits succeed again"), std::string::npos);
   durable = client_->Sync("p");
   ASSERT_TRUE(durable.ok()) << durable.status();
   EXPECT_EQ(*durable, 16u);
@@ -171,6 +193,7 @@ TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   StartDaemon();
   EXPECT_EQ(testing::LastApplied(client_->stub(), "p"), 16u);
   EXPECT_EQ(client_->GetTable("t")->total_updates(), 16u * 256);
+  EXPECT_EQ(client_->GetTable("other").status().code(), absl::StatusCode::kNotFound);
 }
 
 TEST_F(DiskFaultsTest, ACrashWhileTheDiskIsFullLosesOnlyWhatWasNeverReportedDurable) {

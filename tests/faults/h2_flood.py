@@ -69,10 +69,13 @@ class Flood:
         self.args = args
         encoder = hpack.Encoder()
         request = [(":method", "POST"), (":scheme", "http"), (":path", args.path),
-                   (":authority", "localhost"), ("content-type", "application/grpc"),
+                   (":authority", "localhost"), ("content-type", args.content_type),
                    ("te", "trailers")]
         # The first block puts the headers in the server's HPACK table; every
         # later one is the same few bytes of indexed references.
+        # (Its own encoder: the blocks below are never sent in that mode, so
+        # the server's table must not be thought to hold them.)
+        self.vary_encoder, self.request = hpack.Encoder(), request
         self.first_block = encoder.encode(request)
         self.block = encoder.encode(request)
         # CONTINUATION payload: literal headers, not indexed, of --pad-bytes each.
@@ -95,6 +98,13 @@ class Flood:
         self.got_settings = False
 
     def header_block(self):
+        if self.args.vary_content_type:
+            # A literal, never indexed, different for every stream: gRPC
+            # parses (and refuses) each one anew.
+            return self.vary_encoder.encode(
+                self.request[:4] + [hpack.NeverIndexedHeaderTuple(
+                    "content-type", "%s%d" % (self.args.content_type, self.next_id))]
+                + self.request[5:], huffman=False)
         block, self.first_block = self.first_block or self.block, None
         return block
 
@@ -242,6 +252,10 @@ def main():
     p.add_argument("--seconds", type=float, default=30, help="time limit of the whole run")
     p.add_argument("--hold", type=float, default=2, help="seconds connected after the flood")
     p.add_argument("--path", default="/ccbeta.v1.Estimators/ListTables")
+    p.add_argument("--content-type", default="application/grpc",
+                   help="another value makes gRPC log a metadata error")
+    p.add_argument("--vary-content-type", action="store_true",
+                   help="append the stream id to --content-type (a new value every stream)")
     p.add_argument("--wait-settings", action="store_true",
                    help="wait for the server's SETTINGS before the flood")
     p.add_argument("--no-settings-ack", action="store_true",

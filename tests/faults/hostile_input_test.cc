@@ -194,11 +194,48 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
     EXPECT_EQ(Refused(name, args), 2) << args[0] << ": " << Log(name);
   }
   EXPECT_FALSE(fs::exists(dir_ / "db"));  // every one refused before the database
+  // The outsider review: a flag file naming itself (directly, or through
+  // another) spun at full CPU for ever; --db= served a temporary database
+  // (durable, and gone at the restart); a FIFO or /dev/null as the
+  // database exited 1, and /dev/null made /dev/null.lock.
+  const std::string self = (dir_ / "self.flags").string();
+  const std::string a = (dir_ / "a.flags").string(), b = (dir_ / "b.flags").string();
+  std::ofstream(self) << "--max_tables=4\n--flagfile=" << self << "\n";
+  std::ofstream(a) << "--flagfile=" << b << "\n";
+  std::ofstream(b) << "--max_tables=4\n--flagfile=" << a << "\n";
+  EXPECT_EQ(Refused("self", {"--flagfile=" + self, "--listen=" + Unix("sock"), Db("db")}), 2);
+  EXPECT_NE(Log("self").find("includes itself"), std::string::npos) << Log("self");
+  EXPECT_EQ(Refused("cycle", {"--flagfile=" + a, "--listen=" + Unix("sock"), Db("db")}), 2);
+  EXPECT_EQ(Refused("empty-db", {"--listen=" + Unix("sock"), "--db="}), 2);
+  ASSERT_EQ(::mkfifo((dir_ / "fifo").c_str(), 0600), 0);
+  EXPECT_EQ(Refused("fifo", {"--listen=" + Unix("sock"), Db("fifo")}), 2) << Log("fifo");
+  const bool had_lock = fs::exists("/dev/null.lock");
+  EXPECT_EQ(Refused("devnull", {"--listen=" + Unix("sock"), "--db=/dev/null"}), 2);
+  if (!had_lock) {
+    EXPECT_FALSE(fs::exists("/dev/null.lock"));
+  }
+  EXPECT_FALSE(fs::exists(dir_ / "db"));
   // gRPC served a port it could not parse on a random one, exit 0 later.
   for (const std::string listen : {"127.0.0.1:99999", "127.0.0.1:65536", "127.0.0.1:", "x"}) {
     EXPECT_EQ(Refused("port" + std::to_string(n++), {"--listen=" + listen, Db("db")}), 2)
         << listen;
   }
+}
+
+// The outsider review: a database this process may only read (immutable
+// here; another user's file, or mode 0444 for a user) was opened read-only
+// by SQLite without a word; the first write then stopped the server (exit
+// 3, restarted by the unit, stopped again by the next write). Now the
+// start is refused, exit 2, naming the file.
+TEST_F(HostileInputTest, ADatabaseThatCannotBeWrittenIsRefusedAtStart) {
+  DaemonProcess& first = Serve("first", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
+  ASSERT_EQ(first.Stop(), 0);
+  const std::string db = (dir_ / "db").string();
+  ASSERT_EQ(std::system(("chattr +i " + db).c_str()), 0) << "chattr +i is needed here";
+  const int code = Refused("second", {"--listen=" + Unix("sock"), Db("db")});
+  ASSERT_EQ(std::system(("chattr -i " + db).c_str()), 0);
+  EXPECT_EQ(code, 2) << Log("second");
+  EXPECT_NE(Log("second").find("can only be read"), std::string::npos) << Log("second");
 }
 
 // Finding 2: parameters inside their documented ranges made entries
@@ -767,6 +804,44 @@ TEST_F(HostileInputTest, HttpTwoFloodsAreBoundedOrAtLeastSurvived) {
     EXPECT_LT(settled - before_reset, 50) << "kept after the flood: " << settled << " MiB";
   }
   EXPECT_TRUE(Client::Connect(address, o)->ListTables().ok());  // alive, and serving
+}
+
+// The outsider review: gRPC core logs a line per request whose metadata it
+// refuses (here a bad content-type, new on every stream), before any token
+// is checked, with the client's bytes in it raw: 300 requests wrote 300
+// lines (1.2 MB with 4 KB values), and a value could forge a line
+// ("ccbetad: stopped cleanly") or send escapes to a terminal. Now its lines
+// are escaped and at most 20 a second go out.
+TEST_F(HostileInputTest, GrpcsOwnLogLinesAreEscapedAndBounded) {
+  DaemonProcess& server = Run("server", {"--listen=127.0.0.1:0", Db("db")});
+  const std::string address = ServeOnLoopback(server, dir_ / "server.log");
+  ASSERT_FALSE(address.empty()) << Log("server");
+  ASSERT_TRUE(server.WaitServing(address, absl::Seconds(30))) << Log("server");
+  const std::string forged = "text/x\x1b[31mRED\nccbetad: stopped cleanly\n";
+  const absl::Time start = absl::Now();
+  DaemonProcess tool("/usr/bin/python3",
+                     {H2_FLOOD_PATH, "--target", address, "--attack", "rapid-reset", "--count",
+                      "300", "--seconds", "20", "--hold", "1", "--content-type", forged,
+                      "--vary-content-type"});
+  tool.set_output((dir_ / "tool.log").string());
+  ASSERT_TRUE(tool.Start());
+  EXPECT_EQ(tool.Wait(), 0) << Log("tool");
+  const double seconds = absl::ToDoubleSeconds(absl::Now() - start);
+  const std::string log = Log("server");
+  EXPECT_EQ(log.find('\x1b'), std::string::npos) << "an escape reached the log";
+  EXPECT_EQ(log.find("\nccbetad: stopped cleanly"), std::string::npos) << "a forged line";
+  size_t lines = 0;
+  for (size_t at = log.find("Error parsing metadata"); at != std::string::npos;
+       at = log.find("Error parsing metadata", at + 1)) {
+    ++lines;
+  }
+  EXPECT_GT(lines, 0u) << "the bad requests were not refused by gRPC: " << log.substr(0, 2000);
+  EXPECT_LE(lines, 20 * (static_cast<size_t>(seconds) + 2)) << seconds << " s";
+  EXPECT_NE(log.find("\\x1b[31mRED\\x0accbetad: stopped cleanly"), std::string::npos)
+      << log.substr(0, 2000);
+  std::printf("300 requests with a bad content-type in %.1f s: %zu gRPC log lines\n", seconds,
+              lines);
+  EXPECT_EQ(server.Stop(), 0);
 }
 
 }  // namespace
