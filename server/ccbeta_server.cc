@@ -20,6 +20,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -251,8 +252,11 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   s->startup_summary_ = absl::StrCat(tables.size(), " tables, ", entries, " entries");
   for (const TableInfo& t : tables) {
     if (t.damage.empty()) continue;
-    absl::StrAppend(&s->warning_, s->warning_.empty() ? "" : "; ", "table \"", t.config.name,
-                    "\" is damaged (", t.damage, "): it refuses updates until reset or deleted");
+    // A stored name is whatever the file holds (one edited by hand can have
+    // escapes): escaped for the operator's terminal.
+    absl::StrAppend(&s->warning_, s->warning_.empty() ? "" : "; ", "table \"",
+                    absl::CHexEscape(t.config.name), "\" is damaged (", absl::CHexEscape(t.damage),
+                    "): it refuses updates until reset or deleted");
   }
 
   if (!options.metrics_listen.empty()) {

@@ -243,14 +243,15 @@ class Program {
   int Run(int argc, const char* const* argv);
 
  private:
-  // A failed call: "ccbeta: VERB TARGET: CODE: message", exit 1.
+  // A failed call: "ccbeta: VERB TARGET: CODE: message", exit 1. What the
+  // user typed and what the server said may hold escapes: printable here.
   int Fail(absl::string_view what, const absl::Status& status) {
-    err_ << "ccbeta: " << what << ": " << absl::StatusCodeToString(status.code()) << ": "
-         << status.message() << "\n";
+    err_ << "ccbeta: " << Printable(what) << ": " << absl::StatusCodeToString(status.code())
+         << ": " << Printable(status.message()) << "\n";
     return kExitFailed;
   }
   int Usage(absl::string_view message) {
-    err_ << "ccbeta: " << message << "\n";
+    err_ << "ccbeta: " << Printable(message) << "\n";
     return kExitUsage;
   }
   // A key that does not parse is bad usage (2); one outside the table is a
@@ -506,14 +507,14 @@ int Program::Tables(const std::string& format) {
   } else if (format == "csv") {
     out_ << "name,shape,rule,entries,total_updates\n";
     for (const v1::Table& t : *tables) {
-      out_ << t.name() << "," << ShapeText(t) << ",\"" << RuleText(t.rule()) << "\"," << t.entries()
+      out_ << Printable(t.name()) << "," << ShapeText(t) << ",\"" << RuleText(t.rule()) << "\"," << t.entries()
            << "," << t.total_updates() << "\n";
     }
   } else {
     out_ << absl::StrFormat("%-24s %-12s %-52s %12s %14s\n", "NAME", "SHAPE", "RULE", "ENTRIES",
                             "UPDATES");
     for (const v1::Table& t : *tables) {
-      out_ << absl::StrFormat("%-24s %-12s %-52s %12d %14d%s\n", t.name(), ShapeText(t),
+      out_ << absl::StrFormat("%-24s %-12s %-52s %12d %14d%s\n", Printable(t.name()), ShapeText(t),
                               RuleText(t.rule()), t.entries(), t.total_updates(),
                               t.damage().empty() ? "" : "  DAMAGED (ccbeta describe)");
     }

@@ -152,6 +152,16 @@ TEST_F(CliTest, DescribeEscapesControlCharacters) {
   EXPECT_NE(r.out.find("x\\u202eevil\u00e9\\u0085y\\u2067z"), std::string::npos) << r.out;
 }
 
+// The third outsider review: a typed table name's escapes came back raw in
+// the error (`ccbeta get $'\e]0;pwn\a' 0` set the terminal's title).
+TEST_F(CliTest, ErrorsEscapeWhatWasTyped) {
+  Outcome r = Ccbeta("get 'q\x1b]0;pwn\x07' 0");
+  EXPECT_EQ(r.exit, 1) << r.err;
+  EXPECT_EQ(r.err.find('\x1b'), std::string::npos) << r.err;
+  EXPECT_EQ(r.err.find('\a'), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("\\x1b]0;pwn\\x07"), std::string::npos) << r.err;
+}
+
 // Found by the outsider review of issue 17: --param beta=0 for the fixed
 // rule was taken for "not given" and became fixed(beta=0.1).
 TEST_F(CliTest, AFixedBetaOfZeroIsRefusedNotReplaced) {
