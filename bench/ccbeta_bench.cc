@@ -41,6 +41,7 @@
 #include <vector>
 
 #include "CLI/CLI.hpp"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
@@ -516,8 +517,18 @@ struct RedisFree {
 };
 using Redis = std::unique_ptr<redisContext, RedisFree>;
 
-Redis ConnectRedis(const std::string& host, int port) {
-  Redis r(redisConnect(host.c_str(), port));
+// `address`: host:port or unix:PATH.
+Redis ConnectRedis(const std::string& address) {
+  Redis r;
+  if (address.rfind("unix:", 0) == 0) {
+    r.reset(redisConnectUnix(address.substr(5).c_str()));
+  } else {
+    const size_t colon = address.rfind(':');
+    if (colon == std::string::npos) return nullptr;
+    int port = 0;
+    if (!absl::SimpleAtoi(address.substr(colon + 1), &port)) return nullptr;
+    r.reset(redisConnect(address.substr(0, colon).c_str(), port));
+  }
   if (r == nullptr || r->err) return nullptr;
   return r;
 }
@@ -670,7 +681,12 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
                                          absl::StrCat("--max_entries_per_table=", entries)});
   daemon.set_output(dir + "/footprint.log");
   auto fail = [&](const std::string& why) {
-    f.error = why;
+    // With the end of ccbetad's log: a failure here once came from CI with
+    // no more than the client's UNAVAILABLE to go by.
+    std::ifstream in(dir + "/footprint.log", std::ios::binary);
+    std::string log(std::istreambuf_iterator<char>(in), {});
+    if (log.size() > 600) log = "..." + log.substr(log.size() - 600);
+    f.error = absl::StrCat(why, "; ccbetad's log: ", log.empty() ? "(empty)" : log);
     return f;
   };
   if (!daemon.Start() || !daemon.WaitServing(target, absl::Seconds(30))) {
@@ -684,9 +700,17 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
   spec.set_name("bench.footprint");
   spec.add_shape(static_cast<uint32_t>(entries));
   Clock::time_point t0 = Clock::now();
-  if (absl::StatusOr<v1::Table> t = client->CreateTable(spec); !t.ok()) {
-    return fail(t.status().ToString());
+  // The first call on a fresh channel fails at once if its first connection
+  // attempt does (seen once in CI under ASan and a loaded machine:
+  // "failed to connect to all addresses ... handshaker shutdown"): a few
+  // tries, bounded.
+  absl::StatusOr<v1::Table> created = client->CreateTable(spec);
+  for (int tries = 1; !created.ok() && absl::IsUnavailable(created.status()) && tries < 20;
+       ++tries) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(250));
+    created = client->CreateTable(spec);
   }
+  if (!created.ok()) return fail(created.status().ToString());
   f.create_s = std::chrono::duration<double>(Clock::now() - t0).count();
   f.rss_created = ResidentBytes(daemon.pid());
   {
@@ -789,7 +813,7 @@ int main(int argc, char** argv) {
   app.add_option("--tables", tables, "small ([1024, 4]), big (--big_entries) or both")
       ->capture_default_str();
   app.add_option("--big_entries", big_entries, "entries of the big table")->capture_default_str();
-  app.add_option("--redis", redis, "also a Redis with the Lua script: host:port");
+  app.add_option("--redis", redis, "also a Redis with the Lua script: host:port or unix:PATH");
   app.add_option("--redis_script", redis_script, "the Lua ccBeta script")->capture_default_str();
   app.add_option("--target_normal", target_normal,
                  "a second ccbetad, run with --synchronous=normal, for the durable figures");
@@ -1044,8 +1068,7 @@ int main(int argc, char** argv) {
   }
 
   if (!redis.empty() && want("redis")) {
-    const size_t colon = redis.rfind(':');
-    Redis r = ConnectRedis(redis.substr(0, colon), std::stoi(redis.substr(colon + 1)));
+    Redis r = ConnectRedis(redis);
     const std::string sha = r ? LoadScript(r.get(), redis_script) : "";
     if (sha.empty()) {
       std::fprintf(stderr, "ccbeta-bench: cannot reach Redis at %s or load %s\n", redis.c_str(),

@@ -45,19 +45,20 @@ for _ in $(seq 100); do grep -q "echo serving on" "$work/echo.log" && break; sle
 echo_target=$(sed -n 's/.*echo serving on //p' "$work/echo.log")
 [[ -n "$echo_target" ]] || { echo "run_bench: the echo did not start: $(cat "$work/echo.log")" >&2; exit 1; }
 
-# Redis for the Lua baseline, on a free loopback port, no persistence (the
-# in-memory comparison; ccbetad's durability is measured on its own).
-redis_port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-redis-server --bind 127.0.0.1 --port "$redis_port" --save "" --appendonly no \
+# Redis for the Lua baseline, on a unix socket of its own, no persistence
+# (the in-memory comparison; ccbetad's durability is measured on its own).
+# Not a probed free port: another test could take it between the probe and
+# Redis's bind (issue 18: the smoke test failed so under parallel ctest).
+redis-server --port 0 --unixsocket "$work/redis.sock" --save "" --appendonly no \
   --daemonize no --dir "$work" >"$work/redis.log" 2>&1 &
 bench_started $!
-for _ in $(seq 100); do grep -q "Ready to accept connections" "$work/redis.log" && break; sleep 0.1; done
-grep -q "Ready to accept connections" "$work/redis.log" ||
+for _ in $(seq 100); do grep -qi "ready to accept connections" "$work/redis.log" && break; sleep 0.1; done
+grep -qi "ready to accept connections" "$work/redis.log" ||
   { echo "run_bench: redis-server did not start: $(cat "$work/redis.log")" >&2; exit 1; }
 
 "$build/bench/ccbeta-bench" --target="127.0.0.1:$full_port" --echo="$echo_target" \
   --target_normal="127.0.0.1:$normal_port" --target_metrics="127.0.0.1:$metrics_port" \
-  --redis="127.0.0.1:$redis_port" --redis_script=bench/ccbeta.lua \
+  --redis="unix:$work/redis.sock" --redis_script=bench/ccbeta.lua \
   --ccbetad="$build/server/ccbetad" "${bench_args[@]}"
 if [[ -n "$plot" ]]; then
   gnuplot -e "csv='$csv'; out='$plot'" bench/plot_bench.gp

@@ -263,7 +263,8 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
     absl::StatusOr<std::unique_ptr<ServerMetrics>> metrics =
         ServerMetrics::Start(options.metrics_listen, s->registry_.get(), options.db,
                              [raw = s.get()]() -> size_t {
-                               return raw->service_ ? raw->service_->open_sessions() : 0;
+                               service::EstimatorsService* service = raw->live_service_.load();
+                               return service != nullptr ? service->open_sessions() : 0;
                              },
                              options.web.http.idle_timeout_seconds, options.web.allowed_hosts);
     if (!metrics.ok()) return fail(metrics.status());
@@ -281,7 +282,9 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   }
 
   // The listener runs only after a commit that carried producers, that is
-  // after updates, which need the service: `service_` is set by then.
+  // after updates, which need the service; it reads `live_service_` all the
+  // same, as the metrics scrape does (issue 18: a scrape during Start read
+  // `service_` while it was assigned).
   CcbetaServer* raw = s.get();
   store::GroupCommitter::Options committer_options;
   committer_options.interval = options.commit_interval;
@@ -294,7 +297,9 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   s->committer_ = std::make_unique<store::GroupCommitter>(
       s->registry_.get(), s->store_.get(), committer_options,
       [raw](const std::vector<std::pair<std::string, uint64_t>>& producers) {
-        if (raw->service_ != nullptr) raw->service_->OnDurable(producers);
+        if (service::EstimatorsService* service = raw->live_service_.load()) {
+          service->OnDurable(producers);
+        }
       });
 
   service::EstimatorsService::Options service_options;
@@ -313,6 +318,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   }
   s->service_ = std::make_unique<service::EstimatorsService>(
       s->registry_.get(), s->committer_.get(), service_options);
+  s->live_service_.store(s->service_.get());
 
   // Our own grpc.health.v1 service: gRPC's default one takes any number of
   // Watch streams, uncounted. Health Watches take reader slots, and at
@@ -415,6 +421,7 @@ absl::Status CcbetaServer::Shutdown() {
   server_->Shutdown(deadline);
   server_->Wait();
   const absl::Status final_commit = committer_->Stop();
+  live_service_.store(nullptr);
   service_.reset();
   committer_.reset();
   store_.reset();

@@ -13,6 +13,7 @@
 
 #include <grpcpp/server.h>
 
+#include <atomic>
 #include <memory>
 #include <string>
 
@@ -115,6 +116,9 @@ class CcbetaServer {
   std::unique_ptr<ServerMetrics> metrics_;  // before the committer and service that feed it
   std::unique_ptr<store::GroupCommitter> committer_;
   std::unique_ptr<service::EstimatorsService> service_;
+  // `service_` for the threads that may run while Start assigns it (a
+  // metrics scrape, the committer's durability listener): null until then.
+  std::atomic<service::EstimatorsService*> live_service_{nullptr};
   std::unique_ptr<service::HealthService> health_service_;  // grpc.health.v1
   std::unique_ptr<grpc::Server> server_;
   // The web view reads the registry under the same access policy as the

@@ -389,7 +389,8 @@ TEST_F(BadInputTest, EveryBadRequestGetsItsCodeAndChangesNothing) {
       {"Backup to an absolute path", Code::INVALID_ARGUMENT,
        [&] { return C(client_->Backup("/tmp/escape.db").status()); }},
   };
-  ASSERT_GE(cases.size(), 30u);
+  // Every case above, counted (issue 18: a bound of 30 let cases go missing).
+  ASSERT_EQ(cases.size(), 63u);
   const std::string before = Fingerprint();
   for (const BadInput& c : cases) {
     EXPECT_EQ(c.call(), c.expect) << c.name;

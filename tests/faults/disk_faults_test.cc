@@ -1,5 +1,6 @@
 // Disk faults under a real ccbetad process: its database on a small tmpfs
-// that the test fills (mounting needs root: the test skips without it), and
+// that the test fills (mounting needs root: without it the test fails, as
+// a test that cannot run must: a skip would leave CI green), and
 // fsyncs that fail (an LD_PRELOAD shim).
 //
 // While the disk is full the server keeps applying and answering in memory,
@@ -53,7 +54,7 @@ class DiskFaultsTest : public ::testing::Test {
     if (mounted_) umount2((dir_ / "mnt").c_str(), MNT_DETACH);
     fs::remove_all(dir_);
   }
-  // A 16 MiB tmpfs for the database; false (and the test skips) if this
+  // A 16 MiB tmpfs for the database; false (and the test fails) if this
   // process may not mount.
   bool MountSmallDisk() {
     if (mount("tmpfs", (dir_ / "mnt").c_str(), "tmpfs", 0, "size=16m") != 0) return false;
@@ -144,7 +145,7 @@ class DiskFaultsTest : public ::testing::Test {
 };
 
 TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
-  if (!MountSmallDisk()) GTEST_SKIP() << "mounting a tmpfs needs root: " << std::strerror(errno);
+  ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
   StartDaemon();
   CreateTable();
   OpenStream();
@@ -197,7 +198,7 @@ TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
 }
 
 TEST_F(DiskFaultsTest, ACrashWhileTheDiskIsFullLosesOnlyWhatWasNeverReportedDurable) {
-  if (!MountSmallDisk()) GTEST_SKIP() << "mounting a tmpfs needs root: " << std::strerror(errno);
+  ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
   StartDaemon();
   CreateTable();
   OpenStream();
