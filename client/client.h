@@ -61,6 +61,13 @@ class Client {
     // server restarts.
     absl::Duration min_reconnect_backoff = absl::Milliseconds(100);
     absl::Duration max_reconnect_backoff = absl::Seconds(2);
+    // How long one connection attempt may take, TCP and TLS handshakes and
+    // the server's first HTTP/2 SETTINGS frame included, before gRPC gives
+    // it up. gRPC reads it from GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, so that
+    // argument is not a backoff at all: it once carried the 100 ms above,
+    // and every connection whose handshake took longer (a loaded machine,
+    // a robot on Wi-Fi) failed UNAVAILABLE at once.
+    absl::Duration connect_timeout = absl::Seconds(20);
 
     // Transport security and identity (docs/SECURITY.md). PEM contents, not
     // paths: LoadSecurityFiles reads the files.

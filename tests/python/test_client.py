@@ -3,6 +3,7 @@
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -51,6 +52,65 @@ class Daemon:
         return self.process.wait(timeout=30)
 
 
+class DelayingProxy:
+    """A TCP listener on 127.0.0.1 that forwards each connection to a unix
+    socket and holds back what the server sends first by `delay` seconds:
+    the handshake of a slow link."""
+
+    def __init__(self, upstream, delay):
+        self.upstream, self.delay = upstream, delay
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.bind(("127.0.0.1", 0))
+        self.listener.listen(16)
+        self.listener.settimeout(0.05)
+        self.target = "127.0.0.1:%d" % self.listener.getsockname()[1]
+        self.stopping = threading.Event()
+        self.threads = [threading.Thread(target=self._accept)]
+        self.threads[0].start()
+
+    def _pump(self, source, sink, delay):
+        if delay:
+            time.sleep(delay)
+        source.settimeout(0.05)
+        while not self.stopping.is_set():
+            try:
+                data = source.recv(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            if not data:
+                break
+            try:
+                sink.sendall(data)
+            except OSError:
+                break
+        for s in (source, sink):
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def _accept(self):
+        while not self.stopping.is_set():
+            try:
+                client, _ = self.listener.accept()
+            except socket.timeout:
+                continue
+            server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            server.connect(self.upstream)
+            for args in ((client, server, 0), (server, client, self.delay)):
+                t = threading.Thread(target=self._pump, args=args)
+                t.start()
+                self.threads.append(t)
+
+    def close(self):
+        self.stopping.set()
+        for t in self.threads:
+            t.join()
+        self.listener.close()
+
+
 class ClientTest(unittest.TestCase):
     def setUp(self):
         self.folder = tempfile.mkdtemp(prefix="ccbeta-py-")
@@ -62,6 +122,19 @@ class ClientTest(unittest.TestCase):
         self.client.close()
         if self.daemon.process.poll() is None:
             self.assertEqual(self.daemon.stop(), 0)
+
+    def test_a_slow_handshake_is_waited_for(self):
+        # grpc.min_reconnect_backoff_ms is the time one connection attempt
+        # may take; at 100 ms, a handshake slower than that failed
+        # UNAVAILABLE at once. The proxy holds the server's first bytes
+        # back 500 ms.
+        proxy = DelayingProxy(self.daemon.target[len("unix:"):], 0.5)
+        slow = Client(proxy.target)
+        try:
+            self.assertEqual(slow.list_tables(), [])
+        finally:
+            slow.close()
+            proxy.close()
 
     def test_create_stream_lookup(self):
         table = self.client.create_table("q", shape=[16, 4])

@@ -124,8 +124,12 @@ class Client:
                  tls_ca: Optional[str] = None, tls_cert: Optional[str] = None,
                  tls_key: Optional[str] = None, tls_server_name: Optional[str] = None,
                  token: Optional[str] = None):
+        # grpc.min_reconnect_backoff_ms is not a backoff: gRPC takes it as
+        # the time one connection attempt may take (handshakes and the
+        # server's first SETTINGS frame). Left at 100 ms, any slower
+        # handshake failed UNAVAILABLE at once; 20 s is gRPC's default.
         options = [("grpc.initial_reconnect_backoff_ms", 100),
-                   ("grpc.min_reconnect_backoff_ms", 100),
+                   ("grpc.min_reconnect_backoff_ms", 20000),
                    ("grpc.max_reconnect_backoff_ms", 2000)]
         if (tls_cert is None) != (tls_key is None):
             raise ValueError("tls_cert and tls_key go together")
