@@ -60,10 +60,12 @@ enable_testing()
 include(GoogleTest)
 
 add_subdirectory(proto)
+add_subdirectory(base)
+add_subdirectory(core)
 add_subdirectory(server)
 add_subdirectory(client)
 add_subdirectory(sim)
-add_subdirectory(client/bridge)  # after sim: the bridge runs its learners
+add_subdirectory(robot)
 if(CCBETA_BUILD_BENCHMARKS)
   add_subdirectory(bench)
 endif()

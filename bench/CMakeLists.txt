@@ -1,5 +1,5 @@
 add_executable(ccbeta-estimator-bench estimator_bench.cc)
-target_link_libraries(ccbeta-estimator-bench PRIVATE ccbeta_estimator benchmark::benchmark)
+target_link_libraries(ccbeta-estimator-bench PRIVATE ccbeta_core benchmark::benchmark)
 target_compile_options(ccbeta-estimator-bench PRIVATE -fno-math-errno)
 ccbeta_warnings(ccbeta-estimator-bench)
 
@@ -13,7 +13,7 @@ add_test(NAME ccbeta_estimator_bench.smoke
 # (bench/run_bench.sh starts a ccbetad for it).
 add_executable(ccbeta-bench ccbeta_bench.cc latency_histogram.cc)
 pkg_check_modules(HIREDIS REQUIRED IMPORTED_TARGET hiredis)
-target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_estimator ccbeta_store CLI11::CLI11
+target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_core ccbeta_store CLI11::CLI11
                       absl::str_format PkgConfig::HIREDIS)
 target_compile_options(ccbeta-bench PRIVATE -fno-math-errno)
 ccbeta_warnings(ccbeta-bench)

@@ -1,5 +1,5 @@
 -- ccBeta as a Redis Lua script: what a user might build instead of ccbetad.
--- The same rule as server/estimator/step_size_rule.h (the paper's defaults:
+-- The same rule as core/step_size_rule.h (the paper's defaults:
 -- k = 0.9, beta in [0.01, 1], sign normalisation, cc weighting) and the same
 -- variance update as the core's kernel. Each entry's state is one packed
 -- string in the hash KEYS[1]: estimate, beta, cc, variance, count and the

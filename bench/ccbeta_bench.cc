@@ -48,10 +48,10 @@
 #include "absl/synchronization/mutex.h"
 #include "bench/latency_histogram.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "base/child_process.h"
 #include "client/client.h"
-#include "server/estimator/estimator_table.h"
+#include "core/estimator_table.h"
 #include "server/store/sqlite.h"
-#include "tests/service/daemon_process.h"
 
 namespace ccbeta::bench {
 namespace {
@@ -649,7 +649,7 @@ double RedisAgreement(redisContext* r, const std::string& sha, const Workload& w
 
 // Resident set of a process, bytes (VmRSS), or 0.
 uint64_t ResidentBytes(pid_t pid) {
-  const double mib = testing::ResidentMiB(pid);
+  const double mib = ResidentMiB(pid);
   return mib < 0 ? 0 : static_cast<uint64_t>(mib * 1024 * 1024);
 }
 
@@ -677,7 +677,7 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
   f.entries = entries;
   const std::string socket = dir + "/footprint.sock", db = dir + "/footprint.db";
   const std::string target = "unix:" + socket;
-  testing::DaemonProcess daemon(binary, {"--listen=" + target, "--db=" + db,
+  ChildProcess daemon(binary, {"--listen=" + target, "--db=" + db,
                                          absl::StrCat("--max_entries_per_table=", entries)});
   daemon.set_output(dir + "/footprint.log");
   auto fail = [&](const std::string& why) {
@@ -689,7 +689,8 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
     f.error = absl::StrCat(why, "; ccbetad's log: ", log.empty() ? "(empty)" : log);
     return f;
   };
-  if (!daemon.Start() || !daemon.WaitServing(target, absl::Seconds(30))) {
+  if (!daemon.Start() ||
+      !WaitUntilServing(target, absl::Seconds(30), {}, [&] { return daemon.Exited(); }).ok()) {
     return fail("ccbetad did not start");
   }
   f.rss_empty = ResidentBytes(daemon.pid());
@@ -745,7 +746,8 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
   if (const int code = daemon.Stop(); code != 0) return fail(absl::StrCat("ccbetad exited ", code));
   f.db_bytes = FileBytes(db) + FileBytes(db + "-wal");
   t0 = Clock::now();
-  if (!daemon.Start() || !daemon.WaitServing(target, absl::Minutes(5))) {
+  if (!daemon.Start() ||
+      !WaitUntilServing(target, absl::Minutes(5), {}, [&] { return daemon.Exited(); }).ok()) {
     return fail("ccbetad did not start again on its database");
   }
   f.start_s = std::chrono::duration<double>(Clock::now() - t0).count();

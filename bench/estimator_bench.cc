@@ -16,7 +16,7 @@
 #include <vector>
 
 #include "benchmark/benchmark.h"
-#include "server/estimator/estimator_table.h"
+#include "core/estimator_table.h"
 
 namespace ccbeta {
 namespace {

@@ -5,12 +5,6 @@ target_link_libraries(ccbeta_client PUBLIC ccbeta_proto absl::status absl::statu
                       absl::synchronization absl::time absl::span absl::strings)
 ccbeta_warnings(ccbeta_client)
 
-# sd_notify for the programs that run as systemd services.
-add_library(ccbeta_systemd systemd_notify.cc service_flags.cc)
-target_include_directories(ccbeta_systemd PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_systemd PUBLIC absl::time PRIVATE PkgConfig::SYSTEMD absl::strings absl::flags_parse)
-ccbeta_warnings(ccbeta_systemd)
-
 # The `ccbeta` command line.
 add_library(ccbeta_cli cli/cli.cc cli/table_source.cc)
 target_include_directories(ccbeta_cli PUBLIC ${PROJECT_SOURCE_DIR})

@@ -1,7 +1,6 @@
 #include "client/client.h"
 
 #include <grpcpp/create_channel.h>
-#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/security/credentials.h>
 #include <grpcpp/support/client_interceptor.h>
 
@@ -15,8 +14,8 @@
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
-#include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
+#include "grpc/health/v1/health.grpc.pb.h"
 
 namespace ccbeta {
 namespace {
@@ -154,32 +153,32 @@ std::unique_ptr<Client> Client::Connect(std::shared_ptr<grpc::Channel> channel,
 
 absl::StatusOr<std::string> Client::Health() {
   if (channel_ == nullptr) return absl::FailedPreconditionError("this client has no channel");
-  // HealthCheckRequest{} is empty; the response is field 1, the status enum.
-  // Spoken as raw bytes: Debian ships no generated health stubs.
-  grpc::GenericStub stub(channel_);
+  auto stub = grpc::health::v1::Health::NewStub(channel_);
   grpc::ClientContext context;
   context.set_deadline(Deadline(options_.timeout));
-  grpc::Slice empty("");
-  grpc::ByteBuffer request(&empty, 1), response;
-  absl::Notification done;
-  grpc::Status status;
-  stub.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request,
-                 &response, [&](grpc::Status s) {
-                   status = std::move(s);
-                   done.Notify();
-                 });
-  done.WaitForNotification();
+  grpc::health::v1::HealthCheckResponse response;
+  const grpc::Status status =
+      stub->Check(&context, grpc::health::v1::HealthCheckRequest(), &response);
   if (!status.ok()) return FromGrpc(status);
-  std::vector<grpc::Slice> slices;
-  std::string bytes;
-  if (response.Dump(&slices).ok()) {
-    for (const grpc::Slice& slice : slices) {
-      bytes.append(reinterpret_cast<const char*>(slice.begin()), slice.size());
+  return grpc::health::v1::HealthCheckResponse::ServingStatus_Name(response.status());
+}
+
+absl::Status WaitUntilServing(const std::string& target, absl::Duration timeout,
+                              Client::Options options, const std::function<bool()>& give_up) {
+  options.timeout = absl::Milliseconds(200);
+  const absl::Time end = absl::Now() + timeout;
+  absl::Status last = absl::DeadlineExceededError("no try made");
+  while (absl::Now() < end) {
+    last = Client::Connect(target, options)->ListTables().status();
+    if (last.ok()) return last;
+    if (give_up && give_up()) {
+      return absl::AbortedError(absl::StrCat(target, " gave up waiting: ", last.message()));
     }
+    absl::SleepFor(absl::Milliseconds(10));
   }
-  const int value = bytes.size() == 2 && bytes[0] == '\x08' ? bytes[1] : 0;
-  const char* names[] = {"UNKNOWN", "SERVING", "NOT_SERVING", "SERVICE_UNKNOWN"};
-  return std::string(value >= 0 && value <= 3 ? names[value] : "UNKNOWN");
+  return absl::DeadlineExceededError(absl::StrCat(target, " did not answer within ",
+                                                  absl::FormatDuration(timeout), ": ",
+                                                  last.message()));
 }
 
 Client::Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Options& options)

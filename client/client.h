@@ -141,6 +141,17 @@ class Client {
   Options options_;
 };
 
+// Asks `target` for its tables until it answers, each try on a fresh
+// channel (a channel that failed to connect waits out its reconnect
+// backoff) with a 200 ms deadline, 10 ms apart: for a program that has just
+// started a server, or waits for one at boot. OK once it answers;
+// DeadlineExceeded after `timeout`; Aborted as soon as `give_up` (when
+// given) returns true, say because the server's process has exited.
+// `options` for TLS and a token (its timeout is not used).
+absl::Status WaitUntilServing(const std::string& target, absl::Duration timeout,
+                              Client::Options options = Client::Options(),
+                              const std::function<bool()>& give_up = nullptr);
+
 class UpdateStream {
  public:
   struct Options {

@@ -1,4 +1,3 @@
-add_subdirectory(estimator)
 add_subdirectory(store)
 add_subdirectory(service)
 add_subdirectory(web)
@@ -10,7 +9,6 @@ target_link_libraries(ccbeta_server PUBLIC ccbeta_service ccbeta_web gRPC::grpc+
 ccbeta_warnings(ccbeta_server)
 
 add_executable(ccbetad ccbetad.cc)
-# The client only for the watchdog's self-check (see ccbetad.cc).
-target_link_libraries(ccbetad PRIVATE ccbeta_server ccbeta_client ccbeta_systemd absl::flags
+target_link_libraries(ccbetad PRIVATE ccbeta_server ccbeta_service_main absl::flags
                       absl::flags_parse absl::flags_usage)
 ccbeta_warnings(ccbetad)

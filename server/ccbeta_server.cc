@@ -25,7 +25,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
-#include "server/estimator/status_macros.h"
+#include "base/status_macros.h"
 #include "server/service/raw_call.h"
 #include "server/web/http_listen.h"
 

@@ -21,7 +21,7 @@
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/metrics.h"
 #include "server/service/estimators_service.h"
 #include "server/service/health_service.h"

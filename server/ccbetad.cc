@@ -32,9 +32,9 @@
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
-#include "client/client.h"
-#include "client/service_flags.h"
-#include "client/systemd_notify.h"
+#include "base/service_flags.h"
+#include "base/systemd_notify.h"
+#include "grpc/health/v1/health.grpc.pb.h"
 #include "server/ccbeta_server.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
@@ -162,13 +162,16 @@ void TrimMemory(absl::Duration interval, absl::Notification* done) {
 // the TLS client certificate nor a token.
 void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
                absl::Notification* done) {
-  ccbeta::Client::Options options;
-  options.timeout = interval / 3;
-  auto self = ccbeta::Client::Connect(std::move(channel), options);
+  auto self = grpc::health::v1::Health::NewStub(std::move(channel));
   while (!done->WaitForNotificationWithTimeout(interval / 3)) {
+    grpc::ClientContext context;
+    context.set_deadline(absl::ToChronoTime(absl::Now() + interval / 3));
+    grpc::health::v1::HealthCheckResponse response;
     // Any answer will do: NOT_SERVING while the disk is full is a server
     // that is alive and waiting for space, which a restart would not help.
-    if (self->Health().ok()) ccbeta::systemd::NotifyWatchdog();
+    if (self->Check(&context, grpc::health::v1::HealthCheckRequest(), &response).ok()) {
+      ccbeta::systemd::NotifyWatchdog();
+    }
   }
 }
 

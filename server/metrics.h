@@ -25,7 +25,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/time/time.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/service/estimators_service.h"
 #include "server/store/group_committer.h"
 

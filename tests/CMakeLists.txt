@@ -1,4 +1,5 @@
-add_subdirectory(estimator)
+add_subdirectory(support)
+add_subdirectory(core)
 add_subdirectory(store)
 add_subdirectory(service)
 add_subdirectory(security)

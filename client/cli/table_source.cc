@@ -1,7 +1,7 @@
 #include "client/cli/table_source.h"
 
 #include "client/client.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/service/proto_convert.h"
 #include "server/store/estimator_store.h"
 

@@ -2,14 +2,14 @@
 # Wire messages <-> core types; also used by `ccbeta inspect`.
 add_library(ccbeta_proto_convert proto_convert.cc)
 target_include_directories(ccbeta_proto_convert PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_proto_convert PUBLIC ccbeta_proto ccbeta_estimator)
+target_link_libraries(ccbeta_proto_convert PUBLIC ccbeta_proto ccbeta_core)
 ccbeta_warnings(ccbeta_proto_convert)
 
 # Tokens, roles and the rpc-to-role table (OpenSSL for SHA-256 and the
 # constant-time compare); no gRPC, so the fuzzers and tests link it alone.
 add_library(ccbeta_access access.cc)
 target_include_directories(ccbeta_access PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_access PUBLIC ccbeta_estimator absl::status absl::statusor
+target_link_libraries(ccbeta_access PUBLIC ccbeta_core absl::status absl::statusor
                       absl::strings PRIVATE OpenSSL::Crypto)
 ccbeta_warnings(ccbeta_access)
 

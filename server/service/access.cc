@@ -14,7 +14,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
-#include "server/estimator/table_config.h"
+#include "core/table_config.h"
 
 namespace ccbeta::service {
 namespace {

@@ -26,9 +26,9 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "core/registry.h"
 #include "server/service/access.h"
 #include "server/service/raw_call.h"
-#include "server/estimator/registry.h"
 #include "server/store/group_committer.h"
 
 namespace ccbeta::service {

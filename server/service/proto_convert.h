@@ -9,7 +9,7 @@
 
 #include "absl/status/statusor.h"
 #include "ccbeta/v1/ccbeta.pb.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 
 namespace ccbeta::service {
 

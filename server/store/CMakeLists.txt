@@ -9,6 +9,6 @@ add_library(ccbeta_store
 )
 target_include_directories(ccbeta_store PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_store
-  PUBLIC ccbeta_estimator absl::status absl::statusor absl::time absl::synchronization
+  PUBLIC ccbeta_core absl::status absl::statusor absl::time absl::synchronization
   PRIVATE SQLite::SQLite3 absl::strings)
 ccbeta_warnings(ccbeta_store)

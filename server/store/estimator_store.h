@@ -41,7 +41,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/store/database_lock.h"
 #include "server/store/sqlite.h"
 

@@ -34,7 +34,7 @@
 #include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/store/estimator_store.h"
 
 namespace ccbeta::store {

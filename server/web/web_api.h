@@ -21,7 +21,7 @@
 #include <string>
 
 #include "absl/strings/string_view.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/service/access.h"
 #include "server/web/http_server.h"
 

@@ -31,11 +31,6 @@ constexpr double kDropProbability = 0.03;   // the ball loses the surface: reads
 constexpr double kSpikeProbability = 0.005; // a jolt: a large false reading
 constexpr double kSpike = 8.0;              // cm
 
-int Quantise(double value, double low, double high) {
-  const int q = static_cast<int>(std::floor((value - low) / (high - low) * 4.0));
-  return std::clamp(q, 0, 3);
-}
-
 }  // namespace
 
 absl::StatusOr<Surface> ParseSurface(absl::string_view name) {
@@ -96,19 +91,6 @@ double Hexapod::Noise(double sd) {
   const double u1 = (static_cast<double>(rng_() >> 11) + 0.5) * 0x1.0p-53;
   const double u2 = static_cast<double>(rng_() >> 11) * 0x1.0p-53;
   return sd * std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
-}
-
-Group ReflexTarget(const Group& now, bool triggered) {
-  Group target = now;
-  if (triggered) {
-    target.beta = 1.0;
-    if (now.beta > kLifted) target.alpha = 1.0;
-  } else if (now.beta > kContact) {
-    target.beta = 0.0;
-  } else {
-    target.alpha = -1.0;
-  }
-  return target;
 }
 
 double Hexapod::Reflex(Group& g, bool triggered) {
@@ -193,16 +175,6 @@ StepResult Hexapod::Move(bool down_a, bool down_b, double da, double db, double 
   }
   r.reward = r.mouse_dx - std::abs(r.mouse_dy);
   return r;
-}
-
-int Hexapod::StateIndex(const Group& a, const Group& b, bool triggered_a, bool triggered_b) {
-  int index = Quantise(a.alpha, -1.0, 1.0);
-  index = index * 4 + Quantise(a.beta, 0.0, 1.0);
-  index = index * 4 + Quantise(b.alpha, -1.0, 1.0);
-  index = index * 4 + Quantise(b.beta, 0.0, 1.0);
-  index = index * 2 + (triggered_a ? 1 : 0);
-  index = index * 2 + (triggered_b ? 1 : 0);
-  return index;
 }
 
 int Hexapod::State() const { return StateIndex(a_, b_, triggered_a_, triggered_b_); }

@@ -36,19 +36,15 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "robot/hexapod_model.h"
 
 namespace ccbeta::hexapod {
 
-inline constexpr double kStepSeconds = 0.36;  // 10,000 steps ~ one hour
-inline constexpr int kStates = 1024;
-inline constexpr int kActions = 4;
 
 // Servo and body constants (servo units per step; body motion in cm).
 inline constexpr double kSwingSpeed = 0.25;   // alpha per step
 inline constexpr double kLiftSpeed = 0.35;    // beta per step
 inline constexpr double kActuatorNoise = 0.02;
-inline constexpr double kContact = 0.15;      // beta at or below: feet on the ground
-inline constexpr double kLifted = 0.5;        // beta above: the group counts as lifted
 inline constexpr double kStrideGain = 4.0;    // cm of body motion per unit of alpha swept
 inline constexpr double kDragGain = 0.6;      // fraction of the sweep difference lost to drag
 inline constexpr double kSlipGain = 2.0;      // cm of lateral slip per unit of difference
@@ -70,18 +66,6 @@ struct SurfaceChange {
 // surface from step 0, then each one from its step on. Steps must increase.
 // InvalidArgument naming the bad part otherwise.
 absl::StatusOr<std::vector<SurfaceChange>> ParseSurfaceSchedule(absl::string_view spec);
-
-struct Group {
-  double alpha = 0.0;  // [-1, 1]
-  double beta = 0.0;   // [0, 1]
-};
-
-// The paper's reflexes as servo targets, for a commander that sends
-// positions (the robot bridge): a triggered group lifts (beta -> 1) and,
-// once lifted, swings forward (alpha -> +1); an untriggered group drops
-// (beta -> 0) if lifted and, once down, sweeps back (alpha -> -1). Step
-// moves each group toward exactly this target.
-Group ReflexTarget(const Group& now, bool triggered);
 
 struct StepResult {
   double dx = 0.0, dy = 0.0;                // true body motion this step, cm
@@ -108,13 +92,8 @@ class Hexapod {
   // clamped to the servos' ranges.
   StepResult Drive(const Group& target_a, const Group& target_b, double fraction);
 
-  // The learner's view, 0..1023 (see StateIndex).
+  // The learner's view, 0..kStates-1 (StateIndex of the groups and triggers).
   int State() const;
-
-  // The box of a configuration: ((((qa_alpha * 4 + qa_beta) * 4 + qb_alpha) * 4
-  // + qb_beta) * 2 + triggered_a) * 2 + triggered_b, with each servo value
-  // cut into 4 equal ranges of its span.
-  static int StateIndex(const Group& a, const Group& b, bool triggered_a, bool triggered_b);
 
   void set_surface(Surface surface) { surface_ = surface; }
   Surface surface() const { return surface_; }

@@ -32,7 +32,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "sim/hexapod/hexapod.h"
-#include "sim/learners/learner.h"
+#include "sim/hexapod/learn.h"
 #include "sim/learners/rule_names.h"
 #include "sim/plot/gnuplot.h"
 

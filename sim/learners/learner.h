@@ -1,4 +1,5 @@
-// Learners for the simulated hexapod: C-Trace (Pendrith & Ryan 1996), in
+// Learners for the hexapod, simulated (sim/hexapod) or real (robot/bridge):
+// C-Trace (Pendrith & Ryan 1996), in
 // its multiple-visit and first-visit forms, and 1-step Q-learning, each
 // reading and updating its Q-table through a `QStore`.
 //
@@ -24,12 +25,10 @@
 #define CCBETA_SIM_LEARNERS_LEARNER_H_
 
 #include <cstdint>
-#include <functional>
 #include <random>
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "sim/hexapod/hexapod.h"
 #include "sim/learners/q_store.h"
 
 namespace ccbeta::learners {
@@ -97,19 +96,6 @@ class Learner {
   int exploratory_ = 0;
   int batches_ = 0;
 };
-
-struct LearnResult {
-  std::vector<double> speed;   // true forward speed at each step, cm/s
-  std::vector<double> reward;  // the reward the learner received
-  int exploratory = 0;         // non-greedy actions taken
-  int batches = 0;             // QStore::Update calls (round trips through ccbetad)
-};
-
-// Runs `steps` control steps of `robot` under `options`, learning into `q`,
-// and returns once every update is durable in `q`.
-// `progress(step)` is called every 100 steps when given.
-absl::StatusOr<LearnResult> Learn(hexapod::Hexapod& robot, QStore& q, const LearnOptions& options,
-                                  int steps, const std::function<void(int)>& progress = {});
 
 }  // namespace ccbeta::learners
 

@@ -22,7 +22,7 @@
 #include "absl/status/statusor.h"
 #include "absl/types/span.h"
 #include "client/client.h"
-#include "server/estimator/estimator_table.h"
+#include "core/estimator_table.h"
 
 namespace ccbeta::learners {
 

@@ -9,7 +9,7 @@
 
 #include "absl/status/statusor.h"
 #include "ccbeta/v1/ccbeta.pb.h"
-#include "server/estimator/step_size_rule.h"
+#include "core/step_size_rule.h"
 
 namespace ccbeta::learners {
 

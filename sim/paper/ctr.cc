@@ -7,7 +7,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "server/estimator/estimator_table.h"
+#include "core/estimator_table.h"
 
 namespace ccbeta::paper {
 namespace {

@@ -29,7 +29,7 @@
 #include <string>
 #include <vector>
 
-#include "server/estimator/step_size_rule.h"
+#include "core/step_size_rule.h"
 
 namespace ccbeta::paper {
 

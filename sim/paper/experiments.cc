@@ -8,7 +8,7 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "server/estimator/estimator_table.h"
+#include "core/estimator_table.h"
 #include "sim/paper/stats.h"
 
 namespace ccbeta::paper {

@@ -37,7 +37,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "server/estimator/step_size_rule.h"
+#include "core/step_size_rule.h"
 
 namespace ccbeta::paper {
 

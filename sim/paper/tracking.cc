@@ -7,12 +7,12 @@
 #include <map>
 #include <random>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
-#include "server/estimator/estimator_table.h"
+#include "core/estimator_table.h"
 #include "sim/paper/experiments.h"
 #include "sim/paper/stats.h"
 #include "sim/plot/gnuplot.h"

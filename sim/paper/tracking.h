@@ -33,7 +33,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "server/estimator/step_size_rule.h"
+#include "core/step_size_rule.h"
 
 namespace ccbeta::paper {
 

@@ -13,9 +13,9 @@
 
 #include "client/client.h"
 #include "gtest/gtest.h"
-#include "tests/deploy/notify_socket.h"
-#include "tests/service/daemon_process.h"
-#include "tests/service/scrape.h"
+#include "tests/support/notify_socket.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/scrape.h"
 
 #ifndef CCBETA_BIN_DIR
 #error "CCBETA_BIN_DIR must name the build tree"
@@ -56,7 +56,7 @@ class BridgeTest : public ::testing::Test {
     robot_.reset();
     std::vector<std::string> args = {"--link_dir=" + dir_.string(), "--speedup=20", "--seed=7"};
     args.insert(args.end(), more.begin(), more.end());
-    robot_ = std::make_unique<testing::DaemonProcess>(CCBETA_BIN_DIR "/client/bridge/ccbeta-fakebot",
+    robot_ = std::make_unique<testing::DaemonProcess>(CCBETA_BIN_DIR "/sim/ccbeta-fakebot",
                                                       args);
     robot_->set_output((dir_ / "fakebot.log").string());
     ASSERT_TRUE(robot_->Start());
@@ -72,7 +72,7 @@ class BridgeTest : public ::testing::Test {
             "--server_timeout=40ms", "--board_timeout=8ms", "--seed=3"};
     args.insert(args.end(), more.begin(), more.end());
     bridge_ = std::make_unique<testing::DaemonProcess>(
-        CCBETA_BIN_DIR "/client/bridge/ccbeta-bridge", args);
+        CCBETA_BIN_DIR "/robot/bridge/ccbeta-bridge", args);
     bridge_->set_output((dir_ / "bridge.log").string());
     ASSERT_TRUE(bridge_->Start());
   }
@@ -256,7 +256,7 @@ TEST_F(BridgeTest, DevicesThatDoNotExistAreFaultsWithTheirReason) {
             std::string::npos)
       << said;
 
-  testing::DaemonProcess robot(CCBETA_BIN_DIR "/client/bridge/ccbeta-fakebot",
+  testing::DaemonProcess robot(CCBETA_BIN_DIR "/sim/ccbeta-fakebot",
                                {"--link_dir=/missing/dir"});
   robot.set_output((dir_ / "nodir.log").string());
   ASSERT_TRUE(robot.Start());

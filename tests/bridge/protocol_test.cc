@@ -13,15 +13,33 @@
 #include <deque>
 #include <functional>
 
-#include "client/bridge/byte_port.h"
-#include "client/bridge/legs.h"
-#include "client/bridge/odometer.h"
-#include "client/bridge/servo_board.h"
-#include "client/bridge/servo_protocol.h"
 #include "gtest/gtest.h"
+#include "robot/bridge/byte_port.h"
+#include "robot/bridge/servo_board.h"
+#include "robot/legs.h"
+#include "robot/odometer.h"
+#include "robot/servo_protocol.h"
 
 namespace ccbeta::bridge {
 namespace {
+
+// The robot's protocols (robot/) and the bridge's drivers of them.
+using ::ccbeta::robot::Crc16;
+using ::ccbeta::robot::Decoder;
+using ::ccbeta::robot::DecodePositions;
+using ::ccbeta::robot::Encode;
+using ::ccbeta::robot::EncodePositions;
+using ::ccbeta::robot::EvdevDecoder;
+using ::ccbeta::robot::Frame;
+using ::ccbeta::robot::FrameType;
+using ::ccbeta::robot::GroupsFrom;
+using ::ccbeta::robot::kServos;
+using ::ccbeta::robot::MouseCounts;
+using ::ccbeta::robot::MouseOdometer;
+using ::ccbeta::robot::NakReason;
+using ::ccbeta::robot::Positions;
+using ::ccbeta::robot::PositionsFor;
+using ::ccbeta::robot::Ps2Decoder;
 
 std::vector<uint8_t> Bytes(const char* s) { return {s, s + std::strlen(s)}; }
 

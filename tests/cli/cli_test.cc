@@ -14,7 +14,7 @@
 #include "client/cli/cli.h"
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
-#include "tests/service/daemon_process.h"
+#include "tests/support/daemon_process.h"
 
 #ifndef CCBETAD_PATH
 #error "CCBETAD_PATH must name the ccbetad binary"

@@ -25,7 +25,8 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "gtest/gtest.h"
-#include "tests/service/daemon_process.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/table_spec.h"
 
 namespace ccbeta {
 namespace {
@@ -109,6 +110,7 @@ class DelayingProxy {
         fds.push_back({p.server, static_cast<short>(now >= p.release ? POLLIN : 0), 0});
       }
       poll(fds.data(), fds.size(), 10);
+      const size_t polled = pairs_.size();  // those with entries in fds
       if (fds[0].revents & POLLIN) {
         const int client = accept(listener_, nullptr, nullptr);
         const int server = client >= 0 ? ConnectUpstream() : -1;
@@ -120,7 +122,8 @@ class DelayingProxy {
         }
       }
       size_t i = 1;
-      for (Pair& p : pairs_) {
+      for (size_t n = 0; n < polled; ++n) {
+        Pair& p = pairs_[n];
         if (!p.open) continue;
         const short from_client = fds[i++].revents, from_server = fds[i++].revents;
         if ((from_client & (POLLIN | POLLHUP | POLLERR)) && !Forward(p.client, p.server)) {
@@ -171,10 +174,7 @@ class ClientTest : public ::testing::Test {
   }
 
   static v1::Table Spec(const std::string& name, uint32_t entries) {
-    v1::Table spec;
-    spec.set_name(name);
-    spec.add_shape(entries);
-    return spec;
+    return testing::Spec(name, {entries});
   }
 
   fs::path dir_;

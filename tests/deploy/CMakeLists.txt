@@ -6,7 +6,7 @@ set_tests_properties(deploy.systemd_units_verify PROPERTIES
   PASS_REGULAR_EXPRESSION "both unit files pass")
 
 add_executable(systemd_test systemd_test.cc)
-target_link_libraries(systemd_test PRIVATE ccbeta_client GTest::gtest_main)
+target_link_libraries(systemd_test PRIVATE ccbeta_test_support ccbeta_client GTest::gtest_main)
 target_compile_definitions(systemd_test PRIVATE CCBETA_BIN_DIR="${PROJECT_BINARY_DIR}")
 add_dependencies(systemd_test ccbetad ccbeta-bridge)
 ccbeta_warnings(systemd_test)

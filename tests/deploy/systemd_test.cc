@@ -10,8 +10,8 @@
 #include <string>
 
 #include "gtest/gtest.h"
-#include "tests/deploy/notify_socket.h"
-#include "tests/service/daemon_process.h"
+#include "tests/support/notify_socket.h"
+#include "tests/support/daemon_process.h"
 
 #ifndef CCBETA_BIN_DIR
 #error "CCBETA_BIN_DIR must name the build tree"

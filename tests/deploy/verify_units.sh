@@ -10,7 +10,7 @@ work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 fill() {
   sed -e "s|@CCBETA_BINDIR@/ccbetad|$build/server/ccbetad|" \
-      -e "s|@CCBETA_BINDIR@/ccbeta-bridge|$build/client/bridge/ccbeta-bridge|" \
+      -e "s|@CCBETA_BINDIR@/ccbeta-bridge|$build/robot/bridge/ccbeta-bridge|" \
       -e "s|@CCBETA_CONFDIR@|/etc/ccbeta|g" -e "s|@CCBETA_DOCDIR@|/usr/local/share/doc/ccbeta|g" \
       "$src/deploy/systemd/$1.service.in" >"$work/$1.service"
   if grep -n "@CCBETA_" "$work/$1.service"; then

@@ -2,7 +2,7 @@
 
 # SIGKILL rounds: a handful here, 50 and more by hand.
 add_executable(ccbeta-crash-campaign crash_campaign.cc)
-target_link_libraries(ccbeta-crash-campaign PRIVATE ccbeta_client ccbeta_store ccbeta_estimator
+target_link_libraries(ccbeta-crash-campaign PRIVATE ccbeta_test_support ccbeta_client ccbeta_store ccbeta_core
                       absl::flags absl::flags_parse)
 add_dependencies(ccbeta-crash-campaign ccbetad)
 ccbeta_warnings(ccbeta-crash-campaign)
@@ -17,7 +17,7 @@ target_link_libraries(fault_client PRIVATE ccbeta_client absl::flags absl::flags
 ccbeta_warnings(fault_client)
 
 add_executable(client_faults_test client_faults_test.cc)
-target_link_libraries(client_faults_test PRIVATE ccbeta_client GTest::gtest_main)
+target_link_libraries(client_faults_test PRIVATE ccbeta_test_support ccbeta_client GTest::gtest_main)
 target_compile_definitions(client_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
                            FAULT_CLIENT_PATH="$<TARGET_FILE:fault_client>")
 add_dependencies(client_faults_test ccbetad fault_client)
@@ -26,7 +26,7 @@ gtest_discover_tests(client_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 
 
 # The bad-input table and the database files refused at start-up.
 add_executable(bad_input_test bad_input_test.cc)
-target_link_libraries(bad_input_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
+target_link_libraries(bad_input_test PRIVATE ccbeta_test_support ccbeta_server ccbeta_client GTest::gtest_main)
 ccbeta_warnings(bad_input_test)
 gtest_discover_tests(bad_input_test DISCOVERY_TIMEOUT 60)
 
@@ -39,7 +39,7 @@ target_compile_options(fail_fsync PRIVATE -fno-sanitize=all)
 target_link_options(fail_fsync PRIVATE -fno-sanitize=all)
 
 add_executable(disk_faults_test disk_faults_test.cc)
-target_link_libraries(disk_faults_test PRIVATE ccbeta_client ccbeta_store GTest::gtest_main)
+target_link_libraries(disk_faults_test PRIVATE ccbeta_test_support ccbeta_client ccbeta_store GTest::gtest_main)
 target_compile_definitions(disk_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
                            FAIL_FSYNC_PATH="$<TARGET_FILE:fail_fsync>")
 add_dependencies(disk_faults_test ccbetad fail_fsync)
@@ -49,7 +49,7 @@ gtest_discover_tests(disk_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 30
 # Soak: 64 streams, the server's memory flat after warm-up and no sanitizer
 # report (a short run here; docs/TESTING.md for the long ones).
 add_executable(ccbeta-soak soak.cc)
-target_link_libraries(ccbeta-soak PRIVATE ccbeta_client absl::flags absl::flags_parse)
+target_link_libraries(ccbeta-soak PRIVATE ccbeta_test_support ccbeta_client absl::flags absl::flags_parse)
 add_dependencies(ccbeta-soak ccbetad)
 ccbeta_warnings(ccbeta-soak)
 # Memory is judged in the normal build. Under ASan the allocator's own
@@ -69,7 +69,7 @@ set_tests_properties(faults.soak PROPERTIES TIMEOUT 300
 # Issue 17: hostile input and operator mistakes against real ccbetad
 # processes (a second server on a database or an address, bad configuration).
 add_executable(hostile_input_test hostile_input_test.cc)
-target_link_libraries(hostile_input_test PRIVATE ccbeta_client ccbeta_store GTest::gtest_main)
+target_link_libraries(hostile_input_test PRIVATE ccbeta_test_support ccbeta_client ccbeta_store GTest::gtest_main)
 target_compile_definitions(hostile_input_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
                            H2_FLOOD_PATH="${CMAKE_CURRENT_SOURCE_DIR}/h2_flood.py")
 add_dependencies(hostile_input_test ccbetad)

@@ -20,18 +20,20 @@
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
 #include "client/client.h"
-#include "grpc/health/v1/health.grpc.pb.h"
 #include "google/protobuf/unknown_field_set.h"
+#include "grpc/health/v1/health.grpc.pb.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
 #include "server/store/sqlite.h"
-#include "tests/service/last_applied.h"
+#include "tests/support/last_applied.h"
+#include "tests/support/server_fixture.h"
 
 namespace ccbeta {
 namespace {
 
 namespace fs = std::filesystem;
 using Code = grpc::StatusCode;
+using testing::Spec;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kInf = std::numeric_limits<double>::infinity();
@@ -41,35 +43,16 @@ std::string Slurp(const fs::path& p) {
   return std::string(std::istreambuf_iterator<char>(in), {});
 }
 
-class BadInputTest : public ::testing::Test {
+class BadInputTest : public testing::ServerFixture {
  protected:
+  BadInputTest() : ServerFixture("bad") {}
   void SetUp() override {
-    dir_ = fs::path(::testing::TempDir()) /
-           ("bad_" + std::to_string(::getpid()) + "_" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_ / "backups");
-    options_.listen = "unix:" + (dir_ / "sock").string();
-    options_.db = (dir_ / "ccbeta.db").string();
-    options_.backup_dir = (dir_ / "backups").string();
+    ServerFixture::SetUp();
     options_.limits.max_entries_per_table = 1 << 16;
     options_.limits.max_tables = 4;
     options_.max_message_bytes = 1 << 20;
   }
-  void TearDown() override {
-    client_.reset();
-    server_.reset();
-    fs::remove_all(dir_);
-  }
-  void Start() {
-    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-    grpc::ChannelArguments args;
-    args.SetMaxSendMessageSize(-1);  // the server's limit is what is tested
-    channel_ = grpc::CreateCustomChannel(options_.listen, grpc::InsecureChannelCredentials(), args);
-    client_ = std::make_unique<Client>(v1::Estimators::NewStub(channel_), Client::Options());
-  }
+  void Start() { StartServer(); }
 
   // Everything a bad request could change.
   std::string Fingerprint() {
@@ -130,22 +113,11 @@ class BadInputTest : public ::testing::Test {
                 const std::string& table = "q") {
     return Stream({Open("bad"), Batch(1, table, std::move(keys), std::move(values))});
   }
-  static v1::Table Spec(const std::string& name, std::vector<uint32_t> shape = {16, 4}) {
-    v1::Table t;
-    t.set_name(name);
-    for (uint32_t d : shape) t.add_shape(d);
-    return t;
-  }
   Code Create(const v1::Table& t) {
     return static_cast<Code>(client_->CreateTable(t).status().code());
   }
   static Code C(const absl::Status& s) { return static_cast<Code>(s.code()); }
 
-  fs::path dir_;
-  ServerOptions options_;
-  std::unique_ptr<CcbetaServer> server_;
-  std::shared_ptr<grpc::Channel> channel_;
-  std::unique_ptr<Client> client_;
 };
 
 // Where two fingerprints part, briefly.

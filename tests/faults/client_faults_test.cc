@@ -16,9 +16,9 @@
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
-#include "tests/service/daemon_process.h"
-#include "tests/service/last_applied.h"
-#include "tests/service/scrape.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/last_applied.h"
+#include "tests/support/scrape.h"
 
 namespace ccbeta {
 namespace {
@@ -104,7 +104,7 @@ TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) 
   StartDaemon({"--stalled_stream_timeout=2s"});
   constexpr int kKeys = 65536;  // a 1.2 MB request, a 2 MB reply
   CreateTable("t", kKeys);
-  const double before = testing::ResidentMiB(daemon_->pid());
+  const double before = ResidentMiB(daemon_->pid());
 
   grpc::ClientContext context;
   auto stream = client_->stub()->Update(&context);
@@ -130,7 +130,7 @@ TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) 
   double peak = before;
   const absl::Time end = absl::Now() + absl::Seconds(60);
   while (absl::Now() < end && UpdateStreams() != 0) {
-    peak = std::max(peak, testing::ResidentMiB(daemon_->pid()));
+    peak = std::max(peak, ResidentMiB(daemon_->pid()));
     absl::SleepFor(absl::Milliseconds(20));
   }
   EXPECT_EQ(UpdateStreams(), 0) << "the stalled stream was not cancelled";
@@ -171,8 +171,11 @@ TEST_F(ClientFaultsTest, ClientsKilledMidBatchLeaveNoHalfBatchAndNoStream) {
     // The first client lives until one of its batches is in (bounded): on a
     // loaded machine (a sanitizer build, tests two at a time) 600 ms may not
     // see a 2.6 MB batch through, and a test in which nothing was applied
-    // would prove nothing. The later ones die at random moments.
-    for (int i = 0; round == 0 && i < 300 && LastApplied("vanishing") == 0; ++i) {
+    // would prove nothing. The later ones die at random moments. Watched
+    // through the table: LastApplied opens a session of the producer, which
+    // ends the client's own (ABORTED), and polling with it once starved
+    // every batch for the whole 30 s (CI, under ASan: 0 applied).
+    for (int i = 0; round == 0 && i < 300 && client_->GetTable("t")->total_updates() == 0; ++i) {
       absl::SleepFor(absl::Milliseconds(100));
     }
     absl::SleepFor(absl::Milliseconds(std::uniform_int_distribution<int>(100, 600)(rng)));
@@ -207,7 +210,7 @@ TEST_F(ClientFaultsTest, ThousandsOfShortConnectionsLeaveNothingBehind) {
   for (int i = 0; i < 100; ++i) ASSERT_TRUE(once());
   absl::SleepFor(absl::Milliseconds(500));
   const int fds_before = OpenFds(daemon_->pid());
-  const double rss_before = testing::ResidentMiB(daemon_->pid());
+  const double rss_before = ResidentMiB(daemon_->pid());
   constexpr int kConnections = 3000;
   int failed = 0;
   const absl::Time start = absl::Now();
@@ -221,7 +224,7 @@ TEST_F(ClientFaultsTest, ThousandsOfShortConnectionsLeaveNothingBehind) {
     if (fds_after <= fds_before + 2) break;
     absl::SleepFor(absl::Milliseconds(25));
   }
-  const double rss_after = testing::ResidentMiB(daemon_->pid());
+  const double rss_after = ResidentMiB(daemon_->pid());
   std::printf("%d short connections in %.1f s: server fds %d -> %d, RSS %.1f -> %.1f MiB\n",
               kConnections, absl::ToDoubleSeconds(took), fds_before, fds_after, rss_before,
               rss_after);

@@ -36,10 +36,11 @@
 #include "absl/flags/parse.h"
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/store/estimator_store.h"
 #include "server/store/sqlite.h"
-#include "tests/service/daemon_process.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/table_spec.h"
 
 ABSL_FLAG(std::string, ccbetad, "", "the ccbetad binary");
 ABSL_FLAG(int, rounds, 5, "kills (each followed by a check of the database and a restart)");
@@ -98,9 +99,7 @@ TableConfig Config(const TableSpec& t) {
 }
 
 v1::Table Spec(const TableSpec& t) {
-  v1::Table s;
-  s.set_name(t.name);
-  s.add_shape(t.entries);
+  v1::Table s = testing::Spec(t.name, {t.entries});
   if (t.rule == 1) s.mutable_rule()->mutable_fixed()->set_beta(0.2);
   if (t.rule == 2) s.mutable_rule()->mutable_reducing();
   return s;

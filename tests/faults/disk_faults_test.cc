@@ -21,8 +21,8 @@
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/store/sqlite.h"
-#include "tests/service/daemon_process.h"
-#include "tests/service/last_applied.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/last_applied.h"
 
 namespace ccbeta {
 namespace {

@@ -28,8 +28,8 @@
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/store/sqlite.h"
-#include "tests/service/daemon_process.h"
-#include "tests/service/scrape.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/scrape.h"
 
 namespace ccbeta {
 namespace {
@@ -724,7 +724,7 @@ constexpr bool kAsan = false;
 constexpr bool kAsan = false;
 #endif
 
-double RssMiB(pid_t pid) { return testing::ResidentMiB(pid); }
+double RssMiB(pid_t pid) { return ResidentMiB(pid); }
 
 // Starts a ccbetad on a free loopback port; returns "127.0.0.1:PORT".
 std::string ServeOnLoopback(DaemonProcess& d, const fs::path& log) {

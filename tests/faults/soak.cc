@@ -24,7 +24,7 @@
 #include "absl/flags/parse.h"
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
-#include "tests/service/daemon_process.h"
+#include "tests/support/daemon_process.h"
 
 ABSL_FLAG(std::string, ccbetad, "", "the ccbetad binary");
 ABSL_FLAG(int, streams, 64, "producers, each with an Update stream");
@@ -129,7 +129,7 @@ int Run() {
               seconds, binary.c_str());
   while (absl::Now() < end) {
     absl::SleepFor(absl::GetFlag(FLAGS_sample));
-    last = testing::ResidentMiB(daemon.pid());
+    last = ResidentMiB(daemon.pid());
     const double t = absl::ToDoubleSeconds(absl::Now() - start);
     if (absl::Now() >= warm) {
       if (at_warm < 0) at_warm = last;

@@ -26,8 +26,8 @@
 
 #include "absl/strings/match.h"
 #include "ccbeta/v1/ccbeta.pb.h"
+#include "core/registry.h"
 #include "google/protobuf/stubs/logging.h"
-#include "server/estimator/registry.h"
 #include "server/service/proto_convert.h"
 #include "server/service/raw_call.h"
 

@@ -26,7 +26,7 @@
 #include <string>
 #include <vector>
 
-#include "server/estimator/registry.h"
+#include "core/registry.h"
 #include "server/store/estimator_store.h"
 
 namespace ccbeta {

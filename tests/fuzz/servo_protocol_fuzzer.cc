@@ -9,7 +9,7 @@
 #include <cstdio>
 #include <cstdlib>
 
-#include "client/bridge/servo_protocol.h"
+#include "robot/servo_protocol.h"
 
 namespace {
 

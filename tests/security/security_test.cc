@@ -18,6 +18,7 @@
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
+#include "tests/support/server_fixture.h"
 
 namespace ccbeta {
 namespace {
@@ -53,21 +54,12 @@ class Pki {
   }
 };
 
-class SecurityTest : public ::testing::Test {
+class SecurityTest : public testing::ServerFixture {
  protected:
+  SecurityTest() : ServerFixture("sec") {}
   void SetUp() override {
-    dir_ = fs::path(::testing::TempDir()) /
-           ("sec_" + std::to_string(::getpid()) + "_" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_ / "backups");
+    ServerFixture::SetUp();
     options_.listen = "127.0.0.1:0";
-    options_.db = (dir_ / "ccbeta.db").string();
-    options_.backup_dir = (dir_ / "backups").string();
-  }
-  void TearDown() override {
-    server_.reset();
-    fs::remove_all(dir_);
   }
   void UseTls(bool mutual) {
     const Pki& pki = Pki::Get();
@@ -81,14 +73,11 @@ class SecurityTest : public ::testing::Test {
     ASSERT_EQ(chmod(path.c_str(), 0600), 0);
     options_.tokens = path.string();
   }
+  // The server alone: each test makes the clients it needs (Connect).
   void Start() {
-    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-  }
-  std::string Target() const {
-    return absl::StartsWith(options_.listen, "unix:") ? options_.listen
-                                                      : absl::StrCat("127.0.0.1:", server_->port());
+    ASSERT_NO_FATAL_FAILURE(StartServer());
+    client_.reset();
+    channel_.reset();
   }
   // A client with the CA file, client certificate and token named (empty:
   // none), and a short deadline: a refused handshake fails fast.
@@ -109,9 +98,6 @@ class SecurityTest : public ::testing::Test {
     return r.status().code();
   }
 
-  fs::path dir_;
-  ServerOptions options_;
-  std::unique_ptr<CcbetaServer> server_;
 };
 
 TEST_F(SecurityTest, TlsServesClientsThatTrustItsCa) {

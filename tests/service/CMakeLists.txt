@@ -1,17 +1,17 @@
 add_executable(service_test service_test.cc)
-target_link_libraries(service_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
+target_link_libraries(service_test PRIVATE ccbeta_test_support ccbeta_server ccbeta_client GTest::gtest_main)
 ccbeta_warnings(service_test)
 gtest_discover_tests(service_test DISCOVERY_TIMEOUT 60)
 
 add_executable(crash_test crash_test.cc)
-target_link_libraries(crash_test PRIVATE ccbeta_client ccbeta_estimator GTest::gtest_main)
+target_link_libraries(crash_test PRIVATE ccbeta_test_support ccbeta_client ccbeta_core GTest::gtest_main)
 target_compile_definitions(crash_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>")
 add_dependencies(crash_test ccbetad)
 ccbeta_warnings(crash_test)
 gtest_discover_tests(crash_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 
 add_executable(metrics_test metrics_test.cc)
-target_link_libraries(metrics_test PRIVATE ccbeta_server ccbeta_client GTest::gtest_main)
+target_link_libraries(metrics_test PRIVATE ccbeta_test_support ccbeta_server ccbeta_client GTest::gtest_main)
 ccbeta_warnings(metrics_test)
 gtest_discover_tests(metrics_test DISCOVERY_TIMEOUT 60)
 

@@ -19,9 +19,11 @@
 #include <thread>
 
 #include "client/client.h"
+#include "core/registry.h"
 #include "gtest/gtest.h"
-#include "server/estimator/registry.h"
-#include "tests/service/daemon_process.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/scan_all.h"
+#include "tests/support/table_spec.h"
 
 #ifndef CCBETAD_PATH
 #error "CCBETAD_PATH must name the ccbetad binary"
@@ -69,9 +71,7 @@ uint64_t Bits(double d) {
 }
 
 v1::Table Spec(const std::string& name, std::vector<uint32_t> shape, bool fixed) {
-  v1::Table t;
-  t.set_name(name);
-  for (uint32_t d : shape) t.add_shape(d);
+  v1::Table t = testing::Spec(name, shape);
   if (fixed) t.mutable_rule()->mutable_fixed()->set_beta(0.2);
   return t;
 }
@@ -209,13 +209,7 @@ TEST_F(CrashTest, KilledAtRandomMomentsLosesNothingAndAppliesNothingTwice) {
   for (const char* table : {"a", "b"}) {
     const TableInfo info = *replay.GetTable(table);
     const std::vector<EntryState> want = *replay.Read(table, 0, info.entries);
-    std::vector<v1::Entry> got;
-    ASSERT_TRUE(client
-                    ->Scan(table, 0, 0,
-                           [&](const v1::ScanResponse& page) {
-                             got.insert(got.end(), page.entries().begin(), page.entries().end());
-                           })
-                    .ok());
+    const std::vector<v1::Entry> got = testing::ScanAll(*client, table);
     ASSERT_EQ(got.size(), want.size());
     int different = 0;
     for (size_t k = 0; k < want.size(); ++k) {

@@ -9,7 +9,7 @@
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
-#include "tests/service/scrape.h"
+#include "tests/support/scrape.h"
 
 namespace ccbeta {
 namespace {

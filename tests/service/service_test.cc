@@ -16,71 +16,24 @@
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
+#include "tests/support/server_fixture.h"
 
 namespace ccbeta {
 namespace {
 
 namespace fs = std::filesystem;
 using grpc::StatusCode;
+using testing::Spec;
 
-class ServiceTest : public ::testing::Test {
+class ServiceTest : public testing::ServerFixture {
  protected:
+  ServiceTest() : ServerFixture("svc") {}
   void SetUp() override {
-    dir_ = fs::path(::testing::TempDir()) /
-           ("svc_" + std::to_string(::getpid()) + "_" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_ / "backups");
-    options_.listen = "unix:" + (dir_ / "sock").string();
-    options_.db = (dir_ / "ccbeta.db").string();
-    options_.backup_dir = (dir_ / "backups").string();
+    ServerFixture::SetUp();
     options_.limits.max_entries_per_table = 1 << 20;
     options_.limits.max_tables = 8;
     StartServer();
   }
-  void TearDown() override {
-    client_.reset();
-    server_.reset();
-    fs::remove_all(dir_);
-  }
-  void StartServer() {
-    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = std::move(*server);
-    channel_ = grpc::CreateChannel(options_.listen, grpc::InsecureChannelCredentials());
-    stub_ = v1::Estimators::NewStub(channel_);
-    client_ = std::make_unique<Client>(v1::Estimators::NewStub(channel_), Client::Options());
-  }
-  void RestartServer() {
-    client_.reset();
-    ASSERT_TRUE(server_->Shutdown().ok());
-    server_.reset();
-    StartServer();
-  }
-  v1::Table Spec(const std::string& name, std::vector<uint32_t> shape = {16, 4}) {
-    v1::Table t;
-    t.set_name(name);
-    for (uint32_t d : shape) t.add_shape(d);
-    return t;
-  }
-  // Every entry of a table, for bit-for-bit comparisons.
-  std::vector<v1::Entry> All(const std::string& table) {
-    std::vector<v1::Entry> out;
-    EXPECT_TRUE(client_
-                    ->Scan(table, 0, 0,
-                           [&](const v1::ScanResponse& page) {
-                             out.insert(out.end(), page.entries().begin(), page.entries().end());
-                           })
-                    .ok());
-    return out;
-  }
-
-  fs::path dir_;
-  ServerOptions options_;
-  std::unique_ptr<CcbetaServer> server_;
-  std::shared_ptr<grpc::Channel> channel_;
-  std::unique_ptr<v1::Estimators::Stub> stub_;
-  std::unique_ptr<Client> client_;
 };
 
 bool SameEntries(const std::vector<v1::Entry>& a, const std::vector<v1::Entry>& b) {
@@ -94,7 +47,7 @@ bool SameEntries(const std::vector<v1::Entry>& a, const std::vector<v1::Entry>& 
 // A raw Update stream, to test the protocol itself.
 class RawStream {
  public:
-  explicit RawStream(v1::Estimators::Stub* stub) : stream_(stub->Update(&context_)) {}
+  explicit RawStream(v1::Estimators::StubInterface* stub) : stream_(stub->Update(&context_)) {}
   bool Open(const std::string& producer, bool durable = false) {
     v1::UpdateRequest r;
     r.mutable_open()->set_producer_id(producer);
@@ -124,11 +77,13 @@ class RawStream {
     }
     return stream_->Finish();
   }
-  grpc::ClientReaderWriter<v1::UpdateRequest, v1::UpdateResponse>* get() { return stream_.get(); }
+  grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>* get() {
+    return stream_.get();
+  }
 
  private:
   grpc::ClientContext context_;
-  std::unique_ptr<grpc::ClientReaderWriter<v1::UpdateRequest, v1::UpdateResponse>> stream_;
+  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>> stream_;
 };
 
 TEST_F(ServiceTest, CreateTableSucceedsAndIsIdempotent) {
@@ -181,7 +136,7 @@ TEST_F(ServiceTest, GetListDeleteReset) {
   EXPECT_EQ((*list)[0].name(), "a");
   EXPECT_EQ((*list)[1].entries(), 64u);
 
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -199,7 +154,7 @@ TEST_F(ServiceTest, GetListDeleteReset) {
 
 TEST_F(ServiceTest, UpdateAppliesAndReportsPerKeyResults) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("robot/q"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -226,7 +181,7 @@ TEST_F(ServiceTest, UpdateAppliesAndReportsPerKeyResults) {
 
 TEST_F(ServiceTest, UpdateDuplicatesGapsAndBadBatchesChangeNothing) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -279,23 +234,23 @@ TEST_F(ServiceTest, UpdateDuplicatesGapsAndBadBatchesChangeNothing) {
 TEST_F(ServiceTest, UpdateProtocolViolationsEndTheStream) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
   {
-    RawStream s(stub_.get());
+    RawStream s(client_->stub());
     ASSERT_TRUE(s.Batch(1, "q", {1}, {1.0}));  // no open first
     EXPECT_EQ(s.Finish().error_code(), StatusCode::FAILED_PRECONDITION);
   }
   {
-    RawStream s(stub_.get());
+    RawStream s(client_->stub());
     ASSERT_TRUE(s.Open("p"));
     ASSERT_TRUE(s.Open("p"));
     EXPECT_EQ(s.Finish().error_code(), StatusCode::FAILED_PRECONDITION);
   }
   {
-    RawStream s(stub_.get());
+    RawStream s(client_->stub());
     ASSERT_TRUE(s.Open(""));
     EXPECT_EQ(s.Finish().error_code(), StatusCode::INVALID_ARGUMENT);
   }
   {
-    RawStream s(stub_.get());
+    RawStream s(client_->stub());
     v1::UpdateRequest empty;
     ASSERT_TRUE(s.get()->Write(empty));
     EXPECT_EQ(s.Finish().error_code(), StatusCode::INVALID_ARGUMENT);
@@ -305,13 +260,13 @@ TEST_F(ServiceTest, UpdateProtocolViolationsEndTheStream) {
 
 TEST_F(ServiceTest, ANewerStreamForTheSameProducerAbortsTheOlder) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
-  RawStream old_stream(stub_.get());
+  RawStream old_stream(client_->stub());
   ASSERT_TRUE(old_stream.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(old_stream.Next(&r));
   ASSERT_TRUE(old_stream.Batch(1, "q", {1}, {1.0}));
   ASSERT_TRUE(old_stream.Next(&r));
-  RawStream newer(stub_.get());
+  RawStream newer(client_->stub());
   ASSERT_TRUE(newer.Open("p"));
   ASSERT_TRUE(newer.Next(&r));
   EXPECT_EQ(r.opened().last_applied_seq(), 1u);  // resume after what the old one applied
@@ -325,7 +280,7 @@ TEST_F(ServiceTest, ANewerStreamForTheSameProducerAbortsTheOlder) {
 TEST_F(ServiceTest, DurableSeqAdvancesAndDurableModeHoldsReplies) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
   {
-    RawStream s(stub_.get());
+    RawStream s(client_->stub());
     ASSERT_TRUE(s.Open("fast"));
     v1::UpdateResponse r;
     ASSERT_TRUE(s.Next(&r));
@@ -341,7 +296,7 @@ TEST_F(ServiceTest, DurableSeqAdvancesAndDurableModeHoldsReplies) {
     EXPECT_TRUE(durable);
     EXPECT_TRUE(s.Finish().ok());
   }
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("careful", /*durable=*/true));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -415,7 +370,7 @@ TEST_F(ServiceTest, WatchSendsTheStateThenOnlyChanges) {
                     .ok());
   });
   ASSERT_TRUE(first.WaitForNotificationWithTimeout(absl::Seconds(30)));
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -471,7 +426,7 @@ TEST_F(ServiceTest, AWholeTableWatchOfTheLargestAllowedTableComesInPages) {
     EXPECT_TRUE(s.ok()) << s;
   });
   ASSERT_TRUE(first_done.WaitForNotificationWithTimeout(absl::Seconds(120)));
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -491,7 +446,7 @@ TEST_F(ServiceTest, AWholeTableWatchOfTheLargestAllowedTableComesInPages) {
 
 TEST_F(ServiceTest, BackupWritesALoadableCopyInsideTheFolderOnly) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -582,7 +537,7 @@ TEST_F(ServiceTest, OversizedMessageEndsTheStreamWithResourceExhausted) {
   options_.max_message_bytes = 64 << 10;
   StartServer();
   ASSERT_TRUE(client_->CreateTable(Spec("q", {100000})).ok());
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -595,7 +550,7 @@ TEST_F(ServiceTest, OversizedMessageEndsTheStreamWithResourceExhausted) {
 
 TEST_F(ServiceTest, ShutdownFlushesOpenStreamsAndKeepsWhatTheyApplied) {
   ASSERT_TRUE(client_->CreateTable(Spec("q")).ok());
-  RawStream s(stub_.get());
+  RawStream s(client_->stub());
   ASSERT_TRUE(s.Open("p"));
   v1::UpdateResponse r;
   ASSERT_TRUE(s.Next(&r));
@@ -614,7 +569,7 @@ TEST_F(ServiceTest, ShutdownFlushesOpenStreamsAndKeepsWhatTheyApplied) {
   EXPECT_EQ(s.get()->Finish().error_code(), StatusCode::UNAVAILABLE);
   server_.reset();
   StartServer();
-  RawStream again(stub_.get());
+  RawStream again(client_->stub());
   ASSERT_TRUE(again.Open("p"));
   ASSERT_TRUE(again.Next(&r));
   EXPECT_EQ(r.opened().last_applied_seq(), 20u);

@@ -9,7 +9,7 @@ ccbeta_warnings(hexapod_test)
 gtest_discover_tests(hexapod_test)
 
 add_executable(learner_test learner_test.cc)
-target_link_libraries(learner_test PRIVATE ccbeta_learners ccbeta_server GTest::gtest_main)
+target_link_libraries(learner_test PRIVATE ccbeta_hexapod ccbeta_server GTest::gtest_main)
 ccbeta_warnings(learner_test)
 gtest_discover_tests(learner_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 

@@ -73,7 +73,7 @@ TEST(HexapodTest, StateBoxesCoverExactly1024) {
             for (int tb = 0; tb < 2; ++tb) {
               const Group a{-1.0 + (aa + 0.5) / 2.0, (ab + 0.5) / 4.0};
               const Group b{-1.0 + (ba + 0.5) / 2.0, (bb + 0.5) / 4.0};
-              const int s = Hexapod::StateIndex(a, b, ta, tb);
+              const int s = StateIndex(a, b, ta, tb);
               EXPECT_GE(s, 0);
               EXPECT_LT(s, kStates);
               seen.insert(s);
@@ -85,8 +85,8 @@ TEST(HexapodTest, StateBoxesCoverExactly1024) {
   }
   EXPECT_EQ(seen.size(), 1024u);
   // The ends of each range stay in range.
-  EXPECT_EQ(Hexapod::StateIndex({1.0, 1.0}, {1.0, 1.0}, true, true), 1023);
-  EXPECT_EQ(Hexapod::StateIndex({-1.0, 0.0}, {-1.0, 0.0}, false, false), 0);
+  EXPECT_EQ(StateIndex({1.0, 1.0}, {1.0, 1.0}, true, true), 1023);
+  EXPECT_EQ(StateIndex({-1.0, 0.0}, {-1.0, 0.0}, false, false), 0);
 }
 
 TEST(HexapodTest, SameSeedSameWalk) {

@@ -10,6 +10,7 @@
 
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
+#include "sim/hexapod/learn.h"
 #include "sim/learners/rule_names.h"
 
 namespace ccbeta::learners {

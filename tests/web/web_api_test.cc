@@ -16,7 +16,8 @@
 #include "server/ccbeta_server.h"
 #include "server/web/http_listen.h"
 #include "server/web/http_server.h"
-#include "tests/service/scrape.h"
+#include "tests/support/scrape.h"
+#include "tests/support/server_fixture.h"
 
 namespace ccbeta {
 namespace {
@@ -28,42 +29,25 @@ using testing::HttpGet;
 using testing::HttpRaw;
 using testing::HttpResponse;
 
-class WebApiTest : public ::testing::Test {
+class WebApiTest : public testing::ServerFixture {
  protected:
+  WebApiTest() : ServerFixture("web") {}
   void SetUp() override {
-    dir_ = fs::path(::testing::TempDir()) /
-           ("web_" + std::to_string(getpid()) + "_" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-    options_.listen = "unix:" + (dir_ / "sock").string();
-    options_.db = (dir_ / "db").string();
+    ServerFixture::SetUp();
     options_.http_listen = "127.0.0.1:0";
-  }
-  void TearDown() override {
-    client_.reset();
-    server_.reset();
-    fs::remove_all(dir_);
   }
 
   void StartServer() {
-    absl::StatusOr<std::unique_ptr<CcbetaServer>> server = CcbetaServer::Start(options_);
-    ASSERT_TRUE(server.ok()) << server.status();
-    server_ = *std::move(server);
+    Client::Options o;
+    o.token = token_;
+    ASSERT_NO_FATAL_FAILURE(ServerFixture::StartServer(o));
     port_ = server_->http_port();
     ASSERT_GT(port_, 0);
-    Client::Options o;
-    if (!token_.empty()) o.token = token_;
-    client_ = Client::Connect(options_.listen, o);
   }
 
   // A [16, 4] ccBeta table with keys 5 and 6 updated three times.
   void Populate(const std::string& name) {
-    v1::Table spec;
-    spec.set_name(name);
-    spec.add_shape(16);
-    spec.add_shape(4);
-    ASSERT_TRUE(client_->CreateTable(spec).ok());
+    ASSERT_TRUE(client_->CreateTable(testing::Spec(name)).ok());
     LockstepStream::Options o;
     o.producer_id = "web-" + name;
     auto stream = *LockstepStream::Open(client_.get(), o);
@@ -78,11 +62,7 @@ class WebApiTest : public ::testing::Test {
     return json::parse(r.body, nullptr, /*allow_exceptions=*/false);
   }
 
-  fs::path dir_;
-  ServerOptions options_;
   std::string token_;
-  std::unique_ptr<CcbetaServer> server_;
-  std::unique_ptr<Client> client_;
   int port_ = 0;
 };
 
@@ -122,9 +102,7 @@ TEST_F(WebApiTest, TablesTableAndEntries) {
   EXPECT_EQ(Get("/api/tables/q/entries?from=0&count=64", 200)["estimate"].size(), 64u);
 
   // A parameter rule's table shows its parameters.
-  v1::Table spec;
-  spec.set_name("meta");
-  spec.add_shape(4);
+  v1::Table spec = testing::Spec("meta", {4});
   spec.mutable_rule()->mutable_idbd()->set_theta(0.02);
   ASSERT_TRUE(client_->CreateTable(spec).ok());
   json meta = Get("/api/tables/meta", 200);

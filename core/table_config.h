@@ -1,0 +1,50 @@
+// `TableConfig`: what a named table is (name, shape, rule, initial estimate,
+// description), with the validation every entry point shares.
+
+#ifndef CCBETA_CORE_TABLE_CONFIG_H_
+#define CCBETA_CORE_TABLE_CONFIG_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "core/step_size_rule.h"
+
+namespace ccbeta {
+
+inline constexpr size_t kMaxDescriptionBytes = 1024;
+inline constexpr size_t kMaxProducerIdBytes = 128;
+
+struct TableConfig {
+  std::string name;
+  std::vector<uint32_t> shape;
+  StepSizeRule rule = *CcBetaRule::Create({});
+  double initial_estimate = 0.0;
+  std::string description;
+};
+
+// OK for `[a-z][a-z0-9_.-]{0,62}`; InvalidArgument naming the problem.
+absl::Status ValidateTableName(absl::string_view name);
+
+// OK for 1-128 bytes; InvalidArgument otherwise.
+absl::Status ValidateProducerId(absl::string_view producer_id);
+
+// The number of entries of `shape`, after checking it: InvalidArgument for an
+// empty shape or a zero dimension, ResourceExhausted above `max_entries`.
+absl::StatusOr<uint64_t> ShapeEntries(const std::vector<uint32_t>& shape, uint64_t max_entries);
+
+// Everything about `config` except the rule (already validated by its
+// factory): name, shape against `max_entries`, finite initial estimate,
+// description length.
+absl::Status ValidateTableConfig(const TableConfig& config, uint64_t max_entries);
+
+// Same name, shape, rule (bit-identical parameters), initial estimate and
+// description.
+bool SameConfig(const TableConfig& a, const TableConfig& b);
+
+}  // namespace ccbeta
+
+#endif  // CCBETA_CORE_TABLE_CONFIG_H_

@@ -1,0 +1,665 @@
+#include "core/registry.h"
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <cstring>
+#include <map>
+#include <thread>
+
+#include "gtest/gtest.h"
+
+namespace ccbeta {
+namespace {
+
+TableConfig Config(const std::string& name, std::vector<uint32_t> shape = {16, 4}) {
+  TableConfig c;
+  c.name = name;
+  c.shape = std::move(shape);
+  return c;
+}
+
+bool SameBytes(const EntryState& a, const EntryState& b) {
+  return std::memcmp(&a, &b, sizeof a) == 0;
+}
+
+TEST(RegistryTest, CreateIsIdempotentForIdenticalConfig) {
+  EstimatorRegistry r({});
+  absl::StatusOr<EstimatorRegistry::Created> first = r.CreateTable(Config("q"));
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_TRUE(first->created);
+  EXPECT_EQ(first->info.entries, 64u);
+  absl::StatusOr<EstimatorRegistry::Created> again = r.CreateTable(Config("q"));
+  ASSERT_TRUE(again.ok());
+  EXPECT_FALSE(again->created);
+  EXPECT_EQ(again->info.id, first->info.id);
+
+  TableConfig different = Config("q");
+  different.rule = *FixedRule::Create(0.1);
+  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  different = Config("q", {16, 5});
+  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  different = Config("q");
+  different.description = "other";
+  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+}
+
+TEST(RegistryTest, CreateRejectsBadConfigs) {
+  EstimatorRegistry::Limits limits;
+  limits.max_entries_per_table = 1000;
+  limits.max_tables = 2;
+  EstimatorRegistry r(limits);
+  for (const char* bad : {"", "Q", "1q", "q q", "q;drop", "q\xc3\xa9",
+                          "a123456789012345678901234567890123456789012345678901234567890123"}) {
+    EXPECT_EQ(r.CreateTable(Config(bad)).status().code(), absl::StatusCode::kInvalidArgument)
+        << bad;
+  }
+  EXPECT_TRUE(r.CreateTable(Config("a.b-c_9")).ok());
+  EXPECT_EQ(r.CreateTable(Config("e", {})).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.CreateTable(Config("z", {4, 0})).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.CreateTable(Config("big", {1001})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(r.CreateTable(Config("huge", {4294967295u, 4294967295u, 4294967295u})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  TableConfig nan = Config("n");
+  nan.initial_estimate = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(r.CreateTable(nan).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(r.CreateTable(Config("second")).ok());
+  EXPECT_EQ(r.CreateTable(Config("third")).status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_EQ(r.ListTables().size(), 2u);
+}
+
+TEST(RegistryTest, ListGetDeleteReset) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("b")).ok());
+  ASSERT_TRUE(r.CreateTable(Config("a")).ok());
+  std::vector<TableInfo> list = r.ListTables();
+  ASSERT_EQ(list.size(), 2u);
+  EXPECT_EQ(list[0].config.name, "a");
+  EXPECT_EQ(list[1].config.name, "b");
+
+  const std::vector<uint64_t> keys = {1, 2};
+  const std::vector<double> values = {0.5, 0.25};
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "a", keys, values, {}).ok());
+  EXPECT_EQ(r.GetTable("a")->total_updates, 2u);
+  absl::StatusOr<TableInfo> reset = r.ResetTable("a");
+  ASSERT_TRUE(reset.ok());
+  EXPECT_EQ(reset->total_updates, 0u);
+  EXPECT_EQ(r.Lookup("a", keys)->at(0).count, 0u);
+  EXPECT_EQ(r.LastApplied("p"), 1u);  // a reset does not touch producers
+
+  EXPECT_TRUE(r.DeleteTable("a").ok());
+  EXPECT_EQ(r.GetTable("a").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(r.DeleteTable("a").code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(r.ResetTable("a").status().code(), absl::StatusCode::kNotFound);
+  // A recreated name gets a new id.
+  absl::StatusOr<EstimatorRegistry::Created> again = r.CreateTable(Config("a"));
+  EXPECT_NE(again->info.id, list[0].id);
+}
+
+TEST(RegistryTest, SequenceRules) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const std::vector<uint64_t> keys = {3};
+  const std::vector<double> values = {1.0};
+  EXPECT_EQ(r.LastApplied("p"), 0u);
+  EXPECT_EQ(*r.ApplyBatch("p", 1, "q", keys, values, {}), EstimatorRegistry::Disposition::kApplied);
+  EXPECT_EQ(*r.ApplyBatch("p", 1, "q", keys, values, {}),
+            EstimatorRegistry::Disposition::kDuplicate);
+  absl::StatusOr<EstimatorRegistry::Disposition> gap = r.ApplyBatch("p", 3, "q", keys, values, {});
+  EXPECT_EQ(gap.status().code(), absl::StatusCode::kOutOfRange);
+  EXPECT_NE(gap.status().message().find("expected seq 2"), absl::string_view::npos);
+  EXPECT_EQ(r.ApplyBatch("p", 0, "q", keys, values, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.ApplyBatch("", 2, "q", keys, values, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(r.Lookup("q", keys)->at(0).count, 1u);  // the duplicate was not applied
+  // Producers are independent.
+  EXPECT_EQ(*r.ApplyBatch("other", 1, "q", keys, values, {}),
+            EstimatorRegistry::Disposition::kApplied);
+  EXPECT_EQ(r.LastApplied("p"), 1u);
+  EXPECT_EQ(r.LastApplied("other"), 1u);
+}
+
+TEST(RegistryTest, RejectedBatchChangesNothingAndKeepsItsSeq) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const std::vector<uint64_t> keys = {0, 1, 2, 3};
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", keys, std::vector<double>{1, 2, 3, 4}, {}).ok());
+  const std::vector<EntryState> before = *r.Lookup("q", keys);
+
+  const std::vector<double> nan = {1, std::numeric_limits<double>::quiet_NaN(), 3, 4};
+  EXPECT_EQ(r.ApplyBatch("p", 2, "q", keys, nan, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  const std::vector<uint64_t> far = {0, 64};
+  EXPECT_EQ(r.ApplyBatch("p", 2, "q", far, std::vector<double>{1, 2}, {}).status().code(),
+            absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(r.ApplyBatch("p", 2, "nope", keys, std::vector<double>{1, 2, 3, 4}, {}).status().code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_EQ(r.LastApplied("p"), 1u);
+  const std::vector<EntryState> after = *r.Lookup("q", keys);
+  for (size_t i = 0; i < keys.size(); ++i) EXPECT_TRUE(SameBytes(before[i], after[i]));
+  EXPECT_EQ(r.GetTable("q")->total_updates, 4u);
+  // The seq was not consumed: a corrected batch 2 applies.
+  EXPECT_EQ(*r.ApplyBatch("p", 2, "q", keys, std::vector<double>{1, 2, 3, 4}, {}),
+            EstimatorRegistry::Disposition::kApplied);
+}
+
+TEST(RegistryTest, CutCarriesChangedChunksOnceAndCoalesces) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q", {200})).ok());  // chunks 0..3, the last of 8
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut);
+  ASSERT_EQ(cut.ops.size(), 1u);
+  EXPECT_EQ(cut.ops[0].kind, EstimatorRegistry::TableOp::Kind::kCreate);
+  EXPECT_TRUE(cut.chunks.empty());
+
+  // 100 updates of key 5 and one of key 199: two chunks, written once each.
+  std::vector<uint64_t> keys(100, 5);
+  keys.push_back(199);
+  const std::vector<double> values(101, 1.0);
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", keys, values, {}).ok());
+  r.TakeCut(cut);
+  EXPECT_EQ(cut.number, 2u);
+  ASSERT_EQ(cut.chunks.size(), 2u);
+  EXPECT_EQ(cut.chunks[0].chunk, 0u);
+  EXPECT_EQ(cut.chunks[0].count, 64u);
+  EXPECT_EQ(cut.chunks[1].chunk, 3u);
+  EXPECT_EQ(cut.chunks[1].count, 8u);
+  EXPECT_EQ(cut.chunks[0].states[5].count, 100u);
+  EXPECT_EQ(cut.chunks[1].states[199 - 192].count, 1u);
+  ASSERT_EQ(cut.producers.size(), 1u);
+  EXPECT_EQ(cut.producers[0], std::make_pair(std::string("p"), uint64_t{1}));
+  ASSERT_EQ(cut.table_totals.size(), 1u);
+  EXPECT_EQ(cut.table_totals[0].second, 101u);
+
+  EXPECT_EQ(r.DurableSeq("p"), 0u);
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.DurableSeq("p"), 1u);
+  r.TakeCut(cut);
+  EXPECT_TRUE(cut.empty());
+}
+
+TEST(RegistryTest, UncutPutsAFailedCommitBack) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {}).ok());
+  EstimatorRegistry::Cut failed;
+  r.TakeCut(failed);
+  r.Uncut(failed);  // e.g. the disk was full
+  ASSERT_TRUE(r.ApplyBatch("p", 2, "q", std::vector<uint64_t>{2}, std::vector<double>{1}, {}).ok());
+  EstimatorRegistry::Cut retry;
+  r.TakeCut(retry);
+  // The create again; chunk 0 once, in its current state; the producer at 2.
+  ASSERT_EQ(retry.ops.size(), 1u);
+  EXPECT_EQ(retry.ops[0].kind, EstimatorRegistry::TableOp::Kind::kCreate);
+  ASSERT_EQ(retry.chunks.size(), 1u);
+  EXPECT_EQ(retry.chunks[0].states[1].count, 1u);
+  EXPECT_EQ(retry.chunks[0].states[2].count, 1u);
+  ASSERT_EQ(retry.producers.size(), 1u);
+  EXPECT_EQ(retry.producers[0].second, 2u);
+  EXPECT_EQ(r.DurableSeq("p"), 0u);  // nothing was marked durable
+
+  // A failed cut, then a reset: the reset follows the create, and wipes the
+  // dirty chunks (the store drops every stored chunk of a reset table).
+  r.Uncut(retry);
+  ASSERT_TRUE(r.ResetTable("q").ok());
+  r.TakeCut(retry);
+  ASSERT_EQ(retry.ops.size(), 2u);
+  EXPECT_EQ(retry.ops[1].kind, EstimatorRegistry::TableOp::Kind::kReset);
+  EXPECT_TRUE(retry.chunks.empty());
+}
+
+TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("a", {128})).ok());
+  ASSERT_TRUE(r.CreateTable(Config("b", {128})).ok());
+  const uint64_t id_a = r.GetTable("a")->id;
+  constexpr int kBatches = 3000;
+  // Producer i writes batch s to table (s odd ? a : b), key (s * 7 + i) % 128.
+  auto batch_table = [](uint64_t s) { return s % 2 ? "a" : "b"; };
+  auto batch_key = [](int producer, uint64_t s) { return (s * 7 + producer) % 128; };
+  std::vector<std::thread> writers;
+  for (int i = 0; i < 2; ++i) {
+    writers.emplace_back([&, i] {
+      const std::string id = "p" + std::to_string(i);
+      for (uint64_t s = 1; s <= kBatches; ++s) {
+        const std::vector<uint64_t> keys = {batch_key(i, s)};
+        const std::vector<double> values = {static_cast<double>(s % 13)};
+        ASSERT_TRUE(r.ApplyBatch(id, s, batch_table(s), keys, values, {}).ok());
+        // Pauses, so that cuts land while both writers are mid-stream.
+        if (s % 250 == 0) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      }
+    });
+  }
+  std::map<std::pair<uint64_t, uint64_t>, EntryState> disk;  // (table id, key)
+  std::map<std::string, uint64_t> disk_seq;
+  int checked = 0;
+  auto check = [&] {
+    // Replay producers' batches up to their cut seq into a fresh registry.
+    EstimatorRegistry replay({});
+    ASSERT_TRUE(replay.CreateTable(Config("a", {128})).ok());
+    ASSERT_TRUE(replay.CreateTable(Config("b", {128})).ok());
+    for (int i = 0; i < 2; ++i) {
+      const std::string id = "p" + std::to_string(i);
+      for (uint64_t s = 1; s <= disk_seq[id]; ++s) {
+        ASSERT_TRUE(replay
+                        .ApplyBatch(id, s, batch_table(s), std::vector<uint64_t>{batch_key(i, s)},
+                                    std::vector<double>{static_cast<double>(s % 13)}, {})
+                        .ok());
+      }
+    }
+    // Producers touch disjoint keys, so the interleaving does not matter.
+    for (const auto& [where, state] : disk) {
+      const EntryState expected =
+          replay.Lookup(where.first == id_a ? "a" : "b", std::vector<uint64_t>{where.second})
+              ->at(0);
+      ASSERT_TRUE(SameBytes(state, expected)) << "table " << where.first << " key " << where.second;
+    }
+    ++checked;
+  };
+  EstimatorRegistry::Cut cut;
+  bool done = false;
+  int mid_stream_cuts = 0;
+  while (!done) {
+    done = r.LastApplied("p0") == kBatches && r.LastApplied("p1") == kBatches;
+    r.TakeCut(cut);
+    for (const auto& c : cut.chunks) {
+      for (uint32_t j = 0; j < c.count; ++j) {
+        disk[{c.table_id, uint64_t{c.chunk} * kChunkEntries + j}] = c.states[j];
+      }
+    }
+    for (const auto& [id, seq] : cut.producers) disk_seq[id] = seq;
+    const bool mid_stream = !done && !cut.producers.empty();
+    if ((mid_stream && checked < 25) || done) check();
+    if (mid_stream) ++mid_stream_cuts;
+  }
+  for (std::thread& t : writers) t.join();
+  EXPECT_EQ(disk_seq["p0"], static_cast<uint64_t>(kBatches));
+  EXPECT_GE(mid_stream_cuts, 2) << "the writers finished before the cuts could race them";
+  EXPECT_GE(checked, 2);
+}
+
+TEST(RegistryTest, ChangedSinceReportsChunksChangedAfterAVersion) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q", {256})).ok());
+  absl::StatusOr<EstimatorRegistry::Changes> all = r.ChangedSince("q", 0, {});
+  ASSERT_TRUE(all.ok());
+  EXPECT_EQ(all->entries.size(), 256u);
+  ASSERT_TRUE(
+      r.ApplyBatch("p", 1, "q", std::vector<uint64_t>{130}, std::vector<double>{1}, {}).ok());
+  absl::StatusOr<EstimatorRegistry::Changes> changed = r.ChangedSince("q", all->version, {});
+  ASSERT_EQ(changed->entries.size(), 64u);  // chunk 2
+  EXPECT_EQ(changed->entries.front().first, 128u);
+  EXPECT_EQ(changed->entries[2].second.count, 1u);
+  const std::vector<uint64_t> watched = {5, 130, 130};
+  absl::StatusOr<EstimatorRegistry::Changes> filtered = r.ChangedSince("q", all->version, watched);
+  ASSERT_EQ(filtered->entries.size(), 1u);
+  EXPECT_EQ(filtered->entries[0].first, 130u);
+  EXPECT_TRUE(r.ChangedSince("q", changed->version, {})->entries.empty());
+  EXPECT_EQ(r.ChangedSince("q", 0, std::vector<uint64_t>{256}).status().code(),
+            absl::StatusCode::kOutOfRange);
+}
+
+TEST(RegistryTest, LoadRestoresTablesChunksAndProducers) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.LoadTable(7, Config("q", {100}), 42).ok());
+  std::vector<EntryState> chunk(36);
+  chunk[3].estimate = 2.5;
+  chunk[3].count = 9;
+  r.LoadChunk(7, 1, chunk);
+  r.LoadChunk(8, 1, chunk);  // no such table: skipped
+  EXPECT_EQ(r.GetTable("q")->damage, "");
+  r.LoadProducer("p", 11, absl::InfinitePast());
+  EXPECT_EQ(r.LastApplied("p"), 11u);
+  EXPECT_EQ(r.DurableSeq("p"), 11u);
+  EXPECT_EQ(r.Lookup("q", std::vector<uint64_t>{67})->at(0).estimate, 2.5);
+  EXPECT_EQ(r.GetTable("q")->total_updates, 42u);
+  ASSERT_TRUE(r.CreateTable(Config("z")).ok());
+  EXPECT_EQ(r.GetTable("z")->id, 8u);  // ids continue after the loaded ones
+  EXPECT_EQ(*r.ApplyBatch("p", 11, "q", std::vector<uint64_t>{0}, std::vector<double>{1}, {}),
+            EstimatorRegistry::Disposition::kDuplicate);
+}
+
+// Issue 17: one bad table in a file made ccbetad exit 2, every other table
+// with it. Now what does not fit damages its own table only.
+TEST(RegistryTest, WhatDoesNotLoadDamagesItsOwnTableOnly) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.LoadTable(1, Config("short", {100}), 0).ok());
+  ASSERT_TRUE(r.LoadTable(2, Config("nan", {100}), 9).ok());
+  ASSERT_TRUE(r.LoadTable(3, Config("whole", {100}), 0).ok());
+  ASSERT_TRUE(r.LoadUnreadableTable(4, "garbled", "its rule is \"nonsense\"").ok());
+  r.LoadChunk(1, 0, std::vector<EntryState>(36));  // 36 entries where 64 belong
+  std::vector<EntryState> chunk(36);
+  chunk[5].estimate = std::numeric_limits<double>::quiet_NaN();
+  chunk[5].count = 9;
+  chunk[6].estimate = 1.5;
+  r.LoadChunk(2, 1, chunk);
+  r.LoadChunk(3, 1, std::vector<EntryState>(36));
+  EXPECT_EQ(r.GetTable("short")->damage, "stored chunk 0 does not fit the table");
+  EXPECT_NE(r.GetTable("nan")->damage.find("not finite"), std::string::npos)
+      << r.GetTable("nan")->damage;
+  EXPECT_EQ(r.GetTable("whole")->damage, "");
+  EXPECT_TRUE(r.GetTable("garbled")->unreadable);
+  // Updates and restores of a damaged table are refused; its entries read
+  // as stored; the others serve as before.
+  const std::vector<uint64_t> key = {0};
+  const std::vector<double> one = {1.0};
+  EXPECT_EQ(r.ApplyBatch("p", 1, "nan", key, one, {}).status().code(),
+            absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(r.LastApplied("p"), 0u);  // the seq unused
+  EXPECT_EQ(r.RestoreEntries("nan", {}).code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(std::isnan(r.Lookup("nan", std::vector<uint64_t>{69})->at(0).estimate));
+  EXPECT_EQ(r.Lookup("nan", std::vector<uint64_t>{70})->at(0).estimate, 1.5);
+  EXPECT_EQ(r.Lookup("garbled", key).status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(r.ApplyBatch("p", 1, "whole", key, one, {}).ok());
+  // A reset repairs; an unreadable table can only be deleted.
+  ASSERT_TRUE(r.ResetTable("nan").ok());
+  EXPECT_EQ(r.GetTable("nan")->damage, "");
+  EXPECT_TRUE(r.ApplyBatch("p", 2, "nan", key, one, {}).ok());
+  EXPECT_EQ(r.ResetTable("garbled").status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(r.DeleteTable("garbled").ok());
+  // What no single table can be blamed for is still DataLoss.
+  EXPECT_EQ(r.LoadTable(3, Config("again", {4}), 0).code(), absl::StatusCode::kDataLoss);
+}
+
+// Issue 17, finding 8: tables could be created until the machine ran out
+// of memory, and shapes of millions of dimensions made ListTables too big.
+// Issue 17, finding 8: changes since 0 of a large table copied every entry
+// per request, even when the answer would only say "too many".
+TEST(RegistryTest, ChangedSinceBeyondItsCapCopiesNothing) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q", {1000})).ok());
+  absl::StatusOr<EstimatorRegistry::Changes> capped = r.ChangedSince("q", 0, {}, 999);
+  ASSERT_TRUE(capped.ok());
+  EXPECT_TRUE(capped->too_many);
+  EXPECT_TRUE(capped->entries.empty());
+  absl::StatusOr<EstimatorRegistry::Changes> exact = r.ChangedSince("q", 0, {}, 1000);
+  EXPECT_FALSE(exact->too_many);
+  EXPECT_EQ(exact->entries.size(), 1000u);  // the last chunk is partial: counted exactly
+}
+
+TEST(RegistryTest, AllTablesTogetherStayWithinTheBudget) {
+  EstimatorRegistry::Limits limits;
+  limits.max_total_entries = 100;
+  EstimatorRegistry r(limits);
+  ASSERT_TRUE(r.CreateTable(Config("a", {64})).ok());
+  EXPECT_EQ(r.CreateTable(Config("b", {64})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_TRUE(r.CreateTable(Config("c", {36})).ok());  // exactly to the budget
+  EXPECT_TRUE(r.CreateTable(Config("a", {64})).ok());  // the same table again takes nothing
+  ASSERT_TRUE(r.DeleteTable("a").ok());
+  EXPECT_TRUE(r.CreateTable(Config("b", {64})).ok());  // what a delete frees is free
+  // Tables loaded from a file are never refused by it.
+  ASSERT_TRUE(r.LoadTable(99, Config("big", {1000}), 0).ok());
+  EXPECT_EQ(r.CreateTable(Config("d", {1})).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  std::vector<uint32_t> wide(17, 1);
+  EXPECT_EQ(EstimatorRegistry({}).CreateTable(Config("w", wide)).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  wide.pop_back();
+  EXPECT_TRUE(EstimatorRegistry({}).CreateTable(Config("w", wide)).ok());
+}
+
+TEST(RegistryTest, ACutLargerThanOneBlockCopiesEveryChunkAndTrimsToWhatItUsed) {
+  EstimatorRegistry r({});
+  TableConfig config = Config("big");
+  config.shape = {1000 * kChunkEntries + 3};  // 1,001 chunks: more than one 2 MiB block
+  ASSERT_TRUE(r.CreateTable(config).ok());
+  std::vector<uint64_t> keys;
+  for (uint64_t k = 0; k < config.shape[0]; k += kChunkEntries / 2) keys.push_back(k);
+  keys.push_back(config.shape[0] - 1);
+  const std::vector<double> values(keys.size(), 2.0);
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "big", keys, values, {}).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut);
+  ASSERT_EQ(cut.chunks.size(), 1001u);
+  for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
+    const uint64_t first = uint64_t{c.chunk} * kChunkEntries;
+    ASSERT_EQ(c.count, c.chunk == 1000 ? 3u : kChunkEntries);
+    for (uint32_t j = 0; j < c.count; ++j) {
+      const uint64_t key = first + j;
+      const bool updated = key % (kChunkEntries / 2) == 0 || key == config.shape[0] - 1;
+      ASSERT_EQ(c.states[j].count, updated ? 1u : 0u) << key;
+      ASSERT_EQ(c.states[j].estimate, updated ? 2.0 : 0.0) << key;
+    }
+  }
+  const size_t used = cut.capacity();
+  EXPECT_GE(used, 1001u * kChunkEntries);
+  cut.Trim(0);
+  EXPECT_EQ(cut.capacity(), used);  // in use: kept
+  cut.Clear();
+  cut.Trim(0);
+  EXPECT_EQ(cut.capacity(), 0u);  // no longer needed: freed
+}
+
+// Copy-on-write cuts: a producer rewrites every entry of a 600-chunk table
+// with each batch while cuts are taken (their copying runs alongside the
+// updates, 256 chunks at a time). Every cut must hold the table exactly as
+// it was at its cut point: every entry's count equal to the producer's seq
+// in that cut. (The producer runs batches back to back; before cuts passed
+// a gate, it kept the cut from the exclusive lock for seconds.)
+TEST(RegistryTest, CutsAreConsistentWhileUpdatesRunDuringTheirCopy) {
+  EstimatorRegistry r({});
+  TableConfig config = Config("cow");
+  config.shape = {600 * kChunkEntries};
+  ASSERT_TRUE(r.CreateTable(config).ok());
+  std::vector<uint64_t> keys(config.shape[0]);
+  for (uint64_t k = 0; k < keys.size(); ++k) keys[k] = k;
+  const std::vector<double> values(keys.size(), 1.0);
+  std::atomic<bool> stop{false};
+  std::thread producer([&] {
+    for (uint64_t seq = 1; !stop.load() && seq < 100000; ++seq) {
+      ASSERT_TRUE(r.ApplyBatch("p", seq, "cow", keys, values, {}).ok());
+    }
+  });
+  EstimatorRegistry::Cut cut;
+  int checked = 0;
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (checked < 20 && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));  // as the committer waits
+    r.TakeCut(cut);
+    if (cut.producers.empty()) continue;
+    const uint64_t seq = cut.producers[0].second;
+    ASSERT_EQ(cut.chunks.size(), 600u);
+    for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
+      for (uint32_t j = 0; j < c.count; ++j) ASSERT_EQ(c.states[j].count, seq) << c.chunk;
+    }
+    ++checked;
+  }
+  stop = true;
+  producer.join();
+  EXPECT_GE(checked, 20);
+}
+
+// A key restored twice counts once in the table's total (the last state
+// wins); the first version subtracted its old count twice, and refused a
+// valid restore as wrapping past 2^63.
+TEST(RegistryTest, AKeyRestoredTwiceCountsOnceInTheTotal) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  for (uint64_t seq = 1; seq <= 3; ++seq) {
+    ASSERT_TRUE(
+        r.ApplyBatch("p", seq, "q", std::vector<uint64_t>{1}, std::vector<double>{1.0}, {}).ok());
+  }
+  const EntryState fresh = r.Lookup("q", std::vector<uint64_t>{2})->at(0);  // count 0
+  const EntryState three = r.Lookup("q", std::vector<uint64_t>{1})->at(0);  // count 3
+  ASSERT_EQ(three.count, 3u);
+  ASSERT_TRUE(r.RestoreEntries("q", {{1, fresh}, {1, fresh}}).ok());
+  EXPECT_EQ(r.GetTable("q")->total_updates, 0u);
+  ASSERT_TRUE(r.RestoreEntries("q", {{5, three}, {5, three}, {6, three}}).ok());
+  EXPECT_EQ(r.GetTable("q")->total_updates, 6u);
+}
+
+// --- producers' expiry (issue 17: every producer id was kept for ever) ---
+
+absl::Status Apply(EstimatorRegistry& r, const std::string& producer, uint64_t seq) {
+  absl::StatusOr<EstimatorRegistry::Disposition> d =
+      r.ApplyBatch(producer, seq, "q", std::vector<uint64_t>{1}, std::vector<double>{1.0}, {});
+  if (!d.ok()) return d.status();
+  return *d == EstimatorRegistry::Disposition::kApplied ? absl::OkStatus()
+                                                        : absl::AlreadyExistsError("duplicate");
+}
+
+EstimatorRegistry::Limits WithTtl(absl::Duration ttl, size_t max_producers = 1000) {
+  EstimatorRegistry::Limits limits;
+  limits.producer_ttl = ttl;
+  limits.max_producers = max_producers;
+  return limits;
+}
+
+TEST(RegistryTest, AProducerIdlePastItsTtlIsForgottenOnceItsDeleteIsDurable) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1)));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "p", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  ASSERT_EQ(cut.producers.size(), 1u);
+  r.MarkDurable(cut);
+  r.TakeCut(cut, t0 + absl::Minutes(30));  // idle, but within the TTL
+  EXPECT_TRUE(cut.expired_producers.empty());
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  ASSERT_EQ(cut.expired_producers, std::vector<std::string>{"p"});
+  EXPECT_FALSE(cut.empty()) << "a cut with only a delete is still written";
+  // Until its delete is durable it is remembered: a failed commit keeps it.
+  EXPECT_EQ(r.LastApplied("p"), 1u);
+  r.Uncut(cut);
+  EXPECT_EQ(r.producers(), 1u);
+  r.TakeCut(cut, t0 + absl::Hours(3));
+  ASSERT_EQ(cut.expired_producers, std::vector<std::string>{"p"});
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers(), 0u);
+  EXPECT_EQ(r.producers_expired(), 1u);
+  EXPECT_EQ(r.LastApplied("p"), 0u);
+  EXPECT_EQ(r.DurableSeq("p"), 0u);
+  // The same id starts again from seq 1.
+  EXPECT_TRUE(Apply(r, "p", 1).ok());
+}
+
+TEST(RegistryTest, OpenSessionsAndBatchesNotYetDurableKeepAProducer) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1)));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  absl::StatusOr<EstimatorRegistry::Session> session = r.OpenSession("pinned", /*add=*/true);
+  ASSERT_TRUE(session.ok());
+  EXPECT_EQ(session->last_applied, 0u);
+  ASSERT_TRUE(Apply(r, "pinned", 1).ok());
+  ASSERT_TRUE(Apply(r, "unsaved", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  // Only "pinned"'s cut is durable; "unsaved"'s commit failed and, not
+  // being retried here, leaves its batch not durable.
+  EstimatorRegistry::Cut pinned_only;
+  pinned_only.producers = {{"pinned", 1}};
+  r.MarkDurable(pinned_only);
+  EXPECT_EQ(r.DurableSeq("unsaved"), 0u);
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  EXPECT_TRUE(cut.expired_producers.empty()) << cut.expired_producers[0];
+  r.CloseSession("pinned");
+  r.TakeCut(cut, t0 + absl::Hours(3));
+  EXPECT_EQ(cut.expired_producers, std::vector<std::string>{"pinned"});
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.LastApplied("pinned"), 0u);
+  EXPECT_EQ(r.LastApplied("unsaved"), 1u);
+}
+
+TEST(RegistryTest, AProducerBackBeforeItsDeleteIsDurableIsKeptAndWrittenAgain) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1)));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "a", 1).ok());
+  ASSERT_TRUE(Apply(r, "b", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  r.MarkDurable(cut);
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  ASSERT_EQ(cut.expired_producers.size(), 2u);
+  // Between the cut and its commit: "a" opens a session, "b" sends a batch.
+  absl::StatusOr<EstimatorRegistry::Session> a = r.OpenSession("a", /*add=*/false);
+  ASSERT_TRUE(a.ok());
+  EXPECT_EQ(a->last_applied, 1u);
+  EXPECT_EQ(a->durable, 1u);
+  ASSERT_TRUE(Apply(r, "b", 2).ok());
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers_expired(), 0u);
+  EXPECT_EQ(r.LastApplied("a"), 1u);
+  EXPECT_EQ(r.LastApplied("b"), 2u);
+  // Their rows were deleted with that cut: the next one writes both again.
+  r.TakeCut(cut, t0 + absl::Hours(2) + absl::Seconds(1));
+  std::map<std::string, uint64_t> written(cut.producers.begin(), cut.producers.end());
+  EXPECT_EQ(written, (std::map<std::string, uint64_t>{{"a", 1}, {"b", 2}}));
+  EXPECT_TRUE(cut.expired_producers.empty());
+}
+
+TEST(RegistryTest, NewProducersPastTheCapAreRefusedUntilOthersExpire) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1), /*max_producers=*/2));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "one", 1).ok());
+  ASSERT_TRUE(r.OpenSession("two", /*add=*/true).ok());
+  EXPECT_EQ(Apply(r, "three", 1).code(), absl::StatusCode::kResourceExhausted);
+  absl::StatusOr<EstimatorRegistry::Session> refused = r.OpenSession("three", /*add=*/true);
+  ASSERT_EQ(refused.status().code(), absl::StatusCode::kResourceExhausted);
+  EXPECT_NE(refused.status().message().find("--max_producers"), absl::string_view::npos);
+  // A session that only opens adds nothing (found by the outsider review:
+  // open-only sessions filled the cap for the whole TTL).
+  absl::StatusOr<EstimatorRegistry::Session> looking = r.OpenSession("four", /*add=*/false);
+  ASSERT_TRUE(looking.ok());
+  EXPECT_FALSE(looking->pinned);
+  EXPECT_EQ(r.producers(), 2u);
+  EXPECT_TRUE(Apply(r, "one", 2).ok()) << "known producers go on";
+  // Loading ignores the cap: every stored producer comes back.
+  r.LoadProducer("stored", 5, absl::InfinitePast());
+  EXPECT_EQ(r.producers(), 3u);
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0);
+  r.MarkDurable(cut);
+  r.TakeCut(cut, t0 + absl::Hours(2));
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers(), 1u);  // "two" has its session
+  EXPECT_TRUE(Apply(r, "three", 1).ok());
+}
+
+// The outsider review: producers whose first batch was refused (an unknown
+// table, a bad key) held places of --max_producers for the whole TTL. With
+// nothing applied there is nothing to remember: they go at the first scan
+// after their session closes.
+TEST(RegistryTest, AProducerThatNeverAppliedABatchGoesAtTheNextScan) {
+  EstimatorRegistry r(WithTtl(absl::Hours(1), /*max_producers=*/2));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  const absl::Time t0 = absl::Now();
+  ASSERT_TRUE(Apply(r, "good", 1).ok());
+  ASSERT_TRUE(r.OpenSession("refused", /*add=*/true).ok());
+  absl::StatusOr<EstimatorRegistry::Disposition> d = r.ApplyBatch(
+      "refused", 1, "nope", std::vector<uint64_t>{1}, std::vector<double>{1.0}, {});
+  ASSERT_EQ(d.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(Apply(r, "third", 1).code(), absl::StatusCode::kResourceExhausted);
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, t0 + absl::Minutes(2));
+  EXPECT_TRUE(cut.expired_producers.empty()) << "its session is open";
+  r.MarkDurable(cut);
+  r.CloseSession("refused");
+  r.TakeCut(cut, t0 + absl::Minutes(4));  // well within the TTL
+  EXPECT_EQ(cut.expired_producers, std::vector<std::string>{"refused"});
+  r.MarkDurable(cut);
+  EXPECT_EQ(r.producers(), 1u);
+  EXPECT_EQ(r.LastApplied("good"), 1u);
+  EXPECT_TRUE(Apply(r, "third", 1).ok());
+}
+
+TEST(RegistryTest, WithoutATtlProducersAreKeptForEver) {
+  EstimatorRegistry r(WithTtl(absl::InfiniteDuration()));
+  ASSERT_TRUE(r.CreateTable(Config("q")).ok());
+  ASSERT_TRUE(Apply(r, "p", 1).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut, absl::Now());
+  r.MarkDurable(cut);
+  r.TakeCut(cut, absl::Now() + absl::Hours(24 * 365 * 100));
+  EXPECT_TRUE(cut.expired_producers.empty());
+  EXPECT_FALSE(r.HasChanges());
+}
+
+}  // namespace
+}  // namespace ccbeta
