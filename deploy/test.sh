@@ -8,6 +8,10 @@ start=$SECONDS
 
 deploy/install-deps.sh
 
+# The dependency rule (docs/ARCHITECTURE.md), before anything is built.
+echo "== include check"
+python3 .ci/check_includes.py
+
 for kind in normal sanitize; do
   echo "== build ($kind)"
   deploy/build.sh "$kind"
@@ -18,7 +22,13 @@ export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 status=0
 for dir in build build-asan; do
   echo "== test ($dir)"
-  (cd "$dir" && ctest --output-on-failure -j 2) || status=1
+  if ! (cd "$dir" && ctest --output-on-failure -j 2); then
+    status=1
+    # Every test's whole output, kept past the next run for reading the cause.
+    mkdir -p var/ci
+    cp "$dir/Testing/Temporary/LastTest.log" "var/ci/$dir-LastTest.log"
+    echo "== kept $dir/Testing/Temporary/LastTest.log as var/ci/$dir-LastTest.log"
+  fi
 done
 # The README's first command, as a user runs it (on the normal build).
 echo "== quickstart"

@@ -19,3 +19,7 @@ add_test(NAME deploy.debian_package
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/package_test.sh ${PROJECT_BINARY_DIR})
 set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "is complete"
                      TIMEOUT 300)
+
+# The dependency rule's check: this tree keeps it, planted bad includes fail.
+add_test(NAME deploy.include_check
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/include_check_test.py)
