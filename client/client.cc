@@ -15,6 +15,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
+#include "base/backoff.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 
 namespace ccbeta {
@@ -463,7 +464,7 @@ void UpdateStream::TrimDurableLocked() {
 }
 
 void UpdateStream::Run() {
-  absl::Duration backoff = options_.initial_backoff;
+  Backoff backoff(options_.initial_backoff, options_.max_backoff);
   while (true) {
     {
       absl::MutexLock lock(&mu_);
@@ -476,11 +477,10 @@ void UpdateStream::Run() {
       if (closed_) return;
       ++reconnects_;
       // A connection that lived a while resets the backoff.
-      if (absl::Now() - started > absl::Seconds(1)) backoff = options_.initial_backoff;
+      if (absl::Now() - started > absl::Seconds(1)) backoff.Reset();
       auto closed = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return closed_; };
-      mu_.AwaitWithTimeout(absl::Condition(&closed), backoff);
+      mu_.AwaitWithTimeout(absl::Condition(&closed), backoff.Next());
     }
-    backoff = std::min(backoff * 2, options_.max_backoff);
   }
 }
 
@@ -787,15 +787,14 @@ absl::StatusOr<uint64_t> LockstepStream::Connect() {
   return last;
 }
 
-absl::Status LockstepStream::Backoff(absl::Time give_up, absl::Duration& backoff,
-                                     const absl::Status& why) {
-  if (absl::Now() + backoff > give_up) {
+absl::Status LockstepStream::Wait(absl::Time give_up, Backoff& backoff,
+                                   const absl::Status& why) {
+  if (absl::Now() + backoff.current() > give_up) {
     return absl::UnavailableError(absl::StrCat("the server stayed unreachable for ",
                                                absl::FormatDuration(options_.timeout), ": ",
                                                why.message()));
   }
-  absl::SleepFor(backoff);
-  backoff = std::min(backoff * 2, options_.max_backoff);
+  absl::SleepFor(backoff.Next());
   return absl::OkStatus();
 }
 
@@ -816,7 +815,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
   batch->mutable_values()->Add(values.begin(), values.end());
 
   const absl::Time give_up = absl::Now() + options_.timeout;
-  absl::Duration backoff = options_.initial_backoff;
+  Backoff backoff(options_.initial_backoff, options_.max_backoff);
   uint64_t sent_as = 0;  // the seq this batch last went out under
   while (true) {
     absl::Status why;
@@ -877,7 +876,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
         return why;
       }
     }
-    if (absl::Status s = Backoff(give_up, backoff, why); !s.ok()) {
+    if (absl::Status s = Wait(give_up, backoff, why); !s.ok()) {
       // Kept, so that it is applied exactly once, ahead of later batches,
       // when the server is back (numbered then if it never had a seq).
       const uint64_t seq = sent_as != 0 ? sent_as : next_seq_;
@@ -890,7 +889,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
 
 absl::Status LockstepStream::Sync() {
   const absl::Time give_up = absl::Now() + options_.timeout;
-  absl::Duration backoff = options_.initial_backoff;
+  Backoff backoff(options_.initial_backoff, options_.max_backoff);
   while (true) {
     absl::Status why;
     if (stream_ == nullptr) {
@@ -912,7 +911,7 @@ absl::Status LockstepStream::Sync() {
       }
       Disconnect(/*cancel=*/true).IgnoreError();
     }
-    if (absl::Status s = Backoff(give_up, backoff, why); !s.ok()) return s;
+    if (absl::Status s = Wait(give_up, backoff, why); !s.ok()) return s;
   }
 }
 

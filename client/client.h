@@ -47,6 +47,7 @@
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
 #include "absl/types/span.h"
+#include "base/backoff.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
 
 namespace ccbeta {
@@ -335,8 +336,9 @@ class LockstepStream {
   // live); returns how it ended.
   absl::Status Disconnect(bool cancel);
   void Trim();
-  // Sleeps before the next attempt; UNAVAILABLE (with `why`) past the deadline.
-  absl::Status Backoff(absl::Time give_up, absl::Duration& backoff, const absl::Status& why);
+  // Sleeps `backoff`'s next delay before the next attempt; UNAVAILABLE (with
+  // `why`) if that would pass `give_up`.
+  absl::Status Wait(absl::Time give_up, Backoff& backoff, const absl::Status& why);
 
   Client* const client_;
   const Options options_;

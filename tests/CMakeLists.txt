@@ -1,4 +1,5 @@
 add_subdirectory(support)
+add_subdirectory(base)
 add_subdirectory(core)
 add_subdirectory(store)
 add_subdirectory(service)

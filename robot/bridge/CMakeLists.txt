@@ -8,7 +8,7 @@ add_library(ccbeta_bridge
   bridge_metrics.cc
 )
 target_include_directories(ccbeta_bridge PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_bridge PUBLIC ccbeta_robot ccbeta_learners absl::status absl::statusor
+target_link_libraries(ccbeta_bridge PUBLIC ccbeta_robot ccbeta_learners ccbeta_base absl::status absl::statusor
                       absl::strings absl::str_format absl::time absl::span
                       PRIVATE prometheus-cpp::pull prometheus-cpp::core)
 ccbeta_warnings(ccbeta_bridge)

@@ -27,8 +27,8 @@ Bridge::Bridge(BytePort* port, robot::Odometer* mouse, learners::RemoteQStore* q
       q_(q),
       options_(options),
       learner_(*q, options.learn),
-      port_backoff_(options.min_backoff),
-      mouse_backoff_(options.min_backoff) {
+      port_backoff_(options.min_backoff, options.max_backoff),
+      mouse_backoff_(options.min_backoff, options.max_backoff) {
   fault_[kPort] = fault_[kMouse] = true;  // closed until Reopen opens them
   unreported_[kPort] = unreported_[kMouse] = true;
 }
@@ -79,22 +79,20 @@ void Bridge::Reopen() {
       bad_frames_before_ = stats_.board_bad_frames;
       board_ = std::make_unique<FramedServoBoard>(port_, options_.board);
       silent_ = 0;
-      port_backoff_ = options_.min_backoff;
+      port_backoff_.Reset();
       SetFault(kPort, false, port_->name());
     } else {
       SetFault(kPort, true, std::string(s.message()));
-      port_retry_ = now + port_backoff_;
-      port_backoff_ = std::min(port_backoff_ * 2, options_.max_backoff);
+      port_retry_ = now + port_backoff_.Next();
     }
   }
   if (fault_[kMouse] && now >= mouse_retry_) {
     if (absl::Status s = mouse_->Open(); s.ok()) {
-      mouse_backoff_ = options_.min_backoff;
+      mouse_backoff_.Reset();
       SetFault(kMouse, false, mouse_->name());
     } else {
       SetFault(kMouse, true, std::string(s.message()));
-      mouse_retry_ = now + mouse_backoff_;
-      mouse_backoff_ = std::min(mouse_backoff_ * 2, options_.max_backoff);
+      mouse_retry_ = now + mouse_backoff_.Next();
     }
   }
 }
@@ -122,7 +120,7 @@ absl::Status Bridge::Tick() {
       have_mouse = true;
     } else {
       mouse_->Close();
-      mouse_retry_ = absl::Now() + mouse_backoff_;
+      mouse_retry_ = absl::Now() + mouse_backoff_.current();
       SetFault(kMouse, true, std::string(c.status().message()));
     }
   }
@@ -134,7 +132,7 @@ absl::Status Bridge::Tick() {
     if (absl::IsUnavailable(s)) {  // the port itself
       board_.reset();
       port_->Close();
-      port_retry_ = absl::Now() + port_backoff_;
+      port_retry_ = absl::Now() + port_backoff_.current();
       SetFault(kPort, true, std::string(s.message()));
     } else if (++silent_ >= options_.watchdog_misses) {
       SetFault(kBoard, true,

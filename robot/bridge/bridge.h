@@ -26,6 +26,7 @@
 
 #include "absl/status/status.h"
 #include "absl/time/time.h"
+#include "base/backoff.h"
 #include "robot/bridge/byte_port.h"
 #include "robot/bridge/servo_board.h"
 #include "robot/odometer.h"
@@ -111,7 +112,7 @@ class Bridge {
   std::string why_[kFaults];  // each present fault's cause
   int silent_ = 0;                // board periods without an answer
   absl::Time port_retry_, mouse_retry_;
-  absl::Duration port_backoff_, mouse_backoff_;
+  Backoff port_backoff_, mouse_backoff_;
   bool acted_ = false;            // an action awaits its reward
   bool triggered_a_ = false, triggered_b_ = false;
   int state_ = 0;

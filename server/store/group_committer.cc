@@ -5,6 +5,7 @@
 #include <algorithm>
 
 #include "absl/strings/str_cat.h"
+#include "base/backoff.h"
 
 namespace ccbeta::store {
 namespace {
@@ -64,6 +65,9 @@ constexpr size_t kRetainedCutEntries = (size_t{16} << 20) / sizeof(EntryState);
 
 void GroupCommitter::Run() {
   absl::Duration wait = options_.interval;
+  // After failed commits (a full disk, a busy database): twice the
+  // interval, then doubling up to max_backoff.
+  Backoff failures(options_.interval * 2, options_.max_backoff);
   while (true) {
     bool stopping;
     {
@@ -80,8 +84,12 @@ void GroupCommitter::Run() {
     // is followed by a pause as long as itself, so that persisting never
     // takes more than half a core from the updates it persists; a Sync
     // still commits at once.
-    wait = status.ok() ? std::max(options_.interval, absl::Now() - start)
-                       : std::min(wait * 2, options_.max_backoff);
+    if (status.ok()) {
+      failures.Reset();
+      wait = std::max(options_.interval, absl::Now() - start);
+    } else {
+      wait = failures.Next();
+    }
     if (stopping) {
       std::vector<Waiter> left;
       {
