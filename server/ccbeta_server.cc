@@ -128,37 +128,36 @@ absl::Status CheckUnixSocketFree(const std::string& path) {
   return absl::OkStatus();
 }
 
-}  // namespace
-
-absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOptions& options) {
-  std::unique_ptr<CcbetaServer> s(new CcbetaServer());
-  s->options_ = options;
-  // Every flag is checked before the database is touched.
-  CCBETA_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ServerCredentials> credentials,
-                          ListeningCredentials(options));
-  service::AccessPolicy access;
-  if (!options.tokens.empty()) {
-    absl::StatusOr<service::TokenTable> tokens = service::TokenTable::Load(options.tokens);
-    if (!tokens.ok()) return ConfigError("--tokens", tokens.status().message());
-    if (tokens->size() == 0) {
-      return ConfigError("--tokens", absl::StrCat(options.tokens,
-                                                  " holds no token: every call would be refused"));
-    }
-    const bool unix_socket = absl::StartsWith(options.listen, "unix:");
-    if (options.tls_cert.empty() && !unix_socket) {
-      if (!options.allow_insecure_tokens) {
-        return ConfigError("--tokens",
-                           "tokens over plaintext TCP can be read on the network: "
-                           "give --tls_cert and --tls_key, listen on a unix: socket, "
-                           "or pass --allow_insecure_tokens (loopback only)");
-      }
-      if (!IsLoopback(options.listen)) {
-        s->warning_ = absl::StrCat("tokens cross the network in plaintext to ", options.listen,
-                                   " (--allow_insecure_tokens without TLS)");
-      }
-    }
-    access = service::AccessPolicy(*std::move(tokens));
+// The access policy of --tokens (none: everyone may do everything), and
+// why the server would warn about it.
+absl::StatusOr<service::AccessPolicy> LoadAccess(const ServerOptions& options,
+                                                 std::string* warning) {
+  if (options.tokens.empty()) return service::AccessPolicy();
+  absl::StatusOr<service::TokenTable> tokens = service::TokenTable::Load(options.tokens);
+  if (!tokens.ok()) return ConfigError("--tokens", tokens.status().message());
+  if (tokens->size() == 0) {
+    return ConfigError("--tokens", absl::StrCat(options.tokens,
+                                                " holds no token: every call would be refused"));
   }
+  const bool unix_socket = absl::StartsWith(options.listen, "unix:");
+  if (options.tls_cert.empty() && !unix_socket) {
+    if (!options.allow_insecure_tokens) {
+      return ConfigError("--tokens",
+                         "tokens over plaintext TCP can be read on the network: "
+                         "give --tls_cert and --tls_key, listen on a unix: socket, "
+                         "or pass --allow_insecure_tokens (loopback only)");
+    }
+    if (!IsLoopback(options.listen)) {
+      *warning = absl::StrCat("tokens cross the network in plaintext to ", options.listen,
+                              " (--allow_insecure_tokens without TLS)");
+    }
+  }
+  return service::AccessPolicy(*std::move(tokens));
+}
+
+// --http_listen and --metrics_listen: parsed, and refused (or warned
+// about) where tokens would cross the network in plaintext.
+absl::Status CheckListenLists(const ServerOptions& options, std::string* warning) {
   for (const auto& [flag, list] : {std::pair<const char*, const std::string&>{
                                        "--http_listen", options.http_listen},
                                    {"--metrics_listen", options.metrics_listen}}) {
@@ -169,7 +168,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
         options.allow_insecure_tokens) {
       for (const web::ListenAddress& a : *addresses) {
         if (a.loopback()) continue;
-        absl::StrAppend(&s->warning_, s->warning_.empty() ? "" : "; ",
+        absl::StrAppend(warning, warning->empty() ? "" : "; ",
                         "the web view's tokens cross the network in plaintext to ", a.ToString(),
                         " (--allow_insecure_tokens)");
       }
@@ -187,6 +186,12 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
       }
     }
   }
+  return absl::OkStatus();
+}
+
+// --backup_dir, --listen and --db, checked before anything is opened.
+// Returns whether the database is to be created.
+absl::StatusOr<bool> CheckPaths(const ServerOptions& options) {
   // A backup folder that is not there fails every Backup: said at start.
   if (!options.backup_dir.empty()) {
     struct stat st;
@@ -217,11 +222,6 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   if (absl::StartsWith(options.listen, "unix:")) {
     CCBETA_RETURN_IF_ERROR(CheckUnixSocketFree(options.listen.substr(5)));
   }
-  store::EstimatorStore::Options store_options;
-  store_options.path = options.db;
-  store_options.synchronous = options.synchronous;
-  // A database this start creates is removed again if the start fails
-  // after all (a taken port): nothing was served from it.
   if (options.db.empty()) {
     // SQLite takes "" as a temporary database: everything acknowledged
     // would be gone at the next start.
@@ -232,70 +232,79 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   if (!fresh_db && !S_ISREG(db_stat.st_mode)) {
     return ConfigError("--db", absl::StrCat(options.db, " is not a regular file"));
   }
-  CCBETA_ASSIGN_OR_RETURN(s->store_, store::EstimatorStore::Open(store_options));
-  auto fail = [&s, &options, fresh_db](absl::Status status) {
-    if (s->committer_ != nullptr) s->committer_->Stop().IgnoreError();
-    s->web_.reset();
-    s->metrics_.reset();
-    s->store_.reset();  // closed before its files go
-    if (fresh_db) store::EstimatorStore::RemoveFiles(options.db);
-    return status;
-  };
-  s->registry_ = std::make_unique<EstimatorRegistry>(options.limits);
-  if (absl::Status loaded = s->store_->LoadInto(*s->registry_); !loaded.ok()) {
+  return fresh_db;
+}
+
+}  // namespace
+
+absl::Status CcbetaServer::LoadDatabase() {
+  const ServerOptions& options = options_;
+  store::EstimatorStore::Options store_options;
+  store_options.path = options.db;
+  store_options.synchronous = options.synchronous;
+  CCBETA_ASSIGN_OR_RETURN(store_, store::EstimatorStore::Open(store_options));
+  registry_ = std::make_unique<EstimatorRegistry>(options.limits);
+  if (absl::Status loaded = store_->LoadInto(*registry_); !loaded.ok()) {
     return absl::DataLossError(
         absl::StrCat("cannot load ", options.db, ": ", loaded.message()));
   }
   uint64_t entries = 0;
-  const std::vector<TableInfo> tables = s->registry_->ListTables();
+  const std::vector<TableInfo> tables = registry_->ListTables();
   for (const TableInfo& t : tables) entries += t.entries;
-  s->startup_summary_ = absl::StrCat(tables.size(), " tables, ", entries, " entries");
+  startup_summary_ = absl::StrCat(tables.size(), " tables, ", entries, " entries");
   for (const TableInfo& t : tables) {
     if (t.damage.empty()) continue;
     // A stored name is whatever the file holds (one edited by hand can have
     // escapes): escaped for the operator's terminal.
-    absl::StrAppend(&s->warning_, s->warning_.empty() ? "" : "; ", "table \"",
+    absl::StrAppend(&warning_, warning_.empty() ? "" : "; ", "table \"",
                     absl::CHexEscape(t.config.name), "\" is damaged (", absl::CHexEscape(t.damage),
                     "): it refuses updates until reset or deleted");
   }
+  return absl::OkStatus();
+}
 
+absl::Status CcbetaServer::StartHttp(const service::AccessPolicy& access) {
+  const ServerOptions& options = options_;
   if (!options.metrics_listen.empty()) {
     absl::StatusOr<std::unique_ptr<ServerMetrics>> metrics =
-        ServerMetrics::Start(options.metrics_listen, s->registry_.get(), options.db,
-                             [raw = s.get()]() -> size_t {
+        ServerMetrics::Start(options.metrics_listen, registry_.get(), options.db,
+                             [raw = this]() -> size_t {
                                service::EstimatorsService* service = raw->live_service_.load();
                                return service != nullptr ? service->open_sessions() : 0;
                              },
                              options.web.http.idle_timeout_seconds, options.web.allowed_hosts);
-    if (!metrics.ok()) return fail(metrics.status());
-    s->metrics_ = *std::move(metrics);
+    if (!metrics.ok()) return metrics.status();
+    metrics_ = *std::move(metrics);
   }
-  // The web view before the gRPC port: read-only, so a start that fails
-  // past this point has served nothing that could be lost.
-  s->web_access_ = access;
+  web_access_ = access;
   if (!options.http_listen.empty()) {
-    s->web_api_ = std::make_unique<web::WebApi>(s->registry_.get(), &s->web_access_);
+    web_api_ = std::make_unique<web::WebApi>(registry_.get(), &web_access_);
     absl::StatusOr<std::unique_ptr<web::WebServer>> web =
-        web::WebServer::Start(options.http_listen, s->web_api_.get(), options.web);
-    if (!web.ok()) return fail(web.status());
-    s->web_ = *std::move(web);
+        web::WebServer::Start(options.http_listen, web_api_.get(), options.web);
+    if (!web.ok()) return web.status();
+    web_ = *std::move(web);
   }
 
+  return absl::OkStatus();
+}
+
+void CcbetaServer::MakeService(service::AccessPolicy access) {
+  const ServerOptions& options = options_;
   // The listener runs only after a commit that carried producers, that is
   // after updates, which need the service; it reads `live_service_` all the
   // same, as the metrics scrape does (issue 18: a scrape during Start read
   // `service_` while it was assigned).
-  CcbetaServer* raw = s.get();
+  CcbetaServer* raw = this;
   store::GroupCommitter::Options committer_options;
   committer_options.interval = options.commit_interval;
-  if (ServerMetrics* m = s->metrics_.get()) {
+  if (ServerMetrics* m = metrics_.get()) {
     committer_options.on_commit = [m](const store::GroupCommitter::CommitStats& c) {
       m->OnCommit(c);
     };
   }
   committer_options.on_health = [raw](bool healthy) { raw->SetDiskHealthy(healthy); };
-  s->committer_ = std::make_unique<store::GroupCommitter>(
-      s->registry_.get(), s->store_.get(), committer_options,
+  committer_ = std::make_unique<store::GroupCommitter>(
+      registry_.get(), store_.get(), committer_options,
       [raw](const std::vector<std::pair<std::string, uint64_t>>& producers) {
         if (service::EstimatorsService* service = raw->live_service_.load()) {
           service->OnDurable(producers);
@@ -310,22 +319,26 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   service_options.max_message_bytes = static_cast<size_t>(options.max_message_bytes);
   service_options.max_queued_replies = options.max_batches_in_flight;
   service_options.stalled_stream_timeout = options.stalled_stream_timeout;
-  if (ServerMetrics* m = s->metrics_.get()) {
+  if (ServerMetrics* m = metrics_.get()) {
     service_options.on_batch = [m](absl::Duration apply, int pairs,
                                    service::EstimatorsService::BatchOutcome outcome) {
       m->OnBatch(apply, pairs, outcome);
     };
   }
-  s->service_ = std::make_unique<service::EstimatorsService>(
-      s->registry_.get(), s->committer_.get(), service_options);
-  s->live_service_.store(s->service_.get());
+  service_ = std::make_unique<service::EstimatorsService>(registry_.get(), committer_.get(),
+                                                         service_options);
+  live_service_.store(service_.get());
 
+}
+
+absl::Status CcbetaServer::StartGrpc(std::shared_ptr<grpc::ServerCredentials> credentials) {
+  const ServerOptions& options = options_;
   // Our own grpc.health.v1 service: gRPC's default one takes any number of
   // Watch streams, uncounted. Health Watches take reader slots, and at
   // most 1/16 of --max_streams of them run at once.
   grpc::EnableDefaultHealthCheckService(false);
-  service::EstimatorsService* streams = s->service_.get();
-  s->health_service_ = std::make_unique<service::HealthService>(
+  service::EstimatorsService* streams = service_.get();
+  health_service_ = std::make_unique<service::HealthService>(
       service::HealthService::StreamSlots{
           [streams] { return streams->AcquireStream(/*reader=*/true); },
           [streams] { streams->ReleaseStream(/*reader=*/true); }},
@@ -339,9 +352,9 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   // once on.)
   if (options.tokens.empty()) grpc::channelz::experimental::InitChannelzService();
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.listen, credentials, &s->port_);
-  builder.RegisterService(s->service_.get());
-  builder.RegisterService(s->health_service_.get());
+  builder.AddListeningPort(options.listen, credentials, &port_);
+  builder.RegisterService(service_.get());
+  builder.RegisterService(health_service_.get());
   builder.SetMaxReceiveMessageSize(options.max_message_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);
   builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS,
@@ -354,17 +367,46 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   // would start and share its clients at random: a taken port is an error.
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   builder.AddChannelArgument(GRPC_ARG_MAX_CONCURRENT_STREAMS, options.max_concurrent_streams);
-  s->server_ = builder.BuildAndStart();
-  if (s->server_ == nullptr) {
-    return fail(absl::UnavailableError(
-        absl::StrCat("cannot listen on ", options.listen, " (in use, or not allowed)")));
+  server_ = builder.BuildAndStart();
+  if (server_ == nullptr) {
+    return absl::UnavailableError(
+        absl::StrCat("cannot listen on ", options.listen, " (in use, or not allowed)"));
   }
-  if (options.listen.rfind("unix:", 0) == 0) s->port_ = 0;  // gRPC reports 1 for sockets
+  if (options.listen.rfind("unix:", 0) == 0) port_ = 0;  // gRPC reports 1 for sockets
   {
-    absl::MutexLock lock(&s->health_mu_);
-    s->health_ = s->health_service_.get();
-    s->health_->SetServing(s->disk_healthy_);
+    absl::MutexLock lock(&health_mu_);
+    health_ = health_service_.get();
+    health_->SetServing(disk_healthy_);
   }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOptions& options) {
+  std::unique_ptr<CcbetaServer> s(new CcbetaServer());
+  s->options_ = options;
+  // Every flag is checked before the database is touched.
+  CCBETA_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ServerCredentials> credentials,
+                          ListeningCredentials(options));
+  CCBETA_ASSIGN_OR_RETURN(service::AccessPolicy access, LoadAccess(options, &s->warning_));
+  CCBETA_RETURN_IF_ERROR(CheckListenLists(options, &s->warning_));
+  CCBETA_ASSIGN_OR_RETURN(const bool fresh_db, CheckPaths(options));
+  // A database this start creates is removed again if the start fails
+  // after all (a taken port): nothing was served from it.
+  auto fail = [&s, &options, fresh_db](absl::Status status) {
+    if (s->committer_ != nullptr) s->committer_->Stop().IgnoreError();
+    s->web_.reset();
+    s->metrics_.reset();
+    s->store_.reset();  // closed before its files go
+    if (fresh_db) store::EstimatorStore::RemoveFiles(options.db);
+    return status;
+  };
+  // A database that cannot be opened or loaded is left as it is.
+  CCBETA_RETURN_IF_ERROR(s->LoadDatabase());
+  // The web view before the gRPC port: read-only, so a start that fails
+  // past this point has served nothing that could be lost.
+  if (absl::Status http = s->StartHttp(access); !http.ok()) return fail(http);
+  s->MakeService(std::move(access));
+  if (absl::Status grpc = s->StartGrpc(std::move(credentials)); !grpc.ok()) return fail(grpc);
   return s;
 }
 

@@ -11,6 +11,7 @@
 #ifndef CCBETA_SERVER_CCBETA_SERVER_H_
 #define CCBETA_SERVER_CCBETA_SERVER_H_
 
+#include <grpcpp/security/server_credentials.h>
 #include <grpcpp/server.h>
 
 #include <atomic>
@@ -109,6 +110,16 @@ class CcbetaServer {
 
  private:
   CcbetaServer() = default;
+
+  // The steps of Start, in order, on options_. Opens the store and loads
+  // the registry (the startup summary, warnings for damaged tables).
+  absl::Status LoadDatabase();
+  // The metrics and the web view, if asked for.
+  absl::Status StartHttp(const service::AccessPolicy& access);
+  // The committer and the Estimators service.
+  void MakeService(service::AccessPolicy access);
+  // The health service and the gRPC server, bound; then health SERVING.
+  absl::Status StartGrpc(std::shared_ptr<grpc::ServerCredentials> credentials);
 
   ServerOptions options_;
   std::unique_ptr<store::EstimatorStore> store_;
