@@ -18,6 +18,7 @@
 
 #include <atomic>
 #include <cstdio>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -175,13 +176,8 @@ void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
   }
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
-  ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
-  gpr_set_log_function(LogGrpc);
-
+// ServerOptions from the flags; nullopt (having said why) when they are bad.
+std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
   ccbeta::ServerOptions options;
   options.listen = absl::GetFlag(FLAGS_listen);
   options.db = absl::GetFlag(FLAGS_db);
@@ -217,7 +213,7 @@ int main(int argc, char** argv) {
       ccbeta::store::EstimatorStore::ParseSynchronous(absl::GetFlag(FLAGS_synchronous));
   if (!sync.ok()) {
     std::fprintf(stderr, "ccbetad: --synchronous: %s\n", std::string(sync.status().message()).c_str());
-    return 2;
+    return std::nullopt;
   }
   options.synchronous = *sync;
   if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0 ||
@@ -233,13 +229,88 @@ int main(int argc, char** argv) {
                  "--max_concurrent_streams, --max_batches_in_flight, --stalled_stream_timeout, "
                  "--keepalive_time, --max_tables, --max_entries_per_table and --max_producers "
                  "must be positive, --producer_ttl and --shutdown_grace not negative\n");
-    return 2;
+    return std::nullopt;
   }
 
+  // A reply's fixed parts and the Lookup and Restore bounds, which subtract
+  // them from the limit, need at least this much.
+  if (options.max_message_bytes < 4096) {
+    std::fprintf(stderr, "ccbetad: --max_message_bytes must be at least 4096\n");
+    return std::nullopt;
+  }
   if (absl::GetFlag(FLAGS_trim_memory_every) < absl::ZeroDuration()) {
     std::fprintf(stderr, "ccbetad: --trim_memory_every must not be negative\n");
-    return 2;
+    return std::nullopt;
   }
+  return options;
+}
+
+// What the operator reads at start, on stderr and in systemctl status.
+void Announce(const ccbeta::CcbetaServer& server, const ccbeta::ServerOptions& options) {
+  const std::string where = server.port() != 0 && options.listen.rfind("unix:", 0) != 0
+                              ? absl::StrCat(options.listen, " (port ", server.port(), ")")
+                              : options.listen;
+  std::fprintf(stderr, "ccbetad: serving on %s%s, database %s: %s\n", where.c_str(),
+               options.tls_cert.empty()        ? ""
+               : options.tls_client_ca.empty() ? " (TLS)"
+                                               : " (mutual TLS)",
+               options.db.c_str(), server.startup_summary().c_str());
+  if (!server.warning().empty()) {
+    std::fprintf(stderr, "ccbetad: warning: %s\n", server.warning().c_str());
+  }
+  if (!options.metrics_listen.empty()) {
+    std::fprintf(stderr, "ccbetad: metrics on %s (port %d)\n",
+                 server.metrics_url().c_str(), server.metrics_port());
+  }
+  if (!options.http_listen.empty()) {
+    std::fprintf(stderr, "ccbetad: web view on %s (port %d)\n", server.http_url().c_str(),
+                 server.http_port());
+  }
+  std::fflush(stderr);
+  ccbeta::systemd::NotifyReady(absl::StrCat("serving on ", where, ", ",
+                                            server.startup_summary()));
+}
+
+// Serves until SIGTERM or SIGINT, with the memory trimmer and the
+// watchdog's self-check beside it; then the orderly stop. The exit code.
+int ServeUntilSignalled(ccbeta::CcbetaServer& server) {
+  absl::Notification stop_watching;
+  std::thread trimmer;
+  if (const absl::Duration every = absl::GetFlag(FLAGS_trim_memory_every);
+      every > absl::ZeroDuration()) {
+    trimmer = std::thread(TrimMemory, every, &stop_watching);
+  }
+  std::thread watchdog;
+  if (const absl::Duration interval = ccbeta::systemd::WatchdogInterval();
+      interval > absl::ZeroDuration()) {
+    watchdog = std::thread(WatchSelf, server.InProcessChannel(), interval, &stop_watching);
+  }
+
+  char byte;
+  while (read(g_wake_pipe[0], &byte, 1) < 0 && errno == EINTR) {
+  }
+  ccbeta::systemd::NotifyStopping();
+  stop_watching.Notify();
+  if (watchdog.joinable()) watchdog.join();
+  if (trimmer.joinable()) trimmer.join();
+  std::fprintf(stderr, "ccbetad: shutting down\n");
+  const absl::Status final_commit = server.Shutdown();
+  if (!final_commit.ok()) {
+    std::fprintf(stderr, "ccbetad: final commit failed: %s\n", final_commit.ToString().c_str());
+    return 3;
+  }
+  std::fprintf(stderr, "ccbetad: stopped cleanly\n");
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
+  ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
+  gpr_set_log_function(LogGrpc);
+  const std::optional<ccbeta::ServerOptions> options = OptionsFromFlags();
+  if (!options.has_value()) return 2;
 
   if (pipe(g_wake_pipe) != 0) {
     std::perror("ccbetad: pipe");
@@ -252,60 +323,14 @@ int main(int argc, char** argv) {
   sigaction(SIGINT, &action, nullptr);
   signal(SIGPIPE, SIG_IGN);
 
-  absl::StatusOr<std::unique_ptr<ccbeta::CcbetaServer>> server = ccbeta::CcbetaServer::Start(options);
+  absl::StatusOr<std::unique_ptr<ccbeta::CcbetaServer>> server =
+      ccbeta::CcbetaServer::Start(*options);
   if (!server.ok()) {
     std::fprintf(stderr, "ccbetad: %s\n", std::string(server.status().message()).c_str());
     const bool unexpected =
         absl::IsInternal(server.status()) || absl::IsUnknown(server.status());
     return unexpected ? 1 : 2;
   }
-  const std::string where = (*server)->port() != 0 && options.listen.rfind("unix:", 0) != 0
-                              ? absl::StrCat(options.listen, " (port ", (*server)->port(), ")")
-                              : options.listen;
-  std::fprintf(stderr, "ccbetad: serving on %s%s, database %s: %s\n", where.c_str(),
-               options.tls_cert.empty()        ? ""
-               : options.tls_client_ca.empty() ? " (TLS)"
-                                               : " (mutual TLS)",
-               options.db.c_str(), (*server)->startup_summary().c_str());
-  if (!(*server)->warning().empty()) {
-    std::fprintf(stderr, "ccbetad: warning: %s\n", (*server)->warning().c_str());
-  }
-  if (!options.metrics_listen.empty()) {
-    std::fprintf(stderr, "ccbetad: metrics on %s (port %d)\n",
-                 (*server)->metrics_url().c_str(), (*server)->metrics_port());
-  }
-  if (!options.http_listen.empty()) {
-    std::fprintf(stderr, "ccbetad: web view on %s (port %d)\n", (*server)->http_url().c_str(),
-                 (*server)->http_port());
-  }
-  std::fflush(stderr);
-  ccbeta::systemd::NotifyReady(absl::StrCat("serving on ", where, ", ",
-                                            (*server)->startup_summary()));
-  absl::Notification stop_watching;
-  std::thread trimmer;
-  if (const absl::Duration every = absl::GetFlag(FLAGS_trim_memory_every);
-      every > absl::ZeroDuration()) {
-    trimmer = std::thread(TrimMemory, every, &stop_watching);
-  }
-  std::thread watchdog;
-  if (const absl::Duration interval = ccbeta::systemd::WatchdogInterval();
-      interval > absl::ZeroDuration()) {
-    watchdog = std::thread(WatchSelf, (*server)->InProcessChannel(), interval, &stop_watching);
-  }
-
-  char byte;
-  while (read(g_wake_pipe[0], &byte, 1) < 0 && errno == EINTR) {
-  }
-  ccbeta::systemd::NotifyStopping();
-  stop_watching.Notify();
-  if (watchdog.joinable()) watchdog.join();
-  if (trimmer.joinable()) trimmer.join();
-  std::fprintf(stderr, "ccbetad: shutting down\n");
-  const absl::Status final_commit = (*server)->Shutdown();
-  if (!final_commit.ok()) {
-    std::fprintf(stderr, "ccbetad: final commit failed: %s\n", final_commit.ToString().c_str());
-    return 3;
-  }
-  std::fprintf(stderr, "ccbetad: stopped cleanly\n");
-  return 0;
+  Announce(**server, *options);
+  return ServeUntilSignalled(**server);
 }

@@ -170,6 +170,7 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
       {"--lisen=127.0.0.1:0"},
       {"--max_streams=many"},
       {"--max_streams=0"},
+      {"--max_message_bytes=4095"},  // Lookup and Restore bounds need room (issue 17)
       {"--max_tables=0"},
       {"--max_entries_per_table=0"},
       {"--max_producers=0"},
