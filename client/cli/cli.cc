@@ -294,6 +294,29 @@ class Program {
   std::unique_ptr<Client> client_;
   std::unique_ptr<TableSource> source_;  // the server, or a file for inspect
 
+  // The steps of Run: the options and commands (each command's callback
+  // sets args_.action), a parse error's message, the client.
+  void AddGlobalOptions(CLI::App& app);
+  void AddReadCommands(CLI::App* parent);
+  void AddWriteCommands(CLI::App& app);
+  void AddFollowAndServerCommands(CLI::App& app);
+  int ParseError(const CLI::ParseError& e, const std::set<std::string>& commands, int argc,
+                 const char* const* argv);
+  int Connect();
+
+  Globals globals_;
+  std::string db_;  // inspect's file
+  bool inspecting_ = false;
+  // What the command line set, for the command's action.
+  struct Args {
+    std::string table, format = "table", by = "estimate", out_path, producer, key;
+    std::string duration = "0s";
+    std::vector<std::string> keys, values;
+    bool yes = false, ascending = false;
+    int n = 10, interval_ms = 500;
+    std::function<int()> action;
+  } args_;
+
   // create's options
   std::string shape_, rule_ = "ccbeta", normalise_ = "sign", weight_ = "cc", description_;
   std::optional<double> k_, min_beta_, max_beta_;
@@ -301,85 +324,76 @@ class Program {
   double beta_ = 0.1, initial_ = 0.0;
 };
 
-int Program::Run(int argc, const char* const* argv) {
-  CLI::App app{"ccbeta: query and manage the estimator tables of a ccbetad server"};
-  app.name("ccbeta");
-  app.require_subcommand(1);
-  Globals globals;
-  if (const char* env = std::getenv("CCBETA_SERVER")) globals.server = env;
-  app.add_option("--server", globals.server, "the server: host:port or unix:PATH (env CCBETA_SERVER)")
+void Program::AddGlobalOptions(CLI::App& app) {
+  if (const char* env = std::getenv("CCBETA_SERVER")) globals_.server = env;
+  app.add_option("--server", globals_.server,
+                 "the server: host:port or unix:PATH (env CCBETA_SERVER)")
       ->capture_default_str();
-  app.add_option("--timeout", globals.timeout, "deadline for every call, e.g. 5s, 500ms")
+  app.add_option("--timeout", globals_.timeout, "deadline for every call, e.g. 5s, 500ms")
       ->capture_default_str();
   // Files, never secrets on the command line (other users can read it in ps).
-  app.add_option("--tls_ca", globals.security.tls_ca,
+  app.add_option("--tls_ca", globals_.security.tls_ca,
                  "PEM file of the CA that signed the server's certificate: connect with TLS");
-  app.add_option("--tls_cert", globals.security.tls_cert,
+  app.add_option("--tls_cert", globals_.security.tls_cert,
                  "PEM file of this client's certificate, for mutual TLS");
-  app.add_option("--tls_key", globals.security.tls_key, "PEM file of this client's private key");
-  app.add_option("--tls_server_name", globals.tls_server_name,
+  app.add_option("--tls_key", globals_.security.tls_key, "PEM file of this client's private key");
+  app.add_option("--tls_server_name", globals_.tls_server_name,
                  "the name the server's certificate must carry, if not the --server host");
-  if (const char* env = std::getenv("CCBETA_TOKEN_FILE")) globals.security.token_file = env;
-  app.add_option("--token_file", globals.security.token_file,
+  if (const char* env = std::getenv("CCBETA_TOKEN_FILE")) globals_.security.token_file = env;
+  app.add_option("--token_file", globals_.security.token_file,
                  "file holding the bearer token to send (env CCBETA_TOKEN_FILE)");
+}
 
-  std::string table, format = "table", by = "estimate", out_path, producer, key, duration = "0s";
-  std::vector<std::string> keys, values;
-  bool yes = false, ascending = false;
-  int n = 10, interval_ms = 500;
+// The read-only commands, on the server and, under `inspect`, on a file.
+void Program::AddReadCommands(CLI::App* parent) {
   const std::vector<std::string> formats = {"table", "csv", "json"};
-  std::function<int()> action;
+  auto* tables = parent->add_subcommand("tables", "List the tables: shape, rule, entries, updates");
+  tables->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  tables->callback([&] { args_.action = [&] { return Tables(args_.format); }; });
 
-  // The read-only commands, on the server and, under `inspect`, on a file.
-  auto add_read_commands = [&](CLI::App* parent) {
-    auto* tables = parent->add_subcommand("tables", "List the tables: shape, rule, entries, updates");
-    tables->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-    tables->callback([&] { action = [&] { return Tables(format); }; });
+  auto* describe = parent->add_subcommand("describe", "A table's configuration and statistics");
+  describe->add_option("table", args_.table, "table name")->required();
+  describe->add_option("--format", args_.format, "table or json")
+      ->check(CLI::IsMember({"table", "json"}));
+  describe->callback([&] { args_.action = [&] { return Describe(args_.table, args_.format); }; });
 
-    auto* describe = parent->add_subcommand("describe", "A table's configuration and statistics");
-    describe->add_option("table", table, "table name")->required();
-    describe->add_option("--format", format, "table or json")->check(CLI::IsMember({"table", "json"}));
-    describe->callback([&] { action = [&] { return Describe(table, format); }; });
+  auto* get =
+      parent->add_subcommand("get", "Entries by key: a flat index (517) or a multi-index (129,1)");
+  get->add_option("table", args_.table, "table name")->required();
+  get->add_option("keys", args_.keys, "keys")->required();
+  get->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  get->callback([&] { args_.action = [&] { return Get(args_.table, args_.keys, args_.format); }; });
 
-    auto* get = parent->add_subcommand("get", "Entries by key: a flat index (517) or a multi-index (129,1)");
-    get->add_option("table", table, "table name")->required();
-    get->add_option("keys", keys, "keys")->required();
-    get->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-    get->callback([&] { action = [&] { return Get(table, keys, format); }; });
+  auto* top = parent->add_subcommand("top", "The entries with the largest (or smallest) values");
+  top->add_option("table", args_.table, "table name")->required();
+  top->add_option("--by", args_.by, "estimate, beta, count or variance")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"estimate", "beta", "count", "variance"}));
+  top->add_option("-n", args_.n, "how many")->capture_default_str()->check(CLI::PositiveNumber);
+  top->add_flag("--asc", args_.ascending, "smallest first");
+  top->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  top->callback([&] {
+    args_.action = [&] {
+      return Top(args_.table, args_.by, args_.n, args_.ascending, args_.format);
+    };
+  });
 
-    auto* top = parent->add_subcommand("top", "The entries with the largest (or smallest) values");
-    top->add_option("table", table, "table name")->required();
-    top->add_option("--by", by, "estimate, beta, count or variance")
-        ->capture_default_str()
-        ->check(CLI::IsMember({"estimate", "beta", "count", "variance"}));
-    top->add_option("-n", n, "how many")->capture_default_str()->check(CLI::PositiveNumber);
-    top->add_flag("--asc", ascending, "smallest first");
-    top->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-    top->callback([&] { action = [&] { return Top(table, by, n, ascending, format); }; });
+  auto* dump = parent->add_subcommand("dump", "Every entry of a table, in key order (streamed)");
+  dump->add_option("table", args_.table, "table name")->required();
+  dump->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  dump->add_option("--out", args_.out_path, "write to this file instead of standard output");
+  dump->callback(
+      [&] { args_.action = [&] { return Dump(args_.table, args_.format, args_.out_path); }; });
+}
 
-    auto* dump = parent->add_subcommand("dump", "Every entry of a table, in key order (streamed)");
-    dump->add_option("table", table, "table name")->required();
-    dump->add_option("--format", format, "table, csv or json")->check(CLI::IsMember(formats));
-    dump->add_option("--out", out_path, "write to this file instead of standard output");
-    dump->callback([&] { action = [&] { return Dump(table, format, out_path); }; });
-  };
-  add_read_commands(&app);
-  std::string db;
-  bool inspecting = false;
-  auto* inspect = app.add_subcommand(
-      "inspect", "Read a database file directly (the daemon need not run); never modifies it");
-  inspect->add_option("--db", db, "the ccbeta database file")->required();
-  inspect->require_subcommand(1);
-  inspect->callback([&] { inspecting = true; });
-  add_read_commands(inspect);
-
+void Program::AddWriteCommands(CLI::App& app) {
   auto* create = app.add_subcommand("create", "Create a table");
-  create->add_option("table", table, "table name")->required();
+  create->add_option("table", args_.table, "table name")->required();
   create->add_option("--shape", shape_, "dimensions, e.g. 1024x4")->required();
   create
-      ->add_option("--rule", rule_,
-                   "the step-size rule: " + absl::StrJoin(WireRuleKinds(), ", ") +
-                       " (docs/RULES.md)")
+      ->add_option(
+          "--rule", rule_,
+          "the step-size rule: " + absl::StrJoin(WireRuleKinds(), ", ") + " (docs/RULES.md)")
       ->capture_default_str()
       ->check(CLI::IsMember(WireRuleKinds()));
   create->add_option("--param", params_,
@@ -398,49 +412,124 @@ int Program::Run(int argc, const char* const* argv) {
   create->add_option("--initial", initial_, "every entry's estimate before its first update")
       ->capture_default_str();
   create->add_option("--description", description_, "free text");
-  create->callback([&] { action = [&] { return Create(table); }; });
+  create->callback([&] { args_.action = [&] { return Create(args_.table); }; });
 
   auto* del = app.add_subcommand("delete", "Delete a table and all its entries");
-  del->add_option("table", table, "table name")->required();
-  del->add_flag("--yes,-y", yes, "do not ask for confirmation");
-  del->callback([&] { action = [&] { return Delete(table, yes); }; });
+  del->add_option("table", args_.table, "table name")->required();
+  del->add_flag("--yes,-y", args_.yes, "do not ask for confirmation");
+  del->callback([&] { args_.action = [&] { return Delete(args_.table, args_.yes); }; });
 
   auto* reset = app.add_subcommand("reset", "Put every entry of a table back to its initial state");
-  reset->add_option("table", table, "table name")->required();
-  reset->add_flag("--yes,-y", yes, "do not ask for confirmation");
-  reset->callback([&] { action = [&] { return Reset(table, yes); }; });
+  reset->add_option("table", args_.table, "table name")->required();
+  reset->add_flag("--yes,-y", args_.yes, "do not ask for confirmation");
+  reset->callback([&] { args_.action = [&] { return Reset(args_.table, args_.yes); }; });
 
   auto* observe = app.add_subcommand("observe", "Send returns for one entry by hand");
-  observe->add_option("table", table, "table name")->required();
-  observe->add_option("key", key, "the entry")->required();
-  observe->add_option("values", values, "returns, applied in order")->required();
-  observe->add_option("--producer", producer, "producer id (default ccbeta-cli/USER@HOST)");
-  observe->callback([&] { action = [&] { return Observe(table, key, values, producer); }; });
+  observe->add_option("table", args_.table, "table name")->required();
+  observe->add_option("key", args_.key, "the entry")->required();
+  observe->add_option("values", args_.values, "returns, applied in order")->required();
+  observe->add_option("--producer", args_.producer, "producer id (default ccbeta-cli/USER@HOST)");
+  observe->callback([&] {
+    args_.action = [&] { return Observe(args_.table, args_.key, args_.values, args_.producer); };
+  });
 
   auto* load = app.add_subcommand("load", "Restore entries from a CSV written by dump");
-  load->add_option("table", table, "table name")->required();
-  load->add_option("file", out_path, "the CSV file")->required();
-  load->callback([&] { action = [&] { return Load(table, out_path); }; });
+  load->add_option("table", args_.table, "table name")->required();
+  load->add_option("file", args_.out_path, "the CSV file")->required();
+  load->callback([&] { args_.action = [&] { return Load(args_.table, args_.out_path); }; });
+}
 
-  auto* watch = app.add_subcommand("watch", "Follow changing entries (a line per change when piped)");
-  watch->add_option("table", table, "table name")->required();
-  watch->add_option("keys", keys, "keys to watch (default: all)");
-  watch->add_option("--interval-ms", interval_ms, "at most one update per interval")
+void Program::AddFollowAndServerCommands(CLI::App& app) {
+  auto* watch =
+      app.add_subcommand("watch", "Follow changing entries (a line per change when piped)");
+  watch->add_option("table", args_.table, "table name")->required();
+  watch->add_option("keys", args_.keys, "keys to watch (default: all)");
+  watch->add_option("--interval-ms", args_.interval_ms, "at most one update per interval")
       ->capture_default_str();
-  watch->add_option("--for", duration, "stop after this long, e.g. 10s (0: until interrupted)")
+  watch
+      ->add_option("--for", args_.duration, "stop after this long, e.g. 10s (0: until interrupted)")
       ->capture_default_str();
-  watch->callback([&] { action = [&] { return Watch(table, keys, interval_ms, duration); }; });
+  watch->callback([&] {
+    args_.action = [&] {
+      return Watch(args_.table, args_.keys, args_.interval_ms, args_.duration);
+    };
+  });
 
   auto* health = app.add_subcommand("health", "Whether the server is serving");
-  health->callback([&] { action = [&] { return Health(); }; });
+  health->callback([&] { args_.action = [&] { return Health(); }; });
 
   auto* sync = app.add_subcommand("sync", "Wait until everything the server received is durable");
-  sync->add_option("--producer", producer, "report this producer's durable seq");
-  sync->callback([&] { action = [&] { return Sync(producer); }; });
+  sync->add_option("--producer", args_.producer, "report this producer's durable seq");
+  sync->callback([&] { args_.action = [&] { return Sync(args_.producer); }; });
 
-  auto* backup = app.add_subcommand("backup", "A consistent copy of the database, in the server's --backup_dir");
-  backup->add_option("path", out_path, "file name relative to the backup folder")->required();
-  backup->callback([&] { action = [&] { return Backup(out_path); }; });
+  auto* backup = app.add_subcommand(
+      "backup", "A consistent copy of the database, in the server's --backup_dir");
+  backup->add_option("path", args_.out_path, "file name relative to the backup folder")->required();
+  backup->callback([&] { args_.action = [&] { return Backup(args_.out_path); }; });
+}
+
+// CLI11 reports an unknown command as a missing one: name it instead.
+int Program::ParseError(const CLI::ParseError& e, const std::set<std::string>& commands, int argc,
+                        const char* const* argv) {
+  std::string unknown;
+  for (int i = 1; i < argc && unknown.empty(); ++i) {
+    const std::string arg = argv[i];
+    if (arg == "--server" || arg == "--timeout" || arg == "--tls_ca" || arg == "--tls_cert" ||
+        arg == "--tls_key" || arg == "--tls_server_name" || arg == "--token_file") {
+      ++i;  // skip the option's value
+    } else if (!arg.empty() && arg[0] != '-' && commands.count(arg) == 0) {
+      unknown = arg;
+    } else if (!arg.empty() && arg[0] != '-') {
+      break;  // a known command: its own error is the right one
+    }
+  }
+  if (!unknown.empty() && dynamic_cast<const CLI::RequiredError*>(&e) != nullptr) {
+    err_ << "ccbeta: unknown command \"" << unknown << "\"\n";
+  } else {
+    err_ << "ccbeta: " << e.what() << "\n";
+  }
+  err_ << "Run 'ccbeta --help' (or 'ccbeta COMMAND --help') for usage.\n";
+  return kExitUsage;
+}
+
+// The client of --server (or, for inspect, the file) that commands use.
+int Program::Connect() {
+  absl::Duration timeout;
+  if (!absl::ParseDuration(globals_.timeout, &timeout) || timeout <= absl::ZeroDuration()) {
+    return Usage(absl::StrCat("--timeout \"", globals_.timeout, "\" is not a duration like 5s"));
+  }
+  Client::Options options;
+  options.timeout = timeout;
+  if (absl::Status s = Client::LoadSecurityFiles(globals_.security, &options); !s.ok()) {
+    return Usage(s.message());
+  }
+  options.tls_server_name = globals_.tls_server_name;
+  client_ = Client::Connect(globals_.server, options);
+  if (inspecting_) {
+    absl::StatusOr<std::unique_ptr<TableSource>> file = FileSource(db_);
+    if (!file.ok()) return Fail(absl::StrCat("inspect ", db_), file.status());
+    source_ = std::move(*file);
+  } else {
+    source_ = ServerSource(client_.get());
+  }
+  return kExitOk;
+}
+
+int Program::Run(int argc, const char* const* argv) {
+  CLI::App app{"ccbeta: query and manage the estimator tables of a ccbetad server"};
+  app.name("ccbeta");
+  app.require_subcommand(1);
+  AddGlobalOptions(app);
+  AddReadCommands(&app);
+  auto* inspect = app.add_subcommand(
+      "inspect", "Read a database file directly (the daemon need not run); never modifies it");
+  inspect->add_option("--db", db_, "the ccbeta database file")->required();
+  inspect->require_subcommand(1);
+  inspect->callback([&] { inspecting_ = true; });
+  AddReadCommands(inspect);
+
+  AddWriteCommands(app);
+  AddFollowAndServerCommands(app);
 
   std::set<std::string> commands;
   for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; })) {
@@ -455,46 +544,10 @@ int Program::Run(int argc, const char* const* argv) {
     out_ << app.help("", CLI::AppFormatMode::All);
     return kExitOk;
   } catch (const CLI::ParseError& e) {
-    // CLI11 reports an unknown command as a missing one: name it instead.
-    std::string unknown;
-    for (int i = 1; i < argc && unknown.empty(); ++i) {
-      const std::string arg = argv[i];
-      if (arg == "--server" || arg == "--timeout" || arg == "--tls_ca" || arg == "--tls_cert" ||
-          arg == "--tls_key" || arg == "--tls_server_name" || arg == "--token_file") {
-        ++i;  // skip the option's value
-      } else if (!arg.empty() && arg[0] != '-' && commands.count(arg) == 0) {
-        unknown = arg;
-      } else if (!arg.empty() && arg[0] != '-') {
-        break;  // a known command: its own error is the right one
-      }
-    }
-    if (!unknown.empty() && dynamic_cast<const CLI::RequiredError*>(&e) != nullptr) {
-      err_ << "ccbeta: unknown command \"" << unknown << "\"\n";
-    } else {
-      err_ << "ccbeta: " << e.what() << "\n";
-    }
-    err_ << "Run 'ccbeta --help' (or 'ccbeta COMMAND --help') for usage.\n";
-    return kExitUsage;
+    return ParseError(e, commands, argc, argv);
   }
-  absl::Duration timeout;
-  if (!absl::ParseDuration(globals.timeout, &timeout) || timeout <= absl::ZeroDuration()) {
-    return Usage(absl::StrCat("--timeout \"", globals.timeout, "\" is not a duration like 5s"));
-  }
-  Client::Options options;
-  options.timeout = timeout;
-  if (absl::Status s = Client::LoadSecurityFiles(globals.security, &options); !s.ok()) {
-    return Usage(s.message());
-  }
-  options.tls_server_name = globals.tls_server_name;
-  client_ = Client::Connect(globals.server, options);
-  if (inspecting) {
-    absl::StatusOr<std::unique_ptr<TableSource>> file = FileSource(db);
-    if (!file.ok()) return Fail(absl::StrCat("inspect ", db), file.status());
-    source_ = std::move(*file);
-  } else {
-    source_ = ServerSource(client_.get());
-  }
-  return action();
+  if (const int connected = Connect(); connected != kExitOk) return connected;
+  return args_.action();
 }
 
 int Program::Tables(const std::string& format) {

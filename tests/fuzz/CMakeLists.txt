@@ -16,7 +16,7 @@ function(ccbeta_fuzzer name)
 endfunction()
 
 ccbeta_fuzzer(request_fuzzer ccbeta_raw_call ccbeta_proto_convert ccbeta_core)
-ccbeta_fuzzer(servo_protocol_fuzzer ccbeta_bridge)
+ccbeta_fuzzer(servo_protocol_fuzzer ccbeta_robot)
 ccbeta_fuzzer(text_parsers_fuzzer ccbeta_cli ccbeta_access)
 ccbeta_fuzzer(rule_fuzzer ccbeta_store ccbeta_core)
 add_executable(request_seeds request_seeds.cc)

@@ -23,7 +23,7 @@ void Check(bool ok, const char* what) {
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
-  using namespace ccbeta::bridge;
+  using namespace ccbeta::robot;
   Decoder decoder;
   size_t at = 0;
   size_t chunk = size > 0 ? (data[0] % 17) + 1 : 1;  // the line's read size
