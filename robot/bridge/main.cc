@@ -13,6 +13,9 @@
 
 #include <atomic>
 #include <cstdio>
+#include <functional>
+#include <memory>
+#include <optional>
 #include <string>
 
 #include "absl/flags/flag.h"
@@ -21,6 +24,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/time/time.h"
+#include "base/backoff.h"
 #include "base/service_flags.h"
 #include "base/systemd_notify.h"
 #include "client/client.h"
@@ -70,6 +74,8 @@ ABSL_FLAG(absl::Duration, shutdown_grace, absl::Seconds(5),
 
 namespace {
 
+using namespace ccbeta;  // NOLINT: a program's main file
+
 std::atomic<bool> g_stop{false};
 
 void OnSignal(int) { g_stop.store(true); }
@@ -79,33 +85,31 @@ int Usage(const std::string& message) {
   return 2;
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  absl::SetProgramUsageMessage(
-      "the robot bridge: ccbeta-bridge --server=ADDR --serial=DEV --mouse=DEV --table=NAME");
-  ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
-  using namespace ccbeta;  // NOLINT: a program's main file
-
+// The bridge's options from the flags, and the rule to learn with;
+// InvalidArgument naming the bad flag.
+absl::StatusOr<bridge::BridgeOptions> OptionsFromFlags(
+    std::optional<learners::RuleChoice>* chosen) {
   absl::StatusOr<learners::Algorithm> algorithm =
       learners::ParseAlgorithm(absl::GetFlag(FLAGS_learner));
-  if (!algorithm.ok()) return Usage(std::string(algorithm.status().message()));
+  if (!algorithm.ok()) return algorithm.status();
   absl::StatusOr<learners::RuleChoice> rule = learners::ParseRule(absl::GetFlag(FLAGS_rule));
-  if (!rule.ok()) return Usage(std::string(rule.status().message()));
+  if (!rule.ok()) return rule.status();
   const double gamma = absl::GetFlag(FLAGS_gamma), epsilon = absl::GetFlag(FLAGS_epsilon);
   if (!(gamma >= 0 && gamma <= 1) || !(epsilon >= 0 && epsilon <= 1)) {
-    return Usage("--gamma and --epsilon must be in [0, 1]");
+    return absl::InvalidArgumentError("--gamma and --epsilon must be in [0, 1]");
   }
   if (absl::GetFlag(FLAGS_max_trace) < 1 || absl::GetFlag(FLAGS_board_attempts) < 1 ||
       absl::GetFlag(FLAGS_watchdog_misses) < 1 || absl::GetFlag(FLAGS_steps) < 0 ||
       !(absl::GetFlag(FLAGS_mouse_counts_per_cm) > 0)) {
-    return Usage("--max_trace, --board_attempts, --watchdog_misses and --mouse_counts_per_cm "
-                 "must be positive, --steps not negative");
+    return absl::InvalidArgumentError(
+        "--max_trace, --board_attempts, --watchdog_misses and --mouse_counts_per_cm must be "
+        "positive, --steps not negative");
   }
   if (absl::GetFlag(FLAGS_period) <= absl::ZeroDuration() ||
       absl::GetFlag(FLAGS_server_timeout) <= absl::ZeroDuration() ||
       absl::GetFlag(FLAGS_board_timeout) <= absl::ZeroDuration()) {
-    return Usage("--period, --server_timeout and --board_timeout must be positive");
+    return absl::InvalidArgumentError(
+        "--period, --server_timeout and --board_timeout must be positive");
   }
 
   bridge::BridgeOptions options;
@@ -123,6 +127,82 @@ int main(int argc, char** argv) {
   options.steps = absl::GetFlag(FLAGS_steps);
   options.report_every = absl::GetFlag(FLAGS_report_every);
   options.shutdown_grace = absl::GetFlag(FLAGS_shutdown_grace);
+  chosen->emplace(*std::move(rule));
+  return options;
+}
+
+// The learner's table, waited for until ccbetad answers (or a signal
+// comes: then nullptr); any other refusal is returned.
+absl::StatusOr<std::unique_ptr<learners::RemoteQStore>> OpenTable(
+    Client* client, const std::string& table, const learners::RuleChoice& rule,
+    const std::string& producer) {
+  // The table first: until ccbetad answers there is nothing to learn into.
+  learners::RemoteQStore::Options q_options;
+  q_options.fresh = absl::GetFlag(FLAGS_fresh);
+  q_options.timeout = absl::GetFlag(FLAGS_server_timeout);
+  Backoff backoff(absl::Milliseconds(100), absl::Seconds(5));
+  while (!g_stop.load()) {
+    absl::StatusOr<std::unique_ptr<learners::RemoteQStore>> q = learners::RemoteQStore::Create(
+        client, table, hexapod::kStates, hexapod::kActions, rule.wire, producer, q_options);
+    if (q.ok() || !absl::IsUnavailable(q.status())) return q;
+    std::fprintf(stderr, "ccbeta-bridge: waiting for ccbetad at %s: %s\n",
+                 absl::GetFlag(FLAGS_server).c_str(), std::string(q.status().message()).c_str());
+    absl::SleepFor(backoff.Next());
+  }
+  return nullptr;
+}
+
+// Every period: the metrics, systemctl status (what the robot waits for,
+// a device it cannot open or ccbetad away, not only in the log), and the
+// watchdog, a third of its interval apart. `running` is read once set.
+std::function<void(const bridge::BridgeStats&, absl::Duration)> OnPeriod(
+    bridge::BridgeMetrics* metrics, bridge::Bridge* const* running) {
+  const absl::Duration watchdog = systemd::WatchdogInterval();
+  return [metrics, running, watchdog, last = absl::InfinitePast(),
+          status = std::string()](const bridge::BridgeStats& stats, absl::Duration work) mutable {
+    if (metrics != nullptr) metrics->Update(stats, work);
+    if (*running != nullptr) {
+      if (std::string now = (*running)->StatusLine(); now != status) {
+        status = std::move(now);
+        systemd::NotifyStatus(status);
+      }
+    }
+    if (watchdog <= absl::ZeroDuration() || absl::Now() - last < watchdog / 3) return;
+    last = absl::Now();
+    systemd::NotifyWatchdog();
+  };
+}
+
+// The run's summary on stdout.
+void PrintSummary(const bridge::BridgeStats& s, const std::string& table,
+                  const learners::RemoteQStore& q) {
+  const double walked = absl::ToDoubleSeconds(s.walking_time);
+  std::printf(
+      "ccbeta-bridge: %lld periods, %lld walking, %.2f cm/s forward (mouse); %llu returns in "
+      "%llu batches to %s (last seq %llu, durable %llu); %lld deadline misses; faults: %lld "
+      "ccbetad, %lld board, %lld port, %lld mouse; board retries %llu, bad frames %llu\n",
+      static_cast<long long>(s.periods), static_cast<long long>(s.walking),
+      walked > 0 ? s.forward_cm / walked : 0.0, static_cast<unsigned long long>(s.pairs),
+      static_cast<unsigned long long>(s.batches), table.c_str(),
+      static_cast<unsigned long long>(q.stream().last_seq()),
+      static_cast<unsigned long long>(q.stream().durable_seq()),
+      static_cast<long long>(s.deadline_misses), static_cast<long long>(s.server_faults),
+      static_cast<long long>(s.board_faults), static_cast<long long>(s.port_faults),
+      static_cast<long long>(s.mouse_faults), static_cast<unsigned long long>(s.board_retries),
+      static_cast<unsigned long long>(s.board_bad_frames));
+  std::fflush(stdout);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  absl::SetProgramUsageMessage(
+      "the robot bridge: ccbeta-bridge --server=ADDR --serial=DEV --mouse=DEV --table=NAME");
+  ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
+  using namespace ccbeta;  // NOLINT: a program's main file
+  std::optional<learners::RuleChoice> rule;
+  absl::StatusOr<bridge::BridgeOptions> options = OptionsFromFlags(&rule);
+  if (!options.ok()) return Usage(std::string(options.status().message()));
 
   struct sigaction sa = {};
   sa.sa_handler = OnSignal;
@@ -143,20 +223,9 @@ int main(int argc, char** argv) {
   }
   auto client = Client::Connect(absl::GetFlag(FLAGS_server), client_options);
   // The table first: until ccbetad answers there is nothing to learn into.
-  learners::RemoteQStore::Options q_options;
-  q_options.fresh = absl::GetFlag(FLAGS_fresh);
-  q_options.timeout = absl::GetFlag(FLAGS_server_timeout);
-  absl::StatusOr<std::unique_ptr<learners::RemoteQStore>> q;
-  for (absl::Duration wait = absl::Milliseconds(100); !g_stop.load();
-       wait = std::min(wait * 2, absl::Seconds(5))) {
-    q = learners::RemoteQStore::Create(client.get(), table, hexapod::kStates, hexapod::kActions,
-                                       rule->wire, producer, q_options);
-    if (q.ok() || !absl::IsUnavailable(q.status())) break;
-    std::fprintf(stderr, "ccbeta-bridge: waiting for ccbetad at %s: %s\n",
-                 absl::GetFlag(FLAGS_server).c_str(), std::string(q.status().message()).c_str());
-    absl::SleepFor(wait);
-  }
-  if (g_stop.load()) return 0;
+  absl::StatusOr<std::unique_ptr<learners::RemoteQStore>> q =
+      OpenTable(client.get(), table, *rule, producer);
+  if (g_stop.load()) return 0;  // stopped while waiting
   if (!q.ok()) {
     std::fprintf(stderr, "ccbeta-bridge: table %s: %s\n", table.c_str(),
                  q.status().ToString().c_str());
@@ -169,12 +238,12 @@ int main(int argc, char** argv) {
                table.c_str(), absl::GetFlag(FLAGS_server).c_str(), producer.c_str(),
                absl::GetFlag(FLAGS_serial).c_str(), absl::GetFlag(FLAGS_baud),
                absl::GetFlag(FLAGS_mouse).c_str(),
-               absl::FormatDuration(options.period).c_str());
+               absl::FormatDuration(options->period).c_str());
 
   std::unique_ptr<bridge::BridgeMetrics> metrics;
   if (const std::string listen = absl::GetFlag(FLAGS_metrics_listen); !listen.empty()) {
     absl::StatusOr<std::unique_ptr<bridge::BridgeMetrics>> m =
-        bridge::BridgeMetrics::Start(listen, options.period);
+        bridge::BridgeMetrics::Start(listen, options->period);
     if (!m.ok()) {
       std::fprintf(stderr, "ccbeta-bridge: %s\n", std::string(m.status().message()).c_str());
       return 2;  // a taken or bad address: configuration
@@ -184,46 +253,15 @@ int main(int argc, char** argv) {
                  listen.c_str(), metrics->port());
   }
   systemd::NotifyReady(absl::StrCat("learning into ", table, " on ", absl::GetFlag(FLAGS_server)));
-  const absl::Duration watchdog = systemd::WatchdogInterval();
   bridge::Bridge* running = nullptr;  // set once made: the status line is its
-  options.on_period = [&metrics, &running, watchdog, last = absl::InfinitePast(),
-                       status = std::string()](const bridge::BridgeStats& stats,
-                                               absl::Duration work) mutable {
-    if (metrics != nullptr) metrics->Update(stats, work);
-    // systemctl status shows what the robot waits for (a device it cannot
-    // open, ccbetad away), not only the log.
-    if (running != nullptr) {
-      if (std::string now = running->StatusLine(); now != status) {
-        status = std::move(now);
-        systemd::NotifyStatus(status);
-      }
-    }
-    if (watchdog <= absl::ZeroDuration() || absl::Now() - last < watchdog / 3) return;
-    last = absl::Now();
-    systemd::NotifyWatchdog();
-  };
+  options->on_period = OnPeriod(metrics.get(), &running);
   bridge::SerialPort port(absl::GetFlag(FLAGS_serial), absl::GetFlag(FLAGS_baud));
   robot::MouseOdometer mouse(absl::GetFlag(FLAGS_mouse));
-  bridge::Bridge bridge(&port, &mouse, q->get(), options);
+  bridge::Bridge bridge(&port, &mouse, q->get(), *options);
   running = &bridge;
   const absl::Status done = bridge.Run(g_stop);
   systemd::NotifyStopping();
-  const bridge::BridgeStats& s = bridge.stats();
-  const double walked = absl::ToDoubleSeconds(s.walking_time);
-  std::printf(
-      "ccbeta-bridge: %lld periods, %lld walking, %.2f cm/s forward (mouse); %llu returns in "
-      "%llu batches to %s (last seq %llu, durable %llu); %lld deadline misses; faults: %lld "
-      "ccbetad, %lld board, %lld port, %lld mouse; board retries %llu, bad frames %llu\n",
-      static_cast<long long>(s.periods), static_cast<long long>(s.walking),
-      walked > 0 ? s.forward_cm / walked : 0.0, static_cast<unsigned long long>(s.pairs),
-      static_cast<unsigned long long>(s.batches), table.c_str(),
-      static_cast<unsigned long long>((*q)->stream().last_seq()),
-      static_cast<unsigned long long>((*q)->stream().durable_seq()),
-      static_cast<long long>(s.deadline_misses), static_cast<long long>(s.server_faults),
-      static_cast<long long>(s.board_faults), static_cast<long long>(s.port_faults),
-      static_cast<long long>(s.mouse_faults), static_cast<unsigned long long>(s.board_retries),
-      static_cast<unsigned long long>(s.board_bad_frames));
-  std::fflush(stdout);
+  PrintSummary(bridge.stats(), table, **q);
   if (!done.ok()) {
     std::fprintf(stderr, "ccbeta-bridge: %s\n", done.ToString().c_str());
     return absl::IsInvalidArgument(done) ? 2 : 1;
