@@ -29,13 +29,17 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <algorithm>
 #include <filesystem>
+#include <optional>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "absl/flags/flag.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
+#include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
@@ -108,28 +112,248 @@ struct Pty {
   }
 };
 
+// The flags, checked.
+struct Settings {
+  std::string dir;
+  std::vector<hexapod::SurfaceChange> surfaces;
+  double speedup = 1, drop_rate = 0, corrupt_rate = 0, counts_per_cm = 0;
+  uint64_t seed = 1;
+  absl::Duration tick, watchdog, vanish_for;
+};
+
+absl::StatusOr<Settings> SettingsFromFlags() {
+  Settings s;
+  s.dir = absl::GetFlag(FLAGS_link_dir);
+  if (s.dir.empty()) return absl::InvalidArgumentError("--link_dir is required");
+  absl::StatusOr<std::vector<hexapod::SurfaceChange>> surfaces =
+      hexapod::ParseSurfaceSchedule(absl::GetFlag(FLAGS_surface));
+  if (!surfaces.ok()) return surfaces.status();
+  s.surfaces = *std::move(surfaces);
+  s.speedup = absl::GetFlag(FLAGS_speedup);
+  s.drop_rate = absl::GetFlag(FLAGS_drop_rate);
+  s.corrupt_rate = absl::GetFlag(FLAGS_corrupt_rate);
+  if (!(s.speedup > 0) || !(s.drop_rate >= 0 && s.drop_rate <= 1) ||
+      !(s.corrupt_rate >= 0 && s.corrupt_rate <= 1)) {
+    return absl::InvalidArgumentError("--speedup must be positive, the rates in [0, 1]");
+  }
+  s.seed = absl::GetFlag(FLAGS_seed);
+  s.tick = absl::GetFlag(FLAGS_tick);
+  s.watchdog = absl::GetFlag(FLAGS_watchdog);
+  s.vanish_for = absl::GetFlag(FLAGS_vanish_for);
+  s.counts_per_cm = absl::GetFlag(FLAGS_counts_per_cm);
+  return s;
+}
+
+// The simulated hexapod behind the board's protocol on one pty and the
+// mouse's PS/2 bytes on another, in real time.
+class FakeRobot {
+ public:
+  explicit FakeRobot(const Settings& s)
+      : s_(s),
+        servo_link_(fs::path(s.dir) / "servo"),
+        mouse_link_(fs::path(s.dir) / "mouse"),
+        robot_(s.seed, s.surfaces),
+        faults_(s.seed ^ 0x5eed),
+        target_a_(robot_.group_a()),
+        target_b_(robot_.group_b()),
+        start_(absl::Now()),
+        last_good_(start_),
+        next_tick_(start_),
+        fraction_(absl::ToDoubleSeconds(s.tick) * s.speedup / hexapod::kStepSeconds) {}
+
+  // Makes the two terminals and their links; empty on success, else why not.
+  std::string OpenTerminals() {
+    std::string why = servo_.Open(servo_link_);
+    if (why.empty()) why = mouse_.Open(mouse_link_);
+    return why;
+  }
+  void CloseTerminals() {
+    servo_.Close(servo_link_);
+    mouse_.Close(mouse_link_);
+  }
+  std::string Where() const {
+    return absl::StrCat("servo board on ", servo_.slave, " (", servo_link_.string(),
+                        "), mouse on ", mouse_.slave, " (", mouse_link_.string(), ")");
+  }
+
+  // Until SIGTERM or SIGINT; 1 if the terminals cannot be made again after
+  // vanishing, else 0.
+  int Run() {
+    while (!g_stop.load()) {
+      TakeSignals();
+      if (g_vanish.load() != vanish_seen_ && !Vanish()) return 1;
+      ReadBoard();
+      for (std::optional<robot::Frame> f; (f = decoder_.Next()).has_value();) {
+        ++frames_;
+        if (muted_) continue;
+        last_good_ = absl::Now();
+        watchdog_down_ = false;
+        ++replies_;
+        Send(servo_.master, robot::Encode(Answer(*f)), /*board=*/true);
+      }
+      Step();
+    }
+    return 0;
+  }
+
+  void PrintSummary() const {
+    const double simulated = absl::ToDoubleSeconds(absl::Now() - start_) * s_.speedup;
+    std::printf(
+        "ccbeta-fakebot: walked %.1f cm in %.1f simulated s (%.3f cm/s); %llu frames in, "
+        "%llu replies, %llu bad frames\n",
+        robot_.distance(), simulated, simulated > 0 ? robot_.distance() / simulated : 0.0,
+        static_cast<unsigned long long>(frames_), static_cast<unsigned long long>(replies_),
+        static_cast<unsigned long long>(decoder_.bad_frames()));
+    std::fflush(stdout);
+  }
+
+ private:
+  bool Chance(double p) { return p > 0 && static_cast<double>(faults_() >> 11) * 0x1.0p-53 < p; }
+
+  // Bytes to a terminal; the board's may be corrupted and dropped.
+  void Send(int fd, std::vector<uint8_t> bytes, bool board) {
+    if (fd < 0) return;
+    if (board && Chance(s_.corrupt_rate) && !bytes.empty()) {
+      bytes[faults_() % bytes.size()] ^= static_cast<uint8_t>(1 + faults_() % 255);
+    }
+    std::vector<uint8_t> out;
+    for (uint8_t b : bytes) {
+      if (!board || !Chance(s_.drop_rate)) out.push_back(b);
+    }
+    if (!out.empty() && ::write(fd, out.data(), out.size()) < 0 && errno != EAGAIN) {
+      // Nobody has the terminal open (EIO): the bytes are lost, as on a wire.
+    }
+  }
+
+  void TakeSignals() {
+    const int toggles = g_mute_toggles.load();
+    if (toggles != mute_toggles_seen_) {
+      mute_toggles_seen_ = toggles;
+      muted_ = !muted_;
+      Log(muted_ ? "the board stops answering" : "the board answers again");
+    }
+  }
+
+  // SIGUSR2: both terminals close for --vanish_for, then come back on new
+  // ones (the links follow). False if they cannot be made again.
+  bool Vanish() {
+    vanish_seen_ = g_vanish.load();
+    Log(absl::StrCat("vanishing for ", absl::FormatDuration(s_.vanish_for)));
+    CloseTerminals();
+    absl::SleepFor(s_.vanish_for);
+    if (std::string again = OpenTerminals(); !again.empty()) {
+      Log("cannot make the pseudo-terminals again: " + again);
+      return false;
+    }
+    decoder_.Reset();
+    next_tick_ = absl::Now();
+    Log(absl::StrCat("back: servo board on ", servo_.slave, ", mouse on ", mouse_.slave));
+    return true;
+  }
+
+  // Whatever arrived for the board, waiting at most until the next tick.
+  void ReadBoard() {
+    pollfd p{servo_.master, POLLIN, 0};
+    const int wait_ms = static_cast<int>(
+        std::max<int64_t>(0, absl::ToInt64Milliseconds(next_tick_ - absl::Now())));
+    const int ready = ::poll(&p, 1, wait_ms);
+    if (ready > 0 && (p.revents & POLLIN)) {
+      uint8_t buffer[512];
+      const ssize_t n = ::read(servo_.master, buffer, sizeof buffer);
+      if (n > 0) decoder_.Push(absl::MakeConstSpan(buffer, static_cast<size_t>(n)));
+    } else if (ready > 0 && (p.revents & POLLHUP)) {
+      // The bridge has the line closed: nothing to read until it reopens.
+      absl::SleepFor(std::max(absl::ZeroDuration(), next_tick_ - absl::Now()));
+    }
+  }
+
+  // The board's answer to a good frame.
+  robot::Frame Answer(const robot::Frame& f) {
+    robot::Frame reply{robot::FrameType::kNak, f.seq, {}};
+    switch (f.type) {
+      case robot::FrameType::kSet: {
+        absl::StatusOr<robot::Positions> pos = robot::DecodePositions(f.payload);
+        if (pos.ok()) {
+          robot::GroupsFrom(*pos, &target_a_, &target_b_);
+          reply.type = robot::FrameType::kSetAck;
+        } else {
+          reply.payload = {static_cast<uint8_t>(f.payload.size() == 2 * robot::kServos
+                                                    ? robot::NakReason::kOutOfRange
+                                                    : robot::NakReason::kBadLength)};
+        }
+        break;
+      }
+      case robot::FrameType::kRead:
+        reply.type = robot::FrameType::kPositions;
+        reply.payload =
+            robot::EncodePositions(robot::PositionsFor(robot_.group_a(), robot_.group_b()));
+        break;
+      case robot::FrameType::kPing: {
+        reply.type = robot::FrameType::kPong;
+        const uint32_t ms = static_cast<uint32_t>(absl::ToInt64Milliseconds(absl::Now() - start_));
+        reply.payload = {static_cast<uint8_t>(tripped_ ? 1 : 0), static_cast<uint8_t>(ms),
+                         static_cast<uint8_t>(ms >> 8), static_cast<uint8_t>(ms >> 16),
+                         static_cast<uint8_t>(ms >> 24)};
+        tripped_ = false;
+        break;
+      }
+      default:
+        reply.payload = {static_cast<uint8_t>(robot::NakReason::kUnknownType)};
+    }
+    return reply;
+  }
+
+  // The physics, in real time: a tick when one is due, the board's own
+  // watchdog, and the mouse's counts.
+  void Step() {
+    const absl::Time now = absl::Now();
+    if (now < next_tick_) return;
+    next_tick_ += s_.tick;
+    if (next_tick_ < now) next_tick_ = now + s_.tick;  // fell behind: do not catch up in a burst
+    if (!watchdog_down_ && now - last_good_ > s_.watchdog) {
+      Log(absl::StrCat("watchdog: no good frame for ", absl::FormatDuration(s_.watchdog),
+                       "; every leg down"));
+      watchdog_down_ = tripped_ = true;
+      target_a_.beta = target_b_.beta = 0;
+    }
+    const hexapod::StepResult r = robot_.Drive(target_a_, target_b_, fraction_);
+    counts_x_ += r.mouse_dx * s_.counts_per_cm;
+    counts_y_ += r.mouse_dy * s_.counts_per_cm;
+    while (std::abs(counts_x_) >= 1 || std::abs(counts_y_) >= 1) {
+      const int dx = static_cast<int>(std::clamp(std::trunc(counts_x_), -255.0, 255.0));
+      const int dy = static_cast<int>(std::clamp(std::trunc(counts_y_), -255.0, 255.0));
+      counts_x_ -= dx;
+      counts_y_ -= dy;
+      Send(mouse_.master, robot::Ps2Decoder::Encode(dx, dy), /*board=*/false);
+    }
+  }
+
+  const Settings s_;
+  const fs::path servo_link_, mouse_link_;
+  Pty servo_, mouse_;
+  hexapod::Hexapod robot_;
+  std::mt19937_64 faults_;
+  hexapod::Group target_a_, target_b_;
+  robot::Decoder decoder_;
+  bool muted_ = false;
+  bool tripped_ = false;        // since the last ping
+  bool watchdog_down_ = false;  // the legs are down for want of frames
+  int mute_toggles_seen_ = 0, vanish_seen_ = 0;
+  const absl::Time start_;
+  absl::Time last_good_, next_tick_;
+  const double fraction_;
+  double counts_x_ = 0, counts_y_ = 0;  // not yet sent
+  uint64_t frames_ = 0, replies_ = 0;
+};
+
 }  // namespace
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage("a fake robot for ccbeta-bridge: ccbeta-fakebot --link_dir=DIR");
   absl::ParseCommandLine(argc, argv);
-  const std::string dir = absl::GetFlag(FLAGS_link_dir);
-  if (dir.empty()) {
-    std::fprintf(stderr, "ccbeta-fakebot: --link_dir is required\n");
-    return 2;
-  }
-  absl::StatusOr<std::vector<hexapod::SurfaceChange>> surfaces =
-      hexapod::ParseSurfaceSchedule(absl::GetFlag(FLAGS_surface));
-  if (!surfaces.ok()) {
-    std::fprintf(stderr, "ccbeta-fakebot: %s\n", std::string(surfaces.status().message()).c_str());
-    return 2;
-  }
-  const double speedup = absl::GetFlag(FLAGS_speedup);
-  const double drop_rate = absl::GetFlag(FLAGS_drop_rate);
-  const double corrupt_rate = absl::GetFlag(FLAGS_corrupt_rate);
-  if (!(speedup > 0) || !(drop_rate >= 0 && drop_rate <= 1) ||
-      !(corrupt_rate >= 0 && corrupt_rate <= 1)) {
-    std::fprintf(stderr, "ccbeta-fakebot: --speedup must be positive, the rates in [0, 1]\n");
+  absl::StatusOr<Settings> settings = SettingsFromFlags();
+  if (!settings.ok()) {
+    std::fprintf(stderr, "ccbeta-fakebot: %s\n", std::string(settings.status().message()).c_str());
     return 2;
   }
   struct sigaction sa = {};
@@ -141,159 +365,16 @@ int main(int argc, char** argv) {
   sa.sa_handler = OnUsr2;
   sigaction(SIGUSR2, &sa, nullptr);
 
-  const fs::path servo_link = fs::path(dir) / "servo", mouse_link = fs::path(dir) / "mouse";
-  Pty servo, mouse;
-  std::string why = servo.Open(servo_link);
-  if (why.empty()) why = mouse.Open(mouse_link);
-  if (!why.empty()) {
+  FakeRobot robot(*settings);
+  if (std::string why = robot.OpenTerminals(); !why.empty()) {
     std::fprintf(stderr, "ccbeta-fakebot: cannot make the pseudo-terminals in %s: %s\n",
-                 dir.c_str(), why.c_str());
+                 settings->dir.c_str(), why.c_str());
     return 2;  // bad configuration, as for ccbetad and the bridge
   }
-  Log(absl::StrCat("servo board on ", servo.slave, " (", servo_link.string(), "), mouse on ",
-                   mouse.slave, " (", mouse_link.string(), ")"));
-
-  const uint64_t seed = absl::GetFlag(FLAGS_seed);
-  hexapod::Hexapod robot(seed, *surfaces);
-  std::mt19937_64 faults(seed ^ 0x5eed);
-  auto chance = [&faults](double p) {
-    return p > 0 && static_cast<double>(faults() >> 11) * 0x1.0p-53 < p;
-  };
-  hexapod::Group target_a = robot.group_a(), target_b = robot.group_b();
-  robot::Decoder decoder;
-  bool muted = false;
-  bool tripped = false;        // since the last ping
-  bool watchdog_down = false;  // the legs are down for want of frames
-  int mute_toggles_seen = 0, vanish_seen = 0;
-  const absl::Time start = absl::Now();
-  absl::Time last_good = start, next_tick = start;
-  const absl::Duration tick = absl::GetFlag(FLAGS_tick);
-  const double fraction = absl::ToDoubleSeconds(tick) * speedup / hexapod::kStepSeconds;
-  const double counts_per_cm = absl::GetFlag(FLAGS_counts_per_cm);
-  double counts_x = 0, counts_y = 0;  // not yet sent
-  uint64_t frames = 0, replies = 0;
-
-  auto send = [&](int fd, std::vector<uint8_t> bytes, bool board) {
-    if (fd < 0) return;
-    if (board && chance(corrupt_rate) && !bytes.empty()) {
-      bytes[faults() % bytes.size()] ^= static_cast<uint8_t>(1 + faults() % 255);
-    }
-    std::vector<uint8_t> out;
-    for (uint8_t b : bytes) {
-      if (!board || !chance(drop_rate)) out.push_back(b);
-    }
-    if (!out.empty() && ::write(fd, out.data(), out.size()) < 0 && errno != EAGAIN) {
-      // Nobody has the terminal open (EIO): the bytes are lost, as on a wire.
-    }
-  };
-
-  while (!g_stop.load()) {
-    const int toggles = g_mute_toggles.load();
-    if (toggles != mute_toggles_seen) {
-      mute_toggles_seen = toggles;
-      muted = !muted;
-      Log(muted ? "the board stops answering" : "the board answers again");
-    }
-    if (g_vanish.load() != vanish_seen) {
-      vanish_seen = g_vanish.load();
-      Log(absl::StrCat("vanishing for ", absl::FormatDuration(absl::GetFlag(FLAGS_vanish_for))));
-      servo.Close(servo_link);
-      mouse.Close(mouse_link);
-      absl::SleepFor(absl::GetFlag(FLAGS_vanish_for));
-      std::string again = servo.Open(servo_link);
-      if (again.empty()) again = mouse.Open(mouse_link);
-      if (!again.empty()) {
-        Log("cannot make the pseudo-terminals again: " + again);
-        return 1;
-      }
-      decoder.Reset();
-      next_tick = absl::Now();
-      Log(absl::StrCat("back: servo board on ", servo.slave, ", mouse on ", mouse.slave));
-    }
-
-    // The board: answer whatever arrived.
-    pollfd p{servo.master, POLLIN, 0};
-    const int wait_ms = static_cast<int>(
-        std::max<int64_t>(0, absl::ToInt64Milliseconds(next_tick - absl::Now())));
-    const int ready = ::poll(&p, 1, wait_ms);
-    if (ready > 0 && (p.revents & POLLIN)) {
-      uint8_t buffer[512];
-      const ssize_t n = ::read(servo.master, buffer, sizeof buffer);
-      if (n > 0) decoder.Push(absl::MakeConstSpan(buffer, static_cast<size_t>(n)));
-    } else if (ready > 0 && (p.revents & POLLHUP)) {
-      // The bridge has the line closed: nothing to read until it reopens.
-      absl::SleepFor(std::max(absl::ZeroDuration(), next_tick - absl::Now()));
-    }
-    for (std::optional<robot::Frame> f; (f = decoder.Next()).has_value();) {
-      ++frames;
-      if (muted) continue;
-      last_good = absl::Now();
-      watchdog_down = false;
-      robot::Frame reply{robot::FrameType::kNak, f->seq, {}};
-      switch (f->type) {
-        case robot::FrameType::kSet: {
-          absl::StatusOr<robot::Positions> pos = robot::DecodePositions(f->payload);
-          if (pos.ok()) {
-            robot::GroupsFrom(*pos, &target_a, &target_b);
-            reply.type = robot::FrameType::kSetAck;
-          } else {
-            reply.payload = {static_cast<uint8_t>(f->payload.size() == 2 * robot::kServos
-                                                      ? robot::NakReason::kOutOfRange
-                                                      : robot::NakReason::kBadLength)};
-          }
-          break;
-        }
-        case robot::FrameType::kRead:
-          reply.type = robot::FrameType::kPositions;
-          reply.payload =
-              robot::EncodePositions(robot::PositionsFor(robot.group_a(), robot.group_b()));
-          break;
-        case robot::FrameType::kPing: {
-          reply.type = robot::FrameType::kPong;
-          const uint32_t ms = static_cast<uint32_t>(absl::ToInt64Milliseconds(absl::Now() - start));
-          reply.payload = {static_cast<uint8_t>(tripped ? 1 : 0), static_cast<uint8_t>(ms),
-                           static_cast<uint8_t>(ms >> 8), static_cast<uint8_t>(ms >> 16),
-                           static_cast<uint8_t>(ms >> 24)};
-          tripped = false;
-          break;
-        }
-        default:
-          reply.payload = {static_cast<uint8_t>(robot::NakReason::kUnknownType)};
-      }
-      ++replies;
-      send(servo.master, robot::Encode(reply), /*board=*/true);
-    }
-
-    // The physics, in real time.
-    const absl::Time now = absl::Now();
-    if (now < next_tick) continue;
-    next_tick += tick;
-    if (next_tick < now) next_tick = now + tick;  // fell behind: do not catch up in a burst
-    if (!watchdog_down && now - last_good > absl::GetFlag(FLAGS_watchdog)) {
-      Log(absl::StrCat("watchdog: no good frame for ",
-                       absl::FormatDuration(absl::GetFlag(FLAGS_watchdog)), "; every leg down"));
-      watchdog_down = tripped = true;
-      target_a.beta = target_b.beta = 0;
-    }
-    const hexapod::StepResult r = robot.Drive(target_a, target_b, fraction);
-    counts_x += r.mouse_dx * counts_per_cm;
-    counts_y += r.mouse_dy * counts_per_cm;
-    while (std::abs(counts_x) >= 1 || std::abs(counts_y) >= 1) {
-      const int dx = static_cast<int>(std::clamp(std::trunc(counts_x), -255.0, 255.0));
-      const int dy = static_cast<int>(std::clamp(std::trunc(counts_y), -255.0, 255.0));
-      counts_x -= dx;
-      counts_y -= dy;
-      send(mouse.master, robot::Ps2Decoder::Encode(dx, dy), /*board=*/false);
-    }
-  }
-  const double simulated = absl::ToDoubleSeconds(absl::Now() - start) * speedup;
-  std::printf("ccbeta-fakebot: walked %.1f cm in %.1f simulated s (%.3f cm/s); %llu frames in, "
-              "%llu replies, %llu bad frames\n",
-              robot.distance(), simulated, simulated > 0 ? robot.distance() / simulated : 0.0,
-              static_cast<unsigned long long>(frames), static_cast<unsigned long long>(replies),
-              static_cast<unsigned long long>(decoder.bad_frames()));
-  std::fflush(stdout);
-  servo.Close(servo_link);
-  mouse.Close(mouse_link);
+  Log(robot.Where());
+  const int code = robot.Run();
+  if (code != 0) return code;
+  robot.PrintSummary();
+  robot.CloseTerminals();
   return 0;
 }
