@@ -484,6 +484,197 @@ void UpdateStream::Run() {
   }
 }
 
+UpdateStream::Result UpdateStream::ResultOf(const Frame& f) {
+  Result r;
+  r.batch_id = f.batch_id;
+  r.seq = f.seq;
+  r.table = f.table;
+  r.keys = f.keys;
+  return r;
+}
+
+void UpdateStream::Deliver(const std::vector<Result>& results) {
+  if (results.empty()) return;
+  for (const Result& r : results) on_result_(r);
+  absl::MutexLock lock(&mu_);
+  --callbacks_running_;  // Drain waits for this: results seen, callbacks done
+}
+
+std::vector<UpdateStream::Result> UpdateStream::ReconcileLocked(uint64_t last) {
+  std::vector<Result> lost;  // applied before a break, results never seen
+  for (Frame& f : sent_) {
+    f.awaiting = false;
+    if (f.seq <= last && !f.delivered) {
+      f.delivered = true;
+      Result r = ResultOf(f);
+      r.result_lost = true;
+      lost.push_back(std::move(r));
+    }
+  }
+  // The server expects last + 1 next: everything we hold above it is
+  // resent in order (the writer sends held frames whose seq is next_seq_
+  // before new ones), then new batches follow.
+  uint64_t expected = last + 1;
+  for (Frame& f : sent_) {
+    if (f.seq > last) f.seq = expected++;
+  }
+  next_seq_ = last + 1;
+  TrimDurableLocked();
+  if (!lost.empty()) ++callbacks_running_;
+  return lost;
+}
+
+UpdateStream::SessionStart UpdateStream::OpenSession(Stream* stream) {
+  v1::UpdateRequest open;
+  open.mutable_open()->set_producer_id(options_.producer_id);
+  open.mutable_open()->set_ack_when_durable(options_.ack_when_durable);
+  v1::UpdateResponse response;
+  if (!stream->Write(open) || !stream->Read(&response)) {
+    // The server ended the call before opening the session: its status
+    // says whether trying again can help.
+    const absl::Status status = FromGrpc(stream->Finish());
+    absl::MutexLock lock(&mu_);
+    context_ = nullptr;
+    if (IsFinalOpenError(status)) {
+      failure_ = absl::Status(status.code(), absl::StrCat("the server refused the update session: ",
+                                                          status.message()));
+      closed_ = true;
+    }
+    return SessionStart::kCallEnded;
+  }
+  if (!response.has_opened()) return SessionStart::kNotOpened;
+  std::vector<Result> lost;
+  {
+    absl::MutexLock lock(&mu_);
+    durable_ = std::max(durable_, response.durable_seq());
+    lost = ReconcileLocked(response.opened().last_applied_seq());
+  }
+  Deliver(lost);
+  return SessionStart::kOpen;
+}
+
+void UpdateStream::RenumberAfterRejectLocked(std::deque<Frame>::iterator rejected) {
+  // The rejected seq was not consumed: every batch sent after it will be
+  // answered with a gap error. Keep placeholders to swallow those replies
+  // and send the batches again, renumbered.
+  const uint64_t seq = rejected->seq;
+  std::vector<Frame> again;
+  for (auto it = sent_.erase(rejected); it != sent_.end(); ++it) {
+    if (!it->awaiting || it->abandoned) continue;
+    Frame copy = *it;
+    copy.awaiting = false;
+    copy.seq = 0;
+    again.push_back(std::move(copy));
+    it->abandoned = true;
+  }
+  unsent_.insert(unsent_.begin(), again.begin(), again.end());
+  next_seq_ = seq;
+}
+
+bool UpdateStream::TakeReplyLocked(const v1::UpdateResponse& response,
+                                   std::vector<Result>* results) {
+  if (response.has_result()) {
+    auto it =
+        std::find_if(sent_.begin(), sent_.end(), [](const Frame& f) { return f.awaiting; });
+    if (it == sent_.end()) return false;  // a reply we never asked for
+    const v1::BatchResult& br = response.result();
+    if (it->abandoned) {
+      sent_.erase(it);
+    } else if (br.error_code() != 0) {
+      Result r = ResultOf(*it);
+      r.seq = 0;  // not applied: the seq was not consumed
+      r.status = absl::Status(static_cast<absl::StatusCode>(br.error_code()), br.error_message());
+      results->push_back(std::move(r));
+      RenumberAfterRejectLocked(it);
+    } else {
+      it->awaiting = false;
+      if (!it->delivered) {
+        it->delivered = true;
+        Result r = ResultOf(*it);
+        r.result_lost = br.duplicate();
+        r.estimates.assign(br.estimates().begin(), br.estimates().end());
+        r.betas.assign(br.betas().begin(), br.betas().end());
+        r.ccs.assign(br.ccs().begin(), br.ccs().end());
+        r.counts.assign(br.counts().begin(), br.counts().end());
+        results->push_back(std::move(r));
+      }
+    }
+  }
+  durable_ = std::max(durable_, response.durable_seq());
+  TrimDurableLocked();
+  callbacks_running_ += results->empty() ? 0 : 1;
+  return true;
+}
+
+void UpdateStream::ReadReplies(Stream* stream) {
+  v1::UpdateResponse response;
+  while (stream->Read(&response)) {
+    std::vector<Result> results;
+    {
+      absl::MutexLock lock(&mu_);
+      if (!TakeReplyLocked(response, &results)) break;
+    }
+    Deliver(results);
+  }
+  absl::MutexLock lock(&mu_);
+  broken_ = true;
+}
+
+bool UpdateStream::NextRequestLocked(v1::UpdateRequest* request) {
+  const absl::Time now = absl::Now();
+  std::vector<std::string> aged;
+  for (const auto& [table, at] : opened_at_) {
+    if (now - at >= options_.max_batch_delay) aged.push_back(table);
+  }
+  for (const std::string& t : aged) CloseBatchLocked(t);
+
+  Frame* next = nullptr;
+  for (Frame& f : sent_) {
+    if (!f.awaiting && !f.abandoned && f.seq == next_seq_) {
+      next = &f;
+      break;
+    }
+  }
+  if (next == nullptr && !unsent_.empty()) {
+    sent_.push_back(std::move(unsent_.front()));
+    unsent_.pop_front();
+    next = &sent_.back();
+    next->seq = next_seq_;
+  }
+  if (next == nullptr) return false;
+  ++next_seq_;
+  next->awaiting = true;
+  v1::UpdateBatch* batch = request->mutable_batch();
+  batch->set_seq(next->seq);
+  batch->set_table(next->table);
+  batch->mutable_keys()->Add(next->keys.begin(), next->keys.end());
+  batch->mutable_values()->Add(next->values.begin(), next->values.end());
+  return true;
+}
+
+void UpdateStream::WriteBatches(Stream* stream) {
+  // Resends first (frames held above the server's last applied), then new
+  // batches, each numbered as it goes out.
+  while (true) {
+    v1::UpdateRequest request;
+    {
+      absl::MutexLock lock(&mu_);
+      auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+        if (closed_ || broken_ || !unsent_.empty()) return true;
+        for (const Frame& f : sent_) {
+          if (!f.awaiting && !f.abandoned && f.seq >= next_seq_) return true;
+        }
+        return false;
+      };
+      // Wake at least every max_batch_delay to close batches that aged.
+      mu_.AwaitWithTimeout(absl::Condition(&ready), options_.max_batch_delay);
+      if (closed_ || broken_) return;
+      if (!NextRequestLocked(&request)) continue;
+    }
+    if (!stream->Write(request)) return;
+  }
+}
+
 void UpdateStream::Serve() {
   grpc::ClientContext context;
   {
@@ -491,185 +682,13 @@ void UpdateStream::Serve() {
     if (closed_) return;
     context_ = &context;
   }
-  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>
-      stream = stub_->Update(&context);
-  std::vector<Result> lost;  // applied before a break, results never seen
-  bool opened = false;
-  {
-    v1::UpdateRequest open;
-    open.mutable_open()->set_producer_id(options_.producer_id);
-    open.mutable_open()->set_ack_when_durable(options_.ack_when_durable);
-    v1::UpdateResponse response;
-    const bool read = stream->Write(open) && stream->Read(&response);
-    if (!read) {
-      // The server ended the call before opening the session: its status
-      // says whether trying again can help.
-      const absl::Status status = FromGrpc(stream->Finish());
-      absl::MutexLock lock(&mu_);
-      context_ = nullptr;
-      if (IsFinalOpenError(status)) {
-        failure_ = absl::Status(status.code(),
-                                absl::StrCat("the server refused the update session: ",
-                                             status.message()));
-        closed_ = true;
-      }
-      return;
-    }
-    if (response.has_opened()) {
-      opened = true;
-      const uint64_t last = response.opened().last_applied_seq();
-      absl::MutexLock lock(&mu_);
-      durable_ = std::max(durable_, response.durable_seq());
-      // Reconcile what we hold with what the server applied.
-      for (Frame& f : sent_) {
-        f.awaiting = false;
-        if (f.seq <= last && !f.delivered) {
-          f.delivered = true;
-          Result r;
-          r.batch_id = f.batch_id;
-          r.seq = f.seq;
-          r.table = f.table;
-          r.keys = f.keys;
-          r.result_lost = true;
-          lost.push_back(std::move(r));
-        }
-      }
-      // The server expects last + 1 next: everything we hold above it is
-      // resent in order (the writer sends held frames whose seq is
-      // next_seq_ before new ones), then new batches follow.
-      uint64_t expected = last + 1;
-      for (Frame& f : sent_) {
-        if (f.seq > last) f.seq = expected++;
-      }
-      next_seq_ = last + 1;
-      TrimDurableLocked();
-      if (!lost.empty()) ++callbacks_running_;
-    }
-  }
-  if (!lost.empty()) {
-    for (const Result& r : lost) on_result_(r);
-    absl::MutexLock lock(&mu_);
-    --callbacks_running_;
-  }
-
+  std::unique_ptr<Stream> stream = stub_->Update(&context);
+  const SessionStart start = OpenSession(stream.get());
+  if (start == SessionStart::kCallEnded) return;
   std::thread reader;
-  if (opened) {
-    reader = std::thread([&] {
-      v1::UpdateResponse response;
-      while (stream->Read(&response)) {
-        std::vector<Result> results;
-        {
-          absl::MutexLock lock(&mu_);
-          if (response.has_result()) {
-            auto it = std::find_if(sent_.begin(), sent_.end(),
-                                   [](const Frame& f) { return f.awaiting; });
-            if (it == sent_.end()) break;  // a reply we never asked for
-            const v1::BatchResult& br = response.result();
-            if (it->abandoned) {
-              sent_.erase(it);
-            } else if (br.error_code() != 0) {
-              Result r;
-              r.batch_id = it->batch_id;
-              r.table = it->table;
-              r.keys = it->keys;
-              r.status = absl::Status(static_cast<absl::StatusCode>(br.error_code()),
-                                      br.error_message());
-              results.push_back(std::move(r));
-              // The rejected seq was not consumed: every batch sent after
-              // it will be answered with a gap error. Keep placeholders to
-              // swallow those replies and send the batches again, renumbered.
-              const uint64_t rejected = it->seq;
-              it = sent_.erase(it);
-              std::vector<Frame> again;
-              for (; it != sent_.end(); ++it) {
-                if (!it->awaiting || it->abandoned) continue;
-                Frame copy = *it;
-                copy.awaiting = false;
-                copy.seq = 0;
-                again.push_back(std::move(copy));
-                it->abandoned = true;
-              }
-              unsent_.insert(unsent_.begin(), again.begin(), again.end());
-              next_seq_ = rejected;
-            } else {
-              it->awaiting = false;
-              if (!it->delivered) {
-                it->delivered = true;
-                Result r;
-                r.batch_id = it->batch_id;
-                r.seq = it->seq;
-                r.table = it->table;
-                r.keys = it->keys;
-                r.result_lost = br.duplicate();
-                r.estimates.assign(br.estimates().begin(), br.estimates().end());
-                r.betas.assign(br.betas().begin(), br.betas().end());
-                r.ccs.assign(br.ccs().begin(), br.ccs().end());
-                r.counts.assign(br.counts().begin(), br.counts().end());
-                results.push_back(std::move(r));
-              }
-            }
-          }
-          durable_ = std::max(durable_, response.durable_seq());
-          TrimDurableLocked();
-          callbacks_running_ += results.empty() ? 0 : 1;
-        }
-        if (!results.empty()) {
-          for (const Result& r : results) on_result_(r);
-          absl::MutexLock lock(&mu_);
-          --callbacks_running_;  // Drain waits for this: results seen, callbacks done
-        }
-      }
-      absl::MutexLock lock(&mu_);
-      broken_ = true;
-    });
-
-    // Writer: resends first (frames held above the server's last applied),
-    // then new batches, each numbered as it goes out.
-    while (true) {
-      v1::UpdateRequest request;
-      {
-        absl::MutexLock lock(&mu_);
-        auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-          if (closed_ || broken_ || !unsent_.empty()) return true;
-          for (const Frame& f : sent_) {
-            if (!f.awaiting && !f.abandoned && f.seq >= next_seq_) return true;
-          }
-          return false;
-        };
-        // Wake at least every max_batch_delay to close batches that aged.
-        mu_.AwaitWithTimeout(absl::Condition(&ready), options_.max_batch_delay);
-        if (closed_ || broken_) break;
-        const absl::Time now = absl::Now();
-        std::vector<std::string> aged;
-        for (const auto& [table, at] : opened_at_) {
-          if (now - at >= options_.max_batch_delay) aged.push_back(table);
-        }
-        for (const std::string& t : aged) CloseBatchLocked(t);
-
-        Frame* next = nullptr;
-        for (Frame& f : sent_) {
-          if (!f.awaiting && !f.abandoned && f.seq == next_seq_) {
-            next = &f;
-            break;
-          }
-        }
-        if (next == nullptr && !unsent_.empty()) {
-          sent_.push_back(std::move(unsent_.front()));
-          unsent_.pop_front();
-          next = &sent_.back();
-          next->seq = next_seq_;
-        }
-        if (next == nullptr) continue;
-        ++next_seq_;
-        next->awaiting = true;
-        v1::UpdateBatch* batch = request.mutable_batch();
-        batch->set_seq(next->seq);
-        batch->set_table(next->table);
-        batch->mutable_keys()->Add(next->keys.begin(), next->keys.end());
-        batch->mutable_values()->Add(next->values.begin(), next->values.end());
-      }
-      if (!stream->Write(request)) break;
-    }
+  if (start == SessionStart::kOpen) {
+    reader = std::thread([&] { ReadReplies(stream.get()); });
+    WriteBatches(stream.get());
   }
   context.TryCancel();
   if (reader.joinable()) reader.join();

@@ -229,6 +229,27 @@ class UpdateStream {
   void Run();  // connection thread: connect, resend, send, reconnect
   // One connection's life; returns when it breaks or the stream closes.
   void Serve() ABSL_LOCKS_EXCLUDED(mu_);
+  // Serve's parts. The session's open and its reply; on `opened`, what
+  // the server applied is reconciled with what is held, and results lost
+  // with the last connection are delivered.
+  using Stream = grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>;
+  enum class SessionStart { kCallEnded, kNotOpened, kOpen };
+  SessionStart OpenSession(Stream* stream) ABSL_LOCKS_EXCLUDED(mu_);
+  std::vector<Result> ReconcileLocked(uint64_t last_applied) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The reader thread: each reply matched to its frame, results delivered.
+  void ReadReplies(Stream* stream) ABSL_LOCKS_EXCLUDED(mu_);
+  // False for a reply nobody asked for (the connection is then dropped).
+  bool TakeReplyLocked(const v1::UpdateResponse& response, std::vector<Result>* results)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void RenumberAfterRejectLocked(std::deque<Frame>::iterator rejected)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The writer: resends, then new batches, until the connection breaks.
+  void WriteBatches(Stream* stream) ABSL_LOCKS_EXCLUDED(mu_);
+  bool NextRequestLocked(v1::UpdateRequest* request) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  static Result ResultOf(const Frame& frame);  // its batch_id, seq, table, keys
+  // Runs the callback on `results` outside the lock (callbacks_running_
+  // was raised for them).
+  void Deliver(const std::vector<Result>& results) ABSL_LOCKS_EXCLUDED(mu_);
   void CloseBatchLocked(const std::string& name) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void TrimDurableLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   size_t RetainedLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
