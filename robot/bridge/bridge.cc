@@ -108,113 +108,126 @@ double Bridge::Lateral(const robot::MouseCounts& c) const {
   return static_cast<double>(across) / options_.counts_per_cm;
 }
 
+bool Bridge::ReadMouse(robot::MouseCounts* counts) {
+  if (fault_[kMouse]) return false;
+  absl::StatusOr<robot::MouseCounts> c = mouse_->Take();
+  if (!c.ok()) {
+    mouse_->Close();
+    mouse_retry_ = absl::Now() + mouse_backoff_.current();
+    SetFault(kMouse, true, std::string(c.status().message()));
+    return false;
+  }
+  *counts = *c;
+  return true;
+}
+
+void Bridge::BoardFailed(const absl::Status& s) {
+  if (absl::IsUnavailable(s)) {  // the port itself
+    board_.reset();
+    port_->Close();
+    port_retry_ = absl::Now() + port_backoff_.current();
+    SetFault(kPort, true, std::string(s.message()));
+  } else if (++silent_ >= options_.watchdog_misses) {
+    SetFault(kBoard, true,
+             absl::StrCat("watchdog: no good answer for ", silent_, " periods (", s.message(),
+                          ")"));
+  }
+}
+
+bool Bridge::ReadLegs(hexapod::Group* a, hexapod::Group* b) {
+  if (board_ == nullptr) return false;
+  absl::StatusOr<robot::Positions> p = board_->ReadPositions();
+  if (!p.ok()) {
+    BoardFailed(p.status());
+    return false;
+  }
+  silent_ = 0;
+  SetFault(kBoard, false, "");
+  robot::GroupsFrom(*p, a, b);
+  return true;
+}
+
+absl::Status Bridge::Reward(bool have_reward, const robot::MouseCounts& counts, int state) {
+  if (!acted_) return absl::OkStatus();
+  acted_ = false;
+  absl::Status s;
+  if (have_reward) {
+    const double forward = Forward(counts);
+    stats_.forward_cm += forward;
+    s = learner_.Observe(forward - std::abs(Lateral(counts)), state);
+  } else {
+    s = learner_.Interrupt(state_);
+  }
+  if (absl::IsUnavailable(s)) {
+    SetFault(kServer, true, std::string(s.message()));
+    return absl::OkStatus();
+  }
+  return s;
+}
+
+void Bridge::ResyncServer() {
+  if (!fault_[kServer]) return;
+  absl::Status s = q_->Sync();
+  if (s.ok()) s = q_->Refresh();
+  if (s.ok()) {
+    SetFault(kServer, false,
+             absl::StrCat("every kept return applied (seq ", q_->stream().last_seq(), ")"));
+  }
+}
+
+absl::StatusOr<bool> Bridge::Act(const hexapod::Group& a, const hexapod::Group& b, int state) {
+  absl::StatusOr<int> action = learner_.Act(state);
+  if (!action.ok()) {
+    if (!absl::IsUnavailable(action.status())) return action.status();
+    SetFault(kServer, true, std::string(action.status().message()));
+    return false;
+  }
+  triggered_a_ = *action == 0 || *action == 1;
+  triggered_b_ = *action == 0 || *action == 2;
+  state_ = state;
+  const absl::Status s = board_->SetPositions(robot::PositionsFor(
+      hexapod::ReflexTarget(a, triggered_a_), hexapod::ReflexTarget(b, triggered_b_)));
+  if (s.ok()) {
+    acted_ = true;
+    ++stats_.walking;
+    stats_.walking_time += options_.period;
+    return true;
+  }
+  BoardFailed(s);
+  if (absl::Status i = learner_.Interrupt(state); absl::IsUnavailable(i)) {
+    SetFault(kServer, true, std::string(i.message()));
+  }
+  return false;
+}
+
 absl::Status Bridge::Tick() {
   Reopen();
-
   robot::MouseCounts counts;
-  bool have_mouse = false;
-  if (!fault_[kMouse]) {
-    absl::StatusOr<robot::MouseCounts> c = mouse_->Take();
-    if (c.ok()) {
-      counts = *c;
-      have_mouse = true;
-    } else {
-      mouse_->Close();
-      mouse_retry_ = absl::Now() + mouse_backoff_.current();
-      SetFault(kMouse, true, std::string(c.status().message()));
-    }
-  }
-
+  const bool have_mouse = ReadMouse(&counts);
   // Where the legs are, and so the learner's state.
   hexapod::Group a, b;
-  bool have_legs = false;
-  auto board_failed = [this](const absl::Status& s) {
-    if (absl::IsUnavailable(s)) {  // the port itself
-      board_.reset();
-      port_->Close();
-      port_retry_ = absl::Now() + port_backoff_.current();
-      SetFault(kPort, true, std::string(s.message()));
-    } else if (++silent_ >= options_.watchdog_misses) {
-      SetFault(kBoard, true,
-               absl::StrCat("watchdog: no good answer for ", silent_, " periods (",
-                            s.message(), ")"));
-    }
-  };
-  if (board_ != nullptr) {
-    absl::StatusOr<robot::Positions> p = board_->ReadPositions();
-    if (p.ok()) {
-      silent_ = 0;
-      SetFault(kBoard, false, "");
-      robot::GroupsFrom(*p, &a, &b);
-      have_legs = true;
-    } else {
-      board_failed(p.status());
-    }
-  }
-  const int state =
-      have_legs ? hexapod::StateIndex(a, b, triggered_a_, triggered_b_) : state_;
+  const bool have_legs = ReadLegs(&a, &b);
+  const int state = have_legs ? hexapod::StateIndex(a, b, triggered_a_, triggered_b_) : state_;
 
   // The last action's reward; without legs or mouse it has none, and the
   // trace ends where the action was taken.
-  if (acted_) {
-    acted_ = false;
-    absl::Status s;
-    if (have_legs && have_mouse) {
-      const double forward = Forward(counts);
-      stats_.forward_cm += forward;
-      s = learner_.Observe(forward - std::abs(Lateral(counts)), state);
-    } else {
-      s = learner_.Interrupt(state_);
-    }
-    if (absl::IsUnavailable(s)) {
-      SetFault(kServer, true, std::string(s.message()));
-    } else if (!s.ok()) {
-      return s;
-    }
-  }
-
+  if (absl::Status s = Reward(have_legs && have_mouse, counts, state); !s.ok()) return s;
   // The server back: the batches kept meanwhile are applied by Sync; the
   // table is then read again, since their results never came back.
-  if (fault_[kServer]) {
-    absl::Status s = q_->Sync();
-    if (s.ok()) s = q_->Refresh();
-    if (s.ok()) {
-      SetFault(kServer, false, absl::StrCat("every kept return applied (seq ",
-                                            q_->stream().last_seq(), ")"));
-    }
-  }
+  ResyncServer();
 
   if (!have_legs) return absl::OkStatus();  // nothing can be commanded
   if (!AnyFault()) {
-    absl::StatusOr<int> action = learner_.Act(state);
-    if (action.ok()) {
-      triggered_a_ = *action == 0 || *action == 1;
-      triggered_b_ = *action == 0 || *action == 2;
-      state_ = state;
-      const absl::Status s = board_->SetPositions(robot::PositionsFor(
-          hexapod::ReflexTarget(a, triggered_a_), hexapod::ReflexTarget(b, triggered_b_)));
-      if (s.ok()) {
-        acted_ = true;
-        ++stats_.walking;
-        stats_.walking_time += options_.period;
-        return absl::OkStatus();
-      }
-      board_failed(s);
-      if (absl::Status i = learner_.Interrupt(state); absl::IsUnavailable(i)) {
-        SetFault(kServer, true, std::string(i.message()));
-      }
-    } else if (absl::IsUnavailable(action.status())) {
-      SetFault(kServer, true, std::string(action.status().message()));
-    } else {
-      return action.status();
-    }
+    absl::StatusOr<bool> walking = Act(a, b, state);
+    if (!walking.ok()) return walking.status();
+    if (*walking) return absl::OkStatus();
   }
   // The safe state: nothing triggered, every leg down where it stands.
   triggered_a_ = triggered_b_ = false;
   if (board_ != nullptr) {
     const absl::Status s =
         board_->SetPositions(robot::PositionsFor({a.alpha, 0.0}, {b.alpha, 0.0}));
-    if (!s.ok() && absl::IsUnavailable(s)) board_failed(s);
+    if (!s.ok() && absl::IsUnavailable(s)) BoardFailed(s);
   }
   return absl::OkStatus();
 }

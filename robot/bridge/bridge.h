@@ -25,10 +25,12 @@
 #include <string>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "absl/time/time.h"
 #include "base/backoff.h"
 #include "robot/bridge/byte_port.h"
 #include "robot/bridge/servo_board.h"
+#include "robot/hexapod_model.h"
 #include "robot/odometer.h"
 #include "sim/learners/learner.h"
 #include "sim/learners/q_store.h"
@@ -89,6 +91,16 @@ class Bridge {
 
   // One control period.
   absl::Status Tick();
+  // Tick's parts: the mouse's counts since the last period (false without
+  // them), a board failure's fault, the legs' angles (false without
+  // them), the last action's reward, the server's catching up after a
+  // fault, and the next action (true once the legs move).
+  bool ReadMouse(robot::MouseCounts* counts);
+  void BoardFailed(const absl::Status& s);
+  bool ReadLegs(hexapod::Group* a, hexapod::Group* b);
+  absl::Status Reward(bool have_reward, const robot::MouseCounts& counts, int state);
+  void ResyncServer();
+  absl::StatusOr<bool> Act(const hexapod::Group& a, const hexapod::Group& b, int state);
   // Marks fault `f` present or cleared, logging each change.
   void SetFault(Fault f, bool present, const std::string& why);
   bool AnyFault() const;
