@@ -263,6 +263,72 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     PumpLocked();
   }
 
+  // The kernel's outputs, written in place into the reply's packed arrays:
+  // no per-update allocation. None when keys and values differ in length
+  // (the batch is refused).
+  static UpdateOutputs PrepareOutputs(v1::BatchResult* result, int n, bool lengths_match) {
+    if (!lengths_match) return UpdateOutputs{};
+    result->mutable_estimates()->Resize(n, 0.0);
+    result->mutable_betas()->Resize(n, 0.0);
+    result->mutable_ccs()->Resize(n, 0.0);
+    result->mutable_counts()->Resize(n, 0);
+    return UpdateOutputs{
+        absl::MakeSpan(result->mutable_estimates()->mutable_data(), n),
+        absl::MakeSpan(result->mutable_betas()->mutable_data(), n),
+        absl::MakeSpan(result->mutable_ccs()->mutable_data(), n),
+        absl::MakeSpan(reinterpret_cast<uint64_t*>(result->mutable_counts()->mutable_data()), n)};
+  }
+
+  // Whether the batch may be applied at all. A batch for a table outside
+  // the token's prefix, or one whose reply could not be sent, is rejected
+  // like any other bad batch: nothing applied, the seq not used.
+  absl::Status AdmitBatch(const std::string& producer, bool pinned, const v1::UpdateBatch& batch)
+      ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
+    if (allowed.ok() && !pinned) {
+      // A new producer's first batch: it is added (past --max_producers, the
+      // batch is refused with nothing used) and pinned for this stream.
+      absl::StatusOr<EstimatorRegistry::Session> session =
+          service_->registry_->OpenSession(producer, /*add=*/true);
+      allowed = session.status();
+      if (session.ok()) {
+        absl::MutexLock lock(&mu_);
+        pinned_ = true;
+      }
+    }
+    // (A resent duplicate is still acknowledged: its reply carries no arrays.)
+    const int n = batch.keys_size();
+    const size_t limit = service_->options_.max_message_bytes;
+    if (allowed.ok() && ReplyBound(n) > limit &&
+        batch.seq() > service_->registry_->LastApplied(producer)) {
+      allowed = absl::ResourceExhaustedError(absl::StrCat(
+          "a batch of ", n, " updates needs a reply of up to ", ReplyBound(n),
+          " bytes, more than the server's --max_message_bytes (", limit, "): send at most ",
+          (limit - 128) / 34, " updates per batch"));
+    }
+    return allowed;
+  }
+
+  // The reply's result for what the registry did; returns the seq the reply
+  // waits to be durable for (0: none).
+  static uint64_t FinishResult(const absl::StatusOr<EstimatorRegistry::Disposition>& done,
+                               uint64_t seq, v1::BatchResult* result) {
+    const bool duplicate = done.ok() && *done == EstimatorRegistry::Disposition::kDuplicate;
+    if (!done.ok() || duplicate) {
+      result->clear_estimates();
+      result->clear_betas();
+      result->clear_ccs();
+      result->clear_counts();
+    }
+    if (!done.ok()) {
+      result->set_error_code(static_cast<int32_t>(done.status().code()));
+      result->set_error_message(std::string(done.status().message()));
+      return 0;
+    }
+    result->set_duplicate(duplicate);
+    return seq;
+  }
+
   void HandleBatch() ABSL_LOCKS_EXCLUDED(mu_) {
     std::string producer;
     bool pinned;
@@ -281,49 +347,11 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     v1::BatchResult* result = response->mutable_result();
     result->set_seq(batch.seq());
     const int n = batch.keys_size();
-    const bool lengths_match = batch.values_size() == n;
-    if (lengths_match) {
-      // Written in place by the kernel: no per-update allocation.
-      result->mutable_estimates()->Resize(n, 0.0);
-      result->mutable_betas()->Resize(n, 0.0);
-      result->mutable_ccs()->Resize(n, 0.0);
-      result->mutable_counts()->Resize(n, 0);
-    }
-    const UpdateOutputs outputs =
-        lengths_match ? UpdateOutputs{absl::MakeSpan(result->mutable_estimates()->mutable_data(), n),
-                                      absl::MakeSpan(result->mutable_betas()->mutable_data(), n),
-                                      absl::MakeSpan(result->mutable_ccs()->mutable_data(), n),
-                                      absl::MakeSpan(reinterpret_cast<uint64_t*>(
-                                                         result->mutable_counts()->mutable_data()),
-                                                     n)}
-                      : UpdateOutputs{};
+    const UpdateOutputs outputs = PrepareOutputs(result, n, batch.values_size() == n);
     // Timed only for the metrics: nothing extra on the update path without them.
     const bool observed = static_cast<bool>(service_->options_.on_batch);
     const absl::Time apply_start = observed ? absl::Now() : absl::InfinitePast();
-    // A batch for a table outside the token's prefix, or one whose reply
-    // could not be sent, is rejected like any other bad batch: nothing
-    // applied, the seq not used.
-    absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
-    if (allowed.ok() && !pinned) {
-      // A new producer's first batch: it is added (past --max_producers, the
-      // batch is refused with nothing used) and pinned for this stream.
-      absl::StatusOr<EstimatorRegistry::Session> session =
-          service_->registry_->OpenSession(producer, /*add=*/true);
-      allowed = session.status();
-      if (session.ok()) {
-        absl::MutexLock lock(&mu_);
-        pinned_ = true;
-      }
-    }
-    // (A resent duplicate is still acknowledged: its reply carries no arrays.)
-    if (allowed.ok() && ReplyBound(n) > service_->options_.max_message_bytes &&
-        batch.seq() > service_->registry_->LastApplied(producer)) {
-      allowed = absl::ResourceExhaustedError(
-          absl::StrCat("a batch of ", n, " updates needs a reply of up to ", ReplyBound(n),
-                       " bytes, more than the server's --max_message_bytes (",
-                       service_->options_.max_message_bytes, "): send at most ",
-                       (service_->options_.max_message_bytes - 128) / 34, " updates per batch"));
-    }
+    absl::Status allowed = AdmitBatch(producer, pinned, batch);
     absl::StatusOr<EstimatorRegistry::Disposition> done =
         !allowed.ok()
             ? absl::StatusOr<EstimatorRegistry::Disposition>(std::move(allowed))
@@ -342,20 +370,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
               ? EstimatorsService::BatchOutcome::kDuplicate
               : EstimatorsService::BatchOutcome::kApplied);
     }
-    uint64_t hold = 0;
-    if (!done.ok() || *done == EstimatorRegistry::Disposition::kDuplicate) {
-      result->clear_estimates();
-      result->clear_betas();
-      result->clear_ccs();
-      result->clear_counts();
-    }
-    if (!done.ok()) {
-      result->set_error_code(static_cast<int32_t>(done.status().code()));
-      result->set_error_message(std::string(done.status().message()));
-    } else {
-      result->set_duplicate(*done == EstimatorRegistry::Disposition::kDuplicate);
-      hold = batch.seq();
-    }
+    const uint64_t hold = FinishResult(done, batch.seq(), result);
     absl::MutexLock lock(&mu_);
     EnqueueLocked(std::move(response), ack_when_durable_ ? hold : 0);
     ContinueReadingLocked();
