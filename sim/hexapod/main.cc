@@ -20,6 +20,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <functional>
 #include <iostream>
 #include <numeric>
 #include <string>
@@ -198,94 +199,81 @@ int Fail(const absl::Status& s) {
   return absl::IsInvalidArgument(s) ? 2 : 1;
 }
 
-}  // namespace
-
-int main(int argc, char** argv) {
-  CLI::App app{"The simulated hexapod learning to walk with C-Trace, through ccbetad or in process"};
-  app.require_subcommand(1);
-  Settings s;
-  std::string learner = "ctrace-mv", rule = "ccbeta", out = "var/hexapod";
-  auto common = [&](CLI::App* sub) {
-    sub->add_option("--steps", s.steps, "control steps per run (0.36 s each)")
-        ->capture_default_str()
-        ->check(CLI::Range(kWindow, 100000000));
-    sub->add_option("--runs", s.runs, "runs to average")->capture_default_str()->check(CLI::PositiveNumber);
-    sub->add_option("--seed", s.seed, "base seed")->capture_default_str();
-    sub->add_option("--jobs", s.jobs, "runs learned at once, each on its own thread (and "
-                                      "stream); results do not depend on it")
-        ->capture_default_str()
-        ->check(CLI::Range(1, 64));
-    sub->add_option("--server", s.server, "learn through this ccbetad (default: in process)");
-    sub->add_option("--surface", s.surface,
-                    "carpet, tile or rough, or a schedule such as carpet,rough@5000")
-        ->capture_default_str();
-    sub->add_option("--gamma", s.gamma, "discount")->capture_default_str()->check(CLI::Range(0.0, 1.0));
-    sub->add_option("--epsilon", s.epsilon, "probability of a random action")
-        ->capture_default_str()
-        ->check(CLI::Range(0.0, 1.0));
-    sub->add_option("--max_trace", s.max_trace, "steps after which a trace is closed")
-        ->capture_default_str()
-        ->check(CLI::Range(1, 1000000));
-    sub->add_option("--out", out, "folder for the CSV and PNG")->capture_default_str();
-  };
-  CLI::App* run = app.add_subcommand("run", "Learn with one learner and rule");
-  common(run);
-  run->add_option("--learner", learner, "ctrace-mv, ctrace-fv or q1")->capture_default_str();
-  run->add_option("--rule", rule,
-                  "ccbeta, ccbeta-cc2, ccbeta-raw, reducing, fixed-BETA, or any rule of "
-                  "docs/RULES.md by name (ccpersist, osa, ...)")
+// The options both commands take.
+void AddCommonOptions(CLI::App* sub, Settings* s, std::string* out) {
+  sub->add_option("--steps", s->steps, "control steps per run (0.36 s each)")
+      ->capture_default_str()
+      ->check(CLI::Range(kWindow, 100000000));
+  sub->add_option("--runs", s->runs, "runs to average")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  sub->add_option("--seed", s->seed, "base seed")->capture_default_str();
+  sub->add_option("--jobs", s->jobs,
+                  "runs learned at once, each on its own thread (and "
+                  "stream); results do not depend on it")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 64));
+  sub->add_option("--server", s->server, "learn through this ccbetad (default: in process)");
+  sub->add_option("--surface", s->surface,
+                  "carpet, tile or rough, or a schedule such as carpet,rough@5000")
       ->capture_default_str();
-  CLI::App* figures = app.add_subcommand("figures", "The paper's Figures 7 and 8");
-  common(figures);
-  CLI11_PARSE(app, argc, argv);
+  sub->add_option("--gamma", s->gamma, "discount")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
+  sub->add_option("--epsilon", s->epsilon, "probability of a random action")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
+  sub->add_option("--max_trace", s->max_trace, "steps after which a trace is closed")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000000));
+  sub->add_option("--out", *out, "folder for the CSV and PNG")->capture_default_str();
+}
 
-  std::unique_ptr<Client> client;
-  if (!s.server.empty()) client = Client::Connect(s.server);
+// `run`: one learner and rule, its mean speed, speed.{csv,gp,png}.
+int RunOne(const std::string& learner, const std::string& rule, const Settings& s, Client* client,
+           const std::string& out, const std::function<double()>& seconds) {
   const std::filesystem::path dir(out);
-  std::error_code ec;
-  std::filesystem::create_directories(dir, ec);
-
-  const auto start = std::chrono::steady_clock::now();
-  auto seconds = [&start] {
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  };
-  if (run->parsed()) {
-    absl::StatusOr<Series> series = RunSeries(learner, rule, s, client.get());
-    if (!series.ok()) return Fail(series.status());
-    const double learned = seconds();
-    std::vector<std::vector<double>> cols = series->runs;
-    std::vector<std::string> header;
-    for (int r = 0; r < s.runs; ++r) header.push_back(absl::StrCat("run", r + 1));
-    const std::vector<double> mean = MeanOfRuns(series->runs);
-    cols.push_back(mean);
-    header.push_back("mean");
-    if (absl::Status st = plot::WriteTextFile(dir / "speed.csv", Csv(header, cols)); !st.ok()) {
-      return Fail(st);
-    }
-    if (absl::Status st = Plot(dir, "speed", absl::StrCat(learner, ", ", rule, ": mean of ",
-                                                          s.runs, " runs"),
-                               {"mean of runs"});
-        !st.ok()) {
-      return Fail(st);
-    }
-    std::printf("%s with %s, %d runs x %d steps: mean speed %.3f cm/s (first 10%%: %.3f, last "
-                "10%%: %.3f), %lld batches learned in %.2f s\nwrote %s/speed.{csv,gp,png}\n",
-                learner.c_str(), rule.c_str(), s.runs, s.steps, Average(mean, 0, mean.size()),
-                Average(mean, 0, mean.size() / 10), Average(mean, mean.size() * 9 / 10, mean.size()),
-                static_cast<long long>(series->batches), learned, out.c_str());
-    return 0;
+  absl::StatusOr<Series> series = RunSeries(learner, rule, s, client);
+  if (!series.ok()) return Fail(series.status());
+  const double learned = seconds();
+  std::vector<std::vector<double>> cols = series->runs;
+  std::vector<std::string> header;
+  for (int r = 0; r < s.runs; ++r) header.push_back(absl::StrCat("run", r + 1));
+  const std::vector<double> mean = MeanOfRuns(series->runs);
+  cols.push_back(mean);
+  header.push_back("mean");
+  if (absl::Status st = plot::WriteTextFile(dir / "speed.csv", Csv(header, cols)); !st.ok()) {
+    return Fail(st);
   }
+  if (absl::Status st =
+          Plot(dir, "speed", absl::StrCat(learner, ", ", rule, ": mean of ", s.runs, " runs"),
+               {"mean of runs"});
+      !st.ok()) {
+    return Fail(st);
+  }
+  std::printf(
+      "%s with %s, %d runs x %d steps: mean speed %.3f cm/s (first 10%%: %.3f, last "
+      "10%%: %.3f), %lld batches learned in %.2f s\nwrote %s/speed.{csv,gp,png}\n",
+      learner.c_str(), rule.c_str(), s.runs, s.steps, Average(mean, 0, mean.size()),
+      Average(mean, 0, mean.size() / 10), Average(mean, mean.size() * 9 / 10, mean.size()),
+      static_cast<long long>(series->batches), learned, out.c_str());
+  return 0;
+}
 
+// `figures`: Figures 7 and 8, each learner with fixed beta 0.1 and ccBeta.
+int RunFigures(const Settings& s, Client* client, const std::string& out,
+               const std::function<double()>& seconds) {
+  const std::filesystem::path dir(out);
   std::printf("Figures 7 and 8: mean of %d runs x %d steps, %s, %s\n", s.runs, s.steps,
-              s.surface.c_str(), client ? "through ccbetad" : "in process");
+              s.surface.c_str(), client != nullptr ? "through ccbetad" : "in process");
   int64_t batches = 0;
   std::printf("%-10s %-10s %8s %8s %8s %8s %8s %8s\n", "learner", "rule", "mean", "2nd half",
               "last 20%", "rough", "run rgh", "drop");
-  for (const auto& [number, which] : {std::pair{7, std::string("ctrace-mv")},
-                                      std::pair{8, std::string("ctrace-fv")}}) {
+  for (const auto& [number, which] :
+       {std::pair{7, std::string("ctrace-mv")}, std::pair{8, std::string("ctrace-fv")}}) {
     std::vector<std::vector<double>> means;
     for (const std::string r : {"fixed-0.1", "ccbeta"}) {
-      absl::StatusOr<Series> series = RunSeries(which, r, s, client.get());
+      absl::StatusOr<Series> series = RunSeries(which, r, s, client);
       if (!series.ok()) return Fail(series.status());
       batches += series->batches;
       const std::vector<double> mean = MeanOfRuns(series->runs);
@@ -297,7 +285,9 @@ int main(int argc, char** argv) {
       for (const std::vector<double>& run : series->runs) {
         run_roughness += Roughness(run, n / 2) / static_cast<double>(series->runs.size());
         const double before = Average(run, n * 3 / 5, n * 4 / 5);
-        if (before > 0) worst_drop = std::max(worst_drop, 1.0 - Average(run, n * 4 / 5, n) / before);
+        if (before > 0) {
+          worst_drop = std::max(worst_drop, 1.0 - Average(run, n * 4 / 5, n) / before);
+        }
       }
       std::printf("%-10s %-10s %8.3f %8.3f %8.3f %8.3f %8.3f %7.0f%%\n", which.c_str(), r.c_str(),
                   Average(mean, 0, n), Average(mean, n / 2, n), Average(mean, n * 4 / 5, n),
@@ -305,25 +295,57 @@ int main(int argc, char** argv) {
       means.push_back(mean);
     }
     const std::string stem = absl::StrCat("figure", number);
-    if (absl::Status st = plot::WriteTextFile(dir / (stem + ".csv"),
-                                              Csv({"fixed_0.1", "ccbeta"}, means));
+    if (absl::Status st =
+            plot::WriteTextFile(dir / (stem + ".csv"), Csv({"fixed_0.1", "ccbeta"}, means));
         !st.ok()) {
       return Fail(st);
     }
-    if (absl::Status st = Plot(dir, stem,
-                               absl::StrCat("Figure ", number, ": ",
-                                            number == 7 ? "multiple" : "first",
-                                            "-visit C-Trace, mean of ", s.runs, " runs"),
-                               {"fixed beta = 0.1", "ccBeta"});
+    if (absl::Status st =
+            Plot(dir, stem,
+                 absl::StrCat("Figure ", number, ": ", number == 7 ? "multiple" : "first",
+                              "-visit C-Trace, mean of ", s.runs, " runs"),
+                 {"fixed beta = 0.1", "ccBeta"});
         !st.ok()) {
       return Fail(st);
     }
   }
-  std::printf("speeds in cm/s. rough: rms change between consecutive %d-step windows of the "
-              "mean curve in the second half (lower is steadier); run rgh: the same within each "
-              "run, averaged; drop: the worst run's fall from its 60-80%% stretch to its last "
-              "20%%\n%lld batches learned and plotted in %.2f s\n"
-              "wrote %s/figure7.{csv,gp,png} and figure8.{csv,gp,png}\n",
-              kWindow, static_cast<long long>(batches), seconds(), out.c_str());
+  std::printf(
+      "speeds in cm/s. rough: rms change between consecutive %d-step windows of the "
+      "mean curve in the second half (lower is steadier); run rgh: the same within each "
+      "run, averaged; drop: the worst run's fall from its 60-80%% stretch to its last "
+      "20%%\n%lld batches learned and plotted in %.2f s\n"
+      "wrote %s/figure7.{csv,gp,png} and figure8.{csv,gp,png}\n",
+      kWindow, static_cast<long long>(batches), seconds(), out.c_str());
   return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "The simulated hexapod learning to walk with C-Trace, through ccbetad or in process"};
+  app.require_subcommand(1);
+  Settings s;
+  std::string learner = "ctrace-mv", rule = "ccbeta", out = "var/hexapod";
+  CLI::App* run = app.add_subcommand("run", "Learn with one learner and rule");
+  AddCommonOptions(run, &s, &out);
+  run->add_option("--learner", learner, "ctrace-mv, ctrace-fv or q1")->capture_default_str();
+  run->add_option("--rule", rule,
+                  "ccbeta, ccbeta-cc2, ccbeta-raw, reducing, fixed-BETA, or any rule of "
+                  "docs/RULES.md by name (ccpersist, osa, ...)")
+      ->capture_default_str();
+  CLI::App* figures = app.add_subcommand("figures", "The paper's Figures 7 and 8");
+  AddCommonOptions(figures, &s, &out);
+  CLI11_PARSE(app, argc, argv);
+
+  std::unique_ptr<Client> client;
+  if (!s.server.empty()) client = Client::Connect(s.server);
+  std::error_code ec;
+  std::filesystem::create_directories(out, ec);
+  const auto start = std::chrono::steady_clock::now();
+  auto seconds = [&start] {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  };
+  if (run->parsed()) return RunOne(learner, rule, s, client.get(), out, seconds);
+  return RunFigures(s, client.get(), out, seconds);
 }
