@@ -321,12 +321,9 @@ TEST_F(WebApiTest, SlowClientsNeitherStopTheApiNorStayForEver) {
   for (int i = 0; i < 30; ++i) ASSERT_TRUE(half_send(metrics_port, "127.0.0.1")) << i;
   EXPECT_EQ(Get("/api/tables", 200).size(), 1u);
   EXPECT_NE(testing::Scrape(metrics_port).find("ccbeta_tables"), std::string::npos);
-  // Past its cap that address is refused; another one is still served.
-  for (int i = 0; i < 10; ++i) half_send(port_, "127.0.0.1");
-  EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.1").status, 0) << "over the cap";
-  EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.2").status, 200);
-  for (int i = 0; i < 10; ++i) half_send(metrics_port, "127.0.0.1");
-  EXPECT_EQ(HttpGet(metrics_port, "/metrics", "", "127.0.0.2").status, 200);
+  // (The per-address cap is tested on its own below: here the 2 s timeout
+  // may already have cut some of these, and freed their slots, on a loaded
+  // machine. It did in CI.)
   // Each slow client is disconnected after the 2 s idle timeout (a read
   // that waits 5 s fails the test instead).
   for (int fd : slow) {
@@ -341,6 +338,35 @@ TEST_F(WebApiTest, SlowClientsNeitherStopTheApiNorStayForEver) {
   }
   // With them gone, the first address is served again.
   EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.1").status, 200);
+}
+
+// One address may hold at most 64 connections to the web view (32 to the
+// metrics); past that it is refused while another address is still served.
+// The timeouts are long here so that no connection is cut, and no slot
+// freed, while the test counts them.
+TEST_F(WebApiTest, OneAddressIsCappedAndAnotherIsStillServed) {
+  options_.web.http.idle_timeout_seconds = 120;
+  options_.web.http.header_timeout_seconds = 120;
+  options_.metrics_listen = "127.0.0.1:0";
+  StartServer();
+  const int metrics_port = server_->metrics_port();
+  std::vector<int> slow;
+  auto half_send = [&](int port) {
+    const int fd = testing::ConnectLoopback(port, "127.0.0.1");
+    if (fd < 0) return;
+    if (write(fd, "GET /api/tables HTTP/1.1\r\nHost: loc", 36) != 36) {
+      close(fd);
+      return;
+    }
+    slow.push_back(fd);
+  };
+  for (int i = 0; i < 70; ++i) half_send(port_);
+  EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.1").status, 0) << "over the cap";
+  EXPECT_EQ(HttpGet(port_, "/api/tables", "", "127.0.0.2").status, 200);
+  for (int i = 0; i < 40; ++i) half_send(metrics_port);
+  EXPECT_EQ(HttpGet(metrics_port, "/metrics", "", "127.0.0.1").status, 0) << "over the cap";
+  EXPECT_EQ(HttpGet(metrics_port, "/metrics", "", "127.0.0.2").status, 200);
+  for (int fd : slow) close(fd);
 }
 
 // A path with an escaped NUL was cut at it (civetweb answered for the
