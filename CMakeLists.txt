@@ -51,8 +51,9 @@ endif()
 function(ccbeta_warnings target)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Werror)
   if(CMAKE_CXX_COMPILER_ID MATCHES "Clang")
-    # Locking annotations (ABSL_GUARDED_BY and friends) are checked in the clang build.
-    target_compile_options(${target} PRIVATE -Wthread-safety)
+    # Locking annotations (ABSL_GUARDED_BY and friends) are checked in the clang
+    # build; -beta adds the lock order (ABSL_ACQUIRED_AFTER).
+    target_compile_options(${target} PRIVATE -Wthread-safety -Wthread-safety-beta)
   endif()
 endfunction()
 

@@ -14,6 +14,8 @@ import os
 import re
 import sys
 
+from cxx_sources import cxx_sources
+
 # Our own folders, most specific first: the layer a file belongs to is the
 # first whose path is a prefix of the file's.
 LAYERS = [
@@ -72,7 +74,6 @@ MAY_USE = {
 }
 
 INCLUDE = re.compile(r'^\s*#\s*include\s+([<"][^>"]+[>"])')
-SOURCE = re.compile(r"\.(cc|h|cpp|hpp)$")
 
 
 def layer_of(path):
@@ -91,20 +92,9 @@ def allowed(rules, target):
     return False
 
 
-def sources(root):
-    for folder, dirs, files in os.walk(root):
-        # Build trees, hidden folders and node_modules are not sources.
-        dirs[:] = sorted(d for d in dirs if not d.startswith((".", "build")) and
-                         d != "node_modules")
-        rel = os.path.relpath(folder, root)
-        for name in sorted(files):
-            if SOURCE.search(name):
-                yield os.path.normpath(os.path.join(rel, name)).replace(os.sep, "/")
-
-
 def check(root):
     violations = []
-    for path in sources(root):
+    for path in cxx_sources(root):
         layer = layer_of(path)
         if layer is None or layer == "proto":
             continue

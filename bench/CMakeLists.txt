@@ -11,7 +11,11 @@ add_test(NAME ccbeta_estimator_bench.smoke
 
 # ccbeta-bench: the service beside a bare gRPC echo of the same messages
 # (bench/run_bench.sh starts a ccbetad for it).
-add_executable(ccbeta-bench ccbeta_bench.cc latency_histogram.cc)
+# One file per baseline: echo_service (the ceiling), stream_bench (any
+# server of the API), redis_baseline, local_baselines (in process, SQLite),
+# footprint (a ccbetad of its own); ccbeta_bench.cc runs the sections.
+add_executable(ccbeta-bench ccbeta_bench.cc workload.cc latency_histogram.cc echo_service.cc
+               stream_bench.cc redis_baseline.cc local_baselines.cc footprint.cc)
 pkg_check_modules(HIREDIS REQUIRED IMPORTED_TARGET hiredis)
 target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_core ccbeta_store CLI11::CLI11
                       absl::str_format PkgConfig::HIREDIS)

@@ -31,6 +31,14 @@ std::chrono::system_clock::time_point Deadline(absl::Duration timeout) {
          std::chrono::microseconds(absl::ToInt64Microseconds(timeout));
 }
 
+// A batch's per-key results, as the server sent them.
+void CopyPerKey(const v1::BatchResult& br, UpdateStream::Result* r) {
+  r->estimates.assign(br.estimates().begin(), br.estimates().end());
+  r->betas.assign(br.betas().begin(), br.betas().end());
+  r->ccs.assign(br.ccs().begin(), br.ccs().end());
+  r->counts.assign(br.counts().begin(), br.counts().end());
+}
+
 }  // namespace
 
 // --- Client ---
@@ -592,10 +600,7 @@ bool UpdateStream::TakeReplyLocked(const v1::UpdateResponse& response,
         it->delivered = true;
         Result r = ResultOf(*it);
         r.result_lost = br.duplicate();
-        r.estimates.assign(br.estimates().begin(), br.estimates().end());
-        r.betas.assign(br.betas().begin(), br.betas().end());
-        r.ccs.assign(br.ccs().begin(), br.ccs().end());
-        r.counts.assign(br.counts().begin(), br.counts().end());
+        CopyPerKey(br, &r);
         results->push_back(std::move(r));
       }
     }
@@ -842,19 +847,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
       absl::StatusOr<uint64_t> last = Connect();
       if (!last.ok() && !absl::IsUnavailable(last.status())) return last.status();
       if (last.ok() && sent_as != 0 && *last >= sent_as) {
-        // Applied before the connection broke; its reply is gone.
-        absl::StatusOr<std::vector<v1::Entry>> entries = client_->Lookup(table, keys);
-        kept_.push_back({sent_as, std::move(request)});
-        if (!entries.ok()) return entries.status();
-        result.seq = sent_as;
-        result.result_lost = true;
-        for (const v1::Entry& e : *entries) {
-          result.estimates.push_back(e.estimate());
-          result.betas.push_back(e.beta());
-          result.ccs.push_back(e.cc());
-          result.counts.push_back(e.count());
-        }
-        return result;
+        return RecoverLostResult(sent_as, std::move(request), std::move(result));
       }
       if (!last.ok()) why = last.status();
     }
@@ -863,31 +856,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
       batch->set_seq(sent_as);
       v1::UpdateResponse response;
       if (RoundTrip(request, &response) && response.has_result()) {
-        const v1::BatchResult& br = response.result();
-        if (br.seq() != sent_as) {
-          Disconnect(/*cancel=*/true).IgnoreError();
-          return absl::InternalError(
-              absl::StrCat("the server answered seq ", br.seq(), " to batch seq ", sent_as));
-        }
-        if (br.error_code() != 0) {  // not applied, seq not consumed
-          return absl::Status(static_cast<absl::StatusCode>(br.error_code()), br.error_message());
-        }
-        if (br.duplicate()) {  // only another stream with our producer_id can have applied it
-          Disconnect(/*cancel=*/true).IgnoreError();
-          return absl::AbortedError(absl::StrCat("seq ", sent_as,
-                                                 " was already applied: another stream uses "
-                                                 "producer_id \"",
-                                                 options_.producer_id, "\""));
-        }
-        ++next_seq_;
-        result.seq = sent_as;
-        result.estimates.assign(br.estimates().begin(), br.estimates().end());
-        result.betas.assign(br.betas().begin(), br.betas().end());
-        result.ccs.assign(br.ccs().begin(), br.ccs().end());
-        result.counts.assign(br.counts().begin(), br.counts().end());
-        kept_.push_back({sent_as, std::move(request)});
-        Trim();
-        return result;
+        return AcceptResult(response.result(), sent_as, std::move(request), std::move(result));
       }
       why = Disconnect(/*cancel=*/false);
       // Superseded, or a batch no retry can fix (too large, malformed).
@@ -904,6 +873,49 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
       return s;
     }
   }
+}
+
+absl::StatusOr<UpdateStream::Result> LockstepStream::RecoverLostResult(
+    uint64_t seq, v1::UpdateRequest request, UpdateStream::Result result) {
+  absl::StatusOr<std::vector<v1::Entry>> entries = client_->Lookup(result.table, result.keys);
+  kept_.push_back({seq, std::move(request)});
+  if (!entries.ok()) return entries.status();
+  result.seq = seq;
+  result.result_lost = true;
+  for (const v1::Entry& e : *entries) {
+    result.estimates.push_back(e.estimate());
+    result.betas.push_back(e.beta());
+    result.ccs.push_back(e.cc());
+    result.counts.push_back(e.count());
+  }
+  return result;
+}
+
+absl::StatusOr<UpdateStream::Result> LockstepStream::AcceptResult(const v1::BatchResult& br,
+                                                                  uint64_t seq,
+                                                                  v1::UpdateRequest request,
+                                                                  UpdateStream::Result result) {
+  if (br.seq() != seq) {
+    Disconnect(/*cancel=*/true).IgnoreError();
+    return absl::InternalError(
+        absl::StrCat("the server answered seq ", br.seq(), " to batch seq ", seq));
+  }
+  if (br.error_code() != 0) {  // not applied, seq not consumed
+    return absl::Status(static_cast<absl::StatusCode>(br.error_code()), br.error_message());
+  }
+  if (br.duplicate()) {  // only another stream with our producer_id can have applied it
+    Disconnect(/*cancel=*/true).IgnoreError();
+    return absl::AbortedError(absl::StrCat("seq ", seq,
+                                           " was already applied: another stream uses "
+                                           "producer_id \"",
+                                           options_.producer_id, "\""));
+  }
+  ++next_seq_;
+  result.seq = seq;
+  CopyPerKey(br, &result);
+  kept_.push_back({seq, std::move(request)});
+  Trim();
+  return result;
 }
 
 absl::Status LockstepStream::Sync() {

@@ -357,6 +357,15 @@ class LockstepStream {
   // live); returns how it ended.
   absl::Status Disconnect(bool cancel);
   void Trim();
+  // Apply's batch was applied under `seq` before the connection broke and
+  // its reply with it: the entries' values now, read back, as its result.
+  absl::StatusOr<UpdateStream::Result> RecoverLostResult(uint64_t seq, v1::UpdateRequest request,
+                                                         UpdateStream::Result result);
+  // Apply's batch, sent under `seq`, has its reply `br`: the result, or the
+  // server's error for it.
+  absl::StatusOr<UpdateStream::Result> AcceptResult(const v1::BatchResult& br, uint64_t seq,
+                                                    v1::UpdateRequest request,
+                                                    UpdateStream::Result result);
   // Sleeps `backoff`'s next delay before the next attempt; UNAVAILABLE (with
   // `why`) if that would pass `give_up`.
   absl::Status Wait(absl::Time give_up, Backoff& backoff, const absl::Status& why);

@@ -392,19 +392,23 @@ class EstimatorRegistry {
     absl::MutexLock gate(&cut_gate_);
   }
 
-  mutable absl::Mutex cut_mu_;
+  // The documented order, for clang to check (-Wthread-safety-beta): a
+  // producer's and a table's `mu` come between `producers_mu_` and
+  // `dirty_producers_mu_` (members of other structs, which the attributes
+  // cannot name).
+  mutable absl::Mutex cut_mu_ ABSL_ACQUIRED_AFTER(cut_gate_);
   TableMap tables_ ABSL_GUARDED_BY(cut_mu_);
   std::unordered_map<uint64_t, NamedTable*> tables_by_id_ ABSL_GUARDED_BY(cut_mu_);
   std::vector<TableOp> pending_ops_ ABSL_GUARDED_BY(cut_mu_);
   uint64_t next_table_id_ ABSL_GUARDED_BY(cut_mu_) = 1;
   uint64_t cuts_taken_ ABSL_GUARDED_BY(cut_mu_) = 0;
 
-  mutable absl::Mutex producers_mu_;
+  mutable absl::Mutex producers_mu_ ABSL_ACQUIRED_AFTER(cut_mu_);
   // flat_hash_map looks up by string_view: no string is built per batch.
   absl::flat_hash_map<std::string, std::unique_ptr<Producer>> producers_
       ABSL_GUARDED_BY(producers_mu_);
 
-  absl::Mutex dirty_producers_mu_;
+  absl::Mutex dirty_producers_mu_ ABSL_ACQUIRED_AFTER(producers_mu_);
   std::vector<Producer*> dirty_producers_ ABSL_GUARDED_BY(dirty_producers_mu_);
 
   // When the next cut looks for expired producers (never without a TTL).

@@ -11,6 +11,9 @@ deploy/install-deps.sh
 # The dependency rule (docs/ARCHITECTURE.md), before anything is built.
 echo "== include check"
 python3 .ci/check_includes.py
+# No product function longer than a screen (docs/ARCHITECTURE.md).
+echo "== function length check"
+python3 .ci/check_function_length.py
 
 for kind in normal sanitize; do
   echo "== build ($kind)"

@@ -64,6 +64,81 @@ std::vector<double> Returns(const std::vector<Step>& episode, int n, double gamm
 
 }  // namespace
 
+namespace {
+
+// The two learners of a run, 1-step and 2-step, each with its own table.
+std::vector<Learner> NewLearners(bool mdp, const StepSizeRule& rule) {
+  std::vector<Learner> learners;
+  for (int n : {1, 2}) {
+    Learner l{n, *EstimatorTable::Create(mdp ? 3 : 4, rule, 0.0)};
+    if (mdp) {
+      // The initial estimates of B and C that make 1-step returns for
+      // (A,0) biased and noisy.
+      EntryState b, c;
+      b.estimate = kInitialB;
+      c.estimate = kInitialC;
+      l.q.Restore(1, b).IgnoreError();
+      l.q.Restore(2, c).IgnoreError();
+    }
+    learners.push_back(std::move(l));
+  }
+  return learners;
+}
+
+// One episode of two steps: from A, then from its successor (then terminal).
+std::vector<Step> DrawEpisode(bool mdp, std::mt19937_64& rng) {
+  std::vector<Step> episode(2);
+  if (mdp) {
+    episode[0] = {0, 0.0};
+    episode[1] = {(rng() >> 63) ? uint64_t{1} : uint64_t{2}, 0.0};
+  } else {
+    const uint64_t a = rng() >> 63;
+    episode[0] = {a, 0.0};
+    episode[1] = {2, static_cast<double>(a)};
+  }
+  return episode;
+}
+
+// What the paper says of the estimator `key`'s returns, for n and stage.
+std::string PaperSays(bool mdp, uint64_t key, int n, const std::string& stage) {
+  if (mdp) {
+    return n != 1             ? "unbiased, zero variance at every stage"
+           : stage == "early" ? "biased and noisy, by the initial Q(B), Q(C)"
+                              : "both fade as Q(B), Q(C) converge to 0";
+  }
+  if (key == 2) return "non-zero variance while both actions are tried, for every n";
+  return n == 1 ? "non-zero variance (and bias)" : "zero variance, converges to its true value";
+}
+
+// stats[n][stage][key]: the returns fed to each estimator, early and late.
+using CtrStats = std::map<int, std::map<std::string, std::map<uint64_t, Accumulator>>>;
+
+// One run: `o.episodes` episodes, each fed to both learners.
+void RunOnce(bool mdp, const CtrOptions& o, int run, CtrStats& stats) {
+  std::mt19937_64 rng(o.seed * 1000003u + static_cast<uint64_t>(run));
+  std::vector<Learner> learners = NewLearners(mdp, o.rule);
+  for (int e = 1; e <= o.episodes; ++e) {
+    const std::vector<Step> episode = DrawEpisode(mdp, rng);
+    const char* stage = e <= o.window ? "early" : e > o.episodes - o.window ? "late" : nullptr;
+    for (Learner& l : learners) {
+      // State of step t: where max_a Q is taken for a correction at t.
+      auto best = [&](size_t t) {
+        if (mdp) return l.q.entry(episode[t].key).estimate;
+        return l.q.entry(2).estimate;  // B has one action; A is never a successor
+      };
+      const std::vector<double> g = Returns(episode, l.n, o.gamma, best);
+      for (size_t t = 0; t < episode.size(); ++t) {
+        if (stage != nullptr) stats[l.n][stage][episode[t].key].Add(g[t]);
+      }
+      std::vector<uint64_t> keys;
+      for (const Step& s : episode) keys.push_back(s.key);
+      l.q.Apply(keys, g).IgnoreError();  // finite by construction
+    }
+  }
+}
+
+}  // namespace
+
 std::vector<CtrRow> RunCtrExperiment(int figure, const CtrOptions& o) {
   const bool mdp = figure == 1;
   // Keys: MDP states A, B, C with one action each (keys 0, 1, 2); NMDP
@@ -75,53 +150,8 @@ std::vector<CtrRow> RunCtrExperiment(int figure, const CtrOptions& o) {
                                              : std::vector<uint64_t>{0, 1, 2};
   const std::vector<double> truth =
       mdp ? std::vector<double>{0.0} : std::vector<double>{0.0, o.gamma, 0.5};
-  // stats[n][stage][key]
-  std::map<int, std::map<std::string, std::map<uint64_t, Accumulator>>> stats;
-
-  for (int run = 0; run < o.runs; ++run) {
-    std::mt19937_64 rng(o.seed * 1000003u + static_cast<uint64_t>(run));
-    std::vector<Learner> learners;
-    for (int n : {1, 2}) {
-      Learner l{n, *EstimatorTable::Create(mdp ? 3 : 4, o.rule, 0.0)};
-      if (mdp) {
-        // The initial estimates of B and C that make 1-step returns for
-        // (A,0) biased and noisy.
-        EntryState b, c;
-        b.estimate = kInitialB;
-        c.estimate = kInitialC;
-        l.q.Restore(1, b).IgnoreError();
-        l.q.Restore(2, c).IgnoreError();
-      }
-      learners.push_back(std::move(l));
-    }
-    for (int e = 1; e <= o.episodes; ++e) {
-      // Two steps: from A, then from its successor (then terminal).
-      std::vector<Step> episode(2);
-      if (mdp) {
-        episode[0] = {0, 0.0};
-        episode[1] = {(rng() >> 63) ? uint64_t{1} : uint64_t{2}, 0.0};
-      } else {
-        const uint64_t a = rng() >> 63;
-        episode[0] = {a, 0.0};
-        episode[1] = {2, static_cast<double>(a)};
-      }
-      const char* stage = e <= o.window ? "early" : e > o.episodes - o.window ? "late" : nullptr;
-      for (Learner& l : learners) {
-        // State of step t: where max_a Q is taken for a correction at t.
-        auto best = [&](size_t t) {
-          if (mdp) return l.q.entry(episode[t].key).estimate;
-          return l.q.entry(2).estimate;  // B has one action; A is never a successor
-        };
-        const std::vector<double> g = Returns(episode, l.n, o.gamma, best);
-        for (size_t t = 0; t < episode.size(); ++t) {
-          if (stage != nullptr) stats[l.n][stage][episode[t].key].Add(g[t]);
-        }
-        std::vector<uint64_t> keys;
-        for (const Step& s : episode) keys.push_back(s.key);
-        l.q.Apply(keys, g).IgnoreError();  // finite by construction
-      }
-    }
-  }
+  CtrStats stats;
+  for (int run = 0; run < o.runs; ++run) RunOnce(mdp, o, run, stats);
 
   std::vector<CtrRow> rows;
   for (size_t i = 0; i < reported.size(); ++i) {
@@ -137,17 +167,7 @@ std::vector<CtrRow> RunCtrExperiment(int figure, const CtrOptions& o) {
         row.bias = a.mean - truth[i];
         row.variance = a.n > 0 ? a.m2 / a.n : 0.0;
         row.samples = a.n;
-        if (mdp) {
-          row.paper = n != 1 ? "unbiased, zero variance at every stage"
-                      : std::string(stage) == "early"
-                          ? "biased and noisy, by the initial Q(B), Q(C)"
-                          : "both fade as Q(B), Q(C) converge to 0";
-        } else if (key == 2) {
-          row.paper = "non-zero variance while both actions are tried, for every n";
-        } else {
-          row.paper = n == 1 ? "non-zero variance (and bias)" : "zero variance, converges to "
-                                                                    "its true value";
-        }
+        row.paper = PaperSays(mdp, key, n, stage);
         rows.push_back(row);
       }
     }

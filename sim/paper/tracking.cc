@@ -12,6 +12,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
+#include "absl/types/span.h"
 #include "core/estimator_table.h"
 #include "sim/paper/experiments.h"
 #include "sim/paper/stats.h"
@@ -226,45 +227,111 @@ std::vector<Contender> TrackingContenders() {
   return out;
 }
 
+namespace {
+
+// "RULE:NAME=VALUE;...": a parameter rule at other settings, untuned.
+absl::StatusOr<Contender> ParamContender(const std::string& name, size_t colon) {
+  NamedParams params;
+  for (absl::string_view item :
+       absl::StrSplit(absl::string_view(name).substr(colon + 1), ';', absl::SkipEmpty())) {
+    std::pair<std::string, std::string> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
+    double value = 0;
+    if (!absl::SimpleAtod(kv.second, &value)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("bad parameter \"", item, "\" in \"", name, "\""));
+    }
+    params.emplace_back(kv.first, value);
+  }
+  absl::StatusOr<StepSizeRule> rule = MakeParamRule(name.substr(0, colon), params);
+  if (!rule.ok()) return rule.status();
+  return Contender{name, *std::move(rule), "", {}, {}};
+}
+
+// The contenders `names` asks for, in its order; every one if it is empty.
+absl::StatusOr<std::vector<Contender>> ChooseContenders(const std::vector<std::string>& names) {
+  std::vector<Contender> contenders = TrackingContenders();
+  if (names.empty()) return contenders;
+  std::vector<Contender> chosen;
+  for (const std::string& name : names) {
+    if (const size_t colon = name.find(':'); colon != std::string::npos) {
+      absl::StatusOr<Contender> c = ParamContender(name, colon);
+      if (!c.ok()) return c.status();
+      chosen.push_back(*std::move(c));
+      continue;
+    }
+    auto it = std::find_if(contenders.begin(), contenders.end(),
+                           [&](const Contender& c) { return c.name == name; });
+    if (it == contenders.end()) {
+      std::vector<std::string> known;
+      for (const Contender& c : contenders) known.push_back(c.name);
+      return absl::InvalidArgumentError(absl::StrCat(
+          "unknown rule \"", name, "\"; the rules are ", absl::StrJoin(known, ", ")));
+    }
+    chosen.push_back(*it);
+  }
+  return chosen;
+}
+
+// One contender on one task's signals: its scores at the defaults and, with
+// --tuned, the best setting of its grid.
+TrackingRow ScoreContender(const Contender& c, const std::string& task,
+                           const std::vector<TrackingSignal>& signals,
+                           const TrackingOptions& options) {
+  TrackingRow row;
+  row.task = task;
+  row.rule = c.name;
+  row.runs = options.runs;
+  std::vector<double> tse, error_sd, crossings;
+  for (const TrackingSignal& s : signals) {
+    const RunStats r = Score(Estimates(c.rule, s.signal), s);
+    tse.push_back(r.tse);
+    error_sd.push_back(r.error_sd);
+    crossings.insert(crossings.end(), r.crossings.begin(), r.crossings.end());
+  }
+  row.tse = Mean(tse);
+  row.tse_sd = SampleSd(tse);
+  row.error_sd = Mean(error_sd);
+  if (!crossings.empty()) {
+    std::sort(crossings.begin(), crossings.end());
+    row.readapt_median = Quantile(crossings, 0.5);
+    row.jumps = static_cast<int>(crossings.size());
+    row.never_crossed = static_cast<int>(std::count(crossings.begin(), crossings.end(), kInf));
+  }
+  if (options.tuned && !c.grid.empty()) {
+    row.tuned_param = c.grid_param;
+    for (size_t g = 0; g < c.grid.size(); ++g) {
+      double sum = 0;
+      for (const TrackingSignal& s : signals) {
+        sum += Score(Estimates(c.grid_rules[g], s.signal), s).tse;
+      }
+      const double mean = sum / static_cast<double>(signals.size());
+      if (!row.tuned_tse || mean < *row.tuned_tse) {
+        row.tuned_tse = mean;
+        row.tuned_value = c.grid[g];
+      }
+    }
+  }
+  return row;
+}
+
+// Ranks the rows of one task by the default setting's TSE.
+void Rank(absl::Span<TrackingRow> rows) {
+  std::vector<TrackingRow*> order;
+  for (TrackingRow& r : rows) order.push_back(&r);
+  std::stable_sort(order.begin(), order.end(),
+                   [](const TrackingRow* a, const TrackingRow* b) { return a->tse < b->tse; });
+  for (size_t i = 0; i < order.size(); ++i) order[i]->rank = static_cast<int>(i) + 1;
+}
+
+}  // namespace
+
 absl::StatusOr<std::vector<TrackingRow>> RunTracking(const TrackingOptions& options) {
   if (options.runs < 1) {
     return absl::InvalidArgumentError(absl::StrCat("runs must be >= 1, got ", options.runs));
   }
   std::vector<std::string> tasks = options.tasks.empty() ? TrackingTasks() : options.tasks;
-  std::vector<Contender> contenders = TrackingContenders();
-  if (!options.rules.empty()) {
-    std::vector<Contender> chosen;
-    for (const std::string& name : options.rules) {
-      // "RULE:NAME=VALUE;...": a parameter rule at other settings, untuned.
-      if (const size_t colon = name.find(':'); colon != std::string::npos) {
-        NamedParams params;
-        for (absl::string_view item :
-             absl::StrSplit(absl::string_view(name).substr(colon + 1), ';', absl::SkipEmpty())) {
-          std::pair<std::string, std::string> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
-          double value = 0;
-          if (!absl::SimpleAtod(kv.second, &value)) {
-            return absl::InvalidArgumentError(absl::StrCat("bad parameter \"", item, "\" in \"",
-                                                           name, "\""));
-          }
-          params.emplace_back(kv.first, value);
-        }
-        absl::StatusOr<StepSizeRule> rule = MakeParamRule(name.substr(0, colon), params);
-        if (!rule.ok()) return rule.status();
-        chosen.push_back({name, *std::move(rule), "", {}, {}});
-        continue;
-      }
-      auto it = std::find_if(contenders.begin(), contenders.end(),
-                             [&](const Contender& c) { return c.name == name; });
-      if (it == contenders.end()) {
-        std::vector<std::string> names;
-        for (const Contender& c : contenders) names.push_back(c.name);
-        return absl::InvalidArgumentError(absl::StrCat(
-            "unknown rule \"", name, "\"; the rules are ", absl::StrJoin(names, ", ")));
-      }
-      chosen.push_back(*it);
-    }
-    contenders = std::move(chosen);
-  }
+  absl::StatusOr<std::vector<Contender>> contenders = ChooseContenders(options.rules);
+  if (!contenders.ok()) return contenders.status();
   std::vector<TrackingRow> rows;
   for (const std::string& task : tasks) {
     // Every run's signal once; every rule and grid setting sees the same
@@ -277,50 +344,10 @@ absl::StatusOr<std::vector<TrackingRow>> RunTracking(const TrackingOptions& opti
       signals.push_back(*std::move(s));
     }
     const size_t first = rows.size();
-    for (const Contender& c : contenders) {
-      TrackingRow row;
-      row.task = task;
-      row.rule = c.name;
-      row.runs = options.runs;
-      std::vector<double> tse, error_sd, crossings;
-      for (const TrackingSignal& s : signals) {
-        const RunStats r = Score(Estimates(c.rule, s.signal), s);
-        tse.push_back(r.tse);
-        error_sd.push_back(r.error_sd);
-        crossings.insert(crossings.end(), r.crossings.begin(), r.crossings.end());
-      }
-      row.tse = Mean(tse);
-      row.tse_sd = SampleSd(tse);
-      row.error_sd = Mean(error_sd);
-      if (!crossings.empty()) {
-        std::sort(crossings.begin(), crossings.end());
-        row.readapt_median = Quantile(crossings, 0.5);
-        row.jumps = static_cast<int>(crossings.size());
-        row.never_crossed =
-            static_cast<int>(std::count(crossings.begin(), crossings.end(), kInf));
-      }
-      if (options.tuned && !c.grid.empty()) {
-        row.tuned_param = c.grid_param;
-        for (size_t g = 0; g < c.grid.size(); ++g) {
-          double sum = 0;
-          for (const TrackingSignal& s : signals) {
-            sum += Score(Estimates(c.grid_rules[g], s.signal), s).tse;
-          }
-          const double mean = sum / static_cast<double>(signals.size());
-          if (!row.tuned_tse || mean < *row.tuned_tse) {
-            row.tuned_tse = mean;
-            row.tuned_value = c.grid[g];
-          }
-        }
-      }
-      rows.push_back(std::move(row));
+    for (const Contender& c : *contenders) {
+      rows.push_back(ScoreContender(c, task, signals, options));
     }
-    // Ranks within the task by the default setting's TSE.
-    std::vector<TrackingRow*> order;
-    for (size_t i = first; i < rows.size(); ++i) order.push_back(&rows[i]);
-    std::stable_sort(order.begin(), order.end(),
-                     [](const TrackingRow* a, const TrackingRow* b) { return a->tse < b->tse; });
-    for (size_t i = 0; i < order.size(); ++i) order[i]->rank = static_cast<int>(i) + 1;
+    Rank(absl::MakeSpan(rows).subspan(first));
   }
   return rows;
 }
@@ -340,6 +367,34 @@ std::string FormatTrackingCsv(const std::vector<TrackingRow>& rows) {
   return out;
 }
 
+namespace {
+
+// The rows as a grid: tasks and rules in their first order, and each cell.
+struct Board {
+  std::vector<std::string> tasks, rules;
+  std::map<std::pair<std::string, std::string>, const TrackingRow*> cell;
+
+  const TrackingRow* at(const std::string& task, const std::string& rule) const {
+    return cell.at({task, rule});
+  }
+};
+
+Board Tabulate(const std::vector<TrackingRow>& rows) {
+  Board b;
+  for (const TrackingRow& r : rows) {
+    if (std::find(b.tasks.begin(), b.tasks.end(), r.task) == b.tasks.end()) {
+      b.tasks.push_back(r.task);
+    }
+    if (std::find(b.rules.begin(), b.rules.end(), r.rule) == b.rules.end()) {
+      b.rules.push_back(r.rule);
+    }
+    b.cell[{r.task, r.rule}] = &r;
+  }
+  return b;
+}
+
+}  // namespace
+
 std::string FormatTrackingText(const std::vector<TrackingRow>& rows,
                                const TrackingOptions& options) {
   std::string out = absl::StrFormat(
@@ -349,19 +404,16 @@ std::string FormatTrackingText(const std::vector<TrackingRow>& rows,
       "jumps not crossed before the next); x ccbeta = TSE / ccbeta's; tuned = the best\n"
       "setting of the grid on these same runs.\n",
       options.runs, options.seed, kSteps);
-  std::vector<std::string> tasks, rules;
-  std::map<std::pair<std::string, std::string>, const TrackingRow*> cell;
-  for (const TrackingRow& r : rows) {
-    if (std::find(tasks.begin(), tasks.end(), r.task) == tasks.end()) tasks.push_back(r.task);
-    if (std::find(rules.begin(), rules.end(), r.rule) == rules.end()) rules.push_back(r.rule);
-    cell[{r.task, r.rule}] = &r;
-  }
+  const Board board = Tabulate(rows);
+  const std::vector<std::string>& tasks = board.tasks;
+  const std::vector<std::string>& rules = board.rules;
+  const auto& cell = board.cell;
   for (const std::string& task : tasks) {
     const auto cc = cell.find({task, "ccbeta"});
     absl::StrAppendFormat(&out, "\n%s\n%-4s %-16s %19s %8s %9s %9s %24s\n", task, "rank", "rule",
                           "TSE", "x ccbeta", "error sd", "re-adapt", "tuned TSE (setting)");
     std::vector<const TrackingRow*> sorted;
-    for (const std::string& rule : rules) sorted.push_back(cell[{task, rule}]);
+    for (const std::string& rule : rules) sorted.push_back(board.at(task, rule));
     std::sort(sorted.begin(), sorted.end(),
               [](const TrackingRow* a, const TrackingRow* b) { return a->rank < b->rank; });
     for (const TrackingRow* r : sorted) {
@@ -387,42 +439,33 @@ std::string FormatTrackingText(const std::vector<TrackingRow>& rows,
   std::vector<std::pair<double, std::string>> by_mean;
   for (const std::string& rule : rules) {
     double sum = 0;
-    for (const std::string& task : tasks) sum += cell[{task, rule}]->rank;
+    for (const std::string& task : tasks) sum += board.at(task, rule)->rank;
     by_mean.push_back({sum / static_cast<double>(tasks.size()), rule});
   }
   std::stable_sort(by_mean.begin(), by_mean.end());
   for (const auto& [mean, rule] : by_mean) {
     absl::StrAppendFormat(&out, "%-16s", rule);
     for (const std::string& task : tasks) {
-      absl::StrAppendFormat(&out, " %12d", cell[{task, rule}]->rank);
+      absl::StrAppendFormat(&out, " %12d", board.at(task, rule)->rank);
     }
     absl::StrAppendFormat(&out, " %9.2f\n", mean);
   }
   return out;
 }
 
-absl::Status WriteTrackingPlots(const std::vector<TrackingRow>& rows,
-                                const TrackingOptions& options, const std::string& dir) {
-  namespace fs = std::filesystem;
-  std::error_code ec;
-  fs::create_directories(dir, ec);
-  if (ec) return absl::InternalError(absl::StrCat("cannot create ", dir, ": ", ec.message()));
-  if (absl::Status s = plot::WriteTextFile(fs::path(dir) / "tracking.csv", FormatTrackingCsv(rows));
-      !s.ok()) {
-    return s;
-  }
+namespace {
 
-  // The heatmap: x = task, y = rule (best mean rank at the top), colour =
-  // log10(TSE / the task's best TSE), each cell labelled with its TSE.
-  std::vector<std::string> tasks, rules;
-  std::map<std::pair<std::string, std::string>, const TrackingRow*> cell;
+// The heatmap: x = task, y = rule (best mean rank at the top), colour =
+// log10(TSE / the task's best TSE), each cell labelled with its TSE.
+absl::Status WriteHeatmap(const Board& board, const TrackingOptions& options,
+                          const std::filesystem::path& dir) {
+  namespace fs = std::filesystem;
+  const std::vector<std::string>& tasks = board.tasks;
+  std::vector<std::string> rules = board.rules;
   std::map<std::string, double> best, rank_sum;
-  for (const TrackingRow& r : rows) {
-    if (std::find(tasks.begin(), tasks.end(), r.task) == tasks.end()) tasks.push_back(r.task);
-    if (std::find(rules.begin(), rules.end(), r.rule) == rules.end()) rules.push_back(r.rule);
-    cell[{r.task, r.rule}] = &r;
-    best[r.task] = best.count(r.task) ? std::min(best[r.task], r.tse) : r.tse;
-    rank_sum[r.rule] += r.rank;
+  for (const auto& [where, r] : board.cell) {
+    best[r->task] = best.count(r->task) ? std::min(best[r->task], r->tse) : r->tse;
+    rank_sum[r->rule] += r->rank;
   }
   std::stable_sort(rules.begin(), rules.end(), [&](const std::string& a, const std::string& b) {
     return rank_sum[a] > rank_sum[b];  // the best ends up at the top (highest y)
@@ -430,7 +473,7 @@ absl::Status WriteTrackingPlots(const std::vector<TrackingRow>& rows,
   std::string heat;
   for (size_t y = 0; y < rules.size(); ++y) {
     for (size_t x = 0; x < tasks.size(); ++x) {
-      const TrackingRow* r = cell[{tasks[x], rules[y]}];
+      const TrackingRow* r = board.at(tasks[x], rules[y]);
       absl::StrAppendFormat(&heat, "%d %d %.6g \"%.3g\"\n", x, y,
                             std::log10(r->tse / best[tasks[x]]), r->tse);
     }
@@ -462,10 +505,14 @@ absl::Status WriteTrackingPlots(const std::vector<TrackingRow>& rows,
   if (absl::Status s = plot::WriteTextFile(fs::path(dir) / "tracking-tse.gp", heat_gp); !s.ok()) {
     return s;
   }
-  if (absl::Status s = plot::RunGnuplot(dir, "tracking-tse.gp"); !s.ok()) return s;
+  return plot::RunGnuplot(dir, "tracking-tse.gp");
+}
 
-  // Traces: run 0 of each task, the true mean and four rules, over a window
-  // that shows the task's character.
+// Traces: run 0 of each task, the true mean and four rules, over a window
+// that shows the task's character.
+absl::Status WriteTraces(const std::vector<std::string>& tasks, const TrackingOptions& options,
+                         const std::filesystem::path& dir) {
+  namespace fs = std::filesystem;
   const std::vector<std::string> traced = {"reducing", "ccbeta", "osa", "ccpersist"};
   std::vector<Contender> contenders = TrackingContenders();
   std::string multiplot =
@@ -513,6 +560,24 @@ absl::Status WriteTrackingPlots(const std::vector<TrackingRow>& rows,
     return s;
   }
   return plot::RunGnuplot(dir, "tracking-traces.gp");
+}
+
+}  // namespace
+
+absl::Status WriteTrackingPlots(const std::vector<TrackingRow>& rows,
+                                const TrackingOptions& options, const std::string& dir) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec) return absl::InternalError(absl::StrCat("cannot create ", dir, ": ", ec.message()));
+  if (absl::Status s = plot::WriteTextFile(fs::path(dir) / "tracking.csv", FormatTrackingCsv(rows));
+      !s.ok()) {
+    return s;
+  }
+
+  const Board board = Tabulate(rows);
+  if (absl::Status s = WriteHeatmap(board, options, dir); !s.ok()) return s;
+  return WriteTraces(board.tasks, options, dir);
 }
 
 }  // namespace ccbeta::paper

@@ -23,3 +23,5 @@ set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "i
 # The dependency rule's check: this tree keeps it, planted bad includes fail.
 add_test(NAME deploy.include_check
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/include_check_test.py)
+add_test(NAME deploy.function_length_check
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/function_length_check_test.py)
