@@ -88,19 +88,19 @@ void AddOptions(CLI::App& app, Options& o) {
   app.add_option("--csv", o.csv, "also write every figure to this CSV file");
   app.add_option("--seconds", o.seconds, "per throughput point")
       ->capture_default_str()
-      ->check(CLI::PositiveNumber);
+      ->check(CLI::Range(0.001, 86400.0));
   app.add_option("--count", o.count, "round trips measured")
       ->capture_default_str()
-      ->check(CLI::PositiveNumber);
+      ->check(CLI::Range(1, 100000000));
   app.add_option("--drain", o.drain, "durable: seconds to wait for the last batches to be durable")
       ->capture_default_str()
-      ->check(CLI::NonNegativeNumber);
+      ->check(CLI::Range(0.0, 86400.0));
   app.add_option("--window", o.window, "batches in flight per stream")
       ->capture_default_str()
-      ->check(CLI::PositiveNumber);
+      ->check(CLI::Range(1, 100000000));
   app.add_option("--repeats", o.repeats, "runs of each throughput point (the median is reported)")
       ->capture_default_str()
-      ->check(CLI::PositiveNumber);
+      ->check(CLI::Range(1, 100000000));
   app.add_option("--batches", o.batches, "batch sizes on one stream")->capture_default_str();
   app.add_option("--streams", o.streams, "stream counts, batches of 256")->capture_default_str();
   app.add_option("--keys", o.keys, "key distributions: uniform, skewed or both")

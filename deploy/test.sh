@@ -25,7 +25,15 @@ export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 status=0
 for dir in build build-asan; do
   echo "== test ($dir)"
-  if ! (cd "$dir" && ctest --output-on-failure -j 2); then
+  failed=0
+  (cd "$dir" && ctest --output-on-failure -j 2) || failed=1
+  # A skipped test leaves ctest green: here it fails the run (GoogleTest's
+  # "[  SKIPPED ]", unittest's "skipped=").
+  if grep -E '^\[  SKIPPED \]|\(skipped=[0-9]+|OK \(.*skipped' "$dir/Testing/Temporary/LastTest.log"; then
+    echo "== a test was skipped in $dir: a test that cannot run here fails CI"
+    failed=1
+  fi
+  if [[ $failed -ne 0 ]]; then
     status=1
     # Every test's whole output, kept past the next run for reading the cause.
     mkdir -p var/ci

@@ -251,7 +251,11 @@ absl::Status CcbetaServer::LoadDatabase() {
   uint64_t entries = 0;
   const std::vector<TableInfo> tables = registry_->ListTables();
   for (const TableInfo& t : tables) entries += t.entries;
-  startup_summary_ = absl::StrCat(tables.size(), " tables, ", entries, " entries");
+  // The synchronous mode as SQLite runs it, not as asked: what a crash or a
+  // power cut may cost is in the first line an operator reads.
+  CCBETA_ASSIGN_OR_RETURN(const std::string sync, store_->SynchronousMode());
+  startup_summary_ =
+      absl::StrCat(tables.size(), " tables, ", entries, " entries, synchronous=", sync);
   for (const TableInfo& t : tables) {
     if (t.damage.empty()) continue;
     // A stored name is whatever the file holds (one edited by hand can have

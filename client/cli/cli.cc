@@ -369,7 +369,9 @@ void Program::AddReadCommands(CLI::App* parent) {
   top->add_option("--by", args_.by, "estimate, beta, count or variance")
       ->capture_default_str()
       ->check(CLI::IsMember({"estimate", "beta", "count", "variance"}));
-  top->add_option("-n", args_.n, "how many")->capture_default_str()->check(CLI::PositiveNumber);
+  top->add_option("-n", args_.n, "how many")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000000));
   top->add_flag("--asc", args_.ascending, "smallest first");
   top->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
   top->callback([&] {

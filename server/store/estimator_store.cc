@@ -168,6 +168,17 @@ absl::StatusOr<EstimatorStore::Synchronous> EstimatorStore::ParseSynchronous(
       absl::StrCat("synchronous must be off, normal or full, got \"", name, "\""));
 }
 
+absl::StatusOr<std::string> EstimatorStore::SynchronousMode() {
+  CCBETA_ASSIGN_OR_RETURN(int64_t mode, db_->QueryInt("PRAGMA synchronous"));
+  switch (mode) {
+    case 0: return std::string("off");
+    case 1: return std::string("normal");
+    case 2: return std::string("full");
+    case 3: return std::string("extra");
+  }
+  return absl::InternalError(absl::StrCat("SQLite reports synchronous mode ", mode));
+}
+
 absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Options& options) {
   const std::string& path = options.path;
   struct stat st;

@@ -87,6 +87,11 @@ class EstimatorStore {
   // Parses the synchronous mode names "off", "normal", "full".
   static absl::StatusOr<Synchronous> ParseSynchronous(absl::string_view name);
 
+  // The synchronous mode the database connection runs with, read back from
+  // SQLite ("off", "normal", "full"; "extra" if set outside). Not while the
+  // committer writes: before it starts.
+  absl::StatusOr<std::string> SynchronousMode();
+
  private:
   EstimatorStore(std::unique_ptr<DatabaseLock> lock, std::unique_ptr<Database> db)
       : lock_(std::move(lock)), db_(std::move(db)) {}

@@ -206,7 +206,7 @@ void AddCommonOptions(CLI::App* sub, Settings* s, std::string* out) {
       ->check(CLI::Range(kWindow, 100000000));
   sub->add_option("--runs", s->runs, "runs to average")
       ->capture_default_str()
-      ->check(CLI::PositiveNumber);
+      ->check(CLI::Range(1, 100000000));
   sub->add_option("--seed", s->seed, "base seed")->capture_default_str();
   sub->add_option("--jobs", s->jobs,
                   "runs learned at once, each on its own thread (and "

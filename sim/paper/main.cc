@@ -72,7 +72,7 @@ void AddTableCommands(CLI::App* app, Choices* c) {
                : "Experiment 2 (noisy step): TSE and steps to crossing per rule");
     table->add_option("--runs", c->experiment.runs, "independent noise sequences")
         ->capture_default_str()
-        ->check(CLI::PositiveNumber);
+        ->check(CLI::Range(1, 100000000));
     table->add_option("--seed", c->experiment.seed, "base seed")->capture_default_str();
     table->add_option("--format", c->format, "output format")
         ->capture_default_str()
@@ -104,13 +104,13 @@ void AddCtrCommands(CLI::App* app, Choices* c) {
                : "The 3-state NMDP: bias and variance of 1-step vs longer returns");
     fig->add_option("--runs", c->ctr.runs, "independent runs")
         ->capture_default_str()
-        ->check(CLI::PositiveNumber);
+        ->check(CLI::Range(1, 100000000));
     fig->add_option("--episodes", c->ctr.episodes, "episodes per run")
         ->capture_default_str()
         ->check(CLI::Range(2, 10000000));
     fig->add_option("--window", c->ctr.window, "episodes in the early and the late window")
         ->capture_default_str()
-        ->check(CLI::PositiveNumber);
+        ->check(CLI::Range(1, 100000000));
     fig->add_option("--gamma", c->ctr.gamma, "discount")
         ->capture_default_str()
         ->check(CLI::Range(0.0, 1.0));
@@ -129,7 +129,7 @@ void AddTrackingCommand(CLI::App* app, Choices* c) {
       "best grid setting per task (tuned)");
   t->add_option("--runs", c->tracking.runs, "independent noise sequences per task")
       ->capture_default_str()
-      ->check(CLI::PositiveNumber);
+      ->check(CLI::Range(1, 100000000));
   t->add_option("--seed", c->tracking.seed, "base seed")->capture_default_str();
   t->add_option("--tasks", c->tracking.tasks, "tasks to run (default: all)")->delimiter(',');
   t->add_option("--rules", c->tracking.rules,

@@ -82,6 +82,26 @@ class BridgeTest : public ::testing::Test {
     s << in.rdbuf();
     return s.str();
   }
+  // Waits, up to 60 s, until ccbetad holds `n` of the bridge's returns: the
+  // robot is walking and learning through the server (instead of sleeping
+  // a guess of how long that takes).
+  void WaitForReturns(uint64_t n) {
+    auto client = Client::Connect(target_);
+    uint64_t seen = 0;
+    for (int i = 0; i < 3000 && seen < n; ++i) {
+      absl::StatusOr<v1::Table> t = client->GetTable("stumpy.q");
+      seen = t.ok() ? t->total_updates() : 0;
+      if (seen < n) absl::SleepFor(absl::Milliseconds(20));
+    }
+    ASSERT_GE(seen, n) << Log("bridge.log");
+  }
+  // Waits, up to 60 s, until the log `name` holds `text`.
+  void WaitForLog(const std::string& text, const std::string& name = "bridge.log") {
+    for (int i = 0; i < 3000 && Log(name).find(text) == std::string::npos; ++i) {
+      absl::SleepFor(absl::Milliseconds(20));
+    }
+    ASSERT_NE(Log(name).find(text), std::string::npos) << Log(name);
+  }
   // The bridge's closing summary: returns handed to ccbetad, last seq, durable seq.
   void Summary(uint64_t* returns, uint64_t* last, uint64_t* durable) {
     std::smatch m;
@@ -132,9 +152,9 @@ TEST_F(BridgeTest, WalksAndLearnsToWalkFaster) {
 
 TEST_F(BridgeTest, AServerKilledMidRunLosesNoReturnAndAppliesNoneTwice) {
   StartBridge(700, 0);
-  absl::SleepFor(absl::Seconds(3));
+  ASSERT_NO_FATAL_FAILURE(WaitForReturns(100));
   server_->Kill();
-  absl::SleepFor(absl::Milliseconds(500));
+  ASSERT_NO_FATAL_FAILURE(WaitForLog("fault: ccbetad"));  // it noticed, and walks on
   server_ = Server();
   ASSERT_TRUE(server_->Start());
   ASSERT_TRUE(server_->WaitServing(target_, absl::Seconds(30)));
@@ -154,9 +174,10 @@ TEST_F(BridgeTest, AServerKilledMidRunLosesNoReturnAndAppliesNoneTwice) {
 
 TEST_F(BridgeTest, ASilentBoardTripsTheWatchdogAndTheRobotRecovers) {
   StartBridge(500, 0);
-  absl::SleepFor(absl::Seconds(2));
+  ASSERT_NO_FATAL_FAILURE(WaitForReturns(50));
   robot_->Signal(SIGUSR1);  // the board stops answering
-  absl::SleepFor(absl::Milliseconds(1500));
+  // Silent until the board's own watchdog puts the legs down.
+  ASSERT_NO_FATAL_FAILURE(WaitForLog("watchdog: no good frame", "fakebot.log"));
   robot_->Signal(SIGUSR1);  // and answers again
   ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
   const std::string log = Log("bridge.log");
@@ -173,7 +194,7 @@ TEST_F(BridgeTest, ASilentBoardTripsTheWatchdogAndTheRobotRecovers) {
 
 TEST_F(BridgeTest, ARobotThatVanishesIsReopenedWhenItComesBack) {
   StartBridge(500, 0);
-  absl::SleepFor(absl::Seconds(2));
+  ASSERT_NO_FATAL_FAILURE(WaitForReturns(50));
   robot_->Signal(SIGUSR2);  // both terminals close for a second
   ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
   const std::string log = Log("bridge.log");

@@ -30,6 +30,7 @@
 #include "server/store/sqlite.h"
 #include "tests/support/daemon_process.h"
 #include "tests/support/scrape.h"
+#include "tests/support/table_spec.h"
 
 namespace ccbeta {
 namespace {
@@ -159,6 +160,43 @@ TEST_F(HostileInputTest, AStaleUnixSocketIsReused) {
   first.Kill();
   ASSERT_TRUE(fs::exists(dir_ / "sock"));
   Serve("second", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
+}
+
+// --synchronous: the mode SQLite runs with is the one asked for (read back
+// from the connection), the first line of the log says which, and in every
+// mode a clean stop keeps what was applied.
+TEST_F(HostileInputTest, TheSynchronousFlagIsTheModeSqliteRuns) {
+  for (const std::string mode : {"off", "normal", "full"}) {
+    SCOPED_TRACE(mode);
+    const std::string target = Unix(mode + ".sock");
+    const std::vector<std::string> args = {"--listen=" + target, Db(mode + ".db"),
+                                           "--synchronous=" + mode};
+    DaemonProcess& d = Serve(mode, target, args);
+    // Announced just after serving starts: waited for, bounded.
+    const std::string line = "0 tables, 0 entries, synchronous=" + mode + "\n";
+    for (int i = 0; i < 3000 && Log(mode).find(line) == std::string::npos; ++i) {
+      absl::SleepFor(absl::Milliseconds(10));
+    }
+    EXPECT_NE(Log(mode).find(line), std::string::npos) << Log(mode);
+    {
+      auto client = Client::Connect(target, {});
+      ASSERT_TRUE(client->CreateTable(testing::Spec("q", {8})).ok());
+      LockstepStream::Options so;
+      so.producer_id = "p";
+      auto stream = LockstepStream::Open(client.get(), so);
+      ASSERT_TRUE(stream.ok()) << stream.status();
+      const uint64_t key = 3;
+      const double value = 0.5;
+      ASSERT_TRUE((*stream)->Apply("q", {&key, 1}, {&value, 1}).ok());
+    }
+    ASSERT_EQ(d.Stop(), 0) << Log(mode);
+    Serve(mode + "-again", target, args);
+    auto again = Client::Connect(target, {});
+    const uint64_t key = 3;
+    absl::StatusOr<std::vector<v1::Entry>> e = again->Lookup("q", {&key, 1});
+    ASSERT_TRUE(e.ok()) << e.status();
+    EXPECT_EQ((*e)[0].count(), 1u);
+  }
 }
 
 // Finding 12: a flag typo exited 1, which the unit restarts for ever;

@@ -11,11 +11,16 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <set>
+
+#include <atomic>
+#include <thread>
 
 #include "absl/synchronization/notification.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
+#include "tests/support/last_applied.h"
 #include "tests/support/server_fixture.h"
 
 namespace ccbeta {
@@ -390,6 +395,132 @@ TEST_F(ServiceTest, WatchSendsTheStateThenOnlyChanges) {
               return true;
             }).code(),
             absl::StatusCode::kNotFound);
+}
+
+TEST_F(ServiceTest, WatchEndsWithNotFoundWhenItsTableIsDeleted) {
+  ASSERT_TRUE(client_->CreateTable(Spec("q", {100})).ok());
+  v1::WatchRequest request;
+  request.set_table("q");
+  request.set_min_interval_ms(10);
+  absl::Notification first;
+  absl::Status ended;
+  int responses = 0;
+  std::thread watcher([&] {
+    ended = client_->Watch(request, absl::Seconds(60), [&](const v1::WatchResponse&) {
+      if (++responses == 1) first.Notify();
+      return true;  // follows until the server ends it
+    });
+  });
+  ASSERT_TRUE(first.WaitForNotificationWithTimeout(absl::Seconds(30)));
+  ASSERT_TRUE(client_->DeleteTable("q").ok());
+  watcher.join();
+  EXPECT_EQ(ended.code(), absl::StatusCode::kNotFound) << ended;
+  EXPECT_EQ(responses, 1);
+}
+
+// Applies batches that each update every key of `table` once, one batch at
+// a time, until `stop` (or `max_batches`): in any consistent view of the
+// table every entry then has the same count.
+class EveryKeyWriter {
+ public:
+  EveryKeyWriter(v1::Estimators::StubInterface* stub, std::string table, uint64_t keys,
+                 int max_batches)
+      : thread_([this, stub, table, keys, max_batches] {
+          RawStream s(stub);
+          v1::UpdateResponse r;
+          if (!s.Open("writer") || !s.Next(&r)) return;
+          std::vector<uint64_t> all(keys);
+          for (uint64_t k = 0; k < keys; ++k) all[k] = k;
+          const std::vector<double> values(keys, 1.0);
+          for (int seq = 1; seq <= max_batches && !stop_.load(); ++seq) {
+            if (!s.Batch(seq, table, all, values) || !s.Next(&r) || !r.has_result() ||
+                r.result().error_code() != 0) {
+              return;
+            }
+            applied_.store(seq);
+          }
+          s.Finish().IgnoreError();
+        }) {}
+  ~EveryKeyWriter() { Stop(); }
+  void Stop() {
+    stop_.store(true);
+    if (thread_.joinable()) thread_.join();
+  }
+  int applied() const { return applied_.load(); }
+
+ private:
+  std::atomic<bool> stop_{false};
+  std::atomic<int> applied_{0};
+  std::thread thread_;
+};
+
+TEST_F(ServiceTest, EachScanPageIsASnapshotWhileWritesRun) {
+  // Two full pages of 4,096 entries and a part: every batch changes every
+  // entry, so a page read while a batch was half applied would show counts
+  // that differ.
+  constexpr uint64_t kKeys = 10000;
+  ASSERT_TRUE(client_->CreateTable(Spec("q", {kKeys})).ok());
+  EveryKeyWriter writer(client_->stub(), "q", kKeys, 100000);
+  int scans = 0, pages = 0, torn = 0;
+  std::set<uint64_t> counts_seen;
+  for (; scans < 200 && (scans < 20 || counts_seen.size() < 10); ++scans) {
+    ASSERT_TRUE(client_->Scan("q", 0, 0, [&](const v1::ScanResponse& page) {
+                  ++pages;
+                  if (page.entries_size() == 0) return;
+                  const uint64_t count = page.entries(0).count();
+                  counts_seen.insert(count);
+                  for (const v1::Entry& e : page.entries()) torn += e.count() != count;
+                }).ok());
+  }
+  const int applied = writer.applied();
+  writer.Stop();
+  EXPECT_EQ(torn, 0) << "entries of one page at different counts";
+  EXPECT_EQ(pages, 3 * scans);
+  // The scans really ran while the writes did: they saw many states.
+  EXPECT_GE(counts_seen.size(), 10u) << applied << " batches applied over " << scans << " scans";
+}
+
+TEST_F(ServiceTest, BackupIsAnOnlineConsistentCopyWhileWritesRun) {
+  constexpr uint64_t kKeys = 4096;
+  ASSERT_TRUE(client_->CreateTable(Spec("q", {kKeys})).ok());
+  EveryKeyWriter writer(client_->stub(), "q", kKeys, 100000);
+  // Backups while the writer runs, each after more batches were applied.
+  std::vector<int> applied_before;
+  for (int b = 0; b < 5; ++b) {
+    const int want = writer.applied() + 5;
+    for (int i = 0; i < 3000 && writer.applied() < want; ++i) {
+      absl::SleepFor(absl::Milliseconds(10));
+    }
+    applied_before.push_back(writer.applied());
+    absl::StatusOr<uint64_t> bytes = client_->Backup(absl::StrCat("online", b, ".db"));
+    ASSERT_TRUE(bytes.ok()) << bytes.status();
+  }
+  writer.Stop();
+  ASSERT_GT(writer.applied(), applied_before.back()) << "the writes went on past the last backup";
+  client_.reset();
+  ASSERT_TRUE(server_->Shutdown().ok());
+  server_.reset();
+  // Each copy is one cut: every entry at one count, and the producer's
+  // last_applied the same batch (the rows and the producer in one commit).
+  uint64_t previous = 0;
+  for (int b = 0; b < 5; ++b) {
+    SCOPED_TRACE(b);
+    options_.db = (dir_ / "backups" / absl::StrCat("online", b, ".db")).string();
+    ASSERT_NO_FATAL_FAILURE(StartServer());
+    const std::vector<v1::Entry> entries = All("q");
+    ASSERT_EQ(entries.size(), kKeys);
+    const uint64_t last = testing::LastApplied(client_->stub(), "writer");
+    // Later copies hold later cuts (the committer runs every 5 ms).
+    EXPECT_GE(last, previous);
+    previous = last;
+    int off = 0;
+    for (const v1::Entry& e : entries) off += e.count() != last;
+    EXPECT_EQ(off, 0) << "entries not at the producer's last_applied " << last;
+    client_.reset();
+    ASSERT_TRUE(server_->Shutdown().ok());
+    server_.reset();
+  }
+  EXPECT_GT(previous, 0u) << "the last copy holds none of the writes";
 }
 
 TEST_F(ServiceTest, AWholeTableWatchOfTheLargestAllowedTableComesInPages) {

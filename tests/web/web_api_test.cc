@@ -144,6 +144,30 @@ TEST_F(WebApiTest, BadRequestsGetTheirCodeAndAMessage) {
   }
 }
 
+TEST_F(WebApiTest, MethodsOtherThanGetAre405AndChangeNothing) {
+  StartServer();
+  Populate("q");
+  const std::string before = testing::HttpRaw(port_, "GET /api/tables/q HTTP/1.1\r\n"
+                                                     "Host: localhost\r\nConnection: close\r\n\r\n")
+                                 .body;
+  for (const char* method : {"POST", "PUT", "DELETE", "PATCH"}) {
+    for (const char* path : {"/api/tables", "/api/tables/q", "/api/tables/q/entries"}) {
+      const testing::HttpResponse r = testing::HttpRaw(
+          port_, absl::StrCat(method, " ", path,
+                              " HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n"
+                              "Content-Length: 2\r\n\r\n{}"));
+      EXPECT_EQ(r.status, 405) << method << " " << path;
+      EXPECT_NE(r.body.find("the web API is read-only: GET only"), std::string::npos)
+          << method << " " << path << ": " << r.body;
+    }
+  }
+  EXPECT_TRUE(client_->GetTable("q").ok());
+  EXPECT_EQ(testing::HttpRaw(port_, "GET /api/tables/q HTTP/1.1\r\nHost: localhost\r\n"
+                                    "Connection: close\r\n\r\n")
+                .body,
+            before);
+}
+
 TEST_F(WebApiTest, ChangesSinceAVersion) {
   StartServer();
   Populate("q");
