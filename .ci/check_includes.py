@@ -20,7 +20,7 @@ from cxx_sources import cxx_sources
 # first whose path is a prefix of the file's.
 LAYERS = [
     "base", "core", "proto",
-    "server/store", "server/service", "server/web", "server",
+    "server/store", "server/access", "server/service", "server/web", "server",
     "client/cli", "client",
     "robot/bridge", "robot",
     "sim/learners", "sim/hexapod", "sim/fakebot", "sim/paper", "sim/plot", "sim/demo", "sim",
@@ -33,9 +33,10 @@ MAY_INCLUDE = {
     "base": [],
     "core": ["base"],
     "server/store": ["core", "base"],
-    "server/service": ["server/store", "core", "base"],
-    "server/web": ["server/service/access.h", "core", "base"],
-    "server": ["server/store", "server/service", "server/web", "core", "base"],
+    "server/access": ["core", "base"],
+    "server/service": ["server/store", "server/access", "core", "base"],
+    "server/web": ["server/access", "core", "base"],
+    "server": ["server/store", "server/access", "server/service", "server/web", "core", "base"],
     "client": ["base"],
     # `ccbeta inspect` reads a database file through the store.
     "client/cli": ["client", "core", "base", "server/store",

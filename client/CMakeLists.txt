@@ -8,7 +8,7 @@ ccbeta_warnings(ccbeta_client)
 # The `ccbeta` command line.
 add_library(ccbeta_cli cli/cli.cc cli/table_source.cc)
 target_include_directories(ccbeta_cli PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_cli PUBLIC ccbeta_client PRIVATE ccbeta_store ccbeta_proto_convert CLI11::CLI11
+target_link_libraries(ccbeta_cli PUBLIC ccbeta_client PRIVATE ccbeta_store ccbeta_proto_convert ccbeta_table_json CLI11::CLI11
                       nlohmann_json::nlohmann_json absl::str_format)
 ccbeta_warnings(ccbeta_cli)
 

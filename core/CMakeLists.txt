@@ -19,3 +19,8 @@ ccbeta_warnings(ccbeta_core)
 # sqrt() need not set errno: without this, every sqrt in the ccBeta kernel
 # carries a compare and a branch to the library call.
 target_compile_options(ccbeta_core PRIVATE -fno-math-errno)
+
+# A table as JSON, for the web API and the CLI alike (core/table_json.h).
+add_library(ccbeta_table_json table_json.cc)
+target_link_libraries(ccbeta_table_json PUBLIC ccbeta_core nlohmann_json::nlohmann_json)
+ccbeta_warnings(ccbeta_table_json)

@@ -160,6 +160,19 @@ absl::StatusOr<EstimatorTable> EstimatorRegistry::MakeTable(const TableConfig& c
 
 // --- Tables ---
 
+std::optional<absl::StatusOr<EstimatorRegistry::Created>> EstimatorRegistry::ExistingTable(
+    const TableConfig& config) const {
+  NamedTable* existing = FindTable(config.name);
+  if (existing == nullptr) return std::nullopt;
+  if (!SameConfig(existing->config, config)) {
+    return absl::AlreadyExistsError(absl::StrCat("a table named \"", config.name,
+                                                 "\" exists with a different configuration (",
+                                                 DescribeRule(existing->config.rule), ")"));
+  }
+  absl::ReaderMutexLock table_lock(&existing->mu);
+  return Created{Info(*existing), false};
+}
+
 absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
     const TableConfig& config) {
   if (absl::Status s = ValidateTableConfig(config, limits_.max_entries_per_table); !s.ok()) {
@@ -172,15 +185,7 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
   }
   {
     absl::ReaderMutexLock lock(&cut_mu_);
-    if (NamedTable* existing = FindTable(config.name)) {
-      if (!SameConfig(existing->config, config)) {
-        return absl::AlreadyExistsError(absl::StrCat("a table named \"", config.name,
-                                                     "\" exists with a different configuration (",
-                                                     DescribeRule(existing->config.rule), ")"));
-      }
-      absl::ReaderMutexLock table_lock(&existing->mu);
-      return Created{Info(*existing), false};
-    }
+    if (std::optional<absl::StatusOr<Created>> e = ExistingTable(config)) return *std::move(e);
   }
   // The memory budget, reserved before the allocation so that concurrent
   // creates cannot together pass it; given back on every way out but one.
@@ -209,14 +214,8 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
   if (!made.ok()) return made.status();
 
   absl::WriterMutexLock lock(&cut_mu_);
-  if (NamedTable* existing = FindTable(config.name)) {  // created meanwhile
-    if (!SameConfig(existing->config, config)) {
-      return absl::AlreadyExistsError(absl::StrCat("a table named \"", config.name,
-                                                   "\" exists with a different configuration"));
-    }
-    absl::ReaderMutexLock table_lock(&existing->mu);
-    return Created{Info(*existing), false};
-  }
+  // Created meanwhile?
+  if (std::optional<absl::StatusOr<Created>> e = ExistingTable(config)) return *std::move(e);
   if (tables_.size() >= limits_.max_tables) {
     return absl::ResourceExhaustedError(
         absl::StrCat("this server holds at most ", limits_.max_tables, " tables"));

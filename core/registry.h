@@ -40,6 +40,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <unordered_map>
 #include <utility>
@@ -378,6 +379,10 @@ class EstimatorRegistry {
   static TableInfo Info(const NamedTable& t) ABSL_SHARED_LOCKS_REQUIRED(t.mu);
   // Adds a loaded table; DataLoss when its name or id is taken.
   absl::Status AddLoaded(std::unique_ptr<NamedTable> table) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // CreateTable of a name that exists: the table (not created) if `config`
+  // is its configuration, ALREADY_EXISTS if not; nullopt if there is none.
+  std::optional<absl::StatusOr<Created>> ExistingTable(const TableConfig& config) const
+      ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
   // Validates `config` and allocates its entries.
   absl::StatusOr<EstimatorTable> MakeTable(const TableConfig& config) const;
 

@@ -130,10 +130,10 @@ absl::Status CheckUnixSocketFree(const std::string& path) {
 
 // The access policy of --tokens (none: everyone may do everything), and
 // why the server would warn about it.
-absl::StatusOr<service::AccessPolicy> LoadAccess(const ServerOptions& options,
+absl::StatusOr<access::AccessPolicy> LoadAccess(const ServerOptions& options,
                                                  std::string* warning) {
-  if (options.tokens.empty()) return service::AccessPolicy();
-  absl::StatusOr<service::TokenTable> tokens = service::TokenTable::Load(options.tokens);
+  if (options.tokens.empty()) return access::AccessPolicy();
+  absl::StatusOr<access::TokenTable> tokens = access::TokenTable::Load(options.tokens);
   if (!tokens.ok()) return ConfigError("--tokens", tokens.status().message());
   if (tokens->size() == 0) {
     return ConfigError("--tokens", absl::StrCat(options.tokens,
@@ -152,7 +152,7 @@ absl::StatusOr<service::AccessPolicy> LoadAccess(const ServerOptions& options,
                               " (--allow_insecure_tokens without TLS)");
     }
   }
-  return service::AccessPolicy(*std::move(tokens));
+  return access::AccessPolicy(*std::move(tokens));
 }
 
 // --http_listen and --metrics_listen: parsed, and refused (or warned
@@ -267,7 +267,7 @@ absl::Status CcbetaServer::LoadDatabase() {
   return absl::OkStatus();
 }
 
-absl::Status CcbetaServer::StartHttp(const service::AccessPolicy& access) {
+absl::Status CcbetaServer::StartHttp(const access::AccessPolicy& policy) {
   const ServerOptions& options = options_;
   if (!options.metrics_listen.empty()) {
     absl::StatusOr<std::unique_ptr<ServerMetrics>> metrics =
@@ -280,7 +280,7 @@ absl::Status CcbetaServer::StartHttp(const service::AccessPolicy& access) {
     if (!metrics.ok()) return metrics.status();
     metrics_ = *std::move(metrics);
   }
-  web_access_ = access;
+  web_access_ = policy;
   if (!options.http_listen.empty()) {
     web_api_ = std::make_unique<web::WebApi>(registry_.get(), &web_access_);
     absl::StatusOr<std::unique_ptr<web::WebServer>> web =
@@ -292,7 +292,7 @@ absl::Status CcbetaServer::StartHttp(const service::AccessPolicy& access) {
   return absl::OkStatus();
 }
 
-void CcbetaServer::MakeService(service::AccessPolicy access) {
+void CcbetaServer::MakeService(access::AccessPolicy policy) {
   const ServerOptions& options = options_;
   // The listener runs only after a commit that carried producers, that is
   // after updates, which need the service; it reads `live_service_` all the
@@ -318,7 +318,7 @@ void CcbetaServer::MakeService(service::AccessPolicy access) {
   service::EstimatorsService::Options service_options;
   service_options.db_path = options.db;
   service_options.backup_dir = options.backup_dir;
-  service_options.access = std::move(access);
+  service_options.policy = std::move(policy);
   service_options.max_streams = options.max_streams;
   service_options.max_message_bytes = static_cast<size_t>(options.max_message_bytes);
   service_options.max_queued_replies = options.max_batches_in_flight;
@@ -391,7 +391,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   // Every flag is checked before the database is touched.
   CCBETA_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ServerCredentials> credentials,
                           ListeningCredentials(options));
-  CCBETA_ASSIGN_OR_RETURN(service::AccessPolicy access, LoadAccess(options, &s->warning_));
+  CCBETA_ASSIGN_OR_RETURN(access::AccessPolicy policy, LoadAccess(options, &s->warning_));
   CCBETA_RETURN_IF_ERROR(CheckListenLists(options, &s->warning_));
   CCBETA_ASSIGN_OR_RETURN(const bool fresh_db, CheckPaths(options));
   // A database this start creates is removed again if the start fails
@@ -408,8 +408,8 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   CCBETA_RETURN_IF_ERROR(s->LoadDatabase());
   // The web view before the gRPC port: read-only, so a start that fails
   // past this point has served nothing that could be lost.
-  if (absl::Status http = s->StartHttp(access); !http.ok()) return fail(http);
-  s->MakeService(std::move(access));
+  if (absl::Status http = s->StartHttp(policy); !http.ok()) return fail(http);
+  s->MakeService(std::move(policy));
   if (absl::Status grpc = s->StartGrpc(std::move(credentials)); !grpc.ok()) return fail(grpc);
   return s;
 }

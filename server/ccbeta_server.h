@@ -68,7 +68,7 @@ struct ServerOptions {
   // Mutual TLS: PEM file of the CA that signs client certificates. Clients
   // without a certificate it verifies are refused in the handshake.
   std::string tls_client_ca;
-  // A token file (server/service/access.h); empty: no tokens, every caller
+  // A token file (server/access/access.h); empty: no tokens, every caller
   // may do everything.
   std::string tokens;
   // Tokens over plaintext TCP cross the network readable: refused unless
@@ -115,9 +115,9 @@ class CcbetaServer {
   // the registry (the startup summary, warnings for damaged tables).
   absl::Status LoadDatabase();
   // The metrics and the web view, if asked for.
-  absl::Status StartHttp(const service::AccessPolicy& access);
+  absl::Status StartHttp(const access::AccessPolicy& policy);
   // The committer and the Estimators service.
-  void MakeService(service::AccessPolicy access);
+  void MakeService(access::AccessPolicy policy);
   // The health service and the gRPC server, bound; then health SERVING.
   absl::Status StartGrpc(std::shared_ptr<grpc::ServerCredentials> credentials);
 
@@ -134,7 +134,7 @@ class CcbetaServer {
   std::unique_ptr<grpc::Server> server_;
   // The web view reads the registry under the same access policy as the
   // service; stopped before the service and the registry go.
-  service::AccessPolicy web_access_;
+  access::AccessPolicy web_access_;
   std::unique_ptr<web::WebApi> web_api_;
   std::unique_ptr<web::WebServer> web_;
   int port_ = 0;

@@ -25,7 +25,9 @@
 #include "client/cli/table_source.h"
 #include "client/client.h"
 #include "client/rules.h"
+#include "core/table_json.h"
 #include "nlohmann/json.hpp"
+#include "server/service/proto_convert.h"
 
 namespace ccbeta::cli {
 namespace {
@@ -159,17 +161,20 @@ class EntryWriter {
   bool first_ = true;
 };
 
+// The table in the JSON form the web API writes too (core/table_json.h).
 ordered_json TableJson(const v1::Table& t) {
-  ordered_json j;
-  j["name"] = t.name();
-  j["shape"] = std::vector<uint32_t>(t.shape().begin(), t.shape().end());
-  j["rule"] = RuleText(t.rule());
-  j["initial_estimate"] = t.initial_estimate();
-  j["description"] = t.description();
-  j["entries"] = t.entries();
-  j["total_updates"] = t.total_updates();
-  if (!t.damage().empty()) j["damage"] = t.damage();
-  return j;
+  absl::StatusOr<TableConfig> config = service::ConfigFromProto(t);
+  if (!config.ok()) {
+    // A rule this program does not know (a newer server): what the wire says.
+    return ordered_json{{"name", t.name()}, {"shape", ShapeOf(t)}, {"entries", t.entries()},
+                        {"rule", RuleText(t.rule())}, {"total_updates", t.total_updates()}};
+  }
+  TableInfo info;
+  info.config = *std::move(config);
+  info.entries = t.entries();
+  info.total_updates = t.total_updates();
+  info.damage = t.damage();
+  return ccbeta::TableJson(info);
 }
 
 // Text for a terminal: control characters (an escape sequence in a

@@ -5,14 +5,6 @@ target_include_directories(ccbeta_proto_convert PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_proto_convert PUBLIC ccbeta_proto ccbeta_core)
 ccbeta_warnings(ccbeta_proto_convert)
 
-# Tokens, roles and the rpc-to-role table (OpenSSL for SHA-256 and the
-# constant-time compare); no gRPC, so the fuzzers and tests link it alone.
-add_library(ccbeta_access access.cc)
-target_include_directories(ccbeta_access PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_access PUBLIC ccbeta_core absl::status absl::statusor
-                      absl::strings PRIVATE OpenSSL::Crypto)
-ccbeta_warnings(ccbeta_access)
-
 # Statuses and the raw calls' parsing (raw_call.h); the request fuzzer
 # links it alone.
 add_library(ccbeta_raw_call status_convert.cc raw_call.cc)

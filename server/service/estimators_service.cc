@@ -104,7 +104,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   // `grant` is the stream's token's (it outlives the service's calls). The
   // caller has taken a stream slot for it.
   UpdateReactor(EstimatorsService* service, grpc::CallbackServerContext* context,
-                const Grant* grant)
+                const access::Grant* grant)
       : service_(service),
         context_(context),
         grant_(grant),
@@ -284,7 +284,8 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   // like any other bad batch: nothing applied, the seq not used.
   absl::Status AdmitBatch(const std::string& producer, bool pinned, const v1::UpdateBatch& batch)
       ABSL_LOCKS_EXCLUDED(mu_) {
-    absl::Status allowed = AccessPolicy::Authorize(*grant_, Rpc::kUpdate, batch.table());
+    absl::Status allowed =
+        access::AccessPolicy::Authorize(*grant_, access::Rpc::kUpdate, batch.table());
     if (allowed.ok() && !pinned) {
       // A new producer's first batch: it is added (past --max_producers, the
       // batch is refused with nothing used) and pinned for this stream.
@@ -487,7 +488,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
 
   EstimatorsService* const service_;
   grpc::CallbackServerContext* const context_;
-  const Grant* const grant_;
+  const access::Grant* const grant_;
   StreamSlot slot_;
   const absl::Time started_;
   grpc::ByteBuffer request_bytes_;  // one read at a time, owned by the read
@@ -913,24 +914,25 @@ void EstimatorsService::TickWatchers() {
   for (WatchReactor* w : watchers_) w->Tick(now);
 }
 
-absl::StatusOr<const Grant*> EstimatorsService::Admit(
-    grpc::CallbackServerContext* context, Rpc rpc, std::optional<absl::string_view> table) const {
+absl::StatusOr<const access::Grant*> EstimatorsService::Admit(
+    grpc::CallbackServerContext* context, access::Rpc rpc,
+    std::optional<absl::string_view> table) const {
   absl::string_view header;
   const auto& metadata = context->client_metadata();
   if (auto it = metadata.find("authorization"); it != metadata.end()) {
     header = absl::string_view(it->second.data(), it->second.size());
   }
-  absl::StatusOr<const Grant*> grant = options_.access.Authenticate(header);
+  absl::StatusOr<const access::Grant*> grant = options_.policy.Authenticate(header);
   if (!grant.ok()) return grant.status();
-  absl::Status allowed = table.has_value() ? AccessPolicy::Authorize(**grant, rpc, *table)
-                                           : AccessPolicy::AuthorizeRole(**grant, rpc);
+  absl::Status allowed = table.has_value() ? access::AccessPolicy::Authorize(**grant, rpc, *table)
+                                           : access::AccessPolicy::AuthorizeRole(**grant, rpc);
   if (!allowed.ok()) return allowed;
   return grant;
 }
 
-bool EstimatorsService::Refused(grpc::CallbackServerContext* context, UnaryReply* call, Rpc rpc,
-                                absl::string_view table) const {
-  absl::StatusOr<const Grant*> grant = Admit(context, rpc, table);
+bool EstimatorsService::Refused(grpc::CallbackServerContext* context, UnaryReply* call,
+                                access::Rpc rpc, absl::string_view table) const {
+  absl::StatusOr<const access::Grant*> grant = Admit(context, rpc, table);
   if (grant.ok()) return false;
   call->Reply(ToGrpcStatus(grant.status()));
   return true;
@@ -964,7 +966,7 @@ grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerCon
                                                          const grpc::ByteBuffer* request,
                                                          grpc::ByteBuffer* response) {
   return ServeUnary<v1::CreateTableRequest, v1::Table>(request, response, [&](auto* call) {
-    if (Refused(context, call, Rpc::kCreateTable, call->request.table().name())) return;
+    if (Refused(context, call, access::Rpc::kCreateTable, call->request.table().name())) return;
     if (NotWhileFailing(call)) return;
     absl::StatusOr<TableConfig> config = ConfigFromProto(call->request.table());
     if (!config.ok()) {
@@ -987,7 +989,7 @@ grpc::ServerUnaryReactor* EstimatorsService::GetTable(grpc::CallbackServerContex
                                                       const grpc::ByteBuffer* request,
                                                       grpc::ByteBuffer* response) {
   return ServeUnary<v1::GetTableRequest, v1::Table>(request, response, [&](auto* call) {
-    if (Refused(context, call, Rpc::kGetTable, call->request.name())) return;
+    if (Refused(context, call, access::Rpc::kGetTable, call->request.name())) return;
     absl::StatusOr<TableInfo> info = registry_->GetTable(call->request.name());
     if (info.ok()) TableToProto(*info, &call->response);
     call->Reply(ToGrpcStatus(info.status()));
@@ -999,7 +1001,7 @@ grpc::ServerUnaryReactor* EstimatorsService::ListTables(grpc::CallbackServerCont
                                                         grpc::ByteBuffer* response) {
   return ServeUnary<v1::ListTablesRequest, v1::ListTablesResponse>(
       request, response, [&](auto* call) {
-        absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kListTables, "");
+        absl::StatusOr<const access::Grant*> grant = Admit(context, access::Rpc::kListTables, "");
         if (!grant.ok()) {
           call->Reply(ToGrpcStatus(grant.status()));
           return;
@@ -1019,7 +1021,7 @@ grpc::ServerUnaryReactor* EstimatorsService::DeleteTable(grpc::CallbackServerCon
                                                          grpc::ByteBuffer* response) {
   return ServeUnary<v1::DeleteTableRequest, v1::DeleteTableResponse>(
       request, response, [&](auto* call) {
-        if (Refused(context, call, Rpc::kDeleteTable, call->request.name())) return;
+        if (Refused(context, call, access::Rpc::kDeleteTable, call->request.name())) return;
         if (NotWhileFailing(call)) return;
         absl::Status status = registry_->DeleteTable(call->request.name());
         if (!status.ok()) {
@@ -1034,7 +1036,7 @@ grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerCont
                                                         const grpc::ByteBuffer* request,
                                                         grpc::ByteBuffer* response) {
   return ServeUnary<v1::ResetTableRequest, v1::Table>(request, response, [&](auto* call) {
-    if (Refused(context, call, Rpc::kResetTable, call->request.name())) return;
+    if (Refused(context, call, access::Rpc::kResetTable, call->request.name())) return;
     if (NotWhileFailing(call)) return;
     absl::StatusOr<TableInfo> info = registry_->ResetTable(call->request.name());
     if (!info.ok()) {
@@ -1049,7 +1051,7 @@ grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerCont
 grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* EstimatorsService::Update(
     grpc::CallbackServerContext* context) {
   // The role is checked here, each batch's table as it comes.
-  absl::StatusOr<const Grant*> grant = Admit(context, Rpc::kUpdate, std::nullopt);
+  absl::StatusOr<const access::Grant*> grant = Admit(context, access::Rpc::kUpdate, std::nullopt);
   if (!grant.ok()) return new RefusedBidi(grant.status());
   if (!AcquireStream(/*reader=*/false)) return new RefusedBidi(TooManyStreams(false));
   return new UpdateReactor(this, context, *grant);
@@ -1060,7 +1062,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext*
                                                     grpc::ByteBuffer* response) {
   return ServeUnary<v1::LookupRequest, v1::LookupResponse>(request, response, [&](auto* call) {
     const v1::LookupRequest& lookup = call->request;
-    if (Refused(context, call, Rpc::kLookup, lookup.table())) return;
+    if (Refused(context, call, access::Rpc::kLookup, lookup.table())) return;
     // Refused before any of it is built: a 16 MiB request of 2M keys made a
     // reply of 912 MB, and several at once took gigabytes.
     const size_t max_keys = (options_.max_message_bytes - 16) / kMaxEntryBytes;
@@ -1085,10 +1087,10 @@ grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext*
 
 template <class Request>
 absl::Status EstimatorsService::OpenReader(grpc::CallbackServerContext* context,
-                                           const grpc::ByteBuffer& bytes, Rpc rpc,
+                                           const grpc::ByteBuffer& bytes, access::Rpc rpc,
                                            Request* request) {
   if (absl::Status parsed = ParseMessage(bytes, request); !parsed.ok()) return parsed;
-  if (absl::StatusOr<const Grant*> g = Admit(context, rpc, request->table()); !g.ok()) {
+  if (absl::StatusOr<const access::Grant*> g = Admit(context, rpc, request->table()); !g.ok()) {
     return g.status();
   }
   if (!AcquireStream(/*reader=*/true)) return TooManyStreams(true);
@@ -1098,7 +1100,7 @@ absl::Status EstimatorsService::OpenReader(grpc::CallbackServerContext* context,
 grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Scan(
     grpc::CallbackServerContext* context, const grpc::ByteBuffer* request) {
   v1::ScanRequest scan;
-  if (absl::Status open = OpenReader(context, *request, Rpc::kScan, &scan); !open.ok()) {
+  if (absl::Status open = OpenReader(context, *request, access::Rpc::kScan, &scan); !open.ok()) {
     return new RefusedWriter(open);
   }
   return new ScanReactor(this, scan);
@@ -1107,7 +1109,7 @@ grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Scan(
 grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Watch(
     grpc::CallbackServerContext* context, const grpc::ByteBuffer* request) {
   v1::WatchRequest watch;
-  if (absl::Status open = OpenReader(context, *request, Rpc::kWatch, &watch); !open.ok()) {
+  if (absl::Status open = OpenReader(context, *request, access::Rpc::kWatch, &watch); !open.ok()) {
     return new RefusedWriter(open);
   }
   auto* reactor = new WatchReactor(this, watch);
@@ -1123,7 +1125,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* c
                                                   const grpc::ByteBuffer* request,
                                                   grpc::ByteBuffer* response) {
   return ServeUnary<v1::SyncRequest, v1::SyncResponse>(request, response, [&](auto* call) {
-    if (Refused(context, call, Rpc::kSync, "")) return;
+    if (Refused(context, call, access::Rpc::kSync, "")) return;
     if (NotWhileFailing(call)) return;
     EstimatorRegistry* registry = registry_;
     committer_->WhenDurable(committer_->Ticket(), [call, registry](absl::Status durable) {
@@ -1145,7 +1147,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext
   }
   return ServeUnary<v1::RestoreRequest, v1::RestoreResponse>(request, response, [&](auto* call) {
     const v1::RestoreRequest& restore = call->request;
-    if (Refused(context, call, Rpc::kRestore, restore.table())) return;
+    if (Refused(context, call, access::Rpc::kRestore, restore.table())) return;
     if (NotWhileFailing(call)) return;
     std::vector<std::pair<uint64_t, EntryState>> entries;
     entries.reserve(static_cast<size_t>(restore.entries_size()));
@@ -1171,7 +1173,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Backup(grpc::CallbackServerContext*
                                                     const grpc::ByteBuffer* request,
                                                     grpc::ByteBuffer* response) {
   return ServeUnary<v1::BackupRequest, v1::BackupResponse>(request, response, [&](auto* call) {
-    if (Refused(context, call, Rpc::kBackup, "")) return;
+    if (Refused(context, call, access::Rpc::kBackup, "")) return;
     absl::Status check = options_.backup_dir.empty()
                              ? absl::FailedPreconditionError(
                                    "this server has no --backup_dir: Backup is disabled")

@@ -27,7 +27,7 @@
 #include "absl/synchronization/mutex.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
 #include "core/registry.h"
-#include "server/service/access.h"
+#include "server/access/access.h"
 #include "server/service/raw_call.h"
 #include "server/store/group_committer.h"
 
@@ -88,7 +88,7 @@ class EstimatorsService final : public RawEstimatorsService {
     // ended. Must not block.
     std::function<void(absl::Duration apply, int pairs, BatchOutcome outcome)> on_batch;
     // Who may call what (access.h); default: everyone, everything.
-    AccessPolicy access;
+    access::AccessPolicy policy;
   };
 
   // `registry` and `committer` must outlive the service.
@@ -170,15 +170,15 @@ class EstimatorsService final : public RawEstimatorsService {
   // The caller's grant for `rpc` on `table` (nullopt: the role only):
   // Unauthenticated or PermissionDenied when the call's token does not
   // allow it.
-  absl::StatusOr<const Grant*> Admit(grpc::CallbackServerContext* context, Rpc rpc,
+  absl::StatusOr<const access::Grant*> Admit(grpc::CallbackServerContext* context, access::Rpc rpc,
                                      std::optional<absl::string_view> table) const;
   // A Scan or Watch: `bytes` parsed into `request`, admitted for its table,
   // and a reader slot taken (released by the reactor); else the refusal.
   template <class Request>
   absl::Status OpenReader(grpc::CallbackServerContext* context, const grpc::ByteBuffer& bytes,
-                          Rpc rpc, Request* request);
+                          access::Rpc rpc, Request* request);
   // Admit, replying to `call` with the refusal: true if refused.
-  bool Refused(grpc::CallbackServerContext* context, UnaryReply* call, Rpc rpc,
+  bool Refused(grpc::CallbackServerContext* context, UnaryReply* call, access::Rpc rpc,
                absl::string_view table) const;
   // Replies to `call` once everything applied so far is durable.
   void ReplyWhenDurable(UnaryReply* call, grpc::Status status);

@@ -15,6 +15,6 @@ add_custom_command(
 add_library(ccbeta_web web_api.cc web_server.cc http_server.cc http_listen.cc
             ${CMAKE_CURRENT_BINARY_DIR}/assets.cc)
 target_include_directories(ccbeta_web PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_web PUBLIC ccbeta_core ccbeta_access absl::strings
+target_link_libraries(ccbeta_web PUBLIC ccbeta_core ccbeta_table_json ccbeta_access absl::strings
                       nlohmann_json::nlohmann_json PRIVATE PkgConfig::MICROHTTPD)
 ccbeta_warnings(ccbeta_web)

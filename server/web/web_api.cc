@@ -10,6 +10,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "core/table_json.h"
 #include "nlohmann/json.hpp"
 
 namespace ccbeta::web {
@@ -72,23 +73,6 @@ std::optional<uint64_t> Get(const std::vector<std::pair<std::string, uint64_t>>&
   return std::nullopt;
 }
 
-json TableJson(const TableInfo& info) {
-  json params = json::object();
-  for (const auto& [name, value] : RuleParams(info.config.rule)) params[name] = value;
-  json j{{"name", info.config.name},
-         {"shape", info.config.shape},
-         {"entries", info.entries},
-         {"rule", std::string(RuleName(info.config.rule))},
-         {"rule_text", DescribeRule(info.config.rule)},
-         {"params", params},
-         {"initial_estimate", info.config.initial_estimate},
-         {"description", info.config.description},
-         {"total_updates", info.total_updates}};
-  // A table that did not load whole says why (it refuses updates).
-  if (!info.damage.empty()) j["damage"] = info.damage;
-  return j;
-}
-
 }  // namespace
 
 bool WebApi::Handles(absl::string_view path) { return absl::StartsWith(path, "/api/"); }
@@ -107,7 +91,7 @@ Response WebApi::Handle(const Request& request) const {
 
 Response WebApi::Route(const Request& request) const {
   if (request.method != "GET") return Error(405, "the web API is read-only: GET only");
-  absl::StatusOr<const service::Grant*> grant = access_->Authenticate(request.authorization);
+  absl::StatusOr<const access::Grant*> grant = access_->Authenticate(request.authorization);
   if (!grant.ok()) return FromStatus(grant.status());
   // /api/tables, /api/tables/NAME, /api/tables/NAME/{entries,changes}.
   std::vector<std::string> parts = absl::StrSplit(request.path, '/', absl::SkipEmpty());
@@ -122,16 +106,16 @@ Response WebApi::Route(const Request& request) const {
   return Error(404, absl::StrCat("no such path: ", request.path));
 }
 
-Response WebApi::Tables(const service::Grant& grant) const {
+Response WebApi::Tables(const access::Grant& grant) const {
   json tables = json::array();
   for (const TableInfo& info : registry_->ListTables()) {
-    if (grant.Covers(info.config.name)) tables.push_back(TableJson(info));
+    if (grant.Covers(info.config.name)) tables.push_back(json(TableJson(info)));
   }
   return Json(200, tables);
 }
 
-Response WebApi::Table(const service::Grant& grant, const std::string& name) const {
-  if (absl::Status s = service::AccessPolicy::Authorize(grant, service::Rpc::kGetTable, name);
+Response WebApi::Table(const access::Grant& grant, const std::string& name) const {
+  if (absl::Status s = access::AccessPolicy::Authorize(grant, access::Rpc::kGetTable, name);
       !s.ok()) {
     return FromStatus(s);
   }
@@ -169,9 +153,9 @@ Response WebApi::Table(const service::Grant& grant, const std::string& name) con
   return Json(200, out);
 }
 
-Response WebApi::Entries(const service::Grant& grant, const std::string& name,
+Response WebApi::Entries(const access::Grant& grant, const std::string& name,
                          const std::string& query) const {
-  if (absl::Status s = service::AccessPolicy::Authorize(grant, service::Rpc::kScan, name);
+  if (absl::Status s = access::AccessPolicy::Authorize(grant, access::Rpc::kScan, name);
       !s.ok()) {
     return FromStatus(s);
   }
@@ -211,9 +195,9 @@ Response WebApi::Entries(const service::Grant& grant, const std::string& name,
                         {"cc", cc}});
 }
 
-Response WebApi::Changes(const service::Grant& grant, const std::string& name,
+Response WebApi::Changes(const access::Grant& grant, const std::string& name,
                          const std::string& query) const {
-  if (absl::Status s = service::AccessPolicy::Authorize(grant, service::Rpc::kWatch, name);
+  if (absl::Status s = access::AccessPolicy::Authorize(grant, access::Rpc::kWatch, name);
       !s.ok()) {
     return FromStatus(s);
   }

@@ -22,7 +22,7 @@
 
 #include "absl/strings/string_view.h"
 #include "core/registry.h"
-#include "server/service/access.h"
+#include "server/access/access.h"
 #include "server/web/http_server.h"
 
 namespace ccbeta::web {
@@ -43,7 +43,7 @@ class WebApi {
   static constexpr uint64_t kMaxEntries = 1 << 18;
 
   // `registry` and `access` must outlive the API.
-  WebApi(const EstimatorRegistry* registry, const service::AccessPolicy* access)
+  WebApi(const EstimatorRegistry* registry, const access::AccessPolicy* access)
       : registry_(registry), access_(access) {}
 
   // True for the paths this API answers (those under /api/).
@@ -54,15 +54,15 @@ class WebApi {
 
  private:
   Response Route(const Request& request) const;
-  Response Tables(const service::Grant& grant) const;
-  Response Table(const service::Grant& grant, const std::string& name) const;
-  Response Entries(const service::Grant& grant, const std::string& name,
+  Response Tables(const access::Grant& grant) const;
+  Response Table(const access::Grant& grant, const std::string& name) const;
+  Response Entries(const access::Grant& grant, const std::string& name,
                    const std::string& query) const;
-  Response Changes(const service::Grant& grant, const std::string& name,
+  Response Changes(const access::Grant& grant, const std::string& name,
                    const std::string& query) const;
 
   const EstimatorRegistry* registry_;
-  const service::AccessPolicy* access_;
+  const access::AccessPolicy* access_;
 };
 
 }  // namespace ccbeta::web

@@ -47,7 +47,7 @@ class IncludeCheckTest(unittest.TestCase):
         good = {
             "core/ok.cc": '#include "core/ok.h"\n#include "base/status_macros.h"\n#include <vector>\n',
             "server/store/sqlite.cc": "#include <sqlite3.h>\n",
-            "server/web/ok.cc": '#include "server/service/access.h"\n',
+            "server/web/ok.cc": '#include "server/access/access.h"\n',
             "tests/x/ok.cc": '#include "server/store/sqlite.h"\n#include "gtest/gtest.h"\n',
             "build/core/generated.cc": '#include "server/ccbeta_server.h"\n',  # a build tree
         }

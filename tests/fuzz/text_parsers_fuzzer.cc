@@ -12,7 +12,7 @@
 
 #include "absl/strings/str_split.h"
 #include "client/cli/cli.h"
-#include "server/service/access.h"
+#include "server/access/access.h"
 
 namespace {
 
@@ -39,7 +39,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     if (key.ok()) Check(*key < entries, "a parsed key lies inside the shape");
   }
   const std::string tokens = parts.size() > 2 ? parts[2] : input;
-  absl::StatusOr<ccbeta::service::TokenTable> table = ccbeta::service::TokenTable::Parse(tokens);
+  absl::StatusOr<ccbeta::access::TokenTable> table = ccbeta::access::TokenTable::Parse(tokens);
   if (table.ok()) {
     for (const char* role : {"read", "write", "admin"}) {
       Check(table->Find(role) == nullptr, "a role word (too short) is never a token");

@@ -1,6 +1,6 @@
 // The token file parser, token lookup and the rpc-to-role table.
 
-#include "server/service/access.h"
+#include "server/access/access.h"
 
 #include <sys/stat.h>
 #include <unistd.h>
@@ -10,7 +10,7 @@
 
 #include "gtest/gtest.h"
 
-namespace ccbeta::service {
+namespace ccbeta::access {
 namespace {
 
 constexpr char kAdmin[] = "admin-token-0123456789abcdef";
@@ -156,4 +156,4 @@ TEST(AccessPolicyTest, AuthorizeChecksRoleThenPrefix) {
 }
 
 }  // namespace
-}  // namespace ccbeta::service
+}  // namespace ccbeta::access

@@ -319,7 +319,8 @@ TEST_F(WebApiTest, SlowClientsNeitherStopTheApiNorStayForEver) {
     bool cut = false;
     const absl::Time start = absl::Now();
     for (int i = 0; i < 40 && !cut; ++i) {  // 12 s at most
-      cut = send(fd, i < static_cast<int>(request.size()) ? &request[i] : "x", 1, MSG_NOSIGNAL) != 1;
+      cut =
+          send(fd, i < static_cast<int>(request.size()) ? &request[i] : "x", 1, MSG_NOSIGNAL) != 1;
       absl::SleepFor(absl::Milliseconds(300));
     }
     const absl::Duration lived = absl::Now() - start;

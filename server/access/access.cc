@@ -1,4 +1,4 @@
-#include "server/service/access.h"
+#include "server/access/access.h"
 
 #include <openssl/crypto.h>
 #include <openssl/sha.h>
@@ -16,7 +16,7 @@
 #include "absl/strings/str_split.h"
 #include "core/table_config.h"
 
-namespace ccbeta::service {
+namespace ccbeta::access {
 namespace {
 
 constexpr size_t kMinTokenBytes = 16;
@@ -264,4 +264,4 @@ absl::Status AccessPolicy::Authorize(const Grant& grant, Rpc rpc, absl::string_v
   return absl::OkStatus();
 }
 
-}  // namespace ccbeta::service
+}  // namespace ccbeta::access

@@ -1,4 +1,4 @@
-// Access control for the Estimators service: bearer tokens, their roles and
+// Access control for the Estimators service and the web view: bearer tokens, their roles and
 // table prefixes, and the one table saying which role each rpc needs.
 //
 // A token file (`ccbetad --tokens FILE`) has one token per line:
@@ -21,8 +21,8 @@
 // are hashed and compared with every known hash in constant time; no token
 // and no hash is ever logged or put in an error message.
 
-#ifndef CCBETA_SERVER_SERVICE_ACCESS_H_
-#define CCBETA_SERVER_SERVICE_ACCESS_H_
+#ifndef CCBETA_SERVER_ACCESS_ACCESS_H_
+#define CCBETA_SERVER_ACCESS_ACCESS_H_
 
 #include <array>
 #include <cstdint>
@@ -33,7 +33,7 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 
-namespace ccbeta::service {
+namespace ccbeta::access {
 
 enum class Role { kRead = 0, kWrite = 1, kAdmin = 2 };
 
@@ -134,6 +134,6 @@ class AccessPolicy {
   Grant everything_{Role::kAdmin, ""};
 };
 
-}  // namespace ccbeta::service
+}  // namespace ccbeta::access
 
-#endif  // CCBETA_SERVER_SERVICE_ACCESS_H_
+#endif  // CCBETA_SERVER_ACCESS_ACCESS_H_
