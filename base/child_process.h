@@ -69,35 +69,47 @@ class ChildProcess {
     return true;
   }
 
+  // Each of these does nothing to a process that is not running (never
+  // started, or already reaped): kill(-1, ...) would signal every process
+  // this user may signal, and waitpid(-1, ...) reap any child.
+
   // SIGKILL and reap: the crash.
   void Kill() {
+    if (pid_ <= 0) return;
     kill(pid_, SIGKILL);
     Wait();
   }
 
-  void Signal(int signal) { kill(pid_, signal); }
+  void Signal(int signal) {
+    if (pid_ > 0) kill(pid_, signal);
+  }
   pid_t pid() const { return pid_; }  // -1 when not running
 
-  // SIGTERM; returns the exit code (minus the signal's number if killed by one).
+  // SIGTERM; returns the exit code (minus the signal's number if killed by
+  // one), or the one Exited saw if it had ended already.
   int Stop() {
+    if (pid_ <= 0) return exit_code_;
     kill(pid_, SIGTERM);
     return Wait();
   }
 
   // Waits for the process and returns its exit code (minus the signal's
-  // number if a signal ended it).
+  // number if a signal ended it), or the one Exited saw.
   int Wait() {
+    if (pid_ <= 0) return exit_code_;
     int status = 0;
     while (waitpid(pid_, &status, 0) < 0 && errno == EINTR) {
     }
     pid_ = -1;
-    return WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
+    exit_code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);
+    return exit_code_;
   }
 
-  // The exit code `Exited` saw (as `Wait` returns it).
+  // The exit code `Exited` or `Wait` saw last.
   int last_exit_code() const { return exit_code_; }
 
   bool Exited() {
+    if (pid_ <= 0) return true;
     int status = 0;
     if (waitpid(pid_, &status, WNOHANG) == pid_) {
       exit_code_ = WIFEXITED(status) ? WEXITSTATUS(status) : -WTERMSIG(status);

@@ -56,11 +56,11 @@ class BridgeTest : public ::testing::Test {
     robot_.reset();
     std::vector<std::string> args = {"--link_dir=" + dir_.string(), "--speedup=20", "--seed=7"};
     args.insert(args.end(), more.begin(), more.end());
-    robot_ = std::make_unique<testing::DaemonProcess>(CCBETA_BIN_DIR "/sim/ccbeta-fakebot",
-                                                      args);
+    robot_ = std::make_unique<testing::DaemonProcess>(CCBETA_BIN_DIR "/sim/ccbeta-fakebot", args);
     robot_->set_output((dir_ / "fakebot.log").string());
     ASSERT_TRUE(robot_->Start());
-    for (int i = 0; i < 200 && !fs::exists(dir_ / "mouse"); ++i) absl::SleepFor(absl::Milliseconds(10));
+    for (int i = 0; i < 200 && !fs::exists(dir_ / "mouse"); ++i)
+      absl::SleepFor(absl::Milliseconds(10));
     ASSERT_TRUE(fs::exists(dir_ / "servo") && fs::exists(dir_ / "mouse"));
   }
   // Starts the bridge for `steps` periods of 18 ms.
@@ -211,7 +211,9 @@ TEST_F(BridgeTest, ALineThatDropsAndCorruptsBytesCostsRetriesNotWalking) {
   const std::string log = Log("bridge.log");
   std::smatch m;
   ASSERT_TRUE(std::regex_search(
-      log, m, std::regex("([0-9]+) periods, ([0-9]+) walking.*board retries ([0-9]+), bad frames ([0-9]+)")))
+      log, m,
+      std::regex(
+          "([0-9]+) periods, ([0-9]+) walking.*board retries ([0-9]+), bad frames ([0-9]+)")))
       << log;
   const int periods = std::stoi(m[1]), walking = std::stoi(m[2]);
   const int retries = std::stoi(m[3]), bad = std::stoi(m[4]);

@@ -9,8 +9,11 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <regex>
 #include <thread>
 
+#include "absl/strings/match.h"
+#include "absl/strings/str_split.h"
 #include "client/cli/cli.h"
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
@@ -117,6 +120,17 @@ TEST_F(CliTest, CreateListAndDescribeInEveryFormat) {
       EXPECT_EQ(t["entries"], 64);
       EXPECT_EQ(t["shape"], nlohmann::json::array({16, 4}));
       EXPECT_EQ(t["description"], "a test table");
+    }
+    // The web API's form (core/table_json.h): the rule's name and its text
+    // apart, and the parameters object.
+    if (t["name"] == "fixedfmt") {
+      EXPECT_EQ(t["rule"], "fixed") << t;
+      EXPECT_EQ(t["rule_text"], "fixed(beta=0.25)") << t;
+      EXPECT_TRUE(t["params"].is_object()) << t;
+    }
+    if (t["name"] == "fmt") {
+      EXPECT_EQ(t["rule"], "ccbeta") << t;
+      EXPECT_EQ(t["rule_text"].get<std::string>().rfind("ccbeta(k=0.8,", 0), 0u) << t;
     }
   }
   EXPECT_TRUE(found);
@@ -478,9 +492,23 @@ TEST_F(CliTest, OnATerminalDeleteAsksAndWatchRedrawsInPlace) {
                  absl::Seconds(20));
   later.join();
   EXPECT_EQ(r.exit, 0) << r.out;
-  EXPECT_NE(r.out.find("\x1b[H\x1b[2J"), std::string::npos);  // redrawn in place
   EXPECT_NE(r.out.find("recent estimates"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("\xe2\x96"), std::string::npos) << r.out;  // a sparkline block
+  // Redrawn in place: frames that each clear the screen, the first with key
+  // 1 not yet updated, a later one with its two updates (the first frame
+  // alone would pass the checks above).
+  std::vector<std::string> frames;
+  for (absl::string_view part : absl::StrSplit(r.out, "\x1b[H\x1b[2J")) {
+    if (absl::StartsWith(part, "ccbeta watch shown")) frames.emplace_back(part);
+  }
+  ASSERT_GE(frames.size(), 2u) << r.out;
+  auto count_of_key_1 = [](const std::string& frame) {
+    std::smatch m;
+    const std::regex row("\n +1 +1 +[-0-9.e+]+ +[-0-9.]+ +[-0-9.]+ +([0-9]+)  ");
+    return std::regex_search(frame, m, row) ? std::stoi(m[1]) : -1;
+  };
+  EXPECT_EQ(count_of_key_1(frames.front()), 0) << frames.front();
+  EXPECT_EQ(count_of_key_1(frames.back()), 2) << frames.back();
 }
 
 TEST(CliParseTest, ShapesAndKeys) {

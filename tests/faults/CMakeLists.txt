@@ -52,11 +52,13 @@ add_executable(ccbeta-soak soak.cc)
 target_link_libraries(ccbeta-soak PRIVATE ccbeta_test_support ccbeta_client absl::flags absl::flags_parse)
 add_dependencies(ccbeta-soak ccbetad)
 ccbeta_warnings(ccbeta-soak)
-# Memory is judged in the normal build. Under ASan the allocator's own
-# growth (measured +6.7% over 5 minutes, no leak at exit) is not the
-# server's: there the run looks for sanitizer reports only.
+# RSS growth after the warm-up. Normal build: measured +0.9% to +4.8% over
+# 40 s. Under ASan the allocator keeps more of what is freed: measured +6.2%
+# over 40 s and +6.7% over 5 minutes, with no leak at exit; allowed 20%
+# there (a leak that grows steadily still fails it), and the run looks for
+# sanitizer reports too.
 if(CCBETA_SANITIZE)
-  set(soak_growth 1.0)
+  set(soak_growth 0.20)
 else()
   set(soak_growth 0.05)
 endif()

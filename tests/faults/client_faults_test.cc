@@ -18,6 +18,7 @@
 #include "gtest/gtest.h"
 #include "tests/support/daemon_process.h"
 #include "tests/support/last_applied.h"
+#include "tests/support/loopback_proxy.h"
 #include "tests/support/scrape.h"
 
 namespace ccbeta {
@@ -33,6 +34,56 @@ int OpenFds(pid_t pid) {
   }
   return n;
 }
+
+// An Update stream of producer "deaf" that writes batches of every key of
+// table "t" (`keys` of them) from a thread of its own, up to 1000, and never
+// reads a reply: a client that stopped reading. The destructor cancels it.
+class DeafStream {
+ public:
+  DeafStream(v1::Estimators::StubInterface* stub, int keys)
+      : stream_(stub->Update(&context_)) {
+    v1::UpdateRequest request;
+    request.mutable_open()->set_producer_id("deaf");
+    EXPECT_TRUE(stream_->Write(request));
+    v1::UpdateBatch* batch = request.mutable_batch();
+    batch->set_table("t");
+    for (int k = 0; k < keys; ++k) {
+      batch->add_keys(static_cast<uint64_t>(k));
+      batch->add_values(0.5);
+    }
+    writer_ = std::thread([this, request]() mutable {
+      for (uint64_t seq = 1; seq <= 1000; ++seq) {
+        request.mutable_batch()->set_seq(seq);
+        if (!stream_->Write(request)) return;
+        ++written_;
+      }
+    });
+  }
+  ~DeafStream() {
+    context_.TryCancel();
+    Finish().IgnoreError();
+  }
+  int written() const { return written_.load(); }
+  // Joins the writer, reads what replies are left; how the stream ended.
+  grpc::Status Finish(int* replies_left = nullptr) {
+    if (finished_) return grpc::Status::OK;
+    finished_ = true;
+    writer_.join();
+    v1::UpdateResponse ignored;
+    int n = 0;
+    while (stream_->Read(&ignored)) ++n;
+    if (replies_left != nullptr) *replies_left = n;
+    return stream_->Finish();
+  }
+
+ private:
+  grpc::ClientContext context_;
+  std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>
+      stream_;
+  std::atomic<int> written_{0};
+  std::thread writer_;
+  bool finished_ = false;
+};
 
 class ClientFaultsTest : public ::testing::Test {
  protected:
@@ -92,6 +143,46 @@ class ClientFaultsTest : public ::testing::Test {
   uint64_t LastApplied(const std::string& producer) {
     return testing::LastApplied(client_->stub(), producer);
   }
+  // One stream that writes batches of 65,536 keys (a 1.2 MB request, a 2 MiB
+  // reply) and never reads, until the server stops reading it and cancels
+  // it (the daemon runs with a short --stalled_stream_timeout). Checks that
+  // it was cancelled, that what it sent was applied whole batches at a
+  // time, and that the producer can come back.
+  struct Stall {
+    int written = 0;       // batches the client's Write took
+    uint64_t applied = 0;  // batches the server read and applied
+    double before_mib = 0, peak_mib = 0;
+  };
+  Stall Stalled() {
+    constexpr int kKeys = 65536;
+    CreateTable("t", kKeys);
+    Stall out;
+    out.before_mib = ResidentMiB(daemon_->pid());
+    DeafStream deaf(client_->stub(), kKeys);
+    out.peak_mib = out.before_mib;
+    const absl::Time end = absl::Now() + absl::Seconds(60);
+    while (absl::Now() < end && UpdateStreams() != 0) {
+      out.peak_mib = std::max(out.peak_mib, ResidentMiB(daemon_->pid()));
+      absl::SleepFor(absl::Milliseconds(20));
+    }
+    EXPECT_EQ(UpdateStreams(), 0) << "the stalled stream was not cancelled";
+    int replies_left = 0;  // whatever the cancelled stream had delivered
+    const grpc::Status status = deaf.Finish(&replies_left);
+    EXPECT_EQ(status.error_code(), grpc::StatusCode::CANCELLED) << status.error_message();
+    out.written = deaf.written();
+    out.applied = LastApplied("deaf");
+    absl::StatusOr<v1::Table> t = client_->GetTable("t");
+    EXPECT_TRUE(t.ok());
+    if (t.ok()) {
+      EXPECT_EQ(t->total_updates(), out.applied * kKeys);
+    }
+    std::printf(
+        "stalled client: %d batches written, %llu applied before the server stopped reading, "
+        "%d replies readable after the cancel, server RSS %.0f MiB -> peak %.0f MiB\n",
+        out.written, static_cast<unsigned long long>(out.applied), replies_left, out.before_mib,
+        out.peak_mib);
+    return out;
+  }
 
   fs::path dir_;
   std::string target_;
@@ -102,59 +193,100 @@ class ClientFaultsTest : public ::testing::Test {
 
 TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) {
   StartDaemon({"--stalled_stream_timeout=2s"});
-  constexpr int kKeys = 65536;  // a 1.2 MB request, a 2 MB reply
-  CreateTable("t", kKeys);
-  const double before = ResidentMiB(daemon_->pid());
+  const Stall s = Stalled();
+  // The queue stops at 64 MiB of replies (32 of 2 MiB, before the 256
+  // batches of --max_batches_in_flight): what the server read is those and
+  // the replies the transports took on (the client's receive window, the
+  // socket). Measured: 44 applied in 3 of 3 runs (37 under ASan), RSS +104
+  // MiB (the queued replies and the transports' copies); 1000 batches would
+  // be 2 GB.
+  EXPECT_GE(s.applied, 32u);
+  EXPECT_LE(s.applied, 56u);
+  EXPECT_LT(s.peak_mib - s.before_mib, 160.0);
+  EXPECT_LT(s.written, 1000);
+}
 
-  grpc::ClientContext context;
-  auto stream = client_->stub()->Update(&context);
-  v1::UpdateRequest request;
-  request.mutable_open()->set_producer_id("deaf");
-  ASSERT_TRUE(stream->Write(request));
-  v1::UpdateBatch* batch = request.mutable_batch();
-  batch->set_table("t");
-  for (int k = 0; k < kKeys; ++k) {
-    batch->add_keys(static_cast<uint64_t>(k));
-    batch->add_values(0.5);
-  }
-  // Writes until the server stops reading and, 2 s later, cancels the
-  // stream. Never reads a reply. 1000 batches would be 2 GB of replies.
-  std::atomic<int> written{0};
-  std::thread writer([&] {
-    for (uint64_t seq = 1; seq <= 1000; ++seq) {
-      batch->set_seq(seq);
-      if (!stream->Write(request)) return;
-      ++written;
+TEST_F(ClientFaultsTest, MaxBatchesInFlightCapsWhatAStalledStreamHolds) {
+  StartDaemon({"--stalled_stream_timeout=2s", "--max_batches_in_flight=4"});
+  const Stall s = Stalled();
+  // 4 replies queued, not 32: the flag binds before the 64 MiB. Measured: 7
+  // applied in 3 of 3 runs (4 and what the transports took), RSS +26 MiB.
+  EXPECT_GE(s.applied, 4u);
+  EXPECT_LE(s.applied, 16u);
+  EXPECT_LT(s.peak_mib - s.before_mib, 60.0);
+}
+
+// --shutdown_grace: SIGTERM waits up to the grace for streams to flush, then
+// cancels them. A stream whose client stopped reading can never flush, so
+// the stop takes the whole grace, and no more; with a grace of 0 it is at
+// once. (Its lower bound is the behaviour; the upper ones are generous.)
+TEST_F(ClientFaultsTest, ShutdownWaitsTheGraceForAStreamThatCannotFlush) {
+  for (const int grace_s : {5, 0}) {
+    SCOPED_TRACE(grace_s);
+    StartDaemon(
+        {absl::StrCat("--shutdown_grace=", grace_s, "s"), "--stalled_stream_timeout=120s"});
+    constexpr int kKeys = 65536;  // 2 MiB replies: a few fill what the transports hold
+    CreateTable("t", kKeys);
+    DeafStream deaf(client_->stub(), kKeys);
+    // Until the server stops reading: no write gets through for a second.
+    int seen = -1;
+    for (int i = 0; i < 60 && deaf.written() != seen; ++i) {
+      seen = deaf.written();
+      absl::SleepFor(absl::Seconds(1));
     }
-  });
-  double peak = before;
-  const absl::Time end = absl::Now() + absl::Seconds(60);
-  while (absl::Now() < end && UpdateStreams() != 0) {
-    peak = std::max(peak, ResidentMiB(daemon_->pid()));
-    absl::SleepFor(absl::Milliseconds(20));
+    ASSERT_LT(deaf.written(), 1000);
+    const absl::Time stop = absl::Now();
+    daemon_->Signal(SIGTERM);
+    const int code = daemon_->Wait();
+    const absl::Duration took = absl::Now() - stop;
+    EXPECT_EQ(code, 0);
+    if (grace_s > 0) {
+      EXPECT_GE(took, absl::Seconds(grace_s) - absl::Milliseconds(500)) << took;
+      EXPECT_LT(took, absl::Seconds(grace_s + 20)) << took;
+    } else {
+      EXPECT_LT(took, absl::Seconds(4)) << took;
+    }
+    std::printf("--shutdown_grace=%ds with a stalled stream: stopped in %s\n", grace_s,
+                absl::FormatDuration(took).c_str());
+    deaf.Finish().IgnoreError();
+    client_.reset();
+    daemon_.reset();
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
   }
-  EXPECT_EQ(UpdateStreams(), 0) << "the stalled stream was not cancelled";
-  writer.join();
-  v1::UpdateResponse ignored;
-  int replies_left = 0;  // whatever the cancelled stream had delivered
-  while (stream->Read(&ignored)) ++replies_left;
-  const grpc::Status status = stream->Finish();
-  EXPECT_EQ(status.error_code(), grpc::StatusCode::CANCELLED) << status.error_message();
-  std::printf(
-      "stalled client: %d batches written before the server stopped reading, %d replies "
-      "readable after the cancel, server RSS %.0f MiB -> peak %.0f MiB\n",
-      written.load(), replies_left, before, peak);
-  // 256 replies of 2 MB would be 512 MiB; queued replies are capped at 64 MiB.
-  EXPECT_LT(peak - before, 200.0);
-  EXPECT_LT(written.load(), 1000);
+}
 
-  // What it sent was applied whole batches at a time, and the producer can
-  // come back.
-  const uint64_t applied = LastApplied("deaf");
-  EXPECT_GT(applied, 0u);
-  absl::StatusOr<v1::Table> t = client_->GetTable("t");
-  ASSERT_TRUE(t.ok());
-  EXPECT_EQ(t->total_updates(), applied * kKeys);
+// --keepalive_time: a client whose machine vanished (its connection a black
+// hole: nothing answers, nothing closes) holds a stream slot until the
+// server's keepalive ping goes unanswered: keepalive_time, then 10 s. With
+// the default of 30 s that would be 40 s or more.
+TEST_F(ClientFaultsTest, AVanishedPeersStreamIsClosedByKeepalive) {
+  StartDaemon({"--keepalive_time=1s", "--stalled_stream_timeout=600s"});
+  CreateTable("t", 16);
+  testing::LoopbackProxy network(target_.substr(5));  // "unix:PATH"
+  grpc::ChannelArguments args;
+  args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+  auto channel = grpc::CreateCustomChannel(network.target(), grpc::InsecureChannelCredentials(),
+                                           args);
+  auto stub = v1::Estimators::NewStub(channel);
+  grpc::ClientContext context;
+  auto stream = stub->Update(&context);
+  v1::UpdateRequest open;
+  open.mutable_open()->set_producer_id("vanishing");
+  v1::UpdateResponse opened;
+  ASSERT_TRUE(stream->Write(open) && stream->Read(&opened));
+  ASSERT_TRUE(opened.has_opened());
+  ASSERT_EQ(UpdateStreams(), 1);
+  network.Freeze();
+  const absl::Time vanished = absl::Now();
+  for (int i = 0; i < 600 && UpdateStreams() != 0; ++i) absl::SleepFor(absl::Milliseconds(100));
+  const absl::Duration took = absl::Now() - vanished;
+  EXPECT_EQ(UpdateStreams(), 0) << "still open after " << took;
+  EXPECT_LT(took, absl::Seconds(30)) << took;
+  std::printf("a vanished peer's stream, --keepalive_time=1s: closed after %s\n",
+              absl::FormatDuration(took).c_str());
+  context.TryCancel();
+  stream->Finish().IgnoreError();
 }
 
 TEST_F(ClientFaultsTest, ClientsKilledMidBatchLeaveNoHalfBatchAndNoStream) {
@@ -229,7 +361,10 @@ TEST_F(ClientFaultsTest, ThousandsOfShortConnectionsLeaveNothingBehind) {
               kConnections, absl::ToDoubleSeconds(took), fds_before, fds_after, rss_before,
               rss_after);
   EXPECT_LE(fds_after, fds_before + 2);
-  EXPECT_LT(rss_after - rss_before, 32.0);
+  // Measured +0.3 to +0.7 MiB in the normal build, where a leak of 3 KiB a
+  // connection would pass 8; +8.9 to +9.3 MiB under ASan (its allocator
+  // keeps what it frees; LeakSanitizer at the stop finds nothing), allowed 24.
+  EXPECT_LT(rss_after - rss_before, testing::kAsan ? 24.0 : 8.0);
 }
 
 }  // namespace

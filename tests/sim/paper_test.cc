@@ -114,12 +114,16 @@ TEST_F(PaperExperimentsTest, ReducingBetaNeverCrossesTheStep) {
 }
 
 TEST_F(PaperExperimentsTest, CcBetaLandsInThePapersNeighbourhood) {
+  // docs/PAPER.md's reading, as tight as it is stated: ccBeta's error
+  // between fixed beta 0.1 and 0.2 (measured 18.4 against 11.0 and 23.2,
+  // standard errors about 0.1 at 100 runs), and it re-adapts faster than
+  // fixed beta 0.2 (median crossing 11 against 18).
   const double cc = exp1_->at("ccbeta").tse_mean;
   EXPECT_GT(cc, exp1_->at("fixed-0.1").tse_mean);
-  EXPECT_LT(cc, exp1_->at("fixed-0.3").tse_mean);
+  EXPECT_LT(cc, exp1_->at("fixed-0.2").tse_mean);
   ASSERT_TRUE(exp2_->at("ccbeta").crossing_median.has_value());
-  ASSERT_TRUE(exp2_->at("fixed-0.1").crossing_median.has_value());
-  EXPECT_LT(*exp2_->at("ccbeta").crossing_median, *exp2_->at("fixed-0.1").crossing_median);
+  ASSERT_TRUE(exp2_->at("fixed-0.2").crossing_median.has_value());
+  EXPECT_LT(*exp2_->at("ccbeta").crossing_median, *exp2_->at("fixed-0.2").crossing_median);
   EXPECT_EQ(exp2_->at("ccbeta").never_crossed, 0);
 }
 

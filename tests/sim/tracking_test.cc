@@ -119,11 +119,20 @@ TEST(TrackingTest, AgreesWithThePapersTables) {
   }
 }
 
-// The targets of the issue that asked for ccPersist, over 100 runs.
-TEST(TrackingTest, CcPersistMeetsItsTargets) {
+// The targets of the issue that asked for ccPersist, over 100 runs: on seed
+// 1997, the seed its defaults were chosen on, and on 2718, a seed held out
+// from that choice (measured there: exp1 TSE 0.53, exp2 2.30, re-adapting in
+// 4 steps, and below ccBeta on every other task).
+class CcPersistTargetsTest : public ::testing::TestWithParam<uint64_t> {};
+
+INSTANTIATE_TEST_SUITE_P(ChosenAndHeldOutSeeds, CcPersistTargetsTest,
+                         ::testing::Values(uint64_t{1997}, uint64_t{2718}));
+
+TEST_P(CcPersistTargetsTest, CcPersistMeetsItsTargets) {
   TrackingOptions options;
   options.rules = {"ccbeta", "ccpersist"};
   options.tuned = false;
+  options.seed = GetParam();
   absl::StatusOr<std::vector<TrackingRow>> rows = RunTracking(options);
   ASSERT_TRUE(rows.ok()) << rows.status();
   std::map<std::pair<std::string, std::string>, TrackingRow> cell;

@@ -18,14 +18,17 @@ namespace ccbeta::testing {
 // memory sits in a quarantine of up to 256 MiB that looks like growth. This
 // shrinks it for the processes started from now on (ASAN_OPTIONS is
 // inherited); it does nothing in other builds.
-inline void ShrinkAsanQuarantine() {
+// Whether this is the AddressSanitizer build (its allocator keeps more of
+// what it frees: memory bounds differ by build).
 #if defined(__SANITIZE_ADDRESS__)
-  constexpr bool kAsan = true;
+inline constexpr bool kAsan = true;
 #elif defined(__has_feature)
-  constexpr bool kAsan = __has_feature(address_sanitizer);
+inline constexpr bool kAsan = __has_feature(address_sanitizer);
 #else
-  constexpr bool kAsan = false;
+inline constexpr bool kAsan = false;
 #endif
+
+inline void ShrinkAsanQuarantine() {
   if (!kAsan) return;
   const char* old = std::getenv("ASAN_OPTIONS");
   std::string options = old != nullptr ? old : "";

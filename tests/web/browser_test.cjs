@@ -137,15 +137,24 @@ async function main() {
     const entries = (await getJson(port, `/api/tables/${table.name}/entries`)).body;
     let key = 0;
     entries.updates.forEach((u, k) => { if (u > entries.updates[key]) key = k; });
-    const [t, r, c] = await page.evaluate((k) => ccbetaView.layout.placeOf(k), key);
+    // Where the entry is drawn, from the layout the page documents, not from
+    // the page's own code: a [1024, 4] table is four 32 x 32 maps, one per
+    // action (k % 4), state k / 4 in row-major order.
+    const t = key % 4, s = Math.floor(key / 4), r = Math.floor(s / 32), c = s % 32;
     const box = await page.locator(`#map-estimate-${t}`).boundingBox();
-    const cell = box.width / size[0] * (await page.evaluate(() => ccbetaView.layout.cell));
+    const cell = box.width / 32;
     await page.mouse.move(box.x + (c + 0.5) * cell, box.y + (r + 0.5) * cell);
     await page.waitForSelector("#tip:not([hidden])", {timeout: 5000});
     const tip = await page.textContent("#tip");
-    const want = await page.evaluate(([k, e, b, u]) =>
-      `key ${k} (${Math.floor(k / 4)}, ${k % 4})\nestimate ${format(e)}\nbeta ${format(b)}\nupdates ${u}`,
-      [key, entries.estimate[key], entries.beta[key], entries.updates[key]]);
+    // The tip's numbers: 4 significant digits, exponential (3 digits) below
+    // 1e-3 or from 1e5; written here again, so a page that formats wrongly
+    // fails.
+    const fmt = (v) => {
+      const a = Math.abs(v);
+      return a !== 0 && (a < 1e-3 || a >= 1e5) ? v.toExponential(2) : String(Number(v.toPrecision(4)));
+    };
+    const want = `key ${key} (${s}, ${t})\nestimate ${fmt(entries.estimate[key])}\n` +
+                 `beta ${fmt(entries.beta[key])}\nupdates ${entries.updates[key]}`;
     check(tip === want, `hovering entry ${key} shows it as the API does:\n${tip}\n(want)\n${want}`);
 
     await page.mouse.click(box.x + (c + 0.5) * cell, box.y + (r + 0.5) * cell);
