@@ -379,10 +379,18 @@ TEST_F(CliTest, AnUnreachableServerFailsWithinTheTimeout) {
 TEST_F(CliTest, WatchPrintsALinePerChangeWhenPiped) {
   ASSERT_EQ(Ccbeta("create watched --shape 8").exit, 0);
   Outcome watch;
-  std::thread watcher([&] { watch = Ccbeta("watch watched 2 5 --interval-ms 20 --for 3s"); });
-  absl::SleepFor(absl::Milliseconds(800));
-  ASSERT_EQ(Ccbeta("observe watched 5 1.0 2.0").exit, 0);
-  ASSERT_EQ(Ccbeta("observe watched 6 1.0").exit, 0);  // not watched
+  std::atomic<bool> watching{true};
+  std::thread watcher([&] {
+    watch = Ccbeta("watch watched 2 5 --interval-ms 20 --for 3s");
+    watching = false;
+  });
+  // Changes all the while the watch runs (not one after a guess of when it
+  // has started): those after its first state are each a line.
+  while (watching) {
+    ASSERT_EQ(Ccbeta("observe watched 5 1.0 2.0").exit, 0);
+    ASSERT_EQ(Ccbeta("observe watched 6 1.0").exit, 0);  // not watched
+    absl::SleepFor(absl::Milliseconds(100));
+  }
   watcher.join();
   EXPECT_EQ(watch.exit, 0) << watch.err;
   EXPECT_EQ(watch.out.substr(0, watch.out.find('\n')),
@@ -484,19 +492,23 @@ TEST_F(CliTest, OnATerminalDeleteAsksAndWatchRedrawsInPlace) {
   EXPECT_EQ(Ccbeta("get asked 0").exit, 1);  // gone
 
   ASSERT_EQ(Ccbeta("create shown --shape 3").exit, 0);
-  std::thread later([] {
-    absl::SleepFor(absl::Milliseconds(500));
-    Ccbeta("observe shown 1 0.5 0.9");
+  std::atomic<bool> watching{true};
+  std::thread changes([&watching] {
+    while (watching) {
+      Ccbeta("observe shown 1 0.5 0.9");
+      absl::SleepFor(absl::Milliseconds(100));
+    }
   });
   r = OnTerminal({server, "watch", "shown", "--interval-ms", "50", "--for", "2s"}, "",
                  absl::Seconds(20));
-  later.join();
+  watching = false;
+  changes.join();
   EXPECT_EQ(r.exit, 0) << r.out;
   EXPECT_NE(r.out.find("recent estimates"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("\xe2\x96"), std::string::npos) << r.out;  // a sparkline block
-  // Redrawn in place: frames that each clear the screen, the first with key
-  // 1 not yet updated, a later one with its two updates (the first frame
-  // alone would pass the checks above).
+  // Redrawn in place: frames that each clear the screen, and a later one
+  // shows more updates of key 1 than the first (the first frame alone would
+  // pass the checks above).
   std::vector<std::string> frames;
   for (absl::string_view part : absl::StrSplit(r.out, "\x1b[H\x1b[2J")) {
     if (absl::StartsWith(part, "ccbeta watch shown")) frames.emplace_back(part);
@@ -507,8 +519,9 @@ TEST_F(CliTest, OnATerminalDeleteAsksAndWatchRedrawsInPlace) {
     const std::regex row("\n +1 +1 +[-0-9.e+]+ +[-0-9.]+ +[-0-9.]+ +([0-9]+)  ");
     return std::regex_search(frame, m, row) ? std::stoi(m[1]) : -1;
   };
-  EXPECT_EQ(count_of_key_1(frames.front()), 0) << frames.front();
-  EXPECT_EQ(count_of_key_1(frames.back()), 2) << frames.back();
+  const int first = count_of_key_1(frames.front()), last = count_of_key_1(frames.back());
+  EXPECT_GE(first, 0) << frames.front();
+  EXPECT_GT(last, first) << frames.back();
 }
 
 TEST(CliParseTest, ShapesAndKeys) {

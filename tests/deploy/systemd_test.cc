@@ -36,15 +36,13 @@ TEST(SystemdTest, CcbetadIsReadyFeedsItsWatchdogAndSaysWhenItStops) {
   ASSERT_TRUE(daemon.Start());
   unsetenv("NOTIFY_SOCKET");
   unsetenv("WATCHDOG_USEC");
-  const std::string running = notify.Collect(absl::Seconds(2));
+  // Ready first, then fed again and again (about every 0.1 s): five feeds
+  // waited for, not counted in a guessed window.
+  const std::string running = notify.Collect(absl::Seconds(30), "WATCHDOG=1", 5);
   EXPECT_EQ(running.find("READY=1\nSTATUS=serving on unix:"), 0u) << running;
-  size_t watchdogs = 0;
-  for (size_t at = 0; (at = running.find("WATCHDOG=1", at)) != std::string::npos; ++at) {
-    ++watchdogs;
-  }
-  EXPECT_GE(watchdogs, 5u) << running;  // about one every 0.1 s after start-up
+  EXPECT_GE(testing::NotifySocket::Count(running, "WATCHDOG=1"), 5) << running;
   daemon.Signal(SIGTERM);
-  const std::string stopping = notify.Collect(absl::Milliseconds(500));
+  const std::string stopping = notify.Collect(absl::Seconds(30), "STOPPING=1");
   EXPECT_EQ(daemon.Wait(), 0);
   EXPECT_NE(stopping.find("STOPPING=1"), std::string::npos) << stopping;
   fs::remove_all(dir);

@@ -23,6 +23,7 @@
 #include "server/store/sqlite.h"
 #include "tests/support/daemon_process.h"
 #include "tests/support/last_applied.h"
+#include "tests/support/notify_socket.h"
 
 namespace ccbeta {
 namespace {
@@ -195,6 +196,33 @@ TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   EXPECT_EQ(testing::LastApplied(client_->stub(), "p"), 16u);
   EXPECT_EQ(client_->GetTable("t")->total_updates(), 16u * 256);
   EXPECT_EQ(client_->GetTable("other").status().code(), absl::StatusCode::kNotFound);
+}
+
+// The systemd watchdog is fed while the disk is full: health says
+// NOT_SERVING, but the server is alive and waits for space, which a restart
+// would not give it (docs/DEPLOY.md).
+TEST_F(DiskFaultsTest, TheWatchdogIsFedWhileTheDiskIsFull) {
+  ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
+  testing::NotifySocket notify(dir_ / "notify");
+  ASSERT_TRUE(notify.bound());
+  setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
+  setenv("WATCHDOG_USEC", "300000", 1);  // 0.3 s: a WATCHDOG=1 every 0.1 s
+  StartDaemon();
+  unsetenv("NOTIFY_SOCKET");
+  unsetenv("WATCHDOG_USEC");
+  CreateTable();
+  OpenStream();
+  Send();
+  FillDisk();
+  for (int i = 0; i < 10; ++i) Send();
+  ASSERT_TRUE(WaitHealth("NOT_SERVING")) << "health did not notice the full disk";
+  notify.Collect(absl::Milliseconds(300));  // what came before
+  // Five feeds while it is full (about one every 0.1 s), waited for.
+  const std::string while_full = notify.Collect(absl::Seconds(30), "WATCHDOG=1", 5);
+  EXPECT_EQ(client_->Health().value_or(""), "NOT_SERVING");  // still full all along
+  EXPECT_GE(testing::NotifySocket::Count(while_full, "WATCHDOG=1"), 5) << while_full;
+  FreeDisk();
+  EXPECT_TRUE(WaitHealth("SERVING"));
 }
 
 TEST_F(DiskFaultsTest, ACrashWhileTheDiskIsFullLosesOnlyWhatWasNeverReportedDurable) {

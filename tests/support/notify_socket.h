@@ -31,18 +31,25 @@ class NotifySocket {
     std::filesystem::remove(path_);
   }
   bool bound() const { return bound_; }
-  // Every message received within `timeout` (or until one containing
-  // `until`, if given), joined by '|'.
-  std::string Collect(absl::Duration timeout, const std::string& until = "") {
+  // Every message received within `timeout`, joined by '|'; or, given
+  // `until`, those up to the `times`-th that contains it (waited for, at
+  // most `timeout`).
+  std::string Collect(absl::Duration timeout, const std::string& until = "", int times = 1) {
     std::string all;
     const absl::Time end = absl::Now() + timeout;
     char buffer[512];
     while (absl::Now() < end) {
       const ssize_t n = recv(fd_, buffer, sizeof buffer, 0);
       if (n > 0) all += std::string(buffer, static_cast<size_t>(n)) + "|";
-      if (!until.empty() && all.find(until) != std::string::npos) break;
+      if (!until.empty() && Count(all, until) >= times) break;
     }
     return all;
+  }
+  // How often `what` occurs in `text`.
+  static int Count(const std::string& text, const std::string& what) {
+    int n = 0;
+    for (size_t at = 0; (at = text.find(what, at)) != std::string::npos; at += what.size()) ++n;
+    return n;
   }
 
  private:
