@@ -3,6 +3,12 @@
 // or killed with SIGKILL, restarted with the same arguments; its output
 // optionally captured in a file. Not thread-safe.
 //
+// Started from a process's main thread, the child is killed when that
+// process dies (PR_SET_PDEATHSIG), however it dies: a test that aborts
+// leaves no ccbetad behind holding its output pipe open (ctest then waited
+// out its whole timeout). From another thread it is not, since the signal
+// comes when the thread that forked exits, not the process.
+//
 //   ChildProcess daemon("build/server/ccbetad", {"--listen=unix:s", "--db=d"});
 //   daemon.set_output("ccbetad.log");
 //   if (!daemon.Start()) ...;
@@ -15,6 +21,8 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <signal.h>
+#include <sys/prctl.h>
+#include <sys/syscall.h>
 #include <sys/types.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -49,9 +57,15 @@ class ChildProcess {
 
   // Starts the process; returns false if it could not be started.
   bool Start() {
+    const pid_t parent = getpid();
+    const bool main_thread = static_cast<pid_t>(syscall(SYS_gettid)) == parent;
     pid_ = fork();
     if (pid_ < 0) return false;
     if (pid_ == 0) {
+      if (main_thread) {
+        prctl(PR_SET_PDEATHSIG, SIGKILL);
+        if (getppid() != parent) _exit(125);  // the parent died before prctl
+      }
       if (!output_.empty()) {
         const int fd = open(output_.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
         if (fd < 0) _exit(126);

@@ -192,14 +192,16 @@ class ClientFaultsTest : public ::testing::Test {
 };
 
 TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) {
-  StartDaemon({"--stalled_stream_timeout=2s"});
+  // 6 s before the cancel: time enough, even under ASan on a loaded machine,
+  // to fill the queue (with 2 s a loaded ASan run had read only 25).
+  StartDaemon({"--stalled_stream_timeout=6s"});
   const Stall s = Stalled();
-  // The queue stops at 64 MiB of replies (32 of 2 MiB, before the 256
-  // batches of --max_batches_in_flight): what the server read is those and
-  // the replies the transports took on (the client's receive window, the
-  // socket). Measured: 44 applied in 3 of 3 runs (37 under ASan), RSS +104
-  // MiB (the queued replies and the transports' copies); 1000 batches would
-  // be 2 GB.
+  // The queue stops at 64 MiB of replies (at least 32 of these 1.7 MiB
+  // ones, before the 256 batches of --max_batches_in_flight): what the
+  // server read is those and the replies the transports took on (the
+  // client's receive window, the socket). Measured: 44 applied in 3 of 3
+  // runs (37 to 45 under ASan), RSS +104 MiB (the queued replies and the
+  // transports' copies); 1000 batches would be 2 GB.
   EXPECT_GE(s.applied, 32u);
   EXPECT_LE(s.applied, 56u);
   EXPECT_LT(s.peak_mib - s.before_mib, 160.0);
@@ -207,7 +209,7 @@ TEST_F(ClientFaultsTest, AClientThatStopsReadingIsCutOffAndTheServerStaysSmall) 
 }
 
 TEST_F(ClientFaultsTest, MaxBatchesInFlightCapsWhatAStalledStreamHolds) {
-  StartDaemon({"--stalled_stream_timeout=2s", "--max_batches_in_flight=4"});
+  StartDaemon({"--stalled_stream_timeout=6s", "--max_batches_in_flight=4"});
   const Stall s = Stalled();
   // 4 replies queued, not 32: the flag binds before the 64 MiB. Measured: 7
   // applied in 3 of 3 runs (4 and what the transports took), RSS +26 MiB.

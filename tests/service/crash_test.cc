@@ -18,6 +18,7 @@
 #include <random>
 #include <thread>
 
+#include "absl/strings/str_cat.h"
 #include "client/client.h"
 #include "core/registry.h"
 #include "gtest/gtest.h"
@@ -174,7 +175,10 @@ TEST_F(CrashTest, KilledAtRandomMomentsLosesNothingAndAppliesNothingTwice) {
     ++kills;
     daemon = Daemon();
     ASSERT_TRUE(daemon->Start());
-    ASSERT_TRUE(daemon->WaitServing(target_, absl::Seconds(30)));
+    ASSERT_TRUE(daemon->WaitServing(target_, absl::Seconds(30)))
+        << "restart " << kills << ": the ccbetad "
+        << (daemon->Exited() ? absl::StrCat("exited ", daemon->last_exit_code())
+                             : std::string("runs but does not answer"));
   }
   for (std::thread& t : producers) t.join();
   EXPECT_EQ(errors.load(), 0);
