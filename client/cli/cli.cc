@@ -64,6 +64,13 @@ std::string ShapeText(const v1::Table& t) { return absl::StrJoin(t.shape(), "x")
 // Numbers for machines: %.17g round-trips every double exactly.
 std::string Exact(double v) { return absl::StrFormat("%.17g", v); }
 
+// JSON text. Bytes that are not UTF-8 (a description in a database file
+// edited by hand, read by `inspect`) become U+FFFD, as in the web API,
+// instead of an exception that ended the program.
+std::string JsonText(const ordered_json& j, int indent = -1) {
+  return j.dump(indent, ' ', false, ordered_json::error_handler_t::replace);
+}
+
 ordered_json EntryJson(const v1::Entry& e, const std::vector<uint32_t>& shape) {
   ordered_json j;
   j["key"] = e.key();
@@ -143,7 +150,7 @@ class EntryWriter {
     } else if (format_ == "json") {
       ordered_json j = EntryJson(e, shape_);
       if (with_state_) j["rule_state"] = std::vector<double>(e.rule_state().begin(), e.rule_state().end());
-      out_ << (first_ ? "\n  " : ",\n  ") << j.dump();
+      out_ << (first_ ? "\n  " : ",\n  ") << JsonText(j);
     } else {
       out_ << EntryRow(e, shape_);
     }
@@ -166,8 +173,10 @@ ordered_json TableJson(const v1::Table& t) {
   absl::StatusOr<TableConfig> config = service::ConfigFromProto(t);
   if (!config.ok()) {
     // A rule this program does not know (a newer server): what the wire says.
-    return ordered_json{{"name", t.name()}, {"shape", ShapeOf(t)}, {"entries", t.entries()},
-                        {"rule", RuleText(t.rule())}, {"total_updates", t.total_updates()}};
+    ordered_json j{{"name", t.name()}, {"shape", ShapeOf(t)}, {"entries", t.entries()},
+                   {"rule", RuleText(t.rule())}, {"total_updates", t.total_updates()}};
+    if (!t.damage().empty()) j["damage"] = t.damage();
+    return j;
   }
   TableInfo info;
   info.config = *std::move(config);
@@ -563,7 +572,7 @@ int Program::Tables(const std::string& format) {
   if (format == "json") {
     ordered_json j = ordered_json::array();
     for (const v1::Table& t : *tables) j.push_back(TableJson(t));
-    out_ << j.dump(2) << "\n";
+    out_ << JsonText(j, 2) << "\n";
   } else if (format == "csv") {
     out_ << "name,shape,rule,entries,total_updates\n";
     for (const v1::Table& t : *tables) {
@@ -617,7 +626,7 @@ int Program::Describe(const std::string& table, const std::string& format) {
     j["mean_beta_of_updated"] = mean_beta;
     j["most_updated"] = EntryJson(most, shape);
     j["least_updated"] = EntryJson(least, shape);
-    out_ << j.dump(2) << "\n";
+    out_ << JsonText(j, 2) << "\n";
     return kExitOk;
   }
   out_ << absl::StrFormat(

@@ -1,5 +1,5 @@
 add_executable(cli_test cli_test.cc)
-target_link_libraries(cli_test PRIVATE ccbeta_test_support ccbeta_cli GTest::gtest_main nlohmann_json::nlohmann_json util)
+target_link_libraries(cli_test PRIVATE ccbeta_test_support ccbeta_cli ccbeta_store GTest::gtest_main nlohmann_json::nlohmann_json util)
 target_compile_definitions(cli_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
                            CCBETA_CLI_PATH="$<TARGET_FILE:ccbeta>"
                            MAKE_CERTS="${PROJECT_SOURCE_DIR}/deploy/make-certs.sh")

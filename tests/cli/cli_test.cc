@@ -17,6 +17,7 @@
 #include "client/cli/cli.h"
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
+#include "server/store/sqlite.h"
 #include "tests/support/daemon_process.h"
 
 #ifndef CCBETAD_PATH
@@ -429,6 +430,25 @@ TEST_F(CliTest, InspectReadsADatabaseFileTheDaemonWroteWithoutTouchingIt) {
   EXPECT_EQ(Slurp(db), before);  // never modified
   EXPECT_FALSE(fs::exists(folder / "ccbeta.db-wal"));
   EXPECT_FALSE(fs::exists(folder / "ccbeta.db-shm"));
+
+  // A description edited into the file by hand, bytes that are not UTF-8:
+  // the JSON forms show them as U+FFFD (they ended the program with an
+  // uncaught exception before).
+  {
+    absl::StatusOr<std::unique_ptr<store::Database>> edit = store::Database::Open(db.string(), {});
+    ASSERT_TRUE(edit.ok()) << edit.status();
+    ASSERT_TRUE((*edit)
+                    ->Exec("UPDATE tables SET description = CAST(X'FF2062616420FE' AS TEXT) "
+                           "WHERE name = 'seen'")
+                    .ok());
+  }
+  for (const char* command : {"tables --format json", "describe seen --format json"}) {
+    r = Ccbeta(inspect + command);
+    ASSERT_EQ(r.exit, 0) << command << ": " << r.err;
+    const nlohmann::json j = nlohmann::json::parse(r.out);
+    const nlohmann::json& t = j.is_array() ? j[0] : j;
+    EXPECT_EQ(t["description"], "\xef\xbf\xbd bad \xef\xbf\xbd") << command << ": " << r.out;
+  }
 
   { std::ofstream(folder / "notes.db") << "not a database"; }
   r = Ccbeta("inspect --db " + (folder / "notes.db").string() + " tables");
