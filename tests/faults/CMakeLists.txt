@@ -30,19 +30,20 @@ target_link_libraries(bad_input_test PRIVATE ccbeta_test_support ccbeta_server c
 ccbeta_warnings(bad_input_test)
 gtest_discover_tests(bad_input_test DISCOVERY_TIMEOUT 60)
 
-# Disk faults: a full filesystem (a small tmpfs, mounted as root) and failing
-# fsyncs (fail_fsync, preloaded into ccbetad).
-add_library(fail_fsync MODULE fail_fsync.cc)
-target_link_libraries(fail_fsync PRIVATE ${CMAKE_DL_LIBS})
+# Disk faults: a full filesystem, both a real one (a small tmpfs, mounted as
+# root) and one simulated by disk_shim (preloaded into ccbetad), which also
+# makes fsyncs fail.
+add_library(disk_shim MODULE disk_shim.cc)
+target_link_libraries(disk_shim PRIVATE ${CMAKE_DL_LIBS})
 # Preloaded into any ccbetad, sanitized or not: no sanitizer of its own.
-target_compile_options(fail_fsync PRIVATE -fno-sanitize=all)
-target_link_options(fail_fsync PRIVATE -fno-sanitize=all)
+target_compile_options(disk_shim PRIVATE -fno-sanitize=all)
+target_link_options(disk_shim PRIVATE -fno-sanitize=all)
 
 add_executable(disk_faults_test disk_faults_test.cc)
 target_link_libraries(disk_faults_test PRIVATE ccbeta_test_support ccbeta_client ccbeta_store GTest::gtest_main)
 target_compile_definitions(disk_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
-                           FAIL_FSYNC_PATH="$<TARGET_FILE:fail_fsync>")
-add_dependencies(disk_faults_test ccbetad fail_fsync)
+                           DISK_SHIM_PATH="$<TARGET_FILE:disk_shim>")
+add_dependencies(disk_faults_test ccbetad disk_shim)
 ccbeta_warnings(disk_faults_test)
 gtest_discover_tests(disk_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 

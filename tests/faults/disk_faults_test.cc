@@ -1,7 +1,9 @@
-// Disk faults under a real ccbetad process: its database on a small tmpfs
-// that the test fills (mounting needs root: without it the test fails, as
-// a test that cannot run must: a skip would leave CI green), and
-// fsyncs that fail (an LD_PRELOAD shim).
+// Disk faults under a real ccbetad process. A full disk two ways, each test
+// run on both: a small tmpfs holding the database that the test fills
+// (mounting needs root: without it the test fails, as a test that cannot
+// run must: a skip would leave CI green), and disk_shim.cc preloaded into
+// ccbetad, which fails what needs a new block with ENOSPC while its flag
+// file exists (no root needed). And fsyncs that fail (the same shim).
 //
 // While the disk is full the server keeps applying and answering in memory,
 // but durable_seq stops, Sync is UNAVAILABLE, health is NOT_SERVING and reads
@@ -16,6 +18,9 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <optional>
+#include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "client/client.h"
@@ -36,6 +41,9 @@ std::string Slurp(const fs::path& p) {
 }
 
 constexpr uint32_t kEntries = 65536;  // 1024 chunks of 4 KiB
+
+// How the disk is made full.
+enum class Disk { kTmpfs, kShim };
 
 class DiskFaultsTest : public ::testing::Test {
  protected:
@@ -62,18 +70,41 @@ class DiskFaultsTest : public ::testing::Test {
     mounted_ = true;
     return true;
   }
-  void StartDaemon() {
+  // Starts ccbetad; with `shim`, disk_shim.cc preloaded into it and these
+  // variables set (only in its environment).
+  void StartDaemon(std::vector<std::pair<std::string, std::string>> shim = {}) {
     daemon_ = std::make_unique<testing::DaemonProcess>(
         CCBETAD_PATH, std::vector<std::string>{"--listen=" + target_, "--db=" + db_});
     daemon_->set_output((dir_ / "ccbetad.log").string());
-    ASSERT_TRUE(daemon_->Start());
+    if (!shim.empty()) {
+      shim.emplace_back("LD_PRELOAD", DISK_SHIM_PATH);
+      // A sanitized ccbetad wants its runtime first; the shim does not care.
+      const char* asan = std::getenv("ASAN_OPTIONS");
+      shim.emplace_back("ASAN_OPTIONS",
+                        std::string(asan != nullptr ? asan : "") + ":verify_asan_link_order=0");
+    }
+    std::vector<std::pair<std::string, std::optional<std::string>>> saved;
+    for (const auto& [name, value] : shim) {
+      const char* was = std::getenv(name.c_str());
+      saved.emplace_back(name, was != nullptr ? std::optional<std::string>(was) : std::nullopt);
+      setenv(name.c_str(), value.c_str(), 1);
+    }
+    const bool started = daemon_->Start();
+    for (auto it = saved.rbegin(); it != saved.rend(); ++it) {
+      if (it->second.has_value()) {
+        setenv(it->first.c_str(), it->second->c_str(), 1);
+      } else {
+        unsetenv(it->first.c_str());
+      }
+    }
+    ASSERT_TRUE(started);
     ASSERT_TRUE(daemon_->WaitServing(target_, absl::Seconds(30)));
     Client::Options options;
     options.timeout = absl::Seconds(5);
     client_ = Client::Connect(target_, options);
   }
-  // Fills the disk with a file until writes fail with ENOSPC.
-  void FillDisk() {
+  // Fills the tmpfs with a file until writes fail with ENOSPC.
+  void FillTmpfs() {
     std::FILE* f = std::fopen((dir_ / "mnt" / "filler").c_str(), "wb");
     ASSERT_NE(f, nullptr);
     const std::vector<char> block(65536, 0);
@@ -81,7 +112,6 @@ class DiskFaultsTest : public ::testing::Test {
     }
     std::fclose(f);
   }
-  void FreeDisk() { fs::remove(dir_ / "mnt" / "filler"); }
 
   void CloseStream() {
     if (stream_ == nullptr) return;
@@ -145,8 +175,35 @@ class DiskFaultsTest : public ::testing::Test {
   uint64_t max_durable_told_ = 0;
 };
 
-TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
-  ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
+// The full-disk tests, each on a real full tmpfs and on the shim's.
+class FullDiskTest : public DiskFaultsTest, public ::testing::WithParamInterface<Disk> {
+ protected:
+  void SetUp() override {
+    DiskFaultsTest::SetUp();
+    if (GetParam() == Disk::kTmpfs) {
+      ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
+    }
+  }
+  void StartDaemon() {
+    if (GetParam() == Disk::kTmpfs) return DiskFaultsTest::StartDaemon();
+    DiskFaultsTest::StartDaemon({{"CCBETA_FULL_DISK_FLAG", (dir_ / "disk-full").string()},
+                                 {"CCBETA_FULL_DISK_DIR", fs::canonical(dir_ / "mnt").string()}});
+  }
+  void FillDisk() {
+    if (GetParam() == Disk::kTmpfs) return FillTmpfs();
+    std::ofstream(dir_ / "disk-full") << "full\n";
+  }
+  void FreeDisk() {
+    fs::remove(dir_ / (GetParam() == Disk::kTmpfs ? "mnt/filler" : "disk-full"));
+  }
+};
+
+INSTANTIATE_TEST_SUITE_P(Disks, FullDiskTest, ::testing::Values(Disk::kTmpfs, Disk::kShim),
+                         [](const ::testing::TestParamInfo<Disk>& info) {
+                           return info.param == Disk::kTmpfs ? "Tmpfs" : "Shim";
+                         });
+
+TEST_P(FullDiskTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   StartDaemon();
   CreateTable();
   OpenStream();
@@ -201,8 +258,7 @@ TEST_F(DiskFaultsTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
 // The systemd watchdog is fed while the disk is full: health says
 // NOT_SERVING, but the server is alive and waits for space, which a restart
 // would not give it (docs/DEPLOY.md).
-TEST_F(DiskFaultsTest, TheWatchdogIsFedWhileTheDiskIsFull) {
-  ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
+TEST_P(FullDiskTest, TheWatchdogIsFedWhileTheDiskIsFull) {
   testing::NotifySocket notify(dir_ / "notify");
   ASSERT_TRUE(notify.bound());
   setenv("NOTIFY_SOCKET", (dir_ / "notify").c_str(), 1);
@@ -225,8 +281,7 @@ TEST_F(DiskFaultsTest, TheWatchdogIsFedWhileTheDiskIsFull) {
   EXPECT_TRUE(WaitHealth("SERVING"));
 }
 
-TEST_F(DiskFaultsTest, ACrashWhileTheDiskIsFullLosesOnlyWhatWasNeverReportedDurable) {
-  ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
+TEST_P(FullDiskTest, ACrashWhileTheDiskIsFullLosesOnlyWhatWasNeverReportedDurable) {
   StartDaemon();
   CreateTable();
   OpenStream();
@@ -261,16 +316,7 @@ TEST_F(DiskFaultsTest, ACrashWhileTheDiskIsFullLosesOnlyWhatWasNeverReportedDura
 
 TEST_F(DiskFaultsTest, AFailedFsyncIsFatalAndTheRestartRecovers) {
   const fs::path flag = dir_ / "fail-fsync";
-  setenv("LD_PRELOAD", FAIL_FSYNC_PATH, 1);
-  setenv("CCBETA_FAIL_FSYNC_FLAG", flag.c_str(), 1);
-  const char* asan = std::getenv("ASAN_OPTIONS");
-  const std::string saved_asan = asan != nullptr ? asan : "";
-  // A sanitized ccbetad wants its runtime first; the shim does not care.
-  setenv("ASAN_OPTIONS", (saved_asan + ":verify_asan_link_order=0").c_str(), 1);
-  StartDaemon();
-  unsetenv("LD_PRELOAD");
-  unsetenv("CCBETA_FAIL_FSYNC_FLAG");
-  setenv("ASAN_OPTIONS", saved_asan.c_str(), 1);
+  StartDaemon({{"CCBETA_FAIL_FSYNC_FLAG", flag.string()}});
   CreateTable();
   OpenStream();
   for (int i = 0; i < 3; ++i) Send();
