@@ -5,6 +5,7 @@
 // as it would a serial line and a mouse, and cannot tell the difference.
 //
 //   ccbeta-fakebot --link_dir=DIR [--speedup=1] [--surface=carpet] [--seed=1]
+//                  [--lockstep]
 //
 // DIR/servo and DIR/mouse are made symbolic links to the two terminals. The
 // board's own watchdog puts every leg down after --watchdog without a good
@@ -16,12 +17,22 @@
 //                      --vanish_for, then comes back on new terminals (the
 //                      links follow)
 // SIGTERM or SIGINT: prints how far it walked, and exits 0.
+//
+// --lockstep makes a run the same whatever the machine's load: the physics
+// stands still between frames, and each good Set frame advances it by one
+// control step (0.36 s simulated, the paper's), whose mouse bytes are on the
+// mouse terminal before the Set's reply leaves. A bridge reads the mouse at
+// the start of each period, so it takes exactly that step's counts. Every
+// Set is a step, so give the bridge a board timeout it never reaches (a Set
+// sent again is a step again); the board's watchdog is off (no time passes
+// without frames), and --speedup and --tick do not apply.
 
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdlib.h>
+#include <sys/ioctl.h>
 #include <termios.h>
 #include <unistd.h>
 
@@ -59,6 +70,9 @@ ABSL_FLAG(absl::Duration, watchdog, absl::Seconds(1),
 ABSL_FLAG(double, drop_rate, 0.0, "probability that each byte the board sends is lost");
 ABSL_FLAG(double, corrupt_rate, 0.0, "probability that a reply has one byte changed");
 ABSL_FLAG(absl::Duration, vanish_for, absl::Seconds(1), "how long SIGUSR2 makes the robot vanish");
+ABSL_FLAG(bool, lockstep, false,
+          "one control step of physics per Set frame, its mouse bytes delivered before the "
+          "reply, instead of real time");
 
 namespace {
 
@@ -81,10 +95,12 @@ void Log(const std::string& line) {
 // A pseudo-terminal whose slave side is in raw mode, linked from `link`.
 struct Pty {
   int master = -1;
+  int held = -1;  // the slave, held open to count what waits there unread
   std::string slave;
 
-  // Empty on success, else why not.
-  std::string Open(const fs::path& link) {
+  // Empty on success, else why not. With `hold`, the slave stays open here
+  // too (the master then never sees the reader hang up).
+  std::string Open(const fs::path& link, bool hold = false) {
     master = ::posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK | O_CLOEXEC);
     if (master < 0 || ::grantpt(master) != 0 || ::unlockpt(master) != 0) {
       return absl::StrCat("cannot make a pseudo-terminal: ", std::strerror(errno));
@@ -98,15 +114,27 @@ struct Pty {
     ::tcgetattr(fd, &t);
     ::cfmakeraw(&t);
     ::tcsetattr(fd, TCSANOW, &t);
-    ::close(fd);
+    if (hold) {
+      held = fd;
+    } else {
+      ::close(fd);
+    }
     std::error_code ec;
     fs::remove(link, ec);
     fs::create_symlink(slave, link, ec);
     return ec ? absl::StrCat("cannot make the link ", link.string(), ": ", ec.message()) : "";
   }
+  // Bytes written to the master and waiting, unread, on the slave (-1
+  // unless held). They pass through the kernel's flip buffer first, so a
+  // byte just written may not be counted yet.
+  int Waiting() const {
+    int n = 0;
+    return held >= 0 && ::ioctl(held, FIONREAD, &n) == 0 ? n : -1;
+  }
   void Close(const fs::path& link) {
     if (master >= 0) ::close(master);
-    master = -1;
+    if (held >= 0) ::close(held);
+    master = held = -1;
     std::error_code ec;
     fs::remove(link, ec);
   }
@@ -119,6 +147,7 @@ struct Settings {
   double speedup = 1, drop_rate = 0, corrupt_rate = 0, counts_per_cm = 0;
   uint64_t seed = 1;
   absl::Duration tick, watchdog, vanish_for;
+  bool lockstep = false;
 };
 
 absl::StatusOr<Settings> SettingsFromFlags() {
@@ -141,6 +170,7 @@ absl::StatusOr<Settings> SettingsFromFlags() {
   s.watchdog = absl::GetFlag(FLAGS_watchdog);
   s.vanish_for = absl::GetFlag(FLAGS_vanish_for);
   s.counts_per_cm = absl::GetFlag(FLAGS_counts_per_cm);
+  s.lockstep = absl::GetFlag(FLAGS_lockstep);
   return s;
 }
 
@@ -164,7 +194,7 @@ class FakeRobot {
   // Makes the two terminals and their links; empty on success, else why not.
   std::string OpenTerminals() {
     std::string why = servo_.Open(servo_link_);
-    if (why.empty()) why = mouse_.Open(mouse_link_);
+    if (why.empty()) why = mouse_.Open(mouse_link_, /*hold=*/s_.lockstep);
     return why;
   }
   void CloseTerminals() {
@@ -191,13 +221,15 @@ class FakeRobot {
         ++replies_;
         Send(servo_.master, robot::Encode(Answer(*f)), /*board=*/true);
       }
-      Step();
+      if (!s_.lockstep) Step();
     }
     return 0;
   }
 
   void PrintSummary() const {
-    const double simulated = absl::ToDoubleSeconds(absl::Now() - start_) * s_.speedup;
+    const double simulated =
+        s_.lockstep ? robot_.steps() * hexapod::kStepSeconds
+                    : absl::ToDoubleSeconds(absl::Now() - start_) * s_.speedup;
     std::printf(
         "ccbeta-fakebot: walked %.1f cm in %.1f simulated s (%.3f cm/s); %llu frames in, "
         "%llu replies, %llu bad frames\n",
@@ -210,9 +242,10 @@ class FakeRobot {
  private:
   bool Chance(double p) { return p > 0 && static_cast<double>(faults_() >> 11) * 0x1.0p-53 < p; }
 
-  // Bytes to a terminal; the board's may be corrupted and dropped.
-  void Send(int fd, std::vector<uint8_t> bytes, bool board) {
-    if (fd < 0) return;
+  // Bytes to a terminal; the board's may be corrupted and dropped. How many
+  // the terminal took.
+  size_t Send(int fd, std::vector<uint8_t> bytes, bool board) {
+    if (fd < 0) return 0;
     if (board && Chance(s_.corrupt_rate) && !bytes.empty()) {
       bytes[faults_() % bytes.size()] ^= static_cast<uint8_t>(1 + faults_() % 255);
     }
@@ -220,9 +253,10 @@ class FakeRobot {
     for (uint8_t b : bytes) {
       if (!board || !Chance(s_.drop_rate)) out.push_back(b);
     }
-    if (!out.empty() && ::write(fd, out.data(), out.size()) < 0 && errno != EAGAIN) {
-      // Nobody has the terminal open (EIO): the bytes are lost, as on a wire.
-    }
+    // Nobody has the terminal open (EIO), or it is full (EAGAIN): the bytes
+    // are lost, as on a wire.
+    const ssize_t n = out.empty() ? 0 : ::write(fd, out.data(), out.size());
+    return n > 0 ? static_cast<size_t>(n) : 0;
   }
 
   void TakeSignals() {
@@ -254,8 +288,11 @@ class FakeRobot {
   // Whatever arrived for the board, waiting at most until the next tick.
   void ReadBoard() {
     pollfd p{servo_.master, POLLIN, 0};
-    const int wait_ms = static_cast<int>(
-        std::max<int64_t>(0, absl::ToInt64Milliseconds(next_tick_ - absl::Now())));
+    // In lockstep nothing is due but frames: wake only to take signals.
+    const int wait_ms =
+        s_.lockstep ? 50
+                    : static_cast<int>(std::max<int64_t>(
+                          0, absl::ToInt64Milliseconds(next_tick_ - absl::Now())));
     const int ready = ::poll(&p, 1, wait_ms);
     if (ready > 0 && (p.revents & POLLIN)) {
       uint8_t buffer[512];
@@ -263,7 +300,8 @@ class FakeRobot {
       if (n > 0) decoder_.Push(absl::MakeConstSpan(buffer, static_cast<size_t>(n)));
     } else if (ready > 0 && (p.revents & POLLHUP)) {
       // The bridge has the line closed: nothing to read until it reopens.
-      absl::SleepFor(std::max(absl::ZeroDuration(), next_tick_ - absl::Now()));
+      absl::SleepFor(s_.lockstep ? absl::Milliseconds(50)
+                                 : std::max(absl::ZeroDuration(), next_tick_ - absl::Now()));
     }
   }
 
@@ -275,6 +313,7 @@ class FakeRobot {
         absl::StatusOr<robot::Positions> pos = robot::DecodePositions(f.payload);
         if (pos.ok()) {
           robot::GroupsFrom(*pos, &target_a_, &target_b_);
+          if (s_.lockstep) LockstepStep();
           reply.type = robot::FrameType::kSetAck;
         } else {
           reply.payload = {static_cast<uint8_t>(f.payload.size() == 2 * robot::kServos
@@ -316,15 +355,38 @@ class FakeRobot {
       watchdog_down_ = tripped_ = true;
       target_a_.beta = target_b_.beta = 0;
     }
-    const hexapod::StepResult r = robot_.Drive(target_a_, target_b_, fraction_);
+    Mouse(robot_.Drive(target_a_, target_b_, fraction_));
+  }
+
+  // The mouse's counts for a step (or part of one) of physics, as PS/2
+  // packets; how many bytes the terminal took.
+  size_t Mouse(const hexapod::StepResult& r) {
     counts_x_ += r.mouse_dx * s_.counts_per_cm;
     counts_y_ += r.mouse_dy * s_.counts_per_cm;
+    size_t sent = 0;
     while (std::abs(counts_x_) >= 1 || std::abs(counts_y_) >= 1) {
       const int dx = static_cast<int>(std::clamp(std::trunc(counts_x_), -255.0, 255.0));
       const int dy = static_cast<int>(std::clamp(std::trunc(counts_y_), -255.0, 255.0));
       counts_x_ -= dx;
       counts_y_ -= dy;
-      Send(mouse_.master, robot::Ps2Decoder::Encode(dx, dy), /*board=*/false);
+      sent += Send(mouse_.master, robot::Ps2Decoder::Encode(dx, dy), /*board=*/false);
+    }
+    return sent;
+  }
+
+  // --lockstep: one whole control step toward the targets just set, and its
+  // mouse bytes readable on the mouse's terminal before the Set is answered
+  // (waited for, at most 5 s: the kernel moves them from the master
+  // to the slave on its own time). If nobody has read the mouse for a while
+  // (more than 2 KiB wait there), the bytes are not waited for: the
+  // terminal's buffer is filling and no reader would see them anyway.
+  void LockstepStep() {
+    const int before = mouse_.Waiting();
+    const size_t sent = Mouse(robot_.Drive(target_a_, target_b_, 1.0));
+    if (before < 0 || before > 2048 || sent == 0) return;
+    const absl::Time give_up = absl::Now() + absl::Seconds(5);
+    while (mouse_.Waiting() < before + static_cast<int>(sent) && absl::Now() < give_up) {
+      absl::SleepFor(absl::Microseconds(50));
     }
   }
 

@@ -137,6 +137,14 @@ void Hexapod::Servo(double& value, double target, double speed, double fraction)
 }
 
 StepResult Hexapod::Drive(const Group& target_a, const Group& target_b, double fraction) {
+  // The surface under the step this interval starts in (fractions that sum
+  // to a whole step land on it, up to rounding).
+  const int step = static_cast<int>(driven_ + 1e-9);
+  while (next_change_ < schedule_.size() && schedule_[next_change_].from <= step) {
+    surface_ = schedule_[next_change_++].surface;
+  }
+  driven_ += fraction;
+  steps_ = static_cast<int>(driven_ + 1e-9);
   const bool down_a = a_.beta <= kContact;
   const bool down_b = b_.beta <= kContact;
   const double alpha_a = a_.alpha, alpha_b = b_.alpha;

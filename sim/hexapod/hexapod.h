@@ -89,7 +89,8 @@ class Hexapod {
   // by at most its speed times `fraction` (actuator noise only slows it),
   // then the body and the mouse move as in Step, the mouse's noise and its
   // dropped and spiked readings scaled to the shorter interval. Targets are
-  // clamped to the servos' ranges.
+  // clamped to the servos' ranges. Steps (and so the surface schedule)
+  // advance with the fractions driven: a step's worth of them is one step.
   StepResult Drive(const Group& target_a, const Group& target_b, double fraction);
 
   // The learner's view, 0..kStates-1 (StateIndex of the groups and triggers).
@@ -117,6 +118,7 @@ class Hexapod {
   std::vector<SurfaceChange> schedule_;  // changes still to come, in order
   size_t next_change_ = 0;
   int steps_ = 0;
+  double driven_ = 0.0;  // steps driven by Drive, in fractions
   Group a_, b_;
   bool triggered_a_ = false, triggered_b_ = false;
   double distance_ = 0.0;

@@ -1,7 +1,10 @@
 // The bridge as it runs beside a robot, against the fake robot: real
 // ccbetad, ccbeta-fakebot and ccbeta-bridge processes, the board and the
-// mouse on real pseudo-terminals. The robot runs 20 times faster than real
-// time (an 18 ms period for the paper's 0.36 s) so a run takes seconds.
+// mouse on real pseudo-terminals. The fault tests run the robot in real
+// time, 20 times faster than the paper's (an 18 ms period for its 0.36 s),
+// so a run takes seconds. The learning tests run it in lockstep (one step
+// of physics per command, its mouse bytes read by the bridge's next
+// period), so what is learned does not depend on the machine's load.
 
 #include <signal.h>
 #include <unistd.h>
@@ -102,6 +105,26 @@ class BridgeTest : public ::testing::Test {
     }
     ASSERT_NE(Log(name).find(text), std::string::npos) << Log(name);
   }
+  // The bridge against a fake robot in lockstep, for `steps` periods, into
+  // `table`: as fast as the machine goes (a 4 ms period, missed under load
+  // at no cost), and timeouts that only a dead process reaches, so that no
+  // period is lost to a late answer.
+  void StartLockstepBridge(int steps, const std::string& table) {
+    StartBridge(steps, 100,
+                {"--table=" + table, "--period=4ms", "--board_timeout=10s", "--server_timeout=60s"});
+  }
+  // The mouse's speeds in the bridge's progress lines, in simulated cm/s:
+  // in lockstep a period is one step of 0.36 s, whatever --period says.
+  std::vector<double> LockstepSpeeds() {
+    const std::string log = Log("bridge.log");
+    std::vector<double> speeds;
+    const std::regex report("walking steps: (-?[0-9.]+) cm/s");
+    for (auto it = std::sregex_iterator(log.begin(), log.end(), report);
+         it != std::sregex_iterator(); ++it) {
+      speeds.push_back(std::stod((*it)[1]) * 0.004 / 0.36);
+    }
+    return speeds;
+  }
   // The bridge's closing summary: returns handed to ccbetad, last seq, durable seq.
   void Summary(uint64_t* returns, uint64_t* last, uint64_t* durable) {
     std::smatch m;
@@ -121,33 +144,66 @@ class BridgeTest : public ::testing::Test {
 };
 
 TEST_F(BridgeTest, WalksAndLearnsToWalkFaster) {
-  StartBridge(2000, 100);
+  StartRobot({"--lockstep"});
+  StartLockstepBridge(2000, "stumpy.q");
   ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
   const std::string log = Log("bridge.log");
-  std::vector<double> speeds;
-  const std::regex report("walking steps: (-?[0-9.]+) cm/s");
-  for (auto it = std::sregex_iterator(log.begin(), log.end(), report); it != std::sregex_iterator();
-       ++it) {
-    speeds.push_back(std::stod((*it)[1]));
-  }
-  // Periods lost to faults (a loaded machine can starve the fake board
-  // past its timeouts) are not walking steps: a report or two may be missing.
-  ASSERT_GE(speeds.size(), 9u) << log;
+  // Every period walked: none lost to a fault or a timeout.
+  EXPECT_NE(log.find("2000 periods, 2000 walking"), std::string::npos) << log;
+  EXPECT_NE(log.find("faults: 0 ccbetad, 0 board, 0 port, 0 mouse; board retries 0"),
+            std::string::npos)
+      << log;
+  const std::vector<double> speeds = LockstepSpeeds();
+  ASSERT_EQ(speeds.size(), 20u) << log;
   // The first 100 steps start from an all-zero Q-table (the greedy choice
-  // triggers both tripods, which gets nowhere); the last 500 of 2000 have
-  // learned. (With 1200 steps, 1 run in 10-20 under load fell short of 5.)
-  const size_t n = speeds.size();
-  const double late =
-      (speeds[n - 1] + speeds[n - 2] + speeds[n - 3] + speeds[n - 4] + speeds[n - 5]) / 5;
-  EXPECT_GT(late, speeds[0]) << log;
-  EXPECT_GT(late, 5.0) << log;  // it walks: the trained tripod gait does about 20
-  std::printf("bridge learning to walk: %.2f cm/s (mouse, real time) over the first 100 steps, "
-              "%.2f over the last 500\n", speeds[0], late);
+  // triggers both tripods, which gets nowhere: -0.005 cm/s measured); the
+  // last 500 of 2000 have learned (0.485 cm/s measured; the simulator's
+  // C-Trace reaches about 1 cm/s in 10,000 steps). Lockstep makes both the
+  // same on every run; the margin is for a change of the learner, not noise.
+  const double late = (speeds[15] + speeds[16] + speeds[17] + speeds[18] + speeds[19]) / 5;
+  EXPECT_LT(speeds[0], 0.05) << log;
+  EXPECT_GT(late, 0.4) << log;
+  std::printf("bridge learning to walk, in lockstep: %.3f cm/s (mouse, simulated) over the first "
+              "100 steps, %.3f over the last 500\n",
+              speeds[0], late);
   uint64_t returns, last, durable;
   Summary(&returns, &last, &durable);
   EXPECT_EQ(last, durable);
   EXPECT_EQ(Client::Connect(target_)->GetTable("stumpy.q")->total_updates(), returns);
-  EXPECT_EQ(log.find("fault: ccbetad"), std::string::npos) << log;
+}
+
+// Lockstep's promise, checked: two runs from the same seeds learn the same
+// Q-table to the last bit and walk the same distance, through two fake
+// robots, two bridges, the pseudo-terminals and ccbetad.
+TEST_F(BridgeTest, InLockstepTwoRunsLearnTheSameTableBitForBit) {
+  std::string walked[2];
+  for (int run = 0; run < 2; ++run) {
+    StartRobot({"--lockstep"});
+    StartLockstepBridge(600, run == 0 ? "first.q" : "second.q");
+    ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
+    robot_->Signal(SIGTERM);
+    ASSERT_EQ(robot_->Wait(), 0);
+    std::smatch m;
+    const std::string robot_log = Log("fakebot.log");
+    ASSERT_TRUE(std::regex_search(robot_log, m, std::regex("walked [0-9.]+ cm in [0-9.]+ simulated")))
+        << robot_log;
+    walked[run] = m[0];
+  }
+  EXPECT_EQ(walked[0], walked[1]);
+  auto client = Client::Connect(target_);
+  std::vector<uint64_t> keys(4096);
+  for (uint64_t k = 0; k < keys.size(); ++k) keys[k] = k;
+  absl::StatusOr<std::vector<v1::Entry>> first = client->Lookup("first.q", keys);
+  absl::StatusOr<std::vector<v1::Entry>> second = client->Lookup("second.q", keys);
+  ASSERT_TRUE(first.ok() && second.ok());
+  int updated = 0;
+  for (size_t k = 0; k < keys.size(); ++k) {
+    EXPECT_EQ((*first)[k].SerializeAsString(), (*second)[k].SerializeAsString()) << "key " << k;
+    updated += (*first)[k].count() > 0;
+  }
+  EXPECT_GT(updated, 50);  // it learned something to compare
+  std::printf("two lockstep runs of 600 steps: %s s, %d entries learned, bit for bit the same\n",
+              walked[0].c_str(), updated);
 }
 
 TEST_F(BridgeTest, AServerKilledMidRunLosesNoReturnAndAppliesNoneTwice) {

@@ -159,6 +159,28 @@ TEST(HexapodTest, TheSurfaceChangesOnScheduleAndTheMouseWithIt) {
   EXPECT_GT(rough_noise, 4 * tile_noise);  // sd 0.6 against 0.15
 }
 
+// Driven by servo commands (the fake robot), the schedule follows the steps
+// driven: it did not before, and ccbeta-fakebot --surface=carpet,rough@N
+// stayed on carpet for ever.
+TEST(HexapodTest, DrivenInFractionsTheSurfaceChangesOnSchedule) {
+  Hexapod h(5, *ParseSurfaceSchedule("tile,rough@100,carpet@150"));
+  for (int part = 0; part < 4 * 200; ++part) {
+    const int step = part / 4;  // quarter steps: the surface this one was driven on
+    h.Drive(h.group_a(), h.group_b(), 0.25);
+    ASSERT_EQ(h.surface(), step < 100   ? Surface::kTile
+                           : step < 150 ? Surface::kRough
+                                        : Surface::kCarpet)
+        << "part " << part;
+    ASSERT_EQ(h.steps(), (part + 1) / 4);
+  }
+  // Whole steps, as the fake robot in lockstep drives them.
+  Hexapod whole(5, *ParseSurfaceSchedule("tile,rough@3"));
+  for (int step = 0; step < 6; ++step) {
+    whole.Drive(whole.group_a(), whole.group_b(), 1.0);
+    EXPECT_EQ(whole.surface(), step < 3 ? Surface::kTile : Surface::kRough) << step;
+  }
+}
+
 }  // namespace
 }  // namespace ccbeta::hexapod
 
