@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
+#include "base/numbers.h"
 
 namespace ccbeta {
 namespace {
@@ -194,7 +195,8 @@ absl::StatusOr<EstimatorTable> EstimatorTable::Create(uint64_t entries, StepSize
   }
   if (OutOfBounds(initial_estimate)) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "initial_estimate must be finite and at most 1e100 in magnitude, got ", initial_estimate));
+        "initial_estimate must be finite and at most 1e100 in magnitude, got ",
+        ShortestDouble(initial_estimate)));
   }
   EntryArray states;
   try {
@@ -243,7 +245,7 @@ absl::Status EstimatorTable::Validate(absl::Span<const uint64_t> keys,
     for (size_t i = 0; i < n; ++i) {
       if (OutOfBounds(values[i])) {
         return absl::InvalidArgumentError(
-            absl::StrCat("value at index ", i, " is ", values[i],
+            absl::StrCat("value at index ", i, " is ", ShortestDouble(values[i]),
                          ": values must be finite and at most 1e100 in magnitude"));
       }
     }

@@ -4,6 +4,7 @@
 #include <cstring>
 
 #include "absl/strings/str_cat.h"
+#include "base/numbers.h"
 
 namespace ccbeta {
 
@@ -64,7 +65,7 @@ absl::Status ValidateTableConfig(const TableConfig& config, uint64_t max_entries
   if (!(std::fabs(config.initial_estimate) <= kMaxMagnitude)) {
     return absl::InvalidArgumentError(
         absl::StrCat("initial_estimate must be finite and at most 1e100 in magnitude, got ",
-                     config.initial_estimate));
+                     ShortestDouble(config.initial_estimate)));
   }
   if (config.description.size() > kMaxDescriptionBytes) {
     return absl::InvalidArgumentError(absl::StrCat("description is ", config.description.size(),

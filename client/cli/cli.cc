@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cstdio>
 #include <cstdlib>
 #include <deque>
 #include <fstream>
@@ -22,6 +23,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
+#include "base/utf8.h"
 #include "client/cli/table_source.h"
 #include "client/client.h"
 #include "client/rules.h"
@@ -63,6 +65,14 @@ std::string ShapeText(const v1::Table& t) { return absl::StrJoin(t.shape(), "x")
 
 // Numbers for machines: %.17g round-trips every double exactly.
 std::string Exact(double v) { return absl::StrFormat("%.17g", v); }
+
+// What goes to ccbetad in a proto3 string (names, descriptions, producer
+// ids, backup paths) must be UTF-8: refused here, before protobuf logs
+// about it and the server refuses it.
+CLI::Validator Utf8Text() {
+  return CLI::Validator(
+      [](std::string& text) { return IsUtf8(text) ? std::string() : "not valid UTF-8"; }, "TEXT");
+}
 
 // JSON text. Bytes that are not UTF-8 (a description in a database file
 // edited by hand, read by `inspect`) become U+FFFD, as in the web API,
@@ -306,6 +316,7 @@ class Program {
   std::ostream& err_;
   const bool interactive_;
   std::unique_ptr<Client> client_;
+  absl::Duration timeout_ = absl::Seconds(5);  // --timeout, parsed
   std::unique_ptr<TableSource> source_;  // the server, or a file for inspect
 
   // The steps of Run: the options and commands (each command's callback
@@ -366,25 +377,33 @@ void Program::AddReadCommands(CLI::App* parent) {
   tables->callback([&] { args_.action = [&] { return Tables(args_.format); }; });
 
   auto* describe = parent->add_subcommand("describe", "A table's configuration and statistics");
-  describe->add_option("table", args_.table, "table name")->required();
+  describe->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   describe->add_option("--format", args_.format, "table or json")
       ->check(CLI::IsMember({"table", "json"}));
   describe->callback([&] { args_.action = [&] { return Describe(args_.table, args_.format); }; });
 
   auto* get =
       parent->add_subcommand("get", "Entries by key: a flat index (517) or a multi-index (129,1)");
-  get->add_option("table", args_.table, "table name")->required();
+  get->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   get->add_option("keys", args_.keys, "keys")->required();
   get->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
   get->callback([&] { args_.action = [&] { return Get(args_.table, args_.keys, args_.format); }; });
 
   auto* top = parent->add_subcommand("top", "The entries with the largest (or smallest) values");
-  top->add_option("table", args_.table, "table name")->required();
+  top->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   top->add_option("--by", args_.by, "estimate, beta, count or variance")
       ->capture_default_str()
       ->check(CLI::IsMember({"estimate", "beta", "count", "variance"}));
   top->add_option("-n", args_.n, "how many")
       ->capture_default_str()
+      ->check(CLI::Validator(
+          [](std::string& text) {
+            int64_t n;  // decimal digits only: not 1e8, 0x10 or 1.5
+            return absl::SimpleAtoi(text, &n) && text.find_first_of("+ ") == std::string::npos
+                       ? std::string()
+                       : absl::StrCat("\"", text, "\" is not a whole number");
+          },
+          "INT"))
       ->check(CLI::Range(1, 100000000));
   top->add_flag("--asc", args_.ascending, "smallest first");
   top->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
@@ -395,7 +414,7 @@ void Program::AddReadCommands(CLI::App* parent) {
   });
 
   auto* dump = parent->add_subcommand("dump", "Every entry of a table, in key order (streamed)");
-  dump->add_option("table", args_.table, "table name")->required();
+  dump->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   dump->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
   dump->add_option("--out", args_.out_path, "write to this file instead of standard output");
   dump->callback(
@@ -404,7 +423,7 @@ void Program::AddReadCommands(CLI::App* parent) {
 
 void Program::AddWriteCommands(CLI::App& app) {
   auto* create = app.add_subcommand("create", "Create a table");
-  create->add_option("table", args_.table, "table name")->required();
+  create->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   create->add_option("--shape", shape_, "dimensions, e.g. 1024x4")->required();
   create
       ->add_option(
@@ -427,30 +446,31 @@ void Program::AddWriteCommands(CLI::App& app) {
   create->add_option("--beta", beta_, "fixed: the step size, in (0, 1]")->capture_default_str();
   create->add_option("--initial", initial_, "every entry's estimate before its first update")
       ->capture_default_str();
-  create->add_option("--description", description_, "free text");
+  create->add_option("--description", description_, "free text")->check(Utf8Text());
   create->callback([&] { args_.action = [&] { return Create(args_.table); }; });
 
   auto* del = app.add_subcommand("delete", "Delete a table and all its entries");
-  del->add_option("table", args_.table, "table name")->required();
+  del->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   del->add_flag("--yes,-y", args_.yes, "do not ask for confirmation");
   del->callback([&] { args_.action = [&] { return Delete(args_.table, args_.yes); }; });
 
   auto* reset = app.add_subcommand("reset", "Put every entry of a table back to its initial state");
-  reset->add_option("table", args_.table, "table name")->required();
+  reset->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   reset->add_flag("--yes,-y", args_.yes, "do not ask for confirmation");
   reset->callback([&] { args_.action = [&] { return Reset(args_.table, args_.yes); }; });
 
   auto* observe = app.add_subcommand("observe", "Send returns for one entry by hand");
-  observe->add_option("table", args_.table, "table name")->required();
+  observe->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   observe->add_option("key", args_.key, "the entry")->required();
   observe->add_option("values", args_.values, "returns, applied in order")->required();
-  observe->add_option("--producer", args_.producer, "producer id (default ccbeta-cli/USER@HOST)");
+  observe->add_option("--producer", args_.producer, "producer id (default ccbeta-cli/USER@HOST)")
+      ->check(Utf8Text());
   observe->callback([&] {
     args_.action = [&] { return Observe(args_.table, args_.key, args_.values, args_.producer); };
   });
 
   auto* load = app.add_subcommand("load", "Restore entries from a CSV written by dump");
-  load->add_option("table", args_.table, "table name")->required();
+  load->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   load->add_option("file", args_.out_path, "the CSV file")->required();
   load->callback([&] { args_.action = [&] { return Load(args_.table, args_.out_path); }; });
 }
@@ -458,7 +478,7 @@ void Program::AddWriteCommands(CLI::App& app) {
 void Program::AddFollowAndServerCommands(CLI::App& app) {
   auto* watch =
       app.add_subcommand("watch", "Follow changing entries (a line per change when piped)");
-  watch->add_option("table", args_.table, "table name")->required();
+  watch->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   watch->add_option("keys", args_.keys, "keys to watch (default: all)");
   watch->add_option("--interval-ms", args_.interval_ms, "at most one update per interval")
       ->capture_default_str();
@@ -475,12 +495,15 @@ void Program::AddFollowAndServerCommands(CLI::App& app) {
   health->callback([&] { args_.action = [&] { return Health(); }; });
 
   auto* sync = app.add_subcommand("sync", "Wait until everything the server received is durable");
-  sync->add_option("--producer", args_.producer, "report this producer's durable seq");
+  sync->add_option("--producer", args_.producer, "report this producer's durable seq")
+      ->check(Utf8Text());
   sync->callback([&] { args_.action = [&] { return Sync(args_.producer); }; });
 
   auto* backup = app.add_subcommand(
       "backup", "A consistent copy of the database, in the server's --backup_dir");
-  backup->add_option("path", args_.out_path, "file name relative to the backup folder")->required();
+  backup->add_option("path", args_.out_path, "file name relative to the backup folder")
+      ->required()
+      ->check(Utf8Text());
   backup->callback([&] { args_.action = [&] { return Backup(args_.out_path); }; });
 }
 
@@ -515,7 +538,7 @@ int Program::Connect() {
     return Usage(absl::StrCat("--timeout \"", globals_.timeout, "\" is not a duration like 5s"));
   }
   Client::Options options;
-  options.timeout = timeout;
+  options.timeout = timeout_ = timeout;
   if (absl::Status s = Client::LoadSecurityFiles(globals_.security, &options); !s.ok()) {
     return Usage(s.message());
   }
@@ -706,6 +729,12 @@ int Program::Get(const std::string& table, const std::vector<std::string>& texts
                  const std::string& format) {
   absl::StatusOr<v1::Table> t = source_->GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("get ", table), t.status());
+  if (!t->damage().empty()) {
+    // A table whose configuration was lost has shape [1]: say why it
+    // cannot be read rather than that the keys are out of range.
+    absl::StatusOr<std::vector<v1::Entry>> probe = source_->Lookup(table, {0});
+    if (!probe.ok()) return Fail(absl::StrCat("get ", table), probe.status());
+  }
   const std::vector<uint32_t> shape = ShapeOf(*t);
   std::vector<uint64_t> keys;
   for (const std::string& text : texts) {
@@ -787,7 +816,8 @@ int Program::Observe(const std::string& table, const std::string& key_text,
   if (absl::Status s = (*stream)->AddBatch(table, keys, values); !s.ok()) {
     return Fail("observe", s);
   }
-  if (absl::Status s = (*stream)->Drain(absl::Seconds(30), /*durable=*/true); !s.ok()) {
+  // Applied and durable within --timeout (a full disk holds it applied).
+  if (absl::Status s = (*stream)->Drain(timeout_, /*durable=*/true); !s.ok()) {
     return Fail(absl::StrCat("observe ", table), s);
   }
   (*stream)->Close();
@@ -806,11 +836,21 @@ int Program::Observe(const std::string& table, const std::string& key_text,
 int Program::Dump(const std::string& table, const std::string& format, const std::string& path) {
   absl::StatusOr<v1::Table> t = source_->GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("dump ", table), t.status());
+  // --out is written whole or not at all: into a file beside it, renamed
+  // over it once every entry is in (a failed dump leaves what was there).
+  const std::string partial = absl::StrCat(path, ".partial-", ::getpid());
   std::ofstream file;
   if (!path.empty()) {
-    file.open(path, std::ios::binary | std::ios::trunc);
-    if (!file) return Fail(absl::StrCat("dump ", table), absl::PermissionDeniedError(absl::StrCat("cannot write ", path)));
+    file.open(partial, std::ios::binary | std::ios::trunc);
+    if (!file) {
+      return Fail(absl::StrCat("dump ", table),
+                  absl::PermissionDeniedError(absl::StrCat("cannot write ", partial)));
+    }
   }
+  auto fail = [&](const absl::Status& why) {
+    if (!path.empty()) std::remove(partial.c_str());
+    return Fail(absl::StrCat("dump ", table), why);
+  };
   std::ostream& out = path.empty() ? out_ : file;
   EntryWriter w(out, format, ShapeOf(*t), /*with_state=*/true);
   w.Begin();
@@ -822,10 +862,16 @@ int Program::Dump(const std::string& table, const std::string& format, const std
     if (progress) err_ << "\r" << written << " / " << t->entries() << " entries" << std::flush;
   });
   if (progress) err_ << "\n";
-  if (!s.ok()) return Fail(absl::StrCat("dump ", table), s);
+  if (!s.ok()) return fail(s);
   w.End();
   out.flush();
-  if (!out) return Fail(absl::StrCat("dump ", table), absl::DataLossError("write failed"));
+  if (!out) return fail(absl::DataLossError("write failed"));
+  if (!path.empty()) {
+    file.close();
+    if (!file || std::rename(partial.c_str(), path.c_str()) != 0) {
+      return fail(absl::DataLossError(absl::StrCat("cannot write ", path)));
+    }
+  }
   return kExitOk;
 }
 

@@ -32,6 +32,7 @@
 #include <poll.h>
 #include <signal.h>
 #include <stdlib.h>
+#include <sys/file.h>
 #include <sys/ioctl.h>
 #include <termios.h>
 #include <unistd.h>
@@ -131,14 +132,24 @@ struct Pty {
     int n = 0;
     return held >= 0 && ::ioctl(held, FIONREAD, &n) == 0 ? n : -1;
   }
+  // Closes the terminal, and removes the link if it is still ours.
   void Close(const fs::path& link) {
     if (master >= 0) ::close(master);
     if (held >= 0) ::close(held);
     master = held = -1;
     std::error_code ec;
-    fs::remove(link, ec);
+    if (!slave.empty() && fs::read_symlink(link, ec) == slave) fs::remove(link, ec);
   }
 };
+
+// One fake robot per link folder: a second one would point the links at
+// its own terminals and, exiting, remove them. False if another holds the
+// folder's lock (a folder that cannot be opened is left to OpenTerminals
+// to report). The lock lasts as long as the process.
+bool LockLinkDir(const std::string& dir) {
+  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  return fd < 0 || ::flock(fd, LOCK_EX | LOCK_NB) == 0 || errno != EWOULDBLOCK;
+}
 
 // The flags, checked.
 struct Settings {
@@ -171,6 +182,16 @@ absl::StatusOr<Settings> SettingsFromFlags() {
   s.vanish_for = absl::GetFlag(FLAGS_vanish_for);
   s.counts_per_cm = absl::GetFlag(FLAGS_counts_per_cm);
   s.lockstep = absl::GetFlag(FLAGS_lockstep);
+  if (s.tick < absl::Microseconds(100) || s.tick > absl::Seconds(1)) {
+    return absl::InvalidArgumentError("--tick must be from 100us to 1s");
+  }
+  if (s.watchdog <= absl::ZeroDuration() || s.vanish_for < absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("--watchdog must be positive, --vanish_for not negative");
+  }
+  // Mice count from about 100 to 25,000 counts per inch.
+  if (!(s.counts_per_cm >= 1 && s.counts_per_cm <= 10000)) {
+    return absl::InvalidArgumentError("--counts_per_cm must be from 1 to 10000");
+  }
   return s;
 }
 
@@ -376,16 +397,26 @@ class FakeRobot {
 
   // --lockstep: one whole control step toward the targets just set, and its
   // mouse bytes readable on the mouse's terminal before the Set is answered
-  // (waited for, at most 5 s: the kernel moves them from the master
-  // to the slave on its own time). If nobody has read the mouse for a while
-  // (more than 2 KiB wait there), the bytes are not waited for: the
-  // terminal's buffer is filling and no reader would see them anyway.
+  // (waited for: the kernel moves them from the master to the slave on its
+  // own time, microseconds unless the machine is starved). If nobody has
+  // read the mouse for a while (more than 2 KiB wait there), they are not
+  // waited for: the buffer is filling and no reader would see them anyway.
+  // Bytes that do not show up within a second were taken by another reader
+  // of the terminal: said, and after three such steps no longer waited for.
   void LockstepStep() {
     const int before = mouse_.Waiting();
     const size_t sent = Mouse(robot_.Drive(target_a_, target_b_, 1.0));
-    if (before < 0 || before > 2048 || sent == 0) return;
-    const absl::Time give_up = absl::Now() + absl::Seconds(5);
-    while (mouse_.Waiting() < before + static_cast<int>(sent) && absl::Now() < give_up) {
+    if (before < 0 || before > 2048 || sent == 0 || lost_deliveries_ >= 3) return;
+    const absl::Time give_up = absl::Now() + absl::Seconds(1);
+    while (mouse_.Waiting() < before + static_cast<int>(sent)) {
+      if (absl::Now() >= give_up) {
+        ++lost_deliveries_;
+        Log(absl::StrCat("lockstep: step ", robot_.steps(), "'s mouse bytes did not reach ",
+                         mouse_link_.string(), " in 1s: does something else read it?",
+                         lost_deliveries_ < 3 ? "" : " No longer waiting for them: this run "
+                                                     "is not repeatable"));
+        return;
+      }
       absl::SleepFor(absl::Microseconds(50));
     }
   }
@@ -406,6 +437,7 @@ class FakeRobot {
   const double fraction_;
   double counts_x_ = 0, counts_y_ = 0;  // not yet sent
   uint64_t frames_ = 0, replies_ = 0;
+  int lost_deliveries_ = 0;  // lockstep steps whose mouse bytes never showed up
 };
 
 }  // namespace
@@ -427,6 +459,11 @@ int main(int argc, char** argv) {
   sa.sa_handler = OnUsr2;
   sigaction(SIGUSR2, &sa, nullptr);
 
+  if (!LockLinkDir(settings->dir)) {
+    std::fprintf(stderr, "ccbeta-fakebot: another ccbeta-fakebot uses %s\n",
+                 settings->dir.c_str());
+    return 2;
+  }
   FakeRobot robot(*settings);
   if (std::string why = robot.OpenTerminals(); !why.empty()) {
     std::fprintf(stderr, "ccbeta-fakebot: cannot make the pseudo-terminals in %s: %s\n",

@@ -6,13 +6,16 @@
 // of physics per command, its mouse bytes read by the bridge's next
 // period), so what is learned does not depend on the machine's load.
 
+#include <fcntl.h>
 #include <signal.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <filesystem>
 #include <fstream>
 #include <regex>
 #include <sstream>
+#include <thread>
 
 #include "client/client.h"
 #include "gtest/gtest.h"
@@ -344,6 +347,59 @@ TEST_F(BridgeTest, DevicesThatDoNotExistAreFaultsWithTheirReason) {
                                   "such file or directory"),
             std::string::npos)
       << Log("nodir.log");
+}
+
+// Found by the outsider review of issue 18: a --counts_per_cm of 1e300
+// made the fake robot send mouse packets for ever (deaf to SIGTERM, the
+// bridge unanswered); --tick=0 spun; a second robot on the folder took the
+// links and, exiting, left the first with none.
+TEST_F(BridgeTest, TheFakeRobotRefusesBadFlagsAndASecondRobotOnItsFolder) {
+  for (const std::string bad : {"--counts_per_cm=1e300", "--counts_per_cm=nan",
+                                "--counts_per_cm=0", "--tick=0", "--tick=-1s", "--watchdog=0",
+                                "--vanish_for=-1s"}) {
+    testing::DaemonProcess robot(CCBETA_BIN_DIR "/sim/ccbeta-fakebot",
+                                 {"--link_dir=" + (dir_ / "other").string(), bad});
+    robot.set_output((dir_ / "bad.log").string());
+    ASSERT_TRUE(robot.Start());
+    EXPECT_EQ(robot.Wait(), 2) << bad;
+    EXPECT_NE(Log("bad.log").find("must be"), std::string::npos) << bad << ": " << Log("bad.log");
+  }
+  const fs::path servo = fs::read_symlink(dir_ / "servo");
+  testing::DaemonProcess second(CCBETA_BIN_DIR "/sim/ccbeta-fakebot",
+                                {"--link_dir=" + dir_.string()});
+  second.set_output((dir_ / "second.log").string());
+  ASSERT_TRUE(second.Start());
+  EXPECT_EQ(second.Wait(), 2);
+  EXPECT_NE(Log("second.log").find("another ccbeta-fakebot uses " + dir_.string()),
+            std::string::npos)
+      << Log("second.log");
+  EXPECT_EQ(fs::read_symlink(dir_ / "servo"), servo);  // the first robot's, still
+}
+
+// In lockstep, a step's mouse bytes are waited for until they are readable;
+// another reader of the mouse's terminal takes them, and would make every
+// step wait in silence. Now the robot says so, and stops waiting.
+TEST_F(BridgeTest, InLockstepAnotherReaderOfTheMouseIsNamedNotWaitedForForEver) {
+  StartRobot({"--lockstep"});
+  std::atomic<bool> stop{false};
+  std::thread intruder([&] {
+    const int fd = ::open((dir_ / "mouse").c_str(), O_RDONLY | O_NONBLOCK);
+    char buffer[256];
+    while (!stop.load()) {
+      if (fd >= 0 && ::read(fd, buffer, sizeof buffer) <= 0) absl::SleepFor(absl::Microseconds(20));
+    }
+    if (fd >= 0) ::close(fd);
+  });
+  StartLockstepBridge(300, "stolen.q");
+  const int code = bridge_->Wait();
+  stop.store(true);
+  intruder.join();
+  ASSERT_EQ(code, 0) << Log("bridge.log");
+  const std::string robot = Log("fakebot.log");
+  EXPECT_NE(robot.find("does something else read it?"), std::string::npos) << robot;
+  EXPECT_NE(robot.find("No longer waiting for them: this run is not repeatable"),
+            std::string::npos)
+      << robot;
 }
 
 // Found by the outsider review of issue 17: a mouse path that never runs

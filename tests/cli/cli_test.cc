@@ -362,6 +362,28 @@ TEST_F(CliTest, ErrorsHaveSpecificCodesAndExitStatus) {
   r = Ccbeta("observe errs 1 nan");
   EXPECT_EQ(r.exit, 1);
   EXPECT_NE(r.err.find("INVALID_ARGUMENT"), std::string::npos) << r.err;
+  // Counts are whole numbers in decimal, said so (the range was blamed).
+  for (const char* n : {"1e8", "0x10", "1.5", "abc", "+5"}) {
+    r = Ccbeta(absl::StrCat("top errs -n ", n));
+    EXPECT_EQ(r.exit, 2) << n;
+    EXPECT_NE(r.err.find("is not a whole number"), std::string::npos) << n << ": " << r.err;
+  }
+  EXPECT_EQ(Ccbeta("top errs -n 100000000").exit, 0);
+  r = Ccbeta("top errs -n 100000001");
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("not in range"), std::string::npos) << r.err;
+  // Text that is not UTF-8 is refused here, before protobuf logs about it.
+  r = Ccbeta("create bad --shape 4 --description \"$(printf 'caf\\351')\"");
+  EXPECT_EQ(r.exit, 2) << r.err;
+  EXPECT_NE(r.err.find("not valid UTF-8"), std::string::npos) << r.err;
+  EXPECT_EQ(r.err.find("libprotobuf"), std::string::npos) << r.err;
+  r = Ccbeta("get \"$(printf 'caf\\351')\" 1");
+  EXPECT_EQ(r.exit, 2) << r.err;
+  EXPECT_NE(r.err.find("not valid UTF-8"), std::string::npos) << r.err;
+  // A value past the bounds is printed exactly (1e+100 looked within them).
+  r = Ccbeta("observe errs 1 1.0000000001e100");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("1.0000000001e+100"), std::string::npos) << r.err;
   EXPECT_EQ(Ccbeta("--help").exit, 0);
   EXPECT_EQ(Ccbeta("get --help").exit, 0);
 }
@@ -448,6 +470,28 @@ TEST_F(CliTest, InspectReadsADatabaseFileTheDaemonWroteWithoutTouchingIt) {
     const nlohmann::json j = nlohmann::json::parse(r.out);
     const nlohmann::json& t = j.is_array() ? j[0] : j;
     EXPECT_EQ(t["description"], "\xef\xbf\xbd bad \xef\xbf\xbd") << command << ": " << r.out;
+  }
+
+  // A configuration that cannot be read: the table is damaged, its shape
+  // [1]. `get` says so (it said key 1 was out of range), and a dump that
+  // fails leaves the file it was to write as it was (it left "[" there).
+  {
+    absl::StatusOr<std::unique_ptr<store::Database>> edit = store::Database::Open(db.string(), {});
+    ASSERT_TRUE(edit.ok()) << edit.status();
+    ASSERT_TRUE((*edit)->Exec("UPDATE tables SET shape = 'garbage' WHERE name = 'seen'").ok());
+  }
+  r = Ccbeta(inspect + "get seen 1");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("FAILED_PRECONDITION"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("damaged"), std::string::npos) << r.err;
+  std::ofstream(folder / "old.json") << "what was there\n";
+  for (const char* format : {"json", "csv"}) {
+    r = Ccbeta(inspect + "dump seen --format " + format + " --out " + (folder / "old.json").string());
+    EXPECT_EQ(r.exit, 1) << r.err;
+    EXPECT_EQ(Slurp(folder / "old.json"), "what was there\n") << format;
+  }
+  for (const auto& f : fs::directory_iterator(folder)) {
+    EXPECT_EQ(f.path().filename().string().find("partial"), std::string::npos) << f.path();
   }
 
   { std::ofstream(folder / "notes.db") << "not a database"; }

@@ -42,8 +42,9 @@ target_link_options(disk_shim PRIVATE -fno-sanitize=all)
 add_executable(disk_faults_test disk_faults_test.cc)
 target_link_libraries(disk_faults_test PRIVATE ccbeta_test_support ccbeta_client ccbeta_store GTest::gtest_main)
 target_compile_definitions(disk_faults_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
+                           CCBETA_CLI_PATH="$<TARGET_FILE:ccbeta>"
                            DISK_SHIM_PATH="$<TARGET_FILE:disk_shim>")
-add_dependencies(disk_faults_test ccbetad disk_shim)
+add_dependencies(disk_faults_test ccbetad ccbeta disk_shim)
 ccbeta_warnings(disk_faults_test)
 gtest_discover_tests(disk_faults_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 300)
 

@@ -12,6 +12,7 @@
 // 3, and the restart recovers from the last commit.
 
 #include <sys/mount.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -239,6 +240,15 @@ TEST_P(FullDiskTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   EXPECT_EQ(client_->GetTable("t")->total_updates(), 16u * 256);
   // The operator hears of it, once.
   EXPECT_NE(Slurp(dir_ / "ccbetad.log").find("a commit failed"), std::string::npos);
+  // `ccbeta observe` waits for durability as long as its --timeout, not
+  // 30 s whatever it says (found by the outsider review of issue 18).
+  const std::string observe = absl::StrCat(CCBETA_CLI_PATH, " --server=", target_,
+                                           " --timeout=2s observe t 0 1.0 2>", dir_.string(),
+                                           "/observe.err");
+  const int status = std::system(observe.c_str());
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 1) << status;
+  EXPECT_NE(Slurp(dir_ / "observe.err").find("not drained after 2s"), std::string::npos)
+      << Slurp(dir_ / "observe.err");
 
   FreeDisk();
   ASSERT_TRUE(WaitHealth("SERVING")) << "the server did not recover by itself";
@@ -251,7 +261,9 @@ TEST_P(FullDiskTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   daemon_->Kill();
   StartDaemon();
   EXPECT_EQ(testing::LastApplied(client_->stub(), "p"), 16u);
-  EXPECT_EQ(client_->GetTable("t")->total_updates(), 16u * 256);
+  // The CLI's update too: applied and held while the disk was full, it went
+  // to disk in the first commit that succeeded.
+  EXPECT_EQ(client_->GetTable("t")->total_updates(), 16u * 256 + 1);
   EXPECT_EQ(client_->GetTable("other").status().code(), absl::StatusCode::kNotFound);
 }
 

@@ -6,8 +6,9 @@
 //  - $CCBETA_FULL_DISK_FLAG: the disk is full for the regular files under
 //    the folder $CCBETA_FULL_DISK_DIR. As on a full filesystem, what needs a
 //    new block fails with ENOSPC (a write that grows its file or fills a
-//    hole, an fallocate) and what rewrites blocks the file already has
-//    succeeds (SQLite's WAL reused from its start after a checkpoint); a
+//    hole, an fallocate; a write past the end fails even when it would fit
+//    in the file's last block, which a real disk takes) and what rewrites
+//    bytes the file already has succeeds (SQLite's WAL reused from its start after a checkpoint); a
 //    truncate allocates nothing and succeeds, as it does on a full disk.
 // Everything else is the real call. The writes SQLite and ccbetad make are
 // covered: write, pwrite, pwrite64, writev, fallocate, posix_fallocate and
@@ -38,11 +39,16 @@ F Real(const char* name) {
   return reinterpret_cast<F>(dlsym(RTLD_NEXT, name));
 }
 
-// Whether `fd` is a regular file under $CCBETA_FULL_DISK_DIR.
+// Whether `fd` is a regular file under $CCBETA_FULL_DISK_DIR (any
+// spelling of it: relative, with a trailing slash, through a link).
 bool UnderFullDisk(int fd) {
-  const char* dir = getenv("CCBETA_FULL_DISK_DIR");
+  const char* named = getenv("CCBETA_FULL_DISK_DIR");
+  char dir[PATH_MAX];
   struct stat st;
-  if (dir == nullptr || fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) return false;
+  if (named == nullptr || realpath(named, dir) == nullptr || fstat(fd, &st) != 0 ||
+      !S_ISREG(st.st_mode)) {
+    return false;
+  }
   char link[64], path[PATH_MAX];
   snprintf(link, sizeof link, "/proc/self/fd/%d", fd);
   const ssize_t n = readlink(link, path, sizeof path - 1);
