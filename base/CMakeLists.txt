@@ -10,5 +10,20 @@ target_link_libraries(ccbeta_base INTERFACE absl::status absl::statusor absl::ti
 # exits 2 on bad configuration, and sd_notify.
 add_library(ccbeta_service_main systemd_notify.cc service_flags.cc)
 target_link_libraries(ccbeta_service_main PUBLIC ccbeta_base
-                      PRIVATE PkgConfig::SYSTEMD absl::strings absl::flags_parse)
+                      PRIVATE PkgConfig::SYSTEMD absl::strings absl::flags_parse
+                      absl::flags_config ccbeta_version)
 ccbeta_warnings(ccbeta_service_main)
+
+# The version and git revision, stamped at every build (version.cmake); the
+# library recompiles only when they change.
+set(CCBETA_VERSION_CC ${CMAKE_CURRENT_BINARY_DIR}/version.cc)
+add_custom_target(ccbeta_version_stamp
+  COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR} -DVERSION=${PROJECT_VERSION}
+          -DIN=${CMAKE_CURRENT_SOURCE_DIR}/version.cc.in -DOUT=${CCBETA_VERSION_CC}
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/version.cmake
+  BYPRODUCTS ${CCBETA_VERSION_CC}
+  VERBATIM)
+add_library(ccbeta_version STATIC ${CCBETA_VERSION_CC})
+add_dependencies(ccbeta_version ccbeta_version_stamp)
+target_include_directories(ccbeta_version PUBLIC ${PROJECT_SOURCE_DIR})
+ccbeta_warnings(ccbeta_version)

@@ -13,11 +13,13 @@
 #include <vector>
 
 #include "absl/flags/parse.h"
+#include "absl/flags/usage_config.h"
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "absl/strings/strip.h"
+#include "base/version.h"
 
 namespace ccbeta {
 namespace {
@@ -95,6 +97,12 @@ bool FlagFilesEnd(const std::vector<std::string>& args, std::vector<std::string>
 }  // namespace
 
 std::vector<char*> ParseServiceFlags(int argc, char** argv) {
+  // --version: the program, the project's version and the git revision.
+  absl::FlagsUsageConfig config;
+  const std::string program =
+      argc > 0 ? std::filesystem::path(argv[0]).filename().string() : "ccbeta";
+  config.version_string = [program] { return VersionLine(program) + "\n"; };
+  absl::SetFlagsUsageConfig(config);
   if (AsksForHelp(argc, argv)) return absl::ParseCommandLine(argc, argv);
   std::vector<std::string> chain;
   std::string why;

@@ -15,8 +15,8 @@
 namespace ccbeta {
 
 // absl::ParseCommandLine, except that an unknown flag or a bad value exits
-// with code 2 (--help and --version exit as Abseil has them). Returns the
-// positional arguments.
+// with code 2 (--help and --version exit as Abseil has them; --version
+// prints base/version.h's VersionLine). Returns the positional arguments.
 std::vector<char*> ParseServiceFlags(int argc, char** argv);
 
 }  // namespace ccbeta

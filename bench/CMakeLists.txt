@@ -13,9 +13,11 @@ add_test(NAME ccbeta_estimator_bench.smoke
 # (bench/run_bench.sh starts a ccbetad for it).
 # One file per baseline: echo_service (the ceiling), stream_bench (any
 # server of the API), redis_baseline, local_baselines (in process, SQLite),
-# footprint (a ccbetad of its own); ccbeta_bench.cc runs the sections.
+# footprint and shutdown (a ccbetad of its own); ccbeta_bench.cc runs the
+# sections.
 add_executable(ccbeta-bench ccbeta_bench.cc workload.cc latency_histogram.cc echo_service.cc
-               stream_bench.cc redis_baseline.cc local_baselines.cc footprint.cc)
+               stream_bench.cc redis_baseline.cc local_baselines.cc footprint.cc
+               shutdown.cc)
 pkg_check_modules(HIREDIS REQUIRED IMPORTED_TARGET hiredis)
 target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_core ccbeta_store CLI11::CLI11
                       absl::str_format PkgConfig::HIREDIS)
@@ -30,7 +32,7 @@ add_test(NAME ccbeta_bench.smoke
 set_tests_properties(ccbeta_bench.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
   PASS_REGULAR_EXPRESSION
-  "ccbetad big/skewed +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ \\(.*memory per entry: [0-9.]+ B.*plotted")
+  "ccbetad big/skewed +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ \\(.*memory per entry: [0-9.]+ B.*http\\+metrics +median +[0-9.]+ ms.*plotted")
 add_test(NAME hexapod_sweep.smoke COMMAND ${PROJECT_SOURCE_DIR}/bench/hexapod_sweep.sh 1 1)
 set_tests_properties(hexapod_sweep.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}

@@ -43,6 +43,7 @@
 #include "absl/time/time.h"
 #include "bench/echo_service.h"
 #include "bench/footprint.h"
+#include "bench/shutdown.h"
 #include "bench/latency_histogram.h"
 #include "bench/local_baselines.h"
 #include "bench/redis_baseline.h"
@@ -59,7 +60,7 @@ struct Options {
   std::string target, csv, batches = "1,16,256,4096", streams = "1,4,16,64";
   std::string keys = "uniform,skewed", tables = "small,big";
   std::string redis, redis_script = "bench/ccbeta.lua", target_normal, target_metrics, ccbetad;
-  std::string sections = "round_trip,throughput,metrics,durable,redis,local,footprint";
+  std::string sections = "round_trip,throughput,metrics,durable,redis,local,footprint,shutdown";
   double seconds = 2.0, drain = 60;
   int count = 20000, window = 16, repeats = 3;
   uint64_t big_entries = uint64_t{1} << 24, footprint_entries = 0;
@@ -199,6 +200,7 @@ class Bench {
   bool RedisSection();
   void LocalSection(const std::string& dir);
   bool FootprintSection(const std::string& dir);
+  bool ShutdownSection(const std::string& dir);
 
   const Options& o_;
   const std::vector<Workload> workloads_;
@@ -264,8 +266,9 @@ int Bench::Run() {
   }
   if (o_.Want("local")) LocalSection(dir);
   const bool footprint_ok = o_.ccbetad.empty() || !o_.Want("footprint") || FootprintSection(dir);
+  const bool shutdown_ok = o_.ccbetad.empty() || !o_.Want("shutdown") || ShutdownSection(dir);
   std::filesystem::remove_all(dir);
-  if (!footprint_ok) return 1;
+  if (!footprint_ok || !shutdown_ok) return 1;
   if (!o_.csv.empty()) {
     std::ofstream(o_.csv) << report_.csv();
     std::printf("\nwrote %s\n", o_.csv.c_str());
@@ -490,6 +493,25 @@ bool Bench::FootprintSection(const std::string& dir) {
   report_.Row("ccbetad", "", "footprint", 1, e, "create_s", f.create_s);
   report_.Row("ccbetad", "", "footprint", 1, e, "start_s", f.start_s);
   return true;
+}
+
+bool Bench::ShutdownSection(const std::string& dir) {
+  constexpr int kStarts = 10;
+  std::printf("\nshutdown: an idle ccbetad of its own, SIGTERM to exit, %d starts each\n", kStarts);
+  bool ok = true;
+  for (const ShutdownTimes& t : MeasureShutdown(o_.ccbetad, dir, kStarts)) {
+    if (!t.error.empty()) {
+      std::fprintf(stderr, "ccbeta-bench: shutdown: %s\n", t.error.c_str());
+      ok = false;
+      continue;
+    }
+    const double median = t.ms[t.ms.size() / 2], worst = t.ms.back();
+    std::printf("  %-13s median %7.1f ms, worst %7.1f ms\n", t.config.c_str(), median, worst);
+    report_.Row("ccbetad", "", "shutdown_" + t.config, 1, 0, "sigterm_to_exit_ms_median", median);
+    report_.Row("ccbetad", "", "shutdown_" + t.config, 1, 0, "sigterm_to_exit_ms_worst", worst);
+  }
+  std::printf("  (target: within 200 ms when idle)\n");
+  return ok;
 }
 
 }  // namespace

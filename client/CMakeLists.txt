@@ -1,7 +1,7 @@
 # The C++ client library: depends on the API only.
 add_library(ccbeta_client client.cc rules.cc)
 target_include_directories(ccbeta_client PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(ccbeta_client PUBLIC ccbeta_proto ccbeta_base absl::status absl::statusor
+target_link_libraries(ccbeta_client PUBLIC ccbeta_proto ccbeta_base ccbeta_version absl::status absl::statusor
                       absl::synchronization absl::time absl::span absl::strings)
 ccbeta_warnings(ccbeta_client)
 

@@ -16,6 +16,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "base/backoff.h"
+#include "base/version.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 
 namespace ccbeta {
@@ -26,7 +27,9 @@ absl::Status FromGrpc(const grpc::Status& status) {
   return absl::Status(static_cast<absl::StatusCode>(status.error_code()), status.error_message());
 }
 
+// An infinite timeout is no deadline (gRPC takes time_point::max() as none).
 std::chrono::system_clock::time_point Deadline(absl::Duration timeout) {
+  if (timeout == absl::InfiniteDuration()) return std::chrono::system_clock::time_point::max();
   return std::chrono::system_clock::now() +
          std::chrono::microseconds(absl::ToInt64Microseconds(timeout));
 }
@@ -125,6 +128,8 @@ absl::Status Client::LoadSecurityFiles(const SecurityFiles& files, Options* opti
 std::unique_ptr<Client> Client::Connect(const std::string& target, const Options& options) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(-1);
+  // The server's logs and channelz name the client and its version.
+  args.SetUserAgentPrefix(absl::StrCat("ccbeta-cpp/", Version()));
   auto ms = [](absl::Duration d) {
     return static_cast<int>(std::clamp<int64_t>(absl::ToInt64Milliseconds(d), 0, INT_MAX));
   };
@@ -216,6 +221,10 @@ absl::StatusOr<v1::Table> Client::GetTable(const std::string& name) {
   v1::GetTableRequest request;
   request.set_name(name);
   return Unary(&v1::Estimators::StubInterface::GetTable, request);
+}
+
+absl::StatusOr<v1::ServerInfo> Client::GetServerInfo() {
+  return Unary(&v1::Estimators::StubInterface::GetServerInfo, v1::GetServerInfoRequest());
 }
 
 absl::StatusOr<std::vector<v1::Table>> Client::ListTables() {

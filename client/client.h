@@ -56,7 +56,7 @@ namespace ccbeta {
 class Client {
  public:
   struct Options {
-    absl::Duration timeout = absl::Seconds(30);  // per unary call
+    absl::Duration timeout = absl::Seconds(30);  // per unary call; infinite: no deadline
     // How soon a channel tries again after losing the server. gRPC's
     // defaults (1 s, growing to 120 s) are far too slow for a robot whose
     // server restarts.
@@ -128,6 +128,9 @@ class Client {
   absl::StatusOr<uint64_t> Backup(const std::string& path);
   // Returns the number of entries restored.
   absl::StatusOr<uint64_t> Restore(const std::string& table, absl::Span<const v1::Entry> entries);
+  // The server's version, git revision and uptime. UNIMPLEMENTED from a
+  // server older than the call.
+  absl::StatusOr<v1::ServerInfo> GetServerInfo();
 
  private:
   // One unary call with the configured deadline.

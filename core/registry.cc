@@ -165,9 +165,9 @@ std::optional<absl::StatusOr<EstimatorRegistry::Created>> EstimatorRegistry::Exi
   NamedTable* existing = FindTable(config.name);
   if (existing == nullptr) return std::nullopt;
   if (!SameConfig(existing->config, config)) {
-    return absl::AlreadyExistsError(absl::StrCat("a table named \"", config.name,
-                                                 "\" exists with a different configuration (",
-                                                 DescribeRule(existing->config.rule), ")"));
+    return absl::AlreadyExistsError(
+        absl::StrCat("a table named \"", config.name, "\" exists with a different configuration: ",
+                     ConfigDifference(existing->config, config)));
   }
   absl::ReaderMutexLock table_lock(&existing->mu);
   return Created{Info(*existing), false};

@@ -2,8 +2,11 @@
 
 #include <cmath>
 #include <cstring>
+#include <string>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "base/numbers.h"
 
 namespace ccbeta {
@@ -78,6 +81,32 @@ bool SameConfig(const TableConfig& a, const TableConfig& b) {
   return a.name == b.name && a.shape == b.shape && SameRule(a.rule, b.rule) &&
          std::memcmp(&a.initial_estimate, &b.initial_estimate, sizeof(double)) == 0 &&
          a.description == b.description;
+}
+
+std::string ConfigDifference(const TableConfig& existing, const TableConfig& asked) {
+  std::vector<std::string> differences;
+  if (existing.name != asked.name) {
+    differences.push_back(absl::StrCat("its name is \"", existing.name, "\""));
+  }
+  if (existing.shape != asked.shape) {
+    differences.push_back(absl::StrCat("its shape is ", absl::StrJoin(existing.shape, "x"),
+                                       ", not ", absl::StrJoin(asked.shape, "x")));
+  }
+  if (!SameRule(existing.rule, asked.rule)) {
+    const std::string has = DescribeRule(existing.rule), wants = DescribeRule(asked.rule);
+    differences.push_back(has != wants ? absl::StrCat("its rule is ", has, ", not ", wants)
+                                       : absl::StrCat("its rule's parameters differ in the last "
+                                                      "digits (", has, ")"));
+  }
+  if (std::memcmp(&existing.initial_estimate, &asked.initial_estimate, sizeof(double)) != 0) {
+    differences.push_back(absl::StrCat("its initial_estimate is ",
+                                       ShortestDouble(existing.initial_estimate), ", not ",
+                                       ShortestDouble(asked.initial_estimate)));
+  }
+  if (existing.description != asked.description) {
+    differences.push_back("its description differs");
+  }
+  return absl::StrJoin(differences, "; ");
 }
 
 }  // namespace ccbeta

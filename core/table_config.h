@@ -45,6 +45,11 @@ absl::Status ValidateTableConfig(const TableConfig& config, uint64_t max_entries
 // description.
 bool SameConfig(const TableConfig& a, const TableConfig& b);
 
+// What differs between a table's configuration and one asked for, as a
+// user should read it ("its shape is 16x4, not 16x5"; every difference,
+// joined by "; "). Empty if they are the same (SameConfig).
+std::string ConfigDifference(const TableConfig& existing, const TableConfig& asked);
+
 }  // namespace ccbeta
 
 #endif  // CCBETA_CORE_TABLE_CONFIG_H_

@@ -46,6 +46,6 @@ ccbeta_warnings(ccbeta-hexapod)
 # The fake robot: the simulated hexapod behind the servo board's protocol on
 # one pty and the mouse's bytes on another, in real time, for the bridge.
 add_executable(ccbeta-fakebot fakebot/fakebot.cc)
-target_link_libraries(ccbeta-fakebot PRIVATE ccbeta_robot ccbeta_hexapod absl::flags
+target_link_libraries(ccbeta-fakebot PRIVATE ccbeta_robot ccbeta_hexapod ccbeta_service_main absl::flags
                       absl::flags_parse absl::flags_usage)
 ccbeta_warnings(ccbeta-fakebot)

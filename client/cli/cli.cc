@@ -24,6 +24,7 @@
 #include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
 #include "base/utf8.h"
+#include "base/version.h"
 #include "client/cli/table_source.h"
 #include "client/client.h"
 #include "client/rules.h"
@@ -71,7 +72,7 @@ std::string Exact(double v) { return absl::StrFormat("%.17g", v); }
 // about it and the server refuses it.
 CLI::Validator Utf8Text() {
   return CLI::Validator(
-      [](std::string& text) { return IsUtf8(text) ? std::string() : "not valid UTF-8"; }, "TEXT");
+      [](std::string& text) { return IsUtf8(text) ? std::string() : "not valid UTF-8"; }, "");
 }
 
 // JSON text. Bytes that are not UTF-8 (a description in a database file
@@ -300,7 +301,7 @@ class Program {
   int Reset(const std::string& table, bool yes);
   int Get(const std::string& table, const std::vector<std::string>& keys,
           const std::string& format);
-  int Top(const std::string& table, const std::string& by, int n, bool ascending,
+  int Top(const std::string& table, const std::string& by, int n, bool ascending, bool all,
           const std::string& format);
   int Observe(const std::string& table, const std::string& key,
               const std::vector<std::string>& values, const std::string& producer);
@@ -311,6 +312,9 @@ class Program {
   int Health();
   int Sync(const std::string& producer);
   int Backup(const std::string& path);
+  int VersionCommand();
+  int Help(const CLI::App& app, const std::vector<std::string>& topic);
+  int Completion(const CLI::App& app, const std::string& shell);
 
   std::ostream& out_;
   std::ostream& err_;
@@ -325,6 +329,7 @@ class Program {
   void AddReadCommands(CLI::App* parent);
   void AddWriteCommands(CLI::App& app);
   void AddFollowAndServerCommands(CLI::App& app);
+  void AddHelpCommands(CLI::App& app);
   int ParseError(const CLI::ParseError& e, const std::set<std::string>& commands, int argc,
                  const char* const* argv);
   int Connect();
@@ -337,10 +342,13 @@ class Program {
     std::string table, format = "table", by = "estimate", out_path, producer, key;
     std::string duration = "0s";
     std::vector<std::string> keys, values;
-    bool yes = false, ascending = false;
+    bool yes = false, ascending = false, all = false;
     int n = 10, interval_ms = 500;
     std::function<int()> action;
+    bool offline = false;  // the action needs no server (help, completion)
   } args_;
+  // create's rule-specific options, to refuse those that do not apply
+  std::vector<std::pair<CLI::Option*, std::string>> rule_options_;
 
   // create's options
   std::string shape_, rule_ = "ccbeta", normalise_ = "sign", weight_ = "cc", description_;
@@ -354,7 +362,8 @@ void Program::AddGlobalOptions(CLI::App& app) {
   app.add_option("--server", globals_.server,
                  "the server: host:port or unix:PATH (env CCBETA_SERVER)")
       ->capture_default_str();
-  app.add_option("--timeout", globals_.timeout, "deadline for every call, e.g. 5s, 500ms")
+  app.add_option("--timeout", globals_.timeout,
+                 "deadline for every call, e.g. 5s, 500ms (0: no deadline)")
       ->capture_default_str();
   // Files, never secrets on the command line (other users can read it in ps).
   app.add_option("--tls_ca", globals_.security.tls_ca,
@@ -367,18 +376,22 @@ void Program::AddGlobalOptions(CLI::App& app) {
   if (const char* env = std::getenv("CCBETA_TOKEN_FILE")) globals_.security.token_file = env;
   app.add_option("--token_file", globals_.security.token_file,
                  "file holding the bearer token to send (env CCBETA_TOKEN_FILE)");
+  // Given twice (an alias, then the line), the last one counts, as in kubectl.
+  for (CLI::Option* option : app.get_options()) {
+    option->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
+  }
 }
 
 // The read-only commands, on the server and, under `inspect`, on a file.
 void Program::AddReadCommands(CLI::App* parent) {
   const std::vector<std::string> formats = {"table", "csv", "json"};
   auto* tables = parent->add_subcommand("tables", "List the tables: shape, rule, entries, updates");
-  tables->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  tables->add_option("-o,--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
   tables->callback([&] { args_.action = [&] { return Tables(args_.format); }; });
 
   auto* describe = parent->add_subcommand("describe", "A table's configuration and statistics");
   describe->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
-  describe->add_option("--format", args_.format, "table or json")
+  describe->add_option("-o,--format", args_.format, "table or json")
       ->check(CLI::IsMember({"table", "json"}));
   describe->callback([&] { args_.action = [&] { return Describe(args_.table, args_.format); }; });
 
@@ -386,7 +399,7 @@ void Program::AddReadCommands(CLI::App* parent) {
       parent->add_subcommand("get", "Entries by key: a flat index (517) or a multi-index (129,1)");
   get->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   get->add_option("keys", args_.keys, "keys")->required();
-  get->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  get->add_option("-o,--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
   get->callback([&] { args_.action = [&] { return Get(args_.table, args_.keys, args_.format); }; });
 
   auto* top = parent->add_subcommand("top", "The entries with the largest (or smallest) values");
@@ -406,16 +419,17 @@ void Program::AddReadCommands(CLI::App* parent) {
           "INT"))
       ->check(CLI::Range(1, 100000000));
   top->add_flag("--asc", args_.ascending, "smallest first");
-  top->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  top->add_flag("--all", args_.all, "entries never updated too (left out unless asked)");
+  top->add_option("-o,--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
   top->callback([&] {
     args_.action = [&] {
-      return Top(args_.table, args_.by, args_.n, args_.ascending, args_.format);
+      return Top(args_.table, args_.by, args_.n, args_.ascending, args_.all, args_.format);
     };
   });
 
   auto* dump = parent->add_subcommand("dump", "Every entry of a table, in key order (streamed)");
   dump->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
-  dump->add_option("--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
+  dump->add_option("-o,--format", args_.format, "table, csv or json")->check(CLI::IsMember(formats));
   dump->add_option("--out", args_.out_path, "write to this file instead of standard output");
   dump->callback(
       [&] { args_.action = [&] { return Dump(args_.table, args_.format, args_.out_path); }; });
@@ -434,16 +448,24 @@ void Program::AddWriteCommands(CLI::App& app) {
   create->add_option("--param", params_,
                      "a parameter of the rule, NAME=VALUE, repeatable (e.g. --rule idbd "
                      "--param theta=0.02); unset ones take their defaults");
-  create->add_option("--k", k_, "ccbeta: decay of the sums, in [0, 1] (default 0.9)");
-  create->add_option("--min-beta", min_beta_, "ccbeta: smallest step size (default 0.01)");
-  create->add_option("--max-beta", max_beta_, "ccbeta: largest step size (default 1)");
-  create->add_option("--normalise", normalise_, "ccbeta: sign or raw errors")
-      ->capture_default_str()
-      ->check(CLI::IsMember({"sign", "raw"}));
-  create->add_option("--weight", weight_, "ccbeta: beta from cc or cc2")
-      ->capture_default_str()
-      ->check(CLI::IsMember({"cc", "cc2"}));
-  create->add_option("--beta", beta_, "fixed: the step size, in (0, 1]")->capture_default_str();
+  rule_options_ = {
+      {create->add_option("--k", k_, "ccbeta: decay of the sums, in [0, 1] (default 0.9)"),
+       "ccbeta"},
+      {create->add_option("--min-beta", min_beta_, "ccbeta: smallest step size (default 0.01)"),
+       "ccbeta"},
+      {create->add_option("--max-beta", max_beta_, "ccbeta: largest step size (default 1)"),
+       "ccbeta"},
+      {create->add_option("--normalise", normalise_, "ccbeta: sign or raw errors")
+           ->capture_default_str()
+           ->check(CLI::IsMember({"sign", "raw"})),
+       "ccbeta"},
+      {create->add_option("--weight", weight_, "ccbeta: beta from cc or cc2")
+           ->capture_default_str()
+           ->check(CLI::IsMember({"cc", "cc2"})),
+       "ccbeta"},
+      {create->add_option("--beta", beta_, "fixed: the step size, in (0, 1]")->capture_default_str(),
+       "fixed"},
+  };
   create->add_option("--initial", initial_, "every entry's estimate before its first update")
       ->capture_default_str();
   create->add_option("--description", description_, "free text")->check(Utf8Text());
@@ -471,7 +493,7 @@ void Program::AddWriteCommands(CLI::App& app) {
 
   auto* load = app.add_subcommand("load", "Restore entries from a CSV written by dump");
   load->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
-  load->add_option("file", args_.out_path, "the CSV file")->required();
+  load->add_option("file", args_.out_path, "the CSV file ('-': standard input)")->required();
   load->callback([&] { args_.action = [&] { return Load(args_.table, args_.out_path); }; });
 }
 
@@ -507,6 +529,53 @@ void Program::AddFollowAndServerCommands(CLI::App& app) {
   backup->callback([&] { args_.action = [&] { return Backup(args_.out_path); }; });
 }
 
+void Program::AddHelpCommands(CLI::App& app) {
+  auto* version = app.add_subcommand("version", "This program's version and the server's");
+  version->callback([&] { args_.action = [&] { return VersionCommand(); }; });
+
+  auto* help = app.add_subcommand("help", "Help on ccbeta or on a command (help inspect top)");
+  help->add_option("command", args_.keys, "the command");
+  help->callback([&] {
+    args_.offline = true;
+    args_.action = [&] { return Help(app, args_.keys); };
+  });
+
+  auto* completion = app.add_subcommand(
+      "completion", "Print the shell completion script: source <(ccbeta completion bash)");
+  completion->add_option("shell", args_.key, "bash")->required()->check(CLI::IsMember({"bash"}));
+  completion->callback([&] {
+    args_.offline = true;
+    args_.action = [&] { return Completion(app, args_.key); };
+  });
+}
+
+// The closest of `names` to `typed`, if close enough to be a typo (at
+// most two edits, and fewer than half its letters); empty otherwise.
+std::string Suggestion(const std::string& typed, const std::set<std::string>& names) {
+  std::string best;
+  size_t best_distance = 3;
+  for (const std::string& name : names) {
+    // Levenshtein distance, one row at a time.
+    std::vector<size_t> row(name.size() + 1);
+    for (size_t j = 0; j <= name.size(); ++j) row[j] = j;
+    for (size_t i = 1; i <= typed.size(); ++i) {
+      size_t diagonal = row[0];
+      row[0] = i;
+      for (size_t j = 1; j <= name.size(); ++j) {
+        const size_t up = row[j];
+        row[j] = std::min({row[j] + 1, row[j - 1] + 1,
+                           diagonal + (typed[i - 1] == name[j - 1] ? 0 : 1)});
+        diagonal = up;
+      }
+    }
+    if (row[name.size()] < best_distance && 2 * row[name.size()] < typed.size()) {
+      best_distance = row[name.size()];
+      best = name;
+    }
+  }
+  return best;
+}
+
 // CLI11 reports an unknown command as a missing one: name it instead.
 int Program::ParseError(const CLI::ParseError& e, const std::set<std::string>& commands, int argc,
                         const char* const* argv) {
@@ -522,8 +591,12 @@ int Program::ParseError(const CLI::ParseError& e, const std::set<std::string>& c
       break;  // a known command: its own error is the right one
     }
   }
-  if (!unknown.empty() && dynamic_cast<const CLI::RequiredError*>(&e) != nullptr) {
-    err_ << "ccbeta: unknown command \"" << unknown << "\"\n";
+  if (!unknown.empty() && (dynamic_cast<const CLI::RequiredError*>(&e) != nullptr ||
+                           dynamic_cast<const CLI::ExtrasError*>(&e) != nullptr)) {
+    const std::string suggestion = Suggestion(unknown, commands);
+    err_ << "ccbeta: unknown command \"" << Printable(unknown) << "\""
+         << (suggestion.empty() ? "" : absl::StrCat("; did you mean \"", suggestion, "\"?"))
+         << "\n";
   } else {
     err_ << "ccbeta: " << e.what() << "\n";
   }
@@ -534,9 +607,11 @@ int Program::ParseError(const CLI::ParseError& e, const std::set<std::string>& c
 // The client of --server (or, for inspect, the file) that commands use.
 int Program::Connect() {
   absl::Duration timeout;
-  if (!absl::ParseDuration(globals_.timeout, &timeout) || timeout <= absl::ZeroDuration()) {
-    return Usage(absl::StrCat("--timeout \"", globals_.timeout, "\" is not a duration like 5s"));
+  if (!absl::ParseDuration(globals_.timeout, &timeout) || timeout < absl::ZeroDuration()) {
+    return Usage(absl::StrCat("--timeout \"", globals_.timeout,
+                              "\" is not a duration like 5s (0: no deadline)"));
   }
+  if (timeout == absl::ZeroDuration()) timeout = absl::InfiniteDuration();
   Client::Options options;
   options.timeout = timeout_ = timeout;
   if (absl::Status s = Client::LoadSecurityFiles(globals_.security, &options); !s.ok()) {
@@ -558,6 +633,10 @@ int Program::Run(int argc, const char* const* argv) {
   CLI::App app{"ccbeta: query and manage the estimator tables of a ccbetad server"};
   app.name("ccbeta");
   app.require_subcommand(1);
+  // Global flags anywhere on the line (ccbeta tables --server X), and
+  // inspect's --db after its command: the subcommands made below inherit it.
+  app.fallthrough();
+  app.set_version_flag("--version", VersionLine("ccbeta"));
   AddGlobalOptions(app);
   AddReadCommands(&app);
   auto* inspect = app.add_subcommand(
@@ -569,6 +648,7 @@ int Program::Run(int argc, const char* const* argv) {
 
   AddWriteCommands(app);
   AddFollowAndServerCommands(app);
+  AddHelpCommands(app);
 
   std::set<std::string> commands;
   for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; })) {
@@ -582,9 +662,13 @@ int Program::Run(int argc, const char* const* argv) {
   } catch (const CLI::CallForAllHelp&) {
     out_ << app.help("", CLI::AppFormatMode::All);
     return kExitOk;
+  } catch (const CLI::CallForVersion& e) {
+    out_ << e.what() << "\n";
+    return kExitOk;
   } catch (const CLI::ParseError& e) {
     return ParseError(e, commands, argc, argv);
   }
+  if (args_.offline) return args_.action();
   if (const int connected = Connect(); connected != kExitOk) return connected;
   return args_.action();
 }
@@ -603,12 +687,26 @@ int Program::Tables(const std::string& format) {
            << "," << t.total_updates() << "\n";
     }
   } else {
-    out_ << absl::StrFormat("%-24s %-12s %-52s %12s %14s\n", "NAME", "SHAPE", "RULE", "ENTRIES",
-                            "UPDATES");
+    // Columns as wide as their widest cell, as kubectl sizes them.
+    std::vector<std::vector<std::string>> rows = {{"NAME", "SHAPE", "RULE", "ENTRIES", "UPDATES"}};
     for (const v1::Table& t : *tables) {
-      out_ << absl::StrFormat("%-24s %-12s %-52s %12d %14d%s\n", Printable(t.name()), ShapeText(t),
-                              RuleText(t.rule()), t.entries(), t.total_updates(),
-                              t.damage().empty() ? "" : "  DAMAGED (ccbeta describe)");
+      rows.push_back({Printable(t.name()), ShapeText(t), RuleText(t.rule()),
+                      absl::StrCat(t.entries()), absl::StrCat(t.total_updates())});
+    }
+    std::vector<size_t> width(rows[0].size(), 0);
+    for (const auto& row : rows) {
+      for (size_t c = 0; c < row.size(); ++c) width[c] = std::max(width[c], row[c].size());
+    }
+    for (size_t r = 0; r < rows.size(); ++r) {
+      std::string line;
+      for (size_t c = 0; c < rows[r].size(); ++c) {
+        const bool number = c >= 3;  // right-aligned
+        const std::string pad(width[c] - rows[r][c].size(), ' ');
+        absl::StrAppend(&line, c == 0 ? "" : "  ", number ? pad : "", rows[r][c],
+                        number || c + 1 == rows[r].size() ? "" : pad);
+      }
+      const bool damaged = r > 0 && !(*tables)[r - 1].damage().empty();
+      out_ << line << (damaged ? "  DAMAGED (ccbeta describe)" : "") << "\n";
     }
   }
   return kExitOk;
@@ -673,6 +771,17 @@ int Program::Describe(const std::string& table, const std::string& format) {
 int Program::Create(const std::string& table) {
   absl::StatusOr<std::vector<uint32_t>> shape = ParseShape(shape_);
   if (!shape.ok()) return Usage(shape.status().message());
+  // A flag of another rule is a mistake, not a no-op (--rule idbd --k 0.5).
+  for (const auto& [option, rule] : rule_options_) {
+    if (option->count() > 0 && rule_ != rule) {
+      return Usage(absl::StrCat(option->get_name(), " is a parameter of --rule ", rule,
+                                ", not of ", rule_,
+                                rule_ == "ccbeta" || rule_ == "fixed" || rule_ == "reducing"
+                                    ? ""
+                                    : absl::StrCat(" (its parameters: --param NAME=VALUE; "
+                                                   "docs/RULES.md)")));
+    }
+  }
   v1::Table spec;
   spec.set_name(table);
   for (uint32_t d : *shape) spec.add_shape(d);
@@ -752,7 +861,7 @@ int Program::Get(const std::string& table, const std::vector<std::string>& texts
 }
 
 int Program::Top(const std::string& table, const std::string& by, int n, bool ascending,
-                 const std::string& format) {
+                 bool all, const std::string& format) {
   absl::StatusOr<v1::Table> t = source_->GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("top ", table), t.status());
   auto value = [&by](const v1::Entry& e) {
@@ -771,6 +880,7 @@ int Program::Top(const std::string& table, const std::string& by, int n, bool as
   std::priority_queue<v1::Entry, std::vector<v1::Entry>, decltype(better)> kept(better);
   absl::Status s = source_->Scan(table, [&](const v1::ScanResponse& page) {
     for (const v1::Entry& e : page.entries()) {
+      if (e.count() == 0 && !all) continue;  // its initial state says nothing
       kept.push(e);
       if (kept.size() > static_cast<size_t>(n)) kept.pop();
     }
@@ -878,8 +988,12 @@ int Program::Dump(const std::string& table, const std::string& format, const std
 int Program::Load(const std::string& table, const std::string& path) {
   absl::StatusOr<v1::Table> t = client().GetTable(table);
   if (!t.ok()) return Fail(absl::StrCat("load ", table), t.status());
-  std::ifstream in(path);
-  if (!in) return Usage(absl::StrCat("load: cannot read ", path));
+  std::ifstream file;
+  if (path != "-") {
+    file.open(path);
+    if (!file) return Usage(absl::StrCat("load: cannot read ", path));
+  }
+  std::istream& in = path == "-" ? std::cin : file;
   std::string line;
   if (!std::getline(in, line)) return Usage(absl::StrCat("load: ", path, " is empty"));
   // Columns by name, so any order (and extra columns) will do.
@@ -1025,6 +1139,126 @@ int Program::Backup(const std::string& path) {
   absl::StatusOr<uint64_t> bytes = client().Backup(path);
   if (!bytes.ok()) return Fail(absl::StrCat("backup ", path), bytes.status());
   out_ << "backup " << path << ": " << *bytes << " bytes\n";
+  return kExitOk;
+}
+
+int Program::VersionCommand() {
+  out_ << VersionLine("ccbeta") << "\n";
+  absl::StatusOr<v1::ServerInfo> info = client().GetServerInfo();
+  if (!info.ok()) return Fail(absl::StrCat("version: server ", globals_.server), info.status());
+  out_ << absl::StrFormat("ccbetad %s (git %s) at %s, up %s\n", Printable(info->version()),
+                          Printable(info->revision()), Printable(globals_.server),
+                          absl::FormatDuration(std::max(
+                              absl::Seconds(1), absl::Trunc(absl::Seconds(info->uptime_seconds()),
+                                                            absl::Seconds(1)))));
+  return kExitOk;
+}
+
+int Program::Help(const CLI::App& app, const std::vector<std::string>& topic) {
+  const CLI::App* at = &app;
+  for (const std::string& name : topic) {
+    const std::vector<const CLI::App*> found =
+        at->get_subcommands([&name](const CLI::App* sub) { return sub->get_name() == name; });
+    if (found.empty()) {
+      return Usage(absl::StrCat("help: no command \"", absl::StrJoin(topic, " "),
+                                "\" (ccbeta help lists them)"));
+    }
+    at = found.front();
+  }
+  // Not at->help(): that shows the command selected on this line (help).
+  const std::string name = absl::StrJoin({std::string("ccbeta"), absl::StrJoin(topic, " ")}, " ");
+  out_ << at->get_formatter()->make_help(at, topic.empty() ? "ccbeta" : name,
+                                         CLI::AppFormatMode::Normal);
+  return kExitOk;
+}
+
+// The words to complete at each command path ("", "inspect", "inspect top"),
+// the flags that take a value (whose next word is not a command), and the
+// commands that take a table first (completed from `ccbeta tables`).
+struct CompletionWords {
+  std::set<std::string> value_flags;
+  std::vector<std::pair<std::string, std::string>> cases;  // path, words
+  std::set<std::string> takes_table;
+
+  void Walk(const CLI::App& at, const std::string& path) {
+    std::vector<std::string> words;
+    for (const CLI::App* sub : at.get_subcommands([](const CLI::App*) { return true; })) {
+      words.push_back(sub->get_name());
+    }
+    for (const CLI::App* level = &at; level != nullptr; level = level->get_parent()) {
+      for (const CLI::Option* opt : level->get_options()) {
+        if (!opt->nonpositional()) {
+          if (opt->get_name() == "table" && level == &at) takes_table.insert(path);
+          continue;
+        }
+        std::vector<std::string> names;
+        for (const std::string& l : opt->get_lnames()) names.push_back("--" + l);
+        for (const std::string& n : opt->get_snames()) names.push_back("-" + n);
+        for (const std::string& name : names) {
+          words.push_back(name);
+          if (opt->get_type_size_max() > 0) value_flags.insert(name);
+        }
+      }
+    }
+    std::vector<std::string> unique;  // --help is every level's
+    for (const std::string& w : words) {
+      if (std::find(unique.begin(), unique.end(), w) == unique.end()) unique.push_back(w);
+    }
+    cases.emplace_back(path, absl::StrJoin(unique, " "));
+    for (const CLI::App* sub : at.get_subcommands([](const CLI::App*) { return true; })) {
+      Walk(*sub, path.empty() ? sub->get_name() : absl::StrCat(path, " ", sub->get_name()));
+    }
+  }
+};
+
+// A bash completion script for `app`: commands, flags, and table names
+// from the server for the commands that take one.
+int Program::Completion(const CLI::App& app, const std::string& shell) {
+  (void)shell;  // bash only, checked by the parser
+  CompletionWords c;
+  c.Walk(app, "");
+  const std::set<std::string>& value_flags = c.value_flags;
+  out_ << "# bash completion for ccbeta: source <(ccbeta completion bash)\n"
+       << "_ccbeta() {\n"
+       << "  local cur=\"${COMP_WORDS[COMP_CWORD]}\" path=\"\" args=0 word i words\n"
+       << "  for ((i = 1; i < COMP_CWORD; i++)); do\n"
+       << "    word=\"${COMP_WORDS[i]}\"\n"
+       << "    case \"$word\" in\n"
+       << "      " << absl::StrJoin(value_flags, "|") << ") ((i++)) ;;\n"
+       << "      -*) ;;\n"
+       << "      *) if _ccbeta_words \"${path:+$path }$word\" >/dev/null; then\n"
+       << "           path=\"${path:+$path }$word\"\n"
+       << "         else ((args++)); fi ;;\n"
+       << "    esac\n"
+       << "  done\n"
+       << "  case \"${COMP_WORDS[COMP_CWORD-1]}\" in\n"
+       << "    " << absl::StrJoin(value_flags, "|") << ") COMPREPLY=(); return ;;\n"
+       << "  esac\n"
+       << "  if [[ $cur != -* && $args == 0 ]] && _ccbeta_takes_table \"$path\"; then\n"
+       << "    words=$(ccbeta --timeout=2s tables -o csv 2>/dev/null | tail -n +2 | cut -d, -f1)\n"
+       << "  else\n"
+       << "    words=$(_ccbeta_words \"$path\")\n"
+       << "  fi\n"
+       << "  COMPREPLY=($(compgen -W \"$words\" -- \"$cur\"))\n"
+       << "}\n"
+       << "_ccbeta_words() {\n"
+       << "  case \"$1\" in\n";
+  for (const auto& [path, words] : c.cases) {
+    out_ << "    \"" << path << "\") echo \"" << words << "\" ;;\n";
+  }
+  out_ << "    *) return 1 ;;\n"
+       << "  esac\n"
+       << "}\n"
+       << "_ccbeta_takes_table() {\n"
+       << "  case \"$1\" in\n"
+       << "    ";
+  std::vector<std::string> quoted;
+  for (const std::string& path : c.takes_table) quoted.push_back(absl::StrCat("\"", path, "\""));
+  out_ << absl::StrJoin(quoted, "|") << ") return 0 ;;\n"
+       << "    *) return 1 ;;\n"
+       << "  esac\n"
+       << "}\n"
+       << "complete -F _ccbeta ccbeta\n";
   return kExitOk;
 }
 

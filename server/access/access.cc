@@ -37,6 +37,7 @@ constexpr RpcAccess kAccess[] = {
     {Rpc::kSync, "Sync", Role::kWrite, Scope::kNone},
     {Rpc::kBackup, "Backup", Role::kAdmin, Scope::kDatabase},
     {Rpc::kRestore, "Restore", Role::kAdmin, Scope::kTable},
+    {Rpc::kGetServerInfo, "GetServerInfo", Role::kRead, Scope::kNone},
 };
 
 std::array<uint8_t, 32> Sha256(absl::string_view bytes) {
@@ -98,7 +99,7 @@ constexpr bool InEnumOrder() {
   for (size_t i = 0; i < std::size(kAccess); ++i) {
     if (static_cast<size_t>(kAccess[i].rpc) != i) return false;
   }
-  return std::size(kAccess) == static_cast<size_t>(Rpc::kRestore) + 1;
+  return std::size(kAccess) == static_cast<size_t>(Rpc::kGetServerInfo) + 1;
 }
 static_assert(InEnumOrder(), "kAccess must list every Rpc once, in the enum's order");
 

@@ -51,6 +51,7 @@ enum class Rpc {
   kSync,
   kBackup,
   kRestore,
+  kGetServerInfo,
 };
 
 // What an rpc touches, for a token's table prefix.

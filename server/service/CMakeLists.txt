@@ -18,5 +18,5 @@ add_library(ccbeta_service
 )
 target_include_directories(ccbeta_service PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_service PUBLIC ccbeta_raw_call ccbeta_proto_convert ccbeta_store
-                      ccbeta_access absl::synchronization absl::time)
+                      ccbeta_access absl::synchronization absl::time PRIVATE ccbeta_version)
 ccbeta_warnings(ccbeta_service)

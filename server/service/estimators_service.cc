@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
+#include "base/version.h"
 #include "google/protobuf/io/coded_stream.h"
 #include "google/protobuf/wire_format_lite.h"
 #include "server/service/proto_convert.h"
@@ -1166,6 +1167,18 @@ grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext
     }
     call->response.set_restored(entries.size());
     ReplyWhenDurable(call, grpc::Status::OK);
+  });
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::GetServerInfo(grpc::CallbackServerContext* context,
+                                                           const grpc::ByteBuffer* request,
+                                                           grpc::ByteBuffer* response) {
+  return ServeUnary<v1::GetServerInfoRequest, v1::ServerInfo>(request, response, [&](auto* call) {
+    if (Refused(context, call, access::Rpc::kGetServerInfo, "")) return;
+    call->response.set_version(Version());
+    call->response.set_revision(Revision());
+    call->response.set_uptime_seconds(absl::ToDoubleSeconds(absl::Now() - started_));
+    call->Reply(grpc::Status::OK);
   });
 }
 

@@ -51,7 +51,8 @@ using RawEstimatorsService = v1::Estimators::WithRawCallbackMethod_CreateTable<
                                     v1::Estimators::WithRawCallbackMethod_Sync<
                                         v1::Estimators::WithRawCallbackMethod_Backup<
                                             v1::Estimators::WithRawCallbackMethod_Restore<
-                                                v1::Estimators::Service>>>>>>>>>>>>;
+                                                v1::Estimators::WithRawCallbackMethod_GetServerInfo<
+                                                    v1::Estimators::Service>>>>>>>>>>>>>;
 
 class EstimatorsService final : public RawEstimatorsService {
  public:
@@ -137,6 +138,9 @@ class EstimatorsService final : public RawEstimatorsService {
                               const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* Restore(grpc::CallbackServerContext* context,
                               const grpc::ByteBuffer* request, grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* GetServerInfo(grpc::CallbackServerContext* context,
+                                          const grpc::ByteBuffer* request,
+                                          grpc::ByteBuffer* response) override;
   grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* Update(
       grpc::CallbackServerContext* context) override;
   grpc::ServerWriteReactor<grpc::ByteBuffer>* Scan(grpc::CallbackServerContext* context,
@@ -190,6 +194,7 @@ class EstimatorsService final : public RawEstimatorsService {
   EstimatorRegistry* const registry_;
   store::GroupCommitter* const committer_;
   const Options options_;
+  const absl::Time started_ = absl::Now();  // for ServerInfo's uptime
   std::atomic<bool> shutting_down_{false};
   std::atomic<size_t> streams_{0};
   std::atomic<size_t> read_streams_{0};  // of streams_, Scan and Watch

@@ -49,12 +49,12 @@
 #include <vector>
 
 #include "absl/flags/flag.h"
-#include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
+#include "base/service_flags.h"
 #include "robot/legs.h"
 #include "robot/odometer.h"
 #include "robot/servo_protocol.h"
@@ -444,7 +444,7 @@ class FakeRobot {
 
 int main(int argc, char** argv) {
   absl::SetProgramUsageMessage("a fake robot for ccbeta-bridge: ccbeta-fakebot --link_dir=DIR");
-  absl::ParseCommandLine(argc, argv);
+  ParseServiceFlags(argc, argv);  // a bad flag: exit 2, as for every bad configuration
   absl::StatusOr<Settings> settings = SettingsFromFlags();
   if (!settings.ok()) {
     std::fprintf(stderr, "ccbeta-fakebot: %s\n", std::string(settings.status().message()).c_str());

@@ -17,6 +17,7 @@
 #include <sstream>
 #include <thread>
 
+#include "base/version.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "tests/support/notify_socket.h"
@@ -363,6 +364,17 @@ TEST_F(BridgeTest, TheFakeRobotRefusesBadFlagsAndASecondRobotOnItsFolder) {
     ASSERT_TRUE(robot.Start());
     EXPECT_EQ(robot.Wait(), 2) << bad;
     EXPECT_NE(Log("bad.log").find("must be"), std::string::npos) << bad << ": " << Log("bad.log");
+  }
+  // --version is the project's and the git revision (it printed Abseil's
+  // "Debug build" line).
+  for (const char* program : {"/sim/ccbeta-fakebot", "/robot/bridge/ccbeta-bridge"}) {
+    testing::DaemonProcess p(std::string(CCBETA_BIN_DIR) + program, {"--version"});
+    p.set_output((dir_ / "version.log").string());
+    ASSERT_TRUE(p.Start());
+    EXPECT_EQ(p.Wait(), 0);
+    const std::string name = fs::path(program).filename().string();
+    EXPECT_EQ(Log("version.log"), VersionLine(name) + "\n");
+    fs::remove(dir_ / "version.log");
   }
   const fs::path servo = fs::read_symlink(dir_ / "servo");
   testing::DaemonProcess second(CCBETA_BIN_DIR "/sim/ccbeta-fakebot",

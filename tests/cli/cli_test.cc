@@ -249,11 +249,17 @@ TEST_F(CliTest, ObserveGetAndTopShowTheRuleAtWork) {
   EXPECT_EQ(r.out.substr(0, r.out.find('\n')), "key,index,estimate,beta,cc,count,variance");
   EXPECT_NE(r.out.find("\n13,\"3,1\","), std::string::npos) << r.out;
 
+  // Entries never updated are left out unless asked for (--asc listed
+  // them first, and they say nothing).
   r = Ccbeta("top obs --by count -n 2 --format csv");
   ASSERT_EQ(r.exit, 0);
   EXPECT_NE(r.out.find("\n13,\"3,1\","), std::string::npos) << r.out;
-  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 3);
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 2) << r.out;  // the header, 13
+  r = Ccbeta("top obs --by count -n 2 --all -o csv");
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 3) << r.out;
   r = Ccbeta("top obs --by estimate --asc -n 1 --format csv");
+  EXPECT_NE(r.out.find("\n13,\"3,1\","), std::string::npos) << r.out;
+  r = Ccbeta("top obs --by estimate --asc -n 1 --all --format csv");
   EXPECT_NE(r.out.find("\n0,\"0,0\",0,"), std::string::npos) << r.out;
 }
 
@@ -420,6 +426,139 @@ TEST_F(CliTest, WatchPrintsALinePerChangeWhenPiped) {
             "time,key,index,estimate,beta,cc,count,variance");
   EXPECT_NE(watch.out.find(",5,\"5\","), std::string::npos) << watch.out;
   EXPECT_EQ(watch.out.find(",6,\"6\","), std::string::npos) << watch.out;
+}
+
+// Issue 19: the habits kubectl and sqlite3 users bring.
+TEST_F(CliTest, GlobalFlagsGoAnywhereOnTheLine) {
+  ASSERT_EQ(Ccbeta("create anywhere --shape 2").exit, 0);
+  // The --server Ccbeta() puts first is overridden by a later one.
+  Outcome r = Ccbeta("tables -o csv --server " + *target_, "unix:/nonexistent");
+  EXPECT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("\nanywhere,2,"), std::string::npos) << r.out;
+  r = Ccbeta("describe anywhere --timeout 0");  // 0: no deadline
+  EXPECT_EQ(r.exit, 0) << r.err;
+  EXPECT_EQ(Ccbeta("tables --timeout -1s").exit, 2);
+  // inspect's --db after its command.
+  const fs::path copy = *dir_ / "anywhere.db";
+  ASSERT_EQ(Ccbeta("backup anywhere.db").exit, 0);
+  r = Ccbeta("inspect tables -o csv --db " + (*dir_ / "backups" / "anywhere.db").string());
+  EXPECT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.out.find("\nanywhere,2,"), std::string::npos) << r.out;
+}
+
+TEST_F(CliTest, VersionHelpAndSuggestions) {
+  Outcome r = Ccbeta("--version");
+  EXPECT_EQ(r.exit, 0);
+  EXPECT_TRUE(std::regex_search(r.out, std::regex("^ccbeta [0-9]+\\.[0-9]+\\.[0-9]+ \\(git "
+                                                   "[0-9a-f]{12}(-dirty)?|unknown\\)\n$")))
+      << r.out;
+  r = Ccbeta("version");
+  EXPECT_EQ(r.exit, 0) << r.err;
+  EXPECT_TRUE(std::regex_search(r.out, std::regex("\nccbetad [0-9.]+ \\(git [0-9a-f]{12}.*\\) "
+                                                   "at unix:.*, up [0-9]+")))
+      << r.out;
+  r = Ccbeta("version", "unix:" + (*dir_ / "nobody").string());
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_EQ(r.out.find("ccbeta "), 0u) << r.out;  // its own version still said
+  EXPECT_NE(r.err.find("UNAVAILABLE"), std::string::npos) << r.err;
+  // help, help COMMAND, help COMMAND COMMAND: without a server.
+  const std::string nobody = "unix:" + (*dir_ / "nobody").string();
+  r = Ccbeta("help", nobody);
+  EXPECT_EQ(r.exit, 0);
+  EXPECT_NE(r.out.find("Subcommands:"), std::string::npos) << r.out;
+  r = Ccbeta("help top", nobody);
+  EXPECT_EQ(r.exit, 0);
+  EXPECT_NE(r.out.find("--asc"), std::string::npos) << r.out;
+  r = Ccbeta("help inspect dump", nobody);
+  EXPECT_EQ(r.exit, 0);
+  EXPECT_NE(r.out.find("--out"), std::string::npos) << r.out;
+  r = Ccbeta("help frobnicate", nobody);
+  EXPECT_EQ(r.exit, 2);
+  // A typo gets the command it was meant to be; nonsense gets none.
+  r = Ccbeta("tabels");
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("unknown command \"tabels\"; did you mean \"tables\"?"),
+            std::string::npos)
+      << r.err;
+  r = Ccbeta("dscribe x");
+  EXPECT_NE(r.err.find("did you mean \"describe\"?"), std::string::npos) << r.err;
+  r = Ccbeta("xyzzy");
+  EXPECT_NE(r.err.find("unknown command \"xyzzy\"\n"), std::string::npos) << r.err;
+}
+
+TEST_F(CliTest, BashCompletesCommandsFlagsAndTableNames) {
+  ASSERT_EQ(Ccbeta("create completed.q --shape 2").exit, 0);
+  const Outcome script = Ccbeta("completion bash", "unix:" + (*dir_ / "nobody").string());
+  ASSERT_EQ(script.exit, 0) << script.err;
+  std::ofstream(*dir_ / "completion.sh") << script.out;
+  // Each line typed so far, and what TAB offers.
+  auto complete = [&](const std::string& typed) {
+    std::ofstream(*dir_ / "typed.txt") << typed;
+    const std::string command = absl::StrCat(
+        "bash -c 'source ", (*dir_ / "completion.sh").string(),
+        "; ccbeta() { ", CCBETA_CLI_PATH, " --server=", *target_, " \"$@\"; }",
+        "; line=$(cat ", (*dir_ / "typed.txt").string(), ")",
+        "; read -ra COMP_WORDS <<< \"$line\"; [[ $line == *\" \" ]] && COMP_WORDS+=(\"\")",
+        "; COMP_CWORD=$((${#COMP_WORDS[@]} - 1)); _ccbeta; echo \"${COMPREPLY[*]}\"' > ",
+        (*dir_ / "offered.txt").string());
+    EXPECT_EQ(std::system(command.c_str()), 0);
+    std::string offered = Slurp(*dir_ / "offered.txt");
+    if (!offered.empty() && offered.back() == '\n') offered.pop_back();
+    return offered;
+  };
+  EXPECT_EQ(complete("ccbeta ta"), "tables");
+  EXPECT_EQ(complete("ccbeta --timeout 5s des"), "describe");  // a flag's value is skipped
+  EXPECT_EQ(complete("ccbeta top x --b"), "--by");
+  EXPECT_EQ(complete("ccbeta inspect du"), "dump");
+  EXPECT_EQ(complete("ccbeta describe compl"), "completed.q");  // asked of the server
+  const std::string flags = complete("ccbeta dump completed.q -");
+  EXPECT_NE(flags.find("--out"), std::string::npos) << flags;
+  EXPECT_NE(flags.find("--server"), std::string::npos) << flags;
+  EXPECT_EQ(flags.find("--asc"), std::string::npos) << flags;  // top's, not dump's
+}
+
+TEST_F(CliTest, FlagsOfAnotherRuleAreRefusedAndAClashNamesTheField) {
+  for (const char* wrong : {"--rule idbd --k 0.5", "--rule fixed --min-beta 0.1",
+                            "--rule ccbeta --beta 0.5", "--rule osa --normalise raw"}) {
+    const Outcome r = Ccbeta(absl::StrCat("create wrong --shape 4 ", wrong));
+    EXPECT_EQ(r.exit, 2) << wrong;
+    EXPECT_NE(r.err.find("is a parameter of --rule"), std::string::npos) << wrong << ": " << r.err;
+  }
+  EXPECT_EQ(Ccbeta("describe wrong").exit, 1);  // nothing was created
+  ASSERT_EQ(Ccbeta("create clash --shape 16x4").exit, 0);
+  Outcome r = Ccbeta("create clash --shape 16x5");
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("its shape is 16x4, not 16x5"), std::string::npos) << r.err;
+  r = Ccbeta("create clash --shape 16x4 --rule fixed");
+  EXPECT_NE(r.err.find("its rule is ccbeta("), std::string::npos) << r.err;
+}
+
+TEST_F(CliTest, LoadReadsStandardInputAndTablesFitLongNames) {
+  ASSERT_EQ(Ccbeta("create piped.from.a.rather.long.name --shape 3").exit, 0);
+  ASSERT_EQ(Ccbeta("observe piped.from.a.rather.long.name 1 0.25").exit, 0);
+  const Outcome dumped = Ccbeta("dump piped.from.a.rather.long.name -o csv");
+  ASSERT_EQ(dumped.exit, 0);
+  std::ofstream(*dir_ / "piped.csv") << dumped.out;
+  ASSERT_EQ(Ccbeta("create piped.copy --shape 3").exit, 0);
+  Outcome r = Ccbeta("load piped.copy - < " + (*dir_ / "piped.csv").string());
+  // Ccbeta() gives the program /dev/null for input after ours: run it so.
+  r = Outcome();
+  const std::string command = absl::StrCat("cat ", (*dir_ / "piped.csv").string(), " | ",
+                                           CCBETA_CLI_PATH, " --server=", *target_,
+                                           " load piped.copy -");
+  EXPECT_EQ(std::system(command.c_str()), 0);
+  const std::string copied = Ccbeta("dump piped.copy -o csv").out;
+  EXPECT_EQ(copied, dumped.out);
+  // The listing's columns are as wide as the longest name: the next column
+  // starts at the same place on every line.
+  r = Ccbeta("tables");
+  std::vector<std::string> lines = absl::StrSplit(r.out, '\n', absl::SkipEmpty());
+  ASSERT_GE(lines.size(), 3u);
+  const size_t shape_at = lines[0].find("SHAPE");
+  for (const std::string& line : lines) {
+    if (line.rfind("piped.", 0) != 0) continue;
+    EXPECT_EQ(line.find_first_not_of(' ', line.find(' ')), shape_at) << r.out;
+  }
 }
 
 TEST_F(CliTest, InspectReadsADatabaseFileTheDaemonWroteWithoutTouchingIt) {

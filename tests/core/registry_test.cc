@@ -35,14 +35,29 @@ TEST(RegistryTest, CreateIsIdempotentForIdenticalConfig) {
   EXPECT_FALSE(again->created);
   EXPECT_EQ(again->info.id, first->info.id);
 
+  // Each refusal names what differs (issue 19: it named only the rule).
+  auto refusal = [&r](const TableConfig& c) {
+    absl::StatusOr<EstimatorRegistry::Created> c2 = r.CreateTable(c);
+    EXPECT_EQ(c2.status().code(), absl::StatusCode::kAlreadyExists);
+    return std::string(c2.status().message());
+  };
   TableConfig different = Config("q");
   different.rule = *FixedRule::Create(0.1);
-  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  std::string why = refusal(different);
+  EXPECT_NE(why.find("its rule is ccbeta("), std::string::npos) << why;
+  EXPECT_NE(why.find(", not fixed("), std::string::npos) << why;
+  EXPECT_EQ(why.find("shape"), std::string::npos) << why;
   different = Config("q", {16, 5});
-  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  why = refusal(different);
+  EXPECT_NE(why.find("its shape is 16x4, not 16x5"), std::string::npos) << why;
+  EXPECT_EQ(why.find("rule"), std::string::npos) << why;
   different = Config("q");
   different.description = "other";
-  EXPECT_EQ(r.CreateTable(different).status().code(), absl::StatusCode::kAlreadyExists);
+  different.initial_estimate = 0.5;
+  why = refusal(different);
+  EXPECT_NE(why.find("its initial_estimate is 0, not 0.5; its description differs"),
+            std::string::npos)
+      << why;
 }
 
 TEST(RegistryTest, CreateRejectsBadConfigs) {

@@ -25,6 +25,7 @@
 
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
+#include "base/version.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/store/sqlite.h"
@@ -100,6 +101,19 @@ class HostileInputTest : public ::testing::Test {
 
 // Finding 3: a second ccbetad on a database another one serves started
 // without a word, both acknowledged updates, and one's were lost.
+// Issue 19: --version printed "ccbetad" and "Debug build (NDEBUG not
+// #defined)". Now the project's version and the git revision it was built
+// from, as this test's own build stamped them.
+TEST_F(HostileInputTest, VersionIsTheProjectsAndTheGitRevision) {
+  DaemonProcess& d = Run("version", {"--version"});
+  EXPECT_EQ(d.Wait(), 0);
+  EXPECT_EQ(Log("version"), VersionLine("ccbetad") + "\n");
+  EXPECT_TRUE(std::regex_match(Log("version"),
+                               std::regex("ccbetad [0-9]+\\.[0-9]+\\.[0-9]+ \\(git "
+                                          "([0-9a-f]{12}(-dirty)?|unknown)\\)\n")))
+      << Log("version");
+}
+
 TEST_F(HostileInputTest, ASecondServerOnOneDatabaseIsRefusedNamingTheHolder) {
   DaemonProcess& first = Serve("first", Unix("a"), {"--listen=" + Unix("a"), Db("db")});
   EXPECT_EQ(Refused("second", {"--listen=" + Unix("b"), Db("db")}), 2);

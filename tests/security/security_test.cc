@@ -284,6 +284,7 @@ class RoleMatrixTest : public SecurityTest {
       return client->Restore(table, *entries).status().code();
     }
     if (rpc == "Update") return UpdateOnce(client, table, absl::StrCat("p", calls));
+    if (rpc == "GetServerInfo") return client->GetServerInfo().status().code();
     ADD_FAILURE() << "no call for " << rpc;
     return absl::StatusCode::kUnknown;
   }
@@ -326,7 +327,13 @@ TEST_F(RoleMatrixTest, EveryRpcForEveryKindOfToken) {
       {"Lookup", Needs::kRead, true, false},       {"Scan", Needs::kRead, true, false},
       {"Watch", Needs::kRead, true, false},        {"Sync", Needs::kWrite, false, false},
       {"Backup", Needs::kAdmin, false, true},      {"Restore", Needs::kAdmin, true, false},
+      {"GetServerInfo", Needs::kRead, false, false},
   };
+  // Every rpc of the service, so that a new one cannot go unchecked.
+  const google::protobuf::ServiceDescriptor* service =
+      v1::Table::descriptor()->file()->FindServiceByName("Estimators");
+  ASSERT_NE(service, nullptr);
+  ASSERT_EQ(rpcs.size(), static_cast<size_t>(service->method_count()));
   const std::vector<TokenCase> tokens = {
       {"no token", "", -1, ""},
       {"unknown token", "unknown-token-0123456789", -1, ""},
@@ -357,7 +364,7 @@ TEST_F(RoleMatrixTest, EveryRpcForEveryKindOfToken) {
       }
     }
   }
-  EXPECT_EQ(checked, 12 * 7 * 2);
+  EXPECT_EQ(checked, static_cast<int>(rpcs.size() * tokens.size() * 2));
 }
 
 TEST_F(RoleMatrixTest, APrefixedTokenListsOnlyItsTables) {

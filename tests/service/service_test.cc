@@ -17,6 +17,7 @@
 #include <thread>
 
 #include "absl/synchronization/notification.h"
+#include "base/version.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
 #include "server/ccbeta_server.h"
@@ -90,6 +91,17 @@ class RawStream {
   grpc::ClientContext context_;
   std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>> stream_;
 };
+
+TEST_F(ServiceTest, GetServerInfoGivesTheVersionRevisionAndUptime) {
+  absl::StatusOr<v1::ServerInfo> info = client_->GetServerInfo();
+  ASSERT_TRUE(info.ok()) << info.status();
+  EXPECT_EQ(info->version(), Version());
+  EXPECT_EQ(info->revision(), Revision());
+  EXPECT_GE(info->uptime_seconds(), 0.0);
+  EXPECT_LT(info->uptime_seconds(), 3600.0);
+  absl::SleepFor(absl::Milliseconds(20));
+  EXPECT_GT(client_->GetServerInfo()->uptime_seconds(), info->uptime_seconds());
+}
 
 TEST_F(ServiceTest, CreateTableSucceedsAndIsIdempotent) {
   absl::StatusOr<v1::Table> t = client_->CreateTable(Spec("q"));
