@@ -3,7 +3,8 @@
 #
 # Header-only: status macros, backoff.
 add_library(ccbeta_base INTERFACE)
-target_include_directories(ccbeta_base INTERFACE ${PROJECT_SOURCE_DIR})
+target_include_directories(ccbeta_base INTERFACE $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
+                                               $<INSTALL_INTERFACE:include/ccbeta>)
 target_link_libraries(ccbeta_base INTERFACE absl::status absl::statusor absl::time)
 
 # What a program that runs as a system service needs: flag parsing that
@@ -25,5 +26,7 @@ add_custom_target(ccbeta_version_stamp
   VERBATIM)
 add_library(ccbeta_version STATIC ${CCBETA_VERSION_CC})
 add_dependencies(ccbeta_version ccbeta_version_stamp)
-target_include_directories(ccbeta_version PUBLIC ${PROJECT_SOURCE_DIR})
+target_include_directories(ccbeta_version PUBLIC $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
+                                                 $<INSTALL_INTERFACE:include/ccbeta>)
+set_target_properties(ccbeta_version PROPERTIES POSITION_INDEPENDENT_CODE ON)
 ccbeta_warnings(ccbeta_version)

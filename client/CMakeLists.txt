@@ -1,9 +1,42 @@
 # The C++ client library: depends on the API only.
 add_library(ccbeta_client client.cc rules.cc)
-target_include_directories(ccbeta_client PUBLIC ${PROJECT_SOURCE_DIR})
+target_include_directories(ccbeta_client PUBLIC $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
+                                                $<INSTALL_INTERFACE:include/ccbeta>)
 target_link_libraries(ccbeta_client PUBLIC ccbeta_proto ccbeta_base ccbeta_version absl::status absl::statusor
                       absl::synchronization absl::time absl::span absl::strings)
 ccbeta_warnings(ccbeta_client)
+
+# The C++ SDK: `cmake --install` (and the .deb) put the client library, the
+# generated API, their headers under include/ccbeta, a CMake package
+# (find_package(ccbeta CONFIG): ccbeta::client) and a pkg-config file
+# (ccbeta.pc). Static archives: the client's interface is C++ (Abseil and
+# protobuf types), which has no stable ABI to version a shared library by.
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+set_target_properties(ccbeta_client PROPERTIES EXPORT_NAME client)
+set_target_properties(ccbeta_proto PROPERTIES EXPORT_NAME proto)
+set_target_properties(ccbeta_base PROPERTIES EXPORT_NAME base)
+set_target_properties(ccbeta_version PROPERTIES EXPORT_NAME version)
+install(TARGETS ccbeta_client ccbeta_proto ccbeta_base ccbeta_version EXPORT ccbetaTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(FILES client.h rules.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta/client)
+install(FILES ${PROJECT_SOURCE_DIR}/base/backoff.h ${PROJECT_SOURCE_DIR}/base/version.h
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta/base)
+install(DIRECTORY ${PROJECT_BINARY_DIR}/proto/gen/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta
+        FILES_MATCHING PATTERN "*.pb.h")
+install(EXPORT ccbetaTargets NAMESPACE ccbeta::
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/ccbeta)
+configure_package_config_file(sdk/ccbetaConfig.cmake.in
+                              ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfig.cmake
+                              INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/ccbeta)
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfigVersion.cmake
+                                 COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfig.cmake
+              ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfigVersion.cmake
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/ccbeta)
+configure_file(sdk/ccbeta.pc.in ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbeta.pc @ONLY)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbeta.pc
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 
 # The `ccbeta` command line.
 add_library(ccbeta_cli cli/cli.cc cli/table_source.cc)

@@ -35,5 +35,6 @@ add_custom_command(
   VERBATIM
 )
 add_library(ccbeta_proto ${gen_files})
-target_include_directories(ccbeta_proto SYSTEM PUBLIC ${gen_dir})
+target_include_directories(ccbeta_proto SYSTEM PUBLIC $<BUILD_INTERFACE:${gen_dir}>
+                                                      $<INSTALL_INTERFACE:include/ccbeta>)
 target_link_libraries(ccbeta_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)

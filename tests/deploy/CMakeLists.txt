@@ -15,6 +15,17 @@ gtest_discover_tests(systemd_test DISCOVERY_TIMEOUT 60)
 add_test(NAME deploy.install COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/install_test.sh ${PROJECT_BINARY_DIR})
 set_tests_properties(deploy.install PROPERTIES PASS_REGULAR_EXPRESSION "installed and reinstalled correctly")
 
+# The C++ SDK, installed and used from outside. The sanitizer build's
+# archives need its runtime in the user's link too: that build does not
+# install them for users, and runs this test only in the normal build.
+if(NOT CCBETA_SANITIZE)
+  add_test(NAME deploy.cpp_sdk
+           COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/sdk_test.sh ${PROJECT_SOURCE_DIR} ${PROJECT_BINARY_DIR})
+  set_tests_properties(deploy.cpp_sdk PROPERTIES
+    PASS_REGULAR_EXPRESSION "built against the installed package \\(CMake and pkg-config\\) and ran"
+    TIMEOUT 600)
+endif()
+
 add_test(NAME deploy.debian_package
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/package_test.sh ${PROJECT_BINARY_DIR})
 set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "is complete"

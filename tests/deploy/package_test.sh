@@ -12,7 +12,10 @@ deb=$(ls "$work"/ccbeta_*.deb)
 dpkg-deb -x "$deb" "$work/root"
 dpkg-deb -e "$deb" "$work/control"
 for f in usr/bin/ccbetad usr/bin/ccbeta usr/bin/ccbeta-bridge usr/lib/sysusers.d/ccbeta.conf \
-         etc/ccbeta/ccbetad.flags etc/ccbeta/bridge.flags usr/share/doc/ccbeta/DEPLOY.md; do
+         etc/ccbeta/ccbetad.flags etc/ccbeta/bridge.flags usr/share/doc/ccbeta/DEPLOY.md \
+         usr/include/ccbeta/client/client.h usr/include/ccbeta/ccbeta/v1/ccbeta.pb.h \
+         usr/lib/libccbeta_client.a usr/lib/cmake/ccbeta/ccbetaConfig.cmake \
+         usr/lib/pkgconfig/ccbeta.pc; do
   [ -e "$work/root/$f" ] || fail "missing /$f"
 done
 grep -qx "ExecStart=/usr/bin/ccbetad --flagfile=/etc/ccbeta/ccbetad.flags" \
