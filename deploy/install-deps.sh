@@ -29,8 +29,10 @@ packages=(
   # ccbeta-bench's Redis baseline (redis-server is started by the bench
   # script on loopback, never as a service)
   redis-server libhiredis-dev
-  # the Python client
-  python3 python3-grpcio python3-protobuf
+  # the Python client, and installing it with pip (offline, in a virtualenv
+  # that sees Debian's packages)
+  python3 python3-grpcio python3-protobuf python3-pip python3-venv python3-setuptools
+  python3-wheel
   # the HTTP/2 flood tests (tests/faults/h2_flood.py: hpack)
   python3-h2
   # figures

@@ -6,3 +6,11 @@ set_tests_properties(python_client_test PROPERTIES
   TIMEOUT 300
   ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/client/python;CCBETAD=$<TARGET_FILE:ccbetad>;CCBETA_PY_EXAMPLE=${PROJECT_SOURCE_DIR}/client/python/examples/noisy_step.py;MAKE_CERTS=${PROJECT_SOURCE_DIR}/deploy/make-certs.sh"
   DEPENDS ccbeta_python)
+
+# pip install client/python: offline, Debian's Python, used from outside.
+add_test(NAME python_pip_install
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/pip_install_test.sh ${PROJECT_SOURCE_DIR}
+                 $<TARGET_FILE:ccbetad>)
+set_tests_properties(python_pip_install PROPERTIES
+  PASS_REGULAR_EXPRESSION "installed offline with Debian's Python, imported and used"
+  TIMEOUT 300)

@@ -185,17 +185,98 @@ class ClientTest(unittest.TestCase):
         # the batches after it still applied, once each.
         results = []
         with self.client.update_stream("py/f", on_result=results.append) as stream:
-            stream.add_batch("f", [1], [1.0])
-            stream.add_batch("f", [2], [float("nan")])
-            stream.add_batch("f", [3], [1.0])
-            stream.add_batch("f", [9], [1.0])
-            stream.add_batch("f", [3], [1.0])
+            futures = [stream.add_batch("f", [1], [1.0]),
+                       stream.add_batch("f", [2], [float("nan")]),
+                       stream.add_batch("f", [3], [1.0]),
+                       stream.add_batch("f", [9], [1.0]),
+                       stream.add_batch("f", [3], [1.0])]
+            # drain raises the first refusal (it returned normally before),
+            # once: the next drain has nothing more to say.
+            with self.assertRaises(CcbetaError) as e:
+                stream.drain(durable=True)
+            self.assertEqual(e.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+            self.assertIn("and 1 more batches refused", e.exception.details)
             stream.drain(durable=True)
+        self.assertEqual(futures[0].result().counts, [1])
+        self.assertEqual(futures[1].exception().code, grpc.StatusCode.INVALID_ARGUMENT)
+        self.assertEqual(futures[3].exception().code, grpc.StatusCode.OUT_OF_RANGE)
+        self.assertEqual(futures[4].result().counts, [2])
         self.assertEqual(len(results), 5)
         errors = [r.error.code for r in results if r.error]
         self.assertEqual(errors, [grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.OUT_OF_RANGE])
         counts = [e.count for e in self.client.lookup("f", [0, 1, 2, 3])]
         self.assertEqual(counts, [0, 1, 0, 2])
+
+    def test_stream_errors_raise_without_on_result(self):
+        # Issue 19: a missing table and an infinite value went unnoticed:
+        # drain(durable=True) returned normally.
+        self.client.create_table("errs", shape=[4])
+        with self.client.update_stream("py/errs") as stream:
+            missing = stream.add("nope", 1, 1.0)
+            with self.assertRaises(CcbetaError) as e:
+                stream.drain(durable=True)
+            self.assertEqual(e.exception.code, grpc.StatusCode.NOT_FOUND)
+            self.assertEqual(missing.exception().code, grpc.StatusCode.NOT_FOUND)
+            stream.add_batch("errs", [1], [float("inf")])
+            with self.assertRaises(CcbetaError) as e:
+                stream.drain(durable=True)
+            self.assertEqual(e.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+            self.assertEqual(stream.add("errs", 2, 0.5).result(timeout=30).counts, [1])
+        # And at close, when drain never ran.
+        stream = self.client.update_stream("py/errs2")
+        stream.add("nope", 1, 1.0).exception(timeout=30)
+        with self.assertRaises(CcbetaError) as e:
+            stream.close()
+        self.assertEqual(e.exception.code, grpc.StatusCode.NOT_FOUND)
+
+    def test_bad_arguments_raise_at_the_call(self):
+        # A float key killed the writer thread, and drain then said
+        # DEADLINE_EXCEEDED; now the call says why, and the stream goes on.
+        self.client.create_table("args", shape=[4])
+        with self.client.update_stream("py/args") as stream:
+            for key, kind in ((1.5, TypeError), (True, TypeError), ("1", TypeError),
+                              (-1, ValueError), (2**64, ValueError)):
+                with self.assertRaises(kind, msg=repr(key)):
+                    stream.add("args", key, 1.0)
+            with self.assertRaises(TypeError):
+                stream.add_batch("args", [1], ["x"])
+            with self.assertRaises(ValueError):
+                stream.add_batch("args", [1, 2], [1.0])
+            stream.add("args", 3, 1.0)
+            stream.drain(durable=True)
+        self.assertEqual(self.client.lookup("args", [3])[0].count, 1)
+        with self.assertRaises(TypeError):
+            self.client.lookup("args", [0.5])
+        with self.assertRaises(ValueError) as e:
+            rule("fixed")  # reached the server and failed there
+        self.assertIn("fixed needs beta", str(e.exception))
+
+    def test_a_dead_server_raises_instead_of_blocking_for_ever(self):
+        # add_batch took 256 batches and then blocked for ever.
+        with tempfile.TemporaryDirectory() as folder:
+            with Client("unix:" + os.path.join(folder, "nobody")) as client:
+                stream = client.update_stream("py/dead", max_retained=2, timeout=0.5)
+                stream.add_batch("q", [1], [1.0])
+                stream.add_batch("q", [2], [1.0])
+                with self.assertRaises(CcbetaError) as e:
+                    stream.add_batch("q", [3], [1.0])
+                self.assertEqual(e.exception.code, grpc.StatusCode.DEADLINE_EXCEEDED)
+                self.assertIn("is it up?", e.exception.details)
+                stream.close()
+
+    def test_the_client_is_a_context_manager_and_documented(self):
+        import ccbeta
+        with Client(self.daemon.target) as client:
+            info = client.server_info()
+            self.assertRegex(info.version, r"^[0-9]+\.[0-9]+\.[0-9]+$")
+        with self.assertRaises(ValueError):  # closed
+            client.list_tables()
+        undocumented = [name for name in ccbeta.__all__ if not getattr(ccbeta, name).__doc__]
+        for cls in (ccbeta.Client, ccbeta.UpdateStream):
+            undocumented += [f"{cls.__name__}.{n}" for n in dir(cls)
+                             if not n.startswith("_") and callable(getattr(cls, n)) and
+                             not getattr(cls, n).__doc__]
+        self.assertEqual(undocumented, [])
 
     def test_reconnect_and_resume_exactly_once(self):
         self.client.create_table("r", shape=[100])

@@ -5,7 +5,9 @@ protoc and grpc_python_plugin into ccbeta/v1/ beside this file.
 """
 
 import collections
+import concurrent.futures
 import dataclasses
+import numbers
 import queue
 import threading
 import time
@@ -33,6 +35,35 @@ _FINAL_OPEN_ERRORS = frozenset({grpc.StatusCode.PERMISSION_DENIED,
                                 grpc.StatusCode.UNIMPLEMENTED})
 
 
+_MAX_KEY = 2**64 - 1
+
+
+def _check_keys(keys) -> List[int]:
+    """The keys as a list of ints, or TypeError/ValueError naming the bad one.
+
+    Checked here, at the call: a float key once reached the stream's writer
+    thread and killed it, and drain then said DEADLINE_EXCEEDED."""
+    out = []
+    for i, k in enumerate(keys):
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral):
+            raise TypeError(f"key at index {i} is {k!r} ({type(k).__name__}): keys are "
+                            "ints (a flat index: state * actions + action)")
+        if not 0 <= k <= _MAX_KEY:
+            raise ValueError(f"key at index {i} is {k}: keys are from 0 to 2**64 - 1")
+        out.append(int(k))
+    return out
+
+
+def _check_values(values) -> List[float]:
+    out = []
+    for i, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, numbers.Real):
+            raise TypeError(f"value at index {i} is {v!r} ({type(v).__name__}): values are "
+                            "real numbers")
+        out.append(float(v))
+    return out
+
+
 def _call(method, request, timeout):
     try:
         return method(request, timeout=timeout)
@@ -54,12 +85,18 @@ def ccbeta_rule(k=None, min_beta=None, max_beta=None, normalisation="sign", weig
     return pb.Rule(ccbeta=r)
 
 
-def fixed_rule(beta):
+def fixed_rule(beta: float):
+    """A fixed step size, beta in (0, 1]."""
     return pb.Rule(fixed=pb.FixedRule(beta=beta))
 
 
 def reducing_rule():
+    """beta = 1/i for the i-th update: the running mean of an entry's returns."""
     return pb.Rule(reducing=pb.ReducingRule())
+
+
+# Parameters a rule cannot do without (every other one has a default).
+_REQUIRED_PARAMS = {"fixed": ("beta",)}
 
 
 def rule(kind, **params):
@@ -71,6 +108,10 @@ def rule(kind, **params):
         raise ValueError("unknown rule %r; the rules are %s" % (
             kind, ", ".join(f.name for f in pb.Rule.DESCRIPTOR.oneofs[0].fields)))
     message = getattr(pb, field.message_type.name)()
+    missing = [n for n in _REQUIRED_PARAMS.get(kind, ()) if n not in params]
+    if missing:
+        raise ValueError("%s needs %s (e.g. rule(%r, %s=0.1))" % (
+            kind, ", ".join(missing), kind, missing[0]))
     for name, value in params.items():
         if name not in field.message_type.fields_by_name:
             raise ValueError("%s has no parameter %r; it has %s" % (
@@ -148,11 +189,26 @@ class Client:
         self.stub = pb_grpc.EstimatorsStub(self.channel)
         self.timeout = timeout
 
-    def close(self):
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Closes the channel; streams opened from this client stop working."""
         self._raw_channel.close()
+
+    def server_info(self):
+        """The server's version, git revision and uptime (a ServerInfo)."""
+        return _call(self.stub.GetServerInfo, pb.GetServerInfoRequest(), self.timeout)
 
     def create_table(self, name: str, shape: Sequence[int], rule=None,
                      initial_estimate: float = 0.0, description: str = ""):
+        """Creates table `name` of `shape` ([1024, 4]: 1024 states, 4 actions)
+        with `rule` (ccbeta_rule(), rule("osa"), ...; None: ccBeta with the
+        paper's settings). Returns the Table. Creating it again with the same
+        configuration returns it; with another, ALREADY_EXISTS names what differs."""
         table = pb.Table(name=name, shape=list(shape), initial_estimate=initial_estimate,
                          description=description)
         if rule is not None:
@@ -160,19 +216,24 @@ class Client:
         return _call(self.stub.CreateTable, pb.CreateTableRequest(table=table), self.timeout)
 
     def get_table(self, name: str):
+        """The table's configuration and counters (a Table)."""
         return _call(self.stub.GetTable, pb.GetTableRequest(name=name), self.timeout)
 
     def list_tables(self):
+        """Every table (those a prefixed token covers)."""
         return list(_call(self.stub.ListTables, pb.ListTablesRequest(), self.timeout).tables)
 
-    def delete_table(self, name: str):
+    def delete_table(self, name: str) -> None:
+        """Deletes the table and every entry of it."""
         _call(self.stub.DeleteTable, pb.DeleteTableRequest(name=name), self.timeout)
 
     def reset_table(self, name: str):
+        """Puts every entry back to its initial state; returns the Table."""
         return _call(self.stub.ResetTable, pb.ResetTableRequest(name=name), self.timeout)
 
     def lookup(self, table: str, keys: Sequence[int]):
-        return list(_call(self.stub.Lookup, pb.LookupRequest(table=table, keys=list(keys)),
+        """The entries of `keys` (flat indices), in order: estimate, beta, count..."""
+        return list(_call(self.stub.Lookup, pb.LookupRequest(table=table, keys=_check_keys(keys)),
                           self.timeout).entries)
 
     def scan(self, table: str, start_key: int = 0, limit: int = 0):
@@ -185,13 +246,18 @@ class Client:
             raise CcbetaError(e.code(), e.details()) from None
 
     def sync(self, producer_id: str = "") -> int:
+        """Waits until everything received is durable; `producer_id`'s durable seq."""
         return _call(self.stub.Sync, pb.SyncRequest(producer_id=producer_id),
                      self.timeout).durable_seq
 
     def backup(self, path: str) -> int:
+        """An online, consistent copy in the server's --backup_dir; its size in bytes."""
         return _call(self.stub.Backup, pb.BackupRequest(path=path), self.timeout).bytes
 
     def update_stream(self, producer_id: str, on_result=None, **options) -> "UpdateStream":
+        """An exactly-once stream of updates under `producer_id` (keep it
+        stable across restarts: it is how the server knows what it applied).
+        Options: see UpdateStream."""
         return UpdateStream(self.stub, producer_id, on_result, **options)
 
 
@@ -216,6 +282,8 @@ class _Frame:
     table: str
     keys: List[int]
     values: List[float]
+    future: concurrent.futures.Future = dataclasses.field(
+        default_factory=concurrent.futures.Future)
     seq: int = 0
     delivered: bool = False
     awaiting: bool = False
@@ -229,15 +297,22 @@ class UpdateStream:
     broken connection reopens the session, reads the server's last applied
     seq and resends what is above it: each batch is applied exactly once. A
     rejected batch (the server does not consume its seq) is reported, and the
-    batches sent after it are renumbered and sent again. `add` blocks while
-    `max_retained` batches await durability.
+    batches sent after it are renumbered and sent again.
+
+    `add` and `add_batch` return the batch's Future: its BatchResult, or the
+    CcbetaError the server refused it with. Errors also raise at `drain` and
+    at `close` (whether or not `on_result` is given, which sees every
+    result), so none goes unnoticed. Bounded in memory and time: `add`
+    waits while `max_retained` batches await durability, at most `timeout`
+    seconds (a server that is gone: DEADLINE_EXCEEDED), never for ever.
     """
 
     def __init__(self, stub, producer_id: str,
                  on_result: Optional[Callable[[BatchResult], None]] = None,
                  ack_when_durable: bool = False, max_batch: int = 4096,
                  max_delay: float = 0.002, max_retained: int = 256,
-                 initial_backoff: float = 0.02, max_backoff: float = 2.0):
+                 initial_backoff: float = 0.02, max_backoff: float = 2.0,
+                 timeout: float = 30.0):
         if not producer_id:
             raise ValueError("an UpdateStream needs a producer_id")
         self._stub = stub
@@ -248,6 +323,8 @@ class UpdateStream:
         self._max_delay = max_delay
         self._max_retained = max_retained
         self._backoff = (initial_backoff, max_backoff)
+        self._timeout = timeout
+        self._errors: List[CcbetaError] = []  # batches refused, not yet raised
         self._cv = threading.Condition()
         self._open = {}  # table -> (_Frame, opened at)
         self._unsent = collections.deque()
@@ -269,14 +346,19 @@ class UpdateStream:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, exc, tb):
+        # An exception on its way out is not hidden by a batch's error.
+        self.close(raise_errors=exc_type is None)
 
     def _retained(self):
         return len(self._unsent) + sum(1 for f in self._sent if not f.abandoned)
 
     def _wait_room(self):
-        self._cv.wait_for(lambda: self._closed or self._retained() < self._max_retained)
+        if not self._cv.wait_for(lambda: self._closed or self._retained() < self._max_retained,
+                                 self._timeout):
+            raise CcbetaError(grpc.StatusCode.DEADLINE_EXCEEDED,
+                              f"{self._retained()} batches have waited {self._timeout} s for the "
+                              "server to make them durable (max_retained): is it up?")
         self._raise_if_closed()
 
     def _raise_if_closed(self):
@@ -290,7 +372,10 @@ class UpdateStream:
         self._unsent.append(frame)
         self._cv.notify_all()
 
-    def add(self, table: str, key: int, value: float):
+    def add(self, table: str, key: int, value: float) -> concurrent.futures.Future:
+        """Queues one (key, return) pair; pairs for one table within
+        `max_delay` go in one batch. Returns that batch's Future."""
+        (key,), (value,) = _check_keys([key]), _check_values([value])
         with self._cv:
             self._wait_room()
             if table not in self._open:
@@ -301,25 +386,35 @@ class UpdateStream:
             frame.values.append(value)
             if len(frame.keys) >= self._max_batch:
                 self._close_batch(table)
+            return frame.future
 
-    def add_batch(self, table: str, keys: Sequence[int], values: Sequence[float]):
+    def add_batch(self, table: str, keys: Sequence[int],
+                  values: Sequence[float]) -> concurrent.futures.Future:
+        """Queues one batch, applied in order; returns its Future."""
+        keys, values = _check_keys(keys), _check_values(values)
         if len(keys) != len(values):
-            raise ValueError("keys and values differ in length")
+            raise ValueError(f"{len(keys)} keys and {len(values)} values: one value per key")
         with self._cv:
             self._wait_room()
             if table in self._open:
                 self._close_batch(table)
-            self._unsent.append(_Frame(self._next_id, table, list(keys), list(values)))
+            frame = _Frame(self._next_id, table, keys, values)
+            self._unsent.append(frame)
             self._next_id += 1
             self._cv.notify_all()
+            return frame.future
 
-    def flush(self):
+    def flush(self) -> None:
+        """Sends the pairs `add` has gathered without waiting for `max_delay`."""
         with self._cv:
             for table in list(self._open):
                 self._close_batch(table)
 
-    def drain(self, timeout: float = 30.0, durable: bool = False):
-        """Waits until every batch has its result (and, with durable, is durable)."""
+    def drain(self, timeout: float = 30.0, durable: bool = False) -> None:
+        """Waits until every batch has its result (and, with durable, is
+        durable). Raises the first batch error since the last drain (a
+        missing table, a value that is not finite), the stream's final
+        refusal, or DEADLINE_EXCEEDED after `timeout` seconds."""
         self.flush()
         with self._cv:
             def drained():
@@ -334,14 +429,34 @@ class UpdateStream:
                                   f"({self._retained()} batches outstanding)")
             if self._failure is not None:
                 raise self._failure
+            self._raise_errors()
 
-    def close(self):
+    def _raise_errors(self):
+        if self._errors:
+            first, n = self._errors[0], len(self._errors)
+            self._errors.clear()
+            if n == 1:
+                raise first
+            raise CcbetaError(first.code, f"{first.details} (and {n - 1} more batches refused)")
+
+    def close(self, raise_errors: bool = True) -> None:
+        """Stops the stream (what is not yet sent is dropped: drain first).
+        Batches still without a result get CANCELLED at their futures; a batch
+        error not yet raised by drain raises here."""
         with self._cv:
             self._closed = True
             if self._call is not None:
                 self._call.cancel()
             self._cv.notify_all()
         self._thread.join()
+        with self._cv:
+            frames = list(self._sent) + list(self._unsent) + [f for f, _ in self._open.values()]
+            for f in frames:
+                if not f.future.done():
+                    f.future.set_exception(self._failure or CcbetaError(
+                        grpc.StatusCode.CANCELLED, "the stream closed before the batch's result"))
+            if raise_errors:
+                self._raise_errors()
 
     @property
     def durable_seq(self) -> int:
@@ -404,8 +519,8 @@ class UpdateStream:
                     f.awaiting = False
                     if f.seq <= last and not f.delivered:
                         f.delivered = True
-                        lost.append(BatchResult(f.batch_id, f.seq, f.table, f.keys,
-                                                result_lost=True))
+                        lost.append((BatchResult(f.batch_id, f.seq, f.table, f.keys,
+                                                 result_lost=True), f.future))
                 expected = last + 1
                 for f in self._sent:
                     if f.seq > last:
@@ -478,9 +593,10 @@ class UpdateStream:
                 if frame.abandoned:
                     self._sent.remove(frame)
                 elif br.error_code != 0:
-                    results.append(BatchResult(frame.batch_id, 0, frame.table, frame.keys,
-                                               error=CcbetaError(_code(br.error_code),
-                                                                 br.error_message)))
+                    error = CcbetaError(_code(br.error_code), br.error_message)
+                    self._errors.append(error)
+                    results.append((BatchResult(frame.batch_id, 0, frame.table, frame.keys,
+                                                error=error), frame.future))
                     # The rejected seq was not consumed: the batches sent after it
                     # will be answered with gap errors; resend them renumbered.
                     index = self._sent.index(frame)
@@ -488,7 +604,8 @@ class UpdateStream:
                     again = []
                     for f in self._sent[index:]:
                         if f.awaiting and not f.abandoned:
-                            again.append(_Frame(f.batch_id, f.table, f.keys, f.values))
+                            again.append(_Frame(f.batch_id, f.table, f.keys, f.values,
+                                                future=f.future))
                             f.abandoned = True
                     self._unsent.extendleft(reversed(again))
                     self._next_seq = frame.seq
@@ -496,10 +613,11 @@ class UpdateStream:
                     frame.awaiting = False
                     if not frame.delivered:
                         frame.delivered = True
-                        results.append(BatchResult(
+                        results.append((BatchResult(
                             frame.batch_id, frame.seq, frame.table, frame.keys,
                             result_lost=br.duplicate, estimates=list(br.estimates),
-                            betas=list(br.betas), ccs=list(br.ccs), counts=list(br.counts)))
+                            betas=list(br.betas), ccs=list(br.ccs), counts=list(br.counts)),
+                            frame.future))
             self._durable = max(self._durable, response.durable_seq)
             self._trim()
             self._callbacks += 1 if results else 0
@@ -507,13 +625,21 @@ class UpdateStream:
         self._deliver(results)
 
     def _deliver(self, results):
-        """Runs the callbacks outside the lock; drain waits until they are done.
+        """Runs the callbacks and resolves the futures outside the lock; drain
+        waits until they are done. `results` are (BatchResult, Future) pairs.
 
         The caller counted them in `_callbacks` (once, if any) under the lock."""
         if not results:
             return
-        for r in results:
-            self._on_result(r)
+        for r, future in results:
+            try:
+                self._on_result(r)
+            finally:
+                if not future.done():
+                    if r.error is not None:
+                        future.set_exception(r.error)
+                    else:
+                        future.set_result(r)
         with self._cv:
             self._callbacks -= 1
             self._cv.notify_all()
