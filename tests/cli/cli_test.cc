@@ -127,11 +127,13 @@ TEST_F(CliTest, CreateListAndDescribeInEveryFormat) {
     if (t["name"] == "fixedfmt") {
       EXPECT_EQ(t["rule"], "fixed") << t;
       EXPECT_EQ(t["rule_text"], "fixed(beta=0.25)") << t;
-      EXPECT_TRUE(t["params"].is_object()) << t;
+      EXPECT_EQ(t["params"], nlohmann::json::parse(R"({"beta": 0.25})")) << t;
     }
     if (t["name"] == "fmt") {
       EXPECT_EQ(t["rule"], "ccbeta") << t;
       EXPECT_EQ(t["rule_text"].get<std::string>().rfind("ccbeta(k=0.8,", 0), 0u) << t;
+      EXPECT_EQ(t["params"]["k"], 0.8) << t;
+      EXPECT_EQ(t["params"]["normalisation"], "sign") << t;
     }
   }
   EXPECT_TRUE(found);

@@ -175,6 +175,49 @@ async function main() {
       await page.screenshot({path: args.screenshot, fullPage: true});
       console.log("wrote " + args.screenshot);
     }
+
+    // Issue 19. A table made after the page loaded appears in its list (it
+    // was fetched once).
+    const cli = (...argv) => spawnSync(args.ccbeta, [`--server=unix:${dir}/ccbeta.sock`, ...argv],
+                                       {encoding: "utf8"});
+    const made = cli("create", "cube", "--shape", "3x3x3");
+    check(made.status === 0, `a [3, 3, 3] table made after the page loaded (${made.stderr})`);
+    cli("observe", "cube", "13", "0.5");
+    let listed = false;
+    for (let i = 0; i < 100 && !listed; ++i) {
+      await sleep(100);
+      listed = await page.$$eval("#tables a span", (s) => s.some((e) => e.textContent === "cube"));
+    }
+    check(listed, "it appears in the list without a reload");
+    // Drawn as three 3 x 3 slices (it was one square with a corner
+    // missing), counts from 0 (the legend said -0.39 to 0.65), and no
+    // stray "; " for a missing description.
+    await page.goto(`http://127.0.0.1:${port}/#cube`);
+    await page.waitForSelector("#map-estimate-2", {timeout: 10000});
+    const cube = await page.evaluate(() => {
+      const L = window.ccbetaView.layout;
+      return {tiles: L.tiles, rows: L.rows, cols: L.cols, labels: L.labels,
+              lo: document.getElementById("lo-updates").textContent,
+              meta: document.getElementById("meta").textContent};
+    });
+    check(cube.tiles === 3 && cube.rows === 3 && cube.cols === 3,
+          `three slices of 3 x 3 (${cube.tiles} of ${cube.rows} x ${cube.cols})`);
+    check(cube.labels.join("|") === "[0, :, :]|[1, :, :]|[2, :, :]",
+          `labelled by the first index (${cube.labels})`);
+    check(cube.lo === "0", `the counts' legend starts at 0 (${cube.lo})`);
+    check(!/;\s*$/.test(cube.meta), `no stray "; " after a missing description (${cube.meta})`);
+    // A table that is not there keeps the page: the list, and why.
+    await page.goto(`http://127.0.0.1:${port}/#nope`);
+    let nope = null;
+    for (let i = 0; i < 100 && !nope; ++i) {
+      await sleep(100);
+      nope = await page.evaluate(() => {
+        const meta = document.getElementById("meta").textContent;
+        const links = document.querySelectorAll("#tables a").length;
+        return meta.includes("nope") && links > 0 ? {meta, links} : null;
+      });
+    }
+    check(nope !== null, `#nope keeps the list and says why (${nope && nope.meta})`);
   } finally {
     await browser.close();
   }

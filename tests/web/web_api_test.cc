@@ -75,7 +75,9 @@ TEST_F(WebApiTest, TablesTableAndEntries) {
   EXPECT_EQ(tables[0]["shape"], json::array({16, 4}));
   EXPECT_EQ(tables[0]["entries"], 64);
   EXPECT_EQ(tables[0]["rule"], "ccbeta");
-  EXPECT_EQ(tables[0]["params"], json::object());
+  // Every rule's parameters (issue 19: {} for ccbeta and fixed tables).
+  EXPECT_EQ(tables[0]["params"], json::parse(R"({"k": 0.9, "min_beta": 0.01, "max_beta": 1.0,
+                                                 "normalisation": "sign", "weighting": "cc"})"));
   EXPECT_EQ(tables[0]["total_updates"], 6);
 
   json table = Get("/api/tables/q", 200);

@@ -5,6 +5,7 @@
 "use strict";
 
 const POLL_MS = 250;
+const TABLES_MS = 2000;  // the table list follows the server: new tables, counts
 const HISTORY = 240;  // samples of a followed entry: a minute at 4 Hz
 
 const view = {
@@ -40,6 +41,8 @@ async function api(path) {
 //   [S, A] with A <= 16: A tiles (one per action), each S states as a square
 //                        (a [1024, 4] table is four 32 x 32 maps);
 //   [R, C] otherwise:    one tile of R rows and C columns;
+//   [..., R, C]:         a tile of R x C per index of the leading dimensions
+//                        (a [3, 3, 3] table is three 3 x 3 slices), up to 64;
 //   anything else:       the entries in order, as near a square as fits.
 
 function makeLayout(shape, shown) {
@@ -57,6 +60,15 @@ function makeLayout(shape, shown) {
     [rows, cols] = shape;
     keyOf = (t, r, c) => r * cols + c;
     placeOf = (k) => [0, Math.floor(k / cols), k % cols];
+  } else if (shape.length >= 3 && shape.reduce((a, b) => a * b, 1) === shown &&
+             shown / (shape[shape.length - 2] * shape[shape.length - 1]) <= 64) {
+    [rows, cols] = shape.slice(-2);
+    const lead = shape.slice(0, -2), per = rows * cols;
+    tiles = shown / per;
+    labels = Array.from({length: tiles}, (_, t) =>
+        "[" + multiIndex(t, lead).slice(1, -1) + ", :, :]");
+    keyOf = (t, r, c) => t * per + r * cols + c;
+    placeOf = (k) => [Math.floor(k / per), Math.floor((k % per) / cols), k % cols];
   } else {
     cols = Math.ceil(Math.sqrt(shown));
     rows = Math.ceil(shown / cols);
@@ -99,6 +111,12 @@ const METRICS = [
 
 function range(metric) {
   const values = view.data[metric.name], updates = view.data.updates;
+  if (metric.name === "updates") {
+    // Counts from 0 (a legend of -0.39 to 0.65 once said otherwise).
+    let hi = 0;
+    for (const v of values) hi = Math.max(hi, metric.scale(v));
+    return [0, Math.max(hi, metric.scale(1))];
+  }
   let lo = Infinity, hi = -Infinity;
   for (let k = 0; k < values.length; ++k) {
     if (updates[k] === 0 && metric.name !== "updates") continue;
@@ -314,9 +332,11 @@ async function showTable(name) {
   view.followed = null;
   $("follow").hidden = true;
   $("title").textContent = table.name;
-  $("meta").textContent = `shape [${table.shape.join(", ")}], ${table.entries} entries` +
-      (shown < table.entries ? ` (the first ${shown} shown)` : "") +
-      `; ${table.rule_text}; ${table.description}`;
+  $("meta").textContent = [
+    `shape [${table.shape.join(", ")}], ${table.entries} entries` +
+        (shown < table.entries ? ` (the first ${shown} shown)` : ""),
+    table.rule_text, table.description,
+  ].filter((part) => part).join("; ");
   $("table").hidden = false;
   buildMaps();
   draw();
@@ -355,8 +375,16 @@ async function poll() {
   }
 }
 
+// The list first, whatever the table: a table that is not there (#nope)
+// says so beside it, and the list stays.
 async function route() {
   const name = decodeURIComponent(location.hash.slice(1));
+  try {
+    await showTables();
+  } catch (e) {
+    status("error: " + e.message);
+    return;
+  }
   try {
     if (name) {
       await showTable(name);
@@ -364,13 +392,22 @@ async function route() {
       clearInterval(view.timer);
       view.table = null;
       $("table").hidden = true;
-      await showTables();
     }
     status("live");
   } catch (e) {
+    clearInterval(view.timer);
+    view.table = null;
+    $("maps").textContent = "";
+    $("follow").hidden = true;
+    $("title").textContent = name;
+    $("meta").textContent = e.message;
+    $("table").hidden = false;
     status("error: " + e.message);
   }
 }
+
+// The list follows the server: tables created or deleted since, and counts.
+setInterval(() => { showTables().catch((e) => status("error: " + e.message)); }, TABLES_MS);
 
 $("token-form").addEventListener("submit", (e) => {
   e.preventDefault();
