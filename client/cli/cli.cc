@@ -16,6 +16,7 @@
 #include <set>
 
 #include "CLI/CLI.hpp"
+#include "google/protobuf/util/json_util.h"
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -66,6 +67,36 @@ std::string ShapeText(const v1::Table& t) { return absl::StrJoin(t.shape(), "x")
 
 // Numbers for machines: %.17g round-trips every double exactly.
 std::string Exact(double v) { return absl::StrFormat("%.17g", v); }
+
+// A CSV dump's first line: the table's configuration as the API's JSON
+// (name, shape, rule with every parameter, initial estimate, description),
+// after "# " so that CSV readers skip it as a comment (pandas: comment="#").
+// `load` creates the table from it, or refuses one of another rule.
+constexpr absl::string_view kDumpConfigPrefix = "# ccbeta table ";
+
+std::string DumpConfigLine(const v1::Table& t) {
+  v1::Table config;
+  config.set_name(t.name());
+  *config.mutable_shape() = t.shape();
+  *config.mutable_rule() = t.rule();
+  config.set_initial_estimate(t.initial_estimate());
+  config.set_description(t.description());
+  std::string json;
+  (void)google::protobuf::util::MessageToJsonString(config, &json);
+  return absl::StrCat(kDumpConfigPrefix, json);
+}
+
+absl::StatusOr<v1::Table> ParseDumpConfigLine(absl::string_view line) {
+  v1::Table config;
+  const auto s = google::protobuf::util::JsonStringToMessage(
+      std::string(line.substr(kDumpConfigPrefix.size())), &config);
+  if (!s.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("its first line is not a table's configuration: ",
+                     std::string(s.message().data(), s.message().size())));
+  }
+  return config;
+}
 
 // What goes to ccbetad in a proto3 string (names, descriptions, producer
 // ids, backup paths) must be UTF-8: refused here, before protobuf logs
@@ -306,7 +337,12 @@ class Program {
   int Observe(const std::string& table, const std::string& key,
               const std::vector<std::string>& values, const std::string& producer);
   int Dump(const std::string& table, const std::string& format, const std::string& path);
-  int Load(const std::string& table, const std::string& path);
+  int Load(const std::string& table, const std::string& path, bool force);
+  // load's first steps: the table to load into (made from the dump's
+  // configuration if it is not there), refused if it is not what the dump
+  // came from unless forced.
+  absl::StatusOr<v1::Table> LoadTarget(const std::string& table,
+                                       const std::optional<v1::Table>& dumped, bool force);
   int Watch(const std::string& table, const std::vector<std::string>& keys, int interval_ms,
             const std::string& duration);
   int Health();
@@ -494,7 +530,10 @@ void Program::AddWriteCommands(CLI::App& app) {
   auto* load = app.add_subcommand("load", "Restore entries from a CSV written by dump");
   load->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
   load->add_option("file", args_.out_path, "the CSV file ('-': standard input)")->required();
-  load->callback([&] { args_.action = [&] { return Load(args_.table, args_.out_path); }; });
+  load->add_flag("--force", args_.yes,
+                 "load into a table whose rule or shape differs from the dump's");
+  load->callback(
+      [&] { args_.action = [&] { return Load(args_.table, args_.out_path, args_.yes); }; });
 }
 
 void Program::AddFollowAndServerCommands(CLI::App& app) {
@@ -962,6 +1001,7 @@ int Program::Dump(const std::string& table, const std::string& format, const std
     return Fail(absl::StrCat("dump ", table), why);
   };
   std::ostream& out = path.empty() ? out_ : file;
+  if (format == "csv") out << DumpConfigLine(*t) << "\n";
   EntryWriter w(out, format, ShapeOf(*t), /*with_state=*/true);
   w.Begin();
   uint64_t written = 0;
@@ -985,9 +1025,30 @@ int Program::Dump(const std::string& table, const std::string& format, const std
   return kExitOk;
 }
 
-int Program::Load(const std::string& table, const std::string& path) {
+absl::StatusOr<v1::Table> Program::LoadTarget(const std::string& table,
+                                              const std::optional<v1::Table>& dumped,
+                                              bool force) {
   absl::StatusOr<v1::Table> t = client().GetTable(table);
-  if (!t.ok()) return Fail(absl::StrCat("load ", table), t.status());
+  if (absl::IsNotFound(t.status()) && dumped.has_value()) {
+    v1::Table spec = *dumped;
+    spec.set_name(table);
+    t = client().CreateTable(spec);
+    if (t.ok()) err_ << "ccbeta: load: created " << table << " as the dump's table was\n";
+    return t;
+  }
+  if (!t.ok() || !dumped.has_value() || force) return t;
+  const bool same_shape = std::equal(t->shape().begin(), t->shape().end(),
+                                     dumped->shape().begin(), dumped->shape().end());
+  if (!same_shape || t->rule().SerializeAsString() != dumped->rule().SerializeAsString()) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        table, " is ", ShapeText(*t), " ", RuleText(t->rule()), "; the dump is of ",
+        ShapeText(*dumped), " ", RuleText(dumped->rule()),
+        ": its states mean nothing there (--force loads it anyway)"));
+  }
+  return t;
+}
+
+int Program::Load(const std::string& table, const std::string& path, bool force) {
   std::ifstream file;
   if (path != "-") {
     file.open(path);
@@ -996,6 +1057,16 @@ int Program::Load(const std::string& table, const std::string& path) {
   std::istream& in = path == "-" ? std::cin : file;
   std::string line;
   if (!std::getline(in, line)) return Usage(absl::StrCat("load: ", path, " is empty"));
+  // A dump's configuration line, if it has one (older dumps do not).
+  std::optional<v1::Table> dumped;
+  if (absl::StartsWith(line, kDumpConfigPrefix)) {
+    absl::StatusOr<v1::Table> config = ParseDumpConfigLine(line);
+    if (!config.ok()) return Usage(absl::StrCat("load: ", path, ": ", config.status().message()));
+    dumped = *std::move(config);
+    if (!std::getline(in, line)) return Usage(absl::StrCat("load: ", path, " has no header"));
+  }
+  absl::StatusOr<v1::Table> t = LoadTarget(table, dumped, force);
+  if (!t.ok()) return Fail(absl::StrCat("load ", table), t.status());
   // Columns by name, so any order (and extra columns) will do.
   const std::vector<std::string> header = SplitCsvLine(line);
   const std::vector<std::string> needed = {"key",  "estimate",     "beta",         "cc",

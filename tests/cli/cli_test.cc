@@ -270,8 +270,14 @@ TEST_F(CliTest, DumpStreamsEveryEntryInEachFormat) {
   ASSERT_EQ(Ccbeta("observe dumped 4999 1.5").exit, 0);
   Outcome r = Ccbeta("dump dumped --format csv");
   ASSERT_EQ(r.exit, 0) << r.err;
-  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 5001);
-  EXPECT_EQ(r.out.substr(0, r.out.find('\n')),
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 5002);
+  // First the table's configuration, as a comment CSV readers skip, then
+  // the columns as they always were.
+  const std::vector<std::string> lines = absl::StrSplit(r.out, '\n');
+  EXPECT_EQ(lines[0].rfind("# ccbeta table {\"name\":\"dumped\",\"shape\":[5000],\"rule\":", 0),
+            0u)
+      << lines[0];
+  EXPECT_EQ(lines[1],
             "key,index,estimate,beta,cc,count,variance,rule_state_0,rule_state_1,rule_state_2");
   // ccBeta's state after one update: sse = 1, sp = 0, previous sign = +1.
   EXPECT_NE(r.out.find("\n4999,\"4999\",1.5,1,1,1,0,1,0,1\n"), std::string::npos);
@@ -299,9 +305,12 @@ TEST_F(CliTest, DumpThenLoadReproducesTheTableBitForBit) {
   Outcome r = Ccbeta("load copy " + file.string());
   ASSERT_EQ(r.exit, 0) << r.err;
   EXPECT_NE(r.out.find("loaded 600 entries"), std::string::npos) << r.out;
+  // Past the configuration line (it names the table): every number printed
+  // with 17 digits, bit for bit.
+  auto entries = [](const std::string& dump) { return dump.substr(dump.find('\n') + 1); };
   const std::string a = Ccbeta("dump original --format csv").out;
   const std::string b = Ccbeta("dump copy --format csv").out;
-  EXPECT_EQ(a, b);  // every number printed with 17 digits: bit for bit
+  EXPECT_EQ(entries(a), entries(b));
   EXPECT_EQ(nlohmann::json::parse(Ccbeta("describe copy --format json").out)["total_updates"], 11);
   // And the copy goes on exactly as the original does.
   ASSERT_EQ(Ccbeta("observe original 7 0.3").exit, 0);
@@ -312,10 +321,37 @@ TEST_F(CliTest, DumpThenLoadReproducesTheTableBitForBit) {
   r = Ccbeta("load copy " + (*dir_ / "bad.csv").string());
   EXPECT_EQ(r.exit, 2);
   EXPECT_NE(r.err.find("no column"), std::string::npos) << r.err;
+  // The dump carries its table's configuration (issue 19): a table that
+  // does not exist is made as the dumped one was, and one of another shape
+  // or rule is refused unless forced.
+  r = Ccbeta("load remade " + file.string());
+  ASSERT_EQ(r.exit, 0) << r.err;
+  EXPECT_NE(r.err.find("created remade as the dump's table was"), std::string::npos) << r.err;
+  EXPECT_EQ(entries(Ccbeta("dump remade --format csv").out), entries(a));
   ASSERT_EQ(Ccbeta("create small --shape 1").exit, 0);
   r = Ccbeta("load small " + file.string());
   EXPECT_EQ(r.exit, 1);
-  EXPECT_NE(r.err.find("OUT_OF_RANGE"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("FAILED_PRECONDITION: small is 1 ccbeta("), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("the dump is of 300x2 ccbeta("), std::string::npos) << r.err;
+  r = Ccbeta("load small --force " + file.string());
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("OUT_OF_RANGE"), std::string::npos) << r.err;  // forced, it tried
+  ASSERT_EQ(Ccbeta("create fixedcopy --shape 300x2 --rule fixed --beta 0.2").exit, 0);
+  r = Ccbeta("load fixedcopy " + file.string());
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("fixedcopy is 300x2 fixed(beta=0.2)"), std::string::npos) << r.err;
+  // Forced, the server still refuses states its rule cannot produce.
+  r = Ccbeta("load fixedcopy --force " + file.string());
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("not a state the table's rule fixed can produce"), std::string::npos)
+      << r.err;
+  // A dump from before the configuration line still loads into its table.
+  std::ofstream(*dir_ / "old.csv") << entries(a);
+  EXPECT_EQ(Ccbeta("load copy " + (*dir_ / "old.csv").string()).exit, 0);
+  { std::ofstream(*dir_ / "garbled.csv") << "# ccbeta table {not json\n" << entries(a); }
+  r = Ccbeta("load copy " + (*dir_ / "garbled.csv").string());
+  EXPECT_EQ(r.exit, 2);
+  EXPECT_NE(r.err.find("is not a table's configuration"), std::string::npos) << r.err;
 }
 
 TEST_F(CliTest, DeleteResetSyncHealthBackup) {
@@ -550,7 +586,7 @@ TEST_F(CliTest, LoadReadsStandardInputAndTablesFitLongNames) {
                                            " load piped.copy -");
   EXPECT_EQ(std::system(command.c_str()), 0);
   const std::string copied = Ccbeta("dump piped.copy -o csv").out;
-  EXPECT_EQ(copied, dumped.out);
+  EXPECT_EQ(copied.substr(copied.find('\n')), dumped.out.substr(dumped.out.find('\n')));
   // The listing's columns are as wide as the longest name: the next column
   // starts at the same place on every line.
   r = Ccbeta("tables");
