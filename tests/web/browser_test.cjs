@@ -193,7 +193,10 @@ async function main() {
     // missing), counts from 0 (the legend said -0.39 to 0.65), and no
     // stray "; " for a missing description.
     await page.goto(`http://127.0.0.1:${port}/#cube`);
-    await page.waitForSelector("#map-estimate-2", {timeout: 10000});
+    // Only a hash change: wait for the cube itself, not the maps still shown.
+    await page.waitForFunction(
+        () => window.ccbetaView.table && window.ccbetaView.table.name === "cube" &&
+              document.getElementById("map-estimate-2") !== null, null, {timeout: 10000});
     const cube = await page.evaluate(() => {
       const L = window.ccbetaView.layout;
       return {tiles: L.tiles, rows: L.rows, cols: L.cols, labels: L.labels,
