@@ -26,8 +26,10 @@ install(CODE "
   endforeach()")
 install(FILES systemd/ccbeta.sysusers DESTINATION lib/sysusers.d RENAME ccbeta.conf)
 install(TARGETS ccbetad ccbeta ccbeta-bridge ccbeta-fakebot RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-install(FILES ${PROJECT_SOURCE_DIR}/README.md ${PROJECT_SOURCE_DIR}/docs/DEPLOY.md
-              ${PROJECT_SOURCE_DIR}/docs/ROBOT-PROTOCOL.md ${PROJECT_SOURCE_DIR}/docs/API.md
+# Every doc the others link to (README's RULES.md and SECURITY.md were not
+# shipped), and the API.
+file(GLOB ccbeta_docs ${PROJECT_SOURCE_DIR}/docs/*.md)
+install(FILES ${PROJECT_SOURCE_DIR}/README.md ${ccbeta_docs}
               ${PROJECT_SOURCE_DIR}/proto/ccbeta/v1/ccbeta.proto
         DESTINATION ${CMAKE_INSTALL_DOCDIR})
 # Edited flag files survive reinstalling and upgrading: a file already there

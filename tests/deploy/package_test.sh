@@ -18,6 +18,11 @@ for f in usr/bin/ccbetad usr/bin/ccbeta usr/bin/ccbeta-bridge usr/lib/sysusers.d
          usr/lib/pkgconfig/ccbeta.pc; do
   [ -e "$work/root/$f" ] || fail "missing /$f"
 done
+# Every doc a shipped doc links to is shipped too.
+docs=$work/root/usr/share/doc/ccbeta
+for linked in $(grep -oh '([A-Za-z./-]*\.md)' "$docs"/*.md | tr -d '()' | xargs -n1 basename | sort -u); do
+  [ -e "$docs/$linked" ] || fail "a shipped doc links to $linked, which is not shipped"
+done
 grep -qx "ExecStart=/usr/bin/ccbetad --flagfile=/etc/ccbeta/ccbetad.flags" \
   "$work/root/usr/lib/systemd/system/ccbetad.service" || fail "ccbetad.service: wrong ExecStart"
 grep -qx "/etc/ccbeta/ccbetad.flags" "$work/control/conffiles" || fail "flags are not conffiles"
