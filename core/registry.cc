@@ -164,10 +164,9 @@ std::optional<absl::StatusOr<EstimatorRegistry::Created>> EstimatorRegistry::Exi
     const TableConfig& config) const {
   NamedTable* existing = FindTable(config.name);
   if (existing == nullptr) return std::nullopt;
-  if (!SameConfig(existing->config, config)) {
-    return absl::AlreadyExistsError(
-        absl::StrCat("a table named \"", config.name, "\" exists with a different configuration: ",
-                     ConfigDifference(existing->config, config)));
+  if (std::string differs = ConfigDifference(existing->config, config); !differs.empty()) {
+    return absl::AlreadyExistsError(absl::StrCat(
+        "a table named \"", config.name, "\" exists with a different configuration: ", differs));
   }
   absl::ReaderMutexLock table_lock(&existing->mu);
   return Created{Info(*existing), false};

@@ -77,12 +77,6 @@ absl::Status ValidateTableConfig(const TableConfig& config, uint64_t max_entries
   return absl::OkStatus();
 }
 
-bool SameConfig(const TableConfig& a, const TableConfig& b) {
-  return a.name == b.name && a.shape == b.shape && SameRule(a.rule, b.rule) &&
-         std::memcmp(&a.initial_estimate, &b.initial_estimate, sizeof(double)) == 0 &&
-         a.description == b.description;
-}
-
 std::string ConfigDifference(const TableConfig& existing, const TableConfig& asked) {
   std::vector<std::string> differences;
   if (existing.name != asked.name) {
@@ -108,5 +102,7 @@ std::string ConfigDifference(const TableConfig& existing, const TableConfig& ask
   }
   return absl::StrJoin(differences, "; ");
 }
+
+bool SameConfig(const TableConfig& a, const TableConfig& b) { return ConfigDifference(a, b).empty(); }
 
 }  // namespace ccbeta

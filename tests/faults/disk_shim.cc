@@ -71,11 +71,13 @@ bool NoSpace(int fd, off_t offset, off_t end) {
   return hole < 0 || hole < end;
 }
 
-// Where a write of `count` bytes at the file position of `fd` starts (the
-// end of the file if it was opened O_APPEND).
+// Where a write at the file position of `fd` starts (the end of the file if
+// it was opened O_APPEND), without moving the position.
 off_t Position(int fd) {
   const int flags = fcntl(fd, F_GETFL);
-  return lseek(fd, 0, (flags >= 0 && (flags & O_APPEND)) ? SEEK_END : SEEK_CUR);
+  struct stat st;
+  if (flags >= 0 && (flags & O_APPEND)) return fstat(fd, &st) == 0 ? st.st_size : -1;
+  return lseek(fd, 0, SEEK_CUR);
 }
 
 bool NoSpaceAtPosition(int fd, size_t count) {
