@@ -348,10 +348,25 @@ TEST_F(CliTest, DumpThenLoadReproducesTheTableBitForBit) {
   // A dump from before the configuration line still loads into its table.
   std::ofstream(*dir_ / "old.csv") << entries(a);
   EXPECT_EQ(Ccbeta("load copy " + (*dir_ / "old.csv").string()).exit, 0);
-  { std::ofstream(*dir_ / "garbled.csv") << "# ccbeta table {not json\n" << entries(a); }
-  r = Ccbeta("load copy " + (*dir_ / "garbled.csv").string());
-  EXPECT_EQ(r.exit, 2);
-  EXPECT_NE(r.err.find("is not a table's configuration"), std::string::npos) << r.err;
+  // A hostile first line: not JSON, bytes that are not UTF-8, a field the
+  // API lacks, a configuration the server refuses (nothing is made).
+  for (const std::string& line :
+       {std::string("{not json"), std::string("{\"shape\":[4],\"description\":\"\xff\"}"),
+        std::string("{\"bogus\":1}")}) {
+    { std::ofstream(*dir_ / "garbled.csv") << "# ccbeta table " << line << "\n" << entries(a); }
+    r = Ccbeta("load garbled " + (*dir_ / "garbled.csv").string());
+    EXPECT_EQ(r.exit, 2) << line;
+    EXPECT_NE(r.err.find("is not a table's configuration"), std::string::npos) << r.err;
+  }
+  {
+    std::ofstream(*dir_ / "huge.csv") << "# ccbeta table {\"shape\":[4294967295,4294967295]}\n"
+                                      << entries(a);
+  }
+  r = Ccbeta("load huge " + (*dir_ / "huge.csv").string());
+  EXPECT_EQ(r.exit, 1);
+  EXPECT_NE(r.err.find("RESOURCE_EXHAUSTED"), std::string::npos) << r.err;
+  EXPECT_EQ(Ccbeta("describe huge").exit, 1);
+  EXPECT_EQ(Ccbeta("describe garbled").exit, 1);
 }
 
 TEST_F(CliTest, DeleteResetSyncHealthBackup) {

@@ -221,6 +221,20 @@ async function main() {
       });
     }
     check(nope !== null, `#nope keeps the list and says why (${nope && nope.meta})`);
+    // Nor does a hash that is not valid percent-encoding end the page's
+    // script (decodeURIComponent threw, outside any catch).
+    await page.goto(`http://127.0.0.1:${port}/#%ff%fe`);
+    let bad = null;
+    for (let i = 0; i < 100 && !bad; ++i) {
+      await sleep(100);
+      bad = await page.evaluate(() => {
+        const meta = document.getElementById("meta").textContent;
+        // Not the #nope message still shown: the server's answer for this name.
+        return meta.includes("no table has that name") &&
+            document.querySelectorAll("#tables a").length > 0 ? meta : null;
+      });
+    }
+    check(bad !== null, `#%ff%fe keeps the list and says why (${bad})`);
   } finally {
     await browser.close();
   }

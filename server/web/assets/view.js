@@ -378,7 +378,13 @@ async function poll() {
 // The list first, whatever the table: a table that is not there (#nope)
 // says so beside it, and the list stays.
 async function route() {
-  const name = decodeURIComponent(location.hash.slice(1));
+  // A hash that is not valid percent-encoding (#%ff) is taken as typed.
+  let name = location.hash.slice(1);
+  try {
+    name = decodeURIComponent(name);
+  } catch (e) {
+    // URIError: keep it raw; the server says there is no such table.
+  }
   try {
     await showTables();
   } catch (e) {
