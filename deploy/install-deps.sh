@@ -71,3 +71,14 @@ if [ "$(cat "$node_dir/node_modules/playwright-core/package.json" 2>/dev/null |
   $sudo mkdir -p "$node_dir"
   $sudo npm install --prefix "$node_dir" --no-audit --no-fund --silent "playwright-core@$playwright"
 fi
+
+# The Node client's packages (client/node: @grpc/grpc-js and
+# @grpc/proto-loader, and typescript and @types/node, which check its type
+# declarations), exactly as its package-lock.json pins them, into
+# client/node/node_modules, where `npm test` finds them.
+node_client="$(cd "$(dirname "$0")/.." && pwd)/client/node"
+if ! cmp -s "$node_client/package-lock.json" "$node_client/node_modules/.ccbeta-installed-lock"; then
+  echo "install-deps: installing client/node's packages from npm (npm ci)"
+  (cd "$node_client" && npm ci --no-audit --no-fund --silent)
+  cp "$node_client/package-lock.json" "$node_client/node_modules/.ccbeta-installed-lock"
+fi

@@ -1,0 +1,746 @@
+'use strict';
+// The ccbeta client for Node.js: typed calls, table handles with a lockstep
+// apply, and the exactly-once update stream. The API is in
+// proto/ccbeta/v1/ccbeta.proto, loaded at run time with @grpc/proto-loader;
+// the types are in index.d.ts and the guide in docs/API.md.
+
+const fs = require('node:fs');
+const path = require('node:path');
+const grpc = require('@grpc/grpc-js');
+const protoLoader = require('@grpc/proto-loader');
+
+const VERSION = require('./package.json').version;
+
+// The packaged copy (npm pack copies it in), else the repository's.
+function protoRoot() {
+  for (const dir of [path.join(__dirname, 'proto'), path.join(__dirname, '..', '..', 'proto')]) {
+    if (fs.existsSync(path.join(dir, 'ccbeta', 'v1', 'ccbeta.proto'))) return dir;
+  }
+  throw new Error('ccbeta: proto/ccbeta/v1/ccbeta.proto not found beside the package');
+}
+
+const definition = protoLoader.loadSync('ccbeta/v1/ccbeta.proto', {
+  includeDirs: [protoRoot()],
+  keepCase: false, // producer_id is producerId, as JavaScript names things
+  longs: Number, // uint64 as numbers: keys, counts and seqs stay below 2**53
+  enums: String,
+  defaults: true,
+  oneofs: true,
+});
+const v1 = grpc.loadPackageDefinition(definition).ccbeta.v1;
+
+/** A failed call: `code` is the gRPC status number, `codeName` its name. */
+class CcbetaError extends Error {
+  constructor(code, details) {
+    const codeName = statusName(code);
+    super(`${codeName}: ${details}`);
+    this.name = 'CcbetaError';
+    this.code = code;
+    this.codeName = codeName;
+    this.details = details;
+  }
+}
+
+function statusName(code) {
+  return Object.keys(grpc.status).find((k) => grpc.status[k] === code) || `CODE_${code}`;
+}
+
+function fromGrpc(err) {
+  if (err instanceof CcbetaError) return err;
+  return new CcbetaError(err.code === undefined ? grpc.status.UNKNOWN : err.code,
+      err.details || err.message);
+}
+
+const MAX_KEY = (1n << 64n) - 1n;
+
+// The keys as numbers (or decimal strings past 2**53), or a TypeError or
+// RangeError naming the bad one. Checked at the call, never in the stream.
+function checkKeys(keys, what = 'key') {
+  if (keys == null || typeof keys[Symbol.iterator] !== 'function' || typeof keys === 'string') {
+    throw new TypeError(`${what}s must be an array (or typed array) of integers`);
+  }
+  const out = [];
+  let i = 0;
+  for (const k of keys) {
+    if (typeof k === 'bigint') {
+      if (k < 0n || k > MAX_KEY) throw new RangeError(`${what} at index ${i} is ${k}: keys are from 0 to 2**64 - 1`);
+      out.push(k <= BigInt(Number.MAX_SAFE_INTEGER) ? Number(k) : k.toString());
+    } else if (typeof k === 'number' && Number.isInteger(k)) {
+      if (k < 0) throw new RangeError(`${what} at index ${i} is ${k}: keys are from 0 to 2**64 - 1`);
+      if (!Number.isSafeInteger(k)) {
+        throw new RangeError(`${what} at index ${i} is ${k}: past 2**53 a number is not exact; pass a BigInt`);
+      }
+      out.push(k);
+    } else {
+      throw new TypeError(`${what} at index ${i} is ${String(k)} (${typeof k}): keys are integers ` +
+          '(a flat index: state * actions + action)');
+    }
+    i++;
+  }
+  return out;
+}
+
+function checkValues(values) {
+  if (values == null || typeof values[Symbol.iterator] !== 'function' || typeof values === 'string') {
+    throw new TypeError('values must be an array (or typed array) of numbers');
+  }
+  const out = [];
+  let i = 0;
+  for (const v of values) {
+    if (typeof v !== 'number') {
+      throw new TypeError(`value at index ${i} is ${String(v)} (${typeof v}): values are numbers`);
+    }
+    out.push(v); // NaN and infinities are the server's to refuse, naming the index
+    i++;
+  }
+  return out;
+}
+
+// --- rules ---
+
+// The descriptors proto-loader gives name fields in camelCase.
+const ruleType = definition['ccbeta.v1.Rule'].type;
+const REQUIRED = { fixed: ['beta'] };
+const ENUM_VALUES = {
+  normalisation: { sign: 'NORMALISATION_SIGN', raw: 'NORMALISATION_RAW' },
+  weighting: { cc: 'WEIGHTING_CC', cc2: 'WEIGHTING_CC2' },
+};
+
+function camel(name) {
+  return name.replace(/_([a-z0-9])/g, (_, c) => c.toUpperCase());
+}
+
+function snake(name) {
+  return name.replace(/[A-Z]/g, (c) => `_${c.toLowerCase()}`);
+}
+
+// The rules by their names in the API (and docs/RULES.md): ccbeta, fixed, ...
+const RULES = ruleType.field.map((f) => snake(f.name));
+
+/**
+ * Any rule of the API by name, its parameters by name (camelCase or
+ * snake_case); unset ones take their defaults (docs/RULES.md). Ranges are
+ * the server's to check. rule('ccbeta', {k: 0.9}), rule('fixed', {beta: 0.1}).
+ */
+function rule(kind, params = {}) {
+  const field = RULES.includes(kind) ? ruleType.field.find((f) => f.name === camel(kind)) : null;
+  if (!field) throw new RangeError(`unknown rule ${JSON.stringify(kind)}; the rules are ${RULES.join(', ')}`);
+  const message = definition[`ccbeta.v1.${field.typeName.replace(/^\.?(ccbeta\.v1\.)?/, '')}`].type;
+  const known = message.field.map((f) => f.name);
+  const missing = (REQUIRED[kind] || []).filter((n) => !(n in params));
+  if (missing.length) {
+    throw new RangeError(`${kind} needs ${missing.join(', ')} (e.g. rule('${kind}', {${missing[0]}: 0.1}))`);
+  }
+  const out = {};
+  for (const [name, value] of Object.entries(params)) {
+    const key = camel(name);
+    if (!known.includes(key)) {
+      throw new RangeError(`${kind} has no parameter ${JSON.stringify(name)}; it has ${known.join(', ') || 'none'}`);
+    }
+    if (key in ENUM_VALUES) {
+      const e = ENUM_VALUES[key][value] || (Object.values(ENUM_VALUES[key]).includes(value) ? value : null);
+      if (!e) throw new RangeError(`${kind} ${key} is one of ${Object.keys(ENUM_VALUES[key]).join(', ')}`);
+      out[key] = e;
+    } else if (typeof value !== 'number') {
+      throw new TypeError(`${kind} ${key} is ${String(value)} (${typeof value}): a number`);
+    } else {
+      out[key] = value;
+    }
+  }
+  return { [field.name]: out };
+}
+
+// --- the client ---
+
+function readPem(source) {
+  if (source == null) return null;
+  return Buffer.isBuffer(source) ? source : fs.readFileSync(source);
+}
+
+function tokenInterceptor(token) {
+  return (options, nextCall) => new grpc.InterceptingCall(nextCall(options), {
+    start(metadata, listener, next) {
+      metadata.set('authorization', `Bearer ${token}`);
+      next(metadata, listener);
+    },
+  });
+}
+
+function deadline(ms) {
+  return ms === 0 || ms === Infinity ? Infinity : Date.now() + ms;
+}
+
+class Client {
+  /**
+   * `target` is host:port or unix:PATH. Options: timeoutMs (each call's
+   * deadline, default 30000), token (sent as a bearer token; ccbetad
+   * --tokens), tls (true for the system's CAs, or {ca, cert, key,
+   * serverName}: PEM file paths or Buffers).
+   */
+  constructor(target, options = {}) {
+    const { timeoutMs = 30000, token = null, tls = null } = options;
+    const channelOptions = {
+      'grpc.primary_user_agent': `ccbeta-node/${VERSION}`,
+      'grpc.initial_reconnect_backoff_ms': 100,
+      'grpc.max_reconnect_backoff_ms': 2000,
+      // The server's replies go up to its --max_message_bytes (16 MiB by default).
+      'grpc.max_receive_message_length': 64 << 20,
+      'grpc.max_send_message_length': 64 << 20,
+    };
+    let credentials;
+    if (tls) {
+      const t = tls === true ? {} : tls;
+      if ((t.cert == null) !== (t.key == null)) throw new TypeError('tls.cert and tls.key go together');
+      credentials = grpc.credentials.createSsl(readPem(t.ca), readPem(t.key), readPem(t.cert));
+      if (t.serverName) channelOptions['grpc.ssl_target_name_override'] = t.serverName;
+    } else {
+      credentials = grpc.credentials.createInsecure();
+    }
+    if (token) channelOptions.interceptors = [tokenInterceptor(token)];
+    this.timeoutMs = timeoutMs;
+    this._stub = new v1.Estimators(target, credentials, channelOptions);
+    this._streams = new Set();
+  }
+
+  /** Closes every stream opened from this client, then the channel. */
+  async close() {
+    await Promise.allSettled([...this._streams].map((s) => s.close({ throwErrors: false })));
+    this._stub.close();
+  }
+
+  _unary(method, request, timeoutMs = this.timeoutMs) {
+    return new Promise((resolve, reject) => {
+      this._stub[method](request, { deadline: deadline(timeoutMs) }, (err, response) => {
+        if (err) reject(fromGrpc(err));
+        else resolve(response);
+      });
+    });
+  }
+
+  /** The server's version, git revision and uptime. */
+  serverInfo() {
+    return this._unary('GetServerInfo', {});
+  }
+
+  /**
+   * Creates table `name` of `shape` ([1024, 4]: 1024 states, 4 actions).
+   * Options: rule (rule(...); unset: ccBeta with the paper's settings),
+   * initialEstimate, description. The same configuration again returns the
+   * table; another is ALREADY_EXISTS naming what differs.
+   */
+  createTable(name, shape, options = {}) {
+    const { rule: r = null, initialEstimate = 0, description = '' } = options;
+    const table = { name, shape: checkKeys(shape, 'dimension'), initialEstimate, description };
+    if (r) table.rule = r;
+    return this._unary('CreateTable', { table });
+  }
+
+  getTable(name) {
+    return this._unary('GetTable', { name });
+  }
+
+  async listTables() {
+    return (await this._unary('ListTables', {})).tables;
+  }
+
+  async deleteTable(name) {
+    await this._unary('DeleteTable', { name });
+  }
+
+  resetTable(name) {
+    return this._unary('ResetTable', { name });
+  }
+
+  /** The entries of `keys`, in order: {key, estimate, beta, cc, count, variance, ruleState}. */
+  async lookup(table, keys) {
+    return (await this._unary('Lookup', { table, keys: checkKeys(keys) })).entries;
+  }
+
+  /** Every entry from `startKey` in key order, `limit` at most (0: all), page by page. */
+  async *scan(table, options = {}) {
+    const { startKey = 0, limit = 0, timeoutMs = this.timeoutMs } = options;
+    const call = this._stub.Scan({ table, startKey: checkKeys([startKey])[0], limit },
+        { deadline: deadline(timeoutMs) });
+    try {
+      for await (const page of call) yield* page.entries;
+    } catch (err) {
+      throw fromGrpc(err);
+    } finally {
+      call.cancel();
+    }
+  }
+
+  /**
+   * The watched entries (all when `keys` is empty): first their state,
+   * then at most every `minIntervalMs` those that changed. Yields one array
+   * of entries per update (a large one arrives in parts and is joined).
+   * Runs until the loop breaks; throws NOT_FOUND if the table is deleted.
+   */
+  async *watch(table, options = {}) {
+    const { keys = [], minIntervalMs = 0 } = options;
+    const call = this._stub.Watch({ table, keys: checkKeys(keys), minIntervalMs });
+    let update = [];
+    try {
+      for await (const response of call) {
+        update = update.concat(response.entries);
+        if (!response.more) {
+          const whole = update;
+          update = [];
+          yield whole;
+        }
+      }
+    } catch (err) {
+      throw fromGrpc(err);
+    } finally {
+      call.cancel();
+    }
+  }
+
+  /** Waits until what the server received from `producerId` is durable; its durable seq. */
+  async sync(producerId = '') {
+    return (await this._unary('Sync', { producerId })).durableSeq;
+  }
+
+  /** An online, consistent copy in the server's --backup_dir; its size in bytes. */
+  async backup(file) {
+    return (await this._unary('Backup', { path: file })).bytes;
+  }
+
+  /** Writes entries back as a scan returned them (ruleState included); how many. */
+  async restore(table, entries) {
+    return (await this._unary('Restore', { table, entries })).restored;
+  }
+
+  /** A handle on one table; `producerId` (stable across restarts) enables apply. */
+  table(name, options = {}) {
+    return new Table(this, name, options);
+  }
+
+  /**
+   * An exactly-once stream of updates under `producerId`: keep it stable
+   * across restarts, it is how the server knows what it applied.
+   */
+  updateStream(producerId, options = {}) {
+    const stream = new UpdateStream(this, producerId, options);
+    this._streams.add(stream);
+    stream._onClose = () => this._streams.delete(stream);
+    return stream;
+  }
+}
+
+// --- a table ---
+
+class Table {
+  constructor(client, name, options) {
+    this.client = client;
+    this.name = name;
+    this._producerId = options.producerId || null;
+    this._stream = null;
+  }
+
+  get() { return this.client.getTable(this.name); }
+  lookup(keys) { return this.client.lookup(this.name, keys); }
+  scan(options) { return this.client.scan(this.name, options); }
+  watch(options) { return this.client.watch(this.name, options); }
+  restore(entries) { return this.client.restore(this.name, entries); }
+  reset() { return this.client.resetTable(this.name); }
+
+  /**
+   * Lockstep: applies one batch and resolves to what it did, per pair:
+   * {seq, estimates, betas, ccs, counts, resultLost}. Exactly once across
+   * reconnects and restarts; a batch whose result went with a connection is
+   * read back (per key: a key listed twice gets its final state twice).
+   */
+  async apply(keys, values) {
+    if (!this._producerId) throw new TypeError(`table(${JSON.stringify(this.name)}) needs a producerId to apply`);
+    if (!this._stream) this._stream = this.client.updateStream(this._producerId, { maxDelayMs: 0 });
+    if (this._stream.full) await this._stream.room(); // applied batches wait to be durable
+    const result = await this._stream.addBatch(this.name, keys, values);
+    if (!result.resultLost) return result;
+    const entries = await this.lookup(result.keys);
+    return Object.assign(result, {
+      estimates: entries.map((e) => e.estimate),
+      betas: entries.map((e) => e.beta),
+      ccs: entries.map((e) => e.cc),
+      counts: entries.map((e) => e.count),
+    });
+  }
+
+  /** Waits until every batch applied so far is durable. */
+  async sync() {
+    if (this._stream) await this._stream.drain({ durable: true });
+  }
+
+  /** Closes the handle's stream (the client stays open). */
+  async close() {
+    if (this._stream) await this._stream.close();
+    this._stream = null;
+  }
+}
+
+// --- the update stream ---
+
+// Refusals at session open that retrying cannot get past.
+const FINAL_OPEN = new Set([grpc.status.PERMISSION_DENIED, grpc.status.UNAUTHENTICATED,
+  grpc.status.INVALID_ARGUMENT, grpc.status.UNIMPLEMENTED]);
+
+class Frame {
+  constructor(batchId, table, keys, values, settle = null) {
+    this.batchId = batchId;
+    this.table = table;
+    this.keys = keys;
+    this.values = values;
+    this.seq = 0;
+    this.delivered = false;
+    this.awaiting = false;
+    this.abandoned = false;
+    if (settle) {
+      this.promise = settle.promise;
+      this.resolve = settle.resolve;
+      this.reject = settle.reject;
+    } else {
+      this.promise = new Promise((resolve, reject) => { this.resolve = resolve; this.reject = reject; });
+      // An ignored promise must not end the process: its error also
+      // rejects drain() and close().
+      this.promise.catch(() => {});
+    }
+  }
+}
+
+/**
+ * The learner's side of the Update stream. Numbers batches, keeps each
+ * until the server reports it durable, and on a broken connection reopens
+ * the session, reads the server's last applied seq and resends what is
+ * above it: every batch is applied exactly once. A batch the server refuses
+ * (unknown table, key out of range, a value that is not finite) consumes no
+ * seq; it rejects its promise, and the batches after it are renumbered and
+ * resent.
+ *
+ * Bounded: at most `maxRetained` batches wait for durability; past that
+ * add() and addBatch() throw RESOURCE_EXHAUSTED at once, and `await
+ * stream.room()` waits for space (at most timeoutMs). Errors reject the
+ * batch's promise and also drain() and close(), so none goes unnoticed.
+ */
+class UpdateStream {
+  constructor(client, producerId, options = {}) {
+    if (typeof producerId !== 'string' || producerId === '') {
+      throw new TypeError('an UpdateStream needs a producerId (a non-empty string)');
+    }
+    const {
+      ackWhenDurable = false, maxBatch = 4096, maxDelayMs = 2, maxRetained = 256,
+      initialBackoffMs = 20, maxBackoffMs = 2000, timeoutMs = 30000,
+    } = options;
+    this._stub = client._stub;
+    this.producerId = producerId;
+    this._ackWhenDurable = ackWhenDurable;
+    this._maxBatch = maxBatch;
+    this._maxDelayMs = maxDelayMs;
+    this._maxRetained = maxRetained;
+    this._backoff = [initialBackoffMs, maxBackoffMs];
+    this._timeoutMs = timeoutMs;
+    this._errors = []; // refused batches not yet thrown by drain or close
+    this._gathering = new Map(); // table -> Frame that add() fills
+    this._unsent = [];
+    this._sent = [];
+    this._nextId = 1;
+    this._nextSeq = 1;
+    this._durable = 0;
+    this._closed = false;
+    this._failure = null; // the server's final refusal
+    this._call = null;
+    this._opened = false;
+    this._waiters = new Set();
+    this._timer = null;
+    this._reconnectTimer = null;
+    this.reconnects = 0;
+    this._onClose = () => {};
+    this._connect(this._backoff[0]);
+  }
+
+  /** The highest seq the server has reported durable. */
+  get durableSeq() { return this._durable; }
+
+  /** Batches kept until durable (gathered pairs not counted). */
+  get retained() { return this._unsent.length + this._sent.filter((f) => !f.abandoned).length; }
+
+  /** True when add() and addBatch() would throw RESOURCE_EXHAUSTED. */
+  get full() { return this.retained >= this._maxRetained; }
+
+  _checkOpen() {
+    if (this._closed) throw this._failure || new CcbetaError(grpc.status.FAILED_PRECONDITION, 'the update stream is closed');
+  }
+
+  _checkRoom() {
+    this._checkOpen();
+    if (this.full) {
+      throw new CcbetaError(grpc.status.RESOURCE_EXHAUSTED, `${this.retained} batches await durability ` +
+          '(maxRetained): await stream.room() before adding more');
+    }
+  }
+
+  /** Resolves when a batch can be added; rejects DEADLINE_EXCEEDED after timeoutMs. */
+  room(timeoutMs = this._timeoutMs) {
+    return this._wait(() => this._closed || !this.full, timeoutMs,
+        () => `${this.retained} batches have waited ${timeoutMs} ms for the server to make them durable ` +
+            '(maxRetained): is it up?').then(() => this._checkOpen());
+  }
+
+  /** Queues one (key, return) pair; pairs for a table within maxDelayMs share a batch. */
+  add(table, key, value) {
+    const [k] = checkKeys([key]);
+    const [v] = checkValues([value]);
+    this._checkRoom();
+    let frame = this._gathering.get(table);
+    if (!frame) {
+      frame = new Frame(this._nextId++, table, [], []);
+      this._gathering.set(table, frame);
+      this._armGatherTimer();
+    }
+    frame.keys.push(k);
+    frame.values.push(v);
+    if (frame.keys.length >= this._maxBatch) this._closeGathered(table);
+    return frame.promise;
+  }
+
+  /** Queues one batch, applied in order; resolves to its BatchResult. */
+  addBatch(table, keys, values) {
+    const k = checkKeys(keys);
+    const v = checkValues(values);
+    if (k.length !== v.length) throw new RangeError(`${k.length} keys and ${v.length} values: one value per key`);
+    this._checkRoom();
+    if (this._gathering.has(table)) this._closeGathered(table);
+    const frame = new Frame(this._nextId++, table, k, v);
+    this._unsent.push(frame);
+    this._pump();
+    return frame.promise;
+  }
+
+  /** Sends what add() has gathered without waiting for maxDelayMs. */
+  flush() {
+    for (const table of [...this._gathering.keys()]) this._closeGathered(table);
+  }
+
+  /**
+   * Resolves once every batch has its result (with durable: is durable).
+   * Rejects with the first batch error since the last drain, the stream's
+   * final refusal, or DEADLINE_EXCEEDED after timeoutMs.
+   */
+  async drain(options = {}) {
+    const { durable = false, timeoutMs = this._timeoutMs } = options;
+    this.flush();
+    await this._wait(() => this._closed || (this._gathering.size === 0 && this._unsent.length === 0 &&
+        this._sent.every((f) => f.abandoned || (f.delivered && !durable))), timeoutMs,
+    () => `update stream not drained after ${timeoutMs} ms (${this.retained} batches outstanding)`);
+    if (this._failure) throw this._failure;
+    this._throwErrors();
+  }
+
+  /**
+   * Stops the stream (what is not yet sent is dropped: drain first).
+   * Batches without a result reject CANCELLED; a batch error not yet thrown
+   * by drain throws here unless throwErrors is false.
+   */
+  async close(options = {}) {
+    const { throwErrors = true } = options;
+    if (!this._closed) {
+      this._closed = true;
+      clearTimeout(this._timer);
+      clearTimeout(this._reconnectTimer);
+      if (this._call) this._call.cancel();
+      const cancelled = this._failure ||
+          new CcbetaError(grpc.status.CANCELLED, "the stream closed before the batch's result");
+      for (const f of [...this._sent, ...this._unsent, ...this._gathering.values()]) f.reject(cancelled);
+      this._notify();
+      this._onClose();
+    }
+    if (throwErrors) this._throwErrors();
+  }
+
+  _throwErrors() {
+    if (this._errors.length === 0) return;
+    const [first] = this._errors;
+    const n = this._errors.length;
+    this._errors = [];
+    if (n === 1) throw first;
+    throw new CcbetaError(first.code, `${first.details} (and ${n - 1} more batches refused)`);
+  }
+
+  // Resolves when `done()` holds (checked at every change), or rejects
+  // DEADLINE_EXCEEDED with `message()` after timeoutMs.
+  _wait(done, timeoutMs, message) {
+    if (done()) return Promise.resolve();
+    return new Promise((resolve, reject) => {
+      const waiter = { done, resolve, timer: null };
+      if (timeoutMs !== Infinity) {
+        waiter.timer = setTimeout(() => {
+          this._waiters.delete(waiter);
+          reject(new CcbetaError(grpc.status.DEADLINE_EXCEEDED, message()));
+        }, timeoutMs);
+      }
+      this._waiters.add(waiter);
+    });
+  }
+
+  _notify() {
+    for (const w of [...this._waiters]) {
+      if (w.done()) {
+        clearTimeout(w.timer);
+        this._waiters.delete(w);
+        w.resolve();
+      }
+    }
+  }
+
+  _closeGathered(table) {
+    this._unsent.push(this._gathering.get(table));
+    this._gathering.delete(table);
+    this._pump();
+  }
+
+  _armGatherTimer() {
+    if (this._timer) return;
+    this._timer = setTimeout(() => {
+      this._timer = null;
+      this.flush();
+    }, this._maxDelayMs);
+  }
+
+  // --- the connection's side ---
+
+  _connect(backoffMs) {
+    if (this._closed) return;
+    const started = Date.now();
+    const call = this._stub.Update();
+    this._call = call;
+    this._opened = false;
+    call.on('data', (response) => {
+      if (call !== this._call) return;
+      if (!this._opened) this._onOpened(call, response);
+      else this._handle(call, response);
+    });
+    call.on('error', (err) => this._onEnd(call, err, started, backoffMs));
+    call.on('end', () => this._onEnd(call, null, started, backoffMs));
+    call.write({ open: { producerId: this.producerId, ackWhenDurable: this._ackWhenDurable } });
+  }
+
+  _onEnd(call, err, started, backoffMs) {
+    if (call !== this._call) return;
+    this._call = null;
+    call.cancel();
+    if (err && !this._opened && FINAL_OPEN.has(err.code)) {
+      this._failure = new CcbetaError(err.code, `the server refused the update session: ${err.details}`);
+      this.close({ throwErrors: false });
+      return;
+    }
+    this._sent = this._sent.filter((f) => !f.abandoned);
+    for (const f of this._sent) f.awaiting = false;
+    this._opened = false;
+    this._notify();
+    if (this._closed) return;
+    this.reconnects++;
+    const next = Date.now() - started > 1000 ? this._backoff[0] : backoffMs;
+    this._reconnectTimer = setTimeout(() => this._connect(Math.min(next * 2, this._backoff[1])), next);
+  }
+
+  _onOpened(call, response) {
+    if (response.kind !== 'opened') {
+      call.cancel(); // not the protocol: reconnect
+      return;
+    }
+    const last = response.opened.lastAppliedSeq;
+    this._durable = Math.max(this._durable, response.durableSeq);
+    const lost = [];
+    for (const f of this._sent) {
+      f.awaiting = false;
+      if (f.seq <= last && !f.delivered) {
+        f.delivered = true;
+        lost.push(f);
+      }
+    }
+    let expected = last + 1;
+    for (const f of this._sent) if (f.seq > last) f.seq = expected++;
+    this._nextSeq = last + 1;
+    this._opened = true;
+    this._trim();
+    for (const f of lost) f.resolve(batchResult(f, { resultLost: true }));
+    this._pump();
+    this._notify();
+  }
+
+  _pump() {
+    if (!this._opened || this._closed) return;
+    for (;;) {
+      let frame = this._sent.find((f) => !f.awaiting && !f.abandoned && f.seq === this._nextSeq);
+      if (!frame && this._unsent.length) {
+        frame = this._unsent.shift();
+        frame.seq = this._nextSeq;
+        this._sent.push(frame);
+      }
+      if (!frame) return;
+      this._nextSeq++;
+      frame.awaiting = true;
+      this._call.write({ batch: { seq: frame.seq, table: frame.table, keys: frame.keys, values: frame.values } });
+    }
+  }
+
+  _trim() {
+    this._sent = this._sent.filter((f) => f.abandoned || f.awaiting || !f.delivered || f.seq > this._durable);
+  }
+
+  _handle(call, response) {
+    if (response.kind === 'result') {
+      const br = response.result;
+      const frame = this._sent.find((f) => f.awaiting);
+      if (!frame) {
+        call.cancel(); // a reply nobody asked for: reconnect
+        return;
+      }
+      if (frame.abandoned) {
+        this._sent.splice(this._sent.indexOf(frame), 1);
+      } else if (br.errorCode !== 0) {
+        this._refused(frame, new CcbetaError(br.errorCode, br.errorMessage));
+      } else {
+        frame.awaiting = false;
+        if (!frame.delivered) {
+          frame.delivered = true;
+          frame.resolve(batchResult(frame, {
+            resultLost: br.duplicate, estimates: br.estimates, betas: br.betas, ccs: br.ccs, counts: br.counts,
+          }));
+        }
+      }
+    }
+    this._durable = Math.max(this._durable, response.durableSeq);
+    this._trim();
+    this._pump();
+    this._notify();
+  }
+
+  // The refused seq was not consumed: the batches sent after it will be
+  // answered with gap errors; they are resent, renumbered.
+  _refused(frame, error) {
+    this._errors.push(error);
+    frame.reject(error);
+    const index = this._sent.indexOf(frame);
+    this._sent.splice(index, 1);
+    const again = [];
+    for (const f of this._sent.slice(index)) {
+      if (f.awaiting && !f.abandoned) {
+        again.push(new Frame(f.batchId, f.table, f.keys, f.values, f));
+        f.abandoned = true;
+      }
+    }
+    this._unsent.unshift(...again);
+    this._nextSeq = frame.seq;
+  }
+}
+
+function batchResult(frame, fields) {
+  return {
+    batchId: frame.batchId, seq: frame.seq, table: frame.table, keys: frame.keys,
+    resultLost: false, estimates: [], betas: [], ccs: [], counts: [], ...fields,
+  };
+}
+
+module.exports = {
+  Client, Table, UpdateStream, CcbetaError, rule, RULES, VERSION, status: grpc.status,
+};
