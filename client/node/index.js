@@ -632,6 +632,19 @@ class UpdateStream {
       this.close({ throwErrors: false });
       return;
     }
+    if (err && this._opened && err.code === grpc.status.RESOURCE_EXHAUSTED) {
+      // A message over the server's (or this client's) size limit ends the
+      // stream; it is the oldest unanswered batch. Sent again it would end
+      // every session: it is refused instead, its seq unused.
+      const frame = this._sent.find((f) => f.awaiting && !f.abandoned);
+      if (frame) {
+        const error = new CcbetaError(err.code, `a batch of ${frame.keys.length} pairs is larger than ` +
+            `a message may be (${err.details}): send it in parts`);
+        this._errors.push(error);
+        frame.reject(error);
+        this._sent.splice(this._sent.indexOf(frame), 1);
+      }
+    }
     this._sent = this._sent.filter((f) => !f.abandoned);
     for (const f of this._sent) f.awaiting = false;
     this._opened = false;

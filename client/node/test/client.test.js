@@ -112,6 +112,24 @@ test('a refused batch rejects its promise, drain and close; the batches after it
   assert.equal((await client.getTable('q')).totalUpdates, 3);
 });
 
+test('a batch larger than the server takes is refused; the stream goes on', async (t) => {
+  const daemon = await new Daemon(tempDir(), ['--max_message_bytes=65536']).start();
+  const client = new Client(daemon.target);
+  t.after(async () => { await client.close(); await daemon.stop(); });
+  await client.createTable('q', [8192]);
+  const stream = client.updateStream('big');
+  const before = stream.addBatch('q', [0], [1]);
+  const keys = [...Array(8192).keys()];
+  const big = stream.addBatch('q', keys, keys.map(() => 1)); // 128 KiB
+  const after = stream.addBatch('q', [1], [2]);
+  await rejectsWith(big, 'RESOURCE_EXHAUSTED', /a batch of 8192 pairs is larger than a message may be.*send it in parts/);
+  assert.equal((await before).seq, 1);
+  assert.equal((await after).seq, 2);
+  await rejectsWith(stream.drain({ durable: true }), 'RESOURCE_EXHAUSTED');
+  await stream.close();
+  assert.equal((await client.getTable('q')).totalUpdates, 2);
+});
+
 test('exactly once through SIGKILL restarts: every pair applied once', async (t) => {
   const dir = tempDir();
   let daemon = await new Daemon(dir).start();
