@@ -33,6 +33,8 @@ packages=(
   # that sees Debian's packages)
   python3 python3-grpcio python3-protobuf python3-pip python3-venv python3-setuptools
   python3-wheel
+  # its tests (pytest), and its results as numpy arrays
+  python3-pytest python3-numpy
   # the HTTP/2 flood tests (tests/faults/h2_flood.py: hpack)
   python3-h2
   # figures

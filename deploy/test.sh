@@ -28,8 +28,10 @@ for dir in build build-asan; do
   failed=0
   (cd "$dir" && ctest --output-on-failure -j 2) || failed=1
   # A skipped test leaves ctest green: here it fails the run (GoogleTest's
-  # "[  SKIPPED ]", unittest's "skipped=").
-  if grep -E '^\[  SKIPPED \]|\(skipped=[0-9]+|OK \(.*skipped' "$dir/Testing/Temporary/LastTest.log"; then
+  # "[  SKIPPED ]", unittest's "skipped=", pytest's "N skipped"; node's
+  # test runner fails its ctest test itself).
+  if grep -E '^\[  SKIPPED \]|\(skipped=[0-9]+|OK \(.*skipped|[1-9][0-9]* skipped' \
+      "$dir/Testing/Temporary/LastTest.log"; then
     echo "== a test was skipped in $dir: a test that cannot run here fails CI"
     failed=1
   fi

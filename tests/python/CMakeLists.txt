@@ -1,7 +1,10 @@
-# The Python client, with Debian's python3 (where python3-grpcio lives),
-# against a real ccbetad.
+# The Python client, with Debian's python3 (where python3-grpcio lives) and
+# its pytest, against real ccbetad processes. An exception in a client
+# thread fails the run.
 add_test(NAME python_client_test
-         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/test_client.py)
+         COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
+                 -W error::pytest.PytestUnhandledThreadExceptionWarning
+                 ${CMAKE_CURRENT_SOURCE_DIR}/test_client.py)
 set_tests_properties(python_client_test PROPERTIES
   TIMEOUT 300
   ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/client/python;CCBETAD=$<TARGET_FILE:ccbetad>;CCBETA_PY_EXAMPLE=${PROJECT_SOURCE_DIR}/client/python/examples/noisy_step.py;MAKE_CERTS=${PROJECT_SOURCE_DIR}/deploy/make-certs.sh"

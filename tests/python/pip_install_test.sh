@@ -47,7 +47,7 @@ with Client(os.environ["CCBETA_TARGET"]) as client:
     with client.update_stream("pip-test") as stream:
         r = stream.add_batch("pip.q", [3, 3], [1.0, 1.0]).result(timeout=30)
         stream.drain(durable=True)
-    assert r.counts == [1, 2], r
+    assert list(r.counts) == [1, 2], r
     print("installed ccbeta", client.server_info().version, "from", ccbeta.__file__)
 PY
 echo "pip_install_test: installed offline with Debian's Python, imported and used"

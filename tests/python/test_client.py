@@ -12,8 +12,10 @@ import time
 import unittest
 
 import grpc
+import numpy
 
 from ccbeta import CcbetaError, Client, fixed_rule, rule
+from ccbeta.v1 import ccbeta_pb2 as pb
 
 CCBETAD = os.environ["CCBETAD"]
 EXAMPLE = os.environ["CCBETA_PY_EXAMPLE"]
@@ -197,10 +199,10 @@ class ClientTest(unittest.TestCase):
             self.assertEqual(e.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
             self.assertIn("and 1 more batches refused", e.exception.details)
             stream.drain(durable=True)
-        self.assertEqual(futures[0].result().counts, [1])
+        self.assertEqual(list(futures[0].result().counts), [1])
         self.assertEqual(futures[1].exception().code, grpc.StatusCode.INVALID_ARGUMENT)
         self.assertEqual(futures[3].exception().code, grpc.StatusCode.OUT_OF_RANGE)
-        self.assertEqual(futures[4].result().counts, [2])
+        self.assertEqual(list(futures[4].result().counts), [2])
         self.assertEqual(len(results), 5)
         errors = [r.error.code for r in results if r.error]
         self.assertEqual(errors, [grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.OUT_OF_RANGE])
@@ -221,7 +223,7 @@ class ClientTest(unittest.TestCase):
             with self.assertRaises(CcbetaError) as e:
                 stream.drain(durable=True)
             self.assertEqual(e.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
-            self.assertEqual(stream.add("errs", 2, 0.5).result(timeout=30).counts, [1])
+            self.assertEqual(list(stream.add("errs", 2, 0.5).result(timeout=30).counts), [1])
         # And at close, when drain never ran.
         stream = self.client.update_stream("py/errs2")
         stream.add("nope", 1, 1.0).exception(timeout=30)
@@ -271,8 +273,14 @@ class ClientTest(unittest.TestCase):
             self.assertRegex(info.version, r"^[0-9]+\.[0-9]+\.[0-9]+$")
         with self.assertRaises(ValueError):  # closed
             client.list_tables()
+        # Closing the client closes its streams, which then refuse more.
+        client = Client(self.daemon.target)
+        stream = client.update_stream("py/closed")
+        client.close()
+        with self.assertRaisesRegex(CcbetaError, "closed"):
+            stream.add("q", 0, 1.0)
         undocumented = [name for name in ccbeta.__all__ if not getattr(ccbeta, name).__doc__]
-        for cls in (ccbeta.Client, ccbeta.UpdateStream):
+        for cls in (ccbeta.Client, ccbeta.Table, ccbeta.UpdateStream):
             undocumented += [f"{cls.__name__}.{n}" for n in dir(cls)
                              if not n.startswith("_") and callable(getattr(cls, n)) and
                              not getattr(cls, n).__doc__]
@@ -314,6 +322,99 @@ class ClientTest(unittest.TestCase):
         counts = [e.count for e in self.client.lookup("r", list(range(100)))]
         self.assertEqual(counts, sent)  # nothing lost, nothing applied twice
         self.assertEqual(self.client.get_table("r").total_updates, 3000)
+
+    def test_table_apply_in_lockstep_across_a_restart(self):
+        self.client.create_table("ls", shape=[8], rule=fixed_rule(0.5))
+        with self.client.table("ls", producer_id="py/lockstep") as q:
+            r = q.apply([3, 3], [4.0, 8.0])
+            self.assertIsInstance(r.estimates, numpy.ndarray)
+            self.assertEqual(r.estimates.dtype, numpy.float64)
+            self.assertEqual(r.counts.dtype, numpy.uint64)
+            self.assertEqual(r.estimates.tolist(), [2.0, 5.0])
+            self.assertEqual(r.betas.tolist(), [0.5, 0.5])
+            q.sync()
+            self.daemon.kill()
+            self.daemon.start()
+            r = q.apply(numpy.array([3], dtype=numpy.uint32), numpy.array([1.0]))
+            self.assertEqual((r.seq, r.estimates.tolist(), r.counts.tolist()), (2, [3.0], [3]))
+            self.assertEqual(q.estimates([3, 0]).tolist(), [3.0, 0.0])
+            with self.assertRaises(CcbetaError) as e:
+                q.apply([8], [1.0])
+            self.assertEqual(e.exception.code, grpc.StatusCode.OUT_OF_RANGE)
+            self.assertEqual(q.apply([0], [2.0]).seq, 3)  # the refused one used no seq
+        with self.assertRaisesRegex(ValueError, "needs a producer_id"):
+            self.client.table("ls").apply([0], [1.0])
+        with self.assertRaises(CcbetaError) as e:
+            self.client.table("nope", producer_id="py/x").apply([0], [1.0])
+        self.assertEqual(e.exception.code, grpc.StatusCode.NOT_FOUND)
+
+    def test_numpy_inputs_are_checked(self):
+        self.client.create_table("np", shape=[4])
+        q = self.client.table("np")
+        with self.assertRaisesRegex(TypeError, "numpy array of float64: keys are integers"):
+            q.lookup(numpy.array([1.0]))
+        with self.assertRaisesRegex(ValueError, "key at index 1 is -2"):
+            q.lookup(numpy.array([1, -2]))
+        with self.assertRaisesRegex(TypeError, "not a string"):
+            q.lookup("12")
+        with self.client.update_stream("py/np") as stream:
+            with self.assertRaisesRegex(TypeError, "values are a numpy array of <U1"):
+                stream.add_batch("np", numpy.array([1]), numpy.array(["x"]))
+            stream.add_batch("np", numpy.arange(4, dtype=numpy.int64), numpy.ones(4)).result(30)
+        self.assertEqual(q.estimates(numpy.arange(4)).tolist(), [1.0] * 4)
+
+    def test_without_numpy_results_are_lists(self):
+        self.client.create_table("nonp", shape=[2])
+        script = ("import sys; sys.modules['numpy'] = None\n"
+                  "from ccbeta import Client\n"
+                  f"q = Client({self.daemon.target!r}).table('nonp', producer_id='py/nonp')\n"
+                  "r = q.apply([1], [2.5])\n"
+                  "print(type(r.estimates).__name__, r.estimates, r.counts, q.estimates([1, 0]))\n")
+        out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                             timeout=60)
+        self.assertEqual(out.stdout.strip(), "list [2.5] [1] [2.5, 0.0]", out.stderr)
+
+    def test_watch_and_restore(self):
+        self.client.create_table("wa", shape=[5000])  # a first state in two parts
+        self.client.create_table("wb", shape=[5000])
+        updates = self.client.watch("wa", min_interval_ms=10)
+        self.assertEqual(len(next(updates)), 5000)
+        with self.client.table("wa", producer_id="py/watch") as q:
+            q.apply([42, 7], [1.0, 2.0])
+            changed = next(updates)
+            self.assertEqual([(e.key, e.estimate) for e in changed], [(7, 2.0), (42, 1.0)])
+            q.apply(list(range(5000)), [float(k % 7) for k in range(5000)])
+        updates.close()  # cancels the call
+        entries = list(self.client.scan("wa"))
+        self.assertEqual(self.client.restore("wb", entries), 5000)
+        self.assertEqual(list(self.client.table("wb").scan()), entries)
+        watched = self.client.watch("wb", keys=[1])
+        self.assertEqual(len(next(watched)), 1)
+        self.client.delete_table("wb")
+        with self.assertRaises(CcbetaError) as e:
+            next(watched)
+        self.assertEqual(e.exception.code, grpc.StatusCode.NOT_FOUND)
+        bad = pb.Entry(key=0, estimate=math.nan, rule_state=[0, 0, 0])
+        with self.assertRaises(CcbetaError) as e:
+            self.client.restore("wa", [bad])
+        self.assertEqual(e.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+
+    def test_a_batch_over_the_message_limit_is_refused_and_the_stream_goes_on(self):
+        self.daemon.stop()
+        self.daemon.args.append("--max_message_bytes=65536")
+        self.daemon.start()
+        self.client.create_table("big", shape=[8192])
+        with self.client.update_stream("py/big") as stream:
+            before = stream.add_batch("big", [0], [1.0])
+            big = stream.add_batch("big", list(range(8192)), [1.0] * 8192)  # 128 KiB
+            after = stream.add_batch("big", [1], [2.0])
+            with self.assertRaisesRegex(CcbetaError, "a batch of 8192 pairs is larger than a "
+                                        "message may be .*send it in parts"):
+                big.result(30)
+            self.assertEqual((before.result(30).seq, after.result(30).seq), (1, 2))
+            with self.assertRaises(CcbetaError):
+                stream.drain(durable=True)
+        self.assertEqual(self.client.get_table("big").total_updates, 2)
 
     def test_standard_services(self):
         """Health, reflection (v1alpha) and channelz, spoken with raw protobuf bytes."""

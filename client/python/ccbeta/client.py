@@ -11,9 +11,15 @@ import numbers
 import queue
 import threading
 import time
-from typing import Callable, List, Optional, Sequence
+import weakref
+from typing import Callable, Iterator, List, Optional, Sequence
 
 import grpc
+
+try:  # results as numpy arrays where numpy is installed (Debian's python3-numpy)
+    import numpy
+except ImportError:
+    numpy = None
 
 from ccbeta.v1 import ccbeta_pb2 as pb
 from ccbeta.v1 import ccbeta_pb2_grpc as pb_grpc
@@ -38,11 +44,26 @@ _FINAL_OPEN_ERRORS = frozenset({grpc.StatusCode.PERMISSION_DENIED,
 _MAX_KEY = 2**64 - 1
 
 
+def _array(values, dtype):
+    """`values` as a numpy array of `dtype` where numpy is installed, else a list."""
+    return numpy.asarray(values, dtype=dtype) if numpy is not None else list(values)
+
+
 def _check_keys(keys) -> List[int]:
     """The keys as a list of ints, or TypeError/ValueError naming the bad one.
 
     Checked here, at the call: a float key once reached the stream's writer
     thread and killed it, and drain then said DEADLINE_EXCEEDED."""
+    if numpy is not None and isinstance(keys, numpy.ndarray):
+        if keys.dtype.kind not in "ui":
+            raise TypeError(f"keys are a numpy array of {keys.dtype}: keys are integers "
+                            "(a flat index: state * actions + action)")
+        if keys.dtype.kind == "i" and keys.size and keys.min() < 0:
+            raise ValueError(f"key at index {int(numpy.argmin(keys))} is {keys.min()}: keys are "
+                             "from 0 to 2**64 - 1")
+        return keys.ravel().tolist()
+    if isinstance(keys, (str, bytes)):
+        raise TypeError("keys are a sequence of ints, not a string")
     out = []
     for i, k in enumerate(keys):
         if isinstance(k, bool) or not isinstance(k, numbers.Integral):
@@ -55,6 +76,12 @@ def _check_keys(keys) -> List[int]:
 
 
 def _check_values(values) -> List[float]:
+    if numpy is not None and isinstance(values, numpy.ndarray):
+        if values.dtype.kind not in "uif":
+            raise TypeError(f"values are a numpy array of {values.dtype}: values are real numbers")
+        return values.ravel().astype(float).tolist()
+    if isinstance(values, (str, bytes)):
+        raise TypeError("values are a sequence of numbers, not a string")
     out = []
     for i, v in enumerate(values):
         if isinstance(v, bool) or not isinstance(v, numbers.Real):
@@ -188,6 +215,7 @@ class Client:
             self.channel = grpc.intercept_channel(self.channel, _TokenInterceptor(token))
         self.stub = pb_grpc.EstimatorsStub(self.channel)
         self.timeout = timeout
+        self._streams = weakref.WeakSet()
 
     def __enter__(self) -> "Client":
         return self
@@ -196,7 +224,10 @@ class Client:
         self.close()
 
     def close(self) -> None:
-        """Closes the channel; streams opened from this client stop working."""
+        """Closes the update streams opened from this client (what they have
+        not sent is dropped: drain first), then the channel."""
+        for stream in list(self._streams):
+            stream.close(raise_errors=False)
         self._raw_channel.close()
 
     def server_info(self):
@@ -236,14 +267,48 @@ class Client:
         return list(_call(self.stub.Lookup, pb.LookupRequest(table=table, keys=_check_keys(keys)),
                           self.timeout).entries)
 
-    def scan(self, table: str, start_key: int = 0, limit: int = 0):
-        """Yields every entry in key order, page by page."""
+    def scan(self, table: str, start_key: int = 0, limit: int = 0) -> Iterator:
+        """Yields every entry from `start_key` in key order (`limit` at most,
+        0: all), page by page."""
         try:
             for page in self.stub.Scan(pb.ScanRequest(table=table, start_key=start_key,
                                                       limit=limit), timeout=self.timeout):
                 yield from page.entries
         except grpc.RpcError as e:
             raise CcbetaError(e.code(), e.details()) from None
+
+    def watch(self, table: str, keys: Sequence[int] = (),
+              min_interval_ms: int = 0) -> Iterator[list]:
+        """Yields the watched entries (every entry when `keys` is empty): their
+        state first, then at most every `min_interval_ms` (0: the server's 100)
+        the entries that changed, one list per update (an update that comes in
+        parts is joined). Runs until the loop stops (the call is cancelled);
+        raises CcbetaError NOT_FOUND if the table is deleted."""
+        call = self.stub.Watch(pb.WatchRequest(table=table, keys=_check_keys(keys),
+                                               min_interval_ms=min_interval_ms))
+        update = []
+        try:
+            for response in call:
+                update.extend(response.entries)
+                if not response.more:
+                    whole, update = update, []
+                    yield whole
+        except grpc.RpcError as e:
+            if e.code() != grpc.StatusCode.CANCELLED:
+                raise CcbetaError(e.code(), e.details()) from None
+        finally:
+            call.cancel()
+
+    def restore(self, table: str, entries) -> int:
+        """Writes entries back as `scan` returned them (rule_state included):
+        the inverse of a scan. Returns how many were written; durable on return."""
+        return _call(self.stub.Restore, pb.RestoreRequest(table=table, entries=list(entries)),
+                     self.timeout).restored
+
+    def table(self, name: str, producer_id: Optional[str] = None) -> "Table":
+        """A handle on table `name`. With a `producer_id` (stable across
+        restarts) its `apply` sends batches in lockstep, exactly once."""
+        return Table(self, name, producer_id)
 
     def sync(self, producer_id: str = "") -> int:
         """Waits until everything received is durable; `producer_id`'s durable seq."""
@@ -258,7 +323,96 @@ class Client:
         """An exactly-once stream of updates under `producer_id` (keep it
         stable across restarts: it is how the server knows what it applied).
         Options: see UpdateStream."""
-        return UpdateStream(self.stub, producer_id, on_result, **options)
+        stream = UpdateStream(self.stub, producer_id, on_result, **options)
+        self._streams.add(stream)
+        return stream
+
+
+class Table:
+    """A handle on one table (Client.table). With a producer_id, `apply`
+    sends batches in lockstep over an exactly-once stream of its own."""
+
+    def __init__(self, client: Client, name: str, producer_id: Optional[str] = None):
+        self.client = client
+        self.name = name
+        self._producer_id = producer_id
+        self._stream: Optional[UpdateStream] = None
+
+    def __enter__(self) -> "Table":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def get(self):
+        """The table's configuration and counters (a Table message)."""
+        return self.client.get_table(self.name)
+
+    def lookup(self, keys: Sequence[int]):
+        """The entries of `keys`, in order."""
+        return self.client.lookup(self.name, keys)
+
+    def estimates(self, keys: Sequence[int]):
+        """The estimates of `keys`, in order: a numpy array where numpy is
+        installed, else a list."""
+        return _array([e.estimate for e in self.lookup(keys)], float)
+
+    def scan(self, start_key: int = 0, limit: int = 0) -> Iterator:
+        """Yields every entry from `start_key` in key order."""
+        return self.client.scan(self.name, start_key, limit)
+
+    def watch(self, keys: Sequence[int] = (), min_interval_ms: int = 0) -> Iterator[list]:
+        """See Client.watch."""
+        return self.client.watch(self.name, keys, min_interval_ms)
+
+    def restore(self, entries) -> int:
+        """See Client.restore."""
+        return self.client.restore(self.name, entries)
+
+    def reset(self):
+        """Puts every entry back to its initial state."""
+        return self.client.reset_table(self.name)
+
+    def apply(self, keys: Sequence[int], values: Sequence[float],
+              timeout: Optional[float] = None) -> "BatchResult":
+        """Applies one batch, exactly once, and returns what it did per pair
+        (estimates, betas, ccs, counts). A batch the server refuses raises its
+        CcbetaError (nothing applied); one whose result went with a connection
+        is read back (per key: a key listed twice gets its final state twice)
+        and marked result_lost. Waits at most `timeout` (the client's) seconds."""
+        if not self._producer_id:
+            raise ValueError(f"table({self.name!r}) needs a producer_id to apply")
+        timeout = self.client.timeout if timeout is None else timeout
+        if self._stream is None:
+            self._stream = self.client.update_stream(self._producer_id, max_delay=0,
+                                                     timeout=timeout)
+        future = self._stream.add_batch(self.name, keys, values)
+        try:
+            result = future.result(timeout)
+        except concurrent.futures.TimeoutError:
+            raise CcbetaError(grpc.StatusCode.DEADLINE_EXCEEDED,
+                              f"no result after {timeout} s; the batch is kept and applied once "
+                              "when the server is back") from None
+        finally:
+            self._stream._errors.clear()  # raised here, not again at close
+        if result.result_lost:
+            entries = self.lookup(result.keys)
+            result.estimates = _array([e.estimate for e in entries], float)
+            result.betas = _array([e.beta for e in entries], float)
+            result.ccs = _array([e.cc for e in entries], float)
+            result.counts = _array([e.count for e in entries], "uint64" if numpy else int)
+        return result
+
+    def sync(self, timeout: Optional[float] = None) -> None:
+        """Returns once every batch applied so far is durable."""
+        if self._stream is not None:
+            self._stream.drain(self.client.timeout if timeout is None else timeout, durable=True)
+
+    def close(self) -> None:
+        """Closes the handle's stream (the client stays open)."""
+        if self._stream is not None:
+            self._stream.close(raise_errors=False)
+            self._stream = None
 
 
 @dataclasses.dataclass
@@ -270,10 +424,12 @@ class BatchResult:
     keys: List[int]
     error: Optional[CcbetaError] = None
     result_lost: bool = False  # applied, but its results went with a connection
-    estimates: List[float] = dataclasses.field(default_factory=list)
-    betas: List[float] = dataclasses.field(default_factory=list)
-    ccs: List[float] = dataclasses.field(default_factory=list)
-    counts: List[int] = dataclasses.field(default_factory=list)
+    # Per pair, in order: numpy arrays (float64, uint64) where numpy is
+    # installed, else lists. Empty for an error or a lost result.
+    estimates: Sequence[float] = dataclasses.field(default_factory=list)
+    betas: Sequence[float] = dataclasses.field(default_factory=list)
+    ccs: Sequence[float] = dataclasses.field(default_factory=list)
+    counts: Sequence[int] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
@@ -488,7 +644,14 @@ class UpdateStream:
 
     def _serve(self):
         requests = queue.Queue()
-        call = self._stub.Update(iter(requests.get, None))
+        try:
+            call = self._stub.Update(iter(requests.get, None))
+        except ValueError:  # the channel was closed under the stream
+            with self._cv:
+                self._failure = CcbetaError(grpc.StatusCode.CANCELLED, "the client was closed")
+                self._closed = True
+                self._cv.notify_all()
+            return
         with self._cv:
             if self._closed:
                 call.cancel()
@@ -497,6 +660,7 @@ class UpdateStream:
         requests.put(pb.UpdateRequest(open=pb.OpenSession(producer_id=self._producer,
                                                           ack_when_durable=self._durable_mode)))
         lost = []
+        opened = False
         try:
             try:
                 first = next(call)
@@ -512,6 +676,7 @@ class UpdateStream:
                 raise
             if first.WhichOneof("kind") != "opened":
                 return
+            opened = True
             last = first.opened.last_applied_seq
             with self._cv:
                 self._durable = max(self._durable, first.durable_seq)
@@ -542,8 +707,10 @@ class UpdateStream:
                     self._broken = True
                     self._cv.notify_all()
                 writer.join()
-        except grpc.RpcError:
-            pass
+        except grpc.RpcError as e:
+            if (opened and isinstance(e, grpc.Call) and
+                    e.code() == grpc.StatusCode.RESOURCE_EXHAUSTED):
+                self._refuse_oversized(e.details())
         finally:
             requests.put(None)
             call.cancel()
@@ -553,6 +720,23 @@ class UpdateStream:
                 for f in self._sent:
                     f.awaiting = False
                 self._cv.notify_all()
+
+    def _refuse_oversized(self, details):
+        """A message over the server's (or this client's) size limit ended
+        the session: it is the oldest unanswered batch. Sent again it would
+        end every session; it is refused instead, its seq unused."""
+        with self._cv:
+            frame = next((f for f in self._sent if f.awaiting and not f.abandoned), None)
+            if frame is None:
+                return
+            self._sent.remove(frame)
+            error = CcbetaError(grpc.StatusCode.RESOURCE_EXHAUSTED,
+                                f"a batch of {len(frame.keys)} pairs is larger than a message may "
+                                f"be ({details}): send it in parts")
+            self._errors.append(error)
+            self._callbacks += 1
+        self._deliver([(BatchResult(frame.batch_id, 0, frame.table, frame.keys, error=error),
+                        frame.future)])
 
     def _write(self, requests):
         while True:
@@ -615,8 +799,9 @@ class UpdateStream:
                         frame.delivered = True
                         results.append((BatchResult(
                             frame.batch_id, frame.seq, frame.table, frame.keys,
-                            result_lost=br.duplicate, estimates=list(br.estimates),
-                            betas=list(br.betas), ccs=list(br.ccs), counts=list(br.counts)),
+                            result_lost=br.duplicate, estimates=_array(br.estimates, float),
+                            betas=_array(br.betas, float), ccs=_array(br.ccs, float),
+                            counts=_array(br.counts, "uint64" if numpy else int)),
                             frame.future))
             self._durable = max(self._durable, response.durable_seq)
             self._trim()
