@@ -537,10 +537,11 @@ class UpdateStream:
             if table not in self._open:
                 self._open[table] = (_Frame(self._next_id, table, [], []), time.monotonic())
                 self._next_id += 1
+                self._cv.notify_all()  # the writer now waits at most max_delay
             frame = self._open[table][0]
             frame.keys.append(key)
             frame.values.append(value)
-            if len(frame.keys) >= self._max_batch:
+            if len(frame.keys) >= self._max_batch or self._max_delay <= 0:
                 self._close_batch(table)
             return frame.future
 
@@ -745,7 +746,10 @@ class UpdateStream:
                     return (self._closed or self._broken or self._unsent or
                             any(not f.awaiting and not f.abandoned and f.seq >= self._next_seq
                                 for f in self._sent))
-                self._cv.wait_for(ready, self._max_delay)
+                # Woken by every change (then the loop looks again); a timeout
+                # only while add() gathers pairs, so that they leave in time.
+                if not ready():
+                    self._cv.wait(self._max_delay if self._open else None)
                 if self._closed or self._broken:
                     return
                 now = time.monotonic()
