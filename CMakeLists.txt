@@ -47,6 +47,15 @@ if(CCBETA_TSAN)
   add_link_options(-fsanitize=thread)
 endif()
 
+# Debian's hardening for the programs it ships (dpkg-buildflags): checked
+# buffer functions where optimised, a stack protector, and relocations
+# read-only after start-up (lintian's hardening tags).
+if(NOT CCBETA_SANITIZE AND NOT CCBETA_TSAN)
+  add_compile_definitions($<$<NOT:$<CONFIG:Debug>>:_FORTIFY_SOURCE=2>)
+  add_compile_options(-fstack-protector-strong)
+  add_link_options(-Wl,-z,relro -Wl,-z,now)
+endif()
+
 # Warnings as errors on project code only (dependencies' headers are system headers).
 function(ccbeta_warnings target)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Werror)
@@ -56,6 +65,11 @@ function(ccbeta_warnings target)
     target_compile_options(${target} PRIVATE -Wthread-safety -Wthread-safety-beta)
   endif()
 endfunction()
+
+# Installed files belong to the package "ccbeta" (the programs, units and
+# docs) unless they say otherwise: "dev" (the C++ SDK: ccbeta-dev) and
+# "python" (python3-ccbeta). deploy/CMakeLists.txt makes the packages.
+set(CMAKE_INSTALL_DEFAULT_COMPONENT_NAME ccbeta)
 
 enable_testing()
 include(GoogleTest)

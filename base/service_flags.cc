@@ -15,6 +15,7 @@
 #include "absl/flags/parse.h"
 #include "absl/flags/usage_config.h"
 #include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
@@ -94,11 +95,32 @@ bool FlagFilesEnd(const std::vector<std::string>& args, std::vector<std::string>
   return true;
 }
 
+// This file's path as compiled, minus "base/service_flags.cc": the source
+// tree's root, which --help leaves out of the files it names.
+absl::string_view SourceRoot() {
+  absl::string_view self = __FILE__;
+  absl::ConsumeSuffix(&self, "base/service_flags.cc");
+  return self;
+}
+
+// --help lists the program's own flags (from any file of the project, not
+// only the one named after the program: the fakebot's said "No flags
+// matched"), not Abseil's.
+bool OurFlags(absl::string_view file) { return !absl::StrContains(file, "absl/"); }
+
+std::string WithoutRoot(absl::string_view file) {
+  absl::ConsumePrefix(&file, SourceRoot());
+  return std::string(file);
+}
+
 }  // namespace
 
 std::vector<char*> ParseServiceFlags(int argc, char** argv) {
   // --version: the program, the project's version and the git revision.
   absl::FlagsUsageConfig config;
+  config.contains_helpshort_flags = OurFlags;
+  config.contains_help_flags = OurFlags;
+  config.normalize_filename = WithoutRoot;
   const std::string program =
       argc > 0 ? std::filesystem::path(argv[0]).filename().string() : "ccbeta";
   config.version_string = [program] { return VersionLine(program) + "\n"; };

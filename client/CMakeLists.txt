@@ -13,30 +13,47 @@ ccbeta_warnings(ccbeta_client)
 # protobuf types), which has no stable ABI to version a shared library by.
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
+# The SDK's libraries, CMake package and .pc file are built for one
+# architecture: on Debian they go in the multiarch folder
+# (lib/x86_64-linux-gnu), where pkg-config and find_package look.
+if(CMAKE_LIBRARY_ARCHITECTURE)
+  set(CCBETA_SDK_LIBDIR lib/${CMAKE_LIBRARY_ARCHITECTURE})
+else()
+  set(CCBETA_SDK_LIBDIR ${CMAKE_INSTALL_LIBDIR})
+endif()
+# The .pc file finds the prefix from where it is: up from LIBDIR/pkgconfig.
+string(REGEX REPLACE "[^/]+" ".." CCBETA_PC_TO_PREFIX ${CCBETA_SDK_LIBDIR}/pkgconfig)
 set_target_properties(ccbeta_client PROPERTIES EXPORT_NAME client)
 set_target_properties(ccbeta_proto PROPERTIES EXPORT_NAME proto)
 set_target_properties(ccbeta_base PROPERTIES EXPORT_NAME base)
 set_target_properties(ccbeta_version PROPERTIES EXPORT_NAME version)
 install(TARGETS ccbeta_client ccbeta_proto ccbeta_base ccbeta_version EXPORT ccbetaTargets
-        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
-install(FILES client.h rules.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta/client)
+        ARCHIVE DESTINATION ${CCBETA_SDK_LIBDIR} COMPONENT dev)
+# Without their debug information, as Debian ships static libraries (the
+# build tree keeps it).
+install(CODE "
+  file(GLOB archives \"\$ENV{DESTDIR}\${CMAKE_INSTALL_PREFIX}/${CCBETA_SDK_LIBDIR}/libccbeta_*.a\")
+  execute_process(COMMAND strip --strip-debug --remove-section=.comment --remove-section=.note
+                          --enable-deterministic-archives \${archives} COMMAND_ERROR_IS_FATAL ANY)"
+        COMPONENT dev)
+install(FILES client.h rules.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta/client COMPONENT dev)
 install(FILES ${PROJECT_SOURCE_DIR}/base/backoff.h ${PROJECT_SOURCE_DIR}/base/version.h
-        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta/base)
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta/base COMPONENT dev)
 install(DIRECTORY ${PROJECT_BINARY_DIR}/proto/gen/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/ccbeta
-        FILES_MATCHING PATTERN "*.pb.h")
+        COMPONENT dev FILES_MATCHING PATTERN "*.pb.h")
 install(EXPORT ccbetaTargets NAMESPACE ccbeta::
-        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/ccbeta)
+        DESTINATION ${CCBETA_SDK_LIBDIR}/cmake/ccbeta COMPONENT dev)
 configure_package_config_file(sdk/ccbetaConfig.cmake.in
                               ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfig.cmake
-                              INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/ccbeta)
+                              INSTALL_DESTINATION ${CCBETA_SDK_LIBDIR}/cmake/ccbeta)
 write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfigVersion.cmake
                                  COMPATIBILITY SameMinorVersion)
 install(FILES ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfig.cmake
               ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbetaConfigVersion.cmake
-        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/ccbeta)
+        DESTINATION ${CCBETA_SDK_LIBDIR}/cmake/ccbeta COMPONENT dev)
 configure_file(sdk/ccbeta.pc.in ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbeta.pc @ONLY)
 install(FILES ${CMAKE_CURRENT_BINARY_DIR}/sdk/ccbeta.pc
-        DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
+        DESTINATION ${CCBETA_SDK_LIBDIR}/pkgconfig COMPONENT dev)
 
 # The `ccbeta` command line.
 add_library(ccbeta_cli cli/cli.cc cli/table_source.cc)
@@ -74,3 +91,23 @@ add_custom_command(
   DEPENDS ${PROJECT_SOURCE_DIR}/proto/ccbeta/v1/ccbeta.proto
   COMMENT "Generating the Python stubs" VERBATIM)
 add_custom_target(ccbeta_python ALL DEPENDS ${py_outputs} ${py_out}/ccbeta/v1/ccbeta_pb2.py)
+
+# docs/API.md's C++ example: tabular Q-learning through the service (the
+# Python and Node ones are in python/examples and node/examples).
+add_executable(ccbeta-example-qlearning examples/qlearning.cc)
+target_link_libraries(ccbeta-example-qlearning PRIVATE ccbeta_client)
+ccbeta_warnings(ccbeta-example-qlearning)
+# Installed where Debian's python3 looks: /usr/lib/python3/dist-packages
+# for the package (prefix /usr), PREFIX/lib/python3.N/dist-packages for
+# any other prefix (/usr/local: Debian's site for local installs). Chosen at
+# install time, when the prefix is known.
+execute_process(COMMAND /usr/bin/python3 -c "import sys; print('python%d.%d' % sys.version_info[:2])"
+                OUTPUT_VARIABLE debian_python OUTPUT_STRIP_TRAILING_WHITESPACE)
+install(CODE "
+  if(CMAKE_INSTALL_PREFIX STREQUAL \"/usr\")
+    set(pydir /usr/lib/python3/dist-packages)
+  else()
+    set(pydir \"\${CMAKE_INSTALL_PREFIX}/lib/${debian_python}/dist-packages\")
+  endif()
+  file(INSTALL \"${py_out}/ccbeta\" DESTINATION \"\${pydir}\"
+       PATTERN __pycache__ EXCLUDE)" COMPONENT python)

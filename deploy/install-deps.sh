@@ -26,6 +26,10 @@ packages=(
   libmicrohttpd-dev
   # the Debian package (cpack -G DEB runs dpkg-shlibdeps)
   dpkg-dev
+  # checking the packages against Debian policy (tests/deploy/package_test.sh)
+  lintian
+  # the programs' manual pages, made from their --help
+  help2man
   # ccbeta-bench's Redis baseline (redis-server is started by the bench
   # script on loopback, never as a service)
   redis-server libhiredis-dev

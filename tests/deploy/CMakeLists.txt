@@ -28,7 +28,7 @@ endif()
 
 add_test(NAME deploy.debian_package
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/package_test.sh ${PROJECT_BINARY_DIR})
-set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "is complete"
+set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "are complete, lintian-clean, installed, used and purged"
                      TIMEOUT 300)
 
 # The dependency rule's check: this tree keeps it, planted bad includes fail.

@@ -13,9 +13,18 @@ DESTDIR=$stage cmake --install "$build" --prefix /usr/local >/dev/null
 for f in bin/ccbetad bin/ccbeta bin/ccbeta-bridge bin/ccbeta-fakebot \
          lib/systemd/system/ccbetad.service lib/systemd/system/ccbeta-bridge.service \
          lib/sysusers.d/ccbeta.conf share/doc/ccbeta/DEPLOY.md \
-         share/doc/ccbeta/ROBOT-PROTOCOL.md share/doc/ccbeta/ccbeta.proto; do
+         share/doc/ccbeta/ROBOT-PROTOCOL.md share/doc/ccbeta/ccbeta.proto \
+         share/man/man1/ccbetad.1.gz share/man/man1/ccbeta-fakebot.1.gz; do
   [ -e "$stage/usr/local/$f" ] || fail "missing /usr/local/$f"
 done
+# The Python client where Debian's python3 looks for local installs.
+site=$(/usr/bin/python3 -c "import sys; print('lib/python%d.%d/dist-packages' % sys.version_info[:2])")
+[ -e "$stage/usr/local/$site/ccbeta/v1/ccbeta_pb2.py" ] || fail "missing /usr/local/$site/ccbeta"
+/usr/bin/python3 -c "import sys; sys.exit('/usr/local/$site' not in sys.path)" ||
+  fail "/usr/local/$site is not on Debian's python3 path"
+# A manual page says what the program's --help says.
+zcat "$stage/usr/local/share/man/man1/ccbeta-fakebot.1.gz" | grep -q 'lockstep' ||
+  fail "ccbeta-fakebot.1 does not document --lockstep"
 for f in ccbetad.flags bridge.flags; do
   [ -e "$stage/etc/ccbeta/$f" ] || fail "missing /etc/ccbeta/$f"
 done

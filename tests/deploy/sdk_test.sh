@@ -15,13 +15,16 @@ fail() { echo "sdk_test: $*" >&2; exit 1; }
 
 DESTDIR=$work/stage cmake --install "$build" --prefix /usr/local >/dev/null
 prefix=$work/stage/usr/local
+lib=lib/$(gcc -print-multiarch) # Debian's multiarch folder
 for f in include/ccbeta/client/client.h include/ccbeta/client/rules.h \
          include/ccbeta/base/backoff.h include/ccbeta/ccbeta/v1/ccbeta.grpc.pb.h \
-         lib/libccbeta_client.a lib/libccbeta_proto.a lib/cmake/ccbeta/ccbetaConfig.cmake \
-         lib/pkgconfig/ccbeta.pc; do
+         $lib/libccbeta_client.a $lib/libccbeta_proto.a $lib/cmake/ccbeta/ccbetaConfig.cmake \
+         $lib/pkgconfig/ccbeta.pc; do
   [[ -e $prefix/$f ]] || fail "missing /usr/local/$f"
 done
-! grep -rn "$src\|$build" "$prefix/lib/cmake/ccbeta" || fail "the package names the build tree"
+! grep -rn "$src\|$build" "$prefix/$lib/cmake/ccbeta" || fail "the package names the build tree"
+# Shipped without debug information.
+! readelf -S "$prefix/$lib/libccbeta_client.a" | grep -q '\.debug_info' || fail "the archives keep debug info"
 
 # CMake: a fresh project that knows only the install prefix.
 cmake -S "$src/tests/deploy/sdk_project" -B "$work/user" -G Ninja \
@@ -30,7 +33,7 @@ cmake -S "$src/tests/deploy/sdk_project" -B "$work/user" -G Ninja \
 cmake --build "$work/user" >"$work/build.log" 2>&1 ||
   { cat "$work/build.log"; fail "the outside project does not build"; }
 # pkg-config: the same source, one compiler line.
-PKG_CONFIG_PATH=$prefix/lib/pkgconfig
+PKG_CONFIG_PATH=$prefix/$lib/pkgconfig
 export PKG_CONFIG_PATH
 # shellcheck disable=SC2046
 g++ -std=c++17 -o "$work/q_user_pc" "$src/tests/deploy/sdk_project/main.cc" \

@@ -581,12 +581,13 @@ TEST_F(HostileInputTest, BackupNeverWritesOutsideItsFolderWhateverIsSwappedIn) {
           struct stat st;
           if (lstat(name.c_str(), &st) == 0 && (S_ISLNK(st.st_mode) || st.st_size == 0)) {
             unlink(name.c_str());
-            if (!S_ISLNK(st.st_mode)) symlink(target.c_str(), name.c_str());
+            // Losing the race to the server is part of the attack.
+            if (!S_ISLNK(st.st_mode) && symlink(target.c_str(), name.c_str()) != 0) continue;
           }
         }
         if (round % 2 == 0) {
           rmdir(sub.c_str());
-          symlink(outside.c_str(), sub.c_str());
+          if (symlink(outside.c_str(), sub.c_str()) != 0) continue;  // a race lost: fine
         } else {
           unlink(sub.c_str());
           mkdir(sub.c_str(), 0777);
