@@ -5,7 +5,13 @@
 set(CCBETA_VERSION "${VERSION}")
 set(CCBETA_REVISION "unknown")
 find_program(GIT git)
-if(GIT AND EXISTS "${SOURCE_DIR}/.git")
+if(DEFINED ENV{CCBETA_REVISION} AND NOT "$ENV{CCBETA_REVISION}" STREQUAL "")
+  # A tree without its .git (a container build, a source tarball) is told.
+  set(CCBETA_REVISION "$ENV{CCBETA_REVISION}")
+  if(NOT CCBETA_REVISION MATCHES "^[0-9A-Za-z._+-]+$")
+    message(FATAL_ERROR "CCBETA_REVISION must be letters, digits and ._+-, not: ${CCBETA_REVISION}")
+  endif()
+elseif(GIT AND EXISTS "${SOURCE_DIR}/.git")
   execute_process(COMMAND "${GIT}" -C "${SOURCE_DIR}" rev-parse --short=12 HEAD
                   OUTPUT_VARIABLE head OUTPUT_STRIP_TRAILING_WHITESPACE
                   RESULT_VARIABLE head_failed ERROR_QUIET)

@@ -1,42 +1,63 @@
 #!/usr/bin/env bash
 # Installs every Debian 12 package ccbeta needs to build, test and run, and
-# nothing else, and the one npm package its browser tests use
-# (playwright-core). Idempotent: when everything is present it changes nothing and
-# does not touch the network. Needs root (or sudo) only when something is
-# missing.
+# nothing else, and the npm packages its browser tests and its Node client
+# use. Idempotent: when everything is present it changes nothing and does not
+# touch the network. Needs root (or sudo) only when something is missing.
+#   deploy/install-deps.sh               everything (what deploy/test.sh needs)
+#   deploy/install-deps.sh --build-only  only what building the shipped
+#                                        programs and packages needs
+#                                        (-DCCBETA_BUILD_TESTS=OFF
+#                                        -DCCBETA_BUILD_BENCHMARKS=OFF; the
+#                                        container's build stage)
 set -euo pipefail
+build_only=false
+case "${1:-}" in
+  "") ;;
+  --build-only) build_only=true ;;
+  *) echo "usage: deploy/install-deps.sh [--build-only]" >&2; exit 2 ;;
+esac
 
-packages=(
+# What compiling the programs and making the Debian packages needs.
+build_packages=(
   # toolchain
-  g++ clang libclang-rt-14-dev cmake ninja-build pkg-config git
+  g++ cmake ninja-build pkg-config
   # libraries, found with find_package
-  libabsl-dev libeigen3-dev libsqlite3-dev sqlite3
+  libabsl-dev libeigen3-dev libsqlite3-dev
   libprotobuf-dev protobuf-compiler libgrpc++-dev protobuf-compiler-grpc
-  libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev nlohmann-json3-dev
-  # tokens (SHA-256, constant-time compare) and the TLS tests' certificates
-  libssl-dev openssl
-  # running as a system service: sd_notify (libsystemd), and systemd-analyze
-  # to check the unit files
-  libsystemd-dev systemd
+  libcli11-dev nlohmann-json3-dev
+  # tokens (SHA-256, constant-time compare)
+  libssl-dev
+  # running as a system service: sd_notify
+  libsystemd-dev
   # metrics for operators (Prometheus text format; ccbetad serves it with
   # libmicrohttpd, the bridge with prometheus-cpp's civetweb exposer)
   prometheus-cpp-dev libcivetweb-dev
   # ccbetad's HTTP server for the web view and metrics (server/web/:
   # event-driven, so slow clients hold no thread)
   libmicrohttpd-dev
-  # the Debian package (cpack -G DEB runs dpkg-shlibdeps)
-  dpkg-dev
-  # checking the packages against Debian policy (tests/deploy/package_test.sh)
-  lintian
+  # the Debian packages (cpack -G DEB runs dpkg-shlibdeps and file)
+  dpkg-dev file
   # the programs' manual pages, made from their --help
   help2man
+  # the Python client's stubs and where it is installed
+  python3
+)
+# What the tests, the sanitizer build, the benchmarks and the figures add.
+test_packages=(
+  clang libclang-rt-14-dev git sqlite3
+  libgtest-dev libgmock-dev libbenchmark-dev
+  # the TLS tests' certificates
+  openssl
+  # systemd-analyze, to check the unit files
+  systemd
+  # checking the packages against Debian policy (tests/deploy/package_test.sh)
+  lintian
   # ccbeta-bench's Redis baseline (redis-server is started by the bench
   # script on loopback, never as a service)
   redis-server libhiredis-dev
   # the Python client, and installing it with pip (offline, in a virtualenv
   # that sees Debian's packages)
-  python3 python3-grpcio python3-protobuf python3-pip python3-venv python3-setuptools
-  python3-wheel
+  python3-grpcio python3-protobuf python3-pip python3-venv python3-setuptools python3-wheel
   # its tests (pytest), and its results as numpy arrays
   python3-pytest python3-numpy
   # the HTTP/2 flood tests (tests/faults/h2_flood.py: hpack)
@@ -47,6 +68,8 @@ packages=(
   # (from npm, below)
   chromium
 )
+packages=("${build_packages[@]}")
+if ! $build_only; then packages+=("${test_packages[@]}"); fi
 
 missing=()
 for p in "${packages[@]}"; do
@@ -54,9 +77,9 @@ for p in "${packages[@]}"; do
     missing+=("$p")
   fi
 done
-# Node and npm for the browser tests: Debian's, unless a node is already
-# installed (one from elsewhere brings its own npm).
-if ! command -v npm >/dev/null; then missing+=(nodejs npm); fi
+# Node and npm for the browser tests and the Node client: Debian's, unless a
+# node is already installed (one from elsewhere brings its own npm).
+if ! $build_only && ! command -v npm >/dev/null; then missing+=(nodejs npm); fi
 sudo=""
 if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
 if [ ${#missing[@]} -ne 0 ]; then
@@ -65,6 +88,8 @@ if [ ${#missing[@]} -ne 0 ]; then
   $sudo apt-get update -qq
   $sudo apt-get install -y -qq --no-install-recommends "${missing[@]}"
 fi
+
+if $build_only; then exit 0; fi
 
 # playwright-core from the npm registry, pinned, in a folder of its own
 # (tests/web sets NODE_PATH to it). It drives the installed chromium and

@@ -17,7 +17,7 @@ import sys
 import tempfile
 import time
 
-DOC, CCBETAD, PYTHONPATH, NODE_PACKAGE = sys.argv[1:5]
+DOC, CCBETAD, PYTHONPATH, NODE_PACKAGE = map(os.path.abspath, sys.argv[1:5])
 CPP_SOURCES = sys.argv[5:]
 FENCE = re.compile(r"^```([^\n]*)\n(.*?)^```$", re.S | re.M)
 
