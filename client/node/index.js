@@ -634,9 +634,9 @@ class UpdateStream {
     }
     if (err && this._opened && err.code === grpc.status.RESOURCE_EXHAUSTED) {
       // A message over the server's (or this client's) size limit ends the
-      // stream; it is the oldest unanswered batch. Sent again it would end
-      // every session: it is refused instead, its seq unused.
-      const frame = this._sent.find((f) => f.awaiting && !f.abandoned);
+      // stream. Sent again it would end every session: it is refused
+      // instead, its seq unused.
+      const frame = oversized(this._sent.filter((f) => f.awaiting && !f.abandoned), err.details);
       if (frame) {
         const error = new CcbetaError(err.code, `a batch of ${frame.keys.length} pairs is larger than ` +
             `a message may be (${err.details}): send it in parts`);
@@ -747,6 +747,36 @@ class UpdateStream {
   }
 }
 
+// The bytes of the UpdateRequest that carries `frame` (protobuf's encoding:
+// varint keys and 8-byte values, packed).
+function encodedSize(frame) {
+  const varint = (n) => {
+    let bytes = 1;
+    for (let v = BigInt(n); v >= 128n; v >>= 7n) bytes++;
+    return bytes;
+  };
+  let keys = 0;
+  for (const k of frame.keys) keys += varint(k);
+  const values = 8 * frame.values.length;
+  const packed = (len) => (len ? 1 + varint(len) + len : 0);
+  const batch = 1 + varint(frame.seq) + 1 + varint(Buffer.byteLength(frame.table)) +
+      Buffer.byteLength(frame.table) + packed(keys) + packed(values);
+  return 1 + varint(batch) + batch;
+}
+
+// Which unanswered batch a size error was about: the first larger than the
+// limit gRPC names ("larger than max (N vs. LIMIT)"), else the largest.
+// Not simply the oldest: a small batch sent before it may be unanswered yet.
+function oversized(awaiting, details) {
+  if (awaiting.length === 0) return null;
+  const m = /\(\d+ vs\. (\d+)\)/.exec(details || '');
+  if (m) {
+    const over = awaiting.find((f) => encodedSize(f) > Number(m[1]));
+    if (over) return over;
+  }
+  return awaiting.reduce((a, b) => (encodedSize(b) > encodedSize(a) ? b : a));
+}
+
 function batchResult(frame, fields) {
   return {
     batchId: frame.batchId, seq: frame.seq, table: frame.table, keys: frame.keys,
@@ -756,4 +786,6 @@ function batchResult(frame, fields) {
 
 module.exports = {
   Client, Table, UpdateStream, CcbetaError, rule, RULES, VERSION, status: grpc.status,
+  // For the tests only.
+  _internal: { encodedSize, oversized, serializeRequest: v1.Estimators.service.Update.requestSerialize },
 };

@@ -26,8 +26,15 @@ if(NOT CCBETA_SANITIZE)
     TIMEOUT 600)
 endif()
 
+# The installed size: 4,040 KiB measured for the normal build (67 MB
+# before stripping), 101,476 KiB for the sanitizer build's larger programs.
+if(CCBETA_SANITIZE)
+  set(max_installed_kib 120000)
+else()
+  set(max_installed_kib 8000)
+endif()
 add_test(NAME deploy.debian_package
-         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/package_test.sh ${PROJECT_BINARY_DIR})
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/package_test.sh ${PROJECT_BINARY_DIR} ${max_installed_kib})
 set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "are complete, lintian-clean, installed, used and purged"
                      TIMEOUT 300)
 

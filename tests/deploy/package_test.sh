@@ -5,9 +5,10 @@
 # their life with dpkg in a throwaway root: installed, the user made there,
 # ccbetad started from it and spoken to with its ccbeta and the packaged
 # Python client, an edited conffile kept across a reinstall, and purged to
-# nothing. Usage: package_test.sh BUILD_DIR
+# nothing. Usage: package_test.sh BUILD_DIR MAX_INSTALLED_KIB
 set -euo pipefail
 build=$1
+max_kib=$2
 work=$(mktemp -d)
 daemon=
 cleanup() { [[ -n $daemon ]] && kill "$daemon" 2>/dev/null; rm -rf "$work"; }
@@ -63,7 +64,7 @@ debug=$work/dbg/usr/lib/debug/.build-id/${id:0:2}/${id:2}.debug
 [[ -e $debug ]] || fail "the -dbgsym has no /usr/lib/debug/.build-id/${id:0:2}/${id:2}.debug"
 readelf -S "$debug" 2>/dev/null | grep -q '\.debug_info' || fail "ccbetad's .debug file has no debug information"
 installed=$(dpkg-deb -f "$deb" Installed-Size)
-(( installed < 15000 )) || fail "ccbeta installs $installed KiB"
+(( installed <= max_kib )) || fail "ccbeta installs $installed KiB, more than $max_kib"
 
 # --- lintian: no error, no warning ---
 lintian "$deb" "$dev" "$py" >"$work/lintian" 2>&1 ||

@@ -416,6 +416,17 @@ class ClientTest(unittest.TestCase):
                 stream.drain(durable=True)
         self.assertEqual(self.client.get_table("big").total_updates, 2)
 
+    def test_a_size_error_blames_the_batch_over_the_limit(self):
+        from ccbeta.client import _Frame, _oversized, _request_size
+        frames = [_Frame(1, "q", [0], [1.0]), _Frame(2, "q", list(range(8192)), [0.5] * 8192),
+                  _Frame(3, "q", [1, 2], [1.0, 2.0])]
+        big = _request_size(frames[1])
+        self.assertGreater(big, 65536)
+        self.assertIs(_oversized(frames, f"Received message larger than max ({big} vs. 65536)"),
+                      frames[1])  # not the older small one, still unanswered
+        self.assertIs(_oversized(frames, "no sizes named"), frames[1])
+        self.assertIsNone(_oversized([], "x"))
+
     def test_standard_services(self):
         """Health, reflection (v1alpha) and channelz, spoken with raw protobuf bytes."""
         channel = self.client.channel

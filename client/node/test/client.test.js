@@ -130,6 +130,20 @@ test('a batch larger than the server takes is refused; the stream goes on', asyn
   assert.equal((await client.getTable('q')).totalUpdates, 2);
 });
 
+test('a size error blames the batch over the limit, not an older small one still unanswered', () => {
+  const { encodedSize, oversized, serializeRequest } = ccbeta._internal;
+  const frame = (seq, table, keys) => ({ seq, table, keys, values: keys.map((k) => k / 3) });
+  const frames = [frame(1, 'q', [0]), frame(2, 'q', [...Array(5000).keys()]), frame(3, 'q', [1, 2])];
+  for (const f of [...frames, frame(2 ** 40, 'x'.repeat(63), [2 ** 50, 0, 127, 128]), frame(7, 'q', [])]) {
+    const bytes = serializeRequest({ batch: { seq: f.seq, table: f.table, keys: f.keys, values: f.values } });
+    assert.equal(encodedSize(f), bytes.length);
+  }
+  const big = encodedSize(frames[1]);
+  assert.equal(oversized(frames, `Received message larger than max (${big} vs. 65536)`), frames[1]);
+  assert.equal(oversized(frames, 'no sizes named'), frames[1]); // the largest
+  assert.equal(oversized([], 'x'), null);
+});
+
 test('exactly once through SIGKILL restarts: every pair applied once', async (t) => {
   const dir = tempDir();
   let daemon = await new Daemon(dir).start();

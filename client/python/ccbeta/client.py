@@ -9,6 +9,7 @@ import concurrent.futures
 import dataclasses
 import numbers
 import queue
+import re
 import threading
 import time
 import weakref
@@ -724,10 +725,11 @@ class UpdateStream:
 
     def _refuse_oversized(self, details):
         """A message over the server's (or this client's) size limit ended
-        the session: it is the oldest unanswered batch. Sent again it would
-        end every session; it is refused instead, its seq unused."""
+        the session. Sent again it would end every session; it is refused
+        instead, its seq unused."""
         with self._cv:
-            frame = next((f for f in self._sent if f.awaiting and not f.abandoned), None)
+            frame = _oversized([f for f in self._sent if f.awaiting and not f.abandoned],
+                               details)
             if frame is None:
                 return
             self._sent.remove(frame)
@@ -832,6 +834,27 @@ class UpdateStream:
         with self._cv:
             self._callbacks -= 1
             self._cv.notify_all()
+
+
+def _request_size(frame: _Frame) -> int:
+    """The bytes of the UpdateRequest that carries `frame`."""
+    return pb.UpdateRequest(batch=pb.UpdateBatch(seq=frame.seq, table=frame.table,
+                                                 keys=frame.keys,
+                                                 values=frame.values)).ByteSize()
+
+
+def _oversized(awaiting: List[_Frame], details: str) -> Optional[_Frame]:
+    """Which unanswered batch a size error was about: the first larger than
+    the limit gRPC names ("larger than max (N vs. LIMIT)"), else the largest.
+    Not simply the oldest: a small batch sent before it may be unanswered yet."""
+    if not awaiting:
+        return None
+    m = re.search(r"\(\d+ vs\. (\d+)\)", details or "")
+    if m:
+        over = next((f for f in awaiting if _request_size(f) > int(m.group(1))), None)
+        if over is not None:
+            return over
+    return max(awaiting, key=_request_size)
 
 
 def _code(value: int):
