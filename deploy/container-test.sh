@@ -68,7 +68,7 @@ log "building deploy/Dockerfile at $revision"
 buildah build --isolation=chroot --layers=false -f deploy/Dockerfile \
   --build-arg CCBETA_REVISION="$revision" -t localhost/ccbeta:test . >"$work/build.log" 2>&1 ||
   { tail -40 "$work/build.log"; fail "buildah build"; }
-size=$(buildah inspect --type image --format '{{.Docker.Size}}' localhost/ccbeta:test 2>/dev/null || echo "?")
+size=$(buildah images --format '{{.Size}}' localhost/ccbeta:test)
 log "built localhost/ccbeta:test"
 
 config=$(buildah inspect --type image localhost/ccbeta:test)
@@ -116,4 +116,4 @@ out=$(run -v "$work/run:/run/ccbeta" "$ctr" -- /usr/bin/ccbeta --server=unix:/ru
 run -v "$work/run:/run/ccbeta" "$ctr" -- /usr/bin/ccbeta --server=unix:/run/ccbeta/sock \
   backup copy.db >/dev/null || fail "backup into the image's volume"
 kill -TERM "$server"; wait "$server" || true; server=
-log "PASSED: image $size bytes; ccbetad from it served, the image's ccbeta created, updated, read and backed up a table"
+log "PASSED: image $size; ccbetad from it served, the image's ccbeta created, updated, read and backed up a table"

@@ -366,7 +366,7 @@ class Program {
   void AddWriteCommands(CLI::App& app);
   void AddFollowAndServerCommands(CLI::App& app);
   void AddHelpCommands(CLI::App& app);
-  int ParseError(const CLI::ParseError& e, const std::set<std::string>& commands, int argc,
+  int ParseError(const CLI::ParseError& e, const CLI::App& app, int argc,
                  const char* const* argv);
   int Connect();
 
@@ -615,14 +615,58 @@ std::string Suggestion(const std::string& typed, const std::set<std::string>& na
   return best;
 }
 
+// The words to complete at each command path ("", "inspect", "inspect top"),
+// the flags that take a value (whose next word is not a command), and the
+// commands that take a table first (completed from `ccbeta tables`).
+struct CompletionWords {
+  std::set<std::string> value_flags;
+  std::vector<std::pair<std::string, std::string>> cases;  // path, words
+  std::set<std::string> takes_table;
+
+  void Walk(const CLI::App& at, const std::string& path) {
+    std::vector<std::string> words;
+    for (const CLI::App* sub : at.get_subcommands([](const CLI::App*) { return true; })) {
+      words.push_back(sub->get_name());
+    }
+    for (const CLI::App* level = &at; level != nullptr; level = level->get_parent()) {
+      for (const CLI::Option* opt : level->get_options()) {
+        if (!opt->nonpositional()) {
+          if (opt->get_name() == "table" && level == &at) takes_table.insert(path);
+          continue;
+        }
+        std::vector<std::string> names;
+        for (const std::string& l : opt->get_lnames()) names.push_back("--" + l);
+        for (const std::string& n : opt->get_snames()) names.push_back("-" + n);
+        for (const std::string& name : names) {
+          words.push_back(name);
+          if (opt->get_type_size_max() > 0) value_flags.insert(name);
+        }
+      }
+    }
+    std::vector<std::string> unique;  // --help is every level's
+    for (const std::string& w : words) {
+      if (std::find(unique.begin(), unique.end(), w) == unique.end()) unique.push_back(w);
+    }
+    cases.emplace_back(path, absl::StrJoin(unique, " "));
+    for (const CLI::App* sub : at.get_subcommands([](const CLI::App*) { return true; })) {
+      Walk(*sub, path.empty() ? sub->get_name() : absl::StrCat(path, " ", sub->get_name()));
+    }
+  }
+};
+
 // CLI11 reports an unknown command as a missing one: name it instead.
-int Program::ParseError(const CLI::ParseError& e, const std::set<std::string>& commands, int argc,
+int Program::ParseError(const CLI::ParseError& e, const CLI::App& app, int argc,
                         const char* const* argv) {
+  CompletionWords words;  // the flags that take a value, from the app itself
+  words.Walk(app, "");
+  std::set<std::string> commands;
+  for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; })) {
+    commands.insert(sub->get_name());
+  }
   std::string unknown;
   for (int i = 1; i < argc && unknown.empty(); ++i) {
     const std::string arg = argv[i];
-    if (arg == "--server" || arg == "--timeout" || arg == "--tls_ca" || arg == "--tls_cert" ||
-        arg == "--tls_key" || arg == "--tls_server_name" || arg == "--token_file") {
+    if (words.value_flags.count(arg) > 0) {
       ++i;  // skip the option's value
     } else if (!arg.empty() && arg[0] != '-' && commands.count(arg) == 0) {
       unknown = arg;
@@ -689,10 +733,6 @@ int Program::Run(int argc, const char* const* argv) {
   AddFollowAndServerCommands(app);
   AddHelpCommands(app);
 
-  std::set<std::string> commands;
-  for (const CLI::App* sub : app.get_subcommands([](const CLI::App*) { return true; })) {
-    commands.insert(sub->get_name());
-  }
   try {
     app.parse(argc, argv);
   } catch (const CLI::CallForHelp&) {
@@ -705,7 +745,7 @@ int Program::Run(int argc, const char* const* argv) {
     out_ << e.what() << "\n";
     return kExitOk;
   } catch (const CLI::ParseError& e) {
-    return ParseError(e, commands, argc, argv);
+    return ParseError(e, app, argc, argv);
   }
   if (args_.offline) return args_.action();
   if (const int connected = Connect(); connected != kExitOk) return connected;
@@ -1243,45 +1283,6 @@ int Program::Help(const CLI::App& app, const std::vector<std::string>& topic) {
   return kExitOk;
 }
 
-// The words to complete at each command path ("", "inspect", "inspect top"),
-// the flags that take a value (whose next word is not a command), and the
-// commands that take a table first (completed from `ccbeta tables`).
-struct CompletionWords {
-  std::set<std::string> value_flags;
-  std::vector<std::pair<std::string, std::string>> cases;  // path, words
-  std::set<std::string> takes_table;
-
-  void Walk(const CLI::App& at, const std::string& path) {
-    std::vector<std::string> words;
-    for (const CLI::App* sub : at.get_subcommands([](const CLI::App*) { return true; })) {
-      words.push_back(sub->get_name());
-    }
-    for (const CLI::App* level = &at; level != nullptr; level = level->get_parent()) {
-      for (const CLI::Option* opt : level->get_options()) {
-        if (!opt->nonpositional()) {
-          if (opt->get_name() == "table" && level == &at) takes_table.insert(path);
-          continue;
-        }
-        std::vector<std::string> names;
-        for (const std::string& l : opt->get_lnames()) names.push_back("--" + l);
-        for (const std::string& n : opt->get_snames()) names.push_back("-" + n);
-        for (const std::string& name : names) {
-          words.push_back(name);
-          if (opt->get_type_size_max() > 0) value_flags.insert(name);
-        }
-      }
-    }
-    std::vector<std::string> unique;  // --help is every level's
-    for (const std::string& w : words) {
-      if (std::find(unique.begin(), unique.end(), w) == unique.end()) unique.push_back(w);
-    }
-    cases.emplace_back(path, absl::StrJoin(unique, " "));
-    for (const CLI::App* sub : at.get_subcommands([](const CLI::App*) { return true; })) {
-      Walk(*sub, path.empty() ? sub->get_name() : absl::StrCat(path, " ", sub->get_name()));
-    }
-  }
-};
-
 // A bash completion script for `app`: commands, flags, and table names
 // from the server for the commands that take one.
 int Program::Completion(const CLI::App& app, const std::string& shell) {
@@ -1291,10 +1292,12 @@ int Program::Completion(const CLI::App& app, const std::string& shell) {
   const std::set<std::string>& value_flags = c.value_flags;
   out_ << "# bash completion for ccbeta: source <(ccbeta completion bash)\n"
        << "_ccbeta() {\n"
-       << "  local cur=\"${COMP_WORDS[COMP_CWORD]}\" path=\"\" args=0 word i words\n"
+       << "  local cur=\"${COMP_WORDS[COMP_CWORD]}\" path=\"\" args=0 word i words db=\"\"\n"
        << "  for ((i = 1; i < COMP_CWORD; i++)); do\n"
        << "    word=\"${COMP_WORDS[i]}\"\n"
        << "    case \"$word\" in\n"
+       << "      --db) db=\"${COMP_WORDS[i+1]}\"; ((i++)) ;;\n"
+       << "      --db=*) db=\"${word#--db=}\" ;;\n"
        << "      " << absl::StrJoin(value_flags, "|") << ") ((i++)) ;;\n"
        << "      -*) ;;\n"
        << "      *) if _ccbeta_words \"${path:+$path }$word\" >/dev/null; then\n"
@@ -1306,7 +1309,11 @@ int Program::Completion(const CLI::App& app, const std::string& shell) {
        << "    " << absl::StrJoin(value_flags, "|") << ") COMPREPLY=(); return ;;\n"
        << "  esac\n"
        << "  if [[ $cur != -* && $args == 0 ]] && _ccbeta_takes_table \"$path\"; then\n"
-       << "    words=$(ccbeta --timeout=2s tables -o csv 2>/dev/null | tail -n +2 | cut -d, -f1)\n"
+       << "    if [[ $path == inspect* ]]; then  # the tables of the file, not the server's\n"
+       << "      words=$(ccbeta inspect tables --db \"$db\" -o csv 2>/dev/null | tail -n +2 | cut -d, -f1)\n"
+       << "    else\n"
+       << "      words=$(ccbeta --timeout=2s tables -o csv 2>/dev/null | tail -n +2 | cut -d, -f1)\n"
+       << "    fi\n"
        << "  else\n"
        << "    words=$(_ccbeta_words \"$path\")\n"
        << "  fi\n"

@@ -564,6 +564,17 @@ TEST_F(CliTest, BashCompletesCommandsFlagsAndTableNames) {
   EXPECT_EQ(complete("ccbeta top x --b"), "--by");
   EXPECT_EQ(complete("ccbeta inspect du"), "dump");
   EXPECT_EQ(complete("ccbeta describe compl"), "completed.q");  // asked of the server
+  // inspect's tables come from its --db file, not the server: a table made
+  // after the backup is the server's only.
+  ASSERT_EQ(Ccbeta("backup completion.db").exit, 0);
+  ASSERT_EQ(Ccbeta("create completed.later --shape 2").exit, 0);
+  const std::string file = (*dir_ / "backups" / "completion.db").string();
+  EXPECT_EQ(complete("ccbeta inspect describe --db " + file + " compl"), "completed.q");
+  EXPECT_EQ(complete("ccbeta inspect get --db=" + file + " compl"), "completed.q");
+  EXPECT_EQ(complete("ccbeta describe completed.l"), "completed.later");
+  // A value flag of any level is skipped when looking for the command.
+  EXPECT_NE(Ccbeta("-o csv tabels").err.find("did you mean \"tables\"?"),
+            std::string::npos);
   const std::string flags = complete("ccbeta dump completed.q -");
   EXPECT_NE(flags.find("--out"), std::string::npos) << flags;
   EXPECT_NE(flags.find("--server"), std::string::npos) << flags;
