@@ -4,7 +4,7 @@
 # a client here and the image's own ccbeta; every library the programs need
 # is in the image; the image runs as the ccbeta user with the documented
 # entrypoint. Slow (a Debian base, the build stage's packages, a compile on
-# every core: 15-25 minutes on 2 cores) and needs root, so it is not part of
+# every core: about 7 minutes on 2 cores) and needs root, so it is not part of
 # deploy/test.sh; its last result is recorded in docs/DEPLOY.md.
 #
 #   deploy/container-test.sh [--keep]     (--keep: leave the images in buildah's storage)
