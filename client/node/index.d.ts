@@ -58,6 +58,9 @@ export interface Entry {
   ruleState: number[];
 }
 
+/** An entry to restore: its full state as scan() gives it (ruleState included, 3 numbers). */
+export type RestoreEntry = Partial<Entry> & { key: Key; ruleState: number[] };
+
 export interface ServerInfo {
   version: string;
   revision: string;
@@ -116,7 +119,7 @@ export interface ScanOptions {
 export interface WatchOptions {
   /** Empty: every entry. */
   keys?: Iterable<Key>;
-  /** 0: the server's 100; at least 10. */
+  /** A whole number of milliseconds; 0: the server's 100; below 10: 10. */
   minIntervalMs?: number;
 }
 
@@ -138,7 +141,11 @@ export interface UpdateStreamOptions {
 export declare class Client {
   constructor(target: string, options?: ClientOptions);
   readonly timeoutMs: number;
-  /** Closes every stream opened from this client, then the channel. */
+  /**
+   * Closes every stream opened from this client (their unsent batches are dropped and
+   * their errors not thrown: drain or close them first), ends open scans and watches,
+   * then the channel. Later calls reject CANCELLED.
+   */
   close(): Promise<void>;
   serverInfo(): Promise<ServerInfo>;
   /** The same configuration again returns the table; another is ALREADY_EXISTS naming the field. */
@@ -156,7 +163,7 @@ export declare class Client {
   /** A consistent copy at `path` in the server's --backup_dir; its size in bytes. */
   backup(path: string): Promise<number>;
   /** Writes entries back as scan() returned them; how many were written. */
-  restore(table: string, entries: Iterable<Partial<Entry> & { key: Key }>): Promise<number>;
+  restore(table: string, entries: Iterable<RestoreEntry>): Promise<number>;
   table(name: string, options?: { producerId?: string }): Table;
   updateStream(producerId: string, options?: UpdateStreamOptions): UpdateStream;
 }
@@ -168,7 +175,7 @@ export declare class Table {
   lookup(keys: Iterable<Key>): Promise<Entry[]>;
   scan(options?: ScanOptions): AsyncGenerator<Entry, void, undefined>;
   watch(options?: WatchOptions): AsyncGenerator<Entry[], void, undefined>;
-  restore(entries: Iterable<Partial<Entry> & { key: Key }>): Promise<number>;
+  restore(entries: Iterable<RestoreEntry>): Promise<number>;
   reset(): Promise<TableInfo>;
   /** Lockstep: applies one batch exactly once and resolves to what it did (needs a producerId). */
   apply(keys: Iterable<Key>, values: Iterable<number>): Promise<BatchResult>;
@@ -188,8 +195,13 @@ export declare class UpdateStream {
   readonly reconnects: number;
   /** Resolves when a batch can be added; rejects DEADLINE_EXCEEDED after timeoutMs. */
   room(timeoutMs?: number): Promise<void>;
-  /** Queues one pair; pairs for one table within maxDelayMs share a batch, and its promise. */
+  /**
+   * Queues one pair; pairs for one table within maxDelayMs share a batch, and its promise.
+   * Throws at once (not a rejection): TypeError or RangeError for a bad argument, a
+   * CcbetaError RESOURCE_EXHAUSTED when `full`, the stream's failure once it is closed.
+   */
   add(table: string, key: Key, value: number): Promise<BatchResult>;
+  /** Queues one batch, applied in order. Throws at once as add() does. */
   addBatch(table: string, keys: Iterable<Key>, values: Iterable<number>): Promise<BatchResult>;
   flush(): void;
   /** Rejects with the first batch error since the last drain, or DEADLINE_EXCEEDED. */

@@ -80,6 +80,24 @@ function checkKeys(keys, what = 'key') {
   return out;
 }
 
+// A string field: a JavaScript string that is valid Unicode (a lone
+// surrogate cannot be sent as UTF-8: the server ended the whole stream).
+function checkText(value, what, maxBytes = Infinity) {
+  if (typeof value !== 'string') throw new TypeError(`${what} is ${String(value)} (${typeof value}): a string`);
+  if (!value.isWellFormed()) throw new TypeError(`${what} has a lone surrogate: not valid Unicode`);
+  const bytes = Buffer.byteLength(value);
+  if (bytes > maxBytes) throw new RangeError(`${what} is ${bytes} bytes of UTF-8: at most ${maxBytes}`);
+  return value;
+}
+
+// A whole number in [min, max] (uint32 fields and the like).
+function checkWhole(value, what, min, max) {
+  if (typeof value !== 'number' || !Number.isInteger(value) || value < min || value > max) {
+    throw new RangeError(`${what} is ${String(value)}: a whole number from ${min} to ${max}`);
+  }
+  return value;
+}
+
 function checkValues(values) {
   if (values == null || typeof values[Symbol.iterator] !== 'function' || typeof values === 'string') {
     throw new TypeError('values must be an array (or typed array) of numbers');
@@ -150,6 +168,16 @@ function rule(kind, params = {}) {
   return { [field.name]: out };
 }
 
+// A rule as rule() makes it: one known rule, its parameters an object.
+function checkRule(r) {
+  const kinds = typeof r === 'object' ? Object.keys(r) : [];
+  const known = ruleType.field.map((f) => f.name);
+  if (kinds.length !== 1 || !known.includes(kinds[0]) || typeof r[kinds[0]] !== 'object') {
+    throw new TypeError(`the rule is ${JSON.stringify(r)}: make it with rule(name, params); the rules are ${RULES.join(', ')}`);
+  }
+  return r;
+}
+
 // --- the client ---
 
 function readPem(source) {
@@ -200,21 +228,38 @@ class Client {
     this.timeoutMs = timeoutMs;
     this._stub = new v1.Estimators(target, credentials, channelOptions);
     this._streams = new Set();
+    this._calls = new Set();
+    this._closed = false;
   }
 
   /** Closes every stream opened from this client, then the channel. */
   async close() {
+    this._closed = true;
     await Promise.allSettled([...this._streams].map((s) => s.close({ throwErrors: false })));
+    for (const call of this._calls) call.cancel(); // open scans and watches end
     this._stub.close();
   }
 
   _unary(method, request, timeoutMs = this.timeoutMs) {
     return new Promise((resolve, reject) => {
+      if (this._closed) {
+        reject(new CcbetaError(grpc.status.CANCELLED, 'the client is closed'));
+        return;
+      }
       this._stub[method](request, { deadline: deadline(timeoutMs) }, (err, response) => {
         if (err) reject(fromGrpc(err));
         else resolve(response);
       });
     });
+  }
+
+  // A server stream, cancelled when the client closes.
+  _serverStream(method, request, options) {
+    if (this._closed) throw new CcbetaError(grpc.status.CANCELLED, 'the client is closed');
+    const call = this._stub[method](request, options);
+    this._calls.add(call);
+    call.on('close', () => this._calls.delete(call));
+    return call;
   }
 
   /** The server's version, git revision and uptime. */
@@ -228,10 +273,16 @@ class Client {
    * initialEstimate, description. The same configuration again returns the
    * table; another is ALREADY_EXISTS naming what differs.
    */
-  createTable(name, shape, options = {}) {
+  async createTable(name, shape, options = {}) {
     const { rule: r = null, initialEstimate = 0, description = '' } = options;
-    const table = { name, shape: checkKeys(shape, 'dimension'), initialEstimate, description };
-    if (r) table.rule = r;
+    const dims = checkKeys(shape, 'dimension');
+    dims.forEach((d, i) => checkWhole(d, `dimension ${i}`, 0, 2 ** 32 - 1)); // 0: the server's to refuse
+    if (typeof initialEstimate !== 'number') {
+      throw new TypeError(`initialEstimate is ${String(initialEstimate)} (${typeof initialEstimate}): a number`);
+    }
+    const table = { name: checkText(name, 'the table name'), shape: dims, initialEstimate,
+      description: checkText(description, 'the description') };
+    if (r) table.rule = checkRule(r);
     return this._unary('CreateTable', { table });
   }
 
@@ -253,14 +304,15 @@ class Client {
 
   /** The entries of `keys`, in order: {key, estimate, beta, cc, count, variance, ruleState}. */
   async lookup(table, keys) {
-    return (await this._unary('Lookup', { table, keys: checkKeys(keys) })).entries;
+    return (await this._unary('Lookup', { table: checkText(table, 'the table name'), keys: checkKeys(keys) })).entries;
   }
 
   /** Every entry from `startKey` in key order, `limit` at most (0: all), page by page. */
   async *scan(table, options = {}) {
     const { startKey = 0, limit = 0, timeoutMs = this.timeoutMs } = options;
-    const call = this._stub.Scan({ table, startKey: checkKeys([startKey])[0], limit },
-        { deadline: deadline(timeoutMs) });
+    const request = { table: checkText(table, 'the table name'), startKey: checkKeys([startKey], 'startKey')[0],
+      limit: checkWhole(limit, 'limit', 0, Number.MAX_SAFE_INTEGER) };
+    const call = this._serverStream('Scan', request, { deadline: deadline(timeoutMs) });
     try {
       for await (const page of call) yield* page.entries;
     } catch (err) {
@@ -278,7 +330,8 @@ class Client {
    */
   async *watch(table, options = {}) {
     const { keys = [], minIntervalMs = 0 } = options;
-    const call = this._stub.Watch({ table, keys: checkKeys(keys), minIntervalMs });
+    const call = this._serverStream('Watch', { table: checkText(table, 'the table name'), keys: checkKeys(keys),
+      minIntervalMs: checkWhole(minIntervalMs, 'minIntervalMs', 0, 2 ** 32 - 1) });
     let update = [];
     try {
       for await (const response of call) {
@@ -290,6 +343,7 @@ class Client {
         }
       }
     } catch (err) {
+      if (this._closed && err.code === grpc.status.CANCELLED) return; // client.close() ends it
       throw fromGrpc(err);
     } finally {
       call.cancel();
@@ -355,7 +409,9 @@ class Table {
     if (!this._producerId) throw new TypeError(`table(${JSON.stringify(this.name)}) needs a producerId to apply`);
     if (!this._stream) this._stream = this.client.updateStream(this._producerId, { maxDelayMs: 0 });
     if (this._stream.full) await this._stream.room(); // applied batches wait to be durable
-    const result = await this._stream.addBatch(this.name, keys, values);
+    const result = await withDeadline(this._stream.addBatch(this.name, keys, values), this.client.timeoutMs,
+        () => `no result after ${this.client.timeoutMs} ms${this._stream.lastError()}; the batch is kept and ` +
+            'applied once when the server is back');
     if (!result.resultLost) return result;
     const entries = await this.lookup(result.keys);
     return Object.assign(result, {
@@ -378,11 +434,24 @@ class Table {
   }
 }
 
+// `promise`, or DEADLINE_EXCEEDED with `message()` after `ms` (0: no deadline).
+function withDeadline(promise, ms, message) {
+  if (!ms || ms === Infinity) return promise;
+  let timer;
+  const late = new Promise((_, reject) => {
+    timer = setTimeout(() => reject(new CcbetaError(grpc.status.DEADLINE_EXCEEDED, message())), ms);
+  });
+  return Promise.race([promise, late]).finally(() => clearTimeout(timer));
+}
+
 // --- the update stream ---
 
 // Refusals at session open that retrying cannot get past.
 const FINAL_OPEN = new Set([grpc.status.PERMISSION_DENIED, grpc.status.UNAUTHENTICATED,
   grpc.status.INVALID_ARGUMENT, grpc.status.UNIMPLEMENTED]);
+// Ends of an open session that retrying cannot get past.
+const FINAL_AFTER_OPEN = new Set([grpc.status.ABORTED, grpc.status.INVALID_ARGUMENT,
+  grpc.status.FAILED_PRECONDITION, grpc.status.PERMISSION_DENIED, grpc.status.UNAUTHENTICATED]);
 
 class Frame {
   constructor(batchId, table, keys, values, settle = null) {
@@ -426,6 +495,7 @@ class UpdateStream {
     if (typeof producerId !== 'string' || producerId === '') {
       throw new TypeError('an UpdateStream needs a producerId (a non-empty string)');
     }
+    checkText(producerId, 'the producerId', 128);
     const {
       ackWhenDurable = false, maxBatch = 4096, maxDelayMs = 2, maxRetained = 256,
       initialBackoffMs = 20, maxBackoffMs = 2000, timeoutMs = 30000,
@@ -453,6 +523,7 @@ class UpdateStream {
     this._timer = null;
     this._reconnectTimer = null;
     this.reconnects = 0;
+    this._lastError = null;
     this._onClose = () => {};
     this._connect(this._backoff[0]);
   }
@@ -478,15 +549,22 @@ class UpdateStream {
     }
   }
 
+  // ", the last connection error: ..." when the connection has failed.
+  lastError() {
+    const e = this._lastError;
+    return e ? `; the connection's last error: ${statusName(e.code)}: ${e.details || e.message}` : '';
+  }
+
   /** Resolves when a batch can be added; rejects DEADLINE_EXCEEDED after timeoutMs. */
   room(timeoutMs = this._timeoutMs) {
     return this._wait(() => this._closed || !this.full, timeoutMs,
         () => `${this.retained} batches have waited ${timeoutMs} ms for the server to make them durable ` +
-            '(maxRetained): is it up?').then(() => this._checkOpen());
+            `(maxRetained)${this.lastError()}: is it up?`).then(() => this._checkOpen());
   }
 
   /** Queues one (key, return) pair; pairs for a table within maxDelayMs share a batch. */
   add(table, key, value) {
+    checkText(table, 'the table name');
     const [k] = checkKeys([key]);
     const [v] = checkValues([value]);
     this._checkRoom();
@@ -504,6 +582,7 @@ class UpdateStream {
 
   /** Queues one batch, applied in order; resolves to its BatchResult. */
   addBatch(table, keys, values) {
+    checkText(table, 'the table name');
     const k = checkKeys(keys);
     const v = checkValues(values);
     if (k.length !== v.length) throw new RangeError(`${k.length} keys and ${v.length} values: one value per key`);
@@ -530,7 +609,8 @@ class UpdateStream {
     this.flush();
     await this._wait(() => this._closed || (this._gathering.size === 0 && this._unsent.length === 0 &&
         this._sent.every((f) => f.abandoned || (f.delivered && !durable))), timeoutMs,
-    () => `update stream not drained after ${timeoutMs} ms (${this.retained} batches outstanding)`);
+    () => `update stream not drained after ${timeoutMs} ms (${this.retained} batches outstanding` +
+        `${this.lastError()})`);
     if (this._failure) throw this._failure;
     this._throwErrors();
   }
@@ -632,6 +712,18 @@ class UpdateStream {
       this.close({ throwErrors: false });
       return;
     }
+    if (err && this._opened && FINAL_AFTER_OPEN.has(err.code)) {
+      // ABORTED: another session opened this producer id. Reconnecting
+      // would take its batches' seqs for ours (their results "lost"),
+      // and each session would take the producer from the other for ever.
+      this._failure = new CcbetaError(err.code, err.code === grpc.status.ABORTED
+        ? `another update session took over producer ${JSON.stringify(this.producerId)} (${err.details}): ` +
+          'one session per producer id'
+        : `the server ended the update session: ${err.details}`);
+      this.close({ throwErrors: false });
+      return;
+    }
+    if (err) this._lastError = err;
     if (err && this._opened && err.code === grpc.status.RESOURCE_EXHAUSTED) {
       // A message over the server's (or this client's) size limit ends the
       // stream. Sent again it would end every session: it is refused
@@ -661,6 +753,7 @@ class UpdateStream {
       return;
     }
     const last = response.opened.lastAppliedSeq;
+    this._lastError = null;
     this._durable = Math.max(this._durable, response.durableSeq);
     const lost = [];
     for (const f of this._sent) {

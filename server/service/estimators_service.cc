@@ -858,7 +858,9 @@ void EstimatorsService::ReleaseStream(bool reader) {
 }
 
 absl::Status EstimatorsService::TooManyStreams(bool reader) const {
-  if (reader) {
+  // A reader refused because all the streams are taken (by Update streams)
+  // is told that, not that the readers' half is full.
+  if (reader && read_streams_.load() >= ReaderStreams()) {
     return absl::ResourceExhaustedError(absl::StrCat(
         "the server has ", ReaderStreams(),
         " Scan and Watch streams open, half its --max_streams: try again later"));

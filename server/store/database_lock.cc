@@ -2,10 +2,13 @@
 
 #include <fcntl.h>
 #include <sys/file.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <cerrno>
 #include <cstring>
+#include <filesystem>
+#include <system_error>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/numbers.h"
@@ -13,8 +16,29 @@
 
 namespace ccbeta::store {
 
+namespace {
+
+// The database's one true name: symbolic links resolved (a server reached
+// through a link took its own lock beside the link and served the same file
+// as another). The name as given when it cannot be resolved.
+std::string RealName(const std::string& db_path) {
+  std::error_code error;
+  const std::filesystem::path real = std::filesystem::weakly_canonical(db_path, error);
+  return error || real.empty() ? db_path : real.string();
+}
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<DatabaseLock>> DatabaseLock::Acquire(const std::string& db_path) {
-  std::string path = db_path + ".lock";
+  // SQLite names its write-ahead log after the name it was given, so two
+  // hard links to one database are two logs for one file: refused.
+  struct stat st;
+  if (::stat(db_path.c_str(), &st) == 0 && S_ISREG(st.st_mode) && st.st_nlink > 1) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        db_path, " has ", st.st_nlink, " names (hard links): SQLite keeps a log beside each ",
+        "name, so two servers could write one file through two logs; give it one name"));
+  }
+  std::string path = RealName(db_path) + ".lock";
   const int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC | O_NOFOLLOW, 0644);
   if (fd < 0) {
     return absl::FailedPreconditionError(

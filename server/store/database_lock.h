@@ -8,7 +8,10 @@
 // locks on the database are released when any descriptor of the file in the
 // process closes, so no other code may open it. `flock` locks belong to the
 // open file, vanish with the process (a SIGKILLed server leaves no stale
-// lock) and do not interfere with SQLite's.
+// lock) and do not interfere with SQLite's. The lock file is named after the
+// database's real path (symbolic links resolved), so every name of it takes
+// the same lock; a database with more than one hard link is refused, since
+// SQLite would keep a separate log beside each name.
 //
 //   absl::StatusOr<std::unique_ptr<DatabaseLock>> lock =
 //       DatabaseLock::Acquire("/var/lib/ccbeta/ccbeta.db");

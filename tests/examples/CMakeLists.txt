@@ -27,3 +27,12 @@ add_test(NAME example.api_doc
                  ${PROJECT_SOURCE_DIR}/sim/demo/noisy_step_demo.cc)
 set_tests_properties(example.api_doc PROPERTIES
   PASS_REGULAR_EXPRESSION "every example of the guide ran" TIMEOUT 300)
+
+# client/node/README.md's example, the same way.
+add_test(NAME example.node_readme
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/api_doc_test.py
+                 ${PROJECT_SOURCE_DIR}/client/node/README.md $<TARGET_FILE:ccbetad>
+                 ${PROJECT_BINARY_DIR}/client/python ${PROJECT_SOURCE_DIR}/client/node)
+set_tests_properties(example.node_readme PROPERTIES
+  ENVIRONMENT "CCBETA_DOC_LEAST=js=1"
+  PASS_REGULAR_EXPRESSION "every example of the guide ran" TIMEOUT 120)

@@ -86,7 +86,13 @@ def main():
         print(f"{DOC}:{line}: {lang} {'ok' if ok else 'FAILED'}")
         if not ok:
             failures.append(f"{DOC}:{line} ({lang}):\n{why}")
-    for lang, least in (("python", 3), ("js", 2), ("cpp", 2)):
+    # CCBETA_DOC_LEAST="js=1": how many examples of each language the
+    # document has at least (docs/API.md's by default).
+    least_by = {"python": 3, "js": 2, "cpp": 2}
+    if os.environ.get("CCBETA_DOC_LEAST"):
+        least_by = {k: int(v) for k, v in
+                    (item.split("=") for item in os.environ["CCBETA_DOC_LEAST"].split(","))}
+    for lang, least in least_by.items():
         if ran[lang] < least:
             failures.append(f"only {ran[lang]} {lang} examples ran; the guide has at least {least}")
     if failures:

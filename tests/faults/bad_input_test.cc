@@ -664,6 +664,33 @@ TEST_F(BadInputTest, ReadStreamsHoldAtMostHalfTheSlots) {
   }
 }
 
+// Issue 19's outsider: with every slot taken by Update streams, a Scan was
+// told "the server has 2 Scan and Watch streams open" when none were.
+TEST_F(BadInputTest, AReaderRefusedBecauseUpdatesTookEverySlotIsToldSo) {
+  options_.max_streams = 4;
+  Start();
+  ASSERT_EQ(Create(Spec("q")), Code::OK);
+  std::vector<std::unique_ptr<grpc::ClientContext>> contexts;
+  std::vector<std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest,
+                                                                v1::UpdateResponse>>> updates;
+  for (int i = 0; i < 4; ++i) {
+    contexts.push_back(std::make_unique<grpc::ClientContext>());
+    updates.push_back(client_->stub()->Update(contexts.back().get()));
+    v1::UpdateRequest open;
+    open.mutable_open()->set_producer_id("learner-" + std::to_string(i));
+    ASSERT_TRUE(updates.back()->Write(open));
+    v1::UpdateResponse opened;
+    ASSERT_TRUE(updates.back()->Read(&opened));
+  }
+  const absl::Status scan = client_->Scan("q", 0, 0, [](const v1::ScanResponse&) {});
+  EXPECT_EQ(C(scan), Code::RESOURCE_EXHAUSTED);
+  EXPECT_NE(scan.message().find("4 streams open, its --max_streams"), std::string::npos)
+      << scan.message();
+  EXPECT_EQ(scan.message().find("Scan and Watch"), std::string::npos) << scan.message();
+  for (auto& c : contexts) c->TryCancel();
+  for (auto& u : updates) u->Finish().IgnoreError();
+}
+
 // Issue 17, finding 10: gRPC's default health service took any number of
 // Watch streams, uncounted (5,000 unauthenticated ones were accepted). Now
 // each holds a reader slot, and at most 1/16 of --max_streams run at once.

@@ -129,6 +129,24 @@ TEST_F(HostileInputTest, ASecondServerOnOneDatabaseIsRefusedNamingTheHolder) {
   Serve("third", Unix("c"), {"--listen=" + Unix("c"), Db("db")});
 }
 
+// Issue 19's outsider: a second ccbetad reached the database through a
+// symbolic link (its lock went beside the link) or a hard link (SQLite kept a
+// second log), served it beside the first, and half the updates were lost.
+TEST_F(HostileInputTest, ASecondServerThroughAnotherNameOfTheDatabaseIsRefused) {
+  DaemonProcess& first = Serve("first", Unix("a"), {"--listen=" + Unix("a"), Db("db")});
+  fs::create_symlink(dir_ / "db", dir_ / "db.symlink");
+  fs::create_directories(dir_ / "sub");
+  const std::string holder = "is in use by another process (pid " + std::to_string(first.pid());
+  EXPECT_EQ(Refused("symlink", {"--listen=" + Unix("b"), Db("db.symlink")}), 2);
+  EXPECT_NE(Log("symlink").find(holder), std::string::npos) << Log("symlink");
+  EXPECT_EQ(Refused("dots", {"--listen=" + Unix("c"), "--db=" + (dir_ / "sub/../db").string()}), 2);
+  EXPECT_NE(Log("dots").find(holder), std::string::npos) << Log("dots");
+  fs::create_hard_link(dir_ / "db", dir_ / "db.hard");
+  EXPECT_EQ(Refused("hard", {"--listen=" + Unix("d"), Db("db.hard")}), 2);
+  EXPECT_NE(Log("hard").find("has 2 names (hard links)"), std::string::npos) << Log("hard");
+  EXPECT_TRUE(Client::Connect(Unix("a"), {})->ListTables().ok());  // the first serves on
+}
+
 // Finding 3: gRPC sets SO_REUSEPORT, so a second ccbetad on a taken port
 // started and took half the clients.
 TEST_F(HostileInputTest, ASecondServerOnATakenPortIsRefused) {

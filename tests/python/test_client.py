@@ -14,7 +14,7 @@ import unittest
 import grpc
 import numpy
 
-from ccbeta import CcbetaError, Client, fixed_rule, rule
+from ccbeta import CcbetaError, Client, ccbeta_rule, fixed_rule, rule
 from ccbeta.v1 import ccbeta_pb2 as pb
 
 CCBETAD = os.environ["CCBETAD"]
@@ -426,6 +426,85 @@ class ClientTest(unittest.TestCase):
                       frames[1])  # not the older small one, still unanswered
         self.assertIs(_oversized(frames, "no sizes named"), frames[1])
         self.assertIsNone(_oversized([], "x"))
+
+    def test_a_second_session_on_one_producer_id_ends_the_first(self):
+        self.client.create_table("same", shape=[2])
+        first = self.client.update_stream("py/shared")
+        self.assertEqual(first.add_batch("same", [1], [1.0]).result(30).seq, 1)
+        second = self.client.update_stream("py/shared")
+        self.assertEqual(second.add_batch("same", [1], [1.0]).result(30).seq, 2)
+        # The first learns of it when the server ends its session (ABORTED);
+        # a batch sent meanwhile fails at its future, applied by nobody.
+        try:
+            pending = first.add_batch("same", [1], [1.0])
+            with self.assertRaises(CcbetaError) as e:
+                pending.result(30)
+            error = e.exception
+        except CcbetaError as e:  # it knew already
+            error = e
+        self.assertEqual(error.code, grpc.StatusCode.ABORTED)
+        self.assertRegex(error.details, "another update session took over producer 'py/shared'.*"
+                         "one session per producer id")
+        with self.assertRaisesRegex(CcbetaError, "took over"):
+            first.add_batch("same", [1], [1.0])
+        self.assertEqual(first.reconnects, 0)  # not retried: it would take the other's seqs
+        self.assertEqual(second.add_batch("same", [1], [1.0]).result(30).seq, 3)
+        first.close(raise_errors=False)
+        second.close()
+        self.assertEqual(self.client.lookup("same", [1])[0].count, 3)
+
+    def test_an_exception_in_on_result_does_not_stop_the_stream(self):
+        self.client.create_table("cb", shape=[2])
+        seen = []
+
+        def on_result(r):
+            seen.append(r.seq)
+            if len(seen) == 2:
+                raise RuntimeError("the learner's own bug")
+
+        with self.client.update_stream("py/cb", on_result=on_result) as stream:
+            futures = [stream.add_batch("cb", [0], [1.0]) for _ in range(5)]
+            self.assertEqual([f.result(30).seq for f in futures], [1, 2, 3, 4, 5])
+            with self.assertRaisesRegex(RuntimeError, "the learner's own bug"):
+                stream.drain(timeout=30)
+            stream.add_batch("cb", [0], [1.0]).result(30)
+            stream.drain(timeout=30)  # raised once
+        self.assertEqual(seen, [1, 2, 3, 4, 5, 6])
+
+    def test_inputs_that_would_end_a_stream_are_refused_at_the_call(self):
+        self.client.create_table("inp", shape=[4])
+        with self.client.update_stream("py/inputs") as stream:
+            with self.assertRaisesRegex(TypeError, "the table name is 5 \\(int\\): a str"):
+                stream.add_batch(5, [1], [1.0])
+            with self.assertRaisesRegex(ValueError, "lone surrogate"):
+                stream.add("\ud800", 1, 1.0)
+            with self.assertRaisesRegex(ValueError, "value at index 0 is too large"):
+                stream.add("inp", 1, 10**400)
+            self.assertEqual(stream.add_batch("inp", [1], [1.0]).result(30).seq, 1)
+        with self.assertRaisesRegex(ValueError, "200 bytes of UTF-8: at most 128"):
+            self.client.update_stream("p" * 200)
+        with self.assertRaisesRegex(ValueError, "2-D numpy array"):
+            self.client.lookup("inp", numpy.array([[1, 2]]))
+        for shape, why in (([True], "dimension 0 is True"), ([2**32], "dimension 0 is 4294967296")):
+            with self.assertRaisesRegex(ValueError, why):
+                self.client.create_table("bad", shape=shape)
+        with self.assertRaisesRegex(TypeError, "a str"):
+            self.client.create_table(b"bad", shape=[2])
+        with self.assertRaisesRegex(ValueError, "start_key is -1"):
+            list(self.client.scan("inp", start_key=-1))
+        with self.assertRaisesRegex(ValueError, "min_interval_ms is -1"):
+            next(self.client.watch("inp", min_interval_ms=-1))
+        self.assertEqual([t.name for t in self.client.list_tables()], ["inp"])
+        # Rules: enum parameters by name, and nonsense refused.
+        r = rule("ccbeta", normalisation="raw", weighting="cc2")
+        self.assertEqual((r.ccbeta.normalisation, r.ccbeta.weighting),
+                         (pb.NORMALISATION_RAW, pb.WEIGHTING_CC2))
+        with self.assertRaisesRegex(ValueError, "normalisation is one of sign, raw"):
+            rule("ccbeta", normalisation="rawish")
+        with self.assertRaisesRegex(ValueError, "\"sign\" or \"raw\""):
+            ccbeta_rule(normalisation="bogus")
+        with self.assertRaisesRegex(TypeError, "a number"):
+            rule("fixed", beta="0.1")
 
     def test_standard_services(self):
         """Health, reflection (v1alpha) and channelz, spoken with raw protobuf bytes."""

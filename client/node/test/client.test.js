@@ -144,6 +144,81 @@ test('a size error blames the batch over the limit, not an older small one still
   assert.equal(oversized([], 'x'), null);
 });
 
+test('a second session on one producer id ends the first, whose batches reject: none counts twice or vanishes', async (t) => {
+  const daemon = await new Daemon().start();
+  const client = new Client(daemon.target);
+  t.after(async () => { await client.close(); await daemon.stop(); });
+  await client.createTable('q', [2]);
+  const first = client.updateStream('shared');
+  assert.equal((await first.addBatch('q', [1], [1])).seq, 1);
+  const second = client.updateStream('shared');
+  assert.equal((await second.addBatch('q', [1], [1])).seq, 2);
+  // The first learns of it when the server ends its session (ABORTED); a
+  // batch sent meanwhile rejects, applied by nobody.
+  let sent;
+  try {
+    sent = first.addBatch('q', [1], [1]);
+  } catch (err) {
+    sent = Promise.reject(err); // it knew already
+  }
+  await rejectsWith(sent, 'ABORTED', /another update session took over producer "shared".*one session per producer id/);
+  await rejectsWith(first.drain(), 'ABORTED');
+  assert.throws(() => first.addBatch('q', [1], [1]), /took over/);
+  assert.equal(first.reconnects, 0); // not retried: it would take the other's seqs
+  assert.equal((await second.addBatch('q', [1], [1])).seq, 3);
+  assert.equal((await client.lookup('q', [1]))[0].count, 3);
+});
+
+test('inputs that would end a stream are refused at the call', async (t) => {
+  const daemon = await new Daemon().start();
+  const client = new Client(daemon.target, { timeoutMs: 500 });
+  t.after(async () => { await client.close(); await daemon.stop(); });
+  await client.createTable('q', [2]);
+  const stream = client.updateStream('inputs');
+  assert.throws(() => stream.addBatch('\uD800', [0], [1]), /lone surrogate/);
+  assert.throws(() => stream.add(5, 0, 1), /the table name is 5 \(number\): a string/);
+  assert.throws(() => client.updateStream('p'.repeat(129)), /129 bytes of UTF-8: at most 128/);
+  assert.throws(() => client.updateStream('\uDFFF'), /lone surrogate/);
+  assert.equal((await stream.addBatch('q', [0], [1])).seq, 1); // the stream is untouched
+  await stream.close();
+  await assert.rejects(client.createTable('big', [2 ** 32 + 3]), /dimension 0 is 4294967299: a whole number from 0 to 4294967295/);
+  await assert.rejects(client.createTable('r', [2], { rule: { bogus: {} } }), /make it with rule\(name, params\)/);
+  await assert.rejects(client.createTable('r', [2], { rule: { reducing: {}, fixed: { beta: 1 } } }), /make it with rule/);
+  await assert.rejects(client.createTable('r', [2], { initialEstimate: 'x' }), /initialEstimate is x/);
+  assert.deepEqual((await client.listTables()).map((x) => x.name), ['q']); // nothing was made
+  await assert.rejects(async () => { for await (const e of client.scan('q', { limit: -1 })) void e; }, /limit is -1/);
+  await assert.rejects(async () => { for await (const u of client.watch('q', { minIntervalMs: -5 })) void u; }, /minIntervalMs is -5/);
+  const q = client.table('q', { producerId: 'late' });
+  await daemon.kill();
+  const started = Date.now();
+  await rejectsWith(q.apply([0], [1]), 'DEADLINE_EXCEEDED', /no result after 500 ms; the connection's last error: UNAVAILABLE.*applied once when the server is back/);
+  assert.ok(Date.now() - started < 5000);
+  await client.close();
+  await rejectsWith(client.listTables(), 'CANCELLED', /the client is closed/);
+});
+
+test('closing the client ends its watches and lets the process exit', async (t) => {
+  const daemon = await new Daemon().start();
+  t.after(() => daemon.stop());
+  const { execFile } = require('node:child_process');
+  const script = `
+    const ccbeta = require(${JSON.stringify(path.join(__dirname, '..'))});
+    (async () => {
+      const client = new ccbeta.Client(${JSON.stringify(daemon.target)});
+      await client.createTable('w', [2]);
+      const updates = client.watch('w');
+      await updates.next();
+      const pending = updates.next();
+      await client.close();
+      console.log('after close:', JSON.stringify(await pending));
+    })();`;
+  const out = await new Promise((resolve, reject) => {
+    execFile(process.execPath, ['-e', script], { timeout: 10000 },
+        (err, stdout, stderr) => (err ? reject(new Error(`${err.message} ${stderr}`)) : resolve(stdout)));
+  });
+  assert.equal(out.trim(), 'after close: {"done":true}');
+});
+
 test('exactly once through SIGKILL restarts: every pair applied once', async (t) => {
   const dir = tempDir();
   let daemon = await new Daemon(dir).start();

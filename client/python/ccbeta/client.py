@@ -42,7 +42,36 @@ _FINAL_OPEN_ERRORS = frozenset({grpc.StatusCode.PERMISSION_DENIED,
                                 grpc.StatusCode.UNIMPLEMENTED})
 
 
+# Ends of an open session that retrying cannot get past. ABORTED: another
+# session opened this producer id; reconnecting would take its batches'
+# seqs for ours, and the two would take the producer from each other.
+_FINAL_AFTER_OPEN = frozenset({grpc.StatusCode.ABORTED, grpc.StatusCode.INVALID_ARGUMENT,
+                               grpc.StatusCode.FAILED_PRECONDITION,
+                               grpc.StatusCode.PERMISSION_DENIED,
+                               grpc.StatusCode.UNAUTHENTICATED})
+
 _MAX_KEY = 2**64 - 1
+
+
+def _check_text(value, what: str, max_bytes: Optional[int] = None) -> str:
+    """A string field: a str that is valid Unicode (a lone surrogate cannot be
+    sent as UTF-8, and a non-str killed the stream's thread), within
+    `max_bytes` of UTF-8."""
+    if not isinstance(value, str):
+        raise TypeError(f"{what} is {value!r} ({type(value).__name__}): a str")
+    try:
+        size = len(value.encode("utf-8"))
+    except UnicodeEncodeError:
+        raise ValueError(f"{what} {value!r} is not valid Unicode (a lone surrogate)") from None
+    if max_bytes is not None and size > max_bytes:
+        raise ValueError(f"{what} is {size} bytes of UTF-8: at most {max_bytes}")
+    return value
+
+
+def _check_whole(value, what: str, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
+        raise ValueError(f"{what} is {value!r}: a whole number from {low} to {high}")
+    return int(value)
 
 
 def _array(values, dtype):
@@ -56,13 +85,16 @@ def _check_keys(keys) -> List[int]:
     Checked here, at the call: a float key once reached the stream's writer
     thread and killed it, and drain then said DEADLINE_EXCEEDED."""
     if numpy is not None and isinstance(keys, numpy.ndarray):
+        if keys.ndim != 1:
+            raise ValueError(f"keys are a {keys.ndim}-D numpy array: keys are flat indices "
+                             "(state * actions + action) in a 1-D array")
         if keys.dtype.kind not in "ui":
             raise TypeError(f"keys are a numpy array of {keys.dtype}: keys are integers "
                             "(a flat index: state * actions + action)")
         if keys.dtype.kind == "i" and keys.size and keys.min() < 0:
             raise ValueError(f"key at index {int(numpy.argmin(keys))} is {keys.min()}: keys are "
                              "from 0 to 2**64 - 1")
-        return keys.ravel().tolist()
+        return keys.tolist()
     if isinstance(keys, (str, bytes)):
         raise TypeError("keys are a sequence of ints, not a string")
     out = []
@@ -78,9 +110,11 @@ def _check_keys(keys) -> List[int]:
 
 def _check_values(values) -> List[float]:
     if numpy is not None and isinstance(values, numpy.ndarray):
+        if values.ndim != 1:
+            raise ValueError(f"values are a {values.ndim}-D numpy array: one value per key, 1-D")
         if values.dtype.kind not in "uif":
             raise TypeError(f"values are a numpy array of {values.dtype}: values are real numbers")
-        return values.ravel().astype(float).tolist()
+        return values.astype(float).tolist()
     if isinstance(values, (str, bytes)):
         raise TypeError("values are a sequence of numbers, not a string")
     out = []
@@ -88,7 +122,10 @@ def _check_values(values) -> List[float]:
         if isinstance(v, bool) or not isinstance(v, numbers.Real):
             raise TypeError(f"value at index {i} is {v!r} ({type(v).__name__}): values are "
                             "real numbers")
-        out.append(float(v))
+        try:
+            out.append(float(v))
+        except OverflowError:
+            raise ValueError(f"value at index {i} is too large for a double") from None
     return out
 
 
@@ -100,7 +137,12 @@ def _call(method, request, timeout):
 
 
 def ccbeta_rule(k=None, min_beta=None, max_beta=None, normalisation="sign", weighting="cc"):
-    """A ccBeta rule; unset parameters take the paper's values (0.9, 0.01, 1.0)."""
+    """A ccBeta rule; unset parameters take the paper's values (0.9, 0.01, 1.0).
+    normalisation is "sign" or "raw", weighting "cc" or "cc2"."""
+    if normalisation not in ("sign", "raw"):
+        raise ValueError(f"normalisation is {normalisation!r}: \"sign\" or \"raw\"")
+    if weighting not in ("cc", "cc2"):
+        raise ValueError(f"weighting is {weighting!r}: \"cc\" or \"cc2\"")
     r = pb.CcBetaRule(normalisation=pb.NORMALISATION_RAW if normalisation == "raw" else
                       pb.NORMALISATION_SIGN,
                       weighting=pb.WEIGHTING_CC2 if weighting == "cc2" else pb.WEIGHTING_CC)
@@ -144,6 +186,15 @@ def rule(kind, **params):
         if name not in field.message_type.fields_by_name:
             raise ValueError("%s has no parameter %r; it has %s" % (
                 kind, name, ", ".join(field.message_type.fields_by_name) or "none"))
+        enum = field.message_type.fields_by_name[name].enum_type
+        if enum is not None and isinstance(value, str):
+            # "raw" for NORMALISATION_RAW, "cc2" for WEIGHTING_CC2
+            by_name = {v.name.split("_", 1)[1].lower(): v.number for v in enum.values}
+            if value not in by_name:
+                raise ValueError("%s %s is one of %s" % (kind, name, ", ".join(by_name)))
+            value = by_name[value]
+        elif isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError("%s %s is %r: a number" % (kind, name, value))
         setattr(message, name, value)
     return pb.Rule(**{kind: message})
 
@@ -241,8 +292,12 @@ class Client:
         with `rule` (ccbeta_rule(), rule("osa"), ...; None: ccBeta with the
         paper's settings). Returns the Table. Creating it again with the same
         configuration returns it; with another, ALREADY_EXISTS names what differs."""
-        table = pb.Table(name=name, shape=list(shape), initial_estimate=initial_estimate,
-                         description=description)
+        dims = [_check_whole(d, f"dimension {i}", 1, 2**32 - 1) for i, d in enumerate(shape)]
+        if isinstance(initial_estimate, bool) or not isinstance(initial_estimate, numbers.Real):
+            raise TypeError(f"initial_estimate is {initial_estimate!r}: a number")
+        table = pb.Table(name=_check_text(name, "the table name"), shape=dims,
+                         initial_estimate=initial_estimate,
+                         description=_check_text(description, "the description"))
         if rule is not None:
             table.rule.CopyFrom(rule)
         return _call(self.stub.CreateTable, pb.CreateTableRequest(table=table), self.timeout)
@@ -265,15 +320,18 @@ class Client:
 
     def lookup(self, table: str, keys: Sequence[int]):
         """The entries of `keys` (flat indices), in order: estimate, beta, count..."""
-        return list(_call(self.stub.Lookup, pb.LookupRequest(table=table, keys=_check_keys(keys)),
+        return list(_call(self.stub.Lookup, pb.LookupRequest(table=_check_text(table, "the table name"),
+                                                             keys=_check_keys(keys)),
                           self.timeout).entries)
 
     def scan(self, table: str, start_key: int = 0, limit: int = 0) -> Iterator:
         """Yields every entry from `start_key` in key order (`limit` at most,
         0: all), page by page."""
+        request = pb.ScanRequest(table=_check_text(table, "the table name"),
+                                 start_key=_check_whole(start_key, "start_key", 0, _MAX_KEY),
+                                 limit=_check_whole(limit, "limit", 0, _MAX_KEY))
         try:
-            for page in self.stub.Scan(pb.ScanRequest(table=table, start_key=start_key,
-                                                      limit=limit), timeout=self.timeout):
+            for page in self.stub.Scan(request, timeout=self.timeout):
                 yield from page.entries
         except grpc.RpcError as e:
             raise CcbetaError(e.code(), e.details()) from None
@@ -285,8 +343,9 @@ class Client:
         the entries that changed, one list per update (an update that comes in
         parts is joined). Runs until the loop stops (the call is cancelled);
         raises CcbetaError NOT_FOUND if the table is deleted."""
-        call = self.stub.Watch(pb.WatchRequest(table=table, keys=_check_keys(keys),
-                                               min_interval_ms=min_interval_ms))
+        call = self.stub.Watch(pb.WatchRequest(
+            table=_check_text(table, "the table name"), keys=_check_keys(keys),
+            min_interval_ms=_check_whole(min_interval_ms, "min_interval_ms", 0, 2**32 - 1)))
         update = []
         try:
             for response in call:
@@ -472,6 +531,7 @@ class UpdateStream:
                  timeout: float = 30.0):
         if not producer_id:
             raise ValueError("an UpdateStream needs a producer_id")
+        _check_text(producer_id, "the producer_id", 128)
         self._stub = stub
         self._producer = producer_id
         self._on_result = on_result or (lambda r: None)
@@ -495,6 +555,8 @@ class UpdateStream:
         self._call = None
         self._callbacks = 0  # result callbacks running outside the lock
         self.reconnects = 0
+        self._last_error = None  # the connection's last failure, for timeout messages
+        self._callback_error: Optional[BaseException] = None  # on_result's first exception
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
@@ -515,8 +577,14 @@ class UpdateStream:
                                  self._timeout):
             raise CcbetaError(grpc.StatusCode.DEADLINE_EXCEEDED,
                               f"{self._retained()} batches have waited {self._timeout} s for the "
-                              "server to make them durable (max_retained): is it up?")
+                              f"server to make them durable (max_retained){self._last()}: is it "
+                              "up?")
         self._raise_if_closed()
+
+    def _last(self) -> str:
+        """'; the connection's last error: ...' once the connection has failed."""
+        e = self._last_error
+        return f"; the connection's last error: {e.code().name}: {e.details()}" if e else ""
 
     def _raise_if_closed(self):
         if self._closed:
@@ -532,6 +600,7 @@ class UpdateStream:
     def add(self, table: str, key: int, value: float) -> concurrent.futures.Future:
         """Queues one (key, return) pair; pairs for one table within
         `max_delay` go in one batch. Returns that batch's Future."""
+        _check_text(table, "the table name")
         (key,), (value,) = _check_keys([key]), _check_values([value])
         with self._cv:
             self._wait_room()
@@ -549,6 +618,7 @@ class UpdateStream:
     def add_batch(self, table: str, keys: Sequence[int],
                   values: Sequence[float]) -> concurrent.futures.Future:
         """Queues one batch, applied in order; returns its Future."""
+        _check_text(table, "the table name")
         keys, values = _check_keys(keys), _check_values(values)
         if len(keys) != len(values):
             raise ValueError(f"{len(keys)} keys and {len(values)} values: one value per key")
@@ -584,12 +654,15 @@ class UpdateStream:
             if not self._cv.wait_for(drained, timeout):
                 raise CcbetaError(grpc.StatusCode.DEADLINE_EXCEEDED,
                                   f"update stream not drained after {timeout} s "
-                                  f"({self._retained()} batches outstanding)")
+                                  f"({self._retained()} batches outstanding{self._last()})")
             if self._failure is not None:
                 raise self._failure
             self._raise_errors()
 
     def _raise_errors(self):
+        if self._callback_error is not None:
+            e, self._callback_error = self._callback_error, None
+            raise e
         if self._errors:
             first, n = self._errors[0], len(self._errors)
             self._errors.clear()
@@ -649,10 +722,7 @@ class UpdateStream:
         try:
             call = self._stub.Update(iter(requests.get, None))
         except ValueError:  # the channel was closed under the stream
-            with self._cv:
-                self._failure = CcbetaError(grpc.StatusCode.CANCELLED, "the client was closed")
-                self._closed = True
-                self._cv.notify_all()
+            self._fail(CcbetaError(grpc.StatusCode.CANCELLED, "the client was closed"))
             return
         with self._cv:
             if self._closed:
@@ -670,15 +740,13 @@ class UpdateStream:
                 # Refused before the session opened: final errors stop the
                 # stream (add and drain raise them), others are retried.
                 if e.code() in _FINAL_OPEN_ERRORS:
-                    with self._cv:
-                        self._failure = CcbetaError(
-                            e.code(), f"the server refused the update session: {e.details()}")
-                        self._closed = True
-                        self._cv.notify_all()
+                    self._fail(CcbetaError(
+                        e.code(), f"the server refused the update session: {e.details()}"))
                 raise
             if first.WhichOneof("kind") != "opened":
                 return
             opened = True
+            self._last_error = None
             last = first.opened.last_applied_seq
             with self._cv:
                 self._durable = max(self._durable, first.durable_seq)
@@ -710,9 +778,17 @@ class UpdateStream:
                     self._cv.notify_all()
                 writer.join()
         except grpc.RpcError as e:
+            if isinstance(e, grpc.Call):
+                self._last_error = e
             if (opened and isinstance(e, grpc.Call) and
                     e.code() == grpc.StatusCode.RESOURCE_EXHAUSTED):
                 self._refuse_oversized(e.details())
+            elif opened and isinstance(e, grpc.Call) and e.code() in _FINAL_AFTER_OPEN:
+                self._fail(CcbetaError(e.code(), (
+                    f"another update session took over producer {self._producer!r} "
+                    f"({e.details()}): one session per producer id"
+                    if e.code() == grpc.StatusCode.ABORTED else
+                    f"the server ended the update session: {e.details()}")))
         finally:
             requests.put(None)
             call.cancel()
@@ -722,6 +798,18 @@ class UpdateStream:
                 for f in self._sent:
                     f.awaiting = False
                 self._cv.notify_all()
+
+    def _fail(self, error: CcbetaError) -> None:
+        """Stops the stream for good: add and drain raise `error`, and every
+        batch without a result gets it at its future now."""
+        with self._cv:
+            self._failure = error
+            self._closed = True
+            frames = list(self._sent) + list(self._unsent) + [f for f, _ in self._open.values()]
+            self._cv.notify_all()
+        for f in frames:
+            if not f.future.done():
+                f.future.set_exception(error)
 
     def _refuse_oversized(self, details):
         """A message over the server's (or this client's) size limit ended
@@ -825,6 +913,10 @@ class UpdateStream:
         for r, future in results:
             try:
                 self._on_result(r)
+            except Exception as e:  # the stream goes on; drain and close raise it
+                with self._cv:
+                    if self._callback_error is None:
+                        self._callback_error = e
             finally:
                 if not future.done():
                     if r.error is not None:
