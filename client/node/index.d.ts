@@ -177,7 +177,11 @@ export declare class Table {
   watch(options?: WatchOptions): AsyncGenerator<Entry[], void, undefined>;
   restore(entries: Iterable<RestoreEntry>): Promise<number>;
   reset(): Promise<TableInfo>;
-  /** Lockstep: applies one batch exactly once and resolves to what it did (needs a producerId). */
+  /**
+   * Lockstep: applies one batch exactly once and resolves to what it did (needs a producerId).
+   * DEADLINE_EXCEEDED after timeoutMs: the batch is kept and applied once when the server is
+   * back, so do not send it again.
+   */
   apply(keys: Iterable<Key>, values: Iterable<number>): Promise<BatchResult>;
   /** Resolves once every batch applied so far is durable. */
   sync(): Promise<void>;

@@ -72,8 +72,8 @@ function checkKeys(keys, what = 'key') {
       }
       out.push(k);
     } else {
-      throw new TypeError(`${what} at index ${i} is ${String(k)} (${typeof k}): keys are integers ` +
-          '(a flat index: state * actions + action)');
+      throw new TypeError(`${what} at index ${i} is ${String(k)} (${typeof k}): ` + (what === 'key'
+        ? 'keys are integers (a flat index: state * actions + action)' : 'a whole number'));
     }
     i++;
   }
@@ -172,10 +172,11 @@ function rule(kind, params = {}) {
 function checkRule(r) {
   const kinds = typeof r === 'object' ? Object.keys(r) : [];
   const known = ruleType.field.map((f) => f.name);
-  if (kinds.length !== 1 || !known.includes(kinds[0]) || typeof r[kinds[0]] !== 'object') {
+  if (r === null || kinds.length !== 1 || !known.includes(kinds[0]) || typeof r[kinds[0]] !== 'object' ||
+      r[kinds[0]] === null) {
     throw new TypeError(`the rule is ${JSON.stringify(r)}: make it with rule(name, params); the rules are ${RULES.join(', ')}`);
   }
-  return r;
+  return rule(snake(kinds[0]), r[kinds[0]]); // its parameters checked as rule() checks them
 }
 
 // --- the client ---
@@ -235,6 +236,8 @@ class Client {
   /** Closes every stream opened from this client, then the channel. */
   async close() {
     this._closed = true;
+    const closed = new CcbetaError(grpc.status.CANCELLED, 'the client is closed');
+    for (const s of this._streams) s._failure = s._failure || closed;
     await Promise.allSettled([...this._streams].map((s) => s.close({ throwErrors: false })));
     for (const call of this._calls) call.cancel(); // open scans and watches end
     this._stub.close();
@@ -273,8 +276,8 @@ class Client {
    * initialEstimate, description. The same configuration again returns the
    * table; another is ALREADY_EXISTS naming what differs.
    */
-  async createTable(name, shape, options = {}) {
-    const { rule: r = null, initialEstimate = 0, description = '' } = options;
+  async createTable(name, shape, options) {
+    const { rule: r = null, initialEstimate = 0, description = '' } = options ?? {};
     const dims = checkKeys(shape, 'dimension');
     dims.forEach((d, i) => checkWhole(d, `dimension ${i}`, 0, 2 ** 32 - 1)); // 0: the server's to refuse
     if (typeof initialEstimate !== 'number') {
@@ -286,8 +289,8 @@ class Client {
     return this._unary('CreateTable', { table });
   }
 
-  getTable(name) {
-    return this._unary('GetTable', { name });
+  async getTable(name) {
+    return this._unary('GetTable', { name: checkText(name, 'the table name') });
   }
 
   async listTables() {
@@ -295,11 +298,11 @@ class Client {
   }
 
   async deleteTable(name) {
-    await this._unary('DeleteTable', { name });
+    await this._unary('DeleteTable', { name: checkText(name, 'the table name') });
   }
 
-  resetTable(name) {
-    return this._unary('ResetTable', { name });
+  async resetTable(name) {
+    return this._unary('ResetTable', { name: checkText(name, 'the table name') });
   }
 
   /** The entries of `keys`, in order: {key, estimate, beta, cc, count, variance, ruleState}. */
@@ -375,6 +378,7 @@ class Client {
    * across restarts, it is how the server knows what it applied.
    */
   updateStream(producerId, options = {}) {
+    if (this._closed) throw new CcbetaError(grpc.status.CANCELLED, 'the client is closed');
     const stream = new UpdateStream(this, producerId, options);
     this._streams.add(stream);
     stream._onClose = () => this._streams.delete(stream);
@@ -404,6 +408,8 @@ class Table {
    * {seq, estimates, betas, ccs, counts, resultLost}. Exactly once across
    * reconnects and restarts; a batch whose result went with a connection is
    * read back (per key: a key listed twice gets its final state twice).
+   * DEADLINE_EXCEEDED after the client's timeoutMs: the batch is kept and
+   * applied once when the server is back, so do not send it again.
    */
   async apply(keys, values) {
     if (!this._producerId) throw new TypeError(`table(${JSON.stringify(this.name)}) needs a producerId to apply`);
@@ -424,7 +430,7 @@ class Table {
 
   /** Waits until every batch applied so far is durable. */
   async sync() {
-    if (this._stream) await this._stream.drain({ durable: true });
+    if (this._stream) await this._stream.drain({ durable: true, timeoutMs: this.client.timeoutMs });
   }
 
   /** Closes the handle's stream (the client stays open). */
@@ -524,6 +530,7 @@ class UpdateStream {
     this._reconnectTimer = null;
     this.reconnects = 0;
     this._lastError = null;
+    this._maxSeq = null; // the highest seq this stream has numbered (null: never opened)
     this._onClose = () => {};
     this._connect(this._backoff[0]);
   }
@@ -754,6 +761,18 @@ class UpdateStream {
     }
     const last = response.opened.lastAppliedSeq;
     this._lastError = null;
+    if (this._maxSeq === null) {
+      this._maxSeq = last; // the first open: what came before is the producer's past
+    } else if (last > this._maxSeq) {
+      // The server applied seqs this stream never sent: another session used
+      // the producer id while this one was disconnected. Taking its batches
+      // for ours would report as applied what never was.
+      this._failure = new CcbetaError(grpc.status.ABORTED, `another session used producer ` +
+          `${JSON.stringify(this.producerId)} while this stream was disconnected (the server has applied ` +
+          `up to seq ${last}, this stream sent up to ${this._maxSeq}): one session per producer id`);
+      this.close({ throwErrors: false });
+      return;
+    }
     this._durable = Math.max(this._durable, response.durableSeq);
     const lost = [];
     for (const f of this._sent) {
@@ -781,6 +800,7 @@ class UpdateStream {
         frame = this._unsent.shift();
         frame.seq = this._nextSeq;
         this._sent.push(frame);
+        this._maxSeq = Math.max(this._maxSeq, frame.seq);
       }
       if (!frame) return;
       this._nextSeq++;

@@ -22,8 +22,20 @@ namespace {
 // through a link took its own lock beside the link and served the same file
 // as another). The name as given when it cannot be resolved.
 std::string RealName(const std::string& db_path) {
+  namespace fs = std::filesystem;
   std::error_code error;
-  const std::filesystem::path real = std::filesystem::weakly_canonical(db_path, error);
+  fs::path path = fs::absolute(db_path, error);
+  if (error) return db_path;
+  // A link to a database not made yet is followed too (weakly_canonical
+  // stops at a name that does not exist): the server would make the file
+  // at the target, and another server on the target's name must meet this
+  // lock. Bounded, like the kernel's own limit on links in a row.
+  for (int hops = 0; hops < 40 && fs::is_symlink(path, error); ++hops) {
+    const fs::path target = fs::read_symlink(path, error);
+    if (error) break;
+    path = target.is_absolute() ? target : path.parent_path() / target;
+  }
+  const fs::path real = fs::weakly_canonical(path, error);
   return error || real.empty() ? db_path : real.string();
 }
 

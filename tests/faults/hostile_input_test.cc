@@ -145,6 +145,16 @@ TEST_F(HostileInputTest, ASecondServerThroughAnotherNameOfTheDatabaseIsRefused) 
   EXPECT_EQ(Refused("hard", {"--listen=" + Unix("d"), Db("db.hard")}), 2);
   EXPECT_NE(Log("hard").find("has 2 names (hard links)"), std::string::npos) << Log("hard");
   EXPECT_TRUE(Client::Connect(Unix("a"), {})->ListTables().ok());  // the first serves on
+  // A link to a database not made yet: the first makes it at the target,
+  // and a second on the target's own name meets the same lock.
+  fs::create_symlink(dir_ / "later.db", dir_ / "dangling.db");
+  DaemonProcess& via_link =
+      Serve("dangling", Unix("e"), {"--listen=" + Unix("e"), Db("dangling.db")});
+  EXPECT_EQ(Refused("target", {"--listen=" + Unix("f"), Db("later.db")}), 2);
+  EXPECT_NE(Log("target").find("is in use by another process (pid " +
+                               std::to_string(via_link.pid())),
+            std::string::npos)
+      << Log("target");
 }
 
 // Finding 3: gRPC sets SO_REUSEPORT, so a second ccbetad on a taken port

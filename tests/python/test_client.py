@@ -453,6 +453,47 @@ class ClientTest(unittest.TestCase):
         second.close()
         self.assertEqual(self.client.lookup("same", [1])[0].count, 3)
 
+    def test_a_stream_away_while_another_session_used_its_producer_id_fails(self):
+        self.client.create_table("away", shape=[2])
+        away = self.client.update_stream("py/away", max_backoff=0.05, timeout=60)
+        self.assertEqual(away.add_batch("away", [0], [1.0]).result(30).seq, 1)
+        away.drain(durable=True)
+        self.assertEqual(self.daemon.stop(), 0)
+        # Meanwhile the same database on another socket, where another
+        # session of the producer applies two batches.
+        other = Daemon(tempfile.mkdtemp(prefix="ccbeta-py-"))
+        other.args[2] = "--db=" + os.path.join(self.folder, "ccbeta.db")
+        other.start()
+        with Client(other.target) as elsewhere, elsewhere.update_stream("py/away") as s2:
+            self.assertEqual([s2.add_batch("away", [0], [1.0]).result(30).seq for _ in range(2)],
+                             [2, 3])
+            s2.drain(durable=True)
+        self.assertEqual(other.stop(), 0)
+        pending = away.add_batch("away", [0], [1.0])  # sent when its server is back
+        self.daemon.start()
+        with self.assertRaisesRegex(CcbetaError, "another session used producer 'py/away' while "
+                                    "this stream was disconnected \\(the server has applied up to "
+                                    "seq 3, this stream sent up to 1\\)") as e:
+            pending.result(30)
+        self.assertEqual(e.exception.code, grpc.StatusCode.ABORTED)
+        away.close(raise_errors=False)
+        self.assertEqual(self.client.lookup("away", [0])[0].count, 3)  # nothing claimed or lost
+
+    def test_several_on_result_exceptions_are_counted(self):
+        self.client.create_table("cbs", shape=[2])
+
+        def on_result(r):
+            raise RuntimeError(f"bug at {r.seq}")
+
+        with self.client.update_stream("py/cbs", on_result=on_result) as stream:
+            for _ in range(3):
+                stream.add_batch("cbs", [0], [1.0]).result(30)
+            with self.assertRaisesRegex(RuntimeError, "bug at 1") as e:
+                stream.drain(timeout=30)
+            self.assertEqual(e.exception.__notes__,
+                             ["on_result raised 2 more exceptions since the last drain"])
+            stream.drain(timeout=30)
+
     def test_an_exception_in_on_result_does_not_stop_the_stream(self):
         self.client.create_table("cb", shape=[2])
         seen = []

@@ -169,6 +169,33 @@ test('a second session on one producer id ends the first, whose batches reject: 
   assert.equal((await client.lookup('q', [1]))[0].count, 3);
 });
 
+test('a stream that was away while another session used its producer id fails instead of claiming those batches', async (t) => {
+  const dir = tempDir();
+  let daemon = await new Daemon(dir).start();
+  const client = new Client(daemon.target, { timeoutMs: 60000 });
+  t.after(async () => { await client.close(); await daemon.stop(); });
+  await client.createTable('q', [2]);
+  const away = client.updateStream('shared-later', { maxBackoffMs: 50 });
+  assert.equal((await away.addBatch('q', [0], [1])).seq, 1);
+  await away.drain({ durable: true });
+  await daemon.stop();
+  // Meanwhile, the same database served on another socket, where another
+  // session of the producer applies two batches.
+  const other = new Daemon(tempDir());
+  other.args[1] = `--db=${path.join(dir, 'ccbeta.db')}`;
+  await other.start();
+  const elsewhere = new Client(other.target);
+  const s2 = elsewhere.updateStream('shared-later');
+  assert.deepEqual([(await s2.addBatch('q', [0], [1])).seq, (await s2.addBatch('q', [0], [1])).seq], [2, 3]);
+  await s2.drain({ durable: true });
+  await elsewhere.close();
+  await other.stop();
+  const pending = away.addBatch('q', [0], [1]); // sent when its server is back
+  daemon = await new Daemon(dir).start();
+  await rejectsWith(pending, 'ABORTED', /another session used producer "shared-later" while this stream was disconnected \(the server has applied up to seq 3, this stream sent up to 1\)/);
+  assert.equal((await client.lookup('q', [0]))[0].count, 3); // nothing claimed, nothing lost
+});
+
 test('inputs that would end a stream are refused at the call', async (t) => {
   const daemon = await new Daemon().start();
   const client = new Client(daemon.target, { timeoutMs: 500 });
@@ -195,6 +222,12 @@ test('inputs that would end a stream are refused at the call', async (t) => {
   assert.ok(Date.now() - started < 5000);
   await client.close();
   await rejectsWith(client.listTables(), 'CANCELLED', /the client is closed/);
+  assert.throws(() => client.updateStream('after'), /the client is closed/);
+  await rejectsWith(q.apply([0], [1]), 'CANCELLED', /the client is closed/);
+  await rejectsWith(client.table('q', { producerId: 'new' }).apply([0], [1]), 'CANCELLED');
+  await assert.rejects(client.createTable('r', [2], { rule: { ccbeta: { bogus: 1 } } }), /ccbeta has no parameter "bogus"/);
+  await assert.rejects(client.createTable('r', [2], null), /the client is closed/); // null options are none
+  await assert.rejects(client.getTable('\uD800'), /lone surrogate/);
 });
 
 test('closing the client ends its watches and lets the process exit', async (t) => {

@@ -439,7 +439,9 @@ class Table:
         (estimates, betas, ccs, counts). A batch the server refuses raises its
         CcbetaError (nothing applied); one whose result went with a connection
         is read back (per key: a key listed twice gets its final state twice)
-        and marked result_lost. Waits at most `timeout` (the client's) seconds."""
+        and marked result_lost. Waits at most `timeout` (the client's) seconds:
+        DEADLINE_EXCEEDED then means the batch is kept and applied once when
+        the server is back, so do not send it again."""
         if not self._producer_id:
             raise ValueError(f"table({self.name!r}) needs a producer_id to apply")
         timeout = self.client.timeout if timeout is None else timeout
@@ -556,6 +558,8 @@ class UpdateStream:
         self._callbacks = 0  # result callbacks running outside the lock
         self.reconnects = 0
         self._last_error = None  # the connection's last failure, for timeout messages
+        self._max_seq: Optional[int] = None  # the highest seq numbered (None: never opened)
+        self._callback_errors = 0
         self._callback_error: Optional[BaseException] = None  # on_result's first exception
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -662,6 +666,9 @@ class UpdateStream:
     def _raise_errors(self):
         if self._callback_error is not None:
             e, self._callback_error = self._callback_error, None
+            n, self._callback_errors = self._callback_errors, 0
+            if n > 1:
+                e.add_note(f"on_result raised {n - 1} more exceptions since the last drain")
             raise e
         if self._errors:
             first, n = self._errors[0], len(self._errors)
@@ -748,6 +755,18 @@ class UpdateStream:
             opened = True
             self._last_error = None
             last = first.opened.last_applied_seq
+            if self._max_seq is None:
+                self._max_seq = last  # the first open: what came before is the producer's past
+            elif last > self._max_seq:
+                # The server applied seqs this stream never sent: another
+                # session used the producer id while this one was
+                # disconnected. Taking its batches for ours would report as
+                # applied what never was.
+                self._fail(CcbetaError(grpc.StatusCode.ABORTED, (
+                    f"another session used producer {self._producer!r} while this stream was "
+                    f"disconnected (the server has applied up to seq {last}, this stream sent up "
+                    f"to {self._max_seq}): one session per producer id")))
+                return
             with self._cv:
                 self._durable = max(self._durable, first.durable_seq)
                 for f in self._sent:
@@ -851,6 +870,7 @@ class UpdateStream:
                 if frame is None and self._unsent:
                     frame = self._unsent.popleft()
                     frame.seq = self._next_seq
+                    self._max_seq = max(self._max_seq, frame.seq)
                     self._sent.append(frame)
                 if frame is None:
                     continue
@@ -915,6 +935,7 @@ class UpdateStream:
                 self._on_result(r)
             except Exception as e:  # the stream goes on; drain and close raise it
                 with self._cv:
+                    self._callback_errors += 1
                     if self._callback_error is None:
                         self._callback_error = e
             finally:
