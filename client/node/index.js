@@ -860,21 +860,11 @@ class UpdateStream {
   }
 }
 
-// The bytes of the UpdateRequest that carries `frame` (protobuf's encoding:
-// varint keys and 8-byte values, packed).
+// The bytes of the UpdateRequest that carries `frame`, as gRPC serializes
+// it (only asked after a size error, so the cost does not matter).
 function encodedSize(frame) {
-  const varint = (n) => {
-    let bytes = 1;
-    for (let v = BigInt(n); v >= 128n; v >>= 7n) bytes++;
-    return bytes;
-  };
-  let keys = 0;
-  for (const k of frame.keys) keys += varint(k);
-  const values = 8 * frame.values.length;
-  const packed = (len) => (len ? 1 + varint(len) + len : 0);
-  const batch = 1 + varint(frame.seq) + 1 + varint(Buffer.byteLength(frame.table)) +
-      Buffer.byteLength(frame.table) + packed(keys) + packed(values);
-  return 1 + varint(batch) + batch;
+  return v1.Estimators.service.Update.requestSerialize(
+      { batch: { seq: frame.seq, table: frame.table, keys: frame.keys, values: frame.values } }).length;
 }
 
 // Which unanswered batch a size error was about: the first larger than the
