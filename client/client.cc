@@ -13,7 +13,9 @@
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/string_view.h"
 #include "absl/time/clock.h"
 #include "base/backoff.h"
 #include "base/version.h"
@@ -338,6 +340,18 @@ bool IsFinalOpenError(const absl::Status& status) {
   }
 }
 
+// The limit a message size error names ("... larger than max (N vs.
+// LIMIT)"), or 0 when it names none.
+size_t NamedSizeLimit(absl::string_view message) {
+  const size_t at = message.find(" vs. ");
+  if (at == absl::string_view::npos) return 0;
+  absl::string_view rest = message.substr(at + 5);
+  const size_t end = rest.find(')');
+  size_t limit = 0;
+  if (end == absl::string_view::npos || !absl::SimpleAtoi(rest.substr(0, end), &limit)) return 0;
+  return limit;
+}
+
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
@@ -423,7 +437,7 @@ absl::Status UpdateStream::Drain(absl::Duration timeout, bool durable) {
   Flush();
   absl::MutexLock lock(&mu_);
   auto drained = [this, durable]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    if (closed_) return true;
+    if (closed_) return callbacks_running_ == 0;  // the failures delivered
     if (!open_.empty() || !unsent_.empty() || callbacks_running_ > 0) return false;
     for (const Frame& f : sent_) {
       if (f.abandoned) continue;
@@ -550,24 +564,43 @@ UpdateStream::SessionStart UpdateStream::OpenSession(Stream* stream) {
     // The server ended the call before opening the session: its status
     // says whether trying again can help.
     const absl::Status status = FromGrpc(stream->Finish());
-    absl::MutexLock lock(&mu_);
-    context_ = nullptr;
-    if (IsFinalOpenError(status)) {
-      failure_ = absl::Status(status.code(), absl::StrCat("the server refused the update session: ",
-                                                          status.message()));
-      closed_ = true;
+    std::vector<Result> failed;
+    {
+      absl::MutexLock lock(&mu_);
+      context_ = nullptr;
+      if (IsFinalOpenError(status)) {
+        failed = FailLocked(absl::Status(
+            status.code(), absl::StrCat("the server refused the update session: ",
+                                        status.message())));
+      }
     }
+    Deliver(failed);
     return SessionStart::kCallEnded;
   }
   if (!response.has_opened()) return SessionStart::kNotOpened;
+  const uint64_t last = response.opened().last_applied_seq();
   std::vector<Result> lost;
+  SessionStart start = SessionStart::kOpen;
   {
     absl::MutexLock lock(&mu_);
-    durable_ = std::max(durable_, response.durable_seq());
-    lost = ReconcileLocked(response.opened().last_applied_seq());
+    if (next_seq_ == 0) {
+      max_seq_ = last;  // the first open: what came before is the producer's past
+    }
+    if (last > max_seq_) {
+      // The server applied seqs this stream never sent: another session
+      // used the producer id while this one was disconnected.
+      lost = FailLocked(absl::AbortedError(absl::StrCat(
+          "another session used producer \"", options_.producer_id,
+          "\" while this stream was disconnected (the server has applied up to seq ", last,
+          ", this stream sent up to ", max_seq_, "): one session per producer id")));
+      start = SessionStart::kNotOpened;
+    } else {
+      durable_ = std::max(durable_, response.durable_seq());
+      lost = ReconcileLocked(last);
+    }
   }
   Deliver(lost);
-  return SessionStart::kOpen;
+  return start;
 }
 
 void UpdateStream::RenumberAfterRejectLocked(std::deque<Frame>::iterator rejected) {
@@ -626,7 +659,12 @@ void UpdateStream::ReadReplies(Stream* stream) {
     std::vector<Result> results;
     {
       absl::MutexLock lock(&mu_);
-      if (!TakeReplyLocked(response, &results)) break;
+      if (!TakeReplyLocked(response, &results)) {
+        // Not the protocol: drop the connection (the writer's next write
+        // fails) and start again.
+        if (context_ != nullptr) context_->TryCancel();
+        break;
+      }
     }
     Deliver(results);
   }
@@ -657,13 +695,17 @@ bool UpdateStream::NextRequestLocked(v1::UpdateRequest* request) {
   }
   if (next == nullptr) return false;
   ++next_seq_;
+  max_seq_ = std::max(max_seq_, next->seq);
   next->awaiting = true;
-  v1::UpdateBatch* batch = request->mutable_batch();
-  batch->set_seq(next->seq);
-  batch->set_table(next->table);
-  batch->mutable_keys()->Add(next->keys.begin(), next->keys.end());
-  batch->mutable_values()->Add(next->values.begin(), next->values.end());
+  FillBatch(*next, request->mutable_batch());
   return true;
+}
+
+void UpdateStream::FillBatch(const Frame& frame, v1::UpdateBatch* batch) {
+  batch->set_seq(frame.seq);
+  batch->set_table(frame.table);
+  batch->mutable_keys()->Add(frame.keys.begin(), frame.keys.end());
+  batch->mutable_values()->Add(frame.values.begin(), frame.values.end());
 }
 
 void UpdateStream::WriteBatches(Stream* stream) {
@@ -702,19 +744,104 @@ void UpdateStream::Serve() {
   std::thread reader;
   if (start == SessionStart::kOpen) {
     reader = std::thread([&] { ReadReplies(stream.get()); });
+    // Returns when the call has ended (a write failed, or the reader saw
+    // the end) or the stream was closed (Close cancelled the call): the
+    // call is not cancelled here, so that its status is the server's.
     WriteBatches(stream.get());
+  } else {
+    context.TryCancel();
   }
-  context.TryCancel();
   if (reader.joinable()) reader.join();
-  stream->Finish().IgnoreError();
-  absl::MutexLock lock(&mu_);
-  context_ = nullptr;
-  broken_ = false;
-  // Placeholders only swallowed replies of this connection.
-  sent_.erase(std::remove_if(sent_.begin(), sent_.end(),
-                             [](const Frame& f) { return f.abandoned; }),
-              sent_.end());
-  for (Frame& f : sent_) f.awaiting = false;
+  const absl::Status ended = FromGrpc(stream->Finish());
+  std::vector<Result> results;
+  {
+    absl::MutexLock lock(&mu_);
+    context_ = nullptr;
+    broken_ = false;
+    if (start == SessionStart::kOpen && !closed_) results = SessionEndedLocked(ended);
+    // Placeholders only swallowed replies of this connection.
+    sent_.erase(std::remove_if(sent_.begin(), sent_.end(),
+                               [](const Frame& f) { return f.abandoned; }),
+                sent_.end());
+    for (Frame& f : sent_) f.awaiting = false;
+  }
+  Deliver(results);
+}
+
+std::vector<UpdateStream::Result> UpdateStream::SessionEndedLocked(const absl::Status& ended) {
+  switch (ended.code()) {
+    case absl::StatusCode::kAborted:
+      // Reconnecting would take the other session's seqs for ours, and
+      // each session would take the producer from the other for ever.
+      return FailLocked(absl::AbortedError(
+          absl::StrCat("another update session took over producer \"", options_.producer_id,
+                       "\" (", ended.message(), "): one session per producer id")));
+    case absl::StatusCode::kInvalidArgument:
+    case absl::StatusCode::kFailedPrecondition:
+    case absl::StatusCode::kPermissionDenied:
+    case absl::StatusCode::kUnauthenticated:
+      return FailLocked(absl::Status(
+          ended.code(), absl::StrCat("the server ended the update session: ", ended.message())));
+    case absl::StatusCode::kResourceExhausted:
+      break;
+    default:
+      return {};
+  }
+  // A message over the size limit ended the session. Sent again it would
+  // end every session: the batch is refused instead, its seq unused. The
+  // one blamed is the first larger than the limit named, else the largest
+  // (not simply the oldest unanswered: a small batch sent before it may be
+  // unanswered yet).
+  const size_t limit = NamedSizeLimit(ended.message());
+  auto blamed = sent_.end();
+  size_t largest = 0;
+  for (auto it = sent_.begin(); it != sent_.end(); ++it) {
+    if (!it->awaiting || it->abandoned) continue;
+    v1::UpdateRequest request;
+    FillBatch(*it, request.mutable_batch());
+    const size_t size = request.ByteSizeLong();
+    if (limit != 0 && size > limit) {
+      blamed = it;
+      break;
+    }
+    if (size > largest) {
+      largest = size;
+      blamed = it;
+    }
+  }
+  if (blamed == sent_.end()) return {};
+  Result r = ResultOf(*blamed);
+  r.seq = 0;  // not applied: the seq was not consumed
+  r.status = absl::ResourceExhaustedError(absl::StrCat("a batch of ", blamed->keys.size(),
+                                                       " pairs is larger than a message may be (",
+                                                       ended.message(), "): send it in parts"));
+  sent_.erase(blamed);
+  ++callbacks_running_;
+  return {std::move(r)};
+}
+
+std::vector<UpdateStream::Result> UpdateStream::FailLocked(absl::Status failure) {
+  failure_ = std::move(failure);
+  closed_ = true;
+  std::vector<Result> results;
+  auto fail = [&](const Frame& f) {
+    if (f.delivered || f.abandoned) return;
+    Result r = ResultOf(f);
+    r.seq = 0;
+    r.status = failure_;
+    results.push_back(std::move(r));
+  };
+  for (const Frame& f : sent_) fail(f);
+  for (const Frame& f : unsent_) fail(f);
+  for (const auto& [table, f] : open_) fail(f);
+  std::sort(results.begin(), results.end(),
+            [](const Result& a, const Result& b) { return a.batch_id < b.batch_id; });
+  sent_.clear();
+  unsent_.clear();
+  open_.clear();
+  opened_at_.clear();
+  if (!results.empty()) ++callbacks_running_;
+  return results;
 }
 
 // --- LockstepStream ---
@@ -781,6 +908,18 @@ absl::StatusOr<uint64_t> LockstepStream::Connect() {
     return absl::UnavailableError(absl::StrCat("cannot open an Update session: ", ended.message()));
   }
   const uint64_t last = response.opened().last_applied_seq();
+  if (next_seq_ == 0) max_seq_ = last;  // the first open: the producer's past
+  if (last > max_seq_) {
+    // Seqs this stream never sent were applied: another session used the
+    // producer id while this one was disconnected. Taking them for ours
+    // would report as applied batches that never were.
+    Disconnect(/*cancel=*/true).IgnoreError();
+    failure_ = absl::AbortedError(absl::StrCat(
+        "another session used producer \"", options_.producer_id,
+        "\" while this stream was disconnected (the server has applied up to seq ", last,
+        ", this stream sent up to ", max_seq_, "): one session per producer id"));
+    return failure_;
+  }
   Trim();
   // Kept batches the server lacks (it restarted before committing them, or
   // they never reached it) go again, in order, numbered on from `last`.
@@ -794,10 +933,19 @@ absl::StatusOr<uint64_t> LockstepStream::Connect() {
     }
     k.seq = next;
     k.request.mutable_batch()->set_seq(next);
-    if (!RoundTrip(k.request, &response) || !response.has_result() ||
-        response.result().seq() != next) {
-      absl::Status ended = Disconnect(/*cancel=*/true);
+    max_seq_ = std::max(max_seq_, next);
+    const bool answered = RoundTrip(k.request, &response);
+    if (!answered || !response.has_result() || response.result().seq() != next) {
+      // A call that ended keeps its status (ABORTED says why); one that
+      // answered out of turn is cancelled.
+      absl::Status ended = Disconnect(/*cancel=*/answered);
       for (size_t j = i; j < kept_.size(); ++j) kept_[j].seq = 0;  // renumbered next time
+      if (absl::IsAborted(ended)) {
+        failure_ = absl::AbortedError(
+            absl::StrCat("another update session took over producer \"", options_.producer_id,
+                         "\" (", ended.message(), "): one session per producer id"));
+        return failure_;
+      }
       return absl::UnavailableError(absl::StrCat("resending kept batches failed: ",
                                                  ended.message()));
     }
@@ -834,6 +982,7 @@ absl::Status LockstepStream::Wait(absl::Time give_up, Backoff& backoff,
 absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& table,
                                                            absl::Span<const uint64_t> keys,
                                                            absl::Span<const double> values) {
+  if (!failure_.ok()) return failure_;
   if (kept_.size() >= options_.max_retained_batches) {
     if (absl::Status s = Sync(); !s.ok()) return s;
   }
@@ -862,16 +1011,21 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
     }
     if (stream_ != nullptr) {
       sent_as = next_seq_;
+      max_seq_ = std::max(max_seq_, sent_as);
       batch->set_seq(sent_as);
       v1::UpdateResponse response;
       if (RoundTrip(request, &response) && response.has_result()) {
         return AcceptResult(response.result(), sent_as, std::move(request), std::move(result));
       }
       why = Disconnect(/*cancel=*/false);
-      // Superseded, or a batch no retry can fix (too large, malformed).
-      if (absl::IsAborted(why) || absl::IsResourceExhausted(why) || absl::IsInvalidArgument(why)) {
-        return why;
+      if (absl::IsAborted(why)) {  // superseded: see Apply's comment
+        failure_ = absl::AbortedError(
+            absl::StrCat("another update session took over producer \"", options_.producer_id,
+                         "\" (", why.message(), "): one session per producer id"));
+        return failure_;
       }
+      // A batch no retry can fix (too large, malformed).
+      if (absl::IsResourceExhausted(why) || absl::IsInvalidArgument(why)) return why;
     }
     if (absl::Status s = Wait(give_up, backoff, why); !s.ok()) {
       // Kept, so that it is applied exactly once, ahead of later batches,
@@ -914,10 +1068,11 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::AcceptResult(const v1::Batc
   }
   if (br.duplicate()) {  // only another stream with our producer_id can have applied it
     Disconnect(/*cancel=*/true).IgnoreError();
-    return absl::AbortedError(absl::StrCat("seq ", seq,
-                                           " was already applied: another stream uses "
-                                           "producer_id \"",
-                                           options_.producer_id, "\""));
+    failure_ = absl::AbortedError(absl::StrCat("seq ", seq,
+                                               " was already applied: another stream uses "
+                                               "producer_id \"",
+                                               options_.producer_id, "\""));
+    return failure_;
   }
   ++next_seq_;
   result.seq = seq;
@@ -928,6 +1083,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::AcceptResult(const v1::Batc
 }
 
 absl::Status LockstepStream::Sync() {
+  if (!failure_.ok()) return failure_;
   const absl::Time give_up = absl::Now() + options_.timeout;
   Backoff backoff(options_.initial_backoff, options_.max_backoff);
   while (true) {

@@ -193,10 +193,22 @@ class UpdateStream {
 
   // Queues one update into the table's open batch. Blocks while
   // `max_retained_batches` batches await durability. FailedPrecondition
-  // once the stream is closed. A session the server refuses for good
-  // (PermissionDenied, Unauthenticated, InvalidArgument, Unimplemented at
-  // open) closes the stream: Add, AddBatch and Drain then return that
-  // error at once instead of retrying.
+  // once the stream is closed.
+  //
+  // The stream ends for good, instead of retrying, when retrying cannot
+  // help or would be wrong: a session the server refuses (PermissionDenied,
+  // Unauthenticated, InvalidArgument, Unimplemented at open) or ends
+  // (Aborted: another stream opened the same producer_id; InvalidArgument,
+  // FailedPrecondition, PermissionDenied, Unauthenticated), and a reopened
+  // session in which the server has applied seqs beyond any this stream
+  // numbered (Aborted: another session used the producer_id while this one
+  // was disconnected; taking those seqs for its own would report as applied
+  // batches that never were). Add, AddBatch and Drain then return that
+  // error, and every batch without a result gets it as its result (one
+  // sent but unanswered may or may not have been applied). A batch larger
+  // than the server's message limit ends the session too
+  // (ResourceExhausted); it alone is refused, with that status as its
+  // result, and the stream goes on.
   absl::Status Add(const std::string& table, uint64_t key, double value);
   // Queues a whole batch as it is (flushing the table's open batch first).
   absl::Status AddBatch(const std::string& table, absl::Span<const uint64_t> keys,
@@ -246,6 +258,15 @@ class UpdateStream {
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void RenumberAfterRejectLocked(std::deque<Frame>::iterator rejected)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // How a session that was open ended (`ended`, the call's status): a
+  // final end fails the stream, a size error refuses the batch it was
+  // about. The results to deliver.
+  std::vector<Result> SessionEndedLocked(const absl::Status& ended)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Closes the stream for good with `failure`; the results it gives every
+  // batch that had none.
+  std::vector<Result> FailLocked(absl::Status failure) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  static void FillBatch(const Frame& frame, v1::UpdateBatch* batch);
   // The writer: resends, then new batches, until the connection breaks.
   void WriteBatches(Stream* stream) ABSL_LOCKS_EXCLUDED(mu_);
   bool NextRequestLocked(v1::UpdateRequest* request) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -273,6 +294,9 @@ class UpdateStream {
   // Sent and not yet durable, in seq order.
   std::deque<Frame> sent_ ABSL_GUARDED_BY(mu_);
   uint64_t next_seq_ ABSL_GUARDED_BY(mu_) = 0;  // known after the first open
+  // The highest seq this stream has numbered; at the first open, the
+  // server's last applied (what came before is the producer's past).
+  uint64_t max_seq_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t durable_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t reconnects_ ABSL_GUARDED_BY(mu_) = 0;
   bool broken_ ABSL_GUARDED_BY(mu_) = false;  // the current connection's reader ended
@@ -325,7 +349,11 @@ class LockstepStream {
   // applied before a broken connection returns `result_lost` with each
   // key's current estimate, beta, cc and count read back (per key, not per
   // pair: a key listed twice gets its final state twice). ABORTED if another
-  // stream took over the producer_id. UNAVAILABLE when the server stays
+  // stream took over the producer_id, or used it while this one was
+  // disconnected (the server had applied seqs beyond any this stream sent);
+  // that ends the stream: every later Apply and Sync returns the same
+  // error, so that two streams never take the producer from each other in
+  // turn. UNAVAILABLE when the server stays
   // unreachable for `timeout`: the batch is then kept, and applied exactly
   // once, ahead of any later batch, when the server is back (the next Apply
   // or Sync); its per-key result is not delivered.
@@ -380,6 +408,10 @@ class LockstepStream {
       stream_;
   std::deque<Kept> kept_;  // applied, not yet durable, in seq order
   uint64_t next_seq_ = 0;  // 0 until the first session is open
+  // The highest seq this stream has sent; at the first open, the server's
+  // last applied.
+  uint64_t max_seq_ = 0;
+  absl::Status failure_;  // ABORTED: the stream has ended for good
   uint64_t durable_ = 0;
   uint64_t reconnects_ = 0;
   uint64_t resent_ = 0;

@@ -111,5 +111,15 @@ node_client="$(cd "$(dirname "$0")/.." && pwd)/client/node"
 if ! cmp -s "$node_client/package-lock.json" "$node_client/node_modules/.ccbeta-installed-lock"; then
   echo "install-deps: installing client/node's packages from npm (npm ci)"
   (cd "$node_client" && npm ci --no-audit --no-fund --silent)
+  # tests/node/pack_test.sh installs the packed client offline, as a user
+  # would: by its declared version ranges, not by our lock, so npm needs
+  # the packages' metadata in its cache as well (npm ci fetches only the
+  # tarballs). The same install, online, once, puts it there.
+  warm=$(mktemp -d)
+  types_node=$(node -p "require('$node_client/package.json').devDependencies['@types/node']")
+  (cd "$node_client" && npm pack --silent --pack-destination "$warm" >/dev/null)
+  (cd "$warm" && npm init -y >/dev/null &&
+   npm install --no-audit --no-fund --silent ./ccbeta-*.tgz "@types/node@$types_node")
+  rm -rf "$warm"
   cp "$node_client/package-lock.json" "$node_client/node_modules/.ccbeta-installed-lock"
 fi

@@ -28,7 +28,7 @@ npm init -y >/dev/null
 # to the newest, not in the cache; a project on Node 20 pins the 20 one, as
 # client/node does.
 types_node=$(node -p "require('$src/client/node/package.json').devDependencies['@types/node']")
-npm install --offline --no-audit --no-fund --silent "$work/$tarball" "@types/node@$types_node"
+npm install --offline --no-audit --no-fund --loglevel=error "$work/$tarball" "@types/node@$types_node"
 "$ccbetad" --listen="unix:$work/sock" --db="$work/ccbeta.db" 2>"$work/log" &
 pid=$!
 cat > app.js <<'JS'

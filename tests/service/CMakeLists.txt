@@ -19,3 +19,8 @@ add_executable(proto_convert_test proto_convert_test.cc)
 target_link_libraries(proto_convert_test PRIVATE ccbeta_proto_convert GTest::gtest_main)
 ccbeta_warnings(proto_convert_test)
 gtest_discover_tests(proto_convert_test)
+
+add_executable(producer_sessions_test producer_sessions_test.cc)
+target_link_libraries(producer_sessions_test PRIVATE ccbeta_test_support ccbeta_server ccbeta_client GTest::gtest_main)
+ccbeta_warnings(producer_sessions_test)
+gtest_discover_tests(producer_sessions_test DISCOVERY_TIMEOUT 60)

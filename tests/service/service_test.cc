@@ -845,8 +845,17 @@ TEST_F(ServiceTest, LockstepStreamIsAbortedWhenAnotherTakesItsProducer) {
   absl::StatusOr<UpdateStream::Result> taken = second->Apply("q", {&key, 1}, {&one, 1});
   ASSERT_TRUE(taken.ok()) << taken.status();
   EXPECT_EQ(taken->seq, 2u);
-  EXPECT_EQ(first->Apply("q", {&key, 1}, {&one, 1}).status().code(), absl::StatusCode::kAborted);
-  EXPECT_EQ(client_->GetTable("q")->total_updates(), 2u);
+  const absl::Status aborted = first->Apply("q", {&key, 1}, {&one, 1}).status();
+  EXPECT_EQ(aborted.code(), absl::StatusCode::kAborted);
+  // For good: a retry would open a session that ends the second's, and the
+  // two would take the producer from each other in turn.
+  EXPECT_EQ(first->Apply("q", {&key, 1}, {&one, 1}).status(), aborted);
+  EXPECT_EQ(first->Sync(), aborted);
+  absl::StatusOr<UpdateStream::Result> after = second->Apply("q", {&key, 1}, {&one, 1});
+  ASSERT_TRUE(after.ok()) << after.status();
+  EXPECT_EQ(after->seq, 3u);
+  EXPECT_EQ(second->reconnects(), 0u);
+  EXPECT_EQ(client_->GetTable("q")->total_updates(), 3u);
 }
 
 TEST_F(ServiceTest, LockstepStreamGivesUpWhenTheServerStaysAway) {
