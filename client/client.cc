@@ -824,11 +824,11 @@ std::vector<UpdateStream::Result> UpdateStream::FailLocked(absl::Status failure)
   failure_ = std::move(failure);
   closed_ = true;
   std::vector<Result> results;
-  auto fail = [&](const Frame& f) {
+  auto fail = [&results, status = failure_](const Frame& f) {
     if (f.delivered || f.abandoned) return;
     Result r = ResultOf(f);
     r.seq = 0;
-    r.status = failure_;
+    r.status = status;
     results.push_back(std::move(r));
   };
   for (const Frame& f : sent_) fail(f);

@@ -7,6 +7,7 @@
 // period), so what is learned does not depend on the machine's load.
 
 #include <fcntl.h>
+#include <poll.h>
 #include <signal.h>
 #include <unistd.h>
 
@@ -394,13 +395,24 @@ TEST_F(BridgeTest, TheFakeRobotRefusesBadFlagsAndASecondRobotOnItsFolder) {
 TEST_F(BridgeTest, InLockstepAnotherReaderOfTheMouseIsNamedNotWaitedForForEver) {
   StartRobot({"--lockstep"});
   std::atomic<bool> stop{false};
+  // The intruder is woken by the bytes' arrival (poll), as a blocking
+  // reader would be, so it takes them before the robot's next look, which
+  // comes 50 us later. It polled every 20 us before, and lost that race
+  // often enough under AddressSanitizer on a loaded machine that in one CI
+  // run the robot saw fewer than three steps' bytes go (2.4 s, where three
+  // lost steps alone take 3 s).
   std::thread intruder([&] {
     const int fd = ::open((dir_ / "mouse").c_str(), O_RDONLY | O_NONBLOCK);
+    ASSERT_GE(fd, 0);
     char buffer[256];
     while (!stop.load()) {
-      if (fd >= 0 && ::read(fd, buffer, sizeof buffer) <= 0) absl::SleepFor(absl::Microseconds(20));
+      pollfd p{fd, POLLIN, 0};
+      if (::poll(&p, 1, /*timeout_ms=*/50) > 0) {
+        while (::read(fd, buffer, sizeof buffer) > 0) {
+        }
+      }
     }
-    if (fd >= 0) ::close(fd);
+    ::close(fd);
   });
   StartLockstepBridge(300, "stolen.q");
   const int code = bridge_->Wait();
