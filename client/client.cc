@@ -359,8 +359,10 @@ absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
   if (options.producer_id.empty()) {
     return absl::InvalidArgumentError("UpdateStream needs a producer_id");
   }
-  if (options.max_batch_updates == 0 || options.max_retained_batches == 0) {
-    return absl::InvalidArgumentError("max_batch_updates and max_retained_batches must be > 0");
+  if (options.max_batch_updates == 0 || options.max_retained_batches == 0 ||
+      options.max_retained_bytes == 0) {
+    return absl::InvalidArgumentError(
+        "max_batch_updates, max_retained_batches and max_retained_bytes must be > 0");
   }
   std::unique_ptr<UpdateStream> stream(new UpdateStream(stub, options, std::move(on_result)));
   stream->thread_ = std::thread([s = stream.get()] { s->Run(); });
@@ -388,19 +390,33 @@ void UpdateStream::CloseBatchLocked(const std::string& name) {
   opened_at_.erase(table);
 }
 
-absl::Status UpdateStream::Add(const std::string& table, uint64_t key, double value) {
-  absl::MutexLock lock(&mu_);
+absl::Status UpdateStream::AwaitRoomLocked() {
   auto room = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    return closed_ || RetainedLocked() < options_.max_retained_batches;
+    return closed_ || (RetainedLocked() < options_.max_retained_batches &&
+                       retained_bytes_ < options_.max_retained_bytes);
   };
-  mu_.Await(absl::Condition(&room));
+  if (options_.block_when_full) mu_.Await(absl::Condition(&room));
   if (closed_) return ClosedErrorLocked();
+  if (room()) return absl::OkStatus();
+  return absl::ResourceExhaustedError(absl::StrCat(
+      "the update stream keeps ", RetainedLocked(), " batches (", retained_bytes_,
+      " bytes) that the server has not yet made durable, at its bound (max_retained_batches ",
+      options_.max_retained_batches, ", max_retained_bytes ", options_.max_retained_bytes,
+      "): the server is behind; try again after the next result"));
+}
+
+absl::Status UpdateStream::Add(const std::string& table, uint64_t key, double value) {
+  constexpr size_t kPairBytes = sizeof(uint64_t) + sizeof(double);
+  absl::MutexLock lock(&mu_);
+  if (absl::Status room = AwaitRoomLocked(); !room.ok()) return room;
   auto [it, added] = open_.try_emplace(table);
   if (added) {
     it->second.batch_id = next_batch_id_++;
     it->second.table = table;
     opened_at_[table] = absl::Now();
+    retained_bytes_ += table.size();
   }
+  retained_bytes_ += kPairBytes;
   it->second.keys.push_back(key);
   it->second.values.push_back(value);
   if (it->second.keys.size() >= options_.max_batch_updates) CloseBatchLocked(table);
@@ -413,17 +429,14 @@ absl::Status UpdateStream::AddBatch(const std::string& table, absl::Span<const u
     return absl::InvalidArgumentError("keys and values differ in length");
   }
   absl::MutexLock lock(&mu_);
-  auto room = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    return closed_ || RetainedLocked() < options_.max_retained_batches;
-  };
-  mu_.Await(absl::Condition(&room));
-  if (closed_) return ClosedErrorLocked();
+  if (absl::Status room = AwaitRoomLocked(); !room.ok()) return room;
   CloseBatchLocked(table);
   Frame f;
   f.batch_id = next_batch_id_++;
   f.table = table;
   f.keys.assign(keys.begin(), keys.end());
   f.values.assign(values.begin(), values.end());
+  retained_bytes_ += BytesOf(f);
   unsent_.push_back(std::move(f));
   return absl::OkStatus();
 }
@@ -484,14 +497,29 @@ uint64_t UpdateStream::reconnects() const {
   return reconnects_;
 }
 
+size_t UpdateStream::retained_batches() const {
+  absl::MutexLock lock(&mu_);
+  return RetainedLocked();
+}
+
+size_t UpdateStream::retained_bytes() const {
+  absl::MutexLock lock(&mu_);
+  return retained_bytes_;
+}
+
 void UpdateStream::TrimDurableLocked() {
   const uint64_t durable = durable_;
+  size_t freed = 0;
   sent_.erase(std::remove_if(sent_.begin(), sent_.end(),
-                             [durable](const Frame& f) {
-                               return !f.abandoned && !f.awaiting && f.delivered &&
-                                      f.seq <= durable;
+                             [durable, &freed](const Frame& f) {
+                               if (f.abandoned || f.awaiting || !f.delivered || f.seq > durable) {
+                                 return false;
+                               }
+                               freed += BytesOf(f);
+                               return true;
                              }),
               sent_.end());
+  retained_bytes_ -= freed;
 }
 
 void UpdateStream::Run() {
@@ -609,6 +637,8 @@ void UpdateStream::RenumberAfterRejectLocked(std::deque<Frame>::iterator rejecte
   // and send the batches again, renumbered.
   const uint64_t seq = rejected->seq;
   std::vector<Frame> again;
+  // The copies sent again count instead of the placeholders.
+  retained_bytes_ -= BytesOf(*rejected);
   for (auto it = sent_.erase(rejected); it != sent_.end(); ++it) {
     if (!it->awaiting || it->abandoned) continue;
     Frame copy = *it;
@@ -815,6 +845,7 @@ std::vector<UpdateStream::Result> UpdateStream::SessionEndedLocked(const absl::S
   r.status = absl::ResourceExhaustedError(absl::StrCat("a batch of ", blamed->keys.size(),
                                                        " pairs is larger than a message may be (",
                                                        ended.message(), "): send it in parts"));
+  retained_bytes_ -= BytesOf(*blamed);
   sent_.erase(blamed);
   ++callbacks_running_;
   return {std::move(r)};
@@ -840,6 +871,7 @@ std::vector<UpdateStream::Result> UpdateStream::FailLocked(absl::Status failure)
   unsent_.clear();
   open_.clear();
   opened_at_.clear();
+  retained_bytes_ = 0;
   if (!results.empty()) ++callbacks_running_;
   return results;
 }
@@ -852,10 +884,11 @@ absl::StatusOr<std::unique_ptr<LockstepStream>> LockstepStream::Open(Client* cli
     return absl::InvalidArgumentError("LockstepStream needs a producer_id");
   }
   if (options.timeout <= absl::ZeroDuration() || options.initial_backoff <= absl::ZeroDuration() ||
-      options.max_backoff < options.initial_backoff || options.max_retained_batches == 0) {
+      options.max_backoff < options.initial_backoff || options.max_retained_batches == 0 ||
+      options.max_retained_bytes == 0) {
     return absl::InvalidArgumentError(
-        "LockstepStream needs a positive timeout, 0 < initial_backoff <= max_backoff and "
-        "max_retained_batches > 0");
+        "LockstepStream needs a positive timeout, 0 < initial_backoff <= max_backoff, and "
+        "max_retained_batches and max_retained_bytes > 0");
   }
   return std::unique_ptr<LockstepStream>(new LockstepStream(client, options));
 }
@@ -879,8 +912,19 @@ absl::Status LockstepStream::Disconnect(bool cancel) {
   return FromGrpc(status);
 }
 
+size_t LockstepStream::BytesOf(const v1::UpdateRequest& request) {
+  return static_cast<size_t>(request.batch().keys_size()) * (sizeof(uint64_t) + sizeof(double)) +
+         request.batch().table().size();
+}
+
+void LockstepStream::Keep(uint64_t seq, v1::UpdateRequest request) {
+  kept_bytes_ += BytesOf(request);
+  kept_.push_back({seq, std::move(request)});
+}
+
 void LockstepStream::Trim() {
   while (!kept_.empty() && kept_.front().seq != 0 && kept_.front().seq <= durable_) {
+    kept_bytes_ -= BytesOf(kept_.front().request);
     kept_.pop_front();
   }
 }
@@ -955,6 +999,7 @@ absl::StatusOr<uint64_t> LockstepStream::Connect() {
       rejected = absl::FailedPreconditionError(absl::StrCat(
           "a batch kept for resending was rejected and dropped: ",
           response.result().error_message()));
+      kept_bytes_ -= BytesOf(k.request);
       kept_.erase(kept_.begin() + static_cast<std::ptrdiff_t>(i));
       continue;
     }
@@ -983,7 +1028,8 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
                                                            absl::Span<const uint64_t> keys,
                                                            absl::Span<const double> values) {
   if (!failure_.ok()) return failure_;
-  if (kept_.size() >= options_.max_retained_batches) {
+  if (kept_.size() >= options_.max_retained_batches ||
+      kept_bytes_ >= options_.max_retained_bytes) {
     if (absl::Status s = Sync(); !s.ok()) return s;
   }
   UpdateStream::Result result;
@@ -1032,7 +1078,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
       // when the server is back (numbered then if it never had a seq).
       const uint64_t seq = sent_as != 0 ? sent_as : next_seq_;
       if (seq != 0) next_seq_ = seq + 1;
-      kept_.push_back({seq, std::move(request)});
+      Keep(seq, std::move(request));
       return s;
     }
   }
@@ -1041,7 +1087,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
 absl::StatusOr<UpdateStream::Result> LockstepStream::RecoverLostResult(
     uint64_t seq, v1::UpdateRequest request, UpdateStream::Result result) {
   absl::StatusOr<std::vector<v1::Entry>> entries = client_->Lookup(result.table, result.keys);
-  kept_.push_back({seq, std::move(request)});
+  Keep(seq, std::move(request));
   if (!entries.ok()) return entries.status();
   result.seq = seq;
   result.result_lost = true;
@@ -1077,7 +1123,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::AcceptResult(const v1::Batc
   ++next_seq_;
   result.seq = seq;
   CopyPerKey(br, &result);
-  kept_.push_back({seq, std::move(request)});
+  Keep(seq, std::move(request));
   Trim();
   return result;
 }

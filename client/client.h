@@ -163,7 +163,15 @@ class UpdateStream {
     bool ack_when_durable = false;  // see OpenSession.ack_when_durable
     size_t max_batch_updates = 4096;                      // flush a batch at this size
     absl::Duration max_batch_delay = absl::Milliseconds(2);  // or this old
-    size_t max_retained_batches = 256;  // not yet durable; Add blocks beyond
+    // What the stream keeps until the server reports it durable (it resends
+    // it after a server restart), bounded in batches and in bytes (16 a
+    // pair, plus the table's name; the batch being gathered counts). At a
+    // bound Add and AddBatch wait for room, or with `block_when_full` false
+    // fail at once with ResourceExhausted. A batch is taken while less than
+    // the bound is kept: the bytes can pass it by that one batch.
+    size_t max_retained_batches = 256;
+    size_t max_retained_bytes = size_t{64} << 20;
+    bool block_when_full = true;
     absl::Duration initial_backoff = absl::Milliseconds(20);
     absl::Duration max_backoff = absl::Seconds(2);
   };
@@ -191,9 +199,10 @@ class UpdateStream {
                                                             ResultCallback on_result);
   ~UpdateStream();  // Close()
 
-  // Queues one update into the table's open batch. Blocks while
-  // `max_retained_batches` batches await durability. FailedPrecondition
-  // once the stream is closed.
+  // Queues one update into the table's open batch. At the retention bounds
+  // (Options) it waits for room, or fails with ResourceExhausted if
+  // `block_when_full` is false. FailedPrecondition once the stream is
+  // closed.
   //
   // The stream ends for good, instead of retrying, when retrying cannot
   // help or would be wrong: a session the server refuses (PermissionDenied,
@@ -225,6 +234,9 @@ class UpdateStream {
 
   uint64_t durable_seq() const;
   uint64_t reconnects() const;
+  // What the stream keeps until durable now (see Options).
+  size_t retained_batches() const;
+  size_t retained_bytes() const;
   // The server's final refusal of the session, or OK.
   absl::Status failure() const;
 
@@ -277,6 +289,12 @@ class UpdateStream {
   void CloseBatchLocked(const std::string& name) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void TrimDurableLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   size_t RetainedLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Waits (or, not blocking, checks) until what is kept is under the
+  // bounds; OK, the closed stream's error, or ResourceExhausted.
+  absl::Status AwaitRoomLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  static size_t BytesOf(const Frame& frame) {
+    return frame.keys.size() * (sizeof(uint64_t) + sizeof(double)) + frame.table.size();
+  }
   absl::Status ClosedErrorLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   v1::Estimators::StubInterface* const stub_;
@@ -287,6 +305,8 @@ class UpdateStream {
   bool closed_ ABSL_GUARDED_BY(mu_) = false;
   absl::Status failure_ ABSL_GUARDED_BY(mu_);  // why the server refused, for good
   uint64_t next_batch_id_ ABSL_GUARDED_BY(mu_) = 1;
+  // BytesOf every batch kept: open, unsent, and sent but not abandoned.
+  size_t retained_bytes_ ABSL_GUARDED_BY(mu_) = 0;
   // Open batches per table, and when each was started.
   std::map<std::string, Frame> open_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, absl::Time> opened_at_ ABSL_GUARDED_BY(mu_);
@@ -333,9 +353,11 @@ class LockstepStream {
     absl::Duration timeout = absl::Seconds(60);
     absl::Duration initial_backoff = absl::Milliseconds(20);
     absl::Duration max_backoff = absl::Seconds(2);
-    // Applied batches kept until durable; at this many, Apply first waits
-    // for the server to commit them.
+    // Applied batches kept until durable (to resend after a server
+    // restart); at this many, or this many bytes (16 a pair, plus the
+    // table's name), Apply first waits for the server to commit them.
     size_t max_retained_batches = 1024;
+    size_t max_retained_bytes = size_t{64} << 20;
   };
 
   // `client` must outlive the stream. The first Apply connects.
@@ -388,6 +410,8 @@ class LockstepStream {
   // live); returns how it ended.
   absl::Status Disconnect(bool cancel);
   void Trim();
+  void Keep(uint64_t seq, v1::UpdateRequest request);
+  static size_t BytesOf(const v1::UpdateRequest& request);
   // Apply's batch was applied under `seq` before the connection broke and
   // its reply with it: the entries' values now, read back, as its result.
   absl::StatusOr<UpdateStream::Result> RecoverLostResult(uint64_t seq, v1::UpdateRequest request,
@@ -407,6 +431,7 @@ class LockstepStream {
   std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>
       stream_;
   std::deque<Kept> kept_;  // applied, not yet durable, in seq order
+  size_t kept_bytes_ = 0;  // BytesOf every kept request
   uint64_t next_seq_ = 0;  // 0 until the first session is open
   // The highest seq this stream has sent; at the first open, the server's
   // last applied.

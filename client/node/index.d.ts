@@ -132,6 +132,8 @@ export interface UpdateStreamOptions {
   maxDelayMs?: number;
   /** Batches kept until durable; at this many add() and addBatch() throw RESOURCE_EXHAUSTED. Default 256. */
   maxRetained?: number;
+  /** Bytes kept until durable (16 a pair, plus the table's name); past them the same. Default 64 MiB. */
+  maxRetainedBytes?: number;
   initialBackoffMs?: number;
   maxBackoffMs?: number;
   /** How long room() and drain() wait. Default 30000. */
@@ -193,6 +195,8 @@ export declare class UpdateStream {
   readonly durableSeq: number;
   /** Batches kept until durable. */
   readonly retained: number;
+  /** Bytes kept until durable: 16 a pair, plus the table's name a batch, gathered pairs included. */
+  readonly retainedBytes: number;
   /** True when add() and addBatch() would throw RESOURCE_EXHAUSTED. */
   readonly full: boolean;
   /** Reconnections so far. */

@@ -491,9 +491,10 @@ class Frame {
  * seq; it rejects its promise, and the batches after it are renumbered and
  * resent.
  *
- * Bounded: at most `maxRetained` batches wait for durability; past that
- * add() and addBatch() throw RESOURCE_EXHAUSTED at once, and `await
- * stream.room()` waits for space (at most timeoutMs). Errors reject the
+ * Bounded: at most `maxRetained` batches, or `maxRetainedBytes` bytes (16
+ * a pair, plus the table's name; a batch is taken while less is kept), wait
+ * for durability; past that add() and addBatch() throw RESOURCE_EXHAUSTED
+ * at once, and `await stream.room()` waits for space (at most timeoutMs). Errors reject the
  * batch's promise and also drain() and close(), so none goes unnoticed.
  */
 class UpdateStream {
@@ -504,14 +505,19 @@ class UpdateStream {
     checkText(producerId, 'the producerId', 128);
     const {
       ackWhenDurable = false, maxBatch = 4096, maxDelayMs = 2, maxRetained = 256,
-      initialBackoffMs = 20, maxBackoffMs = 2000, timeoutMs = 30000,
+      maxRetainedBytes = 64 * 1024 * 1024, initialBackoffMs = 20, maxBackoffMs = 2000,
+      timeoutMs = 30000,
     } = options;
+    for (const [name, v] of [['maxRetained', maxRetained], ['maxRetainedBytes', maxRetainedBytes]]) {
+      if (!Number.isSafeInteger(v) || v < 1) throw new RangeError(`${name} must be an integer of at least 1`);
+    }
     this._stub = client._stub;
     this.producerId = producerId;
     this._ackWhenDurable = ackWhenDurable;
     this._maxBatch = maxBatch;
     this._maxDelayMs = maxDelayMs;
     this._maxRetained = maxRetained;
+    this._maxRetainedBytes = maxRetainedBytes;
     this._backoff = [initialBackoffMs, maxBackoffMs];
     this._timeoutMs = timeoutMs;
     this._errors = []; // refused batches not yet thrown by drain or close
@@ -541,8 +547,18 @@ class UpdateStream {
   /** Batches kept until durable (gathered pairs not counted). */
   get retained() { return this._unsent.length + this._sent.filter((f) => !f.abandoned).length; }
 
+  /** Bytes kept until durable: 16 a pair, plus the table's name a batch, gathered pairs included. */
+  get retainedBytes() {
+    let bytes = 0;
+    const count = (f) => { bytes += 16 * f.keys.length + f.table.length; };
+    this._unsent.forEach(count);
+    for (const f of this._sent) if (!f.abandoned) count(f);
+    this._gathering.forEach(count);
+    return bytes;
+  }
+
   /** True when add() and addBatch() would throw RESOURCE_EXHAUSTED. */
-  get full() { return this.retained >= this._maxRetained; }
+  get full() { return this.retained >= this._maxRetained || this.retainedBytes >= this._maxRetainedBytes; }
 
   _checkOpen() {
     if (this._closed) throw this._failure || new CcbetaError(grpc.status.FAILED_PRECONDITION, 'the update stream is closed');
@@ -551,8 +567,9 @@ class UpdateStream {
   _checkRoom() {
     this._checkOpen();
     if (this.full) {
-      throw new CcbetaError(grpc.status.RESOURCE_EXHAUSTED, `${this.retained} batches await durability ` +
-          '(maxRetained): await stream.room() before adding more');
+      throw new CcbetaError(grpc.status.RESOURCE_EXHAUSTED, `${this.retained} batches ` +
+          `(${this.retainedBytes} bytes) await durability (maxRetained ${this._maxRetained}, ` +
+          `maxRetainedBytes ${this._maxRetainedBytes}): await stream.room() before adding more`);
     }
   }
 
@@ -565,8 +582,9 @@ class UpdateStream {
   /** Resolves when a batch can be added; rejects DEADLINE_EXCEEDED after timeoutMs. */
   room(timeoutMs = this._timeoutMs) {
     return this._wait(() => this._closed || !this.full, timeoutMs,
-        () => `${this.retained} batches have waited ${timeoutMs} ms for the server to make them durable ` +
-            `(maxRetained)${this.lastError()}: is it up?`).then(() => this._checkOpen());
+        () => `${this.retained} batches (${this.retainedBytes} bytes) have waited ${timeoutMs} ms for ` +
+            `the server to make them durable (maxRetained ${this._maxRetained}, maxRetainedBytes ` +
+            `${this._maxRetainedBytes})${this.lastError()}: is it up?`).then(() => this._checkOpen());
   }
 
   /** Queues one (key, return) pair; pairs for a table within maxDelayMs share a batch. */

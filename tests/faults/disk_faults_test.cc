@@ -15,11 +15,13 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cerrno>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <optional>
+#include <thread>
 #include <utility>
 #include <vector>
 
@@ -357,6 +359,74 @@ TEST_F(DiskFaultsTest, AFailedFsyncIsFatalAndTheRestartRecovers) {
   StartDaemon();  // without the shim
   EXPECT_GE(testing::LastApplied(client_->stub(), "p"), told);
   EXPECT_GE(told, 3u);
+}
+
+// Issue 20: a client whose server stops committing (its disk stalls) keeps
+// no more than its retention bound. The server still applies and answers
+// every batch, but none becomes durable, so the client must keep them all
+// (it resends them if the server restarts): Add waits at the bound, or, not
+// blocking, fails with RESOURCE_EXHAUSTED; when the disk is back everything
+// goes through, once.
+TEST_F(DiskFaultsTest, AStreamWhoseServerStopsCommittingStaysWithinItsBound) {
+  const fs::path flag = dir_ / "stall-fsync";
+  StartDaemon({{"CCBETA_STALL_FSYNC_FLAG", flag.string()}});
+  CreateTable();
+  std::ofstream(flag) << "stall\n";
+  constexpr size_t kBound = 256 << 10;  // 16,384 pairs of 16 bytes
+  constexpr uint64_t kPairs = 100'000;
+  UpdateStream::Options o;
+  o.producer_id = "waits";
+  o.max_batch_updates = 256;
+  o.max_retained_bytes = kBound;
+  std::atomic<uint64_t> failed{0};
+  auto on_result = [&](const UpdateStream::Result& r) { failed += r.status.ok() ? 0 : 1; };
+  auto waits = *UpdateStream::Open(client_->stub(), o, on_result);
+  std::atomic<uint64_t> added{0};
+  std::thread adder([&] {
+    for (uint64_t i = 0; i < kPairs; ++i) {
+      if (!waits->Add("t", i % kEntries, 1.0).ok()) return;
+      ++added;
+    }
+  });
+  // Until Add has waited for 1 s (at most 30 s in all).
+  uint64_t seen = 0;
+  for (int quiet = 0, i = 0; quiet < 10 && i < 300; ++i) {
+    absl::SleepFor(absl::Milliseconds(100));
+    quiet = added.load() == seen ? quiet + 1 : 0;
+    seen = added.load();
+  }
+  EXPECT_LT(seen, kPairs);
+  // At the bound, past it by at most the pair that reached it.
+  EXPECT_GE(waits->retained_bytes(), kBound);
+  EXPECT_LE(waits->retained_bytes(), kBound + 17);
+  // 16 bytes a pair, and a byte for the name "t" a batch (the one being
+  // gathered is not counted in retained_batches).
+  const size_t names = waits->retained_bytes() - seen * 16;
+  EXPECT_GE(names, waits->retained_batches());
+  EXPECT_LE(names, waits->retained_batches() + 1);
+
+  o.producer_id = "fails";
+  o.block_when_full = false;
+  auto fails = *UpdateStream::Open(client_->stub(), o, on_result);
+  absl::Status full;
+  uint64_t taken = 0;
+  while (taken < kPairs && (full = fails->Add("t", taken % kEntries, 1.0)).ok()) ++taken;
+  EXPECT_TRUE(absl::IsResourceExhausted(full)) << full;
+  EXPECT_NE(full.message().find("max_retained_bytes 262144"), absl::string_view::npos) << full;
+  EXPECT_GE(fails->retained_bytes(), taken * 16);
+  EXPECT_LE(fails->retained_bytes(), taken * 16 + fails->retained_batches() + 1);
+  EXPECT_GE(fails->retained_bytes(), kBound);
+  EXPECT_LE(fails->retained_bytes(), kBound + 17);
+  EXPECT_EQ(added.load(), seen);  // still waiting
+
+  fs::remove(flag);  // the disk is back
+  adder.join();
+  EXPECT_EQ(added.load(), kPairs);
+  ASSERT_TRUE(waits->Drain(absl::Seconds(60), /*durable=*/true).ok());
+  ASSERT_TRUE(fails->Drain(absl::Seconds(60), /*durable=*/true).ok());
+  EXPECT_EQ(waits->retained_bytes(), 0u);
+  EXPECT_EQ(failed.load(), 0u);
+  EXPECT_EQ(client_->GetTable("t")->total_updates(), kPairs + taken);
 }
 
 }  // namespace

@@ -1,8 +1,11 @@
 // An LD_PRELOAD shim for the disk-fault tests: a disk that fails on demand,
-// without root (a real full tmpfs needs mount()). Two faults, each on while
-// a flag file exists:
+// without root (a real full tmpfs needs mount()). Three faults, each on
+// while a flag file exists:
 //  - $CCBETA_FAIL_FSYNC_FLAG: fsync and fdatasync fail with EIO, as a dying
 //    disk's would;
+//  - $CCBETA_STALL_FSYNC_FLAG: fsync and fdatasync wait until the flag is
+//    removed, as on a disk that stops answering (a slow disk at its
+//    extreme), then do their work;
 //  - $CCBETA_FULL_DISK_FLAG: the disk is full for the regular files under
 //    the folder $CCBETA_FULL_DISK_DIR. As on a full filesystem, what needs a
 //    new block fails with ENOSPC (a write that grows its file or fills a
@@ -92,17 +95,24 @@ T Fail(int error) {
   return static_cast<T>(-1);
 }
 
+// Waits while $CCBETA_STALL_FSYNC_FLAG exists.
+void Stall() {
+  while (FlagSet("CCBETA_STALL_FSYNC_FLAG")) usleep(1000);
+}
+
 }  // namespace
 
 extern "C" {
 
 int fsync(int fd) {
+  Stall();
   if (FlagSet("CCBETA_FAIL_FSYNC_FLAG")) return Fail<int>(EIO);
   static auto real = Real<int (*)(int)>("fsync");
   return real(fd);
 }
 
 int fdatasync(int fd) {
+  Stall();
   if (FlagSet("CCBETA_FAIL_FSYNC_FLAG")) return Fail<int>(EIO);
   static auto real = Real<int (*)(int)>("fdatasync");
   return real(fd);

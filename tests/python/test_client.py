@@ -266,6 +266,25 @@ class ClientTest(unittest.TestCase):
                 self.assertIn("is it up?", e.exception.details)
                 stream.close()
 
+    def test_a_dead_server_bounds_the_bytes_kept(self):
+        with tempfile.TemporaryDirectory() as folder:
+            with Client("unix:" + os.path.join(folder, "nobody")) as client:
+                stream = client.update_stream("py/dead-bytes", max_retained_bytes=100,
+                                              timeout=0.5)
+                stream.add_batch("q", [0, 1, 2, 3, 0, 1], [1.0] * 6)  # 97 bytes
+                self.assertEqual(stream.retained_bytes, 97)
+                stream.add_batch("q", [2], [1.0])  # taken: under the bound before it
+                self.assertEqual((stream.retained, stream.retained_bytes), (2, 114))
+                with self.assertRaises(CcbetaError) as e:
+                    stream.add("q", 3, 1.0)
+                self.assertEqual(e.exception.code, grpc.StatusCode.DEADLINE_EXCEEDED)
+                self.assertIn("2 batches (114 bytes) have waited 0.5 s for the server to make "
+                              "them durable (max_retained 256, max_retained_bytes 100)",
+                              e.exception.details)
+                stream.close(raise_errors=False)
+                with self.assertRaises(ValueError):
+                    client.update_stream("py/bad", max_retained_bytes=0)
+
     def test_the_client_is_a_context_manager_and_documented(self):
         import ccbeta
         with Client(self.daemon.target) as client:

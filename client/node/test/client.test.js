@@ -288,19 +288,25 @@ test('exactly once through SIGKILL restarts: every pair applied once', async (t)
   await again.close();
 });
 
-test('bounded: a dead server fills the stream, add fails fast, room and drain time out', async (t) => {
+// A client whose server had a table q of 4 entries, and was then killed.
+async function clientOfADeadServer(t) {
   const daemon = await new Daemon().start();
   const client = new Client(daemon.target);
   t.after(async () => { await client.close(); });
   await client.createTable('q', [4]);
   await daemon.kill();
+  return client;
+}
+
+test('bounded: a dead server fills the stream, add fails fast, room and drain time out', async (t) => {
+  const client = await clientOfADeadServer(t);
 
   const stream = client.updateStream('dead', { maxRetained: 8, timeoutMs: 300 });
   const pending = [];
   for (let i = 0; i < 8; i++) pending.push(stream.addBatch('q', [0], [i]));
   assert.ok(stream.full);
   assert.throws(() => stream.addBatch('q', [0], [9]), (err) => err.codeName === 'RESOURCE_EXHAUSTED');
-  assert.throws(() => stream.add('q', 0, 9), /8 batches await durability/);
+  assert.throws(() => stream.add('q', 0, 9), /8 batches \(136 bytes\) await durability \(maxRetained 8,/);
   const started = Date.now();
   await rejectsWith(stream.room(), 'DEADLINE_EXCEEDED', /is it up\?/);
   await rejectsWith(stream.drain({ timeoutMs: 200 }), 'DEADLINE_EXCEEDED', /8 batches outstanding/);
@@ -308,6 +314,26 @@ test('bounded: a dead server fills the stream, add fails fast, room and drain ti
   await stream.close();
   for (const p of pending) await rejectsWith(p, 'CANCELLED');
   await rejectsWith(client.listTables(), 'UNAVAILABLE');
+});
+
+test('bounded in bytes: a dead server, maxRetainedBytes', async (t) => {
+  const client = await clientOfADeadServer(t);
+
+  const stream = client.updateStream('dead-bytes', { maxRetainedBytes: 100, timeoutMs: 300 });
+  const first = stream.addBatch('q', [0, 1, 2, 3, 0, 1], [1, 1, 1, 1, 1, 1]); // 97 bytes
+  assert.equal(stream.retainedBytes, 6 * 16 + 1);
+  assert.ok(!stream.full);
+  const second = stream.addBatch('q', [2], [1]); // taken: under the bound before it
+  assert.equal(stream.retainedBytes, 97 + 17);
+  assert.ok(stream.full);
+  assert.equal(stream.retained, 2);
+  assert.throws(() => stream.add('q', 3, 1), (err) => err.codeName === 'RESOURCE_EXHAUSTED' &&
+      /2 batches \(114 bytes\) await durability \(maxRetained 256, maxRetainedBytes 100\)/.test(err.message));
+  await rejectsWith(stream.room(), 'DEADLINE_EXCEEDED', /maxRetainedBytes 100\).*is it up\?/);
+  await stream.close();
+  for (const p of [first, second]) await rejectsWith(p, 'CANCELLED');
+  assert.throws(() => client.updateStream('bad', { maxRetainedBytes: 0 }), RangeError);
+  assert.throws(() => client.updateStream('bad', { maxRetained: 1.5 }), RangeError);
 });
 
 test('table handles: lockstep apply, also across a restart, and sync', async (t) => {

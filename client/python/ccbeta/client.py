@@ -7,6 +7,7 @@ protoc and grpc_python_plugin into ccbeta/v1/ beside this file.
 import collections
 import concurrent.futures
 import dataclasses
+import itertools
 import numbers
 import queue
 import re
@@ -521,8 +522,10 @@ class UpdateStream:
     CcbetaError the server refused it with. Errors also raise at `drain` and
     at `close` (whether or not `on_result` is given, which sees every
     result), so none goes unnoticed. Bounded in memory and time: `add`
-    waits while `max_retained` batches await durability, at most `timeout`
-    seconds (a server that is gone: DEADLINE_EXCEEDED), never for ever.
+    waits while `max_retained` batches, or `max_retained_bytes` bytes (16 a
+    pair, plus the table's name; a batch is taken while less is kept),
+    await durability, at most `timeout` seconds (a server that is gone:
+    DEADLINE_EXCEEDED), never for ever.
     """
 
     def __init__(self, stub, producer_id: str,
@@ -530,9 +533,11 @@ class UpdateStream:
                  ack_when_durable: bool = False, max_batch: int = 4096,
                  max_delay: float = 0.002, max_retained: int = 256,
                  initial_backoff: float = 0.02, max_backoff: float = 2.0,
-                 timeout: float = 30.0):
+                 timeout: float = 30.0, max_retained_bytes: int = 64 << 20):
         if not producer_id:
             raise ValueError("an UpdateStream needs a producer_id")
+        if max_retained < 1 or max_retained_bytes < 1:
+            raise ValueError("max_retained and max_retained_bytes must be at least 1")
         _check_text(producer_id, "the producer_id", 128)
         self._stub = stub
         self._producer = producer_id
@@ -541,6 +546,7 @@ class UpdateStream:
         self._max_batch = max_batch
         self._max_delay = max_delay
         self._max_retained = max_retained
+        self._max_retained_bytes = max_retained_bytes
         self._backoff = (initial_backoff, max_backoff)
         self._timeout = timeout
         self._errors: List[CcbetaError] = []  # batches refused, not yet raised
@@ -576,13 +582,35 @@ class UpdateStream:
     def _retained(self):
         return len(self._unsent) + sum(1 for f in self._sent if not f.abandoned)
 
+    @property
+    def retained(self) -> int:
+        """Batches kept until the server reports them durable (the ones
+        `add` is gathering not counted)."""
+        with self._cv:
+            return self._retained()
+
+    @property
+    def retained_bytes(self) -> int:
+        """Bytes kept until durable: 16 a pair, plus the length of the
+        table's name a batch, the pairs `add` is gathering included."""
+        with self._cv:
+            return self._retained_bytes()
+
+    def _retained_bytes(self):
+        frames = itertools.chain(self._unsent, (f for f in self._sent if not f.abandoned),
+                                 (f for f, _ in self._open.values()))
+        return sum(16 * len(f.keys) + len(f.table) for f in frames)
+
     def _wait_room(self):
-        if not self._cv.wait_for(lambda: self._closed or self._retained() < self._max_retained,
-                                 self._timeout):
+        def room():
+            return self._closed or (self._retained() < self._max_retained and
+                                    self._retained_bytes() < self._max_retained_bytes)
+        if not self._cv.wait_for(room, self._timeout):
             raise CcbetaError(grpc.StatusCode.DEADLINE_EXCEEDED,
-                              f"{self._retained()} batches have waited {self._timeout} s for the "
-                              f"server to make them durable (max_retained){self._last()}: is it "
-                              "up?")
+                              f"{self._retained()} batches ({self._retained_bytes()} bytes) have "
+                              f"waited {self._timeout} s for the server to make them durable "
+                              f"(max_retained {self._max_retained}, max_retained_bytes "
+                              f"{self._max_retained_bytes}){self._last()}: is it up?")
         self._raise_if_closed()
 
     def _last(self) -> str:
