@@ -389,6 +389,9 @@ class LockstepStream {
   uint64_t durable_seq() const { return durable_; }  // as last reported
   uint64_t last_seq() const { return next_seq_ == 0 ? 0 : next_seq_ - 1; }
   uint64_t reconnects() const { return reconnects_; }
+  // What is kept until durable (see Options).
+  size_t retained_batches() const { return kept_.size(); }
+  size_t retained_bytes() const { return kept_bytes_; }
   // Batches sent again after a reconnect because the server had lost them.
   uint64_t resent() const { return resent_; }
 

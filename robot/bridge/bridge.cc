@@ -1,5 +1,6 @@
 #include "robot/bridge/bridge.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 
@@ -232,6 +233,14 @@ absl::Status Bridge::Tick() {
   return absl::OkStatus();
 }
 
+void Bridge::CountReturns() {
+  const LockstepStream& stream = q_->stream();
+  stats_.pairs = q_->pairs();
+  stats_.batches = static_cast<uint64_t>(learner_.batches());
+  stats_.undurable_batches = stream.last_seq() - std::min(stream.last_seq(), stream.durable_seq());
+  stats_.retained_bytes = stream.retained_bytes();
+}
+
 absl::Status Bridge::Run(const std::atomic<bool>& stop) {
   if (options_.period <= absl::ZeroDuration()) {
     return absl::InvalidArgumentError("the period must be positive");
@@ -248,8 +257,7 @@ absl::Status Bridge::Run(const std::atomic<bool>& stop) {
     const absl::Time work_start = absl::Now();
     if (absl::Status s = Tick(); !s.ok()) return s;
     ++stats_.periods;
-    stats_.pairs = q_->pairs();
-    stats_.batches = static_cast<uint64_t>(learner_.batches());
+    CountReturns();
     if (board_ != nullptr) {
       stats_.board_retries = retries_before_ + board_->retries();
       stats_.board_bad_frames = bad_frames_before_ + board_->bad_frames();
@@ -289,8 +297,7 @@ absl::Status Bridge::Run(const std::atomic<bool>& stop) {
   do {
     last = q_->Sync();
   } while (!last.ok() && absl::IsUnavailable(last) && absl::Now() < give_up);
-  stats_.pairs = q_->pairs();
-  stats_.batches = static_cast<uint64_t>(learner_.batches());
+  CountReturns();
   if (!last.ok()) {
     Log(absl::StrCat("stopping with returns not yet durable: ", last.message()));
     return last;

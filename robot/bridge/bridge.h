@@ -63,6 +63,10 @@ struct BridgeStats {
   uint64_t board_retries = 0;  // board requests sent again (silence, garbled replies)
   uint64_t board_bad_frames = 0;  // replies that failed their checksum
   uint64_t batches = 0;
+  // Batches applied and not yet reported durable, and the bytes of returns
+  // kept to resend until they are (ccbetad's disk behind, or ccbetad away).
+  uint64_t undurable_batches = 0;
+  uint64_t retained_bytes = 0;
   double forward_cm = 0;       // as the mouse measured it, while walking
   absl::Duration walking_time;
 };
@@ -104,6 +108,8 @@ class Bridge {
   // Marks fault `f` present or cleared, logging each change.
   void SetFault(Fault f, bool present, const std::string& why);
   bool AnyFault() const;
+  // The learner's and its stream's counts, into stats_.
+  void CountReturns();
   void EnterSafeState();
   // Opens the port (and makes the board) or the mouse when due.
   void Reopen();

@@ -23,6 +23,8 @@ struct BridgeMetrics::Impl {
   prometheus::Counter* retries = nullptr;
   prometheus::Counter* bad_frames = nullptr;
   prometheus::Histogram* work = nullptr;
+  prometheus::Gauge* undurable = nullptr;
+  prometheus::Gauge* retained_bytes = nullptr;
 };
 
 namespace {
@@ -76,6 +78,18 @@ absl::StatusOr<std::unique_ptr<BridgeMetrics>> BridgeMetrics::Start(const std::s
                     .Add({}, prometheus::Histogram::BucketBoundaries{
                                  1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1,
                                  0.25, 0.5, 1});
+  impl->undurable = &prometheus::BuildGauge()
+                         .Name("ccbeta_bridge_undurable_batches")
+                         .Help("Batches ccbetad has applied and not yet reported durable")
+                         .Register(r)
+                         .Add({});
+  impl->retained_bytes = &prometheus::BuildGauge()
+                              .Name("ccbeta_bridge_retained_bytes")
+                              .Help("Returns kept to resend until ccbetad reports them "
+                                    "durable, in bytes (bounded: the stream waits at "
+                                    "its bound)")
+                              .Register(r)
+                              .Add({});
   prometheus::BuildGauge()
       .Name("ccbeta_bridge_period_seconds")
       .Help("The configured control period")
@@ -108,6 +122,8 @@ void BridgeMetrics::Update(const BridgeStats& s, absl::Duration work) {
   Add(m.bad_frames, static_cast<double>(s.board_bad_frames),
       static_cast<double>(last_.board_bad_frames));  // backward travel is not counted back
   m.work->Observe(absl::ToDoubleSeconds(work));
+  m.undurable->Set(static_cast<double>(s.undurable_batches));
+  m.retained_bytes->Set(static_cast<double>(s.retained_bytes));
   last_ = s;
 }
 

@@ -8,6 +8,8 @@
 //   ccbeta_bridge_board_retries_total, ccbeta_bridge_board_bad_frames_total
 //   ccbeta_bridge_period_work_seconds       one period's work (the loop's own time)
 //   ccbeta_bridge_period_seconds            the configured period
+//   ccbeta_bridge_undurable_batches         applied, not yet reported durable
+//   ccbeta_bridge_retained_bytes            returns kept to resend until durable
 
 #ifndef CCBETA_ROBOT_BRIDGE_BRIDGE_METRICS_H_
 #define CCBETA_ROBOT_BRIDGE_BRIDGE_METRICS_H_

@@ -307,6 +307,16 @@ TEST_F(BridgeTest, TellsSystemdItIsReadyFeedsTheWatchdogAndServesMetrics) {
   EXPECT_EQ(testing::Value(metrics, "ccbeta_bridge_period_seconds"), 0.018) << metrics;
   EXPECT_GE(testing::Value(metrics, "ccbeta_bridge_faults_total{kind=\"board\"}"), 0) << metrics;
   EXPECT_GE(testing::Value(metrics, "ccbeta_bridge_period_work_seconds_count"), 1) << metrics;
+  // What waits to be durable: present, and at most what was handed over
+  // (16 bytes a return, the table's 8-byte name a batch, a batch at most a
+  // period of 150).
+  const double undurable = testing::Value(metrics, "ccbeta_bridge_undurable_batches");
+  const double retained = testing::Value(metrics, "ccbeta_bridge_retained_bytes");
+  const double returns = testing::Value(metrics, "ccbeta_bridge_returns_total");
+  EXPECT_GE(undurable, 0) << metrics;
+  EXPECT_LE(undurable, 150) << metrics;
+  EXPECT_GE(retained, 0) << metrics;
+  EXPECT_LE(retained, 16 * returns + 8 * 150) << metrics;
   const std::string said = notify.Collect(absl::Seconds(20), "STOPPING=1");
   ASSERT_EQ(bridge_->Wait(), 0) << Log("bridge.log");
   EXPECT_EQ(said.find("READY=1\nSTATUS=learning into stumpy.q"), 0u) << said;
