@@ -36,6 +36,7 @@ EstimatorRegistry::NamedTable::NamedTable(uint64_t id, TableConfig config, Estim
   const uint32_t chunks = ChunkCount(this->table.size());
   dirty_bits.assign((chunks + 63) / 64, 0);
   dirty_chunks.reserve(chunks);  // marking never allocates (nor after a swap with cut_chunks)
+  entry_masks.assign(chunks, 0);
   cut_chunks.reserve(chunks);
   cut_bits.assign(dirty_bits.size(), 0);
   cut_slots.assign(chunks, nullptr);
@@ -56,6 +57,38 @@ void EstimatorRegistry::NamedTable::SaveForCut(uint32_t chunk) {
               count * sizeof(EntryState));
 }
 
+EntryState* EstimatorRegistry::NamedTable::ClaimForCut(uint32_t chunk, Cut& cut) {
+  EntryState* slot = cut.Append(static_cast<uint32_t>(CountIn(chunk)));
+  cut_slots[chunk] = slot;
+  cut_bits[chunk >> 6] |= uint64_t{1} << (chunk & 63);
+  return slot;
+}
+
+bool EstimatorRegistry::NamedTable::ClaimChanges(Cut& cut, uint32_t fold_first,
+                                                 uint32_t fold_end) {
+  for (uint32_t chunk : dirty_chunks) {
+    EntryState* slot = ClaimForCut(chunk, cut);
+    const bool in_fold = chunk >= fold_first && chunk < fold_end;
+    cut.chunks.push_back({id, chunk, static_cast<uint32_t>(CountIn(chunk)), slot,
+                          entry_masks[chunk], in_fold});
+    entry_masks[chunk] = 0;
+    // Every set bit of this word belongs to a chunk in the list, so
+    // clearing whole words clears exactly the list, without a scan.
+    dirty_bits[chunk >> 6] = 0;
+  }
+  cut_chunks.swap(dirty_chunks);  // both keep their capacity
+  dirty_chunks.clear();
+  // The fold slice's chunks that did not change, copied as they are.
+  for (uint32_t chunk = fold_first; chunk < fold_end; ++chunk) {
+    if (cut_bits[chunk >> 6] & (uint64_t{1} << (chunk & 63))) continue;
+    EntryState* slot = ClaimForCut(chunk, cut);
+    cut.chunks.push_back({id, chunk, static_cast<uint32_t>(CountIn(chunk)), slot, 0, true});
+    cut_chunks.push_back(chunk);
+  }
+  cut_owed.store(cut_chunks.size(), std::memory_order_release);
+  return !cut_chunks.empty();
+}
+
 void EstimatorRegistry::NamedTable::SaveSomeForCut(size_t n) {
   const size_t left = cut_chunks.size() > n ? cut_chunks.size() - n : 0;
   for (size_t i = cut_chunks.size(); i > left; --i) SaveForCut(cut_chunks[i - 1]);
@@ -63,7 +96,9 @@ void EstimatorRegistry::NamedTable::SaveSomeForCut(size_t n) {
   cut_owed.store(left, std::memory_order_release);
 }
 
-void EstimatorRegistry::NamedTable::MarkChunk(uint32_t chunk) {
+void EstimatorRegistry::NamedTable::MarkEntry(uint64_t key) {
+  const uint32_t chunk = static_cast<uint32_t>(key >> kChunkShift);
+  entry_masks[chunk] |= uint64_t{1} << (key & (kChunkEntries - 1));
   uint64_t& word = dirty_bits[chunk >> 6];
   const uint64_t bit = uint64_t{1} << (chunk & 63);
   if ((word & bit) == 0) {
@@ -283,6 +318,7 @@ absl::StatusOr<TableInfo> EstimatorRegistry::ResetTable(absl::string_view name) 
   // initial one), so nothing is dirty any more; watchers see every chunk.
   std::fill(t->dirty_bits.begin(), t->dirty_bits.end(), 0);
   t->dirty_chunks.clear();
+  std::fill(t->entry_masks.begin(), t->entry_masks.end(), 0);
   t->totals_dirty = true;
   ++t->version;
   std::fill(t->chunk_versions.begin(), t->chunk_versions.end(), t->version);
@@ -395,7 +431,7 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
     }
     if (absl::Status s = t->table.Apply(keys, values, outputs); !s.ok()) return s;
     ++t->version;
-    for (uint64_t key : keys) t->MarkChunk(static_cast<uint32_t>(key >> kChunkShift));
+    for (uint64_t key : keys) t->MarkEntry(key);
     t->totals_dirty = true;
   }
   p->last_applied = seq;
@@ -445,7 +481,7 @@ absl::Status EstimatorRegistry::RestoreEntries(
     total = total - t->table.entry(key).count + state.count;
     // Checked in full above: Restore cannot fail here.
     t->table.Restore(key, state, /*trusted=*/true).IgnoreError();
-    t->MarkChunk(static_cast<uint32_t>(key >> kChunkShift));
+    t->MarkEntry(key);
   }
   t->table.set_total_updates(total);
   t->totals_dirty = true;
@@ -553,6 +589,7 @@ void EstimatorRegistry::Cut::Clear() {
   table_totals.clear();
   producers.clear();
   expired_producers.clear();
+  fold_wrapped = false;
   used_blocks_ = 0;
   block_fill_ = 0;
 }
@@ -576,7 +613,35 @@ void EstimatorRegistry::Cut::Trim(size_t keep_entries) {
   if (blocks_.size() > keep) blocks_.resize(keep);
 }
 
-void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now) {
+EstimatorRegistry::NamedTable* EstimatorRegistry::FoldSlice(FoldCursor* fold, uint32_t n,
+                                                             Cut& cut, uint32_t* first,
+                                                             uint32_t* end) const {
+  if (fold == nullptr || n == 0) return nullptr;
+  // The table with the smallest id from the cursor on; past the last, the
+  // sweep is done and the next begins.
+  auto from = [this](uint64_t id) ABSL_SHARED_LOCKS_REQUIRED(cut_mu_) {
+    NamedTable* found = nullptr;
+    for (const auto& [table_id, t] : tables_by_id_) {
+      if (table_id >= id && (found == nullptr || table_id < found->id)) found = t;
+    }
+    return found;
+  };
+  NamedTable* t = from(fold->table_id);
+  if (t == nullptr) {
+    cut.fold_wrapped = true;
+    *fold = {};
+    t = from(0);
+    if (t == nullptr) return nullptr;
+  }
+  const uint32_t chunks = ChunkCount(t->entries);
+  *first = fold->table_id == t->id ? std::min(fold->chunk, chunks) : 0;
+  *end = *first + std::min(n, chunks - *first);
+  *fold = *end < chunks ? FoldCursor{t->id, *end} : FoldCursor{t->id + 1, 0};
+  return t;
+}
+
+void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now, FoldCursor* fold,
+                                uint32_t fold_chunks) {
   cut.Clear();
   cut.time = now;
   std::vector<uint64_t> owed;  // ids of the tables whose chunks are still to copy
@@ -589,30 +654,19 @@ void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now) {
     changed_.store(false, std::memory_order_relaxed);
     cut.number = ++cuts_taken_;
     cut.ops.swap(pending_ops_);
+    uint32_t fold_first = 0, fold_end = 0;
+    const NamedTable* fold_table = FoldSlice(fold, fold_chunks, cut, &fold_first, &fold_end);
     for (const auto& [name, t] : tables_) {
       absl::MutexLock table_lock(&t->mu);
       if (t->totals_dirty) {
         cut.table_totals.emplace_back(t->id, t->table.total_updates());
         t->totals_dirty = false;
       }
-      if (t->dirty_chunks.empty()) continue;
-      const uint64_t size = t->table.size();
-      for (uint32_t chunk : t->dirty_chunks) {
-        const uint64_t first = uint64_t{chunk} << kChunkShift;
-        const uint32_t count =
-            static_cast<uint32_t>(std::min<uint64_t>(kChunkEntries, size - first));
-        EntryState* slot = cut.Append(count);
-        cut.chunks.push_back({t->id, chunk, count, slot});
-        t->cut_slots[chunk] = slot;
-        t->cut_bits[chunk >> 6] |= uint64_t{1} << (chunk & 63);
-        // Every set bit of this word belongs to a chunk in the list, so
-        // clearing whole words clears exactly the list, without a scan.
-        t->dirty_bits[chunk >> 6] = 0;
+      const bool folding = t.get() == fold_table;
+      if (t->dirty_chunks.empty() && !folding) continue;
+      if (t->ClaimChanges(cut, folding ? fold_first : 0, folding ? fold_end : 0)) {
+        owed.push_back(t->id);
       }
-      t->cut_chunks.swap(t->dirty_chunks);  // both keep their capacity
-      t->dirty_chunks.clear();
-      t->cut_owed.store(t->cut_chunks.size(), std::memory_order_release);
-      owed.push_back(t->id);
     }
     std::vector<Producer*> producers;
     {
@@ -660,9 +714,13 @@ void EstimatorRegistry::Uncut(const Cut& cut) {
   ops.insert(ops.end(), pending_ops_.begin(), pending_ops_.end());
   pending_ops_.swap(ops);
   for (const Cut::Chunk& c : cut.chunks) {
+    // A chunk only in the fold slice did not change (the store that asked
+    // for the slice moves its cursor back).
+    if (c.changed == 0) continue;
     NamedTable* t = FindTableById(c.table_id);
     if (t == nullptr) continue;  // deleted since; its delete op is pending
     absl::MutexLock table_lock(&t->mu);
+    t->entry_masks[c.chunk] |= c.changed;
     const uint64_t bit = uint64_t{1} << (c.chunk & 63);
     if ((t->dirty_bits[c.chunk >> 6] & bit) == 0) {
       t->dirty_bits[c.chunk >> 6] |= bit;

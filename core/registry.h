@@ -36,6 +36,7 @@
 #ifndef CCBETA_CORE_REGISTRY_H_
 #define CCBETA_CORE_REGISTRY_H_
 
+#include <algorithm>
 #include <atomic>
 #include <cstdint>
 #include <map>
@@ -116,6 +117,11 @@ class EstimatorRegistry {
       uint32_t chunk;            // entries [chunk * kChunkEntries, + count)
       uint32_t count;            // kChunkEntries, or fewer for a table's last chunk
       const EntryState* states;  // `count` copied entries, owned by the cut
+      // Which of them changed since the previous cut: bit i for entry
+      // chunk * kChunkEntries + i (the others are copied as they were).
+      uint64_t changed;
+      // In the cut's fold slice (FoldCursor): to be written whole.
+      bool fold;
     };
     uint64_t number = 0;  // cuts are numbered 1, 2, ...
     std::vector<TableOp> ops;
@@ -126,6 +132,9 @@ class EstimatorRegistry {
     // this cut is durable (`MarkDurable`).
     std::vector<std::string> expired_producers;
     absl::Time time;  // when the cut was taken: the producers' last activity
+    // The fold cursor passed the last table's last chunk in this cut: every
+    // chunk of every table has been in a fold slice since the sweep began.
+    bool fold_wrapped = false;
     bool empty() const {
       return ops.empty() && chunks.empty() && table_totals.empty() && producers.empty() &&
              expired_producers.empty();
@@ -263,12 +272,25 @@ class EstimatorRegistry {
 
   // --- Commits ---
 
+  // Where a store that keeps a log of changed entries folds it back into
+  // whole chunks: a position in (table id, chunk) order, swept round.
+  struct FoldCursor {
+    uint64_t table_id = 0;
+    uint32_t chunk = 0;
+  };
+
   // Moves everything changed since the last cut into `cut` (cleared first),
   // and, every `producer_ttl` / 8 (at most a minute), the producers idle
-  // past the TTL. `now` is the cut's time.
-  void TakeCut(Cut& cut, absl::Time now = absl::Now()) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // past the TTL. `now` is the cut's time. With `fold`, the cut also holds
+  // up to `fold_chunks` chunks from `*fold` on, of one table, whether they
+  // changed or not, all as of the cut point (`Chunk::fold`); the cursor
+  // moves past them, and back to the start (`Cut::fold_wrapped`) after the
+  // last table's last chunk.
+  void TakeCut(Cut& cut, absl::Time now = absl::Now(), FoldCursor* fold = nullptr,
+               uint32_t fold_chunks = 0) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // The commit of `cut` failed: everything in it counts as changed again, so
-  // the next cut carries it (with the entries' then current state).
+  // the next cut carries it (with the entries' then current state). Its
+  // fold slice is not folded: the caller puts its cursor back.
   void Uncut(const Cut& cut) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // The commit of `cut` succeeded: its producers' seqs are durable, and
   // its expired producers are forgotten (unless one came back since).
@@ -339,6 +361,9 @@ class EstimatorRegistry {
     // bitmap of a large table to find a few changed chunks.
     std::vector<uint64_t> dirty_bits ABSL_GUARDED_BY(mu);
     std::vector<uint32_t> dirty_chunks ABSL_GUARDED_BY(mu);
+    // Per chunk, which of its entries changed since the last cut (bit i:
+    // entry i of the chunk); zero for a chunk that is not dirty.
+    std::vector<uint64_t> entry_masks ABSL_GUARDED_BY(mu);
     // Copy-on-write for the cut being taken: the chunks it holds, those of
     // them not copied yet (a bit each), and where each is to be copied. A
     // cut claims its chunks under the exclusive lock and copies them after;
@@ -353,10 +378,23 @@ class EstimatorRegistry {
     // Starts at 1 so that `since` = 0 always means "everything".
     uint64_t version ABSL_GUARDED_BY(mu) = 1;
 
-    void MarkChunk(uint32_t chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+    // Entry `key` (of the table) changed: its bit, its chunk dirty.
+    void MarkEntry(uint64_t key) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
     // Before `chunk`'s entries change: copies them into the cut if it still
     // waits for them.
     void SaveForCut(uint32_t chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+    // Puts `chunk` in the cut being taken (copy-on-write: copied before it
+    // next changes, or by the cut itself); where its copy goes.
+    EntryState* ClaimForCut(uint32_t chunk, Cut& cut) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+    // At a cut point: puts every changed chunk, and the fold slice's
+    // chunks [fold_first, fold_end), in `cut` (copy-on-write) and clears
+    // the marks. Whether the cut now waits for copies of this table.
+    bool ClaimChanges(Cut& cut, uint32_t fold_first, uint32_t fold_end)
+        ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+    // Entries in `chunk`: kChunkEntries, or fewer for the last.
+    uint64_t CountIn(uint32_t chunk) const {
+      return std::min<uint64_t>(kChunkEntries, entries - (uint64_t{chunk} << kChunkShift));
+    }
     // Copies up to `n` more of the chunks the cut still waits for.
     void SaveSomeForCut(size_t n) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
   };
@@ -371,6 +409,11 @@ class EstimatorRegistry {
   // Nullptr past `max_producers`.
   Producer* FindOrAddProducer(absl::string_view producer) ABSL_LOCKS_EXCLUDED(producers_mu_);
   void MarkProducerDirty(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
+  // TakeCut's fold slice: its table and chunks [*first, *end), moving
+  // `*fold` past them (and setting `cut.fold_wrapped` when it went round);
+  // null without one.
+  NamedTable* FoldSlice(FoldCursor* fold, uint32_t n, Cut& cut, uint32_t* first,
+                        uint32_t* end) const ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
   // A producer in use again: no longer expiring (its row is written again).
   void ReviveProducer(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
   // Under the cut lock (shared: updates run meanwhile): puts producers idle

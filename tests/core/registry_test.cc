@@ -7,6 +7,7 @@
 #include <cstring>
 #include <map>
 #include <thread>
+#include <tuple>
 
 #include "gtest/gtest.h"
 
@@ -224,6 +225,97 @@ TEST(RegistryTest, UncutPutsAFailedCommitBack) {
   ASSERT_EQ(retry.ops.size(), 2u);
   EXPECT_EQ(retry.ops[1].kind, EstimatorRegistry::TableOp::Kind::kReset);
   EXPECT_TRUE(retry.chunks.empty());
+}
+
+// A cut says which entries of each chunk changed since the previous one
+// (a commit can write those alone); a failed cut's marks come back with the
+// chunk, added to those of later updates.
+TEST(RegistryTest, ACutNamesTheEntriesThatChanged) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("q", {200})).ok());  // chunks 0..3, the last of 8
+  const std::vector<uint64_t> keys = {1, 1, 63, 64, 130, 199};
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "q", keys, std::vector<double>(keys.size(), 1.0), {}).ok());
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut);
+  std::map<uint32_t, uint64_t> changed;
+  for (const auto& c : cut.chunks) changed[c.chunk] = c.changed;
+  EXPECT_EQ(changed, (std::map<uint32_t, uint64_t>{{0, (uint64_t{1} << 1) | (uint64_t{1} << 63)},
+                                                    {1, 1},
+                                                    {2, uint64_t{1} << 2},
+                                                    {3, uint64_t{1} << 7}}));
+
+  // The next cut: only what changed since. It fails, and comes back with a
+  // later change of the same chunk.
+  ASSERT_TRUE(r.ApplyBatch("p", 2, "q", std::vector<uint64_t>{65}, std::vector<double>{1}, {}).ok());
+  r.TakeCut(cut);
+  ASSERT_EQ(cut.chunks.size(), 1u);
+  EXPECT_EQ(cut.chunks[0].changed, uint64_t{1} << 1);
+  r.Uncut(cut);
+  ASSERT_TRUE(r.ApplyBatch("p", 3, "q", std::vector<uint64_t>{66}, std::vector<double>{1}, {}).ok());
+  const EntryState initial = (*r.Lookup("q", std::vector<uint64_t>{10}))[0];
+  ASSERT_TRUE(r.RestoreEntries("q", {{10, initial}}).ok());
+  r.TakeCut(cut);
+  changed.clear();
+  for (const auto& c : cut.chunks) changed[c.chunk] = c.changed;
+  EXPECT_EQ(changed, (std::map<uint32_t, uint64_t>{{0, uint64_t{1} << 10}, {1, 0b110}}));
+
+  // A reset leaves nothing marked (the store drops the table's chunks).
+  ASSERT_TRUE(r.ApplyBatch("p", 4, "q", std::vector<uint64_t>{5}, std::vector<double>{1}, {}).ok());
+  ASSERT_TRUE(r.ResetTable("q").ok());
+  ASSERT_TRUE(r.ApplyBatch("p", 5, "q", std::vector<uint64_t>{6}, std::vector<double>{1}, {}).ok());
+  r.TakeCut(cut);
+  ASSERT_EQ(cut.chunks.size(), 1u);
+  EXPECT_EQ(cut.chunks[0].changed, uint64_t{1} << 6);
+}
+
+// The fold slice: a cursor swept round every table's chunks, a slice a cut,
+// each chunk whole and as of the cut point, changed or not; a changed chunk
+// in the slice is listed once, with its marks.
+TEST(RegistryTest, CutsCarryAFoldSliceSweptRoundEveryTable) {
+  EstimatorRegistry r({});
+  ASSERT_TRUE(r.CreateTable(Config("a", {3 * kChunkEntries})).ok());
+  ASSERT_TRUE(r.CreateTable(Config("b", {10})).ok());
+  ASSERT_TRUE(r.CreateTable(Config("c", {4 * kChunkEntries + 1})).ok());
+  const uint64_t a = r.GetTable("a")->id, b = r.GetTable("b")->id, c = r.GetTable("c")->id;
+  ASSERT_TRUE(a < b && b < c);
+  EstimatorRegistry::Cut cut;
+  r.TakeCut(cut);  // the creates
+  ASSERT_TRUE(r.ApplyBatch("p", 1, "a", std::vector<uint64_t>{kChunkEntries + 2},
+                           std::vector<double>{2.0}, {})
+                  .ok());
+  EstimatorRegistry::FoldCursor fold;
+  // (table, chunk, changed, fold) of a cut, in its order.
+  auto take = [&] {
+    r.TakeCut(cut, absl::Now(), &fold, 2);
+    std::vector<std::tuple<uint64_t, uint32_t, uint64_t, bool>> got;
+    for (const auto& ch : cut.chunks) got.emplace_back(ch.table_id, ch.chunk, ch.changed, ch.fold);
+    return got;
+  };
+  using Got = std::vector<std::tuple<uint64_t, uint32_t, uint64_t, bool>>;
+  EXPECT_EQ(take(), (Got{{a, 1, uint64_t{1} << 2, true}, {a, 0, 0, true}}));
+  EXPECT_EQ(cut.chunks[0].states[2].estimate, 2.0);  // whole, as of the cut
+  EXPECT_FALSE(cut.fold_wrapped);
+  EXPECT_EQ(take(), (Got{{a, 2, 0, true}}));
+  EXPECT_EQ(take(), (Got{{b, 0, 0, true}}));
+  EXPECT_EQ(cut.chunks[0].count, 10u);
+  EXPECT_EQ(take(), (Got{{c, 0, 0, true}, {c, 1, 0, true}}));
+  ASSERT_TRUE(r.ApplyBatch("p", 2, "a", std::vector<uint64_t>{0}, std::vector<double>{1.0}, {})
+                  .ok());
+  EXPECT_EQ(take(), (Got{{a, 0, 1, false}, {c, 2, 0, true}, {c, 3, 0, true}}));
+  EXPECT_EQ(take(), (Got{{c, 4, 0, true}}));
+  EXPECT_EQ(cut.chunks[0].count, 1u);
+  EXPECT_FALSE(cut.fold_wrapped);
+  // Past the last table: the sweep is done, and the next begins.
+  EXPECT_EQ(take(), (Got{{a, 0, 0, true}, {a, 1, 0, true}}));
+  EXPECT_TRUE(cut.fold_wrapped);
+  // A failed cut's fold-only chunks are not marked changed again.
+  r.Uncut(cut);
+  r.TakeCut(cut);
+  EXPECT_TRUE(cut.chunks.empty());
+  // A table deleted under the cursor: the sweep goes on with the next one.
+  fold = {b, 0};
+  ASSERT_TRUE(r.DeleteTable("b").ok());
+  EXPECT_EQ(take(), (Got{{c, 0, 0, true}, {c, 1, 0, true}}));
 }
 
 TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
@@ -486,6 +578,58 @@ TEST(RegistryTest, CutsAreConsistentWhileUpdatesRunDuringTheirCopy) {
   stop = true;
   producer.join();
   EXPECT_GE(checked, 20);
+}
+
+// The fold slice is copy-on-write too. The producer updates the first half
+// of a 3,000-chunk table with odd seqs and the second half with even ones, so
+// a cut often finds one half unchanged (its chunks only in the fold slice,
+// which is the whole table) and the next batch rewrites that half while the
+// cut copies. Every chunk must still be as of the cut point: an entry of the
+// first half counted (seq + 1) / 2 times, of the second seq / 2.
+TEST(RegistryTest, AFoldSliceIsAsOfTheCutPointWhileUpdatesRunDuringItsCopy) {
+  // Large enough that the slices an update copies first (256 chunks) do
+  // not cover the half it is about to change.
+  constexpr uint32_t kChunks = 3000;
+  EstimatorRegistry r({});
+  TableConfig config = Config("fold");
+  config.shape = {kChunks * kChunkEntries};
+  ASSERT_TRUE(r.CreateTable(config).ok());
+  const uint64_t half = kChunks / 2 * kChunkEntries;
+  std::vector<uint64_t> first(half), second(half);
+  for (uint64_t k = 0; k < half; ++k) {
+    first[k] = k;
+    second[k] = half + k;
+  }
+  const std::vector<double> values(half, 1.0);
+  std::atomic<bool> stop{false};
+  std::thread producer([&] {
+    for (uint64_t seq = 1; !stop.load() && seq < 100000; ++seq) {
+      ASSERT_TRUE(r.ApplyBatch("p", seq, "fold", seq % 2 ? first : second, values, {}).ok());
+    }
+  });
+  EstimatorRegistry::Cut cut;
+  EstimatorRegistry::FoldCursor fold;
+  int checked = 0;
+  uint32_t unchanged = 0;
+  uint64_t seq = 0;  // the producer's seq at the cut point
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while ((checked < 20 || unchanged < kChunks / 2) && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    r.TakeCut(cut, absl::Now(), &fold, kChunks);
+    if (!cut.producers.empty()) seq = cut.producers[0].second;
+    ASSERT_EQ(cut.chunks.size(), kChunks);
+    for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
+      ASSERT_TRUE(c.fold);
+      unchanged += c.changed == 0 ? 1 : 0;
+      const uint64_t want = c.chunk < kChunks / 2 ? (seq + 1) / 2 : seq / 2;
+      for (uint32_t j = 0; j < c.count; ++j) ASSERT_EQ(c.states[j].count, want) << c.chunk;
+    }
+    ++checked;
+  }
+  stop = true;
+  producer.join();
+  EXPECT_GE(checked, 20);
+  EXPECT_GE(unchanged, kChunks / 2);  // at least one cut folded a half it had not seen change
 }
 
 // A key restored twice counts once in the table's total (the last state
