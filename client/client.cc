@@ -352,6 +352,21 @@ size_t NamedSizeLimit(absl::string_view message) {
   return limit;
 }
 
+// Another stream opened `producer` and the server ended ours (`why`).
+absl::Status TakenOverError(const std::string& producer, absl::string_view why) {
+  return absl::AbortedError(absl::StrCat("another update session took over producer \"",
+                                         producer, "\" (", why,
+                                         "): one session per producer id"));
+}
+
+// A reopened session found seqs applied beyond any this stream sent.
+absl::Status UsedWhileAwayError(const std::string& producer, uint64_t last, uint64_t max_seq) {
+  return absl::AbortedError(absl::StrCat(
+      "another session used producer \"", producer,
+      "\" while this stream was disconnected (the server has applied up to seq ", last,
+      ", this stream sent up to ", max_seq, "): one session per producer id"));
+}
+
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
@@ -617,10 +632,7 @@ UpdateStream::SessionStart UpdateStream::OpenSession(Stream* stream) {
     if (last > max_seq_) {
       // The server applied seqs this stream never sent: another session
       // used the producer id while this one was disconnected.
-      lost = FailLocked(absl::AbortedError(absl::StrCat(
-          "another session used producer \"", options_.producer_id,
-          "\" while this stream was disconnected (the server has applied up to seq ", last,
-          ", this stream sent up to ", max_seq_, "): one session per producer id")));
+      lost = FailLocked(UsedWhileAwayError(options_.producer_id, last, max_seq_));
       start = SessionStart::kNotOpened;
     } else {
       durable_ = std::max(durable_, response.durable_seq());
@@ -803,9 +815,7 @@ std::vector<UpdateStream::Result> UpdateStream::SessionEndedLocked(const absl::S
     case absl::StatusCode::kAborted:
       // Reconnecting would take the other session's seqs for ours, and
       // each session would take the producer from the other for ever.
-      return FailLocked(absl::AbortedError(
-          absl::StrCat("another update session took over producer \"", options_.producer_id,
-                       "\" (", ended.message(), "): one session per producer id")));
+      return FailLocked(TakenOverError(options_.producer_id, ended.message()));
     case absl::StatusCode::kInvalidArgument:
     case absl::StatusCode::kFailedPrecondition:
     case absl::StatusCode::kPermissionDenied:
@@ -958,10 +968,7 @@ absl::StatusOr<uint64_t> LockstepStream::Connect() {
     // producer id while this one was disconnected. Taking them for ours
     // would report as applied batches that never were.
     Disconnect(/*cancel=*/true).IgnoreError();
-    failure_ = absl::AbortedError(absl::StrCat(
-        "another session used producer \"", options_.producer_id,
-        "\" while this stream was disconnected (the server has applied up to seq ", last,
-        ", this stream sent up to ", max_seq_, "): one session per producer id"));
+    failure_ = UsedWhileAwayError(options_.producer_id, last, max_seq_);
     return failure_;
   }
   Trim();
@@ -985,9 +992,7 @@ absl::StatusOr<uint64_t> LockstepStream::Connect() {
       absl::Status ended = Disconnect(/*cancel=*/answered);
       for (size_t j = i; j < kept_.size(); ++j) kept_[j].seq = 0;  // renumbered next time
       if (absl::IsAborted(ended)) {
-        failure_ = absl::AbortedError(
-            absl::StrCat("another update session took over producer \"", options_.producer_id,
-                         "\" (", ended.message(), "): one session per producer id"));
+        failure_ = TakenOverError(options_.producer_id, ended.message());
         return failure_;
       }
       return absl::UnavailableError(absl::StrCat("resending kept batches failed: ",
@@ -1065,9 +1070,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
       }
       why = Disconnect(/*cancel=*/false);
       if (absl::IsAborted(why)) {  // superseded: see Apply's comment
-        failure_ = absl::AbortedError(
-            absl::StrCat("another update session took over producer \"", options_.producer_id,
-                         "\" (", why.message(), "): one session per producer id"));
+        failure_ = TakenOverError(options_.producer_id, why.message());
         return failure_;
       }
       // A batch no retry can fix (too large, malformed).

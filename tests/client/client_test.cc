@@ -152,6 +152,11 @@ TEST(UpdateStreamTest, RejectsOptionsThatCannotWork) {
   EXPECT_EQ(
       UpdateStream::Open(stub.get(), options, [](const UpdateStream::Result&) {}).status().code(),
       absl::StatusCode::kInvalidArgument);
+  options.max_batch_updates = 1;
+  options.max_retained_bytes = 0;  // a bound nothing fits under
+  EXPECT_EQ(
+      UpdateStream::Open(stub.get(), options, [](const UpdateStream::Result&) {}).status().code(),
+      absl::StatusCode::kInvalidArgument);
 }
 
 }  // namespace
