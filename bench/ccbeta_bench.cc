@@ -39,6 +39,7 @@
 
 #include "CLI/CLI.hpp"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "absl/time/time.h"
 #include "bench/echo_service.h"
@@ -58,6 +59,8 @@ namespace {
 // The command line.
 struct Options {
   std::string target, csv, batches = "1,16,256,4096", streams = "1,4,16,64";
+  std::string durable_streams = "1,16";
+  double durable_rate = 0;
   std::string keys = "uniform,skewed", tables = "small,big";
   std::string redis, redis_script = "bench/ccbeta.lua", target_normal, target_metrics, ccbetad;
   std::string sections = "round_trip,throughput,metrics,durable,redis,local,footprint,shutdown";
@@ -67,7 +70,7 @@ struct Options {
   std::string echo_target, serve_echo;
 
   // Filled by Check.
-  std::vector<int> batch_sizes, stream_counts;
+  std::vector<int> batch_sizes, stream_counts, durable_stream_counts;
   std::vector<std::string> wanted;
 
   bool Want(const char* section) const {
@@ -104,6 +107,13 @@ void AddOptions(CLI::App& app, Options& o) {
       ->check(CLI::Range(1, 100000000));
   app.add_option("--batches", o.batches, "batch sizes on one stream")->capture_default_str();
   app.add_option("--streams", o.streams, "stream counts, batches of 256")->capture_default_str();
+  app.add_option("--durable_streams", o.durable_streams, "durable: stream counts, batches of 256")
+      ->capture_default_str();
+  app.add_option("--durable_rate", o.durable_rate,
+                 "durable: also runs offering this many updates/s in all (on a schedule; lag "
+                 "from the scheduled send); 0: only as fast as the window allows")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
   app.add_option("--keys", o.keys, "key distributions: uniform, skewed or both")
       ->capture_default_str();
   app.add_option("--tables", o.tables, "small ([1024, 4]), big (--big_entries) or both")
@@ -131,6 +141,9 @@ void AddOptions(CLI::App& app, Options& o) {
 std::string Check(Options& o) {
   if (!ParseList(o.batches, &o.batch_sizes)) return "--batches takes positive integers: 1,16";
   if (!ParseList(o.streams, &o.stream_counts)) return "--streams takes positive integers: 1,4";
+  if (!ParseList(o.durable_streams, &o.durable_stream_counts)) {
+    return "--durable_streams takes positive integers: 1,16";
+  }
   o.wanted = absl::StrSplit(o.sections, ',');
   if (o.UsesTarget() && o.target.empty()) {
     return absl::StrCat("--target is required for --sections=", o.sections);
@@ -197,6 +210,10 @@ class Bench {
   void ThroughputSection();
   bool MetricsSection();
   bool DurableSection();
+  // One durable run: `streams` streams offering `rate` updates/s (0: as fast
+  // as the window allows); prints and reports it.
+  bool DurablePoint(const std::string& label, const std::string& where,
+                    v1::Estimators::Stub* stub, const Workload& w, int streams, double rate);
   bool RedisSection();
   void LocalSection(const std::string& dir);
   bool FootprintSection(const std::string& dir);
@@ -366,13 +383,38 @@ bool Bench::MetricsSection() {
   return true;
 }
 
+bool Bench::DurablePoint(const std::string& label, const std::string& where,
+                         v1::Estimators::Stub* stub, const Workload& w, int streams,
+                         double rate) {
+  if (!Settle(where)) return false;
+  const Durable d = DurableStreams(stub, w, streams, 256, o_.window, o_.seconds, o_.drain, rate);
+  if (!Settle(where)) return false;  // nor leaves its commits to the next
+  const std::string offered = rate > 0 ? absl::StrFormat("%.0f", rate) : "max";
+  std::printf("  %-24s %-20s %7d %10s %12.0f %9.2f %9.2f %9.2f %s\n", label.c_str(),
+              w.name.c_str(), streams, offered.c_str(), d.updates_per_s,
+              d.lag.Quantile(0.5) / 1e6, d.lag.Quantile(0.99) / 1e6, d.lag.Quantile(0.999) / 1e6,
+              d.undrained ? absl::StrCat(d.undrained, " batches not durable after --drain").c_str()
+                          : "");
+  std::fflush(stdout);
+  const std::string who = "ccbetad " + label;
+  const std::string test = rate > 0 ? "durable_at_rate" : "durable";
+  if (rate > 0) report_.Row(who, w.name, test, streams, 256, "offered_updates_per_s", rate);
+  report_.Row(who, w.name, test, streams, 256, "updates_per_s", d.updates_per_s);
+  report_.Row(who, w.name, test, streams, 256, "undrained_batches",
+              static_cast<double>(d.undrained));
+  report_.LatencyRows(who, w.name, test == "durable" ? "durable_lag" : "durable_lag_at_rate",
+                      streams, 256, d.lag, 1e6);
+  return true;
+}
+
 // --target is taken to run with synchronous=full (the default).
 bool Bench::DurableSection() {
   std::printf(
-      "\ndurable, one stream, batches of 256, %d in flight: updates/s made durable, and "
-      "send-to-durable_seq lag (ms)\n",
+      "\ndurable, batches of 256, %d in flight per stream: updates/s made durable (all "
+      "streams), and send-to-durable_seq lag (ms)\n",
       o_.window);
-  std::printf("  %-24s %-20s %12s %9s %9s %9s\n", "", "", "updates/s", "p50", "p99", "p99.9");
+  std::printf("  %-24s %-20s %7s %10s %12s %9s %9s %9s\n", "", "", "streams", "offered",
+              "updates/s", "p50", "p99", "p99.9");
   std::vector<std::pair<std::string, std::string>> durable_targets = {
       {"synchronous=full", o_.target}};
   if (!o_.target_normal.empty()) {
@@ -382,24 +424,20 @@ bool Bench::DurableSection() {
   for (const auto& [label, where] : durable_targets) {
     auto stub = StubFor(where);
     for (const Workload& w : workloads_) {
-      if (!Settle(where)) return false;
-      const Durable d = DurableRun(stub.get(), w, 256, o_.window, o_.seconds, o_.drain);
-      if (!Settle(where)) return false;  // nor leaves its commits to the next
-      std::printf("  %-24s %-20s %12.0f %9.2f %9.2f %9.2f %s\n", label.c_str(), w.name.c_str(),
-                  d.updates_per_s, d.lag.Quantile(0.5) / 1e6, d.lag.Quantile(0.99) / 1e6,
-                  d.lag.Quantile(0.999) / 1e6,
-                  d.undrained
-                      ? absl::StrCat(d.undrained, " batches not durable after --drain").c_str()
-                      : "");
-      std::fflush(stdout);
-      const std::string who = "ccbetad " + label;
-      report_.Row(who, w.name, "durable", 1, 256, "updates_per_s", d.updates_per_s);
-      report_.Row(who, w.name, "durable", 1, 256, "undrained_batches",
-                  static_cast<double>(d.undrained));
-      report_.LatencyRows(who, w.name, "durable_lag", 1, 256, d.lag, 1e6);
+      for (int streams : o_.durable_stream_counts) {
+        // The offered rate first: a run as fast as possible leaves a backlog
+        // of folding behind it.
+        if (o_.durable_rate > 0 &&
+            !DurablePoint(label, where, stub.get(), w, streams, o_.durable_rate)) {
+          return false;
+        }
+        if (!DurablePoint(label, where, stub.get(), w, streams, 0)) return false;
+      }
     }
   }
-  std::printf("  (targets: synchronous=full, small table: >= 1M updates/s, lag p99 < 20 ms)\n");
+  std::printf(
+      "  (targets, synchronous=full: small table >= 4M updates/s, lag p99 <= 20 ms; big table, "
+      "1 and 16 streams: >= 1M updates/s, lag p99 <= 50 ms)\n");
   return true;
 }
 
@@ -480,6 +518,12 @@ bool Bench::FootprintSection(const std::string& dir) {
       per(f.rss_restarted, f.rss_empty), f.db_bytes / n, f.db_bytes / 1048576.0);
   std::printf("  start-up on that database, to serving: %.2f s\n", f.start_s);
   std::printf(
+      "  then %llu updates at random keys (%.1f s): %llu records in the entry log, database per "
+      "entry %.1f B (%.1f MiB), start-up to serving %.2f s\n",
+      static_cast<unsigned long long>(f.entries), f.scatter_s,
+      static_cast<unsigned long long>(f.log_records), f.full_db_bytes / n,
+      f.full_db_bytes / 1048576.0, f.full_start_s);
+  std::printf(
       "  (targets: <= 96 B of memory and <= 128 B of database per entry; a 16M-entry database "
       "loads in under 5 s)\n");
   const int e = static_cast<int>(std::min<uint64_t>(f.entries, INT32_MAX));
@@ -492,6 +536,10 @@ bool Bench::FootprintSection(const std::string& dir) {
   report_.Row("ccbetad", "", "footprint", 1, e, "db_bytes_per_entry", f.db_bytes / n);
   report_.Row("ccbetad", "", "footprint", 1, e, "create_s", f.create_s);
   report_.Row("ccbetad", "", "footprint", 1, e, "start_s", f.start_s);
+  report_.Row("ccbetad", "", "footprint", 1, e, "log_records", static_cast<double>(f.log_records));
+  report_.Row("ccbetad", "", "footprint", 1, e, "db_bytes_per_entry_full_log",
+              f.full_db_bytes / n);
+  report_.Row("ccbetad", "", "footprint", 1, e, "start_s_full_log", f.full_start_s);
   return true;
 }
 

@@ -17,6 +17,7 @@
 #include "base/child_process.h"
 #include "bench/workload.h"
 #include "client/client.h"
+#include "server/store/sqlite.h"
 
 namespace ccbeta::bench {
 namespace {
@@ -58,6 +59,37 @@ absl::Status WriteEveryEntry(Client* client, const std::string& table, uint64_t 
     if (auto r = (*stream)->Apply(table, keys, values); !r.ok()) return r.status();
   }
   return (*stream)->Sync();
+}
+
+// `count` updates at uniformly random keys of `table`, batches of 4,096,
+// then Sync.
+absl::Status WriteScattered(Client* client, const std::string& table, uint64_t entries,
+                            uint64_t count) {
+  LockstepStream::Options so;
+  so.producer_id = ProducerId("footprint-scattered");
+  auto stream = LockstepStream::Open(client, so);
+  if (!stream.ok()) return stream.status();
+  Workload w;
+  w.entries = entries;
+  KeyGen keys(w, 11);
+  std::vector<uint64_t> batch;
+  std::vector<double> values(4096, 0.25);
+  for (uint64_t done = 0; done < count; done += 4096) {
+    batch.clear();
+    for (int i = 0; i < 4096; ++i) batch.push_back(keys.Next());
+    if (auto r = (*stream)->Apply(table, batch, values); !r.ok()) return r.status();
+  }
+  return (*stream)->Sync();
+}
+
+uint64_t LogRecords(const std::string& db) {
+  store::Database::Options o;
+  o.read_only = true;
+  o.create = false;
+  absl::StatusOr<std::unique_ptr<store::Database>> d = store::Database::Open(db, o);
+  if (!d.ok()) return 0;
+  return static_cast<uint64_t>(
+      (*d)->QueryInt("SELECT coalesce(sum(length(data)), 0) / 72 FROM log").value_or(0));
 }
 
 // The end of ccbetad's log at `path`, for a failure's message: a failure
@@ -123,6 +155,29 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
   if (!e.ok() || e->size() != 1 || (*e)[0].count() != 1) {
     return fail("the restarted ccbetad does not have the entries written");
   }
+  t0 = Clock::now();
+  if (absl::Status s = WriteScattered(again.get(), spec.name(), entries, entries); !s.ok()) {
+    return fail(s.ToString());
+  }
+  f.scatter_s = SecondsSince(t0);
+  again.reset();
+  // The log, logged faster than it was folded, goes back to its bound with
+  // the server idle: until it stops shrinking (1 s), at most a minute.
+  uint64_t before = LogRecords(db), steady = 0;
+  for (int i = 0; i < 120 && steady < 2; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(500));
+    const uint64_t now = LogRecords(db);
+    steady = now == before ? steady + 1 : 0;
+    before = now;
+  }
+  if (const int code = daemon.Stop(); code != 0) return fail(absl::StrCat("ccbetad exited ", code));
+  f.full_db_bytes = FileBytes(db) + FileBytes(db + "-wal");
+  f.log_records = LogRecords(db);
+  t0 = Clock::now();
+  if (!StartServing(daemon, target, absl::Minutes(5))) {
+    return fail("ccbetad did not start on its database with a full log");
+  }
+  f.full_start_s = SecondsSince(t0);
   daemon.Stop();
   f.ok = true;
   return f;

@@ -130,13 +130,14 @@ double Throughput(v1::Estimators::Stub* stub, const Workload& w, int streams, in
 }
 
 Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int window,
-                   double seconds, double drain) {
+                   double seconds, double drain, int index, double rate) {
   Durable out;
   grpc::ClientContext ctx;
   std::unique_ptr<Stream> s = stub->Update(&ctx);
-  const uint64_t first = Open(*s, ProducerId(absl::StrCat("durable/", w.name, "/", batch)));
+  const uint64_t first =
+      Open(*s, ProducerId(absl::StrCat("durable/", w.name, "/", batch, "/", index)));
   if (first == 0) return out;
-  KeyGen keys(w, 5);
+  KeyGen keys(w, 5 + index);
   absl::Mutex mu;
   std::deque<std::pair<uint64_t, Clock::time_point>> sent;  // seq, when; not yet durable
   uint64_t next = first, applied = first - 1, durable_updates = 0;
@@ -167,7 +168,12 @@ Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int
   const auto warm = std::chrono::milliseconds(300);
   const auto total =
       warm + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(seconds));
+  const auto period = std::chrono::duration_cast<Clock::duration>(
+      std::chrono::duration<double>(rate > 0 ? batch / rate : 0));
+  Clock::time_point due = start;  // when the next batch is to be sent
   while (Clock::now() - start < total) {
+    // On schedule, or now.
+    rate > 0 ? std::this_thread::sleep_until(due) : void(due = Clock::now());
     {
       absl::MutexLock lock(&mu);
       auto room = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) {
@@ -180,8 +186,9 @@ Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int
         t0 = Clock::now();
         sent.clear();  // batches sent in the warm-up are not timed
       }
-      sent.emplace_back(next, Clock::now());
+      sent.emplace_back(next, due);
     }
+    due += period;
     FillBatch(req, w, next, keys, batch);
     ++next;
     if (!s->Write(req)) break;
@@ -200,6 +207,24 @@ Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int
   ctx.TryCancel();  // done: no need to wait for the stream's end
   reader.join();
   s->Finish().IgnoreError();
+  return out;
+}
+
+Durable DurableStreams(v1::Estimators::Stub* stub, const Workload& w, int streams, int batch,
+                       int window, double seconds, double drain, double rate) {
+  std::vector<Durable> each(streams);
+  std::vector<std::thread> threads;
+  for (int i = 0; i < streams; ++i) {
+    threads.emplace_back(
+        [&, i] { each[i] = DurableRun(stub, w, batch, window, seconds, drain, i, rate / streams); });
+  }
+  for (std::thread& t : threads) t.join();
+  Durable out;
+  for (const Durable& d : each) {
+    out.updates_per_s += d.updates_per_s;
+    out.lag.Merge(d.lag);
+    out.undrained += d.undrained;
+  }
   return out;
 }
 

@@ -33,8 +33,16 @@ struct Durable {
   uint64_t undrained = 0;
 };
 
+// `rate`: updates/s offered (batches sent on a schedule, lag counted from
+// the scheduled moment, so a server that falls behind is not excused by a
+// client that waits); 0: as fast as the window allows.
 Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int window,
-                   double seconds, double drain);
+                   double seconds, double drain, int index = 0, double rate = 0);
+// `streams` of them at once, each its own producer, offering `rate` / streams
+// each: their updates/s summed, their lags in one histogram, their undrained
+// batches summed.
+Durable DurableStreams(v1::Estimators::Stub* stub, const Workload& w, int streams, int batch,
+                       int window, double seconds, double drain, double rate = 0);
 
 }  // namespace ccbeta::bench
 

@@ -40,6 +40,7 @@ EstimatorRegistry::NamedTable::NamedTable(uint64_t id, TableConfig config, Estim
   cut_chunks.reserve(chunks);
   cut_bits.assign(dirty_bits.size(), 0);
   cut_slots.assign(chunks, nullptr);
+  cut_masks.assign(chunks, kWhole);
   chunk_versions.assign(chunks, 0);
 }
 
@@ -52,14 +53,23 @@ void EstimatorRegistry::NamedTable::SaveForCut(uint32_t chunk) {
   if ((word & bit) == 0) return;
   word &= ~bit;
   const uint64_t first = uint64_t{chunk} << kChunkShift;
-  const uint64_t count = std::min<uint64_t>(kChunkEntries, table.size() - first);
-  std::memcpy(static_cast<void*>(cut_slots[chunk]), &table.entry(first),
-              count * sizeof(EntryState));
+  const uint64_t copy = cut_masks[chunk];
+  if (copy == kWhole) {
+    std::memcpy(static_cast<void*>(cut_slots[chunk]), &table.entry(first),
+                CountIn(chunk) * sizeof(EntryState));
+    return;
+  }
+  EntryState* slot = cut_slots[chunk];
+  for (uint64_t bits = copy; bits != 0; bits &= bits - 1) {
+    *slot++ = table.entry(first + __builtin_ctzll(bits));
+  }
 }
 
-EntryState* EstimatorRegistry::NamedTable::ClaimForCut(uint32_t chunk, Cut& cut) {
-  EntryState* slot = cut.Append(static_cast<uint32_t>(CountIn(chunk)));
+EntryState* EstimatorRegistry::NamedTable::ClaimForCut(uint32_t chunk, uint64_t copy, Cut& cut) {
+  const uint64_t n = copy == kWhole ? CountIn(chunk) : __builtin_popcountll(copy);
+  EntryState* slot = cut.Append(static_cast<uint32_t>(n));
   cut_slots[chunk] = slot;
+  cut_masks[chunk] = copy;
   cut_bits[chunk >> 6] |= uint64_t{1} << (chunk & 63);
   return slot;
 }
@@ -67,10 +77,12 @@ EntryState* EstimatorRegistry::NamedTable::ClaimForCut(uint32_t chunk, Cut& cut)
 bool EstimatorRegistry::NamedTable::ClaimChanges(Cut& cut, uint32_t fold_first,
                                                  uint32_t fold_end) {
   for (uint32_t chunk : dirty_chunks) {
-    EntryState* slot = ClaimForCut(chunk, cut);
     const bool in_fold = chunk >= fold_first && chunk < fold_end;
-    cut.chunks.push_back({id, chunk, static_cast<uint32_t>(CountIn(chunk)), slot,
-                          entry_masks[chunk], in_fold});
+    const uint64_t changed = entry_masks[chunk];
+    const uint32_t count = static_cast<uint32_t>(CountIn(chunk));
+    const bool whole = in_fold || 2 * uint32_t(__builtin_popcountll(changed)) >= count;
+    EntryState* slot = ClaimForCut(chunk, whole ? kWhole : changed, cut);
+    cut.chunks.push_back({id, chunk, count, slot, changed, in_fold, whole});
     entry_masks[chunk] = 0;
     // Every set bit of this word belongs to a chunk in the list, so
     // clearing whole words clears exactly the list, without a scan.
@@ -81,8 +93,8 @@ bool EstimatorRegistry::NamedTable::ClaimChanges(Cut& cut, uint32_t fold_first,
   // The fold slice's chunks that did not change, copied as they are.
   for (uint32_t chunk = fold_first; chunk < fold_end; ++chunk) {
     if (cut_bits[chunk >> 6] & (uint64_t{1} << (chunk & 63))) continue;
-    EntryState* slot = ClaimForCut(chunk, cut);
-    cut.chunks.push_back({id, chunk, static_cast<uint32_t>(CountIn(chunk)), slot, 0, true});
+    EntryState* slot = ClaimForCut(chunk, kWhole, cut);
+    cut.chunks.push_back({id, chunk, static_cast<uint32_t>(CountIn(chunk)), slot, 0, true, true});
     cut_chunks.push_back(chunk);
   }
   cut_owed.store(cut_chunks.size(), std::memory_order_release);
@@ -662,7 +674,9 @@ void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now, FoldCursor* fold,
         cut.table_totals.emplace_back(t->id, t->table.total_updates());
         t->totals_dirty = false;
       }
-      const bool folding = t.get() == fold_table;
+      // A damaged table is never folded: its stored state stays as it was
+      // until it is reset or deleted (the store keeps its log too).
+      const bool folding = t.get() == fold_table && !t->unreadable && t->damage.empty();
       if (t->dirty_chunks.empty() && !folding) continue;
       if (t->ClaimChanges(cut, folding ? fold_first : 0, folding ? fold_end : 0)) {
         owed.push_back(t->id);
@@ -858,6 +872,34 @@ void EstimatorRegistry::LoadChunk(uint64_t table_id, uint32_t chunk,
       t->table.LoadDamaged(first + i, states[i]);
     }
   }
+}
+
+void EstimatorRegistry::LoadEntries(uint64_t table_id,
+                                    absl::Span<const std::pair<uint64_t, EntryState>> entries) {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTableById(table_id);
+  if (t == nullptr || t->unreadable) return;
+  absl::MutexLock table_lock(&t->mu);
+  for (const auto& [key, state] : entries) {
+    if (key >= t->table.size()) {
+      if (t->damage.empty()) {
+        t->damage = absl::StrCat("a logged entry ", key, " is past the table's end");
+      }
+      continue;
+    }
+    if (absl::Status s = t->table.Restore(key, state, /*trusted=*/true); !s.ok()) {
+      if (t->damage.empty()) t->damage = std::string(s.message());
+      t->table.LoadDamaged(key, state);
+    }
+  }
+}
+
+void EstimatorRegistry::LoadDamage(uint64_t table_id, const std::string& why) {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTableById(table_id);
+  if (t == nullptr) return;
+  absl::MutexLock table_lock(&t->mu);
+  if (t->damage.empty()) t->damage = why;
 }
 
 void EstimatorRegistry::LoadProducer(absl::string_view producer, uint64_t last_seq,

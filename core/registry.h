@@ -116,12 +116,35 @@ class EstimatorRegistry {
       uint64_t table_id;
       uint32_t chunk;            // entries [chunk * kChunkEntries, + count)
       uint32_t count;            // kChunkEntries, or fewer for a table's last chunk
-      const EntryState* states;  // `count` copied entries, owned by the cut
+      const EntryState* states;  // the copied entries (below), owned by the cut
       // Which of them changed since the previous cut: bit i for entry
-      // chunk * kChunkEntries + i (the others are copied as they were).
+      // chunk * kChunkEntries + i.
       uint64_t changed;
       // In the cut's fold slice (FoldCursor): to be written whole.
       bool fold;
+      // Copied whole, `count` entries (in the fold slice, or at least half
+      // of them changed); else only the changed ones, in entry order: a
+      // sparse change to a large table copies what changed, not 4 KiB.
+      bool whole;
+
+      // The copied state of entry i of the chunk; null if it was not copied.
+      const EntryState* Find(uint32_t i) const {
+        if (whole) return i < count ? &states[i] : nullptr;
+        if (i >= kChunkEntries || ((changed >> i) & 1) == 0) return nullptr;
+        return &states[__builtin_popcountll(changed & ((uint64_t{1} << i) - 1))];
+      }
+      // f(i, state) for each copied entry i of the chunk, in order.
+      template <typename F>
+      void ForEachCopied(F f) const {
+        if (whole) {
+          for (uint32_t i = 0; i < count; ++i) f(i, states[i]);
+          return;
+        }
+        const EntryState* next = states;
+        for (uint64_t bits = changed; bits != 0; bits &= bits - 1) {
+          f(static_cast<uint32_t>(__builtin_ctzll(bits)), *next++);
+        }
+      }
     };
     uint64_t number = 0;  // cuts are numbered 1, 2, ...
     std::vector<TableOp> ops;
@@ -302,6 +325,8 @@ class EstimatorRegistry {
     return changed_.load(std::memory_order_relaxed) ||
            absl::GetCurrentTimeNanos() >= next_expiry_scan_ns_.load(std::memory_order_relaxed);
   }
+  // Entries of every table together.
+  uint64_t total_entries() const { return total_entries_.load(std::memory_order_relaxed); }
   // Number of the last cut taken (0 before the first).
   uint64_t cuts_taken() const ABSL_LOCKS_EXCLUDED(cut_mu_);
 
@@ -326,6 +351,15 @@ class EstimatorRegistry {
   // stored); one of a table that does not exist is skipped.
   void LoadChunk(uint64_t table_id, uint32_t chunk, absl::Span<const EntryState> states)
       ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Entries from a store's log of changed entries, replayed in the order
+  // they were logged, over its chunks. Like `LoadChunk`: a key past the
+  // table's end or a state its rule cannot produce damages the table (the
+  // state is kept as stored); entries of a table that does not exist are
+  // skipped.
+  void LoadEntries(uint64_t table_id, absl::Span<const std::pair<uint64_t, EntryState>> entries)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // Stored state of the table that cannot be read at all: damages it.
+  void LoadDamage(uint64_t table_id, const std::string& why) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // `last_active`: when its last batch was committed (InfinitePast if
   // unknown: counted from the load).
   void LoadProducer(absl::string_view producer, uint64_t last_seq, absl::Time last_active)
@@ -371,6 +405,9 @@ class EstimatorRegistry {
     std::vector<uint32_t> cut_chunks ABSL_GUARDED_BY(mu);
     std::vector<uint64_t> cut_bits ABSL_GUARDED_BY(mu);
     std::vector<EntryState*> cut_slots ABSL_GUARDED_BY(mu);
+    // Which entries each is to copy: kWhole, or a mask of changed ones.
+    std::vector<uint64_t> cut_masks ABSL_GUARDED_BY(mu);
+    static constexpr uint64_t kWhole = ~uint64_t{0};
     std::atomic<size_t> cut_owed{0};  // cut_chunks.size(), readable without `mu`
     bool totals_dirty ABSL_GUARDED_BY(mu) = false;
     // For watchers: the table version at each chunk's last change.
@@ -385,7 +422,9 @@ class EstimatorRegistry {
     void SaveForCut(uint32_t chunk) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
     // Puts `chunk` in the cut being taken (copy-on-write: copied before it
     // next changes, or by the cut itself); where its copy goes.
-    EntryState* ClaimForCut(uint32_t chunk, Cut& cut) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
+    // `copy`: kWhole, or the mask of the entries to copy.
+    EntryState* ClaimForCut(uint32_t chunk, uint64_t copy, Cut& cut)
+        ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);
     // At a cut point: puts every changed chunk, and the fold slice's
     // chunks [fold_first, fold_end), in `cut` (copy-on-write) and clears
     // the marks. Whether the cut now waits for copies of this table.

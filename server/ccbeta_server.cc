@@ -242,6 +242,8 @@ absl::Status CcbetaServer::LoadDatabase() {
   store::EstimatorStore::Options store_options;
   store_options.path = options.db;
   store_options.synchronous = options.synchronous;
+  store_options.min_log_records = options.min_log_records;
+  store_options.page_size = options.page_size;
   CCBETA_ASSIGN_OR_RETURN(store_, store::EstimatorStore::Open(store_options));
   registry_ = std::make_unique<EstimatorRegistry>(options.limits);
   if (absl::Status loaded = store_->LoadInto(*registry_); !loaded.ok()) {

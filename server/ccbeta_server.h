@@ -39,6 +39,8 @@ struct ServerOptions {
   std::string backup_dir;  // empty: Backup disabled
   absl::Duration commit_interval = absl::Milliseconds(5);
   store::EstimatorStore::Synchronous synchronous = store::EstimatorStore::Synchronous::kFull;
+  uint64_t min_log_records = store::kMinLogRecords;  // store::EstimatorStore::Options
+  int page_size = 4096;                              // store::EstimatorStore::Options
   int max_message_bytes = 16 << 20;
   size_t max_streams = 1024;           // Update, Scan and Watch streams at once
   // HTTP/2 streams one connection may have open (SETTINGS_MAX_CONCURRENT_

@@ -47,6 +47,14 @@ ABSL_FLAG(absl::Duration, commit_interval, absl::Milliseconds(5),
 ABSL_FLAG(std::string, synchronous, "full",
           "SQLite synchronous mode: full (every commit survives power loss), normal (WAL: "
           "survives a crash of ccbetad, may lose the last commits on power loss), off");
+ABSL_FLAG(uint64_t, min_log_records, ccbeta::store::kMinLogRecords,
+          "the database's log of changed entries holds about max(this, half the tables' "
+          "entries) records of 72 bytes; smaller: more folding per update, a smaller file "
+          "(1 to 2^32)");
+ABSL_FLAG(int, page_size, 4096,
+          "SQLite page size of a database ccbetad creates (an existing one keeps its own): a "
+          "power of two from 512 to 65536. 4096 writes the least per small commit; 65536 makes "
+          "durable updates to tables of millions of entries faster");
 ABSL_FLAG(int, max_message_bytes, 16 << 20, "largest request or response, in bytes");
 ABSL_FLAG(uint64_t, max_entries_per_table, uint64_t{1} << 26,
           "largest table, in entries (64 bytes of memory each)");
@@ -216,6 +224,19 @@ std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
     return std::nullopt;
   }
   options.synchronous = *sync;
+  options.min_log_records = absl::GetFlag(FLAGS_min_log_records);
+  options.page_size = absl::GetFlag(FLAGS_page_size);
+  if (options.page_size < 512 || options.page_size > 65536 ||
+      (options.page_size & (options.page_size - 1)) != 0) {
+    std::fprintf(stderr, "ccbetad: --page_size must be a power of two from 512 to 65536, got %d\n",
+                 options.page_size);
+    return std::nullopt;
+  }
+  if (options.min_log_records == 0 || options.min_log_records > (uint64_t{1} << 32)) {
+    std::fprintf(stderr, "ccbetad: --min_log_records must be 1 to 2^32, got %llu\n",
+                 static_cast<unsigned long long>(options.min_log_records));
+    return std::nullopt;
+  }
   if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0 ||
       options.max_streams == 0 || options.max_batches_in_flight == 0 ||
       options.limits.max_tables == 0 || options.limits.max_entries_per_table == 0 ||

@@ -6,10 +6,12 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <cmath>
 
 #include <cstring>
 #include <fstream>
 
+#include "absl/container/flat_hash_map.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -49,6 +51,40 @@ constexpr const char* kSchemaV2 = "ALTER TABLE tables ADD COLUMN params TEXT;";
 // NULL in rows older than the column: counted from the load), for the
 // producers' expiry.
 constexpr const char* kSchemaV3 = "ALTER TABLE producers ADD COLUMN last_active INTEGER;";
+
+// Version 4: the entry log (see the header).
+constexpr const char* kSchemaV4 = R"sql(
+CREATE TABLE log(id INTEGER PRIMARY KEY AUTOINCREMENT, table_id INTEGER NOT NULL,
+                 data BLOB NOT NULL);
+CREATE TABLE fold(id INTEGER PRIMARY KEY CHECK(id = 0), table_id INTEGER NOT NULL,
+                  chunk INTEGER NOT NULL);
+ALTER TABLE tables ADD COLUMN log_from INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE chunks ADD COLUMN log_from INTEGER NOT NULL DEFAULT 0;
+)sql";
+
+// A log record: an entry's key (8 bytes) and state (64), unpadded.
+constexpr size_t kLogRecordBytes = sizeof(uint64_t) + sizeof(EntryState);
+static_assert(kLogRecordBytes == 72, "log records are 72 bytes");
+using LogRecord = std::pair<uint64_t, EntryState>;
+
+// Records per log row (1.1 MiB): a commit writes few rows, and a row stays
+// far below SQLite's blob limit.
+constexpr size_t kLogRowRecords = 16384;
+// Fold-slice chunks a commit takes beyond its pace (what the last commit
+// logged, twice over) at most: 4 MiB, so that a backlog is paid off in
+// slices no commit waits long for.
+constexpr uint32_t kMaxFoldChunks = 1024;
+// Records of old rows deleted per commit at least (else twice what it logs).
+constexpr uint64_t kMinTrimRecords = 65536;
+
+// What loading learns of a table for the log's replay: per chunk, the
+// smallest log id that applies to it.
+struct LoadedTable {
+  int64_t log_from = 0;
+  std::vector<int64_t> chunk_from;
+  bool readable = false;
+};
+using LoadedTables = absl::flat_hash_map<uint64_t, LoadedTable>;
 
 std::string FormatParams(const NamedParams& params) {
   return absl::StrJoin(params, ";", [](std::string* out, const auto& p) {
@@ -153,6 +189,22 @@ absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
   return config;
 }
 
+// Migrations, one transaction each, from the stored version up.
+absl::Status Migrate(Database& db, int64_t version) {
+  const char* const steps[] = {kSchemaV1, kSchemaV2, kSchemaV3, kSchemaV4};
+  static_assert(std::size(steps) == kSchemaVersion, "a migration to every version");
+  for (int64_t to = version + 1; to <= kSchemaVersion; ++to) {
+    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db));
+    CCBETA_RETURN_IF_ERROR(db.Exec(steps[to - 1]));
+    if (to == 1) {
+      CCBETA_RETURN_IF_ERROR(db.Exec(absl::StrCat("PRAGMA application_id=", kApplicationId)));
+    }
+    CCBETA_RETURN_IF_ERROR(db.Exec(absl::StrCat("PRAGMA user_version=", to)));
+    CCBETA_RETURN_IF_ERROR(tx.Commit());
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 void EstimatorStore::RemoveFiles(const std::string& path) {
@@ -226,7 +278,12 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
       return Refuse(path, absl::StrCat("its schema version is ", version, ", not ", kSchemaVersion,
                                        "; open it once with this ccbetad to migrate it"));
     }
-    return std::unique_ptr<EstimatorStore>(new EstimatorStore(nullptr, std::move(db)));
+    return std::unique_ptr<EstimatorStore>(
+        new EstimatorStore(nullptr, std::move(db), options.min_log_records));
+  }
+  if (!exists || st.st_size == 0) {
+    // Before the first table is written: the page size is the file's for good.
+    CCBETA_RETURN_IF_ERROR(db->Exec(absl::StrCat("PRAGMA page_size=", options.page_size)));
   }
   CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA journal_mode=WAL"));
   const char* sync = options.synchronous == Synchronous::kFull     ? "FULL"
@@ -234,28 +291,11 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
                                                                    : "OFF";
   CCBETA_RETURN_IF_ERROR(db->Exec(absl::StrCat("PRAGMA synchronous=", sync)));
 
-  // Migrations, one transaction each, from the stored version up.
-  if (version < 1) {
-    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db));
-    CCBETA_RETURN_IF_ERROR(db->Exec(kSchemaV1));
-    CCBETA_RETURN_IF_ERROR(db->Exec(absl::StrCat("PRAGMA application_id=", kApplicationId)));
-    CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA user_version=1"));
-    CCBETA_RETURN_IF_ERROR(tx.Commit());
-  }
-  if (version < 2) {
-    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db));
-    CCBETA_RETURN_IF_ERROR(db->Exec(kSchemaV2));
-    CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA user_version=2"));
-    CCBETA_RETURN_IF_ERROR(tx.Commit());
-  }
-  if (version < 3) {
-    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db));
-    CCBETA_RETURN_IF_ERROR(db->Exec(kSchemaV3));
-    CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA user_version=3"));
-    CCBETA_RETURN_IF_ERROR(tx.Commit());
-  }
+  CCBETA_RETURN_IF_ERROR(Migrate(*db, version));
 
-  std::unique_ptr<EstimatorStore> store(new EstimatorStore(std::move(lock), std::move(db)));
+  std::unique_ptr<EstimatorStore> store(
+      new EstimatorStore(std::move(lock), std::move(db),
+                         std::max<uint64_t>(1, options.min_log_records)));
   CCBETA_RETURN_IF_ERROR(store->Prepare());
   return store;
 }
@@ -269,18 +309,19 @@ absl::Status EstimatorStore::Prepare() {
   CCBETA_RETURN_IF_ERROR(prepare(
       insert_table_,
       "INSERT INTO tables(id, name, shape, rule, k, min_beta, max_beta, normalisation, "
-      "weighting, beta, initial_estimate, description, total_updates, params) "
-      "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0, ?)"));
+      "weighting, beta, initial_estimate, description, total_updates, params, log_from) "
+      "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?)"));
   CCBETA_RETURN_IF_ERROR(prepare(delete_table_, "DELETE FROM tables WHERE id = ?"));
   CCBETA_RETURN_IF_ERROR(prepare(delete_chunks_, "DELETE FROM chunks WHERE key BETWEEN ? AND ?"));
   CCBETA_RETURN_IF_ERROR(
-      prepare(reset_totals_, "UPDATE tables SET total_updates = 0 WHERE id = ?"));
+      prepare(reset_totals_, "UPDATE tables SET total_updates = 0, log_from = ? WHERE id = ?"));
   // An upsert, not INSERT OR REPLACE: a chunk already stored is overwritten
   // in place (same size), without freeing and reallocating its overflow
   // page; a full rewrite of 65,536 chunks took 1.8 s instead of 2.5 s.
   CCBETA_RETURN_IF_ERROR(prepare(put_chunk_,
-                                 "INSERT INTO chunks(key, data) VALUES(?, ?) "
-                                 "ON CONFLICT(key) DO UPDATE SET data = excluded.data"));
+                                 "INSERT INTO chunks(key, data, log_from) VALUES(?, ?, ?) "
+                                 "ON CONFLICT(key) DO UPDATE SET data = excluded.data, "
+                                 "log_from = excluded.log_from"));
   CCBETA_RETURN_IF_ERROR(prepare(set_totals_, "UPDATE tables SET total_updates = ? WHERE id = ?"));
   CCBETA_RETURN_IF_ERROR(prepare(put_producer_,
                                  "INSERT INTO producers(producer_id, last_seq, last_active) "
@@ -288,54 +329,152 @@ absl::Status EstimatorStore::Prepare() {
                                  "last_seq = excluded.last_seq, last_active = excluded.last_active"));
   CCBETA_RETURN_IF_ERROR(
       prepare(delete_producer_, "DELETE FROM producers WHERE producer_id = ?"));
+  CCBETA_RETURN_IF_ERROR(
+      prepare(put_log_, "INSERT INTO log(id, table_id, data) VALUES(?, ?, ?)"));
+  CCBETA_RETURN_IF_ERROR(prepare(delete_log_, "DELETE FROM log WHERE id BETWEEN ? AND ?"));
+  CCBETA_RETURN_IF_ERROR(prepare(put_fold_,
+                                 "INSERT INTO fold(id, table_id, chunk) VALUES(0, ?, ?) "
+                                 "ON CONFLICT(id) DO UPDATE SET table_id = excluded.table_id, "
+                                 "chunk = excluded.chunk"));
+  return LoadLogState();
+}
+
+absl::Status EstimatorStore::LoadLogState() {
+  // AUTOINCREMENT: ids are never reused, the deleted rows' neither.
+  CCBETA_ASSIGN_OR_RETURN(
+      Statement seq, db_->Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'log'"));
+  CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
+  next_log_id_ = row ? seq.ColumnInt(0) + 1 : 1;
+  // length() of a blob reads no overflow page: this is quick for any log.
+  CCBETA_ASSIGN_OR_RETURN(
+      Statement rows, db_->Prepare("SELECT id, table_id, length(data) FROM log ORDER BY id"));
+  log_rows_.clear();
+  log_records_ = 0;
+  while (true) {
+    CCBETA_ASSIGN_OR_RETURN(bool more, rows.Step());
+    if (!more) break;
+    const uint64_t records = static_cast<uint64_t>(rows.ColumnInt(2)) / kLogRecordBytes;
+    log_rows_.push_back({rows.ColumnInt(0), static_cast<uint64_t>(rows.ColumnInt(1)), records});
+    log_records_ += records;
+    next_log_id_ = std::max(next_log_id_, rows.ColumnInt(0) + 1);
+  }
+  CCBETA_ASSIGN_OR_RETURN(Statement fold,
+                          db_->Prepare("SELECT table_id, chunk FROM fold WHERE id = 0"));
+  CCBETA_ASSIGN_OR_RETURN(bool has_fold, fold.Step());
+  if (has_fold) {
+    fold_ = {static_cast<uint64_t>(fold.ColumnInt(0)), static_cast<uint32_t>(fold.ColumnInt(1))};
+  }
+  next_fold_ = fold_;
+  // Until a sweep from here goes round, no chunk is known to hold more than
+  // LoadInto finds.
+  marks_.assign(1, {sweep_, fold_, next_log_id_ - 1});
   return absl::OkStatus();
 }
 
+namespace {
+
+absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables& loaded) {
+  CCBETA_ASSIGN_OR_RETURN(
+      Statement tables,
+      db.Prepare("SELECT id, name, shape, rule, k, min_beta, max_beta, normalisation, "
+                 "weighting, beta, initial_estimate, description, total_updates, params, "
+                 "log_from FROM tables ORDER BY id"));
+  while (true) {
+    CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
+    if (!row) break;
+    const uint64_t id = static_cast<uint64_t>(tables.ColumnInt(0));
+    LoadedTable& t = loaded[id];
+    t.log_from = tables.ColumnInt(14);
+    absl::StatusOr<TableConfig> config = ReadConfig(tables);
+    if (!config.ok()) {
+      // One table's row never keeps the others from loading.
+      CCBETA_RETURN_IF_ERROR(registry.LoadUnreadableTable(
+          id, std::string(tables.ColumnText(1)),
+          absl::StrCat("its stored configuration cannot be read: ", config.status().message())));
+      continue;
+    }
+    CCBETA_RETURN_IF_ERROR(
+        registry.LoadTable(id, *config, static_cast<uint64_t>(tables.ColumnInt(12))));
+    if (absl::StatusOr<uint64_t> entries = ShapeEntries(config->shape, UINT64_MAX); entries.ok()) {
+      t.readable = true;
+      t.chunk_from.assign((*entries + kChunkEntries - 1) >> kChunkShift, t.log_from);
+    }
+  }
+  // AUTOINCREMENT remembers the largest id ever used, deleted tables too.
+  CCBETA_ASSIGN_OR_RETURN(
+      Statement seq, db.Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'tables'"));
+  CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
+  if (row) registry.LoadNextTableId(static_cast<uint64_t>(seq.ColumnInt(0)) + 1);
+  return absl::OkStatus();
+}
+
+absl::Status LoadChunks(Database& db, EstimatorRegistry& registry, LoadedTables& loaded) {
+  CCBETA_ASSIGN_OR_RETURN(Statement chunks, db.Prepare("SELECT key, data, log_from FROM chunks"));
+  std::vector<EntryState> states;
+  while (true) {
+    CCBETA_ASSIGN_OR_RETURN(bool row, chunks.Step());
+    if (!row) break;
+    const uint64_t key = static_cast<uint64_t>(chunks.ColumnInt(0));
+    const uint32_t chunk = static_cast<uint32_t>(key & 0xffffffffu);
+    absl::Span<const uint8_t> blob = chunks.ColumnBlob(1);
+    // A blob of a size no chunk has loads as an empty chunk, which damages
+    // its table (it fits no table).
+    states.resize(blob.size() % sizeof(EntryState) == 0 ? blob.size() / sizeof(EntryState) : 0);
+    if (!states.empty()) std::memcpy(states.data(), blob.data(), blob.size());
+    registry.LoadChunk(key >> 32, chunk, states);
+    auto t = loaded.find(key >> 32);
+    if (t != loaded.end() && chunk < t->second.chunk_from.size()) {
+      t->second.chunk_from[chunk] = chunks.ColumnInt(2);
+    }
+  }
+  return absl::OkStatus();
+}
+
+// The log in id order over the chunks: each record that is not older than
+// its chunk's (or table's) log_from.
+absl::Status ReplayLog(Database& db, EstimatorRegistry& registry, const LoadedTables& loaded) {
+  CCBETA_ASSIGN_OR_RETURN(Statement log,
+                          db.Prepare("SELECT id, table_id, data FROM log ORDER BY id"));
+  std::vector<LogRecord> records;
+  while (true) {
+    CCBETA_ASSIGN_OR_RETURN(bool row, log.Step());
+    if (!row) break;
+    const int64_t id = log.ColumnInt(0);
+    const uint64_t table_id = static_cast<uint64_t>(log.ColumnInt(1));
+    auto t = loaded.find(table_id);
+    // A deleted table's rows wait for their turn to be deleted.
+    if (t == loaded.end() || !t->second.readable || id < t->second.log_from) continue;
+    absl::Span<const uint8_t> blob = log.ColumnBlob(2);
+    if (blob.size() % kLogRecordBytes != 0) {
+      registry.LoadDamage(table_id, absl::StrCat("its log row ", id, " has a bad size"));
+      continue;
+    }
+    const std::vector<int64_t>& from = t->second.chunk_from;
+    records.clear();
+    for (size_t at = 0; at < blob.size(); at += kLogRecordBytes) {
+      uint64_t key;
+      std::memcpy(&key, blob.data() + at, sizeof key);
+      const uint64_t chunk = key >> kChunkShift;
+      if (chunk < from.size() && id < from[chunk]) continue;  // in its chunk already
+      records.emplace_back(key, EntryState{});
+      std::memcpy(static_cast<void*>(&records.back().second), blob.data() + at + sizeof key,
+                  sizeof(EntryState));
+    }
+    registry.LoadEntries(table_id, records);
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
-  {
-    CCBETA_ASSIGN_OR_RETURN(
-        Statement tables,
-        db_->Prepare("SELECT id, name, shape, rule, k, min_beta, max_beta, normalisation, "
-                     "weighting, beta, initial_estimate, description, total_updates, params "
-                     "FROM tables ORDER BY id"));
-    while (true) {
-      CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
-      if (!row) break;
-      const uint64_t id = static_cast<uint64_t>(tables.ColumnInt(0));
-      absl::StatusOr<TableConfig> config = ReadConfig(tables);
-      if (!config.ok()) {
-        // One table's row never keeps the others from loading.
-        CCBETA_RETURN_IF_ERROR(registry.LoadUnreadableTable(
-            id, std::string(tables.ColumnText(1)),
-            absl::StrCat("its stored configuration cannot be read: ", config.status().message())));
-        continue;
-      }
-      CCBETA_RETURN_IF_ERROR(
-          registry.LoadTable(id, *config, static_cast<uint64_t>(tables.ColumnInt(12))));
-    }
-  }
-  {
-    // AUTOINCREMENT remembers the largest id ever used, deleted tables too.
-    CCBETA_ASSIGN_OR_RETURN(
-        Statement seq, db_->Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'tables'"));
-    CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
-    if (row) registry.LoadNextTableId(static_cast<uint64_t>(seq.ColumnInt(0)) + 1);
-  }
-  {
-    CCBETA_ASSIGN_OR_RETURN(Statement chunks, db_->Prepare("SELECT key, data FROM chunks"));
-    std::vector<EntryState> states;
-    while (true) {
-      CCBETA_ASSIGN_OR_RETURN(bool row, chunks.Step());
-      if (!row) break;
-      const uint64_t key = static_cast<uint64_t>(chunks.ColumnInt(0));
-      absl::Span<const uint8_t> blob = chunks.ColumnBlob(1);
-      // A blob of a size no chunk has loads as an empty chunk, which damages
-      // its table (it fits no table).
-      states.resize(blob.size() % sizeof(EntryState) == 0 ? blob.size() / sizeof(EntryState) : 0);
-      if (!states.empty()) std::memcpy(states.data(), blob.data(), blob.size());
-      registry.LoadChunk(key >> 32, static_cast<uint32_t>(key & 0xffffffffu), states);
-    }
-  }
+  // One read transaction: a consistent snapshot while a server writes.
+  CCBETA_ASSIGN_OR_RETURN(Transaction snapshot,
+                          Transaction::Begin(*db_, Transaction::Mode::kDeferred));
+  LoadedTables loaded;
+  CCBETA_RETURN_IF_ERROR(LoadTables(*db_, registry, loaded));
+  CCBETA_RETURN_IF_ERROR(LoadChunks(*db_, registry, loaded));
+  CCBETA_RETURN_IF_ERROR(ReplayLog(*db_, registry, loaded));
   CCBETA_ASSIGN_OR_RETURN(Statement producers,
                           db_->Prepare("SELECT producer_id, last_seq, last_active FROM producers"));
   while (true) {
@@ -345,6 +484,18 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
                           producers.ColumnIsNull(2) ? absl::InfinitePast()
                                                     : absl::FromUnixSeconds(producers.ColumnInt(2)));
   }
+  // Rows older than every chunk of every whole table are dead; a damaged
+  // table's are kept.
+  kept_tables_.clear();
+  for (const TableInfo& info : registry.ListTables()) {
+    if (!info.damage.empty()) kept_tables_.insert(info.id);
+  }
+  int64_t oldest = next_log_id_;
+  for (const auto& [id, t] : loaded) {
+    if (kept_tables_.contains(id)) continue;
+    for (int64_t from : t.chunk_from) oldest = std::min(oldest, from);
+  }
+  trim_to_ = std::max(trim_to_, oldest - 1);
   return absl::OkStatus();
 }
 
@@ -353,6 +504,24 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
     return absl::FailedPreconditionError("the store was opened read-only");
   }
   CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db_));
+  LogWrite w;
+  w.first_id = w.next_id = next_log_id_;
+  CCBETA_RETURN_IF_ERROR(WriteOps(cut, w));
+  CCBETA_RETURN_IF_ERROR(WriteChunks(cut, w));
+  CCBETA_RETURN_IF_ERROR(WriteTotalsAndProducers(cut));
+  CCBETA_RETURN_IF_ERROR(TrimLog(w));
+  if (w.folded > 0 || cut.fold_wrapped) {
+    put_fold_->Reset();
+    CCBETA_RETURN_IF_ERROR(put_fold_->BindInt(0, static_cast<int64_t>(next_fold_.table_id)));
+    CCBETA_RETURN_IF_ERROR(put_fold_->BindInt(1, next_fold_.chunk));
+    CCBETA_RETURN_IF_ERROR(put_fold_->Run());
+  }
+  CCBETA_RETURN_IF_ERROR(tx.Commit());
+  Committed(cut, w);
+  return absl::OkStatus();
+}
+
+absl::Status EstimatorStore::WriteOps(const EstimatorRegistry::Cut& cut, const LogWrite& w) {
   using Kind = EstimatorRegistry::TableOp::Kind;
   for (const EstimatorRegistry::TableOp& op : cut.ops) {
     const int64_t id = static_cast<int64_t>(op.table_id);
@@ -365,6 +534,7 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
       CCBETA_RETURN_IF_ERROR(BindRule(s, op.config.rule));
       CCBETA_RETURN_IF_ERROR(s.BindDouble(10, op.config.initial_estimate));
       CCBETA_RETURN_IF_ERROR(s.BindText(11, op.config.description));
+      CCBETA_RETURN_IF_ERROR(s.BindInt(13, w.first_id));
       CCBETA_RETURN_IF_ERROR(s.Run());
       continue;
     }
@@ -372,11 +542,46 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
     CCBETA_RETURN_IF_ERROR(delete_chunks_->BindInt(0, ChunkKey(op.table_id, 0)));
     CCBETA_RETURN_IF_ERROR(delete_chunks_->BindInt(1, ChunkKey(op.table_id, 0xffffffffu)));
     CCBETA_RETURN_IF_ERROR(delete_chunks_->Run());
-    Statement& s = op.kind == Kind::kDelete ? *delete_table_ : *reset_totals_;
-    s.Reset();
-    CCBETA_RETURN_IF_ERROR(s.BindInt(0, id));
-    CCBETA_RETURN_IF_ERROR(s.Run());
+    if (op.kind == Kind::kDelete) {
+      delete_table_->Reset();
+      CCBETA_RETURN_IF_ERROR(delete_table_->BindInt(0, id));
+      CCBETA_RETURN_IF_ERROR(delete_table_->Run());
+    } else {
+      // Its log rows so far are older than the reset: never replayed.
+      reset_totals_->Reset();
+      CCBETA_RETURN_IF_ERROR(reset_totals_->BindInt(0, w.first_id));
+      CCBETA_RETURN_IF_ERROR(reset_totals_->BindInt(1, id));
+      CCBETA_RETURN_IF_ERROR(reset_totals_->Run());
+    }
   }
+  return absl::OkStatus();
+}
+
+absl::Status EstimatorStore::PutChunk(const EstimatorRegistry::Cut::Chunk& c, int64_t log_from) {
+  put_chunk_->Reset();
+  CCBETA_RETURN_IF_ERROR(put_chunk_->BindInt(0, ChunkKey(c.table_id, c.chunk)));
+  CCBETA_RETURN_IF_ERROR(put_chunk_->BindBlob(
+      1, absl::Span<const uint8_t>(reinterpret_cast<const uint8_t*>(c.states),
+                                   c.count * sizeof(EntryState))));
+  CCBETA_RETURN_IF_ERROR(put_chunk_->BindInt(2, log_from));
+  return put_chunk_->Run();
+}
+
+absl::Status EstimatorStore::FlushLog(uint64_t table_id, LogWrite& w) {
+  if (log_buffer_.empty()) return absl::OkStatus();
+  put_log_->Reset();
+  CCBETA_RETURN_IF_ERROR(put_log_->BindInt(0, w.next_id));
+  CCBETA_RETURN_IF_ERROR(put_log_->BindInt(1, static_cast<int64_t>(table_id)));
+  CCBETA_RETURN_IF_ERROR(put_log_->BindBlob(2, log_buffer_));
+  CCBETA_RETURN_IF_ERROR(put_log_->Run());
+  const uint64_t records = log_buffer_.size() / kLogRecordBytes;
+  w.rows.push_back({w.next_id++, table_id, records});
+  w.records += records;
+  log_buffer_.clear();
+  return absl::OkStatus();
+}
+
+absl::Status EstimatorStore::WriteChunks(const EstimatorRegistry::Cut& cut, LogWrite& w) {
   // In key order: a cut lists chunks as they became dirty (random for
   // random keys), and in that order a large cut visits the b-tree's pages
   // at random, reading each back from the WAL it spilled to.
@@ -386,15 +591,39 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
   std::sort(in_order.begin(), in_order.end(), [](const auto* a, const auto* b) {
     return ChunkKey(a->table_id, a->chunk) < ChunkKey(b->table_id, b->chunk);
   });
+  log_buffer_.clear();
+  uint64_t table = 0;
   for (const EstimatorRegistry::Cut::Chunk* chunk : in_order) {
     const EstimatorRegistry::Cut::Chunk& c = *chunk;
-    put_chunk_->Reset();
-    CCBETA_RETURN_IF_ERROR(put_chunk_->BindInt(0, ChunkKey(c.table_id, c.chunk)));
-    CCBETA_RETURN_IF_ERROR(put_chunk_->BindBlob(
-        1, absl::Span<const uint8_t>(reinterpret_cast<const uint8_t*>(c.states),
-                                     c.count * sizeof(EntryState))));
-    CCBETA_RETURN_IF_ERROR(put_chunk_->Run());
+    if (c.table_id != table) {
+      CCBETA_RETURN_IF_ERROR(FlushLog(table, w));
+      table = c.table_id;
+    }
+    // Copied whole by the cut: in the fold slice, or half of it changed
+    // (its 4 KiB are then fewer bytes than its records).
+    if (c.whole) {
+      // Every older record of its entries is in it: log_from skips them.
+      CCBETA_RETURN_IF_ERROR(PutChunk(c, w.first_id));
+      if (c.fold) ++w.folded;
+      continue;
+    }
+    const uint64_t first = uint64_t{c.chunk} << kChunkShift;
+    const EntryState* state = c.states;  // the changed entries, in order
+    for (uint64_t bits = c.changed; bits != 0; bits &= bits - 1) {
+      const uint64_t key = first + __builtin_ctzll(bits);
+      const size_t at = log_buffer_.size();
+      log_buffer_.resize(at + kLogRecordBytes);
+      std::memcpy(log_buffer_.data() + at, &key, sizeof key);
+      std::memcpy(log_buffer_.data() + at + sizeof key, state++, sizeof(EntryState));
+      if (log_buffer_.size() == kLogRowRecords * kLogRecordBytes) {
+        CCBETA_RETURN_IF_ERROR(FlushLog(table, w));
+      }
+    }
   }
+  return FlushLog(table, w);
+}
+
+absl::Status EstimatorStore::WriteTotalsAndProducers(const EstimatorRegistry::Cut& cut) {
   for (const auto& [id, total] : cut.table_totals) {
     set_totals_->Reset();
     CCBETA_RETURN_IF_ERROR(set_totals_->BindInt(0, static_cast<int64_t>(total)));
@@ -416,7 +645,115 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
     CCBETA_RETURN_IF_ERROR(put_producer_->BindInt(2, active));
     CCBETA_RETURN_IF_ERROR(put_producer_->Run());
   }
-  return tx.Commit();
+  return absl::OkStatus();
+}
+
+absl::Status EstimatorStore::TrimLog(LogWrite& w) {
+  auto delete_range = [this](int64_t from, int64_t to) -> absl::Status {
+    delete_log_->Reset();
+    CCBETA_RETURN_IF_ERROR(delete_log_->BindInt(0, from));
+    CCBETA_RETURN_IF_ERROR(delete_log_->BindInt(1, to));
+    return delete_log_->Run();
+  };
+  // Rows of tables reset or deleted since they were kept.
+  for (const LogRow& row : kept_rows_) {
+    if (kept_tables_.contains(row.table_id)) continue;
+    CCBETA_RETURN_IF_ERROR(delete_range(row.id, row.id));
+    w.unkept = true;
+  }
+  // A slice: about twice what this commit logs, so the deletions keep up.
+  const uint64_t budget = std::max(kMinTrimRecords, 2 * w.records);
+  uint64_t records = 0;
+  int64_t run_from = -1, run_to = -1;
+  for (const LogRow& row : log_rows_) {
+    if (row.id > trim_to_ || records >= budget) break;
+    ++w.trimmed;
+    if (kept_tables_.contains(row.table_id)) {
+      if (run_from >= 0) CCBETA_RETURN_IF_ERROR(delete_range(run_from, run_to));
+      run_from = -1;
+      continue;
+    }
+    records += row.records;
+    if (run_from < 0) run_from = row.id;
+    run_to = row.id;
+  }
+  if (run_from >= 0) CCBETA_RETURN_IF_ERROR(delete_range(run_from, run_to));
+  return absl::OkStatus();
+}
+
+void EstimatorStore::Committed(const EstimatorRegistry::Cut& cut, const LogWrite& w) {
+  using Kind = EstimatorRegistry::TableOp::Kind;
+  for (const EstimatorRegistry::TableOp& op : cut.ops) {
+    if (op.kind != Kind::kCreate) kept_tables_.erase(op.table_id);
+  }
+  if (w.unkept) {
+    auto gone = std::remove_if(kept_rows_.begin(), kept_rows_.end(), [this](const LogRow& row) {
+      return !kept_tables_.contains(row.table_id);
+    });
+    for (auto it = gone; it != kept_rows_.end(); ++it) {
+      log_records_ -= it->records;
+      kept_records_ -= it->records;
+    }
+    kept_rows_.erase(gone, kept_rows_.end());
+  }
+  for (size_t i = 0; i < w.trimmed; ++i) {
+    const LogRow& row = log_rows_.front();
+    if (kept_tables_.contains(row.table_id)) {
+      kept_rows_.push_back(row);
+      kept_records_ += row.records;
+    } else {
+      log_records_ -= row.records;
+    }
+    log_rows_.pop_front();
+  }
+  next_log_id_ = w.next_id;
+  log_rows_.insert(log_rows_.end(), w.rows.begin(), w.rows.end());
+  log_records_ += w.records;
+  fold_ = next_fold_;
+  if (cut.fold_wrapped) ++sweep_;
+  auto before = [](const EstimatorRegistry::FoldCursor& a, const EstimatorRegistry::FoldCursor& b) {
+    return a.table_id < b.table_id || (a.table_id == b.table_id && a.chunk < b.chunk);
+  };
+  if (!marks_.empty() && marks_.back().sweep == sweep_ && !before(marks_.back().cursor, fold_) &&
+      !before(fold_, marks_.back().cursor)) {
+    marks_.back().last_id = next_log_id_ - 1;
+  } else {
+    marks_.push_back({sweep_, fold_, next_log_id_ - 1});
+  }
+  // Since a mark, the fold has been round back to its cursor: every chunk
+  // was rewritten after its rows.
+  while (!marks_.empty() &&
+         (sweep_ >= marks_.front().sweep + 2 ||
+          (sweep_ == marks_.front().sweep + 1 && !before(fold_, marks_.front().cursor)))) {
+    trim_to_ = std::max(trim_to_, marks_.front().last_id);
+    marks_.pop_front();
+  }
+  // Paid by the chunks the cursor passed (a damaged table's are passed
+  // without being written).
+  pending_records_ = std::max(0.0, pending_records_ + static_cast<double>(w.records) -
+                                       fold_asked_ * records_per_chunk_);
+  last_records_ = w.records;
+}
+
+EstimatorRegistry::FoldCursor* EstimatorStore::fold_cursor() {
+  next_fold_ = fold_;  // a failed commit's slice is taken again
+  return &next_fold_;
+}
+
+uint32_t EstimatorStore::fold_chunks(uint64_t total_entries) {
+  const double chunks = std::max<double>(1, (total_entries + kChunkEntries - 1) >> kChunkShift);
+  budget_ = std::max<double>(min_log_records_, kLogFraction * static_cast<double>(total_entries));
+  records_per_chunk_ = budget_ / chunks;
+  if (total_entries == 0) pending_records_ = 0;  // nothing left to fold
+  const double most = kMaxFoldChunks + 2 * static_cast<double>(last_records_) / records_per_chunk_;
+  const double owed = std::max(std::ceil(pending_records_ / records_per_chunk_),
+                               over_budget() ? double{kMaxFoldChunks} : 0.0);
+  fold_asked_ = static_cast<uint32_t>(std::min<double>({most, owed, UINT32_MAX}));
+  return fold_asked_;
+}
+
+EstimatorStore::LogStats EstimatorStore::log_stats() const {
+  return {log_rows_.size() + kept_rows_.size(), log_records_, sweep_};
 }
 
 absl::StatusOr<uint64_t> EstimatorStore::Backup(const std::string& path) {

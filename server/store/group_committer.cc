@@ -76,17 +76,21 @@ void GroupCommitter::Run() {
       mu_.AwaitWithTimeout(absl::Condition(&woken), wait);
       stopping = stop_;
       poked_ = false;
-      if (!stopping && !registry_->HasChanges() && waiters_.empty()) continue;
+      // The log's upkeep owed (a burst logged faster than its slices
+      // folded, rows to delete) is paid while idle too.
+      if (!stopping && !registry_->HasChanges() && waiters_.empty() && !store_->upkeep_owed()) {
+        continue;
+      }
     }
-    const absl::Time start = absl::Now();
     const absl::Status status = CommitOnce();
-    // A commit slower than the interval (most of a large table, rewritten)
-    // is followed by a pause as long as itself, so that persisting never
-    // takes more than half a core from the updates it persists; a Sync
-    // still commits at once.
+    // No pause after a long commit: what a commit writes grows with what
+    // changed (the entry log), and a pause as long as the commit (kept
+    // while commits rewrote whole tables) made the next commit twice as
+    // large, and so on: at 1M updates/s into a 16M-entry table the durable
+    // lag p50 was 2.5 s with it and 0.5 s without (issue 20).
     if (status.ok()) {
       failures.Reset();
-      wait = std::max(options_.interval, absl::Now() - start);
+      wait = options_.interval;
     } else {
       wait = failures.Next();
     }
@@ -109,9 +113,12 @@ absl::Status GroupCommitter::CommitOnce() {
   const bool observed = static_cast<bool>(options_.on_commit);
   const absl::Time previous_cut = last_cut_;
   if (observed) last_cut_ = absl::Now();
-  registry_->TakeCut(cut_);
+  // With the store's fold slice: the log it keeps stays bounded.
+  const uint32_t fold_chunks = store_->fold_chunks(registry_->total_entries());
+  registry_->TakeCut(cut_, absl::Now(), store_->fold_cursor(), fold_chunks);
   const absl::Time write_start = observed ? absl::Now() : absl::InfinitePast();
-  absl::Status status = cut_.empty() ? absl::OkStatus() : store_->Write(cut_);
+  absl::Status status =
+      cut_.empty() && !store_->upkeep_owed() ? absl::OkStatus() : store_->Write(cut_);
   std::vector<Waiter> ready;
   bool recovered = false, failed = false;  // healthy() changed
   if (status.ok()) {

@@ -2,10 +2,10 @@
 // a cut of the registry (everything changed since the last one, coalesced:
 // an entry updated a hundred times is written once) and writes it to the
 // store in one transaction. gRPC threads never touch the disk and never wait
-// for it; they register callbacks instead. A commit slower than the interval
-// (most of a large table rewritten) is followed by a pause as long as
-// itself, so persisting takes at most half a core from the updates; a
-// `WhenDurable` waiter still gets its commit at once.
+// for it; they register callbacks instead. Each cut carries the store's
+// fold slice (`EstimatorStore::fold_cursor`), which keeps its entry log
+// bounded. A commit slower than the interval is followed by the next at
+// once.
 //
 // Durability is published after COMMIT returns: `EstimatorRegistry::DurableSeq`
 // rises, the listener hears which producers advanced, and `WhenDurable`

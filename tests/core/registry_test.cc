@@ -183,8 +183,11 @@ TEST(RegistryTest, CutCarriesChangedChunksOnceAndCoalesces) {
   EXPECT_EQ(cut.chunks[0].count, 64u);
   EXPECT_EQ(cut.chunks[1].chunk, 3u);
   EXPECT_EQ(cut.chunks[1].count, 8u);
-  EXPECT_EQ(cut.chunks[0].states[5].count, 100u);
-  EXPECT_EQ(cut.chunks[1].states[199 - 192].count, 1u);
+  // One entry changed of each: copied alone.
+  EXPECT_FALSE(cut.chunks[0].whole);
+  EXPECT_EQ(cut.chunks[0].Find(5)->count, 100u);
+  EXPECT_EQ(cut.chunks[0].Find(6), nullptr);
+  EXPECT_EQ(cut.chunks[1].Find(199 - 192)->count, 1u);
   ASSERT_EQ(cut.producers.size(), 1u);
   EXPECT_EQ(cut.producers[0], std::make_pair(std::string("p"), uint64_t{1}));
   ASSERT_EQ(cut.table_totals.size(), 1u);
@@ -211,8 +214,8 @@ TEST(RegistryTest, UncutPutsAFailedCommitBack) {
   ASSERT_EQ(retry.ops.size(), 1u);
   EXPECT_EQ(retry.ops[0].kind, EstimatorRegistry::TableOp::Kind::kCreate);
   ASSERT_EQ(retry.chunks.size(), 1u);
-  EXPECT_EQ(retry.chunks[0].states[1].count, 1u);
-  EXPECT_EQ(retry.chunks[0].states[2].count, 1u);
+  EXPECT_EQ(retry.chunks[0].Find(1)->count, 1u);
+  EXPECT_EQ(retry.chunks[0].Find(2)->count, 1u);
   ASSERT_EQ(retry.producers.size(), 1u);
   EXPECT_EQ(retry.producers[0].second, 2u);
   EXPECT_EQ(r.DurableSeq("p"), 0u);  // nothing was marked durable
@@ -293,7 +296,8 @@ TEST(RegistryTest, CutsCarryAFoldSliceSweptRoundEveryTable) {
   };
   using Got = std::vector<std::tuple<uint64_t, uint32_t, uint64_t, bool>>;
   EXPECT_EQ(take(), (Got{{a, 1, uint64_t{1} << 2, true}, {a, 0, 0, true}}));
-  EXPECT_EQ(cut.chunks[0].states[2].estimate, 2.0);  // whole, as of the cut
+  EXPECT_TRUE(cut.chunks[0].whole);
+  EXPECT_EQ(cut.chunks[0].Find(2)->estimate, 2.0);  // whole, as of the cut
   EXPECT_FALSE(cut.fold_wrapped);
   EXPECT_EQ(take(), (Got{{a, 2, 0, true}}));
   EXPECT_EQ(take(), (Got{{b, 0, 0, true}}));
@@ -373,9 +377,9 @@ TEST(RegistryTest, CutsAreConsistentUnderConcurrentAppliers) {
     done = r.LastApplied("p0") == kBatches && r.LastApplied("p1") == kBatches;
     r.TakeCut(cut);
     for (const auto& c : cut.chunks) {
-      for (uint32_t j = 0; j < c.count; ++j) {
-        disk[{c.table_id, uint64_t{c.chunk} * kChunkEntries + j}] = c.states[j];
-      }
+      c.ForEachCopied([&](uint32_t j, const EntryState& state) {
+        disk[{c.table_id, uint64_t{c.chunk} * kChunkEntries + j}] = state;
+      });
     }
     for (const auto& [id, seq] : cut.producers) disk_seq[id] = seq;
     const bool mid_stream = !done && !cut.producers.empty();
@@ -515,8 +519,8 @@ TEST(RegistryTest, ACutLargerThanOneBlockCopiesEveryChunkAndTrimsToWhatItUsed) {
   config.shape = {1000 * kChunkEntries + 3};  // 1,001 chunks: more than one 2 MiB block
   ASSERT_TRUE(r.CreateTable(config).ok());
   std::vector<uint64_t> keys;
-  for (uint64_t k = 0; k < config.shape[0]; k += kChunkEntries / 2) keys.push_back(k);
-  keys.push_back(config.shape[0] - 1);
+  // Half of each chunk's entries: copied whole.
+  for (uint64_t k = 0; k < config.shape[0]; k += 2) keys.push_back(k);  // the last one too
   const std::vector<double> values(keys.size(), 2.0);
   ASSERT_TRUE(r.ApplyBatch("p", 1, "big", keys, values, {}).ok());
   EstimatorRegistry::Cut cut;
@@ -525,12 +529,16 @@ TEST(RegistryTest, ACutLargerThanOneBlockCopiesEveryChunkAndTrimsToWhatItUsed) {
   for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
     const uint64_t first = uint64_t{c.chunk} * kChunkEntries;
     ASSERT_EQ(c.count, c.chunk == 1000 ? 3u : kChunkEntries);
-    for (uint32_t j = 0; j < c.count; ++j) {
+    uint32_t copied = 0;
+    c.ForEachCopied([&](uint32_t j, const EntryState& state) {
       const uint64_t key = first + j;
-      const bool updated = key % (kChunkEntries / 2) == 0 || key == config.shape[0] - 1;
-      ASSERT_EQ(c.states[j].count, updated ? 1u : 0u) << key;
-      ASSERT_EQ(c.states[j].estimate, updated ? 2.0 : 0.0) << key;
-    }
+      const bool updated = key % 2 == 0 || key == config.shape[0] - 1;
+      EXPECT_EQ(state.count, updated ? 1u : 0u) << key;
+      EXPECT_EQ(state.estimate, updated ? 2.0 : 0.0) << key;
+      ++copied;
+    });
+    EXPECT_TRUE(c.whole);
+    EXPECT_EQ(copied, c.count) << c.chunk;
   }
   const size_t used = cut.capacity();
   EXPECT_GE(used, 1001u * kChunkEntries);
@@ -571,7 +579,7 @@ TEST(RegistryTest, CutsAreConsistentWhileUpdatesRunDuringTheirCopy) {
     const uint64_t seq = cut.producers[0].second;
     ASSERT_EQ(cut.chunks.size(), 600u);
     for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
-      for (uint32_t j = 0; j < c.count; ++j) ASSERT_EQ(c.states[j].count, seq) << c.chunk;
+      c.ForEachCopied([&](uint32_t, const EntryState& e) { EXPECT_EQ(e.count, seq) << c.chunk; });
     }
     ++checked;
   }
@@ -622,7 +630,8 @@ TEST(RegistryTest, AFoldSliceIsAsOfTheCutPointWhileUpdatesRunDuringItsCopy) {
       ASSERT_TRUE(c.fold);
       unchanged += c.changed == 0 ? 1 : 0;
       const uint64_t want = c.chunk < kChunks / 2 ? (seq + 1) / 2 : seq / 2;
-      for (uint32_t j = 0; j < c.count; ++j) ASSERT_EQ(c.states[j].count, want) << c.chunk;
+      ASSERT_TRUE(c.whole);
+      c.ForEachCopied([&](uint32_t, const EntryState& e) { EXPECT_EQ(e.count, want) << c.chunk; });
     }
     ++checked;
   }
@@ -630,6 +639,57 @@ TEST(RegistryTest, AFoldSliceIsAsOfTheCutPointWhileUpdatesRunDuringItsCopy) {
   producer.join();
   EXPECT_GE(checked, 20);
   EXPECT_GE(unchanged, kChunks / 2);  // at least one cut folded a half it had not seen change
+}
+
+// A sparse change copies only the entries that changed, copy-on-write as
+// well. Batch b updates entry b % 8 of every chunk of a 3,000-chunk table,
+// so a cut holds up to 8 of a chunk's 64 entries (copied alone), while the
+// next batches change them and their neighbours during the copy. Every
+// copied entry must be as of the cut point: entry j counted once for each
+// b <= seq with b % 8 == j; the others not copied at all.
+TEST(RegistryTest, ASparseCutCopiesOnlyWhatChangedAsOfTheCutPoint) {
+  constexpr uint32_t kChunks = 3000;
+  EstimatorRegistry r({});
+  TableConfig config = Config("sparse");
+  config.shape = {kChunks * kChunkEntries};
+  ASSERT_TRUE(r.CreateTable(config).ok());
+  std::atomic<bool> stop{false};
+  std::thread producer([&] {
+    std::vector<uint64_t> keys(kChunks);
+    const std::vector<double> values(kChunks, 1.0);
+    for (uint64_t seq = 1; !stop.load() && seq < 1000000; ++seq) {
+      for (uint32_t c = 0; c < kChunks; ++c) keys[c] = uint64_t{c} * kChunkEntries + seq % 8;
+      ASSERT_TRUE(r.ApplyBatch("p", seq, "sparse", keys, values, {}).ok());
+    }
+  });
+  auto want = [](uint64_t seq, uint32_t j) -> uint64_t {
+    if (j >= 8) return 0;
+    return j == 0 ? seq / 8 : (seq >= j ? (seq - j) / 8 + 1 : 0);
+  };
+  EstimatorRegistry::Cut cut;
+  int checked = 0, compact = 0;
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (checked < 20 && std::chrono::steady_clock::now() < give_up) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    r.TakeCut(cut);
+    if (cut.producers.empty()) continue;
+    const uint64_t seq = cut.producers[0].second;
+    for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
+      ASSERT_FALSE(c.whole) << c.chunk;
+      ASSERT_NE(c.changed, 0u);
+      ASSERT_EQ(c.changed & ~uint64_t{0xff}, 0u);
+      ++compact;
+      c.ForEachCopied([&](uint32_t j, const EntryState& e) {
+        EXPECT_EQ(e.count, want(seq, j)) << "chunk " << c.chunk << " entry " << j;
+      });
+    }
+    ++checked;
+  }
+  stop = true;
+  producer.join();
+  EXPECT_GE(checked, 20);
+  EXPECT_GE(compact, 20 * 1000);
+  EXPECT_LE(cut.used(), size_t{2} * kChunks * 8);  // 8 entries a chunk at most, not 64
 }
 
 // A key restored twice counts once in the table's total (the last state

@@ -22,6 +22,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cinttypes>
 #include <cstdio>
@@ -47,6 +48,9 @@ ABSL_FLAG(int, rounds, 5, "kills (each followed by a check of the database and a
 ABSL_FLAG(uint64_t, seed, 20261214, "seed of the kill moments and the returns");
 ABSL_FLAG(std::string, dir, "", "scratch folder (default: a fresh one under /tmp)");
 ABSL_FLAG(int, max_wait_ms, 300, "longest wait before a kill");
+ABSL_FLAG(uint64_t, min_log_records, 256,
+          "ccbetad's --min_log_records: small, so that the entry log is folded and its rows "
+          "deleted many times a round (kills land in those commits too)");
 
 namespace ccbeta {
 namespace {
@@ -111,6 +115,9 @@ struct Totals {
   uint64_t lost = 0, duplicated = 0, different = 0, went_back = 0;
   int integrity_failures = 0;
   bool failed = false;
+  // The entry log as the kills left it: its largest size, and whether rows
+  // had been deleted and chunks folded (the campaign must reach both).
+  int64_t most_log_records = 0, first_log_id = 0, folded_chunks = 0;
 };
 
 // The in-process replay, advanced to each check's persisted seqs.
@@ -151,6 +158,21 @@ bool CheckDatabase(const std::string& path, const uint64_t told[kProducers], Rep
                    integrity.ok() ? integrity->c_str() : integrity.status().ToString().c_str());
       ++totals.integrity_failures;
       ok = false;
+    }
+  }
+  {
+    store::Database::Options o;
+    o.create = false;
+    absl::StatusOr<std::unique_ptr<store::Database>> db = store::Database::Open(path, o);
+    if (db.ok()) {
+      totals.most_log_records = std::max(
+          totals.most_log_records,
+          (*db)->QueryInt("SELECT coalesce(sum(length(data)), 0) / 72 FROM log").value_or(0));
+      totals.first_log_id = std::max(
+          totals.first_log_id, (*db)->QueryInt("SELECT coalesce(min(id), 0) FROM log").value_or(0));
+      totals.folded_chunks = std::max(
+          totals.folded_chunks,
+          (*db)->QueryInt("SELECT count(*) FROM chunks WHERE log_from > 0").value_or(0));
     }
   }
   store::EstimatorStore::Options options;
@@ -222,7 +244,9 @@ int Run() {
   auto daemon = [&] {
     auto d = std::make_unique<testing::DaemonProcess>(
         ccbetad,
-        std::vector<std::string>{"--listen=" + target, "--db=" + db, "--commit_interval=2ms"});
+        std::vector<std::string>{
+            "--listen=" + target, "--db=" + db, "--commit_interval=2ms",
+            absl::StrCat("--min_log_records=", absl::GetFlag(FLAGS_min_log_records))});
     d->set_output((dir / "ccbetad.log").string());
     return d;
   };
@@ -342,6 +366,13 @@ int Run() {
   }
   if (!CheckDatabase(db, all, replay, totals, "final")) totals.failed = true;
   for (int p = 0; p < kProducers; ++p) totals.persisted += replay.applied(p);
+  std::printf("entry log: at most %" PRId64 " records; its oldest row reached id %" PRId64
+              " (older rows deleted); %" PRId64 " chunk rows written whole under the log\n",
+              totals.most_log_records, totals.first_log_id, totals.folded_chunks);
+  if (totals.first_log_id <= 1 || totals.folded_chunks == 0) {
+    std::fprintf(stderr, "final: the log was never folded and trimmed: this run tested neither\n");
+    totals.failed = true;
+  }
   if (stopped != 0 || errors.load() != 0) {
     std::fprintf(stderr, "final: ccbetad exit %d, %d producer errors\n", stopped, errors.load());
     totals.failed = true;

@@ -260,6 +260,12 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
       {"--tokens=" + (dir_ / "empty-tokens").string()},
       {"--producer_ttl=a week"},
       {"--synchronous=sometimes"},
+      {"--page_size=3000"},    // not a power of two
+      {"--page_size=131072"},  // past SQLite's largest
+      {"--page_size=256"},
+      {"--min_log_records=0"},
+      {"--min_log_records=4294967297"},  // past 2^32
+      {"--min_log_records=-1"},
       {"--http_listen=127.0.0.1:0,8080s"},
       {"--metrics_listen=localhost:99999"},
       {"--tls_cert=/nonexistent/cert.pem", "--tls_key=/nonexistent/key.pem"},
@@ -481,8 +487,9 @@ TEST_F(HostileInputTest, ADamagedTableLeavesTheOthersServing) {
     LockstepStream::Options o;
     o.producer_id = "p";
     auto stream = *LockstepStream::Open(client.get(), o);
-    const uint64_t keys[] = {1, 2};
-    const double values[] = {0.5, 0.25};
+    // Every entry, so that the chunk is stored whole (not as log records).
+    const uint64_t keys[] = {0, 1, 2, 3, 4, 5, 6, 7};
+    const double values[] = {0.5, 0.25, 0.5, 0.25, 0.5, 0.25, 0.5, 0.25};
     ASSERT_TRUE(stream->Apply("good", keys, values).ok());
     ASSERT_TRUE(stream->Apply("bad", keys, values).ok());
     ASSERT_TRUE(stream->Sync().ok());

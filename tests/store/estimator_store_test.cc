@@ -4,6 +4,7 @@
 
 #include <unistd.h>
 
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -58,26 +59,42 @@ void ExpectSameRegistries(const EstimatorRegistry& a, const EstimatorRegistry& b
     EXPECT_EQ(ta[i].total_updates, tb[i].total_updates);
     const std::vector<EntryState> ea = *a.Read(ta[i].config.name, 0, ta[i].entries);
     const std::vector<EntryState> eb = *b.Read(tb[i].config.name, 0, tb[i].entries);
+    EXPECT_EQ(ta[i].damage, tb[i].damage) << ta[i].config.name;
     ASSERT_EQ(ea.size(), eb.size());
-    EXPECT_EQ(std::memcmp(ea.data(), eb.data(), ea.size() * sizeof(EntryState)), 0)
-        << ta[i].config.name;
+    size_t differ = 0;
+    for (size_t e = 0; e < ea.size(); ++e) {
+      if (std::memcmp(&ea[e], &eb[e], sizeof(EntryState)) != 0 && ++differ <= 3) {
+        ADD_FAILURE() << ta[i].config.name << " entry " << e << ": estimate " << ea[e].estimate
+                      << " against " << eb[e].estimate << ", count " << ea[e].count << " against "
+                      << eb[e].count;
+      }
+    }
+    EXPECT_EQ(differ, 0u) << ta[i].config.name;
   }
 }
 
-// Applies pseudo-random batches from producer `p` starting at `seq`.
-void Churn(EstimatorRegistry& r, const std::string& p, uint64_t first_seq, int batches,
-           const std::string& table, uint64_t entries) {
-  uint64_t x = first_seq * 2654435761u;
+// `batches` batches of 50 pseudo-random keys of [0, keys) from producer `p`,
+// seqs from `seq` + 1 on (`seq` ends at the last).
+void Scatter(EstimatorRegistry& r, const std::string& p, uint64_t& seq, int batches,
+             const std::string& table, uint64_t keys) {
+  uint64_t x = seq * 2654435761u + std::hash<std::string>()(table);
   for (int b = 0; b < batches; ++b) {
-    std::vector<uint64_t> keys;
-    std::vector<double> values;
+    std::vector<uint64_t> k;
+    std::vector<double> v;
     for (int i = 0; i < 50; ++i) {
       x = x * 6364136223846793005u + 1442695040888963407u;
-      keys.push_back((x >> 33) % entries);
-      values.push_back(static_cast<double>(x >> 40) / (1 << 24) - 0.5);
+      k.push_back((x >> 33) % keys);
+      v.push_back(static_cast<double>(x >> 40) / (1 << 24) - 0.5);
     }
-    ASSERT_TRUE(r.ApplyBatch(p, first_seq + b, table, keys, values, {}).ok());
+    ASSERT_TRUE(r.ApplyBatch(p, ++seq, table, k, v, {}).ok());
   }
+}
+
+// The same, starting at `first_seq`.
+void Churn(EstimatorRegistry& r, const std::string& p, uint64_t first_seq, int batches,
+           const std::string& table, uint64_t entries) {
+  uint64_t seq = first_seq - 1;
+  Scatter(r, p, seq, batches, table, entries);
 }
 
 TEST_F(StoreTest, WriteThenLoadIsBitIdentical) {
@@ -205,13 +222,8 @@ TEST_F(StoreTest, RefusesAForeignOrNewerDatabase) {
   EXPECT_NE(store.status().message().find("newer"), absl::string_view::npos);
 }
 
-// A database written by a ccbetad of schema version 1 (before the rules'
-// params column) opens, is migrated in place, and keeps its tables.
-TEST_F(StoreTest, MigratesAVersionOneDatabase) {
-  const std::string path = Path("v1.db");
-  {
-    auto db = *Database::Open(path, {});
-    ASSERT_TRUE(db->Exec(R"sql(
+// The tables of schema version 1, as an old ccbetad made them.
+constexpr const char* kVersionOneTablesAndChunks = R"sql(
       CREATE TABLE tables(
         id INTEGER PRIMARY KEY AUTOINCREMENT, name TEXT NOT NULL UNIQUE,
         shape TEXT NOT NULL, rule TEXT NOT NULL,
@@ -219,13 +231,22 @@ TEST_F(StoreTest, MigratesAVersionOneDatabase) {
         beta REAL, initial_estimate REAL NOT NULL, description TEXT NOT NULL,
         total_updates INTEGER NOT NULL);
       CREATE TABLE chunks(key INTEGER PRIMARY KEY, data BLOB NOT NULL);
+)sql";
+
+// A database written by a ccbetad of schema version 1 (before the rules'
+// params column) opens, is migrated in place, and keeps its tables.
+TEST_F(StoreTest, MigratesAVersionOneDatabase) {
+  const std::string path = Path("v1.db");
+  {
+    auto db = *Database::Open(path, {});
+    ASSERT_TRUE(db->Exec(absl::StrCat(kVersionOneTablesAndChunks, R"sql(
       CREATE TABLE producers(producer_id TEXT PRIMARY KEY, last_seq INTEGER NOT NULL) WITHOUT ROWID;
       INSERT INTO tables VALUES(1, 'q', '4,2', 'ccbeta', 0.8, 0.01, 1, 'sign', 'cc', NULL, 0.5,
                                 'old', 7);
       INSERT INTO tables VALUES(2, 'f', '3', 'fixed', NULL, NULL, NULL, NULL, NULL, 0.2, 0, '', 0);
       INSERT INTO producers VALUES('old-robot', 41);
       PRAGMA application_id=1667449428;
-      PRAGMA user_version=1;)sql")
+      PRAGMA user_version=1;)sql"))
                     .ok());
   }
   absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
@@ -245,7 +266,7 @@ TEST_F(StoreTest, MigratesAVersionOneDatabase) {
   EXPECT_EQ(loaded.DurableSeq("old-robot"), 41u);
   store->reset();
   auto db = *Database::Open(path, {});
-  EXPECT_EQ(*db->QueryInt("PRAGMA user_version"), 3);
+  EXPECT_EQ(*db->QueryInt("PRAGMA user_version"), 4);
   EXPECT_EQ(*db->QueryInt("SELECT count(*) FROM producers WHERE last_active IS NULL"), 1);
 }
 
@@ -386,6 +407,271 @@ TEST_F(StoreTest, GroupCommitterPublishesDurabilityAfterCommit) {
   ASSERT_TRUE((*EstimatorStore::Open({Path("db")}))->LoadInto(loaded).ok());
   ExpectSameRegistries(live, loaded);
   EXPECT_EQ(loaded.LastApplied("p"), 5u);
+}
+
+// --- The entry log (schema version 4): a commit logs the entries it
+// changed, the fold rewrites chunks round every table, old rows are deleted,
+// and loading is exactly the last commit. ---
+
+TableConfig CcConfig(const std::string& name, uint32_t entries) {
+  return Config(name, {entries}, *CcBetaRule::Create({}));
+}
+
+// What the group committer does: a cut with the store's fold slice, written.
+void Commit(EstimatorRegistry& live, EstimatorStore& store) {
+  EstimatorRegistry::Cut cut;
+  const uint32_t fold = store.fold_chunks(live.total_entries());
+  live.TakeCut(cut, absl::Now(), store.fold_cursor(), fold);
+  if (cut.empty() && !store.upkeep_owed()) return;
+  ASSERT_TRUE(store.Write(cut).ok());
+  live.MarkDurable(cut);
+}
+
+
+// What a reader opening the file now loads (the writer's store still open).
+std::unique_ptr<EstimatorRegistry> Reload(const std::string& path) {
+  auto loaded = std::make_unique<EstimatorRegistry>(EstimatorRegistry::Limits{});
+  EstimatorStore::Options o;
+  o.path = path;
+  o.read_only = true;
+  absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open(o);
+  EXPECT_TRUE(store.ok()) << store.status();
+  if (store.ok()) {
+    EXPECT_TRUE((*store)->LoadInto(*loaded).ok());
+  }
+  return loaded;
+}
+
+int64_t Count(const std::string& path, const std::string& sql) {
+  auto db = Database::Open(path, {});
+  return db.ok() ? db->get()->QueryInt(sql).value_or(-1) : -1;
+}
+
+// Sparse updates go to the log, a dense table's chunks go whole; at every
+// point a reader loads exactly the last commit, the fold goes round, and
+// the log stays near its bound (one sweep's records: kMinLogRecords here).
+TEST_F(StoreTest, EveryCommitLoadsExactlyWhileTheLogStaysBounded) {
+  const std::string path = Path("db");
+  EstimatorRegistry live({});
+  ASSERT_TRUE(live.CreateTable(CcConfig("big", 65536)).ok());   // 1024 chunks, sparse
+  ASSERT_TRUE(live.CreateTable(CcConfig("small", 256)).ok());   // 4 chunks, dense
+  auto store = *EstimatorStore::Open({path});
+  uint64_t p = 0, q = 0;
+  uint64_t most_records = 0;
+  for (int commit = 1; commit <= 400; ++commit) {
+    Scatter(live, "p", p, 10, "big", 65536);
+    Scatter(live, "q", q, 16, "small", 256);
+    Commit(live, *store);
+    if (HasFatalFailure()) return;
+    most_records = std::max(most_records, store->log_stats().records);
+    if (commit % 50 == 0) {
+      std::unique_ptr<EstimatorRegistry> loaded = Reload(path);
+      ExpectSameRegistries(live, *loaded);
+      EXPECT_EQ(loaded->LastApplied("p"), p);
+    }
+  }
+  const EstimatorStore::LogStats stats = store->log_stats();
+  // 400 commits of ~500 records: three sweeps of 65,536 records.
+  EXPECT_GE(stats.sweeps, 2u);
+  // One sweep's records, plus the sweep's last slice and a commit's trim
+  // lag: measured 66,743.
+  EXPECT_LE(most_records, kMinLogRecords * 5 / 4) << most_records;
+  EXPECT_EQ(static_cast<int64_t>(stats.records) * 72,
+            Count(path, "SELECT coalesce(sum(length(data)), 0) FROM log"));
+  // The dense table never logged a record: its chunks went whole.
+  EXPECT_EQ(Count(path, "SELECT count(*) FROM log WHERE table_id = 2"), 0);
+  store.reset();
+  std::unique_ptr<EstimatorRegistry> loaded = Reload(path);
+  ExpectSameRegistries(live, *loaded);
+}
+
+// A reset's log_from: the table's rows from before it are never replayed.
+TEST_F(StoreTest, ATablesRowsFromBeforeItsResetAreNotReplayed) {
+  const std::string path = Path("db");
+  EstimatorRegistry live({});
+  ASSERT_TRUE(live.CreateTable(CcConfig("t", 65536)).ok());
+  ASSERT_TRUE(live.CreateTable(CcConfig("u", 65536)).ok());
+  auto store = *EstimatorStore::Open({path});
+  uint64_t p = 0, q = 0;
+  Scatter(live, "p", p, 10, "t", 65536);
+  Scatter(live, "q", q, 10, "u", 65536);
+  Commit(live, *store);
+  ASSERT_TRUE(live.ResetTable("t").ok());
+  Commit(live, *store);
+  EXPECT_GT(Count(path, "SELECT count(*) FROM log WHERE table_id = 1"), 0);
+  ExpectSameRegistries(live, *Reload(path));
+  // Reset, then updated in the same commit.
+  Scatter(live, "p", p, 3, "t", 65536);
+  ASSERT_TRUE(live.ResetTable("t").ok());
+  Scatter(live, "p", p, 2, "t", 65536);
+  Commit(live, *store);
+  ExpectSameRegistries(live, *Reload(path));
+  EXPECT_EQ(live.GetTable("t")->total_updates, 100u);
+}
+
+// A log record the rule cannot have produced damages its table alone; a
+// damaged table is never folded and its rows are kept, however long the
+// others run, so it reloads as it was; its reset lets them go.
+TEST_F(StoreTest, ADamagedTablesRowsAreKeptUntilItIsReset) {
+  const std::string path = Path("db");
+  uint64_t p = 0, q = 0;
+  {
+    EstimatorRegistry live({});
+    ASSERT_TRUE(live.CreateTable(CcConfig("good", 65536)).ok());
+    ASSERT_TRUE(live.CreateTable(CcConfig("bad", 65536)).ok());
+    auto store = *EstimatorStore::Open({path});
+    Scatter(live, "p", p, 10, "good", 65536);
+    Scatter(live, "q", q, 10, "bad", 65536);
+    Commit(live, *store);
+  }
+  {  // A NaN estimate in the first record of "bad"'s row.
+    auto db = *Database::Open(path, {});
+    auto read = *db->Prepare("SELECT id, data FROM log WHERE table_id = 2");
+    ASSERT_TRUE(*read.Step());
+    const int64_t id = read.ColumnInt(0);
+    std::vector<uint8_t> data(read.ColumnBlob(1).begin(), read.ColumnBlob(1).end());
+    const double nan = std::nan("");
+    std::memcpy(data.data() + 8, &nan, sizeof nan);
+    auto write = *db->Prepare("UPDATE log SET data = ? WHERE id = ?");
+    ASSERT_TRUE(write.BindBlob(0, data).ok());
+    ASSERT_TRUE(write.BindInt(1, id).ok());
+    ASSERT_TRUE(write.Run().ok());
+  }
+  EstimatorRegistry live({});
+  auto store = *EstimatorStore::Open({path});
+  ASSERT_TRUE(store->LoadInto(live).ok());
+  ASSERT_NE(live.GetTable("bad")->damage, "");
+  EXPECT_EQ(live.GetTable("good")->damage, "");
+  const std::vector<EntryState> bad = *live.Read("bad", 0, 65536);
+  for (int commit = 0; commit < 400; ++commit) {
+    Scatter(live, "p", p, 10, "good", 65536);
+    Commit(live, *store);
+  }
+  EXPECT_GE(store->log_stats().sweeps, 2u);
+  {
+    std::unique_ptr<EstimatorRegistry> loaded = Reload(path);
+    ExpectSameRegistries(live, *loaded);
+    const std::vector<EntryState> again = *loaded->Read("bad", 0, 65536);
+    EXPECT_EQ(std::memcmp(bad.data(), again.data(), bad.size() * sizeof(EntryState)), 0);
+    EXPECT_NE(loaded->GetTable("bad")->damage, "");
+  }
+  EXPECT_GT(Count(path, "SELECT count(*) FROM log WHERE table_id = 2"), 0);
+  ASSERT_TRUE(live.ResetTable("bad").ok());
+  Commit(live, *store);
+  Scatter(live, "p", p, 1, "good", 65536);
+  Commit(live, *store);
+  EXPECT_EQ(Count(path, "SELECT count(*) FROM log WHERE table_id = 2"), 0);
+  ExpectSameRegistries(live, *Reload(path));
+}
+
+// A version 3 database (chunks only) opens, keeps its entries, and logs
+// from then on.
+TEST_F(StoreTest, AVersionThreeDatabaseIsMigratedAndKeepsItsChunks) {
+  const std::string path = Path("v3.db");
+  EstimatorRegistry reference({});
+  ASSERT_TRUE(reference.CreateTable(CcConfig("q", 128)).ok());
+  uint64_t p = 0;
+  Scatter(reference, "p", p, 4, "q", 128);
+  {
+    auto db = *Database::Open(path, {});
+    ASSERT_TRUE(db->Exec(absl::StrCat(kVersionOneTablesAndChunks, R"sql(
+      ALTER TABLE tables ADD COLUMN params TEXT;
+      CREATE TABLE producers(producer_id TEXT PRIMARY KEY, last_seq INTEGER NOT NULL,
+                             last_active INTEGER) WITHOUT ROWID;
+      INSERT INTO tables VALUES(1, 'q', '128', 'ccbeta', 0.9, 0.01, 1, 'sign', 'cc', NULL, 0.5,
+                                'test table ''q''', 200, NULL);
+      INSERT INTO producers VALUES('p', 4, NULL);
+      PRAGMA application_id=1667449428;
+      PRAGMA user_version=3;)sql"))
+                    .ok());
+    auto put = *db->Prepare("INSERT INTO chunks VALUES(?, ?)");
+    for (uint32_t chunk = 0; chunk < 2; ++chunk) {
+      const std::vector<EntryState> states = *reference.Read("q", chunk * 64, 64);
+      put.Reset();
+      ASSERT_TRUE(put.BindInt(0, (int64_t{1} << 32) | chunk).ok());
+      ASSERT_TRUE(put.BindBlob(1, {reinterpret_cast<const uint8_t*>(states.data()),
+                                   states.size() * sizeof(EntryState)})
+                      .ok());
+      ASSERT_TRUE(put.Run().ok());
+    }
+  }
+  EstimatorRegistry live({});
+  auto store = *EstimatorStore::Open({path});
+  ASSERT_TRUE(store->LoadInto(live).ok());
+  ExpectSameRegistries(reference, live);
+  // Three sparse batches: logged (each changes under half of a chunk).
+  for (int i = 0; i < 3; ++i) {
+    const uint64_t key = 7 + i * 50;
+    const double value = 0.25;
+    ASSERT_TRUE(live.ApplyBatch("p", ++p, "q", {&key, 1}, {&value, 1}, {}).ok());
+    ASSERT_TRUE(reference.ApplyBatch("p", p, "q", {&key, 1}, {&value, 1}, {}).ok());
+    Commit(live, *store);
+  }
+  EXPECT_GT(Count(path, "SELECT count(*) FROM log"), 0);
+  ExpectSameRegistries(reference, *Reload(path));
+  EXPECT_EQ(Count(path, "PRAGMA user_version"), 4);
+}
+
+// A burst logged faster than it is folded takes the log past its bound:
+// three commits of ~17,000 records each into 65,536 entries (bound: half of
+// them), each folding the share of the one before. Then nothing changes, and
+// a committer started on that store goes on folding and deleting rows,
+// idle, until the log is back under its bound.
+TEST_F(StoreTest, AfterABurstTheIdleCommitterBringsTheLogBackUnderItsBound) {
+  const std::string path = Path("db");
+  EstimatorRegistry live({});
+  ASSERT_TRUE(live.CreateTable(CcConfig("t", 65536)).ok());
+  EstimatorStore::Options o;
+  o.path = path;
+  o.min_log_records = 1;
+  auto store = *EstimatorStore::Open(o);
+  const int64_t bound = 65536 / 2;
+  auto logged = [&] {
+    return Count(path, "SELECT coalesce(sum(length(data)), 0) / 72 FROM log");
+  };
+  uint64_t p = 0;
+  for (int burst = 0; burst < 3; ++burst) {
+    Scatter(live, "p", p, 400, "t", 65536);
+    Commit(live, *store);
+  }
+  ASSERT_GT(logged(), bound) << "the burst never took the log past its bound: this tests nothing";
+  ASSERT_TRUE(store->upkeep_owed());
+  {
+    GroupCommitter::Options co;
+    co.interval = absl::Milliseconds(20);
+    GroupCommitter committer(&live, store.get(), co, nullptr);
+    int64_t now = logged();
+    for (int i = 0; i < 200 && now > bound; ++i) {
+      absl::SleepFor(absl::Milliseconds(50));
+      now = logged();
+    }
+    EXPECT_LE(now, bound) << "the log stayed at " << now << " records, past its bound";
+    ASSERT_TRUE(committer.Stop().ok());
+  }
+  EXPECT_GE(store->log_stats().sweeps, 1u);
+  store.reset();
+  ExpectSameRegistries(live, *Reload(path));
+}
+
+// The page size is chosen for a database created, and an existing one keeps
+// its own.
+TEST_F(StoreTest, ThePageSizeIsSetForANewDatabaseOnly) {
+  EstimatorStore::Options o;
+  o.path = Path("db");
+  o.page_size = 65536;
+  { auto store = *EstimatorStore::Open(o); }
+  EXPECT_EQ(Count(o.path, "PRAGMA page_size"), 65536);
+  o.page_size = 4096;
+  {
+    auto store = *EstimatorStore::Open(o);
+    EstimatorRegistry live({});
+    ASSERT_TRUE(live.CreateTable(CcConfig("t", 1024)).ok());
+    uint64_t p = 0;
+    Scatter(live, "p", p, 4, "t", 1024);
+    Commit(live, *store);
+    ExpectSameRegistries(live, *Reload(o.path));
+  }
+  EXPECT_EQ(Count(o.path, "PRAGMA page_size"), 65536);
 }
 
 }  // namespace
