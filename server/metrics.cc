@@ -119,6 +119,18 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
                                "to be durable")
                          .Register(*m->metrics_)
                          .Add({}, Seconds());
+  auto gauge = [&m](const char* name, const char* help) {
+    return &prometheus::BuildGauge().Name(name).Help(help).Register(*m->metrics_).Add({});
+  };
+  m->log_records_ = gauge("ccbeta_log_records",
+                          "Records (72 bytes each) in the database's entry log after the last "
+                          "commit: about half the tables' entries at most, more after a burst "
+                          "faster than folding");
+  m->log_rows_ = gauge("ccbeta_log_rows", "Rows of the entry log after the last commit");
+  m->log_sweeps_ = gauge("ccbeta_log_fold_sweeps",
+                         "Fold sweeps round every table's chunks completed since the start");
+  m->log_folded_ = gauge("ccbeta_log_folded_chunks",
+                         "Chunks rewritten whole by fold slices since the start");
   m->writable_ = &prometheus::BuildGauge()
                       .Name("ccbeta_database_writable")
                       .Help("1 while commits succeed, 0 after one failed (a full disk) until "
@@ -186,6 +198,10 @@ void ServerMetrics::OnBatch(absl::Duration apply, int pairs,
 void ServerMetrics::OnCommit(const store::GroupCommitter::CommitStats& stats) {
   commit_seconds_->Observe(absl::ToDoubleSeconds(stats.write));
   lag_seconds_->Observe(absl::ToDoubleSeconds(stats.lag_bound));
+  log_records_->Set(static_cast<double>(stats.log.records));
+  log_rows_->Set(static_cast<double>(stats.log.rows));
+  log_sweeps_->Set(static_cast<double>(stats.log.sweeps));
+  log_folded_->Set(static_cast<double>(stats.log.folded));
 }
 
 }  // namespace ccbeta

@@ -83,6 +83,10 @@ class ServerMetrics {
   prometheus::Histogram* apply_seconds_ = nullptr;
   prometheus::Histogram* commit_seconds_ = nullptr;
   prometheus::Histogram* lag_seconds_ = nullptr;
+  prometheus::Gauge* log_records_ = nullptr;
+  prometheus::Gauge* log_rows_ = nullptr;
+  prometheus::Gauge* log_sweeps_ = nullptr;
+  prometheus::Gauge* log_folded_ = nullptr;
 };
 
 }  // namespace ccbeta

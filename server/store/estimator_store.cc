@@ -733,6 +733,7 @@ void EstimatorStore::Committed(const EstimatorRegistry::Cut& cut, const LogWrite
   pending_records_ = std::max(0.0, pending_records_ + static_cast<double>(w.records) -
                                        fold_asked_ * records_per_chunk_);
   last_records_ = w.records;
+  folded_ += w.folded;
 }
 
 EstimatorRegistry::FoldCursor* EstimatorStore::fold_cursor() {
@@ -746,14 +747,15 @@ uint32_t EstimatorStore::fold_chunks(uint64_t total_entries) {
   records_per_chunk_ = budget_ / chunks;
   if (total_entries == 0) pending_records_ = 0;  // nothing left to fold
   const double most = kMaxFoldChunks + 2 * static_cast<double>(last_records_) / records_per_chunk_;
-  const double owed = std::max(std::ceil(pending_records_ / records_per_chunk_),
+  // Whole chunks owed: a commit of a few records folds nothing.
+  const double owed = std::max(std::floor(pending_records_ / records_per_chunk_),
                                over_budget() ? double{kMaxFoldChunks} : 0.0);
   fold_asked_ = static_cast<uint32_t>(std::min<double>({most, owed, UINT32_MAX}));
   return fold_asked_;
 }
 
 EstimatorStore::LogStats EstimatorStore::log_stats() const {
-  return {log_rows_.size() + kept_rows_.size(), log_records_, sweep_};
+  return {log_rows_.size() + kept_rows_.size(), log_records_, sweep_, folded_};
 }
 
 absl::StatusOr<uint64_t> EstimatorStore::Backup(const std::string& path) {

@@ -131,6 +131,7 @@ class EstimatorStore {
     uint64_t rows = 0;
     uint64_t records = 0;
     uint64_t sweeps = 0;  // fold sweeps completed since opening
+    uint64_t folded = 0;  // chunks written by fold slices since opening
   };
   LogStats log_stats() const;
 
@@ -208,6 +209,7 @@ class EstimatorStore {
   EstimatorRegistry::FoldCursor fold_;       // committed
   EstimatorRegistry::FoldCursor next_fold_;  // given to the cut being written
   uint64_t sweep_ = 0;
+  uint64_t folded_ = 0;
   double pending_records_ = 0;    // logged, not yet paid for by folding
   double records_per_chunk_ = 1;  // the pace: kLogFraction's records per chunk
   uint64_t last_records_ = 0;     // logged by the last commit

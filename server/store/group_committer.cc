@@ -125,7 +125,7 @@ absl::Status GroupCommitter::CommitOnce() {
     registry_->MarkDurable(cut_);
     if (observed && !cut_.empty()) {
       const absl::Time now = absl::Now();
-      options_.on_commit({now - write_start, now - previous_cut});
+      options_.on_commit({now - write_start, now - previous_cut, store_->log_stats()});
     }
     if (!cut_.producers.empty() && listener_) listener_(cut_.producers);
     absl::MutexLock lock(&mu_);

@@ -47,6 +47,7 @@ class GroupCommitter {
     // An upper bound on how long an update in this commit waited to become
     // durable: from the previous cut (it cannot be older) to now.
     absl::Duration lag_bound;
+    EstimatorStore::LogStats log;  // the entry log as this commit left it
   };
   struct Options {
     absl::Duration interval = absl::Milliseconds(5);

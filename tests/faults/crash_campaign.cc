@@ -48,6 +48,9 @@ ABSL_FLAG(int, rounds, 5, "kills (each followed by a check of the database and a
 ABSL_FLAG(uint64_t, seed, 20261214, "seed of the kill moments and the returns");
 ABSL_FLAG(std::string, dir, "", "scratch folder (default: a fresh one under /tmp)");
 ABSL_FLAG(int, max_wait_ms, 300, "longest wait before a kill");
+ABSL_FLAG(uint32_t, big_entries, 0,
+          "entries of table \"a\" (default 2048): 16777216 for the 16M-entry campaign, whose "
+          "updates are all log records (kept to a few rounds: every check loads the table)");
 ABSL_FLAG(uint64_t, min_log_records, 256,
           "ccbetad's --min_log_records: small, so that the entry log is folded and its rows "
           "deleted many times a round (kills land in those commits too)");
@@ -65,7 +68,8 @@ struct TableSpec {
   uint32_t entries;
   int rule;  // 0 ccbeta, 1 fixed 0.2, 2 reducing
 };
-constexpr TableSpec kTables[] = {{"a", 2048, 0}, {"b", 1000, 1}, {"c", 300, 2}};
+// Table "a" takes --big_entries entries when set (before anything runs).
+TableSpec kTables[] = {{"a", 2048, 0}, {"b", 1000, 1}, {"c", 300, 2}};
 
 struct Batch {
   std::string table;
@@ -230,6 +234,7 @@ bool CheckDatabase(const std::string& path, const uint64_t told[kProducers], Rep
 
 int Run() {
   const std::string ccbetad = absl::GetFlag(FLAGS_ccbetad);
+  if (absl::GetFlag(FLAGS_big_entries) > 0) kTables[0].entries = absl::GetFlag(FLAGS_big_entries);
   const uint64_t seed = absl::GetFlag(FLAGS_seed);
   if (ccbetad.empty()) {
     std::fprintf(stderr, "ccbeta-crash-campaign: --ccbetad is required\n");
@@ -369,7 +374,10 @@ int Run() {
   std::printf("entry log: at most %" PRId64 " records; its oldest row reached id %" PRId64
               " (older rows deleted); %" PRId64 " chunk rows written whole under the log\n",
               totals.most_log_records, totals.first_log_id, totals.folded_chunks);
-  if (totals.first_log_id <= 1 || totals.folded_chunks == 0) {
+  // A 16M-entry table's sweep takes 8M records: a few rounds fold slices of
+  // it but never get round to deleting rows.
+  const bool big = absl::GetFlag(FLAGS_big_entries) > 0;
+  if (totals.folded_chunks == 0 || (!big && totals.first_log_id <= 1)) {
     std::fprintf(stderr, "final: the log was never folded and trimmed: this run tested neither\n");
     totals.failed = true;
   }

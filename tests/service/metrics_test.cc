@@ -58,6 +58,11 @@ TEST(MetricsTest, TablesBatchesCommitsAndStreamsAreScrapable) {
   EXPECT_GT(Value(text, "ccbeta_database_bytes"), 0) << text;
   EXPECT_GE(Value(text, "ccbeta_commit_seconds_count"), 1) << text;
   EXPECT_GE(Value(text, "ccbeta_durable_lag_seconds_count"), 1) << text;
+  // Three of the chunk's 64 entries changed a commit: logged, not folded yet.
+  EXPECT_GE(Value(text, "ccbeta_log_records"), 3) << text;
+  EXPECT_GE(Value(text, "ccbeta_log_rows"), 1) << text;
+  EXPECT_EQ(Value(text, "ccbeta_log_fold_sweeps"), 0) << text;
+  EXPECT_EQ(Value(text, "ccbeta_log_folded_chunks"), 0) << text;
   stream.reset();
   client.reset();
   EXPECT_TRUE((*server)->Shutdown().ok());
