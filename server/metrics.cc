@@ -80,6 +80,21 @@ prometheus::Histogram::BucketBoundaries Seconds() {
 
 }  // namespace
 
+void ServerMetrics::RegisterLogGauges() {
+  auto gauge = [this](const char* name, const char* help) {
+    return &prometheus::BuildGauge().Name(name).Help(help).Register(*metrics_).Add({});
+  };
+  log_records_ = gauge("ccbeta_log_records",
+                          "Records (72 bytes each) in the database's entry log after the last "
+                          "commit: about half the tables' entries at most, more after a burst "
+                          "faster than folding");
+  log_rows_ = gauge("ccbeta_log_rows", "Rows of the entry log after the last commit");
+  log_sweeps_ = gauge("ccbeta_log_fold_sweeps",
+                         "Fold sweeps round every table's chunks completed since the start");
+  log_folded_ = gauge("ccbeta_log_folded_chunks",
+                         "Chunks rewritten whole by fold slices since the start");
+}
+
 absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
     const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
     std::function<size_t()> open_streams, unsigned idle_timeout_seconds,
@@ -119,18 +134,7 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
                                "to be durable")
                          .Register(*m->metrics_)
                          .Add({}, Seconds());
-  auto gauge = [&m](const char* name, const char* help) {
-    return &prometheus::BuildGauge().Name(name).Help(help).Register(*m->metrics_).Add({});
-  };
-  m->log_records_ = gauge("ccbeta_log_records",
-                          "Records (72 bytes each) in the database's entry log after the last "
-                          "commit: about half the tables' entries at most, more after a burst "
-                          "faster than folding");
-  m->log_rows_ = gauge("ccbeta_log_rows", "Rows of the entry log after the last commit");
-  m->log_sweeps_ = gauge("ccbeta_log_fold_sweeps",
-                         "Fold sweeps round every table's chunks completed since the start");
-  m->log_folded_ = gauge("ccbeta_log_folded_chunks",
-                         "Chunks rewritten whole by fold slices since the start");
+  m->RegisterLogGauges();
   m->writable_ = &prometheus::BuildGauge()
                       .Name("ccbeta_database_writable")
                       .Help("1 while commits succeed, 0 after one failed (a full disk) until "

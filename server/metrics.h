@@ -68,6 +68,8 @@ class ServerMetrics {
   void StopServing();
 
  private:
+  // The entry log's gauges (ccbeta_log_*), set by OnCommit.
+  void RegisterLogGauges();
   ServerMetrics() = default;
   // The text of every metric now.
   std::string Scrape() const;
