@@ -85,14 +85,14 @@ void ServerMetrics::RegisterLogGauges() {
     return &prometheus::BuildGauge().Name(name).Help(help).Register(*metrics_).Add({});
   };
   log_records_ = gauge("ccbeta_log_records",
-                          "Records (72 bytes each) in the database's entry log after the last "
-                          "commit: about half the tables' entries at most, more after a burst "
-                          "faster than folding");
+                       "Records (72 bytes each) in the database's entry log after the last "
+                       "commit: about half the tables' entries at most, more after a burst "
+                       "faster than folding");
   log_rows_ = gauge("ccbeta_log_rows", "Rows of the entry log after the last commit");
   log_sweeps_ = gauge("ccbeta_log_fold_sweeps",
-                         "Fold sweeps round every table's chunks completed since the start");
-  log_folded_ = gauge("ccbeta_log_folded_chunks",
-                         "Chunks rewritten whole by fold slices since the start");
+                      "Fold sweeps round every table's chunks completed since the start");
+  log_folded_ =
+      gauge("ccbeta_log_folded_chunks", "Chunks rewritten whole by fold slices since the start");
 }
 
 absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
