@@ -162,9 +162,10 @@ Footprint MeasureFootprint(const std::string& binary, const std::string& dir, ui
   f.scatter_s = SecondsSince(t0);
   again.reset();
   // The log, logged faster than it was folded, goes back to its bound with
-  // the server idle: until it stops shrinking (1 s), at most a minute.
+  // the server idle: until it stops shrinking (5 s: a sweep round a 16M
+  // table must pass before rows can go), at most two minutes.
   uint64_t before = LogRecords(db), steady = 0;
-  for (int i = 0; i < 120 && steady < 2; ++i) {
+  for (int i = 0; i < 240 && steady < 10; ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(500));
     const uint64_t now = LogRecords(db);
     steady = now == before ? steady + 1 : 0;

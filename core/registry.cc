@@ -653,7 +653,7 @@ EstimatorRegistry::NamedTable* EstimatorRegistry::FoldSlice(FoldCursor* fold, ui
 }
 
 void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now, FoldCursor* fold,
-                                uint32_t fold_chunks) {
+                                uint32_t fold_chunks, double fold_per_change) {
   cut.Clear();
   cut.time = now;
   std::vector<uint64_t> owed;  // ids of the tables whose chunks are still to copy
@@ -666,8 +666,13 @@ void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now, FoldCursor* fold,
     changed_.store(false, std::memory_order_relaxed);
     cut.number = ++cuts_taken_;
     cut.ops.swap(pending_ops_);
+    if (fold != nullptr && fold_per_change > 0) {
+      const double more = std::floor(static_cast<double>(PartialChanges()) * fold_per_change);
+      fold_chunks = static_cast<uint32_t>(std::min<double>(UINT32_MAX, fold_chunks + more));
+    }
     uint32_t fold_first = 0, fold_end = 0;
     const NamedTable* fold_table = FoldSlice(fold, fold_chunks, cut, &fold_first, &fold_end);
+    cut.fold_passed = fold_end - fold_first;
     for (const auto& [name, t] : tables_) {
       absl::MutexLock table_lock(&t->mu);
       if (t->totals_dirty) {
@@ -718,6 +723,18 @@ void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now, FoldCursor* fold,
       }
     }
   }
+}
+
+uint64_t EstimatorRegistry::PartialChanges() const {
+  uint64_t n = 0;
+  for (const auto& [name, t] : tables_) {
+    absl::MutexLock table_lock(&t->mu);
+    for (uint32_t chunk : t->dirty_chunks) {
+      const uint32_t changed = __builtin_popcountll(t->entry_masks[chunk]);
+      if (2 * changed < t->CountIn(chunk)) n += changed;  // as ClaimChanges decides
+    }
+  }
+  return n;
 }
 
 void EstimatorRegistry::Uncut(const Cut& cut) {

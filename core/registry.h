@@ -158,6 +158,9 @@ class EstimatorRegistry {
     // The fold cursor passed the last table's last chunk in this cut: every
     // chunk of every table has been in a fold slice since the sweep began.
     bool fold_wrapped = false;
+    // Chunks the fold cursor passed in this cut (a damaged table's passed
+    // without being copied).
+    uint32_t fold_passed = 0;
     bool empty() const {
       return ops.empty() && chunks.empty() && table_totals.empty() && producers.empty() &&
              expired_producers.empty();
@@ -309,8 +312,13 @@ class EstimatorRegistry {
   // changed or not, all as of the cut point (`Chunk::fold`); the cursor
   // moves past them, and back to the start (`Cut::fold_wrapped`) after the
   // last table's last chunk.
+  //
+  // `fold_per_change` adds that many fold chunks per entry the cut holds
+  // changed in chunks it copies only in part (a store's log records), so
+  // that the fold keeps pace with the cut itself, however large.
   void TakeCut(Cut& cut, absl::Time now = absl::Now(), FoldCursor* fold = nullptr,
-               uint32_t fold_chunks = 0) ABSL_LOCKS_EXCLUDED(cut_mu_);
+               uint32_t fold_chunks = 0, double fold_per_change = 0)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
   // The commit of `cut` failed: everything in it counts as changed again, so
   // the next cut carries it (with the entries' then current state). Its
   // fold slice is not folded: the caller puts its cursor back.
@@ -453,6 +461,9 @@ class EstimatorRegistry {
   // null without one.
   NamedTable* FoldSlice(FoldCursor* fold, uint32_t n, Cut& cut, uint32_t* first,
                         uint32_t* end) const ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
+  // At the cut point: the changed entries of chunks the cut will copy only
+  // in part.
+  uint64_t PartialChanges() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(cut_mu_);
   // A producer in use again: no longer expiring (its row is written again).
   void ReviveProducer(Producer* p) ABSL_EXCLUSIVE_LOCKS_REQUIRED(p->mu);
   // Under the cut lock (shared: updates run meanwhile): puts producers idle

@@ -48,8 +48,8 @@ ABSL_FLAG(std::string, synchronous, "full",
           "SQLite synchronous mode: full (every commit survives power loss), normal (WAL: "
           "survives a crash of ccbetad, may lose the last commits on power loss), off");
 ABSL_FLAG(uint64_t, min_log_records, ccbeta::store::kMinLogRecords,
-          "the database's log of changed entries holds about max(this, half the tables' "
-          "entries) records of 72 bytes; smaller: more folding per update, a smaller file "
+          "the database's log of changed entries holds about max(this, 0.7 times the "
+          "tables' entries) records of 72 bytes; smaller: more folding per update, a smaller file "
           "(1 to 2^32)");
 ABSL_FLAG(int, page_size, 4096,
           "SQLite page size of a database ccbetad creates (an existing one keeps its own): a "

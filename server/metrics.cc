@@ -86,7 +86,7 @@ void ServerMetrics::RegisterLogGauges() {
   };
   log_records_ = gauge("ccbeta_log_records",
                        "Records (72 bytes each) in the database's entry log after the last "
-                       "commit: about half the tables' entries at most, more after a burst "
+                       "commit: about 0.7 times the tables' entries at most, more after a burst "
                        "faster than folding");
   log_rows_ = gauge("ccbeta_log_rows", "Rows of the entry log after the last commit");
   log_sweeps_ = gauge("ccbeta_log_fold_sweeps",

@@ -70,9 +70,14 @@ using LogRecord = std::pair<uint64_t, EntryState>;
 // Records per log row (1.1 MiB): a commit writes few rows, and a row stays
 // far below SQLite's blob limit.
 constexpr size_t kLogRowRecords = 16384;
-// Fold-slice chunks a commit takes beyond its pace (what the last commit
-// logged, twice over) at most: 4 MiB, so that a backlog is paid off in
-// slices no commit waits long for.
+// Each cut folds its own records' share (`fold_per_change`); beyond that, a
+// debt (a burst past the log's bound) is paid at most this many chunks a
+// commit (4 MiB), idle commits too (`upkeep_owed`), so that no commit waits
+// long for it. A debt-only pace, a cap of twice the last commit's share,
+// made a large commit fold a large slice and the next commit larger still:
+// lag p50 1.8 s at 1M updates/s into 16M entries; a fixed cap let the log
+// grow without bound under a load faster than the disk (3.2 times the
+// entries after 25 s).
 constexpr uint32_t kMaxFoldChunks = 1024;
 // Records of old rows deleted per commit at least (else twice what it logs).
 constexpr uint64_t kMinTrimRecords = 65536;
@@ -731,8 +736,7 @@ void EstimatorStore::Committed(const EstimatorRegistry::Cut& cut, const LogWrite
   // Paid by the chunks the cursor passed (a damaged table's are passed
   // without being written).
   pending_records_ = std::max(0.0, pending_records_ + static_cast<double>(w.records) -
-                                       fold_asked_ * records_per_chunk_);
-  last_records_ = w.records;
+                                       cut.fold_passed * records_per_chunk_);
   folded_ += w.folded;
 }
 
@@ -746,12 +750,11 @@ uint32_t EstimatorStore::fold_chunks(uint64_t total_entries) {
   budget_ = std::max<double>(min_log_records_, kLogFraction * static_cast<double>(total_entries));
   records_per_chunk_ = budget_ / chunks;
   if (total_entries == 0) pending_records_ = 0;  // nothing left to fold
-  const double most = kMaxFoldChunks + 2 * static_cast<double>(last_records_) / records_per_chunk_;
-  // Whole chunks owed: a commit of a few records folds nothing.
+  // The debt only, in whole chunks (the cut adds its own share, rounded
+  // down: `fold_per_change`): a commit of a few records folds nothing.
   const double owed = std::max(std::floor(pending_records_ / records_per_chunk_),
                                over_budget() ? double{kMaxFoldChunks} : 0.0);
-  fold_asked_ = static_cast<uint32_t>(std::min<double>({most, owed, UINT32_MAX}));
-  return fold_asked_;
+  return static_cast<uint32_t>(std::min<double>(kMaxFoldChunks, owed));
 }
 
 EstimatorStore::LogStats EstimatorStore::log_stats() const {

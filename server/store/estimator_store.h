@@ -30,8 +30,8 @@
 //          of whose entries changed, and its fold slice (a few chunks, in
 //          (table, chunk) order round all tables, so that every chunk is
 //          rewritten once per sweep). Rows older than every chunk's last
-//          rewrite are deleted, a few per commit: the log holds about half
-//          as many records as the tables have entries (`kLogFraction`).
+//          rewrite are deleted, a few per commit: the log holds about 0.7
+//          times as many records as the tables have entries (`kLogFraction`).
 //          Loading reads the chunks, then replays the log in id order,
 //          skipping records older than their chunk's or table's log_from.
 //   fold(id INTEGER PRIMARY KEY (0), table_id, chunk)  (version 4) where
@@ -77,8 +77,11 @@ inline constexpr int kSchemaVersion = 4;
 
 // The fold's pace: a sweep round every table's chunks takes as many logged
 // records as this fraction of their entries (and at least kMinLogRecords),
-// so the log holds about that many records at most.
-inline constexpr double kLogFraction = 0.5;
+// so the log holds about that many records at most. Measured (16M entries,
+// 1M updates/s offered, 4 KiB pages, docs/PERFORMANCE.md): 0.5 folds 128 B
+// of chunks per 72-byte record and the disk fell behind (lag p50 0.85 s);
+// 0.7 folds 91 B (p50 0.15 s) and keeps the database under 128 B an entry.
+inline constexpr double kLogFraction = 0.7;
 inline constexpr uint64_t kMinLogRecords = 65536;
 
 class EstimatorStore {
@@ -119,6 +122,9 @@ class EstimatorStore {
   // takes, for tables of `total_entries` entries in all.
   EstimatorRegistry::FoldCursor* fold_cursor();
   uint32_t fold_chunks(uint64_t total_entries);
+  // And per changed entry the cut logs (its own share of folding), set by
+  // `fold_chunks`.
+  double fold_per_change() const { return 1 / records_per_chunk_; }
   // Whether the log's upkeep is behind: records logged faster than the fold
   // kept pace with, or dead rows not yet deleted (paid while idle too).
   bool upkeep_owed() const {
@@ -212,8 +218,6 @@ class EstimatorStore {
   uint64_t folded_ = 0;
   double pending_records_ = 0;    // logged, not yet paid for by folding
   double records_per_chunk_ = 1;  // the pace: kLogFraction's records per chunk
-  uint64_t last_records_ = 0;     // logged by the last commit
-  uint32_t fold_asked_ = 0;       // by the cut being written
   double budget_ = 0;             // kLogFraction of the entries, in records
   uint64_t kept_records_ = 0;     // in kept_rows_
   // More records than one sweep's (a burst logged faster than it was

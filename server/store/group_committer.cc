@@ -115,7 +115,8 @@ absl::Status GroupCommitter::CommitOnce() {
   if (observed) last_cut_ = absl::Now();
   // With the store's fold slice: the log it keeps stays bounded.
   const uint32_t fold_chunks = store_->fold_chunks(registry_->total_entries());
-  registry_->TakeCut(cut_, absl::Now(), store_->fold_cursor(), fold_chunks);
+  registry_->TakeCut(cut_, absl::Now(), store_->fold_cursor(), fold_chunks,
+                     store_->fold_per_change());
   const absl::Time write_start = observed ? absl::Now() : absl::InfinitePast();
   absl::Status status =
       cut_.empty() && !store_->upkeep_owed() ? absl::OkStatus() : store_->Write(cut_);

@@ -421,7 +421,7 @@ TableConfig CcConfig(const std::string& name, uint32_t entries) {
 void Commit(EstimatorRegistry& live, EstimatorStore& store) {
   EstimatorRegistry::Cut cut;
   const uint32_t fold = store.fold_chunks(live.total_entries());
-  live.TakeCut(cut, absl::Now(), store.fold_cursor(), fold);
+  live.TakeCut(cut, absl::Now(), store.fold_cursor(), fold, store.fold_per_change());
   if (cut.empty() && !store.upkeep_owed()) return;
   ASSERT_TRUE(store.Write(cut).ok());
   live.MarkDurable(cut);
@@ -613,8 +613,8 @@ TEST_F(StoreTest, AVersionThreeDatabaseIsMigratedAndKeepsItsChunks) {
 }
 
 // A burst logged faster than it is folded takes the log past its bound:
-// three commits of ~17,000 records each into 65,536 entries (bound: half of
-// them), each folding the share of the one before. Then nothing changes, and
+// commits of ~17,000 records each into 65,536 entries (bound: kLogFraction
+// of them), each folding the share of the one before. Then nothing changes, and
 // a committer started on that store goes on folding and deleting rows,
 // idle, until the log is back under its bound.
 TEST_F(StoreTest, AfterABurstTheIdleCommitterBringsTheLogBackUnderItsBound) {
@@ -625,12 +625,12 @@ TEST_F(StoreTest, AfterABurstTheIdleCommitterBringsTheLogBackUnderItsBound) {
   o.path = path;
   o.min_log_records = 1;
   auto store = *EstimatorStore::Open(o);
-  const int64_t bound = 65536 / 2;
+  const int64_t bound = static_cast<int64_t>(kLogFraction * 65536);
   auto logged = [&] {
     return Count(path, "SELECT coalesce(sum(length(data)), 0) / 72 FROM log");
   };
   uint64_t p = 0;
-  for (int burst = 0; burst < 3; ++burst) {
+  for (int burst = 0; burst < 8 && logged() <= bound; ++burst) {
     Scatter(live, "p", p, 400, "t", 65536);
     Commit(live, *store);
   }
