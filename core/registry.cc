@@ -15,9 +15,9 @@ uint32_t ChunkCount(uint64_t entries) {
 }
 
 absl::Status Damaged(absl::string_view name, const std::string& damage, bool unreadable) {
-  return absl::FailedPreconditionError(
-      absl::StrCat("table \"", name, "\" is damaged (", damage, "): ",
-                   unreadable ? "delete it" : "reset it (to its initial entries) or delete it"));
+  return absl::FailedPreconditionError(absl::StrCat(
+      "table \"", name, "\" is damaged (", damage,
+      "): ", unreadable ? "delete it" : "reset it (to its initial entries) or delete it"));
 }
 
 absl::Status NoTable(absl::string_view name) {
@@ -74,13 +74,12 @@ EntryState* EstimatorRegistry::NamedTable::ClaimForCut(uint32_t chunk, uint64_t 
   return slot;
 }
 
-bool EstimatorRegistry::NamedTable::ClaimChanges(Cut& cut, uint32_t fold_first,
-                                                 uint32_t fold_end) {
+bool EstimatorRegistry::NamedTable::ClaimChanges(Cut& cut, uint32_t fold_first, uint32_t fold_end) {
   for (uint32_t chunk : dirty_chunks) {
     const bool in_fold = chunk >= fold_first && chunk < fold_end;
     const uint64_t changed = entry_masks[chunk];
     const uint32_t count = static_cast<uint32_t>(CountIn(chunk));
-    const bool whole = in_fold || 2 * uint32_t(__builtin_popcountll(changed)) >= count;
+    const bool whole = in_fold || MostlyChanged(changed, count);
     EntryState* slot = ClaimForCut(chunk, whole ? kWhole : changed, cut);
     cut.chunks.push_back({id, chunk, count, slot, changed, in_fold, whole});
     entry_masks[chunk] = 0;
@@ -142,8 +141,7 @@ absl::Status TooManyProducers(size_t max) {
 }  // namespace
 
 EstimatorRegistry::EstimatorRegistry(const Limits& limits)
-    : limits_(limits),
-      next_expiry_scan_ns_(NextScanNanos(absl::Now(), limits.producer_ttl)) {}
+    : limits_(limits), next_expiry_scan_ns_(NextScanNanos(absl::Now(), limits.producer_ttl)) {}
 
 EstimatorRegistry::NamedTable* EstimatorRegistry::FindTable(absl::string_view name) const {
   auto it = tables_.find(name);
@@ -241,8 +239,8 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
     if (held + entries > limits_.max_total_entries) {
       return absl::ResourceExhaustedError(absl::StrCat(
           "the server's tables may hold at most ", limits_.max_total_entries, " entries (",
-          limits_.max_total_entries * sizeof(EntryState) >> 20, " MiB, --max_table_bytes); ",
-          held, " are taken and this table needs ", entries));
+          limits_.max_total_entries * sizeof(EntryState) >> 20, " MiB, --max_table_bytes); ", held,
+          " are taken and this table needs ", entries));
     }
   } while (!total_entries_.compare_exchange_weak(held, held + entries));
   bool keep = false;
@@ -625,9 +623,8 @@ void EstimatorRegistry::Cut::Trim(size_t keep_entries) {
   if (blocks_.size() > keep) blocks_.resize(keep);
 }
 
-EstimatorRegistry::NamedTable* EstimatorRegistry::FoldSlice(FoldCursor* fold, uint32_t n,
-                                                             Cut& cut, uint32_t* first,
-                                                             uint32_t* end) const {
+EstimatorRegistry::NamedTable* EstimatorRegistry::FoldSlice(FoldCursor* fold, uint32_t n, Cut& cut,
+                                                            uint32_t* first, uint32_t* end) const {
   if (fold == nullptr || n == 0) return nullptr;
   // The table with the smallest id from the cursor on; past the last, the
   // sweep is done and the next begins.
@@ -652,8 +649,8 @@ EstimatorRegistry::NamedTable* EstimatorRegistry::FoldSlice(FoldCursor* fold, ui
   return t;
 }
 
-void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now, FoldCursor* fold,
-                                uint32_t fold_chunks, double fold_per_change) {
+void EstimatorRegistry::TakeCut(Cut& cut, absl::Time now, FoldCursor* fold, uint32_t fold_chunks,
+                                double fold_per_change) {
   cut.Clear();
   cut.time = now;
   std::vector<uint64_t> owed;  // ids of the tables whose chunks are still to copy
@@ -730,8 +727,9 @@ uint64_t EstimatorRegistry::PartialChanges() const {
   for (const auto& [name, t] : tables_) {
     absl::MutexLock table_lock(&t->mu);
     for (uint32_t chunk : t->dirty_chunks) {
-      const uint32_t changed = __builtin_popcountll(t->entry_masks[chunk]);
-      if (2 * changed < t->CountIn(chunk)) n += changed;  // as ClaimChanges decides
+      const uint64_t changed = t->entry_masks[chunk];
+      if (!NamedTable::MostlyChanged(changed, t->CountIn(chunk)))
+        n += __builtin_popcountll(changed);
     }
   }
   return n;
@@ -828,8 +826,8 @@ absl::Status EstimatorRegistry::LoadTable(uint64_t id, const TableConfig& config
                                   config.initial_estimate);
   }
   if (!made.ok()) {
-    return LoadUnreadableTable(id, config.name,
-                               absl::StrCat("its configuration is invalid: ", made.status().message()));
+    return LoadUnreadableTable(
+        id, config.name, absl::StrCat("its configuration is invalid: ", made.status().message()));
   }
   made->set_total_updates(total_updates);
   return AddLoaded(std::make_unique<NamedTable>(id, config, *std::move(made)));
@@ -843,8 +841,8 @@ absl::Status EstimatorRegistry::LoadUnreadableTable(uint64_t id, const std::stri
   config.name = name;
   config.shape = {1};
   config.rule = *FixedRule::Create(1.0);
-  auto table = std::make_unique<NamedTable>(
-      id, config, *EstimatorTable::Create(1, config.rule, 0.0));
+  auto table =
+      std::make_unique<NamedTable>(id, config, *EstimatorTable::Create(1, config.rule, 0.0));
   table->unreadable = true;
   {
     absl::MutexLock table_lock(&table->mu);

@@ -303,6 +303,13 @@ class EstimatorRegistry {
   struct FoldCursor {
     uint64_t table_id = 0;
     uint32_t chunk = 0;
+    // The sweep's order: by table id, then chunk.
+    friend bool operator<(const FoldCursor& a, const FoldCursor& b) {
+      return a.table_id < b.table_id || (a.table_id == b.table_id && a.chunk < b.chunk);
+    }
+    friend bool operator==(const FoldCursor& a, const FoldCursor& b) {
+      return a.table_id == b.table_id && a.chunk == b.chunk;
+    }
   };
 
   // Moves everything changed since the last cut into `cut` (cleared first),
@@ -317,8 +324,7 @@ class EstimatorRegistry {
   // changed in chunks it copies only in part (a store's log records), so
   // that the fold keeps pace with the cut itself, however large.
   void TakeCut(Cut& cut, absl::Time now = absl::Now(), FoldCursor* fold = nullptr,
-               uint32_t fold_chunks = 0, double fold_per_change = 0)
-      ABSL_LOCKS_EXCLUDED(cut_mu_);
+               uint32_t fold_chunks = 0, double fold_per_change = 0) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // The commit of `cut` failed: everything in it counts as changed again, so
   // the next cut carries it (with the entries' then current state). Its
   // fold slice is not folded: the caller puts its cursor back.
@@ -441,6 +447,11 @@ class EstimatorRegistry {
     // Entries in `chunk`: kChunkEntries, or fewer for the last.
     uint64_t CountIn(uint32_t chunk) const {
       return std::min<uint64_t>(kChunkEntries, entries - (uint64_t{chunk} << kChunkShift));
+    }
+    // Whether a chunk of `count` entries, `changed` of them (a mask), goes
+    // into a cut whole rather than as its changed entries: half or more.
+    static bool MostlyChanged(uint64_t changed, uint64_t count) {
+      return 2 * static_cast<uint64_t>(__builtin_popcountll(changed)) >= count;
     }
     // Copies up to `n` more of the chunks the cut still waits for.
     void SaveSomeForCut(size_t n) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu);

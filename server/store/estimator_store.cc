@@ -7,9 +7,11 @@
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
-
 #include <cstring>
 #include <fstream>
+#include <iterator>
+#include <string>
+#include <vector>
 
 #include "absl/container/flat_hash_map.h"
 #include "absl/strings/numbers.h"
@@ -81,6 +83,10 @@ constexpr size_t kLogRowRecords = 16384;
 constexpr uint32_t kMaxFoldChunks = 1024;
 // Records of old rows deleted per commit at least (else twice what it logs).
 constexpr uint64_t kMinTrimRecords = 65536;
+// No log id or log_from ccbetad writes comes near this (2^62 rows, at a
+// million commits a second, would take 146,000 years): a file holding one
+// was altered, and ids counted on from it would run past int64's end.
+constexpr int64_t kMaxLogId = int64_t{1} << 62;
 
 // What loading learns of a table for the log's replay: per chunk, the
 // smallest log id that applies to it.
@@ -89,7 +95,25 @@ struct LoadedTable {
   std::vector<int64_t> chunk_from;
   bool readable = false;
 };
-using LoadedTables = absl::flat_hash_map<uint64_t, LoadedTable>;
+struct LoadedTables {
+  absl::flat_hash_map<uint64_t, LoadedTable> tables;
+  // The largest log_from stored: the next log id is never below it (else a
+  // file whose sequence was set back would have new records skipped).
+  int64_t max_from = 0;
+};
+
+// `from`, a stored log_from, is in range (else `table_id` is damaged: which
+// records of its log apply cannot be known); `max_from` takes it.
+bool CheckLogFrom(EstimatorRegistry& registry, uint64_t table_id, int64_t from,
+                  absl::string_view of, LoadedTables& loaded) {
+  if (from < 0 || from > kMaxLogId) {
+    registry.LoadDamage(table_id, absl::StrCat(of, " log_from ", from,
+                                               " is out of range (0 to 2^62): it was altered"));
+    return false;
+  }
+  loaded.max_from = std::max(loaded.max_from, from);
+  return true;
+}
 
 std::string FormatParams(const NamedParams& params) {
   return absl::StrJoin(params, ";", [](std::string* out, const auto& p) {
@@ -101,7 +125,8 @@ absl::StatusOr<NamedParams> ParseParams(absl::string_view text) {
   NamedParams params;
   if (text.empty()) return params;
   for (absl::string_view item : absl::StrSplit(text, ';')) {
-    std::pair<absl::string_view, absl::string_view> kv = absl::StrSplit(item, absl::MaxSplits('=', 1));
+    std::pair<absl::string_view, absl::string_view> kv =
+        absl::StrSplit(item, absl::MaxSplits('=', 1));
     double value = 0;
     if (kv.first.empty() || !absl::SimpleAtod(kv.second, &value)) {
       return absl::DataLossError(absl::StrCat("bad rule parameter \"", item, "\""));
@@ -137,8 +162,7 @@ absl::Status BindRule(Statement& s, const StepSizeRule& rule) {
     CCBETA_RETURN_IF_ERROR(s.BindDouble(6, p.max_beta));
     CCBETA_RETURN_IF_ERROR(
         s.BindText(7, p.normalisation == CcBetaRule::Normalisation::kSign ? "sign" : "raw"));
-    CCBETA_RETURN_IF_ERROR(
-        s.BindText(8, p.weighting == CcBetaRule::Weighting::kCc ? "cc" : "cc2"));
+    CCBETA_RETURN_IF_ERROR(s.BindText(8, p.weighting == CcBetaRule::Weighting::kCc ? "cc" : "cc2"));
   } else if (const auto* fixed = std::get_if<FixedRule>(&rule)) {
     CCBETA_RETURN_IF_ERROR(s.BindDouble(9, fixed->beta()));
   } else if (!std::holds_alternative<ReducingRule>(rule)) {
@@ -181,8 +205,7 @@ absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
     config.rule = *ReducingRule::Create();
   } else {
     absl::StatusOr<NamedParams> params = ParseParams(row.ColumnText(13));
-    absl::StatusOr<StepSizeRule> r =
-        params.ok() ? MakeParamRule(rule, *params) : params.status();
+    absl::StatusOr<StepSizeRule> r = params.ok() ? MakeParamRule(rule, *params) : params.status();
     if (!r.ok()) {
       return absl::DataLossError(
           absl::StrCat("table \"", config.name, "\": ", r.status().message()));
@@ -194,11 +217,11 @@ absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
   return config;
 }
 
-// Migrations, one transaction each, from the stored version up.
-absl::Status Migrate(Database& db, int64_t version) {
+// Migrations, one transaction each, from the stored version up to `target`.
+absl::Status Migrate(Database& db, int64_t version, int64_t target) {
   const char* const steps[] = {kSchemaV1, kSchemaV2, kSchemaV3, kSchemaV4};
   static_assert(std::size(steps) == kSchemaVersion, "a migration to every version");
-  for (int64_t to = version + 1; to <= kSchemaVersion; ++to) {
+  for (int64_t to = version + 1; to <= target; ++to) {
     CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(db));
     CCBETA_RETURN_IF_ERROR(db.Exec(steps[to - 1]));
     if (to == 1) {
@@ -208,6 +231,61 @@ absl::Status Migrate(Database& db, int64_t version) {
     CCBETA_RETURN_IF_ERROR(tx.Commit());
   }
   return absl::OkStatus();
+}
+
+// Every (table, column) of `db`'s tables named in `names`, in order.
+absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
+                                                      const std::vector<std::string>& names) {
+  CCBETA_ASSIGN_OR_RETURN(
+      Statement columns,
+      db.Prepare("SELECT m.name, p.name FROM sqlite_schema AS m, pragma_table_info(m.name) AS p "
+                 "WHERE m.type = 'table' ORDER BY 1, 2"));
+  std::vector<std::string> found;
+  while (true) {
+    CCBETA_ASSIGN_OR_RETURN(bool row, columns.Step());
+    if (!row) break;
+    const std::string table(columns.ColumnText(0));
+    if (std::find(names.begin(), names.end(), table) == names.end()) continue;
+    found.push_back(absl::StrCat(table, ".", columns.ColumnText(1)));
+  }
+  std::sort(found.begin(), found.end());
+  return found;
+}
+
+// Whether the file's ccbeta tables and their columns are exactly those of
+// schema `version` (tables of its own are the file's business), checked
+// against the migrations run in memory. A file whose version was set back
+// or whose tables were dropped or altered failed later, in a migration or
+// at the first commit, as an unexpected error (exit 1, then a restart loop).
+absl::Status CheckSchema(Database& db, int64_t version) {
+  CCBETA_ASSIGN_OR_RETURN(std::unique_ptr<Database> model, Database::Open(":memory:", {}));
+  CCBETA_RETURN_IF_ERROR(Migrate(*model, 0, kSchemaVersion));
+  std::vector<std::string> names;
+  {
+    CCBETA_ASSIGN_OR_RETURN(
+        Statement tables,
+        model->Prepare("SELECT name FROM sqlite_schema WHERE type = 'table' ORDER BY 1"));
+    while (true) {
+      CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
+      if (!row) break;
+      names.emplace_back(tables.ColumnText(0));
+    }
+  }
+  CCBETA_ASSIGN_OR_RETURN(model, Database::Open(":memory:", {}));
+  CCBETA_RETURN_IF_ERROR(Migrate(*model, 0, version));
+  CCBETA_ASSIGN_OR_RETURN(const std::vector<std::string> want, TableColumns(*model, names));
+  CCBETA_ASSIGN_OR_RETURN(const std::vector<std::string> have, TableColumns(db, names));
+  if (have == want) return absl::OkStatus();
+  std::vector<std::string> missing, extra;
+  std::set_difference(want.begin(), want.end(), have.begin(), have.end(),
+                      std::back_inserter(missing));
+  std::set_difference(have.begin(), have.end(), want.begin(), want.end(),
+                      std::back_inserter(extra));
+  return absl::FailedPreconditionError(
+      absl::StrCat("its tables are not those of its schema version ", version,
+                   missing.empty() ? "" : absl::StrCat(": lacking ", absl::StrJoin(missing, ", ")),
+                   extra.empty() ? "" : absl::StrCat(": with ", absl::StrJoin(extra, ", "), " too"),
+                   "; it was altered"));
 }
 
 }  // namespace
@@ -228,10 +306,14 @@ absl::StatusOr<EstimatorStore::Synchronous> EstimatorStore::ParseSynchronous(
 absl::StatusOr<std::string> EstimatorStore::SynchronousMode() {
   CCBETA_ASSIGN_OR_RETURN(int64_t mode, db_->QueryInt("PRAGMA synchronous"));
   switch (mode) {
-    case 0: return std::string("off");
-    case 1: return std::string("normal");
-    case 2: return std::string("full");
-    case 3: return std::string("extra");
+    case 0:
+      return std::string("off");
+    case 1:
+      return std::string("normal");
+    case 2:
+      return std::string("full");
+    case 3:
+      return std::string("extra");
   }
   return absl::InternalError(absl::StrCat("SQLite reports synchronous mode ", mode));
 }
@@ -278,6 +360,10 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
                                      " is newer than this ccbetad's (", kSchemaVersion, ")"));
   }
 
+  if (absl::Status schema = CheckSchema(*db, version); !schema.ok()) {
+    return Refuse(path, schema.message());
+  }
+
   if (options.read_only) {
     if (version != kSchemaVersion) {
       return Refuse(path, absl::StrCat("its schema version is ", version, ", not ", kSchemaVersion,
@@ -296,11 +382,10 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
                                                                    : "OFF";
   CCBETA_RETURN_IF_ERROR(db->Exec(absl::StrCat("PRAGMA synchronous=", sync)));
 
-  CCBETA_RETURN_IF_ERROR(Migrate(*db, version));
+  CCBETA_RETURN_IF_ERROR(Migrate(*db, version, kSchemaVersion));
 
-  std::unique_ptr<EstimatorStore> store(
-      new EstimatorStore(std::move(lock), std::move(db),
-                         std::max<uint64_t>(1, options.min_log_records)));
+  std::unique_ptr<EstimatorStore> store(new EstimatorStore(
+      std::move(lock), std::move(db), std::max<uint64_t>(1, options.min_log_records)));
   CCBETA_RETURN_IF_ERROR(store->Prepare());
   return store;
 }
@@ -311,11 +396,11 @@ absl::Status EstimatorStore::Prepare() {
     slot.emplace(std::move(s));
     return absl::OkStatus();
   };
-  CCBETA_RETURN_IF_ERROR(prepare(
-      insert_table_,
-      "INSERT INTO tables(id, name, shape, rule, k, min_beta, max_beta, normalisation, "
-      "weighting, beta, initial_estimate, description, total_updates, params, log_from) "
-      "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?)"));
+  CCBETA_RETURN_IF_ERROR(
+      prepare(insert_table_,
+              "INSERT INTO tables(id, name, shape, rule, k, min_beta, max_beta, normalisation, "
+              "weighting, beta, initial_estimate, description, total_updates, params, log_from) "
+              "VALUES(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?)"));
   CCBETA_RETURN_IF_ERROR(prepare(delete_table_, "DELETE FROM tables WHERE id = ?"));
   CCBETA_RETURN_IF_ERROR(prepare(delete_chunks_, "DELETE FROM chunks WHERE key BETWEEN ? AND ?"));
   CCBETA_RETURN_IF_ERROR(
@@ -328,14 +413,13 @@ absl::Status EstimatorStore::Prepare() {
                                  "ON CONFLICT(key) DO UPDATE SET data = excluded.data, "
                                  "log_from = excluded.log_from"));
   CCBETA_RETURN_IF_ERROR(prepare(set_totals_, "UPDATE tables SET total_updates = ? WHERE id = ?"));
-  CCBETA_RETURN_IF_ERROR(prepare(put_producer_,
-                                 "INSERT INTO producers(producer_id, last_seq, last_active) "
-                                 "VALUES(?, ?, ?) ON CONFLICT(producer_id) DO UPDATE SET "
-                                 "last_seq = excluded.last_seq, last_active = excluded.last_active"));
   CCBETA_RETURN_IF_ERROR(
-      prepare(delete_producer_, "DELETE FROM producers WHERE producer_id = ?"));
-  CCBETA_RETURN_IF_ERROR(
-      prepare(put_log_, "INSERT INTO log(id, table_id, data) VALUES(?, ?, ?)"));
+      prepare(put_producer_,
+              "INSERT INTO producers(producer_id, last_seq, last_active) "
+              "VALUES(?, ?, ?) ON CONFLICT(producer_id) DO UPDATE SET "
+              "last_seq = excluded.last_seq, last_active = excluded.last_active"));
+  CCBETA_RETURN_IF_ERROR(prepare(delete_producer_, "DELETE FROM producers WHERE producer_id = ?"));
+  CCBETA_RETURN_IF_ERROR(prepare(put_log_, "INSERT INTO log(id, table_id, data) VALUES(?, ?, ?)"));
   CCBETA_RETURN_IF_ERROR(prepare(delete_log_, "DELETE FROM log WHERE id BETWEEN ? AND ?"));
   CCBETA_RETURN_IF_ERROR(prepare(put_fold_,
                                  "INSERT INTO fold(id, table_id, chunk) VALUES(0, ?, ?) "
@@ -346,22 +430,31 @@ absl::Status EstimatorStore::Prepare() {
 
 absl::Status EstimatorStore::LoadLogState() {
   // AUTOINCREMENT: ids are never reused, the deleted rows' neither.
-  CCBETA_ASSIGN_OR_RETURN(
-      Statement seq, db_->Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'log'"));
+  CCBETA_ASSIGN_OR_RETURN(Statement seq,
+                          db_->Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'log'"));
   CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
   next_log_id_ = row ? seq.ColumnInt(0) + 1 : 1;
+  if (next_log_id_ < 1 || next_log_id_ > kMaxLogId) {
+    return Refuse(db_->path(), absl::StrCat("its entry log's sequence is at ", next_log_id_ - 1,
+                                            ", out of range (0 to 2^62): it was altered"));
+  }
   // length() of a blob reads no overflow page: this is quick for any log.
-  CCBETA_ASSIGN_OR_RETURN(
-      Statement rows, db_->Prepare("SELECT id, table_id, length(data) FROM log ORDER BY id"));
+  CCBETA_ASSIGN_OR_RETURN(Statement rows,
+                          db_->Prepare("SELECT id, table_id, length(data) FROM log ORDER BY id"));
   log_rows_.clear();
   log_records_ = 0;
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool more, rows.Step());
     if (!more) break;
+    const int64_t id = rows.ColumnInt(0);
+    if (id < 1 || id > kMaxLogId) {
+      return Refuse(db_->path(), absl::StrCat("its entry log holds a row of id ", id,
+                                              ", out of range (1 to 2^62): it was altered"));
+    }
     const uint64_t records = static_cast<uint64_t>(rows.ColumnInt(2)) / kLogRecordBytes;
-    log_rows_.push_back({rows.ColumnInt(0), static_cast<uint64_t>(rows.ColumnInt(1)), records});
+    log_rows_.push_back({id, static_cast<uint64_t>(rows.ColumnInt(1)), records});
     log_records_ += records;
-    next_log_id_ = std::max(next_log_id_, rows.ColumnInt(0) + 1);
+    next_log_id_ = std::max(next_log_id_, id + 1);
   }
   CCBETA_ASSIGN_OR_RETURN(Statement fold,
                           db_->Prepare("SELECT table_id, chunk FROM fold WHERE id = 0"));
@@ -388,7 +481,7 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
     CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
     if (!row) break;
     const uint64_t id = static_cast<uint64_t>(tables.ColumnInt(0));
-    LoadedTable& t = loaded[id];
+    LoadedTable& t = loaded.tables[id];
     t.log_from = tables.ColumnInt(14);
     absl::StatusOr<TableConfig> config = ReadConfig(tables);
     if (!config.ok()) {
@@ -398,16 +491,22 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
           absl::StrCat("its stored configuration cannot be read: ", config.status().message())));
       continue;
     }
+    const int64_t total = tables.ColumnInt(12);
     CCBETA_RETURN_IF_ERROR(
-        registry.LoadTable(id, *config, static_cast<uint64_t>(tables.ColumnInt(12))));
+        registry.LoadTable(id, *config, static_cast<uint64_t>(std::max(total, int64_t{0}))));
+    if (total < 0) {
+      registry.LoadDamage(
+          id, absl::StrCat("its total_updates ", total, " is negative: it was altered"));
+    }
+    if (!CheckLogFrom(registry, id, t.log_from, "its", loaded)) continue;
     if (absl::StatusOr<uint64_t> entries = ShapeEntries(config->shape, UINT64_MAX); entries.ok()) {
       t.readable = true;
       t.chunk_from.assign((*entries + kChunkEntries - 1) >> kChunkShift, t.log_from);
     }
   }
   // AUTOINCREMENT remembers the largest id ever used, deleted tables too.
-  CCBETA_ASSIGN_OR_RETURN(
-      Statement seq, db.Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'tables'"));
+  CCBETA_ASSIGN_OR_RETURN(Statement seq,
+                          db.Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'tables'"));
   CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
   if (row) registry.LoadNextTableId(static_cast<uint64_t>(seq.ColumnInt(0)) + 1);
   return absl::OkStatus();
@@ -427,9 +526,13 @@ absl::Status LoadChunks(Database& db, EstimatorRegistry& registry, LoadedTables&
     states.resize(blob.size() % sizeof(EntryState) == 0 ? blob.size() / sizeof(EntryState) : 0);
     if (!states.empty()) std::memcpy(states.data(), blob.data(), blob.size());
     registry.LoadChunk(key >> 32, chunk, states);
-    auto t = loaded.find(key >> 32);
-    if (t != loaded.end() && chunk < t->second.chunk_from.size()) {
-      t->second.chunk_from[chunk] = chunks.ColumnInt(2);
+    auto t = loaded.tables.find(key >> 32);
+    if (t == loaded.tables.end() || chunk >= t->second.chunk_from.size()) continue;
+    const int64_t from = chunks.ColumnInt(2);
+    if (CheckLogFrom(registry, key >> 32, from, absl::StrCat("its chunk ", chunk, "'s"), loaded)) {
+      t->second.chunk_from[chunk] = from;
+    } else {
+      t->second.readable = false;
     }
   }
   return absl::OkStatus();
@@ -446,9 +549,9 @@ absl::Status ReplayLog(Database& db, EstimatorRegistry& registry, const LoadedTa
     if (!row) break;
     const int64_t id = log.ColumnInt(0);
     const uint64_t table_id = static_cast<uint64_t>(log.ColumnInt(1));
-    auto t = loaded.find(table_id);
+    auto t = loaded.tables.find(table_id);
     // A deleted table's rows wait for their turn to be deleted.
-    if (t == loaded.end() || !t->second.readable || id < t->second.log_from) continue;
+    if (t == loaded.tables.end() || !t->second.readable || id < t->second.log_from) continue;
     absl::Span<const uint8_t> blob = log.ColumnBlob(2);
     if (blob.size() % kLogRecordBytes != 0) {
       registry.LoadDamage(table_id, absl::StrCat("its log row ", id, " has a bad size"));
@@ -486,8 +589,9 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
     CCBETA_ASSIGN_OR_RETURN(bool row, producers.Step());
     if (!row) break;
     registry.LoadProducer(producers.ColumnText(0), static_cast<uint64_t>(producers.ColumnInt(1)),
-                          producers.ColumnIsNull(2) ? absl::InfinitePast()
-                                                    : absl::FromUnixSeconds(producers.ColumnInt(2)));
+                          producers.ColumnIsNull(2)
+                              ? absl::InfinitePast()
+                              : absl::FromUnixSeconds(producers.ColumnInt(2)));
   }
   // Rows older than every chunk of every whole table are dead; a damaged
   // table's are kept.
@@ -495,8 +599,10 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
   for (const TableInfo& info : registry.ListTables()) {
     if (!info.damage.empty()) kept_tables_.insert(info.id);
   }
+  next_log_id_ = std::max(next_log_id_, loaded.max_from);
+  if (!marks_.empty()) marks_.back().last_id = next_log_id_ - 1;
   int64_t oldest = next_log_id_;
-  for (const auto& [id, t] : loaded) {
+  for (const auto& [id, t] : loaded.tables) {
     if (kept_tables_.contains(id)) continue;
     for (int64_t from : t.chunk_from) oldest = std::min(oldest, from);
   }
@@ -565,9 +671,9 @@ absl::Status EstimatorStore::WriteOps(const EstimatorRegistry::Cut& cut, const L
 absl::Status EstimatorStore::PutChunk(const EstimatorRegistry::Cut::Chunk& c, int64_t log_from) {
   put_chunk_->Reset();
   CCBETA_RETURN_IF_ERROR(put_chunk_->BindInt(0, ChunkKey(c.table_id, c.chunk)));
-  CCBETA_RETURN_IF_ERROR(put_chunk_->BindBlob(
-      1, absl::Span<const uint8_t>(reinterpret_cast<const uint8_t*>(c.states),
-                                   c.count * sizeof(EntryState))));
+  CCBETA_RETURN_IF_ERROR(
+      put_chunk_->BindBlob(1, absl::Span<const uint8_t>(reinterpret_cast<const uint8_t*>(c.states),
+                                                        c.count * sizeof(EntryState))));
   CCBETA_RETURN_IF_ERROR(put_chunk_->BindInt(2, log_from));
   return put_chunk_->Run();
 }
@@ -716,11 +822,7 @@ void EstimatorStore::Committed(const EstimatorRegistry::Cut& cut, const LogWrite
   log_records_ += w.records;
   fold_ = next_fold_;
   if (cut.fold_wrapped) ++sweep_;
-  auto before = [](const EstimatorRegistry::FoldCursor& a, const EstimatorRegistry::FoldCursor& b) {
-    return a.table_id < b.table_id || (a.table_id == b.table_id && a.chunk < b.chunk);
-  };
-  if (!marks_.empty() && marks_.back().sweep == sweep_ && !before(marks_.back().cursor, fold_) &&
-      !before(fold_, marks_.back().cursor)) {
+  if (!marks_.empty() && marks_.back().sweep == sweep_ && marks_.back().cursor == fold_) {
     marks_.back().last_id = next_log_id_ - 1;
   } else {
     marks_.push_back({sweep_, fold_, next_log_id_ - 1});
@@ -729,7 +831,7 @@ void EstimatorStore::Committed(const EstimatorRegistry::Cut& cut, const LogWrite
   // was rewritten after its rows.
   while (!marks_.empty() &&
          (sweep_ >= marks_.front().sweep + 2 ||
-          (sweep_ == marks_.front().sweep + 1 && !before(fold_, marks_.front().cursor)))) {
+          (sweep_ == marks_.front().sweep + 1 && !(fold_ < marks_.front().cursor)))) {
     trim_to_ = std::max(trim_to_, marks_.front().last_id);
     marks_.pop_front();
   }

@@ -47,9 +47,15 @@
 //
 // Opening refuses, with FailedPrecondition naming the file and never writing
 // to it: a file that is not SQLite, a database that fails
-// `PRAGMA quick_check`, a SQLite database that is not a ccbeta one, and a
-// schema newer than this program knows; and, unless read-only, a database
-// another process has open for writing (`DatabaseLock`).
+// `PRAGMA quick_check`, a SQLite database that is not a ccbeta one, a
+// schema newer than this program knows, a database whose ccbeta tables and
+// columns are not exactly its version's (a version set back, a table
+// dropped), and an entry log with ids past 2^62 or below 1 (counting on
+// from there would wrap); and, unless read-only, a database another process
+// has open for writing (`DatabaseLock`). A table's or chunk's log_from out
+// of range, or a negative total, damages that table only. The next log id
+// is above every stored log_from, so that no new record is older than the
+// chunk it updates, whatever the file's sequence says.
 //
 // Thread-compatible: the group committer's thread is its only user once the
 // server runs.

@@ -18,6 +18,7 @@
 #include <filesystem>
 #include <functional>
 #include <fstream>
+#include <iterator>
 #include <regex>
 #include <string>
 #include <thread>
@@ -323,6 +324,38 @@ TEST_F(HostileInputTest, ADatabaseThatCannotBeWrittenIsRefusedAtStart) {
   ASSERT_EQ(std::system(("chattr -i " + db).c_str()), 0);
   EXPECT_EQ(code, 2) << Log("second");
   EXPECT_NE(Log("second").find("can only be read"), std::string::npos) << Log("second");
+}
+
+// The entry log's outsider review: a file whose tables were altered (a
+// table dropped, the schema version set back) exited 1, an unexpected
+// failure, so a unit restarted it for ever; log ids past 2^62 wrapped
+// negative. Refused now, exit 2, the file unchanged.
+TEST_F(HostileInputTest, AnAlteredDatabaseIsRefusedWithExitTwo) {
+  const std::vector<std::string> args = {"--listen=" + Unix("sock"), Db("db")};
+  DaemonProcess& first = Serve("first", Unix("sock"), args);
+  ASSERT_EQ(first.Stop(), 0);
+  const std::string path = (dir_ / "db").string();
+  int n = 0;
+  for (const char* alteration :
+       {"DROP TABLE fold", "PRAGMA user_version=3",
+        "INSERT INTO log(id, table_id, data) VALUES(9223372036854775000, 1, x'')"}) {
+    const fs::path copy = dir_ / ("altered" + std::to_string(n));
+    fs::copy_file(path, copy);
+    {
+      auto db = store::Database::Open(copy.string(), {});
+      ASSERT_TRUE(db.ok());
+      ASSERT_TRUE((*db)->Exec(alteration).ok()) << alteration;
+      ASSERT_TRUE((*db)->Exec("PRAGMA wal_checkpoint(TRUNCATE)").ok());
+    }
+    std::ifstream in(copy, std::ios::binary);
+    const std::string before(std::istreambuf_iterator<char>(in), {});
+    const std::string name = "altered" + std::to_string(n++);
+    EXPECT_EQ(Refused(name, {"--listen=" + Unix("sock"), "--db=" + copy.string()}), 2)
+        << alteration << ": " << Log(name);
+    EXPECT_NE(Log(name).find("it was altered"), std::string::npos) << Log(name);
+    std::ifstream again(copy, std::ios::binary);
+    EXPECT_EQ(std::string(std::istreambuf_iterator<char>(again), {}), before) << alteration;
+  }
 }
 
 // Finding 2: parameters inside their documented ranges made entries

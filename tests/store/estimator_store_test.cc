@@ -674,5 +674,151 @@ TEST_F(StoreTest, ThePageSizeIsSetForANewDatabaseOnly) {
   EXPECT_EQ(Count(o.path, "PRAGMA page_size"), 65536);
 }
 
+// --- A file whose log ids were altered (the outsider review of the entry
+// log): before, each of these lost acknowledged updates after the restart.
+// ---
+
+// Two tables, committed so that chunks were written whole (log_from past 1)
+// and records are logged; closed.
+void FillForAlteration(const std::string& path) {
+  EstimatorRegistry live({});
+  ASSERT_TRUE(live.CreateTable(CcConfig("t", 4096)).ok());
+  ASSERT_TRUE(live.CreateTable(CcConfig("u", 4096)).ok());
+  auto store = *EstimatorStore::Open({path});
+  uint64_t p = 0, q = 0;
+  for (int commit = 0; commit < 6; ++commit) {
+    Scatter(live, "p", p, commit == 3 ? 80 : 2, "t", 4096);
+    Scatter(live, "q", q, 2, "u", 4096);
+    Commit(live, *store);
+  }
+}
+
+// FillForAlteration, then `alteration` run on the file, checkpointed: its
+// bytes, for a refusal to leave as they are.
+std::string FilledAndAltered(const std::string& path, const std::string& alteration) {
+  FillForAlteration(path);
+  auto db = *Database::Open(path, {});
+  EXPECT_TRUE(db->Exec(alteration).ok()) << alteration;
+  EXPECT_TRUE(db->Exec("PRAGMA wal_checkpoint(TRUNCATE)").ok());
+  return ReadAll(path);
+}
+
+// Whatever the stored ids and log_from values say, a commit after the load
+// is loaded back whole: the next log id is above every one stored.
+TEST_F(StoreTest, NewRecordsAreNeverSkippedWhateverTheStoredLogIdsSay) {
+  const std::vector<std::string> alterations = {
+      // A chunk's log_from above every log id: new records were skipped.
+      "UPDATE chunks SET log_from = (SELECT max(id) FROM log) + 1000",
+      // A table's: it loaded empty, and new updates vanished.
+      "UPDATE tables SET log_from = (SELECT max(id) FROM log) + 1000",
+      // An empty log and no sequence: ids counted from 1 again, below the
+      // chunks' log_from.
+      "DELETE FROM log; DELETE FROM sqlite_sequence WHERE name = 'log'",
+      "DELETE FROM log; UPDATE sqlite_sequence SET seq = 1 WHERE name = 'log'",
+  };
+  int n = 0;
+  for (const std::string& alteration : alterations) {
+    SCOPED_TRACE(alteration);
+    const std::string path = Path("db" + std::to_string(n++));
+    FilledAndAltered(path, alteration);
+    ASSERT_GT(Count(path, "SELECT count(*) FROM chunks WHERE log_from > 1"), 0)
+        << "no chunk written whole after the first commit: this tests nothing";
+    EstimatorRegistry live({});
+    auto store = *EstimatorStore::Open({path});
+    ASSERT_TRUE(store->LoadInto(live).ok());
+    uint64_t p = live.LastApplied("p"), q = live.LastApplied("q");
+    for (int commit = 0; commit < 3; ++commit) {
+      Scatter(live, "p", p, 2, "t", 4096);
+      Scatter(live, "q", q, 2, "u", 4096);
+      Commit(live, *store);
+    }
+    ExpectSameRegistries(live, *Reload(path));
+  }
+}
+
+// Ids no ccbetad writes (past 2^62, where counting on would run past
+// int64's end and wrap negative, or negative) refuse the file unchanged;
+// a log_from or a total out of range damages its table alone.
+TEST_F(StoreTest, LogIdsOutOfRangeAreRefusedAndLogFromDamagesItsTableOnly) {
+  const std::vector<std::string> refused = {
+      "UPDATE log SET id = 9223372036854775000 WHERE id = (SELECT max(id) FROM log)",
+      "UPDATE log SET id = -5 WHERE id = (SELECT min(id) FROM log)",
+      "UPDATE sqlite_sequence SET seq = 9223372036854775807 WHERE name = 'log'",
+      "UPDATE sqlite_sequence SET seq = -2 WHERE name = 'log'",
+  };
+  int n = 0;
+  for (const std::string& alteration : refused) {
+    SCOPED_TRACE(alteration);
+    const std::string path = Path("db" + std::to_string(n++));
+    const std::string before = FilledAndAltered(path, alteration);
+    absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
+    EXPECT_EQ(store.status().code(), absl::StatusCode::kFailedPrecondition) << store.status();
+    EXPECT_NE(store.status().message().find("out of range"), absl::string_view::npos)
+        << store.status();
+    EXPECT_EQ(ReadAll(path), before);
+  }
+  const std::vector<std::string> damaging = {
+      "UPDATE tables SET log_from = -1 WHERE name = 't'",
+      "UPDATE tables SET log_from = 4611686018427387905 WHERE name = 't'",
+      "UPDATE chunks SET log_from = -7 WHERE key = (SELECT max(key) FROM chunks "
+      "WHERE key >> 32 = 1)",
+      "UPDATE tables SET total_updates = -5 WHERE name = 't'",
+  };
+  for (const std::string& alteration : damaging) {
+    SCOPED_TRACE(alteration);
+    const std::string path = Path("db" + std::to_string(n++));
+    FilledAndAltered(path, alteration);
+    EstimatorRegistry live({});
+    auto store = *EstimatorStore::Open({path});
+    ASSERT_TRUE(store->LoadInto(live).ok());
+    EXPECT_NE(live.GetTable("t")->damage, "");
+    EXPECT_EQ(live.GetTable("u")->damage, "");
+    EXPECT_EQ(live.GetTable("t")->total_updates >> 63, 0u);
+    // The other table goes on, and so does "t" once reset.
+    uint64_t q = live.LastApplied("q"), p = live.LastApplied("p");
+    Scatter(live, "q", q, 2, "u", 4096);
+    ASSERT_TRUE(live.ResetTable("t").ok());
+    Scatter(live, "p", p, 2, "t", 4096);
+    Commit(live, *store);
+    ExpectSameRegistries(live, *Reload(path));
+  }
+}
+
+// A file whose tables are not those its version says (the version set
+// back, a table dropped or a column gone) is refused unchanged; before,
+// the migration or the first commit failed as an unexpected error (ccbetad
+// exit 1: a restart loop). A table of the file's own is its business.
+TEST_F(StoreTest, AFileWhoseTablesAreNotItsVersionsIsRefusedUnchanged) {
+  const std::vector<std::string> alterations = {
+      "PRAGMA user_version=3",
+      "PRAGMA user_version=1",
+      "DROP TABLE fold",
+      "DROP TABLE log",
+      "ALTER TABLE chunks DROP COLUMN log_from",
+      "ALTER TABLE tables ADD COLUMN colour TEXT",
+  };
+  int n = 0;
+  for (const std::string& alteration : alterations) {
+    SCOPED_TRACE(alteration);
+    const std::string path = Path("db" + std::to_string(n++));
+    const std::string before = FilledAndAltered(path, alteration);
+    for (bool read_only : {false, true}) {
+      EstimatorStore::Options o;
+      o.path = path;
+      o.read_only = read_only;
+      absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open(o);
+      EXPECT_EQ(store.status().code(), absl::StatusCode::kFailedPrecondition) << store.status();
+      EXPECT_NE(store.status().message().find("not those of its schema version"),
+                absl::string_view::npos)
+          << store.status();
+    }
+    EXPECT_EQ(ReadAll(path), before);
+  }
+  const std::string path = Path("own");
+  FillForAlteration(path);
+  ASSERT_TRUE((*Database::Open(path, {}))->Exec("CREATE TABLE notes(line TEXT)").ok());
+  EXPECT_TRUE(EstimatorStore::Open({path}).ok());
+}
+
 }  // namespace
 }  // namespace ccbeta::store
