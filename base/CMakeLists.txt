@@ -1,11 +1,12 @@
 # The small platform pieces every side uses. Abseil and libsystemd only: no
 # gRPC, no SQLite, nothing else of ours.
 #
-# Header-only: status macros, backoff.
+# Header-only: status macros, backoff, the mutex checks' switch.
 add_library(ccbeta_base INTERFACE)
 target_include_directories(ccbeta_base INTERFACE $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}>
                                                $<INSTALL_INTERFACE:include/ccbeta>)
-target_link_libraries(ccbeta_base INTERFACE absl::status absl::statusor absl::time)
+target_link_libraries(ccbeta_base INTERFACE absl::status absl::statusor absl::time
+                      absl::synchronization)
 
 # What a program that runs as a system service needs: flag parsing that
 # exits 2 on bad configuration, and sd_notify.

@@ -33,6 +33,7 @@
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
+#include "base/mutex_checks.h"
 #include "base/service_flags.h"
 #include "base/systemd_notify.h"
 #include "grpc/health/v1/health.grpc.pb.h"
@@ -327,6 +328,7 @@ int ServeUntilSignalled(ccbeta::CcbetaServer& server) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  ccbeta::SkipMutexDeadlockChecks();
   absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
   ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
   gpr_set_log_function(LogGrpc);

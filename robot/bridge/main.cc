@@ -25,6 +25,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/time/time.h"
 #include "base/backoff.h"
+#include "base/mutex_checks.h"
 #include "base/service_flags.h"
 #include "base/systemd_notify.h"
 #include "client/client.h"
@@ -196,6 +197,7 @@ void PrintSummary(const bridge::BridgeStats& s, const std::string& table,
 }  // namespace
 
 int main(int argc, char** argv) {
+  ccbeta::SkipMutexDeadlockChecks();
   absl::SetProgramUsageMessage(
       "the robot bridge: ccbeta-bridge --server=ADDR --serial=DEV --mouse=DEV --table=NAME");
   ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
