@@ -433,11 +433,12 @@ absl::Status EstimatorStore::LoadLogState() {
   CCBETA_ASSIGN_OR_RETURN(Statement seq,
                           db_->Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'log'"));
   CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
-  next_log_id_ = row ? seq.ColumnInt(0) + 1 : 1;
-  if (next_log_id_ < 1 || next_log_id_ > kMaxLogId) {
-    return Refuse(db_->path(), absl::StrCat("its entry log's sequence is at ", next_log_id_ - 1,
-                                            ", out of range (0 to 2^62): it was altered"));
+  const int64_t last = row ? seq.ColumnInt(0) : 0;
+  if (last < 0 || last >= kMaxLogId) {
+    return Refuse(db_->path(), absl::StrCat("its entry log's sequence is at ", last,
+                                            ", out of range (0 to 2^62 - 1): it was altered"));
   }
+  next_log_id_ = last + 1;
   // length() of a blob reads no overflow page: this is quick for any log.
   CCBETA_ASSIGN_OR_RETURN(Statement rows,
                           db_->Prepare("SELECT id, table_id, length(data) FROM log ORDER BY id"));
@@ -447,9 +448,9 @@ absl::Status EstimatorStore::LoadLogState() {
     CCBETA_ASSIGN_OR_RETURN(bool more, rows.Step());
     if (!more) break;
     const int64_t id = rows.ColumnInt(0);
-    if (id < 1 || id > kMaxLogId) {
+    if (id < 1 || id >= kMaxLogId) {
       return Refuse(db_->path(), absl::StrCat("its entry log holds a row of id ", id,
-                                              ", out of range (1 to 2^62): it was altered"));
+                                              ", out of range (1 to 2^62 - 1): it was altered"));
     }
     const uint64_t records = static_cast<uint64_t>(rows.ColumnInt(2)) / kLogRecordBytes;
     log_rows_.push_back({id, static_cast<uint64_t>(rows.ColumnInt(1)), records});
