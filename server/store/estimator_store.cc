@@ -377,6 +377,8 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
     CCBETA_RETURN_IF_ERROR(db->Exec(absl::StrCat("PRAGMA page_size=", options.page_size)));
   }
   CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA journal_mode=WAL"));
+  // SQLite's autocheckpoint size, with its result kept.
+  db->CheckpointAfter(1000);
   const char* sync = options.synchronous == Synchronous::kFull     ? "FULL"
                      : options.synchronous == Synchronous::kNormal ? "NORMAL"
                                                                    : "OFF";

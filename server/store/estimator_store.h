@@ -138,6 +138,10 @@ class EstimatorStore {
            (!log_rows_.empty() && log_rows_.front().id <= trim_to_);
   }
 
+  // The first checkpoint of the write-ahead log that failed on I/O since
+  // the last call (`Database::CheckpointAfter`), cleared; OK if none.
+  absl::Status TakeCheckpointError() { return db_->TakeCheckpointError(); }
+
   // The entry log as committed.
   struct LogStats {
     uint64_t rows = 0;

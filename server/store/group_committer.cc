@@ -17,6 +17,17 @@ bool Retryable(const absl::Status& status) {
   return absl::IsResourceExhausted(status) || absl::IsUnavailable(status);
 }
 
+// A failure that leaves the disk in doubt: exit 3 before anything more is
+// acknowledged; the restart recovers from the last completed commit.
+[[noreturn]] void Fatal(const char* what, const absl::Status& status) {
+  std::fprintf(stderr,
+               "ccbetad: fatal: %s failed (%s); exiting. The database holds the last completed "
+               "commit; restart to recover from it.\n",
+               what, status.ToString().c_str());
+  std::fflush(stderr);
+  std::_Exit(3);
+}
+
 }  // namespace
 
 GroupCommitter::GroupCommitter(EstimatorRegistry* registry, EstimatorStore* store,
@@ -123,6 +134,11 @@ absl::Status GroupCommitter::CommitOnce() {
   std::vector<Waiter> ready;
   bool recovered = false, failed = false;  // healthy() changed
   if (status.ok()) {
+    // Committed, but the checkpoint after it failed on I/O: the disk is
+    // failing, and nothing of this commit is acknowledged.
+    if (absl::Status checkpoint = store_->TakeCheckpointError(); !checkpoint.ok()) {
+      Fatal("a checkpoint", checkpoint);
+    }
     registry_->MarkDurable(cut_);
     if (observed && !cut_.empty()) {
       const absl::Time now = absl::Now();
@@ -145,14 +161,7 @@ absl::Status GroupCommitter::CommitOnce() {
   } else {
     registry_->Uncut(cut_);
     last_cut_ = previous_cut;  // its changes wait on: as old as before
-    if (!Retryable(status)) {
-      std::fprintf(stderr,
-                   "ccbetad: fatal: a commit failed (%s); exiting. The database holds the "
-                   "last completed commit; restart to recover from it.\n",
-                   status.ToString().c_str());
-      std::fflush(stderr);
-      std::_Exit(3);
-    }
+    if (!Retryable(status)) Fatal("a commit", status);
     absl::MutexLock lock(&mu_);
     failed = healthy_;
     healthy_ = false;

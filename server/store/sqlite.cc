@@ -176,6 +176,30 @@ absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path
 
 Database::~Database() { sqlite3_close_v2(db_); }
 
+void Database::CheckpointAfter(int pages) {
+  checkpoint_pages_ = pages;
+  sqlite3_wal_hook(db_, &Database::AfterCommit, this);
+}
+
+int Database::AfterCommit(void* self, sqlite3* db, const char* name, int pages) {
+  Database* d = static_cast<Database*>(self);
+  if (pages < d->checkpoint_pages_) return SQLITE_OK;
+  const int rc = sqlite3_wal_checkpoint_v2(db, name, SQLITE_CHECKPOINT_PASSIVE, nullptr, nullptr);
+  const int code = rc & 0xff;
+  if (code != SQLITE_OK && code != SQLITE_BUSY && code != SQLITE_LOCKED && code != SQLITE_FULL &&
+      d->checkpoint_error_.ok()) {
+    d->checkpoint_error_ = FromSqlite(rc, db, "checkpointing the write-ahead log");
+  }
+  // An error returned here would fail the COMMIT that has already happened.
+  return SQLITE_OK;
+}
+
+absl::Status Database::TakeCheckpointError() {
+  absl::Status error = std::move(checkpoint_error_);
+  checkpoint_error_ = absl::OkStatus();
+  return error;
+}
+
 absl::Status Database::Exec(absl::string_view sql) {
   const std::string text(sql);
   char* error = nullptr;

@@ -114,10 +114,24 @@ class Database {
 
   const std::string& path() const { return path_; }
 
+  // Checkpoints the write-ahead log into the database after a commit that
+  // leaves it `pages` pages or more, as SQLite's own autocheckpoint does,
+  // but keeps the result, which SQLite's drops: a checkpoint that fails on
+  // I/O (the database file's fsync) means a failing disk as surely as a
+  // commit that does. The WAL keeps what the checkpoint did not copy.
+  void CheckpointAfter(int pages);
+  // The first checkpoint error since the last call, cleared; OK if none. A
+  // checkpoint kept from finishing by a reader (BUSY) or by a full disk
+  // (FULL: the next commit meets it too) is not one: the next retries.
+  absl::Status TakeCheckpointError();
+
  private:
   Database(sqlite3* db, std::string path) : db_(db), path_(std::move(path)) {}
+  static int AfterCommit(void* self, sqlite3* db, const char* name, int pages);
   sqlite3* db_;
   std::string path_;
+  int checkpoint_pages_ = 0;
+  absl::Status checkpoint_error_;
 };
 
 class Transaction {

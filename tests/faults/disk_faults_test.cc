@@ -361,6 +361,59 @@ TEST_F(DiskFaultsTest, AFailedFsyncIsFatalAndTheRestartRecovers) {
   EXPECT_GE(told, 3u);
 }
 
+// Issue 20: a failed fsync of the database file, which only checkpoints do
+// (a commit fsyncs the write-ahead log), is as fatal as a commit's. SQLite's
+// autocheckpoint drops its error, and the server went on as if the disk
+// were sound. Now it exits 3 before acknowledging the commit the checkpoint
+// followed, and the restart has everything acknowledged before.
+TEST_F(DiskFaultsTest, AFailedFsyncInACheckpointIsFatalAndTheRestartRecovers) {
+  const fs::path flag = dir_ / "fail-fsync";
+  StartDaemon({{"CCBETA_FAIL_FSYNC_FLAG", flag.string()}, {"CCBETA_FAIL_FSYNC_NAME", db_}});
+  CreateTable();
+  OpenStream();
+  for (int i = 0; i < 3; ++i) Send();
+  ASSERT_TRUE(client_->Sync("p").ok());
+  std::ofstream(flag) << "fail\n";
+  // Commits go on (their fsyncs are the log's) until the log passes 1,000
+  // pages (about 220 of these batches) and a checkpoint fsyncs the file.
+  for (int i = 0; i < 5000 && !daemon_->Exited(); ++i) {
+    v1::UpdateRequest r;
+    r.mutable_batch()->set_seq(next_seq_++);
+    r.mutable_batch()->set_table("t");
+    for (uint64_t k = 0; k < 256; ++k) {
+      r.mutable_batch()->add_keys((k * 251 + i) % kEntries);
+      r.mutable_batch()->add_values(0.5);
+    }
+    v1::UpdateResponse reply;
+    if (!stream_->Write(r)) break;
+    bool answered = false;
+    while (stream_->Read(&reply)) {
+      max_durable_told_ = std::max(max_durable_told_, reply.durable_seq());
+      if (reply.has_result()) {
+        answered = true;
+        break;
+      }
+    }
+    if (!answered) break;
+  }
+  for (int i = 0; i < 500 && !daemon_->Exited(); ++i) absl::SleepFor(absl::Milliseconds(20));
+  ASSERT_TRUE(daemon_->Exited()) << "5,000 batches after the database's fsyncs began to fail, "
+                                    "ccbetad still served";
+  EXPECT_EQ(daemon_->Wait(), 3);
+  const std::string log = Slurp(dir_ / "ccbetad.log");
+  EXPECT_NE(log.find("fatal: a checkpoint failed"), std::string::npos) << log;
+  const uint64_t told = max_durable_told_;
+  CloseStream();
+  StartDaemon();  // without the shim
+  EXPECT_GE(testing::LastApplied(client_->stub(), "p"), told);
+  EXPECT_GE(told, 3u);
+  client_.reset();
+  daemon_->Kill();
+  auto db = store::Database::Open(db_, {});
+  ASSERT_TRUE(db.ok());
+  EXPECT_EQ((*db)->QueryText("PRAGMA integrity_check").value_or("?"), "ok");
+}
+
 // Issue 20: a client whose server stops committing (its disk stalls) keeps
 // no more than its retention bound. The server still applies and answers
 // every batch, but none becomes durable, so the client must keep them all

@@ -2,7 +2,9 @@
 // without root (a real full tmpfs needs mount()). Three faults, each on
 // while a flag file exists:
 //  - $CCBETA_FAIL_FSYNC_FLAG: fsync and fdatasync fail with EIO, as a dying
-//    disk's would;
+//    disk's would; with $CCBETA_FAIL_FSYNC_NAME, only those of the file of
+//    that name (its real path: the database, and not its write-ahead log,
+//    fails only the checkpoints);
 //  - $CCBETA_STALL_FSYNC_FLAG: fsync and fdatasync wait until the flag is
 //    removed, as on a disk that stops answering (a slow disk at its
 //    extreme), then do their work;
@@ -61,6 +63,21 @@ bool UnderFullDisk(int fd) {
   return strncmp(path, dir, len) == 0 && (path[len] == '/' || path[len] == '\0');
 }
 
+// Whether an fsync of `fd` fails now: the flag is there, and `fd` is the
+// file $CCBETA_FAIL_FSYNC_NAME names, if it names one.
+bool FsyncFails(int fd) {
+  if (!FlagSet("CCBETA_FAIL_FSYNC_FLAG")) return false;
+  const char* named = getenv("CCBETA_FAIL_FSYNC_NAME");
+  if (named == nullptr) return true;
+  char want[PATH_MAX], link[64], path[PATH_MAX];
+  if (realpath(named, want) == nullptr) return false;
+  snprintf(link, sizeof link, "/proc/self/fd/%d", fd);
+  const ssize_t n = readlink(link, path, sizeof path - 1);
+  if (n <= 0) return false;
+  path[n] = '\0';
+  return strcmp(path, want) == 0;
+}
+
 // Whether, with the disk full, writing bytes [offset, end) of the file open
 // on `fd` fails: it is a regular file under $CCBETA_FULL_DISK_DIR and the
 // range is not all on blocks the file has (it grows the file, or fills a
@@ -106,14 +123,14 @@ extern "C" {
 
 int fsync(int fd) {
   Stall();
-  if (FlagSet("CCBETA_FAIL_FSYNC_FLAG")) return Fail<int>(EIO);
+  if (FsyncFails(fd)) return Fail<int>(EIO);
   static auto real = Real<int (*)(int)>("fsync");
   return real(fd);
 }
 
 int fdatasync(int fd) {
   Stall();
-  if (FlagSet("CCBETA_FAIL_FSYNC_FLAG")) return Fail<int>(EIO);
+  if (FsyncFails(fd)) return Fail<int>(EIO);
   static auto real = Real<int (*)(int)>("fdatasync");
   return real(fd);
 }
