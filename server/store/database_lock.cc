@@ -2,10 +2,13 @@
 
 #include <fcntl.h>
 #include <sys/file.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
+#include <sys/un.h>
 #include <unistd.h>
 
 #include <cerrno>
+#include <cstddef>
 #include <cstring>
 #include <filesystem>
 #include <system_error>
@@ -37,6 +40,52 @@ std::string RealName(const std::string& db_path) {
   }
   const fs::path real = fs::weakly_canonical(path, error);
   return error || real.empty() ? db_path : real.string();
+}
+
+// The database file's own claim, beside the lock file, which can be deleted
+// under a running server (a cleaner of old files, a careless rm): a second
+// server then made a new one, took it, and both wrote the file. The claim is
+// an abstract unix socket named after the file's device and inode, so every
+// name of the file meets it; no file operation removes it, and the kernel
+// frees it with the process. A database that does not exist yet is made
+// (empty, as SQLite would make it) to have an inode; no connection of this
+// process can have it open, so closing that descriptor drops no SQLite lock.
+// Per network namespace, like every abstract name: the lock file covers
+// servers in different ones.
+absl::StatusOr<int> ClaimFile(const std::string& db_path) {
+  struct stat st;
+  if (::stat(db_path.c_str(), &st) != 0) {
+    const int made = ::open(db_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (made < 0 || ::fstat(made, &st) != 0) {
+      const int error = errno;
+      if (made >= 0) ::close(made);
+      return absl::FailedPreconditionError(
+          absl::StrCat("cannot make the database ", db_path, ": ", std::strerror(error)));
+    }
+    ::close(made);
+  }
+  const int sock = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  if (sock < 0) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("cannot make a socket to claim ", db_path, ": ", std::strerror(errno)));
+  }
+  const std::string name = absl::StrCat("ccbeta-db-", st.st_dev, "-", st.st_ino);
+  sockaddr_un address = {};
+  address.sun_family = AF_UNIX;
+  std::memcpy(address.sun_path + 1, name.data(), name.size());  // sun_path[0] = 0: abstract
+  const socklen_t length = offsetof(sockaddr_un, sun_path) + 1 + name.size();
+  if (::bind(sock, reinterpret_cast<const sockaddr*>(&address), length) != 0) {
+    const int error = errno;
+    ::close(sock);
+    if (error != EADDRINUSE) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("cannot claim ", db_path, ": ", std::strerror(error)));
+    }
+    return absl::FailedPreconditionError(absl::StrCat(
+        db_path, " is in use by another process, whose lock file was deleted or replaced "
+        "under it (`ss -xap | grep ", name, "` names it): one ccbetad per database"));
+  }
+  return sock;
 }
 
 }  // namespace
@@ -73,14 +122,22 @@ absl::StatusOr<std::unique_ptr<DatabaseLock>> DatabaseLock::Acquire(const std::s
         known ? absl::StrCat(" (pid ", pid, ")") : std::string(),
         ": one ccbetad per database (its lock file is ", path, ")"));
   }
+  absl::StatusOr<int> claim = ClaimFile(db_path);
+  if (!claim.ok()) {
+    ::close(fd);
+    return claim.status();
+  }
   const std::string pid = absl::StrCat(::getpid(), "\n");
   if (::ftruncate(fd, 0) != 0 ||
       ::pwrite(fd, pid.data(), pid.size(), 0) != static_cast<ssize_t>(pid.size())) {
     // The lock holds without the pid; only the message naming it is lost.
   }
-  return std::unique_ptr<DatabaseLock>(new DatabaseLock(std::move(path), fd));
+  return std::unique_ptr<DatabaseLock>(new DatabaseLock(std::move(path), fd, *claim));
 }
 
-DatabaseLock::~DatabaseLock() { ::close(fd_); }
+DatabaseLock::~DatabaseLock() {
+  ::close(claim_);
+  ::close(fd_);
+}
 
 }  // namespace ccbeta::store

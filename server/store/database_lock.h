@@ -11,7 +11,10 @@
 // lock) and do not interfere with SQLite's. The lock file is named after the
 // database's real path (symbolic links resolved), so every name of it takes
 // the same lock; a database with more than one hard link is refused, since
-// SQLite would keep a separate log beside each name.
+// SQLite would keep a separate log beside each name. The lock file can be
+// deleted under a running server, so the database file is also claimed by
+// its device and inode (an abstract unix socket: database_lock.cc), which
+// nothing but the holder's exit releases.
 //
 //   absl::StatusOr<std::unique_ptr<DatabaseLock>> lock =
 //       DatabaseLock::Acquire("/var/lib/ccbeta/ccbeta.db");
@@ -43,9 +46,11 @@ class DatabaseLock {
   const std::string& path() const { return path_; }
 
  private:
-  DatabaseLock(std::string path, int fd) : path_(std::move(path)), fd_(fd) {}
+  DatabaseLock(std::string path, int fd, int claim)
+      : path_(std::move(path)), fd_(fd), claim_(claim) {}
   std::string path_;
   int fd_;
+  int claim_;  // the socket claiming the database file itself
 };
 
 }  // namespace ccbeta::store

@@ -130,6 +130,28 @@ TEST_F(HostileInputTest, ASecondServerOnOneDatabaseIsRefusedNamingTheHolder) {
   Serve("third", Unix("c"), {"--listen=" + Unix("c"), Db("db")});
 }
 
+// The entry log's outsider: with DB.lock deleted under a running server (a
+// cleaner of old files, a careless rm), a second one made a new lock file,
+// took it and served the same database; the first then died at its next
+// commit (UNIQUE log.id), after acknowledging updates the second overwrote.
+// The file itself is claimed too, by its inode, on every name of it.
+TEST_F(HostileInputTest, ASecondServerIsRefusedWhenTheLockFileWasDeleted) {
+  DaemonProcess& first = Serve("first", Unix("a"), {"--listen=" + Unix("a"), Db("db")});
+  ASSERT_TRUE(fs::remove(dir_ / "db.lock"));
+  EXPECT_EQ(Refused("second", {"--listen=" + Unix("b"), Db("db")}), 2);
+  EXPECT_NE(Log("second").find("is in use by another process, whose lock file was deleted"),
+            std::string::npos)
+      << Log("second");
+  fs::create_symlink(dir_ / "db", dir_ / "db.symlink");
+  fs::remove(dir_ / "db.lock");
+  EXPECT_EQ(Refused("symlink", {"--listen=" + Unix("c"), Db("db.symlink")}), 2);
+  EXPECT_TRUE(Client::Connect(Unix("a"), {})->ListTables().ok());  // the first serves on
+  // Released with the holder: the next starts, and takes both again.
+  ASSERT_EQ(first.Stop(), 0);
+  Serve("third", Unix("d"), {"--listen=" + Unix("d"), Db("db")});
+  EXPECT_EQ(Refused("fourth", {"--listen=" + Unix("e"), Db("db")}), 2);
+}
+
 // Issue 19's outsider: a second ccbetad reached the database through a
 // symbolic link (its lock went beside the link) or a hard link (SQLite kept a
 // second log), served it beside the first, and half the updates were lost.
