@@ -264,6 +264,10 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
     return absl::ResourceExhaustedError(
         absl::StrCat("this server holds at most ", limits_.max_tables, " tables"));
   }
+  if (next_table_id_ >= kTableIdLimit) {
+    return absl::ResourceExhaustedError(
+        "this database has used every table id (2^32 - 1; ids are never reused)");
+  }
   keep = true;
   const uint64_t id = next_table_id_++;
   auto table = std::make_unique<NamedTable>(id, config, std::move(*made));

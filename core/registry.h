@@ -63,6 +63,10 @@ namespace ccbeta {
 
 // Entries are persisted and tracked for changes in chunks of 64 (4 KiB).
 inline constexpr uint32_t kChunkShift = 6;
+// Table ids are below this: a store keys a table's chunks by (id << 32 |
+// chunk). Ids are never reused, so a server that made 4 billion tables in
+// its life makes no more.
+inline constexpr uint64_t kTableIdLimit = uint64_t{1} << 32;
 inline constexpr uint32_t kChunkEntries = 1u << kChunkShift;
 
 struct TableInfo {

@@ -87,6 +87,27 @@ constexpr uint64_t kMinTrimRecords = 65536;
 // million commits a second, would take 146,000 years): a file holding one
 // was altered, and ids counted on from it would run past int64's end.
 constexpr int64_t kMaxLogId = int64_t{1} << 62;
+// A writer that loads a log with ids past this renumbers it (`RenumberLog`),
+// so that no file it accepted makes it count on to ids it would refuse.
+constexpr int64_t kRenumberLogFrom = int64_t{1} << 61;
+
+// The log's rows renumbered 1, 2, ... in order, every log_from to the new id
+// of the first row at or after it (past the last: the next id), and the
+// sequence to the last: the same records apply to every chunk.
+constexpr const char* kRenumberLog = R"sql(
+CREATE TEMP TABLE renumber(old INTEGER PRIMARY KEY, new INTEGER NOT NULL);
+INSERT INTO renumber SELECT id, row_number() OVER (ORDER BY id) FROM log;
+UPDATE tables SET log_from = coalesce(
+    (SELECT new FROM renumber WHERE old >= tables.log_from ORDER BY old LIMIT 1),
+    (SELECT count(*) FROM renumber) + 1);
+UPDATE chunks SET log_from = coalesce(
+    (SELECT new FROM renumber WHERE old >= chunks.log_from ORDER BY old LIMIT 1),
+    (SELECT count(*) FROM renumber) + 1);
+UPDATE log SET id = -(SELECT new FROM renumber WHERE old = log.id);
+UPDATE log SET id = -id;
+UPDATE sqlite_sequence SET seq = (SELECT count(*) FROM renumber) WHERE name = 'log';
+DROP TABLE renumber;
+)sql";
 
 // What loading learns of a table for the log's replay: per chunk, the
 // smallest log id that applies to it.
@@ -97,22 +118,19 @@ struct LoadedTable {
 };
 struct LoadedTables {
   absl::flat_hash_map<uint64_t, LoadedTable> tables;
-  // The largest log_from stored: the next log id is never below it (else a
-  // file whose sequence was set back would have new records skipped).
+  // The largest log_from stored. Above the next log id (only in an altered
+  // file: the sequence set back, a log_from raised) it would have new
+  // records skipped at the next load, so it is stored as the next id.
   int64_t max_from = 0;
 };
 
-// `from`, a stored log_from, is in range (else `table_id` is damaged: which
-// records of its log apply cannot be known); `max_from` takes it.
-bool CheckLogFrom(EstimatorRegistry& registry, uint64_t table_id, int64_t from,
-                  absl::string_view of, LoadedTables& loaded) {
-  if (from < 0 || from > kMaxLogId) {
-    registry.LoadDamage(table_id, absl::StrCat(of, " log_from ", from,
-                                               " is out of range (0 to 2^62): it was altered"));
-    return false;
-  }
+// A stored log_from as it applies: one below every id (negative: only an
+// altered file has one) applies to every record, like 0; `max_from` takes
+// it.
+int64_t LogFrom(int64_t from, LoadedTables& loaded) {
+  from = std::max<int64_t>(from, 0);
   loaded.max_from = std::max(loaded.max_from, from);
-  return true;
+  return from;
 }
 
 std::string FormatParams(const NamedParams& params) {
@@ -233,28 +251,35 @@ absl::Status Migrate(Database& db, int64_t version, int64_t target) {
   return absl::OkStatus();
 }
 
-// Every (table, column) of `db`'s tables named in `names`, in order.
+// Every column ("table.column") of `db`'s tables named in `names`, and every
+// index and trigger on them ("index NAME", "trigger NAME"): sorted, in lower
+// case (SQLite's names are not case-sensitive).
 absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
                                                       const std::vector<std::string>& names) {
   CCBETA_ASSIGN_OR_RETURN(
       Statement columns,
-      db.Prepare("SELECT m.name, p.name FROM sqlite_schema AS m, pragma_table_info(m.name) AS p "
-                 "WHERE m.type = 'table' ORDER BY 1, 2"));
+      db.Prepare("SELECT lower(m.name), lower(m.name) || '.' || lower(p.name) "
+                 "FROM sqlite_schema AS m, pragma_table_info(m.name) AS p WHERE m.type = 'table' "
+                 "UNION ALL SELECT lower(tbl_name), type || ' ' || lower(name) FROM sqlite_schema "
+                 "WHERE type IN ('index', 'trigger')"));
   std::vector<std::string> found;
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool row, columns.Step());
     if (!row) break;
     const std::string table(columns.ColumnText(0));
     if (std::find(names.begin(), names.end(), table) == names.end()) continue;
-    found.push_back(absl::StrCat(table, ".", columns.ColumnText(1)));
+    found.emplace_back(columns.ColumnText(1));
   }
   std::sort(found.begin(), found.end());
   return found;
 }
 
-// Whether the file's ccbeta tables and their columns are exactly those of
-// schema `version` (tables of its own are the file's business), checked
-// against the migrations run in memory. A file whose version was set back
+// Whether the file's ccbeta tables, their columns, indexes and triggers are
+// exactly those of schema `version` (tables and views of its own are the
+// file's business), checked against the migrations run in memory. A trigger
+// could change what a commit writes (one deleting each log row lost
+// acknowledged updates), an index make commits fail (UNIQUE on a log
+// column: exit 3 at every restart). A file whose version was set back
 // or whose tables were dropped or altered failed later, in a migration or
 // at the first commit, as an unexpected error (exit 1, then a restart loop).
 absl::Status CheckSchema(Database& db, int64_t version) {
@@ -264,7 +289,7 @@ absl::Status CheckSchema(Database& db, int64_t version) {
   {
     CCBETA_ASSIGN_OR_RETURN(
         Statement tables,
-        model->Prepare("SELECT name FROM sqlite_schema WHERE type = 'table' ORDER BY 1"));
+        model->Prepare("SELECT lower(name) FROM sqlite_schema WHERE type = 'table' ORDER BY 1"));
     while (true) {
       CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
       if (!row) break;
@@ -286,6 +311,37 @@ absl::Status CheckSchema(Database& db, int64_t version) {
                    missing.empty() ? "" : absl::StrCat(": lacking ", absl::StrJoin(missing, ", ")),
                    extra.empty() ? "" : absl::StrCat(": with ", absl::StrJoin(extra, ", "), " too"),
                    "; it was altered"));
+}
+
+// Whether the ids that key the file's rows are in range: table ids (a
+// chunk's key is id << 32 | chunk, so one of 2^32 would be another table's)
+// and log ids (counted on from the largest; near int64's end they wrapped).
+absl::Status CheckIds(Database& db, int64_t version) {
+  if (version < 1) return absl::OkStatus();
+  auto range = [&db](absl::string_view what, absl::string_view sql, int64_t low,
+                     int64_t high) -> absl::Status {
+    CCBETA_ASSIGN_OR_RETURN(Statement s, db.Prepare(sql));
+    CCBETA_ASSIGN_OR_RETURN(bool row, s.Step());
+    for (int i = 0; row && i < 2; ++i) {
+      if (s.ColumnIsNull(i)) continue;
+      const int64_t v = s.ColumnInt(i);
+      if (v < low || v > high) {
+        return absl::FailedPreconditionError(absl::StrCat(
+            what, " ", v, " is out of range (", low, " to ", high, "): it was altered"));
+      }
+    }
+    return absl::OkStatus();
+  };
+  const int64_t last_table = static_cast<int64_t>(kTableIdLimit) - 1;
+  CCBETA_RETURN_IF_ERROR(range("its table id", "SELECT min(id), max(id) FROM tables", 1, last_table));
+  CCBETA_RETURN_IF_ERROR(range("its tables' id sequence",
+                               "SELECT seq, seq FROM sqlite_sequence WHERE name = 'tables'", 0,
+                               last_table));
+  if (version < 4) return absl::OkStatus();
+  CCBETA_RETURN_IF_ERROR(range("its entry log's row id", "SELECT min(id), max(id) FROM log", 1,
+                               kMaxLogId - 1));
+  return range("its entry log's sequence",
+               "SELECT seq, seq FROM sqlite_sequence WHERE name = 'log'", 0, kMaxLogId - 1);
 }
 
 }  // namespace
@@ -343,7 +399,9 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
   db_options.immutable = options.read_only && ::stat((path + "-wal").c_str(), &wal) != 0;
   CCBETA_ASSIGN_OR_RETURN(std::unique_ptr<Database> db, Database::Open(path, db_options));
 
-  // Read-only checks first: nothing is written to a file we end up refusing.
+  // Read-only checks first: nothing is written to a file we end up refusing,
+  // not even its write-ahead log copied in at close (until it has loaded).
+  db->CheckpointOnClose(false);
   if (exists && st.st_size > 0) {
     absl::StatusOr<std::string> check = db->QueryText("PRAGMA quick_check");
     if (!check.ok()) return Refuse(path, absl::StrCat("it is corrupt: ", check.status().message()));
@@ -363,6 +421,7 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
   if (absl::Status schema = CheckSchema(*db, version); !schema.ok()) {
     return Refuse(path, schema.message());
   }
+  if (absl::Status ids = CheckIds(*db, version); !ids.ok()) return Refuse(path, ids.message());
 
   if (options.read_only) {
     if (version != kSchemaVersion) {
@@ -483,7 +542,14 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
     if (!row) break;
-    const uint64_t id = static_cast<uint64_t>(tables.ColumnInt(0));
+    const int64_t stored_id = tables.ColumnInt(0);
+    if (stored_id < 1 || static_cast<uint64_t>(stored_id) >= kTableIdLimit) {
+      // Its chunks' keys would be another table's (id << 32 | chunk).
+      return absl::DataLossError(absl::StrCat(
+          "table \"", tables.ColumnText(1), "\" has the id ", stored_id,
+          ", out of range (1 to 2^32 - 1): the file was altered"));
+    }
+    const uint64_t id = static_cast<uint64_t>(stored_id);
     LoadedTable& t = loaded.tables[id];
     t.log_from = tables.ColumnInt(14);
     absl::StatusOr<TableConfig> config = ReadConfig(tables);
@@ -497,11 +563,12 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
     const int64_t total = tables.ColumnInt(12);
     CCBETA_RETURN_IF_ERROR(
         registry.LoadTable(id, *config, static_cast<uint64_t>(std::max(total, int64_t{0}))));
-    if (total < 0) {
-      registry.LoadDamage(
-          id, absl::StrCat("its total_updates ", total, " is negative: it was altered"));
+    if (total < 0 || total > kMaxLogId) {
+      // Counted on from there, it would wrap at the next updates.
+      registry.LoadDamage(id, absl::StrCat("its total_updates ", total,
+                                           " is out of range (0 to 2^62): it was altered"));
     }
-    if (!CheckLogFrom(registry, id, t.log_from, "its", loaded)) continue;
+    t.log_from = LogFrom(t.log_from, loaded);
     if (absl::StatusOr<uint64_t> entries = ShapeEntries(config->shape, UINT64_MAX); entries.ok()) {
       t.readable = true;
       t.chunk_from.assign((*entries + kChunkEntries - 1) >> kChunkShift, t.log_from);
@@ -511,6 +578,10 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
   CCBETA_ASSIGN_OR_RETURN(Statement seq,
                           db.Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'tables'"));
   CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
+  if (row && (seq.ColumnInt(0) < 0 || static_cast<uint64_t>(seq.ColumnInt(0)) >= kTableIdLimit)) {
+    return absl::DataLossError(absl::StrCat("the tables' id sequence is at ", seq.ColumnInt(0),
+                                            ", out of range (0 to 2^32 - 1): the file was altered"));
+  }
   if (row) registry.LoadNextTableId(static_cast<uint64_t>(seq.ColumnInt(0)) + 1);
   return absl::OkStatus();
 }
@@ -531,12 +602,7 @@ absl::Status LoadChunks(Database& db, EstimatorRegistry& registry, LoadedTables&
     registry.LoadChunk(key >> 32, chunk, states);
     auto t = loaded.tables.find(key >> 32);
     if (t == loaded.tables.end() || chunk >= t->second.chunk_from.size()) continue;
-    const int64_t from = chunks.ColumnInt(2);
-    if (CheckLogFrom(registry, key >> 32, from, absl::StrCat("its chunk ", chunk, "'s"), loaded)) {
-      t->second.chunk_from[chunk] = from;
-    } else {
-      t->second.readable = false;
-    }
+    t->second.chunk_from[chunk] = LogFrom(chunks.ColumnInt(2), loaded);
   }
   return absl::OkStatus();
 }
@@ -576,18 +642,16 @@ absl::Status ReplayLog(Database& db, EstimatorRegistry& registry, const LoadedTa
   return absl::OkStatus();
 }
 
-}  // namespace
-
-absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
-  // One read transaction: a consistent snapshot while a server writes.
+// Tables, chunks, the log and producers into `registry`, in one read
+// transaction: a consistent snapshot while a server writes.
+absl::Status LoadSnapshot(Database& db, EstimatorRegistry& registry, LoadedTables& loaded) {
   CCBETA_ASSIGN_OR_RETURN(Transaction snapshot,
-                          Transaction::Begin(*db_, Transaction::Mode::kDeferred));
-  LoadedTables loaded;
-  CCBETA_RETURN_IF_ERROR(LoadTables(*db_, registry, loaded));
-  CCBETA_RETURN_IF_ERROR(LoadChunks(*db_, registry, loaded));
-  CCBETA_RETURN_IF_ERROR(ReplayLog(*db_, registry, loaded));
+                          Transaction::Begin(db, Transaction::Mode::kDeferred));
+  CCBETA_RETURN_IF_ERROR(LoadTables(db, registry, loaded));
+  CCBETA_RETURN_IF_ERROR(LoadChunks(db, registry, loaded));
+  CCBETA_RETURN_IF_ERROR(ReplayLog(db, registry, loaded));
   CCBETA_ASSIGN_OR_RETURN(Statement producers,
-                          db_->Prepare("SELECT producer_id, last_seq, last_active FROM producers"));
+                          db.Prepare("SELECT producer_id, last_seq, last_active FROM producers"));
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool row, producers.Step());
     if (!row) break;
@@ -596,22 +660,55 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
                               ? absl::InfinitePast()
                               : absl::FromUnixSeconds(producers.ColumnInt(2)));
   }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
+  // Log ids near their end (only an altered file has them: ccbetad writes a
+  // few a commit, 2^61 in 73,000 years at a thousand a second) would be
+  // counted on to ids the next start refuses.
+  if (next_log_id_ > kRenumberLogFrom && insert_table_.has_value()) {
+    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db_));
+    CCBETA_RETURN_IF_ERROR(db_->Exec(kRenumberLog));
+    CCBETA_RETURN_IF_ERROR(tx.Commit());
+    CCBETA_RETURN_IF_ERROR(LoadLogState());
+  }
+  LoadedTables loaded;
+  CCBETA_RETURN_IF_ERROR(LoadSnapshot(*db_, registry, loaded));
+  // A log_from above every log id applies to no record the log holds, and
+  // neither does the next id: stored as the next id it means the same for
+  // every record there is, and new records are never older than it.
+  // (Raising the next id to it instead counted on from an altered 2^62 - 10
+  // to ids the next start refused.)
+  if (loaded.max_from > next_log_id_ && insert_table_.has_value()) {
+    CCBETA_ASSIGN_OR_RETURN(Transaction tx, Transaction::Begin(*db_));
+    for (const char* sql : {"UPDATE tables SET log_from = ?1 WHERE log_from > ?1",
+                            "UPDATE chunks SET log_from = ?1 WHERE log_from > ?1"}) {
+      CCBETA_ASSIGN_OR_RETURN(Statement clamp, db_->Prepare(sql));
+      CCBETA_RETURN_IF_ERROR(clamp.BindInt(0, next_log_id_));
+      CCBETA_RETURN_IF_ERROR(clamp.Run());
+    }
+    CCBETA_RETURN_IF_ERROR(tx.Commit());
+  }
   // Rows older than every chunk of every whole table are dead; a damaged
   // table's are kept.
   kept_tables_.clear();
   for (const TableInfo& info : registry.ListTables()) {
     if (!info.damage.empty()) kept_tables_.insert(info.id);
   }
-  next_log_id_ = std::max(next_log_id_, loaded.max_from);
-  if (!marks_.empty()) marks_.back().last_id = next_log_id_ - 1;
   int64_t oldest = next_log_id_;
   for (const auto& [id, t] : loaded.tables) {
     if (kept_tables_.contains(id)) continue;
     for (int64_t from : t.chunk_from) oldest = std::min(oldest, from);
   }
   trim_to_ = std::max(trim_to_, oldest - 1);
+  // Loaded whole: closing may copy the write-ahead log in again.
+  if (insert_table_.has_value()) db_->CheckpointOnClose(true);
   return absl::OkStatus();
 }
+
 
 absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
   if (!insert_table_.has_value()) {
@@ -650,12 +747,14 @@ absl::Status EstimatorStore::WriteOps(const EstimatorRegistry::Cut& cut, const L
       CCBETA_RETURN_IF_ERROR(s.BindText(11, op.config.description));
       CCBETA_RETURN_IF_ERROR(s.BindInt(13, w.first_id));
       CCBETA_RETURN_IF_ERROR(s.Run());
-      continue;
     }
+    // A new table's too: chunk rows under its id that no table had (an
+    // altered file) were taken for its own at the next load.
     delete_chunks_->Reset();
     CCBETA_RETURN_IF_ERROR(delete_chunks_->BindInt(0, ChunkKey(op.table_id, 0)));
     CCBETA_RETURN_IF_ERROR(delete_chunks_->BindInt(1, ChunkKey(op.table_id, 0xffffffffu)));
     CCBETA_RETURN_IF_ERROR(delete_chunks_->Run());
+    if (op.kind == Kind::kCreate) continue;
     if (op.kind == Kind::kDelete) {
       delete_table_->Reset();
       CCBETA_RETURN_IF_ERROR(delete_table_->BindInt(0, id));

@@ -48,14 +48,18 @@
 // Opening refuses, with FailedPrecondition naming the file and never writing
 // to it: a file that is not SQLite, a database that fails
 // `PRAGMA quick_check`, a SQLite database that is not a ccbeta one, a
-// schema newer than this program knows, a database whose ccbeta tables and
-// columns are not exactly its version's (a version set back, a table
-// dropped), and an entry log with ids past 2^62 or below 1 (counting on
-// from there would wrap); and, unless read-only, a database another process
-// has open for writing (`DatabaseLock`). A table's or chunk's log_from out
-// of range, or a negative total, damages that table only. The next log id
-// is above every stored log_from, so that no new record is older than the
-// chunk it updates, whatever the file's sequence says.
+// schema newer than this program knows, a database whose ccbeta tables,
+// columns, indexes and triggers are not exactly its version's (a version
+// set back, a table dropped, a trigger added), log ids past 2^62 - 1 or
+// below 1 (counting on from there would wrap), and table ids past 2^32 - 1
+// (chunk keys would collide); and, unless read-only, a database another
+// process has open for writing (`DatabaseLock`). A refused file is left as
+// it was, its write-ahead log too. A total out of range damages that table
+// only. Log ids and log_from values altered within range load as what they
+// mean, and a writer stores them so (log ids past 2^61 renumbered, a
+// log_from above every id set to the next), so that it never counts on to
+// an id its next start would refuse, nor writes a record older than the
+// chunk it updates.
 //
 // Thread-compatible: the group committer's thread is its only user once the
 // server runs.

@@ -176,6 +176,10 @@ absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path
 
 Database::~Database() { sqlite3_close_v2(db_); }
 
+void Database::CheckpointOnClose(bool on) {
+  sqlite3_db_config(db_, SQLITE_DBCONFIG_NO_CKPT_ON_CLOSE, on ? 0 : 1, nullptr);
+}
+
 void Database::CheckpointAfter(int pages) {
   checkpoint_pages_ = pages;
   sqlite3_wal_hook(db_, &Database::AfterCommit, this);

@@ -114,6 +114,11 @@ class Database {
 
   const std::string& path() const { return path_; }
 
+  // Whether closing the last connection copies the write-ahead log into the
+  // database and deletes it (SQLite's default: yes). Off while a file is
+  // checked, so that one refused is left as it was found, log and all.
+  void CheckpointOnClose(bool on);
+
   // Checkpoints the write-ahead log into the database after a commit that
   // leaves it `pages` pages or more, as SQLite's own autocheckpoint does,
   // but keeps the result, which SQLite's drops: a checkpoint that fails on

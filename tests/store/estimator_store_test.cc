@@ -564,6 +564,16 @@ TEST_F(StoreTest, ADamagedTablesRowsAreKeptUntilItIsReset) {
   ExpectSameRegistries(live, *Reload(path));
 }
 
+// A chunk row of `states` at `key`, by `put` (an INSERT of key, data).
+void PutChunkRow(Statement& put, int64_t key, const std::vector<EntryState>& states) {
+  put.Reset();
+  ASSERT_TRUE(put.BindInt(0, key).ok());
+  ASSERT_TRUE(put.BindBlob(1, {reinterpret_cast<const uint8_t*>(states.data()),
+                               states.size() * sizeof(EntryState)})
+                  .ok());
+  ASSERT_TRUE(put.Run().ok());
+}
+
 // A version 3 database (chunks only) opens, keeps its entries, and logs
 // from then on.
 TEST_F(StoreTest, AVersionThreeDatabaseIsMigratedAndKeepsItsChunks) {
@@ -586,13 +596,7 @@ TEST_F(StoreTest, AVersionThreeDatabaseIsMigratedAndKeepsItsChunks) {
                     .ok());
     auto put = *db->Prepare("INSERT INTO chunks VALUES(?, ?)");
     for (uint32_t chunk = 0; chunk < 2; ++chunk) {
-      const std::vector<EntryState> states = *reference.Read("q", chunk * 64, 64);
-      put.Reset();
-      ASSERT_TRUE(put.BindInt(0, (int64_t{1} << 32) | chunk).ok());
-      ASSERT_TRUE(put.BindBlob(1, {reinterpret_cast<const uint8_t*>(states.data()),
-                                   states.size() * sizeof(EntryState)})
-                      .ok());
-      ASSERT_TRUE(put.Run().ok());
+      PutChunkRow(put, (int64_t{1} << 32) | chunk, *reference.Read("q", chunk * 64, 64));
     }
   }
   EstimatorRegistry live({});
@@ -703,68 +707,46 @@ std::string FilledAndAltered(const std::string& path, const std::string& alterat
   return ReadAll(path);
 }
 
-// Whatever the stored ids and log_from values say, a commit after the load
-// is loaded back whole: the next log id is above every one stored.
-TEST_F(StoreTest, NewRecordsAreNeverSkippedWhateverTheStoredLogIdsSay) {
-  const std::vector<std::string> alterations = {
-      // A chunk's log_from above every log id: new records were skipped.
-      "UPDATE chunks SET log_from = (SELECT max(id) FROM log) + 1000",
-      // A table's: it loaded empty, and new updates vanished.
-      "UPDATE tables SET log_from = (SELECT max(id) FROM log) + 1000",
-      // An empty log and no sequence: ids counted from 1 again, below the
-      // chunks' log_from.
-      "DELETE FROM log; DELETE FROM sqlite_sequence WHERE name = 'log'",
-      "DELETE FROM log; UPDATE sqlite_sequence SET seq = 1 WHERE name = 'log'",
-  };
-  int n = 0;
-  for (const std::string& alteration : alterations) {
-    SCOPED_TRACE(alteration);
-    const std::string path = Path("db" + std::to_string(n++));
-    FilledAndAltered(path, alteration);
-    ASSERT_GT(Count(path, "SELECT count(*) FROM chunks WHERE log_from > 1"), 0)
-        << "no chunk written whole after the first commit: this tests nothing";
-    EstimatorRegistry live({});
-    auto store = *EstimatorStore::Open({path});
-    ASSERT_TRUE(store->LoadInto(live).ok());
-    uint64_t p = live.LastApplied("p"), q = live.LastApplied("q");
-    for (int commit = 0; commit < 3; ++commit) {
-      Scatter(live, "p", p, 2, "t", 4096);
-      Scatter(live, "q", q, 2, "u", 4096);
-      Commit(live, *store);
-    }
-    ExpectSameRegistries(live, *Reload(path));
+// Opening `path` is refused, writable or read-only, saying `why`; the file
+// is still `before`.
+void ExpectRefusedUnchanged(const std::string& path, const std::string& before,
+                            absl::string_view why) {
+  for (bool read_only : {false, true}) {
+    EstimatorStore::Options o;
+    o.path = path;
+    o.read_only = read_only;
+    absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open(o);
+    EXPECT_EQ(store.status().code(), absl::StatusCode::kFailedPrecondition) << store.status();
+    EXPECT_NE(store.status().message().find(why), absl::string_view::npos) << store.status();
   }
+  EXPECT_EQ(ReadAll(path), before);
 }
 
-// Ids no ccbetad writes (past 2^62, where counting on would run past
-// int64's end and wrap negative, or negative) refuse the file unchanged;
-// a log_from or a total out of range damages its table alone.
-TEST_F(StoreTest, LogIdsOutOfRangeAreRefusedAndLogFromDamagesItsTableOnly) {
+// Ids no ccbetad writes refuse the file unchanged: log ids past 2^62 - 1
+// (counting on from there wrapped negative) or below 1, table ids past
+// 2^32 - 1 (a chunk's key, id << 32 | chunk, would be another table's; one
+// table's updates overwrote another's chunk). A total out of range damages
+// its table alone (counted on, it wrapped negative).
+TEST_F(StoreTest, IdsOutOfRangeAreRefusedAndATotalOutOfRangeDamagesItsTableOnly) {
   const std::vector<std::string> refused = {
       "UPDATE log SET id = 9223372036854775000 WHERE id = (SELECT max(id) FROM log)",
+      "UPDATE log SET id = 4611686018427387904 WHERE id = (SELECT max(id) FROM log)",
       "UPDATE log SET id = -5 WHERE id = (SELECT min(id) FROM log)",
       "UPDATE sqlite_sequence SET seq = 9223372036854775807 WHERE name = 'log'",
       "UPDATE sqlite_sequence SET seq = -2 WHERE name = 'log'",
+      "UPDATE tables SET id = 4294967297 WHERE name = 'u'",
+      "UPDATE tables SET id = 0 WHERE name = 'u'",
+      "UPDATE sqlite_sequence SET seq = 4294967296 WHERE name = 'tables'",
   };
   int n = 0;
   for (const std::string& alteration : refused) {
     SCOPED_TRACE(alteration);
     const std::string path = Path("db" + std::to_string(n++));
-    const std::string before = FilledAndAltered(path, alteration);
-    absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
-    EXPECT_EQ(store.status().code(), absl::StatusCode::kFailedPrecondition) << store.status();
-    EXPECT_NE(store.status().message().find("out of range"), absl::string_view::npos)
-        << store.status();
-    EXPECT_EQ(ReadAll(path), before);
+    ExpectRefusedUnchanged(path, FilledAndAltered(path, alteration), "out of range");
   }
-  const std::vector<std::string> damaging = {
-      "UPDATE tables SET log_from = -1 WHERE name = 't'",
-      "UPDATE tables SET log_from = 4611686018427387905 WHERE name = 't'",
-      "UPDATE chunks SET log_from = -7 WHERE key = (SELECT max(key) FROM chunks "
-      "WHERE key >> 32 = 1)",
-      "UPDATE tables SET total_updates = -5 WHERE name = 't'",
-  };
-  for (const std::string& alteration : damaging) {
+  for (const char* alteration : {"UPDATE tables SET total_updates = -5 WHERE name = 't'",
+                                 "UPDATE tables SET total_updates = 9223372036854775807 "
+                                 "WHERE name = 't'"}) {
     SCOPED_TRACE(alteration);
     const std::string path = Path("db" + std::to_string(n++));
     FilledAndAltered(path, alteration);
@@ -773,7 +755,6 @@ TEST_F(StoreTest, LogIdsOutOfRangeAreRefusedAndLogFromDamagesItsTableOnly) {
     ASSERT_TRUE(store->LoadInto(live).ok());
     EXPECT_NE(live.GetTable("t")->damage, "");
     EXPECT_EQ(live.GetTable("u")->damage, "");
-    EXPECT_EQ(live.GetTable("t")->total_updates >> 63, 0u);
     // The other table goes on, and so does "t" once reset.
     uint64_t q = live.LastApplied("q"), p = live.LastApplied("p");
     Scatter(live, "q", q, 2, "u", 4096);
@@ -781,6 +762,65 @@ TEST_F(StoreTest, LogIdsOutOfRangeAreRefusedAndLogFromDamagesItsTableOnly) {
     Scatter(live, "p", p, 2, "t", 4096);
     Commit(live, *store);
     ExpectSameRegistries(live, *Reload(path));
+  }
+}
+
+// Whatever in-range log ids and log_from values a file holds, they load as
+// what they mean (a log_from below every id applies to every record, one
+// above every id to none), undamaged, and a writer stores them so that no
+// new record is older than the chunk it updates and the server never
+// counts on to ids its next start would refuse: log ids near their end are
+// renumbered, a log_from above them all stored as the next id. Before, a
+// table's log_from at 2^62 - 10 (or a log id at 2^62 - 1) was accepted, the
+// commits after it wrote ids past 2^62, and the next start refused every
+// table.
+TEST_F(StoreTest, AlteredLogIdsNeverLoseNewRecordsNorLeadToAFileTheNextStartRefuses) {
+  const std::vector<std::string> alterations = {
+      // Session 14's outsider: a chunk's log_from above every log id, and
+      // new records were skipped at the next load;
+      "UPDATE chunks SET log_from = (SELECT max(id) FROM log) + 1000",
+      // a table's: it loaded empty, and new updates vanished;
+      "UPDATE tables SET log_from = (SELECT max(id) FROM log) + 1000",
+      // an empty log and no sequence: ids counted from 1 again, below the
+      // chunks' log_from. Session 15's: near 2^62.
+      "DELETE FROM log; DELETE FROM sqlite_sequence WHERE name = 'log'",
+      "DELETE FROM log; UPDATE sqlite_sequence SET seq = 1 WHERE name = 'log'",
+      "UPDATE tables SET log_from = 4611686018427387894 WHERE name = 't'",
+      "UPDATE chunks SET log_from = 4611686018427387904 WHERE key = "
+      "(SELECT max(key) FROM chunks WHERE key >> 32 = 1)",
+      "UPDATE log SET id = 4611686018427387903 WHERE id = (SELECT max(id) FROM log)",
+      "UPDATE log SET id = id + 3458764513820540928",  // every id past 2^61
+      "UPDATE tables SET log_from = -1 WHERE name = 't'",
+      "UPDATE chunks SET log_from = -7 WHERE key = (SELECT max(key) FROM chunks "
+      "WHERE key >> 32 = 1)",
+  };
+  int n = 0;
+  for (const std::string& alteration : alterations) {
+    SCOPED_TRACE(alteration);
+    const std::string path = Path("db" + std::to_string(n++));
+    FilledAndAltered(path, alteration);
+    ASSERT_GT(Count(path, "SELECT count(*) FROM chunks WHERE log_from > 1"), 0)
+        << "no chunk written whole after the first commit: this tests nothing";
+    const std::unique_ptr<EstimatorRegistry> as_altered = Reload(path);
+    EstimatorRegistry live({});
+    {
+      auto store = *EstimatorStore::Open({path});
+      ASSERT_TRUE(store->LoadInto(live).ok());
+      ExpectSameRegistries(*as_altered, live);
+      EXPECT_EQ(live.GetTable("t")->damage, "");
+      uint64_t p = live.LastApplied("p"), q = live.LastApplied("q");
+      for (int commit = 0; commit < 20; ++commit) {
+        Scatter(live, "p", p, 2, "t", 4096);
+        Scatter(live, "q", q, 2, "u", 4096);
+        Commit(live, *store);
+      }
+    }
+    EXPECT_LT(Count(path, "SELECT max(id) FROM log"), 1000);
+    EstimatorRegistry again({});
+    absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({path});
+    ASSERT_TRUE(store.ok()) << store.status();
+    ASSERT_TRUE((*store)->LoadInto(again).ok());
+    ExpectSameRegistries(live, again);
   }
 }
 
@@ -796,28 +836,72 @@ TEST_F(StoreTest, AFileWhoseTablesAreNotItsVersionsIsRefusedUnchanged) {
       "DROP TABLE log",
       "ALTER TABLE chunks DROP COLUMN log_from",
       "ALTER TABLE tables ADD COLUMN colour TEXT",
+      // The outsider's: a trigger that deleted each log row lost
+      // acknowledged updates; a unique index on a log column failed every
+      // commit (exit 3 at every restart). Any index of ccbeta's tables
+      // that its schema lacks is refused.
+      "CREATE TRIGGER forget AFTER INSERT ON log BEGIN DELETE FROM log WHERE id = NEW.id; END",
+      "CREATE INDEX by_table ON log(table_id)",
   };
   int n = 0;
   for (const std::string& alteration : alterations) {
     SCOPED_TRACE(alteration);
     const std::string path = Path("db" + std::to_string(n++));
-    const std::string before = FilledAndAltered(path, alteration);
-    for (bool read_only : {false, true}) {
-      EstimatorStore::Options o;
-      o.path = path;
-      o.read_only = read_only;
-      absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open(o);
-      EXPECT_EQ(store.status().code(), absl::StatusCode::kFailedPrecondition) << store.status();
-      EXPECT_NE(store.status().message().find("not those of its schema version"),
-                absl::string_view::npos)
-          << store.status();
-    }
-    EXPECT_EQ(ReadAll(path), before);
+    ExpectRefusedUnchanged(path, FilledAndAltered(path, alteration),
+                           "not those of its schema version");
   }
+  // Refused with its write-ahead log beside it: neither file changes (a
+  // refused file's log was copied in when the connection closed).
+  {
+    const std::string path = Path("wal");
+    FillForAlteration(path);
+    auto db = *Database::Open(path, {});
+    ASSERT_TRUE(db->Exec("DROP TABLE fold").ok());
+    ASSERT_TRUE(fs::exists(path + "-wal"));
+    fs::copy_file(path, Path("wal-copy"));
+    fs::copy_file(path + "-wal", Path("wal-copy-wal"));
+    const std::string main = ReadAll(Path("wal-copy")), wal = ReadAll(Path("wal-copy-wal"));
+    EXPECT_EQ(EstimatorStore::Open({Path("wal-copy")}).status().code(),
+              absl::StatusCode::kFailedPrecondition);
+    EXPECT_EQ(ReadAll(Path("wal-copy")), main);
+    EXPECT_EQ(ReadAll(Path("wal-copy-wal")), wal);
+  }
+  // A table, index or view of the file's own, names in another case.
   const std::string path = Path("own");
   FillForAlteration(path);
-  ASSERT_TRUE((*Database::Open(path, {}))->Exec("CREATE TABLE notes(line TEXT)").ok());
+  ASSERT_TRUE((*Database::Open(path, {}))
+                  ->Exec("CREATE TABLE notes(line TEXT); CREATE INDEX by_line ON notes(line); "
+                         "CREATE VIEW sizes AS SELECT key, length(data) FROM chunks; "
+                         "ALTER TABLE chunks RENAME COLUMN log_from TO LOG_FROM")
+                  .ok());
   EXPECT_TRUE(EstimatorStore::Open({path}).ok());
+}
+
+// Chunk rows under an id no table had (an altered file) are not taken for a
+// table created with that id later: it served them at the next load.
+TEST_F(StoreTest, ATableCreatedLaterDoesNotTakeStrayChunkRows) {
+  const std::string path = Path("db");
+  FillForAlteration(path);
+  {
+    auto db = *Database::Open(path, {});
+    auto put = *db->Prepare("INSERT INTO chunks(key, data, log_from) VALUES(?, ?, 0)");
+    std::vector<EntryState> stray(64);
+    for (EntryState& e : stray) {
+      e.estimate = 666;
+      e.count = 5;
+    }
+    PutChunkRow(put, int64_t{3} << 32, stray);  // table 3: the next one
+  }
+  EstimatorRegistry live({});
+  auto store = *EstimatorStore::Open({path});
+  ASSERT_TRUE(store->LoadInto(live).ok());
+  ASSERT_TRUE(live.CreateTable(CcConfig("fresh", 64)).ok());
+  ASSERT_EQ(live.GetTable("fresh")->id, 3u);
+  const uint64_t key = 5;
+  const double value = 1;
+  ASSERT_TRUE(live.ApplyBatch("r", 1, "fresh", {&key, 1}, {&value, 1}, {}).ok());
+  Commit(live, *store);
+  ExpectSameRegistries(live, *Reload(path));
 }
 
 }  // namespace
