@@ -14,12 +14,14 @@
 #include <vector>
 
 #include "absl/container/flat_hash_map.h"
+#include "absl/strings/escaping.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "base/status_macros.h"
+#include "base/utf8.h"
 
 namespace ccbeta::store {
 namespace {
@@ -203,7 +205,26 @@ absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
     config.shape.push_back(d);
   }
   const absl::string_view rule = row.ColumnText(3);
+  // A parameter stored as text or NULL read as 0: another rule than the
+  // table's (the outsider's k = NULL made k = 0).
+  auto numbers = [&row, &config](std::initializer_list<int> columns) -> absl::Status {
+    for (int c : columns) {
+      if (!row.ColumnIsNumber(c)) {
+        return absl::DataLossError(
+            absl::StrCat("table \"", config.name, "\" has a parameter that is not a number"));
+      }
+    }
+    return absl::OkStatus();
+  };
+  CCBETA_RETURN_IF_ERROR(numbers({10}));
   if (rule == CcBetaRule::kName) {
+    CCBETA_RETURN_IF_ERROR(numbers({4, 5, 6}));
+    const absl::string_view normalisation = row.ColumnText(7), weighting = row.ColumnText(8);
+    if ((normalisation != "raw" && normalisation != "sign") ||
+        (weighting != "cc" && weighting != "cc2")) {
+      return absl::DataLossError(
+          absl::StrCat("table \"", config.name, "\" has a bad normalisation or weighting"));
+    }
     CcBetaRule::Params p;
     p.k = row.ColumnDouble(4);
     p.min_beta = row.ColumnDouble(5);
@@ -216,6 +237,7 @@ absl::StatusOr<TableConfig> ReadConfig(const Statement& row) {
     if (!r.ok()) return absl::DataLossError(r.status().message());
     config.rule = *r;
   } else if (rule == FixedRule::kName) {
+    CCBETA_RETURN_IF_ERROR(numbers({9}));
     absl::StatusOr<FixedRule> r = FixedRule::Create(row.ColumnDouble(9));
     if (!r.ok()) return absl::DataLossError(r.status().message());
     config.rule = *r;
@@ -552,6 +574,12 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
     const uint64_t id = static_cast<uint64_t>(stored_id);
     LoadedTable& t = loaded.tables[id];
     t.log_from = tables.ColumnInt(14);
+    if (const absl::string_view name = tables.ColumnText(1); !IsUtf8(name)) {
+      // Listed, it failed every listing (a protobuf string is UTF-8).
+      CCBETA_RETURN_IF_ERROR(registry.LoadUnreadableTable(
+          id, absl::CHexEscape(name), "its stored name is not UTF-8: it was altered"));
+      continue;
+    }
     absl::StatusOr<TableConfig> config = ReadConfig(tables);
     if (!config.ok()) {
       // One table's row never keeps the others from loading.
@@ -563,10 +591,15 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
     const int64_t total = tables.ColumnInt(12);
     CCBETA_RETURN_IF_ERROR(
         registry.LoadTable(id, *config, static_cast<uint64_t>(std::max(total, int64_t{0}))));
-    if (total < 0 || total > kMaxLogId) {
+    if (total < 0 || total > kMaxLogId || !tables.ColumnIsInteger(12)) {
       // Counted on from there, it would wrap at the next updates.
-      registry.LoadDamage(id, absl::StrCat("its total_updates ", total,
-                                           " is out of range (0 to 2^62): it was altered"));
+      registry.LoadDamage(id, absl::StrCat("its total_updates ", tables.ColumnText(12),
+                                           " is not an integer from 0 to 2^62: it was altered"));
+    }
+    if (!tables.ColumnIsInteger(14)) {
+      // Text reads as 0: which records apply is not known.
+      registry.LoadDamage(id, "its log_from is not an integer: it was altered");
+      continue;
     }
     t.log_from = LogFrom(t.log_from, loaded);
     if (absl::StatusOr<uint64_t> entries = ShapeEntries(config->shape, UINT64_MAX); entries.ok()) {
@@ -602,6 +635,13 @@ absl::Status LoadChunks(Database& db, EstimatorRegistry& registry, LoadedTables&
     registry.LoadChunk(key >> 32, chunk, states);
     auto t = loaded.tables.find(key >> 32);
     if (t == loaded.tables.end() || chunk >= t->second.chunk_from.size()) continue;
+    if (!chunks.ColumnIsInteger(2)) {
+      // Text read as 0 replayed older records over the chunk.
+      registry.LoadDamage(key >> 32, absl::StrCat("its chunk ", chunk,
+                                                  "'s log_from is not an integer: it was altered"));
+      t->second.readable = false;
+      continue;
+    }
     t->second.chunk_from[chunk] = LogFrom(chunks.ColumnInt(2), loaded);
   }
   return absl::OkStatus();

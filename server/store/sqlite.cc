@@ -132,6 +132,15 @@ bool Statement::ColumnIsNull(int index) const {
   return sqlite3_column_type(stmt_, index) == SQLITE_NULL;
 }
 
+bool Statement::ColumnIsInteger(int index) const {
+  return sqlite3_column_type(stmt_, index) == SQLITE_INTEGER;
+}
+
+bool Statement::ColumnIsNumber(int index) const {
+  const int type = sqlite3_column_type(stmt_, index);
+  return type == SQLITE_INTEGER || type == SQLITE_FLOAT;
+}
+
 // --- Database ---
 
 absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path,

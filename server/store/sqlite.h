@@ -71,6 +71,10 @@ class Statement {
   absl::string_view ColumnText(int index) const;
   absl::Span<const uint8_t> ColumnBlob(int index) const;
   bool ColumnIsNull(int index) const;
+  // Whether the value is stored as an integer, or as a number (integer or
+  // real): SQLite converts text or a blob to 0 without a word.
+  bool ColumnIsInteger(int index) const;
+  bool ColumnIsNumber(int index) const;
 
  private:
   friend class Database;

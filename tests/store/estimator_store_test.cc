@@ -12,6 +12,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
+#include "base/utf8.h"
 #include "gtest/gtest.h"
 #include "server/store/group_committer.h"
 
@@ -744,22 +745,42 @@ TEST_F(StoreTest, IdsOutOfRangeAreRefusedAndATotalOutOfRangeDamagesItsTableOnly)
     const std::string path = Path("db" + std::to_string(n++));
     ExpectRefusedUnchanged(path, FilledAndAltered(path, alteration), "out of range");
   }
-  for (const char* alteration : {"UPDATE tables SET total_updates = -5 WHERE name = 't'",
-                                 "UPDATE tables SET total_updates = 9223372036854775807 "
-                                 "WHERE name = 't'"}) {
+  // The second outsider's too: values of another type, which SQLite reads
+  // as 0 without a word (a chunk's log_from 'abc' replayed older records
+  // over it; k NULL made another rule), and a name that is not UTF-8 (every
+  // listing failed). The last two are unreadable: deleted, not reset.
+  const std::vector<std::pair<std::string, bool>> damaging = {
+      {"UPDATE tables SET total_updates = -5 WHERE name = 't'", true},
+      {"UPDATE tables SET total_updates = 9223372036854775807 WHERE name = 't'", true},
+      {"UPDATE tables SET total_updates = 'many' WHERE name = 't'", true},
+      {"UPDATE tables SET log_from = 'abc' WHERE name = 't'", true},
+      {"UPDATE chunks SET log_from = x'00' WHERE key = (SELECT max(key) FROM chunks "
+       "WHERE key >> 32 = 1)",
+       true},
+      {"UPDATE tables SET k = NULL WHERE name = 't'", false},
+      {"UPDATE tables SET name = x'ff00fe' WHERE name = 't'", false},
+  };
+  for (const auto& [alteration, resettable] : damaging) {
     SCOPED_TRACE(alteration);
     const std::string path = Path("db" + std::to_string(n++));
     FilledAndAltered(path, alteration);
     EstimatorRegistry live({});
     auto store = *EstimatorStore::Open({path});
     ASSERT_TRUE(store->LoadInto(live).ok());
-    EXPECT_NE(live.GetTable("t")->damage, "");
+    const std::vector<TableInfo> tables = live.ListTables();
+    ASSERT_EQ(tables.size(), 2u);
+    EXPECT_NE(tables[0].damage, "");
+    EXPECT_TRUE(IsUtf8(tables[0].config.name)) << tables[0].config.name;
     EXPECT_EQ(live.GetTable("u")->damage, "");
-    // The other table goes on, and so does "t" once reset.
+    // The other table goes on, and so does "t" once reset or deleted.
     uint64_t q = live.LastApplied("q"), p = live.LastApplied("p");
     Scatter(live, "q", q, 2, "u", 4096);
-    ASSERT_TRUE(live.ResetTable("t").ok());
-    Scatter(live, "p", p, 2, "t", 4096);
+    if (resettable) {
+      ASSERT_TRUE(live.ResetTable("t").ok());
+      Scatter(live, "p", p, 2, "t", 4096);
+    } else {
+      ASSERT_TRUE(live.DeleteTable(tables[0].config.name).ok());
+    }
     Commit(live, *store);
     ExpectSameRegistries(live, *Reload(path));
   }
