@@ -264,7 +264,8 @@ absl::Status CcbetaServer::LoadDatabase() {
     // escapes): escaped for the operator's terminal.
     absl::StrAppend(&warning_, warning_.empty() ? "" : "; ", "table \"",
                     absl::CHexEscape(t.config.name), "\" is damaged (", absl::CHexEscape(t.damage),
-                    "): it refuses updates until reset or deleted");
+                    t.unreadable ? "): it cannot be read; delete it"
+                                 : "): it refuses updates until reset or deleted");
   }
   return absl::OkStatus();
 }

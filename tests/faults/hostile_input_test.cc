@@ -355,6 +355,10 @@ TEST_F(HostileInputTest, ADatabaseThatCannotBeWrittenIsRefusedAtStart) {
 TEST_F(HostileInputTest, AnAlteredDatabaseIsRefusedWithExitTwo) {
   const std::vector<std::string> args = {"--listen=" + Unix("sock"), Db("db")};
   DaemonProcess& first = Serve("first", Unix("sock"), args);
+  v1::Table spec;
+  spec.set_name("t");
+  spec.add_shape(8);
+  ASSERT_TRUE(Client::Connect(Unix("sock"), {})->CreateTable(spec).ok());
   ASSERT_EQ(first.Stop(), 0);
   const std::string path = (dir_ / "db").string();
   int n = 0;
@@ -378,6 +382,19 @@ TEST_F(HostileInputTest, AnAlteredDatabaseIsRefusedWithExitTwo) {
     std::ifstream again(copy, std::ios::binary);
     EXPECT_EQ(std::string(std::istreambuf_iterator<char>(again), {}), before) << alteration;
   }
+  // A table whose configuration cannot be read serves, and the start-up
+  // warning says what the API says: delete it (it said "until reset").
+  {
+    auto db = store::Database::Open((dir_ / "db").string(), {});
+    ASSERT_TRUE(db.ok());
+    ASSERT_TRUE((*db)->Exec("UPDATE tables SET rule = 'nonsense' WHERE name = 't'").ok());
+  }
+  DaemonProcess& unreadable = Serve("unreadable", Unix("sock"), args);
+  EXPECT_NE(Log("unreadable").find("table \"t\" is damaged"), std::string::npos)
+      << Log("unreadable");
+  EXPECT_NE(Log("unreadable").find("it cannot be read; delete it"), std::string::npos)
+      << Log("unreadable");
+  EXPECT_EQ(unreadable.Stop(), 0);
 }
 
 // Finding 2: parameters inside their documented ranges made entries

@@ -863,6 +863,17 @@ TEST_F(StoreTest, AFileWhoseTablesAreNotItsVersionsIsRefusedUnchanged) {
       // that its schema lacks is refused.
       "CREATE TRIGGER forget AFTER INSERT ON log BEGIN DELETE FROM log WHERE id = NEW.id; END",
       "CREATE INDEX by_table ON log(table_id)",
+      // The tables without UNIQUE names (its index is part of the schema):
+      // a second row of one name took every table down.
+      "CREATE TABLE copy AS SELECT * FROM tables; DROP TABLE tables; "
+      "CREATE TABLE tables(id INTEGER PRIMARY KEY AUTOINCREMENT, name TEXT NOT NULL, "
+      "shape TEXT NOT NULL, rule TEXT NOT NULL, k REAL, min_beta REAL, max_beta REAL, "
+      "normalisation TEXT, weighting TEXT, beta REAL, initial_estimate REAL NOT NULL, "
+      "description TEXT NOT NULL, total_updates INTEGER NOT NULL, params TEXT, "
+      "log_from INTEGER NOT NULL DEFAULT 0); INSERT INTO tables SELECT * FROM copy; "
+      "DROP TABLE copy; INSERT INTO tables SELECT 9, name, shape, rule, k, min_beta, max_beta, "
+      "normalisation, weighting, beta, initial_estimate, description, total_updates, params, "
+      "log_from FROM tables WHERE name = 'u'",
   };
   int n = 0;
   for (const std::string& alteration : alterations) {
