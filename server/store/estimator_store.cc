@@ -657,6 +657,12 @@ absl::Status ReplayLog(Database& db, EstimatorRegistry& registry, const LoadedTa
     CCBETA_ASSIGN_OR_RETURN(bool row, log.Step());
     if (!row) break;
     const int64_t id = log.ColumnInt(0);
+    if (!log.ColumnIsInteger(1)) {
+      // Text read as a number ('2abc' as 2) replayed one table's records
+      // into another; whose they are cannot be known.
+      return absl::DataLossError(absl::StrCat(
+          "its log row ", id, "'s table id is not an integer: the file was altered"));
+    }
     const uint64_t table_id = static_cast<uint64_t>(log.ColumnInt(1));
     auto t = loaded.tables.find(table_id);
     // A deleted table's rows wait for their turn to be deleted.
@@ -695,6 +701,12 @@ absl::Status LoadSnapshot(Database& db, EstimatorRegistry& registry, LoadedTable
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool row, producers.Step());
     if (!row) break;
+    if (!producers.ColumnIsInteger(1)) {
+      // Read as 0, the producer's earlier batches would be applied again.
+      return absl::DataLossError(
+          absl::StrCat("producer \"", absl::CHexEscape(producers.ColumnText(0)),
+                       "\"'s last_seq is not an integer: the file was altered"));
+    }
     registry.LoadProducer(producers.ColumnText(0), static_cast<uint64_t>(producers.ColumnInt(1)),
                           producers.ColumnIsNull(2)
                               ? absl::InfinitePast()

@@ -786,6 +786,28 @@ TEST_F(StoreTest, IdsOutOfRangeAreRefusedAndATotalOutOfRangeDamagesItsTableOnly)
   }
 }
 
+// The third outsider's: a log row's table id as text ('2abc' read as 2
+// replayed one table's records into another) and a producer's last_seq as
+// text (read as 0, its earlier batches would be applied again) refuse the
+// load, DataLoss (ccbetad exits 2), and the file is left as it was.
+TEST_F(StoreTest, TextWhereALogRowsTableOrAProducersSeqBelongsRefusesTheLoad) {
+  int n = 0;
+  for (const char* alteration : {"UPDATE log SET table_id = '2abc' WHERE table_id = 1",
+                                 "UPDATE producers SET last_seq = 'x' WHERE producer_id = 'q'"}) {
+    SCOPED_TRACE(alteration);
+    const std::string path = Path("db" + std::to_string(n++));
+    const std::string before = FilledAndAltered(path, alteration);
+    {
+      EstimatorRegistry live({});
+      auto store = *EstimatorStore::Open({path});
+      const absl::Status loaded = store->LoadInto(live);
+      EXPECT_EQ(loaded.code(), absl::StatusCode::kDataLoss) << loaded;
+      EXPECT_NE(loaded.message().find("is not an integer"), absl::string_view::npos) << loaded;
+    }
+    EXPECT_EQ(ReadAll(path), before);
+  }
+}
+
 // Whatever in-range log ids and log_from values a file holds, they load as
 // what they mean (a log_from below every id applies to every record, one
 // above every id to none), undamaged, and a writer stores them so that no
