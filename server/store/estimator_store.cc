@@ -273,7 +273,8 @@ absl::Status Migrate(Database& db, int64_t version, int64_t target) {
   return absl::OkStatus();
 }
 
-// Every column ("table.column") of `db`'s tables named in `names`, and every
+// Every column ("table.column") of `db`'s tables named in `names` (empty:
+// every table), and every
 // index and trigger on them ("index NAME", "trigger NAME"): sorted, in lower
 // case (SQLite's names are not case-sensitive).
 absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
@@ -289,7 +290,7 @@ absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
     CCBETA_ASSIGN_OR_RETURN(bool row, columns.Step());
     if (!row) break;
     const std::string table(columns.ColumnText(0));
-    if (std::find(names.begin(), names.end(), table) == names.end()) continue;
+    if (!names.empty() && std::find(names.begin(), names.end(), table) == names.end()) continue;
     found.emplace_back(columns.ColumnText(1));
   }
   std::sort(found.begin(), found.end());
@@ -305,8 +306,12 @@ absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
 // or whose tables were dropped or altered failed later, in a migration or
 // at the first commit, as an unexpected error (exit 1, then a restart loop).
 absl::Status CheckSchema(Database& db, int64_t version) {
+  // One model, migrated to `version` (what the file must have), then on to
+  // the newest (every table name ccbeta uses).
   CCBETA_ASSIGN_OR_RETURN(std::unique_ptr<Database> model, Database::Open(":memory:", {}));
-  CCBETA_RETURN_IF_ERROR(Migrate(*model, 0, kSchemaVersion));
+  CCBETA_RETURN_IF_ERROR(Migrate(*model, 0, version));
+  CCBETA_ASSIGN_OR_RETURN(std::vector<std::string> want, TableColumns(*model, {}));
+  CCBETA_RETURN_IF_ERROR(Migrate(*model, version, kSchemaVersion));
   std::vector<std::string> names;
   {
     CCBETA_ASSIGN_OR_RETURN(
@@ -318,9 +323,6 @@ absl::Status CheckSchema(Database& db, int64_t version) {
       names.emplace_back(tables.ColumnText(0));
     }
   }
-  CCBETA_ASSIGN_OR_RETURN(model, Database::Open(":memory:", {}));
-  CCBETA_RETURN_IF_ERROR(Migrate(*model, 0, version));
-  CCBETA_ASSIGN_OR_RETURN(const std::vector<std::string> want, TableColumns(*model, names));
   CCBETA_ASSIGN_OR_RETURN(const std::vector<std::string> have, TableColumns(db, names));
   if (have == want) return absl::OkStatus();
   std::vector<std::string> missing, extra;
@@ -516,12 +518,8 @@ absl::Status EstimatorStore::LoadLogState() {
   CCBETA_ASSIGN_OR_RETURN(Statement seq,
                           db_->Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'log'"));
   CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
-  const int64_t last = row ? seq.ColumnInt(0) : 0;
-  if (last < 0 || last >= kMaxLogId) {
-    return Refuse(db_->path(), absl::StrCat("its entry log's sequence is at ", last,
-                                            ", out of range (0 to 2^62 - 1): it was altered"));
-  }
-  next_log_id_ = last + 1;
+  // In range: `CheckIds` refused the file otherwise.
+  next_log_id_ = (row ? seq.ColumnInt(0) : 0) + 1;
   // length() of a blob reads no overflow page: this is quick for any log.
   CCBETA_ASSIGN_OR_RETURN(Statement rows,
                           db_->Prepare("SELECT id, table_id, length(data) FROM log ORDER BY id"));
@@ -531,10 +529,6 @@ absl::Status EstimatorStore::LoadLogState() {
     CCBETA_ASSIGN_OR_RETURN(bool more, rows.Step());
     if (!more) break;
     const int64_t id = rows.ColumnInt(0);
-    if (id < 1 || id >= kMaxLogId) {
-      return Refuse(db_->path(), absl::StrCat("its entry log holds a row of id ", id,
-                                              ", out of range (1 to 2^62 - 1): it was altered"));
-    }
     const uint64_t records = static_cast<uint64_t>(rows.ColumnInt(2)) / kLogRecordBytes;
     log_rows_.push_back({id, static_cast<uint64_t>(rows.ColumnInt(1)), records});
     log_records_ += records;
@@ -564,14 +558,8 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
     if (!row) break;
-    const int64_t stored_id = tables.ColumnInt(0);
-    if (stored_id < 1 || static_cast<uint64_t>(stored_id) >= kTableIdLimit) {
-      // Its chunks' keys would be another table's (id << 32 | chunk).
-      return absl::DataLossError(absl::StrCat(
-          "table \"", tables.ColumnText(1), "\" has the id ", stored_id,
-          ", out of range (1 to 2^32 - 1): the file was altered"));
-    }
-    const uint64_t id = static_cast<uint64_t>(stored_id);
+    // In range (1 to 2^32 - 1): `CheckIds` refused the file otherwise.
+    const uint64_t id = static_cast<uint64_t>(tables.ColumnInt(0));
     LoadedTable& t = loaded.tables[id];
     t.log_from = tables.ColumnInt(14);
     if (const absl::string_view name = tables.ColumnText(1); !IsUtf8(name)) {
@@ -611,10 +599,6 @@ absl::Status LoadTables(Database& db, EstimatorRegistry& registry, LoadedTables&
   CCBETA_ASSIGN_OR_RETURN(Statement seq,
                           db.Prepare("SELECT seq FROM sqlite_sequence WHERE name = 'tables'"));
   CCBETA_ASSIGN_OR_RETURN(bool row, seq.Step());
-  if (row && (seq.ColumnInt(0) < 0 || static_cast<uint64_t>(seq.ColumnInt(0)) >= kTableIdLimit)) {
-    return absl::DataLossError(absl::StrCat("the tables' id sequence is at ", seq.ColumnInt(0),
-                                            ", out of range (0 to 2^32 - 1): the file was altered"));
-  }
   if (row) registry.LoadNextTableId(static_cast<uint64_t>(seq.ColumnInt(0)) + 1);
   return absl::OkStatus();
 }
