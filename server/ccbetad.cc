@@ -8,8 +8,8 @@
 // certificate or token file, an address in use) or a refused database (in
 // use by another ccbetad, not SQLite, corrupt, not a ccbeta database, newer
 // schema, tables altered: the file is left untouched), which no restart can
-// mend; 1 for an unexpected failure at start-up; 3 when a commit (or the
-// checkpoint after it) fails in a way that leaves the disk in doubt.
+// mend; 1 for an unexpected failure at start-up; 3 when a commit (or a
+// checkpoint of its log) fails in a way that leaves the disk in doubt.
 
 #include <grpc/support/log.h>
 #include <malloc.h>

@@ -350,20 +350,21 @@ absl::Status CheckIds(Database& db, int64_t version) {
       if (s.ColumnIsNull(i)) continue;
       const int64_t v = s.ColumnInt(i);
       if (v < low || v > high) {
-        return absl::FailedPreconditionError(absl::StrCat(
-            what, " ", v, " is out of range (", low, " to ", high, "): it was altered"));
+        return absl::FailedPreconditionError(absl::StrCat(what, " ", v, " is out of range (", low,
+                                                          " to ", high, "): it was altered"));
       }
     }
     return absl::OkStatus();
   };
   const int64_t last_table = static_cast<int64_t>(kTableIdLimit) - 1;
-  CCBETA_RETURN_IF_ERROR(range("its table id", "SELECT min(id), max(id) FROM tables", 1, last_table));
+  CCBETA_RETURN_IF_ERROR(
+      range("its table id", "SELECT min(id), max(id) FROM tables", 1, last_table));
   CCBETA_RETURN_IF_ERROR(range("its tables' id sequence",
                                "SELECT seq, seq FROM sqlite_sequence WHERE name = 'tables'", 0,
                                last_table));
   if (version < 4) return absl::OkStatus();
-  CCBETA_RETURN_IF_ERROR(range("its entry log's row id", "SELECT min(id), max(id) FROM log", 1,
-                               kMaxLogId - 1));
+  CCBETA_RETURN_IF_ERROR(
+      range("its entry log's row id", "SELECT min(id), max(id) FROM log", 1, kMaxLogId - 1));
   return range("its entry log's sequence",
                "SELECT seq, seq FROM sqlite_sequence WHERE name = 'log'", 0, kMaxLogId - 1);
 }
@@ -460,8 +461,6 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
     CCBETA_RETURN_IF_ERROR(db->Exec(absl::StrCat("PRAGMA page_size=", options.page_size)));
   }
   CCBETA_RETURN_IF_ERROR(db->Exec("PRAGMA journal_mode=WAL"));
-  // SQLite's autocheckpoint size, with its result kept.
-  db->CheckpointAfter(1000);
   const char* sync = options.synchronous == Synchronous::kFull     ? "FULL"
                      : options.synchronous == Synchronous::kNormal ? "NORMAL"
                                                                    : "OFF";
@@ -644,8 +643,8 @@ absl::Status ReplayLog(Database& db, EstimatorRegistry& registry, const LoadedTa
     if (!log.ColumnIsInteger(1)) {
       // Text read as a number ('2abc' as 2) replayed one table's records
       // into another; whose they are cannot be known.
-      return absl::DataLossError(absl::StrCat(
-          "its log row ", id, "'s table id is not an integer: the file was altered"));
+      return absl::DataLossError(
+          absl::StrCat("its log row ", id, "'s table id is not an integer: the file was altered"));
     }
     const uint64_t table_id = static_cast<uint64_t>(log.ColumnInt(1));
     auto t = loaded.tables.find(table_id);
@@ -740,11 +739,14 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
     for (int64_t from : t.chunk_from) oldest = std::min(oldest, from);
   }
   trim_to_ = std::max(trim_to_, oldest - 1);
-  // Loaded whole: closing may copy the write-ahead log in again.
-  if (insert_table_.has_value()) db_->CheckpointOnClose(true);
-  return absl::OkStatus();
+  if (!insert_table_.has_value()) return absl::OkStatus();
+  // Loaded whole: the write-ahead log may be copied in again, on closing
+  // and off the commits' thread. 64 MiB is 1,000 pages of 64 KiB, SQLite's
+  // autocheckpoint size; 1,000 pages of 4 KiB were less than one commit of
+  // a large table's cut at 1M updates/s.
+  db_->CheckpointOnClose(true);
+  return db_->CheckpointInBackground(int64_t{64} << 20);
 }
-
 
 absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
   if (!insert_table_.has_value()) {

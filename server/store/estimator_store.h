@@ -142,9 +142,9 @@ class EstimatorStore {
            (!log_rows_.empty() && log_rows_.front().id <= trim_to_);
   }
 
-  // The first checkpoint of the write-ahead log that failed on I/O since
-  // the last call (`Database::CheckpointAfter`), cleared; OK if none.
-  absl::Status TakeCheckpointError() { return db_->TakeCheckpointError(); }
+  // The first checkpoint of the write-ahead log that failed on I/O
+  // (`Database::CheckpointInBackground`), kept; OK if none. Thread-safe.
+  absl::Status checkpoint_error() const { return db_->checkpoint_error(); }
 
   // The entry log as committed.
   struct LogStats {

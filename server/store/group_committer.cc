@@ -1,8 +1,8 @@
 #include "server/store/group_committer.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
-#include <algorithm>
 
 #include "absl/strings/str_cat.h"
 #include "base/backoff.h"
@@ -87,6 +87,14 @@ void GroupCommitter::Run() {
       mu_.AwaitWithTimeout(absl::Condition(&woken), wait);
       stopping = stop_;
       poked_ = false;
+    }
+    // The log's checkpoint runs on a thread of its own: its failure is
+    // heard within an interval, busy or idle.
+    if (absl::Status checkpoint = store_->checkpoint_error(); !checkpoint.ok()) {
+      Fatal("a checkpoint", checkpoint);
+    }
+    {
+      absl::MutexLock lock(&mu_);
       // The log's upkeep owed (a burst logged faster than its slices
       // folded, rows to delete) is paid while idle too.
       if (!stopping && !registry_->HasChanges() && waiters_.empty() && !store_->upkeep_owed()) {
@@ -134,9 +142,9 @@ absl::Status GroupCommitter::CommitOnce() {
   std::vector<Waiter> ready;
   bool recovered = false, failed = false;  // healthy() changed
   if (status.ok()) {
-    // Committed, but the checkpoint after it failed on I/O: the disk is
-    // failing, and nothing of this commit is acknowledged.
-    if (absl::Status checkpoint = store_->TakeCheckpointError(); !checkpoint.ok()) {
+    // Committed, but a checkpoint failed on I/O: the disk is failing, and
+    // nothing of this commit is acknowledged.
+    if (absl::Status checkpoint = store_->checkpoint_error(); !checkpoint.ok()) {
       Fatal("a checkpoint", checkpoint);
     }
     registry_->MarkDurable(cut_);

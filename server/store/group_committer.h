@@ -15,7 +15,8 @@
 // backoff while `healthy()` is false. A failure that is not a full disk or a
 // busy database (an I/O error, a failed fsync) is fatal: the process exits
 // and recovers from its last commit on restart, as PostgreSQL does after a
-// failed fsync.
+// failed fsync. So is one of the store's checkpoints, which run on a thread
+// of their own: the committer looks each interval, busy or idle.
 //
 // Thread-safe. Callbacks and the listener run on the committer thread and
 // must not block.

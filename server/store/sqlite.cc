@@ -1,10 +1,15 @@
 #include "server/store/sqlite.h"
 
 #include <sqlite3.h>
-
 #include <sys/stat.h>
 
+#include <algorithm>
+#include <thread>
+
+#include "absl/base/thread_annotations.h"
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
+#include "base/status_macros.h"
 
 namespace ccbeta::store {
 namespace {
@@ -80,9 +85,8 @@ absl::Status Statement::BindText(int index, absl::string_view value) {
 absl::Status Statement::BindBlob(int index, absl::Span<const uint8_t> value) {
   // A zero-length blob still binds as a blob, not NULL.
   static const uint8_t kEmpty = 0;
-  return BindResult(sqlite3_bind_blob64(stmt_, index + 1,
-                                        value.empty() ? &kEmpty : value.data(), value.size(),
-                                        SQLITE_TRANSIENT),
+  return BindResult(sqlite3_bind_blob64(stmt_, index + 1, value.empty() ? &kEmpty : value.data(),
+                                        value.size(), SQLITE_TRANSIENT),
                     index);
 }
 
@@ -174,43 +178,211 @@ absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path
   // failed and stopped the server, again at every restart.
   if (!options.read_only && sqlite3_db_readonly(db, "main") == 1) {
     sqlite3_close_v2(db);
-    return absl::PermissionDeniedError(absl::StrCat(
-        path, " can only be read by this process (its permissions or attributes): the "
-              "server must be able to write its database"));
+    return absl::PermissionDeniedError(
+        absl::StrCat(path,
+                     " can only be read by this process (its permissions or attributes): the "
+                     "server must be able to write its database"));
   }
   sqlite3_extended_result_codes(db, 1);
   sqlite3_busy_timeout(db, options.busy_timeout_ms);
   return std::unique_ptr<Database>(new Database(db, path));
 }
 
-Database::~Database() { sqlite3_close_v2(db_); }
+// --- Database::Checkpointer ---
+
+namespace {
+
+// A checkpoint's result that means the disk is failing: not one kept from
+// finishing by a reader (BUSY, LOCKED) or by a full disk (FULL), which the
+// next retries.
+bool CheckpointFailed(int rc) {
+  const int code = rc & 0xff;
+  return code != SQLITE_OK && code != SQLITE_BUSY && code != SQLITE_LOCKED && code != SQLITE_FULL;
+}
+
+}  // namespace
+
+// The background checkpoint: a connection used by its thread only. The
+// writer's hook decides, after each commit, who copies what: the thread a
+// slice at a time, the writer the rest once the log is long enough to start
+// over. One checkpoint runs at a time (`checkpoint_mu_`: SQLite's own lock
+// would make the other fail with BUSY, and the writer's copy at twice the
+// size must not fail so).
+class Database::Checkpointer {
+ public:
+  // Starts the log over at `restart` frames; a pass each `slice` frames.
+  Checkpointer(sqlite3* db, int restart, int slice) : db_(db), restart_(restart), slice_(slice) {
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~Checkpointer() {
+    {
+      absl::MutexLock lock(&mu_);
+      stop_ = true;
+    }
+    thread_.join();
+    sqlite3_close_v2(db_);
+  }
+
+  // After a commit on the writer's connection `writer` that left the log
+  // `frames` frames long. Writer's thread only.
+  void AfterCommit(sqlite3* writer, const char* name, int frames) {
+    if (frames < frames_) signalled_at_ = 0;  // the log started over
+    frames_ = frames;
+    if (copied_all_) {
+      // This commit started the log over (unless a reader of another
+      // process held on to it): the thread may copy again.
+      copied_all_ = false;
+      absl::MutexLock lock(&mu_);
+      held_ = false;
+    }
+    if (frames >= restart_) {
+      // Unless the thread is copying: then it starts no more passes, and
+      // the next commit finds it idle. What is left is what was committed
+      // since its last pass began, a slice and a few commits while it keeps
+      // up. Fully copied, the log starts over at the next commit. At twice
+      // the size (the thread cannot keep up, or its disk stalls) the
+      // writer waits for its pass instead, as SQLite's autocheckpoint
+      // would wait for the copy.
+      if (!LockCheckpoints(frames >= 2 * restart_)) {
+        absl::MutexLock lock(&mu_);
+        held_ = true;
+        return;
+      }
+      {
+        // Not even a pass with nothing to copy until the next commit: its
+        // read lock would keep that commit from starting the log over.
+        absl::MutexLock lock(&mu_);
+        held_ = true;
+      }
+      Checkpoint(writer, name);
+      checkpoint_mu_.Unlock();
+      copied_all_ = true;
+      return;
+    }
+    if (frames - signalled_at_ >= slice_) {
+      signalled_at_ = frames;
+      absl::MutexLock lock(&mu_);
+      wanted_ = true;
+    }
+  }
+
+  absl::Status error() const ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    return error_;
+  }
+
+ private:
+  void Run() ABSL_LOCKS_EXCLUDED(mu_, checkpoint_mu_) {
+    while (true) {
+      {
+        absl::MutexLock lock(&mu_);
+        auto woken = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+          return (wanted_ && !held_) || stop_;
+        };
+        mu_.Await(absl::Condition(&woken));
+        if (stop_) return;
+        wanted_ = false;
+      }
+      absl::MutexLock lock(&checkpoint_mu_);
+      // Asked before the writer copied the rest: its pass would now only
+      // keep the next commit from starting the log over.
+      if (held()) continue;
+      Checkpoint(db_, "main");
+    }
+  }
+
+  // Waits for `checkpoint_mu_`, or tries it.
+  bool LockCheckpoints(bool wait) ABSL_EXCLUSIVE_TRYLOCK_FUNCTION(true, checkpoint_mu_) {
+    if (!wait) return checkpoint_mu_.TryLock();
+    checkpoint_mu_.Lock();
+    return true;
+  }
+
+  bool held() const ABSL_LOCKS_EXCLUDED(mu_) {
+    absl::MutexLock lock(&mu_);
+    return held_;
+  }
+
+  // Copies what the log has that the database has not, unless a checkpoint
+  // failed before: then nothing checkpoints again. Keeps the first failure.
+  void Checkpoint(sqlite3* db, const char* name) ABSL_EXCLUSIVE_LOCKS_REQUIRED(checkpoint_mu_)
+      ABSL_LOCKS_EXCLUDED(mu_) {
+    if (!error().ok()) return;
+    const int rc = sqlite3_wal_checkpoint_v2(db, name, SQLITE_CHECKPOINT_PASSIVE, nullptr, nullptr);
+    if (!CheckpointFailed(rc)) return;
+    absl::MutexLock lock(&mu_);
+    error_ = FromSqlite(rc, db, "checkpointing the write-ahead log");
+  }
+
+  sqlite3* const db_;
+  const int restart_;
+  const int slice_;
+  absl::Mutex checkpoint_mu_ ABSL_ACQUIRED_BEFORE(mu_);
+  mutable absl::Mutex mu_;
+  bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  bool wanted_ ABSL_GUARDED_BY(mu_) = false;
+  bool held_ ABSL_GUARDED_BY(mu_) = false;  // for the writer, which copies the rest
+  absl::Status error_ ABSL_GUARDED_BY(mu_);
+  // The writer's thread only: the log's length after the last commit, when
+  // the thread was last asked for a pass, and whether the writer copied.
+  int frames_ = 0;
+  int signalled_at_ = 0;
+  bool copied_all_ = false;  // by the last commit
+  std::thread thread_;
+};
+
+Database::Database(sqlite3* db, std::string path) : db_(db), path_(std::move(path)) {}
+
+Database::~Database() {
+  if (checkpointer_ != nullptr && !checkpointer_->error().ok()) CheckpointOnClose(false);
+  checkpointer_.reset();  // its connection first: this one is the last
+  sqlite3_close_v2(db_);
+}
 
 void Database::CheckpointOnClose(bool on) {
   sqlite3_db_config(db_, SQLITE_DBCONFIG_NO_CKPT_ON_CLOSE, on ? 0 : 1, nullptr);
 }
 
-void Database::CheckpointAfter(int pages) {
-  checkpoint_pages_ = pages;
+absl::Status Database::CheckpointInBackground(int64_t log_bytes) {
+  if (checkpointer_ != nullptr) return absl::FailedPreconditionError("already checkpointing");
+  CCBETA_ASSIGN_OR_RETURN(std::string mode, QueryText("PRAGMA journal_mode"));
+  if (mode != "wal") {
+    return absl::FailedPreconditionError(absl::StrCat(path_, " is not in WAL mode but ", mode));
+  }
+  CCBETA_ASSIGN_OR_RETURN(int64_t page_size, QueryInt("PRAGMA page_size"));
+  // A frame is a page and its 24-byte header.
+  const int64_t restart = std::clamp<int64_t>(log_bytes / (page_size + 24), 64, 1 << 24);
+  CCBETA_ASSIGN_OR_RETURN(int64_t synchronous, QueryInt("PRAGMA synchronous"));
+  sqlite3* db = nullptr;
+  int rc =
+      sqlite3_open_v2(path_.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_NOMUTEX, nullptr);
+  if (rc == SQLITE_OK) {
+    sqlite3_extended_result_codes(db, 1);
+    sqlite3_db_config(db, SQLITE_DBCONFIG_NO_CKPT_ON_CLOSE, 1, nullptr);
+    // Fsyncs as the writer's would; the read opens the write-ahead log.
+    const std::string setup =
+        absl::StrCat("PRAGMA synchronous=", synchronous, "; SELECT count(*) FROM sqlite_schema");
+    rc = sqlite3_exec(db, setup.c_str(), nullptr, nullptr, nullptr);
+  }
+  if (rc != SQLITE_OK) {
+    absl::Status status = FromSqlite(rc, db, absl::StrCat("opening ", path_, " to checkpoint"));
+    sqlite3_close_v2(db);
+    return status;
+  }
+  checkpointer_ =
+      std::make_unique<Checkpointer>(db, static_cast<int>(restart), static_cast<int>(restart / 32));
   sqlite3_wal_hook(db_, &Database::AfterCommit, this);
+  return absl::OkStatus();
 }
 
 int Database::AfterCommit(void* self, sqlite3* db, const char* name, int pages) {
-  Database* d = static_cast<Database*>(self);
-  if (pages < d->checkpoint_pages_) return SQLITE_OK;
-  const int rc = sqlite3_wal_checkpoint_v2(db, name, SQLITE_CHECKPOINT_PASSIVE, nullptr, nullptr);
-  const int code = rc & 0xff;
-  if (code != SQLITE_OK && code != SQLITE_BUSY && code != SQLITE_LOCKED && code != SQLITE_FULL &&
-      d->checkpoint_error_.ok()) {
-    d->checkpoint_error_ = FromSqlite(rc, db, "checkpointing the write-ahead log");
-  }
+  static_cast<Database*>(self)->checkpointer_->AfterCommit(db, name, pages);
   // An error returned here would fail the COMMIT that has already happened.
   return SQLITE_OK;
 }
 
-absl::Status Database::TakeCheckpointError() {
-  absl::Status error = std::move(checkpoint_error_);
-  checkpoint_error_ = absl::OkStatus();
-  return error;
+absl::Status Database::checkpoint_error() const {
+  return checkpointer_ == nullptr ? absl::OkStatus() : checkpointer_->error();
 }
 
 absl::Status Database::Exec(absl::string_view sql) {
@@ -251,9 +423,9 @@ absl::StatusOr<std::string> Database::QueryText(absl::string_view sql) {
 
 absl::StatusOr<uint64_t> Database::BackupTo(const std::string& path) {
   sqlite3* dest = nullptr;
-  int rc = sqlite3_open_v2(path.c_str(), &dest,
-                           SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX,
-                           nullptr);
+  int rc =
+      sqlite3_open_v2(path.c_str(), &dest,
+                      SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, nullptr);
   if (rc != SQLITE_OK) {
     absl::Status status = FromSqlite(rc, dest, absl::StrCat("cannot create backup ", path));
     sqlite3_close_v2(dest);
@@ -290,8 +462,7 @@ absl::StatusOr<uint64_t> Database::BackupTo(const std::string& path) {
 // --- Transaction ---
 
 absl::StatusOr<Transaction> Transaction::Begin(Database& db, Mode mode) {
-  absl::Status status =
-      db.Exec(mode == Mode::kImmediate ? "BEGIN IMMEDIATE" : "BEGIN DEFERRED");
+  absl::Status status = db.Exec(mode == Mode::kImmediate ? "BEGIN IMMEDIATE" : "BEGIN DEFERRED");
   if (!status.ok()) return status;
   return Transaction(&db);
 }

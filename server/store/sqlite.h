@@ -14,7 +14,8 @@
 // NotFound, SQLITE_IOERR and the rest -> Internal.
 //
 // Thread-compatible: one connection is used by one thread at a time (the
-// server gives the writer thread its own connection). SQLite itself is built
+// server gives the writer thread its own connection, and the background
+// checkpoint a second one on its own thread). SQLite itself is built
 // threadsafe on Debian.
 //
 // Example:
@@ -88,7 +89,7 @@ class Statement {
 class Database {
  public:
   struct Options {
-    bool create = true;      // create the file if it does not exist
+    bool create = true;  // create the file if it does not exist
     bool read_only = false;
     // With read_only: the file cannot change while open (no other writer),
     // so SQLite takes no locks and creates no -wal or -shm file beside it.
@@ -123,24 +124,37 @@ class Database {
   // checked, so that one refused is left as it was found, log and all.
   void CheckpointOnClose(bool on);
 
-  // Checkpoints the write-ahead log into the database after a commit that
-  // leaves it `pages` pages or more, as SQLite's own autocheckpoint does,
-  // but keeps the result, which SQLite's drops: a checkpoint that fails on
-  // I/O (the database file's fsync) means a failing disk as surely as a
-  // commit that does. The WAL keeps what the checkpoint did not copy.
-  void CheckpointAfter(int pages);
-  // The first checkpoint error since the last call, cleared; OK if none. A
-  // checkpoint kept from finishing by a reader (BUSY) or by a full disk
-  // (FULL: the next commit meets it too) is not one: the next retries.
-  absl::Status TakeCheckpointError();
+  // Checkpoints the write-ahead log into the database on a connection and a
+  // thread of its own, so that commits do not wait for it: in the commit's
+  // path a checkpoint of 64 MiB stalled the commits behind it for 55-65 ms
+  // (issue 20). The thread copies each time a slice (1/32 of `log_bytes`)
+  // has been committed; when it catches up between commits, the next
+  // commit starts the log over. Once the log is `log_bytes` long, the
+  // commit that finds the thread idle copies the rest itself (what came
+  // since the thread's last pass), and the next starts the log over; at
+  // twice that the commit waits for the thread's pass, which bounds the log
+  // when the thread cannot keep up. Call once, from the connection's
+  // thread, after the file is in WAL mode and its synchronous mode is set
+  // (the thread's connection fsyncs the database as this one would).
+  //
+  // Unlike SQLite's autocheckpoint this keeps the result: a checkpoint that
+  // fails on I/O (the database file's fsync) means a failing disk as surely
+  // as a commit that does. After one, nothing checkpoints again, not even
+  // closing (a retried fsync may report success for writes the kernel
+  // dropped); the log keeps what was not copied.
+  absl::Status CheckpointInBackground(int64_t log_bytes);
+  // The first checkpoint error, kept; OK if none. A checkpoint kept from
+  // finishing by a reader (BUSY) or by a full disk (FULL: the next commit
+  // meets it too) is not one: the next retries. Thread-safe.
+  absl::Status checkpoint_error() const;
 
  private:
-  Database(sqlite3* db, std::string path) : db_(db), path_(std::move(path)) {}
+  class Checkpointer;
+  Database(sqlite3* db, std::string path);
   static int AfterCommit(void* self, sqlite3* db, const char* name, int pages);
   sqlite3* db_;
   std::string path_;
-  int checkpoint_pages_ = 0;
-  absl::Status checkpoint_error_;
+  std::unique_ptr<Checkpointer> checkpointer_;
 };
 
 class Transaction {

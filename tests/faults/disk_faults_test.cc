@@ -196,9 +196,7 @@ class FullDiskTest : public DiskFaultsTest, public ::testing::WithParamInterface
     if (GetParam() == Disk::kTmpfs) return FillTmpfs();
     std::ofstream(dir_ / "disk-full") << "full\n";
   }
-  void FreeDisk() {
-    fs::remove(dir_ / (GetParam() == Disk::kTmpfs ? "mnt/filler" : "disk-full"));
-  }
+  void FreeDisk() { fs::remove(dir_ / (GetParam() == Disk::kTmpfs ? "mnt/filler" : "disk-full")); }
 };
 
 INSTANTIATE_TEST_SUITE_P(Disks, FullDiskTest, ::testing::Values(Disk::kTmpfs, Disk::kShim),
@@ -244,9 +242,9 @@ TEST_P(FullDiskTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   EXPECT_NE(Slurp(dir_ / "ccbetad.log").find("a commit failed"), std::string::npos);
   // `ccbeta observe` waits for durability as long as its --timeout, not
   // 30 s whatever it says (found by the outsider review of issue 18).
-  const std::string observe = absl::StrCat(CCBETA_CLI_PATH, " --server=", target_,
-                                           " --timeout=2s observe t 0 1.0 2>", dir_.string(),
-                                           "/observe.err");
+  const std::string observe =
+      absl::StrCat(CCBETA_CLI_PATH, " --server=", target_, " --timeout=2s observe t 0 1.0 2>",
+                   dir_.string(), "/observe.err");
   const int status = std::system(observe.c_str());
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 1) << status;
   EXPECT_NE(Slurp(dir_ / "observe.err").find("not drained after 2s"), std::string::npos)
@@ -374,8 +372,9 @@ TEST_F(DiskFaultsTest, AFailedFsyncInACheckpointIsFatalAndTheRestartRecovers) {
   for (int i = 0; i < 3; ++i) Send();
   ASSERT_TRUE(client_->Sync("p").ok());
   std::ofstream(flag) << "fail\n";
-  // Commits go on (their fsyncs are the log's) until the log passes 1,000
-  // pages (about 220 of these batches) and a checkpoint fsyncs the file.
+  // Commits go on (their fsyncs are the log's) until the log passes a
+  // checkpoint's slice (2 MiB, about 110 of these batches) and the
+  // checkpoint's thread fsyncs the file.
   for (int i = 0; i < 5000 && !daemon_->Exited(); ++i) {
     v1::UpdateRequest r;
     r.mutable_batch()->set_seq(next_seq_++);
@@ -407,6 +406,44 @@ TEST_F(DiskFaultsTest, AFailedFsyncInACheckpointIsFatalAndTheRestartRecovers) {
   StartDaemon();  // without the shim
   EXPECT_GE(testing::LastApplied(client_->stub(), "p"), told);
   EXPECT_GE(told, 3u);
+  client_.reset();
+  daemon_->Kill();
+  auto db = store::Database::Open(db_, {});
+  ASSERT_TRUE(db.ok());
+  EXPECT_EQ((*db)->QueryText("PRAGMA integrity_check").value_or("?"), "ok");
+}
+
+// Issue 20: checkpoints run on a thread of their own. One in the commit's
+// path (SQLite's autocheckpoint, every 4 MiB of log here) held up every
+// commit behind it: a 64 MiB checkpoint stalled commits for 55-65 ms at 1M
+// updates/s. Here the database file's fsyncs, which only checkpoints make,
+// hang: commits go on and become durable regardless, far past the old
+// autocheckpoint size, and once the disk answers everything is there.
+TEST_F(DiskFaultsTest, ACheckpointThatHangsDoesNotHoldUpCommits) {
+  const fs::path flag = dir_ / "stall-fsync";
+  StartDaemon({{"CCBETA_STALL_FSYNC_FLAG", flag.string()}, {"CCBETA_STALL_FSYNC_NAME", db_}});
+  CreateTable();
+  OpenStream();
+  Send();
+  ASSERT_TRUE(client_->Sync("p").ok());
+  std::ofstream(flag) << "stall\n";
+  const fs::path wal = db_ + "-wal";
+  // About 18 KiB of log a batch: 12 MiB is three times the old size.
+  for (int i = 0; i < 5000 && fs::file_size(wal) < (12 << 20); ++i) Send();
+  ASSERT_GE(fs::file_size(wal), 12u << 20) << "the log stopped growing: commits were held up";
+  const absl::StatusOr<uint64_t> durable = client_->Sync("p");
+  ASSERT_TRUE(durable.ok()) << "with the database's fsyncs hanging, commits stopped: "
+                            << durable.status();
+  EXPECT_EQ(*durable, next_seq_ - 1);
+  fs::remove(flag);
+  for (int i = 0; i < 20; ++i) Send();
+  ASSERT_TRUE(client_->Sync("p").ok());
+  const uint64_t told = next_seq_ - 1;
+  CloseStream();
+  client_.reset();
+  daemon_->Kill();
+  StartDaemon();
+  EXPECT_EQ(testing::LastApplied(client_->stub(), "p"), told);
   client_.reset();
   daemon_->Kill();
   auto db = store::Database::Open(db_, {});

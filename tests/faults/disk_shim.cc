@@ -7,7 +7,8 @@
 //    fails only the checkpoints);
 //  - $CCBETA_STALL_FSYNC_FLAG: fsync and fdatasync wait until the flag is
 //    removed, as on a disk that stops answering (a slow disk at its
-//    extreme), then do their work;
+//    extreme), then do their work; with $CCBETA_STALL_FSYNC_NAME, only
+//    those of the file of that name;
 //  - $CCBETA_FULL_DISK_FLAG: the disk is full for the regular files under
 //    the folder $CCBETA_FULL_DISK_DIR. As on a full filesystem, what needs a
 //    new block fails with ENOSPC (a write that grows its file or fills a
@@ -63,11 +64,10 @@ bool UnderFullDisk(int fd) {
   return strncmp(path, dir, len) == 0 && (path[len] == '/' || path[len] == '\0');
 }
 
-// Whether an fsync of `fd` fails now: the flag is there, and `fd` is the
-// file $CCBETA_FAIL_FSYNC_NAME names, if it names one.
-bool FsyncFails(int fd) {
-  if (!FlagSet("CCBETA_FAIL_FSYNC_FLAG")) return false;
-  const char* named = getenv("CCBETA_FAIL_FSYNC_NAME");
+// Whether `fd` is open on the file $`variable` names, or any file if the
+// variable is not set.
+bool Named(int fd, const char* variable) {
+  const char* named = getenv(variable);
   if (named == nullptr) return true;
   char want[PATH_MAX], link[64], path[PATH_MAX];
   if (realpath(named, want) == nullptr) return false;
@@ -76,6 +76,12 @@ bool FsyncFails(int fd) {
   if (n <= 0) return false;
   path[n] = '\0';
   return strcmp(path, want) == 0;
+}
+
+// Whether an fsync of `fd` fails now: the flag is there, and `fd` is the
+// file $CCBETA_FAIL_FSYNC_NAME names, if it names one.
+bool FsyncFails(int fd) {
+  return FlagSet("CCBETA_FAIL_FSYNC_FLAG") && Named(fd, "CCBETA_FAIL_FSYNC_NAME");
 }
 
 // Whether, with the disk full, writing bytes [offset, end) of the file open
@@ -112,9 +118,10 @@ T Fail(int error) {
   return static_cast<T>(-1);
 }
 
-// Waits while $CCBETA_STALL_FSYNC_FLAG exists.
-void Stall() {
-  while (FlagSet("CCBETA_STALL_FSYNC_FLAG")) usleep(1000);
+// Waits while $CCBETA_STALL_FSYNC_FLAG exists, if `fd` is the file
+// $CCBETA_STALL_FSYNC_NAME names, if it names one.
+void Stall(int fd) {
+  while (FlagSet("CCBETA_STALL_FSYNC_FLAG") && Named(fd, "CCBETA_STALL_FSYNC_NAME")) usleep(1000);
 }
 
 }  // namespace
@@ -122,14 +129,14 @@ void Stall() {
 extern "C" {
 
 int fsync(int fd) {
-  Stall();
+  Stall(fd);
   if (FsyncFails(fd)) return Fail<int>(EIO);
   static auto real = Real<int (*)(int)>("fsync");
   return real(fd);
 }
 
 int fdatasync(int fd) {
-  Stall();
+  Stall(fd);
   if (FsyncFails(fd)) return Fail<int>(EIO);
   static auto real = Real<int (*)(int)>("fdatasync");
   return real(fd);

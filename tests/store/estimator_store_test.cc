@@ -113,10 +113,10 @@ TEST_F(StoreTest, WriteThenLoadIsBitIdentical) {
     ASSERT_TRUE(
         live.CreateTable(Config(std::string(kind.name), {5}, *MakeParamRule(kind.name, {}))).ok());
   }
-  ASSERT_TRUE(live.CreateTable(Config("idbd-third", {6},
-                                      *MakeParamRule("idbd", {{"theta", 1.0 / 3},
-                                                              {"min_beta", 0.1 / 7}})))
-                  .ok());
+  ASSERT_TRUE(
+      live.CreateTable(Config("idbd-third", {6},
+                              *MakeParamRule("idbd", {{"theta", 1.0 / 3}, {"min_beta", 0.1 / 7}})))
+          .ok());
   {
     absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({Path("db")});
     ASSERT_TRUE(store.ok()) << store.status();
@@ -195,7 +195,8 @@ TEST_F(StoreTest, RefusesACorruptDatabaseAndLeavesIt) {
   ASSERT_GT(bytes.size(), 20000u);
   for (size_t i = 8192; i < 8192 + 4096; ++i) bytes[i] = static_cast<char>(i * 7);
   { std::ofstream(Path("corrupt.db"), std::ios::binary) << bytes; }
-  absl::StatusOr<std::unique_ptr<EstimatorStore>> store = EstimatorStore::Open({Path("corrupt.db")});
+  absl::StatusOr<std::unique_ptr<EstimatorStore>> store =
+      EstimatorStore::Open({Path("corrupt.db")});
   EXPECT_EQ(store.status().code(), absl::StatusCode::kFailedPrecondition) << store.status();
   EXPECT_EQ(ReadAll(Path("corrupt.db")), bytes);
 }
@@ -280,14 +281,14 @@ TEST_F(StoreTest, AnExpiredProducersRowIsDeletedAndItsIdleTimeSurvivesARestart) 
     auto store = *EstimatorStore::Open({path});
     EstimatorRegistry r({});
     ASSERT_TRUE(r.CreateTable(Config("q", {8}, *CcBetaRule::Create({}))).ok());
-    ASSERT_TRUE(r.ApplyBatch("old", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {})
-                    .ok());
+    ASSERT_TRUE(
+        r.ApplyBatch("old", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {}).ok());
     EstimatorRegistry::Cut cut;
     r.TakeCut(cut, now - absl::Hours(24 * 8));  // its last batch, eight days ago
     ASSERT_TRUE(store->Write(cut).ok());
     r.MarkDurable(cut);
-    ASSERT_TRUE(r.ApplyBatch("new", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {})
-                    .ok());
+    ASSERT_TRUE(
+        r.ApplyBatch("new", 1, "q", std::vector<uint64_t>{1}, std::vector<double>{1}, {}).ok());
     r.TakeCut(cut, now);
     ASSERT_TRUE(store->Write(cut).ok());
   }
@@ -428,7 +429,6 @@ void Commit(EstimatorRegistry& live, EstimatorStore& store) {
   live.MarkDurable(cut);
 }
 
-
 // What a reader opening the file now loads (the writer's store still open).
 std::unique_ptr<EstimatorRegistry> Reload(const std::string& path) {
   auto loaded = std::make_unique<EstimatorRegistry>(EstimatorRegistry::Limits{});
@@ -454,8 +454,8 @@ int64_t Count(const std::string& path, const std::string& sql) {
 TEST_F(StoreTest, EveryCommitLoadsExactlyWhileTheLogStaysBounded) {
   const std::string path = Path("db");
   EstimatorRegistry live({});
-  ASSERT_TRUE(live.CreateTable(CcConfig("big", 65536)).ok());   // 1024 chunks, sparse
-  ASSERT_TRUE(live.CreateTable(CcConfig("small", 256)).ok());   // 4 chunks, dense
+  ASSERT_TRUE(live.CreateTable(CcConfig("big", 65536)).ok());  // 1024 chunks, sparse
+  ASSERT_TRUE(live.CreateTable(CcConfig("small", 256)).ok());  // 4 chunks, dense
   auto store = *EstimatorStore::Open({path});
   uint64_t p = 0, q = 0;
   uint64_t most_records = 0;
@@ -631,9 +631,7 @@ TEST_F(StoreTest, AfterABurstTheIdleCommitterBringsTheLogBackUnderItsBound) {
   o.min_log_records = 1;
   auto store = *EstimatorStore::Open(o);
   const int64_t bound = static_cast<int64_t>(kLogFraction * 65536);
-  auto logged = [&] {
-    return Count(path, "SELECT coalesce(sum(length(data)), 0) / 72 FROM log");
-  };
+  auto logged = [&] { return Count(path, "SELECT coalesce(sum(length(data)), 0) / 72 FROM log"); };
   uint64_t p = 0;
   for (int burst = 0; burst < 8 && logged() <= bound; ++burst) {
     Scatter(live, "p", p, 400, "t", 65536);

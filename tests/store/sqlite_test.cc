@@ -1,0 +1,89 @@
+// The SQLite wrapper's background checkpoint (`Database::CheckpointInBackground`)
+// on a real file: the write-ahead log it keeps stays bounded while commits
+// follow one another without a pause, and everything committed is there.
+
+#include "server/store/sqlite.h"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "gtest/gtest.h"
+
+namespace ccbeta::store {
+namespace {
+
+namespace fs = std::filesystem;
+
+class SqliteTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::path(::testing::TempDir()) /
+           ("sqlite_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+    path_ = (dir_ / "db").string();
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  fs::path dir_;
+  std::string path_;
+};
+
+TEST_F(SqliteTest, TheBackgroundCheckpointKeepsTheLogNearItsSizeWhileCommitsGoOn) {
+  constexpr int64_t kLogBytes = 1 << 20;
+  constexpr int kCommits = 400, kRows = 50;
+  const std::vector<uint8_t> blob(32 << 10, 7);  // 12.5 MiB in all: 12 times the size
+  uintmax_t largest = 0;
+  {
+    auto db = Database::Open(path_, {});
+    ASSERT_TRUE(db.ok()) << db.status();
+    ASSERT_TRUE((*db)->Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL").ok());
+    ASSERT_TRUE((*db)->Exec("CREATE TABLE t(k INTEGER PRIMARY KEY, n INTEGER, v BLOB)").ok());
+    ASSERT_TRUE((*db)->CheckpointInBackground(kLogBytes).ok());
+    EXPECT_FALSE((*db)->CheckpointInBackground(kLogBytes).ok()) << "started twice";
+    auto put = (*db)->Prepare("INSERT OR REPLACE INTO t VALUES(?, ?, ?)");
+    ASSERT_TRUE(put.ok());
+    for (int i = 0; i < kCommits; ++i) {
+      auto tx = Transaction::Begin(**db);
+      ASSERT_TRUE(tx.ok());
+      ASSERT_TRUE(put->BindInt(0, i % kRows).ok());
+      ASSERT_TRUE(put->BindInt(1, i).ok());
+      ASSERT_TRUE(put->BindBlob(2, blob).ok());
+      ASSERT_TRUE(put->Run().ok());
+      ASSERT_TRUE(tx->Commit().ok());
+      largest = std::max(largest, fs::file_size(path_ + "-wal"));
+    }
+    EXPECT_TRUE((*db)->checkpoint_error().ok());
+  }
+  // The log starts over once it is its size and the thread is idle (the
+  // commit copies the rest), so it grows past its size by what commits
+  // write while the thread finishes a pass (measured 1.1-1.9 MiB here, with
+  // the disk's noise). At twice its size the commit waits for the thread:
+  // never more than that and one commit (32 KiB and its pages). Without the
+  // commit's part the log never started over (a pass held a read lock when
+  // it would), and without any checkpoint it ran to 12.5 MiB.
+  EXPECT_LE(largest, uintmax_t{2 * kLogBytes + (128 << 10)});
+  EXPECT_GT(largest, uintmax_t{kLogBytes} / 2);
+  EXPECT_FALSE(fs::exists(path_ + "-wal")) << "closing copies the log in";
+  auto db = Database::Open(path_, {});
+  ASSERT_TRUE(db.ok());
+  EXPECT_EQ((*db)->QueryInt("SELECT sum(n) FROM t").value_or(-1),
+            (kCommits - kRows + kCommits - 1) * kRows / 2);
+  EXPECT_EQ((*db)->QueryText("PRAGMA integrity_check").value_or("?"), "ok");
+}
+
+TEST_F(SqliteTest, TheBackgroundCheckpointNeedsWalMode) {
+  auto db = Database::Open(path_, {});
+  ASSERT_TRUE(db.ok());
+  ASSERT_TRUE((*db)->Exec("CREATE TABLE t(k INTEGER PRIMARY KEY)").ok());
+  const absl::Status status = (*db)->CheckpointInBackground(1 << 20);
+  EXPECT_TRUE(absl::IsFailedPrecondition(status)) << status;
+}
+
+}  // namespace
+}  // namespace ccbeta::store
