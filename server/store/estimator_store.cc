@@ -10,6 +10,7 @@
 #include <cstring>
 #include <fstream>
 #include <iterator>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -297,6 +298,25 @@ absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
   return found;
 }
 
+// The statement each table of `db` was made by, as SQLite keeps it (ALTER
+// TABLE ADD COLUMN edits it), by name; in lower case and without white
+// space, as neither changes what it means here (there is no string
+// literal in them).
+absl::StatusOr<std::map<std::string, std::string>> TableSql(Database& db) {
+  CCBETA_ASSIGN_OR_RETURN(
+      Statement tables,
+      db.Prepare("SELECT lower(name), lower(replace(replace(replace(replace(sql, ' ', ''), "
+                 "char(10), ''), char(13), ''), char(9), '')) FROM sqlite_schema "
+                 "WHERE type = 'table'"));
+  std::map<std::string, std::string> sql;
+  while (true) {
+    CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
+    if (!row) break;
+    sql.emplace(tables.ColumnText(0), tables.ColumnText(1));
+  }
+  return sql;
+}
+
 // Whether the file's ccbeta tables, their columns, indexes and triggers are
 // exactly those of schema `version` (tables and views of its own are the
 // file's business), checked against the migrations run in memory. A trigger
@@ -305,12 +325,16 @@ absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
 // column: exit 3 at every restart). A file whose version was set back
 // or whose tables were dropped or altered failed later, in a migration or
 // at the first commit, as an unexpected error (exit 1, then a restart loop).
+// Each table's statement must be the migrations' too, word for word (their
+// text has not changed since version 1): a constraint written into it
+// (with writable_schema) that a commit breaks made every commit fail, exit 3.
 absl::Status CheckSchema(Database& db, int64_t version) {
   // One model, migrated to `version` (what the file must have), then on to
   // the newest (every table name ccbeta uses).
   CCBETA_ASSIGN_OR_RETURN(std::unique_ptr<Database> model, Database::Open(":memory:", {}));
   CCBETA_RETURN_IF_ERROR(Migrate(*model, 0, version));
   CCBETA_ASSIGN_OR_RETURN(std::vector<std::string> want, TableColumns(*model, {}));
+  CCBETA_ASSIGN_OR_RETURN(const auto want_sql, TableSql(*model));
   CCBETA_RETURN_IF_ERROR(Migrate(*model, version, kSchemaVersion));
   std::vector<std::string> names;
   {
@@ -324,7 +348,19 @@ absl::Status CheckSchema(Database& db, int64_t version) {
     }
   }
   CCBETA_ASSIGN_OR_RETURN(const std::vector<std::string> have, TableColumns(db, names));
-  if (have == want) return absl::OkStatus();
+  if (have == want) {
+    CCBETA_ASSIGN_OR_RETURN(const auto have_sql, TableSql(db));
+    std::vector<std::string> changed;
+    for (const auto& [name, sql] : want_sql) {
+      const auto it = have_sql.find(name);
+      if (it == have_sql.end() || it->second != sql) changed.push_back(name);
+    }
+    if (changed.empty()) return absl::OkStatus();
+    return absl::FailedPreconditionError(
+        absl::StrCat("the definition of its table", changed.size() > 1 ? "s " : " ",
+                     absl::StrJoin(changed, ", "), " is not that of its schema version ", version,
+                     " (a constraint added?); it was altered"));
+  }
   std::vector<std::string> missing, extra;
   std::set_difference(want.begin(), want.end(), have.begin(), have.end(),
                       std::back_inserter(missing));

@@ -902,6 +902,27 @@ TEST_F(StoreTest, AFileWhoseTablesAreNotItsVersionsIsRefusedUnchanged) {
     ExpectRefusedUnchanged(path, FilledAndAltered(path, alteration),
                            "not those of its schema version");
   }
+  // The third outsider's: a table's statement rewritten (writable_schema)
+  // with a constraint a commit breaks made every commit fail, exit 3 at
+  // every restart; so would a column's type or NOT NULL changed. The names
+  // are all there: the statements, word for word, are what is refused.
+  const std::vector<std::string> rewritten = {
+      "UPDATE sqlite_schema SET sql = replace(sql, 'data BLOB NOT NULL)', "
+      "'data BLOB NOT NULL, CHECK(id < 1000000))') WHERE name = 'log'",
+      "UPDATE sqlite_schema SET sql = replace(sql, 'data BLOB NOT NULL', 'data TEXT') "
+      "WHERE name = 'chunks'",
+      "UPDATE sqlite_schema SET sql = replace(sql, 'last_seq INTEGER NOT NULL', "
+      "'last_seq INTEGER') WHERE name = 'producers'",
+  };
+  for (const std::string& alteration : rewritten) {
+    SCOPED_TRACE(alteration);
+    const std::string path = Path("db" + std::to_string(n++));
+    const std::string before = FilledAndAltered(
+        path, absl::StrCat("PRAGMA writable_schema=1; ", alteration, "; PRAGMA writable_schema=0"));
+    ASSERT_EQ(Database::Open(path, {}).value()->QueryText("PRAGMA quick_check").value_or("?"),
+              "ok");
+    ExpectRefusedUnchanged(path, before, "is not that of its schema version 4");
+  }
   // Refused with its write-ahead log beside it: neither file changes (a
   // refused file's log was copied in when the connection closed).
   {
