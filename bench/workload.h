@@ -37,15 +37,15 @@ struct Workload {
 // sawtooth in [0, 1) by the pair's index.
 class KeyGen {
  public:
+  // Generators of different seeds start far apart in the one sequence
+  // all of them walk (splitmix64's). Started at seed * its step, a seed's
+  // sequence was the previous seed's one key later: 16 streams sent the
+  // same keys, and a commit coalesced them to a sixteenth.
   KeyGen(const Workload& w, uint64_t seed)
-      : entries_(w.entries), skewed_(w.skewed), state_(seed * 0x9e3779b97f4a7c15u + 1) {}
+      : entries_(w.entries), skewed_(w.skewed), state_(Mix(seed)) {}
   uint64_t Next() {
     ++index_;
-    // splitmix64
-    uint64_t z = (state_ += 0x9e3779b97f4a7c15u);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9u;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebu;
-    z ^= z >> 31;
+    const uint64_t z = Mix(state_ += 0x9e3779b97f4a7c15u);  // splitmix64
     const double u = static_cast<double>(z >> 11) * 0x1.0p-53;
     const uint64_t k =
         static_cast<uint64_t>(static_cast<double>(entries_) * (skewed_ ? u * u * u * u : u));
@@ -53,6 +53,13 @@ class KeyGen {
   }
   // The return paired with the key Next() gave last.
   double Value() const { return static_cast<double>(index_ & 1023) * (1.0 / 1024); }
+
+  // splitmix64's output function.
+  static uint64_t Mix(uint64_t z) {
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9u;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebu;
+    return z ^ (z >> 31);
+  }
 
  private:
   uint64_t entries_;

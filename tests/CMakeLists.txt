@@ -1,5 +1,6 @@
 add_subdirectory(support)
 add_subdirectory(base)
+add_subdirectory(bench)
 add_subdirectory(core)
 add_subdirectory(store)
 add_subdirectory(service)
