@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "absl/container/flat_hash_map.h"
+#include "absl/strings/ascii.h"
 #include "absl/strings/escaping.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -298,21 +299,34 @@ absl::StatusOr<std::vector<std::string>> TableColumns(Database& db,
   return found;
 }
 
+bool WordChar(char c) { return absl::ascii_isalnum(static_cast<unsigned char>(c)) || c == '_'; }
+
 // The statement each table of `db` was made by, as SQLite keeps it (ALTER
-// TABLE ADD COLUMN edits it), by name; in lower case and without white
-// space, as neither changes what it means here (there is no string
-// literal in them).
+// TABLE ADD COLUMN edits it), by name: in lower case, white space between
+// two words one space and elsewhere none, as neither changes what it means
+// here (there is no string literal in them). White space between words
+// stays: "INTEGER PRIMARY KEY" made "INTEGERPRIMARY KEY" is a column type,
+// and no key.
 absl::StatusOr<std::map<std::string, std::string>> TableSql(Database& db) {
   CCBETA_ASSIGN_OR_RETURN(
       Statement tables,
-      db.Prepare("SELECT lower(name), lower(replace(replace(replace(replace(sql, ' ', ''), "
-                 "char(10), ''), char(13), ''), char(9), '')) FROM sqlite_schema "
-                 "WHERE type = 'table'"));
+      db.Prepare("SELECT lower(name), lower(sql) FROM sqlite_schema WHERE type = 'table'"));
   std::map<std::string, std::string> sql;
   while (true) {
     CCBETA_ASSIGN_OR_RETURN(bool row, tables.Step());
     if (!row) break;
-    sql.emplace(tables.ColumnText(0), tables.ColumnText(1));
+    std::string text;
+    bool space = false;
+    for (char c : tables.ColumnText(1)) {
+      if (c == ' ' || c == '\t' || c == '\n' || c == '\r') {
+        space = true;
+        continue;
+      }
+      if (space && !text.empty() && WordChar(text.back()) && WordChar(c)) text += ' ';
+      space = false;
+      text += c;
+    }
+    sql.emplace(tables.ColumnText(0), std::move(text));
   }
   return sql;
 }
@@ -687,8 +701,10 @@ absl::Status ReplayLog(Database& db, EstimatorRegistry& registry, const LoadedTa
     // A deleted table's rows wait for their turn to be deleted.
     if (t == loaded.tables.end() || !t->second.readable || id < t->second.log_from) continue;
     absl::Span<const uint8_t> blob = log.ColumnBlob(2);
-    if (blob.size() % kLogRecordBytes != 0) {
-      registry.LoadDamage(table_id, absl::StrCat("its log row ", id, " has a bad size"));
+    // ccbetad writes none empty: a row of none (or NULL, or text of a
+    // record's size) is an altered file's, and a record may be missing.
+    if (!log.ColumnIsBlob(2) || blob.empty() || blob.size() % kLogRecordBytes != 0) {
+      registry.LoadDamage(table_id, absl::StrCat("its log row ", id, " has a bad size or type"));
       continue;
     }
     const std::vector<int64_t>& from = t->second.chunk_from;

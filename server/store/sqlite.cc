@@ -140,6 +140,10 @@ bool Statement::ColumnIsInteger(int index) const {
   return sqlite3_column_type(stmt_, index) == SQLITE_INTEGER;
 }
 
+bool Statement::ColumnIsBlob(int index) const {
+  return sqlite3_column_type(stmt_, index) == SQLITE_BLOB;
+}
+
 bool Statement::ColumnIsNumber(int index) const {
   const int type = sqlite3_column_type(stmt_, index);
   return type == SQLITE_INTEGER || type == SQLITE_FLOAT;
@@ -353,6 +357,11 @@ absl::Status Database::CheckpointInBackground(int64_t log_bytes) {
   // A frame is a page and its 24-byte header.
   const int64_t restart = std::clamp<int64_t>(log_bytes / (page_size + 24), 64, 1 << 24);
   CCBETA_ASSIGN_OR_RETURN(int64_t synchronous, QueryInt("PRAGMA synchronous"));
+  // A reader of another process holding an old snapshot keeps the log from
+  // starting over, and it grows as long as it does; SQLite keeps a log file
+  // at its largest. Past four times its size it is cut back when it starts
+  // over again.
+  CCBETA_RETURN_IF_ERROR(Exec(absl::StrCat("PRAGMA journal_size_limit=", 4 * log_bytes)));
   sqlite3* db = nullptr;
   int rc =
       sqlite3_open_v2(path_.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_NOMUTEX, nullptr);

@@ -76,6 +76,8 @@ class Statement {
   // real): SQLite converts text or a blob to 0 without a word.
   bool ColumnIsInteger(int index) const;
   bool ColumnIsNumber(int index) const;
+  // Whether the value is stored as a blob (text reads as its bytes).
+  bool ColumnIsBlob(int index) const;
 
  private:
   friend class Database;

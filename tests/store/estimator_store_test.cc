@@ -757,6 +757,13 @@ TEST_F(StoreTest, IdsOutOfRangeAreRefusedAndATotalOutOfRangeDamagesItsTableOnly)
        true},
       {"UPDATE tables SET k = NULL WHERE name = 't'", false},
       {"UPDATE tables SET name = x'ff00fe' WHERE name = 't'", false},
+      // Session 16's outsider: a log row of no records was taken for one
+      // (its updates gone without a word); text of a record's size would
+      // have been read as one.
+      {"UPDATE log SET data = x'' WHERE id = (SELECT max(id) FROM log WHERE table_id = 1)", true},
+      {"UPDATE log SET data = printf('%072d', 0) WHERE id = (SELECT max(id) FROM log "
+       "WHERE table_id = 1)",
+       true},
   };
   for (const auto& [alteration, resettable] : damaging) {
     SCOPED_TRACE(alteration);
@@ -913,6 +920,14 @@ TEST_F(StoreTest, AFileWhoseTablesAreNotItsVersionsIsRefusedUnchanged) {
       "WHERE name = 'chunks'",
       "UPDATE sqlite_schema SET sql = replace(sql, 'last_seq INTEGER NOT NULL', "
       "'last_seq INTEGER') WHERE name = 'producers'",
+      // Session 16's outsider: with white space removed before comparing,
+      // one space less passed, and "INTEGERPRIMARY KEY" is a type, no key
+      // (every start exited 1); "BLOBNOT NULL" still means NOT NULL, but
+      // is no statement of ours.
+      "UPDATE sqlite_schema SET sql = replace(sql, 'key INTEGER PRIMARY KEY', "
+      "'key INTEGERPRIMARY KEY') WHERE name = 'chunks'",
+      "UPDATE sqlite_schema SET sql = replace(sql, 'BLOB NOT NULL', 'BLOBNOT NULL') "
+      "WHERE name = 'log'",
   };
   for (const std::string& alteration : rewritten) {
     SCOPED_TRACE(alteration);

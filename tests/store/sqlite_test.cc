@@ -77,6 +77,39 @@ TEST_F(SqliteTest, TheBackgroundCheckpointKeepsTheLogNearItsSizeWhileCommitsGoOn
   EXPECT_EQ((*db)->QueryText("PRAGMA integrity_check").value_or("?"), "ok");
 }
 
+// Session 16's outsider: a reader of its own holding a snapshot kept the
+// log from starting over, and the file stayed at 371 MB after it let go.
+// It grows while the reader holds on (SQLite can do nothing else), and is
+// cut back to four times its size once the log starts over.
+TEST_F(SqliteTest, ALogThatAReaderMadeLongIsCutBackAfterwards) {
+  constexpr int64_t kLogBytes = 1 << 20;
+  auto db = Database::Open(path_, {});
+  ASSERT_TRUE(db.ok());
+  ASSERT_TRUE((*db)->Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=NORMAL").ok());
+  ASSERT_TRUE((*db)->Exec("CREATE TABLE t(k INTEGER PRIMARY KEY, v BLOB)").ok());
+  ASSERT_TRUE((*db)->CheckpointInBackground(kLogBytes).ok());
+  auto put = (*db)->Prepare("INSERT OR REPLACE INTO t VALUES(?, ?)");
+  ASSERT_TRUE(put.ok());
+  const std::vector<uint8_t> blob(32 << 10, 7);
+  auto commit = [&](int i) {
+    ASSERT_TRUE(put->BindInt(0, i % 50).ok());
+    ASSERT_TRUE(put->BindBlob(1, blob).ok());
+    ASSERT_TRUE(put->Run().ok());
+  };
+  auto reader = Database::Open(path_, {});
+  ASSERT_TRUE(reader.ok());
+  ASSERT_TRUE((*reader)->Exec("BEGIN").ok());
+  ASSERT_TRUE((*reader)->QueryInt("SELECT count(*) FROM t").ok());
+  for (int i = 0; i < 250; ++i) commit(i);  // about 10 MiB
+  const uintmax_t held = fs::file_size(path_ + "-wal");
+  EXPECT_GT(held, uintmax_t{8} << 20);
+  ASSERT_TRUE((*reader)->Exec("COMMIT").ok());
+  for (int i = 0; i < 250; ++i) commit(i);
+  EXPECT_LE(fs::file_size(path_ + "-wal"), uintmax_t{4 * kLogBytes + (128 << 10)})
+      << "held at " << held;
+  EXPECT_TRUE((*db)->checkpoint_error().ok());
+}
+
 TEST_F(SqliteTest, TheBackgroundCheckpointNeedsWalMode) {
   auto db = Database::Open(path_, {});
   ASSERT_TRUE(db.ok());
