@@ -620,9 +620,11 @@ class SecurityTest(unittest.TestCase):
             self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)
             # An update stream with a read token stops at once and says why
             # (it used to retry until the drain timed out).
+            # The refusal may arrive before the first add (then add raises
+            # it, as a sanitized server answered in CI) or after (drain).
             with reader.update_stream("py/refused") as refused:
-                refused.add("py.q", 1, 1.0)
                 with self.assertRaises(CcbetaError) as e:
+                    refused.add("py.q", 1, 1.0)
                     refused.drain(timeout=60, durable=True)
                 self.assertEqual(e.exception.code, grpc.StatusCode.PERMISSION_DENIED)
                 self.assertIn("refused the update session", e.exception.details)
