@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <iterator>
@@ -165,6 +166,22 @@ int64_t ChunkKey(uint64_t table_id, uint32_t chunk) {
 absl::Status Refuse(const std::string& path, absl::string_view why) {
   return absl::FailedPreconditionError(
       absl::StrCat("refusing to use ", path, ": ", why, " (the file was not changed)"));
+}
+
+// SQLite's quick_check of the file at `path`, as a refusal.
+absl::Status QuickCheck(Database& db, const std::string& path) {
+  absl::StatusOr<std::string> check = db.QueryText("PRAGMA quick_check");
+  if (absl::IsDataLoss(check.status())) {
+    return Refuse(path, absl::StrCat("it is corrupt: ", check.status().message()));
+  }
+  // A full disk (SQLite's shared-memory index takes a block), a failing
+  // one, a permission: not the file's fault, and not to be called so.
+  if (!check.ok()) {
+    return Refuse(path, absl::StrCat("it could not be read: ", check.status().message(),
+                                     " (a full or failing disk?)"));
+  }
+  if (*check != "ok") return Refuse(path, absl::StrCat("quick_check says: ", *check));
+  return absl::OkStatus();
 }
 
 // The first 16 bytes of every SQLite 3 database.
@@ -478,9 +495,7 @@ absl::StatusOr<std::unique_ptr<EstimatorStore>> EstimatorStore::Open(const Optio
   // not even its write-ahead log copied in at close (until it has loaded).
   db->CheckpointOnClose(false);
   if (exists && st.st_size > 0) {
-    absl::StatusOr<std::string> check = db->QueryText("PRAGMA quick_check");
-    if (!check.ok()) return Refuse(path, absl::StrCat("it is corrupt: ", check.status().message()));
-    if (*check != "ok") return Refuse(path, absl::StrCat("quick_check says: ", *check));
+    CCBETA_RETURN_IF_ERROR(QuickCheck(*db, path));
   }
   CCBETA_ASSIGN_OR_RETURN(int64_t app_id, db->QueryInt("PRAGMA application_id"));
   CCBETA_ASSIGN_OR_RETURN(int64_t version, db->QueryInt("PRAGMA user_version"));
@@ -793,11 +808,22 @@ absl::Status EstimatorStore::LoadInto(EstimatorRegistry& registry) {
   trim_to_ = std::max(trim_to_, oldest - 1);
   if (!insert_table_.has_value()) return absl::OkStatus();
   // Loaded whole: the write-ahead log may be copied in again, on closing
-  // and off the commits' thread. 64 MiB is 1,000 pages of 64 KiB, SQLite's
-  // autocheckpoint size; 1,000 pages of 4 KiB were less than one commit of
-  // a large table's cut at 1M updates/s.
+  // and off the commits' thread.
   db_->CheckpointOnClose(true);
-  return db_->CheckpointInBackground(int64_t{64} << 20);
+  CCBETA_RETURN_IF_ERROR(db_->CheckpointInBackground(kLogBytes));
+  PreallocateLogFor(registry.total_entries());
+  return absl::OkStatus();
+}
+
+void EstimatorStore::PreallocateLogFor(uint64_t total_entries) {
+  // Tables smaller than the log's file never fill it fast.
+  if (log_preallocated_ || total_entries * sizeof(EntryState) < 2 * kLogBytes) return;
+  log_preallocated_ = true;  // once a process: the file keeps its length
+  // Not a reason to stop: the log grows as commits need it, as before.
+  if (absl::Status log = db_->PreallocateLog(); !log.ok()) {
+    std::fprintf(stderr, "ccbetad: %s; commits will make the log longer as they go\n",
+                 std::string(log.message()).c_str());
+  }
 }
 
 absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
@@ -818,6 +844,8 @@ absl::Status EstimatorStore::Write(const EstimatorRegistry::Cut& cut) {
     CCBETA_RETURN_IF_ERROR(put_fold_->Run());
   }
   CCBETA_RETURN_IF_ERROR(tx.Commit());
+  // Between commits, on the writer's thread: a table created large.
+  if (!cut.ops.empty()) PreallocateLogFor(total_entries_);
   Committed(cut, w);
   return absl::OkStatus();
 }
@@ -1040,6 +1068,7 @@ EstimatorRegistry::FoldCursor* EstimatorStore::fold_cursor() {
 }
 
 uint32_t EstimatorStore::fold_chunks(uint64_t total_entries) {
+  total_entries_ = total_entries;
   const double chunks = std::max<double>(1, (total_entries + kChunkEntries - 1) >> kChunkShift);
   budget_ = std::max<double>(min_log_records_, kLogFraction * static_cast<double>(total_entries));
   records_per_chunk_ = budget_ / chunks;

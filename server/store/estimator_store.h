@@ -93,6 +93,11 @@ inline constexpr int kSchemaVersion = 4;
 // 0.7 folds 91 B (p50 0.15 s) and keeps the database under 128 B an entry.
 inline constexpr double kLogFraction = 0.7;
 inline constexpr uint64_t kMinLogRecords = 65536;
+// SQLite's write-ahead log starts over at this length, checkpointed in the
+// background (`Database::CheckpointInBackground`): 1,000 pages of 64 KiB,
+// SQLite's autocheckpoint size; 1,000 pages of 4 KiB were less than one
+// commit of a large table's cut at 1M updates/s.
+inline constexpr int64_t kLogBytes = int64_t{64} << 20;
 
 class EstimatorStore {
  public:
@@ -204,6 +209,12 @@ class EstimatorStore {
   absl::Status WriteTotalsAndProducers(const EstimatorRegistry::Cut& cut);
   absl::Status TrimLog(LogWrite& w);
   void Committed(const EstimatorRegistry::Cut& cut, const LogWrite& w);
+  // Once tables of `total_entries` are larger than twice kLogBytes (2M
+  // entries), writes the write-ahead log's file ahead of the log, once a
+  // process (`Database::PreallocateLog`: 80 MiB): smaller ones rarely fill
+  // it fast, and a test's or a robot's database is not given 80 MiB at its
+  // start. Between commits.
+  void PreallocateLogFor(uint64_t total_entries);
 
   std::unique_ptr<DatabaseLock> lock_;  // null when read-only; released after `db_` closes
   std::unique_ptr<Database> db_;
@@ -239,6 +250,8 @@ class EstimatorStore {
   bool over_budget() const {
     return static_cast<double>(log_records_ - kept_records_) > budget_;
   }
+  uint64_t total_entries_ = 0;     // the tables', at the last `fold_chunks`
+  bool log_preallocated_ = false;  // tried, this process
   absl::flat_hash_set<uint64_t> kept_tables_;  // damaged: rows never deleted
   std::vector<LogRow> kept_rows_;              // theirs, past trim_to_
   std::vector<uint8_t> log_buffer_;  // records of the row being filled

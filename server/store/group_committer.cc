@@ -98,18 +98,23 @@ void GroupCommitter::Run() {
       // The log's upkeep owed (a burst logged faster than its slices
       // folded, rows to delete) is paid while idle too.
       if (!stopping && !registry_->HasChanges() && waiters_.empty() && !store_->upkeep_owed()) {
+        wait = options_.interval;
         continue;
       }
     }
+    const absl::Time started = absl::Now();
     const absl::Status status = CommitOnce();
-    // No pause after a long commit: what a commit writes grows with what
-    // changed (the entry log), and a pause as long as the commit (kept
-    // while commits rewrote whole tables) made the next commit twice as
-    // large, and so on: at 1M updates/s into a 16M-entry table the durable
-    // lag p50 was 2.5 s with it and 0.5 s without (issue 20).
+    // The interval runs from a commit's start to the next's: one slower
+    // than the interval is followed by the next at once. What a commit
+    // writes grows with what changed (the entry log), and any pause after
+    // a long commit makes the next larger: a pause as long as the commit
+    // (kept while commits rewrote whole tables) doubled it, lag p50 2.5 s
+    // against 0.5 without at 1M updates/s into a 16M-entry table; a full
+    // interval after each commit added a quarter to the cycle there
+    // (issue 20).
     if (status.ok()) {
       failures.Reset();
-      wait = options_.interval;
+      wait = std::max(absl::ZeroDuration(), options_.interval - (absl::Now() - started));
     } else {
       wait = failures.Next();
     }

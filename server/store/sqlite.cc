@@ -1,10 +1,15 @@
 #include "server/store/sqlite.h"
 
+#include <fcntl.h>
 #include <sqlite3.h>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <cstring>
 #include <thread>
+#include <vector>
 
 #include "absl/base/thread_annotations.h"
 #include "absl/strings/str_cat.h"
@@ -270,6 +275,8 @@ class Database::Checkpointer {
     }
   }
 
+  int restart() const { return restart_; }
+
   absl::Status error() const ABSL_LOCKS_EXCLUDED(mu_) {
     absl::MutexLock lock(&mu_);
     return error_;
@@ -388,6 +395,52 @@ int Database::AfterCommit(void* self, sqlite3* db, const char* name, int pages) 
   static_cast<Database*>(self)->checkpointer_->AfterCommit(db, name, pages);
   // An error returned here would fail the COMMIT that has already happened.
   return SQLITE_OK;
+}
+
+absl::Status Database::PreallocateLog() {
+  if (checkpointer_ == nullptr) {
+    return absl::FailedPreconditionError("the log is not checkpointed in the background");
+  }
+  CCBETA_ASSIGN_OR_RETURN(int64_t page_size, QueryInt("PRAGMA page_size"));
+  // SQLite's log: a 32-byte header, then frames of a 24-byte header and a
+  // page. It starts over at `restart` frames while the checkpoints keep up
+  // (at 1M updates/s into 16M entries, 64 KiB pages: at 1,023-1,040 frames
+  // of 1,023, and 1,231 after a stall of the disk).
+  const int64_t frames = checkpointer_->restart() + checkpointer_->restart() / 4;
+  const off_t want = 32 + frames * (page_size + 24);
+  const std::string log = path_ + "-wal";
+  const int fd = ::open(log.c_str(), O_WRONLY | O_CLOEXEC);
+  if (fd < 0) {
+    // SQLite makes the log when the file is first read in WAL mode.
+    return absl::FailedPreconditionError(absl::StrCat(log, ": ", std::strerror(errno)));
+  }
+  absl::Status status;
+  struct stat st;
+  if (::fstat(fd, &st) != 0) {
+    status = absl::InternalError(absl::StrCat(log, ": ", std::strerror(errno)));
+  } else if (st.st_size < want) {
+    const std::vector<char> zeros(1 << 20, 0);
+    for (off_t at = st.st_size; at < want && status.ok();) {
+      const size_t n = static_cast<size_t>(std::min<off_t>(want - at, zeros.size()));
+      const ssize_t wrote = ::pwrite(fd, zeros.data(), n, at);
+      if (wrote > 0) {
+        at += wrote;
+      } else if (wrote < 0 && errno != EINTR) {
+        status = absl::ResourceExhaustedError(
+            absl::StrCat("preallocating ", log, ": ", std::strerror(errno)));
+      }
+    }
+    if (status.ok() && ::fdatasync(fd) != 0) {
+      status = absl::InternalError(absl::StrCat("preallocating ", log, ": ", std::strerror(errno)));
+    }
+    // Space the log could not have in full is left to the database.
+    if (!status.ok() && ::ftruncate(fd, st.st_size) != 0) {
+      status = absl::InternalError(
+          absl::StrCat(status.message(), "; cutting it back: ", std::strerror(errno)));
+    }
+  }
+  ::close(fd);
+  return status;
 }
 
 absl::Status Database::checkpoint_error() const {

@@ -150,6 +150,24 @@ class Database {
   // meets it too) is not one: the next retries. Thread-safe.
   absl::Status checkpoint_error() const;
 
+  // Writes zeros to the write-ahead log's file, if it is shorter, up to a
+  // quarter past where the background checkpoint starts the log over
+  // (`log_bytes`, in whole frames): all the log uses unless the checkpoints
+  // fall behind. Leaves the file as it was when that fails (a full disk).
+  // A commit whose frames make the file longer is slow to make durable: its
+  // fdatasync also commits the filesystem's journal (the new size and
+  // blocks). At 1M updates/s into 16M entries the first 0.8 s of commits
+  // took 3-10 times as long a record, and each time the log grew past its
+  // longest so far a run of slow commits followed (issue 20). PostgreSQL
+  // fills its new log segments with zeros for the same reason. SQLite
+  // reads no frame past the last one it wrote (a frame carries the log
+  // header's salt and a running checksum), so zeros there are no frame.
+  // Call after `CheckpointInBackground`, between this connection's
+  // transactions, on its thread: then nothing writes the log (the
+  // checkpoint's thread only reads it, and a writer of another process is
+  // what the caller's lock on the database rules out).
+  absl::Status PreallocateLog();
+
  private:
   class Checkpointer;
   Database(sqlite3* db, std::string path);

@@ -17,6 +17,7 @@
 
 #include <atomic>
 #include <cerrno>
+#include <chrono>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -44,6 +45,9 @@ std::string Slurp(const fs::path& p) {
 }
 
 constexpr uint32_t kEntries = 65536;  // 1024 chunks of 4 KiB
+// The write-ahead log's file, preallocated: 64 MiB and a quarter, in frames
+// of a 4 KiB page and its 24-byte header, and the log's header.
+constexpr uintmax_t kPreallocatedLog = 32 + ((64 << 20) / 4120 + (64 << 20) / 4120 / 4) * 4120;
 
 // How the disk is made full.
 enum class Disk { kTmpfs, kShim };
@@ -75,9 +79,11 @@ class DiskFaultsTest : public ::testing::Test {
   }
   // Starts ccbetad; with `shim`, disk_shim.cc preloaded into it and these
   // variables set (only in its environment).
-  void StartDaemon(std::vector<std::pair<std::string, std::string>> shim = {}) {
-    daemon_ = std::make_unique<testing::DaemonProcess>(
-        CCBETAD_PATH, std::vector<std::string>{"--listen=" + target_, "--db=" + db_});
+  void StartDaemon(std::vector<std::pair<std::string, std::string>> shim = {},
+                   const std::vector<std::string>& flags = {}) {
+    std::vector<std::string> args = {"--listen=" + target_, "--db=" + db_};
+    args.insert(args.end(), flags.begin(), flags.end());
+    daemon_ = std::make_unique<testing::DaemonProcess>(CCBETAD_PATH, args);
     daemon_->set_output((dir_ / "ccbetad.log").string());
     if (!shim.empty()) {
       shim.emplace_back("LD_PRELOAD", DISK_SHIM_PATH);
@@ -159,6 +165,13 @@ class DiskFaultsTest : public ::testing::Test {
       absl::SleepFor(absl::Milliseconds(20));
     }
     return false;
+  }
+  // 2M entries, 128 MiB: the smallest table the log is preallocated for.
+  static v1::Table BigTable() {
+    v1::Table big;
+    big.set_name("big");
+    big.add_shape(uint32_t{1} << 21);
+    return big;
   }
   void CreateTable() {
     v1::Table spec;
@@ -449,6 +462,96 @@ TEST_F(DiskFaultsTest, ACheckpointThatHangsDoesNotHoldUpCommits) {
   auto db = store::Database::Open(db_, {});
   ASSERT_TRUE(db.ok());
   EXPECT_EQ((*db)->QueryText("PRAGMA integrity_check").value_or("?"), "ok");
+}
+
+// The commit interval runs from one commit's start to the next's: after a
+// commit slower than the interval (its fsync held 1.5 s here, the interval
+// 1 s) the next starts at once. Before, it waited a full interval after
+// every commit: at 1M updates/s into 16M entries that made the cycle 23 ms
+// where the commits took 13, and the lag p50 31 ms (12 after; issue 20).
+// The stream's durable_seq is read, not Sync's: a Sync wakes the committer.
+TEST_F(DiskFaultsTest, ACommitSlowerThanTheIntervalIsFollowedByTheNextAtOnce) {
+  const fs::path flag = dir_ / "stall-fsync";
+  StartDaemon({{"CCBETA_STALL_FSYNC_FLAG", flag.string()}}, {"--commit_interval=1s"});
+  CreateTable();
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->stub()->Update(&context);
+  v1::UpdateRequest open;
+  open.mutable_open()->set_producer_id("q");
+  v1::UpdateResponse reply;
+  ASSERT_TRUE(stream->Write(open) && stream->Read(&reply));
+  auto send = [&](uint64_t seq) {
+    v1::UpdateRequest r;
+    r.mutable_batch()->set_seq(seq);
+    r.mutable_batch()->set_table("t");
+    r.mutable_batch()->add_keys(seq);
+    r.mutable_batch()->add_values(1.0);
+    ASSERT_TRUE(stream->Write(r));
+  };
+  auto durable = [&](uint64_t seq) {
+    while (reply.durable_seq() < seq) {
+      if (!stream->Read(&reply)) return false;
+    }
+    return true;
+  };
+  send(1);
+  ASSERT_TRUE(durable(1));
+  std::ofstream(flag) << "stall\n";
+  send(2);  // its commit comes within the interval, and is held
+  absl::SleepFor(absl::Milliseconds(1500));
+  send(3);  // waits for the next commit
+  fs::remove(flag);
+  const absl::Time freed = absl::Now();
+  ASSERT_TRUE(durable(3));
+  // At once: the commit's own time (a few ms, more sanitized). A full
+  // interval after the held commit would be 1 s.
+  EXPECT_LT(absl::Now() - freed, absl::Milliseconds(600));
+  context.TryCancel();
+}
+
+// Issue 20: the write-ahead log's file is written ahead of the log once
+// tables are larger than 128 MiB (2M entries): when such a table is
+// created, and at each start (closing deletes the file).
+TEST_F(DiskFaultsTest, TheLogIsPreallocatedForLargeTablesAtCreationAndAtEachStart) {
+  const fs::path wal = db_ + "-wal";
+  StartDaemon();
+  CreateTable();  // 65,536 entries: not for it
+  EXPECT_LT(fs::file_size(wal), uintmax_t{1} << 20);
+  ASSERT_TRUE(client_->CreateTable(BigTable()).ok());
+  EXPECT_EQ(fs::file_size(wal), kPreallocatedLog);
+  OpenStream();
+  Send();
+  ASSERT_TRUE(client_->Sync("p").ok());
+  CloseStream();
+  client_.reset();
+  daemon_->Signal(SIGTERM);
+  daemon_->Wait();
+  EXPECT_FALSE(fs::exists(wal));
+  StartDaemon();
+  EXPECT_EQ(fs::file_size(wal), kPreallocatedLog) << "not written at the start";
+  EXPECT_EQ(testing::LastApplied(client_->stub(), "p"), 1u);
+}
+
+// A disk without room for it (a 16 MiB tmpfs): the file is left as it was,
+// the operator is told, and commits go on, making the log longer as they
+// need.
+TEST_F(DiskFaultsTest, ALogThatCannotBePreallocatedIsLeftAsItWasAndCommitsGoOn) {
+  ASSERT_TRUE(MountSmallDisk()) << "mounting a tmpfs needs root: " << std::strerror(errno);
+  const fs::path wal = db_ + "-wal";
+  StartDaemon();
+  CreateTable();
+  ASSERT_TRUE(client_->CreateTable(BigTable()).ok());
+  EXPECT_LT(fs::file_size(wal), uintmax_t{1} << 20) << "the disk's last space was kept";
+  EXPECT_NE(Slurp(dir_ / "ccbetad.log").find("commits will make the log longer as they go"),
+            std::string::npos)
+      << Slurp(dir_ / "ccbetad.log");
+  OpenStream();
+  for (int i = 0; i < 10; ++i) Send();
+  const absl::StatusOr<uint64_t> durable = client_->Sync("p");
+  ASSERT_TRUE(durable.ok()) << durable.status();
+  EXPECT_EQ(*durable, 10u);
+  EXPECT_EQ(client_->Health().value_or(""), "SERVING");
 }
 
 // Issue 20: a client whose server stops committing (its disk stalls) keeps

@@ -1,6 +1,7 @@
 // The SQLite wrapper's background checkpoint (`Database::CheckpointInBackground`)
 // on a real file: the write-ahead log it keeps stays bounded while commits
-// follow one another without a pause, and everything committed is there.
+// follow one another without a pause, and everything committed is there;
+// the log's file written ahead (`Database::PreallocateLog`) loses nothing.
 
 #include "server/store/sqlite.h"
 
@@ -8,6 +9,8 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <string>
 #include <vector>
 
@@ -17,6 +20,11 @@ namespace ccbeta::store {
 namespace {
 
 namespace fs = std::filesystem;
+
+std::string Slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
 
 class SqliteTest : public ::testing::Test {
  protected:
@@ -108,6 +116,77 @@ TEST_F(SqliteTest, ALogThatAReaderMadeLongIsCutBackAfterwards) {
   EXPECT_LE(fs::file_size(path_ + "-wal"), uintmax_t{4 * kLogBytes + (128 << 10)})
       << "held at " << held;
   EXPECT_TRUE((*db)->checkpoint_error().ok());
+}
+
+// The log's file written whole ahead of the log (issue 20: a commit that
+// makes it longer is slow to make durable). What was in it stays, what
+// follows is zeros, and a crash's image of the files (the database and its
+// log copied while the connection is idle: all that SQLite has on disk)
+// opens with every commit, frames written over the zeros and all. Once with
+// a log that had frames, once with an empty one (its header zeros too).
+TEST_F(SqliteTest, APreallocatedLogKeepsItsFramesAndACrashLosesNothing) {
+  constexpr int64_t kLogBytes = 1 << 20;
+  const std::vector<uint8_t> blob(32 << 10, 7);
+  for (const bool empty : {false, true}) {
+    SCOPED_TRACE(empty ? "an empty log" : "a log with frames");
+    const std::string wal = path_ + "-wal";
+    if (empty) {
+      // Closed cleanly, the log is copied in and deleted; the first read
+      // makes it again, empty.
+      auto db = Database::Open(path_, {});
+      ASSERT_TRUE(db.ok());
+      ASSERT_EQ((*db)->QueryInt("SELECT count(*) FROM t").value_or(-1), 10);
+      ASSERT_EQ(fs::file_size(wal), 0u);
+    }
+    auto db = Database::Open(path_, {});
+    ASSERT_TRUE(db.ok()) << db.status();
+    ASSERT_TRUE((*db)->Exec("PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL").ok());
+    ASSERT_TRUE((*db)->Exec("CREATE TABLE IF NOT EXISTS t(k INTEGER PRIMARY KEY, v BLOB)").ok());
+    auto put = (*db)->Prepare("INSERT OR REPLACE INTO t VALUES(?, ?)");
+    ASSERT_TRUE(put.ok());
+    auto commit = [&](int from, int to) {
+      auto tx = Transaction::Begin(**db);
+      ASSERT_TRUE(tx.ok());
+      for (int i = from; i < to; ++i) {
+        ASSERT_TRUE(put->BindInt(0, i).ok());
+        ASSERT_TRUE(put->BindBlob(1, blob).ok());
+        ASSERT_TRUE(put->Run().ok());
+      }
+      ASSERT_TRUE(tx->Commit().ok());
+    };
+    if (!empty) commit(0, 10);
+    EXPECT_TRUE(absl::IsFailedPrecondition((*db)->PreallocateLog()));
+    ASSERT_TRUE((*db)->CheckpointInBackground(kLogBytes).ok());
+    const uintmax_t before = fs::file_size(wal);
+    EXPECT_EQ(before == 0, empty);
+    const std::string head = Slurp(wal);
+    ASSERT_TRUE((*db)->PreallocateLog().ok());
+    const int64_t page = (*db)->QueryInt("PRAGMA page_size").value_or(0);
+    const int64_t restart = kLogBytes / (page + 24);  // frames
+    const uintmax_t want = 32 + (restart + restart / 4) * (page + 24);
+    EXPECT_EQ(fs::file_size(wal), want);
+    const std::string after = Slurp(wal);
+    EXPECT_EQ(after.substr(0, before), head);
+    EXPECT_EQ(after.find_first_not_of('\0', before), std::string::npos) << "not zeros";
+    ASSERT_TRUE((*db)->PreallocateLog().ok());
+    EXPECT_EQ(fs::file_size(wal), want) << "written again";
+    commit(10, 20);  // 320 KiB: past the old end, within the file
+    commit(20, 25);
+    EXPECT_EQ(fs::file_size(wal), want);
+    const fs::path image = dir_ / (empty ? "crash-empty" : "crash");
+    fs::create_directories(image);
+    fs::copy_file(path_, image / "db");
+    fs::copy_file(wal, image / "db-wal");
+    auto crashed = Database::Open((image / "db").string(), {});
+    ASSERT_TRUE(crashed.ok());
+    EXPECT_EQ((*crashed)->QueryInt("SELECT count(*) FROM t").value_or(-1), 25);
+    EXPECT_EQ((*crashed)->QueryInt("SELECT sum(length(v)) FROM t").value_or(-1),
+              25 * static_cast<int64_t>(blob.size()));
+    EXPECT_EQ((*crashed)->QueryText("PRAGMA integrity_check").value_or("?"), "ok");
+    EXPECT_TRUE((*db)->checkpoint_error().ok());
+    // The rows of the next round's start.
+    ASSERT_TRUE((*db)->Exec("DELETE FROM t WHERE k >= 10").ok());
+  }
 }
 
 TEST_F(SqliteTest, TheBackgroundCheckpointNeedsWalMode) {
