@@ -2,6 +2,7 @@
 
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -113,9 +114,16 @@ class DelayingProxy:
         self.listener.close()
 
 
+def temp_folder(test, prefix="ccbeta-py-"):
+    """A new folder, removed with everything in it once `test` is done."""
+    folder = tempfile.mkdtemp(prefix=prefix)
+    test.addCleanup(shutil.rmtree, folder, ignore_errors=True)
+    return folder
+
+
 class ClientTest(unittest.TestCase):
     def setUp(self):
-        self.folder = tempfile.mkdtemp(prefix="ccbeta-py-")
+        self.folder = temp_folder(self)
         self.daemon = Daemon(self.folder)
         self.daemon.start()
         self.client = Client(self.daemon.target)
@@ -480,7 +488,7 @@ class ClientTest(unittest.TestCase):
         self.assertEqual(self.daemon.stop(), 0)
         # Meanwhile the same database on another socket, where another
         # session of the producer applies two batches.
-        other = Daemon(tempfile.mkdtemp(prefix="ccbeta-py-"))
+        other = Daemon(temp_folder(self))
         other.args[2] = "--db=" + os.path.join(self.folder, "ccbeta.db")
         other.start()
         with Client(other.target) as elsewhere, elsewhere.update_stream("py/away") as s2:
@@ -591,7 +599,7 @@ class SecurityTest(unittest.TestCase):
     """Mutual TLS and tokens, certificates made by deploy/make-certs.sh."""
 
     def test_mutual_tls_and_tokens(self):
-        folder = tempfile.mkdtemp(prefix="ccbeta-py-tls-")
+        folder = temp_folder(self, "ccbeta-py-tls-")
         pki = os.path.join(folder, "pki")
         subprocess.run(["bash", MAKE_CERTS, pki, "--client", "robot"], check=True,
                        capture_output=True)

@@ -21,8 +21,16 @@ function findCcbetad() {
 
 const CCBETAD = findCcbetad();
 
+// Removed with everything in them when the test process exits.
+const made = [];
+process.on('exit', () => {
+  for (const dir of made) fs.rmSync(dir, { recursive: true, force: true });
+});
+
 function tempDir() {
-  return fs.mkdtempSync(path.join(os.tmpdir(), 'ccbeta-node-'));
+  const dir = fs.mkdtempSync(path.join(os.tmpdir(), 'ccbeta-node-'));
+  made.push(dir);
+  return dir;
 }
 
 class Daemon {
