@@ -409,7 +409,8 @@ absl::Status Database::PreallocateLog() {
   const int64_t frames = checkpointer_->restart() + checkpointer_->restart() / 4;
   const off_t want = 32 + frames * (page_size + 24);
   const std::string log = path_ + "-wal";
-  const int fd = ::open(log.c_str(), O_WRONLY | O_CLOEXEC);
+  // Not blocking: a FIFO put there must not hold the start up.
+  const int fd = ::open(log.c_str(), O_WRONLY | O_CLOEXEC | O_NONBLOCK);
   if (fd < 0) {
     // SQLite makes the log when the file is first read in WAL mode.
     return absl::FailedPreconditionError(absl::StrCat(log, ": ", std::strerror(errno)));
@@ -418,6 +419,8 @@ absl::Status Database::PreallocateLog() {
   struct stat st;
   if (::fstat(fd, &st) != 0) {
     status = absl::InternalError(absl::StrCat(log, ": ", std::strerror(errno)));
+  } else if (!S_ISREG(st.st_mode)) {
+    status = absl::FailedPreconditionError(absl::StrCat(log, " is not a regular file"));
   } else if (st.st_size < want) {
     const std::vector<char> zeros(1 << 20, 0);
     for (off_t at = st.st_size; at < want && status.ok();) {

@@ -5,6 +5,7 @@
 
 #include "server/store/sqlite.h"
 
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -187,6 +188,29 @@ TEST_F(SqliteTest, APreallocatedLogKeepsItsFramesAndACrashLosesNothing) {
     // The rows of the next round's start.
     ASSERT_TRUE((*db)->Exec("DELETE FROM t WHERE k >= 10").ok());
   }
+}
+
+// What is at the log's name is only written if it is a regular file: a
+// FIFO put there does not hold the start up (opened blocking, it waited for
+// a reader for good) and a device behind a link is not written to.
+TEST_F(SqliteTest, ALogThatIsNotARegularFileIsNotWritten) {
+  auto db = Database::Open(path_, {});
+  ASSERT_TRUE(db.ok());
+  ASSERT_TRUE((*db)->Exec("PRAGMA journal_mode=WAL; CREATE TABLE t(k INTEGER PRIMARY KEY)").ok());
+  ASSERT_TRUE((*db)->CheckpointInBackground(1 << 20).ok());
+  const std::string wal = path_ + "-wal";
+  fs::rename(wal, wal + ".real");  // SQLite keeps its own descriptor of it
+  ASSERT_EQ(::mkfifo(wal.c_str(), 0600), 0);
+  EXPECT_FALSE((*db)->PreallocateLog().ok());
+  fs::remove(wal);
+  fs::create_symlink("/dev/null", wal);
+  const absl::Status device = (*db)->PreallocateLog();
+  EXPECT_TRUE(absl::IsFailedPrecondition(device)) << device;
+  EXPECT_NE(device.message().find("not a regular file"), std::string::npos) << device;
+  fs::remove(wal);
+  fs::rename(wal + ".real", wal);
+  ASSERT_TRUE((*db)->Exec("INSERT INTO t VALUES(1)").ok());
+  EXPECT_EQ((*db)->QueryInt("SELECT count(*) FROM t").value_or(-1), 1);
 }
 
 TEST_F(SqliteTest, TheBackgroundCheckpointNeedsWalMode) {
