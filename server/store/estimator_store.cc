@@ -174,11 +174,19 @@ absl::Status QuickCheck(Database& db, const std::string& path) {
   if (absl::IsDataLoss(check.status())) {
     return Refuse(path, absl::StrCat("it is corrupt: ", check.status().message()));
   }
-  // A full disk (SQLite's shared-memory index takes a block), a failing
-  // one, a permission: not the file's fault, and not to be called so.
+  // Not the file's fault, and not to be called so. A link or a folder at
+  // the name of its log or index beside it: refused (exit 2).
+  if (absl::IsNotFound(check.status()) || absl::IsPermissionDenied(check.status())) {
+    return Refuse(path, absl::StrCat("it could not be opened with its write-ahead log and index "
+                                     "beside it: ",
+                                     check.status().message()));
+  }
+  // A full disk (SQLite's shared-memory index takes a block) or a failing
+  // one: room may come back, so this start fails as one a restart may mend
+  // (exit 1, which systemd restarts).
   if (!check.ok()) {
-    return Refuse(path, absl::StrCat("it could not be read: ", check.status().message(),
-                                     " (a full or failing disk?)"));
+    return absl::InternalError(absl::StrCat("cannot read ", path, ": ", check.status().message(),
+                                            " (a full or failing disk?); the file was not changed"));
   }
   if (*check != "ok") return Refuse(path, absl::StrCat("quick_check says: ", *check));
   return absl::OkStatus();

@@ -81,6 +81,15 @@ class DiskFaultsTest : public ::testing::Test {
   // variables set (only in its environment).
   void StartDaemon(std::vector<std::pair<std::string, std::string>> shim = {},
                    const std::vector<std::string>& flags = {}) {
+    ASSERT_TRUE(LaunchDaemon(std::move(shim), flags));
+    ASSERT_TRUE(daemon_->WaitServing(target_, absl::Seconds(30)));
+    Client::Options options;
+    options.timeout = absl::Seconds(5);
+    client_ = Client::Connect(target_, options);
+  }
+  // Starts the process only: false if it could not be.
+  bool LaunchDaemon(std::vector<std::pair<std::string, std::string>> shim,
+                    const std::vector<std::string>& flags = {}) {
     std::vector<std::string> args = {"--listen=" + target_, "--db=" + db_};
     args.insert(args.end(), flags.begin(), flags.end());
     daemon_ = std::make_unique<testing::DaemonProcess>(CCBETAD_PATH, args);
@@ -106,11 +115,7 @@ class DiskFaultsTest : public ::testing::Test {
         unsetenv(it->first.c_str());
       }
     }
-    ASSERT_TRUE(started);
-    ASSERT_TRUE(daemon_->WaitServing(target_, absl::Seconds(30)));
-    Client::Options options;
-    options.timeout = absl::Seconds(5);
-    client_ = Client::Connect(target_, options);
+    return started;
   }
   // Fills the tmpfs with a file until writes fail with ENOSPC.
   void FillTmpfs() {
@@ -508,6 +513,34 @@ TEST_F(DiskFaultsTest, ACommitSlowerThanTheIntervalIsFollowedByTheNextAtOnce) {
   // interval after the held commit would be 1 s.
   EXPECT_LT(absl::Now() - freed, absl::Milliseconds(600));
   context.TryCancel();
+}
+
+// A start on a full disk (SQLite's shared-memory index needs a block) fails
+// as one a restart may mend (exit 1: systemd restarts it, where exit 2 it
+// does not), says the disk may be full, not that the file is corrupt (an
+// operator could delete a sound database on that word: the outsider review
+// of session 17), and starts once there is room.
+TEST_F(DiskFaultsTest, AStartOnAFullDiskFailsAsOneARestartMends) {
+  const std::vector<std::pair<std::string, std::string>> shim = {
+      {"CCBETA_FULL_DISK_FLAG", (dir_ / "disk-full").string()},
+      {"CCBETA_FULL_DISK_DIR", fs::canonical(dir_ / "mnt").string()}};
+  StartDaemon(shim);
+  CreateTable();
+  client_.reset();
+  daemon_->Signal(SIGTERM);
+  ASSERT_EQ(daemon_->Wait(), 0);
+  fs::remove(db_ + "-shm");
+  std::ofstream(dir_ / "disk-full") << "full\n";
+  fs::remove(dir_ / "ccbetad.log");
+  ASSERT_TRUE(LaunchDaemon(shim));
+  EXPECT_EQ(daemon_->Wait(), 1);
+  const std::string said = Slurp(dir_ / "ccbetad.log");
+  EXPECT_NE(said.find("(a full or failing disk?); the file was not changed"), std::string::npos)
+      << said;
+  EXPECT_EQ(said.find("corrupt"), std::string::npos) << said;
+  fs::remove(dir_ / "disk-full");
+  StartDaemon(shim);
+  EXPECT_TRUE(client_->GetTable("t").ok());
 }
 
 // Issue 20: the write-ahead log's file is written ahead of the log once
