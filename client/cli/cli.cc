@@ -306,6 +306,17 @@ class Program {
          << ": " << Printable(status.message()) << "\n";
     return kExitFailed;
   }
+  // A load that stopped at a batch: what was loaded before it, and that
+  // the rest was not sent (the session 17 outsider's full disk: the server's
+  // "done, but not yet durable" of one batch read as the whole load's).
+  int LoadStopped(const std::string& table, uint64_t line, uint64_t loaded,
+                  const absl::Status& status) {
+    return Fail(absl::StrCat("load ", table, ": stopped at line ", line, " with ", loaded,
+                             " entries loaded before the batch ending there, and the rest of the "
+                             "file not sent (a load sets entries: run it again once the server "
+                             "can take it)"),
+                status);
+  }
   int Usage(absl::string_view message) {
     err_ << "ccbeta: " << Printable(message) << "\n";
     return kExitUsage;
@@ -1153,10 +1164,10 @@ int Program::Load(const std::string& table, const std::string& path, bool force)
     for (int i = 4; i < 7; ++i) e.add_rule_state(numbers[i]);
     batch.push_back(std::move(e));
     if (batch.size() == 4096) {
-      if (absl::Status s = flush(); !s.ok()) return Fail(absl::StrCat("load ", table), s);
+      if (absl::Status s = flush(); !s.ok()) return LoadStopped(table, line_number, loaded, s);
     }
   }
-  if (absl::Status s = flush(); !s.ok()) return Fail(absl::StrCat("load ", table), s);
+  if (absl::Status s = flush(); !s.ok()) return LoadStopped(table, line_number, loaded, s);
   if (interactive_) err_ << "\n";
   out_ << "loaded " << loaded << " entries into " << table << "\n";
   return kExitOk;

@@ -230,6 +230,9 @@ TEST_P(FullDiskTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   absl::StatusOr<uint64_t> durable = client_->Sync("p");
   ASSERT_TRUE(durable.ok()) << durable.status();
   ASSERT_EQ(*durable, 1u);
+  const std::string dump = absl::StrCat(CCBETA_CLI_PATH, " --server=", target_,
+                                        " dump t --format csv > ", dir_.string(), "/t.csv");
+  ASSERT_EQ(std::system(dump.c_str()), 0);
 
   FillDisk();
   for (int i = 0; i < 10; ++i) Send();  // applied in memory, answered
@@ -267,6 +270,18 @@ TEST_P(FullDiskTest, AFullDiskStopsDurabilityKeepsReadsAndRecoversByItself) {
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 1) << status;
   EXPECT_NE(Slurp(dir_ / "observe.err").find("not drained after 2s"), std::string::npos)
       << Slurp(dir_ / "observe.err");
+  // A load stops at its first batch and says the rest was not sent (the
+  // server's "done, but not yet durable" of one batch read as the whole
+  // load's: the session 17 outsider's).
+  const std::string load = absl::StrCat(CCBETA_CLI_PATH, " --server=", target_,
+                                        " --timeout=2s load t ", dir_.string(), "/t.csv 2>",
+                                        dir_.string(), "/load.err");
+  const int loaded = std::system(load.c_str());
+  EXPECT_TRUE(WIFEXITED(loaded) && WEXITSTATUS(loaded) == 1) << loaded;
+  EXPECT_NE(Slurp(dir_ / "load.err").find("stopped at line 4097 with 0 entries loaded"),
+            std::string::npos)
+      << Slurp(dir_ / "load.err");
+  EXPECT_NE(Slurp(dir_ / "load.err").find("the rest of the file not sent"), std::string::npos);
 
   FreeDisk();
   ASSERT_TRUE(WaitHealth("SERVING")) << "the server did not recover by itself";
