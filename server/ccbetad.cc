@@ -44,7 +44,8 @@ ABSL_FLAG(std::string, db, "./ccbeta.db", "the SQLite database file (created if 
 ABSL_FLAG(std::string, backup_dir, "",
           "folder Backup writes into (file names relative to it); empty disables Backup");
 ABSL_FLAG(absl::Duration, commit_interval, absl::Milliseconds(5),
-          "how often the group committer writes what changed");
+          "how often the group committer writes what changed, from one commit's start to the "
+          "next's (100us to 10s)");
 ABSL_FLAG(std::string, synchronous, "full",
           "SQLite synchronous mode: full (every commit survives power loss), normal (WAL: "
           "survives a crash of ccbetad, may lose the last commits on power loss), off");
@@ -186,6 +187,25 @@ void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
 }
 
 // ServerOptions from the flags; nullopt (having said why) when they are bad.
+// The committer's flags, each within its bounds (said on stderr if not).
+bool CommitFlagsInBounds(const ccbeta::ServerOptions& options) {
+  if (options.min_log_records == 0 || options.min_log_records > (uint64_t{1} << 32)) {
+    std::fprintf(stderr, "ccbetad: --min_log_records must be 1 to 2^32, got %llu\n",
+                 static_cast<unsigned long long>(options.min_log_records));
+    return false;
+  }
+  // Shorter, an idle committer keeps a core busy looking (1us: a quarter
+  // of one, the session 17 outsider); longer, what streams send waits that
+  // long to be durable unless something forces a commit.
+  if (options.commit_interval < absl::Microseconds(100) ||
+      options.commit_interval > absl::Seconds(10)) {
+    std::fprintf(stderr, "ccbetad: --commit_interval must be 100us to 10s, got %s\n",
+                 absl::FormatDuration(options.commit_interval).c_str());
+    return false;
+  }
+  return true;
+}
+
 std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
   ccbeta::ServerOptions options;
   options.listen = absl::GetFlag(FLAGS_listen);
@@ -233,12 +253,8 @@ std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
                  options.page_size);
     return std::nullopt;
   }
-  if (options.min_log_records == 0 || options.min_log_records > (uint64_t{1} << 32)) {
-    std::fprintf(stderr, "ccbetad: --min_log_records must be 1 to 2^32, got %llu\n",
-                 static_cast<unsigned long long>(options.min_log_records));
-    return std::nullopt;
-  }
-  if (options.commit_interval <= absl::ZeroDuration() || options.max_message_bytes <= 0 ||
+  if (!CommitFlagsInBounds(options)) return std::nullopt;
+  if (options.max_message_bytes <= 0 ||
       options.max_streams == 0 || options.max_batches_in_flight == 0 ||
       options.limits.max_tables == 0 || options.limits.max_entries_per_table == 0 ||
       options.limits.max_producers == 0 || options.limits.producer_ttl < absl::ZeroDuration() ||
@@ -247,7 +263,7 @@ std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
       options.stalled_stream_timeout <= absl::ZeroDuration() ||
       options.keepalive_time <= absl::ZeroDuration()) {
     std::fprintf(stderr,
-                 "ccbetad: --commit_interval, --max_message_bytes, --max_streams, "
+                 "ccbetad: --max_message_bytes, --max_streams, "
                  "--max_concurrent_streams, --max_batches_in_flight, --stalled_stream_timeout, "
                  "--keepalive_time, --max_tables, --max_entries_per_table and --max_producers "
                  "must be positive, --producer_ttl and --shutdown_grace not negative\n");

@@ -79,6 +79,19 @@ class HostileInputTest : public ::testing::Test {
     EXPECT_TRUE(d.WaitServing(target, absl::Seconds(30))) << Slurp(dir_ / (name + ".log"));
     return d;
   }
+  // Creates table "q" (8 entries) on the server at `target` and applies one
+  // update to its key 3 through a lockstep stream of producer "p".
+  void ApplyOneUpdate(const std::string& target) {
+    auto client = Client::Connect(target, {});
+    ASSERT_TRUE(client->CreateTable(testing::Spec("q", {8})).ok());
+    LockstepStream::Options so;
+    so.producer_id = "p";
+    auto stream = LockstepStream::Open(client.get(), so);
+    ASSERT_TRUE(stream.ok()) << stream.status();
+    const uint64_t key = 3;
+    const double value = 0.5;
+    ASSERT_TRUE((*stream)->Apply("q", {&key, 1}, {&value, 1}).ok());
+  }
   // Runs one that must refuse to start, and returns its exit code (bounded:
   // a server that starts after all is killed after 30 s).
   int Refused(const std::string& name, std::vector<std::string> args) {
@@ -243,17 +256,7 @@ TEST_F(HostileInputTest, TheSynchronousFlagIsTheModeSqliteRuns) {
       absl::SleepFor(absl::Milliseconds(10));
     }
     EXPECT_NE(Log(mode).find(line), std::string::npos) << Log(mode);
-    {
-      auto client = Client::Connect(target, {});
-      ASSERT_TRUE(client->CreateTable(testing::Spec("q", {8})).ok());
-      LockstepStream::Options so;
-      so.producer_id = "p";
-      auto stream = LockstepStream::Open(client.get(), so);
-      ASSERT_TRUE(stream.ok()) << stream.status();
-      const uint64_t key = 3;
-      const double value = 0.5;
-      ASSERT_TRUE((*stream)->Apply("q", {&key, 1}, {&value, 1}).ok());
-    }
+    ApplyOneUpdate(target);
     ASSERT_EQ(d.Stop(), 0) << Log(mode);
     Serve(mode + "-again", target, args);
     auto again = Client::Connect(target, {});
@@ -261,6 +264,19 @@ TEST_F(HostileInputTest, TheSynchronousFlagIsTheModeSqliteRuns) {
     absl::StatusOr<std::vector<v1::Entry>> e = again->Lookup("q", {&key, 1});
     ASSERT_TRUE(e.ok()) << e.status();
     EXPECT_EQ((*e)[0].count(), 1u);
+  }
+}
+
+// --commit_interval's bounds (BadConfigurationExitsTwo has the values
+// past them) serve, and commit what a stream sends.
+TEST_F(HostileInputTest, TheCommitIntervalsBoundsServe) {
+  for (const std::string interval : {"100us", "10s"}) {
+    const std::string target = Unix("sock-" + interval);
+    DaemonProcess& d = Serve(interval, target,
+                             {"--listen=" + target, Db("db-" + interval),
+                              "--commit_interval=" + interval});
+    ApplyOneUpdate(target);
+    EXPECT_EQ(d.Stop(), 0) << Log(interval);
   }
 }
 
@@ -289,6 +305,10 @@ TEST_F(HostileInputTest, BadConfigurationExitsTwo) {
       {"--min_log_records=0"},
       {"--min_log_records=4294967297"},  // past 2^32
       {"--min_log_records=-1"},
+      {"--commit_interval=0"},
+      {"--commit_interval=99us"},  // an idle committer busied a core (session 17)
+      {"--commit_interval=10001ms"},
+      {"--commit_interval=inf"},  // streams' updates never durable
       {"--http_listen=127.0.0.1:0,8080s"},
       {"--metrics_listen=localhost:99999"},
       {"--tls_cert=/nonexistent/cert.pem", "--tls_key=/nonexistent/key.pem"},
