@@ -220,7 +220,9 @@ bool CheckpointFailed(int rc) {
 class Database::Checkpointer {
  public:
   // Starts the log over at `restart` frames; a pass each `slice` frames.
-  Checkpointer(sqlite3* db, int restart, int slice) : db_(db), restart_(restart), slice_(slice) {
+  // Frames of `frame_bytes` (a page and its 24-byte header).
+  Checkpointer(sqlite3* db, int restart, int slice, int64_t frame_bytes)
+      : db_(db), restart_(restart), slice_(slice), frame_bytes_(frame_bytes) {
     thread_ = std::thread([this] { Run(); });
   }
   ~Checkpointer() {
@@ -276,6 +278,7 @@ class Database::Checkpointer {
   }
 
   int restart() const { return restart_; }
+  int64_t frame_bytes() const { return frame_bytes_; }
 
   absl::Status error() const ABSL_LOCKS_EXCLUDED(mu_) {
     absl::MutexLock lock(&mu_);
@@ -328,6 +331,7 @@ class Database::Checkpointer {
   sqlite3* const db_;
   const int restart_;
   const int slice_;
+  const int64_t frame_bytes_;
   absl::Mutex checkpoint_mu_ ABSL_ACQUIRED_BEFORE(mu_);
   mutable absl::Mutex mu_;
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
@@ -385,8 +389,8 @@ absl::Status Database::CheckpointInBackground(int64_t log_bytes) {
     sqlite3_close_v2(db);
     return status;
   }
-  checkpointer_ =
-      std::make_unique<Checkpointer>(db, static_cast<int>(restart), static_cast<int>(restart / 32));
+  checkpointer_ = std::make_unique<Checkpointer>(db, static_cast<int>(restart),
+                                                 static_cast<int>(restart / 32), page_size + 24);
   sqlite3_wal_hook(db_, &Database::AfterCommit, this);
   return absl::OkStatus();
 }
@@ -401,13 +405,12 @@ absl::Status Database::PreallocateLog() {
   if (checkpointer_ == nullptr) {
     return absl::FailedPreconditionError("the log is not checkpointed in the background");
   }
-  CCBETA_ASSIGN_OR_RETURN(int64_t page_size, QueryInt("PRAGMA page_size"));
-  // SQLite's log: a 32-byte header, then frames of a 24-byte header and a
-  // page. It starts over at `restart` frames while the checkpoints keep up
-  // (at 1M updates/s into 16M entries, 64 KiB pages: at 1,023-1,040 frames
-  // of 1,023, and 1,231 after a stall of the disk).
+  // SQLite's log: a 32-byte header, then its frames. It starts over at
+  // `restart` frames while the checkpoints keep up (at 1M updates/s into
+  // 16M entries, 64 KiB pages: at 1,023-1,040 frames of 1,023, and 1,231
+  // after a stall of the disk).
   const int64_t frames = checkpointer_->restart() + checkpointer_->restart() / 4;
-  const off_t want = 32 + frames * (page_size + 24);
+  const off_t want = 32 + frames * checkpointer_->frame_bytes();
   const std::string log = path_ + "-wal";
   // Not blocking: a FIFO put there must not hold the start up.
   const int fd = ::open(log.c_str(), O_WRONLY | O_CLOEXEC | O_NONBLOCK);
@@ -428,9 +431,9 @@ absl::Status Database::PreallocateLog() {
       const ssize_t wrote = ::pwrite(fd, zeros.data(), n, at);
       if (wrote > 0) {
         at += wrote;
-      } else if (wrote < 0 && errno != EINTR) {
+      } else if (wrote == 0 || errno != EINTR) {
         status = absl::ResourceExhaustedError(
-            absl::StrCat("preallocating ", log, ": ", std::strerror(errno)));
+            absl::StrCat("preallocating ", log, ": ", std::strerror(wrote == 0 ? EIO : errno)));
       }
     }
     if (status.ok() && ::fdatasync(fd) != 0) {
