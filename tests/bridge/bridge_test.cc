@@ -61,7 +61,15 @@ class BridgeTest : public ::testing::Test {
   }
   // (Re)starts the fake robot, with extra flags (misbehaviour).
   void StartRobot(std::vector<std::string> more) {
+    // SIGTERM, so the old robot closes its terminals and removes its links;
+    // any link still there is removed here. Killed (the destructor's
+    // SIGKILL), it left links to its terminals, which the kernel may not
+    // have removed yet: the wait below then saw the old mouse "exist", and
+    // a test opened a terminal that no robot writes to.
+    if (robot_ != nullptr) robot_->Stop();
     robot_.reset();
+    fs::remove(dir_ / "servo");
+    fs::remove(dir_ / "mouse");
     std::vector<std::string> args = {"--link_dir=" + dir_.string(), "--speedup=20", "--seed=7"};
     args.insert(args.end(), more.begin(), more.end());
     robot_ = std::make_unique<testing::DaemonProcess>(CCBETA_BIN_DIR "/sim/ccbeta-fakebot", args);
@@ -405,6 +413,7 @@ TEST_F(BridgeTest, TheFakeRobotRefusesBadFlagsAndASecondRobotOnItsFolder) {
 TEST_F(BridgeTest, InLockstepAnotherReaderOfTheMouseIsNamedNotWaitedForForEver) {
   StartRobot({"--lockstep"});
   std::atomic<bool> stop{false};
+  std::atomic<int64_t> stolen{0};
   // The intruder is woken by the bytes' arrival (poll), as a blocking
   // reader would be, so it takes them before the robot's next look, which
   // comes 50 us later. It polled every 20 us before, and lost that race
@@ -418,8 +427,7 @@ TEST_F(BridgeTest, InLockstepAnotherReaderOfTheMouseIsNamedNotWaitedForForEver) 
     while (!stop.load()) {
       pollfd p{fd, POLLIN, 0};
       if (::poll(&p, 1, /*timeout_ms=*/50) > 0) {
-        while (::read(fd, buffer, sizeof buffer) > 0) {
-        }
+        for (ssize_t n; (n = ::read(fd, buffer, sizeof buffer)) > 0;) stolen += n;
       }
     }
     ::close(fd);
@@ -430,7 +438,14 @@ TEST_F(BridgeTest, InLockstepAnotherReaderOfTheMouseIsNamedNotWaitedForForEver) 
   intruder.join();
   ASSERT_EQ(code, 0) << Log("bridge.log");
   const std::string robot = Log("fakebot.log");
-  EXPECT_NE(robot.find("does something else read it?"), std::string::npos) << robot;
+  // The intruder read the robot's mouse (it opened the terminal a robot
+  // writes to). In one CI run (ASan, under load) the robot missed no step's
+  // bytes in 300: whether the intruder read nothing or only lost every race
+  // is what this tells next time.
+  EXPECT_GT(stolen.load(), 0) << robot;
+  EXPECT_NE(robot.find("does something else read it?"), std::string::npos)
+      << "the intruder read " << stolen.load() << " bytes\n"
+      << robot << Log("bridge.log");
   EXPECT_NE(robot.find("No longer waiting for them: this run is not repeatable"),
             std::string::npos)
       << robot;
