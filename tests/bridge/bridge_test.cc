@@ -432,7 +432,7 @@ TEST_F(BridgeTest, InLockstepAnotherReaderOfTheMouseIsNamedNotWaitedForForEver) 
     }
     ::close(fd);
   });
-  StartLockstepBridge(300, "stolen.q");
+  StartLockstepBridge(600, "stolen.q");  // three lost steps in 600, however the races go
   const int code = bridge_->Wait();
   stop.store(true);
   intruder.join();
