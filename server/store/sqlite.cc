@@ -156,6 +156,36 @@ bool Statement::ColumnIsNumber(int index) const {
 
 // --- Database ---
 
+namespace {
+
+// The write-ahead log and its index beside `path`, as SQLite will open them
+// at the first read: one that is there must be a regular file (a FIFO, or a
+// link to a device, took the frames of a commit or hung it) that this
+// process can write (SQLite opens one it cannot write for reading, without
+// a word; the first commit then failed and stopped the server, again at
+// every restart, as for the database itself below).
+absl::Status CheckCompanions(const std::string& path) {
+  for (const char* suffix : {"-wal", "-shm"}) {
+    const std::string file = path + suffix;
+    struct stat st;
+    if (::stat(file.c_str(), &st) != 0) continue;  // made when needed
+    if (!S_ISREG(st.st_mode)) {
+      return absl::PermissionDeniedError(
+          absl::StrCat(file,
+                       " is not a regular file: SQLite keeps its write-ahead log and its "
+                       "index there, beside the database"));
+    }
+    if (::access(file.c_str(), R_OK | W_OK) != 0) {
+      return absl::PermissionDeniedError(
+          absl::StrCat(file, " can only be read by this process (its permissions or attributes: ",
+                       std::strerror(errno), "): the server must be able to write it"));
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path,
                                                          const Options& options) {
   int flags = SQLITE_OPEN_NOMUTEX;  // one thread per connection: see the header
@@ -175,6 +205,7 @@ absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path
     name += "?immutable=1";
     flags |= SQLITE_OPEN_URI;
   }
+  if (!options.read_only) CCBETA_RETURN_IF_ERROR(CheckCompanions(path));
   sqlite3* db = nullptr;
   const int rc = sqlite3_open_v2(name.c_str(), &db, flags, nullptr);
   if (rc != SQLITE_OK) {

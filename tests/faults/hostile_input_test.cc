@@ -368,6 +368,50 @@ TEST_F(HostileInputTest, ADatabaseThatCannotBeWrittenIsRefusedAtStart) {
   EXPECT_NE(Log("second").find("can only be read"), std::string::npos) << Log("second");
 }
 
+// Session 17's outsider: a write-ahead log that is a FIFO, or immutable,
+// was found at the first commit only: exit 3, and the same at every
+// restart. Now each is refused at start, exit 2, naming the file; so are a
+// log linked to a device and an index (-shm) that is a FIFO. The database
+// serves again once the file is gone.
+TEST_F(HostileInputTest, AWriteAheadLogOrIndexThatCannotBeWrittenIsRefusedAtStart) {
+  DaemonProcess& first = Serve("first", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
+  ASSERT_EQ(first.Stop(), 0);
+  const fs::path wal = dir_ / "db-wal", shm = dir_ / "db-shm";
+  ASSERT_FALSE(fs::exists(wal));  // a clean stop removes it
+  struct Case {
+    std::string name;
+    std::function<void()> make;
+    std::string said;
+  };
+  const std::vector<Case> cases = {
+      {"fifo-wal", [&] { ASSERT_EQ(::mkfifo(wal.c_str(), 0600), 0); },
+       "db-wal is not a regular file"},
+      {"device-wal", [&] { fs::create_symlink("/dev/null", wal); }, "db-wal is not a regular file"},
+      {"fifo-shm", [&] { ASSERT_EQ(::mkfifo(shm.c_str(), 0600), 0); },
+       "db-shm is not a regular file"},
+      {"immutable-wal",
+       [&] {
+         std::ofstream(wal.string()).flush();
+         ASSERT_EQ(std::system(("chattr +i " + wal.string()).c_str()), 0)
+             << "chattr +i is needed here";
+       },
+       "db-wal can only be read"},
+  };
+  for (const Case& c : cases) {
+    c.make();
+    const int code = Refused(c.name, {"--listen=" + Unix("sock"), Db("db")});
+    if (c.name == "immutable-wal") {
+      EXPECT_EQ(std::system(("chattr -i " + wal.string()).c_str()), 0);
+    }
+    fs::remove(wal);
+    fs::remove(shm);
+    EXPECT_EQ(code, 2) << c.name << ": " << Log(c.name);
+    EXPECT_NE(Log(c.name).find(c.said), std::string::npos) << c.name << ": " << Log(c.name);
+  }
+  DaemonProcess& again = Serve("again", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
+  EXPECT_EQ(again.Stop(), 0) << Log("again");
+}
+
 // The entry log's outsider review: a file whose tables were altered (a
 // table dropped, the schema version set back) exited 1, an unexpected
 // failure, so a unit restarted it for ever; log ids past 2^62 wrapped
