@@ -310,7 +310,7 @@ void Bench::RoundTripSection() {
                 static_cast<double>(h.Quantile(0.99)) / le.Quantile(0.99));
     report_.LatencyRows("ccbetad", w.name, "round_trip", 1, 1, h, 1e3);
   }
-  std::printf("  (targets: p50 <= 1.2x echo, p99 <= 1.5x echo)\n\n");
+  std::printf("  (targets: p50 <= 1.1x echo, p99 <= 1.5x echo)\n\n");
 }
 
 // One point --repeats times, the echo and every workload in turn, so that the

@@ -1,11 +1,14 @@
 #include "server/store/group_committer.h"
 
+#include <pthread.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
 
 #include "absl/strings/str_cat.h"
 #include "base/backoff.h"
+#include "base/thread_nice.h"
 
 namespace ccbeta::store {
 namespace {
@@ -74,7 +77,23 @@ absl::Status GroupCommitter::Stop() {
 // second copy of it resident for good.
 constexpr size_t kRetainedCutEntries = (size_t{16} << 20) / sizeof(EntryState);
 
+// A commit of fewer changed entries than this (four batches of 256; a
+// robot's or a round trip's commit has a few) is light: the next runs at a
+// nice value this much above the process's, so that on a contended core
+// the replies to updates go first. A heavier commit carries the load, and
+// the next runs at the process's own. Measured (bench/run_bench.sh
+// --sections=round_trip --count=30000, four runs of the four workloads
+// each, interleaved): round-trip p99 1.09-1.63x the echo against 1.56-2.39x;
+// 16 streams into the small table (about 4,000 changed entries a commit)
+// unchanged, lag p99 22.0-24.4 ms against 22.5-25.7 ms. Nice 10 for every
+// commit made the same round trips as fast but the 16 streams' lag p99
+// 29.9-33.6 ms; SCHED_BATCH for light commits changed nothing (1.48-2.23x).
+constexpr uint64_t kLightCommitEntries = 1024;
+constexpr int kLightCommitNice = 10;
+
 void GroupCommitter::Run() {
+  pthread_setname_np(pthread_self(), "ccbeta-commit");  // for top -H, /proc
+  ThreadNice nice;
   absl::Duration wait = options_.interval;
   // After failed commits (a full disk, a busy database): twice the
   // interval, then doubling up to max_backoff.
@@ -104,6 +123,7 @@ void GroupCommitter::Run() {
     }
     const absl::Time started = absl::Now();
     const absl::Status status = CommitOnce();
+    nice.Set(light_ ? kLightCommitNice : 0);
     // The interval runs from a commit's start to the next's: one slower
     // than the interval is followed by the next at once. What a commit
     // writes grows with what changed (the entry log), and any pause after
@@ -141,6 +161,11 @@ absl::Status GroupCommitter::CommitOnce() {
   const uint32_t fold_chunks = store_->fold_chunks(registry_->total_entries());
   registry_->TakeCut(cut_, absl::Now(), store_->fold_cursor(), fold_chunks,
                      store_->fold_per_change());
+  uint64_t changed = 0;
+  for (const EstimatorRegistry::Cut::Chunk& c : cut_.chunks) {
+    changed += __builtin_popcountll(c.changed);
+  }
+  light_ = cut_.ops.empty() && changed < kLightCommitEntries;
   const absl::Time write_start = observed ? absl::Now() : absl::InfinitePast();
   absl::Status status =
       cut_.empty() && !store_->upkeep_owed() ? absl::OkStatus() : store_->Write(cut_);

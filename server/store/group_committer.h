@@ -5,7 +5,9 @@
 // for it; they register callbacks instead. Each cut carries the store's
 // fold slice (`EstimatorStore::fold_cursor`), which keeps its entry log
 // bounded. A commit slower than the interval is followed by the next at
-// once.
+// once. After a light commit (few entries changed) the thread lowers its
+// priority, so the replies to updates go first on a contended core; after a
+// heavy one it takes the process's again (where it may: `ThreadNice`).
 //
 // Durability is published after COMMIT returns: `EstimatorRegistry::DurableSeq`
 // rises, the listener hears which producers advanced, and `WhenDurable`
@@ -113,6 +115,9 @@ class GroupCommitter {
 
   EstimatorRegistry::Cut cut_;  // committer thread only; reused
   absl::Time last_cut_ = absl::Now();  // committer thread only
+  // The last cut changed few entries and no table (committer thread only):
+  // the next commit may wait for the CPU (kLightCommitEntries).
+  bool light_ = false;
   std::thread thread_;
 };
 

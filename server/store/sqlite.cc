@@ -1,6 +1,7 @@
 #include "server/store/sqlite.h"
 
 #include <fcntl.h>
+#include <pthread.h>
 #include <sqlite3.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -318,6 +319,7 @@ class Database::Checkpointer {
 
  private:
   void Run() ABSL_LOCKS_EXCLUDED(mu_, checkpoint_mu_) {
+    pthread_setname_np(pthread_self(), "ccbeta-ckpt");  // for top -H, /proc
     while (true) {
       {
         absl::MutexLock lock(&mu_);

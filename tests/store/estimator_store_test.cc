@@ -12,6 +12,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/notification.h"
+#include "base/thread_nice.h"
 #include "base/utf8.h"
 #include "gtest/gtest.h"
 #include "server/store/group_committer.h"
@@ -409,6 +410,66 @@ TEST_F(StoreTest, GroupCommitterPublishesDurabilityAfterCommit) {
   ASSERT_TRUE((*EstimatorStore::Open({Path("db")}))->LoadInto(loaded).ok());
   ExpectSameRegistries(live, loaded);
   EXPECT_EQ(loaded.LastApplied("p"), 5u);
+}
+
+// The thread of this process named `name` (0 if none).
+id_t ThreadNamed(const std::string& name) {
+  for (const auto& task : std::filesystem::directory_iterator("/proc/self/task")) {
+    std::ifstream comm(task.path() / "comm");
+    std::string line;
+    if (std::getline(comm, line) && line == name) {
+      return static_cast<id_t>(std::stoul(task.path().filename().string()));
+    }
+  }
+  return 0;
+}
+
+// After a light commit the committer's thread waits for the CPU behind the
+// replies to updates (nice 10 above the process's); after a heavy one, of
+// 1,024 changed entries or more, it takes the process's priority again.
+TEST_F(StoreTest, TheCommitterYieldsTheCpuAfterALightCommitOnly) {
+  ASSERT_EQ(::geteuid(), 0u) << "run the tests as root, as CI does: the committer's thread "
+                                "sets its priority back only with the right to";
+  EstimatorRegistry live({});
+  ASSERT_TRUE(live.CreateTable(Config("a", {8192}, *FixedRule::Create(0.5))).ok());
+  auto store = *EstimatorStore::Open({Path("db")});
+  GroupCommitter::Options options;
+  options.interval = absl::Milliseconds(2);
+  GroupCommitter committer(&live, store.get(), options, nullptr);
+  auto durable = [&committer] {
+    absl::Notification done;
+    committer.WhenDurable(committer.Ticket(), [&done](absl::Status) { done.Notify(); });
+    return done.WaitForNotificationWithTimeout(absl::Seconds(30));
+  };
+  ASSERT_TRUE(durable());
+  const id_t tid = ThreadNamed("ccbeta-commit");
+  ASSERT_NE(tid, 0u) << "no thread named ccbeta-commit";
+  const int base = ThreadNice::NiceOf(ThreadNice::CallingThread());
+  ASSERT_LE(base, 9);
+  // The value is set after the commit's callbacks ran: it settles within
+  // a second, or the loop ends.
+  auto settled = [tid](int want) {
+    int now = ThreadNice::NiceOf(tid);
+    for (int i = 0; i < 500 && now != want; ++i) {
+      absl::SleepFor(absl::Milliseconds(2));
+      now = ThreadNice::NiceOf(tid);
+    }
+    return now;
+  };
+  std::vector<uint64_t> keys(2048);
+  for (size_t i = 0; i < keys.size(); ++i) keys[i] = 3 * i;
+  const std::vector<double> values(keys.size(), 1.0);
+  uint64_t seq = 0;
+  for (int round = 0; round < 2; ++round) {
+    ASSERT_TRUE(live.ApplyBatch("p", ++seq, "a", {5}, {1.0}, {}).ok());
+    ASSERT_TRUE(durable());
+    EXPECT_EQ(settled(base + 10), base + 10) << "after a commit of one update, round " << round;
+    // One batch is applied whole, so its 2,048 entries are in one cut.
+    ASSERT_TRUE(live.ApplyBatch("p", ++seq, "a", keys, values, {}).ok());
+    ASSERT_TRUE(durable());
+    EXPECT_EQ(settled(base), base) << "after a commit of 2,048 entries, round " << round;
+  }
+  ASSERT_TRUE(committer.Stop().ok());
 }
 
 // --- The entry log (schema version 4): a commit logs the entries it
