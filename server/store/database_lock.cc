@@ -2,9 +2,7 @@
 
 #include <fcntl.h>
 #include <sys/file.h>
-#include <sys/socket.h>
 #include <sys/stat.h>
-#include <sys/un.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -45,47 +43,56 @@ std::string RealName(const std::string& db_path) {
 // The database file's own claim, beside the lock file, which can be deleted
 // under a running server (a cleaner of old files, a careless rm): a second
 // server then made a new one, took it, and both wrote the file. The claim is
-// an abstract unix socket named after the file's device and inode, so every
-// name of the file meets it; no file operation removes it, and the kernel
-// frees it with the process. A database that does not exist yet is made
-// (empty, as SQLite would make it) to have an inode; no connection of this
-// process can have it open, so closing that descriptor drops no SQLite lock.
-// Per network namespace, like every abstract name: the lock file covers
-// servers in different ones.
+// an open file description lock (F_OFD_SETLK) on one byte of the database
+// file that SQLite never locks (`kClaimByte`), so every name of the file
+// meets it, no file operation removes it, and the kernel drops it with the
+// process. Taking it needs the file open for writing: a user who may only
+// read the database cannot hold it against the server. (An abstract unix
+// socket named after the file's device and inode, used before, could be
+// bound by any local user, and no ccbetad could then start.) The descriptor
+// stays open as long as the lock: closing a descriptor of the file drops
+// every POSIX lock the process holds on it, SQLite's too, so the lock goes
+// only after SQLite's connections closed. A database that does not exist yet
+// is made (empty, as SQLite would make it).
+constexpr off_t kClaimByte = off_t{0x40000000} + 4096;  // SQLite's lock page + 4096
+static_assert(kClaimByte > 0x40000000 + 511, "SQLite locks the first 512 bytes of its lock page");
+
 absl::StatusOr<int> ClaimFile(const std::string& db_path) {
-  struct stat st;
-  if (::stat(db_path.c_str(), &st) != 0) {
-    const int made = ::open(db_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-    if (made < 0 || ::fstat(made, &st) != 0) {
-      const int error = errno;
-      if (made >= 0) ::close(made);
-      return absl::FailedPreconditionError(
-          absl::StrCat("cannot make the database ", db_path, ": ", std::strerror(error)));
-    }
-    ::close(made);
-  }
-  const int sock = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  if (sock < 0) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("cannot make a socket to claim ", db_path, ": ", std::strerror(errno)));
-  }
-  const std::string name = absl::StrCat("ccbeta-db-", st.st_dev, "-", st.st_ino);
-  sockaddr_un address = {};
-  address.sun_family = AF_UNIX;
-  std::memcpy(address.sun_path + 1, name.data(), name.size());  // sun_path[0] = 0: abstract
-  const socklen_t length = offsetof(sockaddr_un, sun_path) + 1 + name.size();
-  if (::bind(sock, reinterpret_cast<const sockaddr*>(&address), length) != 0) {
+  const int fd = ::open(db_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (fd < 0) {
     const int error = errno;
-    ::close(sock);
-    if (error != EADDRINUSE) {
+    if (error == EACCES || error == EPERM || error == EROFS) {
+      return absl::PermissionDeniedError(absl::StrCat(
+          db_path, " can only be read by this process (its permissions or attributes: ",
+          std::strerror(error), "): the server must be able to write its database"));
+    }
+    return absl::FailedPreconditionError(
+        absl::StrCat("cannot open the database ", db_path, ": ", std::strerror(error)));
+  }
+  struct stat st;
+  if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+    ::close(fd);
+    return absl::FailedPreconditionError(absl::StrCat(db_path, " is not a regular file"));
+  }
+  struct flock claim = {};
+  claim.l_type = F_WRLCK;
+  claim.l_whence = SEEK_SET;
+  claim.l_start = kClaimByte;
+  claim.l_len = 1;
+  if (::fcntl(fd, F_OFD_SETLK, &claim) != 0) {
+    const int error = errno;
+    ::close(fd);
+    if (error != EAGAIN && error != EACCES) {
       return absl::FailedPreconditionError(
           absl::StrCat("cannot claim ", db_path, ": ", std::strerror(error)));
     }
-    return absl::FailedPreconditionError(absl::StrCat(
-        db_path, " is in use by another process, whose lock file was deleted or replaced "
-        "under it (`ss -xap | grep ", name, "` names it): one ccbetad per database"));
+    return absl::FailedPreconditionError(
+        absl::StrCat(db_path,
+                     " is in use by another process, whose lock file was deleted or replaced "
+                     "under it (an OFDLCK on its inode in /proc/locks; `fuser` names the "
+                     "process): one ccbetad per database"));
   }
-  return sock;
+  return fd;
 }
 
 }  // namespace

@@ -4,17 +4,19 @@
 // for writing) on the same file is refused at once, naming the holder,
 // instead of both acknowledging updates that only one of them keeps.
 //
-// A lock file rather than a lock on the database itself: SQLite's own POSIX
-// locks on the database are released when any descriptor of the file in the
-// process closes, so no other code may open it. `flock` locks belong to the
+// A lock file, whose lock names its holder: `flock` locks belong to the
 // open file, vanish with the process (a SIGKILLed server leaves no stale
 // lock) and do not interfere with SQLite's. The lock file is named after the
 // database's real path (symbolic links resolved), so every name of it takes
 // the same lock; a database with more than one hard link is refused, since
 // SQLite would keep a separate log beside each name. The lock file can be
-// deleted under a running server, so the database file is also claimed by
-// its device and inode (an abstract unix socket: database_lock.cc), which
-// nothing but the holder's exit releases.
+// deleted under a running server, so the database file itself is also
+// claimed: an open file description lock on a byte SQLite never locks
+// (database_lock.cc), which nothing but the holder's exit releases and only
+// a process that may write the file can take. Its descriptor stays open as
+// long as the lock: SQLite's own POSIX locks on the database are released
+// when any descriptor of the file in the process closes, so a `DatabaseLock`
+// must outlive every SQLite connection of this process on the file.
 //
 //   absl::StatusOr<std::unique_ptr<DatabaseLock>> lock =
 //       DatabaseLock::Acquire("/var/lib/ccbeta/ccbeta.db");
@@ -36,7 +38,8 @@ class DatabaseLock {
   // pid into the lock file. FailedPrecondition when another process (or
   // another `DatabaseLock` in this one) holds it, naming the holder's pid
   // as the file records it; FailedPrecondition also when the lock file
-  // cannot be made (a read-only folder), with the OS's reason.
+  // cannot be made (a read-only folder), with the OS's reason, and
+  // PermissionDenied when the database can only be read by this process.
   static absl::StatusOr<std::unique_ptr<DatabaseLock>> Acquire(const std::string& db_path);
 
   DatabaseLock(const DatabaseLock&) = delete;
@@ -50,7 +53,7 @@ class DatabaseLock {
       : path_(std::move(path)), fd_(fd), claim_(claim) {}
   std::string path_;
   int fd_;
-  int claim_;  // the socket claiming the database file itself
+  int claim_;  // the database file, open, with its claim
 };
 
 }  // namespace ccbeta::store

@@ -3,11 +3,16 @@
 // sockets: a second server on a database or an address another one serves,
 // and bad configuration (exit code 2, which the unit does not restart).
 
+#include <fcntl.h>
 #include <signal.h>
+#include <sys/file.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
+#include <sys/un.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cstddef>
 #include <cstdlib>
 #include <ctime>
 
@@ -163,6 +168,42 @@ TEST_F(HostileInputTest, ASecondServerIsRefusedWhenTheLockFileWasDeleted) {
   ASSERT_EQ(first.Stop(), 0);
   Serve("third", Unix("d"), {"--listen=" + Unix("d"), Db("db")});
   EXPECT_EQ(Refused("fourth", {"--listen=" + Unix("e"), Db("db")}), 2);
+}
+
+// The file's claim could be squatted: it was an abstract unix socket named
+// after the database's device and inode, which any local user could bind
+// first, and then no ccbetad started on that database. Now it is a lock
+// that only a process that may write the file can take: neither the old
+// name bound, nor a reader's flock of the file, nor its locks on other
+// bytes keep a server from starting.
+TEST_F(HostileInputTest, ADatabasesClaimCannotBeSquattedByAnotherProcess) {
+  DaemonProcess& first = Serve("first", Unix("a"), {"--listen=" + Unix("a"), Db("db")});
+  ASSERT_EQ(first.Stop(), 0);
+  struct stat st;
+  ASSERT_EQ(::stat((dir_ / "db").c_str(), &st), 0);
+  const int squat = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  ASSERT_GE(squat, 0);
+  const std::string name = absl::StrCat("ccbeta-db-", st.st_dev, "-", st.st_ino);
+  sockaddr_un address = {};
+  address.sun_family = AF_UNIX;
+  std::memcpy(address.sun_path + 1, name.data(), name.size());
+  ASSERT_EQ(::bind(squat, reinterpret_cast<const sockaddr*>(&address),
+                   offsetof(sockaddr_un, sun_path) + 1 + name.size()),
+            0);
+  const int reader = ::open((dir_ / "db").c_str(), O_RDONLY | O_CLOEXEC);
+  ASSERT_GE(reader, 0);
+  ASSERT_EQ(::flock(reader, LOCK_EX | LOCK_NB), 0);
+  struct flock some = {};
+  some.l_type = F_RDLCK;
+  some.l_whence = SEEK_SET;
+  some.l_start = 0;
+  some.l_len = 100;  // not the claim's byte
+  ASSERT_EQ(::fcntl(reader, F_OFD_SETLK, &some), 0);
+  DaemonProcess& second = Serve("second", Unix("b"), {"--listen=" + Unix("b"), Db("db")});
+  EXPECT_TRUE(Client::Connect(Unix("b"), {})->ListTables().ok()) << Log("second");
+  EXPECT_EQ(second.Stop(), 0) << Log("second");
+  ::close(reader);
+  ::close(squat);
 }
 
 // Issue 19's outsider: a second ccbetad reached the database through a
