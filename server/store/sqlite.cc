@@ -159,8 +159,8 @@ bool Statement::ColumnIsNumber(int index) const {
 
 namespace {
 
-// The write-ahead log and its index beside `path`, as SQLite will open them
-// at the first read: one that is there must be a regular file (a FIFO, or a
+// The write-ahead log and its index beside the database file `path`, as
+// SQLite will open them at the first read: one that is there must be a regular file (a FIFO, or a
 // link to a device, took the frames of a commit or hung it) that this
 // process can write (SQLite opens one it cannot write for reading, without
 // a word; the first commit then failed and stopped the server, again at
@@ -206,7 +206,6 @@ absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path
     name += "?immutable=1";
     flags |= SQLITE_OPEN_URI;
   }
-  if (!options.read_only) CCBETA_RETURN_IF_ERROR(CheckCompanions(path));
   sqlite3* db = nullptr;
   const int rc = sqlite3_open_v2(name.c_str(), &db, flags, nullptr);
   if (rc != SQLITE_OK) {
@@ -223,6 +222,15 @@ absl::StatusOr<std::unique_ptr<Database>> Database::Open(const std::string& path
         absl::StrCat(path,
                      " can only be read by this process (its permissions or attributes): the "
                      "server must be able to write its database"));
+  }
+  // Before the first read opens them; by the name SQLite resolved (through
+  // symbolic links), which they are named after.
+  if (!options.read_only) {
+    if (absl::Status companions = CheckCompanions(sqlite3_db_filename(db, "main"));
+        !companions.ok()) {
+      sqlite3_close_v2(db);
+      return companions;
+    }
   }
   sqlite3_extended_result_codes(db, 1);
   sqlite3_busy_timeout(db, options.busy_timeout_ms);

@@ -438,9 +438,13 @@ TEST_F(HostileInputTest, AWriteAheadLogOrIndexThatCannotBeWrittenIsRefusedAtStar
        },
        "db-wal can only be read"},
   };
+  fs::create_symlink(dir_ / "db", dir_ / "link");
   for (const Case& c : cases) {
     c.make();
     const int code = Refused(c.name, {"--listen=" + Unix("sock"), Db("db")});
+    // Through a link: SQLite names the files after the file linked to.
+    const int linked = Refused(c.name + "-link", {"--listen=" + Unix("sock"), Db("link")});
+    EXPECT_EQ(linked, 2) << c.name << " through a link: " << Log(c.name + "-link");
     if (c.name == "immutable-wal") {
       EXPECT_EQ(std::system(("chattr -i " + wal.string()).c_str()), 0);
     }
