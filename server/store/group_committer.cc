@@ -82,10 +82,11 @@ constexpr size_t kRetainedCutEntries = (size_t{16} << 20) / sizeof(EntryState);
 // nice value this much above the process's, so that on a contended core
 // the replies to updates go first. A heavier commit carries the load, and
 // the next runs at the process's own. Measured (bench/run_bench.sh
-// --sections=round_trip --count=30000, four runs of the four workloads
-// each, interleaved): round-trip p99 1.09-1.63x the echo against 1.56-2.39x;
-// 16 streams into the small table (about 4,000 changed entries a commit)
-// unchanged, lag p99 22.0-24.4 ms against 22.5-25.7 ms. Nice 10 for every
+// --sections=round_trip --count=30000, five runs of the four workloads
+// each, interleaved with the build before): round-trip p99 1.23-1.89x the
+// echo against 1.59-2.31x; 16 streams into the small table (about 4,000
+// changed entries a commit) unchanged, lag p99 22.0-24.4 ms against
+// 22.5-25.7 ms (docs/PERFORMANCE.md, session 18). Nice 10 for every
 // commit made the same round trips as fast but the 16 streams' lag p99
 // 29.9-33.6 ms; SCHED_BATCH for light commits changed nothing (1.48-2.23x).
 constexpr uint64_t kLightCommitEntries = 1024;
