@@ -7,6 +7,7 @@
 
 #include <cerrno>
 #include <cstddef>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <system_error>
@@ -81,6 +82,20 @@ absl::StatusOr<int> ClaimFile(const std::string& db_path) {
   claim.l_len = 1;
   if (::fcntl(fd, F_OFD_SETLK, &claim) != 0) {
     const int error = errno;
+    // A ccbetad holds a write lock there. A read lock is any reader's (the
+    // session 18 outsider took one as nobody on a 0644 database, and no
+    // server started): the claim is then left out, DB.lock alone keeps a
+    // second server away, and the log says so.
+    struct flock holder = claim;
+    if ((error == EAGAIN || error == EACCES) && ::fcntl(fd, F_OFD_GETLK, &holder) == 0 &&
+        holder.l_type == F_RDLCK) {
+      std::fprintf(stderr,
+                   "ccbetad: warning: a process that may read %s holds a read lock on the byte "
+                   "ccbetad claims it by (%lld): starting without that claim; the lock file "
+                   "alone keeps a second server away\n",
+                   db_path.c_str(), static_cast<long long>(kClaimByte));
+      return fd;
+    }
     ::close(fd);
     if (error != EAGAIN && error != EACCES) {
       return absl::FailedPreconditionError(
@@ -107,19 +122,32 @@ absl::StatusOr<std::unique_ptr<DatabaseLock>> DatabaseLock::Acquire(const std::s
         "name, so two servers could write one file through two logs; give it one name"));
   }
   std::string path = RealName(db_path) + ".lock";
-  const int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC | O_NOFOLLOW, 0644);
+  // Only its owner may open it: a reader's shared flock would keep every
+  // server out (the session 18 outsider, as nobody, on a 0644 lock file).
+  const int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC | O_NOFOLLOW, 0600);
   if (fd < 0) {
     return absl::FailedPreconditionError(
         absl::StrCat("cannot make the lock file ", path, ": ", std::strerror(errno)));
+  }
+  struct stat lock_st;
+  if (::fstat(fd, &lock_st) == 0 && lock_st.st_uid == ::geteuid() && (lock_st.st_mode & 077) != 0) {
+    ::fchmod(fd, 0600);  // made by an older ccbetad
   }
   if (::flock(fd, LOCK_EX | LOCK_NB) != 0) {
     const int error = errno;
     char buffer[32] = {};
     const ssize_t n = ::pread(fd, buffer, sizeof buffer - 1, 0);
+    // A ccbetad holds it exclusively; shared locks only are someone else's.
+    const bool shared_only = error == EWOULDBLOCK && ::flock(fd, LOCK_SH | LOCK_NB) == 0;
     ::close(fd);
     if (error != EWOULDBLOCK) {
       return absl::FailedPreconditionError(
           absl::StrCat("cannot lock ", path, ": ", std::strerror(error)));
+    }
+    if (shared_only) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("a process that is not a ccbetad holds a shared lock on ", path,
+                       ", which keeps every server from locking it (`fuser ", path, "` names it)"));
     }
     int64_t pid = 0;
     const bool known =

@@ -160,26 +160,45 @@ bool Statement::ColumnIsNumber(int index) const {
 namespace {
 
 // The write-ahead log and its index beside the database file `path`, as
-// SQLite will open them at the first read: one that is there must be a regular file (a FIFO, or a
-// link to a device, took the frames of a commit or hung it) that this
-// process can write (SQLite opens one it cannot write for reading, without
-// a word; the first commit then failed and stopped the server, again at
-// every restart, as for the database itself below).
+// SQLite will open them at the first read. One that is there must be a
+// regular file of one name (a FIFO, or a link to a device, took the frames
+// of a commit or hung it; a log hard-linked from another database was read
+// as this one's) that this process can open for writing without appending
+// (SQLite opens one it cannot write for reading, without a word, and an
+// append-only one refuses its writes: the first commit then failed and
+// stopped the server, again at every restart, as for the database itself
+// below). And an empty database must have no log with frames beside it:
+// SQLite deletes such a log, which is then another file's (the session 18
+// outsider moved a live database away and started a second server on its
+// name: it deleted the first's log, and what that one had acknowledged).
 absl::Status CheckCompanions(const std::string& path) {
   for (const char* suffix : {"-wal", "-shm"}) {
     const std::string file = path + suffix;
     struct stat st;
-    if (::stat(file.c_str(), &st) != 0) continue;  // made when needed
-    if (!S_ISREG(st.st_mode)) {
+    if (::lstat(file.c_str(), &st) != 0) continue;  // made when needed
+    auto refuse = [&file](absl::string_view why) {
       return absl::PermissionDeniedError(
-          absl::StrCat(file,
-                       " is not a regular file: SQLite keeps its write-ahead log and its "
-                       "index there, beside the database"));
+          absl::StrCat(file, " ", why,
+                       ": SQLite keeps its write-ahead log and its index there, beside the "
+                       "database, and needs them as files of its own"));
+    };
+    if (S_ISLNK(st.st_mode)) return refuse("is a symbolic link, not a regular file");
+    if (!S_ISREG(st.st_mode)) return refuse("is not a regular file");
+    if (st.st_nlink > 1) return refuse(absl::StrCat("has ", st.st_nlink, " names (hard links)"));
+    const int fd = ::open(file.c_str(), O_RDWR | O_NONBLOCK | O_NOCTTY | O_CLOEXEC);
+    if (fd < 0) {
+      return absl::PermissionDeniedError(absl::StrCat(
+          file, " cannot be opened for writing by this process (its permissions or attributes: ",
+          std::strerror(errno), "): the server must be able to write it"));
     }
-    if (::access(file.c_str(), R_OK | W_OK) != 0) {
-      return absl::PermissionDeniedError(
-          absl::StrCat(file, " can only be read by this process (its permissions or attributes: ",
-                       std::strerror(errno), "): the server must be able to write it"));
+    ::close(fd);  // SQLite has not opened it yet: no lock of its goes with it
+    struct stat db;
+    if (suffix[1] == 'w' && st.st_size > 0 && ::stat(path.c_str(), &db) == 0 && db.st_size == 0) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          path, " is empty, but ", file,
+          " beside it holds a write-ahead log: another file's "
+          "(a database moved, replaced or deleted while its server ran?), which SQLite would "
+          "delete. Move it away, or put its database back"));
     }
   }
   return absl::OkStatus();

@@ -202,6 +202,31 @@ TEST_F(HostileInputTest, ADatabasesClaimCannotBeSquattedByAnotherProcess) {
   DaemonProcess& second = Serve("second", Unix("b"), {"--listen=" + Unix("b"), Db("db")});
   EXPECT_TRUE(Client::Connect(Unix("b"), {})->ListTables().ok()) << Log("second");
   EXPECT_EQ(second.Stop(), 0) << Log("second");
+  // The session 18 outsider, as nobody on a 0644 database: a read lock on
+  // the claim's byte itself. A ccbetad holds a write lock there, so this is
+  // a reader's: the server starts without the claim and says so.
+  some.l_start = (off_t{1} << 30) + 4096;
+  some.l_len = 1;
+  ASSERT_EQ(::fcntl(reader, F_OFD_SETLK, &some), 0);
+  DaemonProcess& third = Serve("third", Unix("c"), {"--listen=" + Unix("c"), Db("db")});
+  EXPECT_NE(Log("third").find("holds a read lock on the byte ccbetad claims it by"),
+            std::string::npos)
+      << Log("third");
+  // Its lock file is its owner's alone: no other user can open it to hold
+  // a shared flock on it, which kept every server out.
+  struct stat lock;
+  ASSERT_EQ(::stat((dir_ / "db.lock").c_str(), &lock), 0);
+  EXPECT_EQ(lock.st_mode & 0777, 0600u);
+  EXPECT_EQ(third.Stop(), 0) << Log("third");
+  // One who may (its owner, root) is named for what it is.
+  const int shared = ::open((dir_ / "db.lock").c_str(), O_RDONLY | O_CLOEXEC);
+  ASSERT_GE(shared, 0);
+  ASSERT_EQ(::flock(shared, LOCK_SH | LOCK_NB), 0);
+  EXPECT_EQ(Refused("fourth", {"--listen=" + Unix("d"), Db("db")}), 2);
+  EXPECT_NE(Log("fourth").find("a process that is not a ccbetad holds a shared lock"),
+            std::string::npos)
+      << Log("fourth");
+  ::close(shared);
   ::close(reader);
   ::close(squat);
 }
@@ -424,19 +449,29 @@ TEST_F(HostileInputTest, AWriteAheadLogOrIndexThatCannotBeWrittenIsRefusedAtStar
     std::function<void()> make;
     std::string said;
   };
+  auto chattr = [](const std::string& flags, const fs::path& file) {
+    std::ofstream(file.string(), std::ios::app).flush();
+    ASSERT_EQ(std::system(("chattr " + flags + " " + file.string()).c_str()), 0)
+        << "chattr is needed here";
+  };
   const std::vector<Case> cases = {
       {"fifo-wal", [&] { ASSERT_EQ(::mkfifo(wal.c_str(), 0600), 0); },
        "db-wal is not a regular file"},
-      {"device-wal", [&] { fs::create_symlink("/dev/null", wal); }, "db-wal is not a regular file"},
+      {"device-wal", [&] { fs::create_symlink("/dev/null", wal); },
+       "db-wal is a symbolic link, not a regular file"},
       {"fifo-shm", [&] { ASSERT_EQ(::mkfifo(shm.c_str(), 0600), 0); },
        "db-shm is not a regular file"},
-      {"immutable-wal",
+      {"immutable-wal", [&] { chattr("+i", wal); }, "db-wal cannot be opened for writing"},
+      // The session 18 outsider: append-only passed a check of write access,
+      // and every commit failed (exit 3 at every restart).
+      {"append-only-wal", [&] { chattr("+a", wal); }, "db-wal cannot be opened for writing"},
+      // ... and another database's log, hard-linked, was read as this one's.
+      {"hard-linked-wal",
        [&] {
-         std::ofstream(wal.string()).flush();
-         ASSERT_EQ(std::system(("chattr +i " + wal.string()).c_str()), 0)
-             << "chattr +i is needed here";
+         std::ofstream((dir_ / "other-wal").string()).flush();
+         fs::create_hard_link(dir_ / "other-wal", wal);
        },
-       "db-wal can only be read"},
+       "db-wal has 2 names"},
   };
   fs::create_symlink(dir_ / "db", dir_ / "link");
   for (const Case& c : cases) {
@@ -445,16 +480,42 @@ TEST_F(HostileInputTest, AWriteAheadLogOrIndexThatCannotBeWrittenIsRefusedAtStar
     // Through a link: SQLite names the files after the file linked to.
     const int linked = Refused(c.name + "-link", {"--listen=" + Unix("sock"), Db("link")});
     EXPECT_EQ(linked, 2) << c.name << " through a link: " << Log(c.name + "-link");
-    if (c.name == "immutable-wal") {
-      EXPECT_EQ(std::system(("chattr -i " + wal.string()).c_str()), 0);
+    if (c.name == "immutable-wal" || c.name == "append-only-wal") {
+      EXPECT_EQ(std::system(("chattr -i -a " + wal.string()).c_str()), 0);
     }
     fs::remove(wal);
     fs::remove(shm);
+    fs::remove(dir_ / "other-wal");
     EXPECT_EQ(code, 2) << c.name << ": " << Log(c.name);
     EXPECT_NE(Log(c.name).find(c.said), std::string::npos) << c.name << ": " << Log(c.name);
   }
   DaemonProcess& again = Serve("again", Unix("sock"), {"--listen=" + Unix("sock"), Db("db")});
   EXPECT_EQ(again.Stop(), 0) << Log("again");
+}
+
+// The session 18 outsider: a live database moved away and its lock file
+// deleted, a second server started on its name made an empty database
+// there, and SQLite deleted the write-ahead log beside it, the first
+// server's: what that one acknowledged was gone after its crash. Now the
+// second is refused (exit 2), the log is left alone, and everything the
+// first acknowledged is in the moved file.
+TEST_F(HostileInputTest, AServerOnAMovedDatabasesNameLeavesItsLogAlone) {
+  DaemonProcess& first = Serve("first", Unix("a"), {"--listen=" + Unix("a"), Db("db")});
+  ApplyOneUpdate(Unix("a"));
+  ASSERT_TRUE(fs::exists(dir_ / "db-wal"));
+  fs::rename(dir_ / "db", dir_ / "moved");
+  ASSERT_TRUE(fs::remove(dir_ / "db.lock"));
+  EXPECT_EQ(Refused("second", {"--listen=" + Unix("b"), Db("db")}), 2) << Log("second");
+  EXPECT_NE(Log("second").find("holds a write-ahead log: another file's"), std::string::npos)
+      << Log("second");
+  ASSERT_TRUE(fs::exists(dir_ / "db-wal"));
+  first.Kill();  // the crash: only what its log holds survives
+  fs::remove(dir_ / "db");
+  fs::rename(dir_ / "moved", dir_ / "db");
+  Serve("third", Unix("c"), {"--listen=" + Unix("c"), Db("db")});
+  absl::StatusOr<v1::Table> q = Client::Connect(Unix("c"), {})->GetTable("q");
+  ASSERT_TRUE(q.ok()) << q.status() << Log("third");
+  EXPECT_EQ(q->total_updates(), 1u);
 }
 
 // The entry log's outsider review: a file whose tables were altered (a
