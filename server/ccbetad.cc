@@ -186,7 +186,6 @@ void WatchSelf(std::shared_ptr<grpc::Channel> channel, absl::Duration interval,
   }
 }
 
-// ServerOptions from the flags; nullopt (having said why) when they are bad.
 // The committer's flags, each within its bounds (said on stderr if not).
 bool CommitFlagsInBounds(const ccbeta::ServerOptions& options) {
   if (options.min_log_records == 0 || options.min_log_records > (uint64_t{1} << 32)) {
@@ -206,6 +205,7 @@ bool CommitFlagsInBounds(const ccbeta::ServerOptions& options) {
   return true;
 }
 
+// ServerOptions from the flags; nullopt (having said why) when they are bad.
 std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
   ccbeta::ServerOptions options;
   options.listen = absl::GetFlag(FLAGS_listen);

@@ -92,6 +92,20 @@ constexpr size_t kRetainedCutEntries = (size_t{16} << 20) / sizeof(EntryState);
 constexpr uint64_t kLightCommitEntries = 1024;
 constexpr int kLightCommitNice = 10;
 
+namespace {
+
+// Whether `cut` changes no table and fewer entries than kLightCommitEntries,
+// counted only as far as that (a cut of a large table has 262,144 chunks).
+bool IsLight(const EstimatorRegistry::Cut& cut) {
+  uint64_t changed = cut.ops.empty() ? 0 : kLightCommitEntries;
+  for (auto c = cut.chunks.begin(); c != cut.chunks.end() && changed < kLightCommitEntries; ++c) {
+    changed += __builtin_popcountll(c->changed);
+  }
+  return changed < kLightCommitEntries;
+}
+
+}  // namespace
+
 void GroupCommitter::Run() {
   pthread_setname_np(pthread_self(), "ccbeta-commit");  // for top -H, /proc
   ThreadNice nice;
@@ -162,11 +176,7 @@ absl::Status GroupCommitter::CommitOnce() {
   const uint32_t fold_chunks = store_->fold_chunks(registry_->total_entries());
   registry_->TakeCut(cut_, absl::Now(), store_->fold_cursor(), fold_chunks,
                      store_->fold_per_change());
-  uint64_t changed = 0;
-  for (const EstimatorRegistry::Cut::Chunk& c : cut_.chunks) {
-    changed += __builtin_popcountll(c.changed);
-  }
-  light_ = cut_.ops.empty() && changed < kLightCommitEntries;
+  light_ = IsLight(cut_);
   const absl::Time write_start = observed ? absl::Now() : absl::InfinitePast();
   absl::Status status =
       cut_.empty() && !store_->upkeep_owed() ? absl::OkStatus() : store_->Write(cut_);

@@ -192,8 +192,9 @@ absl::Status CheckCompanions(const std::string& path) {
           std::strerror(errno), "): the server must be able to write it"));
     }
     ::close(fd);  // SQLite has not opened it yet: no lock of its goes with it
+    const bool log = absl::string_view(suffix) == "-wal";
     struct stat db;
-    if (suffix[1] == 'w' && st.st_size > 0 && ::stat(path.c_str(), &db) == 0 && db.st_size == 0) {
+    if (log && st.st_size > 0 && ::stat(path.c_str(), &db) == 0 && db.st_size == 0) {
       return absl::FailedPreconditionError(absl::StrCat(
           path, " is empty, but ", file,
           " beside it holds a write-ahead log: another file's "
