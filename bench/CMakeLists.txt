@@ -32,7 +32,7 @@ add_test(NAME ccbeta_bench.smoke
 set_tests_properties(ccbeta_bench.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
   PASS_REGULAR_EXPRESSION
-  "ccbetad big/skewed +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ \\(.*memory per entry: [0-9.]+ B.*http\\+metrics +median +[0-9.]+ ms.*plotted")
+  "ccbetad big/skewed +[0-9.]+ .*\n.*throughput.*\n.*\n +1 +16 +[0-9]+ +[0-9]+ \\(.*big/skewed +16 +max .*\n +worst seconds \\(p99 / max ms\\): 0 s: [0-9.]+ / [0-9.]+\n.*memory per entry: [0-9.]+ B.*http\\+metrics +median +[0-9.]+ ms.*plotted")
 add_test(NAME hexapod_sweep.smoke COMMAND ${PROJECT_SOURCE_DIR}/bench/hexapod_sweep.sh 1 1)
 set_tests_properties(hexapod_sweep.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}

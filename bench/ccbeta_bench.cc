@@ -14,8 +14,10 @@
 // ccBeta table, with uniform and skewed keys. Measured: single-update round
 // trips (p50, p99, p99.9), throughput for each batch size on one stream and
 // for each stream count with batches of 256 (--window batches in flight a
-// stream), durable throughput and send-to-durable_seq lag
-// (bench/stream_bench.h); and with --ccbetad, a ccbetad of its own: memory
+// stream), durable throughput and send-to-durable_seq lag, with each
+// second's lag p99 and maximum (the CSV's *_lag_second_N rows, and the worst
+// three seconds printed: where in a run its tail was) (bench/stream_bench.h);
+// and with --ccbetad, a ccbetad of its own: memory
 // and database bytes per entry and the start-up time on a
 // --footprint_entries database (bench/footprint.h). Prints tables, and every
 // figure as a CSV row (--csv). bench/run_bench.sh starts the servers.
@@ -404,6 +406,26 @@ bool Bench::DurablePoint(const std::string& label, const std::string& where,
               static_cast<double>(d.undrained));
   report_.LatencyRows(who, w.name, test == "durable" ? "durable_lag" : "durable_lag_at_rate",
                       streams, 256, d.lag, 1e6);
+  // Where in the run the tail was: each second's lags in the CSV, and the
+  // worst three seconds by p99 printed.
+  std::vector<std::pair<uint64_t, size_t>> worst;  // p99, second
+  for (size_t i = 0; i < d.by_second.size(); ++i) {
+    const LatencyHistogram& h = d.by_second[i];
+    if (h.count() == 0) continue;
+    const std::string second = absl::StrCat(test, "_lag_second_", i);
+    report_.Row(who, w.name, second, streams, 256, "batches", static_cast<double>(h.count()));
+    report_.Row(who, w.name, second, streams, 256, "p99_ms", h.Quantile(0.99) / 1e6);
+    report_.Row(who, w.name, second, streams, 256, "max_ms", h.max() / 1e6);
+    worst.emplace_back(h.Quantile(0.99), i);
+  }
+  std::sort(worst.rbegin(), worst.rend());
+  worst.resize(std::min<size_t>(worst.size(), 3));
+  std::string line;
+  for (const auto& [p99, i] : worst) {
+    absl::StrAppendFormat(&line, "%s%zu s: %.1f / %.1f", line.empty() ? "" : ", ", i, p99 / 1e6,
+                          d.by_second[i].max() / 1e6);
+  }
+  std::printf("  %-24s %-20s worst seconds (p99 / max ms): %s\n", "", "", line.c_str());
   return true;
 }
 

@@ -41,6 +41,17 @@ void FillBatch(v1::UpdateRequest& req, const Workload& w, uint64_t seq, KeyGen& 
   }
 }
 
+// A batch due at `due` (counting from `t0`) seen durable at `now`.
+void RecordLag(Durable& out, Clock::time_point t0, Clock::time_point due, Clock::time_point now) {
+  const auto lag = static_cast<uint64_t>(
+      std::chrono::duration_cast<std::chrono::nanoseconds>(now - due).count());
+  out.lag.Record(lag);
+  const auto second = static_cast<size_t>(
+      std::max<int64_t>(0, std::chrono::duration_cast<std::chrono::seconds>(due - t0).count()));
+  if (out.by_second.size() <= second) out.by_second.resize(second + 1);
+  out.by_second[second].Record(lag);
+}
+
 }  // namespace
 
 LatencyHistogram RoundTrips(v1::Estimators::Stub* stub, const Workload& w, int count) {
@@ -151,9 +162,7 @@ Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int
       if (r.has_result()) applied = std::max(applied, r.result().seq());
       while (!sent.empty() && sent.front().first <= r.durable_seq()) {
         if (counting) {
-          out.lag.Record(static_cast<uint64_t>(
-              std::chrono::duration_cast<std::chrono::nanoseconds>(now - sent.front().second)
-                  .count()));
+          RecordLag(out, t0, sent.front().second, now);
           durable_updates += static_cast<uint64_t>(batch);
           last_durable = now;
         }
@@ -223,6 +232,8 @@ Durable DurableStreams(v1::Estimators::Stub* stub, const Workload& w, int stream
   for (const Durable& d : each) {
     out.updates_per_s += d.updates_per_s;
     out.lag.Merge(d.lag);
+    if (out.by_second.size() < d.by_second.size()) out.by_second.resize(d.by_second.size());
+    for (size_t i = 0; i < d.by_second.size(); ++i) out.by_second[i].Merge(d.by_second[i]);
     out.undrained += d.undrained;
   }
   return out;

@@ -6,6 +6,7 @@
 #define CCBETA_BENCH_STREAM_BENCH_H_
 
 #include <cstdint>
+#include <vector>
 
 #include "bench/latency_histogram.h"
 #include "bench/workload.h"
@@ -30,6 +31,9 @@ double Throughput(v1::Estimators::Stub* stub, const Workload& w, int streams, in
 struct Durable {
   double updates_per_s = 0;
   LatencyHistogram lag;
+  // The same lags by the second of the run the batch was sent in (from its
+  // scheduled moment at an offered rate): where in a run its tail was.
+  std::vector<LatencyHistogram> by_second;
   uint64_t undrained = 0;
 };
 
