@@ -20,7 +20,7 @@ from cxx_sources import cxx_sources
 # first whose path is a prefix of the file's.
 LAYERS = [
     "base", "core", "proto",
-    "server/store", "server/access", "server/service", "server/web", "server",
+    "server/store", "server/access", "server/service", "server/web", "server/cluster", "server",
     "client/cli", "client",
     "robot/bridge", "robot",
     "sim/learners", "sim/hexapod", "sim/fakebot", "sim/paper", "sim/plot", "sim/demo", "sim",
@@ -36,7 +36,10 @@ MAY_INCLUDE = {
     "server/access": ["core", "base"],
     "server/service": ["server/store", "server/access", "core", "base"],
     "server/web": ["server/access", "core", "base"],
-    "server": ["server/store", "server/access", "server/service", "server/web", "core", "base"],
+    # Cluster mode: etcd's client (its generated stubs count as gRPC).
+    "server/cluster": ["core", "base"],
+    "server": ["server/store", "server/access", "server/service", "server/web", "server/cluster",
+               "core", "base"],
     "client": ["base"],
     # `ccbeta inspect` reads a database file through the store.
     "client/cli": ["client", "core", "base", "server/store",
@@ -59,16 +62,16 @@ MAY_INCLUDE = {
 # anyone's.)
 LIBRARIES = {
     "gRPC": re.compile(r'^[<"](grpcpp/|grpc/|grpc\+\+/|ccbeta/v1/[^>"]*\.grpc\.pb\.h|'
-                       r'grpc/health/v1/[^>"]*\.grpc\.pb\.h)'),
-    "protobuf": re.compile(r'^[<"](google/protobuf/|ccbeta/v1/|grpc/health/v1/)'),
+                       r'grpc/health/v1/[^>"]*\.grpc\.pb\.h|etcd/[^>"]*\.grpc\.pb\.h)'),
+    "protobuf": re.compile(r'^[<"](google/protobuf/|ccbeta/v1/|grpc/health/v1/|etcd/)'),
     "SQLite": re.compile(r'^[<"]sqlite3\.h[>"]'),
     "test frameworks": re.compile(r'^[<"](gtest/|gmock/)'),
 }
 MAY_USE = {
-    "gRPC": ["server/service", "server", "client", "client/cli", "robot/bridge", "sim/learners",
-             "sim/hexapod", "sim/demo", "bench", "tests"],
-    "protobuf": ["server/service", "server", "client", "client/cli", "robot/bridge",
-                 "sim/learners", "sim/hexapod", "sim/demo", "bench", "tests"],
+    "gRPC": ["server/service", "server/cluster", "server", "client", "client/cli", "robot/bridge",
+             "sim/learners", "sim/hexapod", "sim/demo", "bench", "tests"],
+    "protobuf": ["server/service", "server/cluster", "server", "client", "client/cli",
+                 "robot/bridge", "sim/learners", "sim/hexapod", "sim/demo", "bench", "tests"],
     # The one SQLite wrapper.
     "SQLite": ["server/store/sqlite.cc", "tests"],
     "test frameworks": ["tests"],

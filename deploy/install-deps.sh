@@ -41,6 +41,10 @@ build_packages=(
   help2man
   # the Python client's stubs and where it is installed
   python3
+  # cluster mode's coordinator: etcd's v3 API as Debian ships its .proto
+  # files, and the gogoproto and googleapis files they import (proto/etcd/)
+  golang-etcd-server-dev golang-github-gogo-protobuf-dev
+  golang-github-grpc-ecosystem-grpc-gateway-dev
 )
 # What the tests, the sanitizer build, the benchmarks and the figures add.
 test_packages=(
@@ -67,6 +71,10 @@ test_packages=(
   # the web view's browser tests: Debian's chromium, driven by playwright-core
   # (from npm, below)
   chromium
+  # cluster mode's tests run real etcd members, on unix sockets of their own
+  # (where systemd runs, the package also starts an etcd service on
+  # 127.0.0.1:2379; no test uses it)
+  etcd-server
 )
 packages=("${build_packages[@]}")
 if ! $build_only; then packages+=("${test_packages[@]}"); fi

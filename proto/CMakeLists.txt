@@ -38,3 +38,4 @@ add_library(ccbeta_proto ${gen_files})
 target_include_directories(ccbeta_proto SYSTEM PUBLIC $<BUILD_INTERFACE:${gen_dir}>
                                                       $<INSTALL_INTERFACE:include/ccbeta>)
 target_link_libraries(ccbeta_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)
+add_subdirectory(etcd)

@@ -2,6 +2,7 @@ add_subdirectory(store)
 add_subdirectory(access)
 add_subdirectory(service)
 add_subdirectory(web)
+add_subdirectory(cluster)
 
 add_library(ccbeta_server ccbeta_server.cc metrics.cc)
 target_include_directories(ccbeta_server PUBLIC ${PROJECT_SOURCE_DIR})

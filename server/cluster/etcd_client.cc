@@ -1,0 +1,232 @@
+#include "server/cluster/etcd_client.h"
+
+#include <grpcpp/grpcpp.h>
+
+#include <cmath>
+#include <utility>
+
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+// etcd's largest lease TTL (lease.MaxLeaseTTL), in seconds.
+constexpr int64_t kMaxLeaseSeconds = 9'000'000'000;
+
+absl::Status FromGrpc(const grpc::Status& s, const std::string& endpoint) {
+  if (s.ok()) return absl::OkStatus();
+  return absl::Status(static_cast<absl::StatusCode>(s.error_code()),
+                      absl::StrCat("etcd at ", endpoint, ": ", s.error_message()));
+}
+
+bool Unreachable(const grpc::Status& s) { return s.error_code() == grpc::StatusCode::UNAVAILABLE; }
+
+absl::Status CheckEndpoint(const std::string& endpoint) {
+  if (absl::StartsWith(endpoint, "unix:")) {
+    if (endpoint.size() > 5) return absl::OkStatus();
+    return absl::InvalidArgumentError("etcd endpoint \"unix:\" names no socket");
+  }
+  const size_t colon = endpoint.rfind(':');
+  uint32_t port = 0;
+  if (colon == std::string::npos || colon == 0 ||
+      !absl::SimpleAtoi(absl::string_view(endpoint).substr(colon + 1), &port) || port == 0 ||
+      port > 65535) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("etcd endpoint \"", endpoint, "\" is not host:port"));
+  }
+  return absl::OkStatus();
+}
+
+EtcdClient::KeyValue FromProto(const mvccpb::KeyValue& kv) {
+  return {kv.key(), kv.value(), kv.create_revision(), kv.mod_revision(), kv.version(), kv.lease()};
+}
+
+// The end of the range of keys that start with `prefix`: the prefix with its
+// last byte below 0xff raised by one (etcd's GetPrefixRangeEnd); "\0", every
+// key from `prefix` on, when all its bytes are 0xff.
+std::string PrefixEnd(absl::string_view prefix) {
+  std::string end(prefix);
+  while (!end.empty()) {
+    if (static_cast<unsigned char>(end.back()) < 0xff) {
+      end.back() = static_cast<char>(static_cast<unsigned char>(end.back()) + 1);
+      return end;
+    }
+    end.pop_back();
+  }
+  return std::string(1, '\0');
+}
+
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<EtcdClient>> EtcdClient::Connect(const Options& options) {
+  if (options.endpoints.empty()) return absl::InvalidArgumentError("no etcd endpoints");
+  if (options.timeout <= absl::ZeroDuration()) {
+    return absl::InvalidArgumentError("the etcd timeout must be positive");
+  }
+  std::vector<Member> members;
+  for (const std::string& endpoint : options.endpoints) {
+    if (absl::Status s = CheckEndpoint(endpoint); !s.ok()) return s;
+    std::shared_ptr<grpc::Channel> channel =
+        grpc::CreateChannel(endpoint, grpc::InsecureChannelCredentials());
+    members.push_back(
+        {endpoint, etcdserverpb::KV::NewStub(channel), etcdserverpb::Lease::NewStub(channel)});
+  }
+  return std::unique_ptr<EtcdClient>(new EtcdClient(options, std::move(members)));
+}
+
+absl::Status EtcdClient::OnSomeMember(
+    const std::function<grpc::Status(Member&, grpc::ClientContext&)>& call) {
+  const size_t first = current_.load(std::memory_order_relaxed);
+  std::vector<std::string> tried;
+  grpc::Status last;
+  for (size_t i = 0; i < members_.size(); ++i) {
+    const size_t index = (first + i) % members_.size();
+    Member& m = members_[index];
+    grpc::ClientContext ctx;
+    ctx.set_deadline(absl::ToChronoTime(absl::Now() + options_.timeout));
+    last = call(m, ctx);
+    if (!Unreachable(last)) {
+      current_.store(index, std::memory_order_relaxed);
+      return FromGrpc(last, m.endpoint);
+    }
+    tried.push_back(absl::StrCat(m.endpoint, " (", last.error_message(), ")"));
+  }
+  return absl::UnavailableError(
+      absl::StrCat("no etcd member answered: ", absl::StrJoin(tried, ", ")));
+}
+
+absl::StatusOr<int64_t> EtcdClient::Put(absl::string_view key, absl::string_view value,
+                                        int64_t lease) {
+  etcdserverpb::PutRequest req;
+  req.set_key(std::string(key));
+  req.set_value(std::string(value));
+  req.set_lease(lease);
+  etcdserverpb::PutResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Put(&ctx, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.header().revision();
+}
+
+absl::StatusOr<std::optional<EtcdClient::KeyValue>> EtcdClient::Get(absl::string_view key) {
+  etcdserverpb::RangeRequest req;
+  req.set_key(std::string(key));
+  etcdserverpb::RangeResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Range(&ctx, req, &resp); });
+  if (!s.ok()) return s;
+  if (resp.kvs_size() == 0) return std::optional<KeyValue>();
+  return std::optional<KeyValue>(FromProto(resp.kvs(0)));
+}
+
+absl::StatusOr<EtcdClient::Range> EtcdClient::GetPrefix(absl::string_view prefix) {
+  if (prefix.empty()) return absl::InvalidArgumentError("an empty prefix would read every key");
+  etcdserverpb::RangeRequest req;
+  req.set_key(std::string(prefix));
+  req.set_range_end(PrefixEnd(prefix));
+  etcdserverpb::RangeResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Range(&ctx, req, &resp); });
+  if (!s.ok()) return s;
+  Range range;
+  range.revision = resp.header().revision();
+  for (const mvccpb::KeyValue& kv : resp.kvs()) range.kvs.push_back(FromProto(kv));
+  return range;
+}
+
+absl::StatusOr<bool> EtcdClient::PutIf(etcdserverpb::Compare compare, absl::string_view key,
+                                       absl::string_view value, int64_t lease) {
+  etcdserverpb::TxnRequest req;
+  compare.set_key(std::string(key));
+  *req.add_compare() = std::move(compare);
+  etcdserverpb::PutRequest* put = req.add_success()->mutable_request_put();
+  put->set_key(std::string(key));
+  put->set_value(std::string(value));
+  put->set_lease(lease);
+  etcdserverpb::TxnResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Txn(&ctx, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.succeeded();
+}
+
+absl::StatusOr<bool> EtcdClient::PutIfAbsent(absl::string_view key, absl::string_view value,
+                                             int64_t lease) {
+  return PutIfModRevision(key, value, 0, lease);
+}
+
+absl::StatusOr<bool> EtcdClient::PutIfModRevision(absl::string_view key, absl::string_view value,
+                                                  int64_t mod_revision, int64_t lease) {
+  etcdserverpb::Compare compare;
+  compare.set_result(etcdserverpb::Compare::EQUAL);
+  if (mod_revision == 0) {
+    // Absent: created at revision 0.
+    compare.set_target(etcdserverpb::Compare::CREATE);
+    compare.set_create_revision(0);
+  } else {
+    compare.set_target(etcdserverpb::Compare::MOD);
+    compare.set_mod_revision(mod_revision);
+  }
+  return PutIf(std::move(compare), key, value, lease);
+}
+
+absl::StatusOr<bool> EtcdClient::Delete(absl::string_view key) {
+  etcdserverpb::DeleteRangeRequest req;
+  req.set_key(std::string(key));
+  etcdserverpb::DeleteRangeResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->DeleteRange(&ctx, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.deleted() > 0;
+}
+
+absl::StatusOr<int64_t> EtcdClient::GrantLease(absl::Duration ttl) {
+  const double seconds = std::ceil(absl::ToDoubleSeconds(ttl));
+  if (!(seconds >= 1) || seconds > static_cast<double>(kMaxLeaseSeconds)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "a lease's TTL must be 1 s to ", kMaxLeaseSeconds, " s, not ", absl::FormatDuration(ttl)));
+  }
+  etcdserverpb::LeaseGrantRequest req;
+  req.set_ttl(static_cast<int64_t>(seconds));
+  etcdserverpb::LeaseGrantResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.lease->LeaseGrant(&ctx, req, &resp); });
+  if (!s.ok()) return s;
+  if (!resp.error().empty()) return absl::InternalError(absl::StrCat("etcd: ", resp.error()));
+  return resp.id();
+}
+
+absl::StatusOr<absl::Duration> EtcdClient::KeepAlive(int64_t lease) {
+  etcdserverpb::LeaseKeepAliveResponse resp;
+  absl::Status s = OnSomeMember([&](Member& m, grpc::ClientContext& ctx) {
+    auto stream = m.lease->LeaseKeepAlive(&ctx);
+    etcdserverpb::LeaseKeepAliveRequest req;
+    req.set_id(lease);
+    // A failed write or read shows in Finish's status.
+    if (stream->Write(req)) stream->Read(&resp);
+    stream->WritesDone();
+    ctx.TryCancel();  // etcd keeps the stream open for more
+    grpc::Status status = stream->Finish();
+    return status.error_code() == grpc::StatusCode::CANCELLED && resp.id() == lease
+               ? grpc::Status::OK
+               : status;
+  });
+  if (!s.ok()) return s;
+  if (resp.ttl() <= 0) {
+    return absl::NotFoundError(absl::StrCat("etcd lease ", lease, " has expired or never was"));
+  }
+  return absl::Seconds(resp.ttl());
+}
+
+absl::Status EtcdClient::RevokeLease(int64_t lease) {
+  etcdserverpb::LeaseRevokeRequest req;
+  req.set_id(lease);
+  etcdserverpb::LeaseRevokeResponse resp;
+  return OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.lease->LeaseRevoke(&ctx, req, &resp); });
+}
+
+}  // namespace ccbeta::cluster

@@ -1,0 +1,253 @@
+// EtcdClient against a real etcd member (tests/support/etcd_process.h): the
+// calls cluster mode builds on, their conditions and leases, what etcd
+// refuses, and a member that is not there.
+
+#include "server/cluster/etcd_client.h"
+
+#include <stdlib.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <string>
+#include <thread>
+
+#include "absl/time/clock.h"
+#include "gtest/gtest.h"
+#include "tests/support/etcd_process.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+using ::ccbeta::testing::EtcdProcess;
+
+class EtcdClientTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_EQ(access(testing::kEtcdBinary, X_OK), 0)
+        << testing::kEtcdBinary << " is missing: deploy/install-deps.sh installs etcd-server";
+    char dir[] = "/tmp/ccbeta-etcd-test-XXXXXX";
+    ASSERT_NE(mkdtemp(dir), nullptr);
+    dir_ = dir;
+    etcd_ = std::make_unique<EtcdProcess>(dir_);
+    ASSERT_TRUE(etcd_->Start()) << etcd_->log();
+    client_ = Connect({etcd_->endpoint()});
+    ASSERT_NE(client_, nullptr);
+  }
+  void TearDown() override {
+    etcd_.reset();
+    std::filesystem::remove_all(dir_);
+  }
+
+  static std::unique_ptr<EtcdClient> Connect(std::vector<std::string> endpoints,
+                                             absl::Duration timeout = absl::Seconds(5)) {
+    EtcdClient::Options options;
+    options.endpoints = std::move(endpoints);
+    options.timeout = timeout;
+    auto client = EtcdClient::Connect(options);
+    EXPECT_TRUE(client.ok()) << client.status();
+    return client.ok() ? std::move(*client) : nullptr;
+  }
+
+  // The key's value, or "(absent)".
+  std::string ValueOf(const std::string& key) {
+    auto kv = client_->Get(key);
+    EXPECT_TRUE(kv.ok()) << kv.status();
+    return kv.ok() && kv->has_value() ? (*kv)->value : "(absent)";
+  }
+
+  std::string dir_;
+  std::unique_ptr<EtcdProcess> etcd_;
+  std::unique_ptr<EtcdClient> client_;
+};
+
+TEST_F(EtcdClientTest, KeysAndValuesAreBytesAndAPrefixReadsExactlyItsKeys) {
+  const std::string odd_key("/t/\xff\x00k", 6), odd_value("\x80\x00\xfe not UTF-8", 14);
+  auto r1 = client_->Put("/t/a", "1");
+  ASSERT_TRUE(r1.ok()) << r1.status();
+  ASSERT_TRUE(client_->Put(odd_key, odd_value).ok());
+  ASSERT_TRUE(client_->Put("/t0", "outside").ok());  // '0' follows '/': not under "/t/"
+  ASSERT_TRUE(client_->Put("/s", "before").ok());
+  auto r2 = client_->Put("/t/a", "2");
+  ASSERT_TRUE(r2.ok());
+  EXPECT_GT(*r2, *r1);
+
+  auto a = client_->Get("/t/a");
+  ASSERT_TRUE(a.ok() && a->has_value()) << a.status();
+  EXPECT_EQ((*a)->value, "2");
+  EXPECT_EQ((*a)->version, 2);
+  EXPECT_EQ((*a)->mod_revision, *r2);
+  EXPECT_LT((*a)->create_revision, (*a)->mod_revision);
+  EXPECT_EQ(ValueOf(odd_key), odd_value);
+  auto missing = client_->Get("/t/missing");
+  ASSERT_TRUE(missing.ok());
+  EXPECT_FALSE(missing->has_value());
+
+  auto range = client_->GetPrefix("/t/");
+  ASSERT_TRUE(range.ok()) << range.status();
+  ASSERT_EQ(range->kvs.size(), 2u);
+  EXPECT_EQ(range->kvs[0].key, "/t/a");
+  EXPECT_EQ(range->kvs[1].key, odd_key);
+  EXPECT_GE(range->revision, *r2);
+
+  // A prefix of 0xff bytes has no next key of its length: its range is
+  // every key from it on.
+  const std::string high("\xff\xff", 2);
+  ASSERT_TRUE(client_->Put(high + "x", "h").ok());
+  auto highs = client_->GetPrefix(high);
+  ASSERT_TRUE(highs.ok());
+  ASSERT_EQ(highs->kvs.size(), 1u);
+  EXPECT_EQ(highs->kvs[0].value, "h");
+
+  auto deleted = client_->Delete("/t/a");
+  ASSERT_TRUE(deleted.ok());
+  EXPECT_TRUE(*deleted);
+  auto again = client_->Delete("/t/a");
+  ASSERT_TRUE(again.ok());
+  EXPECT_FALSE(*again);
+  EXPECT_EQ(ValueOf("/t/a"), "(absent)");
+}
+
+TEST_F(EtcdClientTest, AConditionalWriteTakesEffectOnlyWhenItsConditionHolds) {
+  auto first = client_->PutIfAbsent("/p/table", "node-a");
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_TRUE(*first);
+  auto second = client_->PutIfAbsent("/p/table", "node-b");
+  ASSERT_TRUE(second.ok());
+  EXPECT_FALSE(*second);
+  EXPECT_EQ(ValueOf("/p/table"), "node-a");
+
+  auto kv = client_->Get("/p/table");
+  ASSERT_TRUE(kv.ok() && kv->has_value());
+  const int64_t seen = (*kv)->mod_revision;
+  ASSERT_TRUE(client_->Put("/p/other", "x").ok());  // the store moves on; this key does not
+  auto stale = client_->PutIfModRevision("/p/table", "node-c", seen - 1);
+  ASSERT_TRUE(stale.ok());
+  EXPECT_FALSE(*stale);
+  EXPECT_EQ(ValueOf("/p/table"), "node-a");
+  auto current = client_->PutIfModRevision("/p/table", "node-c", seen);
+  ASSERT_TRUE(current.ok());
+  EXPECT_TRUE(*current);
+  EXPECT_EQ(ValueOf("/p/table"), "node-c");
+  // Two writers that read the same revision: only one wins.
+  auto late = client_->PutIfModRevision("/p/table", "node-d", seen);
+  ASSERT_TRUE(late.ok());
+  EXPECT_FALSE(*late);
+  EXPECT_EQ(ValueOf("/p/table"), "node-c");
+}
+
+TEST_F(EtcdClientTest, AKeyUnderALeaseStaysWhileItIsKeptAliveAndGoesWhenItLapses) {
+  auto kept = client_->GrantLease(absl::Seconds(2));
+  ASSERT_TRUE(kept.ok()) << kept.status();
+  auto lapsing = client_->GrantLease(absl::Seconds(2));
+  ASSERT_TRUE(lapsing.ok());
+  ASSERT_TRUE(client_->Put("/l/kept", "k", *kept).ok());
+  ASSERT_TRUE(client_->PutIfAbsent("/l/lapsing", "l", *lapsing).ok());
+  auto kv = client_->Get("/l/kept");
+  ASSERT_TRUE(kv.ok() && kv->has_value());
+  EXPECT_EQ((*kv)->lease, *kept);
+
+  // Kept alive for twice its TTL; the other one is not.
+  const absl::Time start = absl::Now();
+  absl::Time lapsed = absl::InfiniteFuture();
+  while (absl::Now() - start < absl::Seconds(4)) {
+    auto ttl = client_->KeepAlive(*kept);
+    ASSERT_TRUE(ttl.ok()) << ttl.status();
+    EXPECT_GE(*ttl, absl::Seconds(1));
+    if (lapsed == absl::InfiniteFuture() && ValueOf("/l/lapsing") == "(absent)") {
+      lapsed = absl::Now();
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(250));
+  }
+  EXPECT_EQ(ValueOf("/l/kept"), "k");
+  ASSERT_NE(lapsed, absl::InfiniteFuture()) << "a lease not kept alive never lapsed";
+  EXPECT_GE(lapsed - start, absl::Seconds(1)) << "it lapsed before its TTL";
+  auto gone = client_->KeepAlive(*lapsing);
+  EXPECT_EQ(gone.status().code(), absl::StatusCode::kNotFound) << gone.status();
+
+  // Revoked: its key goes at once, and the lease is no more.
+  ASSERT_TRUE(client_->RevokeLease(*kept).ok());
+  EXPECT_EQ(ValueOf("/l/kept"), "(absent)");
+  EXPECT_EQ(client_->KeepAlive(*kept).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(client_->RevokeLease(*kept).code(), absl::StatusCode::kNotFound);
+}
+
+TEST_F(EtcdClientTest, WhatEtcdRefusesKeepsItsCodeAndChangesNothing) {
+  ASSERT_TRUE(client_->Put("/b/k", "before").ok());
+  EXPECT_EQ(client_->Put("", "v").status().code(), absl::StatusCode::kInvalidArgument);
+  // Past etcd's request limit (1.5 MiB by default), and past its gRPC
+  // server's message limit (that and 512 KiB).
+  auto too_big = client_->Put("/b/k", std::string(1600 << 10, 'x'));
+  EXPECT_EQ(too_big.status().code(), absl::StatusCode::kInvalidArgument) << too_big.status();
+  auto far_too_big = client_->Put("/b/k", std::string(3 << 20, 'x'));
+  EXPECT_EQ(far_too_big.status().code(), absl::StatusCode::kResourceExhausted)
+      << far_too_big.status();
+  EXPECT_EQ(ValueOf("/b/k"), "before");
+  // A lease that was never granted.
+  EXPECT_EQ(client_->Put("/b/k", "after", 12345).status().code(), absl::StatusCode::kNotFound);
+  auto txn = client_->PutIfModRevision("/b/k", "after", 0, 12345);
+  EXPECT_FALSE(txn.ok() && *txn);
+  EXPECT_EQ(ValueOf("/b/k"), "before");
+  EXPECT_EQ(client_->RevokeLease(12345).code(), absl::StatusCode::kNotFound);
+  // TTLs etcd cannot hold, refused here.
+  EXPECT_EQ(client_->GrantLease(absl::ZeroDuration()).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->GrantLease(-absl::Seconds(5)).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->GrantLease(absl::InfiniteDuration()).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->GetPrefix("").status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(EtcdClientTest, EndpointsThatAreNotAddressesAreRefused) {
+  for (const char* bad :
+       {"", "host", "host:", ":2379", "host:0", "host:65536", "host:-1", "host:12x", "unix:"}) {
+    EtcdClient::Options options;
+    options.endpoints = {bad};
+    EXPECT_EQ(EtcdClient::Connect(options).status().code(), absl::StatusCode::kInvalidArgument)
+        << '"' << bad << '"';
+  }
+  EtcdClient::Options none;
+  EXPECT_EQ(EtcdClient::Connect(none).status().code(), absl::StatusCode::kInvalidArgument);
+  EtcdClient::Options no_time;
+  no_time.endpoints = {"127.0.0.1:2379"};
+  no_time.timeout = absl::ZeroDuration();
+  EXPECT_EQ(EtcdClient::Connect(no_time).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(EtcdClientTest, AMemberThatIsNotThereIsPassedOverAndNamedWhenNoneAnswers) {
+  const std::string nobody = "unix:" + dir_ + "/nobody-listens";
+  std::unique_ptr<EtcdClient> both = Connect({nobody, etcd_->endpoint()});
+  ASSERT_NE(both, nullptr);
+  ASSERT_TRUE(both->Put("/m/k", "v").ok());
+  EXPECT_EQ(ValueOf("/m/k"), "v");
+
+  std::unique_ptr<EtcdClient> alone = Connect({nobody}, absl::Seconds(2));
+  ASSERT_NE(alone, nullptr);
+  const absl::Time start = absl::Now();
+  auto get = alone->Get("/m/k");
+  EXPECT_LT(absl::Now() - start, absl::Seconds(5));
+  EXPECT_EQ(get.status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_NE(get.status().message().find("nobody-listens"), std::string::npos) << get.status();
+
+  // The member killed: calls fail within their timeout; started again on
+  // its data, it has the key, and the same client reaches it.
+  etcd_->process().Kill();
+  std::unique_ptr<EtcdClient> short_wait = Connect({etcd_->endpoint()}, absl::Seconds(2));
+  const absl::Time kill = absl::Now();
+  auto dead = short_wait->Get("/m/k");
+  EXPECT_FALSE(dead.ok());
+  EXPECT_LT(absl::Now() - kill, absl::Seconds(5));
+  ASSERT_TRUE(etcd_->Start()) << etcd_->log();
+  absl::StatusOr<std::optional<EtcdClient::KeyValue>> back = absl::UnavailableError("");
+  for (const absl::Time end = absl::Now() + absl::Seconds(20); absl::Now() < end && !back.ok();) {
+    back = short_wait->Get("/m/k");
+    if (!back.ok()) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_TRUE(back->has_value());
+  EXPECT_EQ((*back)->value, "v");
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
