@@ -11,6 +11,6 @@ target_link_libraries(ccbeta_server PUBLIC ccbeta_service ccbeta_web gRPC::grpc+
 ccbeta_warnings(ccbeta_server)
 
 add_executable(ccbetad ccbetad.cc)
-target_link_libraries(ccbetad PRIVATE ccbeta_server ccbeta_service_main absl::flags
+target_link_libraries(ccbetad PRIVATE ccbeta_server ccbeta_cluster ccbeta_service_main absl::flags
                       absl::flags_parse absl::flags_usage)
 ccbeta_warnings(ccbetad)

@@ -2,20 +2,28 @@
 //
 //   ccbetad --listen=127.0.0.1:50051 --db=./ccbeta.db [--flagfile=FILE]
 //           [--tls_cert=F --tls_key=F [--tls_client_ca=F]] [--tokens=F]
+//           [--etcd=HOST:PORT,... --node_id=NAME --advertise=HOST:PORT]
 //
 // Exit codes: 0 after an orderly shutdown (SIGTERM or SIGINT); 2 when it
 // refuses to start: bad configuration (an unknown flag, a bad value, a bad
 // certificate or token file, an address in use) or a refused database (in
 // use by another ccbetad, not SQLite, corrupt, not a ccbeta database, newer
 // schema, tables altered: the file is left untouched), which no restart can
-// mend; 1 for an unexpected failure at start-up; 3 when a commit (or a
-// checkpoint of its log) fails in a way that leaves the disk in doubt.
+// mend, or in cluster mode a node id another live node holds; 1 for an
+// unexpected failure at start-up, or an etcd that does not answer; 3 when a
+// commit (or a checkpoint of its log) fails in a way that leaves the disk in
+// doubt.
+//
+// Cluster mode (--etcd=ENDPOINTS --node_id=NAME --advertise=HOST:PORT,
+// issue 21, being built): the node registers in etcd under a lease it keeps
+// alive, and leaves (revokes it) first when it stops.
 
 #include <grpc/support/log.h>
 #include <malloc.h>
 #include <signal.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cstdio>
 #include <optional>
@@ -38,6 +46,8 @@
 #include "base/systemd_notify.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "server/ccbeta_server.h"
+#include "server/cluster/etcd_client.h"
+#include "server/cluster/node_registration.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
 ABSL_FLAG(std::string, db, "./ccbeta.db", "the SQLite database file (created if missing)");
@@ -104,6 +114,23 @@ ABSL_FLAG(std::string, tokens, "",
           "(docs/SECURITY.md); every call must then carry a token");
 ABSL_FLAG(bool, allow_insecure_tokens, false,
           "allow --tokens over plaintext TCP (for loopback; unix sockets need no flag)");
+
+// Cluster mode (issue 21, being built; docs/CLUSTER.md): without --etcd
+// nothing of it runs.
+ABSL_FLAG(std::vector<std::string>, etcd, {},
+          "cluster mode: the etcd members' client endpoints, host:port or unix:PATH, "
+          "comma-separated; none: a node of its own");
+ABSL_FLAG(std::string, node_id, "",
+          "cluster mode: this node's name in the cluster (1 to 64 of A-Z a-z 0-9 . _ -)");
+ABSL_FLAG(std::string, advertise, "",
+          "cluster mode: where clients reach this node's API, host:port (not a wildcard) or "
+          "unix:PATH");
+ABSL_FLAG(std::string, etcd_prefix, "/ccbeta",
+          "cluster mode: the cluster's keys in etcd live under it (several clusters may share "
+          "one etcd)");
+ABSL_FLAG(absl::Duration, node_lease, absl::Seconds(3),
+          "cluster mode: TTL of the node's lease in etcd, renewed every third of it (2s to 1h): "
+          "how long a node that died stays registered");
 
 namespace {
 
@@ -283,6 +310,56 @@ std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
   return options;
 }
 
+// Cluster mode's pieces (issue 21), from the flags.
+struct Cluster {
+  std::unique_ptr<ccbeta::cluster::EtcdClient> etcd;
+  ccbeta::cluster::NodeOptions node;
+};
+
+// Cluster mode from the flags into `cluster` (left empty without --etcd);
+// false, having said why, when they are bad.
+bool ClusterFromFlags(std::optional<Cluster>* cluster) {
+  const std::vector<std::string> endpoints = absl::GetFlag(FLAGS_etcd);
+  ccbeta::cluster::NodeOptions node;
+  const ccbeta::cluster::NodeOptions defaults;
+  node.node_id = absl::GetFlag(FLAGS_node_id);
+  node.advertise = absl::GetFlag(FLAGS_advertise);
+  node.prefix = absl::GetFlag(FLAGS_etcd_prefix);
+  node.lease_ttl = absl::GetFlag(FLAGS_node_lease);
+  if (endpoints.empty()) {
+    if (!node.node_id.empty() || !node.advertise.empty() || node.prefix != defaults.prefix ||
+        node.lease_ttl != defaults.lease_ttl) {
+      std::fprintf(stderr,
+                   "ccbetad: --node_id, --advertise, --etcd_prefix and --node_lease are for "
+                   "cluster mode: give --etcd too\n");
+      return false;
+    }
+    return true;
+  }
+  if (absl::Status s = ccbeta::cluster::CheckNodeOptions(node); !s.ok()) {
+    std::fprintf(stderr, "ccbetad: %s\n", std::string(s.message()).c_str());
+    return false;
+  }
+  ccbeta::cluster::EtcdClient::Options options;
+  options.endpoints = endpoints;
+  // A renewal must be answered within its period.
+  options.timeout = std::min(absl::Seconds(5), node.lease_ttl / 3);
+  absl::StatusOr<std::unique_ptr<ccbeta::cluster::EtcdClient>> etcd =
+      ccbeta::cluster::EtcdClient::Connect(options);
+  if (!etcd.ok()) {
+    std::fprintf(stderr, "ccbetad: --etcd: %s\n", std::string(etcd.status().message()).c_str());
+    return false;
+  }
+  *cluster = Cluster{std::move(*etcd), std::move(node)};
+  return true;
+}
+
+// Another node holding the id is configuration (2); etcd not answering may
+// pass (1: the unit starts it again).
+int JoinExitCode(const absl::Status& status) {
+  return absl::IsAlreadyExists(status) || absl::IsInvalidArgument(status) ? 2 : 1;
+}
+
 // What the operator reads at start, on stderr and in systemctl status.
 void Announce(const ccbeta::CcbetaServer& server, const ccbeta::ServerOptions& options) {
   const std::string where = server.port() != 0 && options.listen.rfind("unix:", 0) != 0
@@ -311,7 +388,8 @@ void Announce(const ccbeta::CcbetaServer& server, const ccbeta::ServerOptions& o
 
 // Serves until SIGTERM or SIGINT, with the memory trimmer and the
 // watchdog's self-check beside it; then the orderly stop. The exit code.
-int ServeUntilSignalled(ccbeta::CcbetaServer& server) {
+int ServeUntilSignalled(ccbeta::CcbetaServer& server,
+                        ccbeta::cluster::NodeRegistration* registration) {
   absl::Notification stop_watching;
   std::thread trimmer;
   if (const absl::Duration every = absl::GetFlag(FLAGS_trim_memory_every);
@@ -332,6 +410,14 @@ int ServeUntilSignalled(ccbeta::CcbetaServer& server) {
   if (watchdog.joinable()) watchdog.join();
   if (trimmer.joinable()) trimmer.join();
   std::fprintf(stderr, "ccbetad: shutting down\n");
+  // Out of the cluster first: clients stop being sent here.
+  if (registration != nullptr) {
+    if (absl::Status left = registration->Stop(); !left.ok()) {
+      std::fprintf(stderr,
+                   "ccbetad: could not revoke the node's lease (it lapses by itself): %s\n",
+                   left.ToString().c_str());
+    }
+  }
   const absl::Status final_commit = server.Shutdown();
   if (!final_commit.ok()) {
     std::fprintf(stderr, "ccbetad: final commit failed: %s\n", final_commit.ToString().c_str());
@@ -350,6 +436,19 @@ int main(int argc, char** argv) {
   gpr_set_log_function(LogGrpc);
   const std::optional<ccbeta::ServerOptions> options = OptionsFromFlags();
   if (!options.has_value()) return 2;
+  std::optional<Cluster> cluster;
+  if (!ClusterFromFlags(&cluster)) return 2;
+  // Before the database is touched: an id a live node holds, or an etcd
+  // that does not answer.
+  if (cluster.has_value()) {
+    if (absl::Status free = ccbeta::cluster::NodeRegistration::CheckFree(*cluster->etcd,
+                                                                         cluster->node);
+        !free.ok()) {
+      std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
+                   std::string(free.message()).c_str());
+      return JoinExitCode(free);
+    }
+  }
 
   if (pipe(g_wake_pipe) != 0) {
     std::perror("ccbetad: pipe");
@@ -370,6 +469,23 @@ int main(int argc, char** argv) {
         absl::IsInternal(server.status()) || absl::IsUnknown(server.status());
     return unexpected ? 1 : 2;
   }
+  // Registered once it serves: a client that finds the node reaches it.
+  std::unique_ptr<ccbeta::cluster::NodeRegistration> registration;
+  if (cluster.has_value()) {
+    absl::StatusOr<std::unique_ptr<ccbeta::cluster::NodeRegistration>> joined =
+        ccbeta::cluster::NodeRegistration::Start(cluster->etcd.get(), cluster->node);
+    if (!joined.ok()) {
+      std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
+                   std::string(joined.status().message()).c_str());
+      (*server)->Shutdown().IgnoreError();
+      return JoinExitCode(joined.status());
+    }
+    registration = std::move(*joined);
+    std::fprintf(stderr, "ccbetad: cluster node %s, registered in etcd as %s (lease %lld, %s)\n",
+                 cluster->node.node_id.c_str(), ccbeta::cluster::NodeKey(cluster->node).c_str(),
+                 static_cast<long long>(registration->lease()),
+                 absl::FormatDuration(cluster->node.lease_ttl).c_str());
+  }
   Announce(**server, *options);
-  return ServeUntilSignalled(**server);
+  return ServeUntilSignalled(**server, registration.get());
 }

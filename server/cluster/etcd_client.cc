@@ -5,10 +5,9 @@
 #include <cmath>
 #include <utility>
 
-#include "absl/strings/match.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "server/cluster/address.h"
 
 namespace ccbeta::cluster {
 namespace {
@@ -23,22 +22,6 @@ absl::Status FromGrpc(const grpc::Status& s, const std::string& endpoint) {
 }
 
 bool Unreachable(const grpc::Status& s) { return s.error_code() == grpc::StatusCode::UNAVAILABLE; }
-
-absl::Status CheckEndpoint(const std::string& endpoint) {
-  if (absl::StartsWith(endpoint, "unix:")) {
-    if (endpoint.size() > 5) return absl::OkStatus();
-    return absl::InvalidArgumentError("etcd endpoint \"unix:\" names no socket");
-  }
-  const size_t colon = endpoint.rfind(':');
-  uint32_t port = 0;
-  if (colon == std::string::npos || colon == 0 ||
-      !absl::SimpleAtoi(absl::string_view(endpoint).substr(colon + 1), &port) || port == 0 ||
-      port > 65535) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("etcd endpoint \"", endpoint, "\" is not host:port"));
-  }
-  return absl::OkStatus();
-}
 
 EtcdClient::KeyValue FromProto(const mvccpb::KeyValue& kv) {
   return {kv.key(), kv.value(), kv.create_revision(), kv.mod_revision(), kv.version(), kv.lease()};
@@ -68,7 +51,7 @@ absl::StatusOr<std::unique_ptr<EtcdClient>> EtcdClient::Connect(const Options& o
   }
   std::vector<Member> members;
   for (const std::string& endpoint : options.endpoints) {
-    if (absl::Status s = CheckEndpoint(endpoint); !s.ok()) return s;
+    if (absl::Status s = CheckAddress("etcd endpoint", endpoint); !s.ok()) return s;
     std::shared_ptr<grpc::Channel> channel =
         grpc::CreateChannel(endpoint, grpc::InsecureChannelCredentials());
     members.push_back(

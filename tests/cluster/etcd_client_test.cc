@@ -19,46 +19,14 @@
 namespace ccbeta::cluster {
 namespace {
 
-using ::ccbeta::testing::EtcdProcess;
-
-class EtcdClientTest : public ::testing::Test {
+class EtcdClientTest : public testing::EtcdTest {
  protected:
-  void SetUp() override {
-    ASSERT_EQ(access(testing::kEtcdBinary, X_OK), 0)
-        << testing::kEtcdBinary << " is missing: deploy/install-deps.sh installs etcd-server";
-    char dir[] = "/tmp/ccbeta-etcd-test-XXXXXX";
-    ASSERT_NE(mkdtemp(dir), nullptr);
-    dir_ = dir;
-    etcd_ = std::make_unique<EtcdProcess>(dir_);
-    ASSERT_TRUE(etcd_->Start()) << etcd_->log();
-    client_ = Connect({etcd_->endpoint()});
-    ASSERT_NE(client_, nullptr);
-  }
-  void TearDown() override {
-    etcd_.reset();
-    std::filesystem::remove_all(dir_);
-  }
-
-  static std::unique_ptr<EtcdClient> Connect(std::vector<std::string> endpoints,
-                                             absl::Duration timeout = absl::Seconds(5)) {
-    EtcdClient::Options options;
-    options.endpoints = std::move(endpoints);
-    options.timeout = timeout;
-    auto client = EtcdClient::Connect(options);
-    EXPECT_TRUE(client.ok()) << client.status();
-    return client.ok() ? std::move(*client) : nullptr;
-  }
-
   // The key's value, or "(absent)".
   std::string ValueOf(const std::string& key) {
     auto kv = client_->Get(key);
     EXPECT_TRUE(kv.ok()) << kv.status();
     return kv.ok() && kv->has_value() ? (*kv)->value : "(absent)";
   }
-
-  std::string dir_;
-  std::unique_ptr<EtcdProcess> etcd_;
-  std::unique_ptr<EtcdClient> client_;
 };
 
 TEST_F(EtcdClientTest, KeysAndValuesAreBytesAndAPrefixReadsExactlyItsKeys) {

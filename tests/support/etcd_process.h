@@ -6,20 +6,27 @@
 //   EtcdProcess etcd(dir);
 //   ASSERT_TRUE(etcd.Start()) << etcd.log();
 //   options.endpoints = {etcd.endpoint()};
+//
+// Or derive a test from EtcdTest (below): a member and a client of it.
 
 #ifndef CCBETA_TESTS_SUPPORT_ETCD_PROCESS_H_
 #define CCBETA_TESTS_SUPPORT_ETCD_PROCESS_H_
 
+#include <unistd.h>
+
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <sstream>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "base/child_process.h"
+#include "gtest/gtest.h"
 #include "server/cluster/etcd_client.h"
 
 namespace ccbeta::testing {
@@ -93,6 +100,41 @@ class EtcdProcess {
  private:
   const std::string dir_, name_;
   ChildProcess process_;
+};
+
+// A test with an etcd member of its own, in a fresh folder (dir_), and a
+// client of it (client_).
+class EtcdTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    ASSERT_EQ(access(kEtcdBinary, X_OK), 0)
+        << kEtcdBinary << " is missing: deploy/install-deps.sh installs etcd-server";
+    char dir[] = "/tmp/ccbeta-etcd-test-XXXXXX";
+    ASSERT_NE(mkdtemp(dir), nullptr);
+    dir_ = dir;
+    etcd_ = std::make_unique<EtcdProcess>(dir_);
+    ASSERT_TRUE(etcd_->Start()) << etcd_->log();
+    client_ = Connect({etcd_->endpoint()});
+    ASSERT_NE(client_, nullptr);
+  }
+  void TearDown() override {
+    etcd_.reset();
+    std::filesystem::remove_all(dir_);
+  }
+
+  static std::unique_ptr<cluster::EtcdClient> Connect(std::vector<std::string> endpoints,
+                                                      absl::Duration timeout = absl::Seconds(5)) {
+    cluster::EtcdClient::Options options;
+    options.endpoints = std::move(endpoints);
+    options.timeout = timeout;
+    auto client = cluster::EtcdClient::Connect(options);
+    EXPECT_TRUE(client.ok()) << client.status();
+    return client.ok() ? std::move(*client) : nullptr;
+  }
+
+  std::string dir_;
+  std::unique_ptr<EtcdProcess> etcd_;
+  std::unique_ptr<cluster::EtcdClient> client_;
 };
 
 }  // namespace ccbeta::testing

@@ -1,0 +1,101 @@
+// `NodeRegistration`: a ccbetad's membership of a cluster (issue 21). The
+// node's key, PREFIX/nodes/NODE_ID, holds where clients reach it, under a
+// lease of its own that a thread keeps alive until `Stop`, which revokes
+// it: the key goes at once. A node that dies without stopping is gone from
+// etcd when its lease lapses (its TTL after the last renewal).
+//
+// The key's value is JSON: {"node_id": ..., "advertise": "host:port",
+// "pid": ..., "registered_unix_ms": ...}.
+//
+// One live node per id: `Start` refuses an id another live node holds. A
+// node whose lease lapsed anyway (etcd unreachable, or this process stopped,
+// for longer than the TTL) registers again under a new lease when it can,
+// unless another node took the id meanwhile; `registered()` says which.
+//
+// Thread-safe.
+
+#ifndef CCBETA_SERVER_CLUSTER_NODE_REGISTRATION_H_
+#define CCBETA_SERVER_CLUSTER_NODE_REGISTRATION_H_
+
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <thread>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "absl/synchronization/notification.h"
+#include "absl/time/time.h"
+#include "server/cluster/etcd_client.h"
+
+namespace ccbeta::cluster {
+
+struct NodeOptions {
+  // The cluster's keys live under it: "/" and then printable ASCII without
+  // white space, not ending in "/" (several clusters can share one etcd).
+  std::string prefix = "/ccbeta";
+  // The node's name in the cluster: 1 to 64 of A-Z a-z 0-9 . _ -
+  std::string node_id;
+  // Where clients reach this node's API: host:port (not a wildcard
+  // address), or unix:PATH for a cluster on one machine.
+  std::string advertise;
+  // The lease's TTL: how long after its death a node stays registered.
+  // Renewed every third of it. 2 s to 1 h (etcd raises shorter leases to
+  // its own minimum, 2 s with its default election timeout).
+  absl::Duration lease_ttl = absl::Seconds(3);
+};
+
+// InvalidArgument naming the first option that is not as NodeOptions says.
+absl::Status CheckNodeOptions(const NodeOptions& options);
+
+// PREFIX/nodes/NODE_ID.
+std::string NodeKey(const NodeOptions& options);
+
+class NodeRegistration {
+ public:
+  // Whether the id is free now: AlreadyExists (as `Start`) when a live node
+  // holds it, Unavailable or DeadlineExceeded when etcd does not answer. For
+  // a start that checks before it touches anything; `Start` still decides
+  // (two nodes that start at once with one id: one of them is refused).
+  static absl::Status CheckFree(EtcdClient& etcd, const NodeOptions& options);
+
+  // Registers the node. InvalidArgument for bad options, AlreadyExists when
+  // a live node holds the id (naming where it serves), Unavailable or
+  // DeadlineExceeded when etcd does not answer. `etcd` must outlive this.
+  static absl::StatusOr<std::unique_ptr<NodeRegistration>> Start(EtcdClient* etcd,
+                                                                 const NodeOptions& options);
+  ~NodeRegistration();  // Stop()
+
+  // Ends the renewals and revokes the lease (its key goes); idempotent.
+  // The revocation's error, if etcd did not answer (the lease then lapses
+  // by itself).
+  absl::Status Stop();
+
+  // Whether the node's key is its own now: false after its lease lapsed
+  // until it registered again.
+  bool registered() const { return registered_.load(); }
+  // The lease it holds now (0 while not registered).
+  int64_t lease() const { return lease_.load(); }
+
+ private:
+  NodeRegistration(EtcdClient* etcd, NodeOptions options, std::string value, int64_t lease);
+  // Grants a lease and writes the key under it if no one holds it.
+  static absl::StatusOr<int64_t> Register(EtcdClient& etcd, const NodeOptions& options,
+                                          const std::string& value);
+  void Renew();  // the thread
+
+  EtcdClient* const etcd_;
+  const NodeOptions options_;
+  const std::string key_, value_;
+  std::atomic<int64_t> lease_;
+  std::atomic<bool> registered_{true};
+  absl::Notification stop_;
+  std::atomic<bool> stopped_{false};
+  std::thread renewer_;
+};
+
+}  // namespace ccbeta::cluster
+
+#endif  // CCBETA_SERVER_CLUSTER_NODE_REGISTRATION_H_

@@ -1,0 +1,241 @@
+// Cluster mode's membership, with real ccbetad processes and a real etcd
+// member: a node registers under a lease, leaves when it stops, vanishes
+// when it dies, keeps its id to itself, and comes back after its lease
+// lapsed while etcd could not hear it. And the flags that are refused.
+
+#include <signal.h>
+#include <stdlib.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "gtest/gtest.h"
+#include "nlohmann/json.hpp"
+#include "server/cluster/etcd_client.h"
+#include "tests/support/daemon_process.h"
+#include "tests/support/etcd_process.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+namespace fs = std::filesystem;
+using ::ccbeta::testing::DaemonProcess;
+
+class NodeTest : public testing::EtcdTest {
+ protected:
+  void TearDown() override {
+    nodes_.clear();
+    EtcdTest::TearDown();
+  }
+
+  std::string Socket(const std::string& name) const { return dir_ + "/" + name + ".sock"; }
+  std::string Log(const std::string& name) const { return dir_ + "/" + name + ".log"; }
+  std::string ReadLog(const std::string& name) const {
+    std::ifstream in(Log(name));
+    std::stringstream text;
+    text << in.rdbuf();
+    return text.str();
+  }
+
+  // A ccbetad named `name` (its socket, database and log after it) with the
+  // cluster flags `extra`.
+  DaemonProcess& Node(const std::string& name, std::vector<std::string> extra) {
+    std::vector<std::string> args = {"--listen=unix:" + Socket(name),
+                                     "--db=" + dir_ + "/" + name + ".db"};
+    args.insert(args.end(), extra.begin(), extra.end());
+    nodes_.push_back(std::make_unique<DaemonProcess>(CCBETAD_PATH, std::move(args)));
+    nodes_.back()->set_output(Log(name));
+    EXPECT_TRUE(nodes_.back()->Start());
+    return *nodes_.back();
+  }
+  std::vector<std::string> ClusterFlags(const std::string& id, const std::string& advertise) {
+    return {"--etcd=" + etcd_->endpoint(), "--node_id=" + id, "--advertise=" + advertise,
+            "--node_lease=2s"};
+  }
+  // Starts a node and waits until it serves and has registered (it
+  // registers once it serves).
+  DaemonProcess& ServingNode(const std::string& name, const std::string& id) {
+    DaemonProcess& node = Node(name, ClusterFlags(id, "unix:" + Socket(name)));
+    EXPECT_TRUE(node.WaitServing("unix:" + Socket(name), absl::Seconds(30))) << ReadLog(name);
+    for (int i = 0; i < 300 && ReadLog(name).find("registered in etcd as") == std::string::npos;
+         ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return node;
+  }
+
+  std::optional<EtcdClient::KeyValue> NodeKey(const std::string& id) {
+    auto kv = client_->Get("/ccbeta/nodes/" + id);
+    EXPECT_TRUE(kv.ok()) << kv.status();
+    return kv.ok() ? *kv : std::nullopt;
+  }
+  // Waits, at most `limit`, until the node's key is there.
+  std::optional<EtcdClient::KeyValue> WaitKey(const std::string& id, absl::Duration limit) {
+    std::optional<EtcdClient::KeyValue> kv;
+    for (const absl::Time end = absl::Now() + limit; absl::Now() < end && !kv.has_value();) {
+      kv = NodeKey(id);
+      if (!kv.has_value()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return kv;
+  }
+  // Waits, at most `limit`, until the node's key is gone; how long it took,
+  // or nullopt.
+  std::optional<absl::Duration> WaitGone(const std::string& id, absl::Duration limit) {
+    const absl::Time start = absl::Now();
+    while (absl::Now() - start < limit) {
+      if (!NodeKey(id).has_value()) return absl::Now() - start;
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return std::nullopt;
+  }
+  // The exit code of `node` once it ends, at most 30 s.
+  static int ExitCode(DaemonProcess& node) {
+    for (int i = 0; i < 600 && !node.Exited(); ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return node.Exited() ? node.last_exit_code() : -1;
+  }
+
+  std::vector<std::unique_ptr<DaemonProcess>> nodes_;
+};
+
+TEST_F(NodeTest, ANodeRegistersWhereItServesAndLeavesAtOnceWhenItStops) {
+  DaemonProcess& a = ServingNode("a", "node-a");
+  std::optional<EtcdClient::KeyValue> key = NodeKey("node-a");
+  ASSERT_TRUE(key.has_value()) << ReadLog("a");
+  EXPECT_NE(key->lease, 0);
+  const nlohmann::json value = nlohmann::json::parse(key->value, nullptr, false);
+  ASSERT_TRUE(value.is_object()) << key->value;
+  EXPECT_EQ(value.value("node_id", ""), "node-a");
+  EXPECT_EQ(value.value("advertise", ""), "unix:" + Socket("a"));
+  EXPECT_EQ(value.value("pid", 0), a.pid());
+  EXPECT_NE(ReadLog("a").find("registered in etcd as /ccbeta/nodes/node-a"), std::string::npos);
+
+  // Renewed: still there after three TTLs.
+  std::this_thread::sleep_for(std::chrono::seconds(6));
+  ASSERT_TRUE(NodeKey("node-a").has_value()) << ReadLog("a");
+  EXPECT_EQ(a.Stop(), 0) << ReadLog("a");
+  EXPECT_FALSE(NodeKey("node-a").has_value()) << "a clean stop revokes the lease";
+}
+
+TEST_F(NodeTest, ANodeThatDiesIsGoneWhenItsLeaseLapses) {
+  DaemonProcess& a = ServingNode("a", "node-a");
+  ASSERT_TRUE(NodeKey("node-a").has_value());
+  a.Kill();
+  const absl::Time killed = absl::Now();
+  std::optional<absl::Duration> gone = WaitGone("node-a", absl::Seconds(15));
+  ASSERT_TRUE(gone.has_value()) << "still registered 15 s after SIGKILL";
+  EXPECT_GE(absl::Now() - killed, absl::Milliseconds(500)) << "gone before its lease lapsed";
+}
+
+TEST_F(NodeTest, AnIdALiveNodeHoldsIsRefusedAndFreeAgainOnceItsLeaseLapsed) {
+  DaemonProcess& a = ServingNode("a", "node-x");
+  const std::optional<EtcdClient::KeyValue> before = NodeKey("node-x");
+  ASSERT_TRUE(before.has_value());
+  DaemonProcess& b = Node("b", ClusterFlags("node-x", "unix:" + Socket("b")));
+  EXPECT_EQ(ExitCode(b), 2) << ReadLog("b");
+  const std::string said = ReadLog("b");
+  EXPECT_NE(said.find("node id \"node-x\" is registered"), std::string::npos) << said;
+  EXPECT_NE(said.find(Socket("a")), std::string::npos) << "names where the holder serves";
+  const std::optional<EtcdClient::KeyValue> after = NodeKey("node-x");
+  ASSERT_TRUE(after.has_value());
+  EXPECT_EQ(after->value, before->value);
+  EXPECT_EQ(after->mod_revision, before->mod_revision);
+  EXPECT_FALSE(fs::exists(Socket("b"))) << "the refused node served";
+  EXPECT_FALSE(fs::exists(dir_ + "/b.db")) << "the refused node made a database";
+
+  a.Kill();
+  ASSERT_TRUE(WaitGone("node-x", absl::Seconds(15)).has_value());
+  ServingNode("c", "node-x");
+  const std::optional<EtcdClient::KeyValue> c = NodeKey("node-x");
+  ASSERT_TRUE(c.has_value());
+  EXPECT_NE(c->value.find(Socket("c")), std::string::npos);
+}
+
+TEST_F(NodeTest, ANodeWhoseLeaseEndedBehindItsBackRegistersAgain) {
+  DaemonProcess& a = ServingNode("a", "node-a");
+  const std::optional<EtcdClient::KeyValue> first = NodeKey("node-a");
+  ASSERT_TRUE(first.has_value());
+  // As etcd ends a lease that lapsed: its key goes with it.
+  ASSERT_TRUE(client_->RevokeLease(first->lease).ok());
+  ASSERT_FALSE(NodeKey("node-a").has_value());
+  const std::optional<EtcdClient::KeyValue> again = WaitKey("node-a", absl::Seconds(15));
+  ASSERT_TRUE(again.has_value()) << ReadLog("a");
+  EXPECT_NE(again->lease, first->lease);
+  const std::string said = ReadLog("a");
+  EXPECT_NE(said.find("lease in etcd lapsed"), std::string::npos) << said;
+  EXPECT_NE(said.find("registered in etcd again"), std::string::npos) << said;
+  EXPECT_EQ(a.Stop(), 0);
+  EXPECT_FALSE(NodeKey("node-a").has_value()) << "the new lease is revoked at the stop";
+}
+
+TEST_F(NodeTest, ANodeOutOfTouchWithEtcdSaysSoAndIsRegisteredOnceEtcdIsBack) {
+  DaemonProcess& a = ServingNode("a", "node-a");
+  ASSERT_TRUE(NodeKey("node-a").has_value());
+  // Longer than the TTL: renewals time out; then, whether the lease outlived
+  // the pause or not, the node is registered again soon after.
+  etcd_->process().Signal(SIGSTOP);
+  std::this_thread::sleep_for(std::chrono::seconds(3));
+  etcd_->process().Signal(SIGCONT);
+  const std::optional<EtcdClient::KeyValue> back = WaitKey("node-a", absl::Seconds(15));
+  ASSERT_TRUE(back.has_value()) << ReadLog("a");
+  // And it stays: renewed (or registered anew) past another TTL.
+  std::this_thread::sleep_for(std::chrono::seconds(3));
+  EXPECT_TRUE(NodeKey("node-a").has_value()) << ReadLog("a");
+  EXPECT_NE(ReadLog("a").find("cannot renew the node's lease"), std::string::npos) << ReadLog("a");
+  EXPECT_EQ(a.Stop(), 0);
+}
+
+TEST_F(NodeTest, AnEtcdThatDoesNotAnswerFailsTheStartWithOne) {
+  DaemonProcess& a = Node("a", {"--etcd=unix:" + dir_ + "/nobody-listens", "--node_id=node-a",
+                                "--advertise=unix:" + Socket("a")});
+  EXPECT_EQ(ExitCode(a), 1) << ReadLog("a");
+  EXPECT_NE(ReadLog("a").find("nobody-listens"), std::string::npos) << ReadLog("a");
+  EXPECT_FALSE(fs::exists(dir_ + "/a.db")) << "made a database without a cluster to join";
+}
+
+TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
+  const std::string etcd = "--etcd=" + etcd_->endpoint();
+  const std::string advertise = "--advertise=unix:" + Socket("x");
+  const std::vector<std::vector<std::string>> bad = {
+      {"--node_id=node-a"},  // no --etcd
+      {advertise},
+      {"--node_lease=5s"},
+      {etcd, advertise},           // no --node_id
+      {etcd, "--node_id=node-a"},  // no --advertise
+      {etcd, "--node_id=a/b", advertise},
+      {etcd, "--node_id=" + std::string(65, 'n'), advertise},
+      {etcd, "--node_id=caf\xc3\xa9", advertise},
+      {etcd, "--node_id=\xff", advertise},
+      {etcd, "--node_id=node-a", "--advertise=0.0.0.0:50051"},
+      {etcd, "--node_id=node-a", "--advertise=host:0"},
+      {etcd, "--node_id=node-a", "--advertise=host"},
+      {etcd, "--node_id=node-a", advertise, "--node_lease=1s"},
+      {etcd, "--node_id=node-a", advertise, "--node_lease=2h"},
+      {etcd, "--node_id=node-a", advertise, "--etcd_prefix=ccbeta"},
+      {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/ccbeta/"},
+      {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/a b"},
+      {"--etcd=host:99999", "--node_id=node-a", advertise},
+  };
+  int i = 0;
+  for (const std::vector<std::string>& flags : bad) {
+    const std::string name = absl::StrCat("bad", i++);
+    DaemonProcess& node = Node(name, flags);
+    EXPECT_EQ(ExitCode(node), 2) << name << ": " << ReadLog(name);
+    EXPECT_FALSE(fs::exists(dir_ + "/" + name + ".db")) << name << " touched its database";
+  }
+  auto nodes = client_->GetPrefix("/ccbeta/");
+  ASSERT_TRUE(nodes.ok());
+  EXPECT_TRUE(nodes->kvs.empty()) << "a refused node registered";
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
