@@ -3,6 +3,7 @@
 #include <grpcpp/grpcpp.h>
 
 #include <cmath>
+#include <thread>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -44,6 +45,82 @@ std::string PrefixEnd(absl::string_view prefix) {
 
 }  // namespace
 
+// A watch on one stream, read by a thread of its own.
+class EtcdClient::StreamWatch : public EtcdClient::Watch {
+ public:
+  StreamWatch(etcdserverpb::Watch::Stub* stub, std::string endpoint,
+              etcdserverpb::WatchCreateRequest create, WatchCallbacks callbacks)
+      : stub_(stub),
+        endpoint_(std::move(endpoint)),
+        create_(std::move(create)),
+        callbacks_(std::move(callbacks)) {
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~StreamWatch() override {
+    stopping_.store(true);
+    ctx_.TryCancel();
+    thread_.join();
+  }
+
+ private:
+  void Run() {
+    auto stream = stub_->Watch(&ctx_);
+    etcdserverpb::WatchRequest request;
+    *request.mutable_create_request() = create_;
+    absl::Status end;
+    etcdserverpb::WatchResponse response;
+    if (stream->Write(request)) {
+      while (!stopping_.load() && stream->Read(&response)) {
+        if (response.canceled()) {
+          end = Cancelled(response);
+          break;
+        }
+        if (response.events_size() == 0) continue;  // created, or progress
+        std::vector<Event> events;
+        events.reserve(response.events_size());
+        for (const mvccpb::Event& e : response.events()) {
+          const Event::Type type =
+              e.type() == mvccpb::Event::DELETE ? Event::Type::kDelete : Event::Type::kPut;
+          events.push_back({type, FromProto(e.kv())});
+        }
+        if (callbacks_.on_events) {
+          callbacks_.on_events(std::move(events), response.header().revision());
+        }
+      }
+    }
+    // Ended by etcd (a member gone: its status), or by this side (a
+    // cancelled watch, or the Watch destroyed): then the stream is still
+    // open, and Finish waits for it.
+    if (!end.ok() || stopping_.load()) ctx_.TryCancel();
+    const grpc::Status status = stream->Finish();
+    if (stopping_.load()) return;
+    if (end.ok()) {
+      end = status.ok()
+                ? absl::UnavailableError(absl::StrCat("etcd at ", endpoint_, " ended the watch"))
+                : FromGrpc(status, endpoint_);
+    }
+    if (callbacks_.on_end) callbacks_.on_end(end);
+  }
+
+  absl::Status Cancelled(const etcdserverpb::WatchResponse& response) const {
+    if (response.compact_revision() > 0) {
+      return absl::OutOfRangeError(
+          absl::StrCat("etcd at ", endpoint_, " has compacted the revisions before ",
+                       response.compact_revision(), ": read again and watch from there"));
+    }
+    return absl::AbortedError(
+        absl::StrCat("etcd at ", endpoint_, " cancelled the watch: ", response.cancel_reason()));
+  }
+
+  etcdserverpb::Watch::Stub* const stub_;
+  const std::string endpoint_;
+  const etcdserverpb::WatchCreateRequest create_;
+  const WatchCallbacks callbacks_;
+  grpc::ClientContext ctx_;
+  std::atomic<bool> stopping_{false};
+  std::thread thread_;  // last: started once the rest is
+};
+
 absl::StatusOr<std::unique_ptr<EtcdClient>> EtcdClient::Connect(const Options& options) {
   if (options.endpoints.empty()) return absl::InvalidArgumentError("no etcd endpoints");
   if (options.timeout <= absl::ZeroDuration()) {
@@ -54,8 +131,9 @@ absl::StatusOr<std::unique_ptr<EtcdClient>> EtcdClient::Connect(const Options& o
     if (absl::Status s = CheckAddress("etcd endpoint", endpoint); !s.ok()) return s;
     std::shared_ptr<grpc::Channel> channel =
         grpc::CreateChannel(endpoint, grpc::InsecureChannelCredentials());
-    members.push_back(
-        {endpoint, etcdserverpb::KV::NewStub(channel), etcdserverpb::Lease::NewStub(channel)});
+    members.push_back({endpoint, etcdserverpb::KV::NewStub(channel),
+                       etcdserverpb::Lease::NewStub(channel),
+                       etcdserverpb::Watch::NewStub(channel)});
   }
   return std::unique_ptr<EtcdClient>(new EtcdClient(options, std::move(members)));
 }
@@ -164,6 +242,30 @@ absl::StatusOr<bool> EtcdClient::Delete(absl::string_view key) {
       [&](Member& m, grpc::ClientContext& ctx) { return m.kv->DeleteRange(&ctx, req, &resp); });
   if (!s.ok()) return s;
   return resp.deleted() > 0;
+}
+
+absl::Status EtcdClient::Compact(int64_t revision) {
+  etcdserverpb::CompactionRequest req;
+  req.set_revision(revision);
+  etcdserverpb::CompactionResponse resp;
+  return OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Compact(&ctx, req, &resp); });
+}
+
+absl::StatusOr<std::unique_ptr<EtcdClient::Watch>> EtcdClient::WatchPrefix(
+    absl::string_view prefix, int64_t start_revision, WatchCallbacks callbacks) {
+  if (prefix.empty()) return absl::InvalidArgumentError("an empty prefix would watch every key");
+  if (start_revision < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("a watch starts at revision 0 (now) or later, not ", start_revision));
+  }
+  etcdserverpb::WatchCreateRequest create;
+  create.set_key(std::string(prefix));
+  create.set_range_end(PrefixEnd(prefix));
+  create.set_start_revision(start_revision);
+  Member& m = members_[current_.load(std::memory_order_relaxed) % members_.size()];
+  return std::unique_ptr<Watch>(
+      new StreamWatch(m.watch.get(), m.endpoint, std::move(create), std::move(callbacks)));
 }
 
 absl::StatusOr<int64_t> EtcdClient::GrantLease(absl::Duration ttl) {

@@ -92,6 +92,39 @@ class EtcdClient {
   // Deletes `key`; whether it existed.
   absl::StatusOr<bool> Delete(absl::string_view key);
 
+  // Forgets history before `revision` (etcd's compaction): a watch from an
+  // older revision then fails with OutOfRange.
+  absl::Status Compact(int64_t revision);
+
+  // Watching a prefix: what changed, in revision order, from a revision on.
+  struct Event {
+    enum class Type { kPut, kDelete };
+    Type type;
+    KeyValue kv;  // a deletion's holds the key and the deleting revision
+  };
+  // Watch's callbacks run on its thread of its own, one at a time.
+  struct WatchCallbacks {
+    // Each batch of events etcd sends, and the revision it is as of.
+    std::function<void(std::vector<Event> events, int64_t revision)> on_events;
+    // Once, if the watch ends before the Watch is destroyed: OutOfRange
+    // when the revision it was to start from was compacted (read again,
+    // and watch from the revision read at), Unavailable when the member
+    // went away, etcd's status else. Never after the Watch is destroyed.
+    std::function<void(absl::Status)> on_end;
+  };
+  class Watch {
+   public:
+    virtual ~Watch() = default;  // ends it; no callback runs after
+  };
+  // Watches every key starting with `prefix` (not empty) from
+  // `start_revision` (0: from now) on the member that answered last (the
+  // list-then-watch pattern: read with GetPrefix, then watch from its
+  // revision + 1). InvalidArgument for an empty prefix or a negative
+  // revision. The watch's own errors come through `on_end`.
+  absl::StatusOr<std::unique_ptr<Watch>> WatchPrefix(absl::string_view prefix,
+                                                     int64_t start_revision,
+                                                     WatchCallbacks callbacks);
+
   // A lease of `ttl` (whole seconds, at least 1; etcd may raise a shorter one
   // to its minimum). Keys attached to it are deleted when it expires.
   absl::StatusOr<int64_t> GrantLease(absl::Duration ttl);
@@ -105,7 +138,9 @@ class EtcdClient {
     std::string endpoint;
     std::unique_ptr<etcdserverpb::KV::Stub> kv;
     std::unique_ptr<etcdserverpb::Lease::Stub> lease;
+    std::unique_ptr<etcdserverpb::Watch::Stub> watch;
   };
+  class StreamWatch;
   explicit EtcdClient(const Options& options, std::vector<Member> members)
       : options_(options), members_(std::move(members)) {}
 

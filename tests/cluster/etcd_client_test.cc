@@ -9,9 +9,13 @@
 
 #include <chrono>
 #include <filesystem>
+#include <optional>
 #include <string>
 #include <thread>
+#include <vector>
 
+#include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
 #include "absl/time/clock.h"
 #include "gtest/gtest.h"
 #include "tests/support/etcd_process.h"
@@ -28,6 +32,61 @@ class EtcdClientTest : public testing::EtcdTest {
     return kv.ok() && kv->has_value() ? (*kv)->value : "(absent)";
   }
 };
+
+// What a watch delivered, for the test thread to wait on.
+class Seen {
+ public:
+  EtcdClient::WatchCallbacks Callbacks() {
+    return {[this](std::vector<EtcdClient::Event> events, int64_t revision) {
+              absl::MutexLock lock(&mu_);
+              for (EtcdClient::Event& e : events) events_.push_back(std::move(e));
+              revision_ = revision;
+            },
+            [this](absl::Status status) {
+              absl::MutexLock lock(&mu_);
+              ended_ = std::move(status);
+            }};
+  }
+  // Waits, at most `limit`, for `n` events; all of them so far.
+  std::vector<EtcdClient::Event> WaitEvents(size_t n, absl::Duration limit = absl::Seconds(10)) {
+    absl::MutexLock lock(&mu_);
+    auto enough = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return events_.size() >= n; };
+    mu_.AwaitWithTimeout(absl::Condition(&enough), limit);
+    return events_;
+  }
+  // Waits, at most 15 s, for the end.
+  std::optional<absl::Status> WaitEnd() {
+    absl::MutexLock lock(&mu_);
+    auto over = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return ended_.has_value(); };
+    mu_.AwaitWithTimeout(absl::Condition(&over), absl::Seconds(15));
+    return ended_;
+  }
+  size_t count() {
+    absl::MutexLock lock(&mu_);
+    return events_.size();
+  }
+  bool ended() {
+    absl::MutexLock lock(&mu_);
+    return ended_.has_value();
+  }
+
+ private:
+  absl::Mutex mu_;
+  std::vector<EtcdClient::Event> events_ ABSL_GUARDED_BY(mu_);
+  int64_t revision_ ABSL_GUARDED_BY(mu_) = 0;
+  std::optional<absl::Status> ended_ ABSL_GUARDED_BY(mu_);
+};
+
+// "PUT key=value" or "DELETE key", for comparing.
+std::vector<std::string> Describe(const std::vector<EtcdClient::Event>& events) {
+  std::vector<std::string> out;
+  for (const EtcdClient::Event& e : events) {
+    out.push_back(e.type == EtcdClient::Event::Type::kPut
+                      ? absl::StrCat("PUT ", e.kv.key, "=", e.kv.value)
+                      : absl::StrCat("DELETE ", e.kv.key));
+  }
+  return out;
+}
 
 TEST_F(EtcdClientTest, KeysAndValuesAreBytesAndAPrefixReadsExactlyItsKeys) {
   const std::string odd_key("/t/\xff\x00k", 6), odd_value("\x80\x00\xfe not UTF-8", 14);
@@ -215,6 +274,84 @@ TEST_F(EtcdClientTest, AMemberThatIsNotThereIsPassedOverAndNamedWhenNoneAnswers)
   ASSERT_TRUE(back.ok()) << back.status();
   ASSERT_TRUE(back->has_value());
   EXPECT_EQ((*back)->value, "v");
+}
+
+TEST_F(EtcdClientTest, AWatchSeesEveryChangeUnderItsPrefixInOrderAndCanReplayHistory) {
+  Seen now;
+  auto watch = client_->WatchPrefix("/w/", 0, now.Callbacks());
+  ASSERT_TRUE(watch.ok()) << watch.status();
+  // The watch is set up on its own thread: a change made before it is, is
+  // not "from now". A first key, once seen, marks the start.
+  absl::StatusOr<int64_t> first = absl::UnavailableError("");
+  for (int i = 0; i < 50 && now.count() == 0; ++i) {
+    first = client_->Put("/w/start", "0");
+    ASSERT_TRUE(first.ok());
+    now.WaitEvents(1, absl::Milliseconds(200));
+  }
+  ASSERT_GE(now.count(), 1u) << "the watch saw nothing";
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));  // a late one of those
+  const size_t start = now.count();
+  first = client_->Put("/w/start", "0");  // the replay's start
+  ASSERT_TRUE(first.ok());
+  ASSERT_EQ(now.WaitEvents(start + 1).size(), start + 1);
+  ASSERT_TRUE(client_->Put("/w/a", "1").ok());
+  ASSERT_TRUE(client_->Put("/x", "outside").ok());
+  ASSERT_TRUE(client_->Put("/w/b", "2").ok());
+  ASSERT_TRUE(client_->Delete("/w/a").ok());
+  ASSERT_TRUE(client_->Put("/w/a", "3").ok());
+  const std::vector<std::string> want = {"PUT /w/a=1", "PUT /w/b=2", "DELETE /w/a", "PUT /w/a=3"};
+  std::vector<EtcdClient::Event> got = now.WaitEvents(start + 1 + want.size());
+  got.erase(got.begin(), got.begin() + static_cast<ptrdiff_t>(start + 1));
+  EXPECT_EQ(Describe(got), want);
+  for (size_t i = 1; i < got.size(); ++i)
+    EXPECT_GT(got[i].kv.mod_revision, got[i - 1].kv.mod_revision);
+
+  // From a revision in the past: the same history again, from the start key.
+  Seen past;
+  auto replay = client_->WatchPrefix("/w/", *first, past.Callbacks());
+  ASSERT_TRUE(replay.ok());
+  std::vector<EtcdClient::Event> again = past.WaitEvents(1 + want.size());
+  ASSERT_GE(again.size(), 1u);
+  EXPECT_EQ(Describe(again).front(), "PUT /w/start=0");
+  again.erase(again.begin());
+  EXPECT_EQ(Describe(again), want);
+  // Destroyed: no callback after, whatever changes.
+  watch->reset();
+  replay->reset();
+  const size_t seen = now.count();
+  ASSERT_TRUE(client_->Put("/w/c", "4").ok());
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  EXPECT_EQ(now.count(), seen);
+  EXPECT_FALSE(now.ended()) << "a destroyed watch is not told it ended";
+}
+
+TEST_F(EtcdClientTest, AWatchFromACompactedRevisionEndsWithOutOfRange) {
+  absl::StatusOr<int64_t> old = client_->Put("/c/k", "1");
+  ASSERT_TRUE(old.ok());
+  absl::StatusOr<int64_t> newer = client_->Put("/c/k", "2");
+  ASSERT_TRUE(newer.ok());
+  ASSERT_TRUE(client_->Compact(*newer).ok());
+  Seen seen;
+  auto watch = client_->WatchPrefix("/c/", *old, seen.Callbacks());
+  ASSERT_TRUE(watch.ok());
+  std::optional<absl::Status> end = seen.WaitEnd();
+  ASSERT_TRUE(end.has_value()) << "the watch did not end";
+  EXPECT_EQ(end->code(), absl::StatusCode::kOutOfRange) << *end;
+  EXPECT_EQ(seen.count(), 0u);
+  EXPECT_EQ(client_->WatchPrefix("", 0, {}).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(client_->WatchPrefix("/c/", -1, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(EtcdClientTest, AWatchWhoseMemberDiesEndsWithUnavailable) {
+  Seen seen;
+  auto watch = client_->WatchPrefix("/d/", 0, seen.Callbacks());
+  ASSERT_TRUE(watch.ok());
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  etcd_->process().Kill();
+  std::optional<absl::Status> end = seen.WaitEnd();
+  ASSERT_TRUE(end.has_value()) << "the watch did not end with its member";
+  EXPECT_EQ(end->code(), absl::StatusCode::kUnavailable) << *end;
 }
 
 }  // namespace
