@@ -31,18 +31,19 @@ absl::Status CheckAdvertise(const std::string& advertise) {
 
 }  // namespace
 
-absl::Status CheckNodeOptions(const NodeOptions& options) {
-  const std::string& id = options.node_id;
-  if (id.empty() || id.size() > kMaxNodeId) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("--node_id must have 1 to ", kMaxNodeId, " characters, not ", id.size()));
-  }
+bool IsNodeId(absl::string_view id) {
+  if (id.empty() || id.size() > kMaxNodeId) return false;
   for (char c : id) {
-    if (!NodeIdChar(c)) {
-      return absl::InvalidArgumentError(
-          "--node_id may have only letters, digits, '.', '_' and '-' (it is part of etcd "
-          "keys and of redirects)");
-    }
+    if (!NodeIdChar(c)) return false;
+  }
+  return true;
+}
+
+absl::Status CheckNodeOptions(const NodeOptions& options) {
+  if (!IsNodeId(options.node_id)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "--node_id must be 1 to ", kMaxNodeId,
+        " letters, digits, '.', '_' and '-' (it is part of etcd keys and of redirects)"));
   }
   const std::string& prefix = options.prefix;
   if (prefix.size() < 2 || prefix[0] != '/' || prefix.back() == '/') {

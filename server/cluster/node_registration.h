@@ -47,6 +47,9 @@ struct NodeOptions {
   absl::Duration lease_ttl = absl::Seconds(3);
 };
 
+// Whether `id` is a node id as NodeOptions::node_id says.
+bool IsNodeId(absl::string_view id);
+
 // InvalidArgument naming the first option that is not as NodeOptions says.
 absl::Status CheckNodeOptions(const NodeOptions& options);
 

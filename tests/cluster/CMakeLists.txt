@@ -13,3 +13,9 @@ target_compile_definitions(node_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad
 add_dependencies(node_test ccbetad)
 ccbeta_warnings(node_test)
 gtest_discover_tests(node_test PROPERTIES TIMEOUT 180)
+
+add_executable(placement_test placement_test.cc)
+target_link_libraries(placement_test PRIVATE ccbeta_cluster ccbeta_base GTest::gtest_main)
+target_include_directories(placement_test PRIVATE ${PROJECT_SOURCE_DIR})
+ccbeta_warnings(placement_test)
+gtest_discover_tests(placement_test PROPERTIES TIMEOUT 120)

@@ -19,13 +19,17 @@ ccbeta_fuzzer(request_fuzzer ccbeta_raw_call ccbeta_proto_convert ccbeta_core)
 ccbeta_fuzzer(servo_protocol_fuzzer ccbeta_robot)
 ccbeta_fuzzer(text_parsers_fuzzer ccbeta_cli ccbeta_access)
 ccbeta_fuzzer(rule_fuzzer ccbeta_store ccbeta_core)
+ccbeta_fuzzer(placement_fuzzer ccbeta_cluster)
 add_executable(request_seeds request_seeds.cc)
 target_link_libraries(request_seeds PRIVATE ccbeta_proto)
 
-foreach(name request_fuzzer servo_protocol_fuzzer text_parsers_fuzzer rule_fuzzer)
+foreach(name request_fuzzer servo_protocol_fuzzer text_parsers_fuzzer rule_fuzzer
+             placement_fuzzer)
   set(seeder "")
   if(name STREQUAL "request_fuzzer")
     set(seeder $<TARGET_FILE:request_seeds>)
+  elseif(name STREQUAL "placement_fuzzer")
+    set(seeder ${CMAKE_CURRENT_SOURCE_DIR}/placement_seeds.sh)
   endif()
   add_test(NAME fuzz.${name}
            COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/run_fuzzer.sh $<TARGET_FILE:${name}>

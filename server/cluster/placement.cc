@@ -1,0 +1,112 @@
+#include "server/cluster/placement.h"
+
+#include <openssl/sha.h>
+
+#include <algorithm>
+#include <array>
+#include <cstring>
+#include <utility>
+
+#include "absl/container/flat_hash_set.h"
+#include "absl/strings/str_cat.h"
+#include "nlohmann/json.hpp"
+#include "server/cluster/node_registration.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+// The node's weight for the table: the first 8 bytes of
+// SHA-256(len(table) table node), big-endian. The length keeps ("ab", "c")
+// and ("a", "bc") apart.
+uint64_t Weight(absl::string_view table, absl::string_view node) {
+  const std::string bytes = absl::StrCat(table.size(), ":", table, node);
+  std::array<unsigned char, SHA256_DIGEST_LENGTH> hash;
+  SHA256(reinterpret_cast<const unsigned char*>(bytes.data()), bytes.size(), hash.data());
+  uint64_t w = 0;
+  for (int i = 0; i < 8; ++i) w = (w << 8) | hash[i];
+  return w;
+}
+
+absl::Status Bad(absl::string_view what) {
+  return absl::DataLossError(absl::StrCat("a stored placement ", what));
+}
+
+}  // namespace
+
+absl::StatusOr<Placement> ChoosePlacement(absl::string_view table,
+                                          const std::vector<std::string>& nodes, int replicas) {
+  if (nodes.empty()) return absl::InvalidArgumentError("no live node to place a table on");
+  if (replicas < 0) return absl::InvalidArgumentError("a negative number of replicas");
+  std::vector<std::pair<uint64_t, std::string>> weighed;
+  absl::flat_hash_set<std::string> seen;
+  for (const std::string& node : nodes) {
+    if (seen.insert(node).second) weighed.emplace_back(Weight(table, node), node);
+  }
+  // Heaviest first; a tie (2^-64) goes to the smaller id.
+  std::sort(weighed.begin(), weighed.end(), [](const auto& a, const auto& b) {
+    return a.first != b.first ? a.first > b.first : a.second < b.second;
+  });
+  Placement p;
+  p.primary = weighed[0].second;
+  const size_t n = std::min(weighed.size() - 1, static_cast<size_t>(replicas));
+  for (size_t i = 1; i <= n; ++i) p.replicas.push_back(weighed[i].second);
+  return p;
+}
+
+std::string PlacementJson(const Placement& placement) {
+  return nlohmann::json{
+      {"primary", placement.primary}, {"replicas", placement.replicas}, {"epoch", placement.epoch}}
+      .dump();
+}
+
+absl::StatusOr<Placement> ParsePlacement(absl::string_view json) {
+  // Not UTF-8, not JSON, or nested past the parser's limits: discarded.
+  nlohmann::json j = nlohmann::json::parse(json.begin(), json.end(), nullptr, false);
+  if (j.is_discarded() || !j.is_object()) return Bad("is not a JSON object");
+  if (j.size() != 3) return Bad("has other fields than primary, replicas and epoch");
+  const auto primary = j.find("primary");
+  const auto replicas = j.find("replicas");
+  const auto epoch = j.find("epoch");
+  if (primary == j.end() || !primary->is_string() || !IsNodeId(primary->get<std::string>())) {
+    return Bad("has no primary node id");
+  }
+  if (epoch == j.end() || !epoch->is_number_integer() || epoch->get<int64_t>() < 1) {
+    return Bad("has no epoch of 1 or more");
+  }
+  if (replicas == j.end() || !replicas->is_array()) return Bad("has no list of replicas");
+  Placement p;
+  p.primary = primary->get<std::string>();
+  p.epoch = epoch->get<int64_t>();
+  absl::flat_hash_set<std::string> seen = {p.primary};
+  for (const nlohmann::json& r : *replicas) {
+    if (!r.is_string() || !IsNodeId(r.get<std::string>())) return Bad("has a bad replica id");
+    if (!seen.insert(r.get<std::string>()).second) {
+      return Bad("names a node twice among primary and replicas");
+    }
+    p.replicas.push_back(r.get<std::string>());
+  }
+  return p;
+}
+
+std::string TableKey(absl::string_view prefix, absl::string_view table) {
+  return absl::StrCat(prefix, "/tables/", table);
+}
+
+absl::StatusOr<Placement> PlaceTable(EtcdClient& etcd, absl::string_view prefix,
+                                     absl::string_view table, const Placement& chosen) {
+  const std::string key = TableKey(prefix, table);
+  absl::StatusOr<bool> won = etcd.PutIfAbsent(key, PlacementJson(chosen));
+  if (!won.ok()) return won.status();
+  if (*won) return chosen;
+  absl::StatusOr<std::optional<EtcdClient::KeyValue>> stored = etcd.Get(key);
+  if (!stored.ok()) return stored.status();
+  if (!stored->has_value()) {
+    return absl::AbortedError(
+        absl::StrCat("the placement of ", key, " was deleted while it was chosen: try again"));
+  }
+  absl::StatusOr<Placement> p = ParsePlacement((*stored)->value);
+  if (!p.ok()) return absl::DataLossError(absl::StrCat(key, ": ", p.status().message()));
+  return p;
+}
+
+}  // namespace ccbeta::cluster
