@@ -1,5 +1,6 @@
 # Cluster mode (issue 21): etcd as the coordinator, over its own gRPC API.
-add_library(ccbeta_cluster address.cc etcd_client.cc node_registration.cc placement.cc)
+add_library(ccbeta_cluster address.cc cluster_view.cc etcd_client.cc node_registration.cc
+            placement.cc)
 target_include_directories(ccbeta_cluster PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(ccbeta_cluster
   PUBLIC ccbeta_etcd_proto absl::status absl::statusor absl::time absl::synchronization

@@ -19,3 +19,9 @@ target_link_libraries(placement_test PRIVATE ccbeta_cluster ccbeta_base GTest::g
 target_include_directories(placement_test PRIVATE ${PROJECT_SOURCE_DIR})
 ccbeta_warnings(placement_test)
 gtest_discover_tests(placement_test PROPERTIES TIMEOUT 120)
+
+add_executable(cluster_view_test cluster_view_test.cc)
+target_link_libraries(cluster_view_test PRIVATE ccbeta_cluster ccbeta_base GTest::gtest_main)
+target_include_directories(cluster_view_test PRIVATE ${PROJECT_SOURCE_DIR})
+ccbeta_warnings(cluster_view_test)
+gtest_discover_tests(cluster_view_test PROPERTIES TIMEOUT 120)

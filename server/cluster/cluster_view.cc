@@ -1,0 +1,145 @@
+#include "server/cluster/cluster_view.h"
+
+#include <algorithm>
+#include <utility>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "base/backoff.h"
+#include "nlohmann/json.hpp"
+#include "server/cluster/address.h"
+#include "server/cluster/node_registration.h"
+
+namespace ccbeta::cluster {
+
+absl::StatusOr<std::unique_ptr<ClusterView>> ClusterView::Start(EtcdClient* etcd,
+                                                                std::string prefix) {
+  std::unique_ptr<ClusterView> view(new ClusterView(etcd, std::move(prefix)));
+  if (absl::Status s = view->Reload(); !s.ok()) return s;
+  view->maintainer_ = std::thread([v = view.get()] { v->Maintain(); });
+  return view;
+}
+
+ClusterView::~ClusterView() {
+  {
+    absl::MutexLock lock(&mu_);
+    stopping_ = true;
+  }
+  if (maintainer_.joinable()) maintainer_.join();
+  watch_.reset();
+}
+
+absl::Status ClusterView::Reload() {
+  const std::string under = prefix_ + "/";
+  absl::StatusOr<EtcdClient::Range> range = etcd_->GetPrefix(under);
+  if (!range.ok()) return range.status();
+  {
+    absl::MutexLock lock(&mu_);
+    nodes_.clear();
+    tables_.clear();
+    damaged_.clear();
+    for (const EtcdClient::KeyValue& kv : range->kvs) Apply(kv.key, &kv.value);
+    revision_ = std::max(revision_, range->revision);
+    watch_ended_ = false;
+  }
+  EtcdClient::WatchCallbacks callbacks;
+  callbacks.on_events = [this](std::vector<EtcdClient::Event> events, int64_t revision) {
+    absl::MutexLock lock(&mu_);
+    for (const EtcdClient::Event& e : events) {
+      Apply(e.kv.key, e.type == EtcdClient::Event::Type::kPut ? &e.kv.value : nullptr);
+    }
+    revision_ = std::max(revision_, revision);
+  };
+  callbacks.on_end = [this](absl::Status) {
+    absl::MutexLock lock(&mu_);
+    watch_ended_ = true;
+  };
+  absl::StatusOr<std::unique_ptr<EtcdClient::Watch>> watch =
+      etcd_->WatchPrefix(under, range->revision + 1, std::move(callbacks));
+  if (!watch.ok()) return watch.status();
+  watch_ = std::move(*watch);
+  return absl::OkStatus();
+}
+
+void ClusterView::Apply(const std::string& key, const std::string* value) {
+  const std::string nodes = prefix_ + "/nodes/", tables = prefix_ + "/tables/";
+  damaged_.erase(key);
+  if (absl::StartsWith(key, nodes)) {
+    const std::string id = key.substr(nodes.size());
+    nodes_.erase(id);
+    if (value == nullptr) return;
+    if (!IsNodeId(id)) {
+      damaged_[key] = "not a node id";
+      return;
+    }
+    const nlohmann::json json = nlohmann::json::parse(*value, nullptr, false);
+    const bool has =
+        json.is_object() && json.contains("advertise") && json["advertise"].is_string();
+    const std::string advertise = has ? json["advertise"].get<std::string>() : "";
+    if (!has || !CheckAddress("advertise", advertise).ok()) {
+      damaged_[key] = "not a node's record (JSON with an advertise address)";
+      return;
+    }
+    nodes_[id] = advertise;
+  } else if (absl::StartsWith(key, tables)) {
+    const std::string name = key.substr(tables.size());
+    tables_.erase(name);
+    if (value == nullptr) return;
+    absl::StatusOr<Placement> p = ParsePlacement(*value);
+    if (!p.ok()) {
+      damaged_[key] = std::string(p.status().message());
+      return;
+    }
+    tables_[name] = *std::move(p);
+  }
+}
+
+void ClusterView::Maintain() {
+  Backoff backoff(absl::Milliseconds(100), absl::Seconds(2));
+  while (true) {
+    {
+      absl::MutexLock lock(&mu_);
+      auto woken = [this]()
+                       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return watch_ended_ || stopping_; };
+      mu_.Await(absl::Condition(&woken));
+      if (stopping_) return;
+    }
+    watch_.reset();  // it ended: its thread is done with its callbacks
+    while (!Reload().ok()) {
+      absl::MutexLock lock(&mu_);
+      auto stopped = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stopping_; };
+      if (mu_.AwaitWithTimeout(absl::Condition(&stopped), backoff.Next())) return;
+    }
+    backoff.Reset();
+  }
+}
+
+std::map<std::string, std::string> ClusterView::nodes() const {
+  absl::MutexLock lock(&mu_);
+  return nodes_;
+}
+
+std::optional<Placement> ClusterView::PlacementOf(const std::string& table) const {
+  absl::MutexLock lock(&mu_);
+  auto it = tables_.find(table);
+  if (it == tables_.end()) return std::nullopt;
+  return it->second;
+}
+
+std::map<std::string, std::string> ClusterView::damaged() const {
+  absl::MutexLock lock(&mu_);
+  return damaged_;
+}
+
+int64_t ClusterView::revision() const {
+  absl::MutexLock lock(&mu_);
+  return revision_;
+}
+
+bool ClusterView::WaitFor(int64_t revision, absl::Duration timeout) const {
+  absl::MutexLock lock(&mu_);
+  auto there = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return revision_ >= revision; };
+  return mu_.AwaitWithTimeout(absl::Condition(&there), timeout);
+}
+
+}  // namespace ccbeta::cluster

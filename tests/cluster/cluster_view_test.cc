@@ -1,0 +1,116 @@
+// ClusterView against a real etcd member: it reads the cluster, follows
+// every change, leaves out what is not a node or a placement without losing
+// the rest, and recovers when its watch ends (etcd restarted: any end of
+// the watch, a compacted revision's OutOfRange too, leads to the same fresh
+// read; EtcdClientTest covers the watch's ends themselves).
+
+#include "server/cluster/cluster_view.h"
+
+#include <chrono>
+#include <functional>
+#include <string>
+#include <thread>
+
+#include "absl/time/clock.h"
+#include "gtest/gtest.h"
+#include "tests/support/etcd_process.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+class ClusterViewTest : public testing::EtcdTest {
+ protected:
+  // Waits, at most 10 s, until `done` holds.
+  static bool Eventually(const std::function<bool()>& done) {
+    for (const absl::Time end = absl::Now() + absl::Seconds(10); absl::Now() < end;) {
+      if (done()) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    return done();
+  }
+  void PutNode(const std::string& id, const std::string& advertise) {
+    ASSERT_TRUE(client_
+                    ->Put("/ccbeta/nodes/" + id,
+                          R"({"node_id":")" + id + R"(","advertise":")" + advertise + R"("})")
+                    .ok());
+  }
+};
+
+TEST_F(ClusterViewTest, ItReadsTheClusterThenFollowsEveryChange) {
+  PutNode("a", "10.0.0.1:50051");
+  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "t1"), PlacementJson({"a", {}, 1})).ok());
+  ASSERT_TRUE(client_->Put("/ccbeta2/nodes/z", R"({"advertise":"10.0.0.9:1"})").ok());
+  auto view = ClusterView::Start(client_.get(), "/ccbeta");
+  ASSERT_TRUE(view.ok()) << view.status();
+  ClusterView& v = **view;
+  EXPECT_EQ(v.nodes(), (std::map<std::string, std::string>{{"a", "10.0.0.1:50051"}}))
+      << "another cluster's prefix is not this one's";
+  ASSERT_TRUE(v.PlacementOf("t1").has_value());
+  EXPECT_EQ(v.PlacementOf("t1")->primary, "a");
+
+  PutNode("b", "10.0.0.2:50051");
+  absl::StatusOr<int64_t> placed =
+      client_->Put(TableKey("/ccbeta", "t2"), PlacementJson({"b", {"a"}, 1}));
+  ASSERT_TRUE(placed.ok());
+  ASSERT_TRUE(v.WaitFor(*placed, absl::Seconds(10)));
+  EXPECT_EQ(v.nodes().size(), 2u);
+  ASSERT_TRUE(v.PlacementOf("t2").has_value());
+  EXPECT_EQ(v.PlacementOf("t2")->replicas, std::vector<std::string>{"a"});
+  ASSERT_TRUE(client_->Delete("/ccbeta/nodes/a").ok());
+  EXPECT_TRUE(Eventually([&] { return v.nodes().count("a") == 0; }));
+  EXPECT_GE(v.revision(), *placed);
+}
+
+TEST_F(ClusterViewTest, WhatIsNotANodeOrAPlacementIsLeftOutAndTheRestStays) {
+  PutNode("good", "10.0.0.1:50051");
+  ASSERT_TRUE(client_->Put("/ccbeta/nodes/bad id", R"({"advertise":"10.0.0.2:1"})").ok());
+  ASSERT_TRUE(client_->Put("/ccbeta/nodes/nojson", "\xff\xfe").ok());
+  ASSERT_TRUE(client_->Put("/ccbeta/nodes/noaddr", R"({"advertise":"0"})").ok());
+  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "bad"), R"({"primary":"a"})").ok());
+  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "good"), PlacementJson({"good", {}, 3})).ok());
+  auto view = ClusterView::Start(client_.get(), "/ccbeta");
+  ASSERT_TRUE(view.ok()) << view.status();
+  ClusterView& v = **view;
+  EXPECT_EQ(v.nodes(), (std::map<std::string, std::string>{{"good", "10.0.0.1:50051"}}));
+  EXPECT_FALSE(v.PlacementOf("bad").has_value());
+  ASSERT_TRUE(v.PlacementOf("good").has_value());
+  EXPECT_EQ(v.PlacementOf("good")->epoch, 3);
+  const std::map<std::string, std::string> damaged = v.damaged();
+  EXPECT_EQ(damaged.size(), 4u);
+  EXPECT_EQ(damaged.count("/ccbeta/nodes/bad id"), 1u);
+  EXPECT_EQ(damaged.count("/ccbeta/tables/bad"), 1u);
+
+  // A good node's record overwritten with a bad one goes; repaired, it is back.
+  ASSERT_TRUE(client_->Put("/ccbeta/nodes/good", "not json").ok());
+  EXPECT_TRUE(Eventually([&] { return v.nodes().empty(); }));
+  EXPECT_EQ(v.damaged().count("/ccbeta/nodes/good"), 1u);
+  PutNode("good", "10.0.0.3:50051");
+  EXPECT_TRUE(Eventually([&] { return v.nodes().count("good") == 1; }));
+  EXPECT_EQ(v.nodes().at("good"), "10.0.0.3:50051");
+  EXPECT_EQ(v.damaged().count("/ccbeta/nodes/good"), 0u);
+}
+
+TEST_F(ClusterViewTest, AfterEtcdRestartsTheViewReadsAgainAndFollowsOn) {
+  PutNode("a", "10.0.0.1:50051");
+  auto view = ClusterView::Start(client_.get(), "/ccbeta");
+  ASSERT_TRUE(view.ok());
+  ClusterView& v = **view;
+  ASSERT_EQ(v.nodes().size(), 1u);
+  etcd_->process().Kill();
+  ASSERT_TRUE(etcd_->Start()) << etcd_->log();
+  // Changed after the restart, while the view's watch was gone.
+  absl::StatusOr<int64_t> later = absl::UnavailableError("");
+  ASSERT_TRUE(Eventually([&] {
+    later = client_->Put("/ccbeta/nodes/b", R"({"advertise":"10.0.0.2:50051"})");
+    return later.ok();
+  }));
+  ASSERT_TRUE(client_->Delete("/ccbeta/nodes/a").ok());
+  EXPECT_TRUE(Eventually([&] {
+    const auto nodes = v.nodes();
+    return nodes.size() == 1 && nodes.count("b") == 1;
+  })) << "nodes: "
+      << v.nodes().size();
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
