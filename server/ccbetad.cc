@@ -21,6 +21,7 @@
 #include <grpc/support/log.h>
 #include <malloc.h>
 #include <signal.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -137,10 +138,25 @@ namespace {
 std::atomic<int> g_signals{0};
 int g_wake_pipe[2] = {-1, -1};
 
+// When the first signal came (CLOCK_MONOTONIC, ns).
+std::atomic<int64_t> g_first_signal_ns{0};
+
 // Only async-signal-safe work: count, and wake the main thread. A second
-// signal while shutting down exits at once (the database is consistent: WAL).
+// signal while shutting down exits at once (the database is consistent:
+// WAL), if it comes at least a second after the first: `timeout` and a
+// terminal's Ctrl-C both send one to the process group and one to the
+// process, and that pair must not cut the orderly stop short (a cluster
+// node would not revoke its lease).
 void OnSignal(int) {
-  if (g_signals.fetch_add(1) > 0) _exit(130);
+  struct timespec now;
+  clock_gettime(CLOCK_MONOTONIC, &now);
+  const int64_t ns = int64_t{now.tv_sec} * 1'000'000'000 + now.tv_nsec;
+  if (g_signals.fetch_add(1) > 0) {
+    const int64_t first = g_first_signal_ns.load();  // 0: the first's still being handled
+    if (first != 0 && ns - first >= 1'000'000'000) _exit(130);
+    return;
+  }
+  g_first_signal_ns.store(ns);
   const char byte = 1;
   ssize_t ignored = write(g_wake_pipe[1], &byte, 1);
   (void)ignored;

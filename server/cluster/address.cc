@@ -1,29 +1,91 @@
 #include "server/cluster/address.h"
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
+
 #include <cstdint>
 
+#include "absl/status/statusor.h"
 #include "absl/strings/ascii.h"
+#include "absl/strings/escaping.h"
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
-#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 
 namespace ccbeta::cluster {
+namespace {
 
-absl::Status CheckAddress(absl::string_view what, const std::string& address) {
+constexpr size_t kMaxHost = 253;  // DNS's limit on a name
+
+bool DnsName(absl::string_view host) {
+  if (host.empty() || host.size() > kMaxHost) return false;
+  for (absl::string_view label : absl::StrSplit(host, '.')) {
+    if (label.empty() || label.size() > 63 || label.front() == '-' || label.back() == '-') {
+      return false;
+    }
+    for (char c : label) {
+      if (!absl::ascii_isalnum(c) && c != '-') return false;
+    }
+  }
+  return true;
+}
+
+// The address's host: OK and whether it is an unspecified (wildcard)
+// address, or InvalidArgument.
+absl::StatusOr<bool> CheckHost(absl::string_view host) {
+  if (absl::StartsWith(host, "[")) {
+    in6_addr a;
+    const std::string inner(host.substr(1, host.size() >= 2 ? host.size() - 2 : 0));
+    if (!absl::EndsWith(host, "]") || inet_pton(AF_INET6, inner.c_str(), &a) != 1) {
+      return absl::InvalidArgumentError("its host in brackets is not an IPv6 address");
+    }
+    const bool v4_any = IN6_IS_ADDR_V4MAPPED(&a) && a.s6_addr[12] == 0 && a.s6_addr[13] == 0 &&
+                        a.s6_addr[14] == 0 && a.s6_addr[15] == 0;
+    return IN6_IS_ADDR_UNSPECIFIED(&a) || v4_any;
+  }
+  if (absl::StrContains(host, ':')) {
+    return absl::InvalidArgumentError("an IPv6 host goes in brackets: [::1]:50051");
+  }
+  if (host.find_first_not_of("0123456789.") == absl::string_view::npos) {
+    in_addr a;
+    if (inet_pton(AF_INET, std::string(host).c_str(), &a) != 1) {
+      return absl::InvalidArgumentError("its host is not an IPv4 address (four numbers 0-255)");
+    }
+    return a.s_addr == INADDR_ANY;
+  }
+  if (!DnsName(host)) {
+    return absl::InvalidArgumentError(
+        "its host is not a host name (labels of letters, digits and '-', at most 253 bytes)");
+  }
+  return false;
+}
+
+}  // namespace
+
+absl::Status CheckAddress(absl::string_view what, const std::string& address, bool allow_wildcard) {
+  const std::string shown = absl::CHexEscape(address.substr(0, 200));
   if (absl::StartsWith(address, "unix:")) {
-    if (address.size() > 5) return absl::OkStatus();
-    return absl::InvalidArgumentError(absl::StrCat(what, " \"unix:\" names no socket"));
+    if (address.size() > 5 && address[5] == '/') return absl::OkStatus();
+    return absl::InvalidArgumentError(
+        absl::StrCat(what, " \"", shown, "\": a unix socket's path must be absolute"));
   }
   const size_t colon = address.rfind(':');
   uint32_t port = 0;
-  bool ok = colon != std::string::npos && colon != 0 &&
-            absl::SimpleAtoi(absl::string_view(address).substr(colon + 1), &port) && port != 0 &&
-            port <= 65535;
-  for (size_t i = 0; ok && i < colon; ++i) ok = absl::ascii_isgraph(address[i]);
-  if (!ok) {
+  if (colon == std::string::npos || colon == 0 ||
+      !absl::SimpleAtoi(absl::string_view(address).substr(colon + 1), &port) || port == 0 ||
+      port > 65535) {
     return absl::InvalidArgumentError(
-        absl::StrCat(what, " \"", absl::CHexEscape(address), "\" is not host:port or unix:PATH"));
+        absl::StrCat(what, " \"", shown, "\" is not host:port or unix:PATH"));
+  }
+  absl::StatusOr<bool> wildcard = CheckHost(absl::string_view(address).substr(0, colon));
+  if (!wildcard.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(what, " \"", shown, "\": ", wildcard.status().message()));
+  }
+  if (*wildcard && !allow_wildcard) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        what, " \"", shown, "\" is a wildcard address: clients need one they can reach"));
   }
   return absl::OkStatus();
 }

@@ -6,6 +6,8 @@
 #include <thread>
 #include <utility>
 
+#include "absl/strings/escaping.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "server/cluster/address.h"
@@ -127,10 +129,24 @@ absl::StatusOr<std::unique_ptr<EtcdClient>> EtcdClient::Connect(const Options& o
     return absl::InvalidArgumentError("the etcd timeout must be positive");
   }
   std::vector<Member> members;
-  for (const std::string& endpoint : options.endpoints) {
+  for (const std::string& given : options.endpoints) {
+    // etcd's own tools take URLs.
+    if (absl::StartsWith(given, "https://")) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("etcd endpoint \"", absl::CHexEscape(given.substr(0, 200)),
+                       "\": TLS to etcd is not built yet; give a plain-text listener's host:port"));
+    }
+    const std::string endpoint = absl::StartsWith(given, "http://") ? given.substr(7) : given;
     if (absl::Status s = CheckAddress("etcd endpoint", endpoint); !s.ok()) return s;
+    // A member that was away is tried again within a second once it is
+    // back, not after gRPC's default backoff (up to 120 s): a node's
+    // lease renewals must reach it within their period.
+    grpc::ChannelArguments args;
+    args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+    args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+    args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
     std::shared_ptr<grpc::Channel> channel =
-        grpc::CreateChannel(endpoint, grpc::InsecureChannelCredentials());
+        grpc::CreateCustomChannel(endpoint, grpc::InsecureChannelCredentials(), args);
     members.push_back({endpoint, etcdserverpb::KV::NewStub(channel),
                        etcdserverpb::Lease::NewStub(channel),
                        etcdserverpb::Watch::NewStub(channel)});

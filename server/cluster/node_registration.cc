@@ -6,7 +6,9 @@
 #include <utility>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
 #include "nlohmann/json.hpp"
 #include "server/cluster/address.h"
@@ -18,21 +20,12 @@ constexpr size_t kMaxNodeId = 64;
 
 bool NodeIdChar(char c) { return absl::ascii_isalnum(c) || c == '.' || c == '_' || c == '-'; }
 
-absl::Status CheckAdvertise(const std::string& advertise) {
-  if (absl::Status s = CheckAddress("--advertise", advertise); !s.ok()) return s;
-  const std::string host = advertise.substr(0, advertise.rfind(':'));
-  if (host == "0.0.0.0" || host == "[::]" || host == "::" || host == "*") {
-    return absl::InvalidArgumentError(
-        absl::StrCat("--advertise \"", advertise,
-                     "\" is a wildcard address: clients need one they can reach this node at"));
-  }
-  return absl::OkStatus();
-}
+constexpr size_t kMaxPrefix = 256;
 
 }  // namespace
 
 bool IsNodeId(absl::string_view id) {
-  if (id.empty() || id.size() > kMaxNodeId) return false;
+  if (id.empty() || id.size() > kMaxNodeId || !absl::ascii_isalnum(id[0])) return false;
   for (char c : id) {
     if (!NodeIdChar(c)) return false;
   }
@@ -43,23 +36,34 @@ absl::Status CheckNodeOptions(const NodeOptions& options) {
   if (!IsNodeId(options.node_id)) {
     return absl::InvalidArgumentError(absl::StrCat(
         "--node_id must be 1 to ", kMaxNodeId,
-        " letters, digits, '.', '_' and '-' (it is part of etcd keys and of redirects)"));
+        " letters, digits, '.', '_' and '-', starting with a letter or digit (it is part of "
+        "etcd keys and of redirects)"));
   }
   const std::string& prefix = options.prefix;
-  if (prefix.size() < 2 || prefix[0] != '/' || prefix.back() == '/') {
+  if (prefix.size() < 2 || prefix.size() > kMaxPrefix || prefix[0] != '/' || prefix.back() == '/') {
     return absl::InvalidArgumentError(
-        absl::StrCat("--etcd_prefix \"", prefix, "\" must start with '/' and not end with it"));
+        absl::StrCat("--etcd_prefix must start with '/', not end with it, and have at most ",
+                     kMaxPrefix, " bytes"));
   }
   for (char c : prefix) {
     if (!absl::ascii_isgraph(c)) {
       return absl::InvalidArgumentError("--etcd_prefix must be printable ASCII without spaces");
     }
   }
-  if (options.lease_ttl < absl::Seconds(2) || options.lease_ttl > absl::Hours(1)) {
-    return absl::InvalidArgumentError(absl::StrCat("--node_lease must be 2s to 1h, not ",
-                                                   absl::FormatDuration(options.lease_ttl)));
+  // Another cluster's nodes or tables would be its own.
+  for (absl::string_view segment : absl::StrSplit(prefix.substr(1), '/')) {
+    if (segment.empty() || segment == "nodes" || segment == "tables") {
+      return absl::InvalidArgumentError(
+          "--etcd_prefix may have no empty segment and none named nodes or tables");
+    }
   }
-  return CheckAdvertise(options.advertise);
+  if (options.lease_ttl < absl::Seconds(2) || options.lease_ttl > absl::Hours(1) ||
+      options.lease_ttl != absl::Seconds(absl::ToInt64Seconds(options.lease_ttl))) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--node_lease must be whole seconds from 2s to 1h (etcd's leases are), not ",
+                     absl::FormatDuration(options.lease_ttl)));
+  }
+  return CheckAddress("--advertise", options.advertise, /*allow_wildcard=*/false);
 }
 
 std::string NodeKey(const NodeOptions& options) {
@@ -86,15 +90,24 @@ absl::Status NodeRegistration::CheckFree(EtcdClient& etcd, const NodeOptions& op
   absl::StatusOr<std::optional<EtcdClient::KeyValue>> kv = etcd.Get(key);
   if (!kv.ok()) return kv.status();
   if (!kv->has_value()) return absl::OkStatus();
+  if ((*kv)->lease == 0) {
+    return absl::AlreadyExistsError(absl::StrCat(
+        "node id \"", options.node_id, "\" is held in etcd by ", key,
+        ", a key under no lease (written by hand?), which never lapses: delete it (etcdctl del ",
+        key, ") if no node runs as ", options.node_id));
+  }
   std::string holder = "a live node";
   const nlohmann::json json = nlohmann::json::parse((*kv)->value, nullptr, false);
   if (json.is_object() && json.contains("advertise") && json["advertise"].is_string()) {
-    holder = absl::StrCat("a live node serving at ", json["advertise"].get<std::string>());
+    // As etcd holds it: escaped, and cut short.
+    holder =
+        absl::StrCat("a live node serving at \"",
+                     absl::CHexEscape(json["advertise"].get<std::string>().substr(0, 200)), "\"");
   }
   return absl::AlreadyExistsError(absl::StrCat(
       "node id \"", options.node_id, "\" is registered in etcd (", key, ") by ", holder,
-      ": a second node needs an id of its own, or waits until that node's lease lapses (",
-      absl::FormatDuration(options.lease_ttl), " after it died, at most)"));
+      ": a second node needs an id of its own, or waits until that node's lease lapses (its "
+      "TTL after it died, at most)"));
 }
 
 absl::StatusOr<std::unique_ptr<NodeRegistration>> NodeRegistration::Start(
@@ -132,6 +145,7 @@ void NodeRegistration::Renew() {
       if (ttl.ok()) {
         if (out_of_touch) std::fprintf(stderr, "ccbetad: etcd renews the node's lease again\n");
         out_of_touch = false;
+        CheckOwnKey();
         continue;
       }
       if (!absl::IsNotFound(ttl.status())) {
@@ -161,6 +175,38 @@ void NodeRegistration::Renew() {
       std::fprintf(stderr, "ccbetad: cannot register in etcd again: %s\n", refused.c_str());
     }
   }
+}
+
+void NodeRegistration::CheckOwnKey() {
+  absl::StatusOr<std::optional<EtcdClient::KeyValue>> kv = etcd_->Get(key_);
+  if (!kv.ok()) return;  // the renewal worked: the next one looks again
+  const int64_t lease = lease_.load();
+  if (kv->has_value() && (*kv)->lease == lease) {
+    // Ours, unless its value was overwritten under our lease.
+    if ((*kv)->value != value_ && etcd_->Put(key_, value_, lease).ok()) {
+      std::fprintf(stderr, "ccbetad: the node's key %s was overwritten in etcd: written again\n",
+                   key_.c_str());
+    }
+    return;
+  }
+  if (!kv->has_value()) {
+    absl::StatusOr<bool> won = etcd_->PutIfAbsent(key_, value_, lease);
+    if (won.ok() && *won) {
+      std::fprintf(stderr, "ccbetad: the node's key %s was deleted from etcd: written again\n",
+                   key_.c_str());
+    }
+    return;  // taken meanwhile, or etcd gone: the next renewal looks again
+  }
+  // Someone else's now: this node is not registered until the id is free.
+  std::fprintf(stderr,
+               "ccbetad: the node's key %s in etcd is held by %s now: this node is not "
+               "registered until it is free\n",
+               key_.c_str(),
+               (*kv)->lease == 0 ? "a key under no lease (written by hand?)"
+                                 : absl::StrCat("lease ", (*kv)->lease).c_str());
+  registered_.store(false);
+  lease_.store(0);
+  etcd_->RevokeLease(lease).IgnoreError();
 }
 
 absl::Status NodeRegistration::Stop() {

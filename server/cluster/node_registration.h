@@ -88,6 +88,11 @@ class NodeRegistration {
   static absl::StatusOr<int64_t> Register(EtcdClient& etcd, const NodeOptions& options,
                                           const std::string& value);
   void Renew();  // the thread
+  // After a renewal: whether the key is still this node's. Deleted, it is
+  // written again; overwritten under this node's lease, its value is put
+  // back; held by another lease (or none), the node is not registered (its
+  // lease revoked) until it can register again.
+  void CheckOwnKey();
 
   EtcdClient* const etcd_;
   const NodeOptions options_;

@@ -227,13 +227,19 @@ TEST_F(EtcdClientTest, WhatEtcdRefusesKeepsItsCodeAndChangesNothing) {
 }
 
 TEST_F(EtcdClientTest, EndpointsThatAreNotAddressesAreRefused) {
-  for (const char* bad :
-       {"", "host", "host:", ":2379", "host:0", "host:65536", "host:-1", "host:12x", "unix:"}) {
+  for (const char* bad : {"", "host", "host:", ":2379", "host:0", "host:65536", "host:-1",
+                          "host:12x", "unix:", "unix:relative", "a,b:1", "::1:2379"}) {
     EtcdClient::Options options;
     options.endpoints = {bad};
     EXPECT_EQ(EtcdClient::Connect(options).status().code(), absl::StatusCode::kInvalidArgument)
         << '"' << bad << '"';
   }
+  // etcd's own tools take URLs: plain text is taken, TLS is not built.
+  EtcdClient::Options url;
+  url.endpoints = {"http://127.0.0.1:2379"};
+  EXPECT_TRUE(EtcdClient::Connect(url).ok());
+  url.endpoints = {"https://127.0.0.1:2379"};
+  EXPECT_EQ(EtcdClient::Connect(url).status().code(), absl::StatusCode::kInvalidArgument);
   EtcdClient::Options none;
   EXPECT_EQ(EtcdClient::Connect(none).status().code(), absl::StatusCode::kInvalidArgument);
   EtcdClient::Options no_time;

@@ -7,6 +7,7 @@
 #include <stdlib.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 #include <fstream>
@@ -205,7 +206,7 @@ TEST_F(NodeTest, AnEtcdThatDoesNotAnswerFailsTheStartWithOne) {
 TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
   const std::string etcd = "--etcd=" + etcd_->endpoint();
   const std::string advertise = "--advertise=unix:" + Socket("x");
-  const std::vector<std::vector<std::string>> bad = {
+  std::vector<std::vector<std::string>> bad = {
       {"--node_id=node-a"},  // no --etcd
       {advertise},
       {"--node_lease=5s"},
@@ -224,7 +225,21 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
       {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/ccbeta/"},
       {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/a b"},
       {"--etcd=host:99999", "--node_id=node-a", advertise},
+      {"--etcd=https://127.0.0.1:2379", "--node_id=node-a", advertise},
+      {etcd, "--node_id=node-a", advertise, "--node_lease=2.5s"},
+      {etcd, "--node_id=.", advertise},
+      {etcd, "--node_id=-a", advertise},
+      {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/ccbeta/nodes/x"},
+      {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/a//b"},
+      {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/" + std::string(300, 'p')},
   };
+  // Addresses that are no place a client can reach.
+  for (const char* address : {"[::]:5", "[0::0]:5", "[::ffff:0.0.0.0]:5", "0:5", "0000.0.0.0:5",
+                              "h:5,i:6", "::1:5", "[::1:5", "\"q\":1", "0.0.0.0.0:5", "1.2.3.256:5",
+                              "unix:rel.sock", "unix:@abstract", "a..b:5", "-a.b:5"}) {
+    bad.push_back({etcd, "--node_id=node-a", std::string("--advertise=") + address});
+  }
+  bad.push_back({etcd, "--node_id=node-a", "--advertise=" + std::string(300, 'h') + ":5"});
   int i = 0;
   for (const std::vector<std::string>& flags : bad) {
     const std::string name = absl::StrCat("bad", i++);
@@ -235,6 +250,77 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
   auto nodes = client_->GetPrefix("/ccbeta/");
   ASSERT_TRUE(nodes.ok());
   EXPECT_TRUE(nodes->kvs.empty()) << "a refused node registered";
+}
+
+TEST_F(NodeTest, ANodeWhoseKeyIsDeletedOrTakenByHandSaysSoAndRegistersWhenItCan) {
+  DaemonProcess& a = ServingNode("a", "node-a");
+  const std::optional<EtcdClient::KeyValue> first = NodeKey("node-a");
+  ASSERT_TRUE(first.has_value());
+  // Deleted (an operator cleaning up): written again under the same lease.
+  ASSERT_TRUE(client_->Delete("/ccbeta/nodes/node-a").ok());
+  std::optional<EtcdClient::KeyValue> back = WaitKey("node-a", absl::Seconds(10));
+  ASSERT_TRUE(back.has_value()) << ReadLog("a");
+  EXPECT_EQ(back->lease, first->lease);
+  EXPECT_EQ(back->value, first->value);
+  EXPECT_NE(ReadLog("a").find("was deleted from etcd: written again"), std::string::npos);
+  // Overwritten by hand under no lease: the node says it is not registered,
+  // and a second node with the id is refused, told the key never lapses.
+  ASSERT_TRUE(client_->Put("/ccbeta/nodes/node-a", R"({"advertise":"unix:/elsewhere"})").ok());
+  bool said = false;
+  for (int i = 0; i < 200 && !said; ++i) {
+    said = ReadLog("a").find("held by a key under no lease") != std::string::npos;
+    if (!said) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_TRUE(said) << ReadLog("a");
+  DaemonProcess& b = Node("b", ClusterFlags("node-a", "unix:" + Socket("b")));
+  EXPECT_EQ(ExitCode(b), 2);
+  EXPECT_NE(ReadLog("b").find("under no lease"), std::string::npos) << ReadLog("b");
+  // Freed: the first node registers again, under a lease of its own.
+  ASSERT_TRUE(client_->Delete("/ccbeta/nodes/node-a").ok());
+  std::optional<EtcdClient::KeyValue> again = WaitKey("node-a", absl::Seconds(10));
+  ASSERT_TRUE(again.has_value()) << ReadLog("a");
+  EXPECT_NE(again->lease, 0);
+  EXPECT_EQ(again->value, first->value);
+  EXPECT_EQ(a.Stop(), 0);
+  EXPECT_FALSE(NodeKey("node-a").has_value());
+}
+
+TEST_F(NodeTest, AfterALongEtcdOutageTheNodeIsRegisteredSoonAfterEtcdIsBack) {
+  DaemonProcess& a = ServingNode("a", "node-a");
+  ASSERT_TRUE(NodeKey("node-a").has_value());
+  etcd_->process().Kill();
+  // gRPC's own reconnect backoff would have grown to about 10 s by now.
+  std::this_thread::sleep_for(std::chrono::seconds(15));
+  ASSERT_TRUE(etcd_->Start()) << etcd_->log();
+  // etcd restores the old lease for about a TTL; a node that reaches it
+  // again within its renewal period keeps it, and the key never goes. One
+  // left in gRPC's reconnect backoff let it lapse: the key was gone for
+  // 5 to 30 s (the outsider's runs).
+  absl::Duration longest_gap, gap;
+  absl::Time last = absl::Now();
+  for (const absl::Time end = absl::Now() + absl::Seconds(8); absl::Now() < end;) {
+    const bool there = NodeKey("node-a").has_value();
+    const absl::Time now = absl::Now();
+    gap = there ? absl::ZeroDuration() : gap + (now - last);
+    longest_gap = std::max(longest_gap, gap);
+    last = now;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  EXPECT_LT(longest_gap, absl::Milliseconds(1500)) << ReadLog("a");
+  EXPECT_TRUE(NodeKey("node-a").has_value()) << ReadLog("a");
+  EXPECT_EQ(a.Stop(), 0);
+}
+
+TEST_F(NodeTest, TwoSignalsAtOnceStillStopInOrderAndLeaveTheCluster) {
+  DaemonProcess& a = ServingNode("a", "node-a");
+  ASSERT_TRUE(NodeKey("node-a").has_value());
+  // As `timeout` or a terminal's Ctrl-C send them: to the process and to
+  // its group, a moment apart.
+  a.Signal(SIGTERM);
+  a.Signal(SIGTERM);
+  EXPECT_EQ(ExitCode(a), 0) << ReadLog("a");
+  EXPECT_FALSE(NodeKey("node-a").has_value()) << ReadLog("a");
+  EXPECT_NE(ReadLog("a").find("stopped cleanly"), std::string::npos) << ReadLog("a");
 }
 
 }  // namespace
