@@ -27,9 +27,10 @@ if(NOT CCBETA_SANITIZE)
 endif()
 
 # The installed size: 4,040 KiB measured for the normal build (67 MB
-# before stripping), 101,476 KiB for the sanitizer build's larger programs.
+# before stripping), 101,476 KiB for the sanitizer build's larger programs,
+# 128,131 KiB once ccbetad carried etcd's stubs (cluster mode, issue 21).
 if(CCBETA_SANITIZE)
-  set(max_installed_kib 120000)
+  set(max_installed_kib 150000)
 else()
   set(max_installed_kib 8000)
 endif()
