@@ -29,6 +29,20 @@ absl::Status FromGrpc(const grpc::Status& status) {
   return absl::Status(static_cast<absl::StatusCode>(status.error_code()), status.error_message());
 }
 
+// The same, with the moved trailer (ccbeta.proto, "Clusters") as a payload.
+absl::Status FromGrpc(const grpc::Status& status, const grpc::ClientContext& context) {
+  absl::Status s = FromGrpc(status);
+  if (s.ok()) return s;
+  const auto& trailers = context.GetServerTrailingMetadata();
+  if (auto it = trailers.find("ccbeta-moved-bin"); it != trailers.end()) {
+    v1::TableLocation where;
+    if (where.ParseFromArray(it->second.data(), static_cast<int>(it->second.size()))) {
+      s.SetPayload(kMovedPayload, absl::Cord(where.SerializeAsString()));
+    }
+  }
+  return s;
+}
+
 // An infinite timeout is no deadline (gRPC takes time_point::max() as none).
 std::chrono::system_clock::time_point Deadline(absl::Duration timeout) {
   if (timeout == absl::InfiniteDuration()) return std::chrono::system_clock::time_point::max();
@@ -127,7 +141,11 @@ absl::Status Client::LoadSecurityFiles(const SecurityFiles& files, Options* opti
   return absl::OkStatus();
 }
 
-std::unique_ptr<Client> Client::Connect(const std::string& target, const Options& options) {
+namespace {
+
+// A channel to `target` with `options`' backoffs, TLS and token.
+std::shared_ptr<grpc::Channel> OpenChannel(const std::string& target,
+                                           const Client::Options& options) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(-1);
   // The server's logs and channelz name the client and its version.
@@ -155,9 +173,16 @@ std::unique_ptr<Client> Client::Connect(const std::string& target, const Options
   if (!options.token.empty()) {
     interceptors.push_back(std::make_unique<TokenInterceptorFactory>(options.token));
   }
-  return Connect(grpc::experimental::CreateCustomChannelWithInterceptors(target, credentials, args,
-                                                                         std::move(interceptors)),
-                 options);
+  return grpc::experimental::CreateCustomChannelWithInterceptors(target, credentials, args,
+                                                                 std::move(interceptors));
+}
+
+}  // namespace
+
+std::unique_ptr<Client> Client::Connect(const std::string& target, const Options& options) {
+  std::unique_ptr<Client> client = Connect(OpenChannel(target, options), options);
+  client->open_ = [options](const std::string& other) { return OpenChannel(other, options); };
+  return client;
 }
 
 std::unique_ptr<Client> Client::Connect(std::shared_ptr<grpc::Channel> channel,
@@ -201,16 +226,53 @@ Client::Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Option
     : stub_(std::move(stub)), options_(options) {}
 
 template <class Request, class Response>
-absl::StatusOr<Response> Client::Unary(
-    grpc::Status (v1::Estimators::StubInterface::*method)(grpc::ClientContext*, const Request&,
-                                                          Response*),
-    const Request& request) const {
-  grpc::ClientContext context;
-  context.set_deadline(Deadline(options_.timeout));
+absl::StatusOr<Response> Client::Unary(grpc::Status (v1::Estimators::StubInterface::*method)(
+                                           grpc::ClientContext*, const Request&, Response*),
+                                       const Request& request) const {
   Response response;
-  absl::Status s = FromGrpc((stub_.get()->*method)(&context, request, &response));
+  absl::Status s = Follow([&](v1::Estimators::StubInterface* stub) {
+    grpc::ClientContext context;
+    context.set_deadline(Deadline(options_.timeout));
+    return FromGrpc((stub->*method)(&context, request, &response), context);
+  });
   if (!s.ok()) return s;
   return response;
+}
+
+absl::Status Client::Follow(
+    const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call) const {
+  v1::Estimators::StubInterface* stub = stub_.get();
+  for (int hops = 0;; ++hops) {
+    absl::Status s = call(stub);
+    if (s.ok()) return s;
+    std::optional<v1::TableLocation> moved = MovedTo(s);
+    if (!moved.has_value() || moved->primary_address().empty() || !open_ ||
+        !options_.follow_moved || hops == 3) {
+      return s;
+    }
+    stub = StubFor(moved->primary_address());
+  }
+}
+
+v1::Estimators::StubInterface* Client::StubFor(const std::string& address) const {
+  absl::MutexLock lock(&stubs_mu_);
+  std::unique_ptr<v1::Estimators::StubInterface>& stub = stubs_[address];
+  if (stub == nullptr) stub = v1::Estimators::NewStub(open_(address));
+  return stub.get();
+}
+
+std::optional<v1::TableLocation> MovedTo(const absl::Status& status) {
+  absl::optional<absl::Cord> payload = status.GetPayload(kMovedPayload);
+  if (!payload.has_value()) return std::nullopt;
+  v1::TableLocation where;
+  if (!where.ParseFromString(std::string(*payload))) return std::nullopt;
+  return where;
+}
+
+absl::StatusOr<v1::LocateResponse> Client::Locate(const std::vector<std::string>& tables) {
+  v1::LocateRequest request;
+  for (const std::string& t : tables) request.add_tables(t);
+  return Unary(&v1::Estimators::StubInterface::Locate, request);
 }
 
 absl::StatusOr<v1::Table> Client::CreateTable(const v1::Table& table) {
@@ -261,37 +323,43 @@ absl::StatusOr<std::vector<v1::Entry>> Client::Lookup(const std::string& table,
 
 absl::Status Client::Scan(const std::string& table, uint64_t start_key, uint64_t limit,
                           const std::function<void(const v1::ScanResponse&)>& page) {
-  grpc::ClientContext context;
-  context.set_deadline(Deadline(options_.timeout));
   v1::ScanRequest request;
   request.set_table(table);
   request.set_start_key(start_key);
   request.set_limit(limit);
-  auto reader = stub_->Scan(&context, request);
-  v1::ScanResponse response;
-  while (reader->Read(&response)) page(response);
-  return FromGrpc(reader->Finish());
+  // A refusal comes before any page: made again, it delivers none twice.
+  return Follow([&](v1::Estimators::StubInterface* stub) {
+    grpc::ClientContext context;
+    context.set_deadline(Deadline(options_.timeout));
+    auto reader = stub->Scan(&context, request);
+    v1::ScanResponse response;
+    while (reader->Read(&response)) page(response);
+    return FromGrpc(reader->Finish(), context);
+  });
 }
 
 absl::Status Client::Watch(const v1::WatchRequest& request, absl::Duration timeout,
                            const std::function<bool(const v1::WatchResponse&)>& changes) {
-  grpc::ClientContext context;
-  context.set_deadline(Deadline(timeout));
-  auto reader = stub_->Watch(&context, request);
-  v1::WatchResponse response;
-  bool stopped = false;
-  while (reader->Read(&response)) {
-    if (!changes(response)) {
-      stopped = true;
-      context.TryCancel();
-      break;
+  const absl::Time end = absl::Now() + timeout;
+  return Follow([&](v1::Estimators::StubInterface* stub) {
+    grpc::ClientContext context;
+    context.set_deadline(Deadline(end - absl::Now()));
+    auto reader = stub->Watch(&context, request);
+    v1::WatchResponse response;
+    bool stopped = false;
+    while (reader->Read(&response)) {
+      if (!changes(response)) {
+        stopped = true;
+        context.TryCancel();
+        break;
+      }
     }
-  }
-  const grpc::Status status = reader->Finish();
-  if (stopped || status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
-    return absl::OkStatus();
-  }
-  return FromGrpc(status);
+    const grpc::Status status = reader->Finish();
+    if (stopped || status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
+      return absl::OkStatus();
+    }
+    return FromGrpc(status, context);
+  });
 }
 
 absl::StatusOr<uint64_t> Client::Sync(const std::string& producer_id) {

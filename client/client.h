@@ -37,6 +37,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -52,6 +53,12 @@
 
 namespace ccbeta {
 
+// In a cluster (docs/CLUSTER.md), a call about a table another node serves
+// is refused with that table's location; the client's status carries it as
+// a payload under this type URL (a serialized v1::TableLocation).
+inline constexpr char kMovedPayload[] = "type.googleapis.com/ccbeta.v1.TableLocation";
+// The location a refusal names, or nullopt for any other status.
+std::optional<v1::TableLocation> MovedTo(const absl::Status& status);
 
 class Client {
  public:
@@ -79,6 +86,12 @@ class Client {
     // The name the server's certificate must carry, when it is not the
     // target's host (an IP address, say).
     std::string tls_server_name;
+    // A unary call refused because another node of a cluster serves its
+    // table is made again on that node (at most 3 times a call), over a
+    // channel the client opens to it with these same options and keeps.
+    // Only for a client made by Connect(target, options); false: the
+    // refusal is returned (MovedTo reads it).
+    bool follow_moved = true;
     // Sent as "authorization: Bearer TOKEN" with every call; empty: none.
     std::string token;
   };
@@ -131,6 +144,9 @@ class Client {
   // The server's version, git revision and uptime. UNIMPLEMENTED from a
   // server older than the call.
   absl::StatusOr<v1::ServerInfo> GetServerInfo();
+  // Where the tables are served (empty: every table) and the cluster's
+  // live nodes. UNIMPLEMENTED from a server older than the call.
+  absl::StatusOr<v1::LocateResponse> Locate(const std::vector<std::string>& tables = {});
 
  private:
   // One unary call with the configured deadline.
@@ -140,9 +156,22 @@ class Client {
                                                             const Request&, Response*),
       const Request& request) const;
 
+  // Runs `call` on the server's stub and, while it is refused because
+  // another node serves the table (and follow_moved), again on that node.
+  absl::Status Follow(
+      const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call) const;
+  // The stub for a node `address` names (a moved call's), opened once.
+  v1::Estimators::StubInterface* StubFor(const std::string& address) const
+      ABSL_LOCKS_EXCLUDED(stubs_mu_);
+
   std::shared_ptr<v1::Estimators::StubInterface> stub_;
   std::shared_ptr<grpc::Channel> channel_;  // set by Connect
   Options options_;
+  // Connect(target, options)'s: opens a channel to another node.
+  std::function<std::shared_ptr<grpc::Channel>(const std::string& target)> open_;
+  mutable absl::Mutex stubs_mu_;
+  mutable std::map<std::string, std::unique_ptr<v1::Estimators::StubInterface>> stubs_
+      ABSL_GUARDED_BY(stubs_mu_);
 };
 
 // Asks `target` for its tables until it answers, each try on a fresh

@@ -270,6 +270,23 @@ absl::Status CcbetaServer::LoadDatabase() {
   return absl::OkStatus();
 }
 
+absl::Status CcbetaServer::AdoptTables() {
+  if (options_.router == nullptr) return absl::OkStatus();
+  std::vector<std::string> held;
+  for (const TableInfo& t : registry_->ListTables()) held.push_back(t.config.name);
+  absl::StatusOr<std::vector<std::pair<std::string, std::string>>> elsewhere =
+      options_.router->Adopt(held);
+  if (!elsewhere.ok()) {
+    return absl::UnavailableError(absl::StrCat("cannot place this node's tables in the cluster: ",
+                                               elsewhere.status().message()));
+  }
+  for (const auto& [table, node] : *elsewhere) {
+    absl::StrAppend(&warning_, warning_.empty() ? "" : "; ", "table \"", table,
+                    "\" is placed on node ", node, ": this node's copy is not served");
+  }
+  return absl::OkStatus();
+}
+
 absl::Status CcbetaServer::StartHttp(const access::AccessPolicy& policy) {
   const ServerOptions& options = options_;
   if (!options.metrics_listen.empty()) {
@@ -322,6 +339,7 @@ void CcbetaServer::MakeService(access::AccessPolicy policy) {
   service_options.db_path = options.db;
   service_options.backup_dir = options.backup_dir;
   service_options.policy = std::move(policy);
+  service_options.router = options.router;
   service_options.max_streams = options.max_streams;
   service_options.max_message_bytes = static_cast<size_t>(options.max_message_bytes);
   service_options.max_queued_replies = options.max_batches_in_flight;
@@ -409,6 +427,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   };
   // A database that cannot be opened or loaded is left as it is.
   CCBETA_RETURN_IF_ERROR(s->LoadDatabase());
+  if (absl::Status adopted = s->AdoptTables(); !adopted.ok()) return fail(adopted);
   // The web view before the gRPC port: read-only, so a start that fails
   // past this point has served nothing that could be lost.
   if (absl::Status http = s->StartHttp(policy); !http.ok()) return fail(http);

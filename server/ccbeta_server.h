@@ -76,6 +76,10 @@ struct ServerOptions {
   // Tokens over plaintext TCP cross the network readable: refused unless
   // this is set (meant for loopback). Unix sockets need no TLS.
   bool allow_insecure_tokens = false;
+
+  // Cluster mode (issue 21): where each table is served (service/router.h);
+  // it must outlive the server. Null: a server alone, serving all it holds.
+  service::Router* router = nullptr;
 };
 
 class CcbetaServer {
@@ -116,6 +120,9 @@ class CcbetaServer {
   // The steps of Start, in order, on options_. Opens the store and loads
   // the registry (the startup summary, warnings for damaged tables).
   absl::Status LoadDatabase();
+  // In a cluster: the tables held and placed nowhere are placed here; those
+  // placed elsewhere are named in the warning.
+  absl::Status AdoptTables();
   // The metrics and the web view, if asked for.
   absl::Status StartHttp(const access::AccessPolicy& policy);
   // The committer and the Estimators service.

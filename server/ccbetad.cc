@@ -47,8 +47,10 @@
 #include "base/systemd_notify.h"
 #include "grpc/health/v1/health.grpc.pb.h"
 #include "server/ccbeta_server.h"
+#include "server/cluster/cluster_view.h"
 #include "server/cluster/etcd_client.h"
 #include "server/cluster/node_registration.h"
+#include "server/cluster/table_router.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
 ABSL_FLAG(std::string, db, "./ccbeta.db", "the SQLite database file (created if missing)");
@@ -132,6 +134,9 @@ ABSL_FLAG(std::string, etcd_prefix, "/ccbeta",
 ABSL_FLAG(absl::Duration, node_lease, absl::Seconds(3),
           "cluster mode: TTL of the node's lease in etcd, renewed every third of it (2s to 1h): "
           "how long a node that died stays registered");
+ABSL_FLAG(int32_t, replicas, 2,
+          "cluster mode: replicas of each table this node places, when there are that many other "
+          "nodes (0 to 8); recorded in the placement (replication is being built)");
 
 namespace {
 
@@ -330,6 +335,10 @@ std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
 struct Cluster {
   std::unique_ptr<ccbeta::cluster::EtcdClient> etcd;
   ccbeta::cluster::NodeOptions node;
+  int replicas = 2;
+  // Started once the node's id is known to be free.
+  std::unique_ptr<ccbeta::cluster::ClusterView> view;
+  std::unique_ptr<ccbeta::cluster::TableRouter> router;
 };
 
 // Cluster mode from the flags into `cluster` (left empty without --etcd);
@@ -344,16 +353,21 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   node.lease_ttl = absl::GetFlag(FLAGS_node_lease);
   if (endpoints.empty()) {
     if (!node.node_id.empty() || !node.advertise.empty() || node.prefix != defaults.prefix ||
-        node.lease_ttl != defaults.lease_ttl) {
+        node.lease_ttl != defaults.lease_ttl || absl::GetFlag(FLAGS_replicas) != 2) {
       std::fprintf(stderr,
-                   "ccbetad: --node_id, --advertise, --etcd_prefix and --node_lease are for "
-                   "cluster mode: give --etcd too\n");
+                   "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease and --replicas "
+                   "are for cluster mode: give --etcd too\n");
       return false;
     }
     return true;
   }
   if (absl::Status s = ccbeta::cluster::CheckNodeOptions(node); !s.ok()) {
     std::fprintf(stderr, "ccbetad: %s\n", std::string(s.message()).c_str());
+    return false;
+  }
+  const int32_t replicas = absl::GetFlag(FLAGS_replicas);
+  if (replicas < 0 || replicas > 8) {
+    std::fprintf(stderr, "ccbetad: --replicas must be 0 to 8, not %d\n", replicas);
     return false;
   }
   ccbeta::cluster::EtcdClient::Options options;
@@ -366,8 +380,22 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
     std::fprintf(stderr, "ccbetad: --etcd: %s\n", std::string(etcd.status().message()).c_str());
     return false;
   }
-  *cluster = Cluster{std::move(*etcd), std::move(node)};
+  *cluster = Cluster{std::move(*etcd), std::move(node), replicas, nullptr, nullptr};
   return true;
+}
+
+// The node's view of the cluster and its router, which the service asks
+// where each table is served.
+absl::Status StartRouting(Cluster* cluster) {
+  absl::StatusOr<std::unique_ptr<ccbeta::cluster::ClusterView>> view =
+      ccbeta::cluster::ClusterView::Start(cluster->etcd.get(), cluster->node.prefix);
+  if (!view.ok()) return view.status();
+  cluster->view = std::move(*view);
+  cluster->router = std::make_unique<ccbeta::cluster::TableRouter>(
+      cluster->etcd.get(), cluster->view.get(),
+      ccbeta::cluster::TableRouter::Options{cluster->node.node_id, cluster->node.prefix,
+                                            cluster->replicas});
+  return absl::OkStatus();
 }
 
 // Another node holding the id is configuration (2); etcd not answering may
@@ -405,7 +433,8 @@ void Announce(const ccbeta::CcbetaServer& server, const ccbeta::ServerOptions& o
 // Serves until SIGTERM or SIGINT, with the memory trimmer and the
 // watchdog's self-check beside it; then the orderly stop. The exit code.
 int ServeUntilSignalled(ccbeta::CcbetaServer& server,
-                        ccbeta::cluster::NodeRegistration* registration) {
+                        ccbeta::cluster::NodeRegistration* registration,
+                        ccbeta::cluster::TableRouter* router) {
   absl::Notification stop_watching;
   std::thread trimmer;
   if (const absl::Duration every = absl::GetFlag(FLAGS_trim_memory_every);
@@ -434,6 +463,9 @@ int ServeUntilSignalled(ccbeta::CcbetaServer& server,
                    left.ToString().c_str());
     }
   }
+  // Placements asked for finish; later ones are refused (the server stops
+  // before the router goes).
+  if (router != nullptr) router->Stop();
   const absl::Status final_commit = server.Shutdown();
   if (!final_commit.ok()) {
     std::fprintf(stderr, "ccbetad: final commit failed: %s\n", final_commit.ToString().c_str());
@@ -450,7 +482,7 @@ int main(int argc, char** argv) {
   absl::SetProgramUsageMessage("ccbeta estimator server: ccbetad --listen=ADDR --db=FILE");
   ccbeta::ParseServiceFlags(argc, argv);  // bad configuration: exit 2
   gpr_set_log_function(LogGrpc);
-  const std::optional<ccbeta::ServerOptions> options = OptionsFromFlags();
+  std::optional<ccbeta::ServerOptions> options = OptionsFromFlags();
   if (!options.has_value()) return 2;
   std::optional<Cluster> cluster;
   if (!ClusterFromFlags(&cluster)) return 2;
@@ -464,6 +496,12 @@ int main(int argc, char** argv) {
                    std::string(free.message()).c_str());
       return JoinExitCode(free);
     }
+    if (absl::Status routing = StartRouting(&*cluster); !routing.ok()) {
+      std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
+                   std::string(routing.message()).c_str());
+      return 1;
+    }
+    options->router = cluster->router.get();
   }
 
   if (pipe(g_wake_pipe) != 0) {
@@ -493,6 +531,7 @@ int main(int argc, char** argv) {
     if (!joined.ok()) {
       std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
                    std::string(joined.status().message()).c_str());
+      cluster->router->Stop();
       (*server)->Shutdown().IgnoreError();
       return JoinExitCode(joined.status());
     }
@@ -503,5 +542,6 @@ int main(int argc, char** argv) {
                  absl::FormatDuration(cluster->node.lease_ttl).c_str());
   }
   Announce(**server, *options);
-  return ServeUntilSignalled(**server, registration.get());
+  return ServeUntilSignalled(**server, registration.get(),
+                             cluster.has_value() ? cluster->router.get() : nullptr);
 }

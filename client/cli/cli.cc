@@ -109,6 +109,28 @@ CLI::Validator Utf8Text() {
 // JSON text. Bytes that are not UTF-8 (a description in a database file
 // edited by hand, read by `inspect`) become U+FFFD, as in the web API,
 // instead of an exception that ended the program.
+// Rows as lines of columns as wide as their widest cell, as kubectl sizes
+// them; the columns from `first_number` on are numbers, right-aligned.
+std::vector<std::string> ColumnLines(const std::vector<std::vector<std::string>>& rows,
+                                     size_t first_number) {
+  std::vector<size_t> width(rows[0].size(), 0);
+  for (const auto& row : rows) {
+    for (size_t c = 0; c < row.size(); ++c) width[c] = std::max(width[c], row[c].size());
+  }
+  std::vector<std::string> lines;
+  for (const auto& row : rows) {
+    std::string line;
+    for (size_t c = 0; c < row.size(); ++c) {
+      const bool number = c >= first_number;
+      const std::string pad(width[c] - row[c].size(), ' ');
+      absl::StrAppend(&line, c == 0 ? "" : "  ", number ? pad : "", row[c],
+                      number || c + 1 == row.size() ? "" : pad);
+    }
+    lines.push_back(std::move(line));
+  }
+  return lines;
+}
+
 std::string JsonText(const ordered_json& j, int indent = -1) {
   return j.dump(indent, ' ', false, ordered_json::error_handler_t::replace);
 }
@@ -357,6 +379,7 @@ class Program {
   int Watch(const std::string& table, const std::vector<std::string>& keys, int interval_ms,
             const std::string& duration);
   int Health();
+  int ClusterStatus(const std::string& format);
   int Sync(const std::string& producer);
   int Backup(const std::string& path);
   int VersionCommand();
@@ -562,6 +585,13 @@ void Program::AddFollowAndServerCommands(CLI::App& app) {
       return Watch(args_.table, args_.keys, args_.interval_ms, args_.duration);
     };
   });
+
+  auto* cluster = app.add_subcommand("cluster", "The cluster the server is a node of");
+  cluster->require_subcommand(1);
+  auto* status = cluster->add_subcommand("status", "Nodes, and each table's primary and replicas");
+  status->add_option("-o,--format", args_.format, "table or json")
+      ->check(CLI::IsMember({"table", "json"}));
+  status->callback([&] { args_.action = [&] { return ClusterStatus(args_.format); }; });
 
   auto* health = app.add_subcommand("health", "Whether the server is serving");
   health->callback([&] { args_.action = [&] { return Health(); }; });
@@ -777,28 +807,62 @@ int Program::Tables(const std::string& format) {
            << "," << t.total_updates() << "\n";
     }
   } else {
-    // Columns as wide as their widest cell, as kubectl sizes them.
     std::vector<std::vector<std::string>> rows = {{"NAME", "SHAPE", "RULE", "ENTRIES", "UPDATES"}};
     for (const v1::Table& t : *tables) {
       rows.push_back({Printable(t.name()), ShapeText(t), RuleText(t.rule()),
                       absl::StrCat(t.entries()), absl::StrCat(t.total_updates())});
     }
-    std::vector<size_t> width(rows[0].size(), 0);
-    for (const auto& row : rows) {
-      for (size_t c = 0; c < row.size(); ++c) width[c] = std::max(width[c], row[c].size());
-    }
-    for (size_t r = 0; r < rows.size(); ++r) {
-      std::string line;
-      for (size_t c = 0; c < rows[r].size(); ++c) {
-        const bool number = c >= 3;  // right-aligned
-        const std::string pad(width[c] - rows[r][c].size(), ' ');
-        absl::StrAppend(&line, c == 0 ? "" : "  ", number ? pad : "", rows[r][c],
-                        number || c + 1 == rows[r].size() ? "" : pad);
-      }
+    const std::vector<std::string> lines = ColumnLines(rows, /*first_number=*/3);
+    for (size_t r = 0; r < lines.size(); ++r) {
       const bool damaged = r > 0 && !(*tables)[r - 1].damage().empty();
-      out_ << line << (damaged ? "  DAMAGED (ccbeta describe)" : "") << "\n";
+      out_ << lines[r] << (damaged ? "  DAMAGED (ccbeta describe)" : "") << "\n";
     }
   }
+  return kExitOk;
+}
+
+int Program::ClusterStatus(const std::string& format) {
+  absl::StatusOr<v1::LocateResponse> cluster = client().Locate();
+  if (!cluster.ok()) return Fail("cluster status", cluster.status());
+  if (format == "json") {
+    ordered_json nodes = ordered_json::array(), tables = ordered_json::array();
+    for (const v1::ClusterNode& n : cluster->nodes()) {
+      nodes.push_back({{"node_id", n.node_id()}, {"address", n.address()}});
+    }
+    for (const v1::TableLocation& l : cluster->locations()) {
+      tables.push_back({{"table", l.table()},
+                        {"primary", l.primary_node()},
+                        {"address", l.primary_address()},
+                        {"replicas", std::vector<std::string>(l.replica_nodes().begin(),
+                                                              l.replica_nodes().end())},
+                        {"epoch", l.epoch()}});
+    }
+    out_ << JsonText(ordered_json{{"nodes", nodes}, {"tables", tables}}, 2) << "\n";
+    return kExitOk;
+  }
+  if (cluster->nodes_size() == 0) {
+    out_ << "not a cluster: " << Printable(globals_.server) << " serves its own "
+         << cluster->locations_size() << " tables\n";
+    return kExitOk;
+  }
+  std::map<std::string, int> primaries;
+  for (const v1::TableLocation& l : cluster->locations()) ++primaries[l.primary_node()];
+  std::vector<std::vector<std::string>> nodes = {{"NODE", "ADDRESS", "TABLES"}};
+  for (const v1::ClusterNode& n : cluster->nodes()) {
+    nodes.push_back(
+        {Printable(n.node_id()), Printable(n.address()), absl::StrCat(primaries[n.node_id()])});
+  }
+  for (const std::string& line : ColumnLines(nodes, /*first_number=*/2)) out_ << line << "\n";
+  out_ << "\n";
+  std::vector<std::vector<std::string>> tables = {{"TABLE", "PRIMARY", "REPLICAS", "EPOCH"}};
+  for (const v1::TableLocation& l : cluster->locations()) {
+    tables.push_back(
+        {Printable(l.table()),
+         Printable(l.primary_node()) + (l.primary_address().empty() ? " (down)" : ""),
+         l.replica_nodes().empty() ? "-" : Printable(absl::StrJoin(l.replica_nodes(), ",")),
+         absl::StrCat(l.epoch())});
+  }
+  for (const std::string& line : ColumnLines(tables, /*first_number=*/3)) out_ << line << "\n";
   return kExitOk;
 }
 

@@ -38,6 +38,7 @@ constexpr RpcAccess kAccess[] = {
     {Rpc::kBackup, "Backup", Role::kAdmin, Scope::kDatabase},
     {Rpc::kRestore, "Restore", Role::kAdmin, Scope::kTable},
     {Rpc::kGetServerInfo, "GetServerInfo", Role::kRead, Scope::kNone},
+    {Rpc::kLocate, "Locate", Role::kRead, Scope::kListed},
 };
 
 std::array<uint8_t, 32> Sha256(absl::string_view bytes) {
@@ -99,7 +100,7 @@ constexpr bool InEnumOrder() {
   for (size_t i = 0; i < std::size(kAccess); ++i) {
     if (static_cast<size_t>(kAccess[i].rpc) != i) return false;
   }
-  return std::size(kAccess) == static_cast<size_t>(Rpc::kGetServerInfo) + 1;
+  return std::size(kAccess) == static_cast<size_t>(Rpc::kLocate) + 1;
 }
 static_assert(InEnumOrder(), "kAccess must list every Rpc once, in the enum's order");
 
@@ -254,7 +255,11 @@ absl::Status AccessPolicy::AuthorizeRole(const Grant& grant, Rpc rpc) {
 absl::Status AccessPolicy::Authorize(const Grant& grant, Rpc rpc, absl::string_view table) {
   if (absl::Status s = AuthorizeRole(grant, rpc); !s.ok()) return s;
   const RpcAccess& access = AccessOf(rpc);
-  if (access.scope == Scope::kTable && !grant.Covers(table)) {
+  // A listing names no table (those outside are left out); one that names
+  // a table outside the prefix is refused like a call about that table.
+  const bool named =
+      access.scope == Scope::kTable || (access.scope == Scope::kListed && !table.empty());
+  if (named && !grant.Covers(table)) {
     return absl::PermissionDeniedError(absl::StrCat(
         "this token is limited to tables named ", grant.Describe()));
   }

@@ -52,12 +52,13 @@ enum class Rpc {
   kBackup,
   kRestore,
   kGetServerInfo,
+  kLocate,
 };
 
 // What an rpc touches, for a token's table prefix.
 enum class Scope {
   kTable,     // one named table: the name must start with the prefix
-  kListed,    // tables it lists: those outside the prefix are left out
+  kListed,    // tables it lists: those outside the prefix are left out (named: refused)
   kNone,      // no table's data (Sync)
   kDatabase,  // every table (Backup): only a token without a prefix
 };

@@ -6,6 +6,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "base/backoff.h"
+#include "core/table_config.h"
 #include "nlohmann/json.hpp"
 #include "server/cluster/address.h"
 #include "server/cluster/node_registration.h"
@@ -85,6 +86,10 @@ void ClusterView::Apply(const std::string& key, const std::string* value) {
     const std::string name = key.substr(tables.size());
     tables_.erase(name);
     if (value == nullptr) return;
+    if (!ValidateTableName(name).ok()) {
+      damaged_[key] = "not a table name";
+      return;
+    }
     absl::StatusOr<Placement> p = ParsePlacement(*value);
     if (!p.ok()) {
       damaged_[key] = std::string(p.status().message());
@@ -117,6 +122,11 @@ void ClusterView::Maintain() {
 std::map<std::string, std::string> ClusterView::nodes() const {
   absl::MutexLock lock(&mu_);
   return nodes_;
+}
+
+std::map<std::string, Placement> ClusterView::tables() const {
+  absl::MutexLock lock(&mu_);
+  return tables_;
 }
 
 std::optional<Placement> ClusterView::PlacementOf(const std::string& table) const {

@@ -43,6 +43,8 @@ class ClusterView {
 
   // Live node ids and where each serves, in id order.
   std::map<std::string, std::string> nodes() const ABSL_LOCKS_EXCLUDED(mu_);
+  // Every table's placement, in name order.
+  std::map<std::string, Placement> tables() const ABSL_LOCKS_EXCLUDED(mu_);
   // The table's placement, if it has one.
   std::optional<Placement> PlacementOf(const std::string& table) const ABSL_LOCKS_EXCLUDED(mu_);
   // The keys left out, and why, in key order.

@@ -260,6 +260,25 @@ absl::StatusOr<bool> EtcdClient::Delete(absl::string_view key) {
   return resp.deleted() > 0;
 }
 
+absl::StatusOr<bool> EtcdClient::DeleteIfModRevision(absl::string_view key, int64_t mod_revision) {
+  if (mod_revision < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("a key's revision is 1 or more, not ", mod_revision));
+  }
+  etcdserverpb::TxnRequest req;
+  etcdserverpb::Compare* compare = req.add_compare();
+  compare->set_key(std::string(key));
+  compare->set_result(etcdserverpb::Compare::EQUAL);
+  compare->set_target(etcdserverpb::Compare::MOD);
+  compare->set_mod_revision(mod_revision);
+  req.add_success()->mutable_request_delete_range()->set_key(std::string(key));
+  etcdserverpb::TxnResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Txn(&ctx, req, &resp); });
+  if (!s.ok()) return s;
+  return resp.succeeded();
+}
+
 absl::Status EtcdClient::Compact(int64_t revision) {
   etcdserverpb::CompactionRequest req;
   req.set_revision(revision);

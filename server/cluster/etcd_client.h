@@ -91,6 +91,9 @@ class EtcdClient {
                                         int64_t mod_revision, int64_t lease = 0);
   // Deletes `key`; whether it existed.
   absl::StatusOr<bool> Delete(absl::string_view key);
+  // Deletes `key` only if its last write was at `mod_revision` (at least 1);
+  // whether it did.
+  absl::StatusOr<bool> DeleteIfModRevision(absl::string_view key, int64_t mod_revision);
 
   // Forgets history before `revision` (etcd's compaction): a watch from an
   // older revision then fails with OutOfRange.

@@ -10,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
 #include "base/version.h"
+#include "core/table_config.h"
 #include "google/protobuf/io/coded_stream.h"
 #include "google/protobuf/wire_format_lite.h"
 #include "server/service/proto_convert.h"
@@ -30,6 +31,27 @@ constexpr uint64_t kPageEntries = 4096;
 grpc::Status Unavailable(absl::string_view why) {
   return grpc::Status(grpc::StatusCode::UNAVAILABLE, std::string(why));
 }
+
+// A call about a table another node serves (ccbeta.proto, "Clusters"): its
+// location goes back in the trailing metadata. `context` must not have
+// finished yet.
+constexpr char kMovedMetadata[] = "ccbeta-moved-bin";
+grpc::Status MovedStatus(grpc::ServerContextBase* context, const v1::TableLocation& where) {
+  context->AddTrailingMetadata(kMovedMetadata, where.SerializeAsString());
+  if (where.primary_address().empty()) {
+    return Unavailable(absl::StrCat(
+        "table ", where.table(), " is served by node ", where.primary_node(),
+        ", which is not live at the moment (a failover may be under way): ask Locate again "
+        "shortly"));
+  }
+  return grpc::Status(
+      grpc::StatusCode::FAILED_PRECONDITION,
+      absl::StrCat("table ", where.table(), " is served by node ", where.primary_node(), " at ",
+                   where.primary_address(), ", not by this node: call it there (moved)"));
+}
+
+// The most tables one Locate may name.
+constexpr int kMaxLocateTables = 4096;
 
 // The most bytes an Entry can take in a reply: key and count varints of up
 // to 10 bytes, four doubles, three packed doubles, tags and lengths, and its
@@ -169,6 +191,18 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     PumpLocked();
   }
 
+  // In a cluster, a batch for a table another node serves: the stream reads
+  // no more and ends, once the replies queued before are out, with the
+  // table's location (the client takes its session there).
+  void EndMovedLocked(const v1::TableLocation& where) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    if (finished_ || finishing_ || close_when_idle_) return;  // ending anyway
+    close_status_ = MovedStatus(context_, where);
+    moved_ = true;
+    draining_ = true;
+    close_when_idle_ = true;
+    PumpLocked();
+  }
+
   // A newer stream opened the same producer.
   void Supersede() ABSL_LOCKS_EXCLUDED(mu_) {
     absl::MutexLock lock(&mu_);
@@ -287,6 +321,14 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       ABSL_LOCKS_EXCLUDED(mu_) {
     absl::Status allowed =
         access::AccessPolicy::Authorize(*grant_, access::Rpc::kUpdate, batch.table());
+    if (allowed.ok() && service_->options_.router != nullptr) {
+      absl::MutexLock lock(&mu_);
+      if (!table_.empty() && table_ != batch.table()) {
+        allowed = absl::FailedPreconditionError(
+            absl::StrCat("in a cluster a producer writes one table, and this one writes ", table_,
+                         ": give each table a producer_id of its own"));
+      }
+    }
     if (allowed.ok() && !pinned) {
       // A new producer's first batch: it is added (past --max_producers, the
       // batch is refused with nothing used) and pinned for this stream.
@@ -345,6 +387,14 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       pinned = pinned_;
     }
     const v1::UpdateBatch& batch = request_.batch();
+    if (service_->options_.router != nullptr) {
+      if (std::optional<v1::TableLocation> where =
+              service_->options_.router->Route(batch.table())) {
+        absl::MutexLock lock(&mu_);
+        EndMovedLocked(*where);
+        return;
+      }
+    }
     auto response = std::make_unique<v1::UpdateResponse>();
     v1::BatchResult* result = response->mutable_result();
     result->set_seq(batch.seq());
@@ -374,6 +424,9 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     }
     const uint64_t hold = FinishResult(done, batch.seq(), result);
     absl::MutexLock lock(&mu_);
+    if (done.ok() && table_.empty() && service_->options_.router != nullptr) {
+      table_ = batch.table();
+    }
     EnqueueLocked(std::move(response), ack_when_durable_ ? hold : 0);
     ContinueReadingLocked();
     PumpLocked();
@@ -479,11 +532,12 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     }
     if (broken_ || finishing_ || (client_done_ && idle)) {
       finished_ = true;
-      Finish(broken_ && !finishing_ ? grpc::Status::CANCELLED : final_status_);
+      Finish(broken_ && !finishing_  ? grpc::Status::CANCELLED
+             : moved_ && !finishing_ ? close_status_
+                                     : final_status_);
     } else if (close_when_idle_ && idle) {
       finished_ = true;
-      Finish(Unavailable(
-          "the server is shutting down: reconnect and resume after last_applied_seq"));
+      Finish(close_status_);
     }
   }
 
@@ -510,6 +564,14 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   bool finishing_ ABSL_GUARDED_BY(mu_) = false;
   bool draining_ ABSL_GUARDED_BY(mu_) = false;
   bool close_when_idle_ ABSL_GUARDED_BY(mu_) = false;
+  // How a stream closed when idle ends: the shutdown's status, or the
+  // refusal of a batch for a table another node serves (`moved_`).
+  grpc::Status close_status_ ABSL_GUARDED_BY(mu_) =
+      Unavailable("the server is shutting down: reconnect and resume after last_applied_seq");
+  bool moved_ ABSL_GUARDED_BY(mu_) = false;
+  // In a cluster, the one table this producer's session writes (set by its
+  // first applied batch; ccbeta.proto, "Clusters").
+  std::string table_ ABSL_GUARDED_BY(mu_);
   bool finished_ ABSL_GUARDED_BY(mu_) = false;
   bool cancelled_stall_ ABSL_GUARDED_BY(mu_) = false;
   int pins_ ABSL_GUARDED_BY(mu_) = 0;
@@ -941,6 +1003,23 @@ bool EstimatorsService::Refused(grpc::CallbackServerContext* context, UnaryReply
   return true;
 }
 
+std::optional<grpc::Status> EstimatorsService::Elsewhere(grpc::CallbackServerContext* context,
+                                                         absl::string_view table) const {
+  if (options_.router == nullptr) return std::nullopt;
+  std::optional<v1::TableLocation> where = options_.router->Route(table);
+  if (!where.has_value()) return std::nullopt;
+  return MovedStatus(context, *where);
+}
+
+bool EstimatorsService::RefusedOrElsewhere(grpc::CallbackServerContext* context, UnaryReply* call,
+                                           access::Rpc rpc, absl::string_view table) const {
+  if (Refused(context, call, rpc, table)) return true;
+  std::optional<grpc::Status> elsewhere = Elsewhere(context, table);
+  if (!elsewhere.has_value()) return false;
+  call->Reply(*elsewhere);
+  return true;
+}
+
 void EstimatorsService::ReplyWhenDurable(UnaryReply* call, grpc::Status status) {
   committer_->WhenDurable(committer_->Ticket(), [call, status](absl::Status durable) {
     if (durable.ok()) {
@@ -976,23 +1055,54 @@ grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerCon
       call->Reply(ToGrpcStatus(config.status()));
       return;
     }
-    absl::StatusOr<EstimatorRegistry::Created> created = registry_->CreateTable(*config);
-    if (!created.ok()) {
+    if (options_.router == nullptr) {
+      CreateHere(call, *config, /*placed_now=*/false);
+      return;
+    }
+    // In a cluster the table is placed first (an etcd transaction, on the
+    // router's thread): concurrent creators agree on one primary.
+    std::string name = config->name;  // before the lambda takes config
+    options_.router->Place(
+        std::move(name),
+        [this, context, call, config = *std::move(config)](
+            absl::StatusOr<std::optional<v1::TableLocation>> where, bool placed_now) {
+          if (!where.ok()) {
+            call->Reply(Unavailable(absl::StrCat("could not place the table in the cluster: ",
+                                                 where.status().message())));
+          } else if (where->has_value()) {
+            call->Reply(MovedStatus(context, **where));
+          } else {
+            CreateHere(call, config, placed_now);
+          }
+        });
+  });
+}
+
+void EstimatorsService::CreateHere(UnaryCall<v1::CreateTableRequest, v1::Table>* call,
+                                   const TableConfig& config, bool placed_now) {
+  absl::StatusOr<EstimatorRegistry::Created> created = registry_->CreateTable(config);
+  if (!created.ok()) {
+    if (!placed_now) {
       call->Reply(ToGrpcStatus(created.status()));
       return;
     }
-    TableToProto(created->info, &call->response);
-    // An existing identical table may have been created a moment ago and not
-    // be durable yet either: wait in both cases.
-    ReplyWhenDurable(call, grpc::Status::OK);
-  });
+    // Placed for nothing: the placement goes again, then the refusal.
+    options_.router->Unplace(config.name, [call, refusal = created.status()](absl::Status) {
+      call->Reply(ToGrpcStatus(refusal));
+    });
+    return;
+  }
+  TableToProto(created->info, &call->response);
+  // An existing identical table may have been created a moment ago and not
+  // be durable yet either: wait in both cases.
+  ReplyWhenDurable(call, grpc::Status::OK);
 }
 
 grpc::ServerUnaryReactor* EstimatorsService::GetTable(grpc::CallbackServerContext* context,
                                                       const grpc::ByteBuffer* request,
                                                       grpc::ByteBuffer* response) {
   return ServeUnary<v1::GetTableRequest, v1::Table>(request, response, [&](auto* call) {
-    if (Refused(context, call, access::Rpc::kGetTable, call->request.name())) return;
+    if (RefusedOrElsewhere(context, call, access::Rpc::kGetTable, call->request.name())) return;
     absl::StatusOr<TableInfo> info = registry_->GetTable(call->request.name());
     if (info.ok()) TableToProto(*info, &call->response);
     call->Reply(ToGrpcStatus(info.status()));
@@ -1024,9 +1134,28 @@ grpc::ServerUnaryReactor* EstimatorsService::DeleteTable(grpc::CallbackServerCon
                                                          grpc::ByteBuffer* response) {
   return ServeUnary<v1::DeleteTableRequest, v1::DeleteTableResponse>(
       request, response, [&](auto* call) {
-        if (Refused(context, call, access::Rpc::kDeleteTable, call->request.name())) return;
+        const std::string& name = call->request.name();
+        if (RefusedOrElsewhere(context, call, access::Rpc::kDeleteTable, name)) return;
         if (NotWhileFailing(call)) return;
-        absl::Status status = registry_->DeleteTable(call->request.name());
+        absl::Status status = registry_->DeleteTable(name);
+        // In a cluster its placement goes too, after the table: a table
+        // placed here but not held (its creation or deletion cut short)
+        // is cleaned up by deleting it.
+        if (options_.router != nullptr && (status.ok() || absl::IsNotFound(status))) {
+          options_.router->Unplace(name, [this, call, status](absl::Status unplaced) {
+            if (!unplaced.ok() && !absl::IsNotFound(unplaced)) {
+              ReplyWhenDurable(call, Unavailable(absl::StrCat(
+                                         status.ok() ? "the table is deleted, but " : "",
+                                         "its placement in the cluster could not be removed: ",
+                                         unplaced.message(), "; DeleteTable again")));
+            } else if (status.ok() || unplaced.ok()) {
+              ReplyWhenDurable(call, grpc::Status::OK);
+            } else {
+              call->Reply(ToGrpcStatus(status));
+            }
+          });
+          return;
+        }
         if (!status.ok()) {
           call->Reply(ToGrpcStatus(status));
           return;
@@ -1039,7 +1168,7 @@ grpc::ServerUnaryReactor* EstimatorsService::ResetTable(grpc::CallbackServerCont
                                                         const grpc::ByteBuffer* request,
                                                         grpc::ByteBuffer* response) {
   return ServeUnary<v1::ResetTableRequest, v1::Table>(request, response, [&](auto* call) {
-    if (Refused(context, call, access::Rpc::kResetTable, call->request.name())) return;
+    if (RefusedOrElsewhere(context, call, access::Rpc::kResetTable, call->request.name())) return;
     if (NotWhileFailing(call)) return;
     absl::StatusOr<TableInfo> info = registry_->ResetTable(call->request.name());
     if (!info.ok()) {
@@ -1065,7 +1194,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext*
                                                     grpc::ByteBuffer* response) {
   return ServeUnary<v1::LookupRequest, v1::LookupResponse>(request, response, [&](auto* call) {
     const v1::LookupRequest& lookup = call->request;
-    if (Refused(context, call, access::Rpc::kLookup, lookup.table())) return;
+    if (RefusedOrElsewhere(context, call, access::Rpc::kLookup, lookup.table())) return;
     // Refused before any of it is built: a 16 MiB request of 2M keys made a
     // reply of 912 MB, and several at once took gigabytes.
     const size_t max_keys = (options_.max_message_bytes - 16) / kMaxEntryBytes;
@@ -1089,21 +1218,26 @@ grpc::ServerUnaryReactor* EstimatorsService::Lookup(grpc::CallbackServerContext*
 }
 
 template <class Request>
-absl::Status EstimatorsService::OpenReader(grpc::CallbackServerContext* context,
+grpc::Status EstimatorsService::OpenReader(grpc::CallbackServerContext* context,
                                            const grpc::ByteBuffer& bytes, access::Rpc rpc,
                                            Request* request) {
-  if (absl::Status parsed = ParseMessage(bytes, request); !parsed.ok()) return parsed;
-  if (absl::StatusOr<const access::Grant*> g = Admit(context, rpc, request->table()); !g.ok()) {
-    return g.status();
+  if (absl::Status parsed = ParseMessage(bytes, request); !parsed.ok()) {
+    return ToGrpcStatus(parsed);
   }
-  if (!AcquireStream(/*reader=*/true)) return TooManyStreams(true);
-  return absl::OkStatus();
+  if (absl::StatusOr<const access::Grant*> g = Admit(context, rpc, request->table()); !g.ok()) {
+    return ToGrpcStatus(g.status());
+  }
+  if (std::optional<grpc::Status> elsewhere = Elsewhere(context, request->table())) {
+    return *elsewhere;
+  }
+  if (!AcquireStream(/*reader=*/true)) return ToGrpcStatus(TooManyStreams(true));
+  return grpc::Status::OK;
 }
 
 grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Scan(
     grpc::CallbackServerContext* context, const grpc::ByteBuffer* request) {
   v1::ScanRequest scan;
-  if (absl::Status open = OpenReader(context, *request, access::Rpc::kScan, &scan); !open.ok()) {
+  if (grpc::Status open = OpenReader(context, *request, access::Rpc::kScan, &scan); !open.ok()) {
     return new RefusedWriter(open);
   }
   return new ScanReactor(this, scan);
@@ -1112,7 +1246,7 @@ grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Scan(
 grpc::ServerWriteReactor<grpc::ByteBuffer>* EstimatorsService::Watch(
     grpc::CallbackServerContext* context, const grpc::ByteBuffer* request) {
   v1::WatchRequest watch;
-  if (absl::Status open = OpenReader(context, *request, access::Rpc::kWatch, &watch); !open.ok()) {
+  if (grpc::Status open = OpenReader(context, *request, access::Rpc::kWatch, &watch); !open.ok()) {
     return new RefusedWriter(open);
   }
   auto* reactor = new WatchReactor(this, watch);
@@ -1150,7 +1284,7 @@ grpc::ServerUnaryReactor* EstimatorsService::Restore(grpc::CallbackServerContext
   }
   return ServeUnary<v1::RestoreRequest, v1::RestoreResponse>(request, response, [&](auto* call) {
     const v1::RestoreRequest& restore = call->request;
-    if (Refused(context, call, access::Rpc::kRestore, restore.table())) return;
+    if (RefusedOrElsewhere(context, call, access::Rpc::kRestore, restore.table())) return;
     if (NotWhileFailing(call)) return;
     std::vector<std::pair<uint64_t, EntryState>> entries;
     entries.reserve(static_cast<size_t>(restore.entries_size()));
@@ -1180,6 +1314,74 @@ grpc::ServerUnaryReactor* EstimatorsService::GetServerInfo(grpc::CallbackServerC
     call->response.set_version(Version());
     call->response.set_revision(Revision());
     call->response.set_uptime_seconds(absl::ToDoubleSeconds(absl::Now() - started_));
+    call->Reply(grpc::Status::OK);
+  });
+}
+
+v1::LocateResponse EstimatorsService::LocalLocations() const {
+  v1::LocateResponse response;
+  for (const TableInfo& info : registry_->ListTables()) {
+    response.add_locations()->set_table(info.config.name);
+  }
+  return response;
+}
+
+grpc::ServerUnaryReactor* EstimatorsService::Locate(grpc::CallbackServerContext* context,
+                                                    const grpc::ByteBuffer* request,
+                                                    grpc::ByteBuffer* response) {
+  return ServeUnary<v1::LocateRequest, v1::LocateResponse>(request, response, [&](auto* call) {
+    absl::StatusOr<const access::Grant*> grant = Admit(context, access::Rpc::kLocate, "");
+    if (!grant.ok()) {
+      call->Reply(ToGrpcStatus(grant.status()));
+      return;
+    }
+    const auto& named = call->request.tables();
+    if (named.size() > kMaxLocateTables) {
+      call->Reply(ToGrpcStatus(absl::ResourceExhaustedError(
+          absl::StrCat("a Locate may name at most ", kMaxLocateTables, " tables, not ",
+                       named.size(), ": ask in parts, or for every table"))));
+      return;
+    }
+    for (const std::string& table : named) {
+      if (absl::Status valid = ValidateTableName(table); !valid.ok()) {
+        call->Reply(ToGrpcStatus(valid));
+        return;
+      }
+      absl::Status allowed = access::AccessPolicy::Authorize(**grant, access::Rpc::kLocate, table);
+      if (!allowed.ok()) {
+        call->Reply(ToGrpcStatus(allowed));
+        return;
+      }
+    }
+    v1::LocateResponse all =
+        options_.router != nullptr ? options_.router->Locate() : LocalLocations();
+    v1::LocateResponse& out = call->response;
+    *out.mutable_nodes() = std::move(*all.mutable_nodes());
+    const auto& locations = all.locations();  // in name order
+    auto before = [](const v1::TableLocation& l, const std::string& name) {
+      return l.table() < name;
+    };
+    for (const std::string& table : named) {
+      auto it = std::lower_bound(locations.begin(), locations.end(), table, before);
+      if (it == locations.end() || it->table() != table) {
+        call->Reply(ToGrpcStatus(absl::NotFoundError(absl::StrCat(
+            "no table named \"", table, "\"",
+            options_.router != nullptr ? " is placed in the cluster" : " on this server"))));
+        return;
+      }
+      *out.add_locations() = *it;
+    }
+    if (named.empty()) {
+      for (v1::TableLocation& l : *all.mutable_locations()) {
+        if ((*grant)->Covers(l.table())) *out.add_locations() = std::move(l);
+      }
+    }
+    if (out.ByteSizeLong() > options_.max_message_bytes) {
+      call->Reply(ToGrpcStatus(absl::ResourceExhaustedError(absl::StrCat(
+          "the locations of ", out.locations_size(), " tables take ", out.ByteSizeLong(),
+          " bytes, more than the server's --max_message_bytes: name the tables, in parts"))));
+      return;
+    }
     call->Reply(grpc::Status::OK);
   });
 }

@@ -12,8 +12,8 @@
 
 #include <atomic>
 #include <cstdint>
-#include <functional>
 #include <deque>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -29,6 +29,7 @@
 #include "core/registry.h"
 #include "server/access/access.h"
 #include "server/service/raw_call.h"
+#include "server/service/router.h"
 #include "server/store/group_committer.h"
 
 namespace ccbeta::service {
@@ -40,19 +41,19 @@ class ScanReactor;
 // Every method raw: requests that do not parse are answered by the service
 // (raw_call.h), not by gRPC.
 using RawEstimatorsService = v1::Estimators::WithRawCallbackMethod_CreateTable<
-    v1::Estimators::WithRawCallbackMethod_GetTable<
-        v1::Estimators::WithRawCallbackMethod_ListTables<
-            v1::Estimators::WithRawCallbackMethod_DeleteTable<
-                v1::Estimators::WithRawCallbackMethod_ResetTable<
-                    v1::Estimators::WithRawCallbackMethod_Update<
-                        v1::Estimators::WithRawCallbackMethod_Lookup<
-                            v1::Estimators::WithRawCallbackMethod_Scan<
-                                v1::Estimators::WithRawCallbackMethod_Watch<
-                                    v1::Estimators::WithRawCallbackMethod_Sync<
-                                        v1::Estimators::WithRawCallbackMethod_Backup<
-                                            v1::Estimators::WithRawCallbackMethod_Restore<
-                                                v1::Estimators::WithRawCallbackMethod_GetServerInfo<
-                                                    v1::Estimators::Service>>>>>>>>>>>>>;
+    v1::Estimators::WithRawCallbackMethod_GetTable<v1::Estimators::WithRawCallbackMethod_ListTables<
+        v1::Estimators::WithRawCallbackMethod_DeleteTable<
+            v1::Estimators::WithRawCallbackMethod_ResetTable<
+                v1::Estimators::WithRawCallbackMethod_Update<
+                    v1::Estimators::WithRawCallbackMethod_Lookup<
+                        v1::Estimators::WithRawCallbackMethod_Scan<
+                            v1::Estimators::WithRawCallbackMethod_Watch<
+                                v1::Estimators::WithRawCallbackMethod_Sync<
+                                    v1::Estimators::WithRawCallbackMethod_Backup<
+                                        v1::Estimators::WithRawCallbackMethod_Restore<
+                                            v1::Estimators::WithRawCallbackMethod_GetServerInfo<
+                                                v1::Estimators::WithRawCallbackMethod_Locate<
+                                                    v1::Estimators::Service>>>>>>>>>>>>>>;
 
 class EstimatorsService final : public RawEstimatorsService {
  public:
@@ -90,6 +91,9 @@ class EstimatorsService final : public RawEstimatorsService {
     std::function<void(absl::Duration apply, int pairs, BatchOutcome outcome)> on_batch;
     // Who may call what (access.h); default: everyone, everything.
     access::AccessPolicy policy;
+    // In a cluster, where each table is served (router.h); it must outlive
+    // the service. Null for a server alone: it serves every table it holds.
+    Router* router = nullptr;
   };
 
   // `registry` and `committer` must outlive the service.
@@ -141,6 +145,9 @@ class EstimatorsService final : public RawEstimatorsService {
   grpc::ServerUnaryReactor* GetServerInfo(grpc::CallbackServerContext* context,
                                           const grpc::ByteBuffer* request,
                                           grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* Locate(grpc::CallbackServerContext* context,
+                                   const grpc::ByteBuffer* request,
+                                   grpc::ByteBuffer* response) override;
   grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* Update(
       grpc::CallbackServerContext* context) override;
   grpc::ServerWriteReactor<grpc::ByteBuffer>* Scan(grpc::CallbackServerContext* context,
@@ -179,11 +186,24 @@ class EstimatorsService final : public RawEstimatorsService {
   // A Scan or Watch: `bytes` parsed into `request`, admitted for its table,
   // and a reader slot taken (released by the reactor); else the refusal.
   template <class Request>
-  absl::Status OpenReader(grpc::CallbackServerContext* context, const grpc::ByteBuffer& bytes,
+  grpc::Status OpenReader(grpc::CallbackServerContext* context, const grpc::ByteBuffer& bytes,
                           access::Rpc rpc, Request* request);
   // Admit, replying to `call` with the refusal: true if refused.
   bool Refused(grpc::CallbackServerContext* context, UnaryReply* call, access::Rpc rpc,
                absl::string_view table) const;
+  // In a cluster: the refusal of a call about `table` when another node
+  // serves it (its location in the trailing metadata), else nullopt.
+  std::optional<grpc::Status> Elsewhere(grpc::CallbackServerContext* context,
+                                        absl::string_view table) const;
+  // Refused, then Elsewhere, replying to `call`: true if either refused.
+  bool RefusedOrElsewhere(grpc::CallbackServerContext* context, UnaryReply* call, access::Rpc rpc,
+                          absl::string_view table) const;
+  // CreateTable's part once the table is to be created here; `placed_now`:
+  // undo the placement if the creation fails.
+  void CreateHere(UnaryCall<v1::CreateTableRequest, v1::Table>* call, const TableConfig& config,
+                  bool placed_now);
+  // The tables this server holds, as a LocateResponse (a server alone).
+  v1::LocateResponse LocalLocations() const;
   // Replies to `call` once everything applied so far is durable.
   void ReplyWhenDurable(UnaryReply* call, grpc::Status status);
   // A change (CreateTable, DeleteTable, ResetTable, Restore) or Sync while

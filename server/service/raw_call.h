@@ -85,6 +85,7 @@ grpc::ServerUnaryReactor* ServeUnary(const grpc::ByteBuffer* in, grpc::ByteBuffe
 class RefusedWriter final : public grpc::ServerWriteReactor<grpc::ByteBuffer> {
  public:
   explicit RefusedWriter(const absl::Status& why) { Finish(ToGrpcStatus(why)); }
+  explicit RefusedWriter(const grpc::Status& why) { Finish(why); }
   void OnDone() override { delete this; }
 };
 

@@ -385,6 +385,12 @@ TEST_F(CliTest, DeleteResetSyncHealthBackup) {
   r = Ccbeta("health");
   EXPECT_EQ(r.exit, 0) << r.err;
   EXPECT_EQ(r.out, "SERVING\n");
+  // A server alone is no cluster; it says how many tables it serves.
+  r = Ccbeta("cluster status");
+  EXPECT_EQ(r.exit, 0) << r.err;
+  EXPECT_EQ(r.out.rfind("not a cluster: ", 0), 0u) << r.out;
+  EXPECT_NE(r.out.find(" serves its own "), std::string::npos) << r.out;
+  EXPECT_EQ(Ccbeta("cluster").exit, 2) << "a command needs its subcommand";
   r = Ccbeta("backup cli-copy.db");
   ASSERT_EQ(r.exit, 0) << r.err;
   EXPECT_TRUE(fs::exists(*dir_ / "backups" / "cli-copy.db"));

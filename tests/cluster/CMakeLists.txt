@@ -14,6 +14,9 @@ ccbeta_cluster_test(etcd_client_test ccbeta_base)
 ccbeta_cluster_test(placement_test ccbeta_base)
 ccbeta_cluster_test(cluster_view_test ccbeta_base)
 # Real ccbetad processes.
-ccbeta_cluster_test(node_test ccbeta_test_support nlohmann_json::nlohmann_json)
-target_compile_definitions(node_test PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>")
-add_dependencies(node_test ccbetad)
+foreach(name node_test routing_test)
+  ccbeta_cluster_test(${name} ccbeta_test_support nlohmann_json::nlohmann_json)
+  target_compile_definitions(${name} PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
+                                             CCBETA_CLI_PATH="$<TARGET_FILE:ccbeta>")
+  add_dependencies(${name} ccbetad ccbeta)
+endforeach()

@@ -21,8 +21,8 @@
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
 #include "server/cluster/etcd_client.h"
+#include "tests/support/cluster_nodes.h"
 #include "tests/support/daemon_process.h"
-#include "tests/support/etcd_process.h"
 
 namespace ccbeta::cluster {
 namespace {
@@ -30,83 +30,7 @@ namespace {
 namespace fs = std::filesystem;
 using ::ccbeta::testing::DaemonProcess;
 
-class NodeTest : public testing::EtcdTest {
- protected:
-  void TearDown() override {
-    nodes_.clear();
-    EtcdTest::TearDown();
-  }
-
-  std::string Socket(const std::string& name) const { return dir_ + "/" + name + ".sock"; }
-  std::string Log(const std::string& name) const { return dir_ + "/" + name + ".log"; }
-  std::string ReadLog(const std::string& name) const {
-    std::ifstream in(Log(name));
-    std::stringstream text;
-    text << in.rdbuf();
-    return text.str();
-  }
-
-  // A ccbetad named `name` (its socket, database and log after it) with the
-  // cluster flags `extra`.
-  DaemonProcess& Node(const std::string& name, std::vector<std::string> extra) {
-    std::vector<std::string> args = {"--listen=unix:" + Socket(name),
-                                     "--db=" + dir_ + "/" + name + ".db"};
-    args.insert(args.end(), extra.begin(), extra.end());
-    nodes_.push_back(std::make_unique<DaemonProcess>(CCBETAD_PATH, std::move(args)));
-    nodes_.back()->set_output(Log(name));
-    EXPECT_TRUE(nodes_.back()->Start());
-    return *nodes_.back();
-  }
-  std::vector<std::string> ClusterFlags(const std::string& id, const std::string& advertise) {
-    return {"--etcd=" + etcd_->endpoint(), "--node_id=" + id, "--advertise=" + advertise,
-            "--node_lease=2s"};
-  }
-  // Starts a node and waits until it serves and has registered (it
-  // registers once it serves).
-  DaemonProcess& ServingNode(const std::string& name, const std::string& id) {
-    DaemonProcess& node = Node(name, ClusterFlags(id, "unix:" + Socket(name)));
-    EXPECT_TRUE(node.WaitServing("unix:" + Socket(name), absl::Seconds(30))) << ReadLog(name);
-    for (int i = 0; i < 300 && ReadLog(name).find("registered in etcd as") == std::string::npos;
-         ++i) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    }
-    return node;
-  }
-
-  std::optional<EtcdClient::KeyValue> NodeKey(const std::string& id) {
-    auto kv = client_->Get("/ccbeta/nodes/" + id);
-    EXPECT_TRUE(kv.ok()) << kv.status();
-    return kv.ok() ? *kv : std::nullopt;
-  }
-  // Waits, at most `limit`, until the node's key is there.
-  std::optional<EtcdClient::KeyValue> WaitKey(const std::string& id, absl::Duration limit) {
-    std::optional<EtcdClient::KeyValue> kv;
-    for (const absl::Time end = absl::Now() + limit; absl::Now() < end && !kv.has_value();) {
-      kv = NodeKey(id);
-      if (!kv.has_value()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    }
-    return kv;
-  }
-  // Waits, at most `limit`, until the node's key is gone; how long it took,
-  // or nullopt.
-  std::optional<absl::Duration> WaitGone(const std::string& id, absl::Duration limit) {
-    const absl::Time start = absl::Now();
-    while (absl::Now() - start < limit) {
-      if (!NodeKey(id).has_value()) return absl::Now() - start;
-      std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    }
-    return std::nullopt;
-  }
-  // The exit code of `node` once it ends, at most 30 s.
-  static int ExitCode(DaemonProcess& node) {
-    for (int i = 0; i < 600 && !node.Exited(); ++i) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    }
-    return node.Exited() ? node.last_exit_code() : -1;
-  }
-
-  std::vector<std::unique_ptr<DaemonProcess>> nodes_;
-};
+class NodeTest : public testing::ClusterNodesTest {};
 
 TEST_F(NodeTest, ANodeRegistersWhereItServesAndLeavesAtOnceWhenItStops) {
   DaemonProcess& a = ServingNode("a", "node-a");
@@ -171,7 +95,12 @@ TEST_F(NodeTest, ANodeWhoseLeaseEndedBehindItsBackRegistersAgain) {
   const std::optional<EtcdClient::KeyValue> again = WaitKey("node-a", absl::Seconds(15));
   ASSERT_TRUE(again.has_value()) << ReadLog("a");
   EXPECT_NE(again->lease, first->lease);
-  const std::string said = ReadLog("a");
+  // The line follows the write that put the key back.
+  std::string said = ReadLog("a");
+  for (int i = 0; i < 100 && said.find("registered in etcd again") == std::string::npos; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    said = ReadLog("a");
+  }
   EXPECT_NE(said.find("lease in etcd lapsed"), std::string::npos) << said;
   EXPECT_NE(said.find("registered in etcd again"), std::string::npos) << said;
   EXPECT_EQ(a.Stop(), 0);

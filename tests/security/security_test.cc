@@ -285,6 +285,7 @@ class RoleMatrixTest : public SecurityTest {
     }
     if (rpc == "Update") return UpdateOnce(client, table, absl::StrCat("p", calls));
     if (rpc == "GetServerInfo") return client->GetServerInfo().status().code();
+    if (rpc == "Locate") return client->Locate({table}).status().code();
     ADD_FAILURE() << "no call for " << rpc;
     return absl::StatusCode::kUnknown;
   }
@@ -321,13 +322,13 @@ class RoleMatrixTest : public SecurityTest {
 
 TEST_F(RoleMatrixTest, EveryRpcForEveryKindOfToken) {
   const std::vector<RpcCase> rpcs = {
-      {"CreateTable", Needs::kWrite, true, false}, {"GetTable", Needs::kRead, true, false},
-      {"ListTables", Needs::kRead, false, false},  {"DeleteTable", Needs::kAdmin, true, false},
-      {"ResetTable", Needs::kAdmin, true, false},  {"Update", Needs::kWrite, true, false},
-      {"Lookup", Needs::kRead, true, false},       {"Scan", Needs::kRead, true, false},
-      {"Watch", Needs::kRead, true, false},        {"Sync", Needs::kWrite, false, false},
-      {"Backup", Needs::kAdmin, false, true},      {"Restore", Needs::kAdmin, true, false},
-      {"GetServerInfo", Needs::kRead, false, false},
+      {"CreateTable", Needs::kWrite, true, false},   {"GetTable", Needs::kRead, true, false},
+      {"ListTables", Needs::kRead, false, false},    {"DeleteTable", Needs::kAdmin, true, false},
+      {"ResetTable", Needs::kAdmin, true, false},    {"Update", Needs::kWrite, true, false},
+      {"Lookup", Needs::kRead, true, false},         {"Scan", Needs::kRead, true, false},
+      {"Watch", Needs::kRead, true, false},          {"Sync", Needs::kWrite, false, false},
+      {"Backup", Needs::kAdmin, false, true},        {"Restore", Needs::kAdmin, true, false},
+      {"GetServerInfo", Needs::kRead, false, false}, {"Locate", Needs::kRead, true, false},
   };
   // Every rpc of the service, so that a new one cannot go unchecked.
   const google::protobuf::ServiceDescriptor* service =

@@ -1,0 +1,181 @@
+#include "server/cluster/table_router.h"
+
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "core/table_config.h"
+#include "server/cluster/placement.h"
+
+namespace ccbeta::cluster {
+
+TableRouter::TableRouter(EtcdClient* etcd, const ClusterView* view, Options options)
+    : etcd_(etcd), view_(view), options_(std::move(options)) {
+  worker_ = std::thread([this] { Run(); });
+}
+
+TableRouter::~TableRouter() { Stop(); }
+
+void TableRouter::Stop() {
+  {
+    absl::MutexLock lock(&mu_);
+    stopping_ = true;
+  }
+  if (worker_.joinable()) worker_.join();
+}
+
+bool TableRouter::Enqueue(std::function<void()> work) {
+  absl::MutexLock lock(&mu_);
+  if (stopping_) return false;
+  work_.push_back(std::move(work));
+  return true;
+}
+
+namespace {
+absl::Status Stopping() { return absl::UnavailableError("the node is shutting down"); }
+}  // namespace
+
+void TableRouter::Run() {
+  while (true) {
+    std::function<void()> work;
+    {
+      absl::MutexLock lock(&mu_);
+      auto ready = [this]()
+                       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stopping_ || !work_.empty(); };
+      mu_.Await(absl::Condition(&ready));
+      if (work_.empty()) return;  // stopping, and all asked is done
+      work = std::move(work_.front());
+      work_.pop_front();
+    }
+    work();
+  }
+}
+
+absl::StatusOr<Placement> TableRouter::Choose(absl::string_view table, bool here) const {
+  std::vector<std::string> nodes;
+  for (const auto& [id, address] : view_->nodes()) {
+    if (!here || id != options_.node_id) nodes.push_back(id);
+  }
+  if (here) {
+    // This node first; the replicas hashed from the others.
+    Placement p;
+    p.primary = options_.node_id;
+    if (!nodes.empty()) {
+      absl::StatusOr<Placement> others = ChoosePlacement(table, nodes, options_.replicas - 1);
+      if (!others.ok()) return others.status();
+      p.replicas.push_back(others->primary);
+      for (std::string& r : others->replicas) p.replicas.push_back(std::move(r));
+    }
+    return p;
+  }
+  nodes.push_back(options_.node_id);  // it serves, registered or not yet
+  return ChoosePlacement(table, nodes, options_.replicas);
+}
+
+absl::StatusOr<std::vector<std::pair<std::string, std::string>>> TableRouter::Adopt(
+    const std::vector<std::string>& held) {
+  std::vector<std::pair<std::string, std::string>> elsewhere;
+  for (const std::string& table : held) {
+    std::optional<Placement> placed = view_->PlacementOf(table);
+    if (!placed.has_value()) {
+      absl::StatusOr<Placement> chosen = Choose(table, /*here=*/true);
+      if (!chosen.ok()) return chosen.status();
+      absl::StatusOr<Placement> stored = PlaceTable(*etcd_, options_.prefix, table, *chosen);
+      if (!stored.ok()) return stored.status();
+      placed = *std::move(stored);
+    }
+    if (placed->primary != options_.node_id) elsewhere.emplace_back(table, placed->primary);
+  }
+  return elsewhere;
+}
+
+v1::TableLocation TableRouter::LocationOf(absl::string_view table, const Placement& placement,
+                                          const std::map<std::string, std::string>& nodes) const {
+  v1::TableLocation where;
+  where.set_table(std::string(table));
+  where.set_primary_node(placement.primary);
+  if (auto it = nodes.find(placement.primary); it != nodes.end()) {
+    where.set_primary_address(it->second);
+  }
+  for (const std::string& r : placement.replicas) where.add_replica_nodes(r);
+  where.set_epoch(static_cast<uint64_t>(placement.epoch));
+  return where;
+}
+
+std::optional<v1::TableLocation> TableRouter::Route(absl::string_view table) const {
+  std::optional<Placement> placed = view_->PlacementOf(std::string(table));
+  if (!placed.has_value() || placed->primary == options_.node_id) return std::nullopt;
+  return LocationOf(table, *placed, view_->nodes());
+}
+
+void TableRouter::Place(std::string table, Placed done) {
+  if (!Enqueue([this, table, done] { DoPlace(table, done); })) done(Stopping(), false);
+}
+
+void TableRouter::DoPlace(const std::string& table, const Placed& done) {
+  if (absl::Status valid = ValidateTableName(table); !valid.ok()) {
+    done(valid, false);
+    return;
+  }
+  bool placed_now = false;
+  std::optional<Placement> placed = view_->PlacementOf(table);
+  if (!placed.has_value()) {
+    absl::StatusOr<Placement> chosen = Choose(table, /*here=*/false);
+    if (!chosen.ok()) {
+      done(chosen.status(), false);
+      return;
+    }
+    absl::StatusOr<Placement> stored = PlaceTable(*etcd_, options_.prefix, table, *chosen);
+    if (!stored.ok()) {
+      done(stored.status(), false);
+      return;
+    }
+    placed_now = *stored == *chosen;
+    placed = *std::move(stored);
+  }
+  if (placed->primary == options_.node_id) {
+    done(std::optional<v1::TableLocation>(), placed_now);
+    return;
+  }
+  done(std::optional<v1::TableLocation>(LocationOf(table, *placed, view_->nodes())), false);
+}
+
+void TableRouter::Unplace(std::string table, std::function<void(absl::Status)> done) {
+  if (!Enqueue([this, table, done] { done(DoUnplace(table)); })) done(Stopping());
+}
+
+absl::Status TableRouter::DoUnplace(const std::string& table) {
+  const std::string key = TableKey(options_.prefix, table);
+  absl::StatusOr<std::optional<EtcdClient::KeyValue>> stored = etcd_->Get(key);
+  if (!stored.ok()) return stored.status();
+  if (!stored->has_value()) return absl::NotFoundError(absl::StrCat("no placement of ", table));
+  // Only a placement on this node goes: one another node took meanwhile
+  // is that node's to remove.
+  absl::StatusOr<Placement> placed = ParsePlacement((*stored)->value);
+  if (placed.ok() && placed->primary != options_.node_id) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("table ", table, " is placed on node ", placed->primary, " now"));
+  }
+  absl::StatusOr<bool> deleted = etcd_->DeleteIfModRevision(key, (*stored)->mod_revision);
+  if (!deleted.ok()) return deleted.status();
+  if (!*deleted) {
+    return absl::AbortedError(
+        absl::StrCat("the placement of ", table, " changed while it was removed: try again"));
+  }
+  return absl::OkStatus();
+}
+
+v1::LocateResponse TableRouter::Locate() const {
+  const std::map<std::string, std::string> nodes = view_->nodes();
+  v1::LocateResponse response;
+  for (const auto& [table, placement] : view_->tables()) {
+    *response.add_locations() = LocationOf(table, placement, nodes);
+  }
+  for (const auto& [id, address] : nodes) {
+    v1::ClusterNode* node = response.add_nodes();
+    node->set_node_id(id);
+    node->set_address(address);
+  }
+  return response;
+}
+
+}  // namespace ccbeta::cluster

@@ -1,0 +1,85 @@
+// `TableRouter`: a cluster node's answer to where each table is served
+// (service::Router, issue 21), from its `ClusterView` of etcd, and the
+// placement of the tables it creates and holds.
+//
+// A table is served by its placement's primary. A table with no placement
+// is answered by the node that holds it (none: NOT_FOUND); at start a node
+// places every table it holds that nobody has placed, on itself (`Adopt`).
+// A node that holds a table placed on another node does not serve its copy
+// (a node that came back after its tables moved, or one that joined with a
+// table of a name already taken).
+//
+// Thread-safe. `Place` and `Unplace` run one at a time on the router's own
+// thread, in the order they were asked. `Stop` (and the destructor) waits for
+// those already asked; later ones are refused at once, Unavailable.
+
+#ifndef CCBETA_SERVER_CLUSTER_TABLE_ROUTER_H_
+#define CCBETA_SERVER_CLUSTER_TABLE_ROUTER_H_
+
+#include <deque>
+#include <functional>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "server/cluster/cluster_view.h"
+#include "server/cluster/etcd_client.h"
+#include "server/service/router.h"
+
+namespace ccbeta::cluster {
+
+class TableRouter final : public service::Router {
+ public:
+  struct Options {
+    std::string node_id;  // this node's
+    std::string prefix;   // as NodeOptions::prefix
+    int replicas = 2;     // per table, when there are enough other nodes
+  };
+
+  // `etcd` and `view` must outlive the router.
+  TableRouter(EtcdClient* etcd, const ClusterView* view, Options options);
+  ~TableRouter() override;  // Stop()
+
+  // Finishes what was asked; what is asked later is refused.
+  void Stop() ABSL_LOCKS_EXCLUDED(mu_);
+
+  // Adopt places a held table with no placement here, its replicas hashed
+  // from the other live nodes.
+  absl::StatusOr<std::vector<std::pair<std::string, std::string>>> Adopt(
+      const std::vector<std::string>& held) override;
+
+  std::optional<v1::TableLocation> Route(absl::string_view table) const override;
+  void Place(std::string table, Placed done) override;
+  void Unplace(std::string table, std::function<void(absl::Status)> done) override;
+  v1::LocateResponse Locate() const override;
+
+ private:
+  // The placement of `table` with this node first, or by rendezvous
+  // hashing over the live nodes (this one counted live: it serves).
+  absl::StatusOr<Placement> Choose(absl::string_view table, bool here) const;
+  v1::TableLocation LocationOf(absl::string_view table, const Placement& placement,
+                               const std::map<std::string, std::string>& nodes) const;
+  // Placing and unplacing, on the worker.
+  void DoPlace(const std::string& table, const Placed& done);
+  absl::Status DoUnplace(const std::string& table);
+  void Run() ABSL_LOCKS_EXCLUDED(mu_);
+  // False once stopping (nothing queued).
+  bool Enqueue(std::function<void()> work) ABSL_LOCKS_EXCLUDED(mu_);
+
+  EtcdClient* const etcd_;
+  const ClusterView* const view_;
+  const Options options_;
+
+  absl::Mutex mu_;
+  std::deque<std::function<void()>> work_ ABSL_GUARDED_BY(mu_);
+  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread worker_;
+};
+
+}  // namespace ccbeta::cluster
+
+#endif  // CCBETA_SERVER_CLUSTER_TABLE_ROUTER_H_

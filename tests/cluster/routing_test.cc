@@ -1,0 +1,517 @@
+// Where a cluster serves each table (issue 21), with real ccbetad nodes and
+// a real etcd member: CreateTable places a table on its rendezvous primary
+// through an etcd transaction (concurrent creators agree), a node serves
+// only the tables it is primary of and names the primary of the others in
+// the "ccbeta-moved-bin" trailer, Locate answers from any node, a node
+// adopts the tables it holds at start, and DeleteTable takes the placement
+// with it.
+
+#include <grpcpp/grpcpp.h>
+#include <stdio.h>
+#include <sys/wait.h>
+
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "client/client.h"
+#include "gtest/gtest.h"
+#include "nlohmann/json.hpp"
+#include "server/cluster/placement.h"
+#include "tests/support/cluster_nodes.h"
+#include "tests/support/table_spec.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+using ::ccbeta::testing::DaemonProcess;
+using ::ccbeta::testing::Spec;
+
+// One unary call's outcome as the wire has it: the status and the moved
+// trailer's location, if any.
+struct Outcome {
+  grpc::Status status;
+  std::optional<v1::TableLocation> moved;
+};
+
+Outcome MovedOf(const grpc::ClientContext& context, grpc::Status status) {
+  Outcome out{std::move(status), std::nullopt};
+  const auto& trailers = context.GetServerTrailingMetadata();
+  if (auto it = trailers.find("ccbeta-moved-bin"); it != trailers.end()) {
+    v1::TableLocation where;
+    EXPECT_TRUE(where.ParseFromString(std::string(it->second.data(), it->second.size())));
+    out.moved = where;
+  }
+  return out;
+}
+
+class RoutingTest : public testing::ClusterNodesTest {
+ protected:
+  // Nodes a, b, c (ids node-a, node-b, node-c), each serving and registered.
+  void StartThree(std::vector<std::string> extra = {}) {
+    for (const std::string name : {"a", "b", "c"}) ServingNode(name, "node-" + name, extra);
+    ASSERT_TRUE(AllSeeNodes(3)) << ReadLog("a") << ReadLog("b") << ReadLog("c");
+  }
+  std::unique_ptr<v1::Estimators::Stub> Stub(const std::string& name) {
+    return v1::Estimators::NewStub(
+        grpc::CreateChannel(Address(name), grpc::InsecureChannelCredentials()));
+  }
+  static void Deadline(grpc::ClientContext* context) {
+    context->set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(20));
+  }
+  Outcome Create(const std::string& node, const v1::Table& table) {
+    grpc::ClientContext context;
+    Deadline(&context);
+    v1::CreateTableRequest request;
+    *request.mutable_table() = table;
+    v1::Table response;
+    grpc::Status status = Stub(node)->CreateTable(&context, request, &response);
+    return MovedOf(context, status);
+  }
+  Outcome Get(const std::string& node, const std::string& table) {
+    grpc::ClientContext context;
+    Deadline(&context);
+    v1::GetTableRequest request;
+    request.set_name(table);
+    v1::Table response;
+    grpc::Status status = Stub(node)->GetTable(&context, request, &response);
+    return MovedOf(context, status);
+  }
+  absl::StatusOr<v1::LocateResponse> Locate(const std::string& node,
+                                            std::vector<std::string> tables = {}) {
+    grpc::ClientContext context;
+    Deadline(&context);
+    v1::LocateRequest request;
+    for (std::string& t : tables) request.add_tables(std::move(t));
+    v1::LocateResponse response;
+    grpc::Status status = Stub(node)->Locate(&context, request, &response);
+    if (!status.ok()) {
+      return absl::Status(static_cast<absl::StatusCode>(status.error_code()),
+                          status.error_message());
+    }
+    return response;
+  }
+  // Waits until every started node's view lists `n` live nodes.
+  bool AllSeeNodes(int n) {
+    for (int i = 0; i < 200; ++i) {
+      bool all = true;
+      for (const std::string name : {"a", "b", "c"}) {
+        if (!fs_exists(name)) continue;
+        absl::StatusOr<v1::LocateResponse> r = Locate(name);
+        all = all && r.ok() && r->nodes_size() == n;
+      }
+      if (all) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return false;
+  }
+  bool fs_exists(const std::string& name) const { return std::filesystem::exists(Socket(name)); }
+  static std::string NameOf(const std::string& node_id) { return node_id.substr(5); }
+  static std::string Primary(const std::string& table) {
+    absl::StatusOr<Placement> p = ChoosePlacement(table, {"node-a", "node-b", "node-c"}, 2);
+    EXPECT_TRUE(p.ok());
+    return p->primary;
+  }
+};
+
+TEST_F(RoutingTest, ATableIsCreatedOnItsPrimaryAndTheOtherNodesNameIt) {
+  StartThree();
+  std::map<std::string, int> per_node;
+  for (int i = 0; i < 12; ++i) {
+    const std::string table = absl::StrCat("t", i);
+    const std::string primary = Primary(table);
+    ++per_node[primary];
+    // Created through node a: done there, or refused with the primary's
+    // location (nothing created on a).
+    Outcome first = Create("a", Spec(table));
+    if (primary == "node-a") {
+      ASSERT_TRUE(first.status.ok()) << table << ": " << first.status.error_message();
+      EXPECT_FALSE(first.moved.has_value());
+    } else {
+      ASSERT_EQ(first.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION)
+          << table << ": " << first.status.error_message();
+      ASSERT_TRUE(first.moved.has_value()) << table;
+      EXPECT_EQ(first.moved->table(), table);
+      EXPECT_EQ(first.moved->primary_node(), primary);
+      EXPECT_EQ(first.moved->primary_address(), Address(NameOf(primary)));
+      EXPECT_EQ(first.moved->epoch(), 1u);
+      EXPECT_EQ(first.moved->replica_nodes_size(), 2);
+      EXPECT_NE(first.status.error_message().find(primary), std::string::npos);
+      // The placement is in etcd already; the primary creates it.
+      Outcome there = Create(NameOf(primary), Spec(table));
+      ASSERT_TRUE(there.status.ok()) << there.status.error_message();
+    }
+    // Only the primary serves it; the others name it.
+    for (const std::string node : {"a", "b", "c"}) {
+      Outcome got = Get(node, table);
+      if ("node-" + node == primary) {
+        EXPECT_TRUE(got.status.ok())
+            << table << " on " << node << ": " << got.status.error_message();
+      } else {
+        EXPECT_EQ(got.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << table;
+        ASSERT_TRUE(got.moved.has_value());
+        EXPECT_EQ(got.moved->primary_node(), primary);
+      }
+    }
+  }
+  // Rendezvous hashing spread the twelve over all three (checked on the
+  // names: a change of the hash would show here first).
+  EXPECT_EQ(per_node.size(), 3u);
+
+  // Every node locates every table alike, and lists only its own.
+  absl::StatusOr<v1::LocateResponse> from_a = Locate("a");
+  ASSERT_TRUE(from_a.ok()) << from_a.status();
+  ASSERT_EQ(from_a->locations_size(), 12);
+  ASSERT_EQ(from_a->nodes_size(), 3);
+  EXPECT_EQ(from_a->nodes(1).node_id(), "node-b");
+  EXPECT_EQ(from_a->nodes(1).address(), Address("b"));
+  for (const std::string node : {"b", "c"}) {
+    absl::StatusOr<v1::LocateResponse> other = Locate(node);
+    ASSERT_TRUE(other.ok());
+    EXPECT_EQ(other->SerializeAsString(), from_a->SerializeAsString()) << node;
+    absl::StatusOr<std::vector<v1::Table>> listed = Client::Connect(Address(node))->ListTables();
+    ASSERT_TRUE(listed.ok());
+    EXPECT_EQ(static_cast<int>(listed->size()), per_node["node-" + node]);
+    for (const v1::Table& t : *listed) EXPECT_EQ(Primary(t.name()), "node-" + node);
+  }
+  for (const v1::TableLocation& l : from_a->locations()) {
+    EXPECT_EQ(l.primary_node(), Primary(l.table()));
+    // The placement etcd holds is the one located.
+    auto kv = client_->Get("/ccbeta/tables/" + l.table());
+    ASSERT_TRUE(kv.ok() && kv->has_value());
+    absl::StatusOr<Placement> stored = ParsePlacement((*kv)->value);
+    ASSERT_TRUE(stored.ok());
+    EXPECT_EQ(stored->primary, l.primary_node());
+  }
+  // Named: in the order asked; an unknown one is NOT_FOUND, a bad name
+  // INVALID_ARGUMENT, too many RESOURCE_EXHAUSTED.
+  absl::StatusOr<v1::LocateResponse> two = Locate("b", {"t3", "t1"});
+  ASSERT_TRUE(two.ok());
+  ASSERT_EQ(two->locations_size(), 2);
+  EXPECT_EQ(two->locations(0).table(), "t3");
+  EXPECT_EQ(Locate("b", {"t1", "nope"}).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(Locate("b", {"Bad Name"}).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(Locate("b", {"\xff\xfe"}).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(Locate("b", std::vector<std::string>(4097, "t1")).status().code(),
+            absl::StatusCode::kResourceExhausted);
+  EXPECT_TRUE(Locate("b", std::vector<std::string>(4096, "t1")).ok());
+}
+
+TEST_F(RoutingTest, TheClientFollowsARefusalToThePrimaryUnlessToldNot) {
+  StartThree();
+  std::string table;
+  for (int i = 0; table.empty(); ++i) {
+    if (Primary(absl::StrCat("f", i)) != "node-a") table = absl::StrCat("f", i);
+  }
+  std::unique_ptr<Client> a = Client::Connect(Address("a"));
+  absl::StatusOr<v1::Table> created = a->CreateTable(Spec(table));
+  ASSERT_TRUE(created.ok()) << created.status();
+  absl::StatusOr<std::vector<v1::Entry>> read = a->Lookup(table, {1, 2});
+  ASSERT_TRUE(read.ok()) << read.status();
+  EXPECT_EQ(read->size(), 2u);
+  // Created on its primary, not on a.
+  EXPECT_TRUE(Get(NameOf(Primary(table)), table).status.ok());
+  absl::StatusOr<std::vector<v1::Table>> on_a = a->ListTables();
+  ASSERT_TRUE(on_a.ok());
+  EXPECT_TRUE(on_a->empty());
+
+  Client::Options options;
+  options.follow_moved = false;
+  absl::StatusOr<v1::Table> refused = Client::Connect(Address("a"), options)->GetTable(table);
+  EXPECT_EQ(refused.status().code(), absl::StatusCode::kFailedPrecondition) << refused.status();
+  std::optional<v1::TableLocation> moved = MovedTo(refused.status());
+  ASSERT_TRUE(moved.has_value());
+  EXPECT_EQ(moved->primary_node(), Primary(table));
+  EXPECT_EQ(moved->primary_address(), Address(NameOf(Primary(table))));
+  EXPECT_FALSE(MovedTo(absl::NotFoundError("x")).has_value());
+}
+
+// `ccbeta --server=NODE ARGS` as a user runs it: its exit code and output.
+std::pair<int, std::string> Cli(const std::string& server, const std::string& args) {
+  const std::string command =
+      absl::StrCat(CCBETA_CLI_PATH, " --timeout=30s --server=", server, " ", args, " 2>&1");
+  FILE* pipe = popen(command.c_str(), "r");
+  std::string out;
+  char buffer[4096];
+  for (size_t n; (n = fread(buffer, 1, sizeof buffer, pipe)) > 0;) out.append(buffer, n);
+  const int status = pclose(pipe);
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
+
+TEST_F(RoutingTest, TheCliShowsTheClusterAndFollowsATableToItsPrimary) {
+  StartThree();
+  for (int i = 0; i < 6; ++i) {
+    ASSERT_TRUE(Client::Connect(Address("a"))->CreateTable(Spec(absl::StrCat("t", i))).ok());
+  }
+  auto [exit, out] = Cli(Address("c"), "cluster status");
+  ASSERT_EQ(exit, 0) << out;
+  std::map<std::string, int> per_node;
+  for (int i = 0; i < 6; ++i) {
+    const std::string primary = Primary(absl::StrCat("t", i));
+    ++per_node[primary];
+    // TABLE  PRIMARY  REPLICAS  EPOCH, one line per table.
+    EXPECT_NE(out.find(absl::StrCat("t", i, "     ", primary)), std::string::npos) << out;
+  }
+  for (const std::string name : {"a", "b", "c"}) {
+    EXPECT_NE(out.find(absl::StrCat("node-", name, "  ", Address(name))), std::string::npos) << out;
+  }
+  auto [json_exit, json] = Cli(Address("b"), "cluster status -o json");
+  ASSERT_EQ(json_exit, 0) << json;
+  const nlohmann::json parsed = nlohmann::json::parse(json, nullptr, false);
+  ASSERT_TRUE(parsed.is_object()) << json;
+  ASSERT_EQ(parsed["nodes"].size(), 3u);
+  ASSERT_EQ(parsed["tables"].size(), 6u);
+  EXPECT_EQ(parsed["tables"][0]["table"], "t0");
+  EXPECT_EQ(parsed["tables"][0]["primary"], Primary("t0"));
+  EXPECT_EQ(parsed["tables"][0]["replicas"].size(), 2u);
+  // A table's commands work through any node.
+  for (const std::string name : {"a", "b", "c"}) {
+    auto [described, text] = Cli(Address(name), "describe t0");
+    EXPECT_EQ(described, 0) << name << ": " << text;
+  }
+}
+
+TEST_F(RoutingTest, ConcurrentCreatesOfOneTableThroughEveryNodeAgreeOnOnePrimary) {
+  StartThree();
+  for (int i = 0; i < 8; ++i) {
+    const std::string table = absl::StrCat("race", i);
+    std::vector<Outcome> outcomes(3);
+    std::vector<std::thread> creators;
+    const std::vector<std::string> names = {"a", "b", "c"};
+    for (int n = 0; n < 3; ++n) {
+      creators.emplace_back([&, n] { outcomes[n] = Create(names[n], Spec(table)); });
+    }
+    for (std::thread& t : creators) t.join();
+    int created = 0;
+    for (int n = 0; n < 3; ++n) {
+      if (outcomes[n].status.ok()) {
+        ++created;
+        EXPECT_EQ("node-" + names[n], Primary(table));
+      } else {
+        ASSERT_TRUE(outcomes[n].moved.has_value()) << outcomes[n].status.error_message();
+        EXPECT_EQ(outcomes[n].moved->primary_node(), Primary(table));
+      }
+    }
+    EXPECT_EQ(created, 1) << table;
+  }
+}
+
+TEST_F(RoutingTest, EveryTableCallElsewhereIsRefusedWithTheLocationAndChangesNothing) {
+  StartThree();
+  const std::string table = "t0";
+  const std::string primary = NameOf(Primary(table));
+  ASSERT_TRUE(Create(primary, Spec(table)).status.ok());
+  std::string other = primary == "a" ? "b" : "a";
+  std::unique_ptr<v1::Estimators::Stub> stub = Stub(other);
+  auto check = [&](const char* rpc, grpc::ClientContext& context, const grpc::Status& status) {
+    Outcome out = MovedOf(context, status);
+    EXPECT_EQ(out.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION)
+        << rpc << ": " << out.status.error_message();
+    ASSERT_TRUE(out.moved.has_value()) << rpc;
+    EXPECT_EQ(out.moved->primary_address(), Address(primary)) << rpc;
+  };
+  {
+    grpc::ClientContext c;
+    Deadline(&c);
+    v1::LookupRequest r;
+    r.set_table(table);
+    r.add_keys(1);
+    v1::LookupResponse out;
+    check("Lookup", c, stub->Lookup(&c, r, &out));
+  }
+  {
+    grpc::ClientContext c;
+    Deadline(&c);
+    v1::ResetTableRequest r;
+    r.set_name(table);
+    v1::Table out;
+    check("ResetTable", c, stub->ResetTable(&c, r, &out));
+  }
+  {
+    grpc::ClientContext c;
+    Deadline(&c);
+    v1::DeleteTableRequest r;
+    r.set_name(table);
+    v1::DeleteTableResponse out;
+    check("DeleteTable", c, stub->DeleteTable(&c, r, &out));
+  }
+  {
+    grpc::ClientContext c;
+    Deadline(&c);
+    v1::RestoreRequest r;
+    r.set_table(table);
+    v1::RestoreResponse out;
+    check("Restore", c, stub->Restore(&c, r, &out));
+  }
+  // The two server streams: refused before their first message.
+  auto refused_stream = [&](const char* rpc, auto request, auto open, auto page) {
+    grpc::ClientContext c;
+    Deadline(&c);
+    request.set_table(table);
+    auto reader = ((*stub).*open)(&c, request);
+    EXPECT_FALSE(reader->Read(&page)) << rpc;
+    check(rpc, c, reader->Finish());
+  };
+  refused_stream("Scan", v1::ScanRequest(), &v1::Estimators::Stub::Scan, v1::ScanResponse());
+  refused_stream("Watch", v1::WatchRequest(), &v1::Estimators::Stub::Watch, v1::WatchResponse());
+  // The table is as it was, on its primary; the placement too.
+  Outcome still = Get(primary, table);
+  EXPECT_TRUE(still.status.ok());
+  auto kv = client_->Get("/ccbeta/tables/" + table);
+  ASSERT_TRUE(kv.ok() && kv->has_value());
+}
+
+// The raw Update stream: `batches` (table names, seqs 1, 2, ...) sent on
+// one session; the results read and the stream's end.
+struct StreamEnd {
+  std::vector<v1::BatchResult> results;
+  Outcome end;
+};
+StreamEnd Stream(v1::Estimators::Stub* stub, const std::string& producer,
+                 const std::vector<std::string>& batches) {
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(20));
+  auto stream = stub->Update(&context);
+  v1::UpdateRequest open;
+  open.mutable_open()->set_producer_id(producer);
+  StreamEnd out;
+  v1::UpdateResponse reply;
+  if (stream->Write(open) && stream->Read(&reply)) {
+    uint64_t seq = reply.opened().last_applied_seq();
+    for (const std::string& table : batches) {
+      v1::UpdateRequest batch;
+      batch.mutable_batch()->set_seq(++seq);
+      batch.mutable_batch()->set_table(table);
+      batch.mutable_batch()->add_keys(1);
+      batch.mutable_batch()->add_values(0.5);
+      if (!stream->Write(batch)) break;
+    }
+    stream->WritesDone();
+    while (stream->Read(&reply)) {
+      if (reply.has_result()) out.results.push_back(reply.result());
+    }
+  }
+  grpc::Status status = stream->Finish();
+  out.end = MovedOf(context, status);
+  return out;
+}
+
+TEST_F(RoutingTest, AnUpdateBatchForATableElsewhereEndsTheStreamAfterTheRepliesBefore) {
+  StartThree();
+  // Two tables with different primaries.
+  std::string here_table, there_table;
+  for (int i = 0; here_table.empty() || there_table.empty(); ++i) {
+    const std::string t = absl::StrCat("u", i);
+    (Primary(t) == "node-a" ? here_table : there_table) = t;
+  }
+  ASSERT_TRUE(Create("a", Spec(here_table)).status.ok());
+  const std::string there = NameOf(Primary(there_table));
+  ASSERT_TRUE(Create(there, Spec(there_table)).status.ok());
+
+  std::unique_ptr<v1::Estimators::Stub> a = Stub("a");
+  StreamEnd end = Stream(a.get(), "robot", {here_table, there_table, here_table});
+  // The first batch applied and answered; the second ended the stream with
+  // its table's location; the third was never read.
+  ASSERT_EQ(end.results.size(), 1u);
+  EXPECT_EQ(end.results[0].error_code(), 0) << end.results[0].error_message();
+  EXPECT_EQ(end.end.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION)
+      << end.end.status.error_message();
+  ASSERT_TRUE(end.end.moved.has_value());
+  EXPECT_EQ(end.end.moved->table(), there_table);
+  EXPECT_EQ(end.end.moved->primary_address(), Address(there));
+  absl::StatusOr<v1::Table> untouched = Client::Connect(Address(there))->GetTable(there_table);
+  ASSERT_TRUE(untouched.ok());
+  EXPECT_EQ(untouched->total_updates(), 0u);
+  absl::StatusOr<v1::Table> once = Client::Connect(Address("a"))->GetTable(here_table);
+  ASSERT_TRUE(once.ok());
+  EXPECT_EQ(once->total_updates(), 1u);
+}
+
+TEST_F(RoutingTest, InAClusterAProducerWritesOneTable) {
+  // One node: every table is its own.
+  ServingNode("a", "node-a");
+  ASSERT_TRUE(Create("a", Spec("p")).status.ok());
+  ASSERT_TRUE(Create("a", Spec("q")).status.ok());
+  std::unique_ptr<v1::Estimators::Stub> a = Stub("a");
+  StreamEnd end = Stream(a.get(), "robot", {"p", "q"});
+  EXPECT_TRUE(end.end.status.ok()) << end.end.status.error_message();
+  ASSERT_EQ(end.results.size(), 2u);
+  EXPECT_EQ(end.results[0].error_code(), 0);
+  EXPECT_EQ(end.results[1].error_code(), static_cast<int>(grpc::StatusCode::FAILED_PRECONDITION));
+  EXPECT_NE(end.results[1].error_message().find("writes one table"), std::string::npos)
+      << end.results[1].error_message();
+  absl::StatusOr<v1::Table> q = Client::Connect(Address("a"))->GetTable("q");
+  ASSERT_TRUE(q.ok());
+  EXPECT_EQ(q->total_updates(), 0u);
+}
+
+TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {
+  // Tables made by a server alone...
+  {
+    DaemonProcess& alone = Node("a", {});
+    ASSERT_TRUE(alone.WaitServing(Address("a"), absl::Seconds(30))) << ReadLog("a");
+    std::unique_ptr<Client> c = Client::Connect(Address("a"));
+    ASSERT_TRUE(c->CreateTable(Spec("p")).ok());
+    ASSERT_TRUE(c->CreateTable(Spec("q")).ok());
+    absl::StatusOr<v1::LocateResponse> local = Locate("a");
+    ASSERT_TRUE(local.ok()) << local.status();
+    ASSERT_EQ(local->locations_size(), 2);
+    EXPECT_EQ(local->locations(0).table(), "p");
+    EXPECT_EQ(local->locations(0).primary_node(), "");
+    EXPECT_EQ(local->nodes_size(), 0);
+    EXPECT_EQ(Locate("a", {"r"}).status().code(), absl::StatusCode::kNotFound);
+    ASSERT_EQ(alone.Stop(), 0);
+  }
+  // ...and q placed on another node meanwhile.
+  ASSERT_TRUE(client_->Put("/ccbeta/tables/q", PlacementJson(Placement{"node-b", {}, 3})).ok());
+  ServingNode("a", "node-a");
+  auto p = client_->Get("/ccbeta/tables/p");
+  ASSERT_TRUE(p.ok() && p->has_value()) << ReadLog("a");
+  EXPECT_EQ(ParsePlacement((*p)->value)->primary, "node-a");
+  EXPECT_TRUE(Get("a", "p").status.ok());
+  // node-b is not live: UNAVAILABLE, the location without an address.
+  Outcome q = Get("a", "q");
+  EXPECT_EQ(q.status.error_code(), grpc::StatusCode::UNAVAILABLE) << q.status.error_message();
+  ASSERT_TRUE(q.moved.has_value());
+  EXPECT_EQ(q.moved->primary_node(), "node-b");
+  EXPECT_EQ(q.moved->primary_address(), "");
+  EXPECT_EQ(q.moved->epoch(), 3u);
+  EXPECT_NE(ReadLog("a").find("table \"q\" is placed on node node-b"), std::string::npos)
+      << ReadLog("a");
+}
+
+TEST_F(RoutingTest, DeletingATableTakesItsPlacementAndARefusedCreateLeavesNone) {
+  ServingNode("a", "node-a", {"--max_entries_per_table=1000"});
+  ASSERT_TRUE(Create("a", Spec("p")).status.ok());
+  ASSERT_TRUE(client_->Get("/ccbeta/tables/p")->has_value());
+  std::unique_ptr<Client> c = Client::Connect(Address("a"));
+  ASSERT_TRUE(c->DeleteTable("p").ok());
+  EXPECT_FALSE(client_->Get("/ccbeta/tables/p")->has_value());
+  EXPECT_EQ(Locate("a", {"p"}).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(c->DeleteTable("p").code(), absl::StatusCode::kNotFound);
+
+  // Too large for the node: refused, and no placement left behind.
+  Outcome big = Create("a", Spec("big", {1000, 2}));
+  EXPECT_EQ(big.status.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED)
+      << big.status.error_message();
+  EXPECT_FALSE(client_->Get("/ccbeta/tables/big")->has_value());
+
+  // A placement here whose table this node does not hold (a creation cut
+  // short) goes with a DeleteTable.
+  ASSERT_TRUE(
+      client_->Put("/ccbeta/tables/orphan", PlacementJson(Placement{"node-a", {}, 1})).ok());
+  for (int i = 0; i < 100 && Locate("a", {"orphan"}).status().ok() == false; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_TRUE(c->DeleteTable("orphan").ok());
+  EXPECT_FALSE(client_->Get("/ccbeta/tables/orphan")->has_value());
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
