@@ -439,6 +439,18 @@ absl::Status UsedWhileAwayError(const std::string& producer, uint64_t last, uint
 
 absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
     v1::Estimators::StubInterface* stub, const Options& options, ResultCallback on_result) {
+  return Open(stub, nullptr, options, std::move(on_result));
+}
+
+absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(const Client* client,
+                                                                 const Options& options,
+                                                                 ResultCallback on_result) {
+  return Open(client->stub(), client, options, std::move(on_result));
+}
+
+absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
+    v1::Estimators::StubInterface* stub, const Client* client, const Options& options,
+    ResultCallback on_result) {
   if (options.producer_id.empty()) {
     return absl::InvalidArgumentError("UpdateStream needs a producer_id");
   }
@@ -447,14 +459,15 @@ absl::StatusOr<std::unique_ptr<UpdateStream>> UpdateStream::Open(
     return absl::InvalidArgumentError(
         "max_batch_updates, max_retained_batches and max_retained_bytes must be > 0");
   }
-  std::unique_ptr<UpdateStream> stream(new UpdateStream(stub, options, std::move(on_result)));
+  std::unique_ptr<UpdateStream> stream(
+      new UpdateStream(stub, client, options, std::move(on_result)));
   stream->thread_ = std::thread([s = stream.get()] { s->Run(); });
   return stream;
 }
 
-UpdateStream::UpdateStream(v1::Estimators::StubInterface* stub, const Options& options,
-                           ResultCallback cb)
-    : stub_(stub), options_(options), on_result_(std::move(cb)) {}
+UpdateStream::UpdateStream(v1::Estimators::StubInterface* stub, const Client* client,
+                           const Options& options, ResultCallback cb)
+    : stub_(stub), client_(client), options_(options), on_result_(std::move(cb)) {}
 
 UpdateStream::~UpdateStream() { Close(); }
 
@@ -862,7 +875,7 @@ void UpdateStream::Serve() {
     context.TryCancel();
   }
   if (reader.joinable()) reader.join();
-  const absl::Status ended = FromGrpc(stream->Finish());
+  const absl::Status ended = FromGrpc(stream->Finish(), context);
   std::vector<Result> results;
   {
     absl::MutexLock lock(&mu_);
@@ -879,6 +892,13 @@ void UpdateStream::Serve() {
 }
 
 std::vector<UpdateStream::Result> UpdateStream::SessionEndedLocked(const absl::Status& ended) {
+  if (std::optional<v1::TableLocation> moved = MovedTo(ended);
+      moved.has_value() && client_ != nullptr && client_->options_.follow_moved) {
+    // Not applied there: resumed on the primary (while it is not live, on
+    // this node again, which names it once it is).
+    if (!moved->primary_address().empty()) stub_ = client_->StubFor(moved->primary_address());
+    return {};
+  }
   switch (ended.code()) {
     case absl::StatusCode::kAborted:
       // Reconnecting would take the other session's seqs for ours, and
@@ -984,10 +1004,10 @@ absl::Status LockstepStream::Disconnect(bool cancel) {
     v1::UpdateResponse ignored;
     while (stream_->Read(&ignored)) durable_ = std::max(durable_, ignored.durable_seq());
   }
-  const grpc::Status status = stream_->Finish();
+  const absl::Status status = FromGrpc(stream_->Finish(), *context_);
   stream_.reset();
   context_.reset();
-  return FromGrpc(status);
+  return status;
 }
 
 size_t LockstepStream::BytesOf(const v1::UpdateRequest& request) {
@@ -1019,7 +1039,7 @@ bool LockstepStream::RoundTrip(const v1::UpdateRequest& request, v1::UpdateRespo
 absl::StatusOr<uint64_t> LockstepStream::Connect() {
   if (next_seq_ != 0) ++reconnects_;
   context_ = std::make_unique<grpc::ClientContext>();
-  stream_ = client_->stub()->Update(context_.get());
+  stream_ = stub_->Update(context_.get());
   v1::UpdateRequest open;
   open.mutable_open()->set_producer_id(options_.producer_id);
   v1::UpdateResponse response;
@@ -1118,6 +1138,7 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
   const absl::Time give_up = absl::Now() + options_.timeout;
   Backoff backoff(options_.initial_backoff, options_.max_backoff);
   uint64_t sent_as = 0;  // the seq this batch last went out under
+  int moves = 0;         // sessions taken to the table's primary
   while (true) {
     absl::Status why;
     if (stream_ == nullptr) {
@@ -1137,7 +1158,17 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
         return AcceptResult(response.result(), sent_as, std::move(request), std::move(result));
       }
       why = Disconnect(/*cancel=*/false);
-      if (absl::IsAborted(why)) {  // superseded: see Apply's comment
+      // In a cluster, another node serves the table: the batch was not
+      // applied, and goes there, resumed as after any reconnect (while the
+      // primary is not live: after a wait, here again).
+      if (std::optional<v1::TableLocation> moved = MovedTo(why);
+          moved.has_value() && client_->options_.follow_moved) {
+        if (!moved->primary_address().empty()) {
+          stub_ = client_->StubFor(moved->primary_address());
+          if (++moves <= 3) continue;
+        }
+        why = absl::UnavailableError(why.message());
+      } else if (absl::IsAborted(why)) {  // superseded: see Apply's comment
         failure_ = TakenOverError(options_.producer_id, why.message());
         return failure_;
       }
@@ -1211,16 +1242,22 @@ absl::Status LockstepStream::Sync() {
       why = last.status();
     }
     if (stream_ != nullptr) {
-      absl::StatusOr<uint64_t> durable = client_->Sync(options_.producer_id);
-      if (durable.ok()) {
-        durable_ = std::max(durable_, *durable);
+      // Asked where the session is (a cluster's node of the table).
+      grpc::ClientContext context;
+      context.set_deadline(Deadline(client_->options_.timeout));
+      v1::SyncRequest request;
+      request.set_producer_id(options_.producer_id);
+      v1::SyncResponse response;
+      const absl::Status synced = FromGrpc(stub_->Sync(&context, request, &response));
+      if (synced.ok()) {
+        durable_ = std::max(durable_, response.durable_seq());
         Trim();
         if (kept_.empty()) return absl::OkStatus();
         // Still missing some: the server restarted without them. Reconnect
         // to resend.
         why = absl::UnavailableError("the server restarted");
       } else {
-        why = durable.status();
+        why = synced;
       }
       Disconnect(/*cancel=*/true).IgnoreError();
     }

@@ -24,7 +24,7 @@
 //
 //   UpdateStream::Options options;
 //   options.producer_id = "stumpy/q";   // stable across restarts
-//   auto stream = UpdateStream::Open(client->stub(), options,
+//   auto stream = UpdateStream::Open(client.get(), options,
 //       [](const UpdateStream::Result& r) { /* r.estimates[i], r.betas[i] */ });
 //   (*stream)->Add("q", 17, 0.25);
 //   (*stream)->Drain(absl::Seconds(5), /*durable=*/true);
@@ -156,6 +156,10 @@ class Client {
                                                             const Request&, Response*),
       const Request& request) const;
 
+  // They follow moved sessions through StubFor.
+  friend class UpdateStream;
+  friend class LockstepStream;
+
   // Runs `call` on the server's stub and, while it is refused because
   // another node serves the table (and follow_moved), again on that node.
   absl::Status Follow(
@@ -226,6 +230,14 @@ class UpdateStream {
   static absl::StatusOr<std::unique_ptr<UpdateStream>> Open(v1::Estimators::StubInterface* stub,
                                                             const Options& options,
                                                             ResultCallback on_result);
+  // The same over `client`'s server (it must outlive the stream). In a
+  // cluster a session the server ends because another node serves the
+  // table (its batch was not applied) is taken to that node, and resumes
+  // there from its last applied seq, as after any reconnect (unless the
+  // client's follow_moved is off; then it ends, FailedPrecondition).
+  static absl::StatusOr<std::unique_ptr<UpdateStream>> Open(const Client* client,
+                                                            const Options& options,
+                                                            ResultCallback on_result);
   ~UpdateStream();  // Close()
 
   // Queues one update into the table's open batch. At the retention bounds
@@ -281,7 +293,12 @@ class UpdateStream {
     bool abandoned = false;  // its reply will be a gap error to ignore
   };
 
-  UpdateStream(v1::Estimators::StubInterface* stub, const Options& options, ResultCallback cb);
+  UpdateStream(v1::Estimators::StubInterface* stub, const Client* client, const Options& options,
+               ResultCallback cb);
+  static absl::StatusOr<std::unique_ptr<UpdateStream>> Open(v1::Estimators::StubInterface* stub,
+                                                            const Client* client,
+                                                            const Options& options,
+                                                            ResultCallback on_result);
   void Run();  // connection thread: connect, resend, send, reconnect
   // One connection's life; returns when it breaks or the stream closes.
   void Serve() ABSL_LOCKS_EXCLUDED(mu_);
@@ -326,7 +343,10 @@ class UpdateStream {
   }
   absl::Status ClosedErrorLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
-  v1::Estimators::StubInterface* const stub_;
+  // The server's, or a node a moved session was taken to; the connection
+  // thread's alone.
+  v1::Estimators::StubInterface* stub_;
+  const Client* const client_;  // Open(client)'s, else null
   const Options options_;
   const ResultCallback on_result_;
 
@@ -430,7 +450,8 @@ class LockstepStream {
     v1::UpdateRequest request;
   };
 
-  LockstepStream(Client* client, const Options& options) : client_(client), options_(options) {}
+  LockstepStream(Client* client, const Options& options)
+      : client_(client), stub_(client->stub()), options_(options) {}
   // Opens a session and resends the kept batches the server lacks. Returns
   // the server's last applied seq before the resends; FailedPrecondition if
   // a kept batch was rejected (and dropped).
@@ -458,6 +479,9 @@ class LockstepStream {
   absl::Status Wait(absl::Time give_up, Backoff& backoff, const absl::Status& why);
 
   Client* const client_;
+  // The client's server, or the node a moved session was taken to (in a
+  // cluster, where the table is served; see Client::Options::follow_moved).
+  v1::Estimators::StubInterface* stub_;
   const Options options_;
   std::unique_ptr<grpc::ClientContext> context_;
   std::unique_ptr<grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>>

@@ -1070,8 +1070,8 @@ int Program::Observe(const std::string& table, const std::string& key_text,
   options.max_batch_updates = values.size();
   absl::Mutex mu;
   std::vector<UpdateStream::Result> results;
-  absl::StatusOr<std::unique_ptr<UpdateStream>> stream = UpdateStream::Open(
-      client().stub(), options, [&](const UpdateStream::Result& r) {
+  absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
+      UpdateStream::Open(&client(), options, [&](const UpdateStream::Result& r) {
         absl::MutexLock lock(&mu);
         results.push_back(r);
       });

@@ -124,7 +124,13 @@ std::map<std::string, std::string> ClusterView::nodes() const {
   return nodes_;
 }
 
-std::map<std::string, Placement> ClusterView::tables() const {
+bool ClusterView::PlacedNowhereOrOn(absl::string_view table, absl::string_view node) const {
+  absl::MutexLock lock(&mu_);
+  auto it = tables_.find(table);
+  return it == tables_.end() || it->second.primary == node;
+}
+
+std::map<std::string, Placement, std::less<>> ClusterView::tables() const {
   absl::MutexLock lock(&mu_);
   return tables_;
 }

@@ -44,7 +44,11 @@ class ClusterView {
   // Live node ids and where each serves, in id order.
   std::map<std::string, std::string> nodes() const ABSL_LOCKS_EXCLUDED(mu_);
   // Every table's placement, in name order.
-  std::map<std::string, Placement> tables() const ABSL_LOCKS_EXCLUDED(mu_);
+  std::map<std::string, Placement, std::less<>> tables() const ABSL_LOCKS_EXCLUDED(mu_);
+  // Whether `table` has no placement or `node` is its primary: the update
+  // path's question, answered without a copy.
+  bool PlacedNowhereOrOn(absl::string_view table, absl::string_view node) const
+      ABSL_LOCKS_EXCLUDED(mu_);
   // The table's placement, if it has one.
   std::optional<Placement> PlacementOf(const std::string& table) const ABSL_LOCKS_EXCLUDED(mu_);
   // The keys left out, and why, in key order.
@@ -66,7 +70,7 @@ class ClusterView {
   const std::string prefix_;
   mutable absl::Mutex mu_;
   std::map<std::string, std::string> nodes_ ABSL_GUARDED_BY(mu_);
-  std::map<std::string, Placement> tables_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, Placement, std::less<>> tables_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, std::string> damaged_ ABSL_GUARDED_BY(mu_);
   int64_t revision_ ABSL_GUARDED_BY(mu_) = 0;
   bool watch_ended_ ABSL_GUARDED_BY(mu_) = false;

@@ -102,6 +102,7 @@ v1::TableLocation TableRouter::LocationOf(absl::string_view table, const Placeme
 }
 
 std::optional<v1::TableLocation> TableRouter::Route(absl::string_view table) const {
+  if (view_->PlacedNowhereOrOn(table, options_.node_id)) return std::nullopt;
   std::optional<Placement> placed = view_->PlacementOf(std::string(table));
   if (!placed.has_value() || placed->primary == options_.node_id) return std::nullopt;
   return LocationOf(table, *placed, view_->nodes());

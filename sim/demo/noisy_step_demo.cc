@@ -59,8 +59,8 @@ bool StreamSignal(ccbeta::Client* client, const std::string& producer_id, int st
   int failed = 0;
   ccbeta::UpdateStream::Options options;
   options.producer_id = producer_id;
-  auto stream = ccbeta::UpdateStream::Open(
-      client->stub(), options, [&](const ccbeta::UpdateStream::Result& r) {
+  auto stream =
+      ccbeta::UpdateStream::Open(client, options, [&](const ccbeta::UpdateStream::Result& r) {
         absl::MutexLock lock(&mu);
         if (!r.status.ok() || r.estimates.empty()) {
           ++failed;

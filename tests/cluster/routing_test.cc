@@ -113,6 +113,12 @@ class RoutingTest : public testing::ClusterNodesTest {
   }
   bool fs_exists(const std::string& name) const { return std::filesystem::exists(Socket(name)); }
   static std::string NameOf(const std::string& node_id) { return node_id.substr(5); }
+  // The first table named PREFIX0, PREFIX1, ... whose primary is not node-a.
+  static std::string NotOnA(const std::string& prefix) {
+    for (int i = 0;; ++i) {
+      if (Primary(absl::StrCat(prefix, i)) != "node-a") return absl::StrCat(prefix, i);
+    }
+  }
   static std::string Primary(const std::string& table) {
     absl::StatusOr<Placement> p = ChoosePlacement(table, {"node-a", "node-b", "node-c"}, 2);
     EXPECT_TRUE(p.ok());
@@ -205,10 +211,7 @@ TEST_F(RoutingTest, ATableIsCreatedOnItsPrimaryAndTheOtherNodesNameIt) {
 
 TEST_F(RoutingTest, TheClientFollowsARefusalToThePrimaryUnlessToldNot) {
   StartThree();
-  std::string table;
-  for (int i = 0; table.empty(); ++i) {
-    if (Primary(absl::StrCat("f", i)) != "node-a") table = absl::StrCat("f", i);
-  }
+  const std::string table = NotOnA("f");
   std::unique_ptr<Client> a = Client::Connect(Address("a"));
   absl::StatusOr<v1::Table> created = a->CreateTable(Spec(table));
   ASSERT_TRUE(created.ok()) << created.status();
@@ -275,6 +278,66 @@ TEST_F(RoutingTest, TheCliShowsTheClusterAndFollowsATableToItsPrimary) {
     auto [described, text] = Cli(Address(name), "describe t0");
     EXPECT_EQ(described, 0) << name << ": " << text;
   }
+}
+
+TEST_F(RoutingTest, AnUpdateStreamOpenedOnTheWrongNodeIsTakenToThePrimaryAndAppliesOnce) {
+  StartThree();
+  const std::string table = NotOnA("s");
+  std::unique_ptr<Client> a = Client::Connect(Address("a"));
+  ASSERT_TRUE(a->CreateTable(Spec(table)).ok());
+  UpdateStream::Options options;
+  options.producer_id = "robot/" + table;
+  options.max_batch_updates = 10;
+  absl::Mutex mu;
+  std::vector<UpdateStream::Result> results;
+  absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
+      UpdateStream::Open(a.get(), options, [&](const UpdateStream::Result& r) {
+        absl::MutexLock lock(&mu);
+        results.push_back(r);
+      });
+  ASSERT_TRUE(stream.ok()) << stream.status();
+  for (int i = 0; i < 200; ++i) ASSERT_TRUE((*stream)->Add(table, i % 64, 1.0 * i).ok());
+  ASSERT_TRUE((*stream)->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  EXPECT_GE((*stream)->reconnects(), 1u) << "never left node a";
+  (*stream)->Close();
+  absl::MutexLock lock(&mu);
+  ASSERT_EQ(results.size(), 20u);
+  for (size_t i = 0; i < results.size(); ++i) {
+    EXPECT_TRUE(results[i].status.ok()) << results[i].status;
+    EXPECT_EQ(results[i].seq, i + 1);
+  }
+  // Each update once, on the primary; none on node a.
+  absl::StatusOr<v1::Table> there =
+      Client::Connect(Address(NameOf(Primary(table))))->GetTable(table);
+  ASSERT_TRUE(there.ok());
+  EXPECT_EQ(there->total_updates(), 200u);
+  EXPECT_EQ(Client::Connect(Address("a"))->Sync(options.producer_id).value_or(99), 0u);
+}
+
+TEST_F(RoutingTest, ALockstepStreamIsTakenToThePrimaryAndSyncsThere) {
+  StartThree();
+  const std::string table = NotOnA("l");
+  std::unique_ptr<Client> a = Client::Connect(Address("a"));
+  ASSERT_TRUE(a->CreateTable(Spec(table)).ok());
+  LockstepStream::Options options;
+  options.producer_id = "robot/" + table;
+  absl::StatusOr<std::unique_ptr<LockstepStream>> stream = LockstepStream::Open(a.get(), options);
+  ASSERT_TRUE(stream.ok());
+  for (uint64_t i = 1; i <= 30; ++i) {
+    const uint64_t key = i % 8;
+    const double value = 0.5 * static_cast<double>(i);
+    absl::StatusOr<UpdateStream::Result> r =
+        (*stream)->Apply(table, absl::MakeConstSpan(&key, 1), absl::MakeConstSpan(&value, 1));
+    ASSERT_TRUE(r.ok()) << r.status();
+    EXPECT_EQ(r->seq, i);
+  }
+  ASSERT_TRUE((*stream)->Sync().ok());
+  EXPECT_EQ((*stream)->durable_seq(), 30u);
+  EXPECT_EQ((*stream)->retained_batches(), 0u);
+  absl::StatusOr<v1::Table> there =
+      Client::Connect(Address(NameOf(Primary(table))))->GetTable(table);
+  ASSERT_TRUE(there.ok());
+  EXPECT_EQ(there->total_updates(), 30u);
 }
 
 TEST_F(RoutingTest, ConcurrentCreatesOfOneTableThroughEveryNodeAgreeOnOnePrimary) {

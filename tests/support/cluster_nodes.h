@@ -30,7 +30,13 @@ namespace ccbeta::testing {
 
 class ClusterNodesTest : public EtcdTest {
  protected:
+  // Every node still running stops cleanly (under ASan: with no report).
   void TearDown() override {
+    for (size_t i = 0; i < nodes_.size(); ++i) {
+      if (!nodes_[i]->Exited()) {
+        EXPECT_EQ(nodes_[i]->Stop(), 0) << names_[i] << ":\n" << ReadLog(names_[i]);
+      }
+    }
     nodes_.clear();
     EtcdTest::TearDown();
   }
@@ -52,6 +58,7 @@ class ClusterNodesTest : public EtcdTest {
                                      "--db=" + dir_ + "/" + name + ".db"};
     args.insert(args.end(), extra.begin(), extra.end());
     nodes_.push_back(std::make_unique<DaemonProcess>(CCBETAD_PATH, std::move(args)));
+    names_.push_back(name);
     nodes_.back()->set_output(Log(name));
     EXPECT_TRUE(nodes_.back()->Start());
     return *nodes_.back();
@@ -109,6 +116,7 @@ class ClusterNodesTest : public EtcdTest {
   }
 
   std::vector<std::unique_ptr<DaemonProcess>> nodes_;
+  std::vector<std::string> names_;  // of nodes_, alike
 };
 
 }  // namespace ccbeta::testing

@@ -28,12 +28,31 @@ from ccbeta.v1 import ccbeta_pb2_grpc as pb_grpc
 
 
 class CcbetaError(Exception):
-    """A failed call: `code` is the grpc.StatusCode, `details` the server's message."""
+    """A failed call: `code` is the grpc.StatusCode, `details` the server's
+    message. In a cluster, a call about a table another node serves has
+    `moved`: that table's TableLocation (primary node and address)."""
 
-    def __init__(self, code: grpc.StatusCode, details: str):
+    def __init__(self, code: grpc.StatusCode, details: str, moved=None):
         super().__init__(f"{code.name}: {details}")
         self.code = code
         self.details = details
+        self.moved = moved
+
+
+def _moved(error: grpc.RpcError):
+    """The TableLocation of a refusal for a table another node serves
+    (ccbeta.proto, "Clusters"), or None."""
+    for key, value in (error.trailing_metadata() or ()):
+        if key == "ccbeta-moved-bin":
+            try:
+                return pb.TableLocation.FromString(value)
+            except Exception:  # not ours to trust: treated as no location
+                return None
+    return None
+
+
+def _error(e: grpc.RpcError) -> "CcbetaError":
+    return CcbetaError(e.code(), e.details(), _moved(e))
 
 
 # Refusals at session open that retrying cannot get past.
@@ -130,11 +149,18 @@ def _check_values(values) -> List[float]:
     return out
 
 
-def _call(method, request, timeout):
+_MAX_HOPS = 3  # a call follows a moved table at most this many times
+
+
+def _first_and_rest(responses):
+    """The responses of a server stream, its first read now (so that a
+    refusal raises here) and the rest as they come."""
+    it = iter(responses)
     try:
-        return method(request, timeout=timeout)
-    except grpc.RpcError as e:  # a grpc.Call: code() and details()
-        raise CcbetaError(e.code(), e.details()) from None
+        first = [next(it)]
+    except StopIteration:
+        first = []
+    return itertools.chain(first, it)
 
 
 def ccbeta_rule(k=None, min_beta=None, max_beta=None, normalisation="sign", weighting="cc"):
@@ -254,20 +280,30 @@ class Client:
                    ("grpc.max_reconnect_backoff_ms", 2000)]
         if (tls_cert is None) != (tls_key is None):
             raise ValueError("tls_cert and tls_key go together")
+        credentials = None
         if tls or tls_ca or tls_cert:
             if tls_server_name:
                 options.append(("grpc.ssl_target_name_override", tls_server_name))
             credentials = grpc.ssl_channel_credentials(
                 root_certificates=_read(tls_ca), private_key=_read(tls_key),
                 certificate_chain=_read(tls_cert))
-            self.channel = grpc.secure_channel(target, credentials, options=options)
-        else:
-            self.channel = grpc.insecure_channel(target, options=options)
-        self._raw_channel = self.channel
-        if token:
-            self.channel = grpc.intercept_channel(self.channel, _TokenInterceptor(token))
+
+        def open_channel(to):  # (the raw channel, the one calls go on)
+            raw = (grpc.secure_channel(to, credentials, options=options) if credentials
+                   else grpc.insecure_channel(to, options=options))
+            return raw, grpc.intercept_channel(raw, _TokenInterceptor(token)) if token else raw
+
+        self._open_channel = open_channel
+        self._raw_channel, self.channel = open_channel(target)
         self.stub = pb_grpc.EstimatorsStub(self.channel)
         self.timeout = timeout
+        # In a cluster, a call refused because another node serves its table
+        # is made again there (at most 3 times), over a channel opened with
+        # these same options and kept; False: the CcbetaError is raised,
+        # with the table's location in `moved`.
+        self.follow_moved = True
+        self._nodes = {}  # address -> (raw channel, stub), of moved calls
+        self._nodes_lock = threading.Lock()
         self._streams = weakref.WeakSet()
 
     def __enter__(self) -> "Client":
@@ -282,10 +318,46 @@ class Client:
         for stream in list(self._streams):
             stream.close(raise_errors=False)
         self._raw_channel.close()
+        with self._nodes_lock:
+            for raw, _ in self._nodes.values():
+                raw.close()
+            self._nodes.clear()
+
+    def _stub_for(self, address: str):
+        """The stub of the node at `address` (a moved call's), opened once."""
+        with self._nodes_lock:
+            if address not in self._nodes:
+                raw, channel = self._open_channel(address)
+                self._nodes[address] = (raw, pb_grpc.EstimatorsStub(channel))
+            return self._nodes[address][1]
+
+    def _follow(self, call):
+        """`call(stub)` on the server, and again on the node a refusal names
+        while another node serves the table (see follow_moved)."""
+        stub = self.stub
+        for hop in itertools.count():
+            try:
+                return call(stub)
+            except grpc.RpcError as e:  # a grpc.Call: code(), details(), trailers
+                error = _error(e)
+            if (error.moved is None or not error.moved.primary_address or
+                    not self.follow_moved or hop == _MAX_HOPS):
+                raise error from None
+            stub = self._stub_for(error.moved.primary_address)
+
+    def _unary(self, name: str, request):
+        return self._follow(lambda stub: getattr(stub, name)(request, timeout=self.timeout))
+
+    def locate(self, tables: Sequence[str] = ()):
+        """Where tables are served (a LocateResponse: `locations`, each with
+        its primary node and address, and the cluster's live `nodes`); every
+        table when `tables` is empty. A server alone answers for its own."""
+        request = pb.LocateRequest(tables=[_check_text(t, "a table name") for t in tables])
+        return self._unary("Locate", request)
 
     def server_info(self):
         """The server's version, git revision and uptime (a ServerInfo)."""
-        return _call(self.stub.GetServerInfo, pb.GetServerInfoRequest(), self.timeout)
+        return self._unary("GetServerInfo", pb.GetServerInfoRequest())
 
     def create_table(self, name: str, shape: Sequence[int], rule=None,
                      initial_estimate: float = 0.0, description: str = ""):
@@ -301,29 +373,29 @@ class Client:
                          description=_check_text(description, "the description"))
         if rule is not None:
             table.rule.CopyFrom(rule)
-        return _call(self.stub.CreateTable, pb.CreateTableRequest(table=table), self.timeout)
+        return self._unary("CreateTable", pb.CreateTableRequest(table=table))
 
     def get_table(self, name: str):
         """The table's configuration and counters (a Table)."""
-        return _call(self.stub.GetTable, pb.GetTableRequest(name=name), self.timeout)
+        return self._unary("GetTable", pb.GetTableRequest(name=name))
 
     def list_tables(self):
         """Every table (those a prefixed token covers)."""
-        return list(_call(self.stub.ListTables, pb.ListTablesRequest(), self.timeout).tables)
+        return list(self._unary("ListTables", pb.ListTablesRequest()).tables)
 
     def delete_table(self, name: str) -> None:
         """Deletes the table and every entry of it."""
-        _call(self.stub.DeleteTable, pb.DeleteTableRequest(name=name), self.timeout)
+        self._unary("DeleteTable", pb.DeleteTableRequest(name=name))
 
     def reset_table(self, name: str):
         """Puts every entry back to its initial state; returns the Table."""
-        return _call(self.stub.ResetTable, pb.ResetTableRequest(name=name), self.timeout)
+        return self._unary("ResetTable", pb.ResetTableRequest(name=name))
 
     def lookup(self, table: str, keys: Sequence[int]):
         """The entries of `keys` (flat indices), in order: estimate, beta, count..."""
-        return list(_call(self.stub.Lookup, pb.LookupRequest(table=_check_text(table, "the table name"),
-                                                             keys=_check_keys(keys)),
-                          self.timeout).entries)
+        request = pb.LookupRequest(table=_check_text(table, "the table name"),
+                                   keys=_check_keys(keys))
+        return list(self._unary("Lookup", request).entries)
 
     def scan(self, table: str, start_key: int = 0, limit: int = 0) -> Iterator:
         """Yields every entry from `start_key` in key order (`limit` at most,
@@ -331,11 +403,13 @@ class Client:
         request = pb.ScanRequest(table=_check_text(table, "the table name"),
                                  start_key=_check_whole(start_key, "start_key", 0, _MAX_KEY),
                                  limit=_check_whole(limit, "limit", 0, _MAX_KEY))
+        # A refusal comes before any page: made again, it yields none twice.
+        pages = self._follow(lambda stub: _first_and_rest(stub.Scan(request, timeout=self.timeout)))
         try:
-            for page in self.stub.Scan(request, timeout=self.timeout):
+            for page in pages:
                 yield from page.entries
         except grpc.RpcError as e:
-            raise CcbetaError(e.code(), e.details()) from None
+            raise _error(e) from None
 
     def watch(self, table: str, keys: Sequence[int] = (),
               min_interval_ms: int = 0) -> Iterator[list]:
@@ -356,15 +430,14 @@ class Client:
                     yield whole
         except grpc.RpcError as e:
             if e.code() != grpc.StatusCode.CANCELLED:
-                raise CcbetaError(e.code(), e.details()) from None
+                raise _error(e) from None
         finally:
             call.cancel()
 
     def restore(self, table: str, entries) -> int:
         """Writes entries back as `scan` returned them (rule_state included):
         the inverse of a scan. Returns how many were written; durable on return."""
-        return _call(self.stub.Restore, pb.RestoreRequest(table=table, entries=list(entries)),
-                     self.timeout).restored
+        return self._unary("Restore", pb.RestoreRequest(table=table, entries=list(entries))).restored
 
     def table(self, name: str, producer_id: Optional[str] = None) -> "Table":
         """A handle on table `name`. With a `producer_id` (stable across
@@ -373,12 +446,11 @@ class Client:
 
     def sync(self, producer_id: str = "") -> int:
         """Waits until everything received is durable; `producer_id`'s durable seq."""
-        return _call(self.stub.Sync, pb.SyncRequest(producer_id=producer_id),
-                     self.timeout).durable_seq
+        return self._unary("Sync", pb.SyncRequest(producer_id=producer_id)).durable_seq
 
     def backup(self, path: str) -> int:
         """An online, consistent copy in the server's --backup_dir; its size in bytes."""
-        return _call(self.stub.Backup, pb.BackupRequest(path=path), self.timeout).bytes
+        return self._unary("Backup", pb.BackupRequest(path=path)).bytes
 
     def update_stream(self, producer_id: str, on_result=None, **options) -> "UpdateStream":
         """An exactly-once stream of updates under `producer_id` (keep it

@@ -1,0 +1,117 @@
+"""The Python client against a cluster: a real etcd member (Debian's
+etcd-server, on unix sockets) and two real ccbetad nodes. Calls made
+through the node that does not serve a table follow it to its primary;
+with follow_moved off, the refusal names it."""
+
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import unittest
+
+import grpc
+
+from ccbeta import CcbetaError, Client
+from ccbeta.v1 import ccbeta_pb2 as pb
+
+CCBETAD = os.environ["CCBETAD"]
+ETCD = "/usr/bin/etcd"
+
+
+def wait_until(what, predicate, seconds=30.0, explain=lambda: ""):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{what} did not happen within {seconds} s\n{explain()}")
+
+
+class ClusterTest(unittest.TestCase):
+    def setUp(self):
+        self.assertTrue(os.access(ETCD, os.X_OK),
+                        f"{ETCD} is missing: deploy/install-deps.sh installs etcd-server")
+        self.folder = tempfile.mkdtemp(prefix="ccbeta-py-cluster-")
+        self.processes = []
+        # etcd's unix://NAME listens on NAME in its working folder.
+        self.start([ETCD, "--name", "m0", "--data-dir", "m0.etcd",
+                    "--listen-client-urls", "unix://client:0",
+                    "--advertise-client-urls", "unix://client:0",
+                    "--listen-peer-urls", "unix://peer:0",
+                    "--initial-advertise-peer-urls", "unix://peer:0",
+                    "--initial-cluster", "m0=unix://peer:0"], "etcd.log")
+        etcd = "unix:" + os.path.join(self.folder, "client:0")
+        # Its socket is there before it has elected itself; this line is not.
+        wait_until("etcd serving", lambda: "ready to serve client requests" in open(
+            os.path.join(self.folder, "etcd.log"), errors="replace").read())
+        self.nodes = {}
+        for name in ("a", "b"):
+            address = "unix:" + os.path.join(self.folder, name + ".sock")
+            self.start([CCBETAD, "--listen=" + address,
+                        "--db=" + os.path.join(self.folder, name + ".db"),
+                        "--etcd=" + etcd, "--node_id=node-" + name, "--advertise=" + address,
+                        "--node_lease=2s"], name + ".log")
+            self.nodes[name] = address
+        for address in self.nodes.values():
+            wait_until("both nodes registered", lambda a=address: self.live_nodes(a) == 2,
+                       explain=self.logs)
+
+    def start(self, args, log):
+        with open(os.path.join(self.folder, log), "wb") as out:
+            self.processes.append(subprocess.Popen(args, cwd=self.folder,
+                                                   stdout=subprocess.DEVNULL, stderr=out))
+
+    def logs(self):
+        return "".join(f"--- {name}\n" + open(os.path.join(self.folder, name), errors="replace").read()
+                       for name in ("a.log", "b.log"))
+
+    def live_nodes(self, address):
+        with Client(address, timeout=1) as probe:
+            try:
+                return len(probe.locate().nodes)
+            except CcbetaError:
+                return -1
+
+    def tearDown(self):
+        for p in reversed(self.processes):  # the nodes, then etcd
+            p.terminate()
+            code = p.wait(timeout=30)
+            if p.args[0] == CCBETAD:  # (etcd ends by the signal)
+                self.assertEqual(code, 0, self.logs())
+        shutil.rmtree(self.folder)
+
+    def test_calls_follow_a_table_to_its_primary(self):
+        with Client(self.nodes["a"]) as a:
+            for i in range(8):
+                a.create_table(f"t{i}", [4, 2])
+            located = a.locate()
+            self.assertEqual([l.table for l in located.locations], [f"t{i}" for i in range(8)])
+            self.assertEqual(sorted(n.node_id for n in located.nodes), ["node-a", "node-b"])
+            on_b = [l.table for l in located.locations if l.primary_node == "node-b"]
+            self.assertTrue(on_b, "rendezvous hashing put none of eight tables on node-b")
+            table = on_b[0]
+            # Made through node a, served by node b.
+            self.assertEqual(a.get_table(table).name, table)
+            self.assertEqual(len(a.lookup(table, [0, 1, 2])), 3)
+            self.assertEqual(len(list(a.scan(table))), 8)
+            self.assertNotIn(table, [t.name for t in a.list_tables()])
+            self.assertEqual(a.locate([table]).locations[0].primary_address, self.nodes["b"])
+            with self.assertRaises(CcbetaError) as unknown:
+                a.locate(["nope"])
+            self.assertEqual(unknown.exception.code, grpc.StatusCode.NOT_FOUND)
+
+            a.follow_moved = False
+            with self.assertRaises(CcbetaError) as refused:
+                a.get_table(table)
+            self.assertEqual(refused.exception.code, grpc.StatusCode.FAILED_PRECONDITION)
+            self.assertIsInstance(refused.exception.moved, pb.TableLocation)
+            self.assertEqual(refused.exception.moved.primary_node, "node-b")
+            self.assertEqual(refused.exception.moved.primary_address, self.nodes["b"])
+            with self.assertRaises(CcbetaError) as scan_refused:
+                list(a.scan(table))
+            self.assertEqual(scan_refused.exception.moved.primary_node, "node-b")
+
+
+if __name__ == "__main__":
+    unittest.main()
