@@ -217,8 +217,7 @@ std::optional<absl::StatusOr<EstimatorRegistry::Created>> EstimatorRegistry::Exi
   return Created{Info(*existing), false};
 }
 
-absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
-    const TableConfig& config) {
+absl::Status EstimatorRegistry::CheckNewTable(const TableConfig& config) const {
   if (absl::Status s = ValidateTableConfig(config, limits_.max_entries_per_table); !s.ok()) {
     return s;
   }
@@ -227,6 +226,12 @@ absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
                                                    " dimensions; this shape has ",
                                                    config.shape.size()));
   }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<EstimatorRegistry::Created> EstimatorRegistry::CreateTable(
+    const TableConfig& config) {
+  if (absl::Status s = CheckNewTable(config); !s.ok()) return s;
   {
     absl::ReaderMutexLock lock(&cut_mu_);
     if (std::optional<absl::StatusOr<Created>> e = ExistingTable(config)) return *std::move(e);

@@ -221,6 +221,11 @@ class EstimatorRegistry {
   };
   // InvalidArgument for a bad config; AlreadyExists when the name is taken
   // by a different configuration; ResourceExhausted past a limit.
+  // What CreateTable checks of `config` before it looks at the tables:
+  // InvalidArgument for a bad name, shape or rule parameter, or too many
+  // dimensions; ResourceExhausted past max_entries_per_table. (In a
+  // cluster: checked before the table is placed.)
+  absl::Status CheckNewTable(const TableConfig& config) const;
   absl::StatusOr<Created> CreateTable(const TableConfig& config) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // NotFound for an unknown name.
   absl::StatusOr<TableInfo> GetTable(absl::string_view name) const ABSL_LOCKS_EXCLUDED(cut_mu_);

@@ -280,9 +280,9 @@ absl::Status CcbetaServer::AdoptTables() {
     return absl::UnavailableError(absl::StrCat("cannot place this node's tables in the cluster: ",
                                                elsewhere.status().message()));
   }
-  for (const auto& [table, node] : *elsewhere) {
-    absl::StrAppend(&warning_, warning_.empty() ? "" : "; ", "table \"", table,
-                    "\" is placed on node ", node, ": this node's copy is not served");
+  for (const auto& [table, why] : *elsewhere) {
+    absl::StrAppend(&warning_, warning_.empty() ? "" : "; ", "table \"", table, "\" ",
+                    absl::CHexEscape(why), ": this node's copy is not served");
   }
   return absl::OkStatus();
 }

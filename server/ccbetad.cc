@@ -143,6 +143,9 @@ namespace {
 std::atomic<int> g_signals{0};
 int g_wake_pipe[2] = {-1, -1};
 
+// Set when another node took this node's id: the node stops (exit 2).
+std::atomic<bool> g_displaced{false};
+
 // When the first signal came (CLOCK_MONOTONIC, ns).
 std::atomic<int64_t> g_first_signal_ns{0};
 
@@ -471,6 +474,10 @@ int ServeUntilSignalled(ccbeta::CcbetaServer& server,
     std::fprintf(stderr, "ccbetad: final commit failed: %s\n", final_commit.ToString().c_str());
     return 3;
   }
+  if (g_displaced.load()) {
+    std::fprintf(stderr, "ccbetad: stopped: another node has this node's id\n");
+    return 2;
+  }
   std::fprintf(stderr, "ccbetad: stopped cleanly\n");
   return 0;
 }
@@ -527,7 +534,14 @@ int main(int argc, char** argv) {
   std::unique_ptr<ccbeta::cluster::NodeRegistration> registration;
   if (cluster.has_value()) {
     absl::StatusOr<std::unique_ptr<ccbeta::cluster::NodeRegistration>> joined =
-        ccbeta::cluster::NodeRegistration::Start(cluster->etcd.get(), cluster->node);
+        ccbeta::cluster::NodeRegistration::Start(
+            cluster->etcd.get(), cluster->node, [](const absl::Status&) {
+              // Stopped as by a signal (the stop is the same), exit 2.
+              g_displaced.store(true);
+              const char byte = 1;
+              ssize_t ignored = write(g_wake_pipe[1], &byte, 1);
+              (void)ignored;
+            });
     if (!joined.ok()) {
       std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
                    std::string(joined.status().message()).c_str());

@@ -19,6 +19,24 @@ export declare class CcbetaError extends Error {
   readonly codeName: string;
   /** The server's message. */
   readonly details: string;
+  /** In a cluster: where the table the call was about is served, when another node serves it. */
+  readonly moved: TableLocation | null;
+}
+
+/** Where one table is served (ccbeta.proto's TableLocation). */
+export interface TableLocation {
+  table: string;
+  /** Empty from a server not in a cluster: that server. */
+  primaryNode: string;
+  /** Empty while the primary is not live, or outside a cluster. */
+  primaryAddress: string;
+  replicaNodes: string[];
+  epoch: number;
+}
+
+export interface LocateResponse {
+  locations: TableLocation[];
+  nodes: { nodeId: string; address: string }[];
 }
 
 export type RuleName =
@@ -100,6 +118,8 @@ export interface ClientOptions {
   token?: string;
   /** TLS: true for the system's CAs. */
   tls?: boolean | TlsOptions;
+  /** false: a call refused for a table another node of a cluster serves throws (`moved` set). */
+  followMoved?: boolean;
 }
 
 export interface CreateTableOptions {
@@ -150,6 +170,10 @@ export declare class Client {
    */
   close(): Promise<void>;
   serverInfo(): Promise<ServerInfo>;
+  /** In a cluster, unary calls refused for a table another node serves are made again there. Default true. */
+  followMoved: boolean;
+  /** Where the named tables (none: every table) are served, and the cluster's live nodes. */
+  locate(tables?: string[]): Promise<LocateResponse>;
   /** The same configuration again returns the table; another is ALREADY_EXISTS naming the field. */
   createTable(name: string, shape: Iterable<number>, options?: CreateTableOptions): Promise<TableInfo>;
   getTable(name: string): Promise<TableInfo>;

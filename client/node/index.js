@@ -29,15 +29,33 @@ const definition = protoLoader.loadSync('ccbeta/v1/ccbeta.proto', {
 });
 const v1 = grpc.loadPackageDefinition(definition).ccbeta.v1;
 
-/** A failed call: `code` is the gRPC status number, `codeName` its name. */
+/**
+ * A failed call: `code` is the gRPC status number, `codeName` its name. In
+ * a cluster, a call about a table another node serves has `moved`: that
+ * table's TableLocation ({table, primaryNode, primaryAddress, ...}).
+ */
 class CcbetaError extends Error {
-  constructor(code, details) {
+  constructor(code, details, moved = null) {
     const codeName = statusName(code);
     super(`${codeName}: ${details}`);
     this.name = 'CcbetaError';
     this.code = code;
     this.codeName = codeName;
     this.details = details;
+    this.moved = moved;
+  }
+}
+
+const TableLocation = v1.TableLocation;
+
+// The moved trailer of a refusal (ccbeta.proto, "Clusters"), decoded, or null.
+function movedOf(err) {
+  const values = err && err.metadata ? err.metadata.get('ccbeta-moved-bin') : [];
+  if (values.length === 0) return null;
+  try {
+    return TableLocation.deserialize(values[0]);
+  } catch {
+    return null; // not ours to trust: as if none
   }
 }
 
@@ -48,8 +66,10 @@ function statusName(code) {
 function fromGrpc(err) {
   if (err instanceof CcbetaError) return err;
   return new CcbetaError(err.code === undefined ? grpc.status.UNKNOWN : err.code,
-      err.details || err.message);
+      err.details || err.message, movedOf(err));
 }
+
+const MAX_HOPS = 3; // a call follows a moved table at most this many times
 
 const MAX_KEY = (1n << 64n) - 1n;
 
@@ -227,7 +247,13 @@ class Client {
     }
     if (token) channelOptions.interceptors = [tokenInterceptor(token)];
     this.timeoutMs = timeoutMs;
-    this._stub = new v1.Estimators(target, credentials, channelOptions);
+    // In a cluster, a call refused because another node serves its table is
+    // made again there (at most 3 times), over a channel opened with these
+    // same options and kept; false: the CcbetaError, `moved` set, is thrown.
+    this.followMoved = options.followMoved !== false;
+    this._open = (to) => new v1.Estimators(to, credentials, channelOptions);
+    this._nodes = new Map(); // address -> stub, of moved calls
+    this._stub = this._open(target);
     this._streams = new Set();
     this._calls = new Set();
     this._closed = false;
@@ -241,19 +267,44 @@ class Client {
     await Promise.allSettled([...this._streams].map((s) => s.close({ throwErrors: false })));
     for (const call of this._calls) call.cancel(); // open scans and watches end
     this._stub.close();
+    for (const stub of this._nodes.values()) stub.close();
   }
 
-  _unary(method, request, timeoutMs = this.timeoutMs) {
-    return new Promise((resolve, reject) => {
-      if (this._closed) {
-        reject(new CcbetaError(grpc.status.CANCELLED, 'the client is closed'));
-        return;
+  // The stub of the node at `address` (a moved call's), opened once.
+  _stubFor(address) {
+    if (!this._nodes.has(address)) this._nodes.set(address, this._open(address));
+    return this._nodes.get(address);
+  }
+
+  async _unary(method, request, timeoutMs = this.timeoutMs) {
+    let stub = this._stub;
+    for (let hop = 0; ; ++hop) {
+      try {
+        return await new Promise((resolve, reject) => {
+          if (this._closed) {
+            reject(new CcbetaError(grpc.status.CANCELLED, 'the client is closed'));
+            return;
+          }
+          stub[method](request, { deadline: deadline(timeoutMs) }, (err, response) => {
+            if (err) reject(fromGrpc(err));
+            else resolve(response);
+          });
+        });
+      } catch (err) {
+        const moved = err.moved;
+        if (!moved || !moved.primaryAddress || !this.followMoved || hop === MAX_HOPS) throw err;
+        stub = this._stubFor(moved.primaryAddress);
       }
-      this._stub[method](request, { deadline: deadline(timeoutMs) }, (err, response) => {
-        if (err) reject(fromGrpc(err));
-        else resolve(response);
-      });
-    });
+    }
+  }
+
+  /**
+   * Where tables are served ({locations, nodes}: each location with its
+   * primary node and address, the cluster's live nodes); every table when
+   * `tables` is empty. A server alone answers for its own tables.
+   */
+  locate(tables = []) {
+    return this._unary('Locate', { tables: tables.map((t) => checkText(t, 'a table name')) });
   }
 
   // A server stream, cancelled when the client closes.

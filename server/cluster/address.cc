@@ -66,9 +66,24 @@ absl::StatusOr<bool> CheckHost(absl::string_view host) {
 absl::Status CheckAddress(absl::string_view what, const std::string& address, bool allow_wildcard) {
   const std::string shown = absl::CHexEscape(address.substr(0, 200));
   if (absl::StartsWith(address, "unix:")) {
-    if (address.size() > 5 && address[5] == '/') return absl::OkStatus();
-    return absl::InvalidArgumentError(
-        absl::StrCat(what, " \"", shown, "\": a unix socket's path must be absolute"));
+    // sockaddr_un holds 108 bytes, the NUL included; and a path with
+    // control characters would reach clients' terminals and logs.
+    const absl::string_view path = absl::string_view(address).substr(5);
+    if (path.empty() || path[0] != '/') {
+      return absl::InvalidArgumentError(
+          absl::StrCat(what, " \"", shown, "\": a unix socket's path must be absolute"));
+    }
+    if (path.size() > 107) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          what, " \"", shown, "\": a unix socket's path is at most 107 bytes, not ", path.size()));
+    }
+    for (const char c : path) {
+      if (static_cast<unsigned char>(c) < 0x20 || c == 0x7f) {
+        return absl::InvalidArgumentError(
+            absl::StrCat(what, " \"", shown, "\": a control character in the path"));
+      }
+    }
+    return absl::OkStatus();
   }
   const size_t colon = address.rfind(':');
   uint32_t port = 0;

@@ -39,7 +39,7 @@ absl::Status ClusterView::Reload() {
     nodes_.clear();
     tables_.clear();
     damaged_.clear();
-    for (const EtcdClient::KeyValue& kv : range->kvs) Apply(kv.key, &kv.value);
+    for (const EtcdClient::KeyValue& kv : range->kvs) Apply(kv.key, &kv);
     revision_ = std::max(revision_, range->revision);
     watch_ended_ = false;
   }
@@ -47,7 +47,7 @@ absl::Status ClusterView::Reload() {
   callbacks.on_events = [this](std::vector<EtcdClient::Event> events, int64_t revision) {
     absl::MutexLock lock(&mu_);
     for (const EtcdClient::Event& e : events) {
-      Apply(e.kv.key, e.type == EtcdClient::Event::Type::kPut ? &e.kv.value : nullptr);
+      Apply(e.kv.key, e.type == EtcdClient::Event::Type::kPut ? &e.kv : nullptr);
     }
     revision_ = std::max(revision_, revision);
   };
@@ -62,7 +62,8 @@ absl::Status ClusterView::Reload() {
   return absl::OkStatus();
 }
 
-void ClusterView::Apply(const std::string& key, const std::string* value) {
+void ClusterView::Apply(const std::string& key, const EtcdClient::KeyValue* kv) {
+  const std::string* value = kv != nullptr ? &kv->value : nullptr;
   const std::string nodes = prefix_ + "/nodes/", tables = prefix_ + "/tables/";
   damaged_.erase(key);
   if (absl::StartsWith(key, nodes)) {
@@ -73,12 +74,20 @@ void ClusterView::Apply(const std::string& key, const std::string* value) {
       damaged_[key] = "not a node id";
       return;
     }
+    // A node registers under its lease, with its own id and where it
+    // serves: a key under no lease (written by hand) names no live node,
+    // and one whose record names another id or a hostile address is none.
+    if (kv->lease == 0) {
+      damaged_[key] = "under no lease: not a live node's registration";
+      return;
+    }
     const nlohmann::json json = nlohmann::json::parse(*value, nullptr, false);
-    const bool has =
-        json.is_object() && json.contains("advertise") && json["advertise"].is_string();
+    const bool has = json.is_object() && json.contains("advertise") &&
+                     json["advertise"].is_string() && json.contains("node_id") &&
+                     json["node_id"].is_string() && json["node_id"] == id;
     const std::string advertise = has ? json["advertise"].get<std::string>() : "";
     if (!has || !CheckAddress("advertise", advertise).ok()) {
-      damaged_[key] = "not a node's record (JSON with an advertise address)";
+      damaged_[key] = "not a node's record (JSON with its node_id and an advertise address)";
       return;
     }
     nodes_[id] = advertise;
@@ -124,10 +133,11 @@ std::map<std::string, std::string> ClusterView::nodes() const {
   return nodes_;
 }
 
-bool ClusterView::PlacedNowhereOrOn(absl::string_view table, absl::string_view node) const {
+ClusterView::Owner ClusterView::OwnerOf(absl::string_view table, absl::string_view node) const {
   absl::MutexLock lock(&mu_);
   auto it = tables_.find(table);
-  return it == tables_.end() || it->second.primary == node;
+  if (it == tables_.end()) return Owner::kNobody;
+  return it->second.primary == node ? Owner::kNode : Owner::kOther;
 }
 
 std::map<std::string, Placement, std::less<>> ClusterView::tables() const {

@@ -45,10 +45,10 @@ class ClusterView {
   std::map<std::string, std::string> nodes() const ABSL_LOCKS_EXCLUDED(mu_);
   // Every table's placement, in name order.
   std::map<std::string, Placement, std::less<>> tables() const ABSL_LOCKS_EXCLUDED(mu_);
-  // Whether `table` has no placement or `node` is its primary: the update
-  // path's question, answered without a copy.
-  bool PlacedNowhereOrOn(absl::string_view table, absl::string_view node) const
-      ABSL_LOCKS_EXCLUDED(mu_);
+  // Whose `table` is, as far as `node` is concerned: the update path's
+  // question, answered without a copy.
+  enum class Owner { kNode, kOther, kNobody };
+  Owner OwnerOf(absl::string_view table, absl::string_view node) const ABSL_LOCKS_EXCLUDED(mu_);
   // The table's placement, if it has one.
   std::optional<Placement> PlacementOf(const std::string& table) const ABSL_LOCKS_EXCLUDED(mu_);
   // The keys left out, and why, in key order.
@@ -63,7 +63,9 @@ class ClusterView {
   ClusterView(EtcdClient* etcd, std::string prefix) : etcd_(etcd), prefix_(std::move(prefix)) {}
   // A fresh read of everything, replacing the view; then a watch from it.
   absl::Status Reload() ABSL_LOCKS_EXCLUDED(mu_);
-  void Apply(const std::string& key, const std::string* value) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The key as written (`kv`), or deleted (null).
+  void Apply(const std::string& key, const EtcdClient::KeyValue* kv)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void Maintain() ABSL_LOCKS_EXCLUDED(mu_);  // the thread: reloads after a watch ended
 
   EtcdClient* const etcd_;

@@ -111,7 +111,8 @@ absl::Status NodeRegistration::CheckFree(EtcdClient& etcd, const NodeOptions& op
 }
 
 absl::StatusOr<std::unique_ptr<NodeRegistration>> NodeRegistration::Start(
-    EtcdClient* etcd, const NodeOptions& options) {
+    EtcdClient* etcd, const NodeOptions& options,
+    std::function<void(const absl::Status&)> on_displaced) {
   if (absl::Status s = CheckNodeOptions(options); !s.ok()) return s;
   const std::string value = nlohmann::json{{"node_id", options.node_id},
                                            {"advertise", options.advertise},
@@ -120,20 +121,31 @@ absl::StatusOr<std::unique_ptr<NodeRegistration>> NodeRegistration::Start(
                                 .dump();
   absl::StatusOr<int64_t> lease = Register(*etcd, options, value);
   if (!lease.ok()) return lease.status();
-  return std::unique_ptr<NodeRegistration>(new NodeRegistration(etcd, options, value, *lease));
+  return std::unique_ptr<NodeRegistration>(
+      new NodeRegistration(etcd, options, value, *lease, std::move(on_displaced)));
 }
 
 NodeRegistration::NodeRegistration(EtcdClient* etcd, NodeOptions options, std::string value,
-                                   int64_t lease)
+                                   int64_t lease,
+                                   std::function<void(const absl::Status&)> on_displaced)
     : etcd_(etcd),
       options_(std::move(options)),
       key_(NodeKey(options_)),
       value_(std::move(value)),
-      lease_(lease) {
+      lease_(lease),
+      on_displaced_(std::move(on_displaced)) {
   renewer_ = std::thread([this] { Renew(); });
 }
 
 NodeRegistration::~NodeRegistration() { Stop().IgnoreError(); }
+
+namespace {
+// Whether `key` is held under a lease (a live node's registration).
+bool HeldUnderALease(EtcdClient& etcd, const std::string& key) {
+  absl::StatusOr<std::optional<EtcdClient::KeyValue>> kv = etcd.Get(key);
+  return kv.ok() && kv->has_value() && (*kv)->lease != 0;
+}
+}  // namespace
 
 void NodeRegistration::Renew() {
   const absl::Duration every = options_.lease_ttl / 3;
@@ -145,7 +157,7 @@ void NodeRegistration::Renew() {
       if (ttl.ok()) {
         if (out_of_touch) std::fprintf(stderr, "ccbetad: etcd renews the node's lease again\n");
         out_of_touch = false;
-        CheckOwnKey();
+        if (!CheckOwnKey()) return;
         continue;
       }
       if (!absl::IsNotFound(ttl.status())) {
@@ -170,6 +182,9 @@ void NodeRegistration::Renew() {
       out_of_touch = false;
       refused.clear();
       std::fprintf(stderr, "ccbetad: registered in etcd again as %s\n", key_.c_str());
+    } else if (absl::IsAlreadyExists(lease.status()) && HeldUnderALease(*etcd_, key_)) {
+      Displaced(lease.status());
+      return;
     } else if (lease.status().ToString() != refused) {
       refused = lease.status().ToString();
       std::fprintf(stderr, "ccbetad: cannot register in etcd again: %s\n", refused.c_str());
@@ -177,9 +192,19 @@ void NodeRegistration::Renew() {
   }
 }
 
-void NodeRegistration::CheckOwnKey() {
+void NodeRegistration::Displaced(const absl::Status& why) {
+  std::fprintf(stderr,
+               "ccbetad: another node registered this node's id while it was out of touch (%s): "
+               "this one stops, so that no id is served by two processes\n",
+               std::string(why.message()).c_str());
+  registered_.store(false);
+  lease_.store(0);
+  if (on_displaced_) on_displaced_(why);
+}
+
+bool NodeRegistration::CheckOwnKey() {
   absl::StatusOr<std::optional<EtcdClient::KeyValue>> kv = etcd_->Get(key_);
-  if (!kv.ok()) return;  // the renewal worked: the next one looks again
+  if (!kv.ok()) return true;  // the renewal worked: the next one looks again
   const int64_t lease = lease_.load();
   if (kv->has_value() && (*kv)->lease == lease) {
     // Ours, unless its value was overwritten under our lease.
@@ -187,7 +212,7 @@ void NodeRegistration::CheckOwnKey() {
       std::fprintf(stderr, "ccbetad: the node's key %s was overwritten in etcd: written again\n",
                    key_.c_str());
     }
-    return;
+    return true;
   }
   if (!kv->has_value()) {
     absl::StatusOr<bool> won = etcd_->PutIfAbsent(key_, value_, lease);
@@ -195,18 +220,23 @@ void NodeRegistration::CheckOwnKey() {
       std::fprintf(stderr, "ccbetad: the node's key %s was deleted from etcd: written again\n",
                    key_.c_str());
     }
-    return;  // taken meanwhile, or etcd gone: the next renewal looks again
+    return true;  // taken meanwhile, or etcd gone: the next renewal looks again
+  }
+  if ((*kv)->lease != 0) {
+    etcd_->RevokeLease(lease).IgnoreError();
+    Displaced(absl::AlreadyExistsError(
+        absl::StrCat("its key ", key_, " is held by lease ", (*kv)->lease)));
+    return false;
   }
   // Someone else's now: this node is not registered until the id is free.
   std::fprintf(stderr,
-               "ccbetad: the node's key %s in etcd is held by %s now: this node is not "
-               "registered until it is free\n",
-               key_.c_str(),
-               (*kv)->lease == 0 ? "a key under no lease (written by hand?)"
-                                 : absl::StrCat("lease ", (*kv)->lease).c_str());
+               "ccbetad: the node's key %s in etcd is held by a key under no lease (written by "
+               "hand?) now: this node is not registered until it is free\n",
+               key_.c_str());
   registered_.store(false);
   lease_.store(0);
   etcd_->RevokeLease(lease).IgnoreError();
+  return true;
 }
 
 absl::Status NodeRegistration::Stop() {

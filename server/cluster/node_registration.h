@@ -19,6 +19,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <thread>
@@ -67,8 +68,14 @@ class NodeRegistration {
   // Registers the node. InvalidArgument for bad options, AlreadyExists when
   // a live node holds the id (naming where it serves), Unavailable or
   // DeadlineExceeded when etcd does not answer. `etcd` must outlive this.
-  static absl::StatusOr<std::unique_ptr<NodeRegistration>> Start(EtcdClient* etcd,
-                                                                 const NodeOptions& options);
+  //
+  // A node whose id another node registered (under a lease of its own)
+  // while this one was out of touch is displaced: `on_displaced` runs once,
+  // on the renewer's thread, with why, and the renewals end. The node must
+  // then stop serving: one id is never served by two processes.
+  static absl::StatusOr<std::unique_ptr<NodeRegistration>> Start(
+      EtcdClient* etcd, const NodeOptions& options,
+      std::function<void(const absl::Status& why)> on_displaced = nullptr);
   ~NodeRegistration();  // Stop()
 
   // Ends the renewals and revokes the lease (its key goes); idempotent.
@@ -83,16 +90,20 @@ class NodeRegistration {
   int64_t lease() const { return lease_.load(); }
 
  private:
-  NodeRegistration(EtcdClient* etcd, NodeOptions options, std::string value, int64_t lease);
+  NodeRegistration(EtcdClient* etcd, NodeOptions options, std::string value, int64_t lease,
+                   std::function<void(const absl::Status&)> on_displaced);
   // Grants a lease and writes the key under it if no one holds it.
   static absl::StatusOr<int64_t> Register(EtcdClient& etcd, const NodeOptions& options,
                                           const std::string& value);
   void Renew();  // the thread
   // After a renewal: whether the key is still this node's. Deleted, it is
   // written again; overwritten under this node's lease, its value is put
-  // back; held by another lease (or none), the node is not registered (its
-  // lease revoked) until it can register again.
-  void CheckOwnKey();
+  // back; held under no lease (by hand), the node is not registered (its
+  // lease revoked) until it can register again; held under another lease,
+  // the node is displaced. False once displaced.
+  bool CheckOwnKey();
+  // Another node's lease holds the key now: says so, and on_displaced_.
+  void Displaced(const absl::Status& why);
 
   EtcdClient* const etcd_;
   const NodeOptions options_;
@@ -101,6 +112,7 @@ class NodeRegistration {
   std::atomic<bool> registered_{true};
   absl::Notification stop_;
   std::atomic<bool> stopped_{false};
+  const std::function<void(const absl::Status&)> on_displaced_;
   std::thread renewer_;
 };
 

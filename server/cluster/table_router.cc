@@ -73,19 +73,36 @@ absl::StatusOr<Placement> TableRouter::Choose(absl::string_view table, bool here
 
 absl::StatusOr<std::vector<std::pair<std::string, std::string>>> TableRouter::Adopt(
     const std::vector<std::string>& held) {
-  std::vector<std::pair<std::string, std::string>> elsewhere;
+  std::vector<std::pair<std::string, std::string>> not_served;
   for (const std::string& table : held) {
     std::optional<Placement> placed = view_->PlacementOf(table);
     if (!placed.has_value()) {
       absl::StatusOr<Placement> chosen = Choose(table, /*here=*/true);
       if (!chosen.ok()) return chosen.status();
       absl::StatusOr<Placement> stored = PlaceTable(*etcd_, options_.prefix, table, *chosen);
+      if (absl::IsDataLoss(stored.status())) {
+        // One bad value in etcd keeps this table from being served, not
+        // the node from starting (the outsider's finding).
+        absl::MutexLock lock(&tables_mu_);
+        stale_.insert(table);
+        not_served.emplace_back(
+            table, absl::StrCat("has a placement in etcd that cannot be read (",
+                                stored.status().message(), "): delete the key ",
+                                TableKey(options_.prefix, table), " to let this node place it"));
+        continue;
+      }
       if (!stored.ok()) return stored.status();
       placed = *std::move(stored);
     }
-    if (placed->primary != options_.node_id) elsewhere.emplace_back(table, placed->primary);
+    absl::MutexLock lock(&tables_mu_);
+    if (placed->primary == options_.node_id) {
+      placed_here_.insert(table);
+    } else {
+      stale_.insert(table);
+      not_served.emplace_back(table, absl::StrCat("is placed on node ", placed->primary));
+    }
   }
-  return elsewhere;
+  return not_served;
 }
 
 v1::TableLocation TableRouter::LocationOf(absl::string_view table, const Placement& placement,
@@ -101,11 +118,28 @@ v1::TableLocation TableRouter::LocationOf(absl::string_view table, const Placeme
   return where;
 }
 
-std::optional<v1::TableLocation> TableRouter::Route(absl::string_view table) const {
-  if (view_->PlacedNowhereOrOn(table, options_.node_id)) return std::nullopt;
+absl::StatusOr<std::optional<v1::TableLocation>> TableRouter::Route(absl::string_view table) const {
+  switch (view_->OwnerOf(table, options_.node_id)) {
+    case ClusterView::Owner::kNode:
+      return std::nullopt;
+    case ClusterView::Owner::kNobody: {
+      // Placed here a moment ago (the view may not have it yet), or nowhere.
+      absl::MutexLock lock(&tables_mu_);
+      if (placed_here_.contains(table)) return std::nullopt;
+      return absl::NotFoundError(
+          absl::StrCat("no table named \"", table, "\" is placed in the cluster"));
+    }
+    case ClusterView::Owner::kOther:
+      break;
+  }
   std::optional<Placement> placed = view_->PlacementOf(std::string(table));
-  if (!placed.has_value() || placed->primary == options_.node_id) return std::nullopt;
-  return LocationOf(table, *placed, view_->nodes());
+  if (!placed.has_value() || placed->primary == options_.node_id) return Route(table);
+  return std::optional<v1::TableLocation>(LocationOf(table, *placed, view_->nodes()));
+}
+
+bool TableRouter::TakeStale(absl::string_view table) {
+  absl::MutexLock lock(&tables_mu_);
+  return stale_.erase(table) > 0;
 }
 
 void TableRouter::Place(std::string table, Placed done) {
@@ -134,6 +168,10 @@ void TableRouter::DoPlace(const std::string& table, const Placed& done) {
     placed = *std::move(stored);
   }
   if (placed->primary == options_.node_id) {
+    {
+      absl::MutexLock lock(&tables_mu_);
+      placed_here_.insert(table);
+    }
     done(std::optional<v1::TableLocation>(), placed_now);
     return;
   }
@@ -148,7 +186,11 @@ absl::Status TableRouter::DoUnplace(const std::string& table) {
   const std::string key = TableKey(options_.prefix, table);
   absl::StatusOr<std::optional<EtcdClient::KeyValue>> stored = etcd_->Get(key);
   if (!stored.ok()) return stored.status();
-  if (!stored->has_value()) return absl::NotFoundError(absl::StrCat("no placement of ", table));
+  if (!stored->has_value()) {
+    absl::MutexLock lock(&tables_mu_);
+    placed_here_.erase(table);
+    return absl::NotFoundError(absl::StrCat("no placement of ", table));
+  }
   // Only a placement on this node goes: one another node took meanwhile
   // is that node's to remove.
   absl::StatusOr<Placement> placed = ParsePlacement((*stored)->value);
@@ -162,6 +204,8 @@ absl::Status TableRouter::DoUnplace(const std::string& table) {
     return absl::AbortedError(
         absl::StrCat("the placement of ", table, " changed while it was removed: try again"));
   }
+  absl::MutexLock lock(&tables_mu_);
+  placed_here_.erase(table);
   return absl::OkStatus();
 }
 

@@ -2,12 +2,13 @@
 // (service::Router, issue 21), from its `ClusterView` of etcd, and the
 // placement of the tables it creates and holds.
 //
-// A table is served by its placement's primary. A table with no placement
-// is answered by the node that holds it (none: NOT_FOUND); at start a node
-// places every table it holds that nobody has placed, on itself (`Adopt`).
-// A node that holds a table placed on another node does not serve its copy
-// (a node that came back after its tables moved, or one that joined with a
-// table of a name already taken).
+// A table is served by its placement's primary, and only there: a table
+// with no placement is served by no node (NOT_FOUND), whatever copies of it
+// nodes hold. At start a node places every table it holds that nobody has
+// placed, on itself (`Adopt`). A node that holds a table placed on another
+// node does not serve its copy (a node that came back after its tables
+// moved, or one that joined with a table of a name already taken), and a
+// CreateTable that places the table here replaces that copy.
 //
 // Thread-safe. `Place` and `Unplace` run one at a time on the router's own
 // thread, in the order they were asked. `Stop` (and the destructor) waits for
@@ -24,6 +25,7 @@
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_set.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
 #include "server/cluster/cluster_view.h"
@@ -52,7 +54,8 @@ class TableRouter final : public service::Router {
   absl::StatusOr<std::vector<std::pair<std::string, std::string>>> Adopt(
       const std::vector<std::string>& held) override;
 
-  std::optional<v1::TableLocation> Route(absl::string_view table) const override;
+  absl::StatusOr<std::optional<v1::TableLocation>> Route(absl::string_view table) const override;
+  bool TakeStale(absl::string_view table) override ABSL_LOCKS_EXCLUDED(tables_mu_);
   void Place(std::string table, Placed done) override;
   void Unplace(std::string table, std::function<void(absl::Status)> done) override;
   v1::LocateResponse Locate() const override;
@@ -73,6 +76,12 @@ class TableRouter final : public service::Router {
   EtcdClient* const etcd_;
   const ClusterView* const view_;
   const Options options_;
+
+  // Tables this router placed here (until the view has them) and the
+  // copies held here that are not to be served.
+  mutable absl::Mutex tables_mu_;
+  absl::flat_hash_set<std::string> placed_here_ ABSL_GUARDED_BY(tables_mu_);
+  absl::flat_hash_set<std::string> stale_ ABSL_GUARDED_BY(tables_mu_);
 
   absl::Mutex mu_;
   std::deque<std::function<void()>> work_ ABSL_GUARDED_BY(mu_);

@@ -387,13 +387,16 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       pinned = pinned_;
     }
     const v1::UpdateBatch& batch = request_.batch();
+    absl::Status routed;  // in a cluster: NotFound for a table placed nowhere
     if (service_->options_.router != nullptr) {
-      if (std::optional<v1::TableLocation> where =
-              service_->options_.router->Route(batch.table())) {
+      absl::StatusOr<std::optional<v1::TableLocation>> where =
+          service_->options_.router->Route(batch.table());
+      if (where.ok() && where->has_value()) {
         absl::MutexLock lock(&mu_);
-        EndMovedLocked(*where);
+        EndMovedLocked(**where);
         return;
       }
+      routed = where.status();
     }
     auto response = std::make_unique<v1::UpdateResponse>();
     v1::BatchResult* result = response->mutable_result();
@@ -403,7 +406,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     // Timed only for the metrics: nothing extra on the update path without them.
     const bool observed = static_cast<bool>(service_->options_.on_batch);
     const absl::Time apply_start = observed ? absl::Now() : absl::InfinitePast();
-    absl::Status allowed = AdmitBatch(producer, pinned, batch);
+    absl::Status allowed = routed.ok() ? AdmitBatch(producer, pinned, batch) : routed;
     absl::StatusOr<EstimatorRegistry::Disposition> done =
         !allowed.ok()
             ? absl::StatusOr<EstimatorRegistry::Disposition>(std::move(allowed))
@@ -1006,9 +1009,10 @@ bool EstimatorsService::Refused(grpc::CallbackServerContext* context, UnaryReply
 std::optional<grpc::Status> EstimatorsService::Elsewhere(grpc::CallbackServerContext* context,
                                                          absl::string_view table) const {
   if (options_.router == nullptr) return std::nullopt;
-  std::optional<v1::TableLocation> where = options_.router->Route(table);
-  if (!where.has_value()) return std::nullopt;
-  return MovedStatus(context, *where);
+  absl::StatusOr<std::optional<v1::TableLocation>> where = options_.router->Route(table);
+  if (!where.ok()) return ToGrpcStatus(where.status());
+  if (!where->has_value()) return std::nullopt;
+  return MovedStatus(context, **where);
 }
 
 bool EstimatorsService::RefusedOrElsewhere(grpc::CallbackServerContext* context, UnaryReply* call,
@@ -1056,37 +1060,53 @@ grpc::ServerUnaryReactor* EstimatorsService::CreateTable(grpc::CallbackServerCon
       return;
     }
     if (options_.router == nullptr) {
-      CreateHere(call, *config, /*placed_now=*/false);
+      CreateHere(call, *config);
+      return;
+    }
+    // Checked before it is placed: a table no node could create leaves no
+    // placement behind (the outsider's finding).
+    if (absl::Status s = registry_->CheckNewTable(*config); !s.ok()) {
+      call->Reply(ToGrpcStatus(s));
       return;
     }
     // In a cluster the table is placed first (an etcd transaction, on the
     // router's thread): concurrent creators agree on one primary.
     std::string name = config->name;  // before the lambda takes config
     options_.router->Place(
-        std::move(name),
-        [this, context, call, config = *std::move(config)](
-            absl::StatusOr<std::optional<v1::TableLocation>> where, bool placed_now) {
+        std::move(name), [this, context, call, config = *std::move(config)](
+                             absl::StatusOr<std::optional<v1::TableLocation>> where, bool) {
           if (!where.ok()) {
-            call->Reply(Unavailable(absl::StrCat("could not place the table in the cluster: ",
-                                                 where.status().message())));
+            const std::string why = absl::StrCat("could not place the table in the cluster: ",
+                                                 where.status().message());
+            // A placement in etcd that cannot be read is no outage to wait out.
+            call->Reply(absl::IsDataLoss(where.status())
+                            ? grpc::Status(grpc::StatusCode::DATA_LOSS, why)
+                            : Unavailable(why));
           } else if (where->has_value()) {
             call->Reply(MovedStatus(context, **where));
           } else {
-            CreateHere(call, config, placed_now);
+            CreateHere(call, config);
           }
         });
   });
 }
 
 void EstimatorsService::CreateHere(UnaryCall<v1::CreateTableRequest, v1::Table>* call,
-                                   const TableConfig& config, bool placed_now) {
+                                   const TableConfig& config) {
+  // A copy held here that was not served (placed elsewhere when this node
+  // started) is no table of the cluster's: the new one replaces it.
+  if (options_.router != nullptr && options_.router->TakeStale(config.name)) {
+    registry_->DeleteTable(config.name).IgnoreError();
+  }
   absl::StatusOr<EstimatorRegistry::Created> created = registry_->CreateTable(config);
   if (!created.ok()) {
-    if (!placed_now) {
+    if (options_.router == nullptr ||
+        !absl::IsNotFound(registry_->GetTable(config.name).status())) {
       call->Reply(ToGrpcStatus(created.status()));
       return;
     }
-    // Placed for nothing: the placement goes again, then the refusal.
+    // Placed here for a table this node cannot hold: the placement goes
+    // again (whoever wrote it), then the refusal.
     options_.router->Unplace(config.name, [call, refusal = created.status()](absl::Status) {
       call->Reply(ToGrpcStatus(refusal));
     });
@@ -1120,8 +1140,9 @@ grpc::ServerUnaryReactor* EstimatorsService::ListTables(grpc::CallbackServerCont
           return;
         }
         for (const TableInfo& info : registry_->ListTables()) {
-          // A token with a prefix sees only its own tables.
-          if ((*grant)->Covers(info.config.name)) {
+          // A token with a prefix sees only its own tables; in a cluster,
+          // a node lists the tables it serves, not copies it holds.
+          if ((*grant)->Covers(info.config.name) && !Elsewhere(context, info.config.name)) {
             TableToProto(info, call->response.add_tables());
           }
         }

@@ -198,10 +198,9 @@ class EstimatorsService final : public RawEstimatorsService {
   // Refused, then Elsewhere, replying to `call`: true if either refused.
   bool RefusedOrElsewhere(grpc::CallbackServerContext* context, UnaryReply* call, access::Rpc rpc,
                           absl::string_view table) const;
-  // CreateTable's part once the table is to be created here; `placed_now`:
-  // undo the placement if the creation fails.
-  void CreateHere(UnaryCall<v1::CreateTableRequest, v1::Table>* call, const TableConfig& config,
-                  bool placed_now);
+  // CreateTable's part once the table is to be created here (in a
+  // cluster: placed here), undoing the placement if the creation fails.
+  void CreateHere(UnaryCall<v1::CreateTableRequest, v1::Table>* call, const TableConfig& config);
   // The tables this server holds, as a LocateResponse (a server alone).
   v1::LocateResponse LocalLocations() const;
   // Replies to `call` once everything applied so far is durable.

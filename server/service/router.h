@@ -27,17 +27,22 @@ class Router {
  public:
   virtual ~Router() = default;
 
-  // Where `table` is served: nullopt for here (its primary is this node,
-  // or it is placed nowhere: then the registry answers, NOT_FOUND for a
-  // table it does not hold); else its location, with `primary_address`
-  // empty while the primary is not live. Must not block.
-  virtual std::optional<v1::TableLocation> Route(absl::string_view table) const = 0;
+  // Where `table` is served: nullopt for here (its primary is this node);
+  // else its location, with `primary_address` empty while the primary is
+  // not live; NotFound when it is placed nowhere (a copy this node may hold
+  // of it is not served). Must not block.
+  virtual absl::StatusOr<std::optional<v1::TableLocation>> Route(absl::string_view table) const = 0;
+
+  // Whether this node holds a copy of `table` it must not serve (placed on
+  // another node when this one started), forgetting it: CreateTable that
+  // places the table here replaces that copy.
+  virtual bool TakeStale(absl::string_view table) = 0;
 
   // A table about to be created: its placement, the one stored or else one
   // chosen and stored now. `done` gets nullopt when this node is to create
-  // it (with `placed_now` whether this call stored the placement, to be
-  // undone with Unplace if the creation fails), else where it is to be
-  // created; or etcd's error. Runs `done` on another thread.
+  // it (with `placed_now` whether this call stored the placement), else
+  // where it is to be created; or etcd's error (DataLoss for a stored
+  // placement that cannot be read). Runs `done` on another thread.
   using Placed =
       std::function<void(absl::StatusOr<std::optional<v1::TableLocation>> where, bool placed_now)>;
   virtual void Place(std::string table, Placed done) = 0;
@@ -47,9 +52,8 @@ class Router {
   virtual void Unplace(std::string table, std::function<void(absl::Status)> done) = 0;
 
   // At start, before serving: the tables this node holds (`held`) that no
-  // one has placed are placed here. Returns those of them placed on other
-  // nodes, which this node does not serve, each with the node serving it;
-  // or etcd's error.
+  // one has placed are placed here. Returns those of them it does not
+  // serve, each with why ("is placed on node node-b"); or etcd's error.
   virtual absl::StatusOr<std::vector<std::pair<std::string, std::string>>> Adopt(
       const std::vector<std::string>& held) = 0;
 

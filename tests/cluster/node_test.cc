@@ -85,6 +85,25 @@ TEST_F(NodeTest, AnIdALiveNodeHoldsIsRefusedAndFreeAgainOnceItsLeaseLapsed) {
   EXPECT_NE(c->value.find(Socket("c")), std::string::npos);
 }
 
+TEST_F(NodeTest, ANodeWhoseIdAnotherTookWhileItWasStoppedStopsWithTwo) {
+  // SIGSTOPped past its lease (a partition, as etcd sees it): the id is
+  // free, and a second node takes it. The first, woken, must not serve as
+  // that id too (the outsider saw it serve and create tables).
+  DaemonProcess& a = ServingNode("a", "node-x");
+  a.Signal(SIGSTOP);
+  ASSERT_TRUE(WaitGone("node-x", absl::Seconds(15)).has_value());
+  ServingNode("b", "node-x");
+  ASSERT_NE(NodeKey("node-x")->value.find(Socket("b")), std::string::npos);
+  a.Signal(SIGCONT);
+  EXPECT_EQ(ExitCode(a), 2) << ReadLog("a");
+  EXPECT_NE(ReadLog("a").find("another node registered this node's id"), std::string::npos)
+      << ReadLog("a");
+  // The new holder is untouched.
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  ASSERT_TRUE(NodeKey("node-x").has_value());
+  EXPECT_NE(NodeKey("node-x")->value.find(Socket("b")), std::string::npos);
+}
+
 TEST_F(NodeTest, ANodeWhoseLeaseEndedBehindItsBackRegistersAgain) {
   DaemonProcess& a = ServingNode("a", "node-a");
   const std::optional<EtcdClient::KeyValue> first = NodeKey("node-a");

@@ -113,6 +113,23 @@ class RoutingTest : public testing::ClusterNodesTest {
   }
   bool fs_exists(const std::string& name) const { return std::filesystem::exists(Socket(name)); }
   static std::string NameOf(const std::string& node_id) { return node_id.substr(5); }
+  // `batches` single updates of `table` by `producer`, straight to the
+  // table's primary, durable.
+  void ApplyOnPrimary(const std::string& table, const std::string& producer, int batches) {
+    std::unique_ptr<Client> primary = Client::Connect(Address(NameOf(Primary(table))));
+    LockstepStream::Options options;
+    options.producer_id = producer;
+    absl::StatusOr<std::unique_ptr<LockstepStream>> s =
+        LockstepStream::Open(primary.get(), options);
+    ASSERT_TRUE(s.ok());
+    for (int i = 0; i < batches; ++i) {
+      const uint64_t key = 0;
+      const double value = 1.0;
+      ASSERT_TRUE(
+          (*s)->Apply(table, absl::MakeConstSpan(&key, 1), absl::MakeConstSpan(&value, 1)).ok());
+    }
+    ASSERT_TRUE((*s)->Sync().ok());
+  }
   // The first table named PREFIX0, PREFIX1, ... whose primary is not node-a.
   static std::string NotOnA(const std::string& prefix) {
     for (int i = 0;; ++i) {
@@ -285,6 +302,10 @@ TEST_F(RoutingTest, AnUpdateStreamOpenedOnTheWrongNodeIsTakenToThePrimaryAndAppl
   const std::string table = NotOnA("s");
   std::unique_ptr<Client> a = Client::Connect(Address("a"));
   ASSERT_TRUE(a->CreateTable(Spec(table)).ok());
+  // The producer has a past on the primary (seqs 1-5), none on node a: the
+  // seqs node a's session starts from mean nothing there (the outsider's
+  // finding: a batch numbered from them was taken for applied, and lost).
+  ApplyOnPrimary(table, "robot/" + table, 5);
   UpdateStream::Options options;
   options.producer_id = "robot/" + table;
   options.max_batch_updates = 10;
@@ -304,13 +325,13 @@ TEST_F(RoutingTest, AnUpdateStreamOpenedOnTheWrongNodeIsTakenToThePrimaryAndAppl
   ASSERT_EQ(results.size(), 20u);
   for (size_t i = 0; i < results.size(); ++i) {
     EXPECT_TRUE(results[i].status.ok()) << results[i].status;
-    EXPECT_EQ(results[i].seq, i + 1);
+    EXPECT_EQ(results[i].seq, i + 6);
   }
   // Each update once, on the primary; none on node a.
   absl::StatusOr<v1::Table> there =
       Client::Connect(Address(NameOf(Primary(table))))->GetTable(table);
   ASSERT_TRUE(there.ok());
-  EXPECT_EQ(there->total_updates(), 200u);
+  EXPECT_EQ(there->total_updates(), 5u + 200u);
   EXPECT_EQ(Client::Connect(Address("a"))->Sync(options.producer_id).value_or(99), 0u);
 }
 
@@ -319,6 +340,7 @@ TEST_F(RoutingTest, ALockstepStreamIsTakenToThePrimaryAndSyncsThere) {
   const std::string table = NotOnA("l");
   std::unique_ptr<Client> a = Client::Connect(Address("a"));
   ASSERT_TRUE(a->CreateTable(Spec(table)).ok());
+  ApplyOnPrimary(table, "robot/" + table, 3);  // a past there, as above
   LockstepStream::Options options;
   options.producer_id = "robot/" + table;
   absl::StatusOr<std::unique_ptr<LockstepStream>> stream = LockstepStream::Open(a.get(), options);
@@ -329,15 +351,15 @@ TEST_F(RoutingTest, ALockstepStreamIsTakenToThePrimaryAndSyncsThere) {
     absl::StatusOr<UpdateStream::Result> r =
         (*stream)->Apply(table, absl::MakeConstSpan(&key, 1), absl::MakeConstSpan(&value, 1));
     ASSERT_TRUE(r.ok()) << r.status();
-    EXPECT_EQ(r->seq, i);
+    EXPECT_EQ(r->seq, i + 3);
   }
   ASSERT_TRUE((*stream)->Sync().ok());
-  EXPECT_EQ((*stream)->durable_seq(), 30u);
+  EXPECT_EQ((*stream)->durable_seq(), 33u);
   EXPECT_EQ((*stream)->retained_batches(), 0u);
   absl::StatusOr<v1::Table> there =
       Client::Connect(Address(NameOf(Primary(table))))->GetTable(table);
   ASSERT_TRUE(there.ok());
-  EXPECT_EQ(there->total_updates(), 30u);
+  EXPECT_EQ(there->total_updates(), 33u);
 }
 
 TEST_F(RoutingTest, ConcurrentCreatesOfOneTableThroughEveryNodeAgreeOnOnePrimary) {
@@ -522,17 +544,21 @@ TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {
     std::unique_ptr<Client> c = Client::Connect(Address("a"));
     ASSERT_TRUE(c->CreateTable(Spec("p")).ok());
     ASSERT_TRUE(c->CreateTable(Spec("q")).ok());
+    ASSERT_TRUE(c->CreateTable(Spec("r")).ok());
     absl::StatusOr<v1::LocateResponse> local = Locate("a");
     ASSERT_TRUE(local.ok()) << local.status();
-    ASSERT_EQ(local->locations_size(), 2);
+    ASSERT_EQ(local->locations_size(), 3);
     EXPECT_EQ(local->locations(0).table(), "p");
     EXPECT_EQ(local->locations(0).primary_node(), "");
     EXPECT_EQ(local->nodes_size(), 0);
-    EXPECT_EQ(Locate("a", {"r"}).status().code(), absl::StatusCode::kNotFound);
+    EXPECT_EQ(Locate("a", {"s"}).status().code(), absl::StatusCode::kNotFound);
     ASSERT_EQ(alone.Stop(), 0);
   }
-  // ...and q placed on another node meanwhile.
+  // ...q placed on another node meanwhile, r's placement a value that
+  // cannot be read (one bad value keeps one table from being served, not
+  // the node from starting).
   ASSERT_TRUE(client_->Put("/ccbeta/tables/q", PlacementJson(Placement{"node-b", {}, 3})).ok());
+  ASSERT_TRUE(client_->Put("/ccbeta/tables/r", "corrupt").ok());
   ServingNode("a", "node-a");
   auto p = client_->Get("/ccbeta/tables/p");
   ASSERT_TRUE(p.ok() && p->has_value()) << ReadLog("a");
@@ -547,6 +573,31 @@ TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {
   EXPECT_EQ(q.moved->epoch(), 3u);
   EXPECT_NE(ReadLog("a").find("table \"q\" is placed on node node-b"), std::string::npos)
       << ReadLog("a");
+  EXPECT_NE(ReadLog("a").find("table \"r\" has a placement in etcd that cannot be read"),
+            std::string::npos)
+      << ReadLog("a");
+  EXPECT_EQ(Get("a", "r").status.error_code(), grpc::StatusCode::NOT_FOUND);
+  // The node lists what it serves, not the copies it holds.
+  absl::StatusOr<std::vector<v1::Table>> listed = Client::Connect(Address("a"))->ListTables();
+  ASSERT_TRUE(listed.ok());
+  ASSERT_EQ(listed->size(), 1u);
+  EXPECT_EQ((*listed)[0].name(), "p");
+
+  // q's placement goes (its table deleted on node-b, say): no node serves
+  // it, the stale copy here included (the outsider's finding: it came back
+  // with its old data)...
+  ASSERT_TRUE(client_->Delete("/ccbeta/tables/q").ok());
+  for (int i = 0; i < 100 && Locate("a", {"q"}).ok(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  Outcome gone = Get("a", "q");
+  EXPECT_EQ(gone.status.error_code(), grpc::StatusCode::NOT_FOUND) << gone.status.error_message();
+  // ...and a table created by that name here is a new one, not that copy.
+  Outcome fresh = Create("a", Spec("q", {8, 8}));
+  ASSERT_TRUE(fresh.status.ok()) << fresh.status.error_message();
+  absl::StatusOr<v1::Table> q8 = Client::Connect(Address("a"))->GetTable("q");
+  ASSERT_TRUE(q8.ok());
+  EXPECT_EQ(q8->entries(), 64u);
 }
 
 TEST_F(RoutingTest, DeletingATableTakesItsPlacementAndARefusedCreateLeavesNone) {

@@ -1,0 +1,78 @@
+'use strict';
+// The Node client against a cluster: a real etcd member (Debian's
+// etcd-server, on unix sockets) and two real ccbetad nodes. Calls made
+// through the node that does not serve a table follow it to its primary;
+// with followMoved off, the refusal names it.
+const test = require('node:test');
+const assert = require('node:assert');
+const fs = require('node:fs');
+const path = require('node:path');
+const { spawn } = require('node:child_process');
+const ccbeta = require('..');
+const { Daemon, tempDir } = require('./daemon');
+
+const ETCD = '/usr/bin/etcd';
+
+async function waitUntil(what, predicate, ms = 30000) {
+  const until = Date.now() + ms;
+  while (Date.now() < until) {
+    if (await predicate()) return;
+    await new Promise((r) => setTimeout(r, 50));
+  }
+  throw new Error(`${what} did not happen within ${ms} ms`);
+}
+
+test('calls follow a table to its primary', async () => {
+  assert.ok(fs.existsSync(ETCD), `${ETCD} is missing: deploy/install-deps.sh installs etcd-server`);
+  const dir = tempDir();
+  // etcd's unix://NAME listens on NAME in its working folder.
+  const etcd = spawn(ETCD, ['--name', 'm0', '--data-dir', 'm0.etcd',
+    '--listen-client-urls', 'unix://client:0', '--advertise-client-urls', 'unix://client:0',
+    '--listen-peer-urls', 'unix://peer:0', '--initial-advertise-peer-urls', 'unix://peer:0',
+    '--initial-cluster', 'm0=unix://peer:0'], { cwd: dir, stdio: ['ignore', 'ignore', 'pipe'] });
+  let etcdLog = '';
+  etcd.stderr.on('data', (d) => { etcdLog += d; });
+  const nodes = {};
+  try {
+    // Its socket is there before it has elected itself; this line is not.
+    await waitUntil('etcd serving', () => etcdLog.includes('ready to serve client requests'));
+    for (const name of ['a', 'b']) {
+      const nodeDir = path.join(dir, name);
+      fs.mkdirSync(nodeDir);
+      const d = new Daemon(nodeDir, [`--etcd=unix:${path.join(dir, 'client:0')}`,
+        `--node_id=node-${name}`, `--advertise=unix:${path.join(nodeDir, 'sock')}`,
+        '--node_lease=2s']);
+      nodes[name] = await d.start();
+    }
+    const a = new ccbeta.Client(nodes.a.target);
+    await waitUntil('both nodes registered', async () => (await a.locate()).nodes.length === 2);
+    for (let i = 0; i < 8; ++i) await a.createTable(`t${i}`, [4, 2]);
+    const located = await a.locate();
+    assert.deepStrictEqual(located.locations.map((l) => l.table), [0, 1, 2, 3, 4, 5, 6, 7].map((i) => `t${i}`));
+    const onB = located.locations.filter((l) => l.primaryNode === 'node-b').map((l) => l.table);
+    assert.ok(onB.length > 0, 'rendezvous hashing put none of eight tables on node-b');
+    const table = onB[0];
+    // Made through node a, served by node b.
+    assert.strictEqual((await a.getTable(table)).name, table);
+    assert.strictEqual((await a.lookup(table, [0, 1, 2])).length, 3);
+    assert.ok(!(await a.listTables()).some((t) => t.name === table));
+    assert.strictEqual((await a.locate([table])).locations[0].primaryAddress, nodes.b.target);
+    await assert.rejects(a.locate(['nope']), (e) => e.codeName === 'NOT_FOUND');
+
+    a.followMoved = false;
+    await assert.rejects(a.getTable(table), (e) => {
+      assert.strictEqual(e.codeName, 'FAILED_PRECONDITION');
+      assert.strictEqual(e.moved.primaryNode, 'node-b');
+      assert.strictEqual(e.moved.primaryAddress, nodes.b.target);
+      return true;
+    });
+    await a.close();
+  } finally {
+    for (const d of Object.values(nodes)) {
+      const { code } = await d.stop();
+      assert.strictEqual(code, 0, d.log);
+    }
+    etcd.kill('SIGTERM');
+    await new Promise((r) => etcd.on('exit', r));
+  }
+});
