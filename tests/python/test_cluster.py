@@ -33,6 +33,7 @@ class ClusterTest(unittest.TestCase):
         self.assertTrue(os.access(ETCD, os.X_OK),
                         f"{ETCD} is missing: deploy/install-deps.sh installs etcd-server")
         self.folder = tempfile.mkdtemp(prefix="ccbeta-py-cluster-")
+        self.addCleanup(shutil.rmtree, self.folder, True)
         self.processes = []
         # etcd's unix://NAME listens on NAME in its working folder.
         self.start([ETCD, "--name", "m0", "--data-dir", "m0.etcd",
@@ -59,8 +60,11 @@ class ClusterTest(unittest.TestCase):
 
     def start(self, args, log):
         with open(os.path.join(self.folder, log), "wb") as out:
-            self.processes.append(subprocess.Popen(args, cwd=self.folder,
-                                                   stdout=subprocess.DEVNULL, stderr=out))
+            p = subprocess.Popen(args, cwd=self.folder, stdout=subprocess.DEVNULL, stderr=out)
+        self.processes.append(p)
+        # Killed even when setUp fails (tearDown then does not run), so that
+        # a failed run leaves no etcd or node behind.
+        self.addCleanup(lambda: p.poll() is not None or (p.kill(), p.wait()))
 
     def logs(self):
         return "".join(f"--- {name}\n" + open(os.path.join(self.folder, name), errors="replace").read()
@@ -79,7 +83,6 @@ class ClusterTest(unittest.TestCase):
             code = p.wait(timeout=30)
             if p.args[0] == CCBETAD:  # (etcd ends by the signal)
                 self.assertEqual(code, 0, self.logs())
-        shutil.rmtree(self.folder)
 
     def test_calls_follow_a_table_to_its_primary(self):
         with Client(self.nodes["a"]) as a:
