@@ -1015,6 +1015,12 @@ std::optional<grpc::Status> EstimatorsService::Elsewhere(grpc::CallbackServerCon
   return MovedStatus(context, **where);
 }
 
+bool EstimatorsService::ServedHere(absl::string_view table) const {
+  if (options_.router == nullptr) return true;
+  absl::StatusOr<std::optional<v1::TableLocation>> where = options_.router->Route(table);
+  return where.ok() && !where->has_value();
+}
+
 bool EstimatorsService::RefusedOrElsewhere(grpc::CallbackServerContext* context, UnaryReply* call,
                                            access::Rpc rpc, absl::string_view table) const {
   if (Refused(context, call, rpc, table)) return true;
@@ -1142,7 +1148,7 @@ grpc::ServerUnaryReactor* EstimatorsService::ListTables(grpc::CallbackServerCont
         for (const TableInfo& info : registry_->ListTables()) {
           // A token with a prefix sees only its own tables; in a cluster,
           // a node lists the tables it serves, not copies it holds.
-          if ((*grant)->Covers(info.config.name) && !Elsewhere(context, info.config.name)) {
+          if ((*grant)->Covers(info.config.name) && ServedHere(info.config.name)) {
             TableToProto(info, call->response.add_tables());
           }
         }

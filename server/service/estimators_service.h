@@ -195,6 +195,9 @@ class EstimatorsService final : public RawEstimatorsService {
   // serves it (its location in the trailing metadata), else nullopt.
   std::optional<grpc::Status> Elsewhere(grpc::CallbackServerContext* context,
                                         absl::string_view table) const;
+  // Whether this server serves `table` (in a cluster: its primary), asking
+  // nothing of the call (Elsewhere adds the moved trailer to it).
+  bool ServedHere(absl::string_view table) const;
   // Refused, then Elsewhere, replying to `call`: true if either refused.
   bool RefusedOrElsewhere(grpc::CallbackServerContext* context, UnaryReply* call, access::Rpc rpc,
                           absl::string_view table) const;

@@ -577,11 +577,18 @@ TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {
             std::string::npos)
       << ReadLog("a");
   EXPECT_EQ(Get("a", "r").status.error_code(), grpc::StatusCode::NOT_FOUND);
-  // The node lists what it serves, not the copies it holds.
-  absl::StatusOr<std::vector<v1::Table>> listed = Client::Connect(Address("a"))->ListTables();
-  ASSERT_TRUE(listed.ok());
-  ASSERT_EQ(listed->size(), 1u);
-  EXPECT_EQ((*listed)[0].name(), "p");
+  // The node lists what it serves, not the copies it holds, and says
+  // nothing of where those are (no moved trailer per copy: a node holding
+  // a hundred would have passed gRPC's 8 KiB metadata limit).
+  {
+    grpc::ClientContext context;
+    Deadline(&context);
+    v1::ListTablesResponse listed;
+    ASSERT_TRUE(Stub("a")->ListTables(&context, v1::ListTablesRequest(), &listed).ok());
+    ASSERT_EQ(listed.tables_size(), 1);
+    EXPECT_EQ(listed.tables(0).name(), "p");
+    EXPECT_EQ(context.GetServerTrailingMetadata().count("ccbeta-moved-bin"), 0u);
+  }
 
   // q's placement goes (its table deleted on node-b, say): no node serves
   // it, the stale copy here included (the outsider's finding: it came back
