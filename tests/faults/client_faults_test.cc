@@ -111,11 +111,19 @@ class ClientFaultsTest : public ::testing::Test {
     daemon_->set_output((dir_ / "ccbetad.log").string());
     ASSERT_TRUE(daemon_->Start());
     ASSERT_TRUE(daemon_->WaitServing(target_, absl::Seconds(30)));
-    std::ifstream log(dir_ / "ccbetad.log");
-    const std::string text((std::istreambuf_iterator<char>(log)), {});
+    // ccbetad says where its metrics are after it serves: a loaded machine
+    // can answer first (CI once read the log before the line, and the test
+    // went on without a port).
+    const std::regex said("metrics on http://[^ ]+ \\(port (\\d+)\\)");
+    std::string text;
     std::smatch m;
-    ASSERT_TRUE(std::regex_search(text, m, std::regex("metrics on http://[^ ]+ \\(port (\\d+)\\)")))
-        << text;
+    for (int i = 0; i < 500; ++i) {
+      std::ifstream log(dir_ / "ccbetad.log");
+      text.assign(std::istreambuf_iterator<char>(log), {});
+      if (std::regex_search(text, m, said)) break;
+      absl::SleepFor(absl::Milliseconds(20));
+    }
+    ASSERT_TRUE(std::regex_search(text, m, said)) << text;
     metrics_port_ = std::stoi(m[1]);
     client_ = Client::Connect(target_);
   }
