@@ -362,9 +362,10 @@ absl::Status Client::Watch(const v1::WatchRequest& request, absl::Duration timeo
   });
 }
 
-absl::StatusOr<uint64_t> Client::Sync(const std::string& producer_id) {
+absl::StatusOr<uint64_t> Client::Sync(const std::string& producer_id, const std::string& table) {
   v1::SyncRequest request;
   request.set_producer_id(producer_id);
+  request.set_table(table);
   absl::StatusOr<v1::SyncResponse> response = Unary(&v1::Estimators::StubInterface::Sync, request);
   if (!response.ok()) return response.status();
   return response->durable_seq();
@@ -401,6 +402,7 @@ bool IsFinalOpenError(const absl::Status& status) {
     case absl::StatusCode::kPermissionDenied:
     case absl::StatusCode::kUnauthenticated:
     case absl::StatusCode::kInvalidArgument:
+    case absl::StatusCode::kFailedPrecondition:  // (in a cluster: no table named)
     case absl::StatusCode::kUnimplemented:
       return true;
     default:
@@ -679,20 +681,29 @@ std::vector<UpdateStream::Result> UpdateStream::ReconcileLocked(uint64_t last) {
   return lost;
 }
 
-UpdateStream::SessionStart UpdateStream::OpenSession(Stream* stream) {
+UpdateStream::SessionStart UpdateStream::OpenSession(Stream* stream,
+                                                     const grpc::ClientContext& context) {
   v1::UpdateRequest open;
   open.mutable_open()->set_producer_id(options_.producer_id);
   open.mutable_open()->set_ack_when_durable(options_.ack_when_durable);
+  open.mutable_open()->set_table(options_.table);
   v1::UpdateResponse response;
   if (!stream->Write(open) || !stream->Read(&response)) {
     // The server ended the call before opening the session: its status
     // says whether trying again can help.
-    const absl::Status status = FromGrpc(stream->Finish());
+    const absl::Status status = FromGrpc(stream->Finish(), context);
     std::vector<Result> failed;
     {
       absl::MutexLock lock(&mu_);
       context_ = nullptr;
-      if (IsFinalOpenError(status)) {
+      if (std::optional<v1::TableLocation> moved = MovedTo(status);
+          moved.has_value() && client_ != nullptr && client_->options_.follow_moved) {
+        // In a cluster, another node serves the table: the session opens
+        // there (while the primary is not live: here again, after a wait).
+        if (!moved->primary_address().empty()) {
+          stub_ = client_->StubFor(moved->primary_address());
+        }
+      } else if (IsFinalOpenError(status)) {
         failed = FailLocked(absl::Status(
             status.code(), absl::StrCat("the server refused the update session: ",
                                         status.message())));
@@ -862,7 +873,7 @@ void UpdateStream::Serve() {
     context_ = &context;
   }
   std::unique_ptr<Stream> stream = stub_->Update(&context);
-  const SessionStart start = OpenSession(stream.get());
+  const SessionStart start = OpenSession(stream.get(), context);
   if (start == SessionStart::kCallEnded) return;
   std::thread reader;
   if (start == SessionStart::kOpen) {
@@ -1063,11 +1074,19 @@ absl::StatusOr<uint64_t> LockstepStream::Connect() {
   stream_ = stub_->Update(context_.get());
   v1::UpdateRequest open;
   open.mutable_open()->set_producer_id(options_.producer_id);
+  open.mutable_open()->set_table(options_.table);
   v1::UpdateResponse response;
   if (!RoundTrip(open, &response) || !response.has_opened()) {
     absl::Status ended = Disconnect(/*cancel=*/false);
-    // The server refused the session itself (a bad producer_id): no retry helps.
-    if (absl::IsInvalidArgument(ended)) return ended;
+    // In a cluster, another node serves the table: the next try opens there.
+    if (std::optional<v1::TableLocation> moved = MovedTo(ended);
+        moved.has_value() && client_->options_.follow_moved) {
+      if (!moved->primary_address().empty()) stub_ = client_->StubFor(moved->primary_address());
+      return absl::UnavailableError(ended.message());
+    }
+    // The server refused the session itself (a bad producer_id, or no
+    // table named in a cluster): no retry helps.
+    if (absl::IsInvalidArgument(ended) || absl::IsFailedPrecondition(ended)) return ended;
     return absl::UnavailableError(absl::StrCat("cannot open an Update session: ", ended.message()));
   }
   const uint64_t last = response.opened().last_applied_seq();
@@ -1273,6 +1292,7 @@ absl::Status LockstepStream::Sync() {
       context.set_deadline(Deadline(client_->options_.timeout));
       v1::SyncRequest request;
       request.set_producer_id(options_.producer_id);
+      request.set_table(options_.table);
       v1::SyncResponse response;
       const absl::Status synced = FromGrpc(stub_->Sync(&context, request, &response));
       if (synced.ok()) {

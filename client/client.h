@@ -137,7 +137,8 @@ class Client {
   // stream ends, or `timeout` passes (then OK).
   absl::Status Watch(const v1::WatchRequest& request, absl::Duration timeout,
                      const std::function<bool(const v1::WatchResponse&)>& changes);
-  absl::StatusOr<uint64_t> Sync(const std::string& producer_id);
+  // `table`: the producer's session's (required in a cluster).
+  absl::StatusOr<uint64_t> Sync(const std::string& producer_id, const std::string& table = "");
   absl::StatusOr<uint64_t> Backup(const std::string& path);
   // Returns the number of entries restored.
   absl::StatusOr<uint64_t> Restore(const std::string& table, absl::Span<const v1::Entry> entries);
@@ -193,6 +194,10 @@ class UpdateStream {
  public:
   struct Options {
     std::string producer_id;        // required; stable per learner
+    // The one table the stream writes (OpenSession.table): required in a
+    // cluster, where the producer's seqs are kept per table; empty alone
+    // writes any table.
+    std::string table;
     bool ack_when_durable = false;  // see OpenSession.ack_when_durable
     size_t max_batch_updates = 4096;                      // flush a batch at this size
     absl::Duration max_batch_delay = absl::Milliseconds(2);  // or this old
@@ -307,7 +312,8 @@ class UpdateStream {
   // with the last connection are delivered.
   using Stream = grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>;
   enum class SessionStart { kCallEnded, kNotOpened, kOpen };
-  SessionStart OpenSession(Stream* stream) ABSL_LOCKS_EXCLUDED(mu_);
+  SessionStart OpenSession(Stream* stream, const grpc::ClientContext& context)
+      ABSL_LOCKS_EXCLUDED(mu_);
   std::vector<Result> ReconcileLocked(uint64_t last_applied) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // The reader thread: each reply matched to its frame, results delivered.
   void ReadReplies(Stream* stream) ABSL_LOCKS_EXCLUDED(mu_);
@@ -397,6 +403,7 @@ class LockstepStream {
  public:
   struct Options {
     std::string producer_id;  // required; stable per learner
+    std::string table;        // as UpdateStream::Options::table
     // How long Apply and Sync keep trying to reach the server before
     // UNAVAILABLE.
     absl::Duration timeout = absl::Seconds(60);

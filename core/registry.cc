@@ -5,6 +5,7 @@
 #include <cstring>
 #include <thread>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 
 namespace ccbeta {
@@ -365,7 +366,7 @@ uint64_t EstimatorRegistry::DurableSeq(absl::string_view producer) const {
 
 absl::StatusOr<EstimatorRegistry::Session> EstimatorRegistry::OpenSession(
     absl::string_view producer, bool add) {
-  if (absl::Status s = ValidateProducerId(producer); !s.ok()) return s;
+  if (absl::Status s = ValidateProducerKey(producer); !s.ok()) return s;
   PassCutGate();
   absl::ReaderMutexLock cut_lock(&cut_mu_);
   Producer* p = add ? FindOrAddProducer(producer) : FindProducer(producer);
@@ -421,7 +422,7 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
     absl::string_view producer, uint64_t seq, absl::string_view table,
     absl::Span<const uint64_t> keys, absl::Span<const double> values,
     const UpdateOutputs& outputs) {
-  if (absl::Status s = ValidateProducerId(producer); !s.ok()) return s;
+  if (absl::Status s = ValidateProducerKey(producer); !s.ok()) return s;
   if (seq == 0) return absl::InvalidArgumentError("seq must be >= 1");
 
   PassCutGate();
@@ -460,6 +461,20 @@ absl::StatusOr<EstimatorRegistry::Disposition> EstimatorRegistry::ApplyBatch(
   return Disposition::kApplied;
 }
 
+absl::Status EstimatorRegistry::CheckStates(
+    const NamedTable& t, absl::Span<const std::pair<uint64_t, EntryState>> entries) {
+  if (!t.damage.empty()) return Damaged(t.config.name, t.damage, t.unreadable);
+  for (size_t i = 0; i < entries.size(); ++i) {
+    const auto& [key, s] = entries[i];
+    if (key >= t.table.size()) return KeyOutOfRangeError(key, i, t.table.size());
+    if (absl::Status bad = CheckEntryState(t.table.rule(), s); !bad.ok()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("entry for key ", key, " at index ", i, ": ", bad.message()));
+    }
+  }
+  return absl::OkStatus();
+}
+
 absl::Status EstimatorRegistry::RestoreEntries(
     absl::string_view table, absl::Span<const std::pair<uint64_t, EntryState>> entries) {
   PassCutGate();
@@ -467,17 +482,7 @@ absl::Status EstimatorRegistry::RestoreEntries(
   NamedTable* t = FindTable(table);
   if (t == nullptr) return NoTable(table);
   absl::MutexLock table_lock(&t->mu);
-  if (!t->damage.empty()) return Damaged(table, t->damage, t->unreadable);
-  for (size_t i = 0; i < entries.size(); ++i) {
-    const auto& [key, s] = entries[i];
-    if (key >= t->table.size()) {
-      return KeyOutOfRangeError(key, i, t->table.size());
-    }
-    if (absl::Status bad = CheckEntryState(t->table.rule(), s); !bad.ok()) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("entry for key ", key, " at index ", i, ": ", bad.message()));
-    }
-  }
+  if (absl::Status bad = CheckStates(*t, entries); !bad.ok()) return bad;
   // The table's total moves by the difference in counts; it must not wrap.
   // A key given twice replaces its own first restore (the last wins).
   {
@@ -508,7 +513,64 @@ absl::Status EstimatorRegistry::RestoreEntries(
   return absl::OkStatus();
 }
 
+absl::Status EstimatorRegistry::ApplyCopy(
+    absl::string_view table, absl::Span<const std::pair<uint64_t, EntryState>> entries,
+    std::optional<uint64_t> total_updates,
+    absl::Span<const std::pair<std::string, uint64_t>> producers) {
+  for (const auto& [key, seq] : producers) {
+    if (absl::Status s = ValidateProducerKey(key); !s.ok()) return s;
+    if (TableOfProducerKey(key) != table) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("producer key \"", absl::CEscape(key), "\" is not of table ", table));
+    }
+  }
+  if (total_updates.has_value() && *total_updates > uint64_t{1} << 63) {
+    return absl::InvalidArgumentError("a total of updates past 2^63");
+  }
+  PassCutGate();
+  absl::ReaderMutexLock cut_lock(&cut_mu_);
+  NamedTable* t = FindTable(table);
+  if (t == nullptr) return NoTable(table);
+  {
+    absl::ReaderMutexLock table_lock(&t->mu);
+    if (absl::Status bad = CheckStates(*t, entries); !bad.ok()) return bad;
+  }
+  // Producers first (their lock comes before the table's), then the
+  // entries: the cut lock, held shared throughout, keeps a cut from
+  // falling between the two.
+  for (const auto& [key, seq] : producers) {
+    Producer* p;
+    {
+      absl::MutexLock lock(&producers_mu_);
+      std::unique_ptr<Producer>& slot = producers_[key];
+      if (slot == nullptr) slot = std::make_unique<Producer>(key, absl::Now());
+      p = slot.get();
+    }
+    absl::MutexLock producer_lock(&p->mu);
+    ReviveProducer(p);
+    p->last_applied = seq;
+    MarkProducerDirty(p);
+  }
+  absl::MutexLock table_lock(&t->mu);
+  ++t->version;
+  for (const auto& [key, state] : entries) t->SaveForCut(static_cast<uint32_t>(key >> kChunkShift));
+  for (const auto& [key, state] : entries) {
+    t->table.Restore(key, state, /*trusted=*/true).IgnoreError();  // checked above
+    t->MarkEntry(key);
+  }
+  if (total_updates.has_value()) t->table.set_total_updates(*total_updates);
+  t->totals_dirty = true;
+  changed_.store(true, std::memory_order_relaxed);
+  return absl::OkStatus();
+}
+
 // --- Reads ---
+
+std::string EstimatorRegistry::TableNameOf(uint64_t id) const {
+  absl::ReaderMutexLock lock(&cut_mu_);
+  NamedTable* t = FindTableById(id);
+  return t == nullptr ? std::string() : t->config.name;
+}
 
 absl::StatusOr<std::vector<EntryState>> EstimatorRegistry::Lookup(
     absl::string_view table, absl::Span<const uint64_t> keys) const {

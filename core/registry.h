@@ -285,7 +285,23 @@ class EstimatorRegistry {
                               absl::Span<const std::pair<uint64_t, EntryState>> entries)
       ABSL_LOCKS_EXCLUDED(cut_mu_);
 
+  // A replica's copy of a table another node serves (cluster replication,
+  // server/cluster/replication.h): sets `entries` to the primary's states,
+  // the table's total to `total_updates` (if given), and each producer's
+  // last applied seq to the primary's (`producers`: registry keys), in one
+  // step no cut splits, so that the copy's commits are consistent cuts of
+  // the primary's. All checked first, as RestoreEntries; past
+  // `max_producers` too (a replica holds what its primary holds).
+  absl::Status ApplyCopy(absl::string_view table,
+                         absl::Span<const std::pair<uint64_t, EntryState>> entries,
+                         std::optional<uint64_t> total_updates,
+                         absl::Span<const std::pair<std::string, uint64_t>> producers)
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
+
   // --- Reads ---
+
+  // The name of the table with `id`; empty if there is none.
+  std::string TableNameOf(uint64_t id) const ABSL_LOCKS_EXCLUDED(cut_mu_);
 
   // One state per key, in order. NotFound, or OutOfRange for a bad key.
   absl::StatusOr<std::vector<EntryState>> Lookup(absl::string_view table,
@@ -490,6 +506,11 @@ class EstimatorRegistry {
   // past the TTL in `cut.expired_producers`.
   void CollectExpiredProducers(Cut& cut) ABSL_SHARED_LOCKS_REQUIRED(cut_mu_);
   static TableInfo Info(const NamedTable& t) ABSL_SHARED_LOCKS_REQUIRED(t.mu);
+  // RestoreEntries' and ApplyCopy's checks: the table whole, each key in
+  // it, each state one its rule can produce.
+  static absl::Status CheckStates(const NamedTable& t,
+                                  absl::Span<const std::pair<uint64_t, EntryState>> entries)
+      ABSL_SHARED_LOCKS_REQUIRED(t.mu);
   // Adds a loaded table; DataLoss when its name or id is taken.
   absl::Status AddLoaded(std::unique_ptr<NamedTable> table) ABSL_LOCKS_EXCLUDED(cut_mu_);
   // CreateTable of a name that exists: the table (not created) if `config`

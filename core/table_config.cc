@@ -43,6 +43,26 @@ absl::Status ValidateProducerId(absl::string_view producer_id) {
   return absl::OkStatus();
 }
 
+std::string TableProducerKey(absl::string_view table, absl::string_view producer_id) {
+  return absl::StrCat(table, "/", producer_id);
+}
+
+absl::string_view TableOfProducerKey(absl::string_view key) {
+  const size_t slash = key.find('/');
+  if (slash == absl::string_view::npos) return {};
+  absl::string_view table = key.substr(0, slash);
+  return ValidateTableName(table).ok() ? table : absl::string_view();
+}
+
+absl::Status ValidateProducerKey(absl::string_view key) {
+  if (key.empty()) return absl::InvalidArgumentError("producer_id is empty");
+  if (key.size() > kMaxProducerKeyBytes) {
+    return absl::InvalidArgumentError(absl::StrCat("producer key is ", key.size(),
+                                                   " bytes long; at most ", kMaxProducerKeyBytes));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<uint64_t> ShapeEntries(const std::vector<uint32_t>& shape, uint64_t max_entries) {
   if (shape.empty()) return absl::InvalidArgumentError("shape has no dimensions");
   uint64_t entries = 1;

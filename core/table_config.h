@@ -32,6 +32,17 @@ absl::Status ValidateTableName(absl::string_view name);
 // OK for 1-128 bytes; InvalidArgument otherwise.
 absl::Status ValidateProducerId(absl::string_view producer_id);
 
+// The registry keeps a producer's seqs under a key: its id, or, for a
+// session bound to one table in a cluster, `TableProducerKey` ("table/id":
+// table names have no '/', so the key is never another table's), so that
+// each table's seqs are its own and can travel with it.
+inline constexpr size_t kMaxProducerKeyBytes = 63 + 1 + kMaxProducerIdBytes;
+std::string TableProducerKey(absl::string_view table, absl::string_view producer_id);
+// The table of a `TableProducerKey`-made key (empty for any other key).
+absl::string_view TableOfProducerKey(absl::string_view key);
+// OK for 1 to kMaxProducerKeyBytes bytes; InvalidArgument otherwise.
+absl::Status ValidateProducerKey(absl::string_view key);
+
 // The number of entries of `shape`, after checking it: InvalidArgument for an
 // empty shape or a zero dimension, ResourceExhausted above `max_entries`.
 absl::StatusOr<uint64_t> ShapeEntries(const std::vector<uint32_t>& shape, uint64_t max_entries);

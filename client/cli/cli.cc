@@ -1067,6 +1067,7 @@ int Program::Observe(const std::string& table, const std::string& key_text,
   }
   UpdateStream::Options options;
   options.producer_id = producer_flag.empty() ? ProducerId() : producer_flag;
+  options.table = table;
   options.max_batch_updates = values.size();
   absl::Mutex mu;
   std::vector<UpdateStream::Result> results;

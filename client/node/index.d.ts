@@ -158,6 +158,8 @@ export interface UpdateStreamOptions {
   maxBackoffMs?: number;
   /** How long room() and drain() wait. Default 30000. */
   timeoutMs?: number;
+  /** The one table the stream writes (OpenSession.table): required in a cluster. */
+  table?: string;
 }
 
 export declare class Client {
@@ -185,7 +187,7 @@ export declare class Client {
   /** One array of entries per update: the first state, then what changed. */
   watch(table: string, options?: WatchOptions): AsyncGenerator<Entry[], void, undefined>;
   /** Resolves once what the server received from producerId is durable: its durable seq. */
-  sync(producerId?: string): Promise<number>;
+  sync(producerId?: string, table?: string): Promise<number>;
   /** A consistent copy at `path` in the server's --backup_dir; its size in bytes. */
   backup(path: string): Promise<number>;
   /** Writes entries back as scan() returned them; how many were written. */

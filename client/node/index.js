@@ -404,9 +404,12 @@ class Client {
     }
   }
 
-  /** Waits until what the server received from `producerId` is durable; its durable seq. */
-  async sync(producerId = '') {
-    return (await this._unary('Sync', { producerId })).durableSeq;
+  /**
+   * Waits until what the server received from `producerId` is durable; its
+   * durable seq (in a cluster, its seq for `table`, which is then required).
+   */
+  async sync(producerId = '', table = '') {
+    return (await this._unary('Sync', { producerId, table })).durableSeq;
   }
 
   /** An online, consistent copy in the server's --backup_dir; its size in bytes. */
@@ -464,7 +467,9 @@ class Table {
    */
   async apply(keys, values) {
     if (!this._producerId) throw new TypeError(`table(${JSON.stringify(this.name)}) needs a producerId to apply`);
-    if (!this._stream) this._stream = this.client.updateStream(this._producerId, { maxDelayMs: 0 });
+    if (!this._stream) {
+      this._stream = this.client.updateStream(this._producerId, { maxDelayMs: 0, table: this.name });
+    }
     if (this._stream.full) await this._stream.room(); // applied batches wait to be durable
     const result = await withDeadline(this._stream.addBatch(this.name, keys, values), this.client.timeoutMs,
         () => `no result after ${this.client.timeoutMs} ms${this._stream.lastError()}; the batch is kept and ` +
@@ -557,13 +562,14 @@ class UpdateStream {
     const {
       ackWhenDurable = false, maxBatch = 4096, maxDelayMs = 2, maxRetained = 256,
       maxRetainedBytes = 64 * 1024 * 1024, initialBackoffMs = 20, maxBackoffMs = 2000,
-      timeoutMs = 30000,
+      timeoutMs = 30000, table = '',
     } = options;
     for (const [name, v] of [['maxRetained', maxRetained], ['maxRetainedBytes', maxRetainedBytes]]) {
       if (!Number.isSafeInteger(v) || v < 1) throw new RangeError(`${name} must be an integer of at least 1`);
     }
     this._stub = client._stub;
     this.producerId = producerId;
+    this.table = table;
     this._ackWhenDurable = ackWhenDurable;
     this._maxBatch = maxBatch;
     this._maxDelayMs = maxDelayMs;
@@ -776,7 +782,7 @@ class UpdateStream {
     });
     call.on('error', (err) => this._onEnd(call, err, started, backoffMs));
     call.on('end', () => this._onEnd(call, null, started, backoffMs));
-    call.write({ open: { producerId: this.producerId, ackWhenDurable: this._ackWhenDurable } });
+    call.write({ open: { producerId: this.producerId, ackWhenDurable: this._ackWhenDurable, table: this.table } });
   }
 
   _onEnd(call, err, started, backoffMs) {

@@ -274,20 +274,23 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       FailLocked(Unavailable("the server is shutting down"));
       return;
     }
+    std::optional<std::string> key = SessionKeyOrFail(open);
+    if (!key.has_value()) return;
     // Register first, then read the sequence numbers, so no durability news
     // falls between the two. The registry's session pins a known producer
     // (it does not expire while this stream is open) and checks the id; an
     // unknown one is added at its first batch.
-    service_->RegisterSession(open.producer_id(), this);
+    service_->RegisterSession(*key, this);
     absl::StatusOr<EstimatorRegistry::Session> session =
-        service_->registry_->OpenSession(open.producer_id(), /*add=*/false);
-    if (!session.ok()) service_->UnregisterSession(open.producer_id(), this);
+        service_->registry_->OpenSession(*key, /*add=*/false);
+    if (!session.ok()) service_->UnregisterSession(*key, this);
     absl::MutexLock lock(&mu_);
     if (!session.ok()) {
       FailLocked(ToGrpcStatus(session.status()));
       return;
     }
-    producer_ = open.producer_id();
+    producer_ = *std::move(key);
+    table_ = open.table();
     pinned_ = session->pinned;
     ack_when_durable_ = open.ack_when_durable();
     durable_ = std::max(durable_, session->durable);
@@ -296,6 +299,37 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     EnqueueLocked(std::move(response), 0);
     ContinueReadingLocked();
     PumpLocked();
+  }
+
+  // The registry's key for the session `open` asks for: its producer_id,
+  // or in a cluster its table's (`TableProducerKey`). Nullopt, the stream
+  // failing, for an open the server refuses (in a cluster: one naming no
+  // table, or a table another node serves, with the moved trailer).
+  std::optional<std::string> SessionKeyOrFail(const v1::OpenSession& open)
+      ABSL_LOCKS_EXCLUDED(mu_) {
+    grpc::Status refused;
+    if (absl::Status id = ValidateProducerId(open.producer_id()); !id.ok()) {
+      refused = ToGrpcStatus(id);
+    } else if (absl::Status name = ValidateTableName(open.table());
+               !open.table().empty() && !name.ok()) {
+      refused = grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                             absl::StrCat("OpenSession.table: ", name.message()));
+    } else if (service_->options_.router == nullptr) {
+      return open.producer_id();
+    } else if (open.table().empty()) {
+      refused = grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                             "in a cluster an update session names its table (OpenSession.table): "
+                             "a producer's seqs are kept per table, with the table");
+    } else if (absl::StatusOr<std::optional<v1::TableLocation>> where =
+                   service_->options_.router->Route(open.table());
+               where.ok() && where->has_value()) {
+      refused = MovedStatus(context_, **where);
+    } else {  // here, or placed nowhere yet (its batches are NOT_FOUND)
+      return TableProducerKey(open.table(), open.producer_id());
+    }
+    absl::MutexLock lock(&mu_);
+    FailLocked(std::move(refused));
+    return std::nullopt;
   }
 
   // The kernel's outputs, written in place into the reply's packed arrays:
@@ -321,14 +355,6 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       ABSL_LOCKS_EXCLUDED(mu_) {
     absl::Status allowed =
         access::AccessPolicy::Authorize(*grant_, access::Rpc::kUpdate, batch.table());
-    if (allowed.ok() && service_->options_.router != nullptr) {
-      absl::MutexLock lock(&mu_);
-      if (!table_.empty() && table_ != batch.table()) {
-        allowed = absl::FailedPreconditionError(
-            absl::StrCat("in a cluster a producer writes one table, and this one writes ", table_,
-                         ": give each table a producer_id of its own"));
-      }
-    }
     if (allowed.ok() && !pinned) {
       // A new producer's first batch: it is added (past --max_producers, the
       // batch is refused with nothing used) and pinned for this stream.
@@ -374,7 +400,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   }
 
   void HandleBatch() ABSL_LOCKS_EXCLUDED(mu_) {
-    std::string producer;
+    std::string producer, other_table;  // the session's, for a batch of another
     bool pinned;
     {
       absl::MutexLock lock(&mu_);
@@ -385,10 +411,17 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       }
       producer = producer_;
       pinned = pinned_;
+      if (!table_.empty() && table_ != request_.batch().table()) other_table = table_;
     }
     const v1::UpdateBatch& batch = request_.batch();
-    absl::Status routed;  // in a cluster: NotFound for a table placed nowhere
-    if (service_->options_.router != nullptr) {
+    // Refused alone: a batch for a table other than the session's; in a
+    // cluster, NotFound for a table placed nowhere.
+    absl::Status routed;
+    if (!other_table.empty()) {
+      routed = absl::FailedPreconditionError(
+          absl::StrCat("this session writes table ", other_table,
+                       " (OpenSession.table): open a session for each table"));
+    } else if (service_->options_.router != nullptr) {
       absl::StatusOr<std::optional<v1::TableLocation>> where =
           service_->options_.router->Route(batch.table());
       if (where.ok() && where->has_value()) {
@@ -427,9 +460,6 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     }
     const uint64_t hold = FinishResult(done, batch.seq(), result);
     absl::MutexLock lock(&mu_);
-    if (done.ok() && table_.empty() && service_->options_.router != nullptr) {
-      table_ = batch.table();
-    }
     EnqueueLocked(std::move(response), ack_when_durable_ ? hold : 0);
     ContinueReadingLocked();
     PumpLocked();
@@ -553,6 +583,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   v1::UpdateRequest request_;       // parsed from it
 
   absl::Mutex mu_;
+  // The registry's key of this session's producer (SessionKeyOrFail).
   std::string producer_ ABSL_GUARDED_BY(mu_);
   bool pinned_ ABSL_GUARDED_BY(mu_) = false;  // the registry's session is open
   bool ack_when_durable_ ABSL_GUARDED_BY(mu_) = false;
@@ -572,8 +603,7 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
   grpc::Status close_status_ ABSL_GUARDED_BY(mu_) =
       Unavailable("the server is shutting down: reconnect and resume after last_applied_seq");
   bool moved_ ABSL_GUARDED_BY(mu_) = false;
-  // In a cluster, the one table this producer's session writes (set by its
-  // first applied batch; ccbeta.proto, "Clusters").
+  // The one table this session writes (OpenSession.table), or empty.
   std::string table_ ABSL_GUARDED_BY(mu_);
   bool finished_ ABSL_GUARDED_BY(mu_) = false;
   bool cancelled_stall_ ABSL_GUARDED_BY(mu_) = false;
@@ -1291,11 +1321,25 @@ grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* c
   return ServeUnary<v1::SyncRequest, v1::SyncResponse>(request, response, [&](auto* call) {
     if (Refused(context, call, access::Rpc::kSync, "")) return;
     if (NotWhileFailing(call)) return;
-    EstimatorRegistry* registry = registry_;
-    committer_->WhenDurable(committer_->Ticket(), [call, registry](absl::Status durable) {
-      if (durable.ok() && !call->request.producer_id().empty()) {
-        call->response.set_durable_seq(registry->DurableSeq(call->request.producer_id()));
+    // In a cluster a producer's seqs are its table's: the table names them.
+    std::string key = call->request.producer_id();
+    if (options_.router != nullptr && !key.empty()) {
+      const std::string& table = call->request.table();
+      if (table.empty() || !ValidateTableName(table).ok()) {
+        call->Reply(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                 "in a cluster Sync names the table of the producer's session "
+                                 "(SyncRequest.table)"));
+        return;
       }
+      if (std::optional<grpc::Status> elsewhere = Elsewhere(context, table)) {
+        call->Reply(*elsewhere);
+        return;
+      }
+      key = TableProducerKey(table, key);
+    }
+    EstimatorRegistry* registry = registry_;
+    committer_->WhenDurable(committer_->Ticket(), [call, registry, key](absl::Status durable) {
+      if (durable.ok() && !key.empty()) call->response.set_durable_seq(registry->DurableSeq(key));
       call->Reply(ToGrpcStatus(durable));
     });
   });

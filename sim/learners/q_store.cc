@@ -52,6 +52,7 @@ absl::StatusOr<std::unique_ptr<RemoteQStore>> RemoteQStore::Create(
   }
   LockstepStream::Options stream_options;
   stream_options.producer_id = producer_id;
+  stream_options.table = name;
   stream_options.timeout = options.timeout;
   stream_options.initial_backoff = std::min(absl::Milliseconds(20), options.timeout / 4);
   absl::StatusOr<std::unique_ptr<LockstepStream>> stream =

@@ -119,6 +119,7 @@ class RoutingTest : public testing::ClusterNodesTest {
     std::unique_ptr<Client> primary = Client::Connect(Address(NameOf(Primary(table))));
     LockstepStream::Options options;
     options.producer_id = producer;
+    options.table = table;
     absl::StatusOr<std::unique_ptr<LockstepStream>> s =
         LockstepStream::Open(primary.get(), options);
     ASSERT_TRUE(s.ok());
@@ -308,6 +309,7 @@ TEST_F(RoutingTest, AnUpdateStreamOpenedOnTheWrongNodeIsTakenToThePrimaryAndAppl
   ApplyOnPrimary(table, "robot/" + table, 5);
   UpdateStream::Options options;
   options.producer_id = "robot/" + table;
+  options.table = table;
   options.max_batch_updates = 10;
   absl::Mutex mu;
   std::vector<UpdateStream::Result> results;
@@ -332,7 +334,9 @@ TEST_F(RoutingTest, AnUpdateStreamOpenedOnTheWrongNodeIsTakenToThePrimaryAndAppl
       Client::Connect(Address(NameOf(Primary(table))))->GetTable(table);
   ASSERT_TRUE(there.ok());
   EXPECT_EQ(there->total_updates(), 5u + 200u);
-  EXPECT_EQ(Client::Connect(Address("a"))->Sync(options.producer_id).value_or(99), 0u);
+  // Sync through node a is taken there too; without the table it is refused.
+  EXPECT_EQ(a->Sync(options.producer_id, table).value_or(99), 25u);  // 5 + 20 batches
+  EXPECT_TRUE(absl::IsFailedPrecondition(a->Sync(options.producer_id).status()));
 }
 
 TEST_F(RoutingTest, ALockstepStreamIsTakenToThePrimaryAndSyncsThere) {
@@ -343,6 +347,7 @@ TEST_F(RoutingTest, ALockstepStreamIsTakenToThePrimaryAndSyncsThere) {
   ApplyOnPrimary(table, "robot/" + table, 3);  // a past there, as above
   LockstepStream::Options options;
   options.producer_id = "robot/" + table;
+  options.table = table;
   absl::StatusOr<std::unique_ptr<LockstepStream>> stream = LockstepStream::Open(a.get(), options);
   ASSERT_TRUE(stream.ok());
   for (uint64_t i = 1; i <= 30; ++i) {
@@ -459,12 +464,13 @@ struct StreamEnd {
   Outcome end;
 };
 StreamEnd Stream(v1::Estimators::Stub* stub, const std::string& producer,
-                 const std::vector<std::string>& batches) {
+                 const std::string& session_table, const std::vector<std::string>& batches) {
   grpc::ClientContext context;
   context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(20));
   auto stream = stub->Update(&context);
   v1::UpdateRequest open;
   open.mutable_open()->set_producer_id(producer);
+  open.mutable_open()->set_table(session_table);
   StreamEnd out;
   v1::UpdateResponse reply;
   if (stream->Write(open) && stream->Read(&reply)) {
@@ -487,9 +493,8 @@ StreamEnd Stream(v1::Estimators::Stub* stub, const std::string& producer,
   return out;
 }
 
-TEST_F(RoutingTest, AnUpdateBatchForATableElsewhereEndsTheStreamAfterTheRepliesBefore) {
+TEST_F(RoutingTest, AnUpdateSessionIsOpenedOnlyWhereItsTableIsServed) {
   StartThree();
-  // Two tables with different primaries.
   std::string here_table, there_table;
   for (int i = 0; here_table.empty() || there_table.empty(); ++i) {
     const std::string t = absl::StrCat("u", i);
@@ -498,42 +503,94 @@ TEST_F(RoutingTest, AnUpdateBatchForATableElsewhereEndsTheStreamAfterTheRepliesB
   ASSERT_TRUE(Create("a", Spec(here_table)).status.ok());
   const std::string there = NameOf(Primary(there_table));
   ASSERT_TRUE(Create(there, Spec(there_table)).status.ok());
-
   std::unique_ptr<v1::Estimators::Stub> a = Stub("a");
-  StreamEnd end = Stream(a.get(), "robot", {here_table, there_table, here_table});
-  // The first batch applied and answered; the second ended the stream with
-  // its table's location; the third was never read.
-  ASSERT_EQ(end.results.size(), 1u);
-  EXPECT_EQ(end.results[0].error_code(), 0) << end.results[0].error_message();
-  EXPECT_EQ(end.end.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION)
-      << end.end.status.error_message();
-  ASSERT_TRUE(end.end.moved.has_value());
-  EXPECT_EQ(end.end.moved->table(), there_table);
-  EXPECT_EQ(end.end.moved->primary_address(), Address(there));
+
+  // Opened for a table another node serves: refused at the open, moved.
+  StreamEnd moved = Stream(a.get(), "robot", there_table, {there_table});
+  EXPECT_TRUE(moved.results.empty());
+  EXPECT_EQ(moved.end.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION)
+      << moved.end.status.error_message();
+  ASSERT_TRUE(moved.end.moved.has_value());
+  EXPECT_EQ(moved.end.moved->table(), there_table);
+  EXPECT_EQ(moved.end.moved->primary_address(), Address(there));
+  // Naming no table: refused, with no trailer.
+  StreamEnd unnamed = Stream(a.get(), "robot", "", {here_table});
+  EXPECT_EQ(unnamed.end.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_NE(unnamed.end.status.error_message().find("OpenSession.table"), std::string::npos)
+      << unnamed.end.status.error_message();
+  EXPECT_FALSE(unnamed.end.moved.has_value());
+  // Opened here, a batch for another table is refused alone (its seq
+  // unused: the next batch, numbered as it was, applies).
+  StreamEnd mixed = Stream(a.get(), "robot", here_table, {there_table, here_table});
+  EXPECT_TRUE(mixed.end.status.ok()) << mixed.end.status.error_message();
+  ASSERT_EQ(mixed.results.size(), 2u);
+  EXPECT_EQ(mixed.results[0].error_code(), static_cast<int>(grpc::StatusCode::FAILED_PRECONDITION));
+  EXPECT_NE(mixed.results[0].error_message().find("writes table " + here_table), std::string::npos)
+      << mixed.results[0].error_message();
+  EXPECT_EQ(mixed.results[1].error_code(), static_cast<int>(grpc::StatusCode::OUT_OF_RANGE))
+      << "seq 2 after an unused seq 1 is a gap";
   absl::StatusOr<v1::Table> untouched = Client::Connect(Address(there))->GetTable(there_table);
   ASSERT_TRUE(untouched.ok());
   EXPECT_EQ(untouched->total_updates(), 0u);
-  absl::StatusOr<v1::Table> once = Client::Connect(Address("a"))->GetTable(here_table);
-  ASSERT_TRUE(once.ok());
-  EXPECT_EQ(once->total_updates(), 1u);
 }
 
-TEST_F(RoutingTest, InAClusterAProducerWritesOneTable) {
+TEST_F(RoutingTest, ABatchForATableCreatedElsewhereAfterTheOpenEndsTheStreamMoved) {
+  StartThree();
+  const std::string table = NotOnA("w");
+  std::unique_ptr<v1::Estimators::Stub> a = Stub("a");
+  grpc::ClientContext context;
+  Deadline(&context);
+  auto stream = a->Update(&context);
+  v1::UpdateRequest request;
+  request.mutable_open()->set_producer_id("robot");
+  request.mutable_open()->set_table(table);  // placed nowhere yet: opened here
+  v1::UpdateResponse reply;
+  ASSERT_TRUE(stream->Write(request) && stream->Read(&reply) && reply.has_opened());
+  request.mutable_batch()->set_seq(1);
+  request.mutable_batch()->set_table(table);
+  request.mutable_batch()->add_keys(1);
+  request.mutable_batch()->add_values(0.5);
+  ASSERT_TRUE(stream->Write(request) && stream->Read(&reply) && reply.has_result());
+  EXPECT_EQ(reply.result().error_code(), static_cast<int>(grpc::StatusCode::NOT_FOUND));
+  const std::string there = NameOf(Primary(table));
+  ASSERT_TRUE(Create(there, Spec(table)).status.ok());
+  // Once node a's view has the placement, the same batch ends the stream.
+  bool ended = false;
+  for (int i = 0; i < 200 && !ended; ++i) {
+    if (!stream->Write(request)) break;
+    ended = !stream->Read(&reply);
+    if (!ended) {
+      ASSERT_EQ(reply.result().error_code(), static_cast<int>(grpc::StatusCode::NOT_FOUND));
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+  }
+  if (!ended) ended = !stream->Read(&reply);
+  ASSERT_TRUE(ended);
+  Outcome end = MovedOf(context, stream->Finish());
+  EXPECT_EQ(end.status.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  ASSERT_TRUE(end.moved.has_value());
+  EXPECT_EQ(end.moved->primary_address(), Address(there));
+  EXPECT_EQ(Client::Connect(Address(there))->GetTable(table)->total_updates(), 0u);
+}
+
+TEST_F(RoutingTest, InAClusterAProducersSeqsAreKeptPerTable) {
   // One node: every table is its own.
   ServingNode("a", "node-a");
   ASSERT_TRUE(Create("a", Spec("p")).status.ok());
   ASSERT_TRUE(Create("a", Spec("q")).status.ok());
   std::unique_ptr<v1::Estimators::Stub> a = Stub("a");
-  StreamEnd end = Stream(a.get(), "robot", {"p", "q"});
-  EXPECT_TRUE(end.end.status.ok()) << end.end.status.error_message();
-  ASSERT_EQ(end.results.size(), 2u);
-  EXPECT_EQ(end.results[0].error_code(), 0);
-  EXPECT_EQ(end.results[1].error_code(), static_cast<int>(grpc::StatusCode::FAILED_PRECONDITION));
-  EXPECT_NE(end.results[1].error_message().find("writes one table"), std::string::npos)
-      << end.results[1].error_message();
-  absl::StatusOr<v1::Table> q = Client::Connect(Address("a"))->GetTable("q");
-  ASSERT_TRUE(q.ok());
-  EXPECT_EQ(q->total_updates(), 0u);
+  // One producer_id, a session per table: each numbered from 1.
+  for (const char* table : {"p", "q", "p"}) {
+    StreamEnd end = Stream(a.get(), "robot", table, {table, table});
+    EXPECT_TRUE(end.end.status.ok()) << end.end.status.error_message();
+    ASSERT_EQ(end.results.size(), 2u);
+    for (const v1::BatchResult& r : end.results) EXPECT_EQ(r.error_code(), 0) << r.error_message();
+  }
+  std::unique_ptr<Client> c = Client::Connect(Address("a"));
+  EXPECT_EQ(c->GetTable("p")->total_updates(), 4u);
+  EXPECT_EQ(c->GetTable("q")->total_updates(), 2u);
+  EXPECT_EQ(c->Sync("robot", "p").value_or(0), 4u);
+  EXPECT_EQ(c->Sync("robot", "q").value_or(0), 2u);
 }
 
 TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {

@@ -444,9 +444,11 @@ class Client:
         restarts) its `apply` sends batches in lockstep, exactly once."""
         return Table(self, name, producer_id)
 
-    def sync(self, producer_id: str = "") -> int:
-        """Waits until everything received is durable; `producer_id`'s durable seq."""
-        return self._unary("Sync", pb.SyncRequest(producer_id=producer_id)).durable_seq
+    def sync(self, producer_id: str = "", table: str = "") -> int:
+        """Waits until everything received is durable; `producer_id`'s durable
+        seq (in a cluster, its seq for `table`, which is then required)."""
+        return self._unary("Sync", pb.SyncRequest(producer_id=producer_id,
+                                                  table=table)).durable_seq
 
     def backup(self, path: str) -> int:
         """An online, consistent copy in the server's --backup_dir; its size in bytes."""
@@ -520,7 +522,7 @@ class Table:
         timeout = self.client.timeout if timeout is None else timeout
         if self._stream is None:
             self._stream = self.client.update_stream(self._producer_id, max_delay=0,
-                                                     timeout=timeout)
+                                                     timeout=timeout, table=self.name)
         future = self._stream.add_batch(self.name, keys, values)
         try:
             result = future.result(timeout)
@@ -597,7 +599,8 @@ class UpdateStream:
     waits while `max_retained` batches, or `max_retained_bytes` bytes (16 a
     pair, plus the table's name; a batch is taken while less is kept),
     await durability, at most `timeout` seconds (a server that is gone:
-    DEADLINE_EXCEEDED), never for ever.
+    DEADLINE_EXCEEDED), never for ever. `table`: the one table the stream
+    writes (OpenSession.table), required in a cluster.
     """
 
     def __init__(self, stub, producer_id: str,
@@ -605,7 +608,8 @@ class UpdateStream:
                  ack_when_durable: bool = False, max_batch: int = 4096,
                  max_delay: float = 0.002, max_retained: int = 256,
                  initial_backoff: float = 0.02, max_backoff: float = 2.0,
-                 timeout: float = 30.0, max_retained_bytes: int = 64 << 20):
+                 timeout: float = 30.0, max_retained_bytes: int = 64 << 20,
+                 table: str = ""):
         if not producer_id:
             raise ValueError("an UpdateStream needs a producer_id")
         if max_retained < 1 or max_retained_bytes < 1:
@@ -613,6 +617,7 @@ class UpdateStream:
         _check_text(producer_id, "the producer_id", 128)
         self._stub = stub
         self._producer = producer_id
+        self._table = table
         self._on_result = on_result or (lambda r: None)
         self._durable_mode = ack_when_durable
         self._max_batch = max_batch
@@ -837,7 +842,8 @@ class UpdateStream:
                 return
             self._call = call
         requests.put(pb.UpdateRequest(open=pb.OpenSession(producer_id=self._producer,
-                                                          ack_when_durable=self._durable_mode)))
+                                                          ack_when_durable=self._durable_mode,
+                                                          table=self._table)))
         lost = []
         opened = False
         try:
