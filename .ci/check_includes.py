@@ -37,7 +37,8 @@ MAY_INCLUDE = {
     "server/service": ["server/store", "server/access", "core", "base"],
     "server/web": ["server/access", "core", "base"],
     # Cluster mode: etcd's client (its generated stubs count as gRPC).
-    "server/cluster": ["core", "base", "server/service/router.h"],
+    "server/cluster": ["core", "base", "server/service/router.h", "server/service/replication.h",
+                       "server/service/proto_convert.h"],
     "server": ["server/store", "server/access", "server/service", "server/web", "server/cluster",
                "core", "base"],
     "client": ["base"],

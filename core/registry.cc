@@ -566,6 +566,19 @@ absl::Status EstimatorRegistry::ApplyCopy(
 
 // --- Reads ---
 
+std::vector<std::pair<std::string, uint64_t>> EstimatorRegistry::ProducersOf(
+    absl::string_view table) const {
+  std::vector<std::pair<std::string, uint64_t>> out;
+  absl::ReaderMutexLock cut_lock(&cut_mu_);
+  absl::ReaderMutexLock lock(&producers_mu_);
+  for (const auto& [key, p] : producers_) {
+    if (TableOfProducerKey(key) != table) continue;
+    absl::MutexLock producer_lock(&p->mu);
+    out.emplace_back(key, p->last_applied);
+  }
+  return out;
+}
+
 std::string EstimatorRegistry::TableNameOf(uint64_t id) const {
   absl::ReaderMutexLock lock(&cut_mu_);
   NamedTable* t = FindTableById(id);

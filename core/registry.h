@@ -262,6 +262,10 @@ class EstimatorRegistry {
   absl::StatusOr<Session> OpenSession(absl::string_view producer, bool add)
       ABSL_LOCKS_EXCLUDED(cut_mu_);
   void CloseSession(absl::string_view producer) ABSL_LOCKS_EXCLUDED(cut_mu_);
+  // The last applied seq of each producer whose key is `table`'s
+  // (`TableProducerKey`), in no order.
+  std::vector<std::pair<std::string, uint64_t>> ProducersOf(absl::string_view table) const
+      ABSL_LOCKS_EXCLUDED(cut_mu_);
   // Producers known now, and forgotten since the start.
   size_t producers() const ABSL_LOCKS_EXCLUDED(producers_mu_);
   uint64_t producers_expired() const { return producers_expired_.load(); }

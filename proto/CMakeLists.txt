@@ -38,4 +38,27 @@ add_library(ccbeta_proto ${gen_files})
 target_include_directories(ccbeta_proto SYSTEM PUBLIC $<BUILD_INTERFACE:${gen_dir}>
                                                       $<INSTALL_INTERFACE:include/ccbeta>)
 target_link_libraries(ccbeta_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)
+
+# Replication between cluster nodes (ccbeta/replication/v1/replication.proto):
+# the server's alone, not part of the client SDK.
+set(replication_gen
+  ${gen_dir}/ccbeta/replication/v1/replication.pb.cc
+  ${gen_dir}/ccbeta/replication/v1/replication.pb.h
+  ${gen_dir}/ccbeta/replication/v1/replication.grpc.pb.cc
+  ${gen_dir}/ccbeta/replication/v1/replication.grpc.pb.h
+)
+add_custom_command(
+  OUTPUT ${replication_gen}
+  COMMAND protobuf::protoc
+          --proto_path=${CMAKE_CURRENT_SOURCE_DIR}
+          --cpp_out=${gen_dir}
+          --grpc_out=${gen_dir}
+          --plugin=protoc-gen-grpc=${GRPC_CPP_PLUGIN}
+          ccbeta/replication/v1/replication.proto
+  DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/ccbeta/replication/v1/replication.proto ${gen_files}
+  COMMENT "Generating C++ and gRPC code from ccbeta/replication/v1/replication.proto"
+  VERBATIM
+)
+add_library(ccbeta_replication_proto ${replication_gen})
+target_link_libraries(ccbeta_replication_proto PUBLIC ccbeta_proto)
 add_subdirectory(etcd)

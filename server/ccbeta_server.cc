@@ -327,19 +327,42 @@ void CcbetaServer::MakeService(access::AccessPolicy policy) {
     };
   }
   committer_options.on_health = [raw](bool healthy) { raw->SetDiskHealthy(healthy); };
+  service::Replication* replication = options.replication;
+  if (replication != nullptr) {
+    committer_options.on_committed = [replication](const EstimatorRegistry::Cut& cut) {
+      replication->Committed(cut);
+    };
+  }
+  auto publish = [raw](const std::vector<std::pair<std::string, uint64_t>>& producers) {
+    if (service::EstimatorsService* service = raw->live_service_.load()) {
+      service->OnDurable(producers);
+    }
+  };
   committer_ = std::make_unique<store::GroupCommitter>(
       registry_.get(), store_.get(), committer_options,
-      [raw](const std::vector<std::pair<std::string, uint64_t>>& producers) {
-        if (service::EstimatorsService* service = raw->live_service_.load()) {
-          service->OnDurable(producers);
+      [publish, replication](const std::vector<std::pair<std::string, uint64_t>>& producers) {
+        if (replication == nullptr) {
+          publish(producers);
+        } else if (auto now = replication->Durable(producers); !now.empty()) {
+          publish(now);
         }
       });
+  if (replication != nullptr) {
+    store::GroupCommitter* committer = committer_.get();
+    replication->Attach(
+        registry_.get(),
+        [committer](std::function<void(absl::Status)> done) {
+          committer->WhenDurable(committer->Ticket(), std::move(done));
+        },
+        publish);
+  }
 
   service::EstimatorsService::Options service_options;
   service_options.db_path = options.db;
   service_options.backup_dir = options.backup_dir;
   service_options.policy = std::move(policy);
   service_options.router = options.router;
+  service_options.replication = options.replication;
   service_options.max_streams = options.max_streams;
   service_options.max_message_bytes = static_cast<size_t>(options.max_message_bytes);
   service_options.max_queued_replies = options.max_batches_in_flight;
@@ -380,6 +403,7 @@ absl::Status CcbetaServer::StartGrpc(std::shared_ptr<grpc::ServerCredentials> cr
   builder.AddListeningPort(options.listen, credentials, &port_);
   builder.RegisterService(service_.get());
   builder.RegisterService(health_service_.get());
+  if (options.replication != nullptr) builder.RegisterService(options.replication->service());
   builder.SetMaxReceiveMessageSize(options.max_message_bytes);
   builder.SetMaxSendMessageSize(options.max_message_bytes);
   builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS,
@@ -419,6 +443,7 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
   // after all (a taken port): nothing was served from it.
   auto fail = [&s, &options, fresh_db](absl::Status status) {
     if (s->committer_ != nullptr) s->committer_->Stop().IgnoreError();
+    if (options.replication != nullptr) options.replication->Stop();
     s->web_.reset();
     s->metrics_.reset();
     s->store_.reset();  // closed before its files go
@@ -486,9 +511,11 @@ absl::Status CcbetaServer::Shutdown() {
   service_->CloseSessions();
   const auto deadline = std::chrono::system_clock::now() +
                         std::chrono::milliseconds(absl::ToInt64Milliseconds(options_.shutdown_grace));
+  if (options_.replication != nullptr) options_.replication->StopServing();
   server_->Shutdown(deadline);
   server_->Wait();
   const absl::Status final_commit = committer_->Stop();
+  if (options_.replication != nullptr) options_.replication->Stop();
   live_service_.store(nullptr);
   service_.reset();
   committer_.reset();

@@ -80,6 +80,10 @@ struct ServerOptions {
   // Cluster mode (issue 21): where each table is served (service/router.h);
   // it must outlive the server. Null: a server alone, serving all it holds.
   service::Router* router = nullptr;
+  // And its replication (service/replication.h), with the router; the
+  // server attaches it to its registry and committer, serves its replica
+  // side, and stops it after the final commit.
+  service::Replication* replication = nullptr;
 };
 
 class CcbetaServer {

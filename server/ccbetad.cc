@@ -36,6 +36,7 @@
 #include "absl/flags/marshalling.h"
 #include "absl/flags/parse.h"
 #include "absl/flags/usage.h"
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/synchronization/mutex.h"
@@ -50,6 +51,7 @@
 #include "server/cluster/cluster_view.h"
 #include "server/cluster/etcd_client.h"
 #include "server/cluster/node_registration.h"
+#include "server/cluster/replicator.h"
 #include "server/cluster/table_router.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
@@ -136,7 +138,11 @@ ABSL_FLAG(absl::Duration, node_lease, absl::Seconds(3),
           "how long a node that died stays registered");
 ABSL_FLAG(int32_t, replicas, 2,
           "cluster mode: replicas of each table this node places, when there are that many other "
-          "nodes (0 to 8); recorded in the placement (replication is being built)");
+          "nodes (0 to 8); recorded in the placement");
+ABSL_FLAG(std::string, replication, "sync",
+          "cluster mode: sync (a batch is durable once the table's replicas have it durable "
+          "too), async (once this node has it: a primary's death can lose what its replicas had "
+          "not received), or off (tables are placed with no replicas)");
 
 namespace {
 
@@ -339,9 +345,11 @@ struct Cluster {
   std::unique_ptr<ccbeta::cluster::EtcdClient> etcd;
   ccbeta::cluster::NodeOptions node;
   int replicas = 2;
+  std::optional<ccbeta::cluster::Replicator::Mode> replication;  // none: off
   // Started once the node's id is known to be free.
   std::unique_ptr<ccbeta::cluster::ClusterView> view;
   std::unique_ptr<ccbeta::cluster::TableRouter> router;
+  std::unique_ptr<ccbeta::cluster::Replicator> replicator;
 };
 
 // Cluster mode from the flags into `cluster` (left empty without --etcd);
@@ -356,10 +364,11 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   node.lease_ttl = absl::GetFlag(FLAGS_node_lease);
   if (endpoints.empty()) {
     if (!node.node_id.empty() || !node.advertise.empty() || node.prefix != defaults.prefix ||
-        node.lease_ttl != defaults.lease_ttl || absl::GetFlag(FLAGS_replicas) != 2) {
+        node.lease_ttl != defaults.lease_ttl || absl::GetFlag(FLAGS_replicas) != 2 ||
+        absl::GetFlag(FLAGS_replication) != "sync") {
       std::fprintf(stderr,
-                   "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease and --replicas "
-                   "are for cluster mode: give --etcd too\n");
+                   "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease, --replicas and "
+                   "--replication are for cluster mode: give --etcd too\n");
       return false;
     }
     return true;
@@ -373,6 +382,17 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
     std::fprintf(stderr, "ccbetad: --replicas must be 0 to 8, not %d\n", replicas);
     return false;
   }
+  const std::string mode = absl::GetFlag(FLAGS_replication);
+  std::optional<ccbeta::cluster::Replicator::Mode> replication;
+  if (mode == "sync") {
+    replication = ccbeta::cluster::Replicator::Mode::kSync;
+  } else if (mode == "async") {
+    replication = ccbeta::cluster::Replicator::Mode::kAsync;
+  } else if (mode != "off") {
+    std::fprintf(stderr, "ccbetad: --replication must be sync, async or off, not \"%s\"\n",
+                 absl::CEscape(mode).c_str());
+    return false;
+  }
   ccbeta::cluster::EtcdClient::Options options;
   options.endpoints = endpoints;
   // A renewal must be answered within its period.
@@ -383,7 +403,9 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
     std::fprintf(stderr, "ccbetad: --etcd: %s\n", std::string(etcd.status().message()).c_str());
     return false;
   }
-  *cluster = Cluster{std::move(*etcd), std::move(node), replicas, nullptr, nullptr};
+  *cluster =
+      Cluster{std::move(*etcd), std::move(node), replication ? replicas : 0, replication, nullptr,
+              nullptr,          nullptr};
   return true;
 }
 
@@ -398,6 +420,13 @@ absl::Status StartRouting(Cluster* cluster) {
       cluster->etcd.get(), cluster->view.get(),
       ccbeta::cluster::TableRouter::Options{cluster->node.node_id, cluster->node.prefix,
                                             cluster->replicas});
+  if (cluster->replication.has_value()) {
+    ccbeta::cluster::Replicator::Options options;
+    options.node_id = cluster->node.node_id;
+    options.mode = *cluster->replication;
+    cluster->replicator =
+        std::make_unique<ccbeta::cluster::Replicator>(cluster->view.get(), options);
+  }
   return absl::OkStatus();
 }
 
@@ -509,6 +538,7 @@ int main(int argc, char** argv) {
       return 1;
     }
     options->router = cluster->router.get();
+    options->replication = cluster->replicator.get();
   }
 
   if (pipe(g_wake_pipe) != 0) {

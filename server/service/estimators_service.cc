@@ -293,7 +293,9 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     table_ = open.table();
     pinned_ = session->pinned;
     ack_when_durable_ = open.ack_when_durable();
-    durable_ = std::max(durable_, session->durable);
+    durable_ = std::max(durable_, service_->options_.replication == nullptr
+                                      ? session->durable
+                                      : service_->options_.replication->DurableSeq(producer_));
     auto response = std::make_unique<v1::UpdateResponse>();
     response->mutable_opened()->set_last_applied_seq(session->last_applied);
     EnqueueLocked(std::move(response), 0);
@@ -1338,9 +1340,21 @@ grpc::ServerUnaryReactor* EstimatorsService::Sync(grpc::CallbackServerContext* c
       key = TableProducerKey(table, key);
     }
     EstimatorRegistry* registry = registry_;
-    committer_->WhenDurable(committer_->Ticket(), [call, registry, key](absl::Status durable) {
-      if (durable.ok() && !key.empty()) call->response.set_durable_seq(registry->DurableSeq(key));
-      call->Reply(ToGrpcStatus(durable));
+    Replication* replication = options_.replication;
+    std::string table = call->request.table();
+    committer_->WhenDurable(committer_->Ticket(), [=](absl::Status durable) {
+      if (!durable.ok() || key.empty()) {
+        call->Reply(ToGrpcStatus(durable));
+      } else if (replication == nullptr) {
+        call->response.set_durable_seq(registry->DurableSeq(key));
+        call->Reply(grpc::Status::OK);
+      } else {
+        // In a cluster: once the table's replicas have it too (sync).
+        replication->WhenReplicated(table, key, [=](absl::Status replicated) {
+          if (replicated.ok()) call->response.set_durable_seq(replication->DurableSeq(key));
+          call->Reply(ToGrpcStatus(replicated));
+        });
+      }
     });
   });
 }

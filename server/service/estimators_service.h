@@ -29,6 +29,7 @@
 #include "core/registry.h"
 #include "server/access/access.h"
 #include "server/service/raw_call.h"
+#include "server/service/replication.h"
 #include "server/service/router.h"
 #include "server/store/group_committer.h"
 
@@ -94,6 +95,9 @@ class EstimatorsService final : public RawEstimatorsService {
     // In a cluster, where each table is served (router.h); it must outlive
     // the service. Null for a server alone: it serves every table it holds.
     Router* router = nullptr;
+    // And its replication (replication.h): the durable seqs it reports,
+    // and what Sync waits for. Null alone.
+    Replication* replication = nullptr;
   };
 
   // `registry` and `committer` must outlive the service.

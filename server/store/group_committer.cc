@@ -188,6 +188,7 @@ absl::Status GroupCommitter::CommitOnce() {
     if (absl::Status checkpoint = store_->checkpoint_error(); !checkpoint.ok()) {
       Fatal("a checkpoint", checkpoint);
     }
+    if (options_.on_committed && !cut_.empty()) options_.on_committed(cut_);
     registry_->MarkDurable(cut_);
     if (observed && !cut_.empty()) {
       const absl::Time now = absl::Now();

@@ -57,6 +57,10 @@ class GroupCommitter {
     absl::Duration max_backoff = absl::Seconds(1);
     // Called on the committer thread after each such commit; must not block.
     std::function<void(const CommitStats&)> on_commit;
+    // Called on the committer thread after each commit of a non-empty cut
+    // succeeded, before its durability is published (cluster replication
+    // ships it). Must not block.
+    std::function<void(const EstimatorRegistry::Cut&)> on_committed;
     // Called on the committer thread when `healthy()` changes: false after
     // a commit fails for a full disk or a busy database, true after the next
     // one succeeds. Must not block.

@@ -180,6 +180,16 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
       {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/ccbeta/nodes/x"},
       {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/a//b"},
       {etcd, "--node_id=node-a", advertise, "--etcd_prefix=/" + std::string(300, 'p')},
+      {"--replicas=1"},  // no --etcd
+      {"--replication=async"},
+      {etcd, "--node_id=node-a", advertise, "--replicas=9"},
+      {etcd, "--node_id=node-a", advertise, "--replicas=-1"},
+      {etcd, "--node_id=node-a", advertise, "--replicas=two"},
+      {etcd, "--node_id=node-a", advertise, "--replication=SYNC"},
+      {etcd, "--node_id=node-a", advertise, "--replication="},
+      {etcd, "--node_id=node-a", advertise, "--replication=sync\x1b[2J"},
+      {etcd, "--node_id=node-a", advertise, "--advertise=unix:/" + std::string(107, 's')},
+      {etcd, "--node_id=node-a", "--advertise=unix:" + Socket("x") + "\n"},
   };
   // Addresses that are no place a client can reach.
   for (const char* address : {"[::]:5", "[0::0]:5", "[::ffff:0.0.0.0]:5", "0:5", "0000.0.0.0:5",

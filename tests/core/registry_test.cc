@@ -711,6 +711,60 @@ TEST(RegistryTest, AKeyRestoredTwiceCountsOnceInTheTotal) {
   EXPECT_EQ(r.GetTable("q")->total_updates, 6u);
 }
 
+// A replica's copy (cluster replication): the primary's states, total and
+// producers' seqs, in one step; what it refuses changes nothing.
+TEST(RegistryTest, ApplyCopySetsEntriesTotalAndTheTablesProducersInOneCut) {
+  EstimatorRegistry primary({}), replica({});
+  ASSERT_TRUE(primary.CreateTable(Config("q")).ok());
+  ASSERT_TRUE(replica.CreateTable(Config("q")).ok());
+  const std::string key = TableProducerKey("q", "robot");
+  for (uint64_t seq = 1; seq <= 4; ++seq) {
+    ASSERT_TRUE(primary
+                    .ApplyBatch(key, seq, "q", std::vector<uint64_t>{seq % 2, 9},
+                                std::vector<double>{0.5 * seq, 2.0}, {})
+                    .ok());
+  }
+  EstimatorRegistry::Cut taken, copied;
+  replica.TakeCut(copied);  // the create
+  primary.TakeCut(taken);
+  std::vector<std::pair<uint64_t, EntryState>> entries;
+  for (const EstimatorRegistry::Cut::Chunk& c : taken.chunks) {
+    c.ForEachCopied([&](uint32_t i, const EntryState& state) {
+      entries.emplace_back((uint64_t{c.chunk} << kChunkShift) + i, state);
+    });
+  }
+  ASSERT_TRUE(replica.ApplyCopy("q", entries, 8, taken.producers).ok());
+  EXPECT_EQ(replica.LastApplied(key), 4u);
+  EXPECT_EQ(replica.GetTable("q")->total_updates, 8u);
+  for (uint64_t k : {0, 1, 9}) {
+    const EntryState a = primary.Lookup("q", std::vector<uint64_t>{k})->at(0);
+    const EntryState b = replica.Lookup("q", std::vector<uint64_t>{k})->at(0);
+    EXPECT_EQ(std::memcmp(&a, &b, sizeof a), 0) << k;
+  }
+  // The copy's own cut holds the entries and the producer together.
+  replica.TakeCut(copied);
+  EXPECT_FALSE(copied.chunks.empty());
+  ASSERT_EQ(copied.producers.size(), 1u);
+  EXPECT_EQ(copied.producers[0], std::make_pair(key, uint64_t{4}));
+  EXPECT_EQ(replica.ProducersOf("q"), copied.producers);
+
+  // Refused, changing nothing: another table's producer, a bad state, a
+  // key past the end, a total past 2^63, an unknown table.
+  EntryState nan = entries[0].second;
+  nan.estimate = std::nan("");
+  const std::vector<std::pair<std::string, uint64_t>> other = {{"p/robot", 9}};
+  EXPECT_TRUE(absl::IsInvalidArgument(replica.ApplyCopy("q", {}, std::nullopt, other)));
+  EXPECT_TRUE(absl::IsInvalidArgument(replica.ApplyCopy("q", {{0, nan}}, std::nullopt, {})));
+  EXPECT_TRUE(absl::IsOutOfRange(replica.ApplyCopy("q", {{64, nan}}, std::nullopt, {})));
+  EXPECT_TRUE(absl::IsInvalidArgument(replica.ApplyCopy("q", {}, (uint64_t{1} << 63) + 1, {})));
+  EXPECT_TRUE(absl::IsNotFound(replica.ApplyCopy("z", {}, std::nullopt, {})));
+  EXPECT_EQ(replica.LastApplied("p/robot"), 0u);
+  EXPECT_EQ(replica.GetTable("q")->total_updates, 8u);
+  replica.TakeCut(copied);
+  EXPECT_TRUE(copied.chunks.empty());
+  EXPECT_TRUE(copied.producers.empty());
+}
+
 // --- producers' expiry (issue 17: every producer id was kept for ever) ---
 
 absl::Status Apply(EstimatorRegistry& r, const std::string& producer, uint64_t seq) {

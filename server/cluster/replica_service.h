@@ -1,0 +1,63 @@
+// `ReplicaService`: the replica's side of replication.proto. Applies the
+// commits a table's primary ships (the sender must be the table's primary
+// in this node's view of etcd, for the placement's epoch, and this node
+// one of its replicas) to this node's registry, whose own committer makes
+// them durable, and acknowledges each commit once it is. A snapshot's
+// pieces are applied as they come; a commit's pieces are gathered and
+// applied in one step (`EstimatorRegistry::ApplyCopy`), so that the copy's
+// own commits are consistent cuts of the primary's. What it refuses ends
+// the stream: FAILED_PRECONDITION for a sender that is not the primary or
+// an older epoch, UNAVAILABLE while the view does not show the placement
+// yet, INVALID_ARGUMENT for a malformed commit, the registry's error for
+// one it refuses. Thread-safe.
+
+#ifndef CCBETA_SERVER_CLUSTER_REPLICA_SERVICE_H_
+#define CCBETA_SERVER_CLUSTER_REPLICA_SERVICE_H_
+
+#include <memory>
+#include <string>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_set.h"
+#include "absl/synchronization/mutex.h"
+#include "ccbeta/replication/v1/replication.grpc.pb.h"
+#include "core/registry.h"
+#include "server/cluster/cluster_view.h"
+#include "server/service/replication.h"
+
+namespace ccbeta::cluster {
+
+struct AckQueue;  // a stream's acks (replica_service.cc)
+
+class ReplicaService final : public ::ccbeta::replication::v1::Replication::CallbackService {
+ public:
+  ReplicaService(ClusterView* view, std::string node_id)
+      : view_(view), node_id_(std::move(node_id)) {}
+
+  // Before serving.
+  void Attach(EstimatorRegistry* registry, service::Replication::WhenDurable when_durable) {
+    registry_ = registry;
+    when_durable_ = std::move(when_durable);
+  }
+
+  grpc::ServerBidiReactor<::ccbeta::replication::v1::ReplicaFeed,
+                          ::ccbeta::replication::v1::ReplicaAck>*
+  Replicate(grpc::CallbackServerContext* context) override;
+
+  // Ends every stream with UNAVAILABLE, and refuses new ones.
+  void Shutdown() ABSL_LOCKS_EXCLUDED(mu_);
+
+ private:
+  friend class ReplicaReactor;
+  absl::Mutex mu_;
+  bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
+  absl::flat_hash_set<std::shared_ptr<AckQueue>> streams_ ABSL_GUARDED_BY(mu_);
+  ClusterView* const view_;
+  const std::string node_id_;
+  EstimatorRegistry* registry_ = nullptr;
+  service::Replication::WhenDurable when_durable_;
+};
+
+}  // namespace ccbeta::cluster
+
+#endif  // CCBETA_SERVER_CLUSTER_REPLICA_SERVICE_H_

@@ -1,0 +1,363 @@
+// Replication (issue 21): a table's primary ships its commits to the
+// table's replicas, with real ccbetad nodes and a real etcd member. Each
+// replica's database, read back as the store loads it, equals its
+// primary's bit for bit (entries, totals, producers' seqs); with sync
+// replication a seq counts as durable only once the replicas have it, with
+// async at once; a replica restarted catches up from a snapshot; a replica
+// refuses commits from a node that is not the table's primary, for another
+// epoch, or malformed, and changes nothing.
+
+#include <grpcpp/grpcpp.h>
+#include <signal.h>
+
+#include <chrono>
+#include <cstring>
+#include <limits>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "ccbeta/replication/v1/replication.grpc.pb.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "client/client.h"
+#include "core/registry.h"
+#include "gtest/gtest.h"
+#include "server/cluster/placement.h"
+#include "server/store/estimator_store.h"
+#include "tests/support/cluster_nodes.h"
+#include "tests/support/table_spec.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+namespace rv1 = ::ccbeta::replication::v1;
+using ::ccbeta::testing::Spec;
+
+// A database as the store loads it, read while its node runs.
+struct Loaded {
+  std::unique_ptr<EstimatorRegistry> registry;
+  absl::Status status;
+};
+Loaded Load(const std::string& path) {
+  Loaded out{std::make_unique<EstimatorRegistry>(EstimatorRegistry::Limits{}), absl::OkStatus()};
+  store::EstimatorStore::Options options;
+  options.path = path;
+  options.read_only = true;
+  absl::StatusOr<std::unique_ptr<store::EstimatorStore>> s = store::EstimatorStore::Open(options);
+  out.status = s.ok() ? (*s)->LoadInto(*out.registry) : s.status();
+  return out;
+}
+
+bool SameBits(const EntryState& a, const EntryState& b) {
+  return std::memcmp(&a, &b, sizeof a) == 0;
+}
+
+class ReplicationTest : public testing::ClusterNodesTest {
+ protected:
+  std::string Db(const std::string& name) const { return dir_ + "/" + name + ".db"; }
+  static std::string NameOf(const std::string& id) { return id.substr(5); }
+  static Placement PlacementOver(const std::string& table, std::vector<std::string> nodes,
+                                 int replicas) {
+    absl::StatusOr<Placement> p = ChoosePlacement(table, nodes, replicas);
+    EXPECT_TRUE(p.ok());
+    return *p;
+  }
+  // Until every node's Locate lists `n` live nodes.
+  bool AllSee(const std::vector<std::string>& names, int n) {
+    for (int i = 0; i < 200; ++i) {
+      bool all = true;
+      for (const std::string& name : names) {
+        absl::StatusOr<v1::LocateResponse> r = Client::Connect(Address(name))->Locate({});
+        all = all && r.ok() && r->nodes_size() == n;
+      }
+      if (all) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return false;
+  }
+  // `updates` single updates of `table` through `via` (followed to the
+  // primary), by producer "robot/TABLE", then durable.
+  void Stream(const std::string& via, const std::string& table, int updates) {
+    std::unique_ptr<Client> client = Client::Connect(Address(via));
+    UpdateStream::Options options;
+    options.producer_id = "robot/" + table;
+    options.table = table;
+    options.max_batch_updates = 16;
+    absl::StatusOr<std::unique_ptr<UpdateStream>> stream = UpdateStream::Open(
+        client.get(), options,
+        [](const UpdateStream::Result& r) { EXPECT_TRUE(r.status.ok()) << r.status; });
+    ASSERT_TRUE(stream.ok()) << stream.status();
+    for (int i = 0; i < updates; ++i) {
+      ASSERT_TRUE((*stream)->Add(table, (i * 7) % 64, 0.01 * i).ok());
+    }
+    ASSERT_TRUE((*stream)->Drain(absl::Seconds(60), /*durable=*/true).ok());
+    (*stream)->Close();
+  }
+  // Expects `replica`'s database to hold `table` exactly as `primary`'s.
+  void ExpectSameTable(const std::string& primary, const std::string& replica,
+                       const std::string& table) {
+    Loaded p = Load(Db(primary)), r = Load(Db(replica));
+    ASSERT_TRUE(p.status.ok()) << p.status;
+    ASSERT_TRUE(r.status.ok()) << r.status;
+    absl::StatusOr<TableInfo> pi = p.registry->GetTable(table), ri = r.registry->GetTable(table);
+    ASSERT_TRUE(pi.ok()) << pi.status();
+    ASSERT_TRUE(ri.ok()) << replica << " has no copy of " << table << ": " << ri.status();
+    EXPECT_TRUE(SameConfig(pi->config, ri->config));
+    EXPECT_EQ(pi->total_updates, ri->total_updates) << table;
+    absl::StatusOr<std::vector<EntryState>> pe = p.registry->Read(table, 0, pi->entries);
+    absl::StatusOr<std::vector<EntryState>> re = r.registry->Read(table, 0, ri->entries);
+    ASSERT_TRUE(pe.ok() && re.ok());
+    ASSERT_EQ(pe->size(), re->size());
+    int differ = 0;
+    for (size_t i = 0; i < pe->size(); ++i) differ += SameBits((*pe)[i], (*re)[i]) ? 0 : 1;
+    EXPECT_EQ(differ, 0) << table << " on " << replica;
+    const std::string key = TableProducerKey(table, "robot/" + table);
+    EXPECT_GT(p.registry->LastApplied(key), 0u);
+    EXPECT_EQ(p.registry->LastApplied(key), r.registry->LastApplied(key)) << table;
+  }
+  // The durable seq of "robot/TABLE" that Sync reports through `via`.
+  uint64_t Synced(const std::string& via, const std::string& table) {
+    return Client::Connect(Address(via))->Sync("robot/" + table, table).value_or(0);
+  }
+};
+
+TEST_F(ReplicationTest, EveryReplicaHoldsItsPrimarysTablesBitForBit) {
+  for (const std::string name : {"a", "b", "c"}) ServingNode(name, "node-" + name);
+  ASSERT_TRUE(AllSee({"a", "b", "c"}, 3));
+  std::unique_ptr<Client> a = Client::Connect(Address("a"));
+  const std::vector<std::string> tables = {"r0", "r1", "r2", "r3"};
+  for (const std::string& t : tables) ASSERT_TRUE(a->CreateTable(Spec(t)).ok()) << t;
+  std::vector<std::thread> streams;
+  for (const std::string& t : tables) streams.emplace_back([this, t] { Stream("a", t, 3000); });
+  for (std::thread& s : streams) s.join();
+  std::map<std::string, int> primaries;
+  for (const std::string& t : tables) {
+    const Placement p = PlacementOver(t, {"node-a", "node-b", "node-c"}, 2);
+    ++primaries[p.primary];
+    ASSERT_EQ(p.replicas.size(), 2u);
+    // Durable (sync): on every replica's disk already.
+    for (const std::string& r : p.replicas) ExpectSameTable(NameOf(p.primary), NameOf(r), t);
+  }
+  EXPECT_GE(primaries.size(), 2u) << "the tables should spread over the nodes";
+  // A replica's copy is not served: it names the primary.
+  for (const std::string& t : tables) {
+    const Placement p = PlacementOver(t, {"node-a", "node-b", "node-c"}, 2);
+    Client::Options options;
+    options.follow_moved = false;
+    absl::StatusOr<v1::Table> got =
+        Client::Connect(Address(NameOf(p.replicas[0])), options)->GetTable(t);
+    EXPECT_TRUE(absl::IsFailedPrecondition(got.status())) << got.status();
+  }
+}
+
+// Two nodes, one replica each: a table whose primary is node-a's peer.
+class TwoNodesTest : public ReplicationTest {
+ protected:
+  void StartTwo(const std::vector<std::string>& extra) {
+    std::vector<std::string> flags = {"--replicas=1"};
+    flags.insert(flags.end(), extra.begin(), extra.end());
+    primary_ = &ServingNode("p", "node-p", flags);
+    replica_ = &ServingNode("r", "node-r", flags);
+    ASSERT_TRUE(AllSee({"p", "r"}, 2));
+    // A table whose rendezvous primary is node-p.
+    for (int i = 0; table_.empty(); ++i) {
+      const std::string t = absl::StrCat("t", i);
+      if (PlacementOver(t, {"node-p", "node-r"}, 1).primary == "node-p") table_ = t;
+    }
+    ASSERT_TRUE(Client::Connect(Address("p"))->CreateTable(Spec(table_)).ok());
+  }
+  // A raw session of "robot/TABLE" on the primary, and its `opened` reply.
+  // (Its channel goes with it: one kept past a test holds up the node's
+  // stop for its grace period.)
+  using Raw = grpc::ClientReaderWriter<v1::UpdateRequest, v1::UpdateResponse>;
+  struct Session {
+    grpc::ClientContext context;
+    std::unique_ptr<v1::Estimators::Stub> stub;
+    std::unique_ptr<Raw> stream;
+    v1::UpdateResponse opened;
+  };
+  std::unique_ptr<Session> Open() {
+    auto s = std::make_unique<Session>();
+    s->context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(20));
+    s->stub = v1::Estimators::NewStub(
+        grpc::CreateChannel(Address("p"), grpc::InsecureChannelCredentials()));
+    s->stream = s->stub->Update(&s->context);
+    v1::UpdateRequest request;
+    request.mutable_open()->set_producer_id("robot/" + table_);
+    request.mutable_open()->set_table(table_);
+    EXPECT_TRUE(s->stream->Write(request) && s->stream->Read(&s->opened) && s->opened.has_opened());
+    return s;
+  }
+  // Sends batch `seq` (one update) on a raw session.
+  void OneBatch(uint64_t seq) {
+    std::unique_ptr<Session> s = Open();
+    ASSERT_EQ(s->opened.opened().last_applied_seq(), seq - 1);
+    Raw* stream = s->stream.get();
+    v1::UpdateResponse reply;
+    v1::UpdateRequest request;
+    request.mutable_batch()->set_seq(seq);
+    request.mutable_batch()->set_table(table_);
+    request.mutable_batch()->add_keys(3);
+    request.mutable_batch()->add_values(1.5);
+    ASSERT_TRUE(stream->Write(request) && stream->Read(&reply));
+    ASSERT_EQ(reply.result().error_code(), 0) << reply.result().error_message();
+    stream->WritesDone();
+    while (stream->Read(&reply)) {
+    }
+    EXPECT_TRUE(stream->Finish().ok());
+  }
+  // The durable seq the primary reports at an open (no waiting).
+  uint64_t DurableAtOpen() {
+    std::unique_ptr<Session> s = Open();
+    s->context.TryCancel();
+    s->stream->Finish();
+    return s->opened.durable_seq();
+  }
+  testing::DaemonProcess* primary_ = nullptr;
+  testing::DaemonProcess* replica_ = nullptr;
+  std::string table_;
+};
+
+TEST_F(TwoNodesTest, WithSyncReplicationASeqIsDurableOnlyOnceTheReplicaHasIt) {
+  StartTwo({});
+  OneBatch(1);
+  EXPECT_EQ(Synced("p", table_), 1u);
+  replica_->Signal(SIGSTOP);  // for less than its lease: still a live node
+  OneBatch(2);
+  std::this_thread::sleep_for(std::chrono::milliseconds(800));
+  const uint64_t while_stopped = DurableAtOpen();
+  replica_->Signal(SIGCONT);
+  EXPECT_EQ(while_stopped, 1u) << "durable before the replica had it";
+  EXPECT_EQ(Synced("p", table_), 2u);
+  EXPECT_EQ(DurableAtOpen(), 2u);
+  ExpectSameTable("p", "r", table_);
+}
+
+TEST_F(TwoNodesTest, WithAsyncReplicationASeqIsDurableOnceThePrimaryHasIt) {
+  StartTwo({"--replication=async"});
+  OneBatch(1);
+  replica_->Signal(SIGSTOP);
+  OneBatch(2);
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  EXPECT_EQ(Synced("p", table_), 2u);
+  EXPECT_EQ(DurableAtOpen(), 2u);
+  replica_->Signal(SIGCONT);
+  // The replica catches up by itself.
+  for (int i = 0; i < 100; ++i) {
+    Loaded r = Load(Db("r"));
+    if (r.status.ok() &&
+        r.registry->LastApplied(TableProducerKey(table_, "robot/" + table_)) == 2) {
+      break;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ExpectSameTable("p", "r", table_);
+}
+
+TEST_F(TwoNodesTest, AReplicaRestartedCatchesUpFromASnapshot) {
+  StartTwo({});
+  Stream("p", table_, 500);
+  ExpectSameTable("p", "r", table_);
+  ASSERT_EQ(replica_->Stop(), 0);
+  // The primary goes on applying; durable waits for the replica.
+  std::thread more([this] { Stream("p", table_, 700); });
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  ASSERT_TRUE(replica_->Start());
+  more.join();  // durable: the replica has it all
+  ExpectSameTable("p", "r", table_);
+  EXPECT_NE(ReadLog("p").find("replication to node node-r"), std::string::npos) << ReadLog("p");
+}
+
+// What a replica refuses ends the stream and changes nothing.
+TEST_F(TwoNodesTest, AReplicaRefusesCommitsFromAnyoneButThePrimaryAndMalformedOnes) {
+  StartTwo({});
+  Stream("p", table_, 100);
+  Loaded before = Load(Db("r"));
+  ASSERT_TRUE(before.status.ok());
+  auto stub = rv1::Replication::NewStub(
+      grpc::CreateChannel(Address("r"), grpc::InsecureChannelCredentials()));
+  struct Case {
+    std::string name, primary;
+    uint64_t epoch;
+    std::string entries;
+    grpc::StatusCode code;
+  };
+  std::string record(72, '\0');
+  record[0] = 1;  // key 1, all-zero state but a count of 0: a valid state
+  const std::string bad_state = [] {
+    std::string r(72, '\0');
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    std::memcpy(r.data() + 8, &nan, sizeof nan);
+    return r;
+  }();
+  std::string far_key(72, '\0');
+  far_key[7] = 0x7f;  // a key far past the table's end
+  const std::vector<Case> cases = {
+      {"a node that is not the primary", "node-r", 1, record,
+       grpc::StatusCode::FAILED_PRECONDITION},
+      {"a node that is not in the cluster", "node-x", 1, record,
+       grpc::StatusCode::FAILED_PRECONDITION},
+      {"an older epoch", "node-p", 0, record, grpc::StatusCode::FAILED_PRECONDITION},
+      {"a newer epoch", "node-p", 9, record, grpc::StatusCode::UNAVAILABLE},
+      {"entries that are not whole records", "node-p", 1, record + "x",
+       grpc::StatusCode::INVALID_ARGUMENT},
+      {"a NaN estimate", "node-p", 1, bad_state, grpc::StatusCode::INVALID_ARGUMENT},
+      {"a key past the table", "node-p", 1, far_key, grpc::StatusCode::OUT_OF_RANGE},
+  };
+  for (const Case& c : cases) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    auto stream = stub->Replicate(&context);
+    rv1::ReplicaFeed feed;
+    feed.mutable_hello()->set_primary_node(c.primary);
+    stream->Write(feed);
+    feed.mutable_commit()->set_table(table_);
+    feed.mutable_commit()->set_epoch(c.epoch);
+    feed.mutable_commit()->set_commit(1u << 30);
+    feed.mutable_commit()->set_entries(c.entries);
+    feed.mutable_commit()->set_complete(true);
+    feed.mutable_commit()->set_total_updates(7);
+    rv1::ProducerSeq* p = feed.mutable_commit()->add_producers();
+    p->set_key(TableProducerKey(table_, "robot/" + table_));
+    p->set_last_seq(1u << 20);
+    stream->Write(feed);
+    stream->WritesDone();
+    rv1::ReplicaAck ack;
+    EXPECT_FALSE(stream->Read(&ack)) << c.name << ": acknowledged";
+    grpc::Status status = stream->Finish();
+    EXPECT_EQ(status.error_code(), c.code) << c.name << ": " << status.error_message();
+  }
+  // A producer key of another table, from the real primary's name.
+  {
+    grpc::ClientContext context;
+    auto stream = stub->Replicate(&context);
+    rv1::ReplicaFeed feed;
+    feed.mutable_hello()->set_primary_node("node-p");
+    stream->Write(feed);
+    feed.mutable_commit()->set_table(table_);
+    feed.mutable_commit()->set_epoch(1);
+    feed.mutable_commit()->set_complete(true);
+    feed.mutable_commit()->add_producers()->set_key("other/robot");
+    stream->Write(feed);
+    stream->WritesDone();
+    EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(100));  // (a commit interval)
+  Loaded after = Load(Db("r"));
+  ASSERT_TRUE(after.status.ok());
+  absl::StatusOr<TableInfo> b = before.registry->GetTable(table_);
+  absl::StatusOr<TableInfo> a = after.registry->GetTable(table_);
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(a->total_updates, b->total_updates);
+  const std::string key = TableProducerKey(table_, "robot/" + table_);
+  EXPECT_EQ(after.registry->LastApplied(key), before.registry->LastApplied(key));
+  EXPECT_EQ(after.registry->LastApplied("other/robot"), 0u);
+  ExpectSameTable("p", "r", table_);
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
