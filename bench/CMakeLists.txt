@@ -37,3 +37,12 @@ add_test(NAME hexapod_sweep.smoke COMMAND ${PROJECT_SOURCE_DIR}/bench/hexapod_sw
 set_tests_properties(hexapod_sweep.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
   PASS_REGULAR_EXPRESSION "all three learned bit for bit alike")
+# The cluster figures (bench/cluster_bench.sh: alone, and two nodes with
+# replication off, async, sync), briefly: every configuration runs and is
+# measured.
+add_test(NAME cluster_bench.smoke
+         COMMAND ${PROJECT_SOURCE_DIR}/bench/cluster_bench.sh ${PROJECT_BINARY_DIR} 0.3 1)
+set_tests_properties(cluster_bench.smoke PROPERTIES
+  TIMEOUT 300
+  PASS_REGULAR_EXPRESSION
+  "alone +[0-9]+\n +cluster, replication off +[0-9]+ +\\([0-9]+% of alone\\)\n +cluster, replication async +[0-9]+ +\\([0-9]+% of alone\\)\n +cluster, replication sync +[0-9]+ +\\([0-9]+% of alone\\)")

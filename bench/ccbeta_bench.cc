@@ -206,6 +206,7 @@ class Bench {
         grpc::CreateCustomChannel(where, grpc::InsecureChannelCredentials(), args_));
   }
   bool CreateTables(const std::string& where) const;
+  bool FollowTables(std::string& target) const;
   bool Settle(const std::string& where) const;
   void RoundTripSection();
   void ThroughputPoint(int streams, int batch);
@@ -221,7 +222,7 @@ class Bench {
   bool FootprintSection(const std::string& dir);
   bool ShutdownSection(const std::string& dir);
 
-  const Options& o_;
+  Options o_;  // a copy: --target follows the tables in a cluster
   const std::vector<Workload> workloads_;
   const std::vector<v1::Table> specs_;
   grpc::ChannelArguments args_;
@@ -246,6 +247,37 @@ bool Bench::CreateTables(const std::string& where) const {
   return true;
 }
 
+// In a cluster, the node that serves the tables: --target becomes it (the
+// streams open there). All of them on one node, or the bench cannot run.
+bool Bench::FollowTables(std::string& target) const {
+  std::vector<std::string> names;
+  for (const v1::Table& spec : specs_) names.push_back(spec.name());
+  absl::StatusOr<v1::LocateResponse> where = Client::Connect(target)->Locate(names);
+  if (!where.ok()) {
+    std::fprintf(stderr, "ccbeta-bench: %s: Locate: %s\n", target.c_str(),
+                 where.status().ToString().c_str());
+    return false;
+  }
+  if (where->nodes().empty()) return true;  // a server alone
+  std::string primary;
+  for (const v1::TableLocation& l : where->locations()) {
+    if (!primary.empty() && l.primary_address() != primary) {
+      std::fprintf(stderr,
+                   "ccbeta-bench: the bench's tables are on different nodes (%s on %s, not %s): "
+                   "measure one table (--tables)\n",
+                   l.table().c_str(), l.primary_address().c_str(), primary.c_str());
+      return false;
+    }
+    primary = l.primary_address();
+  }
+  if (primary.empty()) return false;
+  if (primary != target) {
+    std::printf("ccbeta-bench: the tables are served by %s: measuring there\n", primary.c_str());
+    target = primary;
+  }
+  return true;
+}
+
 // Waits until everything a server received is durable: a run does not
 // inherit the commits of the one before.
 bool Bench::Settle(const std::string& where) const {
@@ -264,8 +296,9 @@ int Bench::Run() {
   }
   echo_stub_ = StubFor(echo_target);
   if (o_.UsesTarget()) {
-    server_stub_ = StubFor(o_.target);
     if (!CreateTables(o_.target)) return 1;
+    if (!FollowTables(o_.target)) return 1;
+    server_stub_ = StubFor(o_.target);
   }
   std::printf(
       "ccbeta-bench: ccbetad at %s against a bare gRPC echo (same messages); ccBeta tables: small "

@@ -17,10 +17,12 @@ namespace {
 
 using Stream = grpc::ClientReaderWriter<v1::UpdateRequest, v1::UpdateResponse>;
 
-// Opens a session; returns the next seq, or 0 on failure.
-uint64_t Open(Stream& s, const std::string& producer) {
+// Opens a session of `producer` for `table`; returns the next seq, or 0 on
+// failure.
+uint64_t Open(Stream& s, const std::string& producer, const std::string& table) {
   v1::UpdateRequest open;
   open.mutable_open()->set_producer_id(producer);
+  open.mutable_open()->set_table(table);
   v1::UpdateResponse r;
   if (!s.Write(open)) return 0;
   while (s.Read(&r)) {
@@ -58,7 +60,7 @@ LatencyHistogram RoundTrips(v1::Estimators::Stub* stub, const Workload& w, int c
   LatencyHistogram h;
   grpc::ClientContext ctx;
   std::unique_ptr<Stream> s = stub->Update(&ctx);
-  uint64_t seq = Open(*s, ProducerId("latency"));
+  uint64_t seq = Open(*s, ProducerId("latency"), w.table);
   if (seq == 0) return h;
   KeyGen keys(w, 7);
   v1::UpdateRequest req;
@@ -89,7 +91,8 @@ double Throughput(v1::Estimators::Stub* stub, const Workload& w, int streams, in
     threads.emplace_back([&, t] {
       grpc::ClientContext ctx;
       std::unique_ptr<Stream> s = stub->Update(&ctx);
-      uint64_t seq = Open(*s, ProducerId(absl::StrCat("throughput/", streams, "x", batch, "/", t)));
+      uint64_t seq =
+          Open(*s, ProducerId(absl::StrCat("throughput/", streams, "x", batch, "/", t)), w.table);
       if (seq == 0) return;
       KeyGen keys(w, 100 + static_cast<uint64_t>(t));
       absl::Mutex mu;
@@ -146,7 +149,7 @@ Durable DurableRun(v1::Estimators::Stub* stub, const Workload& w, int batch, int
   grpc::ClientContext ctx;
   std::unique_ptr<Stream> s = stub->Update(&ctx);
   const uint64_t first =
-      Open(*s, ProducerId(absl::StrCat("durable/", w.name, "/", batch, "/", index)));
+      Open(*s, ProducerId(absl::StrCat("durable/", w.name, "/", batch, "/", index)), w.table);
   if (first == 0) return out;
   KeyGen keys(w, 5 + index);
   absl::Mutex mu;
