@@ -905,30 +905,12 @@ void UpdateStream::Serve() {
 std::vector<UpdateStream::Result> UpdateStream::SessionEndedLocked(const absl::Status& ended) {
   if (std::optional<v1::TableLocation> moved = MovedTo(ended);
       moved.has_value() && client_ != nullptr && client_->options_.follow_moved) {
-    // Not applied there: resumed on the primary (while it is not live, on
-    // this node again, which names it once it is). The seqs numbered from
-    // that node's last applied seq meant nothing (it does not hold the
-    // producer's record for the table): every batch without a result goes
-    // again unnumbered, numbered from the primary's, as at a first open
-    // (the outsider's finding: a batch numbered 1 there, its producer at 1
-    // on the primary, was taken for applied and lost).
+    // Not applied there: the session resumes on the primary (while it is
+    // not live, on this node again, which names it once it is), as after
+    // any reconnect. Sessions name their table (OpenSession.table), so this
+    // node served it when the session opened, or no node did: its seqs are
+    // the table's, and the primary holds them (replication ships them).
     if (!moved->primary_address().empty()) stub_ = client_->StubFor(moved->primary_address());
-    std::deque<Frame> again;
-    for (auto it = sent_.begin(); it != sent_.end();) {
-      if (it->abandoned || !it->delivered) {
-        if (!it->abandoned) {  // (a placeholder's bytes count in its copy)
-          again.push_back(std::move(*it));
-          again.back().seq = 0;
-          again.back().awaiting = false;
-        }
-        it = sent_.erase(it);
-      } else {
-        ++it;
-      }
-    }
-    unsent_.insert(unsent_.begin(), std::make_move_iterator(again.begin()),
-                   std::make_move_iterator(again.end()));
-    next_seq_ = 0;
     return {};
   }
   switch (ended.code()) {
@@ -1203,11 +1185,8 @@ absl::StatusOr<UpdateStream::Result> LockstepStream::Apply(const std::string& ta
       // primary is not live: after a wait, here again).
       if (std::optional<v1::TableLocation> moved = MovedTo(why);
           moved.has_value() && client_->options_.follow_moved) {
-        // Numbered from a node that does not hold the producer's record
-        // for the table: numbered again from the primary's, as at a first
-        // open (see UpdateStream::SessionEndedLocked).
-        sent_as = 0;
-        next_seq_ = 0;
+        // Resumed there as after any reconnect (see
+        // UpdateStream::SessionEndedLocked).
         if (!moved->primary_address().empty()) {
           stub_ = client_->StubFor(moved->primary_address());
           if (++moves <= 3) continue;

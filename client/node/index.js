@@ -510,7 +510,7 @@ function withDeadline(promise, ms, message) {
 
 // Refusals at session open that retrying cannot get past.
 const FINAL_OPEN = new Set([grpc.status.PERMISSION_DENIED, grpc.status.UNAUTHENTICATED,
-  grpc.status.INVALID_ARGUMENT, grpc.status.UNIMPLEMENTED]);
+  grpc.status.INVALID_ARGUMENT, grpc.status.FAILED_PRECONDITION, grpc.status.UNIMPLEMENTED]);
 // Ends of an open session that retrying cannot get past.
 const FINAL_AFTER_OPEN = new Set([grpc.status.ABORTED, grpc.status.INVALID_ARGUMENT,
   grpc.status.FAILED_PRECONDITION, grpc.status.PERMISSION_DENIED, grpc.status.UNAUTHENTICATED]);
@@ -568,6 +568,7 @@ class UpdateStream {
       if (!Number.isSafeInteger(v) || v < 1) throw new RangeError(`${name} must be an integer of at least 1`);
     }
     this._stub = client._stub;
+    this._client = client;
     this.producerId = producerId;
     this.table = table;
     this._ackWhenDurable = ackWhenDurable;
@@ -789,12 +790,18 @@ class UpdateStream {
     if (call !== this._call) return;
     this._call = null;
     call.cancel();
-    if (err && !this._opened && FINAL_OPEN.has(err.code)) {
+    // In a cluster, another node serves the table: the next connection goes
+    // there (while it is not live, here again), where the session resumes
+    // as after any reconnect: sessions name their table, so their seqs are
+    // the table's, and the primary holds them.
+    const moved = err && this._client.followMoved ? movedOf(err) : null;
+    if (moved) {
+      if (moved.primaryAddress) this._stub = this._client._stubFor(moved.primaryAddress);
+    } else if (err && !this._opened && FINAL_OPEN.has(err.code)) {
       this._failure = new CcbetaError(err.code, `the server refused the update session: ${err.details}`);
       this.close({ throwErrors: false });
       return;
-    }
-    if (err && this._opened && FINAL_AFTER_OPEN.has(err.code)) {
+    } else if (err && this._opened && FINAL_AFTER_OPEN.has(err.code)) {
       // ABORTED: another session opened this producer id. Reconnecting
       // would take its batches' seqs for ours (their results "lost"),
       // and each session would take the producer from the other for ever.

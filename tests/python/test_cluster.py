@@ -115,6 +115,36 @@ class ClusterTest(unittest.TestCase):
                 list(a.scan(table))
             self.assertEqual(scan_refused.exception.moved.primary_node, "node-b")
 
+    def test_update_streams_follow_a_table_to_its_primary_and_apply_once(self):
+        with Client(self.nodes["a"]) as a:
+            for i in range(8):
+                a.create_table(f"u{i}", [4, 2])
+            on_b = [l.table for l in a.locate().locations if l.primary_node == "node-b"]
+            self.assertTrue(on_b, "rendezvous hashing put none of eight tables on node-b")
+            table = on_b[0]
+            # A streaming session opened through node a goes to node b.
+            stream = a.update_stream("robot/" + table, table=table, max_batch=4)
+            futures = [stream.add(table, i % 8, 0.5 * i) for i in range(40)]
+            stream.drain(durable=True)
+            self.assertEqual([f.result().seq for f in futures[::4]], list(range(1, 11)))
+            stream.close()
+            self.assertGreaterEqual(stream.reconnects, 1)
+            # And a lockstep handle's.
+            with a.table(table, producer_id="robot/lockstep") as q:
+                for i in range(5):
+                    self.assertEqual(q.apply([1], [1.0]).seq, i + 1)
+                q.sync()
+            self.assertEqual(a.get_table(table).total_updates, 45)
+            self.assertEqual(a.sync("robot/" + table, table), 10)
+            # Without following, the stream fails with the table's location.
+            a.follow_moved = False
+            refused = a.update_stream("robot/x", table=table)
+            with self.assertRaises(CcbetaError) as failed:
+                refused.add(table, 0, 1.0)
+                refused.drain()
+            self.assertEqual(failed.exception.code, grpc.StatusCode.FAILED_PRECONDITION)
+            refused.close(raise_errors=False)
+
 
 if __name__ == "__main__":
     unittest.main()

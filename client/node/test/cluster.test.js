@@ -59,6 +59,22 @@ test('calls follow a table to its primary', async () => {
     assert.strictEqual((await a.locate([table])).locations[0].primaryAddress, nodes.b.target);
     await assert.rejects(a.locate(['nope']), (e) => e.codeName === 'NOT_FOUND');
 
+    // An update stream and a lockstep handle opened through node a go to node b.
+    const stream = a.updateStream(`robot/${table}`, { table, maxBatch: 4 });
+    const results = [];
+    for (let i = 0; i < 40; ++i) results.push(stream.add(table, i % 8, 0.5 * i));
+    await stream.drain({ durable: true });
+    const seqs = (await Promise.all(results)).filter((_, i) => i % 4 === 0).map((r) => r.seq);
+    assert.deepStrictEqual(seqs, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
+    assert.ok(stream.reconnects >= 1);
+    await stream.close();
+    const q = a.table(table, { producerId: 'robot/lockstep' });
+    for (let i = 1; i <= 5; ++i) assert.strictEqual((await q.apply([1], [1.0])).seq, i);
+    await q.sync();
+    await q.close();
+    assert.strictEqual((await a.getTable(table)).totalUpdates, 45);
+    assert.strictEqual(await a.sync(`robot/${table}`, table), 10);
+
     a.followMoved = false;
     await assert.rejects(a.getTable(table), (e) => {
       assert.strictEqual(e.codeName, 'FAILED_PRECONDITION');

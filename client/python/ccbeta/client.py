@@ -59,6 +59,7 @@ def _error(e: grpc.RpcError) -> "CcbetaError":
 _FINAL_OPEN_ERRORS = frozenset({grpc.StatusCode.PERMISSION_DENIED,
                                 grpc.StatusCode.UNAUTHENTICATED,
                                 grpc.StatusCode.INVALID_ARGUMENT,
+                                grpc.StatusCode.FAILED_PRECONDITION,  # in a cluster: no table
                                 grpc.StatusCode.UNIMPLEMENTED})
 
 
@@ -459,6 +460,8 @@ class Client:
         stable across restarts: it is how the server knows what it applied).
         Options: see UpdateStream."""
         stream = UpdateStream(self.stub, producer_id, on_result, **options)
+        if self.follow_moved:
+            stream._stub_for = self._stub_for
         self._streams.add(stream)
         return stream
 
@@ -616,6 +619,9 @@ class UpdateStream:
             raise ValueError("max_retained and max_retained_bytes must be at least 1")
         _check_text(producer_id, "the producer_id", 128)
         self._stub = stub
+        # In a cluster (Client.update_stream): the stub of the node a moved
+        # refusal names; None: such a refusal ends the stream.
+        self._stub_for = None
         self._producer = producer_id
         self._table = table
         self._on_result = on_result or (lambda r: None)
@@ -851,7 +857,10 @@ class UpdateStream:
                 first = next(call)
             except grpc.RpcError as e:
                 # Refused before the session opened: final errors stop the
-                # stream (add and drain raise them), others are retried.
+                # stream (add and drain raise them), others are retried; in
+                # a cluster, a table another node serves is followed there.
+                if isinstance(e, grpc.Call) and self._follow(e):
+                    return
                 if e.code() in _FINAL_OPEN_ERRORS:
                     self._fail(CcbetaError(
                         e.code(), f"the server refused the update session: {e.details()}"))
@@ -905,7 +914,9 @@ class UpdateStream:
         except grpc.RpcError as e:
             if isinstance(e, grpc.Call):
                 self._last_error = e
-            if (opened and isinstance(e, grpc.Call) and
+            if isinstance(e, grpc.Call) and self._follow(e):
+                pass  # resumed on the table's primary, as after any reconnect
+            elif (opened and isinstance(e, grpc.Call) and
                     e.code() == grpc.StatusCode.RESOURCE_EXHAUSTED):
                 self._refuse_oversized(e.details())
             elif opened and isinstance(e, grpc.Call) and e.code() in _FINAL_AFTER_OPEN:
@@ -923,6 +934,19 @@ class UpdateStream:
                 for f in self._sent:
                     f.awaiting = False
                 self._cv.notify_all()
+
+    def _follow(self, e: grpc.RpcError) -> bool:
+        """Whether `e` is a moved refusal (ccbeta.proto, "Clusters") this
+        stream follows: the next connection goes to the table's primary
+        (while it is not live, here again), where the session resumes as
+        after any reconnect: sessions name their table, so their seqs are
+        the table's, and the primary holds them."""
+        moved = _moved(e) if self._stub_for is not None else None
+        if moved is None:
+            return False
+        if moved.primary_address:
+            self._stub = self._stub_for(moved.primary_address)
+        return True
 
     def _fail(self, error: CcbetaError) -> None:
         """Stops the stream for good: add and drain raise `error`, and every
