@@ -519,7 +519,8 @@ absl::Status EstimatorRegistry::ApplyCopy(
     absl::Span<const std::pair<std::string, uint64_t>> producers) {
   for (const auto& [key, seq] : producers) {
     if (absl::Status s = ValidateProducerKey(key); !s.ok()) return s;
-    if (TableOfProducerKey(key) != table) {
+    if (TableOfProducerKey(key) != table ||
+        !ValidateProducerId(key.substr(table.size() + 1)).ok()) {
       return absl::InvalidArgumentError(
           absl::StrCat("producer key \"", absl::CEscape(key), "\" is not of table ", table));
     }

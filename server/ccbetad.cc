@@ -139,6 +139,10 @@ ABSL_FLAG(absl::Duration, node_lease, absl::Seconds(3),
 ABSL_FLAG(int32_t, replicas, 2,
           "cluster mode: replicas of each table this node places, when there are that many other "
           "nodes (0 to 8); recorded in the placement");
+ABSL_FLAG(bool, adopt_tables, false,
+          "cluster mode: at start, place on this node the tables its database holds that no "
+          "node has placed (a server joining a cluster with its tables); without it they are "
+          "not served (a copy of a table deleted while this node was down stays dead)");
 ABSL_FLAG(std::string, replication, "sync",
           "cluster mode: sync (a batch is durable once the table's replicas have it durable "
           "too), async (once this node has it: a primary's death can lose what its replicas had "
@@ -365,10 +369,10 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   if (endpoints.empty()) {
     if (!node.node_id.empty() || !node.advertise.empty() || node.prefix != defaults.prefix ||
         node.lease_ttl != defaults.lease_ttl || absl::GetFlag(FLAGS_replicas) != 2 ||
-        absl::GetFlag(FLAGS_replication) != "sync") {
+        absl::GetFlag(FLAGS_replication) != "sync" || absl::GetFlag(FLAGS_adopt_tables)) {
       std::fprintf(stderr,
-                   "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease, --replicas and "
-                   "--replication are for cluster mode: give --etcd too\n");
+                   "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease, --replicas, "
+                   "--replication and --adopt_tables are for cluster mode: give --etcd too\n");
       return false;
     }
     return true;
@@ -419,7 +423,7 @@ absl::Status StartRouting(Cluster* cluster) {
   cluster->router = std::make_unique<ccbeta::cluster::TableRouter>(
       cluster->etcd.get(), cluster->view.get(),
       ccbeta::cluster::TableRouter::Options{cluster->node.node_id, cluster->node.prefix,
-                                            cluster->replicas});
+                                            cluster->replicas, absl::GetFlag(FLAGS_adopt_tables)});
   if (cluster->replication.has_value()) {
     ccbeta::cluster::Replicator::Options options;
     options.node_id = cluster->node.node_id;

@@ -176,8 +176,15 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
     return grpc::Status::OK;
   }
 
-  // Makes the table `config`, keeping a copy that already is.
-  grpc::Status MakeTable(const ccbeta::v1::Table& proto) {
+  // Makes the table `config` (the commit's own table), keeping a copy that
+  // already is.
+  grpc::Status MakeTable(const std::string& table, const ccbeta::v1::Table& proto) {
+    if (proto.name() != table) {
+      // (The outsider's finding: a `created` commit for a table whose
+      // primary the sender is could replace any other table here.)
+      return Refuse(grpc::StatusCode::INVALID_ARGUMENT,
+                    absl::StrCat("a commit of table ", table, " creating another table"));
+    }
     absl::StatusOr<TableConfig> config = service::ConfigFromProto(proto);
     if (!config.ok()) return FromAbsl(config.status());
     EstimatorRegistry* registry = service_->registry_;
@@ -191,10 +198,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
 
   grpc::Status ApplySnapshotPiece(const rv1::TableCommit& c) {
     if (c.has_config()) {
-      if (c.config().name() != c.table()) {
-        return Refuse(grpc::StatusCode::INVALID_ARGUMENT, "a snapshot of another table");
-      }
-      if (grpc::Status made = MakeTable(c.config()); !made.ok()) return made;
+      if (grpc::Status made = MakeTable(c.table(), c.config()); !made.ok()) return made;
     }
     absl::StatusOr<std::vector<std::pair<uint64_t, EntryState>>> entries = Records(c.entries());
     if (!entries.ok()) return FromAbsl(entries.status());
@@ -229,7 +233,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
       if (!s.ok() && !absl::IsNotFound(s)) return FromAbsl(s);
     }
     if (whole.created()) {
-      if (grpc::Status made = MakeTable(whole.config()); !made.ok()) return made;
+      if (grpc::Status made = MakeTable(whole.table(), whole.config()); !made.ok()) return made;
     }
     if (whole.reset()) {
       if (absl::StatusOr<TableInfo> r = registry->ResetTable(whole.table()); !r.ok()) {

@@ -410,7 +410,9 @@ absl::Status Replicator::Serve(const std::string& node, const std::string& addre
     if (stop_) return absl::CancelledError("stopping");
     Link* link = links_[node].get();
     link->context = &context;
-    link->restart = false;
+    // Overflowed while no stream ran: what it dropped is gone, so what is
+    // queued is not whole either (the outsider's stalled durability).
+    if (link->restart) ResetLink(link);
   }
   std::unique_ptr<Stream> stream = stub->Replicate(&context);
   rv1::ReplicaFeed hello;

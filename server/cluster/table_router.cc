@@ -76,6 +76,15 @@ absl::StatusOr<std::vector<std::pair<std::string, std::string>>> TableRouter::Ad
   std::vector<std::pair<std::string, std::string>> not_served;
   for (const std::string& table : held) {
     std::optional<Placement> placed = view_->PlacementOf(table);
+    if (!placed.has_value() && !options_.adopt) {
+      absl::MutexLock lock(&tables_mu_);
+      stale_.insert(table);
+      not_served.emplace_back(
+          table,
+          "is placed nowhere (deleted while this node was away, or held from before "
+          "it joined: start it once with --adopt_tables to place such tables here)");
+      continue;
+    }
     if (!placed.has_value()) {
       absl::StatusOr<Placement> chosen = Choose(table, /*here=*/true);
       if (!chosen.ok()) return chosen.status();

@@ -40,6 +40,11 @@ class TableRouter final : public service::Router {
     std::string node_id;  // this node's
     std::string prefix;   // as NodeOptions::prefix
     int replicas = 2;     // per table, when there are enough other nodes
+    // At start, place the tables this node holds that no one has placed
+    // here (a server joining a cluster with its tables); else they are not
+    // served (a replica's copy of a table deleted while it was down would
+    // come back with its old data: the outsider's finding).
+    bool adopt = false;
   };
 
   // `etcd` and `view` must outlive the router.

@@ -272,6 +272,27 @@ TEST_F(TwoNodesTest, AReplicaRestartedCatchesUpFromASnapshot) {
   EXPECT_NE(ReadLog("p").find("replication to node node-r"), std::string::npos) << ReadLog("p");
 }
 
+// The outsider's finding: a table deleted while a replica was down came
+// back, with its old data, when the replica started (it placed the copy it
+// held on itself).
+TEST_F(TwoNodesTest, ATableDeletedWhileAReplicaIsDownStaysDeleted) {
+  StartTwo({});
+  Stream("p", table_, 50);
+  ASSERT_EQ(replica_->Stop(), 0);
+  ASSERT_TRUE(Client::Connect(Address("p"))->DeleteTable(table_).ok());
+  ASSERT_TRUE(replica_->Start());
+  ASSERT_TRUE(replica_->WaitServing(Address("r"), absl::Seconds(30))) << ReadLog("r");
+  for (int i = 0; i < 300 && ReadLog("r").find("registered in etcd") == std::string::npos; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  EXPECT_FALSE(client_->Get("/ccbeta/tables/" + table_)->has_value()) << ReadLog("r");
+  for (const char* node : {"p", "r"}) {
+    absl::StatusOr<v1::Table> got = Client::Connect(Address(node))->GetTable(table_);
+    EXPECT_TRUE(absl::IsNotFound(got.status())) << node << ": " << got.status();
+  }
+}
+
 // What a replica refuses ends the stream and changes nothing.
 TEST_F(TwoNodesTest, AReplicaRefusesCommitsFromAnyoneButThePrimaryAndMalformedOnes) {
   StartTwo({});
@@ -308,43 +329,52 @@ TEST_F(TwoNodesTest, AReplicaRefusesCommitsFromAnyoneButThePrimaryAndMalformedOn
       {"a NaN estimate", "node-p", 1, bad_state, grpc::StatusCode::INVALID_ARGUMENT},
       {"a key past the table", "node-p", 1, far_key, grpc::StatusCode::OUT_OF_RANGE},
   };
-  for (const Case& c : cases) {
+  // One stream: a hello naming `primary`, then `commit`; how it ended.
+  auto send = [&](const std::string& primary, const rv1::TableCommit& commit) {
     grpc::ClientContext context;
     context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
     auto stream = stub->Replicate(&context);
     rv1::ReplicaFeed feed;
-    feed.mutable_hello()->set_primary_node(c.primary);
+    feed.mutable_hello()->set_primary_node(primary);
     stream->Write(feed);
-    feed.mutable_commit()->set_table(table_);
-    feed.mutable_commit()->set_epoch(c.epoch);
-    feed.mutable_commit()->set_commit(1u << 30);
-    feed.mutable_commit()->set_entries(c.entries);
-    feed.mutable_commit()->set_complete(true);
-    feed.mutable_commit()->set_total_updates(7);
-    rv1::ProducerSeq* p = feed.mutable_commit()->add_producers();
-    p->set_key(TableProducerKey(table_, "robot/" + table_));
-    p->set_last_seq(1u << 20);
+    *feed.mutable_commit() = commit;
     stream->Write(feed);
     stream->WritesDone();
     rv1::ReplicaAck ack;
-    EXPECT_FALSE(stream->Read(&ack)) << c.name << ": acknowledged";
-    grpc::Status status = stream->Finish();
+    EXPECT_FALSE(stream->Read(&ack)) << "acknowledged";
+    return stream->Finish();
+  };
+  auto commit_of = [&](uint64_t epoch) {
+    rv1::TableCommit c;
+    c.set_table(table_);
+    c.set_epoch(epoch);
+    c.set_commit(1u << 30);
+    c.set_complete(true);
+    return c;
+  };
+  for (const Case& c : cases) {
+    rv1::TableCommit commit = commit_of(c.epoch);
+    commit.set_entries(c.entries);
+    commit.set_total_updates(7);
+    rv1::ProducerSeq* p = commit.add_producers();
+    p->set_key(TableProducerKey(table_, "robot/" + table_));
+    p->set_last_seq(1u << 20);
+    grpc::Status status = send(c.primary, commit);
     EXPECT_EQ(status.error_code(), c.code) << c.name << ": " << status.error_message();
   }
-  // A producer key of another table, from the real primary's name.
-  {
-    grpc::ClientContext context;
-    auto stream = stub->Replicate(&context);
-    rv1::ReplicaFeed feed;
-    feed.mutable_hello()->set_primary_node("node-p");
-    stream->Write(feed);
-    feed.mutable_commit()->set_table(table_);
-    feed.mutable_commit()->set_epoch(1);
-    feed.mutable_commit()->set_complete(true);
-    feed.mutable_commit()->add_producers()->set_key("other/robot");
-    stream->Write(feed);
-    stream->WritesDone();
-    EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  // A `created` commit of this table making another one (the outsider's:
+  // it replaced a table the replica served).
+  for (const std::string& other : {std::string("victim"), table_ + "x"}) {
+    rv1::TableCommit commit = commit_of(1);
+    commit.set_created(true);
+    *commit.mutable_config() = Spec(other, {3});
+    EXPECT_EQ(send("node-p", commit).error_code(), grpc::StatusCode::INVALID_ARGUMENT) << other;
+  }
+  // Producer keys with no producer_id, or of another table.
+  for (const std::string& key : {table_ + "/", std::string("other/robot")}) {
+    rv1::TableCommit commit = commit_of(1);
+    commit.add_producers()->set_key(key);
+    EXPECT_EQ(send("node-p", commit).error_code(), grpc::StatusCode::INVALID_ARGUMENT) << key;
   }
   std::this_thread::sleep_for(std::chrono::milliseconds(100));  // (a commit interval)
   Loaded after = Load(Db("r"));
@@ -356,6 +386,9 @@ TEST_F(TwoNodesTest, AReplicaRefusesCommitsFromAnyoneButThePrimaryAndMalformedOn
   const std::string key = TableProducerKey(table_, "robot/" + table_);
   EXPECT_EQ(after.registry->LastApplied(key), before.registry->LastApplied(key));
   EXPECT_EQ(after.registry->LastApplied("other/robot"), 0u);
+  EXPECT_EQ(after.registry->LastApplied(table_ + "/"), 0u);
+  EXPECT_FALSE(after.registry->GetTable("victim").ok());
+  EXPECT_FALSE(after.registry->GetTable(table_ + "x").ok());
   ExpectSameTable("p", "r", table_);
 }
 

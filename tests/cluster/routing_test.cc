@@ -616,7 +616,7 @@ TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {
   // the node from starting).
   ASSERT_TRUE(client_->Put("/ccbeta/tables/q", PlacementJson(Placement{"node-b", {}, 3})).ok());
   ASSERT_TRUE(client_->Put("/ccbeta/tables/r", "corrupt").ok());
-  ServingNode("a", "node-a");
+  ServingNode("a", "node-a", {"--adopt_tables"});
   auto p = client_->Get("/ccbeta/tables/p");
   ASSERT_TRUE(p.ok() && p->has_value()) << ReadLog("a");
   EXPECT_EQ(ParsePlacement((*p)->value)->primary, "node-a");
@@ -662,6 +662,17 @@ TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {
   absl::StatusOr<v1::Table> q8 = Client::Connect(Address("a"))->GetTable("q");
   ASSERT_TRUE(q8.ok());
   EXPECT_EQ(q8->entries(), 64u);
+
+  // Without --adopt_tables a node places nothing at start: p, whose
+  // placement went while the node was down (deleted elsewhere), is served
+  // by no one and stays unplaced.
+  ASSERT_EQ(nodes_.back()->Stop(), 0);
+  ASSERT_TRUE(client_->Delete("/ccbeta/tables/p").ok());
+  ServingNode("a2", "node-a", {"--db=" + dir_ + "/a.db"});
+  EXPECT_EQ(Get("a2", "p").status.error_code(), grpc::StatusCode::NOT_FOUND);
+  EXPECT_FALSE(client_->Get("/ccbeta/tables/p")->has_value());
+  EXPECT_NE(ReadLog("a2").find("table \"p\" is placed nowhere"), std::string::npos)
+      << ReadLog("a2");
 }
 
 TEST_F(RoutingTest, DeletingATableTakesItsPlacementAndARefusedCreateLeavesNone) {
