@@ -43,7 +43,22 @@ void Replicator::Attach(EstimatorRegistry* registry, WhenDurable when_durable,
 
 grpc::Service* Replicator::service() { return replica_.get(); }
 
-void Replicator::StopServing() { replica_->Shutdown(); }
+void Replicator::StopServing() {
+  replica_->Shutdown();
+  // Calls waiting for replicas (Sync) are answered: the server's shutdown
+  // waits for every call, and a replica that never answers would keep it
+  // waiting for ever.
+  std::vector<std::function<void(absl::Status)>> waiting;
+  {
+    absl::MutexLock lock(&mu_);
+    not_serving_ = true;
+    for (auto& [table, waiters] : waiters_) {
+      for (Waiter& w : waiters) waiting.push_back(std::move(w.done));
+    }
+    waiters_.clear();
+  }
+  for (auto& done : waiting) done(absl::UnavailableError("the server is shutting down"));
+}
 
 std::vector<Replicator::Item> Replicator::Split(const EstimatorRegistry::Cut& cut) {
   std::vector<Item> items;
@@ -207,8 +222,10 @@ void Replicator::WhenReplicated(std::string table, std::string key,
   std::vector<std::function<void(absl::Status)>> run;
   {
     absl::MutexLock lock(&mu_);
-    if (stop_) {
-      run.push_back(std::move(done));
+    if (stop_ || not_serving_) {
+      run.push_back([done = std::move(done)](absl::Status) {
+        done(absl::UnavailableError("the server is shutting down"));
+      });
     } else {
       waiters_[table].push_back(Waiter{last_committed_, std::move(key), seq, std::move(done)});
       CheckGates(table, &released, &run);
@@ -410,6 +427,7 @@ absl::Status Replicator::Serve(const std::string& node, const std::string& addre
     if (stop_) return absl::CancelledError("stopping");
     Link* link = links_[node].get();
     link->context = &context;
+    link->ended = false;
     // Overflowed while no stream ran: what it dropped is gone, so what is
     // queued is not whole either (the outsider's stalled durability).
     if (link->restart) ResetLink(link);
@@ -422,7 +440,12 @@ absl::Status Replicator::Serve(const std::string& node, const std::string& addre
     reader = std::thread([&] {
       rv1::ReplicaAck ack;
       while (stream->Read(&ack)) OnAck(node, ack.table(), ack.commit());
-      context.TryCancel();  // the writer stops too
+      // The call is over (the replica died, say): the writer stops too,
+      // even while it waits for something to send (the outsider's stalled
+      // durability: it waited for a commit that waited for it).
+      context.TryCancel();
+      absl::MutexLock lock(&mu_);
+      links_[node]->ended = true;
     });
     while (true) {
       std::shared_ptr<const Item> item;
@@ -430,10 +453,10 @@ absl::Status Replicator::Serve(const std::string& node, const std::string& addre
         absl::MutexLock lock(&mu_);
         Link* link = links_[node].get();
         auto ready = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-          return stop_ || link->restart || !link->queue.empty();
+          return stop_ || link->restart || link->ended || !link->queue.empty();
         };
         mu_.Await(absl::Condition(&ready));
-        if (stop_ || link->restart) break;
+        if (stop_ || link->restart || link->ended) break;
         item = link->queue.front();
         link->queue.pop_front();
         link->queued_bytes -= item->entries.size();

@@ -111,6 +111,7 @@ class Replicator final : public service::Replication {
     absl::flat_hash_map<std::string, uint64_t> queued;
     absl::flat_hash_map<std::string, uint64_t> acked;
     bool restart = false;     // overflowed: the stream starts over
+    bool ended = false;       // the live call is over (its reader saw the end)
     void* context = nullptr;  // the live call's grpc::ClientContext
     std::string last_error;   // printed once per change
     std::thread thread;
@@ -161,6 +162,7 @@ class Replicator final : public service::Replication {
 
   mutable absl::Mutex mu_;
   bool stop_ ABSL_GUARDED_BY(mu_) = false;
+  bool not_serving_ ABSL_GUARDED_BY(mu_) = false;  // StopServing: no new waiters
   uint64_t last_committed_ ABSL_GUARDED_BY(mu_) = 0;
   std::map<std::string, std::unique_ptr<Link>> links_ ABSL_GUARDED_BY(mu_);
   absl::flat_hash_map<std::string, std::deque<Gate>> gates_ ABSL_GUARDED_BY(mu_);

@@ -272,6 +272,31 @@ TEST_F(TwoNodesTest, AReplicaRestartedCatchesUpFromASnapshot) {
   EXPECT_NE(ReadLog("p").find("replication to node node-r"), std::string::npos) << ReadLog("p");
 }
 
+// The outsider's finding: after a replica died, the primary's stream to it
+// waited for something to send before it noticed, and a producer blocked
+// on durability sent nothing: durability stalled until another commit.
+TEST_F(TwoNodesTest, DurabilityResumesWhenAKilledReplicaIsBackWithNoNewCommit) {
+  StartTwo({});
+  OneBatch(1);
+  EXPECT_EQ(Synced("p", table_), 1u);
+  // Batch 2 is shipped to a replica that never acknowledges it, and dies:
+  // no commit comes after.
+  replica_->Signal(SIGSTOP);
+  OneBatch(2);
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  replica_->Kill();
+  replica_->Wait();
+  ASSERT_TRUE(WaitGone("node-r", absl::Seconds(10)).has_value());  // its lease lapsed
+  ASSERT_TRUE(replica_->Start());
+  ASSERT_TRUE(replica_->WaitServing(Address("r"), absl::Seconds(30))) << ReadLog("r");
+  Client::Options options;
+  options.timeout = absl::Seconds(15);
+  absl::StatusOr<uint64_t> synced =
+      Client::Connect(Address("p"), options)->Sync("robot/" + table_, table_);
+  EXPECT_EQ(synced.value_or(0), 2u) << synced.status() << ReadLog("p");
+  ExpectSameTable("p", "r", table_);
+}
+
 // The outsider's finding: a table deleted while a replica was down came
 // back, with its old data, when the replica started (it placed the copy it
 // held on itself).
