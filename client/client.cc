@@ -158,6 +158,12 @@ std::shared_ptr<grpc::Channel> OpenChannel(const std::string& target,
   // Not a backoff: gRPC's minimum time for one connection attempt (see
   // Options::connect_timeout).
   args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, ms(options.connect_timeout));
+  if (options.keepalive_time > absl::ZeroDuration()) {
+    args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, std::max(ms(options.keepalive_time), 1000));
+    args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, std::max(ms(options.keepalive_timeout), 1));
+    // A stream waiting for replies sends nothing: pings go on regardless.
+    args.SetInt(GRPC_ARG_HTTP2_MAX_PINGS_WITHOUT_DATA, 0);
+  }
   std::shared_ptr<grpc::ChannelCredentials> credentials = grpc::InsecureChannelCredentials();
   if (options.tls || !options.tls_ca_pem.empty() || !options.tls_cert_pem.empty()) {
     grpc::SslCredentialsOptions ssl;
@@ -182,6 +188,13 @@ std::shared_ptr<grpc::Channel> OpenChannel(const std::string& target,
 std::unique_ptr<Client> Client::Connect(const std::string& target, const Options& options) {
   std::unique_ptr<Client> client = Connect(OpenChannel(target, options), options);
   client->open_ = [options](const std::string& other) { return OpenChannel(other, options); };
+  absl::MutexLock lock(&client->stubs_mu_);
+  client->known_.push_back(target);
+  for (const std::string& seed : options.seeds) {
+    if (std::find(client->known_.begin(), client->known_.end(), seed) == client->known_.end()) {
+      client->known_.push_back(seed);
+    }
+  }
   return client;
 }
 
@@ -259,6 +272,45 @@ v1::Estimators::StubInterface* Client::StubFor(const std::string& address) const
   std::unique_ptr<v1::Estimators::StubInterface>& stub = stubs_[address];
   if (stub == nullptr) stub = v1::Estimators::NewStub(open_(address));
   return stub.get();
+}
+
+bool Client::ShouldRelocate(const absl::Status& status, const std::string& table) const {
+  if (!open_ || table.empty() || MovedTo(status).has_value()) return false;
+  {
+    absl::MutexLock lock(&stubs_mu_);
+    if (known_.size() < 2) return false;  // no other node to ask
+  }
+  return absl::IsUnavailable(status) || absl::IsDeadlineExceeded(status) ||
+         absl::IsCancelled(status);
+}
+
+v1::Estimators::StubInterface* Client::Relocate(const std::string& table) const {
+  std::vector<std::string> ask;
+  {
+    absl::MutexLock lock(&stubs_mu_);
+    ask = known_;
+  }
+  for (const std::string& address : ask) {
+    grpc::ClientContext context;
+    context.set_deadline(Deadline(std::min(options_.timeout, absl::Seconds(2))));
+    v1::LocateRequest request;
+    request.add_tables(table);
+    v1::LocateResponse response;
+    if (!StubFor(address)->Locate(&context, request, &response).ok()) continue;
+    {
+      absl::MutexLock lock(&stubs_mu_);
+      for (const v1::ClusterNode& node : response.nodes()) {
+        if (!node.address().empty() &&
+            std::find(known_.begin(), known_.end(), node.address()) == known_.end()) {
+          known_.push_back(node.address());
+        }
+      }
+    }
+    if (response.locations_size() == 1 && !response.locations(0).primary_address().empty()) {
+      return StubFor(response.locations(0).primary_address());
+    }
+  }
+  return nullptr;
 }
 
 std::optional<v1::TableLocation> MovedTo(const absl::Status& status) {
@@ -629,14 +681,20 @@ void UpdateStream::Run() {
     }
     const absl::Time started = absl::Now();
     Serve();
+    absl::Status ended;
     {
       absl::MutexLock lock(&mu_);
       if (closed_) return;
       ++reconnects_;
+      ended = last_end_;
       // A connection that lived a while resets the backoff.
       if (absl::Now() - started > absl::Seconds(1)) backoff.Reset();
       auto closed = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return closed_; };
       mu_.AwaitWithTimeout(absl::Condition(&closed), backoff.Next());
+    }
+    // The node stopped answering: where is the table now? (A failover.)
+    if (client_ != nullptr && client_->ShouldRelocate(ended, options_.table)) {
+      if (v1::Estimators::StubInterface* there = client_->Relocate(options_.table)) stub_ = there;
     }
   }
 }
@@ -696,6 +754,7 @@ UpdateStream::SessionStart UpdateStream::OpenSession(Stream* stream,
     {
       absl::MutexLock lock(&mu_);
       context_ = nullptr;
+      last_end_ = status;
       if (std::optional<v1::TableLocation> moved = MovedTo(status);
           moved.has_value() && client_ != nullptr && client_->options_.follow_moved) {
         // In a cluster, another node serves the table: the session opens
@@ -892,6 +951,7 @@ void UpdateStream::Serve() {
     absl::MutexLock lock(&mu_);
     context_ = nullptr;
     broken_ = false;
+    last_end_ = ended;
     if (start == SessionStart::kOpen && !closed_) results = SessionEndedLocked(ended);
     // Placeholders only swallowed replies of this connection.
     sent_.erase(std::remove_if(sent_.begin(), sent_.end(),
@@ -1136,6 +1196,10 @@ absl::Status LockstepStream::Wait(absl::Time give_up, Backoff& backoff,
                                                why.message()));
   }
   absl::SleepFor(backoff.Next());
+  // The node stopped answering: where is the table now? (A failover.)
+  if (client_->ShouldRelocate(why, options_.table)) {
+    if (v1::Estimators::StubInterface* there = client_->Relocate(options_.table)) stub_ = there;
+  }
   return absl::OkStatus();
 }
 

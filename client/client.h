@@ -76,6 +76,15 @@ class Client {
     // and every connection whose handshake took longer (a loaded machine,
     // a robot on Wi-Fi) failed UNAVAILABLE at once.
     absl::Duration connect_timeout = absl::Seconds(20);
+    // While a call is under way, a ping after this long without a frame
+    // from the server, and the connection given up if the ping is not
+    // answered within keepalive_timeout: a server that went silent (its
+    // machine gone, its process stopped, the network cut) ends the call,
+    // UNAVAILABLE, and a stream reconnects (in a cluster, to wherever its
+    // table failed over) instead of waiting for ever. Zero: no pings.
+    // ccbetad accepts pings 1 s apart or more.
+    absl::Duration keepalive_time = absl::Seconds(10);
+    absl::Duration keepalive_timeout = absl::Seconds(5);
 
     // Transport security and identity (docs/SECURITY.md). PEM contents, not
     // paths: LoadSecurityFiles reads the files.
@@ -92,6 +101,13 @@ class Client {
     // Only for a client made by Connect(target, options); false: the
     // refusal is returned (MovedTo reads it).
     bool follow_moved = true;
+    // In a cluster: other nodes' addresses, as the target's. When the node
+    // serving a stream's table stops answering (it died, or is cut off,
+    // and the table fails over), the stream asks these, the target, and the
+    // live nodes their answers name where the table is served now (Locate,
+    // each asked with a deadline of at most 2 s) and resumes there. Only
+    // for a client made by Connect(target, options).
+    std::vector<std::string> seeds;
     // Sent as "authorization: Bearer TOKEN" with every call; empty: none.
     std::string token;
   };
@@ -168,6 +184,14 @@ class Client {
   // The stub for a node `address` names (a moved call's), opened once.
   v1::Estimators::StubInterface* StubFor(const std::string& address) const
       ABSL_LOCKS_EXCLUDED(stubs_mu_);
+  // Where `table` is served now, asked of the nodes this client knows (see
+  // Options::seeds): its primary's stub, or null when none answered with
+  // a live primary.
+  v1::Estimators::StubInterface* Relocate(const std::string& table) const
+      ABSL_LOCKS_EXCLUDED(stubs_mu_);
+  // Whether a stream that ended with `status` should look for its table
+  // elsewhere (the node stopped answering; not a refusal naming where).
+  bool ShouldRelocate(const absl::Status& status, const std::string& table) const;
 
   std::shared_ptr<v1::Estimators::StubInterface> stub_;
   std::shared_ptr<grpc::Channel> channel_;  // set by Connect
@@ -177,6 +201,9 @@ class Client {
   mutable absl::Mutex stubs_mu_;
   mutable std::map<std::string, std::unique_ptr<v1::Estimators::StubInterface>> stubs_
       ABSL_GUARDED_BY(stubs_mu_);
+  // The nodes Relocate asks: the target, the seeds, and the live nodes
+  // named by answers since, each once.
+  mutable std::vector<std::string> known_ ABSL_GUARDED_BY(stubs_mu_);
 };
 
 // Asks `target` for its tables until it answers, each try on a fresh
@@ -374,6 +401,7 @@ class UpdateStream {
   uint64_t max_seq_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t durable_ ABSL_GUARDED_BY(mu_) = 0;
   uint64_t reconnects_ ABSL_GUARDED_BY(mu_) = 0;
+  absl::Status last_end_ ABSL_GUARDED_BY(mu_);  // how the last connection ended
   bool broken_ ABSL_GUARDED_BY(mu_) = false;  // the current connection's reader ended
   // Result callbacks under way outside the lock; Drain waits for them.
   int callbacks_running_ ABSL_GUARDED_BY(mu_) = 0;

@@ -5,6 +5,7 @@
 #include <cstring>
 #include <thread>
 
+#include "absl/container/flat_hash_set.h"
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 
@@ -516,7 +517,7 @@ absl::Status EstimatorRegistry::RestoreEntries(
 absl::Status EstimatorRegistry::ApplyCopy(
     absl::string_view table, absl::Span<const std::pair<uint64_t, EntryState>> entries,
     std::optional<uint64_t> total_updates,
-    absl::Span<const std::pair<std::string, uint64_t>> producers) {
+    absl::Span<const std::pair<std::string, uint64_t>> producers, bool all_producers) {
   for (const auto& [key, seq] : producers) {
     if (absl::Status s = ValidateProducerKey(key); !s.ok()) return s;
     if (TableOfProducerKey(key) != table ||
@@ -539,7 +540,16 @@ absl::Status EstimatorRegistry::ApplyCopy(
   // Producers first (their lock comes before the table's), then the
   // entries: the cut lock, held shared throughout, keeps a cut from
   // falling between the two.
-  for (const auto& [key, seq] : producers) {
+  std::vector<std::pair<std::string, uint64_t>> copied(producers.begin(), producers.end());
+  if (all_producers) {
+    absl::flat_hash_set<absl::string_view> listed;
+    for (const auto& [key, seq] : producers) listed.insert(key);
+    absl::MutexLock lock(&producers_mu_);
+    for (const auto& [key, p] : producers_) {
+      if (TableOfProducerKey(key) == table && !listed.contains(key)) copied.emplace_back(key, 0);
+    }
+  }
+  for (const auto& [key, seq] : copied) {
     Producer* p;
     {
       absl::MutexLock lock(&producers_mu_);
@@ -550,6 +560,11 @@ absl::Status EstimatorRegistry::ApplyCopy(
     absl::MutexLock producer_lock(&p->mu);
     ReviveProducer(p);
     p->last_applied = seq;
+    // Durable here as far as this copy's commits say: one lower than held
+    // is whatever the primary has (and the next commit records it).
+    if (p->durable.load(std::memory_order_relaxed) > seq) {
+      p->durable.store(seq, std::memory_order_release);
+    }
     MarkProducerDirty(p);
   }
   absl::MutexLock table_lock(&t->mu);

@@ -295,12 +295,17 @@ class EstimatorRegistry {
   // last applied seq to the primary's (`producers`: registry keys), in one
   // step no cut splits, so that the copy's commits are consistent cuts of
   // the primary's. All checked first, as RestoreEntries; past
-  // `max_producers` too (a replica holds what its primary holds).
+  // `max_producers` too (a replica holds what its primary holds). A seq
+  // lower than one held is taken too (a copy is whatever its primary says),
+  // and with `all_producers` (a snapshot's list: every producer of the
+  // table) the table's producers not in the list are set to seq 0 (they
+  // reached this copy from an older primary's commits the new one never
+  // had, and their batches are to be applied again).
   absl::Status ApplyCopy(absl::string_view table,
                          absl::Span<const std::pair<uint64_t, EntryState>> entries,
                          std::optional<uint64_t> total_updates,
-                         absl::Span<const std::pair<std::string, uint64_t>> producers)
-      ABSL_LOCKS_EXCLUDED(cut_mu_);
+                         absl::Span<const std::pair<std::string, uint64_t>> producers,
+                         bool all_producers = false) ABSL_LOCKS_EXCLUDED(cut_mu_);
 
   // --- Reads ---
 

@@ -412,6 +412,12 @@ absl::Status CcbetaServer::StartGrpc(std::shared_ptr<grpc::ServerCredentials> cr
       GRPC_ARG_KEEPALIVE_TIMEOUT_MS,
       static_cast<int>(absl::ToInt64Milliseconds(options.keepalive_timeout)));
   builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  // Clients' keepalive pings (Client::Options::keepalive_time) 1 s apart or
+  // more are welcome; gRPC's default would close a connection pinged more
+  // often than every 5 minutes while no data flows (a stream waiting for a
+  // reply, or a silent server's client checking on it).
+  builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 1000);
+  builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PING_STRIKES, 0);
   // gRPC sets SO_REUSEPORT by default, so a second server on a taken port
   // would start and share its clients at random: a taken port is an error.
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);

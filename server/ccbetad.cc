@@ -147,6 +147,10 @@ ABSL_FLAG(std::string, replication, "sync",
           "cluster mode: sync (a batch is durable once the table's replicas have it durable "
           "too), async (once this node has it: a primary's death can lose what its replicas had "
           "not received), or off (tables are placed with no replicas)");
+ABSL_FLAG(absl::Duration, replica_timeout, absl::Seconds(2),
+          "cluster mode, sync replication: how long a replica may hold back a batch's "
+          "durability before it is taken out of its table's in-sync set (and cannot take the "
+          "table over until it has caught up); 100ms to 1h");
 
 namespace {
 
@@ -369,10 +373,12 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   if (endpoints.empty()) {
     if (!node.node_id.empty() || !node.advertise.empty() || node.prefix != defaults.prefix ||
         node.lease_ttl != defaults.lease_ttl || absl::GetFlag(FLAGS_replicas) != 2 ||
-        absl::GetFlag(FLAGS_replication) != "sync" || absl::GetFlag(FLAGS_adopt_tables)) {
+        absl::GetFlag(FLAGS_replication) != "sync" || absl::GetFlag(FLAGS_adopt_tables) ||
+        absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2)) {
       std::fprintf(stderr,
                    "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease, --replicas, "
-                   "--replication and --adopt_tables are for cluster mode: give --etcd too\n");
+                   "--replication, --replica_timeout and --adopt_tables are for cluster mode: "
+                   "give --etcd too\n");
       return false;
     }
     return true;
@@ -395,6 +401,12 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   } else if (mode != "off") {
     std::fprintf(stderr, "ccbetad: --replication must be sync, async or off, not \"%s\"\n",
                  absl::CEscape(mode).c_str());
+    return false;
+  }
+  const absl::Duration replica_timeout = absl::GetFlag(FLAGS_replica_timeout);
+  if (replica_timeout < absl::Milliseconds(100) || replica_timeout > absl::Hours(1)) {
+    std::fprintf(stderr, "ccbetad: --replica_timeout must be 100ms to 1h, not %s\n",
+                 absl::FormatDuration(replica_timeout).c_str());
     return false;
   }
   ccbeta::cluster::EtcdClient::Options options;
@@ -428,6 +440,10 @@ absl::Status StartRouting(Cluster* cluster) {
     ccbeta::cluster::Replicator::Options options;
     options.node_id = cluster->node.node_id;
     options.mode = *cluster->replication;
+    options.replica_timeout = absl::GetFlag(FLAGS_replica_timeout);
+    options.etcd = cluster->etcd.get();
+    options.prefix = cluster->node.prefix;
+    options.may_serve = [router = cluster->router.get()] { return router->MayServe().ok(); };
     cluster->replicator =
         std::make_unique<ccbeta::cluster::Replicator>(cluster->view.get(), options);
   }
@@ -584,6 +600,7 @@ int main(int argc, char** argv) {
       return JoinExitCode(joined.status());
     }
     registration = std::move(*joined);
+    cluster->router->SetRegistration(registration.get());
     std::fprintf(stderr, "ccbetad: cluster node %s, registered in etcd as %s (lease %lld, %s)\n",
                  cluster->node.node_id.c_str(), ccbeta::cluster::NodeKey(cluster->node).c_str(),
                  static_cast<long long>(registration->lease()),

@@ -104,6 +104,7 @@ void ClusterView::Apply(const std::string& key, const EtcdClient::KeyValue* kv) 
       damaged_[key] = std::string(p.status().message());
       return;
     }
+    p->mod_revision = kv->mod_revision;
     tables_[name] = *std::move(p);
   }
 }

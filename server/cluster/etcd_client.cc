@@ -214,6 +214,33 @@ absl::StatusOr<EtcdClient::Range> EtcdClient::GetPrefix(absl::string_view prefix
   return range;
 }
 
+namespace {
+// A compare that `key` was last written at `mod_revision` (0: absent, as
+// created at revision 0).
+etcdserverpb::Compare WrittenAt(absl::string_view key, int64_t mod_revision) {
+  etcdserverpb::Compare compare;
+  compare.set_key(std::string(key));
+  compare.set_result(etcdserverpb::Compare::EQUAL);
+  if (mod_revision == 0) {
+    compare.set_target(etcdserverpb::Compare::CREATE);
+    compare.set_create_revision(0);
+  } else {
+    compare.set_target(etcdserverpb::Compare::MOD);
+    compare.set_mod_revision(mod_revision);
+  }
+  return compare;
+}
+}  // namespace
+
+absl::StatusOr<std::optional<int64_t>> EtcdClient::Txn(etcdserverpb::TxnRequest& request) {
+  etcdserverpb::TxnResponse resp;
+  absl::Status s = OnSomeMember(
+      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Txn(&ctx, request, &resp); });
+  if (!s.ok()) return s;
+  if (!resp.succeeded()) return std::optional<int64_t>();
+  return std::optional<int64_t>(resp.header().revision());
+}
+
 absl::StatusOr<bool> EtcdClient::PutIf(etcdserverpb::Compare compare, absl::string_view key,
                                        absl::string_view value, int64_t lease) {
   etcdserverpb::TxnRequest req;
@@ -223,11 +250,22 @@ absl::StatusOr<bool> EtcdClient::PutIf(etcdserverpb::Compare compare, absl::stri
   put->set_key(std::string(key));
   put->set_value(std::string(value));
   put->set_lease(lease);
-  etcdserverpb::TxnResponse resp;
-  absl::Status s = OnSomeMember(
-      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Txn(&ctx, req, &resp); });
-  if (!s.ok()) return s;
-  return resp.succeeded();
+  absl::StatusOr<std::optional<int64_t>> done = Txn(req);
+  if (!done.ok()) return done.status();
+  return done->has_value();
+}
+
+absl::StatusOr<std::optional<int64_t>> EtcdClient::PutIfModRevisions(
+    absl::string_view key, absl::string_view value, int64_t mod_revision,
+    const std::vector<std::pair<std::string, int64_t>>& conditions, int64_t lease) {
+  etcdserverpb::TxnRequest req;
+  *req.add_compare() = WrittenAt(key, mod_revision);
+  for (const auto& [k, revision] : conditions) *req.add_compare() = WrittenAt(k, revision);
+  etcdserverpb::PutRequest* put = req.add_success()->mutable_request_put();
+  put->set_key(std::string(key));
+  put->set_value(std::string(value));
+  put->set_lease(lease);
+  return Txn(req);
 }
 
 absl::StatusOr<bool> EtcdClient::PutIfAbsent(absl::string_view key, absl::string_view value,
@@ -237,17 +275,7 @@ absl::StatusOr<bool> EtcdClient::PutIfAbsent(absl::string_view key, absl::string
 
 absl::StatusOr<bool> EtcdClient::PutIfModRevision(absl::string_view key, absl::string_view value,
                                                   int64_t mod_revision, int64_t lease) {
-  etcdserverpb::Compare compare;
-  compare.set_result(etcdserverpb::Compare::EQUAL);
-  if (mod_revision == 0) {
-    // Absent: created at revision 0.
-    compare.set_target(etcdserverpb::Compare::CREATE);
-    compare.set_create_revision(0);
-  } else {
-    compare.set_target(etcdserverpb::Compare::MOD);
-    compare.set_mod_revision(mod_revision);
-  }
-  return PutIf(std::move(compare), key, value, lease);
+  return PutIf(WrittenAt(key, mod_revision), key, value, lease);
 }
 
 absl::StatusOr<bool> EtcdClient::Delete(absl::string_view key) {
@@ -266,17 +294,11 @@ absl::StatusOr<bool> EtcdClient::DeleteIfModRevision(absl::string_view key, int6
         absl::StrCat("a key's revision is 1 or more, not ", mod_revision));
   }
   etcdserverpb::TxnRequest req;
-  etcdserverpb::Compare* compare = req.add_compare();
-  compare->set_key(std::string(key));
-  compare->set_result(etcdserverpb::Compare::EQUAL);
-  compare->set_target(etcdserverpb::Compare::MOD);
-  compare->set_mod_revision(mod_revision);
+  *req.add_compare() = WrittenAt(key, mod_revision);
   req.add_success()->mutable_request_delete_range()->set_key(std::string(key));
-  etcdserverpb::TxnResponse resp;
-  absl::Status s = OnSomeMember(
-      [&](Member& m, grpc::ClientContext& ctx) { return m.kv->Txn(&ctx, req, &resp); });
-  if (!s.ok()) return s;
-  return resp.succeeded();
+  absl::StatusOr<std::optional<int64_t>> done = Txn(req);
+  if (!done.ok()) return done.status();
+  return done->has_value();
 }
 
 absl::Status EtcdClient::Compact(int64_t revision) {

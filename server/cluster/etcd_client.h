@@ -89,6 +89,12 @@ class EtcdClient {
   // does not exist).
   absl::StatusOr<bool> PutIfModRevision(absl::string_view key, absl::string_view value,
                                         int64_t mod_revision, int64_t lease = 0);
+  // Writes `key` only if its last write was at `mod_revision` (0: only if it
+  // does not exist) and each of `conditions` (a key and a mod_revision, 0:
+  // absent) holds: the write's revision, or nullopt when one did not hold.
+  absl::StatusOr<std::optional<int64_t>> PutIfModRevisions(
+      absl::string_view key, absl::string_view value, int64_t mod_revision,
+      const std::vector<std::pair<std::string, int64_t>>& conditions, int64_t lease = 0);
   // Deletes `key`; whether it existed.
   absl::StatusOr<bool> Delete(absl::string_view key);
   // Deletes `key` only if its last write was at `mod_revision` (at least 1);
@@ -152,6 +158,7 @@ class EtcdClient {
   absl::Status OnSomeMember(const std::function<grpc::Status(Member&, grpc::ClientContext&)>& call);
   absl::StatusOr<bool> PutIf(etcdserverpb::Compare compare, absl::string_view key,
                              absl::string_view value, int64_t lease);
+  absl::StatusOr<std::optional<int64_t>> Txn(etcdserverpb::TxnRequest& request);
 
   const Options options_;
   std::vector<Member> members_;

@@ -66,23 +66,51 @@ absl::Status CheckNodeOptions(const NodeOptions& options) {
   return CheckAddress("--advertise", options.advertise, /*allow_wildcard=*/false);
 }
 
-std::string NodeKey(const NodeOptions& options) {
-  return absl::StrCat(options.prefix, "/nodes/", options.node_id);
+std::string NodeKey(const NodeOptions& options) { return NodeKey(options.prefix, options.node_id); }
+
+std::string NodeKey(absl::string_view prefix, absl::string_view node_id) {
+  return absl::StrCat(prefix, "/nodes/", node_id);
 }
 
-absl::StatusOr<int64_t> NodeRegistration::Register(EtcdClient& etcd, const NodeOptions& options,
-                                                   const std::string& value) {
+absl::StatusOr<NodeRegistration::Registered> NodeRegistration::Register(EtcdClient& etcd,
+                                                                        const NodeOptions& options,
+                                                                        const std::string& value) {
+  Registered r;
+  r.asked = std::chrono::steady_clock::now();
   absl::StatusOr<int64_t> lease = etcd.GrantLease(options.lease_ttl);
   if (!lease.ok()) return lease.status();
+  r.lease = *lease;
   const std::string key = NodeKey(options);
-  absl::StatusOr<bool> won = etcd.PutIfAbsent(key, value, *lease);
-  if (won.ok() && *won) return *lease;
+  absl::StatusOr<std::optional<int64_t>> won = etcd.PutIfModRevisions(key, value, 0, {}, *lease);
+  if (won.ok() && won->has_value()) {
+    r.revision = **won;
+    return r;
+  }
   // Not ours: the lease is of no use (and lapses by itself if this fails).
   etcd.RevokeLease(*lease).IgnoreError();
   if (!won.ok()) return won.status();
   absl::Status free = CheckFree(etcd, options);
   return free.ok() ? absl::AbortedError("the node's key was taken and freed again: try again")
                    : free;
+}
+
+void NodeRegistration::HeldFrom(std::chrono::steady_clock::time_point asked, absl::Duration ttl) {
+  // etcd counts the TTL from when it got the request, after `asked`; a
+  // fifth of it to spare covers clocks that run at different rates.
+  const absl::Duration held = std::min(ttl, options_.lease_ttl) * 4 / 5;
+  const int64_t until =
+      std::chrono::duration_cast<std::chrono::nanoseconds>(asked.time_since_epoch()).count() +
+      absl::ToInt64Nanoseconds(held);
+  int64_t now = held_until_ns_.load();
+  while (until > now && !held_until_ns_.compare_exchange_weak(now, until)) {
+  }
+}
+
+bool NodeRegistration::LeaseHeld() const {
+  const int64_t now = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                          std::chrono::steady_clock::now().time_since_epoch())
+                          .count();
+  return registered_.load() && now < held_until_ns_.load();
 }
 
 absl::Status NodeRegistration::CheckFree(EtcdClient& etcd, const NodeOptions& options) {
@@ -119,21 +147,23 @@ absl::StatusOr<std::unique_ptr<NodeRegistration>> NodeRegistration::Start(
                                            {"pid", static_cast<int64_t>(getpid())},
                                            {"registered_unix_ms", absl::ToUnixMillis(absl::Now())}}
                                 .dump();
-  absl::StatusOr<int64_t> lease = Register(*etcd, options, value);
-  if (!lease.ok()) return lease.status();
+  absl::StatusOr<Registered> registered = Register(*etcd, options, value);
+  if (!registered.ok()) return registered.status();
   return std::unique_ptr<NodeRegistration>(
-      new NodeRegistration(etcd, options, value, *lease, std::move(on_displaced)));
+      new NodeRegistration(etcd, options, value, *registered, std::move(on_displaced)));
 }
 
 NodeRegistration::NodeRegistration(EtcdClient* etcd, NodeOptions options, std::string value,
-                                   int64_t lease,
+                                   const Registered& registered,
                                    std::function<void(const absl::Status&)> on_displaced)
     : etcd_(etcd),
       options_(std::move(options)),
       key_(NodeKey(options_)),
       value_(std::move(value)),
-      lease_(lease),
+      lease_(registered.lease),
+      registered_revision_(registered.revision),
       on_displaced_(std::move(on_displaced)) {
+  HeldFrom(registered.asked, options_.lease_ttl);
   renewer_ = std::thread([this] { Renew(); });
 }
 
@@ -153,8 +183,10 @@ void NodeRegistration::Renew() {
   std::string refused;        // the last reason registering again failed, said once
   while (!stop_.WaitForNotificationWithTimeout(every)) {
     if (registered_.load()) {
+      const auto asked = std::chrono::steady_clock::now();
       absl::StatusOr<absl::Duration> ttl = etcd_->KeepAlive(lease_.load());
       if (ttl.ok()) {
+        HeldFrom(asked, *ttl);
         if (out_of_touch) std::fprintf(stderr, "ccbetad: etcd renews the node's lease again\n");
         out_of_touch = false;
         if (!CheckOwnKey()) return;
@@ -175,9 +207,11 @@ void NodeRegistration::Renew() {
       registered_.store(false);
       lease_.store(0);
     }
-    absl::StatusOr<int64_t> lease = Register(*etcd_, options_, value_);
+    absl::StatusOr<Registered> lease = Register(*etcd_, options_, value_);
     if (lease.ok()) {
-      lease_.store(*lease);
+      lease_.store(lease->lease);
+      registered_revision_.store(lease->revision);
+      HeldFrom(lease->asked, options_.lease_ttl);
       registered_.store(true);
       out_of_touch = false;
       refused.clear();

@@ -7,6 +7,12 @@
 // The key's value is JSON: {"node_id": ..., "advertise": "host:port",
 // "pid": ..., "registered_unix_ms": ...}.
 //
+// The lease is the node's right to serve its tables (docs/CLUSTER.md
+// "Failover"): `LeaseHeld()` is true only while etcd cannot have let it
+// lapse, by the node's own clock (a fifth of the TTL to spare, counted from
+// before each renewal was asked). A node cut off from etcd, or stopped,
+// stops serving before another node may take its tables over.
+//
 // One live node per id: `Start` refuses an id another live node holds. A
 // node whose lease lapsed anyway (etcd unreachable, or this process stopped,
 // for longer than the TTL) registers again under a new lease when it can,
@@ -18,6 +24,7 @@
 #define CCBETA_SERVER_CLUSTER_NODE_REGISTRATION_H_
 
 #include <atomic>
+#include <chrono>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -56,6 +63,7 @@ absl::Status CheckNodeOptions(const NodeOptions& options);
 
 // PREFIX/nodes/NODE_ID.
 std::string NodeKey(const NodeOptions& options);
+std::string NodeKey(absl::string_view prefix, absl::string_view node_id);
 
 class NodeRegistration {
  public:
@@ -88,13 +96,27 @@ class NodeRegistration {
   bool registered() const { return registered_.load(); }
   // The lease it holds now (0 while not registered).
   int64_t lease() const { return lease_.load(); }
+  // Whether the lease surely holds now: registered, and renewed recently
+  // enough that etcd cannot have let it lapse.
+  bool LeaseHeld() const;
+  // The etcd revision of the node key's latest registration: a view of etcd
+  // as of it or later knows every change made while this node was away.
+  int64_t registered_revision() const { return registered_revision_.load(); }
 
  private:
-  NodeRegistration(EtcdClient* etcd, NodeOptions options, std::string value, int64_t lease,
+  struct Registered {
+    int64_t lease = 0;
+    int64_t revision = 0;                         // of the key's write
+    std::chrono::steady_clock::time_point asked;  // before the lease was granted
+  };
+  NodeRegistration(EtcdClient* etcd, NodeOptions options, std::string value,
+                   const Registered& registered,
                    std::function<void(const absl::Status&)> on_displaced);
   // Grants a lease and writes the key under it if no one holds it.
-  static absl::StatusOr<int64_t> Register(EtcdClient& etcd, const NodeOptions& options,
-                                          const std::string& value);
+  static absl::StatusOr<Registered> Register(EtcdClient& etcd, const NodeOptions& options,
+                                             const std::string& value);
+  // The lease was granted or renewed with `ttl` by a request sent at `asked`.
+  void HeldFrom(std::chrono::steady_clock::time_point asked, absl::Duration ttl);
   void Renew();  // the thread
   // After a renewal: whether the key is still this node's. Deleted, it is
   // written again; overwritten under this node's lease, its value is put
@@ -110,6 +132,8 @@ class NodeRegistration {
   const std::string key_, value_;
   std::atomic<int64_t> lease_;
   std::atomic<bool> registered_{true};
+  std::atomic<int64_t> registered_revision_{0};
+  std::atomic<int64_t> held_until_ns_{0};  // steady_clock, since its epoch
   absl::Notification stop_;
   std::atomic<bool> stopped_{false};
   const std::function<void(const absl::Status&)> on_displaced_;

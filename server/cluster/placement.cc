@@ -53,9 +53,15 @@ absl::StatusOr<Placement> ChoosePlacement(absl::string_view table,
   return p;
 }
 
+bool Placement::InSync(absl::string_view node) const {
+  return std::find(in_sync.begin(), in_sync.end(), node) != in_sync.end();
+}
+
 std::string PlacementJson(const Placement& placement) {
-  return nlohmann::json{
-      {"primary", placement.primary}, {"replicas", placement.replicas}, {"epoch", placement.epoch}}
+  return nlohmann::json{{"primary", placement.primary},
+                        {"replicas", placement.replicas},
+                        {"in_sync", placement.in_sync},
+                        {"epoch", placement.epoch}}
       .dump();
 }
 
@@ -63,10 +69,13 @@ absl::StatusOr<Placement> ParsePlacement(absl::string_view json) {
   // Not UTF-8, not JSON, or nested past the parser's limits: discarded.
   nlohmann::json j = nlohmann::json::parse(json.begin(), json.end(), nullptr, false);
   if (j.is_discarded() || !j.is_object()) return Bad("is not a JSON object");
-  if (j.size() != 3) return Bad("has other fields than primary, replicas and epoch");
   const auto primary = j.find("primary");
   const auto replicas = j.find("replicas");
+  const auto in_sync = j.find("in_sync");
   const auto epoch = j.find("epoch");
+  if (j.size() != (in_sync == j.end() ? 3u : 4u)) {
+    return Bad("has other fields than primary, replicas, in_sync and epoch");
+  }
   if (primary == j.end() || !primary->is_string() || !IsNodeId(primary->get<std::string>())) {
     return Bad("has no primary node id");
   }
@@ -85,7 +94,33 @@ absl::StatusOr<Placement> ParsePlacement(absl::string_view json) {
     }
     p.replicas.push_back(r.get<std::string>());
   }
+  if (in_sync == j.end()) {
+    p.in_sync = p.replicas;
+    return p;
+  }
+  if (!in_sync->is_array()) return Bad("has an in_sync that is not a list");
+  size_t next = 0;  // in the replicas' order, each once
+  for (const nlohmann::json& r : *in_sync) {
+    if (!r.is_string()) return Bad("has a bad in_sync id");
+    const std::string id = r.get<std::string>();
+    while (next < p.replicas.size() && p.replicas[next] != id) ++next;
+    if (next == p.replicas.size()) {
+      return Bad("has an in_sync that is not a subset of its replicas, in their order");
+    }
+    p.in_sync.push_back(id);
+    ++next;
+  }
   return p;
+}
+
+Placement Succession(const Placement& from, absl::string_view node) {
+  Placement to;
+  to.primary = std::string(node);
+  for (const std::string& r : from.replicas) {
+    to.replicas.push_back(r == node ? from.primary : r);
+  }
+  to.epoch = from.epoch + 1;
+  return to;
 }
 
 std::string TableKey(absl::string_view prefix, absl::string_view table) {
@@ -107,6 +142,22 @@ absl::StatusOr<Placement> PlaceTable(EtcdClient& etcd, absl::string_view prefix,
   absl::StatusOr<Placement> p = ParsePlacement((*stored)->value);
   if (!p.ok()) return absl::DataLossError(absl::StrCat(key, ": ", p.status().message()));
   return p;
+}
+
+absl::StatusOr<bool> ReplacePlacement(EtcdClient& etcd, absl::string_view prefix,
+                                      absl::string_view table, const Placement& from, Placement* to,
+                                      const std::vector<std::string>& absent) {
+  if (from.mod_revision < 1) {
+    return absl::InvalidArgumentError("a placement not read from etcd cannot be replaced");
+  }
+  std::vector<std::pair<std::string, int64_t>> conditions;
+  for (const std::string& key : absent) conditions.emplace_back(key, 0);
+  absl::StatusOr<std::optional<int64_t>> written = etcd.PutIfModRevisions(
+      TableKey(prefix, table), PlacementJson(*to), from.mod_revision, conditions);
+  if (!written.ok()) return written.status();
+  if (!written->has_value()) return false;
+  to->mod_revision = **written;
+  return true;
 }
 
 }  // namespace ccbeta::cluster

@@ -11,6 +11,7 @@
 #include "absl/container/flat_hash_map.h"
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
+#include "core/table_config.h"
 #include "server/service/proto_convert.h"
 
 namespace ccbeta::cluster {
@@ -220,6 +221,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
         return Refuse(grpc::StatusCode::INVALID_ARGUMENT, "a commit's pieces interleaved");
       }
       gathered.mutable_entries()->append(c.entries());
+      if (grpc::Status bounded = Bounded(gathered); !bounded.ok()) return bounded;
       gathered.set_complete(c.complete());
       gathered.set_total_updates(c.total_updates());
       *gathered.mutable_producers() = c.producers();
@@ -229,10 +231,23 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
     gathering_.erase(c.table());
     EstimatorRegistry* registry = service_->registry_;
     if (whole.deleted()) {
+      // (Created too: created and deleted again within the commit, and
+      // nothing of it remains.)
       absl::Status s = registry->DeleteTable(whole.table());
       if (!s.ok() && !absl::IsNotFound(s)) return FromAbsl(s);
+      return Complete(whole, {});
     }
     if (whole.created()) {
+      // A new table: a copy held from before (of a table of that name
+      // deleted while this node was away) goes, whatever its configuration.
+      // (Checked first: a refused commit changes nothing.)
+      if (whole.config().name() != whole.table()) return MakeTable(whole.table(), whole.config());
+      if (absl::StatusOr<TableConfig> c = service::ConfigFromProto(whole.config()); !c.ok()) {
+        return FromAbsl(c.status());
+      }
+      if (absl::Status s = registry->DeleteTable(whole.table()); !s.ok() && !absl::IsNotFound(s)) {
+        return FromAbsl(s);
+      }
       if (grpc::Status made = MakeTable(whole.table(), whole.config()); !made.ok()) return made;
     }
     if (whole.reset()) {
@@ -240,21 +255,44 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
         return FromAbsl(r.status());
       }
     }
-    if (whole.deleted() && !whole.created()) return Complete(whole, {});
     absl::StatusOr<std::vector<std::pair<uint64_t, EntryState>>> entries = Records(whole.entries());
     if (!entries.ok()) return FromAbsl(entries.status());
     return Complete(whole, *entries);
+  }
+
+  // A commit's pieces hold at most one record per entry of its table (the
+  // one it creates, if it does): a sender that sends more is refused
+  // before it fills this node's memory.
+  grpc::Status Bounded(const rv1::TableCommit& gathered) const {
+    uint64_t entries = 0;
+    if (gathered.created()) {
+      absl::StatusOr<TableConfig> config = service::ConfigFromProto(gathered.config());
+      if (!config.ok()) return FromAbsl(config.status());
+      absl::StatusOr<uint64_t> n = ShapeEntries(config->shape, UINT64_MAX);
+      if (!n.ok()) return FromAbsl(n.status());
+      entries = *n;
+    } else {
+      absl::StatusOr<TableInfo> held = service_->registry_->GetTable(gathered.table());
+      if (!held.ok()) return FromAbsl(held.status());
+      entries = held->entries;
+    }
+    if (gathered.entries().size() / kRecordBytes > entries) {
+      return Refuse(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                    absl::StrCat("a commit of table ", gathered.table(), " with more than its ",
+                                 entries, " entries"));
+    }
+    return grpc::Status::OK;
   }
 
   // The commit's last piece: its entries, total and producers in one step,
   // then an ack once this node's commit holds them.
   grpc::Status Complete(const rv1::TableCommit& c,
                         const std::vector<std::pair<uint64_t, EntryState>>& entries) {
-    if (!(c.deleted() && !c.created())) {
+    if (!c.deleted()) {
       std::vector<std::pair<std::string, uint64_t>> producers;
       for (const rv1::ProducerSeq& p : c.producers()) producers.emplace_back(p.key(), p.last_seq());
-      if (absl::Status s =
-              service_->registry_->ApplyCopy(c.table(), entries, c.total_updates(), producers);
+      if (absl::Status s = service_->registry_->ApplyCopy(
+              c.table(), entries, c.total_updates(), producers, /*all_producers=*/c.snapshot());
           !s.ok()) {
         return FromAbsl(s);
       }
@@ -278,13 +316,18 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
 grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck>* ReplicaService::Replicate(
     grpc::CallbackServerContext* /*context*/) {
   absl::MutexLock lock(&mu_);
+  class Refused final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck> {
+   public:
+    explicit Refused(const grpc::Status& why) { Finish(why); }
+    void OnDone() override { delete this; }
+  };
   if (registry_ == nullptr || shutting_down_) {
-    class Refused final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck> {
-     public:
-      Refused() { Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "not serving")); }
-      void OnDone() override { delete this; }
-    };
-    return new Refused;
+    return new Refused(grpc::Status(grpc::StatusCode::UNAVAILABLE, "not serving"));
+  }
+  if (streams_.size() >= kMaxStreams) {
+    return new Refused(
+        grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                     absl::StrCat("more than ", kMaxStreams, " replication streams")));
   }
   auto acks = std::make_shared<AckQueue>();
   streams_.insert(acks);

@@ -44,6 +44,10 @@ class ReplicaService final : public ::ccbeta::replication::v1::Replication::Call
                           ::ccbeta::replication::v1::ReplicaAck>*
   Replicate(grpc::CallbackServerContext* context) override;
 
+  // One stream per primary node is all a cluster needs; more are refused
+  // (RESOURCE_EXHAUSTED), each holding memory.
+  static constexpr size_t kMaxStreams = 256;
+
   // Ends every stream with UNAVAILABLE, and refuses new ones.
   void Shutdown() ABSL_LOCKS_EXCLUDED(mu_);
 

@@ -8,6 +8,8 @@
 #include <optional>
 
 #include "absl/strings/str_cat.h"
+#include "server/cluster/node_registration.h"
+#include "server/cluster/placement.h"
 #include "server/cluster/replica_service.h"
 #include "server/service/proto_convert.h"
 
@@ -90,7 +92,22 @@ std::vector<Replicator::Item> Replicator::Split(const EstimatorRegistry::Cut& cu
         break;
     }
   }
+  // Entries only of tables with replicas (a table of none has nothing to
+  // ship: its producers are still gated, and released at once).
+  absl::flat_hash_map<uint64_t, bool> shipped;
+  auto ships = [&](uint64_t id) {
+    auto [it, added] = shipped.try_emplace(id, true);
+    if (added) {
+      std::optional<Placement> p = view_->PlacementOf(item(id).table);
+      it->second = !p.has_value() || !p->replicas.empty();
+    }
+    return it->second;
+  };
   for (const EstimatorRegistry::Cut::Chunk& c : cut.chunks) {
+    if (!ships(c.table_id)) {
+      item(c.table_id);
+      continue;
+    }
     Item& i = item(c.table_id);
     const uint64_t first = uint64_t{c.chunk} << kChunkShift;
     c.ForEachCopied(
@@ -101,15 +118,15 @@ std::vector<Replicator::Item> Replicator::Split(const EstimatorRegistry::Cut& cu
     i.has_total = true;
     i.total = total;
   }
+  // Each producer to its table's item (the live one, of a name deleted
+  // and created again in this commit).
+  absl::flat_hash_map<absl::string_view, size_t> by_name;
+  for (size_t k = 0; k < items.size(); ++k) {
+    if (!items[k].deleted) by_name.try_emplace(items[k].table, k);
+  }
   for (const auto& [key, seq] : cut.producers) {
-    const absl::string_view table = TableOfProducerKey(key);
-    if (table.empty()) continue;
-    for (Item& i : items) {
-      if (i.table == table && !i.deleted) {
-        i.producers.emplace_back(key, seq);
-        break;
-      }
-    }
+    auto it = by_name.find(TableOfProducerKey(key));
+    if (it != by_name.end()) items[it->second].producers.emplace_back(key, seq);
   }
   for (const EstimatorRegistry::TableOp& op : cut.ops) {
     if (op.kind == EstimatorRegistry::TableOp::Kind::kDelete) names_.erase(op.table_id);
@@ -132,7 +149,7 @@ Replicator::Link* Replicator::LinkTo(const std::string& node) {
 void Replicator::Enqueue(Link* link, std::shared_ptr<const Item> item) {
   if (link->restart) return;  // the stream starts over: it will have snapshots
   link->queued[item->table] = item->commit;
-  if (item->deleted && !item->created) link->queued.erase(item->table);
+  if (item->deleted) link->queued.erase(item->table);  // (created too: and deleted again)
   link->queued_bytes += item->entries.size();
   link->queue.push_back(std::move(item));
   if (link->queued_bytes > options_.max_queued_bytes && !link->restart) {
@@ -173,15 +190,20 @@ void Replicator::Committed(const EstimatorRegistry::Cut& cut) {
       std::optional<Placement> placement = view_->PlacementOf(i.table);
       if (placement.has_value() && placement->primary != options_.node_id) continue;  // a copy
       if (options_.mode == Mode::kSync && !i.producers.empty()) {
-        gates_[i.table].push_back(Gate{i.commit, i.producers});
+        gates_[i.table].push_back(Gate{i.commit, i.producers, absl::Now()});
       }
       if (placement.has_value()) {
         auto shared = std::make_shared<const Item>(std::move(i));
         for (const std::string& replica : placement->replicas) {
           Link* link = LinkTo(replica);
-          if (link->queued.contains(shared->table)) {
+          if (shared->created && !shared->deleted) {
+            // The commit that created the table holds all of it: a copy
+            // made from it is whole, with no snapshot.
             Enqueue(link, shared);
-          } else if (!shared->deleted || shared->created) {
+            new_replicas_[Member(shared->table, replica)] = absl::Now();
+          } else if (link->queued.contains(shared->table)) {
+            Enqueue(link, shared);
+          } else if (!shared->deleted) {
             EnsureSnapshot(link, shared->table);
           }
         }
@@ -227,24 +249,35 @@ void Replicator::WhenReplicated(std::string table, std::string key,
         done(absl::UnavailableError("the server is shutting down"));
       });
     } else {
-      waiters_[table].push_back(Waiter{last_committed_, std::move(key), seq, std::move(done)});
+      waiters_[table].push_back(
+          Waiter{last_committed_, std::move(key), seq, std::move(done), absl::Now()});
       CheckGates(table, &released, &run);
     }
   }
   Publish(std::move(released), std::move(run));
 }
 
+bool Replicator::Has(const std::string& node, const std::string& table, uint64_t commit) const {
+  auto link = links_.find(node);
+  if (link == links_.end()) return false;
+  auto queued = link->second->queued.find(table);
+  if (queued == link->second->queued.end()) return false;
+  auto acked = link->second->acked.find(table);
+  return acked != link->second->acked.end() && acked->second >= std::min(commit, queued->second);
+}
+
 bool Replicator::Replicated(const std::string& table, uint64_t commit,
                             const Placement& placement) const {
-  for (const std::string& replica : placement.replicas) {
-    auto link = links_.find(replica);
-    if (link == links_.end()) return false;
-    auto queued = link->second->queued.find(table);
-    if (queued == link->second->queued.end()) return false;
-    auto acked = link->second->acked.find(table);
-    if (acked == link->second->acked.end() || acked->second < std::min(commit, queued->second)) {
-      return false;
-    }
+  for (const std::string& replica : placement.in_sync) {
+    if (!Has(replica, table, commit)) return false;
+  }
+  for (auto it = joining_.lower_bound(Member(table, ""));
+       it != joining_.end() && it->first == table; ++it) {
+    if (!Has(it->second, table, commit)) return false;
+  }
+  for (auto it = new_replicas_.lower_bound(Member(table, ""));
+       it != new_replicas_.end() && it->first.first == table; ++it) {
+    if (!Has(it->first.second, table, commit)) return false;
   }
   return true;
 }
@@ -307,14 +340,23 @@ void Replicator::OnAck(const std::string& node, const std::string& table, uint64
 }
 
 void Replicator::Tick() {
+  bool again = false;  // changes were made: look again at once
   while (true) {
+    if (!again) {
+      absl::MutexLock lock(&mu_);
+      auto woken = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stop_ || wake_; };
+      mu_.AwaitWithTimeout(absl::Condition(&woken), options_.tick);
+    }
     std::vector<TableInfo> held = registry_->ListTables();
     std::map<std::string, Placement, std::less<>> placed = view_->tables();
+    const std::map<std::string, std::string> nodes = view_->nodes();
     Producers released;
     std::vector<std::function<void(absl::Status)>> run;
+    Changes changes;
     {
       absl::MutexLock lock(&mu_);
       if (stop_) return;
+      wake_ = false;
       for (const TableInfo& t : held) {
         auto p = placed.find(t.config.name);
         if (p == placed.end() || p->second.primary != options_.node_id) continue;
@@ -322,16 +364,213 @@ void Replicator::Tick() {
           EnsureSnapshot(LinkTo(replica), t.config.name);
         }
       }
+      Decide(placed, nodes, &changes);
       std::vector<std::string> tables;
       for (const auto& [table, gates] : gates_) tables.push_back(table);
       for (const auto& [table, waiters] : waiters_) tables.push_back(table);
       for (const std::string& table : tables) CheckGates(table, &released, &run);
     }
     Publish(std::move(released), std::move(run));
-    absl::MutexLock lock(&mu_);
-    auto stopping = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stop_; };
-    mu_.AwaitWithTimeout(absl::Condition(&stopping), options_.tick);
+    again = !changes.join.empty() || !changes.leave.empty() || !changes.undo.empty() ||
+            !changes.elect.empty();
+    Apply(changes);
   }
+}
+
+void Replicator::Decide(const std::map<std::string, Placement, std::less<>>& placed,
+                        const std::map<std::string, std::string>& nodes, Changes* changes) {
+  if (options_.etcd == nullptr) return;
+  std::set<Member> leave(leave_asked_.begin(), leave_asked_.end());
+  for (const auto& [table, p] : placed) {
+    if (p.primary != options_.node_id) continue;
+    for (const std::string& r : p.replicas) {
+      const Member m(table, r);
+      if (joining_.count(m) > 0) {
+        if (p.InSync(r) && undo_.count(m) == 0) joining_.erase(m);  // the view has it now
+        continue;
+      }
+      auto link = links_.find(r);
+      auto queued = link == links_.end() ? nullptr : &link->second->queued;
+      if (p.InSync(r) || queued == nullptr || link->second->context == nullptr ||
+          link->second->restart || !queued->contains(table) || leave.count(m) > 0) {
+        continue;
+      }
+      auto acked = link->second->acked.find(table);
+      if (acked != link->second->acked.end() && acked->second >= queued->at(table)) {
+        joining_.insert(m);  // required from now on
+        new_replicas_.erase(m);
+        changes->join.push_back(m);
+      }
+    }
+  }
+  const absl::Time late = absl::Now() - options_.replica_timeout;
+  for (auto it = new_replicas_.begin(); it != new_replicas_.end();) {
+    auto p = placed.find(it->first.first);
+    const bool ours = p != placed.end() && p->second.primary == options_.node_id;
+    it = !ours || it->second < late ? new_replicas_.erase(it) : std::next(it);
+  }
+  if (options_.mode == Mode::kSync) {
+    // Replicas in sync that held back durability for too long.
+    auto check = [&](const std::string& table, uint64_t commit, absl::Time since) {
+      auto p = placed.find(table);
+      if (since > late || p == placed.end() || p->second.primary != options_.node_id) return;
+      for (const std::string& r : p->second.in_sync) {
+        if (!Has(r, table, commit)) leave.insert(Member(table, r));
+      }
+      for (auto it = joining_.lower_bound(Member(table, ""));
+           it != joining_.end() && it->first == table; ++it) {
+        if (!Has(it->second, table, commit)) leave.insert(*it);
+      }
+    };
+    for (const auto& [table, gates] : gates_) {
+      if (!gates.empty()) check(table, gates.front().commit, gates.front().since);
+    }
+    for (const auto& [table, waiters] : waiters_) {
+      if (!waiters.empty()) check(table, waiters.front().commit, waiters.front().since);
+    }
+  }
+  for (const Member& m : undo_) leave.insert(m);
+  changes->leave.assign(leave.begin(), leave.end());
+  DecideFailovers(placed, nodes, changes);
+}
+
+void Replicator::DecideFailovers(const std::map<std::string, Placement, std::less<>>& placed,
+                                 const std::map<std::string, std::string>& nodes,
+                                 Changes* changes) {
+  const absl::Time now = absl::Now();
+  absl::flat_hash_map<std::string, absl::Time> dead;
+  for (const auto& [table, p] : placed) {
+    if (p.primary == options_.node_id || nodes.count(p.primary) > 0 ||
+        !p.InSync(options_.node_id)) {
+      continue;
+    }
+    // The first live in-sync replica tries at once; each next one a
+    // second later (if those before it could not).
+    int rank = 0;
+    for (const std::string& r : p.in_sync) {
+      if (r == options_.node_id) break;
+      if (nodes.count(r) > 0) ++rank;
+    }
+    auto seen = dead_since_.find(table);
+    const absl::Time since = seen == dead_since_.end() ? now : seen->second;
+    dead[table] = since;
+    if (now - since >= absl::Seconds(rank)) changes->elect.emplace_back(table, p);
+  }
+  dead_since_ = std::move(dead);
+}
+
+void Replicator::Apply(const Changes& changes) {
+  for (const Member& m : changes.join) {
+    const Changed c = ChangeInSync(m.first, m.second, /*join=*/true);
+    absl::MutexLock lock(&mu_);
+    if (c == Changed::kRefused) joining_.erase(m);
+    if (c == Changed::kUnknown) undo_.insert(m);  // made or not: taken out to be sure
+  }
+  for (const Member& m : changes.leave) {
+    const Changed c = ChangeInSync(m.first, m.second, /*join=*/false);
+    absl::MutexLock lock(&mu_);
+    if (c != Changed::kUnknown) {
+      joining_.erase(m);
+      undo_.erase(m);
+    }
+    if (leave_asked_.erase(m) > 0) left_[m] = c == Changed::kDone;
+  }
+  for (const auto& [table, from] : changes.elect) TakeOver(table, from);
+}
+
+Replicator::Changed Replicator::ChangeInSync(const std::string& table, const std::string& node,
+                                             bool join) {
+  const std::string key = TableKey(options_.prefix, table);
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    // As etcd holds it (the view may be behind).
+    absl::StatusOr<std::optional<EtcdClient::KeyValue>> kv = options_.etcd->Get(key);
+    if (!kv.ok()) return Changed::kUnknown;
+    if (!kv->has_value()) return Changed::kRefused;
+    absl::StatusOr<Placement> from = ParsePlacement((*kv)->value);
+    if (!from.ok() || from->primary != options_.node_id) return Changed::kRefused;
+    from->mod_revision = (*kv)->mod_revision;
+    if (join &&
+        std::find(from->replicas.begin(), from->replicas.end(), node) == from->replicas.end()) {
+      return Changed::kRefused;
+    }
+    if (from->InSync(node) == join) {
+      view_->WaitFor(from->mod_revision, absl::Seconds(2));
+      return Changed::kDone;
+    }
+    Placement to = *from;
+    to.in_sync.clear();
+    for (const std::string& r : from->replicas) {
+      if (r == node ? join : from->InSync(r)) to.in_sync.push_back(r);
+    }
+    absl::StatusOr<bool> done =
+        ReplacePlacement(*options_.etcd, options_.prefix, table, *from, &to);
+    if (!done.ok()) return Changed::kUnknown;
+    if (*done) {
+      if (!join) {
+        std::fprintf(stderr, "ccbetad: table %s: replica %s is out of the in-sync set\n",
+                     table.c_str(), node.c_str());
+      }
+      view_->WaitFor(to.mod_revision, absl::Seconds(2));
+      return Changed::kDone;
+    }
+  }
+  return Changed::kUnknown;  // changed under each try: the next round tries again
+}
+
+bool Replicator::TakeOver(const std::string& table, const Placement& from) {
+  if (options_.may_serve && !options_.may_serve()) return false;
+  // A copy this node holds whole (in sync: no snapshot under way).
+  absl::StatusOr<TableInfo> held = registry_->GetTable(table);
+  if (!held.ok() || !held->damage.empty()) return false;
+  Placement to = Succession(from, options_.node_id);
+  absl::StatusOr<bool> done = ReplacePlacement(*options_.etcd, options_.prefix, table, from, &to,
+                                               {NodeKey(options_.prefix, from.primary)});
+  if (!done.ok() || !*done) return false;
+  std::fprintf(stderr, "ccbetad: took table %s over from node %s, which is gone (epoch %lld)\n",
+               table.c_str(), from.primary.c_str(), static_cast<long long>(to.epoch));
+  view_->WaitFor(to.mod_revision, absl::Seconds(2));
+  // What this node holds durable counts: it is the table's only copy in
+  // sync now.
+  Producers released;
+  for (const auto& [key, seq] : registry_->ProducersOf(table)) {
+    released.emplace_back(key, registry_->DurableSeq(key));
+  }
+  {
+    absl::MutexLock lock(&mu_);
+    for (auto& [key, seq] : released) {
+      uint64_t& r = replicated_[key];
+      r = std::max(r, seq);
+      seq = r;
+    }
+  }
+  Publish(std::move(released), {});
+  return true;
+}
+
+bool Replicator::LeaveBeforeSnapshot(const std::string& node, const std::string& table) {
+  const Member m(table, node);
+  absl::MutexLock lock(&mu_);
+  std::optional<Placement> placement = view_->PlacementOf(table);
+  if (options_.etcd == nullptr ||
+      (joining_.count(m) == 0 && (!placement.has_value() || !placement->InSync(node)))) {
+    return true;  // not in sync: nothing to change
+  }
+  leave_asked_.insert(m);
+  left_.erase(m);
+  wake_ = true;
+  Link* link = links_[node].get();
+  auto answered = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) -> bool {
+    return stop_ || link->ended || link->restart || left_.count(m) > 0;
+  };
+  mu_.Await(absl::Condition(&answered));
+  auto it = left_.find(m);
+  if (it == left_.end()) {
+    leave_asked_.erase(m);
+    return false;
+  }
+  const bool out = it->second;
+  left_.erase(it);
+  return out;
 }
 
 int64_t Replicator::EpochOf(const std::string& table) const {
@@ -461,6 +700,8 @@ absl::Status Replicator::Serve(const std::string& node, const std::string& addre
         link->queue.pop_front();
         link->queued_bytes -= item->entries.size();
       }
+      // A replica in sync leaves the set before its copy is mid-snapshot.
+      if (item->snapshot && !LeaveBeforeSnapshot(node, item->table)) break;
       if (!(item->snapshot ? SendSnapshot(stream.get(), *item) : Send(stream.get(), *item))) break;
     }
   }

@@ -16,10 +16,28 @@
 // primary, in its view of etcd, is the sending node, for the placement's
 // epoch, and acknowledges each once its own commit holds it.
 //
-// Limits (docs/CLUSTER.md): a replica that is down or behind holds back the
-// durability of its tables' producers in sync mode (the in-sync set a
-// failover needs is not built yet); a stream that breaks, or a queue that
-// passes its bound (a replica slower than its primary), starts over with a
+// The in-sync set (Placement::in_sync, docs/CLUSTER.md "Failover"): with
+// sync replication a seq counts as durable once the table's in-sync
+// replicas have it, and a replica joining the set (caught up) counts from
+// the moment the primary decides it joins, so every in-sync replica holds
+// every update acknowledged durable; a new table's replicas count from its
+// creation (for at most `replica_timeout`, until they join). The primary
+// (this object's ticker,
+// one change at a time, each an etcd transaction on the placement) takes a
+// replica out of the set before it sends it a snapshot (a copy mid-snapshot
+// is no consistent cut) and once it has held back durability for
+// `replica_timeout`, and puts it back once it has acknowledged everything
+// queued for the table.
+//
+// Failover: a replica in the in-sync set of a table whose primary is no
+// longer registered (its lease lapsed) takes the table over, with an etcd
+// transaction that holds only while the placement is as it read it and
+// the primary's key is absent (Succession); the first live in-sync replica
+// tries at once, the next a second later, and so on. Only while this node
+// may serve (Options::may_serve: it holds its own lease).
+//
+// Limits (docs/CLUSTER.md): a stream that breaks, or a queue that passes
+// its bound (a replica slower than its primary), starts over with a
 // snapshot of every table; the Replication service has no authentication
 // beyond that view check.
 //
@@ -33,6 +51,7 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <set>
 #include <string>
 #include <thread>
 #include <utility>
@@ -68,9 +87,18 @@ class Replicator final : public service::Replication {
     // How often tables newly placed here are looked for, and links opened.
     absl::Duration tick = absl::Milliseconds(100);
     absl::Duration max_backoff = absl::Seconds(1);
+    // How long a replica in sync may hold back durability before it is
+    // taken out of the in-sync set.
+    absl::Duration replica_timeout = absl::Seconds(2);
+    // Where placements are changed (in-sync sets, failovers): the cluster's
+    // etcd and prefix. Without one, nothing is changed.
+    EtcdClient* etcd = nullptr;
+    std::string prefix;
+    // Whether this node may serve now (it holds its lease); none: always.
+    std::function<bool()> may_serve;
   };
 
-  // `view` must outlive this object.
+  // `view` (and `options.etcd`) must outlive this object.
   Replicator(ClusterView* view, Options options);
   ~Replicator() override;
 
@@ -119,13 +147,24 @@ class Replicator final : public service::Replication {
   struct Gate {  // producers of a commit, held until it is replicated
     uint64_t commit;
     Producers producers;
+    absl::Time since;
   };
   struct Waiter {
     uint64_t commit;
     std::string key;
     uint64_t seq;
     std::function<void(absl::Status)> done;
+    absl::Time since;
   };
+  // A replica of a table: the unit of in-sync changes.
+  using Member = std::pair<std::string, std::string>;  // table, node
+  // What the ticker changes in etcd this round.
+  struct Changes {
+    std::vector<Member> join, leave, undo;
+    std::vector<std::pair<std::string, Placement>> elect;  // table, as read
+  };
+  // The outcome of a change of the in-sync set.
+  enum class Changed { kDone, kRefused, kUnknown };
 
   // The commit's part for each table it touched, in the order of its ops.
   std::vector<Item> Split(const EstimatorRegistry::Cut& cut);
@@ -136,6 +175,27 @@ class Replicator final : public service::Replication {
   void EnsureSnapshot(Link* link, const std::string& table) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool Replicated(const std::string& table, uint64_t commit, const Placement& placement) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Whether `node` has acknowledged everything of `table` up to `commit`
+  // (or the last commit queued for it, if older).
+  bool Has(const std::string& node, const std::string& table, uint64_t commit) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // The ticker's decisions: in-sync replicas to take out or put back, and
+  // tables to take over.
+  void Decide(const std::map<std::string, Placement, std::less<>>& placed,
+              const std::map<std::string, std::string>& nodes, Changes* changes)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void DecideFailovers(const std::map<std::string, Placement, std::less<>>& placed,
+                       const std::map<std::string, std::string>& nodes, Changes* changes)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void Apply(const Changes& changes) ABSL_LOCKS_EXCLUDED(mu_);
+  // Puts `node` in `table`'s in-sync set, or takes it out (etcd).
+  Changed ChangeInSync(const std::string& table, const std::string& node, bool join);
+  // Takes `table` over from its dead primary (etcd); whether it did.
+  bool TakeOver(const std::string& table, const Placement& from);
+  // Before a snapshot of `table` goes to `node`: out of the in-sync set
+  // (asked of the ticker); false if it could not be done.
+  bool LeaveBeforeSnapshot(const std::string& node, const std::string& table)
+      ABSL_LOCKS_EXCLUDED(mu_);
   // Releases what is replicated now of `table`: the producers to publish,
   // and the waiters to run (outside the lock).
   void CheckGates(const std::string& table, Producers* released,
@@ -169,6 +229,21 @@ class Replicator final : public service::Replication {
   absl::flat_hash_map<std::string, std::deque<Waiter>> waiters_ ABSL_GUARDED_BY(mu_);
   // Sync mode: each held producer's seq that counts as durable.
   absl::flat_hash_map<std::string, uint64_t> replicated_ ABSL_GUARDED_BY(mu_);
+  // Replicas the ticker decided to put in the in-sync set: required as if
+  // they were in it, until the view shows they are (or the change failed:
+  // then taken out again, `undo_`, in case it was made after all).
+  std::set<Member> joining_ ABSL_GUARDED_BY(mu_);
+  // A new table's replicas, required from its creation until they join
+  // the in-sync set or `replica_timeout` passes.
+  std::map<Member, absl::Time> new_replicas_ ABSL_GUARDED_BY(mu_);
+  std::set<Member> undo_ ABSL_GUARDED_BY(mu_);
+  // Links waiting to send a snapshot, for the ticker to take their replica
+  // out of the in-sync set; and the answers (true: out).
+  std::set<Member> leave_asked_ ABSL_GUARDED_BY(mu_);
+  std::map<Member, bool> left_ ABSL_GUARDED_BY(mu_);
+  bool wake_ ABSL_GUARDED_BY(mu_) = false;  // the ticker has something to do now
+  // Tables whose primary this node saw dead, and since when.
+  absl::flat_hash_map<std::string, absl::Time> dead_since_ ABSL_GUARDED_BY(mu_);
   // Committer thread only: table names by id (a deleted table's included).
   absl::flat_hash_map<uint64_t, std::string> names_;
   std::thread ticker_;

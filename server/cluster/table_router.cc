@@ -127,14 +127,37 @@ v1::TableLocation TableRouter::LocationOf(absl::string_view table, const Placeme
   return where;
 }
 
+absl::Status TableRouter::MayServe() const {
+  const NodeRegistration* registration = registration_.load();
+  if (registration == nullptr) {
+    return absl::UnavailableError(
+        absl::StrCat("node ", options_.node_id, " is not registered in etcd yet"));
+  }
+  if (!registration->LeaseHeld()) {
+    return absl::UnavailableError(absl::StrCat(
+        "node ", options_.node_id,
+        " cannot renew its lease in etcd now (etcd unreachable, or this process was stopped): it "
+        "serves no table until it does, since another node may take its tables over"));
+  }
+  if (view_->revision() < registration->registered_revision()) {
+    return absl::UnavailableError(absl::StrCat(
+        "node ", options_.node_id, " registered again and is reading what changed meanwhile"));
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<std::optional<v1::TableLocation>> TableRouter::Route(absl::string_view table) const {
   switch (view_->OwnerOf(table, options_.node_id)) {
     case ClusterView::Owner::kNode:
+      if (absl::Status may = MayServe(); !may.ok()) return may;
       return std::nullopt;
     case ClusterView::Owner::kNobody: {
       // Placed here a moment ago (the view may not have it yet), or nowhere.
       absl::MutexLock lock(&tables_mu_);
-      if (placed_here_.contains(table)) return std::nullopt;
+      if (placed_here_.contains(table)) {
+        if (absl::Status may = MayServe(); !may.ok()) return may;
+        return std::nullopt;
+      }
       return absl::NotFoundError(
           absl::StrCat("no table named \"", table, "\" is placed in the cluster"));
     }

@@ -10,6 +10,12 @@
 // moved, or one that joined with a table of a name already taken), and a
 // CreateTable that places the table here replaces that copy.
 //
+// A node serves only while it holds its etcd lease (NodeRegistration::
+// LeaseHeld) and its view is as new as its latest registration: before
+// `SetRegistration`, and while the lease may have lapsed, `Route` refuses
+// every table, UNAVAILABLE (docs/CLUSTER.md "Failover": a node cut off
+// from etcd stops serving before its tables can be taken over).
+//
 // Thread-safe. `Place` and `Unplace` run one at a time on the router's own
 // thread, in the order they were asked. `Stop` (and the destructor) waits for
 // those already asked; later ones are refused at once, Unavailable.
@@ -17,6 +23,7 @@
 #ifndef CCBETA_SERVER_CLUSTER_TABLE_ROUTER_H_
 #define CCBETA_SERVER_CLUSTER_TABLE_ROUTER_H_
 
+#include <atomic>
 #include <deque>
 #include <functional>
 #include <optional>
@@ -30,6 +37,7 @@
 #include "absl/synchronization/mutex.h"
 #include "server/cluster/cluster_view.h"
 #include "server/cluster/etcd_client.h"
+#include "server/cluster/node_registration.h"
 #include "server/service/router.h"
 
 namespace ccbeta::cluster {
@@ -53,6 +61,12 @@ class TableRouter final : public service::Router {
 
   // Finishes what was asked; what is asked later is refused.
   void Stop() ABSL_LOCKS_EXCLUDED(mu_);
+
+  // The node's registration, once it has one; it must outlive the router's
+  // serving (or be replaced by nullptr first).
+  void SetRegistration(const NodeRegistration* registration) { registration_.store(registration); }
+  // OK while this node may serve its tables; else UNAVAILABLE, saying why.
+  absl::Status MayServe() const;
 
   // Adopt places a held table with no placement here, its replicas hashed
   // from the other live nodes.
@@ -81,6 +95,7 @@ class TableRouter final : public service::Router {
   EtcdClient* const etcd_;
   const ClusterView* const view_;
   const Options options_;
+  std::atomic<const NodeRegistration*> registration_{nullptr};
 
   // Tables this router placed here (until the view has them) and the
   // copies held here that are not to be served.

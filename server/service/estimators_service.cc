@@ -191,12 +191,14 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     PumpLocked();
   }
 
-  // In a cluster, a batch for a table another node serves: the stream reads
-  // no more and ends, once the replies queued before are out, with the
-  // table's location (the client takes its session there).
-  void EndMovedLocked(const v1::TableLocation& where) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+  // In a cluster, a batch for a table another node serves, or one this
+  // node may not serve now (it does not hold its etcd lease: UNAVAILABLE):
+  // the stream reads no more and ends, once the replies queued before are
+  // out, with `why` (the table's location: the client takes its session
+  // there; or a status it reconnects after).
+  void EndRoutedLocked(grpc::Status why) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
     if (finished_ || finishing_ || close_when_idle_) return;  // ending anyway
-    close_status_ = MovedStatus(context_, where);
+    close_status_ = std::move(why);
     moved_ = true;
     draining_ = true;
     close_when_idle_ = true;
@@ -324,8 +326,15 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
                              "a producer's seqs are kept per table, with the table");
     } else if (absl::StatusOr<std::optional<v1::TableLocation>> where =
                    service_->options_.router->Route(open.table());
-               where.ok() && where->has_value()) {
-      refused = MovedStatus(context_, **where);
+               !where.ok() || where->has_value()) {
+      if (where.ok()) {
+        refused = MovedStatus(context_, **where);
+      } else if (absl::IsUnavailable(where.status())) {
+        refused = ToGrpcStatus(where.status());  // the client tries again
+      } else {
+        // Placed nowhere yet: the session opens (its batches are NOT_FOUND).
+        return TableProducerKey(open.table(), open.producer_id());
+      }
     } else {  // here, or placed nowhere yet (its batches are NOT_FOUND)
       return TableProducerKey(open.table(), open.producer_id());
     }
@@ -428,7 +437,12 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
           service_->options_.router->Route(batch.table());
       if (where.ok() && where->has_value()) {
         absl::MutexLock lock(&mu_);
-        EndMovedLocked(**where);
+        EndRoutedLocked(MovedStatus(context_, **where));
+        return;
+      }
+      if (absl::IsUnavailable(where.status())) {
+        absl::MutexLock lock(&mu_);
+        EndRoutedLocked(ToGrpcStatus(where.status()));
         return;
       }
       routed = where.status();

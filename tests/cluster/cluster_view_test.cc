@@ -40,7 +40,7 @@ class ClusterViewTest : public testing::EtcdTest {
 
 TEST_F(ClusterViewTest, ItReadsTheClusterThenFollowsEveryChange) {
   ASSERT_TRUE(PutNode("a", "10.0.0.1:50051").ok());
-  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "t1"), PlacementJson({"a", {}, 1})).ok());
+  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "t1"), PlacementJson({"a", {}, {}, 1})).ok());
   ASSERT_TRUE(client_->Put("/ccbeta2/nodes/z", R"({"advertise":"10.0.0.9:1"})").ok());
   auto view = ClusterView::Start(client_.get(), "/ccbeta");
   ASSERT_TRUE(view.ok()) << view.status();
@@ -52,7 +52,7 @@ TEST_F(ClusterViewTest, ItReadsTheClusterThenFollowsEveryChange) {
 
   ASSERT_TRUE(PutNode("b", "10.0.0.2:50051").ok());
   absl::StatusOr<int64_t> placed =
-      client_->Put(TableKey("/ccbeta", "t2"), PlacementJson({"b", {"a"}, 1}));
+      client_->Put(TableKey("/ccbeta", "t2"), PlacementJson({"b", {"a"}, {"a"}, 1}));
   ASSERT_TRUE(placed.ok());
   ASSERT_TRUE(v.WaitFor(*placed, absl::Seconds(10)));
   EXPECT_EQ(v.nodes().size(), 2u);
@@ -82,7 +82,7 @@ TEST_F(ClusterViewTest, WhatIsNotANodeOrAPlacementIsLeftOutAndTheRestStays) {
   ASSERT_TRUE(PutNode("long", "unix:/" + std::string(107, 'x')).ok());
   ASSERT_TRUE(PutNode("fits", "unix:/" + std::string(106, 'x')).ok());
   ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "bad"), R"({"primary":"a"})").ok());
-  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "good"), PlacementJson({"good", {}, 3})).ok());
+  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "good"), PlacementJson({"good", {}, {}, 3})).ok());
   auto view = ClusterView::Start(client_.get(), "/ccbeta");
   ASSERT_TRUE(view.ok()) << view.status();
   ClusterView& v = **view;

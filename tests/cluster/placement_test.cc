@@ -85,11 +85,11 @@ TEST(PlacementTest, TablesSpreadEvenlyOverTheNodes) {
 }
 
 TEST(PlacementTest, TheStoredFormRoundTripsAndAnythingElseIsRefused) {
-  const Placement p{"node-a", {"node-b", "node-c"}, 7};
+  const Placement p{"node-a", {"node-b", "node-c"}, {"node-c"}, 7};
   absl::StatusOr<Placement> back = ParsePlacement(PlacementJson(p));
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(*back, p);
-  const Placement alone{"n", {}, 1};
+  const Placement alone{"n", {}, {}, 1};
   ASSERT_TRUE(ParsePlacement(PlacementJson(alone)).ok());
   for (const std::string& bad : std::vector<std::string>{
            std::string(""),
@@ -109,6 +109,13 @@ TEST(PlacementTest, TheStoredFormRoundTripsAndAnythingElseIsRefused) {
            std::string(R"({"primary":"a","replicas":"b","epoch":1})"),
            std::string(R"({"primary":"a","epoch":1})"),
            std::string(R"({"primary":"a","replicas":[],"epoch":1,"more":1})"),
+           std::string(R"({"primary":"a","replicas":[],"in_sync":[],"epoch":1,"more":1})"),
+           std::string(R"({"primary":"a","replicas":["b"],"in_sync":["c"],"epoch":1})"),
+           std::string(R"({"primary":"a","replicas":["b"],"in_sync":["a"],"epoch":1})"),
+           std::string(R"({"primary":"a","replicas":["b"],"in_sync":["b","b"],"epoch":1})"),
+           std::string(R"({"primary":"a","replicas":["b","c"],"in_sync":["c","b"],"epoch":1})"),
+           std::string(R"({"primary":"a","replicas":["b"],"in_sync":"b","epoch":1})"),
+           std::string(R"({"primary":"a","replicas":["b"],"in_sync":[7],"epoch":1})"),
            std::string("{\"primary\":\"\xff\",\"replicas\":[],\"epoch\":1}"),
            std::string(R"({"primary":")") + std::string(65, 'a') + R"(","replicas":[],"epoch":1})",
            std::string(100000, '['),
@@ -116,6 +123,27 @@ TEST(PlacementTest, TheStoredFormRoundTripsAndAnythingElseIsRefused) {
     absl::StatusOr<Placement> parsed = ParsePlacement(bad);
     EXPECT_EQ(parsed.status().code(), absl::StatusCode::kDataLoss) << bad.substr(0, 80);
   }
+}
+
+TEST(PlacementTest, APlacementStoredBeforeInSyncHasEveryReplicaInSync) {
+  absl::StatusOr<Placement> old =
+      ParsePlacement(R"({"primary":"a","replicas":["b","c"],"epoch":4})");
+  ASSERT_TRUE(old.ok()) << old.status();
+  EXPECT_EQ(old->in_sync, (std::vector<std::string>{"b", "c"}));
+  absl::StatusOr<Placement> none =
+      ParsePlacement(R"({"primary":"a","replicas":["b","c"],"in_sync":[],"epoch":4})");
+  ASSERT_TRUE(none.ok()) << none.status();
+  EXPECT_TRUE(none->in_sync.empty());
+}
+
+TEST(PlacementTest, ASuccessorTakesThePrimarysPlaceWithNoReplicaInSyncAndTheNextEpoch) {
+  const Placement from{"a", {"b", "c"}, {"b", "c"}, 6};
+  const Placement to = Succession(from, "c");
+  EXPECT_EQ(to.primary, "c");
+  EXPECT_EQ(to.replicas, (std::vector<std::string>{"b", "a"}));
+  EXPECT_TRUE(to.in_sync.empty());
+  EXPECT_EQ(to.epoch, 7);
+  EXPECT_TRUE(ParsePlacement(PlacementJson(to)).ok());
 }
 
 class PlaceTableTest : public testing::EtcdTest {};
@@ -129,7 +157,7 @@ TEST_F(PlaceTableTest, ConcurrentCreatorsOfATableAgreeOnTheFirstsPlacement) {
   for (int i = 0; i < kCreators; ++i) {
     creators.emplace_back([&, i] {
       std::unique_ptr<EtcdClient> own = Connect({etcd_->endpoint()});
-      const Placement mine{absl::StrCat("node-", i), {}, 1};
+      const Placement mine{absl::StrCat("node-", i), {}, {}, 1};
       got[i] = PlaceTable(*own, "/ccbeta", "shared", mine);
     });
   }
@@ -147,7 +175,7 @@ TEST_F(PlaceTableTest, ConcurrentCreatorsOfATableAgreeOnTheFirstsPlacement) {
 TEST_F(PlaceTableTest, AStoredPlacementThatIsNotOneIsDataLossAndLeftAsItIs) {
   const std::string key = TableKey("/ccbeta", "damaged");
   ASSERT_TRUE(client_->Put(key, R"({"primary":"a","replicas":["a"],"epoch":1})").ok());
-  absl::StatusOr<Placement> p = PlaceTable(*client_, "/ccbeta", "damaged", {"node-0", {}, 1});
+  absl::StatusOr<Placement> p = PlaceTable(*client_, "/ccbeta", "damaged", {"node-0", {}, {}, 1});
   EXPECT_EQ(p.status().code(), absl::StatusCode::kDataLoss) << p.status();
   EXPECT_NE(p.status().message().find(key), std::string::npos) << p.status();
   auto stored = client_->Get(key);

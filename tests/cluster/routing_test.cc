@@ -614,7 +614,7 @@ TEST_F(RoutingTest, ANodeAdoptsItsTablesAndDoesNotServeOnesPlacedElsewhere) {
   // ...q placed on another node meanwhile, r's placement a value that
   // cannot be read (one bad value keeps one table from being served, not
   // the node from starting).
-  ASSERT_TRUE(client_->Put("/ccbeta/tables/q", PlacementJson(Placement{"node-b", {}, 3})).ok());
+  ASSERT_TRUE(client_->Put("/ccbeta/tables/q", PlacementJson(Placement{"node-b", {}, {}, 3})).ok());
   ASSERT_TRUE(client_->Put("/ccbeta/tables/r", "corrupt").ok());
   ServingNode("a", "node-a", {"--adopt_tables"});
   auto p = client_->Get("/ccbeta/tables/p");
@@ -694,7 +694,7 @@ TEST_F(RoutingTest, DeletingATableTakesItsPlacementAndARefusedCreateLeavesNone) 
   // A placement here whose table this node does not hold (a creation cut
   // short) goes with a DeleteTable.
   ASSERT_TRUE(
-      client_->Put("/ccbeta/tables/orphan", PlacementJson(Placement{"node-a", {}, 1})).ok());
+      client_->Put("/ccbeta/tables/orphan", PlacementJson(Placement{"node-a", {}, {}, 1})).ok());
   for (int i = 0; i < 100 && Locate("a", {"orphan"}).status().ok() == false; ++i) {
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }

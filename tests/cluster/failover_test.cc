@@ -1,0 +1,268 @@
+// Failover (issue 21, docs/CLUSTER.md "Failover"), with real ccbetad nodes
+// and a real etcd member: when a table's primary dies (SIGKILL) or is cut
+// off past its lease (SIGSTOP), one of its in-sync replicas takes it over
+// (epoch + 1), and a producer streaming through the real client resumes
+// there exactly once: every update it was told is durable is applied, none
+// twice. A replica that stops answering leaves the in-sync set (durability
+// goes on without it), cannot take the table over while out, and joins
+// again once it has caught up. A deposed primary that wakes refuses writes.
+
+#include <grpcpp/grpcpp.h>
+#include <signal.h>
+
+#include <chrono>
+#include <cstdio>
+#include <functional>
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
+#include "client/client.h"
+#include "gtest/gtest.h"
+#include "server/cluster/placement.h"
+#include "tests/support/replicated_nodes.h"
+#include "tests/support/table_spec.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+using ::ccbeta::testing::Spec;
+
+constexpr int kKeys = 64;
+
+class FailoverTest : public testing::ReplicatedNodesTest {
+ protected:
+  // Nodes a, b and c (with `extra` flags), and a table of 64 entries whose
+  // primary is node-a, its two replicas in sync.
+  void StartThree(const std::vector<std::string>& extra) {
+    for (const std::string name : {"a", "b", "c"}) ServingNode(name, "node-" + name, extra);
+    ASSERT_TRUE(AllSee({"a", "b", "c"}, 3));
+    for (int i = 0; table_.empty(); ++i) {
+      const std::string t = absl::StrCat("f", i);
+      if (PlacementOver(t, {"node-a", "node-b", "node-c"}, 2).primary == "node-a") table_ = t;
+    }
+    ASSERT_TRUE(Client::Connect(Address("a"))->CreateTable(Spec(table_, {kKeys})).ok());
+    ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.in_sync.size() == 2; }))
+        << "the replicas join the in-sync set once they have the table";
+  }
+
+  std::optional<Placement> Stored() { return StoredPlacement(table_); }
+  bool WaitPlacement(const std::function<bool(const Placement&)>& want) {
+    return ReplicatedNodesTest::WaitPlacement(table_, want);
+  }
+
+  // A client of node a that knows the others, and notices a silent node
+  // within about 2 s.
+  std::unique_ptr<Client> Learner() {
+    Client::Options options;
+    options.seeds = {Address("b"), Address("c")};
+    options.keepalive_time = absl::Seconds(1);
+    options.keepalive_timeout = absl::Seconds(1);
+    return Client::Connect(Address("a"), options);
+  }
+  // An update stream of producer "robot/TABLE" whose results must all be OK.
+  std::unique_ptr<UpdateStream> Open(Client* client) {
+    UpdateStream::Options options;
+    options.producer_id = "robot/" + table_;
+    options.table = table_;
+    options.max_batch_updates = 16;
+    absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
+        UpdateStream::Open(client, options, [this](const UpdateStream::Result& r) {
+          if (!r.status.ok()) ++failed_;
+        });
+    EXPECT_TRUE(stream.ok()) << stream.status();
+    return stream.ok() ? *std::move(stream) : nullptr;
+  }
+  // `n` updates of 1.0, round the keys, counted in sent_.
+  void Add(UpdateStream* stream, int n) {
+    for (int i = 0; i < n; ++i) {
+      const int key = next_key_++ % kKeys;
+      ASSERT_TRUE(stream->Add(table_, key, 1.0).ok());
+      ++sent_[key];
+    }
+  }
+  // Each key's count, read through `via` (followed to the primary), equals
+  // the updates sent to it: each applied once.
+  void ExpectEachAppliedOnce(const std::string& via) {
+    std::vector<uint64_t> keys;
+    for (int k = 0; k < kKeys; ++k) keys.push_back(k);
+    absl::StatusOr<std::vector<v1::Entry>> entries =
+        Client::Connect(Address(via))->Lookup(table_, keys);
+    ASSERT_TRUE(entries.ok()) << entries.status();
+    int wrong = 0;
+    for (const v1::Entry& e : *entries) {
+      if (e.count() != static_cast<uint64_t>(sent_[e.key()])) {
+        ++wrong;
+        ADD_FAILURE() << "key " << e.key() << ": applied " << e.count() << " times, sent "
+                      << sent_[e.key()];
+      }
+    }
+    EXPECT_EQ(wrong, 0);
+    EXPECT_EQ(failed_.load(), 0);
+  }
+
+  std::string table_;
+  std::map<int, int> sent_;
+  int next_key_ = 0;
+  std::atomic<int> failed_{0};
+};
+
+TEST_F(FailoverTest, AProducerResumesExactlyOnceOnTheReplicaThatTakesOverFromAKilledPrimary) {
+  StartThree({"--replicas=2"});
+  std::unique_ptr<Client> client = Learner();
+  std::unique_ptr<UpdateStream> stream = Open(client.get());
+  ASSERT_NE(stream, nullptr);
+  Add(stream.get(), 5000);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  Add(stream.get(), 3000);  // in flight when the primary dies
+  nodes_[0]->Kill();
+  const absl::Time killed = absl::Now();
+  Add(stream.get(), 5000);
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.primary != "node-a"; }));
+  const absl::Duration took = absl::Now() - killed;
+  absl::Status drained = stream->Drain(absl::Seconds(60), /*durable=*/true);
+  ASSERT_TRUE(drained.ok()) << drained << "\nb:\n" << ReadLog("b") << "\nc:\n" << ReadLog("c");
+  stream->Close();
+  const Placement p = *Stored();
+  EXPECT_EQ(p.epoch, 2);
+  EXPECT_EQ(p.replicas.size(), 2u);
+  std::printf(
+      "a killed primary's table taken over by %s (epoch %lld) %s after the kill "
+      "(--node_lease=2s)\n",
+      p.primary.c_str(), static_cast<long long>(p.epoch), absl::FormatDuration(took).c_str());
+  const std::string primary = NameOf(p.primary);
+  ExpectEachAppliedOnce(primary);
+  // The other replica catches up from the new primary, bit for bit.
+  const std::string other = primary == "b" ? "c" : "b";
+  ASSERT_TRUE(WaitPlacement([&](const Placement& q) { return q.InSync("node-" + other); }));
+  ExpectSameTable(primary, other, table_);
+}
+
+TEST_F(FailoverTest, APrimaryStoppedPastItsLeaseIsReplacedAndRefusesWritesWhenItWakes) {
+  StartThree({"--replicas=2"});
+  std::unique_ptr<Client> client = Learner();
+  std::unique_ptr<UpdateStream> stream = Open(client.get());
+  ASSERT_NE(stream, nullptr);
+  Add(stream.get(), 4000);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  nodes_[0]->Signal(SIGSTOP);  // as if cut off from etcd and everyone
+  Add(stream.get(), 4000);
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.primary != "node-a"; }));
+  absl::Status drained = stream->Drain(absl::Seconds(60), /*durable=*/true);
+  ASSERT_TRUE(drained.ok()) << drained;
+  const Placement p = *Stored();
+  nodes_[0]->Signal(SIGCONT);
+  // At once, before it has heard of etcd: a batch on the old primary is
+  // not applied (its lease has lapsed by its own clock).
+  {
+    auto stub = v1::Estimators::NewStub(
+        grpc::CreateChannel(Address("a"), grpc::InsecureChannelCredentials()));
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    auto raw = stub->Update(&context);
+    v1::UpdateRequest request;
+    request.mutable_open()->set_producer_id("robot/" + table_);
+    request.mutable_open()->set_table(table_);
+    v1::UpdateResponse reply;
+    if (raw->Write(request) && raw->Read(&reply) && reply.has_opened()) {
+      request.Clear();
+      request.mutable_batch()->set_seq(reply.opened().last_applied_seq() + 1);
+      request.mutable_batch()->set_table(table_);
+      request.mutable_batch()->add_keys(0);
+      request.mutable_batch()->add_values(1.0);
+      const bool answered = raw->Write(request) && raw->Read(&reply);
+      EXPECT_FALSE(answered && reply.has_result() && reply.result().error_code() == 0)
+          << "the deposed primary applied a batch";
+    }
+    raw->WritesDone();
+    const grpc::Status ended = raw->Finish();
+    EXPECT_FALSE(ended.ok());
+    std::printf("the deposed primary, woken, ended the session: %d %s\n", ended.error_code(),
+                ended.error_message().c_str());
+  }
+  Add(stream.get(), 1000);  // the stream goes on, on the new primary
+  ASSERT_TRUE(stream->Drain(absl::Seconds(60), /*durable=*/true).ok());
+  stream->Close();
+  ExpectEachAppliedOnce(NameOf(p.primary));
+  // The old primary is a replica now, and catches up.
+  ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.InSync("node-a"); })) << ReadLog("a");
+  ExpectSameTable(NameOf(p.primary), "a", table_);
+}
+
+TEST_F(FailoverTest, AReplicaThatStopsAnsweringLeavesTheInSyncSetAndCannotTakeOver) {
+  StartThree({"--replicas=2", "--replica_timeout=300ms"});
+  std::unique_ptr<Client> client = Learner();
+  std::unique_ptr<UpdateStream> stream = Open(client.get());
+  ASSERT_NE(stream, nullptr);
+  Add(stream.get(), 2000);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  // node-b stops, for less than its lease: still live, but silent.
+  testing::DaemonProcess& b = *nodes_[1];
+  b.Signal(SIGSTOP);
+  Add(stream.get(), 2000);
+  // Durable without it, once it is out of the set.
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  std::optional<Placement> out = Stored();
+  ASSERT_TRUE(out.has_value());
+  EXPECT_FALSE(out->InSync("node-b"));
+  EXPECT_TRUE(out->InSync("node-c"));
+  // The primary dies while node-b is out: node-c, in sync, takes over;
+  // node-b, behind, must not.
+  nodes_[0]->Kill();
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.primary != "node-a"; }));
+  EXPECT_EQ(Stored()->primary, "node-c");
+  b.Signal(SIGCONT);
+  Add(stream.get(), 1000);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(60), /*durable=*/true).ok());
+  stream->Close();
+  ExpectEachAppliedOnce("c");
+  // node-b catches up from node-c and joins again.
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.InSync("node-b"); })) << ReadLog("b");
+  ExpectSameTable("c", "b", table_);
+}
+
+TEST_F(FailoverTest, APrimaryThatCannotRenewItsLeaseStopsServingBeforeItCouldLapse) {
+  StartThree({"--replicas=2"});
+  Client::Options direct;
+  direct.follow_moved = false;
+  direct.timeout = absl::Seconds(1);
+  std::unique_ptr<Client> a = Client::Connect(Address("a"), direct);
+  ASSERT_TRUE(a->GetTable(table_).ok());
+  etcd_->process().Signal(SIGSTOP);  // no renewal answers from now on
+  const absl::Time stopped = absl::Now();
+  absl::Status refused;
+  absl::Duration took;
+  for (int i = 0; i < 100; ++i) {
+    refused = a->GetTable(table_).status();
+    took = absl::Now() - stopped;
+    if (!refused.ok()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  etcd_->process().Signal(SIGCONT);
+  EXPECT_TRUE(absl::IsUnavailable(refused)) << refused;
+  // Before the lease (2 s, renewed last at most 2/3 s before the stop) can
+  // have lapsed in etcd: no other node can have taken the table yet.
+  EXPECT_LT(took, absl::Seconds(2));
+  std::printf("a primary out of touch with etcd stopped serving %s after etcd stopped: %s\n",
+              absl::FormatDuration(took).c_str(), refused.ToString().c_str());
+  // etcd back: the table is served again, by its primary or after a
+  // failover by another node.
+  Client::Options follow;
+  follow.timeout = absl::Seconds(1);
+  std::unique_ptr<Client> b = Client::Connect(Address("b"), follow);
+  bool served = false;
+  for (int i = 0; i < 300 && !served; ++i) {
+    served = b->GetTable(table_).ok();
+    if (!served) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  EXPECT_TRUE(served) << ReadLog("a");
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
