@@ -835,6 +835,8 @@ int Program::ClusterStatus(const std::string& format) {
                         {"address", l.primary_address()},
                         {"replicas", std::vector<std::string>(l.replica_nodes().begin(),
                                                               l.replica_nodes().end())},
+                        {"in_sync", std::vector<std::string>(l.in_sync_nodes().begin(),
+                                                             l.in_sync_nodes().end())},
                         {"epoch", l.epoch()}});
     }
     out_ << JsonText(ordered_json{{"nodes", nodes}, {"tables", tables}}, 2) << "\n";
@@ -854,13 +856,20 @@ int Program::ClusterStatus(const std::string& format) {
   }
   for (const std::string& line : ColumnLines(nodes, /*first_number=*/2)) out_ << line << "\n";
   out_ << "\n";
+  // A replica out of the in-sync set is marked: down, behind, or being
+  // sent a snapshot (it cannot take the table over).
   std::vector<std::vector<std::string>> tables = {{"TABLE", "PRIMARY", "REPLICAS", "EPOCH"}};
   for (const v1::TableLocation& l : cluster->locations()) {
-    tables.push_back(
-        {Printable(l.table()),
-         Printable(l.primary_node()) + (l.primary_address().empty() ? " (down)" : ""),
-         l.replica_nodes().empty() ? "-" : Printable(absl::StrJoin(l.replica_nodes(), ",")),
-         absl::StrCat(l.epoch())});
+    std::vector<std::string> replicas;
+    for (const std::string& r : l.replica_nodes()) {
+      const bool in = std::find(l.in_sync_nodes().begin(), l.in_sync_nodes().end(), r) !=
+                      l.in_sync_nodes().end();
+      replicas.push_back(Printable(r) + (in ? "" : " (behind)"));
+    }
+    tables.push_back({Printable(l.table()),
+                      Printable(l.primary_node()) + (l.primary_address().empty() ? " (down)" : ""),
+                      replicas.empty() ? "-" : absl::StrJoin(replicas, ","),
+                      absl::StrCat(l.epoch())});
   }
   for (const std::string& line : ColumnLines(tables, /*first_number=*/3)) out_ << line << "\n";
   return kExitOk;

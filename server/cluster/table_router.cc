@@ -123,6 +123,7 @@ v1::TableLocation TableRouter::LocationOf(absl::string_view table, const Placeme
     where.set_primary_address(it->second);
   }
   for (const std::string& r : placement.replicas) where.add_replica_nodes(r);
+  for (const std::string& r : placement.in_sync) where.add_in_sync_nodes(r);
   where.set_epoch(static_cast<uint64_t>(placement.epoch));
   return where;
 }

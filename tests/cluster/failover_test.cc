@@ -36,6 +36,18 @@ using ::ccbeta::testing::Spec;
 
 constexpr int kKeys = 64;
 
+// The CLI's output (stdout and stderr) for `args` against `server`.
+std::string Cli(const std::string& server, const std::string& args) {
+  const std::string command =
+      absl::StrCat(CCBETA_CLI_PATH, " --timeout=10s --server=", server, " ", args, " 2>&1");
+  FILE* pipe = popen(command.c_str(), "r");
+  std::string out;
+  char buffer[4096];
+  for (size_t n; (n = fread(buffer, 1, sizeof buffer, pipe)) > 0;) out.append(buffer, n);
+  pclose(pipe);
+  return out;
+}
+
 class FailoverTest : public testing::ReplicatedNodesTest {
  protected:
   // Nodes a, b and c (with `extra` flags), and a table of 64 entries whose
@@ -212,6 +224,15 @@ TEST_F(FailoverTest, AReplicaThatStopsAnsweringLeavesTheInSyncSetAndCannotTakeOv
   ASSERT_TRUE(out.has_value());
   EXPECT_FALSE(out->InSync("node-b"));
   EXPECT_TRUE(out->InSync("node-c"));
+  // Any node tells, and the CLI shows it.
+  absl::StatusOr<v1::LocateResponse> located = Client::Connect(Address("c"))->Locate({table_});
+  ASSERT_TRUE(located.ok()) << located.status();
+  EXPECT_EQ(std::vector<std::string>(located->locations(0).in_sync_nodes().begin(),
+                                     located->locations(0).in_sync_nodes().end()),
+            std::vector<std::string>{"node-c"});
+  const std::string status = Cli(Address("c"), "cluster status");
+  EXPECT_NE(status.find("node-b (behind)"), std::string::npos) << status;
+  EXPECT_EQ(status.find("node-c (behind)"), std::string::npos) << status;
   // The primary dies while node-b is out: node-c, in sync, takes over;
   // node-b, behind, must not.
   nodes_[0]->Kill();
