@@ -17,7 +17,7 @@ add_test(NAME ccbeta_estimator_bench.smoke
 # sections.
 add_executable(ccbeta-bench ccbeta_bench.cc workload.cc latency_histogram.cc echo_service.cc
                stream_bench.cc redis_baseline.cc local_baselines.cc footprint.cc
-               shutdown.cc)
+               shutdown.cc failover.cc)
 pkg_check_modules(HIREDIS REQUIRED IMPORTED_TARGET hiredis)
 target_link_libraries(ccbeta-bench PRIVATE ccbeta_client ccbeta_core ccbeta_store CLI11::CLI11
                       absl::str_format PkgConfig::HIREDIS)
@@ -38,11 +38,11 @@ set_tests_properties(hexapod_sweep.smoke PROPERTIES
   ENVIRONMENT CCBETA_BUILD_DIR=${PROJECT_BINARY_DIR}
   PASS_REGULAR_EXPRESSION "all three learned bit for bit alike")
 # The cluster figures (bench/cluster_bench.sh: alone, and two nodes with
-# replication off, async, sync), briefly: every configuration runs and is
-# measured.
+# replication off, async, sync; a failover of three), briefly: every
+# configuration runs and is measured (the failover run streams for 10 s).
 add_test(NAME cluster_bench.smoke
          COMMAND ${PROJECT_SOURCE_DIR}/bench/cluster_bench.sh ${PROJECT_BINARY_DIR} 0.3 1)
 set_tests_properties(cluster_bench.smoke PROPERTIES
   TIMEOUT 300
   PASS_REGULAR_EXPRESSION
-  "alone +[0-9]+\n +cluster, replication off +[0-9]+ +\\([0-9]+% of alone\\)\n +cluster, replication async +[0-9]+ +\\([0-9]+% of alone\\)\n +cluster, replication sync +[0-9]+ +\\([0-9]+% of alone\\)")
+  "alone +[0-9]+\n +cluster, replication off +[0-9]+ +\\([0-9]+% of alone\\)\n +cluster, replication async +[0-9]+ +\\([0-9]+% of alone\\)\n +cluster, replication sync +[0-9]+ +\\([0-9]+% of alone\\)\n.*\nfailover, the primary SIGKILLed mid-stream[^\n]*each run: [0-9.]+ \n +median [0-9.]+ s")

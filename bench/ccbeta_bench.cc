@@ -45,11 +45,12 @@
 #include "absl/strings/str_split.h"
 #include "absl/time/time.h"
 #include "bench/echo_service.h"
+#include "bench/failover.h"
 #include "bench/footprint.h"
-#include "bench/shutdown.h"
 #include "bench/latency_histogram.h"
 #include "bench/local_baselines.h"
 #include "bench/redis_baseline.h"
+#include "bench/shutdown.h"
 #include "bench/stream_bench.h"
 #include "bench/workload.h"
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
@@ -70,6 +71,8 @@ struct Options {
   int count = 20000, window = 16, repeats = 3;
   uint64_t big_entries = uint64_t{1} << 24, footprint_entries = 0;
   std::string echo_target, serve_echo;
+  std::string seeds;  // failover: the cluster's other nodes
+  double failover_seconds = 10;
 
   // Filled by Check.
   std::vector<int> batch_sizes, stream_counts, durable_stream_counts;
@@ -80,7 +83,7 @@ struct Options {
   }
   bool UsesTarget() const {
     return Want("round_trip") || Want("throughput") || Want("metrics") || Want("durable") ||
-           Want("redis");
+           Want("redis") || Want("failover");
   }
 };
 
@@ -133,7 +136,16 @@ void AddOptions(CLI::App& app, Options& o) {
   app.add_option(
       "--ccbetad", o.ccbetad,
       "the ccbetad binary: memory and database per entry, start-up time (it starts its own)");
-  app.add_option("--sections", o.sections, "which figures to measure")->capture_default_str();
+  app.add_option("--sections", o.sections,
+                 "which figures to measure (also failover, not by default: see --seeds)")
+      ->capture_default_str();
+  app.add_option("--seeds", o.seeds,
+                 "failover: the cluster's other nodes, comma-separated (the producer asks them "
+                 "where its table went)");
+  app.add_option("--failover_seconds", o.failover_seconds,
+                 "failover: how long the producer streams (kill the table's primary meanwhile)")
+      ->check(CLI::Range(1.0, 3600.0))
+      ->capture_default_str();
   app.add_option("--footprint_entries", o.footprint_entries,
                  "entries of the footprint table (default: --big_entries)")
       ->check(CLI::Range(uint64_t{1}, uint64_t{UINT32_MAX}));
@@ -213,6 +225,7 @@ class Bench {
   void ThroughputSection();
   bool MetricsSection();
   bool DurableSection();
+  bool FailoverSection() const;
   // One durable run: `streams` streams offering `rate` updates/s (0: as fast
   // as the window allows); prints and reports it.
   bool DurablePoint(const std::string& label, const std::string& where,
@@ -309,6 +322,7 @@ int Bench::Run() {
   if (o_.Want("throughput")) ThroughputSection();
   if (!o_.target_metrics.empty() && o_.Want("metrics") && !MetricsSection()) return 1;
   if (o_.Want("durable") && !DurableSection()) return 1;
+  if (o_.Want("failover") && !FailoverSection()) return 1;
   if (!o_.redis.empty() && o_.Want("redis") && !RedisSection()) return 1;
   // The baselines without RPC, and the footprint, work in a folder of their own.
   char dir[] = "/tmp/ccbeta-bench-XXXXXX";
@@ -494,6 +508,24 @@ bool Bench::DurableSection() {
       "  (targets, synchronous=full: small table >= 4M updates/s, lag p99 <= 20 ms; big table, "
       "1 and 16 streams: >= 1M updates/s, lag p99 <= 50 ms)\n");
   return true;
+}
+
+bool Bench::FailoverSection() const {
+  const std::vector<std::string> seeds =
+      o_.seeds.empty() ? std::vector<std::string>() : absl::StrSplit(o_.seeds, ',');
+  std::printf(
+      "\nfailover: one producer, durable batches of 256 into %s, for %.0f s, through %s "
+      "knowing %zu other nodes\n",
+      specs_.front().name().c_str(), o_.failover_seconds, o_.target.c_str(), seeds.size());
+  std::fflush(stdout);
+  FailoverResult r = MeasureFailover(o_.target, seeds, specs_.front().name(),
+                                     absl::Seconds(o_.failover_seconds), absl::Seconds(o_.drain));
+  std::printf("  longest wait for durability %.3f s; %llu updates, %llu reconnects, %s\n",
+              absl::ToDoubleSeconds(r.longest_wait), static_cast<unsigned long long>(r.updates),
+              static_cast<unsigned long long>(r.reconnects),
+              r.durable ? "all durable" : ("NOT all durable: " + r.error).c_str());
+  std::printf("  (target: the producer waits at most 5 s when the table's primary dies)\n");
+  return r.durable;
 }
 
 bool Bench::RedisSection() {

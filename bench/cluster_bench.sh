@@ -4,7 +4,10 @@
 # ccbeta-bench against
 #   - a ccbetad alone,
 #   - a cluster of two nodes with --replication=off, async and sync
-#     (one etcd member, every process on this machine, unix sockets).
+#     (one etcd member, every process on this machine, unix sockets);
+# and failover: a cluster of three (sync, --node_lease=2s) whose table's
+# primary is SIGKILLed 3 s into a producer's 10 s stream (ccbeta-bench
+# --sections failover): how long the producer's durable_seq stood still.
 # Each cluster runs fresh: its own etcd and databases. ccbeta-bench follows
 # the table to the node that serves it.
 #
@@ -19,7 +22,8 @@ repeats=${3:-3}
 keys=${4:-uniform}
 ccbetad=$build/server/ccbetad
 bench=$build/bench/ccbeta-bench
-for b in "$ccbetad" "$bench"; do
+cli=$build/client/ccbeta
+for b in "$ccbetad" "$bench" "$cli"; do
   [[ -x $b ]] || { echo "cluster_bench.sh: no $b (build first)" >&2; exit 2; }
 done
 command -v etcd >/dev/null || { echo "cluster_bench.sh: no etcd (deploy/install-deps.sh)" >&2; exit 2; }
@@ -67,8 +71,13 @@ wait_for "$dir/alone.log" "serving on"
 measure alone "unix:$dir/alone.sock"
 stop_all
 
-for mode in off async sync; do
-  run=$dir/$mode
+# A fresh etcd member and nodes NODES... in RUN, with the flags after "--".
+start_cluster() {
+  local run=$1
+  shift
+  local nodes=()
+  while [[ $1 != -- ]]; do nodes+=("$1"); shift; done
+  shift
   mkdir -p "$run"
   env -C "$run" etcd --name m --data-dir m.etcd --listen-client-urls unix://c:0 \
     --advertise-client-urls unix://c:0 --listen-peer-urls unix://p:0 \
@@ -76,15 +85,41 @@ for mode in off async sync; do
     > "$run/etcd.log" 2>&1 &
   pids+=($!)
   wait_for "$run/etcd.log" "ready to serve client requests"
-  for n in a b; do
+  for n in "${nodes[@]}"; do
     "$ccbetad" --db "$run/$n.db" --listen "unix:$run/$n.sock" --etcd "unix:$run/c:0" \
-      --node_id "node-$n" --advertise "unix:$run/$n.sock" --replicas 1 --replication "$mode" \
-      > "$run/$n.log" 2>&1 &
+      --node_id "node-$n" --advertise "unix:$run/$n.sock" "$@" > "$run/$n.log" 2>&1 &
     pids+=($!)
+    echo "$!" > "$run/$n.pid"
   done
-  for n in a b; do wait_for "$run/$n.log" "registered in etcd"; done
-  sleep 1  # each node's view has both
-  measure "$mode" "unix:$run/a.sock"
+  for n in "${nodes[@]}"; do wait_for "$run/$n.log" "registered in etcd"; done
+  sleep 1  # each node's view has them all
+}
+
+for mode in off async sync; do
+  start_cluster "$dir/$mode" a b -- --replicas 1 --replication "$mode"
+  measure "$mode" "unix:$dir/$mode/a.sock"
+  stop_all
+done
+
+# Failover, $repeats times, each on a fresh cluster.
+for r in $(seq "$repeats"); do
+  run=$dir/failover$r
+  start_cluster "$run" a b c -- --replicas 2 --node_lease 2s
+  echo "== failover, run $r"
+  "$bench" --target "unix:$run/a.sock" --sections failover --tables small --keys uniform \
+    --seeds "unix:$run/a.sock,unix:$run/b.sock,unix:$run/c.sock" --failover_seconds 10 \
+    --drain 60 > "$run/bench.out" 2>&1 &
+  bench_pid=$!
+  pids+=("$bench_pid")
+  wait_for "$run/bench.out" "failover: one producer"
+  sleep 3
+  primary=$("$cli" --server "unix:$run/b.sock" cluster status -o json |
+    python3 -c 'import json, sys; print([t["primary"] for t in json.load(sys.stdin)["tables"] if t["table"] == "bench.small"][0])')
+  kill -9 "$(cat "$run/${primary#node-}.pid")"
+  echo "killed the primary, $primary"
+  wait "$bench_pid" || { cat "$run/bench.out"; echo "cluster_bench.sh: the failover run failed" >&2; exit 1; }
+  cat "$run/bench.out"
+  awk '$1 == "longest" { print $5 }' "$run/bench.out" >> "$dir/failover.waits"
   stop_all
 done
 
@@ -98,3 +133,7 @@ for mode in off async sync; do
     "$(awk -v a="$alone" -v r="$rate" 'BEGIN { printf "%.0f%%", 100 * r / a }')"
 done
 echo "  (targets: replication off within 10% of alone; sync at least 50% of alone)"
+echo "failover, the primary SIGKILLed mid-stream, --node_lease=2s: the producer's longest wait" \
+  "for durability (s), each run: $(sort -n "$dir/failover.waits" | tr '\n' ' ')"
+echo "  median $(sort -n "$dir/failover.waits" | awk '{ a[NR] = $1 } END { print a[int((NR + 1) / 2)] }') s" \
+  "(target: at most 5 s)"
