@@ -529,6 +529,15 @@ absl::Status EstimatorRegistry::ApplyCopy(
   if (total_updates.has_value() && *total_updates > uint64_t{1} << 63) {
     return absl::InvalidArgumentError("a total of updates past 2^63");
   }
+  for (const auto& [key, seq] : producers) {
+    // No producer numbers that far (one a second would take 292 billion
+    // years); a copy that says so would leave the producer unable to
+    // write again if its replica took the table over.
+    if (seq > uint64_t{1} << 63) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("producer key \"", absl::CEscape(key), "\": a seq past 2^63"));
+    }
+  }
   PassCutGate();
   absl::ReaderMutexLock cut_lock(&cut_mu_);
   NamedTable* t = FindTable(table);

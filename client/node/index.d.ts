@@ -32,6 +32,8 @@ export interface TableLocation {
   primaryAddress: string;
   replicaNodes: string[];
   epoch: number;
+  /** Of replicaNodes, those in sync (they may take the table over). */
+  inSyncNodes: string[];
 }
 
 export interface LocateResponse {
@@ -120,6 +122,16 @@ export interface ClientOptions {
   tls?: boolean | TlsOptions;
   /** false: a call refused for a table another node of a cluster serves throws (`moved` set). */
   followMoved?: boolean;
+  /**
+   * In a cluster, other nodes' addresses: an update stream whose node stops
+   * answering asks them (and the target, and the live nodes they name)
+   * where its table is now, and resumes there.
+   */
+  seeds?: string[];
+  /** A keepalive ping after this long without a frame while a call is under way (0: none). Default 10000. */
+  keepaliveMs?: number;
+  /** How long a ping may go unanswered before the connection is given up. Default 5000. */
+  keepaliveTimeoutMs?: number;
 }
 
 export interface CreateTableOptions {

@@ -70,6 +70,10 @@ function fromGrpc(err) {
 }
 
 const MAX_HOPS = 3; // a call follows a moved table at most this many times
+// How a connection ends when its node stopped answering: a stream whose
+// client knows other nodes then asks where its table is.
+const RELOCATE_AFTER = new Set([grpc.status.UNAVAILABLE, grpc.status.DEADLINE_EXCEEDED,
+  grpc.status.CANCELLED]);
 
 const MAX_KEY = (1n << 64n) - 1n;
 
@@ -224,10 +228,20 @@ class Client {
    * `target` is host:port or unix:PATH. Options: timeoutMs (each call's
    * deadline, default 30000), token (sent as a bearer token; ccbetad
    * --tokens), tls (true for the system's CAs, or {ca, cert, key,
-   * serverName}: PEM file paths or Buffers).
+   * serverName}: PEM file paths or Buffers), seeds (in a cluster, other
+   * nodes' addresses: when the node serving an update stream's table stops
+   * answering, as when it died and the table failed over, the stream asks
+   * the target, the seeds and the live nodes they name where the table is
+   * now, and resumes there), keepaliveMs and keepaliveTimeoutMs (while a
+   * call is under way, a ping after keepaliveMs without a frame, and the
+   * connection given up when it goes unanswered: default 10000 and 5000;
+   * 0: no pings).
    */
   constructor(target, options = {}) {
-    const { timeoutMs = 30000, token = null, tls = null } = options;
+    const {
+      timeoutMs = 30000, token = null, tls = null, seeds = [], keepaliveMs = 10000,
+      keepaliveTimeoutMs = 5000,
+    } = options;
     const channelOptions = {
       'grpc.primary_user_agent': `ccbeta-node/${VERSION}`,
       'grpc.initial_reconnect_backoff_ms': 100,
@@ -236,6 +250,11 @@ class Client {
       'grpc.max_receive_message_length': 64 << 20,
       'grpc.max_send_message_length': 64 << 20,
     };
+    if (keepaliveMs > 0) {
+      channelOptions['grpc.keepalive_time_ms'] = Math.max(1000, keepaliveMs);
+      channelOptions['grpc.keepalive_timeout_ms'] = Math.max(1, keepaliveTimeoutMs);
+      channelOptions['grpc.http2.max_pings_without_data'] = 0;
+    }
     let credentials;
     if (tls) {
       const t = tls === true ? {} : tls;
@@ -253,6 +272,9 @@ class Client {
     this.followMoved = options.followMoved !== false;
     this._open = (to) => new v1.Estimators(to, credentials, channelOptions);
     this._nodes = new Map(); // address -> stub, of moved calls
+    // The nodes a stream asks where its table went: the target, the seeds,
+    // and the live nodes their answers name.
+    this._known = [...new Set([target, ...seeds])];
     this._stub = this._open(target);
     this._streams = new Set();
     this._calls = new Set();
@@ -274,6 +296,30 @@ class Client {
   _stubFor(address) {
     if (!this._nodes.has(address)) this._nodes.set(address, this._open(address));
     return this._nodes.get(address);
+  }
+
+  // The stub of `table`'s primary, asked of the nodes this client knows
+  // (Locate, at most 2 s each), or null when none names a live one.
+  async _relocate(table) {
+    for (const address of [...this._known]) {
+      let found;
+      try {
+        found = await new Promise((resolve, reject) => {
+          this._stubFor(address).Locate({ tables: [table] },
+            { deadline: deadline(Math.min(this.timeoutMs, 2000)) },
+            (err, response) => (err ? reject(err) : resolve(response)));
+        });
+      } catch (err) {
+        continue;
+      }
+      for (const node of found.nodes) {
+        if (node.address && !this._known.includes(node.address)) this._known.push(node.address);
+      }
+      if (found.locations.length === 1 && found.locations[0].primaryAddress) {
+        return this._stubFor(found.locations[0].primaryAddress);
+      }
+    }
+    return null;
   }
 
   async _unary(method, request, timeoutMs = this.timeoutMs) {
@@ -833,7 +879,20 @@ class UpdateStream {
     if (this._closed) return;
     this.reconnects++;
     const next = Date.now() - started > 1000 ? this._backoff[0] : backoffMs;
-    this._reconnectTimer = setTimeout(() => this._connect(Math.min(next * 2, this._backoff[1])), next);
+    // The node stopped answering (not a refusal naming where the table
+    // is): where is the table now? (A failover.)
+    const relocate = err && !moved && this.table && this._client.followMoved &&
+      this._client._known.length > 1 && RELOCATE_AFTER.has(err.code);
+    this._reconnectTimer = setTimeout(() => {
+      if (!relocate) {
+        this._connect(Math.min(next * 2, this._backoff[1]));
+        return;
+      }
+      this._client._relocate(this.table).then((stub) => {
+        if (stub) this._stub = stub;
+        if (!this._closed) this._connect(Math.min(next * 2, this._backoff[1]));
+      });
+    }, next);
   }
 
   _onOpened(call, response) {

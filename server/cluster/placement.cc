@@ -130,9 +130,14 @@ std::string TableKey(absl::string_view prefix, absl::string_view table) {
 absl::StatusOr<Placement> PlaceTable(EtcdClient& etcd, absl::string_view prefix,
                                      absl::string_view table, const Placement& chosen) {
   const std::string key = TableKey(prefix, table);
-  absl::StatusOr<bool> won = etcd.PutIfAbsent(key, PlacementJson(chosen));
+  absl::StatusOr<std::optional<int64_t>> won =
+      etcd.PutIfModRevisions(key, PlacementJson(chosen), 0, {});
   if (!won.ok()) return won.status();
-  if (*won) return chosen;
+  if (won->has_value()) {
+    Placement placed = chosen;
+    placed.mod_revision = **won;
+    return placed;
+  }
   absl::StatusOr<std::optional<EtcdClient::KeyValue>> stored = etcd.Get(key);
   if (!stored.ok()) return stored.status();
   if (!stored->has_value()) {
@@ -141,6 +146,7 @@ absl::StatusOr<Placement> PlaceTable(EtcdClient& etcd, absl::string_view prefix,
   }
   absl::StatusOr<Placement> p = ParsePlacement((*stored)->value);
   if (!p.ok()) return absl::DataLossError(absl::StrCat(key, ": ", p.status().message()));
+  p->mod_revision = (*stored)->mod_revision;
   return p;
 }
 

@@ -77,8 +77,8 @@ std::string TableKey(absl::string_view prefix, absl::string_view table);
 
 // The table's placement: the one stored, or else `chosen`, stored now with
 // an etcd transaction (written only if absent), so that of two creators the
-// second gets the first's. DataLoss for a stored value ParsePlacement
-// refuses; etcd's errors as EtcdClient returns them.
+// second gets the first's (with its mod_revision). DataLoss for a stored
+// value ParsePlacement refuses; etcd's errors as EtcdClient returns them.
 absl::StatusOr<Placement> PlaceTable(EtcdClient& etcd, absl::string_view prefix,
                                      absl::string_view table, const Placement& chosen);
 

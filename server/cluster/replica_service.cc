@@ -144,12 +144,20 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
     }
     const rv1::TableCommit& c = feed_.commit();
     if (grpc::Status allowed = Allowed(c); !allowed.ok()) return allowed;
+    fed_[c.table()] = c.epoch();
     return c.snapshot() ? ApplySnapshotPiece(c) : ApplyCommitPiece(c);
   }
 
   // Whether this stream's sender may write `c`'s table here.
   grpc::Status Allowed(const rv1::TableCommit& c) const {
     std::optional<Placement> placement = service_->view_->PlacementOf(c.table());
+    if (auto fed = fed_.find(c.table());
+        !placement.has_value() && c.deleted() && fed != fed_.end() && fed->second == c.epoch()) {
+      // The table's delete, from the primary this stream has fed it from:
+      // its placement went from etcd with it, often before this commit
+      // (the outsider's finding: most replicas kept deleted tables).
+      return grpc::Status::OK;
+    }
     if (!placement.has_value()) {
       return Refuse(grpc::StatusCode::UNAVAILABLE,
                     absl::StrCat("no placement of table ", c.table(), " in this node's view"));
@@ -311,6 +319,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
   rv1::ReplicaFeed feed_;                                         // one read at a time
   std::string primary_;                                           // from the hello
   absl::flat_hash_map<std::string, rv1::TableCommit> gathering_;  // a commit's pieces so far
+  absl::flat_hash_map<std::string, uint64_t> fed_;  // tables this stream has fed, at their epoch
 };
 
 grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck>* ReplicaService::Replicate(

@@ -189,6 +189,15 @@ void Replicator::Committed(const EstimatorRegistry::Cut& cut) {
     for (Item& i : items) {
       std::optional<Placement> placement = view_->PlacementOf(i.table);
       if (placement.has_value() && placement->primary != options_.node_id) continue;  // a copy
+      if (placement.has_value()) {
+        replicas_of_[i.table] = *placement;
+      } else if (auto r = replicas_of_.find(i.table); i.deleted && r != replicas_of_.end()) {
+        placement = r->second;  // unplaced already
+      }
+      // The epoch it is committed in: a deposed primary's commits are
+      // refused for it, and a delete goes with the placement's last epoch.
+      if (placement.has_value()) i.epoch = placement->epoch;
+      if (i.deleted) replicas_of_.erase(i.table);  // (created too: and deleted again)
       if (options_.mode == Mode::kSync && !i.producers.empty()) {
         gates_[i.table].push_back(Gate{i.commit, i.producers, absl::Now()});
       }
@@ -353,17 +362,26 @@ void Replicator::Tick() {
     Producers released;
     std::vector<std::function<void(absl::Status)>> run;
     Changes changes;
+    std::vector<std::string> newly_ours;
     {
       absl::MutexLock lock(&mu_);
       if (stop_) return;
       wake_ = false;
+      absl::flat_hash_set<std::string> ours;
       for (const TableInfo& t : held) {
         auto p = placed.find(t.config.name);
         if (p == placed.end() || p->second.primary != options_.node_id) continue;
+        ours.insert(t.config.name);
+        // Primary now with none in sync (taken over, or placed so by hand):
+        // its durable seqs count (the outsider's durable_seq of 0).
+        if (!ours_.contains(t.config.name) && p->second.in_sync.empty()) {
+          newly_ours.push_back(t.config.name);
+        }
         for (const std::string& replica : p->second.replicas) {
           EnsureSnapshot(LinkTo(replica), t.config.name);
         }
       }
+      ours_ = std::move(ours);
       Decide(placed, nodes, &changes);
       std::vector<std::string> tables;
       for (const auto& [table, gates] : gates_) tables.push_back(table);
@@ -371,6 +389,7 @@ void Replicator::Tick() {
       for (const std::string& table : tables) CheckGates(table, &released, &run);
     }
     Publish(std::move(released), std::move(run));
+    for (const std::string& table : newly_ours) CountDurableAsReplicated(table);
     again = !changes.join.empty() || !changes.leave.empty() || !changes.undo.empty() ||
             !changes.elect.empty();
     Apply(changes);
@@ -529,8 +548,11 @@ bool Replicator::TakeOver(const std::string& table, const Placement& from) {
   std::fprintf(stderr, "ccbetad: took table %s over from node %s, which is gone (epoch %lld)\n",
                table.c_str(), from.primary.c_str(), static_cast<long long>(to.epoch));
   view_->WaitFor(to.mod_revision, absl::Seconds(2));
-  // What this node holds durable counts: it is the table's only copy in
-  // sync now.
+  CountDurableAsReplicated(table);
+  return true;
+}
+
+void Replicator::CountDurableAsReplicated(const std::string& table) {
   Producers released;
   for (const auto& [key, seq] : registry_->ProducersOf(table)) {
     released.emplace_back(key, registry_->DurableSeq(key));
@@ -544,7 +566,6 @@ bool Replicator::TakeOver(const std::string& table, const Placement& from) {
     }
   }
   Publish(std::move(released), {});
-  return true;
 }
 
 bool Replicator::LeaveBeforeSnapshot(const std::string& node, const std::string& table) {
@@ -579,7 +600,7 @@ int64_t Replicator::EpochOf(const std::string& table) const {
 }
 
 bool Replicator::Send(Stream* stream, const Item& item) {
-  const int64_t epoch = EpochOf(item.table);
+  const int64_t epoch = item.epoch;
   size_t at = 0;
   do {
     rv1::ReplicaFeed feed;

@@ -59,6 +59,7 @@
 
 #include "absl/base/thread_annotations.h"
 #include "absl/container/flat_hash_map.h"
+#include "absl/container/flat_hash_set.h"
 #include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
@@ -123,6 +124,7 @@ class Replicator final : public service::Replication {
   struct Item {
     std::string table;
     uint64_t commit = 0;
+    int64_t epoch = 0;  // the placement's when committed (a snapshot: when sent)
     bool snapshot = false;
     bool created = false, reset = false, deleted = false;
     TableConfig config;   // created
@@ -192,6 +194,9 @@ class Replicator final : public service::Replication {
   Changed ChangeInSync(const std::string& table, const std::string& node, bool join);
   // Takes `table` over from its dead primary (etcd); whether it did.
   bool TakeOver(const std::string& table, const Placement& from);
+  // A table this node became primary of with no replica in sync: what it
+  // holds durable counts as replicated (nothing else to wait for).
+  void CountDurableAsReplicated(const std::string& table) ABSL_LOCKS_EXCLUDED(mu_);
   // Before a snapshot of `table` goes to `node`: out of the in-sync set
   // (asked of the ticker); false if it could not be done.
   bool LeaveBeforeSnapshot(const std::string& node, const std::string& table)
@@ -242,6 +247,13 @@ class Replicator final : public service::Replication {
   std::set<Member> leave_asked_ ABSL_GUARDED_BY(mu_);
   std::map<Member, bool> left_ ABSL_GUARDED_BY(mu_);
   bool wake_ ABSL_GUARDED_BY(mu_) = false;  // the ticker has something to do now
+  // The placement of each table this node is primary of, as last seen: a
+  // delete is shipped to its replicas, at its epoch, even when the view no
+  // longer has it (it goes from etcd as the table is deleted, often before
+  // the commit: the outsider's finding).
+  absl::flat_hash_map<std::string, Placement> replicas_of_ ABSL_GUARDED_BY(mu_);
+  // Tables whose primary this node is, as the ticker last saw.
+  absl::flat_hash_set<std::string> ours_ ABSL_GUARDED_BY(mu_);
   // Tables whose primary this node saw dead, and since when.
   absl::flat_hash_map<std::string, absl::Time> dead_since_ ABSL_GUARDED_BY(mu_);
   // Committer thread only: table names by id (a deleted table's included).

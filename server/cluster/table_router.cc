@@ -105,7 +105,7 @@ absl::StatusOr<std::vector<std::pair<std::string, std::string>>> TableRouter::Ad
     }
     absl::MutexLock lock(&tables_mu_);
     if (placed->primary == options_.node_id) {
-      placed_here_.insert(table);
+      placed_here_[table] = placed->mod_revision;
     } else {
       stale_.insert(table);
       not_served.emplace_back(table, absl::StrCat("is placed on node ", placed->primary));
@@ -155,7 +155,8 @@ absl::StatusOr<std::optional<v1::TableLocation>> TableRouter::Route(absl::string
     case ClusterView::Owner::kNobody: {
       // Placed here a moment ago (the view may not have it yet), or nowhere.
       absl::MutexLock lock(&tables_mu_);
-      if (placed_here_.contains(table)) {
+      if (auto placed = placed_here_.find(table);
+          placed != placed_here_.end() && view_->revision() < placed->second) {
         if (absl::Status may = MayServe(); !may.ok()) return may;
         return std::nullopt;
       }
@@ -203,7 +204,7 @@ void TableRouter::DoPlace(const std::string& table, const Placed& done) {
   if (placed->primary == options_.node_id) {
     {
       absl::MutexLock lock(&tables_mu_);
-      placed_here_.insert(table);
+      placed_here_[table] = placed->mod_revision;
     }
     done(std::optional<v1::TableLocation>(), placed_now);
     return;

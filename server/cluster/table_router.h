@@ -32,6 +32,7 @@
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_map.h"
 #include "absl/container/flat_hash_set.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
@@ -97,10 +98,12 @@ class TableRouter final : public service::Router {
   const Options options_;
   std::atomic<const NodeRegistration*> registration_{nullptr};
 
-  // Tables this router placed here (until the view has them) and the
-  // copies held here that are not to be served.
+  // Tables this router placed here, with the revision of their placement:
+  // served before the view has them, not after (a placement deleted since
+  // is not served: the outsider's finding); and the copies held here that
+  // are not to be served.
   mutable absl::Mutex tables_mu_;
-  absl::flat_hash_set<std::string> placed_here_ ABSL_GUARDED_BY(tables_mu_);
+  absl::flat_hash_map<std::string, int64_t> placed_here_ ABSL_GUARDED_BY(tables_mu_);
   absl::flat_hash_set<std::string> stale_ ABSL_GUARDED_BY(tables_mu_);
 
   absl::Mutex mu_;

@@ -218,6 +218,36 @@ TEST_F(TwoNodesTest, DurabilityResumesWhenAKilledReplicaIsBackWithNoNewCommit) {
   ExpectSameTable("p", "r", table_);
 }
 
+// The outsider's finding: a deleted table stayed, whole, on most of its
+// replicas (the delete was not shipped when the view had lost the
+// placement, deleted from etcd with the table, before the commit).
+TEST_F(ReplicationTest, ADeletedTableIsDeletedOnEveryReplica) {
+  for (const std::string name : {"a", "b", "c"}) ServingNode(name, "node-" + name);
+  ASSERT_TRUE(AllSee({"a", "b", "c"}, 3));
+  std::unique_ptr<Client> a = Client::Connect(Address("a"));
+  std::vector<std::string> tables;
+  for (int i = 0; i < 6; ++i) tables.push_back(absl::StrCat("d", i));
+  for (const std::string& t : tables) {
+    ASSERT_TRUE(a->CreateTable(Spec(t)).ok()) << t;
+    Stream("a", t, 40);
+    ASSERT_TRUE(WaitPlacement(t, [](const Placement& p) { return p.in_sync.size() == 2; }));
+  }
+  for (const std::string& t : tables) ASSERT_TRUE(a->DeleteTable(t).ok()) << t;
+  // Each node's database, read back, holds none of them.
+  int left = 0;
+  for (int i = 0; i < 100; ++i) {
+    left = 0;
+    for (const std::string name : {"a", "b", "c"}) {
+      Loaded db = Load(Db(name));
+      ASSERT_TRUE(db.status.ok()) << db.status;
+      for (const std::string& t : tables) left += db.registry->GetTable(t).ok() ? 1 : 0;
+    }
+    if (left == 0) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_EQ(left, 0) << "copies of deleted tables left";
+}
+
 // The outsider's finding: a table deleted while a replica was down came
 // back, with its old data, when the replica started (it placed the copy it
 // held on itself).

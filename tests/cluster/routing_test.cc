@@ -188,7 +188,22 @@ TEST_F(RoutingTest, ATableIsCreatedOnItsPrimaryAndTheOtherNodesNameIt) {
   // names: a change of the hash would show here first).
   EXPECT_EQ(per_node.size(), 3u);
 
-  // Every node locates every table alike, and lists only its own.
+  // Every node locates every table alike, and lists only its own. (Once
+  // every replica has joined its table's in-sync set: they join as they
+  // catch up, a moment after the creation, and the views follow.)
+  auto all_in_sync = [&](const std::string& node) {
+    absl::StatusOr<v1::LocateResponse> r = Locate(node);
+    if (!r.ok()) return false;
+    for (const v1::TableLocation& l : r->locations()) {
+      if (l.in_sync_nodes_size() != l.replica_nodes_size()) return false;
+    }
+    return true;
+  };
+  for (const std::string node : {"a", "b", "c"}) {
+    for (int i = 0; i < 200 && !all_in_sync(node); ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+  }
   absl::StatusOr<v1::LocateResponse> from_a = Locate("a");
   ASSERT_TRUE(from_a.ok()) << from_a.status();
   ASSERT_EQ(from_a->locations_size(), 12);
@@ -700,6 +715,24 @@ TEST_F(RoutingTest, DeletingATableTakesItsPlacementAndARefusedCreateLeavesNone) 
   }
   EXPECT_TRUE(c->DeleteTable("orphan").ok());
   EXPECT_FALSE(client_->Get("/ccbeta/tables/orphan")->has_value());
+}
+
+// The outsider's finding: the node that created a table went on serving it,
+// and applying batches, after its placement was deleted from etcd (a
+// creator's own table was served before the view had its placement, and
+// that never ended).
+TEST_F(RoutingTest, ATablePlacedNowhereIsServedByNoNodeNotEvenItsCreator) {
+  ServingNode("a", "node-a");
+  ASSERT_TRUE(Create("a", Spec("gone")).status.ok());
+  EXPECT_TRUE(Get("a", "gone").status.ok());
+  ASSERT_TRUE(client_->Delete("/ccbeta/tables/gone").ok());
+  grpc::Status got;
+  for (int i = 0; i < 100; ++i) {
+    got = Get("a", "gone").status;
+    if (!got.ok()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_EQ(got.error_code(), grpc::StatusCode::NOT_FOUND) << got.error_message();
 }
 
 }  // namespace

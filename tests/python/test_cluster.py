@@ -35,6 +35,7 @@ class ClusterTest(unittest.TestCase):
         self.folder = tempfile.mkdtemp(prefix="ccbeta-py-cluster-")
         self.addCleanup(shutil.rmtree, self.folder, True)
         self.processes = []
+        self.killed = []  # by the test, on purpose
         # etcd's unix://NAME listens on NAME in its working folder.
         self.start([ETCD, "--name", "m0", "--data-dir", "m0.etcd",
                     "--listen-client-urls", "unix://client:0",
@@ -54,6 +55,8 @@ class ClusterTest(unittest.TestCase):
                         "--etcd=" + etcd, "--node_id=node-" + name, "--advertise=" + address,
                         "--node_lease=2s"], name + ".log")
             self.nodes[name] = address
+            self.node_process = getattr(self, "node_process", {})
+            self.node_process[name] = self.processes[-1]
         for address in self.nodes.values():
             wait_until("both nodes registered", lambda a=address: self.live_nodes(a) == 2,
                        explain=self.logs)
@@ -81,7 +84,7 @@ class ClusterTest(unittest.TestCase):
         for p in reversed(self.processes):  # the nodes, then etcd
             p.terminate()
             code = p.wait(timeout=30)
-            if p.args[0] == CCBETAD:  # (etcd ends by the signal)
+            if p.args[0] == CCBETAD and p not in self.killed:  # (etcd ends by the signal)
                 self.assertEqual(code, 0, self.logs())
 
     def test_calls_follow_a_table_to_its_primary(self):
@@ -144,6 +147,43 @@ class ClusterTest(unittest.TestCase):
                 refused.drain()
             self.assertEqual(failed.exception.code, grpc.StatusCode.FAILED_PRECONDITION)
             refused.close(raise_errors=False)
+
+    def test_a_stream_with_seeds_resumes_exactly_once_where_its_table_failed_over(self):
+        with Client(self.nodes["a"]) as a:
+            for i in range(8):
+                a.create_table(f"f{i}", [8])
+            on_a = [l.table for l in a.locate().locations if l.primary_node == "node-a"]
+            self.assertTrue(on_a, "rendezvous hashing put none of eight tables on node-a")
+            table = on_a[0]
+            wait_until("node-b in sync", lambda: list(
+                a.locate([table]).locations[0].in_sync_nodes) == ["node-b"], explain=self.logs)
+        learner = Client(self.nodes["a"], seeds=[self.nodes["b"]], keepalive_time=1,
+                         keepalive_timeout=1)
+        sent = [0] * 8
+        stream = learner.update_stream("robot/" + table, table=table, max_batch=16)
+        futures = []
+
+        def add(n):
+            for i in range(n):
+                futures.append(stream.add(table, i % 8, 1.0))
+                sent[i % 8] += 1
+
+        add(2000)
+        stream.drain(durable=True)
+        add(1000)  # in flight when the primary dies
+        self.node_process["a"].kill()
+        self.node_process["a"].wait()
+        self.killed.append(self.node_process["a"])
+        add(2000)
+        stream.drain(timeout=60, durable=True)
+        self.assertTrue(all(f.result().error is None for f in futures))
+        stream.close()
+        learner.close()
+        with Client(self.nodes["b"]) as b:
+            location = b.locate([table]).locations[0]
+            self.assertEqual((location.primary_node, location.epoch), ("node-b", 2))
+            counts = [e.count for e in b.lookup(table, list(range(8)))]
+            self.assertEqual(counts, sent, "each update applied exactly once")
 
 
 if __name__ == "__main__":

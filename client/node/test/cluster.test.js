@@ -22,7 +22,9 @@ async function waitUntil(what, predicate, ms = 30000) {
   throw new Error(`${what} did not happen within ${ms} ms`);
 }
 
-test('calls follow a table to its primary', async () => {
+// A real etcd member and nodes a and b (--node_lease=2s); `body(nodes)`,
+// then every node still running stops cleanly.
+async function withCluster(body) {
   assert.ok(fs.existsSync(ETCD), `${ETCD} is missing: deploy/install-deps.sh installs etcd-server`);
   const dir = tempDir();
   // etcd's unix://NAME listens on NAME in its working folder.
@@ -33,6 +35,7 @@ test('calls follow a table to its primary', async () => {
   let etcdLog = '';
   etcd.stderr.on('data', (d) => { etcdLog += d; });
   const nodes = {};
+  const killed = new Set();
   try {
     // Its socket is there before it has elected itself; this line is not.
     await waitUntil('etcd serving', () => etcdLog.includes('ready to serve client requests'));
@@ -44,51 +47,98 @@ test('calls follow a table to its primary', async () => {
         '--node_lease=2s']);
       nodes[name] = await d.start();
     }
-    const a = new ccbeta.Client(nodes.a.target);
-    await waitUntil('both nodes registered', async () => (await a.locate()).nodes.length === 2);
-    for (let i = 0; i < 8; ++i) await a.createTable(`t${i}`, [4, 2]);
-    const located = await a.locate();
-    assert.deepStrictEqual(located.locations.map((l) => l.table), [0, 1, 2, 3, 4, 5, 6, 7].map((i) => `t${i}`));
-    const onB = located.locations.filter((l) => l.primaryNode === 'node-b').map((l) => l.table);
-    assert.ok(onB.length > 0, 'rendezvous hashing put none of eight tables on node-b');
-    const table = onB[0];
-    // Made through node a, served by node b.
-    assert.strictEqual((await a.getTable(table)).name, table);
-    assert.strictEqual((await a.lookup(table, [0, 1, 2])).length, 3);
-    assert.ok(!(await a.listTables()).some((t) => t.name === table));
-    assert.strictEqual((await a.locate([table])).locations[0].primaryAddress, nodes.b.target);
-    await assert.rejects(a.locate(['nope']), (e) => e.codeName === 'NOT_FOUND');
-
-    // An update stream and a lockstep handle opened through node a go to node b.
-    const stream = a.updateStream(`robot/${table}`, { table, maxBatch: 4 });
-    const results = [];
-    for (let i = 0; i < 40; ++i) results.push(stream.add(table, i % 8, 0.5 * i));
-    await stream.drain({ durable: true });
-    const seqs = (await Promise.all(results)).filter((_, i) => i % 4 === 0).map((r) => r.seq);
-    assert.deepStrictEqual(seqs, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
-    assert.ok(stream.reconnects >= 1);
-    await stream.close();
-    const q = a.table(table, { producerId: 'robot/lockstep' });
-    for (let i = 1; i <= 5; ++i) assert.strictEqual((await q.apply([1], [1.0])).seq, i);
-    await q.sync();
-    await q.close();
-    assert.strictEqual((await a.getTable(table)).totalUpdates, 45);
-    assert.strictEqual(await a.sync(`robot/${table}`, table), 10);
-
-    a.followMoved = false;
-    await assert.rejects(a.getTable(table), (e) => {
-      assert.strictEqual(e.codeName, 'FAILED_PRECONDITION');
-      assert.strictEqual(e.moved.primaryNode, 'node-b');
-      assert.strictEqual(e.moved.primaryAddress, nodes.b.target);
-      return true;
-    });
-    await a.close();
+    const probe = new ccbeta.Client(nodes.a.target);
+    await waitUntil('both nodes registered', async () => (await probe.locate()).nodes.length === 2);
+    await probe.close();
+    await body(nodes, killed);
   } finally {
-    for (const d of Object.values(nodes)) {
+    for (const [name, d] of Object.entries(nodes)) {
+      if (killed.has(name)) continue;
       const { code } = await d.stop();
       assert.strictEqual(code, 0, d.log);
     }
     etcd.kill('SIGTERM');
     await new Promise((r) => etcd.on('exit', r));
   }
-});
+}
+
+test('calls follow a table to its primary', () => withCluster(async (nodes) => {
+  const a = new ccbeta.Client(nodes.a.target);
+  for (let i = 0; i < 8; ++i) await a.createTable(`t${i}`, [4, 2]);
+  const located = await a.locate();
+  assert.deepStrictEqual(located.locations.map((l) => l.table), [0, 1, 2, 3, 4, 5, 6, 7].map((i) => `t${i}`));
+  const onB = located.locations.filter((l) => l.primaryNode === 'node-b').map((l) => l.table);
+  assert.ok(onB.length > 0, 'rendezvous hashing put none of eight tables on node-b');
+  const table = onB[0];
+  // Made through node a, served by node b.
+  assert.strictEqual((await a.getTable(table)).name, table);
+  assert.strictEqual((await a.lookup(table, [0, 1, 2])).length, 3);
+  assert.ok(!(await a.listTables()).some((t) => t.name === table));
+  assert.strictEqual((await a.locate([table])).locations[0].primaryAddress, nodes.b.target);
+  await assert.rejects(a.locate(['nope']), (e) => e.codeName === 'NOT_FOUND');
+
+  // An update stream and a lockstep handle opened through node a go to node b.
+  const stream = a.updateStream(`robot/${table}`, { table, maxBatch: 4 });
+  const results = [];
+  for (let i = 0; i < 40; ++i) results.push(stream.add(table, i % 8, 0.5 * i));
+  await stream.drain({ durable: true });
+  const seqs = (await Promise.all(results)).filter((_, i) => i % 4 === 0).map((r) => r.seq);
+  assert.deepStrictEqual(seqs, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
+  assert.ok(stream.reconnects >= 1);
+  await stream.close();
+  const q = a.table(table, { producerId: 'robot/lockstep' });
+  for (let i = 1; i <= 5; ++i) assert.strictEqual((await q.apply([1], [1.0])).seq, i);
+  await q.sync();
+  await q.close();
+  assert.strictEqual((await a.getTable(table)).totalUpdates, 45);
+  assert.strictEqual(await a.sync(`robot/${table}`, table), 10);
+
+  a.followMoved = false;
+  await assert.rejects(a.getTable(table), (e) => {
+    assert.strictEqual(e.codeName, 'FAILED_PRECONDITION');
+    assert.strictEqual(e.moved.primaryNode, 'node-b');
+    assert.strictEqual(e.moved.primaryAddress, nodes.b.target);
+    return true;
+  });
+  await a.close();
+}));
+
+test('a stream with seeds resumes exactly once where its table failed over', () => withCluster(async (nodes, killed) => {
+  const a = new ccbeta.Client(nodes.a.target);
+  for (let i = 0; i < 8; ++i) await a.createTable(`f${i}`, [8]);
+  const onA = (await a.locate()).locations.filter((l) => l.primaryNode === 'node-a').map((l) => l.table);
+  assert.ok(onA.length > 0, 'rendezvous hashing put none of eight tables on node-a');
+  const table = onA[0];
+  await waitUntil('node-b in sync', async () =>
+    (await a.locate([table])).locations[0].inSyncNodes.join() === 'node-b');
+  await a.close();
+  const learner = new ccbeta.Client(nodes.a.target, {
+    seeds: [nodes.b.target], keepaliveMs: 1000, keepaliveTimeoutMs: 1000,
+  });
+  const stream = learner.updateStream(`robot/${table}`, { table, maxBatch: 16 });
+  const sent = new Array(8).fill(0);
+  const results = [];
+  const add = (n) => {
+    for (let i = 0; i < n; ++i) {
+      results.push(stream.add(table, i % 8, 1.0));
+      sent[i % 8] += 1;
+    }
+  };
+  add(2000);
+  await stream.drain({ durable: true });
+  add(1000); // in flight when the primary dies
+  await nodes.a.kill();
+  killed.add('a');
+  add(2000);
+  await stream.drain({ durable: true, timeoutMs: 60000 });
+  await Promise.all(results);
+  await stream.close();
+  await learner.close();
+  const b = new ccbeta.Client(nodes.b.target);
+  const location = (await b.locate([table])).locations[0];
+  assert.strictEqual(location.primaryNode, 'node-b');
+  assert.strictEqual(Number(location.epoch), 2);
+  const counts = (await b.lookup(table, [0, 1, 2, 3, 4, 5, 6, 7])).map((e) => Number(e.count));
+  assert.deepStrictEqual(counts, sent, 'each update applied exactly once');
+  await b.close();
+}));

@@ -151,6 +151,10 @@ def _check_values(values) -> List[float]:
 
 
 _MAX_HOPS = 3  # a call follows a moved table at most this many times
+# How a connection ends when its node stopped answering: a stream with
+# seeds then asks where its table is.
+_RELOCATE_AFTER = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED,
+                   grpc.StatusCode.CANCELLED)
 
 
 def _first_and_rest(responses):
@@ -266,12 +270,20 @@ class Client:
     `tls_key` are this client's, for mutual TLS; `tls_server_name` the name
     the server's certificate must carry if not the target's host. `token` is
     the bearer token to send with every call (docs/SECURITY.md).
+
+    In a cluster (docs/CLUSTER.md): `seeds` are other nodes' addresses.
+    When the node serving an update stream's table stops answering (it
+    died, or is cut off, and the table fails over), the stream asks the
+    target, the seeds and the live nodes they name where the table is now,
+    and resumes there. `keepalive_time` and `keepalive_timeout` (seconds;
+    0: no pings) let a call notice a server gone silent.
     """
 
     def __init__(self, target: str, timeout: float = 30.0, *, tls: bool = False,
                  tls_ca: Optional[str] = None, tls_cert: Optional[str] = None,
                  tls_key: Optional[str] = None, tls_server_name: Optional[str] = None,
-                 token: Optional[str] = None):
+                 token: Optional[str] = None, seeds: Sequence[str] = (),
+                 keepalive_time: float = 10.0, keepalive_timeout: float = 5.0):
         # grpc.min_reconnect_backoff_ms is not a backoff: gRPC takes it as
         # the time one connection attempt may take (handshakes and the
         # server's first SETTINGS frame). Left at 100 ms, any slower
@@ -279,6 +291,15 @@ class Client:
         options = [("grpc.initial_reconnect_backoff_ms", 100),
                    ("grpc.min_reconnect_backoff_ms", 20000),
                    ("grpc.max_reconnect_backoff_ms", 2000)]
+        if keepalive_time > 0:
+            # While a call is under way, a ping after `keepalive_time` s
+            # without a frame, and the connection given up when it is not
+            # answered within `keepalive_timeout` s: a server that went
+            # silent (stopped, cut off) ends the call, and a stream
+            # reconnects (in a cluster, where its table failed over).
+            options += [("grpc.keepalive_time_ms", max(1000, int(keepalive_time * 1000))),
+                        ("grpc.keepalive_timeout_ms", max(1, int(keepalive_timeout * 1000))),
+                        ("grpc.http2.max_pings_without_data", 0)]
         if (tls_cert is None) != (tls_key is None):
             raise ValueError("tls_cert and tls_key go together")
         credentials = None
@@ -305,6 +326,10 @@ class Client:
         self.follow_moved = True
         self._nodes = {}  # address -> (raw channel, stub), of moved calls
         self._nodes_lock = threading.Lock()
+        # The nodes an update stream asks where its table is when its node
+        # stops answering (a failover): the target, `seeds` (other nodes'
+        # addresses), and the live nodes their answers name.
+        self._known = [target] + [a for a in dict.fromkeys(seeds) if a != target]
         self._streams = weakref.WeakSet()
 
     def __enter__(self) -> "Client":
@@ -331,6 +356,25 @@ class Client:
                 raw, channel = self._open_channel(address)
                 self._nodes[address] = (raw, pb_grpc.EstimatorsStub(channel))
             return self._nodes[address][1]
+
+    def _relocate(self, table: str):
+        """The stub of `table`'s primary, asked of the nodes this client
+        knows (Locate, at most 2 s each), or None when none names a live one."""
+        with self._nodes_lock:
+            known = list(self._known)
+        for address in known:
+            try:
+                found = self._stub_for(address).Locate(pb.LocateRequest(tables=[table]),
+                                                       timeout=min(self.timeout, 2.0))
+            except grpc.RpcError:
+                continue
+            with self._nodes_lock:
+                for node in found.nodes:
+                    if node.address and node.address not in self._known:
+                        self._known.append(node.address)
+            if len(found.locations) == 1 and found.locations[0].primary_address:
+                return self._stub_for(found.locations[0].primary_address)
+        return None
 
     def _follow(self, call):
         """`call(stub)` on the server, and again on the node a refusal names
@@ -462,6 +506,8 @@ class Client:
         stream = UpdateStream(self.stub, producer_id, on_result, **options)
         if self.follow_moved:
             stream._stub_for = self._stub_for
+            if len(self._known) > 1:
+                stream._relocate = self._relocate
         self._streams.add(stream)
         return stream
 
@@ -622,6 +668,9 @@ class UpdateStream:
         # In a cluster (Client.update_stream): the stub of the node a moved
         # refusal names; None: such a refusal ends the stream.
         self._stub_for = None
+        # And with seeds: where its table is now, when its node stops answering.
+        self._relocate = None
+        self._ended = None  # the RpcError the last connection ended with
         self._producer = producer_id
         self._table = table
         self._on_result = on_result or (lambda r: None)
@@ -830,12 +879,21 @@ class UpdateStream:
                     backoff = self._backoff[0]
                 self._cv.wait_for(lambda: self._closed, backoff)
             backoff = min(backoff * 2, self._backoff[1])
+            # The node stopped answering (not a refusal naming where the
+            # table is): where is it now? (A failover.)
+            e = self._ended
+            if (self._relocate is not None and self._table and e is not None and
+                    _moved(e) is None and e.code() in _RELOCATE_AFTER):
+                there = self._relocate(self._table)
+                if there is not None:
+                    self._stub = there
 
     def _trim(self):
         self._sent = [f for f in self._sent
                       if f.abandoned or f.awaiting or not f.delivered or f.seq > self._durable]
 
     def _serve(self):
+        self._ended = None
         requests = queue.Queue()
         try:
             call = self._stub.Update(iter(requests.get, None))
@@ -914,6 +972,7 @@ class UpdateStream:
         except grpc.RpcError as e:
             if isinstance(e, grpc.Call):
                 self._last_error = e
+                self._ended = e
             if isinstance(e, grpc.Call) and self._follow(e):
                 pass  # resumed on the table's primary, as after any reconnect
             elif (opened and isinstance(e, grpc.Call) and
