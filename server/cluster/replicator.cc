@@ -430,7 +430,8 @@ void Replicator::Decide(const std::map<std::string, Placement, std::less<>>& pla
   }
   if (options_.mode == Mode::kSync) {
     // Replicas in sync that held back durability for too long.
-    auto check = [&](const std::string& table, uint64_t commit, absl::Time since) {
+    auto check = [&](const std::string& table, uint64_t commit,
+                     absl::Time since) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
       auto p = placed.find(table);
       if (since > late || p == placed.end() || p->second.primary != options_.node_id) return;
       for (const std::string& r : p->second.in_sync) {

@@ -19,6 +19,7 @@
 #include <utility>
 #include <vector>
 
+#include "absl/strings/str_join.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "gtest/gtest.h"
@@ -64,8 +65,8 @@ class ClusterNodesTest : public EtcdTest {
     return *nodes_.back();
   }
   std::vector<std::string> ClusterFlags(const std::string& id, const std::string& advertise) {
-    return {"--etcd=" + etcd_->endpoint(), "--node_id=" + id, "--advertise=" + advertise,
-            "--node_lease=2s"};
+    return {"--etcd=" + absl::StrJoin(EtcdEndpoints(), ","), "--node_id=" + id,
+            "--advertise=" + advertise, "--node_lease=2s"};
   }
   // Starts a node (with `extra` flags besides the cluster's) and waits
   // until it serves and has registered (it registers once it serves).

@@ -35,8 +35,10 @@ inline constexpr char kEtcdBinary[] = "/usr/bin/etcd";
 
 class EtcdProcess {
  public:
-  // `dir` must exist; the member's data goes in dir/NAME.etcd.
-  explicit EtcdProcess(std::string dir, std::string name = "m0")
+  // `dir` must exist; the member's data goes in dir/NAME.etcd. Alone, or a
+  // member of `initial_cluster` (etcd's --initial-cluster, NAME=unix://NAME-peer:0
+  // for each member).
+  explicit EtcdProcess(std::string dir, std::string name = "m0", std::string initial_cluster = "")
       : dir_(std::move(dir)),
         name_(std::move(name)),
         process_("/usr/bin/env", {"-C",
@@ -55,7 +57,8 @@ class EtcdProcess {
                                   "--initial-advertise-peer-urls",
                                   "unix://" + name_ + "-peer:0",
                                   "--initial-cluster",
-                                  name_ + "=unix://" + name_ + "-peer:0",
+                                  initial_cluster.empty() ? name_ + "=unix://" + name_ + "-peer:0"
+                                                          : initial_cluster,
                                   "--logger",
                                   "zap",
                                   "--log-outputs",
@@ -65,13 +68,19 @@ class EtcdProcess {
 
   // Starts it (or starts it again, on the same data) and waits, at most
   // `timeout`, until it answers a read; false if it does not (see log()).
-  bool Start(absl::Duration timeout = absl::Seconds(30)) {
+  bool Start(absl::Duration timeout = absl::Seconds(30)) { return Launch() && WaitReady(timeout); }
+  // Starts the process only (the members of a cluster answer once enough
+  // of them run).
+  bool Launch() {
     // A member killed leaves its sockets behind, and etcd does not bind
     // over them.
     for (const char* socket : {"-client:0", "-peer:0"}) {
       std::filesystem::remove(dir_ + "/" + name_ + socket);
     }
-    if (!process_.Start()) return false;
+    return process_.Start();
+  }
+  // Waits, at most `timeout`, until it answers a read.
+  bool WaitReady(absl::Duration timeout = absl::Seconds(30)) {
     cluster::EtcdClient::Options options;
     options.endpoints = {endpoint()};
     options.timeout = absl::Seconds(1);
@@ -112,14 +121,35 @@ class EtcdTest : public ::testing::Test {
     char dir[] = "/tmp/ccbeta-etcd-test-XXXXXX";
     ASSERT_NE(mkdtemp(dir), nullptr);
     dir_ = dir;
-    etcd_ = std::make_unique<EtcdProcess>(dir_);
-    ASSERT_TRUE(etcd_->Start()) << etcd_->log();
-    client_ = Connect({etcd_->endpoint()});
+    const int n = EtcdMembers();
+    std::string initial;
+    for (int i = 0; i < n && n > 1; ++i) {
+      initial +=
+          (i > 0 ? ",m" : "m") + std::to_string(i) + "=unix://m" + std::to_string(i) + "-peer:0";
+    }
+    etcd_ = std::make_unique<EtcdProcess>(dir_, "m0", initial);
+    for (int i = 1; i < n; ++i) {
+      more_etcd_.push_back(std::make_unique<EtcdProcess>(dir_, "m" + std::to_string(i), initial));
+    }
+    ASSERT_TRUE(etcd_->Launch());
+    for (auto& m : more_etcd_) ASSERT_TRUE(m->Launch());
+    ASSERT_TRUE(etcd_->WaitReady()) << etcd_->log();
+    for (auto& m : more_etcd_) ASSERT_TRUE(m->WaitReady()) << m->log();
+    client_ = Connect(EtcdEndpoints());
     ASSERT_NE(client_, nullptr);
   }
   void TearDown() override {
+    more_etcd_.clear();
     etcd_.reset();
     std::filesystem::remove_all(dir_);
+  }
+  // How many etcd members the test runs (one cluster): 1 unless overridden.
+  virtual int EtcdMembers() const { return 1; }
+  // Every member's client endpoint.
+  std::vector<std::string> EtcdEndpoints() const {
+    std::vector<std::string> out = {etcd_->endpoint()};
+    for (const auto& m : more_etcd_) out.push_back(m->endpoint());
+    return out;
   }
 
   static std::unique_ptr<cluster::EtcdClient> Connect(std::vector<std::string> endpoints,
@@ -133,7 +163,8 @@ class EtcdTest : public ::testing::Test {
   }
 
   std::string dir_;
-  std::unique_ptr<EtcdProcess> etcd_;
+  std::unique_ptr<EtcdProcess> etcd_;                    // m0
+  std::vector<std::unique_ptr<EtcdProcess>> more_etcd_;  // m1... (EtcdMembers)
   std::unique_ptr<cluster::EtcdClient> client_;
 };
 
