@@ -19,6 +19,17 @@ namespace {
 
 constexpr size_t kRecordBytes = sizeof(uint64_t) + sizeof(EntryState);
 
+// Whether `members` (sorted by table) has a replica of `table`.
+bool AnyOf(const std::set<std::pair<std::string, std::string>>& members, const std::string& table) {
+  auto it = members.lower_bound({table, ""});
+  return it != members.end() && it->first == table;
+}
+bool AnyOf(const std::map<std::pair<std::string, std::string>, absl::Time>& members,
+           const std::string& table) {
+  auto it = members.lower_bound({table, ""});
+  return it != members.end() && it->first.first == table;
+}
+
 void AppendRecord(std::string* out, uint64_t key, const EntryState& state) {
   const size_t at = out->size();
   out->resize(at + kRecordBytes);
@@ -372,9 +383,12 @@ void Replicator::Tick() {
         auto p = placed.find(t.config.name);
         if (p == placed.end() || p->second.primary != options_.node_id) continue;
         ours.insert(t.config.name);
-        // Primary now with none in sync (taken over, or placed so by hand):
-        // its durable seqs count (the outsider's durable_seq of 0).
-        if (!ours_.contains(t.config.name) && p->second.in_sync.empty()) {
+        // Primary now with no replica to wait for (taken over, or placed so
+        // by hand): its durable seqs count (the outsider's durable_seq of
+        // 0). Not a new table's: its replicas are waited for (the CI's
+        // finding: a batch durable before the replica had it).
+        if (!ours_.contains(t.config.name) && p->second.in_sync.empty() &&
+            !AnyOf(new_replicas_, t.config.name) && !AnyOf(joining_, t.config.name)) {
           newly_ours.push_back(t.config.name);
         }
         for (const std::string& replica : p->second.replicas) {
@@ -424,9 +438,11 @@ void Replicator::Decide(const std::map<std::string, Placement, std::less<>>& pla
   }
   const absl::Time late = absl::Now() - options_.replica_timeout;
   for (auto it = new_replicas_.begin(); it != new_replicas_.end();) {
+    // (A table the view does not show yet is a new one of ours: the CI's
+    // finding, a replica not waited for right after the creation.)
     auto p = placed.find(it->first.first);
-    const bool ours = p != placed.end() && p->second.primary == options_.node_id;
-    it = !ours || it->second < late ? new_replicas_.erase(it) : std::next(it);
+    const bool theirs = p != placed.end() && p->second.primary != options_.node_id;
+    it = theirs || it->second < late ? new_replicas_.erase(it) : std::next(it);
   }
   if (options_.mode == Mode::kSync) {
     // Replicas in sync that held back durability for too long.
