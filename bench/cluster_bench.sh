@@ -37,16 +37,8 @@ cleanup() {
 }
 trap cleanup EXIT
 
-# Waits (at most 30 s) until FILE holds TEXT.
-wait_for() {
-  for _ in $(seq 300); do
-    grep -q "$2" "$1" 2>/dev/null && return 0
-    sleep 0.1
-  done
-  echo "cluster_bench.sh: $1 never said \"$2\":" >&2
-  cat "$1" >&2
-  exit 1
-}
+# shellcheck source=deploy/wait_for.sh
+source "$(dirname "$0")/../deploy/wait_for.sh"
 
 # Runs ccbeta-bench's durable section against TARGET; its lines to stdout
 # and the updates/s of its one point into $dir/LABEL.rate.

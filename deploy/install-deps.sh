@@ -66,6 +66,8 @@ test_packages=(
   python3-pytest python3-numpy
   # the HTTP/2 flood tests (tests/faults/h2_flood.py: hpack)
   python3-h2
+  # the cluster's Kubernetes manifests, read by their test
+  python3-yaml
   # figures
   gnuplot-nox
   # the web view's browser tests: Debian's chromium, driven by playwright-core

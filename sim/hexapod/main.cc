@@ -48,6 +48,7 @@ struct Settings {
   int runs = 5;
   uint64_t seed = 1997;
   std::string server;  // empty: in process
+  std::vector<std::string> seeds;  // in a cluster, the other nodes
   std::string surface = "carpet";
   double gamma = learners::LearnOptions().gamma;
   double epsilon = learners::LearnOptions().epsilon;
@@ -214,6 +215,10 @@ void AddCommonOptions(CLI::App* sub, Settings* s, std::string* out) {
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
   sub->add_option("--server", s->server, "learn through this ccbetad (default: in process)");
+  sub->add_option("--seeds", s->seeds,
+                  "in a cluster, other nodes (comma-separated): where a stream asks for its table "
+                  "when its node stops answering")
+      ->delimiter(',');
   sub->add_option("--surface", s->surface,
                   "carpet, tile or rough, or a schedule such as carpet,rough@5000")
       ->capture_default_str();
@@ -339,7 +344,11 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
 
   std::unique_ptr<Client> client;
-  if (!s.server.empty()) client = Client::Connect(s.server);
+  if (!s.server.empty()) {
+    Client::Options options;
+    options.seeds = s.seeds;
+    client = Client::Connect(s.server, options);
+  }
   std::error_code ec;
   std::filesystem::create_directories(out, ec);
   const auto start = std::chrono::steady_clock::now();

@@ -39,6 +39,19 @@ add_test(NAME deploy.debian_package
 set_tests_properties(deploy.debian_package PROPERTIES PASS_REGULAR_EXPRESSION "are complete, lintian-clean, installed, used and purged"
                      TIMEOUT 300)
 
+# The cluster's deployment files (deploy/cluster/), offline: the manifests'
+# structure, and every flag they give one ccbetad (and etcd) takes.
+add_test(NAME deploy.cluster_manifests
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/cluster_manifests_test.py
+                 $<TARGET_FILE:ccbetad>)
+
+# deploy/cluster-demo.sh as a user runs it: a 3-member etcd, three nodes,
+# four hexapods, a node killed mid-way (about 20 s).
+add_test(NAME deploy.cluster_demo
+         COMMAND ${PROJECT_SOURCE_DIR}/deploy/cluster-demo.sh ${PROJECT_BINARY_DIR})
+set_tests_properties(deploy.cluster_demo PROPERTIES TIMEOUT 300 PASS_REGULAR_EXPRESSION
+  "killed node-[bc].*every table of node-[bc] is served by another node now.*every hexapod learned through the cluster")
+
 # The dependency rule's check: this tree keeps it, planted bad includes fail.
 add_test(NAME deploy.include_check
          COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/include_check_test.py)

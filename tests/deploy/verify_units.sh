@@ -20,5 +20,14 @@ fill() {
 }
 fill ccbetad
 fill ccbeta-bridge
-systemd-analyze verify "$work/ccbetad.service" "$work/ccbeta-bridge.service"
-echo "verify_units: both unit files pass systemd-analyze verify"
+# A cluster node's: the unit with the cluster drop-in's settings
+# (deploy/cluster/ccbetad.service.d/cluster.conf) merged in.
+mkdir "$work/cluster"
+awk 'FNR == NR { if ($0 ~ /^[A-Za-z]+=/) extra = extra $0 "\n"; next }
+     { print } /^\[Unit\]$/ { printf "%s", extra }' \
+  "$src/deploy/cluster/ccbetad.service.d/cluster.conf" "$work/ccbetad.service" \
+  > "$work/cluster/ccbetad.service"
+grep -q "^After=etcd.service" "$work/cluster/ccbetad.service"
+systemd-analyze verify "$work/ccbetad.service" "$work/ccbeta-bridge.service" \
+  "$work/cluster/ccbetad.service"
+echo "verify_units: both unit files pass systemd-analyze verify (and the cluster node's)"
