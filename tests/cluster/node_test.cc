@@ -220,7 +220,13 @@ TEST_F(NodeTest, ANodeWhoseKeyIsDeletedOrTakenByHandSaysSoAndRegistersWhenItCan)
   ASSERT_TRUE(back.has_value()) << ReadLog("a");
   EXPECT_EQ(back->lease, first->lease);
   EXPECT_EQ(back->value, first->value);
-  EXPECT_NE(ReadLog("a").find("was deleted from etcd: written again"), std::string::npos);
+  // (Said just after the key is written: the CI once read the log between.)
+  bool rewritten = false;
+  for (int i = 0; i < 100 && !rewritten; ++i) {
+    rewritten = ReadLog("a").find("was deleted from etcd: written again") != std::string::npos;
+    if (!rewritten) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_TRUE(rewritten) << ReadLog("a");
   // Overwritten by hand under no lease: the node says it is not registered,
   // and a second node with the id is refused, told the key never lapses.
   ASSERT_TRUE(client_->Put("/ccbeta/nodes/node-a", R"({"advertise":"unix:/elsewhere"})").ok());
