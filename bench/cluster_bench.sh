@@ -6,8 +6,9 @@
 #   - a cluster of two nodes with --replication=off, async and sync
 #     (one etcd member, every process on this machine, unix sockets);
 # and failover: a cluster of three (sync, --node_lease=2s) whose table's
-# primary is SIGKILLed 3 s into a producer's 10 s stream (ccbeta-bench
-# --sections failover): how long the producer's durable_seq stood still.
+# primary is SIGKILLed 1 s or more into a producer's 10 s stream, once its
+# replicas are in sync (ccbeta-bench --sections failover): how long the
+# producer's durable_seq stood still.
 # Each cluster runs fresh: its own etcd and databases. ccbeta-bench follows
 # the table to the node that serves it.
 #
@@ -104,13 +105,43 @@ for r in $(seq "$repeats"); do
   bench_pid=$!
   pids+=("$bench_pid")
   wait_for "$run/bench.out" "failover: one producer"
-  sleep 3
-  primary=$("$cli" --server "unix:$run/b.sock" cluster status -o json |
-    python3 -c 'import json, sys; print([t["primary"] for t in json.load(sys.stdin)["tables"] if t["table"] == "bench.small"][0])')
+  began=$EPOCHREALTIME
+  sleep 1
+  # The primary is killed once both replicas are in sync: the figure is a
+  # failover's. (A table whose in-sync set is empty waits for its primary,
+  # by design: no unclean election. A replica that lagged out of the set
+  # is waited for here, and said.)
+  primary=
+  for _ in $(seq 120); do
+    primary=$("$cli" --server "unix:$run/b.sock" cluster status -o json | python3 -c '
+import json, sys
+t = [t for t in json.load(sys.stdin)["tables"] if t["table"] == "bench.small"][0]
+print(t["primary"] if sorted(t["in_sync"]) == sorted(t["replicas"]) else "")')
+    [[ -n $primary ]] && break
+    echo "bench.small: a replica is out of sync; waiting ($(awk -v a="$began" -v b="$EPOCHREALTIME" 'BEGIN { printf "%.1f", b - a }') s into the stream)"
+    sleep 0.25
+  done
+  [[ -n $primary ]] || {
+    "$cli" --server "unix:$run/b.sock" cluster status
+    echo "cluster_bench.sh: bench.small's replicas not in sync after 30 s" >&2
+    exit 1
+  }
   kill -9 "$(cat "$run/${primary#node-}.pid")"
-  echo "killed the primary, $primary"
-  wait "$bench_pid" || { cat "$run/bench.out"; echo "cluster_bench.sh: the failover run failed" >&2; exit 1; }
+  echo "killed the primary, $primary, $(awk -v a="$began" -v b="$EPOCHREALTIME" 'BEGIN { printf "%.1f", b - a }') s into the stream"
+  wait "$bench_pid" || {
+    cat "$run/bench.out"
+    for n in a b c; do [[ $n == "${primary#node-}" ]] || "$cli" --server "unix:$run/$n.sock" cluster status; done
+    for n in a b c; do echo "== $n.log"; tail -20 "$run/$n.log"; done
+    echo "cluster_bench.sh: the failover run failed" >&2
+    exit 1
+  }
   cat "$run/bench.out"
+  # A run whose producer never reconnected measured no failover (the kill
+  # came after its stream).
+  if grep -q ' 0 reconnects' "$run/bench.out"; then
+    echo "cluster_bench.sh: the producer never lost its primary: the kill came too late" >&2
+    exit 1
+  fi
   awk '$1 == "longest" { print $5 }' "$run/bench.out" >> "$dir/failover.waits"
   stop_all
 done

@@ -4,6 +4,7 @@
 #include <memory>
 #include <thread>
 
+#include "absl/status/status.h"
 #include "absl/synchronization/notification.h"
 #include "absl/time/clock.h"
 #include "client/client.h"
@@ -22,6 +23,10 @@ FailoverResult MeasureFailover(const std::string& target, const std::vector<std:
   stream_options.producer_id = "ccbeta-bench/failover";
   stream_options.table = table;
   stream_options.max_batch_updates = 256;
+  // A stream that cannot reach the table's primary fills up: the loop below
+  // then waits for room until the run ends, rather than for ever (the table
+  // may have no node to fail over to: no unclean election).
+  stream_options.block_when_full = false;
   std::atomic<uint64_t> failed{0};
   absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
       UpdateStream::Open(client.get(), stream_options, [&failed](const UpdateStream::Result& r) {
@@ -52,6 +57,10 @@ FailoverResult MeasureFailover(const std::string& target, const std::vector<std:
   for (uint64_t n = 0; absl::Now() < end; ++n) {
     for (size_t i = 0; i < keys.size(); ++i) keys[i] = (n * 256 + i) % 1024;
     if (absl::Status s = (*stream)->AddBatch(table, keys, values); !s.ok()) {
+      if (absl::IsResourceExhausted(s)) {
+        absl::SleepFor(absl::Milliseconds(1));
+        continue;
+      }
       result.error = s.ToString();
       break;
     }

@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <cstring>
 #include <optional>
+#include <type_traits>
 
 #include "absl/strings/str_cat.h"
 #include "server/cluster/node_registration.h"
@@ -19,15 +20,16 @@ namespace {
 
 constexpr size_t kRecordBytes = sizeof(uint64_t) + sizeof(EntryState);
 
-// Whether `members` (sorted by table) has a replica of `table`.
-bool AnyOf(const std::set<std::pair<std::string, std::string>>& members, const std::string& table) {
-  auto it = members.lower_bound({table, ""});
-  return it != members.end() && it->first == table;
-}
-bool AnyOf(const std::map<std::pair<std::string, std::string>, absl::Time>& members,
-           const std::string& table) {
-  auto it = members.lower_bound({table, ""});
-  return it != members.end() && it->first.first == table;
+// Whether `members` (sorted by table, then node) has a replica of `table`.
+template <class Members>
+bool AnyOf(const Members& members, const std::string& table) {
+  auto it = members.lower_bound({table, {}});
+  if (it == members.end()) return false;
+  if constexpr (std::is_same_v<typename Members::value_type, typename Members::key_type>) {
+    return it->first == table;
+  } else {
+    return it->first.first == table;
+  }
 }
 
 void AppendRecord(std::string* out, uint64_t key, const EntryState& state) {
@@ -177,6 +179,7 @@ void Replicator::ResetLink(Link* link) {
   link->queued_bytes = 0;
   link->queued.clear();
   link->acked.clear();
+  link->marked.clear();
   link->restart = false;
 }
 
@@ -220,7 +223,7 @@ void Replicator::Committed(const EstimatorRegistry::Cut& cut) {
             // The commit that created the table holds all of it: a copy
             // made from it is whole, with no snapshot.
             Enqueue(link, shared);
-            new_replicas_[Member(shared->table, replica)] = absl::Now();
+            catching_up_[Member(shared->table, replica)] = CatchUp{shared->commit, absl::Now()};
           } else if (link->queued.contains(shared->table)) {
             Enqueue(link, shared);
           } else if (!shared->deleted) {
@@ -295,8 +298,8 @@ bool Replicator::Replicated(const std::string& table, uint64_t commit,
        it != joining_.end() && it->first == table; ++it) {
     if (!Has(it->second, table, commit)) return false;
   }
-  for (auto it = new_replicas_.lower_bound(Member(table, ""));
-       it != new_replicas_.end() && it->first.first == table; ++it) {
+  for (auto it = catching_up_.lower_bound(Member(table, ""));
+       it != catching_up_.end() && it->first.first == table; ++it) {
     if (!Has(it->first.second, table, commit)) return false;
   }
   return true;
@@ -388,7 +391,7 @@ void Replicator::Tick() {
         // 0). Not a new table's: its replicas are waited for (the CI's
         // finding: a batch durable before the replica had it).
         if (!ours_.contains(t.config.name) && p->second.in_sync.empty() &&
-            !AnyOf(new_replicas_, t.config.name) && !AnyOf(joining_, t.config.name)) {
+            !AnyOf(catching_up_, t.config.name) && !AnyOf(joining_, t.config.name)) {
           newly_ours.push_back(t.config.name);
         }
         for (const std::string& replica : p->second.replicas) {
@@ -416,33 +419,15 @@ void Replicator::Decide(const std::map<std::string, Placement, std::less<>>& pla
   std::set<Member> leave(leave_asked_.begin(), leave_asked_.end());
   for (const auto& [table, p] : placed) {
     if (p.primary != options_.node_id) continue;
-    for (const std::string& r : p.replicas) {
-      const Member m(table, r);
-      if (joining_.count(m) > 0) {
-        if (p.InSync(r) && undo_.count(m) == 0) joining_.erase(m);  // the view has it now
-        continue;
-      }
-      auto link = links_.find(r);
-      auto queued = link == links_.end() ? nullptr : &link->second->queued;
-      if (p.InSync(r) || queued == nullptr || link->second->context == nullptr ||
-          link->second->restart || !queued->contains(table) || leave.count(m) > 0) {
-        continue;
-      }
-      auto acked = link->second->acked.find(table);
-      if (acked != link->second->acked.end() && acked->second >= queued->at(table)) {
-        joining_.insert(m);  // required from now on
-        new_replicas_.erase(m);
-        changes->join.push_back(m);
-      }
-    }
+    for (const std::string& r : p.replicas) DecideJoin(Member(table, r), p, leave, changes);
   }
   const absl::Time late = absl::Now() - options_.replica_timeout;
-  for (auto it = new_replicas_.begin(); it != new_replicas_.end();) {
+  for (auto it = catching_up_.begin(); it != catching_up_.end();) {
     // (A table the view does not show yet is a new one of ours: the CI's
     // finding, a replica not waited for right after the creation.)
     auto p = placed.find(it->first.first);
     const bool theirs = p != placed.end() && p->second.primary != options_.node_id;
-    it = theirs || it->second < late ? new_replicas_.erase(it) : std::next(it);
+    it = theirs || it->second.since < late ? catching_up_.erase(it) : std::next(it);
   }
   if (options_.mode == Mode::kSync) {
     // Replicas in sync that held back durability for too long.
@@ -468,6 +453,43 @@ void Replicator::Decide(const std::map<std::string, Placement, std::less<>>& pla
   for (const Member& m : undo_) leave.insert(m);
   changes->leave.assign(leave.begin(), leave.end());
   DecideFailovers(placed, nodes, changes);
+}
+
+void Replicator::DecideJoin(const Member& m, const Placement& p, const std::set<Member>& leave,
+                            Changes* changes) {
+  const auto& [table, r] = m;
+  if (joining_.count(m) > 0) {
+    if (p.InSync(r) && undo_.count(m) == 0) joining_.erase(m);  // the view has it now
+    return;
+  }
+  auto link = links_.find(r);
+  if (p.InSync(r) || link == links_.end() || link->second->context == nullptr ||
+      link->second->restart || !link->second->queued.contains(table) || leave.count(m) > 0) {
+    return;
+  }
+  Link& l = *link->second;
+  const uint64_t queued = l.queued.at(table);
+  auto a = l.acked.find(table);
+  const uint64_t acked = a == l.acked.end() ? 0 : a->second;
+  // It joins once it has every commit up to a point from which on it was
+  // required (durability waited for it): then every acknowledged commit
+  // is in it. Under a steady producer "everything queued" is never
+  // reached (there is always a commit in flight: the CI's hang, a replica
+  // out of the set for as long as the stream ran), so a replica within a
+  // tick of the primary (it has what was queued at the last tick) is
+  // required from now, and joins once it has what is queued now.
+  auto c = catching_up_.find(m);
+  if (acked >= queued || (c != catching_up_.end() && acked >= c->second.target)) {
+    joining_.insert(m);  // required from now on
+    if (c != catching_up_.end()) catching_up_.erase(c);
+    changes->join.push_back(m);
+  } else if (c == catching_up_.end()) {
+    auto mark = l.marked.find(table);
+    if (mark != l.marked.end() && acked >= mark->second) {
+      catching_up_[m] = CatchUp{queued, absl::Now()};
+    }
+  }
+  l.marked[table] = queued;
 }
 
 void Replicator::DecideFailovers(const std::map<std::string, Placement, std::less<>>& placed,

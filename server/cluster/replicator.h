@@ -140,6 +140,7 @@ class Replicator final : public service::Replication {
     // or will), and the commit acknowledged.
     absl::flat_hash_map<std::string, uint64_t> queued;
     absl::flat_hash_map<std::string, uint64_t> acked;
+    absl::flat_hash_map<std::string, uint64_t> marked;  // queued, at the last tick
     bool restart = false;     // overflowed: the stream starts over
     bool ended = false;       // the live call is over (its reader saw the end)
     void* context = nullptr;  // the live call's grpc::ClientContext
@@ -186,6 +187,10 @@ class Replicator final : public service::Replication {
   void Decide(const std::map<std::string, Placement, std::less<>>& placed,
               const std::map<std::string, std::string>& nodes, Changes* changes)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Whether replica `m` of one of this node's tables joins its in-sync set
+  // now, or starts to catch up.
+  void DecideJoin(const Member& m, const Placement& p, const std::set<Member>& leave,
+                  Changes* changes) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void DecideFailovers(const std::map<std::string, Placement, std::less<>>& placed,
                        const std::map<std::string, std::string>& nodes, Changes* changes)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -238,9 +243,15 @@ class Replicator final : public service::Replication {
   // they were in it, until the view shows they are (or the change failed:
   // then taken out again, `undo_`, in case it was made after all).
   std::set<Member> joining_ ABSL_GUARDED_BY(mu_);
-  // A new table's replicas, required from its creation until they join
-  // the in-sync set or `replica_timeout` passes.
-  std::map<Member, absl::Time> new_replicas_ ABSL_GUARDED_BY(mu_);
+  // Replicas on their way into the in-sync set, required from `since`
+  // until they have `target` (then they join) or `replica_timeout` passes:
+  // a new table's, from its creation, and one that came within a tick of
+  // its primary.
+  struct CatchUp {
+    uint64_t target;
+    absl::Time since;
+  };
+  std::map<Member, CatchUp> catching_up_ ABSL_GUARDED_BY(mu_);
   std::set<Member> undo_ ABSL_GUARDED_BY(mu_);
   // Links waiting to send a snapshot, for the ticker to take their replica
   // out of the in-sync set; and the answers (true: out).

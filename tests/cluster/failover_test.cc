@@ -10,6 +10,7 @@
 #include <grpcpp/grpcpp.h>
 #include <signal.h>
 
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <functional>
@@ -35,6 +36,7 @@ namespace {
 using ::ccbeta::testing::Spec;
 
 constexpr int kKeys = 64;
+constexpr int kManyKeys = 16384;  // a heavier table for a replica to keep up with
 
 // The CLI's output (stdout and stderr) for `args` against `server`.
 std::string Cli(const std::string& server, const std::string& args) {
@@ -55,15 +57,19 @@ class FailoverTest : public testing::ReplicatedNodesTest {
   void StartThree(const std::vector<std::string>& extra) {
     for (const std::string name : {"a", "b", "c"}) ServingNode(name, "node-" + name, extra);
     ASSERT_TRUE(AllSee({"a", "b", "c"}, 3));
-    for (int i = 0; table_.empty(); ++i) {
-      const std::string t = absl::StrCat("f", i);
-      if (PlacementOver(t, {"node-a", "node-b", "node-c"}, 2).primary == "node-a") table_ = t;
-    }
+    PickTableOf("node-a");
     ASSERT_TRUE(Client::Connect(Address("a"))->CreateTable(Spec(table_, {kKeys})).ok());
     ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.in_sync.size() == 2; }))
         << "the replicas join the in-sync set once they have the table";
   }
 
+  // A table name whose placement over the three has `primary` first.
+  void PickTableOf(const std::string& primary) {
+    for (int i = 0; table_.empty(); ++i) {
+      const std::string t = absl::StrCat("f", i);
+      if (PlacementOver(t, {"node-a", "node-b", "node-c"}, 2).primary == primary) table_ = t;
+    }
+  }
   std::optional<Placement> Stored() { return StoredPlacement(table_); }
   bool WaitPlacement(const std::function<bool(const Placement&)>& want) {
     return ReplicatedNodesTest::WaitPlacement(table_, want);
@@ -103,7 +109,7 @@ class FailoverTest : public testing::ReplicatedNodesTest {
   // the updates sent to it: each applied once.
   void ExpectEachAppliedOnce(const std::string& via) {
     std::vector<uint64_t> keys;
-    for (int k = 0; k < kKeys; ++k) keys.push_back(k);
+    for (int k = 0; k < keys_; ++k) keys.push_back(k);
     absl::StatusOr<std::vector<v1::Entry>> entries =
         Client::Connect(Address(via))->Lookup(table_, keys);
     ASSERT_TRUE(entries.ok()) << entries.status();
@@ -120,6 +126,7 @@ class FailoverTest : public testing::ReplicatedNodesTest {
   }
 
   std::string table_;
+  int keys_ = kKeys;  // the table's entries
   std::map<int, int> sent_;
   int next_key_ = 0;
   std::atomic<int> failed_{0};
@@ -246,6 +253,94 @@ TEST_F(FailoverTest, AReplicaThatStopsAnsweringLeavesTheInSyncSetAndCannotTakeOv
   // node-b catches up from node-c and joins again.
   ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.InSync("node-b"); })) << ReadLog("b");
   ExpectSameTable("c", "b", table_);
+}
+
+// A new table's replicas join its in-sync set while a producer streams
+// into it without a pause, even one that runs a quarter of the time (a
+// slower machine). The CI's hang: the producer keeps a commit in flight to
+// the slow replica at every moment, so "everything queued acknowledged"
+// was never seen; once its wait as a new replica timed out, it was behind
+// the primary for good, the table's in-sync set held only the other
+// replica (or none), and a primary killed then left its table to nobody.
+// Now a new replica joins once it has the commit that created the table:
+// it was waited for from that commit on.
+TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStreamsWithoutPause) {
+  for (const std::string name : {"a", "b", "c"}) {
+    ServingNode(name, "node-" + name, {"--replicas=2", "--replica_timeout=1s"});
+  }
+  ASSERT_TRUE(AllSee({"a", "b", "c"}, 3));
+  PickTableOf("node-a");
+  testing::DaemonProcess& b = *nodes_[1];
+  std::atomic<bool> slowed{true};
+  std::thread slow([&] {
+    while (slowed.load()) {
+      b.Signal(SIGSTOP);
+      absl::SleepFor(absl::Milliseconds(30));
+      b.Signal(SIGCONT);
+      absl::SleepFor(absl::Milliseconds(10));
+    }
+  });
+  std::unique_ptr<Client> client = Learner();
+  keys_ = kManyKeys;
+  ASSERT_TRUE(client->CreateTable(Spec(table_, {kManyKeys})).ok());
+  std::unique_ptr<UpdateStream> stream = Open(client.get());
+  ASSERT_NE(stream, nullptr);
+  std::atomic<bool> stop{false};
+  std::atomic<int> pause_ms{0};
+  std::map<int, int> sent;
+  std::thread producer([&] {
+    // As fast as durability allows (the stream's window always full), or
+    // paced; each commit touches thousands of entries.
+    std::vector<uint64_t> keys(256);
+    const std::vector<double> values(keys.size(), 1.0);
+    for (uint64_t n = 0; !stop.load(); ++n) {
+      for (size_t i = 0; i < keys.size(); ++i) keys[i] = (n * 257 + i * 61) % kManyKeys;
+      if (!stream->AddBatch(table_, keys, values).ok()) return;
+      for (uint64_t k : keys) ++sent[k];
+      absl::SleepFor(absl::Milliseconds(pause_ms.load()));
+    }
+  });
+  const absl::Time created = absl::Now();
+  const bool joined = WaitPlacement([](const Placement& p) { return p.in_sync.size() == 2; });
+  const absl::Duration took = absl::Now() - created;
+  // Still in the set a second later, the producer paced by node-b.
+  absl::SleepFor(absl::Seconds(1));
+  const bool stayed = joined && Stored()->InSync("node-b");
+  slowed = false;
+  slow.join();
+  b.Signal(SIGCONT);
+  // Then node-b is silent past --replica_timeout, leaves the set, and
+  // wakes at full speed, behind: it joins again, the producer streaming,
+  // paced now at 100 batches a second. (Unpaced, the primary runs ahead
+  // of a replica no faster than itself for as long as that lasts; the
+  // sanitizer build's node-b never caught up: docs/CLUSTER.md.)
+  pause_ms = 10;
+  b.Signal(SIGSTOP);
+  const bool left = WaitPlacement([](const Placement& p) { return !p.InSync("node-b"); });
+  absl::SleepFor(absl::Milliseconds(500));
+  b.Signal(SIGCONT);
+  const absl::Time woke = absl::Now();
+  const bool back = left && WaitPlacement([](const Placement& p) { return p.InSync("node-b"); });
+  const absl::Duration rejoined = absl::Now() - woke;
+  const bool streaming = !stop.load() && stream->failure().ok();
+  stop = true;
+  producer.join();
+  EXPECT_TRUE(joined) << "both replicas join while the producer streams\n" << ReadLog("a");
+  EXPECT_TRUE(stayed);
+  EXPECT_TRUE(left);
+  EXPECT_TRUE(back) << "node-b joins again while the producer streams\n" << ReadLog("a");
+  EXPECT_TRUE(streaming);
+  std::printf(
+      "both replicas in sync %s after the creation (node-b slowed), node-b again %s after it "
+      "woke, the producer streaming\n",
+      absl::FormatDuration(took).c_str(), absl::FormatDuration(rejoined).c_str());
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  stream->Close();
+  sent_ = sent;
+  ExpectEachAppliedOnce("a");
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.in_sync.size() == 2; }));
+  ExpectSameTable("a", "b", table_);
+  ExpectSameTable("a", "c", table_);
 }
 
 TEST_F(FailoverTest, APrimaryThatCannotRenewItsLeaseStopsServingBeforeItCouldLapse) {
