@@ -300,7 +300,9 @@ v1::Estimators::StubInterface* Client::Relocate(const std::string& table) const 
     {
       absl::MutexLock lock(&stubs_mu_);
       for (const v1::ClusterNode& node : response.nodes()) {
-        if (!node.address().empty() &&
+        // (Bounded: a node's answer is no reason to keep, or ask, without end.)
+        if (!node.address().empty() && node.address().size() <= kMaxKnownAddress &&
+            known_.size() < kMaxKnownNodes &&
             std::find(known_.begin(), known_.end(), node.address()) == known_.end()) {
           known_.push_back(node.address());
         }
@@ -311,6 +313,19 @@ v1::Estimators::StubInterface* Client::Relocate(const std::string& table) const 
     }
   }
   return nullptr;
+}
+
+absl::StatusOr<v1::TableLocation> Client::MoveTable(const std::string& table,
+                                                    const std::string& node) {
+  v1::MoveTableRequest request;
+  request.set_table(table);
+  request.set_node(node);
+  return Unary(&v1::Estimators::StubInterface::MoveTable, request);
+}
+
+std::vector<std::string> Client::KnownNodes() const {
+  absl::MutexLock lock(&stubs_mu_);
+  return known_;
 }
 
 std::optional<v1::TableLocation> MovedTo(const absl::Status& status) {

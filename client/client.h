@@ -164,6 +164,13 @@ class Client {
   // Where the tables are served (empty: every table) and the cluster's
   // live nodes. UNIMPLEMENTED from a server older than the call.
   absl::StatusOr<v1::LocateResponse> Locate(const std::vector<std::string>& tables = {});
+  // Moves `table`'s primary to node `node` of its cluster (see MoveTable
+  // in ccbeta.proto; the call's deadline is Options::timeout): its new
+  // location.
+  absl::StatusOr<v1::TableLocation> MoveTable(const std::string& table, const std::string& node);
+  // The nodes this client asks where a table went when its node stops
+  // answering (see Options::seeds), in the order it asks them.
+  std::vector<std::string> KnownNodes() const ABSL_LOCKS_EXCLUDED(stubs_mu_);
 
  private:
   // One unary call with the configured deadline.
@@ -202,7 +209,10 @@ class Client {
   mutable std::map<std::string, std::unique_ptr<v1::Estimators::StubInterface>> stubs_
       ABSL_GUARDED_BY(stubs_mu_);
   // The nodes Relocate asks: the target, the seeds, and the live nodes
-  // named by answers since, each once.
+  // named by answers since, each once: at most kMaxKnownNodes (the target
+  // and the seeds always), none of an address longer than kMaxKnownAddress.
+  static constexpr size_t kMaxKnownNodes = 64;
+  static constexpr size_t kMaxKnownAddress = 1024;
   mutable std::vector<std::string> known_ ABSL_GUARDED_BY(stubs_mu_);
 };
 

@@ -52,6 +52,7 @@
 #include "server/cluster/etcd_client.h"
 #include "server/cluster/node_registration.h"
 #include "server/cluster/replicator.h"
+#include "server/cluster/table_mover.h"
 #include "server/cluster/table_router.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
@@ -358,6 +359,7 @@ struct Cluster {
   std::unique_ptr<ccbeta::cluster::ClusterView> view;
   std::unique_ptr<ccbeta::cluster::TableRouter> router;
   std::unique_ptr<ccbeta::cluster::Replicator> replicator;
+  std::unique_ptr<ccbeta::cluster::TableMover> mover;  // with replication only
 };
 
 // Cluster mode from the flags into `cluster` (left empty without --etcd);
@@ -419,9 +421,9 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
     std::fprintf(stderr, "ccbetad: --etcd: %s\n", std::string(etcd.status().message()).c_str());
     return false;
   }
-  *cluster =
-      Cluster{std::move(*etcd), std::move(node), replication ? replicas : 0, replication, nullptr,
-              nullptr,          nullptr};
+  *cluster = Cluster{std::move(*etcd), std::move(node), replication ? replicas : 0,
+                     replication,      nullptr,         nullptr,
+                     nullptr,          nullptr};
   return true;
 }
 
@@ -446,6 +448,10 @@ absl::Status StartRouting(Cluster* cluster) {
     options.may_serve = [router = cluster->router.get()] { return router->MayServe().ok(); };
     cluster->replicator =
         std::make_unique<ccbeta::cluster::Replicator>(cluster->view.get(), options);
+    cluster->mover = std::make_unique<ccbeta::cluster::TableMover>(
+        cluster->etcd.get(), cluster->view.get(), cluster->router.get(), cluster->replicator.get(),
+        ccbeta::cluster::TableMover::Options{cluster->node.node_id, cluster->node.prefix});
+    cluster->router->SetMover(cluster->mover.get());
   }
   return absl::OkStatus();
 }

@@ -380,6 +380,7 @@ class Program {
             const std::string& duration);
   int Health();
   int ClusterStatus(const std::string& format);
+  int Move(const std::string& table, const std::string& node);
   int Sync(const std::string& producer);
   int Backup(const std::string& path);
   int VersionCommand();
@@ -409,7 +410,7 @@ class Program {
   bool inspecting_ = false;
   // What the command line set, for the command's action.
   struct Args {
-    std::string table, format = "table", by = "estimate", out_path, producer, key;
+    std::string table, format = "table", by = "estimate", out_path, producer, key, node;
     std::string duration = "0s";
     std::vector<std::string> keys, values;
     bool yes = false, ascending = false, all = false;
@@ -592,6 +593,13 @@ void Program::AddFollowAndServerCommands(CLI::App& app) {
   status->add_option("-o,--format", args_.format, "table or json")
       ->check(CLI::IsMember({"table", "json"}));
   status->callback([&] { args_.action = [&] { return ClusterStatus(args_.format); }; });
+  auto* move = app.add_subcommand(
+      "move",
+      "Move a table's primary to another node of the cluster (it catches up first: give a "
+      "--timeout long enough for the table to be copied)");
+  move->add_option("table", args_.table, "table name")->required()->check(Utf8Text());
+  move->add_option("node", args_.node, "the node id to move it to")->required()->check(Utf8Text());
+  move->callback([&] { args_.action = [&] { return Move(args_.table, args_.node); }; });
 
   auto* health = app.add_subcommand("health", "Whether the server is serving");
   health->callback([&] { args_.action = [&] { return Health(); }; });
@@ -872,6 +880,17 @@ int Program::ClusterStatus(const std::string& format) {
                       absl::StrCat(l.epoch())});
   }
   for (const std::string& line : ColumnLines(tables, /*first_number=*/3)) out_ << line << "\n";
+  return kExitOk;
+}
+
+int Program::Move(const std::string& table, const std::string& node) {
+  absl::StatusOr<v1::TableLocation> moved = client().MoveTable(table, node);
+  if (!moved.ok()) return Fail(absl::StrCat("move ", table), moved.status());
+  std::vector<std::string> replicas;
+  for (const std::string& r : moved->replica_nodes()) replicas.push_back(Printable(r));
+  out_ << "table " << Printable(table) << ": primary " << Printable(moved->primary_node())
+       << ", replicas " << (replicas.empty() ? "-" : absl::StrJoin(replicas, ",")) << ", epoch "
+       << moved->epoch() << "\n";
   return kExitOk;
 }
 

@@ -188,6 +188,11 @@ export declare class Client {
   followMoved: boolean;
   /** Where the named tables (none: every table) are served, and the cluster's live nodes. */
   locate(tables?: string[]): Promise<LocateResponse>;
+  /**
+   * The nodes this client asks where a table went when its node stops
+   * answering (see `seeds`), in the order it asks them.
+   */
+  knownNodes(): string[];
   /** The same configuration again returns the table; another is ALREADY_EXISTS naming the field. */
   createTable(name: string, shape: Iterable<number>, options?: CreateTableOptions): Promise<TableInfo>;
   getTable(name: string): Promise<TableInfo>;

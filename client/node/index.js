@@ -70,6 +70,10 @@ function fromGrpc(err) {
 }
 
 const MAX_HOPS = 3; // a call follows a moved table at most this many times
+// The nodes a client keeps to ask where a table went (the target and the
+// seeds always), and the longest address it keeps.
+const MAX_KNOWN_NODES = 64;
+const MAX_KNOWN_ADDRESS = 1024;
 // How a connection ends when its node stopped answering: a stream whose
 // client knows other nodes then asks where its table is.
 const RELOCATE_AFTER = new Set([grpc.status.UNAVAILABLE, grpc.status.DEADLINE_EXCEEDED,
@@ -298,6 +302,14 @@ class Client {
     return this._nodes.get(address);
   }
 
+  /**
+   * The nodes this client asks where a table went when its node stops
+   * answering (see `seeds`), in the order it asks them.
+   */
+  knownNodes() {
+    return [...this._known];
+  }
+
   // The stub of `table`'s primary, asked of the nodes this client knows
   // (Locate, at most 2 s each), or null when none names a live one.
   async _relocate(table) {
@@ -313,7 +325,11 @@ class Client {
         continue;
       }
       for (const node of found.nodes) {
-        if (node.address && !this._known.includes(node.address)) this._known.push(node.address);
+        // Bounded: a node's answer is no reason to keep, or ask, without end.
+        if (node.address && node.address.length <= MAX_KNOWN_ADDRESS && this._known.length < MAX_KNOWN_NODES &&
+            !this._known.includes(node.address)) {
+          this._known.push(node.address);
+        }
       }
       if (found.locations.length === 1 && found.locations[0].primaryAddress) {
         return this._stubFor(found.locations[0].primaryAddress);
@@ -1031,5 +1047,8 @@ function batchResult(frame, fields) {
 module.exports = {
   Client, Table, UpdateStream, CcbetaError, rule, RULES, VERSION, status: grpc.status,
   // For the tests only.
-  _internal: { encodedSize, oversized, serializeRequest: v1.Estimators.service.Update.requestSerialize },
+  _internal: {
+    encodedSize, oversized, serializeRequest: v1.Estimators.service.Update.requestSerialize,
+    service: v1.Estimators.service,
+  },
 };

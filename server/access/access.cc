@@ -39,6 +39,7 @@ constexpr RpcAccess kAccess[] = {
     {Rpc::kRestore, "Restore", Role::kAdmin, Scope::kTable},
     {Rpc::kGetServerInfo, "GetServerInfo", Role::kRead, Scope::kNone},
     {Rpc::kLocate, "Locate", Role::kRead, Scope::kListed},
+    {Rpc::kMoveTable, "MoveTable", Role::kAdmin, Scope::kTable},
 };
 
 std::array<uint8_t, 32> Sha256(absl::string_view bytes) {
@@ -100,7 +101,7 @@ constexpr bool InEnumOrder() {
   for (size_t i = 0; i < std::size(kAccess); ++i) {
     if (static_cast<size_t>(kAccess[i].rpc) != i) return false;
   }
-  return std::size(kAccess) == static_cast<size_t>(Rpc::kLocate) + 1;
+  return std::size(kAccess) == static_cast<size_t>(Rpc::kMoveTable) + 1;
 }
 static_assert(InEnumOrder(), "kAccess must list every Rpc once, in the enum's order");
 

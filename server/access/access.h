@@ -53,6 +53,7 @@ enum class Rpc {
   kRestore,
   kGetServerInfo,
   kLocate,
+  kMoveTable,
 };
 
 // What an rpc touches, for a token's table prefix.

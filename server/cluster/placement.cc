@@ -138,16 +138,25 @@ absl::StatusOr<Placement> PlaceTable(EtcdClient& etcd, absl::string_view prefix,
     placed.mod_revision = **won;
     return placed;
   }
-  absl::StatusOr<std::optional<EtcdClient::KeyValue>> stored = etcd.Get(key);
+  absl::StatusOr<std::optional<Placement>> stored = ReadPlacement(etcd, prefix, table);
   if (!stored.ok()) return stored.status();
   if (!stored->has_value()) {
     return absl::AbortedError(
         absl::StrCat("the placement of ", key, " was deleted while it was chosen: try again"));
   }
+  return **stored;
+}
+
+absl::StatusOr<std::optional<Placement>> ReadPlacement(EtcdClient& etcd, absl::string_view prefix,
+                                                       absl::string_view table) {
+  const std::string key = TableKey(prefix, table);
+  absl::StatusOr<std::optional<EtcdClient::KeyValue>> stored = etcd.Get(key);
+  if (!stored.ok()) return stored.status();
+  if (!stored->has_value()) return std::optional<Placement>();
   absl::StatusOr<Placement> p = ParsePlacement((*stored)->value);
   if (!p.ok()) return absl::DataLossError(absl::StrCat(key, ": ", p.status().message()));
   p->mod_revision = (*stored)->mod_revision;
-  return p;
+  return std::optional<Placement>(*std::move(p));
 }
 
 absl::StatusOr<bool> ReplacePlacement(EtcdClient& etcd, absl::string_view prefix,

@@ -82,6 +82,11 @@ std::string TableKey(absl::string_view prefix, absl::string_view table);
 absl::StatusOr<Placement> PlaceTable(EtcdClient& etcd, absl::string_view prefix,
                                      absl::string_view table, const Placement& chosen);
 
+// The placement of `table` as etcd holds it now, with its mod_revision;
+// nullopt for none. DataLoss for a value ParsePlacement refuses.
+absl::StatusOr<std::optional<Placement>> ReadPlacement(EtcdClient& etcd, absl::string_view prefix,
+                                                       absl::string_view table);
+
 // Replaces the stored placement `from` (read at its mod_revision) with
 // `to`: whether it did (false: it changed since, or the conditions failed).
 // `absent` names keys that must not exist (a dead primary's node key, for

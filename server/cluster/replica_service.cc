@@ -229,11 +229,12 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
         return Refuse(grpc::StatusCode::INVALID_ARGUMENT, "a commit's pieces interleaved");
       }
       gathered.mutable_entries()->append(c.entries());
-      if (grpc::Status bounded = Bounded(gathered); !bounded.ok()) return bounded;
       gathered.set_complete(c.complete());
       gathered.set_total_updates(c.total_updates());
       *gathered.mutable_producers() = c.producers();
     }
+    // (The first piece too: before, only those after it were bounded.)
+    if (grpc::Status bounded = Bounded(gathered); !bounded.ok()) return bounded;
     if (!c.complete()) return grpc::Status::OK;
     rv1::TableCommit whole = std::move(gathered);
     gathering_.erase(c.table());
@@ -272,6 +273,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
   // one it creates, if it does): a sender that sends more is refused
   // before it fills this node's memory.
   grpc::Status Bounded(const rv1::TableCommit& gathered) const {
+    if (gathered.entries().empty()) return grpc::Status::OK;  // (a delete's, say)
     uint64_t entries = 0;
     if (gathered.created()) {
       absl::StatusOr<TableConfig> config = service::ConfigFromProto(gathered.config());

@@ -9,6 +9,7 @@
 #include <type_traits>
 
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/notification.h"
 #include "server/cluster/node_registration.h"
 #include "server/cluster/placement.h"
 #include "server/cluster/replica_service.h"
@@ -52,6 +53,7 @@ void Replicator::Attach(EstimatorRegistry* registry, WhenDurable when_durable,
                         std::function<void(const Producers&)> release) {
   registry_ = registry;
   release_ = std::move(release);
+  when_durable_ = when_durable;
   replica_->Attach(registry, std::move(when_durable));
   ticker_ = std::thread([this] { Tick(); });
 }
@@ -538,15 +540,14 @@ void Replicator::Apply(const Changes& changes) {
 
 Replicator::Changed Replicator::ChangeInSync(const std::string& table, const std::string& node,
                                              bool join) {
-  const std::string key = TableKey(options_.prefix, table);
   for (int attempt = 0; attempt < 3; ++attempt) {
     // As etcd holds it (the view may be behind).
-    absl::StatusOr<std::optional<EtcdClient::KeyValue>> kv = options_.etcd->Get(key);
-    if (!kv.ok()) return Changed::kUnknown;
-    if (!kv->has_value()) return Changed::kRefused;
-    absl::StatusOr<Placement> from = ParsePlacement((*kv)->value);
-    if (!from.ok() || from->primary != options_.node_id) return Changed::kRefused;
-    from->mod_revision = (*kv)->mod_revision;
+    absl::StatusOr<std::optional<Placement>> stored =
+        ReadPlacement(*options_.etcd, options_.prefix, table);
+    if (!stored.ok() && !absl::IsDataLoss(stored.status())) return Changed::kUnknown;
+    if (!stored.ok() || !stored->has_value()) return Changed::kRefused;
+    std::optional<Placement>& from = *stored;
+    if (from->primary != options_.node_id) return Changed::kRefused;
     if (join &&
         std::find(from->replicas.begin(), from->replicas.end(), node) == from->replicas.end()) {
       return Changed::kRefused;
@@ -797,6 +798,41 @@ void Replicator::RunLink(const std::string& node) {
     mu_.AwaitWithTimeout(absl::Condition(&stopping), backoff);
     backoff = std::min(backoff * 2, options_.max_backoff);
   }
+}
+
+absl::Status Replicator::AwaitCaughtUp(const std::string& table, const std::string& node,
+                                       absl::Time deadline) {
+  // Everything applied so far is committed, and so queued to the link.
+  auto committed = std::make_shared<absl::Notification>();
+  when_durable_([committed](absl::Status) { committed->Notify(); });
+  if (!committed->WaitForNotificationWithDeadline(deadline)) {
+    return absl::DeadlineExceededError(
+        absl::StrCat("this node's commit of table ", table, " did not end in time"));
+  }
+  absl::MutexLock lock(&mu_);
+  auto link = links_.find(node);
+  auto queued = link == links_.end() ? nullptr : &link->second->queued;
+  if (queued == nullptr || !queued->contains(table)) {
+    return absl::UnavailableError(
+        absl::StrCat("table ", table, " is not being replicated to node ", node));
+  }
+  const uint64_t target = queued->at(table);
+  const Link* l = link->second.get();
+  auto caught_up = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    auto acked = l->acked.find(table);
+    return stop_ || (acked != l->acked.end() && acked->second >= target);
+  };
+  if (!mu_.AwaitWithDeadline(absl::Condition(&caught_up), deadline)) {
+    return absl::DeadlineExceededError(absl::StrCat("node ", node, " did not acknowledge table ",
+                                                    table, "'s last commit in time"));
+  }
+  if (stop_) return absl::UnavailableError("the node is shutting down");
+  return absl::OkStatus();
+}
+
+absl::Status Replicator::DropCopy(const std::string& table) {
+  absl::Status deleted = registry_->DeleteTable(table);
+  return absl::IsNotFound(deleted) ? absl::OkStatus() : deleted;
 }
 
 std::map<std::string, uint64_t> Replicator::Acked(const std::string& table) const {

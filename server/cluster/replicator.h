@@ -115,6 +115,16 @@ class Replicator final : public service::Replication {
   void StopServing() override;
   void Stop() override ABSL_LOCKS_EXCLUDED(mu_);
 
+  // For a move (TableMover): commits what this node applied of `table`,
+  // then waits until replica `node` has acknowledged it all; DeadlineExceeded
+  // past `deadline`, Unavailable if `node` is not fed `table` now or this
+  // object stops.
+  absl::Status AwaitCaughtUp(const std::string& table, const std::string& node, absl::Time deadline)
+      ABSL_LOCKS_EXCLUDED(mu_);
+  // Deletes this node's copy of `table` (moved to a node that was not its
+  // replica: this one is out of its placement). Not shipped: not ours.
+  absl::Status DropCopy(const std::string& table);
+
   // For tests and metrics: the commit each replica node has acknowledged
   // for `table` (0: none yet).
   std::map<std::string, uint64_t> Acked(const std::string& table) const ABSL_LOCKS_EXCLUDED(mu_);
@@ -228,6 +238,7 @@ class Replicator final : public service::Replication {
   const Options options_;
   std::unique_ptr<ReplicaService> replica_;
   EstimatorRegistry* registry_ = nullptr;  // set by Attach, before serving
+  WhenDurable when_durable_;               // likewise
   std::function<void(const Producers&)> release_;
 
   mutable absl::Mutex mu_;

@@ -5,6 +5,7 @@
 #include "absl/strings/str_cat.h"
 #include "core/table_config.h"
 #include "server/cluster/placement.h"
+#include "server/cluster/table_mover.h"
 
 namespace ccbeta::cluster {
 
@@ -20,6 +21,7 @@ void TableRouter::Stop() {
     absl::MutexLock lock(&mu_);
     stopping_ = true;
   }
+  if (TableMover* mover = mover_.exchange(nullptr)) mover->Stop();  // a move under way ends
   if (worker_.joinable()) worker_.join();
 }
 
@@ -151,6 +153,7 @@ absl::StatusOr<std::optional<v1::TableLocation>> TableRouter::Route(absl::string
   switch (view_->OwnerOf(table, options_.node_id)) {
     case ClusterView::Owner::kNode:
       if (absl::Status may = MayServe(); !may.ok()) return may;
+      if (absl::Status moving = Moving(table); !moving.ok()) return moving;
       return std::nullopt;
     case ClusterView::Owner::kNobody: {
       // Placed here a moment ago (the view may not have it yet), or nowhere.
@@ -169,6 +172,47 @@ absl::StatusOr<std::optional<v1::TableLocation>> TableRouter::Route(absl::string
   std::optional<Placement> placed = view_->PlacementOf(std::string(table));
   if (!placed.has_value() || placed->primary == options_.node_id) return Route(table);
   return std::optional<v1::TableLocation>(LocationOf(table, *placed, view_->nodes()));
+}
+
+absl::Status TableRouter::Moving(absl::string_view table) const {
+  absl::MutexLock lock(&tables_mu_);
+  auto fenced = fenced_.find(table);
+  if (fenced == fenced_.end()) return absl::OkStatus();
+  return absl::UnavailableError(absl::StrCat("table ", table, " is moving to node ", fenced->second,
+                                             ": ask Locate again shortly"));
+}
+
+void TableRouter::Fence(const std::string& table, const std::string& node) {
+  absl::MutexLock lock(&tables_mu_);
+  fenced_[table] = node;
+}
+
+void TableRouter::Unfence(const std::string& table) {
+  absl::MutexLock lock(&tables_mu_);
+  fenced_.erase(table);
+}
+
+void TableRouter::Move(std::string table, std::string node, absl::Time deadline, Moved done) {
+  TableMover* mover = mover_.load();
+  if (mover == nullptr) {
+    done(absl::FailedPreconditionError(
+        "moving a table needs replication: this node runs with --replication=off"));
+    return;
+  }
+  const std::string name = table;
+  mover->Move(std::move(table), std::move(node), deadline,
+              [this, name, done = std::move(done)](absl::StatusOr<Placement> moved) {
+                if (!moved.ok()) {
+                  done(moved.status());
+                } else {
+                  done(LocationOf(name, *moved));
+                }
+              });
+}
+
+v1::TableLocation TableRouter::LocationOf(absl::string_view table,
+                                          const Placement& placement) const {
+  return LocationOf(table, placement, view_->nodes());
 }
 
 bool TableRouter::TakeStale(absl::string_view table) {

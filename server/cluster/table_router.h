@@ -43,6 +43,8 @@
 
 namespace ccbeta::cluster {
 
+class TableMover;
+
 class TableRouter final : public service::Router {
  public:
   struct Options {
@@ -60,7 +62,8 @@ class TableRouter final : public service::Router {
   TableRouter(EtcdClient* etcd, const ClusterView* view, Options options);
   ~TableRouter() override;  // Stop()
 
-  // Finishes what was asked; what is asked later is refused.
+  // Finishes what was asked (a move under way ends, Unavailable); what is
+  // asked later is refused.
   void Stop() ABSL_LOCKS_EXCLUDED(mu_);
 
   // The node's registration, once it has one; it must outlive the router's
@@ -79,6 +82,16 @@ class TableRouter final : public service::Router {
   void Place(std::string table, Placed done) override;
   void Unplace(std::string table, std::function<void(absl::Status)> done) override;
   v1::LocateResponse Locate() const override;
+  void Move(std::string table, std::string node, absl::Time deadline, Moved done) override;
+
+  // The mover that Move asks (none: replication is off, and Move is
+  // FailedPrecondition); it must outlive the router's serving.
+  void SetMover(TableMover* mover) { mover_.store(mover); }
+  // While a table is fenced (its primary moving to `node`), Route refuses
+  // it, Unavailable: nothing more is applied to it here.
+  void Fence(const std::string& table, const std::string& node) ABSL_LOCKS_EXCLUDED(tables_mu_);
+  void Unfence(const std::string& table) ABSL_LOCKS_EXCLUDED(tables_mu_);
+  v1::TableLocation LocationOf(absl::string_view table, const Placement& placement) const;
 
  private:
   // The placement of `table` with this node first, or by rendezvous
@@ -86,6 +99,8 @@ class TableRouter final : public service::Router {
   absl::StatusOr<Placement> Choose(absl::string_view table, bool here) const;
   v1::TableLocation LocationOf(absl::string_view table, const Placement& placement,
                                const std::map<std::string, std::string>& nodes) const;
+  // OK, or Unavailable while `table` is fenced.
+  absl::Status Moving(absl::string_view table) const ABSL_LOCKS_EXCLUDED(tables_mu_);
   // Placing and unplacing, on the worker.
   void DoPlace(const std::string& table, const Placed& done);
   absl::Status DoUnplace(const std::string& table);
@@ -105,6 +120,8 @@ class TableRouter final : public service::Router {
   mutable absl::Mutex tables_mu_;
   absl::flat_hash_map<std::string, int64_t> placed_here_ ABSL_GUARDED_BY(tables_mu_);
   absl::flat_hash_set<std::string> stale_ ABSL_GUARDED_BY(tables_mu_);
+  absl::flat_hash_map<std::string, std::string> fenced_ ABSL_GUARDED_BY(tables_mu_);  // to node
+  std::atomic<TableMover*> mover_{nullptr};
 
   absl::Mutex mu_;
   std::deque<std::function<void()>> work_ ABSL_GUARDED_BY(mu_);

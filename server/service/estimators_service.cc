@@ -1425,6 +1425,39 @@ v1::LocateResponse EstimatorsService::LocalLocations() const {
   return response;
 }
 
+grpc::ServerUnaryReactor* EstimatorsService::MoveTable(grpc::CallbackServerContext* context,
+                                                       const grpc::ByteBuffer* request,
+                                                       grpc::ByteBuffer* response) {
+  return ServeUnary<v1::MoveTableRequest, v1::TableLocation>(request, response, [&](auto* call) {
+    const std::string& table = call->request.table();
+    if (Refused(context, call, access::Rpc::kMoveTable, table)) return;
+    if (absl::Status valid = ValidateTableName(table); !valid.ok()) {
+      call->Reply(ToGrpcStatus(valid));
+      return;
+    }
+    if (options_.router == nullptr) {
+      call->Reply(ToGrpcStatus(absl::FailedPreconditionError(
+          "this server is not in a cluster: a table moves between the nodes of one")));
+      return;
+    }
+    if (std::optional<grpc::Status> elsewhere = Elsewhere(context, table)) {
+      call->Reply(*elsewhere);
+      return;
+    }
+    const absl::Time deadline =
+        std::min(absl::FromChrono(context->deadline()), absl::Now() + absl::Minutes(10));
+    options_.router->Move(table, call->request.node(), deadline,
+                          [call](absl::StatusOr<v1::TableLocation> where) {
+                            if (!where.ok()) {
+                              call->Reply(ToGrpcStatus(where.status()));
+                              return;
+                            }
+                            call->response = *std::move(where);
+                            call->Reply(grpc::Status::OK);
+                          });
+  });
+}
+
 grpc::ServerUnaryReactor* EstimatorsService::Locate(grpc::CallbackServerContext* context,
                                                     const grpc::ByteBuffer* request,
                                                     grpc::ByteBuffer* response) {

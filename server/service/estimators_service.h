@@ -54,7 +54,8 @@ using RawEstimatorsService = v1::Estimators::WithRawCallbackMethod_CreateTable<
                                         v1::Estimators::WithRawCallbackMethod_Restore<
                                             v1::Estimators::WithRawCallbackMethod_GetServerInfo<
                                                 v1::Estimators::WithRawCallbackMethod_Locate<
-                                                    v1::Estimators::Service>>>>>>>>>>>>>>;
+                                                    v1::Estimators::WithRawCallbackMethod_MoveTable<
+                                                        v1::Estimators::Service>>>>>>>>>>>>>>>;
 
 class EstimatorsService final : public RawEstimatorsService {
  public:
@@ -152,6 +153,9 @@ class EstimatorsService final : public RawEstimatorsService {
   grpc::ServerUnaryReactor* Locate(grpc::CallbackServerContext* context,
                                    const grpc::ByteBuffer* request,
                                    grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* MoveTable(grpc::CallbackServerContext* context,
+                                      const grpc::ByteBuffer* request,
+                                      grpc::ByteBuffer* response) override;
   grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* Update(
       grpc::CallbackServerContext* context) override;
   grpc::ServerWriteReactor<grpc::ByteBuffer>* Scan(grpc::CallbackServerContext* context,

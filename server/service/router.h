@@ -19,6 +19,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "absl/time/time.h"
 #include "ccbeta/v1/ccbeta.pb.h"
 
 namespace ccbeta::service {
@@ -59,6 +60,12 @@ class Router {
 
   // Every placed table's location, in name order, and the live nodes.
   virtual v1::LocateResponse Locate() const = 0;
+
+  // Moves the primary of `table` (served here) to node `node`, as the
+  // MoveTable rpc says (ccbeta.proto): `done` gets its new location, or
+  // why not, on another thread; `deadline` bounds the wait for `node`.
+  using Moved = std::function<void(absl::StatusOr<v1::TableLocation> where)>;
+  virtual void Move(std::string table, std::string node, absl::Time deadline, Moved done) = 0;
 };
 
 }  // namespace ccbeta::service

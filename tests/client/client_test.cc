@@ -5,6 +5,10 @@
 
 #include "client/client.h"
 
+#include <grpcpp/create_channel.h>
+#include <grpcpp/security/credentials.h>
+#include <grpcpp/security/server_credentials.h>
+#include <grpcpp/server_builder.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -14,11 +18,9 @@
 #include <thread>
 #include <vector>
 
-#include <grpcpp/create_channel.h>
-#include <grpcpp/security/credentials.h>
-
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
 #include "gtest/gtest.h"
 #include "tests/support/daemon_process.h"
 #include "tests/support/loopback_proxy.h"
@@ -137,6 +139,61 @@ TEST_F(ClientTest, AConnectionWhoseHandshakeIsSlowIsWaitedFor) {
   impatient.connect_timeout = absl::Milliseconds(100);
   const absl::Status failed = Client::Connect(proxy.target(), impatient)->ListTables().status();
   EXPECT_EQ(failed.code(), absl::StatusCode::kUnavailable) << failed;
+}
+
+// A node that answers every update stream UNAVAILABLE and every Locate
+// with 10,000 nodes (one of a 5,000-byte address) and no primary: a hostile
+// or broken cluster member, in this process.
+class FloodingNode final : public v1::Estimators::Service {
+ public:
+  grpc::Status Locate(grpc::ServerContext*, const v1::LocateRequest* request,
+                      v1::LocateResponse* response) override {
+    ++locates;
+    response->add_nodes()->set_address("unix:/nonexistent/" + std::string(5000, 'a'));
+    for (int i = 0; i < 10000; ++i) {
+      response->add_nodes()->set_address(absl::StrCat("unix:/nonexistent/n", i));
+    }
+    for (const std::string& t : request->tables()) response->add_locations()->set_table(t);
+    return grpc::Status::OK;
+  }
+  grpc::Status Update(grpc::ServerContext*,
+                      grpc::ServerReaderWriter<v1::UpdateResponse, v1::UpdateRequest>*) override {
+    return grpc::Status(grpc::StatusCode::UNAVAILABLE, "flooding node");
+  }
+  std::atomic<int> locates{0};
+};
+
+TEST_F(ClientTest, ANodeThatNamesThousandsOfNodesIsNotBelievedWithoutBound) {
+  FloodingNode node;
+  const std::string target = "unix:" + (dir_ / "flood.sock").string();
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(target, grpc::InsecureServerCredentials());
+  builder.RegisterService(&node);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  ASSERT_NE(server, nullptr);
+  Client::Options options;
+  options.seeds = {"unix:/nonexistent/seed"};
+  std::unique_ptr<Client> client = Client::Connect(target, options);
+  UpdateStream::Options stream_options;
+  stream_options.producer_id = "robot";
+  stream_options.table = "t";
+  absl::StatusOr<std::unique_ptr<UpdateStream>> stream =
+      UpdateStream::Open(client.get(), stream_options, [](const UpdateStream::Result&) {});
+  ASSERT_TRUE(stream.ok()) << stream.status();
+  // The stream looks for its table after each refusal: twice at least,
+  // the second time asking every node it kept.
+  for (int i = 0; i < 200 && node.locates.load() < 2; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_GE(node.locates.load(), 2);
+  (*stream)->Close();
+  const std::vector<std::string> known = client->KnownNodes();
+  ASSERT_EQ(known.size(), 64u);
+  EXPECT_EQ(known[0], target);
+  EXPECT_EQ(known[1], "unix:/nonexistent/seed");
+  EXPECT_EQ(known[2], "unix:/nonexistent/n0");  // the long one left out
+  for (const std::string& a : known) EXPECT_LE(a.size(), 1024u);
+  server->Shutdown();
 }
 
 TEST(UpdateStreamTest, RejectsOptionsThatCannotWork) {

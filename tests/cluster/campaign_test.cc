@@ -5,10 +5,10 @@
 // table's primary (restarted on its own disk once its lease lapsed),
 // SIGSTOP of a primary past its lease and SIGCONT after the takeover,
 // SIGKILL of one etcd member, of two (no quorum: writes stop), and of a
-// replica node. After the last round: every update the producers were told
-// is durable is applied exactly once (each entry's count equals the updates
-// sent to it), and every replica, once in sync, equals its primary bit for
-// bit. Prints the counts.
+// replica node, and a table moved mid-stream (MoveTable). After the last
+// round: every update the producers were told is durable is applied exactly
+// once (each entry's count equals the updates sent to it), and every
+// replica, once in sync, equals its primary bit for bit. Prints the counts.
 
 #include <signal.h>
 
@@ -184,6 +184,21 @@ TEST_F(CampaignTest, FaultsWhileProducersStreamLoseNothingAcknowledgedAndApplyNo
   ++faults["node restarted on its disk"];
   settle();
 
+  // 6. A table moved mid-stream to one of its replicas (with three nodes
+  // and two replicas a table, every other node is one).
+  {
+    const Placement p = *StoredPlacement(tables[3]);
+    Client::Options options;
+    options.timeout = absl::Seconds(30);
+    absl::StatusOr<v1::TableLocation> moved =
+        Client::Connect(Address(NameOf(p.primary)), options)->MoveTable(tables[3], p.replicas[0]);
+    ASSERT_TRUE(moved.ok()) << moved.status();
+    EXPECT_EQ(moved->primary_node(), p.replicas[0]);
+    EXPECT_EQ(moved->epoch(), static_cast<uint64_t>(p.epoch + 1));
+    ++faults["a table moved mid-stream"];
+  }
+  settle();
+
   for (auto& p : producers) p->stop.store(true);
   for (auto& p : producers) p->thread.join();
   uint64_t acknowledged = 0, lost = 0, twice = 0;
@@ -208,7 +223,7 @@ TEST_F(CampaignTest, FaultsWhileProducersStreamLoseNothingAcknowledgedAndApplyNo
     const Placement p = *StoredPlacement(t);
     for (const std::string& r : p.replicas) ExpectSameTable(NameOf(p.primary), NameOf(r), t);
   }
-  std::printf("campaign: 5 rounds;");
+  std::printf("campaign: 6 rounds;");
   for (const auto& [kind, n] : faults) std::printf(" %s: %d;", kind.c_str(), n);
   std::printf(" updates acknowledged durable: %llu, lost: %llu, applied twice: %llu\n",
               static_cast<unsigned long long>(acknowledged), static_cast<unsigned long long>(lost),

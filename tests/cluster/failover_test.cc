@@ -10,6 +10,7 @@
 #include <grpcpp/grpcpp.h>
 #include <signal.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cstdio>
@@ -59,7 +60,7 @@ class FailoverTest : public testing::ReplicatedNodesTest {
     ASSERT_TRUE(AllSee({"a", "b", "c"}, 3));
     PickTableOf("node-a");
     ASSERT_TRUE(Client::Connect(Address("a"))->CreateTable(Spec(table_, {kKeys})).ok());
-    ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.in_sync.size() == 2; }))
+    ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.in_sync == p.replicas; }))
         << "the replicas join the in-sync set once they have the table";
   }
 
@@ -378,6 +379,189 @@ TEST_F(FailoverTest, APrimaryThatCannotRenewItsLeaseStopsServingBeforeItCouldLap
     if (!served) std::this_thread::sleep_for(std::chrono::milliseconds(100));
   }
   EXPECT_TRUE(served) << ReadLog("a");
+}
+
+// Moving a table (MoveTable, `ccbeta move`): a planned change of primary.
+class MoveTest : public FailoverTest {
+ protected:
+  // A producer through a client that knows every node, streaming `table_`
+  // without a pause (pacing each batch of 16 by `pause`) until Stop.
+  struct Producer {
+    std::unique_ptr<Client> client;
+    std::unique_ptr<UpdateStream> stream;
+    std::atomic<bool> stop{false};
+    std::map<int, int> sent;
+    std::thread thread;
+    // The longest time durable_seq stood still while batches waited.
+    absl::Duration longest;
+  };
+  std::unique_ptr<Producer> Produce(absl::Duration pause) {
+    auto p = std::make_unique<Producer>();
+    p->client = Learner();
+    p->stream = Open(p->client.get());
+    if (p->stream == nullptr) return nullptr;
+    p->thread = std::thread([this, p = p.get(), pause] {
+      uint64_t durable = 0;
+      absl::Time since = absl::Now();
+      for (int key = 0; !p->stop.load(); key = (key + 1) % kKeys) {
+        if (!p->stream->Add(table_, key, 1.0).ok()) return;
+        ++p->sent[key];
+        if (key % 16 == 15) absl::SleepFor(pause);
+        const uint64_t now = p->stream->durable_seq();
+        if (now != durable || p->stream->retained_batches() == 0) {
+          durable = now;
+          since = absl::Now();
+        }
+        p->longest = std::max(p->longest, absl::Now() - since);
+      }
+    });
+    return p;
+  }
+  // Stops it, drains it (every batch durable), and checks each update
+  // applied once, read through `via`.
+  void Finish(Producer* p, const std::string& via) {
+    p->stop = true;
+    p->thread.join();
+    absl::Status drained = p->stream->Drain(absl::Seconds(30), /*durable=*/true);
+    EXPECT_TRUE(drained.ok()) << drained;
+    p->stream->Close();
+    sent_ = p->sent;
+    ExpectEachAppliedOnce(via);
+  }
+  absl::StatusOr<v1::TableLocation> Move(const std::string& via, const std::string& node,
+                                         absl::Duration timeout = absl::Seconds(30)) {
+    Client::Options options;
+    options.timeout = timeout;
+    return Client::Connect(Address(via), options)->MoveTable(table_, node);
+  }
+};
+
+TEST_F(MoveTest, AProducerResumesExactlyOnceOnTheReplicaItsTableIsMovedTo) {
+  StartThree({"--replicas=2"});
+  // node-a takes node-b's place among the replicas, in its order.
+  std::vector<std::string> replicas = Stored()->replicas;
+  std::replace(replicas.begin(), replicas.end(), std::string("node-b"), std::string("node-a"));
+  std::unique_ptr<Producer> producer = Produce(absl::Microseconds(200));
+  ASSERT_NE(producer, nullptr);
+  absl::SleepFor(absl::Seconds(1));
+  const absl::Time asked = absl::Now();
+  absl::StatusOr<v1::TableLocation> moved = Move("c", "node-b");  // asked of a replica: followed
+  const absl::Duration took = absl::Now() - asked;
+  ASSERT_TRUE(moved.ok()) << moved.status() << "\n" << ReadLog("a");
+  EXPECT_EQ(moved->primary_node(), "node-b");
+  EXPECT_EQ(moved->epoch(), 2u);
+  EXPECT_EQ(std::vector<std::string>(moved->replica_nodes().begin(), moved->replica_nodes().end()),
+            replicas);
+  absl::SleepFor(absl::Seconds(1));  // streaming on, at node-b
+  Finish(producer.get(), "b");
+  const Placement p = *Stored();
+  EXPECT_EQ(p.primary, "node-b");
+  EXPECT_EQ(p.epoch, 2);
+  std::printf(
+      "a table moved from node-a to node-b in %s while a producer streamed; the producer's "
+      "longest wait for durability %s, %llu reconnects\n",
+      absl::FormatDuration(took).c_str(), absl::FormatDuration(producer->longest).c_str(),
+      static_cast<unsigned long long>(producer->stream->reconnects()));
+  // node-a, a replica now, and node-c catch up from node-b, bit for bit.
+  ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.in_sync.size() == 2; }));
+  ExpectSameTable("b", "a", table_);
+  ExpectSameTable("b", "c", table_);
+  // Moved back: the same again.
+  moved = Move("b", "node-a");
+  ASSERT_TRUE(moved.ok()) << moved.status();
+  EXPECT_EQ(moved->primary_node(), "node-a");
+  EXPECT_EQ(moved->epoch(), 3u);
+}
+
+TEST_F(MoveTest, ATableMovedToANodeThatWasNoReplicaLeavesItsOldPrimary) {
+  StartThree({"--replicas=1"});
+  const Placement before = *Stored();
+  ASSERT_EQ(before.replicas.size(), 1u);
+  const std::string other = before.replicas[0] == "node-b" ? "node-c" : "node-b";
+  std::unique_ptr<Producer> producer = Produce(absl::Microseconds(200));
+  ASSERT_NE(producer, nullptr);
+  absl::SleepFor(absl::Milliseconds(500));
+  absl::StatusOr<v1::TableLocation> moved = Move("a", other);
+  ASSERT_TRUE(moved.ok()) << moved.status() << "\n" << ReadLog("a");
+  EXPECT_EQ(moved->primary_node(), other);
+  EXPECT_EQ(std::vector<std::string>(moved->replica_nodes().begin(), moved->replica_nodes().end()),
+            before.replicas);
+  absl::SleepFor(absl::Milliseconds(500));
+  Finish(producer.get(), NameOf(other));
+  ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.in_sync.size() == 1; }));
+  ExpectSameTable(NameOf(other), NameOf(before.replicas[0]), table_);
+  // node-a's copy goes: it is out of the placement.
+  bool gone = false;
+  for (int i = 0; i < 100 && !gone; ++i) {
+    testing::Loaded a = testing::Load(Db("a"));
+    gone = a.status.ok() && absl::IsNotFound(a.registry->GetTable(table_).status());
+    if (!gone) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  EXPECT_TRUE(gone) << ReadLog("a");
+}
+
+TEST_F(MoveTest, AMoveThatCannotBeMadeIsRefusedWithItsCodeAndChangesNothing) {
+  StartThree({"--replicas=1"});
+  const Placement before = *Stored();
+  const std::string other = before.replicas[0] == "node-b" ? "node-c" : "node-b";
+  struct Case {
+    std::string table, node;
+    absl::StatusCode code;
+  };
+  const std::vector<Case> cases = {
+      {"missing", "node-b", absl::StatusCode::kNotFound},
+      {"Bad Name", "node-b", absl::StatusCode::kInvalidArgument},
+      {"caf\xc3\xa9", "node-b", absl::StatusCode::kInvalidArgument},
+      {table_, "", absl::StatusCode::kInvalidArgument},
+      {table_, "a/b", absl::StatusCode::kInvalidArgument},
+      {table_, std::string(65, 'n'), absl::StatusCode::kInvalidArgument},
+      {table_, "node-z", absl::StatusCode::kFailedPrecondition},  // not live
+  };
+  for (const Case& c : cases) {
+    absl::StatusOr<v1::TableLocation> moved =
+        Client::Connect(Address("a"))->MoveTable(c.table, c.node);
+    EXPECT_EQ(moved.status().code(), c.code)
+        << c.table << " to " << c.node << ": " << moved.status();
+  }
+  // (Bytes that are not UTF-8: tests/faults/bad_input_test.cc.)
+  // To its primary: nothing changes.
+  absl::StatusOr<v1::TableLocation> same = Move("a", "node-a");
+  ASSERT_TRUE(same.ok()) << same.status();
+  EXPECT_EQ(same->epoch(), 1u);
+  // A node that cannot catch up in time (stopped, not yet past its lease):
+  // DEADLINE_EXCEEDED, and the replica added for the move is taken out.
+  testing::DaemonProcess& target = *nodes_[other == "node-b" ? 1 : 2];
+  target.Signal(SIGSTOP);
+  absl::StatusOr<v1::TableLocation> late = Move("a", other, absl::Milliseconds(800));
+  target.Signal(SIGCONT);
+  EXPECT_EQ(late.status().code(), absl::StatusCode::kDeadlineExceeded) << late.status();
+  EXPECT_TRUE(WaitPlacement([&](const Placement& p) { return p.replicas == before.replicas; }))
+      << "the added replica is taken out again";
+  // Nothing else changed: still served by node-a, at its epoch.
+  const Placement after = *Stored();
+  EXPECT_EQ(after.primary, "node-a");
+  EXPECT_EQ(after.epoch, before.epoch);
+  EXPECT_TRUE(Client::Connect(Address("a"))->GetTable(table_).ok());
+  // The CLI: moved, and a node that is not there.
+  const std::string cli = Cli(Address("b"), "move " + table_ + " " + other);
+  EXPECT_NE(cli.find("table " + table_ + ": primary " + other + ", replicas " + before.replicas[0] +
+                     ", epoch 2"),
+            std::string::npos)
+      << cli;
+  const std::string refused = Cli(Address("b"), "move " + table_ + " node-z");
+  EXPECT_NE(refused.find("node node-z is not live"), std::string::npos) << refused;
+}
+
+TEST_F(MoveTest, WithReplicationOffATableCannotBeMoved) {
+  for (const std::string name : {"a", "b"}) {
+    ServingNode(name, "node-" + name, {"--replicas=1", "--replication=off"});
+  }
+  ASSERT_TRUE(AllSee({"a", "b"}, 2));
+  PickTableOf("node-a");
+  ASSERT_TRUE(Client::Connect(Address("a"))->CreateTable(Spec(table_, {kKeys})).ok());
+  absl::StatusOr<v1::TableLocation> moved = Move("a", "node-b");
+  EXPECT_EQ(moved.status().code(), absl::StatusCode::kFailedPrecondition) << moved.status();
+  EXPECT_EQ(Stored()->epoch, 1);
 }
 
 }  // namespace

@@ -190,6 +190,13 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
       {etcd, "--node_id=node-a", advertise, "--replication=sync\x1b[2J"},
       {etcd, "--node_id=node-a", advertise, "--advertise=unix:/" + std::string(107, 's')},
       {etcd, "--node_id=node-a", "--advertise=unix:" + Socket("x") + "\n"},
+      {"--replica_timeout=5s"},  // no --etcd
+      {etcd, "--node_id=node-a", advertise, "--replica_timeout=99ms"},
+      {etcd, "--node_id=node-a", advertise, "--replica_timeout=0"},
+      {etcd, "--node_id=node-a", advertise, "--replica_timeout=-1s"},
+      {etcd, "--node_id=node-a", advertise, "--replica_timeout=1h1ms"},
+      {etcd, "--node_id=node-a", advertise, "--replica_timeout=inf"},
+      {etcd, "--node_id=node-a", advertise, "--replica_timeout=2"},
   };
   // Addresses that are no place a client can reach.
   for (const char* address : {"[::]:5", "[0::0]:5", "[::ffff:0.0.0.0]:5", "0:5", "0000.0.0.0:5",
@@ -208,6 +215,16 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
   auto nodes = client_->GetPrefix("/ccbeta/");
   ASSERT_TRUE(nodes.ok());
   EXPECT_TRUE(nodes->kvs.empty()) << "a refused node registered";
+}
+
+// --replica_timeout at its bounds is taken (just past them is refused, above).
+TEST_F(NodeTest, AReplicaTimeoutAtItsBoundsIsTaken) {
+  DaemonProcess& a = ServingNode("a", "node-a", {"--replica_timeout=100ms"});
+  DaemonProcess& b = ServingNode("b", "node-b", {"--replica_timeout=1h"});
+  EXPECT_TRUE(NodeKey("node-a").has_value()) << ReadLog("a");
+  EXPECT_TRUE(NodeKey("node-b").has_value()) << ReadLog("b");
+  EXPECT_EQ(a.Stop(), 0) << ReadLog("a");
+  EXPECT_EQ(b.Stop(), 0) << ReadLog("b");
 }
 
 TEST_F(NodeTest, ANodeWhoseKeyIsDeletedOrTakenByHandSaysSoAndRegistersWhenItCan) {

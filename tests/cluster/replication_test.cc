@@ -10,6 +10,7 @@
 #include <grpcpp/grpcpp.h>
 #include <signal.h>
 
+#include <atomic>
 #include <chrono>
 #include <cstring>
 #include <limits>
@@ -352,6 +353,41 @@ TEST_F(TwoNodesTest, AReplicaRefusesCommitsFromAnyoneButThePrimaryAndMalformedOn
     commit.add_producers()->set_key(key);
     EXPECT_EQ(send("node-p", commit).error_code(), grpc::StatusCode::INVALID_ARGUMENT) << key;
   }
+  // A producer's seq past 2^63 (the outsider's: 2^64 - 1 was applied).
+  for (const uint64_t seq : {(uint64_t{1} << 63) + 1, std::numeric_limits<uint64_t>::max()}) {
+    rv1::TableCommit commit = commit_of(1);
+    rv1::ProducerSeq* p = commit.add_producers();
+    p->set_key(TableProducerKey(table_, "robot/" + table_));
+    p->set_last_seq(seq);
+    EXPECT_EQ(send("node-p", commit).error_code(), grpc::StatusCode::INVALID_ARGUMENT) << seq;
+  }
+  // A commit's pieces holding more records than the table has entries
+  // (64): in one piece, or piece by piece (the outsider sent them without
+  // end). Each record is valid on its own.
+  {
+    std::string many;
+    for (int i = 0; i < 65; ++i) many += record;
+    rv1::TableCommit commit = commit_of(1);
+    commit.set_entries(many);
+    EXPECT_EQ(send("node-p", commit).error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    auto stream = stub->Replicate(&context);
+    rv1::ReplicaFeed feed;
+    feed.mutable_hello()->set_primary_node("node-p");
+    stream->Write(feed);
+    int pieces = 0;
+    for (; pieces < 1000; ++pieces) {
+      *feed.mutable_commit() = commit_of(1);
+      feed.mutable_commit()->set_complete(false);
+      feed.mutable_commit()->set_entries(record);
+      if (!stream->Write(feed)) break;
+    }
+    stream->WritesDone();
+    rv1::ReplicaAck ack;
+    EXPECT_FALSE(stream->Read(&ack));
+    EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+  }
   std::this_thread::sleep_for(std::chrono::milliseconds(100));  // (a commit interval)
   Loaded after = Load(Db("r"));
   ASSERT_TRUE(after.status.ok());
@@ -365,6 +401,76 @@ TEST_F(TwoNodesTest, AReplicaRefusesCommitsFromAnyoneButThePrimaryAndMalformedOn
   EXPECT_EQ(after.registry->LastApplied(table_ + "/"), 0u);
   EXPECT_FALSE(after.registry->GetTable("victim").ok());
   EXPECT_FALSE(after.registry->GetTable(table_ + "x").ok());
+  ExpectSameTable("p", "r", table_);
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
+
+namespace ccbeta::cluster {
+namespace {
+
+// At most 256 replication streams at once (each holds a commit's pieces);
+// one more is refused with RESOURCE_EXHAUSTED, and once they end the
+// primary's own stream is back and replication goes on.
+TEST_F(TwoNodesTest, AReplicaTakesAtMost256StreamsAndReplicatesAgainOnceTheyEnd) {
+  StartTwo({});
+  Stream("p", table_, 100);
+  // A connection each 50 (a node takes 100 streams a connection: the
+  // --max_concurrent_streams default).
+  std::vector<std::unique_ptr<rv1::Replication::Stub>> stubs;
+  for (int i = 0; i < 6; ++i) {
+    grpc::ChannelArguments args;
+    args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+    stubs.push_back(rv1::Replication::NewStub(
+        grpc::CreateCustomChannel(Address("r"), grpc::InsecureChannelCredentials(), args)));
+  }
+  struct Open {
+    grpc::ClientContext context;
+    std::unique_ptr<grpc::ClientReaderWriter<rv1::ReplicaFeed, rv1::ReplicaAck>> stream;
+    grpc::Status status;
+    std::thread reader;
+  };
+  constexpr int kStreams = 300;
+  std::vector<std::unique_ptr<Open>> open;
+  std::atomic<int> refused{0};
+  for (int i = 0; i < kStreams; ++i) {
+    auto o = std::make_unique<Open>();
+    o->context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+    o->stream = stubs[i / 50]->Replicate(&o->context);
+    rv1::ReplicaFeed hello;
+    hello.mutable_hello()->set_primary_node("node-p");
+    o->stream->Write(hello);
+    // Each ends only when refused (or cancelled below).
+    o->reader = std::thread([o = o.get(), &refused] {
+      rv1::ReplicaAck ack;
+      while (o->stream->Read(&ack)) {
+      }
+      o->status = o->stream->Finish();
+      if (o->status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED) ++refused;
+    });
+    open.push_back(std::move(o));
+  }
+  // The primary's own stream holds one slot (or is refused too while they
+  // last: then it is one of those refused by the replica, not counted).
+  for (int i = 0; i < 200 && refused.load() < kStreams - 256; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));  // no more than that
+  EXPECT_GE(refused.load(), kStreams - 256);
+  EXPECT_LE(refused.load(), kStreams - 255);
+  for (auto& o : open) o->context.TryCancel();
+  for (auto& o : open) o->reader.join();
+  for (auto& o : open) {
+    if (o->status.error_code() == grpc::StatusCode::RESOURCE_EXHAUSTED) {
+      EXPECT_NE(o->status.error_message().find("more than 256 replication streams"),
+                std::string::npos)
+          << o->status.error_message();
+    }
+  }
+  open.clear();
+  // Replication goes on: durable (sync) means on the replica.
+  Stream("p", table_, 100);
   ExpectSameTable("p", "r", table_);
 }
 

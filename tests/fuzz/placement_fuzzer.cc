@@ -1,7 +1,8 @@
 // libFuzzer target: a table's placement as etcd holds it (issue 21), which
 // anyone with access to etcd may have written. Invariants: parsing any
 // bytes returns (never crashes, never loops); what it accepts is a
-// placement as PlacementJson writes it, which parses back to itself; and
+// placement as PlacementJson writes it (its in-sync set a subset of its
+// replicas, in their order), which parses back to itself; and
 // what PlacementJson writes of it, it accepts. A failure aborts, and
 // libFuzzer keeps the input.
 
@@ -25,6 +26,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   absl::flat_hash_set<std::string> seen = {p->primary};
   for (const std::string& r : p->replicas) {
     if (!ccbeta::cluster::IsNodeId(r) || !seen.insert(r).second) std::abort();
+  }
+  // The in-sync set: a subset of the replicas, in their order.
+  size_t at = 0;
+  for (const std::string& r : p->in_sync) {
+    while (at < p->replicas.size() && p->replicas[at] != r) ++at;
+    if (at == p->replicas.size()) std::abort();
+    ++at;
   }
   absl::StatusOr<Placement> back =
       ccbeta::cluster::ParsePlacement(ccbeta::cluster::PlacementJson(*p));

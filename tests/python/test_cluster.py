@@ -3,6 +3,7 @@ etcd-server, on unix sockets) and two real ccbetad nodes. Calls made
 through the node that does not serve a table follow it to its primary;
 with follow_moved off, the refusal names it."""
 
+import concurrent.futures
 import os
 import shutil
 import subprocess
@@ -14,6 +15,7 @@ import grpc
 
 from ccbeta import CcbetaError, Client
 from ccbeta.v1 import ccbeta_pb2 as pb
+from ccbeta.v1 import ccbeta_pb2_grpc as pb_grpc
 
 CCBETAD = os.environ["CCBETAD"]
 ETCD = "/usr/bin/etcd"
@@ -184,6 +186,40 @@ class ClusterTest(unittest.TestCase):
             self.assertEqual((location.primary_node, location.epoch), ("node-b", 2))
             counts = [e.count for e in b.lookup(table, list(range(8)))]
             self.assertEqual(counts, sent, "each update applied exactly once")
+
+
+class FloodingNodeTest(unittest.TestCase):
+    """A node that answers every Locate with 10,000 nodes (one of a
+    5,000-byte address) and no primary, in this process: a hostile or
+    broken cluster member. The client keeps 64 at most, none that long."""
+
+    def test_a_node_that_names_thousands_of_nodes_is_not_believed_without_bound(self):
+        locates = []
+
+        class Flooding(pb_grpc.EstimatorsServicer):
+            def Locate(self, request, context):
+                locates.append(1)
+                nodes = [pb.ClusterNode(address="unix:/nonexistent/" + "a" * 5000)]
+                nodes += [pb.ClusterNode(address=f"unix:/nonexistent/n{i}") for i in range(10000)]
+                return pb.LocateResponse(
+                    nodes=nodes, locations=[pb.TableLocation(table=t) for t in request.tables])
+
+        folder = tempfile.mkdtemp(prefix="ccbeta-py-flood-")
+        self.addCleanup(shutil.rmtree, folder, True)
+        target = "unix:" + os.path.join(folder, "flood.sock")
+        server = grpc.server(concurrent.futures.ThreadPoolExecutor(max_workers=2))
+        pb_grpc.add_EstimatorsServicer_to_server(Flooding(), server)
+        server.add_insecure_port(target)
+        server.start()
+        self.addCleanup(server.stop, None)
+        with Client(target, seeds=["unix:/nonexistent/seed"]) as client:
+            for _ in range(2):  # the second time, every node it kept is asked
+                self.assertIsNone(client._relocate("t"))
+            known = client.known_nodes()
+        self.assertEqual(len(locates), 2)
+        self.assertEqual(len(known), 64)
+        self.assertEqual(known[:3], [target, "unix:/nonexistent/seed", "unix:/nonexistent/n0"])
+        self.assertTrue(all(len(a) <= 1024 for a in known))
 
 
 if __name__ == "__main__":

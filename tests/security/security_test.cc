@@ -286,6 +286,11 @@ class RoleMatrixTest : public SecurityTest {
     if (rpc == "Update") return UpdateOnce(client, table, absl::StrCat("p", calls));
     if (rpc == "GetServerInfo") return client->GetServerInfo().status().code();
     if (rpc == "Locate") return client->Locate({table}).status().code();
+    if (rpc == "MoveTable") {
+      // A server alone refuses every move, once the caller may ask one.
+      const absl::StatusCode code = client->MoveTable(table, "node-x").status().code();
+      return code == absl::StatusCode::kFailedPrecondition ? absl::StatusCode::kOk : code;
+    }
     ADD_FAILURE() << "no call for " << rpc;
     return absl::StatusCode::kUnknown;
   }
@@ -329,6 +334,7 @@ TEST_F(RoleMatrixTest, EveryRpcForEveryKindOfToken) {
       {"Watch", Needs::kRead, true, false},          {"Sync", Needs::kWrite, false, false},
       {"Backup", Needs::kAdmin, false, true},        {"Restore", Needs::kAdmin, true, false},
       {"GetServerInfo", Needs::kRead, false, false}, {"Locate", Needs::kRead, true, false},
+      {"MoveTable", Needs::kAdmin, true, false},
   };
   // Every rpc of the service, so that a new one cannot go unchecked.
   const google::protobuf::ServiceDescriptor* service =

@@ -142,3 +142,37 @@ test('a stream with seeds resumes exactly once where its table failed over', () 
   assert.deepStrictEqual(counts, sent, 'each update applied exactly once');
   await b.close();
 }));
+
+// A node that answers every Locate with 10,000 nodes (one of a 5,000-byte
+// address) and no primary, in this process: a hostile or broken cluster
+// member. The client keeps 64 at most, none that long.
+test('a node that names thousands of nodes is not believed without bound', async () => {
+  const grpc = require('@grpc/grpc-js');
+  let locates = 0;
+  const server = new grpc.Server();
+  server.addService(ccbeta._internal.service, {
+    Locate: (call, done) => {
+      locates += 1;
+      const nodes = [{ address: `unix:/nonexistent/${'a'.repeat(5000)}` }];
+      for (let i = 0; i < 10000; i += 1) nodes.push({ address: `unix:/nonexistent/n${i}` });
+      done(null, { nodes, locations: call.request.tables.map((table) => ({ table })) });
+    },
+  });
+  const dir = tempDir();
+  const target = `unix:${path.join(dir, 'flood.sock')}`;
+  await new Promise((resolve, reject) => server.bindAsync(target, grpc.ServerCredentials.createInsecure(),
+    (err) => (err ? reject(err) : resolve())));
+  const client = new ccbeta.Client(target, { seeds: ['unix:/nonexistent/seed'] });
+  try {
+    for (let i = 0; i < 2; i += 1) assert.strictEqual(await client._relocate('t'), null);
+    const known = client.knownNodes();
+    assert.strictEqual(locates, 2);
+    assert.strictEqual(known.length, 64);
+    assert.deepStrictEqual(known.slice(0, 3), [target, 'unix:/nonexistent/seed', 'unix:/nonexistent/n0']);
+    assert.ok(known.every((a) => a.length <= 1024));
+  } finally {
+    await client.close();
+    server.forceShutdown();
+    fs.rmSync(dir, { recursive: true, force: true });
+  }
+});

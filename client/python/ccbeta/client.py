@@ -151,6 +151,10 @@ def _check_values(values) -> List[float]:
 
 
 _MAX_HOPS = 3  # a call follows a moved table at most this many times
+# The nodes a client keeps to ask where a table went (the target and the
+# seeds always), and the longest address it keeps.
+_MAX_KNOWN_NODES = 64
+_MAX_KNOWN_ADDRESS = 1024
 # How a connection ends when its node stopped answering: a stream with
 # seeds then asks where its table is.
 _RELOCATE_AFTER = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED,
@@ -357,6 +361,12 @@ class Client:
                 self._nodes[address] = (raw, pb_grpc.EstimatorsStub(channel))
             return self._nodes[address][1]
 
+    def known_nodes(self) -> list:
+        """The nodes this client asks where a table went when its node stops
+        answering (see `seeds`), in the order it asks them."""
+        with self._nodes_lock:
+            return list(self._known)
+
     def _relocate(self, table: str):
         """The stub of `table`'s primary, asked of the nodes this client
         knows (Locate, at most 2 s each), or None when none names a live one."""
@@ -370,7 +380,11 @@ class Client:
                 continue
             with self._nodes_lock:
                 for node in found.nodes:
-                    if node.address and node.address not in self._known:
+                    # Bounded: a node's answer is no reason to keep, or
+                    # ask, without end.
+                    if (node.address and len(node.address) <= _MAX_KNOWN_ADDRESS
+                            and len(self._known) < _MAX_KNOWN_NODES
+                            and node.address not in self._known):
                         self._known.append(node.address)
             if len(found.locations) == 1 and found.locations[0].primary_address:
                 return self._stub_for(found.locations[0].primary_address)

@@ -1,0 +1,210 @@
+#include "server/cluster/table_mover.h"
+
+#include <algorithm>
+#include <cstdio>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
+#include "server/cluster/node_registration.h"
+
+namespace ccbeta::cluster {
+namespace {
+
+// How often a move looks again at what it waits for, and so how soon it
+// notices the mover stopping.
+constexpr absl::Duration kPoll = absl::Milliseconds(50);
+
+absl::Status Late(const std::string& table, const std::string& node, absl::string_view what) {
+  return absl::DeadlineExceededError(absl::StrCat("table ", table, " was not moved to node ", node,
+                                                  " in time: ", what,
+                                                  "; it is served where it was"));
+}
+
+absl::Status Changed(const std::string& table) {
+  return absl::AbortedError(absl::StrCat("the placement of table ", table,
+                                         " changed during the move (another move, or a "
+                                         "failover): it was not moved; ask again"));
+}
+
+}  // namespace
+
+TableMover::TableMover(EtcdClient* etcd, ClusterView* view, TableRouter* router,
+                       Replicator* replicator, Options options)
+    : etcd_(etcd),
+      view_(view),
+      router_(router),
+      replicator_(replicator),
+      options_(std::move(options)) {}
+
+TableMover::~TableMover() { Stop(); }
+
+void TableMover::Stop() {
+  std::thread last;
+  {
+    absl::MutexLock lock(&mu_);
+    stopping_ = true;
+    last = std::move(thread_);
+  }
+  if (last.joinable()) last.join();
+}
+
+bool TableMover::Stopping() const {
+  absl::MutexLock lock(&mu_);
+  return stopping_;
+}
+
+void TableMover::Move(std::string table, std::string node, absl::Time deadline,
+                      std::function<void(absl::StatusOr<Placement>)> done) {
+  if (!IsNodeId(node)) {
+    done(absl::InvalidArgumentError(
+        "a node id is 1 to 64 of [A-Za-z0-9_.-], starting with a letter or digit"));
+    return;
+  }
+  std::thread previous;
+  {
+    absl::MutexLock lock(&mu_);
+    if (stopping_ || busy_) {
+      done(absl::UnavailableError(
+          stopping_ ? "the node is shutting down"
+                    : "another move of this node's tables is under way: ask again after it"));
+      return;
+    }
+    busy_ = true;
+    previous = std::move(thread_);  // done with its move: busy_ was false
+  }
+  if (previous.joinable()) previous.join();
+  absl::MutexLock lock(&mu_);
+  if (stopping_) {  // (stopped while the last thread was joined)
+    busy_ = false;
+    done(absl::UnavailableError("the node is shutting down"));
+    return;
+  }
+  thread_ = std::thread(
+      [this, table = std::move(table), node = std::move(node), deadline, done = std::move(done)] {
+        absl::StatusOr<Placement> moved = DoMove(table, node, deadline);
+        done(std::move(moved));
+        absl::MutexLock lock(&mu_);
+        busy_ = false;
+      });
+}
+
+absl::StatusOr<Placement> TableMover::Read(const std::string& table) const {
+  absl::StatusOr<std::optional<Placement>> stored = ReadPlacement(*etcd_, options_.prefix, table);
+  if (!stored.ok()) return stored.status();
+  if (!stored->has_value()) {
+    return absl::NotFoundError(
+        absl::StrCat("no table named \"", table, "\" is placed in the cluster"));
+  }
+  return **stored;
+}
+
+absl::StatusOr<Placement> TableMover::DoMove(const std::string& table, const std::string& node,
+                                             absl::Time deadline) {
+  absl::StatusOr<Placement> from = Read(table);
+  if (!from.ok()) return from.status();
+  if (from->primary != options_.node_id) return Changed(table);
+  if (node == from->primary) return from;
+  if (view_->nodes().count(node) == 0) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("node ", node, " is not live: a table moves only to a live node"));
+  }
+  const bool added =
+      std::find(from->replicas.begin(), from->replicas.end(), node) == from->replicas.end();
+  if (added) {
+    Placement to = *from;
+    to.replicas.push_back(node);
+    absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *from, &to);
+    if (!done.ok()) return done.status();
+    if (!*done) return Changed(table);
+    std::fprintf(stderr, "ccbetad: moving table %s to node %s: it is a replica now\n",
+                 table.c_str(), node.c_str());
+  }
+  absl::StatusOr<Placement> moved = Switch(table, node, added, deadline);
+  if (!moved.ok() && added) TakeOut(table, node);
+  return moved;
+}
+
+absl::Status TableMover::AwaitInSync(const std::string& table, const std::string& node,
+                                     absl::Time deadline) {
+  while (true) {
+    absl::StatusOr<Placement> p = Read(table);
+    if (!p.ok()) return p.status();
+    if (p->primary != options_.node_id) return Changed(table);
+    if (std::find(p->replicas.begin(), p->replicas.end(), node) == p->replicas.end()) {
+      return Changed(table);
+    }
+    if (p->InSync(node)) return absl::OkStatus();
+    if (Stopping()) return absl::UnavailableError("the node is shutting down");
+    if (absl::Now() + kPoll > deadline) return Late(table, node, "it did not catch up");
+    absl::SleepFor(kPoll);
+  }
+}
+
+absl::StatusOr<Placement> TableMover::Switch(const std::string& table, const std::string& node,
+                                             bool added, absl::Time deadline) {
+  if (absl::Status in_sync = AwaitInSync(table, node, deadline); !in_sync.ok()) return in_sync;
+  router_->Fence(table, node);
+  absl::Status caught_up;
+  do {
+    caught_up = replicator_->AwaitCaughtUp(table, node, std::min(deadline, absl::Now() + kPoll));
+  } while (absl::IsDeadlineExceeded(caught_up) && absl::Now() < deadline && !Stopping());
+  if (!caught_up.ok() && Stopping())
+    caught_up = absl::UnavailableError("the node is shutting down");
+  absl::StatusOr<Placement> from = caught_up.ok() ? Read(table) : caught_up;
+  if (from.ok() && (from->primary != options_.node_id || !from->InSync(node))) {
+    from = Changed(table);
+  }
+  if (!from.ok()) {
+    router_->Unfence(table);
+    if (absl::IsDeadlineExceeded(from.status())) {
+      return Late(table, node, "it did not acknowledge all this node applied");
+    }
+    return from.status();
+  }
+  Placement to = Succession(*from, node);
+  if (added) {
+    // It was no replica: this node leaves the placement, which keeps its
+    // number of replicas.
+    to.replicas.erase(std::remove(to.replicas.begin(), to.replicas.end(), options_.node_id),
+                      to.replicas.end());
+  }
+  absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *from, &to);
+  if (!done.ok() || !*done) {
+    // (Made or not, when etcd did not answer: if made, the view shows it
+    // soon, and the epoch fences what this node commits meanwhile.)
+    router_->Unfence(table);
+    if (!done.ok()) return done.status();
+    return Changed(table);
+  }
+  view_->WaitFor(to.mod_revision, absl::Seconds(2));
+  router_->Unfence(table);  // now refused with the new primary's address
+  std::fprintf(stderr, "ccbetad: moved table %s to node %s (epoch %lld)\n", table.c_str(),
+               node.c_str(), static_cast<long long>(to.epoch));
+  if (added) {
+    if (absl::Status dropped = replicator_->DropCopy(table); !dropped.ok()) {
+      std::fprintf(stderr, "ccbetad: table %s moved, but this node's copy was not deleted: %s\n",
+                   table.c_str(), std::string(dropped.message()).c_str());
+    }
+  }
+  return to;
+}
+
+void TableMover::TakeOut(const std::string& table, const std::string& node) {
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    absl::StatusOr<Placement> p = Read(table);
+    if (!p.ok() || p->primary != options_.node_id) return;
+    Placement to = *p;
+    to.replicas.erase(std::remove(to.replicas.begin(), to.replicas.end(), node), to.replicas.end());
+    to.in_sync.erase(std::remove(to.in_sync.begin(), to.in_sync.end(), node), to.in_sync.end());
+    if (to.replicas.size() == p->replicas.size()) return;
+    absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *p, &to);
+    if (done.ok() && *done) return;
+  }
+  std::fprintf(stderr,
+               "ccbetad: table %s: node %s, added as a replica for a move that was abandoned, "
+               "could not be taken out again (etcd): it stays a replica\n",
+               table.c_str(), node.c_str());
+}
+
+}  // namespace ccbeta::cluster

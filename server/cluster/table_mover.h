@@ -1,0 +1,95 @@
+// `TableMover`: moves a table's primary from this node to another live
+// node (the MoveTable rpc, `ccbeta move TABLE NODE`; docs/CLUSTER.md
+// "Moving a table"), losing nothing acknowledged, with producers resuming
+// on the new primary exactly once:
+//
+//   1. the new node becomes a replica if it is not one (an etcd
+//      transaction on the placement), and is waited for until it is in the
+//      in-sync set (it catches up from a snapshot, as any replica);
+//   2. this node fences the table (TableRouter::Fence: nothing more is
+//      applied to it here), commits what it applied, and waits until the
+//      new node has acknowledged all of it (Replicator::AwaitCaughtUp);
+//   3. one transaction, valid only while the placement is as read in step
+//      2 with the new node in sync: the new node primary, the epoch one
+//      higher (so this node's later commits are refused), this node a
+//      replica in its place (or, if the new node was no replica, out of
+//      the placement, its copy deleted); no replica in sync until each
+//      caught up with the new primary (Succession, as after a failover).
+//
+// Past the deadline, or when the placement changed meanwhile, the move is
+// abandoned: the table is unfenced, and a replica added in step 1 is taken
+// out again. One move at a time per node. Thread-safe.
+
+#ifndef CCBETA_SERVER_CLUSTER_TABLE_MOVER_H_
+#define CCBETA_SERVER_CLUSTER_TABLE_MOVER_H_
+
+#include <functional>
+#include <string>
+#include <thread>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
+#include "server/cluster/cluster_view.h"
+#include "server/cluster/etcd_client.h"
+#include "server/cluster/placement.h"
+#include "server/cluster/replicator.h"
+#include "server/cluster/table_router.h"
+
+namespace ccbeta::cluster {
+
+class TableMover {
+ public:
+  struct Options {
+    std::string node_id;  // this node's
+    std::string prefix;   // as NodeOptions::prefix
+  };
+
+  // Every pointer must outlive the mover.
+  TableMover(EtcdClient* etcd, ClusterView* view, TableRouter* router, Replicator* replicator,
+             Options options);
+  ~TableMover();  // Stop()
+
+  // Moves `table`'s primary to `node`; `done` gets the new placement (or
+  // the current one, when `node` is its primary already) on the mover's
+  // thread, or why not (the codes of the MoveTable rpc). At once, on the
+  // caller's thread: InvalidArgument for a node id that cannot be one, and
+  // Unavailable while another move is under way or the mover stops.
+  void Move(std::string table, std::string node, absl::Time deadline,
+            std::function<void(absl::StatusOr<Placement>)> done) ABSL_LOCKS_EXCLUDED(mu_);
+
+  // A move under way ends (Unavailable) within about 100 ms; later ones
+  // are refused.
+  void Stop() ABSL_LOCKS_EXCLUDED(mu_);
+
+ private:
+  absl::StatusOr<Placement> DoMove(const std::string& table, const std::string& node,
+                                   absl::Time deadline);
+  // Steps 1 (after the replica is added) to 3.
+  absl::StatusOr<Placement> Switch(const std::string& table, const std::string& node, bool added,
+                                   absl::Time deadline);
+  // The placement as etcd holds it, NotFound for none.
+  absl::StatusOr<Placement> Read(const std::string& table) const;
+  // Polls etcd until `node` is in `table`'s in-sync set.
+  absl::Status AwaitInSync(const std::string& table, const std::string& node, absl::Time deadline);
+  // A move abandoned after step 1: `node` out of the placement again.
+  void TakeOut(const std::string& table, const std::string& node);
+  bool Stopping() const ABSL_LOCKS_EXCLUDED(mu_);
+
+  EtcdClient* const etcd_;
+  ClusterView* const view_;
+  TableRouter* const router_;
+  Replicator* const replicator_;
+  const Options options_;
+
+  mutable absl::Mutex mu_;
+  bool busy_ ABSL_GUARDED_BY(mu_) = false;
+  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread thread_ ABSL_GUARDED_BY(mu_);  // the last move's
+};
+
+}  // namespace ccbeta::cluster
+
+#endif  // CCBETA_SERVER_CLUSTER_TABLE_MOVER_H_
