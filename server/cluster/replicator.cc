@@ -182,10 +182,30 @@ void Replicator::ResetLink(Link* link) {
   link->queued.clear();
   link->acked.clear();
   link->marked.clear();
+  link->epoch_of.clear();
   link->restart = false;
 }
 
-void Replicator::EnsureSnapshot(Link* link, const std::string& table) {
+void Replicator::Refresh(Link* link, const std::string& table, int64_t epoch) {
+  auto [it, added] = link->epoch_of.try_emplace(table, epoch);
+  if (added || it->second == epoch) return;
+  it->second = epoch;
+  link->queued.erase(table);
+  link->acked.erase(table);
+  link->marked.erase(table);
+  std::deque<std::shared_ptr<const Item>>& queue = link->queue;
+  for (auto i = queue.begin(); i != queue.end();) {
+    if ((*i)->table != table) {
+      ++i;
+      continue;
+    }
+    link->queued_bytes -= (*i)->entries.size();
+    i = queue.erase(i);
+  }
+}
+
+void Replicator::EnsureSnapshot(Link* link, const std::string& table, int64_t epoch) {
+  Refresh(link, table, epoch);
   if (link->restart || link->queued.contains(table)) return;
   auto marker = std::make_shared<Item>();
   marker->table = table;
@@ -221,6 +241,7 @@ void Replicator::Committed(const EstimatorRegistry::Cut& cut) {
         auto shared = std::make_shared<const Item>(std::move(i));
         for (const std::string& replica : placement->replicas) {
           Link* link = LinkTo(replica);
+          Refresh(link, shared->table, placement->epoch);
           if (shared->created && !shared->deleted) {
             // The commit that created the table holds all of it: a copy
             // made from it is whole, with no snapshot.
@@ -229,7 +250,7 @@ void Replicator::Committed(const EstimatorRegistry::Cut& cut) {
           } else if (link->queued.contains(shared->table)) {
             Enqueue(link, shared);
           } else if (!shared->deleted) {
-            EnsureSnapshot(link, shared->table);
+            EnsureSnapshot(link, shared->table, placement->epoch);
           }
         }
         CheckGates(shared->table, &released, &run);
@@ -397,7 +418,7 @@ void Replicator::Tick() {
           newly_ours.push_back(t.config.name);
         }
         for (const std::string& replica : p->second.replicas) {
-          EnsureSnapshot(LinkTo(replica), t.config.name);
+          EnsureSnapshot(LinkTo(replica), t.config.name, p->second.epoch);
         }
       }
       ours_ = std::move(ours);
@@ -834,6 +855,8 @@ absl::Status Replicator::DropCopy(const std::string& table) {
   absl::Status deleted = registry_->DeleteTable(table);
   return absl::IsNotFound(deleted) ? absl::OkStatus() : deleted;
 }
+
+bool Replicator::Holds(const std::string& table) const { return registry_->GetTable(table).ok(); }
 
 std::map<std::string, uint64_t> Replicator::Acked(const std::string& table) const {
   absl::MutexLock lock(&mu_);

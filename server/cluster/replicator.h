@@ -124,6 +124,9 @@ class Replicator final : public service::Replication {
   // Deletes this node's copy of `table` (moved to a node that was not its
   // replica: this one is out of its placement). Not shipped: not ours.
   absl::Status DropCopy(const std::string& table);
+  // Whether this node holds `table` (a move of a table deleted meanwhile
+  // ends).
+  bool Holds(const std::string& table) const;
 
   // For tests and metrics: the commit each replica node has acknowledged
   // for `table` (0: none yet).
@@ -151,6 +154,11 @@ class Replicator final : public service::Replication {
     absl::flat_hash_map<std::string, uint64_t> queued;
     absl::flat_hash_map<std::string, uint64_t> acked;
     absl::flat_hash_map<std::string, uint64_t> marked;  // queued, at the last tick
+    // The epoch (of this node's primaryship) the three above are of: a
+    // table this node was primary of, then not, then again, starts over
+    // with a snapshot (the outsider's: moved away and back, a replica that
+    // had dropped its copy was counted as having it).
+    absl::flat_hash_map<std::string, int64_t> epoch_of;
     bool restart = false;     // overflowed: the stream starts over
     bool ended = false;       // the live call is over (its reader saw the end)
     void* context = nullptr;  // the live call's grpc::ClientContext
@@ -184,8 +192,14 @@ class Replicator final : public service::Replication {
   Link* LinkTo(const std::string& node) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void Enqueue(Link* link, std::shared_ptr<const Item> item) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void ResetLink(Link* link) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // Queues a snapshot of `table` on `link` unless the stream has it.
-  void EnsureSnapshot(Link* link, const std::string& table) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Forgets what `link` had of `table` (queued items, queued, acked) if it
+  // was of another epoch than `epoch`.
+  void Refresh(Link* link, const std::string& table, int64_t epoch)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Queues a snapshot of `table` on `link` unless the stream has it (in
+  // this epoch).
+  void EnsureSnapshot(Link* link, const std::string& table, int64_t epoch)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool Replicated(const std::string& table, uint64_t commit, const Placement& placement) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Whether `node` has acknowledged everything of `table` up to `commit`

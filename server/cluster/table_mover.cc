@@ -21,6 +21,13 @@ absl::Status Late(const std::string& table, const std::string& node, absl::strin
                                                   "; it is served where it was"));
 }
 
+// etcd's own deadline is no DEADLINE_EXCEEDED of the move's (the
+// outsider's: etcd stopped, a move failed "DEADLINE_EXCEEDED: etcd at ...").
+absl::Status Etcd(const absl::Status& s) {
+  if (!absl::IsDeadlineExceeded(s) && !absl::IsUnavailable(s)) return s;
+  return absl::UnavailableError(absl::StrCat("etcd did not answer: ", s.message()));
+}
+
 absl::Status Changed(const std::string& table) {
   return absl::AbortedError(absl::StrCat("the placement of table ", table,
                                          " changed during the move (another move, or a "
@@ -61,6 +68,13 @@ void TableMover::Move(std::string table, std::string node, absl::Time deadline,
         "a node id is 1 to 64 of [A-Za-z0-9_.-], starting with a letter or digit"));
     return;
   }
+  // Already there (as the view shows it): nothing to do, even while
+  // another move is under way.
+  if (std::optional<Placement> now = view_->PlacementOf(table);
+      now.has_value() && now->primary == node) {
+    done(*now);
+    return;
+  }
   std::thread previous;
   {
     absl::MutexLock lock(&mu_);
@@ -91,7 +105,7 @@ void TableMover::Move(std::string table, std::string node, absl::Time deadline,
 
 absl::StatusOr<Placement> TableMover::Read(const std::string& table) const {
   absl::StatusOr<std::optional<Placement>> stored = ReadPlacement(*etcd_, options_.prefix, table);
-  if (!stored.ok()) return stored.status();
+  if (!stored.ok()) return Etcd(stored.status());
   if (!stored->has_value()) {
     return absl::NotFoundError(
         absl::StrCat("no table named \"", table, "\" is placed in the cluster"));
@@ -105,6 +119,9 @@ absl::StatusOr<Placement> TableMover::DoMove(const std::string& table, const std
   if (!from.ok()) return from.status();
   if (from->primary != options_.node_id) return Changed(table);
   if (node == from->primary) return from;
+  if (!replicator_->Holds(table)) {  // being deleted
+    return absl::NotFoundError(absl::StrCat("no table named \"", table, "\""));
+  }
   if (view_->nodes().count(node) == 0) {
     return absl::FailedPreconditionError(
         absl::StrCat("node ", node, " is not live: a table moves only to a live node"));
@@ -112,17 +129,29 @@ absl::StatusOr<Placement> TableMover::DoMove(const std::string& table, const std
   const bool added =
       std::find(from->replicas.begin(), from->replicas.end(), node) == from->replicas.end();
   if (added) {
-    Placement to = *from;
-    to.replicas.push_back(node);
-    absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *from, &to);
-    if (!done.ok()) return done.status();
-    if (!*done) return Changed(table);
-    std::fprintf(stderr, "ccbetad: moving table %s to node %s: it is a replica now\n",
-                 table.c_str(), node.c_str());
+    if (absl::Status made = AddReplica(table, node); !made.ok()) return made;
   }
   absl::StatusOr<Placement> moved = Switch(table, node, added, deadline);
   if (!moved.ok() && added) TakeOut(table, node);
   return moved;
+}
+
+absl::Status TableMover::AddReplica(const std::string& table, const std::string& node) {
+  for (int attempt = 0; attempt < 3; ++attempt) {
+    absl::StatusOr<Placement> from = Read(table);
+    if (!from.ok()) return from.status();
+    if (from->primary != options_.node_id) return Changed(table);
+    Placement to = *from;
+    to.replicas.push_back(node);
+    absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *from, &to);
+    if (!done.ok()) return Etcd(done.status());
+    if (*done) {
+      std::fprintf(stderr, "ccbetad: moving table %s to node %s: it is a replica now\n",
+                   table.c_str(), node.c_str());
+      return absl::OkStatus();
+    }
+  }
+  return Changed(table);  // (the in-sync set changing under it each time)
 }
 
 absl::Status TableMover::AwaitInSync(const std::string& table, const std::string& node,
@@ -136,6 +165,9 @@ absl::Status TableMover::AwaitInSync(const std::string& table, const std::string
     }
     if (p->InSync(node)) return absl::OkStatus();
     if (Stopping()) return absl::UnavailableError("the node is shutting down");
+    if (!replicator_->Holds(table)) {  // deleted meanwhile
+      return absl::NotFoundError(absl::StrCat("table ", table, " was deleted during the move"));
+    }
     if (absl::Now() + kPoll > deadline) return Late(table, node, "it did not catch up");
     absl::SleepFor(kPoll);
   }
@@ -145,38 +177,23 @@ absl::StatusOr<Placement> TableMover::Switch(const std::string& table, const std
                                              bool added, absl::Time deadline) {
   if (absl::Status in_sync = AwaitInSync(table, node, deadline); !in_sync.ok()) return in_sync;
   router_->Fence(table, node);
-  absl::Status caught_up;
-  do {
-    caught_up = replicator_->AwaitCaughtUp(table, node, std::min(deadline, absl::Now() + kPoll));
-  } while (absl::IsDeadlineExceeded(caught_up) && absl::Now() < deadline && !Stopping());
-  if (!caught_up.ok() && Stopping())
-    caught_up = absl::UnavailableError("the node is shutting down");
-  absl::StatusOr<Placement> from = caught_up.ok() ? Read(table) : caught_up;
-  if (from.ok() && (from->primary != options_.node_id || !from->InSync(node))) {
-    from = Changed(table);
-  }
-  if (!from.ok()) {
+  if (absl::Status caught_up = CatchUp(table, node, deadline); !caught_up.ok()) {
     router_->Unfence(table);
-    if (absl::IsDeadlineExceeded(from.status())) {
-      return Late(table, node, "it did not acknowledge all this node applied");
-    }
-    return from.status();
+    return caught_up;
   }
-  Placement to = Succession(*from, node);
-  if (added) {
-    // It was no replica: this node leaves the placement, which keeps its
-    // number of replicas.
-    to.replicas.erase(std::remove(to.replicas.begin(), to.replicas.end(), options_.node_id),
-                      to.replicas.end());
+  // The ticker may change the in-sync set of the other replicas under the
+  // transaction: then it is tried again, on the placement read again.
+  absl::StatusOr<std::optional<Placement>> handed = std::nullopt;
+  for (int attempt = 0; attempt < 3 && handed.ok() && !handed->has_value(); ++attempt) {
+    handed = Hand(table, node, added);
   }
-  absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *from, &to);
-  if (!done.ok() || !*done) {
+  if (!handed.ok() || !handed->has_value()) {
     // (Made or not, when etcd did not answer: if made, the view shows it
     // soon, and the epoch fences what this node commits meanwhile.)
     router_->Unfence(table);
-    if (!done.ok()) return done.status();
-    return Changed(table);
+    return handed.ok() ? Changed(table) : handed.status();
   }
+  const Placement& to = **handed;
   view_->WaitFor(to.mod_revision, absl::Seconds(2));
   router_->Unfence(table);  // now refused with the new primary's address
   std::fprintf(stderr, "ccbetad: moved table %s to node %s (epoch %lld)\n", table.c_str(),
@@ -190,10 +207,52 @@ absl::StatusOr<Placement> TableMover::Switch(const std::string& table, const std
   return to;
 }
 
+absl::Status TableMover::CatchUp(const std::string& table, const std::string& node,
+                                 absl::Time deadline) {
+  const absl::Time until = std::min(deadline, absl::Now() + options_.fence_timeout);
+  absl::Status caught_up;
+  do {
+    if (view_->nodes().count(node) == 0) {
+      return absl::UnavailableError(
+          absl::StrCat("node ", node, " is no longer live: table ", table, " was not moved"));
+    }
+    caught_up = replicator_->AwaitCaughtUp(table, node, std::min(until, absl::Now() + kPoll));
+  } while (absl::IsDeadlineExceeded(caught_up) && absl::Now() < until && !Stopping());
+  if (caught_up.ok()) return caught_up;
+  if (Stopping()) return absl::UnavailableError("the node is shutting down");
+  if (!absl::IsDeadlineExceeded(caught_up)) return caught_up;
+  if (until < deadline) {
+    return absl::UnavailableError(
+        absl::StrCat("node ", node, " did not acknowledge what this node applied of table ", table,
+                     " within ", absl::FormatDuration(options_.fence_timeout),
+                     " (--replica_timeout): the table was not moved, and is served where it was"));
+  }
+  return Late(table, node, "it did not acknowledge all this node applied");
+}
+
+absl::StatusOr<std::optional<Placement>> TableMover::Hand(const std::string& table,
+                                                          const std::string& node, bool added) {
+  absl::StatusOr<Placement> from = Read(table);
+  if (!from.ok()) return from.status();
+  if (from->primary != options_.node_id || !from->InSync(node)) return Changed(table);
+  Placement to = Succession(*from, node);
+  if (added) {
+    // It was no replica: this node leaves the placement, which keeps its
+    // number of replicas.
+    to.replicas.erase(std::remove(to.replicas.begin(), to.replicas.end(), options_.node_id),
+                      to.replicas.end());
+  }
+  absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *from, &to);
+  if (!done.ok()) return Etcd(done.status());
+  if (!*done) return std::optional<Placement>();
+  return std::optional<Placement>(std::move(to));
+}
+
 void TableMover::TakeOut(const std::string& table, const std::string& node) {
   for (int attempt = 0; attempt < 3; ++attempt) {
     absl::StatusOr<Placement> p = Read(table);
-    if (!p.ok() || p->primary != options_.node_id) return;
+    if (p.ok() && p->primary != options_.node_id) return;  // not ours to change now
+    if (!p.ok()) continue;
     Placement to = *p;
     to.replicas.erase(std::remove(to.replicas.begin(), to.replicas.end(), node), to.replicas.end());
     to.in_sync.erase(std::remove(to.in_sync.begin(), to.in_sync.end(), node), to.in_sync.end());

@@ -24,6 +24,7 @@
 #define CCBETA_SERVER_CLUSTER_TABLE_MOVER_H_
 
 #include <functional>
+#include <optional>
 #include <string>
 #include <thread>
 
@@ -45,6 +46,11 @@ class TableMover {
   struct Options {
     std::string node_id;  // this node's
     std::string prefix;   // as NodeOptions::prefix
+    // How long the table may stay fenced waiting for the new node's
+    // acknowledgement (the outsider's: a new node stopped kept the table
+    // unavailable until the call's deadline): --replica_timeout, the time
+    // an in-sync replica may hold back durability.
+    absl::Duration fence_timeout = absl::Seconds(2);
   };
 
   // Every pointer must outlive the mover.
@@ -70,8 +76,17 @@ class TableMover {
   // Steps 1 (after the replica is added) to 3.
   absl::StatusOr<Placement> Switch(const std::string& table, const std::string& node, bool added,
                                    absl::Time deadline);
+  // Step 3's transaction: the placement after it, or nullopt if the
+  // placement changed since it was read (try again).
+  absl::StatusOr<std::optional<Placement>> Hand(const std::string& table, const std::string& node,
+                                                bool added);
   // The placement as etcd holds it, NotFound for none.
   absl::StatusOr<Placement> Read(const std::string& table) const;
+  // Step 1's transaction: `node` a replica of `table` (read again when the
+  // placement changed under it, a few times).
+  absl::Status AddReplica(const std::string& table, const std::string& node);
+  // Step 2: fenced, until `node` has all this node applied of `table`.
+  absl::Status CatchUp(const std::string& table, const std::string& node, absl::Time deadline);
   // Polls etcd until `node` is in `table`'s in-sync set.
   absl::Status AwaitInSync(const std::string& table, const std::string& node, absl::Time deadline);
   // A move abandoned after step 1: `node` out of the placement again.

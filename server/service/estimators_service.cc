@@ -1444,8 +1444,13 @@ grpc::ServerUnaryReactor* EstimatorsService::MoveTable(grpc::CallbackServerConte
       call->Reply(*elsewhere);
       return;
     }
-    const absl::Time deadline =
-        std::min(absl::FromChrono(context->deadline()), absl::Now() + absl::Minutes(10));
+    // The move gives up a little before the call does, so that its answer
+    // (what happened) reaches the caller rather than gRPC's own "Deadline
+    // Exceeded", which leaves the outcome unknown (the outsider's).
+    const absl::Time now = absl::Now();
+    const absl::Time called =
+        std::min(absl::FromChrono(context->deadline()), now + absl::Minutes(10));
+    const absl::Time deadline = called - std::min(absl::Milliseconds(500), (called - now) / 4);
     options_.router->Move(table, call->request.node(), deadline,
                           [call](absl::StatusOr<v1::TableLocation> where) {
                             if (!where.ok()) {

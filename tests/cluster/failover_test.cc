@@ -500,6 +500,58 @@ TEST_F(MoveTest, ATableMovedToANodeThatWasNoReplicaLeavesItsOldPrimary) {
   EXPECT_TRUE(gone) << ReadLog("a");
 }
 
+// The outsider's: moved to a node that was no replica, back, and to it
+// again, the table's primary did not hold it (NOT_FOUND; a create then
+// replaced every copy with an empty table), and random moves lost updates
+// from entries while the totals kept them. The primary's stream to a node
+// still counted that node as having the table from the first time, and sent
+// it no snapshot.
+TEST_F(MoveTest, ATableMovedBackAndForthBetweenNodesThatWereNoReplicasStaysWhole) {
+  StartThree({"--replicas=1"});
+  const std::string replica = Stored()->replicas[0];
+  const std::string other = replica == "node-b" ? "node-c" : "node-b";
+  // Updates first, then moves with nothing streaming (a commit sent to a
+  // node without the table restarted the stream, with snapshots: a
+  // producer streaming hid the fault), then moves while one streams.
+  std::unique_ptr<Producer> producer = Produce(absl::Microseconds(200));
+  ASSERT_NE(producer, nullptr);
+  absl::SleepFor(absl::Milliseconds(300));
+  producer->stop = true;
+  producer->thread.join();
+  ASSERT_TRUE(producer->stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  const std::vector<std::string> route = {other, "node-a", other, "node-a", other, "node-a"};
+  for (size_t i = 0; i < route.size(); ++i) {
+    if (i == 3) {  // streaming again
+      producer->stop = false;
+      producer->thread = std::thread([p = producer.get(), this] {
+        for (int key = 0; !p->stop.load(); key = (key + 1) % kKeys) {
+          if (!p->stream->Add(table_, key, 1.0).ok()) return;
+          ++p->sent[key];
+          if (key % 16 == 15) absl::SleepFor(absl::Microseconds(200));
+        }
+      });
+    }
+    absl::StatusOr<v1::TableLocation> moved = Move(NameOf(Stored()->primary), route[i]);
+    ASSERT_TRUE(moved.ok()) << "move " << i << " to " << route[i] << ": " << moved.status();
+    EXPECT_EQ(moved->primary_node(), route[i]);
+    EXPECT_EQ(
+        std::vector<std::string>(moved->replica_nodes().begin(), moved->replica_nodes().end()),
+        std::vector<std::string>{replica});
+    // Served, whole, where it went.
+    absl::StatusOr<v1::Table> held = Client::Connect(Address(NameOf(route[i])))->GetTable(table_);
+    ASSERT_TRUE(held.ok()) << "move " << i << " to " << route[i] << ": " << held.status();
+    absl::SleepFor(absl::Milliseconds(300));
+  }
+  Finish(producer.get(), NameOf(route.back()));
+  absl::StatusOr<v1::Table> t = Client::Connect(Address("a"))->GetTable(table_);
+  ASSERT_TRUE(t.ok()) << t.status();
+  uint64_t sent = 0;
+  for (const auto& [key, n] : sent_) sent += n;
+  EXPECT_EQ(t->total_updates(), sent);
+  ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.in_sync.size() == 1; }));
+  ExpectSameTable(NameOf(route.back()), NameOf(replica), table_);
+}
+
 TEST_F(MoveTest, AMoveThatCannotBeMadeIsRefusedWithItsCodeAndChangesNothing) {
   StartThree({"--replicas=1"});
   const Placement before = *Stored();
