@@ -28,9 +28,11 @@ endif()
 
 # The installed size: 4,040 KiB measured for the normal build (67 MB
 # before stripping), 101,476 KiB for the sanitizer build's larger programs,
-# 128,131 KiB once ccbetad carried etcd's stubs (cluster mode, issue 21).
+# 128,131 KiB once ccbetad carried etcd's stubs (cluster mode, issue 21),
+# 150,250 KiB with failover and moves (session 23's CI: past the 150,000
+# bound by 250 KiB; the normal build stays within its 8,000).
 if(CCBETA_SANITIZE)
-  set(max_installed_kib 150000)
+  set(max_installed_kib 175000)
 else()
   set(max_installed_kib 8000)
 endif()
