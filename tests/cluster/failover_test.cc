@@ -302,7 +302,9 @@ TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStrea
     }
   });
   const absl::Time created = absl::Now();
-  const bool joined = WaitPlacement([](const Placement& p) { return p.in_sync.size() == 2; });
+  // (At most 120 s: the sanitizer build under CI's load took 33 s.)
+  const bool joined = ReplicatedNodesTest::WaitPlacement(
+      table_, [](const Placement& p) { return p.in_sync.size() == 2; }, 120);
   const absl::Duration took = absl::Now() - created;
   // Still in the set a second later, the producer paced by node-b.
   absl::SleepFor(absl::Seconds(1));
@@ -321,7 +323,8 @@ TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStrea
   absl::SleepFor(absl::Milliseconds(500));
   b.Signal(SIGCONT);
   const absl::Time woke = absl::Now();
-  const bool back = left && WaitPlacement([](const Placement& p) { return p.InSync("node-b"); });
+  const bool back = left && ReplicatedNodesTest::WaitPlacement(
+                                table_, [](const Placement& p) { return p.InSync("node-b"); }, 120);
   const absl::Duration rejoined = absl::Now() - woke;
   const bool streaming = !stop.load() && stream->failure().ok();
   stop = true;

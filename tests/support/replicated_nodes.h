@@ -116,10 +116,10 @@ class ReplicatedNodesTest : public ClusterNodesTest {
     if (!p.ok()) return std::nullopt;
     return *p;
   }
-  // Waits, at most 30 s, until `table`'s stored placement satisfies `want`.
+  // Waits, at most `seconds`, until `table`'s stored placement satisfies `want`.
   bool WaitPlacement(const std::string& table,
-                     const std::function<bool(const cluster::Placement&)>& want) {
-    for (int i = 0; i < 600; ++i) {
+                     const std::function<bool(const cluster::Placement&)>& want, int seconds = 30) {
+    for (int i = 0; i < seconds * 20; ++i) {
       std::optional<cluster::Placement> p = StoredPlacement(table);
       if (p.has_value() && want(*p)) return true;
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
