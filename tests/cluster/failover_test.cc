@@ -134,7 +134,7 @@ class FailoverTest : public testing::ReplicatedNodesTest {
 };
 
 TEST_F(FailoverTest, AProducerResumesExactlyOnceOnTheReplicaThatTakesOverFromAKilledPrimary) {
-  StartThree({"--replicas=2"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2"}));
   std::unique_ptr<Client> client = Learner();
   std::unique_ptr<UpdateStream> stream = Open(client.get());
   ASSERT_NE(stream, nullptr);
@@ -165,7 +165,7 @@ TEST_F(FailoverTest, AProducerResumesExactlyOnceOnTheReplicaThatTakesOverFromAKi
 }
 
 TEST_F(FailoverTest, APrimaryStoppedPastItsLeaseIsReplacedAndRefusesWritesWhenItWakes) {
-  StartThree({"--replicas=2"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2"}));
   std::unique_ptr<Client> client = Learner();
   std::unique_ptr<UpdateStream> stream = Open(client.get());
   ASSERT_NE(stream, nullptr);
@@ -216,7 +216,7 @@ TEST_F(FailoverTest, APrimaryStoppedPastItsLeaseIsReplacedAndRefusesWritesWhenIt
 }
 
 TEST_F(FailoverTest, AReplicaThatStopsAnsweringLeavesTheInSyncSetAndCannotTakeOver) {
-  StartThree({"--replicas=2", "--replica_timeout=300ms"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2", "--replica_timeout=300ms"}));
   std::unique_ptr<Client> client = Learner();
   std::unique_ptr<UpdateStream> stream = Open(client.get());
   ASSERT_NE(stream, nullptr);
@@ -348,7 +348,7 @@ TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStrea
 }
 
 TEST_F(FailoverTest, APrimaryThatCannotRenewItsLeaseStopsServingBeforeItCouldLapse) {
-  StartThree({"--replicas=2"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2"}));
   Client::Options direct;
   direct.follow_moved = false;
   direct.timeout = absl::Seconds(1);
@@ -440,7 +440,7 @@ class MoveTest : public FailoverTest {
 };
 
 TEST_F(MoveTest, AProducerResumesExactlyOnceOnTheReplicaItsTableIsMovedTo) {
-  StartThree({"--replicas=2"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2"}));
   // node-a takes node-b's place among the replicas, in its order.
   std::vector<std::string> replicas = Stored()->replicas;
   std::replace(replicas.begin(), replicas.end(), std::string("node-b"), std::string("node-a"));
@@ -477,7 +477,7 @@ TEST_F(MoveTest, AProducerResumesExactlyOnceOnTheReplicaItsTableIsMovedTo) {
 }
 
 TEST_F(MoveTest, ATableMovedToANodeThatWasNoReplicaLeavesItsOldPrimary) {
-  StartThree({"--replicas=1"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1"}));
   const Placement before = *Stored();
   ASSERT_EQ(before.replicas.size(), 1u);
   const std::string other = before.replicas[0] == "node-b" ? "node-c" : "node-b";
@@ -510,7 +510,7 @@ TEST_F(MoveTest, ATableMovedToANodeThatWasNoReplicaLeavesItsOldPrimary) {
 // still counted that node as having the table from the first time, and sent
 // it no snapshot.
 TEST_F(MoveTest, ATableMovedBackAndForthBetweenNodesThatWereNoReplicasStaysWhole) {
-  StartThree({"--replicas=1"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1"}));
   const std::string replica = Stored()->replicas[0];
   const std::string other = replica == "node-b" ? "node-c" : "node-b";
   // Updates first, then moves with nothing streaming (a commit sent to a
@@ -556,7 +556,7 @@ TEST_F(MoveTest, ATableMovedBackAndForthBetweenNodesThatWereNoReplicasStaysWhole
 }
 
 TEST_F(MoveTest, AMoveThatCannotBeMadeIsRefusedWithItsCodeAndChangesNothing) {
-  StartThree({"--replicas=1"});
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1"}));
   const Placement before = *Stored();
   const std::string other = before.replicas[0] == "node-b" ? "node-c" : "node-b";
   struct Case {
