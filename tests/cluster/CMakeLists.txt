@@ -7,7 +7,15 @@ function(ccbeta_cluster_test name)
   target_link_libraries(${name} PRIVATE ccbeta_cluster ${ARGN} GTest::gtest_main)
   target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR})
   ccbeta_warnings(${name})
-  gtest_discover_tests(${name} PROPERTIES TIMEOUT 180)
+  # The failover tests drive a node at full speed (a slowed replica, a
+  # 16,384-entry table as fast as durability allows) and time joins: beside
+  # another cluster test under the sanitizer build they starved it (a node
+  # not serving in 30 s, seen in CI). They run alone.
+  if(name STREQUAL "failover_test")
+    gtest_discover_tests(${name} PROPERTIES TIMEOUT 180 RUN_SERIAL TRUE)
+  else()
+    gtest_discover_tests(${name} PROPERTIES TIMEOUT 180)
+  endif()
 endfunction()
 
 ccbeta_cluster_test(etcd_client_test ccbeta_base)
