@@ -323,6 +323,13 @@ absl::StatusOr<v1::TableLocation> Client::MoveTable(const std::string& table,
   return Unary(&v1::Estimators::StubInterface::MoveTable, request);
 }
 
+absl::Status Client::DrainNode(const std::string& node, bool undo) {
+  v1::DrainNodeRequest request;
+  request.set_node(node);
+  request.set_undo(undo);
+  return Unary(&v1::Estimators::StubInterface::DrainNode, request).status();
+}
+
 std::vector<std::string> Client::KnownNodes() const {
   absl::MutexLock lock(&stubs_mu_);
   return known_;

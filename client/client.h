@@ -168,6 +168,9 @@ class Client {
   // in ccbeta.proto; the call's deadline is Options::timeout): its new
   // location.
   absl::StatusOr<v1::TableLocation> MoveTable(const std::string& table, const std::string& node);
+  // Drains node `node` of the cluster, or ends its draining (`undo`; see
+  // DrainNode in ccbeta.proto): returns once the mark is in etcd.
+  absl::Status DrainNode(const std::string& node, bool undo = false);
   // The nodes this client asks where a table went when its node stops
   // answering (see Options::seeds), in the order it asks them.
   std::vector<std::string> KnownNodes() const ABSL_LOCKS_EXCLUDED(stubs_mu_);

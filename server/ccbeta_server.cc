@@ -1,7 +1,5 @@
 #include "server/ccbeta_server.h"
 
-#include <algorithm>
-
 #include <grpcpp/ext/channelz_service_plugin.h>
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/security/server_credentials.h>
@@ -14,10 +12,14 @@
 #include <sys/un.h>
 #include <unistd.h>
 
-#include <chrono>
+#include <algorithm>
 #include <cerrno>
+#include <chrono>
 #include <cstring>
 #include <fstream>
+#include <map>
+#include <optional>
+#include <set>
 #include <sstream>
 
 #include "absl/strings/escaping.h"
@@ -287,22 +289,67 @@ absl::Status CcbetaServer::AdoptTables() {
   return absl::OkStatus();
 }
 
+namespace {
+
+// Where each placed table is served, for the web view.
+std::map<std::string, web::TablePlace> Places(const service::Router& router) {
+  std::map<std::string, web::TablePlace> places;
+  const v1::LocateResponse all = router.Locate();
+  for (const v1::TableLocation& l : all.locations()) {
+    web::TablePlace& p = places[l.table()];
+    p.primary_node = l.primary_node();
+    p.primary_address = l.primary_address();
+    p.replica_nodes.assign(l.replica_nodes().begin(), l.replica_nodes().end());
+    p.epoch = l.epoch();
+    absl::StatusOr<std::optional<v1::TableLocation>> route = router.Route(l.table());
+    p.served_here = route.ok() && !route->has_value();
+  }
+  return places;
+}
+
+// This node's cluster figures, for the metrics.
+ClusterFigures Figures(const service::Router& router, const EstimatorRegistry& registry) {
+  std::set<std::string> held;
+  for (const TableInfo& t : registry.ListTables()) held.insert(t.config.name);
+  ClusterFigures figures;
+  const v1::LocateResponse all = router.Locate();
+  for (const v1::TableLocation& l : all.locations()) {
+    absl::StatusOr<std::optional<v1::TableLocation>> route = router.Route(l.table());
+    if (!route.ok() || route->has_value()) {
+      if (held.count(l.table()) > 0) ++figures.replica_tables;
+      continue;
+    }
+    ++figures.primary_tables;
+    for (const v1::ReplicaLag& r : l.replica_lag()) {
+      figures.lag.push_back({l.table(), r.node_id(), r.seconds()});
+    }
+  }
+  return figures;
+}
+
+}  // namespace
+
 absl::Status CcbetaServer::StartHttp(const access::AccessPolicy& policy) {
   const ServerOptions& options = options_;
   if (!options.metrics_listen.empty()) {
-    absl::StatusOr<std::unique_ptr<ServerMetrics>> metrics =
-        ServerMetrics::Start(options.metrics_listen, registry_.get(), options.db,
-                             [raw = this]() -> size_t {
-                               service::EstimatorsService* service = raw->live_service_.load();
-                               return service != nullptr ? service->open_sessions() : 0;
-                             },
-                             options.web.http.idle_timeout_seconds, options.web.allowed_hosts);
+    absl::StatusOr<std::unique_ptr<ServerMetrics>> metrics = ServerMetrics::Start(
+        options.metrics_listen, registry_.get(), options.db,
+        [raw = this]() -> size_t {
+          service::EstimatorsService* service = raw->live_service_.load();
+          return service != nullptr ? service->open_sessions() : 0;
+        },
+        options.web.http.idle_timeout_seconds, options.web.allowed_hosts,
+        options.router == nullptr
+            ? std::function<ClusterFigures()>()
+            : [router = options.router, this] { return Figures(*router, *registry_); });
     if (!metrics.ok()) return metrics.status();
     metrics_ = *std::move(metrics);
   }
   web_access_ = policy;
   if (!options.http_listen.empty()) {
-    web_api_ = std::make_unique<web::WebApi>(registry_.get(), &web_access_);
+    web::Locator locator;
+    if (options.router != nullptr) locator = [router = options.router] { return Places(*router); };
+    web_api_ = std::make_unique<web::WebApi>(registry_.get(), &web_access_, std::move(locator));
     absl::StatusOr<std::unique_ptr<web::WebServer>> web =
         web::WebServer::Start(options.http_listen, web_api_.get(), options.web);
     if (!web.ok()) return web.status();

@@ -608,6 +608,8 @@ int main(int argc, char** argv) {
     }
     registration = std::move(*joined);
     cluster->router->SetRegistration(registration.get());
+    // (Serving, registered: a drained node's tables may move now.)
+    if (cluster->mover != nullptr) cluster->mover->StartDraining();
     std::fprintf(stderr, "ccbetad: cluster node %s, registered in etcd as %s (lease %lld, %s)\n",
                  cluster->node.node_id.c_str(), ccbeta::cluster::NodeKey(cluster->node).c_str(),
                  static_cast<long long>(registration->lease()),

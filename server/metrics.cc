@@ -22,8 +22,11 @@ namespace {
 class Snapshot final : public prometheus::Collectable {
  public:
   Snapshot(const EstimatorRegistry* registry, std::string db_path,
-           std::function<size_t()> open_streams)
-      : registry_(registry), db_path_(std::move(db_path)), open_streams_(std::move(open_streams)) {}
+           std::function<size_t()> open_streams, std::function<ClusterFigures()> cluster)
+      : registry_(registry),
+        db_path_(std::move(db_path)),
+        open_streams_(std::move(open_streams)),
+        cluster_(std::move(cluster)) {}
 
   std::vector<prometheus::MetricFamily> Collect() const override {
     using prometheus::MetricType;
@@ -64,13 +67,44 @@ class Snapshot final : public prometheus::Collectable {
       if (::stat(f.c_str(), &st) == 0) size += static_cast<double>(st.st_size);
     }
     bytes.metric.emplace_back().gauge.value = size;
-    return {count, entries, updates, streams, producers, expired, bytes};
+    std::vector<prometheus::MetricFamily> out = {count,     entries, updates, streams,
+                                                 producers, expired, bytes};
+    if (cluster_) Cluster(cluster_(), &out);
+    return out;
   }
 
  private:
+  static void Cluster(const ClusterFigures& figures, std::vector<prometheus::MetricFamily>* out) {
+    using prometheus::MetricType;
+    prometheus::MetricFamily& primary =
+        out->emplace_back(prometheus::MetricFamily{"ccbeta_cluster_primary_tables",
+                                                   "Tables this node serves, as their primary",
+                                                   MetricType::Gauge,
+                                                   {}});
+    primary.metric.emplace_back().gauge.value = static_cast<double>(figures.primary_tables);
+    prometheus::MetricFamily& replica = out->emplace_back(
+        prometheus::MetricFamily{"ccbeta_cluster_replica_tables",
+                                 "Tables served by other nodes that this node holds a copy of",
+                                 MetricType::Gauge,
+                                 {}});
+    replica.metric.emplace_back().gauge.value = static_cast<double>(figures.replica_tables);
+    prometheus::MetricFamily& lag = out->emplace_back(prometheus::MetricFamily{
+        "ccbeta_replication_lag_seconds",
+        "How long the oldest update a replica has not acknowledged has waited, per table this "
+        "node serves and replica",
+        MetricType::Gauge,
+        {}});
+    for (const ClusterFigures::Lag& l : figures.lag) {
+      prometheus::ClientMetric& m = lag.metric.emplace_back();
+      m.label = {{"table", l.table}, {"replica", l.replica}};
+      m.gauge.value = l.seconds;
+    }
+  }
+
   const EstimatorRegistry* const registry_;
   const std::string db_path_;
   const std::function<size_t()> open_streams_;
+  const std::function<ClusterFigures()> cluster_;
 };
 
 // 10 us to ~10 s, by factors of about 2.5.
@@ -98,7 +132,7 @@ void ServerMetrics::RegisterLogGauges() {
 absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
     const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
     std::function<size_t()> open_streams, unsigned idle_timeout_seconds,
-    std::vector<std::string> allowed_hosts) {
+    std::vector<std::string> allowed_hosts, std::function<ClusterFigures()> cluster) {
   std::unique_ptr<ServerMetrics> m(new ServerMetrics());
   absl::StatusOr<std::vector<web::ListenAddress>> addresses = web::ParseListenList(listen);
   if (!addresses.ok()) {
@@ -142,7 +176,8 @@ absl::StatusOr<std::unique_ptr<ServerMetrics>> ServerMetrics::Start(
                       .Register(*m->metrics_)
                       .Add({});
   m->writable_->Set(1);
-  m->snapshot_ = std::make_shared<Snapshot>(registry, db_path, std::move(open_streams));
+  m->snapshot_ =
+      std::make_shared<Snapshot>(registry, db_path, std::move(open_streams), std::move(cluster));
   // One scrape at a time is plenty; idle or half-sent connections cost no
   // thread (http_server.h).
   web::HttpServer::Options http;

@@ -11,6 +11,11 @@
 //   ccbeta_commit_seconds                    one group commit's transaction
 //   ccbeta_durable_lag_seconds               an upper bound on how long an update
 //                                            waited to be durable, per commit
+// In cluster mode (issue 21), read at each scrape:
+//   ccbeta_cluster_primary_tables            tables this node serves
+//   ccbeta_cluster_replica_tables            copies it holds of tables served elsewhere
+//   ccbeta_replication_lag_seconds{table,replica}
+//                                            of the tables it serves (Locate's replica_lag)
 // Table figures are read from the registry when scraped; the rest are
 // counted as they happen. Served by `web::HttpServer` (the web view's
 // event-driven server): GET /metrics, anything else 404.
@@ -43,6 +48,17 @@ class HttpServer;
 
 namespace ccbeta {
 
+// A cluster node's figures, read at each scrape.
+struct ClusterFigures {
+  size_t primary_tables = 0;
+  size_t replica_tables = 0;
+  struct Lag {
+    std::string table, replica;
+    double seconds = 0;
+  };
+  std::vector<Lag> lag;
+};
+
 class ServerMetrics {
  public:
   // Serves on `listen` ("127.0.0.1:9464"). `registry` must outlive this;
@@ -50,11 +66,13 @@ class ServerMetrics {
   // `idle_timeout_seconds`, or whose request's headers take longer, is
   // closed; `Host` and `Origin` must pass the web
   // view's rule with `allowed_hosts` (http_listen.h: a page reached through
-  // a rebound name reads no table names). Unavailable if it cannot bind.
+  // a rebound name reads no table names); `cluster` (cluster mode) is asked
+  // at each scrape. Unavailable if it cannot bind.
   static absl::StatusOr<std::unique_ptr<ServerMetrics>> Start(
       const std::string& listen, const EstimatorRegistry* registry, const std::string& db_path,
       std::function<size_t()> open_streams, unsigned idle_timeout_seconds = 10,
-      std::vector<std::string> allowed_hosts = {});
+      std::vector<std::string> allowed_hosts = {},
+      std::function<ClusterFigures()> cluster = nullptr);
   ~ServerMetrics();
 
   // The hooks for the service and the committer.

@@ -14,9 +14,9 @@
 #include <optional>
 #include <queue>
 #include <set>
+#include <thread>
 
 #include "CLI/CLI.hpp"
-#include "google/protobuf/util/json_util.h"
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -30,6 +30,7 @@
 #include "client/client.h"
 #include "client/rules.h"
 #include "core/table_json.h"
+#include "google/protobuf/util/json_util.h"
 #include "nlohmann/json.hpp"
 #include "server/service/proto_convert.h"
 
@@ -380,7 +381,10 @@ class Program {
             const std::string& duration);
   int Health();
   int ClusterStatus(const std::string& format);
+  std::map<std::string, std::map<std::string, double>> ReplicationLag(
+      const v1::LocateResponse& cluster, std::vector<std::string>* silent);
   int Move(const std::string& table, const std::string& node);
+  int Drain(const std::string& node, bool undo, const std::string& wait);
   int Sync(const std::string& producer);
   int Backup(const std::string& path);
   int VersionCommand();
@@ -391,6 +395,7 @@ class Program {
   std::ostream& err_;
   const bool interactive_;
   std::unique_ptr<Client> client_;
+  Client::Options client_options_;             // client_'s: for another node's client
   absl::Duration timeout_ = absl::Seconds(5);  // --timeout, parsed
   std::unique_ptr<TableSource> source_;  // the server, or a file for inspect
 
@@ -413,7 +418,8 @@ class Program {
     std::string table, format = "table", by = "estimate", out_path, producer, key, node;
     std::string duration = "0s";
     std::vector<std::string> keys, values;
-    bool yes = false, ascending = false, all = false;
+    bool yes = false, ascending = false, all = false, undo = false;
+    std::string wait = "10m";
     int n = 10, interval_ms = 500;
     std::function<int()> action;
     bool offline = false;  // the action needs no server (help, completion)
@@ -601,6 +607,17 @@ void Program::AddFollowAndServerCommands(CLI::App& app) {
   move->add_option("node", args_.node, "the node id to move it to")->required()->check(Utf8Text());
   move->callback([&] { args_.action = [&] { return Move(args_.table, args_.node); }; });
 
+  auto* drain = app.add_subcommand(
+      "drain",
+      "Drain a node of the cluster: it takes no new tables and its tables move away; waits "
+      "until none is placed on it");
+  drain->add_option("node", args_.node, "the node id")->required()->check(Utf8Text());
+  drain->add_flag("--undo", args_.undo, "end the draining: the node takes new tables again");
+  drain->add_option("--wait", args_.wait,
+                    "how long to wait for its tables to move away (0: do not wait)");
+  drain->callback(
+      [&] { args_.action = [&] { return Drain(args_.node, args_.undo, args_.wait); }; });
+
   auto* health = app.add_subcommand("health", "Whether the server is serving");
   health->callback([&] { args_.action = [&] { return Health(); }; });
 
@@ -750,6 +767,7 @@ int Program::Connect() {
     return Usage(s.message());
   }
   options.tls_server_name = globals_.tls_server_name;
+  client_options_ = options;
   client_ = Client::Connect(globals_.server, options);
   if (inspecting_) {
     absl::StatusOr<std::unique_ptr<TableSource>> file = FileSource(db_);
@@ -829,15 +847,56 @@ int Program::Tables(const std::string& format) {
   return kExitOk;
 }
 
+// Each table's replication lag (replica node, seconds), as its primary
+// tells: every live node is asked for its own tables'. A node that does
+// not answer is named in `silent`.
+std::map<std::string, std::map<std::string, double>> Program::ReplicationLag(
+    const v1::LocateResponse& cluster, std::vector<std::string>* silent) {
+  // All at once, each for at most 2 s: a node stopped (live until its
+  // lease lapses) holds up the answer that long only.
+  Client::Options options = client_options_;
+  options.timeout = std::min(timeout_, absl::Seconds(2));
+  std::vector<absl::StatusOr<v1::LocateResponse>> answers(cluster.nodes_size(),
+                                                          absl::UnknownError(""));
+  std::vector<std::thread> asking;
+  for (int i = 0; i < cluster.nodes_size(); ++i) {
+    asking.emplace_back(
+        [&, i] { answers[i] = Client::Connect(cluster.nodes(i).address(), options)->Locate(); });
+  }
+  for (std::thread& t : asking) t.join();
+  std::map<std::string, std::map<std::string, double>> lag;
+  for (int i = 0; i < cluster.nodes_size(); ++i) {
+    const std::string& node = cluster.nodes(i).node_id();
+    if (!answers[i].ok()) {
+      silent->push_back(
+          absl::StrCat(Printable(node), ": ", Printable(answers[i].status().message())));
+      continue;
+    }
+    for (const v1::TableLocation& l : answers[i]->locations()) {
+      if (l.primary_node() != node) continue;
+      for (const v1::ReplicaLag& r : l.replica_lag()) lag[l.table()][r.node_id()] = r.seconds();
+    }
+  }
+  return lag;
+}
+
 int Program::ClusterStatus(const std::string& format) {
   absl::StatusOr<v1::LocateResponse> cluster = client().Locate();
   if (!cluster.ok()) return Fail("cluster status", cluster.status());
+  std::vector<std::string> silent;
+  std::map<std::string, std::map<std::string, double>> lag = ReplicationLag(*cluster, &silent);
+  for (const std::string& s : silent) {
+    err_ << "ccbeta: cluster status: node " << s << " (its tables' lag is not shown)\n";
+  }
   if (format == "json") {
     ordered_json nodes = ordered_json::array(), tables = ordered_json::array();
     for (const v1::ClusterNode& n : cluster->nodes()) {
-      nodes.push_back({{"node_id", n.node_id()}, {"address", n.address()}});
+      nodes.push_back(
+          {{"node_id", n.node_id()}, {"address", n.address()}, {"draining", n.draining()}});
     }
     for (const v1::TableLocation& l : cluster->locations()) {
+      ordered_json lags = ordered_json::object();
+      for (const auto& [node, seconds] : lag[l.table()]) lags[node] = seconds;
       tables.push_back({{"table", l.table()},
                         {"primary", l.primary_node()},
                         {"address", l.primary_address()},
@@ -845,6 +904,7 @@ int Program::ClusterStatus(const std::string& format) {
                                                               l.replica_nodes().end())},
                         {"in_sync", std::vector<std::string>(l.in_sync_nodes().begin(),
                                                              l.in_sync_nodes().end())},
+                        {"lag_seconds", lags},
                         {"epoch", l.epoch()}});
     }
     out_ << JsonText(ordered_json{{"nodes", nodes}, {"tables", tables}}, 2) << "\n";
@@ -859,20 +919,28 @@ int Program::ClusterStatus(const std::string& format) {
   for (const v1::TableLocation& l : cluster->locations()) ++primaries[l.primary_node()];
   std::vector<std::vector<std::string>> nodes = {{"NODE", "ADDRESS", "TABLES"}};
   for (const v1::ClusterNode& n : cluster->nodes()) {
-    nodes.push_back(
-        {Printable(n.node_id()), Printable(n.address()), absl::StrCat(primaries[n.node_id()])});
+    nodes.push_back({Printable(n.node_id()) + (n.draining() ? " (draining)" : ""),
+                     Printable(n.address()), absl::StrCat(primaries[n.node_id()])});
   }
   for (const std::string& line : ColumnLines(nodes, /*first_number=*/2)) out_ << line << "\n";
   out_ << "\n";
   // A replica out of the in-sync set is marked: down, behind, or being
-  // sent a snapshot (it cannot take the table over).
+  // sent a snapshot (it cannot take the table over). Then its lag, as the
+  // primary tells it.
   std::vector<std::vector<std::string>> tables = {{"TABLE", "PRIMARY", "REPLICAS", "EPOCH"}};
   for (const v1::TableLocation& l : cluster->locations()) {
     std::vector<std::string> replicas;
+    const std::map<std::string, double>& lags = lag[l.table()];
     for (const std::string& r : l.replica_nodes()) {
       const bool in = std::find(l.in_sync_nodes().begin(), l.in_sync_nodes().end(), r) !=
                       l.in_sync_nodes().end();
-      replicas.push_back(Printable(r) + (in ? "" : " (behind)"));
+      std::string shown = Printable(r) + (in ? "" : " (behind)");
+      if (auto it = lags.find(r); it != lags.end()) {
+        absl::StrAppend(
+            &shown, " ",
+            absl::FormatDuration(absl::Trunc(absl::Seconds(it->second), absl::Milliseconds(1))));
+      }
+      replicas.push_back(std::move(shown));
     }
     tables.push_back({Printable(l.table()),
                       Printable(l.primary_node()) + (l.primary_address().empty() ? " (down)" : ""),
@@ -892,6 +960,65 @@ int Program::Move(const std::string& table, const std::string& node) {
        << ", replicas " << (replicas.empty() ? "-" : absl::StrJoin(replicas, ",")) << ", epoch "
        << moved->epoch() << "\n";
   return kExitOk;
+}
+
+// The tables whose placement names `node`, in name order.
+std::vector<std::string> PlacedOn(const v1::LocateResponse& cluster, const std::string& node) {
+  std::vector<std::string> tables;
+  for (const v1::TableLocation& l : cluster.locations()) {
+    if (l.primary_node() == node || std::find(l.replica_nodes().begin(), l.replica_nodes().end(),
+                                              node) != l.replica_nodes().end()) {
+      tables.push_back(l.table());
+    }
+  }
+  return tables;
+}
+
+int Program::Drain(const std::string& node, bool undo, const std::string& wait_text) {
+  absl::Duration wait;
+  if (!absl::ParseDuration(wait_text, &wait) || wait < absl::ZeroDuration()) {
+    return Usage(absl::StrCat("--wait \"", Printable(wait_text),
+                              "\" is not a duration like 10m (0: do not wait)"));
+  }
+  if (absl::Status marked = client().DrainNode(node, undo); !marked.ok()) {
+    return Fail(absl::StrCat("drain ", node), marked);
+  }
+  if (undo) {
+    out_ << "node " << Printable(node) << " is not drained: it takes new tables again\n";
+    return kExitOk;
+  }
+  out_ << "node " << Printable(node) << " is drained: it takes no new tables\n";
+  // Then its tables move away, each primary moving its own: followed here.
+  const absl::Time until = absl::Now() + wait;
+  size_t shown = SIZE_MAX;
+  std::vector<std::string> left;
+  while (true) {
+    absl::StatusOr<v1::LocateResponse> cluster = client().Locate();
+    if (!cluster.ok()) return Fail(absl::StrCat("drain ", node), cluster.status());
+    left = PlacedOn(*cluster, node);
+    if (left.empty()) {
+      out_ << "node " << Printable(node) << " holds no table now: it may be stopped\n";
+      return kExitOk;
+    }
+    if (absl::Now() >= until) break;
+    if (left.size() != shown) {
+      out_ << left.size() << " table" << (left.size() == 1 ? "" : "s") << " still placed on "
+           << Printable(node) << "\n";
+      shown = left.size();
+    }
+    absl::SleepFor(std::min(absl::Milliseconds(500), until - absl::Now()));
+  }
+  if (wait == absl::ZeroDuration()) {
+    out_ << left.size() << " table" << (left.size() == 1 ? "" : "s")
+         << " still placed on it will move away (ccbeta cluster status)\n";
+    return kExitOk;
+  }
+  std::vector<std::string> names;
+  for (const std::string& t : left) names.push_back(Printable(t));
+  err_ << "ccbeta: drain " << Printable(node) << ": after " << absl::FormatDuration(wait)
+       << ", still placed on it: " << absl::StrJoin(names, ", ")
+       << " (a copy stays where no other live node can take it: see the primary's log)\n";
+  return kExitFailed;
 }
 
 int Program::Describe(const std::string& table, const std::string& format) {

@@ -40,6 +40,7 @@ constexpr RpcAccess kAccess[] = {
     {Rpc::kGetServerInfo, "GetServerInfo", Role::kRead, Scope::kNone},
     {Rpc::kLocate, "Locate", Role::kRead, Scope::kListed},
     {Rpc::kMoveTable, "MoveTable", Role::kAdmin, Scope::kTable},
+    {Rpc::kDrainNode, "DrainNode", Role::kAdmin, Scope::kDatabase},
 };
 
 std::array<uint8_t, 32> Sha256(absl::string_view bytes) {
@@ -101,7 +102,7 @@ constexpr bool InEnumOrder() {
   for (size_t i = 0; i < std::size(kAccess); ++i) {
     if (static_cast<size_t>(kAccess[i].rpc) != i) return false;
   }
-  return std::size(kAccess) == static_cast<size_t>(Rpc::kMoveTable) + 1;
+  return std::size(kAccess) == static_cast<size_t>(Rpc::kDrainNode) + 1;
 }
 static_assert(InEnumOrder(), "kAccess must list every Rpc once, in the enum's order");
 

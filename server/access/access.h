@@ -54,6 +54,7 @@ enum class Rpc {
   kGetServerInfo,
   kLocate,
   kMoveTable,
+  kDrainNode,
 };
 
 // What an rpc touches, for a token's table prefix.

@@ -38,6 +38,7 @@ absl::Status ClusterView::Reload() {
     absl::MutexLock lock(&mu_);
     nodes_.clear();
     tables_.clear();
+    drained_.clear();
     damaged_.clear();
     for (const EtcdClient::KeyValue& kv : range->kvs) Apply(kv.key, &kv);
     revision_ = std::max(revision_, range->revision);
@@ -65,7 +66,19 @@ absl::Status ClusterView::Reload() {
 void ClusterView::Apply(const std::string& key, const EtcdClient::KeyValue* kv) {
   const std::string* value = kv != nullptr ? &kv->value : nullptr;
   const std::string nodes = prefix_ + "/nodes/", tables = prefix_ + "/tables/";
+  const std::string drain = DrainPrefix(prefix_);
   damaged_.erase(key);
+  if (absl::StartsWith(key, drain)) {
+    const std::string id = key.substr(drain.size());
+    drained_.erase(id);
+    if (value == nullptr) return;
+    if (!IsNodeId(id)) {
+      damaged_[key] = "not a node id";
+      return;
+    }
+    drained_.insert(id);
+    return;
+  }
   if (absl::StartsWith(key, nodes)) {
     const std::string id = key.substr(nodes.size());
     nodes_.erase(id);
@@ -144,6 +157,11 @@ ClusterView::Owner ClusterView::OwnerOf(absl::string_view table, absl::string_vi
 std::map<std::string, Placement, std::less<>> ClusterView::tables() const {
   absl::MutexLock lock(&mu_);
   return tables_;
+}
+
+std::set<std::string> ClusterView::drained() const {
+  absl::MutexLock lock(&mu_);
+  return drained_;
 }
 
 std::optional<Placement> ClusterView::PlacementOf(const std::string& table) const {

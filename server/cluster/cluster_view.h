@@ -19,6 +19,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -45,6 +46,8 @@ class ClusterView {
   std::map<std::string, std::string> nodes() const ABSL_LOCKS_EXCLUDED(mu_);
   // Every table's placement, in name order.
   std::map<std::string, Placement, std::less<>> tables() const ABSL_LOCKS_EXCLUDED(mu_);
+  // The node ids marked drained (PREFIX/drain/ID, DrainNode): live or not.
+  std::set<std::string> drained() const ABSL_LOCKS_EXCLUDED(mu_);
   // Whose `table` is, as far as `node` is concerned: the update path's
   // question, answered without a copy.
   enum class Owner { kNode, kOther, kNobody };
@@ -73,6 +76,7 @@ class ClusterView {
   mutable absl::Mutex mu_;
   std::map<std::string, std::string> nodes_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, Placement, std::less<>> tables_ ABSL_GUARDED_BY(mu_);
+  std::set<std::string> drained_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, std::string> damaged_ ABSL_GUARDED_BY(mu_);
   int64_t revision_ ABSL_GUARDED_BY(mu_) = 0;
   bool watch_ended_ ABSL_GUARDED_BY(mu_) = false;

@@ -72,6 +72,8 @@ std::string NodeKey(absl::string_view prefix, absl::string_view node_id) {
   return absl::StrCat(prefix, "/nodes/", node_id);
 }
 
+std::string DrainPrefix(absl::string_view prefix) { return absl::StrCat(prefix, "/drain/"); }
+
 absl::StatusOr<NodeRegistration::Registered> NodeRegistration::Register(EtcdClient& etcd,
                                                                         const NodeOptions& options,
                                                                         const std::string& value) {

@@ -64,6 +64,9 @@ absl::Status CheckNodeOptions(const NodeOptions& options);
 // PREFIX/nodes/NODE_ID.
 std::string NodeKey(const NodeOptions& options);
 std::string NodeKey(absl::string_view prefix, absl::string_view node_id);
+// PREFIX/drain/: a key PREFIX/drain/NODE_ID (no lease, any value) marks
+// the node drained (DrainNode).
+std::string DrainPrefix(absl::string_view prefix);
 
 class NodeRegistration {
  public:

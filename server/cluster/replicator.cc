@@ -164,7 +164,12 @@ Replicator::Link* Replicator::LinkTo(const std::string& node) {
 void Replicator::Enqueue(Link* link, std::shared_ptr<const Item> item) {
   if (link->restart) return;  // the stream starts over: it will have snapshots
   link->queued[item->table] = item->commit;
-  if (item->deleted) link->queued.erase(item->table);  // (created too: and deleted again)
+  if (item->deleted) {
+    link->queued.erase(item->table);  // (created too: and deleted again)
+    link->unacked.erase(item->table);
+  } else {
+    link->unacked[item->table].emplace_back(item->commit, absl::Now());
+  }
   link->queued_bytes += item->entries.size();
   link->queue.push_back(std::move(item));
   if (link->queued_bytes > options_.max_queued_bytes && !link->restart) {
@@ -184,15 +189,28 @@ void Replicator::ResetLink(Link* link) {
   link->marked.clear();
   link->epoch_of.clear();
   link->restart = false;
+  // The lag goes on from the oldest update not acknowledged: it is
+  // acknowledged with the snapshot that comes next (numbered after it).
+  for (auto& [table, unacked] : link->unacked) {
+    if (unacked.empty()) continue;
+    const absl::Time oldest = unacked.front().second;
+    unacked.clear();
+    unacked.emplace_back(last_committed_, oldest);
+  }
 }
 
 void Replicator::Refresh(Link* link, const std::string& table, int64_t epoch) {
   auto [it, added] = link->epoch_of.try_emplace(table, epoch);
   if (added || it->second == epoch) return;
   it->second = epoch;
+  ForgetTable(link, table);
+}
+
+void Replicator::ForgetTable(Link* link, const std::string& table) {
   link->queued.erase(table);
   link->acked.erase(table);
   link->marked.erase(table);
+  link->unacked.erase(table);
   std::deque<std::shared_ptr<const Item>>& queue = link->queue;
   for (auto i = queue.begin(); i != queue.end();) {
     if ((*i)->table != table) {
@@ -380,6 +398,10 @@ void Replicator::OnAck(const std::string& node, const std::string& table, uint64
     if (link == links_.end() || !link->second->queued.contains(table)) return;
     uint64_t& acked = link->second->acked[table];
     acked = std::max(acked, commit);
+    if (auto u = link->second->unacked.find(table); u != link->second->unacked.end()) {
+      while (!u->second.empty() && u->second.front().first <= commit) u->second.pop_front();
+      if (u->second.empty()) link->second->unacked.erase(u);
+    }
     CheckGates(table, &released, &run);
   }
   Publish(std::move(released), std::move(run));
@@ -422,6 +444,7 @@ void Replicator::Tick() {
         }
       }
       ours_ = std::move(ours);
+      Prune(placed);
       Decide(placed, nodes, &changes);
       std::vector<std::string> tables;
       for (const auto& [table, gates] : gates_) tables.push_back(table);
@@ -857,6 +880,52 @@ absl::Status Replicator::DropCopy(const std::string& table) {
 }
 
 bool Replicator::Holds(const std::string& table) const { return registry_->GetTable(table).ok(); }
+
+void Replicator::Prune(const std::map<std::string, Placement, std::less<>>& placed) {
+  for (auto& [node, link] : links_) {
+    std::vector<std::string> gone;
+    for (const auto& [table, epoch] : link->epoch_of) {
+      auto p = placed.find(table);
+      if (p == placed.end()) continue;  // new, not in the view yet (or deleted: shipped)
+      const std::vector<std::string>& replicas = p->second.replicas;
+      if (p->second.primary != options_.node_id ||
+          std::find(replicas.begin(), replicas.end(), node) == replicas.end()) {
+        gone.push_back(table);
+      }
+    }
+    for (const std::string& table : gone) {
+      ForgetTable(link.get(), table);
+      link->epoch_of.erase(table);
+    }
+  }
+}
+
+void Replicator::Forget(const std::string& table, const std::string& node) {
+  absl::MutexLock lock(&mu_);
+  auto link = links_.find(node);
+  if (link == links_.end()) return;
+  ForgetTable(link->second.get(), table);
+  link->second->epoch_of.erase(table);
+}
+
+std::map<std::string, absl::Duration> Replicator::Lag(const std::string& table) const {
+  std::map<std::string, absl::Duration> out;
+  std::optional<Placement> p = view_->PlacementOf(table);
+  if (!p.has_value() || p->primary != options_.node_id) return out;
+  const absl::Time now = absl::Now();
+  absl::MutexLock lock(&mu_);
+  for (const std::string& replica : p->replicas) {
+    auto link = links_.find(replica);
+    if (link == links_.end()) continue;
+    auto unacked = link->second->unacked.find(table);
+    if (unacked != link->second->unacked.end()) {
+      out[replica] = std::max(absl::ZeroDuration(), now - unacked->second.front().second);
+    } else if (link->second->acked.contains(table)) {
+      out[replica] = absl::ZeroDuration();
+    }
+  }
+  return out;
+}
 
 std::map<std::string, uint64_t> Replicator::Acked(const std::string& table) const {
   absl::MutexLock lock(&mu_);

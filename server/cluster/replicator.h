@@ -131,6 +131,18 @@ class Replicator final : public service::Replication {
   // For tests and metrics: the commit each replica node has acknowledged
   // for `table` (0: none yet).
   std::map<std::string, uint64_t> Acked(const std::string& table) const ABSL_LOCKS_EXCLUDED(mu_);
+  // The replication lag of each replica of `table` that this node, its
+  // primary, has sent something: how long the oldest update it has not
+  // acknowledged has waited (zero: it holds everything committed here).
+  // Empty for a table this node is not primary of.
+  std::map<std::string, absl::Duration> Lag(const std::string& table) const
+      ABSL_LOCKS_EXCLUDED(mu_);
+  // A replica taken out of `table`'s placement by this node, its primary,
+  // within an epoch (an abandoned move's, TableMover::TakeOut): what its
+  // stream had of the table is forgotten, so that if it is made a replica
+  // again it gets a snapshot, not the commits after a copy that missed
+  // some. Call once the view shows it out.
+  void Forget(const std::string& table, const std::string& node) ABSL_LOCKS_EXCLUDED(mu_);
 
  private:
   // One commit of one table, or a snapshot's marker (read when sent).
@@ -159,6 +171,10 @@ class Replicator final : public service::Replication {
     // with a snapshot (the outsider's: moved away and back, a replica that
     // had dropped its copy was counted as having it).
     absl::flat_hash_map<std::string, int64_t> epoch_of;
+    // Per table: the items queued and not yet acknowledged, oldest first,
+    // each with when it was queued (the replication lag). Across a stream
+    // that starts over, the oldest one's time is kept.
+    absl::flat_hash_map<std::string, std::deque<std::pair<uint64_t, absl::Time>>> unacked;
     bool restart = false;     // overflowed: the stream starts over
     bool ended = false;       // the live call is over (its reader saw the end)
     void* context = nullptr;  // the live call's grpc::ClientContext
@@ -192,8 +208,11 @@ class Replicator final : public service::Replication {
   Link* LinkTo(const std::string& node) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void Enqueue(Link* link, std::shared_ptr<const Item> item) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void ResetLink(Link* link) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // Forgets what `link` had of `table` (queued items, queued, acked) if it
-  // was of another epoch than `epoch`.
+  // Forgets what `link` had of `table`: its queued items, queued, acked,
+  // marked and unacked.
+  void ForgetTable(Link* link, const std::string& table) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Forgets what `link` had of `table` if it was of another epoch than
+  // `epoch`.
   void Refresh(Link* link, const std::string& table, int64_t epoch)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Queues a snapshot of `table` on `link` unless the stream has it (in
@@ -239,6 +258,10 @@ class Replicator final : public service::Replication {
   void OnAck(const std::string& node, const std::string& table, uint64_t commit)
       ABSL_LOCKS_EXCLUDED(mu_);
   void Tick() ABSL_LOCKS_EXCLUDED(mu_);                            // the ticker thread
+  // What links have of tables this node is primary of and the link's node
+  // is no replica of, or that have another primary now: forgotten.
+  void Prune(const std::map<std::string, Placement, std::less<>>& placed)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void RunLink(const std::string& node) ABSL_LOCKS_EXCLUDED(mu_);  // a link's thread
   // One stream's life: returns why it ended.
   absl::Status Serve(const std::string& node, const std::string& address) ABSL_LOCKS_EXCLUDED(mu_);

@@ -2,7 +2,11 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <map>
+#include <set>
+#include <string>
 #include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/time/clock.h"
@@ -54,6 +58,7 @@ void TableMover::Stop() {
     last = std::move(thread_);
   }
   if (last.joinable()) last.join();
+  if (drainer_.joinable()) drainer_.join();
 }
 
 bool TableMover::Stopping() const {
@@ -248,22 +253,163 @@ absl::StatusOr<std::optional<Placement>> TableMover::Hand(const std::string& tab
   return std::optional<Placement>(std::move(to));
 }
 
-void TableMover::TakeOut(const std::string& table, const std::string& node) {
+absl::Status TableMover::RemoveReplica(const std::string& table, const std::string& node) {
+  absl::Status last = absl::OkStatus();
   for (int attempt = 0; attempt < 3; ++attempt) {
     absl::StatusOr<Placement> p = Read(table);
-    if (p.ok() && p->primary != options_.node_id) return;  // not ours to change now
-    if (!p.ok()) continue;
+    if (!p.ok()) {
+      last = p.status();
+      continue;
+    }
+    if (p->primary != options_.node_id) return Changed(table);  // not ours to change now
     Placement to = *p;
     to.replicas.erase(std::remove(to.replicas.begin(), to.replicas.end(), node), to.replicas.end());
     to.in_sync.erase(std::remove(to.in_sync.begin(), to.in_sync.end(), node), to.in_sync.end());
-    if (to.replicas.size() == p->replicas.size()) return;
+    if (to.replicas.size() == p->replicas.size()) return absl::OkStatus();
     absl::StatusOr<bool> done = ReplacePlacement(*etcd_, options_.prefix, table, *p, &to);
-    if (done.ok() && *done) return;
+    if (!done.ok()) last = Etcd(done.status());
+    if (done.ok() && *done) {
+      // Its copy misses what comes next: made a replica again (within this
+      // epoch), it gets a snapshot, not only the commits after it (the
+      // ghost copy of an abandoned move, found by review).
+      view_->WaitFor(to.mod_revision, absl::Seconds(2));
+      replicator_->Forget(table, node);
+      return absl::OkStatus();
+    }
+    if (done.ok()) last = Changed(table);
   }
+  return last;
+}
+
+void TableMover::TakeOut(const std::string& table, const std::string& node) {
+  absl::Status out = RemoveReplica(table, node);
+  if (out.ok() || absl::IsAborted(out)) return;  // (aborted: not ours to change now)
   std::fprintf(stderr,
                "ccbetad: table %s: node %s, added as a replica for a move that was abandoned, "
-               "could not be taken out again (etcd): it stays a replica\n",
-               table.c_str(), node.c_str());
+               "could not be taken out again (%s): it stays a replica\n",
+               table.c_str(), node.c_str(), std::string(out.message()).c_str());
+}
+
+// ---------------------------------------------------------------------------
+// Draining.
+
+void TableMover::StartDraining(absl::Duration period) {
+  drainer_ = std::thread([this, period] { Drain(period); });
+}
+
+void TableMover::Drain(absl::Duration period) {
+  while (true) {
+    const bool stepped = DrainStep();
+    absl::MutexLock lock(&mu_);
+    auto stopping = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stopping_; };
+    // (After a step, the next at once: a node's tables drain one by one.)
+    if (mu_.AwaitWithTimeout(absl::Condition(&stopping), stepped ? absl::ZeroDuration() : period)) {
+      return;
+    }
+  }
+}
+
+bool TableMover::Claim() {
+  absl::MutexLock lock(&mu_);
+  if (stopping_ || busy_) return false;
+  busy_ = true;
+  return true;
+}
+
+void TableMover::Release() {
+  absl::MutexLock lock(&mu_);
+  busy_ = false;
+}
+
+void TableMover::Say(const std::string& table, const std::string& what) {
+  {
+    absl::MutexLock lock(&mu_);
+    std::string& said = said_[table];
+    if (said == what) return;
+    said = what;
+  }
+  std::fprintf(stderr, "ccbetad: draining: table %s: %s\n", table.c_str(), what.c_str());
+}
+
+namespace {
+
+// The live node, neither drained nor in `p`, that rendezvous hashing puts
+// first for `table`; empty if there is none.
+std::string Taker(const std::string& table, const Placement& p,
+                  const std::map<std::string, std::string>& live,
+                  const std::set<std::string>& drained) {
+  std::vector<std::string> free;
+  for (const auto& [id, address] : live) {
+    if (drained.count(id) > 0 || id == p.primary ||
+        std::find(p.replicas.begin(), p.replicas.end(), id) != p.replicas.end()) {
+      continue;
+    }
+    free.push_back(id);
+  }
+  if (free.empty()) return "";
+  absl::StatusOr<Placement> chosen = ChoosePlacement(table, free, 0);
+  return chosen.ok() ? chosen->primary : "";
+}
+
+}  // namespace
+
+bool TableMover::DrainStep() {
+  const std::set<std::string> drained = view_->drained();
+  if (drained.empty()) return false;
+  const std::map<std::string, std::string> live = view_->nodes();
+  const absl::Time deadline = absl::Now() + absl::Minutes(10);
+  for (const auto& [table, p] : view_->tables()) {
+    if (p.primary != options_.node_id) continue;
+    if (drained.count(p.primary) > 0) {
+      std::string to;
+      for (const std::string& r : p.in_sync) {
+        if (drained.count(r) == 0 && live.count(r) > 0) {
+          to = r;
+          break;
+        }
+      }
+      if (to.empty()) to = Taker(table, p, live, drained);
+      if (to.empty()) {
+        Say(table, "no live node that is not drained to move it to: it stays");
+        continue;
+      }
+      if (!Claim()) return false;
+      absl::StatusOr<Placement> moved = DoMove(table, to, deadline);
+      Release();
+      Say(table, moved.ok() ? absl::StrCat("moved to node ", to)
+                            : absl::StrCat("not moved to node ", to,
+                                           " (tried again): ", moved.status().message()));
+      return true;
+    }
+    for (const std::string& r : p.replicas) {
+      if (drained.count(r) == 0) continue;
+      const std::string with = Taker(table, p, live, drained);
+      if (with.empty()) {
+        Say(table, absl::StrCat("no live node that is not drained and holds no copy to take "
+                                "drained node ",
+                                r, "'s place: its copy stays"));
+        break;
+      }
+      if (!Claim()) return false;
+      absl::Status replaced = Replace(table, r, with, deadline);
+      Release();
+      Say(table, replaced.ok() ? absl::StrCat("node ", with, " took drained node ", r,
+                                              "'s place as a replica")
+                               : absl::StrCat("node ", with, " did not take drained node ", r,
+                                              "'s place (tried again): ", replaced.message()));
+      return true;
+    }
+  }
+  return false;
+}
+
+absl::Status TableMover::Replace(const std::string& table, const std::string& drained,
+                                 const std::string& with, absl::Time deadline) {
+  if (absl::Status added = AddReplica(table, with); !added.ok()) return added;
+  absl::Status replaced = AwaitInSync(table, with, deadline);
+  if (replaced.ok()) replaced = RemoveReplica(table, drained);
+  if (!replaced.ok()) TakeOut(table, with);
+  return replaced;
 }
 
 }  // namespace ccbeta::cluster

@@ -18,12 +18,23 @@
 //
 // Past the deadline, or when the placement changed meanwhile, the move is
 // abandoned: the table is unfenced, and a replica added in step 1 is taken
-// out again. One move at a time per node. Thread-safe.
+// out again. One move at a time per node.
+//
+// It also drains (StartDraining; docs/CLUSTER.md "Draining a node"): one
+// step at a time for a table this node is primary of that has a drained
+// node in its placement. Drained itself, this node moves the table to its
+// first in-sync replica that is not drained (else to a live node that is
+// not, chosen by rendezvous hashing); with a drained replica, a live node
+// that is neither drained nor in the placement becomes a replica, and once
+// it is in the in-sync set the drained node leaves the placement. A step
+// is one move (moves and steps exclude each other); one that fails is
+// tried again later. Thread-safe.
 
 #ifndef CCBETA_SERVER_CLUSTER_TABLE_MOVER_H_
 #define CCBETA_SERVER_CLUSTER_TABLE_MOVER_H_
 
 #include <functional>
+#include <map>
 #include <optional>
 #include <string>
 #include <thread>
@@ -70,6 +81,16 @@ class TableMover {
   // are refused.
   void Stop() ABSL_LOCKS_EXCLUDED(mu_);
 
+  // Starts the drainer's thread: a step every `period` while there is one
+  // to take. Stop() ends it.
+  void StartDraining(absl::Duration period = absl::Milliseconds(500)) ABSL_LOCKS_EXCLUDED(mu_);
+
+  // The replication lag of each replica of `table`, a table this node is
+  // primary of (Replicator::Lag); empty for any other.
+  std::map<std::string, absl::Duration> Lag(const std::string& table) const {
+    return replicator_->Lag(table);
+  }
+
  private:
   absl::StatusOr<Placement> DoMove(const std::string& table, const std::string& node,
                                    absl::Time deadline);
@@ -91,6 +112,20 @@ class TableMover {
   absl::Status AwaitInSync(const std::string& table, const std::string& node, absl::Time deadline);
   // A move abandoned after step 1: `node` out of the placement again.
   void TakeOut(const std::string& table, const std::string& node);
+  // `node` out of `table`'s placement (replicas and in-sync set), and
+  // forgotten by this node's stream to it.
+  absl::Status RemoveReplica(const std::string& table, const std::string& node);
+  // The drainer: its thread, one step (whether it took one), a drained
+  // replica's replacement, and what it logs (once per table and outcome).
+  void Drain(absl::Duration period) ABSL_LOCKS_EXCLUDED(mu_);
+  bool DrainStep() ABSL_LOCKS_EXCLUDED(mu_);
+  absl::Status Replace(const std::string& table, const std::string& drained,
+                       const std::string& with, absl::Time deadline);
+  void Say(const std::string& table, const std::string& what) ABSL_LOCKS_EXCLUDED(mu_);
+  // busy_ for a step of the drainer's (false while a move runs, or
+  // stopping), and back.
+  bool Claim() ABSL_LOCKS_EXCLUDED(mu_);
+  void Release() ABSL_LOCKS_EXCLUDED(mu_);
   bool Stopping() const ABSL_LOCKS_EXCLUDED(mu_);
 
   EtcdClient* const etcd_;
@@ -103,6 +138,8 @@ class TableMover {
   bool busy_ ABSL_GUARDED_BY(mu_) = false;
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   std::thread thread_ ABSL_GUARDED_BY(mu_);  // the last move's
+  std::thread drainer_;                      // StartDraining's, ended by Stop
+  std::map<std::string, std::string> said_ ABSL_GUARDED_BY(mu_);  // table: last logged
 };
 
 }  // namespace ccbeta::cluster

@@ -1,9 +1,14 @@
 #include "server/cluster/table_router.h"
 
+#include <algorithm>
+#include <map>
+#include <set>
+#include <string>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "core/table_config.h"
+#include "server/cluster/node_registration.h"
 #include "server/cluster/placement.h"
 #include "server/cluster/table_mover.h"
 
@@ -55,8 +60,16 @@ void TableRouter::Run() {
 absl::StatusOr<Placement> TableRouter::Choose(absl::string_view table, bool here) const {
   std::vector<std::string> nodes;
   for (const auto& [id, address] : view_->nodes()) {
-    if (!here || id != options_.node_id) nodes.push_back(id);
+    if (id != options_.node_id) nodes.push_back(id);
   }
+  if (!here) nodes.push_back(options_.node_id);  // it serves, registered or not yet
+  // Drained nodes take no new table, unless every one is drained.
+  const std::set<std::string> drained = view_->drained();
+  std::vector<std::string> undrained;
+  for (const std::string& id : nodes) {
+    if (drained.count(id) == 0) undrained.push_back(id);
+  }
+  if (!undrained.empty()) nodes = std::move(undrained);
   if (here) {
     // This node first; the replicas hashed from the others.
     Placement p;
@@ -69,7 +82,6 @@ absl::StatusOr<Placement> TableRouter::Choose(absl::string_view table, bool here
     }
     return p;
   }
-  nodes.push_back(options_.node_id);  // it serves, registered or not yet
   return ChoosePlacement(table, nodes, options_.replicas);
 }
 
@@ -210,6 +222,47 @@ void TableRouter::Move(std::string table, std::string node, absl::Time deadline,
               });
 }
 
+void TableRouter::Drain(std::string node, bool undo, std::function<void(absl::Status)> done) {
+  if (!IsNodeId(node)) {
+    done(absl::InvalidArgumentError(
+        "a node id is 1 to 64 of [A-Za-z0-9_.-], starting with a letter or digit"));
+    return;
+  }
+  if (mover_.load() == nullptr) {
+    done(absl::FailedPreconditionError(
+        "draining a node moves its tables, which needs replication: this node runs with "
+        "--replication=off"));
+    return;
+  }
+  if (!Enqueue([this, node, undo, done] { done(DoDrain(node, undo)); })) done(Stopping());
+}
+
+absl::Status TableRouter::DoDrain(const std::string& node, bool undo) {
+  const std::string key = DrainPrefix(options_.prefix) + node;
+  if (undo) {
+    absl::StatusOr<bool> deleted = etcd_->Delete(key);
+    if (!deleted.ok())
+      return absl::UnavailableError(
+          absl::StrCat("etcd did not answer: ", deleted.status().message()));
+    return absl::OkStatus();
+  }
+  bool known = view_->nodes().count(node) > 0;
+  for (const auto& [table, p] : view_->tables()) {
+    if (known) break;
+    known = p.primary == node ||
+            std::find(p.replicas.begin(), p.replicas.end(), node) != p.replicas.end();
+  }
+  if (!known) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("node ", node, " is not live and holds no table: nothing to drain"));
+  }
+  absl::StatusOr<int64_t> put = etcd_->Put(key, "");
+  if (!put.ok())
+    return absl::UnavailableError(absl::StrCat("etcd did not answer: ", put.status().message()));
+  view_->WaitFor(*put, absl::Seconds(2));
+  return absl::OkStatus();
+}
+
 v1::TableLocation TableRouter::LocationOf(absl::string_view table,
                                           const Placement& placement) const {
   return LocationOf(table, placement, view_->nodes());
@@ -290,13 +343,26 @@ absl::Status TableRouter::DoUnplace(const std::string& table) {
 v1::LocateResponse TableRouter::Locate() const {
   const std::map<std::string, std::string> nodes = view_->nodes();
   v1::LocateResponse response;
+  const TableMover* mover = mover_.load();
   for (const auto& [table, placement] : view_->tables()) {
-    *response.add_locations() = LocationOf(table, placement, nodes);
+    v1::TableLocation* where = response.add_locations();
+    *where = LocationOf(table, placement, nodes);
+    if (mover == nullptr || placement.primary != options_.node_id) continue;
+    const std::map<std::string, absl::Duration> lag = mover->Lag(table);
+    for (const std::string& r : placement.replicas) {
+      auto it = lag.find(r);
+      if (it == lag.end()) continue;
+      v1::ReplicaLag* l = where->add_replica_lag();
+      l->set_node_id(r);
+      l->set_seconds(absl::ToDoubleSeconds(it->second));
+    }
   }
+  const std::set<std::string> drained = view_->drained();
   for (const auto& [id, address] : nodes) {
     v1::ClusterNode* node = response.add_nodes();
     node->set_node_id(id);
     node->set_address(address);
+    node->set_draining(drained.count(id) > 0);
   }
   return response;
 }

@@ -83,6 +83,7 @@ class TableRouter final : public service::Router {
   void Unplace(std::string table, std::function<void(absl::Status)> done) override;
   v1::LocateResponse Locate() const override;
   void Move(std::string table, std::string node, absl::Time deadline, Moved done) override;
+  void Drain(std::string node, bool undo, std::function<void(absl::Status)> done) override;
 
   // The mover that Move asks (none: replication is off, and Move is
   // FailedPrecondition); it must outlive the router's serving.
@@ -104,6 +105,7 @@ class TableRouter final : public service::Router {
   // Placing and unplacing, on the worker.
   void DoPlace(const std::string& table, const Placed& done);
   absl::Status DoUnplace(const std::string& table);
+  absl::Status DoDrain(const std::string& node, bool undo);
   void Run() ABSL_LOCKS_EXCLUDED(mu_);
   // False once stopping (nothing queued).
   bool Enqueue(std::function<void()> work) ABSL_LOCKS_EXCLUDED(mu_);

@@ -1463,6 +1463,22 @@ grpc::ServerUnaryReactor* EstimatorsService::MoveTable(grpc::CallbackServerConte
   });
 }
 
+grpc::ServerUnaryReactor* EstimatorsService::DrainNode(grpc::CallbackServerContext* context,
+                                                       const grpc::ByteBuffer* request,
+                                                       grpc::ByteBuffer* response) {
+  return ServeUnary<v1::DrainNodeRequest, v1::DrainNodeResponse>(
+      request, response, [&](auto* call) {
+        if (Refused(context, call, access::Rpc::kDrainNode, "")) return;
+        if (options_.router == nullptr) {
+          call->Reply(ToGrpcStatus(absl::FailedPreconditionError(
+              "this server is not in a cluster: only a cluster's nodes are drained")));
+          return;
+        }
+        options_.router->Drain(call->request.node(), call->request.undo(),
+                               [call](absl::Status done) { call->Reply(ToGrpcStatus(done)); });
+      });
+}
+
 grpc::ServerUnaryReactor* EstimatorsService::Locate(grpc::CallbackServerContext* context,
                                                     const grpc::ByteBuffer* request,
                                                     grpc::ByteBuffer* response) {

@@ -55,7 +55,10 @@ using RawEstimatorsService = v1::Estimators::WithRawCallbackMethod_CreateTable<
                                             v1::Estimators::WithRawCallbackMethod_GetServerInfo<
                                                 v1::Estimators::WithRawCallbackMethod_Locate<
                                                     v1::Estimators::WithRawCallbackMethod_MoveTable<
-                                                        v1::Estimators::Service>>>>>>>>>>>>>>>;
+                                                        v1::Estimators::
+                                                            WithRawCallbackMethod_DrainNode<
+                                                                v1::Estimators::
+                                                                    Service>>>>>>>>>>>>>>>>;
 
 class EstimatorsService final : public RawEstimatorsService {
  public:
@@ -154,6 +157,9 @@ class EstimatorsService final : public RawEstimatorsService {
                                    const grpc::ByteBuffer* request,
                                    grpc::ByteBuffer* response) override;
   grpc::ServerUnaryReactor* MoveTable(grpc::CallbackServerContext* context,
+                                      const grpc::ByteBuffer* request,
+                                      grpc::ByteBuffer* response) override;
+  grpc::ServerUnaryReactor* DrainNode(grpc::CallbackServerContext* context,
                                       const grpc::ByteBuffer* request,
                                       grpc::ByteBuffer* response) override;
   grpc::ServerBidiReactor<grpc::ByteBuffer, grpc::ByteBuffer>* Update(

@@ -66,6 +66,11 @@ class Router {
   // why not, on another thread; `deadline` bounds the wait for `node`.
   using Moved = std::function<void(absl::StatusOr<v1::TableLocation> where)>;
   virtual void Move(std::string table, std::string node, absl::Time deadline, Moved done) = 0;
+
+  // Marks `node` drained, or not (`undo`), as the DrainNode rpc says:
+  // `done` gets OK once etcd has it (and this node's view shows it), or
+  // why not, on another thread.
+  virtual void Drain(std::string node, bool undo, std::function<void(absl::Status)> done) = 0;
 };
 
 }  // namespace ccbeta::service

@@ -2,7 +2,9 @@
 
 #include <algorithm>
 #include <limits>
+#include <map>
 #include <optional>
+#include <string>
 #include <utility>
 #include <vector>
 
@@ -106,10 +108,33 @@ Response WebApi::Route(const Request& request) const {
   return Error(404, absl::StrCat("no such path: ", request.path));
 }
 
+std::map<std::string, TablePlace> WebApi::Places() const {
+  return locator_ ? locator_() : std::map<std::string, TablePlace>();
+}
+
+nlohmann::ordered_json WebApi::Describe(const TableInfo& info,
+                                        const std::map<std::string, TablePlace>& places) const {
+  nlohmann::ordered_json out = TableJson(info);
+  if (!locator_) return out;
+  auto it = places.find(info.config.name);
+  if (it == places.end()) {
+    out["placement"] = nullptr;  // a copy placed nowhere: not served
+    return out;
+  }
+  const TablePlace& p = it->second;
+  out["placement"] = {{"primary_node", p.primary_node},
+                      {"primary_address", p.primary_address},
+                      {"replica_nodes", p.replica_nodes},
+                      {"epoch", p.epoch},
+                      {"served_here", p.served_here}};
+  return out;
+}
+
 Response WebApi::Tables(const access::Grant& grant) const {
+  const std::map<std::string, TablePlace> places = Places();
   json tables = json::array();
   for (const TableInfo& info : registry_->ListTables()) {
-    if (grant.Covers(info.config.name)) tables.push_back(json(TableJson(info)));
+    if (grant.Covers(info.config.name)) tables.push_back(json(Describe(info, places)));
   }
   return Json(200, tables);
 }
@@ -140,7 +165,7 @@ Response WebApi::Table(const access::Grant& grant, const std::string& name) cons
       max_count = std::max(max_count, e.count);
     }
   }
-  json out = TableJson(*info);
+  json out = Describe(*info, Places());
   json summary{{"entries_updated", updated}, {"max_updates", max_count}};
   if (updated > 0) {
     const double n = static_cast<double>(updated);

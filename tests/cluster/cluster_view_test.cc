@@ -8,6 +8,7 @@
 
 #include <chrono>
 #include <functional>
+#include <set>
 #include <string>
 #include <thread>
 
@@ -83,6 +84,9 @@ TEST_F(ClusterViewTest, WhatIsNotANodeOrAPlacementIsLeftOutAndTheRestStays) {
   ASSERT_TRUE(PutNode("fits", "unix:/" + std::string(106, 'x')).ok());
   ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "bad"), R"({"primary":"a"})").ok());
   ASSERT_TRUE(client_->Put(TableKey("/ccbeta", "good"), PlacementJson({"good", {}, {}, 3})).ok());
+  // Drain marks: any value; a node id only.
+  ASSERT_TRUE(client_->Put("/ccbeta/drain/gone", "\xff").ok());
+  ASSERT_TRUE(client_->Put("/ccbeta/drain/bad id", "").ok());
   auto view = ClusterView::Start(client_.get(), "/ccbeta");
   ASSERT_TRUE(view.ok()) << view.status();
   ClusterView& v = **view;
@@ -93,7 +97,9 @@ TEST_F(ClusterViewTest, WhatIsNotANodeOrAPlacementIsLeftOutAndTheRestStays) {
   ASSERT_TRUE(v.PlacementOf("good").has_value());
   EXPECT_EQ(v.PlacementOf("good")->epoch, 3);
   const std::map<std::string, std::string> damaged = v.damaged();
-  EXPECT_EQ(damaged.size(), 8u);
+  EXPECT_EQ(v.drained(), std::set<std::string>{"gone"});
+  EXPECT_EQ(damaged.size(), 9u);
+  EXPECT_EQ(damaged.count("/ccbeta/drain/bad id"), 1u);
   EXPECT_EQ(damaged.count("/ccbeta/nodes/bad id"), 1u);
   EXPECT_EQ(damaged.count("/ccbeta/nodes/nolease"), 1u);
   EXPECT_EQ(damaged.count("/ccbeta/nodes/other"), 1u);
@@ -109,6 +115,9 @@ TEST_F(ClusterViewTest, WhatIsNotANodeOrAPlacementIsLeftOutAndTheRestStays) {
   EXPECT_TRUE(Eventually([&] { return v.nodes().count("good") == 1; }));
   EXPECT_EQ(v.nodes().at("good"), "10.0.0.3:50051");
   EXPECT_EQ(v.damaged().count("/ccbeta/nodes/good"), 0u);
+  // A drain mark removed goes.
+  ASSERT_TRUE(client_->Delete("/ccbeta/drain/gone").ok());
+  EXPECT_TRUE(Eventually([&] { return v.drained().empty(); }));
 }
 
 TEST_F(ClusterViewTest, AfterEtcdRestartsTheViewReadsAgainAndFollowsOn) {

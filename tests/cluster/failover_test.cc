@@ -18,6 +18,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <regex>
 #include <string>
 #include <thread>
 #include <vector>
@@ -27,8 +28,10 @@
 #include "ccbeta/v1/ccbeta.grpc.pb.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
+#include "nlohmann/json.hpp"
 #include "server/cluster/placement.h"
 #include "tests/support/replicated_nodes.h"
+#include "tests/support/scrape.h"
 #include "tests/support/table_spec.h"
 
 namespace ccbeta::cluster {
@@ -347,6 +350,94 @@ TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStrea
   ExpectSameTable("a", "c", table_);
 }
 
+// The port a node's log announces for "metrics" or "web view".
+int PortIn(const std::string& log, const std::string& what) {
+  std::smatch m;
+  return std::regex_search(log, m, std::regex(what + " on [^ ]+ \\(port ([0-9]+)\\)"))
+             ? std::stoi(m[1])
+             : 0;
+}
+
+// Each replica's lag, as the primary tells it in Locate (no other node
+// knows), the CLI, the metrics; and the web view names each table's node.
+TEST_F(FailoverTest, AStoppedReplicasLagGrowsAndItsPrimaryTellsItEverywhere) {
+  ASSERT_NO_FATAL_FAILURE(
+      StartThree({"--metrics_listen=127.0.0.1:0", "--http_listen=127.0.0.1:0"}));
+  std::unique_ptr<Client> client = Learner();
+  std::unique_ptr<UpdateStream> stream = Open(client.get());
+  ASSERT_NE(stream, nullptr);
+  Add(stream.get(), 500);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  auto lag = [&](const std::string& via) {
+    std::map<std::string, double> out;
+    absl::StatusOr<v1::LocateResponse> l = Client::Connect(Address(via))->Locate({table_});
+    EXPECT_TRUE(l.ok()) << l.status();
+    if (!l.ok()) return out;
+    for (const v1::ReplicaLag& r : l->locations(0).replica_lag()) out[r.node_id()] = r.seconds();
+    return out;
+  };
+  // Durable with sync replication: both hold everything.
+  EXPECT_EQ(lag("a"), (std::map<std::string, double>{{"node-b", 0}, {"node-c", 0}}));
+  EXPECT_TRUE(lag("c").empty()) << "only the primary knows";
+  // node-b stops (for less than its lease); node-c goes on.
+  testing::DaemonProcess& b = *nodes_[1];
+  b.Signal(SIGSTOP);
+  const absl::Time stopped = absl::Now();
+  Add(stream.get(), 1000);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  absl::SleepFor(absl::Seconds(1) - (absl::Now() - stopped));
+  const std::map<std::string, double> behind = lag("a");
+  const double most = absl::ToDoubleSeconds(absl::Now() - stopped);
+  ASSERT_EQ(behind.count("node-b"), 1u);
+  EXPECT_GE(behind.at("node-b"), 1.0);
+  EXPECT_LE(behind.at("node-b"), most);
+  EXPECT_EQ(behind.at("node-c"), 0.0);
+  const std::string status = Cli(Address("c"), "cluster status");
+  // (In replica_nodes' order; node-b's lease lapsed meanwhile: not live.)
+  EXPECT_TRUE(std::regex_search(status, std::regex("node-b \\(behind\\) [0-9.]+s"))) << status;
+  EXPECT_NE(status.find("node-c 0"), std::string::npos) << status;
+  const std::string json_text = Cli(Address("c"), "cluster status -o json");  // (and stderr)
+  const nlohmann::json json =
+      nlohmann::json::parse(json_text.substr(json_text.find('{')), nullptr, false);
+  ASSERT_TRUE(json.is_object()) << json_text;
+  EXPECT_GE(json["tables"][0]["lag_seconds"]["node-b"].get<double>(), 1.0) << json;
+  const std::string metrics = testing::Scrape(PortIn(ReadLog("a"), "metrics"));
+  EXPECT_GE(testing::Value(metrics, "ccbeta_replication_lag_seconds{table=\"" + table_ +
+                                        "\",replica=\"node-b\"}"),
+            1.0)
+      << metrics;
+  EXPECT_EQ(testing::Value(metrics, "ccbeta_cluster_primary_tables"), 1) << metrics;
+  EXPECT_EQ(testing::Value(metrics, "ccbeta_cluster_replica_tables"), 0) << metrics;
+  const std::string on_c = testing::Scrape(PortIn(ReadLog("c"), "metrics"));
+  EXPECT_EQ(testing::Value(on_c, "ccbeta_cluster_primary_tables"), 0) << on_c;
+  EXPECT_EQ(testing::Value(on_c, "ccbeta_cluster_replica_tables"), 1) << on_c;
+  EXPECT_EQ(on_c.find("ccbeta_replication_lag_seconds{"), std::string::npos) << on_c;
+  // The web view: served here on node-a; node-c shows its copy of node-a's.
+  for (const std::string name : {"a", "c"}) {
+    const testing::HttpResponse web =
+        testing::HttpGet(PortIn(ReadLog(name), "web view"), "/api/tables");
+    ASSERT_EQ(web.status, 200) << web.body;
+    const nlohmann::json tables = nlohmann::json::parse(web.body, nullptr, false);
+    ASSERT_TRUE(tables.is_array() && tables.size() == 1) << web.body;
+    const nlohmann::json& placement = tables[0]["placement"];
+    EXPECT_EQ(placement["primary_node"], "node-a") << web.body;
+    EXPECT_EQ(placement["primary_address"], Address("a")) << web.body;
+    EXPECT_EQ(placement["served_here"], name == "a") << web.body;
+    EXPECT_EQ(placement["epoch"], 1) << web.body;
+  }
+  // Back, caught up: no lag.
+  b.Signal(SIGCONT);
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.in_sync == p.replicas; }));
+  std::map<std::string, double> now;
+  for (int i = 0; i < 100 && now != std::map<std::string, double>{{"node-b", 0}, {"node-c", 0}};
+       ++i) {
+    absl::SleepFor(absl::Milliseconds(50));
+    now = lag("a");
+  }
+  EXPECT_EQ(now, (std::map<std::string, double>{{"node-b", 0}, {"node-c", 0}}));
+  stream->Close();
+}
+
 TEST_F(FailoverTest, APrimaryThatCannotRenewItsLeaseStopsServingBeforeItCouldLapse) {
   ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2"}));
   Client::Options direct;
@@ -424,12 +515,23 @@ class MoveTest : public FailoverTest {
   // applied once, read through `via`.
   void Finish(Producer* p, const std::string& via) {
     p->stop = true;
-    p->thread.join();
+    if (p->thread.joinable()) p->thread.join();
     absl::Status drained = p->stream->Drain(absl::Seconds(30), /*durable=*/true);
     EXPECT_TRUE(drained.ok()) << drained;
     p->stream->Close();
     sent_ = p->sent;
     ExpectEachAppliedOnce(via);
+  }
+  // Streams on, after a stop (paced as Produce's, by 200 us).
+  void Resume(Producer* p) {
+    p->stop = false;
+    p->thread = std::thread([p, this] {
+      for (int key = 0; !p->stop.load(); key = (key + 1) % kKeys) {
+        if (!p->stream->Add(table_, key, 1.0).ok()) return;
+        ++p->sent[key];
+        if (key % 16 == 15) absl::SleepFor(absl::Microseconds(200));
+      }
+    });
   }
   absl::StatusOr<v1::TableLocation> Move(const std::string& via, const std::string& node,
                                          absl::Duration timeout = absl::Seconds(30)) {
@@ -524,16 +626,7 @@ TEST_F(MoveTest, ATableMovedBackAndForthBetweenNodesThatWereNoReplicasStaysWhole
   ASSERT_TRUE(producer->stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
   const std::vector<std::string> route = {other, "node-a", other, "node-a", other, "node-a"};
   for (size_t i = 0; i < route.size(); ++i) {
-    if (i == 3) {  // streaming again
-      producer->stop = false;
-      producer->thread = std::thread([p = producer.get(), this] {
-        for (int key = 0; !p->stop.load(); key = (key + 1) % kKeys) {
-          if (!p->stream->Add(table_, key, 1.0).ok()) return;
-          ++p->sent[key];
-          if (key % 16 == 15) absl::SleepFor(absl::Microseconds(200));
-        }
-      });
-    }
+    if (i == 3) Resume(producer.get());  // streaming again
     absl::StatusOr<v1::TableLocation> moved = Move(NameOf(Stored()->primary), route[i]);
     ASSERT_TRUE(moved.ok()) << "move " << i << " to " << route[i] << ": " << moved.status();
     EXPECT_EQ(moved->primary_node(), route[i]);
@@ -553,6 +646,55 @@ TEST_F(MoveTest, ATableMovedBackAndForthBetweenNodesThatWereNoReplicasStaysWhole
   EXPECT_EQ(t->total_updates(), sent);
   ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.in_sync.size() == 1; }));
   ExpectSameTable(NameOf(route.back()), NameOf(replica), table_);
+}
+
+// Found by review: a move abandoned after its target had copied the table
+// (its deadline passed between the copy and the target's joining the
+// in-sync set) took the target out of the placement, but the primary's
+// stream to it still counted it as holding the table. Made a replica again
+// (same epoch), it got only the commits after that, no snapshot, and
+// joined the in-sync set with a copy missing what was applied in between:
+// moved to it, the table lost acknowledged updates. Moves with ever longer
+// deadlines, until one is abandoned with the copy made.
+TEST_F(MoveTest, ANodeAnAbandonedMoveLeftWithACopyGetsASnapshotWhenMadeAReplicaAgain) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1"}));
+  std::unique_ptr<Producer> producer = Produce(absl::Microseconds(200));
+  ASSERT_NE(producer, nullptr);
+  const auto pause = [&] {
+    absl::SleepFor(absl::Milliseconds(300));
+    producer->stop = true;
+    producer->thread.join();
+    ASSERT_TRUE(producer->stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  };
+  ASSERT_NO_FATAL_FAILURE(pause());
+  std::string ghost;  // the node left with a copy
+  int tries = 0;
+  for (absl::Duration deadline = absl::Milliseconds(20); ghost.empty() && tries < 60; ++tries) {
+    const Placement p = *Stored();
+    std::string target;
+    for (const std::string n : {"node-a", "node-b", "node-c"}) {
+      if (n != p.primary && n != p.replicas[0]) target = n;
+    }
+    absl::StatusOr<v1::TableLocation> moved = Move(NameOf(p.primary), target, deadline);
+    if (moved.ok()) continue;  // made: from the new placement, a little later
+    ASSERT_TRUE(WaitPlacement([&](const Placement& q) { return q.replicas == p.replicas; }))
+        << "the added replica is taken out again";
+    for (int i = 0; i < 20 && ghost.empty(); ++i) {
+      testing::Loaded t = testing::Load(Db(NameOf(target)));
+      if (t.status.ok() && t.registry->GetTable(table_).ok()) ghost = target;
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    deadline += absl::Milliseconds(10);
+  }
+  ASSERT_FALSE(ghost.empty()) << "no abandoned move left a copy in " << tries << " tries";
+  // Updates the copy misses.
+  Resume(producer.get());
+  ASSERT_NO_FATAL_FAILURE(pause());
+  absl::StatusOr<v1::TableLocation> moved = Move(NameOf(Stored()->primary), ghost);
+  ASSERT_TRUE(moved.ok()) << moved.status();
+  EXPECT_EQ(moved->primary_node(), ghost);
+  Finish(producer.get(), NameOf(ghost));
+  std::printf("an abandoned move left a copy on %s after %d tries\n", ghost.c_str(), tries);
 }
 
 TEST_F(MoveTest, AMoveThatCannotBeMadeIsRefusedWithItsCodeAndChangesNothing) {
@@ -607,6 +749,78 @@ TEST_F(MoveTest, AMoveThatCannotBeMadeIsRefusedWithItsCodeAndChangesNothing) {
   EXPECT_NE(refused.find("node node-z is not live"), std::string::npos) << refused;
 }
 
+// The first table name PREFIX0, PREFIX1, ... whose placement over the
+// three nodes has `primary` first.
+std::string HashedTo(const std::string& primary, const std::string& prefix) {
+  for (int i = 0;; ++i) {
+    const std::string t = absl::StrCat(prefix, i);
+    absl::StatusOr<Placement> p = ChoosePlacement(t, {"node-a", "node-b", "node-c"}, 1);
+    if (p.ok() && p->primary == primary) return t;
+  }
+}
+
+// Draining (docs/CLUSTER.md "Joining and draining nodes"): every table
+// leaves the drained node, one move or replacement at a time on each primary, while a
+// producer streams into one of them (each update applied once); new tables
+// avoid it until the draining is undone.
+TEST_F(MoveTest, ADrainedNodesTablesMoveAwayWhileAProducerStreamsAndNewTablesAvoidIt) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1"}));
+  std::unique_ptr<Client> admin = Client::Connect(Address("b"));
+  std::vector<std::string> tables = {table_};
+  for (int i = 0; i < 6; ++i) {
+    tables.push_back(absl::StrCat("d", i));
+    ASSERT_TRUE(admin->CreateTable(Spec(tables.back(), {kKeys})).ok());
+  }
+  int on_a = 0;
+  for (const std::string& t : tables) {
+    const Placement p = *StoredPlacement(t);
+    on_a += p.primary == "node-a" || p.replicas[0] == "node-a";
+  }
+  std::unique_ptr<Producer> producer = Produce(absl::Microseconds(200));
+  ASSERT_NE(producer, nullptr);
+  absl::SleepFor(absl::Milliseconds(300));
+  EXPECT_EQ(admin->DrainNode("no such id!").code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(admin->DrainNode("caf\xc3\xa9").code(), absl::StatusCode::kInvalidArgument);
+  const absl::Status unknown = admin->DrainNode("node-z");
+  EXPECT_EQ(unknown.code(), absl::StatusCode::kFailedPrecondition) << unknown;
+  const absl::Time asked = absl::Now();
+  const std::string drained = Cli(Address("b"), "drain node-a --wait=60s");
+  const absl::Duration took = absl::Now() - asked;
+  EXPECT_NE(drained.find("node node-a holds no table now"), std::string::npos) << drained << "\n"
+                                                                               << ReadLog("a");
+  for (const std::string& t : tables) {
+    const Placement p = *StoredPlacement(t);
+    EXPECT_NE(p.primary, "node-a") << t;
+    EXPECT_EQ(p.replicas.size(), 1u) << t << ": it keeps its replica";
+    EXPECT_EQ(std::count(p.replicas.begin(), p.replicas.end(), "node-a"), 0) << t;
+  }
+  absl::StatusOr<v1::LocateResponse> located = admin->Locate();
+  ASSERT_TRUE(located.ok()) << located.status();
+  for (const v1::ClusterNode& n : located->nodes()) {
+    EXPECT_EQ(n.draining(), n.node_id() == "node-a") << n.node_id();
+  }
+  const std::string status = Cli(Address("c"), "cluster status");
+  EXPECT_NE(status.find("node-a (draining)"), std::string::npos) << status;
+  // A new table that hashing would give node-a goes elsewhere.
+  const std::string would = HashedTo("node-a", "n");
+  ASSERT_TRUE(Client::Connect(Address("a"))->CreateTable(Spec(would, {kKeys})).ok());
+  const Placement placed = *StoredPlacement(would);
+  EXPECT_NE(placed.primary, "node-a");
+  EXPECT_EQ(std::count(placed.replicas.begin(), placed.replicas.end(), "node-a"), 0);
+  // The producer streamed on through its table's moves: each update once.
+  Finish(producer.get(), NameOf(Stored()->primary));
+  ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.in_sync.size() == 1; }));
+  ExpectSameTable(NameOf(Stored()->primary), NameOf(Stored()->replicas[0]), table_);
+  std::printf("node-a, in %d of %zu tables, drained in %s while a producer streamed\n", on_a,
+              tables.size(), absl::FormatDuration(took).c_str());
+  // Undone: it takes new tables again.
+  const std::string undone = Cli(Address("c"), "drain --undo node-a");
+  EXPECT_NE(undone.find("takes new tables again"), std::string::npos) << undone;
+  const std::string again = HashedTo("node-a", "u");
+  ASSERT_TRUE(Client::Connect(Address("b"))->CreateTable(Spec(again, {kKeys})).ok());
+  EXPECT_EQ(StoredPlacement(again)->primary, "node-a");
+}
+
 TEST_F(MoveTest, WithReplicationOffATableCannotBeMoved) {
   for (const std::string name : {"a", "b"}) {
     ServingNode(name, "node-" + name, {"--replicas=1", "--replication=off"});
@@ -617,6 +831,9 @@ TEST_F(MoveTest, WithReplicationOffATableCannotBeMoved) {
   absl::StatusOr<v1::TableLocation> moved = Move("a", "node-b");
   EXPECT_EQ(moved.status().code(), absl::StatusCode::kFailedPrecondition) << moved.status();
   EXPECT_EQ(Stored()->epoch, 1);
+  // Nor can a node be drained: its tables could not move.
+  const absl::Status drained = Client::Connect(Address("a"))->DrainNode("node-b");
+  EXPECT_EQ(drained.code(), absl::StatusCode::kFailedPrecondition) << drained;
 }
 
 }  // namespace

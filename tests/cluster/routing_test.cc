@@ -210,10 +210,20 @@ TEST_F(RoutingTest, ATableIsCreatedOnItsPrimaryAndTheOtherNodesNameIt) {
   ASSERT_EQ(from_a->nodes_size(), 3);
   EXPECT_EQ(from_a->nodes(1).node_id(), "node-b");
   EXPECT_EQ(from_a->nodes(1).address(), Address("b"));
+  // Every node answers alike, but for the replication lag, which each
+  // primary tells for its own tables only.
+  auto without_lag = [](v1::LocateResponse r) {
+    for (v1::TableLocation& l : *r.mutable_locations()) l.clear_replica_lag();
+    return r.SerializeAsString();
+  };
+  for (const v1::TableLocation& l : from_a->locations()) {
+    EXPECT_EQ(l.replica_lag_size(), l.primary_node() == "node-a" ? l.replica_nodes_size() : 0)
+        << l.table();
+  }
   for (const std::string node : {"b", "c"}) {
     absl::StatusOr<v1::LocateResponse> other = Locate(node);
     ASSERT_TRUE(other.ok());
-    EXPECT_EQ(other->SerializeAsString(), from_a->SerializeAsString()) << node;
+    EXPECT_EQ(without_lag(*other), without_lag(*from_a)) << node;
     absl::StatusOr<std::vector<v1::Table>> listed = Client::Connect(Address(node))->ListTables();
     ASSERT_TRUE(listed.ok());
     EXPECT_EQ(static_cast<int>(listed->size()), per_node["node-" + node]);

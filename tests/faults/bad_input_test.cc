@@ -486,6 +486,8 @@ TEST_F(BadInputTest, RequestsThatDoNotParseAreInvalidArgumentNamingTheMessage) {
        {Field(1, "q") + Field(2, not_utf8)},
        "ccbeta.v1.MoveTableRequest.node"},
       {"/ccbeta.v1.Estimators/MoveTable", {truncated}, "ccbeta.v1.MoveTableRequest"},
+      {"/ccbeta.v1.Estimators/DrainNode", {Field(1, not_utf8)}, "ccbeta.v1.DrainNodeRequest.node"},
+      {"/ccbeta.v1.Estimators/DrainNode", {truncated}, "ccbeta.v1.DrainNodeRequest"},
       {"/ccbeta.v1.Estimators/Update", {"\xff\xff"}, "ccbeta.v1.UpdateRequest"},
       {"/ccbeta.v1.Estimators/Update",
        {Field(1, Field(1, not_utf8))},

@@ -291,6 +291,11 @@ class RoleMatrixTest : public SecurityTest {
       const absl::StatusCode code = client->MoveTable(table, "node-x").status().code();
       return code == absl::StatusCode::kFailedPrecondition ? absl::StatusCode::kOk : code;
     }
+    if (rpc == "DrainNode") {
+      // A server alone refuses it too, once the caller may ask.
+      const absl::StatusCode code = client->DrainNode("node-x").code();
+      return code == absl::StatusCode::kFailedPrecondition ? absl::StatusCode::kOk : code;
+    }
     ADD_FAILURE() << "no call for " << rpc;
     return absl::StatusCode::kUnknown;
   }
@@ -334,7 +339,7 @@ TEST_F(RoleMatrixTest, EveryRpcForEveryKindOfToken) {
       {"Watch", Needs::kRead, true, false},          {"Sync", Needs::kWrite, false, false},
       {"Backup", Needs::kAdmin, false, true},        {"Restore", Needs::kAdmin, true, false},
       {"GetServerInfo", Needs::kRead, false, false}, {"Locate", Needs::kRead, true, false},
-      {"MoveTable", Needs::kAdmin, true, false},
+      {"MoveTable", Needs::kAdmin, true, false},     {"DrainNode", Needs::kAdmin, false, true},
   };
   // Every rpc of the service, so that a new one cannot go unchecked.
   const google::protobuf::ServiceDescriptor* service =

@@ -312,11 +312,22 @@ async function showTables() {
     a.className = view.table && view.table.name === t.name ? "current" : "";
     a.innerHTML = `<span></span><small></small>`;
     a.firstChild.textContent = t.name;
-    a.lastChild.textContent = `[${t.shape.join(", ")}] ${t.rule}, ${t.total_updates} updates`;
+    a.lastChild.textContent = `[${t.shape.join(', ')}] ${t.rule}, ${t.total_updates} updates` +
+        (t.placement ? `, on ${t.placement.primary_node}` : '');
     nav.appendChild(a);
   }
   if (tables.length === 0) nav.textContent = "no tables yet";
   return tables;
+}
+
+// Where the table is served, in a cluster (undefined outside one).
+function placementText(placement) {
+  if (placement === undefined) return '';
+  if (placement === null) return 'a copy this node keeps: the table is placed on no node';
+  if (placement.served_here) return `served by this node, ${placement.primary_node}`;
+  return `served by node ${placement.primary_node}` +
+      (placement.primary_address ? ` at ${placement.primary_address}` : ' (down)') +
+      ': this is this node\'s copy, which may lag';
 }
 
 async function showTable(name) {
@@ -332,11 +343,13 @@ async function showTable(name) {
   view.followed = null;
   $("follow").hidden = true;
   $("title").textContent = table.name;
-  $("meta").textContent = [
-    `shape [${table.shape.join(", ")}], ${table.entries} entries` +
-        (shown < table.entries ? ` (the first ${shown} shown)` : ""),
-    table.rule_text, table.description,
-  ].filter((part) => part).join("; ");
+  $('meta').textContent = [
+    `shape [${table.shape.join(', ')}], ${table.entries} entries` +
+        (shown < table.entries ? ` (the first ${shown} shown)` : ''),
+    table.rule_text,
+    table.description,
+    placementText(table.placement),
+  ].filter((part) => part).join('; ');
   $("table").hidden = false;
   buildMaps();
   draw();
