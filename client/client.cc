@@ -241,20 +241,54 @@ Client::Client(std::shared_ptr<v1::Estimators::StubInterface> stub, const Option
 template <class Request, class Response>
 absl::StatusOr<Response> Client::Unary(grpc::Status (v1::Estimators::StubInterface::*method)(
                                            grpc::ClientContext*, const Request&, Response*),
-                                       const Request& request) const {
+                                       const Request& request, Elsewhere elsewhere,
+                                       const std::string& table) const {
   Response response;
-  absl::Status s = Follow([&](v1::Estimators::StubInterface* stub) {
+  auto once = [&](v1::Estimators::StubInterface* stub) {
     grpc::ClientContext context;
     context.set_deadline(Deadline(options_.timeout));
     return FromGrpc((stub->*method)(&context, request, &response), context);
-  });
+  };
+  absl::Status s = Follow(once);
+  if (!s.ok() && elsewhere != Elsewhere::kNowhere && Unanswered(s)) {
+    v1::Estimators::StubInterface* there =
+        elsewhere == Elsewhere::kAnyNode ? AnyOther() : Relocate(table);
+    if (there != nullptr) s = Follow(once, there);
+  }
   if (!s.ok()) return s;
   return response;
 }
 
+bool Client::Unanswered(const absl::Status& status) const {
+  if (!open_ || MovedTo(status).has_value()) return false;
+  {
+    absl::MutexLock lock(&stubs_mu_);
+    if (known_.size() < 2) return false;  // no other node to ask
+  }
+  return absl::IsUnavailable(status) || absl::IsDeadlineExceeded(status) ||
+         absl::IsCancelled(status);
+}
+
+v1::Estimators::StubInterface* Client::AnyOther() const {
+  std::vector<std::string> ask;
+  {
+    absl::MutexLock lock(&stubs_mu_);
+    ask.assign(known_.begin() + 1, known_.end());  // (the first is the target)
+  }
+  for (const std::string& address : ask) {
+    grpc::ClientContext context;
+    context.set_deadline(Deadline(std::min(options_.timeout, absl::Seconds(2))));
+    v1::LocateResponse response;
+    v1::Estimators::StubInterface* stub = StubFor(address);
+    if (stub->Locate(&context, v1::LocateRequest(), &response).ok()) return stub;
+  }
+  return nullptr;
+}
+
 absl::Status Client::Follow(
-    const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call) const {
-  v1::Estimators::StubInterface* stub = stub_.get();
+    const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call,
+    v1::Estimators::StubInterface* from) const {
+  v1::Estimators::StubInterface* stub = from != nullptr ? from : stub_.get();
   for (int hops = 0;; ++hops) {
     absl::Status s = call(stub);
     if (s.ok()) return s;
@@ -275,13 +309,7 @@ v1::Estimators::StubInterface* Client::StubFor(const std::string& address) const
 }
 
 bool Client::ShouldRelocate(const absl::Status& status, const std::string& table) const {
-  if (!open_ || table.empty() || MovedTo(status).has_value()) return false;
-  {
-    absl::MutexLock lock(&stubs_mu_);
-    if (known_.size() < 2) return false;  // no other node to ask
-  }
-  return absl::IsUnavailable(status) || absl::IsDeadlineExceeded(status) ||
-         absl::IsCancelled(status);
+  return !table.empty() && Unanswered(status);
 }
 
 v1::Estimators::StubInterface* Client::Relocate(const std::string& table) const {
@@ -320,14 +348,15 @@ absl::StatusOr<v1::TableLocation> Client::MoveTable(const std::string& table,
   v1::MoveTableRequest request;
   request.set_table(table);
   request.set_node(node);
-  return Unary(&v1::Estimators::StubInterface::MoveTable, request);
+  return Unary(&v1::Estimators::StubInterface::MoveTable, request, Elsewhere::kWhereTheTableIs,
+               table);
 }
 
 absl::Status Client::DrainNode(const std::string& node, bool undo) {
   v1::DrainNodeRequest request;
   request.set_node(node);
   request.set_undo(undo);
-  return Unary(&v1::Estimators::StubInterface::DrainNode, request).status();
+  return Unary(&v1::Estimators::StubInterface::DrainNode, request, Elsewhere::kAnyNode).status();
 }
 
 std::vector<std::string> Client::KnownNodes() const {
@@ -346,19 +375,20 @@ std::optional<v1::TableLocation> MovedTo(const absl::Status& status) {
 absl::StatusOr<v1::LocateResponse> Client::Locate(const std::vector<std::string>& tables) {
   v1::LocateRequest request;
   for (const std::string& t : tables) request.add_tables(t);
-  return Unary(&v1::Estimators::StubInterface::Locate, request);
+  return Unary(&v1::Estimators::StubInterface::Locate, request, Elsewhere::kAnyNode);
 }
 
 absl::StatusOr<v1::Table> Client::CreateTable(const v1::Table& table) {
   v1::CreateTableRequest request;
   *request.mutable_table() = table;
-  return Unary(&v1::Estimators::StubInterface::CreateTable, request);
+  return Unary(&v1::Estimators::StubInterface::CreateTable, request, Elsewhere::kAnyNode);
 }
 
 absl::StatusOr<v1::Table> Client::GetTable(const std::string& name) {
   v1::GetTableRequest request;
   request.set_name(name);
-  return Unary(&v1::Estimators::StubInterface::GetTable, request);
+  return Unary(&v1::Estimators::StubInterface::GetTable, request, Elsewhere::kWhereTheTableIs,
+               name);
 }
 
 absl::StatusOr<v1::ServerInfo> Client::GetServerInfo() {
@@ -375,13 +405,16 @@ absl::StatusOr<std::vector<v1::Table>> Client::ListTables() {
 absl::Status Client::DeleteTable(const std::string& name) {
   v1::DeleteTableRequest request;
   request.set_name(name);
-  return Unary(&v1::Estimators::StubInterface::DeleteTable, request).status();
+  return Unary(&v1::Estimators::StubInterface::DeleteTable, request, Elsewhere::kWhereTheTableIs,
+               name)
+      .status();
 }
 
 absl::StatusOr<v1::Table> Client::ResetTable(const std::string& name) {
   v1::ResetTableRequest request;
   request.set_name(name);
-  return Unary(&v1::Estimators::StubInterface::ResetTable, request);
+  return Unary(&v1::Estimators::StubInterface::ResetTable, request, Elsewhere::kWhereTheTableIs,
+               name);
 }
 
 absl::StatusOr<std::vector<v1::Entry>> Client::Lookup(const std::string& table,
@@ -390,7 +423,7 @@ absl::StatusOr<std::vector<v1::Entry>> Client::Lookup(const std::string& table,
   request.set_table(table);
   request.mutable_keys()->Add(keys.begin(), keys.end());
   absl::StatusOr<v1::LookupResponse> response =
-      Unary(&v1::Estimators::StubInterface::Lookup, request);
+      Unary(&v1::Estimators::StubInterface::Lookup, request, Elsewhere::kWhereTheTableIs, table);
   if (!response.ok()) return response.status();
   return std::vector<v1::Entry>(response->entries().begin(), response->entries().end());
 }
@@ -401,15 +434,25 @@ absl::Status Client::Scan(const std::string& table, uint64_t start_key, uint64_t
   request.set_table(table);
   request.set_start_key(start_key);
   request.set_limit(limit);
-  // A refusal comes before any page: made again, it delivers none twice.
-  return Follow([&](v1::Estimators::StubInterface* stub) {
+  // A refusal comes before any page: made again, it delivers none twice;
+  // so does a node that does not answer, unless it sent pages before.
+  bool paged = false;
+  auto once = [&](v1::Estimators::StubInterface* stub) {
     grpc::ClientContext context;
     context.set_deadline(Deadline(options_.timeout));
     auto reader = stub->Scan(&context, request);
     v1::ScanResponse response;
-    while (reader->Read(&response)) page(response);
+    while (reader->Read(&response)) {
+      paged = true;
+      page(response);
+    }
     return FromGrpc(reader->Finish(), context);
-  });
+  };
+  absl::Status s = Follow(once);
+  if (!s.ok() && !paged && ShouldRelocate(s, table)) {
+    if (v1::Estimators::StubInterface* there = Relocate(table)) s = Follow(once, there);
+  }
+  return s;
 }
 
 absl::Status Client::Watch(const v1::WatchRequest& request, absl::Duration timeout,
@@ -460,7 +503,7 @@ absl::StatusOr<uint64_t> Client::Restore(const std::string& table,
   request.set_table(table);
   request.mutable_entries()->Add(entries.begin(), entries.end());
   absl::StatusOr<v1::RestoreResponse> response =
-      Unary(&v1::Estimators::StubInterface::Restore, request);
+      Unary(&v1::Estimators::StubInterface::Restore, request, Elsewhere::kWhereTheTableIs, table);
   if (!response.ok()) return response.status();
   return response->restored();
 }

@@ -105,8 +105,14 @@ class Client {
     // serving a stream's table stops answering (it died, or is cut off,
     // and the table fails over), the stream asks these, the target, and the
     // live nodes their answers name where the table is served now (Locate,
-    // each asked with a deadline of at most 2 s) and resumes there. Only
-    // for a client made by Connect(target, options).
+    // each asked with a deadline of at most 2 s) and resumes there. So do
+    // the unary calls about one table (GetTable, Lookup, DeleteTable,
+    // ResetTable, Restore, MoveTable, and Scan before its first page) when
+    // their node does not answer, once; and CreateTable, Locate and
+    // DrainNode, which any node answers, go to the first other node that
+    // does. Calls about one node (its ListTables, GetServerInfo, Sync,
+    // Backup) and Watch do not. Only for a client made by
+    // Connect(target, options).
     std::vector<std::string> seeds;
     // Sent as "authorization: Bearer TOKEN" with every call; empty: none.
     std::string token;
@@ -176,12 +182,15 @@ class Client {
   std::vector<std::string> KnownNodes() const ABSL_LOCKS_EXCLUDED(stubs_mu_);
 
  private:
-  // One unary call with the configured deadline.
+  // Where a unary call goes when its node does not answer (Options::seeds).
+  enum class Elsewhere { kNowhere, kWhereTheTableIs, kAnyNode };
+  // One unary call with the configured deadline; when its node does not
+  // answer, once again `elsewhere` (`table`'s primary, or another node).
   template <class Request, class Response>
-  absl::StatusOr<Response> Unary(
-      grpc::Status (v1::Estimators::StubInterface::*method)(grpc::ClientContext*,
-                                                            const Request&, Response*),
-      const Request& request) const;
+  absl::StatusOr<Response> Unary(grpc::Status (v1::Estimators::StubInterface::*method)(
+                                     grpc::ClientContext*, const Request&, Response*),
+                                 const Request& request, Elsewhere elsewhere = Elsewhere::kNowhere,
+                                 const std::string& table = "") const;
 
   // They follow moved sessions through StubFor.
   friend class UpdateStream;
@@ -189,8 +198,14 @@ class Client {
 
   // Runs `call` on the server's stub and, while it is refused because
   // another node serves the table (and follow_moved), again on that node.
-  absl::Status Follow(
-      const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call) const;
+  absl::Status Follow(const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call,
+                      v1::Estimators::StubInterface* from = nullptr) const;
+  // The first node this client knows, other than the target, that answers
+  // (Locate); null for none.
+  v1::Estimators::StubInterface* AnyOther() const ABSL_LOCKS_EXCLUDED(stubs_mu_);
+  // Whether `status` says the node did not answer (not a refusal), with
+  // another node to ask.
+  bool Unanswered(const absl::Status& status) const ABSL_LOCKS_EXCLUDED(stubs_mu_);
   // The stub for a node `address` names (a moved call's), opened once.
   v1::Estimators::StubInterface* StubFor(const std::string& address) const
       ABSL_LOCKS_EXCLUDED(stubs_mu_);

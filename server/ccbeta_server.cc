@@ -293,6 +293,7 @@ namespace {
 
 // Where each placed table is served, for the web view.
 std::map<std::string, web::TablePlace> Places(const service::Router& router) {
+  const std::string me = router.NodeId();
   std::map<std::string, web::TablePlace> places;
   const v1::LocateResponse all = router.Locate();
   for (const v1::TableLocation& l : all.locations()) {
@@ -303,6 +304,8 @@ std::map<std::string, web::TablePlace> Places(const service::Router& router) {
     p.epoch = l.epoch();
     absl::StatusOr<std::optional<v1::TableLocation>> route = router.Route(l.table());
     p.served_here = route.ok() && !route->has_value();
+    p.replica_here = std::find(l.replica_nodes().begin(), l.replica_nodes().end(), me) !=
+                     l.replica_nodes().end();
   }
   return places;
 }
@@ -312,11 +315,17 @@ ClusterFigures Figures(const service::Router& router, const EstimatorRegistry& r
   std::set<std::string> held;
   for (const TableInfo& t : registry.ListTables()) held.insert(t.config.name);
   ClusterFigures figures;
+  const std::string me = router.NodeId();
   const v1::LocateResponse all = router.Locate();
   for (const v1::TableLocation& l : all.locations()) {
     absl::StatusOr<std::optional<v1::TableLocation>> route = router.Route(l.table());
     if (!route.ok() || route->has_value()) {
-      if (held.count(l.table()) > 0) ++figures.replica_tables;
+      // A copy this node keeps of a table it is no replica of (moved away,
+      // drained) is none (the outsider's count of 14 for 1).
+      if (held.count(l.table()) > 0 && std::find(l.replica_nodes().begin(), l.replica_nodes().end(),
+                                                 me) != l.replica_nodes().end()) {
+        ++figures.replica_tables;
+      }
       continue;
     }
     ++figures.primary_tables;

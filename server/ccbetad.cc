@@ -451,7 +451,8 @@ absl::Status StartRouting(Cluster* cluster) {
     cluster->mover = std::make_unique<ccbeta::cluster::TableMover>(
         cluster->etcd.get(), cluster->view.get(), cluster->router.get(), cluster->replicator.get(),
         ccbeta::cluster::TableMover::Options{cluster->node.node_id, cluster->node.prefix,
-                                             absl::GetFlag(FLAGS_replica_timeout)});
+                                             absl::GetFlag(FLAGS_replica_timeout),
+                                             cluster->replicas});
     cluster->router->SetMover(cluster->mover.get());
   }
   return absl::OkStatus();

@@ -309,6 +309,7 @@ std::string ProducerId() {
 
 struct Globals {
   std::string server = "127.0.0.1:50051";
+  std::vector<std::string> seeds;  // other nodes of its cluster
   std::string timeout = "5s";
   Client::SecurityFiles security;
   std::string tls_server_name;
@@ -439,6 +440,11 @@ void Program::AddGlobalOptions(CLI::App& app) {
   app.add_option("--server", globals_.server,
                  "the server: host:port or unix:PATH (env CCBETA_SERVER)")
       ->capture_default_str();
+  app.add_option("--seeds", globals_.seeds,
+                 "in a cluster: other nodes' addresses, comma-separated, asked when the "
+                 "--server node does not answer")
+      ->delimiter(',')
+      ->check(Utf8Text());
   app.add_option("--timeout", globals_.timeout,
                  "deadline for every call, e.g. 5s, 500ms (0: no deadline)")
       ->capture_default_str();
@@ -767,6 +773,7 @@ int Program::Connect() {
     return Usage(s.message());
   }
   options.tls_server_name = globals_.tls_server_name;
+  options.seeds = globals_.seeds;
   client_options_ = options;
   client_ = Client::Connect(globals_.server, options);
   if (inspecting_) {
@@ -856,6 +863,7 @@ std::map<std::string, std::map<std::string, double>> Program::ReplicationLag(
   // lease lapses) holds up the answer that long only.
   Client::Options options = client_options_;
   options.timeout = std::min(timeout_, absl::Seconds(2));
+  options.seeds.clear();  // this node's answer, or none
   std::vector<absl::StatusOr<v1::LocateResponse>> answers(cluster.nodes_size(),
                                                           absl::UnknownError(""));
   std::vector<std::thread> asking;
@@ -927,7 +935,7 @@ int Program::ClusterStatus(const std::string& format) {
   // A replica out of the in-sync set is marked: down, behind, or being
   // sent a snapshot (it cannot take the table over). Then its lag, as the
   // primary tells it.
-  std::vector<std::vector<std::string>> tables = {{"TABLE", "PRIMARY", "REPLICAS", "EPOCH"}};
+  std::vector<std::vector<std::string>> tables = {{"TABLE", "PRIMARY", "REPLICAS (LAG)", "EPOCH"}};
   for (const v1::TableLocation& l : cluster->locations()) {
     std::vector<std::string> replicas;
     const std::map<std::string, double>& lags = lag[l.table()];
@@ -987,7 +995,7 @@ int Program::Drain(const std::string& node, bool undo, const std::string& wait_t
     out_ << "node " << Printable(node) << " is not drained: it takes new tables again\n";
     return kExitOk;
   }
-  out_ << "node " << Printable(node) << " is drained: it takes no new tables\n";
+  out_ << "node " << Printable(node) << " is drained: it takes no new tables" << std::endl;
   // Then its tables move away, each primary moving its own: followed here.
   const absl::Time until = absl::Now() + wait;
   size_t shown = SIZE_MAX;
@@ -996,6 +1004,17 @@ int Program::Drain(const std::string& node, bool undo, const std::string& wait_t
     absl::StatusOr<v1::LocateResponse> cluster = client().Locate();
     if (!cluster.ok()) return Fail(absl::StrCat("drain ", node), cluster.status());
     left = PlacedOn(*cluster, node);
+    const bool undone =
+        std::none_of(cluster->nodes().begin(), cluster->nodes().end(),
+                     [&](const v1::ClusterNode& n) { return n.node_id() == node && n.draining(); });
+    if (undone && !left.empty() &&
+        std::any_of(cluster->nodes().begin(), cluster->nodes().end(),
+                    [&](const v1::ClusterNode& n) { return n.node_id() == node; })) {
+      out_ << "node " << Printable(node)
+           << " is no longer drained (ccbeta drain --undo): " << left.size() << " table"
+           << (left.size() == 1 ? "" : "s") << " stay on it" << std::endl;
+      return kExitFailed;
+    }
     if (left.empty()) {
       out_ << "node " << Printable(node) << " holds no table now: it may be stopped\n";
       return kExitOk;
@@ -1003,7 +1022,7 @@ int Program::Drain(const std::string& node, bool undo, const std::string& wait_t
     if (absl::Now() >= until) break;
     if (left.size() != shown) {
       out_ << left.size() << " table" << (left.size() == 1 ? "" : "s") << " still placed on "
-           << Printable(node) << "\n";
+           << Printable(node) << std::endl;
       shown = left.size();
     }
     absl::SleepFor(std::min(absl::Milliseconds(500), until - absl::Now()));

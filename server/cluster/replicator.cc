@@ -167,7 +167,9 @@ void Replicator::Enqueue(Link* link, std::shared_ptr<const Item> item) {
   if (item->deleted) {
     link->queued.erase(item->table);  // (created too: and deleted again)
     link->unacked.erase(item->table);
-  } else {
+  } else if (!item->snapshot) {
+    // (A snapshot's marker is no update: a replica caught up whose stream
+    // started over does not lag; the outsider's idle tables at 5 s.)
     link->unacked[item->table].emplace_back(item->commit, absl::Now());
   }
   link->queued_bytes += item->entries.size();
@@ -222,14 +224,17 @@ void Replicator::ForgetTable(Link* link, const std::string& table) {
   }
 }
 
-void Replicator::EnsureSnapshot(Link* link, const std::string& table, int64_t epoch) {
+void Replicator::EnsureSnapshot(Link* link, const std::string& table, int64_t epoch, bool update) {
   Refresh(link, table, epoch);
   if (link->restart || link->queued.contains(table)) return;
   auto marker = std::make_shared<Item>();
   marker->table = table;
   marker->commit = last_committed_;
   marker->snapshot = true;
-  Enqueue(link, std::move(marker));
+  Enqueue(link, marker);
+  // The commit it stands for: the replica lags from it until the
+  // snapshot (which holds it) is acknowledged.
+  if (update) link->unacked[table].emplace_back(marker->commit, absl::Now());
 }
 
 void Replicator::Committed(const EstimatorRegistry::Cut& cut) {
@@ -268,7 +273,7 @@ void Replicator::Committed(const EstimatorRegistry::Cut& cut) {
           } else if (link->queued.contains(shared->table)) {
             Enqueue(link, shared);
           } else if (!shared->deleted) {
-            EnsureSnapshot(link, shared->table, placement->epoch);
+            EnsureSnapshot(link, shared->table, placement->epoch, /*update=*/true);
           }
         }
         CheckGates(shared->table, &released, &run);

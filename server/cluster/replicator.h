@@ -216,8 +216,9 @@ class Replicator final : public service::Replication {
   void Refresh(Link* link, const std::string& table, int64_t epoch)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Queues a snapshot of `table` on `link` unless the stream has it (in
-  // this epoch).
-  void EnsureSnapshot(Link* link, const std::string& table, int64_t epoch)
+  // this epoch); in place of a commit (`update`), which counts as not yet
+  // acknowledged for the lag.
+  void EnsureSnapshot(Link* link, const std::string& table, int64_t epoch, bool update = false)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool Replicated(const std::string& table, uint64_t commit, const Placement& placement) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);

@@ -73,6 +73,11 @@ void TableMover::Move(std::string table, std::string node, absl::Time deadline,
         "a node id is 1 to 64 of [A-Za-z0-9_.-], starting with a letter or digit"));
     return;
   }
+  if (view_->drained().count(node) > 0) {
+    done(absl::FailedPreconditionError(absl::StrCat(
+        "node ", node, " is drained: tables move away from it, not to it (ccbeta drain --undo)")));
+    return;
+  }
   // Already there (as the view shows it): nothing to do, even while
   // another move is under way.
   if (std::optional<Placement> now = view_->PlacementOf(table);
@@ -383,11 +388,27 @@ bool TableMover::DrainStep() {
     }
     for (const std::string& r : p.replicas) {
       if (drained.count(r) == 0) continue;
+      // One replica too many (an abandoned move's, etcd not answering
+      // then: the outsider's): the drained one just leaves, if another is
+      // in sync or it is not.
+      const bool others_in_sync = std::any_of(p.in_sync.begin(), p.in_sync.end(),
+                                              [&](const std::string& n) { return n != r; });
+      if (static_cast<int>(p.replicas.size()) > options_.replicas &&
+          (others_in_sync || !p.InSync(r))) {
+        if (!Claim()) return false;
+        absl::Status out = RemoveReplica(table, r);
+        Release();
+        Say(table, out.ok() ? absl::StrCat("drained node ", r,
+                                           " left the placement (a replica more than --replicas)")
+                            : absl::StrCat("drained node ", r,
+                                           " did not leave (tried again): ", out.message()));
+        return true;
+      }
       const std::string with = Taker(table, p, live, drained);
       if (with.empty()) {
-        Say(table, absl::StrCat("no live node that is not drained and holds no copy to take "
+        Say(table, absl::StrCat("every live node that is not drained holds a copy already: "
                                 "drained node ",
-                                r, "'s place: its copy stays"));
+                                r, "'s copy stays"));
         break;
       }
       if (!Claim()) return false;

@@ -62,6 +62,9 @@ class TableMover {
     // unavailable until the call's deadline): --replica_timeout, the time
     // an in-sync replica may hold back durability.
     absl::Duration fence_timeout = absl::Seconds(2);
+    // --replicas: a drained replica of a table with more than this many
+    // (an abandoned move's extra one) just leaves, with no replacement.
+    int replicas = 2;
   };
 
   // Every pointer must outlive the mover.

@@ -57,32 +57,51 @@ void TableRouter::Run() {
   }
 }
 
+namespace {
+
+// Up to `n` of `nodes`, in rendezvous hashing's order for `table`.
+absl::StatusOr<std::vector<std::string>> Ranked(absl::string_view table,
+                                                const std::vector<std::string>& nodes, int n) {
+  if (n <= 0 || nodes.empty()) return std::vector<std::string>();
+  absl::StatusOr<Placement> p = ChoosePlacement(table, nodes, n - 1);
+  if (!p.ok()) return p.status();
+  std::vector<std::string> ranked = {p->primary};
+  ranked.insert(ranked.end(), p->replicas.begin(), p->replicas.end());
+  return ranked;
+}
+
+}  // namespace
+
 absl::StatusOr<Placement> TableRouter::Choose(absl::string_view table, bool here) const {
   std::vector<std::string> nodes;
   for (const auto& [id, address] : view_->nodes()) {
     if (id != options_.node_id) nodes.push_back(id);
   }
   if (!here) nodes.push_back(options_.node_id);  // it serves, registered or not yet
-  // Drained nodes take no new table, unless every one is drained.
+  // Drained nodes take no new table, unless there are too few others:
+  // then they hold what is left over, after the others (better a replica
+  // there than none: the outsider's table with no replica).
   const std::set<std::string> drained = view_->drained();
-  std::vector<std::string> undrained;
-  for (const std::string& id : nodes) {
-    if (drained.count(id) == 0) undrained.push_back(id);
-  }
-  if (!undrained.empty()) nodes = std::move(undrained);
+  std::vector<std::string> undrained, spare;
+  for (const std::string& id : nodes) (drained.count(id) == 0 ? undrained : spare).push_back(id);
+  // This node first (here), then the replicas; or the primary first.
+  const int wanted = here ? options_.replicas : options_.replicas + 1;
+  absl::StatusOr<std::vector<std::string>> order = Ranked(table, undrained, wanted);
+  if (!order.ok()) return order.status();
+  absl::StatusOr<std::vector<std::string>> more =
+      Ranked(table, spare, wanted - static_cast<int>(order->size()));
+  if (!more.ok()) return more.status();
+  order->insert(order->end(), more->begin(), more->end());
+  Placement p;
   if (here) {
-    // This node first; the replicas hashed from the others.
-    Placement p;
     p.primary = options_.node_id;
-    if (!nodes.empty()) {
-      absl::StatusOr<Placement> others = ChoosePlacement(table, nodes, options_.replicas - 1);
-      if (!others.ok()) return others.status();
-      p.replicas.push_back(others->primary);
-      for (std::string& r : others->replicas) p.replicas.push_back(std::move(r));
-    }
-    return p;
+    p.replicas = *std::move(order);
+  } else {
+    if (order->empty()) return absl::InvalidArgumentError("no node to place the table on");
+    p.primary = order->front();
+    p.replicas.assign(order->begin() + 1, order->end());
   }
-  return ChoosePlacement(table, nodes, options_.replicas);
+  return p;
 }
 
 absl::StatusOr<std::vector<std::pair<std::string, std::string>>> TableRouter::Adopt(

@@ -82,6 +82,7 @@ class TableRouter final : public service::Router {
   void Place(std::string table, Placed done) override;
   void Unplace(std::string table, std::function<void(absl::Status)> done) override;
   v1::LocateResponse Locate() const override;
+  std::string NodeId() const override { return options_.node_id; }
   void Move(std::string table, std::string node, absl::Time deadline, Moved done) override;
   void Drain(std::string node, bool undo, std::function<void(absl::Status)> done) override;
 

@@ -60,6 +60,8 @@ class Router {
 
   // Every placed table's location, in name order, and the live nodes.
   virtual v1::LocateResponse Locate() const = 0;
+  // This node's id (--node_id).
+  virtual std::string NodeId() const = 0;
 
   // Moves the primary of `table` (served here) to node `node`, as the
   // MoveTable rpc says (ccbeta.proto): `done` gets its new location, or

@@ -122,11 +122,9 @@ nlohmann::ordered_json WebApi::Describe(const TableInfo& info,
     return out;
   }
   const TablePlace& p = it->second;
-  out["placement"] = {{"primary_node", p.primary_node},
-                      {"primary_address", p.primary_address},
-                      {"replica_nodes", p.replica_nodes},
-                      {"epoch", p.epoch},
-                      {"served_here", p.served_here}};
+  out["placement"] = {{"primary_node", p.primary_node},   {"primary_address", p.primary_address},
+                      {"replica_nodes", p.replica_nodes}, {"epoch", p.epoch},
+                      {"served_here", p.served_here},     {"replica_here", p.replica_here}};
   return out;
 }
 

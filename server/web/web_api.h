@@ -11,7 +11,9 @@
 //
 // In a cluster (issue 21) each table, in the list and alone, also says
 // where it is served: "placement" {primary_node, primary_address,
-// replica_nodes, epoch, served_here}, or null for a copy placed nowhere.
+// replica_nodes, epoch, served_here, replica_here}, or null for a copy
+// placed nowhere. A copy neither served nor a replica's is stale: kept
+// from before the table moved away, not updated.
 // A node shows what it holds: on a replica, its copy of the table, which
 // may lag the primary's.
 //
@@ -53,7 +55,8 @@ struct TablePlace {
   std::string primary_address;  // its --advertise; empty while it is not live
   std::vector<std::string> replica_nodes;
   uint64_t epoch = 0;
-  bool served_here = false;  // this node is its primary (else it holds a copy)
+  bool served_here = false;   // this node is its primary
+  bool replica_here = false;  // this node is one of its replicas (else its copy is stale)
 };
 // Every placed table's place, by name; asked once per request.
 using Locator = std::function<std::map<std::string, TablePlace>()>;

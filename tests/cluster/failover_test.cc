@@ -350,6 +350,43 @@ TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStrea
   ExpectSameTable("a", "c", table_);
 }
 
+// Seeds for unary calls and the CLI (docs/CLUSTER.md "Which node serves a
+// table"): with the node a client was made for dead, a call about a table
+// asks the seeds where it is, and a call any node answers goes to the
+// first seed that answers. Without seeds, the call fails UNAVAILABLE.
+TEST_F(FailoverTest, WithItsNodeDeadAClientsUnaryCallsAndTheCliAskTheSeeds) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({}));
+  nodes_[2]->Kill();  // node-c, a replica
+  Client::Options options;
+  options.seeds = {Address("b"), Address("a")};
+  options.timeout = absl::Seconds(5);
+  std::unique_ptr<Client> via_c = Client::Connect(Address("c"), options);
+  absl::StatusOr<v1::Table> got = via_c->GetTable(table_);
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_EQ(got->name(), table_);
+  EXPECT_TRUE(via_c->Lookup(table_, {0, 1}).ok());
+  EXPECT_TRUE(via_c->ResetTable(table_).ok());
+  absl::StatusOr<v1::LocateResponse> located = via_c->Locate();
+  ASSERT_TRUE(located.ok()) << located.status();
+  EXPECT_EQ(located->locations_size(), 1);
+  absl::StatusOr<v1::Table> created = via_c->CreateTable(Spec("made.via.seed", {kKeys}));
+  EXPECT_TRUE(created.ok()) << created.status();
+  EXPECT_TRUE(Client::Connect(Address("a"))->GetTable("made.via.seed").ok());
+  // Calls about one node do not go elsewhere; nor does a client without seeds.
+  EXPECT_EQ(via_c->GetServerInfo().status().code(), absl::StatusCode::kUnavailable);
+  Client::Options alone;
+  alone.timeout = absl::Seconds(2);
+  EXPECT_EQ(Client::Connect(Address("c"), alone)->GetTable(table_).status().code(),
+            absl::StatusCode::kUnavailable);
+  // The CLI: --seeds.
+  const std::string described =
+      Cli(Address("c"), "--seeds=" + Address("b") + "," + Address("a") + " describe " + table_);
+  EXPECT_NE(described.find(table_), std::string::npos) << described;
+  EXPECT_EQ(described.find("UNAVAILABLE"), std::string::npos) << described;
+  const std::string without = Cli(Address("c"), "describe " + table_);
+  EXPECT_NE(without.find("UNAVAILABLE"), std::string::npos) << without;
+}
+
 // The port a node's log announces for "metrics" or "web view".
 int PortIn(const std::string& log, const std::string& what) {
   std::smatch m;
@@ -819,6 +856,54 @@ TEST_F(MoveTest, ADrainedNodesTablesMoveAwayWhileAProducerStreamsAndNewTablesAvo
   const std::string again = HashedTo("node-a", "u");
   ASSERT_TRUE(Client::Connect(Address("b"))->CreateTable(Spec(again, {kKeys})).ok());
   EXPECT_EQ(StoredPlacement(again)->primary, "node-a");
+}
+
+// The outsider's findings on draining: a table left with a replica more
+// than --replicas (a move abandoned while etcd did not answer) kept its
+// drained replica for ever, waiting for a node to take its place; a table
+// created while the other nodes were drained got no replica at all; a
+// table could be moved to a drained node; a drained node's stale copies
+// counted as replicas in its metrics; a waiting drain did not notice
+// --undo.
+TEST_F(MoveTest, DrainingKeepsTablesReplicatedAndEndsWhenUndone) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1", "--metrics_listen=127.0.0.1:0"}));
+  const Placement before = *Stored();
+  const std::string replica = before.replicas[0];
+  const std::string other = replica == "node-b" ? "node-c" : "node-b";
+  // One replica too many, both in sync.
+  Placement extra = before;
+  extra.replicas.push_back(other);
+  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", table_), PlacementJson(extra)).ok());
+  ASSERT_TRUE(WaitPlacement(
+      [](const Placement& p) { return p.replicas.size() == 2 && p.in_sync == p.replicas; }));
+  std::unique_ptr<Client> admin = Client::Connect(Address("a"));
+  ASSERT_TRUE(admin->DrainNode(other).ok());
+  ASSERT_TRUE(WaitPlacement([&](const Placement& p) { return p.replicas == before.replicas; }))
+      << "the drained replica leaves, with no replacement\n"
+      << ReadLog("a");
+  // No move to it.
+  absl::StatusOr<v1::TableLocation> moved = Move("a", other);
+  EXPECT_EQ(moved.status().code(), absl::StatusCode::kFailedPrecondition) << moved.status();
+  // Its copy, left behind, is no replica's.
+  const std::string metrics = testing::Scrape(PortIn(ReadLog(NameOf(other)), "metrics"));
+  EXPECT_EQ(testing::Value(metrics, "ccbeta_cluster_replica_tables"), 0) << metrics;
+  // Both others drained: a new table still gets its replica, on one of them.
+  ASSERT_TRUE(admin->DrainNode(replica).ok());
+  ASSERT_TRUE(admin->CreateTable(Spec("after", {kKeys})).ok());
+  const Placement after = *StoredPlacement("after");
+  EXPECT_EQ(after.primary, "node-a");
+  EXPECT_EQ(after.replicas.size(), 1u);
+  // `replica` cannot leave table_ (no node to take its place): a drain
+  // that waits for it ends once it is undone.
+  std::string waited;
+  const absl::Time asked = absl::Now();
+  std::thread drain([&] { waited = Cli(Address("b"), "drain " + replica + " --wait=60s"); });
+  absl::SleepFor(absl::Seconds(1));
+  const std::string undone = Cli(Address("c"), "drain --undo " + replica);
+  drain.join();
+  EXPECT_LT(absl::Now() - asked, absl::Seconds(10)) << waited;
+  EXPECT_NE(waited.find("is no longer drained"), std::string::npos) << waited;
+  EXPECT_NE(undone.find("takes new tables again"), std::string::npos) << undone;
 }
 
 TEST_F(MoveTest, WithReplicationOffATableCannotBeMoved) {

@@ -327,7 +327,8 @@ function placementText(placement) {
   if (placement.served_here) return `served by this node, ${placement.primary_node}`;
   return `served by node ${placement.primary_node}` +
       (placement.primary_address ? ` at ${placement.primary_address}` : ' (down)') +
-      ': this is this node\'s copy, which may lag';
+      (placement.replica_here ? ': this is this node\'s copy, a replica, which may lag' :
+                                ': this is a stale copy this node kept, not updated');
 }
 
 async function showTable(name) {
