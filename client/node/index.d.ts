@@ -34,11 +34,14 @@ export interface TableLocation {
   epoch: number;
   /** Of replicaNodes, those in sync (they may take the table over). */
   inSyncNodes: string[];
+  /** Each replica's lag in seconds; only the table's primary tells it (empty from other nodes). */
+  replicaLag: { nodeId: string; seconds: number }[];
 }
 
 export interface LocateResponse {
   locations: TableLocation[];
-  nodes: { nodeId: string; address: string }[];
+  /** `draining`: drainNode() marked it (no new tables; its tables move away). */
+  nodes: { nodeId: string; address: string; draining: boolean }[];
 }
 
 export type RuleName =
@@ -193,6 +196,10 @@ export declare class Client {
    * answering (see `seeds`), in the order it asks them.
    */
   knownNodes(): string[];
+  /** Moves `table`'s primary to node `node` of its cluster: its new location. */
+  moveTable(table: string, node: string, timeoutMs?: number): Promise<TableLocation>;
+  /** Drains node `node` of the cluster (`undo`: ends it); resolves once the mark is in etcd. */
+  drainNode(node: string, undo?: boolean): Promise<void>;
   /** The same configuration again returns the table; another is ALREADY_EXISTS naming the field. */
   createTable(name: string, shape: Iterable<number>, options?: CreateTableOptions): Promise<TableInfo>;
   getTable(name: string): Promise<TableInfo>;

@@ -338,8 +338,47 @@ class Client {
     return null;
   }
 
-  async _unary(method, request, timeoutMs = this.timeoutMs) {
-    let stub = this._stub;
+  // The stub of the first node this client knows, other than the target,
+  // that answers (Locate, at most 2 s each); null for none.
+  async _anyOther() {
+    for (const address of this._known.slice(1)) {
+      const stub = this._stubFor(address);
+      try {
+        await new Promise((resolve, reject) => {
+          stub.Locate({}, { deadline: deadline(Math.min(this.timeoutMs, 2000)) },
+            (err, response) => (err ? reject(err) : resolve(response)));
+        });
+        return stub;
+      } catch (err) {
+        continue;
+      }
+    }
+    return null;
+  }
+
+  // Whether `err` says the node did not answer (not a refusal), with
+  // another node to ask.
+  _unanswered(err) {
+    return this._known.length > 1 && !err.moved && [grpc.status.UNAVAILABLE,
+      grpc.status.DEADLINE_EXCEEDED, grpc.status.CANCELLED].includes(err.code) && !this._closed;
+  }
+
+  // One call; when its node does not answer, once again where `table` is
+  // served (Locate of the known nodes) or, `anyNode`, on the first other
+  // node that answers.
+  async _unary(method, request, timeoutMs = this.timeoutMs, { table = null, anyNode = false } = {}) {
+    try {
+      return await this._call(method, request, timeoutMs, this._stub);
+    } catch (err) {
+      if ((table === null && !anyNode) || !this._unanswered(err)) throw err;
+      const there = anyNode ? await this._anyOther() : await this._relocate(table);
+      if (!there) throw err;
+      return this._call(method, request, timeoutMs, there);
+    }
+  }
+
+  async _call(method, request, timeoutMs, from) {
+    let stub = from;
     for (let hop = 0; ; ++hop) {
       try {
         return await new Promise((resolve, reject) => {
@@ -366,7 +405,8 @@ class Client {
    * `tables` is empty. A server alone answers for its own tables.
    */
   locate(tables = []) {
-    return this._unary('Locate', { tables: tables.map((t) => checkText(t, 'a table name')) });
+    return this._unary('Locate', { tables: tables.map((t) => checkText(t, 'a table name')) }, this.timeoutMs,
+      { anyNode: true });
   }
 
   // A server stream, cancelled when the client closes.
@@ -399,11 +439,11 @@ class Client {
     const table = { name: checkText(name, 'the table name'), shape: dims, initialEstimate,
       description: checkText(description, 'the description') };
     if (r) table.rule = checkRule(r);
-    return this._unary('CreateTable', { table });
+    return this._unary('CreateTable', { table }, this.timeoutMs, { anyNode: true });
   }
 
   async getTable(name) {
-    return this._unary('GetTable', { name: checkText(name, 'the table name') });
+    return this._unary('GetTable', { name: checkText(name, 'the table name') }, this.timeoutMs, { table: name });
   }
 
   async listTables() {
@@ -411,16 +451,17 @@ class Client {
   }
 
   async deleteTable(name) {
-    await this._unary('DeleteTable', { name: checkText(name, 'the table name') });
+    await this._unary('DeleteTable', { name: checkText(name, 'the table name') }, this.timeoutMs, { table: name });
   }
 
   async resetTable(name) {
-    return this._unary('ResetTable', { name: checkText(name, 'the table name') });
+    return this._unary('ResetTable', { name: checkText(name, 'the table name') }, this.timeoutMs, { table: name });
   }
 
   /** The entries of `keys`, in order: {key, estimate, beta, cc, count, variance, ruleState}. */
   async lookup(table, keys) {
-    return (await this._unary('Lookup', { table: checkText(table, 'the table name'), keys: checkKeys(keys) })).entries;
+    return (await this._unary('Lookup', { table: checkText(table, 'the table name'), keys: checkKeys(keys) },
+      this.timeoutMs, { table })).entries;
   }
 
   /** Every entry from `startKey` in key order, `limit` at most (0: all), page by page. */
@@ -474,6 +515,26 @@ class Client {
     return (await this._unary('Sync', { producerId, table })).durableSeq;
   }
 
+  /**
+   * Moves `table`'s primary to node `node` of its cluster (MoveTable in
+   * ccbeta.proto; give a timeoutMs long enough for the table to be
+   * copied): its new location.
+   */
+  moveTable(table, node, timeoutMs = this.timeoutMs) {
+    const request = { table: checkText(table, 'the table name'), node: checkText(node, 'the node id') };
+    return this._unary('MoveTable', request, timeoutMs, { table });
+  }
+
+  /**
+   * Drains node `node` of the cluster, or ends its draining (`undo`;
+   * DrainNode in ccbeta.proto): resolves once the mark is in etcd; its
+   * tables then move away (follow with locate(): `nodes[].draining`).
+   */
+  async drainNode(node, undo = false) {
+    await this._unary('DrainNode', { node: checkText(node, 'the node id'), undo: Boolean(undo) },
+      this.timeoutMs, { anyNode: true });
+  }
+
   /** An online, consistent copy in the server's --backup_dir; its size in bytes. */
   async backup(file) {
     return (await this._unary('Backup', { path: file })).bytes;
@@ -481,7 +542,7 @@ class Client {
 
   /** Writes entries back as a scan returned them (ruleState included); how many. */
   async restore(table, entries) {
-    return (await this._unary('Restore', { table, entries })).restored;
+    return (await this._unary('Restore', { table, entries }, this.timeoutMs, { table })).restored;
   }
 
   /** A handle on one table; `producerId` (stable across restarts) enables apply. */

@@ -89,6 +89,14 @@ class ClusterTest(unittest.TestCase):
             if p.args[0] == CCBETAD and p not in self.killed:  # (etcd ends by the signal)
                 self.assertEqual(code, 0, self.logs())
 
+    def table_on(self, client, node, prefix, shape):
+        """Of eight tables PREFIX0..7 made through `client`, one `node` serves."""
+        for i in range(8):
+            client.create_table(f"{prefix}{i}", shape)
+        on = [l.table for l in client.locate().locations if l.primary_node == node]
+        self.assertTrue(on, f"rendezvous hashing put none of eight tables on {node}")
+        return on[0]
+
     def test_calls_follow_a_table_to_its_primary(self):
         with Client(self.nodes["a"]) as a:
             for i in range(8):
@@ -152,11 +160,7 @@ class ClusterTest(unittest.TestCase):
 
     def test_a_stream_with_seeds_resumes_exactly_once_where_its_table_failed_over(self):
         with Client(self.nodes["a"]) as a:
-            for i in range(8):
-                a.create_table(f"f{i}", [8])
-            on_a = [l.table for l in a.locate().locations if l.primary_node == "node-a"]
-            self.assertTrue(on_a, "rendezvous hashing put none of eight tables on node-a")
-            table = on_a[0]
+            table = self.table_on(a, "node-a", "f", [8])
             wait_until("node-b in sync", lambda: list(
                 a.locate([table]).locations[0].in_sync_nodes) == ["node-b"], explain=self.logs)
         learner = Client(self.nodes["a"], seeds=[self.nodes["b"]], keepalive_time=1,
@@ -186,6 +190,41 @@ class ClusterTest(unittest.TestCase):
             self.assertEqual((location.primary_node, location.epoch), ("node-b", 2))
             counts = [e.count for e in b.lookup(table, list(range(8)))]
             self.assertEqual(counts, sent, "each update applied exactly once")
+
+
+    def test_with_its_node_dead_unary_calls_ask_the_seeds(self):
+        with Client(self.nodes["a"]) as a:
+            table = self.table_on(a, "node-b", "s", [4])
+        self.node_process["a"].kill()
+        self.node_process["a"].wait()
+        self.killed.append(self.node_process["a"])
+        with Client(self.nodes["a"], timeout=5, seeds=[self.nodes["b"]]) as client:
+            self.assertEqual(client.get_table(table).name, table)
+            self.assertEqual(len(client.lookup(table, [0, 1])), 2)
+            self.assertEqual(len(list(client.scan(table))), 4)
+            client.reset_table(table)
+            self.assertEqual(sorted(n.node_id for n in client.locate().nodes)[-1], "node-b")
+            # (Calls about one node stay there.)
+            with self.assertRaises(CcbetaError) as alone:
+                client.server_info()
+            self.assertEqual(alone.exception.code, grpc.StatusCode.UNAVAILABLE)
+            # Draining, through the seed: node-b is the only live node left
+            # once node-a's lease lapses, so its tables stay; the mark is set.
+            wait_until("node-a gone", lambda: [n.node_id for n in client.locate().nodes] == ["node-b"])
+            client.drain_node("node-b")
+            self.assertTrue(client.locate().nodes[0].draining)
+            client.drain_node("node-b", undo=True)
+            self.assertFalse(client.locate().nodes[0].draining)
+            with self.assertRaises(CcbetaError) as bad:
+                client.drain_node("no such id!")
+            self.assertEqual(bad.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
+            with self.assertRaises(CcbetaError) as moved:
+                client.move_table(table, "node-z")
+            self.assertEqual(moved.exception.code, grpc.StatusCode.FAILED_PRECONDITION)
+        with Client(self.nodes["a"], timeout=2) as without_seeds:
+            with self.assertRaises(CcbetaError) as down:
+                without_seeds.get_table(table)
+            self.assertEqual(down.exception.code, grpc.StatusCode.UNAVAILABLE)
 
 
 class FloodingNodeTest(unittest.TestCase):

@@ -143,6 +143,34 @@ test('a stream with seeds resumes exactly once where its table failed over', () 
   await b.close();
 }));
 
+test('with its node dead, unary calls ask the seeds', () => withCluster(async (nodes, killed) => {
+  const a = new ccbeta.Client(nodes.a.target);
+  for (let i = 0; i < 8; ++i) await a.createTable(`s${i}`, [4]);
+  const onB = (await a.locate()).locations.filter((l) => l.primaryNode === 'node-b').map((l) => l.table);
+  assert.ok(onB.length > 0, 'rendezvous hashing put none of eight tables on node-b');
+  await a.close();
+  const table = onB[0];
+  await nodes.a.kill();
+  killed.add('a');
+  const client = new ccbeta.Client(nodes.a.target, { seeds: [nodes.b.target], timeoutMs: 5000 });
+  assert.strictEqual((await client.getTable(table)).name, table);
+  assert.strictEqual((await client.lookup(table, [0, 1])).length, 2);
+  await client.resetTable(table);
+  // (A call about one node stays there.)
+  await assert.rejects(client.serverInfo(), (e) => e.code === ccbeta.status.UNAVAILABLE);
+  await waitUntil('node-a gone', async () => (await client.locate()).nodes.length === 1);
+  await client.drainNode('node-b');
+  assert.strictEqual((await client.locate()).nodes[0].draining, true);
+  await client.drainNode('node-b', true);
+  assert.strictEqual((await client.locate()).nodes[0].draining, false);
+  await assert.rejects(client.drainNode('no such id!'), (e) => e.code === ccbeta.status.INVALID_ARGUMENT);
+  await assert.rejects(client.moveTable(table, 'node-z'), (e) => e.code === ccbeta.status.FAILED_PRECONDITION);
+  await client.close();
+  const alone = new ccbeta.Client(nodes.a.target, { timeoutMs: 2000 });
+  await assert.rejects(alone.getTable(table), (e) => e.code === ccbeta.status.UNAVAILABLE);
+  await alone.close();
+}));
+
 // A node that answers every Locate with 10,000 nodes (one of a 5,000-byte
 // address) and no primary, in this process: a hostile or broken cluster
 // member. The client keeps 64 at most, none that long.

@@ -279,8 +279,13 @@ class Client:
     When the node serving an update stream's table stops answering (it
     died, or is cut off, and the table fails over), the stream asks the
     target, the seeds and the live nodes they name where the table is now,
-    and resumes there. `keepalive_time` and `keepalive_timeout` (seconds;
-    0: no pings) let a call notice a server gone silent.
+    and resumes there. So do the calls about one table (get_table, lookup,
+    delete_table, reset_table, restore, move_table, and scan before its
+    first page) when their node does not answer, once; and create_table,
+    locate and drain_node, which any node answers, go to the first other
+    node that does. Calls about one node (list_tables, server_info, sync,
+    backup) do not. `keepalive_time` and `keepalive_timeout` (seconds; 0: no
+    pings) let a call notice a server gone silent.
     """
 
     def __init__(self, target: str, timeout: float = 30.0, *, tls: bool = False,
@@ -390,10 +395,33 @@ class Client:
                 return self._stub_for(found.locations[0].primary_address)
         return None
 
-    def _follow(self, call):
-        """`call(stub)` on the server, and again on the node a refusal names
-        while another node serves the table (see follow_moved)."""
-        stub = self.stub
+    def _any_other(self):
+        """The stub of the first node this client knows, other than the
+        target, that answers (Locate, at most 2 s each); None for none."""
+        with self._nodes_lock:
+            others = list(self._known[1:])
+        for address in others:
+            stub = self._stub_for(address)
+            try:
+                stub.Locate(pb.LocateRequest(), timeout=min(self.timeout, 2.0))
+                return stub
+            except grpc.RpcError:
+                continue
+        return None
+
+    def _unanswered(self, error) -> bool:
+        """Whether `error` says the node did not answer (not a refusal),
+        with another node to ask."""
+        with self._nodes_lock:
+            others = len(self._known) > 1
+        return others and error.moved is None and error.code in (
+            grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED,
+            grpc.StatusCode.CANCELLED)
+
+    def _follow(self, call, stub=None):
+        """`call(stub)` on the server (or `stub`), and again on the node a
+        refusal names while another node serves the table (see follow_moved)."""
+        stub = stub or self.stub
         for hop in itertools.count():
             try:
                 return call(stub)
@@ -404,15 +432,27 @@ class Client:
                 raise error from None
             stub = self._stub_for(error.moved.primary_address)
 
-    def _unary(self, name: str, request):
-        return self._follow(lambda stub: getattr(stub, name)(request, timeout=self.timeout))
+    def _unary(self, name: str, request, table: Optional[str] = None, any_node: bool = False):
+        """One call; when its node does not answer, once again where
+        `table` is served (Locate of the known nodes) or, `any_node`, on
+        the first other node that answers."""
+        call = lambda stub: getattr(stub, name)(request, timeout=self.timeout)  # noqa: E731
+        try:
+            return self._follow(call)
+        except CcbetaError as error:
+            if (table is None and not any_node) or not self._unanswered(error):
+                raise
+            there = self._any_other() if any_node else self._relocate(table)
+            if there is None:
+                raise
+        return self._follow(call, there)
 
     def locate(self, tables: Sequence[str] = ()):
         """Where tables are served (a LocateResponse: `locations`, each with
         its primary node and address, and the cluster's live `nodes`); every
         table when `tables` is empty. A server alone answers for its own."""
         request = pb.LocateRequest(tables=[_check_text(t, "a table name") for t in tables])
-        return self._unary("Locate", request)
+        return self._unary("Locate", request, any_node=True)
 
     def server_info(self):
         """The server's version, git revision and uptime (a ServerInfo)."""
@@ -432,11 +472,11 @@ class Client:
                          description=_check_text(description, "the description"))
         if rule is not None:
             table.rule.CopyFrom(rule)
-        return self._unary("CreateTable", pb.CreateTableRequest(table=table))
+        return self._unary("CreateTable", pb.CreateTableRequest(table=table), any_node=True)
 
     def get_table(self, name: str):
         """The table's configuration and counters (a Table)."""
-        return self._unary("GetTable", pb.GetTableRequest(name=name))
+        return self._unary("GetTable", pb.GetTableRequest(name=name), name)
 
     def list_tables(self):
         """Every table (those a prefixed token covers)."""
@@ -444,17 +484,17 @@ class Client:
 
     def delete_table(self, name: str) -> None:
         """Deletes the table and every entry of it."""
-        self._unary("DeleteTable", pb.DeleteTableRequest(name=name))
+        self._unary("DeleteTable", pb.DeleteTableRequest(name=name), name)
 
     def reset_table(self, name: str):
         """Puts every entry back to its initial state; returns the Table."""
-        return self._unary("ResetTable", pb.ResetTableRequest(name=name))
+        return self._unary("ResetTable", pb.ResetTableRequest(name=name), name)
 
     def lookup(self, table: str, keys: Sequence[int]):
         """The entries of `keys` (flat indices), in order: estimate, beta, count..."""
         request = pb.LookupRequest(table=_check_text(table, "the table name"),
                                    keys=_check_keys(keys))
-        return list(self._unary("Lookup", request).entries)
+        return list(self._unary("Lookup", request, table).entries)
 
     def scan(self, table: str, start_key: int = 0, limit: int = 0) -> Iterator:
         """Yields every entry from `start_key` in key order (`limit` at most,
@@ -462,8 +502,16 @@ class Client:
         request = pb.ScanRequest(table=_check_text(table, "the table name"),
                                  start_key=_check_whole(start_key, "start_key", 0, _MAX_KEY),
                                  limit=_check_whole(limit, "limit", 0, _MAX_KEY))
-        # A refusal comes before any page: made again, it yields none twice.
-        pages = self._follow(lambda stub: _first_and_rest(stub.Scan(request, timeout=self.timeout)))
+        # A refusal comes before any page: made again, it yields none twice;
+        # so does a node that does not answer, before its first page.
+        scan = lambda stub: _first_and_rest(stub.Scan(request, timeout=self.timeout))  # noqa: E731
+        try:
+            pages = self._follow(scan)
+        except CcbetaError as error:
+            there = self._relocate(table) if self._unanswered(error) else None
+            if there is None:
+                raise
+            pages = self._follow(scan, there)
         try:
             for page in pages:
                 yield from page.entries
@@ -496,7 +544,8 @@ class Client:
     def restore(self, table: str, entries) -> int:
         """Writes entries back as `scan` returned them (rule_state included):
         the inverse of a scan. Returns how many were written; durable on return."""
-        return self._unary("Restore", pb.RestoreRequest(table=table, entries=list(entries))).restored
+        return self._unary("Restore", pb.RestoreRequest(table=table, entries=list(entries)),
+                           table).restored
 
     def table(self, name: str, producer_id: Optional[str] = None) -> "Table":
         """A handle on table `name`. With a `producer_id` (stable across
@@ -508,6 +557,21 @@ class Client:
         seq (in a cluster, its seq for `table`, which is then required)."""
         return self._unary("Sync", pb.SyncRequest(producer_id=producer_id,
                                                   table=table)).durable_seq
+
+    def move_table(self, table: str, node: str):
+        """Moves `table`'s primary to node `node` of its cluster (MoveTable in
+        ccbeta.proto; give a timeout long enough for the table to be copied):
+        its new location, a TableLocation."""
+        request = pb.MoveTableRequest(table=_check_text(table, "the table name"),
+                                      node=_check_text(node, "the node id"))
+        return self._unary("MoveTable", request, table)
+
+    def drain_node(self, node: str, undo: bool = False) -> None:
+        """Drains node `node` of the cluster, or ends its draining (`undo`;
+        DrainNode in ccbeta.proto): returns once the mark is in etcd; its
+        tables then move away (follow with locate(): `nodes[].draining`)."""
+        request = pb.DrainNodeRequest(node=_check_text(node, "the node id"), undo=bool(undo))
+        self._unary("DrainNode", request, any_node=True)
 
     def backup(self, path: str) -> int:
         """An online, consistent copy in the server's --backup_dir; its size in bytes."""
