@@ -270,7 +270,9 @@ TEST_F(FailoverTest, AReplicaThatStopsAnsweringLeavesTheInSyncSetAndCannotTakeOv
 // it was waited for from that commit on.
 TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStreamsWithoutPause) {
   for (const std::string name : {"a", "b", "c"}) {
-    ServingNode(name, "node-" + name, {"--replicas=2", "--replica_timeout=1s"});
+    // (2 s, the default: with 1 s, the sanitizer build's slowed node-b
+    // left the set again once in CI, held back past it under load.)
+    ServingNode(name, "node-" + name, {"--replicas=2", "--replica_timeout=2s"});
   }
   ASSERT_TRUE(AllSee({"a", "b", "c"}, 3));
   PickTableOf("node-a");
@@ -333,7 +335,7 @@ TEST_F(FailoverTest, ASlowReplicaOfANewTableJoinsTheInSyncSetWhileAProducerStrea
   stop = true;
   producer.join();
   EXPECT_TRUE(joined) << "both replicas join while the producer streams\n" << ReadLog("a");
-  EXPECT_TRUE(stayed);
+  EXPECT_TRUE(stayed) << "node-b stays in the set, the producer paced by it\n" << ReadLog("a");
   EXPECT_TRUE(left);
   EXPECT_TRUE(back) << "node-b joins again while the producer streams\n" << ReadLog("a");
   EXPECT_TRUE(streaming);
