@@ -11,6 +11,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "server/cluster/address.h"
+#include "server/cluster/blocking_stream.h"
 
 namespace ccbeta::cluster {
 namespace {
@@ -47,7 +48,8 @@ std::string PrefixEnd(absl::string_view prefix) {
 
 }  // namespace
 
-// A watch on one stream, read by a thread of its own.
+// A watch on one stream, read by a thread of its own (waiting in a
+// BlockingStream, not in a completion queue: blocking_stream.h says why).
 class EtcdClient::StreamWatch : public EtcdClient::Watch {
  public:
   StreamWatch(etcdserverpb::Watch::Stub* stub, std::string endpoint,
@@ -66,7 +68,11 @@ class EtcdClient::StreamWatch : public EtcdClient::Watch {
 
  private:
   void Run() {
-    auto stream = stub_->Watch(&ctx_);
+    auto stream =
+        std::make_unique<BlockingStream<etcdserverpb::WatchRequest, etcdserverpb::WatchResponse>>(
+            &ctx_, [this](grpc::ClientContext* ctx, auto* reactor) {
+              stub_->async()->Watch(ctx, reactor);
+            });
     etcdserverpb::WatchRequest request;
     *request.mutable_create_request() = create_;
     absl::Status end;
@@ -344,14 +350,16 @@ absl::StatusOr<int64_t> EtcdClient::GrantLease(absl::Duration ttl) {
 absl::StatusOr<absl::Duration> EtcdClient::KeepAlive(int64_t lease) {
   etcdserverpb::LeaseKeepAliveResponse resp;
   absl::Status s = OnSomeMember([&](Member& m, grpc::ClientContext& ctx) {
-    auto stream = m.lease->LeaseKeepAlive(&ctx);
+    BlockingStream<etcdserverpb::LeaseKeepAliveRequest, etcdserverpb::LeaseKeepAliveResponse>
+        stream(&ctx, [&m](grpc::ClientContext* c, auto* reactor) {
+          m.lease->async()->LeaseKeepAlive(c, reactor);
+        });
     etcdserverpb::LeaseKeepAliveRequest req;
     req.set_id(lease);
     // A failed write or read shows in Finish's status.
-    if (stream->Write(req)) stream->Read(&resp);
-    stream->WritesDone();
+    if (stream.Write(req)) stream.Read(&resp);
     ctx.TryCancel();  // etcd keeps the stream open for more
-    grpc::Status status = stream->Finish();
+    grpc::Status status = stream.Finish();
     return status.error_code() == grpc::StatusCode::CANCELLED && resp.id() == lease
                ? grpc::Status::OK
                : status;

@@ -781,7 +781,9 @@ absl::Status Replicator::Serve(const std::string& node, const std::string& addre
     // queued is not whole either (the outsider's stalled durability).
     if (link->restart) ResetLink(link);
   }
-  std::unique_ptr<Stream> stream = stub->Replicate(&context);
+  auto stream = std::make_unique<Stream>(&context, [&stub](grpc::ClientContext* c, auto* reactor) {
+    stub->async()->Replicate(c, reactor);
+  });
   rv1::ReplicaFeed hello;
   hello.mutable_hello()->set_primary_node(options_.node_id);
   std::thread reader;

@@ -65,6 +65,7 @@
 #include "absl/time/time.h"
 #include "ccbeta/replication/v1/replication.grpc.pb.h"
 #include "core/registry.h"
+#include "server/cluster/blocking_stream.h"
 #include "server/cluster/cluster_view.h"
 #include "server/service/replication.h"
 
@@ -267,7 +268,7 @@ class Replicator final : public service::Replication {
   // One stream's life: returns why it ended.
   absl::Status Serve(const std::string& node, const std::string& address) ABSL_LOCKS_EXCLUDED(mu_);
   // Sends `item`'s messages; false once the stream is broken.
-  using Stream = grpc::ClientReaderWriterInterface<rv1::ReplicaFeed, rv1::ReplicaAck>;
+  using Stream = BlockingStream<rv1::ReplicaFeed, rv1::ReplicaAck>;
   bool Send(Stream* stream, const Item& item);
   bool SendSnapshot(Stream* stream, const Item& item);
   int64_t EpochOf(const std::string& table) const;
