@@ -255,8 +255,24 @@ absl::StatusOr<Response> Client::Unary(grpc::Status (v1::Estimators::StubInterfa
         elsewhere == Elsewhere::kAnyNode ? AnyOther() : Relocate(table);
     if (there != nullptr) s = Follow(once, there);
   }
+  if (elsewhere == Elsewhere::kWhereTheTableIs) s = WhileBetweenPrimaries(s, table, once);
   if (!s.ok()) return s;
   return response;
+}
+
+absl::Status Client::WhileBetweenPrimaries(
+    absl::Status status, const std::string& table,
+    const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call) const {
+  const absl::Time give_up = absl::Now() + options_.timeout;
+  Backoff backoff(absl::Milliseconds(50), absl::Milliseconds(500));
+  while (open_ && absl::IsUnavailable(status) && absl::Now() + backoff.current() < give_up) {
+    // (The moved trailer with no address: no node serves the table now.)
+    std::optional<v1::TableLocation> moved = MovedTo(status);
+    if (!moved.has_value() || !moved->primary_address().empty()) break;
+    absl::SleepFor(backoff.Next());
+    status = Follow(call, Relocate(table));
+  }
+  return status;
 }
 
 bool Client::Unanswered(const absl::Status& status) const {
@@ -352,11 +368,14 @@ absl::StatusOr<v1::TableLocation> Client::MoveTable(const std::string& table,
                table);
 }
 
-absl::Status Client::DrainNode(const std::string& node, bool undo) {
+absl::StatusOr<bool> Client::DrainNode(const std::string& node, bool undo) {
   v1::DrainNodeRequest request;
   request.set_node(node);
   request.set_undo(undo);
-  return Unary(&v1::Estimators::StubInterface::DrainNode, request, Elsewhere::kAnyNode).status();
+  absl::StatusOr<v1::DrainNodeResponse> drained =
+      Unary(&v1::Estimators::StubInterface::DrainNode, request, Elsewhere::kAnyNode);
+  if (!drained.ok()) return drained.status();
+  return drained->was_draining();
 }
 
 std::vector<std::string> Client::KnownNodes() const {
@@ -452,6 +471,7 @@ absl::Status Client::Scan(const std::string& table, uint64_t start_key, uint64_t
   if (!s.ok() && !paged && ShouldRelocate(s, table)) {
     if (v1::Estimators::StubInterface* there = Relocate(table)) s = Follow(once, there);
   }
+  if (!paged) s = WhileBetweenPrimaries(s, table, once);
   return s;
 }
 

@@ -175,8 +175,9 @@ class Client {
   // location.
   absl::StatusOr<v1::TableLocation> MoveTable(const std::string& table, const std::string& node);
   // Drains node `node` of the cluster, or ends its draining (`undo`; see
-  // DrainNode in ccbeta.proto): returns once the mark is in etcd.
-  absl::Status DrainNode(const std::string& node, bool undo = false);
+  // DrainNode in ccbeta.proto): returns once the mark is in etcd, whether
+  // the node was marked drained before.
+  absl::StatusOr<bool> DrainNode(const std::string& node, bool undo = false);
   // The nodes this client asks where a table went when its node stops
   // answering (see Options::seeds), in the order it asks them.
   std::vector<std::string> KnownNodes() const ABSL_LOCKS_EXCLUDED(stubs_mu_);
@@ -213,6 +214,14 @@ class Client {
   // Options::seeds): its primary's stub, or null when none answered with
   // a live primary.
   v1::Estimators::StubInterface* Relocate(const std::string& table) const
+      ABSL_LOCKS_EXCLUDED(stubs_mu_);
+  // While `status` says no node serves `table` at the moment (UNAVAILABLE
+  // with the moved trailer and no address: a failover or a move under
+  // way), runs `call` again where Relocate says, backing off from 50 ms to
+  // 500 ms, for at most Options::timeout; its last status.
+  absl::Status WhileBetweenPrimaries(
+      absl::Status status, const std::string& table,
+      const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call) const
       ABSL_LOCKS_EXCLUDED(stubs_mu_);
   // Whether a stream that ended with `status` should look for its table
   // elsewhere (the node stopped answering; not a refusal naming where).

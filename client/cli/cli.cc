@@ -620,7 +620,8 @@ void Program::AddFollowAndServerCommands(CLI::App& app) {
   drain->add_option("node", args_.node, "the node id")->required()->check(Utf8Text());
   drain->add_flag("--undo", args_.undo, "end the draining: the node takes new tables again");
   drain->add_option("--wait", args_.wait,
-                    "how long to wait for its tables to move away (0: do not wait)");
+                    "how long to wait for its tables to move away (0: do not wait; inf: until "
+                    "they have)");
   drain->callback(
       [&] { args_.action = [&] { return Drain(args_.node, args_.undo, args_.wait); }; });
 
@@ -988,11 +989,12 @@ int Program::Drain(const std::string& node, bool undo, const std::string& wait_t
     return Usage(absl::StrCat("--wait \"", Printable(wait_text),
                               "\" is not a duration like 10m (0: do not wait)"));
   }
-  if (absl::Status marked = client().DrainNode(node, undo); !marked.ok()) {
-    return Fail(absl::StrCat("drain ", node), marked);
-  }
+  absl::StatusOr<bool> was = client().DrainNode(node, undo);
+  if (!was.ok()) return Fail(absl::StrCat("drain ", node), was.status());
   if (undo) {
-    out_ << "node " << Printable(node) << " is not drained: it takes new tables again\n";
+    out_ << "node " << Printable(node)
+         << (*was ? " is not drained: it takes new tables again\n"
+                  : " was not drained: nothing changed\n");
     return kExitOk;
   }
   out_ << "node " << Printable(node) << " is drained: it takes no new tables" << std::endl;

@@ -199,7 +199,8 @@ export declare class Client {
   /** Moves `table`'s primary to node `node` of its cluster: its new location. */
   moveTable(table: string, node: string, timeoutMs?: number): Promise<TableLocation>;
   /** Drains node `node` of the cluster (`undo`: ends it); resolves once the mark is in etcd. */
-  drainNode(node: string, undo?: boolean): Promise<void>;
+  /** Resolves, once the mark is in etcd, to whether the node was marked drained before. */
+  drainNode(node: string, undo?: boolean): Promise<boolean>;
   /** The same configuration again returns the table; another is ALREADY_EXISTS naming the field. */
   createTable(name: string, shape: Iterable<number>, options?: CreateTableOptions): Promise<TableInfo>;
   getTable(name: string): Promise<TableInfo>;

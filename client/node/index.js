@@ -367,14 +367,45 @@ class Client {
   // served (Locate of the known nodes) or, `anyNode`, on the first other
   // node that answers.
   async _unary(method, request, timeoutMs = this.timeoutMs, { table = null, anyNode = false } = {}) {
+    let failed;
     try {
       return await this._call(method, request, timeoutMs, this._stub);
     } catch (err) {
-      if ((table === null && !anyNode) || !this._unanswered(err)) throw err;
-      const there = anyNode ? await this._anyOther() : await this._relocate(table);
-      if (!there) throw err;
-      return this._call(method, request, timeoutMs, there);
+      failed = err;
     }
+    if ((table !== null || anyNode) && this._unanswered(failed)) {
+      const there = anyNode ? await this._anyOther() : await this._relocate(table);
+      if (there) {
+        try {
+          return await this._call(method, request, timeoutMs, there);
+        } catch (err) {
+          failed = err;
+        }
+      }
+    }
+    if (table === null) throw failed;
+    return this._whileBetweenPrimaries(failed, table, timeoutMs,
+      (stub) => this._call(method, request, timeoutMs, stub));
+  }
+
+  // While `err` says no node serves `table` at the moment (UNAVAILABLE with
+  // the moved trailer and no address: a failover or a move under way),
+  // `call` again where Locate says, backing off from 50 ms to 500 ms, for
+  // at most `timeoutMs`; else throws the last error.
+  async _whileBetweenPrimaries(err, table, timeoutMs, call) {
+    const giveUp = Date.now() + timeoutMs;
+    let delay = 50;
+    while (err.code === grpc.status.UNAVAILABLE && err.moved && !err.moved.primaryAddress &&
+           !this._closed && Date.now() + delay < giveUp) {
+      await new Promise((resolve) => setTimeout(resolve, delay));
+      delay = Math.min(2 * delay, 500);
+      try {
+        return await call((await this._relocate(table)) || this._stub);
+      } catch (again) {
+        err = again;
+      }
+    }
+    throw err;
   }
 
   async _call(method, request, timeoutMs, from) {
@@ -531,8 +562,9 @@ class Client {
    * tables then move away (follow with locate(): `nodes[].draining`).
    */
   async drainNode(node, undo = false) {
-    await this._unary('DrainNode', { node: checkText(node, 'the node id'), undo: Boolean(undo) },
+    const drained = await this._unary('DrainNode', { node: checkText(node, 'the node id'), undo: Boolean(undo) },
       this.timeoutMs, { anyNode: true });
+    return drained.wasDraining;
   }
 
   /** An online, consistent copy in the server's --backup_dir; its size in bytes. */

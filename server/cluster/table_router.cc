@@ -184,7 +184,15 @@ absl::StatusOr<std::optional<v1::TableLocation>> TableRouter::Route(absl::string
   switch (view_->OwnerOf(table, options_.node_id)) {
     case ClusterView::Owner::kNode:
       if (absl::Status may = MayServe(); !may.ok()) return may;
-      if (absl::Status moving = Moving(table); !moving.ok()) return moving;
+      if (absl::Status moving = Moving(table); !moving.ok()) {
+        // Served nowhere while it is handed over: the location with no
+        // primary address says so (UNAVAILABLE, and the clients ask again).
+        std::optional<Placement> placed = view_->PlacementOf(std::string(table));
+        if (!placed.has_value()) return moving;
+        v1::TableLocation where = LocationOf(table, *placed, view_->nodes());
+        where.clear_primary_address();
+        return std::optional<v1::TableLocation>(std::move(where));
+      }
       return std::nullopt;
     case ClusterView::Owner::kNobody: {
       // Placed here a moment ago (the view may not have it yet), or nowhere.
@@ -241,7 +249,8 @@ void TableRouter::Move(std::string table, std::string node, absl::Time deadline,
               });
 }
 
-void TableRouter::Drain(std::string node, bool undo, std::function<void(absl::Status)> done) {
+void TableRouter::Drain(std::string node, bool undo,
+                        std::function<void(absl::StatusOr<bool>)> done) {
   if (!IsNodeId(node)) {
     done(absl::InvalidArgumentError(
         "a node id is 1 to 64 of [A-Za-z0-9_.-], starting with a letter or digit"));
@@ -256,15 +265,16 @@ void TableRouter::Drain(std::string node, bool undo, std::function<void(absl::St
   if (!Enqueue([this, node, undo, done] { done(DoDrain(node, undo)); })) done(Stopping());
 }
 
-absl::Status TableRouter::DoDrain(const std::string& node, bool undo) {
+absl::StatusOr<bool> TableRouter::DoDrain(const std::string& node, bool undo) {
   const std::string key = DrainPrefix(options_.prefix) + node;
   if (undo) {
     absl::StatusOr<bool> deleted = etcd_->Delete(key);
     if (!deleted.ok())
       return absl::UnavailableError(
           absl::StrCat("etcd did not answer: ", deleted.status().message()));
-    return absl::OkStatus();
+    return *deleted;  // (etcd's answer: whether the mark was there)
   }
+  const bool was = view_->drained().count(node) > 0;  // (as the view shows)
   bool known = view_->nodes().count(node) > 0;
   for (const auto& [table, p] : view_->tables()) {
     if (known) break;
@@ -279,7 +289,7 @@ absl::Status TableRouter::DoDrain(const std::string& node, bool undo) {
   if (!put.ok())
     return absl::UnavailableError(absl::StrCat("etcd did not answer: ", put.status().message()));
   view_->WaitFor(*put, absl::Seconds(2));
-  return absl::OkStatus();
+  return was;
 }
 
 v1::TableLocation TableRouter::LocationOf(absl::string_view table,

@@ -69,8 +69,7 @@ class TableRouter final : public service::Router {
   // The node's registration, once it has one; it must outlive the router's
   // serving (or be replaced by nullptr first).
   void SetRegistration(const NodeRegistration* registration) { registration_.store(registration); }
-  // OK while this node may serve its tables; else UNAVAILABLE, saying why.
-  absl::Status MayServe() const;
+  absl::Status MayServe() const override;
 
   // Adopt places a held table with no placement here, its replicas hashed
   // from the other live nodes.
@@ -84,13 +83,15 @@ class TableRouter final : public service::Router {
   v1::LocateResponse Locate() const override;
   std::string NodeId() const override { return options_.node_id; }
   void Move(std::string table, std::string node, absl::Time deadline, Moved done) override;
-  void Drain(std::string node, bool undo, std::function<void(absl::Status)> done) override;
+  void Drain(std::string node, bool undo, std::function<void(absl::StatusOr<bool>)> done) override;
 
   // The mover that Move asks (none: replication is off, and Move is
   // FailedPrecondition); it must outlive the router's serving.
   void SetMover(TableMover* mover) { mover_.store(mover); }
-  // While a table is fenced (its primary moving to `node`), Route refuses
-  // it, Unavailable: nothing more is applied to it here.
+  // While a table is fenced (its primary moving to `node`), Route answers
+  // its location with no primary address (the service's UNAVAILABLE with
+  // the moved trailer: served nowhere now): nothing more is applied to it
+  // here.
   void Fence(const std::string& table, const std::string& node) ABSL_LOCKS_EXCLUDED(tables_mu_);
   void Unfence(const std::string& table) ABSL_LOCKS_EXCLUDED(tables_mu_);
   v1::TableLocation LocationOf(absl::string_view table, const Placement& placement) const;
@@ -106,7 +107,7 @@ class TableRouter final : public service::Router {
   // Placing and unplacing, on the worker.
   void DoPlace(const std::string& table, const Placed& done);
   absl::Status DoUnplace(const std::string& table);
-  absl::Status DoDrain(const std::string& node, bool undo);
+  absl::StatusOr<bool> DoDrain(const std::string& node, bool undo);
   void Run() ABSL_LOCKS_EXCLUDED(mu_);
   // False once stopping (nothing queued).
   bool Enqueue(std::function<void()> work) ABSL_LOCKS_EXCLUDED(mu_);

@@ -40,9 +40,9 @@ grpc::Status MovedStatus(grpc::ServerContextBase* context, const v1::TableLocati
   context->AddTrailingMetadata(kMovedMetadata, where.SerializeAsString());
   if (where.primary_address().empty()) {
     return Unavailable(absl::StrCat(
-        "table ", where.table(), " is served by node ", where.primary_node(),
-        ", which is not live at the moment (a failover may be under way): ask Locate again "
-        "shortly"));
+        "table ", where.table(), " is not served at the moment (node ", where.primary_node(),
+        ", its primary, is not live, or hands it over: a failover or a move is under way): ask "
+        "Locate again shortly"));
   }
   return grpc::Status(
       grpc::StatusCode::FAILED_PRECONDITION,
@@ -1475,7 +1475,10 @@ grpc::ServerUnaryReactor* EstimatorsService::DrainNode(grpc::CallbackServerConte
           return;
         }
         options_.router->Drain(call->request.node(), call->request.undo(),
-                               [call](absl::Status done) { call->Reply(ToGrpcStatus(done)); });
+                               [call](absl::StatusOr<bool> was) {
+                                 if (was.ok()) call->response.set_was_draining(*was);
+                                 call->Reply(ToGrpcStatus(was.status()));
+                               });
       });
 }
 
@@ -1503,6 +1506,14 @@ grpc::ServerUnaryReactor* EstimatorsService::Locate(grpc::CallbackServerContext*
       absl::Status allowed = access::AccessPolicy::Authorize(**grant, access::Rpc::kLocate, table);
       if (!allowed.ok()) {
         call->Reply(ToGrpcStatus(allowed));
+        return;
+      }
+    }
+    // A node out of touch with etcd cannot vouch for its view (the
+    // outsider's `cluster status` that looked healthy with etcd down).
+    if (options_.router != nullptr) {
+      if (absl::Status current = options_.router->MayServe(); !current.ok()) {
+        call->Reply(ToGrpcStatus(current));
         return;
       }
     }

@@ -60,6 +60,10 @@ class Router {
 
   // Every placed table's location, in name order, and the live nodes.
   virtual v1::LocateResponse Locate() const = 0;
+  // OK while this node holds its lease in etcd, and so may serve its tables
+  // and vouch for its view (Locate answers only then); else UNAVAILABLE,
+  // saying why. Must not block.
+  virtual absl::Status MayServe() const = 0;
   // This node's id (--node_id).
   virtual std::string NodeId() const = 0;
 
@@ -70,9 +74,10 @@ class Router {
   virtual void Move(std::string table, std::string node, absl::Time deadline, Moved done) = 0;
 
   // Marks `node` drained, or not (`undo`), as the DrainNode rpc says:
-  // `done` gets OK once etcd has it (and this node's view shows it), or
-  // why not, on another thread.
-  virtual void Drain(std::string node, bool undo, std::function<void(absl::Status)> done) = 0;
+  // `done` gets whether it was marked before, once etcd has it (and this
+  // node's view shows it), or why not, on another thread.
+  virtual void Drain(std::string node, bool undo,
+                     std::function<void(absl::StatusOr<bool>)> done) = 0;
 };
 
 }  // namespace ccbeta::service

@@ -494,7 +494,14 @@ TEST_F(FailoverTest, APrimaryThatCannotRenewItsLeaseStopsServingBeforeItCouldLap
     if (!refused.ok()) break;
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
+  // Nor does it vouch for its view of the cluster: Locate, and so `ccbeta
+  // cluster status`, say it is out of touch (the outsider saw a healthy
+  // status with etcd down).
+  absl::StatusOr<v1::LocateResponse> located = a->Locate();
+  const std::string status = Cli(Address("a"), "cluster status");
   etcd_->process().Signal(SIGCONT);
+  EXPECT_TRUE(absl::IsUnavailable(located.status())) << located.status();
+  EXPECT_NE(status.find("cannot renew its lease in etcd"), std::string::npos) << status;
   EXPECT_TRUE(absl::IsUnavailable(refused)) << refused;
   // Before the lease (2 s, renewed last at most 2/3 s before the stop) can
   // have lapsed in etcd: no other node can have taken the table yet.
@@ -788,6 +795,43 @@ TEST_F(MoveTest, AMoveThatCannotBeMadeIsRefusedWithItsCodeAndChangesNothing) {
   EXPECT_NE(refused.find("node node-z is not live"), std::string::npos) << refused;
 }
 
+// While a move waits for its new node (stopped here, so that the move
+// gives up after --replica_timeout), the table is served nowhere: a unary
+// call about it waits and asks again (UNAVAILABLE with the moved trailer
+// and no address) instead of failing at once, and is answered once the
+// table is served again (the outsider's `ccbeta observe` during a move).
+TEST_F(MoveTest, AUnaryCallDuringAMoveWaitsUntilTheTableIsServedAgain) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2"}));
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.in_sync.size() == 2; }));
+  ASSERT_EQ(Stored()->primary, "node-a");
+  std::unique_ptr<Client> learner = Learner();
+  std::unique_ptr<UpdateStream> stream = Open(learner.get());
+  ASSERT_NE(stream, nullptr);
+  testing::DaemonProcess& b = *nodes_[1];
+  b.Signal(SIGSTOP);
+  Add(stream.get(), 64);  // applied at node-a; node-b acknowledges none of it
+  ASSERT_TRUE(stream->Drain(absl::Seconds(10), /*durable=*/false).ok());
+  absl::StatusOr<v1::TableLocation> moved;
+  std::thread mover([&] { moved = Move("a", "node-b"); });
+  absl::SleepFor(absl::Milliseconds(300));  // fenced by now, waiting for node-b
+  Client::Options options;
+  options.timeout = absl::Seconds(10);
+  const absl::Time asked = absl::Now();
+  absl::StatusOr<v1::Table> got = Client::Connect(Address("a"), options)->GetTable(table_);
+  const absl::Duration waited = absl::Now() - asked;
+  mover.join();
+  b.Signal(SIGCONT);
+  EXPECT_FALSE(moved.ok()) << "node-b, stopped, cannot take the table";
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_GT(waited, absl::Milliseconds(500)) << "answered while the table was fenced?";
+  EXPECT_EQ(Stored()->primary, "node-a");
+  std::printf("GetTable during a move that gave up (%s) answered after %s\n",
+              moved.status().ToString().c_str(), absl::FormatDuration(waited).c_str());
+  EXPECT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  stream->Close();
+  EXPECT_EQ(failed_.load(), 0);
+}
+
 // The first table name PREFIX0, PREFIX1, ... whose placement over the
 // three nodes has `primary` first.
 std::string HashedTo(const std::string& primary, const std::string& prefix) {
@@ -818,9 +862,9 @@ TEST_F(MoveTest, ADrainedNodesTablesMoveAwayWhileAProducerStreamsAndNewTablesAvo
   std::unique_ptr<Producer> producer = Produce(absl::Microseconds(200));
   ASSERT_NE(producer, nullptr);
   absl::SleepFor(absl::Milliseconds(300));
-  EXPECT_EQ(admin->DrainNode("no such id!").code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(admin->DrainNode("caf\xc3\xa9").code(), absl::StatusCode::kInvalidArgument);
-  const absl::Status unknown = admin->DrainNode("node-z");
+  EXPECT_EQ(admin->DrainNode("no such id!").status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(admin->DrainNode("caf\xc3\xa9").status().code(), absl::StatusCode::kInvalidArgument);
+  const absl::Status unknown = admin->DrainNode("node-z").status();
   EXPECT_EQ(unknown.code(), absl::StatusCode::kFailedPrecondition) << unknown;
   const absl::Time asked = absl::Now();
   const std::string drained = Cli(Address("b"), "drain node-a --wait=60s");
@@ -879,7 +923,9 @@ TEST_F(MoveTest, DrainingKeepsTablesReplicatedAndEndsWhenUndone) {
   ASSERT_TRUE(WaitPlacement(
       [](const Placement& p) { return p.replicas.size() == 2 && p.in_sync == p.replicas; }));
   std::unique_ptr<Client> admin = Client::Connect(Address("a"));
-  ASSERT_TRUE(admin->DrainNode(other).ok());
+  absl::StatusOr<bool> was = admin->DrainNode(other);
+  ASSERT_TRUE(was.ok()) << was.status();
+  EXPECT_FALSE(*was) << "not drained before";
   ASSERT_TRUE(WaitPlacement([&](const Placement& p) { return p.replicas == before.replicas; }))
       << "the drained replica leaves, with no replacement\n"
       << ReadLog("a");
@@ -906,6 +952,12 @@ TEST_F(MoveTest, DrainingKeepsTablesReplicatedAndEndsWhenUndone) {
   EXPECT_LT(absl::Now() - asked, absl::Seconds(10)) << waited;
   EXPECT_NE(waited.find("is no longer drained"), std::string::npos) << waited;
   EXPECT_NE(undone.find("takes new tables again"), std::string::npos) << undone;
+  // Undone again, or drained again: said, and nothing changes.
+  const std::string again = Cli(Address("c"), "drain --undo " + replica);
+  EXPECT_NE(again.find("was not drained: nothing changed"), std::string::npos) << again;
+  was = admin->DrainNode(other);
+  ASSERT_TRUE(was.ok()) << was.status();
+  EXPECT_TRUE(*was) << "drained before";
 }
 
 TEST_F(MoveTest, WithReplicationOffATableCannotBeMoved) {
@@ -919,7 +971,7 @@ TEST_F(MoveTest, WithReplicationOffATableCannotBeMoved) {
   EXPECT_EQ(moved.status().code(), absl::StatusCode::kFailedPrecondition) << moved.status();
   EXPECT_EQ(Stored()->epoch, 1);
   // Nor can a node be drained: its tables could not move.
-  const absl::Status drained = Client::Connect(Address("a"))->DrainNode("node-b");
+  const absl::Status drained = Client::Connect(Address("a"))->DrainNode("node-b").status();
   EXPECT_EQ(drained.code(), absl::StatusCode::kFailedPrecondition) << drained;
 }
 

@@ -6,8 +6,10 @@ with follow_moved off, the refusal names it."""
 import concurrent.futures
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
+import threading
 import time
 import unittest
 
@@ -211,10 +213,11 @@ class ClusterTest(unittest.TestCase):
             # Draining, through the seed: node-b is the only live node left
             # once node-a's lease lapses, so its tables stay; the mark is set.
             wait_until("node-a gone", lambda: [n.node_id for n in client.locate().nodes] == ["node-b"])
-            client.drain_node("node-b")
+            self.assertFalse(client.drain_node("node-b"))
             self.assertTrue(client.locate().nodes[0].draining)
-            client.drain_node("node-b", undo=True)
+            self.assertTrue(client.drain_node("node-b", undo=True))
             self.assertFalse(client.locate().nodes[0].draining)
+            self.assertFalse(client.drain_node("node-b", undo=True), "not drained: nothing to undo")
             with self.assertRaises(CcbetaError) as bad:
                 client.drain_node("no such id!")
             self.assertEqual(bad.exception.code, grpc.StatusCode.INVALID_ARGUMENT)
@@ -225,6 +228,40 @@ class ClusterTest(unittest.TestCase):
             with self.assertRaises(CcbetaError) as down:
                 without_seeds.get_table(table)
             self.assertEqual(down.exception.code, grpc.StatusCode.UNAVAILABLE)
+
+
+    def test_a_unary_call_during_a_move_waits_until_the_table_is_served_again(self):
+        """While a move waits for its new node (stopped here, so that it
+        gives up), the table is served nowhere (UNAVAILABLE with the moved
+        trailer and no address): get_table waits and asks again."""
+        with Client(self.nodes["a"]) as a:
+            table = self.table_on(a, "node-a", "m", [4])
+            wait_until("node-b in sync", lambda: list(
+                a.locate([table]).locations[0].in_sync_nodes) == ["node-b"])
+            b = self.node_process["b"]
+            b.send_signal(signal.SIGSTOP)
+            self.addCleanup(lambda: b.poll() is not None or b.send_signal(signal.SIGCONT))
+            # Applied at node-a; node-b acknowledges none of it.
+            a.table(table, producer_id="mover-test").apply([0], [1.0])
+            outcome = {}
+
+            def move():
+                try:
+                    outcome["moved"] = a.move_table(table, "node-b")
+                except CcbetaError as e:
+                    outcome["error"] = e
+            mover = threading.Thread(target=move)
+            mover.start()
+            time.sleep(0.3)  # fenced by now, waiting for node-b
+            asked = time.monotonic()
+            with Client(self.nodes["a"], timeout=10) as reader:
+                got = reader.get_table(table)
+            waited = time.monotonic() - asked
+            mover.join()
+            b.send_signal(signal.SIGCONT)
+            self.assertIn("error", outcome, "node-b, stopped, cannot take the table")
+            self.assertEqual(got.name, table)
+            self.assertGreater(waited, 0.5, "answered while the table was fenced?")
 
 
 class FloodingNodeTest(unittest.TestCase):

@@ -293,7 +293,7 @@ class RoleMatrixTest : public SecurityTest {
     }
     if (rpc == "DrainNode") {
       // A server alone refuses it too, once the caller may ask.
-      const absl::StatusCode code = client->DrainNode("node-x").code();
+      const absl::StatusCode code = client->DrainNode("node-x").status().code();
       return code == absl::StatusCode::kFailedPrecondition ? absl::StatusCode::kOk : code;
     }
     ADD_FAILURE() << "no call for " << rpc;

@@ -159,16 +159,48 @@ test('with its node dead, unary calls ask the seeds', () => withCluster(async (n
   // (A call about one node stays there.)
   await assert.rejects(client.serverInfo(), (e) => e.code === ccbeta.status.UNAVAILABLE);
   await waitUntil('node-a gone', async () => (await client.locate()).nodes.length === 1);
-  await client.drainNode('node-b');
+  assert.strictEqual(await client.drainNode('node-b'), false);
   assert.strictEqual((await client.locate()).nodes[0].draining, true);
-  await client.drainNode('node-b', true);
+  assert.strictEqual(await client.drainNode('node-b', true), true);
   assert.strictEqual((await client.locate()).nodes[0].draining, false);
+  assert.strictEqual(await client.drainNode('node-b', true), false, 'not drained: nothing to undo');
   await assert.rejects(client.drainNode('no such id!'), (e) => e.code === ccbeta.status.INVALID_ARGUMENT);
   await assert.rejects(client.moveTable(table, 'node-z'), (e) => e.code === ccbeta.status.FAILED_PRECONDITION);
   await client.close();
   const alone = new ccbeta.Client(nodes.a.target, { timeoutMs: 2000 });
   await assert.rejects(alone.getTable(table), (e) => e.code === ccbeta.status.UNAVAILABLE);
   await alone.close();
+}));
+
+// While a move waits for its new node (stopped here, so that it gives up),
+// the table is served nowhere (UNAVAILABLE with the moved trailer and no
+// address): getTable waits and asks again.
+test('a unary call during a move waits until the table is served again', () => withCluster(async (nodes) => {
+  const a = new ccbeta.Client(nodes.a.target);
+  for (let i = 0; i < 8; ++i) await a.createTable(`m${i}`, [4]);
+  const table = (await a.locate()).locations.find((l) => l.primaryNode === 'node-a').table;
+  await waitUntil('node-b in sync', async () =>
+    (await a.locate([table])).locations[0].inSyncNodes.join() === 'node-b');
+  nodes.b.process.kill('SIGSTOP');
+  const reader = new ccbeta.Client(nodes.a.target, { timeoutMs: 10000 });
+  let moving = null;
+  try {
+    const handle = a.table(table, { producerId: 'mover-test' });
+    await handle.apply([0], [1.0]); // applied at node-a; node-b acknowledges none of it
+    moving = a.moveTable(table, 'node-b').then(() => null, (e) => e);
+    await new Promise((r) => setTimeout(r, 300)); // fenced by now, waiting for node-b
+    const asked = Date.now();
+    const got = await reader.getTable(table);
+    const waited = Date.now() - asked;
+    assert.ok(await moving, 'node-b, stopped, cannot take the table');
+    assert.strictEqual(got.name, table);
+    assert.ok(waited > 500, `answered after ${waited} ms, while the table was fenced?`);
+  } finally {
+    nodes.b.process.kill('SIGCONT');
+    if (moving) await moving;
+    await reader.close();
+    await a.close();
+  }
 }));
 
 // A node that answers every Locate with 10,000 nodes (one of a 5,000-byte

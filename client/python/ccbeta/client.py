@@ -440,12 +440,35 @@ class Client:
         try:
             return self._follow(call)
         except CcbetaError as error:
-            if (table is None and not any_node) or not self._unanswered(error):
-                raise
+            failed = error
+        if (table is not None or any_node) and self._unanswered(failed):
             there = self._any_other() if any_node else self._relocate(table)
-            if there is None:
-                raise
-        return self._follow(call, there)
+            if there is not None:
+                try:
+                    return self._follow(call, there)
+                except CcbetaError as error:
+                    failed = error
+        if table is None:
+            raise failed
+        return self._while_between_primaries(failed, table, call)
+
+    def _while_between_primaries(self, error: CcbetaError, table: str, call):
+        """While `error` says no node serves `table` at the moment
+        (UNAVAILABLE with the moved trailer and no address: a failover or a
+        move under way), `call` again where Locate says, backing off from
+        50 ms to 500 ms, for at most the client's timeout; else raises the
+        last error."""
+        give_up = time.monotonic() + self.timeout
+        delay = 0.05
+        while (error.code == grpc.StatusCode.UNAVAILABLE and error.moved is not None
+               and not error.moved.primary_address and time.monotonic() + delay < give_up):
+            time.sleep(delay)
+            delay = min(2 * delay, 0.5)
+            try:
+                return self._follow(call, self._relocate(table))
+            except CcbetaError as again:
+                error = again
+        raise error
 
     def locate(self, tables: Sequence[str] = ()):
         """Where tables are served (a LocateResponse: `locations`, each with
@@ -508,10 +531,17 @@ class Client:
         try:
             pages = self._follow(scan)
         except CcbetaError as error:
-            there = self._relocate(table) if self._unanswered(error) else None
-            if there is None:
-                raise
-            pages = self._follow(scan, there)
+            failed = error
+            pages = None
+        if pages is None:
+            there = self._relocate(table) if self._unanswered(failed) else None
+            if there is not None:
+                try:
+                    pages = self._follow(scan, there)
+                except CcbetaError as error:
+                    failed = error
+        if pages is None:
+            pages = self._while_between_primaries(failed, table, scan)
         try:
             for page in pages:
                 yield from page.entries
@@ -566,12 +596,13 @@ class Client:
                                       node=_check_text(node, "the node id"))
         return self._unary("MoveTable", request, table)
 
-    def drain_node(self, node: str, undo: bool = False) -> None:
+    def drain_node(self, node: str, undo: bool = False) -> bool:
         """Drains node `node` of the cluster, or ends its draining (`undo`;
-        DrainNode in ccbeta.proto): returns once the mark is in etcd; its
-        tables then move away (follow with locate(): `nodes[].draining`)."""
+        DrainNode in ccbeta.proto): returns once the mark is in etcd,
+        whether the node was marked drained before; its tables then move
+        away (follow with locate(): `nodes[].draining`)."""
         request = pb.DrainNodeRequest(node=_check_text(node, "the node id"), undo=bool(undo))
-        self._unary("DrainNode", request, any_node=True)
+        return self._unary("DrainNode", request, any_node=True).was_draining
 
     def backup(self, path: str) -> int:
         """An online, consistent copy in the server's --backup_dir; its size in bytes."""
