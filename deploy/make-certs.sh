@@ -7,7 +7,9 @@
 # run with only --client adds clients to the same CA):
 #   ca.pem, ca.key          the CA (keep ca.key offline once done)
 #   server.pem, server.key  ccbetad's certificate, for every --name (DNS name
-#                           or IP address; default: localhost and 127.0.0.1)
+#                           or IP address; default: localhost and 127.0.0.1);
+#                           a client certificate too, which a cluster node
+#                           shows the other nodes (--peer_tls_ca)
 #   NAME.pem, NAME.key      a client certificate per --client, for mutual TLS
 # Keys are P-256 EC keys without a passphrase, mode 600.
 #
@@ -59,7 +61,7 @@ if [ ! -e server.pem ]; then  # run again with only --client to add clients
     if [[ $n =~ ^[0-9.]+$ || $n == *:* ]]; then san+="IP:$n,"; else san+="DNS:$n,"; fi
   done
   key server.key
-  sign server "$(printf 'basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth\nsubjectAltName=%s' "${san%,}")" "${names[0]}"
+  sign server "$(printf 'basicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth,clientAuth\nsubjectAltName=%s' "${san%,}")" "${names[0]}"
 fi
 
 for c in "${clients[@]+"${clients[@]}"}"; do

@@ -130,6 +130,66 @@ absl::Status CheckUnixSocketFree(const std::string& path) {
   return absl::OkStatus();
 }
 
+}  // namespace
+
+absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options) {
+  PeerDialing peers;
+  if (options.tls_cert.empty() != options.peer_tls_ca.empty()) {
+    return options.tls_cert.empty()
+               ? ConfigError("--peer_tls_ca",
+                             "needs --tls_cert and --tls_key: the nodes reach each other on the "
+                             "port clients use, so they serve each other TLS only if they serve it")
+               : ConfigError("--tls_cert",
+                             "in cluster mode, give --peer_tls_ca too (the CA of "
+                             "the other nodes' certificates): they serve TLS too");
+  }
+  if (!options.tokens.empty() && options.peer_token_file.empty()) {
+    return ConfigError("--tokens",
+                       "in cluster mode, give --peer_token_file too (an admin token without a "
+                       "table prefix, which the other nodes accept): the other nodes need one to "
+                       "replicate to this node");
+  }
+  if (!options.peer_tls_ca.empty()) {
+    grpc::SslCredentialsOptions ssl;
+    CCBETA_ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadPem("--peer_tls_ca", options.peer_tls_ca));
+    CCBETA_RETURN_IF_ERROR(CheckPem("--peer_tls_ca", ssl.pem_root_certs, false, ""));
+    CCBETA_ASSIGN_OR_RETURN(ssl.pem_cert_chain, ReadPem("--tls_cert", options.tls_cert));
+    CCBETA_ASSIGN_OR_RETURN(ssl.pem_private_key, ReadPem("--tls_key", options.tls_key));
+    peers.credentials = grpc::SslCredentials(ssl);
+  }
+  if (options.peer_token_file.empty()) return peers;
+  absl::StatusOr<std::string> token = access::LoadToken(options.peer_token_file);
+  if (!token.ok()) return ConfigError("--peer_token_file", token.status().message());
+  if (options.peer_tls_ca.empty()) {
+    if (!options.allow_insecure_tokens) {
+      return ConfigError("--peer_token_file",
+                         "the token would cross the network in plaintext to the other nodes: give "
+                         "--tls_cert, --tls_key and --peer_tls_ca, or pass --allow_insecure_tokens "
+                         "(loopback only)");
+    }
+    peers.warning =
+        "the token of --peer_token_file crosses the network in plaintext to the other "
+        "nodes (--allow_insecure_tokens without TLS)";
+  }
+  if (!options.tokens.empty()) {
+    // What the other nodes do with it is theirs to say; with the same token
+    // file as this node's, they would refuse it.
+    absl::StatusOr<access::TokenTable> tokens = access::TokenTable::Load(options.tokens);
+    const access::Grant* grant = tokens.ok() ? tokens->Find(*token) : nullptr;
+    if (tokens.ok() &&
+        (grant == nullptr ||
+         !access::AccessPolicy::Authorize(*grant, access::Rpc::kReplicate, "").ok())) {
+      absl::StrAppend(&peers.warning, peers.warning.empty() ? "" : "; ",
+                      "the token of --peer_token_file is no admin token without a table prefix "
+                      "in --tokens: nodes with this node's token file refuse its replication");
+    }
+  }
+  peers.authorization = absl::StrCat("Bearer ", *token);
+  return peers;
+}
+
+namespace {
+
 // The access policy of --tokens (none: everyone may do everything), and
 // why the server would warn about it.
 absl::StatusOr<access::AccessPolicy> LoadAccess(const ServerOptions& options,
@@ -405,12 +465,20 @@ void CcbetaServer::MakeService(access::AccessPolicy policy) {
       });
   if (replication != nullptr) {
     store::GroupCommitter* committer = committer_.get();
+    // Other nodes' streams need an admin token without a prefix (--tokens):
+    // they may write any table.
+    auto tokens = std::make_shared<const access::AccessPolicy>(policy);
     replication->Attach(
         registry_.get(),
         [committer](std::function<void(absl::Status)> done) {
           committer->WhenDurable(committer->Ticket(), std::move(done));
         },
-        publish);
+        publish,
+        [tokens](absl::string_view authorization) -> absl::Status {
+          absl::StatusOr<const access::Grant*> grant = tokens->Authenticate(authorization);
+          if (!grant.ok()) return grant.status();
+          return access::AccessPolicy::Authorize(**grant, access::Rpc::kReplicate, "");
+        });
   }
 
   service::EstimatorsService::Options service_options;

@@ -11,6 +11,7 @@
 #ifndef CCBETA_SERVER_CCBETA_SERVER_H_
 #define CCBETA_SERVER_CCBETA_SERVER_H_
 
+#include <grpcpp/security/credentials.h>
 #include <grpcpp/security/server_credentials.h>
 #include <grpcpp/server.h>
 
@@ -77,6 +78,12 @@ struct ServerOptions {
   // this is set (meant for loopback). Unix sockets need no TLS.
   bool allow_insecure_tokens = false;
 
+  // Cluster mode, how this node reaches the others (LoadPeerDialing): the
+  // PEM file of the CA their certificates are checked against (TLS; empty:
+  // plaintext), and the file of the token it sends them (empty: none).
+  std::string peer_tls_ca;
+  std::string peer_token_file;
+
   // Cluster mode (issue 21): where each table is served (service/router.h);
   // it must outlive the server. Null: a server alone, serving all it holds.
   service::Router* router = nullptr;
@@ -85,6 +92,22 @@ struct ServerOptions {
   // side, and stops it after the final commit.
   service::Replication* replication = nullptr;
 };
+
+// How a cluster node dials the other nodes' replica side, from `options`.
+struct PeerDialing {
+  // TLS with peer_tls_ca as the root and this node's tls_cert and tls_key
+  // as its client certificate (for peers with tls_client_ca); null:
+  // plaintext.
+  std::shared_ptr<grpc::ChannelCredentials> credentials;
+  std::string authorization;  // "Bearer TOKEN" of peer_token_file; empty: none
+  std::string warning;        // worth a warning at start-up; empty if none
+};
+// InvalidArgument naming the flag for a file that is missing or bad, and
+// for options with which the nodes could not replicate to each other (they
+// serve each other on the port clients use, by the same rules): tls_cert
+// without peer_tls_ca or the reverse, tokens without peer_token_file, and a
+// peer token over plaintext without allow_insecure_tokens.
+absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options);
 
 class CcbetaServer {
  public:

@@ -2,7 +2,8 @@
 //
 //   ccbetad --listen=127.0.0.1:50051 --db=./ccbeta.db [--flagfile=FILE]
 //           [--tls_cert=F --tls_key=F [--tls_client_ca=F]] [--tokens=F]
-//           [--etcd=HOST:PORT,... --node_id=NAME --advertise=HOST:PORT]
+//           [--etcd=HOST:PORT,... --node_id=NAME --advertise=HOST:PORT
+//            [--peer_tls_ca=F] [--peer_token_file=F]]
 //
 // Exit codes: 0 after an orderly shutdown (SIGTERM or SIGINT); 2 when it
 // refuses to start: bad configuration (an unknown flag, a bad value, a bad
@@ -148,6 +149,13 @@ ABSL_FLAG(std::string, replication, "sync",
           "cluster mode: sync (a batch is durable once the table's replicas have it durable "
           "too), async (once this node has it: a primary's death can lose what its replicas had "
           "not received), or off (tables are placed with no replicas)");
+ABSL_FLAG(std::string, peer_tls_ca, "",
+          "cluster mode: PEM file of the CA of the other nodes' certificates, which must name "
+          "their --advertise hosts; the node reaches them with TLS, showing its own --tls_cert "
+          "(needed with --tls_cert; docs/CLUSTER.md)");
+ABSL_FLAG(std::string, peer_token_file, "",
+          "cluster mode: file (mode 600) holding the token this node sends the other nodes, "
+          "an admin token without a table prefix of theirs (needed with --tokens)");
 ABSL_FLAG(absl::Duration, replica_timeout, absl::Seconds(2),
           "cluster mode, sync replication: how long a replica may hold back a batch's "
           "durability before it is taken out of its table's in-sync set (and cannot take the "
@@ -304,6 +312,8 @@ std::optional<ccbeta::ServerOptions> OptionsFromFlags() {
   options.tls_client_ca = absl::GetFlag(FLAGS_tls_client_ca);
   options.tokens = absl::GetFlag(FLAGS_tokens);
   options.allow_insecure_tokens = absl::GetFlag(FLAGS_allow_insecure_tokens);
+  options.peer_tls_ca = absl::GetFlag(FLAGS_peer_tls_ca);
+  options.peer_token_file = absl::GetFlag(FLAGS_peer_token_file);
   absl::StatusOr<ccbeta::store::EstimatorStore::Synchronous> sync =
       ccbeta::store::EstimatorStore::ParseSynchronous(absl::GetFlag(FLAGS_synchronous));
   if (!sync.ok()) {
@@ -376,11 +386,13 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
     if (!node.node_id.empty() || !node.advertise.empty() || node.prefix != defaults.prefix ||
         node.lease_ttl != defaults.lease_ttl || absl::GetFlag(FLAGS_replicas) != 2 ||
         absl::GetFlag(FLAGS_replication) != "sync" || absl::GetFlag(FLAGS_adopt_tables) ||
-        absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2)) {
+        absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2) ||
+        !absl::GetFlag(FLAGS_peer_tls_ca).empty() ||
+        !absl::GetFlag(FLAGS_peer_token_file).empty()) {
       std::fprintf(stderr,
                    "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease, --replicas, "
-                   "--replication, --replica_timeout and --adopt_tables are for cluster mode: "
-                   "give --etcd too\n");
+                   "--replication, --replica_timeout, --peer_tls_ca, --peer_token_file and "
+                   "--adopt_tables are for cluster mode: give --etcd too\n");
       return false;
     }
     return true;
@@ -429,7 +441,7 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
 
 // The node's view of the cluster and its router, which the service asks
 // where each table is served.
-absl::Status StartRouting(Cluster* cluster) {
+absl::Status StartRouting(Cluster* cluster, const ccbeta::PeerDialing& peers) {
   absl::StatusOr<std::unique_ptr<ccbeta::cluster::ClusterView>> view =
       ccbeta::cluster::ClusterView::Start(cluster->etcd.get(), cluster->node.prefix);
   if (!view.ok()) return view.status();
@@ -446,6 +458,8 @@ absl::Status StartRouting(Cluster* cluster) {
     options.etcd = cluster->etcd.get();
     options.prefix = cluster->node.prefix;
     options.may_serve = [router = cluster->router.get()] { return router->MayServe().ok(); };
+    options.peer_credentials = peers.credentials;
+    options.peer_authorization = peers.authorization;
     cluster->replicator =
         std::make_unique<ccbeta::cluster::Replicator>(cluster->view.get(), options);
     cluster->mover = std::make_unique<ccbeta::cluster::TableMover>(
@@ -462,6 +476,35 @@ absl::Status StartRouting(Cluster* cluster) {
 // pass (1: the unit starts it again).
 int JoinExitCode(const absl::Status& status) {
   return absl::IsAlreadyExists(status) || absl::IsInvalidArgument(status) ? 2 : 1;
+}
+
+// Before the database is touched: how to reach the other nodes, an id a
+// live node holds, or an etcd that does not answer; then the routing, into
+// `options`. The exit code if the node cannot join, 0 if it can.
+int PrepareCluster(Cluster* cluster, ccbeta::ServerOptions* options) {
+  absl::StatusOr<ccbeta::PeerDialing> peers = ccbeta::LoadPeerDialing(*options);
+  if (!peers.ok()) {
+    std::fprintf(stderr, "ccbetad: %s\n", std::string(peers.status().message()).c_str());
+    return 2;
+  }
+  if (!peers->warning.empty()) {
+    std::fprintf(stderr, "ccbetad: warning: %s\n", peers->warning.c_str());
+  }
+  if (absl::Status free =
+          ccbeta::cluster::NodeRegistration::CheckFree(*cluster->etcd, cluster->node);
+      !free.ok()) {
+    std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
+                 std::string(free.message()).c_str());
+    return JoinExitCode(free);
+  }
+  if (absl::Status routing = StartRouting(cluster, *peers); !routing.ok()) {
+    std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
+                 std::string(routing.message()).c_str());
+    return 1;
+  }
+  options->router = cluster->router.get();
+  options->replication = cluster->replicator.get();
+  return 0;
 }
 
 // What the operator reads at start, on stderr and in systemctl status.
@@ -550,23 +593,8 @@ int main(int argc, char** argv) {
   if (!options.has_value()) return 2;
   std::optional<Cluster> cluster;
   if (!ClusterFromFlags(&cluster)) return 2;
-  // Before the database is touched: an id a live node holds, or an etcd
-  // that does not answer.
   if (cluster.has_value()) {
-    if (absl::Status free = ccbeta::cluster::NodeRegistration::CheckFree(*cluster->etcd,
-                                                                         cluster->node);
-        !free.ok()) {
-      std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
-                   std::string(free.message()).c_str());
-      return JoinExitCode(free);
-    }
-    if (absl::Status routing = StartRouting(&*cluster); !routing.ok()) {
-      std::fprintf(stderr, "ccbetad: cannot join the cluster: %s\n",
-                   std::string(routing.message()).c_str());
-      return 1;
-    }
-    options->router = cluster->router.get();
-    options->replication = cluster->replicator.get();
+    if (int refused = PrepareCluster(&*cluster, &*options); refused != 0) return refused;
   }
 
   if (pipe(g_wake_pipe) != 0) {

@@ -41,6 +41,7 @@ constexpr RpcAccess kAccess[] = {
     {Rpc::kLocate, "Locate", Role::kRead, Scope::kListed},
     {Rpc::kMoveTable, "MoveTable", Role::kAdmin, Scope::kTable},
     {Rpc::kDrainNode, "DrainNode", Role::kAdmin, Scope::kDatabase},
+    {Rpc::kReplicate, "Replicate", Role::kAdmin, Scope::kDatabase},
 };
 
 std::array<uint8_t, 32> Sha256(absl::string_view bytes) {
@@ -102,7 +103,7 @@ constexpr bool InEnumOrder() {
   for (size_t i = 0; i < std::size(kAccess); ++i) {
     if (static_cast<size_t>(kAccess[i].rpc) != i) return false;
   }
-  return std::size(kAccess) == static_cast<size_t>(Rpc::kDrainNode) + 1;
+  return std::size(kAccess) == static_cast<size_t>(Rpc::kReplicate) + 1;
 }
 static_assert(InEnumOrder(), "kAccess must list every Rpc once, in the enum's order");
 
@@ -188,7 +189,11 @@ absl::StatusOr<TokenTable> TokenTable::Parse(absl::string_view contents) {
   return table;
 }
 
-absl::StatusOr<TokenTable> TokenTable::Load(const std::string& path) {
+namespace {
+
+// The contents of a file of secrets: a regular file that other users can
+// neither read nor write.
+absl::StatusOr<std::string> ReadSecretFile(const std::string& path) {
   struct stat st;
   if (stat(path.c_str(), &st) != 0) {
     const std::string why = std::strerror(errno);
@@ -209,11 +214,39 @@ absl::StatusOr<TokenTable> TokenTable::Load(const std::string& path) {
   if (!in) {
     return absl::FailedPreconditionError(absl::StrCat("cannot read token file ", path));
   }
-  absl::StatusOr<TokenTable> table = Parse(contents.str());
+  return contents.str();
+}
+
+}  // namespace
+
+absl::StatusOr<TokenTable> TokenTable::Load(const std::string& path) {
+  absl::StatusOr<std::string> contents = ReadSecretFile(path);
+  if (!contents.ok()) return contents.status();
+  absl::StatusOr<TokenTable> table = Parse(*contents);
   if (!table.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": ", table.status().message()));
   }
   return table;
+}
+
+absl::StatusOr<std::string> LoadToken(const std::string& path) {
+  absl::StatusOr<std::string> contents = ReadSecretFile(path);
+  if (!contents.ok()) return contents.status();
+  const absl::string_view all = *contents;
+  const std::string token(absl::StripAsciiWhitespace(all.substr(0, all.find('\n'))));
+  if (token.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("token file ", path, ": its first line is empty"));
+  }
+  if (absl::StartsWith(token, kHashPrefix)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "token file ", path, ": holds a sha256: hash, which can only check a token, not be sent"));
+  }
+  if (absl::StatusOr<std::array<uint8_t, 32>> hash = TokenHash(token); !hash.ok()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("token file ", path, ": ", hash.status().message()));
+  }
+  return token;
 }
 
 const Grant* TokenTable::Find(absl::string_view token) const {

@@ -37,7 +37,9 @@ namespace ccbeta::access {
 
 enum class Role { kRead = 0, kWrite = 1, kAdmin = 2 };
 
-// Every rpc of ccbeta.v1.Estimators.
+// Every rpc of ccbeta.v1.Estimators, and ccbeta.replication.v1's one
+// (Replicate: the streams between a cluster's nodes, which may write any
+// table).
 enum class Rpc {
   kCreateTable,
   kGetTable,
@@ -55,6 +57,7 @@ enum class Rpc {
   kLocate,
   kMoveTable,
   kDrainNode,
+  kReplicate,
 };
 
 // What an rpc touches, for a token's table prefix.
@@ -110,6 +113,13 @@ class TokenTable {
   };
   std::vector<Entry> entries_;
 };
+
+// The token a node sends its peers (`ccbetad --peer_token_file`): the first
+// line of the file at `path`, without surrounding whitespace, a token as a
+// token file's first field has it (not a sha256: hash). The file must not
+// be readable by other users (TokenTable::Load's rule); InvalidArgument for
+// an empty first line or a bad token, never with the token in the message.
+absl::StatusOr<std::string> LoadToken(const std::string& path);
 
 // Authorization against an optional token table: a service built without
 // one lets every call through.

@@ -325,7 +325,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
 };
 
 grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck>* ReplicaService::Replicate(
-    grpc::CallbackServerContext* /*context*/) {
+    grpc::CallbackServerContext* context) {
   absl::MutexLock lock(&mu_);
   class Refused final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck> {
    public:
@@ -334,6 +334,17 @@ grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck>* ReplicaService::Repl
   };
   if (registry_ == nullptr || shutting_down_) {
     return new Refused(grpc::Status(grpc::StatusCode::UNAVAILABLE, "not serving"));
+  }
+  if (admit_) {
+    const auto& metadata = context->client_metadata();
+    auto header = metadata.find("authorization");
+    const absl::string_view authorization =
+        header == metadata.end() ? absl::string_view()
+                                 : absl::string_view(header->second.data(), header->second.size());
+    if (absl::Status admitted = admit_(authorization); !admitted.ok()) {
+      return new Refused(grpc::Status(static_cast<grpc::StatusCode>(admitted.code()),
+                                      std::string(admitted.message())));
+    }
   }
   if (streams_.size() >= kMaxStreams) {
     return new Refused(

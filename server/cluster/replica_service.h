@@ -9,7 +9,9 @@
 // the stream: FAILED_PRECONDITION for a sender that is not the primary or
 // an older epoch, UNAVAILABLE while the view does not show the placement
 // yet, INVALID_ARGUMENT for a malformed commit, the registry's error for
-// one it refuses. Thread-safe.
+// one it refuses. A stream the server's tokens do not admit (an admin
+// token without a table prefix, with --tokens) is refused before it
+// starts: UNAUTHENTICATED or PERMISSION_DENIED. Thread-safe.
 
 #ifndef CCBETA_SERVER_CLUSTER_REPLICA_SERVICE_H_
 #define CCBETA_SERVER_CLUSTER_REPLICA_SERVICE_H_
@@ -35,9 +37,11 @@ class ReplicaService final : public ::ccbeta::replication::v1::Replication::Call
       : view_(view), node_id_(std::move(node_id)) {}
 
   // Before serving.
-  void Attach(EstimatorRegistry* registry, service::Replication::WhenDurable when_durable) {
+  void Attach(EstimatorRegistry* registry, service::Replication::WhenDurable when_durable,
+              service::Replication::Admit admit) {
     registry_ = registry;
     when_durable_ = std::move(when_durable);
+    admit_ = std::move(admit);
   }
 
   grpc::ServerBidiReactor<::ccbeta::replication::v1::ReplicaFeed,
@@ -60,6 +64,7 @@ class ReplicaService final : public ::ccbeta::replication::v1::Replication::Call
   const std::string node_id_;
   EstimatorRegistry* registry_ = nullptr;
   service::Replication::WhenDurable when_durable_;
+  service::Replication::Admit admit_;  // none: every stream
 };
 
 }  // namespace ccbeta::cluster

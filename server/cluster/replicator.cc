@@ -50,11 +50,11 @@ Replicator::Replicator(ClusterView* view, Options options)
 Replicator::~Replicator() { Stop(); }
 
 void Replicator::Attach(EstimatorRegistry* registry, WhenDurable when_durable,
-                        std::function<void(const Producers&)> release) {
+                        std::function<void(const Producers&)> release, Admit admit) {
   registry_ = registry;
   release_ = std::move(release);
   when_durable_ = when_durable;
-  replica_->Attach(registry, std::move(when_durable));
+  replica_->Attach(registry, std::move(when_durable), std::move(admit));
   ticker_ = std::thread([this] { Tick(); });
 }
 
@@ -768,9 +768,14 @@ absl::Status Replicator::Serve(const std::string& node, const std::string& addre
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(-1);
   args.SetMaxSendMessageSize(-1);
-  auto stub = rv1::Replication::NewStub(
-      grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args));
+  auto stub = rv1::Replication::NewStub(grpc::CreateCustomChannel(
+      address,
+      options_.peer_credentials ? options_.peer_credentials : grpc::InsecureChannelCredentials(),
+      args));
   grpc::ClientContext context;
+  if (!options_.peer_authorization.empty()) {
+    context.AddMetadata("authorization", options_.peer_authorization);
+  }
   {
     absl::MutexLock lock(&mu_);
     if (stop_) return absl::CancelledError("stopping");

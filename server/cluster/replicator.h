@@ -46,6 +46,8 @@
 #ifndef CCBETA_SERVER_CLUSTER_REPLICATOR_H_
 #define CCBETA_SERVER_CLUSTER_REPLICATOR_H_
 
+#include <grpcpp/security/credentials.h>
+
 #include <cstdint>
 #include <deque>
 #include <functional>
@@ -98,6 +100,12 @@ class Replicator final : public service::Replication {
     std::string prefix;
     // Whether this node may serve now (it holds its lease); none: always.
     std::function<bool()> may_serve;
+    // How this node reaches the other nodes' replica side: its channels'
+    // credentials (TLS: --peer_tls_ca; none: plaintext) and each stream's
+    // `authorization` metadata ("Bearer TOKEN": --peer_token_file; empty:
+    // none).
+    std::shared_ptr<grpc::ChannelCredentials> peer_credentials;
+    std::string peer_authorization;
   };
 
   // `view` (and `options.etcd`) must outlive this object.
@@ -106,7 +114,7 @@ class Replicator final : public service::Replication {
 
   // service::Replication
   void Attach(EstimatorRegistry* registry, WhenDurable when_durable,
-              std::function<void(const Producers&)> release) override;
+              std::function<void(const Producers&)> release, Admit admit) override;
   grpc::Service* service() override;
   void Committed(const EstimatorRegistry::Cut& cut) override ABSL_LOCKS_EXCLUDED(mu_);
   Producers Durable(const Producers& producers) override;

@@ -33,14 +33,19 @@ class Replication {
   // Runs `done` once everything applied before the call is committed
   // (the group committer's WhenDurable).
   using WhenDurable = std::function<void(std::function<void(absl::Status)> done)>;
+  // Whether a replication stream whose `authorization` metadata is the
+  // argument (empty if absent) may run: the server's token check
+  // (Unauthenticated, PermissionDenied), OK without tokens.
+  using Admit = std::function<absl::Status(absl::string_view authorization)>;
 
   virtual ~Replication() = default;
 
   // Before the server serves: its registry and committer. `release` gets
   // the producers whose seqs replication held back, once they count as
-  // durable (from the replication's threads; must not block).
+  // durable (from the replication's threads; must not block). `admit`
+  // decides which streams of other nodes the replica side accepts.
   virtual void Attach(EstimatorRegistry* registry, WhenDurable when_durable,
-                      std::function<void(const Producers&)> release) = 0;
+                      std::function<void(const Producers&)> release, Admit admit) = 0;
   // The replica side's gRPC service, registered by the server.
   virtual grpc::Service* service() = 0;
 

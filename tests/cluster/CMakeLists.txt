@@ -22,9 +22,13 @@ ccbeta_cluster_test(etcd_client_test ccbeta_base)
 ccbeta_cluster_test(placement_test ccbeta_base)
 ccbeta_cluster_test(cluster_view_test ccbeta_base)
 # Real ccbetad processes.
-foreach(name node_test routing_test replication_test failover_test campaign_test)
+foreach(name node_test routing_test replication_test failover_test campaign_test
+             peer_security_test)
   ccbeta_cluster_test(${name} ccbeta_test_support ccbeta_store nlohmann_json::nlohmann_json)
   target_compile_definitions(${name} PRIVATE CCBETAD_PATH="$<TARGET_FILE:ccbetad>"
                                              CCBETA_CLI_PATH="$<TARGET_FILE:ccbeta>")
   add_dependencies(${name} ccbetad ccbeta)
 endforeach()
+# TLS between nodes, with certificates made at test time.
+target_compile_definitions(peer_security_test
+                           PRIVATE MAKE_CERTS="${PROJECT_SOURCE_DIR}/deploy/make-certs.sh")

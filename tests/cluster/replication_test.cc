@@ -185,7 +185,12 @@ TEST_F(TwoNodesTest, AReplicaRestartedCatchesUpFromASnapshot) {
   std::thread more([this] { Stream("p", table_, 700); });
   std::this_thread::sleep_for(std::chrono::milliseconds(500));
   ASSERT_TRUE(replica_->Start());
-  more.join();  // durable: the replica has it all
+  more.join();
+  // Durable may not wait for the replica: back mid-stream, it left the
+  // in-sync set until its snapshot had caught up (by design). It joins
+  // again once it has.
+  ASSERT_TRUE(WaitPlacement(table_, [](const Placement& p) { return p.InSync("node-r"); }))
+      << ReadLog("p");
   ExpectSameTable("p", "r", table_);
   EXPECT_NE(ReadLog("p").find("replication to node node-r"), std::string::npos) << ReadLog("p");
 }

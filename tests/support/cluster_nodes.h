@@ -75,7 +75,8 @@ class ClusterNodesTest : public EtcdTest {
     std::vector<std::string> flags = ClusterFlags(id, Address(name));
     flags.insert(flags.end(), extra.begin(), extra.end());
     DaemonProcess& node = Node(name, std::move(flags));
-    EXPECT_TRUE(node.WaitServing(Address(name), absl::Seconds(30))) << ReadLog(name);
+    EXPECT_TRUE(node.WaitServing(Address(name), absl::Seconds(30), client_options_))
+        << ReadLog(name);
     for (int i = 0; i < 300 && ReadLog(name).find("registered in etcd as") == std::string::npos;
          ++i) {
       std::this_thread::sleep_for(std::chrono::milliseconds(50));
@@ -116,6 +117,8 @@ class ClusterNodesTest : public EtcdTest {
     return node.Exited() ? node.last_exit_code() : -1;
   }
 
+  // How the fixture's own clients reach the nodes (TLS, a token).
+  Client::Options client_options_;
   std::vector<std::unique_ptr<DaemonProcess>> nodes_;
   std::vector<std::string> names_;  // of nodes_, alike
 };

@@ -60,7 +60,8 @@ class ReplicatedNodesTest : public ClusterNodesTest {
     for (int i = 0; i < 200; ++i) {
       bool all = true;
       for (const std::string& name : names) {
-        absl::StatusOr<v1::LocateResponse> r = Client::Connect(Address(name))->Locate({});
+        absl::StatusOr<v1::LocateResponse> r =
+            Client::Connect(Address(name), client_options_)->Locate({});
         all = all && r.ok() && r->nodes_size() == n;
       }
       if (all) return true;
@@ -71,7 +72,7 @@ class ReplicatedNodesTest : public ClusterNodesTest {
   // `updates` single updates of `table` through `via` (followed to the
   // primary), by producer "robot/TABLE", then durable.
   void Stream(const std::string& via, const std::string& table, int updates) {
-    std::unique_ptr<Client> client = Client::Connect(Address(via));
+    std::unique_ptr<Client> client = Client::Connect(Address(via), client_options_);
     UpdateStream::Options options;
     options.producer_id = "robot/" + table;
     options.table = table;
@@ -128,7 +129,9 @@ class ReplicatedNodesTest : public ClusterNodesTest {
   }
   // The durable seq of "robot/TABLE" that Sync reports through `via`.
   uint64_t Synced(const std::string& via, const std::string& table) {
-    return Client::Connect(Address(via))->Sync("robot/" + table, table).value_or(0);
+    return Client::Connect(Address(via), client_options_)
+        ->Sync("robot/" + table, table)
+        .value_or(0);
   }
 };
 
