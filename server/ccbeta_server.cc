@@ -51,7 +51,8 @@ absl::StatusOr<std::string> ReadPem(absl::string_view flag, const std::string& p
 // The first certificate in `pem`, checked by OpenSSL, so that a bad file is
 // an error at start-up rather than a failed handshake later.
 absl::Status CheckPem(absl::string_view flag, const std::string& pem, bool is_key,
-                      const std::string& cert_pem_for_key) {
+                      const std::string& cert_pem_for_key,
+                      absl::string_view cert_flag = "--tls_cert") {
   BIO* bio = BIO_new_mem_buf(pem.data(), static_cast<int>(pem.size()));
   absl::Status status;
   if (is_key) {
@@ -62,7 +63,8 @@ absl::Status CheckPem(absl::string_view flag, const std::string& pem, bool is_ke
     if (key == nullptr) {
       status = ConfigError(flag, "not a PEM private key (or one with a passphrase)");
     } else if (cert != nullptr && X509_check_private_key(cert, key) != 1) {
-      status = ConfigError(flag, "the key does not belong to the --tls_cert certificate");
+      status = ConfigError(
+          flag, absl::StrCat("the key does not belong to the ", cert_flag, " certificate"));
     }
     X509_free(cert);
     BIO_free(cert_bio);
@@ -132,6 +134,28 @@ absl::Status CheckUnixSocketFree(const std::string& path) {
 
 }  // namespace
 
+absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> LoadChannelTls(const TlsFiles& files) {
+  if (files.cert.empty() != files.key.empty()) {
+    return ConfigError(absl::StrCat(files.cert_flag, ", ", files.key_flag), "give both or neither");
+  }
+  if (files.ca.empty()) {
+    if (files.cert.empty()) return ConfigError(files.ca_flag, "is needed");
+    return ConfigError(absl::StrCat(files.cert_flag, ", ", files.key_flag),
+                       absl::StrCat("need ", files.ca_flag));
+  }
+  grpc::SslCredentialsOptions ssl;
+  CCBETA_ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadPem(files.ca_flag, files.ca));
+  CCBETA_RETURN_IF_ERROR(CheckPem(files.ca_flag, ssl.pem_root_certs, false, ""));
+  if (!files.cert.empty()) {
+    CCBETA_ASSIGN_OR_RETURN(ssl.pem_cert_chain, ReadPem(files.cert_flag, files.cert));
+    CCBETA_ASSIGN_OR_RETURN(ssl.pem_private_key, ReadPem(files.key_flag, files.key));
+    CCBETA_RETURN_IF_ERROR(CheckPem(files.cert_flag, ssl.pem_cert_chain, false, ""));
+    CCBETA_RETURN_IF_ERROR(
+        CheckPem(files.key_flag, ssl.pem_private_key, true, ssl.pem_cert_chain, files.cert_flag));
+  }
+  return grpc::SslCredentials(ssl);
+}
+
 absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options) {
   PeerDialing peers;
   if (options.tls_cert.empty() != options.peer_tls_ca.empty()) {
@@ -150,12 +174,9 @@ absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options) {
                        "replicate to this node");
   }
   if (!options.peer_tls_ca.empty()) {
-    grpc::SslCredentialsOptions ssl;
-    CCBETA_ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadPem("--peer_tls_ca", options.peer_tls_ca));
-    CCBETA_RETURN_IF_ERROR(CheckPem("--peer_tls_ca", ssl.pem_root_certs, false, ""));
-    CCBETA_ASSIGN_OR_RETURN(ssl.pem_cert_chain, ReadPem("--tls_cert", options.tls_cert));
-    CCBETA_ASSIGN_OR_RETURN(ssl.pem_private_key, ReadPem("--tls_key", options.tls_key));
-    peers.credentials = grpc::SslCredentials(ssl);
+    CCBETA_ASSIGN_OR_RETURN(peers.credentials,
+                            LoadChannelTls({"--peer_tls_ca", options.peer_tls_ca, "--tls_cert",
+                                            options.tls_cert, "--tls_key", options.tls_key}));
   }
   if (options.peer_token_file.empty()) return peers;
   absl::StatusOr<std::string> token = access::LoadToken(options.peer_token_file);

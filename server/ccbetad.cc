@@ -149,6 +149,13 @@ ABSL_FLAG(std::string, replication, "sync",
           "cluster mode: sync (a batch is durable once the table's replicas have it durable "
           "too), async (once this node has it: a primary's death can lose what its replicas had "
           "not received), or off (tables are placed with no replicas)");
+ABSL_FLAG(std::string, etcd_ca, "",
+          "cluster mode: PEM file of the CA of etcd's server certificates (its --cert-file): "
+          "the node reaches etcd with TLS");
+ABSL_FLAG(std::string, etcd_cert, "",
+          "cluster mode, with --etcd_ca: PEM file of the node's client certificate for etcd "
+          "(its --client-cert-auth; with etcd's auth on, the certificate's CN is the user)");
+ABSL_FLAG(std::string, etcd_key, "", "cluster mode: PEM file of --etcd_cert's private key");
 ABSL_FLAG(std::string, peer_tls_ca, "",
           "cluster mode: PEM file of the CA of the other nodes' certificates, which must name "
           "their --advertise hosts; the node reaches them with TLS, showing its own --tls_cert "
@@ -372,27 +379,38 @@ struct Cluster {
   std::unique_ptr<ccbeta::cluster::TableMover> mover;  // with replication only
 };
 
+// Whether a flag of cluster mode (besides --etcd) is given.
+bool AnyClusterFlag() {
+  const ccbeta::cluster::NodeOptions defaults;
+  for (const std::string& file :
+       {absl::GetFlag(FLAGS_node_id), absl::GetFlag(FLAGS_advertise), absl::GetFlag(FLAGS_etcd_ca),
+        absl::GetFlag(FLAGS_etcd_cert), absl::GetFlag(FLAGS_etcd_key),
+        absl::GetFlag(FLAGS_peer_tls_ca), absl::GetFlag(FLAGS_peer_token_file)}) {
+    if (!file.empty()) return true;
+  }
+  return absl::GetFlag(FLAGS_etcd_prefix) != defaults.prefix ||
+         absl::GetFlag(FLAGS_node_lease) != defaults.lease_ttl ||
+         absl::GetFlag(FLAGS_replicas) != 2 || absl::GetFlag(FLAGS_replication) != "sync" ||
+         absl::GetFlag(FLAGS_adopt_tables) ||
+         absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2);
+}
+
 // Cluster mode from the flags into `cluster` (left empty without --etcd);
 // false, having said why, when they are bad.
 bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   const std::vector<std::string> endpoints = absl::GetFlag(FLAGS_etcd);
   ccbeta::cluster::NodeOptions node;
-  const ccbeta::cluster::NodeOptions defaults;
   node.node_id = absl::GetFlag(FLAGS_node_id);
   node.advertise = absl::GetFlag(FLAGS_advertise);
   node.prefix = absl::GetFlag(FLAGS_etcd_prefix);
   node.lease_ttl = absl::GetFlag(FLAGS_node_lease);
   if (endpoints.empty()) {
-    if (!node.node_id.empty() || !node.advertise.empty() || node.prefix != defaults.prefix ||
-        node.lease_ttl != defaults.lease_ttl || absl::GetFlag(FLAGS_replicas) != 2 ||
-        absl::GetFlag(FLAGS_replication) != "sync" || absl::GetFlag(FLAGS_adopt_tables) ||
-        absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2) ||
-        !absl::GetFlag(FLAGS_peer_tls_ca).empty() ||
-        !absl::GetFlag(FLAGS_peer_token_file).empty()) {
+    if (AnyClusterFlag()) {
       std::fprintf(stderr,
-                   "ccbetad: --node_id, --advertise, --etcd_prefix, --node_lease, --replicas, "
-                   "--replication, --replica_timeout, --peer_tls_ca, --peer_token_file and "
-                   "--adopt_tables are for cluster mode: give --etcd too\n");
+                   "ccbetad: --node_id, --advertise, --etcd_prefix, --etcd_ca, --etcd_cert, "
+                   "--etcd_key, --node_lease, --replicas, --replication, --replica_timeout, "
+                   "--peer_tls_ca, --peer_token_file and --adopt_tables are for cluster mode: "
+                   "give --etcd too\n");
       return false;
     }
     return true;
@@ -425,6 +443,18 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   }
   ccbeta::cluster::EtcdClient::Options options;
   options.endpoints = endpoints;
+  const ccbeta::TlsFiles etcd_tls = {"--etcd_ca",   absl::GetFlag(FLAGS_etcd_ca),
+                                     "--etcd_cert", absl::GetFlag(FLAGS_etcd_cert),
+                                     "--etcd_key",  absl::GetFlag(FLAGS_etcd_key)};
+  if (!etcd_tls.ca.empty() || !etcd_tls.cert.empty() || !etcd_tls.key.empty()) {
+    absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> tls =
+        ccbeta::LoadChannelTls(etcd_tls);
+    if (!tls.ok()) {
+      std::fprintf(stderr, "ccbetad: %s\n", std::string(tls.status().message()).c_str());
+      return false;
+    }
+    options.credentials = *std::move(tls);
+  }
   // A renewal must be answered within its period.
   options.timeout = std::min(absl::Seconds(5), node.lease_ttl / 3);
   absl::StatusOr<std::unique_ptr<ccbeta::cluster::EtcdClient>> etcd =

@@ -136,13 +136,16 @@ absl::StatusOr<std::unique_ptr<EtcdClient>> EtcdClient::Connect(const Options& o
   }
   std::vector<Member> members;
   for (const std::string& given : options.endpoints) {
-    // etcd's own tools take URLs.
-    if (absl::StartsWith(given, "https://")) {
+    // etcd's own tools take URLs; the scheme must agree with the TLS.
+    const bool https = absl::StartsWith(given, "https://");
+    const bool http = absl::StartsWith(given, "http://");
+    if ((https && options.credentials == nullptr) || (http && options.credentials != nullptr)) {
       return absl::InvalidArgumentError(
-          absl::StrCat("etcd endpoint \"", absl::CHexEscape(given.substr(0, 200)),
-                       "\": TLS to etcd is not built yet; give a plain-text listener's host:port"));
+          absl::StrCat("etcd endpoint \"", absl::CHexEscape(given.substr(0, 200)), "\": ",
+                       https ? "https:// needs TLS (--etcd_ca)"
+                             : "http:// is plaintext, but TLS is on (--etcd_ca)"));
     }
-    const std::string endpoint = absl::StartsWith(given, "http://") ? given.substr(7) : given;
+    const std::string endpoint = https ? given.substr(8) : http ? given.substr(7) : given;
     if (absl::Status s = CheckAddress("etcd endpoint", endpoint); !s.ok()) return s;
     // A member that was away is tried again within a second once it is
     // back, not after gRPC's default backoff (up to 120 s): a node's
@@ -151,8 +154,10 @@ absl::StatusOr<std::unique_ptr<EtcdClient>> EtcdClient::Connect(const Options& o
     args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
     args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
     args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
-    std::shared_ptr<grpc::Channel> channel =
-        grpc::CreateCustomChannel(endpoint, grpc::InsecureChannelCredentials(), args);
+    std::shared_ptr<grpc::Channel> channel = grpc::CreateCustomChannel(
+        endpoint,
+        options.credentials != nullptr ? options.credentials : grpc::InsecureChannelCredentials(),
+        args);
     members.push_back({endpoint, etcdserverpb::KV::NewStub(channel),
                        etcdserverpb::Lease::NewStub(channel),
                        etcdserverpb::Watch::NewStub(channel)});

@@ -26,6 +26,8 @@
 #ifndef CCBETA_SERVER_CLUSTER_ETCD_CLIENT_H_
 #define CCBETA_SERVER_CLUSTER_ETCD_CLIENT_H_
 
+#include <grpcpp/security/credentials.h>
+
 #include <atomic>
 #include <cstdint>
 #include <functional>
@@ -45,11 +47,15 @@ namespace ccbeta::cluster {
 class EtcdClient {
  public:
   struct Options {
-    // host:port of each member, as in etcd's --advertise-client-urls without
-    // the scheme, or unix:PATH (etcd's unix://NAME listens on NAME in its
-    // working folder). Plain text: cluster mode's etcd is on a trusted
-    // network or loopback; TLS to etcd is not built yet.
+    // host:port of each member, as in etcd's --advertise-client-urls
+    // without the scheme (http:// or https:// is taken and dropped), or
+    // unix:PATH (etcd's unix://NAME or unixs://NAME listens on NAME in its
+    // working folder).
     std::vector<std::string> endpoints;
+    // TLS to every member (etcd's --cert-file, with --client-cert-auth a
+    // client certificate too); null: plaintext. An https:// endpoint needs
+    // it, an http:// one is refused with it.
+    std::shared_ptr<grpc::ChannelCredentials> credentials;
     // Each call's limit on one member.
     absl::Duration timeout = absl::Seconds(5);
   };

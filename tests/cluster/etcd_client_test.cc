@@ -234,11 +234,15 @@ TEST_F(EtcdClientTest, EndpointsThatAreNotAddressesAreRefused) {
     EXPECT_EQ(EtcdClient::Connect(options).status().code(), absl::StatusCode::kInvalidArgument)
         << '"' << bad << '"';
   }
-  // etcd's own tools take URLs: plain text is taken, TLS is not built.
+  // etcd's own tools take URLs, whose scheme must agree with the TLS.
   EtcdClient::Options url;
   url.endpoints = {"http://127.0.0.1:2379"};
   EXPECT_TRUE(EtcdClient::Connect(url).ok());
   url.endpoints = {"https://127.0.0.1:2379"};
+  EXPECT_EQ(EtcdClient::Connect(url).status().code(), absl::StatusCode::kInvalidArgument);
+  url.credentials = grpc::SslCredentials(grpc::SslCredentialsOptions());
+  EXPECT_TRUE(EtcdClient::Connect(url).ok());
+  url.endpoints = {"http://127.0.0.1:2379"};
   EXPECT_EQ(EtcdClient::Connect(url).status().code(), absl::StatusCode::kInvalidArgument);
   EtcdClient::Options none;
   EXPECT_EQ(EtcdClient::Connect(none).status().code(), absl::StatusCode::kInvalidArgument);

@@ -6,7 +6,9 @@
 // the streams of an admin token without a table prefix, and a forged
 // commit of any other caller changes nothing; a configuration with which
 // the nodes could not replicate to each other, or a bad peer token file,
-// is refused at start-up (exit 2), with the token never in the message.
+// is refused at start-up (exit 2), with the token never in the message;
+// and a node reaches an etcd member serving mutual TLS (over unixs://)
+// with --etcd_ca and its client certificate, and is refused without.
 
 #include <grpcpp/grpcpp.h>
 #include <sys/stat.h>
@@ -15,15 +17,19 @@
 #include <cstdlib>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "ccbeta/replication/v1/replication.grpc.pb.h"
 #include "client/client.h"
 #include "gtest/gtest.h"
+#include "server/cluster/etcd_client.h"
 #include "server/cluster/placement.h"
+#include "tests/support/etcd_process.h"
 #include "tests/support/replicated_nodes.h"
 #include "tests/support/table_spec.h"
 
@@ -270,6 +276,83 @@ TEST_F(PeerSecurityTest, StartUpRefusesABadPeerTokenFileWithoutShowingTheToken) 
         return flags;
       }(),
       "no-such-file");
+}
+
+TEST_F(PeerSecurityTest, ANodeReachesAnEtcdServingMutualTlsWithItsClientCertificate) {
+  grpc::SslCredentialsOptions ssl;
+  ssl.pem_root_certs = ReadFile(Pki("ca.pem"));
+  ssl.pem_cert_chain = ReadFile(Pki("robot.pem"));
+  ssl.pem_private_key = ReadFile(Pki("robot.key"));
+  testing::EtcdProcess etcd(dir_, "s0", "",
+                            {"--cert-file", Pki("server.pem"), "--key-file", Pki("server.key"),
+                             "--trusted-ca-file", Pki("ca.pem"), "--client-cert-auth"},
+                            grpc::SslCredentials(ssl));
+  ASSERT_TRUE(etcd.Start()) << etcd.log();
+  auto flags = [&](const std::string& id, std::vector<std::string> more) {
+    std::vector<std::string> f = {"--etcd=" + etcd.endpoint(), "--node_id=" + id,
+                                  "--advertise=" + Address(id), "--node_lease=2s"};
+    f.insert(f.end(), more.begin(), more.end());
+    return f;
+  };
+  const std::string ca = "--etcd_ca=" + Pki("ca.pem");
+  const std::string cert = "--etcd_cert=" + Pki("robot.pem");
+  const std::string key = "--etcd_key=" + Pki("robot.key");
+  Node("n", flags("n", {ca, cert, key}));
+  ASSERT_TRUE(nodes_.back()->WaitServing(Address("n"), absl::Seconds(30))) << ReadLog("n");
+  cluster::EtcdClient::Options options;
+  options.endpoints = {etcd.endpoint()};
+  options.credentials = grpc::SslCredentials(ssl);
+  absl::StatusOr<std::unique_ptr<EtcdClient>> client = EtcdClient::Connect(options);
+  ASSERT_TRUE(client.ok()) << client.status();
+  absl::StatusOr<std::optional<EtcdClient::KeyValue>> registered =
+      (*client)->Get("/ccbeta/nodes/n");
+  for (int i = 0; i < 100 && registered.ok() && !registered->has_value(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    registered = (*client)->Get("/ccbeta/nodes/n");
+  }
+  ASSERT_TRUE(registered.ok()) << registered.status();
+  EXPECT_TRUE(registered->has_value()) << ReadLog("n");
+
+  // etcd refuses the handshake: no TLS, no client certificate, or it does
+  // not trust the node's CA (exit 1: etcd does not answer).
+  struct Case {
+    std::string name;
+    std::vector<std::string> flags;
+    int code;
+    std::string why;
+  };
+  const std::string plain_endpoint = "--etcd=" + etcd.endpoint();
+  for (const Case& c : std::vector<Case>{
+           {"plain", {}, 1, "cannot join the cluster"},
+           {"nocert", {ca}, 1, "cannot join the cluster"},
+           {"intruder",
+            {ca, "--etcd_cert=" + Pki("other/intruder.pem"),
+             "--etcd_key=" + Pki("other/intruder.key")},
+            1,
+            "cannot join the cluster"},
+           {"wrongca",
+            {"--etcd_ca=" + Pki("other/ca.pem"), cert, key},
+            1,
+            "cannot join the cluster"},
+           {"noca", {cert, key}, 2, "--etcd_cert, --etcd_key: need --etcd_ca"},
+           {"halfpair", {ca, cert}, 2, "--etcd_cert, --etcd_key: give both or neither"},
+           {"badkey",
+            {ca, cert, "--etcd_key=" + Pki("server.key")},
+            2,
+            "--etcd_key: the key does not belong to the --etcd_cert certificate"},
+           {"notpem", {"--etcd_ca=" + Pki("server.key")}, 2, "--etcd_ca: not a PEM certificate"},
+       }) {
+    testing::DaemonProcess& node = Node(c.name, flags(c.name, c.flags));
+    EXPECT_EQ(ExitCode(node), c.code) << c.name << ":\n" << ReadLog(c.name);
+    EXPECT_NE(ReadLog(c.name).find(c.why), std::string::npos) << c.name << ":\n" << ReadLog(c.name);
+  }
+  // The scheme of an etcd URL must agree with the TLS.
+  ExpectRefused("https",
+                {"--etcd=https://127.0.0.1:2379", "--node_id=h", "--advertise=" + Address("h")},
+                "https:// needs TLS (--etcd_ca)");
+  ExpectRefused(
+      "http", {"--etcd=http://127.0.0.1:2379", "--node_id=h2", "--advertise=" + Address("h2"), ca},
+      "http:// is plaintext, but TLS is on");
 }
 
 }  // namespace

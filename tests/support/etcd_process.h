@@ -37,32 +37,16 @@ class EtcdProcess {
  public:
   // `dir` must exist; the member's data goes in dir/NAME.etcd. Alone, or a
   // member of `initial_cluster` (etcd's --initial-cluster, NAME=unix://NAME-peer:0
-  // for each member).
-  explicit EtcdProcess(std::string dir, std::string name = "m0", std::string initial_cluster = "")
+  // for each member). With `tls` (etcd's --cert-file, --key-file and the
+  // like), its client listener serves TLS (unixs://), and `credentials`
+  // reach it.
+  explicit EtcdProcess(std::string dir, std::string name = "m0", std::string initial_cluster = "",
+                       std::vector<std::string> tls = {},
+                       std::shared_ptr<grpc::ChannelCredentials> credentials = nullptr)
       : dir_(std::move(dir)),
         name_(std::move(name)),
-        process_("/usr/bin/env", {"-C",
-                                  dir_,
-                                  kEtcdBinary,
-                                  "--name",
-                                  name_,
-                                  "--data-dir",
-                                  name_ + ".etcd",
-                                  "--listen-client-urls",
-                                  "unix://" + name_ + "-client:0",
-                                  "--advertise-client-urls",
-                                  "unix://" + name_ + "-client:0",
-                                  "--listen-peer-urls",
-                                  "unix://" + name_ + "-peer:0",
-                                  "--initial-advertise-peer-urls",
-                                  "unix://" + name_ + "-peer:0",
-                                  "--initial-cluster",
-                                  initial_cluster.empty() ? name_ + "=unix://" + name_ + "-peer:0"
-                                                          : initial_cluster,
-                                  "--logger",
-                                  "zap",
-                                  "--log-outputs",
-                                  "stderr"}) {
+        credentials_(std::move(credentials)),
+        process_("/usr/bin/env", Args(dir_, name_, initial_cluster, std::move(tls))) {
     process_.set_output(log_path());
   }
 
@@ -84,6 +68,7 @@ class EtcdProcess {
     cluster::EtcdClient::Options options;
     options.endpoints = {endpoint()};
     options.timeout = absl::Seconds(1);
+    options.credentials = credentials_;
     for (const absl::Time end = absl::Now() + timeout; absl::Now() < end;) {
       if (process_.Exited()) return false;
       // A client of its own each time: a channel that failed to connect
@@ -107,7 +92,38 @@ class EtcdProcess {
   ChildProcess& process() { return process_; }
 
  private:
+  static std::vector<std::string> Args(const std::string& dir, const std::string& name,
+                                       const std::string& initial_cluster,
+                                       std::vector<std::string> tls) {
+    const std::string client = (tls.empty() ? "unix://" : "unixs://") + name + "-client:0";
+    const std::string peer = "unix://" + name + "-peer:0";
+    std::vector<std::string> args = {"-C",
+                                     dir,
+                                     kEtcdBinary,
+                                     "--name",
+                                     name,
+                                     "--data-dir",
+                                     name + ".etcd",
+                                     "--listen-client-urls",
+                                     client,
+                                     "--advertise-client-urls",
+                                     client,
+                                     "--listen-peer-urls",
+                                     peer,
+                                     "--initial-advertise-peer-urls",
+                                     peer,
+                                     "--initial-cluster",
+                                     initial_cluster.empty() ? name + "=" + peer : initial_cluster,
+                                     "--logger",
+                                     "zap",
+                                     "--log-outputs",
+                                     "stderr"};
+    args.insert(args.end(), tls.begin(), tls.end());
+    return args;
+  }
+
   const std::string dir_, name_;
+  const std::shared_ptr<grpc::ChannelCredentials> credentials_;
   ChildProcess process_;
 };
 
