@@ -188,7 +188,6 @@ void Replicator::ResetLink(Link* link) {
   link->queued_bytes = 0;
   link->queued.clear();
   link->acked.clear();
-  link->marked.clear();
   link->epoch_of.clear();
   link->restart = false;
   // The lag goes on from the oldest update not acknowledged: it is
@@ -211,7 +210,6 @@ void Replicator::Refresh(Link* link, const std::string& table, int64_t epoch) {
 void Replicator::ForgetTable(Link* link, const std::string& table) {
   link->queued.erase(table);
   link->acked.erase(table);
-  link->marked.erase(table);
   link->unacked.erase(table);
   std::deque<std::shared_ptr<const Item>>& queue = link->queue;
   for (auto i = queue.begin(); i != queue.end();) {
@@ -526,21 +524,30 @@ void Replicator::DecideJoin(const Member& m, const Placement& p, const std::set<
   // required (durability waited for it): then every acknowledged commit
   // is in it. Under a steady producer "everything queued" is never
   // reached (there is always a commit in flight: the CI's hang, a replica
-  // out of the set for as long as the stream ran), so a replica within a
-  // tick of the primary (it has what was queued at the last tick) is
-  // required from now, and joins once it has what is queued now.
+  // out of the set for as long as the stream ran), so a replica close
+  // behind the primary is required from now, and joins once it has what
+  // is queued now. Close: its replication lag (the oldest commit it has
+  // not acknowledged has waited that long) is within a quarter of
+  // --replica_timeout, which bounds what requiring it costs durability.
+  // (It was "it has what was queued at the last tick", with a mark not
+  // kept while the replica was in sync: a stopped replica, taken out,
+  // had the stale mark and was required again at once, and durability
+  // waited another --replica_timeout for it.)
   auto c = catching_up_.find(m);
   if (acked >= queued || (c != catching_up_.end() && acked >= c->second.target)) {
     joining_.insert(m);  // required from now on
     if (c != catching_up_.end()) catching_up_.erase(c);
     changes->join.push_back(m);
-  } else if (c == catching_up_.end()) {
-    auto mark = l.marked.find(table);
-    if (mark != l.marked.end() && acked >= mark->second) {
-      catching_up_[m] = CatchUp{queued, absl::Now()};
-    }
+  } else if (c == catching_up_.end() &&
+             LagOf(l, table) <= std::max(options_.tick, options_.replica_timeout / 4)) {
+    catching_up_[m] = CatchUp{queued, absl::Now()};
   }
-  l.marked[table] = queued;
+}
+
+absl::Duration Replicator::LagOf(const Link& link, const std::string& table) {
+  auto unacked = link.unacked.find(table);
+  if (unacked == link.unacked.end() || unacked->second.empty()) return absl::ZeroDuration();
+  return std::max(absl::ZeroDuration(), absl::Now() - unacked->second.front().second);
 }
 
 void Replicator::DecideFailovers(const std::map<std::string, Placement, std::less<>>& placed,
@@ -924,16 +931,12 @@ std::map<std::string, absl::Duration> Replicator::Lag(const std::string& table) 
   std::map<std::string, absl::Duration> out;
   std::optional<Placement> p = view_->PlacementOf(table);
   if (!p.has_value() || p->primary != options_.node_id) return out;
-  const absl::Time now = absl::Now();
   absl::MutexLock lock(&mu_);
   for (const std::string& replica : p->replicas) {
     auto link = links_.find(replica);
     if (link == links_.end()) continue;
-    auto unacked = link->second->unacked.find(table);
-    if (unacked != link->second->unacked.end()) {
-      out[replica] = std::max(absl::ZeroDuration(), now - unacked->second.front().second);
-    } else if (link->second->acked.contains(table)) {
-      out[replica] = absl::ZeroDuration();
+    if (link->second->unacked.contains(table) || link->second->acked.contains(table)) {
+      out[replica] = LagOf(*link->second, table);
     }
   }
   return out;

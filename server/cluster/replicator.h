@@ -174,7 +174,6 @@ class Replicator final : public service::Replication {
     // or will), and the commit acknowledged.
     absl::flat_hash_map<std::string, uint64_t> queued;
     absl::flat_hash_map<std::string, uint64_t> acked;
-    absl::flat_hash_map<std::string, uint64_t> marked;  // queued, at the last tick
     // The epoch (of this node's primaryship) the three above are of: a
     // table this node was primary of, then not, then again, starts over
     // with a snapshot (the outsider's: moved away and back, a replica that
@@ -217,8 +216,8 @@ class Replicator final : public service::Replication {
   Link* LinkTo(const std::string& node) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void Enqueue(Link* link, std::shared_ptr<const Item> item) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void ResetLink(Link* link) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // Forgets what `link` had of `table`: its queued items, queued, acked,
-  // marked and unacked.
+  // Forgets what `link` had of `table`: its queued items, queued, acked
+  // and unacked.
   void ForgetTable(Link* link, const std::string& table) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Forgets what `link` had of `table` if it was of another epoch than
   // `epoch`.
@@ -244,6 +243,9 @@ class Replicator final : public service::Replication {
   // now, or starts to catch up.
   void DecideJoin(const Member& m, const Placement& p, const std::set<Member>& leave,
                   Changes* changes) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // How long the oldest commit of `table` that `link`'s node has not
+  // acknowledged has waited (zero: none).
+  static absl::Duration LagOf(const Link& link, const std::string& table);
   void DecideFailovers(const std::map<std::string, Placement, std::less<>>& placed,
                        const std::map<std::string, std::string>& nodes, Changes* changes)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);

@@ -259,6 +259,36 @@ TEST_F(FailoverTest, AReplicaThatStopsAnsweringLeavesTheInSyncSetAndCannotTakeOv
   ExpectSameTable("c", "b", table_);
 }
 
+// A replica in sync that stops answering holds a durable write back for
+// one --replica_timeout, not two. It was two: taken out of the set, it was
+// required again at once (a mark of the primary's queue, not kept while it
+// was in sync, said it was close behind), and durability waited for it
+// until that timed out too (4.04 s with 2 s).
+TEST_F(FailoverTest, AStoppedInSyncReplicaHoldsADurableWriteBackForOneReplicaTimeout) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2"}));  // --replica_timeout=2s
+  std::unique_ptr<Client> client = Learner();
+  std::unique_ptr<UpdateStream> stream = Open(client.get());
+  ASSERT_NE(stream, nullptr);
+  // A while in sync, so that anything it was marked with is old.
+  absl::SleepFor(absl::Milliseconds(2500));
+  Add(stream.get(), 16);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  nodes_[1]->Signal(SIGSTOP);
+  Add(stream.get(), 16);
+  const absl::Time start = absl::Now();
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  const absl::Duration held = absl::Now() - start;
+  nodes_[1]->Signal(SIGCONT);
+  std::printf("a stopped replica held a durable write back %s (--replica_timeout=2s)\n",
+              absl::FormatDuration(held).c_str());
+  // At least the timeout; under 3.5 s, where two timeouts are 4 (measured
+  // 2.01 to 2.05 s; the margin is for the sanitizer build under load).
+  EXPECT_GE(held, absl::Milliseconds(1900));
+  EXPECT_LT(held, absl::Milliseconds(3500)) << ReadLog("a");
+  stream->Close();
+  ASSERT_TRUE(WaitPlacement([](const Placement& p) { return p.InSync("node-b"); })) << ReadLog("a");
+}
+
 // A new table's replicas join its in-sync set while a producer streams
 // into it without a pause, even one that runs a quarter of the time (a
 // slower machine). The CI's hang: the producer keeps a commit in flight to
