@@ -270,7 +270,7 @@ absl::Status Client::WhileBetweenPrimaries(
     std::optional<v1::TableLocation> moved = MovedTo(status);
     if (!moved.has_value() || !moved->primary_address().empty()) break;
     absl::SleepFor(backoff.Next());
-    status = Follow(call, Relocate(table));
+    status = Follow(call, Relocate(table, give_up));
   }
   return status;
 }
@@ -291,9 +291,12 @@ v1::Estimators::StubInterface* Client::AnyOther() const {
     absl::MutexLock lock(&stubs_mu_);
     ask.assign(known_.begin() + 1, known_.end());  // (the first is the target)
   }
+  const absl::Time end = absl::Now() + options_.timeout;
   for (const std::string& address : ask) {
+    const absl::Duration left = end - absl::Now();
+    if (left <= absl::ZeroDuration()) break;
     grpc::ClientContext context;
-    context.set_deadline(Deadline(std::min(options_.timeout, absl::Seconds(2))));
+    context.set_deadline(Deadline(std::min(left, absl::Seconds(2))));
     v1::LocateResponse response;
     v1::Estimators::StubInterface* stub = StubFor(address);
     if (stub->Locate(&context, v1::LocateRequest(), &response).ok()) return stub;
@@ -328,15 +331,20 @@ bool Client::ShouldRelocate(const absl::Status& status, const std::string& table
   return !table.empty() && Unanswered(status);
 }
 
-v1::Estimators::StubInterface* Client::Relocate(const std::string& table) const {
+v1::Estimators::StubInterface* Client::Relocate(const std::string& table,
+                                                absl::Time deadline) const {
   std::vector<std::string> ask;
   {
     absl::MutexLock lock(&stubs_mu_);
     ask = known_;
   }
+  // (Without a bound, 64 nodes that never answer were 128 s.)
+  const absl::Time end = std::min(deadline, absl::Now() + options_.timeout);
   for (const std::string& address : ask) {
+    const absl::Duration left = end - absl::Now();
+    if (left <= absl::ZeroDuration()) break;
     grpc::ClientContext context;
-    context.set_deadline(Deadline(std::min(options_.timeout, absl::Seconds(2))));
+    context.set_deadline(Deadline(std::min(left, absl::Seconds(2))));
     v1::LocateRequest request;
     request.add_tables(table);
     v1::LocateResponse response;

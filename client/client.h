@@ -202,7 +202,8 @@ class Client {
   absl::Status Follow(const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& call,
                       v1::Estimators::StubInterface* from = nullptr) const;
   // The first node this client knows, other than the target, that answers
-  // (Locate); null for none.
+  // (Locate); null for none. Each node is given at most 2 s, all of them
+  // together at most Options::timeout.
   v1::Estimators::StubInterface* AnyOther() const ABSL_LOCKS_EXCLUDED(stubs_mu_);
   // Whether `status` says the node did not answer (not a refusal), with
   // another node to ask.
@@ -212,8 +213,10 @@ class Client {
       ABSL_LOCKS_EXCLUDED(stubs_mu_);
   // Where `table` is served now, asked of the nodes this client knows (see
   // Options::seeds): its primary's stub, or null when none answered with
-  // a live primary.
-  v1::Estimators::StubInterface* Relocate(const std::string& table) const
+  // a live primary by `deadline` (and within Options::timeout; each node
+  // at most 2 s).
+  v1::Estimators::StubInterface* Relocate(const std::string& table,
+                                          absl::Time deadline = absl::InfiniteFuture()) const
       ABSL_LOCKS_EXCLUDED(stubs_mu_);
   // While `status` says no node serves `table` at the moment (UNAVAILABLE
   // with the moved trailer and no address: a failover or a move under

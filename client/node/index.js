@@ -311,14 +311,18 @@ class Client {
   }
 
   // The stub of `table`'s primary, asked of the nodes this client knows
-  // (Locate, at most 2 s each), or null when none names a live one.
+  // (Locate, at most 2 s each and timeoutMs in all), or null when none
+  // names a live one.
   async _relocate(table) {
+    const end = Date.now() + this.timeoutMs;
     for (const address of [...this._known]) {
+      const left = end - Date.now();
+      if (left <= 0) break;
       let found;
       try {
         found = await new Promise((resolve, reject) => {
           this._stubFor(address).Locate({ tables: [table] },
-            { deadline: deadline(Math.min(this.timeoutMs, 2000)) },
+            { deadline: deadline(Math.min(left, 2000)) },
             (err, response) => (err ? reject(err) : resolve(response)));
         });
       } catch (err) {
@@ -339,13 +343,17 @@ class Client {
   }
 
   // The stub of the first node this client knows, other than the target,
-  // that answers (Locate, at most 2 s each); null for none.
+  // that answers (Locate, at most 2 s each and timeoutMs in all); null for
+  // none.
   async _anyOther() {
+    const end = Date.now() + this.timeoutMs;
     for (const address of this._known.slice(1)) {
+      const left = end - Date.now();
+      if (left <= 0) break;
       const stub = this._stubFor(address);
       try {
         await new Promise((resolve, reject) => {
-          stub.Locate({}, { deadline: deadline(Math.min(this.timeoutMs, 2000)) },
+          stub.Locate({}, { deadline: deadline(Math.min(left, 2000)) },
             (err, response) => (err ? reject(err) : resolve(response)));
         });
         return stub;

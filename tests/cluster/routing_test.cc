@@ -8,7 +8,10 @@
 
 #include <grpcpp/grpcpp.h>
 #include <stdio.h>
+#include <sys/socket.h>
+#include <sys/un.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <filesystem>
 #include <map>
@@ -743,6 +746,53 @@ TEST_F(RoutingTest, ATablePlacedNowhereIsServedByNoNodeNotEvenItsCreator) {
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   EXPECT_EQ(got.error_code(), grpc::StatusCode::NOT_FOUND) << got.error_message();
+}
+
+}  // namespace
+}  // namespace ccbeta::cluster
+
+namespace ccbeta::cluster {
+namespace {
+
+// A unix socket that listens and never accepts: a connection to it is
+// made (the backlog) and never answered, as by a node that hangs.
+int Blackhole(const std::string& path) {
+  const int fd = ::socket(AF_UNIX, SOCK_STREAM, 0);
+  sockaddr_un addr = {};
+  addr.sun_family = AF_UNIX;
+  std::snprintf(addr.sun_path, sizeof addr.sun_path, "%s", path.c_str());
+  EXPECT_EQ(::bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr), 0) << path;
+  EXPECT_EQ(::listen(fd, 64), 0);
+  return fd;
+}
+
+// Found in review: a call whose node is gone asked every node it
+// knew where the table is, each for up to 2 s, however long its timeout:
+// 5 seeds that never answer held a 3-s call 10 s. Now all the asking
+// together ends within the call's timeout.
+TEST(RelocateTest, SeedsThatNeverAnswerHoldACallNoLongerThanItsTimeout) {
+  char dir[] = "/tmp/ccbeta-relocate-XXXXXX";
+  ASSERT_NE(mkdtemp(dir), nullptr);
+  Client::Options options;
+  options.timeout = absl::Seconds(3);
+  std::vector<int> holes;
+  for (int i = 0; i < 5; ++i) {
+    const std::string path = absl::StrCat(dir, "/hole", i);
+    holes.push_back(Blackhole(path));
+    options.seeds.push_back("unix:" + path);
+  }
+  std::unique_ptr<Client> client = Client::Connect(absl::StrCat("unix:", dir, "/nobody"), options);
+  const absl::Time start = absl::Now();
+  absl::StatusOr<v1::Table> table = client->GetTable("t");
+  const absl::Duration took = absl::Now() - start;
+  EXPECT_FALSE(table.ok());
+  std::printf("a call with 5 seeds that never answer ended after %s (timeout 3s): %s\n",
+              absl::FormatDuration(took).c_str(), table.status().ToString().c_str());
+  // The call's own 3 s, plus the seeds' asking within it: under 6.5 s
+  // (was 10 s and more).
+  EXPECT_LT(took, absl::Milliseconds(6500));
+  for (int fd : holes) ::close(fd);
+  std::filesystem::remove_all(dir);
 }
 
 }  // namespace

@@ -7,6 +7,7 @@ import concurrent.futures
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import tempfile
 import threading
@@ -296,6 +297,25 @@ class FloodingNodeTest(unittest.TestCase):
         self.assertEqual(len(known), 64)
         self.assertEqual(known[:3], [target, "unix:/nonexistent/seed", "unix:/nonexistent/n0"])
         self.assertTrue(all(len(a) <= 1024 for a in known))
+
+    def test_seeds_that_never_answer_are_asked_no_longer_than_the_timeout(self):
+        # Found in review: each of them was asked for up to 2 s, whatever
+        # the timeout (5 of them: 10 s for a 3-s client).
+        folder = tempfile.mkdtemp(prefix="ccbeta-py-holes-")
+        self.addCleanup(shutil.rmtree, folder, True)
+        seeds = []
+        for i in range(5):
+            hole = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self.addCleanup(hole.close)
+            hole.bind(os.path.join(folder, f"hole{i}"))
+            hole.listen(64)  # and never accepts: connected, never answered
+            seeds.append("unix:" + os.path.join(folder, f"hole{i}"))
+        with Client("unix:" + os.path.join(folder, "nobody"), seeds=seeds, timeout=3) as client:
+            start = time.monotonic()
+            self.assertIsNone(client._relocate("t"))
+            took = time.monotonic() - start
+        print(f"5 seeds that never answer asked for {took:.2f} s (timeout 3 s)")
+        self.assertLess(took, 4.5)
 
 
 if __name__ == "__main__":

@@ -236,3 +236,31 @@ test('a node that names thousands of nodes is not believed without bound', async
     fs.rmSync(dir, { recursive: true, force: true });
   }
 });
+
+test('seeds that never answer are asked no longer than the timeout', async () => {
+  // Found in review: each was asked for up to 2 s, whatever the timeout.
+  const net = require('node:net');
+  const dir = tempDir();
+  const holes = [];
+  const sockets = [];
+  for (let i = 0; i < 5; i += 1) {
+    // Accepts and never answers.
+    const hole = net.createServer((socket) => sockets.push(socket));
+    await new Promise((resolve) => hole.listen(path.join(dir, `hole${i}`), resolve));
+    holes.push(hole);
+  }
+  const seeds = holes.map((_, i) => `unix:${path.join(dir, `hole${i}`)}`);
+  const client = new ccbeta.Client(`unix:${path.join(dir, 'nobody')}`, { seeds, timeoutMs: 3000 });
+  try {
+    const start = Date.now();
+    assert.strictEqual(await client._relocate('t'), null);
+    const took = Date.now() - start;
+    console.log(`5 seeds that never answer asked for ${took} ms (timeout 3000 ms)`);
+    assert.ok(took < 4500, `${took} ms`);
+  } finally {
+    await client.close();
+    for (const socket of sockets) socket.destroy();
+    for (const hole of holes) hole.close();
+    fs.rmSync(dir, { recursive: true, force: true });
+  }
+});

@@ -374,13 +374,18 @@ class Client:
 
     def _relocate(self, table: str):
         """The stub of `table`'s primary, asked of the nodes this client
-        knows (Locate, at most 2 s each), or None when none names a live one."""
+        knows (Locate, at most 2 s each and `timeout` in all), or None when
+        none names a live one."""
         with self._nodes_lock:
             known = list(self._known)
+        end = time.monotonic() + self.timeout
         for address in known:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
             try:
                 found = self._stub_for(address).Locate(pb.LocateRequest(tables=[table]),
-                                                       timeout=min(self.timeout, 2.0))
+                                                       timeout=min(left, 2.0))
             except grpc.RpcError:
                 continue
             with self._nodes_lock:
@@ -397,13 +402,18 @@ class Client:
 
     def _any_other(self):
         """The stub of the first node this client knows, other than the
-        target, that answers (Locate, at most 2 s each); None for none."""
+        target, that answers (Locate, at most 2 s each and `timeout` in all);
+        None for none."""
         with self._nodes_lock:
             others = list(self._known[1:])
+        end = time.monotonic() + self.timeout
         for address in others:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
             stub = self._stub_for(address)
             try:
-                stub.Locate(pb.LocateRequest(), timeout=min(self.timeout, 2.0))
+                stub.Locate(pb.LocateRequest(), timeout=min(left, 2.0))
                 return stub
             except grpc.RpcError:
                 continue
