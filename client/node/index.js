@@ -374,10 +374,19 @@ class Client {
   // One call; when its node does not answer, once again where `table` is
   // served (Locate of the known nodes) or, `anyNode`, on the first other
   // node that answers.
-  async _unary(method, request, timeoutMs = this.timeoutMs, { table = null, anyNode = false } = {}) {
+  async _unary(method, request, timeoutMs = this.timeoutMs, where = {}) {
+    return this._reach((stub) => this._callOn(stub, method, request, timeoutMs), timeoutMs, where);
+  }
+
+  // `once(stub)` (a promise) on the target, following refusals to the
+  // table's primary; when the node does not answer, once again where
+  // `table` is served or, `anyNode`, on the first other node that answers;
+  // while no node serves `table` (a failover or a move), again within
+  // `timeoutMs`.
+  async _reach(once, timeoutMs, { table = null, anyNode = false } = {}) {
     let failed;
     try {
-      return await this._call(method, request, timeoutMs, this._stub);
+      return await this._follow(once, this._stub);
     } catch (err) {
       failed = err;
     }
@@ -385,15 +394,14 @@ class Client {
       const there = anyNode ? await this._anyOther() : await this._relocate(table);
       if (there) {
         try {
-          return await this._call(method, request, timeoutMs, there);
+          return await this._follow(once, there);
         } catch (err) {
           failed = err;
         }
       }
     }
     if (table === null) throw failed;
-    return this._whileBetweenPrimaries(failed, table, timeoutMs,
-      (stub) => this._call(method, request, timeoutMs, stub));
+    return this._whileBetweenPrimaries(failed, table, timeoutMs, (stub) => this._follow(once, stub));
   }
 
   // While `err` says no node serves `table` at the moment (UNAVAILABLE with
@@ -416,26 +424,33 @@ class Client {
     throw err;
   }
 
-  async _call(method, request, timeoutMs, from) {
+  // `once(stub)` on `from` and, while it is refused because another node
+  // serves the table (and followMoved), again there, at most MAX_HOPS times.
+  async _follow(once, from) {
     let stub = from;
     for (let hop = 0; ; ++hop) {
       try {
-        return await new Promise((resolve, reject) => {
-          if (this._closed) {
-            reject(new CcbetaError(grpc.status.CANCELLED, 'the client is closed'));
-            return;
-          }
-          stub[method](request, { deadline: deadline(timeoutMs) }, (err, response) => {
-            if (err) reject(fromGrpc(err));
-            else resolve(response);
-          });
-        });
+        return await once(stub);
       } catch (err) {
         const moved = err.moved;
         if (!moved || !moved.primaryAddress || !this.followMoved || hop === MAX_HOPS) throw err;
         stub = this._stubFor(moved.primaryAddress);
       }
     }
+  }
+
+  // One unary call on `stub`.
+  _callOn(stub, method, request, timeoutMs) {
+    return new Promise((resolve, reject) => {
+      if (this._closed) {
+        reject(new CcbetaError(grpc.status.CANCELLED, 'the client is closed'));
+        return;
+      }
+      stub[method](request, { deadline: deadline(timeoutMs) }, (err, response) => {
+        if (err) reject(fromGrpc(err));
+        else resolve(response);
+      });
+    });
   }
 
   /**
@@ -448,13 +463,28 @@ class Client {
       { anyNode: true });
   }
 
-  // A server stream, cancelled when the client closes.
-  _serverStream(method, request, options) {
+  // A server stream on `stub` (the target's by default), cancelled when the
+  // client closes.
+  _serverStream(method, request, options, stub = this._stub) {
     if (this._closed) throw new CcbetaError(grpc.status.CANCELLED, 'the client is closed');
-    const call = this._stub[method](request, options);
+    const call = stub[method](request, options);
     this._calls.add(call);
     call.on('close', () => this._calls.delete(call));
     return call;
+  }
+
+  // A server stream on `stub` once its first message (or its end) has
+  // come: {call, pages, first}. A refusal before it rejects, so that the
+  // stream can be opened again elsewhere having yielded nothing twice.
+  async _openedStream(stub, method, request, options) {
+    const call = this._serverStream(method, request, options, stub);
+    const pages = call[Symbol.asyncIterator]();
+    try {
+      return { call, pages, first: await pages.next() };
+    } catch (err) {
+      call.cancel();
+      throw fromGrpc(err);
+    }
   }
 
   /** The server's version, git revision and uptime. */
@@ -508,9 +538,14 @@ class Client {
     const { startKey = 0, limit = 0, timeoutMs = this.timeoutMs } = options;
     const request = { table: checkText(table, 'the table name'), startKey: checkKeys([startKey], 'startKey')[0],
       limit: checkWhole(limit, 'limit', 0, Number.MAX_SAFE_INTEGER) };
-    const call = this._serverStream('Scan', request, { deadline: deadline(timeoutMs) });
+    // Followed to the table's primary, asked of the seeds, or waited for
+    // between primaries, as a unary call about the table is: before its
+    // first page, so none is yielded twice.
+    const { call, pages, first } = await this._reach(
+      (stub) => this._openedStream(stub, 'Scan', request, { deadline: deadline(timeoutMs) }),
+      timeoutMs, { table });
     try {
-      for await (const page of call) yield* page.entries;
+      for (let page = first; !page.done; page = await pages.next()) yield* page.value.entries;
     } catch (err) {
       throw fromGrpc(err);
     } finally {

@@ -62,6 +62,13 @@ async function withCluster(body) {
   }
 }
 
+// Every entry a scan yields.
+async function collect(entries) {
+  const out = [];
+  for await (const e of entries) out.push(e);
+  return out;
+}
+
 test('calls follow a table to its primary', () => withCluster(async (nodes) => {
   const a = new ccbeta.Client(nodes.a.target);
   for (let i = 0; i < 8; ++i) await a.createTable(`t${i}`, [4, 2]);
@@ -73,6 +80,7 @@ test('calls follow a table to its primary', () => withCluster(async (nodes) => {
   // Made through node a, served by node b.
   assert.strictEqual((await a.getTable(table)).name, table);
   assert.strictEqual((await a.lookup(table, [0, 1, 2])).length, 3);
+  assert.deepStrictEqual((await collect(a.scan(table))).map((e) => e.key), [0, 1, 2, 3, 4, 5, 6, 7]);
   assert.ok(!(await a.listTables()).some((t) => t.name === table));
   assert.strictEqual((await a.locate([table])).locations[0].primaryAddress, nodes.b.target);
   await assert.rejects(a.locate(['nope']), (e) => e.codeName === 'NOT_FOUND');
@@ -100,6 +108,8 @@ test('calls follow a table to its primary', () => withCluster(async (nodes) => {
     assert.strictEqual(e.moved.primaryAddress, nodes.b.target);
     return true;
   });
+  await assert.rejects(collect(a.scan(table)), (e) => e.codeName === 'FAILED_PRECONDITION' &&
+    e.moved.primaryNode === 'node-b');
   await a.close();
 }));
 
@@ -155,6 +165,7 @@ test('with its node dead, unary calls ask the seeds', () => withCluster(async (n
   const client = new ccbeta.Client(nodes.a.target, { seeds: [nodes.b.target], timeoutMs: 5000 });
   assert.strictEqual((await client.getTable(table)).name, table);
   assert.strictEqual((await client.lookup(table, [0, 1])).length, 2);
+  assert.strictEqual((await collect(client.scan(table))).length, 4);
   await client.resetTable(table);
   // (A call about one node stays there.)
   await assert.rejects(client.serverInfo(), (e) => e.code === ccbeta.status.UNAVAILABLE);
@@ -174,7 +185,7 @@ test('with its node dead, unary calls ask the seeds', () => withCluster(async (n
 
 // While a move waits for its new node (stopped here, so that it gives up),
 // the table is served nowhere (UNAVAILABLE with the moved trailer and no
-// address): getTable waits and asks again.
+// address): getTable and scan wait and ask again.
 test('a unary call during a move waits until the table is served again', () => withCluster(async (nodes) => {
   const a = new ccbeta.Client(nodes.a.target);
   for (let i = 0; i < 8; ++i) await a.createTable(`m${i}`, [4]);
@@ -190,11 +201,14 @@ test('a unary call during a move waits until the table is served again', () => w
     moving = a.moveTable(table, 'node-b').then(() => null, (e) => e);
     await new Promise((r) => setTimeout(r, 300)); // fenced by now, waiting for node-b
     const asked = Date.now();
-    const got = await reader.getTable(table);
+    const [got, scanned] = await Promise.all([reader.getTable(table),
+      collect(reader.scan(table)).then((entries) => ({ entries, waited: Date.now() - asked }))]);
     const waited = Date.now() - asked;
     assert.ok(await moving, 'node-b, stopped, cannot take the table');
     assert.strictEqual(got.name, table);
     assert.ok(waited > 500, `answered after ${waited} ms, while the table was fenced?`);
+    assert.strictEqual(scanned.entries.length, 4);
+    assert.ok(scanned.waited > 500, `scanned after ${scanned.waited} ms, while the table was fenced?`);
   } finally {
     nodes.b.process.kill('SIGCONT');
     if (moving) await moving;
