@@ -249,15 +249,23 @@ absl::StatusOr<Response> Client::Unary(grpc::Status (v1::Estimators::StubInterfa
     context.set_deadline(Deadline(options_.timeout));
     return FromGrpc((stub->*method)(&context, request, &response), context);
   };
+  absl::Status s = Reach(once, elsewhere, table);
+  if (!s.ok()) return s;
+  return response;
+}
+
+absl::Status Client::Reach(const std::function<absl::Status(v1::Estimators::StubInterface*)>& once,
+                           Elsewhere elsewhere, const std::string& table,
+                           const std::function<bool()>& again) const {
   absl::Status s = Follow(once);
-  if (!s.ok() && elsewhere != Elsewhere::kNowhere && Unanswered(s)) {
+  auto may = [&] { return !again || again(); };
+  if (!s.ok() && elsewhere != Elsewhere::kNowhere && may() && Unanswered(s)) {
     v1::Estimators::StubInterface* there =
         elsewhere == Elsewhere::kAnyNode ? AnyOther() : Relocate(table);
     if (there != nullptr) s = Follow(once, there);
   }
-  if (elsewhere == Elsewhere::kWhereTheTableIs) s = WhileBetweenPrimaries(s, table, once);
-  if (!s.ok()) return s;
-  return response;
+  if (elsewhere == Elsewhere::kWhereTheTableIs && may()) s = WhileBetweenPrimaries(s, table, once);
+  return s;
 }
 
 absl::Status Client::WhileBetweenPrimaries(
@@ -475,12 +483,8 @@ absl::Status Client::Scan(const std::string& table, uint64_t start_key, uint64_t
     }
     return FromGrpc(reader->Finish(), context);
   };
-  absl::Status s = Follow(once);
-  if (!s.ok() && !paged && ShouldRelocate(s, table)) {
-    if (v1::Estimators::StubInterface* there = Relocate(table)) s = Follow(once, there);
-  }
-  if (!paged) s = WhileBetweenPrimaries(s, table, once);
-  return s;
+  return Reach(once, table.empty() ? Elsewhere::kNowhere : Elsewhere::kWhereTheTableIs, table,
+               [&paged] { return !paged; });
 }
 
 absl::Status Client::Watch(const v1::WatchRequest& request, absl::Duration timeout,

@@ -218,6 +218,17 @@ class Client {
   v1::Estimators::StubInterface* Relocate(const std::string& table,
                                           absl::Time deadline = absl::InfiniteFuture()) const
       ABSL_LOCKS_EXCLUDED(stubs_mu_);
+  // `once` on the target, following refusals to the table's primary
+  // (Follow); when the node does not answer, once again where `table` is
+  // (kWhereTheTableIs: Relocate) or on the first other node that answers
+  // (kAnyNode); and, kWhereTheTableIs, while no node serves the table,
+  // again (WhileBetweenPrimaries). Each retry only while `again` (none:
+  // always) says `once` may be made again (a scan that delivered pages
+  // may not). The last status.
+  absl::Status Reach(const std::function<absl::Status(v1::Estimators::StubInterface* stub)>& once,
+                     Elsewhere elsewhere, const std::string& table,
+                     const std::function<bool()>& again = nullptr) const
+      ABSL_LOCKS_EXCLUDED(stubs_mu_);
   // While `status` says no node serves `table` at the moment (UNAVAILABLE
   // with the moved trailer and no address: a failover or a move under
   // way), runs `call` again where Relocate says, backing off from 50 ms to

@@ -29,6 +29,7 @@
 #include "absl/synchronization/notification.h"
 #include "base/status_macros.h"
 #include "server/service/raw_call.h"
+#include "server/tls_files.h"
 #include "server/web/http_listen.h"
 
 namespace ccbeta {
@@ -38,44 +39,6 @@ namespace {
 // only for a refused database.
 absl::Status ConfigError(absl::string_view flag, absl::string_view why) {
   return absl::InvalidArgumentError(absl::StrCat(flag, ": ", why));
-}
-
-absl::StatusOr<std::string> ReadPem(absl::string_view flag, const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::stringstream contents;
-  contents << in.rdbuf();
-  if (!in || contents.str().empty()) return ConfigError(flag, absl::StrCat("cannot read ", path));
-  return contents.str();
-}
-
-// The first certificate in `pem`, checked by OpenSSL, so that a bad file is
-// an error at start-up rather than a failed handshake later.
-absl::Status CheckPem(absl::string_view flag, const std::string& pem, bool is_key,
-                      const std::string& cert_pem_for_key,
-                      absl::string_view cert_flag = "--tls_cert") {
-  BIO* bio = BIO_new_mem_buf(pem.data(), static_cast<int>(pem.size()));
-  absl::Status status;
-  if (is_key) {
-    EVP_PKEY* key = PEM_read_bio_PrivateKey(bio, nullptr, nullptr, nullptr);
-    BIO* cert_bio =
-        BIO_new_mem_buf(cert_pem_for_key.data(), static_cast<int>(cert_pem_for_key.size()));
-    X509* cert = PEM_read_bio_X509(cert_bio, nullptr, nullptr, nullptr);
-    if (key == nullptr) {
-      status = ConfigError(flag, "not a PEM private key (or one with a passphrase)");
-    } else if (cert != nullptr && X509_check_private_key(cert, key) != 1) {
-      status = ConfigError(
-          flag, absl::StrCat("the key does not belong to the ", cert_flag, " certificate"));
-    }
-    X509_free(cert);
-    BIO_free(cert_bio);
-    EVP_PKEY_free(key);
-  } else {
-    X509* cert = PEM_read_bio_X509(bio, nullptr, nullptr, nullptr);
-    if (cert == nullptr) status = ConfigError(flag, "not a PEM certificate");
-    X509_free(cert);
-  }
-  BIO_free(bio);
-  return status;
 }
 
 absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> ListeningCredentials(
@@ -93,12 +56,12 @@ absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> ListeningCredentials(
   grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
   CCBETA_ASSIGN_OR_RETURN(pair.cert_chain, ReadPem("--tls_cert", options.tls_cert));
   CCBETA_ASSIGN_OR_RETURN(pair.private_key, ReadPem("--tls_key", options.tls_key));
-  CCBETA_RETURN_IF_ERROR(CheckPem("--tls_cert", pair.cert_chain, false, ""));
-  CCBETA_RETURN_IF_ERROR(CheckPem("--tls_key", pair.private_key, true, pair.cert_chain));
+  CCBETA_RETURN_IF_ERROR(CheckCertificatePem("--tls_cert", pair.cert_chain));
+  CCBETA_RETURN_IF_ERROR(CheckKeyPem("--tls_key", pair.private_key, "--tls_cert", pair.cert_chain));
   ssl.pem_key_cert_pairs.push_back(std::move(pair));
   if (!options.tls_client_ca.empty()) {
     CCBETA_ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadPem("--tls_client_ca", options.tls_client_ca));
-    CCBETA_RETURN_IF_ERROR(CheckPem("--tls_client_ca", ssl.pem_root_certs, false, ""));
+    CCBETA_RETURN_IF_ERROR(CheckCertificatePem("--tls_client_ca", ssl.pem_root_certs));
     ssl.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
   }
   return grpc::SslServerCredentials(ssl);
@@ -132,31 +95,21 @@ absl::Status CheckUnixSocketFree(const std::string& path) {
   return absl::OkStatus();
 }
 
-}  // namespace
-
-absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> LoadChannelTls(const TlsFiles& files) {
-  if (files.cert.empty() != files.key.empty()) {
-    return ConfigError(absl::StrCat(files.cert_flag, ", ", files.key_flag), "give both or neither");
+// The host the other nodes dial at `advertise` (host:port, [v6]:port, or
+// unix:PATH, whose TLS name is "localhost").
+std::string AdvertisedHost(const std::string& advertise) {
+  if (absl::StartsWith(advertise, "unix:")) return "localhost";
+  const std::string host = advertise.substr(0, advertise.rfind(':'));
+  if (host.size() >= 2 && host.front() == '[' && host.back() == ']') {
+    return host.substr(1, host.size() - 2);
   }
-  if (files.ca.empty()) {
-    if (files.cert.empty()) return ConfigError(files.ca_flag, "is needed");
-    return ConfigError(absl::StrCat(files.cert_flag, ", ", files.key_flag),
-                       absl::StrCat("need ", files.ca_flag));
-  }
-  grpc::SslCredentialsOptions ssl;
-  CCBETA_ASSIGN_OR_RETURN(ssl.pem_root_certs, ReadPem(files.ca_flag, files.ca));
-  CCBETA_RETURN_IF_ERROR(CheckPem(files.ca_flag, ssl.pem_root_certs, false, ""));
-  if (!files.cert.empty()) {
-    CCBETA_ASSIGN_OR_RETURN(ssl.pem_cert_chain, ReadPem(files.cert_flag, files.cert));
-    CCBETA_ASSIGN_OR_RETURN(ssl.pem_private_key, ReadPem(files.key_flag, files.key));
-    CCBETA_RETURN_IF_ERROR(CheckPem(files.cert_flag, ssl.pem_cert_chain, false, ""));
-    CCBETA_RETURN_IF_ERROR(
-        CheckPem(files.key_flag, ssl.pem_private_key, true, ssl.pem_cert_chain, files.cert_flag));
-  }
-  return grpc::SslCredentials(ssl);
+  return host;
 }
 
-absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options) {
+}  // namespace
+
+absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options,
+                                            const std::string& advertise) {
   PeerDialing peers;
   if (options.tls_cert.empty() != options.peer_tls_ca.empty()) {
     return options.tls_cert.empty()
@@ -177,11 +130,18 @@ absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options) {
     CCBETA_ASSIGN_OR_RETURN(peers.credentials,
                             LoadChannelTls({"--peer_tls_ca", options.peer_tls_ca, "--tls_cert",
                                             options.tls_cert, "--tls_key", options.tls_key}));
+    // A node whose certificate its peers would refuse would still be given
+    // tables, which no client could then reach (the outsider's).
+    CCBETA_ASSIGN_OR_RETURN(const std::string cert, ReadPem("--tls_cert", options.tls_cert));
+    CCBETA_ASSIGN_OR_RETURN(const std::string ca, ReadPem("--peer_tls_ca", options.peer_tls_ca));
+    CCBETA_RETURN_IF_ERROR(
+        CheckPeerCertificate("--tls_cert", cert, "--peer_tls_ca", ca, AdvertisedHost(advertise)));
   }
   if (options.peer_token_file.empty()) return peers;
   absl::StatusOr<std::string> token = access::LoadToken(options.peer_token_file);
   if (!token.ok()) return ConfigError("--peer_token_file", token.status().message());
-  if (options.peer_tls_ca.empty()) {
+  // (A node on a unix socket is reached on this machine only.)
+  if (options.peer_tls_ca.empty() && !absl::StartsWith(advertise, "unix:")) {
     if (!options.allow_insecure_tokens) {
       return ConfigError("--peer_token_file",
                          "the token would cross the network in plaintext to the other nodes: give "
@@ -589,6 +549,9 @@ absl::StatusOr<std::unique_ptr<CcbetaServer>> CcbetaServer::Start(const ServerOp
                           ListeningCredentials(options));
   CCBETA_ASSIGN_OR_RETURN(access::AccessPolicy policy, LoadAccess(options, &s->warning_));
   CCBETA_RETURN_IF_ERROR(CheckListenLists(options, &s->warning_));
+  if (std::string open = KeyFileWarning("--tls_key", options.tls_key); !open.empty()) {
+    absl::StrAppend(&s->warning_, s->warning_.empty() ? "" : "; ", open);
+  }
   CCBETA_ASSIGN_OR_RETURN(const bool fresh_db, CheckPaths(options));
   // A database this start creates is removed again if the start fails
   // after all (a taken port): nothing was served from it.

@@ -93,18 +93,6 @@ struct ServerOptions {
   service::Replication* replication = nullptr;
 };
 
-// TLS channel credentials from PEM files, each read and checked at
-// start-up: `ca`, the CA the server's certificate is checked against, and
-// optionally a client certificate `cert` with its `key` (both or neither).
-// InvalidArgument naming the flag for a missing or bad file, a key that
-// does not belong to the certificate, or a certificate without `ca`.
-struct TlsFiles {
-  std::string ca_flag, ca;
-  std::string cert_flag, cert;
-  std::string key_flag, key;
-};
-absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> LoadChannelTls(const TlsFiles& files);
-
 // How a cluster node dials the other nodes' replica side, from `options`.
 struct PeerDialing {
   // TLS with peer_tls_ca as the root and this node's tls_cert and tls_key
@@ -119,7 +107,10 @@ struct PeerDialing {
 // serve each other on the port clients use, by the same rules): tls_cert
 // without peer_tls_ca or the reverse, tokens without peer_token_file, and a
 // peer token over plaintext without allow_insecure_tokens.
-absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options);
+// `advertise` is this node's --advertise address: its certificate must
+// name the host, and one on a unix socket may send its token without TLS.
+absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options,
+                                            const std::string& advertise);
 
 class CcbetaServer {
  public:

@@ -55,6 +55,7 @@
 #include "server/cluster/replicator.h"
 #include "server/cluster/table_mover.h"
 #include "server/cluster/table_router.h"
+#include "server/tls_files.h"
 
 ABSL_FLAG(std::string, listen, "127.0.0.1:50051", "address to serve on: host:port or unix:PATH");
 ABSL_FLAG(std::string, db, "./ccbeta.db", "the SQLite database file (created if missing)");
@@ -512,7 +513,8 @@ int JoinExitCode(const absl::Status& status) {
 // live node holds, or an etcd that does not answer; then the routing, into
 // `options`. The exit code if the node cannot join, 0 if it can.
 int PrepareCluster(Cluster* cluster, ccbeta::ServerOptions* options) {
-  absl::StatusOr<ccbeta::PeerDialing> peers = ccbeta::LoadPeerDialing(*options);
+  absl::StatusOr<ccbeta::PeerDialing> peers =
+      ccbeta::LoadPeerDialing(*options, cluster->node.advertise);
   if (!peers.ok()) {
     std::fprintf(stderr, "ccbetad: %s\n", std::string(peers.status().message()).c_str());
     return 2;

@@ -289,13 +289,14 @@ absl::StatusOr<bool> EtcdClient::PutIfModRevision(absl::string_view key, absl::s
   return PutIf(WrittenAt(key, mod_revision), key, value, lease);
 }
 
-absl::StatusOr<bool> EtcdClient::Delete(absl::string_view key) {
+absl::StatusOr<bool> EtcdClient::Delete(absl::string_view key, int64_t* revision) {
   etcdserverpb::DeleteRangeRequest req;
   req.set_key(std::string(key));
   etcdserverpb::DeleteRangeResponse resp;
   absl::Status s = OnSomeMember(
       [&](Member& m, grpc::ClientContext& ctx) { return m.kv->DeleteRange(&ctx, req, &resp); });
   if (!s.ok()) return s;
+  if (revision != nullptr) *revision = resp.header().revision();
   return resp.deleted() > 0;
 }
 

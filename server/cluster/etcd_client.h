@@ -101,8 +101,9 @@ class EtcdClient {
   absl::StatusOr<std::optional<int64_t>> PutIfModRevisions(
       absl::string_view key, absl::string_view value, int64_t mod_revision,
       const std::vector<std::pair<std::string, int64_t>>& conditions, int64_t lease = 0);
-  // Deletes `key`; whether it existed.
-  absl::StatusOr<bool> Delete(absl::string_view key);
+  // Deletes `key`; whether it existed, and (if `revision`) the store's
+  // revision after the delete.
+  absl::StatusOr<bool> Delete(absl::string_view key, int64_t* revision = nullptr);
   // Deletes `key` only if its last write was at `mod_revision` (at least 1);
   // whether it did.
   absl::StatusOr<bool> DeleteIfModRevision(absl::string_view key, int64_t mod_revision);

@@ -268,10 +268,14 @@ void TableRouter::Drain(std::string node, bool undo,
 absl::StatusOr<bool> TableRouter::DoDrain(const std::string& node, bool undo) {
   const std::string key = DrainPrefix(options_.prefix) + node;
   if (undo) {
-    absl::StatusOr<bool> deleted = etcd_->Delete(key);
+    int64_t revision = 0;
+    absl::StatusOr<bool> deleted = etcd_->Delete(key, &revision);
     if (!deleted.ok())
       return absl::UnavailableError(
           absl::StrCat("etcd did not answer: ", deleted.status().message()));
+    // (Read your writes: a Locate through this node after the undo shows
+    // it; seen in a local run: the mark still shown right after.)
+    view_->WaitFor(revision, absl::Seconds(2));
     return *deleted;  // (etcd's answer: whether the mark was there)
   }
   const bool was = view_->drained().count(node) > 0;  // (as the view shows)

@@ -12,6 +12,7 @@
 
 #include <grpcpp/grpcpp.h>
 #include <sys/stat.h>
+#include <sys/types.h>
 
 #include <chrono>
 #include <cstdlib>
@@ -21,6 +22,7 @@
 #include <sstream>
 #include <string>
 #include <thread>
+#include <tuple>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
@@ -87,8 +89,10 @@ class PeerSecurityTest : public testing::ReplicatedNodesTest {
     const std::string tokens =
         WriteFile("tokens", absl::StrCat(kPeerToken, " admin\n", kWriterToken, " write\n",
                                          kRobotAdminToken, " admin robot.\n"));
-    return {"--tokens=" + tokens, "--peer_token_file=" + WriteFile("peer_token", peer_token + "\n"),
-            "--allow_insecure_tokens"};
+    // (No --allow_insecure_tokens: on unix sockets, tokens stay on the
+    // machine.)
+    return {"--tokens=" + tokens,
+            "--peer_token_file=" + WriteFile("peer_token", peer_token + "\n")};
   }
   // Nodes p and r with `flags`, one replica per table, and `table_`.
   void StartTwo(const std::vector<std::string>& flags) {
@@ -137,9 +141,14 @@ TEST_F(PeerSecurityTest, NodesServingMutualTlsReplicateToEachOtherOverIt) {
 
 TEST_F(PeerSecurityTest, ANodeShipsNothingToAPeerWhoseCertificateItsPeerCaDidNotSign) {
   UseTlsClient();
-  // node-p trusts only another CA: node-r's certificate fails its check.
-  std::vector<std::string> p_flags = {"--replicas=1"}, r_flags = {"--replicas=1"};
-  for (const std::string& f : TlsFlags(Pki("other/ca.pem"))) p_flags.push_back(f);
+  client_options_.tls_ca_pem += ReadFile(Pki("other/ca.pem"));  // the client trusts both
+  // node-p's certificate and peer CA are another CA's: node-r's
+  // certificate fails its check (and node-p's would fail node-r's).
+  std::vector<std::string> p_flags = {"--replicas=1", "--tls_cert=" + Pki("other/server.pem"),
+                                      "--tls_key=" + Pki("other/server.key"),
+                                      "--tls_client_ca=" + Pki("ca.pem"),
+                                      "--peer_tls_ca=" + Pki("other/ca.pem")};
+  std::vector<std::string> r_flags = {"--replicas=1"};
   for (const std::string& f : TlsFlags(Pki("ca.pem"))) r_flags.push_back(f);
   ServingNode("p", "node-p", p_flags);
   ServingNode("r", "node-r", r_flags);
@@ -230,11 +239,89 @@ TEST_F(PeerSecurityTest, StartUpRefusesNodesThatCouldNotReplicateToEachOther) {
   ExpectRefused("d", cluster("d", {"--tokens=" + tokens, "--allow_insecure_tokens"}),
                 "give --peer_token_file too");
   const std::string peer = WriteFile("peer", kPeerToken);
-  ExpectRefused("e", cluster("e", {"--peer_token_file=" + peer}),
+  // (Over TCP: a node on a unix socket is reached on its machine only.)
+  ExpectRefused("e", cluster("e", {"--peer_token_file=" + peer, "--advertise=127.0.0.1:9"}),
                 "would cross the network in plaintext");
   // Outside cluster mode.
   ExpectRefused("f", {"--listen=" + Address("f"), "--db=" + Db("f"), "--peer_token_file=" + peer},
                 "are for cluster mode");
+}
+
+// The outsider's: a node whose certificate its peers would refuse
+// started, and was given tables no client could reach; a FIFO for a PEM
+// file blocked the start for ever, /dev/zero grew it without bound.
+TEST_F(PeerSecurityTest, StartUpRefusesACertificateThePeersWouldRefuseAndPemFilesThatAreNotFiles) {
+  const std::string certs = absl::StrCat("bash ", MAKE_CERTS, " ");
+  // A certificate for another name (and CA); then, signed by the CA, one
+  // for servers only, one expired and one not valid yet (openssl ca sets
+  // the dates).
+  ASSERT_EQ(std::system((certs + Pki("named") + " --name otherhost.example >/dev/null").c_str()),
+            0);
+  WriteFile("so.ext", "extendedKeyUsage=serverAuth\nsubjectAltName=DNS:localhost\n");
+  WriteFile("both.ext", "extendedKeyUsage=serverAuth,clientAuth\nsubjectAltName=DNS:localhost\n");
+  WriteFile("ca.cnf",
+            "[ca]\ndefault_ca = x\n[x]\ndatabase = index.txt\nnew_certs_dir = .\n"
+            "serial = serial\ndefault_md = sha256\npolicy = p\nunique_subject = no\n"
+            "[p]\ncommonName = supplied\n");
+  const std::string sign = WriteFile("sign.sh", R"(set -e
+cd "$1"; pki="$2"
+touch index.txt; echo 01 > serial
+for name in so expired early; do
+  openssl genpkey -algorithm EC -pkeyopt ec_paramgen_curve:P-256 -out $name.key 2>/dev/null
+  openssl req -new -key $name.key -subj /CN=localhost -out $name.csr
+done
+ca() { openssl ca -batch -notext -config ca.cnf -cert "$pki/ca.pem" -keyfile "$pki/ca.key" "$@" 2>/dev/null; }
+ca -in so.csr -out so.pem -days 30 -extfile so.ext
+ca -in expired.csr -out expired.pem -startdate 20200101000000Z -enddate 20200102000000Z -extfile both.ext
+ca -in early.csr -out early.pem -startdate 20990101000000Z -enddate 20990102000000Z -extfile both.ext
+)");
+  ASSERT_EQ(std::system(absl::StrCat("bash ", sign, " ", dir_, " ", pki_).c_str()), 0);
+  ASSERT_EQ(mkfifo((dir_ + "/fifo").c_str(), 0600), 0);
+  WriteFile("empty.pem", "");
+  auto node = [&](const std::string& id, const std::string& dir, const std::string& cert,
+                  std::vector<std::string> more = {}) {
+    std::vector<std::string> flags = ClusterFlags(id, Address(id));
+    flags.push_back("--tls_cert=" + Pki(dir + cert + ".pem"));
+    flags.push_back("--tls_key=" + Pki(dir + cert + ".key"));
+    flags.push_back("--peer_tls_ca=" + Pki(dir + "ca.pem"));
+    flags.insert(flags.end(), more.begin(), more.end());
+    return flags;
+  };
+  ExpectRefused("named", node("named", "named/", "server"),
+                "--tls_cert: the certificate does not name localhost");
+  ExpectRefused("expired", node("expired", "", "../expired"), "the certificate expired on");
+  ExpectRefused("early", node("early", "", "../early"), "the certificate is not valid before");
+  ExpectRefused("serveronly", node("serveronly", "", "../so"),
+                "would refuse it as a client's certificate: unsuitable certificate purpose");
+  ExpectRefused("otherca", node("otherca", "", "server", {"--peer_tls_ca=" + Pki("other/ca.pem")}),
+                "would refuse it as a server's certificate");
+  for (const auto& [name, file, why] :
+       std::vector<std::tuple<std::string, std::string, std::string>>{
+           {"fifo", dir_ + "/fifo", "is not a file"},
+           {"zero", "/dev/zero", "is not a file"},
+           {"empty", dir_ + "/empty.pem", "is empty"}}) {
+    ExpectRefused(name + "-ca", node(name + "-ca", "", "server", {"--peer_tls_ca=" + file}), why);
+    ExpectRefused(name + "-cert",
+                  {"--listen=" + Address(name + "-cert"), "--db=" + Db(name + "-cert"),
+                   "--tls_cert=" + file, "--tls_key=" + Pki("server.key")},
+                  why);
+  }
+  // Outside cluster mode too, an expired certificate is refused.
+  ExpectRefused("alone",
+                {"--listen=" + Address("alone"), "--db=" + Db("alone"),
+                 "--tls_cert=" + dir_ + "/expired.pem", "--tls_key=" + dir_ + "/expired.key"},
+                "--tls_cert: the certificate expired on");
+}
+
+TEST_F(PeerSecurityTest, AKeyFileEveryUserCanReadIsWarnedOf) {
+  UseTlsClient();
+  const std::string key = WriteFile("open.key", ReadFile(Pki("server.key")), 0644);
+  testing::DaemonProcess& node = Node("k", {"--listen=" + Address("k"), "--db=" + Db("k"),
+                                            "--tls_cert=" + Pki("server.pem"), "--tls_key=" + key});
+  ASSERT_TRUE(node.WaitServing(Address("k"), absl::Seconds(30), client_options_)) << ReadLog("k");
+  EXPECT_NE(ReadLog("k").find("warning: --tls_key " + key + " can be read by every user"),
+            std::string::npos)
+      << ReadLog("k");
 }
 
 TEST_F(PeerSecurityTest, StartUpRefusesABadPeerTokenFileWithoutShowingTheToken) {

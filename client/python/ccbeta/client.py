@@ -447,6 +447,14 @@ class Client:
         `table` is served (Locate of the known nodes) or, `any_node`, on
         the first other node that answers."""
         call = lambda stub: getattr(stub, name)(request, timeout=self.timeout)  # noqa: E731
+        return self._reach(call, table, any_node)
+
+    def _reach(self, call, table: Optional[str] = None, any_node: bool = False):
+        """`call(stub)` on the target, following refusals to the table's
+        primary; when its node does not answer, once again where `table` is
+        served or, `any_node`, on the first other node that answers; while
+        no node serves `table` (a failover or a move), again within the
+        timeout."""
         try:
             return self._follow(call)
         except CcbetaError as error:
@@ -538,20 +546,7 @@ class Client:
         # A refusal comes before any page: made again, it yields none twice;
         # so does a node that does not answer, before its first page.
         scan = lambda stub: _first_and_rest(stub.Scan(request, timeout=self.timeout))  # noqa: E731
-        try:
-            pages = self._follow(scan)
-        except CcbetaError as error:
-            failed = error
-            pages = None
-        if pages is None:
-            there = self._relocate(table) if self._unanswered(failed) else None
-            if there is not None:
-                try:
-                    pages = self._follow(scan, there)
-                except CcbetaError as error:
-                    failed = error
-        if pages is None:
-            pages = self._while_between_primaries(failed, table, scan)
+        pages = self._reach(scan, table)
         try:
             for page in pages:
                 yield from page.entries
