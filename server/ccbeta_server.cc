@@ -352,7 +352,8 @@ std::map<std::string, web::TablePlace> Places(const service::Router& router) {
 }
 
 // This node's cluster figures, for the metrics.
-ClusterFigures Figures(const service::Router& router, const EstimatorRegistry& registry) {
+ClusterFigures Figures(const service::Router& router, const EstimatorRegistry& registry,
+                       const service::Replication* replication) {
   std::set<std::string> held;
   for (const TableInfo& t : registry.ListTables()) held.insert(t.config.name);
   ClusterFigures figures;
@@ -374,6 +375,7 @@ ClusterFigures Figures(const service::Router& router, const EstimatorRegistry& r
       figures.lag.push_back({l.table(), r.node_id(), r.seconds()});
     }
   }
+  if (replication != nullptr) figures.refused_replication_streams = replication->RefusedStreams();
   return figures;
 }
 
@@ -389,9 +391,9 @@ absl::Status CcbetaServer::StartHttp(const access::AccessPolicy& policy) {
           return service != nullptr ? service->open_sessions() : 0;
         },
         options.web.http.idle_timeout_seconds, options.web.allowed_hosts,
-        options.router == nullptr
-            ? std::function<ClusterFigures()>()
-            : [router = options.router, this] { return Figures(*router, *registry_); });
+        options.router == nullptr ? std::function<ClusterFigures()>()
+                                  : [router = options.router, replication = options.replication,
+                                     this] { return Figures(*router, *registry_, replication); });
     if (!metrics.ok()) return metrics.status();
     metrics_ = *std::move(metrics);
   }

@@ -99,6 +99,14 @@ class Snapshot final : public prometheus::Collectable {
       m.label = {{"table", l.table}, {"replica", l.replica}};
       m.gauge.value = l.seconds;
     }
+    prometheus::MetricFamily& refused = out->emplace_back(prometheus::MetricFamily{
+        "ccbeta_replication_streams_refused_total",
+        "Replication streams this node refused for their token (none, unknown, or not an admin "
+        "token without a table prefix): forged or misconfigured peers",
+        MetricType::Counter,
+        {}});
+    refused.metric.emplace_back().counter.value =
+        static_cast<double>(figures.refused_replication_streams);
   }
 
   const EstimatorRegistry* const registry_;

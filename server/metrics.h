@@ -57,6 +57,8 @@ struct ClusterFigures {
     double seconds = 0;
   };
   std::vector<Lag> lag;
+  // Replication streams refused for their token (service::Replication).
+  uint64_t refused_replication_streams = 0;
 };
 
 class ServerMetrics {

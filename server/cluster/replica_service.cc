@@ -342,6 +342,7 @@ grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck>* ReplicaService::Repl
         header == metadata.end() ? absl::string_view()
                                  : absl::string_view(header->second.data(), header->second.size());
     if (absl::Status admitted = admit_(authorization); !admitted.ok()) {
+      refused_.fetch_add(1, std::memory_order_relaxed);
       return new Refused(grpc::Status(static_cast<grpc::StatusCode>(admitted.code()),
                                       std::string(admitted.message())));
     }

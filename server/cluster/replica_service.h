@@ -16,6 +16,8 @@
 #ifndef CCBETA_SERVER_CLUSTER_REPLICA_SERVICE_H_
 #define CCBETA_SERVER_CLUSTER_REPLICA_SERVICE_H_
 
+#include <atomic>
+#include <cstdint>
 #include <memory>
 #include <string>
 
@@ -52,6 +54,9 @@ class ReplicaService final : public ::ccbeta::replication::v1::Replication::Call
   // (RESOURCE_EXHAUSTED), each holding memory.
   static constexpr size_t kMaxStreams = 256;
 
+  // The streams `admit` refused, since the start.
+  uint64_t refused() const { return refused_.load(std::memory_order_relaxed); }
+
   // Ends every stream with UNAVAILABLE, and refuses new ones.
   void Shutdown() ABSL_LOCKS_EXCLUDED(mu_);
 
@@ -65,6 +70,7 @@ class ReplicaService final : public ::ccbeta::replication::v1::Replication::Call
   EstimatorRegistry* registry_ = nullptr;
   service::Replication::WhenDurable when_durable_;
   service::Replication::Admit admit_;  // none: every stream
+  std::atomic<uint64_t> refused_{0};
 };
 
 }  // namespace ccbeta::cluster

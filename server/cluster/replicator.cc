@@ -60,6 +60,8 @@ void Replicator::Attach(EstimatorRegistry* registry, WhenDurable when_durable,
 
 grpc::Service* Replicator::service() { return replica_.get(); }
 
+uint64_t Replicator::RefusedStreams() const { return replica_->refused(); }
+
 void Replicator::StopServing() {
   replica_->Shutdown();
   // Calls waiting for replicas (Sync) are answered: the server's shutdown

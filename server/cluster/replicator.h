@@ -116,6 +116,7 @@ class Replicator final : public service::Replication {
   void Attach(EstimatorRegistry* registry, WhenDurable when_durable,
               std::function<void(const Producers&)> release, Admit admit) override;
   grpc::Service* service() override;
+  uint64_t RefusedStreams() const override;
   void Committed(const EstimatorRegistry::Cut& cut) override ABSL_LOCKS_EXCLUDED(mu_);
   Producers Durable(const Producers& producers) override;
   uint64_t DurableSeq(absl::string_view key) const override ABSL_LOCKS_EXCLUDED(mu_);

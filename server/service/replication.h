@@ -48,6 +48,9 @@ class Replication {
                       std::function<void(const Producers&)> release, Admit admit) = 0;
   // The replica side's gRPC service, registered by the server.
   virtual grpc::Service* service() = 0;
+  // Streams of other nodes (or anyone) the replica side refused because
+  // `admit` did (no token, or not an admin one), since the start.
+  virtual uint64_t RefusedStreams() const = 0;
 
   // Committer thread, after each commit that succeeded, before its
   // durability is published: ships it.

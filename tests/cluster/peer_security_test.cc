@@ -19,6 +19,7 @@
 #include <fstream>
 #include <memory>
 #include <optional>
+#include <regex>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -33,6 +34,7 @@
 #include "server/cluster/placement.h"
 #include "tests/support/etcd_process.h"
 #include "tests/support/replicated_nodes.h"
+#include "tests/support/scrape.h"
 #include "tests/support/table_spec.h"
 
 namespace ccbeta::cluster {
@@ -163,7 +165,9 @@ TEST_F(PeerSecurityTest, ANodeShipsNothingToAPeerWhoseCertificateItsPeerCaDidNot
 
 TEST_F(PeerSecurityTest, AReplicaAdmitsOnlyTheStreamsOfAnAdminTokenWithoutAPrefix) {
   client_options_.token = kWriterToken;
-  StartTwo(TokenFlags());
+  std::vector<std::string> flags = TokenFlags();
+  flags.push_back("--metrics_listen=127.0.0.1:0");
+  StartTwo(flags);
   Stream("p", table_, 200);
   ASSERT_TRUE(WaitPlacement(table_, [](const Placement& p) { return p.InSync("node-r"); }))
       << ReadLog("p");
@@ -206,6 +210,14 @@ TEST_F(PeerSecurityTest, AReplicaAdmitsOnlyTheStreamsOfAnAdminTokenWithoutAPrefi
     grpc::Status status = forge(c.token);
     EXPECT_EQ(status.error_code(), c.code) << c.name << ": " << status.error_message();
   }
+  // The operator sees them: the replica counts what it refused.
+  std::smatch port;
+  const std::string log = ReadLog("r");
+  ASSERT_TRUE(std::regex_search(log, port, std::regex("metrics on [^ ]+ \\(port ([0-9]+)\\)")))
+      << log;
+  const std::string metrics = testing::Scrape(std::stoi(port[1]));
+  EXPECT_NE(metrics.find("ccbeta_replication_streams_refused_total 4"), std::string::npos)
+      << metrics;
   Loaded r = Load(Db("r"));
   ASSERT_TRUE(r.status.ok()) << r.status;
   EXPECT_TRUE(r.registry->GetTable(table_).ok()) << "a forged commit deleted node-r's copy";
