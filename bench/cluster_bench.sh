@@ -29,7 +29,7 @@ for b in "$ccbetad" "$bench" "$cli"; do
 done
 command -v etcd >/dev/null || { echo "cluster_bench.sh: no etcd (deploy/install-deps.sh)" >&2; exit 2; }
 
-dir=$(mktemp -d /tmp/ccbeta-cluster-bench-XXXXXX)
+dir=$(mktemp -d -t ccbeta-cluster-bench-XXXXXX)
 pids=()
 cleanup() {
   for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done

@@ -6,6 +6,16 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 start=$SECONDS
 
+# The two builds and their tests take about 5 GiB here (measured: a fresh
+# clone after a whole run is 4.8 to 5.2 GiB). Say so at once rather than fail
+# in a linker half an hour in.
+need_kib=$((7 * 1024 * 1024))
+free_kib=$(df -Pk . | awk 'NR == 2 { print $4 }')
+if (( free_kib < need_kib )); then
+  echo "== deploy/test.sh needs 7 GiB free here, and $(pwd) has $((free_kib / 1024)) MiB" >&2
+  exit 1
+fi
+
 deploy/install-deps.sh
 
 # The dependency rule (docs/ARCHITECTURE.md), before anything is built.

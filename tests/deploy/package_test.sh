@@ -67,7 +67,9 @@ installed=$(dpkg-deb -f "$deb" Installed-Size)
 (( installed <= max_kib )) || fail "ccbeta installs $installed KiB, more than $max_kib"
 
 # --- lintian: no error, no warning ---
-lintian "$deb" "$dev" "$py" >"$work/lintian" 2>&1 ||
+# lintian leaves mldbm-* files in TMPDIR: give it one that cleanup removes.
+mkdir "$work/tmp"
+TMPDIR=$work/tmp lintian "$deb" "$dev" "$py" >"$work/lintian" 2>&1 ||
   { cat "$work/lintian"; fail "lintian failed"; }
 if grep -E '^[EW]: ' "$work/lintian"; then fail "lintian reports the above"; fi
 

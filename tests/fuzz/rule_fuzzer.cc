@@ -142,8 +142,12 @@ std::string Describe(const StepSizeRule& rule, const EntryState& e) {
 }
 
 void RoundTripThroughSqlite(const TableConfig& config, const EstimatorTable& table) {
-  static const std::string path =
-      "/tmp/rule_fuzzer_" + std::to_string(::getpid()) + ".db";
+  // Never destroyed, so that the atexit handler that removes the files can use it.
+  static const std::string& path = *[] {
+    auto* made = new std::string("/tmp/rule_fuzzer_" + std::to_string(::getpid()) + ".db");
+    std::atexit([] { store::EstimatorStore::RemoveFiles(path); });
+    return made;
+  }();
   store::EstimatorStore::RemoveFiles(path);
   EstimatorRegistry live({});
   Check(live.CreateTable(config).ok(), "the table can be created");

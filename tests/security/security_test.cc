@@ -45,6 +45,10 @@ class Pki {
   Pki() {
     dir = fs::path(::testing::TempDir()) / ("pki_" + std::to_string(::getpid()));
     fs::remove_all(dir);
+    std::atexit([] {
+      std::error_code ignored;
+      fs::remove_all(Get().dir, ignored);
+    });
     const std::string make = MAKE_CERTS;
     const std::string ours = absl::StrCat("bash ", make, " ", dir.string(), " --client robot");
     const std::string other =
