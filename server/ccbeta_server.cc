@@ -127,15 +127,14 @@ absl::StatusOr<PeerDialing> LoadPeerDialing(const ServerOptions& options,
                        "replicate to this node");
   }
   if (!options.peer_tls_ca.empty()) {
-    CCBETA_ASSIGN_OR_RETURN(peers.credentials,
-                            LoadChannelTls({"--peer_tls_ca", options.peer_tls_ca, "--tls_cert",
+    CCBETA_ASSIGN_OR_RETURN(const grpc::SslCredentialsOptions ssl,
+                            ReadChannelTls({"--peer_tls_ca", options.peer_tls_ca, "--tls_cert",
                                             options.tls_cert, "--tls_key", options.tls_key}));
     // A node whose certificate its peers would refuse would still be given
     // tables, which no client could then reach (the outsider's).
-    CCBETA_ASSIGN_OR_RETURN(const std::string cert, ReadPem("--tls_cert", options.tls_cert));
-    CCBETA_ASSIGN_OR_RETURN(const std::string ca, ReadPem("--peer_tls_ca", options.peer_tls_ca));
-    CCBETA_RETURN_IF_ERROR(
-        CheckPeerCertificate("--tls_cert", cert, "--peer_tls_ca", ca, AdvertisedHost(advertise)));
+    CCBETA_RETURN_IF_ERROR(CheckPeerCertificate("--tls_cert", ssl.pem_cert_chain, "--peer_tls_ca",
+                                                ssl.pem_root_certs, AdvertisedHost(advertise)));
+    peers.credentials = grpc::SslCredentials(ssl);
   }
   if (options.peer_token_file.empty()) return peers;
   absl::StatusOr<std::string> token = access::LoadToken(options.peer_token_file);
@@ -375,7 +374,10 @@ ClusterFigures Figures(const service::Router& router, const EstimatorRegistry& r
       figures.lag.push_back({l.table(), r.node_id(), r.seconds()});
     }
   }
-  if (replication != nullptr) figures.refused_replication_streams = replication->RefusedStreams();
+  if (replication != nullptr) {
+    figures.refused_replication_streams = replication->RefusedStreams();
+    figures.deleted_stray_copies = replication->DeletedStrayCopies();
+  }
   return figures;
 }
 

@@ -164,6 +164,10 @@ ABSL_FLAG(std::string, peer_tls_ca, "",
 ABSL_FLAG(std::string, peer_token_file, "",
           "cluster mode: file (mode 600) holding the token this node sends the other nodes, "
           "an admin token without a table prefix of theirs (needed with --tokens)");
+ABSL_FLAG(absl::Duration, stray_copy_grace, absl::Seconds(30),
+          "cluster mode: how long this node keeps a copy of a table placed on other nodes only "
+          "(moved or drained away, an abandoned move's) before it deletes it; 0: for ever, else "
+          "1s to 720h");
 ABSL_FLAG(absl::Duration, replica_timeout, absl::Seconds(2),
           "cluster mode, sync replication: how long a replica may hold back a batch's "
           "durability before it is taken out of its table's in-sync set (and cannot take the "
@@ -393,7 +397,8 @@ bool AnyClusterFlag() {
          absl::GetFlag(FLAGS_node_lease) != defaults.lease_ttl ||
          absl::GetFlag(FLAGS_replicas) != 2 || absl::GetFlag(FLAGS_replication) != "sync" ||
          absl::GetFlag(FLAGS_adopt_tables) ||
-         absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2);
+         absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2) ||
+         absl::GetFlag(FLAGS_stray_copy_grace) != absl::Seconds(30);
 }
 
 // Cluster mode from the flags into `cluster` (left empty without --etcd);
@@ -410,7 +415,8 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
       std::fprintf(stderr,
                    "ccbetad: --node_id, --advertise, --etcd_prefix, --etcd_ca, --etcd_cert, "
                    "--etcd_key, --node_lease, --replicas, --replication, --replica_timeout, "
-                   "--peer_tls_ca, --peer_token_file and --adopt_tables are for cluster mode: "
+                   "--stray_copy_grace, --peer_tls_ca, --peer_token_file and --adopt_tables are "
+                   "for cluster mode: "
                    "give --etcd too\n");
       return false;
     }
@@ -440,6 +446,12 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
   if (replica_timeout < absl::Milliseconds(100) || replica_timeout > absl::Hours(1)) {
     std::fprintf(stderr, "ccbetad: --replica_timeout must be 100ms to 1h, not %s\n",
                  absl::FormatDuration(replica_timeout).c_str());
+    return false;
+  }
+  const absl::Duration grace = absl::GetFlag(FLAGS_stray_copy_grace);
+  if (grace != absl::ZeroDuration() && (grace < absl::Seconds(1) || grace > absl::Hours(720))) {
+    std::fprintf(stderr, "ccbetad: --stray_copy_grace must be 0, or 1s to 720h, not %s\n",
+                 absl::FormatDuration(grace).c_str());
     return false;
   }
   ccbeta::cluster::EtcdClient::Options options;
@@ -486,6 +498,7 @@ absl::Status StartRouting(Cluster* cluster, const ccbeta::PeerDialing& peers) {
     options.node_id = cluster->node.node_id;
     options.mode = *cluster->replication;
     options.replica_timeout = absl::GetFlag(FLAGS_replica_timeout);
+    options.stray_grace = absl::GetFlag(FLAGS_stray_copy_grace);
     options.etcd = cluster->etcd.get();
     options.prefix = cluster->node.prefix;
     options.may_serve = [router = cluster->router.get()] { return router->MayServe().ok(); };

@@ -107,6 +107,13 @@ class Snapshot final : public prometheus::Collectable {
         {}});
     refused.metric.emplace_back().counter.value =
         static_cast<double>(figures.refused_replication_streams);
+    prometheus::MetricFamily& strays = out->emplace_back(prometheus::MetricFamily{
+        "ccbeta_stray_copies_deleted_total",
+        "Copies of tables placed on other nodes only (moved or drained away) that this node "
+        "deleted after --stray_copy_grace",
+        MetricType::Counter,
+        {}});
+    strays.metric.emplace_back().counter.value = static_cast<double>(figures.deleted_stray_copies);
   }
 
   const EstimatorRegistry* const registry_;

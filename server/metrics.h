@@ -59,6 +59,8 @@ struct ClusterFigures {
   std::vector<Lag> lag;
   // Replication streams refused for their token (service::Replication).
   uint64_t refused_replication_streams = 0;
+  // Stray copies deleted (service::Replication).
+  uint64_t deleted_stray_copies = 0;
 };
 
 class ServerMetrics {

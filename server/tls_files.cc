@@ -162,6 +162,11 @@ absl::Status CheckPeerCertificate(absl::string_view cert_flag, const std::string
 }
 
 absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> LoadChannelTls(const TlsFiles& files) {
+  CCBETA_ASSIGN_OR_RETURN(const grpc::SslCredentialsOptions ssl, ReadChannelTls(files));
+  return grpc::SslCredentials(ssl);
+}
+
+absl::StatusOr<grpc::SslCredentialsOptions> ReadChannelTls(const TlsFiles& files) {
   if (files.cert.empty() != files.key.empty()) {
     return Bad(absl::StrCat(files.cert_flag, ", ", files.key_flag), "give both or neither");
   }
@@ -180,7 +185,7 @@ absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> LoadChannelTls(const T
     CCBETA_RETURN_IF_ERROR(
         CheckKeyPem(files.key_flag, ssl.pem_private_key, files.cert_flag, ssl.pem_cert_chain));
   }
-  return grpc::SslCredentials(ssl);
+  return ssl;
 }
 
 }  // namespace ccbeta

@@ -57,6 +57,9 @@ struct TlsFiles {
   std::string key_flag, key;
 };
 absl::StatusOr<std::shared_ptr<grpc::ChannelCredentials>> LoadChannelTls(const TlsFiles& files);
+// The same checks, and the files' contents, read once (for a caller that
+// checks them further before it makes the credentials).
+absl::StatusOr<grpc::SslCredentialsOptions> ReadChannelTls(const TlsFiles& files);
 
 }  // namespace ccbeta
 

@@ -132,6 +132,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
   }
 
   grpc::Status Handle() {
+    absl::ReaderMutexLock applying(&service_->apply_mu_);
     if (feed_.kind_case() == rv1::ReplicaFeed::kHello) {
       if (!primary_.empty() || feed_.hello().primary_node().empty()) {
         return Refuse(grpc::StatusCode::INVALID_ARGUMENT, "one hello, naming the primary, first");
@@ -145,6 +146,7 @@ class ReplicaReactor final : public grpc::ServerBidiReactor<rv1::ReplicaFeed, rv
     const rv1::TableCommit& c = feed_.commit();
     if (grpc::Status allowed = Allowed(c); !allowed.ok()) return allowed;
     fed_[c.table()] = c.epoch();
+    service_->Fed(c.table());
     return c.snapshot() ? ApplySnapshotPiece(c) : ApplyCommitPiece(c);
   }
 
@@ -355,6 +357,26 @@ grpc::ServerBidiReactor<rv1::ReplicaFeed, rv1::ReplicaAck>* ReplicaService::Repl
   auto acks = std::make_shared<AckQueue>();
   streams_.insert(acks);
   return new ReplicaReactor(this, std::move(acks));
+}
+
+void ReplicaService::Fed(const std::string& table) {
+  absl::MutexLock lock(&fed_mu_);
+  last_fed_[table] = absl::Now();
+}
+
+absl::StatusOr<bool> ReplicaService::DeleteIfUnfed(const std::string& table, absl::Time since,
+                                                   const std::function<bool()>& stray) {
+  absl::MutexLock applying(&apply_mu_);
+  {
+    absl::MutexLock lock(&fed_mu_);
+    auto fed = last_fed_.find(table);
+    if (fed != last_fed_.end() && fed->second >= since) return false;
+  }
+  if (!stray()) return false;
+  if (absl::Status deleted = registry_->DeleteTable(table); !deleted.ok()) return deleted;
+  absl::MutexLock lock(&fed_mu_);
+  last_fed_.erase(table);
+  return true;
 }
 
 void ReplicaService::Shutdown() {

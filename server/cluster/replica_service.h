@@ -18,12 +18,16 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 
 #include "absl/base/thread_annotations.h"
+#include "absl/container/flat_hash_map.h"
 #include "absl/container/flat_hash_set.h"
+#include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
+#include "absl/time/time.h"
 #include "ccbeta/replication/v1/replication.grpc.pb.h"
 #include "core/registry.h"
 #include "server/cluster/cluster_view.h"
@@ -60,8 +64,20 @@ class ReplicaService final : public ::ccbeta::replication::v1::Replication::Call
   // Ends every stream with UNAVAILABLE, and refuses new ones.
   void Shutdown() ABSL_LOCKS_EXCLUDED(mu_);
 
+  // Deletes this node's copy of `table` if no stream has fed it since
+  // `since` and `stray()` still holds then (the view shows the table placed
+  // on other nodes only); true if deleted. Atomic with what the streams
+  // apply: a piece of `table` is applied either before (and the copy stays)
+  // or after, to a table made anew.
+  absl::StatusOr<bool> DeleteIfUnfed(const std::string& table, absl::Time since,
+                                     const std::function<bool()>& stray)
+      ABSL_LOCKS_EXCLUDED(apply_mu_, fed_mu_);
+
  private:
   friend class ReplicaReactor;
+  // When a stream last applied a piece of each table (DeleteIfUnfed).
+  void Fed(const std::string& table) ABSL_LOCKS_EXCLUDED(fed_mu_);
+
   absl::Mutex mu_;
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
   absl::flat_hash_set<std::shared_ptr<AckQueue>> streams_ ABSL_GUARDED_BY(mu_);
@@ -71,6 +87,11 @@ class ReplicaService final : public ::ccbeta::replication::v1::Replication::Call
   service::Replication::WhenDurable when_durable_;
   service::Replication::Admit admit_;  // none: every stream
   std::atomic<uint64_t> refused_{0};
+  // Held shared while a stream checks and applies a piece, exclusively
+  // while DeleteIfUnfed decides and deletes.
+  absl::Mutex apply_mu_ ABSL_ACQUIRED_BEFORE(fed_mu_);
+  absl::Mutex fed_mu_;
+  absl::flat_hash_map<std::string, absl::Time> last_fed_ ABSL_GUARDED_BY(fed_mu_);
 };
 
 }  // namespace ccbeta::cluster

@@ -9,6 +9,7 @@
 #include <type_traits>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/synchronization/notification.h"
 #include "server/cluster/node_registration.h"
 #include "server/cluster/placement.h"
@@ -61,6 +62,10 @@ void Replicator::Attach(EstimatorRegistry* registry, WhenDurable when_durable,
 grpc::Service* Replicator::service() { return replica_.get(); }
 
 uint64_t Replicator::RefusedStreams() const { return replica_->refused(); }
+
+uint64_t Replicator::DeletedStrayCopies() const {
+  return deleted_strays_.load(std::memory_order_relaxed);
+}
 
 void Replicator::StopServing() {
   replica_->Shutdown();
@@ -458,6 +463,7 @@ void Replicator::Tick() {
     }
     Publish(std::move(released), std::move(run));
     for (const std::string& table : newly_ours) CountDurableAsReplicated(table);
+    DeleteStrays(held, placed);
     again = !changes.join.empty() || !changes.leave.empty() || !changes.undo.empty() ||
             !changes.elect.empty();
     Apply(changes);
@@ -898,6 +904,53 @@ absl::Status Replicator::AwaitCaughtUp(const std::string& table, const std::stri
 absl::Status Replicator::DropCopy(const std::string& table) {
   absl::Status deleted = registry_->DeleteTable(table);
   return absl::IsNotFound(deleted) ? absl::OkStatus() : deleted;
+}
+
+namespace {
+
+// Whether `p` leaves `node` out: neither its primary nor a replica.
+bool LeavesOut(const Placement& p, const std::string& node) {
+  return p.primary != node &&
+         std::find(p.replicas.begin(), p.replicas.end(), node) == p.replicas.end();
+}
+
+}  // namespace
+
+void Replicator::DeleteStrays(const std::vector<TableInfo>& held,
+                              const std::map<std::string, Placement, std::less<>>& placed) {
+  if (options_.stray_grace == absl::ZeroDuration()) return;
+  const absl::Time now = absl::Now();
+  std::map<std::string, absl::Time> seen;
+  for (const TableInfo& t : held) {
+    const std::string& table = t.config.name;
+    auto p = placed.find(table);
+    if (p == placed.end() || !LeavesOut(p->second, options_.node_id)) continue;
+    auto since = stray_since_.find(table);
+    seen[table] = since == stray_since_.end() ? now : since->second;
+    if (now - seen[table] < options_.stray_grace) continue;
+    // Decided again under the replica side's lock, on the view as it is then.
+    absl::StatusOr<bool> deleted = replica_->DeleteIfUnfed(table, now - options_.stray_grace, [&] {
+      std::optional<Placement> q = view_->PlacementOf(table);
+      return q.has_value() && LeavesOut(*q, options_.node_id);
+    });
+    if (!deleted.ok()) {
+      std::fprintf(stderr, "ccbetad: this node's stray copy of table %s was not deleted: %s\n",
+                   table.c_str(), std::string(deleted.status().message()).c_str());
+      continue;
+    }
+    if (!*deleted) continue;
+    seen.erase(table);
+    deleted_strays_.fetch_add(1, std::memory_order_relaxed);
+    std::fprintf(
+        stderr,
+        "ccbetad: deleted this node's copy of table %s: placed on %s (replicas %s, "
+        "epoch %lld) without this node for %s (--stray_copy_grace)\n",
+        table.c_str(), p->second.primary.c_str(),
+        p->second.replicas.empty() ? "none" : absl::StrJoin(p->second.replicas, ",").c_str(),
+        static_cast<long long>(p->second.epoch),
+        absl::FormatDuration(options_.stray_grace).c_str());
+  }
+  stray_since_ = std::move(seen);
 }
 
 bool Replicator::Holds(const std::string& table) const { return registry_->GetTable(table).ok(); }

@@ -48,6 +48,7 @@
 
 #include <grpcpp/security/credentials.h>
 
+#include <atomic>
 #include <cstdint>
 #include <deque>
 #include <functional>
@@ -106,6 +107,10 @@ class Replicator final : public service::Replication {
     // none).
     std::shared_ptr<grpc::ChannelCredentials> peer_credentials;
     std::string peer_authorization;
+    // How long a stray copy (docs/CLUSTER.md "Stray copies": one this node
+    // holds of a table the view places on other nodes only, as a move or a
+    // drain leaves) is kept, unfed, before it is deleted; zero: for ever.
+    absl::Duration stray_grace = absl::Seconds(30);
   };
 
   // `view` (and `options.etcd`) must outlive this object.
@@ -117,6 +122,7 @@ class Replicator final : public service::Replication {
               std::function<void(const Producers&)> release, Admit admit) override;
   grpc::Service* service() override;
   uint64_t RefusedStreams() const override;
+  uint64_t DeletedStrayCopies() const override;
   void Committed(const EstimatorRegistry::Cut& cut) override ABSL_LOCKS_EXCLUDED(mu_);
   Producers Durable(const Producers& producers) override;
   uint64_t DurableSeq(absl::string_view key) const override ABSL_LOCKS_EXCLUDED(mu_);
@@ -271,6 +277,11 @@ class Replicator final : public service::Replication {
   void OnAck(const std::string& node, const std::string& table, uint64_t commit)
       ABSL_LOCKS_EXCLUDED(mu_);
   void Tick() ABSL_LOCKS_EXCLUDED(mu_);                            // the ticker thread
+  // Ticker: deletes the copies of `held` that the view has placed on other
+  // nodes only for `stray_grace`, and that no stream has fed as long. A
+  // table the view does not place is never touched.
+  void DeleteStrays(const std::vector<TableInfo>& held,
+                    const std::map<std::string, Placement, std::less<>>& placed);
   // What links have of tables this node is primary of and the link's node
   // is no replica of, or that have another primary now: forgotten.
   void Prune(const std::map<std::string, Placement, std::less<>>& placed)
@@ -330,6 +341,9 @@ class Replicator final : public service::Replication {
   absl::flat_hash_map<std::string, absl::Time> dead_since_ ABSL_GUARDED_BY(mu_);
   // Committer thread only: table names by id (a deleted table's included).
   absl::flat_hash_map<uint64_t, std::string> names_;
+  // Ticker thread only: the stray copies seen, and since when.
+  std::map<std::string, absl::Time> stray_since_;
+  std::atomic<uint64_t> deleted_strays_{0};
   std::thread ticker_;
 };
 

@@ -51,6 +51,9 @@ class Replication {
   // Streams of other nodes (or anyone) the replica side refused because
   // `admit` did (no token, or not an admin one), since the start.
   virtual uint64_t RefusedStreams() const = 0;
+  // Copies of tables placed on other nodes only that this node deleted
+  // (docs/CLUSTER.md "Stray copies"), since the start.
+  virtual uint64_t DeletedStrayCopies() const = 0;
 
   // Committer thread, after each commit that succeeded, before its
   // durability is published: ships it.

@@ -990,6 +990,54 @@ TEST_F(MoveTest, DrainingKeepsTablesReplicatedAndEndsWhenUndone) {
   EXPECT_TRUE(*was) << "drained before";
 }
 
+// Stray copies (docs/CLUSTER.md "Stray copies"): a drained replica's copy
+// of its table stays on its disk for --stray_copy_grace, then goes, logged
+// and counted; the copy a placement names and a table no placement names
+// are kept however long.
+TEST_F(MoveTest, ADrainedReplicasStrayCopyIsDeletedAfterTheGrace) {
+  const absl::Duration grace = absl::Seconds(5);
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1", "--metrics_listen=127.0.0.1:0",
+                                      "--stray_copy_grace=" + absl::FormatDuration(grace)}));
+  ASSERT_NO_FATAL_FAILURE(Stream("a", table_, 100));
+  const std::string replica = NameOf(Stored()->replicas[0]);
+  auto holds = [this](const std::string& node, const std::string& table) {
+    testing::Loaded l = testing::Load(Db(node));
+    return l.status.ok() && l.registry->GetTable(table).ok();
+  };
+  // A table `replica` serves, then placed nowhere (its key gone from etcd).
+  const std::string loose = HashedTo("node-" + replica, "loose");
+  ASSERT_TRUE(Client::Connect(Address("a"))->CreateTable(Spec(loose, {kKeys})).ok());
+  ASSERT_NO_FATAL_FAILURE(Stream("a", loose, 10));
+  ASSERT_TRUE(client_->Delete(TableKey("/ccbeta", loose)).ok());
+  absl::SleepFor(grace + absl::Seconds(1));
+  EXPECT_TRUE(holds(replica, table_)) << "a replica's copy is kept";
+  EXPECT_TRUE(holds(replica, loose)) << "a table placed nowhere is kept";
+  const int metrics = PortIn(ReadLog(replica), "metrics");
+  EXPECT_EQ(testing::Value(testing::Scrape(metrics), "ccbeta_stray_copies_deleted_total"), 0);
+  const std::string drained = Cli(Address("b"), "drain node-" + replica + " --wait=60s");
+  const absl::Time out = absl::Now();
+  ASSERT_NE(drained.find("holds no table now"), std::string::npos) << drained;
+  EXPECT_TRUE(holds(replica, table_)) << "deleted within the grace";
+  absl::Time gone = absl::InfiniteFuture();
+  while (absl::Now() < out + grace + absl::Seconds(10) && gone == absl::InfiniteFuture()) {
+    if (!holds(replica, table_)) gone = absl::Now();
+    absl::SleepFor(absl::Milliseconds(100));
+  }
+  ASSERT_NE(gone, absl::InfiniteFuture()) << "the stray copy stayed\n" << ReadLog(replica);
+  EXPECT_GE(gone - out, grace - absl::Seconds(1));
+  std::printf("node-%s's stray copy of %s went %s after the drain ended (grace %s)\n",
+              replica.c_str(), table_.c_str(), absl::FormatDuration(gone - out).c_str(),
+              absl::FormatDuration(grace).c_str());
+  EXPECT_NE(ReadLog(replica).find("deleted this node's copy of table " + table_ + ": placed on"),
+            std::string::npos)
+      << ReadLog(replica);
+  EXPECT_EQ(testing::Value(testing::Scrape(metrics), "ccbeta_stray_copies_deleted_total"), 1);
+  EXPECT_TRUE(holds(replica, loose)) << "a table placed nowhere is kept";
+  // The table itself is whole where it is placed.
+  ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.in_sync.size() == 1; }));
+  ExpectSameTable(NameOf(Stored()->primary), NameOf(Stored()->replicas[0]), table_);
+}
+
 TEST_F(MoveTest, WithReplicationOffATableCannotBeMoved) {
   for (const std::string name : {"a", "b"}) {
     ServingNode(name, "node-" + name, {"--replicas=1", "--replication=off"});

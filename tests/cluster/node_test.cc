@@ -197,6 +197,11 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
       {etcd, "--node_id=node-a", advertise, "--replica_timeout=1h1ms"},
       {etcd, "--node_id=node-a", advertise, "--replica_timeout=inf"},
       {etcd, "--node_id=node-a", advertise, "--replica_timeout=2"},
+      {"--stray_copy_grace=0"},  // no --etcd
+      {etcd, "--node_id=node-a", advertise, "--stray_copy_grace=999ms"},
+      {etcd, "--node_id=node-a", advertise, "--stray_copy_grace=-1s"},
+      {etcd, "--node_id=node-a", advertise, "--stray_copy_grace=720h1s"},
+      {etcd, "--node_id=node-a", advertise, "--stray_copy_grace=inf"},
   };
   // Addresses that are no place a client can reach.
   for (const char* address : {"[::]:5", "[0::0]:5", "[::ffff:0.0.0.0]:5", "0:5", "0000.0.0.0:5",

@@ -194,6 +194,7 @@ TEST(FigureTest, WritesCsvScriptAndPng) {
     EXPECT_EQ(png.substr(1, 3), "PNG");
   }
   EXPECT_EQ(WriteFigure(5, options).code(), absl::StatusCode::kInvalidArgument);
+  std::filesystem::remove_all(dir);  // (kept when an assertion ends the test early)
 }
 
 }  // namespace

@@ -203,6 +203,7 @@ TEST(TrackingTest, WritesCsvAndPlots) {
     ASSERT_GT(bytes.size(), 1000u) << png;
     EXPECT_EQ(bytes.substr(1, 3), "PNG") << png;
   }
+  std::filesystem::remove_all(dir);  // (kept when an assertion ends the test early)
 }
 
 }  // namespace
