@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstdio>
 #include <cstdlib>
 #include <deque>
@@ -860,17 +861,28 @@ int Program::Tables(const std::string& format) {
 // not answer is named in `silent`.
 std::map<std::string, std::map<std::string, double>> Program::ReplicationLag(
     const v1::LocateResponse& cluster, std::vector<std::string>* silent) {
-  // All at once, each for at most 2 s: a node stopped (live until its
-  // lease lapses) holds up the answer that long only.
+  // Sixteen at a time, all within 2 s: a node stopped (live until its
+  // lease lapses) holds up the answer that long only, and a list of
+  // thousands (a broken or hostile node's: the thread each had before)
+  // costs sixteen threads and the 2 s.
+  constexpr int kAskers = 16;
   Client::Options options = client_options_;
-  options.timeout = std::min(timeout_, absl::Seconds(2));
   options.seeds.clear();  // this node's answer, or none
-  std::vector<absl::StatusOr<v1::LocateResponse>> answers(cluster.nodes_size(),
-                                                          absl::UnknownError(""));
+  const absl::Time until = absl::Now() + std::min(timeout_, absl::Seconds(2));
+  const int n = cluster.nodes_size();
+  std::vector<absl::StatusOr<v1::LocateResponse>> answers(n, absl::UnknownError(""));
+  std::atomic<int> next{0};
   std::vector<std::thread> asking;
-  for (int i = 0; i < cluster.nodes_size(); ++i) {
-    asking.emplace_back(
-        [&, i] { answers[i] = Client::Connect(cluster.nodes(i).address(), options)->Locate(); });
+  for (int w = 0; w < std::min(n, kAskers); ++w) {
+    asking.emplace_back([&] {
+      for (int i = next++; i < n; i = next++) {
+        Client::Options mine = options;
+        mine.timeout = until - absl::Now();
+        answers[i] = mine.timeout <= absl::ZeroDuration()
+                         ? absl::DeadlineExceededError("not asked: the time was up")
+                         : Client::Connect(cluster.nodes(i).address(), mine)->Locate();
+      }
+    });
   }
   for (std::thread& t : asking) t.join();
   std::map<std::string, std::map<std::string, double>> lag;
@@ -894,8 +906,13 @@ int Program::ClusterStatus(const std::string& format) {
   if (!cluster.ok()) return Fail("cluster status", cluster.status());
   std::vector<std::string> silent;
   std::map<std::string, std::map<std::string, double>> lag = ReplicationLag(*cluster, &silent);
-  for (const std::string& s : silent) {
-    err_ << "ccbeta: cluster status: node " << s << " (its tables' lag is not shown)\n";
+  constexpr size_t kShown = 8;
+  for (size_t i = 0; i < silent.size() && i < kShown; ++i) {
+    err_ << "ccbeta: cluster status: node " << silent[i] << " (its tables' lag is not shown)\n";
+  }
+  if (silent.size() > kShown) {
+    err_ << "ccbeta: cluster status: and " << silent.size() - kShown
+         << " more nodes that did not answer\n";
   }
   if (format == "json") {
     ordered_json nodes = ordered_json::array(), tables = ordered_json::array();

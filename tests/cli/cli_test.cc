@@ -1,5 +1,8 @@
 // The `ccbeta` binary, as a user runs it, against a real ccbetad process.
 
+#include "client/cli/cli.h"
+
+#include <grpcpp/grpcpp.h>
 #include <poll.h>
 #include <pty.h>
 #include <sys/wait.h>
@@ -13,8 +16,9 @@
 #include <thread>
 
 #include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
-#include "client/cli/cli.h"
+#include "ccbeta/v1/ccbeta.grpc.pb.h"
 #include "gtest/gtest.h"
 #include "nlohmann/json.hpp"
 #include "server/store/sqlite.h"
@@ -871,6 +875,91 @@ TEST_F(CliTest, SpeaksMutualTlsAndSendsItsToken) {
   EXPECT_EQ(r.exit, 2);
   EXPECT_NE(r.err.find("cannot read the token file"), std::string::npos) << r.err;
   EXPECT_EQ(daemon.Stop(), 0);
+}
+
+// A node that answers Locate with what a broken or hostile one might: a
+// node id with a terminal escape (not UTF-8 cannot come: proto3 refuses
+// it as it parses), lags that are no number of seconds (NaN,
+// infinite, negative, the largest double), and thousands of nodes at
+// addresses that never answer.
+class HostileLocator final : public v1::Estimators::Service {
+ public:
+  explicit HostileLocator(std::string self) : self_(std::move(self)) {}
+  grpc::Status Locate(grpc::ServerContext*, const v1::LocateRequest*,
+                      v1::LocateResponse* response) override {
+    ++locates;
+    v1::ClusterNode* me = response->add_nodes();
+    me->set_node_id("node-\x1b[2J");
+    me->set_address(self_);
+    for (int i = 0; i < 3000; ++i) {
+      v1::ClusterNode* n = response->add_nodes();
+      n->set_node_id(absl::StrCat("n", i));
+      n->set_address(absl::StrCat("unix:/nonexistent/n", i));
+    }
+    v1::TableLocation* t = response->add_locations();
+    t->set_table("t");
+    t->set_primary_node(me->node_id());
+    t->set_primary_address(self_);
+    t->set_epoch(UINT64_MAX);
+    const double lags[] = {std::nan(""), HUGE_VAL, -HUGE_VAL, -1, 1.7976931348623157e308, 5e-324};
+    for (int i = 0; i < 6; ++i) {
+      const std::string r = absl::StrCat("r", i);
+      t->add_replica_nodes(r);
+      t->add_in_sync_nodes(r);
+      v1::ReplicaLag* lag = t->add_replica_lag();
+      lag->set_node_id(r);
+      lag->set_seconds(lags[i]);
+    }
+    return grpc::Status::OK;
+  }
+  std::atomic<int> locates{0};
+
+ private:
+  const std::string self_;
+};
+
+TEST_F(CliTest, ClusterStatusShowsAHostileNodesAnswerBoundedAndPrintable) {
+  const std::string target = "unix:" + (*dir_ / "hostile.sock").string();
+  HostileLocator node(target);
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(target, grpc::InsecureServerCredentials());
+  builder.RegisterService(&node);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  ASSERT_NE(server, nullptr);
+  const absl::Time asked = absl::Now();
+  Outcome r = Ccbeta("--timeout=5s cluster status", target);
+  const absl::Duration took = absl::Now() - asked;
+  EXPECT_EQ(r.exit, 0) << r.err;
+  // Every node is listed, each line printable; the lag of each replica as
+  // a duration, whatever number came.
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 1 + 3001 + 1 + 1 + 1)
+      << r.out.substr(0, 2000);
+  EXPECT_EQ(r.out.find('\x1b'), std::string::npos);
+  const std::string table = r.out.substr(r.out.find("\nt "));
+  EXPECT_NE(table.find("r0 inf"), std::string::npos) << table;  // NaN: absl's infinite
+  EXPECT_NE(table.find("r1 inf"), std::string::npos) << table;
+  EXPECT_NE(table.find("r2 -inf"), std::string::npos) << table;
+  EXPECT_NE(table.find("r3 -1s"), std::string::npos) << table;
+  EXPECT_NE(table.find("r4 inf"), std::string::npos) << table;
+  EXPECT_NE(table.find("r5 0"), std::string::npos) << table;
+  EXPECT_NE(table.find("18446744073709551615"), std::string::npos) << table;
+  // The 3,000 nodes that cannot answer: a few lines, not 3,000.
+  EXPECT_LE(std::count(r.err.begin(), r.err.end(), '\n'), 9) << r.err.substr(0, 2000);
+  EXPECT_NE(r.err.find("and 2992 more nodes that did not answer"), std::string::npos) << r.err;
+  std::printf("cluster status of 3,001 nodes, 3,000 unreachable: %s, %d Locate calls here\n",
+              absl::FormatDuration(took).c_str(), node.locates.load());
+  // As JSON: valid, the lags that are no number null.
+  r = Ccbeta("--timeout=5s cluster status -o json", target);
+  EXPECT_EQ(r.exit, 0) << r.err;
+  const nlohmann::json j = nlohmann::json::parse(r.out, nullptr, /*allow_exceptions=*/false);
+  ASSERT_FALSE(j.is_discarded()) << r.out.substr(0, 2000);
+  ASSERT_EQ(j["nodes"].size(), 3001u);
+  const nlohmann::json& lag = j["tables"][0]["lag_seconds"];
+  EXPECT_TRUE(lag["r0"].is_null()) << lag;
+  EXPECT_TRUE(lag["r1"].is_null()) << lag;
+  EXPECT_EQ(lag["r3"], -1.0) << lag;
+  EXPECT_EQ(lag["r4"], 1.7976931348623157e308) << lag;
+  server->Shutdown();
 }
 
 }  // namespace
