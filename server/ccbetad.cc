@@ -164,6 +164,10 @@ ABSL_FLAG(std::string, peer_tls_ca, "",
 ABSL_FLAG(std::string, peer_token_file, "",
           "cluster mode: file (mode 600) holding the token this node sends the other nodes, "
           "an admin token without a table prefix of theirs (needed with --tokens)");
+ABSL_FLAG(absl::Duration, handover_timeout, absl::Seconds(10),
+          "cluster mode: on SIGTERM, how long the node may take to hand its tables to in-sync "
+          "replicas (as ccbeta move) before it leaves; those left fail over once it is gone; 0: "
+          "none, else up to 1h");
 ABSL_FLAG(absl::Duration, stray_copy_grace, absl::Seconds(30),
           "cluster mode: how long this node keeps a copy of a table placed on other nodes only "
           "(moved or drained away, an abandoned move's) before it deletes it; 0: for ever, else "
@@ -398,7 +402,32 @@ bool AnyClusterFlag() {
          absl::GetFlag(FLAGS_replicas) != 2 || absl::GetFlag(FLAGS_replication) != "sync" ||
          absl::GetFlag(FLAGS_adopt_tables) ||
          absl::GetFlag(FLAGS_replica_timeout) != absl::Seconds(2) ||
-         absl::GetFlag(FLAGS_stray_copy_grace) != absl::Seconds(30);
+         absl::GetFlag(FLAGS_stray_copy_grace) != absl::Seconds(30) ||
+         absl::GetFlag(FLAGS_handover_timeout) != absl::Seconds(10);
+}
+
+// The cluster's durations are within their bounds; false, having said
+// which is not.
+bool ClusterDurationsOk() {
+  const absl::Duration replica_timeout = absl::GetFlag(FLAGS_replica_timeout);
+  if (replica_timeout < absl::Milliseconds(100) || replica_timeout > absl::Hours(1)) {
+    std::fprintf(stderr, "ccbetad: --replica_timeout must be 100ms to 1h, not %s\n",
+                 absl::FormatDuration(replica_timeout).c_str());
+    return false;
+  }
+  const absl::Duration grace = absl::GetFlag(FLAGS_stray_copy_grace);
+  if (grace != absl::ZeroDuration() && (grace < absl::Seconds(1) || grace > absl::Hours(720))) {
+    std::fprintf(stderr, "ccbetad: --stray_copy_grace must be 0, or 1s to 720h, not %s\n",
+                 absl::FormatDuration(grace).c_str());
+    return false;
+  }
+  const absl::Duration handover = absl::GetFlag(FLAGS_handover_timeout);
+  if (handover < absl::ZeroDuration() || handover > absl::Hours(1)) {
+    std::fprintf(stderr, "ccbetad: --handover_timeout must be 0 to 1h, not %s\n",
+                 absl::FormatDuration(handover).c_str());
+    return false;
+  }
+  return true;
 }
 
 // Cluster mode from the flags into `cluster` (left empty without --etcd);
@@ -415,7 +444,8 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
       std::fprintf(stderr,
                    "ccbetad: --node_id, --advertise, --etcd_prefix, --etcd_ca, --etcd_cert, "
                    "--etcd_key, --node_lease, --replicas, --replication, --replica_timeout, "
-                   "--stray_copy_grace, --peer_tls_ca, --peer_token_file and --adopt_tables are "
+                   "--stray_copy_grace, --handover_timeout, --peer_tls_ca, --peer_token_file and "
+                   "--adopt_tables are "
                    "for cluster mode: "
                    "give --etcd too\n");
       return false;
@@ -442,18 +472,7 @@ bool ClusterFromFlags(std::optional<Cluster>* cluster) {
                  absl::CEscape(mode).c_str());
     return false;
   }
-  const absl::Duration replica_timeout = absl::GetFlag(FLAGS_replica_timeout);
-  if (replica_timeout < absl::Milliseconds(100) || replica_timeout > absl::Hours(1)) {
-    std::fprintf(stderr, "ccbetad: --replica_timeout must be 100ms to 1h, not %s\n",
-                 absl::FormatDuration(replica_timeout).c_str());
-    return false;
-  }
-  const absl::Duration grace = absl::GetFlag(FLAGS_stray_copy_grace);
-  if (grace != absl::ZeroDuration() && (grace < absl::Seconds(1) || grace > absl::Hours(720))) {
-    std::fprintf(stderr, "ccbetad: --stray_copy_grace must be 0, or 1s to 720h, not %s\n",
-                 absl::FormatDuration(grace).c_str());
-    return false;
-  }
+  if (!ClusterDurationsOk()) return false;
   ccbeta::cluster::EtcdClient::Options options;
   options.endpoints = endpoints;
   const ccbeta::TlsFiles etcd_tls = {"--etcd_ca",   absl::GetFlag(FLAGS_etcd_ca),
@@ -582,7 +601,7 @@ void Announce(const ccbeta::CcbetaServer& server, const ccbeta::ServerOptions& o
 // watchdog's self-check beside it; then the orderly stop. The exit code.
 int ServeUntilSignalled(ccbeta::CcbetaServer& server,
                         ccbeta::cluster::NodeRegistration* registration,
-                        ccbeta::cluster::TableRouter* router) {
+                        ccbeta::cluster::TableRouter* router, ccbeta::cluster::TableMover* mover) {
   absl::Notification stop_watching;
   std::thread trimmer;
   if (const absl::Duration every = absl::GetFlag(FLAGS_trim_memory_every);
@@ -599,6 +618,14 @@ int ServeUntilSignalled(ccbeta::CcbetaServer& server,
   while (read(g_wake_pipe[0], &byte, 1) < 0 && errno == EINTR) {
   }
   ccbeta::systemd::NotifyStopping();
+  // Its tables to in-sync replicas first, while it still holds its lease
+  // (the watchdog fed meanwhile): a switchover each, not an election.
+  if (mover != nullptr && !g_displaced.load() &&
+      absl::GetFlag(FLAGS_handover_timeout) > absl::ZeroDuration()) {
+    std::fprintf(stderr, "ccbetad: stopping: handing this node's tables over\n");
+    const int moved = mover->HandOver(absl::Now() + absl::GetFlag(FLAGS_handover_timeout));
+    std::fprintf(stderr, "ccbetad: stopping: %d tables handed over\n", moved);
+  }
   stop_watching.Notify();
   if (watchdog.joinable()) watchdog.join();
   if (trimmer.joinable()) trimmer.join();
@@ -691,5 +718,6 @@ int main(int argc, char** argv) {
   }
   Announce(**server, *options);
   return ServeUntilSignalled(**server, registration.get(),
-                             cluster.has_value() ? cluster->router.get() : nullptr);
+                             cluster.has_value() ? cluster->router.get() : nullptr,
+                             cluster.has_value() ? cluster->mover.get() : nullptr);
 }

@@ -113,6 +113,48 @@ void TableMover::Move(std::string table, std::string node, absl::Time deadline,
       });
 }
 
+int TableMover::HandOver(absl::Time deadline) {
+  {
+    absl::MutexLock lock(&mu_);
+    auto idle = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return !busy_ || stopping_; };
+    if (!mu_.AwaitWithDeadline(absl::Condition(&idle), deadline) || stopping_) return 0;
+    busy_ = true;  // for good: Stop() follows
+  }
+  const std::map<std::string, std::string> live = view_->nodes();
+  const std::set<std::string> drained = view_->drained();
+  int moved = 0;
+  for (const auto& [table, p] : view_->tables()) {
+    if (p.primary != options_.node_id) continue;
+    auto taker = std::find_if(p.in_sync.begin(), p.in_sync.end(), [&](const std::string& r) {
+      return live.count(r) > 0 && drained.count(r) == 0;
+    });
+    if (taker == p.in_sync.end()) {
+      std::fprintf(stderr,
+                   "ccbetad: stopping: table %s has no live in-sync replica to take it: it fails "
+                   "over once this node's lease goes\n",
+                   table.c_str());
+      continue;
+    }
+    if (absl::Now() >= deadline) {
+      std::fprintf(stderr,
+                   "ccbetad: stopping: no time left to hand table %s over (--handover_timeout): "
+                   "it fails over once this node's lease goes\n",
+                   table.c_str());
+      continue;
+    }
+    absl::StatusOr<Placement> to = DoMove(table, *taker, deadline);
+    if (to.ok()) {
+      ++moved;
+    } else {
+      std::fprintf(stderr, "ccbetad: stopping: table %s was not handed to node %s: %s\n",
+                   table.c_str(), taker->c_str(), std::string(to.status().message()).c_str());
+    }
+  }
+  absl::MutexLock lock(&mu_);
+  stopping_ = true;
+  return moved;
+}
+
 absl::StatusOr<Placement> TableMover::Read(const std::string& table) const {
   absl::StatusOr<std::optional<Placement>> stored = ReadPlacement(*etcd_, options_.prefix, table);
   if (!stored.ok()) return Etcd(stored.status());

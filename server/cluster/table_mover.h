@@ -88,6 +88,15 @@ class TableMover {
   // to take. Stop() ends it.
   void StartDraining(absl::Duration period = absl::Milliseconds(500)) ABSL_LOCKS_EXCLUDED(mu_);
 
+  // Before a clean stop (SIGTERM; docs/CLUSTER.md "Failover"): each table
+  // this node is primary of moves, as by Move, to its first in-sync replica
+  // that is live and not drained, one after another, until `deadline`. A
+  // table with no such replica, or not moved by then, fails over once this
+  // node's lease goes, as before. Waits for a move or a drainer's step
+  // under way (within `deadline`), and takes no other after: later moves
+  // are refused as by Stop. How many tables it moved.
+  int HandOver(absl::Time deadline) ABSL_LOCKS_EXCLUDED(mu_);
+
   // The replication lag of each replica of `table`, a table this node is
   // primary of (Replicator::Lag); empty for any other.
   std::map<std::string, absl::Duration> Lag(const std::string& table) const {

@@ -990,6 +990,36 @@ TEST_F(MoveTest, DrainingKeepsTablesReplicatedAndEndsWhenUndone) {
   EXPECT_TRUE(*was) << "drained before";
 }
 
+// A clean stop (SIGTERM) hands each of the node's tables to an in-sync
+// replica before the node leaves (docs/CLUSTER.md "Failover"): a
+// switchover, not an election, so that with async replication too nothing
+// acknowledged is lost, and the producer resumes on the new primary
+// exactly once. With --handover_timeout=0, an election, as before.
+TEST_F(MoveTest, ACleanStopHandsItsTablesToAnInSyncReplicaFirst) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2", "--replication=async"}));
+  std::unique_ptr<Producer> producer = Produce(absl::Microseconds(200));
+  ASSERT_NE(producer, nullptr);
+  absl::SleepFor(absl::Seconds(1));
+  const absl::Time asked = absl::Now();
+  EXPECT_EQ(nodes_[0]->Stop(), 0) << ReadLog("a");
+  const absl::Duration took = absl::Now() - asked;
+  const std::string log = ReadLog("a");
+  EXPECT_NE(log.find("ccbetad: moved table " + table_ + " to node"), std::string::npos) << log;
+  EXPECT_NE(log.find("1 tables handed over"), std::string::npos) << log;
+  const Placement p = *Stored();
+  EXPECT_NE(p.primary, "node-a");
+  EXPECT_EQ(p.epoch, 2);
+  EXPECT_EQ(ReadLog(NameOf(p.primary)).find("took table " + table_ + " over"), std::string::npos)
+      << "handed over, not taken over";
+  absl::SleepFor(absl::Milliseconds(500));  // streaming on, at the new primary
+  Finish(producer.get(), NameOf(p.primary));
+  std::printf(
+      "node-a stopped in %s, its table handed to %s; the producer stood still %s at "
+      "most\n",
+      absl::FormatDuration(took).c_str(), p.primary.c_str(),
+      absl::FormatDuration(producer->longest).c_str());
+}
+
 // Stray copies (docs/CLUSTER.md "Stray copies"): a drained replica's copy
 // of its table stays on its disk for --stray_copy_grace, then goes, logged
 // and counted; the copy a placement names and a table no placement names

@@ -202,6 +202,9 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
       {etcd, "--node_id=node-a", advertise, "--stray_copy_grace=-1s"},
       {etcd, "--node_id=node-a", advertise, "--stray_copy_grace=720h1s"},
       {etcd, "--node_id=node-a", advertise, "--stray_copy_grace=inf"},
+      {"--handover_timeout=1s"},  // no --etcd
+      {etcd, "--node_id=node-a", advertise, "--handover_timeout=-1s"},
+      {etcd, "--node_id=node-a", advertise, "--handover_timeout=1h1ms"},
   };
   // Addresses that are no place a client can reach.
   for (const char* address : {"[::]:5", "[0::0]:5", "[::ffff:0.0.0.0]:5", "0:5", "0000.0.0.0:5",
@@ -223,9 +226,12 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
 }
 
 // --replica_timeout at its bounds is taken (just past them is refused, above).
+// (And the other durations of a cluster, at theirs.)
 TEST_F(NodeTest, AReplicaTimeoutAtItsBoundsIsTaken) {
-  DaemonProcess& a = ServingNode("a", "node-a", {"--replica_timeout=100ms"});
-  DaemonProcess& b = ServingNode("b", "node-b", {"--replica_timeout=1h"});
+  DaemonProcess& a = ServingNode(
+      "a", "node-a", {"--replica_timeout=100ms", "--stray_copy_grace=1s", "--handover_timeout=0"});
+  DaemonProcess& b = ServingNode(
+      "b", "node-b", {"--replica_timeout=1h", "--stray_copy_grace=720h", "--handover_timeout=1h"});
   EXPECT_TRUE(NodeKey("node-a").has_value()) << ReadLog("a");
   EXPECT_TRUE(NodeKey("node-b").has_value()) << ReadLog("b");
   EXPECT_EQ(a.Stop(), 0) << ReadLog("a");
