@@ -921,10 +921,20 @@ void Replicator::DeleteStrays(const std::vector<TableInfo>& held,
   if (options_.stray_grace == absl::ZeroDuration()) return;
   const absl::Time now = absl::Now();
   std::map<std::string, absl::Time> seen;
+  std::set<std::string> placed_here;
   for (const TableInfo& t : held) {
     const std::string& table = t.config.name;
     auto p = placed.find(table);
-    if (p == placed.end() || !LeavesOut(p->second, options_.node_id)) continue;
+    if (p == placed.end()) continue;  // (and forgotten: placed again elsewhere, not a stray)
+    if (!LeavesOut(p->second, options_.node_id)) {
+      placed_here.insert(table);
+      continue;
+    }
+    // Only a copy the cluster placed here: one this node held as it
+    // started (its own from before it joined, say, which --adopt_tables
+    // found placed elsewhere) is kept.
+    if (placed_here_.count(table) == 0) continue;
+    placed_here.insert(table);
     auto since = stray_since_.find(table);
     seen[table] = since == stray_since_.end() ? now : since->second;
     if (now - seen[table] < options_.stray_grace) continue;
@@ -940,6 +950,7 @@ void Replicator::DeleteStrays(const std::vector<TableInfo>& held,
     }
     if (!*deleted) continue;
     seen.erase(table);
+    placed_here.erase(table);
     deleted_strays_.fetch_add(1, std::memory_order_relaxed);
     std::fprintf(
         stderr,
@@ -951,6 +962,7 @@ void Replicator::DeleteStrays(const std::vector<TableInfo>& held,
         absl::FormatDuration(options_.stray_grace).c_str());
   }
   stray_since_ = std::move(seen);
+  placed_here_ = std::move(placed_here);
 }
 
 bool Replicator::Holds(const std::string& table) const { return registry_->GetTable(table).ok(); }

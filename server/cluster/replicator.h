@@ -277,9 +277,10 @@ class Replicator final : public service::Replication {
   void OnAck(const std::string& node, const std::string& table, uint64_t commit)
       ABSL_LOCKS_EXCLUDED(mu_);
   void Tick() ABSL_LOCKS_EXCLUDED(mu_);                            // the ticker thread
-  // Ticker: deletes the copies of `held` that the view has placed on other
-  // nodes only for `stray_grace`, and that no stream has fed as long. A
-  // table the view does not place is never touched.
+  // Ticker: deletes the copies of `held` that the view placed on this
+  // node and then on other nodes only, for `stray_grace`, and that no
+  // stream has fed as long. A table the view does not place, or that it
+  // never placed here while this process ran, is never touched.
   void DeleteStrays(const std::vector<TableInfo>& held,
                     const std::map<std::string, Placement, std::less<>>& placed);
   // What links have of tables this node is primary of and the link's node
@@ -341,8 +342,11 @@ class Replicator final : public service::Replication {
   absl::flat_hash_map<std::string, absl::Time> dead_since_ ABSL_GUARDED_BY(mu_);
   // Committer thread only: table names by id (a deleted table's included).
   absl::flat_hash_map<uint64_t, std::string> names_;
-  // Ticker thread only: the stray copies seen, and since when.
+  // Ticker thread only: the stray copies seen, and since when; the tables
+  // held that the view has placed on this node since (as primary or
+  // replica), and not elsewhere only before.
   std::map<std::string, absl::Time> stray_since_;
+  std::set<std::string> placed_here_;
   std::atomic<uint64_t> deleted_strays_{0};
   std::thread ticker_;
 };

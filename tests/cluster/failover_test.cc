@@ -1022,8 +1022,8 @@ TEST_F(MoveTest, ACleanStopHandsItsTablesToAnInSyncReplicaFirst) {
 
 // Stray copies (docs/CLUSTER.md "Stray copies"): a drained replica's copy
 // of its table stays on its disk for --stray_copy_grace, then goes, logged
-// and counted; the copy a placement names and a table no placement names
-// are kept however long.
+// and counted; the copy a placement names, a table no placement names, and
+// one placed nowhere and then elsewhere are kept however long.
 TEST_F(MoveTest, ADrainedReplicasStrayCopyIsDeletedAfterTheGrace) {
   const absl::Duration grace = absl::Seconds(5);
   ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=1", "--metrics_listen=127.0.0.1:0",
@@ -1066,6 +1066,14 @@ TEST_F(MoveTest, ADrainedReplicasStrayCopyIsDeletedAfterTheGrace) {
       << ReadLog(replica);
   EXPECT_EQ(testing::Value(testing::Scrape(metrics), "ccbeta_stray_copies_deleted_total"), 1);
   EXPECT_TRUE(holds(replica, loose)) << "a table placed nowhere is kept";
+  // Placed nowhere, then elsewhere (as --adopt_tables on another node with
+  // a table of that name would): not the cluster's copy, kept.
+  Placement elsewhere;
+  elsewhere.primary = replica == "a" ? "node-b" : "node-a";
+  elsewhere.epoch = 1;
+  ASSERT_TRUE(client_->Put(TableKey("/ccbeta", loose), PlacementJson(elsewhere)).ok());
+  absl::SleepFor(grace + absl::Seconds(1));
+  EXPECT_TRUE(holds(replica, loose)) << "a copy never placed here is kept\n" << ReadLog(replica);
   // The table itself is whole where it is placed.
   ASSERT_TRUE(WaitPlacement([](const Placement& q) { return q.in_sync.size() == 1; }));
   ExpectSameTable(NameOf(Stored()->primary), NameOf(Stored()->replicas[0]), table_);
