@@ -954,13 +954,18 @@ int Program::ClusterStatus(const std::string& format) {
   // sent a snapshot (it cannot take the table over). Then its lag, as the
   // primary tells it.
   std::vector<std::vector<std::string>> tables = {{"TABLE", "PRIMARY", "REPLICAS (LAG)", "EPOCH"}};
+  std::set<std::string> live;
+  for (const v1::ClusterNode& n : cluster->nodes()) live.insert(n.node_id());
   for (const v1::TableLocation& l : cluster->locations()) {
     std::vector<std::string> replicas;
     const std::map<std::string, double>& lags = lag[l.table()];
     for (const std::string& r : l.replica_nodes()) {
       const bool in = std::find(l.in_sync_nodes().begin(), l.in_sync_nodes().end(), r) !=
                       l.in_sync_nodes().end();
-      std::string shown = Printable(r) + (in ? "" : " (behind)");
+      // (A dead replica with nothing to catch up on is still in sync: the
+      // outsider read "in sync" of a node that was gone.)
+      std::string shown =
+          Printable(r) + (live.count(r) == 0 ? " (down)" : "") + (in ? "" : " (behind)");
       if (auto it = lags.find(r); it != lags.end()) {
         absl::StrAppend(
             &shown, " ",

@@ -85,11 +85,19 @@ absl::Status CheckAddress(absl::string_view what, const std::string& address, bo
     }
     return absl::OkStatus();
   }
+  if (absl::StrContains(address, "://")) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        what, " \"", shown, "\": no scheme, host:port or unix:PATH (TLS is its own flag)"));
+  }
   const size_t colon = address.rfind(':');
+  const absl::string_view digits = colon == std::string::npos
+                                       ? absl::string_view()
+                                       : absl::string_view(address).substr(colon + 1);
   uint32_t port = 0;
-  if (colon == std::string::npos || colon == 0 ||
-      !absl::SimpleAtoi(absl::string_view(address).substr(colon + 1), &port) || port == 0 ||
-      port > 65535) {
+  // (All digits: SimpleAtoi takes "80\r", a flags file's CRLF, and " 80".)
+  if (colon == std::string::npos || colon == 0 || digits.empty() ||
+      digits.find_first_not_of("0123456789") != absl::string_view::npos ||
+      !absl::SimpleAtoi(digits, &port) || port == 0 || port > 65535) {
     return absl::InvalidArgumentError(
         absl::StrCat(what, " \"", shown, "\" is not host:port or unix:PATH"));
   }

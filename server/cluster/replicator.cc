@@ -965,6 +965,13 @@ void Replicator::DeleteStrays(const std::vector<TableInfo>& held,
   placed_here_ = std::move(placed_here);
 }
 
+std::string Replicator::LinkDown(const std::string& node) const {
+  absl::MutexLock lock(&mu_);
+  auto link = links_.find(node);
+  if (link == links_.end() || link->second->context != nullptr) return "";
+  return link->second->last_error;
+}
+
 bool Replicator::Holds(const std::string& table) const { return registry_->GetTable(table).ok(); }
 
 void Replicator::Prune(const std::map<std::string, Placement, std::less<>>& placed) {

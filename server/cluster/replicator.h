@@ -140,6 +140,9 @@ class Replicator final : public service::Replication {
   // Deletes this node's copy of `table` (moved to a node that was not its
   // replica: this one is out of its placement). Not shipped: not ours.
   absl::Status DropCopy(const std::string& table);
+  // Why this node's stream to `node` is down now (its last error); empty
+  // while it is up, or before the first.
+  std::string LinkDown(const std::string& node) const ABSL_LOCKS_EXCLUDED(mu_);
   // Whether this node holds `table` (a move of a table deleted meanwhile
   // ends).
   bool Holds(const std::string& table) const;

@@ -220,7 +220,19 @@ absl::Status TableMover::AwaitInSync(const std::string& table, const std::string
     if (!replicator_->Holds(table)) {  // deleted meanwhile
       return absl::NotFoundError(absl::StrCat("table ", table, " was deleted during the move"));
     }
-    if (absl::Now() + kPoll > deadline) return Late(table, node, "it did not catch up");
+    // (The outsider's: a node killed while it copied cost the move its
+    // whole deadline, 29.5 s, and a vague message.)
+    if (view_->nodes().count(node) == 0) {
+      return absl::UnavailableError(
+          absl::StrCat("node ", node, " is no longer live: table ", table, " was not moved"));
+    }
+    if (absl::Now() + kPoll > deadline) {
+      const std::string down = replicator_->LinkDown(node);
+      return Late(table, node,
+                  down.empty()
+                      ? "it did not catch up"
+                      : absl::StrCat("it did not catch up (replication to it: ", down, ")"));
+    }
     absl::SleepFor(kPoll);
   }
 }

@@ -931,17 +931,17 @@ TEST_F(CliTest, ClusterStatusShowsAHostileNodesAnswerBoundedAndPrintable) {
   const absl::Duration took = absl::Now() - asked;
   EXPECT_EQ(r.exit, 0) << r.err;
   // Every node is listed, each line printable; the lag of each replica as
-  // a duration, whatever number came.
+  // a duration, whatever number came; the replicas, no live node's, down.
   EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 1 + 3001 + 1 + 1 + 1)
       << r.out.substr(0, 2000);
   EXPECT_EQ(r.out.find('\x1b'), std::string::npos);
   const std::string table = r.out.substr(r.out.find("\nt "));
-  EXPECT_NE(table.find("r0 inf"), std::string::npos) << table;  // NaN: absl's infinite
-  EXPECT_NE(table.find("r1 inf"), std::string::npos) << table;
-  EXPECT_NE(table.find("r2 -inf"), std::string::npos) << table;
-  EXPECT_NE(table.find("r3 -1s"), std::string::npos) << table;
-  EXPECT_NE(table.find("r4 inf"), std::string::npos) << table;
-  EXPECT_NE(table.find("r5 0"), std::string::npos) << table;
+  EXPECT_NE(table.find("r0 (down) inf"), std::string::npos) << table;  // NaN: absl's infinite
+  EXPECT_NE(table.find("r1 (down) inf"), std::string::npos) << table;
+  EXPECT_NE(table.find("r2 (down) -inf"), std::string::npos) << table;
+  EXPECT_NE(table.find("r3 (down) -1s"), std::string::npos) << table;
+  EXPECT_NE(table.find("r4 (down) inf"), std::string::npos) << table;
+  EXPECT_NE(table.find("r5 (down) 0"), std::string::npos) << table;
   EXPECT_NE(table.find("18446744073709551615"), std::string::npos) << table;
   // The 3,000 nodes that cannot answer: a few lines, not 3,000.
   EXPECT_LE(std::count(r.err.begin(), r.err.end(), '\n'), 9) << r.err.substr(0, 2000);

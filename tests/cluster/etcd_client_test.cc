@@ -228,7 +228,8 @@ TEST_F(EtcdClientTest, WhatEtcdRefusesKeepsItsCodeAndChangesNothing) {
 
 TEST_F(EtcdClientTest, EndpointsThatAreNotAddressesAreRefused) {
   for (const char* bad : {"", "host", "host:", ":2379", "host:0", "host:65536", "host:-1",
-                          "host:12x", "unix:", "unix:relative", "a,b:1", "::1:2379"}) {
+                          "host:12x", "unix:", "unix:relative", "a,b:1", "::1:2379", "host:2379\n",
+                          "host:2379\r", "host: 2379", "ftp://host:2379"}) {
     EtcdClient::Options options;
     options.endpoints = {bad};
     EXPECT_EQ(EtcdClient::Connect(options).status().code(), absl::StatusCode::kInvalidArgument)

@@ -462,8 +462,10 @@ TEST_F(FailoverTest, AStoppedReplicasLagGrowsAndItsPrimaryTellsItEverywhere) {
   EXPECT_LE(behind.at("node-b"), most);
   EXPECT_EQ(behind.at("node-c"), 0.0);
   const std::string status = Cli(Address("c"), "cluster status");
-  // (In replica_nodes' order; node-b's lease lapsed meanwhile: not live.)
-  EXPECT_TRUE(std::regex_search(status, std::regex("node-b \\(behind\\) [0-9.]+s"))) << status;
+  // (In replica_nodes' order; node-b's lease may have lapsed meanwhile:
+  // then it is down too.)
+  EXPECT_TRUE(std::regex_search(status, std::regex("node-b (\\(down\\) )?\\(behind\\) [0-9.]+s")))
+      << status;
   EXPECT_NE(status.find("node-c 0"), std::string::npos) << status;
   const std::string json_text = Cli(Address("c"), "cluster status -o json");  // (and stderr)
   const nlohmann::json json =

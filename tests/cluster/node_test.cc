@@ -207,9 +207,10 @@ TEST_F(NodeTest, ClusterFlagsThatAreBadOrAloneAreRefusedWithTwo) {
       {etcd, "--node_id=node-a", advertise, "--handover_timeout=1h1ms"},
   };
   // Addresses that are no place a client can reach.
-  for (const char* address : {"[::]:5", "[0::0]:5", "[::ffff:0.0.0.0]:5", "0:5", "0000.0.0.0:5",
-                              "h:5,i:6", "::1:5", "[::1:5", "\"q\":1", "0.0.0.0.0:5", "1.2.3.256:5",
-                              "unix:rel.sock", "unix:@abstract", "a..b:5", "-a.b:5"}) {
+  for (const char* address :
+       {"[::]:5", "[0::0]:5", "[::ffff:0.0.0.0]:5", "0:5", "0000.0.0.0:5", "h:5,i:6", "::1:5",
+        "[::1:5", "\"q\":1", "0.0.0.0.0:5", "1.2.3.256:5", "unix:rel.sock", "unix:@abstract",
+        "a..b:5", "-a.b:5", "127.0.0.1:5\r", "127.0.0.1:5\n", "h: 5", "grpc://h:5"}) {
     bad.push_back({etcd, "--node_id=node-a", std::string("--advertise=") + address});
   }
   bad.push_back({etcd, "--node_id=node-a", "--advertise=" + std::string(300, 'h') + ":5"});
