@@ -205,6 +205,28 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
     PumpLocked();
   }
 
+  // Ticker thread, under the service's sessions lock: in a cluster, a
+  // session whose table is served elsewhere now (moved, failed over), or
+  // that this node may not serve, ends as a batch for it would, without
+  // waiting for the client's next batch (the outsider's: under drain
+  // churn a producer whose batches all waited for a durability the move
+  // took away stood still, its session open, until its deadline).
+  void EndIfRoutedAway(const Router& router) ABSL_LOCKS_EXCLUDED(mu_) {
+    std::string table;
+    {
+      absl::MutexLock lock(&mu_);
+      if (finished_ || finishing_ || close_when_idle_ || table_.empty()) return;
+      table = table_;
+    }
+    absl::StatusOr<std::optional<v1::TableLocation>> where = router.Route(table);
+    absl::MutexLock lock(&mu_);
+    if (where.ok() && where->has_value()) {
+      EndRoutedLocked(MovedStatus(context_, **where));
+    } else if (absl::IsUnavailable(where.status())) {
+      EndRoutedLocked(ToGrpcStatus(where.status()));
+    }
+  }
+
   // A newer stream opened the same producer.
   void Supersede() ABSL_LOCKS_EXCLUDED(mu_) {
     absl::MutexLock lock(&mu_);
@@ -584,7 +606,10 @@ class UpdateReactor final : public grpc::ServerBidiReactor<grpc::ByteBuffer, grp
       Finish(broken_ && !finishing_  ? grpc::Status::CANCELLED
              : moved_ && !finishing_ ? close_status_
                                      : final_status_);
-    } else if (close_when_idle_ && idle) {
+    } else if (close_when_idle_ && (idle || (moved_ && queue_.front().hold_until > durable_))) {
+      // (Routed away: the replies left wait for a durability this node no
+      // longer decides. The client sends their batches again where the
+      // table is, and is told there which were applied.)
       finished_ = true;
       Finish(close_status_);
     }
@@ -877,6 +902,7 @@ EstimatorsService::EstimatorsService(EstimatorRegistry* registry,
   backup_worker_ = std::thread([this] { RunBackups(); });
   ticker_ = std::thread([this] {
     absl::Time next_stall_check = absl::Now();
+    absl::Time next_route_check = absl::Now();
     while (true) {
       {
         absl::MutexLock lock(&watchers_mu_);
@@ -884,6 +910,10 @@ EstimatorsService::EstimatorsService(EstimatorRegistry* registry,
         if (watchers_mu_.AwaitWithTimeout(absl::Condition(&stop), absl::Milliseconds(5))) return;
       }
       TickWatchers();
+      if (absl::Now() >= next_route_check) {
+        EndRoutedAwaySessions();
+        next_route_check = absl::Now() + absl::Milliseconds(100);
+      }
       // Stalls are checked a few times per timeout, at most every 100 ms.
       if (absl::Now() >= next_stall_check) {
         CancelStalledSessions();
@@ -988,6 +1018,12 @@ void EstimatorsService::AddOpening(UpdateReactor* reactor) {
 void EstimatorsService::RemoveOpening(UpdateReactor* reactor) {
   absl::MutexLock lock(&sessions_mu_);
   opening_.erase(reactor);
+}
+
+void EstimatorsService::EndRoutedAwaySessions() {
+  if (options_.router == nullptr) return;
+  absl::MutexLock lock(&sessions_mu_);
+  for (auto& [producer, reactor] : sessions_) reactor->EndIfRoutedAway(*options_.router);
 }
 
 void EstimatorsService::CancelStalledSessions() {

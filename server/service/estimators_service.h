@@ -190,6 +190,9 @@ class EstimatorsService final : public RawEstimatorsService {
   void RemoveWatcher(WatchReactor* w, uint64_t entries) ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void TickWatchers() ABSL_LOCKS_EXCLUDED(watchers_mu_);
   void CancelStalledSessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
+  // Ticker, every 100 ms in a cluster: sessions whose table is served
+  // elsewhere now end (UpdateReactor::EndIfRoutedAway).
+  void EndRoutedAwaySessions() ABSL_LOCKS_EXCLUDED(sessions_mu_);
   size_t ReaderStreams() const { return std::max<size_t>(1, options_.max_streams / 2); }
   absl::Status TooManyStreams(bool reader) const;
   // The caller's grant for `rpc` on `table` (nullopt: the role only):

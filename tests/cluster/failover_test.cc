@@ -992,6 +992,40 @@ TEST_F(MoveTest, DrainingKeepsTablesReplicatedAndEndsWhenUndone) {
   EXPECT_TRUE(*was) << "drained before";
 }
 
+// The outsider's: under drain churn a producer stood still until its
+// deadline, its session open on the old primary with every batch waiting
+// for a durability the move had taken away. Here a stopped in-sync replica
+// holds durability back (--replica_timeout=20s) when the table moves to the
+// other one: the old primary ends the session at once (it no longer serves
+// the table), and the producer takes its batches to the new primary, each
+// applied once.
+TEST_F(MoveTest, ASessionWaitingForDurabilityEndsWhenItsTableMovesAway) {
+  ASSERT_NO_FATAL_FAILURE(StartThree({"--replicas=2", "--replica_timeout=20s"}));
+  std::unique_ptr<Client> client = Learner();
+  std::unique_ptr<UpdateStream> stream = Open(client.get());
+  ASSERT_NE(stream, nullptr);
+  Add(stream.get(), 500);
+  ASSERT_TRUE(stream->Drain(absl::Seconds(30), /*durable=*/true).ok());
+  const Placement before = *Stored();
+  const std::string stopped = NameOf(before.replicas[0]), taker = before.replicas[1];
+  testing::DaemonProcess& held = *nodes_[stopped == "b" ? 1 : 2];
+  held.Signal(SIGSTOP);
+  Add(stream.get(), 200);
+  absl::SleepFor(absl::Milliseconds(300));  // applied at node-a, durable nowhere
+  absl::StatusOr<v1::TableLocation> moved = Move(NameOf(taker), taker);
+  ASSERT_TRUE(moved.ok()) << moved.status() << "\n" << ReadLog("a");
+  const absl::Time asked = absl::Now();
+  const absl::Status drained = stream->Drain(absl::Seconds(8), /*durable=*/true);
+  const absl::Duration took = absl::Now() - asked;
+  held.Signal(SIGCONT);
+  EXPECT_TRUE(drained.ok()) << drained << "\n" << ReadLog("a");
+  stream->Close();
+  EXPECT_EQ(failed_.load(), 0);
+  std::printf("the batches that waited at node-a were durable at %s %s after the move\n",
+              taker.c_str(), absl::FormatDuration(took).c_str());
+  ExpectEachAppliedOnce(NameOf(taker));
+}
+
 // A clean stop (SIGTERM) hands each of the node's tables to an in-sync
 // replica before the node leaves (docs/CLUSTER.md "Failover"): a
 // switchover, not an election, so that with async replication too nothing
