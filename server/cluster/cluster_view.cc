@@ -1,8 +1,10 @@
 #include "server/cluster/cluster_view.h"
 
 #include <algorithm>
+#include <cstdio>
 #include <utility>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "base/backoff.h"
@@ -64,6 +66,16 @@ absl::Status ClusterView::Reload() {
 }
 
 void ClusterView::Apply(const std::string& key, const EtcdClient::KeyValue* kv) {
+  ApplyEntry(key, kv);
+  // (Said once per write: the outsider's garbage placement made its table
+  // vanish from every view without a trace.)
+  if (auto d = damaged_.find(key); d != damaged_.end()) {
+    std::fprintf(stderr, "ccbetad: etcd key \"%s\" left out of this node's view: %s\n",
+                 absl::CHexEscape(key.substr(0, 300)).c_str(), absl::CHexEscape(d->second).c_str());
+  }
+}
+
+void ClusterView::ApplyEntry(const std::string& key, const EtcdClient::KeyValue* kv) {
   const std::string* value = kv != nullptr ? &kv->value : nullptr;
   const std::string nodes = prefix_ + "/nodes/", tables = prefix_ + "/tables/";
   const std::string drain = DrainPrefix(prefix_);

@@ -69,6 +69,8 @@ class ClusterView {
   // The key as written (`kv`), or deleted (null).
   void Apply(const std::string& key, const EtcdClient::KeyValue* kv)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void ApplyEntry(const std::string& key, const EtcdClient::KeyValue* kv)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);    // Apply, but for the log
   void Maintain() ABSL_LOCKS_EXCLUDED(mu_);  // the thread: reloads after a watch ended
 
   EtcdClient* const etcd_;

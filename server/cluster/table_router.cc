@@ -202,6 +202,12 @@ absl::StatusOr<std::optional<v1::TableLocation>> TableRouter::Route(absl::string
         if (absl::Status may = MayServe(); !may.ok()) return may;
         return std::nullopt;
       }
+      const std::map<std::string, std::string> damaged = view_->damaged();
+      if (auto d = damaged.find(TableKey(options_.prefix, table)); d != damaged.end()) {
+        return absl::NotFoundError(absl::StrCat("table \"", table,
+                                                "\"'s placement in etcd is damaged (", d->second,
+                                                "): it is served nowhere until it is mended"));
+      }
       return absl::NotFoundError(
           absl::StrCat("no table named \"", table, "\" is placed in the cluster"));
     }

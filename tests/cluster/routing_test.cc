@@ -746,6 +746,31 @@ TEST_F(RoutingTest, ATablePlacedNowhereIsServedByNoNodeNotEvenItsCreator) {
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   EXPECT_EQ(got.error_code(), grpc::StatusCode::NOT_FOUND) << got.error_message();
+  // A placement that does not parse (written by hand): the same, but said,
+  // to the caller and in the log (the outsider's: it vanished without a
+  // trace); the value mended, the table is back.
+  ASSERT_TRUE(Create("a", Spec("mangled")).status.ok());
+  auto kv = client_->Get("/ccbeta/tables/mangled");
+  ASSERT_TRUE(kv.ok() && kv->has_value());
+  ASSERT_TRUE(client_->Put("/ccbeta/tables/mangled", "{\"primary\": 7}").ok());
+  for (int i = 0; i < 100; ++i) {
+    got = Get("a", "mangled").status;
+    if (!got.ok()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_EQ(got.error_code(), grpc::StatusCode::NOT_FOUND) << got.error_message();
+  EXPECT_NE(got.error_message().find("placement in etcd is damaged"), std::string::npos)
+      << got.error_message();
+  EXPECT_NE(ReadLog("a").find("etcd key \"/ccbeta/tables/mangled\" left out of this node's view"),
+            std::string::npos)
+      << ReadLog("a");
+  ASSERT_TRUE(client_->Put("/ccbeta/tables/mangled", (*kv)->value).ok());
+  for (int i = 0; i < 100; ++i) {
+    got = Get("a", "mangled").status;
+    if (got.ok()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_TRUE(got.ok()) << got.error_message();
 }
 
 }  // namespace
