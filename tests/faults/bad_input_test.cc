@@ -612,12 +612,16 @@ TEST_F(BadInputTest, StreamsBeyondMaxStreamsAreResourceExhaustedUntilOneCloses) 
 // opened may idle.
 TEST_F(BadInputTest, UpdateStreamsThatNeverOpenAreCancelledAndFreeTheirSlot) {
   options_.max_streams = 2;
-  options_.stalled_stream_timeout = absl::Seconds(1);
+  options_.stalled_stream_timeout = absl::Seconds(2);
   Start();
   ASSERT_EQ(Create(Spec("q")), Code::OK);
   using Rw = grpc::ClientReaderWriterInterface<v1::UpdateRequest, v1::UpdateResponse>;
   grpc::ClientContext silent_context, opened_context;
   std::unique_ptr<Rw> silent = client_->stub()->Update(&silent_context);
+  // The silent stream takes its slot first: the server may take two new
+  // streams in either order (under ASan on a loaded machine the silent one
+  // came after the third below, which it then found taking the last slot).
+  absl::SleepFor(absl::Milliseconds(300));
   std::unique_ptr<Rw> opened = client_->stub()->Update(&opened_context);
   v1::UpdateResponse reply;
   ASSERT_TRUE(opened->Write(Open("idle")) && opened->Read(&reply));
